@@ -1,0 +1,1 @@
+"""MAVLink for the monitor: FDI dialect (generated at run time), sans-I/O codec, STATUSTEXT."""
