@@ -1,0 +1,230 @@
+"""Sans-I/O MAVLink codec: bytes in -> messages out, messages in -> bytes out.
+
+No sockets, no clocks: links feed received bytes to :meth:`Codec.feed` and send what
+:meth:`Codec.encode` returns. Framing is done here rather than by pymavlink's stream parser,
+because that parser trusts the length byte of a corrupt frame and so swallows the good messages
+after it. Here a frame that fails its CRC costs one byte: the search for the next start marker
+resumes just after the bad frame's first byte, so every good frame around garbage is kept.
+"""
+
+from __future__ import annotations
+
+import types
+from dataclasses import dataclass, field
+from typing import Any
+
+from fdi_service.mavlink import dialect as dialect_mod
+
+STX_V1 = 0xFE
+STX_V2 = 0xFD
+HEADER_V1 = 6
+HEADER_V2 = 10
+CRC_LEN = 2
+SIGNATURE_LEN = 13
+IFLAG_SIGNED = 0x01
+MAX_BUFFER = 64 * 1024  # a stream that never frames is dropped past this, and counted
+
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+
+
+@dataclass
+class CodecStats:
+    """What the codec saw. bad_bytes are bytes skipped outside any valid frame."""
+
+    bytes_in: int = 0
+    frames: int = 0  # frames with a valid CRC, decoded
+    bad_crc: int = 0  # frame candidates whose CRC failed (each corrupt frame counts once)
+    bad_frames: int = 0  # other undecodable frames (bad flags, bad payload)
+    unknown_ids: int = 0  # well-formed frames of a message id our dialect does not know
+    bad_bytes: int = 0
+    seq_lost: int = 0  # sequence-number gaps per (system, component): messages lost upstream
+    frames_out: int = 0
+    bytes_out: int = 0
+    unknown_by_id: dict[int, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "bytes_in": self.bytes_in,
+            "frames": self.frames,
+            "bad_crc": self.bad_crc,
+            "bad_frames": self.bad_frames,
+            "unknown_ids": self.unknown_ids,
+            "bad_bytes": self.bad_bytes,
+            "seq_lost": self.seq_lost,
+            "frames_out": self.frames_out,
+            "bytes_out": self.bytes_out,
+        }
+
+
+class Codec:
+    """One MAVLink endpoint: decodes what it is fed, encodes with our own ids and sequence.
+
+    ``system_id``/``component_id`` are what we send as; the default component is
+    MAV_COMP_ID_ONBOARD_COMPUTER. One Codec per link keeps per-link parse state separate.
+    """
+
+    def __init__(
+        self,
+        module: types.ModuleType | None = None,
+        system_id: int = 1,
+        component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER,
+    ) -> None:
+        self.module = module if module is not None else dialect_mod.load()
+        if not (0 < system_id < 256 and 0 < component_id < 256):
+            raise ValueError(f"system/component id {system_id}/{component_id} not in 1..255")
+        self._mav = self.module.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._mav.robust_parsing = True
+        self._buf = bytearray()
+        self._resync_until = 0  # bytes of a CRC-failed frame: later failures inside are not new
+        self._last_seq: dict[tuple[int, int], int] = {}
+        self.stats = CodecStats()
+
+    @property
+    def system_id(self) -> int:
+        return self._mav.srcSystem
+
+    @property
+    def component_id(self) -> int:
+        return self._mav.srcComponent
+
+    # -- receiving -------------------------------------------------------------------------
+    def feed(self, data: bytes) -> list[Any]:
+        """Decode every complete frame in ``data`` (plus what was buffered); keep the tail."""
+        self.stats.bytes_in += len(data)
+        buf = self._buf
+        buf.extend(data)
+        out: list[Any] = []
+        pos = 0
+        n = len(buf)
+        while pos < n:
+            start = _next_stx(buf, pos)
+            if start < 0:
+                self._skip(n - pos)
+                pos = n
+                break
+            if start > pos:
+                self._skip(start - pos)
+                pos = start
+            length = _frame_length(buf, pos, n)
+            if length is None:  # header incomplete
+                break
+            if length < 0:  # impossible header: not a frame start
+                self._reject(pos, bad_crc=False)
+                pos += 1
+                continue
+            if pos + length > n:  # incomplete: wait for more bytes, unless it is a false start
+                if self._valid_frame_after(buf, pos + 1, n):
+                    self._reject(pos, bad_crc=False, length=length)
+                    pos += 1
+                    continue
+                break
+            frame = buf[pos : pos + length]
+            msg = self._decode(frame, pos)
+            if msg is None:
+                pos += 1  # resynchronise just after this false or corrupt start
+                continue
+            pos += length
+            if msg is not False:
+                out.append(msg)
+        del buf[:pos]
+        self._resync_until = max(0, self._resync_until - pos)
+        if len(buf) > MAX_BUFFER:
+            self._skip(len(buf))
+            buf.clear()
+        return out
+
+    def _valid_frame_after(self, buf: bytearray, pos: int, n: int) -> bool:
+        """True if a complete frame with a good CRC starts after ``pos``.
+
+        A start marker whose (corrupt) length reaches past the data would otherwise hold back
+        every good frame behind it until enough bytes arrive, on UDP possibly forever.
+        """
+        while (pos := _next_stx(buf, pos, n)) >= 0:
+            length = _frame_length(buf, pos, n)
+            if length is not None and length > 0 and pos + length <= n:
+                try:
+                    msg = self._mav.decode(buf[pos : pos + length])
+                except Exception:
+                    msg = None
+                if msg is not None and not isinstance(msg, self.module.MAVLink_unknown):
+                    return True
+            pos += 1
+        return False
+
+    def _decode(self, frame: bytearray, pos: int) -> Any:
+        """A message, False for a valid frame we drop (unknown id), None for a bad frame."""
+        try:
+            msg = self._mav.decode(frame)
+        except self.module.MAVError as exc:
+            self._reject(pos, bad_crc="CRC" in str(exc), length=len(frame))
+            return None
+        except Exception:  # pymavlink raises struct.error and friends on mangled payloads
+            self._reject(pos, bad_crc=False, length=len(frame))
+            return None
+        if isinstance(msg, self.module.MAVLink_unknown):
+            # No CRC extra to check it with; a well-formed frame of another dialect. Skip it.
+            msg_id = int(msg.get_type().split("_")[-1])
+            self.stats.unknown_ids += 1
+            self.stats.unknown_by_id[msg_id] = self.stats.unknown_by_id.get(msg_id, 0) + 1
+            return False
+        self.stats.frames += 1
+        self._track_seq(msg)
+        return msg
+
+    def _reject(self, pos: int, bad_crc: bool, length: int = 1) -> None:
+        self.stats.bad_bytes += 1
+        if pos < self._resync_until:
+            return  # a false start inside a frame already counted
+        if bad_crc:
+            self.stats.bad_crc += 1
+            self._resync_until = pos + length
+        elif length > 1:
+            self.stats.bad_frames += 1
+            self._resync_until = pos + length
+
+    def _skip(self, count: int) -> None:
+        self.stats.bad_bytes += count
+
+    def _track_seq(self, msg: Any) -> None:
+        key = (msg.get_srcSystem(), msg.get_srcComponent())
+        seq = msg.get_seq()
+        last = self._last_seq.get(key)
+        if last is not None:
+            gap = (seq - last - 1) % 256
+            if gap < 128:  # larger gaps are a restart or reordering, not loss
+                self.stats.seq_lost += gap
+        self._last_seq[key] = seq
+
+    # -- sending ---------------------------------------------------------------------------
+    def encode(self, msg: Any) -> bytes:
+        """MAVLink 2 frame of ``msg`` with our system/component id and the next sequence."""
+        data = bytes(msg.pack(self._mav))
+        self._mav.seq = (self._mav.seq + 1) % 256
+        self.stats.frames_out += 1
+        self.stats.bytes_out += len(data)
+        return data
+
+
+def _next_stx(buf: bytearray, pos: int, end: int | None = None) -> int:
+    end = len(buf) if end is None else end
+    a = buf.find(STX_V2, pos, end)
+    b = buf.find(STX_V1, pos, end)
+    if a < 0:
+        return b
+    if b < 0:
+        return a
+    return min(a, b)
+
+
+def _frame_length(buf: bytearray, pos: int, n: int) -> int | None:
+    """Total length of the frame starting at ``pos``; None if unknown yet, -1 if impossible."""
+    if n - pos < 3:
+        return None
+    payload = buf[pos + 1]
+    if buf[pos] == STX_V1:
+        return HEADER_V1 + payload + CRC_LEN
+    incompat = buf[pos + 2]
+    if incompat & ~IFLAG_SIGNED:
+        return -1
+    signed = SIGNATURE_LEN if incompat & IFLAG_SIGNED else 0
+    return HEADER_V2 + payload + CRC_LEN + signed
