@@ -1,0 +1,376 @@
+"""Alert policy: supervisor results -> outbound MAVLink messages. Pure: no sockets, no clocks.
+
+The caller passes ``now`` (monotonic seconds) and sends what comes back. Outputs:
+
+- STATUSTEXT: WARNING on detection, CRITICAL on isolation ("FDI: sensor fault theta (pitch
+  attitude) - using RKF"), NOTICE when the fault clears; WARNING/INFO when a sensor channel
+  stops/returns for ``stale_alert_steps`` steps.
+- FDI_STATUS (our dialect) at ``status_rate_hz``; NAMED_VALUE_FLOAT FDI_NQI, FDI_TSTAT,
+  FDI_TTHR, FDI_ERKF, FDI_EAKF at ``named_value_rate_hz`` for stock ground stations.
+- HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER at ``heartbeat_rate_hz``.
+
+Nothing else: the policy can build no command to the autopilot (see ``OUTBOUND_TYPES``).
+
+Rate limiting (so a flapping fault cannot flood the link): every alert text costs one token
+from a bucket holding ``statustext_burst`` tokens, refilled at ``statustext_per_minute``. The
+same text is not repeated right after itself within ``repeat_interval_s``. An alert that finds
+the bucket empty is not lost: it is counted, and when a token is back one summary goes out at
+the highest severity held back, "FDI: 7 alerts held back; last: <text>", so the ground
+station always learns the latest state. Over any window T the link carries at most
+burst + rate * T alert texts.
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from fdi_service.config import ConfigError
+from fdi_service.estimation.types import FaultClass, FaultEvent, Mode, StepResult
+from fdi_service.mavlink.statustext import StatusTextBuilder
+from fdi_service.model.linear_model import INPUT_NAMES, STATE_LABELS, STATE_NAMES
+
+# MAV_SEVERITY values (common.xml)
+CRITICAL, ERROR, WARNING, NOTICE, INFO = 2, 3, 4, 5, 6
+OUTBOUND_TYPES = frozenset({"HEARTBEAT", "STATUSTEXT", "FDI_STATUS", "NAMED_VALUE_FLOAT"})
+
+_STATE_CODE = {
+    Mode.NOMINAL: 0,
+    Mode.ISOLATING: 1,
+    Mode.SENSOR_FAULT: 2,
+    Mode.ACTUATOR_FAULT: 3,
+}
+_FILTER_CODE = {"okf": 0, "rkf": 1, "akf": 2}
+_CLASS_CODE = {None: 0, FaultClass.SENSOR: 1, FaultClass.ACTUATOR: 2}
+# FDI_CHANNEL: 1..9 the ZAGI's measured states, 10..13 its inputs, 255 other names
+_CHANNEL_CODE = {name: i + 1 for i, name in enumerate(STATE_NAMES)} | {
+    name: 10 + i for i, name in enumerate(INPUT_NAMES)
+}
+CHANNEL_OTHER = 255
+
+
+@dataclass(frozen=True)
+class AlertsConfig:
+    """The [outputs] section of the configuration."""
+
+    status_rate_hz: float = 2.0  # FDI_STATUS; 0 disables
+    named_value_rate_hz: float = 1.0  # NAMED_VALUE_FLOAT set; 0 disables
+    heartbeat_rate_hz: float = 1.0
+    statustext_burst: int = 5
+    statustext_per_minute: float = 6.0
+    repeat_interval_s: float = 10.0
+    stale_alert_steps: int = 10  # a channel missing this many steps in a row is reported
+    print_alerts: bool = True  # echo alert texts on stdout (the service's terminal/journal)
+
+    def validate(self) -> None:
+        for key in ("status_rate_hz", "named_value_rate_hz"):
+            value = getattr(self, key)
+            if not 0.0 <= value <= 50.0:
+                raise ConfigError(f"outputs.{key}", value, "must be between 0 (off) and 50 Hz")
+        if not 0.1 <= self.heartbeat_rate_hz <= 10.0:
+            raise ConfigError(
+                "outputs.heartbeat_rate_hz", self.heartbeat_rate_hz, "must be between 0.1 and 10"
+            )
+        if not 1 <= self.statustext_burst <= 100:
+            raise ConfigError(
+                "outputs.statustext_burst", self.statustext_burst, "must be between 1 and 100"
+            )
+        if not 0.1 <= self.statustext_per_minute <= 600.0:
+            raise ConfigError(
+                "outputs.statustext_per_minute",
+                self.statustext_per_minute,
+                "must be between 0.1 and 600",
+            )
+        if not 0.0 <= self.repeat_interval_s <= 3600.0:
+            raise ConfigError(
+                "outputs.repeat_interval_s", self.repeat_interval_s, "must be between 0 and 3600"
+            )
+        if not 1 <= self.stale_alert_steps <= 100000:
+            raise ConfigError(
+                "outputs.stale_alert_steps", self.stale_alert_steps, "must be at least 1"
+            )
+
+
+@dataclass(frozen=True)
+class Alert:
+    """One alert text, before rate limiting and chunking."""
+
+    severity: int
+    text: str
+
+
+def channel_phrase(channel: str | None) -> str:
+    """'theta (pitch attitude)', 'elevator', or 'unknown channel'."""
+    if not channel:
+        return "unknown channel"
+    label = STATE_LABELS.get(channel)
+    return f"{channel} ({label})" if label else channel
+
+
+def event_alert(event: FaultEvent) -> Alert:
+    """The STATUSTEXT an event deserves."""
+    if event.type == "detected":
+        why = event.detail or f"NQI {event.nqi:.1f}"
+        return Alert(WARNING, f"FDI: fault detected ({why}) - isolating")
+    if event.type == "isolated":
+        kind = event.fault_class.value if event.fault_class else "unclassified"
+        using = {FaultClass.SENSOR: "RKF", FaultClass.ACTUATOR: "AKF"}.get(event.fault_class, "OKF")
+        text = f"FDI: {kind} fault {channel_phrase(event.channel)} - using {using}"
+        if event.confidence is not None and math.isfinite(event.confidence):
+            text += f", confidence {round(100 * event.confidence)}%"
+        return Alert(CRITICAL, text)
+    what = f"{event.fault_class.value} {event.channel or ''}".strip() if event.fault_class else ""
+    return Alert(NOTICE, f"FDI: fault cleared{f' ({what})' if what else ''} - back to OKF")
+
+
+class RateLimiter:
+    """Token bucket plus repeat suppression for alert texts (see the module docstring)."""
+
+    def __init__(self, burst: int, per_minute: float, repeat_interval_s: float) -> None:
+        self.burst = burst
+        self.refill_per_s = per_minute / 60.0
+        self.repeat_interval_s = repeat_interval_s
+        self.tokens = float(burst)
+        self._updated: float | None = None
+        self._last: tuple[str, float] | None = None  # text and time of the last alert sent
+        self.held: list[Alert] = []
+        self.suppressed_repeats = 0
+        self.held_total = 0
+
+    def _refill(self, now: float) -> None:
+        if self._updated is not None:
+            self.tokens = min(self.burst, self.tokens + (now - self._updated) * self.refill_per_s)
+        self._updated = now
+
+    def offer(self, alert: Alert, now: float) -> list[Alert]:
+        """Alerts to send now (0 or 1, or a summary first if some were held back)."""
+        self._refill(now)
+        # Only an immediate repeat is redundant: after another text, it changes the state again.
+        if (
+            self._last is not None
+            and self._last[0] == alert.text
+            and now - self._last[1] < self.repeat_interval_s
+            and not self.held
+        ):
+            self.suppressed_repeats += 1
+            return []
+        self.held.append(alert)
+        self.held_total += 1
+        return self.release(now, refilled=True)
+
+    def release(self, now: float, refilled: bool = False) -> list[Alert]:
+        """Send what is held if a token is available: the alert itself, or one summary."""
+        if not refilled:
+            self._refill(now)
+        if not self.held or self.tokens < 1.0:
+            return []
+        self.tokens -= 1.0
+        if len(self.held) == 1:
+            alert = self.held[0]
+        else:
+            last = self.held[-1]
+            severity = min(a.severity for a in self.held)  # lower is more severe
+            alert = Alert(
+                severity, f"FDI: {len(self.held) - 1} alerts held back; last: {last.text}"
+            )
+        self.held_total -= len(self.held)
+        self.held.clear()
+        self._last = (alert.text, now)
+        return [alert]
+
+
+class AlertPolicy:
+    """Decides what to send for each supervisor step and on each tick of the clock."""
+
+    def __init__(
+        self,
+        config: AlertsConfig,
+        module: types.ModuleType,
+        measurement_names: Sequence[str] = STATE_NAMES,
+        start_time: float = 0.0,
+    ) -> None:
+        self.config = config
+        self.module = module
+        self.measurement_names = tuple(measurement_names)
+        self.start_time = start_time
+        self.statustext = StatusTextBuilder(module)
+        self.limiter = RateLimiter(
+            config.statustext_burst, config.statustext_per_minute, config.repeat_interval_s
+        )
+        self.latest: StepResult | None = None
+        self._next_status = start_time
+        self._next_named = start_time
+        self._next_heartbeat = start_time
+        self._missing_run: dict[str, int] = {}
+        self._reported_stale: set[str] = set()
+        self._confidence: float | None = None  # of the current isolation, for FDI_STATUS
+        self.sent_alerts: list[Alert] = []  # every alert text sent, in order (for stats)
+        self.counts = {name: 0 for name in OUTBOUND_TYPES}
+
+    # -- public ----------------------------------------------------------------------------
+    def on_step(self, result: StepResult, now: float) -> list[Any]:
+        """Messages to send after this supervisor step."""
+        self.latest = result
+        for event in result.events:
+            if event.type == "isolated":
+                self._confidence = event.confidence
+            elif event.type == "cleared":
+                self._confidence = None
+        alerts = [event_alert(e) for e in result.events]
+        alerts += self._stale_alerts(result)
+        out: list[Any] = []
+        for alert in alerts:
+            out += self._send_alerts(self.limiter.offer(alert, now))
+        out += self._periodic(now)
+        return out
+
+    def tick(self, now: float) -> list[Any]:
+        """Messages due with no new step: heartbeat, held-back alerts, periodic status."""
+        out = self._send_alerts(self.limiter.release(now))
+        out += self._periodic(now)
+        return out
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "sent": dict(self.counts),
+            "alerts_sent": len(self.sent_alerts),
+            "alerts_held": self.limiter.held_total,
+            "repeats_suppressed": self.limiter.suppressed_repeats,
+        }
+
+    # -- message builders ------------------------------------------------------------------
+    def heartbeat(self) -> Any:
+        m = self.module
+        return m.MAVLink_heartbeat_message(
+            m.MAV_TYPE_ONBOARD_CONTROLLER, m.MAV_AUTOPILOT_INVALID, 0, 0, self._system_status(), 3
+        )
+
+    def fdi_status(self, result: StepResult, now: float) -> Any:
+        channel_code = _CHANNEL_CODE.get(result.channel or "", CHANNEL_OTHER)
+        if not result.channel:
+            channel_code = 0
+        missing = 0
+        for name in result.missing:
+            if name in self.measurement_names:
+                missing |= 1 << self.measurement_names.index(name)
+        return self.module.MAVLink_fdi_status_message(
+            time_boot_ms=self._boot_ms(now),
+            step=result.step & 0xFFFFFFFF,
+            state=_STATE_CODE[result.mode],
+            active_filter=_FILTER_CODE[result.active_filter],
+            fault_class=_CLASS_CODE[result.fault_class],
+            channel=channel_code,
+            channel_name=(result.channel or "").encode()[:16],
+            nqi=_f(result.nqi),
+            nqi_threshold=_f(result.nqi_threshold),
+            test_statistic=_f(result.test_statistic),
+            test_threshold=_f(result.test_threshold),
+            eps_rkf=_f(result.eps_rkf),
+            eps_akf=_f(result.eps_akf),
+            confidence=_f(self._confidence),
+            scale_factors=_nine(result.scale_factors),
+            fading_factors=_nine(result.fading_factors),
+            missing_mask=missing & 0xFFFF,
+            rejected=1 if result.rejected else 0,
+        )
+
+    def named_values(self, result: StepResult, now: float) -> list[Any]:
+        values = {
+            "FDI_NQI": result.nqi,
+            "FDI_TSTAT": result.test_statistic,
+            "FDI_TTHR": result.test_threshold,
+            "FDI_ERKF": result.eps_rkf,
+            "FDI_EAKF": result.eps_akf,
+        }
+        boot = self._boot_ms(now)
+        return [
+            self.module.MAVLink_named_value_float_message(boot, name.encode(), float(value))
+            for name, value in values.items()
+            if value is not None and math.isfinite(value)
+        ]
+
+    # -- internals -------------------------------------------------------------------------
+    def _send_alerts(self, alerts: list[Alert]) -> list[Any]:
+        out = []
+        for alert in alerts:
+            self.sent_alerts.append(alert)
+            out += self._count(self.statustext.build(alert.severity, alert.text))
+            if self.config.print_alerts:
+                print(f"[{_SEVERITY_NAME.get(alert.severity, alert.severity)}] {alert.text}")
+        return out
+
+    def _periodic(self, now: float) -> list[Any]:
+        out = []
+        if now >= self._next_heartbeat:
+            out += self._count([self.heartbeat()])
+            self._next_heartbeat = _advance(
+                self._next_heartbeat, now, self.config.heartbeat_rate_hz
+            )
+        result = self.latest
+        if result is None:
+            return out
+        rate = self.config.status_rate_hz
+        if rate > 0 and now >= self._next_status:
+            out += self._count([self.fdi_status(result, now)])
+            self._next_status = _advance(self._next_status, now, rate)
+        rate = self.config.named_value_rate_hz
+        if rate > 0 and now >= self._next_named:
+            out += self._count(self.named_values(result, now))
+            self._next_named = _advance(self._next_named, now, rate)
+        return out
+
+    def _stale_alerts(self, result: StepResult) -> list[Alert]:
+        alerts = []
+        missing = set(result.missing)
+        for name in self.measurement_names:
+            run = self._missing_run.get(name, 0) + 1 if name in missing else 0
+            self._missing_run[name] = run
+            if run >= self.config.stale_alert_steps and name not in self._reported_stale:
+                self._reported_stale.add(name)
+                alerts.append(Alert(WARNING, f"FDI: no data on {channel_phrase(name)}"))
+            elif run == 0 and name in self._reported_stale:
+                self._reported_stale.discard(name)
+                alerts.append(Alert(INFO, f"FDI: data back on {channel_phrase(name)}"))
+        return alerts
+
+    def _count(self, msgs: list[Any]) -> list[Any]:
+        for msg in msgs:
+            self.counts[msg.get_type()] += 1
+        return msgs
+
+    def _boot_ms(self, now: float) -> int:
+        return int(max(0.0, now - self.start_time) * 1000) & 0xFFFFFFFF
+
+    def _system_status(self) -> int:
+        m = self.module
+        return m.MAV_STATE_STANDBY if self.latest is None else m.MAV_STATE_ACTIVE
+
+
+_SEVERITY_NAME = {
+    CRITICAL: "CRITICAL",
+    ERROR: "ERROR",
+    WARNING: "WARNING",
+    NOTICE: "NOTICE",
+    INFO: "INFO",
+}
+
+
+def _advance(due: float, now: float, rate_hz: float) -> float:
+    """Next due time on a fixed grid; skips missed slots instead of bursting to catch up."""
+    period = 1.0 / rate_hz
+    due += period
+    if due <= now:
+        due = now + period
+    return due
+
+
+def _f(value: float | None) -> float:
+    return float("nan") if value is None else float(value)
+
+
+def _nine(values: Any) -> list[float]:
+    seq = [float(v) for v in list(values)[:9]]
+    return seq + [float("nan")] * (9 - len(seq))
