@@ -20,7 +20,7 @@ T = TypeVar("T")
 
 
 class ConfigError(ValueError):
-    """A configuration value that cannot be used. The message names key, value and what is allowed."""
+    """A configuration value that cannot be used; the message names key, value, what is allowed."""
 
     def __init__(self, key: str, value: object, allowed: str) -> None:
         super().__init__(f"config {key} = {value!r}: {allowed}")
@@ -94,7 +94,8 @@ def _check_type(key: str, value: object, expected: object) -> object:
         return float(value)
     if expected in (object, typing.Any):
         return value
-    if isinstance(expected, type) and not isinstance(value, expected) or isinstance(value, bool) and expected is not bool:
+    wrong_bool = isinstance(value, bool) and expected is not bool
+    if wrong_bool or (isinstance(expected, type) and not isinstance(value, expected)):
         raise ConfigError(key, value, f"must be of type {getattr(expected, '__name__', expected)}")
     return value
 
@@ -108,7 +109,9 @@ def section_to_dataclass(cls: type[T], section: Mapping[str, Any], name: str) ->
     known = {f.name for f in dataclasses.fields(cls)}
     for key in section:
         if key not in known:
-            raise ConfigError(f"{name}.{key}", section[key], f"unknown key; known: {', '.join(sorted(known))}")
+            raise ConfigError(
+                f"{name}.{key}", section[key], f"unknown key; known: {', '.join(sorted(known))}"
+            )
     values = {
         key: _check_type(f"{name}.{key}", value, hints[key]) for key, value in section.items()
     }

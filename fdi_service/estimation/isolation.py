@@ -1,0 +1,132 @@
+"""Telling a sensor fault from an actuator fault, and naming it.
+
+Paper (Section 3.2): run the RKF and the AKF side by side from the detection step tau and compare
+eps* of eq. 22, the mean squared correction |x(k/k) - x(k/k-1)|^2 over k = tau..tau+m. The smaller
+one wins: RKF means sensor fault, AKF means actuator fault.
+
+Default (ours): a bank of hypothesis filters, each of which explains one fault exactly:
+- "sensor i": the same Kalman filter with channel i left out. If only sensor i is wrong, its
+  innovations are white with the nominal covariance again.
+- "actuator j": the state augmented with an unknown bias d_j on input j (a random walk), which
+  covers loss of effectiveness, stuck, hard-over and floating surfaces: all of them add B_j d_j(k)
+  to the dynamics for some unknown d_j(k).
+The bank starts from the detecting filter's state a few steps before the detection and scores
+each hypothesis by how consistent its innovations are (sum of NQI against its degrees of
+freedom). The most consistent hypothesis names the class and the channel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fdi_service.estimation.kalman import predict_covariance, predict_state, update
+from fdi_service.estimation.types import FaultClass
+from fdi_service.model.linear_model import LinearModel
+
+
+def paper_criterion(correction_sq_sum: np.ndarray, m: int) -> np.ndarray:
+    """eps* of eq. 22: the sum of eq. 21 over k = tau..tau+m (m + 1 terms), divided by m."""
+    return correction_sq_sum / m
+
+
+def actuator_from_fading(mean_fading: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Index of the input whose B column best matches the excess fading pattern (phi* - 1).
+
+    Used to name the actuator in "paper" mode, where only eq. 22 and Psi* are available.
+    """
+    weights = np.abs(B) / np.maximum(np.linalg.norm(B, axis=0), 1e-300)
+    score = (mean_fading - 1.0) @ weights
+    score[..., np.linalg.norm(B, axis=0) == 0] = -np.inf
+    return np.argmax(score, axis=-1)
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    fault_class: FaultClass
+    index: int  # measurement channel index (sensor) or input index (actuator)
+    name: str
+
+
+@dataclass
+class BankState:
+    """Hypothesis filters of a set of runs: (r, K, n+1) states and their consistency scores."""
+
+    x: np.ndarray
+    P: np.ndarray
+    nqi_sum: np.ndarray  # (r, K)
+    dof_sum: np.ndarray  # (r, K)
+
+
+class HypothesisBank:
+    """K = N sensor + (inputs with a non-zero B column) actuator hypothesis filters, batched."""
+
+    def __init__(self, model: LinearModel, bias_std: float, bias_initial_std: float) -> None:
+        n, N = model.n_states, model.n_measurements
+        actuators = [j for j in range(model.n_inputs) if np.linalg.norm(model.B[:, j]) > 0]
+        self.hypotheses = [
+            Hypothesis(FaultClass.SENSOR, i, name) for i, name in enumerate(model.measurement_names)
+        ] + [Hypothesis(FaultClass.ACTUATOR, j, model.input_names[j]) for j in actuators]
+        K = len(self.hypotheses)
+        size = n + 1  # one extra state: the actuator bias (an inert pad for sensor hypotheses)
+        self.A = np.zeros((K, size, size))
+        self.A[:, :n, :n] = model.A
+        self.A[:, n, n] = 1.0
+        self.process_noise = np.zeros((K, size, size))
+        self.process_noise[:, :n, :n] = model.process_noise
+        self.pad_variance = np.ones(K)
+        self.used = np.ones((K, N), dtype=bool)
+        for k, hypothesis in enumerate(self.hypotheses):
+            if hypothesis.fault_class is FaultClass.SENSOR:
+                self.used[k, hypothesis.index] = False
+            else:
+                self.A[k, :n, n] = model.B[:, hypothesis.index]
+                self.process_noise[k, n, n] = bias_std**2
+                self.pad_variance[k] = bias_initial_std**2
+        self.H = np.concatenate([model.H, np.zeros((N, 1))], axis=1)
+        self.model = model
+
+    @property
+    def size(self) -> int:
+        return len(self.hypotheses)
+
+    def start(self, x: np.ndarray, P: np.ndarray) -> BankState:
+        """Every hypothesis starts from the detecting filter's x(j/j), P(j/j) (r runs)."""
+        runs, n = x.shape
+        K = self.size
+        bank_x = np.zeros((runs, K, n + 1))
+        bank_x[:, :, :n] = x[:, None, :]
+        bank_P = np.zeros((runs, K, n + 1, n + 1))
+        bank_P[:, :, :n, :n] = P[:, None, :, :]
+        bank_P[:, :, n, n] = self.pad_variance
+        zeros = np.zeros((runs, K))
+        return BankState(bank_x, bank_P, zeros, zeros.copy())
+
+    def step(self, state: BankState, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> None:
+        """Advance every hypothesis filter one step (in place) and add to its score."""
+        n = self.model.n_states
+        Bu = np.zeros((*u.shape[:-1], n + 1))
+        Bu[..., :n] = u @ self.model.B.T
+        x_prior = predict_state(state.x, self.A, Bu[:, None, :])
+        P_prior = predict_covariance(state.P, self.A, self.process_noise)
+        mask = present[:, None, :] & self.used
+        result = update(x_prior, P_prior, z[:, None, :], mask, self.H, self.model.R)
+        state.x, state.P = result.x, result.P
+        state.nqi_sum = state.nqi_sum + result.nqi
+        state.dof_sum = state.dof_sum + result.dof
+
+    @staticmethod
+    def decide(state: BankState) -> tuple[np.ndarray, np.ndarray]:
+        """Most consistent hypothesis per run, and a confidence in [0, 1].
+
+        Consistency is the excess of the summed NQI over its degrees of freedom (its mean under
+        the hypothesis). The confidence is the best hypothesis' share of exp(-excess / 2) over
+        all hypotheses: 1 when every other one is far worse, 0.5 for a tie between two.
+        """
+        excess = state.nqi_sum - state.dof_sum
+        best = np.argmin(excess, axis=-1)
+        relative = excess - np.take_along_axis(excess, best[:, None], axis=-1)
+        weights = np.exp(-0.5 * np.minimum(relative, 700.0))
+        confidence = 1.0 / weights.sum(axis=-1)
+        return best, confidence

@@ -1,0 +1,682 @@
+r"""The RAKF supervisor of Fig. B-1 as a batched, table-driven state machine.
+
+    NOMINAL --detector alarm at tau--> ISOLATING --m steps, decision--> SENSOR_FAULT (RKF)
+                                                                   \-> ACTUATOR_FAULT (AKF)
+    SENSOR_FAULT / ACTUATOR_FAULT --nominal model consistent again--> NOMINAL (OKF)
+
+One object steps R independent runs at once (R = 1 live and in replay, R = 1000 in the Monte
+Carlo), so what is measured is what flies. Pure numpy: no I/O, no clocks.
+
+Clearing test (the paper's faults end at j = 600, but it does not say how to come back): while a
+fault is handled, the nominal filter is restarted each step from the active filter's estimate;
+its NQI then asks "would the nominal model explain this step?". When the sum of that NQI over
+the last ``clear_window`` steps is below chi2.ppf(1 - clear_probability, dof), the fault has
+cleared and the OKF takes over again from the active filter's estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from fdi_service.estimation.adaptation import (
+    InnovationWindow,
+    fading_factors,
+    scale_factors,
+    scaled_noise,
+)
+from fdi_service.estimation.config import SupervisorConfig
+from fdi_service.estimation.detection import WindowedSum, chi2_table
+from fdi_service.estimation.isolation import (
+    BankState,
+    HypothesisBank,
+    actuator_from_fading,
+    paper_criterion,
+)
+from fdi_service.estimation.kalman import (
+    predict_covariance,
+    predict_state,
+    transpose,
+    update,
+)
+from fdi_service.estimation.types import FaultClass, FaultEvent, Mode, StepResult
+from fdi_service.model.linear_model import LinearModel
+
+MODES = (Mode.NOMINAL, Mode.ISOLATING, Mode.SENSOR_FAULT, Mode.ACTUATOR_FAULT)
+NOMINAL, ISOLATING, SENSOR_FAULT, ACTUATOR_FAULT = range(4)
+ACTIVE_FILTER = ("okf", "rkf", "rkf", "akf")
+CLASSES = (FaultClass.SENSOR, FaultClass.ACTUATOR)
+RKF, AKF = 0, 1
+
+
+def steady_state_covariance(model: LinearModel) -> np.ndarray:
+    """Posterior covariance of the nominal filter in steady state (discrete Riccati equation),
+    the natural P(0/0) for a filter that starts from a measurement."""
+    D = model.process_noise
+    try:
+        prior = scipy.linalg.solve_discrete_are(model.A.T, model.H.T, D, model.R)
+    except (np.linalg.LinAlgError, ValueError):
+        H_pinv = np.linalg.pinv(model.H)
+        prior = H_pinv @ model.R @ H_pinv.T + 10.0 * D + 1e-6 * np.eye(model.n_states)
+    S = model.H @ prior @ model.H.T + model.R
+    gain = np.linalg.solve(S, model.H @ prior).T
+    posterior = prior - gain @ model.H @ prior
+    return 0.5 * (posterior + posterior.T)
+
+
+@dataclass
+class History:
+    """The last few steps of the nominal filter of each run, oldest first.
+
+    The RKF and AKF start from the posterior before the detection step and seed their innovation
+    windows from it; the hypothesis bank replays it from ``bank_lookback`` steps back.
+    """
+
+    x: np.ndarray  # (R, L, n) posterior before the step
+    P: np.ndarray  # (R, L, n, n)
+    z: np.ndarray  # (R, L, N)
+    present: np.ndarray  # (R, L, N)
+    u: np.ndarray  # (R, L, p) input applied over the step
+    innovation: np.ndarray  # (R, L, N) nominal filter innovation at the step
+    count: np.ndarray  # (R,) steps written so far; the ring slot is count % L
+
+    @classmethod
+    def empty(cls, runs: int, length: int, n: int, N: int, p: int) -> History:
+        return cls(
+            x=np.zeros((runs, length, n)),
+            P=np.zeros((runs, length, n, n)),
+            z=np.zeros((runs, length, N)),
+            present=np.zeros((runs, length, N), dtype=bool),
+            u=np.zeros((runs, length, p)),
+            innovation=np.zeros((runs, length, N)),
+            count=np.zeros(runs, dtype=int),
+        )
+
+    def push(self, runs: np.ndarray, **entry: np.ndarray) -> None:
+        """Write one step per run into its ring slot (no shifting: this runs every step)."""
+        slot = self.count[runs] % self.x.shape[1]
+        for name, value in entry.items():
+            getattr(self, name)[runs, slot] = value
+        self.count[runs] += 1
+
+    def ordered(self, name: str, runs: np.ndarray) -> np.ndarray:
+        """Buffer ``name`` of ``runs``, oldest step first."""
+        length = self.x.shape[1]
+        order = (self.count[runs, None] + np.arange(length)) % length
+        return getattr(self, name)[runs[:, None], order]
+
+    def depth(self, runs: np.ndarray) -> np.ndarray:
+        """How many valid steps each run has (at most the buffer length)."""
+        return np.minimum(self.count[runs], self.x.shape[1])
+
+
+@dataclass(frozen=True)
+class BatchStep:
+    """One step of R runs. Codes: mode in MODES order, fault_class 0 sensor / 1 actuator / -1,
+    channel indexes ``channel_names`` (sensors then inputs) or -1."""
+
+    step: int
+    mode: np.ndarray
+    estimate: np.ndarray
+    estimate_std: np.ndarray
+    innovation: np.ndarray
+    nqi: np.ndarray
+    nqi_threshold: np.ndarray
+    statistic: np.ndarray
+    statistic_threshold: np.ndarray
+    scale_factors: np.ndarray
+    fading_factors: np.ndarray
+    eps: np.ndarray  # (R, 2) RKF, AKF; NaN when not computed
+    fault_class: np.ndarray
+    channel: np.ndarray
+    missing: np.ndarray
+    rejected: list[str | None]
+    events: list[tuple[int, FaultEvent]]
+    channel_names: tuple[str, ...]
+
+    def result(self, run: int = 0) -> StepResult:
+        """The per-run view handed to the service."""
+
+        def optional(value: float) -> float | None:
+            return None if np.isnan(value) else float(value)
+
+        mode = int(self.mode[run])
+        code = int(self.fault_class[run])
+        channel = int(self.channel[run])
+        missing = tuple(
+            name for name, gone in zip(self.channel_names, self.missing[run], strict=False) if gone
+        )
+        return StepResult(
+            step=self.step,
+            mode=MODES[mode],
+            active_filter=ACTIVE_FILTER[mode],
+            estimate=self.estimate[run].copy(),
+            estimate_std=self.estimate_std[run].copy(),
+            innovation=self.innovation[run].copy(),
+            nqi=float(self.nqi[run]),
+            nqi_threshold=float(self.nqi_threshold[run]),
+            test_statistic=float(self.statistic[run]),
+            test_threshold=float(self.statistic_threshold[run]),
+            scale_factors=self.scale_factors[run].copy(),
+            fading_factors=self.fading_factors[run].copy(),
+            eps_rkf=optional(self.eps[run, RKF]),
+            eps_akf=optional(self.eps[run, AKF]),
+            fault_class=CLASSES[code] if code >= 0 else None,
+            channel=self.channel_names[channel] if channel >= 0 else None,
+            missing=missing,
+            events=tuple(event for index, event in self.events if index == run),
+            rejected=self.rejected[run],
+        )
+
+
+class BatchSupervisor:
+    """Fig. B-1 for R runs in lock-step: ``step(z (R, N), u (R, p)) -> BatchStep``.
+
+    ``u`` is u(j-1), the input applied over the interval that ends at this measurement. NaN in
+    ``z`` marks a missing channel; an infinite measurement or a non-finite input rejects that
+    run's step and leaves its state untouched.
+    """
+
+    def __init__(
+        self, model: LinearModel, config: SupervisorConfig | None = None, runs: int = 1
+    ) -> None:
+        self.model = model
+        self.config = config or SupervisorConfig.from_config()
+        self.runs = runs
+        cfg, N = self.config, model.n_measurements
+        self.D = model.process_noise
+        self.R_pinv = np.linalg.pinv(model.R)
+        self.H_pinv = np.linalg.pinv(model.H)
+        self.DHt_pinv = np.linalg.pinv(self.D @ model.H.T)
+        self.P_steady = steady_state_covariance(model)
+        self.P_scale = float(np.abs(self.P_steady).max())
+        prior = predict_covariance(self.P_steady, model.A, self.D)
+        S = model.H @ prior @ model.H.T + model.R
+        self.S_steady_inv = np.linalg.inv(S)
+        self.K_steady = prior @ model.H.T @ self.S_steady_inv
+        self.paper_thresholds = chi2_table(cfg.alpha, N)
+        if cfg.detector == "paper":
+            self.detector = WindowedSum.create(runs, 1, N, cfg.alpha)
+        else:
+            self.detector = WindowedSum.create(
+                runs, cfg.detector_window, N, cfg.false_alarm_probability
+            )
+        self.clearing = WindowedSum.create(runs, cfg.clear_window, N, cfg.clear_probability)
+        self.bank = HypothesisBank(model, cfg.actuator_bias_std, cfg.actuator_bias_initial_std)
+        self.channel_names = tuple(model.measurement_names) + tuple(model.input_names)
+        self.reset()
+
+    # ----------------------------------------------------------------------------- state
+    def reset(self) -> None:
+        """Forget everything: the next step initialises from its measurement."""
+        R, n, N, p = self.runs, self.model.n_states, self.model.n_measurements, self.model.n_inputs
+        cfg = self.config
+        self.j = 0
+        self.initialised = np.zeros(R, dtype=bool)
+        self.mode = np.zeros(R, dtype=np.int8)
+        self.x = np.zeros((R, n))
+        self.P = np.tile(self.P_steady, (R, 1, 1))
+        self.steady = np.ones(R, dtype=bool)
+        self.xa = np.zeros((R, 2, n))
+        self.Pa = np.tile(self.P_steady, (R, 2, 1, 1))
+        self.windows = InnovationWindow.empty((R, 2), cfg.adaptation_window, N)
+        bank_size = self.bank.size
+        self.bank_state = BankState(
+            x=np.zeros((R, bank_size, n + 1)),
+            P=np.zeros((R, bank_size, n + 1, n + 1)),
+            nqi_sum=np.zeros((R, bank_size)),
+            dof_sum=np.zeros((R, bank_size)),
+        )
+        self.history = History.empty(
+            R, max(cfg.bank_lookback, cfg.adaptation_window - 1, 1), n, N, p
+        )
+        self.tau = np.full(R, -1)
+        self.eps_sum = np.zeros((R, 2))
+        self.eps = np.full((R, 2), np.nan)
+        self.scale_sum = np.zeros((R, N))
+        self.fading_sum = np.zeros((R, n))
+        self.scale = np.ones((R, N))
+        self.fading = np.ones((R, n))
+        self.fault_class = np.full(R, -1)
+        self.channel = np.full(R, -1)
+        self.fault_steps = np.zeros(R, dtype=int)
+        self.missing_steps = np.zeros((R, N), dtype=int)
+        self.any_missing = False
+        self.nqi = np.zeros(R)
+        self.dof = np.zeros(R, dtype=int)
+        self.statistic = np.zeros(R)
+        self.statistic_threshold = np.full(R, np.inf)
+        self.okf_innovation = np.zeros((R, N))
+        self.adaptive_innovation = np.zeros((R, 2, N))
+        self.detector.reset(np.arange(R))
+        self.clearing.reset(np.arange(R))
+
+    # ----------------------------------------------------------------------------- step
+    def step(self, z: np.ndarray, u: np.ndarray) -> BatchStep:
+        R, N, p = self.runs, self.model.n_measurements, self.model.n_inputs
+        z = np.asarray(z, dtype=float).reshape(R, N)
+        u = np.asarray(u, dtype=float).reshape(R, p)
+        j = self.j
+        self.j += 1
+        rejected = self._rejections(z, u)
+        ok = np.array([reason is None for reason in rejected])
+        present = np.isfinite(z)
+        events: list[tuple[int, FaultEvent]] = []
+        fresh = ok & ~self.initialised
+        if fresh.any():
+            self._initialise(np.flatnonzero(fresh), z, present)
+        running = np.flatnonzero(ok & ~fresh)
+        if running.size:
+            self._advance(j, running, z, present, u, events)
+        return self._collect(j, present, rejected, events)
+
+    def _rejections(self, z: np.ndarray, u: np.ndarray) -> list[str | None]:
+        bad_z = np.isinf(z)
+        bad_u = ~np.isfinite(u)
+        reasons: list[str | None] = [None] * self.runs
+        if not (bad_z.any() or bad_u.any()):
+            return reasons
+        for run in np.flatnonzero(bad_z.any(axis=1) | bad_u.any(axis=1)):
+            parts = []
+            if bad_z[run].any():
+                names = [self.model.measurement_names[i] for i in np.flatnonzero(bad_z[run])]
+                parts.append(f"measurement {', '.join(names)} infinite")
+            if bad_u[run].any():
+                names = [self.model.input_names[i] for i in np.flatnonzero(bad_u[run])]
+                parts.append(f"control input {', '.join(names)} not finite")
+            reasons[run] = "; ".join(parts)
+        return reasons
+
+    def _initialise(self, runs: np.ndarray, z: np.ndarray, present: np.ndarray) -> None:
+        """x(0/0) from the first measurement by least squares over the channels present."""
+        Hm = self.model.H * present[runs][:, :, None]
+        self.x[runs] = np.einsum(
+            "rij,rj->ri", np.linalg.pinv(Hm), np.where(present[runs], z[runs], 0)
+        )
+        self.P[runs] = self.P_steady
+        self.steady[runs] = True
+        self.initialised[runs] = True
+        self.okf_innovation[runs] = 0.0
+
+    def _nominal_filter(self, runs, x_before, z, present, u) -> None:
+        """The OKF step (eqs. 1-5, 18) for ``runs``; results go to x, P, nqi, dof, innovation.
+
+        While every channel is present and P sits at the Riccati fixed point, P and the gain
+        do not change from step to step, so the steady-state gain is used and the covariance
+        recursion skipped: the same numbers, without the matrix work. Any missing channel
+        takes the full update, and the run returns to the fast path once P has converged.
+        """
+        model = self.model
+        full = present.all(axis=1) & self.steady[runs]
+        fast, slow = runs[full], runs[~full]
+        if fast.size:
+            x_prior = x_before[full] @ model.A.T + u[full] @ model.B.T
+            innovation = z[full] - x_prior @ model.H.T
+            self.x[fast] = x_prior + innovation @ self.K_steady.T
+            self.nqi[fast] = np.einsum("ri,ij,rj->r", innovation, self.S_steady_inv, innovation)
+            self.dof[fast] = model.n_measurements
+            self.okf_innovation[fast] = innovation
+        if slow.size:
+            x_prior = predict_state(x_before[~full], model.A, u[~full] @ model.B.T)
+            P_prior = predict_covariance(self.P[slow], model.A, self.D)
+            result = update(x_prior, P_prior, z[~full], present[~full], model.H, model.R)
+            self.x[slow], self.P[slow] = result.x, result.P
+            self.nqi[slow], self.dof[slow] = result.nqi, result.dof.astype(int)
+            self.okf_innovation[slow] = result.innovation
+            gap = np.abs(result.P - self.P_steady).max(axis=(1, 2))
+            self.steady[slow] = gap <= 1e-9 * self.P_scale
+
+    def _advance(self, j, runs, z, present, u, events) -> None:
+        mode = self.mode[runs]
+        x_before = self.x[runs].copy()
+        handling = mode != NOMINAL
+        if handling.any():
+            x_before[handling] = self._active_estimate(runs[handling])
+        P_before = self.P[runs].copy()
+        self._nominal_filter(runs, x_before, z[runs], present[runs], u[runs])
+        self._track_dropouts(j, runs, present, events)
+
+        nominal = runs[mode == NOMINAL]
+        if nominal.size:
+            self._detect(j, nominal, x_before[mode == NOMINAL], P_before[mode == NOMINAL], events)
+        adaptive = runs[self.mode[runs] != NOMINAL]
+        if adaptive.size:
+            self._adaptive_step(adaptive, z[adaptive], present[adaptive], u[adaptive])
+        isolating = runs[self.mode[runs] == ISOLATING]
+        if isolating.size:
+            self._isolate(j, isolating, z, present, u, events)
+        handled = runs[(mode == SENSOR_FAULT) | (mode == ACTUATOR_FAULT)]
+        if handled.size:
+            self._check_cleared(j, handled, events)
+        self.history.push(
+            runs,
+            x=x_before,
+            P=P_before,
+            z=np.where(present[runs], z[runs], 0.0),
+            present=present[runs],
+            u=u[runs],
+            innovation=self.okf_innovation[runs],
+        )
+
+    # ------------------------------------------------------------------ detection (eqs 18-20)
+    def _detect(self, j, runs, x_before, P_before, events) -> None:
+        self.detector.push(runs, self.nqi[runs], self.dof[runs])
+        statistic, threshold = self.detector.statistic(runs)
+        self.statistic[runs], self.statistic_threshold[runs] = statistic, threshold
+        alarm = statistic > threshold
+        if not alarm.any():
+            return
+        detected = runs[alarm]
+        self._start_isolation(j, detected, x_before[alarm], P_before[alarm])
+        for run, stat, thr in zip(detected, statistic[alarm], threshold[alarm], strict=True):
+            events.append(
+                (int(run), self._event("detected", j, run, f"NQI test {stat:.1f} > {thr:.1f}"))
+            )
+
+    def _start_isolation(self, j, runs, x_before, P_before) -> None:
+        """RKF and AKF start from the nominal posterior before tau; the bank from further back."""
+        self.mode[runs] = ISOLATING
+        self.tau[runs] = j
+        self.xa[runs] = x_before[:, None, :]
+        self.Pa[runs] = P_before[:, None, :, :]
+        width = self.config.adaptation_window
+        seed = min(width - 1, self.history.x.shape[1])
+        values = np.zeros((runs.size, width, self.model.n_measurements))
+        seen = np.zeros_like(values, dtype=bool)
+        if seed:
+            values[:, -1 - seed : -1] = self.history.ordered("innovation", runs)[:, -seed:]
+            seen[:, -1 - seed : -1] = self.history.ordered("present", runs)[:, -seed:]
+            valid = np.arange(seed)[None, :] >= (seed - self.history.depth(runs))[:, None]
+            seen[:, -1 - seed : -1] &= valid[:, :, None]
+        # the newest slot is filled by the adaptive step of this very step
+        self.windows.values[runs] = values[:, None]
+        self.windows.present[runs] = seen[:, None]
+        self.eps_sum[runs] = 0.0
+        self.eps[runs] = np.nan
+        self.scale_sum[runs] = 0.0
+        self.fading_sum[runs] = 0.0
+        self._start_bank(runs, x_before, P_before)
+
+    def _start_bank(self, runs, x_before, P_before) -> None:
+        length = self.history.x.shape[1]
+        back = int(min(self.config.bank_lookback, self.history.depth(runs).min()))
+        if back == 0:
+            state = self.bank.start(x_before, P_before)
+        else:
+            start = length - back
+            past = {
+                name: self.history.ordered(name, runs)[:, start:]
+                for name in ("x", "P", "z", "present", "u")
+            }
+            state = self.bank.start(past["x"][:, 0], past["P"][:, 0])
+            for slot in range(back):
+                z, present, u = past["z"][:, slot], past["present"][:, slot], past["u"][:, slot]
+                self.bank.step(state, z, present, u)
+        self._store_bank(runs, state)
+
+    def _store_bank(self, runs, state: BankState) -> None:
+        bank = self.bank_state
+        bank.x[runs], bank.P[runs] = state.x, state.P
+        bank.nqi_sum[runs], bank.dof_sum[runs] = state.nqi_sum, state.dof_sum
+
+    # ------------------------------------------------------------ adaptive filters (6-17)
+    def _adaptive_step(self, runs, z, present, u) -> None:
+        model = self.model
+        x_prior = predict_state(self.xa[runs], model.A, (u @ model.B.T)[:, None, :])
+        APA = model.A @ self.Pa[runs] @ model.A.T
+        predicted_z = np.einsum("ij,rkj->rki", model.H, x_prior)
+        innovation = np.where(present[:, None, :], z[:, None, :] - predicted_z, 0.0)
+        window = InnovationWindow(self.windows.values[runs], self.windows.present[runs])
+        window.push(innovation, np.broadcast_to(present[:, None, :], innovation.shape))
+        self.windows.values[runs], self.windows.present[runs] = window.values, window.present
+        sample_cov, counts = window.sample_covariance()
+        P_nominal = APA[:, RKF] + self.D
+        predicted = model.H @ P_nominal @ model.H.T
+        s_star = scale_factors(sample_cov[:, RKF], counts[:, RKF], predicted, self.R_pinv)
+        propagated = model.H @ APA[:, AKF] @ model.H.T
+        phi_star = fading_factors(
+            sample_cov[:, AKF],
+            counts[:, AKF],
+            propagated,
+            model.R,
+            self.H_pinv,
+            self.DHt_pinv,
+            np.diag(self.D),
+        )
+        P_prior = np.stack([P_nominal, APA[:, AKF] + scaled_noise(self.D, phi_star)], axis=1)
+        P_prior = 0.5 * (P_prior + transpose(P_prior))
+        R_eff = np.stack(
+            [
+                scaled_noise(model.R, s_star),
+                np.broadcast_to(model.R, s_star.shape + s_star.shape[-1:]),
+            ],
+            axis=1,
+        )
+        result = update(x_prior, P_prior, z[:, None, :], present[:, None, :], model.H, R_eff)
+        self.xa[runs], self.Pa[runs] = result.x, result.P
+        self.adaptive_innovation[runs] = result.innovation
+        self.scale[runs], self.fading[runs] = s_star, phi_star
+        self._last_correction_sq = np.sum(result.correction**2, axis=-1)
+        self._last_adaptive_runs = runs
+
+    # --------------------------------------------------------------- isolation (eqs 21-22)
+    def _isolate(self, j, runs, z, present, u, events) -> None:
+        position = np.searchsorted(self._last_adaptive_runs, runs)
+        self.eps_sum[runs] += self._last_correction_sq[position]
+        self.scale_sum[runs] += self.scale[runs]
+        self.fading_sum[runs] += self.fading[runs]
+        state = BankState(
+            self.bank_state.x[runs],
+            self.bank_state.P[runs],
+            self.bank_state.nqi_sum[runs],
+            self.bank_state.dof_sum[runs],
+        )
+        self.bank.step(state, np.where(present[runs], z[runs], 0.0), present[runs], u[runs])
+        self._store_bank(runs, state)
+        m = self.config.isolation_steps
+        steps = j - self.tau[runs] + 1  # terms of eq. 22 so far (k = tau..j)
+        self.eps[runs] = self.eps_sum[runs] / steps[:, None]
+        done = steps == m + 1
+        if done.any():
+            self._decide(j, runs[done], events)
+
+    def _decide(self, j, runs, events) -> None:
+        m = self.config.isolation_steps
+        self.eps[runs] = paper_criterion(self.eps_sum[runs], m)
+        if self.config.isolation == "paper":
+            actuator = self.eps[runs, AKF] < self.eps[runs, RKF]
+            sensor_channel = np.argmax(self.scale_sum[runs], axis=-1)
+            actuator_channel = self.model.n_measurements + actuator_from_fading(
+                self.fading_sum[runs] / (m + 1), self.model.B
+            )
+            channel = np.where(actuator, actuator_channel, sensor_channel)
+            confidence = np.full(runs.size, np.nan)
+        else:
+            state = BankState(
+                self.bank_state.x[runs],
+                self.bank_state.P[runs],
+                self.bank_state.nqi_sum[runs],
+                self.bank_state.dof_sum[runs],
+            )
+            best, confidence = self.bank.decide(state)
+            chosen = [self.bank.hypotheses[b] for b in best]
+            actuator = np.array([h.fault_class is FaultClass.ACTUATOR for h in chosen])
+            channel = np.array(
+                [
+                    h.index + (self.model.n_measurements if a else 0)
+                    for h, a in zip(chosen, actuator, strict=True)
+                ]
+            )
+        self.mode[runs] = np.where(actuator, ACTUATOR_FAULT, SENSOR_FAULT)
+        self.fault_class[runs] = actuator.astype(int)
+        self.channel[runs] = channel
+        self.fault_steps[runs] = 0
+        self.clearing.reset(runs)
+        for run, conf in zip(runs, confidence, strict=True):
+            detail = "using AKF" if self.mode[run] == ACTUATOR_FAULT else "using RKF"
+            event = self._event("isolated", j, run, detail, None if np.isnan(conf) else float(conf))
+            events.append((int(run), event))
+
+    # ------------------------------------------------------------------------ clearing
+    def _check_cleared(self, j, runs, events) -> None:
+        self.clearing.push(runs, self.nqi[runs], self.dof[runs])
+        self.fault_steps[runs] += 1
+        statistic, threshold = self.clearing.statistic(runs)
+        self.statistic[runs], self.statistic_threshold[runs] = statistic, threshold
+        cleared = runs[
+            (self.fault_steps[runs] >= self.config.clear_window) & (statistic < threshold)
+        ]
+        if not cleared.size:
+            return
+        for run in cleared:
+            events.append(
+                (int(run), self._event("cleared", j, run, "nominal model consistent again"))
+            )
+        self.x[cleared] = self._active_estimate(cleared)
+        self.mode[cleared] = NOMINAL
+        self.fault_class[cleared] = -1
+        self.channel[cleared] = -1
+        self.eps[cleared] = np.nan
+        self.scale[cleared] = 1.0
+        self.fading[cleared] = 1.0
+        self.detector.reset(cleared)
+
+    # --------------------------------------------------------------------- dropouts
+    def _track_dropouts(self, j, runs, present, events) -> None:
+        """A channel absent for ``dropout_steps`` steps is a sensor dropout; back is cleared."""
+        limit = self.config.dropout_steps
+        if not self.any_missing and present[runs].all():
+            return
+        before = self.missing_steps[runs]
+        now = np.where(present[runs], 0, before + 1)
+        self.missing_steps[runs] = now
+        self.any_missing = bool(self.missing_steps.any())
+        for run_pos, channel in zip(*np.nonzero(now == limit), strict=True):
+            run = int(runs[run_pos])
+            for kind in ("detected", "isolated"):
+                event = FaultEvent(
+                    type=kind,
+                    step=j,
+                    fault_class=FaultClass.SENSOR,
+                    channel=self.model.measurement_names[channel],
+                    nqi=float(self.nqi[run]),
+                    eps_rkf=None,
+                    eps_akf=None,
+                    confidence=1.0,
+                    detail=f"dropout: no data for {limit} steps",
+                )
+                events.append((run, event))
+        for run_pos, channel in zip(*np.nonzero((before >= limit) & (now == 0)), strict=True):
+            run = int(runs[run_pos])
+            event = FaultEvent(
+                type="cleared",
+                step=j,
+                fault_class=FaultClass.SENSOR,
+                channel=self.model.measurement_names[channel],
+                nqi=float(self.nqi[run]),
+                eps_rkf=None,
+                eps_akf=None,
+                detail="dropout over: data back",
+            )
+            events.append((run, event))
+
+    # ---------------------------------------------------------------------- results
+    def _active_estimate(self, runs) -> np.ndarray:
+        mode = self.mode[runs]
+        adaptive = np.where(mode == ACTUATOR_FAULT, AKF, RKF)
+        estimate = self.xa[runs, adaptive]
+        return np.where((mode == NOMINAL)[:, None], self.x[runs], estimate)
+
+    def _active_covariance(self) -> np.ndarray:
+        adaptive = np.where(self.mode == ACTUATOR_FAULT, AKF, RKF)
+        chosen = self.Pa[np.arange(self.runs), adaptive]
+        return np.where((self.mode == NOMINAL)[:, None, None], self.P, chosen)
+
+    def _event(self, kind, j, run, detail, confidence=None) -> FaultEvent:
+        code = int(self.fault_class[run])
+        channel = int(self.channel[run])
+        eps = self.eps[run]
+        return FaultEvent(
+            type=kind,
+            step=j,
+            fault_class=CLASSES[code] if code >= 0 and kind != "detected" else None,
+            channel=self.channel_names[channel] if channel >= 0 and kind != "detected" else None,
+            nqi=float(self.nqi[run]),
+            eps_rkf=None if np.isnan(eps[RKF]) else float(eps[RKF]),
+            eps_akf=None if np.isnan(eps[AKF]) else float(eps[AKF]),
+            confidence=confidence,
+            detail=detail,
+        )
+
+    def _collect(self, j, present, rejected, events) -> BatchStep:
+        everyone = np.arange(self.runs)
+        mode = self.mode.copy()
+        adaptive = np.where(mode == ACTUATOR_FAULT, AKF, RKF)
+        innovation = np.where(
+            (mode == NOMINAL)[:, None],
+            self.okf_innovation,
+            self.adaptive_innovation[everyone, adaptive],
+        )
+        fault_class = self.fault_class.copy()
+        channel = self.channel.copy()
+        dropped = self.missing_steps >= self.config.dropout_steps
+        quiet = (fault_class < 0) & dropped.any(axis=1)
+        fault_class[quiet] = 0
+        channel[quiet] = np.argmax(dropped[quiet], axis=1)
+        covariance = self._active_covariance()
+        return BatchStep(
+            step=j,
+            mode=mode,
+            estimate=self._active_estimate(everyone),
+            estimate_std=np.sqrt(np.maximum(np.diagonal(covariance, axis1=-2, axis2=-1), 0.0)),
+            innovation=np.where(present, innovation, np.nan),
+            nqi=self.nqi.copy(),
+            nqi_threshold=self.paper_thresholds[self.dof],
+            statistic=self.statistic.copy(),
+            statistic_threshold=self.statistic_threshold.copy(),
+            scale_factors=self.scale.copy(),
+            fading_factors=self.fading.copy(),
+            eps=self.eps.copy(),
+            fault_class=fault_class,
+            channel=channel,
+            missing=~present,
+            rejected=rejected,
+            events=events,
+            channel_names=self.channel_names,
+        )
+
+
+class Supervisor:
+    """The single-aircraft supervisor: ``step(measurement, control) -> StepResult``.
+
+    measurement is z(j) (N,), perturbations about trim, NaN for a missing channel; control is
+    u(j-1) (p,), the input applied since the previous step. The first step initialises.
+    """
+
+    def __init__(self, model: LinearModel, config: SupervisorConfig | None = None) -> None:
+        self._batch = BatchSupervisor(model, config, runs=1)
+
+    @property
+    def model(self) -> LinearModel:
+        return self._batch.model
+
+    @property
+    def config(self) -> SupervisorConfig:
+        return self._batch.config
+
+    def reset(self) -> None:
+        self._batch.reset()
+
+    def step(self, measurement: np.ndarray, control: np.ndarray) -> StepResult:
+        measurement = np.asarray(measurement, dtype=float)
+        control = np.asarray(control, dtype=float)
+        model = self._batch.model
+        if measurement.shape != (model.n_measurements,):
+            raise ValueError(
+                f"measurement must have shape ({model.n_measurements},), got {measurement.shape}"
+            )
+        if control.shape != (model.n_inputs,):
+            raise ValueError(f"control must have shape ({model.n_inputs},), got {control.shape}")
+        return self._batch.step(measurement[None, :], control[None, :]).result(0)
