@@ -1,0 +1,402 @@
+"""The sample assembler: asynchronous MAVLink/DataFlash messages -> one (z, u) pair per model step.
+
+Sans-I/O: the caller hands over decoded messages with the time it received them; nothing here
+reads a clock, a socket or a file.
+
+Resampling. Steps sit on the autopilot's clock (time since boot, from ``time_boot_ms``,
+``time_usec`` or ``TimeUS``) at t_j = j * dt; a sample stamped t belongs to step
+round(t / dt). A step closes when data for a later step arrives (or on :meth:`flush`). Within a
+step each quantity reads its best *live* source (config order; a source is live while its
+stream is not stale), taking the sample nearest to t_j. A lower source is a failover, not a
+filler: while the preferred stream is alive, a step it has no sample for is NaN rather than
+mixed from another sensor (whose datum or rate may differ). Nothing is held, so the filter uses
+only the rows it has. Messages without a boot stamp (VFR_HUD) are placed at the latest
+autopilot time advanced by the receive-time difference (at most one dt).
+
+Controls. A servo output is a command the actuator holds until the next one, so the last
+SERVO_OUTPUT_RAW is held (zero-order hold) for at most ``control_hold_s``; after that the
+control is unknown (NaN) and the supervisor refuses the step.
+
+Bad input is counted, never fatal: messages from other ids, duplicate or out-of-order stamps,
+samples for steps that have already closed, NaN or out-of-range fields, GPS-derived values
+before a fix, time going back by more than ``reboot_backstep_s`` (autopilot reboot) and gaps
+longer than ``max_gap_s`` (the next sample starts a new segment, flagged ``restart``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fdi_service.ingest.config import IngestConfig
+from fdi_service.ingest.fields import (
+    FIX_FIELDS,
+    QUANTITIES,
+    SERVO_FIELDS,
+    Source,
+    boot_stamp_s,
+)
+from fdi_service.model.linear_model import LinearModel
+from fdi_service.model.observables import (
+    Observables,
+    inputs_from_controls,
+    measurement_from_observables,
+)
+
+_UINT32_US_WRAP_S = 2**32 * 1e-6  # SERVO_OUTPUT_RAW.time_usec is uint32 and wraps after 71.6 min
+_INSTANCE_FIELDS = ("I", "id")  # DataFlash instance / RAW_IMU id: part of a stream's identity
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One model step assembled from the messages stamped inside it."""
+
+    index: int  # grid index on the autopilot clock: round(boot time / dt)
+    boot_time_s: float  # index * dt, autopilot time since boot
+    time_s: float  # the same instant on the caller's clock (the time_s given to feed)
+    measurement: np.ndarray  # z (N,) perturbations; NaN where a channel had no fresh sample
+    control: np.ndarray  # u (p,) perturbations commanded at this step, applied until the next
+    missing: tuple[str, ...]  # measurement channels without a fresh sample
+    stale: tuple[str, ...]  # channels whose source streams have stopped (dropped)
+    control_age_s: float  # age of the held servo command (0 = fresh this step, inf = none)
+    restart: str | None = None  # "reboot" or "gap" on the first step of a new segment
+
+
+@dataclass
+class _Bin:
+    values: dict[tuple[str, int], tuple[float, float]] = field(default_factory=dict)  # |dt|, v
+    control: tuple[float, np.ndarray] | None = None  # |dt|, absolute controls
+
+
+class SampleAssembler:
+    """Feed decoded messages in arrival order; get closed :class:`Sample` s back."""
+
+    def __init__(self, config: IngestConfig, model: LinearModel, mapping: Any) -> None:
+        if len(model.measurement_names) != len(QUANTITIES):
+            raise ValueError(
+                f"model {model.name!r} has {len(model.measurement_names)} measurement channels;"
+                " the MAVLink ingest maps the 9 channels of measurement_from_observables"
+            )
+        self.config = config
+        self.dt = float(model.dt)
+        self.trim = model.trim
+        self.channels = tuple(model.measurement_names)
+        self.n_inputs = model.n_inputs
+        self.mapping = mapping
+        self._servos = self._servo_numbers(mapping)
+        self._by_message: dict[str, list[tuple[str, int, Source]]] = {}
+        for quantity, sources in config.parsed_sources().items():
+            for rank, source in enumerate(sources):
+                self._by_message.setdefault(source.message, []).append((quantity, rank, source))
+        self._controls = tuple(config.sources.controls)
+        self._limits = {q: tuple(getattr(config.limits, q)) for q in QUANTITIES}
+        self._pwm_limits = tuple(config.limits.pwm)
+        self._depends = self._channel_dependencies()
+        if isinstance(config.altitude_ref, str):
+            self._alt_ref = self.trim.altitude if config.altitude_ref == "trim" else 0.0
+        else:
+            self._alt_ref = float(config.altitude_ref)
+        self._max_gap_steps = max(1, round(config.max_gap_s / self.dt))
+        self.counts: Counter[str] = Counter()
+        self.missing_steps: Counter[str] = Counter()
+        self.dropouts: Counter[str] = Counter()
+        self.refused: Counter[str] = Counter()  # "reason:source" -> samples refused
+        self._fix: int | None = None
+        self._first_alt: dict[str, float] = {}
+        self._restart: str | None = None
+        self._offset = 0.0  # caller time minus autopilot time, from the latest stamped message
+        # quantity -> message of each source, index = rank
+        self._streams_of = {
+            q: tuple(source.message for source in sources)
+            for q, sources in config.parsed_sources().items()
+        }
+        self._reset_segment()
+
+    # ----------------------------------------------------------------- public
+    @property
+    def wanted_messages(self) -> frozenset[str]:
+        """Message names this assembler reads; everything else may be skipped undecoded."""
+        return frozenset(self._by_message) | frozenset(self._controls) | frozenset(FIX_FIELDS)
+
+    def feed(self, msg: Any, time_s: float) -> list[Sample]:
+        """Take one decoded message received at ``time_s`` (caller's clock, seconds)."""
+        self.counts["messages"] += 1
+        message = msg.get_type()
+        if message not in self._by_message and message not in self._controls:
+            if message in FIX_FIELDS and self._accept_ids(msg):
+                self._update_fix(msg, message)
+            else:
+                self.counts["ignored"] += 1
+            return []
+        if not self._accept_ids(msg):
+            self.counts["foreign_ids"] += 1
+            return []
+        if message in FIX_FIELDS:
+            self._update_fix(msg, message)
+        out: list[Sample] = []
+        stamp = self._stamp(msg, message, time_s, out)
+        if stamp is None:
+            return out
+        index = round(stamp / self.dt)
+        if self._next is None:
+            self._next = index
+        if index < self._next:
+            self.counts["late"] += 1  # its step has already been handed on
+            return out
+        if self._last_index is not None and index - self._last_index > self._max_gap_steps:
+            out.extend(self.flush())
+            self.counts["gaps"] += 1
+            self._restart = "gap"
+            self._next = index
+        used = self._collect(msg, message, index, abs(stamp - index * self.dt))
+        if used:
+            self.counts["messages_used"] += 1
+        self._last_seen[message] = max(stamp, self._last_seen.get(message, stamp))
+        if self._last_index is None or index > self._last_index:
+            self._last_index = index
+        while self._next < self._last_index:
+            out.append(self._close(self._next))
+        return out
+
+    def flush(self) -> list[Sample]:
+        """Close every open step (end of a log, or before a restart)."""
+        out: list[Sample] = []
+        if self._next is None or self._last_index is None:
+            return out
+        while self._next <= self._last_index:
+            out.append(self._close(self._next))
+        return out
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            **{k: self.counts.get(k, 0) for k in _COUNT_KEYS},
+            "missing_steps": dict(self.missing_steps),
+            "dropouts": dict(self.dropouts),
+            "refused": dict(self.refused),
+        }
+
+    # ------------------------------------------------------------ assembling
+    def _reset_segment(self) -> None:
+        self._pending: dict[int, _Bin] = {}
+        self._next: int | None = None
+        self._last_index: int | None = None
+        self._clock: float | None = None  # latest autopilot time seen (s since boot)
+        self._clock_recv: float = 0.0  # caller time at which it was seen
+        self._stream_stamp: dict[tuple[str, Any], float] = {}
+        self._last_seen: dict[str, float] = {}
+        self._stale_prev: frozenset[str] = frozenset()
+        self._control: np.ndarray | None = None
+        self._control_time: float = -math.inf
+
+    def _accept_ids(self, msg: Any) -> bool:
+        get_sys = getattr(msg, "get_srcSystem", None)
+        if get_sys is None:  # DataFlash: one vehicle per log
+            return True
+        cfg = self.config
+        return (cfg.system_id in (0, get_sys())) and (
+            cfg.component_id in (0, msg.get_srcComponent())
+        )
+
+    def _stream_key(self, msg: Any, message: str) -> tuple[str, Any]:
+        for name in _INSTANCE_FIELDS:
+            instance = getattr(msg, name, None)
+            if isinstance(instance, int):
+                return message, instance
+        return message, None
+
+    def _stamp(self, msg: Any, message: str, time_s: float, out: list[Sample]) -> float | None:
+        """The message's autopilot time; detects reboots and repeated/out-of-order stamps."""
+        stamp = boot_stamp_s(msg, message)
+        if stamp is None:
+            if self._clock is None:
+                self.counts["unstamped"] += 1  # no autopilot time yet to place it at
+                return None
+            return self._clock + min(max(time_s - self._clock_recv, 0.0), self.dt)
+        if message == "SERVO_OUTPUT_RAW" and self._clock is not None:
+            wraps = round((self._clock - stamp) / _UINT32_US_WRAP_S)
+            stamp += wraps * _UINT32_US_WRAP_S
+        if self._clock is not None and stamp < self._clock - self.config.reboot_backstep_s:
+            out.extend(self.flush())
+            self.counts["reboots"] += 1
+            self._reset_segment()
+            self._restart = "reboot"
+        key = self._stream_key(msg, message)
+        previous = self._stream_stamp.get(key)
+        if previous is not None and stamp == previous:
+            self.counts["duplicates"] += 1
+            return None
+        if previous is not None and stamp < previous:
+            self.counts["out_of_order"] += 1  # kept if its step is still open
+        else:
+            self._stream_stamp[key] = stamp
+        if self._clock is None or stamp >= self._clock:
+            self._clock, self._clock_recv = stamp, time_s
+            self._offset = time_s - stamp
+        return stamp
+
+    def _update_fix(self, msg: Any, message: str) -> None:
+        value = getattr(msg, FIX_FIELDS[message], None)
+        if isinstance(value, int | float) and math.isfinite(value):
+            self._fix = int(value)
+
+    def _collect(self, msg: Any, message: str, index: int, offset: float) -> bool:
+        bin_ = self._pending.setdefault(index, _Bin())
+        used = False
+        for quantity, rank, source in self._by_message.get(message, ()):
+            value = self._value(msg, quantity, source)
+            if value is None:
+                continue
+            best = bin_.values.get((quantity, rank))
+            if best is None or offset < best[0]:
+                bin_.values[(quantity, rank)] = (offset, value)
+            used = True
+        if message in self._controls:
+            controls = self._servo_controls(msg, message)
+            if controls is not None:
+                if bin_.control is None or offset < bin_.control[0]:
+                    bin_.control = (offset, controls)
+                used = True
+        return used
+
+    def _value(self, msg: Any, quantity: str, source: Source) -> float | None:
+        raw = getattr(msg, source.field, None)
+        if not isinstance(raw, int | float):
+            self.refused[f"no_field:{source.text}"] += 1
+            return None
+        value = float(raw) * source.scale
+        if not math.isfinite(value):
+            self.refused[f"non_finite:{source.text}"] += 1
+            return None
+        if source.gps_derived and not self._gps_ok(msg, source):
+            self.refused[f"no_gps_fix:{source.text}"] += 1
+            return None
+        low, high = self._limits[quantity]
+        if not low <= value <= high:
+            self.refused[f"out_of_range:{source.text}"] += 1
+            return None
+        if quantity == "altitude" and self.config.altitude_ref == "first":
+            value -= self._first_alt.setdefault(source.text, value)
+        return value
+
+    def _gps_ok(self, msg: Any, source: Source) -> bool:
+        own = FIX_FIELDS.get(source.message)
+        fix = getattr(msg, own, None) if own else self._fix
+        return fix is None or fix >= self.config.gps_min_fix
+
+    def _servo_controls(self, msg: Any, message: str) -> np.ndarray | None:
+        if getattr(msg, "port", 0) not in (0, None):
+            return None  # servos 17+ live on other ports; the mapping uses 1..16
+        pattern = SERVO_FIELDS[message]
+        pwm: dict[int, float] = {}
+        low, high = self._pwm_limits
+        for servo in self._servos:
+            value = getattr(msg, pattern.format(servo), None)
+            if not isinstance(value, int | float) or not low <= value <= high:
+                self.refused[f"bad_pwm:{message}.{pattern.format(servo)}"] += 1
+                return None
+            pwm[servo] = float(value)
+        controls = np.asarray(self.mapping.controls_from_servo_pwm(pwm), dtype=float)
+        if controls.shape != (self.n_inputs,) or not np.all(np.isfinite(controls)):
+            self.refused[f"bad_pwm:{message}"] += 1
+            return None
+        return controls
+
+    def _close(self, index: int) -> Sample:
+        """Hand on step ``index`` (called in increasing order)."""
+        bin_ = self._pending.pop(index, None) or _Bin()
+        self._next = index + 1
+        t = index * self.dt
+        values = {q: self._pick(q, bin_, t) for q in QUANTITIES}
+        z = measurement_from_observables(Observables(**values), self.trim, self._alt_ref)
+        if bin_.control is not None:
+            self._control, self._control_time = bin_.control[1], t
+        age = t - self._control_time
+        if self._control is not None and age <= self.config.control_hold_s + 1e-9:
+            u = inputs_from_controls(self._control, self.trim)
+        else:
+            u = np.full(self.n_inputs, math.nan)
+            self.counts["control_unknown_steps"] += 1
+        missing = tuple(c for c, v in zip(self.channels, z, strict=True) if math.isnan(v))
+        for channel in missing:
+            self.missing_steps[channel] += 1
+        if not bin_.values:
+            self.counts["empty_steps"] += 1
+        self.counts["steps"] += 1
+        restart, self._restart = self._restart, None
+        return Sample(
+            index=index,
+            boot_time_s=t,
+            time_s=t + self._offset,
+            measurement=z,
+            control=u,
+            missing=missing,
+            stale=self._stale_channels(t),
+            control_age_s=age if self._control is not None else math.inf,
+            restart=restart,
+        )
+
+    def _pick(self, quantity: str, bin_: _Bin, t: float) -> float:
+        """The value of the first live source of ``quantity`` in this step, else NaN."""
+        timeout = self.config.stale_timeout_s
+        for rank, message in enumerate(self._streams_of[quantity]):
+            seen = self._last_seen.get(message)
+            if seen is not None and t - seen <= timeout + 1e-9:
+                hit = bin_.values.get((quantity, rank))
+                return math.nan if hit is None else hit[1]
+        return math.nan
+
+    def _stale_channels(self, t: float) -> tuple[str, ...]:
+        timeout = self.config.stale_timeout_s
+        stale = frozenset(m for m, seen in self._last_seen.items() if t - seen > timeout + 1e-9)
+        for message in stale - self._stale_prev:
+            self.dropouts[message] += 1
+        self._stale_prev = stale
+        if not stale:
+            return ()
+        dead = set()
+        for quantity, sources in self._streams_of.items():
+            seen = [s for s in sources if s in self._last_seen]
+            if seen and all(s in stale for s in seen):
+                dead.add(quantity)
+        return tuple(c for c in self.channels if self._depends[c] & dead)
+
+    # ------------------------------------------------------------- set-up
+    def _channel_dependencies(self) -> dict[str, frozenset[str]]:
+        """Which quantities each channel needs, found by NaN propagation through the contract."""
+        base = {q: 0.1 for q in QUANTITIES}
+        depends: dict[str, set[str]] = {c: set() for c in self.channels}
+        for quantity in QUANTITIES:
+            probe = Observables(**{**base, quantity: math.nan})
+            z = measurement_from_observables(probe, self.trim, 0.0)
+            for channel, value in zip(self.channels, z, strict=True):
+                if math.isnan(value):
+                    depends[channel].add(quantity)
+        return {c: frozenset(v) for c, v in depends.items()}
+
+    @staticmethod
+    def _servo_numbers(mapping: Any) -> tuple[int, ...]:
+        servos = [mapping.elevon_left_servo, mapping.elevon_right_servo, mapping.throttle_servo]
+        if getattr(mapping, "rudder_servo", None) is not None:
+            servos.append(mapping.rudder_servo)
+        return tuple(int(s) for s in servos)
+
+
+_COUNT_KEYS = (
+    "messages",
+    "messages_used",
+    "ignored",
+    "foreign_ids",
+    "unstamped",
+    "duplicates",
+    "out_of_order",
+    "late",
+    "reboots",
+    "gaps",
+    "steps",
+    "empty_steps",
+    "control_unknown_steps",
+)

@@ -1,0 +1,150 @@
+"""Where each physical quantity lives in MAVLink and DataFlash messages, and in which unit.
+
+A *source* is written ``"MESSAGE.field"`` (for example ``"SCALED_IMU.xgyro"``); the table below
+gives the factor that turns the field into SI units (m/s, rad, rad/s, m) as the MAVLink message
+definitions and the ArduPilot DataFlash formats state them. A source not in the table may carry
+its own factor: ``"MY_MSG.gyro_x*0.001"``. Reading fields is duck-typed (``getattr``), so pymavlink
+MAVLink messages and DataFlash ``DFMessage`` objects are handled by the same code.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+DEG = math.pi / 180.0
+
+#: Physical quantities the assembler collects (the fields of ``Observables``).
+QUANTITIES: tuple[str, ...] = (
+    "airspeed",
+    "alpha",
+    "beta",
+    "roll",
+    "pitch",
+    "p",
+    "q",
+    "r",
+    "altitude",
+)
+
+# Factors to SI per (message, field). "RAW" marks RAW_IMU gyros, whose scale is sensor specific
+# (configured as ingest.raw_imu_gyro_scale).
+RAW = "raw"
+_UNITS: dict[str, float | str] = {
+    # MAVLink (common / ardupilotmega)
+    "ATTITUDE.roll": 1.0,  # rad
+    "ATTITUDE.pitch": 1.0,
+    "ATTITUDE.rollspeed": 1.0,  # rad/s
+    "ATTITUDE.pitchspeed": 1.0,
+    "ATTITUDE.yawspeed": 1.0,
+    "HIGHRES_IMU.xgyro": 1.0,  # rad/s
+    "HIGHRES_IMU.ygyro": 1.0,
+    "HIGHRES_IMU.zgyro": 1.0,
+    "SCALED_IMU.xgyro": 1e-3,  # mrad/s
+    "SCALED_IMU.ygyro": 1e-3,
+    "SCALED_IMU.zgyro": 1e-3,
+    "SCALED_IMU2.xgyro": 1e-3,
+    "SCALED_IMU2.ygyro": 1e-3,
+    "SCALED_IMU2.zgyro": 1e-3,
+    "SCALED_IMU3.xgyro": 1e-3,
+    "SCALED_IMU3.ygyro": 1e-3,
+    "SCALED_IMU3.zgyro": 1e-3,
+    "RAW_IMU.xgyro": RAW,
+    "RAW_IMU.ygyro": RAW,
+    "RAW_IMU.zgyro": RAW,
+    "GLOBAL_POSITION_INT.alt": 1e-3,  # mm AMSL
+    "GLOBAL_POSITION_INT.relative_alt": 1e-3,  # mm above home
+    "GPS_RAW_INT.alt": 1e-3,  # mm AMSL
+    "VFR_HUD.airspeed": 1.0,  # m/s
+    "VFR_HUD.alt": 1.0,  # m AMSL
+    "AOA_SSA.AOA": DEG,  # deg
+    "AOA_SSA.SSA": DEG,
+    # DataFlash (ArduPilot .bin): angles in degrees, gyros in rad/s, heights in m
+    "ATT.Roll": DEG,
+    "ATT.Pitch": DEG,
+    "AHR2.Roll": DEG,
+    "AHR2.Pitch": DEG,
+    "IMU.GyrX": 1.0,
+    "IMU.GyrY": 1.0,
+    "IMU.GyrZ": 1.0,
+    "IMU2.GyrX": 1.0,
+    "IMU2.GyrY": 1.0,
+    "IMU2.GyrZ": 1.0,
+    "BARO.Alt": 1.0,  # m above the boot-time baro reference
+    "GPS.Alt": 1.0,  # m AMSL
+    "POS.Alt": 1.0,  # m AMSL (EKF)
+    "POS.RelHomeAlt": 1.0,
+    "CTUN.As": 1.0,  # m/s (older ArduPlane CTUN carries airspeed)
+    "ARSP.Airspeed": 1.0,  # m/s
+    "AOA.AOA": DEG,  # deg
+    "AOA.SSA": DEG,
+}
+
+# Sources whose value depends on a GPS fix: ignored until a fix is known (ingest.gps_min_fix).
+GPS_DERIVED: frozenset[str] = frozenset(
+    {"GLOBAL_POSITION_INT", "GPS_RAW_INT", "GPS2_RAW", "GPS", "GPS2", "POS"}
+)
+# Messages that carry the fix type, and the field that holds it.
+FIX_FIELDS: dict[str, str] = {"GPS_RAW_INT": "fix_type", "GPS2_RAW": "fix_type", "GPS": "Status"}
+
+# Servo outputs: message -> field name pattern with the servo number (1-based) in it.
+SERVO_FIELDS: dict[str, str] = {"SERVO_OUTPUT_RAW": "servo{}_raw", "RCOU": "C{}"}
+
+
+@dataclass(frozen=True)
+class Source:
+    """One field of one message, with the factor that makes it SI."""
+
+    text: str  # as configured, e.g. "SCALED_IMU.xgyro"
+    message: str
+    field: str
+    scale: float
+
+    @property
+    def gps_derived(self) -> bool:
+        return self.message in GPS_DERIVED
+
+
+def known_sources() -> tuple[str, ...]:
+    return tuple(_UNITS)
+
+
+def parse_source(text: str, raw_gyro_scale: float) -> Source:
+    """Parse ``"MSG.field"`` or ``"MSG.field*factor"``; raises ValueError with what is allowed."""
+    spec, _, factor_text = text.partition("*")
+    message, dot, field = spec.strip().partition(".")
+    if not dot or not message or not field:
+        raise ValueError("must be 'MESSAGE.field' or 'MESSAGE.field*factor'")
+    if factor_text:
+        try:
+            scale = float(factor_text)
+        except ValueError as exc:
+            raise ValueError(f"factor {factor_text!r} is not a number") from exc
+        if not math.isfinite(scale) or scale == 0.0:
+            raise ValueError(f"factor {factor_text!r} must be finite and non-zero")
+    else:
+        unit = _UNITS.get(f"{message}.{field}")
+        if unit is None:
+            raise ValueError(
+                "unknown source; give its factor to SI as 'MSG.field*factor' or use one of: "
+                + ", ".join(_UNITS)
+            )
+        scale = raw_gyro_scale if unit == RAW else float(unit)
+    return Source(text=text, message=message, field=field, scale=scale)
+
+
+def boot_stamp_s(msg: object, message: str) -> float | None:
+    """The autopilot's time since boot carried by ``msg``, in seconds, or None if it has none.
+
+    ``time_usec`` may be UNIX time in some messages (HIGHRES_IMU, RAW_IMU): values above
+    1e14 us (about three years of uptime) are taken as wall-clock and ignored here.
+    """
+    value = getattr(msg, "time_boot_ms", None)
+    if value is not None:
+        return value * 1e-3
+    value = getattr(msg, "TimeUS", None)
+    if value is None:
+        value = getattr(msg, "time_usec", None)
+    if value is None or value > 1e14 or value <= 0:
+        return None
+    return value * 1e-6
