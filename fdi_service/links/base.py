@@ -1,0 +1,67 @@
+"""What every asyncio link offers the service: start, send bytes, hand received bytes on, close.
+
+Links move bytes only; framing and decoding belong to the codec. ``send`` never blocks and
+never raises for a peer that is absent: what cannot go out is counted in ``stats.dropped_out``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+
+from fdi_service.links.urls import LinkSpec
+
+OnData = Callable[[bytes], None]
+MAX_PENDING_OUT = 256 * 1024  # bytes queued towards a slow peer before new data is dropped
+
+
+class LinkError(OSError):
+    """A link that cannot be opened (port in use, no such device, ...), with the URL."""
+
+
+@dataclass
+class LinkStats:
+    bytes_in: int = 0
+    reads: int = 0  # datagrams or reads
+    bytes_out: int = 0
+    writes: int = 0
+    dropped_out: int = 0  # sends with no peer, not connected, or a full queue
+    errors: int = 0  # socket errors reported and survived (ICMP unreachable, resets, ...)
+    connects: int = 0  # TCP (re)connections / accepted clients
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class Link:
+    """Base class; subclasses implement ``start``, ``_write`` and ``close``."""
+
+    def __init__(self, spec: LinkSpec, on_data: OnData | None = None) -> None:
+        self.spec = spec
+        self.on_data: OnData = on_data or (lambda data: None)
+        self.stats = LinkStats()
+
+    @property
+    def name(self) -> str:
+        return self.spec.url
+
+    async def start(self) -> None:
+        raise NotImplementedError
+
+    def send(self, data: bytes) -> None:
+        if not self._write(data):
+            self.stats.dropped_out += 1
+            return
+        self.stats.bytes_out += len(data)
+        self.stats.writes += 1
+
+    def _write(self, data: bytes) -> bool:
+        raise NotImplementedError
+
+    async def close(self) -> None:
+        raise NotImplementedError
+
+    def _received(self, data: bytes) -> None:
+        self.stats.bytes_in += len(data)
+        self.stats.reads += 1
+        self.on_data(data)
