@@ -1,0 +1,263 @@
+"""`sim-bridge` command line: `sim-bridge run ...` (the ZAGI SITL simulator over MAVLink/UDP).
+
+Every input is validated before anything runs: a bad fault spec, scenario, rate, address or
+option ends with exit code 2 and a message naming what was wrong. A run that fails on the
+socket or a file exits 1; a run whose --expect alerts did not arrive exits 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from sim_bridge import bridge
+from sim_bridge.faults import (
+    FaultSpecError,
+    Scenario,
+    bundled_scenarios,
+    load_scenario,
+    parse_fault,
+)
+from sim_bridge.simulator import SimConfig, Simulator
+from sim_bridge.telemetry import DEFAULT_RATES, TelemetryEncoder, TelemetryError
+
+DEFAULT_DURATION = 100.0
+HOME_HEIGHT = 100.0  # m: home lies this far below the trim altitude (relative_alt ~ 100 m)
+
+
+class UsageError(ValueError):
+    pass
+
+
+def add_run_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="fly the simulated ZAGI and send MAVLink 2 over UDP",
+        description="Simulate the ZAGI flying wing (linear or 6-DOF) with faults, sending "
+        "ArduPlane-like MAVLink 2 telemetry over UDP; optionally write a .tlog and ground truth.",
+    )
+    p.add_argument(
+        "--scenario",
+        metavar="FILE|NAME",
+        help=f"scenario TOML file or bundled name ({', '.join(bundled_scenarios())})",
+    )
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="KIND:TARGET:MAG@START-END",
+        help="add a fault, e.g. bias:theta:2@30-60 (repeatable)",
+    )
+    p.add_argument(
+        "--udp",
+        default="127.0.0.1:14550",
+        metavar="HOST:PORT",
+        help="where to send (default 127.0.0.1:14550); 'off' to send nothing",
+    )
+    p.add_argument(
+        "--bind",
+        default="0.0.0.0:0",
+        metavar="HOST:PORT",
+        help="local address to send from and receive on (default any, ephemeral)",
+    )
+    p.add_argument("--tlog", type=Path, metavar="PATH", help="write what is sent as a .tlog")
+    p.add_argument("--truth", type=Path, metavar="PATH", help="write ground truth (JSON lines)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help=f"simulated seconds (default: the scenario's, else {DEFAULT_DURATION:g})",
+    )
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="time scale, 1 = real time (default), 10 = ten times faster",
+    )
+    pace.add_argument("--fast", action="store_true", help="as fast as possible (for logs)")
+    p.add_argument("--seed", type=int, help="random seed (default: the scenario's, else 0)")
+    p.add_argument(
+        "--fidelity",
+        choices=("linear", "nonlinear"),
+        help="plant: the paper's linear model (default) or the 6-DOF model",
+    )
+    p.add_argument("--airframe", default="zagi", help="bundled airframe name or TOML path")
+    p.add_argument(
+        "--rate",
+        action="append",
+        default=[],
+        metavar="MESSAGE=HZ",
+        help="message rate, e.g. ATTITUDE=5 (0 = off); rates are 1/(k*dt)",
+    )
+    p.add_argument("--no-excitation", action="store_true", help="no doublets/3-2-1-1/sweeps")
+    p.add_argument("--no-process-noise", action="store_true", help="switch process noise off")
+    p.add_argument("--no-sensor-noise", action="store_true", help="switch sensor noise off")
+    p.add_argument(
+        "--expect",
+        action="append",
+        default=[],
+        metavar="REGEX[@S]",
+        help="exit 3 unless a received STATUSTEXT/FDI_STATUS line matches REGEX "
+        "(by simulated time S if given); repeatable",
+    )
+    p.add_argument(
+        "--expect-timeout",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="wall seconds to keep listening after the run for --expect (default 5)",
+    )
+    p.add_argument("--quiet", action="store_true", help="print only errors")
+    p.set_defaults(func=run_command)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sim-bridge", description="ZAGI software-in-the-loop simulator speaking MAVLink 2."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    add_run_parser(sub)
+    return parser
+
+
+def _rates(items: Sequence[str]) -> dict[str, float]:
+    rates = dict(DEFAULT_RATES)
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise UsageError(f"--rate {item!r}: expected MESSAGE=HZ, e.g. ATTITUDE=5")
+        try:
+            rates[name.strip().upper()] = float(value)
+        except ValueError:
+            raise UsageError(f"--rate {item!r}: {value!r} is not a number of Hz") from None
+    return rates
+
+
+def _scenario(args: argparse.Namespace) -> Scenario:
+    scenario = load_scenario(args.scenario) if args.scenario else Scenario(name="command-line")
+    extra = tuple(parse_fault(text) for text in args.fault)
+    return replace(scenario, faults=scenario.faults + extra)
+
+
+def _config(args: argparse.Namespace, scenario: Scenario) -> SimConfig:
+    duration = args.duration if args.duration is not None else scenario.duration
+    duration = DEFAULT_DURATION if duration is None else duration
+    if not (math.isfinite(duration) and duration > 0):
+        raise UsageError(f"--duration {duration!r}: must be a number of seconds > 0")
+    if not args.fast and not (math.isfinite(args.speed) and args.speed > 0):
+        raise UsageError(f"--speed {args.speed!r}: must be > 0 (or use --fast)")
+    seed = args.seed if args.seed is not None else (scenario.seed or 0)
+    if seed < 0:
+        raise UsageError(f"--seed {seed}: must be >= 0")
+    return SimConfig(
+        duration=duration,
+        seed=seed,
+        fidelity=args.fidelity or scenario.fidelity or "linear",
+        faults=scenario.faults,
+        excitation=not args.no_excitation,
+        process_noise=not args.no_process_noise,
+        measurement_noise=not args.no_sensor_noise,
+    )
+
+
+def build_simulator(config: SimConfig, airframe_name: str) -> Simulator:
+    """Load the airframe (model, PWM mapping, 6-DOF parameters) and assemble the simulator."""
+    from fdi_service.model.airframe import load_airframe
+
+    airframe = load_airframe(airframe_name)
+    model = airframe.linear_model()
+    plant = None
+    if config.fidelity == "nonlinear":
+        from sim_bridge.plant.nonlinear import NonlinearPlant
+
+        plant = NonlinearPlant(
+            airframe.parameters, model.trim, model, config.substeps, config.seed,
+            config.process_noise,
+        )  # fmt: skip
+    home = replace(config.home, alt_amsl=model.trim.altitude - HOME_HEIGHT)
+    return Simulator(replace(config, home=home), model, airframe.mavlink, plant=plant)
+
+
+def _options(args: argparse.Namespace) -> bridge.BridgeOptions:
+    udp = None if args.udp.strip().lower() == "off" else bridge.parse_host_port(args.udp)
+    if args.expect and udp is None:
+        raise UsageError("--expect needs a socket: it cannot be used with --udp off")
+    if args.expect_timeout < 0:
+        raise UsageError("--expect-timeout must be >= 0")
+    return bridge.BridgeOptions(
+        udp=udp,
+        bind=bridge.parse_host_port(args.bind, "--bind"),
+        tlog=args.tlog,
+        truth=args.truth,
+        speed=None if args.fast else args.speed,
+        expects=[bridge.Expectation.parse(e) for e in args.expect],
+        expect_timeout=args.expect_timeout,
+        quiet=args.quiet,
+    )
+
+
+def _load_dialect():
+    try:
+        from fdi_service.mavlink import dialect
+
+        return dialect.load()
+    except Exception as exc:  # the FDI dialect is generated at run time; fall back to APM
+        print(f"sim-bridge: FDI dialect unavailable ({exc}); using ardupilotmega", file=sys.stderr)
+        from pymavlink.dialects.v20 import ardupilotmega
+
+        return ardupilotmega
+
+
+def run_command(args: argparse.Namespace) -> int:
+    try:
+        scenario = _scenario(args)
+        config = _config(args, scenario)
+        opts = _options(args)
+        rates = _rates(args.rate)
+        sim = build_simulator(config, args.airframe)
+        encoder = TelemetryEncoder(_load_dialect(), sim.dt, rates, home=sim.config.home)
+    except (FaultSpecError, UsageError, TelemetryError, ValueError) as exc:
+        print(f"sim-bridge: {exc}", file=sys.stderr)
+        return 2
+    header = {
+        "scenario": scenario.name,
+        "seed": config.seed,
+        "fidelity": config.fidelity,
+        "duration_s": config.duration,
+        "dt": sim.dt,
+        "airframe": args.airframe,
+        "faults": [f.to_dict() for f in config.faults],
+        "state_names": list(sim.model.state_names),
+        "rates_hz": {k: v for k, v in rates.items() if v},
+        "trim": {k: getattr(sim.trim, k) for k in (
+            "airspeed", "alpha", "theta", "elevator", "throttle", "aileron", "rudder", "altitude")},
+    }  # fmt: skip
+    if not args.quiet:
+        faults = ", ".join(f.spec for f in config.faults) or "none"
+        where = "off" if opts.udp is None else f"{opts.udp[0]}:{opts.udp[1]}"
+        print(f"sim-bridge: {config.fidelity} ZAGI, {config.duration:g} s, seed {config.seed}, "
+              f"faults: {faults}; UDP {where}", flush=True)  # fmt: skip
+    try:
+        return bridge.run(sim, encoder, opts, header)
+    except (bridge.BridgeError, FloatingPointError) as exc:
+        print(f"sim-bridge: {exc}", file=sys.stderr)
+        return 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""Nonlinear 6-DOF ZAGI plant: Beard & McLain ch. 3-4 equations, integrated with RK4.
+
+``fdi_service.model.dynamics.state_derivative`` gives d(state12)/dt; this module holds the state,
+integrates it with classical fourth-order Runge-Kutta over ``substeps`` sub-steps of each model
+step dt (default 10, i.e. 100 Hz for dt = 0.1 s) with the controls held (zero-order hold, the
+same convention as the linear model), and maps the state to the paper's 9-state perturbation
+through :mod:`fdi_service.model.observables` so that both plants report the same channels.
+
+Process noise: the same G w(j) as the linear model, added once per model step to the matching
+6-DOF states (stability-frame u, w and p, r rotated to body axes; beta as v = Va beta; h as -pd).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fdi_service.model.dynamics import state_derivative
+from fdi_service.model.linear_model import LinearModel, Trim
+from fdi_service.model.observables import Observables, measurement_from_observables
+from fdi_service.model.parameters import AircraftParameters
+from fdi_service.model.trim import level_flight_state
+from sim_bridge.plant.linear import _chol
+
+
+class NonlinearPlant:
+    def __init__(
+        self,
+        params: AircraftParameters,
+        trim: Trim,
+        model: LinearModel,
+        substeps: int = 10,
+        seed: int = 0,
+        process_noise: bool = True,
+    ):
+        self.params, self.trim, self.model = params, trim, model
+        self.dt, self.substeps = model.dt, substeps
+        self.s = level_flight_state(trim.airspeed, trim.alpha, trim.altitude)
+        self._rng = np.random.default_rng([seed, 1])
+        self._q_chol = _chol(model.Q)
+        self._noise = process_noise
+
+    def observables(self) -> Observables:
+        """True air data, attitude, body rates and altitude of the current state."""
+        _, _, pd, u, v, w, phi, theta, _, p, q, r = self.s
+        va = math.sqrt(u * u + v * v + w * w)
+        return Observables(
+            airspeed=va,
+            alpha=math.atan2(w, u),
+            beta=math.asin(v / va) if va > 0 else 0.0,
+            roll=phi,
+            pitch=theta,
+            p=p,
+            q=q,
+            r=r,
+            altitude=-pd,
+        )
+
+    def state9(self) -> np.ndarray:
+        """The paper's perturbation state of the current 6-DOF state."""
+        return measurement_from_observables(self.observables(), self.trim)
+
+    def derivative(self, controls: np.ndarray) -> np.ndarray:
+        return state_derivative(self.params, self.s, controls)
+
+    def step(self, applied_controls: np.ndarray) -> None:
+        controls = np.asarray(applied_controls, dtype=float)
+        h = self.dt / self.substeps
+        s = self.s
+        for _ in range(self.substeps):
+            k1 = state_derivative(self.params, s, controls)
+            k2 = state_derivative(self.params, s + 0.5 * h * k1, controls)
+            k3 = state_derivative(self.params, s + 0.5 * h * k2, controls)
+            k4 = state_derivative(self.params, s + h * k3, controls)
+            s = s + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        w = self._q_chol @ self._rng.standard_normal(self.model.Q.shape[0])
+        if self._noise:
+            s = s + self._state12_increment(self.model.G @ w)
+        if not np.all(np.isfinite(s)):
+            raise FloatingPointError("nonlinear plant diverged (non-finite state)")
+        self.s = s
+
+    def _state12_increment(self, dx: np.ndarray) -> np.ndarray:
+        du, dw, dq, dtheta, dh, dbeta, dp, dr, dphi = dx
+        a0 = self.trim.alpha
+        ca, sa = math.cos(a0), math.sin(a0)
+        out = np.zeros(12)
+        out[2] = -dh
+        out[3], out[5] = du * ca - dw * sa, du * sa + dw * ca
+        out[4] = self.trim.airspeed * dbeta
+        out[6], out[7] = dphi, dtheta
+        out[9], out[11] = dp * ca - dr * sa, dp * sa + dr * ca
+        out[10] = dq
+        return out
+
+    def truth(self) -> dict:
+        names = ("pn", "pe", "pd", "u", "v", "w", "phi", "theta", "psi", "p", "q", "r")
+        return {"state12": dict(zip(names, (float(v) for v in self.s), strict=True))}

@@ -1,0 +1,222 @@
+"""The simulation core (pure, no I/O, no clocks): plant + autopilot + excitation + faults + sensors.
+
+Step j (t_j = j dt), in this order, which is the timing convention shared with the service:
+
+1. x(j) is the true state; the autopilot and the excitation give the command for step j.
+2. The command is quantised to integer PWM through the airframe's [mavlink] mapping (and so
+   limited to the servo travel); the plant gets exactly what a receiver of SERVO_OUTPUT_RAW
+   decodes. Actuator faults turn that command into the applied controls.
+3. The sensors read x(j): z = H x(j) + v(j), v ~ N(0, R); sensor faults change z; the frame
+   sent at t_j is the physical form of z (``observables_from_state``).
+4. The plant moves to x(j+1) with the applied controls held from t_j to t_{j+1}.
+
+So every message stamped t_j describes step j, and the SERVO_OUTPUT_RAW stamped t_j is the
+command applied from t_j to t_{j+1}. Random streams (seeded by ``seed``): process noise, sensor
+noise, excitation and each spike/float fault have their own, and every stream is drawn every
+step, so adding a fault never changes the other random numbers of a run.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from fdi_service.model.linear_model import INPUT_NAMES, LinearModel
+from fdi_service.model.observables import observables_from_state
+from sim_bridge.excitation import Manoeuvre, default_schedule, excitation
+from sim_bridge.faults import ActuatorFaults, FaultSpec, SensorFaults
+from sim_bridge.plant.autopilot import Autopilot
+from sim_bridge.plant.linear import LinearPlant, _chol
+from sim_bridge.telemetry import Frame, Home
+
+G0 = 9.80665
+
+
+class ServoMapping(Protocol):
+    """What the simulator needs of ``fdi_service.model.airframe.MavlinkMapping``."""
+
+    def servo_pwm_from_controls(self, controls: np.ndarray) -> dict[int, float]: ...
+
+    def controls_from_servo_pwm(self, pwm: Mapping[int, float]) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    duration: float = 100.0
+    seed: int = 0
+    fidelity: str = "linear"
+    faults: tuple[FaultSpec, ...] = ()
+    excitation: bool = True
+    process_noise: bool = True
+    measurement_noise: bool = True
+    substeps: int = 10  # RK4 sub-steps per model step (nonlinear plant)
+    home: Home = field(default_factory=Home)
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    frame: Frame
+    truth: dict[str, Any]
+
+
+class Simulator:
+    """Produces one :class:`StepOutput` per model step; deterministic for a config."""
+
+    def __init__(
+        self,
+        config: SimConfig,
+        model: LinearModel,
+        mapping: ServoMapping,
+        plant: Any | None = None,
+        schedule: Sequence[Manoeuvre] | None = None,
+    ):
+        if not np.allclose(model.H, np.eye(model.n_states)):
+            raise ValueError("the simulator sends the 9 states as channels: it needs H = I")
+        self.config, self.model, self.mapping = config, model, mapping
+        self.trim = model.trim
+        self.dt = model.dt
+        self.n_steps = math.floor(config.duration / self.dt + 1e-9) + 1
+        self.plant = plant or LinearPlant(model, config.seed, config.process_noise)
+        if schedule is None:
+            schedule = default_schedule(config.duration, config.seed) if config.excitation else ()
+        self.schedule = tuple(schedule)
+        self.autopilot = Autopilot()
+        self.sensor_faults = SensorFaults(config.faults, seed=config.seed)
+        self.actuator_faults = ActuatorFaults(
+            config.faults, self.trim.inputs(), self.dt, seed=config.seed
+        )
+        self._r_chol = _chol(model.R)
+        self._noise_rng = np.random.default_rng([config.seed, 2])
+        self.step_index = 0
+        self._north = self._east = self._yaw = 0.0
+
+    def __iter__(self):
+        while self.step_index < self.n_steps:
+            yield self.step()
+
+    def step(self) -> StepOutput:
+        j, t = self.step_index, self.step_index * self.dt
+        x = self.plant.state9()
+        command = self.trim.inputs() + self.autopilot.command(x) + excitation(self.schedule, t)
+        pwm = {k: float(round(v)) for k, v in self.mapping.servo_pwm_from_controls(command).items()}
+        commanded = np.asarray(self.mapping.controls_from_servo_pwm(pwm), dtype=float)
+        applied = self.actuator_faults.apply(t, commanded)
+
+        z_true = self.model.H @ x
+        v = self._r_chol @ self._noise_rng.standard_normal(self.model.n_measurements)
+        if not self.config.measurement_noise:
+            v = np.zeros_like(v)
+        z_sent = self.sensor_faults.apply(t, z_true, v)
+        frame = self._frame(j, t, z_sent, pwm, commanded)
+        truth = self._truth(j, t, x, z_true, v, z_sent, commanded, applied, pwm)
+        self.plant.step(applied)
+        self._advance_track(x)
+        self.step_index += 1
+        return StepOutput(frame, truth)
+
+    # ---- helpers ------------------------------------------------------------------------
+
+    def _nav(self, x: np.ndarray) -> dict[str, float]:
+        """Heading, position and ground velocity: from the 6-DOF state, or (linear plant) a
+        dead-reckoned track at the trim airspeed, heading integrated from the yaw rate."""
+        truth = self.plant.truth().get("state12")
+        if truth is not None:
+            s = truth
+            vel = _body_to_ned(s["phi"], s["theta"], s["psi"]) @ np.array([s["u"], s["v"], s["w"]])
+            return {"yaw": s["psi"], "north": s["pn"], "east": s["pe"],
+                    "vn": vel[0], "ve": vel[1], "vd": vel[2]}  # fmt: skip
+        va = self.trim.airspeed + x[0]
+        climb = self.trim.airspeed * x[3] - x[1]  # linear model's h row: hdot = u0 theta - w
+        return {
+            "yaw": self._yaw,
+            "north": self._north,
+            "east": self._east,
+            "vn": va * math.cos(self._yaw),
+            "ve": va * math.sin(self._yaw),
+            "vd": -climb,
+        }
+
+    def _advance_track(self, x: np.ndarray) -> None:
+        if "state12" in self.plant.truth():
+            return
+        va = self.trim.airspeed + x[0]
+        self._north += va * math.cos(self._yaw) * self.dt
+        self._east += va * math.sin(self._yaw) * self.dt
+        obs = observables_from_state(x, self.trim)
+        self._yaw = (self._yaw + float(obs.r) * self.dt) % (2 * math.pi)
+
+    def _frame(self, j: int, t: float, z: np.ndarray, pwm: dict, commanded: np.ndarray) -> Frame:
+        obs = observables_from_state(z, self.trim)
+        x_true = self.plant.state9()
+        true_obs = observables_from_state(x_true, self.trim)
+        nav = self._nav(x_true)
+        th, ph = float(true_obs.pitch), float(true_obs.roll)
+        accel = (  # specific force of steady flight at the true attitude
+            G0 * math.sin(th),
+            -G0 * math.cos(th) * math.sin(ph),
+            -G0 * math.cos(th) * math.cos(ph),
+        )
+        return Frame(
+            step=j,
+            time_s=t,
+            airspeed=float(obs.airspeed),
+            alpha=float(obs.alpha),
+            beta=float(obs.beta),
+            roll=float(obs.roll),
+            pitch=float(obs.pitch),
+            p=float(obs.p),
+            q=float(obs.q),
+            r=float(obs.r),
+            altitude=float(obs.altitude),
+            yaw=nav["yaw"],
+            north=nav["north"],
+            east=nav["east"],
+            v_north=nav["vn"],
+            v_east=nav["ve"],
+            v_down=nav["vd"],
+            accel=accel,
+            servo_pwm=pwm,
+            throttle=float(commanded[1]),
+        )
+
+    def _truth(self, j, t, x, z_true, v, z_sent, commanded, applied, pwm) -> dict[str, Any]:
+        names = self.model.state_names
+        trim_u = self.trim.inputs()
+        record: dict[str, Any] = {
+            "time_s": round(t, 9),
+            "step": j,
+            "state": _named(names, x),
+            "z_true": _named(self.model.measurement_names, z_true),
+            "noise": _named(self.model.measurement_names, v),
+            "z_sent": _named(self.model.measurement_names, z_sent),
+            "commanded": _named(INPUT_NAMES, commanded),
+            "applied": _named(INPUT_NAMES, applied),
+            "commanded_input": _named(INPUT_NAMES, commanded - trim_u),
+            "applied_input": _named(INPUT_NAMES, applied - trim_u),
+            "servo_pwm": {str(k): int(p) for k, p in sorted(pwm.items())},
+            "faults": [f.to_dict() for f in self.config.faults if f.active(t)],
+        }
+        record.update(self.plant.truth())
+        return record
+
+
+def _named(names: Sequence[str], values: np.ndarray) -> dict[str, float | None]:
+    """Name -> float, NaN as None (JSON has no NaN)."""
+    return {n: (float(v) if math.isfinite(v) else None) for n, v in zip(names, values, strict=True)}
+
+
+def _body_to_ned(phi: float, theta: float, psi: float) -> np.ndarray:
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cs, ss = math.cos(psi), math.sin(psi)
+    return np.array(
+        [
+            [ct * cs, sf * st * cs - cf * ss, cf * st * cs + sf * ss],
+            [ct * ss, sf * st * ss + cf * cs, cf * st * ss - sf * cs],
+            [-st, sf * ct, cf * ct],
+        ]
+    )

@@ -1,0 +1,260 @@
+"""Sans-I/O telemetry: one simulation step in, the MAVLink 2 frames due at that step out.
+
+Looks like an ArduPlane telemetry link: HEARTBEAT (fixed wing, ArduPilot, FBWA), SYS_STATUS,
+SYSTEM_TIME, ATTITUDE, HIGHRES_IMU, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, VFR_HUD, AOA_SSA and
+SERVO_OUTPUT_RAW. Units are the MAVLink spec's: rad and rad/s (ATTITUDE, HIGHRES_IMU), mm and
+cm/s and centidegrees (GLOBAL_POSITION_INT), degrees (AOA_SSA, VFR_HUD.heading), m and m/s
+(VFR_HUD, LOCAL_POSITION_NED), microseconds of PWM (SERVO_OUTPUT_RAW).
+
+Timing: every message describing step j carries t_j = j dt (time_boot_ms = t_j in ms,
+time_usec = t_j in us since boot; SYSTEM_TIME adds the epoch). A message of rate f is sent at
+the steps j with j % round(1 / (f dt)) == 0, so rates must be 1 / (k dt) for an integer k.
+
+Missing channels (a dropout fault, or NaN for any reason) are sent as NaN in the float fields
+that carry them, the MAVLink convention for "unknown"; HIGHRES_IMU also clears the matching
+``fields_updated`` bits and SYS_STATUS the health bit of that sensor. A message stops altogether
+when every measured quantity it carries is missing; GLOBAL_POSITION_INT, whose altitude is an
+integer field that cannot hold NaN, stops whenever the altitude is missing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import ModuleType
+
+G0 = 9.80665
+DEFAULT_RATES: dict[str, float] = {
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+    "SYSTEM_TIME": 1.0,
+    "ATTITUDE": 10.0,
+    "HIGHRES_IMU": 10.0,
+    "GLOBAL_POSITION_INT": 10.0,
+    "LOCAL_POSITION_NED": 10.0,
+    "VFR_HUD": 10.0,
+    "AOA_SSA": 10.0,
+    "SERVO_OUTPUT_RAW": 10.0,
+}
+MESSAGES: tuple[str, ...] = tuple(DEFAULT_RATES)
+EARTH_RADIUS = 6378137.0  # m, WGS-84 equatorial, for the flat-earth lat/lon of the track
+PLANE_MODE_FBWA = 5  # ArduPlane custom_mode: the autopilot holds pitch, roll and airspeed
+# SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR)
+_GYRO, _ACCEL, _MAG, _BARO, _DIFF, _GPS = 1, 2, 4, 8, 16, 32
+_AHRS, _MOTORS = 1 << 21, 1 << 15
+
+
+class TelemetryError(ValueError):
+    """Bad telemetry configuration (unknown message, rate not a divisor of the step rate)."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """What the aircraft would report at one step (SI units, radians; NaN = missing).
+
+    The measured quantities (airspeed .. altitude) come from the transmitted channel values;
+    the others (position, heading, velocity, accelerations) from the true state.
+    """
+
+    step: int
+    time_s: float
+    airspeed: float
+    alpha: float
+    beta: float
+    roll: float
+    pitch: float
+    p: float
+    q: float
+    r: float
+    altitude: float  # m AMSL
+    yaw: float  # rad, true heading of the nose
+    north: float  # m from home
+    east: float
+    v_north: float  # m/s ground velocity
+    v_east: float
+    v_down: float
+    accel: tuple[float, float, float]  # m/s^2 specific force, body axes
+    servo_pwm: Mapping[int, float]  # servo number (1-based) -> commanded PWM, us
+    throttle: float  # commanded, 0..1
+
+
+@dataclass(frozen=True)
+class Home:
+    """Where the flight starts; the default is ArduPilot SITL's home (CMAC, Australia)."""
+
+    lat_deg: float = -35.363261
+    lon_deg: float = 149.165230
+    alt_amsl: float = 584.0
+
+
+def _ok(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+@dataclass
+class TelemetryEncoder:
+    """Packs the messages due at each step with one MAVLink 2 sequence (sans-I/O)."""
+
+    dialect: ModuleType
+    dt: float
+    rates: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES))
+    home: Home = field(default_factory=Home)
+    epoch_s: float = 1767225600.0  # 2026-01-01T00:00:00Z: fixed so that a seed fixes the bytes
+    system_id: int = 1
+    component_id: int = 1
+
+    def __post_init__(self) -> None:
+        self.periods = message_periods(self.rates, self.dt)
+        self.mav = self.dialect.MAVLink(
+            None, srcSystem=self.system_id, srcComponent=self.component_id
+        )
+
+    def encode(self, frame: Frame) -> list[tuple[str, bytes]]:
+        """(message name, MAVLink 2 frame bytes) for each message due at ``frame.step``."""
+        out = []
+        for name in MESSAGES:
+            period = self.periods.get(name)
+            if period is None or frame.step % period:
+                continue
+            msg = getattr(self, f"_{name.lower()}")(frame)
+            if msg is not None:
+                out.append((name, msg.pack(self.mav)))
+        return out
+
+    # ---- one builder per message -------------------------------------------------------
+
+    def _boot_ms(self, f: Frame) -> int:
+        return round(f.time_s * 1000.0)
+
+    def _boot_us(self, f: Frame) -> int:
+        return round(f.time_s * 1e6)
+
+    def _heartbeat(self, f: Frame):
+        m = self.dialect
+        base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m.MAV_MODE_FLAG_SAFETY_ARMED
+        base |= m.MAV_MODE_FLAG_STABILIZE_ENABLED
+        return self.mav.heartbeat_encode(
+            m.MAV_TYPE_FIXED_WING, m.MAV_AUTOPILOT_ARDUPILOTMEGA, base, PLANE_MODE_FBWA,
+            m.MAV_STATE_ACTIVE,
+        )  # fmt: skip
+
+    def _sys_status(self, f: Frame):
+        present = _GYRO | _ACCEL | _BARO | _DIFF | _GPS | _AHRS | _MOTORS
+        health = present
+        if not _ok(f.p, f.q, f.r):
+            health &= ~_GYRO
+        if not _ok(f.altitude):
+            health &= ~(_BARO | _GPS)
+        if not _ok(f.airspeed):
+            health &= ~_DIFF
+        if not _ok(f.roll, f.pitch):
+            health &= ~_AHRS
+        return self.mav.sys_status_encode(
+            present, present, health, 200, 12600, -1, -1, 0, 0, 0, 0, 0, 0
+        )
+
+    def _system_time(self, f: Frame):
+        unix_us = round(self.epoch_s * 1e6) + self._boot_us(f)
+        return self.mav.system_time_encode(unix_us, self._boot_ms(f))
+
+    def _attitude(self, f: Frame):
+        if not _ok(f.roll) and not _ok(f.pitch) and not _ok(f.p, f.q, f.r):
+            return None
+        return self.mav.attitude_encode(
+            self._boot_ms(f), f.roll, f.pitch, _wrap_pi(f.yaw), f.p, f.q, f.r
+        )
+
+    def _highres_imu(self, f: Frame):
+        ax, ay, az = f.accel
+        gyro = (f.p, f.q, f.r)
+        updated = 0b111  # accelerometers
+        for bit, value in zip((3, 4, 5), gyro, strict=True):
+            updated |= (1 << bit) if _ok(value) else 0
+        abs_p, temp = _isa_pressure_hpa(f.altitude), _isa_temperature_c(f.altitude)
+        diff_p = 0.5 * 1.225 * f.airspeed**2 / 100.0  # hPa, indicated at sea-level density
+        updated |= (1 << 9 | 1 << 11 | 1 << 12) if _ok(f.altitude) else 0
+        updated |= (1 << 10) if _ok(f.airspeed) else 0
+        return self.mav.highres_imu_encode(
+            self._boot_us(f), ax, ay, az, *gyro, 0.0, 0.0, 0.0,
+            abs_p, diff_p, f.altitude, temp, updated,
+        )  # fmt: skip
+
+    def _lat_lon(self, f: Frame) -> tuple[int, int]:
+        lat = self.home.lat_deg + math.degrees(f.north / EARTH_RADIUS)
+        coslat = math.cos(math.radians(self.home.lat_deg))
+        lon = self.home.lon_deg + math.degrees(f.east / (EARTH_RADIUS * coslat))
+        return round(lat * 1e7), round(lon * 1e7)
+
+    def _global_position_int(self, f: Frame):
+        if not _ok(f.altitude):
+            return None
+        lat, lon = self._lat_lon(f)
+        alt_mm = round(f.altitude * 1000.0)
+        rel_mm = round((f.altitude - self.home.alt_amsl) * 1000.0)
+        vel = [round(v * 100.0) for v in (f.v_north, f.v_east, f.v_down)]
+        hdg = round(math.degrees(f.yaw) * 100.0) % 36000
+        return self.mav.global_position_int_encode(
+            self._boot_ms(f), lat, lon, alt_mm, rel_mm, *vel, hdg
+        )
+
+    def _local_position_ned(self, f: Frame):
+        z = -(f.altitude - self.home.alt_amsl)
+        return self.mav.local_position_ned_encode(
+            self._boot_ms(f), f.north, f.east, z, f.v_north, f.v_east, f.v_down
+        )
+
+    def _vfr_hud(self, f: Frame):
+        if not _ok(f.airspeed) and not _ok(f.altitude):
+            return None
+        ground = math.hypot(f.v_north, f.v_east)
+        heading = round(math.degrees(f.yaw)) % 360
+        throttle = round(min(max(f.throttle, 0.0), 1.0) * 100.0)
+        return self.mav.vfr_hud_encode(f.airspeed, ground, heading, throttle, f.altitude, -f.v_down)
+
+    def _aoa_ssa(self, f: Frame):
+        if not _ok(f.alpha) and not _ok(f.beta):
+            return None
+        return self.mav.aoa_ssa_encode(
+            self._boot_us(f), math.degrees(f.alpha), math.degrees(f.beta)
+        )
+
+    def _servo_output_raw(self, f: Frame):
+        pwm = [round(f.servo_pwm.get(i, 0)) for i in range(1, 9)]
+        # time_usec is uint32 in this message: it wraps after 71.6 minutes, as on the autopilot
+        return self.mav.servo_output_raw_encode(self._boot_us(f) % (1 << 32), 0, *pwm)
+
+
+def message_periods(rates: Mapping[str, float], dt: float) -> dict[str, int]:
+    """Steps between sends per message; a rate of 0 switches the message off."""
+    periods = {}
+    for name, hz in rates.items():
+        if name not in DEFAULT_RATES:
+            raise TelemetryError(
+                f"rate for {name!r}: unknown message; known: {', '.join(MESSAGES)}"
+            )
+        if not isinstance(hz, int | float) or hz < 0 or not math.isfinite(hz):
+            raise TelemetryError(f"rate for {name}: must be a number of Hz >= 0, got {hz!r}")
+        if hz == 0:
+            continue
+        steps = 1.0 / (hz * dt)
+        if steps < 1 - 1e-9 or abs(steps - round(steps)) > 1e-6:
+            allowed = ", ".join(f"{1 / (k * dt):g}" for k in (1, 2, 5, 10, 20))
+            raise TelemetryError(
+                f"rate for {name}: {hz:g} Hz is not 1/(k*dt) for dt = {dt:g} s; "
+                f"allowed e.g. {allowed} Hz, or 0 to switch it off"
+            )
+        periods[name] = round(steps)
+    return periods
+
+
+def _wrap_pi(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def _isa_pressure_hpa(alt: float) -> float:
+    return 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+
+
+def _isa_temperature_c(alt: float) -> float:
+    return 15.0 - 0.0065 * alt
