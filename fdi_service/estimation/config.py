@@ -15,7 +15,7 @@ class SupervisorConfig:
     alpha: float = 0.05
     adaptation_window: int = 10
     isolation_steps: int = 20
-    detector_window: int = 5
+    detector_windows: tuple[int, ...] = (5, 50)
     false_alarm_probability: float = 1e-7
     clear_window: int = 30
     clear_probability: float = 0.01
@@ -41,13 +41,18 @@ class SupervisorConfig:
                 raise ConfigError(f"supervisor.{key}", value, "must be strictly between 0 and 1")
         positive = {
             "adaptation_window": self.adaptation_window,
-            "detector_window": self.detector_window,
             "clear_window": self.clear_window,
             "dropout_steps": self.dropout_steps,
         }
         for key, value in positive.items():
             if value < 1:
                 raise ConfigError(f"supervisor.{key}", value, "must be a whole number >= 1")
+        if not self.detector_windows or min(self.detector_windows) < 1:
+            raise ConfigError(
+                "supervisor.detector_windows",
+                list(self.detector_windows),
+                "must be whole numbers >= 1",
+            )
         if not 1 <= self.isolation_steps <= 200:
             raise ConfigError(
                 "supervisor.isolation_steps",

@@ -25,18 +25,29 @@ def chi2_table(probability: float, max_dof: int) -> np.ndarray:
 
 @dataclass
 class WindowedSum:
-    """Running sum of the last ``width`` NQI values of each batch member and their dof."""
+    """Sums of the last w NQI values of each batch member, for one or more window widths w.
 
-    nqi: np.ndarray  # (R, width)
-    dof: np.ndarray  # (R, width) int
-    thresholds: np.ndarray  # chi2_table for the window
+    A short window reacts within a few steps to a large fault; a long one accumulates a small
+    persistent fault. Each width is tested at probability / len(widths) (Bonferroni), so the
+    per-step false-alarm probability of the combined test stays below ``probability``.
+    """
+
+    nqi: np.ndarray  # (R, max width), oldest first
+    dof: np.ndarray  # (R, max width) int
+    widths: tuple[int, ...]
+    thresholds: tuple[np.ndarray, ...]  # chi2_table per width
 
     @classmethod
-    def create(cls, runs: int, width: int, channels: int, probability: float) -> WindowedSum:
+    def create(
+        cls, runs: int, widths: int | tuple[int, ...], channels: int, probability: float
+    ) -> WindowedSum:
+        widths = (widths,) if isinstance(widths, int) else tuple(sorted(set(widths)))
+        share = probability / len(widths)
         return cls(
-            nqi=np.zeros((runs, width)),
-            dof=np.zeros((runs, width), dtype=int),
-            thresholds=chi2_table(probability, width * channels),
+            nqi=np.zeros((runs, max(widths))),
+            dof=np.zeros((runs, max(widths)), dtype=int),
+            widths=widths,
+            thresholds=tuple(chi2_table(share, width * channels) for width in widths),
         )
 
     def push(self, index: np.ndarray, nqi: np.ndarray, dof: np.ndarray) -> None:
@@ -50,10 +61,15 @@ class WindowedSum:
         self.dof[index] = 0
 
     def statistic(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The window sums and their thresholds for the members in ``index``."""
-        total_dof = self.dof[index].sum(axis=-1)
-        return self.nqi[index].sum(axis=-1), self.thresholds[total_dof]
-
-    def filled(self, index: np.ndarray) -> np.ndarray:
-        """Members whose every slot holds a step with at least one channel."""
-        return np.all(self.dof[index] > 0, axis=-1)
+        """Per member: the window sum and threshold of the width closest to (or over) alarm."""
+        best_stat = best_thr = None
+        for width, table in zip(self.widths, self.thresholds, strict=True):
+            stat = self.nqi[index, -width:].sum(axis=-1)
+            thr = table[self.dof[index, -width:].sum(axis=-1)]
+            if best_stat is None:
+                best_stat, best_thr = stat, thr
+                continue
+            closer = stat * best_thr > best_stat * thr
+            best_stat = np.where(closer, stat, best_stat)
+            best_thr = np.where(closer, thr, best_thr)
+        return best_stat, best_thr

@@ -10,9 +10,13 @@ Default (ours): a bank of hypothesis filters, each of which explains one fault e
 - "actuator j": the state augmented with an unknown bias d_j on input j (a random walk), which
   covers loss of effectiveness, stuck, hard-over and floating surfaces: all of them add B_j d_j(k)
   to the dynamics for some unknown d_j(k).
+- "none": the nominal filter itself, so that the confidence can say when no fault explains the
+  data better than the nominal model (a false alarm).
 The bank starts from the detecting filter's state a few steps before the detection and scores
-each hypothesis by how consistent its innovations are (sum of NQI against its degrees of
-freedom). The most consistent hypothesis names the class and the channel.
+each hypothesis by the chi-square tail probability of its summed NQI over its degrees of
+freedom: a right hypothesis has white, nominal innovations and a probability of order one; a
+wrong one, against a real fault, a vanishing one. The most probable fault hypothesis names the
+class and the channel.
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import logsumexp
+from scipy.stats import chi2
 
 from fdi_service.estimation.kalman import predict_covariance, predict_state, update
 from fdi_service.estimation.types import FaultClass
@@ -44,8 +50,8 @@ def actuator_from_fading(mean_fading: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Hypothesis:
-    fault_class: FaultClass
-    index: int  # measurement channel index (sensor) or input index (actuator)
+    fault_class: FaultClass | None  # None: no fault
+    index: int  # measurement channel index (sensor) or input index (actuator); -1 for none
     name: str
 
 
@@ -60,14 +66,19 @@ class BankState:
 
 
 class HypothesisBank:
-    """K = N sensor + (inputs with a non-zero B column) actuator hypothesis filters, batched."""
+    """1 + N sensor + (inputs with a non-zero B column) actuator hypothesis filters, batched."""
 
     def __init__(self, model: LinearModel, bias_std: float, bias_initial_std: float) -> None:
         n, N = model.n_states, model.n_measurements
         actuators = [j for j in range(model.n_inputs) if np.linalg.norm(model.B[:, j]) > 0]
-        self.hypotheses = [
-            Hypothesis(FaultClass.SENSOR, i, name) for i, name in enumerate(model.measurement_names)
-        ] + [Hypothesis(FaultClass.ACTUATOR, j, model.input_names[j]) for j in actuators]
+        self.hypotheses = (
+            [Hypothesis(None, -1, "none")]
+            + [
+                Hypothesis(FaultClass.SENSOR, i, name)
+                for i, name in enumerate(model.measurement_names)
+            ]
+            + [Hypothesis(FaultClass.ACTUATOR, j, model.input_names[j]) for j in actuators]
+        )
         K = len(self.hypotheses)
         size = n + 1  # one extra state: the actuator bias (an inert pad for sensor hypotheses)
         self.A = np.zeros((K, size, size))
@@ -80,7 +91,7 @@ class HypothesisBank:
         for k, hypothesis in enumerate(self.hypotheses):
             if hypothesis.fault_class is FaultClass.SENSOR:
                 self.used[k, hypothesis.index] = False
-            else:
+            elif hypothesis.fault_class is FaultClass.ACTUATOR:
                 self.A[k, :n, n] = model.B[:, hypothesis.index]
                 self.process_noise[k, n, n] = bias_std**2
                 self.pad_variance[k] = bias_initial_std**2
@@ -118,15 +129,13 @@ class HypothesisBank:
 
     @staticmethod
     def decide(state: BankState) -> tuple[np.ndarray, np.ndarray]:
-        """Most consistent hypothesis per run, and a confidence in [0, 1].
-
-        Consistency is the excess of the summed NQI over its degrees of freedom (its mean under
-        the hypothesis). The confidence is the best hypothesis' share of exp(-excess / 2) over
-        all hypotheses: 1 when every other one is far worse, 0.5 for a tie between two.
-        """
-        excess = state.nqi_sum - state.dof_sum
-        best = np.argmin(excess, axis=-1)
-        relative = excess - np.take_along_axis(excess, best[:, None], axis=-1)
-        weights = np.exp(-0.5 * np.minimum(relative, 700.0))
-        confidence = 1.0 / weights.sum(axis=-1)
+        """Most probable fault hypothesis per run (index into ``hypotheses``, never "none"),
+        and a confidence in [0, 1]: its share of the tail probabilities of all hypotheses,
+        "none" included. Near 1 when nothing else explains the data; small for a false alarm,
+        where the nominal model explains the data as well as any fault does."""
+        log_p = chi2.logsf(state.nqi_sum, np.maximum(state.dof_sum, 1))
+        faults = log_p[:, 1:]
+        best = 1 + np.argmax(faults, axis=-1)
+        best_log_p = np.take_along_axis(log_p, best[:, None], axis=-1)[:, 0]
+        confidence = np.exp(best_log_p - logsumexp(log_p, axis=-1))
         return best, confidence

@@ -201,7 +201,7 @@ class BatchSupervisor:
             self.detector = WindowedSum.create(runs, 1, N, cfg.alpha)
         else:
             self.detector = WindowedSum.create(
-                runs, cfg.detector_window, N, cfg.false_alarm_probability
+                runs, cfg.detector_windows, N, cfg.false_alarm_probability
             )
         self.clearing = WindowedSum.create(runs, cfg.clear_window, N, cfg.clear_probability)
         self.bank = HypothesisBank(model, cfg.actuator_bias_std, cfg.actuator_bias_initial_std)
@@ -290,13 +290,16 @@ class BatchSupervisor:
         return reasons
 
     def _initialise(self, runs: np.ndarray, z: np.ndarray, present: np.ndarray) -> None:
-        """x(0/0) from the first measurement by least squares over the channels present."""
+        """x(0/0) = H^+ z(0) over the channels present, P(0/0) = P_ss + H^+ R H^+T.
+
+        The first measurement's own noise is in x(0/0), so its covariance is added to the
+        steady-state one: the first innovations are then consistent and do not alarm.
+        """
         Hm = self.model.H * present[runs][:, :, None]
-        self.x[runs] = np.einsum(
-            "rij,rj->ri", np.linalg.pinv(Hm), np.where(present[runs], z[runs], 0)
-        )
-        self.P[runs] = self.P_steady
-        self.steady[runs] = True
+        H_pinv = np.linalg.pinv(Hm)
+        self.x[runs] = np.einsum("rij,rj->ri", H_pinv, np.where(present[runs], z[runs], 0))
+        self.P[runs] = self.P_steady + H_pinv @ self.model.R @ transpose(H_pinv)
+        self.steady[runs] = False
         self.initialised[runs] = True
         self.okf_innovation[runs] = 0.0
 
