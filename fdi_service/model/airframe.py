@@ -1,0 +1,523 @@
+"""Airframe files: load, validate strictly, and turn into the paper's discrete linear model.
+
+Two formats (the top-level ``format`` key):
+
+- ``"physical"`` (fdi_service/airframes/zagi.toml): mass, inertia, geometry, propeller and
+  aerodynamic coefficients; the model is trimmed (:mod:`trim`), linearised into the template of
+  eqs. A-1/A-2 (:mod:`stability`, :mod:`linearise`) and discretised with a zero-order hold.
+- ``"linear"`` (tests/data/*.toml): A, B, G, H, Q, R and dt given directly (eq. A-3), optional
+  names and trim, so other aircraft can be used; H may be any full-rank matrix.
+
+Both carry a [mavlink] table (:class:`MavlinkMapping`). Every key is checked: a missing,
+unknown or bad value raises :class:`ConfigError` naming the key, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+import types
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdi_service.config import ConfigError
+from fdi_service.model import linearise
+from fdi_service.model.linear_model import INPUT_NAMES, STATE_NAMES, LinearModel, Trim
+from fdi_service.model.mavlink_mapping import MavlinkMapping
+from fdi_service.model.parameters import AircraftParameters
+from fdi_service.model.stability import StabilityDerivatives, stability_derivatives
+from fdi_service.model.trim import TrimError, solve_trim
+
+__all__ = [
+    "Airframe",
+    "ConfigError",
+    "MavlinkMapping",
+    "ModelOptions",
+    "bundled_airframe_path",
+    "load_airframe",
+]
+
+_MISSING = "<missing>"
+# Beside the package's modules, both in a checkout and in an installed wheel (package data).
+# (Not importlib.resources: this checkout's editable install maps fdi_service as a namespace.)
+_BUNDLED = Path(__file__).resolve().parent.parent / "airframes"
+
+
+def _words(text: str) -> tuple[str, ...]:
+    return tuple(text.split())
+
+
+_OPTIONS = {
+    "drag_model": ("polar", "linear"),
+    "elevator_drag": ("zero", "table"),
+    "rudder": ("none", "aerosonde_standin"),
+    "dw_dq": ("u0", "u0+Zq"),
+}
+_POSITIVE = {"mass", "Jx", "Jy", "Jz", "S", "b", "c", "rho", "g", "S_prop", "C_prop", "k_motor"}
+_PHYSICAL_SECTIONS: dict[str, tuple[str, ...]] = {
+    "mass_properties": ("mass", "Jx", "Jy", "Jz", "Jxz"),
+    "geometry": ("S", "b", "c"),
+    "environment": ("rho", "g"),
+    "propeller": ("S_prop", "C_prop", "k_motor", "k_Tp", "k_Omega"),
+    "drag_polar": ("C_Dp", "e"),
+    "stall": ("M", "alpha0", "epsilon"),
+    "longitudinal": _words("C_L0 C_La C_Lq C_Lde C_D0 C_Da C_Dq C_Dde C_m0 C_ma C_mq C_mde"),
+    "lateral": _words(
+        "C_Y0 C_Yb C_Yp C_Yr C_Yda C_Ydr C_l0 C_lb C_lp C_lr C_lda C_ldr "
+        "C_n0 C_nb C_np C_nr C_nda C_ndr"
+    ),
+    "rudder_standin": ("C_Ydr", "C_ldr", "C_ndr"),
+}
+_MAVLINK_KEYS = _words(
+    "elevon_left_servo elevon_right_servo throttle_servo rudder_servo pwm_center_us "
+    "elevon_throw_us elevon_throw_deg pwm_min_us pwm_max_us throttle_pwm_min_us "
+    "throttle_pwm_max_us"
+)
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """The documented modelling choices of a physical airframe file ([options])."""
+
+    drag_model: str = "polar"
+    elevator_drag: str = "zero"
+    rudder: str = "none"
+    dw_dq: str = "u0"
+
+
+@dataclass(frozen=True)
+class TrimRequest:
+    airspeed: float
+    altitude: float
+    dt: float
+
+
+@dataclass(frozen=True)
+class ControlLimits:
+    elevon_max: float  # rad
+    throttle_min: float
+    throttle_max: float
+
+
+@dataclass(frozen=True, eq=False)
+class Airframe:
+    """A loaded airframe file. ``parameters`` is None for a ``"linear"`` file."""
+
+    name: str
+    description: str
+    source: str
+    format: str
+    mavlink: MavlinkMapping
+    sensor_noise_std: Mapping[str, float]
+    process_noise_std: Mapping[str, float]
+    measurement_names: tuple[str, ...]
+    G: np.ndarray
+    H: np.ndarray
+    parameters: AircraftParameters | None = None
+    options: ModelOptions | None = None
+    trim_request: TrimRequest | None = None
+    limits: ControlLimits | None = None
+    direct_model: LinearModel | None = None
+
+    def trim(self) -> Trim:
+        """The operating point: solved (physical) or as given in the file (linear)."""
+        if self.direct_model is not None:
+            return self.direct_model.trim
+        req, lim = self.trim_request, self.limits
+        try:
+            return solve_trim(
+                self.parameters,
+                req.airspeed,
+                altitude=req.altitude,
+                elevator_limit=lim.elevon_max,
+                throttle_range=(lim.throttle_min, lim.throttle_max),
+            )
+        except TrimError as exc:
+            raise ConfigError("trim.airspeed", req.airspeed, f"{exc} ({self.source})") from exc
+
+    def stability_derivatives(self, trim: Trim | None = None) -> StabilityDerivatives:
+        self._require_physical("stability derivatives")
+        return stability_derivatives(self.parameters, trim or self.trim())
+
+    def continuous_matrices(self, trim: Trim | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous (A, B) of eq. A-3 (template of eqs. A-1/A-2) at the trim."""
+        derivs = self.stability_derivatives(trim)
+        return linearise.continuous_matrices(derivs, dw_dq=self.options.dw_dq)
+
+    def linear_model(self) -> LinearModel:
+        """The discrete model x(j+1) = A x + B u + G w, z = H x + V (eq. A-3)."""
+        if self.direct_model is not None:
+            return self.direct_model
+        trim = self.trim()
+        a, b = self.continuous_matrices(trim)
+        ad, bd = linearise.discretise(a, b, self.trim_request.dt)
+        return LinearModel(
+            A=ad,
+            B=bd,
+            G=self.G,
+            H=self.H,
+            Q=np.diag(np.square(list(self.process_noise_std.values()))),
+            R=np.diag(np.square(list(self.sensor_noise_std.values()))),
+            dt=self.trim_request.dt,
+            measurement_names=self.measurement_names,
+            trim=trim,
+            name=self.name,
+        )
+
+    def _require_physical(self, what: str) -> None:
+        if self.parameters is None:
+            raise ValueError(f"airframe {self.name!r} gives a linear model directly: no {what}")
+
+
+def bundled_airframe_path(name: str) -> Path:
+    """Path of the bundled airframe file ``name`` (it may not exist)."""
+    return _BUNDLED / f"{name}.toml"
+
+
+def load_airframe(name_or_path: str | Path = "zagi") -> Airframe:
+    """A bundled airframe (fdi_service/airframes/<name>.toml) or any airframe .toml file."""
+    source, text = _read(name_or_path)
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("airframe", source, f"is not valid TOML ({exc})") from exc
+    ctx = _Ctx(source)
+    fmt = ctx.choice(doc, "format", ("physical", "linear"), "")
+    if fmt == "physical":
+        return _load_physical(doc, ctx)
+    return _load_linear(doc, ctx)
+
+
+def _read(name_or_path: str | Path) -> tuple[str, str]:
+    text_name = str(name_or_path)
+    is_path = isinstance(name_or_path, Path) or text_name.endswith(".toml") or "/" in text_name
+    if not is_path:
+        bundled = bundled_airframe_path(text_name)
+        if not bundled.is_file():
+            known = sorted(
+                p.name.removesuffix(".toml") for p in _BUNDLED.iterdir() if p.name.endswith(".toml")
+            )
+            raise ConfigError(
+                "airframe", text_name, f"unknown bundled airframe; known: {', '.join(known)}"
+            )
+        return f"bundled:{text_name}.toml", bundled.read_text()
+    path = Path(name_or_path)
+    try:
+        return str(path), path.read_text()
+    except OSError as exc:
+        raise ConfigError("airframe", str(path), f"cannot be read ({exc.strerror})") from exc
+
+
+class _Ctx:
+    """Checks values of one file; every error names the dotted key and the file."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def error(self, key: str, value: object, allowed: str) -> ConfigError:
+        return ConfigError(key, value, f"{allowed} (airframe file {self.source})")
+
+    def keys(self, table: Mapping, prefix: str, required: tuple[str, ...], optional=()) -> None:
+        known = set(required) | set(optional)
+        for key in table:
+            if key not in known:
+                raise self.error(
+                    prefix + key, table[key], f"unknown key; known: {', '.join(sorted(known))}"
+                )
+        for key in required:
+            if key not in table:
+                raise self.error(prefix + key, _MISSING, "required key is missing")
+
+    def table(self, doc: Mapping, key: str, prefix: str = "") -> Mapping:
+        if key not in doc:
+            raise self.error(prefix + key, _MISSING, "required table is missing")
+        value = doc[key]
+        if not isinstance(value, Mapping):
+            raise self.error(prefix + key, value, "must be a table")
+        return value
+
+    def number(self, table: Mapping, key: str, prefix: str, lo=None, hi=None, open_lo=False):
+        value = table.get(key, _MISSING)
+        full = prefix + key
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.error(full, value, "must be a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise self.error(full, value, "must be finite")
+        if lo is not None and (value <= lo if open_lo else value < lo):
+            raise self.error(full, value, f"must be {'>' if open_lo else '>='} {lo:g}")
+        if hi is not None and value > hi:
+            raise self.error(full, value, f"must be <= {hi:g}")
+        return value
+
+    def integer(self, table: Mapping, key: str, prefix: str, lo: int, hi: int) -> int:
+        value = table.get(key, _MISSING)
+        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+            raise self.error(prefix + key, value, f"must be an integer in {lo}..{hi}")
+        return value
+
+    def choice(self, table: Mapping, key: str, allowed: tuple[str, ...], prefix: str) -> str:
+        value = table.get(key, _MISSING)
+        if value not in allowed:
+            raise self.error(prefix + key, value, f"must be one of {', '.join(map(repr, allowed))}")
+        return value
+
+    def text(self, table: Mapping, key: str, prefix: str) -> str:
+        value = table.get(key, _MISSING)
+        if not isinstance(value, str) or not value.strip():
+            raise self.error(prefix + key, value, "must be a non-empty string")
+        return value
+
+    def names(self, value: object, key: str, count: int) -> tuple[str, ...]:
+        ok = isinstance(value, list) and all(isinstance(v, str) and v for v in value)
+        if not ok or len(value) != count or len(set(value)) != count:
+            raise self.error(key, value, f"must be a list of {count} distinct names")
+        return tuple(value)
+
+    def matrix(self, value: object, key: str, shape: tuple[int | None, int | None]) -> np.ndarray:
+        rows, cols = shape
+        want = f"{rows if rows else 'n'} x {cols if cols else 'm'}"
+        if not (isinstance(value, list) and value and all(isinstance(r, list) for r in value)):
+            raise self.error(key, value, f"must be a non-empty list of rows ({want} numbers)")
+        widths = {len(r) for r in value}
+        flat = [x for r in value for x in r]
+        if len(widths) != 1 or any(
+            isinstance(x, bool) or not isinstance(x, int | float) for x in flat
+        ):
+            raise self.error(key, value, f"must be a rectangular matrix of numbers ({want})")
+        arr = np.array(value, dtype=float)
+        if (rows and arr.shape[0] != rows) or (cols and arr.shape[1] != cols):
+            raise self.error(key, f"{arr.shape[0]} x {arr.shape[1]}", f"must be {want}")
+        if not np.all(np.isfinite(arr)):
+            raise self.error(key, value, "must contain finite numbers only")
+        return arr
+
+
+def _load_physical(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
+    top = ("format", "name", "description", *_PHYSICAL_SECTIONS)
+    top += ("options", "trim", "limits", "sensor_noise_std", "process_noise_std")
+    top += ("matrices", "mavlink")
+    ctx.keys(doc, "", top)
+    values: dict[str, float] = {}
+    standin: dict[str, float] = {}
+    for section, keys in _PHYSICAL_SECTIONS.items():
+        table = ctx.table(doc, section)
+        ctx.keys(table, f"{section}.", keys)
+        into = standin if section == "rudder_standin" else values
+        for key in keys:
+            lo = 0.0 if key in _POSITIVE else None
+            into[key] = ctx.number(table, key, f"{section}.", lo=lo, open_lo=key in _POSITIVE)
+    _check_physics(doc, values, ctx)
+
+    opt_table = ctx.table(doc, "options")
+    ctx.keys(opt_table, "options.", tuple(_OPTIONS))
+    options = ModelOptions(
+        **{k: ctx.choice(opt_table, k, v, "options.") for k, v in _OPTIONS.items()}
+    )
+    if options.elevator_drag == "zero":
+        values["C_Dde"] = 0.0
+    if options.rudder == "aerosonde_standin":
+        values.update(standin)
+    params = AircraftParameters(drag_model=options.drag_model, **values)
+
+    trim_t = ctx.table(doc, "trim")
+    ctx.keys(trim_t, "trim.", ("airspeed", "altitude", "dt"))
+    trim_request = TrimRequest(
+        airspeed=ctx.number(trim_t, "airspeed", "trim.", lo=0.0, open_lo=True),
+        altitude=ctx.number(trim_t, "altitude", "trim."),
+        dt=ctx.number(trim_t, "dt", "trim.", lo=0.0, open_lo=True),
+    )
+    lim_t = ctx.table(doc, "limits")
+    ctx.keys(lim_t, "limits.", ("elevon_max_deg", "throttle_min", "throttle_max"))
+    t_min = ctx.number(lim_t, "throttle_min", "limits.", lo=0.0, hi=1.0)
+    limits = ControlLimits(
+        elevon_max=math.radians(
+            ctx.number(lim_t, "elevon_max_deg", "limits.", lo=0.0, hi=90.0, open_lo=True)
+        ),
+        throttle_min=t_min,
+        throttle_max=ctx.number(lim_t, "throttle_max", "limits.", lo=t_min, hi=1.0),
+    )
+
+    mat = ctx.table(doc, "matrices")
+    ctx.keys(mat, "matrices.", ("G", "H", "measurement_names"))
+    g_mat = _identity_or_matrix(ctx, mat["G"], "matrices.G", (9, 9))
+    h_mat = _identity_or_matrix(ctx, mat["H"], "matrices.H", (None, 9))
+    meas = ctx.names(mat["measurement_names"], "matrices.measurement_names", h_mat.shape[0])
+    _check_full_rank(ctx, h_mat, "matrices.H")
+    return Airframe(
+        name=ctx.text(doc, "name", ""),
+        description=ctx.text(doc, "description", ""),
+        source=ctx.source,
+        format="physical",
+        mavlink=_mavlink(doc, ctx),
+        sensor_noise_std=_stds(ctx, doc, "sensor_noise_std", meas),
+        process_noise_std=_stds(ctx, doc, "process_noise_std", STATE_NAMES),
+        measurement_names=meas,
+        G=g_mat,
+        H=h_mat,
+        parameters=params,
+        options=options,
+        trim_request=trim_request,
+        limits=limits,
+    )
+
+
+def _check_physics(doc: Mapping, values: dict[str, float], ctx: _Ctx) -> None:
+    """Ranges that are not a plain sign: inertia positive definite, stall and polar sensible."""
+    jx, jz, jxz = values["Jx"], values["Jz"], values["Jxz"]
+    if jx * jz - jxz * jxz <= 0.0:
+        raise ctx.error(
+            "mass_properties.Jxz", jxz, f"must satisfy Jxz^2 < Jx Jz = {jx * jz:g} (inertia > 0)"
+        )
+    if not 0.0 < values["e"] <= 1.0:
+        raise ctx.error("drag_polar.e", values["e"], "must be in (0, 1]")
+    if values["M"] <= 0.0:
+        raise ctx.error("stall.M", values["M"], "must be > 0")
+    if not 0.0 < values["alpha0"] < math.pi / 2:
+        raise ctx.error("stall.alpha0", values["alpha0"], "must be in (0, pi/2) rad")
+    if values["C_La"] <= 0.0:
+        raise ctx.error("longitudinal.C_La", values["C_La"], "must be > 0 (lift must grow)")
+
+
+def _identity_or_matrix(ctx: _Ctx, value: object, key: str, shape) -> np.ndarray:
+    if value == "identity":
+        return np.eye(9)
+    if isinstance(value, str):
+        raise ctx.error(key, value, "must be 'identity' or a list of rows")
+    return ctx.matrix(value, key, shape)
+
+
+def _check_full_rank(ctx: _Ctx, h: np.ndarray, key: str) -> None:
+    rank = int(np.linalg.matrix_rank(h))
+    if rank != min(h.shape):
+        raise ctx.error(key, f"rank {rank}", f"must have full rank {min(h.shape)}")
+
+
+def _stds(ctx: _Ctx, doc: Mapping, section: str, names: tuple[str, ...]) -> Mapping[str, float]:
+    table = ctx.table(doc, section)
+    ctx.keys(table, f"{section}.", names)
+    stds = {k: ctx.number(table, k, f"{section}.", lo=0.0, open_lo=True) for k in names}
+    return types.MappingProxyType(stds)
+
+
+def _mavlink(doc: Mapping, ctx: _Ctx) -> MavlinkMapping:
+    t = ctx.table(doc, "mavlink")
+    pre = "mavlink."
+    ctx.keys(t, pre, _MAVLINK_KEYS)
+    servos = {k: ctx.integer(t, k, pre, 1, 16) for k in _MAVLINK_KEYS[:3]}
+    rudder = t["rudder_servo"]
+    rudder = None if rudder == "none" else ctx.integer(t, "rudder_servo", pre, 1, 16)
+    used = [*servos.values(), *([rudder] if rudder else [])]
+    if len(set(used)) != len(used):
+        raise ctx.error("mavlink servos", used, "servo numbers must be distinct")
+    pwm = {k: ctx.number(t, k, pre, lo=0.0, hi=3000.0) for k in _MAVLINK_KEYS[4:]}
+    if not pwm["pwm_min_us"] < pwm["pwm_center_us"] < pwm["pwm_max_us"]:
+        raise ctx.error(
+            "mavlink.pwm_center_us",
+            pwm["pwm_center_us"],
+            "must lie between pwm_min_us and pwm_max_us",
+        )
+    if pwm["throttle_pwm_max_us"] <= pwm["throttle_pwm_min_us"]:
+        raise ctx.error(
+            "mavlink.throttle_pwm_max_us",
+            pwm["throttle_pwm_max_us"],
+            "must exceed throttle_pwm_min_us",
+        )
+    for key in ("elevon_throw_us", "elevon_throw_deg"):
+        if pwm[key] <= 0.0:
+            raise ctx.error(pre + key, pwm[key], "must be > 0")
+    return MavlinkMapping(
+        **servos,
+        rudder_servo=rudder,
+        pwm_center_us=pwm["pwm_center_us"],
+        pwm_per_rad=pwm["elevon_throw_us"] / math.radians(pwm["elevon_throw_deg"]),
+        pwm_min_us=pwm["pwm_min_us"],
+        pwm_max_us=pwm["pwm_max_us"],
+        throttle_pwm_min_us=pwm["throttle_pwm_min_us"],
+        throttle_pwm_max_us=pwm["throttle_pwm_max_us"],
+    )
+
+
+def _load_linear(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
+    ctx.keys(doc, "", ("format", "name", "model", "mavlink"), ("description", "trim"))
+    m = ctx.table(doc, "model")
+    names = ("state_names", "input_names", "measurement_names")
+    ctx.keys(m, "model.", ("dt", "A", "B", "G", "H", "Q", "R"), names)
+    a = ctx.matrix(m["A"], "model.A", (None, None))
+    n = a.shape[0]
+    if a.shape != (n, n):
+        raise ctx.error("model.A", f"{a.shape[0]} x {a.shape[1]}", "must be square")
+    b = ctx.matrix(m["B"], "model.B", (n, None))
+    g = ctx.matrix(m["G"], "model.G", (n, None))
+    h = ctx.matrix(m["H"], "model.H", (None, n))
+    q = _covariance(ctx, m["Q"], "model.Q", g.shape[1])
+    r = _covariance(ctx, m["R"], "model.R", h.shape[0])
+    _check_full_rank(ctx, h, "model.H")
+    dt = ctx.number(m, "dt", "model.", lo=0.0, open_lo=True)
+    states = _names(ctx, m, "state_names", n, STATE_NAMES, "x")
+    inputs = _names(ctx, m, "input_names", b.shape[1], INPUT_NAMES, "u")
+    default_meas = states if np.array_equal(h, np.eye(n)) else ()
+    meas = _names(ctx, m, "measurement_names", h.shape[0], default_meas, "z")
+    trim = _direct_trim(doc, ctx)
+    name = ctx.text(doc, "name", "")
+    model = LinearModel(
+        A=a,
+        B=b,
+        G=g,
+        H=h,
+        Q=q,
+        R=r,
+        dt=dt,
+        state_names=states,
+        input_names=inputs,
+        measurement_names=meas,
+        trim=trim,
+        name=name,
+    )
+    w_names = states if g.shape[1] == n else tuple(f"w{i + 1}" for i in range(g.shape[1]))
+    return Airframe(
+        name=name,
+        description=doc.get("description", ""),
+        source=ctx.source,
+        format="linear",
+        mavlink=_mavlink(doc, ctx),
+        sensor_noise_std=types.MappingProxyType(dict(zip(meas, np.sqrt(np.diag(r)), strict=True))),
+        process_noise_std=types.MappingProxyType(
+            dict(zip(w_names, np.sqrt(np.diag(q)), strict=True))
+        ),
+        measurement_names=meas,
+        G=g,
+        H=h,
+        direct_model=model,
+    )
+
+
+def _covariance(ctx: _Ctx, value: object, key: str, size: int) -> np.ndarray:
+    mat = ctx.matrix(value, key, (size, size))
+    if not np.allclose(mat, mat.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(mat).max())):
+        raise ctx.error(key, value, "must be symmetric")
+    if np.linalg.eigvalsh(mat).min() <= 0.0:
+        raise ctx.error(key, value, "must be positive definite")
+    return mat
+
+
+def _names(ctx, table, key, count, default, prefix) -> tuple[str, ...]:
+    if key in table:
+        return ctx.names(table[key], f"model.{key}", count)
+    if len(default) == count:
+        return tuple(default)
+    return tuple(f"{prefix}{i + 1}" for i in range(count))
+
+
+def _direct_trim(doc: Mapping, ctx: _Ctx) -> Trim:
+    if "trim" not in doc:
+        return Trim()
+    t = ctx.table(doc, "trim")
+    fields = tuple(Trim.__dataclass_fields__)
+    ctx.keys(t, "trim.", (), fields)
+    values = {k: ctx.number(t, k, "trim.") for k in t}
+    return replace(Trim(), **values)
