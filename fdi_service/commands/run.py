@@ -1,0 +1,146 @@
+"""`fdi-service run`: the onboard daemon on a live MAVLink link.
+
+Configuration comes from the bundled defaults, then ``--config FILE``, then the flags; the
+result is validated before any socket opens, so a bad value stops the start with the key, the
+value and what is allowed (exit 2). SIGTERM and SIGINT stop it cleanly: the open step is
+flushed, the Rerun recording and the report are closed, then the links.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import sys
+from typing import Any
+
+from fdi_service.config import ConfigError, load_config
+from fdi_service.links import LinkError
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="monitor a live MAVLink link and alert on sensor/actuator faults",
+        description="Watch an autopilot's MAVLink streams, run the RAKF supervisor, and send "
+        "STATUSTEXT alerts, FDI_STATUS and NAMED_VALUE_FLOAT telemetry and a heartbeat.",
+    )
+    p.add_argument(
+        "--connect",
+        metavar="URL",
+        help="autopilot link: udpin:HOST:PORT, udp:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
+        "/dev/ttyX,BAUD (default: [link] connect, udpin:0.0.0.0:14550)",
+    )
+    p.add_argument(
+        "--out",
+        action="append",
+        default=None,
+        metavar="URL",
+        help="extra output link for alerts and telemetry (repeatable; replaces [link] out)",
+    )
+    p.add_argument("--config", metavar="FILE", help="TOML file overriding the defaults")
+    p.add_argument(
+        "--rerun",
+        metavar="spawn|serve|save:PATH",
+        help="log steps to Rerun: spawn a viewer, serve over gRPC, or save an .rrd file",
+    )
+    p.add_argument("--report", metavar="PATH", help="write events and stats as JSON on exit")
+    p.add_argument("--system-id", type=int, help="our MAVLink system id (default 1)")
+    p.add_argument("--component-id", type=int, help="our component id (default 191)")
+    p.add_argument("--status-rate", type=float, metavar="HZ", help="FDI_STATUS rate")
+    p.add_argument(
+        "--no-send-on-connect",
+        action="store_true",
+        help="send alerts only to --out links, not back on the autopilot link",
+    )
+    p.add_argument("--quiet", action="store_true", help="do not echo alerts on stdout")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--summary-json", action="store_true", help="print the exit summary as JSON")
+    p.set_defaults(func=main)
+
+
+def build_config(args: argparse.Namespace) -> dict[str, Any]:
+    """Defaults < --config file < flags."""
+    config = load_config(args.config)
+    link = config.setdefault("link", {})
+    outputs = config.setdefault("outputs", {})
+    if args.connect is not None:
+        link["connect"] = args.connect
+    if args.out is not None:
+        link["out"] = list(args.out)
+    if args.system_id is not None:
+        link["system_id"] = args.system_id
+    if args.component_id is not None:
+        link["component_id"] = args.component_id
+    if args.no_send_on_connect:
+        link["send_on_connect"] = False
+    if args.status_rate is not None:
+        outputs["status_rate_hz"] = args.status_rate
+    if args.quiet:
+        outputs["print_alerts"] = False
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError("--duration", args.duration, "must be a positive number of seconds")
+    return config
+
+
+def rerun_sink(option: str, config: dict[str, Any], model: Any) -> Any:
+    """A step sink for ``--rerun`` (fdi_service.outputs.rerun_log)."""
+    if option not in ("spawn", "serve") and not option.startswith("save:"):
+        raise ConfigError("--rerun", option, "must be spawn, serve or save:PATH")
+    if option.startswith("save:") and not option[5:]:
+        raise ConfigError("--rerun", option, "save: needs a file path, e.g. save:out.rrd")
+    from fdi_service.outputs import rerun_log
+
+    return rerun_log.open_sink(option, config=config, model=model)
+
+
+async def serve(args: argparse.Namespace, config: dict[str, Any]) -> dict[str, Any]:
+    from fdi_service.mavlink import dialect
+    from fdi_service.service import EventReport, Service
+
+    module = dialect.load()
+    service = Service(config, module=module)
+    if args.rerun:
+        service.sinks.append(rerun_sink(args.rerun, config, service.monitor.model))
+    if args.report:
+        service.sinks.append(EventReport(args.report, service.summary))
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    if args.duration:
+        loop.call_later(args.duration, stop.set)
+    lc = service.link_config
+    print(
+        f"fdi-service: monitoring {lc.connect} as {lc.system_id}/{lc.component_id}"
+        f"{' -> ' + ', '.join(lc.out) if lc.out else ''} (dialect {module.__file__})",
+        flush=True,
+    )
+    return await service.run(stop)
+
+
+def _print_summary(summary: dict[str, Any]) -> None:
+    mon, codec, sent = summary["monitor"], summary["codec"], summary["sent"]["sent"]
+    print(
+        f"fdi-service: stopped after {summary['uptime_s']:.1f} s; "
+        f"frames {codec['frames']} (bad CRC {codec['bad_crc']}, bad frames {codec['bad_frames']}, "
+        f"unknown ids {codec['unknown_ids']}, junk bytes {codec['bad_bytes']}); "
+        f"steps {mon.get('steps', 0)}, events {mon.get('events', {})}; "
+        f"sent STATUSTEXT {sent['STATUSTEXT']}, FDI_STATUS {sent['FDI_STATUS']}, "
+        f"HEARTBEAT {sent['HEARTBEAT']}"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    config = build_config(args)
+    try:
+        summary = asyncio.run(serve(args, config))
+    except LinkError as exc:
+        print(f"fdi-service: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    if args.summary_json:
+        print(json.dumps(summary, default=str))
+    else:
+        _print_summary(summary)
+    return 0

@@ -1,0 +1,232 @@
+"""The onboard daemon: links -> codec -> Monitor -> alert policy -> links, on one asyncio loop.
+
+Everything that decides is sans-I/O (codec, Monitor, AlertPolicy); this module only moves bytes
+between them and the sockets, keeps the clock, and stops cleanly: on stop it flushes the open
+supervisor step, sends the alerts that produces, closes the step sinks (Rerun, report) and the
+links, and returns a summary of what was seen, used, dropped and sent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from fdi_service.config import ConfigError, section_to_dataclass
+from fdi_service.links import Link, LinkUrlError, make_link, parse_link_url
+from fdi_service.mavlink import dialect
+from fdi_service.mavlink.codec import Codec
+from fdi_service.outputs.alerts import OUTBOUND_TYPES, AlertPolicy, AlertsConfig
+
+TICK_S = 0.05  # heartbeat / periodic telemetry / held-back alert resolution
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """The [link] section."""
+
+    connect: str = "udpin:0.0.0.0:14550"
+    out: tuple[str, ...] = ()
+    send_on_connect: bool = True
+    system_id: int = 1
+    component_id: int = 191
+
+    def validate(self) -> None:
+        for key, url in [("connect", self.connect)] + [("out", u) for u in self.out]:
+            try:
+                parse_link_url(url)
+            except LinkUrlError as exc:
+                raise ConfigError(f"link.{key}", url, str(exc).split(": ", 1)[1]) from None
+        for key in ("system_id", "component_id"):
+            value = getattr(self, key)
+            if not 1 <= value <= 255:
+                raise ConfigError(f"link.{key}", value, "must be between 1 and 255")
+
+
+class StepSink(Protocol):
+    """Where supervisor steps go besides the alerts (Rerun, a report)."""
+
+    def log(self, step: Any) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class EventReport:
+    """Collects events for a JSON report written when the service stops."""
+
+    def __init__(self, path: str | Path, stats: Callable[[], dict]) -> None:
+        self.path = Path(path)
+        self.stats = stats
+        self.events: list[dict[str, Any]] = []
+
+    def log(self, step: Any) -> None:
+        for event in step.step.events:
+            self.events.append(
+                {
+                    "time_s": step.time_s,
+                    "step": event.step,
+                    "type": event.type,
+                    "fault_class": event.fault_class.value if event.fault_class else None,
+                    "channel": event.channel,
+                    "nqi": event.nqi,
+                    "eps_rkf": event.eps_rkf,
+                    "eps_akf": event.eps_akf,
+                    "confidence": event.confidence,
+                    "detail": event.detail,
+                }
+            )
+
+    def close(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix(self.path.suffix + ".tmp")
+        tmp.write_text(json.dumps({"events": self.events, "stats": self.stats()}, indent=2))
+        tmp.replace(self.path)
+
+
+class Service:
+    """One monitored autopilot link, any number of output links."""
+
+    def __init__(
+        self,
+        config: dict[str, Any],
+        monitor: Any = None,
+        module: Any = None,
+        sinks: Iterable[StepSink] = (),
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.link_config = section_to_dataclass(LinkConfig, config.get("link", {}), "link")
+        self.alerts_config = section_to_dataclass(
+            AlertsConfig, config.get("outputs", {}), "outputs"
+        )
+        self.module = module if module is not None else dialect.load()
+        if monitor is None:
+            from fdi_service.monitor import Monitor
+
+            monitor = Monitor(config)
+        self.monitor = monitor
+        self.sinks = list(sinks)
+        self.clock = clock
+        self.start_time = clock()
+        names = getattr(getattr(monitor, "model", None), "measurement_names", None)
+        kwargs = {"measurement_names": names} if names else {}
+        self.alerts = AlertPolicy(self.alerts_config, self.module, start_time=0.0, **kwargs)
+        lc = self.link_config
+        self.sender = Codec(self.module, lc.system_id, lc.component_id)
+        self.inbound = Codec(self.module)
+        self.outbound_codecs: dict[str, Codec] = {}
+        self.source = make_link(lc.connect, self._from_autopilot)
+        self.outputs: list[Link] = [make_link(url, self._from_output(url)) for url in lc.out]
+        self.latencies_s: deque[float] = deque(maxlen=100_000)  # datagram in -> STATUSTEXT out
+        self.step_times_s: deque[float] = deque(maxlen=100_000)  # datagram in -> step sent
+        self.stopped = asyncio.Event()
+        self._bad_seen = 0
+        self.errors: list[str] = []
+
+    # -- time ------------------------------------------------------------------------------
+    def now(self) -> float:
+        """Seconds since the service started (the Monitor's and the alerts' clock)."""
+        return self.clock() - self.start_time
+
+    # -- data paths ------------------------------------------------------------------------
+    def _from_autopilot(self, data: bytes) -> None:
+        received = time.perf_counter()
+        now = self.now()
+        for msg in self.inbound.feed(data):
+            for step in self.monitor.feed(msg, now):
+                self._handle_step(step, now, received)
+        bad = self.inbound.stats.bad_crc + self.inbound.stats.bad_frames
+        if bad != self._bad_seen and hasattr(self.monitor, "note_frames"):
+            self.monitor.note_frames(bad_frames=bad - self._bad_seen)
+            self._bad_seen = bad
+
+    def _from_output(self, url: str) -> Callable[[bytes], None]:
+        codec = self.outbound_codecs.setdefault(url, Codec(self.module))
+        return lambda data: codec.feed(data)  # a GCS's heartbeats: counted, not used
+
+    def _handle_step(self, step: Any, now: float, received: float | None) -> None:
+        for sink in self.sinks:
+            try:
+                sink.log(step)
+            except Exception as exc:  # a failing viewer must not stop the monitor
+                self._sink_failed(sink, exc)
+        msgs = self.alerts.on_step(step.step, now)
+        self._send(msgs)
+        if received is not None:
+            elapsed = time.perf_counter() - received
+            self.step_times_s.append(elapsed)
+            if any(m.get_type() == "STATUSTEXT" for m in msgs):
+                self.latencies_s.append(elapsed)
+
+    def _sink_failed(self, sink: StepSink, exc: Exception) -> None:
+        self.errors.append(f"{type(sink).__name__}: {exc}")
+        print(f"fdi-service: step sink {type(sink).__name__} failed and is off: {exc}")
+        self.sinks.remove(sink)
+
+    def _send(self, msgs: list[Any]) -> None:
+        targets = list(self.outputs)
+        if self.link_config.send_on_connect:
+            targets.append(self.source)
+        for msg in msgs:
+            if msg.get_type() not in OUTBOUND_TYPES:  # never a command to the autopilot
+                raise RuntimeError(f"refusing to send {msg.get_type()}")
+            data = self.sender.encode(msg)
+            for link in targets:
+                link.send(data)
+
+    # -- lifecycle -------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event | None = None) -> dict[str, Any]:
+        """Run until ``stop`` is set (or the task is cancelled); returns :meth:`summary`."""
+        stop = stop or asyncio.Event()
+        opened: list[Link] = []
+        try:
+            for link in [self.source, *self.outputs]:
+                await link.start()
+                opened.append(link)
+            ticker = asyncio.create_task(self._ticker(stop))
+            await stop.wait()
+            ticker.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await ticker
+        finally:
+            self._finish()
+            for link in opened:
+                await link.close()
+            self.stopped.set()
+        return self.summary()
+
+    async def _ticker(self, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            self._send(self.alerts.tick(self.now()))
+            await asyncio.sleep(TICK_S)
+
+    def _finish(self) -> None:
+        """Flush the open step and what it triggers, then close the sinks (nothing lost)."""
+        now = self.now()
+        try:
+            for step in self.monitor.flush():
+                self._handle_step(step, now, None)
+            self._send(self.alerts.tick(now))
+        finally:
+            for sink in list(self.sinks):
+                try:
+                    sink.close()
+                except Exception as exc:
+                    self.errors.append(f"{type(sink).__name__} close: {exc}")
+
+    def summary(self) -> dict[str, Any]:
+        links = {link.name: link.stats.as_dict() for link in [self.source, *self.outputs]}
+        return {
+            "uptime_s": round(self.now(), 3),
+            "monitor": self.monitor.stats(),
+            "codec": self.inbound.stats.as_dict(),
+            "unknown_ids": dict(self.inbound.stats.unknown_by_id),
+            "sent": self.alerts.stats(),
+            "links": links,
+            "errors": list(self.errors),
+        }
