@@ -19,7 +19,6 @@ import math
 import re
 import select
 import socket
-import struct
 import sys
 import time
 from dataclasses import dataclass, field
@@ -28,6 +27,7 @@ from typing import IO, Any
 
 from sim_bridge.simulator import Simulator
 from sim_bridge.telemetry import TelemetryEncoder
+from sim_bridge.tlog import TlogWriter
 
 
 class BridgeError(RuntimeError):
@@ -166,19 +166,11 @@ def _short(value: Any) -> str:
     return str(value)
 
 
-class TlogWriter:
-    def __init__(self, path: Path, epoch_s: float):
-        try:
-            self.f = path.open("wb")
-        except OSError as exc:
-            raise BridgeError(f"--tlog {path}: cannot write ({exc.strerror})") from None
-        self.epoch_us = round(epoch_s * 1e6)
-
-    def write(self, time_s: float, frame: bytes) -> None:
-        self.f.write(struct.pack(">Q", self.epoch_us + round(time_s * 1e6)) + frame)
-
-    def close(self) -> None:
-        self.f.close()
+def _open_tlog(path: Path, epoch_s: float) -> TlogWriter:
+    try:
+        return TlogWriter(path.open("wb"), epoch_s)
+    except OSError as exc:
+        raise BridgeError(f"--tlog {path}: cannot write ({exc.strerror})") from None
 
 
 class TruthWriter:
@@ -207,7 +199,7 @@ def run(
     opened = open_socket(opts)
     sock, target = opened if opened else (None, None)
     receiver = Receiver(encoder.dialect, opts, out)
-    tlog = TlogWriter(opts.tlog, encoder.epoch_s) if opts.tlog else None
+    tlog = _open_tlog(opts.tlog, encoder.epoch_s) if opts.tlog else None
     truth = TruthWriter(opts.truth, header or {}) if opts.truth else None
     sent = 0
     t_sim = 0.0

@@ -15,6 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from fdi_service.config import ConfigError
 from sim_bridge import bridge
 from sim_bridge.faults import (
     FaultSpecError,
@@ -175,6 +176,11 @@ def build_simulator(config: SimConfig, airframe_name: str) -> Simulator:
     model = airframe.linear_model()
     plant = None
     if config.fidelity == "nonlinear":
+        if airframe.parameters is None:
+            raise UsageError(
+                f"--fidelity nonlinear: airframe {airframe_name!r} gives only a linear model; "
+                "the 6-DOF plant needs a physical airframe file"
+            )
         from sim_bridge.plant.nonlinear import NonlinearPlant
 
         plant = NonlinearPlant(
@@ -223,8 +229,11 @@ def run_command(args: argparse.Namespace) -> int:
         rates = _rates(args.rate)
         sim = build_simulator(config, args.airframe)
         encoder = TelemetryEncoder(_load_dialect(), sim.dt, rates, home=sim.config.home)
-    except (FaultSpecError, UsageError, TelemetryError, ValueError) as exc:
+    except (FaultSpecError, UsageError, TelemetryError, ConfigError, ValueError) as exc:
         print(f"sim-bridge: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"sim-bridge: airframe {args.airframe!r}: cannot read ({exc})", file=sys.stderr)
         return 2
     header = {
         "scenario": scenario.name,
