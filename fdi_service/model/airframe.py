@@ -454,9 +454,9 @@ def _load_linear(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
     b = ctx.matrix(m["B"], "model.B", (n, None))
     g = ctx.matrix(m["G"], "model.G", (n, None))
     h = ctx.matrix(m["H"], "model.H", (None, n))
+    _check_full_rank(ctx, h, "model.H")
     q = _covariance(ctx, m["Q"], "model.Q", g.shape[1])
     r = _covariance(ctx, m["R"], "model.R", h.shape[0])
-    _check_full_rank(ctx, h, "model.H")
     dt = ctx.number(m, "dt", "model.", lo=0.0, open_lo=True)
     states = _names(ctx, m, "state_names", n, STATE_NAMES, "x")
     inputs = _names(ctx, m, "input_names", b.shape[1], INPUT_NAMES, "u")
@@ -485,9 +485,11 @@ def _load_linear(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
         source=ctx.source,
         format="linear",
         mavlink=_mavlink(doc, ctx),
-        sensor_noise_std=types.MappingProxyType(dict(zip(meas, np.sqrt(np.diag(r)), strict=True))),
+        sensor_noise_std=types.MappingProxyType(
+            dict(zip(meas, map(float, np.sqrt(np.diag(r))), strict=True))
+        ),
         process_noise_std=types.MappingProxyType(
-            dict(zip(w_names, np.sqrt(np.diag(q)), strict=True))
+            dict(zip(w_names, map(float, np.sqrt(np.diag(q))), strict=True))
         ),
         measurement_names=meas,
         G=g,
