@@ -47,13 +47,17 @@ class SourcesConfig:
 
 @dataclass(frozen=True)
 class LimitsConfig:
-    """Plausible range [min, max] per quantity (SI); values outside are refused and counted."""
+    """Range [min, max] per quantity (SI); values outside are refused and counted.
+
+    These reject what no working sensor can encode (garbage, unit errors), not implausible
+    flight values: a biased pitch of 2 rad must reach the fault detector, not vanish here.
+    """
 
     airspeed: tuple[float, ...] = (0.0, 150.0)
     alpha: tuple[float, ...] = (-math.pi / 2, math.pi / 2)
     beta: tuple[float, ...] = (-math.pi / 2, math.pi / 2)
     roll: tuple[float, ...] = (-math.pi, math.pi)
-    pitch: tuple[float, ...] = (-math.pi / 2, math.pi / 2)
+    pitch: tuple[float, ...] = (-math.pi, math.pi)
     p: tuple[float, ...] = (-35.0, 35.0)
     q: tuple[float, ...] = (-35.0, 35.0)
     r: tuple[float, ...] = (-35.0, 35.0)

@@ -1,0 +1,183 @@
+"""Telemetry-log (.tlog) frames with the decision by message id taken before decoding.
+
+A .tlog is a sequence of ``[8-byte big-endian microseconds][MAVLink frame]``. Decoding
+(CRC-16 and unpacking in pure Python) is what a replay costs, so frames whose id the caller does
+not want are stepped over by their length byte alone; only wanted frames are CRC-checked and
+decoded. Sans-I/O: the reader works on any bytes-like buffer (a ``mmap`` of the file in the
+replay command).
+
+Corruption never stops the reader. A frame whose CRC fails, a start byte where none belongs or a
+length that does not lead to the next record starts a resynchronisation: the search moves on
+byte by byte until a record whose frame decodes (or, for ids we skip, whose length leads to
+another well-formed record) is found. The bytes stepped over are counted; a record cut off by
+the end of the file is counted as truncated.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Collection, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+STX_V1 = 0xFE
+STX_V2 = 0xFD
+_TS = struct.Struct(">Q")
+_US_PER_DAY = 86_400_000_000
+
+
+@dataclass
+class TlogStats:
+    frames: int = 0  # records found (decoded or skipped)
+    decoded: int = 0  # wanted frames that passed their CRC
+    skipped: int = 0  # frames stepped over undecoded (id not wanted)
+    bad_crc: int = 0  # wanted frames whose CRC failed
+    bad_frames: int = 0  # other undecodable wanted frames (payload, flags)
+    unknown_ids: int = 0  # wanted-looking frames of an id the dialect does not know
+    bad_bytes: int = 0  # bytes stepped over while resynchronising
+    resyncs: int = 0  # times the reader lost and found the record boundary
+    truncated_bytes: int = 0  # an incomplete record at the end of the file
+    by_id: dict[int, int] = field(default_factory=dict)  # frames per message id
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: v for k, v in vars(self).items() if k != "by_id"}
+
+
+def _frame_info(buf: Any, pos: int, n: int) -> tuple[int, int] | None:
+    """(frame length, message id) of a frame starting at ``pos``; None if not a frame start."""
+    if pos + 3 > n:
+        return None
+    stx = buf[pos]
+    if stx == STX_V2:
+        if pos + 10 > n:
+            return None
+        incompat = buf[pos + 2]
+        if incompat & ~0x01:
+            return None
+        length = 12 + buf[pos + 1] + (13 if incompat & 0x01 else 0)
+        return length, buf[pos + 7] | (buf[pos + 8] << 8) | (buf[pos + 9] << 16)
+    if stx == STX_V1:
+        if pos + 6 > n:
+            return None
+        return 8 + buf[pos + 1], buf[pos + 5]
+    return None
+
+
+class TlogReader:
+    """Iterate ``(time_s, message)`` over the wanted, valid frames of a .tlog buffer.
+
+    ``mav`` is a pymavlink ``MAVLink`` parser object of the dialect in use; ``wanted_ids`` the
+    message ids to decode (None: all). ``stats`` is filled while iterating.
+    """
+
+    def __init__(self, data: Any, mav: Any, wanted_ids: Collection[int] | None = None) -> None:
+        self.data = data
+        self.mav = mav
+        self.wanted = None if wanted_ids is None else frozenset(wanted_ids)
+        self.stats = TlogStats()
+        self.position = 0  # bytes consumed so far (for progress)
+        self.first_time_s: float | None = None  # stamp of the first record of the log
+
+    def __iter__(self) -> Iterator[tuple[float, Any]]:
+        buf, n, wanted, stats = self.data, len(self.data), self.wanted, self.stats
+        by_id = stats.by_id
+        decode = self.mav.decode
+        pos = 0
+        last_ts: int | None = None
+        while pos + 8 < n:
+            info = _frame_info(buf, pos + 8, n)
+            ts = _TS.unpack_from(buf, pos)[0]
+            end = pos + 8 + info[0] if info else 0
+            if info is None or end > n or not self._plausible(ts, last_ts):
+                pos = self._resync(pos, last_ts)
+                continue
+            msg_id = info[1]
+            if self.first_time_s is None:
+                self.first_time_s = ts * 1e-6
+            if wanted is not None and msg_id not in wanted:
+                if not self._aligned(end, n, ts):
+                    pos = self._resync(pos, last_ts)
+                    continue
+                stats.frames += 1
+                stats.skipped += 1
+                by_id[msg_id] = by_id.get(msg_id, 0) + 1
+                last_ts, pos = ts, end
+                self.position = pos
+                continue
+            msg = self._decode(decode, buf, pos + 8, end)
+            if msg is None:
+                pos = self._resync(pos, last_ts)
+                continue
+            stats.frames += 1
+            by_id[msg_id] = by_id.get(msg_id, 0) + 1
+            last_ts, pos = ts, end
+            self.position = pos
+            if msg is False:
+                continue
+            stats.decoded += 1
+            time_s = ts * 1e-6
+            msg._timestamp = time_s
+            yield time_s, msg
+        if pos < n:
+            stats.truncated_bytes += n - pos
+        self.position = n
+
+    # ------------------------------------------------------------------ helpers
+    def _decode(self, decode: Any, buf: Any, start: int, end: int) -> Any:
+        """The message; False for a valid frame we cannot use; None for a corrupt frame."""
+        try:
+            msg = decode(bytearray(buf[start:end]))
+        except Exception as exc:  # MAVError, struct.error: a corrupt frame
+            if "CRC" in str(exc):
+                self.stats.bad_crc += 1
+            else:
+                self.stats.bad_frames += 1
+            return None
+        if msg.get_type().startswith("UNKNOWN"):
+            self.stats.unknown_ids += 1
+            return False
+        return msg
+
+    @staticmethod
+    def _plausible(ts: int, last_ts: int | None) -> bool:
+        # Log stamps move forward in small steps; a day either way means we are misaligned.
+        return last_ts is None or abs(ts - last_ts) < _US_PER_DAY
+
+    def _aligned(self, end: int, n: int, ts: int) -> bool:
+        """Does the record after a skipped frame look like a record (or is it the end)?"""
+        if end == n:
+            return True
+        if end + 8 >= n:
+            return False
+        nxt = _TS.unpack_from(self.data, end)[0]
+        return self._plausible(nxt, ts) and _frame_info(self.data, end + 8, n) is not None
+
+    def _resync(self, pos: int, last_ts: int | None) -> int:
+        """Position of the next record that checks out, after ``pos``; counts what it skips."""
+        buf, n = self.data, len(self.data)
+        self.stats.resyncs += 1
+        start = pos
+        pos += 1
+        while pos + 8 < n:
+            stx = buf[pos + 8]
+            if stx in (STX_V2, STX_V1):
+                ts = _TS.unpack_from(buf, pos)[0]
+                info = _frame_info(buf, pos + 8, n)
+                if info is not None and pos + 8 + info[0] <= n and self._plausible(ts, last_ts):
+                    end = pos + 8 + info[0]
+                    if self._checks_out(pos + 8, end, n, ts):
+                        break
+            pos += 1
+        else:
+            pos = n
+        self.stats.bad_bytes += pos - start
+        return pos
+
+    def _checks_out(self, start: int, end: int, n: int, ts: int) -> bool:
+        try:
+            msg = self.mav.decode(bytearray(self.data[start:end]))
+        except Exception:
+            return False
+        if msg.get_type().startswith("UNKNOWN"):
+            return self._aligned(end, n, ts)  # no CRC extra to check with: trust the framing
+        return True

@@ -1,0 +1,121 @@
+"""The monitor: decoded MAVLink/DataFlash messages in, supervisor steps out (sans-I/O).
+
+One object owns the sample assembler and the RAKF supervisor. The live service and the log
+replay both drive it the same way: ``feed(msg, time_s)`` for every decoded message, ``flush()``
+at the end. Timing convention with the simulator: the messages stamped t_j describe step j and
+the servo command stamped t_j is applied from t_j to t_{j+1}, so step j is run as
+``Supervisor.step(z(j), u(j-1))``.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from fdi_service.config import default_config
+from fdi_service.ingest import IngestConfig, Sample, SampleAssembler
+
+
+@dataclass(frozen=True)
+class MonitorStep:
+    """One supervisor step with the sample it was run on."""
+
+    time_s: float  # on the caller's clock (receive time live, log time in a replay)
+    step: Any  # fdi_service.estimation.types.StepResult
+    measurement: np.ndarray  # z(j) given to the supervisor (perturbations, NaN = missing)
+    control: np.ndarray  # u(j-1) given with it: the input applied since the previous step
+    missing: tuple[str, ...]  # channels without a fresh sample in this step
+    stale: tuple[str, ...]  # channels whose streams are reported dropped
+    boot_time_s: float  # the step's time on the autopilot clock
+    restart: str | None = None  # "reboot" or "gap": the filter was restarted at this step
+
+
+class Monitor:
+    """Sample assembler + supervisor. ``config`` is a full configuration dict (load_config)."""
+
+    def __init__(
+        self, config: dict[str, Any] | None = None, model: Any = None, mapping: Any = None
+    ) -> None:
+        from fdi_service.estimation import Supervisor, SupervisorConfig
+
+        config = default_config() if config is None else config
+        if model is None or mapping is None:
+            from fdi_service.model.airframe import load_airframe
+
+            airframe = load_airframe(config.get("airframe", {}).get("name", "zagi"))
+            model = airframe.linear_model() if model is None else model
+            mapping = airframe.mavlink if mapping is None else mapping
+        self.model = model
+        self.ingest_config = IngestConfig.from_config(config.get("ingest"))
+        self.supervisor_config = SupervisorConfig.from_config(config.get("supervisor"))
+        self.assembler = SampleAssembler(self.ingest_config, model, mapping)
+        self.supervisor = Supervisor(model, self.supervisor_config)
+        self._previous_control: np.ndarray | None = None
+        self.counts: Counter[str] = Counter()
+        self.events: Counter[str] = Counter()
+
+    @property
+    def wanted_messages(self) -> frozenset[str]:
+        """Message names the monitor uses: a reader may skip all others before decoding."""
+        return self.assembler.wanted_messages
+
+    def feed(self, msg: Any, time_s: float) -> list[MonitorStep]:
+        """One decoded message (pymavlink MAVLink or DataFlash) received at ``time_s``."""
+        if msg.get_type() == "BAD_DATA":
+            self.counts["bad_frames"] += 1
+            return []
+        self.counts["frames"] += 1
+        return [self._run(sample) for sample in self.assembler.feed(msg, time_s)]
+
+    def flush(self) -> list[MonitorStep]:
+        """Close the open steps (end of a log or of a link)."""
+        return [self._run(sample) for sample in self.assembler.flush()]
+
+    def note_frames(self, frames: int = 0, bad_frames: int = 0) -> None:
+        """Frames a reader saw but did not hand over (skipped undecoded, or corrupt)."""
+        self.counts["frames"] += frames
+        self.counts["bad_frames"] += bad_frames
+
+    def stats(self) -> dict[str, Any]:
+        ingest = self.assembler.stats()
+        return {
+            "frames": self.counts["frames"],
+            "bad_frames": self.counts["bad_frames"],
+            "messages_used": ingest.pop("messages_used"),
+            "steps": self.counts["steps"],
+            "rejected_steps": self.counts["rejected_steps"],
+            "restarts": self.counts["restarts"],
+            "dropped": sum(ingest["dropouts"].values()),
+            "events": dict(self.events),
+            **ingest,
+        }
+
+    def _run(self, sample: Sample) -> MonitorStep:
+        if sample.restart is not None:
+            # After a reboot or a long gap the old state says nothing about the new one.
+            self.supervisor.reset()
+            self._previous_control = None
+            self.counts["restarts"] += 1
+        control = self._previous_control
+        if control is None:  # first step: the filter starts from z, the input is unused
+            control = np.zeros(self.model.n_inputs)
+        result = self.supervisor.step(sample.measurement, control)
+        self._previous_control = sample.control
+        self.counts["steps"] += 1
+        if result.rejected:
+            self.counts["rejected_steps"] += 1
+        for event in result.events:
+            self.events[event.type] += 1
+        return MonitorStep(
+            time_s=sample.time_s,
+            step=result,
+            measurement=sample.measurement,
+            control=control,
+            missing=sample.missing,
+            stale=sample.stale,
+            boot_time_s=sample.boot_time_s,
+            restart=sample.restart,
+        )
