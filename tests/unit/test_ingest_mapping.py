@@ -153,3 +153,14 @@ def test_bad_ingest_config_is_refused_naming_the_key(section, key):
     with pytest.raises(ConfigError) as info:
         IngestConfig.from_config(section)
     assert info.value.key == key
+
+
+def test_default_toml_ingest_section_validates_and_matches_the_dataclass():
+    from fdi_service.config import default_config
+    from fdi_service.ingest import LimitsConfig, SourcesConfig
+
+    config = IngestConfig.from_config(default_config()["ingest"])
+    assert config.sources == SourcesConfig()
+    for name, bounds in vars(LimitsConfig()).items():
+        assert getattr(config.limits, name) == pytest.approx(bounds, rel=1e-6)
+    assert config.stale_timeout_s == 1.0 and config.altitude_ref == "trim"
