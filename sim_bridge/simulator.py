@@ -111,7 +111,7 @@ class Simulator:
         if not self.config.measurement_noise:
             v = np.zeros_like(v)
         z_sent = self.sensor_faults.apply(t, z_true, v)
-        frame = self._frame(j, t, z_sent, pwm, commanded)
+        frame = self._frame(j, t, z_sent, pwm, commanded, applied)
         truth = self._truth(j, t, x, z_true, v, z_sent, commanded, applied, pwm)
         self.plant.step(applied)
         self._advance_track(x)
@@ -149,17 +149,22 @@ class Simulator:
         obs = observables_from_state(x, self.trim)
         self._yaw = (self._yaw + float(obs.r) * self.dt) % (2 * math.pi)
 
-    def _frame(self, j: int, t: float, z: np.ndarray, pwm: dict, commanded: np.ndarray) -> Frame:
+    def _frame(
+        self, j: int, t: float, z: np.ndarray, pwm: dict, commanded: np.ndarray, applied
+    ) -> Frame:
         obs = observables_from_state(z, self.trim)
         x_true = self.plant.state9()
         true_obs = observables_from_state(x_true, self.trim)
         nav = self._nav(x_true)
         th, ph = float(true_obs.pitch), float(true_obs.roll)
-        accel = (  # specific force of steady flight at the true attitude
-            G0 * math.sin(th),
-            -G0 * math.cos(th) * math.sin(ph),
-            -G0 * math.cos(th) * math.cos(ph),
-        )
+        if hasattr(self.plant, "specific_force"):
+            accel = self.plant.specific_force(applied)
+        else:  # linear plant: the specific force of steady flight at the true attitude
+            accel = (
+                G0 * math.sin(th),
+                -G0 * math.cos(th) * math.sin(ph),
+                -G0 * math.cos(th) * math.cos(ph),
+            )
         return Frame(
             step=j,
             time_s=t,

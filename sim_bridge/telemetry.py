@@ -120,6 +120,7 @@ class TelemetryEncoder:
             msg = getattr(self, f"_{name.lower()}")(frame)
             if msg is not None:
                 out.append((name, msg.pack(self.mav)))
+                self.mav.seq = (self.mav.seq + 1) % 256  # pack() alone does not advance it
         return out
 
     # ---- one builder per message -------------------------------------------------------

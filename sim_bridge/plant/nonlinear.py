@@ -64,6 +64,16 @@ class NonlinearPlant:
     def derivative(self, controls: np.ndarray) -> np.ndarray:
         return state_derivative(self.params, self.s, controls)
 
+    def specific_force(self, controls: np.ndarray) -> tuple[float, float, float]:
+        """What an accelerometer reads (body axes, m/s^2): acceleration minus gravity."""
+        d = self.derivative(controls)
+        _, _, _, u, v, w, phi, theta, _, p, q, r = self.s
+        g = self.params.g
+        accel = (d[3] + q * w - r * v, d[4] + r * u - p * w, d[5] + p * v - q * u)
+        grav = (-g * math.sin(theta), g * math.cos(theta) * math.sin(phi),
+                g * math.cos(theta) * math.cos(phi))  # fmt: skip
+        return tuple(float(a - b) for a, b in zip(accel, grav, strict=True))
+
     def step(self, applied_controls: np.ndarray) -> None:
         controls = np.asarray(applied_controls, dtype=float)
         h = self.dt / self.substeps

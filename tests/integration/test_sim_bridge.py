@@ -94,6 +94,8 @@ def test_tlog_decodes_with_rates_and_units(tmp_path, dialect, airframe):
     header, rows, tlog = simulate(tmp_path, "base", "--rate", "LOCAL_POSITION_NED=2")
     records = read_tlog(tlog, dialect)
     assert header["rates_hz"]["LOCAL_POSITION_NED"] == 2 and len(rows) == 101
+    seqs = [msg.get_seq() for _, msg in records]
+    assert seqs == [i % 256 for i in range(len(records))]  # no gaps for the receiver to count
     counts = defaultdict(int)
     for _, msg in records:
         counts[msg.get_type()] += 1
