@@ -102,3 +102,42 @@ def modes(a: np.ndarray, tol: float = 1e-9) -> list[Mode]:
         tau = -1.0 / lam.real if abs(lam.real) > tol else math.inf
         out.append(Mode(lam, wn, zeta, tau))
     return sorted(out, key=lambda mode: (mode.natural_frequency, mode.eigenvalue.imag))
+
+
+def named_modes(a: np.ndarray) -> dict[str, Mode]:
+    """Modes of the paper's block-diagonal 9-state A by name (conventional aircraft).
+
+    Longitudinal block (first 5 states): the faster oscillation is the short period, the slower
+    the phugoid, the zero root the altitude integrator. Lateral block: the oscillation is the
+    dutch roll, the fastest real root the roll subsidence, the slowest the spiral. Raises
+    ValueError if a block does not have that shape (e.g. an overdamped short period).
+    """
+    lon, lat = modes(a[:5, :5]), modes(a[5:, 5:])
+    lon_osc = [m for m in lon if m.eigenvalue.imag > 0]
+    lat_osc = [m for m in lat if m.eigenvalue.imag > 0]
+    lat_real = sorted((m for m in lat if m.eigenvalue.imag == 0), key=lambda m: m.eigenvalue.real)
+    zero = [m for m in lon if m.natural_frequency < 1e-9]
+    if len(lon_osc) != 2 or len(zero) != 1 or len(lat_osc) != 1 or len(lat_real) != 2:
+        raise ValueError("A does not have the conventional 2 + 1 / 1 + 2 mode structure")
+    return {
+        "short period": lon_osc[1],
+        "phugoid": lon_osc[0],
+        "altitude": zero[0],
+        "roll": lat_real[0],
+        "dutch roll": lat_osc[0],
+        "spiral": lat_real[1],
+    }
+
+
+def modes_table(a: np.ndarray) -> str:
+    """A plain-text table of :func:`named_modes` (for the README and reports)."""
+    lines = [f"{'mode':<13}{'eigenvalue':>22}{'wn rad/s':>10}{'zeta':>8}{'tau s':>8}"]
+    for name, m in named_modes(a).items():
+        lam = m.eigenvalue
+        eig = f"{lam.real:.4f} +- {lam.imag:.4f}j" if lam.imag else f"{lam.real:.4f}"
+        osc = lam.imag != 0
+        wn = f"{m.natural_frequency:.3f}" if osc else ""
+        zeta = f"{m.damping:.3f}" if osc else ""
+        tau = f"{m.time_constant:.2f}" if not osc and math.isfinite(m.time_constant) else ""
+        lines.append(f"{name:<13}{eig:>22}{wn:>10}{zeta:>8}{tau:>8}")
+    return "\n".join(lines)

@@ -16,7 +16,7 @@ import pytest
 
 from fdi_service.model import load_model
 from fdi_service.model.airframe import bundled_airframe_path, load_airframe
-from fdi_service.model.linearise import modes
+from fdi_service.model.linearise import modes, modes_table, named_modes
 
 TOL = 6e-6  # half a unit in the 5th decimal, plus float noise
 TOL_4DP = 5.5e-5  # values printed with 4 decimals
@@ -102,8 +102,8 @@ def _mode_near(found, real, imag):
 @pytest.mark.parametrize("name", sorted(ref.MODES))
 def test_modes(zagi, trim, name):
     real, imag, wn, zeta = ref.MODES[name]
-    found = modes(zagi.continuous_matrices(trim)[0])
-    mode = _mode_near(found, real, imag)
+    a = zagi.continuous_matrices(trim)[0]
+    mode = named_modes(a)[name]
     # the table prints 3-4 significant digits; lateral entries inherit the 2.4e-4 above
     assert mode.eigenvalue.real == pytest.approx(real, abs=6e-4)
     assert mode.eigenvalue.imag == pytest.approx(imag, abs=6e-4)
@@ -112,7 +112,15 @@ def test_modes(zagi, trim, name):
         assert mode.damping == pytest.approx(zeta, abs=5e-3 if zeta > 0.1 else 5e-4)
     if name == "roll":
         assert mode.time_constant == pytest.approx(ref.ROLL_TAU, abs=5e-3)
-    assert len(found) == 6  # 3 conjugate pairs listed once, roll, spiral, altitude
+    assert len(modes(a)) == 6  # 3 conjugate pairs listed once, roll, spiral, altitude
+
+
+def test_modes_table_lists_every_mode(zagi, trim):
+    table = modes_table(zagi.continuous_matrices(trim)[0])
+    assert table.count("\n") == 6
+    for name in ref.MODES:
+        assert name in table
+    assert "-3.5803 +- 8.7134j" in table
 
 
 def test_dutch_roll_unstable_with_printed_sign(zagi, trim):
