@@ -1,0 +1,104 @@
+"""Live benchmark: the service on loopback fed by the simulator at its default message rates.
+
+The service runs in this process on its own asyncio loop (so its CPU time is this process's
+CPU time); the simulator runs as a separate ``sim-bridge`` process at real time. Figures:
+
+- ``cpu_percent_one_core``: process CPU seconds / wall seconds over the simulator's run, in %.
+- ``step_latency_ms``: per supervisor step, from the moment the datagram that completed the step
+  is handed to the service (the protocol callback) until every message the step produced
+  (STATUSTEXT, FDI_STATUS, ...) has been passed to the sockets. p50 / p99 / max over all steps.
+- ``statustext_latency_ms``: the same, only for the steps that sent a STATUSTEXT (few per run:
+  detections, isolations, clearings), with their count.
+
+Kernel queueing before the callback is not included. A benchmark, not a test: it prints figures.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdi_service.config import load_config
+
+
+def _percentiles(samples: Any) -> dict[str, float | int]:
+    values = np.asarray(list(samples), dtype=float) * 1000.0
+    if values.size == 0:
+        return {"n": 0}
+    p50, p99 = np.percentile(values, [50, 99])
+    return {
+        "n": int(values.size),
+        "p50": round(float(p50), 3),
+        "p99": round(float(p99), 3),
+        "max": round(float(values.max()), 3),
+    }
+
+
+async def _run(duration_s: float, scenario: str, speed: float, seed: int) -> dict[str, Any]:
+    from fdi_service.service import Service
+
+    config = load_config()
+    config["link"].update(connect="udpin:127.0.0.1:0", out=[], send_on_connect=True)
+    config["outputs"]["print_alerts"] = False
+    service = Service(config)
+    stop = asyncio.Event()
+    task = asyncio.create_task(service.run(stop))
+    while getattr(service.source, "transport", None) is None:
+        if task.done():
+            return await task  # raises what went wrong
+        await asyncio.sleep(0.01)
+    port = service.source.local_address[1]
+    sim_bin = Path(sys.executable).parent / "sim-bridge"
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    sim = await asyncio.create_subprocess_exec(
+        str(sim_bin), "run", "--udp", f"127.0.0.1:{port}", "--scenario", scenario,
+        "--duration", str(duration_s), "--speed", str(speed), "--seed", str(seed), "--quiet",
+        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        _, err = await asyncio.wait_for(sim.communicate(), duration_s / speed + 60.0)
+    finally:
+        if sim.returncode is None:
+            sim.kill()
+            await sim.wait()
+    cpu1, wall1 = time.process_time(), time.perf_counter()
+    if sim.returncode != 0:
+        stop.set()
+        await task
+        raise RuntimeError(f"sim-bridge failed ({sim.returncode}): {err.decode()[-500:]}")
+    await asyncio.sleep(0.2)
+    stop.set()
+    summary = await task
+    wall = wall1 - wall0
+    return {
+        "scenario": scenario,
+        "sim_duration_s": duration_s,
+        "speed": speed,
+        "wall_s": round(wall, 2),
+        "cpu_percent_one_core": round(100.0 * (cpu1 - cpu0) / wall, 2),
+        "frames": summary["codec"]["frames"],
+        "frames_per_s": round(summary["codec"]["frames"] / wall, 1),
+        "steps": summary["monitor"]["steps"],
+        "step_latency_ms": _percentiles(service.step_times_s),
+        "statustext_latency_ms": _percentiles(service.latencies_s),
+        "alerts": [a.text for a in service.alerts.sent_alerts],
+        "sent": summary["sent"]["sent"],
+    }
+
+
+def bench_live(
+    duration_s: float = 70.0, scenario: str = "paper_bias", speed: float = 1.0, seed: int = 0
+) -> dict[str, Any]:
+    """Run the simulator against the service on loopback and return the figures (see above)."""
+    return asyncio.run(_run(duration_s, scenario, speed, seed))
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(bench_live(float(sys.argv[1]) if len(sys.argv) > 1 else 70.0), indent=2))
