@@ -125,7 +125,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_run_parser(sub)
+    lister = sub.add_parser("list", help="list bundled scenarios, fault kinds and targets")
+    lister.set_defaults(func=list_command)
     return parser
+
+
+def list_command(args: argparse.Namespace) -> int:
+    from sim_bridge import faults
+
+    print("bundled scenarios:")
+    for name in bundled_scenarios():
+        scenario = load_scenario(name)
+        specs = ", ".join(f.spec for f in scenario.faults) or "no faults"
+        print(f"  {name:16s} {specs}  ({scenario.description})")
+    print(f"sensor fault kinds:   {', '.join(faults.SENSOR_KINDS)}")
+    print(f"sensor targets:       {', '.join(faults.SENSOR_TARGETS)}")
+    print(f"actuator fault kinds: {', '.join(faults.ACTUATOR_KINDS)}")
+    print(f"actuator targets:     {', '.join(faults.ACTUATOR_TARGETS)}")
+    print("fault spec: KIND:TARGET[:MAGNITUDE]@START-END, e.g. bias:theta:2@30-60")
+    return 0
 
 
 def _rates(items: Sequence[str]) -> dict[str, float]:

@@ -375,3 +375,14 @@ def test_live_udp_sends_and_receives_alerts(dialect):
     res = run_sim("--fast", "--duration", "1", "--udp", "127.0.0.1:9", "--expect", "never",
                   "--expect-timeout", "0.3")  # fmt: skip
     assert res.returncode == 3 and "did not arrive" in res.stderr
+
+
+def test_list_and_scenario_plus_command_line_faults(tmp_path, capsys):
+    assert cli.main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "paper_bias       bias:theta:2@30-60" in out and "hardover" in out
+    header, rows, _ = simulate(tmp_path, "mix", "--scenario", "paper_noise", "--fault",
+                               "loe:aileron:0.5@1-2")  # fmt: skip
+    assert [f["spec"] for f in header["faults"]] == ["noise:theta:10@30-60", "loe:aileron:0.5@1-2"]
+    assert header["duration_s"] == 10.0 and header["scenario"] == "paper_noise"
+    assert [f["spec"] for f in rows[15]["faults"]] == ["loe:aileron:0.5@1-2"]
