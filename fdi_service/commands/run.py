@@ -42,8 +42,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML file overriding the defaults")
     p.add_argument(
         "--rerun",
-        metavar="spawn|serve|save:PATH",
-        help="log steps to Rerun: spawn a viewer, serve over gRPC, or save an .rrd file",
+        metavar="spawn|serve|save:PATH|connect[:URL]",
+        help="log steps to Rerun: spawn a viewer, serve over gRPC (memory bounded by "
+        "[rerun] server_memory_limit), save an .rrd file, or push to a running viewer",
     )
     p.add_argument("--report", metavar="PATH", help="write events and stats as JSON on exit")
     p.add_argument("--system-id", type=int, help="our MAVLink system id (default 1)")
@@ -79,20 +80,49 @@ def build_config(args: argparse.Namespace) -> dict[str, Any]:
         outputs["status_rate_hz"] = args.status_rate
     if args.quiet:
         outputs["print_alerts"] = False
+    if args.rerun is not None:
+        rerun_options(args.rerun)  # refuse a bad value before anything opens
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("--duration", args.duration, "must be a positive number of seconds")
     return config
 
 
-def rerun_sink(option: str, config: dict[str, Any], model: Any) -> Any:
-    """A step sink for ``--rerun`` (fdi_service.outputs.rerun_log)."""
-    if option not in ("spawn", "serve") and not option.startswith("save:"):
-        raise ConfigError("--rerun", option, "must be spawn, serve or save:PATH")
-    if option.startswith("save:") and not option[5:]:
-        raise ConfigError("--rerun", option, "save: needs a file path, e.g. save:out.rrd")
-    from fdi_service.outputs import rerun_log
+class _RerunSink:
+    """Adapts RerunLogger (log_step/close) to the service's step sinks (log/close)."""
 
-    return rerun_log.open_sink(option, config=config, model=model)
+    def __init__(self, logger: Any) -> None:
+        self.logger = logger
+        self.log = logger.log_step
+        self.close = logger.close
+
+
+def rerun_options(option: str) -> dict[str, Any]:
+    """--rerun value -> RerunLogger keyword arguments."""
+    if option == "spawn":
+        return {"spawn": True}
+    if option == "serve":
+        return {"serve": True}
+    if option.startswith("save:") and option[5:]:
+        return {"save": option[5:]}
+    if option == "connect" or option.startswith("connect:"):
+        return {"connect": option[8:]}  # empty: the [rerun] connect_url
+    raise ConfigError("--rerun", option, "must be spawn, serve, save:PATH or connect[:URL]")
+
+
+def rerun_sink(option: str, config: dict[str, Any], model: Any) -> _RerunSink:
+    """A step sink for ``--rerun`` (fdi_service.outputs.rerun_log)."""
+    kwargs = rerun_options(option)
+    from fdi_service.outputs.rerun_log import RerunLogger
+
+    logger = RerunLogger.from_config(
+        config.get("rerun"),
+        channels=model.measurement_names,
+        inputs=model.input_names,
+        states=model.state_names,
+        H=model.H,
+        **kwargs,
+    )
+    return _RerunSink(logger)
 
 
 async def serve(args: argparse.Namespace, config: dict[str, Any]) -> dict[str, Any]:
