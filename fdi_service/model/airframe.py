@@ -58,6 +58,12 @@ _OPTIONS = {
     "dw_dq": ("u0", "u0+Zq"),
 }
 _POSITIVE = {"mass", "Jx", "Jy", "Jz", "S", "b", "c", "rho", "g", "S_prop", "C_prop", "k_motor"}
+# Magnitude bounds far outside any aircraft, so that absurd numbers (a typo of 1e30, a
+# coefficient of 1500) are refused by key instead of overflowing trim or the matrix exponential.
+_MAGNITUDE = {"mass": 1e5, "Jx": 1e7, "Jy": 1e7, "Jz": 1e7, "Jxz": 1e7, "S": 1e4, "b": 1e3}
+_MAGNITUDE |= {"c": 1e3, "rho": 10.0, "g": 100.0, "S_prop": 100.0, "k_motor": 1e3, "M": 1e3}
+_COEFFICIENT_MAX = 100.0  # |C_*| per rad and other dimensionless entries
+_STD_MAX = 1e3  # noise standard deviations, state units
 _PHYSICAL_SECTIONS: dict[str, tuple[str, ...]] = {
     "mass_properties": ("mass", "Jx", "Jy", "Jz", "Jxz"),
     "geometry": ("S", "b", "c"),
@@ -155,6 +161,14 @@ class Airframe:
         trim = self.trim()
         a, b = self.continuous_matrices(trim)
         ad, bd = linearise.discretise(a, b, self.trim_request.dt)
+        if not (np.all(np.isfinite(ad)) and np.all(np.isfinite(bd))):
+            raise ConfigError(
+                "airframe",
+                self.source,
+                f"the coefficients give a model that diverges beyond float range within "
+                f"dt = {self.trim_request.dt} s (continuous A eigenvalues "
+                f"{np.linalg.eigvals(a).real.max():.3g} 1/s)",
+            )
         return LinearModel(
             A=ad,
             B=bd,
@@ -278,7 +292,9 @@ class _Ctx:
             raise self.error(key, value, f"must be a list of {count} distinct names")
         return tuple(value)
 
-    def matrix(self, value: object, key: str, shape: tuple[int | None, int | None]) -> np.ndarray:
+    def matrix(
+        self, value: object, key: str, shape: tuple[int | None, int | None], why: str = ""
+    ) -> np.ndarray:
         rows, cols = shape
         want = f"{rows if rows else 'n'} x {cols if cols else 'm'}"
         if not (isinstance(value, list) and value and all(isinstance(r, list) for r in value)):
@@ -291,7 +307,8 @@ class _Ctx:
             raise self.error(key, value, f"must be a rectangular matrix of numbers ({want})")
         arr = np.array(value, dtype=float)
         if (rows and arr.shape[0] != rows) or (cols and arr.shape[1] != cols):
-            raise self.error(key, f"{arr.shape[0]} x {arr.shape[1]}", f"must be {want}")
+            because = f" ({why})" if why else ""
+            raise self.error(key, f"{arr.shape[0]} x {arr.shape[1]}", f"must be {want}{because}")
         if not np.all(np.isfinite(arr)):
             raise self.error(key, value, "must contain finite numbers only")
         return arr
@@ -309,8 +326,11 @@ def _load_physical(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
         ctx.keys(table, f"{section}.", keys)
         into = standin if section == "rudder_standin" else values
         for key in keys:
-            lo = 0.0 if key in _POSITIVE else None
-            into[key] = ctx.number(table, key, f"{section}.", lo=lo, open_lo=key in _POSITIVE)
+            big = _MAGNITUDE.get(key, _COEFFICIENT_MAX)
+            lo = 0.0 if key in _POSITIVE else -big
+            into[key] = ctx.number(
+                table, key, f"{section}.", lo=lo, hi=big, open_lo=key in _POSITIVE
+            )
     _check_physics(doc, values, ctx)
 
     opt_table = ctx.table(doc, "options")
@@ -327,19 +347,22 @@ def _load_physical(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
     trim_t = ctx.table(doc, "trim")
     ctx.keys(trim_t, "trim.", ("airspeed", "altitude", "dt"))
     trim_request = TrimRequest(
-        airspeed=ctx.number(trim_t, "airspeed", "trim.", lo=0.0, open_lo=True),
-        altitude=ctx.number(trim_t, "altitude", "trim."),
-        dt=ctx.number(trim_t, "dt", "trim.", lo=0.0, open_lo=True),
+        airspeed=ctx.number(trim_t, "airspeed", "trim.", lo=0.0, hi=1e3, open_lo=True),
+        altitude=ctx.number(trim_t, "altitude", "trim.", lo=-1e5, hi=1e5),
+        dt=ctx.number(trim_t, "dt", "trim.", lo=0.0, hi=10.0, open_lo=True),
     )
     lim_t = ctx.table(doc, "limits")
     ctx.keys(lim_t, "limits.", ("elevon_max_deg", "throttle_min", "throttle_max"))
     t_min = ctx.number(lim_t, "throttle_min", "limits.", lo=0.0, hi=1.0)
+    t_max = ctx.number(lim_t, "throttle_max", "limits.", lo=0.0, hi=1.0)
+    if t_max <= t_min:
+        raise ctx.error("limits.throttle_min, throttle_max", (t_min, t_max), "need min < max")
     limits = ControlLimits(
         elevon_max=math.radians(
             ctx.number(lim_t, "elevon_max_deg", "limits.", lo=0.0, hi=90.0, open_lo=True)
         ),
         throttle_min=t_min,
-        throttle_max=ctx.number(lim_t, "throttle_max", "limits.", lo=t_min, hi=1.0),
+        throttle_max=t_max,
     )
 
     mat = ctx.table(doc, "matrices")
@@ -371,7 +394,9 @@ def _check_physics(doc: Mapping, values: dict[str, float], ctx: _Ctx) -> None:
     jx, jz, jxz = values["Jx"], values["Jz"], values["Jxz"]
     if jx * jz - jxz * jxz <= 0.0:
         raise ctx.error(
-            "mass_properties.Jxz", jxz, f"must satisfy Jxz^2 < Jx Jz = {jx * jz:g} (inertia > 0)"
+            "mass_properties.Jx, Jz, Jxz",
+            (jx, jz, jxz),
+            "must satisfy Jxz^2 < Jx Jz (positive definite inertia)",
         )
     if not 0.0 < values["e"] <= 1.0:
         raise ctx.error("drag_polar.e", values["e"], "must be in (0, 1]")
@@ -400,7 +425,9 @@ def _check_full_rank(ctx: _Ctx, h: np.ndarray, key: str) -> None:
 def _stds(ctx: _Ctx, doc: Mapping, section: str, names: tuple[str, ...]) -> Mapping[str, float]:
     table = ctx.table(doc, section)
     ctx.keys(table, f"{section}.", names)
-    stds = {k: ctx.number(table, k, f"{section}.", lo=0.0, open_lo=True) for k in names}
+    stds = {
+        k: ctx.number(table, k, f"{section}.", lo=0.0, hi=_STD_MAX, open_lo=True) for k in names
+    }
     return types.MappingProxyType(stds)
 
 
@@ -413,19 +440,23 @@ def _mavlink(doc: Mapping, ctx: _Ctx) -> MavlinkMapping:
     rudder = None if rudder == "none" else ctx.integer(t, "rudder_servo", pre, 1, 16)
     used = [*servos.values(), *([rudder] if rudder else [])]
     if len(set(used)) != len(used):
-        raise ctx.error("mavlink servos", used, "servo numbers must be distinct")
+        raise ctx.error(
+            "mavlink.elevon_left_servo, elevon_right_servo, throttle_servo, rudder_servo",
+            tuple(used),
+            "servo numbers must be distinct",
+        )
     pwm = {k: ctx.number(t, k, pre, lo=0.0, hi=3000.0) for k in _MAVLINK_KEYS[4:]}
     if not pwm["pwm_min_us"] < pwm["pwm_center_us"] < pwm["pwm_max_us"]:
         raise ctx.error(
-            "mavlink.pwm_center_us",
-            pwm["pwm_center_us"],
-            "must lie between pwm_min_us and pwm_max_us",
+            "mavlink.pwm_min_us, pwm_center_us, pwm_max_us",
+            (pwm["pwm_min_us"], pwm["pwm_center_us"], pwm["pwm_max_us"]),
+            "need pwm_min_us < pwm_center_us < pwm_max_us",
         )
     if pwm["throttle_pwm_max_us"] <= pwm["throttle_pwm_min_us"]:
         raise ctx.error(
-            "mavlink.throttle_pwm_max_us",
-            pwm["throttle_pwm_max_us"],
-            "must exceed throttle_pwm_min_us",
+            "mavlink.throttle_pwm_min_us, throttle_pwm_max_us",
+            (pwm["throttle_pwm_min_us"], pwm["throttle_pwm_max_us"]),
+            "need throttle_pwm_min_us < throttle_pwm_max_us",
         )
     for key in ("elevon_throw_us", "elevon_throw_deg"):
         if pwm[key] <= 0.0:
@@ -451,12 +482,13 @@ def _load_linear(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
     n = a.shape[0]
     if a.shape != (n, n):
         raise ctx.error("model.A", f"{a.shape[0]} x {a.shape[1]}", "must be square")
-    b = ctx.matrix(m["B"], "model.B", (n, None))
-    g = ctx.matrix(m["G"], "model.G", (n, None))
-    h = ctx.matrix(m["H"], "model.H", (None, n))
+    states = f"A is {n} x {n}"
+    b = ctx.matrix(m["B"], "model.B", (n, None), states)
+    g = ctx.matrix(m["G"], "model.G", (n, None), states)
+    h = ctx.matrix(m["H"], "model.H", (None, n), states)
     _check_full_rank(ctx, h, "model.H")
-    q = _covariance(ctx, m["Q"], "model.Q", g.shape[1])
-    r = _covariance(ctx, m["R"], "model.R", h.shape[0])
+    q = _covariance(ctx, m["Q"], "model.Q", g.shape[1], f"G has {g.shape[1]} columns")
+    r = _covariance(ctx, m["R"], "model.R", h.shape[0], f"H has {h.shape[0]} rows")
     dt = ctx.number(m, "dt", "model.", lo=0.0, open_lo=True)
     states = _names(ctx, m, "state_names", n, STATE_NAMES, "x")
     inputs = _names(ctx, m, "input_names", b.shape[1], INPUT_NAMES, "u")
@@ -498,8 +530,8 @@ def _load_linear(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
     )
 
 
-def _covariance(ctx: _Ctx, value: object, key: str, size: int) -> np.ndarray:
-    mat = ctx.matrix(value, key, (size, size))
+def _covariance(ctx: _Ctx, value: object, key: str, size: int, why: str) -> np.ndarray:
+    mat = ctx.matrix(value, key, (size, size), why)
     if not np.allclose(mat, mat.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(mat).max())):
         raise ctx.error(key, value, "must be symmetric")
     if np.linalg.eigvalsh(mat).min() <= 0.0:

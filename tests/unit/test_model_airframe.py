@@ -143,7 +143,6 @@ def test_missing_table_and_unknown_top_level_key(tmp_path):
     [
         ("mass_properties", "mass", -1.56, "> 0"),
         ("mass_properties", "Jx", 0.0, "> 0"),
-        ("mass_properties", "Jxz", 0.5, "Jxz^2 < Jx Jz"),
         ("geometry", "S", "big", "number"),
         ("geometry", "b", True, "number"),
         ("environment", "rho", math.nan, "finite"),
@@ -151,11 +150,16 @@ def test_missing_table_and_unknown_top_level_key(tmp_path):
         ("drag_polar", "e", 1.5, "(0, 1]"),
         ("stall", "alpha0", 2.0, "pi/2"),
         ("longitudinal", "C_La", -3.5, "> 0"),
+        ("lateral", "C_lp", 1500.0, "<= 100"),
+        ("mass_properties", "mass", 1e30, "<= 100000"),
+        ("sensor_noise_std", "q", 1e300, "<= 1000"),
+        ("trim", "dt", 1e300, "<= 10"),
         ("options", "rudder", "big", "'none'"),
         ("options", "dw_dq", "u0+zq", "'u0+Zq'"),
         ("trim", "airspeed", 0.0, "> 0"),
         ("trim", "dt", -0.1, "> 0"),
         ("limits", "throttle_max", 1.2, "<= 1"),
+        ("limits", "throttle_min", -0.1, ">= 0"),
         ("sensor_noise_std", "theta", 0.0, "> 0"),
         ("process_noise_std", "h", -0.1, "> 0"),
         ("matrices", "G", "eye", "'identity'"),
@@ -164,9 +168,7 @@ def test_missing_table_and_unknown_top_level_key(tmp_path):
         ("mavlink", "elevon_left_servo", 0, "1..16"),
         ("mavlink", "rudder_servo", "yes", "1..16"),
         ("mavlink", "throttle_servo", 2.0, "integer"),
-        ("mavlink", "pwm_center_us", 2500.0, "between"),
         ("mavlink", "elevon_throw_deg", 0.0, "> 0"),
-        ("mavlink", "throttle_pwm_max_us", 900.0, "exceed"),
         (None, "format", "nonlinear", "'physical'"),
     ],
 )
@@ -180,10 +182,22 @@ def test_bad_values_are_refused_with_key_value_and_rule(tmp_path, table, key, va
     assert err.key in str(err)
 
 
-def test_duplicate_servos_are_refused(tmp_path):
+@pytest.mark.parametrize(
+    ("table", "key", "value", "names"),
+    [
+        ("mass_properties", "Jxz", 0.5, "mass_properties.Jx, Jz, Jxz"),
+        ("mavlink", "throttle_servo", 1, "mavlink.elevon_left_servo, elevon_right_servo"),
+        ("mavlink", "pwm_center_us", 2500.0, "mavlink.pwm_min_us, pwm_center_us, pwm_max_us"),
+        ("mavlink", "throttle_pwm_max_us", 900.0, "mavlink.throttle_pwm_min_us, throttle_pwm"),
+        ("limits", "throttle_min", 1.0, "limits.throttle_min, throttle_max"),
+    ],
+)
+def test_broken_relations_name_every_key_involved(tmp_path, table, key, value, names):
     doc = copy(ZAGI)
-    doc["mavlink"]["throttle_servo"] = 1
-    assert "distinct" in refused(tmp_path, doc).allowed
+    doc[table][key] = value
+    err = refused(tmp_path, doc)
+    assert err.key.startswith(names) and key in err.key
+    assert "need" in err.allowed or "must" in err.allowed
 
 
 def test_rank_deficient_measurement_matrix_is_refused(tmp_path):
@@ -241,8 +255,9 @@ def test_any_replaced_value_loads_or_is_refused_naming_that_key(tmp_path, where,
         load_airframe(write(tmp_path, doc))
     except ConfigError as err:
         full = key if table is None else f"{table}.{key}"
-        # a duplicate servo number is reported for the servo set as a whole
-        assert err.key in (full, "mavlink servos")
+        # a broken relation (min < max, distinct servos, Jxz^2 < Jx Jz) names all its keys
+        relation = err.key.startswith(f"{table}.") and key in err.key.split(".", 1)[1].split(", ")
+        assert err.key == full or relation
 
 
 # --- direct linear models --------------------------------------------------------------------
