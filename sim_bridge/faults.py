@@ -42,6 +42,12 @@ float     flutter    the surface floats free: it relaxes to zero absolute deflec
                      relaxes to 0 (motor freewheeling)
 ========  =========  =====================================================================
 
+Dropout and coupled channels: the channel is set to NaN in z and z is mapped to fields, so
+every field computed from it is NaN (see :mod:`sim_bridge.telemetry` for which messages stop).
+u and w are carried by airspeed, AOA and SSA together and the stability-axis p and r by both
+body gyros, so a receiver loses u and w when u, w or beta drops out (and beta too for beta),
+and p and r when either drops out; q, theta, h and phi drop alone.
+
 Several faults on one channel compose in this order: noise scale, then additive (bias, drift,
 spike), then stuck, then dropout; actuator faults apply in the order given.
 """

@@ -386,3 +386,19 @@ def test_list_and_scenario_plus_command_line_faults(tmp_path, capsys):
     assert [f["spec"] for f in header["faults"]] == ["noise:theta:10@30-60", "loe:aileron:0.5@1-2"]
     assert header["duration_s"] == 10.0 and header["scenario"] == "paper_noise"
     assert [f["spec"] for f in rows[15]["faults"]] == ["loe:aileron:0.5@1-2"]
+
+
+@pytest.mark.parametrize(
+    ("target", "lost"),
+    [("u", {"u", "w"}), ("w", {"u", "w"}), ("beta", {"u", "w", "beta"}), ("p", {"p", "r"}),
+     ("q", {"q"}), ("phi", {"phi"})],
+)  # fmt: skip
+def test_dropout_of_coupled_channels(tmp_path, dialect, airframe, target, lost):
+    """u, w come from airspeed + AOA + SSA together, and the stability-axis p, r from both body
+    gyros: a receiver loses exactly these channels while the dropout lasts."""
+    _, _, tlog = simulate(tmp_path, "drop", "--fault", f"dropout:{target}@3-6")
+    z = received_z(read_tlog(tlog, dialect), airframe.linear_model().trim)
+    gone = [NAMES.index(n) for n in sorted(lost)]
+    kept = [i for i in range(9) if i not in gone]
+    assert np.all(np.isnan(z[W][:, gone])) and not np.any(np.isnan(z[~W]))
+    assert not np.any(np.isnan(z[:, kept]))
