@@ -5,8 +5,12 @@ Two formats (the top-level ``format`` key):
 - ``"physical"`` (fdi_service/airframes/zagi.toml): mass, inertia, geometry, propeller and
   aerodynamic coefficients; the model is trimmed (:mod:`trim`), linearised into the template of
   eqs. A-1/A-2 (:mod:`stability`, :mod:`linearise`) and discretised with a zero-order hold.
-- ``"linear"`` (tests/data/*.toml): A, B, G, H, Q, R and dt given directly (eq. A-3), optional
-  names and trim, so other aircraft can be used; H may be any full-rank matrix.
+- ``"linear"`` (fdi_service/airframes/example_direct.toml): A, B, G, H, Q, R and dt given
+  directly (eq. A-3), optional names and trim, so other aircraft can be used; H may be any
+  full-rank matrix (the example's is 5 x 4).
+
+``load_airframe("zagi")`` reads the bundled fdi_service/airframes/zagi.toml; an argument that is
+a Path, ends in ".toml" or contains "/" is read as a file path instead.
 
 Both carry a [mavlink] table (:class:`MavlinkMapping`). Every key is checked: a missing,
 unknown or bad value raises :class:`ConfigError` naming the key, the value and what is allowed.
@@ -26,6 +30,7 @@ import numpy as np
 
 from fdi_service.config import ConfigError
 from fdi_service.model import linearise
+from fdi_service.model.file_checks import FileChecker
 from fdi_service.model.linear_model import INPUT_NAMES, STATE_NAMES, LinearModel, Trim
 from fdi_service.model.mavlink_mapping import MavlinkMapping
 from fdi_service.model.parameters import AircraftParameters
@@ -41,7 +46,6 @@ __all__ = [
     "load_airframe",
 ]
 
-_MISSING = "<missing>"
 # Beside the package's modules, both in a checkout and in an installed wheel (package data).
 # (Not importlib.resources: this checkout's editable install maps fdi_service as a namespace.)
 _BUNDLED = Path(__file__).resolve().parent.parent / "airframes"
@@ -199,7 +203,7 @@ def load_airframe(name_or_path: str | Path = "zagi") -> Airframe:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("airframe", source, f"is not valid TOML ({exc})") from exc
-    ctx = _Ctx(source)
+    ctx = FileChecker(source)
     fmt = ctx.choice(doc, "format", ("physical", "linear"), "")
     if fmt == "physical":
         return _load_physical(doc, ctx)
@@ -226,95 +230,7 @@ def _read(name_or_path: str | Path) -> tuple[str, str]:
         raise ConfigError("airframe", str(path), f"cannot be read ({exc.strerror})") from exc
 
 
-class _Ctx:
-    """Checks values of one file; every error names the dotted key and the file."""
-
-    def __init__(self, source: str) -> None:
-        self.source = source
-
-    def error(self, key: str, value: object, allowed: str) -> ConfigError:
-        return ConfigError(key, value, f"{allowed} (airframe file {self.source})")
-
-    def keys(self, table: Mapping, prefix: str, required: tuple[str, ...], optional=()) -> None:
-        known = set(required) | set(optional)
-        for key in table:
-            if key not in known:
-                raise self.error(
-                    prefix + key, table[key], f"unknown key; known: {', '.join(sorted(known))}"
-                )
-        for key in required:
-            if key not in table:
-                raise self.error(prefix + key, _MISSING, "required key is missing")
-
-    def table(self, doc: Mapping, key: str, prefix: str = "") -> Mapping:
-        if key not in doc:
-            raise self.error(prefix + key, _MISSING, "required table is missing")
-        value = doc[key]
-        if not isinstance(value, Mapping):
-            raise self.error(prefix + key, value, "must be a table")
-        return value
-
-    def number(self, table: Mapping, key: str, prefix: str, lo=None, hi=None, open_lo=False):
-        value = table.get(key, _MISSING)
-        full = prefix + key
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.error(full, value, "must be a number")
-        value = float(value)
-        if not math.isfinite(value):
-            raise self.error(full, value, "must be finite")
-        if lo is not None and (value <= lo if open_lo else value < lo):
-            raise self.error(full, value, f"must be {'>' if open_lo else '>='} {lo:g}")
-        if hi is not None and value > hi:
-            raise self.error(full, value, f"must be <= {hi:g}")
-        return value
-
-    def integer(self, table: Mapping, key: str, prefix: str, lo: int, hi: int) -> int:
-        value = table.get(key, _MISSING)
-        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-            raise self.error(prefix + key, value, f"must be an integer in {lo}..{hi}")
-        return value
-
-    def choice(self, table: Mapping, key: str, allowed: tuple[str, ...], prefix: str) -> str:
-        value = table.get(key, _MISSING)
-        if value not in allowed:
-            raise self.error(prefix + key, value, f"must be one of {', '.join(map(repr, allowed))}")
-        return value
-
-    def text(self, table: Mapping, key: str, prefix: str) -> str:
-        value = table.get(key, _MISSING)
-        if not isinstance(value, str) or not value.strip():
-            raise self.error(prefix + key, value, "must be a non-empty string")
-        return value
-
-    def names(self, value: object, key: str, count: int) -> tuple[str, ...]:
-        ok = isinstance(value, list) and all(isinstance(v, str) and v for v in value)
-        if not ok or len(value) != count or len(set(value)) != count:
-            raise self.error(key, value, f"must be a list of {count} distinct names")
-        return tuple(value)
-
-    def matrix(
-        self, value: object, key: str, shape: tuple[int | None, int | None], why: str = ""
-    ) -> np.ndarray:
-        rows, cols = shape
-        want = f"{rows if rows else 'n'} x {cols if cols else 'm'}"
-        if not (isinstance(value, list) and value and all(isinstance(r, list) for r in value)):
-            raise self.error(key, value, f"must be a non-empty list of rows ({want} numbers)")
-        widths = {len(r) for r in value}
-        flat = [x for r in value for x in r]
-        if len(widths) != 1 or any(
-            isinstance(x, bool) or not isinstance(x, int | float) for x in flat
-        ):
-            raise self.error(key, value, f"must be a rectangular matrix of numbers ({want})")
-        arr = np.array(value, dtype=float)
-        if (rows and arr.shape[0] != rows) or (cols and arr.shape[1] != cols):
-            because = f" ({why})" if why else ""
-            raise self.error(key, f"{arr.shape[0]} x {arr.shape[1]}", f"must be {want}{because}")
-        if not np.all(np.isfinite(arr)):
-            raise self.error(key, value, "must contain finite numbers only")
-        return arr
-
-
-def _load_physical(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
+def _load_physical(doc: Mapping[str, Any], ctx: FileChecker) -> Airframe:
     top = ("format", "name", "description", *_PHYSICAL_SECTIONS)
     top += ("options", "trim", "limits", "sensor_noise_std", "process_noise_std")
     top += ("matrices", "mavlink")
@@ -389,7 +305,7 @@ def _load_physical(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
     )
 
 
-def _check_physics(doc: Mapping, values: dict[str, float], ctx: _Ctx) -> None:
+def _check_physics(doc: Mapping, values: dict[str, float], ctx: FileChecker) -> None:
     """Ranges that are not a plain sign: inertia positive definite, stall and polar sensible."""
     jx, jz, jxz = values["Jx"], values["Jz"], values["Jxz"]
     if jx * jz - jxz * jxz <= 0.0:
@@ -408,7 +324,7 @@ def _check_physics(doc: Mapping, values: dict[str, float], ctx: _Ctx) -> None:
         raise ctx.error("longitudinal.C_La", values["C_La"], "must be > 0 (lift must grow)")
 
 
-def _identity_or_matrix(ctx: _Ctx, value: object, key: str, shape) -> np.ndarray:
+def _identity_or_matrix(ctx: FileChecker, value: object, key: str, shape) -> np.ndarray:
     if value == "identity":
         return np.eye(9)
     if isinstance(value, str):
@@ -416,13 +332,15 @@ def _identity_or_matrix(ctx: _Ctx, value: object, key: str, shape) -> np.ndarray
     return ctx.matrix(value, key, shape)
 
 
-def _check_full_rank(ctx: _Ctx, h: np.ndarray, key: str) -> None:
+def _check_full_rank(ctx: FileChecker, h: np.ndarray, key: str) -> None:
     rank = int(np.linalg.matrix_rank(h))
     if rank != min(h.shape):
         raise ctx.error(key, f"rank {rank}", f"must have full rank {min(h.shape)}")
 
 
-def _stds(ctx: _Ctx, doc: Mapping, section: str, names: tuple[str, ...]) -> Mapping[str, float]:
+def _stds(
+    ctx: FileChecker, doc: Mapping, section: str, names: tuple[str, ...]
+) -> Mapping[str, float]:
     table = ctx.table(doc, section)
     ctx.keys(table, f"{section}.", names)
     stds = {
@@ -431,7 +349,7 @@ def _stds(ctx: _Ctx, doc: Mapping, section: str, names: tuple[str, ...]) -> Mapp
     return types.MappingProxyType(stds)
 
 
-def _mavlink(doc: Mapping, ctx: _Ctx) -> MavlinkMapping:
+def _mavlink(doc: Mapping, ctx: FileChecker) -> MavlinkMapping:
     t = ctx.table(doc, "mavlink")
     pre = "mavlink."
     ctx.keys(t, pre, _MAVLINK_KEYS)
@@ -473,7 +391,7 @@ def _mavlink(doc: Mapping, ctx: _Ctx) -> MavlinkMapping:
     )
 
 
-def _load_linear(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
+def _load_linear(doc: Mapping[str, Any], ctx: FileChecker) -> Airframe:
     ctx.keys(doc, "", ("format", "name", "model", "mavlink"), ("description", "trim"))
     m = ctx.table(doc, "model")
     names = ("state_names", "input_names", "measurement_names")
@@ -530,7 +448,7 @@ def _load_linear(doc: Mapping[str, Any], ctx: _Ctx) -> Airframe:
     )
 
 
-def _covariance(ctx: _Ctx, value: object, key: str, size: int, why: str) -> np.ndarray:
+def _covariance(ctx: FileChecker, value: object, key: str, size: int, why: str) -> np.ndarray:
     mat = ctx.matrix(value, key, (size, size), why)
     if not np.allclose(mat, mat.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(mat).max())):
         raise ctx.error(key, value, "must be symmetric")
@@ -547,7 +465,7 @@ def _names(ctx, table, key, count, default, prefix) -> tuple[str, ...]:
     return tuple(f"{prefix}{i + 1}" for i in range(count))
 
 
-def _direct_trim(doc: Mapping, ctx: _Ctx) -> Trim:
+def _direct_trim(doc: Mapping, ctx: FileChecker) -> Trim:
     if "trim" not in doc:
         return Trim()
     t = ctx.table(doc, "trim")
