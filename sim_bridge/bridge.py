@@ -125,8 +125,9 @@ class Receiver:
 
         self.codec = Codec(dialect, system_id=1, component_id=1)
         self.texts = StatusTextAssembler()
-        self.opts, self.out = opts, out
+        self.opts, self.out, self.dialect = opts, out, dialect
         self.received = 0
+        self._last_status: tuple | None = None
 
     def feed(self, data: bytes, sim_time: float) -> None:
         for msg in self.codec.feed(data):
@@ -134,10 +135,18 @@ class Receiver:
             line = self._describe(msg)
             if line is None:
                 continue
-            if not self.opts.quiet:
+            if not self.opts.quiet and self._worth_printing(msg):
                 print(f"[sim t={sim_time:8.2f} s] {line}", file=self.out, flush=True)
             for e in self.opts.expects:
                 e.check(line, sim_time)
+
+    def _worth_printing(self, msg: Any) -> bool:
+        """FDI_STATUS comes every step: print it only when state, class or channel change."""
+        if msg.get_type() != "FDI_STATUS":
+            return True
+        key = (msg.state, msg.fault_class, msg.channel)
+        changed, self._last_status = key != self._last_status, key
+        return changed
 
     def _describe(self, msg: Any) -> str | None:
         name = msg.get_type()
@@ -151,10 +160,17 @@ class Receiver:
             fields = msg.to_dict()
             keep = ("step", "state", "active_filter", "fault_class", "channel", "channel_name",
                     "nqi", "test_statistic", "test_threshold", "confidence")  # fmt: skip
-            return "FDI_STATUS " + " ".join(f"{k}={_short(fields.get(k))}" for k in keep)
-        if name == "NAMED_VALUE_FLOAT":
-            return f"NAMED_VALUE_FLOAT {msg.name}={msg.value:g}"
+            words = " ".join(f"{k}={self._enum(msg, k, fields.get(k))}" for k in keep)
+            return "FDI_STATUS " + words
         return None
+
+    def _enum(self, msg: Any, field: str, value: Any) -> str:
+        """Enum fields by name without the enum prefix (FDI_CHANNEL_THETA -> theta)."""
+        enum = getattr(msg, "fieldenums_by_name", {}).get(field)
+        entry = self.dialect.enums.get(enum, {}).get(value) if enum else None
+        if entry is None:
+            return _short(value)
+        return entry.name.removeprefix(enum + "_").lower()
 
     def pending(self) -> list[Expectation]:
         return [e for e in self.opts.expects if e.met_at is None]
