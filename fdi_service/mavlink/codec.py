@@ -119,7 +119,8 @@ class Codec:
                     continue
                 break
             frame = buf[pos : pos + length]
-            msg = self._decode(frame, pos)
+            end = pos + length
+            msg = self._decode(frame, pos, framed=end == n or buf[end] in (STX_V1, STX_V2))
             if msg is None:
                 pos += 1  # resynchronise just after this false or corrupt start
                 continue
@@ -151,8 +152,13 @@ class Codec:
             pos += 1
         return False
 
-    def _decode(self, frame: bytearray, pos: int) -> Any:
-        """A message, False for a valid frame we drop (unknown id), None for a bad frame."""
+    def _decode(self, frame: bytearray, pos: int, framed: bool) -> Any:
+        """A message, False for a valid frame we drop (unknown id), None for a bad frame.
+
+        ``framed``: the data after the frame ends there or starts another frame. An unknown id
+        has no CRC extra to check it with, so only this says it is a real frame (of another
+        dialect) and not a start marker in junk whose length would swallow good frames.
+        """
         try:
             msg = self._mav.decode(frame)
         except self.module.MAVError as exc:
@@ -162,7 +168,9 @@ class Codec:
             self._reject(pos, bad_crc=False, length=len(frame))
             return None
         if isinstance(msg, self.module.MAVLink_unknown):
-            # No CRC extra to check it with; a well-formed frame of another dialect. Skip it.
+            if not framed:
+                self._reject(pos, bad_crc=False)
+                return None
             msg_id = int(msg.get_type().split("_")[-1])
             self.stats.unknown_ids += 1
             self.stats.unknown_by_id[msg_id] = self.stats.unknown_by_id.get(msg_id, 0) + 1

@@ -91,6 +91,16 @@ def test_unknown_message_id_is_counted_and_skipped(fdi):
     assert codec.stats.unknown_by_id == {60050: 1}
 
 
+def test_junk_that_looks_like_an_unknown_id_does_not_swallow_the_next_frame(fdi):
+    """An unknown id has no CRC extra: only a frame boundary after it makes it credible."""
+    codec = Codec(fdi)
+    a, b = _autopilot_frames(fdi, 2)
+    junk = bytes([0xFD, 40, 0, 0, 9, 1, 1, 0x77, 0x77, 0x77]) + b"\x00" * 3  # claims 52 bytes
+    got = codec.feed(a + junk + b + bytes(60))
+    assert _rolls(got) == [0.0, 0.01]
+    assert codec.stats.unknown_ids == 0
+
+
 def test_random_corruption_never_raises_and_keeps_untouched_frames(fdi):
     rng = random.Random(7)
     frames = _autopilot_frames(fdi, 200)

@@ -1,0 +1,153 @@
+"""The service in-process on loopback: a recorded simulator stream sent over real UDP, clean and
+with corruption mixed in. Every good message must still be used; the bad ones are counted."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import random
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fdi_service.config import load_config
+from fdi_service.mavlink import dialect
+from fdi_service.mavlink.codec import Codec
+from fdi_service.mavlink.statustext import StatusTextAssembler
+from fdi_service.service import EventReport, Service
+
+pytestmark = pytest.mark.network
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope="module")
+def fdi(tmp_path_factory):
+    return dialect.load(tmp_path_factory.mktemp("cache"))
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory) -> list[bytes]:
+    """The MAVLink frames of a 70 s paper_bias simulator run (bias on theta from 30 s)."""
+    tlog = tmp_path_factory.mktemp("sim") / "bias.tlog"
+    subprocess.run(
+        [str(BIN / "sim-bridge"), "run", "--scenario", "paper_bias", "--duration", "70",
+         "--fast", "--udp", "off", "--tlog", str(tlog), "--quiet"],
+        check=True, timeout=120,
+    )  # fmt: skip
+    data, out, pos = tlog.read_bytes(), [], 0
+    while pos < len(data):
+        pos += 8  # big-endian microsecond stamp
+        length = data[pos + 1]
+        size = 12 + length + (13 if data[pos + 2] & 1 else 0) if data[pos] == 0xFD else 8 + length
+        out.append(data[pos : pos + size])
+        pos += size
+    return out
+
+
+def _corrupt(frames: list[bytes], rng: random.Random) -> tuple[list[bytes], dict[str, int]]:
+    """Insert damaged copies, junk and foreign frames between the good frames (kept intact)."""
+    stream, counts = [], {"bad_crc": 0, "unknown": 0, "junk": 0}
+    unknown = bytes([0xFD, 4, 0, 0, 0, 1, 1]) + (60050).to_bytes(3, "little") + b"abcd" + b"zz"
+    for frame in frames:
+        roll = rng.random()
+        if roll < 0.03:
+            bad = bytearray(frame)
+            bad[12] ^= 0x55  # a payload byte: the CRC fails
+            stream.append(bytes(bad))
+            counts["bad_crc"] += 1
+        elif roll < 0.05:
+            stream.append(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 40))))
+            counts["junk"] += 1
+        elif roll < 0.06:
+            stream.append(unknown)
+            counts["unknown"] += 1
+        stream.append(frame)
+    return stream, counts
+
+
+async def _serve(fdi, datagrams: list[bytes], tmp_path: Path) -> tuple[dict, list, dict]:
+    config = load_config()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.setblocking(False)
+    config["link"].update(
+        connect="udpin:127.0.0.1:0", out=[f"udp:127.0.0.1:{gcs.getsockname()[1]}"]
+    )
+    config["outputs"]["print_alerts"] = False
+    service = Service(config, module=fdi)
+    report = EventReport(tmp_path / "report.json", service.summary)
+    service.sinks.append(report)
+    stop = asyncio.Event()
+    task = asyncio.create_task(service.run(stop))
+    while getattr(service.source, "transport", None) is None:
+        await asyncio.sleep(0.01)
+    autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    target = service.source.local_address
+    received = []
+    loop = asyncio.get_running_loop()
+    for i, datagram in enumerate(datagrams):
+        autopilot.sendto(datagram, target)
+        if i % 10 == 9 or i == len(datagrams) - 1:
+            # UDP drops what overflows the socket buffer: let the service catch up first
+            deadline = loop.time() + 5
+            while service.source.stats.reads <= i and loop.time() < deadline:
+                await asyncio.sleep(0.0005)
+            while True:
+                try:
+                    received.append(gcs.recv(65536))
+                except BlockingIOError:
+                    break
+    await asyncio.sleep(0.3)
+    stop.set()  # what SIGTERM does in `fdi-service run`
+    summary = await asyncio.wait_for(task, 10)
+    while True:
+        try:
+            received.append(await asyncio.wait_for(loop.sock_recv(gcs, 65536), 0.2))
+        except TimeoutError:
+            break
+    autopilot.close()
+    gcs.close()
+    return summary, received, json.loads((tmp_path / "report.json").read_text())
+
+
+def _alerts(fdi, datagrams: list[bytes]) -> list[tuple[int, str]]:
+    codec, assembler = Codec(fdi), StatusTextAssembler()
+    msgs = [m for d in datagrams for m in codec.feed(d)]
+    return [t for t in (assembler.add(m) for m in msgs if m.get_type() == "STATUSTEXT") if t]
+
+
+def test_corruption_is_counted_and_loses_no_good_message(fdi, frames, tmp_path):
+    clean_summary, clean_out, clean_report = asyncio.run(_serve(fdi, frames, tmp_path))
+    stream, injected = _corrupt(frames, random.Random(3))
+    # junk and damaged frames sometimes share a datagram with the good frame after them
+    datagrams = [b"".join(stream[i : i + 2]) for i in range(0, len(stream), 2)]
+    dirty_summary, dirty_out, dirty_report = asyncio.run(_serve(fdi, datagrams, tmp_path))
+
+    clean, dirty = clean_summary["codec"], dirty_summary["codec"]
+    assert clean["frames"] == len(frames) and clean["bad_crc"] == 0
+    assert dirty["frames"] == len(frames)  # every good frame decoded
+    # junk can hold start markers of false frames, which fail their CRC too
+    assert injected["bad_crc"] <= dirty["bad_crc"] <= injected["bad_crc"] + injected["junk"]
+    assert dirty["unknown_ids"] == injected["unknown"]
+    assert dirty["bad_bytes"] > 0
+    assert dirty_summary["unknown_ids"] == {60050: injected["unknown"]}
+    # the monitor used exactly the same messages and made the same decisions
+    for key in ("messages_used", "steps", "rejected_steps"):
+        assert dirty_summary["monitor"][key] == clean_summary["monitor"][key], key
+    assert dirty_summary["monitor"]["bad_frames"] >= injected["bad_crc"]
+    strip = [
+        {k: e[k] for k in ("step", "type", "fault_class", "channel")}
+        for e in clean_report["events"]
+    ]
+    assert [
+        {k: e[k] for k in ("step", "type", "fault_class", "channel")}
+        for e in dirty_report["events"]
+    ] == strip
+    assert [e["type"] for e in strip][:2] == ["detected", "isolated"]
+    assert strip[1]["channel"] == "theta"
+    # and the ground station got the same alerts both times
+    assert _alerts(fdi, clean_out) == _alerts(fdi, dirty_out)
+    assert any(text.startswith("FDI: sensor fault theta") for _, text in _alerts(fdi, clean_out))
