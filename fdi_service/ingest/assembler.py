@@ -10,8 +10,8 @@ step each quantity reads its best *live* source (config order; a source is live 
 stream is not stale), taking the sample nearest to t_j. A lower source is a failover, not a
 filler: while the preferred stream is alive, a step it has no sample for is NaN rather than
 mixed from another sensor (whose datum or rate may differ). Nothing is held, so the filter uses
-only the rows it has. Messages without a boot stamp (VFR_HUD) are placed at the latest
-autopilot time advanced by the receive-time difference (at most one dt).
+only the rows it has. Messages without a boot stamp (VFR_HUD) are placed at the latest autopilot
+time seen, so they never close a step themselves.
 
 Controls. A servo output is a command the actuator holds until the next one, so the last
 SERVO_OUTPUT_RAW is held (zero-order hold) for at most ``control_hold_s``; after that the
@@ -19,8 +19,13 @@ control is unknown (NaN) and the supervisor refuses the step.
 
 Bad input is counted, never fatal: messages from other ids, duplicate or out-of-order stamps,
 samples for steps that have already closed, NaN or out-of-range fields, GPS-derived values
-before a fix, time going back by more than ``reboot_backstep_s`` (autopilot reboot) and gaps
-longer than ``max_gap_s`` (the next sample starts a new segment, flagged ``restart``).
+before a fix, a stream's time going back by more than ``reboot_backstep_s`` (an autopilot
+reboot or clock reset) and gaps longer than ``max_gap_s`` (the next sample starts a new segment,
+flagged ``restart``).
+
+The caller's clock (``time_s``, receive or log time) is tied to the autopilot clock by the
+least-delayed message: offset = min(time_s - stamp), allowed to creep up by 1 ms/s so that
+clock drift between the two is followed.
 """
 
 from __future__ import annotations
@@ -185,7 +190,7 @@ class SampleAssembler:
         self._next: int | None = None
         self._last_index: int | None = None
         self._clock: float | None = None  # latest autopilot time seen (s since boot)
-        self._clock_recv: float = 0.0  # caller time at which it was seen
+        self._offset_time: float | None = None  # caller time of the last offset update
         self._stream_stamp: dict[tuple[str, Any], float] = {}
         self._last_seen: dict[str, float] = {}
         self._stale_prev: frozenset[str] = frozenset()
@@ -215,17 +220,18 @@ class SampleAssembler:
             if self._clock is None:
                 self.counts["unstamped"] += 1  # no autopilot time yet to place it at
                 return None
-            return self._clock + min(max(time_s - self._clock_recv, 0.0), self.dt)
+            return self._clock
         if message == "SERVO_OUTPUT_RAW" and self._clock is not None:
             wraps = round((self._clock - stamp) / _UINT32_US_WRAP_S)
             stamp += wraps * _UINT32_US_WRAP_S
-        if self._clock is not None and stamp < self._clock - self.config.reboot_backstep_s:
+        key = self._stream_key(msg, message)
+        previous = self._stream_stamp.get(key)
+        if previous is not None and stamp < previous - self.config.reboot_backstep_s:
             out.extend(self.flush())
             self.counts["reboots"] += 1
             self._reset_segment()
             self._restart = "reboot"
-        key = self._stream_key(msg, message)
-        previous = self._stream_stamp.get(key)
+            previous = None
         if previous is not None and stamp == previous:
             self.counts["duplicates"] += 1
             return None
@@ -234,8 +240,14 @@ class SampleAssembler:
         else:
             self._stream_stamp[key] = stamp
         if self._clock is None or stamp >= self._clock:
-            self._clock, self._clock_recv = stamp, time_s
-            self._offset = time_s - stamp
+            self._clock = stamp
+        offset = time_s - stamp
+        if self._offset_time is None:
+            self._offset = offset
+        else:
+            creep = 1e-3 * max(0.0, time_s - self._offset_time)
+            self._offset = min(self._offset + creep, offset)
+        self._offset_time = time_s
         return stamp
 
     def _update_fix(self, msg: Any, message: str) -> None:

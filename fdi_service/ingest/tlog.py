@@ -89,7 +89,13 @@ class TlogReader:
             ts = _TS.unpack_from(buf, pos)[0]
             end = pos + 8 + info[0] if info else 0
             if info is None or end > n or not self._plausible(ts, last_ts):
+                start = pos
                 pos = self._resync(pos, last_ts)
+                if pos >= n and self._cut_record(start, n, ts, last_ts):
+                    # nothing valid after it: a record cut off by the end of the file
+                    self.stats.bad_bytes -= n - start
+                    self.stats.resyncs -= 1
+                    self.stats.truncated_bytes += n - start
                 continue
             msg_id = info[1]
             if self.first_time_s is None:
@@ -118,7 +124,7 @@ class TlogReader:
             time_s = ts * 1e-6
             msg._timestamp = time_s
             yield time_s, msg
-        if pos < n:
+        if pos < n:  # fewer than 9 bytes left: a cut stamp
             stats.truncated_bytes += n - pos
         self.position = n
 
@@ -137,6 +143,12 @@ class TlogReader:
             self.stats.unknown_ids += 1
             return False
         return msg
+
+    def _cut_record(self, start: int, n: int, ts: int, last_ts: int | None) -> bool:
+        """Does the tail from ``start`` look like the beginning of a record?"""
+        if n - start > 8 + 280 or not self._plausible(ts, last_ts):
+            return False
+        return start + 8 >= n or self.data[start + 8] in (STX_V1, STX_V2)
 
     @staticmethod
     def _plausible(ts: int, last_ts: int | None) -> bool:

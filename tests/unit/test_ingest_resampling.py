@@ -113,20 +113,43 @@ def test_steps_without_any_data_inside_a_short_gap_are_all_missing():
 
 
 def test_messages_without_a_boot_stamp_are_placed_on_the_autopilot_clock():
+    """VFR_HUD has no timestamp: it belongs to the step of the latest autopilot time seen."""
+    from _ingest_support import aoa_ssa
+
     asm = assembler()
     out = feed_all(
         asm,
         [
             (5.00, attitude(1000)),
-            (5.00, vfr_hud(14.0)),  # right after step 10's ATTITUDE: step 10
-            (5.10, vfr_hud(15.0)),  # 0.1 s later on the receive clock: step 11
+            (5.00, aoa_ssa(1_000_000, 0.0, 0.0)),
+            (5.06, vfr_hud(14.0)),  # after step 10's stamps, however late: step 10
             (5.10, attitude(1100)),
+            (5.10, aoa_ssa(1_100_000, 0.0, 0.0)),
+            (5.10, vfr_hud(15.0)),  # after step 11's ATTITUDE: step 11
             (5.20, attitude(1200)),
         ],
     )
     assert [s.index for s in out] == [10, 11]
-    assert asm.stats()["messages_used"] == 5
+    trim = small_model().trim
+    for sample, airspeed in zip(out, (14.0, 15.0), strict=True):
+        expected = airspeed * math.cos(-trim.alpha) - trim.airspeed
+        assert sample.measurement[CH["u"]] == pytest.approx(expected)
+    assert asm.stats()["messages_used"] == 7
     assert out[0].time_s == pytest.approx(5.0)  # caller's clock kept beside the boot clock
+
+
+def test_receive_time_follows_the_least_delayed_message():
+    asm = assembler()
+    out = feed_all(
+        asm,
+        [
+            (5.30, attitude(1000)),  # delayed by 0.3 s on the link
+            (5.02, attitude(1020)),  # 0.0 s delay: the true offset is 4.0 s
+            (5.10, attitude(1100)),
+            (5.20, attitude(1200)),
+        ],
+    )
+    assert out[-1].time_s == pytest.approx(5.1, abs=1e-3)
 
 
 def test_control_is_held_like_the_actuator_then_unknown():

@@ -1,0 +1,109 @@
+"""The replay report: events with log times, the run's statistics, and a one-screen summary."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from fdi_service.model.linear_model import STATE_LABELS
+
+MAX_SUMMARY_EVENTS = 12
+
+
+def _number(value: Any) -> float | None:
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None  # JSON has no NaN/inf
+
+
+class ReportBuilder:
+    """Collects the events of MonitorSteps; ``time_s`` counts from ``origin_s`` (first frame)."""
+
+    def __init__(self, origin_s: float | None = None) -> None:
+        self.origin_s = origin_s
+        self.events: list[dict[str, Any]] = []
+
+    def add(self, monitor_step: Any) -> None:
+        for event in monitor_step.step.events:
+            origin = self.origin_s if self.origin_s is not None else 0.0
+            fault_class = event.fault_class
+            self.events.append(
+                {
+                    "time_s": round(monitor_step.time_s - origin, 6),
+                    "step": int(event.step),
+                    "type": str(event.type),
+                    "fault_class": None if fault_class is None else str(fault_class),
+                    "channel": event.channel,
+                    "nqi": _number(event.nqi),
+                    "eps_rkf": _number(event.eps_rkf),
+                    "eps_akf": _number(event.eps_akf),
+                    "confidence": _number(event.confidence),
+                    "detail": event.detail,
+                }
+            )
+
+    def build(self, stats: dict[str, Any]) -> dict[str, Any]:
+        return {"events": list(self.events), "stats": stats}
+
+
+def write_report(path: str | Path, report: dict[str, Any]) -> None:
+    """Write atomically enough for a replay: to a temporary name, then rename."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    tmp.replace(path)
+
+
+def _channel_label(channel: str | None) -> str:
+    if channel is None:
+        return "-"
+    label = STATE_LABELS.get(channel)
+    return f"{channel} ({label})" if label else channel
+
+
+def summary(report: dict[str, Any], log_name: str) -> str:
+    """A one-screen text summary of a replay report."""
+    s = report["stats"]
+    lines = [
+        f"replay {log_name}: {s.get('log_duration_s', 0.0):.1f} s of log in "
+        f"{s.get('wall_time_s', 0.0):.2f} s",
+        f"  frames {s['frames']} (bad {s['bad_frames']}), messages used {s['messages_used']}, "
+        f"steps {s['steps']} (rejected {s.get('rejected_steps', 0)}, "
+        f"restarts {s.get('restarts', 0)})",
+    ]
+    problems = {
+        k: s[k]
+        for k in ("foreign_ids", "duplicates", "out_of_order", "late", "reboots", "gaps")
+        if s.get(k)
+    }
+    if problems:
+        lines.append("  input: " + ", ".join(f"{k} {v}" for k, v in problems.items()))
+    refused = s.get("refused") or {}
+    if refused:
+        shown = sorted(refused.items(), key=lambda kv: -kv[1])[:4]
+        lines.append("  refused samples: " + ", ".join(f"{k} {v}" for k, v in shown))
+    steps = max(1, int(s["steps"]))
+    missing = s.get("missing_steps") or {}
+    if missing:
+        parts = [f"{c} {100.0 * n / steps:.0f}%" for c, n in missing.items()]
+        lines.append("  channels missing: " + ", ".join(parts))
+    dropouts = s.get("dropouts") or {}
+    if dropouts:
+        lines.append("  streams dropped: " + ", ".join(f"{m} x{n}" for m, n in dropouts.items()))
+    events = report["events"]
+    lines.append(f"  events: {len(events)}")
+    for event in events[:MAX_SUMMARY_EVENTS]:
+        what = event["type"]
+        if event["fault_class"]:
+            what += f" {event['fault_class']} {_channel_label(event['channel'])}"
+        nqi = event["nqi"]
+        lines.append(
+            f"    t={event['time_s']:8.2f} s  step {event['step']:6d}  {what}"
+            + (f"  NQI {nqi:.1f}" if nqi is not None else "")
+        )
+    if len(events) > MAX_SUMMARY_EVENTS:
+        lines.append(f"    ... {len(events) - MAX_SUMMARY_EVENTS} more in the report")
+    return "\n".join(lines)

@@ -1,0 +1,301 @@
+"""MonitorSteps -> Rerun (rerun-sdk 0.41): live viewer and/or .rrd file.
+
+What is logged (entity paths), on two timelines, ``step`` (supervisor step) and ``time``
+(seconds since the first step, as a duration):
+
+- ``channels/<name>``: measured z and the estimate H x(j/j) of the active filter (the paper's
+  measurement-vs-estimate figures), one plot per channel;
+- ``detector/nqi``: the NQI of eq. 18 with its chi-square threshold (eq. 19);
+  ``detector/test``: the configured detector's statistic and threshold;
+- ``adaptation/scale_factors`` S* (eq. 10) and ``adaptation/fading_factors`` Psi* (eq. 16);
+- ``isolation/eps``: eps*_RKF and eps*_AKF of eq. 22;
+- ``inputs``: the control perturbations given to the filter;
+- ``supervisor/mode``: the Fig. B-1 state as a state timeline;
+- ``events``: detections, isolations, clears, dropped streams and restarts as text logs.
+
+Series are buffered and sent as columns every ``flush_steps`` steps (one ``send_columns`` per
+entity instead of one ``log`` call per value), which keeps an hour-long replay cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from fdi_service.config import ConfigError, section_to_dataclass
+from fdi_service.model.linear_model import INPUT_NAMES, STATE_LABELS, STATE_NAMES
+
+MODE_COLORS = {
+    "nominal": (80, 170, 80),
+    "isolating": (230, 170, 40),
+    "sensor_fault": (220, 60, 60),
+    "actuator_fault": (160, 60, 220),
+}
+_LEVELS = {"detected": "WARN", "isolated": "CRITICAL", "cleared": "INFO"}
+
+
+@dataclass(frozen=True)
+class RerunConfig:
+    """The [rerun] section of the configuration."""
+
+    application_id: str = "fdi-service"
+    flush_steps: int = 50
+    serve_bind: str = "127.0.0.1"
+    serve_port: int = 9876
+    server_memory_limit: str = "64MiB"
+    connect_url: str = "rerun+http://127.0.0.1:9876/proxy"
+    spawn_port: int = 9876
+
+    def validate(self) -> None:
+        if not 1 <= self.flush_steps <= 10_000:
+            raise ConfigError("rerun.flush_steps", self.flush_steps, "must be 1..10000")
+        for key in ("serve_port", "spawn_port"):
+            if not 1 <= getattr(self, key) <= 65535:
+                raise ConfigError(f"rerun.{key}", getattr(self, key), "must be a TCP port")
+        limit = self.server_memory_limit.strip()
+        if not limit or not (limit[0].isdigit() or limit.endswith("%")):
+            raise ConfigError(
+                "rerun.server_memory_limit", limit, "must be a size like '64MiB' or '10%'"
+            )
+        if not self.connect_url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+            raise ConfigError(
+                "rerun.connect_url", self.connect_url, "must be a rerun+http:// gRPC url"
+            )
+
+
+def _label(name: str) -> str:
+    label = STATE_LABELS.get(name)
+    return f"{name} ({label})" if label else name
+
+
+def default_blueprint(channels: Sequence[str]) -> rrb.Blueprint:
+    """Top: is something wrong (NQI vs threshold, supervisor state, events). Middle: which
+    filter wins (eps) and how it adapts (S*, Psi*). Bottom: every channel, measured vs estimate.
+    """
+    channel_views = [rrb.TimeSeriesView(origin=f"channels/{c}", name=_label(c)) for c in channels]
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Horizontal(
+                rrb.TimeSeriesView(origin="detector", name="Detection: NQI vs threshold"),
+                rrb.Vertical(
+                    rrb.StateTimelineView(origin="supervisor", name="Supervisor state"),
+                    rrb.TextLogView(origin="events", name="Events"),
+                ),
+                column_shares=[2, 1],
+            ),
+            rrb.Horizontal(
+                rrb.TimeSeriesView(origin="isolation", name="Isolation: eps* RKF vs AKF"),
+                rrb.TimeSeriesView(origin="adaptation/scale_factors", name="RKF scale factors S*"),
+                rrb.TimeSeriesView(
+                    origin="adaptation/fading_factors", name="AKF fading factors Psi*"
+                ),
+                rrb.TimeSeriesView(origin="inputs", name="Inputs (perturbations)"),
+            ),
+            rrb.Grid(*channel_views, grid_columns=3, name="Measured vs estimated"),
+            row_shares=[2, 2, 4],
+        ),
+        collapse_panels=True,
+    )
+
+
+class RerunLogger:
+    """Logs MonitorSteps to one Rerun recording with the sinks asked for.
+
+    ``save``: an .rrd path. ``spawn``: start a local viewer. ``serve``: a gRPC server the viewer
+    connects to, buffering at most ``server_memory_limit`` (bounded for onboard use).
+    ``connect``: push to a running viewer at that url. Several may be combined.
+    """
+
+    def __init__(
+        self,
+        config: RerunConfig | None = None,
+        *,
+        save: str | Path | None = None,
+        spawn: bool = False,
+        serve: bool = False,
+        connect: str | None = None,
+        channels: Sequence[str] = STATE_NAMES,
+        inputs: Sequence[str] = INPUT_NAMES,
+        states: Sequence[str] = STATE_NAMES,
+        H: np.ndarray | None = None,
+    ) -> None:
+        self.config = config or RerunConfig()
+        self.channels, self.inputs, self.states = tuple(channels), tuple(inputs), tuple(states)
+        self.H = np.eye(len(self.channels), len(self.states)) if H is None else np.asarray(H)
+        self.rec = rr.RecordingStream(self.config.application_id)
+        self.rec.set_log_time_enabled(False)  # log time is not data time in a replay
+        self.blueprint = default_blueprint(self.channels)
+        self.serve_url: str | None = None
+        self._set_sinks(save, spawn, serve, connect)
+        self._log_styles()
+        self._rows: dict[str, list[np.ndarray]] = {}
+        self._steps: list[int] = []
+        self._times: list[float] = []
+        self._origin: float | None = None
+        self._mode: str | None = None
+        self._stale: frozenset[str] = frozenset()
+        self._closed = False
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any] | None, **kwargs: Any) -> RerunLogger:
+        config = section_to_dataclass(RerunConfig, dict(section or {}), "rerun")
+        return cls(config, **kwargs)
+
+    # ----------------------------------------------------------------- sinks
+    def _set_sinks(self, save: Any, spawn: bool, serve: bool, connect: str | None) -> None:
+        cfg = self.config
+        sinks: list[Any] = []
+        if save is not None:
+            sinks.append(rr.FileSink(str(save)))
+        if serve:
+            sinks.append(
+                rr.GrpcServerSink(
+                    bind_ip=cfg.serve_bind,
+                    port=cfg.serve_port,
+                    server_memory_limit=cfg.server_memory_limit,
+                )
+            )
+            self.serve_url = f"rerun+http://{cfg.serve_bind}:{cfg.serve_port}/proxy"
+        if spawn:
+            rr.spawn(port=cfg.spawn_port, connect=False, server_memory_limit="256MiB")
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{cfg.spawn_port}/proxy"))
+        if connect is not None:
+            sinks.append(rr.GrpcSink(connect or cfg.connect_url))
+        if not sinks:
+            raise ValueError("RerunLogger needs at least one of save, spawn, serve, connect")
+        self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
+
+    def _log_styles(self) -> None:
+        log = self.rec.log
+        for c in self.channels:
+            log(f"channels/{c}", rr.SeriesLines(names=["measured", "estimate"]), static=True)
+        log(
+            "detector/nqi",
+            rr.SeriesLines(
+                names=["NQI (eq. 18)", "chi2 threshold"], colors=[[40, 110, 220], [220, 40, 40]]
+            ),
+            static=True,
+        )
+        log(
+            "detector/test", rr.SeriesLines(names=["test statistic", "test threshold"]), static=True
+        )
+        log(
+            "adaptation/scale_factors",
+            rr.SeriesLines(names=[f"S* {c}" for c in self.channels]),
+            static=True,
+        )
+        log(
+            "adaptation/fading_factors",
+            rr.SeriesLines(names=[f"Psi* {s}" for s in self.states]),
+            static=True,
+        )
+        log("isolation/eps", rr.SeriesLines(names=["eps* RKF", "eps* AKF"]), static=True)
+        log("inputs", rr.SeriesLines(names=list(self.inputs)), static=True)
+        log(
+            "supervisor/mode",
+            rr.StateConfiguration(
+                values=list(MODE_COLORS),
+                labels=list(MODE_COLORS),
+                colors=list(MODE_COLORS.values()),
+            ),
+            static=True,
+        )
+
+    # ----------------------------------------------------------------- steps
+    def log_step(self, monitor_step: Any) -> None:
+        """Buffer one step's series; events and state changes go out at once."""
+        result = monitor_step.step
+        if self._origin is None:
+            self._origin = monitor_step.time_s
+        t = monitor_step.time_s - self._origin
+        j = int(result.step)
+        self._steps.append(j)
+        self._times.append(t)
+        estimate = self.H @ np.asarray(result.estimate, dtype=float)
+        for i, c in enumerate(self.channels):
+            self._row(f"channels/{c}", [monitor_step.measurement[i], estimate[i]])
+        self._row("detector/nqi", [result.nqi, result.nqi_threshold])
+        self._row("detector/test", [result.test_statistic, result.test_threshold])
+        self._row("adaptation/scale_factors", result.scale_factors)
+        self._row("adaptation/fading_factors", result.fading_factors)
+        self._row("isolation/eps", [_num(result.eps_rkf), _num(result.eps_akf)])
+        self._row("inputs", monitor_step.control)
+        self._events(monitor_step, j, t)
+        if len(self._steps) >= self.config.flush_steps:
+            self.flush()
+
+    def _row(self, entity: str, values: Any) -> None:
+        self._rows.setdefault(entity, []).append(np.asarray(values, dtype=float))
+
+    def _at(self, j: int, t: float) -> None:
+        self.rec.set_time("step", sequence=j)
+        self.rec.set_time("time", duration=t)
+
+    def _events(self, monitor_step: Any, j: int, t: float) -> None:
+        result = monitor_step.step
+        mode = str(result.mode)
+        if mode != self._mode:
+            self._at(j, t)
+            self.rec.log("supervisor/mode", rr.StateChange(state=mode))
+            self._mode = mode
+        for event in result.events:
+            self._at(j, t)
+            text = f"{event.type}"
+            if event.fault_class is not None:
+                text += f": {event.fault_class} fault {_label(event.channel or '?')}"
+            text += f" (NQI {event.nqi:.1f}"
+            if event.eps_rkf is not None and event.eps_akf is not None:
+                text += f", eps* RKF {event.eps_rkf:.4g} / AKF {event.eps_akf:.4g}"
+            text += ")" + (f" - {event.detail}" if event.detail else "")
+            self.rec.log("events", rr.TextLog(text, level=_LEVELS.get(event.type, "INFO")))
+        stale = frozenset(monitor_step.stale)
+        if stale != self._stale:
+            self._at(j, t)
+            for channel in sorted(stale - self._stale):
+                self.rec.log(
+                    "events", rr.TextLog(f"stream dropped: {_label(channel)}", level="WARN")
+                )
+            for channel in sorted(self._stale - stale):
+                self.rec.log("events", rr.TextLog(f"stream back: {_label(channel)}", level="INFO"))
+            self._stale = stale
+        if monitor_step.restart is not None:
+            self._at(j, t)
+            self.rec.log(
+                "events", rr.TextLog(f"filter restarted ({monitor_step.restart})", level="WARN")
+            )
+
+    def flush(self) -> None:
+        """Send the buffered series as columns."""
+        if not self._steps:
+            return
+        indexes = [
+            rr.TimeColumn("step", sequence=np.asarray(self._steps, dtype=np.int64)),
+            rr.TimeColumn("time", duration=np.asarray(self._times, dtype=float)),
+        ]
+        for entity, rows in self._rows.items():
+            self.rec.send_columns(
+                entity, indexes=indexes, columns=rr.Scalars.columns(scalars=np.vstack(rows))
+            )
+        self._rows.clear()
+        self._steps.clear()
+        self._times.clear()
+
+    def close(self) -> None:
+        """Flush everything and finish the recording (the .rrd is complete after this)."""
+        if self._closed:
+            return
+        self._closed = True
+        self.flush()
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def _num(value: float | None) -> float:
+    return math.nan if value is None else float(value)

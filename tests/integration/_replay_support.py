@@ -1,0 +1,80 @@
+"""Helpers for the replay tests: simulator logs, raw .tlog records, replays that keep steps."""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+SIM = [sys.executable, "-m", "sim_bridge.cli"]
+
+
+def real_data_dir() -> Path:
+    explicit = os.environ.get("FDI_REAL_DATA")
+    if explicit:
+        return Path(explicit)
+    return ROOT.parent / "shared" / "data" / "real"
+
+
+def make_sim_log(folder: Path, name: str, *args: str, duration: float = 40.0) -> tuple[Path, Path]:
+    """Run the real simulator (no UDP) into ``name``.tlog and ``name``.jsonl."""
+    tlog, truth = folder / f"{name}.tlog", folder / f"{name}.jsonl"
+    cmd = [*SIM, "run", "--fast", "--udp", "off", "--quiet", "--duration", str(duration)]
+    cmd += ["--tlog", str(tlog), "--truth", str(truth), *args]
+    subprocess.run(cmd, check=True, timeout=120, cwd=ROOT, capture_output=True)
+    return tlog, truth
+
+
+def truth_header(truth: Path) -> dict:
+    with truth.open() as fh:
+        return json.loads(fh.readline())["header"]
+
+
+def records(data: bytes) -> list[tuple[int, int]]:
+    """(offset, length) of each [8-byte stamp][frame] record of a clean .tlog."""
+    out, pos = [], 0
+    while pos + 10 <= len(data):
+        stx, payload = data[pos + 8], data[pos + 9]
+        if stx == 0xFD:
+            length = 8 + 12 + payload + (13 if data[pos + 10] & 1 else 0)
+        elif stx == 0xFE:
+            length = 8 + 8 + payload
+        else:
+            raise ValueError(f"not a clean tlog at {pos}")
+        out.append((pos, length))
+        pos += length
+    return out
+
+
+def record_msg_id(data: bytes, offset: int) -> int:
+    frame = offset + 8
+    if data[frame] == 0xFD:
+        return data[frame + 7] | data[frame + 8] << 8 | data[frame + 9] << 16
+    return data[frame + 5]
+
+
+def tlog_bytes(stamped_messages, mav) -> bytes:
+    """A .tlog of (time_s, pymavlink message) pairs, packed as MAVLink 2 by ``mav``."""
+    out = bytearray()
+    for time_s, msg in stamped_messages:
+        out += struct.pack(">Q", round(time_s * 1e6)) + msg.pack(mav)
+    return bytes(out)
+
+
+def replay(path: Path, config: dict | None = None):
+    """Replay ``path``; returns (report, steps) with steps as MonitorStep objects."""
+    from fdi_service.commands.replay import replay_log
+
+    steps = []
+    result = replay_log(path, config, on_step=steps.append)
+    return result.report, steps
+
+
+def z_by_index(steps) -> dict[float, np.ndarray]:
+    return {round(s.boot_time_s, 3): s.measurement for s in steps}

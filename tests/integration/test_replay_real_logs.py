@@ -1,0 +1,75 @@
+"""The third-party logs in ../shared/data/real replay without a crash (skipped when absent)."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import pytest
+from _replay_support import real_data_dir, replay
+
+REAL = real_data_dir()
+LOGS = (
+    "alfa_carbonZ_engine_failure.tlog",
+    "uavlogviewer_vtol.tlog",
+    "pymavlink_test.BIN",
+    "flightcoach_pilot_0004.BIN",
+)
+
+
+def real_log(name):
+    path = REAL / name
+    if not path.is_file():
+        pytest.skip(f"real log {path} not present")
+    return path
+
+
+@functools.cache
+def replayed(name):
+    return replay(real_log(name))
+
+
+@pytest.mark.parametrize("name", LOGS)
+def test_real_log_replays_with_counted_statistics(name):
+    report, steps = replayed(name)
+    stats = report["stats"]
+    assert stats["steps"] == len(steps) > 5
+    assert stats["messages_used"] > 100
+    assert stats["frames"] >= stats["messages_used"]
+    for event in report["events"]:
+        assert event["type"] in ("detected", "isolated", "cleared")
+        assert event["nqi"] is None or math.isfinite(event["nqi"])
+
+
+def test_alfa_tlog_keeps_the_frames_pymavlink_reports_as_bad_data():
+    """pymavlink's own reader turns 13 stretches after MAVLink 1 frames into BAD_DATA and loses
+    8 GPS_RAW_INT and 5 NAV_CONTROLLER_OUTPUT; framing by the .tlog record keeps them all."""
+    report, _ = replayed("alfa_carbonZ_engine_failure.tlog")
+    reader = report["stats"]["reader"]
+    assert reader["frames"] == 26183 and reader["bad_bytes"] == 0
+    assert report["stats"]["foreign_ids"] == 0  # the GCS's own frames are not wanted types
+
+
+def test_alfa_engine_failure_throttle_drop_is_in_the_inputs():
+    """The servo3 drop from 1388 to 1100 us at +116.5 s shows in the throttle input."""
+    report, steps = replayed("alfa_carbonZ_engine_failure.tlog")
+    t0 = report["stats"]["log_start_s"]  # the README's times count from the first frame
+    before = [s.control[1] for s in steps if 100 < s.time_s - t0 < 115]
+    after = [s.control[1] for s in steps if 118 < s.time_s - t0 < 125]
+    finite = [x for x in before if math.isfinite(x)], [x for x in after if math.isfinite(x)]
+    assert finite[0] and finite[1]
+    assert min(finite[0]) - max(finite[1]) > 0.2  # about (1388 - 1100) / 1000 of throttle
+
+
+def test_flightcoach_gps_altitude_before_the_fix_is_ignored():
+    from fdi_service.config import load_config
+
+    config = load_config()
+    config["ingest"]["sources"]["altitude"] = ["GPS.Alt"]
+    config["ingest"]["limits"]["altitude"] = [-1000.0, 30000.0]
+    config["ingest"]["altitude_ref"] = 0.0
+    report, steps = replay(real_log("flightcoach_pilot_0004.BIN"), config)
+    heights = [s.measurement[4] for s in steps if math.isfinite(s.measurement[4])]
+    assert report["stats"]["refused"].get("no_gps_fix:GPS.Alt", 0) > 0
+    assert len(heights) > 50  # 85 GPS records with a 3D fix at about 17 m
+    assert all(0.0 < h < 100.0 for h in heights)  # the 17 836 m pre-fix values never got in
