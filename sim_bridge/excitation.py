@@ -69,8 +69,11 @@ def excitation(schedule: tuple[Manoeuvre, ...], t: float) -> np.ndarray:
     return out
 
 
-def default_schedule(duration: float, seed: int = 0, period: float = 10.0) -> tuple[Manoeuvre, ...]:
-    """Every ``period`` s: an elevator 3-2-1-1, an aileron doublet and a throttle doublet, with
+def default_schedule(
+    duration: float, seed: int = 0, period: float = 10.0, rudder: bool = False
+) -> tuple[Manoeuvre, ...]:
+    """Every ``period`` s: an elevator 3-2-1-1, an aileron doublet and a throttle doublet (and a
+    1 deg rudder doublet if ``rudder``, for airframes with a rudder servo), with
     seeded jitter of +-0.5 s in start times and +-20 % in amplitude; a sweep on the elevator
     and on the aileron every fourth period. Amplitudes: 2 deg elevator, 3 deg aileron, 0.05
     throttle, small enough to stay in the linear range and inside the elevon travel.
@@ -91,5 +94,7 @@ def default_schedule(duration: float, seed: int = 0, period: float = 10.0) -> tu
         if k % 4 == 3:
             out[-3] = Manoeuvre("sweep", "elevator", t0 + 1.0, math.radians(1.5), 3.0)
             out[-2] = Manoeuvre("sweep", "aileron", t0 + 4.5, math.radians(2.0), 2.5)
+        if rudder:
+            out.append(Manoeuvre("doublet", "rudder", t0 + 8.8, math.radians(1.0), 0.5))
         k += 1
     return tuple(m for m in out if m.start < duration)

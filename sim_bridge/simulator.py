@@ -82,7 +82,12 @@ class Simulator:
         self.n_steps = math.floor(config.duration / self.dt + 1e-9) + 1
         self.plant = plant or LinearPlant(model, config.seed, config.process_noise)
         if schedule is None:
-            schedule = default_schedule(config.duration, config.seed) if config.excitation else ()
+            rudder = getattr(mapping, "rudder_servo", None) is not None
+            schedule = (
+                default_schedule(config.duration, config.seed, rudder=rudder)
+                if config.excitation
+                else ()
+            )
         self.schedule = tuple(schedule)
         self.autopilot = Autopilot()
         self.sensor_faults = SensorFaults(config.faults, seed=config.seed)

@@ -102,3 +102,6 @@ def test_default_schedule_is_seeded_and_moves_every_used_input():
     u = np.array([excitation(a, t) for t in np.arange(0, 100, 0.1)])
     assert np.all(np.ptp(u[:, :3], axis=0) > 0) and np.all(u[:, 3] == 0)
     assert np.max(np.abs(u[:, [0, 2]])) < math.radians(4)
+    with_rudder = default_schedule(100, 1, rudder=True)
+    assert [m for m in with_rudder if m.input != "rudder"] == list(a)
+    assert np.ptp([excitation(with_rudder, t)[3] for t in np.arange(0, 100, 0.1)]) > 0
