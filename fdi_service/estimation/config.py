@@ -16,10 +16,12 @@ class SupervisorConfig:
     adaptation_window: int = 10
     isolation_steps: int = 20
     detector_windows: tuple[int, ...] = (5, 50)
+    glr_window: int = 20
     false_alarm_probability: float = 1e-7
     clear_window: int = 30
     clear_probability: float = 0.01
     dropout_steps: int = 10
+    frozen_steps: int = 10
     bank_lookback: int = 8
     actuator_bias_std: float = 0.05
     actuator_bias_initial_std: float = 0.3
@@ -59,6 +61,10 @@ class SupervisorConfig:
                 self.isolation_steps,
                 "must be 1..200 (the paper advises 10 <= m <= 30)",
             )
+        if self.frozen_steps < 0:
+            raise ConfigError("supervisor.frozen_steps", self.frozen_steps, "must be >= 0 (0: off)")
+        if self.glr_window < 0:
+            raise ConfigError("supervisor.glr_window", self.glr_window, "must be >= 0 (0: off)")
         if self.bank_lookback < 0:
             raise ConfigError("supervisor.bank_lookback", self.bank_lookback, "must be >= 0")
         for key in ("actuator_bias_std", "actuator_bias_initial_std"):

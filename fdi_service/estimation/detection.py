@@ -60,16 +60,18 @@ class WindowedSum:
         self.nqi[index] = 0.0
         self.dof[index] = 0
 
-    def statistic(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per member: the window sum and threshold of the width closest to (or over) alarm."""
-        best_stat = best_thr = None
+    def statistic(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per member: the window sum, threshold and width of the window closest to (or over)
+        its alarm threshold."""
+        best_stat = best_thr = best_width = None
         for width, table in zip(self.widths, self.thresholds, strict=True):
             stat = self.nqi[index, -width:].sum(axis=-1)
             thr = table[self.dof[index, -width:].sum(axis=-1)]
             if best_stat is None:
-                best_stat, best_thr = stat, thr
+                best_stat, best_thr, best_width = stat, thr, np.full(stat.shape, width)
                 continue
             closer = stat * best_thr > best_stat * thr
             best_stat = np.where(closer, stat, best_stat)
             best_thr = np.where(closer, thr, best_thr)
-        return best_stat, best_thr
+            best_width = np.where(closer, width, best_width)
+        return best_stat, best_thr, best_width

@@ -66,9 +66,25 @@ class BankState:
 
 
 class HypothesisBank:
-    """1 + N sensor + (inputs with a non-zero B column) actuator hypothesis filters, batched."""
+    """1 + N sensor + (inputs with a non-zero B column) actuator hypothesis filters, batched.
 
-    def __init__(self, model: LinearModel, bias_std: float, bias_initial_std: float) -> None:
+    An actuator hypothesis on input j models the input the aircraft really gets as
+    (1 + theta_j) u_j(k) + d_j with two unknown, slowly varying parameters appended to the
+    state: loss of effectiveness is theta = f - 1, d = 0; stuck, hard-over and floating are
+    theta = -1 with d the position. Both enter the dynamics through B_j, theta multiplied by the
+    commanded u_j(k), so the augmented filter is linear but time-varying.
+    """
+
+    EXTRA = 2  # theta_j and d_j; inert padding for the other hypotheses
+
+    def __init__(
+        self,
+        model: LinearModel,
+        bias_std: float,
+        bias_initial_std: float,
+        effectiveness_std: float = 0.01,
+        effectiveness_initial_std: float = 1.0,
+    ) -> None:
         n, N = model.n_states, model.n_measurements
         actuators = [j for j in range(model.n_inputs) if np.linalg.norm(model.B[:, j]) > 0]
         self.hypotheses = (
@@ -80,22 +96,27 @@ class HypothesisBank:
             + [Hypothesis(FaultClass.ACTUATOR, j, model.input_names[j]) for j in actuators]
         )
         K = len(self.hypotheses)
-        size = n + 1  # one extra state: the actuator bias (an inert pad for sensor hypotheses)
+        size = n + self.EXTRA
         self.A = np.zeros((K, size, size))
         self.A[:, :n, :n] = model.A
-        self.A[:, n, n] = 1.0
+        self.A[:, n:, n:] = np.eye(self.EXTRA)
         self.process_noise = np.zeros((K, size, size))
         self.process_noise[:, :n, :n] = model.process_noise
-        self.pad_variance = np.ones(K)
+        self.pad_variance = np.ones((K, self.EXTRA))
         self.used = np.ones((K, N), dtype=bool)
+        self.actuator_rows: list[int] = []
+        self.actuator_inputs: list[int] = []
         for k, hypothesis in enumerate(self.hypotheses):
             if hypothesis.fault_class is FaultClass.SENSOR:
                 self.used[k, hypothesis.index] = False
             elif hypothesis.fault_class is FaultClass.ACTUATOR:
-                self.A[k, :n, n] = model.B[:, hypothesis.index]
-                self.process_noise[k, n, n] = bias_std**2
-                self.pad_variance[k] = bias_initial_std**2
-        self.H = np.concatenate([model.H, np.zeros((N, 1))], axis=1)
+                self.A[k, :n, n + 1] = model.B[:, hypothesis.index]  # d_j
+                self.process_noise[k, n, n] = effectiveness_std**2
+                self.process_noise[k, n + 1, n + 1] = bias_std**2
+                self.pad_variance[k] = (effectiveness_initial_std**2, bias_initial_std**2)
+                self.actuator_rows.append(k)
+                self.actuator_inputs.append(hypothesis.index)
+        self.H = np.concatenate([model.H, np.zeros((N, self.EXTRA))], axis=1)
         self.model = model
 
     @property
@@ -105,22 +126,32 @@ class HypothesisBank:
     def start(self, x: np.ndarray, P: np.ndarray) -> BankState:
         """Every hypothesis starts from the detecting filter's x(j/j), P(j/j) (r runs)."""
         runs, n = x.shape
-        K = self.size
-        bank_x = np.zeros((runs, K, n + 1))
+        K, size = self.size, n + self.EXTRA
+        bank_x = np.zeros((runs, K, size))
         bank_x[:, :, :n] = x[:, None, :]
-        bank_P = np.zeros((runs, K, n + 1, n + 1))
+        bank_P = np.zeros((runs, K, size, size))
         bank_P[:, :, :n, :n] = P[:, None, :, :]
-        bank_P[:, :, n, n] = self.pad_variance
+        bank_P[:, :, n, n] = self.pad_variance[:, 0]
+        bank_P[:, :, n + 1, n + 1] = self.pad_variance[:, 1]
         zeros = np.zeros((runs, K))
         return BankState(bank_x, bank_P, zeros, zeros.copy())
+
+    def transition(self, u: np.ndarray) -> np.ndarray:
+        """Per-run transition matrices (r, K, n+2, n+2): theta_j enters through B_j u_j(k)."""
+        n = self.model.n_states
+        A = np.broadcast_to(self.A, (u.shape[0], *self.A.shape)).copy()
+        for row, j in zip(self.actuator_rows, self.actuator_inputs, strict=True):
+            A[:, row, :n, n] = u[:, j, None] * self.model.B[:, j]
+        return A
 
     def step(self, state: BankState, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> None:
         """Advance every hypothesis filter one step (in place) and add to its score."""
         n = self.model.n_states
-        Bu = np.zeros((*u.shape[:-1], n + 1))
-        Bu[..., :n] = u @ self.model.B.T
-        x_prior = predict_state(state.x, self.A, Bu[:, None, :])
-        P_prior = predict_covariance(state.P, self.A, self.process_noise)
+        Bu = np.zeros((u.shape[0], n + self.EXTRA))
+        Bu[:, :n] = u @ self.model.B.T
+        A = self.transition(u)
+        x_prior = predict_state(state.x, A, Bu[:, None, :])
+        P_prior = predict_covariance(state.P, A, self.process_noise)
         mask = present[:, None, :] & self.used
         result = update(x_prior, P_prior, z[:, None, :], mask, self.H, self.model.R)
         state.x, state.P = result.x, result.P

@@ -29,6 +29,7 @@ from fdi_service.estimation.adaptation import (
 )
 from fdi_service.estimation.config import SupervisorConfig
 from fdi_service.estimation.detection import WindowedSum, chi2_table
+from fdi_service.estimation.glr import BiasGLR
 from fdi_service.estimation.isolation import (
     BankState,
     HypothesisBank,
@@ -197,12 +198,20 @@ class BatchSupervisor:
         self.S_steady_inv = np.linalg.inv(S)
         self.K_steady = prior @ model.H.T @ self.S_steady_inv
         self.paper_thresholds = chi2_table(cfg.alpha, N)
+        self.glr: BiasGLR | None = None
         if cfg.detector == "paper":
             self.detector = WindowedSum.create(runs, 1, N, cfg.alpha)
         else:
+            # the per-step false-alarm probability is shared by every test (Bonferroni)
+            tests = len(cfg.detector_windows) + (1 if cfg.glr_window else 0)
+            share = cfg.false_alarm_probability / tests
             self.detector = WindowedSum.create(
-                runs, cfg.detector_windows, N, cfg.false_alarm_probability
+                runs, cfg.detector_windows, N, share * len(cfg.detector_windows)
             )
+            if cfg.glr_window:
+                self.glr = BiasGLR.create(
+                    model, self.K_steady, self.S_steady_inv, runs, cfg.glr_window, share
+                )
         self.clearing = WindowedSum.create(runs, cfg.clear_window, N, cfg.clear_probability)
         self.bank = HypothesisBank(model, cfg.actuator_bias_std, cfg.actuator_bias_initial_std)
         self.channel_names = tuple(model.measurement_names) + tuple(model.input_names)
@@ -223,14 +232,16 @@ class BatchSupervisor:
         self.Pa = np.tile(self.P_steady, (R, 2, 1, 1))
         self.windows = InnovationWindow.empty((R, 2), cfg.adaptation_window, N)
         bank_size = self.bank.size
+        bank_dim = n + HypothesisBank.EXTRA
         self.bank_state = BankState(
-            x=np.zeros((R, bank_size, n + 1)),
-            P=np.zeros((R, bank_size, n + 1, n + 1)),
+            x=np.zeros((R, bank_size, bank_dim)),
+            P=np.zeros((R, bank_size, bank_dim, bank_dim)),
             nqi_sum=np.zeros((R, bank_size)),
             dof_sum=np.zeros((R, bank_size)),
         )
+        longest_test = max(max(cfg.detector_windows), cfg.glr_window)
         self.history = History.empty(
-            R, max(cfg.bank_lookback, cfg.adaptation_window - 1, 1), n, N, p
+            R, max(cfg.bank_lookback + longest_test, cfg.adaptation_window - 1, 1), n, N, p
         )
         self.tau = np.full(R, -1)
         self.eps_sum = np.zeros((R, 2))
@@ -244,14 +255,20 @@ class BatchSupervisor:
         self.fault_steps = np.zeros(R, dtype=int)
         self.missing_steps = np.zeros((R, N), dtype=int)
         self.any_missing = False
+        self.frozen_steps = np.zeros((R, N), dtype=int)
+        self.last_z = np.full((R, N), np.nan)
         self.nqi = np.zeros(R)
         self.dof = np.zeros(R, dtype=int)
         self.statistic = np.zeros(R)
         self.statistic_threshold = np.full(R, np.inf)
         self.okf_innovation = np.zeros((R, N))
+        self.whitened = np.zeros((R, N))
+        self.fast_path = np.zeros(R, dtype=bool)
         self.adaptive_innovation = np.zeros((R, 2, N))
         self.detector.reset(np.arange(R))
         self.clearing.reset(np.arange(R))
+        if self.glr is not None:
+            self.glr.reset(np.arange(R))
 
     # ----------------------------------------------------------------------------- step
     def step(self, z: np.ndarray, u: np.ndarray) -> BatchStep:
@@ -269,6 +286,7 @@ class BatchSupervisor:
             self._initialise(np.flatnonzero(fresh), z, present)
         running = np.flatnonzero(ok & ~fresh)
         if running.size:
+            present = self._screen_frozen(j, running, z, present, events)
             self._advance(j, running, z, present, u, events)
         return self._collect(j, present, rejected, events)
 
@@ -314,6 +332,7 @@ class BatchSupervisor:
         model = self.model
         full = present.all(axis=1) & self.steady[runs]
         fast, slow = runs[full], runs[~full]
+        self.fast_path[runs] = full
         if fast.size:
             x_prior = x_before[full] @ model.A.T + u[full] @ model.B.T
             innovation = z[full] - x_prior @ model.H.T
@@ -321,6 +340,7 @@ class BatchSupervisor:
             self.nqi[fast] = np.einsum("ri,ij,rj->r", innovation, self.S_steady_inv, innovation)
             self.dof[fast] = model.n_measurements
             self.okf_innovation[fast] = innovation
+            self.whitened[fast] = innovation @ self.S_steady_inv
         if slow.size:
             x_prior = predict_state(x_before[~full], model.A, u[~full] @ model.B.T)
             P_prior = predict_covariance(self.P[slow], model.A, self.D)
@@ -366,22 +386,52 @@ class BatchSupervisor:
     # ------------------------------------------------------------------ detection (eqs 18-20)
     def _detect(self, j, runs, x_before, P_before, events) -> None:
         self.detector.push(runs, self.nqi[runs], self.dof[runs])
-        statistic, threshold = self.detector.statistic(runs)
+        statistic, threshold, span = self.detector.statistic(runs)
+        if self.glr is not None:
+            statistic, threshold, span = self._bias_test(runs, statistic, threshold, span)
         self.statistic[runs], self.statistic_threshold[runs] = statistic, threshold
         alarm = statistic > threshold
         if not alarm.any():
             return
         detected = runs[alarm]
-        self._start_isolation(j, detected, x_before[alarm], P_before[alarm])
+        self._start_isolation(j, detected, x_before[alarm], P_before[alarm], span[alarm])
         for run, stat, thr in zip(detected, statistic[alarm], threshold[alarm], strict=True):
-            events.append(
-                (int(run), self._event("detected", j, run, f"NQI test {stat:.1f} > {thr:.1f}"))
-            )
+            detail = f"test statistic {stat:.1f} > {thr:.1f}"
+            events.append((int(run), self._event("detected", j, run, detail)))
 
-    def _start_isolation(self, j, runs, x_before, P_before) -> None:
-        """RKF and AKF start from the nominal posterior before tau; the bank from further back."""
+    def _bias_test(self, runs, statistic, threshold, span) -> tuple[np.ndarray, ...]:
+        """Add the GLR bias test; report whichever test is closer to (or over) its threshold,
+        with how many steps back its evidence reaches (window width, or GLR onset age).
+
+        The GLR signatures assume the steady-state gain, so a run off the fast path (a channel
+        missing, P not converged) restarts its GLR instead of testing a wrong signature.
+        """
+        usable = self.fast_path[runs]
+        self.glr.reset(runs[~usable])
+        if not usable.any():
+            return statistic, threshold, span
+        glr_stat = np.zeros(runs.size)
+        glr_age = np.ones(runs.size, dtype=int)
+        glr_stat[usable], _, glr_age[usable] = self.glr.push(
+            runs[usable], self.whitened[runs[usable]]
+        )
+        glr_thr = self.glr.threshold
+        closer = glr_stat * threshold > statistic * glr_thr
+        return (
+            np.where(closer, glr_stat, statistic),
+            np.where(closer, glr_thr, threshold),
+            np.where(closer, glr_age, span),
+        )
+
+    def _start_isolation(self, j, runs, x_before, P_before, span) -> None:
+        """RKF and AKF start from the nominal posterior before tau; the bank from further back:
+        ``bank_lookback`` steps before the oldest step the alarming test drew on (``span``),
+        so that a slow fault (a drift found by the long window) is judged from before it began.
+        """
         self.mode[runs] = ISOLATING
         self.tau[runs] = j
+        if self.glr is not None:
+            self.glr.reset(runs)
         self.xa[runs] = x_before[:, None, :]
         self.Pa[runs] = P_before[:, None, :, :]
         width = self.config.adaptation_window
@@ -400,15 +450,19 @@ class BatchSupervisor:
         self.eps[runs] = np.nan
         self.scale_sum[runs] = 0.0
         self.fading_sum[runs] = 0.0
-        self._start_bank(runs, x_before, P_before)
+        back = np.minimum(span - 1 + self.config.bank_lookback, self.history.depth(runs))
+        for steps_back in np.unique(back):
+            group = back == steps_back
+            self._start_bank(runs[group], x_before[group], P_before[group], int(steps_back))
 
-    def _start_bank(self, runs, x_before, P_before) -> None:
-        length = self.history.x.shape[1]
-        back = int(min(self.config.bank_lookback, self.history.depth(runs).min()))
+    def _start_bank(self, runs, x_before, P_before, back: int) -> None:
+        """Start the bank ``back`` steps ago and replay the history up to the last step."""
+        if self.config.isolation == "paper":
+            return
         if back == 0:
             state = self.bank.start(x_before, P_before)
         else:
-            start = length - back
+            start = self.history.x.shape[1] - back
             past = {
                 name: self.history.ordered(name, runs)[:, start:]
                 for name in ("x", "P", "z", "present", "u")
@@ -526,7 +580,7 @@ class BatchSupervisor:
     def _check_cleared(self, j, runs, events) -> None:
         self.clearing.push(runs, self.nqi[runs], self.dof[runs])
         self.fault_steps[runs] += 1
-        statistic, threshold = self.clearing.statistic(runs)
+        statistic, threshold, _ = self.clearing.statistic(runs)
         self.statistic[runs], self.statistic_threshold[runs] = statistic, threshold
         cleared = runs[
             (self.fault_steps[runs] >= self.config.clear_window) & (statistic < threshold)
@@ -549,41 +603,64 @@ class BatchSupervisor:
     # --------------------------------------------------------------------- dropouts
     def _track_dropouts(self, j, runs, present, events) -> None:
         """A channel absent for ``dropout_steps`` steps is a sensor dropout; back is cleared."""
-        limit = self.config.dropout_steps
         if not self.any_missing and present[runs].all():
             return
-        before = self.missing_steps[runs]
-        now = np.where(present[runs], 0, before + 1)
-        self.missing_steps[runs] = now
+        self._count_condition(
+            j,
+            runs,
+            ~present[runs],
+            self.missing_steps,
+            self.config.dropout_steps,
+            "dropout",
+            events,
+        )
         self.any_missing = bool(self.missing_steps.any())
+
+    def _screen_frozen(self, j, runs, z, present, events) -> np.ndarray:
+        """A channel repeating the very same value for ``frozen_steps`` steps is stuck.
+
+        Real sensor noise never repeats a value bit for bit for a second; a frozen channel is
+        left out of every filter until it moves again. Returns the channels usable this step.
+        """
+        limit = self.config.frozen_steps
+        if not limit:
+            return present
+        repeat = present[runs] & (z[runs] == self.last_z[runs])
+        self.last_z[runs] = np.where(present[runs], z[runs], np.nan)
+        self._count_condition(j, runs, repeat, self.frozen_steps, limit, "stuck", events)
+        usable = present.copy()
+        usable[runs] &= self.frozen_steps[runs] < limit
+        return usable
+
+    def _count_condition(self, j, runs, condition, counter, limit, name, events) -> None:
+        """Count consecutive steps of a per-channel condition; raise and clear it as events."""
+        before = counter[runs]
+        now = np.where(condition, before + 1, 0)
+        counter[runs] = now
+        details = {
+            "dropout": (f"dropout: no data for {limit} steps", "dropout over: data back"),
+            "stuck": (f"stuck: same value for {limit} steps", "stuck over: value moves again"),
+        }[name]
         for run_pos, channel in zip(*np.nonzero(now == limit), strict=True):
-            run = int(runs[run_pos])
             for kind in ("detected", "isolated"):
-                event = FaultEvent(
-                    type=kind,
-                    step=j,
-                    fault_class=FaultClass.SENSOR,
-                    channel=self.model.measurement_names[channel],
-                    nqi=float(self.nqi[run]),
-                    eps_rkf=None,
-                    eps_akf=None,
-                    confidence=1.0,
-                    detail=f"dropout: no data for {limit} steps",
-                )
-                events.append((run, event))
+                event = self._channel_event(kind, j, runs[run_pos], channel, details[0])
+                events.append((int(runs[run_pos]), event))
         for run_pos, channel in zip(*np.nonzero((before >= limit) & (now == 0)), strict=True):
-            run = int(runs[run_pos])
-            event = FaultEvent(
-                type="cleared",
-                step=j,
-                fault_class=FaultClass.SENSOR,
-                channel=self.model.measurement_names[channel],
-                nqi=float(self.nqi[run]),
-                eps_rkf=None,
-                eps_akf=None,
-                detail="dropout over: data back",
-            )
-            events.append((run, event))
+            event = self._channel_event("cleared", j, runs[run_pos], channel, details[1])
+            events.append((int(runs[run_pos]), event))
+
+    def _channel_event(self, kind, j, run, channel, detail) -> FaultEvent:
+        return FaultEvent(
+            type=kind,
+            step=j,
+            fault_class=FaultClass.SENSOR,
+            channel=self.model.measurement_names[channel],
+            nqi=float(self.nqi[run]),
+            eps_rkf=None,
+            eps_akf=None,
+            confidence=1.0 if kind != "cleared" else None,
+            detail=detail,
+        )
 
     # ---------------------------------------------------------------------- results
     def _active_estimate(self, runs) -> np.ndarray:
@@ -625,6 +702,8 @@ class BatchSupervisor:
         fault_class = self.fault_class.copy()
         channel = self.channel.copy()
         dropped = self.missing_steps >= self.config.dropout_steps
+        if self.config.frozen_steps:
+            dropped |= self.frozen_steps >= self.config.frozen_steps
         quiet = (fault_class < 0) & dropped.any(axis=1)
         fault_class[quiet] = 0
         channel[quiet] = np.argmax(dropped[quiet], axis=1)

@@ -27,7 +27,7 @@ def test_width_one_is_the_per_step_test_of_eq20():
     threshold = chi2.isf(0.05, 3)
     for value, alarm in ((threshold - 1e-6, False), (threshold + 1e-6, True), (0.1, False)):
         detector.push(everyone, np.array([value]), np.array([3]))
-        stat, thr = detector.statistic(everyone)
+        stat, thr, _ = detector.statistic(everyone)
         assert stat[0] == pytest.approx(value)
         assert thr[0] == pytest.approx(threshold)
         assert bool(stat[0] > thr[0]) is alarm
@@ -36,7 +36,7 @@ def test_width_one_is_the_per_step_test_of_eq20():
 def test_width_one_threshold_follows_the_channels_present():
     detector = WindowedSum.create(runs=1, widths=1, channels=3, probability=0.05)
     detector.push(np.arange(1), np.array([4.0]), np.array([1]))
-    _, thr = detector.statistic(np.arange(1))
+    _, thr, _ = detector.statistic(np.arange(1))
     assert thr[0] == pytest.approx(chi2.isf(0.05, 1))
 
 
@@ -46,7 +46,7 @@ def test_windowed_sum_by_hand_picks_the_width_nearest_alarm():
     everyone = np.arange(1)
     for value in (1.0, 1.0, 1.0, 1.0, 10.0):
         detector.push(everyone, np.array([value]), np.array([3]))
-    stat, thr = detector.statistic(everyone)
+    stat, thr, _ = detector.statistic(everyone)
     short = (11.0, chi2.isf(0.005, 6))  # Bonferroni: 0.01 / 2 per width
     long = (14.0, chi2.isf(0.005, 15))
     expected = max(short, long, key=lambda pair: pair[0] / pair[1])
@@ -58,7 +58,7 @@ def test_partial_window_uses_the_degrees_of_freedom_seen():
     everyone = np.arange(1)
     detector.push(everyone, np.array([3.0]), np.array([4]))
     detector.push(everyone, np.array([2.0]), np.array([2]))
-    stat, thr = detector.statistic(everyone)
+    stat, thr, _ = detector.statistic(everyone)
     assert stat[0] == pytest.approx(5.0)
     assert thr[0] == pytest.approx(chi2.isf(1e-3, 6))
 
@@ -67,10 +67,10 @@ def test_push_and_reset_touch_only_the_runs_given():
     detector = WindowedSum.create(runs=3, widths=3, channels=2, probability=0.01)
     detector.push(np.arange(3), np.array([1.0, 2.0, 3.0]), np.array([2, 2, 2]))
     detector.push(np.array([1]), np.array([10.0]), np.array([2]))
-    stat, _ = detector.statistic(np.arange(3))
+    stat, _, _ = detector.statistic(np.arange(3))
     np.testing.assert_allclose(stat, [1.0, 12.0, 3.0])
     detector.reset(np.array([2]))
-    stat, thr = detector.statistic(np.arange(3))
+    stat, thr, _ = detector.statistic(np.arange(3))
     np.testing.assert_allclose(stat, [1.0, 12.0, 0.0])
     assert thr[2] == np.inf
 
@@ -85,7 +85,7 @@ def test_false_alarm_rate_is_bounded_under_no_fault():
     everyone = np.arange(runs)
     for _ in range(6):
         detector.push(everyone, rng.chisquare(N, runs), np.full(runs, N))
-    stat, thr = detector.statistic(everyone)
+    stat, thr, _ = detector.statistic(everyone)
     rate = np.mean(stat > thr)
     assert probability / 2 < rate < probability + 0.005
 
@@ -102,7 +102,7 @@ def test_statistic_is_a_plain_window_sum(values, widths, seed):
     detector = WindowedSum.create(1, tuple(widths), 3, 0.01)
     for value, dof in zip(values, dofs, strict=True):
         detector.push(np.arange(1), np.array([value]), np.array([dof]))
-    stat, thr = detector.statistic(np.arange(1))
+    stat, thr, _ = detector.statistic(np.arange(1))
     candidates = []
     share = 0.01 / len(set(widths))
     for width in sorted(set(widths)):

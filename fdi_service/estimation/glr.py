@@ -1,0 +1,99 @@
+"""Generalised likelihood ratio test for a step bias (Willsky and Jones, 1976), beyond the paper.
+
+The NQI sums of eq. 18 spend N degrees of freedom per step on every direction the innovation
+could take. A bias that appears at an unknown step theta on one sensor channel, or on one input,
+instead leaves a known *signature* G(t) in the innovations of the steady-state filter:
+
+    g(t) = s + H e(t),   e(t) -> e(t) - K g(t),   e(t + 1) = A e(t) + b,
+
+with s = e_i, b = 0, e(0) = 0 for a bias on channel i and s = 0, b = e(0) = B_j for a bias on
+input j. Matched-filtering the whitened innovations against each signature gives, per onset age a,
+c_a = sum_t G(t)^T S^-1 Delta(theta + t) and the statistic c_a^2 / d_a with
+d_a = sum_t G(t)^T S^-1 G(t), chi-square with one degree of freedom under no fault. Testing one
+direction instead of N makes a persistent bias visible several times sooner.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from fdi_service.model.linear_model import LinearModel
+
+
+def signatures(model: LinearModel, gain: np.ndarray, length: int) -> tuple[np.ndarray, list[str]]:
+    """Innovation signatures (hypotheses, length, N) of a unit step bias, and their names."""
+    n, N = model.n_states, model.n_measurements
+    sources: list[tuple[str, np.ndarray, np.ndarray]] = [
+        (name, np.eye(N)[i], np.zeros(n)) for i, name in enumerate(model.measurement_names)
+    ]
+    sources += [
+        (model.input_names[j], np.zeros(N), model.B[:, j])
+        for j in range(model.n_inputs)
+        if np.linalg.norm(model.B[:, j]) > 0
+    ]
+    out = np.zeros((len(sources), length, N))
+    for h, (_, sensor, dynamics) in enumerate(sources):
+        error = dynamics.copy()
+        for t in range(length):
+            g = sensor + model.H @ error
+            out[h, t] = g
+            error = model.A @ (error - gain @ g) + dynamics
+    return out, [name for name, _, _ in sources]
+
+
+@dataclass
+class BiasGLR:
+    """Running GLR statistics of R runs for every hypothesis and onset age up to ``length``."""
+
+    signature: np.ndarray  # (Hyp, L, N)
+    information: np.ndarray  # (Hyp, L): d_a
+    correlation: np.ndarray  # (R, Hyp, L): c_a
+    age: np.ndarray  # (R,) steps since the last reset
+    threshold: float
+    names: list[str]
+
+    @classmethod
+    def create(
+        cls,
+        model: LinearModel,
+        gain: np.ndarray,
+        S_inv: np.ndarray,
+        runs: int,
+        length: int,
+        probability: float,
+    ) -> BiasGLR:
+        signature, names = signatures(model, gain, length)
+        per_step = np.einsum("hti,ij,htj->ht", signature, S_inv, signature)
+        tests = signature.shape[0] * length
+        return cls(
+            signature=signature,
+            information=np.cumsum(per_step, axis=1),
+            correlation=np.zeros((runs, signature.shape[0], length)),
+            age=np.zeros(runs, dtype=int),
+            threshold=float(chi2.isf(probability / tests, 1)),
+            names=names,
+        )
+
+    def reset(self, runs: np.ndarray) -> None:
+        self.correlation[runs] = 0.0
+        self.age[runs] = 0
+
+    def push(self, runs: np.ndarray, whitened: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Add S^-1 Delta(j) of ``runs``; return the largest statistic, its hypothesis and its
+        onset age in steps (1: the bias began at this step)."""
+        projection = np.einsum("hti,ri->rht", self.signature, whitened)
+        correlation = self.correlation[runs]
+        correlation[:, :, 1:] = correlation[:, :, :-1] + projection[:, :, 1:]
+        correlation[:, :, 0] = projection[:, :, 0]
+        self.correlation[runs] = correlation
+        self.age[runs] += 1
+        statistic = correlation**2 / self.information
+        valid = np.arange(self.information.shape[1]) < self.age[runs, None]
+        statistic = np.where(valid[:, None, :], statistic, 0.0)
+        flat = statistic.reshape(runs.size, -1)
+        best = np.argmax(flat, axis=1)
+        length = self.information.shape[1]
+        return flat[np.arange(runs.size), best], best // length, best % length + 1
