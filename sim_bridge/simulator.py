@@ -25,7 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from fdi_service.model.linear_model import INPUT_NAMES, LinearModel
+from fdi_service.model.linear_model import INPUT_NAMES, STATE_NAMES, LinearModel
 from fdi_service.model.observables import observables_from_state
 from sim_bridge.excitation import Manoeuvre, default_schedule, excitation
 from sim_bridge.faults import ActuatorFaults, FaultSpec, SensorFaults
@@ -74,8 +74,14 @@ class Simulator:
         plant: Any | None = None,
         schedule: Sequence[Manoeuvre] | None = None,
     ):
-        if not np.allclose(model.H, np.eye(model.n_states)):
-            raise ValueError("the simulator sends the 9 states as channels: it needs H = I")
+        h_is_identity = model.H.shape == (model.n_states,) * 2 and np.allclose(model.H, np.eye(9))
+        if tuple(model.state_names) != STATE_NAMES or not h_is_identity:
+            raise ValueError(
+                f"airframe model {model.name!r}: the simulator transmits the paper's 9 states "
+                f"{', '.join(STATE_NAMES)} as sensor channels, so it needs those states and "
+                f"H = I (this model has states {', '.join(model.state_names)} and H "
+                f"{model.H.shape[0]}x{model.H.shape[1]})"
+            )
         self.config, self.model, self.mapping = config, model, mapping
         self.trim = model.trim
         self.dt = model.dt

@@ -309,6 +309,8 @@ def run_sim(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
         (["--rate", "FOO=1"], "unknown message"),
         (["--udp", "localhost"], "expected HOST:PORT"),
         (["--duration", "-1"], "--duration"),
+        (["--airframe", "/nonexistent/x.toml"], "cannot be read"),
+        (["--airframe", "example_direct"], "needs those states and H = I"),
     ],
 )
 def test_bad_input_is_refused_before_anything_runs(tmp_path, capsys, args, needle):
