@@ -22,7 +22,7 @@ from fdi_service.config import ConfigError, section_to_dataclass
 from fdi_service.links import Link, LinkUrlError, make_link, parse_link_url
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
-from fdi_service.outputs.alerts import OUTBOUND_TYPES, AlertPolicy, AlertsConfig
+from fdi_service.outputs.alerts import OUTBOUND_TYPES, AlertPolicy, AlertsConfig, alert_line
 
 TICK_S = 0.05  # heartbeat / periodic telemetry / held-back alert resolution
 
@@ -126,6 +126,7 @@ class Service:
         self.step_times_s: deque[float] = deque(maxlen=100_000)  # datagram in -> step sent
         self.stopped = asyncio.Event()
         self._bad_seen = 0
+        self._echoed = 0  # alerts already echoed on stdout
         self.errors: list[str] = []
 
     # -- time ------------------------------------------------------------------------------
@@ -169,6 +170,7 @@ class Service:
         self.sinks.remove(sink)
 
     def _send(self, msgs: list[Any]) -> None:
+        self._echo_alerts()
         targets = list(self.outputs)
         if self.link_config.send_on_connect:
             targets.append(self.source)
@@ -178,6 +180,13 @@ class Service:
             data = self.sender.encode(msg)
             for link in targets:
                 link.send(data)
+
+    def _echo_alerts(self) -> None:
+        sent = self.alerts.sent_alerts
+        if self.alerts_config.print_alerts:
+            for alert in sent[self._echoed :]:
+                print(alert_line(alert), flush=True)
+        self._echoed = len(sent)
 
     # -- lifecycle -------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event | None = None) -> dict[str, Any]:

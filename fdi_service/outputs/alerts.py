@@ -63,7 +63,7 @@ class AlertsConfig:
     statustext_per_minute: float = 6.0
     repeat_interval_s: float = 10.0
     stale_alert_steps: int = 10  # a channel missing this many steps in a row is reported
-    print_alerts: bool = True  # echo alert texts on stdout (the service's terminal/journal)
+    print_alerts: bool = True  # the service echoes alert texts on stdout (terminal/journal)
 
     def validate(self) -> None:
         for key in ("status_rate_hz", "named_value_rate_hz"):
@@ -298,8 +298,6 @@ class AlertPolicy:
         for alert in alerts:
             self.sent_alerts.append(alert)
             out += self._count(self.statustext.build(alert.severity, alert.text))
-            if self.config.print_alerts:
-                print(f"[{_SEVERITY_NAME.get(alert.severity, alert.severity)}] {alert.text}")
         return out
 
     def _periodic(self, now: float) -> list[Any]:
@@ -356,6 +354,11 @@ _SEVERITY_NAME = {
     NOTICE: "NOTICE",
     INFO: "INFO",
 }
+
+
+def alert_line(alert: Alert) -> str:
+    """How an alert reads on a terminal or in the journal: '[CRITICAL] FDI: ...'."""
+    return f"[{_SEVERITY_NAME.get(alert.severity, alert.severity)}] {alert.text}"
 
 
 def _advance(due: float, now: float, rate_hz: float) -> float:

@@ -18,6 +18,7 @@ from fdi_service.outputs.alerts import (
     AlertPolicy,
     AlertsConfig,
     RateLimiter,
+    alert_line,
 )
 
 
@@ -215,7 +216,9 @@ def test_config_section_is_validated_naming_key_and_value():
         section_to_dataclass(AlertsConfig, {"statustext_burst": "many"}, "outputs")
 
 
-def test_alerts_are_echoed_on_the_terminal_when_asked(fdi, capsys):
+def test_alert_lines_name_the_severity(fdi, capsys):
     policy = AlertPolicy(AlertsConfig(print_alerts=True), fdi)
     policy.on_step(_result(1, events=[_event("detected", detail="NQI 40.0 > 16.9")]), 0.0)
-    assert "[WARNING] FDI: fault detected (NQI 40.0 > 16.9) - isolating" in capsys.readouterr().out
+    (alert,) = policy.sent_alerts
+    assert alert_line(alert) == "[WARNING] FDI: fault detected (NQI 40.0 > 16.9) - isolating"
+    assert capsys.readouterr().out == ""  # the policy itself does no I/O
