@@ -35,7 +35,7 @@ loe       factor k   trim + k (commanded - trim): the deflection about trim is s
                      for the linear plant is exactly the paper's scaling of the input's column
                      of B by k (section 4.3); 0 <= k <= 1
 stuck     (none)     frozen at the value applied at the step before onset
-hardover  position   the absolute position given (rad, or throttle 0..1)
+hardover  position   the absolute position given (rad, within the surface travel; throttle 0..1)
 float     flutter    the surface floats free: it relaxes to zero absolute deflection (zero
                      hinge moment) with time constant FLOAT_TIME_CONSTANT, plus seeded random
                      flutter of the given standard deviation (default 0); a floating throttle

@@ -82,6 +82,7 @@ class Simulator:
                 f"H = I (this model has states {', '.join(model.state_names)} and H "
                 f"{model.H.shape[0]}x{model.H.shape[1]})"
             )
+        _check_travel(config.faults, mapping)
         self.config, self.model, self.mapping = config, model, mapping
         self.trim = model.trim
         self.dt = model.dt
@@ -218,6 +219,21 @@ class Simulator:
         }
         record.update(self.plant.truth())
         return record
+
+
+def _check_travel(faults: Sequence[FaultSpec], mapping: ServoMapping) -> None:
+    """A hard-over beyond the surface travel cannot happen: refuse it, naming the limit."""
+    center, top = getattr(mapping, "pwm_center_us", None), getattr(mapping, "pwm_max_us", None)
+    per_rad = getattr(mapping, "pwm_per_rad", None)
+    if None in (center, top, per_rad):
+        return
+    travel = (top - center) / per_rad
+    for f in faults:
+        if f.kind == "hardover" and f.target != "throttle" and abs(f.magnitude) > travel + 1e-9:
+            raise ValueError(
+                f"fault {f.spec}: position {f.magnitude:g} rad is beyond the surface travel "
+                f"+-{travel:.4f} rad (+-{math.degrees(travel):.1f} deg) of this airframe"
+            )
 
 
 def _named(names: Sequence[str], values: np.ndarray) -> dict[str, float | None]:

@@ -310,6 +310,7 @@ def run_sim(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
         (["--udp", "localhost"], "expected HOST:PORT"),
         (["--duration", "-1"], "--duration"),
         (["--airframe", "/nonexistent/x.toml"], "cannot be read"),
+        (["--fault", "hardover:elevator:0.6@1-2"], "beyond the surface travel +-0.5236 rad"),
         (["--airframe", "example_direct"], "needs those states and H = I"),
     ],
 )
