@@ -156,7 +156,7 @@ class Service:
                 sink.log(step)
             except Exception as exc:  # a failing viewer must not stop the monitor
                 self._sink_failed(sink, exc)
-        msgs = self.alerts.on_step(step.step, now)
+        msgs = self.alerts.on_step(step.step, now, getattr(step, "restart", None))
         self._send(msgs)
         if received is not None:
             elapsed = time.perf_counter() - received

@@ -211,8 +211,14 @@ class AlertPolicy:
         self.counts = {name: 0 for name in OUTBOUND_TYPES}
 
     # -- public ----------------------------------------------------------------------------
-    def on_step(self, result: StepResult, now: float) -> list[Any]:
-        """Messages to send after this supervisor step."""
+    def on_step(self, result: StepResult, now: float, restart: str | None = None) -> list[Any]:
+        """Messages to send after this supervisor step.
+
+        ``restart``: the monitor restarted the filter at this step ("reboot" of the autopilot
+        or a data "gap"). A change of supervisor state sends FDI_STATUS at once, off its grid.
+        """
+        if self.latest is None or result.mode != self.latest.mode:
+            self._next_status = min(self._next_status, now)
         self.latest = result
         for event in result.events:
             if event.type == "isolated":
@@ -220,6 +226,9 @@ class AlertPolicy:
             elif event.type == "cleared":
                 self._confidence = None
         alerts = [event_alert(e) for e in result.events]
+        if restart:
+            why = {"reboot": "autopilot reboot", "gap": "data gap"}.get(restart, restart)
+            alerts.insert(0, Alert(NOTICE, f"FDI: filter restarted after {why}"))
         alerts += self._stale_alerts(result)
         out: list[Any] = []
         for alert in alerts:

@@ -222,3 +222,19 @@ def test_alert_lines_name_the_severity(fdi, capsys):
     (alert,) = policy.sent_alerts
     assert alert_line(alert) == "[WARNING] FDI: fault detected (NQI 40.0 > 16.9) - isolating"
     assert capsys.readouterr().out == ""  # the policy itself does no I/O
+
+
+def test_state_change_sends_fdi_status_at_once(fdi):
+    policy = AlertPolicy(_quiet(status_rate_hz=0.2), fdi)  # one every 5 s on the grid
+    policy.on_step(_result(1), 0.0)
+    assert not [m for m in policy.on_step(_result(2), 0.1) if m.get_type() == "FDI_STATUS"]
+    ev = _event("detected", 3)
+    out = policy.on_step(_result(3, Mode.ISOLATING, [ev], flt="rkf"), 0.2)
+    (status,) = [m for m in out if m.get_type() == "FDI_STATUS"]
+    assert status.state == fdi.FDI_STATE_ISOLATING and status.step == 3
+
+
+def test_filter_restart_is_announced(fdi):
+    policy = AlertPolicy(_quiet(), fdi)
+    msgs = policy.on_step(_result(1), 0.0, restart="reboot")
+    assert _texts(fdi, msgs) == [(5, "FDI: filter restarted after autopilot reboot")]
