@@ -23,7 +23,7 @@ class SupervisorConfig:
     dropout_steps: int = 10
     frozen_steps: int = 10
     bank_lookback: int = 8
-    actuator_bias_std: float = 0.05
+    actuator_bias_std: float = 0.01
     actuator_bias_initial_std: float = 0.3
 
     @classmethod
