@@ -4,7 +4,9 @@ with corruption mixed in. Every good message must still be used; the bad ones ar
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import os
 import random
 import socket
 import subprocess
@@ -151,3 +153,46 @@ def test_corruption_is_counted_and_loses_no_good_message(fdi, frames, tmp_path):
     # and the ground station got the same alerts both times
     assert _alerts(fdi, clean_out) == _alerts(fdi, dirty_out)
     assert any(text.startswith("FDI: sensor fault theta") for _, text in _alerts(fdi, clean_out))
+
+
+async def _serve_serial(fdi, frames: list[bytes]) -> tuple[dict, list[str]]:
+    """The service reading a pty as its autopilot serial port (raw, 921600 baud)."""
+    master, slave = os.openpty()
+    try:
+        config = load_config()
+        config["link"].update(connect=f"{os.ttyname(slave)},921600", out=[])
+        config["outputs"]["print_alerts"] = False
+        service = Service(config, module=fdi)
+        stop = asyncio.Event()
+        task = asyncio.create_task(service.run(stop))
+        loop = asyncio.get_running_loop()
+        while getattr(service.source, "fd", None) is None:
+            await asyncio.sleep(0.01)
+        os.set_blocking(master, False)
+        sent = 0
+        for i in range(0, len(frames), 20):
+            chunk = b"".join(frames[i : i + 20])
+            os.write(master, chunk)
+            sent += len(chunk)
+            deadline = loop.time() + 5
+            while service.source.stats.bytes_in < sent and loop.time() < deadline:
+                await asyncio.sleep(0.0005)
+            with contextlib.suppress(BlockingIOError):
+                os.read(master, 65536)  # what the service sends back on the serial link
+        stop.set()
+        summary = await asyncio.wait_for(task, 10)
+        return summary, [a.text for a in service.alerts.sent_alerts]
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_serial_autopilot_link_end_to_end(fdi, frames):
+    first_40_s = frames[: len(frames) * 40 // 70]
+    summary, alerts = asyncio.run(_serve_serial(fdi, first_40_s))
+    assert summary["codec"]["frames"] == len(first_40_s)
+    assert summary["codec"]["bad_crc"] == 0
+    assert summary["monitor"]["steps"] >= 390
+    assert any(a.startswith("FDI: sensor fault theta") for a in alerts), alerts
+    link = summary["links"][next(iter(summary["links"]))]
+    assert link["writes"] > 0  # heartbeat and alerts went out on the serial port too
