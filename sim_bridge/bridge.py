@@ -105,6 +105,11 @@ def open_socket(opts: BridgeOptions) -> tuple[socket.socket, tuple[str, int]] | 
     except socket.gaierror as exc:
         raise BridgeError(f"--udp {host}:{port}: cannot resolve host ({exc.strerror})") from None
     target = info[0][4][:2]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:  # connect() on UDP sends nothing but looks up the route: fail before the run
+            probe.connect(target)
+        except OSError as exc:
+            raise BridgeError(f"--udp {host}:{port}: cannot send there ({exc.strerror})") from None
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         sock.bind(opts.bind)

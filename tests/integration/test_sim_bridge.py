@@ -331,7 +331,7 @@ def test_bad_scenario_file_names_the_field(tmp_path, capsys):
 
 
 @pytest.mark.network
-def test_socket_errors_exit_nonzero_with_a_clear_message(capsys):
+def test_socket_errors_exit_nonzero_with_a_clear_message(tmp_path, capsys):
     holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     holder.bind(("127.0.0.1", 0))
     try:
@@ -342,6 +342,10 @@ def test_socket_errors_exit_nonzero_with_a_clear_message(capsys):
         holder.close()
     rc = cli.main(["run", "--fast", "--duration", "1", "--udp", "no-such-host.invalid:14550"])
     assert rc == 1 and "cannot resolve host" in capsys.readouterr().err
+    tlog = tmp_path / "x.tlog"  # broadcast without SO_BROADCAST: refused before the first step
+    rc = cli.main(["run", "--fast", "--duration", "1", "--udp", "255.255.255.255:14550",
+                   "--tlog", str(tlog)])  # fmt: skip
+    assert rc == 1 and "cannot send there" in capsys.readouterr().err and not tlog.exists()
 
 
 @pytest.mark.network
