@@ -122,9 +122,9 @@ class FaultSpec:
     @property
     def spec(self) -> str:
         """Canonical text form, parseable by :func:`parse_fault`."""
-        mag = "" if self.magnitude is None else f":{self.magnitude:g}"
-        end = "" if math.isinf(self.end) else f"{self.end:g}"
-        return f"{self.kind}:{self.target}{mag}@{self.start:g}-{end}"
+        mag = "" if self.magnitude is None else f":{_num(self.magnitude)}"
+        end = "" if math.isinf(self.end) else _num(self.end)
+        return f"{self.kind}:{self.target}{mag}@{_num(self.start)}-{end}"
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -139,6 +139,12 @@ class FaultSpec:
         if self.probability is not None:
             out["probability"] = self.probability
         return out
+
+
+def _num(value: float) -> str:
+    """Short text for a number that parses back to exactly the same float."""
+    short = f"{value:g}"
+    return short if float(short) == value else repr(value)
 
 
 def _fail(where: str, message: str) -> FaultSpecError:

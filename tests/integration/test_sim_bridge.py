@@ -21,7 +21,7 @@ from fdi_service.mavlink import dialect as dialect_mod
 from fdi_service.model.airframe import load_airframe
 from fdi_service.model.observables import Observables, measurement_from_observables
 from sim_bridge import cli
-from sim_bridge.faults import parse_fault
+from sim_bridge.faults import bundled_scenarios, parse_fault
 from sim_bridge.telemetry import MESSAGES
 from sim_bridge.tlog import read_tlog
 
@@ -393,6 +393,9 @@ def test_list_and_scenario_plus_command_line_faults(tmp_path, capsys):
     assert [f["spec"] for f in header["faults"]] == ["noise:theta:10@30-60", "loe:aileron:0.5@1-2"]
     assert header["duration_s"] == 10.0 and header["scenario"] == "paper_noise"
     assert [f["spec"] for f in rows[15]["faults"]] == ["loe:aileron:0.5@1-2"]
+    for name in bundled_scenarios():  # every bundled scenario passes validation and runs
+        header, rows, _ = simulate(tmp_path, name, "--scenario", name, duration=1)
+        assert header["scenario"] == name and len(rows) == 11
 
 
 @pytest.mark.parametrize(

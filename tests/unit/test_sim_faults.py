@@ -28,6 +28,7 @@ def test_paper_specs_parse_to_si_values():
 def test_degree_suffix_open_end_and_no_magnitude():
     f = F.parse_fault("bias:theta:2deg@5-")
     assert f.magnitude == pytest.approx(math.radians(2)) and math.isinf(f.end)
+    assert F.parse_fault(f.spec) == f  # the canonical text round-trips exactly
     assert F.parse_fault("dropout:h@1-2").magnitude is None
     assert F.parse_fault("float:aileron@1-2").magnitude is None
 
