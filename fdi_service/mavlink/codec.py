@@ -10,7 +10,9 @@ resumes just after the bad frame's first byte, so every good frame around garbag
 from __future__ import annotations
 
 import types
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 from fdi_service.mavlink import dialect as dialect_mod
@@ -119,8 +121,8 @@ class Codec:
                     continue
                 break
             frame = buf[pos : pos + length]
-            end = pos + length
-            msg = self._decode(frame, pos, framed=end == n or buf[end] in (STX_V1, STX_V2))
+            credible = partial(self._credible_unknown, buf, pos, length, n)
+            msg = self._decode(frame, pos, credible)
             if msg is None:
                 pos += 1  # resynchronise just after this false or corrupt start
                 continue
@@ -134,6 +136,19 @@ class Codec:
             buf.clear()
         return out
 
+    def _valid_frame_at(self, buf: bytearray, pos: int, n: int) -> bool:
+        """True if a complete frame of a known id with a good CRC starts exactly at ``pos``."""
+        if buf[pos] not in (STX_V1, STX_V2):
+            return False
+        length = _frame_length(buf, pos, n)
+        if length is None or length < 0 or pos + length > n:
+            return False
+        try:
+            msg = self._mav.decode(buf[pos : pos + length])
+        except Exception:
+            return False
+        return not isinstance(msg, self.module.MAVLink_unknown)
+
     def _valid_frame_after(self, buf: bytearray, pos: int, n: int) -> bool:
         """True if a complete frame with a good CRC starts after ``pos``.
 
@@ -141,24 +156,28 @@ class Codec:
         every good frame behind it until enough bytes arrive, on UDP possibly forever.
         """
         while (pos := _next_stx(buf, pos, n)) >= 0:
-            length = _frame_length(buf, pos, n)
-            if length is not None and length > 0 and pos + length <= n:
-                try:
-                    msg = self._mav.decode(buf[pos : pos + length])
-                except Exception:
-                    msg = None
-                if msg is not None and not isinstance(msg, self.module.MAVLink_unknown):
-                    return True
+            if self._valid_frame_at(buf, pos, n):
+                return True
             pos += 1
         return False
 
-    def _decode(self, frame: bytearray, pos: int, framed: bool) -> Any:
-        """A message, False for a valid frame we drop (unknown id), None for a bad frame.
+    def _credible_unknown(self, buf: bytearray, pos: int, length: int, n: int) -> bool:
+        """Is the unknown-id frame at ``pos`` real (another dialect's), not a marker in junk?
 
-        ``framed``: the data after the frame ends there or starts another frame. An unknown id
-        has no CRC extra to check it with, so only this says it is a real frame (of another
-        dialect) and not a start marker in junk whose length would swallow good frames.
+        An unknown id has no CRC extra to check it with. Its claimed length would swallow the
+        good frames behind a false marker, so it counts as a frame only if no good frame
+        starts inside it and the data ends with it or a good frame follows it.
         """
+        end = pos + length
+        inner = pos + 1
+        while (inner := _next_stx(buf, inner, end)) >= 0:
+            if self._valid_frame_at(buf, inner, n):
+                return False
+            inner += 1
+        return end == n or self._valid_frame_at(buf, end, n)
+
+    def _decode(self, frame: bytearray, pos: int, credible: Callable[[], bool]) -> Any:
+        """A message, False for a frame we drop (credible unknown id), None for a bad frame."""
         try:
             msg = self._mav.decode(frame)
         except self.module.MAVError as exc:
@@ -168,7 +187,7 @@ class Codec:
             self._reject(pos, bad_crc=False, length=len(frame))
             return None
         if isinstance(msg, self.module.MAVLink_unknown):
-            if not framed:
+            if not credible():
                 self._reject(pos, bad_crc=False)
                 return None
             msg_id = int(msg.get_type().split("_")[-1])
