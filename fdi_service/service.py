@@ -127,6 +127,7 @@ class Service:
         self.stopped = asyncio.Event()
         self._bad_seen = 0
         self._echoed = 0  # alerts already echoed on stdout
+        self.internal_errors = 0  # messages the monitor raised on (dropped, counted)
         self.errors: list[str] = []
 
     # -- time ------------------------------------------------------------------------------
@@ -139,12 +140,24 @@ class Service:
         received = time.perf_counter()
         now = self.now()
         for msg in self.inbound.feed(data):
-            for step in self.monitor.feed(msg, now):
+            try:
+                steps = self.monitor.feed(msg, now)
+            except Exception as exc:  # a message the monitor chokes on must not stop it
+                self._internal_error(msg, exc)
+                continue
+            for step in steps:
                 self._handle_step(step, now, received)
         bad = self.inbound.stats.bad_crc + self.inbound.stats.bad_frames
         if bad != self._bad_seen and hasattr(self.monitor, "note_frames"):
             self.monitor.note_frames(bad_frames=bad - self._bad_seen)
             self._bad_seen = bad
+
+    def _internal_error(self, msg: Any, exc: Exception) -> None:
+        self.internal_errors += 1
+        if self.internal_errors <= 10:  # say why, but do not flood the journal
+            text = f"{msg.get_type()}: {type(exc).__name__}: {exc}"
+            self.errors.append(text)
+            print(f"fdi-service: message dropped ({text})", flush=True)
 
     def _from_output(self, url: str) -> Callable[[bytes], None]:
         codec = self.outbound_codecs.setdefault(url, Codec(self.module))
@@ -237,5 +250,6 @@ class Service:
             "unknown_ids": dict(self.inbound.stats.unknown_by_id),
             "sent": self.alerts.stats(),
             "links": links,
+            "internal_errors": self.internal_errors,
             "errors": list(self.errors),
         }

@@ -196,3 +196,38 @@ def test_serial_autopilot_link_end_to_end(fdi, frames):
     assert any(a.startswith("FDI: sensor fault theta") for a in alerts), alerts
     link = summary["links"][next(iter(summary["links"]))]
     assert link["writes"] > 0  # heartbeat and alerts went out on the serial port too
+
+
+class _FlakyMonitor:
+    """Stands in for a monitor with a bug on one message type (the rest must still flow)."""
+
+    model = None
+
+    def __init__(self) -> None:
+        self.seen = 0
+
+    def feed(self, msg, time_s):
+        if msg.get_type() == "ATTITUDE":
+            raise ValueError("boom")
+        self.seen += 1
+        return []
+
+    def flush(self):
+        return []
+
+    def stats(self):
+        return {"seen": self.seen}
+
+
+def test_a_message_the_monitor_raises_on_is_dropped_and_counted(fdi, frames):
+    config = load_config()
+    config["link"].update(connect="udpin:127.0.0.1:0")
+    config["outputs"]["print_alerts"] = False
+    monitor = _FlakyMonitor()
+    service = Service(config, monitor=monitor, module=fdi)
+    service._from_autopilot(b"".join(frames[:200]))
+    attitude = sum(1 for m in Codec(fdi).feed(b"".join(frames[:200])) if m.get_type() == "ATTITUDE")
+    assert attitude > 0
+    assert service.internal_errors == attitude
+    assert monitor.seen == 200 - attitude
+    assert service.summary()["errors"][0] == "ATTITUDE: ValueError: boom"
