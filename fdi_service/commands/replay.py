@@ -291,3 +291,15 @@ class ProgressBar:
     def close(self) -> None:
         self.stream.write("\r" + " " * (self.width + 24) + "\r")
         self.stream.flush()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the replay command alone (``python -m fdi_service.commands.replay``)."""
+    parser = argparse.ArgumentParser(prog="fdi-service")
+    add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["replay", *(sys.argv[1:] if argv is None else argv)])
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

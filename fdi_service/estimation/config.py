@@ -20,6 +20,7 @@ class SupervisorConfig:
     false_alarm_probability: float = 1e-7
     clear_window: int = 30
     clear_probability: float = 0.01
+    startup_holdoff_steps: int = 20
     dropout_steps: int = 10
     frozen_steps: int = 10
     bank_lookback: int = 8
@@ -60,6 +61,10 @@ class SupervisorConfig:
                 "supervisor.isolation_steps",
                 self.isolation_steps,
                 "must be 1..200 (the paper advises 10 <= m <= 30)",
+            )
+        if self.startup_holdoff_steps < 0:
+            raise ConfigError(
+                "supervisor.startup_holdoff_steps", self.startup_holdoff_steps, "must be >= 0"
             )
         if self.frozen_steps < 0:
             raise ConfigError("supervisor.frozen_steps", self.frozen_steps, "must be >= 0 (0: off)")

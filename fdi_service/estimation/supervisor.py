@@ -224,6 +224,7 @@ class BatchSupervisor:
         cfg = self.config
         self.j = 0
         self.initialised = np.zeros(R, dtype=bool)
+        self.age = np.zeros(R, dtype=int)  # steps since initialisation
         self.mode = np.zeros(R, dtype=np.int8)
         self.x = np.zeros((R, n))
         self.P = np.tile(self.P_steady, (R, 1, 1))
@@ -245,6 +246,7 @@ class BatchSupervisor:
         )
         self.tau = np.full(R, -1)
         self.eps_sum = np.zeros((R, 2))
+        self.correction_sq = np.full((R, 2), np.nan)  # eq. 21 of the RKF and AKF this step
         self.eps = np.full((R, 2), np.nan)
         self.scale_sum = np.zeros((R, N))
         self.fading_sum = np.zeros((R, n))
@@ -352,6 +354,7 @@ class BatchSupervisor:
             self.steady[slow] = gap <= 1e-9 * self.P_scale
 
     def _advance(self, j, runs, z, present, u, events) -> None:
+        self.age[runs] += 1
         mode = self.mode[runs]
         x_before = self.x[runs].copy()
         handling = mode != NOMINAL
@@ -390,7 +393,7 @@ class BatchSupervisor:
         if self.glr is not None:
             statistic, threshold, span = self._bias_test(runs, statistic, threshold, span)
         self.statistic[runs], self.statistic_threshold[runs] = statistic, threshold
-        alarm = statistic > threshold
+        alarm = (statistic > threshold) & (self.age[runs] >= self.config.startup_holdoff_steps)
         if not alarm.any():
             return
         detected = runs[alarm]
@@ -515,13 +518,11 @@ class BatchSupervisor:
         self.xa[runs], self.Pa[runs] = result.x, result.P
         self.adaptive_innovation[runs] = result.innovation
         self.scale[runs], self.fading[runs] = s_star, phi_star
-        self._last_correction_sq = np.sum(result.correction**2, axis=-1)
-        self._last_adaptive_runs = runs
+        self.correction_sq[runs] = np.sum(result.correction**2, axis=-1)
 
     # --------------------------------------------------------------- isolation (eqs 21-22)
     def _isolate(self, j, runs, z, present, u, events) -> None:
-        position = np.searchsorted(self._last_adaptive_runs, runs)
-        self.eps_sum[runs] += self._last_correction_sq[position]
+        self.eps_sum[runs] += self.correction_sq[runs]
         self.scale_sum[runs] += self.scale[runs]
         self.fading_sum[runs] += self.fading[runs]
         state = BankState(
@@ -663,6 +664,13 @@ class BatchSupervisor:
         )
 
     # ---------------------------------------------------------------------- results
+    def adaptive_view(self) -> tuple[np.ndarray, np.ndarray]:
+        """The RKF and AKF estimates (R, 2, n) and their eq. 21 statistic (R, 2) of the last
+        step, NaN for runs where they are idle (nominal). For figures and evaluation."""
+        idle = (self.mode == NOMINAL)[:, None]
+        estimates = np.where(idle[:, :, None], np.nan, self.xa)
+        return estimates, np.where(idle, np.nan, self.correction_sq)
+
     def _active_estimate(self, runs) -> np.ndarray:
         mode = self.mode[runs]
         adaptive = np.where(mode == ACTUATOR_FAULT, AKF, RKF)
