@@ -258,6 +258,7 @@ class BatchSupervisor:
         self.missing_steps = np.zeros((R, N), dtype=int)
         self.any_missing = False
         self.frozen_steps = np.zeros((R, N), dtype=int)
+        self.any_frozen = False
         self.last_z = np.full((R, N), np.nan)
         self.nqi = np.zeros(R)
         self.dof = np.zeros(R, dtype=int)
@@ -628,7 +629,10 @@ class BatchSupervisor:
             return present
         repeat = present[runs] & (z[runs] == self.last_z[runs])
         self.last_z[runs] = np.where(present[runs], z[runs], np.nan)
+        if not (self.any_frozen or repeat.any()):
+            return present
         self._count_condition(j, runs, repeat, self.frozen_steps, limit, "stuck", events)
+        self.any_frozen = bool(self.frozen_steps.any())
         usable = present.copy()
         usable[runs] &= self.frozen_steps[runs] < limit
         return usable
@@ -709,12 +713,13 @@ class BatchSupervisor:
         )
         fault_class = self.fault_class.copy()
         channel = self.channel.copy()
-        dropped = self.missing_steps >= self.config.dropout_steps
-        if self.config.frozen_steps:
-            dropped |= self.frozen_steps >= self.config.frozen_steps
-        quiet = (fault_class < 0) & dropped.any(axis=1)
-        fault_class[quiet] = 0
-        channel[quiet] = np.argmax(dropped[quiet], axis=1)
+        if self.any_missing or self.any_frozen:
+            dropped = self.missing_steps >= self.config.dropout_steps
+            if self.config.frozen_steps:
+                dropped |= self.frozen_steps >= self.config.frozen_steps
+            quiet = (fault_class < 0) & dropped.any(axis=1)
+            fault_class[quiet] = 0
+            channel[quiet] = np.argmax(dropped[quiet], axis=1)
         covariance = self._active_covariance()
         return BatchStep(
             step=j,
