@@ -112,6 +112,7 @@ class SampleAssembler:
         self.refused: Counter[str] = Counter()  # "reason:source" -> samples refused
         self._fix: int | None = None
         self._first_alt: dict[str, float] = {}
+        self._alt_first = config.altitude_ref == "first"
         self._restart: str | None = None
         self._offset = 0.0  # caller time minus autopilot time, from the latest stamped message
         # quantity -> message of each source, index = rank
@@ -275,22 +276,20 @@ class SampleAssembler:
         return used
 
     def _value(self, msg: Any, quantity: str, source: Source) -> float | None:
-        raw = getattr(msg, source.field, None)
-        if not isinstance(raw, int | float):
+        try:
+            value = float(getattr(msg, source.field)) * source.scale
+        except (AttributeError, TypeError, ValueError):
             self.refused[f"no_field:{source.text}"] += 1
-            return None
-        value = float(raw) * source.scale
-        if not math.isfinite(value):
-            self.refused[f"non_finite:{source.text}"] += 1
             return None
         if source.gps_derived and not self._gps_ok(msg, source):
             self.refused[f"no_gps_fix:{source.text}"] += 1
             return None
         low, high = self._limits[quantity]
-        if not low <= value <= high:
-            self.refused[f"out_of_range:{source.text}"] += 1
+        if not low <= value <= high:  # NaN fails every comparison
+            reason = "out_of_range" if math.isfinite(value) else "non_finite"
+            self.refused[f"{reason}:{source.text}"] += 1
             return None
-        if quantity == "altitude" and self.config.altitude_ref == "first":
+        if self._alt_first and quantity == "altitude":
             value -= self._first_alt.setdefault(source.text, value)
         return value
 

@@ -99,10 +99,7 @@ class Source:
     message: str
     field: str
     scale: float
-
-    @property
-    def gps_derived(self) -> bool:
-        return self.message in GPS_DERIVED
+    gps_derived: bool = False  # ignored until a GPS fix (see GPS_DERIVED)
 
 
 def known_sources() -> tuple[str, ...]:
@@ -130,7 +127,7 @@ def parse_source(text: str, raw_gyro_scale: float) -> Source:
                 + ", ".join(_UNITS)
             )
         scale = raw_gyro_scale if unit == RAW else float(unit)
-    return Source(text=text, message=message, field=field, scale=scale)
+    return Source(text, message, field, scale, gps_derived=message in GPS_DERIVED)
 
 
 def boot_stamp_s(msg: object, message: str) -> float | None:
