@@ -416,8 +416,9 @@ def test_bank_lookback_does_not_depend_on_other_runs():
     z1, u1 = simulate(model, 40, seed=6, sensor_bias=(1, 5.0), window=(3, 40))
     z0[1, 0] = np.inf  # run 0 loses one step of history to a rejection
     Z, U = np.stack([z0, z1], axis=1), np.stack([u0, u1], axis=1)
-    batch = BatchSupervisor(model, runs=2)
-    single = BatchSupervisor(model, runs=1)
+    config = dataclasses.replace(SupervisorConfig.from_config(), startup_holdoff_steps=0)
+    batch = BatchSupervisor(model, config, runs=2)
+    single = BatchSupervisor(model, config, runs=1)
     for j in range(6):
         batch.step(Z[j], U[j])
         single.step(Z[j, 1:], U[j, 1:])
@@ -490,12 +491,23 @@ def test_paper_detector_alarms_at_the_first_nqi_over_the_eq19_threshold():
     zs, us = simulate(model, 200, seed=4)
     reference = reference_okf_run(model, zs, us)
     threshold = chi2.isf(0.05, 3)
-    expected_tau = next(j for j in range(1, 200) if reference[j]["nqi"] > threshold)
+    holdoff = paper_config().startup_holdoff_steps  # steps after the first before any alarm
+    expected_tau = next(j for j in range(holdoff, 200) if reference[j]["nqi"] > threshold)
     results = run(Supervisor(model, paper_config()), zs, us)
     tau = next(r.step for r in results if r.mode is Mode.ISOLATING)
     assert tau == expected_tau
     assert results[tau].test_statistic == pytest.approx(reference[tau]["nqi"], rel=1e-6)
     assert results[tau].test_threshold == pytest.approx(threshold)
+
+
+@pytest.mark.parametrize("holdoff", [0, 20])
+def test_no_alarm_during_the_startup_holdoff(holdoff):
+    model = small_model()
+    zs, us = simulate(model, 40, seed=3, sensor_bias=(0, 5.0), window=(1, 40))
+    config = paper_config(startup_holdoff_steps=holdoff)
+    results = run(Supervisor(model, config), zs, us)
+    tau = next(r.step for r in results if r.mode is Mode.ISOLATING)
+    assert tau == max(holdoff, 1)  # a 50-sigma bias alarms at the first step allowed
 
 
 def test_windowed_detector_alarms_when_a_window_sum_exceeds_its_threshold():
@@ -600,6 +612,67 @@ def test_short_gap_is_not_a_dropout():
     zs[20 : 20 + limit - 1, 0] = np.nan
     results = run(Supervisor(model), zs, us)
     assert events_of(results) == []
+
+
+def stuck_run(frozen_steps=None):
+    model = small_model()
+    zs, us = simulate(model, 120, seed=2)
+    zs[40:80, 2] = zs[40, 2]  # channel c repeats one value bit for bit for 40 steps
+    config = SupervisorConfig.from_config()
+    if frozen_steps is not None:
+        config = dataclasses.replace(config, frozen_steps=frozen_steps)
+    return config, run(Supervisor(model, config), zs, us)
+
+
+def test_frozen_channel_is_flagged_and_left_out_until_it_moves():
+    config, results = stuck_run()
+    limit = config.frozen_steps
+    flagged = 40 + limit  # the value first repeats at step 41
+    stuck = [(r.step, e.type) for r in results for e in r.events if e.detail.startswith("stuck")]
+    assert stuck == [(flagged, "detected"), (flagged, "isolated"), (80, "cleared")]
+    for r in results[flagged:80]:
+        assert "c" in r.missing and np.isnan(r.innovation[2])
+        assert (r.fault_class, r.channel) == (FaultClass.SENSOR, "c")
+    assert results[80].missing == () and results[80].fault_class is None
+    assert all(r.mode is Mode.NOMINAL for r in results)
+
+
+def test_frozen_screen_is_off_with_zero():
+    _, results = stuck_run(frozen_steps=0)
+    assert not [e for r in results for e in r.events if e.detail.startswith("stuck")]
+    assert all(r.missing == () for r in results)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="bug: supervisor.py step() hands the frozen-screened mask to _track_dropouts, so a "
+    "stuck channel is also counted missing and raises a second detected/isolated/cleared "
+    "set as a 'dropout' dropout_steps later",
+)
+def test_frozen_channel_is_not_also_reported_as_a_dropout():
+    _, results = stuck_run()
+    dropouts = [e for r in results for e in r.events if e.detail.startswith("dropout")]
+    assert dropouts == []
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="bug: a huge finite value (|z| or |u| ~ 1e160) overflows Delta Delta^T to inf in "
+    "eq. 6; S* and Psi* become inf, scaled_noise gives inf * 0 = NaN, and the estimate is NaN "
+    "for ever after, while the step is not rejected",
+)
+@pytest.mark.parametrize("where", ["measurement", "control"])
+def test_huge_finite_value_never_makes_the_state_non_finite(where):
+    model = small_model()
+    zs, us = simulate(model, 200, seed=6)
+    if where == "measurement":
+        zs[50, 1] = 1e160
+    else:
+        us[50, 0] = 1e160
+    with np.errstate(all="ignore"):
+        results = run(Supervisor(model), zs, us)
+    bad = [r.step for r in results if not np.all(np.isfinite(r.estimate))]
+    assert bad == [], f"estimate not finite from step {bad[0]} to the end ({len(bad)} steps)"
 
 
 # ------------------------------------------------------------------------ config
