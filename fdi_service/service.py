@@ -24,7 +24,7 @@ from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
 from fdi_service.outputs.alerts import OUTBOUND_TYPES, AlertPolicy, AlertsConfig, alert_line
 
-TICK_S = 0.05  # heartbeat / periodic telemetry / held-back alert resolution
+TICK_S = 0.1  # heartbeat / periodic telemetry / held-back alert resolution
 
 
 @dataclass(frozen=True)
@@ -164,11 +164,7 @@ class Service:
         return lambda data: codec.feed(data)  # a GCS's heartbeats: counted, not used
 
     def _handle_step(self, step: Any, now: float, received: float | None) -> None:
-        for sink in self.sinks:
-            try:
-                sink.log(step)
-            except Exception as exc:  # a failing viewer must not stop the monitor
-                self._sink_failed(sink, exc)
+        # Alerts leave first; recording (Rerun, report) must not delay them.
         msgs = self.alerts.on_step(step.step, now, getattr(step, "restart", None))
         self._send(msgs)
         if received is not None:
@@ -176,6 +172,11 @@ class Service:
             self.step_times_s.append(elapsed)
             if any(m.get_type() == "STATUSTEXT" for m in msgs):
                 self.latencies_s.append(elapsed)
+        for sink in list(self.sinks):
+            try:
+                sink.log(step)
+            except Exception as exc:  # a failing viewer must not stop the monitor
+                self._sink_failed(sink, exc)
 
     def _sink_failed(self, sink: StepSink, exc: Exception) -> None:
         self.errors.append(f"{type(sink).__name__}: {exc}")
