@@ -21,6 +21,7 @@ class SupervisorConfig:
     clear_window: int = 30
     clear_probability: float = 0.01
     startup_holdoff_steps: int = 20
+    max_abs_value: float = 1e6
     dropout_steps: int = 10
     frozen_steps: int = 10
     bank_lookback: int = 8
@@ -34,6 +35,12 @@ class SupervisorConfig:
         return section_to_dataclass(cls, merged, "supervisor")
 
     def validate(self) -> None:
+        choices = {"detector": ("paper", "windowed"), "isolation": ("paper", "default")}
+        for key, allowed in choices.items():
+            if getattr(self, key) not in allowed:
+                raise ConfigError(
+                    f"supervisor.{key}", getattr(self, key), f"must be one of {', '.join(allowed)}"
+                )
         probabilities = {
             "alpha": self.alpha,
             "false_alarm_probability": self.false_alarm_probability,
@@ -62,6 +69,8 @@ class SupervisorConfig:
                 self.isolation_steps,
                 "must be 1..200 (the paper advises 10 <= m <= 30)",
             )
+        if not self.max_abs_value > 0:
+            raise ConfigError("supervisor.max_abs_value", self.max_abs_value, "must be > 0")
         if self.startup_holdoff_steps < 0:
             raise ConfigError(
                 "supervisor.startup_holdoff_steps", self.startup_holdoff_steps, "must be >= 0"

@@ -185,6 +185,7 @@ class BatchSupervisor:
     ) -> None:
         self.model = model
         self.config = config or SupervisorConfig.from_config()
+        self.config.validate()
         self.runs = runs
         cfg, N = self.config, model.n_measurements
         self.D = model.process_noise
@@ -246,6 +247,7 @@ class BatchSupervisor:
         )
         self.tau = np.full(R, -1)
         self.eps_sum = np.zeros((R, 2))
+        self.eps_terms = np.zeros(R, dtype=int)
         self.correction_sq = np.full((R, 2), np.nan)  # eq. 21 of the RKF and AKF this step
         self.eps = np.full((R, 2), np.nan)
         self.scale_sum = np.zeros((R, N))
@@ -289,13 +291,18 @@ class BatchSupervisor:
             self._initialise(np.flatnonzero(fresh), z, present)
         running = np.flatnonzero(ok & ~fresh)
         if running.size:
+            self._track_dropouts(j, running, present, events)
             present = self._screen_frozen(j, running, z, present, events)
             self._advance(j, running, z, present, u, events)
         return self._collect(j, present, rejected, events)
 
     def _rejections(self, z: np.ndarray, u: np.ndarray) -> list[str | None]:
-        bad_z = np.isinf(z)
-        bad_u = ~np.isfinite(u)
+        """Why each run's step is refused, or None. NaN in z is a missing channel, not a fault;
+        an infinite or absurdly large value (beyond ``max_abs_value``, where eq. 6 would
+        overflow) and a non-finite input are refused, naming the channel."""
+        limit = self.config.max_abs_value
+        bad_z = np.isinf(z) | (np.abs(np.nan_to_num(z)) > limit)
+        bad_u = ~np.isfinite(u) | (np.abs(np.nan_to_num(u)) > limit)
         reasons: list[str | None] = [None] * self.runs
         if not (bad_z.any() or bad_u.any()):
             return reasons
@@ -303,10 +310,10 @@ class BatchSupervisor:
             parts = []
             if bad_z[run].any():
                 names = [self.model.measurement_names[i] for i in np.flatnonzero(bad_z[run])]
-                parts.append(f"measurement {', '.join(names)} infinite")
+                parts.append(f"measurement {', '.join(names)} infinite or beyond +-{limit:g}")
             if bad_u[run].any():
                 names = [self.model.input_names[i] for i in np.flatnonzero(bad_u[run])]
-                parts.append(f"control input {', '.join(names)} not finite")
+                parts.append(f"control input {', '.join(names)} not finite or beyond +-{limit:g}")
             reasons[run] = "; ".join(parts)
         return reasons
 
@@ -363,7 +370,6 @@ class BatchSupervisor:
             x_before[handling] = self._active_estimate(runs[handling])
         P_before = self.P[runs].copy()
         self._nominal_filter(runs, x_before, z[runs], present[runs], u[runs])
-        self._track_dropouts(j, runs, present, events)
 
         nominal = runs[mode == NOMINAL]
         if nominal.size:
@@ -443,14 +449,16 @@ class BatchSupervisor:
         values = np.zeros((runs.size, width, self.model.n_measurements))
         seen = np.zeros_like(values, dtype=bool)
         if seed:
-            values[:, -1 - seed : -1] = self.history.ordered("innovation", runs)[:, -seed:]
-            seen[:, -1 - seed : -1] = self.history.ordered("present", runs)[:, -seed:]
+            # the last M - 1 slots: the adaptive step's push shifts them to the front and puts
+            # this step's innovation last, so eq. 6 sees M samples from tau on
+            values[:, -seed:] = self.history.ordered("innovation", runs)[:, -seed:]
+            seen[:, -seed:] = self.history.ordered("present", runs)[:, -seed:]
             valid = np.arange(seed)[None, :] >= (seed - self.history.depth(runs))[:, None]
-            seen[:, -1 - seed : -1] &= valid[:, :, None]
-        # the newest slot is filled by the adaptive step of this very step
+            seen[:, -seed:] &= valid[:, :, None]
         self.windows.values[runs] = values[:, None]
         self.windows.present[runs] = seen[:, None]
         self.eps_sum[runs] = 0.0
+        self.eps_terms[runs] = 0
         self.eps[runs] = np.nan
         self.scale_sum[runs] = 0.0
         self.fading_sum[runs] = 0.0
@@ -535,7 +543,8 @@ class BatchSupervisor:
         self.bank.step(state, np.where(present[runs], z[runs], 0.0), present[runs], u[runs])
         self._store_bank(runs, state)
         m = self.config.isolation_steps
-        steps = j - self.tau[runs] + 1  # terms of eq. 22 so far (k = tau..j)
+        self.eps_terms[runs] += 1
+        steps = self.eps_terms[runs]  # terms of eq. 22 so far (accepted steps k = tau..j)
         self.eps[runs] = self.eps_sum[runs] / steps[:, None]
         done = steps == m + 1
         if done.any():

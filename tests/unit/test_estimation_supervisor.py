@@ -305,7 +305,9 @@ def test_rejected_step_reports_and_keeps_the_previous_estimate():
     supervisor = Supervisor(model)
     results = run(supervisor, zs[:10], us[:10])
     both = supervisor.step(np.array([np.inf, 0.0, -np.inf]), np.array([0.0, np.nan]))
-    assert both.rejected == "measurement a, c infinite; control input t not finite"
+    assert both.rejected == (
+        "measurement a, c infinite or beyond +-1e+06; control input t not finite or beyond +-1e+06"
+    )
     np.testing.assert_array_equal(both.estimate, results[-1].estimate)
     nan_is_missing = supervisor.step(np.array([np.nan, *zs[10, 1:]]), us[10])
     assert nan_is_missing.rejected is None and nan_is_missing.missing == ("a",)
@@ -331,12 +333,6 @@ def isolated_event(results):
     return next((e for r in results for e in r.events if e.type == "isolated"), None)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: supervisor.py _isolate counts eq. 22 terms as j - tau + 1 with the global "
-    "step counter, which also advances on rejected steps: a rejected step at tau + m means "
-    "steps never equals m + 1 and the run stays ISOLATING forever",
-)
 def test_rejected_step_at_the_end_of_isolation_does_not_stall_it():
     tau, clean, noisy = rejection_during_isolation(k=20)
     assert isolated_event(clean) is not None
@@ -344,11 +340,6 @@ def test_rejected_step_at_the_end_of_isolation_does_not_stall_it():
     assert event is not None, f"still {noisy[-1].mode} 100 steps after tau = {tau}"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: supervisor.py _isolate uses j - tau + 1 as the number of eq. 22 terms, so a "
-    "rejected step during isolation drops a term and ends isolation one accepted step early",
-)
 def test_rejected_step_during_isolation_only_delays_it():
     _, clean, noisy = rejection_during_isolation(k=5)
     event, noisy_event = isolated_event(clean), isolated_event(noisy)
@@ -532,13 +523,6 @@ def test_windowed_detector_alarms_when_a_window_sum_exceeds_its_threshold():
     assert tau == expected_tau
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: supervisor.py _start_isolation seeds the M - 1 past OKF innovations into "
-    "window slots [-M:-1]; the adaptive step's push then shifts them left, dropping the oldest "
-    "and leaving an empty slot, so eq. 6 averages M - 1 samples for the first M - 1 steps "
-    "(fix: seed into [-seed:])",
-)
 @pytest.mark.parametrize("seed", [1, 8])
 def test_paper_mode_rkf_akf_and_eq22_match_reference(seed):
     model = small_model()
@@ -643,24 +627,12 @@ def test_frozen_screen_is_off_with_zero():
     assert all(r.missing == () for r in results)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: supervisor.py step() hands the frozen-screened mask to _track_dropouts, so a "
-    "stuck channel is also counted missing and raises a second detected/isolated/cleared "
-    "set as a 'dropout' dropout_steps later",
-)
 def test_frozen_channel_is_not_also_reported_as_a_dropout():
     _, results = stuck_run()
     dropouts = [e for r in results for e in r.events if e.detail.startswith("dropout")]
     assert dropouts == []
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: a huge finite value (|z| or |u| ~ 1e160) overflows Delta Delta^T to inf in "
-    "eq. 6; S* and Psi* become inf, scaled_noise gives inf * 0 = NaN, and the estimate is NaN "
-    "for ever after, while the step is not rejected",
-)
 @pytest.mark.parametrize("where", ["measurement", "control"])
 def test_huge_finite_value_never_makes_the_state_non_finite(where):
     model = small_model()
@@ -720,11 +692,6 @@ def test_config_defaults_and_types():
     assert SupervisorConfig.from_config().isolation_steps == 20
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: BatchSupervisor.__init__ never calls config.validate() and validate() does not "
-    "check detector/isolation, so a SupervisorConfig built in code with a bad value is used",
-)
 @pytest.mark.parametrize(
     ("key", "value"), [("isolation_steps", 0), ("isolation", "Paper"), ("adaptation_window", 0)]
 )
