@@ -50,7 +50,9 @@ def test_generates_into_the_given_cache_not_site_packages(tmp_path):
     assert before == after
     generated = list(tmp_path.glob("dialect-*/fdi.py"))
     assert len(generated) == 1
-    assert Path(fdi.__file__) == generated[0]
+    # one import per dialect content: an earlier load from another cache may serve it
+    assert Path(fdi.__file__).parent.name == generated[0].parent.name
+    assert Path(fdi.__file__).read_bytes() == generated[0].read_bytes()
     assert fdi.MAVLINK_MSG_ID_FDI_STATUS == dialect.FDI_STATUS_ID
     assert 52100 <= fdi.MAVLINK_MSG_ID_FDI_STATUS <= 59999
     # ardupilotmega is included, so AOA_SSA (11020) decodes with the same parser
