@@ -61,6 +61,7 @@ def test_simulator_service_pymavlink_and_mavproxy(tmp_path, fdi):
     gcs.bind(("127.0.0.1", gcs_port))
     gcs.settimeout(0.2)
     report = tmp_path / "report.json"
+    rrd = tmp_path / "live.rrd"
     mp_out = open(tmp_path / "mavproxy.out", "w+")  # noqa: SIM115 - closed in finally
     procs: list[subprocess.Popen] = []
     try:
@@ -89,6 +90,8 @@ def test_simulator_service_pymavlink_and_mavproxy(tmp_path, fdi):
                 f"udp:127.0.0.1:{mavproxy_port}",
                 "--report",
                 str(report),
+                "--rerun",
+                f"save:{rrd}",
                 "--summary-json",
             ),
             stdout=subprocess.PIPE,
@@ -187,6 +190,12 @@ def test_simulator_service_pymavlink_and_mavproxy(tmp_path, fdi):
     events = json.loads(report.read_text())["events"]
     assert [e["type"] for e in events][:3] == ["detected", "isolated", "cleared"]
     assert events[1]["channel"] == "theta" and events[1]["fault_class"] == "sensor"
+    # and the Rerun recording was closed complete: the bundled CLI reads the series back
+    printed = subprocess.run(
+        [str(BIN / "rerun"), "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=60
+    )
+    assert printed.returncode == 0, printed.stderr[-500:]
+    assert "detector/nqi" in printed.stdout and "channels/theta" in printed.stdout
 
 
 def test_bad_config_is_refused_before_anything_opens(tmp_path):
