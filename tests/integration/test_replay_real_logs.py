@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import math
 
+import numpy as np
 import pytest
 from _replay_support import real_data_dir, replay
 
@@ -73,3 +74,21 @@ def test_flightcoach_gps_altitude_before_the_fix_is_ignored():
     assert report["stats"]["refused"].get("no_gps_fix:GPS.Alt", 0) > 0
     assert len(heights) > 50  # 85 GPS records with a 3D fix at about 17 m
     assert all(0.0 < h < 100.0 for h in heights)  # the 17 836 m pre-fix values never got in
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage"])
+def test_damaged_dataflash_log_replays_what_is_readable(tmp_path, damage):
+    data = real_log("pymavlink_test.BIN").read_bytes()
+    if damage == "truncate":
+        damaged = data[: len(data) * 2 // 3]
+    else:
+        middle = len(data) // 2
+        damaged = data[:middle] + bytes(range(256)) * 4 + data[middle:]
+    path = tmp_path / "damaged.BIN"  # a damaged copy in a temporary folder, not in the repo
+    path.write_bytes(damaged)
+    report, steps = replay(path)
+    _, clean_steps = replayed("pymavlink_test.BIN")
+    assert report["stats"]["steps"] == len(steps) > 0
+    clean = {round(s.boot_time_s, 3): s.measurement for s in clean_steps}
+    for s in steps[:-1]:  # the last step may lack what was cut off
+        np.testing.assert_array_equal(s.measurement, clean[round(s.boot_time_s, 3)])
