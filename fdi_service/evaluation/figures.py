@@ -61,9 +61,10 @@ def _estimate_figure(folder, number, scenario, name, state, model, time, trace, 
     axes.plot(time, trace.truth[:, i], lw=1.0, color="k", label="true")
     axes.plot(time, estimate[:, i], lw=1.0, color="tab:blue", label=f"{name} estimate")
     _shade_fault(axes)
-    truth = trace.truth[:, i]
-    margin = 5 * (np.nanstd(truth) + 1e-6)
-    axes.set_ylim(np.nanmin(truth) - margin, np.nanmax(truth) + margin)
+    shown = np.concatenate([trace.truth[:, i], estimate[:, i]])
+    low, high = np.nanmin(shown), np.nanmax(shown)
+    margin = 0.1 * (high - low) + 1e-6
+    axes.set_ylim(low - margin, high + margin)
     axes.set_xlabel("time (s)")
     axes.set_ylabel(f"{state} ({STATE_LABELS.get(state, state)})")
     axes.legend(loc="upper right", fontsize=7)
