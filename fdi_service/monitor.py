@@ -70,6 +70,11 @@ class Monitor:
         self.counts["frames"] += 1
         return [self._run(sample) for sample in self.assembler.feed(msg, time_s)]
 
+    def tick(self, time_s: float) -> list[MonitorStep]:
+        """Call now and then on a live link: steps go on (all channels missing, reported
+        dropped) while the autopilot is silent, for at most [ingest] max_gap_s."""
+        return [self._run(sample) for sample in self.assembler.tick(time_s)]
+
     def flush(self) -> list[MonitorStep]:
         """Close the open steps (end of a log or of a link)."""
         return [self._run(sample) for sample in self.assembler.flush()]

@@ -153,7 +153,7 @@ class SampleAssembler:
         if index < self._next:
             self.counts["late"] += 1  # its step has already been handed on
             return out
-        if self._last_index is not None and index - self._last_index > self._max_gap_steps:
+        if self._last_data is not None and index - self._last_data > self._max_gap_steps:
             out.extend(self.flush())
             self.counts["gaps"] += 1
             self._restart = "gap"
@@ -164,8 +164,29 @@ class SampleAssembler:
         self._last_seen[message] = max(stamp, self._last_seen.get(message, stamp))
         if self._last_index is None or index > self._last_index:
             self._last_index = index
+        if self._last_data is None or index > self._last_data:
+            self._last_data = index
         while self._next < self._last_index:
             out.append(self._close(self._next))
+        return out
+
+    def tick(self, time_s: float) -> list[Sample]:
+        """Close the steps that time has passed although no later data came (a silent link).
+
+        ``time_s`` is the caller's clock. Steps more than one dt older than the autopilot time
+        it corresponds to are closed (all-missing if empty), at most ``max_gap_s`` past the last
+        data; after that nothing is emitted until data returns (which then restarts).
+        """
+        if self._next is None or self._last_data is None or self._offset_time is None:
+            return []
+        # a step is overdue once a whole dt has passed after it with nothing newer arriving
+        now = math.floor((time_s - self._offset) / self.dt - 1.0 - 1e-6)
+        limit = min(now, self._last_data + self._max_gap_steps)
+        out: list[Sample] = []
+        while self._next <= limit:
+            out.append(self._close(self._next))
+        if self._next > self._last_index:
+            self._last_index = self._next - 1  # data for these steps can no longer come
         return out
 
     def flush(self) -> list[Sample]:
@@ -189,7 +210,8 @@ class SampleAssembler:
     def _reset_segment(self) -> None:
         self._pending: dict[int, _Bin] = {}
         self._next: int | None = None
-        self._last_index: int | None = None
+        self._last_index: int | None = None  # highest step with data or closed by tick
+        self._last_data: int | None = None  # highest step with data
         self._clock: float | None = None  # latest autopilot time seen (s since boot)
         self._offset_time: float | None = None  # caller time of the last offset update
         self._stream_stamp: dict[tuple[str, Any], float] = {}

@@ -178,3 +178,20 @@ def test_servo_time_usec_wrapping_at_32_bits_is_not_a_reboot():
     stats = asm.stats()
     assert stats["reboots"] == 0 and stats["late"] == 0
     assert all(s.control_age_s == 0.0 for s in out)
+
+
+def test_tick_keeps_steps_coming_while_the_link_is_silent_then_stops():
+    asm = assembler(stale_timeout_s=0.5, max_gap_s=1.0)
+    feed_all(asm, [(k / 10, attitude(k * 100)) for k in range(10, 15)])
+    assert asm.tick(1.45) == []  # nothing overdue yet
+    out = asm.tick(2.0)  # 0.6 s of silence
+    assert [s.index for s in out] == [14, 15, 16, 17, 18]
+    assert all("theta" in s.missing for s in out[1:])
+    assert all(s.stale == () for s in out)  # 0.4 s of silence is not yet a dropped stream
+    out = asm.tick(10.0)  # long silence: at most max_gap_s past the last data
+    assert [s.index for s in out] == [19, 20, 21, 22, 23, 24]
+    assert [("theta" in s.stale) for s in out] == [False] + [True] * 5
+    assert asm.stats()["dropouts"] == {"ATTITUDE": 1}
+    assert asm.tick(11.0) == []
+    back = feed_all(asm, [(20.0, attitude(20_000)), (20.1, attitude(20_100))])
+    assert [s.restart for s in back] == ["gap"]
