@@ -61,6 +61,9 @@ def add_parser(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from fdi_service.monitor import Monitor
 
+    if not args.log.is_file():
+        print(f"fdi-service replay: {args.log}: no such file", file=sys.stderr)
+        return 1
     config = load_config(args.config)
     monitor = Monitor(config)
     sink = None
