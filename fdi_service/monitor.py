@@ -56,6 +56,7 @@ class Monitor:
         self._previous_control: np.ndarray | None = None
         self.counts: Counter[str] = Counter()
         self.events: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()  # reason -> steps
 
     @property
     def wanted_messages(self) -> frozenset[str]:
@@ -92,6 +93,7 @@ class Monitor:
             "messages_used": ingest.pop("messages_used"),
             "steps": self.counts["steps"],
             "rejected_steps": self.counts["rejected_steps"],
+            "rejected_reasons": dict(self.rejected.most_common(5)),
             "restarts": self.counts["restarts"],
             "dropped": sum(ingest["dropouts"].values()),
             "events": dict(self.events),
@@ -112,6 +114,7 @@ class Monitor:
         self.counts["steps"] += 1
         if result.rejected:
             self.counts["rejected_steps"] += 1
+            self.rejected[result.rejected] += 1
         for event in result.events:
             self.events[event.type] += 1
         return MonitorStep(

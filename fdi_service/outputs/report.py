@@ -74,6 +74,15 @@ def summary(report: dict[str, Any], log_name: str) -> str:
         f"steps {s['steps']} (rejected {s.get('rejected_steps', 0)}, "
         f"restarts {s.get('restarts', 0)})",
     ]
+    reasons = s.get("rejected_reasons") or {}
+    if reasons:
+        reason, count = next(iter(reasons.items()))
+        lines.append(f"  rejected steps: {count} x {reason}")
+    if s.get("control_unknown_steps"):
+        lines.append(
+            f"  input unknown in {s['control_unknown_steps']} steps "
+            "(no servo output within [ingest] control_hold_s)"
+        )
     problems = {
         k: s[k]
         for k in ("foreign_ids", "duplicates", "out_of_order", "late", "reboots", "gaps")
