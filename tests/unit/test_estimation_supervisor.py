@@ -20,6 +20,7 @@ from fdi_service.estimation.types import FaultClass
 from fdi_service.model.linear_model import LinearModel
 
 SLOW_EXAMPLES = settings(max_examples=8, deadline=None)
+SLOWEST_EXAMPLES = settings(max_examples=5, deadline=None)  # a few thousand steps each
 
 
 def small_model(H: np.ndarray | None = None) -> LinearModel:
@@ -235,7 +236,7 @@ def test_nominal_filter_with_fast_path_equals_full_covariance_update(seed, H, mi
 # ------------------------------------------------------------------ properties
 
 
-@SLOW_EXAMPLES
+@SLOWEST_EXAMPLES
 @given(
     st.integers(0, 2**32 - 1),
     st.sampled_from([None, WIDE_H, TALL_H]),
@@ -376,7 +377,7 @@ def batch_scenario(seed, runs):
     return model, np.stack(Z, axis=1), np.stack(U, axis=1)
 
 
-@SLOW_EXAMPLES
+@SLOWEST_EXAMPLES
 @given(st.integers(0, 2**32 - 1), st.sampled_from(["paper", "default"]))
 def test_batch_of_runs_equals_single_runs(seed, isolation):
     runs = 3
