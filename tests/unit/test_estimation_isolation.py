@@ -7,6 +7,7 @@ import pytest
 from scipy.linalg import block_diag
 
 from fdi_service.estimation.isolation import (
+    BankState,
     HypothesisBank,
     actuator_from_fading,
     paper_criterion,
@@ -216,3 +217,19 @@ def test_bank_confidence_is_low_without_a_fault():
         confidences.append(run_bank(model, zs, us)[1])
     # the nominal model explains fault-free data as well as any fault hypothesis does
     assert max(confidences) < 0.5
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="bug: isolation.py HypothesisBank.decide ranks by chi2.logsf, which underflows to "
+    "-inf once an NQI sum passes ~1500 (dof 200); with every hypothesis at -inf argmax "
+    "returns the first sensor and the confidence is NaN",
+)
+def test_bank_decision_survives_large_nqi_sums():
+    dof = np.full((1, 6), 200.0)
+    # none, sensors a b c, actuators e t: sensor c is by far the least inconsistent
+    nqi = np.array([[9000.0, 8000.0, 7000.0, 2500.0, 6000.0, 5000.0]])
+    with np.errstate(invalid="ignore"):
+        best, confidence = HypothesisBank.decide(BankState(None, None, nqi, dof))
+    assert int(best[0]) == 3
+    assert np.isfinite(confidence[0]) and confidence[0] > 0.99
