@@ -5,7 +5,9 @@ The receiver is the bundled `rerun` CLI with --save (no window); what it saved i
 
 from __future__ import annotations
 
+import os
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -19,6 +21,26 @@ from fdi_service.outputs.rerun_log import RerunConfig, RerunLogger
 
 pytestmark = pytest.mark.network
 RERUN = Path(sys.executable).parent / "rerun"
+
+
+def start(cmd: list[str]) -> subprocess.Popen:
+    """The `rerun` entry point runs the viewer binary as a child: give both one process group."""
+    return subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+
+
+def stop(proc: subprocess.Popen) -> None:
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=10)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def free_port() -> int:
@@ -58,11 +80,7 @@ def steps(tmp_path_factory):
 def test_connect_pushes_to_a_running_receiver(tmp_path, steps):
     port = free_port()
     saved = tmp_path / "received.rrd"
-    receiver = subprocess.Popen(
-        [str(RERUN), "--port", str(port), "--save", str(saved)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    receiver = start([str(RERUN), "--port", str(port), "--save", str(saved)])
     try:
         wait_listening(port)
         logger = RerunLogger(connect=f"rerun+http://127.0.0.1:{port}/proxy")
@@ -73,11 +91,7 @@ def test_connect_pushes_to_a_running_receiver(tmp_path, steps):
         while time.monotonic() < deadline and rows(saved, "/detector/nqi") < len(steps):
             time.sleep(0.3)
     finally:
-        receiver.terminate()
-        try:
-            receiver.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            receiver.kill()
+        stop(receiver)
     assert rows(saved, "/detector/nqi") == len(steps) == 51
 
 
@@ -90,22 +104,14 @@ def test_serve_keeps_the_recording_for_a_late_viewer(tmp_path, steps):
     for step in steps:
         logger.log_step(step)
     logger.flush()
-    client = subprocess.Popen(
-        [str(RERUN), logger.serve_url, "--port", str(viewer_port), "--save", str(saved)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    client = start([str(RERUN), logger.serve_url, "--port", str(viewer_port), "--save", str(saved)])
     try:
         deadline = time.monotonic() + 15
         while time.monotonic() < deadline and rows(saved, "/detector/nqi") < len(steps):
             time.sleep(0.3)
     finally:
         logger.close()
-        client.terminate()
-        try:
-            client.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            client.kill()
+        stop(client)
     assert rows(saved, "/detector/nqi") == len(steps)
     assert rows(saved, "/channels/theta") == len(steps)
 
