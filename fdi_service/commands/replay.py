@@ -228,12 +228,15 @@ def _dataflash_messages(
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import DFReader
 
+    with path.open("rb") as fh:
+        binary = fh.read(2) == DATAFLASH_MAGIC
+    reader = DFReader.DFReader_binary if binary else DFReader.DFReader_text
     try:
-        log = DFReader.DFReader_binary(str(path), zero_time_base=False)
+        log = reader(str(path), zero_time_base=False)
     except Exception as exc:  # pymavlink raises assorted errors on files it cannot index
         raise ReplayError(f"{path}: not a readable DataFlash log ({exc})") from exc
     types = sorted(monitor.wanted_messages)
-    size = max(1, log.data_len)
+    size = max(1, getattr(log, "data_len", 0) or path.stat().st_size)
     count = 0
     error = None
     try:
@@ -249,9 +252,9 @@ def _dataflash_messages(
             time_s = float(getattr(msg, "_timestamp", 0.0))
             if not math.isfinite(time_s):
                 continue
-            yield time_s, msg, log.offset / size
+            yield time_s, msg, getattr(log, "offset", 0) / size
     finally:
-        reader_stats["reader"] = {"messages": count, "bytes": log.data_len, "error": error}
+        reader_stats["reader"] = {"messages": count, "bytes": size, "error": error}
 
 
 class Pacer:
