@@ -229,8 +229,21 @@ def test_nominal_filter_with_fast_path_equals_full_covariance_update(seed, H, mi
             )
             expected = chi2.isf(0.05, ref["dof"]) if ref["dof"] else np.inf
             assert result.nqi_threshold == pytest.approx(expected)
-    if missing_rate < 0.05:
+    if missing_rate == 0.0:
         assert used_fast_path, "the steady-state fast path was never exercised"
+
+
+def test_fast_path_is_left_on_a_missing_channel_and_taken_again_once_converged():
+    model = small_model()
+    zs, us = simulate(model, 300, seed=3)
+    zs[150, 1] = np.nan
+    supervisor = Supervisor(model)
+    steady = []
+    for z, u in zip(zs, us, strict=True):
+        supervisor.step(z, u)
+        steady.append(bool(supervisor._batch.steady[0]))
+    assert steady[149] and not steady[150]
+    assert steady[-1]
 
 
 # ------------------------------------------------------------------ properties
