@@ -233,3 +233,14 @@ def test_bank_decision_survives_large_nqi_sums():
         best, confidence = HypothesisBank.decide(BankState(None, None, nqi, dof))
     assert int(best[0]) == 3
     assert np.isfinite(confidence[0]) and confidence[0] > 0.99
+
+
+def test_bank_ranking_is_monotone_across_the_logsf_underflow_seam():
+    # chi2.logsf(x, 200) is finite up to x = 2091 and -inf from 2092. Whatever replaces the
+    # -inf values must keep the order: for equal dof a larger NQI sum is never more probable.
+    # (A Wilson-Hilferty fallback gives log p = -662 at 2152 against the exact -716 at 2091.)
+    dof = np.full((1, 6), 200.0)
+    nqi = np.array([[9000.0, 8000.0, 7000.0, 2091.0, 2152.0, 5000.0]])
+    with np.errstate(invalid="ignore"):
+        best, _ = HypothesisBank.decide(BankState(None, None, nqi, dof))
+    assert int(best[0]) == 3
