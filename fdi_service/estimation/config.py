@@ -25,8 +25,10 @@ class SupervisorConfig:
     dropout_steps: int = 10
     frozen_steps: int = 10
     bank_lookback: int = 8
-    actuator_bias_std: float = 0.01
+    actuator_bias_std: float = 0.0005
     actuator_bias_initial_std: float = 0.3
+    actuator_effectiveness_std: float = 0.0005
+    actuator_effectiveness_initial_std: float = 1.0
 
     @classmethod
     def from_config(cls, section: dict[str, Any] | None = None) -> SupervisorConfig:
@@ -81,6 +83,11 @@ class SupervisorConfig:
             raise ConfigError("supervisor.glr_window", self.glr_window, "must be >= 0 (0: off)")
         if self.bank_lookback < 0:
             raise ConfigError("supervisor.bank_lookback", self.bank_lookback, "must be >= 0")
-        for key in ("actuator_bias_std", "actuator_bias_initial_std"):
+        for key in (
+            "actuator_bias_std",
+            "actuator_bias_initial_std",
+            "actuator_effectiveness_std",
+            "actuator_effectiveness_initial_std",
+        ):
             if not getattr(self, key) > 0:
                 raise ConfigError(f"supervisor.{key}", getattr(self, key), "must be > 0")

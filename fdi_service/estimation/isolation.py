@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import logsumexp
-from scipy.stats import chi2
+from scipy.stats import chi2, norm
 
 from fdi_service.estimation.kalman import predict_covariance, predict_state, update
 from fdi_service.estimation.types import FaultClass
@@ -46,6 +46,23 @@ def actuator_from_fading(mean_fading: np.ndarray, B: np.ndarray) -> np.ndarray:
     score = (mean_fading - 1.0) @ weights
     score[..., np.linalg.norm(B, axis=0) == 0] = -np.inf
     return np.argmax(score, axis=-1)
+
+
+def tail_log_probability(nqi_sum: np.ndarray, dof: np.ndarray) -> np.ndarray:
+    """log P(chi2(dof) > nqi_sum), without underflow.
+
+    chi2.logsf is exact but returns -inf once the sum is far in the tail (about 1500 for 200
+    degrees of freedom); there the Wilson-Hilferty normal approximation of the cube root
+    keeps the ranking of hypotheses that are all very unlikely.
+    """
+    dof = np.maximum(dof, 1)
+    log_p = chi2.logsf(nqi_sum, dof)
+    lost = ~np.isfinite(log_p)
+    if lost.any():
+        k = dof[lost]
+        score = (np.cbrt(nqi_sum[lost] / k) - (1 - 2 / (9 * k))) / np.sqrt(2 / (9 * k))
+        log_p[lost] = norm.logsf(score)
+    return log_p
 
 
 @dataclass(frozen=True)
@@ -164,7 +181,7 @@ class HypothesisBank:
         and a confidence in [0, 1]: its share of the tail probabilities of all hypotheses,
         "none" included. Near 1 when nothing else explains the data; small for a false alarm,
         where the nominal model explains the data as well as any fault does."""
-        log_p = chi2.logsf(state.nqi_sum, np.maximum(state.dof_sum, 1))
+        log_p = tail_log_probability(state.nqi_sum, state.dof_sum)
         faults = log_p[:, 1:]
         best = 1 + np.argmax(faults, axis=-1)
         best_log_p = np.take_along_axis(log_p, best[:, None], axis=-1)[:, 0]

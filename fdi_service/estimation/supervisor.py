@@ -214,7 +214,13 @@ class BatchSupervisor:
                     model, self.K_steady, self.S_steady_inv, runs, cfg.glr_window, share
                 )
         self.clearing = WindowedSum.create(runs, cfg.clear_window, N, cfg.clear_probability)
-        self.bank = HypothesisBank(model, cfg.actuator_bias_std, cfg.actuator_bias_initial_std)
+        self.bank = HypothesisBank(
+            model,
+            cfg.actuator_bias_std,
+            cfg.actuator_bias_initial_std,
+            cfg.actuator_effectiveness_std,
+            cfg.actuator_effectiveness_initial_std,
+        )
         self.channel_names = tuple(model.measurement_names) + tuple(model.input_names)
         self.reset()
 
@@ -318,16 +324,17 @@ class BatchSupervisor:
         return reasons
 
     def _initialise(self, runs: np.ndarray, z: np.ndarray, present: np.ndarray) -> None:
-        """x(0/0) = H^+ z(0) over the channels present, P(0/0) = P_ss + H^+ R H^+T.
+        """x(0/0) = H^+ z(0) over the channels present, P(0/0) = the steady-state P.
 
-        The first measurement's own noise is in x(0/0), so its covariance is added to the
-        steady-state one: the first innovations are then consistent and do not alarm.
+        x(0/0) carries the first measurement's noise, so the first few innovations are larger
+        than P says; the detector is muted for ``startup_holdoff_steps`` meanwhile. Starting at
+        the Riccati fixed point puts the nominal filter on its fast path from the first step.
         """
         Hm = self.model.H * present[runs][:, :, None]
         H_pinv = np.linalg.pinv(Hm)
         self.x[runs] = np.einsum("rij,rj->ri", H_pinv, np.where(present[runs], z[runs], 0))
-        self.P[runs] = self.P_steady + H_pinv @ self.model.R @ transpose(H_pinv)
-        self.steady[runs] = False
+        self.P[runs] = self.P_steady
+        self.steady[runs] = True
         self.initialised[runs] = True
         self.okf_innovation[runs] = 0.0
 
@@ -371,9 +378,11 @@ class BatchSupervisor:
         P_before = self.P[runs].copy()
         self._nominal_filter(runs, x_before, z[runs], present[runs], u[runs])
 
-        nominal = runs[mode == NOMINAL]
-        if nominal.size:
-            self._detect(j, nominal, x_before[mode == NOMINAL], P_before[mode == NOMINAL], events)
+        # the detector starts collecting evidence only after the start-up hold-off, so the
+        # initial transient never enters its windows
+        watching = (mode == NOMINAL) & (self.age[runs] > self.config.startup_holdoff_steps)
+        if watching.any():
+            self._detect(j, runs[watching], x_before[watching], P_before[watching], events)
         adaptive = runs[self.mode[runs] != NOMINAL]
         if adaptive.size:
             self._adaptive_step(adaptive, z[adaptive], present[adaptive], u[adaptive])
@@ -400,7 +409,7 @@ class BatchSupervisor:
         if self.glr is not None:
             statistic, threshold, span = self._bias_test(runs, statistic, threshold, span)
         self.statistic[runs], self.statistic_threshold[runs] = statistic, threshold
-        alarm = (statistic > threshold) & (self.age[runs] >= self.config.startup_holdoff_steps)
+        alarm = statistic > threshold
         if not alarm.any():
             return
         detected = runs[alarm]

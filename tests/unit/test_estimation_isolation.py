@@ -219,12 +219,6 @@ def test_bank_confidence_is_low_without_a_fault():
     assert max(confidences) < 0.5
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: isolation.py HypothesisBank.decide ranks by chi2.logsf, which underflows to "
-    "-inf once an NQI sum passes ~1500 (dof 200); with every hypothesis at -inf argmax "
-    "returns the first sensor and the confidence is NaN",
-)
 def test_bank_decision_survives_large_nqi_sums():
     dof = np.full((1, 6), 200.0)
     # none, sensors a b c, actuators e t: sensor c is by far the least inconsistent

@@ -92,7 +92,7 @@ class ReferenceOKF:
         H_pinv = np.linalg.pinv(Hp)
         self.model = model
         self.x = H_pinv @ z0[present]
-        self.P = riccati_posterior(model) + H_pinv @ model.R[np.ix_(present, present)] @ H_pinv.T
+        self.P = riccati_posterior(model)  # P(0/0): the steady state (startup hold-off covers x0)
 
     def step(self, z, u):
         m = self.model
@@ -512,7 +512,8 @@ def test_no_alarm_during_the_startup_holdoff(holdoff):
     config = paper_config(startup_holdoff_steps=holdoff)
     results = run(Supervisor(model, config), zs, us)
     tau = next(r.step for r in results if r.mode is Mode.ISOLATING)
-    assert tau == max(holdoff, 1)  # a 50-sigma bias alarms at the first step allowed
+    # steps 1..holdoff are muted; a 50-sigma bias alarms at the first step allowed
+    assert tau == holdoff + 1
 
 
 def test_windowed_detector_alarms_when_a_window_sum_exceeds_its_threshold():
