@@ -274,7 +274,8 @@ finite = st.floats(-1e6, 1e6, allow_nan=False)
     arrays(float, (6, 3), elements=finite),
     arrays(float, (3, 3), elements=finite),
     arrays(bool, (6, 3)),
-    arrays(float, 3, elements=st.floats(0.0, 1e3)),
+    # zero noise (pinv gives 0) or a sane variance; a subnormal one overflows 1/R to inf
+    arrays(float, 3, elements=st.one_of(st.just(0.0), st.floats(1e-12, 1e3))),
 )
 def test_scale_factors_are_at_least_one(innovations, predicted, present, r_diag):
     window = InnovationWindow.empty((), width=6, channels=3)
