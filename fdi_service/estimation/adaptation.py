@@ -59,7 +59,7 @@ def scale_factors(
     S = (sample_cov - predicted_cov) @ R_pinv
     diagonal = np.diagonal(S, axis1=-2, axis2=-1)
     has_data = np.diagonal(counts, axis1=-2, axis2=-1) > 0
-    return np.where(has_data, np.maximum(1.0, diagonal), 1.0)
+    return np.where(has_data, np.fmax(1.0, diagonal), 1.0)  # fmax: a NaN entry becomes 1
 
 
 def fading_factors(
@@ -85,7 +85,7 @@ def fading_factors(
     diagonal = np.diagonal(Psi, axis1=-2, axis2=-1)
     has_noise = process_noise_diag > 1e-15 * max(float(np.max(process_noise_diag)), 1e-300)
     enough = np.any(np.diagonal(counts, axis1=-2, axis2=-1) > 0, axis=-1, keepdims=True)
-    return np.where(has_noise & enough, np.maximum(1.0, diagonal), 1.0)
+    return np.where(has_noise & enough, np.fmax(1.0, diagonal), 1.0)
 
 
 def scaled_noise(covariance: np.ndarray, factors: np.ndarray) -> np.ndarray:

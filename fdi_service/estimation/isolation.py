@@ -49,15 +49,16 @@ def actuator_from_fading(mean_fading: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def tail_log_probability(nqi_sum: np.ndarray, dof: np.ndarray) -> np.ndarray:
-    """log P(chi2(dof) > nqi_sum), without underflow.
+    """log P(chi2(dof) > nqi_sum) per hypothesis (last axis), without underflow.
 
     chi2.logsf is exact but returns -inf once the sum is far in the tail (about 1500 for 200
-    degrees of freedom); there the Wilson-Hilferty normal approximation of the cube root
-    keeps the ranking of hypotheses that are all very unlikely.
+    degrees of freedom). A run where that happens for any hypothesis is scored with the
+    Wilson-Hilferty normal approximation of the cube root for all its hypotheses, so that the
+    ranking within the run stays monotone instead of mixing two scales.
     """
     dof = np.maximum(dof, 1)
     log_p = chi2.logsf(nqi_sum, dof)
-    lost = ~np.isfinite(log_p)
+    lost = ~np.all(np.isfinite(log_p), axis=-1)
     if lost.any():
         k = dof[lost]
         score = (np.cbrt(nqi_sum[lost] / k) - (1 - 2 / (9 * k))) / np.sqrt(2 / (9 * k))

@@ -275,6 +275,10 @@ class BatchSupervisor:
         self.okf_innovation = np.zeros((R, N))
         self.whitened = np.zeros((R, N))
         self.fast_path = np.zeros(R, dtype=bool)
+        self.everyone = np.arange(R)
+        self.all_present = np.ones((R, N), dtype=bool)
+        self.std_steady = np.tile(np.sqrt(np.diag(self.P_steady)), (R, 1))
+        self.quiet = False
         self.adaptive_innovation = np.zeros((R, 2, N))
         self.detector.reset(np.arange(R))
         self.clearing.reset(np.arange(R))
@@ -288,6 +292,8 @@ class BatchSupervisor:
         u = np.asarray(u, dtype=float).reshape(R, p)
         j = self.j
         self.j += 1
+        if self._quiet(z, u):
+            return self._quiet_step(j, z, u)
         rejected = self._rejections(z, u)
         ok = np.array([reason is None for reason in rejected])
         present = np.isfinite(z)
@@ -300,7 +306,80 @@ class BatchSupervisor:
             self._track_dropouts(j, running, present, events)
             present = self._screen_frozen(j, running, z, present, events)
             self._advance(j, running, z, present, u, events)
+        self.quiet = bool(
+            self.initialised.all()
+            and (self.mode == NOMINAL).all()
+            and self.steady.all()
+            and (self.age > self.config.startup_holdoff_steps).all()
+            and not (self.any_missing or self.any_frozen)
+        )
         return self._collect(j, present, rejected, events)
+
+    def _quiet(self, z: np.ndarray, u: np.ndarray) -> bool:
+        """The common case in flight, which needs no per-run bookkeeping: every run nominal,
+        past its hold-off, at the Riccati fixed point, with every channel present, in range and
+        moving, and every input in range. (NaN fails the range test.)"""
+        limit = self.config.max_abs_value
+        return (
+            self.quiet
+            and bool(np.abs(z).max() <= limit)
+            and bool(np.abs(u).max() <= limit)
+            and not (z == self.last_z).any()
+        )
+
+    def _quiet_step(self, j: int, z: np.ndarray, u: np.ndarray) -> BatchStep:
+        """Same numbers as the general step in the quiet case, with whole-array operations."""
+        model, everyone = self.model, self.everyone
+        self.age += 1
+        x_before, P_before = self.x, self.P
+        x_prior = x_before @ model.A.T + u @ model.B.T
+        innovation = z - x_prior @ model.H.T
+        self.x = x_prior + innovation @ self.K_steady.T
+        self.whitened = innovation @ self.S_steady_inv
+        self.nqi = np.sum(innovation * self.whitened, axis=1)
+        self.okf_innovation = innovation
+        self.dof[:] = model.n_measurements
+        self.fast_path[:] = True
+        self.last_z = z.copy()
+        events: list[tuple[int, FaultEvent]] = []
+        self._detect(j, everyone, x_before, P_before, events)
+        if events:  # a detection: the adaptive filters and the bank start this very step
+            alarmed = everyone[self.mode != NOMINAL]
+            self._adaptive_step(alarmed, z[alarmed], self.all_present[alarmed], u[alarmed])
+            isolating = everyone[self.mode == ISOLATING]
+            self._isolate(j, isolating, z, self.all_present, u, events)
+            self.quiet = False
+        self.history.push(
+            everyone,
+            x=x_before,
+            P=P_before,
+            z=z,
+            present=self.all_present,
+            u=u,
+            innovation=innovation,
+        )
+        if not events:
+            return BatchStep(
+                step=j,
+                mode=self.mode.copy(),
+                estimate=self.x.copy(),
+                estimate_std=self.std_steady.copy(),
+                innovation=innovation.copy(),
+                nqi=self.nqi.copy(),
+                nqi_threshold=self.paper_thresholds[self.dof],
+                statistic=self.statistic.copy(),
+                statistic_threshold=self.statistic_threshold.copy(),
+                scale_factors=self.scale.copy(),
+                fading_factors=self.fading.copy(),
+                eps=self.eps.copy(),
+                fault_class=self.fault_class.copy(),
+                channel=self.channel.copy(),
+                missing=~self.all_present,
+                rejected=[None] * self.runs,
+                events=events,
+                channel_names=self.channel_names,
+            )
+        return self._collect(j, self.all_present, [None] * self.runs, events)
 
     def _rejections(self, z: np.ndarray, u: np.ndarray) -> list[str | None]:
         """Why each run's step is refused, or None. NaN in z is a missing channel, not a fault;
