@@ -124,6 +124,7 @@ class Service:
         self.outputs: list[Link] = [make_link(url, self._from_output(url)) for url in lc.out]
         self.latencies_s: deque[float] = deque(maxlen=100_000)  # datagram in -> STATUSTEXT out
         self.step_times_s: deque[float] = deque(maxlen=100_000)  # datagram in -> step sent
+        self.started = asyncio.Event()  # set once every link is open
         self.stopped = asyncio.Event()
         self._bad_seen = 0
         self._echoed = 0  # alerts already echoed on stdout
@@ -211,6 +212,7 @@ class Service:
             for link in [self.source, *self.outputs]:
                 await link.start()
                 opened.append(link)
+            self.started.set()
             ticker = asyncio.create_task(self._ticker(stop))
             await stop.wait()
             ticker.cancel()

@@ -141,13 +141,18 @@ async def serve(args: argparse.Namespace, config: dict[str, Any]) -> dict[str, A
         loop.add_signal_handler(sig, stop.set)
     if args.duration:
         loop.call_later(args.duration, stop.set)
-    lc = service.link_config
-    print(
-        f"fdi-service: monitoring {lc.connect} as {lc.system_id}/{lc.component_id}"
-        f"{' -> ' + ', '.join(lc.out) if lc.out else ''} (dialect {module.__file__})",
-        flush=True,
-    )
-    return await service.run(stop)
+    task = asyncio.create_task(service.run(stop))
+    started = asyncio.create_task(service.started.wait())
+    await asyncio.wait([task, started], return_when=asyncio.FIRST_COMPLETED)
+    started.cancel()
+    if service.started.is_set():
+        lc = service.link_config
+        print(
+            f"fdi-service: monitoring {lc.connect} as {lc.system_id}/{lc.component_id}"
+            f"{' -> ' + ', '.join(lc.out) if lc.out else ''} (dialect {module.__file__})",
+            flush=True,
+        )
+    return await task
 
 
 def _print_summary(summary: dict[str, Any]) -> None:
