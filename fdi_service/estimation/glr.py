@@ -55,6 +55,10 @@ class BiasGLR:
     threshold: float
     names: list[str]
 
+    def __post_init__(self) -> None:
+        self.flat_signature = self.signature.reshape(-1, self.signature.shape[-1])
+        self.inverse_information = 1.0 / self.information
+
     @classmethod
     def create(
         cls,
@@ -84,16 +88,17 @@ class BiasGLR:
     def push(self, runs: np.ndarray, whitened: np.ndarray) -> tuple[np.ndarray, ...]:
         """Add S^-1 Delta(j) of ``runs``; return the largest statistic, its hypothesis and its
         onset age in steps (1: the bias began at this step)."""
-        projection = np.einsum("hti,ri->rht", self.signature, whitened)
+        hypotheses, length, _ = self.signature.shape
+        projection = (whitened @ self.flat_signature.T).reshape(-1, hypotheses, length)
         correlation = self.correlation[runs]
         correlation[:, :, 1:] = correlation[:, :, :-1] + projection[:, :, 1:]
         correlation[:, :, 0] = projection[:, :, 0]
         self.correlation[runs] = correlation
         self.age[runs] += 1
-        statistic = correlation**2 / self.information
-        valid = np.arange(self.information.shape[1]) < self.age[runs, None]
-        statistic = np.where(valid[:, None, :], statistic, 0.0)
-        flat = statistic.reshape(runs.size, -1)
-        best = np.argmax(flat, axis=1)
-        length = self.information.shape[1]
-        return flat[np.arange(runs.size), best], best // length, best % length + 1
+        statistic = (correlation**2 * self.inverse_information).reshape(len(correlation), -1)
+        young = self.age[runs] < length
+        if young.any():  # onsets before the last reset are not in the window
+            valid = np.arange(length) < self.age[runs, None]
+            statistic = np.where(np.tile(valid, (1, hypotheses)), statistic, 0.0)
+        best = np.argmax(statistic, axis=1)
+        return statistic[np.arange(len(best)), best], best // length, best % length + 1

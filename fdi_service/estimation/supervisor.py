@@ -138,7 +138,8 @@ class BatchStep:
     channel_names: tuple[str, ...]
 
     def result(self, run: int = 0) -> StepResult:
-        """The per-run view handed to the service."""
+        """The per-run view handed to the service (rows of this step's own arrays, which
+        never alias filter state)."""
 
         def optional(value: float) -> float | None:
             return None if np.isnan(value) else float(value)
@@ -153,15 +154,15 @@ class BatchStep:
             step=self.step,
             mode=MODES[mode],
             active_filter=ACTIVE_FILTER[mode],
-            estimate=self.estimate[run].copy(),
-            estimate_std=self.estimate_std[run].copy(),
-            innovation=self.innovation[run].copy(),
+            estimate=self.estimate[run],
+            estimate_std=self.estimate_std[run],
+            innovation=self.innovation[run],
             nqi=float(self.nqi[run]),
             nqi_threshold=float(self.nqi_threshold[run]),
             test_statistic=float(self.statistic[run]),
             test_threshold=float(self.statistic_threshold[run]),
-            scale_factors=self.scale_factors[run].copy(),
-            fading_factors=self.fading_factors[run].copy(),
+            scale_factors=self.scale_factors[run],
+            fading_factors=self.fading_factors[run],
             eps_rkf=optional(self.eps[run, RKF]),
             eps_akf=optional(self.eps[run, AKF]),
             fault_class=CLASSES[code] if code >= 0 else None,
@@ -264,6 +265,7 @@ class BatchSupervisor:
         self.channel = np.full(R, -1)
         self.fault_steps = np.zeros(R, dtype=int)
         self.missing_steps = np.zeros((R, N), dtype=int)
+        self.seen = np.zeros((R, N), dtype=bool)  # channels that delivered data at least once
         self.any_missing = False
         self.frozen_steps = np.zeros((R, N), dtype=int)
         self.any_frozen = False
@@ -412,6 +414,7 @@ class BatchSupervisor:
         Hm = self.model.H * present[runs][:, :, None]
         H_pinv = np.linalg.pinv(Hm)
         self.x[runs] = np.einsum("rij,rj->ri", H_pinv, np.where(present[runs], z[runs], 0))
+        self.seen[runs] = present[runs]
         self.P[runs] = self.P_steady
         self.steady[runs] = True
         self.initialised[runs] = True
@@ -505,6 +508,9 @@ class BatchSupervisor:
         missing, P not converged) restarts its GLR instead of testing a wrong signature.
         """
         usable = self.fast_path[runs]
+        if usable.all():
+            glr_stat, _, glr_age = self.glr.push(runs, self.whitened[runs])
+            return self._closer(statistic, threshold, span, glr_stat, glr_age)
         self.glr.reset(runs[~usable])
         if not usable.any():
             return statistic, threshold, span
@@ -513,6 +519,10 @@ class BatchSupervisor:
         glr_stat[usable], _, glr_age[usable] = self.glr.push(
             runs[usable], self.whitened[runs[usable]]
         )
+        return self._closer(statistic, threshold, span, glr_stat, glr_age)
+
+    def _closer(self, statistic, threshold, span, glr_stat, glr_age) -> tuple[np.ndarray, ...]:
+        """Per run, the NQI-window or the GLR figures, whichever is nearer its threshold."""
         glr_thr = self.glr.threshold
         closer = glr_stat * threshold > statistic * glr_thr
         return (
@@ -701,18 +711,17 @@ class BatchSupervisor:
 
     # --------------------------------------------------------------------- dropouts
     def _track_dropouts(self, j, runs, present, events) -> None:
-        """A channel absent for ``dropout_steps`` steps is a sensor dropout; back is cleared."""
+        """A channel absent for ``dropout_steps`` steps is a sensor dropout; back is cleared.
+
+        Only a channel that has delivered data since start-up can drop out: an aircraft that
+        never sends a channel (no AOA_SSA, say) runs without it and is not in alarm for it.
+        """
+        self.seen[runs] |= present[runs]
         if not self.any_missing and present[runs].all():
             return
-        self._count_condition(
-            j,
-            runs,
-            ~present[runs],
-            self.missing_steps,
-            self.config.dropout_steps,
-            "dropout",
-            events,
-        )
+        lost = ~present[runs] & self.seen[runs]
+        limit = self.config.dropout_steps
+        self._count_condition(j, runs, lost, self.missing_steps, limit, "dropout", events)
         self.any_missing = bool(self.missing_steps.any())
 
     def _screen_frozen(self, j, runs, z, present, events) -> np.ndarray:

@@ -604,6 +604,17 @@ def test_dropout_events_name_the_channel_and_clear_when_data_returns():
     assert all(r.missing == ("c",) for r in results[40 : 40 + limit + 5])
 
 
+def test_a_channel_never_received_is_not_a_dropout():
+    # Many aircraft send no AOA_SSA: a channel absent from the start is flown without, and
+    # only a channel that has delivered data can drop out.
+    model = small_model()
+    zs, us = simulate(model, 80, seed=2)
+    zs[:, 1] = np.nan
+    results = run(Supervisor(model), zs, us)
+    assert not [e for r in results for e in r.events]
+    assert all(r.missing == ("b",) and r.fault_class is None for r in results)
+
+
 def test_short_gap_is_not_a_dropout():
     model = small_model()
     zs, us = simulate(model, 60, seed=2)
