@@ -388,8 +388,8 @@ class BatchSupervisor:
         an infinite or absurdly large value (beyond ``max_abs_value``, where eq. 6 would
         overflow) and a non-finite input are refused, naming the channel."""
         limit = self.config.max_abs_value
-        bad_z = np.isinf(z) | (np.abs(np.nan_to_num(z)) > limit)
-        bad_u = ~np.isfinite(u) | (np.abs(np.nan_to_num(u)) > limit)
+        bad_z = np.abs(z) > limit  # inf too; NaN compares False (a missing channel)
+        bad_u = ~(np.abs(u) <= limit)  # NaN and inf
         reasons: list[str | None] = [None] * self.runs
         if not (bad_z.any() or bad_u.any()):
             return reasons
