@@ -405,18 +405,19 @@ class BatchSupervisor:
         return reasons
 
     def _initialise(self, runs: np.ndarray, z: np.ndarray, present: np.ndarray) -> None:
-        """x(0/0) = H^+ z(0) over the channels present, P(0/0) = the steady-state P.
+        """x(0/0) = H^+ z(0) over the channels present, P(0/0) = P_ss + H^+ R H^+T.
 
-        x(0/0) carries the first measurement's noise, so the first few innovations are larger
-        than P says; the detector is muted for ``startup_holdoff_steps`` meanwhile. Starting at
-        the Riccati fixed point puts the nominal filter on its fast path from the first step.
+        x(0/0) carries the first measurement's noise, so its covariance is added to the
+        steady-state one: the first innovations are then consistent and slow states (altitude)
+        do not look biased to the detector while they settle. The filter runs the full
+        covariance update until P reaches the Riccati fixed point, then the fast path.
         """
         Hm = self.model.H * present[runs][:, :, None]
         H_pinv = np.linalg.pinv(Hm)
         self.x[runs] = np.einsum("rij,rj->ri", H_pinv, np.where(present[runs], z[runs], 0))
         self.seen[runs] = present[runs]
-        self.P[runs] = self.P_steady
-        self.steady[runs] = True
+        self.P[runs] = self.P_steady + H_pinv @ self.model.R @ transpose(H_pinv)
+        self.steady[runs] = False
         self.initialised[runs] = True
         self.okf_innovation[runs] = 0.0
 

@@ -92,7 +92,7 @@ class ReferenceOKF:
         H_pinv = np.linalg.pinv(Hp)
         self.model = model
         self.x = H_pinv @ z0[present]
-        self.P = riccati_posterior(model)  # P(0/0): the steady state (startup hold-off covers x0)
+        self.P = riccati_posterior(model) + H_pinv @ model.R[np.ix_(present, present)] @ H_pinv.T
 
     def step(self, z, u):
         m = self.model
