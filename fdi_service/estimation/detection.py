@@ -12,14 +12,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
+
+from fdi_service.estimation.chisquare import chi2_isf
 
 
 def chi2_table(probability: float, max_dof: int) -> np.ndarray:
     """thresholds[d] = chi2.ppf(1 - probability, d) for d = 0..max_dof (eq. 19); d = 0 is inf."""
     dof = np.arange(max_dof + 1)
     table = np.full(max_dof + 1, np.inf)
-    table[1:] = chi2.isf(probability, dof[1:])
+    table[1:] = chi2_isf(probability, dof[1:])
     return table
 
 

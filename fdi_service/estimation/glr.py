@@ -18,8 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
+from fdi_service.estimation.chisquare import chi2_isf
 from fdi_service.model.linear_model import LinearModel
 
 
@@ -77,7 +77,7 @@ class BiasGLR:
             information=np.cumsum(per_step, axis=1),
             correlation=np.zeros((runs, signature.shape[0], length)),
             age=np.zeros(runs, dtype=int),
-            threshold=float(chi2.isf(probability / tests, 1)),
+            threshold=float(chi2_isf(probability / tests, 1)),
             names=names,
         )
 

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import logsumexp
-from scipy.stats import chi2, norm
 
+from fdi_service.estimation.chisquare import chi2_logsf, normal_logsf
 from fdi_service.estimation.kalman import predict_covariance, predict_state, update
 from fdi_service.estimation.types import FaultClass
 from fdi_service.model.linear_model import LinearModel
@@ -57,12 +57,12 @@ def tail_log_probability(nqi_sum: np.ndarray, dof: np.ndarray) -> np.ndarray:
     ranking within the run stays monotone instead of mixing two scales.
     """
     dof = np.maximum(dof, 1)
-    log_p = chi2.logsf(nqi_sum, dof)
+    log_p = chi2_logsf(nqi_sum, dof)
     lost = ~np.all(np.isfinite(log_p), axis=-1)
     if lost.any():
         k = dof[lost]
         score = (np.cbrt(nqi_sum[lost] / k) - (1 - 2 / (9 * k))) / np.sqrt(2 / (9 * k))
-        log_p[lost] = norm.logsf(score)
+        log_p[lost] = normal_logsf(score)
     return log_p
 
 

@@ -14,6 +14,7 @@ import hashlib
 import importlib.util
 import io
 import os
+import py_compile
 import re
 import shutil
 import sys
@@ -115,10 +116,25 @@ def _generate(files: dict[str, bytes], root_name: str, target: Path) -> None:
         shutil.rmtree(work, ignore_errors=True)
 
 
+def _ensure_bytecode(path: Path) -> None:
+    """Compile the generated module (about 2 MB of source) once into the cache.
+
+    Python reads cached bytecode even where it may not write it (PYTHONDONTWRITEBYTECODE, a
+    read-only tree), and compiling takes about 0.3 s at every start otherwise. A cache that
+    cannot be written is no error: the module then compiles in memory as before.
+    """
+    compiled = Path(importlib.util.cache_from_source(str(path)))
+    if compiled.exists():
+        return
+    with contextlib.suppress(OSError, py_compile.PyCompileError):
+        py_compile.compile(str(path), cfile=str(compiled), doraise=True)
+
+
 def _import(path: Path, digest: str) -> types.ModuleType:
     module_name = f"fdi_service._generated_fdi_{digest}"
     if module_name in sys.modules:
         return sys.modules[module_name]
+    _ensure_bytecode(path)
     spec = importlib.util.spec_from_file_location(module_name, path)
     if spec is None or spec.loader is None:
         raise DialectError(f"cannot import generated dialect {path}")

@@ -1,0 +1,26 @@
+"""Chi-square and normal tail functions from scipy.special.
+
+scipy.stats would give the same numbers, but importing it costs about 0.6 s at every start of
+the service and of each replay; the special functions it wraps cost a few milliseconds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import gammaincc, gammainccinv, log_ndtr
+
+
+def chi2_isf(probability, dof):
+    """x with P(chi2(dof) > x) = probability (the threshold of eq. 19)."""
+    return 2.0 * gammainccinv(np.asarray(dof) / 2.0, probability)
+
+
+def chi2_logsf(x, dof):
+    """log P(chi2(dof) > x); -inf where it underflows (callers handle the far tail)."""
+    with np.errstate(divide="ignore"):
+        return np.log(gammaincc(np.asarray(dof) / 2.0, np.asarray(x) / 2.0))
+
+
+def normal_logsf(x):
+    """log P(N(0, 1) > x), accurate far in the tail."""
+    return log_ndtr(-np.asarray(x))
