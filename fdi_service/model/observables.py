@@ -13,6 +13,7 @@ the linearisation's own approximation.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,6 +47,8 @@ def measurement_from_observables(
     """
     alpha0 = trim.alpha
     ref = trim.altitude if altitude_ref is None else altitude_ref
+    if all(np.ndim(value) == 0 for value in vars(obs).values()):
+        return _scalar_measurement(obs, trim, float(ref))
     va, alpha, beta = np.asarray(obs.airspeed), np.asarray(obs.alpha), np.asarray(obs.beta)
     u_s = va * np.cos(beta) * np.cos(alpha - alpha0)
     w_s = va * np.cos(beta) * np.sin(alpha - alpha0)
@@ -64,6 +67,28 @@ def measurement_from_observables(
         np.asarray(obs.roll),
     ]
     return np.stack(np.broadcast_arrays(*channels), axis=-1).astype(float)
+
+
+def _scalar_measurement(obs: Observables, trim: Trim, ref: float) -> np.ndarray:
+    """The same map for one sample with plain floats (the ingest's case, every step)."""
+    alpha0 = trim.alpha
+    va, alpha, beta = float(obs.airspeed), float(obs.alpha), float(obs.beta)
+    planar = va * math.cos(beta)
+    cos0, sin0 = math.cos(alpha0), math.sin(alpha0)
+    p_b, r_b = float(obs.p), float(obs.r)
+    return np.array(
+        [
+            planar * math.cos(alpha - alpha0) - trim.airspeed,
+            planar * math.sin(alpha - alpha0),
+            float(obs.q),
+            float(obs.pitch) - (trim.theta + alpha0),
+            float(obs.altitude) - ref,
+            beta,
+            p_b * cos0 + r_b * sin0,
+            -p_b * sin0 + r_b * cos0,
+            float(obs.roll),
+        ]
+    )
 
 
 def observables_from_state(
