@@ -90,10 +90,11 @@ class BiasGLR:
         onset age in steps (1: the bias began at this step)."""
         hypotheses, length, _ = self.signature.shape
         projection = (whitened @ self.flat_signature.T).reshape(-1, hypotheses, length)
-        correlation = self.correlation[runs]
+        correlation = self.correlation[runs]  # a copy for index arrays, a view for slices
         correlation[:, :, 1:] = correlation[:, :, :-1] + projection[:, :, 1:]
         correlation[:, :, 0] = projection[:, :, 0]
-        self.correlation[runs] = correlation
+        if not isinstance(runs, slice):
+            self.correlation[runs] = correlation
         self.age[runs] += 1
         statistic = (correlation**2 * self.inverse_information).reshape(len(correlation), -1)
         young = self.age[runs] < length

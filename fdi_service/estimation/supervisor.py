@@ -344,7 +344,7 @@ class BatchSupervisor:
         self.fast_path[:] = True
         self.last_z = z.copy()
         events: list[tuple[int, FaultEvent]] = []
-        self._detect(j, everyone, x_before, P_before, events)
+        self._detect(j, slice(None), x_before, P_before, events)  # a slice: views, no copies
         if events:  # a detection: the adaptive filters and the bank start this very step
             alarmed = everyone[self.mode != NOMINAL]
             self._adaptive_step(alarmed, z[alarmed], self.all_present[alarmed], u[alarmed])
@@ -495,7 +495,7 @@ class BatchSupervisor:
         alarm = statistic > threshold
         if not alarm.any():
             return
-        detected = runs[alarm]
+        detected = self.everyone[runs][alarm]
         self._start_isolation(j, detected, x_before[alarm], P_before[alarm], span[alarm])
         for run, stat, thr in zip(detected, statistic[alarm], threshold[alarm], strict=True):
             detail = f"test statistic {stat:.1f} > {thr:.1f}"
