@@ -67,7 +67,7 @@ def run_scenario(
     flights: Flights = fly(model, scenario_plan(name, model), STEPS, rng)
     settings = dict(MODES[mode])
     if armed_at_onset:
-        settings["startup_holdoff_steps"] = ONSET
+        settings["startup_holdoff_steps"] = ONSET - 1  # steps 1..299 muted
     supervisor = BatchSupervisor(model, SupervisorConfig.from_config(settings), runs=1)
     n = model.n_states
     trace = Trace(
