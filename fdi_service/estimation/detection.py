@@ -71,7 +71,8 @@ class WindowedSum:
             if best_stat is None:
                 best_stat, best_thr, best_width = stat, thr, np.full(stat.shape, width)
                 continue
-            closer = stat * best_thr > best_stat * thr
+            with np.errstate(invalid="ignore"):  # 0 * inf for a window without data: False
+                closer = stat * best_thr > best_stat * thr
             best_stat = np.where(closer, stat, best_stat)
             best_thr = np.where(closer, thr, best_thr)
             best_width = np.where(closer, width, best_width)

@@ -525,7 +525,8 @@ class BatchSupervisor:
     def _closer(self, statistic, threshold, span, glr_stat, glr_age) -> tuple[np.ndarray, ...]:
         """Per run, the NQI-window or the GLR figures, whichever is nearer its threshold."""
         glr_thr = self.glr.threshold
-        closer = glr_stat * threshold > statistic * glr_thr
+        with np.errstate(invalid="ignore"):  # 0 * inf for a window without data: False
+            closer = glr_stat * threshold > statistic * glr_thr
         return (
             np.where(closer, glr_stat, statistic),
             np.where(closer, glr_thr, threshold),
