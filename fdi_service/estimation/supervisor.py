@@ -17,6 +17,7 @@ cleared and the OKF takes over again from the active filter's estimate.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -361,25 +362,16 @@ class BatchSupervisor:
             innovation=innovation,
         )
         if not events:
-            return BatchStep(
-                step=j,
-                mode=self.mode.copy(),
+            return self._batch_step(
+                j,
                 estimate=self.x.copy(),
                 estimate_std=self.std_steady.copy(),
                 innovation=innovation.copy(),
-                nqi=self.nqi.copy(),
-                nqi_threshold=self.paper_thresholds[self.dof],
-                statistic=self.statistic.copy(),
-                statistic_threshold=self.statistic_threshold.copy(),
-                scale_factors=self.scale.copy(),
-                fading_factors=self.fading.copy(),
-                eps=self.eps.copy(),
                 fault_class=self.fault_class.copy(),
                 channel=self.channel.copy(),
                 missing=~self.all_present,
                 rejected=[None] * self.runs,
                 events=events,
-                channel_names=self.channel_names,
             )
         return self._collect(j, self.all_present, [None] * self.runs, events)
 
@@ -811,8 +803,7 @@ class BatchSupervisor:
         )
 
     def _collect(self, j, present, rejected, events) -> BatchStep:
-        everyone = np.arange(self.runs)
-        mode = self.mode.copy()
+        everyone, mode = self.everyone, self.mode
         adaptive = np.where(mode == ACTUATOR_FAULT, AKF, RKF)
         innovation = np.where(
             (mode == NOMINAL)[:, None],
@@ -825,16 +816,29 @@ class BatchSupervisor:
             dropped = self.missing_steps >= self.config.dropout_steps
             if self.config.frozen_steps:
                 dropped |= self.frozen_steps >= self.config.frozen_steps
-            quiet = (fault_class < 0) & dropped.any(axis=1)
-            fault_class[quiet] = 0
-            channel[quiet] = np.argmax(dropped[quiet], axis=1)
+            # no isolated fault, but a channel dropped out or stuck: report that channel
+            only_dropped = (fault_class < 0) & dropped.any(axis=1)
+            fault_class[only_dropped] = 0
+            channel[only_dropped] = np.argmax(dropped[only_dropped], axis=1)
         covariance = self._active_covariance()
-        return BatchStep(
-            step=j,
-            mode=mode,
+        return self._batch_step(
+            j,
             estimate=self._active_estimate(everyone),
             estimate_std=np.sqrt(np.maximum(np.diagonal(covariance, axis1=-2, axis2=-1), 0.0)),
             innovation=np.where(present, innovation, np.nan),
+            fault_class=fault_class,
+            channel=channel,
+            missing=~present,
+            rejected=rejected,
+            events=events,
+        )
+
+    def _batch_step(self, j: int, **per_step: Any) -> BatchStep:
+        """A BatchStep of this step's fresh arrays: the per-step ones given, the rest copied
+        from the supervisor's state."""
+        return BatchStep(
+            step=j,
+            mode=self.mode.copy(),
             nqi=self.nqi.copy(),
             nqi_threshold=self.paper_thresholds[self.dof],
             statistic=self.statistic.copy(),
@@ -842,12 +846,8 @@ class BatchSupervisor:
             scale_factors=self.scale.copy(),
             fading_factors=self.fading.copy(),
             eps=self.eps.copy(),
-            fault_class=fault_class,
-            channel=channel,
-            missing=~present,
-            rejected=rejected,
-            events=events,
             channel_names=self.channel_names,
+            **per_step,
         )
 
 
