@@ -9,6 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
+
+from fdi_service.model.linear_model import LinearModel
 
 
 def transpose(matrix: np.ndarray) -> np.ndarray:
@@ -104,3 +107,18 @@ def update(
         dof=present.sum(axis=-1),
         correction=correction,
     )
+
+
+def steady_state_covariance(model: LinearModel) -> np.ndarray:
+    """Posterior covariance of the nominal filter in steady state (discrete Riccati equation),
+    the natural P(0/0) for a filter that starts from a measurement."""
+    D = model.process_noise
+    try:
+        prior = scipy.linalg.solve_discrete_are(model.A.T, model.H.T, D, model.R)
+    except (np.linalg.LinAlgError, ValueError):
+        H_pinv = np.linalg.pinv(model.H)
+        prior = H_pinv @ model.R @ H_pinv.T + 10.0 * D + 1e-6 * np.eye(model.n_states)
+    S = model.H @ prior @ model.H.T + model.R
+    gain = np.linalg.solve(S, model.H @ prior).T
+    posterior = prior - gain @ model.H @ prior
+    return 0.5 * (posterior + posterior.T)

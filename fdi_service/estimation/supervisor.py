@@ -16,11 +16,9 @@ cleared and the OKF takes over again from the active filter's estimate.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from fdi_service.estimation.adaptation import (
     InnovationWindow,
@@ -31,6 +29,7 @@ from fdi_service.estimation.adaptation import (
 from fdi_service.estimation.config import SupervisorConfig
 from fdi_service.estimation.detection import WindowedSum, chi2_table
 from fdi_service.estimation.glr import BiasGLR
+from fdi_service.estimation.history import History
 from fdi_service.estimation.isolation import (
     BankState,
     HypothesisBank,
@@ -40,138 +39,24 @@ from fdi_service.estimation.isolation import (
 from fdi_service.estimation.kalman import (
     predict_covariance,
     predict_state,
+    steady_state_covariance,
     transpose,
     update,
 )
-from fdi_service.estimation.types import FaultClass, FaultEvent, Mode, StepResult
+from fdi_service.estimation.types import (
+    ACTUATOR_FAULT,
+    AKF,
+    CLASSES,
+    ISOLATING,
+    NOMINAL,
+    RKF,
+    SENSOR_FAULT,
+    BatchStep,
+    FaultClass,
+    FaultEvent,
+    StepResult,
+)
 from fdi_service.model.linear_model import LinearModel
-
-MODES = (Mode.NOMINAL, Mode.ISOLATING, Mode.SENSOR_FAULT, Mode.ACTUATOR_FAULT)
-NOMINAL, ISOLATING, SENSOR_FAULT, ACTUATOR_FAULT = range(4)
-ACTIVE_FILTER = ("okf", "rkf", "rkf", "akf")
-CLASSES = (FaultClass.SENSOR, FaultClass.ACTUATOR)
-RKF, AKF = 0, 1
-
-
-def steady_state_covariance(model: LinearModel) -> np.ndarray:
-    """Posterior covariance of the nominal filter in steady state (discrete Riccati equation),
-    the natural P(0/0) for a filter that starts from a measurement."""
-    D = model.process_noise
-    try:
-        prior = scipy.linalg.solve_discrete_are(model.A.T, model.H.T, D, model.R)
-    except (np.linalg.LinAlgError, ValueError):
-        H_pinv = np.linalg.pinv(model.H)
-        prior = H_pinv @ model.R @ H_pinv.T + 10.0 * D + 1e-6 * np.eye(model.n_states)
-    S = model.H @ prior @ model.H.T + model.R
-    gain = np.linalg.solve(S, model.H @ prior).T
-    posterior = prior - gain @ model.H @ prior
-    return 0.5 * (posterior + posterior.T)
-
-
-@dataclass
-class History:
-    """The last few steps of the nominal filter of each run, oldest first.
-
-    The RKF and AKF start from the posterior before the detection step and seed their innovation
-    windows from it; the hypothesis bank replays it from ``bank_lookback`` steps back.
-    """
-
-    x: np.ndarray  # (R, L, n) posterior before the step
-    P: np.ndarray  # (R, L, n, n)
-    z: np.ndarray  # (R, L, N)
-    present: np.ndarray  # (R, L, N)
-    u: np.ndarray  # (R, L, p) input applied over the step
-    innovation: np.ndarray  # (R, L, N) nominal filter innovation at the step
-    count: np.ndarray  # (R,) steps written so far; the ring slot is count % L
-
-    @classmethod
-    def empty(cls, runs: int, length: int, n: int, N: int, p: int) -> History:
-        return cls(
-            x=np.zeros((runs, length, n)),
-            P=np.zeros((runs, length, n, n)),
-            z=np.zeros((runs, length, N)),
-            present=np.zeros((runs, length, N), dtype=bool),
-            u=np.zeros((runs, length, p)),
-            innovation=np.zeros((runs, length, N)),
-            count=np.zeros(runs, dtype=int),
-        )
-
-    def push(self, runs: np.ndarray, **entry: np.ndarray) -> None:
-        """Write one step per run into its ring slot (no shifting: this runs every step)."""
-        slot = self.count[runs] % self.x.shape[1]
-        for name, value in entry.items():
-            getattr(self, name)[runs, slot] = value
-        self.count[runs] += 1
-
-    def ordered(self, name: str, runs: np.ndarray) -> np.ndarray:
-        """Buffer ``name`` of ``runs``, oldest step first."""
-        length = self.x.shape[1]
-        order = (self.count[runs, None] + np.arange(length)) % length
-        return getattr(self, name)[runs[:, None], order]
-
-    def depth(self, runs: np.ndarray) -> np.ndarray:
-        """How many valid steps each run has (at most the buffer length)."""
-        return np.minimum(self.count[runs], self.x.shape[1])
-
-
-@dataclass(frozen=True)
-class BatchStep:
-    """One step of R runs. Codes: mode in MODES order, fault_class 0 sensor / 1 actuator / -1,
-    channel indexes ``channel_names`` (sensors then inputs) or -1."""
-
-    step: int
-    mode: np.ndarray
-    estimate: np.ndarray
-    estimate_std: np.ndarray
-    innovation: np.ndarray
-    nqi: np.ndarray
-    nqi_threshold: np.ndarray
-    statistic: np.ndarray
-    statistic_threshold: np.ndarray
-    scale_factors: np.ndarray
-    fading_factors: np.ndarray
-    eps: np.ndarray  # (R, 2) RKF, AKF; NaN when not computed
-    fault_class: np.ndarray
-    channel: np.ndarray
-    missing: np.ndarray
-    rejected: list[str | None]
-    events: list[tuple[int, FaultEvent]]
-    channel_names: tuple[str, ...]
-
-    def result(self, run: int = 0) -> StepResult:
-        """The per-run view handed to the service (rows of this step's own arrays, which
-        never alias filter state)."""
-
-        def optional(value: float) -> float | None:
-            return None if np.isnan(value) else float(value)
-
-        mode = int(self.mode[run])
-        code = int(self.fault_class[run])
-        channel = int(self.channel[run])
-        missing = tuple(
-            name for name, gone in zip(self.channel_names, self.missing[run], strict=False) if gone
-        )
-        return StepResult(
-            step=self.step,
-            mode=MODES[mode],
-            active_filter=ACTIVE_FILTER[mode],
-            estimate=self.estimate[run],
-            estimate_std=self.estimate_std[run],
-            innovation=self.innovation[run],
-            nqi=float(self.nqi[run]),
-            nqi_threshold=float(self.nqi_threshold[run]),
-            test_statistic=float(self.statistic[run]),
-            test_threshold=float(self.statistic_threshold[run]),
-            scale_factors=self.scale_factors[run],
-            fading_factors=self.fading_factors[run],
-            eps_rkf=optional(self.eps[run, RKF]),
-            eps_akf=optional(self.eps[run, AKF]),
-            fault_class=CLASSES[code] if code >= 0 else None,
-            channel=self.channel_names[channel] if channel >= 0 else None,
-            missing=missing,
-            events=tuple(event for index, event in self.events if index == run),
-            rejected=self.rejected[run],
-        )
 
 
 class BatchSupervisor:

@@ -67,3 +67,71 @@ class StepResult:
     missing: tuple[str, ...] = ()  # measurement channels absent this step
     events: tuple[FaultEvent, ...] = field(default_factory=tuple)
     rejected: str | None = None  # why the step was refused; the filter state is unchanged
+
+
+# Integer codes of the batched supervisor (per-run arrays), in these orders.
+MODES = (Mode.NOMINAL, Mode.ISOLATING, Mode.SENSOR_FAULT, Mode.ACTUATOR_FAULT)
+NOMINAL, ISOLATING, SENSOR_FAULT, ACTUATOR_FAULT = range(4)
+ACTIVE_FILTER: tuple[Literal["okf", "rkf", "akf"], ...] = ("okf", "rkf", "rkf", "akf")
+CLASSES = (FaultClass.SENSOR, FaultClass.ACTUATOR)
+RKF, AKF = 0, 1  # the adaptive pair's slots
+
+
+@dataclass(frozen=True)
+class BatchStep:
+    """One step of R runs. Codes: mode in MODES order, fault_class 0 sensor / 1 actuator / -1,
+    channel indexes ``channel_names`` (sensors then inputs) or -1."""
+
+    step: int
+    mode: np.ndarray
+    estimate: np.ndarray
+    estimate_std: np.ndarray
+    innovation: np.ndarray
+    nqi: np.ndarray
+    nqi_threshold: np.ndarray
+    statistic: np.ndarray
+    statistic_threshold: np.ndarray
+    scale_factors: np.ndarray
+    fading_factors: np.ndarray
+    eps: np.ndarray  # (R, 2) RKF, AKF; NaN when not computed
+    fault_class: np.ndarray
+    channel: np.ndarray
+    missing: np.ndarray
+    rejected: list[str | None]
+    events: list[tuple[int, FaultEvent]]
+    channel_names: tuple[str, ...]
+
+    def result(self, run: int = 0) -> StepResult:
+        """The per-run view handed to the service (rows of this step's own arrays, which
+        never alias filter state)."""
+
+        def optional(value: float) -> float | None:
+            return None if np.isnan(value) else float(value)
+
+        mode = int(self.mode[run])
+        code = int(self.fault_class[run])
+        channel = int(self.channel[run])
+        missing = tuple(
+            name for name, gone in zip(self.channel_names, self.missing[run], strict=False) if gone
+        )
+        return StepResult(
+            step=self.step,
+            mode=MODES[mode],
+            active_filter=ACTIVE_FILTER[mode],
+            estimate=self.estimate[run],
+            estimate_std=self.estimate_std[run],
+            innovation=self.innovation[run],
+            nqi=float(self.nqi[run]),
+            nqi_threshold=float(self.nqi_threshold[run]),
+            test_statistic=float(self.statistic[run]),
+            test_threshold=float(self.statistic_threshold[run]),
+            scale_factors=self.scale_factors[run],
+            fading_factors=self.fading_factors[run],
+            eps_rkf=optional(self.eps[run, RKF]),
+            eps_akf=optional(self.eps[run, AKF]),
+            fault_class=CLASSES[code] if code >= 0 else None,
+            channel=self.channel_names[channel] if channel >= 0 else None,
+            missing=missing,
+            events=tuple(event for index, event in self.events if index == run),
+            rejected=self.rejected[run],
+        )

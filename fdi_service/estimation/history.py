@@ -1,0 +1,53 @@
+"""A ring buffer of the nominal filter's last steps, per run."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class History:
+    """The last few steps of the nominal filter of each run, oldest first.
+
+    The RKF and AKF start from the posterior before the detection step and seed their innovation
+    windows from it; the hypothesis bank replays it from ``bank_lookback`` steps back.
+    """
+
+    x: np.ndarray  # (R, L, n) posterior before the step
+    P: np.ndarray  # (R, L, n, n)
+    z: np.ndarray  # (R, L, N)
+    present: np.ndarray  # (R, L, N)
+    u: np.ndarray  # (R, L, p) input applied over the step
+    innovation: np.ndarray  # (R, L, N) nominal filter innovation at the step
+    count: np.ndarray  # (R,) steps written so far; the ring slot is count % L
+
+    @classmethod
+    def empty(cls, runs: int, length: int, n: int, N: int, p: int) -> History:
+        return cls(
+            x=np.zeros((runs, length, n)),
+            P=np.zeros((runs, length, n, n)),
+            z=np.zeros((runs, length, N)),
+            present=np.zeros((runs, length, N), dtype=bool),
+            u=np.zeros((runs, length, p)),
+            innovation=np.zeros((runs, length, N)),
+            count=np.zeros(runs, dtype=int),
+        )
+
+    def push(self, runs: np.ndarray, **entry: np.ndarray) -> None:
+        """Write one step per run into its ring slot (no shifting: this runs every step)."""
+        slot = self.count[runs] % self.x.shape[1]
+        for name, value in entry.items():
+            getattr(self, name)[runs, slot] = value
+        self.count[runs] += 1
+
+    def ordered(self, name: str, runs: np.ndarray) -> np.ndarray:
+        """Buffer ``name`` of ``runs``, oldest step first."""
+        length = self.x.shape[1]
+        order = (self.count[runs, None] + np.arange(length)) % length
+        return getattr(self, name)[runs[:, None], order]
+
+    def depth(self, runs: np.ndarray) -> np.ndarray:
+        """How many valid steps each run has (at most the buffer length)."""
+        return np.minimum(self.count[runs], self.x.shape[1])
