@@ -47,7 +47,7 @@ def measurement_from_observables(
     """
     alpha0 = trim.alpha
     ref = trim.altitude if altitude_ref is None else altitude_ref
-    if all(np.ndim(value) == 0 for value in vars(obs).values()):
+    if all(isinstance(value, float | int) for value in vars(obs).values()):  # numpy float64 too
         return _scalar_measurement(obs, trim, float(ref))
     va, alpha, beta = np.asarray(obs.airspeed), np.asarray(obs.alpha), np.asarray(obs.beta)
     u_s = va * np.cos(beta) * np.cos(alpha - alpha0)
