@@ -1,7 +1,7 @@
 """How fast sim-bridge makes logs: simulated seconds per wall second, per plant, with and
 without writing the tlog and truth file. Prints figures; asserts nothing.
 
-    .venv/bin/python benchmarks/bench_sim_bridge.py [--duration 100]
+    .venv/bin/python -m sim_bridge.bench [--duration 100]
 """
 
 from __future__ import annotations
