@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -23,6 +22,7 @@ from fdi_service.links import Link, LinkUrlError, make_link, parse_link_url
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
 from fdi_service.outputs.alerts import OUTBOUND_TYPES, AlertPolicy, AlertsConfig, alert_line
+from fdi_service.outputs.report import ReportBuilder, write_report
 
 TICK_S = 0.1  # heartbeat / periodic telemetry / held-back alert resolution
 
@@ -58,35 +58,19 @@ class StepSink(Protocol):
 
 
 class EventReport:
-    """Collects events for a JSON report written when the service stops."""
+    """Collects events for a JSON report written when the service stops (the replay's format)."""
 
     def __init__(self, path: str | Path, stats: Callable[[], dict]) -> None:
         self.path = Path(path)
         self.stats = stats
-        self.events: list[dict[str, Any]] = []
+        self.builder = ReportBuilder()  # time_s on the service's own clock
 
     def log(self, step: Any) -> None:
-        for event in step.step.events:
-            self.events.append(
-                {
-                    "time_s": step.time_s,
-                    "step": event.step,
-                    "type": event.type,
-                    "fault_class": event.fault_class.value if event.fault_class else None,
-                    "channel": event.channel,
-                    "nqi": event.nqi,
-                    "eps_rkf": event.eps_rkf,
-                    "eps_akf": event.eps_akf,
-                    "confidence": event.confidence,
-                    "detail": event.detail,
-                }
-            )
+        self.builder.add(step)
 
     def close(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix(self.path.suffix + ".tmp")
-        tmp.write_text(json.dumps({"events": self.events, "stats": self.stats()}, indent=2))
-        tmp.replace(self.path)
+        write_report(self.path, self.builder.build(self.stats()))
 
 
 class Service:

@@ -19,8 +19,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fdi_service.model import load_model
-
 # What each bundled paper scenario must make the monitor say.
 EXPECTED = {
     "paper_bias": "sensor fault theta",
@@ -113,11 +111,10 @@ def _summarise(report: Path, rrd: Path, expected: str, sim_code: int, service_co
     if report.exists():
         events = json.loads(report.read_text()).get("events", [])
         print(f"demo: {len(events)} events in {report}:")
-        dt = load_model("zagi").dt
         for event in events:
             label = " ".join(str(event.get(k) or "") for k in ("fault_class", "channel")).strip()
-            flight_s = event["step"] * dt  # simulated time; time_s is the wall clock at 10x
-            print(f"  flight t={flight_s:6.1f} s  {event['type']:<9} {label}")
+            # autopilot (simulated) time; time_s is the monitor's wall clock, 10x slower here
+            print(f"  flight t={event['boot_time_s']:6.1f} s  {event['type']:<9} {label}")
     if rrd.exists():
         print(f"demo: Rerun recording {rrd} ({rrd.stat().st_size} bytes); open it with:")
         print(f"  .venv/bin/rerun {rrd}")

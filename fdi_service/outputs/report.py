@@ -33,6 +33,7 @@ class ReportBuilder:
             self.events.append(
                 {
                     "time_s": round(monitor_step.time_s - origin, 6),
+                    "boot_time_s": round(monitor_step.boot_time_s, 6),  # autopilot clock
                     "step": int(event.step),
                     "type": str(event.type),
                     "fault_class": None if fault_class is None else str(fault_class),
