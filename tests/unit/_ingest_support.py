@@ -12,7 +12,8 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from fdi_service.model.linear_model import LinearModel, Trim
+from fdi_service.ingest import IngestConfig, SampleAssembler
+from fdi_service.model.linear_model import STATE_NAMES, LinearModel, Trim
 
 TRIM = Trim(airspeed=12.0, alpha=0.05, theta=0.0, elevator=-0.02, throttle=0.4, altitude=100.0)
 
@@ -124,3 +125,19 @@ def servo(t_us, pwms, **ids):
 def dataflash(name, **fields):
     """A stand-in with the DFMessage interface the assembler uses (get_type and attributes)."""
     return SimpleNamespace(get_type=lambda: name, **fields)
+
+
+CH = {name: i for i, name in enumerate(STATE_NAMES)}  # channel name -> index in z
+
+
+def assembler(**ingest):
+    """A SampleAssembler on the small model with [ingest] overrides."""
+    return SampleAssembler(IngestConfig.from_config(ingest), small_model(), mapping())
+
+
+def feed_all(asm, messages, flush: bool = False):
+    """Feed (time_s, msg) pairs; the samples that came out (and the rest if ``flush``)."""
+    out = []
+    for t, msg in messages:
+        out += asm.feed(msg, t)
+    return out + asm.flush() if flush else out

@@ -6,31 +6,20 @@ import math
 
 import pytest
 from _ingest_support import (
+    CH,
     TRIM,
+    assembler,
     attitude,
     dataflash,
+    feed_all,
     global_position,
     gps_raw,
-    mapping,
     scaled_imu,
-    small_model,
 )
-
-from fdi_service.ingest import IngestConfig, SampleAssembler
-from fdi_service.model.linear_model import STATE_NAMES
-
-CH = {name: i for i, name in enumerate(STATE_NAMES)}
-
-
-def assembler(**ingest):
-    return SampleAssembler(IngestConfig.from_config(ingest), small_model(), mapping())
 
 
 def run(asm, messages):
-    out = []
-    for t, msg in messages:
-        out += asm.feed(msg, t)
-    return out + asm.flush()
+    return feed_all(asm, messages, flush=True)
 
 
 def theta(sample):

@@ -7,8 +7,10 @@ import math
 import numpy as np
 import pytest
 from _ingest_support import (
+    CH,
     TRIM,
     aoa_ssa,
+    assembler,
     attitude,
     dataflash,
     global_position,
@@ -17,20 +19,12 @@ from _ingest_support import (
     raw_imu,
     scaled_imu,
     servo,
-    small_model,
     vfr_hud,
 )
 
 from fdi_service.config import ConfigError
-from fdi_service.ingest import IngestConfig, SampleAssembler
-from fdi_service.model.linear_model import STATE_NAMES
+from fdi_service.ingest import IngestConfig
 from fdi_service.model.observables import Observables, measurement_from_observables
-
-CH = {name: i for i, name in enumerate(STATE_NAMES)}
-
-
-def assembler(**ingest):
-    return SampleAssembler(IngestConfig.from_config(ingest), small_model(), mapping())
 
 
 def one_step(messages, **ingest):

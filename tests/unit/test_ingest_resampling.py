@@ -7,30 +7,16 @@ import math
 import numpy as np
 import pytest
 from _ingest_support import (
+    CH,
+    assembler,
     attitude,
+    feed_all,
     global_position,
     highres_imu,
-    mapping,
     servo,
     small_model,
     vfr_hud,
 )
-
-from fdi_service.ingest import IngestConfig, SampleAssembler
-from fdi_service.model.linear_model import STATE_NAMES
-
-CH = {name: i for i, name in enumerate(STATE_NAMES)}
-
-
-def assembler(**ingest):
-    return SampleAssembler(IngestConfig.from_config(ingest), small_model(), mapping())
-
-
-def feed_all(asm, messages):
-    out = []
-    for t, msg in messages:
-        out += asm.feed(msg, t)
-    return out
 
 
 def test_a_step_closes_only_when_data_for_a_later_step_arrives():
