@@ -4,8 +4,8 @@ r"""The RAKF supervisor of Fig. B-1 as a batched, table-driven state machine.
                                                                    \-> ACTUATOR_FAULT (AKF)
     SENSOR_FAULT / ACTUATOR_FAULT --nominal model consistent again--> NOMINAL (OKF)
 
-One object steps R independent runs at once (R = 1 live and in replay, R = 1000 in the Monte
-Carlo), so what is measured is what flies. Pure numpy: no I/O, no clocks.
+One object steps R independent runs at once (R = 1 live and in replay, R = 250 per process in
+the Monte Carlo), so what is measured is what flies. Pure numpy: no I/O, no clocks.
 
 Clearing test (the paper's faults end at j = 600, but it does not say how to come back): while a
 fault is handled, the nominal filter is restarted each step from the active filter's estimate;
