@@ -135,10 +135,12 @@ class BatchSupervisor:
             dof_sum=np.zeros((R, bank_size)),
         )
         longest_test = max(max(cfg.detector_windows), cfg.glr_window)
+        # one step more than the bank looks back: its replay runs a step after the alarm
         self.history = History.empty(
-            R, max(cfg.bank_lookback + longest_test, cfg.adaptation_window - 1, 1), n, N, p
+            R, max(cfg.bank_lookback + longest_test + 1, cfg.adaptation_window - 1), n, N, p
         )
         self.tau = np.full(R, -1)
+        self.bank_backlog = np.zeros(R, dtype=int)  # history steps the bank must replay first
         self.eps_sum = np.zeros((R, 2))
         self.eps_terms = np.zeros(R, dtype=int)
         self.correction_sq = np.full((R, 2), np.nan)  # eq. 21 of the RKF and AKF this step
@@ -414,6 +416,10 @@ class BatchSupervisor:
         """RKF and AKF start from the nominal posterior before tau; the bank from further back:
         ``bank_lookback`` steps before the oldest step the alarming test drew on (``span``),
         so that a slow fault (a drift found by the long window) is judged from before it began.
+
+        The bank's replay of those steps is the costliest work of the supervisor, so it runs at
+        the next step (which replays one step more): the step that raises the alarm, and so the
+        "detected" alert, is not held up by it.
         """
         self.mode[runs] = ISOLATING
         self.tau[runs] = j
@@ -440,27 +446,42 @@ class BatchSupervisor:
         self.scale_sum[runs] = 0.0
         self.fading_sum[runs] = 0.0
         back = np.minimum(span - 1 + self.config.bank_lookback, self.history.depth(runs))
-        for steps_back in np.unique(back):
-            group = back == steps_back
-            self._start_bank(runs[group], x_before[group], P_before[group], int(steps_back))
+        self.bank_backlog[runs] = back + 1  # by the next step, this step is in the history too
 
-    def _start_bank(self, runs, x_before, P_before, back: int) -> None:
+    def _start_bank(self, runs, back: int) -> None:
         """Start the bank ``back`` steps ago and replay the history up to the last step."""
-        if self.config.isolation == "paper":
-            return
-        if back == 0:
-            state = self.bank.start(x_before, P_before)
-        else:
-            start = self.history.x.shape[1] - back
-            past = {
-                name: self.history.ordered(name, runs)[:, start:]
-                for name in ("x", "P", "z", "present", "u")
-            }
-            state = self.bank.start(past["x"][:, 0], past["P"][:, 0])
-            for slot in range(back):
-                z, present, u = past["z"][:, slot], past["present"][:, slot], past["u"][:, slot]
-                self.bank.step(state, z, present, u)
+        start = self.history.x.shape[1] - back
+        past = {
+            name: self.history.ordered(name, runs)[:, start:]
+            for name in ("x", "P", "z", "present", "u")
+        }
+        state = self.bank.start(past["x"][:, 0], past["P"][:, 0])
+        for slot in range(back):
+            z, present, u = past["z"][:, slot], past["present"][:, slot], past["u"][:, slot]
+            self.bank.step(state, z, present, u)
         self._store_bank(runs, state)
+
+    def _bank_step(self, j, runs, z, present, u) -> None:
+        """Replay the backlog of runs detected at the last step, then step every started bank."""
+        if self.config.isolation == "paper":
+            return  # eq. 22 needs no bank
+        started = runs[self.tau[runs] < j]
+        due = started[self.bank_backlog[started] > 0]
+        for steps_back in np.unique(self.bank_backlog[due]):
+            group = due[self.bank_backlog[due] == steps_back]
+            self._start_bank(group, int(steps_back))
+        self.bank_backlog[due] = 0
+        if not started.size:
+            return
+        state = BankState(
+            self.bank_state.x[started],
+            self.bank_state.P[started],
+            self.bank_state.nqi_sum[started],
+            self.bank_state.dof_sum[started],
+        )
+        zs = np.where(present[started], z[started], 0.0)
+        self.bank.step(state, zs, present[started], u[started])
+        self._store_bank(started, state)
 
     def _store_bank(self, runs, state: BankState) -> None:
         bank = self.bank_state
@@ -511,14 +532,7 @@ class BatchSupervisor:
         self.eps_sum[runs] += self.correction_sq[runs]
         self.scale_sum[runs] += self.scale[runs]
         self.fading_sum[runs] += self.fading[runs]
-        state = BankState(
-            self.bank_state.x[runs],
-            self.bank_state.P[runs],
-            self.bank_state.nqi_sum[runs],
-            self.bank_state.dof_sum[runs],
-        )
-        self.bank.step(state, np.where(present[runs], z[runs], 0.0), present[runs], u[runs])
-        self._store_bank(runs, state)
+        self._bank_step(j, runs, z, present, u)
         m = self.config.isolation_steps
         self.eps_terms[runs] += 1
         steps = self.eps_terms[runs]  # terms of eq. 22 so far (accepted steps k = tau..j)
