@@ -31,7 +31,9 @@ def add_parser(subparsers: Any) -> None:
         "--replay-duration", type=float, default=3600.0, help="simulated log length, s"
     )
     parser.add_argument("--live", action="store_true", help="also time the live service")
-    parser.add_argument("--live-duration", type=float, default=60.0, help="live run length, s")
+    parser.add_argument(
+        "--live-duration", type=float, default=180.0, help="live run length, s (default 180)"
+    )
     parser.set_defaults(func=run)
 
 
