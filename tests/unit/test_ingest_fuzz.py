@@ -23,7 +23,7 @@ from fdi_service.ingest import IngestConfig, SampleAssembler
 
 floats = st.floats(allow_nan=True, allow_infinity=True, width=32)
 stamps = st.integers(min_value=0, max_value=4_000_000)
-small_ints = st.integers(min_value=-32768, max_value=32767)
+small_ints = st.integers(min_value=-32767, max_value=32767)  # -i must fit int16 too
 
 
 def _message(kind, t, a, b, i, system):
