@@ -1,0 +1,13 @@
+"""Test-suite settings shared by every folder."""
+
+from __future__ import annotations
+
+import os
+
+from hypothesis import settings
+
+# CI runs the property tests with a fixed example sequence, so a submission's result does not
+# depend on the draw; a developer's run keeps exploring new examples (and its local database).
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
