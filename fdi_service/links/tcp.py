@@ -44,10 +44,7 @@ class TcpClientLink(Link):
             self.writer = writer
             self.connected.set()
             try:
-                while data := await reader.read(READ_SIZE):
-                    self._received(data)
-            except OSError:
-                self.stats.errors += 1
+                await _read_until_closed(self, reader)
             finally:
                 self.connected.clear()
                 self.writer = None
@@ -68,6 +65,15 @@ class TcpClientLink(Link):
             self._task = None
         if self.writer is not None:
             self.writer.close()
+
+
+async def _read_until_closed(link: Link, reader: asyncio.StreamReader) -> None:
+    """Feed a stream's bytes to ``link`` until the peer closes it; a socket error is counted."""
+    try:
+        while data := await reader.read(READ_SIZE):
+            link._received(data)
+    except OSError:
+        link.stats.errors += 1
 
 
 class TcpServerLink(Link):
@@ -93,10 +99,7 @@ class TcpServerLink(Link):
         self.stats.connects += 1
         self.clients.add(writer)
         try:
-            while data := await reader.read(READ_SIZE):
-                self._received(data)
-        except OSError:
-            self.stats.errors += 1
+            await _read_until_closed(self, reader)
         finally:
             self.clients.discard(writer)
             writer.close()
