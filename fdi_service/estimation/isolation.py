@@ -75,12 +75,21 @@ class Hypothesis:
 
 @dataclass
 class BankState:
-    """Hypothesis filters of a set of runs: (r, K, n+1) states and their consistency scores."""
+    """Hypothesis filters of a set of runs: (r, K, n+2) states and their consistency scores."""
 
     x: np.ndarray
     P: np.ndarray
     nqi_sum: np.ndarray  # (r, K)
     dof_sum: np.ndarray  # (r, K)
+
+    def subset(self, runs: np.ndarray) -> BankState:
+        """The rows of ``runs`` (copies)."""
+        return BankState(self.x[runs], self.P[runs], self.nqi_sum[runs], self.dof_sum[runs])
+
+    def store(self, runs: np.ndarray, rows: BankState) -> None:
+        """Write ``rows`` back into the rows of ``runs``."""
+        self.x[runs], self.P[runs] = rows.x, rows.P
+        self.nqi_sum[runs], self.dof_sum[runs] = rows.nqi_sum, rows.dof_sum
 
 
 class HypothesisBank:

@@ -459,7 +459,7 @@ class BatchSupervisor:
         for slot in range(back):
             z, present, u = past["z"][:, slot], past["present"][:, slot], past["u"][:, slot]
             self.bank.step(state, z, present, u)
-        self._store_bank(runs, state)
+        self.bank_state.store(runs, state)
 
     def _bank_step(self, j, runs, z, present, u) -> None:
         """Replay the backlog of runs detected at the last step, then step every started bank."""
@@ -473,20 +473,10 @@ class BatchSupervisor:
         self.bank_backlog[due] = 0
         if not started.size:
             return
-        state = BankState(
-            self.bank_state.x[started],
-            self.bank_state.P[started],
-            self.bank_state.nqi_sum[started],
-            self.bank_state.dof_sum[started],
-        )
+        state = self.bank_state.subset(started)
         zs = np.where(present[started], z[started], 0.0)
         self.bank.step(state, zs, present[started], u[started])
-        self._store_bank(started, state)
-
-    def _store_bank(self, runs, state: BankState) -> None:
-        bank = self.bank_state
-        bank.x[runs], bank.P[runs] = state.x, state.P
-        bank.nqi_sum[runs], bank.dof_sum[runs] = state.nqi_sum, state.dof_sum
+        self.bank_state.store(started, state)
 
     # ------------------------------------------------------------ adaptive filters (6-17)
     def _adaptive_step(self, runs, z, present, u) -> None:
@@ -553,12 +543,7 @@ class BatchSupervisor:
             channel = np.where(actuator, actuator_channel, sensor_channel)
             confidence = np.full(runs.size, np.nan)
         else:
-            state = BankState(
-                self.bank_state.x[runs],
-                self.bank_state.P[runs],
-                self.bank_state.nqi_sum[runs],
-                self.bank_state.dof_sum[runs],
-            )
+            state = self.bank_state.subset(runs)
             best, confidence = self.bank.decide(state)
             chosen = [self.bank.hypotheses[b] for b in best]
             actuator = np.array([h.fault_class is FaultClass.ACTUATOR for h in chosen])
