@@ -1,41 +1,20 @@
 """`fdi-service replay LOG --report out.json [--rrd out.rrd] [--realtime] [--config FILE]`.
 
-The same Monitor as the live service, fed from a log: a .tlog through the id-before-decode fast
-path (fdi_service.ingest.tlog), a DataFlash .bin/.log through pymavlink's DFReader. Corrupt
-bytes, bad CRCs and truncated records are skipped and counted; the report and the .rrd are
-written even when the replay is interrupted.
+The command-line shell around :mod:`fdi_service.replay` (the driver): the same Monitor as the
+live service, fed from a log; the report and the .rrd are written even when the replay is
+interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
-import mmap
-import os
 import sys
-import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from fdi_service.config import load_config
-from fdi_service.outputs.report import ReportBuilder, summary, write_report
-
-DATAFLASH_MAGIC = b"\xa3\x95"
-DATAFLASH_SUFFIXES = (".bin", ".log")
-
-
-class ReplayError(RuntimeError):
-    """The log cannot be replayed at all (missing, unreadable, not a log)."""
-
-
-@dataclass
-class ReplayResult:
-    report: dict[str, Any]
-    steps: int = 0
-    interrupted: bool = False
-    extra: dict[str, Any] = field(default_factory=dict)
+from fdi_service.outputs.report import summary, write_report
+from fdi_service.replay import ProgressBar, ReplayError, replay_log
 
 
 def add_parser(subparsers: Any) -> None:
@@ -103,200 +82,6 @@ def run(args: argparse.Namespace) -> int:
     if args.rrd is not None:
         print(f"  rerun: {args.rrd}  (open with: rerun {args.rrd})")
     return 130 if result.interrupted else 0
-
-
-def log_kind(path: Path) -> str:
-    """'tlog' or 'dataflash', by suffix, else by the first bytes."""
-    suffix = path.suffix.lower()
-    if suffix == ".tlog":
-        return "tlog"
-    if suffix in DATAFLASH_SUFFIXES:
-        return "dataflash"
-    with path.open("rb") as fh:
-        head = fh.read(16)
-    if head.startswith(DATAFLASH_MAGIC):
-        return "dataflash"
-    return "tlog"
-
-
-def replay_log(
-    path: str | Path,
-    config: dict[str, Any] | None = None,
-    monitor: Any = None,
-    on_step: Callable[[Any], None] | None = None,
-    realtime: bool = False,
-    progress: Any = None,
-) -> ReplayResult:
-    """Run ``monitor`` (a new Monitor of ``config`` by default) over the log at ``path``."""
-    from fdi_service.monitor import Monitor
-
-    path = Path(path)
-    if not path.is_file():
-        raise ReplayError(f"{path}: no such file")
-    config = load_config() if config is None else config
-    monitor = Monitor(config) if monitor is None else monitor
-    kind = log_kind(path)
-    builder = ReportBuilder()
-    pacer = Pacer() if realtime else None
-    started = time.perf_counter()
-    first = last = None
-    steps = 0
-    interrupted = False
-    source = _tlog_messages if kind == "tlog" else _dataflash_messages
-    reader_stats: dict[str, Any] = {}
-
-    def handle(monitor_steps: list[Any]) -> None:
-        nonlocal steps
-        for monitor_step in monitor_steps:
-            builder.add(monitor_step)
-            if on_step is not None:
-                on_step(monitor_step)
-            steps += 1
-
-    try:
-        for time_s, msg, fraction in source(path, monitor, reader_stats):
-            if first is None:
-                first = reader_stats.get("first_time_s", time_s)
-                builder.origin_s = first
-            last = time_s
-            if pacer is not None:
-                pacer.wait(time_s)
-            handle(monitor.feed(msg, time_s))
-            if progress is not None:
-                progress.update(fraction)
-    except KeyboardInterrupt:
-        interrupted = True
-    handle(monitor.flush())
-    if progress is not None:
-        progress.close()
-    stats = monitor.stats()
-    stats.update(
-        {
-            "log": str(path),
-            "log_kind": kind,
-            "log_start_s": first,  # log time of the first frame: report times count from it
-            "log_duration_s": 0.0 if first is None else round(max(0.0, last - first), 3),
-            "wall_time_s": round(time.perf_counter() - started, 3),
-            "reader": reader_stats.get("reader", {}),
-            "interrupted": interrupted,
-        }
-    )
-    return ReplayResult(report=builder.build(stats), steps=steps, interrupted=interrupted)
-
-
-def wanted_ids(module: Any, names: frozenset[str]) -> frozenset[int]:
-    """MAVLink message ids of the wanted message names in the dialect ``module``."""
-    return frozenset(
-        msg_id for msg_id, cls in module.mavlink_map.items() if getattr(cls, "msgname", "") in names
-    )
-
-
-def _tlog_messages(
-    path: Path, monitor: Any, reader_stats: dict[str, Any]
-) -> Iterator[tuple[float, Any, float]]:
-    from fdi_service.ingest.tlog import TlogReader
-    from fdi_service.mavlink import dialect
-
-    module = dialect.load()
-    mav = module.MAVLink(None)
-    mav.robust_parsing = True
-    with path.open("rb") as fh:
-        size = os.fstat(fh.fileno()).st_size
-        if size == 0:
-            reader_stats["reader"] = {"frames": 0}
-            return
-        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
-            reader = TlogReader(data, mav, wanted_ids(module, monitor.wanted_messages))
-            try:
-                for time_s, msg in reader:
-                    if "first_time_s" not in reader_stats and reader.first_time_s is not None:
-                        reader_stats["first_time_s"] = reader.first_time_s
-                    yield time_s, msg, reader.position / size
-            finally:
-                stats = reader.stats
-                # frames the reader did not hand over still count as frames of the log
-                monitor.note_frames(
-                    frames=stats.frames - stats.decoded,
-                    bad_frames=stats.bad_crc + stats.bad_frames,
-                )
-                reader_stats["reader"] = stats.as_dict()
-
-
-def _dataflash_messages(
-    path: Path, monitor: Any, reader_stats: dict[str, Any]
-) -> Iterator[tuple[float, Any, float]]:
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink import DFReader
-
-    with path.open("rb") as fh:
-        binary = fh.read(2) == DATAFLASH_MAGIC
-    reader = DFReader.DFReader_binary if binary else DFReader.DFReader_text
-    try:
-        log = reader(str(path), zero_time_base=False)
-    except Exception as exc:  # pymavlink raises assorted errors on files it cannot index
-        raise ReplayError(f"{path}: not a readable DataFlash log ({exc})") from exc
-    types = sorted(monitor.wanted_messages)
-    size = max(1, getattr(log, "data_len", 0) or path.stat().st_size)
-    count = 0
-    error = None
-    try:
-        while True:
-            try:
-                msg = log.recv_match(type=types)
-            except Exception as exc:  # corrupt record: DFReader cannot go on past it
-                error = f"{type(exc).__name__}: {exc}"
-                break
-            if msg is None:
-                break
-            count += 1
-            time_s = float(getattr(msg, "_timestamp", 0.0))
-            if not math.isfinite(time_s):
-                continue
-            yield time_s, msg, getattr(log, "offset", 0) / size
-    finally:
-        reader_stats["reader"] = {"messages": count, "bytes": size, "error": error}
-
-
-class Pacer:
-    """Sleeps so that log time advances with the wall clock (``--realtime``)."""
-
-    def __init__(self) -> None:
-        self.origin: tuple[float, float] | None = None
-
-    def wait(self, log_time_s: float) -> None:
-        now = time.monotonic()
-        if self.origin is None:
-            self.origin = (now, log_time_s)
-            return
-        delay = (log_time_s - self.origin[1]) - (now - self.origin[0])
-        if delay > 0:
-            time.sleep(min(delay, 5.0))
-
-
-class ProgressBar:
-    """A one-line progress bar on a terminal, redrawn at most 5 times a second."""
-
-    def __init__(self, stream: Any, width: int = 40) -> None:
-        self.stream, self.width = stream, width
-        self.last = 0.0
-        self.started = time.monotonic()
-
-    def update(self, fraction: float) -> None:
-        now = time.monotonic()
-        if now - self.last < 0.2:
-            return
-        self.last = now
-        fraction = min(max(fraction, 0.0), 1.0)
-        filled = int(self.width * fraction)
-        elapsed = now - self.started
-        eta = elapsed * (1 - fraction) / fraction if fraction > 0 else math.inf
-        bar = "#" * filled + "-" * (self.width - filled)
-        self.stream.write(f"\r[{bar}] {100 * fraction:5.1f}%  eta {eta:5.0f} s")
-        self.stream.flush()
-
-    def close(self) -> None:
-        self.stream.write("\r" + " " * (self.width + 24) + "\r")
-        self.stream.flush()
 
 
 def main(argv: list[str] | None = None) -> int:

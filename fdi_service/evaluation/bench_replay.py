@@ -61,11 +61,11 @@ def breakdown(path: Path) -> dict[str, float]:
     """In-process seconds per stage of the replay of ``path``."""
     import numpy as np
 
-    from fdi_service.commands.replay import wanted_ids
     from fdi_service.config import load_config
     from fdi_service.ingest.tlog import TlogReader
     from fdi_service.mavlink import dialect
     from fdi_service.monitor import Monitor
+    from fdi_service.replay import wanted_ids
 
     module = dialect.load()
     monitor = Monitor(load_config())

@@ -69,7 +69,7 @@ def tlog_bytes(stamped_messages, mav) -> bytes:
 
 def replay(path: Path, config: dict | None = None):
     """Replay ``path``; returns (report, steps) with steps as MonitorStep objects."""
-    from fdi_service.commands.replay import replay_log
+    from fdi_service.replay import replay_log
 
     steps = []
     result = replay_log(path, config, on_step=steps.append)

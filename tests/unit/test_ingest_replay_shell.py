@@ -6,7 +6,7 @@ import io
 
 import pytest
 
-from fdi_service.commands import replay as replay_cmd
+from fdi_service import replay as replay_cmd
 from fdi_service.outputs.report import summary
 
 
