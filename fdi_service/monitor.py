@@ -127,3 +127,16 @@ class Monitor:
             boot_time_s=sample.boot_time_s,
             restart=sample.restart,
         )
+
+
+def make_monitor(config: dict[str, Any] | None = None) -> Any:
+    """The monitor the configured airframe calls for: the RAKF :class:`Monitor` for a model
+    airframe (ZAGI, linear), the command-path monitor for an identified one."""
+    from fdi_service.command_monitor import CommandMonitor, is_identified
+    from fdi_service.model.airframe import load_airframe
+
+    config = default_config() if config is None else config
+    airframe = load_airframe(config.get("airframe", {}).get("name", "zagi"))
+    if is_identified(airframe):
+        return CommandMonitor(airframe, config.get("ingest"))
+    return Monitor(config, model=airframe.linear_model(), mapping=airframe.mavlink)

@@ -59,13 +59,13 @@ def replay_log(
     progress: Any = None,
 ) -> ReplayResult:
     """Run ``monitor`` (a new Monitor of ``config`` by default) over the log at ``path``."""
-    from fdi_service.monitor import Monitor
+    from fdi_service.monitor import make_monitor
 
     path = Path(path)
     if not path.is_file():
         raise ReplayError(f"{path}: no such file")
     config = load_config() if config is None else config
-    monitor = Monitor(config) if monitor is None else monitor
+    monitor = make_monitor(config) if monitor is None else monitor
     kind = log_kind(path)
     builder = ReportBuilder()
     pacer = Pacer() if realtime else None

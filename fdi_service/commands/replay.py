@@ -32,20 +32,30 @@ def add_parser(subparsers: Any) -> None:
     )
     parser.add_argument("--config", type=Path, help="TOML file overriding the defaults")
     parser.add_argument(
+        "--airframe",
+        metavar="FILE|NAME",
+        help="airframe to monitor (a bundled name such as zagi or carbonz, or a file made by "
+        "fdi-service identify); overrides [airframe] name",
+    )
+    parser.add_argument(
         "--no-progress", action="store_true", help="no progress bar even on a terminal"
     )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from fdi_service.monitor import Monitor
+    from fdi_service.command_monitor import CommandMonitor
+    from fdi_service.monitor import make_monitor
 
     if not args.log.is_file():
         print(f"fdi-service replay: {args.log}: no such file", file=sys.stderr)
         return 1
-    config = load_config(args.config)
-    monitor = Monitor(config)
+    config = with_airframe(load_config(args.config), getattr(args, "airframe", None))
+    monitor = make_monitor(config)
     sink = None
+    if args.rrd is not None and isinstance(monitor, CommandMonitor):
+        print("fdi-service replay: --rrd is not available with an identified airframe yet")
+        return 2
     if args.rrd is not None:
         from fdi_service.outputs.rerun_log import RerunLogger
 
@@ -82,6 +92,13 @@ def run(args: argparse.Namespace) -> int:
     if args.rrd is not None:
         print(f"  rerun: {args.rrd}  (open with: rerun {args.rrd})")
     return 130 if result.interrupted else 0
+
+
+def with_airframe(config: dict[str, Any], airframe: str | None) -> dict[str, Any]:
+    """The configuration with ``--airframe`` in [airframe] name (the flag wins)."""
+    if airframe is None:
+        return config
+    return {**config, "airframe": {**config.get("airframe", {}), "name": airframe}}
 
 
 def main(argv: list[str] | None = None) -> int:

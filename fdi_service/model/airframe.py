@@ -196,15 +196,23 @@ def bundled_airframe_path(name: str) -> Path:
     return _BUNDLED / f"{name}.toml"
 
 
-def load_airframe(name_or_path: str | Path = "zagi") -> Airframe:
-    """A bundled airframe (fdi_service/airframes/<name>.toml) or any airframe .toml file."""
+def load_airframe(name_or_path: str | Path = "zagi") -> Airframe | Any:
+    """A bundled airframe (fdi_service/airframes/<name>.toml) or any airframe .toml file.
+
+    An ``"identified"`` file (written by ``fdi-service identify``) loads as an
+    :class:`fdi_service.identification.airframe_file.IdentifiedAirframe`.
+    """
     source, text = _read(name_or_path)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("airframe", source, f"is not valid TOML ({exc})") from exc
     ctx = FileChecker(source)
-    fmt = ctx.choice(doc, "format", ("physical", "linear"), "")
+    fmt = ctx.choice(doc, "format", ("physical", "linear", "identified"), "")
+    if fmt == "identified":
+        from fdi_service.identification.airframe_file import load_identified
+
+        return load_identified(doc, source)
     if fmt == "physical":
         return _load_physical(doc, ctx)
     return _load_linear(doc, ctx)

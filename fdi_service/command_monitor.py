@@ -1,0 +1,196 @@
+"""The monitor of an identified airframe: messages in, command-path decisions out (sans-I/O).
+
+The same interface as :class:`fdi_service.monitor.Monitor` (``feed``, ``flush``, ``stats``,
+``wanted_messages``), so the replay driver and the service drive either. It owns the signal
+grid (fdi_service.identification.signals) and the command-path detector
+(fdi_service.estimation.command_path); the first finding is reported as "detected" and
+"isolated" actuator fault naming the part, and held: an actuator that looks right again is not
+shown to be repaired. A further part found later is reported too (both ailerons, say).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+from fdi_service.estimation.command_path import CommandPathDetector, CommandStep
+from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
+from fdi_service.identification.airframe_file import IdentifiedAirframe
+from fdi_service.identification.servo_map import PART_LABELS
+from fdi_service.identification.signals import SignalGrid
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """One step's decision, shaped like the supervisor's StepResult where the shell reads it."""
+
+    step: int
+    mode: Mode
+    command: CommandStep
+    fault_class: FaultClass | None
+    channel: str | None
+    events: tuple[FaultEvent, ...] = ()
+    rejected: str | None = None
+    missing: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class CommandMonitorStep:
+    time_s: float
+    step: CommandResult
+    boot_time_s: float
+    missing: tuple[str, ...] = ()
+    stale: tuple[str, ...] = ()
+    restart: str | None = None
+
+
+@dataclass
+class _Latch:
+    parts: list[str] = field(default_factory=list)
+
+
+class CommandMonitor:
+    def __init__(self, airframe: IdentifiedAirframe, ingest: dict[str, Any] | None = None) -> None:
+        ingest = ingest or {}
+        self.airframe = airframe
+        model = airframe.command_path
+        self.grid = SignalGrid(
+            airframe.signals,
+            airframe.servo_map.servos,
+            model.dt,
+            stale_s=float(ingest.get("stale_timeout_s", 1.0)),
+            system_id=int(ingest.get("system_id", 1)),
+            component_id=int(ingest.get("component_id", 1)),
+        )
+        self.detector = CommandPathDetector(model)
+        self.channels = tuple(c.name for c in model.channels)
+        self._signal_names = tuple(airframe.signals)
+        self._latch = _Latch()
+        self._steps = 0
+        self.counts: Counter[str] = Counter()
+        self.events: Counter[str] = Counter()
+        self.model = model
+
+    @property
+    def wanted_messages(self) -> frozenset[str]:
+        return self.grid.wanted_messages
+
+    def feed(self, msg: Any, time_s: float) -> list[CommandMonitorStep]:
+        if msg.get_type() == "BAD_DATA":
+            self.counts["bad_frames"] += 1
+            return []
+        self.counts["frames"] += 1
+        self.counts["messages_used"] += msg.get_type() in self.grid.wanted_messages
+        return [self._run(step) for step in self.grid.feed(msg, time_s)]
+
+    def tick(self, time_s: float) -> list[CommandMonitorStep]:
+        return []
+
+    def flush(self) -> list[CommandMonitorStep]:
+        return [self._run(step) for step in self.grid.flush()]
+
+    def note_frames(self, frames: int = 0, bad_frames: int = 0) -> None:
+        self.counts["frames"] += frames
+        self.counts["bad_frames"] += bad_frames
+
+    def stats(self) -> dict[str, Any]:
+        steps = max(1, self._steps)
+        return {
+            "frames": self.counts["frames"],
+            "bad_frames": self.counts["bad_frames"],
+            "messages_used": self.counts["messages_used"],
+            "steps": self._steps,
+            "rejected_steps": 0,
+            "restarts": 0,
+            "observable_steps": self.counts["observable"],
+            "observable_fraction": round(self.counts["observable"] / steps, 4),
+            "missing_steps": dict(self.counts_missing),
+            "events": dict(self.events),
+            "airframe": self.airframe.name,
+            **{k: v for k, v in self.grid.counts.items() if k != "steps"},
+        }
+
+    @property
+    def counts_missing(self) -> Counter[str]:
+        return Counter({k[8:]: v for k, v in self.counts.items() if k.startswith("missing:")})
+
+    def _run(self, grid_step: Any) -> CommandMonitorStep:
+        values = dict(zip(self.grid.names, grid_step.values, strict=True))
+        fresh = dict(zip(self.grid.names, grid_step.fresh, strict=True))
+        signals = {n: float(values[n]) for n in self._signal_names}
+        pwm = {s: values[f"servo{s}"] for s in self.airframe.servo_map.servos}
+        outputs = self.airframe.servo_map.channel_values(pwm)
+        channel_fresh = self._channel_fresh(fresh)
+        command = self.detector.step(signals, outputs, channel_fresh)
+        missing = tuple(n for n in self._signal_names if math.isnan(signals[n]))
+        for name in missing:
+            self.counts[f"missing:{name}"] += 1
+        self.counts["observable"] += command.observable
+        events = self._decide(command)
+        index = self._steps
+        self._steps += 1
+        mode = Mode.ACTUATOR_FAULT if self._latch.parts else Mode.NOMINAL
+        result = CommandResult(
+            step=index,
+            mode=mode,
+            command=command,
+            fault_class=FaultClass.ACTUATOR if self._latch.parts else None,
+            channel=self._latch.parts[0] if self._latch.parts else None,
+            events=events,
+            missing=missing,
+        )
+        return CommandMonitorStep(grid_step.time_s, result, grid_step.time_s, missing)
+
+    def _channel_fresh(self, fresh: dict[str, bool]) -> dict[str, bool]:
+        servo_map = self.airframe.servo_map
+        out: dict[str, bool] = {}
+        for servo in servo_map.servos:
+            part = servo_map.outputs[servo]
+            targets = ("elevator", "aileron") if part.startswith("elevon") else (part,)
+            for target in targets:
+                out[target] = out.get(target, False) or bool(fresh[f"servo{servo}"])
+        return out
+
+    def _decide(self, command: CommandStep) -> tuple[FaultEvent, ...]:
+        new = [f for f in command.findings if f.channel not in self._latch.parts]
+        if not new:
+            return ()
+        best: dict[str, Any] = {}
+        for finding in new:
+            if finding.channel not in best or finding.ratio > best[finding.channel].ratio:
+                best[finding.channel] = finding
+        ranked = sorted(best.values(), key=lambda f: -f.ratio)
+        events = []
+        for finding in ranked:
+            first = not self._latch.parts
+            self._latch.parts.append(finding.channel)
+            detail = (
+                f"{PART_LABELS.get(finding.channel, finding.channel)}: {finding.test} test "
+                f"{finding.statistic:.1f} > {finding.threshold:.1f}"
+            )
+            kinds = ("detected", "isolated") if first else ("isolated",)
+            for kind in kinds:
+                events.append(
+                    FaultEvent(
+                        type=kind,
+                        step=self._steps,
+                        fault_class=FaultClass.ACTUATOR,
+                        channel=finding.channel,
+                        nqi=float(finding.statistic),
+                        eps_rkf=None,
+                        eps_akf=None,
+                        confidence=float(min(1.0, 1.0 - 1.0 / max(finding.ratio, 1.0))),
+                        detail=detail,
+                    )
+                )
+                self.events[kind] += 1
+        return tuple(events)
+
+
+def is_identified(airframe: Any) -> bool:
+    return getattr(airframe, "format", "") == "identified"
+
+
+__all__ = ["CommandMonitor", "CommandMonitorStep", "is_identified"]

@@ -1,0 +1,120 @@
+"""`fdi-service score DIR [--airframe F] [--window 5] [--json] [--leave-one-out]`.
+
+Replays every log in DIR that has a ``<name>.truth.json`` beside it and scores the monitor's
+detections against it (fdi_service.evaluation.scoring). With ``--leave-one-out`` each flight is
+scored with an airframe identified without it: from the other flights' nominal parts (flights
+without a failure whole, failure flights up to their onset).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from fdi_service.config import load_config
+
+LOG_SUFFIXES = (".tlog", ".bin", ".BIN", ".log", ".ulg")
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "score",
+        help="replay logs with ground truth and score the detections",
+        description="Replay every log in DIR with a <name>.truth.json beside it and print "
+        "per-flight and overall detection figures.",
+    )
+    p.add_argument("dir", type=Path, help="folder of logs with .truth.json files")
+    p.add_argument("--airframe", metavar="FILE|NAME", help="airframe to monitor with")
+    p.add_argument("--window", type=float, default=5.0, help="detection window after onset, s")
+    p.add_argument("--leave-one-out", action="store_true", help="identify without each flight")
+    p.add_argument("--servos", help="servo map for --leave-one-out when the logs carry none")
+    p.add_argument("--config", type=Path, help="TOML file overriding the defaults")
+    p.add_argument("--json", action="store_true", help="print the scores as JSON")
+    p.set_defaults(func=run)
+
+
+def find_flights(folder: Path) -> list[tuple[Path, dict[str, Any]]]:
+    flights = []
+    for path in sorted(folder.iterdir()):
+        if path.suffix not in LOG_SUFFIXES:
+            continue
+        truth = path.with_name(path.stem + ".truth.json")
+        if truth.is_file():
+            flights.append((path, json.loads(truth.read_text())))
+    return flights
+
+
+def run(args: argparse.Namespace) -> int:
+    from fdi_service.commands.replay import with_airframe
+    from fdi_service.evaluation.scoring import format_scores, score_flight, summarise
+    from fdi_service.identification.identify import IdentifyError
+    from fdi_service.identification.servo_map import ServoMapError
+    from fdi_service.replay import ReplayError, replay_log
+
+    if not args.dir.is_dir():
+        print(f"fdi-service score: {args.dir}: no such folder", file=sys.stderr)
+        return 2
+    flights = find_flights(args.dir)
+    if not flights:
+        print(
+            f"fdi-service score: {args.dir}: no log with a .truth.json beside it", file=sys.stderr
+        )
+        return 2
+    config = with_airframe(load_config(args.config), args.airframe)
+    try:
+        monitors = _leave_one_out(flights, args, config) if args.leave_one_out else None
+    except (IdentifyError, ServoMapError) as exc:
+        print(f"fdi-service score: {exc}", file=sys.stderr)
+        return 2
+    scores = []
+    for i, (path, truth) in enumerate(flights):
+        monitor = monitors[i] if monitors else None
+        try:
+            result = replay_log(path, config, monitor=monitor)
+        except ReplayError as exc:
+            print(f"fdi-service score: {exc}", file=sys.stderr)
+            return 1
+        scores.append(score_flight(result.report, truth, args.window))
+    summary = summarise(scores, args.window)
+    if args.json:
+        print(json.dumps({"flights": scores, "summary": summary}, indent=2, allow_nan=False))
+    else:
+        print(format_scores(scores, summary))
+    return 0
+
+
+def _leave_one_out(
+    flights: list[tuple[Path, dict[str, Any]]], args: argparse.Namespace, config: dict[str, Any]
+) -> list[Any]:
+    from fdi_service.command_monitor import CommandMonitor
+    from fdi_service.identification.airframe_file import load_identified
+    from fdi_service.identification.identify import (
+        IdentifyOptions,
+        Inputs,
+        LogSpec,
+        identify,
+        read_inputs,
+    )
+    from fdi_service.identification.servo_map import parse_servo_map
+
+    options = IdentifyOptions.from_config(config.get("identify"))
+    specs = []
+    for path, truth in flights:
+        onset = truth.get("failure_start_s")
+        specs.append(LogSpec(path, ((0.0, float(onset)),) if onset else ()))
+    servo_map = parse_servo_map(args.servos) if args.servos else None
+    inputs = read_inputs(specs, servo_map, options.dt)
+    monitors = []
+    for i in range(len(flights)):
+        others = Inputs(
+            [f for j, f in enumerate(inputs.flights) if j != i],
+            inputs.servo_map,
+            [s for j, s in enumerate(inputs.sources) if j != i],
+        )
+        doc, _ = identify(others, options, name=f"without-{flights[i][0].stem}")
+        airframe = load_identified(doc, f"leave-one-out fold {i}")
+        monitors.append(CommandMonitor(airframe, config.get("ingest")))
+    return monitors

@@ -1,0 +1,252 @@
+"""The autopilot's command path as actuator hypotheses: is each servo output doing what the
+autopilot's own loop asks of it? (Pure numpy, no I/O.)
+
+ALFA-style failures are injected inside the autopilot, so the logged servo output is the one
+*after* the failure, and an aircraft model driven by it sees a consistent aircraft. What gives
+the failure away is the command path: an output that stops following the loop (throttle at idle
+in cruise, a surface frozen while the roll demand swings). Each servo output y_c is predicted
+from the autopilot's demands and the aircraft's state (the regressors phi, see
+:func:`regressors`), identified from nominal flight:
+
+    y_c(k) = theta_c' phi(k) + b_c(k) + e_c(k),   b_c random walk (q_c), e_c ~ N(0, sigma_c^2)
+
+b_c follows the autopilot's integrators and trims. A scalar Kalman filter per channel gives the
+innovation nu = y - theta' phi - b with variance S = P + sigma^2 (the paper's eq. 18 NQI, one
+channel at a time); two tests per channel run on the steps where a servo sample is fresh:
+
+- residual: the sum of nu^2/S over the last ``window`` fresh samples exceeds ``threshold``
+  (one-sided for the throttle: only less thrust than the loop asks for is an engine failure);
+- frozen: the output has not changed for ``frozen_samples`` fresh samples (b held meanwhile) and
+  stands more than ``frozen_threshold`` innovation sigmas from the loop's prediction (a surface
+  stuck while the loop drives it, a throttle at idle while the loop asks for power).
+
+Thresholds are set by the identification from the nominal data (max statistic times a margin).
+A detection names the part (the channel with the largest statistic over its threshold) and is
+held: the output of a failed actuator looking normal again is not the fault being gone.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Regressors, built from the named signals; "abs:x" is |x|, "lag:x" is x three steps earlier.
+REGRESSORS: tuple[str, ...] = (
+    "bias",
+    "nav_roll",
+    "nav_pitch",
+    "roll",
+    "pitch",
+    "abs:roll",
+    "p",
+    "q",
+    "r",
+    "aspd_error",
+    "alt_error",
+    "climb",
+    "lag:nav_roll",
+    "lag:nav_pitch",
+    "lag:roll",
+    "lag:pitch",
+    "lag:aspd_error",
+    "lag:alt_error",
+)
+LAG_STEPS = 3
+
+
+def needed_signals(regressors: Sequence[str]) -> tuple[str, ...]:
+    names = []
+    for name in regressors:
+        base = name.split(":", 1)[-1]
+        if base != "bias" and base not in names:
+            names.append(base)
+    return tuple(names)
+
+
+def regressors(
+    names: Sequence[str], current: Mapping[str, float], lagged: Mapping[str, float]
+) -> np.ndarray:
+    """phi(k) for the regressor ``names`` from this step's and the lagged step's signals."""
+    out = np.empty(len(names))
+    for i, name in enumerate(names):
+        kind, _, base = name.rpartition(":")
+        if name == "bias":
+            out[i] = 1.0
+        elif kind == "abs":
+            out[i] = abs(current.get(base, math.nan))
+        elif kind == "lag":
+            out[i] = lagged.get(base, math.nan)
+        else:
+            out[i] = current.get(name, math.nan)
+    return out
+
+
+@dataclass(frozen=True)
+class ChannelModel:
+    """One servo output's identified command path and its tests."""
+
+    name: str  # part: elevator, throttle, rudder, aileron, aileron_left, aileron_right
+    theta: np.ndarray  # over the regressors
+    sigma: float  # white output noise, us
+    drift: float  # random-walk std of b per second, us/sqrt(s)
+    direction: str = "both"  # "low": only an output below the prediction counts (throttle)
+    threshold: float = math.inf  # residual test: windowed sum of nu^2/S
+    frozen_threshold: float = math.inf  # frozen test: prediction range while frozen, in sigma
+
+
+@dataclass(frozen=True)
+class CommandPathModel:
+    dt: float
+    regressors: tuple[str, ...]
+    channels: tuple[ChannelModel, ...]
+    modes: tuple[int, ...] = ()  # autopilot modes the model holds in (empty: any)
+    window: int = 3  # fresh samples in the residual test's window
+    frozen_samples: int = 4  # identical fresh samples before the frozen test applies
+    startup_s: float = 5.0  # seconds of complete regressors before the tests are armed
+    delay_s: float = 1.0  # the tests compare with b as it was this long ago (see module doc)
+
+
+@dataclass(frozen=True)
+class Finding:
+    channel: str
+    test: str  # "residual" or "frozen"
+    statistic: float
+    threshold: float
+
+    @property
+    def ratio(self) -> float:
+        return self.statistic / self.threshold
+
+
+@dataclass
+class _ChannelState:
+    bias: float = math.nan
+    variance: float = 0.0
+    window: list[float] = field(default_factory=list)
+    past_bias: list[tuple[float, float]] = field(default_factory=list)  # (time, b) fresh steps
+    last_output: float = math.nan
+    run: int = 0
+    run_bias: float = math.nan  # b as it was delay_s before the run of repeated outputs began
+
+
+@dataclass(frozen=True)
+class CommandStep:
+    """What the command path said at one step (statistics are NaN where not tested)."""
+
+    observable: bool  # regressors complete, in a known mode, past start-up
+    predicted: np.ndarray  # theta' phi + b per channel (us)
+    residual_stat: np.ndarray  # windowed sum of nu^2/S
+    frozen_stat: np.ndarray  # gap of a frozen output from the prediction, innovation sigmas
+    findings: tuple[Finding, ...]
+
+
+class CommandPathDetector:
+    """Feed one grid step at a time: signals by name, servo outputs by channel, fresh flags."""
+
+    def __init__(self, model: CommandPathModel) -> None:
+        self.model = model
+        self.names = tuple(c.name for c in model.channels)
+        self._history: list[dict[str, float]] = []
+        self._states = [_ChannelState() for _ in model.channels]
+        self._ready_s = 0.0
+        self._time_s = 0.0
+
+    def reset(self) -> None:
+        self.__init__(self.model)
+
+    def step(
+        self,
+        signals: Mapping[str, float],
+        outputs: Mapping[str, float],
+        fresh: Mapping[str, bool],
+    ) -> CommandStep:
+        model = self.model
+        self._history.append(dict(signals))
+        if len(self._history) > LAG_STEPS + 1:
+            self._history.pop(0)
+        lagged = self._history[0] if len(self._history) > LAG_STEPS else {}
+        phi = regressors(model.regressors, signals, lagged)
+        n = len(model.channels)
+        predicted = np.full(n, math.nan)
+        residual_stat = np.full(n, math.nan)
+        frozen_stat = np.full(n, math.nan)
+        mode = signals.get("mode", math.nan)
+        known_mode = not model.modes or (mode == mode and int(mode) in model.modes)
+        if not (np.all(np.isfinite(phi)) and known_mode):
+            self._ready_s = 0.0
+            for state in self._states:
+                state.run, state.window = 0, []
+            return CommandStep(False, predicted, residual_stat, frozen_stat, ())
+        self._ready_s += model.dt
+        self._time_s += model.dt
+        armed = self._ready_s >= model.startup_s
+        findings = []
+        for i, (channel, state) in enumerate(zip(model.channels, self._states, strict=True)):
+            y = outputs.get(channel.name, math.nan)
+            base = float(channel.theta @ phi)
+            if math.isnan(state.bias):  # start b where the output is
+                if math.isnan(y):
+                    continue
+                state.bias, state.variance = y - base, channel.sigma**2
+            state.variance += channel.drift**2 * model.dt
+            predicted[i] = base + state.bias
+            if not (fresh.get(channel.name, False) and math.isfinite(y)):
+                continue
+            residual_stat[i], frozen_stat[i] = self._update(channel, state, y, predicted[i], base)
+            if not armed:
+                continue
+            if residual_stat[i] > channel.threshold:
+                findings.append(
+                    Finding(channel.name, "residual", residual_stat[i], channel.threshold)
+                )
+            if frozen_stat[i] > channel.frozen_threshold:
+                findings.append(
+                    Finding(channel.name, "frozen", frozen_stat[i], channel.frozen_threshold)
+                )
+        return CommandStep(armed, predicted, residual_stat, frozen_stat, tuple(findings))
+
+    def _delayed_bias(self, state: _ChannelState) -> float:
+        """b as it was ``delay_s`` ago (the oldest kept value until there is one that old)."""
+        horizon = self._time_s - self.model.delay_s
+        while len(state.past_bias) > 1 and state.past_bias[1][0] <= horizon:
+            state.past_bias.pop(0)
+        return state.past_bias[0][1] if state.past_bias else state.bias
+
+    def _update(
+        self, channel: ChannelModel, state: _ChannelState, y: float, predicted: float, base: float
+    ) -> tuple[float, float]:
+        """One fresh sample: the scalar Kalman update of b and both test statistics.
+
+        While the output repeats itself, b is held: a frozen output says nothing new about the
+        loop's integrators, and letting b follow it would explain a stuck actuator away. The
+        frozen statistic is the gap, in innovation standard deviations, between the repeated
+        output and the loop's prediction (a surface stuck while the demand moves, a throttle at
+        idle while the loop wants power).
+        """
+        repeated = y == state.last_output
+        state.last_output = y
+        state.run = state.run + 1 if repeated else 1
+        past = self._delayed_bias(state)
+        if state.run == 1:
+            state.run_bias = past
+        delayed = y - (base + past)
+        delayed_variance = 2.0 * channel.sigma**2 + channel.drift**2 * self.model.delay_s
+        counts = channel.direction == "both" or delayed < 0.0
+        state.window.append(delayed * delayed / delayed_variance if counts else 0.0)
+        if len(state.window) > self.model.window:
+            state.window.pop(0)
+        if not repeated:
+            innovation = y - predicted
+            variance = state.variance + channel.sigma**2
+            gain = state.variance / variance
+            state.bias += gain * innovation
+            state.variance *= 1.0 - gain
+        state.past_bias.append((self._time_s, state.bias))
+        frozen = 0.0
+        if state.run >= self.model.frozen_samples:
+            gap = (y - base - state.run_bias) / math.sqrt(delayed_variance)
+            frozen = max(-gap if channel.direction == "low" else abs(gap), 0.0)
+        return float(sum(state.window)), frozen

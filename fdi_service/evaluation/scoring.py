@@ -1,0 +1,130 @@
+"""Score a replay report against a ground-truth file (the ALFA ``.truth.json`` format).
+
+Per flight: the first detection at or after the failure onset, its delay, class and channel,
+and the false alarms (detections before the onset, or any in a flight without a failure).
+Overall: recall within the window, mean and max delay, precision, false alarms per flight hour,
+class and channel (part) accuracy. failure_type "engine" is the throttle channel; the three
+aileron subtypes are the part "aileron", and left/right is scored apart where it is known.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+PART_OF_CHANNEL = {
+    "throttle": "engine",
+    "elevator": "elevator",
+    "rudder": "rudder",
+    "aileron": "aileron",
+    "aileron_left": "aileron",
+    "aileron_right": "aileron",
+}
+SIDE_OF_SUBTYPE = {"left_stuck_zero": "aileron_left", "right_stuck_zero": "aileron_right"}
+
+
+def score_flight(
+    report: Mapping[str, Any], truth: Mapping[str, Any], window_s: float
+) -> dict[str, Any]:
+    onset = truth.get("failure_start_s")
+    failure = truth.get("failure_type")
+    if failure in (None, "none", "") or onset is None:
+        failure, onset = None, None
+    detections = [e for e in report["events"] if e["type"] == "detected"]
+    before = [e for e in detections if onset is None or e["time_s"] < onset]
+    after = [e for e in detections if onset is not None and e["time_s"] >= onset]
+    first = after[0] if after else None
+    isolated = [
+        e
+        for e in report["events"]
+        if e["type"] == "isolated" and first and e["step"] >= first["step"]
+    ]
+    named = isolated[0] if isolated else first
+    delay = None if first is None else round(first["time_s"] - onset, 3)
+    channel = named["channel"] if named else None
+    return {
+        "log": report["stats"].get("log"),
+        "failure_type": failure,
+        "failure_subtype": truth.get("failure_subtype"),
+        "failure_start_s": onset,
+        "first_detected_s": None if first is None else first["time_s"],
+        "delay_s": delay,
+        "detected_in_window": delay is not None and delay <= window_s,
+        "fault_class": named["fault_class"] if named else None,
+        "channel": channel,
+        "part_right": channel is not None and PART_OF_CHANNEL.get(channel) == failure,
+        "side_right": _side_right(truth, isolated),
+        "false_alarms": len(before),
+        "duration_s": report["stats"].get("log_duration_s", 0.0),
+    }
+
+
+def _side_right(truth: Mapping[str, Any], isolated: Sequence[Mapping[str, Any]]) -> bool | None:
+    side = SIDE_OF_SUBTYPE.get(truth.get("failure_subtype") or "")
+    if side is None:
+        return None
+    return bool(isolated) and isolated[0]["channel"] == side
+
+
+def summarise(flights: Sequence[Mapping[str, Any]], window_s: float) -> dict[str, Any]:
+    failures = [f for f in flights if f["failure_type"]]
+    detected = [f for f in failures if f["detected_in_window"]]
+    delays = [f["delay_s"] for f in detected]
+    false_alarms = sum(f["false_alarms"] for f in flights)
+    hours = sum(f["duration_s"] or 0.0 for f in flights) / 3600.0
+    true_positives = len(detected)
+    sides = [f["side_right"] for f in failures if f["side_right"] is not None]
+
+    def ratio(a: float, b: float) -> float | None:
+        return None if b == 0 else round(a / b, 4)
+
+    return {
+        "window_s": window_s,
+        "flights": len(flights),
+        "failures": len(failures),
+        "detected": true_positives,
+        "recall": ratio(true_positives, len(failures)),
+        "mean_delay_s": round(sum(delays) / len(delays), 3) if delays else None,
+        "max_delay_s": max(delays) if delays else None,
+        "precision": ratio(true_positives, true_positives + false_alarms),
+        "false_alarms": false_alarms,
+        "flights_with_false_alarms": sum(1 for f in flights if f["false_alarms"]),
+        "false_alarms_per_hour": round(false_alarms / hours, 3) if hours else None,
+        "class_accuracy": ratio(
+            sum(f["fault_class"] == "actuator" for f in detected), len(detected)
+        ),
+        "channel_accuracy": ratio(sum(f["part_right"] for f in detected), len(detected)),
+        "side_accuracy": ratio(sum(sides), len(sides)),
+        "flight_hours": round(hours, 4),
+    }
+
+
+def format_scores(flights: Sequence[Mapping[str, Any]], summary: Mapping[str, Any]) -> str:
+    def num(value: Any, fmt: str = "6.2f") -> str:
+        return (
+            "-"
+            if value is None or (isinstance(value, float) and math.isnan(value))
+            else format(value, fmt)
+        )
+
+    lines = [
+        f"  {'log':58s} {'failure':9s} {'onset':>7s} {'delay':>6s} {'class':9s} {'part':14s} FA"
+    ]
+    for f in flights:
+        name = str(f["log"]).rsplit("/", 1)[-1][:58]
+        lines.append(
+            f"  {name:58s} {f['failure_type'] or '-':9s} {num(f['failure_start_s'], '7.1f')} "
+            f"{num(f['delay_s'])} {f['fault_class'] or '-':9s} {f['channel'] or '-':14s} "
+            f"{f['false_alarms']}"
+        )
+    s = summary
+    lines.append(
+        f"  recall {num(s['recall'], '.3f')} within {s['window_s']:g} s "
+        f"({s['detected']}/{s['failures']}), mean delay {num(s['mean_delay_s'])} s, max "
+        f"{num(s['max_delay_s'])} s; precision {num(s['precision'], '.3f')}; false alarms "
+        f"{s['false_alarms']} in {s['flights_with_false_alarms']} flights "
+        f"({num(s['false_alarms_per_hour'], '.1f')}/h); class {num(s['class_accuracy'], '.3f')}, "
+        f"part {num(s['channel_accuracy'], '.3f')}, left/right {num(s['side_accuracy'], '.3f')}"
+    )
+    return "\n".join(lines)

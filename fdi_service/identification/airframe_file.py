@@ -1,0 +1,216 @@
+"""The identified airframe file: plain TOML with a schema version, read back strictly.
+
+Written by ``fdi-service identify``; read by the monitor (``--airframe FILE|NAME``). It holds
+what the monitor runs on (the grid, the signals, the servo map, the command-path model with its
+thresholds) and where it came from (the logs with their SHA-256 and segments, the fit figures,
+the date), so a reader can tell what was flown and how well the model fits.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from fdi_service.config import ConfigError
+from fdi_service.estimation.command_path import ChannelModel, CommandPathModel
+from fdi_service.identification.servo_map import ServoMap, ServoMapError, servo_map_from_table
+
+FORMAT = "identified"
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class IdentifiedAirframe:
+    name: str
+    description: str
+    source: str
+    servo_map: ServoMap
+    signals: dict[str, tuple[str, ...]]
+    command_path: CommandPathModel
+    provenance: dict[str, Any]
+    fit: dict[str, Any]
+
+    format: str = FORMAT
+
+
+# ----------------------------------------------------------------------------- writing
+def _value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        if math.isnan(value):
+            return "nan"
+        return repr(float(f"{value:.9g}"))
+    if isinstance(value, str):
+        escaped = value.replace("\\", "\\\\").replace('"', '\\"')
+        return f'"{escaped}"'
+    if isinstance(value, list | tuple | np.ndarray):
+        return "[" + ", ".join(_value(v) for v in list(value)) + "]"
+    if isinstance(value, np.generic):
+        return _value(value.item())
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{_key(k)} = {_value(v)}" for k, v in value.items()) + "}"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+def _key(key: str) -> str:
+    bare = key.replace("_", "").replace("-", "").isalnum()
+    return key if bare else _value(key)
+
+
+def to_toml(doc: Mapping[str, Any], comment: str = "") -> str:
+    """A small TOML writer for our files: scalars and arrays first, then tables in order."""
+    lines = [f"# {line}" if line else "#" for line in comment.splitlines()]
+    _emit(doc, [], lines)
+    return "\n".join(lines).strip() + "\n"
+
+
+def _emit(table: Mapping[str, Any], path: list[str], lines: list[str]) -> None:
+    nested = {}
+    for key, value in table.items():
+        if (isinstance(value, Mapping) and not _inline(value)) or (
+            isinstance(value, list) and value and all(isinstance(v, Mapping) for v in value)
+        ):
+            nested[key] = value
+        else:
+            lines.append(f"{_key(key)} = {_value(value)}")
+    for key, value in nested.items():
+        full = ".".join(_key(k) for k in [*path, key])
+        if isinstance(value, list):
+            for item in value:
+                lines += ["", f"[[{full}]]"]
+                _emit(item, [*path, key], lines)
+        else:
+            lines += ["", f"[{full}]"]
+            _emit(value, [*path, key], lines)
+
+
+def _inline(value: Mapping[str, Any]) -> bool:
+    return all(not isinstance(v, Mapping | list) for v in value.values()) and len(value) <= 3
+
+
+def airframe_document(
+    name: str,
+    description: str,
+    servo_map: ServoMap,
+    signals: Mapping[str, tuple[str, ...]],
+    model: CommandPathModel,
+    provenance: Mapping[str, Any],
+    fit: Mapping[str, Any],
+) -> dict[str, Any]:
+    return {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "name": name,
+        "description": description,
+        "provenance": dict(provenance),
+        "servos": {**servo_map.as_table()},
+        "signals": {k: list(v) for k, v in signals.items()},
+        "command_path": {
+            "dt": model.dt,
+            "regressors": list(model.regressors),
+            "modes": list(model.modes),
+            "window": model.window,
+            "frozen_samples": model.frozen_samples,
+            "startup_s": model.startup_s,
+            "channel": [
+                {
+                    "name": c.name,
+                    "direction": c.direction,
+                    "sigma_us": c.sigma,
+                    "drift_us_per_sqrt_s": c.drift,
+                    "threshold": c.threshold,
+                    "frozen_threshold_sigma": c.frozen_threshold,
+                    "theta": [float(v) for v in c.theta],
+                }
+                for c in model.channels
+            ],
+        },
+        "fit": dict(fit),
+    }
+
+
+# ----------------------------------------------------------------------------- reading
+def _need(table: Mapping[str, Any], key: str, where: str, kind: type | tuple) -> Any:
+    if key not in table:
+        raise ConfigError(f"{where}{key}", None, "is missing")
+    value = table[key]
+    if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+        raise ConfigError(f"{where}{key}", value, f"must be {getattr(kind, '__name__', kind)}")
+    return value
+
+
+def _number(table: Mapping[str, Any], key: str, where: str, positive: bool = False) -> float:
+    value = float(_need(table, key, where, int | float))
+    if math.isnan(value) or (positive and not value > 0):
+        raise ConfigError(f"{where}{key}", value, "must be a positive number")
+    return value
+
+
+def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
+    """Check and load an identified airframe document; ConfigError names the bad key."""
+    version = doc.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise ConfigError(
+            "schema_version",
+            version,
+            f"{source} is an identified airframe of schema {version}; this monitor reads "
+            f"schema {SCHEMA_VERSION} (run fdi-service identify again)",
+        )
+    try:
+        servo_map = servo_map_from_table(_need(doc, "servos", "", dict))
+    except ServoMapError as exc:
+        raise ConfigError("servos", doc.get("servos"), str(exc)) from exc
+    signals = {str(k): tuple(str(s) for s in v) for k, v in _need(doc, "signals", "", dict).items()}
+    cp = _need(doc, "command_path", "", dict)
+    regressors = tuple(str(r) for r in _need(cp, "regressors", "command_path.", list))
+    channels = []
+    for i, ch in enumerate(_need(cp, "channel", "command_path.", list)):
+        where = f"command_path.channel[{i}]."
+        theta = np.asarray(_need(ch, "theta", where, list), dtype=float)
+        if theta.shape != (len(regressors),):
+            raise ConfigError(f"{where}theta", len(theta), f"needs {len(regressors)} values")
+        direction = _need(ch, "direction", where, str)
+        if direction not in ("both", "low"):
+            raise ConfigError(f"{where}direction", direction, "must be 'both' or 'low'")
+        channels.append(
+            ChannelModel(
+                name=_need(ch, "name", where, str),
+                theta=theta,
+                sigma=_number(ch, "sigma_us", where, positive=True),
+                drift=_number(ch, "drift_us_per_sqrt_s", where, positive=True),
+                direction=direction,
+                threshold=_number(ch, "threshold", where, positive=True),
+                frozen_threshold=_number(ch, "frozen_threshold_sigma", where, positive=True),
+            )
+        )
+    unknown = {c.name for c in channels} - set(servo_map.channels)
+    if unknown:
+        raise ConfigError("command_path.channel", sorted(unknown), "not in the [servos] map")
+    model = CommandPathModel(
+        dt=_number(cp, "dt", "command_path.", positive=True),
+        regressors=regressors,
+        channels=tuple(channels),
+        modes=tuple(int(m) for m in cp.get("modes", [])),
+        window=int(_number(cp, "window", "command_path.", positive=True)),
+        frozen_samples=int(_number(cp, "frozen_samples", "command_path.", positive=True)),
+        startup_s=_number(cp, "startup_s", "command_path."),
+    )
+    return IdentifiedAirframe(
+        name=str(doc.get("name", "")),
+        description=str(doc.get("description", "")),
+        source=source,
+        servo_map=servo_map,
+        signals=signals,
+        command_path=model,
+        provenance=dict(doc.get("provenance", {})),
+        fit=dict(doc.get("fit", {})),
+    )

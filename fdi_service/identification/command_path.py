@@ -1,0 +1,182 @@
+"""Identify the command path (each servo output from the autopilot's demands) from nominal flight.
+
+Least squares with a small ridge term on standardised regressors (scipy.linalg.lstsq), on the
+steps where that servo's sample is fresh; the noise split into a white part sigma and a random
+walk (the autopilot's integrators) from the variance of the residual's differences at two lags:
+var(r(k+L) - r(k)) = 2 sigma^2 + L dt q^2. Thresholds are calibrated by running the online
+detector itself (fdi_service.estimation.command_path) over the nominal data: the largest
+statistic seen, times a margin, so nominal flight raises no alarm with that margin.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+import scipy.linalg
+
+from fdi_service.estimation.command_path import (
+    LAG_STEPS,
+    ChannelModel,
+    CommandPathDetector,
+    CommandPathModel,
+)
+
+#: The throttle is tested one-sided: an engine failure gives less thrust, never more.
+ONE_SIDED = {"throttle": "low"}
+SIGMA_FLOOR_US = 2.0  # below PWM quantisation no output is that repeatable
+RIDGE = 1e-3
+
+
+@dataclass(frozen=True)
+class FlightArrays:
+    """One log (or segment) on the grid: signals and servo channels by name, NaN = absent."""
+
+    name: str
+    time_s: np.ndarray
+    signals: dict[str, np.ndarray]
+    outputs: dict[str, np.ndarray]  # channel -> PWM us
+    fresh: dict[str, np.ndarray]  # channel -> bool
+    use: np.ndarray  # bool: steps inside the nominal segments asked for
+
+    def select(self, mask: np.ndarray) -> FlightArrays:
+        return replace(self, use=self.use & mask)
+
+
+def regressor_matrix(flight: FlightArrays, names: Sequence[str]) -> np.ndarray:
+    """phi(k) for every step (rows), the same columns as the online detector builds."""
+    columns = []
+    for name in names:
+        kind, _, base = name.rpartition(":")
+        if name == "bias":
+            columns.append(np.ones(len(flight.time_s)))
+        elif kind == "abs":
+            columns.append(np.abs(flight.signals[base]))
+        elif kind == "lag":
+            values = flight.signals[base]
+            lagged = np.full_like(values, math.nan)
+            lagged[LAG_STEPS:] = values[:-LAG_STEPS]
+            columns.append(lagged)
+        else:
+            columns.append(flight.signals[name])
+    return np.column_stack(columns)
+
+
+def in_modes(flight: FlightArrays, modes: Sequence[int]) -> np.ndarray:
+    mode = flight.signals.get("mode")
+    if not modes or mode is None:
+        return np.ones(len(flight.time_s), dtype=bool)
+    return np.isin(np.nan_to_num(mode, nan=-1).astype(int), list(modes))
+
+
+def fit_channel(
+    flights: Sequence[FlightArrays], name: str, regressors: Sequence[str], dt: float
+) -> tuple[ChannelModel, dict[str, float]]:
+    xs, ys, residual_runs = [], [], []
+    for flight in flights:
+        phi = regressor_matrix(flight, regressors)
+        y = flight.outputs[name]
+        ok = flight.use & flight.fresh[name] & np.isfinite(y) & np.all(np.isfinite(phi), axis=1)
+        xs.append(phi[ok])
+        ys.append(y[ok])
+    x, y = np.vstack(xs), np.concatenate(ys)
+    if len(y) < 3 * x.shape[1]:
+        raise ValueError(f"{name}: only {len(y)} usable servo samples in the nominal data")
+    scale = np.where(x.std(axis=0) > 0, x.std(axis=0), 1.0)
+    scale[0] = 1.0  # the bias column
+    xs_ = x / scale
+    augmented = np.vstack([xs_, math.sqrt(RIDGE * len(y)) * np.eye(x.shape[1])[1:]])
+    target = np.concatenate([y, np.zeros(x.shape[1] - 1)])
+    solution, *_ = scipy.linalg.lstsq(augmented, target)
+    theta = solution / scale
+    for flight in flights:  # residual time series per flight, for the noise split
+        phi = regressor_matrix(flight, regressors)
+        out = flight.outputs[name]
+        ok = flight.use & flight.fresh[name] & np.isfinite(out) & np.all(np.isfinite(phi), axis=1)
+        residual_runs.append((flight.time_s[ok], out[ok] - phi[ok] @ theta))
+    sigma, drift = _noise_split(residual_runs)
+    channel = ChannelModel(
+        name=name,
+        theta=theta,
+        sigma=max(sigma, SIGMA_FLOOR_US),
+        drift=drift,
+        direction=ONE_SIDED.get(name, "both"),
+    )
+    static = y - x @ theta
+    return channel, {"samples": len(y), "static_residual_std_us": float(static.std())}
+
+
+def _noise_split(runs: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float]:
+    """White sigma and random-walk q (per sqrt(s)) from lag-1 and lag-L difference variances."""
+    short, long_, gaps = [], [], []
+    lag = 10
+    for times, residual in runs:
+        if len(residual) <= lag:
+            continue
+        short.append(np.diff(residual))
+        long_.append(residual[lag:] - residual[:-lag])
+        gaps.append((np.median(np.diff(times)), np.median(times[lag:] - times[:-lag])))
+    if not short:
+        return SIGMA_FLOOR_US, 1.0
+    v1 = float(np.var(np.concatenate(short)))
+    v_lag = float(np.var(np.concatenate(long_)))
+    t1, t_lag = (float(np.median([g[i] for g in gaps])) for i in (0, 1))
+    q2 = max((v_lag - v1) / max(t_lag - t1, 1e-6), 0.0)
+    sigma2 = max((v1 - q2 * t1) / 2.0, SIGMA_FLOOR_US**2)
+    return math.sqrt(sigma2), max(math.sqrt(q2), 1e-3)
+
+
+def run_detector(model: CommandPathModel, flight: FlightArrays) -> tuple[np.ndarray, np.ndarray]:
+    """Residual and frozen statistics of every channel at every step (NaN where untested)."""
+    detector = CommandPathDetector(model)
+    names = tuple(flight.signals)
+    n, m = len(flight.time_s), len(model.channels)
+    residual = np.full((n, m), math.nan)
+    frozen = np.full((n, m), math.nan)
+    for k in range(n):
+        if not flight.use[k]:
+            if k and flight.use[k - 1]:
+                detector.reset()  # a segment boundary: the tests start again
+            continue
+        signals = {name: float(flight.signals[name][k]) for name in names}
+        outputs = {c: float(flight.outputs[c][k]) for c in flight.outputs}
+        fresh = {c: bool(flight.fresh[c][k]) for c in flight.fresh}
+        step = detector.step(signals, outputs, fresh)
+        if step.observable:
+            residual[k], frozen[k] = step.residual_stat, step.frozen_stat
+    return residual, frozen
+
+
+def calibrate(
+    model: CommandPathModel,
+    flights: Sequence[FlightArrays],
+    margin: float,
+    residual_margin: float,
+) -> tuple[CommandPathModel, dict[str, dict[str, float]]]:
+    """Thresholds = a margin x the largest nominal statistic (with chi-square / 6-sigma floors).
+
+    The residual test gets the wider margin: its nominal peaks come from the loop's own fast
+    transients (a TECS throttle cut, a gust), which a flight not seen in the fit may exceed;
+    the frozen test's statistic is small in nominal flight by construction.
+    """
+    from scipy.special import chdtri
+
+    floor_residual = float(chdtri(model.window, 1e-6))
+    floor_frozen = 6.0
+    peaks = np.zeros((2, len(model.channels)))
+    for flight in flights:
+        residual, frozen = run_detector(model, flight)
+        peaks[0] = np.fmax(peaks[0], np.nanmax(np.nan_to_num(residual, nan=0.0), axis=0))
+        peaks[1] = np.fmax(peaks[1], np.nanmax(np.nan_to_num(frozen, nan=0.0), axis=0))
+    channels, figures = [], {}
+    for i, channel in enumerate(model.channels):
+        threshold = max(residual_margin * peaks[0, i], floor_residual)
+        frozen_threshold = max(margin * peaks[1, i], floor_frozen)
+        channels.append(replace(channel, threshold=threshold, frozen_threshold=frozen_threshold))
+        figures[channel.name] = {
+            "nominal_peak_residual": float(peaks[0, i]),
+            "nominal_peak_frozen_sigma": float(peaks[1, i]),
+        }
+    return replace(model, channels=tuple(channels)), figures

@@ -1,0 +1,96 @@
+"""The fit report: per channel, prediction errors on held-out data against the channel's noise,
+and a warning where the data does not excite a channel."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from fdi_service.estimation.command_path import CommandPathModel
+from fdi_service.identification.command_path import FlightArrays, regressor_matrix
+
+HORIZON = 10  # steps of the multi-step prediction (b frozen over it)
+EXCITATION_SIGMA = 3.0  # an output moving less than this many sigma is not excited
+
+
+def _errors(model: CommandPathModel, flights: Sequence[FlightArrays], index: int) -> np.ndarray:
+    """One-step and HORIZON-step errors: b from the fresh samples before, frozen ahead."""
+    channel = model.channels[index]
+    one, many = [], []
+    for flight in flights:
+        phi = regressor_matrix(flight, model.regressors)
+        y = flight.outputs[channel.name]
+        ok = flight.use & flight.fresh[channel.name] & np.isfinite(y)
+        ok &= np.all(np.isfinite(phi), axis=1)
+        idx = np.flatnonzero(ok)
+        if len(idx) < 3:
+            continue
+        residual = y[idx] - phi[idx] @ channel.theta
+        one.append(np.diff(residual))  # b = the previous sample's offset
+        times = flight.time_s[idx]
+        for j in range(len(idx)):
+            back = np.searchsorted(times, times[j] - HORIZON * model.dt, side="right") - 1
+            if back >= 0:
+                many.append(residual[j] - residual[back])
+    if not one:
+        return np.array([np.nan, np.nan])
+    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
+    return np.array([rms(np.concatenate(one)), rms(np.array(many)) if many else np.nan])
+
+
+def fit_report(
+    holdout_model: CommandPathModel,
+    model: CommandPathModel,
+    held: Sequence[FlightArrays],
+    flights: Sequence[FlightArrays],
+    options: Any,
+) -> dict[str, Any]:
+    channels: dict[str, dict[str, Any]] = {}
+    warnings: list[str] = []
+    for i, channel in enumerate(model.channels):
+        one, many = _errors(holdout_model, held, i)
+        values = np.concatenate(
+            [f.outputs[channel.name][f.use & f.fresh[channel.name]] for f in flights]
+        )
+        values = values[np.isfinite(values)]
+        spread = float(values.std()) if len(values) else 0.0
+        channels[channel.name] = {
+            "samples": len(values),
+            "noise_sigma_us": round(channel.sigma, 2),
+            "drift_us_per_sqrt_s": round(channel.drift, 2),
+            "heldout_one_step_rms_us": round(one, 2),
+            f"heldout_{HORIZON}_step_rms_us": round(many, 2),
+            "output_std_us": round(spread, 2),
+            "threshold": round(channel.threshold, 2),
+            "frozen_threshold_sigma": round(channel.frozen_threshold, 2),
+        }
+        if spread < EXCITATION_SIGMA * channel.sigma or spread < 5.0:
+            warnings.append(
+                f"{channel.name}: output barely moves in the data (std {spread:.1f} us): "
+                "this mode is not excited and its tests will be weak"
+            )
+    return {
+        "flight_s": round(sum(int(f.use.sum()) for f in flights) * options.dt, 1),
+        "heldout_fraction": options.holdout_fraction,
+        "channels": channels,
+        "warnings": warnings,
+    }
+
+
+def format_report(report: dict[str, Any]) -> str:
+    lines = [
+        f"fit on {report['flight_s']:.0f} s of flight; errors on the last "
+        f"{100 * report['heldout_fraction']:.0f} % of each segment, held out of the fit",
+        f"  {'channel':14s} {'samples':>7s} {'noise us':>9s} {'1-step us':>10s} "
+        f"{HORIZON}-step us {'threshold':>10s}",
+    ]
+    for name, c in report["channels"].items():
+        lines.append(
+            f"  {name:14s} {c['samples']:7d} {c['noise_sigma_us']:9.1f} "
+            f"{c['heldout_one_step_rms_us']:10.1f} {c[f'heldout_{HORIZON}_step_rms_us']:11.1f} "
+            f"{c['threshold']:10.1f}"
+        )
+    lines += [f"  warning: {w}" for w in report["warnings"]]
+    return "\n".join(lines)

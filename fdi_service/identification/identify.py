@@ -1,0 +1,283 @@
+"""``identify``: nominal flight logs in, an identified airframe document and a fit report out.
+
+The steps: read each log on the grid; decide the servo map (flag, else the log's
+SERVOn_FUNCTION parameters); keep the in-flight steps inside the asked segments; fit each
+command-path channel (fdi_service.identification.command_path); report held-out prediction
+errors (fit on the first part of each segment, scored on the last part); refit on all of it;
+calibrate the thresholds on all of it. Bad input raises :class:`IdentifyError` with one line
+that names what is missing, before anything is written.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdi_service.estimation.command_path import REGRESSORS, CommandPathModel, needed_signals
+from fdi_service.identification.command_path import (
+    FlightArrays,
+    calibrate,
+    fit_channel,
+    in_modes,
+    regressor_matrix,
+)
+from fdi_service.identification.logs import LogContents, LogError, flight_arrays, read_log
+from fdi_service.identification.servo_map import (
+    ServoMap,
+    ServoMapError,
+    servo_map_from_parameters,
+)
+from fdi_service.identification.signals import DEFAULT_SIGNALS
+
+ALL_SERVOS = tuple(range(1, 17))
+
+
+class IdentifyError(ValueError):
+    """Input that cannot be identified from; the message is one line naming what is wrong."""
+
+
+@dataclass(frozen=True)
+class IdentifyOptions:
+    dt: float = 0.1
+    margin: float = 1.5  # frozen-test threshold = margin x the largest nominal statistic
+    residual_margin: float = 3.0  # the same for the residual test (see calibrate)
+    min_flight_s: float = 60.0  # in-flight data needed in all
+    min_groundspeed: float = 5.0  # m/s: below this the aircraft is taken as on the ground
+    holdout_fraction: float = 0.2  # last part of each segment, for the fit report
+    window: int = 3
+    frozen_samples: int = 3
+    startup_s: float = 5.0
+    min_mode_s: float = 10.0  # a mode counts as flown (and monitored) from this much data
+
+    @classmethod
+    def from_config(cls, section: dict[str, Any] | None) -> IdentifyOptions:
+        from fdi_service.config import section_to_dataclass
+
+        return section_to_dataclass(cls, dict(section or {}), "identify")
+
+
+@dataclass(frozen=True)
+class LogSpec:
+    path: Path
+    segments: tuple[tuple[float, float], ...] = ()  # seconds from the log's first frame
+
+    @property
+    def label(self) -> str:
+        spans = ",".join(f"{a:g}-{b:g}" for a, b in self.segments)
+        return f"{self.path.name}:{spans}" if spans else self.path.name
+
+
+def parse_log_spec(text: str) -> LogSpec:
+    """``LOG`` or ``LOG:START-END[,START-END...]`` (seconds from the log's first frame)."""
+    path_text, colon, spans = text.rpartition(":")
+    if not colon or not spans or (not spans[0].isdigit() and spans[0] != "."):
+        return LogSpec(Path(text))
+    segments = []
+    for span in spans.split(","):
+        start, dash, end = span.partition("-")
+        try:
+            a, b = float(start), float(end)
+        except ValueError:
+            raise IdentifyError(f"segment {span!r} of {text!r} must be START-END in s") from None
+        if not dash or not 0 <= a < b:
+            raise IdentifyError(f"segment {span!r} of {text!r} needs 0 <= START < END")
+        segments.append((a, b))
+    return LogSpec(Path(path_text), tuple(segments))
+
+
+@dataclass
+class Inputs:
+    """The logs read and cut to their nominal in-flight parts."""
+
+    flights: list[FlightArrays]
+    servo_map: ServoMap
+    sources: list[dict[str, Any]]
+
+
+def read_inputs(specs: Sequence[LogSpec], servo_map: ServoMap | None, dt: float) -> Inputs:
+    contents = []
+    for spec in specs:
+        try:
+            contents.append(read_log(spec.path, DEFAULT_SIGNALS, ALL_SERVOS, dt))
+        except LogError as exc:
+            raise IdentifyError(str(exc)) from exc
+    if servo_map is None:
+        servo_map = _map_from_logs(contents)
+    flights, sources = [], []
+    for spec, content in zip(specs, contents, strict=True):
+        _check_content(content, servo_map)
+        flight = flight_arrays(content, servo_map, spec.label)
+        flights.append(flight.select(_segment_mask(spec, flight, content)))
+        sources.append(
+            {
+                "log": spec.path.name,
+                "sha256": content.sha256,
+                "segments": [list(s) for s in spec.segments] or "whole",
+                "duration_s": round(content.duration_s, 3),
+            }
+        )
+    return Inputs(flights, servo_map, sources)
+
+
+def _map_from_logs(contents: Sequence[LogContents]) -> ServoMap:
+    for content in contents:
+        try:
+            found = servo_map_from_parameters(content.parameters)
+        except ServoMapError as exc:
+            raise IdentifyError(f"{content.path.name}: SERVOn_FUNCTION parameters: {exc}") from exc
+        if found is not None:
+            return found
+    raise IdentifyError(
+        "no SERVOn_FUNCTION parameters in the logs: give the servo map with --servos "
+        "(e.g. 2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right)"
+    )
+
+
+def _check_content(content: LogContents, servo_map: ServoMap) -> None:
+    name = content.path.name
+    if not content.steps:
+        raise IdentifyError(f"{name}: no MAVLink or DataFlash data")
+    if not content.servos_seen:
+        raise IdentifyError(f"{name}: no servo outputs (SERVO_OUTPUT_RAW or RCOU)")
+    values = np.vstack([s.values for s in content.steps])
+    column = {n: i for i, n in enumerate(content.names)}
+    for servo in servo_map.servos:
+        if not np.isfinite(values[:, column[f"servo{servo}"]]).any():
+            raise IdentifyError(f"{name}: servo {servo} ({servo_map.outputs[servo]}) never set")
+    for signal in (*needed_signals(REGRESSORS), "airspeed"):
+        if not np.isfinite(values[:, column[signal]]).any():
+            where = " or ".join(DEFAULT_SIGNALS[signal])
+            raise IdentifyError(f"{name}: no {signal} ({where})")
+
+
+def _segment_mask(spec: LogSpec, flight: FlightArrays, content: LogContents) -> np.ndarray:
+    if not spec.segments:
+        return np.ones(len(flight.time_s), dtype=bool)
+    mask = np.zeros(len(flight.time_s), dtype=bool)
+    for start, end in spec.segments:
+        if end > content.duration_s + 1e-6:
+            raise IdentifyError(
+                f"{spec.path.name}: segment {start:g}-{end:g} s ends after the log "
+                f"({content.duration_s:.1f} s)"
+            )
+        mask |= (flight.time_s >= start) & (flight.time_s < end)
+    return mask
+
+
+def in_flight(flight: FlightArrays, options: IdentifyOptions) -> np.ndarray:
+    speed = flight.signals["groundspeed"]
+    airspeed = flight.signals["airspeed"]
+    return (np.nan_to_num(speed) >= options.min_groundspeed) | (
+        np.nan_to_num(airspeed) >= options.min_groundspeed
+    )
+
+
+def flown_modes(flights: Sequence[FlightArrays], options: IdentifyOptions) -> tuple[int, ...]:
+    counts: dict[int, int] = {}
+    for flight in flights:
+        mode = flight.signals["mode"][flight.use]
+        for value in mode[np.isfinite(mode)].astype(int):
+            counts[int(value)] = counts.get(int(value), 0) + 1
+    need = options.min_mode_s / options.dt
+    return tuple(sorted(m for m, n in counts.items() if n >= need))
+
+
+def identify(
+    inputs: Inputs, options: IdentifyOptions, name: str = "identified"
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The airframe document and the fit report from nominal flights already read."""
+    from fdi_service.identification.airframe_file import airframe_document
+    from fdi_service.identification.fit_report import fit_report
+
+    flights = [f.select(in_flight(f, options)) for f in inputs.flights]
+    flown_s = sum(int(f.use.sum()) for f in flights) * options.dt
+    if flown_s == 0:
+        raise IdentifyError("the logs hold no flight: on the ground only (groundspeed < 5 m/s)")
+    if flown_s < options.min_flight_s:
+        raise IdentifyError(
+            f"only {flown_s:.0f} s of flight in the logs; need {options.min_flight_s:.0f} s"
+        )
+    modes = flown_modes(flights, options)
+    flights = [f.select(in_modes(f, modes)) for f in flights]
+    channels = inputs.servo_map.channels
+    train, held = zip(*(_split(f, options.holdout_fraction) for f in flights), strict=True)
+    holdout_model = _fit(list(train), channels, options, modes)
+    model = _fit(flights, channels, options, modes)
+    model, peaks = calibrate(model, flights, options.margin, options.residual_margin)
+    report = fit_report(holdout_model, model, list(held), flights, options)
+    for channel, figures in peaks.items():
+        report["channels"][channel].update(figures)
+    provenance = {
+        "created": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "tool": "fdi-service identify",
+        "servo_map_source": inputs.servo_map.source,
+        "flight_s": round(flown_s, 1),
+        "logs": inputs.sources,
+    }
+    fit = {
+        c: {k: v for k, v in f.items() if isinstance(v, int | float | str)}
+        for c, f in report["channels"].items()
+    }
+    doc = airframe_document(
+        name=name,
+        description=f"identified by fdi-service identify from {len(flights)} log(s)",
+        servo_map=inputs.servo_map,
+        signals={k: v for k, v in DEFAULT_SIGNALS.items()},
+        model=model,
+        provenance=provenance,
+        fit=fit,
+    )
+    return doc, report
+
+
+def _fit(
+    flights: Sequence[FlightArrays],
+    channels: Sequence[str],
+    options: IdentifyOptions,
+    modes: tuple[int, ...],
+) -> CommandPathModel:
+    fitted = []
+    for channel in channels:
+        try:
+            model, _ = fit_channel(flights, channel, REGRESSORS, options.dt)
+        except ValueError as exc:
+            raise IdentifyError(str(exc)) from exc
+        fitted.append(model)
+    return CommandPathModel(
+        dt=options.dt,
+        regressors=REGRESSORS,
+        channels=tuple(fitted),
+        modes=modes,
+        window=options.window,
+        frozen_samples=options.frozen_samples,
+        startup_s=options.startup_s,
+    )
+
+
+def _split(flight: FlightArrays, fraction: float) -> tuple[FlightArrays, FlightArrays]:
+    """First (1 - fraction) of each contiguous run of used steps to fit, the rest to score."""
+    use = flight.use
+    train = np.zeros_like(use)
+    edges = np.flatnonzero(np.diff(np.r_[0, use.astype(int), 0]))
+    for start, end in zip(edges[::2], edges[1::2], strict=True):
+        cut = start + math.ceil((end - start) * (1 - fraction))
+        train[start:cut] = True
+    return replace(flight, use=train), replace(flight, use=use & ~train)
+
+
+__all__ = [
+    "IdentifyError",
+    "IdentifyOptions",
+    "Inputs",
+    "LogSpec",
+    "identify",
+    "parse_log_spec",
+    "read_inputs",
+    "regressor_matrix",
+]

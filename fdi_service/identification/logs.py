@@ -1,0 +1,142 @@
+"""Read a log into :class:`FlightArrays` on the grid (the shell of the identification).
+
+The messages come from the replay driver's readers (fdi_service.replay), so identification
+and replay read a log the same way; the grid is :class:`SignalGrid`, as online.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdi_service.identification.command_path import FlightArrays
+from fdi_service.identification.servo_map import ServoMap
+from fdi_service.identification.signals import SERVO_MESSAGES, SignalGrid
+
+PARAMETER_MESSAGES = {"PARAM_VALUE": ("param_id", "param_value"), "PARM": ("Name", "Value")}
+
+
+class LogError(ValueError):
+    """A log that cannot be used for identification; the message says what is missing."""
+
+
+@dataclass
+class _Collector:
+    """Stands where the replay driver expects a monitor: says what to decode, counts frames."""
+
+    wanted: frozenset[str]
+    frames: int = 0
+    bad_frames: int = 0
+
+    @property
+    def wanted_messages(self) -> frozenset[str]:
+        return self.wanted
+
+    def note_frames(self, frames: int = 0, bad_frames: int = 0) -> None:
+        self.frames += frames
+        self.bad_frames += bad_frames
+
+
+@dataclass
+class LogContents:
+    path: Path
+    sha256: str
+    duration_s: float
+    parameters: dict[str, float]
+    steps: list[Any] = field(default_factory=list)  # GridStep
+    names: tuple[str, ...] = ()
+    servos_seen: frozenset[int] = frozenset()
+
+
+def sha256_of(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def read_log(
+    path: Path, signals: Mapping[str, Sequence[str]], servos: Sequence[int], dt: float
+) -> LogContents:
+    """Every step of the log on the grid, and its parameters (for the servo map)."""
+    from fdi_service.replay import ReplayError, _dataflash_messages, _tlog_messages, log_kind
+
+    path = Path(path)
+    if not path.is_file():
+        raise LogError(f"{path}: no such file")
+    grid = SignalGrid(signals, servos, dt)
+    wanted = grid.wanted_messages | frozenset(PARAMETER_MESSAGES)
+    collector = _Collector(wanted)
+    reader = _tlog_messages if log_kind(path) == "tlog" else _dataflash_messages
+    stats: dict[str, Any] = {}
+    parameters: dict[str, float] = {}
+    steps, first, last, servos_seen = [], None, None, set()
+    try:
+        for time_s, msg, _fraction in reader(path, collector, stats):
+            first = stats.get("first_time_s", time_s) if first is None else first
+            last = time_s
+            kind = msg.get_type()
+            if kind in PARAMETER_MESSAGES:
+                name_field, value_field = PARAMETER_MESSAGES[kind]
+                name = getattr(msg, name_field, "")
+                name = name.decode(errors="replace") if isinstance(name, bytes) else str(name)
+                parameters[name.rstrip("\x00")] = float(getattr(msg, value_field, math.nan))
+                continue
+            if kind in SERVO_MESSAGES:
+                servos_seen.add(kind)
+            steps.extend(grid.feed(msg, time_s - (first or 0.0)))
+    except ReplayError as exc:
+        raise LogError(str(exc)) from exc
+    steps.extend(grid.flush())
+    duration = 0.0 if first is None else max(0.0, last - first)
+    return LogContents(
+        path=path,
+        sha256=sha256_of(path),
+        duration_s=duration,
+        parameters=parameters,
+        steps=steps,
+        names=grid.names,
+        servos_seen=frozenset(servos_seen),
+    )
+
+
+def flight_arrays(contents: LogContents, servo_map: ServoMap, name: str) -> FlightArrays:
+    """Grid steps -> arrays by signal and by command-path channel (elevons split)."""
+    if not contents.steps:
+        raise LogError(f"{contents.path.name}: no MAVLink or DataFlash data on the grid")
+    values = np.vstack([s.values for s in contents.steps])
+    fresh = np.vstack([s.fresh for s in contents.steps])
+    time_s = np.array([s.time_s for s in contents.steps])
+    column = {n: i for i, n in enumerate(contents.names)}
+    signals = {n: values[:, i] for n, i in column.items() if not n.startswith("servo")}
+    pwm = {s: values[:, column[f"servo{s}"]] for s in servo_map.servos}
+    pwm_fresh = {s: fresh[:, column[f"servo{s}"]] for s in servo_map.servos}
+    outputs: dict[str, np.ndarray] = {}
+    fresh_out: dict[str, np.ndarray] = {}
+    for k in range(len(time_s)):
+        row = servo_map.channel_values({s: pwm[s][k] for s in servo_map.servos})
+        for channel, value in row.items():
+            outputs.setdefault(channel, np.full(len(time_s), math.nan))[k] = value
+    for channel in outputs:
+        servos = [s for s in servo_map.servos if _drives(servo_map, s, channel)]
+        fresh_out[channel] = np.logical_or.reduce([pwm_fresh[s] for s in servos])
+    return FlightArrays(
+        name=name,
+        time_s=time_s,
+        signals=signals,
+        outputs=outputs,
+        fresh=fresh_out,
+        use=np.ones(len(time_s), dtype=bool),
+    )
+
+
+def _drives(servo_map: ServoMap, servo: int, channel: str) -> bool:
+    part = servo_map.outputs[servo]
+    return part == channel or (part.startswith("elevon") and channel in ("elevator", "aileron"))

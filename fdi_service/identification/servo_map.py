@@ -1,0 +1,155 @@
+"""Which servo output drives which part of the aircraft.
+
+Parts are named in the pilot's terms: ``elevator``, ``throttle`` (the engine), ``rudder``,
+``aileron`` (one output for both) or ``aileron_left`` / ``aileron_right`` (two outputs, so a
+left and a right failure can be told apart). ArduPilot's SERVOn_FUNCTION numbers are accepted
+too (4 aileron, 19 elevator, 21 rudder, 70 throttle, 77/78 elevon left/right). An elevon pair is
+split back into the elevator and aileron commands the autopilot mixed: elevator = (L + R)/2,
+aileron = (L - R)/2 (in PWM offsets from centre).
+
+Where the map comes from, in order: an explicit ``--servos`` flag, the log's SERVOn_FUNCTION
+parameters (PARAM_VALUE in a tlog, PARM in a .bin), else an error naming what is missing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+#: ArduPilot SERVOn_FUNCTION values we understand -> part name.
+FUNCTIONS: dict[int, str] = {
+    4: "aileron",
+    19: "elevator",
+    21: "rudder",
+    70: "throttle",
+    77: "elevon_left",
+    78: "elevon_right",
+}
+PARTS = ("elevator", "throttle", "rudder", "aileron", "aileron_left", "aileron_right")
+ELEVONS = ("elevon_left", "elevon_right")
+#: What a pilot calls each part in an alert.
+PART_LABELS = {
+    "elevator": "elevator",
+    "throttle": "engine/throttle",
+    "rudder": "rudder",
+    "aileron": "ailerons",
+    "aileron_left": "left aileron",
+    "aileron_right": "right aileron",
+}
+
+
+class ServoMapError(ValueError):
+    """A servo map that cannot be used; the message names the entry."""
+
+
+@dataclass(frozen=True)
+class ServoMap:
+    """servo number (1-based) -> part, and where the map came from."""
+
+    outputs: Mapping[int, str]
+    source: str  # "flag", "parameters" or "file"
+
+    @property
+    def servos(self) -> tuple[int, ...]:
+        return tuple(sorted(self.outputs))
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        """The command-path channels, elevons already split into elevator and aileron."""
+        parts = [self.outputs[s] for s in self.servos]
+        if set(ELEVONS) <= set(parts):
+            parts = [p for p in parts if p not in ELEVONS] + ["elevator", "aileron"]
+        return tuple(parts)
+
+    def channel_values(self, pwm: Mapping[int, float]) -> dict[str, float]:
+        """PWM per servo -> value per channel (elevons split back into their two commands)."""
+        by_part = {self.outputs[s]: float(pwm[s]) for s in self.servos if s in pwm}
+        if set(ELEVONS) <= set(by_part):
+            left, right = by_part.pop("elevon_left"), by_part.pop("elevon_right")
+            by_part["elevator"] = (left + right) / 2.0
+            by_part["aileron"] = 1500.0 + (left - right) / 2.0
+        return by_part
+
+    def as_table(self) -> dict[str, str]:
+        return {str(s): self.outputs[s] for s in self.servos}
+
+
+def _part(text: str, entry: str) -> str:
+    text = text.strip().lower()
+    if text.isdigit():
+        number = int(text)
+        if number not in FUNCTIONS:
+            known = ", ".join(f"{k} {v}" for k, v in FUNCTIONS.items())
+            raise ServoMapError(f"servo map entry {entry!r}: function {number} unknown ({known})")
+        return FUNCTIONS[number]
+    if text not in PARTS and text not in ELEVONS:
+        raise ServoMapError(
+            f"servo map entry {entry!r}: part {text!r} unknown "
+            f"(one of {', '.join(PARTS + ELEVONS)} or a SERVOn_FUNCTION number)"
+        )
+    return text
+
+
+def parse_servo_map(text: str, source: str = "flag") -> ServoMap:
+    """``"2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"`` (or numbers)."""
+    outputs: dict[int, str] = {}
+    for entry in (e for e in text.split(",") if e.strip()):
+        servo_text, colon, part_text = entry.partition(":")
+        if not colon:
+            raise ServoMapError(f"servo map entry {entry!r} must be SERVO:PART")
+        try:
+            servo = int(servo_text)
+        except ValueError as exc:
+            raise ServoMapError(f"servo map entry {entry!r}: {servo_text!r} is no number") from exc
+        if not 1 <= servo <= 16:
+            raise ServoMapError(f"servo map entry {entry!r}: servo must be 1..16")
+        if servo in outputs:
+            raise ServoMapError(f"servo map entry {entry!r}: servo {servo} given twice")
+        outputs[servo] = _part(part_text, entry)
+    return _checked(outputs, source)
+
+
+def servo_map_from_parameters(params: Mapping[str, float]) -> ServoMap | None:
+    """From SERVOn_FUNCTION parameters; None when the log carries none we understand.
+
+    Two outputs with function 4 (aileron) become aileron_left (the lower servo number, the
+    ArduPilot convention for a left/right pair) and aileron_right.
+    """
+    outputs: dict[int, str] = {}
+    for n in range(1, 17):
+        value = params.get(f"SERVO{n}_FUNCTION")
+        if value is not None and int(value) in FUNCTIONS:
+            outputs[n] = FUNCTIONS[int(value)]
+    if not outputs:
+        return None
+    ailerons = [s for s, p in sorted(outputs.items()) if p == "aileron"]
+    if len(ailerons) == 2:
+        outputs[ailerons[0]], outputs[ailerons[1]] = "aileron_left", "aileron_right"
+    return _checked(outputs, "parameters")
+
+
+def _checked(outputs: dict[int, str], source: str) -> ServoMap:
+    if not outputs:
+        raise ServoMapError("servo map is empty: give at least one SERVO:PART")
+    parts = list(outputs.values())
+    for part in set(parts):
+        if parts.count(part) > 1:
+            raise ServoMapError(f"servo map: part {part!r} is given to more than one servo")
+    elevons = [p for p in parts if p in ELEVONS]
+    if len(elevons) == 1:
+        raise ServoMapError(f"servo map: {elevons[0]} needs its pair ({', '.join(ELEVONS)})")
+    if elevons and {"elevator", "aileron", "aileron_left", "aileron_right"} & set(parts):
+        raise ServoMapError("servo map: elevons and separate elevator/aileron servos at once")
+    if "aileron" in parts and {"aileron_left", "aileron_right"} & set(parts):
+        raise ServoMapError("servo map: 'aileron' and 'aileron_left/right' at once")
+    return ServoMap(outputs=dict(outputs), source=source)
+
+
+def servo_map_from_table(table: Mapping[str, str]) -> ServoMap:
+    """The [servos] table of an identified airframe file."""
+    return parse_servo_map(",".join(f"{k}:{v}" for k, v in table.items()), source="file")
+
+
+def parameters_from_messages(messages: Iterable[tuple[str, float]]) -> dict[str, float]:
+    """(name, value) pairs (PARAM_VALUE or PARM) -> the last value of each parameter."""
+    return {name: float(value) for name, value in messages}

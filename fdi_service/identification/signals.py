@@ -1,0 +1,193 @@
+"""Named signals on the monitor's clock: decoded messages in, one row of values per step out.
+
+Sans-I/O: the caller hands over decoded messages (pymavlink MAVLink or DataFlash objects) with
+the time it received them; nothing here reads a clock or a file. The identification and the
+online monitor of an identified airframe use the same grid, so what is fitted is what flies.
+
+A signal is ``name = "MESSAGE.field"`` (optionally ``*factor``); several sources may be listed,
+best first, and the first one seen in the log is used. Values are held (zero-order hold) for at
+most ``stale_s``; after that the signal is NaN (absent), never an old value passed off as new.
+``fresh`` marks the steps in which a signal's message arrived: the servo outputs are tested only
+in their own fresh steps (a held PWM is not a new observation of the actuator).
+Messages are accepted only from the autopilot's ``system_id``/``component_id``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+#: Message names an unstamped field may come from and the factor to SI, for signals the
+#: identification uses by default. Raw NAV_CONTROLLER_OUTPUT units are kept (the fit learns
+#: the scale), so a firmware that sends centidegrees instead of degrees still identifies.
+DEFAULT_SIGNALS: dict[str, tuple[str, ...]] = {
+    "roll": ("ATTITUDE.roll", "ATT.Roll*0.0174532925"),
+    "pitch": ("ATTITUDE.pitch", "ATT.Pitch*0.0174532925"),
+    "p": ("SCALED_IMU2.xgyro*0.001", "SCALED_IMU.xgyro*0.001", "ATTITUDE.rollspeed", "IMU.GyrX"),
+    "q": ("SCALED_IMU2.ygyro*0.001", "SCALED_IMU.ygyro*0.001", "ATTITUDE.pitchspeed", "IMU.GyrY"),
+    "r": ("SCALED_IMU2.zgyro*0.001", "SCALED_IMU.zgyro*0.001", "ATTITUDE.yawspeed", "IMU.GyrZ"),
+    "airspeed": ("VFR_HUD.airspeed", "ARSP.Airspeed"),
+    "groundspeed": ("VFR_HUD.groundspeed", "GPS.Spd"),
+    "climb": ("VFR_HUD.climb",),
+    "nav_roll": ("NAV_CONTROLLER_OUTPUT.nav_roll", "NTUN.NavRoll"),
+    "nav_pitch": ("NAV_CONTROLLER_OUTPUT.nav_pitch", "NTUN.NavPitch"),
+    "aspd_error": ("NAV_CONTROLLER_OUTPUT.aspd_error", "NTUN.AspdErr"),
+    "alt_error": ("NAV_CONTROLLER_OUTPUT.alt_error", "NTUN.AltErr"),
+    "mode": ("HEARTBEAT.custom_mode", "MODE.ModeNum"),
+}
+
+SERVO_MESSAGES = {"SERVO_OUTPUT_RAW": "servo{}_raw", "RCOU": "C{}"}
+_HEARTBEAT_AUTOPILOT_INVALID = 8  # MAV_AUTOPILOT_INVALID: a ground station's heartbeat
+
+
+@dataclass(frozen=True)
+class Source:
+    message: str
+    field: str
+    scale: float
+
+
+def parse_source(text: str) -> Source:
+    """``"MSG.field"`` or ``"MSG.field*factor"``; ValueError naming what is wrong."""
+    spec, _, factor = text.partition("*")
+    message, dot, field = spec.strip().partition(".")
+    if not (dot and message and field):
+        raise ValueError(f"signal source {text!r} must be 'MESSAGE.field' or 'MESSAGE.field*k'")
+    try:
+        scale = float(factor) if factor else 1.0
+    except ValueError as exc:
+        raise ValueError(f"signal source {text!r}: factor {factor!r} is not a number") from exc
+    if not math.isfinite(scale) or scale == 0.0:
+        raise ValueError(f"signal source {text!r}: factor must be finite and non-zero")
+    return Source(message, field, scale)
+
+
+@dataclass(frozen=True)
+class GridStep:
+    """One step of the grid: ``values`` in the order of ``SignalGrid.names`` (NaN = absent)."""
+
+    index: int
+    time_s: float  # caller's clock at the step
+    values: np.ndarray
+    fresh: np.ndarray  # bool, a sample of the signal arrived within this step
+
+
+class SignalGrid:
+    """Feed decoded messages in arrival order; get closed :class:`GridStep` s back."""
+
+    def __init__(
+        self,
+        signals: Mapping[str, Sequence[str]],
+        servos: Sequence[int],
+        dt: float,
+        stale_s: float = 1.0,
+        system_id: int = 1,
+        component_id: int = 1,
+        max_gap_s: float = 5.0,
+    ) -> None:
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        self.dt, self.stale_s = float(dt), float(stale_s)
+        self.system_id, self.component_id = system_id, component_id
+        self.servos = tuple(int(s) for s in servos)
+        self.names = (*signals, *(f"servo{s}" for s in self.servos))
+        self._sources: dict[str, list[tuple[int, int, Source]]] = {}
+        for column, (_name, texts) in enumerate(signals.items()):
+            for rank, text in enumerate(texts):
+                source = parse_source(text)
+                self._sources.setdefault(source.message, []).append((column, rank, source))
+        self._servo_column = len(signals)
+        n = len(self.names)
+        self._value = np.full(n, math.nan)
+        self._seen = np.full(n, -math.inf)  # caller time of each signal's last sample
+        self._rank = np.full(n, 1 << 30)  # best source rank seen so far per signal
+        self._fresh = np.zeros(n, dtype=bool)
+        self._next: int | None = None
+        self._max_gap_steps = max(1, round(max_gap_s / self.dt))
+        self.counts: Counter[str] = Counter()
+
+    @property
+    def wanted_messages(self) -> frozenset[str]:
+        return frozenset(self._sources) | frozenset(SERVO_MESSAGES)
+
+    def feed(self, msg: Any, time_s: float) -> list[GridStep]:
+        """One decoded message received at ``time_s``; returns the steps it closed."""
+        message = msg.get_type()
+        if message not in self._sources and message not in SERVO_MESSAGES:
+            return []
+        if not self._from_autopilot(msg, message):
+            self.counts["foreign_ids"] += 1
+            return []
+        index = math.floor(time_s / self.dt + 1e-9)
+        out: list[GridStep] = []
+        if self._next is None:
+            self._next = index
+        elif index < self._next:
+            self.counts["late"] += 1
+            index = self._next  # a late sample counts in the open step
+        if index - self._next > self._max_gap_steps:
+            self.counts["gaps"] += 1  # a hole in the log: no steps are invented across it
+            out.append(self._close())
+            self._next = index
+        while self._next < index:
+            out.append(self._close())
+        self._collect(msg, message, time_s)
+        return out
+
+    def flush(self) -> list[GridStep]:
+        """Close the open step (end of a log)."""
+        return [] if self._next is None else [self._close()]
+
+    # ------------------------------------------------------------------ inner
+    def _from_autopilot(self, msg: Any, message: str) -> bool:
+        get_sys = getattr(msg, "get_srcSystem", None)
+        if get_sys is None:  # DataFlash: one vehicle per log
+            return True
+        if message == "HEARTBEAT" and getattr(msg, "autopilot", 0) == _HEARTBEAT_AUTOPILOT_INVALID:
+            return False
+        ids_ok = self.system_id in (0, get_sys())
+        return ids_ok and self.component_id in (0, msg.get_srcComponent())
+
+    def _collect(self, msg: Any, message: str, time_s: float) -> None:
+        for column, rank, source in self._sources.get(message, ()):
+            if rank > self._rank[column]:
+                continue  # a better source of this signal is in the log
+            try:
+                value = float(getattr(msg, source.field)) * source.scale
+            except (AttributeError, TypeError, ValueError):
+                self.counts["no_field"] += 1
+                continue
+            if not math.isfinite(value):
+                self.counts["non_finite"] += 1
+                continue
+            self._rank[column] = rank
+            self._store(column, value, time_s)
+        if message in SERVO_MESSAGES and getattr(msg, "port", 0) in (0, None):
+            pattern = SERVO_MESSAGES[message]
+            for offset, servo in enumerate(self.servos):
+                value = getattr(msg, pattern.format(servo), None)
+                # 0 and 65535 mean "output disabled": absent, not a deflection
+                if isinstance(value, int | float) and 500 <= value <= 2500:
+                    self._store(self._servo_column + offset, float(value), time_s)
+                else:
+                    self.counts["bad_pwm"] += 1
+
+    def _store(self, column: int, value: float, time_s: float) -> None:
+        self._value[column] = value
+        self._seen[column] = time_s
+        self._fresh[column] = True
+
+    def _close(self) -> GridStep:
+        index = self._next
+        time_s = (index + 1) * self.dt  # the step closes at its end: all its samples are in
+        values = np.where(time_s - self._seen <= self.stale_s + 1e-9, self._value, math.nan)
+        step = GridStep(index, time_s, values, self._fresh.copy())
+        self._fresh[:] = False
+        self._next = index + 1
+        self.counts["steps"] += 1
+        return step
