@@ -107,6 +107,7 @@ class CommandPathModel:
     frozen_samples: int = 4  # identical fresh samples before the frozen test applies
     startup_s: float = 5.0  # seconds of complete regressors before the tests are armed
     delay_s: float = 1.0  # the tests compare with b as it was this long ago (see module doc)
+    envelope: tuple[tuple[float, float], ...] = ()  # per regressor: the range identified over
 
 
 @dataclass(frozen=True)
@@ -130,13 +131,14 @@ class _ChannelState:
     last_output: float = math.nan
     run: int = 0
     run_bias: float = math.nan  # b as it was delay_s before the run of repeated outputs began
+    run_sum: float = 0.0  # sum of squared gaps over the run's repeats
 
 
 @dataclass(frozen=True)
 class CommandStep:
     """What the command path said at one step (statistics are NaN where not tested)."""
 
-    observable: bool  # regressors complete, in a known mode, past start-up
+    observable: bool  # regressors complete, known mode, past start-up, inside the envelope
     predicted: np.ndarray  # theta' phi + b per channel (us)
     residual_stat: np.ndarray  # windowed sum of nu^2/S
     frozen_stat: np.ndarray  # gap of a frozen output from the prediction, innovation sigmas
@@ -153,6 +155,7 @@ class CommandPathDetector:
         self._states = [_ChannelState() for _ in model.channels]
         self._ready_s = 0.0
         self._time_s = 0.0
+        self._mode = math.nan
 
     def reset(self) -> None:
         self.__init__(self.model)
@@ -175,14 +178,15 @@ class CommandPathDetector:
         frozen_stat = np.full(n, math.nan)
         mode = signals.get("mode", math.nan)
         known_mode = not model.modes or (mode == mode and int(mode) in model.modes)
+        if mode == mode and mode != self._mode:  # a mode change: the loop settles again
+            self._mode, self._ready_s = mode, 0.0
+        self._time_s += model.dt
         if not (np.all(np.isfinite(phi)) and known_mode):
-            self._ready_s = 0.0
-            for state in self._states:
+            for state in self._states:  # a gap: the tests start their windows again
                 state.run, state.window = 0, []
             return CommandStep(False, predicted, residual_stat, frozen_stat, ())
         self._ready_s += model.dt
-        self._time_s += model.dt
-        armed = self._ready_s >= model.startup_s
+        armed = self._ready_s >= model.startup_s and self._inside(phi)
         findings = []
         for i, (channel, state) in enumerate(zip(model.channels, self._states, strict=True)):
             y = outputs.get(channel.name, math.nan)
@@ -207,6 +211,14 @@ class CommandPathDetector:
                     Finding(channel.name, "frozen", frozen_stat[i], channel.frozen_threshold)
                 )
         return CommandStep(armed, predicted, residual_stat, frozen_stat, tuple(findings))
+
+    def _inside(self, phi: np.ndarray) -> bool:
+        """Within the envelope the model was identified over (outside it, no test judges)."""
+        envelope = self.model.envelope
+        if not envelope:
+            return True
+        low, high = np.asarray(envelope).T
+        return bool(np.all((phi >= low) & (phi <= high)))
 
     def _delayed_bias(self, state: _ChannelState) -> float:
         """b as it was ``delay_s`` ago (the oldest kept value until there is one that old)."""
@@ -245,8 +257,9 @@ class CommandPathDetector:
             state.bias += gain * innovation
             state.variance *= 1.0 - gain
         state.past_bias.append((self._time_s, state.bias))
-        frozen = 0.0
-        if state.run >= self.model.frozen_samples:
-            gap = (y - base - state.run_bias) / math.sqrt(delayed_variance)
-            frozen = max(-gap if channel.direction == "low" else abs(gap), 0.0)
+        gap = (y - base - state.run_bias) / math.sqrt(delayed_variance)
+        if channel.direction == "low":
+            gap = min(gap, 0.0)
+        state.run_sum = state.run_sum + gap * gap if repeated else 0.0
+        frozen = state.run_sum if state.run >= self.model.frozen_samples else 0.0
         return float(sum(state.window)), frozen

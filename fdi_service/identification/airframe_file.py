@@ -121,6 +121,8 @@ def airframe_document(
             "window": model.window,
             "frozen_samples": model.frozen_samples,
             "startup_s": model.startup_s,
+            "delay_s": model.delay_s,
+            "envelope": [list(pair) for pair in model.envelope],
             "channel": [
                 {
                     "name": c.name,
@@ -153,6 +155,15 @@ def _number(table: Mapping[str, Any], key: str, where: str, positive: bool = Fal
     if math.isnan(value) or (positive and not value > 0):
         raise ConfigError(f"{where}{key}", value, "must be a positive number")
     return value
+
+
+def _envelope(cp: Mapping[str, Any], count: int) -> tuple[tuple[float, float], ...]:
+    pairs = _need(cp, "envelope", "command_path.", list)
+    if len(pairs) != count or any(len(p) != 2 or not p[0] <= p[1] for p in pairs):
+        raise ConfigError(
+            "command_path.envelope", len(pairs), f"needs {count} [low, high] pairs, low <= high"
+        )
+    return tuple((float(a), float(b)) for a, b in pairs)
 
 
 def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
@@ -203,6 +214,8 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
         window=int(_number(cp, "window", "command_path.", positive=True)),
         frozen_samples=int(_number(cp, "frozen_samples", "command_path.", positive=True)),
         startup_s=_number(cp, "startup_s", "command_path."),
+        delay_s=_number(cp, "delay_s", "command_path.", positive=True),
+        envelope=_envelope(cp, len(regressors)),
     )
     return IdentifiedAirframe(
         name=str(doc.get("name", "")),

@@ -64,6 +64,24 @@ def regressor_matrix(flight: FlightArrays, names: Sequence[str]) -> np.ndarray:
     return np.column_stack(columns)
 
 
+ENVELOPE_QUANTILE = 0.001  # each side; the range is widened by ENVELOPE_WIDEN of its width
+ENVELOPE_WIDEN = 0.5
+
+
+def envelope(
+    flights: Sequence[FlightArrays], names: Sequence[str]
+) -> tuple[tuple[float, float], ...]:
+    """Per regressor, the range the nominal data covers (0.1 %..99.9 %), widened by half of it."""
+    rows = []
+    for flight in flights:
+        phi = regressor_matrix(flight, names)
+        rows.append(phi[flight.use & np.all(np.isfinite(phi), axis=1)])
+    data = np.vstack(rows)
+    low, high = np.quantile(data, [ENVELOPE_QUANTILE, 1 - ENVELOPE_QUANTILE], axis=0)
+    pad = ENVELOPE_WIDEN * (high - low)
+    return tuple((float(a - w), float(b + w)) for a, b, w in zip(low, high, pad, strict=True))
+
+
 def in_modes(flight: FlightArrays, modes: Sequence[int]) -> np.ndarray:
     mode = flight.signals.get("mode")
     if not modes or mode is None:
@@ -149,11 +167,24 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> tuple[np.ndar
     return residual, frozen
 
 
+RESIDUAL_TEST_MAX_RATIO = 2.0
+
+
+def residual_test_holds(channel: ChannelModel, multi_step_rms: float) -> bool:
+    """The residual test needs a model that predicts the output over the test's delay to within
+    a small multiple of its white noise (sqrt 2 sigma for a perfect model). Where the held-out
+    multi-step error is larger (ArduPlane's TECS throttle: 52 us against 12.6 us of noise on
+    ALFA) the loop's own fast transients exceed any threshold that a failure would cross, so
+    only the frozen test runs on that channel."""
+    return not multi_step_rms > RESIDUAL_TEST_MAX_RATIO * math.sqrt(2.0) * channel.sigma
+
+
 def calibrate(
     model: CommandPathModel,
     flights: Sequence[FlightArrays],
     margin: float,
     residual_margin: float,
+    multi_step_rms: dict[str, float] | None = None,
 ) -> tuple[CommandPathModel, dict[str, dict[str, float]]]:
     """Thresholds = a margin x the largest nominal statistic (with chi-square / 6-sigma floors).
 
@@ -163,8 +194,9 @@ def calibrate(
     """
     from scipy.special import chdtri
 
+    multi_step_rms = multi_step_rms or {}
     floor_residual = float(chdtri(model.window, 1e-6))
-    floor_frozen = 6.0
+    floor_frozen = float(chdtri(model.frozen_samples - 1, 1e-6))
     peaks = np.zeros((2, len(model.channels)))
     for flight in flights:
         residual, frozen = run_detector(model, flight)
@@ -173,6 +205,8 @@ def calibrate(
     channels, figures = [], {}
     for i, channel in enumerate(model.channels):
         threshold = max(residual_margin * peaks[0, i], floor_residual)
+        if not residual_test_holds(channel, multi_step_rms.get(channel.name, math.nan)):
+            threshold = math.inf  # the loop moves faster than the model follows (see below)
         frozen_threshold = max(margin * peaks[1, i], floor_frozen)
         channels.append(replace(channel, threshold=threshold, frozen_threshold=frozen_threshold))
         figures[channel.name] = {

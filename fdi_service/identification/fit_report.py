@@ -90,7 +90,7 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(
             f"  {name:14s} {c['samples']:7d} {c['noise_sigma_us']:9.1f} "
             f"{c['heldout_one_step_rms_us']:10.1f} {c[f'heldout_{HORIZON}_step_rms_us']:11.1f} "
-            f"{c['threshold']:10.1f}"
+            + (f"{c['threshold']:10.1f}" if c["threshold"] is not None else f"{'off':>10s}")
         )
     lines += [f"  warning: {w}" for w in report["warnings"]]
     return "\n".join(lines)

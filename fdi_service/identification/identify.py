@@ -21,12 +21,15 @@ import numpy as np
 
 from fdi_service.estimation.command_path import REGRESSORS, CommandPathModel, needed_signals
 from fdi_service.identification.command_path import (
+    RESIDUAL_TEST_MAX_RATIO,
     FlightArrays,
     calibrate,
+    envelope,
     fit_channel,
     in_modes,
     regressor_matrix,
 )
+from fdi_service.identification.fit_report import HORIZON
 from fdi_service.identification.logs import LogContents, LogError, flight_arrays, read_log
 from fdi_service.identification.servo_map import (
     ServoMap,
@@ -46,13 +49,13 @@ class IdentifyError(ValueError):
 class IdentifyOptions:
     dt: float = 0.1
     margin: float = 1.5  # frozen-test threshold = margin x the largest nominal statistic
-    residual_margin: float = 3.0  # the same for the residual test (see calibrate)
+    residual_margin: float = 4.0  # the same for the residual test (see calibrate)
     min_flight_s: float = 60.0  # in-flight data needed in all
     min_groundspeed: float = 5.0  # m/s: below this the aircraft is taken as on the ground
     holdout_fraction: float = 0.2  # last part of each segment, for the fit report
     window: int = 3
     frozen_samples: int = 3
-    startup_s: float = 5.0
+    startup_s: float = 10.0  # s of complete signals (and one mode) before the tests are armed
     min_mode_s: float = 10.0  # a mode counts as flown (and monitored) from this much data
 
     @classmethod
@@ -209,10 +212,19 @@ def identify(
     train, held = zip(*(_split(f, options.holdout_fraction) for f in flights), strict=True)
     holdout_model = _fit(list(train), channels, options, modes)
     model = _fit(flights, channels, options, modes)
-    model, peaks = calibrate(model, flights, options.margin, options.residual_margin)
     report = fit_report(holdout_model, model, list(held), flights, options)
-    for channel, figures in peaks.items():
-        report["channels"][channel].update(figures)
+    multi_step = {c: f[f"heldout_{HORIZON}_step_rms_us"] for c, f in report["channels"].items()}
+    model, peaks = calibrate(model, flights, options.margin, options.residual_margin, multi_step)
+    for channel in model.channels:
+        report["channels"][channel.name].update(peaks[channel.name])
+        finite = math.isfinite(channel.threshold)
+        report["channels"][channel.name]["threshold"] = channel.threshold if finite else None
+        report["channels"][channel.name]["frozen_threshold_sigma"] = channel.frozen_threshold
+        if math.isinf(channel.threshold):
+            report["warnings"].append(
+                f"{channel.name}: held-out {HORIZON}-step error is over "
+                f"{RESIDUAL_TEST_MAX_RATIO:g} x sqrt(2) sigma: only the frozen-output test runs"
+            )
     provenance = {
         "created": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "tool": "fdi-service identify",
@@ -252,6 +264,7 @@ def _fit(
     return CommandPathModel(
         dt=options.dt,
         regressors=REGRESSORS,
+        envelope=envelope(flights, REGRESSORS),
         channels=tuple(fitted),
         modes=modes,
         window=options.window,

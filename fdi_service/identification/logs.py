@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -91,10 +91,12 @@ def read_log(
                 continue
             if kind in SERVO_MESSAGES:
                 servos_seen.add(kind)
-            steps.extend(grid.feed(msg, time_s - (first or 0.0)))
+            steps.extend(grid.feed(msg, time_s))
     except ReplayError as exc:
         raise LogError(str(exc)) from exc
     steps.extend(grid.flush())
+    origin = first or 0.0
+    steps = [replace(step, time_s=step.time_s - origin) for step in steps]  # from the first frame
     duration = 0.0 if first is None else max(0.0, last - first)
     return LogContents(
         path=path,

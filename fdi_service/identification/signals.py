@@ -108,6 +108,7 @@ class SignalGrid:
         self._rank = np.full(n, 1 << 30)  # best source rank seen so far per signal
         self._fresh = np.zeros(n, dtype=bool)
         self._next: int | None = None
+        self._origin: float | None = None
         self._max_gap_steps = max(1, round(max_gap_s / self.dt))
         self.counts: Counter[str] = Counter()
 
@@ -123,7 +124,9 @@ class SignalGrid:
         if not self._from_autopilot(msg, message):
             self.counts["foreign_ids"] += 1
             return []
-        index = math.floor(time_s / self.dt + 1e-9)
+        if self._origin is None:
+            self._origin = time_s  # the grid starts at the first sample, live or in a log
+        index = math.floor((time_s - self._origin) / self.dt + 1e-9)
         out: list[GridStep] = []
         if self._next is None:
             self._next = index
@@ -184,7 +187,8 @@ class SignalGrid:
 
     def _close(self) -> GridStep:
         index = self._next
-        time_s = (index + 1) * self.dt  # the step closes at its end: all its samples are in
+        # the step closes at its end: all its samples are in
+        time_s = self._origin + (index + 1) * self.dt
         values = np.where(time_s - self._seen <= self.stale_s + 1e-9, self._value, math.nan)
         step = GridStep(index, time_s, values, self._fresh.copy())
         self._fresh[:] = False
