@@ -159,7 +159,7 @@ def _number(table: Mapping[str, Any], key: str, where: str, positive: bool = Fal
 
 def _envelope(cp: Mapping[str, Any], count: int) -> tuple[tuple[float, float], ...]:
     pairs = _need(cp, "envelope", "command_path.", list)
-    if len(pairs) != count or any(len(p) != 2 or not p[0] <= p[1] for p in pairs):
+    if pairs and (len(pairs) != count or any(len(p) != 2 or not p[0] <= p[1] for p in pairs)):
         raise ConfigError(
             "command_path.envelope", len(pairs), f"needs {count} [low, high] pairs, low <= high"
         )

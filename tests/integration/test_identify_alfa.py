@@ -1,0 +1,156 @@
+"""`fdi-service identify` and `score` on the real ALFA flights (skipped when absent), the
+README's commands, and the bad input a user meets: one line naming what is missing, exit 2,
+no file written."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common
+
+from tests.integration._replay_support import real_data_dir, tlog_bytes
+
+ROOT = Path(__file__).resolve().parents[2]
+ALFA = real_data_dir() / "alfa"
+SERVOS = "2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"
+pytestmark = pytest.mark.skipif(not ALFA.is_dir(), reason=f"ALFA flights not in {ALFA}")
+
+
+def fdi(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "fdi_service.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
+
+
+def nominal_spec(log: Path) -> str:
+    onset = json.loads(log.with_name(log.stem + ".truth.json").read_text())["failure_start_s"]
+    return f"{log}:0-{onset}" if onset else str(log)
+
+
+def test_identify_on_some_flights_and_score_on_others(tmp_path):
+    logs = sorted(ALFA.glob("*.tlog"))
+    train = [log for log in logs if "2018-07" in log.name or "no_failure" in log.name]
+    test_dir = tmp_path / "unseen"
+    test_dir.mkdir()
+    for log in logs:
+        if log not in train:  # the scored flights are links into the shared folder, not copies
+            (test_dir / log.name).symlink_to(log)
+            (test_dir / f"{log.stem}.truth.json").symlink_to(log.with_suffix(".truth.json"))
+    airframe = tmp_path / "carbonz_part.toml"
+    done = fdi("identify", *map(nominal_spec, train), "--servos", SERVOS, "--out", str(airframe))
+    assert done.returncode == 0, done.stderr
+    assert "heldout" not in done.stdout and "10-step" in done.stdout  # the fit report
+    doc = tomllib.loads(airframe.read_text())
+    assert doc["format"] == "identified" and doc["schema_version"] == 1
+    assert {entry["log"] for entry in doc["provenance"]["logs"]} == {t.name for t in train}
+    assert all(len(entry["sha256"]) == 64 for entry in doc["provenance"]["logs"])
+    scored = fdi("score", str(test_dir), "--airframe", str(airframe), "--json")
+    assert scored.returncode == 0, scored.stderr
+    result = json.loads(scored.stdout)
+    summary = result["summary"]
+    # Thresholds for this small split (8 flights identified, 9 failures scored; measured
+    # 2026-12-16: see the README): a real regression shows as a miss or a false alarm.
+    assert summary["failures"] == 9
+    assert summary["recall"] >= 0.75
+    assert summary["false_alarms"] <= 1
+    assert summary["class_accuracy"] == 1.0
+    assert summary["channel_accuracy"] >= 0.85
+    flight = result["flights"][0]
+    for key in ("log", "failure_type", "failure_start_s", "first_detected_s", "delay_s"):
+        assert key in flight
+    for key in ("fault_class", "channel", "false_alarms"):
+        assert key in flight
+
+
+@pytest.mark.slow
+def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
+    out = tmp_path / "carbonz.toml"
+    done = subprocess.run(
+        ["bash", str(ROOT / "deploy" / "identify-carbonz.sh"), str(ALFA), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PYTHON": sys.executable},
+    )
+    assert done.returncode == 0, done.stderr
+    rebuilt = tomllib.loads(out.read_text())["command_path"]
+    bundled = tomllib.loads((ROOT / "fdi_service/airframes/carbonz.toml").read_text())
+    bundled = bundled["command_path"]
+    assert rebuilt["regressors"] == bundled["regressors"]
+    for mine, theirs in zip(rebuilt["channel"], bundled["channel"], strict=True):
+        assert mine["name"] == theirs["name"]
+        np.testing.assert_allclose(mine["theta"], theirs["theta"], rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(mine["threshold"], theirs["threshold"], rtol=1e-6)
+    scored = fdi("score", str(ALFA), "--leave-one-out", "--servos", SERVOS, "--json")
+    assert scored.returncode == 0, scored.stderr
+    summary = json.loads(scored.stdout)["summary"]
+    # README figures (measured 2026-12-16): recall 1.0 within 5 s, precision 1.0, part 1.0.
+    assert summary["recall"] >= 0.9
+    assert summary["precision"] == 1.0
+    assert summary["channel_accuracy"] >= 0.9
+    assert summary["side_accuracy"] == 1.0
+
+
+def test_replay_with_the_bundled_airframe_names_the_failed_part():
+    log = ALFA / "carbonZ_2018-09-11-15-06-34_1_rudder_right_failure.tlog"
+    report = Path(os.environ.get("TMPDIR", "/tmp")) / f"rudder-{os.getpid()}.json"
+    done = fdi("replay", str(log), "--airframe", "carbonz", "--report", str(report))
+    assert done.returncode == 0, done.stderr
+    events = json.loads(report.read_text())["events"]
+    report.unlink()
+    detected = [e for e in events if e["type"] == "detected"]
+    assert detected and detected[0]["channel"] == "rudder"
+    assert detected[0]["fault_class"] == "actuator"
+    assert 55.5 <= detected[0]["time_s"] <= 60.0  # onset 55.534 s
+
+
+# ---------------------------------------------------------------------------- bad input
+def _attitude_only_log(path: Path) -> Path:
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    messages = [
+        (1000.0 + 0.1 * k, common.MAVLink_attitude_message(100 * k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        for k in range(200)
+    ]
+    path.write_bytes(tlog_bytes(messages, mav))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["{alfa}/carbonZ_2018-09-11-14-16-55_no_failure.tlog:0-500"], "ends after the log"),
+        (["{alfa}/carbonZ_2018-09-11-14-16-55_no_failure.tlog:0-20"], "need 60 s"),
+        (["{tmp}/attitude.tlog"], "no servo outputs"),
+        (["{tmp}/missing.tlog"], "no such file"),
+        (["{alfa}/carbonZ_2018-09-11-14-16-55_no_failure.tlog:20-10"], "START < END"),
+    ],
+)
+def test_identify_refuses_bad_input_with_one_line(tmp_path, args, message):
+    _attitude_only_log(tmp_path / "attitude.tlog")
+    out = tmp_path / "never.toml"
+    args = [a.format(alfa=ALFA, tmp=tmp_path) for a in args]
+    done = fdi("identify", *args, "--servos", SERVOS, "--out", str(out))
+    assert done.returncode == 2
+    assert message in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in done.stderr
+    assert not out.exists()
+
+
+def test_identify_without_a_servo_map_says_how_to_give_one(tmp_path):
+    out = tmp_path / "never.toml"
+    log = ALFA / "carbonZ_2018-09-11-14-16-55_no_failure.tlog"
+    done = fdi("identify", str(log), "--out", str(out))
+    assert done.returncode == 2
+    assert "--servos" in done.stderr and not out.exists()

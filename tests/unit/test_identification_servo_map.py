@@ -1,0 +1,91 @@
+"""Servo maps: names and SERVOn_FUNCTION numbers, elevon split, the errors a user can act on."""
+
+from __future__ import annotations
+
+import pytest
+
+from fdi_service.identification.servo_map import (
+    ServoMapError,
+    parse_servo_map,
+    servo_map_from_parameters,
+    servo_map_from_table,
+)
+
+
+def test_names_and_numbers_give_the_same_map():
+    by_name = parse_servo_map("2:elevator,3:throttle,4:rudder,5:aileron")
+    by_number = parse_servo_map("2:19, 3:70, 4:21, 5:4")
+    assert (
+        by_name.outputs
+        == by_number.outputs
+        == {
+            2: "elevator",
+            3: "throttle",
+            4: "rudder",
+            5: "aileron",
+        }
+    )
+    assert by_name.channels == ("elevator", "throttle", "rudder", "aileron")
+
+
+def test_two_ailerons_stay_two_channels():
+    servo_map = parse_servo_map("5:aileron_left,6:aileron_right")
+    assert servo_map.channels == ("aileron_left", "aileron_right")
+    assert servo_map.channel_values({5: 1400.0, 6: 1600.0}) == {
+        "aileron_left": 1400.0,
+        "aileron_right": 1600.0,
+    }
+
+
+def test_elevons_are_split_into_elevator_and_aileron():
+    servo_map = parse_servo_map("1:77,2:78,3:throttle")
+    assert set(servo_map.channels) == {"elevator", "aileron", "throttle"}
+    values = servo_map.channel_values({1: 1600.0, 2: 1400.0, 3: 1300.0})
+    # elevator = (L + R)/2, aileron = centre + (L - R)/2
+    assert values == {"elevator": 1500.0, "aileron": 1600.0, "throttle": 1300.0}
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("2:elevator,2:rudder", "given twice"),
+        ("2:elevator,3:elevator", "more than one servo"),
+        ("2:flaps", "part 'flaps' unknown"),
+        ("2:99", "function 99 unknown"),
+        ("x:elevator", "is no number"),
+        ("17:elevator", "1..16"),
+        ("2-elevator", "SERVO:PART"),
+        ("1:77,3:throttle", "needs its pair"),
+        ("5:aileron,6:aileron_right", "at once"),
+        ("", "empty"),
+    ],
+)
+def test_bad_maps_name_the_entry(text, message):
+    with pytest.raises(ServoMapError, match=message):
+        parse_servo_map(text)
+
+
+def test_parameters_give_the_map_and_a_left_right_pair():
+    params = {
+        "SERVO1_FUNCTION": 0.0,
+        "SERVO2_FUNCTION": 19.0,
+        "SERVO3_FUNCTION": 70.0,
+        "SERVO5_FUNCTION": 4.0,
+        "SERVO6_FUNCTION": 4.0,
+    }
+    servo_map = servo_map_from_parameters(params)
+    assert servo_map.source == "parameters"
+    assert servo_map.outputs == {
+        2: "elevator",
+        3: "throttle",
+        5: "aileron_left",
+        6: "aileron_right",
+    }
+    assert servo_map_from_parameters({"SERVO1_FUNCTION": 0.0}) is None
+
+
+def test_the_file_table_round_trips():
+    servo_map = parse_servo_map("2:elevator,3:throttle")
+    again = servo_map_from_table(servo_map.as_table())
+    assert again.outputs == servo_map.outputs
+    assert again.source == "file"
