@@ -18,7 +18,8 @@ from typing import Any
 from fdi_service.estimation.command_path import CommandPathDetector, CommandStep
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
 from fdi_service.identification.airframe_file import IdentifiedAirframe
-from fdi_service.identification.servo_map import PART_LABELS
+from fdi_service.identification.logs import PARAMETER_MESSAGES
+from fdi_service.identification.servo_map import FUNCTIONS, PART_LABELS
 from fdi_service.identification.signals import SignalGrid
 
 
@@ -71,15 +72,22 @@ class CommandMonitor:
         self._steps = 0
         self.counts: Counter[str] = Counter()
         self.events: Counter[str] = Counter()
+        self.problems: set[str] = set()
+        self._servo_seen: Counter[int] = Counter()
         self.model = model
 
     @property
     def wanted_messages(self) -> frozenset[str]:
-        return self.grid.wanted_messages
+        return self.grid.wanted_messages | frozenset(PARAMETER_MESSAGES)
 
     def feed(self, msg: Any, time_s: float) -> list[CommandMonitorStep]:
-        if msg.get_type() == "BAD_DATA":
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
             self.counts["bad_frames"] += 1
+            return []
+        if kind in PARAMETER_MESSAGES:
+            self.counts["frames"] += 1
+            self._check_parameter(msg, kind)
             return []
         self.counts["frames"] += 1
         self.counts["messages_used"] += msg.get_type() in self.grid.wanted_messages
@@ -109,6 +117,7 @@ class CommandMonitor:
             "missing_steps": dict(self.counts_missing),
             "events": dict(self.events),
             "airframe": self.airframe.name,
+            "airframe_problems": self.finish_problems(),
             **{k: v for k, v in self.grid.counts.items() if k != "steps"},
         }
 
@@ -121,6 +130,8 @@ class CommandMonitor:
         fresh = dict(zip(self.grid.names, grid_step.fresh, strict=True))
         signals = {n: float(values[n]) for n in self._signal_names}
         pwm = {s: values[f"servo{s}"] for s in self.airframe.servo_map.servos}
+        for servo, value in pwm.items():
+            self._servo_seen[servo] += not math.isnan(value)
         outputs = self.airframe.servo_map.channel_values(pwm)
         channel_fresh = self._channel_fresh(fresh)
         command = self.detector.step(signals, outputs, channel_fresh)
@@ -142,6 +153,44 @@ class CommandMonitor:
             missing=missing,
         )
         return CommandMonitorStep(grid_step.time_s, result, grid_step.time_s, missing)
+
+    def _check_parameter(self, msg: Any, kind: str) -> None:
+        """A SERVOn_FUNCTION of the log that contradicts the airframe's servo map."""
+        name_field, value_field = PARAMETER_MESSAGES[kind]
+        name = getattr(msg, name_field, "")
+        name = (name.decode(errors="replace") if isinstance(name, bytes) else str(name)).strip()
+        name = name.rstrip("\x00")
+        if not (name.startswith("SERVO") and name.endswith("_FUNCTION")):
+            return
+        try:
+            servo, function = int(name[5:-9]), int(getattr(msg, value_field))
+        except (TypeError, ValueError):
+            return
+        mapped = self.airframe.servo_map.outputs.get(servo)
+        found = FUNCTIONS.get(function)
+        if mapped is None or found is None:
+            return
+        same = found == mapped or (found == "aileron" and mapped.startswith("aileron"))
+        if not same:
+            self.problems.add(
+                f"servo map does not match the log: the airframe has servo {servo} as "
+                f"{mapped}, the log's {name} = {function} ({found})"
+            )
+
+    def finish_problems(self) -> list[str]:
+        """What makes this log unfit for this airframe, found by the end of the log."""
+        problems = set(self.problems)
+        if self.grid.counts["steps"] and not self.counts["observable"]:
+            missing = sorted(self.counts_missing, key=lambda k: -self.counts_missing[k])
+            problems.add(
+                "the command path was never observable on this log"
+                + (f" (missing: {', '.join(missing[:4])})" if missing else "")
+            )
+        for servo in self.airframe.servo_map.servos:
+            if self._servo_seen.get(servo, 0) == 0 and self.grid.counts["steps"]:
+                part = self.airframe.servo_map.outputs[servo]
+                problems.add(f"servo map does not match the log: servo {servo} ({part}) never set")
+        return sorted(problems)
 
     def _channel_fresh(self, fresh: dict[str, bool]) -> dict[str, bool]:
         servo_map = self.airframe.servo_map

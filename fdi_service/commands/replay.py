@@ -87,11 +87,16 @@ def run(args: argparse.Namespace) -> int:
     if args.report is not None:
         write_report(args.report, result.report)
     print(summary(result.report, args.log.name))
+    problems = result.report["stats"].get("airframe_problems") or []
+    for problem in problems:
+        print(f"fdi-service replay: {args.log.name}: {problem}", file=sys.stderr)
     if args.report is not None:
         print(f"  report: {args.report}")
     if args.rrd is not None:
         print(f"  rerun: {args.rrd}  (open with: rerun {args.rrd})")
-    return 130 if result.interrupted else 0
+    if result.interrupted:
+        return 130
+    return 2 if problems else 0
 
 
 def with_airframe(config: dict[str, Any], airframe: str | None) -> dict[str, Any]:

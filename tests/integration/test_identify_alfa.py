@@ -154,3 +154,15 @@ def test_identify_without_a_servo_map_says_how_to_give_one(tmp_path):
     done = fdi("identify", str(log), "--out", str(out))
     assert done.returncode == 2
     assert "--servos" in done.stderr and not out.exists()
+
+
+def test_replay_refuses_an_airframe_whose_servo_map_the_log_does_not_fill(tmp_path):
+    bundled = (ROOT / "fdi_service/airframes/carbonz.toml").read_text()
+    moved = bundled.replace('4 = "rudder"', '9 = "rudder"')  # ALFA sends servos 1-8
+    assert moved != bundled
+    airframe = tmp_path / "moved.toml"
+    airframe.write_text(moved)
+    log = ALFA / "carbonZ_2018-09-11-14-16-55_no_failure.tlog"
+    done = fdi("replay", str(log), "--airframe", str(airframe))
+    assert done.returncode == 2
+    assert "servo 9 (rudder) never set" in done.stderr
