@@ -17,6 +17,7 @@ from typing import Any
 
 from fdi_service.config import ConfigError
 from sim_bridge import bridge
+from sim_bridge.envelope import EnvelopeSpec
 from sim_bridge.faults import (
     FaultSpecError,
     Scenario,
@@ -24,8 +25,13 @@ from sim_bridge.faults import (
     load_scenario,
     parse_fault,
 )
-from sim_bridge.simulator import SimConfig, Simulator
-from sim_bridge.telemetry import DEFAULT_RATES, TelemetryEncoder, TelemetryError
+from sim_bridge.simulator import FAULT_SITES, SimConfig, Simulator
+from sim_bridge.telemetry import (
+    DEFAULT_RATES,
+    TelemetryEncoder,
+    TelemetryError,
+    servo_function_parameters,
+)
 
 DEFAULT_DURATION = 100.0
 HOME_HEIGHT = 100.0  # m: home lies this far below the trim altitude (relative_alt ~ 100 m)
@@ -98,6 +104,27 @@ def add_run_parser(subparsers: Any) -> None:
         help="message rate, e.g. ATTITUDE=5 (0 = off); rates are 1/(k*dt)",
     )
     p.add_argument("--no-excitation", action="store_true", help="no doublets/3-2-1-1/sweeps")
+    p.add_argument(
+        "--excitation",
+        choices=("manoeuvres", "envelope"),
+        default="manoeuvres",
+        help="manoeuvres: doublets/3-2-1-1/sweeps about trim (default); envelope: a seeded "
+        "schedule of airspeeds, turns and climbs in Dryden turbulence (--fidelity nonlinear)",
+    )
+    p.add_argument(
+        "--turbulence",
+        type=float,
+        metavar="SIGMA_W",
+        help="Dryden vertical gust intensity in m/s with --excitation envelope (default "
+        f"{EnvelopeSpec().turbulence_sigma_w:g}; 0 = calm)",
+    )
+    p.add_argument(
+        "--fault-site",
+        choices=FAULT_SITES,
+        default="actuator",
+        help="actuator: faults act after the servo output, which shows the command (default); "
+        "autopilot: inside the autopilot as in the ALFA flights, the output shows the failure",
+    )
     p.add_argument("--no-process-noise", action="store_true", help="switch process noise off")
     p.add_argument("--no-sensor-noise", action="store_true", help="switch sensor noise off")
     p.add_argument(
@@ -183,7 +210,21 @@ def _config(args: argparse.Namespace, scenario: Scenario) -> SimConfig:
         excitation=not args.no_excitation,
         process_noise=not args.no_process_noise,
         measurement_noise=not args.no_sensor_noise,
+        envelope=_envelope(args),
+        fault_site=args.fault_site,
     )
+
+
+def _envelope(args: argparse.Namespace) -> EnvelopeSpec | None:
+    if args.excitation != "envelope":
+        if args.turbulence is not None:
+            raise UsageError("--turbulence is for --excitation envelope")
+        return None
+    if args.turbulence is None:
+        return EnvelopeSpec()
+    if not (math.isfinite(args.turbulence) and args.turbulence >= 0):
+        raise UsageError(f"--turbulence {args.turbulence!r}: must be a number of m/s >= 0")
+    return EnvelopeSpec(turbulence_sigma_w=args.turbulence)
 
 
 def build_simulator(config: SimConfig, airframe_name: str) -> Simulator:
@@ -200,10 +241,13 @@ def build_simulator(config: SimConfig, airframe_name: str) -> Simulator:
                 "the 6-DOF plant needs a physical airframe file"
             )
         from sim_bridge.plant.nonlinear import NonlinearPlant
+        from sim_bridge.plant.turbulence import DrydenGusts
 
+        sigma = config.envelope.turbulence_sigma_w if config.envelope else 0.0
+        gusts = DrydenGusts(model.trim.airspeed, model.dt, sigma, config.seed) if sigma else None
         plant = NonlinearPlant(
             airframe.parameters, model.trim, model, config.substeps, config.seed,
-            config.process_noise,
+            config.process_noise, gusts,
         )  # fmt: skip
     home = replace(config.home, alt_amsl=model.trim.altitude - HOME_HEIGHT)
     return Simulator(replace(config, home=home), model, airframe.mavlink, plant=plant)
@@ -246,7 +290,10 @@ def run_command(args: argparse.Namespace) -> int:
         opts = _options(args)
         rates = _rates(args.rate)
         sim = build_simulator(config, args.airframe)
-        encoder = TelemetryEncoder(_load_dialect(), sim.dt, rates, home=sim.config.home)
+        encoder = TelemetryEncoder(
+            _load_dialect(), sim.dt, rates, home=sim.config.home,
+            parameters=servo_function_parameters(sim.mapping),
+        )  # fmt: skip
     except (FaultSpecError, UsageError, TelemetryError, ConfigError, ValueError) as exc:
         print(f"sim-bridge: {exc}", file=sys.stderr)
         return 2
@@ -261,6 +308,8 @@ def run_command(args: argparse.Namespace) -> int:
         "dt": sim.dt,
         "airframe": args.airframe,
         "faults": [f.to_dict() for f in config.faults],
+        "fault_site": config.fault_site,
+        "excitation": args.excitation if config.excitation else "none",
         "state_names": list(sim.model.state_names),
         "rates_hz": {k: v for k, v in rates.items() if v},
         "trim": {k: getattr(sim.trim, k) for k in (

@@ -14,6 +14,16 @@ So every message stamped t_j describes step j, and the SERVO_OUTPUT_RAW stamped 
 command applied from t_j to t_{j+1}. Random streams (seeded by ``seed``): process noise, sensor
 noise, excitation and each spike/float fault have their own, and every stream is drawn every
 step, so adding a fault never changes the other random numbers of a run.
+
+Excitation: the default is the seeded doublets/3-2-1-1/sweeps about trim, flown by the linear
+state-feedback autopilot; ``envelope`` (6-DOF plant only) instead flies a seeded schedule of
+airspeeds, turns and climbs with the tracking autopilot of :mod:`sim_bridge.envelope`, in
+Dryden turbulence. Either way the autopilot's demands go out as NAV_CONTROLLER_OUTPUT.
+
+Where an actuator fault sits (``fault_site``): ``actuator`` (default) fails the actuator after
+the servo output, so SERVO_OUTPUT_RAW shows the healthy command and only the aircraft's response
+shows the fault; ``autopilot`` fails the output inside the autopilot, as the ALFA flights were
+made, so SERVO_OUTPUT_RAW shows the failed output (and the plant gets exactly that).
 """
 
 from __future__ import annotations
@@ -27,13 +37,15 @@ import numpy as np
 
 from fdi_service.model.linear_model import INPUT_NAMES, STATE_NAMES, LinearModel
 from fdi_service.model.observables import observables_from_state
+from sim_bridge.envelope import EnvelopeSpec, TrackingAutopilot, envelope_schedule
 from sim_bridge.excitation import Manoeuvre, default_schedule, excitation
 from sim_bridge.faults import ActuatorFaults, FaultSpec, SensorFaults
 from sim_bridge.plant.autopilot import Autopilot
 from sim_bridge.plant.linear import LinearPlant, _chol
-from sim_bridge.telemetry import Frame, Home
+from sim_bridge.telemetry import Frame, Home, NavDemand
 
 G0 = 9.80665
+FAULT_SITES = ("actuator", "autopilot")
 
 
 class ServoMapping(Protocol):
@@ -55,6 +67,14 @@ class SimConfig:
     measurement_noise: bool = True
     substeps: int = 10  # RK4 sub-steps per model step (nonlinear plant)
     home: Home = field(default_factory=Home)
+    envelope: EnvelopeSpec | None = None  # fly the envelope (6-DOF) instead of the manoeuvres
+    fault_site: str = "actuator"  # or "autopilot": the servo output shows the failed actuator
+
+    def __post_init__(self) -> None:
+        if self.fault_site not in FAULT_SITES:
+            raise ValueError(f"fault site {self.fault_site!r}: allowed {', '.join(FAULT_SITES)}")
+        if self.envelope is not None and self.fidelity != "nonlinear":
+            raise ValueError("the envelope excitation needs --fidelity nonlinear (the 6-DOF plant)")
 
 
 @dataclass(frozen=True)
@@ -88,13 +108,12 @@ class Simulator:
         self.dt = model.dt
         self.n_steps = math.floor(config.duration / self.dt + 1e-9) + 1
         self.plant = plant or LinearPlant(model, config.seed, config.process_noise)
+        self.tracker = self._tracker(config)
         if schedule is None:
             rudder = getattr(mapping, "rudder_servo", None) is not None
-            schedule = (
-                default_schedule(config.duration, config.seed, rudder=rudder)
-                if config.excitation
-                else ()
-            )
+            manoeuvres = config.excitation and self.tracker is None
+            schedule = default_schedule(config.duration, config.seed, rudder=rudder)
+            schedule = schedule if manoeuvres else ()
         self.schedule = tuple(schedule)
         self.autopilot = Autopilot()
         self.sensor_faults = SensorFaults(config.faults, seed=config.seed)
@@ -106,6 +125,32 @@ class Simulator:
         self.step_index = 0
         self._north = self._east = self._yaw = 0.0
 
+    def _tracker(self, config: SimConfig) -> TrackingAutopilot | None:
+        if config.envelope is None or not config.excitation:
+            return None
+        params = getattr(self.plant, "params", None)
+        if params is None:
+            raise ValueError("the envelope excitation needs the 6-DOF plant (--fidelity nonlinear)")
+        legs = envelope_schedule(config.duration, config.seed, config.envelope, self.trim.airspeed)
+        return TrackingAutopilot(params, legs, self.dt, config.envelope)
+
+    def _command(self, x: np.ndarray, t: float) -> tuple[np.ndarray, NavDemand]:
+        """Absolute controls and the autopilot's demands at step time t."""
+        if self.tracker is None:
+            command = self.trim.inputs() + self.autopilot.command(x) + excitation(self.schedule, t)
+            return command, self.autopilot.demands(x, self.trim)
+        obs = self.plant.observables()
+        heading = self.plant.truth()["state12"]["psi"]
+        altitude = float(obs.altitude) - self.trim.altitude
+        command = self.tracker.command(obs, altitude, heading, t)
+        return command, self.tracker.demand
+
+    def _quantised(self, controls: np.ndarray) -> tuple[dict[int, float], np.ndarray]:
+        """Integer PWM per servo and the controls a receiver decodes from it."""
+        pwm = self.mapping.servo_pwm_from_controls(controls)
+        pwm = {k: float(round(v)) for k, v in pwm.items()}
+        return pwm, np.asarray(self.mapping.controls_from_servo_pwm(pwm), dtype=float)
+
     def __iter__(self):
         while self.step_index < self.n_steps:
             yield self.step()
@@ -113,17 +158,18 @@ class Simulator:
     def step(self) -> StepOutput:
         j, t = self.step_index, self.step_index * self.dt
         x = self.plant.state9()
-        command = self.trim.inputs() + self.autopilot.command(x) + excitation(self.schedule, t)
-        pwm = {k: float(round(v)) for k, v in self.mapping.servo_pwm_from_controls(command).items()}
-        commanded = np.asarray(self.mapping.controls_from_servo_pwm(pwm), dtype=float)
+        command, demand = self._command(x, t)
+        pwm, commanded = self._quantised(command)
         applied = self.actuator_faults.apply(t, commanded)
+        if self.config.fault_site == "autopilot":  # the failed output is what goes out
+            pwm, applied = self._quantised(applied)
 
         z_true = self.model.H @ x
         v = self._r_chol @ self._noise_rng.standard_normal(self.model.n_measurements)
         if not self.config.measurement_noise:
             v = np.zeros_like(v)
         z_sent = self.sensor_faults.apply(t, z_true, v)
-        frame = self._frame(j, t, z_sent, pwm, commanded, applied)
+        frame = self._frame(j, t, z_sent, pwm, commanded, applied, demand)
         truth = self._truth(j, t, x, z_true, v, z_sent, commanded, applied, pwm)
         self.plant.step(applied)
         self._advance_track(x)
@@ -162,8 +208,9 @@ class Simulator:
         self._yaw = (self._yaw + float(obs.r) * self.dt) % (2 * math.pi)
 
     def _frame(
-        self, j: int, t: float, z: np.ndarray, pwm: dict, commanded: np.ndarray, applied
-    ) -> Frame:
+        self, j: int, t: float, z: np.ndarray, pwm: dict, commanded: np.ndarray, applied,
+        demand: NavDemand,
+    ) -> Frame:  # fmt: skip
         obs = observables_from_state(z, self.trim)
         x_true = self.plant.state9()
         true_obs = observables_from_state(x_true, self.trim)
@@ -197,7 +244,8 @@ class Simulator:
             v_down=nav["vd"],
             accel=accel,
             servo_pwm=pwm,
-            throttle=float(commanded[1]),
+            throttle=float(applied[1] if self.config.fault_site == "autopilot" else commanded[1]),
+            nav=demand,
         )
 
     def _truth(self, j, t, x, z_true, v, z_sent, commanded, applied, pwm) -> dict[str, Any]:

@@ -1,10 +1,16 @@
 """Sans-I/O telemetry: one simulation step in, the MAVLink 2 frames due at that step out.
 
-Looks like an ArduPlane telemetry link: HEARTBEAT (fixed wing, ArduPilot, FBWA), SYS_STATUS,
-SYSTEM_TIME, ATTITUDE, HIGHRES_IMU, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, VFR_HUD, AOA_SSA and
-SERVO_OUTPUT_RAW. Units are the MAVLink spec's: rad and rad/s (ATTITUDE, HIGHRES_IMU), mm and
-cm/s and centidegrees (GLOBAL_POSITION_INT), degrees (AOA_SSA, VFR_HUD.heading), m and m/s
-(VFR_HUD, LOCAL_POSITION_NED), microseconds of PWM (SERVO_OUTPUT_RAW).
+Looks like an ArduPlane telemetry link: HEARTBEAT (fixed wing, ArduPilot, AUTO), SYS_STATUS,
+SYSTEM_TIME, ATTITUDE, HIGHRES_IMU, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, VFR_HUD, AOA_SSA,
+SERVO_OUTPUT_RAW and NAV_CONTROLLER_OUTPUT (the autopilot's own demands), plus PARAM_VALUE for the
+SERVOn_FUNCTION parameters at the first few seconds (so a log names its servo outputs, as an
+ArduPlane log read by a ground station does). Units are the MAVLink spec's: rad and rad/s
+(ATTITUDE, HIGHRES_IMU), mm and cm/s and centidegrees (GLOBAL_POSITION_INT), degrees (AOA_SSA,
+VFR_HUD.heading, NAV_CONTROLLER_OUTPUT nav_roll/nav_pitch/bearings), m and m/s (VFR_HUD,
+LOCAL_POSITION_NED, alt_error, xtrack_error), microseconds of PWM (SERVO_OUTPUT_RAW). One
+exception, as ArduPlane does it: NAV_CONTROLLER_OUTPUT.aspd_error is in cm/s (the spec says m/s;
+ArduPlane sends airspeed_error * 100, and so do the real ALFA logs), so a simulated log reads
+like a real one.
 
 Timing: every message describing step j carries t_j = j dt (time_boot_ms = t_j in ms,
 time_usec = t_j in us since boot; SYSTEM_TIME adds the epoch). A message of rate f is sent at
@@ -36,10 +42,12 @@ DEFAULT_RATES: dict[str, float] = {
     "VFR_HUD": 10.0,
     "AOA_SSA": 10.0,
     "SERVO_OUTPUT_RAW": 10.0,
+    "NAV_CONTROLLER_OUTPUT": 10.0,  # ArduPlane streams it at up to 20 Hz; here the step rate
 }
 MESSAGES: tuple[str, ...] = tuple(DEFAULT_RATES)
 EARTH_RADIUS = 6378137.0  # m, WGS-84 equatorial, for the flat-earth lat/lon of the track
-PLANE_MODE_FBWA = 5  # ArduPlane custom_mode: the autopilot holds pitch, roll and airspeed
+PLANE_MODE_AUTO = 10  # ArduPlane custom_mode: the autopilot flies its own targets
+PARAM_STEPS = (0, 10, 20)  # steps at which the parameters go out (t = 0, 1, 2 s at dt 0.1 s)
 # SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR)
 _GYRO, _ACCEL, _MAG, _BARO, _DIFF, _GPS = 1, 2, 4, 8, 16, 32
 _AHRS, _MOTORS = 1 << 21, 1 << 15
@@ -47,6 +55,17 @@ _AHRS, _MOTORS = 1 << 21, 1 << 15
 
 class TelemetryError(ValueError):
     """Bad telemetry configuration (unknown message, rate not a divisor of the step rate)."""
+
+
+@dataclass(frozen=True)
+class NavDemand:
+    """What the autopilot asks for at a step (SI units, radians), for NAV_CONTROLLER_OUTPUT."""
+
+    roll: float  # rad, the roll the attitude loop is holding
+    pitch: float  # rad, the pitch the attitude loop is holding
+    airspeed_error: float  # m/s, target minus actual
+    altitude_error: float  # m, target minus actual
+    bearing: float = 0.0  # rad, the heading the autopilot steers to
 
 
 @dataclass(frozen=True)
@@ -77,6 +96,7 @@ class Frame:
     accel: tuple[float, float, float]  # m/s^2 specific force, body axes
     servo_pwm: Mapping[int, float]  # servo number (1-based) -> commanded PWM, us
     throttle: float  # commanded, 0..1
+    nav: NavDemand | None = None  # the autopilot's demands; None: no NAV_CONTROLLER_OUTPUT
 
 
 @dataclass(frozen=True)
@@ -103,6 +123,7 @@ class TelemetryEncoder:
     epoch_s: float = 1767225600.0  # 2026-01-01T00:00:00Z: fixed so that a seed fixes the bytes
     system_id: int = 1
     component_id: int = 1
+    parameters: Mapping[str, float] = field(default_factory=dict)  # sent as PARAM_VALUE
 
     def __post_init__(self) -> None:
         self.periods = message_periods(self.rates, self.dt)
@@ -121,6 +142,19 @@ class TelemetryEncoder:
             if msg is not None:
                 out.append((name, msg.pack(self.mav)))
                 self.mav.seq = (self.mav.seq + 1) % 256  # pack() alone does not advance it
+        if frame.step in PARAM_STEPS:
+            out.extend(self._param_values())
+        return out
+
+    def _param_values(self) -> list[tuple[str, bytes]]:
+        """Every parameter as PARAM_VALUE (index i of count), as a parameter download sends."""
+        out = []
+        real32 = self.dialect.MAV_PARAM_TYPE_REAL32
+        count = len(self.parameters)
+        for index, (name, value) in enumerate(sorted(self.parameters.items())):
+            msg = self.mav.param_value_encode(name.encode(), float(value), real32, count, index)
+            out.append(("PARAM_VALUE", msg.pack(self.mav)))
+            self.mav.seq = (self.mav.seq + 1) % 256
         return out
 
     # ---- one builder per message -------------------------------------------------------
@@ -134,9 +168,10 @@ class TelemetryEncoder:
     def _heartbeat(self, f: Frame):
         m = self.dialect
         base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m.MAV_MODE_FLAG_SAFETY_ARMED
-        base |= m.MAV_MODE_FLAG_STABILIZE_ENABLED
+        base |= m.MAV_MODE_FLAG_STABILIZE_ENABLED | m.MAV_MODE_FLAG_GUIDED_ENABLED
+        base |= m.MAV_MODE_FLAG_AUTO_ENABLED
         return self.mav.heartbeat_encode(
-            m.MAV_TYPE_FIXED_WING, m.MAV_AUTOPILOT_ARDUPILOTMEGA, base, PLANE_MODE_FBWA,
+            m.MAV_TYPE_FIXED_WING, m.MAV_AUTOPILOT_ARDUPILOTMEGA, base, PLANE_MODE_AUTO,
             m.MAV_STATE_ACTIVE,
         )  # fmt: skip
 
@@ -224,6 +259,36 @@ class TelemetryEncoder:
         pwm = [round(f.servo_pwm.get(i, 0)) for i in range(1, 9)]
         # time_usec is uint32 in this message: it wraps after 71.6 minutes, as on the autopilot
         return self.mav.servo_output_raw_encode(self._boot_us(f) % (1 << 32), 0, *pwm)
+
+    def _nav_controller_output(self, f: Frame):
+        nav = f.nav
+        if nav is None:
+            return None
+        bearing = round(math.degrees(nav.bearing)) % 360
+        bearing = bearing - 360 if bearing > 180 else bearing  # int16 degrees, -180..180
+        return self.mav.nav_controller_output_encode(
+            math.degrees(nav.roll), math.degrees(nav.pitch), bearing, bearing, 0,
+            nav.altitude_error, nav.airspeed_error * 100.0, 0.0,
+        )  # fmt: skip
+
+
+#: ArduPilot SERVOn_FUNCTION of each servo role of the airframe's [mavlink] mapping.
+SERVO_FUNCTIONS = {
+    "elevon_left_servo": 77,
+    "elevon_right_servo": 78,
+    "throttle_servo": 70,
+    "rudder_servo": 21,
+}
+
+
+def servo_function_parameters(mapping: object, outputs: int = 8) -> dict[str, float]:
+    """SERVO1..n_FUNCTION as ArduPlane reports them (0 = disabled) from the servo mapping."""
+    params = {f"SERVO{n}_FUNCTION": 0.0 for n in range(1, outputs + 1)}
+    for role, function in SERVO_FUNCTIONS.items():
+        servo = getattr(mapping, role, None)
+        if servo is not None:
+            params[f"SERVO{servo}_FUNCTION"] = float(function)
+    return params
 
 
 def message_periods(rates: Mapping[str, float], dt: float) -> dict[str, int]:

@@ -20,6 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fdi_service.model.linear_model import Trim
+from sim_bridge.telemetry import NavDemand
+
 
 @dataclass(frozen=True)
 class AutopilotGains:
@@ -48,3 +51,15 @@ class Autopilot:
     def command(self, x: np.ndarray) -> np.ndarray:
         """Perturbation inputs [elevator, throttle, aileron, rudder] for the state x."""
         return -self.gains.matrix() @ np.asarray(x, dtype=float)
+
+    def demands(self, x: np.ndarray, trim: Trim) -> NavDemand:
+        """The loop's targets for NAV_CONTROLLER_OUTPUT: wings level, the pitch the altitude
+        hold asks for, the trim airspeed and altitude (x[0] is the airspeed perturbation u,
+        x[4] the altitude perturbation h)."""
+        theta_ref = -self.gains.k_h * float(x[4])
+        return NavDemand(
+            roll=0.0,
+            pitch=trim.theta + trim.alpha + theta_ref,
+            airspeed_error=-float(x[0]),
+            altitude_error=-float(x[4]),
+        )

@@ -6,6 +6,10 @@ step dt (default 10, i.e. 100 Hz for dt = 0.1 s) with the controls held (zero-or
 same convention as the linear model), and maps the state to the paper's 9-state perturbation
 through :mod:`fdi_service.model.observables` so that both plants report the same channels.
 
+Turbulence (optional, :class:`sim_bridge.plant.turbulence.DrydenGusts`): a gust velocity in body
+axes drawn once per model step and held over it as a wind (NED) on the air mass; the
+aerodynamics and the air data (airspeed, alpha, beta) see the velocity relative to the air.
+
 Process noise: the same G w(j) as the linear model, added once per model step to the matching
 6-DOF states (stability-frame u, w and p, r rotated to body axes; beta as v = Va beta; h as -pd).
 """
@@ -22,6 +26,7 @@ from fdi_service.model.observables import Observables, measurement_from_observab
 from fdi_service.model.parameters import AircraftParameters
 from fdi_service.model.trim import level_flight_state
 from sim_bridge.plant.linear import _chol
+from sim_bridge.plant.turbulence import DrydenGusts
 
 
 class NonlinearPlant:
@@ -33,6 +38,7 @@ class NonlinearPlant:
         substeps: int = 10,
         seed: int = 0,
         process_noise: bool = True,
+        gusts: DrydenGusts | None = None,
     ):
         self.params, self.trim, self.model = params, trim, model
         self.dt, self.substeps = model.dt, substeps
@@ -40,10 +46,21 @@ class NonlinearPlant:
         self._rng = np.random.default_rng([seed, 1])
         self._q_chol = _chol(model.Q)
         self._noise = process_noise
+        self.gusts = gusts
+        self.wind_ned = np.zeros(3)  # the gust held over the current step
+
+    def _air_relative(self) -> tuple[float, float, float]:
+        """Body velocity relative to the air mass (the ground-relative one without gusts)."""
+        u, v, w = self.s[3:6]
+        if self.gusts is None:
+            return float(u), float(v), float(w)
+        rel = np.array([u, v, w]) - _body_to_ned(*self.s[6:9]).T @ self.wind_ned
+        return float(rel[0]), float(rel[1]), float(rel[2])
 
     def observables(self) -> Observables:
         """True air data, attitude, body rates and altitude of the current state."""
-        _, _, pd, u, v, w, phi, theta, _, p, q, r = self.s
+        _, _, pd, _, _, _, phi, theta, _, p, q, r = self.s
+        u, v, w = self._air_relative()
         va = math.sqrt(u * u + v * v + w * w)
         return Observables(
             airspeed=va,
@@ -62,7 +79,10 @@ class NonlinearPlant:
         return measurement_from_observables(self.observables(), self.trim)
 
     def derivative(self, controls: np.ndarray) -> np.ndarray:
-        return state_derivative(self.params, self.s, controls)
+        return state_derivative(self.params, self.s, controls, self._wind())
+
+    def _wind(self) -> np.ndarray | None:
+        return None if self.gusts is None else self.wind_ned
 
     def specific_force(self, controls: np.ndarray) -> tuple[float, float, float]:
         """What an accelerometer reads (body axes, m/s^2): acceleration minus gravity."""
@@ -78,11 +98,14 @@ class NonlinearPlant:
         controls = np.asarray(applied_controls, dtype=float)
         h = self.dt / self.substeps
         s = self.s
+        if self.gusts is not None:  # the air mass moves with the gust of this step
+            self.wind_ned = _body_to_ned(*s[6:9]) @ self.gusts.step()
+        wind = self._wind()
         for _ in range(self.substeps):
-            k1 = state_derivative(self.params, s, controls)
-            k2 = state_derivative(self.params, s + 0.5 * h * k1, controls)
-            k3 = state_derivative(self.params, s + 0.5 * h * k2, controls)
-            k4 = state_derivative(self.params, s + h * k3, controls)
+            k1 = state_derivative(self.params, s, controls, wind)
+            k2 = state_derivative(self.params, s + 0.5 * h * k1, controls, wind)
+            k3 = state_derivative(self.params, s + 0.5 * h * k2, controls, wind)
+            k4 = state_derivative(self.params, s + h * k3, controls, wind)
             s = s + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         w = self._q_chol @ self._rng.standard_normal(self.model.Q.shape[0])
         if self._noise:
@@ -106,4 +129,20 @@ class NonlinearPlant:
 
     def truth(self) -> dict:
         names = ("pn", "pe", "pd", "u", "v", "w", "phi", "theta", "psi", "p", "q", "r")
-        return {"state12": dict(zip(names, (float(v) for v in self.s), strict=True))}
+        out = {"state12": dict(zip(names, (float(v) for v in self.s), strict=True))}
+        if self.gusts is not None:
+            out["wind_ned"] = [float(v) for v in self.wind_ned]
+        return out
+
+
+def _body_to_ned(phi: float, theta: float, psi: float) -> np.ndarray:
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cs, ss = math.cos(psi), math.sin(psi)
+    return np.array(
+        [
+            [ct * cs, sf * st * cs - cf * ss, cf * st * cs + sf * ss],
+            [ct * ss, sf * st * ss + cf * cs, cf * st * ss - sf * cs],
+            [-st, sf * ct, cf * ct],
+        ]
+    )
