@@ -10,6 +10,7 @@ from fdi_service.mavlink import dialect as dialect_mod
 from sim_bridge.telemetry import (
     DEFAULT_RATES,
     Frame,
+    NavDemand,
     TelemetryEncoder,
     TelemetryError,
     message_periods,
@@ -25,7 +26,8 @@ def frame(step=0, **over) -> Frame:
     base = dict(step=step, time_s=step * 0.1, airspeed=12.0, alpha=0.19, beta=0.01, roll=0.02,
                 pitch=0.2, p=0.01, q=-0.02, r=0.03, altitude=100.0, yaw=0.5, north=10.0,
                 east=-5.0, v_north=12.0, v_east=0.5, v_down=-0.2, accel=(1.8, 0.0, -9.6),
-                servo_pwm={1: 1120.0, 2: 1130.0, 3: 1716.0}, throttle=0.716)  # fmt: skip
+                servo_pwm={1: 1120.0, 2: 1130.0, 3: 1716.0}, throttle=0.716,
+                nav=NavDemand(0.3, 0.2, 1.5, -2.0, 0.5))  # fmt: skip
     base.update(over)
     return Frame(**base)
 
@@ -59,7 +61,9 @@ def test_all_messages_at_step_zero_in_spec_units(dialect):
     # only 10 Hz messages at step 3; the sequence number runs on
     later = enc.encode(frame(3))
     assert {n for n, _ in later} == set(DEFAULT_RATES) - {"HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME"}
-    assert [data[4] for _, data in later] == list(range(10, 10 + len(later)))  # MAVLink 2 seq
+    assert [data[4] for _, data in later] == list(
+        range(len(msgs), len(msgs) + len(later))
+    )  # MAVLink 2 seq
 
 
 def test_missing_channels_are_nan_or_stop_the_message(dialect):
@@ -82,3 +86,24 @@ def test_servo_time_wraps_like_uint32(dialect):
     msgs = decode(dialect, enc.encode(frame(step)))
     assert msgs["SERVO_OUTPUT_RAW"].time_usec == (step * 100_000) % (1 << 32)
     assert msgs["ATTITUDE"].time_boot_ms == step * 100
+
+
+def test_nav_controller_output_and_servo_parameters_decode(dialect):
+    """The autopilot's demands in ArduPlane's units (degrees; aspd_error in cm/s as ArduPlane
+    sends it) and SERVOn_FUNCTION as PARAM_VALUE at the first steps only."""
+    params = {"SERVO1_FUNCTION": 77.0, "SERVO2_FUNCTION": 78.0, "SERVO3_FUNCTION": 70.0}
+    enc = TelemetryEncoder(dialect, 0.1, parameters=params)
+    packed = enc.encode(frame(0))
+    mav = dialect.MAVLink(None)
+    msgs = [mav.decode(bytearray(data)) for _, data in packed]
+    nav = next(m for m in msgs if m.get_type() == "NAV_CONTROLLER_OUTPUT")
+    assert nav.nav_roll == pytest.approx(math.degrees(0.3), rel=1e-6)
+    assert nav.nav_pitch == pytest.approx(math.degrees(0.2), rel=1e-6)
+    assert nav.aspd_error == pytest.approx(150.0) and nav.alt_error == pytest.approx(-2.0)
+    assert nav.nav_bearing == round(math.degrees(0.5))
+    got = {m.param_id: m.param_value for m in msgs if m.get_type() == "PARAM_VALUE"}
+    assert got == params
+    assert not any(name == "PARAM_VALUE" for name, _ in enc.encode(frame(5)))
+    assert not any(name == "NAV_CONTROLLER_OUTPUT" for name, _ in enc.encode(frame(6, nav=None)))
+    hb = next(m for m in msgs if m.get_type() == "HEARTBEAT")
+    assert hb.custom_mode == 10  # ArduPlane AUTO
