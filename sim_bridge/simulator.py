@@ -42,6 +42,7 @@ from sim_bridge.excitation import Manoeuvre, default_schedule, excitation
 from sim_bridge.faults import ActuatorFaults, FaultSpec, SensorFaults
 from sim_bridge.plant.autopilot import Autopilot
 from sim_bridge.plant.linear import LinearPlant, _chol
+from sim_bridge.plant.nonlinear import body_to_ned
 from sim_bridge.telemetry import Frame, Home, NavDemand
 
 G0 = 9.80665
@@ -184,7 +185,7 @@ class Simulator:
         truth = self.plant.truth().get("state12")
         if truth is not None:
             s = truth
-            vel = _body_to_ned(s["phi"], s["theta"], s["psi"]) @ np.array([s["u"], s["v"], s["w"]])
+            vel = body_to_ned(s["phi"], s["theta"], s["psi"]) @ np.array([s["u"], s["v"], s["w"]])
             return {"yaw": s["psi"], "north": s["pn"], "east": s["pe"],
                     "vn": vel[0], "ve": vel[1], "vd": vel[2]}  # fmt: skip
         va = self.trim.airspeed + x[0]
@@ -287,16 +288,3 @@ def _check_travel(faults: Sequence[FaultSpec], mapping: ServoMapping) -> None:
 def _named(names: Sequence[str], values: np.ndarray) -> dict[str, float | None]:
     """Name -> float, NaN as None (JSON has no NaN)."""
     return {n: (float(v) if math.isfinite(v) else None) for n, v in zip(names, values, strict=True)}
-
-
-def _body_to_ned(phi: float, theta: float, psi: float) -> np.ndarray:
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cs, ss = math.cos(psi), math.sin(psi)
-    return np.array(
-        [
-            [ct * cs, sf * st * cs - cf * ss, cf * st * cs + sf * ss],
-            [ct * ss, sf * st * ss + cf * cs, cf * st * ss - sf * cs],
-            [-st, sf * ct, cf * ct],
-        ]
-    )

@@ -54,7 +54,7 @@ class NonlinearPlant:
         u, v, w = self.s[3:6]
         if self.gusts is None:
             return float(u), float(v), float(w)
-        rel = np.array([u, v, w]) - _body_to_ned(*self.s[6:9]).T @ self.wind_ned
+        rel = np.array([u, v, w]) - body_to_ned(*self.s[6:9]).T @ self.wind_ned
         return float(rel[0]), float(rel[1]), float(rel[2])
 
     def observables(self) -> Observables:
@@ -99,7 +99,7 @@ class NonlinearPlant:
         h = self.dt / self.substeps
         s = self.s
         if self.gusts is not None:  # the air mass moves with the gust of this step
-            self.wind_ned = _body_to_ned(*s[6:9]) @ self.gusts.step()
+            self.wind_ned = body_to_ned(*s[6:9]) @ self.gusts.step()
         wind = self._wind()
         for _ in range(self.substeps):
             k1 = state_derivative(self.params, s, controls, wind)
@@ -135,7 +135,8 @@ class NonlinearPlant:
         return out
 
 
-def _body_to_ned(phi: float, theta: float, psi: float) -> np.ndarray:
+def body_to_ned(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Body -> NED rotation of Z-Y-X Euler angles (Beard eq. 3.14)."""
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     cs, ss = math.cos(psi), math.sin(psi)

@@ -312,6 +312,9 @@ def run_sim(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
         (["--airframe", "/nonexistent/x.toml"], "cannot be read"),
         (["--fault", "hardover:elevator:0.6@1-2"], "beyond the surface travel +-0.5236 rad"),
         (["--airframe", "example_direct"], "needs those states and H = I"),
+        (["--excitation", "envelope"], "needs --fidelity nonlinear"),
+        (["--turbulence", "0.5"], "--turbulence is for --excitation envelope"),
+        (["--fidelity", "nonlinear", "--excitation", "envelope", "--turbulence", "-1"], ">= 0"),
     ],
 )
 def test_bad_input_is_refused_before_anything_runs(tmp_path, capsys, args, needle):
