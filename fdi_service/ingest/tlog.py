@@ -101,7 +101,9 @@ class TlogReader:
             if self.first_time_s is None:
                 self.first_time_s = ts * 1e-6
             if wanted is not None and msg_id not in wanted:
-                if not self._aligned(end, n, ts):
+                # a skipped frame is trusted by what follows it; where damage follows, by its
+                # CRC, so a good frame just before the damage is not counted as damage too
+                if not self._aligned(end, n, ts) and not self._checks_out(pos + 8, end, n, ts):
                     pos = self._resync(pos, last_ts)
                     continue
                 stats.frames += 1
