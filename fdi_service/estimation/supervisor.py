@@ -1,8 +1,10 @@
-r"""The RAKF supervisor of Fig. B-1 as a batched, table-driven state machine.
+r"""The RAKF supervisor of Fig. B-1 as a batched state machine over the table of
+``estimation/transitions.py``: every change of mode goes through its ``fire``.
 
     NOMINAL --detector alarm at tau--> ISOLATING --m steps, decision--> SENSOR_FAULT (RKF)
                                                                    \-> ACTUATOR_FAULT (AKF)
     SENSOR_FAULT / ACTUATOR_FAULT --nominal model consistent again--> NOMINAL (OKF)
+    the screens (dropout, stuck, restored) leave or take back a channel, and keep the mode
 
 One object steps R independent runs at once (R = 1 live and in replay, R = 250 per process in
 the Monte Carlo), so what is measured is what flies. Pure numpy: no I/O, no clocks.
@@ -43,19 +45,23 @@ from fdi_service.estimation.kalman import (
     transpose,
     update,
 )
-from fdi_service.estimation.types import (
+from fdi_service.estimation.transitions import (
+    ACTUATOR,
     ACTUATOR_FAULT,
     AKF,
     CLASSES,
     ISOLATING,
+    MODES,
+    NO_CLASS,
     NOMINAL,
     RKF,
+    SENSOR,
     SENSOR_FAULT,
-    BatchStep,
+    EventType,
     FaultClass,
-    FaultEvent,
-    StepResult,
+    fire,
 )
+from fdi_service.estimation.types import BatchStep, FaultEvent, StepResult
 from fdi_service.model.linear_model import LinearModel
 
 
@@ -119,7 +125,9 @@ class BatchSupervisor:
         self.j = 0
         self.initialised = np.zeros(R, dtype=bool)
         self.age = np.zeros(R, dtype=int)  # steps since initialisation
-        self.mode = np.zeros(R, dtype=np.int8)
+        if getattr(self, "mode", None) is None:
+            self.mode = np.full(R, NOMINAL, dtype=np.int8)
+        fire(self.mode, slice(None), "restart")  # every run back to NOMINAL
         self.x = np.zeros((R, n))
         self.P = np.tile(self.P_steady, (R, 1, 1))
         self.steady = np.ones(R, dtype=bool)
@@ -149,7 +157,7 @@ class BatchSupervisor:
         self.fading_sum = np.zeros((R, n))
         self.scale = np.ones((R, N))
         self.fading = np.ones((R, n))
-        self.fault_class = np.full(R, -1)
+        self.fault_class = np.full(R, NO_CLASS)
         self.channel = np.full(R, -1)
         self.fault_steps = np.zeros(R, dtype=int)
         self.missing_steps = np.zeros((R, N), dtype=int)
@@ -421,7 +429,7 @@ class BatchSupervisor:
         the next step (which replays one step more): the step that raises the alarm, and so the
         "detected" alert, is not held up by it.
         """
-        self.mode[runs] = ISOLATING
+        fire(self.mode, runs, "detected")
         self.tau[runs] = j
         if self.glr is not None:
             self.glr.reset(runs)
@@ -553,15 +561,16 @@ class BatchSupervisor:
                     for h, a in zip(chosen, actuator, strict=True)
                 ]
             )
-        self.mode[runs] = np.where(actuator, ACTUATOR_FAULT, SENSOR_FAULT)
-        self.fault_class[runs] = actuator.astype(int)
+        fire(self.mode, runs[~actuator], "isolated_sensor")
+        fire(self.mode, runs[actuator], "isolated_actuator")
+        self.fault_class[runs] = np.where(actuator, ACTUATOR, SENSOR)
         self.channel[runs] = channel
         self.fault_steps[runs] = 0
         self.clearing.reset(runs)
         for run, conf in zip(runs, confidence, strict=True):
-            detail = "using AKF" if self.mode[run] == ACTUATOR_FAULT else "using RKF"
-            event = self._event("isolated", j, run, detail, None if np.isnan(conf) else float(conf))
-            events.append((int(run), event))
+            detail = f"using {MODES[self.mode[run]].filter.upper()}"
+            confidence_or_none = None if np.isnan(conf) else float(conf)
+            events.append((int(run), self._event("isolated", j, run, detail, confidence_or_none)))
 
     # ------------------------------------------------------------------------ clearing
     def _check_cleared(self, j, runs, events) -> None:
@@ -574,13 +583,13 @@ class BatchSupervisor:
         ]
         if not cleared.size:
             return
+        self.x[cleared] = self._active_estimate(cleared)
+        fire(self.mode, cleared, "cleared")
         for run in cleared:
             events.append(
                 (int(run), self._event("cleared", j, run, "nominal model consistent again"))
             )
-        self.x[cleared] = self._active_estimate(cleared)
-        self.mode[cleared] = NOMINAL
-        self.fault_class[cleared] = -1
+        self.fault_class[cleared] = NO_CLASS
         self.channel[cleared] = -1
         self.eps[cleared] = np.nan
         self.scale[cleared] = 1.0
@@ -622,23 +631,29 @@ class BatchSupervisor:
         return usable
 
     def _count_condition(self, j, runs, condition, counter, limit, name, events) -> None:
-        """Count consecutive steps of a per-channel condition; raise and clear it as events."""
+        """Count consecutive steps of a per-channel condition; fire the screen's transition
+        (``dropout`` or ``stuck``) when it reaches ``limit`` and ``restored`` when it ends.
+        Screens keep the mode: the channel leaves (rejoins) the filters, nothing more."""
         before = counter[runs]
         now = np.where(condition, before + 1, 0)
         counter[runs] = now
         details = {
-            "dropout": (f"dropout: no data for {limit} steps", "dropout over: data back"),
-            "stuck": (f"stuck: same value for {limit} steps", "stuck over: value moves again"),
+            "dropout": (f"no data for {limit} steps", "data back"),
+            "stuck": (f"same value for {limit} steps", "value moves again"),
         }[name]
-        for run_pos, channel in zip(*np.nonzero(now == limit), strict=True):
-            for kind in ("detected", "isolated"):
-                event = self._channel_event(kind, j, runs[run_pos], channel, details[0])
-                events.append((int(runs[run_pos]), event))
-        for run_pos, channel in zip(*np.nonzero((before >= limit) & (now == 0)), strict=True):
-            event = self._channel_event("cleared", j, runs[run_pos], channel, details[1])
-            events.append((int(runs[run_pos]), event))
+        raised = np.nonzero(now == limit)
+        ended = np.nonzero((before >= limit) & (now == 0))
+        for (positions, channels), transition, detail in (
+            (raised, name, details[0]),
+            (ended, "restored", details[1]),
+        ):
+            if not positions.size:
+                continue
+            kind = fire(self.mode, runs[positions], transition).event
+            for run, channel in zip(runs[positions], channels, strict=True):
+                events.append((int(run), self._channel_event(kind, j, run, channel, detail)))
 
-    def _channel_event(self, kind, j, run, channel, detail) -> FaultEvent:
+    def _channel_event(self, kind: EventType, j, run, channel, detail) -> FaultEvent:
         return FaultEvent(
             type=kind,
             step=j,
@@ -647,8 +662,9 @@ class BatchSupervisor:
             nqi=float(self.nqi[run]),
             eps_rkf=None,
             eps_akf=None,
-            confidence=1.0 if kind != "cleared" else None,
+            confidence=None if kind is EventType.RESTORED else 1.0,
             detail=detail,
+            mode=MODES[self.mode[run]],
         )
 
     # ---------------------------------------------------------------------- results
@@ -670,20 +686,23 @@ class BatchSupervisor:
         chosen = self.Pa[np.arange(self.runs), adaptive]
         return np.where((self.mode == NOMINAL)[:, None, None], self.P, chosen)
 
-    def _event(self, kind, j, run, detail, confidence=None) -> FaultEvent:
-        code = int(self.fault_class[run])
+    def _event(self, kind: str, j, run, detail, confidence=None) -> FaultEvent:
+        """The event of a mode transition, built after it fired (``mode`` is the new one)."""
+        kind = EventType(kind)
+        named = kind is not EventType.DETECTED
         channel = int(self.channel[run])
         eps = self.eps[run]
         return FaultEvent(
             type=kind,
             step=j,
-            fault_class=CLASSES[code] if code >= 0 and kind != "detected" else None,
-            channel=self.channel_names[channel] if channel >= 0 and kind != "detected" else None,
+            fault_class=CLASSES[int(self.fault_class[run])] if named else None,
+            channel=self.channel_names[channel] if channel >= 0 and named else None,
             nqi=float(self.nqi[run]),
             eps_rkf=None if np.isnan(eps[RKF]) else float(eps[RKF]),
             eps_akf=None if np.isnan(eps[AKF]) else float(eps[AKF]),
             confidence=confidence,
             detail=detail,
+            mode=MODES[self.mode[run]],
         )
 
     def _collect(self, j, present, rejected, events) -> BatchStep:
@@ -701,8 +720,8 @@ class BatchSupervisor:
             if self.config.frozen_steps:
                 dropped |= self.frozen_steps >= self.config.frozen_steps
             # no isolated fault, but a channel dropped out or stuck: report that channel
-            only_dropped = (fault_class < 0) & dropped.any(axis=1)
-            fault_class[only_dropped] = 0
+            only_dropped = (fault_class == NO_CLASS) & dropped.any(axis=1)
+            fault_class[only_dropped] = SENSOR
             channel[only_dropped] = np.argmax(dropped[only_dropped], axis=1)
         covariance = self._active_covariance()
         return self._batch_step(

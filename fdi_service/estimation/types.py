@@ -3,27 +3,21 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import StrEnum
-from typing import Literal
 
 import numpy as np
 
+from fdi_service.estimation.transitions import (
+    AKF,
+    CLASSES,
+    MODES,
+    RKF,
+    EventType,
+    FaultClass,
+    Filter,
+    Mode,
+)
 
-class Mode(StrEnum):
-    """Supervisor states of Fig. B-1."""
-
-    NOMINAL = "nominal"  # OKF running, detector armed
-    ISOLATING = "isolating"  # fault detected at tau; RKF and AKF run side by side for m steps
-    SENSOR_FAULT = "sensor_fault"  # isolated as a sensor fault: continue with the RKF
-    ACTUATOR_FAULT = "actuator_fault"  # isolated as an actuator fault: continue with the AKF
-
-
-class FaultClass(StrEnum):
-    SENSOR = "sensor"
-    ACTUATOR = "actuator"
-
-
-EventType = Literal["detected", "isolated", "cleared"]
+__all__ = ["BatchStep", "EventType", "FaultClass", "FaultEvent", "Filter", "Mode", "StepResult"]
 
 
 @dataclass(frozen=True)
@@ -38,7 +32,8 @@ class FaultEvent:
     eps_rkf: float | None
     eps_akf: float | None
     confidence: float | None = None  # 0..1, how clearly the chosen hypothesis beat the next one
-    detail: str = ""  # short reason, e.g. "dropout" or "windowed NQI 412.0 > 101.3"
+    detail: str = ""  # short reason, e.g. "no data for 10 steps" or "windowed NQI 412.0 > 101.3"
+    mode: Mode = field(kw_only=True)  # the run's mode after the event (names the filter in use)
 
 
 @dataclass(frozen=True)
@@ -50,7 +45,7 @@ class StepResult:
 
     step: int
     mode: Mode
-    active_filter: Literal["okf", "rkf", "akf"]
+    active_filter: Filter
     estimate: np.ndarray  # x(j/j) of the active filter, perturbation state (n,)
     estimate_std: np.ndarray  # sqrt(diag P(j/j)) of the active filter (n,)
     innovation: np.ndarray  # Delta(j) of the active filter (N,); NaN where a channel is missing
@@ -69,18 +64,10 @@ class StepResult:
     rejected: str | None = None  # why the step was refused; the filter state is unchanged
 
 
-# Integer codes of the batched supervisor (per-run arrays), in these orders.
-MODES = (Mode.NOMINAL, Mode.ISOLATING, Mode.SENSOR_FAULT, Mode.ACTUATOR_FAULT)
-NOMINAL, ISOLATING, SENSOR_FAULT, ACTUATOR_FAULT = range(4)
-ACTIVE_FILTER: tuple[Literal["okf", "rkf", "akf"], ...] = ("okf", "rkf", "rkf", "akf")
-CLASSES = (FaultClass.SENSOR, FaultClass.ACTUATOR)
-RKF, AKF = 0, 1  # the adaptive pair's slots
-
-
 @dataclass(frozen=True)
 class BatchStep:
-    """One step of R runs. Codes: mode in MODES order, fault_class 0 sensor / 1 actuator / -1,
-    channel indexes ``channel_names`` (sensors then inputs) or -1."""
+    """One step of R runs. Codes (``transitions``): mode is FDI_STATE, fault_class
+    FDI_FAULT_CLASS (0 none); channel indexes ``channel_names`` (sensors then inputs) or -1."""
 
     step: int
     mode: np.ndarray
@@ -108,16 +95,15 @@ class BatchStep:
         def optional(value: float) -> float | None:
             return None if np.isnan(value) else float(value)
 
-        mode = int(self.mode[run])
-        code = int(self.fault_class[run])
+        mode = MODES[int(self.mode[run])]
         channel = int(self.channel[run])
         missing = tuple(
             name for name, gone in zip(self.channel_names, self.missing[run], strict=False) if gone
         )
         return StepResult(
             step=self.step,
-            mode=MODES[mode],
-            active_filter=ACTIVE_FILTER[mode],
+            mode=mode,
+            active_filter=mode.filter,
             estimate=self.estimate[run],
             estimate_std=self.estimate_std[run],
             innovation=self.innovation[run],
@@ -129,7 +115,7 @@ class BatchStep:
             fading_factors=self.fading_factors[run],
             eps_rkf=optional(self.eps[run, RKF]),
             eps_akf=optional(self.eps[run, AKF]),
-            fault_class=CLASSES[code] if code >= 0 else None,
+            fault_class=CLASSES[int(self.fault_class[run])],
             channel=self.channel_names[channel] if channel >= 0 else None,
             missing=missing,
             events=tuple(event for index, event in self.events if index == run),

@@ -15,6 +15,7 @@ import numpy as np
 
 from fdi_service.estimation import BatchSupervisor, SupervisorConfig
 from fdi_service.estimation.kalman import predict_covariance, predict_state, update
+from fdi_service.estimation.transitions import ALARMS, DIAGNOSES
 from fdi_service.evaluation.flights import (
     ACTUATOR_KINDS,
     SENSOR_KINDS,
@@ -95,7 +96,7 @@ def score_runs(
         window_end = plan.end[run] + GRACE_STEPS if faulty else -1
         score.clean_steps = steps - max(0, min(window_end, steps - 1) - onset + 1)
         for event in events[run]:
-            if event.type != "detected":
+            if event.type not in ALARMS:  # a screen (dropout, stuck) is a detection too
                 continue
             if onset <= event.step <= window_end:
                 if score.detected_step is None:
@@ -104,7 +105,7 @@ def score_runs(
                 score.false_alarms += 1
         if faulty and score.detected_step is not None:
             for event in events[run]:
-                if event.type == "isolated" and score.detected_step <= event.step <= window_end:
+                if event.type in DIAGNOSES and score.detected_step <= event.step <= window_end:
                     score.isolated_class = str(event.fault_class)
                     score.isolated_channel = event.channel
                     break

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fdi_service.estimation import BatchSupervisor, SupervisorConfig
+from fdi_service.estimation.transitions import ALARMS, DIAGNOSES
 from fdi_service.evaluation.flights import Flights, fly, paper_plan
 from fdi_service.evaluation.montecarlo import MODES
 from fdi_service.model.linear_model import LinearModel
@@ -97,13 +98,13 @@ def run_scenario(
 
 def _row(name: str, events) -> dict:
     """tau, eps*, decision and channel of the first detection at or after the onset."""
-    detected = next((e for e in events if e.type == "detected" and e.step >= ONSET), None)
+    detected = next((e for e in events if e.type in ALARMS and e.step >= ONSET), None)
     isolated = None
     if detected is not None:
         isolated = next(
-            (e for e in events if e.type == "isolated" and e.step >= detected.step), None
+            (e for e in events if e.type in DIAGNOSES and e.step >= detected.step), None
         )
-    early = sum(1 for e in events if e.type == "detected" and e.step < ONSET)
+    early = sum(1 for e in events if e.type in ALARMS and e.step < ONSET)
     return {
         "name": name,
         "tau": detected.step if detected else None,

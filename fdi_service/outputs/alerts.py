@@ -3,8 +3,10 @@
 The caller passes ``now`` (monotonic seconds) and sends what comes back. Outputs:
 
 - STATUSTEXT: WARNING on detection, CRITICAL on isolation ("FDI: sensor fault theta (pitch
-  attitude) - using RKF"), NOTICE when the fault clears; WARNING/INFO when a sensor channel
-  stops/returns for ``stale_alert_steps`` steps.
+  attitude) - using RKF", naming the filter of the mode the run is in), NOTICE when the fault
+  clears; WARNING when the supervisor's screens leave a channel out ("FDI: no data on h
+  (altitude) - left out of the filters"), INFO when it is back. The texts follow the
+  supervisor's events (``estimation/transitions.py``); this module decides nothing about them.
 - FDI_STATUS (our dialect) at ``status_rate_hz``; NAMED_VALUE_FLOAT FDI_NQI, FDI_TSTAT,
   FDI_TTHR, FDI_ERKF, FDI_EAKF at ``named_value_rate_hz`` for stock ground stations.
 - HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER at ``heartbeat_rate_hz``.
@@ -29,7 +31,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from fdi_service.config import ConfigError
-from fdi_service.estimation.types import FaultClass, FaultEvent, Mode, StepResult
+from fdi_service.estimation.transitions import EventType, Filter, class_code
+from fdi_service.estimation.types import FaultEvent, StepResult
 from fdi_service.mavlink.statustext import StatusTextBuilder
 from fdi_service.model.linear_model import INPUT_NAMES, STATE_LABELS, STATE_NAMES
 
@@ -37,14 +40,6 @@ from fdi_service.model.linear_model import INPUT_NAMES, STATE_LABELS, STATE_NAME
 CRITICAL, ERROR, WARNING, NOTICE, INFO = 2, 3, 4, 5, 6
 OUTBOUND_TYPES = frozenset({"HEARTBEAT", "STATUSTEXT", "FDI_STATUS", "NAMED_VALUE_FLOAT"})
 
-_STATE_CODE = {
-    Mode.NOMINAL: 0,
-    Mode.ISOLATING: 1,
-    Mode.SENSOR_FAULT: 2,
-    Mode.ACTUATOR_FAULT: 3,
-}
-_FILTER_CODE = {"okf": 0, "rkf": 1, "akf": 2}
-_CLASS_CODE = {None: 0, FaultClass.SENSOR: 1, FaultClass.ACTUATOR: 2}
 # FDI_CHANNEL: 1..9 the ZAGI's measured states, 10..13 its inputs, 255 other names
 _CHANNEL_CODE = {name: i + 1 for i, name in enumerate(STATE_NAMES)} | {
     name: 10 + i for i, name in enumerate(INPUT_NAMES)
@@ -62,7 +57,6 @@ class AlertsConfig:
     statustext_burst: int = 5
     statustext_per_minute: float = 6.0
     repeat_interval_s: float = 10.0
-    stale_alert_steps: int = 10  # a channel missing this many steps in a row is reported
     print_alerts: bool = True  # the service echoes alert texts on stdout (terminal/journal)
 
     def validate(self) -> None:
@@ -88,10 +82,6 @@ class AlertsConfig:
             raise ConfigError(
                 "outputs.repeat_interval_s", self.repeat_interval_s, "must be between 0 and 3600"
             )
-        if not 1 <= self.stale_alert_steps <= 100000:
-            raise ConfigError(
-                "outputs.stale_alert_steps", self.stale_alert_steps, "must be at least 1"
-            )
 
 
 @dataclass(frozen=True)
@@ -111,19 +101,40 @@ def channel_phrase(channel: str | None) -> str:
 
 
 def event_alert(event: FaultEvent) -> Alert:
-    """The STATUSTEXT an event deserves."""
-    if event.type == "detected":
-        why = event.detail or f"NQI {event.nqi:.1f}"
-        return Alert(WARNING, f"FDI: fault detected ({why}) - isolating")
-    if event.type == "isolated":
-        kind = event.fault_class.value if event.fault_class else "unclassified"
-        using = {FaultClass.SENSOR: "RKF", FaultClass.ACTUATOR: "AKF"}.get(event.fault_class, "OKF")
-        text = f"FDI: {kind} fault {channel_phrase(event.channel)} - using {using}"
-        if event.confidence is not None and math.isfinite(event.confidence):
-            text += f", confidence {round(100 * event.confidence)}%"
-        return Alert(CRITICAL, text)
-    what = f"{event.fault_class.value} {event.channel or ''}".strip() if event.fault_class else ""
-    return Alert(NOTICE, f"FDI: fault cleared{f' ({what})' if what else ''} - back to OKF")
+    """The STATUSTEXT an event deserves; it names the filter of the mode the event left."""
+    channel = channel_phrase(event.channel)
+    using = event.mode.filter.upper()
+    match event.type:
+        case EventType.DETECTED:
+            why = event.detail or f"NQI {event.nqi:.1f}"
+            return Alert(WARNING, f"FDI: fault detected ({why}) - isolating")
+        case EventType.ISOLATED:
+            kind = event.fault_class.value if event.fault_class else "unclassified"
+            text = f"FDI: {kind} fault {channel} - using {using}"
+            if event.confidence is not None and math.isfinite(event.confidence):
+                text += f", confidence {round(100 * event.confidence)}%"
+            return Alert(CRITICAL, text)
+        case EventType.CLEARED:
+            what = event.fault_class.value if event.fault_class else ""
+            what = f"{what} {event.channel or ''}".strip()
+            return Alert(
+                NOTICE, f"FDI: fault cleared{f' ({what})' if what else ''} - back to {using}"
+            )
+        case EventType.DROPOUT:
+            return Alert(WARNING, f"FDI: no data on {channel} - left out of the filters")
+        case EventType.STUCK:
+            return Alert(WARNING, f"FDI: {channel} stuck at one value - left out of the filters")
+        case EventType.RESTORED:
+            return Alert(INFO, f"FDI: {channel} back ({event.detail}) - used again")
+        case EventType.RESTART:
+            return restart_alert(event.detail)
+    raise ValueError(f"no alert text for event type {event.type!r}")
+
+
+def restart_alert(reason: str) -> Alert:
+    """The monitor restarted the filter ("reboot" of the autopilot or a data "gap")."""
+    why = {"reboot": "autopilot reboot", "gap": "data gap"}.get(reason, reason)
+    return Alert(NOTICE, f"FDI: filter restarted after {why}")
 
 
 class RateLimiter:
@@ -204,8 +215,6 @@ class AlertPolicy:
         self._next_status = start_time
         self._next_named = start_time
         self._next_heartbeat = start_time
-        self._missing_run: dict[str, int] = {}
-        self._reported_stale: set[str] = set()
         self._confidence: float | None = None  # of the current isolation, for FDI_STATUS
         self.sent_alerts: list[Alert] = []  # every alert text sent, in order (for stats)
         self.counts = {name: 0 for name in OUTBOUND_TYPES}
@@ -227,9 +236,7 @@ class AlertPolicy:
                 self._confidence = None
         alerts = [event_alert(e) for e in result.events]
         if restart:
-            why = {"reboot": "autopilot reboot", "gap": "data gap"}.get(restart, restart)
-            alerts.insert(0, Alert(NOTICE, f"FDI: filter restarted after {why}"))
-        alerts += self._stale_alerts(result)
+            alerts.insert(0, restart_alert(restart))
         out: list[Any] = []
         for alert in alerts:
             out += self._send_alerts(self.limiter.offer(alert, now))
@@ -268,9 +275,9 @@ class AlertPolicy:
         return self.module.MAVLink_fdi_status_message(
             time_boot_ms=self._boot_ms(now),
             step=result.step & 0xFFFFFFFF,
-            state=_STATE_CODE[result.mode],
-            active_filter=_FILTER_CODE[result.active_filter],
-            fault_class=_CLASS_CODE[result.fault_class],
+            state=result.mode.code,
+            active_filter=Filter(result.active_filter).code,
+            fault_class=class_code(result.fault_class),
             channel=channel_code,
             channel_name=(result.channel or "").encode()[:16],
             nqi=_f(result.nqi),
@@ -328,20 +335,6 @@ class AlertPolicy:
             out += self._count(self.named_values(result, now))
             self._next_named = _advance(self._next_named, now, rate)
         return out
-
-    def _stale_alerts(self, result: StepResult) -> list[Alert]:
-        alerts = []
-        missing = set(result.missing)
-        for name in self.measurement_names:
-            run = self._missing_run.get(name, 0) + 1 if name in missing else 0
-            self._missing_run[name] = run
-            if run >= self.config.stale_alert_steps and name not in self._reported_stale:
-                self._reported_stale.add(name)
-                alerts.append(Alert(WARNING, f"FDI: no data on {channel_phrase(name)}"))
-            elif run == 0 and name in self._reported_stale:
-                self._reported_stale.discard(name)
-                alerts.append(Alert(INFO, f"FDI: data back on {channel_phrase(name)}"))
-        return alerts
 
     def _count(self, msgs: list[Any]) -> list[Any]:
         for msg in msgs:

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from _replay_support import real_data_dir, replay
 
+from fdi_service.estimation.transitions import EventType
+
 REAL = real_data_dir()
 LOGS = (
     "alfa_carbonZ_engine_failure.tlog",
@@ -38,7 +40,7 @@ def test_real_log_replays_with_counted_statistics(name):
     assert stats["messages_used"] > 100
     assert stats["frames"] >= stats["messages_used"]
     for event in report["events"]:
-        assert event["type"] in ("detected", "isolated", "cleared")
+        assert event["type"] in set(EventType)
         assert event["nqi"] is None or math.isfinite(event["nqi"])
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from fdi_service.config import ConfigError, section_to_dataclass
+from fdi_service.estimation.transitions import TABLE, EventType
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode, StepResult
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
@@ -19,6 +20,7 @@ from fdi_service.outputs.alerts import (
     AlertsConfig,
     RateLimiter,
     alert_line,
+    event_alert,
 )
 
 
@@ -27,8 +29,14 @@ def fdi(tmp_path_factory):
     return dialect.load(tmp_path_factory.mktemp("cache"))
 
 
-def _event(kind, step=300, cls=None, channel=None, confidence=None, detail=""):
-    return FaultEvent(kind, step, cls, channel, 40.0, 0.05, 7.8, confidence, detail)
+def _event(kind, step=300, cls=None, channel=None, confidence=None, detail="", mode=None):
+    if mode is None:  # the mode the table moves the run to (screens keep NOMINAL here)
+        transition = {"detected": "detected", "cleared": "cleared"}.get(kind)
+        if kind == "isolated":
+            transition = f"isolated_{cls}"
+        mode = TABLE[transition].target if transition else Mode.NOMINAL
+    event = FaultEvent(kind, step, cls, channel, 40.0, 0.05, 7.8, confidence, detail, mode=mode)
+    return event
 
 
 def _result(step, mode=Mode.NOMINAL, events=(), cls=None, channel=None, missing=(), flt="okf"):
@@ -194,15 +202,39 @@ def test_immediate_repeat_is_suppressed_but_not_after_another_text():
     assert limiter.suppressed_repeats == 1
 
 
-def test_stale_channel_is_reported_once_and_its_return_too(fdi):
-    policy = AlertPolicy(_quiet(stale_alert_steps=5), fdi)
+def test_screen_events_say_the_channel_is_left_out_and_back(fdi):
+    policy = AlertPolicy(_quiet(), fdi)
     msgs = []
-    for j in range(20):
-        msgs += policy.on_step(_result(j, missing=["h"] if 3 <= j < 15 else []), j * 0.1)
-    assert [t for _, t in _texts(fdi, msgs)] == [
-        "FDI: no data on h (altitude)",
-        "FDI: data back on h (altitude)",
+    for j, (kind, detail) in enumerate(
+        [
+            ("dropout", "no data for 10 steps"),
+            ("restored", "data back"),
+            ("stuck", "same value for 10 steps"),
+            ("restored", "value moves again"),
+        ]
+    ):
+        event = _event(kind, j, FaultClass.SENSOR, "h", 1.0, detail)
+        msgs += policy.on_step(_result(j, events=[event]), j * 20.0)
+    assert _texts(fdi, msgs) == [
+        (4, "FDI: no data on h (altitude) - left out of the filters"),
+        (6, "FDI: h (altitude) back (data back) - used again"),
+        (4, "FDI: h (altitude) stuck at one value - left out of the filters"),
+        (6, "FDI: h (altitude) back (value moves again) - used again"),
     ]
+
+
+def test_a_missing_channel_alone_sends_no_text(fdi):
+    # "channel absent" is the supervisor's decision (its dropout event), not the policy's
+    policy = AlertPolicy(_quiet(), fdi)
+    msgs = []
+    for j in range(40):
+        msgs += policy.on_step(_result(j, missing=["h"] if 3 <= j < 30 else []), j * 0.1)
+    assert _texts(fdi, msgs) == []
+
+
+def test_every_event_type_has_a_text():
+    for kind in EventType:
+        assert event_alert(_event(kind.value, 1, FaultClass.SENSOR, "h", detail="gap")).text
 
 
 def test_config_section_is_validated_naming_key_and_value():

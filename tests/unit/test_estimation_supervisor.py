@@ -591,10 +591,10 @@ def test_dropout_events_name_the_channel_and_clear_when_data_returns():
     results = run(Supervisor(model), zs, us)
     events = [(r.step, e.type, e.channel, e.detail) for r in results for e in r.events]
     first_missing_step = 40 + limit - 1
+    # a screen, not a transition of Fig. B-1: its own event types, and the mode stays nominal
     assert events == [
-        (first_missing_step, "detected", "c", f"dropout: no data for {limit} steps"),
-        (first_missing_step, "isolated", "c", f"dropout: no data for {limit} steps"),
-        (40 + limit + 5, "cleared", "c", "dropout over: data back"),
+        (first_missing_step, "dropout", "c", f"no data for {limit} steps"),
+        (40 + limit + 5, "restored", "c", "data back"),
     ]
     assert all(r.mode is Mode.NOMINAL for r in results)
     during = results[first_missing_step : 40 + limit + 5]
@@ -638,8 +638,11 @@ def test_frozen_channel_is_flagged_and_left_out_until_it_moves():
     config, results = stuck_run()
     limit = config.frozen_steps
     flagged = 40 + limit  # the value first repeats at step 41
-    stuck = [(r.step, e.type) for r in results for e in r.events if e.detail.startswith("stuck")]
-    assert stuck == [(flagged, "detected"), (flagged, "isolated"), (80, "cleared")]
+    stuck = [(r.step, e.type, e.detail) for r in results for e in r.events]
+    assert stuck == [
+        (flagged, "stuck", f"same value for {limit} steps"),
+        (80, "restored", "value moves again"),
+    ]
     for r in results[flagged:80]:
         assert "c" in r.missing and np.isnan(r.innovation[2])
         assert (r.fault_class, r.channel) == (FaultClass.SENSOR, "c")
@@ -649,13 +652,13 @@ def test_frozen_channel_is_flagged_and_left_out_until_it_moves():
 
 def test_frozen_screen_is_off_with_zero():
     _, results = stuck_run(frozen_steps=0)
-    assert not [e for r in results for e in r.events if e.detail.startswith("stuck")]
+    assert not [e for r in results for e in r.events if e.type == "stuck"]
     assert all(r.missing == () for r in results)
 
 
 def test_frozen_channel_is_not_also_reported_as_a_dropout():
     _, results = stuck_run()
-    dropouts = [e for r in results for e in r.events if e.detail.startswith("dropout")]
+    dropouts = [e for r in results for e in r.events if e.type == "dropout"]
     assert dropouts == []
 
 
