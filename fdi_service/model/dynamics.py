@@ -20,6 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from fdi_service.model.aerodynamics import forces_moments
+from fdi_service.model.frames import euler_rotation
 from fdi_service.model.parameters import AircraftParameters
 
 STATE12_NAMES: tuple[str, ...] = (
@@ -50,11 +51,8 @@ def state_derivative(
 
     sp, cp = math.sin(phi), math.cos(phi)
     st, ct = math.sin(theta), math.cos(theta)
-    ss, cs = math.sin(psi), math.cos(psi)
     # Rows of the body-to-NED rotation (Beard eq. 3.14); its transpose maps NED to body.
-    r11, r12, r13 = ct * cs, sp * st * cs - cp * ss, cp * st * cs + sp * ss
-    r21, r22, r23 = ct * ss, sp * st * ss + cp * cs, cp * st * ss - sp * cs
-    r31, r32, r33 = -st, sp * ct, cp * ct
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = euler_rotation(phi, theta, psi)
 
     u_r, v_r, w_r = u, v, w
     if wind_ned is not None:

@@ -21,18 +21,36 @@ import numpy as np
 from fdi_service.model.linear_model import Trim
 
 
-def _euler_matrix(phi: float, theta: float, psi: float) -> np.ndarray:
-    """NED -> frame rotation of Z-Y-X Euler angles (transpose of Beard eq. 3.14)."""
+def euler_rotation(phi: float, theta: float, psi: float) -> tuple[float, ...]:
+    """Body -> NED rotation of Z-Y-X Euler angles (Beard eq. 3.14), row-major, 9 floats.
+
+    The one place the rotation is written: the 6-DOF dynamics, these frames and the simulator
+    use it. Floats, not an array, so the dynamics' scalar loop pays no array overhead.
+    """
     sp, cp = math.sin(phi), math.cos(phi)
     st, ct = math.sin(theta), math.cos(theta)
     ss, cs = math.sin(psi), math.cos(psi)
-    return np.array(
-        [
-            [ct * cs, ct * ss, -st],
-            [sp * st * cs - cp * ss, sp * st * ss + cp * cs, sp * ct],
-            [cp * st * cs + sp * ss, cp * st * ss - sp * cs, cp * ct],
-        ]
+    return (
+        ct * cs,
+        sp * st * cs - cp * ss,
+        cp * st * cs + sp * ss,
+        ct * ss,
+        sp * st * ss + cp * cs,
+        cp * st * ss - sp * cs,
+        -st,
+        sp * ct,
+        cp * ct,
     )
+
+
+def body_to_ned(phi: float, theta: float, psi: float) -> np.ndarray:
+    """The matrix of :func:`euler_rotation`: v_ned = R v_body."""
+    return np.array(euler_rotation(phi, theta, psi)).reshape(3, 3)
+
+
+def _euler_matrix(phi: float, theta: float, psi: float) -> np.ndarray:
+    """NED -> frame rotation of Z-Y-X Euler angles (transpose of Beard eq. 3.14)."""
+    return body_to_ned(phi, theta, psi).T
 
 
 def _euler_angles(rot: np.ndarray) -> tuple[float, float, float]:

@@ -159,3 +159,19 @@ def test_thrust_runs_out_near_18_m_s():
     assert solve_trim(P, 17.5).throttle < 1.0
     with pytest.raises(TrimError, match="throttle"):
         solve_trim(P, 18.5)
+
+
+def test_the_one_euler_rotation_is_z_y_x():
+    from fdi_service.model.frames import body_to_ned
+
+    phi, theta, psi = 0.3, -0.2, 1.1
+
+    def axis(k, a):
+        c, s = np.cos(a), np.sin(a)
+        m = np.eye(3)
+        i, j = [(1, 2), (0, 2), (0, 1)][k]
+        m[i, i], m[i, j], m[j, i], m[j, j] = c, -s, s, c
+        return m if k != 1 else m.T  # about y the sine signs flip
+
+    expected = axis(2, psi) @ axis(1, theta) @ axis(0, phi)
+    np.testing.assert_allclose(body_to_ned(phi, theta, psi), expected, atol=1e-15)
