@@ -230,11 +230,7 @@ class BatchSupervisor:
         model, everyone = self.model, self.everyone
         self.age += 1
         x_before, P_before = self.x, self.P
-        x_prior = x_before @ model.A.T + u @ model.B.T
-        innovation = z - x_prior @ model.H.T
-        self.x = x_prior + innovation @ self.K_steady.T
-        self.whitened = innovation @ self.S_steady_inv
-        self.nqi = np.sum(innovation * self.whitened, axis=1)
+        self.x, innovation, self.whitened, self.nqi = self._steady_okf(x_before, z, u)
         self.okf_innovation = innovation
         self.dof[:] = model.n_measurements
         self.fast_path[:] = True
@@ -321,13 +317,10 @@ class BatchSupervisor:
         fast, slow = runs[full], runs[~full]
         self.fast_path[runs] = full
         if fast.size:
-            x_prior = x_before[full] @ model.A.T + u[full] @ model.B.T
-            innovation = z[full] - x_prior @ model.H.T
-            self.x[fast] = x_prior + innovation @ self.K_steady.T
-            self.nqi[fast] = np.einsum("ri,ij,rj->r", innovation, self.S_steady_inv, innovation)
+            x, innovation, whitened, nqi = self._steady_okf(x_before[full], z[full], u[full])
+            self.x[fast], self.whitened[fast], self.nqi[fast] = x, whitened, nqi
             self.dof[fast] = model.n_measurements
             self.okf_innovation[fast] = innovation
-            self.whitened[fast] = innovation @ self.S_steady_inv
         if slow.size:
             x_prior = predict_state(x_before[~full], model.A, u[~full] @ model.B.T)
             P_prior = predict_covariance(self.P[slow], model.A, self.D)
@@ -337,6 +330,16 @@ class BatchSupervisor:
             self.okf_innovation[slow] = result.innovation
             gap = np.abs(result.P - self.P_steady).max(axis=(1, 2))
             self.steady[slow] = gap <= 1e-9 * self.P_scale
+
+    def _steady_okf(self, x_before, z, u) -> tuple[np.ndarray, ...]:
+        """The OKF at its Riccati fixed point (eqs. 1-5 with the steady gain), and eq. 18:
+        posterior x, innovation, whitened innovation S^-1 Delta and NQI, for rows of runs."""
+        model = self.model
+        x_prior = x_before @ model.A.T + u @ model.B.T
+        innovation = z - x_prior @ model.H.T
+        whitened = innovation @ self.S_steady_inv
+        nqi = np.sum(innovation * whitened, axis=1)
+        return x_prior + innovation @ self.K_steady.T, innovation, whitened, nqi
 
     def _advance(self, j, runs, z, present, u, events) -> None:
         self.age[runs] += 1
