@@ -33,7 +33,6 @@ from fdi_service.estimation.detection import WindowedSum, chi2_table
 from fdi_service.estimation.glr import BiasGLR
 from fdi_service.estimation.history import History
 from fdi_service.estimation.isolation import (
-    BankState,
     HypothesisBank,
     actuator_from_fading,
     paper_criterion,
@@ -41,9 +40,16 @@ from fdi_service.estimation.isolation import (
 from fdi_service.estimation.kalman import (
     predict_covariance,
     predict_state,
-    steady_state_covariance,
     transpose,
     update,
+)
+from fdi_service.estimation.state import (
+    AdaptivePair,
+    Isolation,
+    NominalFilter,
+    Screens,
+    Steady,
+    Verdict,
 )
 from fdi_service.estimation.transitions import (
     ACTUATOR,
@@ -81,16 +87,7 @@ class BatchSupervisor:
         self.config.validate()
         self.runs = runs
         cfg, N = self.config, model.n_measurements
-        self.D = model.process_noise
-        self.R_pinv = np.linalg.pinv(model.R)
-        self.H_pinv = np.linalg.pinv(model.H)
-        self.DHt_pinv = np.linalg.pinv(self.D @ model.H.T)
-        self.P_steady = steady_state_covariance(model)
-        self.P_scale = float(np.abs(self.P_steady).max())
-        prior = predict_covariance(self.P_steady, model.A, self.D)
-        S = model.H @ prior @ model.H.T + model.R
-        self.S_steady_inv = np.linalg.inv(S)
-        self.K_steady = prior @ model.H.T @ self.S_steady_inv
+        self.fixed = Steady.of(model)
         self.paper_thresholds = chi2_table(cfg.alpha, N)
         self.glr: BiasGLR | None = None
         if cfg.detector == "paper":
@@ -104,7 +101,7 @@ class BatchSupervisor:
             )
             if cfg.glr_window:
                 self.glr = BiasGLR.create(
-                    model, self.K_steady, self.S_steady_inv, runs, cfg.glr_window, share
+                    model, self.fixed.K, self.fixed.S_inv, runs, cfg.glr_window, share
                 )
         self.clearing = WindowedSum.create(runs, cfg.clear_window, N, cfg.clear_probability)
         self.bank = HypothesisBank(
@@ -123,61 +120,22 @@ class BatchSupervisor:
         R, n, N, p = self.runs, self.model.n_states, self.model.n_measurements, self.model.n_inputs
         cfg = self.config
         self.j = 0
-        self.initialised = np.zeros(R, dtype=bool)
-        self.age = np.zeros(R, dtype=int)  # steps since initialisation
         if getattr(self, "mode", None) is None:
             self.mode = np.full(R, NOMINAL, dtype=np.int8)
         fire(self.mode, slice(None), "restart")  # every run back to NOMINAL
-        self.x = np.zeros((R, n))
-        self.P = np.tile(self.P_steady, (R, 1, 1))
-        self.steady = np.ones(R, dtype=bool)
-        self.xa = np.zeros((R, 2, n))
-        self.Pa = np.tile(self.P_steady, (R, 2, 1, 1))
-        self.windows = InnovationWindow.empty((R, 2), cfg.adaptation_window, N)
-        bank_size = self.bank.size
-        bank_dim = n + HypothesisBank.EXTRA
-        self.bank_state = BankState(
-            x=np.zeros((R, bank_size, bank_dim)),
-            P=np.zeros((R, bank_size, bank_dim, bank_dim)),
-            nqi_sum=np.zeros((R, bank_size)),
-            dof_sum=np.zeros((R, bank_size)),
-        )
+        self.verdict = Verdict.empty(R)
+        self.okf = NominalFilter.empty(R, self.fixed, N)
+        self.pair = AdaptivePair.empty(R, self.fixed, N, cfg.adaptation_window)
+        self.iso = Isolation.empty(R, n, N, self.bank.size, n + HypothesisBank.EXTRA)
+        self.screens = Screens.empty(R, N)
         longest_test = max(max(cfg.detector_windows), cfg.glr_window)
         # one step more than the bank looks back: its replay runs a step after the alarm
         self.history = History.empty(
             R, max(cfg.bank_lookback + longest_test + 1, cfg.adaptation_window - 1), n, N, p
         )
-        self.tau = np.full(R, -1)
-        self.bank_backlog = np.zeros(R, dtype=int)  # history steps the bank must replay first
-        self.eps_sum = np.zeros((R, 2))
-        self.eps_terms = np.zeros(R, dtype=int)
-        self.correction_sq = np.full((R, 2), np.nan)  # eq. 21 of the RKF and AKF this step
-        self.eps = np.full((R, 2), np.nan)
-        self.scale_sum = np.zeros((R, N))
-        self.fading_sum = np.zeros((R, n))
-        self.scale = np.ones((R, N))
-        self.fading = np.ones((R, n))
-        self.fault_class = np.full(R, NO_CLASS)
-        self.channel = np.full(R, -1)
-        self.fault_steps = np.zeros(R, dtype=int)
-        self.missing_steps = np.zeros((R, N), dtype=int)
-        self.seen = np.zeros((R, N), dtype=bool)  # channels that delivered data at least once
-        self.any_missing = False
-        self.frozen_steps = np.zeros((R, N), dtype=int)
-        self.any_frozen = False
-        self.last_z = np.full((R, N), np.nan)
-        self.nqi = np.zeros(R)
-        self.dof = np.zeros(R, dtype=int)
-        self.statistic = np.zeros(R)
-        self.statistic_threshold = np.full(R, np.inf)
-        self.okf_innovation = np.zeros((R, N))
-        self.whitened = np.zeros((R, N))
-        self.fast_path = np.zeros(R, dtype=bool)
         self.everyone = np.arange(R)
         self.all_present = np.ones((R, N), dtype=bool)
-        self.std_steady = np.tile(np.sqrt(np.diag(self.P_steady)), (R, 1))
-        self.quiet = False
-        self.adaptive_innovation = np.zeros((R, 2, N))
+        self.quiet = False  # every run on the quiet path (see _quiet)
         self.detector.reset(np.arange(R))
         self.clearing.reset(np.arange(R))
         if self.glr is not None:
@@ -196,7 +154,7 @@ class BatchSupervisor:
         ok = np.array([reason is None for reason in rejected])
         present = np.isfinite(z)
         events: list[tuple[int, FaultEvent]] = []
-        fresh = ok & ~self.initialised
+        fresh = ok & ~self.verdict.initialised
         if fresh.any():
             self._initialise(np.flatnonzero(fresh), z, present)
         running = np.flatnonzero(ok & ~fresh)
@@ -205,11 +163,11 @@ class BatchSupervisor:
             present = self._screen_frozen(j, running, z, present, events)
             self._advance(j, running, z, present, u, events)
         self.quiet = bool(
-            self.initialised.all()
+            self.verdict.initialised.all()
             and (self.mode == NOMINAL).all()
-            and self.steady.all()
-            and (self.age > self.config.startup_holdoff_steps).all()
-            and not (self.any_missing or self.any_frozen)
+            and self.okf.steady.all()
+            and (self.verdict.age > self.config.startup_holdoff_steps).all()
+            and not (self.screens.any_missing or self.screens.any_frozen)
         )
         return self._collect(j, present, rejected, events)
 
@@ -222,19 +180,19 @@ class BatchSupervisor:
             self.quiet
             and bool(np.abs(z).max() <= limit)
             and bool(np.abs(u).max() <= limit)
-            and not (z == self.last_z).any()
+            and not (z == self.screens.last_z).any()
         )
 
     def _quiet_step(self, j: int, z: np.ndarray, u: np.ndarray) -> BatchStep:
         """Same numbers as the general step in the quiet case, with whole-array operations."""
         model, everyone = self.model, self.everyone
-        self.age += 1
-        x_before, P_before = self.x, self.P
-        self.x, innovation, self.whitened, self.nqi = self._steady_okf(x_before, z, u)
-        self.okf_innovation = innovation
-        self.dof[:] = model.n_measurements
-        self.fast_path[:] = True
-        self.last_z = z.copy()
+        self.verdict.age += 1
+        x_before, P_before = self.okf.x, self.okf.P
+        self.okf.x, innovation, self.okf.whitened, self.okf.nqi = self._steady_okf(x_before, z, u)
+        self.okf.innovation = innovation
+        self.okf.dof[:] = model.n_measurements
+        self.okf.fast_path[:] = True
+        self.screens.last_z = z.copy()
         events: list[tuple[int, FaultEvent]] = []
         self._detect(j, slice(None), x_before, P_before, events)  # a slice: views, no copies
         if events:  # a detection: the adaptive filters and the bank start this very step
@@ -255,11 +213,11 @@ class BatchSupervisor:
         if not events:
             return self._batch_step(
                 j,
-                estimate=self.x.copy(),
-                estimate_std=self.std_steady.copy(),
+                estimate=self.okf.x.copy(),
+                estimate_std=np.tile(self.fixed.std, (self.runs, 1)),
                 innovation=innovation.copy(),
-                fault_class=self.fault_class.copy(),
-                channel=self.channel.copy(),
+                fault_class=self.verdict.fault_class.copy(),
+                channel=self.verdict.channel.copy(),
                 missing=~self.all_present,
                 rejected=[None] * self.runs,
                 events=events,
@@ -297,12 +255,12 @@ class BatchSupervisor:
         """
         Hm = self.model.H * present[runs][:, :, None]
         H_pinv = np.linalg.pinv(Hm)
-        self.x[runs] = np.einsum("rij,rj->ri", H_pinv, np.where(present[runs], z[runs], 0))
-        self.seen[runs] = present[runs]
-        self.P[runs] = self.P_steady + H_pinv @ self.model.R @ transpose(H_pinv)
-        self.steady[runs] = False
-        self.initialised[runs] = True
-        self.okf_innovation[runs] = 0.0
+        self.okf.x[runs] = np.einsum("rij,rj->ri", H_pinv, np.where(present[runs], z[runs], 0))
+        self.screens.seen[runs] = present[runs]
+        self.okf.P[runs] = self.fixed.P + H_pinv @ self.model.R @ transpose(H_pinv)
+        self.okf.steady[runs] = False
+        self.verdict.initialised[runs] = True
+        self.okf.innovation[runs] = 0.0
 
     def _nominal_filter(self, runs, x_before, z, present, u) -> None:
         """The OKF step (eqs. 1-5, 18) for ``runs``; results go to x, P, nqi, dof, innovation.
@@ -313,23 +271,23 @@ class BatchSupervisor:
         takes the full update, and the run returns to the fast path once P has converged.
         """
         model = self.model
-        full = present.all(axis=1) & self.steady[runs]
+        full = present.all(axis=1) & self.okf.steady[runs]
         fast, slow = runs[full], runs[~full]
-        self.fast_path[runs] = full
+        self.okf.fast_path[runs] = full
         if fast.size:
             x, innovation, whitened, nqi = self._steady_okf(x_before[full], z[full], u[full])
-            self.x[fast], self.whitened[fast], self.nqi[fast] = x, whitened, nqi
-            self.dof[fast] = model.n_measurements
-            self.okf_innovation[fast] = innovation
+            self.okf.x[fast], self.okf.whitened[fast], self.okf.nqi[fast] = x, whitened, nqi
+            self.okf.dof[fast] = model.n_measurements
+            self.okf.innovation[fast] = innovation
         if slow.size:
             x_prior = predict_state(x_before[~full], model.A, u[~full] @ model.B.T)
-            P_prior = predict_covariance(self.P[slow], model.A, self.D)
+            P_prior = predict_covariance(self.okf.P[slow], model.A, self.fixed.D)
             result = update(x_prior, P_prior, z[~full], present[~full], model.H, model.R)
-            self.x[slow], self.P[slow] = result.x, result.P
-            self.nqi[slow], self.dof[slow] = result.nqi, result.dof.astype(int)
-            self.okf_innovation[slow] = result.innovation
-            gap = np.abs(result.P - self.P_steady).max(axis=(1, 2))
-            self.steady[slow] = gap <= 1e-9 * self.P_scale
+            self.okf.x[slow], self.okf.P[slow] = result.x, result.P
+            self.okf.nqi[slow], self.okf.dof[slow] = result.nqi, result.dof.astype(int)
+            self.okf.innovation[slow] = result.innovation
+            gap = np.abs(result.P - self.fixed.P).max(axis=(1, 2))
+            self.okf.steady[slow] = gap <= 1e-9 * self.fixed.P_scale
 
     def _steady_okf(self, x_before, z, u) -> tuple[np.ndarray, ...]:
         """The OKF at its Riccati fixed point (eqs. 1-5 with the steady gain), and eq. 18:
@@ -337,23 +295,23 @@ class BatchSupervisor:
         model = self.model
         x_prior = x_before @ model.A.T + u @ model.B.T
         innovation = z - x_prior @ model.H.T
-        whitened = innovation @ self.S_steady_inv
+        whitened = innovation @ self.fixed.S_inv
         nqi = np.sum(innovation * whitened, axis=1)
-        return x_prior + innovation @ self.K_steady.T, innovation, whitened, nqi
+        return x_prior + innovation @ self.fixed.K.T, innovation, whitened, nqi
 
     def _advance(self, j, runs, z, present, u, events) -> None:
-        self.age[runs] += 1
+        self.verdict.age[runs] += 1
         mode = self.mode[runs]
-        x_before = self.x[runs].copy()
+        x_before = self.okf.x[runs].copy()
         handling = mode != NOMINAL
         if handling.any():
             x_before[handling] = self._active_estimate(runs[handling])
-        P_before = self.P[runs].copy()
+        P_before = self.okf.P[runs].copy()
         self._nominal_filter(runs, x_before, z[runs], present[runs], u[runs])
 
         # the detector starts collecting evidence only after the start-up hold-off, so the
         # initial transient never enters its windows
-        watching = (mode == NOMINAL) & (self.age[runs] > self.config.startup_holdoff_steps)
+        watching = (mode == NOMINAL) & (self.verdict.age[runs] > self.config.startup_holdoff_steps)
         if watching.any():
             self._detect(j, runs[watching], x_before[watching], P_before[watching], events)
         adaptive = runs[self.mode[runs] != NOMINAL]
@@ -372,16 +330,16 @@ class BatchSupervisor:
             z=np.where(present[runs], z[runs], 0.0),
             present=present[runs],
             u=u[runs],
-            innovation=self.okf_innovation[runs],
+            innovation=self.okf.innovation[runs],
         )
 
     # ------------------------------------------------------------------ detection (eqs 18-20)
     def _detect(self, j, runs, x_before, P_before, events) -> None:
-        self.detector.push(runs, self.nqi[runs], self.dof[runs])
+        self.detector.push(runs, self.okf.nqi[runs], self.okf.dof[runs])
         statistic, threshold, span = self.detector.statistic(runs)
         if self.glr is not None:
             statistic, threshold, span = self._bias_test(runs, statistic, threshold, span)
-        self.statistic[runs], self.statistic_threshold[runs] = statistic, threshold
+        self.verdict.statistic[runs], self.verdict.statistic_threshold[runs] = statistic, threshold
         alarm = statistic > threshold
         if not alarm.any():
             return
@@ -398,9 +356,9 @@ class BatchSupervisor:
         The GLR signatures assume the steady-state gain, so a run off the fast path (a channel
         missing, P not converged) restarts its GLR instead of testing a wrong signature.
         """
-        usable = self.fast_path[runs]
+        usable = self.okf.fast_path[runs]
         if usable.all():
-            glr_stat, _, glr_age = self.glr.push(runs, self.whitened[runs])
+            glr_stat, _, glr_age = self.glr.push(runs, self.okf.whitened[runs])
             return self._closer(statistic, threshold, span, glr_stat, glr_age)
         self.glr.reset(runs[~usable])
         if not usable.any():
@@ -408,7 +366,7 @@ class BatchSupervisor:
         glr_stat = np.zeros(runs.size)
         glr_age = np.ones(runs.size, dtype=int)
         glr_stat[usable], _, glr_age[usable] = self.glr.push(
-            runs[usable], self.whitened[runs[usable]]
+            runs[usable], self.okf.whitened[runs[usable]]
         )
         return self._closer(statistic, threshold, span, glr_stat, glr_age)
 
@@ -433,11 +391,11 @@ class BatchSupervisor:
         "detected" alert, is not held up by it.
         """
         fire(self.mode, runs, "detected")
-        self.tau[runs] = j
+        self.iso.tau[runs] = j
         if self.glr is not None:
             self.glr.reset(runs)
-        self.xa[runs] = x_before[:, None, :]
-        self.Pa[runs] = P_before[:, None, :, :]
+        self.pair.x[runs] = x_before[:, None, :]
+        self.pair.P[runs] = P_before[:, None, :, :]
         width = self.config.adaptation_window
         seed = min(width - 1, self.history.x.shape[1])
         values = np.zeros((runs.size, width, self.model.n_measurements))
@@ -449,15 +407,15 @@ class BatchSupervisor:
             seen[:, -seed:] = self.history.ordered("present", runs)[:, -seed:]
             valid = np.arange(seed)[None, :] >= (seed - self.history.depth(runs))[:, None]
             seen[:, -seed:] &= valid[:, :, None]
-        self.windows.values[runs] = values[:, None]
-        self.windows.present[runs] = seen[:, None]
-        self.eps_sum[runs] = 0.0
-        self.eps_terms[runs] = 0
-        self.eps[runs] = np.nan
-        self.scale_sum[runs] = 0.0
-        self.fading_sum[runs] = 0.0
+        self.pair.windows.values[runs] = values[:, None]
+        self.pair.windows.present[runs] = seen[:, None]
+        self.iso.eps_sum[runs] = 0.0
+        self.iso.eps_terms[runs] = 0
+        self.iso.eps[runs] = np.nan
+        self.iso.scale_sum[runs] = 0.0
+        self.iso.fading_sum[runs] = 0.0
         back = np.minimum(span - 1 + self.config.bank_lookback, self.history.depth(runs))
-        self.bank_backlog[runs] = back + 1  # by the next step, this step is in the history too
+        self.iso.bank_backlog[runs] = back + 1  # by the next step, this step is in the history too
 
     def _start_bank(self, runs, back: int) -> None:
         """Start the bank ``back`` steps ago and replay the history up to the last step."""
@@ -470,50 +428,51 @@ class BatchSupervisor:
         for slot in range(back):
             z, present, u = past["z"][:, slot], past["present"][:, slot], past["u"][:, slot]
             self.bank.step(state, z, present, u)
-        self.bank_state.store(runs, state)
+        self.iso.bank.store(runs, state)
 
     def _bank_step(self, j, runs, z, present, u) -> None:
         """Replay the backlog of runs detected at the last step, then step every started bank."""
         if self.config.isolation == "paper":
             return  # eq. 22 needs no bank
-        started = runs[self.tau[runs] < j]
-        due = started[self.bank_backlog[started] > 0]
-        for steps_back in np.unique(self.bank_backlog[due]):
-            group = due[self.bank_backlog[due] == steps_back]
+        started = runs[self.iso.tau[runs] < j]
+        due = started[self.iso.bank_backlog[started] > 0]
+        for steps_back in np.unique(self.iso.bank_backlog[due]):
+            group = due[self.iso.bank_backlog[due] == steps_back]
             self._start_bank(group, int(steps_back))
-        self.bank_backlog[due] = 0
+        self.iso.bank_backlog[due] = 0
         if not started.size:
             return
-        state = self.bank_state.subset(started)
+        state = self.iso.bank.subset(started)
         zs = np.where(present[started], z[started], 0.0)
         self.bank.step(state, zs, present[started], u[started])
-        self.bank_state.store(started, state)
+        self.iso.bank.store(started, state)
 
     # ------------------------------------------------------------ adaptive filters (6-17)
     def _adaptive_step(self, runs, z, present, u) -> None:
         model = self.model
-        x_prior = predict_state(self.xa[runs], model.A, (u @ model.B.T)[:, None, :])
-        APA = model.A @ self.Pa[runs] @ model.A.T
+        x_prior = predict_state(self.pair.x[runs], model.A, (u @ model.B.T)[:, None, :])
+        APA = model.A @ self.pair.P[runs] @ model.A.T
         predicted_z = np.einsum("ij,rkj->rki", model.H, x_prior)
         innovation = np.where(present[:, None, :], z[:, None, :] - predicted_z, 0.0)
-        window = InnovationWindow(self.windows.values[runs], self.windows.present[runs])
+        windows = self.pair.windows
+        window = InnovationWindow(windows.values[runs], windows.present[runs])
         window.push(innovation, np.broadcast_to(present[:, None, :], innovation.shape))
-        self.windows.values[runs], self.windows.present[runs] = window.values, window.present
+        windows.values[runs], windows.present[runs] = window.values, window.present
         sample_cov, counts = window.sample_covariance()
-        P_nominal = APA[:, RKF] + self.D
+        P_nominal = APA[:, RKF] + self.fixed.D
         predicted = model.H @ P_nominal @ model.H.T
-        s_star = scale_factors(sample_cov[:, RKF], counts[:, RKF], predicted, self.R_pinv)
+        s_star = scale_factors(sample_cov[:, RKF], counts[:, RKF], predicted, self.fixed.R_pinv)
         propagated = model.H @ APA[:, AKF] @ model.H.T
         phi_star = fading_factors(
             sample_cov[:, AKF],
             counts[:, AKF],
             propagated,
             model.R,
-            self.H_pinv,
-            self.DHt_pinv,
-            np.diag(self.D),
+            self.fixed.H_pinv,
+            self.fixed.DHt_pinv,
+            np.diag(self.fixed.D),
         )
-        P_prior = np.stack([P_nominal, APA[:, AKF] + scaled_noise(self.D, phi_star)], axis=1)
+        P_prior = np.stack([P_nominal, APA[:, AKF] + scaled_noise(self.fixed.D, phi_star)], axis=1)
         P_prior = 0.5 * (P_prior + transpose(P_prior))
         R_eff = np.stack(
             [
@@ -523,38 +482,38 @@ class BatchSupervisor:
             axis=1,
         )
         result = update(x_prior, P_prior, z[:, None, :], present[:, None, :], model.H, R_eff)
-        self.xa[runs], self.Pa[runs] = result.x, result.P
-        self.adaptive_innovation[runs] = result.innovation
-        self.scale[runs], self.fading[runs] = s_star, phi_star
-        self.correction_sq[runs] = np.sum(result.correction**2, axis=-1)
+        self.pair.x[runs], self.pair.P[runs] = result.x, result.P
+        self.pair.innovation[runs] = result.innovation
+        self.pair.scale[runs], self.pair.fading[runs] = s_star, phi_star
+        self.pair.correction_sq[runs] = np.sum(result.correction**2, axis=-1)
 
     # --------------------------------------------------------------- isolation (eqs 21-22)
     def _isolate(self, j, runs, z, present, u, events) -> None:
-        self.eps_sum[runs] += self.correction_sq[runs]
-        self.scale_sum[runs] += self.scale[runs]
-        self.fading_sum[runs] += self.fading[runs]
+        self.iso.eps_sum[runs] += self.pair.correction_sq[runs]
+        self.iso.scale_sum[runs] += self.pair.scale[runs]
+        self.iso.fading_sum[runs] += self.pair.fading[runs]
         self._bank_step(j, runs, z, present, u)
         m = self.config.isolation_steps
-        self.eps_terms[runs] += 1
-        steps = self.eps_terms[runs]  # terms of eq. 22 so far (accepted steps k = tau..j)
-        self.eps[runs] = self.eps_sum[runs] / steps[:, None]
+        self.iso.eps_terms[runs] += 1
+        steps = self.iso.eps_terms[runs]  # terms of eq. 22 so far (accepted steps k = tau..j)
+        self.iso.eps[runs] = self.iso.eps_sum[runs] / steps[:, None]
         done = steps == m + 1
         if done.any():
             self._decide(j, runs[done], events)
 
     def _decide(self, j, runs, events) -> None:
         m = self.config.isolation_steps
-        self.eps[runs] = paper_criterion(self.eps_sum[runs], m)
+        self.iso.eps[runs] = paper_criterion(self.iso.eps_sum[runs], m)
         if self.config.isolation == "paper":
-            actuator = self.eps[runs, AKF] < self.eps[runs, RKF]
-            sensor_channel = np.argmax(self.scale_sum[runs], axis=-1)
+            actuator = self.iso.eps[runs, AKF] < self.iso.eps[runs, RKF]
+            sensor_channel = np.argmax(self.iso.scale_sum[runs], axis=-1)
             actuator_channel = self.model.n_measurements + actuator_from_fading(
-                self.fading_sum[runs] / (m + 1), self.model.B
+                self.iso.fading_sum[runs] / (m + 1), self.model.B
             )
             channel = np.where(actuator, actuator_channel, sensor_channel)
             confidence = np.full(runs.size, np.nan)
         else:
-            state = self.bank_state.subset(runs)
+            state = self.iso.bank.subset(runs)
             best, confidence = self.bank.decide(state)
             chosen = [self.bank.hypotheses[b] for b in best]
             actuator = np.array([h.fault_class is FaultClass.ACTUATOR for h in chosen])
@@ -566,9 +525,9 @@ class BatchSupervisor:
             )
         fire(self.mode, runs[~actuator], "isolated_sensor")
         fire(self.mode, runs[actuator], "isolated_actuator")
-        self.fault_class[runs] = np.where(actuator, ACTUATOR, SENSOR)
-        self.channel[runs] = channel
-        self.fault_steps[runs] = 0
+        self.verdict.fault_class[runs] = np.where(actuator, ACTUATOR, SENSOR)
+        self.verdict.channel[runs] = channel
+        self.verdict.fault_steps[runs] = 0
         self.clearing.reset(runs)
         for run, conf in zip(runs, confidence, strict=True):
             detail = f"using {MODES[self.mode[run]].filter.upper()}"
@@ -577,26 +536,26 @@ class BatchSupervisor:
 
     # ------------------------------------------------------------------------ clearing
     def _check_cleared(self, j, runs, events) -> None:
-        self.clearing.push(runs, self.nqi[runs], self.dof[runs])
-        self.fault_steps[runs] += 1
+        self.clearing.push(runs, self.okf.nqi[runs], self.okf.dof[runs])
+        self.verdict.fault_steps[runs] += 1
         statistic, threshold, _ = self.clearing.statistic(runs)
-        self.statistic[runs], self.statistic_threshold[runs] = statistic, threshold
+        self.verdict.statistic[runs], self.verdict.statistic_threshold[runs] = statistic, threshold
         cleared = runs[
-            (self.fault_steps[runs] >= self.config.clear_window) & (statistic < threshold)
+            (self.verdict.fault_steps[runs] >= self.config.clear_window) & (statistic < threshold)
         ]
         if not cleared.size:
             return
-        self.x[cleared] = self._active_estimate(cleared)
+        self.okf.x[cleared] = self._active_estimate(cleared)
         fire(self.mode, cleared, "cleared")
         for run in cleared:
             events.append(
                 (int(run), self._event("cleared", j, run, "nominal model consistent again"))
             )
-        self.fault_class[cleared] = NO_CLASS
-        self.channel[cleared] = -1
-        self.eps[cleared] = np.nan
-        self.scale[cleared] = 1.0
-        self.fading[cleared] = 1.0
+        self.verdict.fault_class[cleared] = NO_CLASS
+        self.verdict.channel[cleared] = -1
+        self.iso.eps[cleared] = np.nan
+        self.pair.scale[cleared] = 1.0
+        self.pair.fading[cleared] = 1.0
         self.detector.reset(cleared)
 
     # --------------------------------------------------------------------- dropouts
@@ -606,13 +565,13 @@ class BatchSupervisor:
         Only a channel that has delivered data since start-up can drop out: an aircraft that
         never sends a channel (no AOA_SSA, say) runs without it and is not in alarm for it.
         """
-        self.seen[runs] |= present[runs]
-        if not self.any_missing and present[runs].all():
+        self.screens.seen[runs] |= present[runs]
+        if not self.screens.any_missing and present[runs].all():
             return
-        lost = ~present[runs] & self.seen[runs]
+        lost = ~present[runs] & self.screens.seen[runs]
         limit = self.config.dropout_steps
-        self._count_condition(j, runs, lost, self.missing_steps, limit, "dropout", events)
-        self.any_missing = bool(self.missing_steps.any())
+        self._count_condition(j, runs, lost, self.screens.missing_steps, limit, "dropout", events)
+        self.screens.any_missing = bool(self.screens.missing_steps.any())
 
     def _screen_frozen(self, j, runs, z, present, events) -> np.ndarray:
         """A channel repeating the very same value for ``frozen_steps`` steps is stuck.
@@ -623,14 +582,14 @@ class BatchSupervisor:
         limit = self.config.frozen_steps
         if not limit:
             return present
-        repeat = present[runs] & (z[runs] == self.last_z[runs])
-        self.last_z[runs] = np.where(present[runs], z[runs], np.nan)
-        if not (self.any_frozen or repeat.any()):
+        repeat = present[runs] & (z[runs] == self.screens.last_z[runs])
+        self.screens.last_z[runs] = np.where(present[runs], z[runs], np.nan)
+        if not (self.screens.any_frozen or repeat.any()):
             return present
-        self._count_condition(j, runs, repeat, self.frozen_steps, limit, "stuck", events)
-        self.any_frozen = bool(self.frozen_steps.any())
+        self._count_condition(j, runs, repeat, self.screens.frozen_steps, limit, "stuck", events)
+        self.screens.any_frozen = bool(self.screens.frozen_steps.any())
         usable = present.copy()
-        usable[runs] &= self.frozen_steps[runs] < limit
+        usable[runs] &= self.screens.frozen_steps[runs] < limit
         return usable
 
     def _count_condition(self, j, runs, condition, counter, limit, name, events) -> None:
@@ -662,7 +621,7 @@ class BatchSupervisor:
             step=j,
             fault_class=FaultClass.SENSOR,
             channel=self.model.measurement_names[channel],
-            nqi=float(self.nqi[run]),
+            nqi=float(self.okf.nqi[run]),
             eps_rkf=None,
             eps_akf=None,
             confidence=None if kind is EventType.RESTORED else 1.0,
@@ -675,32 +634,32 @@ class BatchSupervisor:
         """The RKF and AKF estimates (R, 2, n) and their eq. 21 statistic (R, 2) of the last
         step, NaN for runs where they are idle (nominal). For figures and evaluation."""
         idle = (self.mode == NOMINAL)[:, None]
-        estimates = np.where(idle[:, :, None], np.nan, self.xa)
-        return estimates, np.where(idle, np.nan, self.correction_sq)
+        estimates = np.where(idle[:, :, None], np.nan, self.pair.x)
+        return estimates, np.where(idle, np.nan, self.pair.correction_sq)
 
     def _active_estimate(self, runs) -> np.ndarray:
         mode = self.mode[runs]
         adaptive = np.where(mode == ACTUATOR_FAULT, AKF, RKF)
-        estimate = self.xa[runs, adaptive]
-        return np.where((mode == NOMINAL)[:, None], self.x[runs], estimate)
+        estimate = self.pair.x[runs, adaptive]
+        return np.where((mode == NOMINAL)[:, None], self.okf.x[runs], estimate)
 
     def _active_covariance(self) -> np.ndarray:
         adaptive = np.where(self.mode == ACTUATOR_FAULT, AKF, RKF)
-        chosen = self.Pa[np.arange(self.runs), adaptive]
-        return np.where((self.mode == NOMINAL)[:, None, None], self.P, chosen)
+        chosen = self.pair.P[np.arange(self.runs), adaptive]
+        return np.where((self.mode == NOMINAL)[:, None, None], self.okf.P, chosen)
 
     def _event(self, kind: str, j, run, detail, confidence=None) -> FaultEvent:
         """The event of a mode transition, built after it fired (``mode`` is the new one)."""
         kind = EventType(kind)
         named = kind is not EventType.DETECTED
-        channel = int(self.channel[run])
-        eps = self.eps[run]
+        channel = int(self.verdict.channel[run])
+        eps = self.iso.eps[run]
         return FaultEvent(
             type=kind,
             step=j,
-            fault_class=CLASSES[int(self.fault_class[run])] if named else None,
+            fault_class=CLASSES[int(self.verdict.fault_class[run])] if named else None,
             channel=self.channel_names[channel] if channel >= 0 and named else None,
-            nqi=float(self.nqi[run]),
+            nqi=float(self.okf.nqi[run]),
             eps_rkf=None if np.isnan(eps[RKF]) else float(eps[RKF]),
             eps_akf=None if np.isnan(eps[AKF]) else float(eps[AKF]),
             confidence=confidence,
@@ -713,15 +672,15 @@ class BatchSupervisor:
         adaptive = np.where(mode == ACTUATOR_FAULT, AKF, RKF)
         innovation = np.where(
             (mode == NOMINAL)[:, None],
-            self.okf_innovation,
-            self.adaptive_innovation[everyone, adaptive],
+            self.okf.innovation,
+            self.pair.innovation[everyone, adaptive],
         )
-        fault_class = self.fault_class.copy()
-        channel = self.channel.copy()
-        if self.any_missing or self.any_frozen:
-            dropped = self.missing_steps >= self.config.dropout_steps
+        fault_class = self.verdict.fault_class.copy()
+        channel = self.verdict.channel.copy()
+        if self.screens.any_missing or self.screens.any_frozen:
+            dropped = self.screens.missing_steps >= self.config.dropout_steps
             if self.config.frozen_steps:
-                dropped |= self.frozen_steps >= self.config.frozen_steps
+                dropped |= self.screens.frozen_steps >= self.config.frozen_steps
             # no isolated fault, but a channel dropped out or stuck: report that channel
             only_dropped = (fault_class == NO_CLASS) & dropped.any(axis=1)
             fault_class[only_dropped] = SENSOR
@@ -745,13 +704,13 @@ class BatchSupervisor:
         return BatchStep(
             step=j,
             mode=self.mode.copy(),
-            nqi=self.nqi.copy(),
-            nqi_threshold=self.paper_thresholds[self.dof],
-            statistic=self.statistic.copy(),
-            statistic_threshold=self.statistic_threshold.copy(),
-            scale_factors=self.scale.copy(),
-            fading_factors=self.fading.copy(),
-            eps=self.eps.copy(),
+            nqi=self.okf.nqi.copy(),
+            nqi_threshold=self.paper_thresholds[self.okf.dof],
+            statistic=self.verdict.statistic.copy(),
+            statistic_threshold=self.verdict.statistic_threshold.copy(),
+            scale_factors=self.pair.scale.copy(),
+            fading_factors=self.pair.fading.copy(),
+            eps=self.iso.eps.copy(),
             channel_names=self.channel_names,
             **per_step,
         )

@@ -213,7 +213,7 @@ def test_nominal_filter_with_fast_path_equals_full_covariance_update(seed, H, mi
     used_fast_path = False
     for j in range(steps):
         result = supervisor.step(zs[j], us[j])
-        used_fast_path |= bool(supervisor._batch.steady[0]) and bool(np.isfinite(zs[j]).all())
+        used_fast_path |= bool(supervisor._batch.okf.steady[0]) and bool(np.isfinite(zs[j]).all())
         if result.mode is not Mode.NOMINAL:
             break  # a (rare) false alarm; the comparison holds up to there
         ref = reference[j]
@@ -241,7 +241,7 @@ def test_fast_path_is_left_on_a_missing_channel_and_taken_again_once_converged()
     steady = []
     for z, u in zip(zs, us, strict=True):
         supervisor.step(z, u)
-        steady.append(bool(supervisor._batch.steady[0]))
+        steady.append(bool(supervisor._batch.okf.steady[0]))
     assert steady[149] and not steady[150]
     assert steady[-1]
 
@@ -272,7 +272,7 @@ def test_covariances_stay_spd_and_factors_at_least_one(seed, H, mode, bias):
     for z, u in zip(zs, us, strict=True):
         result = supervisor.step(z, u)
         modes.add(result.mode)
-        for P in (batch.P[0], batch.Pa[0, 0], batch.Pa[0, 1]):
+        for P in (batch.okf.P[0], batch.pair.P[0, 0], batch.pair.P[0, 1]):
             np.testing.assert_allclose(P, P.T, rtol=1e-12, atol=1e-15)
             np.linalg.cholesky(P)  # raises unless positive definite
         assert np.all(result.scale_factors >= 1.0)
@@ -428,8 +428,8 @@ def test_bank_lookback_does_not_depend_on_other_runs():
         batch.step(Z[j], U[j])
         single.step(Z[j, 1:], U[j, 1:])
     assert batch.mode[1] == single.mode[0] != 0  # both isolating
-    np.testing.assert_allclose(batch.bank_state.dof_sum[1], single.bank_state.dof_sum[0])
-    np.testing.assert_allclose(batch.bank_state.nqi_sum[1], single.bank_state.nqi_sum[0])
+    np.testing.assert_allclose(batch.iso.bank.dof_sum[1], single.iso.bank.dof_sum[0])
+    np.testing.assert_allclose(batch.iso.bank.nqi_sum[1], single.iso.bank.nqi_sum[0])
 
 
 # ------------------------------------------------------------------- state machine

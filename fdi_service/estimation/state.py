@@ -1,0 +1,184 @@
+"""What the batched supervisor remembers between steps, in a few small groups.
+
+Each group holds per-run arrays (first axis: the R runs) and knows how to start empty. The
+supervisor's mode lives beside them (``BatchSupervisor.mode``) and changes only through
+``transitions.fire``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fdi_service.estimation.adaptation import InnovationWindow
+from fdi_service.estimation.isolation import BankState
+from fdi_service.estimation.kalman import predict_covariance, steady_state_covariance
+from fdi_service.estimation.transitions import NO_CLASS
+from fdi_service.model.linear_model import LinearModel
+
+
+@dataclass(frozen=True)
+class Steady:
+    """The model's fixed quantities: the Riccati fixed point of the OKF and the inverses the
+    adaptive filters need (eqs. 10, 16), computed once."""
+
+    D: np.ndarray  # process noise G Q G^T of eq. 2
+    R_pinv: np.ndarray
+    H_pinv: np.ndarray
+    DHt_pinv: np.ndarray
+    P: np.ndarray  # P(j/j) at the fixed point
+    P_scale: float  # max |P|: the tolerance of "converged"
+    S_inv: np.ndarray  # inverse innovation covariance at the fixed point (eq. 18)
+    K: np.ndarray  # steady-state gain (eq. 4)
+    std: np.ndarray  # sqrt(diag P)
+
+    @classmethod
+    def of(cls, model: LinearModel) -> Steady:
+        D = model.process_noise
+        P = steady_state_covariance(model)
+        prior = predict_covariance(P, model.A, D)
+        S_inv = np.linalg.inv(model.H @ prior @ model.H.T + model.R)
+        return cls(
+            D=D,
+            R_pinv=np.linalg.pinv(model.R),
+            H_pinv=np.linalg.pinv(model.H),
+            DHt_pinv=np.linalg.pinv(D @ model.H.T),
+            P=P,
+            P_scale=float(np.abs(P).max()),
+            S_inv=S_inv,
+            K=prior @ model.H.T @ S_inv,
+            std=np.sqrt(np.diag(P)),
+        )
+
+
+@dataclass
+class NominalFilter:
+    """The OKF of every run (eqs. 1-5) and its eq. 18 statistic of the last step."""
+
+    x: np.ndarray  # (R, n)
+    P: np.ndarray  # (R, n, n)
+    steady: np.ndarray  # (R,) P sits at the Riccati fixed point: the fast path applies
+    fast_path: np.ndarray  # (R,) the last step took it
+    innovation: np.ndarray  # (R, N)
+    whitened: np.ndarray  # (R, N) S^-1 innovation, for the GLR
+    nqi: np.ndarray  # (R,) eq. 18
+    dof: np.ndarray  # (R,) channels behind it
+
+    @classmethod
+    def empty(cls, runs: int, steady: Steady, channels: int) -> NominalFilter:
+        n = steady.P.shape[0]
+        return cls(
+            x=np.zeros((runs, n)),
+            P=np.tile(steady.P, (runs, 1, 1)),
+            steady=np.ones(runs, dtype=bool),
+            fast_path=np.zeros(runs, dtype=bool),
+            innovation=np.zeros((runs, channels)),
+            whitened=np.zeros((runs, channels)),
+            nqi=np.zeros(runs),
+            dof=np.zeros(runs, dtype=int),
+        )
+
+
+@dataclass
+class AdaptivePair:
+    """The RKF (slot RKF, eqs. 6-11) and AKF (slot AKF, eqs. 12-17) of every run."""
+
+    x: np.ndarray  # (R, 2, n)
+    P: np.ndarray  # (R, 2, n, n)
+    windows: InnovationWindow  # (R, 2) windows of eq. 6
+    innovation: np.ndarray  # (R, 2, N)
+    correction_sq: np.ndarray  # (R, 2) eq. 21 of the last step
+    scale: np.ndarray  # (R, N) S* of eq. 10
+    fading: np.ndarray  # (R, n) Psi* of eq. 16
+
+    @classmethod
+    def empty(cls, runs: int, steady: Steady, channels: int, window: int) -> AdaptivePair:
+        n = steady.P.shape[0]
+        return cls(
+            x=np.zeros((runs, 2, n)),
+            P=np.tile(steady.P, (runs, 2, 1, 1)),
+            windows=InnovationWindow.empty((runs, 2), window, channels),
+            innovation=np.zeros((runs, 2, channels)),
+            correction_sq=np.full((runs, 2), np.nan),
+            scale=np.ones((runs, channels)),
+            fading=np.ones((runs, n)),
+        )
+
+
+@dataclass
+class Isolation:
+    """Evidence gathered from tau on: eq. 22's sums and the hypothesis bank."""
+
+    tau: np.ndarray  # (R,) step of the detection, -1 before any
+    eps_sum: np.ndarray  # (R, 2) sum of eq. 21 since tau
+    eps_terms: np.ndarray  # (R,) its terms
+    eps: np.ndarray  # (R, 2) eq. 22 (running mean while isolating), NaN when idle
+    scale_sum: np.ndarray  # (R, N) for naming the sensor in "paper" mode
+    fading_sum: np.ndarray  # (R, n) for naming the actuator in "paper" mode
+    bank_backlog: np.ndarray  # (R,) history steps the bank must replay first
+    bank: BankState
+
+    @classmethod
+    def empty(cls, runs: int, n: int, channels: int, bank_size: int, bank_dim: int) -> Isolation:
+        return cls(
+            tau=np.full(runs, -1),
+            eps_sum=np.zeros((runs, 2)),
+            eps_terms=np.zeros(runs, dtype=int),
+            eps=np.full((runs, 2), np.nan),
+            scale_sum=np.zeros((runs, channels)),
+            fading_sum=np.zeros((runs, n)),
+            bank_backlog=np.zeros(runs, dtype=int),
+            bank=BankState(
+                x=np.zeros((runs, bank_size, bank_dim)),
+                P=np.zeros((runs, bank_size, bank_dim, bank_dim)),
+                nqi_sum=np.zeros((runs, bank_size)),
+                dof_sum=np.zeros((runs, bank_size)),
+            ),
+        )
+
+
+@dataclass
+class Screens:
+    """Per-channel counters of the dropout and stuck screens: the one owner of "absent"."""
+
+    missing_steps: np.ndarray  # (R, N) consecutive steps a seen channel was missing
+    seen: np.ndarray  # (R, N) channels that delivered data at least once
+    frozen_steps: np.ndarray  # (R, N) consecutive steps of the very same value
+    last_z: np.ndarray  # (R, N) last value of each channel (NaN when missing)
+    any_missing: bool = False
+    any_frozen: bool = False
+
+    @classmethod
+    def empty(cls, runs: int, channels: int) -> Screens:
+        return cls(
+            missing_steps=np.zeros((runs, channels), dtype=int),
+            seen=np.zeros((runs, channels), dtype=bool),
+            frozen_steps=np.zeros((runs, channels), dtype=int),
+            last_z=np.full((runs, channels), np.nan),
+        )
+
+
+@dataclass
+class Verdict:
+    """Where each run stands: age, the fault named, and the test figures of the last step."""
+
+    initialised: np.ndarray  # (R,) the first measurement has been used
+    age: np.ndarray  # (R,) steps since initialisation
+    fault_class: np.ndarray  # (R,) FDI_FAULT_CLASS codes
+    channel: np.ndarray  # (R,) index into channel_names, -1 for none
+    fault_steps: np.ndarray  # (R,) steps since isolation (the clearing window fills)
+    statistic: np.ndarray  # (R,) the detector's (or clearing test's) statistic
+    statistic_threshold: np.ndarray  # (R,)
+
+    @classmethod
+    def empty(cls, runs: int) -> Verdict:
+        return cls(
+            initialised=np.zeros(runs, dtype=bool),
+            age=np.zeros(runs, dtype=int),
+            fault_class=np.full(runs, NO_CLASS),
+            channel=np.full(runs, -1),
+            fault_steps=np.zeros(runs, dtype=int),
+            statistic=np.zeros(runs),
+            statistic_threshold=np.full(runs, np.inf),
+        )
