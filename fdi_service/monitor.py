@@ -110,13 +110,16 @@ class Monitor:
         if control is None:  # first step: the filter starts from z, the input is unused
             control = np.zeros(self.model.n_inputs)
         result = self.supervisor.step(sample.measurement, control)
-        self._previous_control = sample.control
+        # a control not sampled in this step is unknown, not held: the supervisor decides
+        # what holding it costs (issue 9)
+        fresh = sample.control_age_s < 0.5 * self.model.dt
+        self._previous_control = sample.control if fresh else np.full_like(sample.control, np.nan)
         self.counts["steps"] += 1
         if result.rejected:
             self.counts["rejected_steps"] += 1
             self.rejected[result.rejected] += 1
         for event in result.events:
-            self.events[event.type] += 1
+            self.events[str(event.type)] += 1
         return MonitorStep(
             time_s=sample.time_s,
             step=result,

@@ -20,6 +20,7 @@ class History:
     z: np.ndarray  # (R, L, N)
     present: np.ndarray  # (R, L, N)
     u: np.ndarray  # (R, L, p) input applied over the step
+    u_var: np.ndarray  # (R, L, p) variance of its error where it was unknown (held), else 0
     innovation: np.ndarray  # (R, L, N) nominal filter innovation at the step
     count: np.ndarray  # (R,) steps written so far; the ring slot is count % L
 
@@ -31,6 +32,7 @@ class History:
             z=np.zeros((runs, length, N)),
             present=np.zeros((runs, length, N), dtype=bool),
             u=np.zeros((runs, length, p)),
+            u_var=np.zeros((runs, length, p)),
             innovation=np.zeros((runs, length, N)),
             count=np.zeros(runs, dtype=int),
         )

@@ -171,14 +171,28 @@ class HypothesisBank:
             A[:, row, :n, n] = u[:, j, None] * self.model.B[:, j]
         return A
 
-    def step(self, state: BankState, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> None:
-        """Advance every hypothesis filter one step (in place) and add to its score."""
+    def step(
+        self,
+        state: BankState,
+        z: np.ndarray,
+        present: np.ndarray,
+        u: np.ndarray,
+        u_var: np.ndarray | None = None,
+    ) -> None:
+        """Advance every hypothesis filter one step (in place) and add to its score.
+
+        ``u_var`` (r, p): variance of the error of inputs that were unknown (held) this step;
+        it adds B diag(u_var) B^T to every hypothesis' process noise, as in the other filters.
+        """
         n = self.model.n_states
+        B = self.model.B
         Bu = np.zeros((u.shape[0], n + self.EXTRA))
-        Bu[:, :n] = u @ self.model.B.T
+        Bu[:, :n] = u @ B.T
         A = self.transition(u)
         x_prior = predict_state(state.x, A, Bu[:, None, :])
         P_prior = predict_covariance(state.P, A, self.process_noise)
+        if u_var is not None and u_var.any():
+            P_prior[:, :, :n, :n] += np.einsum("ik,rk,jk->rij", B, u_var, B)[:, None]
         mask = present[:, None, :] & self.used
         result = update(x_prior, P_prior, z[:, None, :], mask, self.H, self.model.R)
         state.x, state.P = result.x, result.P

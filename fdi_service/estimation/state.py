@@ -182,3 +182,66 @@ class Verdict:
             statistic=np.zeros(runs),
             statistic_threshold=np.full(runs, np.inf),
         )
+
+
+@dataclass
+class Inputs:
+    """What the supervisor knows of each input u(j-1): the last value it was told, for how
+    many steps it has been unknown since, and how an input moves.
+
+    An unknown input (missing, late, or out of range) is held at its last known value. The
+    error of holding it for k steps is taken as a random walk, k times the variance of the
+    input's change over one step, but never more than twice the input's own variance about its
+    mean (the error between two draws of it): a long outage cannot make the model looser than
+    not knowing the input at all. The filters add it to their process noise as
+    B diag(var) B^T (eq. 2 with the input's error). Both variances are exponentially weighted
+    means over ``1 / weight`` steps of the inputs seen.
+    """
+
+    last: np.ndarray  # (R, p) last known input
+    unknown_steps: np.ndarray  # (R, p) steps since it was last known
+    change_var: np.ndarray  # (R, p) variance of the change of an input over one step
+    mean: np.ndarray  # (R, p) mean of the input
+    spread: np.ndarray  # (R, p) variance of the input about its mean
+    weight: float  # of a new sample in the means (1 / their window in steps)
+
+    @classmethod
+    def empty(cls, runs: int, inputs: int, prior_std: float, window: int) -> Inputs:
+        return cls(
+            last=np.zeros((runs, inputs)),
+            unknown_steps=np.zeros((runs, inputs), dtype=int),
+            change_var=np.full((runs, inputs), prior_std**2),
+            mean=np.zeros((runs, inputs)),
+            spread=np.full((runs, inputs), window * prior_std**2),  # a window's random walk
+            weight=1.0 / window,
+        )
+
+    def observe(self, u: np.ndarray) -> None:
+        """Every input of every run known (the quiet path)."""
+        self._learn(u, u - self.last, 1)
+        self.last = u.copy()
+
+    def fill(
+        self, u: np.ndarray, limit: float, skip: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The input to propagate with (unknown entries held) and the variance of its error
+        (None when every input is known). Runs in ``skip`` (refused steps) learn nothing."""
+        known = (np.abs(u) <= limit) & ~skip[:, None]  # NaN and inf fail
+        steps = self.unknown_steps + 1  # the change since the last known value spans these
+        u = np.where(known, u, self.last)
+        self._learn(u, np.where(known, u - self.last, 0.0), steps, known)
+        self.last = u
+        unknown = ~known & ~skip[:, None]
+        self.unknown_steps = np.where(known, 0, np.where(unknown, steps, self.unknown_steps))
+        if not unknown.any():
+            return u.copy(), None
+        held = np.minimum(self.unknown_steps * self.change_var, 2.0 * self.spread)
+        return u.copy(), np.where(unknown, held, 0.0)
+
+    def _learn(self, u, change, steps, known=None) -> None:
+        """Update the means with the inputs ``known`` (all when None)."""
+        w = self.weight if known is None else np.where(known, self.weight, 0.0)
+        self.change_var += w * (change * change / steps - self.change_var)
+        deviation = u - self.mean
+        self.mean += w * deviation
+        self.spread += w * (deviation * deviation - self.spread)

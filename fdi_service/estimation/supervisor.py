@@ -45,6 +45,7 @@ from fdi_service.estimation.kalman import (
 )
 from fdi_service.estimation.state import (
     AdaptivePair,
+    Inputs,
     Isolation,
     NominalFilter,
     Screens,
@@ -75,8 +76,9 @@ class BatchSupervisor:
     """Fig. B-1 for R runs in lock-step: ``step(z (R, N), u (R, p)) -> BatchStep``.
 
     ``u`` is u(j-1), the input applied over the interval that ends at this measurement. NaN in
-    ``z`` marks a missing channel; an infinite measurement or a non-finite input rejects that
-    run's step and leaves its state untouched.
+    ``z`` marks a missing channel; an infinite measurement rejects that run's step and leaves
+    its state untouched. NaN (or an infinite or absurd value) in ``u`` is an unknown input: held
+    at its last known value, with the error of holding it added to the process noise.
     """
 
     def __init__(
@@ -136,6 +138,9 @@ class BatchSupervisor:
         self.everyone = np.arange(R)
         self.all_present = np.ones((R, N), dtype=bool)
         self.quiet = False  # every run on the quiet path (see _quiet)
+        self.inputs = Inputs.empty(R, p, cfg.input_change_std, cfg.input_change_window)
+        self.input_var: np.ndarray | None = None  # (R, p) error variance of held inputs
+        self.input_noise: np.ndarray | None = None  # (R, n, n) B diag(input_var) B^T
         self.detector.reset(np.arange(R))
         self.clearing.reset(np.arange(R))
         if self.glr is not None:
@@ -149,9 +154,12 @@ class BatchSupervisor:
         j = self.j
         self.j += 1
         if self._quiet(z, u):
+            self.inputs.observe(u)
+            self.input_var = self.input_noise = None
             return self._quiet_step(j, z, u)
-        rejected = self._rejections(z, u)
+        rejected = self._rejections(z)
         ok = np.array([reason is None for reason in rejected])
+        u = self._known_inputs(u, ~ok)
         present = np.isfinite(z)
         events: list[tuple[int, FaultEvent]] = []
         fresh = ok & ~self.verdict.initialised
@@ -208,6 +216,7 @@ class BatchSupervisor:
             z=z,
             present=self.all_present,
             u=u,
+            u_var=0.0,
             innovation=innovation,
         )
         if not events:
@@ -224,25 +233,30 @@ class BatchSupervisor:
             )
         return self._collect(j, self.all_present, [None] * self.runs, events)
 
-    def _rejections(self, z: np.ndarray, u: np.ndarray) -> list[str | None]:
+    def _known_inputs(self, u: np.ndarray, refused: np.ndarray) -> np.ndarray:
+        """An unknown input (NaN, infinite or beyond ``max_abs_value``) is not a fault and not
+        a reason to refuse the step: it is held at its last known value, and the error of
+        holding it, B diag(var) B^T, is added to the process noise of every filter (OKF, RKF,
+        AKF, the bank) this step. A refused step leaves the inputs' record as it was."""
+        u, self.input_var = self.inputs.fill(u, self.config.max_abs_value, refused)
+        self.input_noise = None
+        if self.input_var is not None:
+            B = self.model.B
+            self.input_noise = np.einsum("ik,rk,jk->rij", B, self.input_var, B)
+        return u
+
+    def _rejections(self, z: np.ndarray) -> list[str | None]:
         """Why each run's step is refused, or None. NaN in z is a missing channel, not a fault;
         an infinite or absurdly large value (beyond ``max_abs_value``, where eq. 6 would
-        overflow) and a non-finite input are refused, naming the channel."""
+        overflow) is refused, naming the channel."""
         limit = self.config.max_abs_value
         bad_z = np.abs(z) > limit  # inf too; NaN compares False (a missing channel)
-        bad_u = ~(np.abs(u) <= limit)  # NaN and inf
         reasons: list[str | None] = [None] * self.runs
-        if not (bad_z.any() or bad_u.any()):
+        if not bad_z.any():
             return reasons
-        for run in np.flatnonzero(bad_z.any(axis=1) | bad_u.any(axis=1)):
-            parts = []
-            if bad_z[run].any():
-                names = [self.model.measurement_names[i] for i in np.flatnonzero(bad_z[run])]
-                parts.append(f"measurement {', '.join(names)} infinite or beyond +-{limit:g}")
-            if bad_u[run].any():
-                names = [self.model.input_names[i] for i in np.flatnonzero(bad_u[run])]
-                parts.append(f"control input {', '.join(names)} not finite or beyond +-{limit:g}")
-            reasons[run] = "; ".join(parts)
+        for run in np.flatnonzero(bad_z.any(axis=1)):
+            names = [self.model.measurement_names[i] for i in np.flatnonzero(bad_z[run])]
+            reasons[run] = f"measurement {', '.join(names)} infinite or beyond +-{limit:g}"
         return reasons
 
     def _initialise(self, runs: np.ndarray, z: np.ndarray, present: np.ndarray) -> None:
@@ -268,10 +282,13 @@ class BatchSupervisor:
         While every channel is present and P sits at the Riccati fixed point, P and the gain
         do not change from step to step, so the steady-state gain is used and the covariance
         recursion skipped: the same numbers, without the matrix work. Any missing channel
-        takes the full update, and the run returns to the fast path once P has converged.
+        takes the full update, and the run returns to the fast path once P has converged; so
+        does an unknown input, whose error adds to the process noise.
         """
         model = self.model
         full = present.all(axis=1) & self.okf.steady[runs]
+        if self.input_noise is not None:
+            full &= ~self.inputs.unknown_steps[runs].any(axis=1)
         fast, slow = runs[full], runs[~full]
         self.okf.fast_path[runs] = full
         if fast.size:
@@ -282,6 +299,8 @@ class BatchSupervisor:
         if slow.size:
             x_prior = predict_state(x_before[~full], model.A, u[~full] @ model.B.T)
             P_prior = predict_covariance(self.okf.P[slow], model.A, self.fixed.D)
+            if self.input_noise is not None:
+                P_prior = P_prior + self.input_noise[slow]
             result = update(x_prior, P_prior, z[~full], present[~full], model.H, model.R)
             self.okf.x[slow], self.okf.P[slow] = result.x, result.P
             self.okf.nqi[slow], self.okf.dof[slow] = result.nqi, result.dof.astype(int)
@@ -330,6 +349,7 @@ class BatchSupervisor:
             z=np.where(present[runs], z[runs], 0.0),
             present=present[runs],
             u=u[runs],
+            u_var=0.0 if self.input_var is None else self.input_var[runs],
             innovation=self.okf.innovation[runs],
         )
 
@@ -422,12 +442,12 @@ class BatchSupervisor:
         start = self.history.x.shape[1] - back
         past = {
             name: self.history.ordered(name, runs)[:, start:]
-            for name in ("x", "P", "z", "present", "u")
+            for name in ("x", "P", "z", "present", "u", "u_var")
         }
         state = self.bank.start(past["x"][:, 0], past["P"][:, 0])
         for slot in range(back):
             z, present, u = past["z"][:, slot], past["present"][:, slot], past["u"][:, slot]
-            self.bank.step(state, z, present, u)
+            self.bank.step(state, z, present, u, past["u_var"][:, slot])
         self.iso.bank.store(runs, state)
 
     def _bank_step(self, j, runs, z, present, u) -> None:
@@ -444,7 +464,8 @@ class BatchSupervisor:
             return
         state = self.iso.bank.subset(started)
         zs = np.where(present[started], z[started], 0.0)
-        self.bank.step(state, zs, present[started], u[started])
+        u_var = None if self.input_var is None else self.input_var[started]
+        self.bank.step(state, zs, present[started], u[started], u_var)
         self.iso.bank.store(started, state)
 
     # ------------------------------------------------------------ adaptive filters (6-17)
@@ -452,6 +473,8 @@ class BatchSupervisor:
         model = self.model
         x_prior = predict_state(self.pair.x[runs], model.A, (u @ model.B.T)[:, None, :])
         APA = model.A @ self.pair.P[runs] @ model.A.T
+        if self.input_noise is not None:  # the error of a held input, as in the OKF
+            APA = APA + self.input_noise[runs][:, None]
         predicted_z = np.einsum("ij,rkj->rki", model.H, x_prior)
         innovation = np.where(present[:, None, :], z[:, None, :] - predicted_z, 0.0)
         windows = self.pair.windows
@@ -712,6 +735,7 @@ class BatchSupervisor:
             fading_factors=self.pair.fading.copy(),
             eps=self.iso.eps.copy(),
             channel_names=self.channel_names,
+            inputs_unknown=self.inputs.unknown_steps > 0,
             **per_step,
         )
 

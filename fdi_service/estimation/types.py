@@ -60,6 +60,7 @@ class StepResult:
     fault_class: FaultClass | None
     channel: str | None
     missing: tuple[str, ...] = ()  # measurement channels absent this step
+    inputs_unknown: tuple[str, ...] = ()  # inputs held at their last value (not sampled)
     events: tuple[FaultEvent, ...] = field(default_factory=tuple)
     rejected: str | None = None  # why the step was refused; the filter state is unchanged
 
@@ -86,7 +87,8 @@ class BatchStep:
     missing: np.ndarray
     rejected: list[str | None]
     events: list[tuple[int, FaultEvent]]
-    channel_names: tuple[str, ...]
+    channel_names: tuple[str, ...]  # measurements, then inputs
+    inputs_unknown: np.ndarray  # (R, p) held at their last known value this step
 
     def result(self, run: int = 0) -> StepResult:
         """The per-run view handed to the service (rows of this step's own arrays, which
@@ -100,6 +102,8 @@ class BatchStep:
         missing = tuple(
             name for name, gone in zip(self.channel_names, self.missing[run], strict=False) if gone
         )
+        held = self.inputs_unknown[run]
+        inputs = self.channel_names[len(self.channel_names) - held.size :]
         return StepResult(
             step=self.step,
             mode=mode,
@@ -118,6 +122,7 @@ class BatchStep:
             fault_class=CLASSES[int(self.fault_class[run])],
             channel=self.channel_names[channel] if channel >= 0 else None,
             missing=missing,
+            inputs_unknown=tuple(name for name, held in zip(inputs, held, strict=True) if held),
             events=tuple(event for index, event in self.events if index == run),
             rejected=self.rejected[run],
         )

@@ -294,12 +294,9 @@ def test_rejected_steps_leave_the_state_untouched(seed, positions):
     for j, (z, u) in enumerate(zip(zs, us, strict=True)):
         if j in positions:
             bad_z, bad_u = z.copy(), u.copy()
-            if rng.random() < 0.5:
-                bad_z[1] = -np.inf
-                expected = "measurement b"
-            else:
-                bad_u[0] = np.nan
-                expected = "control input e"
+            bad_z[1] = -np.inf if rng.random() < 0.5 else 1e7
+            bad_u[0] = np.nan if rng.random() < 0.5 else u[0]  # nothing is learnt from it
+            expected = "measurement b"
             rejected = noisy.step(bad_z, bad_u)
             offset += 1
             assert rejected.rejected is not None and expected in rejected.rejected
@@ -319,12 +316,29 @@ def test_rejected_step_reports_and_keeps_the_previous_estimate():
     supervisor = Supervisor(model)
     results = run(supervisor, zs[:10], us[:10])
     both = supervisor.step(np.array([np.inf, 0.0, -np.inf]), np.array([0.0, np.nan]))
-    assert both.rejected == (
-        "measurement a, c infinite or beyond +-1e+06; control input t not finite or beyond +-1e+06"
-    )
+    assert both.rejected == "measurement a, c infinite or beyond +-1e+06"
     np.testing.assert_array_equal(both.estimate, results[-1].estimate)
     nan_is_missing = supervisor.step(np.array([np.nan, *zs[10, 1:]]), us[10])
     assert nan_is_missing.rejected is None and nan_is_missing.missing == ("a",)
+
+
+def test_an_unknown_input_is_held_with_the_uncertainty_it_deserves():
+    model = small_model()
+    zs, us = simulate(model, 60, seed=3)
+    clean = run(Supervisor(model), zs, us)
+    lost = Supervisor(model)
+    results = run(lost, zs[:40], us[:40])
+    for bad in (np.nan, np.inf, 1e9):  # missing, infinite, out of range: all unknown
+        u = us[40].copy()
+        u[1] = bad
+        result = lost.step(zs[40], u)
+        assert result.rejected is None and result.events == ()
+        assert result.inputs_unknown == ("t",)
+        assert np.all(result.estimate_std >= clean[40].estimate_std)
+        assert np.any(result.estimate_std > clean[40].estimate_std)  # it propagated wider
+        lost.reset()
+        results = run(lost, zs[:40], us[:40])
+    assert results[-1].inputs_unknown == ()
 
 
 def rejection_during_isolation(k):

@@ -1,0 +1,54 @@
+"""Lost servo samples on a simulated flight are unknown input, not faults (issue 9).
+
+Before: dropping 5 % of SERVO_OUTPUT_RAW made the monitor hold the last servo sample as if it
+were known, and report a false "sensor p" (or q) in 3 of 3 runs.
+"""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+from _replay_support import make_sim_log, record_msg_id, records, replay
+
+SERVO_OUTPUT_RAW = 36
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("lost")
+    clean, _ = make_sim_log(folder, "clean", duration=60.0)
+    faulty, _ = make_sim_log(folder, "qbias", "--fault", "bias:q:0.05@30-45", duration=60.0)
+    return folder, {"clean": clean, "qbias": faulty}
+
+
+def _drop_servo(folder, tlog, rate, seed):
+    data = tlog.read_bytes()
+    rng = random.Random(seed)
+    kept = [
+        data[offset : offset + length]
+        for offset, length in records(data)
+        if record_msg_id(data, offset) != SERVO_OUTPUT_RAW or rng.random() >= rate
+    ]
+    path = folder / f"{tlog.stem}-lost{seed}.tlog"
+    path.write_bytes(b"".join(kept))
+    return path
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_five_percent_of_servo_frames_lost_raise_no_alarm(logs, seed):
+    folder, tlogs = logs
+    report, steps = replay(_drop_servo(folder, tlogs["clean"], 0.05, seed))
+    assert report["events"] == []
+    assert report["stats"]["rejected_steps"] == 0
+    held = sum(1 for s in steps if s.step.inputs_unknown)
+    assert held >= 0.02 * len(steps)  # the losses reached the supervisor as unknown input
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_the_q_fault_is_found_with_servo_frames_lost(logs, seed):
+    folder, tlogs = logs
+    report, _ = replay(_drop_servo(folder, tlogs["qbias"], 0.05, seed))
+    kinds = [(e["type"], e["fault_class"], e["channel"]) for e in report["events"]]
+    assert ("isolated", "sensor", "q") in kinds
+    assert all(300 <= e["step"] <= 500 for e in report["events"])
