@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fdi_service.estimation.chisquare import chi2_isf
+from fdi_service.estimation.kernels import glr_step
 from fdi_service.model.linear_model import LinearModel
 
 
@@ -56,8 +57,9 @@ class BiasGLR:
     names: list[str]
 
     def __post_init__(self) -> None:
-        self.flat_signature = self.signature.reshape(-1, self.signature.shape[-1])
-        self.inverse_information = 1.0 / self.information
+        flat = self.signature.reshape(-1, self.signature.shape[-1])
+        self.flat_signature = np.ascontiguousarray(flat)
+        self.inverse_information = np.ascontiguousarray(1.0 / self.information)
 
     @classmethod
     def create(
@@ -76,7 +78,7 @@ class BiasGLR:
             signature=signature,
             information=np.cumsum(per_step, axis=1),
             correlation=np.zeros((runs, signature.shape[0], length)),
-            age=np.zeros(runs, dtype=int),
+            age=np.zeros(runs, dtype=np.int64),
             threshold=float(chi2_isf(probability / tests, 1)),
             names=names,
         )
@@ -85,9 +87,25 @@ class BiasGLR:
         self.correlation[runs] = 0.0
         self.age[runs] = 0
 
-    def push(self, runs: np.ndarray, whitened: np.ndarray) -> tuple[np.ndarray, ...]:
+    def push(self, runs: np.ndarray | slice, whitened: np.ndarray) -> tuple[np.ndarray, ...]:
         """Add S^-1 Delta(j) of ``runs``; return the largest statistic, its hypothesis and its
-        onset age in steps (1: the bias began at this step)."""
+        onset age in steps (1: the bias began at this step). Compiled (``kernels.glr_step``);
+        :meth:`push_reference` is the same in numpy."""
+        correlation = self.correlation[runs]  # a copy for index arrays, a view for slices
+        age = self.age[runs]
+        result = glr_step(
+            correlation,
+            age,
+            np.ascontiguousarray(whitened, dtype=float),
+            self.flat_signature,
+            self.inverse_information,
+        )
+        if not isinstance(runs, slice):
+            self.correlation[runs], self.age[runs] = correlation, age
+        return result
+
+    def push_reference(self, runs: np.ndarray | slice, whitened: np.ndarray) -> tuple:
+        """:meth:`push` in numpy: the test oracle of the kernel."""
         hypotheses, length, _ = self.signature.shape
         projection = (whitened @ self.flat_signature.T).reshape(-1, hypotheses, length)
         correlation = self.correlation[runs]  # a copy for index arrays, a view for slices

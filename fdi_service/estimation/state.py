@@ -14,6 +14,7 @@ import numpy as np
 from fdi_service.estimation.adaptation import InnovationWindow
 from fdi_service.estimation.isolation import BankState
 from fdi_service.estimation.kalman import predict_covariance, steady_state_covariance
+from fdi_service.estimation.kernels import observe_inputs
 from fdi_service.estimation.transitions import NO_CLASS
 from fdi_service.model.linear_model import LinearModel
 
@@ -217,7 +218,12 @@ class Inputs:
         )
 
     def observe(self, u: np.ndarray) -> None:
-        """Every input of every run known (the quiet path)."""
+        """Every input of every run known (the quiet path); compiled, ``observe_reference``
+        is the same in numpy."""
+        u = np.ascontiguousarray(u, dtype=float)
+        observe_inputs(u, self.last, self.change_var, self.mean, self.spread, self.weight)
+
+    def observe_reference(self, u: np.ndarray) -> None:
         self._learn(u, u - self.last, 1)
         self.last = u.copy()
 
@@ -226,6 +232,9 @@ class Inputs:
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """The input to propagate with (unknown entries held) and the variance of its error
         (None when every input is known). Runs in ``skip`` (refused steps) learn nothing."""
+        if not (skip.any() or self.unknown_steps.any()) and np.abs(u).max() <= limit:
+            self.observe(u)  # every input known, as on the quiet path
+            return self.last.copy(), None
         known = (np.abs(u) <= limit) & ~skip[:, None]  # NaN and inf fail
         steps = self.unknown_steps + 1  # the change since the last known value spans these
         u = np.where(known, u, self.last)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from fdi_service.estimation import Supervisor, SupervisorConfig
+from fdi_service.estimation import Supervisor, SupervisorConfig, kernels
 from fdi_service.evaluation.flights import fly
 from fdi_service.evaluation.montecarlo import evaluate
 from fdi_service.evaluation.reproduction import STEPS, scenario_plan
@@ -26,6 +26,7 @@ def _median_us(samples: list[int]) -> float | None:
 
 
 def time_supervisor(model, flights, repeats: int = 3) -> dict[str, float | None]:
+    kernels.warm()  # loading the compiled kernels is start-up, not a step
     by_mode: dict[str, list[int]] = {}
     every: list[int] = []
     for _ in range(repeats):

@@ -1,0 +1,90 @@
+"""Compiled per-step kernels (numba ``njit``), each the twin of a numpy reference it is tested
+against (``tests/unit/test_estimation_kernels.py``, random models, 1e-9).
+
+Compiled code is cached on disk so only the first start pays for compilation. numba's default
+cache sits next to this file, which a read-only install (a system package, a container image)
+cannot write; unless NUMBA_CACHE_DIR is set, the cache goes to the user's cache directory
+instead ($XDG_CACHE_HOME/fdi-service/numba, else ~/.cache/fdi-service/numba). ``warm()``
+compiles every kernel once, for an install step or a service's start-up:
+``python -c "from fdi_service.estimation import kernels; kernels.warm()"``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def cache_dir() -> Path:
+    """Where compiled kernels are cached (NUMBA_CACHE_DIR wins)."""
+    explicit = os.environ.get("NUMBA_CACHE_DIR")
+    if explicit:
+        return Path(explicit)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "fdi-service" / "numba"
+
+
+# numba reads its configuration when it is first imported
+os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
+
+import numpy as np  # noqa: E402
+from numba import njit  # noqa: E402
+
+
+@njit(cache=True)
+def glr_step(correlation, age, whitened, signature, inverse_information):
+    """One step of the Willsky-Jones bias GLR for R runs, in place (see ``glr.BiasGLR``).
+
+    correlation (R, Hyp, L): c_a of each hypothesis and onset age a + 1, shifted one age and
+    added the projection G(a)^T S^-1 Delta(j) of this step's whitened innovation (R, N) on the
+    signature (Hyp * L, N); age (R,) steps since the last reset, incremented. Returns per run
+    the largest c_a^2 / d_a over the onsets since the reset, its hypothesis and its onset age
+    (ties go to the first in hypothesis-major order, as numpy's argmax).
+    """
+    runs, hypotheses, length = correlation.shape
+    channels = whitened.shape[1]
+    best_stat = np.empty(runs)
+    best_hypothesis = np.empty(runs, dtype=np.int64)
+    best_onset = np.empty(runs, dtype=np.int64)
+    for r in range(runs):
+        age[r] += 1
+        best, best_index = -1.0, 0
+        for h in range(hypotheses):
+            for a in range(length - 1, -1, -1):  # oldest first: c[a - 1] is still last step's
+                row = h * length + a
+                projection = 0.0
+                for i in range(channels):
+                    projection += whitened[r, i] * signature[row, i]
+                c = projection if a == 0 else correlation[r, h, a - 1] + projection
+                correlation[r, h, a] = c
+                stat = c * c * inverse_information[h, a] if a < age[r] else 0.0
+                if stat > best or (stat == best and row < best_index):
+                    best, best_index = stat, row
+        best_stat[r] = best
+        best_hypothesis[r] = best_index // length
+        best_onset[r] = best_index % length + 1
+    return best_stat, best_hypothesis, best_onset
+
+
+@njit(cache=True)
+def observe_inputs(u, last, change_var, mean, spread, weight):
+    """Every input known this step: update, in place, the exponentially weighted per-step
+    change variance, mean and variance of each input, and the last known value (see
+    ``state.Inputs``; its ``_learn`` is the numpy reference)."""
+    runs, inputs = u.shape
+    for r in range(runs):
+        for k in range(inputs):
+            change = u[r, k] - last[r, k]
+            change_var[r, k] += weight * (change * change / 1.0 - change_var[r, k])
+            deviation = u[r, k] - mean[r, k]
+            mean[r, k] += weight * deviation
+            spread[r, k] += weight * (deviation * deviation - spread[r, k])
+            last[r, k] = u[r, k]
+
+
+def warm() -> None:
+    """Compile (or load from the cache) every kernel once."""
+    age = np.zeros(1, dtype=np.int64)
+    glr_step(np.zeros((1, 1, 2)), age, np.zeros((1, 1)), np.zeros((2, 1)), np.ones((1, 2)))
+    one = np.zeros((1, 1))
+    observe_inputs(one, one.copy(), one.copy(), one.copy(), one.copy(), 0.5)

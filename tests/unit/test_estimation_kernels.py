@@ -1,0 +1,120 @@
+"""Compiled kernels against their numpy references (random models, 1e-9), and the cache."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fdi_service.estimation.glr import BiasGLR
+from fdi_service.estimation.kalman import steady_state_covariance
+from fdi_service.estimation.state import Inputs
+from fdi_service.model.linear_model import LinearModel
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def random_model(rng: np.random.Generator) -> LinearModel:
+    """A random stable model: n states, N sensors, p inputs."""
+    n, N, p = rng.integers(2, 7), rng.integers(1, 7), rng.integers(1, 4)
+    A = rng.normal(size=(n, n))
+    A *= rng.uniform(0.5, 0.98) / max(abs(np.linalg.eigvals(A)))
+    return LinearModel(
+        A=A,
+        B=rng.normal(size=(n, p)),
+        G=np.eye(n),
+        H=rng.normal(size=(N, n)),
+        Q=np.diag(rng.uniform(1e-4, 1e-2, n)),
+        R=np.diag(rng.uniform(1e-3, 1e-1, N)),
+        dt=0.1,
+        state_names=tuple(f"x{i}" for i in range(n)),
+        input_names=tuple(f"u{i}" for i in range(p)),
+        measurement_names=tuple(f"z{i}" for i in range(N)),
+    )
+
+
+def glr_pair(model: LinearModel, runs: int, length: int) -> tuple[BiasGLR, BiasGLR]:
+    P = steady_state_covariance(model)
+    prior = model.A @ P @ model.A.T + model.process_noise
+    S_inv = np.linalg.inv(model.H @ prior @ model.H.T + model.R)
+    gain = prior @ model.H.T @ S_inv
+    make = lambda: BiasGLR.create(model, gain, S_inv, runs, length, 1e-7)  # noqa: E731
+    return make(), make()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_glr_kernel_equals_the_numpy_reference(seed):
+    rng = np.random.default_rng(seed)
+    model = random_model(rng)
+    runs, length = 4, int(rng.integers(2, 25))
+    compiled, reference = glr_pair(model, runs, length)
+    for step in range(3 * length):
+        whitened = rng.normal(size=(runs, model.n_measurements))
+        if step % 7 == 3:  # some runs only (an index array), and a reset (young onsets)
+            who = np.array([0, 2])
+            compiled.reset(np.array([1]))
+            reference.reset(np.array([1]))
+        else:
+            who = slice(None)
+        got = compiled.push(who, whitened[who])
+        want = reference.push_reference(who, whitened[who])
+        np.testing.assert_allclose(got[0], want[0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(got[1], want[1])
+        np.testing.assert_array_equal(got[2], want[2])
+        np.testing.assert_allclose(compiled.correlation, reference.correlation, rtol=1e-9)
+        np.testing.assert_array_equal(compiled.age, reference.age)
+
+
+def test_compiled_kernels_are_cached_outside_a_read_only_install(tmp_path):
+    # the package copied to a folder nothing may write into; the cache goes to the user's
+    install, cache = tmp_path / "install", tmp_path / "cache"
+    shutil.copytree(ROOT / "fdi_service", install / "fdi_service", ignore=_no_pycache)
+    for path in sorted(install.rglob("*"), reverse=True):
+        path.chmod(0o555 if path.is_dir() else 0o444)
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env |= {"PYTHONPATH": str(install), "XDG_CACHE_HOME": str(cache)}
+    env["PYTHONDONTWRITEBYTECODE"] = "1"
+    code = "from fdi_service.estimation import kernels; kernels.warm(); print(kernels.cache_dir())"
+    try:
+        for _ in range(2):  # compile, then load
+            done = subprocess.run(
+                [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+            )
+            assert done.returncode == 0, done.stderr
+        assert Path(done.stdout.strip()) == cache / "fdi-service" / "numba"
+        assert list((cache / "fdi-service" / "numba").rglob("*.nbi"))
+        assert not list(install.rglob("*.nbi"))  # nothing written beside the source
+    finally:
+        for path in install.rglob("*"):
+            path.chmod(0o755 if path.is_dir() else 0o644)
+
+
+def _no_pycache(_folder, names):
+    return [n for n in names if n == "__pycache__"]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_input_statistics_kernel_equals_the_numpy_reference(seed):
+    rng = np.random.default_rng(seed)
+    runs, inputs = int(rng.integers(1, 6)), int(rng.integers(1, 5))
+    compiled = Inputs.empty(runs, inputs, prior_std=0.02, window=int(rng.integers(2, 200)))
+    reference = Inputs.empty(runs, inputs, prior_std=0.02, window=compiled.weight**-1)
+    refused = np.zeros(runs, dtype=bool)
+    for step in range(300):
+        u = rng.normal(scale=0.1, size=(runs, inputs))
+        if step % 11 == 5:  # now and then an unknown input, through the numpy path for both
+            u[0, 0] = np.nan
+            compiled.fill(u, 1e6, refused)
+            reference.fill(u, 1e6, refused)
+            continue
+        compiled.observe(u)
+        reference.observe_reference(u)
+        for name in ("last", "change_var", "mean", "spread"):
+            np.testing.assert_allclose(
+                getattr(compiled, name), getattr(reference, name), rtol=1e-9, atol=1e-15
+            )
