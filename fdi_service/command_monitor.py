@@ -232,6 +232,7 @@ class CommandMonitor:
                         eps_akf=None,
                         confidence=float(min(1.0, 1.0 - 1.0 / max(finding.ratio, 1.0))),
                         detail=detail,
+                        mode=Mode.ACTUATOR_FAULT,  # the mode the result reports from now on
                     )
                 )
                 self.events[kind] += 1
