@@ -46,12 +46,19 @@ def _free_udp_port() -> int:
         return probe.getsockname()[1]
 
 
-def _relay(stream, prefix: str) -> None:
+READY_LINE = "fdi-service: monitoring "  # printed once the link is bound and the monitor built
+
+
+def _relay(stream, prefix: str, ready: threading.Event | None = None) -> None:
     for line in iter(stream.readline, ""):
         print(f"{prefix} {line.rstrip()}", flush=True)
+        if ready is not None and line.startswith(READY_LINE):
+            ready.set()
 
 
-def _start(command: list[str], prefix: str) -> tuple[subprocess.Popen, threading.Thread]:
+def _start(
+    command: list[str], prefix: str, ready: threading.Event | None = None
+) -> tuple[subprocess.Popen, threading.Thread]:
     process = subprocess.Popen(
         command,
         stdout=subprocess.PIPE,
@@ -59,7 +66,7 @@ def _start(command: list[str], prefix: str) -> tuple[subprocess.Popen, threading
         stdin=subprocess.DEVNULL,
         text=True,
     )
-    relay = threading.Thread(target=_relay, args=(process.stdout, prefix), daemon=True)
+    relay = threading.Thread(target=_relay, args=(process.stdout, prefix, ready), daemon=True)
     relay.start()
     return process, relay
 
@@ -88,11 +95,15 @@ def run(args: argparse.Namespace) -> int:
     sim_cmd += ["--udp", f"127.0.0.1:{port}", "--speed", str(args.speed)]
     sim_cmd += ["--expect", expected]
     print(f"demo: monitor on udpin:127.0.0.1:{port}; simulator: {args.scenario} at {args.speed}x")
-    service, service_relay = _start(service_cmd, "[fdi-service]")
+    ready = threading.Event()
+    deadline = time.monotonic() + 60.0
+    service, service_relay = _start(service_cmd, "[fdi-service]", ready)
     simulator = None
     try:
-        time.sleep(1.5)  # let the monitor bind before the first datagram
-        if service.poll() is not None:
+        # the first datagram waits for the monitor (start-up loads the compiled kernels)
+        while not ready.wait(0.1) and service.poll() is None and time.monotonic() < deadline:
+            pass
+        if service.poll() is not None or not ready.is_set():
             print("demo: the monitor did not start", file=sys.stderr)
             return 1
         simulator, sim_relay = _start(sim_cmd, "[sim-bridge] ")

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from fdi_service.estimation import kernels
 from fdi_service.estimation.adaptation import (
     InnovationWindow,
     fading_factors,
@@ -84,6 +85,7 @@ class BatchSupervisor:
     def __init__(
         self, model: LinearModel, config: SupervisorConfig | None = None, runs: int = 1
     ) -> None:
+        kernels.warm()  # compile or load them now, not at the first step that needs them
         self.model = model
         self.config = config or SupervisorConfig.from_config()
         self.config.validate()
