@@ -35,7 +35,6 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from fdi_service.model.frames import body_to_ned
 from fdi_service.model.linear_model import INPUT_NAMES, STATE_NAMES, LinearModel
 from fdi_service.model.observables import observables_from_state
 from sim_bridge.envelope import EnvelopeSpec, TrackingAutopilot, envelope_schedule

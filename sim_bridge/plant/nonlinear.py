@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from fdi_service.model.dynamics import state_derivative
+from fdi_service.model.frames import body_to_ned  # the one Euler rotation (Beard eq. 3.14)
 from fdi_service.model.linear_model import LinearModel, Trim
 from fdi_service.model.observables import Observables, measurement_from_observables
 from fdi_service.model.parameters import AircraftParameters
@@ -133,17 +134,3 @@ class NonlinearPlant:
         if self.gusts is not None:
             out["wind_ned"] = [float(v) for v in self.wind_ned]
         return out
-
-
-def body_to_ned(phi: float, theta: float, psi: float) -> np.ndarray:
-    """Body -> NED rotation of Z-Y-X Euler angles (Beard eq. 3.14)."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cs, ss = math.cos(psi), math.sin(psi)
-    return np.array(
-        [
-            [ct * cs, sf * st * cs - cf * ss, cf * st * cs + sf * ss],
-            [ct * ss, sf * st * ss + cf * cs, cf * st * ss - sf * cs],
-            [-st, sf * ct, cf * ct],
-        ]
-    )
