@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 from fdi_service.config import ConfigError
 
-COMMANDS = ("run", "replay", "identify", "score", "demo", "reproduce", "evaluate", "bench")
+COMMANDS = ("run", "replay", "identify", "score", "fleet", "demo", "reproduce", "evaluate", "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -154,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_parser(sub)
     lister = sub.add_parser("list", help="list bundled scenarios, fault kinds and targets")
     lister.set_defaults(func=list_command)
+    from sim_bridge import fleet
+
+    fleet.add_parser(sub)
     return parser
 
 
