@@ -83,7 +83,7 @@ def _run_dask(logs: list[Path], config: dict[str, Any], address: str) -> Iterato
     with client:
         futures = client.map(replay_flight, logs, config=config, pure=False, retries=1)
         where = dict(zip(futures, logs, strict=True))
-        for future in dask_completed(futures):
+        for future in dask_completed(futures, loop=client.loop):
             try:
                 yield future.result()
             except Exception as exc:  # a worker died or the task could not run there
