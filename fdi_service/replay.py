@@ -22,6 +22,7 @@ from fdi_service.outputs.report import ReportBuilder
 
 DATAFLASH_MAGIC = b"\xa3\x95"
 DATAFLASH_SUFFIXES = (".bin", ".log")
+ULOG_MAGIC = b"ULog"
 
 
 class ReplayError(RuntimeError):
@@ -37,16 +38,20 @@ class ReplayResult:
 
 
 def log_kind(path: Path) -> str:
-    """'tlog' or 'dataflash', by suffix, else by the first bytes."""
+    """'tlog', 'dataflash' or 'ulog' (PX4), by suffix, else by the first bytes."""
     suffix = path.suffix.lower()
     if suffix == ".tlog":
         return "tlog"
     if suffix in DATAFLASH_SUFFIXES:
         return "dataflash"
+    if suffix == ".ulg":
+        return "ulog"
     with path.open("rb") as fh:
         head = fh.read(16)
     if head.startswith(DATAFLASH_MAGIC):
         return "dataflash"
+    if head.startswith(ULOG_MAGIC):
+        return "ulog"
     return "tlog"
 
 
@@ -73,7 +78,7 @@ def replay_log(
     first = last = None
     steps = 0
     interrupted = False
-    source = _tlog_messages if kind == "tlog" else _dataflash_messages
+    source = READERS[kind]
     reader_stats: dict[str, Any] = {}
 
     def handle(monitor_steps: list[Any]) -> None:
@@ -186,6 +191,20 @@ def _dataflash_messages(
             yield time_s, msg, getattr(log, "offset", 0) / size
     finally:
         reader_stats["reader"] = {"messages": count, "bytes": size, "error": error}
+
+
+def _ulog_messages(
+    path: Path, monitor: Any, reader_stats: dict[str, Any]
+) -> Iterator[tuple[float, Any, float]]:
+    from fdi_service.logs.ulog import UlogError, read_ulog
+
+    try:
+        yield from read_ulog(path, monitor.wanted_messages, reader_stats)
+    except UlogError as exc:
+        raise ReplayError(str(exc)) from exc
+
+
+READERS = {"tlog": _tlog_messages, "dataflash": _dataflash_messages, "ulog": _ulog_messages}
 
 
 class Pacer:

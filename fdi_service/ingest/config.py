@@ -15,17 +15,23 @@ from fdi_service.ingest.fields import QUANTITIES, SERVO_FIELDS, Source, parse_so
 class SourcesConfig:
     """Per physical quantity, the message fields that carry it, best first."""
 
-    airspeed: tuple[str, ...] = ("VFR_HUD.airspeed", "ARSP.Airspeed")
+    airspeed: tuple[str, ...] = (
+        "VFR_HUD.airspeed",
+        "ARSP.Airspeed",
+        "airspeed_validated.true_airspeed_m_s",
+        "airspeed.true_airspeed_m_s",
+    )
     alpha: tuple[str, ...] = ("AOA_SSA.AOA", "AOA.AOA")
     beta: tuple[str, ...] = ("AOA_SSA.SSA", "AOA.SSA")
-    roll: tuple[str, ...] = ("ATTITUDE.roll", "ATT.Roll")
-    pitch: tuple[str, ...] = ("ATTITUDE.pitch", "ATT.Pitch")
+    roll: tuple[str, ...] = ("ATTITUDE.roll", "ATT.Roll", "vehicle_attitude.roll")
+    pitch: tuple[str, ...] = ("ATTITUDE.pitch", "ATT.Pitch", "vehicle_attitude.pitch")
     p: tuple[str, ...] = (
         "HIGHRES_IMU.xgyro",
         "SCALED_IMU.xgyro",
         "SCALED_IMU2.xgyro",
         "ATTITUDE.rollspeed",
         "IMU.GyrX",
+        "sensor_combined.gyro_rad[0]",
     )
     q: tuple[str, ...] = (
         "HIGHRES_IMU.ygyro",
@@ -33,6 +39,7 @@ class SourcesConfig:
         "SCALED_IMU2.ygyro",
         "ATTITUDE.pitchspeed",
         "IMU.GyrY",
+        "sensor_combined.gyro_rad[1]",
     )
     r: tuple[str, ...] = (
         "HIGHRES_IMU.zgyro",
@@ -40,9 +47,15 @@ class SourcesConfig:
         "SCALED_IMU2.zgyro",
         "ATTITUDE.yawspeed",
         "IMU.GyrZ",
+        "sensor_combined.gyro_rad[2]",
     )
-    altitude: tuple[str, ...] = ("GLOBAL_POSITION_INT.alt", "VFR_HUD.alt", "BARO.Alt")
-    controls: tuple[str, ...] = ("SERVO_OUTPUT_RAW", "RCOU")
+    altitude: tuple[str, ...] = (
+        "GLOBAL_POSITION_INT.alt",
+        "VFR_HUD.alt",
+        "BARO.Alt",
+        "vehicle_local_position.alt",
+    )
+    controls: tuple[str, ...] = ("SERVO_OUTPUT_RAW", "RCOU", "actuator_outputs")
 
 
 @dataclass(frozen=True)

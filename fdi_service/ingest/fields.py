@@ -78,6 +78,16 @@ _UNITS: dict[str, float | str] = {
     "ARSP.Airspeed": 1.0,  # m/s
     "AOA.AOA": DEG,  # deg
     "AOA.SSA": DEG,
+    # PX4 ULog topics (fdi_service/logs/ulog.py): SI units; roll, pitch and alt are derived
+    # by the reader (from the quaternion q, and ref_alt - z)
+    "vehicle_attitude.roll": 1.0,  # rad
+    "vehicle_attitude.pitch": 1.0,
+    "sensor_combined.gyro_rad[0]": 1.0,  # rad/s
+    "sensor_combined.gyro_rad[1]": 1.0,
+    "sensor_combined.gyro_rad[2]": 1.0,
+    "airspeed_validated.true_airspeed_m_s": 1.0,  # m/s
+    "airspeed.true_airspeed_m_s": 1.0,
+    "vehicle_local_position.alt": 1.0,  # m AMSL
 }
 
 # Sources whose value depends on a GPS fix: ignored until a fix is known (ingest.gps_min_fix).
@@ -88,7 +98,11 @@ GPS_DERIVED: frozenset[str] = frozenset(
 FIX_FIELDS: dict[str, str] = {"GPS_RAW_INT": "fix_type", "GPS2_RAW": "fix_type", "GPS": "Status"}
 
 # Servo outputs: message -> field name pattern with the servo number (1-based) in it.
-SERVO_FIELDS: dict[str, str] = {"SERVO_OUTPUT_RAW": "servo{}_raw", "RCOU": "C{}"}
+SERVO_FIELDS: dict[str, str] = {
+    "SERVO_OUTPUT_RAW": "servo{}_raw",
+    "RCOU": "C{}",
+    "actuator_outputs": "pwm{}",  # PX4 ULog, 1-based names added by the reader
+}
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# The companion computer's environment: the project and its runtime dependencies only (no test
+# tools, no MAVProxy, no plotting), installed as a copy (not editable) into VENV_DIR.
+#
+#   bash deploy/install-onboard.sh VENV_DIR [--keep-viewer] [--extra NAME]...
+#
+# By default the Rerun viewer binary (the rerun_cli folder of rerun-sdk, about 280 MB) is
+# removed after the install: the daemon never runs a viewer, it only writes .rrd files
+# (--rerun save:...) or serves them (--rerun serve); open those on the ground station. Without it
+# `rerun` and `--rerun spawn` do not work on this computer; --keep-viewer keeps it.
+# --extra fleet adds the Dask client for `fdi-service fleet --dask` (not needed onboard).
+# Prints the installed size and the largest packages at the end.
+set -euo pipefail
+usage="usage: bash deploy/install-onboard.sh VENV_DIR [--keep-viewer] [--extra NAME]..."
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+[ $# -ge 1 ] || { echo "$usage" >&2; exit 2; }
+venv=$1
+shift
+keep_viewer=0
+extras=()
+while [ $# -gt 0 ]; do
+    case $1 in
+        --keep-viewer) keep_viewer=1 ;;
+        --extra) [ $# -ge 2 ] || { echo "$usage" >&2; exit 2; }; extras+=("$2"); shift ;;
+        *) echo "install-onboard.sh: unknown option $1; $usage" >&2; exit 2 ;;
+    esac
+    shift
+done
+python=${PYTHON:-python3}
+"$python" -c 'import sys; sys.exit(sys.version_info < (3, 11))' || {
+    echo "install-onboard.sh: $python is older than Python 3.11" >&2; exit 2; }
+[ -x "$venv/bin/python" ] || "$python" -m venv "$venv"
+spec=$root
+if [ ${#extras[@]} -gt 0 ]; then
+    spec="$root[$(IFS=,; echo "${extras[*]}")]"
+fi
+"$venv/bin/python" -m pip install --quiet --no-cache-dir --upgrade pip
+"$venv/bin/python" -m pip install --quiet --no-cache-dir "$spec"
+site=$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+if [ "$keep_viewer" -eq 0 ] && [ -d "$site/rerun_cli" ]; then
+    rm -rf "$site/rerun_cli"
+    echo "install-onboard.sh: removed the Rerun viewer ($site/rerun_cli); --keep-viewer keeps it"
+fi
+# the daemon must import and load its configuration with what is installed here
+"$venv/bin/fdi-service" --help >/dev/null
+"$venv/bin/python" -c 'import fdi_service.monitor, fdi_service.service'
+echo "install-onboard.sh: $(du -sm "$venv" | cut -f1) MB in $venv; largest:"
+du -sm "$site"/* | sort -rn | head -8 | sed "s|$site/|    |"
