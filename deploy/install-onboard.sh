@@ -30,9 +30,13 @@ python=${PYTHON:-python3}
 "$python" -c 'import sys; sys.exit(sys.version_info < (3, 11))' || {
     echo "install-onboard.sh: $python is older than Python 3.11" >&2; exit 2; }
 [ -x "$venv/bin/python" ] || "$python" -m venv "$venv"
-spec=$root
+# build from a copy of the sources, so the checkout gets no build/ or *.egg-info folders
+src=$(mktemp -d)
+trap 'rm -rf "$src"' EXIT
+cp -r "$root/pyproject.toml" "$root/README.md" "$root/fdi_service" "$root/sim_bridge" "$src/"
+spec=$src
 if [ ${#extras[@]} -gt 0 ]; then
-    spec="$root[$(IFS=,; echo "${extras[*]}")]"
+    spec="$src[$(IFS=,; echo "${extras[*]}")]"
 fi
 "$venv/bin/python" -m pip install --quiet --no-cache-dir --upgrade pip
 "$venv/bin/python" -m pip install --quiet --no-cache-dir "$spec"

@@ -91,15 +91,20 @@ class IngestConfig:
     altitude_ref: str | float = "trim"
     raw_imu_gyro_scale: float = 1e-3
     gps_min_fix: int = 3
+    profile: str = "auto"
     sources: SourcesConfig = field(default_factory=SourcesConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any] | None) -> IngestConfig:
         section = dict(section or {})
-        sources = section_to_dataclass(
-            SourcesConfig, section.pop("sources", {}) or {}, "ingest.sources"
-        )
+        profile = section.get("profile", "auto")
+        table = section.pop("sources", {}) or {}
+        if profile != "auto":  # a named autopilot profile replaces [ingest.sources]
+            from fdi_service.logs.profiles import sources as profile_sources
+
+            table = profile_sources(str(profile))
+        sources = section_to_dataclass(SourcesConfig, table, "ingest.sources")
         limits = section_to_dataclass(
             LimitsConfig, section.pop("limits", {}) or {}, "ingest.limits"
         )

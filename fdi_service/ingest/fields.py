@@ -57,6 +57,7 @@ _UNITS: dict[str, float | str] = {
     "GPS_RAW_INT.alt": 1e-3,  # mm AMSL
     "VFR_HUD.airspeed": 1.0,  # m/s
     "VFR_HUD.alt": 1.0,  # m AMSL
+    "ALTITUDE.altitude_amsl": 1.0,  # m AMSL (PX4 streams it)
     "AOA_SSA.AOA": DEG,  # deg
     "AOA_SSA.SSA": DEG,
     # DataFlash (ArduPilot .bin): angles in degrees, gyros in rad/s, heights in m
