@@ -31,7 +31,12 @@ def _noop(x: int) -> int:
 def timed_run(logs: list[Path], out: Path, **kwargs) -> tuple[FleetRun, float]:
     started = time.perf_counter()
     run = run_fleet(logs, out, load_config(), **kwargs)
-    return run, time.perf_counter() - started
+    wall = time.perf_counter() - started
+    failed = [r.row for r in run.results if r.row["error"]]
+    if failed:  # a figure over failed replays would be meaningless
+        first = failed[0]
+        raise SystemExit(f"{len(failed)} logs failed, e.g. {first['name']}: {first['error']}")
+    return run, wall
 
 
 def line(label: str, run: FleetRun, wall: float, base: float | None) -> str:
@@ -45,12 +50,11 @@ def line(label: str, run: FleetRun, wall: float, base: float | None) -> str:
 
 
 def noop_round_trip(address: str, tasks: int = 400) -> float:
-    from distributed import Client, wait
+    from distributed import Client
 
     with Client(address, set_as_default=False) as client:
         started = time.perf_counter()
-        futures = client.map(_noop, range(tasks), pure=False)
-        wait(futures)
+        client.gather(client.map(_noop, range(tasks), pure=False))
         return (time.perf_counter() - started) / tasks
 
 

@@ -1,0 +1,31 @@
+"""deploy/install-onboard.sh refuses bad arguments before it touches anything; the unit and the
+deploy README use it. (The install itself is measured, not tested: it downloads from PyPI.)"""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
+SCRIPT = DEPLOY / "install-onboard.sh"
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", str(SCRIPT), *args], capture_output=True, text=True, timeout=30
+    )
+
+
+def test_usage_errors_exit_2_and_create_nothing(tmp_path: Path) -> None:
+    none = _run()
+    assert none.returncode == 2 and "usage: bash deploy/install-onboard.sh VENV_DIR" in none.stderr
+    venv = tmp_path / "venv"
+    bad = _run(str(venv), "--viewer")
+    assert bad.returncode == 2 and "unknown option --viewer" in bad.stderr
+    assert not venv.exists()
+
+
+def test_the_unit_and_the_deploy_readme_use_the_onboard_install() -> None:
+    assert "install-onboard.sh /opt/fdi-service/.venv" in (DEPLOY / "README.md").read_text()
+    assert "install-onboard.sh" in (DEPLOY / "fdi-service.service").read_text()
+    assert "setup-venv.sh" not in (DEPLOY / "fdi-service.service").read_text()
