@@ -1,12 +1,11 @@
-"""Per-flight score of the monitor's events against an ALFA-format truth (pure).
+"""Per-flight score columns of the monitor's events against an ALFA-format truth (pure).
 
-``score_flight`` is the one place the fleet scores a flight; when ``fdi-service score`` has its
-own scoring function this is the function to point at it.
+``score_flight`` is the one place the fleet scores a flight: it calls the scoring of
+``fdi-service score`` (fdi_service.evaluation.scoring) and maps it onto the table's columns.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -27,14 +26,6 @@ SCORE_COLUMNS = (
 )
 
 
-def _onset(truth: dict[str, Any]) -> float | None:
-    starts = [f.get("failure_start_s") for f in truth.get("failures") or []]
-    starts = [float(s) for s in starts if isinstance(s, int | float)]
-    if not starts and isinstance(truth.get("failure_start_s"), int | float):
-        starts = [float(truth["failure_start_s"])]
-    return min(starts) if starts else None
-
-
 def _truth_class(truth: dict[str, Any]) -> str | None:
     if truth.get("failure_class"):
         return str(truth["failure_class"])
@@ -46,48 +37,38 @@ def _truth_class(truth: dict[str, Any]) -> str | None:
 
 
 def score_flight(events: Sequence[dict[str, Any]], truth: dict[str, Any]) -> dict[str, Any]:
-    """Detection time and delay, detected within 5 s, false alarms before onset, class/channel.
+    """The flight's score columns, from ``fdi-service score``'s per-flight scoring.
 
-    A healthy flight (no onset) counts every detection as a false alarm; its ``detected`` and
-    ``detected_within_5s`` are None (there was nothing to detect). ``class_correct`` and
-    ``channel_correct`` judge the first isolation at or after onset (None if there is none).
+    Detection time and delay (the first detection at or after onset), detected within 5 s,
+    false alarms (detections before onset; in a healthy flight, every detection), and whether
+    the first isolation after that detection names the failure's class and channel (ALFA's
+    engine is the throttle). A healthy flight's ``detected`` and ``detected_within_5s`` are
+    None: there was nothing to detect.
     """
-    onset = _onset(truth)
-    detections = [float(e["time_s"]) for e in events if e["type"] == "detected"]
-    before = [t for t in detections if onset is None or t < onset]
-    after = [t for t in detections if onset is not None and t >= onset]
-    first = after[0] if after else None
-    delay = None if first is None else round(first - onset, 6)
-    isolated = [
-        e for e in events if e["type"] == "isolated" and onset is not None and e["time_s"] >= onset
-    ]
+    from fdi_service.evaluation.scoring import score_flight as score_report
+
+    scored = score_report({"events": list(events), "stats": {}}, truth, DETECTION_WINDOW_S)
+    onset = scored["failure_start_s"]
     truth_class = _truth_class(truth)
     truth_channel = truth.get("failure_channel")
-    iso = isolated[0] if isolated else None
+    named = scored["fault_class"] is not None
     return {
         "truth_type": str(truth.get("failure_type") or "none"),
         "truth_class": truth_class,
         "truth_channel": None if truth_channel is None else str(truth_channel),
         "truth_onset_s": onset,
-        "detected": None if onset is None else first is not None,
-        "detection_time_s": first,
-        "detection_delay_s": delay,
-        "detected_within_5s": None
-        if onset is None
-        else (delay is not None and delay <= DETECTION_WINDOW_S),
-        "false_alarms": len(before),
-        "class_correct": None if iso is None else iso["fault_class"] == truth_class,
-        "channel_correct": None if iso is None else iso["channel"] == truth_channel,
+        "detected": None if onset is None else scored["first_detected_s"] is not None,
+        "detection_time_s": scored["first_detected_s"],
+        "detection_delay_s": scored["delay_s"],
+        "detected_within_5s": None if onset is None else scored["detected_in_window"],
+        "false_alarms": scored["false_alarms"],
+        "class_correct": scored["fault_class"] == truth_class if named else None,
+        "channel_correct": (
+            scored["part_right"] or scored["channel"] == truth_channel if named else None
+        ),
     }
 
 
 def empty_score() -> dict[str, Any]:
     """The score columns of a flight without truth (all null)."""
     return dict.fromkeys(SCORE_COLUMNS)
-
-
-def finite(value: Any) -> float | None:
-    if value is None:
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None

@@ -11,9 +11,7 @@ SCRIPT = DEPLOY / "install-onboard.sh"
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        ["bash", str(SCRIPT), *args], capture_output=True, text=True, timeout=30
-    )
+    return subprocess.run(["bash", str(SCRIPT), *args], capture_output=True, text=True, timeout=30)
 
 
 def test_usage_errors_exit_2_and_create_nothing(tmp_path: Path) -> None:

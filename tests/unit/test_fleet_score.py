@@ -9,7 +9,7 @@ from sim_bridge.fleet import plan_fleet, truth_record
 
 
 def _event(kind: str, t: float, cls: str | None = None, ch: str | None = None) -> dict:
-    return {"type": kind, "time_s": t, "fault_class": cls, "channel": ch}
+    return {"type": kind, "time_s": t, "step": round(10 * t), "fault_class": cls, "channel": ch}
 
 
 TRUTH = {
