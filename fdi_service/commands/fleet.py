@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from fdi_service.config import load_config, merge
+from fdi_service.config import load_config
 from fdi_service.replay import ProgressBar
 
 
@@ -46,13 +46,12 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fdi_service.commands.replay import with_airframe
     from fdi_service.fleet.discover import FleetError
     from fdi_service.fleet.runner import run_fleet
     from fdi_service.fleet.summary import summary
 
-    config = load_config(args.config)
-    if args.airframe:
-        config = merge(config, {"airframe": {"name": args.airframe}})
+    config = with_airframe(load_config(args.config), args.airframe)
     bar = None if args.no_progress or not sys.stderr.isatty() else ProgressBar(sys.stderr)
 
     def progress(done: int, total: int) -> None:
