@@ -145,7 +145,10 @@ def _map_from_logs(contents: Sequence[LogContents]) -> ServoMap:
 def _check_content(content: LogContents, servo_map: ServoMap) -> None:
     name = content.path.name
     if not content.steps:
-        raise IdentifyError(f"{name}: no MAVLink or DataFlash data")
+        raise IdentifyError(
+            f"{name}: none of the messages identify reads (ATTITUDE, SERVO_OUTPUT_RAW, "
+            "NAV_CONTROLLER_OUTPUT or their DataFlash names; PX4 ULog topics are not mapped yet)"
+        )
     if not content.servos_seen:
         raise IdentifyError(f"{name}: no servo outputs (SERVO_OUTPUT_RAW or RCOU)")
     values = np.vstack([s.values for s in content.steps])

@@ -66,7 +66,7 @@ def read_log(
     path: Path, signals: Mapping[str, Sequence[str]], servos: Sequence[int], dt: float
 ) -> LogContents:
     """Every step of the log on the grid, and its parameters (for the servo map)."""
-    from fdi_service.replay import ReplayError, _dataflash_messages, _tlog_messages, log_kind
+    from fdi_service.replay import READERS, ReplayError, log_kind
 
     path = Path(path)
     if not path.is_file():
@@ -74,7 +74,7 @@ def read_log(
     grid = SignalGrid(signals, servos, dt)
     wanted = grid.wanted_messages | frozenset(PARAMETER_MESSAGES)
     collector = _Collector(wanted)
-    reader = _tlog_messages if log_kind(path) == "tlog" else _dataflash_messages
+    reader = READERS[log_kind(path)]  # tlog, DataFlash or PX4 ULog, as replay reads them
     stats: dict[str, Any] = {}
     parameters: dict[str, float] = {}
     steps, first, last, servos_seen = [], None, None, set()
