@@ -15,7 +15,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from fdi_service.estimation.command_path import CommandPathDetector, CommandStep
+from fdi_service.estimation.transitions import Filter
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
 from fdi_service.identification.airframe_file import IdentifiedAirframe
 from fdi_service.identification.logs import PARAMETER_MESSAGES
@@ -25,7 +28,13 @@ from fdi_service.identification.signals import SignalGrid
 
 @dataclass(frozen=True)
 class CommandResult:
-    """One step's decision, shaped like the supervisor's StepResult where the shell reads it."""
+    """One step's decision, shaped like the supervisor's StepResult where the shell reads it.
+
+    The live shell's statistics mean here: ``nqi`` the largest residual statistic of the step
+    and ``nqi_threshold`` its threshold; ``test_statistic`` the largest statistic over its own
+    threshold (either test) against ``test_threshold`` = 1. No RKF or AKF runs: their fields
+    are empty (NaN / None), and ``active_filter`` is the OKF, the per-channel Kalman filter.
+    """
 
     step: int
     mode: Mode
@@ -35,6 +44,32 @@ class CommandResult:
     events: tuple[FaultEvent, ...] = ()
     rejected: str | None = None
     missing: tuple[str, ...] = ()
+    inputs_unknown: tuple[str, ...] = ()
+    active_filter: Filter = Filter.OKF
+    eps_rkf: float | None = None
+    eps_akf: float | None = None
+    scale_factors: tuple[float, ...] = ()
+    fading_factors: tuple[float, ...] = ()
+
+    @property
+    def nqi(self) -> float:
+        stats = self.command.residual_stat
+        return float(np.nanmax(stats)) if np.isfinite(stats).any() else math.nan
+
+    @property
+    def nqi_threshold(self) -> float:
+        stats = self.command.residual_stat
+        if not np.isfinite(stats).any():
+            return math.nan
+        return float(self.command.thresholds[int(np.nanargmax(stats))])
+
+    @property
+    def test_statistic(self) -> float:
+        return self.command.peak_ratio
+
+    @property
+    def test_threshold(self) -> float:
+        return 1.0
 
 
 @dataclass(frozen=True)
@@ -233,6 +268,7 @@ class CommandMonitor:
                         confidence=float(min(1.0, 1.0 - 1.0 / max(finding.ratio, 1.0))),
                         detail=detail,
                         mode=Mode.ACTUATOR_FAULT,  # the mode the result reports from now on
+                        source="command_path",
                     )
                 )
                 self.events[kind] += 1

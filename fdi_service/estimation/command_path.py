@@ -143,6 +143,8 @@ class CommandStep:
     residual_stat: np.ndarray  # windowed sum of nu^2/S
     frozen_stat: np.ndarray  # gap of a frozen output from the prediction, innovation sigmas
     findings: tuple[Finding, ...]
+    thresholds: np.ndarray = field(default_factory=lambda: np.zeros(0))  # residual, per channel
+    peak_ratio: float = math.nan  # largest statistic / its threshold over both tests
 
 
 class CommandPathDetector:
@@ -210,7 +212,14 @@ class CommandPathDetector:
                 findings.append(
                     Finding(channel.name, "frozen", frozen_stat[i], channel.frozen_threshold)
                 )
-        return CommandStep(armed, predicted, residual_stat, frozen_stat, tuple(findings))
+        thresholds = np.array([c.threshold for c in model.channels])
+        frozen_thresholds = np.array([c.frozen_threshold for c in model.channels])
+        with np.errstate(invalid="ignore"):
+            ratios = np.concatenate([residual_stat / thresholds, frozen_stat / frozen_thresholds])
+        peak = float(np.nanmax(ratios)) if np.isfinite(ratios).any() else math.nan
+        return CommandStep(
+            armed, predicted, residual_stat, frozen_stat, tuple(findings), thresholds, peak
+        )
 
     def _inside(self, phi: np.ndarray) -> bool:
         """Within the envelope the model was identified over (outside it, no test judges)."""

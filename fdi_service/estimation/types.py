@@ -34,6 +34,9 @@ class FaultEvent:
     confidence: float | None = None  # 0..1, how clearly the chosen hypothesis beat the next one
     detail: str = ""  # short reason, e.g. "no data for 10 steps" or "windowed NQI 412.0 > 101.3"
     mode: Mode = field(kw_only=True)  # the run's mode after the event (names the filter in use)
+    # which monitor decided: "rakf" (the paper's filters) or "command_path" (an identified
+    # airframe's command-path tests, fdi_service.estimation.command_path: no RKF/AKF runs)
+    source: str = field(default="rakf", kw_only=True)
 
 
 @dataclass(frozen=True)
