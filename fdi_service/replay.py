@@ -8,9 +8,13 @@ bad CRCs and truncated records are skipped and counted.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import mmap
 import os
+import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -23,6 +27,9 @@ from fdi_service.outputs.report import ReportBuilder
 DATAFLASH_MAGIC = b"\xa3\x95"
 DATAFLASH_SUFFIXES = (".bin", ".log")
 ULOG_MAGIC = b"ULog"
+# More steps refused than this (no input stream, no usable channels) and the log was not
+# monitored: the replay fails rather than report a clean flight.
+MAX_REJECTED_SHARE = 0.5
 
 
 class ReplayError(RuntimeError):
@@ -167,8 +174,10 @@ def _dataflash_messages(
     with path.open("rb") as fh:
         binary = fh.read(2) == DATAFLASH_MAGIC
     reader = DFReader.DFReader_binary if binary else DFReader.DFReader_text
+    chatter = _Chatter()
     try:
-        log = reader(str(path), zero_time_base=False)
+        with chatter.fd_level():  # the index is built in C (dfindexer), printing to fd 2
+            log = reader(str(path), zero_time_base=False)
     except Exception as exc:  # pymavlink raises assorted errors on files it cannot index
         raise ReplayError(f"{path}: not a readable DataFlash log ({exc})") from exc
     types = sorted(monitor.wanted_messages)
@@ -178,7 +187,8 @@ def _dataflash_messages(
     try:
         while True:
             try:
-                msg = log.recv_match(type=types)
+                with contextlib.redirect_stderr(chatter):
+                    msg = log.recv_match(type=types)
             except Exception as exc:  # corrupt record: DFReader cannot go on past it
                 error = f"{type(exc).__name__}: {exc}"
                 break
@@ -190,7 +200,62 @@ def _dataflash_messages(
                 continue
             yield time_s, msg, getattr(log, "offset", 0) / size
     finally:
-        reader_stats["reader"] = {"messages": count, "bytes": size, "error": error}
+        reader_stats["reader"] = {
+            "messages": count,
+            "bytes": size,
+            "error": error,
+            "reader_complaints": chatter.lines,  # DFReader's "bad header"/"Skipped bad bytes"
+        }
+
+
+class _Chatter(io.TextIOBase):
+    """Stands in for stderr while DFReader runs: it prints one line per corrupt record, which
+    would flood the terminal; the lines are counted instead."""
+
+    def __init__(self) -> None:
+        self.lines = 0
+
+    def write(self, text: str) -> int:
+        self.lines += text.count("\n")
+        return len(text)
+
+    @contextlib.contextmanager
+    def fd_level(self) -> Iterator[None]:
+        """Count what is written to file descriptor 2 (by C code too) instead of showing it."""
+        sys.stderr.flush()
+        saved = os.dup(2)
+        with tempfile.TemporaryFile() as sink:
+            os.dup2(sink.fileno(), 2)
+            try:
+                with contextlib.redirect_stderr(self):
+                    yield
+            finally:
+                os.dup2(saved, 2)
+                os.close(saved)
+                sink.seek(0)
+                self.lines += sink.read().count(b"\n")
+
+
+def replay_problem(stats: dict[str, Any]) -> str | None:
+    """Why a finished replay could not monitor anything (None if it could), with the counts.
+
+    A replay that found no MAVLink, no message the monitor uses, or whose steps the supervisor
+    (nearly) all refused has not checked the flight; saying "events: 0" would read as "no fault".
+    """
+    frames, used = stats.get("frames", 0), stats.get("messages_used", 0)
+    steps, rejected = stats.get("steps", 0), stats.get("rejected_steps", 0)
+    if frames == 0:
+        junk = stats.get("reader", {}).get("bad_bytes", 0)
+        return f"no MAVLink frame found ({junk} bytes skipped as not MAVLink)"
+    if used == 0:
+        return f"none of the {frames} frames carries a message the monitor uses"
+    if steps == 0:
+        return f"{used} messages used but not one step could be formed"
+    if rejected > steps * MAX_REJECTED_SHARE:
+        reasons = stats.get("rejected_reasons") or {"unknown": rejected}
+        reason = next(iter(reasons))
+        return f"the monitor could not run: {rejected} of {steps} steps rejected ({reason})"
+    return None
 
 
 def _ulog_messages(

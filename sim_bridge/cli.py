@@ -8,6 +8,7 @@ socket or a file exits 1; a run whose --expect alerts did not arrive exits 3.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import sys
 from collections.abc import Sequence
@@ -103,6 +104,11 @@ def add_run_parser(subparsers: Any) -> None:
         metavar="MESSAGE=HZ",
         help="message rate, e.g. ATTITUDE=5 (0 = off); rates are 1/(k*dt)",
     )
+    p.add_argument(
+        "--allow-overlapping-faults",
+        action="store_true",
+        help="inject faults whose windows overlap (the monitor isolates one fault at a time)",
+    )
     p.add_argument("--no-excitation", action="store_true", help="no doublets/3-2-1-1/sweeps")
     p.add_argument(
         "--excitation",
@@ -192,7 +198,25 @@ def _rates(items: Sequence[str]) -> dict[str, float]:
 def _scenario(args: argparse.Namespace) -> Scenario:
     scenario = load_scenario(args.scenario) if args.scenario else Scenario(name="command-line")
     extra = tuple(parse_fault(text) for text in args.fault)
-    return replace(scenario, faults=scenario.faults + extra)
+    faults = scenario.faults + extra
+    overlap = overlapping_faults(faults)
+    if overlap and not args.allow_overlapping_faults:
+        a, b = overlap
+        raise UsageError(
+            f"faults {a.spec} and {b.spec} overlap in time: the monitor isolates one fault at a "
+            "time, so give windows that do not overlap (or --allow-overlapping-faults to study "
+            "the simulator alone)"
+        )
+    return replace(scenario, faults=faults)
+
+
+def overlapping_faults(faults: Sequence[Any]) -> tuple[Any, Any] | None:
+    """The first pair of faults whose [start, end) windows overlap, if any."""
+    ordered = sorted(faults, key=lambda f: f.start)
+    for a, b in itertools.pairwise(ordered):
+        if b.start < a.end:
+            return a, b
+    return None
 
 
 def _config(args: argparse.Namespace, scenario: Scenario) -> SimConfig:

@@ -270,7 +270,9 @@ def _check_probability(kind: str, raw: Any, where: str) -> float | None:
     return float(raw)
 
 
-_SPEC_RE = re.compile(r"^(?P<head>[^@]*)@(?P<start>[^-]*)(?:-(?P<end>.*))?$")
+# START may carry its own sign ("@-1-2" is start -1, end 2), so it is refused by name, not
+# misread as an empty start.
+_SPEC_RE = re.compile(r"^(?P<head>[^@]*)@(?P<start>\s*-?[^-]*)(?:-(?P<end>.*))?$")
 
 
 def parse_fault(text: str) -> FaultSpec:

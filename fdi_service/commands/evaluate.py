@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from typing import Any
 
@@ -37,8 +38,11 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.runs < 1 or args.steps < 200:
-        print("fdi-service evaluate: --runs must be >= 1 and --steps >= 200")
+    if args.runs < 1:
+        print(f"fdi-service evaluate: --runs {args.runs}: must be >= 1", file=sys.stderr)
+        return 2
+    if args.steps < 200:
+        print(f"fdi-service evaluate: --steps {args.steps}: must be >= 200", file=sys.stderr)
         return 2
     model = load_model(args.airframe)
     modes = [args.mode] if args.mode else list(MODES)

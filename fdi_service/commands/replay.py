@@ -13,8 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from fdi_service.config import load_config
+from fdi_service.outputs.paths import check_output_file
 from fdi_service.outputs.report import summary, write_report
-from fdi_service.replay import ProgressBar, ReplayError, replay_log
+from fdi_service.replay import ProgressBar, ReplayError, replay_log, replay_problem
 
 
 def add_parser(subparsers: Any) -> None:
@@ -50,6 +51,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.log.is_file():
         print(f"fdi-service replay: {args.log}: no such file", file=sys.stderr)
         return 1
+    for option, path in (("--report", args.report), ("--rrd", args.rrd)):
+        if path is not None:
+            check_output_file(path, option)  # a typo costs one line, not a whole replay
     config = with_airframe(load_config(args.config), getattr(args, "airframe", None))
     monitor = make_monitor(config)
     sink = None
@@ -96,6 +100,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"  rerun: {args.rrd}  (open with: rerun {args.rrd})")
     if result.interrupted:
         return 130
+    failure = replay_problem(result.report["stats"])  # monitored nothing: say why
+    if failure is not None:
+        print(f"fdi-service replay: {args.log}: {failure}", file=sys.stderr)
+        return 1
     return 2 if problems else 0
 
 

@@ -14,6 +14,7 @@ from typing import Any
 
 from fdi_service.evaluation.reproduction import format_table, reproduce
 from fdi_service.model import load_model
+from fdi_service.outputs.paths import check_output_folder
 
 
 def add_parser(subparsers: Any) -> None:
@@ -38,6 +39,8 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.plots:
+        check_output_folder(args.plots, "--plots")  # before the runs, not after them
     model = load_model(args.airframe)
     rows, traces = reproduce(model, args.mode, args.seed, args.armed_at_onset)
     if args.json:

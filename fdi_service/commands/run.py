@@ -17,6 +17,7 @@ from typing import Any
 
 from fdi_service.config import ConfigError, load_config
 from fdi_service.links import LinkError
+from fdi_service.outputs.paths import check_output_file
 
 
 def add_parser(subparsers: Any) -> None:
@@ -81,7 +82,11 @@ def build_config(args: argparse.Namespace) -> dict[str, Any]:
     if args.quiet:
         outputs["print_alerts"] = False
     if args.rerun is not None:
-        rerun_options(args.rerun)  # refuse a bad value before anything opens
+        save = rerun_options(args.rerun).get("save")  # refuse a bad value before anything opens
+        if save is not None:
+            check_output_file(save, "--rerun save:")
+    if args.report is not None:
+        check_output_file(args.report, "--report")
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("--duration", args.duration, "must be a positive number of seconds")
     return config

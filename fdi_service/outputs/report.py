@@ -91,6 +91,9 @@ def summary(report: dict[str, Any], log_name: str) -> str:
     }
     if problems:
         lines.append("  input: " + ", ".join(f"{k} {v}" for k, v in problems.items()))
+    complaints = (s.get("reader") or {}).get("reader_complaints")
+    if complaints:
+        lines.append(f"  log reader: {complaints} lines of complaints about corrupt records")
     refused = s.get("refused") or {}
     if refused:
         shown = sorted(refused.items(), key=lambda kv: -kv[1])[:4]

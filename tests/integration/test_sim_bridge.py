@@ -206,7 +206,7 @@ def test_sensor_fault_appears_in_its_window_and_channel_only(tmp_path, dialect, 
 
 def test_dropout_stops_the_fields_in_its_window(tmp_path, dialect, airframe):
     _, _, tlog = simulate(tmp_path, "drop", "--fault", "dropout:h@3-6", "--fault",
-                             "dropout:theta@3-6")  # fmt: skip
+                             "dropout:theta@3-6", "--allow-overlapping-faults")  # fmt: skip
     steps = by_step(read_tlog(tlog, dialect))
     for j in range(101):
         gpi, hud, att = (steps[j].get(n) for n in ("GLOBAL_POSITION_INT", "VFR_HUD", "ATTITUDE"))
@@ -315,6 +315,11 @@ def run_sim(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
         (["--excitation", "envelope"], "needs --fidelity nonlinear"),
         (["--turbulence", "0.5"], "--turbulence is for --excitation envelope"),
         (["--fidelity", "nonlinear", "--excitation", "envelope", "--turbulence", "-1"], ">= 0"),
+        (["--fault", "bias:q:1@-1-2"], "start must be a finite time >= 0 s, got '-1'"),
+        (
+            ["--fault", "bias:q:1@1-5", "--fault", "bias:p:1@4-6"],
+            "overlap in time: the monitor isolates one fault at a time",
+        ),
     ],
 )
 def test_bad_input_is_refused_before_anything_runs(tmp_path, capsys, args, needle):

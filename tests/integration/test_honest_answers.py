@@ -1,0 +1,118 @@
+"""Answers a user can act on: a replay that monitored nothing fails with the reason and the
+counts, output paths are checked before any work, errors go to stderr with the field named,
+and a closed pipe is not a traceback (issue 9, item 7)."""
+
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import sys
+
+import pytest
+from _replay_support import ROOT, make_sim_log, real_data_dir
+
+FDI = [sys.executable, "-m", "fdi_service.cli"]
+
+
+def fdi(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([*FDI, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    tlog, _ = make_sim_log(tmp_path_factory.mktemp("sim"), "ok", duration=10.0)
+    return tlog
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [
+        (b"", "no MAVLink frame found (0 bytes skipped"),
+        (bytes(range(256)) * 20, "no MAVLink frame found"),
+        (b"this is a text file, not a log\n" * 50, "no MAVLink frame found"),
+    ],
+)
+def test_a_file_without_mavlink_fails_with_the_reason(tmp_path, content, needle):
+    path = tmp_path / "x.tlog"
+    path.write_bytes(content)
+    result = fdi("replay", str(path), "--no-progress")
+    assert result.returncode == 1
+    assert needle in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_log_without_usable_input_fails_with_the_counts():
+    path = real_data_dir() / "flightcoach_pilot_0004.BIN"
+    if not path.is_file():
+        pytest.skip(f"{path} not present")
+    result = fdi("replay", str(path), "--no-progress")
+    assert result.returncode == 1
+    assert "the monitor could not run: 994 of 995 steps rejected" in result.stderr
+
+
+def test_a_good_log_still_exits_0(sim_log):
+    result = fdi("replay", str(sim_log), "--no-progress")
+    assert result.returncode == 0, result.stderr
+
+
+def test_dataflash_reader_complaints_are_counted_not_printed(tmp_path):
+    source = real_data_dir() / "flightcoach_pilot_0004.BIN"
+    if not source.is_file():
+        pytest.skip(f"{source} not present")
+    data = bytearray(source.read_bytes())
+    rng = random.Random(1)
+    for _ in range(200):  # 200 bit flips: DFReader meets corrupt record headers
+        data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
+    path, report = tmp_path / "flipped.bin", tmp_path / "r.json"
+    path.write_bytes(bytes(data))
+    result = fdi("replay", str(path), "--no-progress", "--report", str(report))
+    assert "bad header" not in result.stderr and "Skipped" not in result.stderr
+    assert len(result.stderr.splitlines()) <= 2
+    complaints = json.loads(report.read_text())["stats"]["reader"]["reader_complaints"]
+    assert complaints > 0
+    assert f"{complaints} lines of complaints" in result.stdout
+
+
+@pytest.mark.parametrize("option", ["--report", "--rrd"])
+def test_replay_output_into_a_missing_folder_is_refused_first(tmp_path, sim_log, option):
+    target = tmp_path / "no" / "such" / "out.x"
+    result = fdi("replay", str(sim_log), "--no-progress", option, str(target))
+    assert result.returncode == 2
+    assert result.stderr.strip() == (
+        f"fdi-service: {option} {target}: folder {target.parent} does not exist"
+    )
+    assert result.stdout == ""  # refused before the replay ran
+
+
+def test_run_rerun_save_into_a_missing_folder_is_refused_first(tmp_path):
+    target = tmp_path / "missing" / "live.rrd"
+    result = fdi("run", "--connect", "udpin:127.0.0.1:0", "--duration", "5",
+                 "--rerun", f"save:{target}", timeout=30)  # fmt: skip
+    assert result.returncode == 2
+    assert f"--rerun save:{target}: folder {target.parent} does not exist" in result.stderr
+    assert "Traceback" not in result.stderr and "monitoring" not in result.stdout
+
+
+def test_reproduce_plots_onto_a_file_is_refused_first(tmp_path):
+    target = tmp_path / "figures.png"
+    target.write_text("not a folder")
+    result = fdi("reproduce", "--plots", str(target), timeout=30)
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"fdi-service: --plots {target}: exists and is not a folder"
+
+
+def test_evaluate_errors_go_to_stderr():
+    result = fdi("evaluate", "--runs", "0")
+    assert result.returncode == 2
+    assert result.stdout == "" and "--runs 0: must be >= 1" in result.stderr
+
+
+def test_a_closed_pipe_is_not_a_traceback():
+    proc = subprocess.Popen(
+        [*FDI, "evaluate", "--runs", "2", "--steps", "200"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    proc.stdout.close()  # like `| head -0`: the reader is gone before the first line
+    _, err = proc.communicate(timeout=120)
+    assert b"Traceback" not in err and b"BrokenPipe" not in err
+    assert proc.returncode == 141
