@@ -31,7 +31,7 @@ TICK_S = 0.1  # heartbeat / periodic telemetry / held-back alert resolution
 class LinkConfig:
     """The [link] section."""
 
-    connect: str = "udpin:0.0.0.0:14550"
+    connect: str = "udpin:127.0.0.1:14550"  # the companion's router is local; wider is explicit
     out: tuple[str, ...] = ()
     send_on_connect: bool = True
     system_id: int = 1
@@ -40,7 +40,7 @@ class LinkConfig:
     def validate(self) -> None:
         for key, url in [("connect", self.connect)] + [("out", u) for u in self.out]:
             try:
-                parse_link_url(url)
+                parse_link_url(url, key)
             except LinkUrlError as exc:
                 raise ConfigError(f"link.{key}", url, str(exc).split(": ", 1)[1]) from None
         for key in ("system_id", "component_id"):
@@ -105,7 +105,9 @@ class Service:
         self.inbound = Codec(self.module)
         self.outbound_codecs: dict[str, Codec] = {}
         self.source = make_link(lc.connect, self._from_autopilot)
-        self.outputs: list[Link] = [make_link(url, self._from_output(url)) for url in lc.out]
+        self.outputs: list[Link] = [
+            make_link(url, self._from_output(url), "out") for url in lc.out
+        ]
         self.latencies_s: deque[float] = deque(maxlen=100_000)  # datagram in -> STATUSTEXT out
         self.step_times_s: deque[float] = deque(maxlen=100_000)  # datagram in -> step sent
         self.started = asyncio.Event()  # set once every link is open

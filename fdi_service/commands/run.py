@@ -30,15 +30,17 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--connect",
         metavar="URL",
-        help="autopilot link: udpin:HOST:PORT, udp:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
-        "/dev/ttyX,BAUD (default: [link] connect, udpin:0.0.0.0:14550)",
+        help="autopilot link: udpin:HOST:PORT or udp:HOST:PORT (listen, like pymavlink's "
+        "--master), udpout:HOST:PORT (send), tcp:HOST:PORT, tcpin:HOST:PORT, /dev/ttyX,BAUD "
+        "(default: [link] connect, udpin:127.0.0.1:14550)",
     )
     p.add_argument(
         "--out",
         action="append",
         default=None,
         metavar="URL",
-        help="extra output link for alerts and telemetry (repeatable; replaces [link] out)",
+        help="extra output link for alerts and telemetry; udp:HOST:PORT sends, as MAVProxy's "
+        "--out (repeatable; replaces [link] out)",
     )
     p.add_argument("--config", metavar="FILE", help="TOML file overriding the defaults")
     p.add_argument(

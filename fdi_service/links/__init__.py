@@ -6,7 +6,7 @@ from fdi_service.links.base import Link, LinkError, LinkStats, OnData
 from fdi_service.links.serial import SerialLink
 from fdi_service.links.tcp import TcpClientLink, TcpServerLink
 from fdi_service.links.udp import UdpInLink, UdpOutLink
-from fdi_service.links.urls import LinkSpec, LinkUrlError, parse_link_url
+from fdi_service.links.urls import LinkSpec, LinkUrlError, Role, parse_link_url
 
 _KINDS: dict[str, type[Link]] = {
     "udpin": UdpInLink,
@@ -17,9 +17,9 @@ _KINDS: dict[str, type[Link]] = {
 }
 
 
-def make_link(url: str, on_data: OnData | None = None) -> Link:
-    """A link for ``url`` (not started yet: ``await link.start()``)."""
-    spec = parse_link_url(url)
+def make_link(url: str, on_data: OnData | None = None, role: Role = "connect") -> Link:
+    """A link for ``url`` in ``role`` (not started yet: ``await link.start()``)."""
+    spec = parse_link_url(url, role)
     return _KINDS[spec.kind](spec, on_data)
 
 

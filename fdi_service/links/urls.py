@@ -1,8 +1,10 @@
 """Link URLs in pymavlink style, parsed into a :class:`LinkSpec`.
 
-- ``udpin:HOST:PORT``   listen for datagrams (replies go to whoever sent last)
-- ``udp:HOST:PORT``     send to HOST:PORT (and receive its replies); ``udpout:`` is the same.
-                        With a wildcard host (``udp:0.0.0.0:14550``) it listens, as in pymavlink.
+- ``udpin:HOST:PORT``   listen for datagrams (replies go to the autopilot that sends)
+- ``udpout:HOST:PORT``  send to HOST:PORT (and receive its replies)
+- ``udp:HOST:PORT``     depends on the role, as in pymavlink and MAVProxy: for the autopilot
+                        link (``--connect``, like ``--master``) it listens; for an output
+                        (``--out``) it sends.
 - ``tcp:HOST:PORT``     connect to a TCP server, reconnecting when it goes away
 - ``tcpin:HOST:PORT``   accept TCP clients
 - ``/dev/ttyX,BAUD``    serial port (also ``serial:/dev/ttyX:BAUD``); BAUD defaults to 57600
@@ -16,6 +18,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 Kind = Literal["udpin", "udpout", "tcp", "tcpin", "serial"]
+Role = Literal["connect", "out"]
 FORMS = (
     "udpin:HOST:PORT, udp:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
     "/dev/ttyX,BAUD or serial:/dev/ttyX:BAUD"
@@ -68,8 +71,9 @@ def _baud(url: str, text: str) -> int:
     return baud
 
 
-def parse_link_url(url: str) -> LinkSpec:
-    """The spec of ``url``; :class:`LinkUrlError` names what is wrong and what is allowed."""
+def parse_link_url(url: str, role: Role = "connect") -> LinkSpec:
+    """The spec of ``url`` in ``role``; :class:`LinkUrlError` names what is wrong and what is
+    allowed. ``udp:`` listens as the autopilot link and sends as an output."""
     text = url.strip()
     if not text:
         raise LinkUrlError(url, "empty")
@@ -91,15 +95,15 @@ def parse_link_url(url: str) -> LinkSpec:
     if scheme not in ("udpin", "udp", "udpout", "tcp", "tcpin"):
         raise LinkUrlError(url, f"unknown scheme {scheme!r}")
     host, port = _host_port(url, rest)
-    listens = scheme in ("udpin", "tcpin") or (scheme == "udp" and host in WILDCARDS)
+    if scheme == "udp":
+        scheme = "udpin" if role == "connect" else "udpout"
+    listens = scheme in ("udpin", "tcpin")
     if port == 0 and not listens:
         raise LinkUrlError(url, "port 0 only for listening links (any free port)")
-    if scheme in ("udp", "udpout"):
+    if scheme == "udpout":
         if host in WILDCARDS:
-            if scheme == "udpout":
-                raise LinkUrlError(url, f"cannot send to the wildcard address {host!r}")
-            return LinkSpec("udpin", url, host=host or "0.0.0.0", port=port)
+            raise LinkUrlError(url, f"cannot send to the wildcard address {host!r}")
         return LinkSpec("udpout", url, host=host, port=port)
     if scheme == "tcp" and host in WILDCARDS:
         raise LinkUrlError(url, f"cannot connect to the wildcard address {host!r}; use tcpin:")
-    return LinkSpec(scheme, url, host=host or "0.0.0.0", port=port)  # type: ignore[arg-type]
+    return LinkSpec(scheme, url, host=host or "127.0.0.1", port=port)  # type: ignore[arg-type]

@@ -52,7 +52,8 @@ class Collector:
     ("url", "kind", "address"),
     [
         ("udpin:0.0.0.0:14550", "udpin", ("0.0.0.0", 14550)),
-        ("udp:127.0.0.1:14551", "udpout", ("127.0.0.1", 14551)),
+        ("udpin::14550", "udpin", ("127.0.0.1", 14550)),  # no host: local only
+        ("udp:127.0.0.1:14551", "udpin", ("127.0.0.1", 14551)),  # pymavlink's --master udp:
         ("udpout:10.0.0.2:14550", "udpout", ("10.0.0.2", 14550)),
         ("udp:0.0.0.0:14550", "udpin", ("0.0.0.0", 14550)),
         ("tcp:127.0.0.1:5760", "tcp", ("127.0.0.1", 5760)),
@@ -63,6 +64,13 @@ class Collector:
 def test_network_urls(url, kind, address):
     spec = parse_link_url(url)
     assert (spec.kind, spec.address) == (kind, address)
+
+
+def test_udp_sends_as_an_output_like_mavproxys_out():
+    spec = parse_link_url("udp:192.168.1.10:14550", "out")
+    assert (spec.kind, spec.address) == ("udpout", ("192.168.1.10", 14550))
+    with pytest.raises(LinkUrlError, match="wildcard"):
+        parse_link_url("udp:0.0.0.0:14550", "out")
 
 
 def test_serial_urls():
@@ -137,7 +145,7 @@ def test_udpout_sends_and_receives_replies_and_survives_no_listener(fdi):
         server.setblocking(False)
         port = server.getsockname()[1]
         got = Collector(fdi)
-        link = make_link(f"udp:127.0.0.1:{port}", got)
+        link = make_link(f"udpout:127.0.0.1:{port}", got)
         await link.start()
         loop = asyncio.get_running_loop()
         try:
