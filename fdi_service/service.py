@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -21,7 +22,15 @@ from fdi_service.config import ConfigError, section_to_dataclass
 from fdi_service.links import Link, LinkUrlError, make_link, parse_link_url
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
-from fdi_service.outputs.alerts import OUTBOUND_TYPES, AlertPolicy, AlertsConfig, alert_line
+from fdi_service.outputs.alerts import (
+    INFO,
+    OUTBOUND_TYPES,
+    WARNING,
+    Alert,
+    AlertPolicy,
+    AlertsConfig,
+    alert_line,
+)
 from fdi_service.outputs.report import ReportBuilder, write_report
 
 TICK_S = 0.1  # heartbeat / periodic telemetry / held-back alert resolution
@@ -36,8 +45,14 @@ class LinkConfig:
     send_on_connect: bool = True
     system_id: int = 1
     component_id: int = 191
+    silence_alert_s: float = 3.0  # no autopilot data this long: STATUSTEXT and FDI_STATUS say so
+    no_frame_warning_s: float = 10.0  # no frame at all this long after start: warn on stderr
 
     def validate(self) -> None:
+        for key in ("silence_alert_s", "no_frame_warning_s"):
+            value = getattr(self, key)
+            if not (isinstance(value, int | float) and 0 < value <= 3600):
+                raise ConfigError(f"link.{key}", value, "must be seconds in (0, 3600]")
         for key, url in [("connect", self.connect)] + [("out", u) for u in self.out]:
             try:
                 parse_link_url(url, key)
@@ -104,10 +119,12 @@ class Service:
         self.sender = Codec(self.module, lc.system_id, lc.component_id)
         self.inbound = Codec(self.module)
         self.outbound_codecs: dict[str, Codec] = {}
+        ingest = config.get("ingest", {})
+        self.autopilot_ids = (ingest.get("system_id", 1), ingest.get("component_id", 1))
         self.source = make_link(lc.connect, self._from_autopilot)
-        self.outputs: list[Link] = [
-            make_link(url, self._from_output(url), "out") for url in lc.out
-        ]
+        if hasattr(self.source, "confirm_peers"):
+            self.source.confirm_peers = True  # answer only where the autopilot's frames come from
+        self.outputs: list[Link] = [make_link(url, self._from_output(url), "out") for url in lc.out]
         self.latencies_s: deque[float] = deque(maxlen=100_000)  # datagram in -> STATUSTEXT out
         self.step_times_s: deque[float] = deque(maxlen=100_000)  # datagram in -> step sent
         self.started = asyncio.Event()  # set once every link is open
@@ -116,6 +133,11 @@ class Service:
         self._echoed = 0  # alerts already echoed on stdout
         self.internal_errors = 0  # messages the monitor raised on (dropped, counted)
         self.errors: list[str] = []
+        self.last_autopilot_s: float | None = None  # service time of the last autopilot frame
+        self.silent = False  # the autopilot has been silent for silence_alert_s
+        self.silences = 0
+        self.foreign_frames = 0  # frames from other system/component ids (not used)
+        self._warned_no_frame = False
 
     # -- time ------------------------------------------------------------------------------
     def now(self) -> float:
@@ -127,6 +149,10 @@ class Service:
         received = time.perf_counter()
         now = self.now()
         for msg in self.inbound.feed(data):
+            if not self._from_our_autopilot(msg):
+                self.foreign_frames += 1
+                continue
+            self._autopilot_alive(now)
             try:
                 steps = self.monitor.feed(msg, now)
             except Exception as exc:  # a message the monitor chokes on must not stop it
@@ -138,6 +164,40 @@ class Service:
         if bad != self._bad_seen and hasattr(self.monitor, "note_frames"):
             self.monitor.note_frames(bad_frames=bad - self._bad_seen)
             self._bad_seen = bad
+
+    def _from_our_autopilot(self, msg: Any) -> bool:
+        system, component = self.autopilot_ids
+        return system in (0, msg.get_srcSystem()) and component in (0, msg.get_srcComponent())
+
+    def _autopilot_alive(self, now: float) -> None:
+        confirm = getattr(self.source, "confirm_sender", None)
+        if confirm is not None:
+            confirm()
+        self.last_autopilot_s = now
+        if self.silent:
+            self.silent = False
+            self._send(
+                self.alerts.link_alert(Alert(INFO, "FDI: data back from the autopilot"), now)
+            )
+
+    def _check_silence(self, now: float) -> None:
+        """Say once when the autopilot goes silent (and FDI_STATUS says NO_DATA meanwhile)."""
+        lc = self.link_config
+        if self.last_autopilot_s is None:
+            if now >= lc.no_frame_warning_s and not self._warned_no_frame:
+                self._warned_no_frame = True
+                print(
+                    f"fdi-service: no MAVLink frame from the autopilot on {lc.connect} in "
+                    f"{lc.no_frame_warning_s:g} s: is the autopilot or router sending to it?",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            return
+        if not self.silent and now - self.last_autopilot_s >= lc.silence_alert_s:
+            self.silent = True
+            self.silences += 1
+            text = f"FDI: no data from the autopilot for {lc.silence_alert_s:g} s"
+            self._send(self.alerts.link_alert(Alert(WARNING, text), now))
 
     def _internal_error(self, msg: Any, exc: Exception) -> None:
         self.internal_errors += 1
@@ -178,6 +238,8 @@ class Service:
         for msg in msgs:
             if msg.get_type() not in OUTBOUND_TYPES:  # never a command to the autopilot
                 raise RuntimeError(f"refusing to send {msg.get_type()}")
+            if self.silent and msg.get_type() == "FDI_STATUS":
+                msg.state = self.module.FDI_STATE_NO_DATA  # the last state is not a live one
             data = self.sender.encode(msg)
             for link in targets:
                 link.send(data)
@@ -213,8 +275,21 @@ class Service:
 
     async def _ticker(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
-            self._send(self.alerts.tick(self.now()))
+            self._housekeeping(self.now())
             await asyncio.sleep(TICK_S)
+
+    def _housekeeping(self, now: float) -> None:
+        """Steps that time has closed on a silent link, the silence alert, periodic messages."""
+        try:
+            steps = self.monitor.tick(now)
+        except Exception as exc:  # the tick must keep running whatever the monitor does
+            self.internal_errors += 1
+            self.errors.append(f"tick: {type(exc).__name__}: {exc}")
+            steps = []
+        for step in steps:
+            self._handle_step(step, now, None)
+        self._check_silence(now)
+        self._send(self.alerts.tick(now))
 
     def _finish(self) -> None:
         """Flush the open step and what it triggers, then close the sinks (nothing lost)."""
@@ -240,5 +315,7 @@ class Service:
             "sent": self.alerts.stats(),
             "links": links,
             "internal_errors": self.internal_errors,
+            "foreign_frames": self.foreign_frames,
+            "silences": self.silences,
             "errors": list(self.errors),
         }

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import sys
+import time
 
 from fdi_service.links.base import MAX_PENDING_OUT, Link, LinkError, OnData
 from fdi_service.links.urls import LinkSpec
@@ -11,6 +13,7 @@ from fdi_service.links.urls import LinkSpec
 READ_SIZE = 4096
 RECONNECT_MIN_S = 0.2
 RECONNECT_MAX_S = 5.0
+REFUSED_REPEAT_S = 30.0  # a server that stays away is reported again this often
 
 
 def _queue_ok(writer: asyncio.StreamWriter) -> bool:
@@ -25,6 +28,7 @@ class TcpClientLink(Link):
         self.writer: asyncio.StreamWriter | None = None
         self._task: asyncio.Task | None = None
         self.connected = asyncio.Event()
+        self._refused_said = -REFUSED_REPEAT_S
 
     async def start(self) -> None:
         self._task = asyncio.create_task(self._run(), name=f"link {self.spec.url}")
@@ -34,8 +38,9 @@ class TcpClientLink(Link):
         while True:
             try:
                 reader, writer = await asyncio.open_connection(*self.spec.address)
-            except OSError:
+            except OSError as exc:
                 self.stats.errors += 1
+                self._report_refused(exc)
                 await asyncio.sleep(delay)
                 delay = min(RECONNECT_MAX_S, delay * 2)
                 continue
@@ -49,6 +54,20 @@ class TcpClientLink(Link):
                 self.connected.clear()
                 self.writer = None
                 writer.close()
+
+    def _report_refused(self, exc: OSError) -> None:
+        """Say on stderr that the server is not there (first time, then every 30 s)."""
+        now = time.monotonic()
+        if now - self._refused_said < REFUSED_REPEAT_S:
+            return
+        self._refused_said = now
+        why = exc.strerror or type(exc).__name__
+        print(
+            f"fdi-service: {self.spec.url}: cannot connect ({why}); retrying "
+            f"({self.stats.errors} attempts so far)",
+            file=sys.stderr,
+            flush=True,
+        )
 
     def _write(self, data: bytes) -> bool:
         writer = self.writer

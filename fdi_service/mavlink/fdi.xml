@@ -23,6 +23,9 @@
       <entry value="3" name="FDI_STATE_ACTUATOR_FAULT">
         <description>Isolated as an actuator fault; estimates from the Q-adaptive filter (AKF).</description>
       </entry>
+      <entry value="4" name="FDI_STATE_NO_DATA">
+        <description>No data from the autopilot for [link] silence_alert_s: nothing is being monitored; the other fields hold the last state.</description>
+      </entry>
     </enum>
     <enum name="FDI_FAULT_CLASS">
       <description>Class of the isolated fault.</description>

@@ -243,6 +243,11 @@ class AlertPolicy:
         out += self._periodic(now)
         return out
 
+    def link_alert(self, alert: Alert, now: float) -> list[Any]:
+        """An alert about the link itself (the autopilot silent, data back). Not rate-limited:
+        there are two per silence, and a silence lasts at least [link] silence_alert_s."""
+        return self._send_alerts([alert])
+
     def tick(self, now: float) -> list[Any]:
         """Messages due with no new step: heartbeat, held-back alerts, periodic status."""
         out = self._send_alerts(self.limiter.release(now))

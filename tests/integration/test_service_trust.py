@@ -1,0 +1,172 @@
+"""The service in-process on loopback, as an operator relies on it: a silent autopilot is
+reported (and data back), the housekeeping tick runs the monitor, replies go only to the
+autopilot's address (issue 9, items 1 and 4)."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fdi_service.config import load_config
+from fdi_service.mavlink import dialect
+from fdi_service.mavlink.codec import Codec
+from fdi_service.mavlink.statustext import StatusTextAssembler
+from fdi_service.service import Service
+
+pytestmark = pytest.mark.network
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope="module")
+def fdi(tmp_path_factory):
+    return dialect.load(tmp_path_factory.mktemp("cache"))
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory) -> list[bytes]:
+    """The MAVLink frames of a 20 s fault-free simulator run."""
+    tlog = tmp_path_factory.mktemp("sim") / "ok.tlog"
+    subprocess.run(
+        [str(BIN / "sim-bridge"), "run", "--duration", "20", "--fast", "--udp", "off",
+         "--tlog", str(tlog), "--quiet"],
+        check=True, timeout=120,
+    )  # fmt: skip
+    data, out, pos = tlog.read_bytes(), [], 0
+    while pos < len(data):
+        pos += 8
+        length = data[pos + 1]
+        size = 12 + length + (13 if data[pos + 2] & 1 else 0)
+        out.append(data[pos : pos + size])
+        pos += size
+    return out
+
+
+class Peer:
+    """A UDP socket on 127.0.0.1 that collects what the service sends it."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.received: list[bytes] = []
+
+    @property
+    def url(self) -> str:
+        return f"udpout:127.0.0.1:{self.sock.getsockname()[1]}"
+
+    def drain(self) -> list[bytes]:
+        while True:
+            try:
+                self.received.append(self.sock.recv(65536))
+            except BlockingIOError:
+                return self.received
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def decoded(fdi, datagrams: list[bytes]) -> list:
+    codec = Codec(fdi)
+    return [m for d in datagrams for m in codec.feed(d)]
+
+
+def texts(fdi, datagrams: list[bytes]) -> list[str]:
+    assembler = StatusTextAssembler()
+    out = []
+    for msg in decoded(fdi, datagrams):
+        if msg.get_type() == "STATUSTEXT":
+            done = assembler.add(msg)
+            if done is not None:
+                out.append(done[1])
+    return out
+
+
+async def _start(config: dict, fdi) -> tuple[Service, asyncio.Event, asyncio.Task]:
+    config["outputs"]["print_alerts"] = False
+    service = Service(config, module=fdi)
+    stop = asyncio.Event()
+    task = asyncio.create_task(service.run(stop))
+    await asyncio.wait_for(service.started.wait(), 5)
+    return service, stop, task
+
+
+async def _send(sock: socket.socket, frames: list[bytes], target: tuple, service: Service) -> None:
+    for i, frame in enumerate(frames):
+        sock.sendto(frame, target)
+        if i % 20 == 19:  # let the service keep up (UDP drops what overflows the buffer)
+            await asyncio.sleep(0.002)
+    deadline = asyncio.get_running_loop().time() + 5
+    while service.source.stats.reads < len(frames) and asyncio.get_running_loop().time() < deadline:
+        await asyncio.sleep(0.01)
+
+
+def test_a_silent_autopilot_is_reported_and_data_back_too(fdi, frames):
+    async def scenario():
+        gcs = Peer()
+        config = load_config()
+        config["link"].update(connect="udpin:127.0.0.1:0", out=[gcs.url], silence_alert_s=0.5)
+        service, stop, task = await _start(config, fdi)
+        autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        target = service.source.local_address
+        try:
+            await _send(autopilot, frames[:300], target, service)
+            steps_when_silent = service.monitor.stats()["steps"]
+            await asyncio.sleep(1.2)  # silent for longer than silence_alert_s
+            during = decoded(fdi, gcs.drain())
+            steps_after_silence = service.monitor.stats()["steps"]
+            await _send(autopilot, frames[300:600], target, service)
+            await asyncio.sleep(0.3)
+        finally:
+            stop.set()
+            summary = await asyncio.wait_for(task, 10)
+            autopilot.close()
+        all_texts = texts(fdi, gcs.drain())
+        gcs.close()
+        return summary, all_texts, during, steps_when_silent, steps_after_silence
+
+    summary, all_texts, during, before, after = asyncio.run(scenario())
+    silent = [t for t in all_texts if "no data from the autopilot for 0.5 s" in t]
+    back = [t for t in all_texts if "data back from the autopilot" in t]
+    assert len(silent) == 1 and len(back) == 1
+    assert all_texts.index(silent[0]) < all_texts.index(back[0])
+    states = [m.state for m in during if m.get_type() == "FDI_STATUS"]
+    assert fdi.FDI_STATE_NO_DATA in states
+    assert summary["silences"] == 1
+    assert after > before  # the housekeeping tick closed steps while nothing came
+
+
+def test_replies_go_only_to_the_autopilots_address(fdi, frames):
+    async def scenario():
+        config = load_config()
+        config["link"].update(connect="udpin:127.0.0.1:0")
+        service, stop, task = await _start(config, fdi)
+        target = service.source.local_address
+        autopilot, stranger = Peer(), Peer()
+        try:
+            foreign = Codec(fdi, 77, 1)  # a valid frame, but not from our autopilot's ids
+            hb = fdi.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3)
+            for _ in range(20):
+                stranger.sock.sendto(foreign.encode(hb), target)
+                stranger.sock.sendto(b"\xfd\x09garbage-not-a-frame", target)
+            await asyncio.sleep(1.2)  # a heartbeat would have gone out to any peer
+            stranger_before = list(stranger.drain())
+            await _send(autopilot.sock, frames[:200], target, service)
+            await asyncio.sleep(1.2)
+        finally:
+            stop.set()
+            summary = await asyncio.wait_for(task, 10)
+        got_autopilot, got_stranger = autopilot.drain(), stranger.drain()
+        autopilot.close()
+        stranger.close()
+        return summary, stranger_before, got_autopilot, got_stranger
+
+    summary, stranger_before, got_autopilot, got_stranger = asyncio.run(scenario())
+    assert stranger_before == [] and got_stranger == []
+    types = {m.get_type() for m in decoded(fdi, got_autopilot)}
+    assert "HEARTBEAT" in types
+    assert summary["foreign_frames"] == 20
