@@ -31,9 +31,13 @@ from fdi_service.outputs.alerts import (
     AlertsConfig,
     alert_line,
 )
-from fdi_service.outputs.report import ReportBuilder, write_report
+from fdi_service.outputs.report import EventJournal, ReportBuilder, events_path, write_report
 
 TICK_S = 0.1  # heartbeat / periodic telemetry / held-back alert resolution
+# A step is closed by the clock (no later data came) only this long after it is due: a
+# scheduling hiccup of the companion computer must not close steps whose data is on its way
+# (that data would then be late and lost).
+TICK_LAG_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -73,18 +77,20 @@ class StepSink(Protocol):
 
 
 class EventReport:
-    """Collects events for a JSON report written when the service stops (the replay's format)."""
+    """Events to ``REPORT.events.jsonl`` as they happen (a crash loses at most the last
+    second); the whole report (the replay's format) written atomically when the service stops."""
 
     def __init__(self, path: str | Path, stats: Callable[[], dict]) -> None:
         self.path = Path(path)
         self.stats = stats
         self.builder = ReportBuilder()  # time_s on the service's own clock
+        self.journal = EventJournal(events_path(self.path))
 
     def log(self, step: Any) -> None:
-        self.builder.add(step)
+        self.journal.write(self.builder.add(step))
 
     def close(self) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.journal.close()
         write_report(self.path, self.builder.build(self.stats()))
 
 
@@ -281,7 +287,7 @@ class Service:
     def _housekeeping(self, now: float) -> None:
         """Steps that time has closed on a silent link, the silence alert, periodic messages."""
         try:
-            steps = self.monitor.tick(now)
+            steps = self.monitor.tick(now - TICK_LAG_S)
         except Exception as exc:  # the tick must keep running whatever the monitor does
             self.internal_errors += 1
             self.errors.append(f"tick: {type(exc).__name__}: {exc}")

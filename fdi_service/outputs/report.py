@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,9 @@ class ReportBuilder:
         self.origin_s = origin_s
         self.events: list[dict[str, Any]] = []
 
-    def add(self, monitor_step: Any) -> None:
+    def add(self, monitor_step: Any) -> list[dict[str, Any]]:
+        """Record the step's events; returns the new event records."""
+        first = len(self.events)
         for event in monitor_step.step.events:
             origin = self.origin_s if self.origin_s is not None else 0.0
             fault_class = event.fault_class
@@ -45,17 +48,52 @@ class ReportBuilder:
                     "detail": event.detail,
                 }
             )
+        return self.events[first:]
 
     def build(self, stats: dict[str, Any]) -> dict[str, Any]:
         return {"events": list(self.events), "stats": stats}
 
 
 def write_report(path: str | Path, report: dict[str, Any]) -> None:
-    """Write atomically enough for a replay: to a temporary name, then rename."""
+    """Write atomically: to a temporary name, synced to disk, then renamed over ``path``, so a
+    crash or power loss leaves the old report or the new one, never half of one."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    with tmp.open("w") as fh:
+        fh.write(json.dumps(report, indent=2, allow_nan=False) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
     tmp.replace(path)
+
+
+def events_path(report: str | Path) -> Path:
+    """Where the events of ``report`` are written as they happen: REPORT.events.jsonl."""
+    report = Path(report)
+    return report.with_name(report.name + ".events.jsonl")
+
+
+class EventJournal:
+    """Events appended as they happen, one JSON object a line, flushed and synced to disk at
+    once: events are few (a handful per flight), so a SIGKILL or a power loss loses none that
+    was written. The file is started afresh for each run."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._fh = self.path.open("w", encoding="utf-8")
+        self.written = 0
+
+    def write(self, records: list[dict[str, Any]]) -> None:
+        if not records:
+            return
+        for record in records:
+            self._fh.write(json.dumps(record, allow_nan=False) + "\n")
+            self.written += 1
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
 
 
 def _channel_label(channel: str | None) -> str:

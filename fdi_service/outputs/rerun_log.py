@@ -52,8 +52,13 @@ class RerunConfig:
     server_memory_limit: str = "64MiB"
     connect_url: str = "rerun+http://127.0.0.1:9876/proxy"
     spawn_port: int = 9876
+    segment_minutes: float = 10.0  # `save`: a new .rrd every this much flight time; 0 = one file
 
     def validate(self) -> None:
+        if not (isinstance(self.segment_minutes, int | float) and self.segment_minutes >= 0):
+            raise ConfigError(
+                "rerun.segment_minutes", self.segment_minutes, "must be minutes >= 0 (0: one file)"
+            )
         if not 1 <= self.flush_steps <= 10_000:
             raise ConfigError("rerun.flush_steps", self.flush_steps, "must be 1..10000")
         for key in ("serve_port", "spawn_port"):
@@ -133,6 +138,9 @@ class RerunLogger:
         self.rec.set_log_time_enabled(False)  # log time is not data time in a replay
         self.blueprint = default_blueprint(self.channels)
         self.serve_url: str | None = None
+        self.save = None if save is None else Path(save)
+        self.segments: list[Path] = []  # .rrd files written so far (the last one open)
+        self._segment_s = 60.0 * self.config.segment_minutes
         self._set_sinks(save, spawn, serve, connect)
         self._log_styles()
         self._rows: dict[str, list[np.ndarray]] = {}
@@ -153,6 +161,7 @@ class RerunLogger:
         cfg = self.config
         sinks: list[Any] = []
         if save is not None:
+            self.segments.append(Path(save))
             sinks.append(rr.FileSink(str(save)))
         if serve:
             sinks.append(
@@ -170,7 +179,21 @@ class RerunLogger:
             sinks.append(rr.GrpcSink(connect or cfg.connect_url))
         if not sinks:
             raise ValueError("RerunLogger needs at least one of save, spawn, serve, connect")
+        if save is None or len(sinks) > 1:
+            self._segment_s = 0.0  # a viewer's stream is not cut; segments only for `save` alone
         self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
+
+    def _next_segment(self) -> None:
+        """Finish the current .rrd (its footer is written, so it verifies) and start the next,
+        with the styles and blueprint again so that each segment opens on its own."""
+        self.flush()
+        assert self.save is not None
+        path = segment_path(self.save, len(self.segments))
+        self.segments.append(path)
+        self.rec.set_sinks(rr.FileSink(str(path)), default_blueprint=self.blueprint)
+        self._log_styles()
+        self._mode = None  # the new file starts with the current state
+        self._stale = frozenset()
 
     def _log_styles(self) -> None:
         log = self.rec.log
@@ -215,6 +238,8 @@ class RerunLogger:
         if self._origin is None:
             self._origin = monitor_step.time_s
         t = monitor_step.time_s - self._origin
+        if self._segment_s > 0 and t >= self._segment_s * len(self.segments):
+            self._next_segment()
         j = int(result.step)
         self._steps.append(j)
         self._times.append(t)
@@ -295,6 +320,13 @@ class RerunLogger:
         self.flush()
         self.rec.flush()
         self.rec.disconnect()
+
+
+def segment_path(save: Path, index: int) -> Path:
+    """Segment ``index`` of ``--rerun save:PATH``: PATH itself, then PATH-stem.001.rrd, ..."""
+    if index == 0:
+        return save
+    return save.with_name(f"{save.stem}.{index:03d}{save.suffix or '.rrd'}")
 
 
 def _num(value: float | None) -> float:
