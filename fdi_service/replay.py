@@ -22,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from fdi_service.config import load_config
+from fdi_service.ingest.fields import boot_stamp_s
+from fdi_service.ingest.tlog import LogClock
 from fdi_service.outputs.report import ReportBuilder
 
 DATAFLASH_MAGIC = b"\xa3\x95"
@@ -87,21 +89,27 @@ def replay_log(
     interrupted = False
     source = READERS[kind]
     reader_stats: dict[str, Any] = {}
+    backstep = float(config.get("ingest", {}).get("reboot_backstep_s", 1.0))
+    clock = LogClock(reboot_backstep_s=backstep)
 
     def handle(monitor_steps: list[Any]) -> None:
-        nonlocal steps
+        nonlocal steps, first, last
         for monitor_step in monitor_steps:
+            # a step sits on the dt grid: up to dt/2 before the first record's time
+            if first is None or monitor_step.time_s < first:
+                first = builder.origin_s = monitor_step.time_s
+            last = monitor_step.time_s if last is None else max(last, monitor_step.time_s)
             builder.add(monitor_step)
             if on_step is not None:
                 on_step(monitor_step)
             steps += 1
 
     try:
-        for time_s, msg, fraction in source(path, monitor, reader_stats):
-            if first is None:
-                first = reader_stats.get("first_time_s", time_s)
-                builder.origin_s = first
-            last = time_s
+        for stamp_s, msg, fraction in source(path, monitor, reader_stats):
+            time_s = clock.time(stamp_s, _clock_boot(msg))  # stamps only where plausible
+            if first is None or time_s < first:
+                first = builder.origin_s = time_s
+            last = time_s if last is None else max(last, time_s)
             if pacer is not None:
                 pacer.wait(time_s)
             handle(monitor.feed(msg, time_s))
@@ -117,14 +125,24 @@ def replay_log(
         {
             "log": str(path),
             "log_kind": kind,
-            "log_start_s": first,  # log time of the first frame: report times count from it
+            "log_start_s": clock.start_s,  # the stamps' (wall) clock at the start of the log
             "log_duration_s": 0.0 if first is None else round(max(0.0, last - first), 3),
+            "clock_jumps": clock.jumps,  # the autopilot's clock went back (reboot) or far ahead
             "wall_time_s": round(time.perf_counter() - started, 3),
             "reader": reader_stats.get("reader", {}),
             "interrupted": interrupted,
         }
     )
     return ReplayResult(report=builder.build(stats), steps=steps, interrupted=interrupted)
+
+
+def _clock_boot(msg: Any) -> float | None:
+    """The boot time a message gives the log clock; SERVO_OUTPUT_RAW's 32-bit time_usec wraps
+    after 71.6 min, which is not a clock jump, so it gives none."""
+    message = msg.get_type()
+    if message == "SERVO_OUTPUT_RAW":
+        return None
+    return boot_stamp_s(msg, message)
 
 
 def wanted_ids(module: Any, names: frozenset[str]) -> frozenset[int]:
@@ -152,8 +170,6 @@ def _tlog_messages(
             reader = TlogReader(data, mav, wanted_ids(module, monitor.wanted_messages))
             try:
                 for time_s, msg in reader:
-                    if "first_time_s" not in reader_stats and reader.first_time_s is not None:
-                        reader_stats["first_time_s"] = reader.first_time_s
                     yield time_s, msg, reader.position / size
             finally:
                 stats = reader.stats

@@ -15,6 +15,8 @@ the end of the file is counted as truncated.
 
 from __future__ import annotations
 
+import math
+import statistics
 import struct
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
@@ -24,6 +26,8 @@ STX_V1 = 0xFE
 STX_V2 = 0xFD
 _TS = struct.Struct(">Q")
 _US_PER_DAY = 86_400_000_000
+REANCHOR_RUN = 5  # consecutive agreeing stamps that overrule the reference stamp
+START_RECORDS = 21  # records whose stamps give the log's start (a median: one bad stamp is out)
 
 
 @dataclass
@@ -37,6 +41,8 @@ class TlogStats:
     bad_bytes: int = 0  # bytes stepped over while resynchronising
     resyncs: int = 0  # times the reader lost and found the record boundary
     truncated_bytes: int = 0  # an incomplete record at the end of the file
+    bad_stamps: int = 0  # records whose stamp was implausible (the frame itself was kept)
+    reanchors: int = 0  # times consistent stamps overruled an implausible reference stamp
     by_id: dict[int, int] = field(default_factory=dict)  # frames per message id
 
     def as_dict(self) -> dict[str, Any]:
@@ -83,12 +89,15 @@ class TlogReader:
         by_id = stats.by_id
         decode = self.mav.decode
         pos = 0
-        last_ts: int | None = None
+        self._last_ts: int | None = None
+        self._odd: list[int] = []  # consecutive implausible stamps of records that checked out
         while pos + 8 < n:
+            last_ts = self._last_ts
             info = _frame_info(buf, pos + 8, n)
             ts = _TS.unpack_from(buf, pos)[0]
             end = pos + 8 + info[0] if info else 0
-            if info is None or end > n or not self._plausible(ts, last_ts):
+            plausible = self._plausible(ts, last_ts)
+            if info is None or end > n:
                 start = pos
                 pos = self._resync(pos, last_ts)
                 if pos >= n and self._cut_record(start, n, ts, last_ts):
@@ -98,27 +107,30 @@ class TlogReader:
                     self.stats.truncated_bytes += n - start
                 continue
             msg_id = info[1]
-            if self.first_time_s is None:
-                self.first_time_s = ts * 1e-6
             if wanted is not None and msg_id not in wanted:
-                # a skipped frame is trusted by what follows it; where damage follows, by its
-                # CRC, so a good frame just before the damage is not counted as damage too
-                if not self._aligned(end, n, ts) and not self._checks_out(pos + 8, end, n, ts):
+                # a skipped frame is trusted by what follows it (stamp and frame, or a frame
+                # passing its CRC); where damage follows, by its own CRC
+                if not self._aligned(end, n, ts, last_ts) and not self._checks_out(
+                    pos + 8, end, n, ts
+                ):
                     pos = self._resync(pos, last_ts)
                     continue
                 stats.frames += 1
                 stats.skipped += 1
                 by_id[msg_id] = by_id.get(msg_id, 0) + 1
-                last_ts, pos = ts, end
+                self._stamp_seen(ts, plausible)
+                pos = end
                 self.position = pos
                 continue
             msg = self._decode(decode, buf, pos + 8, end)
             if msg is None:
                 pos = self._resync(pos, last_ts)
                 continue
+            # The frame passed its CRC, so it is kept whatever its stamp (outside the CRC) says.
             stats.frames += 1
             by_id[msg_id] = by_id.get(msg_id, 0) + 1
-            last_ts, pos = ts, end
+            self._stamp_seen(ts, plausible)
+            pos = end
             self.position = pos
             if msg is False:
                 continue
@@ -131,6 +143,25 @@ class TlogReader:
         self.position = n
 
     # ------------------------------------------------------------------ helpers
+    def _stamp_seen(self, ts: int, plausible: bool) -> None:
+        """Track the reference stamp: a plausible one moves it; an implausible one is counted,
+        and REANCHOR_RUN consecutive implausible stamps that agree with each other replace it
+        (the reference itself was the corrupt one, e.g. a flipped bit in the first record)."""
+        if self.first_time_s is None:
+            self.first_time_s = ts * 1e-6
+        if plausible:
+            self._last_ts = ts
+            self._odd.clear()
+            return
+        self.stats.bad_stamps += 1
+        if self._odd and not self._plausible(ts, self._odd[-1]):
+            self._odd.clear()
+        self._odd.append(ts)
+        if len(self._odd) >= REANCHOR_RUN:
+            self._last_ts = ts
+            self._odd.clear()
+            self.stats.reanchors += 1
+
     def _decode(self, decode: Any, buf: Any, start: int, end: int) -> Any:
         """The message; False for a valid frame we cannot use; None for a corrupt frame."""
         try:
@@ -157,14 +188,32 @@ class TlogReader:
         # Log stamps move forward in small steps; a day either way means we are misaligned.
         return last_ts is None or abs(ts - last_ts) < _US_PER_DAY
 
-    def _aligned(self, end: int, n: int, ts: int) -> bool:
-        """Does the record after a skipped frame look like a record (or is it the end)?"""
+    def _aligned(self, end: int, n: int, ts: int, ref_ts: int | None = None) -> bool:
+        """Does the record after a skipped frame look like a record (or is it the end)?
+
+        It must start with a frame header, and either its stamp fits this record's or the
+        reference stamp, or its frame passes its CRC (its own stamp may be the corrupt one).
+        """
         if end == n:
             return True
         if end + 8 >= n:
             return False
+        info = _frame_info(self.data, end + 8, n)
+        if info is None:
+            return False
         nxt = _TS.unpack_from(self.data, end)[0]
-        return self._plausible(nxt, ts) and _frame_info(self.data, end + 8, n) is not None
+        if self._plausible(nxt, ts) or (ref_ts is not None and self._plausible(nxt, ref_ts)):
+            return True
+        frame_end = end + 8 + info[0]
+        return frame_end <= n and self._decodes(end + 8, frame_end)
+
+    def _decodes(self, start: int, end: int) -> bool:
+        """A frame of a known id passing its CRC lies at ``start:end``."""
+        try:
+            msg = self.mav.decode(bytearray(self.data[start:end]))
+        except Exception:
+            return False
+        return not msg.get_type().startswith("UNKNOWN")
 
     def _resync(self, pos: int, last_ts: int | None) -> int:
         """Position of the next record that checks out, after ``pos``; counts what it skips."""
@@ -195,3 +244,68 @@ class TlogReader:
         if msg.get_type().startswith("UNKNOWN"):
             return self._aligned(end, n, ts)  # no CRC extra to check with: trust the framing
         return True
+
+
+class LogClock:
+    """A log's time line from the autopilot's boot clock, anchored by the log's stamps.
+
+    A .tlog stamp lies outside the frame's CRC, so one flipped bit can move it by years; the
+    boot time inside a frame (``time_boot_ms``, DataFlash ``TimeUS``) is CRC-protected. So the
+    time handed on is ``anchor + boot time``: the anchor is set from the stamps, where they are
+    monotone and plausible, at the start and after the autopilot's clock jumps (a reboot);
+    otherwise the time line just goes on. Messages without a boot time get the latest time.
+    ``start_s`` is the log's wall-clock start, the median over the first records, so a single
+    corrupt stamp cannot move it.
+    """
+
+    def __init__(self, reboot_backstep_s: float = 1.0, max_gap_s: float = 86_400.0) -> None:
+        self.reboot_backstep_s = reboot_backstep_s
+        self.max_gap_s = max_gap_s
+        self.anchor: float | None = None  # log time - boot time in the current segment
+        self.now: float | None = None  # latest time handed on
+        self.boot: float | None = None  # latest boot time seen
+        self.stamp: float | None = None  # latest stamp that was used
+        self.jumps = 0
+        self._offsets: list[float] = []  # stamp - boot of the first records (for start_s)
+        self._first_boot: float | None = None
+
+    def time(self, stamp_s: float, boot_s: float | None) -> float:
+        """Log time of a record stamped ``stamp_s`` whose frame carries ``boot_s`` (or None)."""
+        if boot_s is None:
+            if self.now is None:
+                return stamp_s if math.isfinite(stamp_s) else 0.0
+            return self.now
+        if self._first_boot is None:
+            self._first_boot = boot_s
+        if len(self._offsets) < START_RECORDS and math.isfinite(stamp_s) and not self.jumps:
+            self._offsets.append(stamp_s - boot_s)
+        if self.anchor is None:
+            self.anchor = stamp_s - boot_s if math.isfinite(stamp_s) else -boot_s
+        elif self._jumped(boot_s):
+            self.jumps += 1
+            self.anchor = self._resume_at(stamp_s) - boot_s
+        self.boot = boot_s
+        t = self.anchor + boot_s
+        if self.now is None or t > self.now:
+            self.now = t
+        return t
+
+    @property
+    def start_s(self) -> float | None:
+        """The log's start on the stamps' (wall) clock, robust to corrupt stamps."""
+        if not self._offsets or self.anchor is None:
+            return None
+        return statistics.median(self._offsets) + (self._first_boot or 0.0)
+
+    def _jumped(self, boot_s: float) -> bool:
+        assert self.boot is not None
+        step = boot_s - self.boot
+        return step < -self.reboot_backstep_s or step > self.max_gap_s
+
+    def _resume_at(self, stamp_s: float) -> float:
+        """Where the time line goes on after a clock jump: at the stamp if it is plausible
+        (after the latest time, within a day), else right after the latest time."""
+        assert self.now is not None
+        if math.isfinite(stamp_s) and self.now <= stamp_s <= self.now + 86_400.0:
+            return stamp_s
+        return self.now
