@@ -14,14 +14,16 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
 
 from fdi_service.config import ConfigError, section_to_dataclass
+from fdi_service.ingest.clock_gate import ClockGate
 from fdi_service.links import Link, LinkUrlError, make_link, parse_link_url
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
+from fdi_service.mavlink.signing import Signing, SigningKeyError, load_key
 from fdi_service.outputs.alerts import (
     INFO,
     OUTBOUND_TYPES,
@@ -51,8 +53,18 @@ class LinkConfig:
     component_id: int = 191
     silence_alert_s: float = 3.0  # no autopilot data this long: STATUSTEXT and FDI_STATUS say so
     no_frame_warning_s: float = 10.0  # no frame at all this long after start: warn on stderr
+    signing_key: str = ""  # key file (32 bytes or a passphrase); "" = no signing
+    require_signing: bool = False  # refuse unsigned or badly signed frames from the autopilot
+    signing_link_id: int = 0  # the link id in our signatures
+    clock_jump_confirm: int = 5  # consecutive frames that confirm a reboot/clock jump
 
     def validate(self) -> None:
+        if self.require_signing and not self.signing_key:
+            raise ConfigError("link.require_signing", True, "needs link.signing_key (a key file)")
+        if not 0 <= self.signing_link_id <= 255:
+            raise ConfigError("link.signing_link_id", self.signing_link_id, "must be 0..255")
+        if not 1 <= self.clock_jump_confirm <= 100:
+            raise ConfigError("link.clock_jump_confirm", self.clock_jump_confirm, "must be 1..100")
         for key in ("silence_alert_s", "no_frame_warning_s"):
             value = getattr(self, key)
             if not (isinstance(value, int | float) and 0 < value <= 3600):
@@ -66,6 +78,18 @@ class LinkConfig:
             value = getattr(self, key)
             if not 1 <= value <= 255:
                 raise ConfigError(f"link.{key}", value, "must be between 1 and 255")
+
+
+def _signing(lc: LinkConfig) -> Signing | None:
+    """The link's signing set-up from [link] (None without a key); a bad key file is refused
+    at start like any bad configuration value."""
+    if not lc.signing_key:
+        return None
+    try:
+        key = load_key(lc.signing_key)
+    except SigningKeyError as exc:
+        raise ConfigError("link.signing_key", lc.signing_key, str(exc)) from None
+    return Signing(key, require=lc.require_signing, link_id=lc.signing_link_id)
 
 
 class StepSink(Protocol):
@@ -122,11 +146,18 @@ class Service:
         kwargs = {"measurement_names": names} if names else {}
         self.alerts = AlertPolicy(self.alerts_config, self.module, start_time=0.0, **kwargs)
         lc = self.link_config
-        self.sender = Codec(self.module, lc.system_id, lc.component_id)
-        self.inbound = Codec(self.module)
-        self.outbound_codecs: dict[str, Codec] = {}
         ingest = config.get("ingest", {})
         self.autopilot_ids = (ingest.get("system_id", 1), ingest.get("component_id", 1))
+        self.signing = _signing(lc)
+        outgoing = None if self.signing is None else replace(self.signing, require=False)
+        self.sender = Codec(self.module, lc.system_id, lc.component_id, signing=outgoing)
+        self.inbound = Codec(self.module, signing=self.signing, accept_ids=self._autopilot_ids)
+        self.gate = ClockGate(
+            float(ingest.get("reboot_backstep_s", 1.0)),
+            float(ingest.get("max_gap_s", 2.0)),
+            lc.clock_jump_confirm,
+        )
+        self.outbound_codecs: dict[str, Codec] = {}
         self.source = make_link(lc.connect, self._from_autopilot)
         if hasattr(self.source, "confirm_peers"):
             self.source.confirm_peers = True  # answer only where the autopilot's frames come from
@@ -159,21 +190,28 @@ class Service:
                 self.foreign_frames += 1
                 continue
             self._autopilot_alive(now)
-            try:
-                steps = self.monitor.feed(msg, now)
-            except Exception as exc:  # a message the monitor chokes on must not stop it
-                self._internal_error(msg, exc)
-                continue
-            for step in steps:
-                self._handle_step(step, now, received)
+            for passed in self.gate.feed(msg):  # a clock jump waits for the stream to confirm
+                self._to_monitor(passed, now, received)
         bad = self.inbound.stats.bad_crc + self.inbound.stats.bad_frames
         if bad != self._bad_seen and hasattr(self.monitor, "note_frames"):
             self.monitor.note_frames(bad_frames=bad - self._bad_seen)
             self._bad_seen = bad
 
+    def _to_monitor(self, msg: Any, now: float, received: float) -> None:
+        try:
+            steps = self.monitor.feed(msg, now)
+        except Exception as exc:  # a message the monitor chokes on must not stop it
+            self._internal_error(msg, exc)
+            return
+        for step in steps:
+            self._handle_step(step, now, received)
+
+    def _autopilot_ids(self, system: int, component: int) -> bool:
+        want_system, want_component = self.autopilot_ids
+        return want_system in (0, system) and want_component in (0, component)
+
     def _from_our_autopilot(self, msg: Any) -> bool:
-        system, component = self.autopilot_ids
-        return system in (0, msg.get_srcSystem()) and component in (0, msg.get_srcComponent())
+        return self._autopilot_ids(msg.get_srcSystem(), msg.get_srcComponent())
 
     def _autopilot_alive(self, now: float) -> None:
         confirm = getattr(self.source, "confirm_sender", None)
@@ -321,7 +359,15 @@ class Service:
             "sent": self.alerts.stats(),
             "links": links,
             "internal_errors": self.internal_errors,
-            "foreign_frames": self.foreign_frames,
+            "foreign_frames": self.foreign_frames + self.inbound.stats.foreign,
+            "refused": {
+                "unsigned": self.inbound.stats.unsigned_refused,
+                "bad_signature": self.inbound.stats.bad_signature,
+                "clock_jump": self.gate.refused,
+            },
+            "clock_jumps_confirmed": self.gate.confirmed,
+            "signing": self.signing is not None,
+            "require_signing": bool(self.signing and self.signing.require),
             "silences": self.silences,
             "errors": list(self.errors),
         }

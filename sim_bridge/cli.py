@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from fdi_service.config import ConfigError
+from fdi_service.mavlink.signing import Signing, load_key
 from sim_bridge import bridge
 from sim_bridge.envelope import EnvelopeSpec
 from sim_bridge.faults import (
@@ -74,6 +75,12 @@ def add_run_parser(subparsers: Any) -> None:
         help="local address to send from and receive on (default any, ephemeral)",
     )
     p.add_argument("--tlog", type=Path, metavar="PATH", help="write what is sent as a .tlog")
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        metavar="FILE",
+        help="sign every frame (MAVLink 2): 32-byte key file or a passphrase, as fdi-service",
+    )
     p.add_argument("--truth", type=Path, metavar="PATH", help="write ground truth (JSON lines)")
     p.add_argument(
         "--duration",
@@ -321,6 +328,8 @@ def run_command(args: argparse.Namespace) -> int:
             _load_dialect(), sim.dt, rates, home=sim.config.home,
             parameters=servo_function_parameters(sim.mapping),
         )  # fmt: skip
+        if args.signing_key is not None:
+            Signing(load_key(args.signing_key)).apply(encoder.mav)  # like an autopilot set up
     except (FaultSpecError, UsageError, TelemetryError, ConfigError, ValueError) as exc:
         print(f"sim-bridge: {exc}", file=sys.stderr)
         return 2

@@ -50,6 +50,17 @@ def add_parser(subparsers: Any) -> None:
         "[rerun] server_memory_limit), save an .rrd file, or push to a running viewer",
     )
     p.add_argument("--report", metavar="PATH", help="write events and stats as JSON on exit")
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing key: 32 bytes, or a passphrase (hashed with SHA-256 as "
+        "MAVProxy's `signing setup` does); our frames are signed ([link] signing_key)",
+    )
+    p.add_argument(
+        "--require-signing",
+        action="store_true",
+        help="drop (and count) unsigned or badly signed frames from the autopilot",
+    )
     p.add_argument("--system-id", type=int, help="our MAVLink system id (default 1)")
     p.add_argument("--component-id", type=int, help="our component id (default 191)")
     p.add_argument("--status-rate", type=float, metavar="HZ", help="FDI_STATUS rate")
@@ -79,6 +90,10 @@ def build_config(args: argparse.Namespace) -> dict[str, Any]:
         link["component_id"] = args.component_id
     if args.no_send_on_connect:
         link["send_on_connect"] = False
+    if args.signing_key is not None:
+        link["signing_key"] = args.signing_key
+    if args.require_signing:
+        link["require_signing"] = True
     if args.status_rate is not None:
         outputs["status_rate_hz"] = args.status_rate
     if args.quiet:

@@ -16,6 +16,7 @@ from functools import partial
 from typing import Any
 
 from fdi_service.mavlink import dialect as dialect_mod
+from fdi_service.mavlink.signing import Signing
 
 STX_V1 = 0xFE
 STX_V2 = 0xFD
@@ -40,6 +41,9 @@ class CodecStats:
     unknown_ids: int = 0  # well-formed frames of a message id our dialect does not know
     bad_bytes: int = 0
     seq_lost: int = 0  # sequence-number gaps per (system, component): messages lost upstream
+    unsigned_refused: int = 0  # frames refused for want of a signature (require_signing)
+    bad_signature: int = 0  # frames whose signature did not check out (wrong key, replayed)
+    foreign: int = 0  # frames of other system/component ids, stepped over undecoded
     frames_out: int = 0
     bytes_out: int = 0
     unknown_by_id: dict[int, int] = field(default_factory=dict)
@@ -53,6 +57,9 @@ class CodecStats:
             "unknown_ids": self.unknown_ids,
             "bad_bytes": self.bad_bytes,
             "seq_lost": self.seq_lost,
+            "unsigned_refused": self.unsigned_refused,
+            "bad_signature": self.bad_signature,
+            "foreign": self.foreign,
             "frames_out": self.frames_out,
             "bytes_out": self.bytes_out,
         }
@@ -70,12 +77,18 @@ class Codec:
         module: types.ModuleType | None = None,
         system_id: int = 1,
         component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER,
+        signing: Signing | None = None,
+        accept_ids: Callable[[int, int], bool] | None = None,
     ) -> None:
         self.module = module if module is not None else dialect_mod.load()
         if not (0 < system_id < 256 and 0 < component_id < 256):
             raise ValueError(f"system/component id {system_id}/{component_id} not in 1..255")
         self._mav = self.module.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
+        if signing is not None:
+            signing.apply(self._mav)
+        # Decided on the header before any decode: a flood of other ids costs no CRC work.
+        self.accept_ids = accept_ids
         self._buf = bytearray()
         self._resync_until = 0  # bytes of a CRC-failed frame: later failures inside are not new
         self._last_seq: dict[tuple[int, int], int] = {}
@@ -120,6 +133,10 @@ class Codec:
                     pos += 1
                     continue
                 break
+            if self.accept_ids is not None and self._foreign(buf, pos, length, n):
+                self.stats.foreign += 1
+                pos += length
+                continue
             frame = buf[pos : pos + length]
             credible = partial(self._credible_unknown, buf, pos, length, n)
             msg = self._decode(frame, pos, credible)
@@ -136,6 +153,17 @@ class Codec:
             buf.clear()
         return out
 
+    def _foreign(self, buf: bytearray, pos: int, length: int, n: int) -> bool:
+        """A frame of ids we do not take, whose length leads to the end or to the next marker
+        (so skipping it by its length cannot swallow a good frame)."""
+        end = pos + length
+        if end < n and buf[end] not in (STX_V1, STX_V2):
+            return False
+        system, component = (buf[pos + 5], buf[pos + 6]) if buf[pos] == STX_V2 else (
+            buf[pos + 3], buf[pos + 4])  # fmt: skip
+        assert self.accept_ids is not None
+        return not self.accept_ids(system, component)
+
     def _valid_frame_at(self, buf: bytearray, pos: int, n: int) -> bool:
         """True if a complete frame of a known id with a good CRC starts exactly at ``pos``."""
         if buf[pos] not in (STX_V1, STX_V2):
@@ -143,10 +171,16 @@ class Codec:
         length = _frame_length(buf, pos, n)
         if length is None or length < 0 or pos + length > n:
             return False
+        # A look-ahead checks the CRC only: checking the signature here would record its
+        # timestamp, and the real decode of the same frame would then be refused as a replay.
+        signing = self._mav.signing
+        key, signing.secret_key = signing.secret_key, None
         try:
             msg = self._mav.decode(buf[pos : pos + length])
         except Exception:
             return False
+        finally:
+            signing.secret_key = key
         return not isinstance(msg, self.module.MAVLink_unknown)
 
     def _valid_frame_after(self, buf: bytearray, pos: int, n: int) -> bool:
@@ -181,6 +215,9 @@ class Codec:
         try:
             msg = self._mav.decode(frame)
         except self.module.MAVError as exc:
+            if "signature" in str(exc):  # CRC good, signature missing or wrong: a whole frame
+                self._refused_signature(frame)
+                return False
             self._reject(pos, bad_crc="CRC" in str(exc), length=len(frame))
             return None
         except Exception:  # pymavlink raises struct.error and friends on mangled payloads
@@ -197,6 +234,13 @@ class Codec:
         self.stats.frames += 1
         self._track_seq(msg)
         return msg
+
+    def _refused_signature(self, frame: bytearray) -> None:
+        signed = frame[0] == STX_V2 and frame[2] & IFLAG_SIGNED
+        if signed:
+            self.stats.bad_signature += 1
+        else:
+            self.stats.unsigned_refused += 1
 
     def _reject(self, pos: int, bad_crc: bool, length: int = 1) -> None:
         self.stats.bad_bytes += 1

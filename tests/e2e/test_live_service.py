@@ -62,6 +62,8 @@ def test_simulator_service_pymavlink_and_mavproxy(tmp_path, fdi):
     gcs.settimeout(0.2)
     report = tmp_path / "report.json"
     rrd = tmp_path / "live.rrd"
+    key = tmp_path / "signing.key"
+    key.write_text("zagi field test passphrase\n")  # hashed with SHA-256, as MAVProxy does
     mp_out = open(tmp_path / "mavproxy.out", "w+")  # noqa: SIM115 - closed in finally
     procs: list[subprocess.Popen] = []
     try:
@@ -93,6 +95,9 @@ def test_simulator_service_pymavlink_and_mavproxy(tmp_path, fdi):
                 "--rerun",
                 f"save:{rrd}",
                 "--summary-json",
+                "--signing-key",
+                str(key),
+                "--require-signing",  # the whole run is signed: the simulator signs too
             ),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -121,6 +126,8 @@ def test_simulator_service_pymavlink_and_mavproxy(tmp_path, fdi):
                 "75",
                 "--speed",
                 str(SPEED),
+                "--signing-key",
+                str(key),
                 "--quiet",
             ],
             stdout=subprocess.PIPE,
@@ -186,6 +193,8 @@ def test_simulator_service_pymavlink_and_mavproxy(tmp_path, fdi):
     # SIGTERM: clean stop, summary and report written
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["codec"]["frames"] > 1000 and summary["codec"]["bad_crc"] == 0
+    assert summary["require_signing"] and summary["codec"]["unsigned_refused"] == 0
+    assert summary["codec"]["bad_signature"] == 0
     assert summary["monitor"]["steps"] > 600
     events = json.loads(report.read_text())["events"]
     assert [e["type"] for e in events][:3] == ["detected", "isolated", "cleared"]

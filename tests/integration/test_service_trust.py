@@ -5,6 +5,8 @@ autopilot's address (issue 9, items 1 and 4)."""
 from __future__ import annotations
 
 import asyncio
+import hashlib
+import random
 import socket
 import subprocess
 import sys
@@ -15,6 +17,7 @@ import pytest
 from fdi_service.config import load_config
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
+from fdi_service.mavlink.signing import Signing
 from fdi_service.mavlink.statustext import StatusTextAssembler
 from fdi_service.service import Service
 
@@ -170,3 +173,133 @@ def test_replies_go_only_to_the_autopilots_address(fdi, frames):
     types = {m.get_type() for m in decoded(fdi, got_autopilot)}
     assert "HEARTBEAT" in types
     assert summary["foreign_frames"] == 20
+
+
+# -- signing and spoofing (item 1) --------------------------------------------------------------
+KEY = hashlib.sha256(b"correct horse battery staple").digest()
+
+
+@pytest.fixture(scope="module")
+def q_frames(tmp_path_factory) -> list[bytes]:
+    """Frames of a 50 s run with a pitch-rate (q) sensor bias from 20 s to 40 s."""
+    tlog = tmp_path_factory.mktemp("q") / "q.tlog"
+    subprocess.run(
+        [str(BIN / "sim-bridge"), "run", "--duration", "50", "--fast", "--udp", "off",
+         "--fault", "bias:q:0.05@20-40", "--tlog", str(tlog), "--quiet"],
+        check=True, timeout=120,
+    )  # fmt: skip
+    return _tlog_frames(tlog)
+
+
+def _tlog_frames(tlog: Path) -> list[bytes]:
+    data, out, pos = tlog.read_bytes(), [], 0
+    while pos < len(data):
+        pos += 8
+        size = 12 + data[pos + 1] + (13 if data[pos + 2] & 1 else 0)
+        out.append(data[pos : pos + size])
+        pos += size
+    return out
+
+
+def _signed(fdi, frames: list[bytes], key: bytes) -> list[bytes]:
+    """The same messages, re-packed with MAVLink 2 signatures (as a signing autopilot)."""
+    codec, mav = Codec(fdi), fdi.MAVLink(None, srcSystem=1, srcComponent=1)
+    Signing(key).apply(mav)
+    out = []
+    for msg in (m for f in frames for m in codec.feed(f)):
+        mav.seq = msg.get_seq()
+        out.append(bytes(msg.pack(mav)))
+    return out
+
+
+def _spoof(fdi, count: int, rng: random.Random) -> list[bytes]:
+    """Unsigned ATTITUDE frames with the autopilot's ids, stamp 0 and random content."""
+    mav = fdi.MAVLink(None, srcSystem=1, srcComponent=1)
+    return [
+        bytes(
+            fdi.MAVLink_attitude_message(
+                0 if i % 2 else rng.randrange(2**32),
+                *(rng.uniform(-3, 3) for _ in range(6)),
+            ).pack(mav)
+        )
+        for i in range(count)
+    ]
+
+
+async def _serve(fdi, config: dict, datagrams: list[bytes]) -> tuple[dict, list[dict], list]:
+    gcs = Peer()
+    config["link"].update(connect="udpin:127.0.0.1:0", out=[gcs.url])
+    service, stop, task = await _start(config, fdi)
+    events: list[dict] = []
+
+    class Events:
+        def log(self, step):
+            events.extend({"type": e.type, "channel": e.channel} for e in step.step.events)
+
+        def close(self):
+            pass
+
+    service.sinks.append(Events())
+    autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        await _send(autopilot, datagrams, service.source.local_address, service)
+        await asyncio.sleep(0.3)
+    finally:
+        stop.set()
+        summary = await asyncio.wait_for(task, 10)
+        autopilot.close()
+    received = gcs.drain()
+    gcs.close()
+    return summary, events, received
+
+
+def _interleave(good: list[bytes], bad: list[bytes]) -> list[bytes]:
+    every = max(1, len(good) // max(1, len(bad)))
+    out = []
+    for i, frame in enumerate(good):
+        out.append(frame)
+        if i % every == every - 1 and bad:
+            out.append(bad.pop())
+    return out + bad
+
+
+def test_with_required_signing_1000_spoofed_frames_change_nothing(fdi, q_frames, tmp_path):
+    key_file = tmp_path / "key"
+    key_file.write_text("correct horse battery staple\n")  # a passphrase, as MAVProxy takes
+    config = load_config()
+    config["link"].update(signing_key=str(key_file), require_signing=True)
+    stream = _interleave(_signed(fdi, q_frames, KEY), _spoof(fdi, 1000, random.Random(1)))
+    summary, events, received = asyncio.run(_serve(fdi, config, stream))
+    assert summary["refused"]["unsigned"] == 1000
+    assert summary["monitor"]["restarts"] == 0
+    isolated = [e["channel"] for e in events if e["type"] == "isolated"]
+    assert isolated == ["q"]  # the fault found, and nothing else raised
+    # what the monitor sends is signed with the same key, and checks out
+    checker = fdi.MAVLink(None)
+    Signing(KEY, require=True).apply(checker)
+    checker.robust_parsing = True
+    msgs = [m for d in received for m in (checker.parse_buffer(d) or [])]
+    assert msgs and all(m.get_type() != "BAD_DATA" for m in msgs)
+    assert checker.signing.goodsig_count == len(msgs)
+
+
+def test_with_required_signing_a_wrong_key_is_refused(fdi, q_frames, tmp_path):
+    key_file = tmp_path / "key"
+    key_file.write_bytes(KEY)  # 32 raw bytes
+    config = load_config()
+    config["link"].update(signing_key=str(key_file), require_signing=True)
+    wrong = _signed(fdi, q_frames[:500], hashlib.sha256(b"guess").digest())
+    summary, events, _ = asyncio.run(_serve(fdi, config, wrong))
+    assert summary["refused"]["bad_signature"] == 500
+    assert summary["monitor"]["steps"] == 0 and events == []
+
+
+def test_without_signing_150_stamp_zero_frames_cause_at_most_one_restart(fdi, q_frames):
+    mav = fdi.MAVLink(None, srcSystem=1, srcComponent=1)
+    spoof = [bytes(fdi.MAVLink_attitude_message(0, 0, 0, 0, 0, 0, 0).pack(mav)) for _ in range(150)]
+    summary, events, _ = asyncio.run(_serve(fdi, load_config(), _interleave(q_frames, spoof)))
+    assert summary["monitor"]["restarts"] <= 1
+    # all but those that came while the autopilot clock was still within 1 s of 0 or held at the end
+    assert summary["refused"]["clock_jump"] >= 140
+    isolated = [e["channel"] for e in events if e["type"] == "isolated"]
+    assert isolated and isolated[0] == "q"
