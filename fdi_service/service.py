@@ -40,6 +40,9 @@ TICK_S = 0.1  # heartbeat / periodic telemetry / held-back alert resolution
 # scheduling hiccup of the companion computer must not close steps whose data is on its way
 # (that data would then be late and lost).
 TICK_LAG_S = 0.5
+LOSS_WINDOW_S = 1.0  # the autopilot's frame loss (sequence gaps) is looked at over this window
+LOSS_SHARE = 0.01  # more of its frames lost than this in a window is reported
+LOSS_REPEAT_S = 10.0  # and reported at most this often (the count covers the whole time)
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,33 @@ def _signing(lc: LinkConfig) -> Signing | None:
     except SigningKeyError as exc:
         raise ConfigError("link.signing_key", lc.signing_key, str(exc)) from None
     return Signing(key, require=lc.require_signing, link_id=lc.signing_link_id)
+
+
+@dataclass
+class _LossWindow:
+    """Sans-I/O: counts in, at most one report text out per LOSS_REPEAT_S."""
+
+    start: float = 0.0
+    lost0: int = 0
+    got0: int = 0
+    foreign0: int = 0
+    unreported: int = 0  # lost frames not yet in a report
+    reported_at: float = -LOSS_REPEAT_S
+
+    def update(self, now: float, lost: int, got: int, foreign: int) -> str | None:
+        if now - self.start < LOSS_WINDOW_S:
+            return None
+        d_lost, d_got, d_foreign = lost - self.lost0, got - self.got0, foreign - self.foreign0
+        self.start, self.lost0, self.got0, self.foreign0 = now, lost, got, foreign
+        if d_lost <= 0 or d_lost <= LOSS_SHARE * (d_lost + d_got):
+            return None
+        self.unreported += d_lost
+        if now - self.reported_at < LOSS_REPEAT_S:
+            return None
+        self.reported_at, count, self.unreported = now, self.unreported, 0
+        if d_foreign > d_got:
+            return f"FDI: link overloaded: {count} frames dropped"
+        return f"FDI: link losing frames: {count} dropped"
 
 
 class StepSink(Protocol):
@@ -148,6 +178,7 @@ class Service:
         lc = self.link_config
         ingest = config.get("ingest", {})
         self.autopilot_ids = (ingest.get("system_id", 1), ingest.get("component_id", 1))
+        self.autopilot_key = self.autopilot_ids  # seq gaps are counted per (system, component)
         self.signing = _signing(lc)
         outgoing = None if self.signing is None else replace(self.signing, require=False)
         self.sender = Codec(self.module, lc.system_id, lc.component_id, signing=outgoing)
@@ -175,6 +206,9 @@ class Service:
         self.silences = 0
         self.foreign_frames = 0  # frames from other system/component ids (not used)
         self._warned_no_frame = False
+        self.autopilot_frames = 0
+        self.loss_reports = 0
+        self._loss = _LossWindow()
 
     # -- time ------------------------------------------------------------------------------
     def now(self) -> float:
@@ -190,6 +224,7 @@ class Service:
                 self.foreign_frames += 1
                 continue
             self._autopilot_alive(now)
+            self.autopilot_frames += 1
             for passed in self.gate.feed(msg):  # a clock jump waits for the stream to confirm
                 self._to_monitor(passed, now, received)
         bad = self.inbound.stats.bad_crc + self.inbound.stats.bad_frames
@@ -333,7 +368,18 @@ class Service:
         for step in steps:
             self._handle_step(step, now, None)
         self._check_silence(now)
+        self._check_loss(now)
         self._send(self.alerts.tick(now))
+
+    def _check_loss(self, now: float) -> None:
+        """Report lost autopilot frames (sequence gaps): "link overloaded" when foreign traffic
+        outnumbers the autopilot's, "link losing frames" otherwise."""
+        lost = self.inbound.seq_lost_by.get(self.autopilot_key, 0)
+        foreign = self.foreign_frames + self.inbound.stats.foreign
+        text = self._loss.update(now, lost, self.autopilot_frames, foreign)
+        if text is not None:
+            self.loss_reports += 1
+            self._send(self.alerts.link_alert(Alert(WARNING, text), now))
 
     def _finish(self) -> None:
         """Flush the open step and what it triggers, then close the sinks (nothing lost)."""
@@ -366,6 +412,9 @@ class Service:
                 "clock_jump": self.gate.refused,
             },
             "clock_jumps_confirmed": self.gate.confirmed,
+            "autopilot_frames": self.autopilot_frames,
+            "autopilot_frames_lost": self.inbound.seq_lost_by.get(self.autopilot_key, 0),
+            "loss_reports": self.loss_reports,
             "signing": self.signing is not None,
             "require_signing": bool(self.signing and self.signing.require),
             "silences": self.silences,

@@ -92,6 +92,7 @@ class Codec:
         self._buf = bytearray()
         self._resync_until = 0  # bytes of a CRC-failed frame: later failures inside are not new
         self._last_seq: dict[tuple[int, int], int] = {}
+        self.seq_lost_by: dict[tuple[int, int], int] = {}  # (system, component) -> frames lost
         self.stats = CodecStats()
 
     @property
@@ -264,6 +265,8 @@ class Codec:
             gap = (seq - last - 1) % 256
             if gap < 128:  # larger gaps are a restart or reordering, not loss
                 self.stats.seq_lost += gap
+                if gap:
+                    self.seq_lost_by[key] = self.seq_lost_by.get(key, 0) + gap
         self._last_seq[key] = seq
 
     # -- sending ---------------------------------------------------------------------------
