@@ -185,7 +185,8 @@ def _print_summary(summary: dict[str, Any]) -> None:
         f"unknown ids {codec['unknown_ids']}, junk bytes {codec['bad_bytes']}); "
         f"steps {mon.get('steps', 0)}, events {mon.get('events', {})}; "
         f"sent STATUSTEXT {sent['STATUSTEXT']}, FDI_STATUS {sent['FDI_STATUS']}, "
-        f"HEARTBEAT {sent['HEARTBEAT']}"
+        f"HEARTBEAT {sent['HEARTBEAT']}; refused {summary['refused']}, foreign frames "
+        f"{summary['foreign_frames']}, autopilot frames lost {summary['autopilot_frames_lost']}"
     )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import sys
 import time
 
@@ -61,7 +62,7 @@ class TcpClientLink(Link):
         if now - self._refused_said < REFUSED_REPEAT_S:
             return
         self._refused_said = now
-        why = exc.strerror or type(exc).__name__
+        why = os.strerror(exc.errno) if exc.errno else (exc.strerror or type(exc).__name__)
         print(
             f"fdi-service: {self.spec.url}: cannot connect ({why}); retrying "
             f"({self.stats.errors} attempts so far)",

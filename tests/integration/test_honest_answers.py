@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import random
+import socket
 import subprocess
 import sys
 
@@ -116,3 +117,20 @@ def test_a_closed_pipe_is_not_a_traceback():
     _, err = proc.communicate(timeout=120)
     assert b"Traceback" not in err and b"BrokenPipe" not in err
     assert proc.returncode == 141
+
+
+def _closed_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]  # closed again when this returns: connections are refused
+
+
+def test_a_refused_tcp_link_and_no_frames_are_reported(tmp_path):
+    config = tmp_path / "c.toml"
+    config.write_text("[link]\nno_frame_warning_s = 0.5\n")
+    url = f"tcp:127.0.0.1:{_closed_tcp_port()}"
+    result = fdi("run", "--connect", url, "--config", str(config), "--duration", "1.5",
+                 "--quiet", timeout=30)  # fmt: skip
+    assert result.returncode == 0
+    assert f"fdi-service: {url}: cannot connect (Connection refused); retrying" in result.stderr
+    assert f"no MAVLink frame from the autopilot on {url} in 0.5 s" in result.stderr
