@@ -192,6 +192,8 @@ class Service:
         self.source = make_link(lc.connect, self._from_autopilot)
         if hasattr(self.source, "confirm_peers"):
             self.source.confirm_peers = True  # answer only where the autopilot's frames come from
+        if hasattr(self.source, "shed"):
+            self.source.shed = self._foreign_datagram
         self.outputs: list[Link] = [make_link(url, self._from_output(url), "out") for url in lc.out]
         self.latencies_s: deque[float] = deque(maxlen=100_000)  # datagram in -> STATUSTEXT out
         self.step_times_s: deque[float] = deque(maxlen=100_000)  # datagram in -> step sent
@@ -240,6 +242,17 @@ class Service:
             return
         for step in steps:
             self._handle_step(step, now, received)
+
+    def _shed(self) -> int:
+        return getattr(self.source, "shed_datagrams", 0)
+
+    def _foreign_datagram(self, data: bytes) -> bool:
+        """One whole MAVLink 2 frame of other ids (the usual datagram of a flood): shed unread."""
+        if len(data) < 12 or data[0] != 0xFD:
+            return False
+        if len(data) != 12 + data[1] + (13 if data[2] & 1 else 0):
+            return False  # several frames, or not a frame: the codec sorts it out
+        return not self._autopilot_ids(data[5], data[6])
 
     def _autopilot_ids(self, system: int, component: int) -> bool:
         want_system, want_component = self.autopilot_ids
@@ -359,23 +372,27 @@ class Service:
 
     def _housekeeping(self, now: float) -> None:
         """Steps that time has closed on a silent link, the silence alert, periodic messages."""
-        try:
-            steps = self.monitor.tick(now - TICK_LAG_S)
-        except Exception as exc:  # the tick must keep running whatever the monitor does
-            self.internal_errors += 1
-            self.errors.append(f"tick: {type(exc).__name__}: {exc}")
-            steps = []
+        # While data is still waiting in the socket, it closes the steps, not the clock.
+        steps = [] if getattr(self.source, "backlogged", False) else self._tick_monitor(now)
         for step in steps:
             self._handle_step(step, now, None)
         self._check_silence(now)
         self._check_loss(now)
         self._send(self.alerts.tick(now))
 
+    def _tick_monitor(self, now: float) -> list[Any]:
+        try:
+            return self.monitor.tick(now - TICK_LAG_S)
+        except Exception as exc:  # the tick must keep running whatever the monitor does
+            self.internal_errors += 1
+            self.errors.append(f"tick: {type(exc).__name__}: {exc}")
+            return []
+
     def _check_loss(self, now: float) -> None:
         """Report lost autopilot frames (sequence gaps): "link overloaded" when foreign traffic
         outnumbers the autopilot's, "link losing frames" otherwise."""
         lost = self.inbound.seq_lost_by.get(self.autopilot_key, 0)
-        foreign = self.foreign_frames + self.inbound.stats.foreign
+        foreign = self.foreign_frames + self.inbound.stats.foreign + self._shed()
         text = self._loss.update(now, lost, self.autopilot_frames, foreign)
         if text is not None:
             self.loss_reports += 1
@@ -405,7 +422,7 @@ class Service:
             "sent": self.alerts.stats(),
             "links": links,
             "internal_errors": self.internal_errors,
-            "foreign_frames": self.foreign_frames + self.inbound.stats.foreign,
+            "foreign_frames": self.foreign_frames + self.inbound.stats.foreign + self._shed(),
             "refused": {
                 "unsigned": self.inbound.stats.unsigned_refused,
                 "bad_signature": self.inbound.stats.bad_signature,

@@ -375,7 +375,11 @@ def _shift(msg: Any, ms: int) -> None:
 
 
 # -- the whole run ------------------------------------------------------------------------------
-def measure(quick: bool, seed: int, out: Callable[[str], None] = print) -> dict[str, Any]:
+def _say(text: str) -> None:
+    print(text, flush=True)  # a long run shows each figure as it is measured
+
+
+def measure(quick: bool, seed: int, out: Callable[[str], None] = _say) -> dict[str, Any]:
     from fdi_service.mavlink import dialect
 
     module = dialect.load()

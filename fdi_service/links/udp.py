@@ -6,6 +6,7 @@ import asyncio
 import socket
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 
 from fdi_service.links.base import Link, LinkError, OnData
 from fdi_service.links.urls import LinkSpec
@@ -13,6 +14,7 @@ from fdi_service.links.urls import LinkSpec
 PEER_TIMEOUT_S = 30.0  # a udpin peer silent this long no longer gets our messages
 MAX_PEERS = 8  # a flood from many source ports cannot grow the table (oldest peer goes)
 RECEIVE_BUFFER = 4 * 1024 * 1024  # bytes: a burst waits in the kernel instead of being lost
+READ_BATCH = 256  # datagrams read per wake-up of the event loop
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -67,16 +69,69 @@ class UdpInLink(_UdpLink):
         self.peers: OrderedDict[tuple, float] = OrderedDict()
         self.confirm_peers = False
         self._sender: tuple | None = None  # address of the datagram being handled
+        self.sock: socket.socket | None = None
+        # shed(datagram) -> True drops it unread (set by the service: other ids' frames)
+        self.shed: Callable[[bytes], bool] | None = None
+        self.shed_datagrams = 0
+        self.backlogged = False  # the last read stopped with datagrams still waiting
 
     async def start(self) -> None:
-        loop = asyncio.get_running_loop()
+        # A plain non-blocking socket read in batches: asyncio's datagram transport reads one
+        # datagram per wake-up of the event loop, which under a flood costs more than the data.
+        host, port = self.spec.address
         try:
-            self.transport, _ = await loop.create_datagram_endpoint(
-                lambda: _Protocol(self), local_addr=self.spec.address
-            )
+            family, kind, proto, _, address = socket.getaddrinfo(
+                host, port, type=socket.SOCK_DGRAM
+            )[0]
+            sock = socket.socket(family, kind, proto)
         except OSError as exc:
+            raise LinkError(exc.errno, f"cannot listen on {self.spec.url}: {exc}") from exc
+        try:
+            sock.setblocking(False)
+            sock.bind(address)
+        except OSError as exc:
+            sock.close()
             raise LinkError(exc.errno, f"cannot listen on {self.spec.url}: {exc.strerror}") from exc
+        self.sock = self.transport = sock  # type: ignore[assignment]
         self._enlarge_receive_buffer()
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(sock.fileno(), self._readable)
+
+    def _enlarge_receive_buffer(self) -> None:
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+        except OSError:
+            self.stats.errors += 1  # the kernel's limit stays: counted, not fatal
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        assert self.sock is not None, "link not started"
+        return self.sock.getsockname()[:2]
+
+    def _readable(self) -> None:
+        """Drain up to READ_BATCH datagrams per wake-up; the loop's other work goes on between."""
+        recvfrom, shed = self.sock.recvfrom, self.shed
+        self.backlogged = True  # until the socket is found empty
+        for _ in range(READ_BATCH):
+            try:
+                data, addr = recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                self.backlogged = False
+                return
+            except OSError:  # ICMP errors reported on the socket: count and go on
+                self.stats.errors += 1
+                self.backlogged = False
+                return
+            if shed is not None and shed(data):
+                self.shed_datagrams += 1  # foreign traffic goes first, before any other work
+                continue
+            self._datagram(data, addr)
+
+    async def close(self) -> None:
+        if self.sock is not None:
+            self._loop.remove_reader(self.sock.fileno())
+            self.sock.close()
+            self.sock = self.transport = None
 
     def _datagram(self, data: bytes, addr: tuple) -> None:
         self._sender = addr
@@ -99,13 +154,20 @@ class UdpInLink(_UdpLink):
             self.peers.popitem(last=False)
 
     def _write(self, data: bytes) -> bool:
-        if self.transport is None:
+        if self.sock is None:
             return False
         now = time.monotonic()
         live = [p for p, seen in self.peers.items() if now - seen < PEER_TIMEOUT_S]
+        sent = False
         for peer in live:
-            self.transport.sendto(data, peer)
-        return bool(live)
+            try:
+                self.sock.sendto(data, peer)
+                sent = True
+            except (BlockingIOError, InterruptedError):
+                pass  # the kernel's send buffer is full: this one is dropped (counted)
+            except OSError:
+                self.stats.errors += 1
+        return sent
 
 
 class UdpOutLink(_UdpLink):
