@@ -324,7 +324,9 @@ def rss_mb() -> float:
     return float("nan")
 
 
-def memory_figures(tlog: Path, hours: float, folder: Path) -> dict[str, Any]:
+def memory_figures(
+    tlog: Path, hours: float, folder: Path, segment_minutes: float = 10.0
+) -> dict[str, Any]:
     """The monitor + Rerun save + event report over ``hours`` of flight: the messages of a
     fault-free log again and again, boot times shifted so the flight goes on."""
     from fdi_service.config import load_config
@@ -338,7 +340,7 @@ def memory_figures(tlog: Path, hours: float, folder: Path) -> dict[str, Any]:
     msgs = [codec_mav.decode(bytearray(f)) for _, f in tlog_records(tlog.read_bytes())]
     span_ms = 1000 * (max(getattr(m, "time_boot_ms", 0) for m in msgs) + 100) // 1000
     config = load_config()
-    config["rerun"]["segment_minutes"] = 10.0
+    config["rerun"]["segment_minutes"] = segment_minutes
     monitor = Monitor(config)
     model = monitor.model
     rerun = RerunLogger.from_config(config["rerun"], save=folder / "mem.rrd",
@@ -347,7 +349,7 @@ def memory_figures(tlog: Path, hours: float, folder: Path) -> dict[str, Any]:
     builder, journal = ReportBuilder(), EventJournal(folder / "mem.events.jsonl")
     samples = []
     loops = int(hours * 3600_000 / span_ms)
-    per_hour = max(1, int(3600_000 / span_ms))
+    per_sample = max(1, int(900_000 / span_ms))  # a sample every quarter of an hour
     now = 0.0  # the receive clock of a live link: the latest boot time seen
     for k in range(loops):
         for msg in msgs:
@@ -357,13 +359,15 @@ def memory_figures(tlog: Path, hours: float, folder: Path) -> dict[str, Any]:
                 rerun.log_step(step)
                 journal.write(builder.add(step))
             _shift(msg, -k * span_ms)
-        if k % per_hour == 0 or k == loops - 1:
+        if k % per_sample == 0 or k == loops - 1:
             samples.append((round(k * span_ms / 3600_000, 2), round(rss_mb(), 1)))
     rerun.close()
     journal.close()
-    after_first = [mb for h, mb in samples if h >= min(0.25, hours / 4)]
-    return {"hours": hours, "rss_mb_by_hour": samples, "segments": len(rerun.segments),
-            "growth_mb_after_warmup": round(max(after_first) - min(after_first), 1)}  # fmt: skip
+    # warm-up: the first quarter of the flight (filter, caches, the first segment)
+    warm = [mb for h, mb in samples if h >= min(0.25, hours / 2)] or [samples[-1][1]]
+    return {"hours": hours, "rss_mb": samples, "segments": len(rerun.segments),
+            "growth_mb": round(samples[-1][1] - samples[0][1], 1),
+            "growth_mb_after_warmup": round(max(warm) - min(warm), 1)}  # fmt: skip
 
 
 def _shift(msg: Any, ms: int) -> None:
