@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import itertools
 import math
 import mmap
 import os
@@ -23,7 +24,7 @@ from typing import Any
 
 from fdi_service.config import load_config
 from fdi_service.ingest.fields import boot_stamp_s
-from fdi_service.ingest.tlog import LogClock
+from fdi_service.ingest.tlog import LogClock, start_offset
 from fdi_service.outputs.report import ReportBuilder
 
 DATAFLASH_MAGIC = b"\xa3\x95"
@@ -32,6 +33,7 @@ ULOG_MAGIC = b"ULog"
 # More steps refused than this (no input stream, no usable channels) and the log was not
 # monitored: the replay fails rather than report a clean flight.
 MAX_REJECTED_SHARE = 0.5
+START_RECORDS = 21  # first records whose stamps anchor the log clock (a median)
 
 
 class ReplayError(RuntimeError):
@@ -90,7 +92,10 @@ def replay_log(
     source = READERS[kind]
     reader_stats: dict[str, Any] = {}
     backstep = float(config.get("ingest", {}).get("reboot_backstep_s", 1.0))
-    clock = LogClock(reboot_backstep_s=backstep)
+    records = source(path, monitor, reader_stats)
+    head = list(itertools.islice(records, START_RECORDS))  # to anchor the clock by a median
+    offset = start_offset([(stamp, _clock_boot(msg)) for stamp, msg, _ in head])
+    clock = LogClock(reboot_backstep_s=backstep, start_offset_s=offset)
 
     def handle(monitor_steps: list[Any]) -> None:
         nonlocal steps, first, last
@@ -105,7 +110,7 @@ def replay_log(
             steps += 1
 
     try:
-        for stamp_s, msg, fraction in source(path, monitor, reader_stats):
+        for stamp_s, msg, fraction in itertools.chain(head, records):
             time_s = clock.time(stamp_s, _clock_boot(msg))  # stamps only where plausible
             if first is None or time_s < first:
                 first = builder.origin_s = time_s
@@ -128,6 +133,7 @@ def replay_log(
             "log_start_s": clock.start_s,  # the stamps' (wall) clock at the start of the log
             "log_duration_s": 0.0 if first is None else round(max(0.0, last - first), 3),
             "clock_jumps": clock.jumps,  # the autopilot's clock went back (reboot) or far ahead
+            "stamps_replaced": clock.replaced,  # implausible stamps: the boot clock used instead
             "wall_time_s": round(time.perf_counter() - started, 3),
             "reader": reader_stats.get("reader", {}),
             "interrupted": interrupted,

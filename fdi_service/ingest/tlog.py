@@ -27,7 +27,6 @@ STX_V2 = 0xFD
 _TS = struct.Struct(">Q")
 _US_PER_DAY = 86_400_000_000
 REANCHOR_RUN = 5  # consecutive agreeing stamps that overrule the reference stamp
-START_RECORDS = 21  # records whose stamps give the log's start (a median: one bad stamp is out)
 
 
 @dataclass
@@ -247,55 +246,76 @@ class TlogReader:
 
 
 class LogClock:
-    """A log's time line from the autopilot's boot clock, anchored by the log's stamps.
+    """A log's time line: the .tlog stamps where they are plausible, else the autopilot's clock.
 
     A .tlog stamp lies outside the frame's CRC, so one flipped bit can move it by years; the
-    boot time inside a frame (``time_boot_ms``, DataFlash ``TimeUS``) is CRC-protected. So the
-    time handed on is ``anchor + boot time``: the anchor is set from the stamps, where they are
-    monotone and plausible, at the start and after the autopilot's clock jumps (a reboot);
-    otherwise the time line just goes on. Messages without a boot time get the latest time.
-    ``start_s`` is the log's wall-clock start, the median over the first records, so a single
-    corrupt stamp cannot move it.
+    boot time inside a frame (``time_boot_ms``, DataFlash ``TimeUS``) is CRC-protected. A stamp
+    is used as it is when it is monotone (not before the latest time by more than ``TOL_S``)
+    and agrees within ``TOL_S`` with the boot clock's prediction (the last good stamp plus the
+    boot time elapsed since); otherwise the prediction is used. A message without a boot time
+    keeps its stamp if it lies within ``TOL_S`` of the latest time, else gets the latest time.
+    The anchor starts from ``start_offset_s`` (the median of stamp - boot over the first
+    records, from :func:`start_offset`), so a corrupt first stamp cannot set it; after the
+    autopilot's clock jumps (a reboot) it is taken from the stamp if plausible, else the time
+    line just goes on.
     """
 
-    def __init__(self, reboot_backstep_s: float = 1.0, max_gap_s: float = 86_400.0) -> None:
+    TOL_S = 2.0
+
+    def __init__(
+        self,
+        reboot_backstep_s: float = 1.0,
+        max_gap_s: float = 86_400.0,
+        start_offset_s: float | None = None,
+    ) -> None:
         self.reboot_backstep_s = reboot_backstep_s
         self.max_gap_s = max_gap_s
-        self.anchor: float | None = None  # log time - boot time in the current segment
+        self.anchor = start_offset_s  # stamp - boot time in the current segment
         self.now: float | None = None  # latest time handed on
         self.boot: float | None = None  # latest boot time seen
-        self.stamp: float | None = None  # latest stamp that was used
         self.jumps = 0
-        self._offsets: list[float] = []  # stamp - boot of the first records (for start_s)
-        self._first_boot: float | None = None
+        self.replaced = 0  # stamps not used (implausible)
+        self.start_s: float | None = None  # the log's start on the stamps' (wall) clock
 
     def time(self, stamp_s: float, boot_s: float | None) -> float:
         """Log time of a record stamped ``stamp_s`` whose frame carries ``boot_s`` (or None)."""
-        if boot_s is None:
-            if self.now is None:
-                return stamp_s if math.isfinite(stamp_s) else 0.0
-            return self.now
-        if self._first_boot is None:
-            self._first_boot = boot_s
-        if len(self._offsets) < START_RECORDS and math.isfinite(stamp_s) and not self.jumps:
-            self._offsets.append(stamp_s - boot_s)
-        if self.anchor is None:
-            self.anchor = stamp_s - boot_s if math.isfinite(stamp_s) else -boot_s
-        elif self._jumped(boot_s):
-            self.jumps += 1
-            self.anchor = self._resume_at(stamp_s) - boot_s
-        self.boot = boot_s
-        t = self.anchor + boot_s
+        t = self._boot_time(stamp_s, boot_s) if boot_s is not None else self._free(stamp_s)
+        if self.start_s is None:
+            self.start_s = t
         if self.now is None or t > self.now:
             self.now = t
         return t
 
-    @property
-    def start_s(self) -> float | None:
-        """The log's start on the stamps' (wall) clock, robust to corrupt stamps."""
-        if not self._offsets or self.anchor is None:
-            return None
-        return statistics.median(self._offsets) + (self._first_boot or 0.0)
+    def _boot_time(self, stamp_s: float, boot_s: float) -> float:
+        if self.anchor is None:
+            self.anchor = stamp_s - boot_s if math.isfinite(stamp_s) else -boot_s
+        elif self.boot is not None and self._jumped(boot_s):
+            self.jumps += 1
+            self.anchor = self._resume_at(stamp_s) - boot_s
+        self.boot = boot_s
+        predicted = self.anchor + boot_s
+        if self._plausible(stamp_s, predicted):
+            self.anchor = stamp_s - boot_s  # follow the drift between the two clocks
+            return stamp_s
+        self.replaced += 1
+        return predicted
+
+    def _free(self, stamp_s: float) -> float:
+        reference = self.now if self.now is not None else self._start_guess()
+        if reference is None:
+            return stamp_s if math.isfinite(stamp_s) else 0.0
+        if self._plausible(stamp_s, reference):
+            return stamp_s
+        self.replaced += 1
+        return reference
+
+    def _start_guess(self) -> float | None:
+        return None if self.anchor is None or self.boot is None else self.anchor + self.boot
+
+    def _plausible(self, stamp_s: float, predicted: float) -> bool:
+        if not math.isfinite(stamp_s) or abs(stamp_s - predicted) > self.TOL_S:
+            return False
+        return self.now is None or stamp_s >= self.now - self.TOL_S
 
     def _jumped(self, boot_s: float) -> bool:
         assert self.boot is not None
@@ -309,3 +329,9 @@ class LogClock:
         if math.isfinite(stamp_s) and self.now <= stamp_s <= self.now + 86_400.0:
             return stamp_s
         return self.now
+
+
+def start_offset(records: list[tuple[float, float | None]]) -> float | None:
+    """The median of stamp - boot over the first records (a corrupt stamp is out-voted)."""
+    offsets = [s - b for s, b in records if b is not None and math.isfinite(s)]
+    return statistics.median(offsets) if offsets else None

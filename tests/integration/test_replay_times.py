@@ -90,7 +90,18 @@ def test_the_log_clock_follows_boot_time_through_a_bad_stamp_and_a_reboot():
     assert clock.time(1000.0, 5.0) == 1000.0
     assert clock.time(1000.1, 5.1) == pytest.approx(1000.1)
     assert clock.time(-4e8, 5.2) == pytest.approx(1000.2)  # a corrupt stamp: boot time rules
-    assert clock.time(1000.3, None) == pytest.approx(1000.2)  # no boot time: the latest time
+    assert clock.time(1000.3, None) == pytest.approx(1000.3)  # no boot time: a plausible stamp
+    assert clock.time(9e12, None) == pytest.approx(1000.3)  # ... or the latest time
     assert clock.time(1010.0, 0.0) == pytest.approx(1010.0)  # reboot: resumes at the stamp
     assert clock.time(3e9, 0.1) == pytest.approx(1010.1)
-    assert clock.jumps == 1
+    assert clock.jumps == 1 and clock.replaced == 3
+
+
+def test_a_clean_log_keeps_its_stamps(clean):
+    """Where every stamp is plausible the time line is the stamps' own (as before)."""
+    data, report = clean
+    first = records(data)[0][0]
+    assert report["stats"]["log_start_s"] == pytest.approx(
+        struct.unpack_from(">Q", data, first)[0] * 1e-6
+    )
+    assert report["stats"]["stamps_replaced"] == 0
