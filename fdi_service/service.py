@@ -39,7 +39,7 @@ TICK_S = 0.1  # heartbeat / periodic telemetry / held-back alert resolution
 # A step is closed by the clock (no later data came) only this long after it is due: a
 # scheduling hiccup of the companion computer must not close steps whose data is on its way
 # (that data would then be late and lost).
-TICK_LAG_S = 0.5
+TICK_LAG_S = 1.0
 LOSS_WINDOW_S = 1.0  # the autopilot's frame loss (sequence gaps) is looked at over this window
 LOSS_SHARE = 0.01  # more of its frames lost than this in a window is reported
 LOSS_REPEAT_S = 10.0  # and reported at most this often (the count covers the whole time)
@@ -227,7 +227,7 @@ class Service:
                 continue
             self._autopilot_alive(now)
             self.autopilot_frames += 1
-            for passed in self.gate.feed(msg):  # a clock jump waits for the stream to confirm
+            for passed in self.gate.feed(msg, now):  # a clock jump waits for the stream to confirm
                 self._to_monitor(passed, now, received)
         bad = self.inbound.stats.bad_crc + self.inbound.stats.bad_frames
         if bad != self._bad_seen and hasattr(self.monitor, "note_frames"):
@@ -372,8 +372,12 @@ class Service:
 
     def _housekeeping(self, now: float) -> None:
         """Steps that time has closed on a silent link, the silence alert, periodic messages."""
-        # While data is still waiting in the socket, it closes the steps, not the clock.
-        steps = [] if getattr(self.source, "backlogged", False) else self._tick_monitor(now)
+        # Steps are closed by the clock only while the autopilot is silent: while its data flows
+        # (or waits in the socket) the data closes them, and a data stream that is merely late
+        # (a busy computer, a simulator faster than real time) loses nothing.
+        quiet = self.last_autopilot_s is not None and now - self.last_autopilot_s >= TICK_LAG_S
+        backlogged = getattr(self.source, "backlogged", False)
+        steps = self._tick_monitor(now) if quiet and not backlogged else []
         for step in steps:
             self._handle_step(step, now, None)
         self._check_silence(now)

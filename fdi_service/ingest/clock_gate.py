@@ -23,6 +23,7 @@ _UINT32_US_WRAP_S = 2**32 * 1e-6  # SERVO_OUTPUT_RAW.time_usec wraps: that is no
 @dataclass
 class _Stream:
     stamp: float
+    wall: float | None = None  # the caller's time when ``stamp`` was accepted
     held: list[tuple[float, Any]] = field(default_factory=list)
 
 
@@ -40,20 +41,24 @@ class ClockGate:
         self.refused = 0  # frames held on a jump the stream did not confirm, then dropped
         self.confirmed = 0  # jumps confirmed (reboots or clock resets)
 
-    def feed(self, msg: Any) -> list[Any]:
-        """The messages to hand on now (none while a jump waits for confirmation)."""
+    def feed(self, msg: Any, now: float | None = None) -> list[Any]:
+        """The messages to hand on now (none while a jump waits for confirmation). ``now``
+        (the caller's clock) lets a stream come back after a silence as long as the silence
+        was: that is a link outage, not a jump."""
         name = msg.get_type()
         stamp = self.stamp(msg, name)
         if stamp is None:
             return [msg]
         stream = self.streams.get(name)
         if stream is None:
-            self.streams[name] = _Stream(stamp)
+            self.streams[name] = _Stream(stamp, now)
             return [msg]
-        if self._fits(stream.stamp, stamp, name):
+        silence = 0.0 if now is None or stream.wall is None else max(0.0, now - stream.wall)
+        if self._fits(stream.stamp, stamp, name, silence):
             self.refused += len(stream.held)  # strays: the old clock goes on
             stream.held.clear()
-            stream.stamp = max(stream.stamp, stamp)
+            if stamp >= stream.stamp:
+                stream.stamp, stream.wall = stamp, now
             return [msg]
         if stream.held and not self._fits(stream.held[-1][0], stamp, name):
             self.refused += len(stream.held)  # the held ones do not agree with each other
@@ -63,12 +68,12 @@ class ClockGate:
             return []
         self.confirmed += 1
         out = [m for _, m in stream.held]
-        stream.stamp = stream.held[-1][0]
+        stream.stamp, stream.wall = stream.held[-1][0], now
         stream.held.clear()
         return out
 
-    def _fits(self, previous: float, stamp: float, name: str) -> bool:
+    def _fits(self, previous: float, stamp: float, name: str, silence: float = 0.0) -> bool:
         step = stamp - previous
         if name == "SERVO_OUTPUT_RAW" and step < -0.5 * _UINT32_US_WRAP_S:
             step += _UINT32_US_WRAP_S
-        return -self.backstep_s <= step <= self.max_gap_s
+        return -self.backstep_s <= step <= self.max_gap_s + silence
