@@ -437,8 +437,8 @@ def _print_flood(rows: list[dict], out: Callable[[str], None]) -> None:
 def _print_memory(r: dict, out: Callable[[str], None]) -> None:
     out(
         f"memory with Rerun save over {r['hours']:g} h of flight (target: flat within 10 MB): "
-        f"growth after warm-up {r['growth_mb_after_warmup']} MB, {r['segments']} segments, "
-        f"RSS by hour {r['rss_mb_by_hour']}"
+        f"growth {r['growth_mb']} MB in all, {r['growth_mb_after_warmup']} MB after the first "
+        f"quarter hour; {r['segments']} segments; RSS (h, MB) {r['rss_mb']}"
     )
 
 

@@ -46,6 +46,9 @@ def test_a_25000_per_second_flood_costs_at_most_one_percent(logs):
 def test_memory_stays_flat_with_rerun_segments(logs):
     folder, _, ok = logs
     figures = rb.memory_figures(ok, 0.2, folder)
+    lines: list[str] = []
+    rb._print_memory(figures, lines.append)  # the script's own line for it
+    assert "after the first quarter hour" in lines[0]
     assert figures["growth_mb_after_warmup"] < 10.0
     assert figures["segments"] == 2  # 12 minutes of flight: cut once at 10 minutes
 
