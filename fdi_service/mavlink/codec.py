@@ -155,10 +155,10 @@ class Codec:
         return out
 
     def _foreign(self, buf: bytearray, pos: int, length: int, n: int) -> bool:
-        """A frame of ids we do not take, whose length leads to the end or to the next marker
-        (so skipping it by its length cannot swallow a good frame)."""
-        end = pos + length
-        if end < n and buf[end] not in (STX_V1, STX_V2):
+        """A frame of ids we do not take that ends the data (a datagram's last frame): skipped
+        by its length without a CRC check, since nothing after it could be swallowed. Inside a
+        stream a false marker's length could cover good frames, so there the CRC decides."""
+        if pos + length != n:
             return False
         system, component = (buf[pos + 5], buf[pos + 6]) if buf[pos] == STX_V2 else (
             buf[pos + 3], buf[pos + 4])  # fmt: skip

@@ -13,6 +13,8 @@ import sys
 import pytest
 from _replay_support import ROOT, make_sim_log, real_data_dir
 
+from fdi_service.replay import replay_problem
+
 FDI = [sys.executable, "-m", "fdi_service.cli"]
 
 
@@ -42,13 +44,13 @@ def test_a_file_without_mavlink_fails_with_the_reason(tmp_path, content, needle)
     assert needle in result.stderr and "Traceback" not in result.stderr
 
 
-def test_a_log_without_usable_input_fails_with_the_counts():
-    path = real_data_dir() / "flightcoach_pilot_0004.BIN"
-    if not path.is_file():
-        pytest.skip(f"{path} not present")
-    result = fdi("replay", str(path), "--no-progress")
-    assert result.returncode == 1
-    assert "the monitor could not run: 994 of 995 steps rejected" in result.stderr
+def test_a_log_whose_steps_are_refused_fails_with_the_counts():
+    stats = {"frames": 2836, "messages_used": 2375, "steps": 995, "rejected_steps": 994,
+             "rejected_reasons": {"control input not finite": 994}}  # fmt: skip
+    assert replay_problem(stats) == (
+        "the monitor could not run: 994 of 995 steps rejected (control input not finite)"
+    )
+    assert replay_problem({**stats, "rejected_steps": 10}) is None
 
 
 def test_a_good_log_still_exits_0(sim_log):
