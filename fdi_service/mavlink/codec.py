@@ -91,6 +91,7 @@ class Codec:
         self.accept_ids = accept_ids
         self._buf = bytearray()
         self._resync_until = 0  # bytes of a CRC-failed frame: later failures inside are not new
+        self._had_leftover = False  # bytes of earlier data were waiting when this feed began
         self._last_seq: dict[tuple[int, int], int] = {}
         self.seq_lost_by: dict[tuple[int, int], int] = {}  # (system, component) -> frames lost
         self.stats = CodecStats()
@@ -108,6 +109,7 @@ class Codec:
         """Decode every complete frame in ``data`` (plus what was buffered); keep the tail."""
         self.stats.bytes_in += len(data)
         buf = self._buf
+        self._had_leftover = bool(buf)
         buf.extend(data)
         out: list[Any] = []
         pos = 0
@@ -155,11 +157,11 @@ class Codec:
         return out
 
     def _foreign(self, buf: bytearray, pos: int, length: int, n: int) -> bool:
-        """A frame of ids we do not take that ends the data (a datagram's last frame): skipped
-        by its length without a CRC check, since nothing after it could be swallowed. Inside a
-        stream a false marker's length could cover good frames, so there the CRC decides."""
-        if pos + length != n:
-            return False
+        """A frame of ids we do not take that is exactly the data fed (one datagram, nothing
+        buffered before it): skipped by its length without a CRC check, since it can cover no
+        other frame. Inside a stream a false marker's length could, so there the CRC decides."""
+        if pos != 0 or length != n or self._had_leftover:
+            return False  # only a whole datagram that is exactly one frame
         system, component = (buf[pos + 5], buf[pos + 6]) if buf[pos] == STX_V2 else (
             buf[pos + 3], buf[pos + 4])  # fmt: skip
         assert self.accept_ids is not None
