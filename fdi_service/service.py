@@ -165,9 +165,9 @@ class Service:
         )
         self.module = module if module is not None else dialect.load()
         if monitor is None:
-            from fdi_service.monitor import Monitor
+            from fdi_service.monitor import make_monitor
 
-            monitor = Monitor(config)
+            monitor = make_monitor(config)  # the RAKF, or the command path of an identified one
         self.monitor = monitor
         self.sinks = list(sinks)
         self.clock = clock

@@ -44,6 +44,12 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument("--config", metavar="FILE", help="TOML file overriding the defaults")
     p.add_argument(
+        "--airframe",
+        metavar="FILE|NAME",
+        help="airframe to monitor (bundled name such as zagi or carbonz, or a file made by "
+        "fdi-service identify); overrides [airframe] name",
+    )
+    p.add_argument(
         "--rerun",
         metavar="spawn|serve|save:PATH|connect[:URL]",
         help="log steps to Rerun: spawn a viewer, serve over gRPC (memory bounded by "
@@ -78,6 +84,8 @@ def add_parser(subparsers: Any) -> None:
 def build_config(args: argparse.Namespace) -> dict[str, Any]:
     """Defaults < --config file < flags."""
     config = load_config(args.config)
+    if getattr(args, "airframe", None):
+        config["airframe"] = {**config.get("airframe", {}), "name": args.airframe}
     link = config.setdefault("link", {})
     outputs = config.setdefault("outputs", {})
     if args.connect is not None:
@@ -153,6 +161,8 @@ async def serve(args: argparse.Namespace, config: dict[str, Any]) -> dict[str, A
 
     module = dialect.load()
     service = Service(config, module=module)
+    if args.rerun and not hasattr(service.monitor.model, "measurement_names"):
+        raise ConfigError("--rerun", args.rerun, "is not available with an identified airframe yet")
     if args.rerun:
         service.sinks.append(rerun_sink(args.rerun, config, service.monitor.model))
     if args.report:

@@ -1,0 +1,105 @@
+"""`fdi-service run --airframe carbonz` live: a real ALFA flight (rudder stuck right at 55.5 s)
+streamed at its own pace over loopback UDP; the ground station gets the STATUSTEXT that names
+the rudder, and the report has the event. Skipped when the shared ALFA flights are absent."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from fdi_service.mavlink import dialect
+from fdi_service.mavlink.codec import Codec
+from fdi_service.mavlink.statustext import StatusTextAssembler
+from tests.integration._replay_support import real_data_dir, records
+
+pytestmark = [pytest.mark.e2e, pytest.mark.network, pytest.mark.slow]
+BIN = Path(sys.executable).parent
+LOG = real_data_dir() / "alfa" / "carbonZ_2018-09-11-15-06-34_1_rudder_right_failure.tlog"
+START_S, END_S = 38.0, 62.0  # 17 s of nominal flight (start-up is 10 s), then the failure
+
+
+def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.skipif(not LOG.exists(), reason=f"{LOG} not present")
+def test_live_identified_airframe_names_the_stuck_rudder(tmp_path):
+    data = LOG.read_bytes()
+    frames = []
+    for offset, length in records(data):
+        stamp = int.from_bytes(data[offset : offset + 8], "big") * 1e-6
+        frames.append((stamp, data[offset + 8 : offset + length]))
+    first = frames[0][0]
+    frames = [(t - first, f) for t, f in frames if START_S <= t - first <= END_S]
+    service_port, gcs = _free_port(), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.2)
+    report = tmp_path / "live.json"
+    service = subprocess.Popen(
+        [
+            str(BIN / "fdi-service"),
+            "run",
+            "--airframe",
+            "carbonz",
+            "--connect",
+            f"udpin:127.0.0.1:{service_port}",
+            "--out",
+            f"udp:127.0.0.1:{gcs.getsockname()[1]}",
+            "--report",
+            str(report),
+            "--duration",
+            str(END_S - START_S + 8),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    )
+    codec, assembler = Codec(dialect.load()), StatusTextAssembler()
+    texts: list[str] = []
+    try:
+        deadline = time.monotonic() + 20
+        seen_heartbeat = False
+        while not seen_heartbeat:  # the service is up when its heartbeat arrives
+            assert time.monotonic() < deadline, "no heartbeat from fdi-service"
+            assert service.poll() is None, service.communicate()[1]
+            with contextlib.suppress(TimeoutError):
+                seen_heartbeat = any(
+                    m.get_type() == "HEARTBEAT" for m in codec.feed(gcs.recv(65536))
+                )
+        sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        origin = time.monotonic() - START_S
+        for stamp, frame in frames:  # at the flight's own pace
+            delay = origin + stamp - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            sender.sendto(frame, ("127.0.0.1", service_port))
+        sender.close()
+        stop = time.monotonic() + 4
+        while time.monotonic() < stop:
+            with contextlib.suppress(TimeoutError):
+                for msg in codec.feed(gcs.recv(65536)):
+                    if msg.get_type() == "STATUSTEXT" and (text := assembler.add(msg)):
+                        texts.append(text[1])
+        _out, err = service.communicate(timeout=30)
+    finally:
+        if service.poll() is None:
+            service.kill()
+        gcs.close()
+    assert service.returncode == 0, err
+    rudder = [t for t in texts if "actuator fault rudder" in t]
+    assert rudder, texts
+    assert "command-path model" in rudder[0]
+    events = json.loads(report.read_text())["events"]
+    isolated = [e for e in events if e["type"] == "isolated"]
+    assert isolated and isolated[0]["channel"] == "rudder"
+    assert not [e for e in events if e["type"] == "detected" and e["channel"] != "rudder"]
