@@ -21,7 +21,7 @@ from fdi_service.estimation.command_path import CommandPathDetector, CommandStep
 from fdi_service.estimation.transitions import Filter
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
 from fdi_service.identification.airframe_file import IdentifiedAirframe
-from fdi_service.identification.logs import PARAMETER_MESSAGES
+from fdi_service.identification.logs import PARAMETER_MESSAGES, parameter
 from fdi_service.identification.servo_map import FUNCTIONS, PART_LABELS
 from fdi_service.identification.signals import SignalGrid
 
@@ -191,15 +191,12 @@ class CommandMonitor:
 
     def _check_parameter(self, msg: Any, kind: str) -> None:
         """A SERVOn_FUNCTION of the log that contradicts the airframe's servo map."""
-        name_field, value_field = PARAMETER_MESSAGES[kind]
-        name = getattr(msg, name_field, "")
-        name = (name.decode(errors="replace") if isinstance(name, bytes) else str(name)).strip()
-        name = name.rstrip("\x00")
+        name, value = parameter(msg, kind)
         if not (name.startswith("SERVO") and name.endswith("_FUNCTION")):
             return
         try:
-            servo, function = int(name[5:-9]), int(getattr(msg, value_field))
-        except (TypeError, ValueError):
+            servo, function = int(name[5:-9]), int(value)
+        except ValueError:  # also a NaN value
             return
         mapped = self.airframe.servo_map.outputs.get(servo)
         found = FUNCTIONS.get(function)
@@ -231,10 +228,8 @@ class CommandMonitor:
         servo_map = self.airframe.servo_map
         out: dict[str, bool] = {}
         for servo in servo_map.servos:
-            part = servo_map.outputs[servo]
-            targets = ("elevator", "aileron") if part.startswith("elevon") else (part,)
-            for target in targets:
-                out[target] = out.get(target, False) or bool(fresh[f"servo{servo}"])
+            for channel in servo_map.channels_of(servo):
+                out[channel] = out.get(channel, False) or bool(fresh[f"servo{servo}"])
         return out
 
     def _decide(self, command: CommandStep) -> tuple[FaultEvent, ...]:

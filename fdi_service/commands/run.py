@@ -83,9 +83,9 @@ def add_parser(subparsers: Any) -> None:
 
 def build_config(args: argparse.Namespace) -> dict[str, Any]:
     """Defaults < --config file < flags."""
-    config = load_config(args.config)
-    if getattr(args, "airframe", None):
-        config["airframe"] = {**config.get("airframe", {}), "name": args.airframe}
+    from fdi_service.commands.replay import with_airframe
+
+    config = with_airframe(load_config(args.config), getattr(args, "airframe", None))
     link = config.setdefault("link", {})
     outputs = config.setdefault("outputs", {})
     if args.connect is not None:
@@ -161,7 +161,9 @@ async def serve(args: argparse.Namespace, config: dict[str, Any]) -> dict[str, A
 
     module = dialect.load()
     service = Service(config, module=module)
-    if args.rerun and not hasattr(service.monitor.model, "measurement_names"):
+    from fdi_service.command_monitor import CommandMonitor
+
+    if args.rerun and isinstance(service.monitor, CommandMonitor):
         raise ConfigError("--rerun", args.rerun, "is not available with an identified airframe yet")
     if args.rerun:
         service.sinks.append(rerun_sink(args.rerun, config, service.monitor.model))

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -66,22 +67,29 @@ def needed_signals(regressors: Sequence[str]) -> tuple[str, ...]:
     return tuple(names)
 
 
+def _column(name: str, current: Mapping[str, Any], lagged: Mapping[str, Any]) -> Any:
+    kind, _, base = name.rpartition(":")
+    if name == "bias":
+        return 1.0
+    if kind == "abs":
+        return np.abs(current.get(base, math.nan))
+    if kind == "lag":
+        return lagged.get(base, math.nan)
+    return current.get(name, math.nan)
+
+
 def regressors(
-    names: Sequence[str], current: Mapping[str, float], lagged: Mapping[str, float]
+    names: Sequence[str], current: Mapping[str, Any], lagged: Mapping[str, Any]
 ) -> np.ndarray:
-    """phi(k) for the regressor ``names`` from this step's and the lagged step's signals."""
-    out = np.empty(len(names))
-    for i, name in enumerate(names):
-        kind, _, base = name.rpartition(":")
-        if name == "bias":
-            out[i] = 1.0
-        elif kind == "abs":
-            out[i] = abs(current.get(base, math.nan))
-        elif kind == "lag":
-            out[i] = lagged.get(base, math.nan)
-        else:
-            out[i] = current.get(name, math.nan)
-    return out
+    """phi for the regressor ``names`` from this step's and the lagged step's signals.
+
+    Floats give phi(k) of one step (the online detector); arrays give one row per step (the
+    identification), so both build exactly the same columns.
+    """
+    columns = [_column(name, current, lagged) for name in names]
+    if all(np.ndim(column) == 0 for column in columns):
+        return np.array(columns, dtype=float)
+    return np.stack(np.broadcast_arrays(*columns), axis=-1).astype(float)
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from fdi_service.estimation.command_path import (
     ChannelModel,
     CommandPathDetector,
     CommandPathModel,
+    regressors,
 )
 
 #: The throttle is tested one-sided: an engine failure gives less thrust, never more.
@@ -46,22 +47,15 @@ class FlightArrays:
 
 
 def regressor_matrix(flight: FlightArrays, names: Sequence[str]) -> np.ndarray:
-    """phi(k) for every step (rows), the same columns as the online detector builds."""
-    columns = []
+    """phi(k) for every step (rows): :func:`regressors` of the online detector on arrays."""
+    lagged = {}
     for name in names:
         kind, _, base = name.rpartition(":")
-        if name == "bias":
-            columns.append(np.ones(len(flight.time_s)))
-        elif kind == "abs":
-            columns.append(np.abs(flight.signals[base]))
-        elif kind == "lag":
+        if kind == "lag":
             values = flight.signals[base]
-            lagged = np.full_like(values, math.nan)
-            lagged[LAG_STEPS:] = values[:-LAG_STEPS]
-            columns.append(lagged)
-        else:
-            columns.append(flight.signals[name])
-    return np.column_stack(columns)
+            lagged[base] = np.full_like(values, math.nan)
+            lagged[base][LAG_STEPS:] = values[:-LAG_STEPS]
+    return regressors(names, flight.signals, lagged)
 
 
 ENVELOPE_QUANTILE = 0.001  # each side; the range is widened by ENVELOPE_WIDEN of its width

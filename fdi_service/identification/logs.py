@@ -26,6 +26,18 @@ class LogError(ValueError):
     """A log that cannot be used for identification; the message says what is missing."""
 
 
+def parameter(msg: Any, kind: str) -> tuple[str, float]:
+    """(name, value) of a PARAM_VALUE or PARM message (names may come as NUL-padded bytes)."""
+    name_field, value_field = PARAMETER_MESSAGES[kind]
+    name = getattr(msg, name_field, "")
+    name = name.decode(errors="replace") if isinstance(name, bytes) else str(name)
+    try:
+        value = float(getattr(msg, value_field, math.nan))
+    except (TypeError, ValueError):
+        value = math.nan
+    return name.rstrip("\x00").strip(), value
+
+
 @dataclass
 class _Collector:
     """Stands where the replay driver expects a monitor: says what to decode, counts frames."""
@@ -84,10 +96,8 @@ def read_log(
             last = time_s
             kind = msg.get_type()
             if kind in PARAMETER_MESSAGES:
-                name_field, value_field = PARAMETER_MESSAGES[kind]
-                name = getattr(msg, name_field, "")
-                name = name.decode(errors="replace") if isinstance(name, bytes) else str(name)
-                parameters[name.rstrip("\x00")] = float(getattr(msg, value_field, math.nan))
+                name, value = parameter(msg, kind)
+                parameters[name] = value
                 continue
             if kind in SERVO_MESSAGES:
                 servos_seen.add(kind)
@@ -127,7 +137,7 @@ def flight_arrays(contents: LogContents, servo_map: ServoMap, name: str) -> Flig
         for channel, value in row.items():
             outputs.setdefault(channel, np.full(len(time_s), math.nan))[k] = value
     for channel in outputs:
-        servos = [s for s in servo_map.servos if _drives(servo_map, s, channel)]
+        servos = [s for s in servo_map.servos if channel in servo_map.channels_of(s)]
         fresh_out[channel] = np.logical_or.reduce([pwm_fresh[s] for s in servos])
     return FlightArrays(
         name=name,
@@ -137,8 +147,3 @@ def flight_arrays(contents: LogContents, servo_map: ServoMap, name: str) -> Flig
         fresh=fresh_out,
         use=np.ones(len(time_s), dtype=bool),
     )
-
-
-def _drives(servo_map: ServoMap, servo: int, channel: str) -> bool:
-    part = servo_map.outputs[servo]
-    return part == channel or (part.startswith("elevon") and channel in ("elevator", "aileron"))

@@ -61,6 +61,11 @@ class ServoMap:
             parts = [p for p in parts if p not in ELEVONS] + ["elevator", "aileron"]
         return tuple(parts)
 
+    def channels_of(self, servo: int) -> tuple[str, ...]:
+        """The command-path channels servo ``servo`` drives (an elevon drives two)."""
+        part = self.outputs[servo]
+        return ("elevator", "aileron") if part in ELEVONS else (part,)
+
     def channel_values(self, pwm: Mapping[int, float]) -> dict[str, float]:
         """PWM per servo -> value per channel (elevons split back into their two commands)."""
         by_part = {self.outputs[s]: float(pwm[s]) for s in self.servos if s in pwm}
