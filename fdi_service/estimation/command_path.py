@@ -161,6 +161,8 @@ class CommandPathDetector:
     def __init__(self, model: CommandPathModel) -> None:
         self.model = model
         self.names = tuple(c.name for c in model.channels)
+        self._thresholds = np.array([c.threshold for c in model.channels])
+        self._frozen_thresholds = np.array([c.frozen_threshold for c in model.channels])
         self._history: list[dict[str, float]] = []
         self._states = [_ChannelState() for _ in model.channels]
         self._ready_s = 0.0
@@ -220,10 +222,11 @@ class CommandPathDetector:
                 findings.append(
                     Finding(channel.name, "frozen", frozen_stat[i], channel.frozen_threshold)
                 )
-        thresholds = np.array([c.threshold for c in model.channels])
-        frozen_thresholds = np.array([c.frozen_threshold for c in model.channels])
+        thresholds = self._thresholds
         with np.errstate(invalid="ignore"):
-            ratios = np.concatenate([residual_stat / thresholds, frozen_stat / frozen_thresholds])
+            ratios = np.concatenate(
+                [residual_stat / thresholds, frozen_stat / self._frozen_thresholds]
+            )
         peak = float(np.nanmax(ratios)) if np.isfinite(ratios).any() else math.nan
         return CommandStep(
             armed, predicted, residual_stat, frozen_stat, tuple(findings), thresholds, peak
