@@ -20,6 +20,12 @@ channel at a time); two tests per channel run on the steps where a servo sample 
   stands more than ``frozen_threshold`` innovation sigmas from the loop's prediction (a surface
   stuck while the loop drives it, a throttle at idle while the loop asks for power).
 
+A third test runs on pairs of outputs the autopilot drives from one command (on ALFA's Carbon Z
+both aileron outputs carry the same PWM in every nominal sample): ``second = gain * first +
+offset`` holds to within sigma, so the two disagreeing in ``pair_samples`` fresh samples in a
+row is a failure of one of them, before the loop's demand has to move. The one named is the
+output that froze while the other moved, else the one further from its own prediction.
+
 Thresholds are set by the identification from the nominal data (max statistic times a margin).
 A detection names the part (the channel with the largest statistic over its threshold) and is
 held: the output of a failed actuator looking normal again is not the fault being gone.
@@ -106,6 +112,18 @@ class ChannelModel:
 
 
 @dataclass(frozen=True)
+class PairModel:
+    """Two outputs driven from one command: ``second = gain * first + offset`` within sigma."""
+
+    first: str
+    second: str
+    gain: float
+    offset: float
+    sigma: float  # us, of the disagreement in nominal flight (PWM quantisation at least)
+    threshold: float = math.inf  # disagreement^2 / sigma^2, in every sample of the window
+
+
+@dataclass(frozen=True)
 class CommandPathModel:
     dt: float
     regressors: tuple[str, ...]
@@ -116,6 +134,8 @@ class CommandPathModel:
     startup_s: float = 5.0  # seconds of complete regressors before the tests are armed
     delay_s: float = 1.0  # the tests compare with b as it was this long ago (see module doc)
     envelope: tuple[tuple[float, float], ...] = ()  # per regressor: the range identified over
+    pairs: tuple[PairModel, ...] = ()
+    pair_samples: int = 2  # fresh samples in a row the pair must disagree in
 
 
 @dataclass(frozen=True)
@@ -152,7 +172,8 @@ class CommandStep:
     frozen_stat: np.ndarray  # gap of a frozen output from the prediction, innovation sigmas
     findings: tuple[Finding, ...]
     thresholds: np.ndarray = field(default_factory=lambda: np.zeros(0))  # residual, per channel
-    peak_ratio: float = math.nan  # largest statistic / its threshold over both tests
+    peak_ratio: float = math.nan  # largest statistic / its threshold over all tests
+    pair_stat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per pair, see PairModel
 
 
 class CommandPathDetector:
@@ -165,6 +186,9 @@ class CommandPathDetector:
         self._frozen_thresholds = np.array([c.frozen_threshold for c in model.channels])
         self._history: list[dict[str, float]] = []
         self._states = [_ChannelState() for _ in model.channels]
+        self._pair_thresholds = np.array([p.threshold for p in model.pairs])
+        self._pair_windows: list[list[float]] = [[] for _ in model.pairs]
+        self._index = {name: i for i, name in enumerate(self.names)}
         self._ready_s = 0.0
         self._time_s = 0.0
         self._mode = math.nan
@@ -196,10 +220,13 @@ class CommandPathDetector:
         if not (np.all(np.isfinite(phi)) and known_mode):
             for state in self._states:  # a gap: the tests start their windows again
                 state.run, state.window = 0, []
+            self._pair_windows = [[] for _ in model.pairs]
             return CommandStep(False, predicted, residual_stat, frozen_stat, ())
         self._ready_s += model.dt
-        armed = self._ready_s >= model.startup_s and self._inside(phi)
+        started = self._ready_s >= model.startup_s
+        armed = started and self._inside(phi)
         findings = []
+        departure = np.full(n, math.nan)  # fresh samples: (y - prediction) in innovation sigmas
         for i, (channel, state) in enumerate(zip(model.channels, self._states, strict=True)):
             y = outputs.get(channel.name, math.nan)
             base = float(channel.theta @ phi)
@@ -211,7 +238,9 @@ class CommandPathDetector:
             predicted[i] = base + state.bias
             if not (fresh.get(channel.name, False) and math.isfinite(y)):
                 continue
-            residual_stat[i], frozen_stat[i] = self._update(channel, state, y, predicted[i], base)
+            residual_stat[i], frozen_stat[i], departure[i] = self._update(
+                channel, state, y, predicted[i], base
+            )
             if not armed:
                 continue
             if residual_stat[i] > channel.threshold:
@@ -222,15 +251,60 @@ class CommandPathDetector:
                 findings.append(
                     Finding(channel.name, "frozen", frozen_stat[i], channel.frozen_threshold)
                 )
+        pair_stat = self._pair_tests(outputs, departure)
+        if started:  # the pair's relation is the mixer's, valid outside the fitted envelope too
+            findings.extend(self._pair_findings(pair_stat, departure))
         thresholds = self._thresholds
         with np.errstate(invalid="ignore"):
             ratios = np.concatenate(
-                [residual_stat / thresholds, frozen_stat / self._frozen_thresholds]
+                [
+                    residual_stat / thresholds,
+                    frozen_stat / self._frozen_thresholds,
+                    pair_stat / self._pair_thresholds,
+                ]
             )
         peak = float(np.nanmax(ratios)) if np.isfinite(ratios).any() else math.nan
         return CommandStep(
-            armed, predicted, residual_stat, frozen_stat, tuple(findings), thresholds, peak
+            armed,
+            predicted,
+            residual_stat,
+            frozen_stat,
+            tuple(findings),
+            thresholds,
+            peak,
+            pair_stat,
         )
+
+    def _pair_tests(self, outputs: Mapping[str, float], departure: np.ndarray) -> np.ndarray:
+        """Per pair with both samples fresh: the smallest disagreement^2/sigma^2 of the window."""
+        stats = np.full(len(self.model.pairs), math.nan)
+        for j, pair in enumerate(self.model.pairs):
+            first, second = self._index[pair.first], self._index[pair.second]
+            if not (np.isfinite(departure[first]) and np.isfinite(departure[second])):
+                continue
+            gap = outputs[pair.second] - (pair.gain * outputs[pair.first] + pair.offset)
+            window = self._pair_windows[j]
+            window.append((gap / pair.sigma) ** 2)
+            if len(window) > self.model.pair_samples:
+                window.pop(0)
+            if len(window) == self.model.pair_samples:
+                stats[j] = min(window)
+        return stats
+
+    def _pair_findings(self, pair_stat: np.ndarray, departure: np.ndarray) -> list[Finding]:
+        findings = []
+        for pair, stat in zip(self.model.pairs, pair_stat, strict=True):
+            if not stat > pair.threshold:
+                continue
+            first, second = self._index[pair.first], self._index[pair.second]
+            frozen = [self._states[i].run >= 2 for i in (first, second)]
+            if frozen[0] != frozen[1]:  # one output froze while the other still moves
+                failed = pair.first if frozen[0] else pair.second
+            else:  # the one further from its own prediction
+                further = abs(departure[first]) > abs(departure[second])
+                failed = pair.first if further else pair.second
+            findings.append(Finding(failed, "pair", float(stat), pair.threshold))
+        return findings
 
     def _inside(self, phi: np.ndarray) -> bool:
         """Within the envelope the model was identified over (outside it, no test judges)."""
@@ -249,8 +323,9 @@ class CommandPathDetector:
 
     def _update(
         self, channel: ChannelModel, state: _ChannelState, y: float, predicted: float, base: float
-    ) -> tuple[float, float]:
-        """One fresh sample: the scalar Kalman update of b and both test statistics.
+    ) -> tuple[float, float, float]:
+        """One fresh sample: the scalar Kalman update of b, both test statistics and how far the
+        output stands from the loop's prediction (in innovation sigmas, for naming a pair's part).
 
         While the output repeats itself, b is held: a frozen output says nothing new about the
         loop's integrators, and letting b follow it would explain a stuck actuator away. The
@@ -282,4 +357,4 @@ class CommandPathDetector:
             gap = min(gap, 0.0)
         state.run_sum = state.run_sum + gap * gap if repeated else 0.0
         frozen = state.run_sum if state.run >= self.model.frozen_samples else 0.0
-        return float(sum(state.window)), frozen
+        return float(sum(state.window)), frozen, delayed / math.sqrt(delayed_variance)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from fdi_service.config import ConfigError
-from fdi_service.estimation.command_path import ChannelModel, CommandPathModel
+from fdi_service.estimation.command_path import ChannelModel, CommandPathModel, PairModel
 from fdi_service.identification.servo_map import ServoMap, ServoMapError, servo_map_from_table
 
 FORMAT = "identified"
@@ -135,6 +135,18 @@ def airframe_document(
                 }
                 for c in model.channels
             ],
+            "pair_samples": model.pair_samples,
+            "pair": [
+                {
+                    "first": p.first,
+                    "second": p.second,
+                    "gain": p.gain,
+                    "offset_us": p.offset,
+                    "sigma_us": p.sigma,
+                    "threshold": p.threshold,
+                }
+                for p in model.pairs
+            ],
         },
         "fit": dict(fit),
     }
@@ -164,6 +176,28 @@ def _envelope(cp: Mapping[str, Any], count: int) -> tuple[tuple[float, float], .
             "command_path.envelope", len(pairs), f"needs {count} [low, high] pairs, low <= high"
         )
     return tuple((float(a), float(b)) for a, b in pairs)
+
+
+def _pairs(cp: Mapping[str, Any], channels: set[str]) -> tuple[PairModel, ...]:
+    """The optional [[command_path.pair]] tables (files without them: no pair test)."""
+    pairs = []
+    for i, table in enumerate(cp.get("pair", [])):
+        where = f"command_path.pair[{i}]."
+        first, second = _need(table, "first", where, str), _need(table, "second", where, str)
+        for key, name in (("first", first), ("second", second)):
+            if name not in channels:
+                raise ConfigError(f"{where}{key}", name, "is not a command_path.channel")
+        pairs.append(
+            PairModel(
+                first=first,
+                second=second,
+                gain=_number(table, "gain", where),
+                offset=_number(table, "offset_us", where),
+                sigma=_number(table, "sigma_us", where, positive=True),
+                threshold=_number(table, "threshold", where, positive=True),
+            )
+        )
+    return tuple(pairs)
 
 
 def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
@@ -216,6 +250,10 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
         startup_s=_number(cp, "startup_s", "command_path."),
         delay_s=_number(cp, "delay_s", "command_path.", positive=True),
         envelope=_envelope(cp, len(regressors)),
+        pairs=_pairs(cp, {c.name for c in channels}),
+        pair_samples=int(_number(cp, "pair_samples", "command_path.", positive=True))
+        if "pair_samples" in cp
+        else 2,
     )
     return IdentifiedAirframe(
         name=str(doc.get("name", "")),

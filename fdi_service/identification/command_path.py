@@ -10,6 +10,7 @@ statistic seen, times a margin, so nominal flight raises no alarm with that marg
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -22,6 +23,7 @@ from fdi_service.estimation.command_path import (
     ChannelModel,
     CommandPathDetector,
     CommandPathModel,
+    PairModel,
     regressors,
 )
 
@@ -140,13 +142,51 @@ def _noise_split(runs: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[float, 
     return math.sqrt(sigma2), max(math.sqrt(q2), 1e-3)
 
 
-def run_detector(model: CommandPathModel, flight: FlightArrays) -> tuple[np.ndarray, np.ndarray]:
-    """Residual and frozen statistics of every channel at every step (NaN where untested)."""
+@dataclass(frozen=True)
+class DetectorRun:
+    """The online detector's statistics at every step of one flight (NaN where untested)."""
+
+    residual: np.ndarray  # steps x channels
+    frozen: np.ndarray  # steps x channels
+    pair: np.ndarray  # steps x pairs
+
+
+PAIR_SIGMA_FLOOR_US = 1.0  # PWM is whole microseconds: a rounding step between the two outputs
+PAIR_MAX_RELATIVE_RMS = 0.05  # a pair disagrees by under 5 % of the outputs' own motion
+PAIR_MIN_SAMPLES = 100
+
+
+def fit_pairs(flights: Sequence[FlightArrays], channels: Sequence[str]) -> tuple[PairModel, ...]:
+    """Outputs the autopilot drives from one command: ``second = gain * first + offset`` (least
+    squares) with a disagreement under PAIR_MAX_RELATIVE_RMS of the second's spread."""
+    pairs = []
+    for first, second in itertools.combinations(channels, 2):
+        xs, ys = [], []
+        for flight in flights:
+            x, y = flight.outputs[first], flight.outputs[second]
+            ok = flight.use & flight.fresh[first] & flight.fresh[second]
+            ok &= np.isfinite(x) & np.isfinite(y)
+            xs.append(x[ok])
+            ys.append(y[ok])
+        x, y = np.concatenate(xs), np.concatenate(ys)
+        if len(y) < PAIR_MIN_SAMPLES or min(x.std(), y.std()) < SIGMA_FLOOR_US:
+            continue
+        design = np.column_stack([x, np.ones_like(x)])
+        (gain, offset), *_ = scipy.linalg.lstsq(design, y)
+        rms = float(np.std(y - design @ (gain, offset)))
+        if rms <= PAIR_MAX_RELATIVE_RMS * float(y.std()):
+            sigma = max(rms, PAIR_SIGMA_FLOOR_US)
+            pairs.append(PairModel(first, second, float(gain), float(offset), sigma))
+    return tuple(pairs)
+
+
+def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
+    """Run the online detector over a flight, as the monitor would."""
     detector = CommandPathDetector(model)
     names = tuple(flight.signals)
     n, m = len(flight.time_s), len(model.channels)
-    residual = np.full((n, m), math.nan)
-    frozen = np.full((n, m), math.nan)
+    untested = lambda columns: np.full((n, columns), math.nan)  # noqa: E731
+    run = DetectorRun(untested(m), untested(m), untested(len(model.pairs)))
     for k in range(n):
         if not flight.use[k]:
             if k and flight.use[k - 1]:
@@ -157,8 +197,10 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> tuple[np.ndar
         fresh = {c: bool(flight.fresh[c][k]) for c in flight.fresh}
         step = detector.step(signals, outputs, fresh)
         if step.observable:
-            residual[k], frozen[k] = step.residual_stat, step.frozen_stat
-    return residual, frozen
+            run.residual[k], run.frozen[k] = step.residual_stat, step.frozen_stat
+        if step.pair_stat.size:
+            run.pair[k] = step.pair_stat
+    return run
 
 
 RESIDUAL_TEST_MAX_RATIO = 2.0
@@ -191,11 +233,14 @@ def calibrate(
     multi_step_rms = multi_step_rms or {}
     floor_residual = float(chdtri(model.window, 1e-6))
     floor_frozen = float(chdtri(model.frozen_samples - 1, 1e-6))
+    floor_pair = float(chdtri(1, 1e-6))  # each sample of the pair's window on its own
     peaks = np.zeros((2, len(model.channels)))
+    pair_peaks = np.zeros(len(model.pairs))
     for flight in flights:
-        residual, frozen = run_detector(model, flight)
-        peaks[0] = np.fmax(peaks[0], np.nanmax(np.nan_to_num(residual, nan=0.0), axis=0))
-        peaks[1] = np.fmax(peaks[1], np.nanmax(np.nan_to_num(frozen, nan=0.0), axis=0))
+        run = run_detector(model, flight)
+        peaks[0] = np.fmax(peaks[0], _peak(run.residual))
+        peaks[1] = np.fmax(peaks[1], _peak(run.frozen))
+        pair_peaks = np.fmax(pair_peaks, _peak(run.pair))
     channels, figures = [], {}
     for i, channel in enumerate(model.channels):
         threshold = max(residual_margin * peaks[0, i], floor_residual)
@@ -207,4 +252,19 @@ def calibrate(
             "nominal_peak_residual": float(peaks[0, i]),
             "nominal_peak_frozen_sigma": float(peaks[1, i]),
         }
-    return replace(model, channels=tuple(channels)), figures
+    pairs = []
+    for pair, peak in zip(model.pairs, pair_peaks, strict=True):
+        pairs.append(replace(pair, threshold=max(margin * float(peak), floor_pair)))
+        figures[pair_label(pair)] = {"nominal_peak_pair": float(peak)}
+    return replace(model, channels=tuple(channels), pairs=tuple(pairs)), figures
+
+
+def pair_label(pair: PairModel) -> str:
+    return f"{pair.first}+{pair.second}"
+
+
+def _peak(statistics: np.ndarray) -> np.ndarray:
+    """Per column, the largest statistic (0 where none was tested)."""
+    if statistics.shape[0] == 0:
+        return np.zeros(statistics.shape[1])
+    return np.nanmax(np.nan_to_num(statistics, nan=0.0), axis=0)

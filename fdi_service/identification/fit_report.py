@@ -92,5 +92,10 @@ def format_report(report: dict[str, Any]) -> str:
             f"{c['heldout_one_step_rms_us']:10.1f} {c[f'heldout_{HORIZON}_step_rms_us']:11.1f} "
             + (f"{c['threshold']:10.1f}" if c["threshold"] is not None else f"{'off':>10s}")
         )
+    for pair in report.get("pairs", []):
+        lines.append(
+            f"  pair: {pair['second']} = {pair['gain']:g} x {pair['first']} "
+            f"{pair['offset_us']:+g} us within {pair['sigma_us']:g} us (driven by one command)"
+        )
     lines += [f"  warning: {w}" for w in report["warnings"]]
     return "\n".join(lines)

@@ -26,7 +26,9 @@ from fdi_service.identification.command_path import (
     calibrate,
     envelope,
     fit_channel,
+    fit_pairs,
     in_modes,
+    pair_label,
     regressor_matrix,
 )
 from fdi_service.identification.fit_report import HORIZON
@@ -228,6 +230,18 @@ def identify(
                 f"{channel.name}: held-out {HORIZON}-step error is over "
                 f"{RESIDUAL_TEST_MAX_RATIO:g} x sqrt(2) sigma: only the frozen-output test runs"
             )
+    report["pairs"] = [
+        {
+            "first": pair.first,
+            "second": pair.second,
+            "gain": round(pair.gain, 4),
+            "offset_us": round(pair.offset, 2),
+            "sigma_us": round(pair.sigma, 2),
+            "threshold": round(pair.threshold, 2),
+            **peaks[pair_label(pair)],
+        }
+        for pair in model.pairs
+    ]
     provenance = {
         "created": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "tool": "fdi-service identify",
@@ -269,6 +283,7 @@ def _fit(
         regressors=REGRESSORS,
         envelope=envelope(flights, REGRESSORS),
         channels=tuple(fitted),
+        pairs=fit_pairs(flights, channels),
         modes=modes,
         window=options.window,
         frozen_samples=options.frozen_samples,

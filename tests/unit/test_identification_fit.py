@@ -4,6 +4,7 @@ quiet on nominal data; the airframe file round-trips and refuses another schema.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 
 import numpy as np
@@ -25,6 +26,7 @@ from fdi_service.identification.command_path import (
     FlightArrays,
     calibrate,
     fit_channel,
+    fit_pairs,
     run_detector,
 )
 from fdi_service.identification.servo_map import parse_servo_map
@@ -98,18 +100,76 @@ def test_detector_is_quiet_on_unseen_nominal_flight_and_finds_a_stuck_output():
     train = [_flight(seed)[0] for seed in (1, 2, 3)]
     model = _model(train)
     nominal, _ = _flight(4)
-    residual, frozen = run_detector(model, nominal)
+    run = run_detector(model, nominal)
     channel = model.channels[0]
-    assert np.nanmax(residual) < channel.threshold
-    assert np.nanmax(frozen) < channel.frozen_threshold
+    assert np.nanmax(run.residual) < channel.threshold
+    assert np.nanmax(run.frozen) < channel.frozen_threshold
     stuck, _ = _flight(5, stuck_from=3000)
-    residual, frozen = run_detector(model, stuck)
+    run = run_detector(model, stuck)
+    residual, frozen = run.residual, run.frozen
     hits = np.flatnonzero(
         (np.nan_to_num(residual[:, 0]) > channel.threshold)
         | (np.nan_to_num(frozen[:, 0]) > channel.frozen_threshold)
     )
     assert hits.size and hits[0] >= 3000
     assert (hits[0] - 3000) * DT < 3.0  # found within 3 s of sticking
+
+
+def _two_ailerons(seed: int, stuck: str | None = None, stuck_from: int = 3000):
+    """Both aileron outputs from one roll command (same PWM), one of them stuck at 1500."""
+    flight, _ = _flight(seed)
+    aileron = flight.outputs.pop("aileron")
+    fresh = flight.fresh.pop("aileron")
+    for side in ("aileron_left", "aileron_right"):
+        flight.outputs[side] = aileron.copy()
+        flight.fresh[side] = fresh
+    if stuck:
+        flight.outputs[stuck][stuck_from:] = 1500.0
+    return flight
+
+
+def _pair_model(flights) -> CommandPathModel:
+    sides = ("aileron_left", "aileron_right")
+    channels = tuple(fit_channel(flights, side, REGRESSORS, DT)[0] for side in sides)
+    model = CommandPathModel(
+        DT, REGRESSORS, channels, modes=(10,), startup_s=5.0, pairs=fit_pairs(flights, sides)
+    )
+    return calibrate(model, flights, margin=1.5, residual_margin=3.0)[0]
+
+
+def _first_pair_finding(model: CommandPathModel, flight: FlightArrays):
+    detector = CommandPathDetector(model)
+    for k in range(len(flight.time_s)):
+        signals = {name: float(values[k]) for name, values in flight.signals.items()}
+        outputs = {c: float(v[k]) for c, v in flight.outputs.items()}
+        fresh = {c: bool(v[k]) for c, v in flight.fresh.items()}
+        pair = [f for f in detector.step(signals, outputs, fresh).findings if f.test == "pair"]
+        if pair:
+            return k, pair[0].channel
+    return None, None
+
+
+def test_outputs_driven_by_one_command_are_found_and_a_side_that_sticks_is_named():
+    train = [_two_ailerons(seed) for seed in (1, 2)]
+    pairs = fit_pairs(train, ("aileron_left", "aileron_right"))
+    assert len(pairs) == 1
+    pair = pairs[0]
+    assert (pair.gain, pair.offset, pair.sigma) == pytest.approx((1.0, 0.0, 1.0), abs=1e-6)
+    model = _pair_model(train)
+    assert _first_pair_finding(model, _two_ailerons(4)) == (None, None)  # unseen nominal
+    for side in ("aileron_left", "aileron_right"):
+        step, named = _first_pair_finding(model, _two_ailerons(5, stuck=side))
+        assert named == side
+        assert step >= 3000 and (step - 3000) * DT < 1.5  # two or three fresh samples
+
+
+def test_outputs_that_do_not_follow_each_other_are_no_pair():
+    flight = _two_ailerons(1)
+    rng = np.random.default_rng(0)
+    flight.outputs["aileron_right"] = flight.outputs["aileron_right"] + np.round(
+        rng.normal(0.0, 8.0, len(flight.time_s))
+    )
+    assert fit_pairs([flight], ("aileron_left", "aileron_right")) == ()
 
 
 def test_detector_is_not_armed_outside_its_modes():
@@ -143,6 +203,23 @@ def test_airframe_file_round_trips_through_toml():
     assert again.channels[0].threshold == pytest.approx(model.channels[0].threshold, rel=1e-8)
     assert loaded.servo_map.outputs == {5: "aileron"}
     assert loaded.provenance["logs"][0]["log"] == "a.tlog"
+
+
+def test_airframe_file_round_trips_its_pairs():
+    model = _pair_model([_two_ailerons(1)])
+    doc = _document(model)
+    doc["servos"] = {"5": "aileron_left", "6": "aileron_right"}
+    loaded = load_identified(tomllib.loads(to_toml(doc)), "test.toml").command_path
+    assert loaded.pair_samples == model.pair_samples
+    (again,), (pair,) = loaded.pairs, model.pairs
+    assert (again.first, again.second) == (pair.first, pair.second)
+    numbers = ("gain", "offset", "sigma", "threshold")
+    assert [getattr(again, k) for k in numbers] == pytest.approx(
+        [getattr(pair, k) for k in numbers], rel=1e-8, abs=1e-9
+    )
+    del doc["command_path"]["pair"][0]["second"]
+    with pytest.raises(ConfigError, match=re.escape("pair[0].second")):
+        load_identified(tomllib.loads(to_toml(doc)), "test.toml")
 
 
 def test_another_schema_or_a_mismatched_map_is_refused():
