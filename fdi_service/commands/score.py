@@ -65,7 +65,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     config = with_airframe(load_config(args.config), args.airframe)
     try:
-        monitors = _leave_one_out(flights, args, config) if args.leave_one_out else None
+        monitors, approaches = (
+            _leave_one_out(flights, args, config) if args.leave_one_out else (None, None)
+        )
     except (IdentifyError, ServoMapError) as exc:
         print(f"fdi-service score: {exc}", file=sys.stderr)
         return 2
@@ -78,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"fdi-service score: {exc}", file=sys.stderr)
             return 1
         scores.append(score_flight(result.report, truth, args.window))
+        if approaches:  # how near the unseen flight's nominal part came to a false alarm
+            scores[-1]["closest_approach"] = approaches[i]
     summary = summarise(scores, args.window)
     if args.json:
         print(json.dumps({"flights": scores, "summary": summary}, indent=2, allow_nan=False))
@@ -88,16 +92,11 @@ def run(args: argparse.Namespace) -> int:
 
 def _leave_one_out(
     flights: list[tuple[Path, dict[str, Any]]], args: argparse.Namespace, config: dict[str, Any]
-) -> list[Any]:
+) -> tuple[list[Any], list[dict[str, Any] | None]]:
+    """A monitor per flight identified without it, and each flight's closest approach."""
     from fdi_service.command_monitor import CommandMonitor
-    from fdi_service.identification.airframe_file import load_identified
-    from fdi_service.identification.identify import (
-        IdentifyOptions,
-        Inputs,
-        LogSpec,
-        identify,
-        read_inputs,
-    )
+    from fdi_service.identification.identify import IdentifyOptions, LogSpec, read_inputs
+    from fdi_service.identification.leave_one_out import airframes_without_each, closest_approach
     from fdi_service.identification.servo_map import parse_servo_map
 
     options = IdentifyOptions.from_config(config.get("identify"))
@@ -107,14 +106,10 @@ def _leave_one_out(
         specs.append(LogSpec(path, ((0.0, float(onset)),) if onset else ()))
     servo_map = parse_servo_map(args.servos) if args.servos else None
     inputs = read_inputs(specs, servo_map, options.dt)
-    monitors = []
-    for i in range(len(flights)):
-        others = Inputs(
-            [f for j, f in enumerate(inputs.flights) if j != i],
-            inputs.servo_map,
-            [s for j, s in enumerate(inputs.sources) if j != i],
-        )
-        doc, _ = identify(others, options, name=f"without-{flights[i][0].stem}")
-        airframe = load_identified(doc, f"leave-one-out fold {i}")
-        monitors.append(CommandMonitor(airframe, config.get("ingest")))
-    return monitors
+    airframes = airframes_without_each(inputs, options)
+    monitors = [CommandMonitor(airframe, config.get("ingest")) for airframe in airframes]
+    approaches = [
+        closest_approach(airframe.command_path, flight, options)
+        for airframe, flight in zip(airframes, inputs.flights, strict=True)
+    ]
+    return monitors, approaches

@@ -97,7 +97,18 @@ def summarise(flights: Sequence[Mapping[str, Any]], window_s: float) -> dict[str
         "channel_accuracy": ratio(sum(f["part_right"] for f in detected), len(detected)),
         "side_accuracy": ratio(sum(sides), len(sides)),
         "flight_hours": round(hours, 4),
+        **_closest(flights),
     }
+
+
+def _closest(flights: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """The flight whose nominal part came nearest to a threshold (leave-one-out only)."""
+    approaches = [
+        {**f["closest_approach"], "log": f["log"]} for f in flights if f.get("closest_approach")
+    ]
+    if not approaches:
+        return {}
+    return {"closest_approach": max(approaches, key=lambda a: a["ratio"])}
 
 
 def format_scores(flights: Sequence[Mapping[str, Any]], summary: Mapping[str, Any]) -> str:
@@ -119,6 +130,13 @@ def format_scores(flights: Sequence[Mapping[str, Any]], summary: Mapping[str, An
             f"{f['false_alarms']}"
         )
     s = summary
+    closest = s.get("closest_approach")
+    if closest:
+        lines.append(
+            f"  closest nominal approach to a threshold: {closest['ratio']:.2f} of it "
+            f"({closest['test']} test, {closest['channel']}, {closest['time_s']:.1f} s into "
+            f"{str(closest['log']).rsplit('/', 1)[-1]}); 1.00 would be a false alarm"
+        )
     lines.append(
         f"  recall {num(s['recall'], '.3f')} within {s['window_s']:g} s "
         f"({s['detected']}/{s['failures']}), mean delay {num(s['mean_delay_s'])} s, max "

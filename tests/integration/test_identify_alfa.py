@@ -92,11 +92,17 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
         assert mine["name"] == theirs["name"]
         np.testing.assert_allclose(mine["theta"], theirs["theta"], rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose(mine["threshold"], theirs["threshold"], rtol=1e-6)
+    assert [(p["first"], p["second"]) for p in rebuilt["pair"]] == [
+        ("aileron_left", "aileron_right")
+    ]
     scored = fdi("score", str(ALFA), "--leave-one-out", "--servos", SERVOS, "--json")
     assert scored.returncode == 0, scored.stderr
     summary = json.loads(scored.stdout)["summary"]
-    # README figures (measured 2026-12-16): recall 1.0 within 5 s, precision 1.0, part 1.0.
+    # README figures (measured 2026-12-16): recall 1.0 within 5 s, mean 1.34 s, precision 1.0,
+    # part 1.0; the closest nominal approach 0.81 of a threshold.
     assert summary["recall"] >= 0.9
+    assert summary["mean_delay_s"] <= 1.5
+    assert 0.0 < summary["closest_approach"]["ratio"] < 1.0
     assert summary["precision"] == 1.0
     assert summary["channel_accuracy"] >= 0.9
     assert summary["side_accuracy"] == 1.0

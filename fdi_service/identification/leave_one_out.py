@@ -1,0 +1,59 @@
+"""Leave-one-out: each flight against an airframe identified without it, and how near that
+flight's nominal part came to a threshold (its margin against a false alarm)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from fdi_service.estimation.command_path import CommandPathModel
+from fdi_service.identification.airframe_file import IdentifiedAirframe, load_identified
+from fdi_service.identification.command_path import FlightArrays, in_modes, run_detector
+from fdi_service.identification.identify import IdentifyOptions, Inputs, identify, in_flight
+
+
+def airframes_without_each(inputs: Inputs, options: IdentifyOptions) -> list[IdentifiedAirframe]:
+    """Fold i: identified from every flight's nominal data but flight i's."""
+    airframes = []
+    for i, flight in enumerate(inputs.flights):
+        others = Inputs(
+            [f for j, f in enumerate(inputs.flights) if j != i],
+            inputs.servo_map,
+            [s for j, s in enumerate(inputs.sources) if j != i],
+        )
+        doc, _ = identify(others, options, name=f"without-{flight.name}")
+        airframes.append(load_identified(doc, f"leave-one-out fold {i}"))
+    return airframes
+
+
+def closest_approach(
+    model: CommandPathModel, flight: FlightArrays, options: IdentifyOptions
+) -> dict[str, Any] | None:
+    """The largest statistic / threshold over the flight's nominal part, with its test, part and
+    time: 1.0 would have been a false alarm."""
+    flight = flight.select(in_flight(flight, options))
+    flight = flight.select(in_modes(flight, model.modes))
+    run = run_detector(model, flight)
+    tests = {
+        "residual": (run.residual, [c.threshold for c in model.channels], model.channels),
+        "frozen": (run.frozen, [c.frozen_threshold for c in model.channels], model.channels),
+        "pair": (run.pair, [p.threshold for p in model.pairs], model.pairs),
+    }
+    best: dict[str, Any] | None = None
+    for test, (statistics, thresholds, parts) in tests.items():
+        if not statistics.size:
+            continue
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.nan_to_num(statistics / np.asarray(thresholds), nan=0.0, posinf=0.0)
+        step, column = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+        if best is None or ratio[step, column] > best["ratio"]:
+            part = parts[column]
+            best = {
+                "ratio": round(float(ratio[step, column]), 3),
+                "test": test,
+                "channel": getattr(part, "name", None) or f"{part.first}+{part.second}",
+                "time_s": round(float(flight.time_s[step]), 1),
+            }
+    return best if best and not math.isnan(best["ratio"]) else None
