@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -80,6 +81,8 @@ class CommandMonitorStep:
     missing: tuple[str, ...] = ()
     stale: tuple[str, ...] = ()
     restart: str | None = None
+    outputs: tuple[float, ...] = ()  # per command-path channel, the servo output (us)
+    signals: Mapping[str, float] = field(default_factory=dict)  # the grid's signals by name
 
 
 @dataclass
@@ -187,7 +190,14 @@ class CommandMonitor:
             events=events,
             missing=missing,
         )
-        return CommandMonitorStep(grid_step.time_s, result, grid_step.time_s, missing)
+        return CommandMonitorStep(
+            grid_step.time_s,
+            result,
+            grid_step.time_s,
+            missing,
+            outputs=tuple(float(outputs.get(c, math.nan)) for c in self.channels),
+            signals=signals,
+        )
 
     def _check_parameter(self, msg: Any, kind: str) -> None:
         """A SERVOn_FUNCTION of the log that contradicts the airframe's servo map."""

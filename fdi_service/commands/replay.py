@@ -45,7 +45,6 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fdi_service.command_monitor import CommandMonitor
     from fdi_service.monitor import make_monitor
 
     if not args.log.is_file():
@@ -57,21 +56,10 @@ def run(args: argparse.Namespace) -> int:
     config = with_airframe(load_config(args.config), getattr(args, "airframe", None))
     monitor = make_monitor(config)
     sink = None
-    if args.rrd is not None and isinstance(monitor, CommandMonitor):
-        print("fdi-service replay: --rrd is not available with an identified airframe yet")
-        return 2
     if args.rrd is not None:
-        from fdi_service.outputs.rerun_log import RerunLogger
+        from fdi_service.outputs.rerun_log import rerun_logger_for
 
-        model = monitor.model
-        sink = RerunLogger.from_config(
-            config.get("rerun"),
-            save=args.rrd,
-            channels=model.measurement_names,
-            inputs=model.input_names,
-            states=model.state_names,
-            H=model.H,
-        )
+        sink = rerun_logger_for(monitor, config.get("rerun"), save=args.rrd)
     progress = None if args.no_progress or not sys.stderr.isatty() else ProgressBar(sys.stderr)
     try:
         result = replay_log(

@@ -139,20 +139,11 @@ def rerun_options(option: str) -> dict[str, Any]:
     raise ConfigError("--rerun", option, "must be spawn, serve, save:PATH or connect[:URL]")
 
 
-def rerun_sink(option: str, config: dict[str, Any], model: Any) -> _RerunSink:
-    """A step sink for ``--rerun`` (fdi_service.outputs.rerun_log)."""
-    kwargs = rerun_options(option)
-    from fdi_service.outputs.rerun_log import RerunLogger
+def rerun_sink(option: str, config: dict[str, Any], monitor: Any) -> _RerunSink:
+    """A step sink for ``--rerun`` (fdi_service.outputs.rerun_log) fitting the monitor."""
+    from fdi_service.outputs.rerun_log import rerun_logger_for
 
-    logger = RerunLogger.from_config(
-        config.get("rerun"),
-        channels=model.measurement_names,
-        inputs=model.input_names,
-        states=model.state_names,
-        H=model.H,
-        **kwargs,
-    )
-    return _RerunSink(logger)
+    return _RerunSink(rerun_logger_for(monitor, config.get("rerun"), **rerun_options(option)))
 
 
 async def serve(args: argparse.Namespace, config: dict[str, Any]) -> dict[str, Any]:
@@ -161,12 +152,8 @@ async def serve(args: argparse.Namespace, config: dict[str, Any]) -> dict[str, A
 
     module = dialect.load()
     service = Service(config, module=module)
-    from fdi_service.command_monitor import CommandMonitor
-
-    if args.rerun and isinstance(service.monitor, CommandMonitor):
-        raise ConfigError("--rerun", args.rerun, "is not available with an identified airframe yet")
     if args.rerun:
-        service.sinks.append(rerun_sink(args.rerun, config, service.monitor.model))
+        service.sinks.append(rerun_sink(args.rerun, config, service.monitor))
     if args.report:
         service.sinks.append(EventReport(args.report, service.summary))
     stop = asyncio.Event()

@@ -136,7 +136,7 @@ class RerunLogger:
         self.H = np.eye(len(self.channels), len(self.states)) if H is None else np.asarray(H)
         self.rec = rr.RecordingStream(self.config.application_id)
         self.rec.set_log_time_enabled(False)  # log time is not data time in a replay
-        self.blueprint = default_blueprint(self.channels)
+        self.blueprint = self._blueprint()
         self.serve_url: str | None = None
         self.save = None if save is None else Path(save)
         self.segments: list[Path] = []  # .rrd files written so far (the last one open)
@@ -155,6 +155,9 @@ class RerunLogger:
     def from_config(cls, section: Mapping[str, Any] | None, **kwargs: Any) -> RerunLogger:
         config = section_to_dataclass(RerunConfig, dict(section or {}), "rerun")
         return cls(config, **kwargs)
+
+    def _blueprint(self) -> rrb.Blueprint:
+        return default_blueprint(self.channels)
 
     # ----------------------------------------------------------------- sinks
     def _set_sinks(self, save: Any, spawn: bool, serve: bool, connect: str | None) -> None:
@@ -235,14 +238,7 @@ class RerunLogger:
     def log_step(self, monitor_step: Any) -> None:
         """Buffer one step's series; events and state changes go out at once."""
         result = monitor_step.step
-        if self._origin is None:
-            self._origin = monitor_step.time_s
-        t = monitor_step.time_s - self._origin
-        if self._segment_s > 0 and t >= self._segment_s * len(self.segments):
-            self._next_segment()
-        j = int(result.step)
-        self._steps.append(j)
-        self._times.append(t)
+        j, t = self._begin(monitor_step)
         estimate = self.H @ np.asarray(result.estimate, dtype=float)
         for i, c in enumerate(self.channels):
             self._row(f"channels/{c}", [monitor_step.measurement[i], estimate[i]])
@@ -253,6 +249,21 @@ class RerunLogger:
         self._row("isolation/eps", [_num(result.eps_rkf), _num(result.eps_akf)])
         self._row("inputs", monitor_step.control)
         self._events(monitor_step, j, t)
+        self._end()
+
+    def _begin(self, monitor_step: Any) -> tuple[int, float]:
+        """The step's index and time on the recording's clock (a new segment when due)."""
+        if self._origin is None:
+            self._origin = monitor_step.time_s
+        t = monitor_step.time_s - self._origin
+        if self._segment_s > 0 and t >= self._segment_s * len(self.segments):
+            self._next_segment()
+        j = int(monitor_step.step.step)
+        self._steps.append(j)
+        self._times.append(t)
+        return j, t
+
+    def _end(self) -> None:
         if len(self._steps) >= self.config.flush_steps:
             self.flush()
 
@@ -272,13 +283,7 @@ class RerunLogger:
             self._mode = mode
         for event in result.events:
             self._at(j, t)
-            text = f"{event.type}"
-            if event.fault_class is not None:
-                text += f": {event.fault_class} fault {_label(event.channel or '?')}"
-            text += f" (NQI {event.nqi:.1f}"
-            if event.eps_rkf is not None and event.eps_akf is not None:
-                text += f", eps* RKF {event.eps_rkf:.4g} / AKF {event.eps_akf:.4g}"
-            text += ")" + (f" - {event.detail}" if event.detail else "")
+            text = self._event_text(event)
             self.rec.log("events", rr.TextLog(text, level=_LEVELS.get(event.type, "INFO")))
         stale = frozenset(monitor_step.stale)
         if stale != self._stale:
@@ -295,6 +300,15 @@ class RerunLogger:
             self.rec.log(
                 "events", rr.TextLog(f"filter restarted ({monitor_step.restart})", level="WARN")
             )
+
+    def _event_text(self, event: Any) -> str:
+        text = f"{event.type}"
+        if event.fault_class is not None:
+            text += f": {event.fault_class} fault {_label(event.channel or '?')}"
+        text += f" (NQI {event.nqi:.1f}"
+        if event.eps_rkf is not None and event.eps_akf is not None:
+            text += f", eps* RKF {event.eps_rkf:.4g} / AKF {event.eps_akf:.4g}"
+        return text + ")" + (f" - {event.detail}" if event.detail else "")
 
     def flush(self) -> None:
         """Send the buffered series as columns."""
@@ -320,6 +334,26 @@ class RerunLogger:
         self.flush()
         self.rec.flush()
         self.rec.disconnect()
+
+
+def rerun_logger_for(monitor: Any, section: Mapping[str, Any] | None, **sinks: Any) -> RerunLogger:
+    """The Rerun logger that fits the monitor: the RAKF's figures for a derived model, the
+    command path's for an identified airframe (fdi_service.outputs.rerun_command)."""
+    from fdi_service.command_monitor import CommandMonitor
+
+    if isinstance(monitor, CommandMonitor):
+        from fdi_service.outputs.rerun_command import CommandPathRerunLogger
+
+        return CommandPathRerunLogger.from_config(section, model=monitor.model, **sinks)
+    model = monitor.model
+    return RerunLogger.from_config(
+        section,
+        channels=model.measurement_names,
+        inputs=model.input_names,
+        states=model.state_names,
+        H=model.H,
+        **sinks,
+    )
 
 
 def segment_path(save: Path, index: int) -> Path:

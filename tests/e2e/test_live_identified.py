@@ -43,7 +43,7 @@ def test_live_identified_airframe_names_the_stuck_rudder(tmp_path):
     service_port, gcs = _free_port(), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
     gcs.settimeout(0.2)
-    report = tmp_path / "live.json"
+    report, recording = tmp_path / "live.json", tmp_path / "live.rrd"
     service = subprocess.Popen(
         [
             str(BIN / "fdi-service"),
@@ -56,6 +56,8 @@ def test_live_identified_airframe_names_the_stuck_rudder(tmp_path):
             f"udp:127.0.0.1:{gcs.getsockname()[1]}",
             "--report",
             str(report),
+            "--rerun",
+            f"save:{recording}",
             "--duration",
             str(END_S - START_S + 8),
         ],
@@ -103,3 +105,12 @@ def test_live_identified_airframe_names_the_stuck_rudder(tmp_path):
     isolated = [e for e in events if e["type"] == "isolated"]
     assert isolated and isolated[0]["channel"] == "rudder"
     assert not [e for e in events if e["type"] == "detected" and e["channel"] != "rudder"]
+    verified = subprocess.run(
+        [str(BIN / "rerun"), "rrd", "print", "-vvv", str(recording)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert verified.returncode == 0, verified.stderr
+    assert "/servos/rudder" in verified.stdout
+    assert "isolated: actuator fault rudder" in verified.stdout
