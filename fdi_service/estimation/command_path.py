@@ -216,11 +216,13 @@ class CommandPathDetector:
         known_mode = not model.modes or (mode == mode and int(mode) in model.modes)
         if mode == mode and mode != self._mode:  # a mode change: the loop settles again
             self._mode, self._ready_s = mode, 0.0
-        self._time_s += model.dt
-        if not (np.all(np.isfinite(phi)) and known_mode):
-            for state in self._states:  # a gap: the tests start their windows again
+            for state in self._states:  # and the tests start their windows again
                 state.run, state.window = 0, []
             self._pair_windows = [[] for _ in model.pairs]
+        self._time_s += model.dt
+        if not (np.all(np.isfinite(phi)) and known_mode):
+            # A gap in the regressors (lost frames) pauses the tests; a run of repeated outputs
+            # goes on across it, so a throttle at idle is not forgotten for a lost message.
             return CommandStep(False, predicted, residual_stat, frozen_stat, ())
         self._ready_s += model.dt
         started = self._ready_s >= model.startup_s

@@ -6,7 +6,9 @@ online monitor of an identified airframe use the same grid, so what is fitted is
 
 A signal is ``name = "MESSAGE.field"`` (optionally ``*factor``); several sources may be listed,
 best first, and the first one seen in the log is used. Values are held (zero-order hold) for at
-most ``stale_s``; after that the signal is NaN (absent), never an old value passed off as new.
+most ``stale_s``, or ``STALE_PERIODS`` of the signal's own interval where it comes slower (a
+1 Hz HEARTBEAT's mode is not absent because one heartbeat was lost); after that the signal is
+NaN (absent), never an old value passed off as new.
 ``fresh`` marks the steps in which a signal's message arrived: the servo outputs are tested only
 in their own fresh steps (a held PWM is not a new observation of the actuator).
 Messages are accepted only from the autopilot's ``system_id``/``component_id``.
@@ -77,6 +79,10 @@ class GridStep:
     fresh: np.ndarray  # bool, a sample of the signal arrived within this step
 
 
+STALE_PERIODS = 3.0  # a signal holds over two lost samples in a row, not three
+_INTERVAL_WEIGHT = 0.1  # running mean of each signal's arrival interval
+
+
 class SignalGrid:
     """Feed decoded messages in arrival order; get closed :class:`GridStep` s back."""
 
@@ -105,6 +111,8 @@ class SignalGrid:
         n = len(self.names)
         self._value = np.full(n, math.nan)
         self._seen = np.full(n, -math.inf)  # caller time of each signal's last sample
+        self._interval = np.full(n, math.nan)  # running mean of its arrival intervals, s
+        self._hold = np.full(n, self.stale_s)  # how long each signal's value is held, s
         self._rank = np.full(n, 1 << 30)  # best source rank seen so far per signal
         self._fresh = np.zeros(n, dtype=bool)
         self._next: int | None = None
@@ -181,6 +189,12 @@ class SignalGrid:
                     self.counts["bad_pwm"] += 1
 
     def _store(self, column: int, value: float, time_s: float) -> None:
+        gap = time_s - self._seen[column]
+        if 0.0 < gap < math.inf and not self._fresh[column]:  # one interval per step at most
+            mean = self._interval[column]
+            mean = gap if math.isnan(mean) else mean + _INTERVAL_WEIGHT * (gap - mean)
+            self._interval[column] = mean
+            self._hold[column] = max(self.stale_s, STALE_PERIODS * mean)
         self._value[column] = value
         self._seen[column] = time_s
         self._fresh[column] = True
@@ -189,7 +203,7 @@ class SignalGrid:
         index = self._next
         # the step closes at its end: all its samples are in
         time_s = self._origin + (index + 1) * self.dt
-        values = np.where(time_s - self._seen <= self.stale_s + 1e-9, self._value, math.nan)
+        values = np.where(time_s - self._seen <= self._hold + 1e-9, self._value, math.nan)
         step = GridStep(index, time_s, values, self._fresh.copy())
         self._fresh[:] = False
         self._next = index + 1

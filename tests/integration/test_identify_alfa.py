@@ -99,7 +99,7 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     assert scored.returncode == 0, scored.stderr
     summary = json.loads(scored.stdout)["summary"]
     # README figures (measured 2026-12-16): recall 1.0 within 5 s, mean 1.34 s, precision 1.0,
-    # part 1.0; the closest nominal approach 0.81 of a threshold.
+    # part 1.0; the closest nominal approach 0.61 of a threshold.
     assert summary["recall"] >= 0.9
     assert summary["mean_delay_s"] <= 1.5
     assert 0.0 < summary["closest_approach"]["ratio"] < 1.0

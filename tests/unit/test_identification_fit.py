@@ -115,6 +115,19 @@ def test_detector_is_quiet_on_unseen_nominal_flight_and_finds_a_stuck_output():
     assert (hits[0] - 3000) * DT < 3.0  # found within 3 s of sticking
 
 
+def test_a_stuck_output_is_found_through_repeated_gaps_in_the_regressors():
+    """Lost frames leave holes in the regressors; a run of repeated outputs goes on across
+    them (a run restarted at every hole never reaches frozen_samples)."""
+    model = _model([_flight(seed)[0] for seed in (1, 2, 3)])
+    stuck, _ = _flight(5, stuck_from=3000)
+    stuck.signals["roll"][2401::6] = math.nan  # a hole every 0.6 s (between fresh samples)
+    run = run_detector(model, stuck)
+    channel = model.channels[0]
+    hits = np.flatnonzero(np.nan_to_num(run.frozen[:, 0]) > channel.frozen_threshold)
+    assert hits.size and hits[0] >= 3000
+    assert (hits[0] - 3000) * DT < 3.0
+
+
 def _two_ailerons(seed: int, stuck: str | None = None, stuck_from: int = 3000):
     """Both aileron outputs from one roll command (same PWM), one of them stuck at 1500."""
     flight, _ = _flight(seed)
