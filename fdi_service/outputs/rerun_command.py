@@ -23,7 +23,7 @@ import rerun.blueprint as rrb
 from fdi_service.estimation.command_path import CommandPathModel
 from fdi_service.identification.command_path import pair_label
 from fdi_service.identification.servo_map import PART_LABELS
-from fdi_service.outputs.rerun_log import MODE_COLORS, RerunConfig, RerunLogger
+from fdi_service.outputs.rerun_log import RerunConfig, RerunLogger
 
 _LOOPS = (("roll", "nav_roll", "roll"), ("pitch", "nav_pitch", "pitch"))
 
@@ -84,15 +84,7 @@ class CommandPathRerunLogger(RerunLogger):
             log("tests/pairs", rr.SeriesLines(names=names), static=True)
         for name, demand, _ in _LOOPS:
             log(f"loop/{name}", rr.SeriesLines(names=[demand, name]), static=True)
-        log(
-            "supervisor/mode",
-            rr.StateConfiguration(
-                values=list(MODE_COLORS),
-                labels=list(MODE_COLORS),
-                colors=list(MODE_COLORS.values()),
-            ),
-            static=True,
-        )
+        self._log_mode_styles()
 
     def log_step(self, monitor_step: Any) -> None:
         j, t = self._begin(monitor_step)

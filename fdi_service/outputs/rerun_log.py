@@ -224,7 +224,11 @@ class RerunLogger:
         )
         log("isolation/eps", rr.SeriesLines(names=["eps* RKF", "eps* AKF"]), static=True)
         log("inputs", rr.SeriesLines(names=list(self.inputs)), static=True)
-        log(
+        self._log_mode_styles()
+
+    def _log_mode_styles(self) -> None:
+        """The monitor state's names and colours (every recording has the timeline)."""
+        self.rec.log(
             "supervisor/mode",
             rr.StateConfiguration(
                 values=list(MODE_COLORS),
