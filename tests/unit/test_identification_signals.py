@@ -18,10 +18,10 @@ class Message:
     def get_type(self) -> str:
         return self._kind
 
-    def get_srcSystem(self) -> int:  # noqa: N802 (pymavlink's name)
+    def get_srcSystem(self) -> int:
         return 1
 
-    def get_srcComponent(self) -> int:  # noqa: N802
+    def get_srcComponent(self) -> int:
         return 1
 
 
