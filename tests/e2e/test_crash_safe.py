@@ -3,7 +3,8 @@ and every Rerun segment but the last passes `rerun rrd verify` (issue 9, item 5)
 
 Real processes on 127.0.0.1: sim-bridge flies paper_bias (theta bias from 30 s) at 10x real
 time into `fdi-service run`; Rerun segments are cut every 1.2 s of service time so that a short
-run has several. Bounded: the simulator runs 70 s of flight (7 s), the kill comes at 5.5 s.
+run has several. Bounded: the simulator runs 70 s of flight (7 s); the kill comes 2.5 s after
+the "fault detected" alert (about 5.5 s in on a quiet machine; later under load, not earlier).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import pytest
 
 pytestmark = [pytest.mark.e2e, pytest.mark.network, pytest.mark.slow]
 BIN = Path(sys.executable).parent
-KILL_AFTER_S = 5.5
+KILL_AFTER_ALERT_S = 2.5
 
 
 def _free_udp_port() -> int:
@@ -60,7 +61,11 @@ def test_sigkill_loses_no_announced_event_and_only_the_last_segment(tmp_path):
              "--speed", "10", "--udp", f"127.0.0.1:{port}", "--quiet"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
         )  # fmt: skip
-        time.sleep(KILL_AFTER_S)
+        deadline = time.monotonic() + 40
+        while not any("fault detected" in text for _, text in lines):
+            assert time.monotonic() < deadline and service.poll() is None, lines
+            time.sleep(0.05)
+        time.sleep(KILL_AFTER_ALERT_S)
         killed_at = time.monotonic()
         service.send_signal(signal.SIGKILL)
         service.wait(10)
