@@ -71,6 +71,10 @@ class Monitor:
         self.counts["frames"] += 1
         return [self._run(sample) for sample in self.assembler.feed(msg, time_s)]
 
+    def feed_sample(self, sample: Sample) -> MonitorStep:
+        """One step assembled elsewhere (the batch .tlog path, fdi_service.ingest.batch)."""
+        return self._run(sample)
+
     def tick(self, time_s: float) -> list[MonitorStep]:
         """Call now and then on a live link: steps go on (all channels missing, reported
         dropped) while the autopilot is silent, for at most [ingest] max_gap_s."""

@@ -73,9 +73,15 @@ def replay_log(
     on_step: Callable[[Any], None] | None = None,
     realtime: bool = False,
     progress: Any = None,
+    reference: bool = False,
 ) -> ReplayResult:
-    """Run ``monitor`` (a new Monitor of ``config`` by default) over the log at ``path``."""
-    from fdi_service.monitor import make_monitor
+    """Run ``monitor`` (a new Monitor of ``config`` by default) over the log at ``path``.
+
+    A .tlog replayed as fast as possible by the RAKF Monitor takes the batch route
+    (fdi_service.replay_batch); ``reference`` forces the message-by-message route, which the
+    batch route reproduces exactly and falls back to where it cannot.
+    """
+    from fdi_service.monitor import Monitor, make_monitor
 
     path = Path(path)
     if not path.is_file():
@@ -83,49 +89,28 @@ def replay_log(
     config = load_config() if config is None else config
     monitor = make_monitor(config) if monitor is None else monitor
     kind = log_kind(path)
-    builder = ReportBuilder()
-    pacer = Pacer() if realtime else None
+    run = _Run(ReportBuilder(), on_step, progress)
     started = time.perf_counter()
-    first = last = None
-    steps = 0
-    interrupted = False
-    source = READERS[kind]
     reader_stats: dict[str, Any] = {}
     backstep = float(config.get("ingest", {}).get("reboot_backstep_s", 1.0))
-    records = source(path, monitor, reader_stats)
-    head = list(itertools.islice(records, START_RECORDS))  # to anchor the clock by a median
-    offset = start_offset([(stamp, _clock_boot(msg)) for stamp, msg, _ in head])
-    clock = LogClock(reboot_backstep_s=backstep, start_offset_s=offset)
-
-    def handle(monitor_steps: list[Any]) -> None:
-        nonlocal steps, first, last
-        for monitor_step in monitor_steps:
-            # a step sits on the dt grid: up to dt/2 before the first record's time
-            if first is None or monitor_step.time_s < first:
-                first = builder.origin_s = monitor_step.time_s
-            last = monitor_step.time_s if last is None else max(last, monitor_step.time_s)
-            builder.add(monitor_step)
-            if on_step is not None:
-                on_step(monitor_step)
-            steps += 1
-
-    try:
-        for stamp_s, msg, fraction in itertools.chain(head, records):
-            time_s = clock.time(stamp_s, _clock_boot(msg))  # stamps only where plausible
-            if first is None or time_s < first:
-                first = builder.origin_s = time_s
-            last = time_s if last is None else max(last, time_s)
-            if pacer is not None:
-                pacer.wait(time_s)
-            handle(monitor.feed(msg, time_s))
-            if progress is not None:
-                progress.update(fraction)
-    except KeyboardInterrupt:
-        interrupted = True
-    handle(monitor.flush())
+    batch = None
+    if kind == "tlog" and not realtime and not reference and isinstance(monitor, Monitor):
+        batch = _read_batch(path, monitor, backstep)
+    if batch is not None:
+        clock = batch.clock
+        reader_stats["reader"] = batch.reader
+        _drive_batch(run, monitor, batch)
+    else:
+        records = READERS[kind](path, monitor, reader_stats)
+        head = list(itertools.islice(records, START_RECORDS))  # anchor the clock by a median
+        offset = start_offset([(stamp, _clock_boot(msg)) for stamp, msg, _ in head])
+        clock = LogClock(reboot_backstep_s=backstep, start_offset_s=offset)
+        records = itertools.chain(head, records)
+        _drive_messages(run, monitor, records, clock, Pacer() if realtime else None)
     if progress is not None:
         progress.close()
     stats = monitor.stats()
+    first, last = run.first, run.last
     stats.update(
         {
             "log": str(path),
@@ -136,10 +121,87 @@ def replay_log(
             "stamps_replaced": clock.replaced,  # implausible stamps: the boot clock used instead
             "wall_time_s": round(time.perf_counter() - started, 3),
             "reader": reader_stats.get("reader", {}),
-            "interrupted": interrupted,
+            "interrupted": run.interrupted,
         }
     )
-    return ReplayResult(report=builder.build(stats), steps=steps, interrupted=interrupted)
+    return ReplayResult(
+        report=run.builder.build(stats), steps=run.steps, interrupted=run.interrupted
+    )
+
+
+class _Run:
+    """The replay's bookkeeping: the time span seen, the report and the step callback."""
+
+    def __init__(self, builder: ReportBuilder, on_step: Any, progress: Any) -> None:
+        self.builder, self.on_step, self.progress = builder, on_step, progress
+        self.first: float | None = None
+        self.last: float | None = None
+        self.steps = 0
+        self.interrupted = False
+
+    def see(self, time_s: float) -> None:
+        """A message or step at ``time_s``: report times count from the earliest."""
+        if self.first is None or time_s < self.first:
+            self.first = self.builder.origin_s = time_s
+        self.last = time_s if self.last is None else max(self.last, time_s)
+
+    def handle(self, monitor_steps: list[Any]) -> None:
+        for monitor_step in monitor_steps:
+            # a step sits on the dt grid: up to dt/2 before the first record's time
+            self.see(monitor_step.time_s)
+            self.builder.add(monitor_step)
+            if self.on_step is not None:
+                self.on_step(monitor_step)
+            self.steps += 1
+
+
+def _drive_messages(
+    run: _Run, monitor: Any, records: Iterator[Any], clock: LogClock, pacer: Any
+) -> None:
+    """The reference route: every message fed to the monitor in turn."""
+    try:
+        for stamp_s, msg, fraction in records:
+            time_s = clock.time(stamp_s, _clock_boot(msg))  # stamps only where plausible
+            run.see(time_s)
+            if pacer is not None:
+                pacer.wait(time_s)
+            run.handle(monitor.feed(msg, time_s))
+            if run.progress is not None:
+                run.progress.update(fraction)
+    except KeyboardInterrupt:
+        run.interrupted = True
+    run.handle(monitor.flush())
+
+
+def _read_batch(path: Path, monitor: Any, backstep: float) -> Any:
+    from fdi_service.ingest.batch import Unsupported
+    from fdi_service.replay_batch import read_batch
+
+    try:
+        return read_batch(path, monitor, backstep, START_RECORDS)
+    except Unsupported:
+        return None  # the reference route reads it (and says what is wrong, if anything)
+
+
+def _drive_batch(run: _Run, monitor: Any, batch: Any) -> None:
+    """The batch route: the samples were assembled from the whole log; the report's origin at
+    each step is the earliest time seen when the reference route would have reached it."""
+    import numpy as np
+
+    monitor.note_frames(frames=batch.frames, bad_frames=batch.bad_frames)
+    n = len(batch.times)
+    earliest = np.minimum.accumulate(batch.times) if n else batch.times
+    try:
+        for sample, trigger in zip(batch.samples, batch.triggers.tolist(), strict=True):
+            run.see(float(earliest[min(trigger, n - 1)]))
+            run.handle([monitor.feed_sample(sample)])
+            if run.progress is not None:
+                run.progress.update(trigger / max(1, n))
+    except KeyboardInterrupt:
+        run.interrupted = True
+    if n:
+        run.see(float(batch.times.min()))
+        run.see(float(batch.times.max()))
 
 
 def _clock_boot(msg: Any) -> float | None:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -321,22 +322,30 @@ class SampleAssembler:
         return fix is None or fix >= self.config.gps_min_fix
 
     def _servo_controls(self, msg: Any, message: str) -> np.ndarray | None:
-        if getattr(msg, "port", 0) not in (0, None):
-            return None  # servos 17+ live on other ports; the mapping uses 1..16
+        controls, refusal = self.servo_controls(lambda name: getattr(msg, name, None), message)
+        if refusal is not None:
+            self.refused[refusal] += 1
+        return controls
+
+    def servo_controls(
+        self, value_of: Callable[[str], Any], message: str
+    ) -> tuple[np.ndarray | None, str | None]:
+        """The absolute controls of a servo message whose fields ``value_of`` gives, or None
+        with the refusal to count (None too for servos on other ports, not counted)."""
+        if value_of("port") not in (0, None):
+            return None, None  # servos 17+ live on other ports; the mapping uses 1..16
         pattern = SERVO_FIELDS[message]
         pwm: dict[int, float] = {}
         low, high = self._pwm_limits
         for servo in self._servos:
-            value = getattr(msg, pattern.format(servo), None)
+            value = value_of(pattern.format(servo))
             if not isinstance(value, int | float) or not low <= value <= high:
-                self.refused[f"bad_pwm:{message}.{pattern.format(servo)}"] += 1
-                return None
+                return None, f"bad_pwm:{message}.{pattern.format(servo)}"
             pwm[servo] = float(value)
         controls = np.asarray(self.mapping.controls_from_servo_pwm(pwm), dtype=float)
         if controls.shape != (self.n_inputs,) or not np.all(np.isfinite(controls)):
-            self.refused[f"bad_pwm:{message}"] += 1
-            return None
-        return controls
+            return None, f"bad_pwm:{message}"
+        return controls, None
 
     def _close(self, index: int) -> Sample:
         """Hand on step ``index`` (called in increasing order)."""
@@ -344,31 +353,57 @@ class SampleAssembler:
         self._next = index + 1
         t = index * self.dt
         values = {q: self._pick(q, bin_, t) for q in QUANTITIES}
-        z = measurement_from_observables(Observables(**values), self.trim, self._alt_ref)
         if bin_.control is not None:
             self._control, self._control_time = bin_.control[1], t
         age = t - self._control_time
-        if self._control is not None and age <= self.config.control_hold_s + 1e-9:
-            u = inputs_from_controls(self._control, self.trim)
+        held = self._control is not None and age <= self.config.control_hold_s + 1e-9
+        restart, self._restart = self._restart, None
+        return self.finish_step(
+            index,
+            values,
+            self._control if held else None,
+            age if self._control is not None else math.inf,
+            empty=not bin_.values,
+            stale=self._stale_channels(t),
+            offset=self._offset,
+            restart=restart,
+        )
+
+    def finish_step(
+        self,
+        index: int,
+        values: dict[str, float],
+        control: np.ndarray | None,
+        control_age_s: float,
+        empty: bool,
+        stale: tuple[str, ...],
+        offset: float,
+        restart: str | None,
+    ) -> Sample:
+        """The sample of a closed step from what was picked for it (``control``: the held
+        absolute controls, None if unknown), counted in the step statistics."""
+        t = index * self.dt
+        z = measurement_from_observables(Observables(**values), self.trim, self._alt_ref)
+        if control is not None:
+            u = inputs_from_controls(control, self.trim)
         else:
             u = np.full(self.n_inputs, math.nan)
             self.counts["control_unknown_steps"] += 1
         missing = tuple(c for c, v in zip(self.channels, z, strict=True) if math.isnan(v))
         for channel in missing:
             self.missing_steps[channel] += 1
-        if not bin_.values:
+        if empty:
             self.counts["empty_steps"] += 1
         self.counts["steps"] += 1
-        restart, self._restart = self._restart, None
         return Sample(
             index=index,
             boot_time_s=t,
-            time_s=t + self._offset,
+            time_s=t + offset,
             measurement=z,
             control=u,
             missing=missing,
-            stale=self._stale_channels(t),
-            control_age_s=age if self._control is not None else math.inf,
+            stale=stale,
+            control_age_s=control_age_s,
             restart=restart,
         )
 
