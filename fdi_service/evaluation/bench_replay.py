@@ -3,9 +3,10 @@
 
 Both run as child processes from a cold start, one after the other, ``repeats`` times; the
 figures are the best of the repeats. CPU seconds (user + system of the child) are reported
-beside wall seconds because the machine may be shared. Target: the replay not slower than
-mavlogdump (``ratio_cpu <= 1``). With ``breakdown`` the replay is also timed in this process
-stage by stage (read + decode, assembly, supervisor) to show where the time goes.
+beside wall seconds because the machine may be shared. Target (issue 8): the replay at least 3
+times faster than mavlogdump in CPU time (``speedup_cpu >= 3``). Decoding alone is timed in
+this process too: our compiled scan beside pymavlink's reader on the same file and types. With
+``breakdown`` the replay is also timed stage by stage, by the batch and the reference route.
 
 A benchmark, not a test: it prints figures (``python -m fdi_service.evaluation.bench_replay``).
 """
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import mmap
 import os
 import resource
 import subprocess
@@ -23,6 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+SPEEDUP_TARGET = 3.0  # mavlogdump CPU / replay CPU
 
 
 def _child_cpu() -> float:
@@ -57,42 +59,91 @@ def mavlink_types(wanted: frozenset[str]) -> list[str]:
     return sorted(wanted & names)
 
 
-def breakdown(path: Path) -> dict[str, float]:
-    """In-process seconds per stage of the replay of ``path``."""
-    import numpy as np
+def _cpu() -> float:
+    return time.process_time()  # this process's CPU seconds: the machine may be shared
 
-    from fdi_service.config import load_config
+
+def decode_only(path: Path, types: list[str]) -> dict[str, Any]:
+    """CPU seconds to read the wanted messages of ``path``, three ways in this process: our
+    compiled scan into columns (read_frames), pymavlink's own tlog reader (mavutil's
+    ``recv_match(type=...)``, what mavlogdump.py runs) and TlogReader (ids before pymavlink's
+    decode, the reference route)."""
+    from pymavlink import mavutil
+
     from fdi_service.ingest.tlog import TlogReader
+    from fdi_service.ingest.tlog_fast import read_frames
     from fdi_service.mavlink import dialect
-    from fdi_service.monitor import Monitor
     from fdi_service.replay import wanted_ids
 
     module = dialect.load()
+    ids = wanted_ids(module, frozenset(types))
+    data = path.read_bytes()
+    t0 = _cpu()
+    read_frames(data[:65536], module, ids)  # loads the compiled code (compiles if not cached)
+    t1 = _cpu()
+    ours = len(read_frames(data, module, ids))
+    t2 = _cpu()
+    log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    theirs = 0
+    while log.recv_match(type=types) is not None:
+        theirs += 1
+    t3 = _cpu()
+    reference = sum(1 for _ in TlogReader(data, module.MAVLink(None), ids))
+    t4 = _cpu()
+    return {
+        "ours_cpu_s": round(t2 - t1, 3),
+        "ours_compiled_load_cpu_s": round(t1 - t0, 3),
+        "pymavlink_recv_match_cpu_s": round(t3 - t2, 3),
+        "tlogreader_pymavlink_decode_cpu_s": round(t4 - t3, 3),
+        "speedup_vs_pymavlink": round((t3 - t2) / max(1e-9, t2 - t1), 1),
+        "messages": {"ours": ours, "pymavlink": theirs, "tlogreader": reference},
+    }
+
+
+def breakdown(path: Path) -> dict[str, Any]:
+    """In-process CPU seconds per stage of the replay of ``path``, by both routes."""
+    from fdi_service.config import load_config
+    from fdi_service.ingest.batch import assemble_frames
+    from fdi_service.ingest.tlog import TlogReader
+    from fdi_service.ingest.tlog_fast import read_frames
+    from fdi_service.mavlink import dialect
+    from fdi_service.monitor import Monitor
+    from fdi_service.replay import START_RECORDS, wanted_ids
+    from fdi_service.replay_batch import log_times
+
+    module = dialect.load()
+    data = path.read_bytes()
     monitor = Monitor(load_config())
-    with path.open("rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
-        t0 = time.perf_counter()
-        reader = TlogReader(data, module.MAVLink(None), wanted_ids(module, monitor.wanted_messages))
-        messages = list(reader)
-        t1 = time.perf_counter()
-    samples = []
-    for time_s, msg in messages:
-        samples.extend(monitor.assembler.feed(msg, time_s))
-    samples.extend(monitor.assembler.flush())
-    t2 = time.perf_counter()
-    zero = np.zeros(monitor.model.n_inputs)
-    previous = zero
+    ids = wanted_ids(module, monitor.wanted_messages)
+    read_frames(data[:65536], module, ids)  # load the compiled code before timing
+    t0 = _cpu()
+    frames = read_frames(data, module, ids)
+    t1 = _cpu()
+    times, _ = log_times(frames, 1.0, START_RECORDS)
+    t2 = _cpu()
+    samples, _ = assemble_frames(monitor.assembler, frames, times)
+    t3 = _cpu()
+    reference = Monitor(load_config())
+    messages = list(TlogReader(data, module.MAVLink(None), ids))
+    t4 = _cpu()
+    fed = [s for time_s, msg in messages for s in reference.assembler.feed(msg, time_s)]
+    fed.extend(reference.assembler.flush())
+    t5 = _cpu()
     for sample in samples:
-        monitor.supervisor.step(sample.measurement, previous)
-        previous = sample.control
-    t3 = time.perf_counter()
+        monitor.feed_sample(sample)
+    t6 = _cpu()
     n_msg, n_step = max(1, len(messages)), max(1, len(samples))
     return {
-        "read_decode_s": round(t1 - t0, 3),
-        "assemble_s": round(t2 - t1, 3),
-        "supervisor_s": round(t3 - t2, 3),
-        "read_decode_us_per_message": round((t1 - t0) / n_msg * 1e6, 2),
-        "assemble_us_per_message": round((t2 - t1) / n_msg * 1e6, 2),
-        "supervisor_us_per_step": round((t3 - t2) / n_step * 1e6, 1),
+        "batch_read_decode_s": round(t1 - t0, 3),
+        "batch_log_clock_s": round(t2 - t1, 3),
+        "batch_assemble_s": round(t3 - t2, 3),
+        "reference_read_decode_s": round(t4 - t3, 3),
+        "reference_assemble_s": round(t5 - t4, 3),
+        "supervisor_s": round(t6 - t5, 3),
+        "batch_us_per_message": round((t3 - t0) / n_msg * 1e6, 2),
+        "reference_us_per_message": round((t5 - t3) / n_msg * 1e6, 2),
+        "supervisor_us_per_step": round((t6 - t5) / n_step * 1e6, 1),
+        "same_samples": len(fed) == len(samples),
     }
 
 
@@ -141,7 +192,10 @@ def bench_replay(
             result[f"{name}_cpu_s"] = round(min(v[1] for v in values), 3)
         result["ratio_wall"] = round(result["replay_wall_s"] / result["mavlogdump_wall_s"], 3)
         result["ratio_cpu"] = round(result["replay_cpu_s"] / result["mavlogdump_cpu_s"], 3)
-        result["target_met"] = result["ratio_cpu"] <= 1.0
+        # issue 8: the replay at least 3 times faster than mavlogdump, CPU time
+        result["speedup_cpu"] = round(result["mavlogdump_cpu_s"] / result["replay_cpu_s"], 2)
+        result["target_met"] = result["speedup_cpu"] >= SPEEDUP_TARGET
+        result["decode_only"] = decode_only(path, types)
         result["replay_x_realtime"] = round(stats["log_duration_s"] / result["replay_wall_s"], 1)
         if with_breakdown:
             result["breakdown"] = breakdown(path)

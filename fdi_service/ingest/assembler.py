@@ -107,6 +107,7 @@ class SampleAssembler:
         else:
             self._alt_ref = float(config.altitude_ref)
         self._max_gap_steps = max(1, round(config.max_gap_s / self.dt))
+        self._missing_of: dict[bytes, tuple[str, ...]] = {}
         self.counts: Counter[str] = Counter()
         self.missing_steps: Counter[str] = Counter()
         self.dropouts: Counter[str] = Counter()
@@ -389,7 +390,7 @@ class SampleAssembler:
         else:
             u = np.full(self.n_inputs, math.nan)
             self.counts["control_unknown_steps"] += 1
-        missing = tuple(c for c, v in zip(self.channels, z, strict=True) if math.isnan(v))
+        missing = self._missing(z)
         for channel in missing:
             self.missing_steps[channel] += 1
         if empty:
@@ -406,6 +407,15 @@ class SampleAssembler:
             control_age_s=control_age_s,
             restart=restart,
         )
+
+    def _missing(self, z: np.ndarray) -> tuple[str, ...]:
+        """The channels without a value in ``z`` (a few patterns recur: looked up by mask)."""
+        mask = np.isnan(z).tobytes()
+        missing = self._missing_of.get(mask)
+        if missing is None:
+            missing = tuple(c for c, v in zip(self.channels, z, strict=True) if math.isnan(v))
+            self._missing_of[mask] = missing
+        return missing
 
     def _pick(self, quantity: str, bin_: _Bin, t: float) -> float:
         """The value of the first live source of ``quantity`` in this step, else NaN."""

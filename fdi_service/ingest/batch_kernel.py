@@ -15,8 +15,12 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit, types
-from numba.typed import Dict
+
+# isort: off
+import fdi_service.estimation.kernels  # noqa: F401 -- sets numba's cache dir before numba loads
+from numba import njit
+
+# isort: on
 
 # counters, in the order of BATCH_COUNTS
 BATCH_COUNTS = (
@@ -39,6 +43,7 @@ CTL_OK, CTL_OTHER_PORT, CTL_REFUSED = 0, 1, 2
 RESTART_NONE, RESTART_REBOOT, RESTART_GAP = 0, 1, 2
 _WRAP_S = 2**32 * 1e-6  # SERVO_OUTPUT_RAW.time_usec is uint32 and wraps after 71.6 min
 _KEY = 1 << 33  # stream key = slot * _KEY + instance + 1
+_MAX_STREAMS = 4096
 
 
 @njit(cache=True)
@@ -90,6 +95,7 @@ def _room(rows: Any, n_rows: int) -> Any:
 # integer and float state of a segment, by position
 NXT, HAS_NEXT, LAST_INDEX, HAS_LAST_INDEX, LAST_DATA, HAS_LAST_DATA = range(6)
 STALE_PREV, HAS_CONTROL, RESTART, HAS_CLOCK, HAS_OFFSET_TIME, N_ROWS = range(6, 12)
+N_STREAMS = 12
 CONTROL_TIME, OFFSET, CLOCK, OFFSET_TIME = range(4)
 
 
@@ -186,7 +192,7 @@ def _close_through(
     return rows
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _collect(
     k: int,
     s: int,
@@ -249,10 +255,25 @@ def _collect(
 
 
 @njit(cache=True)
+def _stream(keys: np.ndarray, seg: np.ndarray, key: int) -> int:
+    """Position of stream ``key`` in ``keys`` (a vehicle has a handful of streams), added if new."""
+    for i in range(seg[N_STREAMS]):
+        if keys[i] == key:
+            return i
+    i = seg[N_STREAMS]
+    if i == keys.shape[0]:
+        raise ValueError("more streams than the kernel keeps")
+    keys[i] = key
+    seg[N_STREAMS] += 1
+    return i
+
+
+@njit(cache=True)
 def _reset_segment(seg: np.ndarray, segf: np.ndarray, has_seen: np.ndarray, bins: Any) -> None:
     for i in (NXT, HAS_NEXT, LAST_INDEX, HAS_LAST_INDEX, LAST_DATA, HAS_LAST_DATA):
         seg[i] = 0
     seg[STALE_PREV] = seg[HAS_CONTROL] = seg[HAS_CLOCK] = seg[HAS_OFFSET_TIME] = 0
+    seg[N_STREAMS] = 0  # the streams' latest stamps are forgotten
     segf[CONTROL_TIME] = -math.inf
     has_seen[:] = False
     bins[0][:] = -1
@@ -301,12 +322,14 @@ def assemble(
         np.zeros((window, ctl.shape[1])),
     )
     fix, has_fix = 0.0, False
-    seg = np.zeros(12, np.int64)
+    seg = np.zeros(13, np.int64)
     segf = np.zeros(4)
     control = np.zeros(ctl.shape[1])
     seen = np.zeros(n_slots)
     has_seen = np.zeros(n_slots, np.bool_)
-    stream_stamp = Dict.empty(key_type=types.int64, value_type=types.float64)
+    stream_keys = np.zeros(_MAX_STREAMS, np.int64)
+    stream_stamp = np.zeros(_MAX_STREAMS)  # latest stamp of each stream (by stream_keys)
+    has_stamped = np.zeros(_MAX_STREAMS, np.bool_)
     _reset_segment(seg, segf, has_seen, bins)
     ctx = (seg, segf, control, seen, has_seen, bins, streams, params, dropouts)
     n = slot.shape[0]
@@ -335,15 +358,16 @@ def assemble(
             st = stamp[k]
             if wraps[k] and seg[HAS_CLOCK]:
                 st += np.rint((segf[CLOCK] - st) / _WRAP_S) * _WRAP_S
-            key = s * _KEY + instance[k] + 1
-            has_prev = key in stream_stamp
-            prev = stream_stamp[key] if has_prev else 0.0
+            at = _stream(stream_keys, seg, s * _KEY + instance[k] + 1)
+            has_prev = has_stamped[at]
+            prev = stream_stamp[at]
             if has_prev and st < prev - backstep:
                 if seg[HAS_NEXT] and seg[HAS_LAST_INDEX]:
                     rows = _close_through(seg[LAST_INDEX], rows, k, *ctx)
                 counts[_REBOOTS] += 1
                 _reset_segment(seg, segf, has_seen, bins)
-                stream_stamp = Dict.empty(key_type=types.int64, value_type=types.float64)
+                has_stamped[:] = False
+                at = _stream(stream_keys, seg, s * _KEY + instance[k] + 1)
                 seg[RESTART] = RESTART_REBOOT
                 has_prev = False
             if has_prev and st == prev:
@@ -352,7 +376,7 @@ def assemble(
             if has_prev and st < prev:
                 counts[_OOO] += 1
             else:
-                stream_stamp[key] = st
+                stream_stamp[at], has_stamped[at] = st, True
             if not seg[HAS_CLOCK] or st >= segf[CLOCK]:
                 segf[CLOCK], seg[HAS_CLOCK] = st, 1
             new = time_s[k] - st
@@ -377,8 +401,26 @@ def assemble(
             seg[RESTART] = RESTART_GAP
             seg[NXT] = index
         off = abs(st - index * params[0])
-        args = (values, fix_value, ctl_status, ctl, fix, has_fix, tables, limits, params)
-        if _collect(k, s, index, off, *args, bins, refused, ctl_refused, first_alt, has_first):
+        if _collect(
+            k,
+            s,
+            index,
+            off,
+            values,
+            fix_value,
+            ctl_status,
+            ctl,
+            fix,
+            has_fix,
+            tables,
+            limits,
+            params,
+            bins,
+            refused,
+            ctl_refused,
+            first_alt,
+            has_first,
+        ):
             counts[_USED] += 1
         if not has_seen[s] or st > seen[s]:
             seen[s], has_seen[s] = st, True
@@ -386,7 +428,8 @@ def assemble(
             seg[LAST_INDEX], seg[HAS_LAST_INDEX] = index, 1
         if not seg[HAS_LAST_DATA] or index > seg[LAST_DATA]:
             seg[LAST_DATA], seg[HAS_LAST_DATA] = index, 1
-        rows = _close_through(seg[LAST_INDEX] - 1, rows, k, *ctx)
+        if seg[NXT] < seg[LAST_INDEX]:
+            rows = _close_through(seg[LAST_INDEX] - 1, rows, k, *ctx)
     if seg[HAS_NEXT] and seg[HAS_LAST_INDEX]:
         rows = _close_through(seg[LAST_INDEX], rows, n, *ctx)
     count = seg[N_ROWS]

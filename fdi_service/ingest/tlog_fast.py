@@ -14,7 +14,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+# isort: off
+import fdi_service.estimation.kernels  # noqa: F401 -- sets numba's cache dir before numba loads
 from numba import njit
+
+# isort: on
 
 from fdi_service.ingest.layouts import Layout, crc_extra_table, dialect_layouts
 from fdi_service.ingest.tlog_scan import STAT_NAMES, STX_V1, scan

@@ -14,7 +14,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+# isort: off
+import fdi_service.estimation.kernels  # noqa: F401 -- sets numba's cache dir before numba loads
 from numba import njit
+
+# isort: on
 
 STX_V1 = 0xFE
 STX_V2 = 0xFD
