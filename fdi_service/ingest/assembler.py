@@ -463,7 +463,8 @@ class SampleAssembler:
         return tuple(int(s) for s in servos)
 
 
-_COUNT_KEYS = (
+# counted per message (also by the compiled batch loop, fdi_service.ingest.batch_kernel)
+MESSAGE_COUNTS = (
     "messages",
     "messages_used",
     "ignored",
@@ -474,7 +475,5 @@ _COUNT_KEYS = (
     "late",
     "reboots",
     "gaps",
-    "steps",
-    "empty_steps",
-    "control_unknown_steps",
 )
+_COUNT_KEYS = (*MESSAGE_COUNTS, "steps", "empty_steps", "control_unknown_steps")

@@ -22,19 +22,9 @@ from numba import njit
 
 # isort: on
 
-# counters, in the order of BATCH_COUNTS
-BATCH_COUNTS = (
-    "messages",
-    "messages_used",
-    "ignored",
-    "foreign_ids",
-    "unstamped",
-    "duplicates",
-    "out_of_order",
-    "late",
-    "reboots",
-    "gaps",
-)
+from fdi_service.ingest.assembler import MESSAGE_COUNTS as BATCH_COUNTS
+
+# counters, by position in BATCH_COUNTS
 _MSG, _USED, _IGNORED, _FOREIGN, _UNSTAMPED, _DUP, _OOO, _LATE, _REBOOTS, _GAPS = range(10)
 # refusal reasons of a source value, in the order of REFUSALS
 REFUSALS = ("no_gps_fix", "out_of_range", "non_finite")
@@ -100,20 +90,13 @@ CONTROL_TIME, OFFSET, CLOCK, OFFSET_TIME = range(4)
 
 
 @njit(cache=True)
-def _close_one(
-    rows: Any,
-    k: int,
-    seg: np.ndarray,
-    segf: np.ndarray,
-    control: np.ndarray,
-    seen: np.ndarray,
-    has_seen: np.ndarray,
-    bins: Any,
-    streams: np.ndarray,
-    params: np.ndarray,
-    dropouts: np.ndarray,
-) -> None:
-    """Close step seg[NXT] into row seg[N_ROWS] (as SampleAssembler._close and _pick)."""
+def _close_one(rows: Any, k: int, ctx: Any) -> None:
+    """Close step seg[NXT] into row seg[N_ROWS] (as SampleAssembler._close and _pick).
+
+    ``ctx``: the segment's state (seg, segf, held control, last seen per slot and whether
+    seen), the bins, the stream table, params and the dropout counts.
+    """
+    seg, segf, control, seen, has_seen, bins, streams, params, dropouts = ctx
     b_index, b_has, _, b_val, b_has_ctl, _, b_ctl = bins
     dt, timeout, hold = params[0], params[3], params[4]
     n_q, n_r = streams.shape
@@ -171,24 +154,12 @@ def _close_one(
 
 
 @njit(cache=True)
-def _close_through(
-    last: int,
-    rows: Any,
-    k: int,
-    seg: np.ndarray,
-    segf: np.ndarray,
-    control: np.ndarray,
-    seen: np.ndarray,
-    has_seen: np.ndarray,
-    bins: Any,
-    streams: np.ndarray,
-    params: np.ndarray,
-    dropouts: np.ndarray,
-) -> Any:
+def _close_through(last: int, rows: Any, k: int, ctx: Any) -> Any:
     """Close the open steps up to ``last``; returns the (maybe grown) rows."""
+    seg = ctx[0]
     while seg[HAS_NEXT] and seg[NXT] <= last:
         rows = _room(rows, seg[N_ROWS])
-        _close_one(rows, k, seg, segf, control, seen, has_seen, bins, streams, params, dropouts)
+        _close_one(rows, k, ctx)
     return rows
 
 
@@ -363,7 +334,7 @@ def assemble(
             prev = stream_stamp[at]
             if has_prev and st < prev - backstep:
                 if seg[HAS_NEXT] and seg[HAS_LAST_INDEX]:
-                    rows = _close_through(seg[LAST_INDEX], rows, k, *ctx)
+                    rows = _close_through(seg[LAST_INDEX], rows, k, ctx)
                 counts[_REBOOTS] += 1
                 _reset_segment(seg, segf, has_seen, bins)
                 has_stamped[:] = False
@@ -396,7 +367,7 @@ def assemble(
             continue
         if seg[HAS_LAST_DATA] and index - seg[LAST_DATA] > max_gap:
             if seg[HAS_LAST_INDEX]:
-                rows = _close_through(seg[LAST_INDEX], rows, k, *ctx)
+                rows = _close_through(seg[LAST_INDEX], rows, k, ctx)
             counts[_GAPS] += 1
             seg[RESTART] = RESTART_GAP
             seg[NXT] = index
@@ -429,9 +400,9 @@ def assemble(
         if not seg[HAS_LAST_DATA] or index > seg[LAST_DATA]:
             seg[LAST_DATA], seg[HAS_LAST_DATA] = index, 1
         if seg[NXT] < seg[LAST_INDEX]:
-            rows = _close_through(seg[LAST_INDEX] - 1, rows, k, *ctx)
+            rows = _close_through(seg[LAST_INDEX] - 1, rows, k, ctx)
     if seg[HAS_NEXT] and seg[HAS_LAST_INDEX]:
-        rows = _close_through(seg[LAST_INDEX], rows, n, *ctx)
+        rows = _close_through(seg[LAST_INDEX], rows, n, ctx)
     count = seg[N_ROWS]
     rows = tuple_head(rows, count)
     return rows, counts, refused, ctl_refused, dropouts
