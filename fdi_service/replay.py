@@ -94,7 +94,8 @@ def replay_log(
     reader_stats: dict[str, Any] = {}
     backstep = float(config.get("ingest", {}).get("reboot_backstep_s", 1.0))
     batch = None
-    if kind == "tlog" and not realtime and not reference and isinstance(monitor, Monitor):
+    # exactly a Monitor: a subclass may feed messages its own way
+    if kind == "tlog" and not realtime and not reference and type(monitor) is Monitor:
         batch = _read_batch(path, monitor, backstep)
     if batch is not None:
         clock = batch.clock

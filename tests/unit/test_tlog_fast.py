@@ -143,3 +143,43 @@ def test_signed_v2_frames_are_read_as_the_reference_reads_a_log(module):
 def test_an_empty_buffer(module):
     frames = read_frames(b"", module, [ATTITUDE])
     assert len(frames) == 0 and frames.stats["frames"] == 0
+
+
+def _mixed_log(module, n: int = 600) -> bytes:
+    """v1 and v2 frames of wanted and skipped ids, 10 ms apart."""
+    out = bytearray()
+    for i in range(n):
+        kind = i % 4
+        if kind == 0:
+            frame = attitude(module, 10 * i, 0.001 * i, v1=True)
+        elif kind == 1:
+            frame = heartbeat(module)
+        elif kind == 2:
+            frame = servo(module, 10_000 * i, 1000 + i % 900)
+        else:
+            frame = attitude(module, 10 * i, -0.001 * i)
+        out += record(1_000_000 + 10_000 * i, frame)
+    return bytes(out)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_randomly_damaged_logs_read_as_the_reference_reads_them(module, seed):
+    rng = np.random.default_rng(seed)
+    data = np.frombuffer(_mixed_log(module), dtype=np.uint8).copy()
+    where = rng.integers(0, data.size, 25)
+    if seed % 3 == 0:
+        data[where] ^= (1 << rng.integers(0, 8, where.size)).astype(np.uint8)
+    elif seed % 3 == 1:
+        data[where] = rng.integers(0, 256, where.size)
+    else:
+        data = np.insert(np.delete(data, where[:10]), where[10:], rng.integers(0, 256, 15))
+    damaged = data[: data.size - int(rng.integers(0, 40))].tobytes()
+    messages, stats, frames = both(module, damaged)
+    assert stats == frames.stats
+    assert stats["bad_bytes"] + stats["truncated_bytes"] + stats["bad_stamps"] > 0
+    assert frames.ids.tolist() == [m.get_msgId() for _, m in messages]
+    assert frames.stamps_s.tolist() == [t for t, _ in messages]
+    for (_, msg), msg_id, row in zip(messages, frames.ids, frames.rows, strict=True):
+        values = frames.tables[int(msg_id)][row]
+        names = ("time_boot_ms", "roll") if msg_id == ATTITUDE else ("time_usec", "servo1_raw")
+        assert [getattr(msg, name) for name in names] == [values[name] for name in names]
