@@ -25,8 +25,7 @@ class SupervisorConfig:
     dropout_steps: int = 10
     frozen_steps: int = 10
     bank_lookback: int = 8
-    input_change_window: int = 100
-    input_change_std: float = 0.02
+    unknown_input_std: float = 1.0
     actuator_bias_std: float = 0.0005
     actuator_bias_initial_std: float = 0.3
     actuator_effectiveness_std: float = 0.0005
@@ -57,7 +56,6 @@ class SupervisorConfig:
             "adaptation_window": self.adaptation_window,
             "clear_window": self.clear_window,
             "dropout_steps": self.dropout_steps,
-            "input_change_window": self.input_change_window,
         }
         for key, value in positive.items():
             if value < 1:
@@ -87,7 +85,7 @@ class SupervisorConfig:
         if self.bank_lookback < 0:
             raise ConfigError("supervisor.bank_lookback", self.bank_lookback, "must be >= 0")
         for key in (
-            "input_change_std",
+            "unknown_input_std",
             "actuator_bias_std",
             "actuator_bias_initial_std",
             "actuator_effectiveness_std",

@@ -66,25 +66,7 @@ def glr_step(correlation, age, whitened, signature, inverse_information):
     return best_stat, best_hypothesis, best_onset
 
 
-@njit(cache=True)
-def observe_inputs(u, last, change_var, mean, spread, weight):
-    """Every input known this step: update, in place, the exponentially weighted per-step
-    change variance, mean and variance of each input, and the last known value (see
-    ``state.Inputs``; its ``_learn`` is the numpy reference)."""
-    runs, inputs = u.shape
-    for r in range(runs):
-        for k in range(inputs):
-            change = u[r, k] - last[r, k]
-            change_var[r, k] += weight * (change * change / 1.0 - change_var[r, k])
-            deviation = u[r, k] - mean[r, k]
-            mean[r, k] += weight * deviation
-            spread[r, k] += weight * (deviation * deviation - spread[r, k])
-            last[r, k] = u[r, k]
-
-
 def warm() -> None:
     """Compile (or load from the cache) every kernel once."""
     age = np.zeros(1, dtype=np.int64)
     glr_step(np.zeros((1, 1, 2)), age, np.zeros((1, 1)), np.zeros((2, 1)), np.ones((1, 2)))
-    one = np.zeros((1, 1))
-    observe_inputs(one, one.copy(), one.copy(), one.copy(), one.copy(), 0.5)

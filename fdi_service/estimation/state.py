@@ -14,7 +14,6 @@ import numpy as np
 from fdi_service.estimation.adaptation import InnovationWindow
 from fdi_service.estimation.isolation import BankState
 from fdi_service.estimation.kalman import predict_covariance, steady_state_covariance
-from fdi_service.estimation.kernels import observe_inputs
 from fdi_service.estimation.transitions import NO_CLASS
 from fdi_service.model.linear_model import LinearModel
 
@@ -187,70 +186,49 @@ class Verdict:
 
 @dataclass
 class Inputs:
-    """What the supervisor knows of each input u(j-1): the last value it was told, for how
-    many steps it has been unknown since, and how an input moves.
+    """What the supervisor knows of each input u(j-1): the last value it was told and for how
+    many steps it has been unknown since.
 
-    An unknown input (missing, late, or out of range) is held at its last known value. The
-    error of holding it for k steps is taken as a random walk, k times the variance of the
-    input's change over one step, but never more than twice the input's own variance about its
-    mean (the error between two draws of it): a long outage cannot make the model looser than
-    not knowing the input at all. The filters add it to their process noise as
-    B diag(var) B^T (eq. 2 with the input's error). Both variances are exponentially weighted
-    means over ``1 / weight`` steps of the inputs seen.
+    An unknown input (missing, late, or out of range) is not guessed. It is propagated at its
+    last known value with an error variance ``unknown_var`` beyond any change the input can
+    make, so that the step's measurement, not the guess, tells what the input did: the part of
+    the innovation the input explains (through H B) goes into the estimate and not into the
+    NQI. The variance of the input's past changes is no such bound: commands move in steps
+    (doublets, manoeuvres), and a sample lost on a step's edge was 6 to 8 of those standard
+    deviations away from the held value (issue 9). The filters add the error as
+    B diag(var) B^T to their process noise (eq. 2 with the input's error).
     """
 
     last: np.ndarray  # (R, p) last known input
     unknown_steps: np.ndarray  # (R, p) steps since it was last known
-    change_var: np.ndarray  # (R, p) variance of the change of an input over one step
-    mean: np.ndarray  # (R, p) mean of the input
-    spread: np.ndarray  # (R, p) variance of the input about its mean
-    weight: float  # of a new sample in the means (1 / their window in steps)
+    unknown_var: float  # error variance of an unknown input (model units squared)
 
     @classmethod
-    def empty(cls, runs: int, inputs: int, prior_std: float, window: int) -> Inputs:
+    def empty(cls, runs: int, inputs: int, unknown_std: float) -> Inputs:
         return cls(
             last=np.zeros((runs, inputs)),
             unknown_steps=np.zeros((runs, inputs), dtype=int),
-            change_var=np.full((runs, inputs), prior_std**2),
-            mean=np.zeros((runs, inputs)),
-            spread=np.full((runs, inputs), window * prior_std**2),  # a window's random walk
-            weight=1.0 / window,
+            unknown_var=unknown_std**2,
         )
 
     def observe(self, u: np.ndarray) -> None:
-        """Every input of every run known (the quiet path); compiled, ``observe_reference``
-        is the same in numpy."""
-        u = np.ascontiguousarray(u, dtype=float)
-        observe_inputs(u, self.last, self.change_var, self.mean, self.spread, self.weight)
-
-    def observe_reference(self, u: np.ndarray) -> None:
-        self._learn(u, u - self.last, 1)
-        self.last = u.copy()
+        """Every input of every run known (the quiet path)."""
+        self.last = np.array(u, dtype=float)
 
     def fill(
         self, u: np.ndarray, limit: float, skip: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """The input to propagate with (unknown entries held) and the variance of its error
-        (None when every input is known). Runs in ``skip`` (refused steps) learn nothing."""
+        (None when every input is known). Runs in ``skip`` (refused steps) keep their record."""
         if not (skip.any() or self.unknown_steps.any()) and np.abs(u).max() <= limit:
             self.observe(u)  # every input known, as on the quiet path
             return self.last.copy(), None
         known = (np.abs(u) <= limit) & ~skip[:, None]  # NaN and inf fail
-        steps = self.unknown_steps + 1  # the change since the last known value spans these
-        u = np.where(known, u, self.last)
-        self._learn(u, np.where(known, u - self.last, 0.0), steps, known)
-        self.last = u
+        self.last = np.where(known, u, self.last)
         unknown = ~known & ~skip[:, None]
-        self.unknown_steps = np.where(known, 0, np.where(unknown, steps, self.unknown_steps))
+        self.unknown_steps = np.where(
+            known, 0, np.where(unknown, self.unknown_steps + 1, self.unknown_steps)
+        )
         if not unknown.any():
-            return u.copy(), None
-        held = np.minimum(self.unknown_steps * self.change_var, 2.0 * self.spread)
-        return u.copy(), np.where(unknown, held, 0.0)
-
-    def _learn(self, u, change, steps, known=None) -> None:
-        """Update the means with the inputs ``known`` (all when None)."""
-        w = self.weight if known is None else np.where(known, self.weight, 0.0)
-        self.change_var += w * (change * change / steps - self.change_var)
-        deviation = u - self.mean
-        self.mean += w * deviation
-        self.spread += w * (deviation * deviation - self.spread)
+            return self.last.copy(), None
+        return self.last.copy(), np.where(unknown, self.unknown_var, 0.0)

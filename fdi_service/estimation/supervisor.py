@@ -140,7 +140,7 @@ class BatchSupervisor:
         self.everyone = np.arange(R)
         self.all_present = np.ones((R, N), dtype=bool)
         self.quiet = False  # every run on the quiet path (see _quiet)
-        self.inputs = Inputs.empty(R, p, cfg.input_change_std, cfg.input_change_window)
+        self.inputs = Inputs.empty(R, p, cfg.unknown_input_std)
         self.input_var: np.ndarray | None = None  # (R, p) error variance of held inputs
         self.input_noise: np.ndarray | None = None  # (R, n, n) B diag(input_var) B^T
         self.detector.reset(np.arange(R))

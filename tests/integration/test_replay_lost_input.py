@@ -1,15 +1,20 @@
 """Lost servo samples on a simulated flight are unknown input, not faults (issue 9).
 
 Before: dropping 5 % of SERVO_OUTPUT_RAW made the monitor hold the last servo sample as if it
-were known, and report a false "sensor p" (or q) in 3 of 3 runs.
+were known, and report a false "sensor p" (or q) in 3 of 3 runs. Then, with the held input's
+error taken from the variance of its past changes, losing the samples where the command steps
+(the excitation's doublet edges) still gave a false alarm.
 """
 
 from __future__ import annotations
 
 import random
 
+import numpy as np
 import pytest
 from _replay_support import make_sim_log, record_msg_id, records, replay
+
+from fdi_service.mavlink import dialect
 
 SERVO_OUTPUT_RAW = 36
 
@@ -33,6 +38,30 @@ def _drop_servo(folder, tlog, rate, seed):
     path = folder / f"{tlog.stem}-lost{seed}.tlog"
     path.write_bytes(b"".join(kept))
     return path
+
+
+def _drop_servo_edges(folder, tlog, share):
+    """Without the SERVO_OUTPUT_RAW frames whose PWM stepped most (``share`` of them)."""
+    data = tlog.read_bytes()
+    mav = dialect.load().MAVLink(None)
+    servo = [(o, n) for o, n in records(data) if record_msg_id(data, o) == SERVO_OUTPUT_RAW]
+    pwm = []
+    for offset, length in servo:
+        msg = mav.decode(bytearray(data[offset + 8 : offset + length]))
+        pwm.append([msg.servo1_raw, msg.servo2_raw, msg.servo3_raw])
+    step = np.r_[0.0, np.abs(np.diff(np.asarray(pwm, dtype=float), axis=0)).max(axis=1)]
+    edges = {servo[i][0] for i in np.flatnonzero(step > np.quantile(step, 1.0 - share))}
+    path = folder / f"{tlog.stem}-edges.tlog"
+    path.write_bytes(b"".join(data[o : o + n] for o, n in records(data) if o not in edges))
+    return path, len(edges)
+
+
+def test_servo_frames_lost_where_the_command_steps_raise_no_alarm(logs):
+    folder, tlogs = logs
+    path, lost = _drop_servo_edges(folder, tlogs["clean"], 0.02)
+    report, steps = replay(path)
+    assert lost >= 10 and report["events"] == []
+    assert sum(1 for s in steps if s.step.inputs_unknown) >= lost
 
 
 @pytest.mark.parametrize("seed", range(3))

@@ -13,7 +13,6 @@ import pytest
 
 from fdi_service.estimation.glr import BiasGLR
 from fdi_service.estimation.kalman import steady_state_covariance
-from fdi_service.estimation.state import Inputs
 from fdi_service.model.linear_model import LinearModel
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -96,25 +95,3 @@ def test_compiled_kernels_are_cached_outside_a_read_only_install(tmp_path):
 
 def _no_pycache(_folder, names):
     return [n for n in names if n == "__pycache__"]
-
-
-@pytest.mark.parametrize("seed", range(3))
-def test_input_statistics_kernel_equals_the_numpy_reference(seed):
-    rng = np.random.default_rng(seed)
-    runs, inputs = int(rng.integers(1, 6)), int(rng.integers(1, 5))
-    compiled = Inputs.empty(runs, inputs, prior_std=0.02, window=int(rng.integers(2, 200)))
-    reference = Inputs.empty(runs, inputs, prior_std=0.02, window=compiled.weight**-1)
-    refused = np.zeros(runs, dtype=bool)
-    for step in range(300):
-        u = rng.normal(scale=0.1, size=(runs, inputs))
-        if step % 11 == 5:  # now and then an unknown input, through the numpy path for both
-            u[0, 0] = np.nan
-            compiled.fill(u, 1e6, refused)
-            reference.fill(u, 1e6, refused)
-            continue
-        compiled.observe(u)
-        reference.observe_reference(u)
-        for name in ("last", "change_var", "mean", "spread"):
-            np.testing.assert_allclose(
-                getattr(compiled, name), getattr(reference, name), rtol=1e-9, atol=1e-15
-            )

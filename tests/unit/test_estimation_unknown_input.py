@@ -1,5 +1,6 @@
-"""Lost input samples are unknown input, not faults (issue 9): the ZAGI model, 5 % of the
-servo samples lost, as when SERVO_OUTPUT_RAW frames are dropped on the link."""
+"""Lost input samples are unknown input, not faults (issue 9): the ZAGI model, servo samples
+lost at random (5 %) or at the worst moments (the edges of the excitation's steps), as when
+SERVO_OUTPUT_RAW frames are dropped on the link."""
 
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ def _events(model, flights, command):
     return events
 
 
-def test_five_percent_of_inputs_lost_raise_no_alarm(zagi):
+def _fault_free(zagi):
     plan = FaultPlan(
         kind=np.full(RUNS, -1),
         is_actuator=np.zeros(RUNS, dtype=bool),
@@ -46,8 +47,24 @@ def test_five_percent_of_inputs_lost_raise_no_alarm(zagi):
         onset=np.zeros(RUNS, dtype=int),
         end=np.zeros(RUNS, dtype=int),
     )
-    flights = fly(zagi, plan, STEPS, np.random.default_rng(11))
+    return fly(zagi, plan, STEPS, np.random.default_rng(11))
+
+
+def test_five_percent_of_inputs_lost_raise_no_alarm(zagi):
+    flights = _fault_free(zagi)
     assert _events(zagi, flights, _lose(flights.command, 0.05, seed=1)) == []
+
+
+def test_inputs_lost_on_the_edges_of_manoeuvres_raise_no_alarm(zagi):
+    """Before: the held input's error was taken as Gaussian with the variance of the input's
+    past changes; a sample lost where a doublet steps (6 to 8 of those sigmas) gave an NQI of
+    about 70 and false alarms in 3 of these 8 flights."""
+    flights = _fault_free(zagi)
+    command = flights.command
+    change = np.abs(np.diff(command, axis=0)).max(axis=2)  # (steps - 1, runs)
+    edges = np.zeros(command.shape[:2], dtype=bool)
+    edges[1:] = change > np.percentile(change, 98)  # the 2 % largest steps of the command
+    assert _events(zagi, flights, np.where(edges[..., None], np.nan, command)) == []
 
 
 @pytest.mark.parametrize(
@@ -65,20 +82,19 @@ def test_faults_are_still_found_with_inputs_lost(zagi, scenario, fault_class, ch
     assert min(e.step for _, e in events) >= 300  # nothing before the onset
 
 
-def test_held_input_error_grows_with_the_outage_and_is_bounded():
-    inputs = Inputs.empty(runs=1, inputs=1, prior_std=0.02, window=100)
-    level = 0.3 * np.sin(np.arange(1000) / 50.0)
-    known = np.zeros(1, dtype=bool)  # no step refused
-    for value in level:
-        assert inputs.fill(np.array([[value]]), 1e6, known)[1] is None
-    lost = np.array([[np.nan]])
-    held, first = inputs.fill(lost, 1e6, known)
-    assert held[0, 0] == level[-1]  # held at the last known value
-    mean_square_change = np.mean(np.diff(level[-100:]) ** 2)
-    assert first[0, 0] == pytest.approx(mean_square_change, rel=0.5)
-    second, third = (inputs.fill(lost, 1e6, known)[1][0, 0] for _ in range(2))
-    assert (second, third) == pytest.approx((2 * first[0, 0], 3 * first[0, 0]))
-    for _ in range(5000):
-        _, variance = inputs.fill(lost, 1e6, known)
-    assert variance[0, 0] == pytest.approx(2 * inputs.spread[0, 0])  # bounded
-    assert inputs.spread[0, 0] == pytest.approx(0.3**2 / 2, rel=0.5)  # the sine's variance
+def test_an_unknown_input_is_held_with_the_unknown_variance_whatever_the_outage():
+    inputs = Inputs.empty(runs=2, inputs=1, unknown_std=1.0)
+    known = np.zeros(2, dtype=bool)
+    assert inputs.fill(np.array([[0.3], [0.1]]), 1e6, known)[1] is None
+    for _ in range(3):  # every step of an outage is as unknown as the first
+        held, variance = inputs.fill(np.array([[np.nan], [0.2]]), 1e6, known)
+        np.testing.assert_array_equal(held, [[0.3], [0.2]])
+        np.testing.assert_array_equal(variance, [[1.0], [0.0]])
+    refused = np.array([True, False])  # a refused step leaves the record as it was
+    held, variance = inputs.fill(np.array([[np.nan], [0.4]]), 1e6, refused)
+    assert variance is None and held[0, 0] == 0.3
+    assert inputs.unknown_steps[0, 0] == 3
+    held, variance = inputs.fill(np.array([[0.5], [2e6]]), 1e6, known)  # out of range: unknown
+    np.testing.assert_array_equal(held, [[0.5], [0.4]])
+    np.testing.assert_array_equal(variance, [[0.0], [1.0]])
+    np.testing.assert_array_equal(inputs.unknown_steps, [[0], [1]])
