@@ -182,15 +182,20 @@ class RerunLogger:
         if save is None or len(sinks) > 1:
             self._segment_s = 0.0  # a viewer's stream is not cut; segments only for `save` alone
         self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
+        if self._segment_s > 0:
+            self.blueprint.save(self.config.application_id, str(blueprint_path(Path(save))))
 
     def _next_segment(self) -> None:
         """Finish the current .rrd (its footer is written, so it verifies) and start the next,
-        with the styles and blueprint again so that each segment opens on its own."""
+        with the styles again so that each segment opens on its own. The layout is not sent
+        again: rerun-sdk 0.41 keeps every blueprint stream it is given alive (two threads and
+        about 1 MB each), which grew the process by 13 MB in 3 hours; later segments open with
+        the layout of ``blueprint_path`` (written once) or of the first segment."""
         self.flush()
         assert self.save is not None
         path = segment_path(self.save, len(self.segments))
         self.segments.append(path)
-        self.rec.set_sinks(rr.FileSink(str(path)), default_blueprint=self.blueprint)
+        self.rec.set_sinks(rr.FileSink(str(path)))
         self._log_styles()
         self._mode = None  # the new file starts with the current state
         self._stale = frozenset()
@@ -327,6 +332,11 @@ def segment_path(save: Path, index: int) -> Path:
     if index == 0:
         return save
     return save.with_name(f"{save.stem}.{index:03d}{save.suffix or '.rrd'}")
+
+
+def blueprint_path(save: Path) -> Path:
+    """The layout of a segmented ``--rerun save:PATH``, for any segment: PATH-stem.rbl."""
+    return save.with_suffix(".rbl")
 
 
 def _num(value: float | None) -> float:

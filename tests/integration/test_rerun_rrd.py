@@ -85,3 +85,32 @@ def test_the_blueprint_is_stored_with_the_recording(replayed):
     # NQI, supervisor state, events, eps, S*, Psi*, inputs and one per channel
     assert len(views) == 7 + len(STATE_NAMES)
     assert "/viewport@ViewportBlueprint:root_container" in out
+
+
+def _threads() -> int:
+    status = Path("/proc/self/status").read_text()
+    return int(re.search(r"^Threads:\s+(\d+)", status, re.M).group(1))
+
+
+def test_segments_do_not_pile_up_in_the_process(tmp_path):
+    """Before: every segment sent the layout again, and rerun-sdk 0.41 kept each blueprint
+    stream alive with two threads (about 1 MB each): +13 MB in 3 hours of flight."""
+    from _replay_support import replay
+
+    from fdi_service.outputs.rerun_log import RerunConfig, RerunLogger, blueprint_path
+
+    tlog, _ = make_sim_log(tmp_path, "ok", duration=20.0)
+    _, steps = replay(tlog)
+    save = tmp_path / "seg.rrd"
+    logger = RerunLogger(RerunConfig(segment_minutes=0.01), save=save)  # a segment every 0.6 s
+    for step in steps[:20]:  # the first segments, and rerun's own threads, started
+        logger.log_step(step)
+    before = _threads()
+    for step in steps[20:]:
+        logger.log_step(step)
+    logger.close()
+    assert len(logger.segments) >= 30
+    assert _threads() <= before + 2
+    assert blueprint_path(save).stat().st_size > 0  # the layout, for any segment
+    out = rrd_print(logger.segments[-2], "-v")
+    assert "SeriesLines:names" in out  # styles in every segment
