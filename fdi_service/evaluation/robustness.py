@@ -299,9 +299,11 @@ def flood_run(folder: Path, seconds: float, rate: float) -> dict[str, Any]:
     got, lost = summary["autopilot_frames"], summary["autopilot_frames_lost"]
     false, _ = alarms(events, faulty=False)
     sent = int(flooder.stdout.strip() or 0)
+    dropouts = sum(1 for e in events if e["type"] == "dropout")  # channels left out, not faults
     return {"rate_asked": rate, "foreign_sent_per_s": round(sent / seconds), "seconds": seconds,
             "autopilot_lost_percent": round(100.0 * lost / max(1, got + lost), 2),
-            "false_alarms": false, "loss_reports": summary["loss_reports"]}  # fmt: skip
+            "false_alarms": false, "loss_reports": summary["loss_reports"],
+            "dropout_events": dropouts}  # fmt: skip
 
 
 def _wait_for_line(proc: subprocess.Popen, needle: str, timeout: float) -> None:
@@ -431,7 +433,8 @@ def _print_flood(rows: list[dict], out: Callable[[str], None]) -> None:
         asked = "max" if not r["rate_asked"] else f"{r['rate_asked']:,.0f}/s"
         out(f"  asked {asked:>9}, sent {r['foreign_sent_per_s']:,}/s for {r['seconds']:g} s: "
             f"autopilot frames lost {r['autopilot_lost_percent']} %, false alarms "
-            f"{r['false_alarms']}, loss reports {r['loss_reports']}")  # fmt: skip
+            f"{r['false_alarms']}, loss reports {r['loss_reports']}, channel dropouts "
+            f"{r['dropout_events']}")  # fmt: skip
 
 
 def _print_memory(r: dict, out: Callable[[str], None]) -> None:
