@@ -41,9 +41,10 @@ from fdi_service.ingest.config import IngestConfig
 from fdi_service.ingest.fields import (
     FIX_FIELDS,
     QUANTITIES,
-    SERVO_FIELDS,
     Source,
     boot_stamp_s,
+    servo_field,
+    servo_value,
 )
 from fdi_service.model.linear_model import LinearModel
 from fdi_service.model.observables import (
@@ -323,13 +324,12 @@ class SampleAssembler:
     def _servo_controls(self, msg: Any, message: str) -> np.ndarray | None:
         if getattr(msg, "port", 0) not in (0, None):
             return None  # servos 17+ live on other ports; the mapping uses 1..16
-        pattern = SERVO_FIELDS[message]
         pwm: dict[int, float] = {}
         low, high = self._pwm_limits
         for servo in self._servos:
-            value = getattr(msg, pattern.format(servo), None)
+            value = servo_value(msg, message, servo)
             if not isinstance(value, int | float) or not low <= value <= high:
-                self.refused[f"bad_pwm:{message}.{pattern.format(servo)}"] += 1
+                self.refused[f"bad_pwm:{message}.{servo_field(message, servo)}"] += 1
                 return None
             pwm[servo] = float(value)
         controls = np.asarray(self.mapping.controls_from_servo_pwm(pwm), dtype=float)

@@ -55,7 +55,12 @@ class SourcesConfig:
         "BARO.Alt",
         "vehicle_local_position.alt",
     )
-    controls: tuple[str, ...] = ("SERVO_OUTPUT_RAW", "RCOU", "actuator_outputs")
+    controls: tuple[str, ...] = (
+        "SERVO_OUTPUT_RAW",
+        "ACTUATOR_OUTPUT_STATUS",
+        "RCOU",
+        "actuator_outputs",
+    )
 
 
 @dataclass(frozen=True)

@@ -98,12 +98,29 @@ GPS_DERIVED: frozenset[str] = frozenset(
 # Messages that carry the fix type, and the field that holds it.
 FIX_FIELDS: dict[str, str] = {"GPS_RAW_INT": "fix_type", "GPS2_RAW": "fix_type", "GPS": "Status"}
 
-# Servo outputs: message -> field name pattern with the servo number (1-based) in it.
+# Servo outputs: message -> field name pattern with the servo number in it, 1-based ({n}) or
+# as a 0-based index into an array field ({i}).
 SERVO_FIELDS: dict[str, str] = {
-    "SERVO_OUTPUT_RAW": "servo{}_raw",
-    "RCOU": "C{}",
-    "actuator_outputs": "pwm{}",  # PX4 ULog, 1-based names added by the reader
+    "SERVO_OUTPUT_RAW": "servo{n}_raw",
+    "RCOU": "C{n}",
+    "actuator_outputs": "pwm{n}",  # PX4 ULog, 1-based names added by the reader
+    "ACTUATOR_OUTPUT_STATUS": "actuator[{i}]",  # PX4 MAVLink: float[32], PWM us on PWM outputs
 }
+
+
+def servo_field(message: str, servo: int) -> str:
+    """The name of servo ``servo``'s (1-based) field in ``message``, e.g. "actuator[0]"."""
+    return SERVO_FIELDS[message].format(n=servo, i=servo - 1)
+
+
+def servo_value(msg: object, message: str, servo: int) -> object:
+    """Servo ``servo``'s raw value in ``msg`` (None if it has no such field)."""
+    name = servo_field(message, servo)
+    if not name.endswith("]"):
+        return getattr(msg, name, None)
+    array, index = name[:-1].split("[")
+    values = getattr(msg, array, None)
+    return values[int(index)] if values is not None and int(index) < len(values) else None
 
 
 @dataclass(frozen=True)

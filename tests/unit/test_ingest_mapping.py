@@ -24,6 +24,7 @@ from _ingest_support import (
 
 from fdi_service.config import ConfigError
 from fdi_service.ingest import IngestConfig
+from fdi_service.ingest.fields import servo_field, servo_value
 from fdi_service.model.observables import Observables, measurement_from_observables
 
 
@@ -158,3 +159,15 @@ def test_default_toml_ingest_section_validates_and_matches_the_dataclass():
     for name, bounds in vars(LimitsConfig()).items():
         assert getattr(config.limits, name) == pytest.approx(bounds, rel=1e-6)
     assert config.stale_timeout_s == 1.0 and config.altitude_ref == "trim"
+
+
+class _ActuatorStatus:
+    def __init__(self) -> None:
+        self.actuator = [1100.0, 1500.0, 1900.0]
+
+
+def test_servo_numbers_index_an_array_field_from_zero() -> None:
+    assert servo_field("ACTUATOR_OUTPUT_STATUS", 1) == "actuator[0]"
+    assert servo_field("SERVO_OUTPUT_RAW", 1) == "servo1_raw"
+    assert servo_value(_ActuatorStatus(), "ACTUATOR_OUTPUT_STATUS", 3) == 1900.0
+    assert servo_value(_ActuatorStatus(), "ACTUATOR_OUTPUT_STATUS", 4) is None
