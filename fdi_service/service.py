@@ -21,6 +21,7 @@ from typing import Any, Protocol
 from fdi_service.config import ConfigError, section_to_dataclass
 from fdi_service.ingest.clock_gate import ClockGate
 from fdi_service.links import Link, LinkUrlError, make_link, parse_link_url
+from fdi_service.logs.profiles import AUTO, HeartbeatProfile, follows_heartbeat, with_profile
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
 from fdi_service.mavlink.signing import Signing, SigningKeyError, load_key
@@ -122,6 +123,12 @@ class _LossWindow:
         return f"FDI: link losing frames: {count} dropped"
 
 
+def _make_monitor(config: dict[str, Any]) -> Any:
+    from fdi_service.monitor import make_monitor
+
+    return make_monitor(config)  # the RAKF, or the command path of an identified one
+
+
 class StepSink(Protocol):
     """Where supervisor steps go besides the alerts (Rerun, a report)."""
 
@@ -164,11 +171,12 @@ class Service:
             AlertsConfig, config.get("outputs", {}), "outputs"
         )
         self.module = module if module is not None else dialect.load()
-        if monitor is None:
-            from fdi_service.monitor import make_monitor
-
-            monitor = make_monitor(config)  # the RAKF, or the command path of an identified one
-        self.monitor = monitor
+        self.config = config
+        self.profile = config.get("ingest", {}).get("profile", AUTO)
+        # the autopilot's first HEARTBEAT names the profile unless the config chose the sources
+        chooses = monitor is None and follows_heartbeat(config)
+        self._chooser = HeartbeatProfile(0, 0) if chooses else None  # ids filtered on receipt
+        self.monitor = _make_monitor(config) if monitor is None else monitor
         self.sinks = list(sinks)
         self.clock = clock
         self.start_time = clock()
@@ -227,12 +235,27 @@ class Service:
                 continue
             self._autopilot_alive(now)
             self.autopilot_frames += 1
+            if self._chooser is not None and msg.get_type() == "HEARTBEAT":
+                self._choose_profile(msg)
             for passed in self.gate.feed(msg, now):  # a clock jump waits for the stream to confirm
                 self._to_monitor(passed, now, received)
         bad = self.inbound.stats.bad_crc + self.inbound.stats.bad_frames
         if bad != self._bad_seen and hasattr(self.monitor, "note_frames"):
             self.monitor.note_frames(bad_frames=bad - self._bad_seen)
             self._bad_seen = bad
+
+    def _choose_profile(self, heartbeat: Any) -> None:
+        """Rebuild the monitor with the profile of the autopilot's HEARTBEAT (once): the frames
+        counted so far carry over; the few steps run before it are the old monitor's."""
+        name = self._chooser.feed(heartbeat)
+        if name is None:
+            return  # an autopilot no profile knows keeps the default sources; watch on
+        self._chooser = None
+        self.profile = name
+        seen = self.monitor.stats()
+        self.monitor = _make_monitor(with_profile(self.config, name))
+        self.monitor.note_frames(seen["frames"], seen["bad_frames"])
+        print(f"fdi-service: autopilot {heartbeat.autopilot}: profile {name}", flush=True)
 
     def _to_monitor(self, msg: Any, now: float, received: float) -> None:
         try:
@@ -421,6 +444,7 @@ class Service:
         return {
             "uptime_s": round(self.now(), 3),
             "monitor": self.monitor.stats(),
+            "profile": self.profile,
             "codec": self.inbound.stats.as_dict(),
             "unknown_ids": dict(self.inbound.stats.unknown_by_id),
             "sent": self.alerts.stats(),

@@ -12,7 +12,7 @@ from functools import cache
 from importlib import resources
 from typing import Any
 
-from fdi_service.config import ConfigError
+from fdi_service.config import ConfigError, default_config
 
 AUTO = "auto"
 _META = ("autopilots", "log_kinds")
@@ -43,6 +43,14 @@ def sources(name: str) -> dict[str, list[str]]:
     if name not in profiles():
         raise ConfigError("ingest.profile", name, f"must be one of {', '.join(names())}")
     return {k: list(v) for k, v in profiles()[name].items() if k not in _META}
+
+
+def follows_heartbeat(config: dict[str, Any]) -> bool:
+    """Whether a live link takes its profile from the autopilot's HEARTBEAT: the configuration
+    names none ("auto") and keeps the default [ingest.sources] (edited sources are a choice)."""
+    ingest = config.get("ingest", {})
+    default = default_config()["ingest"]["sources"]
+    return ingest.get("profile", AUTO) == AUTO and ingest.get("sources", default) == default
 
 
 def with_profile(config: dict[str, Any], name: str) -> dict[str, Any]:

@@ -13,6 +13,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM = [sys.executable, "-m", "sim_bridge.cli"]
+MAV_AUTOPILOT_PX4 = 12
 
 
 def real_data_dir() -> Path:
@@ -78,3 +79,29 @@ def replay(path: Path, config: dict | None = None):
 
 def z_by_index(steps) -> dict[float, np.ndarray]:
     return {round(s.boot_time_s, 3): s.measurement for s in steps}
+
+
+def as_px4(tlog: Path, out: Path, actuator_status: bool = False) -> None:
+    """The same frames as from a PX4 autopilot: every HEARTBEAT says MAV_AUTOPILOT_PX4; with
+    ``actuator_status`` each SERVO_OUTPUT_RAW becomes ACTUATOR_OUTPUT_STATUS (float PWM)."""
+    from fdi_service.mavlink import dialect
+    from sim_bridge.tlog import iter_tlog
+
+    module = dialect.load()
+    stamped = []
+    for stamp, msg in iter_tlog(tlog.read_bytes(), module):
+        mav = module.MAVLink(None, msg.get_srcSystem(), msg.get_srcComponent())
+        mav.seq = msg.get_seq()  # no sequence gap where a frame is re-encoded
+        if msg.get_type() == "HEARTBEAT":
+            msg = module.MAVLink_heartbeat_message(
+                msg.type, MAV_AUTOPILOT_PX4, msg.base_mode, msg.custom_mode,
+                msg.system_status, msg.mavlink_version,
+            )  # fmt: skip
+        elif msg.get_type() == "SERVO_OUTPUT_RAW" and actuator_status:
+            pwm = [float(getattr(msg, f"servo{n}_raw")) for n in range(1, 17)]
+            msg = module.MAVLink_actuator_output_status_message(msg.time_usec, 16, pwm + [0.0] * 16)
+        else:
+            stamped.append(struct.pack(">Q", round(stamp * 1e6)) + bytes(msg.get_msgbuf()))
+            continue
+        stamped.append(struct.pack(">Q", round(stamp * 1e6)) + bytes(msg.pack(mav)))
+    out.write_bytes(b"".join(stamped))

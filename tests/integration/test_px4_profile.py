@@ -3,10 +3,9 @@ HEARTBEAT says MAV_AUTOPILOT_PX4, no AOA_SSA) chooses the profile and drives the
 
 from __future__ import annotations
 
-import struct
 from pathlib import Path
 
-from _replay_support import make_sim_log
+from _replay_support import MAV_AUTOPILOT_PX4, as_px4, make_sim_log
 
 from fdi_service.config import load_config, merge
 from fdi_service.logs.profiles import HeartbeatProfile
@@ -15,25 +14,6 @@ from fdi_service.monitor import Monitor
 from fdi_service.replay import replay_log
 from sim_bridge.tlog import iter_tlog
 
-MAV_AUTOPILOT_PX4 = 12
-
-
-def _as_px4(tlog: Path, out: Path) -> None:
-    """The same frames, with every HEARTBEAT re-encoded as coming from a PX4 autopilot."""
-    module = dialect.load()
-    records = []
-    for stamp, msg in iter_tlog(tlog.read_bytes(), module):
-        frame = bytes(msg.get_msgbuf())
-        if msg.get_type() == "HEARTBEAT":
-            mav = module.MAVLink(None, msg.get_srcSystem(), msg.get_srcComponent())
-            px4 = module.MAVLink_heartbeat_message(
-                msg.type, MAV_AUTOPILOT_PX4, msg.base_mode, msg.custom_mode,
-                msg.system_status, msg.mavlink_version,
-            )  # fmt: skip
-            frame = bytes(px4.pack(mav))
-        records.append(struct.pack(">Q", round(stamp * 1e6)) + frame)
-    out.write_bytes(b"".join(records))
-
 
 def test_px4_heartbeat_selects_the_profile_and_the_monitor_isolates(tmp_path: Path) -> None:
     tlog, _ = make_sim_log(
@@ -41,7 +21,7 @@ def test_px4_heartbeat_selects_the_profile_and_the_monitor_isolates(tmp_path: Pa
         "--rate", "LOCAL_POSITION_NED=0", duration=40.0,
     )  # fmt: skip
     px4 = tmp_path / "px4.tlog"
-    _as_px4(tlog, px4)
+    as_px4(tlog, px4)
     chooser = HeartbeatProfile(system_id=1, component_id=1)
     for _, msg in iter_tlog(px4.read_bytes(), dialect.load()):
         if chooser.feed(msg):

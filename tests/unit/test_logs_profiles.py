@@ -6,7 +6,13 @@ import pytest
 
 from fdi_service.config import ConfigError, load_config, merge
 from fdi_service.ingest import IngestConfig
-from fdi_service.logs.profiles import HeartbeatProfile, for_autopilot, for_log_kind, with_profile
+from fdi_service.logs.profiles import (
+    HeartbeatProfile,
+    follows_heartbeat,
+    for_autopilot,
+    for_log_kind,
+    with_profile,
+)
 
 
 class _Heartbeat:
@@ -44,3 +50,10 @@ def test_named_profile_replaces_the_sources_and_a_bad_name_is_refused() -> None:
     assert same.sources == px4.sources
     with pytest.raises(ConfigError, match=r"ingest\.profile"):
         IngestConfig.from_config({"profile": "inav"})
+
+
+def test_only_an_unset_profile_with_default_sources_follows_the_heartbeat() -> None:
+    assert follows_heartbeat(load_config())
+    assert not follows_heartbeat(merge(load_config(), {"ingest": {"profile": "ardupilot"}}))
+    edited = merge(load_config(), {"ingest": {"sources": {"controls": ["SERVO_OUTPUT_RAW"]}}})
+    assert not follows_heartbeat(edited)
