@@ -59,17 +59,12 @@ def test_failing_logs_are_rows_with_their_error(fleet_dir: Path, tmp_path: Path)
 
 
 def test_dask_local_cluster_gives_the_same_tables(fleet_dir: Path, tmp_path: Path) -> None:
-    distributed = pytest.importorskip("distributed")
+    pytest.importorskip("distributed")
+    from fdi_service.fleet.cluster import local_cluster
+
     local, remote = tmp_path / "local", tmp_path / "dask"
     run_fleet([fleet_dir], local, load_config(), workers=2)
-    with distributed.LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=None,
-        timeout=60,
-    ) as cluster:
+    with local_cluster(2) as cluster:  # with the fleet's quiet settings
         run = run_fleet([fleet_dir], remote, load_config(), dask_address=cluster.scheduler_address)
     assert run.executor.startswith("dask tcp://127.0.0.1:")
     for a, b in zip(_tables(local), _tables(remote), strict=True):
