@@ -35,8 +35,10 @@ from fdi_service.identification.servo_map import (
     ServoMap,
     ServoMapError,
     servo_map_from_parameters,
+    servo_map_from_px4_parameters,
 )
-from fdi_service.identification.signals import DEFAULT_SIGNALS
+from fdi_service.identification.signals import DEFAULT_SIGNALS, SERVO_MESSAGES
+from fdi_service.logs.px4_outputs import output_names
 
 ALL_SERVOS = tuple(range(1, 17))
 
@@ -129,15 +131,22 @@ def read_inputs(specs: Sequence[LogSpec], servo_map: ServoMap | None, dt: float)
 
 
 def _map_from_logs(contents: Sequence[LogContents]) -> ServoMap:
+    readers = (("SERVOn_FUNCTION", servo_map_from_parameters),
+               ("PWM_MAIN_FUNCn", servo_map_from_px4_parameters))  # fmt: skip
     for content in contents:
-        try:
-            found = servo_map_from_parameters(content.parameters)
-        except ServoMapError as exc:
-            raise IdentifyError(f"{content.path.name}: SERVOn_FUNCTION parameters: {exc}") from exc
-        if found is not None:
-            return found
+        for names, reader in readers:
+            try:
+                found = reader(content.parameters)
+            except ServoMapError as exc:
+                raise IdentifyError(f"{content.path.name}: {names} parameters: {exc}") from exc
+            if found is not None:
+                return found
+    px4 = [c for c in contents if c.path.suffix.lower() == ".ulg"]
+    # e.g. "this PX4 names its outputs in the mixer of airframe SYS_AUTOSTART=13014"
+    why = f" ({output_names(px4[0].parameters)[1].rpartition(': ')[2]})" if px4 else ""
     raise IdentifyError(
-        "no SERVOn_FUNCTION parameters in the logs: give the servo map with --servos "
+        f"no SERVOn_FUNCTION (ArduPilot) or PWM_MAIN_FUNCn (PX4) parameters in the logs{why}: "
+        "give the servo map with --servos "
         "(e.g. 2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right)"
     )
 
@@ -147,10 +156,10 @@ def _check_content(content: LogContents, servo_map: ServoMap) -> None:
     if not content.steps:
         raise IdentifyError(
             f"{name}: none of the messages identify reads (ATTITUDE, SERVO_OUTPUT_RAW, "
-            "NAV_CONTROLLER_OUTPUT or their DataFlash names; PX4 ULog topics are not mapped yet)"
+            "NAV_CONTROLLER_OUTPUT, their DataFlash names or PX4 ULog topics)"
         )
     if not content.servos_seen:
-        raise IdentifyError(f"{name}: no servo outputs (SERVO_OUTPUT_RAW or RCOU)")
+        raise IdentifyError(f"{name}: no servo outputs ({' or '.join(SERVO_MESSAGES)})")
     values = np.vstack([s.values for s in content.steps])
     column = {n: i for i, n in enumerate(content.names)}
     for servo in servo_map.servos:

@@ -105,6 +105,7 @@ def read_log(
     except ReplayError as exc:
         raise LogError(str(exc)) from exc
     steps.extend(grid.flush())
+    parameters = {**stats.get("parameters", {}), **parameters}  # a ULog's, else the messages'
     origin = first or 0.0
     steps = [replace(step, time_s=step.time_s - origin) for step in steps]  # from the first frame
     duration = 0.0 if first is None else max(0.0, last - first)
@@ -122,7 +123,7 @@ def read_log(
 def flight_arrays(contents: LogContents, servo_map: ServoMap, name: str) -> FlightArrays:
     """Grid steps -> arrays by signal and by command-path channel (elevons split)."""
     if not contents.steps:
-        raise LogError(f"{contents.path.name}: no MAVLink or DataFlash data on the grid")
+        raise LogError(f"{contents.path.name}: no MAVLink, DataFlash or ULog data on the grid")
     values = np.vstack([s.values for s in contents.steps])
     fresh = np.vstack([s.fresh for s in contents.steps])
     time_s = np.array([s.time_s for s in contents.steps])

@@ -8,7 +8,8 @@ split back into the elevator and aileron commands the autopilot mixed: elevator 
 aileron = (L - R)/2 (in PWM offsets from centre).
 
 Where the map comes from, in order: an explicit ``--servos`` flag, the log's SERVOn_FUNCTION
-parameters (PARAM_VALUE in a tlog, PARM in a .bin), else an error naming what is missing.
+parameters (PARAM_VALUE in a tlog, PARM in a .bin) or PX4's PWM_MAIN_FUNCn and CA_SV_CSn_TYPE
+(a ULog's parameters), else an error naming what is missing.
 """
 
 from __future__ import annotations
@@ -25,6 +26,18 @@ FUNCTIONS: dict[int, str] = {
     77: "elevon_left",
     78: "elevon_right",
 }
+#: PX4 CA_SV_CSn_TYPE (control surface of servo n+1) -> part; a single motor is the throttle.
+PX4_SURFACES: dict[int, str] = {
+    1: "aileron_left",
+    2: "aileron_right",
+    3: "elevator",
+    4: "rudder",
+    5: "elevon_left",
+    6: "elevon_right",
+    15: "aileron",
+}
+PX4_MOTORS = range(101, 113)  # PWM_MAIN_FUNCn: motor 1..12
+PX4_SERVOS = range(201, 209)  # servo 1..8
 PARTS = ("elevator", "throttle", "rudder", "aileron", "aileron_left", "aileron_right")
 ELEVONS = ("elevon_left", "elevon_right")
 #: What a pilot calls each part in an alert.
@@ -130,6 +143,26 @@ def servo_map_from_parameters(params: Mapping[str, float]) -> ServoMap | None:
     ailerons = [s for s, p in sorted(outputs.items()) if p == "aileron"]
     if len(ailerons) == 2:
         outputs[ailerons[0]], outputs[ailerons[1]] = "aileron_left", "aileron_right"
+    return _checked(outputs, "parameters")
+
+
+def servo_map_from_px4_parameters(params: Mapping[str, float]) -> ServoMap | None:
+    """From PX4 1.13+ PWM_MAIN_FUNCn and CA_SV_CSn_TYPE (main outputs = actuator_outputs
+    instance 0, output n = servo n); None when the log has no PWM_MAIN_FUNCn."""
+    functions = {n: int(params[f"PWM_MAIN_FUNC{n}"]) for n in range(1, 17)
+                 if f"PWM_MAIN_FUNC{n}" in params}  # fmt: skip
+    if not functions:
+        return None
+    outputs: dict[int, str] = {}
+    for n, function in functions.items():
+        if function in PX4_SERVOS:
+            part = PX4_SURFACES.get(int(params.get(f"CA_SV_CS{function - 201}_TYPE", 0)))
+            if part is not None:
+                outputs[n] = part
+    motors = [n for n, function in functions.items() if function in PX4_MOTORS]
+    if len(motors) > 1:  # a VTOL's lift motors and its pusher are not told apart by PX4
+        raise ServoMapError(f"{len(motors)} motors on the main outputs: which is the throttle?")
+    outputs.update({n: "throttle" for n in motors})
     return _checked(outputs, "parameters")
 
 

@@ -22,26 +22,34 @@ from typing import Any
 
 import numpy as np
 
+from fdi_service.ingest.fields import SERVO_FIELDS, servo_value
+
 #: Message names an unstamped field may come from and the factor to SI, for signals the
 #: identification uses by default. Raw NAV_CONTROLLER_OUTPUT units are kept (the fit learns
 #: the scale), so a firmware that sends centidegrees instead of degrees still identifies.
 DEFAULT_SIGNALS: dict[str, tuple[str, ...]] = {
-    "roll": ("ATTITUDE.roll", "ATT.Roll*0.0174532925"),
-    "pitch": ("ATTITUDE.pitch", "ATT.Pitch*0.0174532925"),
-    "p": ("SCALED_IMU2.xgyro*0.001", "SCALED_IMU.xgyro*0.001", "ATTITUDE.rollspeed", "IMU.GyrX"),
-    "q": ("SCALED_IMU2.ygyro*0.001", "SCALED_IMU.ygyro*0.001", "ATTITUDE.pitchspeed", "IMU.GyrY"),
-    "r": ("SCALED_IMU2.zgyro*0.001", "SCALED_IMU.zgyro*0.001", "ATTITUDE.yawspeed", "IMU.GyrZ"),
-    "airspeed": ("VFR_HUD.airspeed", "ARSP.Airspeed"),
-    "groundspeed": ("VFR_HUD.groundspeed", "GPS.Spd"),
-    "climb": ("VFR_HUD.climb",),
-    "nav_roll": ("NAV_CONTROLLER_OUTPUT.nav_roll", "NTUN.NavRoll"),
-    "nav_pitch": ("NAV_CONTROLLER_OUTPUT.nav_pitch", "NTUN.NavPitch"),
-    "aspd_error": ("NAV_CONTROLLER_OUTPUT.aspd_error", "NTUN.AspdErr"),
-    "alt_error": ("NAV_CONTROLLER_OUTPUT.alt_error", "NTUN.AltErr"),
-    "mode": ("HEARTBEAT.custom_mode", "MODE.ModeNum"),
-}
+    "roll": ("ATTITUDE.roll", "ATT.Roll*0.0174532925", "vehicle_attitude.roll"),
+    "pitch": ("ATTITUDE.pitch", "ATT.Pitch*0.0174532925", "vehicle_attitude.pitch"),
+    "p": ("SCALED_IMU2.xgyro*0.001", "SCALED_IMU.xgyro*0.001", "ATTITUDE.rollspeed", "IMU.GyrX",
+          "sensor_combined.gyro_rad[0]"),
+    "q": ("SCALED_IMU2.ygyro*0.001", "SCALED_IMU.ygyro*0.001", "ATTITUDE.pitchspeed", "IMU.GyrY",
+          "sensor_combined.gyro_rad[1]"),
+    "r": ("SCALED_IMU2.zgyro*0.001", "SCALED_IMU.zgyro*0.001", "ATTITUDE.yawspeed", "IMU.GyrZ",
+          "sensor_combined.gyro_rad[2]"),
+    "airspeed": ("VFR_HUD.airspeed", "ARSP.Airspeed", "airspeed_validated.true_airspeed_m_s"),
+    "groundspeed": ("VFR_HUD.groundspeed", "GPS.Spd", "vehicle_local_position.groundspeed"),
+    "climb": ("VFR_HUD.climb", "vehicle_local_position.climb"),
+    # PX4 ULog: the attitude setpoint (rad, given in NAV_CONTROLLER_OUTPUT's degrees) and TECS
+    "nav_roll": ("NAV_CONTROLLER_OUTPUT.nav_roll", "NTUN.NavRoll",
+                 "vehicle_attitude_setpoint.roll_body*57.2957795"),
+    "nav_pitch": ("NAV_CONTROLLER_OUTPUT.nav_pitch", "NTUN.NavPitch",
+                  "vehicle_attitude_setpoint.pitch_body*57.2957795"),
+    "aspd_error": ("NAV_CONTROLLER_OUTPUT.aspd_error", "NTUN.AspdErr", "tecs_status.aspd_error"),
+    "alt_error": ("NAV_CONTROLLER_OUTPUT.alt_error", "NTUN.AltErr", "tecs_status.alt_error"),
+    "mode": ("HEARTBEAT.custom_mode", "MODE.ModeNum", "vehicle_status.nav_state"),
+}  # fmt: skip
 
-SERVO_MESSAGES = {"SERVO_OUTPUT_RAW": "servo{}_raw", "RCOU": "C{}"}
+SERVO_MESSAGES = SERVO_FIELDS  # the monitor's table: what is fitted is what flies
 _HEARTBEAT_AUTOPILOT_INVALID = 8  # MAV_AUTOPILOT_INVALID: a ground station's heartbeat
 
 
@@ -171,9 +179,8 @@ class SignalGrid:
             self._rank[column] = rank
             self._store(column, value, time_s)
         if message in SERVO_MESSAGES and getattr(msg, "port", 0) in (0, None):
-            pattern = SERVO_MESSAGES[message]
             for offset, servo in enumerate(self.servos):
-                value = getattr(msg, pattern.format(servo), None)
+                value = servo_value(msg, message, servo)
                 # 0 and 65535 mean "output disabled": absent, not a deflection
                 if isinstance(value, int | float) and 500 <= value <= 2500:
                     self._store(self._servo_column + offset, float(value), time_s)

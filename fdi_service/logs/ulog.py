@@ -7,8 +7,13 @@ needs and PX4 does not log directly:
 * ``time_usec``: the row's ``timestamp`` (microseconds since boot), the autopilot clock;
 * vehicle_attitude ``roll``, ``pitch``, ``yaw`` (rad) from the quaternion ``q[0..3]``;
 * vehicle_local_position ``alt`` (m AMSL) = ``ref_alt - z``, NaN while ``z_valid`` is false;
+* vehicle_local_position ``groundspeed`` = |(vx, vy)| and ``climb`` = -vz (m/s), as VFR_HUD's;
+* tecs_status ``alt_error`` and ``aspd_error`` (setpoint - filtered estimate, m and m/s), as
+  NAV_CONTROLLER_OUTPUT's (PX4 has none: the attitude setpoint and TECS are its demands);
 * actuator_outputs ``pwm1..pwm16`` (1-based, as SERVO_OUTPUT_RAW's servoN_raw) and ``port`` =
   the topic instance (0: main outputs; the ingest uses instance 0 only).
+
+The log's parameters are handed on in the reader's stats (``parameters``).
 
 The readable topics are :data:`TOPICS`; the sources in ``[ingest.sources]`` choose among them.
 actuator_servos and actuator_motors (PX4 1.13+) hold normalised commands, not PWM, so they are
@@ -39,6 +44,8 @@ TOPICS = (
     "actuator_servos",
     "actuator_motors",
     "vehicle_status",
+    "vehicle_attitude_setpoint",
+    "tecs_status",
 )
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 
@@ -76,16 +83,39 @@ def derived_fields(topic: str, data: dict[str, np.ndarray], instance: int) -> di
         extra["roll"], extra["pitch"], extra["yaw"] = euler_from_quaternion(
             *(data[f"q[{i}]"].astype(float) for i in range(4))
         )
-    elif topic == "vehicle_local_position" and "z" in data and "ref_alt" in data:
-        alt = data["ref_alt"].astype(float) - data["z"].astype(float)
-        valid = data.get("z_valid")
-        extra["alt"] = alt if valid is None else np.where(valid.astype(bool), alt, math.nan)
+    elif topic == "vehicle_local_position":
+        extra.update(_local_position_fields(data))
+    elif topic == "tecs_status":
+        extra.update(_tecs_errors(data))
     elif topic == "actuator_outputs":
         for i in range(16):
             if f"output[{i}]" in data:
                 extra[f"pwm{i + 1}"] = data[f"output[{i}]"].astype(float)
         extra["port"] = np.full(len(data["timestamp"]), instance)
     return extra
+
+
+def _local_position_fields(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    extra = {}
+    if "z" in data and "ref_alt" in data:
+        alt = data["ref_alt"].astype(float) - data["z"].astype(float)
+        valid = data.get("z_valid")
+        extra["alt"] = alt if valid is None else np.where(valid.astype(bool), alt, math.nan)
+    if "vx" in data and "vy" in data:
+        extra["groundspeed"] = np.hypot(data["vx"].astype(float), data["vy"].astype(float))
+    if "vz" in data:
+        extra["climb"] = -data["vz"].astype(float)  # NED: z is down
+    return extra
+
+
+def _tecs_errors(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    pairs = {"alt_error": ("altitude_sp", "altitude_filtered"),
+             "aspd_error": ("true_airspeed_sp", "true_airspeed_filtered")}  # fmt: skip
+    return {
+        name: data[sp].astype(float) - data[estimate].astype(float)
+        for name, (sp, estimate) in pairs.items()
+        if sp in data and estimate in data
+    }
 
 
 def _rows(topic: str, data: dict[str, np.ndarray], instance: int) -> Iterator[tuple]:
@@ -122,6 +152,7 @@ def read_ulog(
     total = max(1, sum(len(d.data["timestamp"]) for d in datasets))
     names, source = output_names(log.initial_parameters)
     reader_stats["first_time_s"] = log.start_timestamp * 1e-6
+    reader_stats["parameters"] = dict(log.initial_parameters)
     stamps = [d.data["timestamp"] for d in datasets if d.name in wanted]
     reader_stats["reader"] = {
         "format": "ulog",

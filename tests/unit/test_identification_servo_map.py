@@ -89,3 +89,16 @@ def test_the_file_table_round_trips():
     again = servo_map_from_table(servo_map.as_table())
     assert again.outputs == servo_map.outputs
     assert again.source == "file"
+
+
+def test_px4_output_functions_and_surface_types_give_the_map():
+    from fdi_service.identification.servo_map import servo_map_from_px4_parameters
+
+    params = {"PWM_MAIN_FUNC1": 201, "PWM_MAIN_FUNC2": 202, "PWM_MAIN_FUNC3": 101,
+              "PWM_MAIN_FUNC4": 0, "CA_SV_CS0_TYPE": 5, "CA_SV_CS1_TYPE": 6}  # fmt: skip
+    found = servo_map_from_px4_parameters(params)
+    assert found.outputs == {1: "elevon_left", 2: "elevon_right", 3: "throttle"}
+    assert found.channels == ("throttle", "elevator", "aileron")
+    assert servo_map_from_px4_parameters({"SYS_AUTOSTART": 13014}) is None  # PX4 before 1.13
+    with pytest.raises(ServoMapError, match="2 motors"):
+        servo_map_from_px4_parameters({**params, "PWM_MAIN_FUNC4": 102})

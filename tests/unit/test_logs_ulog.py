@@ -60,3 +60,20 @@ def test_output_names_from_function_and_surface_parameters() -> None:
     }
     assert "PWM_MAIN_FUNCn" in source
     assert output_names({"SYS_AUTOSTART": 13014})[0] == {}
+
+
+def test_px4_demands_and_speeds_in_nav_controller_output_and_vfr_hud_terms() -> None:
+    tecs = {
+        "timestamp": np.array([1]),
+        "altitude_sp": np.array([120.0]),
+        "altitude_filtered": np.array([100.0]),
+        "true_airspeed_sp": np.array([18.0]),
+        "true_airspeed_filtered": np.array([20.0]),
+    }
+    extra = derived_fields("tecs_status", tecs, 0)
+    assert extra["alt_error"][0] == 20.0 and extra["aspd_error"][0] == -2.0  # setpoint - actual
+    position = {
+        k: np.array([v]) for k, v in {"timestamp": 1, "vx": 3.0, "vy": 4.0, "vz": 1.5}.items()
+    }
+    extra = derived_fields("vehicle_local_position", position, 0)
+    assert extra["groundspeed"][0] == 5.0 and extra["climb"][0] == -1.5  # NED: vz > 0 sinks
