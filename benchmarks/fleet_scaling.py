@@ -8,8 +8,9 @@ Dask's default settings and one with the fleet's (fdi_service.fleet.cluster.QUIE
 seconds each run took in this process and its children (the cluster's workers; for a
 LocalCluster this process also holds the scheduler and the nannies), the speed-up, the
 Dask/local ratios, the cluster path's extra wall time per log, a no-op task's round trip through
-the scheduler, and whether the tables are identical. Wall times on a shared machine are noisy
-(the CPU seconds much less so): run it when nothing else is running.
+the scheduler, what each cluster burns while idle, and whether the tables are identical. Wall
+times on a shared machine are noisy (the CPU seconds much less so): run it when nothing else is
+running.
 """
 
 from __future__ import annotations
@@ -69,6 +70,18 @@ def line(label: str, run: FleetRun, wall: float, cpu: float, base: float | None)
     )
 
 
+def idle_share(seconds: float) -> tuple[float, float]:
+    """Share of one core (this process, the cluster's workers) a cluster burns doing nothing."""
+    import psutil
+
+    workers = psutil.Process().children(recursive=True)
+    before = time.process_time(), cpu_seconds() - time.process_time()
+    time.sleep(seconds)
+    after = time.process_time(), cpu_seconds() - time.process_time()
+    assert workers, "no worker processes"
+    return (after[0] - before[0]) / seconds, (after[1] - before[1]) / seconds
+
+
 def noop_round_trip(address: str, tasks: int = 400) -> float:
     from distributed import Client
 
@@ -84,6 +97,7 @@ def main() -> None:
     parser.add_argument("--logs", dest="count", type=int, default=200)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--skip-single", action="store_true")
+    parser.add_argument("--idle", type=float, default=20.0, help="s to watch an idle cluster")
     args = parser.parse_args()
     logs = find_logs([args.logs])[: args.count]
     scratch = Path(tempfile.mkdtemp(prefix="fleet-bench-"))
@@ -98,6 +112,9 @@ def main() -> None:
         dask: dict[str, tuple[float, float]] = {}
         for name, settings in (("Dask defaults", {}), ("fleet settings", QUIET)):
             with local_cluster(args.workers, settings) as cluster:
+                here, workers = idle_share(args.idle)
+                print(f"  idle, share of one core: this process (scheduler, nannies, client) "
+                      f"{100 * here:.1f} %, workers {100 * workers:.1f} %")  # fmt: skip
                 out = scratch / name.split()[0]
                 run, wall, cpu = timed_run(logs, out, dask_address=cluster.scheduler_address)
                 print(line(f"dask LocalCluster, {name}", run, wall, cpu, base), flush=True)
