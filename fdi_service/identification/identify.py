@@ -141,7 +141,9 @@ def _map_from_logs(contents: Sequence[LogContents]) -> ServoMap:
                 raise IdentifyError(f"{content.path.name}: {names} parameters: {exc}") from exc
             if found is not None:
                 return found
-    px4 = [c for c in contents if c.path.suffix.lower() == ".ulg"]
+    from fdi_service.replay import log_kind
+
+    px4 = [c for c in contents if log_kind(c.path) == "ulog"]
     # e.g. "this PX4 names its outputs in the mixer of airframe SYS_AUTOSTART=13014"
     why = f" ({output_names(px4[0].parameters)[1].rpartition(': ')[2]})" if px4 else ""
     raise IdentifyError(
