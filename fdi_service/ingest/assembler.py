@@ -42,9 +42,10 @@ from fdi_service.ingest.config import IngestConfig
 from fdi_service.ingest.fields import (
     FIX_FIELDS,
     QUANTITIES,
-    SERVO_FIELDS,
     Source,
     boot_stamp_s,
+    servo_field,
+    servo_value_of,
 )
 from fdi_service.model.linear_model import LinearModel
 from fdi_service.model.observables import (
@@ -335,13 +336,12 @@ class SampleAssembler:
         with the refusal to count (None too for servos on other ports, not counted)."""
         if value_of("port") not in (0, None):
             return None, None  # servos 17+ live on other ports; the mapping uses 1..16
-        pattern = SERVO_FIELDS[message]
         pwm: dict[int, float] = {}
         low, high = self._pwm_limits
         for servo in self._servos:
-            value = value_of(pattern.format(servo))
+            value = servo_value_of(value_of, message, servo)
             if not isinstance(value, int | float) or not low <= value <= high:
-                return None, f"bad_pwm:{message}.{pattern.format(servo)}"
+                return None, f"bad_pwm:{message}.{servo_field(message, servo)}"
             pwm[servo] = float(value)
         controls = np.asarray(self.mapping.controls_from_servo_pwm(pwm), dtype=float)
         if controls.shape != (self.n_inputs,) or not np.all(np.isfinite(controls)):

@@ -28,7 +28,7 @@ from fdi_service.ingest.batch_kernel import (
     RESTART_REBOOT,
     assemble,
 )
-from fdi_service.ingest.fields import FIX_FIELDS, QUANTITIES, SERVO_FIELDS
+from fdi_service.ingest.fields import FIX_FIELDS, QUANTITIES, SERVO_FIELDS, servo_field_names
 from fdi_service.ingest.layouts import Layout
 from fdi_service.ingest.tlog_fast import LogFrames
 
@@ -211,8 +211,9 @@ def _controls(plan: _Plan, name: str, table: np.ndarray) -> tuple[np.ndarray, np
 
 def assembler_reads(message: str, field: str) -> bool:
     """Fields servo_controls looks at: the port and the servo outputs."""
-    pattern = SERVO_FIELDS.get(message, "")
-    prefix, _, suffix = pattern.partition("{}")
+    if message not in SERVO_FIELDS:
+        return field == "port"
+    prefix, suffix = servo_field_names(message)
     return field == "port" or (field.startswith(prefix) and field.endswith(suffix))
 
 
