@@ -41,29 +41,37 @@ def glr_step(correlation, age, whitened, signature, inverse_information):
     the largest c_a^2 / d_a over the onsets since the reset, its hypothesis and its onset age
     (ties go to the first in hypothesis-major order, as numpy's argmax).
     """
-    runs, hypotheses, length = correlation.shape
-    channels = whitened.shape[1]
+    runs = correlation.shape[0]
     best_stat = np.empty(runs)
     best_hypothesis = np.empty(runs, dtype=np.int64)
     best_onset = np.empty(runs, dtype=np.int64)
     for r in range(runs):
         age[r] += 1
-        best, best_index = -1.0, 0
-        for h in range(hypotheses):
-            for a in range(length - 1, -1, -1):  # oldest first: c[a - 1] is still last step's
-                row = h * length + a
-                projection = 0.0
-                for i in range(channels):
-                    projection += whitened[r, i] * signature[row, i]
-                c = projection if a == 0 else correlation[r, h, a - 1] + projection
-                correlation[r, h, a] = c
-                stat = c * c * inverse_information[h, a] if a < age[r] else 0.0
-                if stat > best or (stat == best and row < best_index):
-                    best, best_index = stat, row
-        best_stat[r] = best
-        best_hypothesis[r] = best_index // length
-        best_onset[r] = best_index % length + 1
+        best_stat[r], best_hypothesis[r], best_onset[r] = glr_run(
+            correlation[r], age[r], whitened[r], signature, inverse_information
+        )
     return best_stat, best_hypothesis, best_onset
+
+
+@njit(cache=True)
+def glr_run(correlation, age, whitened, signature, inverse_information):
+    """``glr_step`` for one run whose age is already incremented: (statistic, hypothesis,
+    onset age) of the largest c_a^2 / d_a."""
+    hypotheses, length = correlation.shape
+    channels = whitened.shape[0]
+    best, best_index = -1.0, 0
+    for h in range(hypotheses):
+        for a in range(length - 1, -1, -1):  # oldest first: c[a - 1] is still last step's
+            row = h * length + a
+            projection = 0.0
+            for i in range(channels):
+                projection += whitened[i] * signature[row, i]
+            c = projection if a == 0 else correlation[h, a - 1] + projection
+            correlation[h, a] = c
+            stat = c * c * inverse_information[h, a] if a < age else 0.0
+            if stat > best or (stat == best and row < best_index):
+                best, best_index = stat, row
+    return best, best_index // length, best_index % length + 1
 
 
 @njit(cache=True)
@@ -71,15 +79,20 @@ def observe_inputs(u, last, change_var, mean, spread, weight):
     """Every input known this step: update, in place, the exponentially weighted per-step
     change variance, mean and variance of each input, and the last known value (see
     ``state.Inputs``; its ``_learn`` is the numpy reference)."""
-    runs, inputs = u.shape
-    for r in range(runs):
-        for k in range(inputs):
-            change = u[r, k] - last[r, k]
-            change_var[r, k] += weight * (change * change / 1.0 - change_var[r, k])
-            deviation = u[r, k] - mean[r, k]
-            mean[r, k] += weight * deviation
-            spread[r, k] += weight * (deviation * deviation - spread[r, k])
-            last[r, k] = u[r, k]
+    for r in range(u.shape[0]):
+        observe_run(u[r], last[r], change_var[r], mean[r], spread[r], weight)
+
+
+@njit(cache=True)
+def observe_run(u, last, change_var, mean, spread, weight):
+    """``observe_inputs`` for one run (rows of p inputs)."""
+    for k in range(u.shape[0]):
+        change = u[k] - last[k]
+        change_var[k] += weight * (change * change / 1.0 - change_var[k])
+        deviation = u[k] - mean[k]
+        mean[k] += weight * deviation
+        spread[k] += weight * (deviation * deviation - spread[k])
+        last[k] = u[k]
 
 
 def warm() -> None:

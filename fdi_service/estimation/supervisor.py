@@ -29,6 +29,7 @@ from fdi_service.estimation.adaptation import (
     scale_factors,
     scaled_noise,
 )
+from fdi_service.estimation.compiled_step import Constants, run_steady, steady_result
 from fdi_service.estimation.config import SupervisorConfig
 from fdi_service.estimation.detection import WindowedSum, chi2_table
 from fdi_service.estimation.glr import BiasGLR
@@ -53,6 +54,7 @@ from fdi_service.estimation.state import (
     Steady,
     Verdict,
 )
+from fdi_service.estimation.step_kernels import ALARM, CLEARED
 from fdi_service.estimation.transitions import (
     ACTUATOR,
     ACTUATOR_FAULT,
@@ -83,9 +85,14 @@ class BatchSupervisor:
     """
 
     def __init__(
-        self, model: LinearModel, config: SupervisorConfig | None = None, runs: int = 1
+        self,
+        model: LinearModel,
+        config: SupervisorConfig | None = None,
+        runs: int = 1,
+        compiled: bool = True,
     ) -> None:
         kernels.warm()  # compile or load them now, not at the first step that needs them
+        self.compiled = compiled  # False: numpy only, the oracle the compiled step is tested on
         self.model = model
         self.config = config or SupervisorConfig.from_config()
         self.config.validate()
@@ -116,7 +123,10 @@ class BatchSupervisor:
             cfg.actuator_effectiveness_initial_std,
         )
         self.channel_names = tuple(model.measurement_names) + tuple(model.input_names)
+        self.constants = Constants.of(self)
         self.reset()
+        # compile or load the steady kernel now; before the first measurement it changes nothing
+        run_steady(self, self.constants, np.zeros((runs, N)), np.zeros((runs, model.n_inputs)))
 
     # ----------------------------------------------------------------------------- state
     def reset(self) -> None:
@@ -140,6 +150,11 @@ class BatchSupervisor:
         self.everyone = np.arange(R)
         self.all_present = np.ones((R, N), dtype=bool)
         self.quiet = False  # every run on the quiet path (see _quiet)
+        # the compiled steady step's outputs for the runs it flags (alarm, cleared)
+        self.steady_x_before = np.zeros((R, n))
+        self.steady_span = np.zeros(R, dtype=np.int64)
+        self.steady_flags = np.zeros(R, dtype=np.int8)
+        self.scratch_age = np.zeros(R, dtype=np.int64)  # the GLR's age when there is no GLR
         self.inputs = Inputs.empty(R, p, cfg.input_change_std, cfg.input_change_window)
         self.input_var: np.ndarray | None = None  # (R, p) error variance of held inputs
         self.input_noise: np.ndarray | None = None  # (R, n, n) B diag(input_var) B^T
@@ -151,8 +166,57 @@ class BatchSupervisor:
     # ----------------------------------------------------------------------------- step
     def step(self, z: np.ndarray, u: np.ndarray) -> BatchStep:
         R, N, p = self.runs, self.model.n_measurements, self.model.n_inputs
-        z = np.asarray(z, dtype=float).reshape(R, N)
-        u = np.asarray(u, dtype=float).reshape(R, p)
+        z = np.ascontiguousarray(z, dtype=float).reshape(R, N)
+        u = np.ascontiguousarray(u, dtype=float).reshape(R, p)
+        events = self.steady_step(z, u) if self.compiled else None
+        if events is not None:
+            return self._collect(self.j - 1, self.all_present, [None] * R, events)
+        return self.general_step(z, u)
+
+    def steady_step(self, z: np.ndarray, u: np.ndarray) -> list[tuple[int, FaultEvent]] | None:
+        """The compiled step (``step_kernels.steady_step``) when every run is in the steady
+        case, finished here for the runs it flags; None (nothing done) otherwise. z (R, N) and
+        u (R, p) C-contiguous floats."""
+        if self.screens.any_missing or self.screens.any_frozen:
+            return None  # a screen counts or restores a channel: the general step's work
+        flagged = run_steady(self, self.constants, z, u)
+        if flagged < 0:
+            return None
+        j = self.j
+        self.j += 1
+        self.input_var = self.input_noise = None
+        self.quiet = False  # the numpy quiet path is the oracle's; this one needs no flag
+        events: list[tuple[int, FaultEvent]] = []
+        if flagged:
+            flags = self.steady_flags
+            self._steady_alarms(j, np.flatnonzero(flags == ALARM), z, u, events)
+            self._clear(j, np.flatnonzero(flags == CLEARED), events)
+        return events
+
+    def _steady_alarms(self, j, alarmed, z, u, events) -> None:
+        """What the kernel leaves to numpy for a run that raised an alarm: the start of its
+        isolation (from the history before this step), its first adaptive and isolation step,
+        then its history entry; as the general step does."""
+        if not alarmed.size:
+            return
+        x_before, P_before = self.steady_x_before[alarmed], self.okf.P[alarmed].copy()
+        self._alarm(j, alarmed, x_before, P_before, self.steady_span[alarmed], events)
+        present = self.all_present
+        self._adaptive_step(alarmed, z[alarmed], present[alarmed], u[alarmed])
+        self._isolate(j, alarmed, z, present, u, events)
+        self.history.push(
+            alarmed,
+            x=x_before,
+            P=P_before,
+            z=z[alarmed],
+            present=present[alarmed],
+            u=u[alarmed],
+            u_var=0.0,
+            innovation=self.okf.innovation[alarmed],
+        )
+
+    def general_step(self, z: np.ndarray, u: np.ndarray) -> BatchStep:
+        """The numpy step of any case (z, u as in ``steady_step``)."""
         j = self.j
         self.j += 1
         if self._quiet(z, u):
@@ -363,11 +427,16 @@ class BatchSupervisor:
             statistic, threshold, span = self._bias_test(runs, statistic, threshold, span)
         self.verdict.statistic[runs], self.verdict.statistic_threshold[runs] = statistic, threshold
         alarm = statistic > threshold
-        if not alarm.any():
-            return
-        detected = self.everyone[runs][alarm]
-        self._start_isolation(j, detected, x_before[alarm], P_before[alarm], span[alarm])
-        for run, stat, thr in zip(detected, statistic[alarm], threshold[alarm], strict=True):
+        if alarm.any():
+            detected = self.everyone[runs][alarm]
+            self._alarm(j, detected, x_before[alarm], P_before[alarm], span[alarm], events)
+
+    def _alarm(self, j, detected, x_before, P_before, span, events) -> None:
+        """Eq. 20 fired for ``detected``: start isolating, and say so."""
+        self._start_isolation(j, detected, x_before, P_before, span)
+        statistic = self.verdict.statistic[detected]
+        threshold = self.verdict.statistic_threshold[detected]
+        for run, stat, thr in zip(detected, statistic, threshold, strict=True):
             detail = f"test statistic {stat:.1f} > {thr:.1f}"
             events.append((int(run), self._event("detected", j, run, detail)))
 
@@ -568,6 +637,11 @@ class BatchSupervisor:
         cleared = runs[
             (self.verdict.fault_steps[runs] >= self.config.clear_window) & (statistic < threshold)
         ]
+        self._clear(j, cleared, events)
+
+    def _clear(self, j, cleared, events) -> None:
+        """The nominal model explains ``cleared`` again: back to the OKF from the active
+        filter's estimate."""
         if not cleared.size:
             return
         self.okf.x[cleared] = self._active_estimate(cleared)
@@ -749,8 +823,10 @@ class Supervisor:
     u(j-1) (p,), the input applied since the previous step. The first step initialises.
     """
 
-    def __init__(self, model: LinearModel, config: SupervisorConfig | None = None) -> None:
-        self._batch = BatchSupervisor(model, config, runs=1)
+    def __init__(
+        self, model: LinearModel, config: SupervisorConfig | None = None, compiled: bool = True
+    ) -> None:
+        self._batch = BatchSupervisor(model, config, runs=1, compiled=compiled)
 
     @property
     def model(self) -> LinearModel:
@@ -764,8 +840,8 @@ class Supervisor:
         self._batch.reset()
 
     def step(self, measurement: np.ndarray, control: np.ndarray) -> StepResult:
-        measurement = np.asarray(measurement, dtype=float)
-        control = np.asarray(control, dtype=float)
+        measurement = np.ascontiguousarray(measurement, dtype=float)
+        control = np.ascontiguousarray(control, dtype=float)
         model = self._batch.model
         if measurement.shape != (model.n_measurements,):
             raise ValueError(
@@ -773,4 +849,9 @@ class Supervisor:
             )
         if control.shape != (model.n_inputs,):
             raise ValueError(f"control must have shape ({model.n_inputs},), got {control.shape}")
-        return self._batch.step(measurement[None, :], control[None, :]).result(0)
+        z, u = measurement.reshape(1, -1), control.reshape(1, -1)
+        batch = self._batch
+        events = batch.steady_step(z, u) if batch.compiled else None
+        if events is not None:
+            return steady_result(batch, batch.j - 1, events)
+        return batch.general_step(z, u).result(0)

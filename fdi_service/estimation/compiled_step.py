@@ -1,0 +1,123 @@
+"""The shell of the compiled steady step: hands the supervisor's arrays to
+``step_kernels.steady_step`` and builds the light single-run result.
+
+The arrays are looked up at every call rather than kept: the numpy paths replace some of them
+(``reset``, the screens, the inputs' record), and a stale reference would step a copy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from fdi_service.estimation.detection import WindowedSum
+from fdi_service.estimation.step_kernels import steady_step
+from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, CLASSES, MODES, NOMINAL, RKF
+from fdi_service.estimation.types import FaultEvent, StepResult
+
+if TYPE_CHECKING:
+    from fdi_service.estimation.supervisor import BatchSupervisor
+
+
+@dataclass(frozen=True)
+class Constants:
+    """What the kernel needs of the model and the tests, in the shapes it takes."""
+
+    matrices: tuple[np.ndarray, ...]  # A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv
+    has_noise: np.ndarray  # (n,) states with process noise (eq. 16 fades only those)
+    detector: tuple[np.ndarray, np.ndarray]  # widths, inf-padded chi-square tables
+    clearing: tuple[np.ndarray, np.ndarray]
+    glr_threshold: float
+    glr_signature: np.ndarray
+    glr_inverse_information: np.ndarray
+    no_glr: np.ndarray  # (R, 0, 0): the kernel's "no GLR configured"
+
+    @classmethod
+    def of(cls, supervisor: BatchSupervisor) -> Constants:
+        model, fixed, glr = supervisor.model, supervisor.fixed, supervisor.glr
+        noise = np.diag(fixed.D)
+        matrices = (model.A, model.B, model.H, fixed.K, fixed.S_inv, fixed.D, model.R)
+        matrices += (fixed.R_pinv, fixed.H_pinv, fixed.DHt_pinv)
+        return cls(
+            matrices=tuple(np.ascontiguousarray(m, dtype=float) for m in matrices),
+            has_noise=noise > 1e-15 * max(float(noise.max()), 1e-300),
+            detector=padded_tables(supervisor.detector),
+            clearing=padded_tables(supervisor.clearing),
+            glr_threshold=glr.threshold if glr else np.inf,
+            glr_signature=glr.flat_signature if glr else np.zeros((1, model.n_measurements)),
+            glr_inverse_information=glr.inverse_information if glr else np.ones((1, 1)),
+            no_glr=np.zeros((supervisor.runs, 0, 0)),
+        )
+
+
+def padded_tables(windows: WindowedSum) -> tuple[np.ndarray, np.ndarray]:
+    """The widths of a WindowedSum and its threshold tables as one inf-padded array."""
+    tables = np.full((len(windows.widths), max(len(t) for t in windows.thresholds)), np.inf)
+    for row, table in enumerate(windows.thresholds):
+        tables[row, : len(table)] = table
+    return np.asarray(windows.widths, dtype=np.int64), tables
+
+
+def run_steady(s: BatchSupervisor, c: Constants, z: np.ndarray, u: np.ndarray) -> int:
+    """One call of the fused kernel over every run; -1 when the case is not steady."""
+    cfg, okf, pair, verdict, glr = s.config, s.okf, s.pair, s.verdict, s.glr
+    history, inputs = s.history, s.inputs
+    return steady_step(
+        z, u, cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window, inputs.weight,
+        *c.matrices, c.has_noise,
+        *c.detector, s.detector.nqi, s.detector.dof,
+        c.glr_threshold, glr.correlation if glr else c.no_glr, glr.age if glr else s.scratch_age,
+        c.glr_signature, c.glr_inverse_information,
+        *c.clearing, s.clearing.nqi, s.clearing.dof,
+        s.mode, verdict.initialised, okf.steady, verdict.age, verdict.fault_steps,
+        verdict.statistic, verdict.statistic_threshold,
+        okf.x, okf.P, okf.innovation, okf.whitened, okf.nqi, okf.dof, okf.fast_path,
+        pair.x, pair.P, pair.windows.values, pair.windows.present, pair.innovation,
+        pair.correction_sq, pair.scale, pair.fading,
+        s.screens.last_z, s.screens.seen, inputs.last, inputs.unknown_steps,
+        inputs.change_var, inputs.mean, inputs.spread,
+        history.x, history.P, history.z, history.present, history.u, history.u_var,
+        history.innovation, history.count,
+        s.steady_x_before, s.steady_span, s.steady_flags,
+    )  # fmt: skip
+
+
+def _optional(value: float) -> float | None:
+    return None if value != value else float(value)  # NaN: not computed
+
+
+def steady_result(s: BatchSupervisor, j: int, events: list[tuple[int, FaultEvent]]) -> StepResult:
+    """The StepResult of run 0 after a steady step, read straight from the state (what
+    ``BatchStep.result`` gives, without building the batch arrays first)."""
+    code = int(s.mode[0])
+    mode = MODES[code]
+    if code == NOMINAL:
+        estimate, std, innovation = s.okf.x[0].copy(), s.fixed.std.copy(), s.okf.innovation[0]
+    else:
+        slot = AKF if code == ACTUATOR_FAULT else RKF
+        estimate = s.pair.x[0, slot].copy()
+        std = np.sqrt(np.maximum(np.diagonal(s.pair.P[0, slot]), 0.0))
+        innovation = s.pair.innovation[0, slot]
+    channel = int(s.verdict.channel[0])
+    eps = s.iso.eps[0]
+    return StepResult(
+        step=j,
+        mode=mode,
+        active_filter=mode.filter,
+        estimate=estimate,
+        estimate_std=std,
+        innovation=innovation.copy(),
+        nqi=float(s.okf.nqi[0]),
+        nqi_threshold=float(s.paper_thresholds[s.okf.dof[0]]),
+        test_statistic=float(s.verdict.statistic[0]),
+        test_threshold=float(s.verdict.statistic_threshold[0]),
+        scale_factors=s.pair.scale[0].copy(),
+        fading_factors=s.pair.fading[0].copy(),
+        eps_rkf=_optional(eps[RKF]),
+        eps_akf=_optional(eps[AKF]),
+        fault_class=CLASSES[int(s.verdict.fault_class[0])],
+        channel=s.channel_names[channel] if channel >= 0 else None,
+        events=tuple(event for _, event in events),
+    )

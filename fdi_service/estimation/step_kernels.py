@@ -1,0 +1,380 @@
+"""Compiled parts of the supervisor's steady step (numba ``njit``), one run at a time.
+
+Each function here is the per-run twin of a numpy reference it is tested against
+(``tests/unit/test_estimation_step_kernels.py``, random models, 1e-9):
+
+- ``steady_okf``: the OKF at its Riccati fixed point, eqs. 1-5 with the steady gain, and eq. 18
+  (``BatchSupervisor._steady_okf``);
+- ``window_statistic``: the windowed NQI sums of eqs. 18-20 (``WindowedSum.statistic``);
+- ``adaptive_pair``: one step of the RKF (eqs. 6-11) and the AKF (eqs. 12-17) side by side
+  (``BatchSupervisor._adaptive_step`` with every channel present and every input known).
+
+Loops over 9x9 matrices: BLAS calls cost more than the arithmetic at this size. The sums run in
+another order than numpy's, so results agree to rounding (1e-12 relative), not bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from fdi_service.estimation.kernels import glr_run, observe_run  # sets NUMBA_CACHE_DIR first
+from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, NOMINAL, RKF, SENSOR_FAULT
+
+
+@njit(cache=True, inline="always")
+def _matvec(M, v, out):
+    for i in range(M.shape[0]):
+        total = 0.0
+        for k in range(M.shape[1]):
+            total += M[i, k] * v[k]
+        out[i] = total
+
+
+@njit(cache=True, inline="always")
+def _matmul(X, Y, out):
+    for i in range(X.shape[0]):
+        for j in range(Y.shape[1]):
+            total = 0.0
+            for k in range(X.shape[1]):
+                total += X[i, k] * Y[k, j]
+            out[i, j] = total
+
+
+@njit(cache=True, inline="always")
+def _sandwich(X, P, out):
+    """X P X^T."""
+    XP = np.empty((X.shape[0], P.shape[1]))
+    _matmul(X, P, XP)
+    for i in range(X.shape[0]):
+        for j in range(X.shape[0]):
+            total = 0.0
+            for k in range(P.shape[1]):
+                total += XP[i, k] * X[j, k]
+            out[i, j] = total
+
+
+@njit(cache=True)
+def steady_okf(x_before, z, u, A, B, H, K, S_inv, x, innovation, whitened):
+    """Eqs. 1-5 with the steady gain K and eq. 18 for one run: writes the posterior ``x``, the
+    innovation Delta, the whitened S^-1 Delta, and returns the NQI Delta^T S^-1 Delta."""
+    n, N = A.shape[0], H.shape[0]
+    x_prior = np.empty(n)
+    Bu = np.empty(n)
+    _matvec(A, x_before, x_prior)
+    _matvec(B, u, Bu)
+    for i in range(n):
+        x_prior[i] += Bu[i]
+    for i in range(N):
+        predicted = 0.0
+        for k in range(n):
+            predicted += H[i, k] * x_prior[k]
+        innovation[i] = z[i] - predicted
+    _matvec(S_inv, innovation, whitened)
+    nqi = 0.0
+    for i in range(N):
+        nqi += innovation[i] * whitened[i]
+    _matvec(K, innovation, x)
+    for i in range(n):
+        x[i] += x_prior[i]
+    return nqi
+
+
+@njit(cache=True)
+def window_push(nqi_window, dof_window, nqi, dof):
+    """Shift one run's NQI window by one step and append this step (``WindowedSum.push``)."""
+    width = nqi_window.shape[0]
+    for k in range(width - 1):
+        nqi_window[k] = nqi_window[k + 1]
+        dof_window[k] = dof_window[k + 1]
+    nqi_window[width - 1] = nqi
+    dof_window[width - 1] = dof
+
+
+@njit(cache=True)
+def window_statistic(nqi_window, dof_window, widths, tables):
+    """The sum of the last w NQI (eq. 18) of one run for each width w, tested against
+    chi2.ppf(1 - p, sum of dof) (eq. 19): the sum, threshold and width of the window closest to
+    (or over) its threshold. ``tables`` (widths, max dof + 1), inf-padded."""
+    last = nqi_window.shape[0]
+    best_stat, best_thr, best_width = 0.0, np.inf, 0
+    for w in range(widths.shape[0]):
+        width = widths[w]
+        stat, dof = 0.0, 0
+        for k in range(last - width, last):
+            stat += nqi_window[k]
+            dof += dof_window[k]
+        thr = tables[w, dof]
+        if w == 0 or stat * best_thr > best_stat * thr:  # NaN from 0 * inf: not closer
+            best_stat, best_thr, best_width = stat, thr, width
+    return best_stat, best_thr, best_width
+
+
+@njit(cache=True)
+def _window_covariance(values, present, out, counts):
+    """Eq. 6 for one filter: (1/M) sum Delta Delta^T over the samples that had both channels."""
+    M, N = values.shape
+    for i in range(N):
+        for j in range(N):
+            total, count = 0.0, 0.0
+            for k in range(M):
+                total += values[k, i] * values[k, j]
+                if present[k, i] and present[k, j]:
+                    count += 1.0
+            counts[i, j] = count
+            out[i, j] = total / max(count, 1.0)
+
+
+@njit(cache=True)
+def _push_innovation(values, present, innovation):
+    M, N = values.shape
+    for k in range(M - 1):
+        for i in range(N):
+            values[k, i] = values[k + 1, i]
+            present[k, i] = present[k + 1, i]
+    for i in range(N):
+        values[M - 1, i] = innovation[i]
+        present[M - 1, i] = True
+
+
+@njit(cache=True)
+def _update(x_prior, P_prior, z, H, R, x, P, innovation):
+    """Eqs. 1-4 with every channel present, Joseph form; returns |K Delta|^2 (eq. 21)."""
+    n, N = x_prior.shape[0], H.shape[0]
+    for i in range(N):
+        predicted = 0.0
+        for k in range(n):
+            predicted += H[i, k] * x_prior[k]
+        innovation[i] = z[i] - predicted
+    PHt = np.empty((n, N))
+    for i in range(n):
+        for j in range(N):
+            total = 0.0
+            for k in range(n):
+                total += P_prior[i, k] * H[j, k]
+            PHt[i, j] = total
+    S = np.empty((N, N))
+    _matmul(H, PHt, S)
+    for i in range(N):
+        for j in range(N):
+            S[i, j] += R[i, j]
+    rhs = np.empty((N, n + 1))
+    for i in range(N):
+        for j in range(i):
+            S[i, j] = S[j, i] = 0.5 * (S[i, j] + S[j, i])
+        for j in range(n):
+            rhs[i, j] = PHt[j, i]
+        rhs[i, n] = innovation[i]
+    solution = np.linalg.solve(S, rhs)
+    gain = np.empty((n, N))
+    for i in range(n):
+        for j in range(N):
+            gain[i, j] = solution[j, i]
+    correction_sq = 0.0
+    for i in range(n):
+        correction = 0.0
+        for j in range(N):
+            correction += gain[i, j] * innovation[j]
+        x[i] = x_prior[i] + correction
+        correction_sq += correction * correction
+    I_KH = np.eye(n)
+    for i in range(n):
+        for j in range(n):
+            total = 0.0
+            for k in range(N):
+                total += gain[i, k] * H[k, j]
+            I_KH[i, j] -= total
+    joseph = np.empty((n, n))
+    noise = np.empty((n, n))
+    _sandwich(I_KH, P_prior, joseph)
+    _sandwich(gain, R, noise)
+    for i in range(n):
+        for j in range(i + 1):
+            P[i, j] = P[j, i] = 0.5 * ((joseph[i, j] + noise[i, j]) + (joseph[j, i] + noise[j, i]))
+    return correction_sq
+
+
+@njit(cache=True)
+def adaptive_pair(
+    x, P, values, present, z, u, A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
+    innovation, correction_sq, scale, fading,
+):  # fmt: skip
+    """One step of the RKF (slot RKF: eqs. 6-11) and the AKF (slot AKF: eqs. 12-17) of one run,
+    in place, every channel present: x (2, n), P (2, n, n), the eq. 6 windows values/present
+    (2, M, N); writes the innovations (2, N), eq. 21's |K Delta|^2 (2,), S* (N,), Psi* (n,)."""
+    n, N = A.shape[0], H.shape[0]
+    x_prior = np.empty((2, n))
+    APA = np.empty((2, n, n))
+    Bu = np.empty(n)
+    _matvec(B, u, Bu)
+    sample = np.empty((2, N, N))
+    counts = np.empty((2, N, N))
+    for f in range(2):
+        _matvec(A, x[f], x_prior[f])
+        for i in range(n):
+            x_prior[f, i] += Bu[i]
+        _sandwich(A, P[f], APA[f])
+        for i in range(N):
+            predicted = 0.0
+            for k in range(n):
+                predicted += H[i, k] * x_prior[f, k]
+            innovation[f, i] = z[i] - predicted
+        _push_innovation(values[f], present[f], innovation[f])
+        _window_covariance(values[f], present[f], sample[f], counts[f])
+    P_prior = np.empty((2, n, n))
+    P_prior[RKF] = APA[RKF] + D
+    predicted = np.empty((N, N))
+    _sandwich(H, P_prior[RKF], predicted)
+    excess = sample[RKF] - predicted
+    for i in range(N):  # eqs. 8-10: s*_i = max(1, [(S_Delta - H P H^T) R^-1]_ii)
+        diagonal = 0.0
+        for k in range(N):
+            diagonal += excess[i, k] * R_pinv[k, i]
+        scale[i] = max(1.0, diagonal) if counts[RKF, i, i] > 0 and not np.isnan(diagonal) else 1.0
+    propagated = np.empty((N, N))
+    _sandwich(H, APA[AKF], propagated)
+    excess = sample[AKF] - propagated - R
+    enough = False
+    for i in range(N):
+        enough = enough or counts[AKF, i, i] > 0
+    left = np.empty((n, N))
+    _matmul(H_pinv, excess, left)
+    for i in range(n):  # eqs. 13-16: phi*_i = max(1, [H^+ (...) (D H^T)^+]_ii)
+        diagonal = 0.0
+        for k in range(N):
+            diagonal += left[i, k] * DHt_pinv[k, i]
+        usable = has_noise[i] and enough and not np.isnan(diagonal)
+        fading[i] = max(1.0, diagonal) if usable else 1.0
+    root = np.sqrt(fading)
+    for i in range(n):
+        for j in range(n):
+            P_prior[AKF, i, j] = APA[AKF, i, j] + root[i] * D[i, j] * root[j]
+    for f in range(2):
+        for i in range(n):
+            for j in range(i):
+                P_prior[f, i, j] = P_prior[f, j, i] = 0.5 * (P_prior[f, i, j] + P_prior[f, j, i])
+    scaled_R = np.empty((N, N))
+    for i in range(N):  # eq. 11: S* R
+        for j in range(N):
+            scaled_R[i, j] = np.sqrt(scale[i]) * R[i, j] * np.sqrt(scale[j])
+    correction_sq[RKF] = _update(
+        x_prior[RKF], P_prior[RKF], z, H, scaled_R, x[RKF], P[RKF], innovation[RKF]
+    )
+    correction_sq[AKF] = _update(
+        x_prior[AKF], P_prior[AKF], z, H, R, x[AKF], P[AKF], innovation[AKF]
+    )
+
+
+ALARM, CLEARED = 1, 2  # what ``steady_step`` flags for a run: the shell finishes those
+
+
+@njit(cache=True)
+def _ready(z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps, last_z):
+    """The steady case, checked before any state changes: every run initialised, at the
+    Riccati fixed point, nominal past its hold-off or handling an isolated fault; every channel
+    present, in range and moving; every input known and in range. (NaN fails the range test.)"""
+    for r in range(z.shape[0]):
+        if not (initialised[r] and steady[r]):
+            return False
+        if mode[r] == NOMINAL:
+            if age[r] <= holdoff:
+                return False
+        elif mode[r] != SENSOR_FAULT and mode[r] != ACTUATOR_FAULT:
+            return False
+        for i in range(z.shape[1]):
+            if not abs(z[r, i]) <= limit or z[r, i] == last_z[r, i]:
+                return False
+        for k in range(u.shape[1]):
+            if not abs(u[r, k]) <= limit or unknown_steps[r, k] != 0:
+                return False
+    return True
+
+
+@njit(cache=True)
+def steady_step(
+    z, u, limit, holdoff, clear_window, weight,
+    A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
+    detector_widths, detector_tables, detector_nqi, detector_dof,
+    glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
+    clearing_widths, clearing_tables, clearing_nqi, clearing_dof,
+    mode, initialised, steady, age, fault_steps, statistic, threshold,
+    okf_x, okf_P, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
+    pair_x, pair_P, window_values, window_present, pair_innovation, correction_sq,
+    scale, fading,
+    last_z, seen, u_last, u_unknown_steps, u_change_var, u_mean, u_spread,
+    history_x, history_P, history_z, history_present, history_u, history_u_var,
+    history_innovation, history_count,
+    x_before, span, flags,
+):  # fmt: skip
+    """The whole supervisor step of R runs in the steady case (see ``_ready``), in place.
+
+    Nominal runs: OKF (eqs. 1-5, steady gain), NQI (eq. 18), windowed sums (eqs. 19-20) and
+    the GLR, whichever is nearer its threshold. Runs handling a fault: the OKF restarted from
+    the active filter's estimate for the clearing test, and the RKF/AKF pair (eqs. 6-17).
+    Every run then joins the history, except one that raised an alarm (flags ALARM): the shell
+    starts its isolation from the history before this step. A cleared run is flagged CLEARED.
+    Returns the number of flagged runs, or -1 (nothing touched) when the case is not steady.
+    """
+    if not _ready(z, u, limit, mode, age, holdoff, initialised, steady, u_unknown_steps, last_z):
+        return -1
+    runs, N = z.shape
+    flagged = 0
+    for r in range(runs):
+        flags[r] = 0
+        age[r] += 1
+        observe_run(u[r], u_last[r], u_change_var[r], u_mean[r], u_spread[r], weight)
+        nominal = mode[r] == NOMINAL
+        if nominal:
+            x_before[r] = okf_x[r]
+        else:
+            x_before[r] = pair_x[r, AKF if mode[r] == ACTUATOR_FAULT else RKF]
+        nqi = steady_okf(
+            x_before[r], z[r], u[r], A, B, H, K, S_inv, okf_x[r], okf_innovation[r], okf_whitened[r]
+        )
+        okf_nqi[r], okf_dof[r], okf_fast_path[r] = nqi, N, True
+        for i in range(N):
+            last_z[r, i] = z[r, i]
+            seen[r, i] = True
+        if nominal:
+            window_push(detector_nqi[r], detector_dof[r], nqi, N)
+            stat, thr, reach = window_statistic(
+                detector_nqi[r], detector_dof[r], detector_widths, detector_tables
+            )
+            if glr_correlation.shape[2]:
+                glr_age[r] += 1
+                glr_stat, _, onset = glr_run(
+                    glr_correlation[r], glr_age[r], okf_whitened[r], glr_signature,
+                    glr_inverse_information,
+                )  # fmt: skip
+                if glr_stat * thr > stat * glr_threshold:  # NaN (0 * inf): not closer
+                    stat, thr, reach = glr_stat, glr_threshold, onset
+            statistic[r], threshold[r] = stat, thr
+            if stat > thr:
+                flags[r], span[r] = ALARM, reach
+                flagged += 1
+                continue
+        else:
+            adaptive_pair(
+                pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
+                A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
+                pair_innovation[r], correction_sq[r], scale[r], fading[r],
+            )  # fmt: skip
+            window_push(clearing_nqi[r], clearing_dof[r], nqi, N)
+            fault_steps[r] += 1
+            stat, thr, _ = window_statistic(
+                clearing_nqi[r], clearing_dof[r], clearing_widths, clearing_tables
+            )
+            statistic[r], threshold[r] = stat, thr
+            if fault_steps[r] >= clear_window and stat < thr:
+                flags[r] = CLEARED
+                flagged += 1
+        slot = history_count[r] % history_x.shape[1]
+        history_x[r, slot] = x_before[r]
+        history_P[r, slot] = okf_P[r]
+        history_z[r, slot] = z[r]
+        history_present[r, slot] = True
+        history_u[r, slot] = u[r]
+        history_u_var[r, slot] = 0.0
+        history_innovation[r, slot] = okf_innovation[r]
+        history_count[r] += 1
+    return flagged

@@ -1,0 +1,143 @@
+"""The compiled steady step against its numpy references: each kernel on random models (1e-9),
+and the whole compiled supervisor against the numpy one on the paper's scenarios (the same
+modes, events and event steps; numbers to 1e-9)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _random_models import random_model
+
+from fdi_service.estimation import Supervisor, SupervisorConfig
+from fdi_service.estimation.detection import WindowedSum
+from fdi_service.estimation.step_kernels import adaptive_pair, steady_okf, window_statistic
+from fdi_service.estimation.supervisor import BatchSupervisor
+from fdi_service.evaluation.flights import fly
+from fdi_service.evaluation.reproduction import STEPS, scenario_plan
+from fdi_service.model import load_model
+
+TOL = {"rtol": 1e-9, "atol": 1e-12}
+
+
+def spd(rng: np.random.Generator, n: int) -> np.ndarray:
+    root = rng.normal(size=(n, n))
+    return root @ root.T + n * np.eye(n)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_steady_okf_kernel_equals_the_numpy_reference(seed):
+    rng = np.random.default_rng(seed)
+    model = random_model(rng)
+    supervisor = BatchSupervisor(model, runs=3, compiled=False)
+    x = rng.normal(size=(3, model.n_states))
+    z = rng.normal(size=(3, model.n_measurements))
+    u = rng.normal(size=(3, model.n_inputs))
+    want = supervisor._steady_okf(x, z, u)
+    fixed = supervisor.fixed
+    for r in range(3):
+        got = [np.zeros(model.n_states), np.zeros(model.n_measurements)]
+        got.append(np.zeros(model.n_measurements))
+        nqi = steady_okf(x[r], z[r], u[r], model.A, model.B, model.H, fixed.K, fixed.S_inv, *got)
+        for value, reference in zip([*got, nqi], want, strict=True):
+            np.testing.assert_allclose(value, reference[r], **TOL)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_window_statistic_kernel_equals_the_numpy_reference(seed):
+    from fdi_service.estimation.compiled_step import padded_tables
+
+    rng = np.random.default_rng(seed)
+    channels = int(rng.integers(1, 9))
+    widths = tuple(int(w) for w in rng.integers(1, 40, size=int(rng.integers(1, 4))))
+    windows = WindowedSum.create(4, widths, channels, 1e-6)
+    windows.nqi[:] = rng.chisquare(channels, size=windows.nqi.shape) * rng.uniform(0.5, 3)
+    windows.dof[:] = rng.integers(0, channels + 1, size=windows.dof.shape)
+    windows.dof[0] = 0  # a window without data: its threshold is inf
+    stat, thr, width = windows.statistic(np.arange(4))
+    table_widths, tables = padded_tables(windows)
+    for r in range(4):
+        got = window_statistic(windows.nqi[r], windows.dof[r], table_widths, tables)
+        np.testing.assert_allclose(got[:2], (stat[r], thr[r]), **TOL)
+        assert got[2] == width[r]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_adaptive_pair_kernel_equals_the_numpy_reference(seed):
+    rng = np.random.default_rng(seed)
+    model = random_model(rng)
+    n, N = model.n_states, model.n_measurements
+    reference = BatchSupervisor(model, runs=2, compiled=False)
+    pair = reference.pair
+    pair.x[:] = rng.normal(size=pair.x.shape)
+    pair.P[:] = [[spd(rng, n) * 1e-2 for _ in range(2)] for _ in range(2)]
+    pair.windows.values[:] = rng.normal(size=pair.windows.values.shape) * rng.uniform(0.1, 3)
+    pair.windows.present[:] = rng.random(pair.windows.present.shape) < 0.8
+    compiled = {name: getattr(pair, name).copy() for name in ("x", "P", "scale", "fading")}
+    values, present = pair.windows.values.copy(), pair.windows.present.copy()
+    innovation, correction_sq = np.zeros((2, 2, N)), np.zeros((2, 2))
+    z, u = rng.normal(size=(2, N)), rng.normal(size=(2, model.n_inputs))
+    reference._adaptive_step(np.arange(2), z, np.ones((2, N), dtype=bool), u)
+    c = reference.constants
+    for r in range(2):
+        adaptive_pair(
+            compiled["x"][r], compiled["P"][r], values[r], present[r], z[r], u[r],
+            *c.matrices[:3], *c.matrices[5:], c.has_noise,
+            innovation[r], correction_sq[r], compiled["scale"][r], compiled["fading"][r],
+        )  # fmt: skip
+    compiled |= {"innovation": innovation, "correction_sq": correction_sq}
+    for name, got in compiled.items():
+        np.testing.assert_allclose(got, getattr(pair, name), err_msg=name, **TOL)
+    np.testing.assert_allclose(values, pair.windows.values, **TOL)
+    np.testing.assert_array_equal(present, pair.windows.present)
+
+
+def outcome(result) -> tuple:
+    """What must not change: the decisions and the steps they are taken at."""
+    events = tuple((e.type, e.step, e.fault_class, e.channel) for e in result.events)
+    return result.mode, result.fault_class, result.channel, events
+
+
+@pytest.mark.parametrize("scenario", ["bias", "noise", "actuator"])
+@pytest.mark.parametrize("mode", ["default", "paper"])
+def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
+    model = load_model("zagi")
+    flights = fly(model, scenario_plan(scenario, model), STEPS, np.random.default_rng(0))
+    settings = {} if mode == "default" else {"detector": "paper", "isolation": "paper"}
+    config = SupervisorConfig.from_config(settings)
+    compiled, numpy_only = Supervisor(model, config), Supervisor(model, config, compiled=False)
+    modes = set()
+    for j in range(STEPS):
+        u = flights.command[j - 1, 0] if j else np.zeros(model.n_inputs)
+        got, want = (s.step(flights.measurement[j, 0], u) for s in (compiled, numpy_only))
+        assert outcome(got) == outcome(want), j
+        modes.add(got.mode)
+        for name in ("estimate", "innovation", "scale_factors", "fading_factors"):
+            np.testing.assert_allclose(getattr(got, name), getattr(want, name), **TOL)
+        # the steady P is the Riccati fixed point to 1e-9 of its largest entry
+        np.testing.assert_allclose(got.estimate_std, want.estimate_std, rtol=1e-8)
+        for name in ("nqi", "test_statistic", "eps_rkf", "eps_akf"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert (a is None) == (b is None) and (a is None or np.isclose(a, b, **TOL)), name
+    assert len(modes) >= 3  # nominal, isolating and a fault were all stepped
+
+
+def test_compiled_batch_equals_the_numpy_batch_on_random_faults():
+    from fdi_service.evaluation.flights import random_plan
+
+    model, runs, steps = load_model("zagi"), 12, 600
+    rng = np.random.default_rng(3)
+    flights = fly(model, random_plan(model, runs, steps, rng), steps, rng)
+    compiled = BatchSupervisor(model, runs=runs)
+    numpy_only = BatchSupervisor(model, runs=runs, compiled=False)
+    events = 0
+    for j in range(steps):
+        u = flights.command[j - 1] if j else np.zeros_like(flights.command[0])
+        got, want = (s.step(flights.measurement[j], u) for s in (compiled, numpy_only))
+        np.testing.assert_array_equal(got.mode, want.mode)
+        np.testing.assert_array_equal(got.channel, want.channel)
+        assert [(r, e.type, e.channel) for r, e in got.events] == [
+            (r, e.type, e.channel) for r, e in want.events
+        ], j
+        events += len(got.events)
+        np.testing.assert_allclose(got.estimate, want.estimate, **TOL)
+    assert events > runs  # faults were detected, isolated and cleared
