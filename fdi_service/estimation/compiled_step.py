@@ -14,8 +14,8 @@ import numpy as np
 
 from fdi_service.estimation.detection import WindowedSum
 from fdi_service.estimation.step_kernels import steady_step
-from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, CLASSES, MODES, NOMINAL, RKF
-from fdi_service.estimation.types import FaultEvent, StepResult
+from fdi_service.estimation.transitions import AKF, CLASSES, MODES, RKF
+from fdi_service.estimation.types import StepResult
 
 if TYPE_CHECKING:
     from fdi_service.estimation.supervisor import BatchSupervisor
@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 class Constants:
     """What the kernel needs of the model and the tests, in the shapes it takes."""
 
-    matrices: tuple[np.ndarray, ...]  # A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv
+    matrices: np.ndarray  # A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv, zero-padded
     has_noise: np.ndarray  # (n,) states with process noise (eq. 16 fades only those)
     detector: tuple[np.ndarray, np.ndarray]  # widths, inf-padded chi-square tables
     clearing: tuple[np.ndarray, np.ndarray]
@@ -40,8 +40,12 @@ class Constants:
         noise = np.diag(fixed.D)
         matrices = (model.A, model.B, model.H, fixed.K, fixed.S_inv, fixed.D, model.R)
         matrices += (fixed.R_pinv, fixed.H_pinv, fixed.DHt_pinv)
+        size = max(model.n_states, model.n_measurements, model.n_inputs)
+        stack = np.zeros((len(matrices), size, size))
+        for index, matrix in enumerate(matrices):
+            stack[index, : matrix.shape[0], : matrix.shape[1]] = matrix
         return cls(
-            matrices=tuple(np.ascontiguousarray(m, dtype=float) for m in matrices),
+            matrices=stack,
             has_noise=noise > 1e-15 * max(float(noise.max()), 1e-300),
             detector=padded_tables(supervisor.detector),
             clearing=padded_tables(supervisor.clearing),
@@ -66,7 +70,7 @@ def run_steady(s: BatchSupervisor, c: Constants, z: np.ndarray, u: np.ndarray) -
     history, inputs = s.history, s.inputs
     return steady_step(
         z, u, cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window, inputs.weight,
-        *c.matrices, c.has_noise,
+        c.matrices, c.has_noise, s.fixed.std,
         *c.detector, s.detector.nqi, s.detector.dof,
         c.glr_threshold, glr.correlation if glr else c.no_glr, glr.age if glr else s.scratch_age,
         c.glr_signature, c.glr_inverse_information,
@@ -80,7 +84,7 @@ def run_steady(s: BatchSupervisor, c: Constants, z: np.ndarray, u: np.ndarray) -
         inputs.change_var, inputs.mean, inputs.spread,
         history.x, history.P, history.z, history.present, history.u, history.u_var,
         history.innovation, history.count,
-        s.steady_x_before, s.steady_span, s.steady_flags,
+        s.steady_x_before, s.steady_span, s.steady_flags, *s.steady_active,
     )  # fmt: skip
 
 
@@ -88,27 +92,20 @@ def _optional(value: float) -> float | None:
     return None if value != value else float(value)  # NaN: not computed
 
 
-def steady_result(s: BatchSupervisor, j: int, events: list[tuple[int, FaultEvent]]) -> StepResult:
-    """The StepResult of run 0 after a steady step, read straight from the state (what
-    ``BatchStep.result`` gives, without building the batch arrays first)."""
-    code = int(s.mode[0])
-    mode = MODES[code]
-    if code == NOMINAL:
-        estimate, std, innovation = s.okf.x[0].copy(), s.fixed.std.copy(), s.okf.innovation[0]
-    else:
-        slot = AKF if code == ACTUATOR_FAULT else RKF
-        estimate = s.pair.x[0, slot].copy()
-        std = np.sqrt(np.maximum(np.diagonal(s.pair.P[0, slot]), 0.0))
-        innovation = s.pair.innovation[0, slot]
+def steady_result(s: BatchSupervisor, j: int) -> StepResult:
+    """The StepResult of run 0 after a steady step without events, from what the kernel
+    reported (what ``BatchStep.result`` gives, without building the batch arrays first)."""
+    mode = MODES[int(s.mode[0])]
+    estimate, std, innovation = s.steady_active
     channel = int(s.verdict.channel[0])
     eps = s.iso.eps[0]
     return StepResult(
         step=j,
         mode=mode,
         active_filter=mode.filter,
-        estimate=estimate,
-        estimate_std=std,
-        innovation=innovation.copy(),
+        estimate=estimate[0].copy(),
+        estimate_std=std[0].copy(),
+        innovation=innovation[0].copy(),
         nqi=float(s.okf.nqi[0]),
         nqi_threshold=float(s.paper_thresholds[s.okf.dof[0]]),
         test_statistic=float(s.verdict.statistic[0]),
@@ -119,5 +116,4 @@ def steady_result(s: BatchSupervisor, j: int, events: list[tuple[int, FaultEvent
         eps_akf=_optional(eps[AKF]),
         fault_class=CLASSES[int(s.verdict.fault_class[0])],
         channel=s.channel_names[channel] if channel >= 0 else None,
-        events=tuple(event for _, event in events),
     )

@@ -138,6 +138,38 @@ def _push_innovation(values, present, innovation):
 
 
 @njit(cache=True)
+def _solve_spd(S, rhs):
+    """S X = rhs by Cholesky for a symmetric positive definite S (S Delta of eq. 4 always is,
+    R being); LU (numpy's solve) if rounding made it indefinite."""
+    N, columns = rhs.shape
+    L = np.zeros((N, N))
+    for i in range(N):
+        for j in range(i + 1):
+            total = S[i, j]
+            for k in range(j):
+                total -= L[i, k] * L[j, k]
+            if i == j:
+                if total <= 0.0:
+                    return np.linalg.solve(S, rhs)
+                L[i, i] = np.sqrt(total)
+            else:
+                L[i, j] = total / L[j, j]
+    X = rhs.copy()
+    for c in range(columns):
+        for i in range(N):  # L y = b
+            total = X[i, c]
+            for k in range(i):
+                total -= L[i, k] * X[k, c]
+            X[i, c] = total / L[i, i]
+        for i in range(N - 1, -1, -1):  # L^T x = y
+            total = X[i, c]
+            for k in range(i + 1, N):
+                total -= L[k, i] * X[k, c]
+            X[i, c] = total / L[i, i]
+    return X
+
+
+@njit(cache=True)
 def _update(x_prior, P_prior, z, H, R, x, P, innovation):
     """Eqs. 1-4 with every channel present, Joseph form; returns |K Delta|^2 (eq. 21)."""
     n, N = x_prior.shape[0], H.shape[0]
@@ -165,7 +197,7 @@ def _update(x_prior, P_prior, z, H, R, x, P, innovation):
         for j in range(n):
             rhs[i, j] = PHt[j, i]
         rhs[i, n] = innovation[i]
-    solution = np.linalg.solve(S, rhs)
+    solution = _solve_spd(S, rhs)
     gain = np.empty((n, N))
     for i in range(n):
         for j in range(N):
@@ -291,9 +323,21 @@ def _ready(z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps, 
 
 
 @njit(cache=True)
+def _report_active(r, code, okf_x, okf_innovation, pair_x, pair_P, pair_innovation, steady_std,
+                   active_x, active_std, active_innovation):  # fmt: skip
+    """The estimate, std and innovation of the filter in use (the result's view of run r)."""
+    if code == NOMINAL:
+        active_x[r], active_std[r], active_innovation[r] = okf_x[r], steady_std, okf_innovation[r]
+        return
+    slot = AKF if code == ACTUATOR_FAULT else RKF
+    active_x[r], active_innovation[r] = pair_x[r, slot], pair_innovation[r, slot]
+    for i in range(active_std.shape[1]):
+        active_std[r, i] = np.sqrt(max(pair_P[r, slot, i, i], 0.0))
+
+
+@njit(cache=True)
 def steady_step(
-    z, u, limit, holdoff, clear_window, weight,
-    A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
+    z, u, limit, holdoff, clear_window, weight, matrices, has_noise, steady_std,
     detector_widths, detector_tables, detector_nqi, detector_dof,
     glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
     clearing_widths, clearing_tables, clearing_nqi, clearing_dof,
@@ -304,7 +348,7 @@ def steady_step(
     last_z, seen, u_last, u_unknown_steps, u_change_var, u_mean, u_spread,
     history_x, history_P, history_z, history_present, history_u, history_u_var,
     history_innovation, history_count,
-    x_before, span, flags,
+    x_before, span, flags, active_x, active_std, active_innovation,
 ):  # fmt: skip
     """The whole supervisor step of R runs in the steady case (see ``_ready``), in place.
 
@@ -313,11 +357,24 @@ def steady_step(
     the active filter's estimate for the clearing test, and the RKF/AKF pair (eqs. 6-17).
     Every run then joins the history, except one that raised an alarm (flags ALARM): the shell
     starts its isolation from the history before this step. A cleared run is flagged CLEARED.
-    Returns the number of flagged runs, or -1 (nothing touched) when the case is not steady.
+    ``matrices`` stacks A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (zero-padded). The
+    active filter's estimate, its std and innovation go to ``active_*`` (for the result; the
+    OKF's std is the fixed point's, ``steady_std``). Returns the number of flagged runs, or -1
+    (nothing touched) when the case is not steady.
     """
     if not _ready(z, u, limit, mode, age, holdoff, initialised, steady, u_unknown_steps, last_z):
         return -1
     runs, N = z.shape
+    n, p = okf_x.shape[1], u.shape[1]
+    A, B, H, K, S_inv = (
+        matrices[0, :n, :n],
+        matrices[1, :n, :p],
+        matrices[2, :N, :n],
+        matrices[3, :n, :N],
+        matrices[4, :N, :N],
+    )
+    D, R, R_pinv = matrices[5, :n, :n], matrices[6, :N, :N], matrices[7, :N, :N]
+    H_pinv, DHt_pinv = matrices[8, :n, :N], matrices[9, :N, :n]
     flagged = 0
     for r in range(runs):
         flags[r] = 0
@@ -368,6 +425,8 @@ def steady_step(
             if fault_steps[r] >= clear_window and stat < thr:
                 flags[r] = CLEARED
                 flagged += 1
+        _report_active(r, mode[r], okf_x, okf_innovation, pair_x, pair_P, pair_innovation,
+                       steady_std, active_x, active_std, active_innovation)  # fmt: skip
         slot = history_count[r] % history_x.shape[1]
         history_x[r, slot] = x_before[r]
         history_P[r, slot] = okf_P[r]

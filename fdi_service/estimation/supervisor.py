@@ -155,6 +155,7 @@ class BatchSupervisor:
         self.steady_span = np.zeros(R, dtype=np.int64)
         self.steady_flags = np.zeros(R, dtype=np.int8)
         self.scratch_age = np.zeros(R, dtype=np.int64)  # the GLR's age when there is no GLR
+        self.steady_active = (np.zeros((R, n)), np.zeros((R, n)), np.zeros((R, N)))
         self.inputs = Inputs.empty(R, p, cfg.input_change_std, cfg.input_change_window)
         self.input_var: np.ndarray | None = None  # (R, p) error variance of held inputs
         self.input_noise: np.ndarray | None = None  # (R, n, n) B diag(input_var) B^T
@@ -852,6 +853,8 @@ class Supervisor:
         z, u = measurement.reshape(1, -1), control.reshape(1, -1)
         batch = self._batch
         events = batch.steady_step(z, u) if batch.compiled else None
+        if events:  # a run was flagged and finished in numpy: the general view of the state
+            return batch._collect(batch.j - 1, batch.all_present, [None], events).result(0)
         if events is not None:
-            return steady_result(batch, batch.j - 1, events)
+            return steady_result(batch, batch.j - 1)
         return batch.general_step(z, u).result(0)

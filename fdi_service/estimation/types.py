@@ -39,11 +39,13 @@ class FaultEvent:
     source: str = field(default="rakf", kw_only=True)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class StepResult:
     """Everything one supervisor step decided, for alerts, telemetry and reports.
 
-    Arrays are copies: holding on to a result never aliases filter state.
+    A fresh value every step, and its arrays are copies: holding on to a result never aliases
+    filter state. Not frozen: a frozen dataclass of 20 fields takes longer to build than the
+    compiled step takes to run.
     """
 
     step: int

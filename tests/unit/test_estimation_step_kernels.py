@@ -77,11 +77,12 @@ def test_adaptive_pair_kernel_equals_the_numpy_reference(seed):
     innovation, correction_sq = np.zeros((2, 2, N)), np.zeros((2, 2))
     z, u = rng.normal(size=(2, N)), rng.normal(size=(2, model.n_inputs))
     reference._adaptive_step(np.arange(2), z, np.ones((2, N), dtype=bool), u)
-    c = reference.constants
+    f = reference.fixed
+    matrices = (model.A, model.B, model.H, f.D, model.R, f.R_pinv, f.H_pinv, f.DHt_pinv)
     for r in range(2):
         adaptive_pair(
             compiled["x"][r], compiled["P"][r], values[r], present[r], z[r], u[r],
-            *c.matrices[:3], *c.matrices[5:], c.has_noise,
+            *matrices, reference.constants.has_noise,
             innovation[r], correction_sq[r], compiled["scale"][r], compiled["fading"][r],
         )  # fmt: skip
     compiled |= {"innovation": innovation, "correction_sq": correction_sq}
