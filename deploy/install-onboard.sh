@@ -9,19 +9,26 @@
 # (--rerun save:...) or serves them (--rerun serve); open those on the ground station. Without it
 # `rerun` and `--rerun spawn` do not work on this computer; --keep-viewer keeps it.
 # --extra fleet adds the Dask client for `fdi-service fleet --dask` (not needed onboard).
+# --numba-cache DIR compiles the numba kernels into DIR, so the daemon's first start loads them
+# instead of compiling them (about a minute on a loaded Pi-class computer); the systemd unit uses
+# /var/cache/fdi-service/numba (its CacheDirectory; systemd hands it to the service user).
+# Without it they are compiled into the installing user's cache ($NUMBA_CACHE_DIR or
+# ~/.cache/fdi-service/numba), which suits a daemon run as that user.
 # Prints the installed size and the largest packages at the end.
 set -euo pipefail
-usage="usage: bash deploy/install-onboard.sh VENV_DIR [--keep-viewer] [--extra NAME]..."
+usage="usage: bash deploy/install-onboard.sh VENV_DIR [--keep-viewer] [--extra NAME]... [--numba-cache DIR]"
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 [ $# -ge 1 ] || { echo "$usage" >&2; exit 2; }
 venv=$1
 shift
 keep_viewer=0
+numba_cache=${NUMBA_CACHE_DIR:-}
 extras=()
 while [ $# -gt 0 ]; do
     case $1 in
         --keep-viewer) keep_viewer=1 ;;
         --extra) [ $# -ge 2 ] || { echo "$usage" >&2; exit 2; }; extras+=("$2"); shift ;;
+        --numba-cache) [ $# -ge 2 ] || { echo "$usage" >&2; exit 2; }; numba_cache=$2; shift ;;
         *) echo "install-onboard.sh: unknown option $1; $usage" >&2; exit 2 ;;
     esac
     shift
@@ -48,5 +55,10 @@ fi
 # the daemon must import and load its configuration with what is installed here
 "$venv/bin/fdi-service" --help >/dev/null
 "$venv/bin/python" -c 'import fdi_service.monitor, fdi_service.service'
+if [ -n "$numba_cache" ]; then
+    NUMBA_CACHE_DIR=$numba_cache "$venv/bin/python" -m fdi_service.estimation.warm
+else
+    env -u NUMBA_CACHE_DIR "$venv/bin/python" -m fdi_service.estimation.warm
+fi
 echo "install-onboard.sh: $(du -sm "$venv" | cut -f1) MB in $venv; largest:"
 du -sm "$site"/* | sort -rn | head -8 | sed "s|$site/|    |"

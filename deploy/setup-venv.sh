@@ -11,6 +11,8 @@ fi
 if [ ! -f "$stamp" ]; then
     "$venv/bin/python" -m pip install --quiet --upgrade pip
     "$venv/bin/python" -m pip install --quiet -e "$root[test]"
+    # compile the numba kernels now (into the user's cache), not at the first start
+    "$venv/bin/python" -m fdi_service.estimation.warm
     rm -f "$venv"/.installed-*
     touch "$stamp"
 fi

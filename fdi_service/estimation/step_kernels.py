@@ -22,7 +22,7 @@ from fdi_service.estimation.kernels import glr_run, observe_run  # sets NUMBA_CA
 from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, NOMINAL, RKF, SENSOR_FAULT
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _matvec(M, v, out):
     for i in range(M.shape[0]):
         total = 0.0
@@ -31,7 +31,7 @@ def _matvec(M, v, out):
         out[i] = total
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _matmul(X, Y, out):
     for i in range(X.shape[0]):
         for j in range(Y.shape[1]):
@@ -41,7 +41,7 @@ def _matmul(X, Y, out):
             out[i, j] = total
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _sandwich(X, P, out):
     """X P X^T."""
     XP = np.empty((X.shape[0], P.shape[1]))

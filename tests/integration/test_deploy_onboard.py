@@ -27,3 +27,13 @@ def test_the_unit_and_the_deploy_readme_use_the_onboard_install() -> None:
     assert "install-onboard.sh /opt/fdi-service/.venv" in (DEPLOY / "README.md").read_text()
     assert "install-onboard.sh" in (DEPLOY / "fdi-service.service").read_text()
     assert "setup-venv.sh" not in (DEPLOY / "fdi-service.service").read_text()
+
+
+def test_the_install_scripts_and_the_unit_warm_the_numba_cache_the_service_reads() -> None:
+    unit = (DEPLOY / "fdi-service.service").read_text()
+    assert "Environment=NUMBA_CACHE_DIR=/var/cache/fdi-service/numba" in unit
+    assert "CacheDirectory=fdi-service" in unit
+    readme = (DEPLOY / "README.md").read_text()
+    assert "--numba-cache /var/cache/fdi-service/numba" in readme
+    for script in ("install-onboard.sh", "setup-venv.sh"):
+        assert "-m fdi_service.estimation.warm" in (DEPLOY / script).read_text(), script

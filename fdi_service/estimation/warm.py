@@ -1,0 +1,36 @@
+"""Compile every kernel into the numba cache, so the daemon's first start does not.
+
+    python -m fdi_service.estimation.warm
+
+Run at install time (deploy/install-onboard.sh, deploy/setup-venv.sh) as, or with the cache
+directory of, the user the service runs as: the systemd unit points NUMBA_CACHE_DIR at its
+CacheDirectory (/var/cache/fdi-service/numba). Without NUMBA_CACHE_DIR the cache goes to the
+user's cache directory (``kernels.cache_dir``), never beside a read-only install. Building one
+supervisor compiles (or loads) them all: the kernels' types do not depend on the configuration.
+"""
+
+from __future__ import annotations
+
+import time
+
+from fdi_service.estimation import kernels
+
+
+def warm(airframe: str = "zagi") -> float:
+    """Compile or load every kernel; returns the seconds it took."""
+    from fdi_service.estimation.supervisor import BatchSupervisor
+    from fdi_service.model import load_model
+
+    started = time.perf_counter()
+    BatchSupervisor(load_model(airframe))
+    return time.perf_counter() - started
+
+
+def main() -> int:
+    seconds = warm()
+    print(f"numba cache {kernels.cache_dir()} ready ({seconds:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
