@@ -12,7 +12,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fdi_service.estimation.bank_kernels import isolating_step
 from fdi_service.estimation.detection import WindowedSum
+from fdi_service.estimation.isolation import HypothesisBank
 from fdi_service.estimation.step_kernels import steady_step
 from fdi_service.estimation.transitions import AKF, CLASSES, MODES, RKF
 from fdi_service.estimation.types import StepResult
@@ -33,6 +35,7 @@ class Constants:
     glr_signature: np.ndarray
     glr_inverse_information: np.ndarray
     no_glr: np.ndarray  # (R, 0, 0): the kernel's "no GLR configured"
+    bank: tuple[np.ndarray, ...]  # the hypotheses' A, Q, used channels, H, input, pad variance
 
     @classmethod
     def of(cls, supervisor: BatchSupervisor) -> Constants:
@@ -53,7 +56,14 @@ class Constants:
             glr_signature=glr.flat_signature if glr else np.zeros((1, model.n_measurements)),
             glr_inverse_information=glr.inverse_information if glr else np.ones((1, 1)),
             no_glr=np.zeros((supervisor.runs, 0, 0)),
+            bank=bank_constants(supervisor.bank),
         )
+
+
+def bank_constants(bank: HypothesisBank) -> tuple[np.ndarray, ...]:
+    actuator = np.full(bank.size, -1, dtype=np.int64)
+    actuator[bank.actuator_rows] = bank.actuator_inputs
+    return bank.A, bank.process_noise, bank.used, bank.H, actuator, bank.pad_variance
 
 
 def padded_tables(windows: WindowedSum) -> tuple[np.ndarray, np.ndarray]:
@@ -85,6 +95,26 @@ def run_steady(s: BatchSupervisor, c: Constants, z: np.ndarray, u: np.ndarray) -
         history.x, history.P, history.z, history.present, history.u, history.u_var,
         history.innovation, history.count,
         s.steady_x_before, s.steady_span, s.steady_flags, *s.steady_active,
+    )  # fmt: skip
+
+
+def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:
+    """The isolating ``runs`` of a steady step (``bank_kernels.isolating_step``)."""
+    okf, pair, history, inputs, iso = s.okf, s.pair, s.history, s.inputs, s.iso
+    isolating_step(
+        j, s.config.isolation_steps, s.config.isolation != "paper", runs, z, u, inputs.weight,
+        c.matrices, c.has_noise,
+        s.mode, s.verdict.age, okf.x, okf.P, okf.innovation, okf.whitened, okf.nqi, okf.dof,
+        okf.fast_path,
+        pair.x, pair.P, pair.windows.values, pair.windows.present, pair.innovation,
+        pair.correction_sq, pair.scale, pair.fading,
+        s.screens.last_z, s.screens.seen, inputs.last, inputs.change_var, inputs.mean,
+        inputs.spread,
+        history.x, history.P, history.z, history.present, history.u, history.u_var,
+        history.innovation, history.count,
+        iso.tau, iso.eps_sum, iso.eps_terms, iso.eps, iso.scale_sum, iso.fading_sum,
+        iso.bank_backlog, iso.bank.x, iso.bank.P, iso.bank.nqi_sum, iso.bank.dof_sum,
+        *c.bank, s.steady_x_before, s.steady_flags, s.fixed.std, *s.steady_active,
     )  # fmt: skip
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from fdi_service.estimation.kernels import glr_run, observe_run  # sets NUMBA_CACHE_DIR first
-from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, NOMINAL, RKF, SENSOR_FAULT
+from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, ISOLATING, NOMINAL, RKF
 
 
 @njit(cache=True)
@@ -170,8 +170,9 @@ def _solve_spd(S, rhs):
 
 
 @njit(cache=True)
-def _update(x_prior, P_prior, z, H, R, x, P, innovation):
-    """Eqs. 1-4 with every channel present, Joseph form; returns |K Delta|^2 (eq. 21)."""
+def update(x_prior, P_prior, z, H, R, x, P, innovation):
+    """Eqs. 1-4, Joseph form, as ``kalman.update`` (a missing channel: zero in z, a zero row in
+    H and an identity block in R); returns |K Delta|^2 (eq. 21) and the NQI (eq. 18)."""
     n, N = x_prior.shape[0], H.shape[0]
     for i in range(N):
         predicted = 0.0
@@ -202,6 +203,9 @@ def _update(x_prior, P_prior, z, H, R, x, P, innovation):
     for i in range(n):
         for j in range(N):
             gain[i, j] = solution[j, i]
+    nqi = 0.0
+    for i in range(N):
+        nqi += innovation[i] * solution[i, n]
     correction_sq = 0.0
     for i in range(n):
         correction = 0.0
@@ -223,7 +227,7 @@ def _update(x_prior, P_prior, z, H, R, x, P, innovation):
     for i in range(n):
         for j in range(i + 1):
             P[i, j] = P[j, i] = 0.5 * ((joseph[i, j] + noise[i, j]) + (joseph[j, i] + noise[j, i]))
-    return correction_sq
+    return correction_sq, nqi
 
 
 @njit(cache=True)
@@ -289,29 +293,39 @@ def adaptive_pair(
     for i in range(N):  # eq. 11: S* R
         for j in range(N):
             scaled_R[i, j] = np.sqrt(scale[i]) * R[i, j] * np.sqrt(scale[j])
-    correction_sq[RKF] = _update(
+    correction_sq[RKF], _ = update(
         x_prior[RKF], P_prior[RKF], z, H, scaled_R, x[RKF], P[RKF], innovation[RKF]
     )
-    correction_sq[AKF] = _update(
+    correction_sq[AKF], _ = update(
         x_prior[AKF], P_prior[AKF], z, H, R, x[AKF], P[AKF], innovation[AKF]
     )
 
 
-ALARM, CLEARED = 1, 2  # what ``steady_step`` flags for a run: the shell finishes those
+# what the kernels flag for a run: the shell finishes those (an isolating run goes on to
+# ``bank_kernels.isolating_step``, which flags DECIDED at the end of eq. 22's window)
+ALARM, CLEARED, LEFT_ISOLATING, DECIDED = 1, 2, 3, 4
+
+
+@njit(cache=True)
+def unstack(matrices, x, z, u):
+    """A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv: views of the zero-padded stack."""
+    n, N, p = x.shape[1], z.shape[1], u.shape[1]
+    return (
+        matrices[0, :n, :n], matrices[1, :n, :p], matrices[2, :N, :n], matrices[3, :n, :N],
+        matrices[4, :N, :N], matrices[5, :n, :n], matrices[6, :N, :N], matrices[7, :N, :N],
+        matrices[8, :n, :N], matrices[9, :N, :n],
+    )  # fmt: skip
 
 
 @njit(cache=True)
 def _ready(z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps, last_z):
     """The steady case, checked before any state changes: every run initialised, at the
-    Riccati fixed point, nominal past its hold-off or handling an isolated fault; every channel
+    Riccati fixed point, and if nominal past its hold-off; every channel
     present, in range and moving; every input known and in range. (NaN fails the range test.)"""
     for r in range(z.shape[0]):
         if not (initialised[r] and steady[r]):
             return False
-        if mode[r] == NOMINAL:
-            if age[r] <= holdoff:
-                return False
-        elif mode[r] != SENSOR_FAULT and mode[r] != ACTUATOR_FAULT:
+        if mode[r] == NOMINAL and age[r] <= holdoff:
             return False
         for i in range(z.shape[1]):
             if not abs(z[r, i]) <= limit or z[r, i] == last_z[r, i]:
@@ -323,7 +337,50 @@ def _ready(z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps, 
 
 
 @njit(cache=True)
-def _report_active(r, code, okf_x, okf_innovation, pair_x, pair_P, pair_innovation, steady_std,
+def begin_run(
+    r, z, u, weight, A, B, H, K, S_inv, mode, age, x_before,
+    okf_x, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path, pair_x,
+    last_z, seen, u_last, u_change_var, u_mean, u_spread,
+):  # fmt: skip
+    """What every steady run does first: count the step, learn the inputs, screen the values,
+    and run the OKF (from the active filter's estimate while a fault is handled, which is the
+    clearing test's restart). Returns its NQI (eq. 18); x_before[r] keeps the start point."""
+    age[r] += 1
+    observe_run(u[r], u_last[r], u_change_var[r], u_mean[r], u_spread[r], weight)
+    if mode[r] == NOMINAL:
+        x_before[r] = okf_x[r]
+    else:  # the RKF while isolating, as the reported estimate
+        x_before[r] = pair_x[r, AKF if mode[r] == ACTUATOR_FAULT else RKF]
+    nqi = steady_okf(
+        x_before[r], z[r], u[r], A, B, H, K, S_inv, okf_x[r], okf_innovation[r], okf_whitened[r]
+    )
+    okf_nqi[r], okf_dof[r], okf_fast_path[r] = nqi, z.shape[1], True
+    for i in range(z.shape[1]):
+        last_z[r, i] = z[r, i]
+        seen[r, i] = True
+    return nqi
+
+
+@njit(cache=True)
+def end_run(
+    r, z, u, x_before, okf_P, okf_innovation, history_x, history_P, history_z,
+    history_present, history_u, history_u_var, history_innovation, history_count,
+):  # fmt: skip
+    """The step joins the run's history ring (what the bank replays and eq. 6's windows are
+    seeded from)."""
+    slot = history_count[r] % history_x.shape[1]
+    history_x[r, slot] = x_before[r]
+    history_P[r, slot] = okf_P[r]
+    history_z[r, slot] = z[r]
+    history_present[r, slot] = True
+    history_u[r, slot] = u[r]
+    history_u_var[r, slot] = 0.0
+    history_innovation[r, slot] = okf_innovation[r]
+    history_count[r] += 1
+
+
+@njit(cache=True)
+def report_active(r, code, okf_x, okf_innovation, pair_x, pair_P, pair_innovation, steady_std,
                    active_x, active_std, active_innovation):  # fmt: skip
     """The estimate, std and innovation of the filter in use (the result's view of run r)."""
     if code == NOMINAL:
@@ -365,34 +422,20 @@ def steady_step(
     if not _ready(z, u, limit, mode, age, holdoff, initialised, steady, u_unknown_steps, last_z):
         return -1
     runs, N = z.shape
-    n, p = okf_x.shape[1], u.shape[1]
-    A, B, H, K, S_inv = (
-        matrices[0, :n, :n],
-        matrices[1, :n, :p],
-        matrices[2, :N, :n],
-        matrices[3, :n, :N],
-        matrices[4, :N, :N],
-    )
-    D, R, R_pinv = matrices[5, :n, :n], matrices[6, :N, :N], matrices[7, :N, :N]
-    H_pinv, DHt_pinv = matrices[8, :n, :N], matrices[9, :N, :n]
+    A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv = unstack(matrices, okf_x, z, u)
     flagged = 0
     for r in range(runs):
         flags[r] = 0
-        age[r] += 1
-        observe_run(u[r], u_last[r], u_change_var[r], u_mean[r], u_spread[r], weight)
-        nominal = mode[r] == NOMINAL
-        if nominal:
-            x_before[r] = okf_x[r]
-        else:
-            x_before[r] = pair_x[r, AKF if mode[r] == ACTUATOR_FAULT else RKF]
-        nqi = steady_okf(
-            x_before[r], z[r], u[r], A, B, H, K, S_inv, okf_x[r], okf_innovation[r], okf_whitened[r]
-        )
-        okf_nqi[r], okf_dof[r], okf_fast_path[r] = nqi, N, True
-        for i in range(N):
-            last_z[r, i] = z[r, i]
-            seen[r, i] = True
-        if nominal:
+        if mode[r] == ISOLATING:
+            flags[r] = LEFT_ISOLATING
+            flagged += 1
+            continue
+        nqi = begin_run(
+            r, z, u, weight, A, B, H, K, S_inv, mode, age, x_before,
+            okf_x, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path, pair_x,
+            last_z, seen, u_last, u_change_var, u_mean, u_spread,
+        )  # fmt: skip
+        if mode[r] == NOMINAL:
             window_push(detector_nqi[r], detector_dof[r], nqi, N)
             stat, thr, reach = window_statistic(
                 detector_nqi[r], detector_dof[r], detector_widths, detector_tables
@@ -425,15 +468,10 @@ def steady_step(
             if fault_steps[r] >= clear_window and stat < thr:
                 flags[r] = CLEARED
                 flagged += 1
-        _report_active(r, mode[r], okf_x, okf_innovation, pair_x, pair_P, pair_innovation,
+        report_active(r, mode[r], okf_x, okf_innovation, pair_x, pair_P, pair_innovation,
                        steady_std, active_x, active_std, active_innovation)  # fmt: skip
-        slot = history_count[r] % history_x.shape[1]
-        history_x[r, slot] = x_before[r]
-        history_P[r, slot] = okf_P[r]
-        history_z[r, slot] = z[r]
-        history_present[r, slot] = True
-        history_u[r, slot] = u[r]
-        history_u_var[r, slot] = 0.0
-        history_innovation[r, slot] = okf_innovation[r]
-        history_count[r] += 1
+        end_run(
+            r, z, u, x_before, okf_P, okf_innovation, history_x, history_P, history_z,
+            history_present, history_u, history_u_var, history_innovation, history_count,
+        )  # fmt: skip
     return flagged

@@ -29,7 +29,12 @@ from fdi_service.estimation.adaptation import (
     scale_factors,
     scaled_noise,
 )
-from fdi_service.estimation.compiled_step import Constants, run_steady, steady_result
+from fdi_service.estimation.compiled_step import (
+    Constants,
+    run_isolating,
+    run_steady,
+    steady_result,
+)
 from fdi_service.estimation.config import SupervisorConfig
 from fdi_service.estimation.detection import WindowedSum, chi2_table
 from fdi_service.estimation.glr import BiasGLR
@@ -54,7 +59,7 @@ from fdi_service.estimation.state import (
     Steady,
     Verdict,
 )
-from fdi_service.estimation.step_kernels import ALARM, CLEARED
+from fdi_service.estimation.step_kernels import ALARM, CLEARED, DECIDED, LEFT_ISOLATING
 from fdi_service.estimation.transitions import (
     ACTUATOR,
     ACTUATOR_FAULT,
@@ -125,8 +130,11 @@ class BatchSupervisor:
         self.channel_names = tuple(model.measurement_names) + tuple(model.input_names)
         self.constants = Constants.of(self)
         self.reset()
-        # compile or load the steady kernel now; before the first measurement it changes nothing
-        run_steady(self, self.constants, np.zeros((runs, N)), np.zeros((runs, model.n_inputs)))
+        # compile or load the steady kernels now: before the first measurement, and for no run,
+        # they change nothing
+        z, u = np.zeros((runs, N)), np.zeros((runs, model.n_inputs))
+        run_steady(self, self.constants, z, u)
+        run_isolating(self, self.constants, np.zeros(0, dtype=np.int64), 0, z, u)
 
     # ----------------------------------------------------------------------------- state
     def reset(self) -> None:
@@ -190,7 +198,13 @@ class BatchSupervisor:
         events: list[tuple[int, FaultEvent]] = []
         if flagged:
             flags = self.steady_flags
+            isolating = np.flatnonzero(flags == LEFT_ISOLATING)
+            if isolating.size:
+                run_isolating(self, self.constants, isolating, j, z, u)
             self._steady_alarms(j, np.flatnonzero(flags == ALARM), z, u, events)
+            decided = np.flatnonzero(flags == DECIDED)
+            if decided.size:
+                self._decide(j, decided, events)
             self._clear(j, np.flatnonzero(flags == CLEARED), events)
         return events
 
