@@ -16,6 +16,7 @@ from fdi_service.estimation.step_kernels import (
     adaptive_pair,
     begin_run,
     end_run,
+    masked_rows,
     report_active,
     unstack,
     update,
@@ -45,6 +46,7 @@ def bank_step(x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H,
     Hm, Rm, zm = np.empty((N, size)), np.empty((N, N)), np.empty(N)
     x_prior, P_prior, AP = np.empty(size), np.empty((size, size)), np.empty((size, size))
     innovation = np.empty(N)
+    mask = np.empty(N, dtype=np.bool_)
     for h in range(K):
         Ah = A[h].copy()
         if actuator[h] >= 0:
@@ -73,16 +75,9 @@ def bank_step(x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H,
         for i in range(n):
             for j in range(n):
                 P_prior[i, j] += held[i, j]
-        dof = 0.0
         for i in range(N):
-            mask = present[i] and used[h, i]
-            dof += 1.0 if mask else 0.0
-            zm[i] = z[i] if mask else 0.0
-            for j in range(size):
-                Hm[i, j] = H[i, j] if mask else 0.0
-            for j in range(N):
-                keep = mask and present[j] and used[h, j]
-                Rm[i, j] = R[i, j] if keep else (1.0 if i == j else 0.0)  # a missing row: I
+            mask[i] = present[i] and used[h, i]
+        dof = masked_rows(H, R, z, mask, Hm, Rm, zm)
         _, nqi = update(x_prior, P_prior, zm, Hm, Rm, x[h], P[h], innovation)
         nqi_sum[h] += nqi
         dof_sum[h] += dof

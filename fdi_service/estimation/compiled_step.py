@@ -15,7 +15,7 @@ import numpy as np
 from fdi_service.estimation.bank_kernels import isolating_step
 from fdi_service.estimation.detection import WindowedSum
 from fdi_service.estimation.isolation import HypothesisBank
-from fdi_service.estimation.step_kernels import steady_step
+from fdi_service.estimation.step_kernels import ready_runs, steady_step
 from fdi_service.estimation.transitions import AKF, CLASSES, MODES, RKF
 from fdi_service.estimation.types import StepResult
 
@@ -74,11 +74,30 @@ def padded_tables(windows: WindowedSum) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(windows.widths, dtype=np.int64), tables
 
 
-def run_steady(s: BatchSupervisor, c: Constants, z: np.ndarray, u: np.ndarray) -> int:
-    """One call of the fused kernel over every run; -1 when the case is not steady."""
+def screened(s: BatchSupervisor) -> np.ndarray:
+    """(R, N) channels a screen (dropout, stuck) is counting: the general step's work."""
+    screens = s.screens
+    if not (screens.any_missing or screens.any_frozen):
+        return s.all_clear
+    return (screens.missing_steps > 0) | (screens.frozen_steps > 0)
+
+
+def steady_runs(s: BatchSupervisor, z: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Indices of the runs in the steady case (``step_kernels.ready``)."""
+    cfg, inputs = s.config, s.inputs
+    return ready_runs(
+        z, u, cfg.max_abs_value, s.mode, s.verdict.age, cfg.startup_holdoff_steps,
+        s.verdict.initialised, s.okf.steady, inputs.unknown_steps, s.screens.last_z, screened(s),
+    )  # fmt: skip
+
+
+def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
+    """One call of the fused kernel: over every run, checked first (-1 when one of them is not
+    in the steady case, nothing done), or over ``runs`` known to be."""
     cfg, okf, pair, verdict, glr = s.config, s.okf, s.pair, s.verdict, s.glr
     history, inputs = s.history, s.inputs
     return steady_step(
+        s.everyone if runs is None else runs, runs is None, screened(s),
         z, u, cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window, inputs.weight,
         c.matrices, c.has_noise, s.fixed.std,
         *c.detector, s.detector.nqi, s.detector.dof,

@@ -170,6 +170,23 @@ def _solve_spd(S, rhs):
 
 
 @njit(cache=True)
+def masked_rows(H, R, z, mask, Hm, Rm, zm):
+    """H, R and z for ``update`` with only the channels in ``mask``: a missing channel gets a
+    zero row in H, an identity block in R and zero in z (``kalman.masked_noise``). Returns
+    the channel count."""
+    N = z.shape[0]
+    count = 0
+    for i in range(N):
+        count += 1 if mask[i] else 0
+        zm[i] = z[i] if mask[i] else 0.0
+        for j in range(H.shape[1]):
+            Hm[i, j] = H[i, j] if mask[i] else 0.0
+        for j in range(N):
+            Rm[i, j] = R[i, j] if mask[i] and mask[j] else (1.0 if i == j else 0.0)
+    return count
+
+
+@njit(cache=True)
 def update(x_prior, P_prior, z, H, R, x, P, innovation):
     """Eqs. 1-4, Joseph form, as ``kalman.update`` (a missing channel: zero in z, a zero row in
     H and an identity block in R); returns |K Delta|^2 (eq. 21) and the NQI (eq. 18)."""
@@ -318,22 +335,34 @@ def unstack(matrices, x, z, u):
 
 
 @njit(cache=True)
-def _ready(z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps, last_z):
-    """The steady case, checked before any state changes: every run initialised, at the
-    Riccati fixed point, and if nominal past its hold-off; every channel
-    present, in range and moving; every input known and in range. (NaN fails the range test.)"""
-    for r in range(z.shape[0]):
-        if not (initialised[r] and steady[r]):
+def ready(r, z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps, last_z, screened):
+    """Run r is in the steady case (checked before any state changes): initialised, at the
+    Riccati fixed point, past its hold-off if nominal, no channel counted by a screen; every
+    channel present, in range and moving; every input known and in range. (NaN fails the range
+    test.)"""
+    if not (initialised[r] and steady[r]) or (mode[r] == NOMINAL and age[r] <= holdoff):
+        return False
+    for i in range(z.shape[1]):
+        if not abs(z[r, i]) <= limit or z[r, i] == last_z[r, i] or screened[r, i]:
             return False
-        if mode[r] == NOMINAL and age[r] <= holdoff:
+    for k in range(u.shape[1]):
+        if not abs(u[r, k]) <= limit or unknown_steps[r, k] != 0:
             return False
-        for i in range(z.shape[1]):
-            if not abs(z[r, i]) <= limit or z[r, i] == last_z[r, i]:
-                return False
-        for k in range(u.shape[1]):
-            if not abs(u[r, k]) <= limit or unknown_steps[r, k] != 0:
-                return False
     return True
+
+
+@njit(cache=True)
+def ready_runs(z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps, last_z,
+               screened):  # fmt: skip
+    """The runs in the steady case (see ``ready``), as indices."""
+    chosen = np.empty(z.shape[0], dtype=np.int64)
+    count = 0
+    for r in range(z.shape[0]):
+        if ready(r, z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps, last_z,
+                 screened):  # fmt: skip
+            chosen[count] = r
+            count += 1
+    return chosen[:count]
 
 
 @njit(cache=True)
@@ -394,7 +423,8 @@ def report_active(r, code, okf_x, okf_innovation, pair_x, pair_P, pair_innovatio
 
 @njit(cache=True)
 def steady_step(
-    z, u, limit, holdoff, clear_window, weight, matrices, has_noise, steady_std,
+    runs, check, screened, z, u, limit, holdoff, clear_window, weight,
+    matrices, has_noise, steady_std,
     detector_widths, detector_tables, detector_nqi, detector_dof,
     glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
     clearing_widths, clearing_tables, clearing_nqi, clearing_dof,
@@ -407,25 +437,29 @@ def steady_step(
     history_innovation, history_count,
     x_before, span, flags, active_x, active_std, active_innovation,
 ):  # fmt: skip
-    """The whole supervisor step of R runs in the steady case (see ``_ready``), in place.
+    """The whole supervisor step of ``runs`` in the steady case (see ``ready``; with ``check``
+    it is checked first, for every one of them), in place.
 
-    Nominal runs: OKF (eqs. 1-5, steady gain), NQI (eq. 18), windowed sums (eqs. 19-20) and
-    the GLR, whichever is nearer its threshold. Runs handling a fault: the OKF restarted from
-    the active filter's estimate for the clearing test, and the RKF/AKF pair (eqs. 6-17).
-    Every run then joins the history, except one that raised an alarm (flags ALARM): the shell
-    starts its isolation from the history before this step. A cleared run is flagged CLEARED.
-    ``matrices`` stacks A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (zero-padded). The
-    active filter's estimate, its std and innovation go to ``active_*`` (for the result; the
-    OKF's std is the fixed point's, ``steady_std``). Returns the number of flagged runs, or -1
-    (nothing touched) when the case is not steady.
+        Nominal runs: OKF (eqs. 1-5, steady gain), NQI (eq. 18), windowed sums (eqs. 19-20) and
+        the GLR, whichever is nearer its threshold. Runs handling a fault: the OKF restarted from
+        the active filter's estimate for the clearing test, and the RKF/AKF pair (eqs. 6-17).
+        Every run then joins the history, except one that raised an alarm (flags ALARM): the shell
+        starts its isolation from the history before this step. A cleared run is flagged CLEARED.
+        ``matrices`` stacks A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (zero-padded). The
+        active filter's estimate, its std and innovation go to ``active_*`` (for the result; the
+        OKF's std is the fixed point's, ``steady_std``). Returns the number of flagged runs, or -1
+        (nothing touched) when a run checked is not in the steady case.
     """
-    if not _ready(z, u, limit, mode, age, holdoff, initialised, steady, u_unknown_steps, last_z):
-        return -1
-    runs, N = z.shape
+    if check:
+        for r in runs:
+            if not ready(r, z, u, limit, mode, age, holdoff, initialised, steady,
+                         u_unknown_steps, last_z, screened):  # fmt: skip
+                return -1
+    N = z.shape[1]
     A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv = unstack(matrices, okf_x, z, u)
+    flags[:] = 0
     flagged = 0
-    for r in range(runs):
-        flags[r] = 0
+    for r in runs:
         if mode[r] == ISOLATING:
             flags[r] = LEFT_ISOLATING
             flagged += 1

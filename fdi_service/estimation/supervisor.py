@@ -34,6 +34,7 @@ from fdi_service.estimation.compiled_step import (
     run_isolating,
     run_steady,
     steady_result,
+    steady_runs,
 )
 from fdi_service.estimation.config import SupervisorConfig
 from fdi_service.estimation.detection import WindowedSum, chi2_table
@@ -134,6 +135,7 @@ class BatchSupervisor:
         # they change nothing
         z, u = np.zeros((runs, N)), np.zeros((runs, model.n_inputs))
         run_steady(self, self.constants, z, u)
+        steady_runs(self, z, u)
         run_isolating(self, self.constants, np.zeros(0, dtype=np.int64), 0, z, u)
 
     # ----------------------------------------------------------------------------- state
@@ -163,6 +165,7 @@ class BatchSupervisor:
         self.steady_span = np.zeros(R, dtype=np.int64)
         self.steady_flags = np.zeros(R, dtype=np.int8)
         self.scratch_age = np.zeros(R, dtype=np.int64)  # the GLR's age when there is no GLR
+        self.all_clear = np.zeros((R, N), dtype=bool)  # no channel screened
         self.steady_active = (np.zeros((R, n)), np.zeros((R, n)), np.zeros((R, N)))
         self.inputs = Inputs.empty(R, p, cfg.input_change_std, cfg.input_change_window)
         self.input_var: np.ndarray | None = None  # (R, p) error variance of held inputs
@@ -177,10 +180,18 @@ class BatchSupervisor:
         R, N, p = self.runs, self.model.n_measurements, self.model.n_inputs
         z = np.ascontiguousarray(z, dtype=float).reshape(R, N)
         u = np.ascontiguousarray(u, dtype=float).reshape(R, p)
-        events = self.steady_step(z, u) if self.compiled else None
+        if not self.compiled:
+            return self.general_step(z, u)
+        events = self.steady_step(z, u)
         if events is not None:
             return self._collect(self.j - 1, self.all_present, [None] * R, events)
-        return self.general_step(z, u)
+        steady = steady_runs(self, z, u) if R > 1 else None
+        if steady is None or not steady.size:
+            return self.general_step(z, u)
+        # the runs in the steady case compiled, the others in numpy, in the same step
+        flagged = run_steady(self, self.constants, z, u, steady)
+        events = self._finish_steady(self.j, flagged, z, u)
+        return self.general_step(z, u, done=steady, events=events)
 
     def steady_step(self, z: np.ndarray, u: np.ndarray) -> list[tuple[int, FaultEvent]] | None:
         """The compiled step (``step_kernels.steady_step``) when every run is in the steady
@@ -193,8 +204,13 @@ class BatchSupervisor:
             return None
         j = self.j
         self.j += 1
-        self.input_var = self.input_noise = None
         self.quiet = False  # the numpy quiet path is the oracle's; this one needs no flag
+        return self._finish_steady(j, flagged, z, u)
+
+    def _finish_steady(self, j, flagged, z, u) -> list[tuple[int, FaultEvent]]:
+        """The runs the kernel flagged: isolating ones to their kernel, then the numpy work
+        of an alarm, a decision or a clearing."""
+        self.input_var = self.input_noise = None  # every input of these runs was known
         events: list[tuple[int, FaultEvent]] = []
         if flagged:
             flags = self.steady_flags
@@ -230,23 +246,27 @@ class BatchSupervisor:
             innovation=self.okf.innovation[alarmed],
         )
 
-    def general_step(self, z: np.ndarray, u: np.ndarray) -> BatchStep:
-        """The numpy step of any case (z, u as in ``steady_step``)."""
+    def general_step(self, z: np.ndarray, u: np.ndarray, done=None, events=None) -> BatchStep:
+        """The numpy step of any case (z, u as in ``steady_step``), for every run but those
+        ``done`` (indices) by the compiled kernel this step, whose ``events`` it adds to."""
         j = self.j
         self.j += 1
-        if self._quiet(z, u):
+        if done is None and self._quiet(z, u):
             self.inputs.observe(u)
             self.input_var = self.input_noise = None
             return self._quiet_step(j, z, u)
         rejected = self._rejections(z)
         ok = np.array([reason is None for reason in rejected])
-        u = self._known_inputs(u, ~ok)
+        stepped = np.zeros(self.runs, dtype=bool)
+        if done is not None:
+            stepped[done] = True
+        u = self._known_inputs(u, ~ok | stepped)  # a stepped run has learnt its inputs
         present = np.isfinite(z)
-        events: list[tuple[int, FaultEvent]] = []
+        events = [] if events is None else events
         fresh = ok & ~self.verdict.initialised
         if fresh.any():
             self._initialise(np.flatnonzero(fresh), z, present)
-        running = np.flatnonzero(ok & ~fresh)
+        running = np.flatnonzero(ok & ~fresh & ~stepped)
         if running.size:
             self._track_dropouts(j, running, present, events)
             present = self._screen_frozen(j, running, z, present, events)

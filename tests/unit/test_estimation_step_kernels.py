@@ -136,9 +136,10 @@ def test_compiled_batch_equals_the_numpy_batch_on_random_faults():
         got, want = (s.step(flights.measurement[j], u) for s in (compiled, numpy_only))
         np.testing.assert_array_equal(got.mode, want.mode)
         np.testing.assert_array_equal(got.channel, want.channel)
-        assert [(r, e.type, e.channel) for r, e in got.events] == [
-            (r, e.type, e.channel) for r, e in want.events
-        ], j
+        # the same events; their order across runs may differ (compiled runs come first)
+        assert sorted((r, e.type, e.step, e.channel) for r, e in got.events) == sorted(
+            (r, e.type, e.step, e.channel) for r, e in want.events
+        ), j
         events += len(got.events)
         np.testing.assert_allclose(got.estimate, want.estimate, **TOL)
     assert events > runs  # faults were detected, isolated and cleared
