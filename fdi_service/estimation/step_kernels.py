@@ -21,8 +21,11 @@ from numba import njit
 from fdi_service.estimation.kernels import glr_run, observe_run  # sets NUMBA_CACHE_DIR first
 from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, ISOLATING, NOMINAL, RKF
 
+# sums of products may be reassociated (vectorised) and fused; NaN and inf keep their meaning
+SUMS = {"reassoc", "contract"}
 
-@njit(cache=True)
+
+@njit(cache=True, fastmath=SUMS)
 def _matvec(M, v, out):
     for i in range(M.shape[0]):
         total = 0.0
@@ -31,27 +34,30 @@ def _matvec(M, v, out):
         out[i] = total
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=SUMS)
 def _matmul(X, Y, out):
+    """out = X Y; the inner loop runs along rows of Y and out, which vectorises."""
     for i in range(X.shape[0]):
         for j in range(Y.shape[1]):
-            total = 0.0
-            for k in range(X.shape[1]):
-                total += X[i, k] * Y[k, j]
-            out[i, j] = total
+            out[i, j] = 0.0
+        for k in range(X.shape[1]):
+            a = X[i, k]
+            for j in range(Y.shape[1]):
+                out[i, j] += a * Y[k, j]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=SUMS)
+def _matmul_t(X, Y, out):
+    """out = X Y^T."""
+    _matmul(X, np.ascontiguousarray(Y.T), out)
+
+
+@njit(cache=True, fastmath=SUMS)
 def _sandwich(X, P, out):
     """X P X^T."""
     XP = np.empty((X.shape[0], P.shape[1]))
     _matmul(X, P, XP)
-    for i in range(X.shape[0]):
-        for j in range(X.shape[0]):
-            total = 0.0
-            for k in range(P.shape[1]):
-                total += XP[i, k] * X[j, k]
-            out[i, j] = total
+    _matmul_t(XP, X, out)
 
 
 @njit(cache=True)
@@ -110,19 +116,20 @@ def window_statistic(nqi_window, dof_window, widths, tables):
     return best_stat, best_thr, best_width
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=SUMS)
 def _window_covariance(values, present, out, counts):
     """Eq. 6 for one filter: (1/M) sum Delta Delta^T over the samples that had both channels."""
     M, N = values.shape
+    out[:] = 0.0
+    counts[:] = 0.0
+    for k in range(M):
+        for i in range(N):
+            for j in range(N):
+                out[i, j] += values[k, i] * values[k, j]
+                counts[i, j] += 1.0 if present[k, i] and present[k, j] else 0.0
     for i in range(N):
         for j in range(N):
-            total, count = 0.0, 0.0
-            for k in range(M):
-                total += values[k, i] * values[k, j]
-                if present[k, i] and present[k, j]:
-                    count += 1.0
-            counts[i, j] = count
-            out[i, j] = total / max(count, 1.0)
+            out[i, j] /= max(counts[i, j], 1.0)
 
 
 @njit(cache=True)
@@ -155,17 +162,19 @@ def _solve_spd(S, rhs):
             else:
                 L[i, j] = total / L[j, j]
     X = rhs.copy()
-    for c in range(columns):
-        for i in range(N):  # L y = b
-            total = X[i, c]
-            for k in range(i):
-                total -= L[i, k] * X[k, c]
-            X[i, c] = total / L[i, i]
-        for i in range(N - 1, -1, -1):  # L^T x = y
-            total = X[i, c]
-            for k in range(i + 1, N):
-                total -= L[k, i] * X[k, c]
-            X[i, c] = total / L[i, i]
+    # every column at once: the updates of a row are independent (no chain of dependent sums)
+    for i in range(N):  # L Y = rhs
+        for k in range(i):
+            for c in range(columns):
+                X[i, c] -= L[i, k] * X[k, c]
+        for c in range(columns):
+            X[i, c] /= L[i, i]
+    for i in range(N - 1, -1, -1):  # L^T X = Y
+        for k in range(i + 1, N):
+            for c in range(columns):
+                X[i, c] -= L[k, i] * X[k, c]
+        for c in range(columns):
+            X[i, c] /= L[i, i]
     return X
 
 
@@ -186,7 +195,7 @@ def masked_rows(H, R, z, mask, Hm, Rm, zm):
     return count
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=SUMS)
 def update(x_prior, P_prior, z, H, R, x, P, innovation):
     """Eqs. 1-4, Joseph form, as ``kalman.update`` (a missing channel: zero in z, a zero row in
     H and an identity block in R); returns |K Delta|^2 (eq. 21) and the NQI (eq. 18)."""
@@ -197,12 +206,7 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
             predicted += H[i, k] * x_prior[k]
         innovation[i] = z[i] - predicted
     PHt = np.empty((n, N))
-    for i in range(n):
-        for j in range(N):
-            total = 0.0
-            for k in range(n):
-                total += P_prior[i, k] * H[j, k]
-            PHt[i, j] = total
+    _matmul_t(P_prior, H, PHt)
     S = np.empty((N, N))
     _matmul(H, PHt, S)
     for i in range(N):
@@ -230,13 +234,9 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
             correction += gain[i, j] * innovation[j]
         x[i] = x_prior[i] + correction
         correction_sq += correction * correction
-    I_KH = np.eye(n)
-    for i in range(n):
-        for j in range(n):
-            total = 0.0
-            for k in range(N):
-                total += gain[i, k] * H[k, j]
-            I_KH[i, j] -= total
+    KH = np.empty((n, n))
+    _matmul(gain, H, KH)
+    I_KH = np.eye(n) - KH
     joseph = np.empty((n, n))
     noise = np.empty((n, n))
     _sandwich(I_KH, P_prior, joseph)
@@ -327,10 +327,12 @@ ALARM, CLEARED, LEFT_ISOLATING, DECIDED = 1, 2, 3, 4
 def unstack(matrices, x, z, u):
     """A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv: views of the zero-padded stack."""
     n, N, p = x.shape[1], z.shape[1], u.shape[1]
+    c = np.ascontiguousarray  # contiguous rows vectorise
     return (
-        matrices[0, :n, :n], matrices[1, :n, :p], matrices[2, :N, :n], matrices[3, :n, :N],
-        matrices[4, :N, :N], matrices[5, :n, :n], matrices[6, :N, :N], matrices[7, :N, :N],
-        matrices[8, :n, :N], matrices[9, :N, :n],
+        c(matrices[0, :n, :n]), c(matrices[1, :n, :p]), c(matrices[2, :N, :n]),
+        c(matrices[3, :n, :N]), c(matrices[4, :N, :N]), c(matrices[5, :n, :n]),
+        c(matrices[6, :N, :N]), c(matrices[7, :N, :N]), c(matrices[8, :n, :N]),
+        c(matrices[9, :N, :n]),
     )  # fmt: skip
 
 
