@@ -120,8 +120,9 @@ def bank_replay(
 
 @njit(cache=True)
 def isolating_step(
-    j, m, use_bank, runs, z, u, weight, matrices, has_noise,
-    mode, age, okf_x, okf_P, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
+    j, m, use_bank, runs, z, u, weight, matrices, has_noise, fixed_P, P_scale,
+    mode, age, okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
+    okf_fast_path,
     pair_x, pair_P, window_values, window_present, pair_innovation, correction_sq,
     scale, fading,
     last_z, seen, u_last, u_change_var, u_mean, u_spread,
@@ -130,7 +131,7 @@ def isolating_step(
     tau, eps_sum, eps_terms, eps, scale_sum, fading_sum, bank_backlog,
     bank_x, bank_P, bank_nqi_sum, bank_dof_sum,
     bank_A, bank_Q, bank_used, bank_H, bank_actuator, bank_pad_variance,
-    x_before, flags, steady_std, active_x, active_std, active_innovation,
+    x_before, P_before, flags, steady_std, active_x, active_std, active_innovation,
 ):  # fmt: skip
     """The steady step of the isolating ``runs`` (``steady_step`` checked the case): OKF from
     the RKF's estimate, the RKF/AKF pair (eqs. 6-17), eq. 22's running mean of eq. 21 and
@@ -140,9 +141,9 @@ def isolating_step(
     no_input_error = np.zeros(u.shape[1])
     for r in runs:
         begin_run(
-            r, z, u, weight, A, B, H, K, S_inv, mode, age, x_before,
-            okf_x, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path, pair_x,
-            last_z, seen, u_last, u_change_var, u_mean, u_spread,
+            r, z, u, weight, A, B, H, K, S_inv, D, R, fixed_P, P_scale, mode, age, x_before,
+            P_before, okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
+            okf_fast_path, pair_x, last_z, seen, u_last, u_change_var, u_mean, u_spread,
         )  # fmt: skip
         adaptive_pair(
             pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
@@ -170,11 +171,13 @@ def isolating_step(
         if eps_terms[r] == m + 1:
             flags[r] = DECIDED
         end_run(
-            r, z, u, x_before, okf_P, okf_innovation, history_x, history_P, history_z,
+            r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
             history_present, history_u, history_u_var, history_innovation, history_count,
         )  # fmt: skip
-        report_active(r, mode[r], okf_x, okf_innovation, pair_x, pair_P, pair_innovation,
-                      steady_std, active_x, active_std, active_innovation)  # fmt: skip
+        report_active(
+            r, mode[r], okf_x, okf_P, okf_steady, okf_innovation, pair_x, pair_P,
+            pair_innovation, steady_std, active_x, active_std, active_innovation,
+        )  # fmt: skip
 
 
 @njit(cache=True)

@@ -86,8 +86,8 @@ def steady_runs(s: BatchSupervisor, z: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Indices of the runs in the steady case (``step_kernels.ready``)."""
     cfg, inputs = s.config, s.inputs
     return ready_runs(
-        z, u, cfg.max_abs_value, s.mode, s.verdict.age, cfg.startup_holdoff_steps,
-        s.verdict.initialised, s.okf.steady, inputs.unknown_steps, s.screens.last_z, screened(s),
+        z, u, cfg.max_abs_value, s.verdict.initialised, inputs.unknown_steps, s.screens.last_z,
+        screened(s),
     )  # fmt: skip
 
 
@@ -99,7 +99,7 @@ def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
     return steady_step(
         s.everyone if runs is None else runs, runs is None, screened(s),
         z, u, cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window, inputs.weight,
-        c.matrices, c.has_noise, s.fixed.std,
+        c.matrices, c.has_noise, s.fixed.std, s.fixed.P, s.fixed.P_scale,
         *c.detector, s.detector.nqi, s.detector.dof,
         c.glr_threshold, glr.correlation if glr else c.no_glr, glr.age if glr else s.scratch_age,
         c.glr_signature, c.glr_inverse_information,
@@ -113,7 +113,7 @@ def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
         inputs.change_var, inputs.mean, inputs.spread,
         history.x, history.P, history.z, history.present, history.u, history.u_var,
         history.innovation, history.count,
-        s.steady_x_before, s.steady_span, s.steady_flags, *s.steady_active,
+        s.steady_x_before, s.steady_P_before, s.steady_span, s.steady_flags, *s.steady_active,
     )  # fmt: skip
 
 
@@ -122,9 +122,9 @@ def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z,
     okf, pair, history, inputs, iso = s.okf, s.pair, s.history, s.inputs, s.iso
     isolating_step(
         j, s.config.isolation_steps, s.config.isolation != "paper", runs, z, u, inputs.weight,
-        c.matrices, c.has_noise,
-        s.mode, s.verdict.age, okf.x, okf.P, okf.innovation, okf.whitened, okf.nqi, okf.dof,
-        okf.fast_path,
+        c.matrices, c.has_noise, s.fixed.P, s.fixed.P_scale,
+        s.mode, s.verdict.age, okf.x, okf.P, okf.steady, okf.innovation, okf.whitened, okf.nqi,
+        okf.dof, okf.fast_path,
         pair.x, pair.P, pair.windows.values, pair.windows.present, pair.innovation,
         pair.correction_sq, pair.scale, pair.fading,
         s.screens.last_z, s.screens.seen, inputs.last, inputs.change_var, inputs.mean,
@@ -133,7 +133,8 @@ def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z,
         history.innovation, history.count,
         iso.tau, iso.eps_sum, iso.eps_terms, iso.eps, iso.scale_sum, iso.fading_sum,
         iso.bank_backlog, iso.bank.x, iso.bank.P, iso.bank.nqi_sum, iso.bank.dof_sum,
-        *c.bank, s.steady_x_before, s.steady_flags, s.fixed.std, *s.steady_active,
+        *c.bank, s.steady_x_before, s.steady_P_before, s.steady_flags, s.fixed.std,
+        *s.steady_active,
     )  # fmt: skip
 
 

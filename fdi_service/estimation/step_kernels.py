@@ -337,12 +337,11 @@ def unstack(matrices, x, z, u):
 
 
 @njit(cache=True)
-def ready(r, z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps, last_z, screened):
-    """Run r is in the steady case (checked before any state changes): initialised, at the
-    Riccati fixed point, past its hold-off if nominal, no channel counted by a screen; every
-    channel present, in range and moving; every input known and in range. (NaN fails the range
-    test.)"""
-    if not (initialised[r] and steady[r]) or (mode[r] == NOMINAL and age[r] <= holdoff):
+def ready(r, z, u, limit, initialised, unknown_steps, last_z, screened):
+    """Run r is in the steady case (checked before any state changes): initialised, no channel
+    counted by a screen; every channel present, in range and moving; every input known and in
+    range. (NaN fails the range test.)"""
+    if not initialised[r]:
         return False
     for i in range(z.shape[1]):
         if not abs(z[r, i]) <= limit or z[r, i] == last_z[r, i] or screened[r, i]:
@@ -354,14 +353,12 @@ def ready(r, z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps
 
 
 @njit(cache=True)
-def ready_runs(z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps, last_z,
-               screened):  # fmt: skip
+def ready_runs(z, u, limit, initialised, unknown_steps, last_z, screened):
     """The runs in the steady case (see ``ready``), as indices."""
     chosen = np.empty(z.shape[0], dtype=np.int64)
     count = 0
     for r in range(z.shape[0]):
-        if ready(r, z, u, limit, mode, age, holdoff, initialised, steady, unknown_steps, last_z,
-                 screened):  # fmt: skip
+        if ready(r, z, u, limit, initialised, unknown_steps, last_z, screened):
             chosen[count] = r
             count += 1
     return chosen[:count]
@@ -369,23 +366,35 @@ def ready_runs(z, u, limit, mode, age, holdoff, initialised, steady, unknown_ste
 
 @njit(cache=True)
 def begin_run(
-    r, z, u, weight, A, B, H, K, S_inv, mode, age, x_before,
-    okf_x, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path, pair_x,
-    last_z, seen, u_last, u_change_var, u_mean, u_spread,
+    r, z, u, weight, A, B, H, K, S_inv, D, R, fixed_P, P_scale, mode, age, x_before, P_before,
+    okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
+    pair_x, last_z, seen, u_last, u_change_var, u_mean, u_spread,
 ):  # fmt: skip
     """What every steady run does first: count the step, learn the inputs, screen the values,
     and run the OKF (from the active filter's estimate while a fault is handled, which is the
-    clearing test's restart). Returns its NQI (eq. 18); x_before[r] keeps the start point."""
+    clearing test's restart): with the steady gain at the Riccati fixed point, else the full
+    covariance update until P reaches it (``_nominal_filter``). Returns its NQI (eq. 18);
+    x_before[r], P_before[r] keep the start point."""
     age[r] += 1
     observe_run(u[r], u_last[r], u_change_var[r], u_mean[r], u_spread[r], weight)
     if mode[r] == NOMINAL:
         x_before[r] = okf_x[r]
     else:  # the RKF while isolating, as the reported estimate
         x_before[r] = pair_x[r, AKF if mode[r] == ACTUATOR_FAULT else RKF]
-    nqi = steady_okf(
-        x_before[r], z[r], u[r], A, B, H, K, S_inv, okf_x[r], okf_innovation[r], okf_whitened[r]
-    )
-    okf_nqi[r], okf_dof[r], okf_fast_path[r] = nqi, z.shape[1], True
+    P_before[r] = okf_P[r]
+    fast = okf_steady[r]  # the fast path this step: P at the fixed point before it
+    if fast:
+        nqi = steady_okf(
+            x_before[r], z[r], u[r], A, B, H, K, S_inv, okf_x[r], okf_innovation[r],
+            okf_whitened[r],
+        )  # fmt: skip
+    else:
+        nqi = converging_okf(
+            x_before[r], P_before[r], z[r], u[r], A, B, H, D, R, okf_x[r], okf_P[r],
+            okf_innovation[r],
+        )  # fmt: skip
+        okf_steady[r] = np.abs(okf_P[r] - fixed_P).max() <= 1e-9 * P_scale
+    okf_nqi[r], okf_dof[r], okf_fast_path[r] = nqi, z.shape[1], fast
     for i in range(z.shape[1]):
         last_z[r, i] = z[r, i]
         seen[r, i] = True
@@ -393,15 +402,63 @@ def begin_run(
 
 
 @njit(cache=True)
+def detect(
+    r, nqi, dof, detector_nqi, detector_dof, detector_widths, detector_tables,
+    glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
+    whitened, fast_path, statistic, threshold,
+):  # fmt: skip
+    """Eqs. 18-20 for nominal run r: its NQI into the windows, their sums and the GLR, whichever
+    is nearer its threshold, into statistic[r], threshold[r]; returns how many steps back the
+    evidence reaches (window width or GLR onset age)."""
+    window_push(detector_nqi[r], detector_dof[r], nqi, dof)
+    stat, thr, reach = window_statistic(
+        detector_nqi[r], detector_dof[r], detector_widths, detector_tables
+    )
+    if glr_correlation.shape[2] and not fast_path[r]:
+        # the GLR's signatures assume the steady gain: off the fast path it restarts
+        glr_correlation[r] = 0.0
+        glr_age[r] = 0
+    elif glr_correlation.shape[2]:
+        glr_age[r] += 1
+        glr_stat, _, onset = glr_run(
+            glr_correlation[r], glr_age[r], whitened[r], glr_signature, glr_inverse_information
+        )
+        if glr_stat * thr > stat * glr_threshold:  # NaN (0 * inf): not closer
+            stat, thr, reach = glr_stat, glr_threshold, onset
+    statistic[r], threshold[r] = stat, thr
+    return reach
+
+
+@njit(cache=True)
+def converging_okf(x_before, P_before, z, u, A, B, H, D, R, x, P, innovation):
+    """Eqs. 1-5 with the full covariance update, every channel present; returns the NQI."""
+    n = A.shape[0]
+    x_prior, Bu, P_prior = np.empty(n), np.empty(n), np.empty((n, n))
+    _matvec(A, x_before, x_prior)
+    _matvec(B, u, Bu)
+    for i in range(n):
+        x_prior[i] += Bu[i]
+    _sandwich(A, P_before, P_prior)
+    for i in range(n):
+        for j in range(n):
+            P_prior[i, j] += D[i, j]
+    for i in range(n):
+        for j in range(i):
+            P_prior[i, j] = P_prior[j, i] = 0.5 * (P_prior[i, j] + P_prior[j, i])
+    _, nqi = update(x_prior, P_prior, z, H, R, x, P, innovation)
+    return nqi
+
+
+@njit(cache=True)
 def end_run(
-    r, z, u, x_before, okf_P, okf_innovation, history_x, history_P, history_z,
+    r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
     history_present, history_u, history_u_var, history_innovation, history_count,
 ):  # fmt: skip
     """The step joins the run's history ring (what the bank replays and eq. 6's windows are
     seeded from)."""
     slot = history_count[r] % history_x.shape[1]
     history_x[r, slot] = x_before[r]
-    history_P[r, slot] = okf_P[r]
+    history_P[r, slot] = P_before[r]
     history_z[r, slot] = z[r]
     history_present[r, slot] = True
     history_u[r, slot] = u[r]
@@ -411,11 +468,18 @@ def end_run(
 
 
 @njit(cache=True)
-def report_active(r, code, okf_x, okf_innovation, pair_x, pair_P, pair_innovation, steady_std,
-                   active_x, active_std, active_innovation):  # fmt: skip
+def report_active(
+    r, code, okf_x, okf_P, okf_steady, okf_innovation, pair_x, pair_P, pair_innovation,
+    steady_std, active_x, active_std, active_innovation,
+):  # fmt: skip
     """The estimate, std and innovation of the filter in use (the result's view of run r)."""
     if code == NOMINAL:
-        active_x[r], active_std[r], active_innovation[r] = okf_x[r], steady_std, okf_innovation[r]
+        active_x[r], active_innovation[r] = okf_x[r], okf_innovation[r]
+        if okf_steady[r]:
+            active_std[r] = steady_std
+            return
+        for i in range(active_std.shape[1]):
+            active_std[r, i] = np.sqrt(max(okf_P[r, i, i], 0.0))
         return
     slot = AKF if code == ACTUATOR_FAULT else RKF
     active_x[r], active_innovation[r] = pair_x[r, slot], pair_innovation[r, slot]
@@ -426,7 +490,7 @@ def report_active(r, code, okf_x, okf_innovation, pair_x, pair_P, pair_innovatio
 @njit(cache=True)
 def steady_step(
     runs, check, screened, z, u, limit, holdoff, clear_window, weight,
-    matrices, has_noise, steady_std,
+    matrices, has_noise, steady_std, fixed_P, P_scale,
     detector_widths, detector_tables, detector_nqi, detector_dof,
     glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
     clearing_widths, clearing_tables, clearing_nqi, clearing_dof,
@@ -437,7 +501,7 @@ def steady_step(
     last_z, seen, u_last, u_unknown_steps, u_change_var, u_mean, u_spread,
     history_x, history_P, history_z, history_present, history_u, history_u_var,
     history_innovation, history_count,
-    x_before, span, flags, active_x, active_std, active_innovation,
+    x_before, P_before, span, flags, active_x, active_std, active_innovation,
 ):  # fmt: skip
     """The whole supervisor step of ``runs`` in the steady case (see ``ready``; with ``check``
     it is checked first, for every one of them), in place.
@@ -454,8 +518,7 @@ def steady_step(
     """
     if check:
         for r in runs:
-            if not ready(r, z, u, limit, mode, age, holdoff, initialised, steady,
-                         u_unknown_steps, last_z, screened):  # fmt: skip
+            if not ready(r, z, u, limit, initialised, u_unknown_steps, last_z, screened):
                 return -1
     N = z.shape[1]
     A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv = unstack(matrices, okf_x, z, u)
@@ -467,28 +530,21 @@ def steady_step(
             flagged += 1
             continue
         nqi = begin_run(
-            r, z, u, weight, A, B, H, K, S_inv, mode, age, x_before,
-            okf_x, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path, pair_x,
-            last_z, seen, u_last, u_change_var, u_mean, u_spread,
+            r, z, u, weight, A, B, H, K, S_inv, D, R, fixed_P, P_scale, mode, age, x_before,
+            P_before, okf_x, okf_P, steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
+            okf_fast_path, pair_x, last_z, seen, u_last, u_change_var, u_mean, u_spread,
         )  # fmt: skip
         if mode[r] == NOMINAL:
-            window_push(detector_nqi[r], detector_dof[r], nqi, N)
-            stat, thr, reach = window_statistic(
-                detector_nqi[r], detector_dof[r], detector_widths, detector_tables
-            )
-            if glr_correlation.shape[2]:
-                glr_age[r] += 1
-                glr_stat, _, onset = glr_run(
-                    glr_correlation[r], glr_age[r], okf_whitened[r], glr_signature,
-                    glr_inverse_information,
+            if age[r] > holdoff:  # the hold-off keeps the start-up transient out of the tests
+                reach = detect(
+                    r, nqi, N, detector_nqi, detector_dof, detector_widths, detector_tables,
+                    glr_threshold, glr_correlation, glr_age, glr_signature,
+                    glr_inverse_information, okf_whitened, okf_fast_path, statistic, threshold,
                 )  # fmt: skip
-                if glr_stat * thr > stat * glr_threshold:  # NaN (0 * inf): not closer
-                    stat, thr, reach = glr_stat, glr_threshold, onset
-            statistic[r], threshold[r] = stat, thr
-            if stat > thr:
-                flags[r], span[r] = ALARM, reach
-                flagged += 1
-                continue
+                if statistic[r] > threshold[r]:
+                    flags[r], span[r] = ALARM, reach
+                    flagged += 1
+                    continue
         else:
             adaptive_pair(
                 pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
@@ -504,10 +560,12 @@ def steady_step(
             if fault_steps[r] >= clear_window and stat < thr:
                 flags[r] = CLEARED
                 flagged += 1
-        report_active(r, mode[r], okf_x, okf_innovation, pair_x, pair_P, pair_innovation,
-                       steady_std, active_x, active_std, active_innovation)  # fmt: skip
+        report_active(
+            r, mode[r], okf_x, okf_P, steady, okf_innovation, pair_x, pair_P, pair_innovation,
+            steady_std, active_x, active_std, active_innovation,
+        )  # fmt: skip
         end_run(
-            r, z, u, x_before, okf_P, okf_innovation, history_x, history_P, history_z,
+            r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
             history_present, history_u, history_u_var, history_innovation, history_count,
         )  # fmt: skip
     return flagged

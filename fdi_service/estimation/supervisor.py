@@ -162,6 +162,7 @@ class BatchSupervisor:
         self.quiet = False  # every run on the quiet path (see _quiet)
         # the compiled steady step's outputs for the runs it flags (alarm, cleared)
         self.steady_x_before = np.zeros((R, n))
+        self.steady_P_before = np.zeros((R, n, n))
         self.steady_span = np.zeros(R, dtype=np.int64)
         self.steady_flags = np.zeros(R, dtype=np.int8)
         self.scratch_age = np.zeros(R, dtype=np.int64)  # the GLR's age when there is no GLR
@@ -230,7 +231,7 @@ class BatchSupervisor:
         then its history entry; as the general step does."""
         if not alarmed.size:
             return
-        x_before, P_before = self.steady_x_before[alarmed], self.okf.P[alarmed].copy()
+        x_before, P_before = self.steady_x_before[alarmed], self.steady_P_before[alarmed]
         self._alarm(j, alarmed, x_before, P_before, self.steady_span[alarmed], events)
         present = self.all_present
         self._adaptive_step(alarmed, z[alarmed], present[alarmed], u[alarmed])
