@@ -18,6 +18,7 @@ from fdi_service.estimation.step_kernels import (
     end_run,
     masked_rows,
     report_active,
+    sandwich,
     unstack,
     update,
 )
@@ -44,7 +45,7 @@ def bank_step(x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H,
             for k in range(u.shape[0]):
                 held[i, j] += B[i, k] * u_var[k] * B[j, k]
     Hm, Rm, zm = np.empty((N, size)), np.empty((N, N)), np.empty(N)
-    x_prior, P_prior, AP = np.empty(size), np.empty((size, size)), np.empty((size, size))
+    x_prior, P_prior = np.empty(size), np.empty((size, size))
     innovation = np.empty(N)
     mask = np.empty(N, dtype=np.bool_)
     for h in range(K):
@@ -57,18 +58,10 @@ def bank_step(x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H,
             for k in range(size):
                 total += Ah[i, k] * x[h, k]
             x_prior[i] = total + Bu[i]
+        sandwich(Ah, P[h], P_prior)
         for i in range(size):
             for j in range(size):
-                total = 0.0
-                for k in range(size):
-                    total += Ah[i, k] * P[h, k, j]
-                AP[i, j] = total
-        for i in range(size):
-            for j in range(size):
-                total = 0.0
-                for k in range(size):
-                    total += AP[i, k] * Ah[j, k]
-                P_prior[i, j] = total + Q[h, i, j]
+                P_prior[i, j] += Q[h, i, j]
         for i in range(size):
             for j in range(i):
                 P_prior[i, j] = P_prior[j, i] = 0.5 * (P_prior[i, j] + P_prior[j, i])

@@ -53,7 +53,7 @@ def _matmul_t(X, Y, out):
 
 
 @njit(cache=True, fastmath=SUMS)
-def _sandwich(X, P, out):
+def sandwich(X, P, out):
     """X P X^T."""
     XP = np.empty((X.shape[0], P.shape[1]))
     _matmul(X, P, XP)
@@ -239,8 +239,8 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
     I_KH = np.eye(n) - KH
     joseph = np.empty((n, n))
     noise = np.empty((n, n))
-    _sandwich(I_KH, P_prior, joseph)
-    _sandwich(gain, R, noise)
+    sandwich(I_KH, P_prior, joseph)
+    sandwich(gain, R, noise)
     for i in range(n):
         for j in range(i + 1):
             P[i, j] = P[j, i] = 0.5 * ((joseph[i, j] + noise[i, j]) + (joseph[j, i] + noise[j, i]))
@@ -266,7 +266,7 @@ def adaptive_pair(
         _matvec(A, x[f], x_prior[f])
         for i in range(n):
             x_prior[f, i] += Bu[i]
-        _sandwich(A, P[f], APA[f])
+        sandwich(A, P[f], APA[f])
         for i in range(N):
             predicted = 0.0
             for k in range(n):
@@ -277,7 +277,7 @@ def adaptive_pair(
     P_prior = np.empty((2, n, n))
     P_prior[RKF] = APA[RKF] + D
     predicted = np.empty((N, N))
-    _sandwich(H, P_prior[RKF], predicted)
+    sandwich(H, P_prior[RKF], predicted)
     excess = sample[RKF] - predicted
     for i in range(N):  # eqs. 8-10: s*_i = max(1, [(S_Delta - H P H^T) R^-1]_ii)
         diagonal = 0.0
@@ -285,7 +285,7 @@ def adaptive_pair(
             diagonal += excess[i, k] * R_pinv[k, i]
         scale[i] = max(1.0, diagonal) if counts[RKF, i, i] > 0 and not np.isnan(diagonal) else 1.0
     propagated = np.empty((N, N))
-    _sandwich(H, APA[AKF], propagated)
+    sandwich(H, APA[AKF], propagated)
     excess = sample[AKF] - propagated - R
     enough = False
     for i in range(N):
@@ -438,7 +438,7 @@ def converging_okf(x_before, P_before, z, u, A, B, H, D, R, x, P, innovation):
     _matvec(B, u, Bu)
     for i in range(n):
         x_prior[i] += Bu[i]
-    _sandwich(A, P_before, P_prior)
+    sandwich(A, P_before, P_prior)
     for i in range(n):
         for j in range(n):
             P_prior[i, j] += D[i, j]

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fdi_service.estimation.step_kernels import masked_rows, update
+from fdi_service.estimation.step_kernels import masked_rows, sandwich, update
 
 
 @njit(cache=True)
@@ -18,7 +18,7 @@ def okf_estimates(A, B, H, Q, R, measurement, command):
     n = A.shape[0]
     out = np.zeros((steps, runs, n))
     Hm, Rm, zm = np.empty((N, n)), np.empty((N, N)), np.empty(N)
-    x_prior, P_prior, AP = np.empty(n), np.empty((n, n)), np.empty((n, n))
+    x_prior, P_prior = np.empty(n), np.empty((n, n))
     innovation = np.empty(N)
     for r in range(runs):
         x, P = np.zeros(n), np.eye(n)
@@ -32,13 +32,8 @@ def okf_estimates(A, B, H, Q, R, measurement, command):
                     for k in range(B.shape[1]):
                         drive += command[j - 1, r, k] * B[i, k]
                     x_prior[i] = total + drive
-                AP[:] = _product(A, P)
-                for i in range(n):
-                    for m in range(n):
-                        total = 0.0
-                        for k in range(n):
-                            total += AP[i, k] * A[m, k]
-                        P_prior[i, m] = total + Q[i, m]
+                sandwich(A, P, P_prior)
+                P_prior += Q
                 for i in range(n):
                     for m in range(i):
                         P_prior[i, m] = P_prior[m, i] = 0.5 * (P_prior[i, m] + P_prior[m, i])
@@ -49,16 +44,4 @@ def okf_estimates(A, B, H, Q, R, measurement, command):
             masked_rows(H, R, z, np.isfinite(z), Hm, Rm, zm)
             update(x_prior, P_prior, zm, Hm, Rm, x, P, innovation)
             out[j, r] = x
-    return out
-
-
-@njit(cache=True)
-def _product(X, Y):
-    out = np.empty((X.shape[0], Y.shape[1]))
-    for i in range(X.shape[0]):
-        for j in range(Y.shape[1]):
-            total = 0.0
-            for k in range(X.shape[1]):
-                total += X[i, k] * Y[k, j]
-            out[i, j] = total
     return out
