@@ -24,7 +24,6 @@ from fdi_service.evaluation.flights import (
     fly,
     random_plan,
 )
-from fdi_service.evaluation.okf_reference import okf_estimates
 from fdi_service.model.linear_model import LinearModel
 
 MODES = {
@@ -50,8 +49,7 @@ class RunScore:
 
 
 def nominal_filter_estimates(model: LinearModel, flights: Flights) -> np.ndarray:
-    """The plain OKF over the same data, for the RMSE comparison (no detection, no switch).
-    The numpy reference of the compiled ``okf_reference.okf_estimates`` the evaluation runs."""
+    """The plain OKF over the same data, for the RMSE comparison (no detection, no switch)."""
     steps, runs, _ = flights.measurement.shape
     x = np.zeros((runs, model.n_states))
     P = np.tile(np.eye(model.n_states), (runs, 1, 1))
@@ -149,10 +147,7 @@ def evaluate_chunk(
     flights = fly(model, plan, steps, rng)
     config = SupervisorConfig.from_config(MODES[mode])
     estimates, events = monitor(model, config, flights)
-    okf = okf_estimates(
-        model.A, model.B, model.H, model.process_noise, model.R,
-        flights.measurement, flights.command,
-    )  # fmt: skip
+    okf = nominal_filter_estimates(model, flights)
     return score_runs(model, plan, flights, estimates, events, okf)
 
 

@@ -9,14 +9,7 @@ import pytest
 
 from fdi_service.cli import main
 from fdi_service.estimation import SupervisorConfig
-from fdi_service.evaluation.flights import (
-    ACTUATOR_KINDS,
-    SENSOR_KINDS,
-    FaultPlan,
-    fly,
-    paper_plan,
-    random_plan,
-)
+from fdi_service.evaluation.flights import ACTUATOR_KINDS, SENSOR_KINDS, FaultPlan, fly, paper_plan
 from fdi_service.evaluation.montecarlo import (
     MODES,
     evaluate,
@@ -25,7 +18,6 @@ from fdi_service.evaluation.montecarlo import (
     score_runs,
     summarise,
 )
-from fdi_service.evaluation.okf_reference import okf_estimates
 from fdi_service.model import load_model
 
 
@@ -152,15 +144,3 @@ def test_evaluate_command_json(capsys):
     document = json.loads(capsys.readouterr().out)
     assert set(document["modes"]) == {"paper", "default"}
     assert document["modes"]["default"]["runs"] == 6
-
-
-def test_compiled_reference_okf_equals_the_numpy_one(model):
-    rng = np.random.default_rng(5)
-    flights = fly(model, random_plan(model, 6, 300, rng), 300, rng)
-    assert np.isnan(flights.measurement).any()  # dropouts: the masked update is exercised
-    want = nominal_filter_estimates(model, flights)
-    got = okf_estimates(
-        model.A, model.B, model.H, model.process_noise, model.R,
-        flights.measurement, flights.command,
-    )  # fmt: skip
-    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
