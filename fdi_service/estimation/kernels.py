@@ -5,8 +5,8 @@ Compiled code is cached on disk so only the first start pays for compilation. nu
 cache sits next to this file, which a read-only install (a system package, a container image)
 cannot write; unless NUMBA_CACHE_DIR is set, the cache goes to the user's cache directory
 instead ($XDG_CACHE_HOME/fdi-service/numba, else ~/.cache/fdi-service/numba). ``warm()``
-compiles every kernel once, for an install step or a service's start-up:
-``python -c "from fdi_service.estimation import kernels; kernels.warm()"``.
+compiles the kernels of this module; ``python -m fdi_service.estimation.warm`` compiles every
+kernel of the supervisor, for an install step (deploy/install-onboard.sh, deploy/setup-venv.sh).
 """
 
 from __future__ import annotations
@@ -41,29 +41,37 @@ def glr_step(correlation, age, whitened, signature, inverse_information):
     the largest c_a^2 / d_a over the onsets since the reset, its hypothesis and its onset age
     (ties go to the first in hypothesis-major order, as numpy's argmax).
     """
-    runs, hypotheses, length = correlation.shape
-    channels = whitened.shape[1]
+    runs = correlation.shape[0]
     best_stat = np.empty(runs)
     best_hypothesis = np.empty(runs, dtype=np.int64)
     best_onset = np.empty(runs, dtype=np.int64)
     for r in range(runs):
         age[r] += 1
-        best, best_index = -1.0, 0
-        for h in range(hypotheses):
-            for a in range(length - 1, -1, -1):  # oldest first: c[a - 1] is still last step's
-                row = h * length + a
-                projection = 0.0
-                for i in range(channels):
-                    projection += whitened[r, i] * signature[row, i]
-                c = projection if a == 0 else correlation[r, h, a - 1] + projection
-                correlation[r, h, a] = c
-                stat = c * c * inverse_information[h, a] if a < age[r] else 0.0
-                if stat > best or (stat == best and row < best_index):
-                    best, best_index = stat, row
-        best_stat[r] = best
-        best_hypothesis[r] = best_index // length
-        best_onset[r] = best_index % length + 1
+        best_stat[r], best_hypothesis[r], best_onset[r] = glr_run(
+            correlation[r], age[r], whitened[r], signature, inverse_information
+        )
     return best_stat, best_hypothesis, best_onset
+
+
+@njit(cache=True)
+def glr_run(correlation, age, whitened, signature, inverse_information):
+    """``glr_step`` for one run whose age is already incremented: (statistic, hypothesis,
+    onset age) of the largest c_a^2 / d_a."""
+    hypotheses, length = correlation.shape
+    channels = whitened.shape[0]
+    best, best_index = -1.0, 0
+    for h in range(hypotheses):
+        for a in range(length - 1, -1, -1):  # oldest first: c[a - 1] is still last step's
+            row = h * length + a
+            projection = 0.0
+            for i in range(channels):
+                projection += whitened[i] * signature[row, i]
+            c = projection if a == 0 else correlation[h, a - 1] + projection
+            correlation[h, a] = c
+            stat = c * c * inverse_information[h, a] if a < age else 0.0
+            if stat > best or (stat == best and row < best_index):
+                best, best_index = stat, row
+    return best, best_index // length, best_index % length + 1
 
 
 def warm() -> None:

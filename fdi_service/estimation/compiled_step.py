@@ -1,0 +1,167 @@
+"""The shell of the compiled steady step: hands the supervisor's arrays to
+``step_kernels.steady_step`` and builds the light single-run result.
+
+The arrays are looked up at every call rather than kept: the numpy paths replace some of them
+(``reset``, the screens, the inputs' record), and a stale reference would step a copy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from fdi_service.estimation.bank_kernels import isolating_step
+from fdi_service.estimation.detection import WindowedSum
+from fdi_service.estimation.isolation import HypothesisBank
+from fdi_service.estimation.step_kernels import ready_runs, steady_step
+from fdi_service.estimation.transitions import AKF, CLASSES, MODES, RKF
+from fdi_service.estimation.types import StepResult
+
+if TYPE_CHECKING:
+    from fdi_service.estimation.supervisor import BatchSupervisor
+
+
+@dataclass(frozen=True)
+class Constants:
+    """What the kernel needs of the model and the tests, in the shapes it takes."""
+
+    matrices: np.ndarray  # A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv, zero-padded
+    has_noise: np.ndarray  # (n,) states with process noise (eq. 16 fades only those)
+    detector: tuple[np.ndarray, np.ndarray]  # widths, inf-padded chi-square tables
+    clearing: tuple[np.ndarray, np.ndarray]
+    glr_threshold: float
+    glr_signature: np.ndarray
+    glr_inverse_information: np.ndarray
+    no_glr: np.ndarray  # (R, 0, 0): the kernel's "no GLR configured"
+    bank: tuple[np.ndarray, ...]  # the hypotheses' A, Q, used channels, H, input, pad variance
+
+    @classmethod
+    def of(cls, supervisor: BatchSupervisor) -> Constants:
+        model, fixed, glr = supervisor.model, supervisor.fixed, supervisor.glr
+        noise = np.diag(fixed.D)
+        matrices = (model.A, model.B, model.H, fixed.K, fixed.S_inv, fixed.D, model.R)
+        matrices += (fixed.R_pinv, fixed.H_pinv, fixed.DHt_pinv)
+        size = max(model.n_states, model.n_measurements, model.n_inputs)
+        stack = np.zeros((len(matrices), size, size))
+        for index, matrix in enumerate(matrices):
+            stack[index, : matrix.shape[0], : matrix.shape[1]] = matrix
+        return cls(
+            matrices=stack,
+            has_noise=noise > 1e-15 * max(float(noise.max()), 1e-300),
+            detector=padded_tables(supervisor.detector),
+            clearing=padded_tables(supervisor.clearing),
+            glr_threshold=glr.threshold if glr else np.inf,
+            glr_signature=glr.flat_signature if glr else np.zeros((1, model.n_measurements)),
+            glr_inverse_information=glr.inverse_information if glr else np.ones((1, 1)),
+            no_glr=np.zeros((supervisor.runs, 0, 0)),
+            bank=bank_constants(supervisor.bank),
+        )
+
+
+def bank_constants(bank: HypothesisBank) -> tuple[np.ndarray, ...]:
+    actuator = np.full(bank.size, -1, dtype=np.int64)
+    actuator[bank.actuator_rows] = bank.actuator_inputs
+    return bank.A, bank.process_noise, bank.used, bank.H, actuator, bank.pad_variance
+
+
+def padded_tables(windows: WindowedSum) -> tuple[np.ndarray, np.ndarray]:
+    """The widths of a WindowedSum and its threshold tables as one inf-padded array."""
+    tables = np.full((len(windows.widths), max(len(t) for t in windows.thresholds)), np.inf)
+    for row, table in enumerate(windows.thresholds):
+        tables[row, : len(table)] = table
+    return np.asarray(windows.widths, dtype=np.int64), tables
+
+
+def screened(s: BatchSupervisor) -> np.ndarray:
+    """(R, N) channels a screen (dropout, stuck) is counting: the general step's work."""
+    screens = s.screens
+    if not (screens.any_missing or screens.any_frozen):
+        return s.all_clear
+    return (screens.missing_steps > 0) | (screens.frozen_steps > 0)
+
+
+def steady_runs(s: BatchSupervisor, z: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Indices of the runs in the steady case (``step_kernels.ready``)."""
+    cfg, inputs = s.config, s.inputs
+    return ready_runs(
+        z, u, cfg.max_abs_value, s.verdict.initialised, inputs.unknown_steps, s.screens.last_z,
+        screened(s),
+    )  # fmt: skip
+
+
+def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
+    """One call of the fused kernel: over every run, checked first (-1 when one of them is not
+    in the steady case, nothing done), or over ``runs`` known to be."""
+    cfg, okf, pair, verdict, glr = s.config, s.okf, s.pair, s.verdict, s.glr
+    history, inputs = s.history, s.inputs
+    return steady_step(
+        s.everyone if runs is None else runs, runs is None, screened(s),
+        z, u, cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window,
+        c.matrices, c.has_noise, s.fixed.std, s.fixed.P, s.fixed.P_scale,
+        *c.detector, s.detector.nqi, s.detector.dof,
+        c.glr_threshold, glr.correlation if glr else c.no_glr, glr.age if glr else s.scratch_age,
+        c.glr_signature, c.glr_inverse_information,
+        *c.clearing, s.clearing.nqi, s.clearing.dof,
+        s.mode, verdict.initialised, okf.steady, verdict.age, verdict.fault_steps,
+        verdict.statistic, verdict.statistic_threshold,
+        okf.x, okf.P, okf.innovation, okf.whitened, okf.nqi, okf.dof, okf.fast_path,
+        pair.x, pair.P, pair.windows.values, pair.windows.present, pair.innovation,
+        pair.correction_sq, pair.scale, pair.fading,
+        s.screens.last_z, s.screens.seen, inputs.last, inputs.unknown_steps,
+        history.x, history.P, history.z, history.present, history.u, history.u_var,
+        history.innovation, history.count,
+        s.steady_x_before, s.steady_P_before, s.steady_span, s.steady_flags, *s.steady_active,
+    )  # fmt: skip
+
+
+def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:
+    """The isolating ``runs`` of a steady step (``bank_kernels.isolating_step``)."""
+    okf, pair, history, inputs, iso = s.okf, s.pair, s.history, s.inputs, s.iso
+    isolating_step(
+        j, s.config.isolation_steps, s.config.isolation != "paper", runs, z, u,
+        c.matrices, c.has_noise, s.fixed.P, s.fixed.P_scale,
+        s.mode, s.verdict.age, okf.x, okf.P, okf.steady, okf.innovation, okf.whitened, okf.nqi,
+        okf.dof, okf.fast_path,
+        pair.x, pair.P, pair.windows.values, pair.windows.present, pair.innovation,
+        pair.correction_sq, pair.scale, pair.fading,
+        s.screens.last_z, s.screens.seen, inputs.last,
+        history.x, history.P, history.z, history.present, history.u, history.u_var,
+        history.innovation, history.count,
+        iso.tau, iso.eps_sum, iso.eps_terms, iso.eps, iso.scale_sum, iso.fading_sum,
+        iso.bank_backlog, iso.bank.x, iso.bank.P, iso.bank.nqi_sum, iso.bank.dof_sum,
+        *c.bank, s.steady_x_before, s.steady_P_before, s.steady_flags, s.fixed.std,
+        *s.steady_active,
+    )  # fmt: skip
+
+
+def _optional(value: float) -> float | None:
+    return None if value != value else float(value)  # NaN: not computed
+
+
+def steady_result(s: BatchSupervisor, j: int) -> StepResult:
+    """The StepResult of run 0 after a steady step without events, from what the kernel
+    reported (what ``BatchStep.result`` gives, without building the batch arrays first)."""
+    mode = MODES[int(s.mode[0])]
+    estimate, std, innovation = s.steady_active
+    channel = int(s.verdict.channel[0])
+    eps = s.iso.eps[0]
+    return StepResult(
+        step=j,
+        mode=mode,
+        active_filter=mode.filter,
+        estimate=estimate[0].copy(),
+        estimate_std=std[0].copy(),
+        innovation=innovation[0].copy(),
+        nqi=float(s.okf.nqi[0]),
+        nqi_threshold=float(s.paper_thresholds[s.okf.dof[0]]),
+        test_statistic=float(s.verdict.statistic[0]),
+        test_threshold=float(s.verdict.statistic_threshold[0]),
+        scale_factors=s.pair.scale[0].copy(),
+        fading_factors=s.pair.fading[0].copy(),
+        eps_rkf=_optional(eps[RKF]),
+        eps_akf=_optional(eps[AKF]),
+        fault_class=CLASSES[int(s.verdict.fault_class[0])],
+        channel=s.channel_names[channel] if channel >= 0 else None,
+    )

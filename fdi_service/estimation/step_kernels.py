@@ -1,0 +1,571 @@
+"""Compiled parts of the supervisor's steady step (numba ``njit``), one run at a time.
+
+Each function here is the per-run twin of a numpy reference it is tested against
+(``tests/unit/test_estimation_step_kernels.py``, random models, 1e-9):
+
+- ``steady_okf``: the OKF at its Riccati fixed point, eqs. 1-5 with the steady gain, and eq. 18
+  (``BatchSupervisor._steady_okf``);
+- ``window_statistic``: the windowed NQI sums of eqs. 18-20 (``WindowedSum.statistic``);
+- ``adaptive_pair``: one step of the RKF (eqs. 6-11) and the AKF (eqs. 12-17) side by side
+  (``BatchSupervisor._adaptive_step`` with every channel present and every input known).
+
+Loops over 9x9 matrices: BLAS calls cost more than the arithmetic at this size. The sums run in
+another order than numpy's, so results agree to rounding (1e-12 relative), not bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from fdi_service.estimation.kernels import glr_run  # sets NUMBA_CACHE_DIR first
+from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, ISOLATING, NOMINAL, RKF
+
+# sums of products may be reassociated (vectorised) and fused; NaN and inf keep their meaning
+SUMS = {"reassoc", "contract"}
+
+
+@njit(cache=True, fastmath=SUMS)
+def _matvec(M, v, out):
+    for i in range(M.shape[0]):
+        total = 0.0
+        for k in range(M.shape[1]):
+            total += M[i, k] * v[k]
+        out[i] = total
+
+
+@njit(cache=True, fastmath=SUMS)
+def _matmul(X, Y, out):
+    """out = X Y; the inner loop runs along rows of Y and out, which vectorises."""
+    for i in range(X.shape[0]):
+        for j in range(Y.shape[1]):
+            out[i, j] = 0.0
+        for k in range(X.shape[1]):
+            a = X[i, k]
+            for j in range(Y.shape[1]):
+                out[i, j] += a * Y[k, j]
+
+
+@njit(cache=True, fastmath=SUMS)
+def _matmul_t(X, Y, out):
+    """out = X Y^T."""
+    _matmul(X, np.ascontiguousarray(Y.T), out)
+
+
+@njit(cache=True, fastmath=SUMS)
+def sandwich(X, P, out):
+    """X P X^T."""
+    XP = np.empty((X.shape[0], P.shape[1]))
+    _matmul(X, P, XP)
+    _matmul_t(XP, X, out)
+
+
+@njit(cache=True)
+def steady_okf(x_before, z, u, A, B, H, K, S_inv, x, innovation, whitened):
+    """Eqs. 1-5 with the steady gain K and eq. 18 for one run: writes the posterior ``x``, the
+    innovation Delta, the whitened S^-1 Delta, and returns the NQI Delta^T S^-1 Delta."""
+    n, N = A.shape[0], H.shape[0]
+    x_prior = np.empty(n)
+    Bu = np.empty(n)
+    _matvec(A, x_before, x_prior)
+    _matvec(B, u, Bu)
+    for i in range(n):
+        x_prior[i] += Bu[i]
+    for i in range(N):
+        predicted = 0.0
+        for k in range(n):
+            predicted += H[i, k] * x_prior[k]
+        innovation[i] = z[i] - predicted
+    _matvec(S_inv, innovation, whitened)
+    nqi = 0.0
+    for i in range(N):
+        nqi += innovation[i] * whitened[i]
+    _matvec(K, innovation, x)
+    for i in range(n):
+        x[i] += x_prior[i]
+    return nqi
+
+
+@njit(cache=True)
+def window_push(nqi_window, dof_window, nqi, dof):
+    """Shift one run's NQI window by one step and append this step (``WindowedSum.push``)."""
+    width = nqi_window.shape[0]
+    for k in range(width - 1):
+        nqi_window[k] = nqi_window[k + 1]
+        dof_window[k] = dof_window[k + 1]
+    nqi_window[width - 1] = nqi
+    dof_window[width - 1] = dof
+
+
+@njit(cache=True)
+def window_statistic(nqi_window, dof_window, widths, tables):
+    """The sum of the last w NQI (eq. 18) of one run for each width w, tested against
+    chi2.ppf(1 - p, sum of dof) (eq. 19): the sum, threshold and width of the window closest to
+    (or over) its threshold. ``tables`` (widths, max dof + 1), inf-padded."""
+    last = nqi_window.shape[0]
+    best_stat, best_thr, best_width = 0.0, np.inf, 0
+    for w in range(widths.shape[0]):
+        width = widths[w]
+        stat, dof = 0.0, 0
+        for k in range(last - width, last):
+            stat += nqi_window[k]
+            dof += dof_window[k]
+        thr = tables[w, dof]
+        if w == 0 or stat * best_thr > best_stat * thr:  # NaN from 0 * inf: not closer
+            best_stat, best_thr, best_width = stat, thr, width
+    return best_stat, best_thr, best_width
+
+
+@njit(cache=True, fastmath=SUMS)
+def _window_covariance(values, present, out, counts):
+    """Eq. 6 for one filter: (1/M) sum Delta Delta^T over the samples that had both channels."""
+    M, N = values.shape
+    out[:] = 0.0
+    counts[:] = 0.0
+    for k in range(M):
+        for i in range(N):
+            for j in range(N):
+                out[i, j] += values[k, i] * values[k, j]
+                counts[i, j] += 1.0 if present[k, i] and present[k, j] else 0.0
+    for i in range(N):
+        for j in range(N):
+            out[i, j] /= max(counts[i, j], 1.0)
+
+
+@njit(cache=True)
+def _push_innovation(values, present, innovation):
+    M, N = values.shape
+    for k in range(M - 1):
+        for i in range(N):
+            values[k, i] = values[k + 1, i]
+            present[k, i] = present[k + 1, i]
+    for i in range(N):
+        values[M - 1, i] = innovation[i]
+        present[M - 1, i] = True
+
+
+@njit(cache=True)
+def _solve_spd(S, rhs):
+    """S X = rhs by Cholesky for a symmetric positive definite S (S Delta of eq. 4 always is,
+    R being); LU (numpy's solve) if rounding made it indefinite."""
+    N, columns = rhs.shape
+    L = np.zeros((N, N))
+    for i in range(N):
+        for j in range(i + 1):
+            total = S[i, j]
+            for k in range(j):
+                total -= L[i, k] * L[j, k]
+            if i == j:
+                if total <= 0.0:
+                    return np.linalg.solve(S, rhs)
+                L[i, i] = np.sqrt(total)
+            else:
+                L[i, j] = total / L[j, j]
+    X = rhs.copy()
+    # every column at once: the updates of a row are independent (no chain of dependent sums)
+    for i in range(N):  # L Y = rhs
+        for k in range(i):
+            for c in range(columns):
+                X[i, c] -= L[i, k] * X[k, c]
+        for c in range(columns):
+            X[i, c] /= L[i, i]
+    for i in range(N - 1, -1, -1):  # L^T X = Y
+        for k in range(i + 1, N):
+            for c in range(columns):
+                X[i, c] -= L[k, i] * X[k, c]
+        for c in range(columns):
+            X[i, c] /= L[i, i]
+    return X
+
+
+@njit(cache=True)
+def masked_rows(H, R, z, mask, Hm, Rm, zm):
+    """H, R and z for ``update`` with only the channels in ``mask``: a missing channel gets a
+    zero row in H, an identity block in R and zero in z (``kalman.masked_noise``). Returns
+    the channel count."""
+    N = z.shape[0]
+    count = 0
+    for i in range(N):
+        count += 1 if mask[i] else 0
+        zm[i] = z[i] if mask[i] else 0.0
+        for j in range(H.shape[1]):
+            Hm[i, j] = H[i, j] if mask[i] else 0.0
+        for j in range(N):
+            Rm[i, j] = R[i, j] if mask[i] and mask[j] else (1.0 if i == j else 0.0)
+    return count
+
+
+@njit(cache=True, fastmath=SUMS)
+def update(x_prior, P_prior, z, H, R, x, P, innovation):
+    """Eqs. 1-4, Joseph form, as ``kalman.update`` (a missing channel: zero in z, a zero row in
+    H and an identity block in R); returns |K Delta|^2 (eq. 21) and the NQI (eq. 18)."""
+    n, N = x_prior.shape[0], H.shape[0]
+    for i in range(N):
+        predicted = 0.0
+        for k in range(n):
+            predicted += H[i, k] * x_prior[k]
+        innovation[i] = z[i] - predicted
+    PHt = np.empty((n, N))
+    _matmul_t(P_prior, H, PHt)
+    S = np.empty((N, N))
+    _matmul(H, PHt, S)
+    for i in range(N):
+        for j in range(N):
+            S[i, j] += R[i, j]
+    rhs = np.empty((N, n + 1))
+    for i in range(N):
+        for j in range(i):
+            S[i, j] = S[j, i] = 0.5 * (S[i, j] + S[j, i])
+        for j in range(n):
+            rhs[i, j] = PHt[j, i]
+        rhs[i, n] = innovation[i]
+    solution = _solve_spd(S, rhs)
+    gain = np.empty((n, N))
+    for i in range(n):
+        for j in range(N):
+            gain[i, j] = solution[j, i]
+    nqi = 0.0
+    for i in range(N):
+        nqi += innovation[i] * solution[i, n]
+    correction_sq = 0.0
+    for i in range(n):
+        correction = 0.0
+        for j in range(N):
+            correction += gain[i, j] * innovation[j]
+        x[i] = x_prior[i] + correction
+        correction_sq += correction * correction
+    KH = np.empty((n, n))
+    _matmul(gain, H, KH)
+    I_KH = np.eye(n) - KH
+    joseph = np.empty((n, n))
+    noise = np.empty((n, n))
+    sandwich(I_KH, P_prior, joseph)
+    sandwich(gain, R, noise)
+    for i in range(n):
+        for j in range(i + 1):
+            P[i, j] = P[j, i] = 0.5 * ((joseph[i, j] + noise[i, j]) + (joseph[j, i] + noise[j, i]))
+    return correction_sq, nqi
+
+
+@njit(cache=True)
+def adaptive_pair(
+    x, P, values, present, z, u, A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
+    innovation, correction_sq, scale, fading,
+):  # fmt: skip
+    """One step of the RKF (slot RKF: eqs. 6-11) and the AKF (slot AKF: eqs. 12-17) of one run,
+    in place, every channel present: x (2, n), P (2, n, n), the eq. 6 windows values/present
+    (2, M, N); writes the innovations (2, N), eq. 21's |K Delta|^2 (2,), S* (N,), Psi* (n,)."""
+    n, N = A.shape[0], H.shape[0]
+    x_prior = np.empty((2, n))
+    APA = np.empty((2, n, n))
+    Bu = np.empty(n)
+    _matvec(B, u, Bu)
+    sample = np.empty((2, N, N))
+    counts = np.empty((2, N, N))
+    for f in range(2):
+        _matvec(A, x[f], x_prior[f])
+        for i in range(n):
+            x_prior[f, i] += Bu[i]
+        sandwich(A, P[f], APA[f])
+        for i in range(N):
+            predicted = 0.0
+            for k in range(n):
+                predicted += H[i, k] * x_prior[f, k]
+            innovation[f, i] = z[i] - predicted
+        _push_innovation(values[f], present[f], innovation[f])
+        _window_covariance(values[f], present[f], sample[f], counts[f])
+    P_prior = np.empty((2, n, n))
+    P_prior[RKF] = APA[RKF] + D
+    predicted = np.empty((N, N))
+    sandwich(H, P_prior[RKF], predicted)
+    excess = sample[RKF] - predicted
+    for i in range(N):  # eqs. 8-10: s*_i = max(1, [(S_Delta - H P H^T) R^-1]_ii)
+        diagonal = 0.0
+        for k in range(N):
+            diagonal += excess[i, k] * R_pinv[k, i]
+        scale[i] = max(1.0, diagonal) if counts[RKF, i, i] > 0 and not np.isnan(diagonal) else 1.0
+    propagated = np.empty((N, N))
+    sandwich(H, APA[AKF], propagated)
+    excess = sample[AKF] - propagated - R
+    enough = False
+    for i in range(N):
+        enough = enough or counts[AKF, i, i] > 0
+    left = np.empty((n, N))
+    _matmul(H_pinv, excess, left)
+    for i in range(n):  # eqs. 13-16: phi*_i = max(1, [H^+ (...) (D H^T)^+]_ii)
+        diagonal = 0.0
+        for k in range(N):
+            diagonal += left[i, k] * DHt_pinv[k, i]
+        usable = has_noise[i] and enough and not np.isnan(diagonal)
+        fading[i] = max(1.0, diagonal) if usable else 1.0
+    root = np.sqrt(fading)
+    for i in range(n):
+        for j in range(n):
+            P_prior[AKF, i, j] = APA[AKF, i, j] + root[i] * D[i, j] * root[j]
+    for f in range(2):
+        for i in range(n):
+            for j in range(i):
+                P_prior[f, i, j] = P_prior[f, j, i] = 0.5 * (P_prior[f, i, j] + P_prior[f, j, i])
+    scaled_R = np.empty((N, N))
+    for i in range(N):  # eq. 11: S* R
+        for j in range(N):
+            scaled_R[i, j] = np.sqrt(scale[i]) * R[i, j] * np.sqrt(scale[j])
+    correction_sq[RKF], _ = update(
+        x_prior[RKF], P_prior[RKF], z, H, scaled_R, x[RKF], P[RKF], innovation[RKF]
+    )
+    correction_sq[AKF], _ = update(
+        x_prior[AKF], P_prior[AKF], z, H, R, x[AKF], P[AKF], innovation[AKF]
+    )
+
+
+# what the kernels flag for a run: the shell finishes those (an isolating run goes on to
+# ``bank_kernels.isolating_step``, which flags DECIDED at the end of eq. 22's window)
+ALARM, CLEARED, LEFT_ISOLATING, DECIDED = 1, 2, 3, 4
+
+
+@njit(cache=True)
+def unstack(matrices, x, z, u):
+    """A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv: views of the zero-padded stack."""
+    n, N, p = x.shape[1], z.shape[1], u.shape[1]
+    c = np.ascontiguousarray  # contiguous rows vectorise
+    return (
+        c(matrices[0, :n, :n]), c(matrices[1, :n, :p]), c(matrices[2, :N, :n]),
+        c(matrices[3, :n, :N]), c(matrices[4, :N, :N]), c(matrices[5, :n, :n]),
+        c(matrices[6, :N, :N]), c(matrices[7, :N, :N]), c(matrices[8, :n, :N]),
+        c(matrices[9, :N, :n]),
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def ready(r, z, u, limit, initialised, unknown_steps, last_z, screened):
+    """Run r is in the steady case (checked before any state changes): initialised, no channel
+    counted by a screen; every channel present, in range and moving; every input known and in
+    range. (NaN fails the range test.)"""
+    if not initialised[r]:
+        return False
+    for i in range(z.shape[1]):
+        if not abs(z[r, i]) <= limit or z[r, i] == last_z[r, i] or screened[r, i]:
+            return False
+    for k in range(u.shape[1]):
+        if not abs(u[r, k]) <= limit or unknown_steps[r, k] != 0:
+            return False
+    return True
+
+
+@njit(cache=True)
+def ready_runs(z, u, limit, initialised, unknown_steps, last_z, screened):
+    """The runs in the steady case (see ``ready``), as indices."""
+    chosen = np.empty(z.shape[0], dtype=np.int64)
+    count = 0
+    for r in range(z.shape[0]):
+        if ready(r, z, u, limit, initialised, unknown_steps, last_z, screened):
+            chosen[count] = r
+            count += 1
+    return chosen[:count]
+
+
+@njit(cache=True)
+def begin_run(
+    r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, mode, age, x_before, P_before,
+    okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
+    pair_x, last_z, seen, u_last,
+):  # fmt: skip
+    """What every steady run does first: count the step, keep the inputs, screen the values,
+    and run the OKF (from the active filter's estimate while a fault is handled, which is the
+    clearing test's restart): with the steady gain at the Riccati fixed point, else the full
+    covariance update until P reaches it (``_nominal_filter``). Returns its NQI (eq. 18);
+    x_before[r], P_before[r] keep the start point."""
+    age[r] += 1
+    u_last[r, :] = u[r, :]  # the last known input, held if the next is lost (``state.Inputs``)
+    if mode[r] == NOMINAL:
+        x_before[r] = okf_x[r]
+    else:  # the RKF while isolating, as the reported estimate
+        x_before[r] = pair_x[r, AKF if mode[r] == ACTUATOR_FAULT else RKF]
+    P_before[r] = okf_P[r]
+    fast = okf_steady[r]  # the fast path this step: P at the fixed point before it
+    if fast:
+        nqi = steady_okf(
+            x_before[r], z[r], u[r], A, B, H, K, S_inv, okf_x[r], okf_innovation[r],
+            okf_whitened[r],
+        )  # fmt: skip
+    else:
+        nqi = converging_okf(
+            x_before[r], P_before[r], z[r], u[r], A, B, H, D, R, okf_x[r], okf_P[r],
+            okf_innovation[r],
+        )  # fmt: skip
+        okf_steady[r] = np.abs(okf_P[r] - fixed_P).max() <= 1e-9 * P_scale
+    okf_nqi[r], okf_dof[r], okf_fast_path[r] = nqi, z.shape[1], fast
+    for i in range(z.shape[1]):
+        last_z[r, i] = z[r, i]
+        seen[r, i] = True
+    return nqi
+
+
+@njit(cache=True)
+def detect(
+    r, nqi, dof, detector_nqi, detector_dof, detector_widths, detector_tables,
+    glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
+    whitened, fast_path, statistic, threshold,
+):  # fmt: skip
+    """Eqs. 18-20 for nominal run r: its NQI into the windows, their sums and the GLR, whichever
+    is nearer its threshold, into statistic[r], threshold[r]; returns how many steps back the
+    evidence reaches (window width or GLR onset age)."""
+    window_push(detector_nqi[r], detector_dof[r], nqi, dof)
+    stat, thr, reach = window_statistic(
+        detector_nqi[r], detector_dof[r], detector_widths, detector_tables
+    )
+    if glr_correlation.shape[2] and not fast_path[r]:
+        # the GLR's signatures assume the steady gain: off the fast path it restarts
+        glr_correlation[r] = 0.0
+        glr_age[r] = 0
+    elif glr_correlation.shape[2]:
+        glr_age[r] += 1
+        glr_stat, _, onset = glr_run(
+            glr_correlation[r], glr_age[r], whitened[r], glr_signature, glr_inverse_information
+        )
+        if glr_stat * thr > stat * glr_threshold:  # NaN (0 * inf): not closer
+            stat, thr, reach = glr_stat, glr_threshold, onset
+    statistic[r], threshold[r] = stat, thr
+    return reach
+
+
+@njit(cache=True)
+def converging_okf(x_before, P_before, z, u, A, B, H, D, R, x, P, innovation):
+    """Eqs. 1-5 with the full covariance update, every channel present; returns the NQI."""
+    n = A.shape[0]
+    x_prior, Bu, P_prior = np.empty(n), np.empty(n), np.empty((n, n))
+    _matvec(A, x_before, x_prior)
+    _matvec(B, u, Bu)
+    for i in range(n):
+        x_prior[i] += Bu[i]
+    sandwich(A, P_before, P_prior)
+    for i in range(n):
+        for j in range(n):
+            P_prior[i, j] += D[i, j]
+    for i in range(n):
+        for j in range(i):
+            P_prior[i, j] = P_prior[j, i] = 0.5 * (P_prior[i, j] + P_prior[j, i])
+    _, nqi = update(x_prior, P_prior, z, H, R, x, P, innovation)
+    return nqi
+
+
+@njit(cache=True)
+def end_run(
+    r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
+    history_present, history_u, history_u_var, history_innovation, history_count,
+):  # fmt: skip
+    """The step joins the run's history ring (what the bank replays and eq. 6's windows are
+    seeded from)."""
+    slot = history_count[r] % history_x.shape[1]
+    history_x[r, slot] = x_before[r]
+    history_P[r, slot] = P_before[r]
+    history_z[r, slot] = z[r]
+    history_present[r, slot] = True
+    history_u[r, slot] = u[r]
+    history_u_var[r, slot] = 0.0
+    history_innovation[r, slot] = okf_innovation[r]
+    history_count[r] += 1
+
+
+@njit(cache=True)
+def report_active(
+    r, code, okf_x, okf_P, okf_steady, okf_innovation, pair_x, pair_P, pair_innovation,
+    steady_std, active_x, active_std, active_innovation,
+):  # fmt: skip
+    """The estimate, std and innovation of the filter in use (the result's view of run r)."""
+    if code == NOMINAL:
+        active_x[r], active_innovation[r] = okf_x[r], okf_innovation[r]
+        if okf_steady[r]:
+            active_std[r] = steady_std
+            return
+        for i in range(active_std.shape[1]):
+            active_std[r, i] = np.sqrt(max(okf_P[r, i, i], 0.0))
+        return
+    slot = AKF if code == ACTUATOR_FAULT else RKF
+    active_x[r], active_innovation[r] = pair_x[r, slot], pair_innovation[r, slot]
+    for i in range(active_std.shape[1]):
+        active_std[r, i] = np.sqrt(max(pair_P[r, slot, i, i], 0.0))
+
+
+@njit(cache=True)
+def steady_step(
+    runs, check, screened, z, u, limit, holdoff, clear_window,
+    matrices, has_noise, steady_std, fixed_P, P_scale,
+    detector_widths, detector_tables, detector_nqi, detector_dof,
+    glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
+    clearing_widths, clearing_tables, clearing_nqi, clearing_dof,
+    mode, initialised, steady, age, fault_steps, statistic, threshold,
+    okf_x, okf_P, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
+    pair_x, pair_P, window_values, window_present, pair_innovation, correction_sq,
+    scale, fading,
+    last_z, seen, u_last, u_unknown_steps,
+    history_x, history_P, history_z, history_present, history_u, history_u_var,
+    history_innovation, history_count,
+    x_before, P_before, span, flags, active_x, active_std, active_innovation,
+):  # fmt: skip
+    """The whole supervisor step of ``runs`` in the steady case (see ``ready``; with ``check``
+    it is checked first, for every one of them), in place.
+
+        Nominal runs: OKF (eqs. 1-5, steady gain), NQI (eq. 18), windowed sums (eqs. 19-20) and
+        the GLR, whichever is nearer its threshold. Runs handling a fault: the OKF restarted from
+        the active filter's estimate for the clearing test, and the RKF/AKF pair (eqs. 6-17).
+        Every run then joins the history, except one that raised an alarm (flags ALARM): the shell
+        starts its isolation from the history before this step. A cleared run is flagged CLEARED.
+        ``matrices`` stacks A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (zero-padded). The
+        active filter's estimate, its std and innovation go to ``active_*`` (for the result; the
+        OKF's std is the fixed point's, ``steady_std``). Returns the number of flagged runs, or -1
+        (nothing touched) when a run checked is not in the steady case.
+    """
+    if check:
+        for r in runs:
+            if not ready(r, z, u, limit, initialised, u_unknown_steps, last_z, screened):
+                return -1
+    N = z.shape[1]
+    A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv = unstack(matrices, okf_x, z, u)
+    flags[:] = 0
+    flagged = 0
+    for r in runs:
+        if mode[r] == ISOLATING:
+            flags[r] = LEFT_ISOLATING
+            flagged += 1
+            continue
+        nqi = begin_run(
+            r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, mode, age, x_before,
+            P_before, okf_x, okf_P, steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
+            okf_fast_path, pair_x, last_z, seen, u_last,
+        )  # fmt: skip
+        if mode[r] == NOMINAL:
+            if age[r] > holdoff:  # the hold-off keeps the start-up transient out of the tests
+                reach = detect(
+                    r, nqi, N, detector_nqi, detector_dof, detector_widths, detector_tables,
+                    glr_threshold, glr_correlation, glr_age, glr_signature,
+                    glr_inverse_information, okf_whitened, okf_fast_path, statistic, threshold,
+                )  # fmt: skip
+                if statistic[r] > threshold[r]:
+                    flags[r], span[r] = ALARM, reach
+                    flagged += 1
+                    continue
+        else:
+            adaptive_pair(
+                pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
+                A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
+                pair_innovation[r], correction_sq[r], scale[r], fading[r],
+            )  # fmt: skip
+            window_push(clearing_nqi[r], clearing_dof[r], nqi, N)
+            fault_steps[r] += 1
+            stat, thr, _ = window_statistic(
+                clearing_nqi[r], clearing_dof[r], clearing_widths, clearing_tables
+            )
+            statistic[r], threshold[r] = stat, thr
+            if fault_steps[r] >= clear_window and stat < thr:
+                flags[r] = CLEARED
+                flagged += 1
+        report_active(
+            r, mode[r], okf_x, okf_P, steady, okf_innovation, pair_x, pair_P, pair_innovation,
+            steady_std, active_x, active_std, active_innovation,
+        )  # fmt: skip
+        end_run(
+            r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
+            history_present, history_u, history_u_var, history_innovation, history_count,
+        )  # fmt: skip
+    return flagged
