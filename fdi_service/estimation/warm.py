@@ -6,12 +6,15 @@ Run at install time (deploy/install-onboard.sh, deploy/setup-venv.sh) as, or wit
 directory of, the user the service runs as: the systemd unit points NUMBA_CACHE_DIR at its
 CacheDirectory (/var/cache/fdi-service/numba). Without NUMBA_CACHE_DIR the cache goes to the
 user's cache directory (``kernels.cache_dir``), never beside a read-only install. Building one
-supervisor compiles (or loads) them all: the kernels' types do not depend on the configuration.
+supervisor compiles (or loads) its kernels (their types do not depend on the configuration);
+replaying a few seconds of a simulator .tlog compiles the fast log path's (fdi_service.ingest).
 """
 
 from __future__ import annotations
 
+import tempfile
 import time
+from pathlib import Path
 
 from fdi_service.estimation import kernels
 
@@ -23,7 +26,21 @@ def warm(airframe: str = "zagi") -> float:
 
     started = time.perf_counter()
     BatchSupervisor(load_model(airframe))
+    warm_log_path()
     return time.perf_counter() - started
+
+
+def warm_log_path() -> None:
+    """A 3 s simulator flight written as a .tlog and replayed by the batch route."""
+    from fdi_service.replay import replay_log
+    from sim_bridge.cli import main as sim_main
+
+    with tempfile.TemporaryDirectory() as folder:
+        tlog = Path(folder) / "warm.tlog"
+        sim_main(
+            ["run", "--fast", "--udp", "off", "--quiet", "--duration", "3", "--tlog", str(tlog)]
+        )
+        replay_log(tlog)
 
 
 def main() -> int:
