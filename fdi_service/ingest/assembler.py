@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -347,6 +347,32 @@ class SampleAssembler:
         if controls.shape != (self.n_inputs,) or not np.all(np.isfinite(controls)):
             return None, f"bad_pwm:{message}"
         return controls, None
+
+    def servo_rows(
+        self, columns: Mapping[str, np.ndarray], message: str
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`servo_controls` of many messages at once, for the rows it would accept
+        without a refusal: (accepted, controls). The other rows are left to servo_controls, so
+        what is refused, and why, has one owner. None where the columns cannot say (an array
+        field, a mapping without a column form)."""
+        mapping = self.mapping
+        fields = {servo: servo_field(message, servo) for servo in self._servos}
+        if not hasattr(mapping, "controls_from_servo_rows") or self.n_inputs != 4:
+            return None
+        if any(name not in columns for name in fields.values()):
+            return None
+        low, high = self._pwm_limits
+        rows = len(next(iter(columns.values())))
+        accepted = np.ones(rows, dtype=bool)
+        if "port" in columns:
+            accepted &= np.asarray(columns["port"]) == 0
+        pwm = {}
+        for servo, name in fields.items():
+            pwm[servo] = np.asarray(columns[name], dtype=float)
+            accepted &= (pwm[servo] >= low) & (pwm[servo] <= high)
+        controls = mapping.controls_from_servo_rows(pwm)
+        accepted &= np.all(np.isfinite(controls), axis=1)
+        return accepted, controls
 
     def _close(self, index: int) -> Sample:
         """Hand on step ``index`` (called in increasing order)."""

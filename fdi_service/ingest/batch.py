@@ -197,7 +197,13 @@ def _controls(plan: _Plan, name: str, table: np.ndarray) -> tuple[np.ndarray, np
     columns = {f: table[f].tolist() for f in fields}
     status = np.full(len(table), CTL_OK, np.int64)
     controls = np.zeros((len(table), assembler.n_inputs))
-    for i in range(len(table)):
+    rows: Any = range(len(table))
+    at_once = assembler.servo_rows({f: table[f] for f in fields}, name)
+    if at_once is not None:  # the usual rows at once, the rest (refusals) one by one
+        accepted, values = at_once
+        controls[accepted] = values[accepted]
+        rows = np.flatnonzero(~accepted)
+    for i in rows:
         value_of: Callable[[str], Any] = lambda f, i=i: columns[f][i] if f in columns else None  # noqa: E731
         row, refusal = assembler.servo_controls(value_of, name)
         if row is not None:

@@ -61,6 +61,35 @@ class MavlinkMapping:
             out[self.rudder_servo] = self._clamp(self.pwm_center_us + self.pwm_per_rad * rudder)
         return out
 
+    def controls_from_servo_rows(self, pwm: Mapping[int, np.ndarray]) -> np.ndarray:
+        """:meth:`controls_from_servo_pwm` for many messages at once: {servo: PWM column} ->
+        (rows, 4), the same operations in the same order (so the same numbers, bit for bit)."""
+        lo, hi = self.pwm_min_us, self.pwm_max_us
+        rows = len(next(iter(pwm.values()))) if pwm else 0
+
+        def valid(servo: int | None, low: float, high: float) -> np.ndarray:
+            column = pwm.get(servo) if servo is not None else None
+            if column is None:
+                return np.full(rows, math.nan)
+            column = np.asarray(column, dtype=float)
+            with np.errstate(invalid="ignore"):
+                return np.where((column >= low) & (column <= high), column, math.nan)
+
+        left = valid(self.elevon_left_servo, lo, hi)
+        right = valid(self.elevon_right_servo, lo, hi)
+        t_lo, t_hi = self.throttle_pwm_min_us, self.throttle_pwm_max_us
+        thr = valid(self.throttle_servo, min(lo, t_lo), max(hi, t_hi))
+        d_left = (left - self.pwm_center_us) / self.pwm_per_rad
+        d_right = (right - self.pwm_center_us) / self.pwm_per_rad
+        throttle = np.minimum(np.maximum((thr - t_lo) / (t_hi - t_lo), 0.0), 1.0)
+        throttle = np.where(np.isnan(thr), math.nan, throttle)
+        rudder = np.zeros(rows)
+        if self.rudder_servo is not None:
+            rudder = (valid(self.rudder_servo, lo, hi) - self.pwm_center_us) / self.pwm_per_rad
+        return np.column_stack(
+            [(d_left + d_right) / 2.0, throttle, (d_left - d_right) / 2.0, rudder]
+        )
+
     def _valid(self, pwm: Mapping[int, float], servo: int, lo: float, hi: float) -> float:
         value = pwm.get(servo)
         if value is None:

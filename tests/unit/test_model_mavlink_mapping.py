@@ -103,3 +103,16 @@ def test_trim_controls_map_to_plausible_pwm():
     # -22.8 deg elevator: both elevons 380 us below centre; throttle 0.716 -> 1716 us
     assert pwm[1] == pytest.approx(1500 - 500 * 22.793 / 30, abs=0.05)
     assert pwm[3] == pytest.approx(1716.1, abs=0.05)
+
+
+def test_the_column_form_gives_the_same_controls_bit_for_bit():
+    """The fast log path maps a log's servo messages at once; the numbers must be those of the
+    one-message form, out-of-range and NaN entries included."""
+    rng = np.random.default_rng(3)
+    rows = 2000
+    pwm = {servo: np.round(rng.uniform(800.0, 2200.0, rows)) for servo in (1, 2, 3)}
+    pwm[2][::97] = math.nan
+    at_once = MAP.controls_from_servo_rows(pwm)
+    for i in range(rows):
+        one = MAP.controls_from_servo_pwm({servo: column[i] for servo, column in pwm.items()})
+        np.testing.assert_array_equal(at_once[i], one)
