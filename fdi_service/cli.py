@@ -8,8 +8,12 @@ import os
 import sys
 from collections.abc import Sequence
 
-from fdi_service.config import ConfigError
-from fdi_service.outputs.paths import OutputPathError
+from fdi_service.threads import single_threaded_defaults
+
+single_threaded_defaults()  # before anything imports numpy (fdi_service.threads says why)
+
+from fdi_service.config import ConfigError  # noqa: E402
+from fdi_service.outputs.paths import OutputPathError  # noqa: E402
 
 COMMANDS = ("run", "replay", "identify", "score", "fleet", "demo", "reproduce", "evaluate", "bench")
 

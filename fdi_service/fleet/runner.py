@@ -23,13 +23,9 @@ from typing import Any
 from fdi_service.fleet.discover import FleetError, find_logs
 from fdi_service.fleet.flight import FlightResult, empty_row, replay_flight, sha256_of
 from fdi_service.fleet.tables import events_table, flights_table, read_previous, write_tables
+from fdi_service.threads import SINGLE_THREADED  # one worker, one core (Dask's nanny does too)
 
 Progress = Callable[[int, int], None]
-
-#: One worker, one core: each replay is single-threaded, and numpy's BLAS threads in every
-#: worker process would oversubscribe the cores (13 % more CPU for the same fleet on 2 cores).
-#: Dask's nanny sets the same for its workers.
-SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 @dataclass
