@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from fdi_service.config import load_config
+from fdi_service.evaluation.robustness import interleave, signed, spoof_frames, tlog_records
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
 from fdi_service.mavlink.signing import Signing
@@ -39,14 +40,7 @@ def frames(tmp_path_factory) -> list[bytes]:
          "--tlog", str(tlog), "--quiet"],
         check=True, timeout=120,
     )  # fmt: skip
-    data, out, pos = tlog.read_bytes(), [], 0
-    while pos < len(data):
-        pos += 8
-        length = data[pos + 1]
-        size = 12 + length + (13 if data[pos + 2] & 1 else 0)
-        out.append(data[pos : pos + size])
-        pos += size
-    return out
+    return _tlog_frames(tlog)
 
 
 class Peer:
@@ -192,24 +186,7 @@ def q_frames(tmp_path_factory) -> list[bytes]:
 
 
 def _tlog_frames(tlog: Path) -> list[bytes]:
-    data, out, pos = tlog.read_bytes(), [], 0
-    while pos < len(data):
-        pos += 8
-        size = 12 + data[pos + 1] + (13 if data[pos + 2] & 1 else 0)
-        out.append(data[pos : pos + size])
-        pos += size
-    return out
-
-
-def _signed(fdi, frames: list[bytes], key: bytes) -> list[bytes]:
-    """The same messages, re-packed with MAVLink 2 signatures (as a signing autopilot)."""
-    codec, mav = Codec(fdi), fdi.MAVLink(None, srcSystem=1, srcComponent=1)
-    Signing(key).apply(mav)
-    out = []
-    for msg in (m for f in frames for m in codec.feed(f)):
-        mav.seq = msg.get_seq()
-        out.append(bytes(msg.pack(mav)))
-    return out
+    return [frame for _stamp, frame in tlog_records(tlog.read_bytes())]
 
 
 def _spoof(fdi, count: int, rng: random.Random) -> list[bytes]:
@@ -253,22 +230,12 @@ async def _serve(fdi, config: dict, datagrams: list[bytes]) -> tuple[dict, list[
     return summary, events, received
 
 
-def _interleave(good: list[bytes], bad: list[bytes]) -> list[bytes]:
-    every = max(1, len(good) // max(1, len(bad)))
-    out = []
-    for i, frame in enumerate(good):
-        out.append(frame)
-        if i % every == every - 1 and bad:
-            out.append(bad.pop())
-    return out + bad
-
-
 def test_with_required_signing_1000_spoofed_frames_change_nothing(fdi, q_frames, tmp_path):
     key_file = tmp_path / "key"
     key_file.write_text("correct horse battery staple\n")  # a passphrase, as MAVProxy takes
     config = load_config()
     config["link"].update(signing_key=str(key_file), require_signing=True)
-    stream = _interleave(_signed(fdi, q_frames, KEY), _spoof(fdi, 1000, random.Random(1)))
+    stream = interleave(signed(fdi, q_frames, KEY), _spoof(fdi, 1000, random.Random(1)))
     summary, events, received = asyncio.run(_serve(fdi, config, stream))
     assert summary["refused"]["unsigned"] == 1000
     assert summary["monitor"]["restarts"] == 0
@@ -288,16 +255,15 @@ def test_with_required_signing_a_wrong_key_is_refused(fdi, q_frames, tmp_path):
     key_file.write_bytes(KEY)  # 32 raw bytes
     config = load_config()
     config["link"].update(signing_key=str(key_file), require_signing=True)
-    wrong = _signed(fdi, q_frames[:500], hashlib.sha256(b"guess").digest())
+    wrong = signed(fdi, q_frames[:500], hashlib.sha256(b"guess").digest())
     summary, events, _ = asyncio.run(_serve(fdi, config, wrong))
     assert summary["refused"]["bad_signature"] == 500
     assert summary["monitor"]["steps"] == 0 and events == []
 
 
 def test_without_signing_150_stamp_zero_frames_cause_at_most_one_restart(fdi, q_frames):
-    mav = fdi.MAVLink(None, srcSystem=1, srcComponent=1)
-    spoof = [bytes(fdi.MAVLink_attitude_message(0, 0, 0, 0, 0, 0, 0).pack(mav)) for _ in range(150)]
-    summary, events, _ = asyncio.run(_serve(fdi, load_config(), _interleave(q_frames, spoof)))
+    spoof = spoof_frames(fdi, 150, random.Random(0), stamp=0)  # all zero, stamp 0
+    summary, events, _ = asyncio.run(_serve(fdi, load_config(), interleave(q_frames, spoof)))
     assert summary["monitor"]["restarts"] <= 1
     # all but those that came while the autopilot clock was still within 1 s of 0 or held at the end
     assert summary["refused"]["clock_jump"] >= 140
