@@ -10,7 +10,12 @@ import numpy as np
 
 from fdi_service.estimation.command_path import CommandPathModel
 from fdi_service.identification.airframe_file import IdentifiedAirframe, load_identified
-from fdi_service.identification.command_path import FlightArrays, in_modes, run_detector
+from fdi_service.identification.command_path import (
+    FlightArrays,
+    in_modes,
+    pair_label,
+    run_detector,
+)
 from fdi_service.identification.identify import IdentifyOptions, Inputs, identify, in_flight
 
 
@@ -36,24 +41,24 @@ def closest_approach(
     flight = flight.select(in_flight(flight, options))
     flight = flight.select(in_modes(flight, model.modes))
     run = run_detector(model, flight)
+    parts, pairs = [c.name for c in model.channels], [pair_label(p) for p in model.pairs]
     tests = {
-        "residual": (run.residual, [c.threshold for c in model.channels], model.channels),
-        "frozen": (run.frozen, [c.frozen_threshold for c in model.channels], model.channels),
-        "pair": (run.pair, [p.threshold for p in model.pairs], model.pairs),
+        "residual": (run.residual, [c.threshold for c in model.channels], parts),
+        "frozen": (run.frozen, [c.frozen_threshold for c in model.channels], parts),
+        "pair": (run.pair, [p.threshold for p in model.pairs], pairs),
     }
     best: dict[str, Any] | None = None
-    for test, (statistics, thresholds, parts) in tests.items():
+    for test, (statistics, thresholds, names) in tests.items():
         if not statistics.size:
             continue
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio = np.nan_to_num(statistics / np.asarray(thresholds), nan=0.0, posinf=0.0)
         step, column = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
         if best is None or ratio[step, column] > best["ratio"]:
-            part = parts[column]
             best = {
                 "ratio": round(float(ratio[step, column]), 3),
                 "test": test,
-                "channel": getattr(part, "name", None) or f"{part.first}+{part.second}",
+                "channel": names[column],
                 "time_s": round(float(flight.time_s[step]), 1),
             }
     return best if best and not math.isnan(best["ratio"]) else None
