@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -137,6 +138,18 @@ class CommandPathModel:
     pairs: tuple[PairModel, ...] = ()
     pair_samples: int = 2  # fresh samples in a row the pair must disagree in
 
+    @cached_property
+    def residual_thresholds(self) -> np.ndarray:
+        return np.array([c.threshold for c in self.channels])
+
+    @cached_property
+    def frozen_thresholds(self) -> np.ndarray:
+        return np.array([c.frozen_threshold for c in self.channels])
+
+    @cached_property
+    def pair_thresholds(self) -> np.ndarray:
+        return np.array([p.threshold for p in self.pairs])
+
 
 @dataclass(frozen=True)
 class Finding:
@@ -182,11 +195,8 @@ class CommandPathDetector:
     def __init__(self, model: CommandPathModel) -> None:
         self.model = model
         self.names = tuple(c.name for c in model.channels)
-        self._thresholds = np.array([c.threshold for c in model.channels])
-        self._frozen_thresholds = np.array([c.frozen_threshold for c in model.channels])
         self._history: list[dict[str, float]] = []
         self._states = [_ChannelState() for _ in model.channels]
-        self._pair_thresholds = np.array([p.threshold for p in model.pairs])
         self._pair_windows: list[list[float]] = [[] for _ in model.pairs]
         self._index = {name: i for i, name in enumerate(self.names)}
         self._ready_s = 0.0
@@ -256,13 +266,13 @@ class CommandPathDetector:
         pair_stat = self._pair_tests(outputs, departure)
         if started:  # the pair's relation is the mixer's, valid outside the fitted envelope too
             findings.extend(self._pair_findings(pair_stat, departure))
-        thresholds = self._thresholds
+        thresholds = model.residual_thresholds
         with np.errstate(invalid="ignore"):
             ratios = np.concatenate(
                 [
                     residual_stat / thresholds,
-                    frozen_stat / self._frozen_thresholds,
-                    pair_stat / self._pair_thresholds,
+                    frozen_stat / model.frozen_thresholds,
+                    pair_stat / model.pair_thresholds,
                 ]
             )
         peak = float(np.nanmax(ratios)) if np.isfinite(ratios).any() else math.nan

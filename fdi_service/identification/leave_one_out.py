@@ -43,16 +43,16 @@ def closest_approach(
     run = run_detector(model, flight)
     parts, pairs = [c.name for c in model.channels], [pair_label(p) for p in model.pairs]
     tests = {
-        "residual": (run.residual, [c.threshold for c in model.channels], parts),
-        "frozen": (run.frozen, [c.frozen_threshold for c in model.channels], parts),
-        "pair": (run.pair, [p.threshold for p in model.pairs], pairs),
+        "residual": (run.residual, model.residual_thresholds, parts),
+        "frozen": (run.frozen, model.frozen_thresholds, parts),
+        "pair": (run.pair, model.pair_thresholds, pairs),
     }
     best: dict[str, Any] | None = None
     for test, (statistics, thresholds, names) in tests.items():
         if not statistics.size:
             continue
         with np.errstate(invalid="ignore", divide="ignore"):
-            ratio = np.nan_to_num(statistics / np.asarray(thresholds), nan=0.0, posinf=0.0)
+            ratio = np.nan_to_num(statistics / thresholds, nan=0.0, posinf=0.0)
         step, column = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
         if best is None or ratio[step, column] > best["ratio"]:
             best = {

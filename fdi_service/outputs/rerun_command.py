@@ -36,9 +36,6 @@ class CommandPathRerunLogger(RerunLogger):
     ) -> None:
         self.model = model
         self.parts = tuple(c.name for c in model.channels)
-        self._residual_thresholds = np.array([c.threshold for c in model.channels])
-        self._frozen_thresholds = np.array([c.frozen_threshold for c in model.channels])
-        self._pair_thresholds = np.array([p.threshold for p in model.pairs])
         super().__init__(config, channels=self.parts, inputs=(), states=(), **sinks)
 
     def _blueprint(self) -> rrb.Blueprint:
@@ -88,11 +85,11 @@ class CommandPathRerunLogger(RerunLogger):
 
     def log_step(self, monitor_step: Any) -> None:
         j, t = self._begin(monitor_step)
-        command = monitor_step.step.command
+        command, model = monitor_step.step.command, self.model
         with np.errstate(invalid="ignore", divide="ignore"):
-            residual = command.residual_stat / self._residual_thresholds
-            frozen = command.frozen_stat / self._frozen_thresholds
-            pairs = command.pair_stat / self._pair_thresholds if command.pair_stat.size else ()
+            residual = command.residual_stat / model.residual_thresholds
+            frozen = command.frozen_stat / model.frozen_thresholds
+            pairs = command.pair_stat / model.pair_thresholds if command.pair_stat.size else ()
         outputs = monitor_step.outputs or (math.nan,) * len(self.parts)
         for i, part in enumerate(self.parts):
             self._row(f"servos/{part}", [outputs[i], command.predicted[i]])
