@@ -3,9 +3,11 @@
 The same interface as :class:`fdi_service.monitor.Monitor` (``feed``, ``flush``, ``stats``,
 ``wanted_messages``), so the replay driver and the service drive either. It owns the signal
 grid (fdi_service.identification.signals) and the command-path detector
-(fdi_service.estimation.command_path); the first finding is reported as "detected" and
-"isolated" actuator fault naming the part, and held: an actuator that looks right again is not
-shown to be repaired. A further part found later is reported too (both ailerons, say).
+(fdi_service.estimation.command_path, with the aircraft-response test of
+fdi_service.estimation.response where the airframe has one); the first finding is reported as
+"detected" and "isolated" fault naming the part (an actuator) or the measurement (a sensor,
+named by the response test's GLR), and held: a part that looks right again is not shown to be
+repaired. A further part found later is reported too (both ailerons, say).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from fdi_service.estimation.command_path import CommandPathDetector, CommandStep
+from fdi_service.estimation.command_path import CommandPathDetector, CommandStep, Finding
 from fdi_service.estimation.transitions import Filter
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
 from fdi_service.identification.airframe_file import IdentifiedAirframe
@@ -87,7 +89,19 @@ class CommandMonitorStep:
 
 @dataclass
 class _Latch:
-    parts: list[str] = field(default_factory=list)
+    parts: list[str] = field(default_factory=list)  # parts or measurements, in order found
+    classes: list[FaultClass] = field(default_factory=list)  # of each
+    isolating: bool = False  # a response alarm detected, its GLR not yet decided
+
+    @property
+    def fault_class(self) -> FaultClass | None:
+        return self.classes[0] if self.classes else None
+
+    @property
+    def mode(self) -> Mode:
+        if not self.classes:
+            return Mode.ISOLATING if self.isolating else Mode.NOMINAL
+        return Mode.SENSOR_FAULT if self.fault_class == FaultClass.SENSOR else Mode.ACTUATOR_FAULT
 
 
 class CommandMonitor:
@@ -172,6 +186,7 @@ class CommandMonitor:
             self._servo_seen[servo] += not math.isnan(value)
         outputs = self.airframe.servo_map.channel_values(pwm)
         channel_fresh = self._channel_fresh(fresh)
+        channel_fresh.update({n: bool(fresh[n]) for n in self._signal_names})
         command = self.detector.step(signals, outputs, channel_fresh)
         missing = tuple(n for n in self._signal_names if math.isnan(signals[n]))
         for name in missing:
@@ -180,12 +195,11 @@ class CommandMonitor:
         events = self._decide(command)
         index = self._steps
         self._steps += 1
-        mode = Mode.ACTUATOR_FAULT if self._latch.parts else Mode.NOMINAL
         result = CommandResult(
             step=index,
-            mode=mode,
+            mode=self._latch.mode,
             command=command,
-            fault_class=FaultClass.ACTUATOR if self._latch.parts else None,
+            fault_class=self._latch.fault_class,
             channel=self._latch.parts[0] if self._latch.parts else None,
             events=events,
             missing=missing,
@@ -243,41 +257,56 @@ class CommandMonitor:
         return out
 
     def _decide(self, command: CommandStep) -> tuple[FaultEvent, ...]:
+        """Events of this step: a response alarm is "detected" at once and "isolated" when its
+        GLR names it; a command-path finding is both at once (its test names the part)."""
+        events = []
+        if command.alarm is not None and not self._latch.parts and not self._latch.isolating:
+            self._latch.isolating = True
+            events.append(self._event("detected", command.alarm, None, Mode.ISOLATING))
         new = [f for f in command.findings if f.channel not in self._latch.parts]
-        if not new:
-            return ()
-        best: dict[str, Any] = {}
+        best: dict[str, Finding] = {}
         for finding in new:
             if finding.channel not in best or finding.ratio > best[finding.channel].ratio:
                 best[finding.channel] = finding
-        ranked = sorted(best.values(), key=lambda f: -f.ratio)
-        events = []
-        for finding in ranked:
-            first = not self._latch.parts
+        for finding in sorted(best.values(), key=lambda f: -f.ratio):
+            first = not self._latch.parts and not self._latch.isolating
+            fault_class = FaultClass(finding.fault_class)
             self._latch.parts.append(finding.channel)
-            detail = (
-                f"{PART_LABELS.get(finding.channel, finding.channel)}: {finding.test} test "
-                f"{finding.statistic:.1f} > {finding.threshold:.1f}"
-            )
+            self._latch.classes.append(fault_class)
+            self._latch.isolating = False
             kinds = ("detected", "isolated") if first else ("isolated",)
-            for kind in kinds:
-                events.append(
-                    FaultEvent(
-                        type=kind,
-                        step=self._steps,
-                        fault_class=FaultClass.ACTUATOR,
-                        channel=finding.channel,
-                        nqi=float(finding.statistic),
-                        eps_rkf=None,
-                        eps_akf=None,
-                        confidence=float(min(1.0, 1.0 - 1.0 / max(finding.ratio, 1.0))),
-                        detail=detail,
-                        mode=Mode.ACTUATOR_FAULT,  # the mode the result reports from now on
-                        source="command_path",
-                    )
-                )
-                self.events[kind] += 1
+            events += [self._event(kind, finding, fault_class, self._latch.mode) for kind in kinds]
         return tuple(events)
+
+    def _event(
+        self, kind: str, finding: Finding, fault_class: FaultClass | None, mode: Mode
+    ) -> FaultEvent:
+        """One event; ``mode`` is the one the result reports from now on."""
+        self.events[kind] += 1
+        on = f" on {finding.measurement}" if finding.measurement else ""
+        part = PART_LABELS.get(finding.channel, finding.channel)
+        detail = f"{finding.test} test{on} {finding.statistic:.1f} > {finding.threshold:.1f}"
+        return FaultEvent(
+            type=kind,
+            step=self._steps,
+            fault_class=fault_class,
+            channel=finding.channel or None,
+            nqi=float(finding.statistic),
+            eps_rkf=None,
+            eps_akf=None,
+            confidence=_confidence(finding) if fault_class is not None else None,
+            detail=f"{part}: {detail}" if part else detail,
+            mode=mode,
+            source="command_path",
+        )
+
+
+def _confidence(finding: Finding) -> float:
+    """The response test's GLR says how clearly it chose; the other tests name one part, and
+    their confidence is how far the statistic stands over its threshold."""
+    if finding.confidence is not None:
+        return float(finding.confidence)
+    return float(min(1.0, 1.0 - 1.0 / max(finding.ratio, 1.0)))
 
 
 def is_identified(airframe: Any) -> bool:

@@ -26,6 +26,13 @@ offset`` holds to within sigma, so the two disagreeing in ``pair_samples`` fresh
 row is a failure of one of them, before the loop's demand has to move. The one named is the
 output that froze while the other moved, else the one further from its own prediction.
 
+Where the airframe has an aircraft-response model (fdi_service.estimation.response), a fourth
+test runs beside these every step: does the aircraft do what the outputs ask? It sees what
+leaves the outputs following the loop (a failure after the servo, a sensor fault) and names
+it, actuator or sensor, by its GLR; it is armed after the same start-up, but not held to the
+command path's envelope (a failure takes the loop's demands out of it, not the aircraft out
+of its physics).
+
 Thresholds are set by the identification from the nominal data (max statistic times a margin).
 A detection names the part (the channel with the largest statistic over its threshold) and is
 held: the output of a failed actuator looking normal again is not the fault being gone.
@@ -35,11 +42,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
 import numpy as np
+
+from fdi_service.estimation.response import ResponseDetector, ResponseModel
 
 #: Regressors, built from the named signals; "abs:x" is |x|, "lag:x" is x three steps earlier.
 REGRESSORS: tuple[str, ...] = (
@@ -137,6 +146,7 @@ class CommandPathModel:
     envelope: tuple[tuple[float, float], ...] = ()  # per regressor: the range identified over
     pairs: tuple[PairModel, ...] = ()
     pair_samples: int = 2  # fresh samples in a row the pair must disagree in
+    response: ResponseModel | None = None  # the aircraft's response to the outputs, if fitted
 
     @cached_property
     def residual_thresholds(self) -> np.ndarray:
@@ -150,13 +160,20 @@ class CommandPathModel:
     def pair_thresholds(self) -> np.ndarray:
         return np.array([p.threshold for p in self.pairs])
 
+    @cached_property
+    def response_thresholds(self) -> np.ndarray:
+        return np.zeros(0) if self.response is None else self.response.thresholds
+
 
 @dataclass(frozen=True)
 class Finding:
     channel: str
-    test: str  # "residual" or "frozen"
+    test: str  # "residual", "frozen", "pair" or "response"
     statistic: float
     threshold: float
+    measurement: str = ""  # the response test: the measured state that departed (p, airspeed)
+    fault_class: str = "actuator"  # the response test may name a sensor (its GLR, see there)
+    confidence: float | None = None  # the response test: how clearly its GLR chose (0..1)
 
     @property
     def ratio(self) -> float:
@@ -187,6 +204,8 @@ class CommandStep:
     thresholds: np.ndarray = field(default_factory=lambda: np.zeros(0))  # residual, per channel
     peak_ratio: float = math.nan  # largest statistic / its threshold over all tests
     pair_stat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per pair, see PairModel
+    response_stat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per response state
+    alarm: Finding | None = None  # the response test's departure, detected but not yet named
 
 
 class CommandPathDetector:
@@ -202,6 +221,9 @@ class CommandPathDetector:
         self._ready_s = 0.0
         self._time_s = 0.0
         self._mode = math.nan
+        self._response = None if model.response is None else ResponseDetector(model.response)
+        self._alarm: tuple[int, Finding] | None = None  # (step raised, departure) not yet named
+        self._steps = 0
 
     def reset(self) -> None:
         self.__init__(self.model)
@@ -213,6 +235,7 @@ class CommandPathDetector:
         fresh: Mapping[str, bool],
     ) -> CommandStep:
         model = self.model
+        self._steps += 1
         self._history.append(dict(signals))
         if len(self._history) > LAG_STEPS + 1:
             self._history.pop(0)
@@ -222,6 +245,7 @@ class CommandPathDetector:
         predicted = np.full(n, math.nan)
         residual_stat = np.full(n, math.nan)
         frozen_stat = np.full(n, math.nan)
+        response = self._response_step(signals, outputs, fresh)
         mode = signals.get("mode", math.nan)
         known_mode = not model.modes or (mode == mode and int(mode) in model.modes)
         if mode == mode and mode != self._mode:  # a mode change: the loop settles again
@@ -233,10 +257,15 @@ class CommandPathDetector:
         if not (np.all(np.isfinite(phi)) and known_mode):
             # A gap in the regressors (lost frames) pauses the tests; a run of repeated outputs
             # goes on across it, so a throttle at idle is not forgotten for a lost message.
-            return CommandStep(False, predicted, residual_stat, frozen_stat, ())
+            untested = np.full(len(response), math.nan)
+            return CommandStep(
+                False, predicted, residual_stat, frozen_stat, (), response_stat=untested
+            )
         self._ready_s += model.dt
         started = self._ready_s >= model.startup_s
         armed = started and self._inside(phi)
+        if not started:
+            response = np.full(len(response), math.nan)
         findings = []
         departure = np.full(n, math.nan)  # fresh samples: (y - prediction) in innovation sigmas
         for i, (channel, state) in enumerate(zip(model.channels, self._states, strict=True)):
@@ -266,6 +295,10 @@ class CommandPathDetector:
         pair_stat = self._pair_tests(outputs, departure)
         if started:  # the pair's relation is the mixer's, valid outside the fitted envelope too
             findings.extend(self._pair_findings(pair_stat, departure))
+        # the response test holds wherever the aircraft flies: a failure takes the loop's
+        # demands out of the command path's envelope, not the aircraft out of its physics
+        alarm, named = self._response_findings(response)
+        findings.extend(named)
         thresholds = model.residual_thresholds
         with np.errstate(invalid="ignore"):
             ratios = np.concatenate(
@@ -273,6 +306,7 @@ class CommandPathDetector:
                     residual_stat / thresholds,
                     frozen_stat / model.frozen_thresholds,
                     pair_stat / model.pair_thresholds,
+                    response / model.response_thresholds,
                 ]
             )
         peak = float(np.nanmax(ratios)) if np.isfinite(ratios).any() else math.nan
@@ -285,7 +319,57 @@ class CommandPathDetector:
             thresholds,
             peak,
             pair_stat,
+            response,
+            alarm,
         )
+
+    def _response_step(
+        self,
+        signals: Mapping[str, float],
+        outputs: Mapping[str, float],
+        fresh: Mapping[str, bool],
+    ) -> np.ndarray:
+        """The response filter runs every step (its state must not go stale in a pause)."""
+        if self._response is None:
+            return np.zeros(0)
+        return self._response.step(signals, outputs, fresh).statistic
+
+    def _response_findings(self, statistic: np.ndarray) -> tuple[Finding | None, list[Finding]]:
+        """(alarm, findings) of the response test. A state over its threshold raises the alarm
+        (a departure, not yet named); ``window`` steps later the GLR over the isolation window,
+        which holds the onset by then, names the fault: the paper's isolating interval (Fig.
+        B-1), detect, then decide. The alarm ends when no state is over its threshold."""
+        response = self.model.response
+        if response is None:
+            return None, []
+        over = np.flatnonzero(statistic > response.thresholds)
+        if len(over):
+            i = int(over[np.argmax(statistic[over] / response.thresholds[over])])
+            departure = Finding(
+                "",
+                "response",
+                float(statistic[i]),
+                float(response.thresholds[i]),
+                response.states[i],
+            )
+            if self._alarm is None:
+                self._alarm = (self._steps, departure)
+        if self._alarm is None:
+            return None, []
+        raised, departure = self._alarm
+        if self._steps - raised < response.window:
+            return departure, []
+        if not len(over):
+            self._alarm = None
+        named = self._response.isolate()
+        if named is None:
+            return None, []
+        # the next hypothesis is exp(tail gap) times as likely as the one named
+        clarity = 1.0 - math.exp(min(0.0, named.log_tail - named.runner_up_log_tail))
+        finding = replace(
+            departure, channel=named.name, fault_class=named.fault_class, confidence=clarity
+        )
+        return None, [finding]
 
     def _pair_tests(self, outputs: Mapping[str, float], departure: np.ndarray) -> np.ndarray:
         """Per pair with both samples fresh: the smallest disagreement^2/sigma^2 of the window."""

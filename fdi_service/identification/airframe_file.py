@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from fdi_service.config import ConfigError
 from fdi_service.estimation.command_path import ChannelModel, CommandPathModel, PairModel
+from fdi_service.estimation.response import ResponseModel, input_names
 from fdi_service.identification.servo_map import ServoMap, ServoMapError, servo_map_from_table
 
 FORMAT = "identified"
@@ -106,6 +107,7 @@ def airframe_document(
     provenance: Mapping[str, Any],
     fit: Mapping[str, Any],
 ) -> dict[str, Any]:
+    response = {} if model.response is None else {"response": _response_table(model.response)}
     return {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
@@ -148,7 +150,24 @@ def airframe_document(
                 for p in model.pairs
             ],
         },
+        **response,
         "fit": dict(fit),
+    }
+
+
+def _response_table(response: ResponseModel) -> dict[str, Any]:
+    return {
+        "states": list(response.states),
+        "inputs": list(response.inputs),
+        "dt": response.dt,
+        "speed_ref": response.speed_ref,
+        "window": response.window,
+        "isolation_steps": response.isolation_steps,
+        "thresholds": [float(v) for v in response.thresholds],
+        "process_std": [float(v) for v in response.process_std],
+        "noise_std": [float(v) for v in response.noise_std],
+        "a": [[float(v) for v in row] for row in response.a],
+        "b": [[float(v) for v in row] for row in response.b],
     }
 
 
@@ -255,6 +274,9 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
         if "pair_samples" in cp
         else 2,
     )
+    if "response" in doc:  # files without it: the command path only
+        response = _response(_need(doc, "response", "", dict), servo_map.channels)
+        model = replace(model, response=response)
     return IdentifiedAirframe(
         name=str(doc.get("name", "")),
         description=str(doc.get("description", "")),
@@ -264,4 +286,48 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
         command_path=model,
         provenance=dict(doc.get("provenance", {})),
         fit=dict(doc.get("fit", {})),
+    )
+
+
+def _vector(table: Mapping[str, Any], key: str, size: int, positive: bool = False) -> np.ndarray:
+    values = np.asarray(_need(table, key, "response.", list), dtype=float)
+    if values.shape != (size,) or np.isnan(values).any() or (positive and not np.all(values > 0)):
+        allowed = f"needs {size} {'positive ' if positive else ''}numbers"
+        raise ConfigError(f"response.{key}", _need(table, key, "response.", list), allowed)
+    return values
+
+
+def _matrix(table: Mapping[str, Any], key: str, shape: tuple[int, int]) -> np.ndarray:
+    value = _need(table, key, "response.", list)
+    try:
+        matrix = np.asarray(value, dtype=float)
+    except ValueError:
+        matrix = np.zeros(0)
+    if matrix.shape != shape or not np.all(np.isfinite(matrix)):
+        raise ConfigError(f"response.{key}", value, f"must be a {shape[0]} x {shape[1]} matrix")
+    return matrix
+
+
+def _response(table: Mapping[str, Any], channels: tuple[str, ...]) -> ResponseModel:
+    """The optional [response] table: the aircraft's response model and its tests."""
+    states = tuple(str(s) for s in _need(table, "states", "response.", list))
+    names = tuple(str(s) for s in _need(table, "inputs", "response.", list))
+    parts = tuple(name.split(":", 1)[1] for name in names if name.startswith("servo:"))
+    if set(parts) != set(channels) or names != input_names(parts):
+        allowed = f"must be {list(input_names(channels))} (the [servos] parts, in any order)"
+        raise ConfigError("response.inputs", list(names), allowed)
+    n, m = len(states), len(names)
+    thresholds = _vector(table, "thresholds", n, positive=True)
+    return ResponseModel(
+        states=states,
+        inputs=names,
+        a=_matrix(table, "a", (n, n)),
+        b=_matrix(table, "b", (n, m)),
+        process_std=_vector(table, "process_std", n, positive=True),
+        noise_std=_vector(table, "noise_std", n, positive=True),
+        dt=_number(table, "dt", "response.", positive=True),
+        speed_ref=_number(table, "speed_ref", "response.", positive=True),
+        window=int(_number(table, "window", "response.", positive=True)),
+        isolation_steps=int(_number(table, "isolation_steps", "response.", positive=True)),
+        thresholds=thresholds,
     )

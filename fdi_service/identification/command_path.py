@@ -41,7 +41,7 @@ class FlightArrays:
     time_s: np.ndarray
     signals: dict[str, np.ndarray]
     outputs: dict[str, np.ndarray]  # channel -> PWM us
-    fresh: dict[str, np.ndarray]  # channel -> bool
+    fresh: dict[str, np.ndarray]  # channel or signal -> bool: its sample arrived in that step
     use: np.ndarray  # bool: steps inside the nominal segments asked for
 
     def select(self, mask: np.ndarray) -> FlightArrays:
@@ -149,6 +149,7 @@ class DetectorRun:
     residual: np.ndarray  # steps x channels
     frozen: np.ndarray  # steps x channels
     pair: np.ndarray  # steps x pairs
+    response: np.ndarray  # steps x response states
 
 
 PAIR_SIGMA_FLOOR_US = 1.0  # PWM is whole microseconds: a rounding step between the two outputs
@@ -186,7 +187,8 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
     names = tuple(flight.signals)
     n, m = len(flight.time_s), len(model.channels)
     untested = lambda columns: np.full((n, columns), math.nan)  # noqa: E731
-    run = DetectorRun(untested(m), untested(m), untested(len(model.pairs)))
+    states = 0 if model.response is None else len(model.response.states)
+    run = DetectorRun(untested(m), untested(m), untested(len(model.pairs)), untested(states))
     for k in range(n):
         if not flight.use[k]:
             if k and flight.use[k - 1]:
@@ -198,6 +200,8 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
         step = detector.step(signals, outputs, fresh)
         if step.observable:
             run.residual[k], run.frozen[k] = step.residual_stat, step.frozen_stat
+        if states:  # tested from the start-up on, inside the envelope or not (see detector)
+            run.response[k] = step.response_stat
         if step.pair_stat.size:
             run.pair[k] = step.pair_stat
     return run
@@ -221,12 +225,15 @@ def calibrate(
     margin: float,
     residual_margin: float,
     multi_step_rms: dict[str, float] | None = None,
+    response_margin: float = 4.0,
 ) -> tuple[CommandPathModel, dict[str, dict[str, float]]]:
     """Thresholds = a margin x the largest nominal statistic (with chi-square / 6-sigma floors).
 
     The residual test gets the wider margin: its nominal peaks come from the loop's own fast
     transients (a TECS throttle cut, a gust), which a flight not seen in the fit may exceed;
-    the frozen test's statistic is small in nominal flight by construction.
+    the frozen test's statistic is small in nominal flight by construction. The response
+    test's (fdi_service.estimation.response) peaks are gusts and manoeuvres beyond the linear
+    model: ``response_margin``.
     """
     from scipy.special import chdtri
 
@@ -236,11 +243,13 @@ def calibrate(
     floor_pair = float(chdtri(1, 1e-6))  # each sample of the pair's window on its own
     peaks = np.zeros((2, len(model.channels)))
     pair_peaks = np.zeros(len(model.pairs))
+    response_peaks = np.zeros(len(model.response_thresholds))
     for flight in flights:
         run = run_detector(model, flight)
         peaks[0] = np.fmax(peaks[0], _peak(run.residual))
         peaks[1] = np.fmax(peaks[1], _peak(run.frozen))
         pair_peaks = np.fmax(pair_peaks, _peak(run.pair))
+        response_peaks = np.fmax(response_peaks, _peak(run.response))
     channels, figures = [], {}
     for i, channel in enumerate(model.channels):
         threshold = max(residual_margin * peaks[0, i], floor_residual)
@@ -256,7 +265,18 @@ def calibrate(
     for pair, peak in zip(model.pairs, pair_peaks, strict=True):
         pairs.append(replace(pair, threshold=max(margin * float(peak), floor_pair)))
         figures[pair_label(pair)] = {"nominal_peak_pair": float(peak)}
-    return replace(model, channels=tuple(channels), pairs=tuple(pairs)), figures
+    response = model.response
+    if response is not None:
+        floor_response = float(chdtri(1, 1e-6))
+        fitted = ~np.isinf(response.thresholds)  # a state without a row has no test
+        thresholds = np.where(
+            fitted, np.fmax(response_margin * response_peaks, floor_response), math.inf
+        )
+        response = response.with_thresholds(thresholds)
+        for state, peak in zip(response.states, response_peaks, strict=True):
+            figures[f"response:{state}"] = {"nominal_peak_response": float(peak)}
+    calibrated = replace(model, channels=tuple(channels), pairs=tuple(pairs), response=response)
+    return calibrated, figures
 
 
 def pair_label(pair: PairModel) -> str:

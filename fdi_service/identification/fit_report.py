@@ -10,6 +10,7 @@ import numpy as np
 
 from fdi_service.estimation.command_path import CommandPathModel
 from fdi_service.identification.command_path import FlightArrays, regressor_matrix
+from fdi_service.identification.response import prediction_errors
 
 HORIZON = 10  # steps of the multi-step prediction (b frozen over it)
 EXCITATION_SIGMA = 3.0  # an output moving less than this many sigma is not excited
@@ -75,8 +76,38 @@ def fit_report(
         "flight_s": round(sum(int(f.use.sum()) for f in flights) * options.dt, 1),
         "heldout_fraction": options.holdout_fraction,
         "channels": channels,
+        "response": _response_report(holdout_model, model, held, warnings),
         "warnings": warnings,
     }
+
+
+def _response_report(
+    holdout_model: CommandPathModel,
+    model: CommandPathModel,
+    held: Sequence[FlightArrays],
+    warnings: list[str],
+) -> dict[str, dict[str, Any]]:
+    """Per response state: noise, held-out 1-step and HORIZON-step errors, the part it names."""
+    response, held_response = model.response, holdout_model.response
+    if response is None or held_response is None:
+        return {}
+    errors = prediction_errors(held_response, held, HORIZON)
+    states = {}
+    for i, state in enumerate(response.states):
+        fitted = not np.isinf(response.thresholds[i])
+        states[state] = {
+            "fitted": fitted,
+            "noise_std": round(float(response.noise_std[i]), 5) if fitted else None,
+            "process_std": round(float(response.process_std[i]), 5) if fitted else None,
+            "heldout_one_step_rms": round(errors[state][1], 5) if fitted else None,
+            f"heldout_{HORIZON}_step_rms": round(errors[state][HORIZON], 5) if fitted else None,
+        }
+        if not fitted:
+            warnings.append(
+                f"response {state}: too few usable samples in the logs (an airspeed under "
+                "5 m/s in flight is taken as no pitot): no response test on it"
+            )
+    return states
 
 
 def format_report(report: dict[str, Any]) -> str:
@@ -97,5 +128,27 @@ def format_report(report: dict[str, Any]) -> str:
             f"  pair: {pair['second']} = {pair['gain']:g} x {pair['first']} "
             f"{pair['offset_us']:+g} us within {pair['sigma_us']:g} us (driven by one command)"
         )
+    lines += _format_response(report.get("response", {}))
     lines += [f"  warning: {w}" for w in report["warnings"]]
     return "\n".join(lines)
+
+
+def _format_response(states: dict[str, dict[str, Any]]) -> list[str]:
+    """The response table: the units are the state's own (rad/s, m/s)."""
+    if not states:
+        return []
+    lines = [
+        "  aircraft response (rad/s, airspeed m/s): a departure is named by its GLR",
+        f"  {'state':14s} {'noise':>9s} {'1-step':>10s} {HORIZON:>2d}-step   {'threshold':>10s}",
+    ]
+    for name, s in states.items():
+        if not s["fitted"]:
+            lines.append(f"  {name:14s} {'-':>9s} {'-':>10s} {'-':>9s}   {'off':>10s}")
+            continue
+        threshold = s.get("threshold")
+        lines.append(
+            f"  {name:14s} {s['noise_std']:9.4f} {s['heldout_one_step_rms']:10.4f} "
+            f"{s[f'heldout_{HORIZON}_step_rms']:9.4f}   "
+            + (f"{threshold:10.1f}" if threshold is not None else f"{'off':>10s}")
+        )
+    return lines

@@ -33,6 +33,7 @@ from fdi_service.identification.command_path import (
 )
 from fdi_service.identification.fit_report import HORIZON
 from fdi_service.identification.logs import LogContents, LogError, flight_arrays, read_log
+from fdi_service.identification.response import fit_response
 from fdi_service.identification.servo_map import (
     ServoMap,
     ServoMapError,
@@ -61,6 +62,9 @@ class IdentifyOptions:
     frozen_samples: int = 3
     startup_s: float = 10.0  # s of complete signals (and one mode) before the tests are armed
     min_mode_s: float = 10.0  # a mode counts as flown (and monitored) from this much data
+    response_window: int = 20  # steps of the response test's innovation mean (2 s at 0.1 s)
+    response_margin: float = 4.0  # response-test threshold = this x the largest nominal one
+    isolation_steps: int = 50  # steps the response test's GLR looks back over (5 s at 0.1 s)
 
     @classmethod
     def from_config(cls, section: dict[str, Any] | None) -> IdentifyOptions:
@@ -230,7 +234,9 @@ def identify(
     model = _fit(flights, channels, options, modes)
     report = fit_report(holdout_model, model, list(held), flights, options)
     multi_step = {c: f[f"heldout_{HORIZON}_step_rms_us"] for c, f in report["channels"].items()}
-    model, peaks = calibrate(model, flights, options.margin, options.residual_margin, multi_step)
+    model, peaks = calibrate(
+        model, flights, options.margin, options.residual_margin, multi_step, options.response_margin
+    )
     for channel in model.channels:
         report["channels"][channel.name].update(peaks[channel.name])
         finite = math.isfinite(channel.threshold)
@@ -241,6 +247,11 @@ def identify(
                 f"{channel.name}: held-out {HORIZON}-step error is over "
                 f"{RESIDUAL_TEST_MAX_RATIO:g} x sqrt(2) sigma: only the frozen-output test runs"
             )
+    for i, state in enumerate(model.response.states):
+        figures = report["response"][state]
+        figures.update(peaks[f"response:{state}"])
+        threshold = float(model.response.thresholds[i])
+        figures["threshold"] = round(threshold, 2) if math.isfinite(threshold) else None
     report["pairs"] = [
         {
             "first": pair.first,
@@ -261,8 +272,11 @@ def identify(
         "logs": inputs.sources,
     }
     fit = {
-        c: {k: v for k, v in f.items() if isinstance(v, int | float | str)}
-        for c, f in report["channels"].items()
+        name: {k: v for k, v in f.items() if isinstance(v, int | float | str)}
+        for name, f in [
+            *report["channels"].items(),
+            *((f"response_{s}", f) for s, f in report["response"].items()),
+        ]
     }
     doc = airframe_document(
         name=name,
@@ -289,6 +303,12 @@ def _fit(
         except ValueError as exc:
             raise IdentifyError(str(exc)) from exc
         fitted.append(model)
+    try:
+        response, _ = fit_response(
+            flights, channels, options.dt, options.response_window, options.isolation_steps
+        )
+    except ValueError as exc:
+        raise IdentifyError(str(exc)) from exc
     return CommandPathModel(
         dt=options.dt,
         regressors=REGRESSORS,
@@ -299,6 +319,7 @@ def _fit(
         window=options.window,
         frozen_samples=options.frozen_samples,
         startup_s=options.startup_s,
+        response=response,
     )
 
 

@@ -47,6 +47,8 @@ def closest_approach(
         "frozen": (run.frozen, model.frozen_thresholds, parts),
         "pair": (run.pair, model.pair_thresholds, pairs),
     }
+    if model.response is not None:  # its "channel" is the measured state that departed
+        tests["response"] = (run.response, model.response_thresholds, model.response.states)
     best: dict[str, Any] | None = None
     for test, (statistics, thresholds, names) in tests.items():
         if not statistics.size:

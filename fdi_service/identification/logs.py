@@ -140,6 +140,8 @@ def flight_arrays(contents: LogContents, servo_map: ServoMap, name: str) -> Flig
     for channel in outputs:
         servos = [s for s in servo_map.servos if channel in servo_map.channels_of(s)]
         fresh_out[channel] = np.logical_or.reduce([pwm_fresh[s] for s in servos])
+    for signal in signals:  # the response test takes a measurement in the step it arrived only
+        fresh_out[signal] = fresh[:, column[signal]]
     return FlightArrays(
         name=name,
         time_s=time_s,

@@ -6,6 +6,8 @@ Entity paths, on the same ``step`` and ``time`` timelines as the RAKF's recordin
 - ``servos/<part>``: the servo output and the autopilot loop's prediction of it (us);
 - ``tests/<part>``: the residual and frozen statistics over their thresholds (1 = alarm);
 - ``tests/pairs``: each pair of outputs driven by one command, disagreement over threshold;
+- ``tests/response``: the aircraft-response test of each measured state over its threshold
+  (fdi_service.estimation.response), where the airframe has one;
 - ``loop/roll``, ``loop/pitch``: the autopilot's demand against the attitude (deg), the context
   of a surface that stops following;
 - ``supervisor/mode`` and ``events`` as for the RAKF.
@@ -49,6 +51,8 @@ class CommandPathRerunLogger(RerunLogger):
         ]
         if self.model.pairs:
             test_views.append(rrb.TimeSeriesView(origin="tests/pairs", name="Pairs"))
+        if self.model.response is not None:
+            test_views.append(rrb.TimeSeriesView(origin="tests/response", name="Response"))
         return rrb.Blueprint(
             rrb.Vertical(
                 rrb.Horizontal(
@@ -79,6 +83,9 @@ class CommandPathRerunLogger(RerunLogger):
         if self.model.pairs:
             names = [pair_label(p) for p in self.model.pairs]
             log("tests/pairs", rr.SeriesLines(names=names), static=True)
+        if self.model.response is not None:
+            names = list(self.model.response.states)
+            log("tests/response", rr.SeriesLines(names=names), static=True)
         for name, demand, _ in _LOOPS:
             log(f"loop/{name}", rr.SeriesLines(names=[demand, name]), static=True)
         self._log_mode_styles()
@@ -96,6 +103,8 @@ class CommandPathRerunLogger(RerunLogger):
             self._row(f"tests/{part}", [residual[i], frozen[i]])
         if self.model.pairs:
             self._row("tests/pairs", pairs if len(pairs) else [math.nan] * len(self.model.pairs))
+        if self.model.response is not None:
+            self._row("tests/response", self._response_ratios(command))
         signals = monitor_step.signals
         for name, demand, attitude in _LOOPS:
             measured = math.degrees(signals.get(attitude, math.nan))
@@ -103,8 +112,16 @@ class CommandPathRerunLogger(RerunLogger):
         self._events(monitor_step, j, t)
         self._end()
 
+    def _response_ratios(self, command: Any) -> Any:
+        states = len(self.model.response.states)
+        if not command.response_stat.size:
+            return [math.nan] * states
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return command.response_stat / self.model.response_thresholds
+
     def _event_text(self, event: Any) -> str:
+        detail = f" - {event.detail}" if event.detail else ""
+        if event.fault_class is None:  # a response alarm, its GLR not yet decided
+            return f"{event.type}: isolating{detail}"
         part = PART_LABELS.get(event.channel or "", event.channel or "?")
-        return f"{event.type}: {event.fault_class} fault {part}" + (
-            f" - {event.detail}" if event.detail else ""
-        )
+        return f"{event.type}: {event.fault_class} fault {part}{detail}"

@@ -54,7 +54,7 @@ def test_every_command_path_series_has_a_row_per_step(recording):
         if "Scalars:scalars" in columns:
             rows[entity] += int(count)
     expected = [f"/servos/{p}" for p in PARTS] + [f"/tests/{p}" for p in PARTS]
-    expected += ["/tests/pairs", "/loop/roll", "/loop/pitch"]
+    expected += ["/tests/pairs", "/tests/response", "/loop/roll", "/loop/pitch"]
     for entity in expected:
         assert rows[entity] == report["stats"]["steps"], entity
     assert "verified" in rrd("verify", str(path))

@@ -1,0 +1,484 @@
+"""The aircraft's response to its servo outputs: does the aircraft do what the outputs ask?
+(Pure numpy, no I/O.)
+
+The command path (fdi_service.estimation.command_path) sees a failure that shows in the servo
+outputs. A failure after the servo output (a broken linkage, a propeller lost while the ESC
+follows the throttle, a surface that lost effect) leaves the outputs following the loop; what
+gives it away is the aircraft's response, the state of a discrete linear model identified
+from nominal flight (paper eq. A-3):
+
+    x(k+1) = A(k) x(k) + B u(k) + w(k),   z(k) = H(k) x(k) + v(k),   w ~ N(0, Q), v ~ N(0, R)
+
+- x = (p, q, r, airspeed, roll, pitch). The rows of the rates and the airspeed are identified;
+  the attitude's are the Euler kinematics (phi' = p + tan theta (q sin phi + r cos phi),
+  theta' = q cos phi - r sin phi) at the filter's own attitude each step, exact, so a gyro
+  that drifts from the attitude it should integrate to is seen.
+- u = the servo outputs ((PWM - 1500) / 100), the same times (V / V_ref)^2 (control power
+  scales with dynamic pressure: one model from 13 to 22 m/s), the gravity terms of the
+  measured attitude (so one model holds over the banks and climbs flown) and a bias.
+- H(k) picks the measurements that arrived in step k (on ALFA the gyros at 8 Hz, attitude
+  and airspeed at 2.5 Hz).
+
+A Kalman filter (eqs. 1-5, one measurement at a time: R is diagonal) gives the normalised
+innovation z_i = nu_i / sqrt(S_i) of each measurement (eq. 18 per channel). A failure after a
+servo is a persistent departure, so the test is on the innovation's mean over the samples of
+the last ``window`` steps (chi-square with one degree of freedom for a white innovation):
+
+    beta_i = (sum of z_i over the window)^2 / n_i   >  threshold_i
+
+The window is in steps, not samples, so a 2.5 Hz airspeed and 8 Hz gyros look back as far.
+
+Thresholds are set by the identification from nominal flight (largest statistic x a margin).
+
+Isolation is a generalised likelihood ratio over the window that raised the alarm (the GLR of
+Willsky and Jones for a fault of known signature and unknown size in a Kalman filter; the
+paper's eq. 19 detects, this names). Each hypothesis h has a signature of unknown size f:
+
+- actuator j (one per servo part): x(k+1) = A x + B u + F_j(k) f with F_j(k) = [b_j(k),
+  b_j(k) u_j(k)], b_j(k) the columns of B that carry u_j at this speed: a surface stuck at any
+  position (f = (c, -1)), lost effect (f = (0, -k)), a thrust loss (f = (-c, 0));
+- sensor i (one per measured state): z_i(k) = x_i(k) + f, a bias.
+
+The filter's own gains carry each signature into the innovations it would cause, g_h(k)
+(eqs. 1-5 applied to the fault alone); GLR_h = rho' J^-1 rho with rho = sum g' S^-1 nu and J =
+sum g' S^-1 g, chi-square with 2 (actuator) or 1 (sensor) degrees of freedom; the hypothesis
+least likely under no fault (the smallest tail probability) is the fault named, its class
+actuator or sensor. The window is the last ``isolation_steps`` steps, longer than the test's,
+so that it holds the fault's onset. Two signatures the data cannot tell apart (two aileron
+servos always driven alike) give the same GLR, and the first in the model's order is named.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+from scipy.special import log_ndtr
+
+#: The measured response modelled: body rates (rad/s), airspeed (m/s), attitude (rad).
+STATES: tuple[str, ...] = ("p", "q", "r", "airspeed", "roll", "pitch")
+#: States whose rows are the attitude kinematics, not identified (see :func:`transition`).
+KINEMATIC: tuple[str, ...] = ("roll", "pitch")
+#: Attitude terms of the inputs (gravity in the body axes, and the bank's magnitude).
+ATTITUDE_INPUTS: tuple[str, ...] = (
+    "sin_roll_cos_pitch",
+    "sin_pitch",
+    "cos_roll_cos_pitch",
+    "abs:roll",
+)
+MIN_AIRSPEED = 5.0  # m/s: below this in flight an airspeed reading is absent (no pitot: 0)
+PWM_CENTRE, PWM_SCALE = 1500.0, 100.0
+MIN_WINDOW_SAMPLES = 3
+ONSET_STRIDE = 5  # steps between the onsets the GLR tries
+MIN_ONSET_TAIL = 10  # steps after the latest onset tried
+
+
+def input_names(channels: Sequence[str]) -> tuple[str, ...]:
+    """u for these servo channels: each output, each output x (V / V_ref)^2, attitude, bias."""
+    servo = tuple(f"servo:{c}" for c in channels)
+    scheduled = tuple(f"servo_q:{c}" for c in channels)
+    return (*servo, *scheduled, *ATTITUDE_INPUTS, "bias")
+
+
+def measured(signals: Mapping[str, Any], name: str) -> Any:
+    """A state's measurement from the grid's signals (an airspeed under MIN_AIRSPEED: NaN)."""
+    value = signals.get(name, math.nan)
+    if name == "airspeed":
+        return np.where(np.asarray(value) >= MIN_AIRSPEED, value, math.nan)
+    return np.asarray(value, dtype=float)
+
+
+def speed(signals: Mapping[str, Any]) -> Any:
+    """The speed the control power is scheduled on: airspeed, else groundspeed (no pitot)."""
+    air = measured(signals, "airspeed")
+    return np.where(np.isfinite(air), air, signals.get("groundspeed", math.nan))
+
+
+def _column(
+    name: str,
+    signals: Mapping[str, Any],
+    outputs: Mapping[str, Any],
+    dynamic: Any,
+) -> Any:
+    kind, _, base = name.partition(":")
+    roll, pitch = signals.get("roll", math.nan), signals.get("pitch", math.nan)
+    if kind == "servo":
+        return (np.asarray(outputs.get(base, math.nan)) - PWM_CENTRE) / PWM_SCALE
+    if kind == "servo_q":
+        return (np.asarray(outputs.get(base, math.nan)) - PWM_CENTRE) / PWM_SCALE * dynamic
+    columns = {
+        "sin_roll_cos_pitch": lambda: np.sin(roll) * np.cos(pitch),
+        "sin_pitch": lambda: np.sin(pitch),
+        "cos_roll_cos_pitch": lambda: np.cos(roll) * np.cos(pitch),
+        "abs": lambda: np.abs(signals.get(base, math.nan)),
+        "bias": lambda: 1.0,
+    }
+    return columns[kind]()
+
+
+def inputs(
+    names: Sequence[str],
+    signals: Mapping[str, Any],
+    outputs: Mapping[str, Any],
+    speed_ref: float,
+) -> np.ndarray:
+    """u(k) for the input ``names``: floats give one step (the online detector), arrays one row
+    per step (the identification), so both build exactly the same columns."""
+    dynamic = (speed(signals) / speed_ref) ** 2
+    columns = [_column(name, signals, outputs, dynamic) for name in names]
+    if all(np.ndim(column) == 0 for column in columns):
+        return np.array([float(c) for c in columns])
+    return np.stack(np.broadcast_arrays(*columns), axis=-1).astype(float)
+
+
+@dataclass(frozen=True)
+class ResponseModel:
+    """The identified response x(k+1) = A x(k) + B u(k) and its tests (one per state)."""
+
+    dt: float
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    a: np.ndarray  # states x states (the kinematic rows: identity; see transition)
+    b: np.ndarray  # states x inputs
+    process_std: np.ndarray  # sqrt of diag Q, per state
+    noise_std: np.ndarray  # sqrt of diag R, per state
+    speed_ref: float  # m/s, the speed the scheduled inputs are scaled to
+    window: int = 20  # steps the innovation-mean test looks back over
+    isolation_steps: int = 50  # steps the GLR looks back over
+    thresholds: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per state; inf: off
+
+    @cached_property
+    def q(self) -> np.ndarray:
+        return np.diag(self.process_std**2)
+
+    @cached_property
+    def noise_variance(self) -> np.ndarray:
+        return self.noise_std**2
+
+    def with_thresholds(self, thresholds: Sequence[float]) -> ResponseModel:
+        return replace(self, thresholds=np.asarray(thresholds, dtype=float))
+
+    @cached_property
+    def parts(self) -> tuple[str, ...]:
+        """The servo parts of the inputs, in order: the actuator hypotheses."""
+        return tuple(name.split(":", 1)[1] for name in self.inputs if name.startswith("servo:"))
+
+    def part_columns(self, part: str) -> tuple[int, int]:
+        """Columns of u (and B) of a part: its output and its output x (V / V_ref)^2."""
+        return self.inputs.index(f"servo:{part}"), self.inputs.index(f"servo_q:{part}")
+
+    @cached_property
+    def angles(self) -> np.ndarray:
+        """Which states are angles (their innovation is wrapped to +-pi)."""
+        return np.array([name in KINEMATIC for name in self.states])
+
+
+def kinematic_rows(dt: float, roll: Any, pitch: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The Euler kinematics over one step: the coefficients of (p, q, r) in the roll and the
+    pitch increments, at this attitude (floats for one step, arrays for one row per step)."""
+    tan_pitch, sin_roll, cos_roll = np.tan(pitch), np.sin(roll), np.cos(roll)
+    roll_row = np.stack(
+        np.broadcast_arrays(dt, dt * tan_pitch * sin_roll, dt * tan_pitch * cos_roll), -1
+    )
+    pitch_row = np.stack(np.broadcast_arrays(0.0, dt * cos_roll, -dt * sin_roll), -1)
+    return roll_row, pitch_row
+
+
+def _kinematic_index(model: ResponseModel) -> tuple[list[int], int, int] | None:
+    names = model.states
+    if not all(name in names for name in (*KINEMATIC, "p", "q", "r")):
+        return None
+    return [names.index(n) for n in ("p", "q", "r")], names.index("roll"), names.index("pitch")
+
+
+def transition(model: ResponseModel, x: np.ndarray) -> np.ndarray:
+    """A(k): the identified rows, and the Euler kinematics at the attitude x holds."""
+    index = _kinematic_index(model)
+    if index is None:
+        return model.a
+    rates, roll, pitch = index
+    roll_row, pitch_row = kinematic_rows(model.dt, x[roll], x[pitch])
+    a = model.a.copy()
+    a[roll, rates] += roll_row
+    a[pitch, rates] += pitch_row
+    return a
+
+
+def jacobian(model: ResponseModel, x: np.ndarray) -> np.ndarray:
+    """d x(k+1) / d x(k): A(k) and the kinematics' own dependence on the attitude (the
+    extended Kalman filter's F; a roll error tilts where the pitch rate goes)."""
+    a = transition(model, x)
+    index = _kinematic_index(model)
+    if index is None:
+        return a
+    (_, q, r), roll, pitch = index
+    sin_roll, cos_roll = math.sin(x[roll]), math.cos(x[roll])
+    cos_pitch, tan_pitch = math.cos(x[pitch]), math.tan(x[pitch])
+    across = x[q] * sin_roll + x[r] * cos_roll  # the body rates across the roll axis
+    along = x[q] * cos_roll - x[r] * sin_roll
+    a[roll, roll] += model.dt * tan_pitch * along
+    a[roll, pitch] += model.dt * across / cos_pitch**2
+    a[pitch, roll] -= model.dt * across
+    return a
+
+
+def propagate(model: ResponseModel, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """x(k+1) for rows of x(k) and u(k) at once (eq. 1 with A(k) of each row)."""
+    following = x @ model.a.T + u @ model.b.T
+    index = _kinematic_index(model)
+    if index is not None:
+        rates, roll, pitch = index
+        roll_row, pitch_row = kinematic_rows(model.dt, x[:, roll], x[:, pitch])
+        following[:, roll] += np.sum(roll_row * x[:, rates], axis=1)
+        following[:, pitch] += np.sum(pitch_row * x[:, rates], axis=1)
+    return following
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """What the GLR names: an actuator (a servo part) or a sensor (a measured state)."""
+
+    fault_class: str  # "actuator" or "sensor"
+    name: str  # the part (elevator, throttle, ...) or the state (p, q, r, airspeed, ...)
+    glr: float  # rho' J^-1 rho over the window
+    log_tail: float  # its chi-square log tail probability (the ranking)
+    runner_up_log_tail: float  # the next best hypothesis's (how clear the choice is)
+
+
+@dataclass
+class _Record:
+    """One step of the window, what the GLR replays: the transition and the input that drove
+    the prediction into the step, and each scalar update made in it."""
+
+    a: np.ndarray  # the Jacobian of the step (a fault's small effect propagates by it)
+    u: np.ndarray
+    dynamic: float  # (V / V_ref)^2 of that input
+    updates: list[tuple[int, float, float, np.ndarray]]  # (state, nu / sqrt(S), S, gain)
+
+
+@dataclass(frozen=True)
+class ResponseStep:
+    """The response test at one step (NaN where a state was not tested)."""
+
+    predicted: np.ndarray  # the filter's prediction of each measurement, before the update
+    statistic: np.ndarray  # beta_i, per state
+
+
+def gravity_sensitivity(names: Sequence[str], u: np.ndarray, angle: str) -> np.ndarray:
+    """d u / d roll or d u / d pitch at the attitude u was built from (its gravity terms)."""
+    index = {name: i for i, name in enumerate(names)}
+    sin_roll_cos_pitch = u[index["sin_roll_cos_pitch"]]
+    cos_roll_cos_pitch = u[index["cos_roll_cos_pitch"]]
+    sin_pitch = u[index["sin_pitch"]]
+    cos_pitch = math.sqrt(max(0.0, 1.0 - sin_pitch * sin_pitch)) or 1e-9
+    out = np.zeros(len(names))
+    if angle == "roll":
+        out[index["sin_roll_cos_pitch"]] = cos_roll_cos_pitch
+        out[index["cos_roll_cos_pitch"]] = -sin_roll_cos_pitch
+        out[index["abs:roll"]] = math.copysign(1.0, sin_roll_cos_pitch)
+    else:
+        tan_pitch = sin_pitch / cos_pitch
+        out[index["sin_roll_cos_pitch"]] = -sin_roll_cos_pitch * tan_pitch
+        out[index["cos_roll_cos_pitch"]] = -cos_roll_cos_pitch * tan_pitch
+        out[index["sin_pitch"]] = cos_pitch
+    return out
+
+
+def log_tail(statistic: float, dof: int) -> float:
+    """log P(chi-square(dof) > statistic) for 1 or 2 degrees of freedom, exact and finite far
+    into the tail (where the probability itself underflows to 0 and every GLR would tie)."""
+    if dof == 1:
+        return math.log(2.0) + float(log_ndtr(-math.sqrt(max(statistic, 0.0))))
+    if dof == 2:
+        return -max(statistic, 0.0) / 2.0
+    raise ValueError(f"log_tail: {dof} degrees of freedom (1 or 2 here)")
+
+
+class ResponseDetector:
+    """The Kalman filter on the response model, its innovation-mean tests and the GLR."""
+
+    def __init__(self, model: ResponseModel) -> None:
+        self.model = model
+        n = len(model.states)
+        self._x = np.full(n, math.nan)
+        self._p = np.zeros((n, n))
+        self._windows: list[list[tuple[int, float]]] = [[] for _ in range(n)]  # (step, z_i)
+        self._u = np.full(len(model.inputs), math.nan)  # u(k-1), drives the step to k
+        self._dynamic = math.nan  # (V / V_ref)^2 of u(k-1)
+        self._steps = 0  # steps since the filter started
+        self._records: deque[_Record] = deque(maxlen=model.isolation_steps)
+        self._named: tuple[int, Hypothesis | None] = (-(1 << 30), None)  # (step, last GLR)
+
+    def reset(self) -> None:
+        self.__init__(self.model)
+
+    def step(
+        self,
+        signals: Mapping[str, float],
+        outputs: Mapping[str, float],
+        fresh: Mapping[str, bool],
+    ) -> ResponseStep:
+        model = self.model
+        n = len(model.states)
+        untested = ResponseStep(np.full(n, math.nan), np.full(n, math.nan))
+        z = np.array([float(measured(signals, name)) for name in model.states])
+        u_now = inputs(model.inputs, signals, outputs, model.speed_ref)
+        u_last, self._u = self._u, u_now
+        dynamic_last, self._dynamic = self._dynamic, float(speed(signals) / model.speed_ref) ** 2
+        if not np.all(np.isfinite(u_last)) or not np.all(np.isfinite(self._x)):
+            self._start(z)  # a gap in the inputs (lost frames): the filter starts again
+            return untested
+        slope = jacobian(model, self._x)
+        self._x = transition(model, self._x) @ self._x + model.b @ u_last  # eq. 1
+        self._p = slope @ self._p @ slope.T + model.q  # eq. 2, with the kinematics' Jacobian
+        self._steps += 1
+        self._records.append(_Record(slope, u_last, dynamic_last, []))
+        predicted = self._x.copy()
+        statistic = np.full(n, math.nan)
+        for i, name in enumerate(model.states):
+            if fresh.get(name, False) and math.isfinite(z[i]):
+                statistic[i] = self._update(i, z[i])
+        return ResponseStep(predicted, statistic)
+
+    def _start(self, z: np.ndarray) -> None:
+        """x from the measurements (an absent one at 0 with a covariance that says so)."""
+        self._x = np.nan_to_num(z, nan=0.0)
+        variance = np.where(np.isfinite(z), self.model.noise_variance, 1e6)
+        self._p = np.diag(variance)
+        self._windows = [[] for _ in self.model.states]
+        self._steps = 0
+        self._records.clear()
+        self._named = (-(1 << 30), None)
+
+    def _update(self, i: int, z: float) -> float:
+        """One measurement's update (eqs. 3-5 with H the i-th unit row) and its test."""
+        innovation = z - self._x[i]
+        if self.model.angles[i]:  # an attitude across +-180 deg is not a jump of 360
+            innovation = (innovation + math.pi) % (2 * math.pi) - math.pi
+        variance = self._p[i, i] + self.model.noise_variance[i]
+        gain = self._p[:, i] / variance
+        self._x = self._x + gain * innovation
+        self._p = self._p - np.outer(gain, self._p[i, :])
+        normalised = innovation / math.sqrt(variance)
+        self._records[-1].updates.append((i, normalised, variance, gain))
+        window = self._windows[i]
+        window.append((self._steps, normalised))
+        while window[0][0] <= self._steps - self.model.window:
+            window.pop(0)
+        if self._steps < self.model.window or len(window) < MIN_WINDOW_SAMPLES:
+            return math.nan
+        total = sum(value for _, value in window)
+        return float(total * total / len(window))
+
+    def isolate(self) -> Hypothesis | None:
+        """Every hypothesis's GLR over the window's records, ranked (see the module doc).
+
+        Computed again at most once a test window while a state stays over its threshold:
+        the GLR replays the whole isolation window, and the answer changes slowly."""
+        named_at, named = self._named
+        if self._steps - named_at < self.model.window:
+            return named
+        named = self._rank()
+        self._named = (self._steps, named)
+        return named
+
+    def _rank(self) -> Hypothesis | None:
+        """Each hypothesis's GLR maximised over its onset too (every ONSET_STRIDE steps of the
+        window): a fault assumed from the window's start fits the steps before it badly, and
+        less badly for a drifting signature (a gyro bias) than a step (an attitude bias)."""
+        records = list(self._records)
+        if not records:
+            return None
+        hypotheses = self._hypotheses()
+        best = {name: 0.0 for _, name, _ in hypotheses}
+        for onset in range(0, max(1, len(records) - MIN_ONSET_TAIL), ONSET_STRIDE):
+            rho, info = self._signatures(records[onset:], hypotheses)
+            for _, name, columns in hypotheses:
+                block = np.ix_(columns, columns)
+                try:
+                    solved = np.linalg.solve(
+                        info[block] + 1e-9 * np.eye(len(columns)), rho[columns]
+                    )
+                except np.linalg.LinAlgError:
+                    continue
+                best[name] = max(best[name], float(rho[columns] @ solved))
+        scores = [
+            (fault_class, name, best[name], log_tail(best[name], len(columns)))
+            for fault_class, name, columns in hypotheses
+        ]
+        scores.sort(key=lambda item: item[3])
+        runner_up = scores[1][3] if len(scores) > 1 else 0.0
+        fault_class, name, glr, tail = scores[0]
+        return Hypothesis(fault_class, name, glr, tail, runner_up)
+
+    def _hypotheses(self) -> list[tuple[str, str, list[int]]]:
+        """(class, name, signature columns): 2 per actuator part, then 1 per modelled sensor."""
+        model = self.model
+        out = [("actuator", part, [2 * j, 2 * j + 1]) for j, part in enumerate(model.parts)]
+        column = 2 * len(model.parts)
+        for i, state in enumerate(model.states):
+            if len(model.thresholds) and np.isinf(model.thresholds[i]):
+                continue  # a state without a model has no sensor hypothesis either
+            out.append(("sensor", state, [column]))
+            column += 1
+        return out
+
+    def _signatures(
+        self, records: list[_Record], hypotheses: list[tuple[str, str, list[int]]]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """rho and J of every signature column at once: the signatures run through the
+        recorded predictions and updates (eqs. 1-5 on the fault alone)."""
+        model = self.model
+        width = sum(len(columns) for _, _, columns in hypotheses)
+        plain = [model.part_columns(part)[0] for part in model.parts]
+        scheduled = [model.part_columns(part)[1] for part in model.parts]
+        bias = np.zeros((len(model.states), width))  # a sensor's bias enters its innovation
+        for fault_class, name, columns in hypotheses:
+            if fault_class == "sensor":
+                bias[model.states.index(name), columns[0]] = 1.0
+        attitude = [  # an attitude sensor's bias also moves the gravity inputs u is built from
+            (columns[0], name)
+            for fault_class, name, columns in hypotheses
+            if fault_class == "sensor" and name in KINEMATIC
+        ]
+        error = np.zeros((len(model.states), width))  # the fault's share of the prediction
+        rho, info = np.zeros(width), np.zeros((width, width))
+        actuators = 2 * len(plain)
+        for record in records:
+            error = record.a @ error
+            power = model.b[:, plain] + model.b[:, scheduled] * record.dynamic  # b_j(k)
+            error[:, 0:actuators:2] += power
+            error[:, 1:actuators:2] += power * record.u[plain]
+            for column, name in attitude:
+                error[:, column] += model.b @ gravity_sensitivity(model.inputs, record.u, name)
+            for i, normalised, variance, gain in record.updates:
+                effect = error[i] + bias[i]  # what the innovation gets (eq. 3)
+                scaled = effect / math.sqrt(variance)
+                rho += scaled * normalised
+                info += np.outer(scaled, scaled)
+                error -= np.outer(gain, effect)  # the update takes its share of it (eq. 4)
+        return rho, info
+
+
+__all__ = [
+    "KINEMATIC",
+    "STATES",
+    "Hypothesis",
+    "ResponseDetector",
+    "ResponseModel",
+    "ResponseStep",
+    "gravity_sensitivity",
+    "input_names",
+    "inputs",
+    "jacobian",
+    "kinematic_rows",
+    "log_tail",
+    "measured",
+    "propagate",
+    "transition",
+]
