@@ -1,0 +1,68 @@
+"""The aircraft-response test on the 6-DOF simulator, where the truth is known: identified from
+a nominal envelope flight, it finds what the command path cannot see, a failure after the
+servo output (an engine loss while the ESC follows the throttle), and a gyro bias, and names
+each (actuator throttle, sensor p); a fault-free flight raises nothing."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from fdi_service import cli as fdi_cli
+from sim_bridge import cli
+
+ONSET = 100.0
+
+
+def fly(folder, name, seed, *extra, duration="125"):
+    tlog = folder / f"{name}.tlog"
+    argv = ["run", "--fast", "--udp", "off", "--quiet", "--fidelity", "nonlinear",
+            "--excitation", "envelope", "--duration", duration, "--seed", str(seed),
+            "--tlog", str(tlog), *extra]  # fmt: skip
+    assert cli.main(argv) == 0
+    return tlog
+
+
+@pytest.fixture(scope="module")
+def airframe(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("response")
+    tlog = fly(folder, "nominal", 1, duration="600")
+    out = folder / "sim.toml"
+    assert fdi_cli.main(["identify", str(tlog), "--out", str(out)]) == 0
+    return folder, out
+
+
+def events_of(folder, airframe, tlog):
+    report = folder / f"{tlog.stem}.json"
+    argv = ["replay", str(tlog), "--airframe", str(airframe), "--report", str(report)]
+    assert fdi_cli.main(argv) == 0
+    return json.loads(report.read_text())["events"]
+
+
+def first(events, kind):
+    return next((e for e in events if e["type"] == kind), None)
+
+
+def test_an_engine_lost_after_the_servo_is_found_and_named(airframe):
+    folder, sim = airframe
+    fault = ["--fault", f"hardover:throttle:0@{ONSET:g}-", "--fault-site", "actuator"]
+    events = events_of(folder, sim, fly(folder, "engine", 11, *fault))
+    detected, isolated = first(events, "detected"), first(events, "isolated")
+    assert detected is not None and ONSET <= detected["time_s"] <= ONSET + 5.0, events
+    assert (isolated["fault_class"], isolated["channel"]) == ("actuator", "throttle")
+    assert "response test" in isolated["detail"]
+
+
+def test_a_roll_rate_gyro_bias_is_found_and_named_a_sensor_fault(airframe):
+    folder, sim = airframe
+    events = events_of(folder, sim, fly(folder, "gyro", 12, "--fault", f"bias:p:0.08@{ONSET:g}-"))
+    detected, isolated = first(events, "detected"), first(events, "isolated")
+    assert detected is not None and ONSET <= detected["time_s"] <= ONSET + 5.0, events
+    assert (isolated["fault_class"], isolated["channel"]) == ("sensor", "p")
+    assert isolated["time_s"] > detected["time_s"]  # detect, then decide (the GLR's window)
+
+
+def test_a_fault_free_flight_raises_nothing(airframe):
+    folder, sim = airframe
+    assert events_of(folder, sim, fly(folder, "quiet", 15)) == []
