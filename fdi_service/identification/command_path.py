@@ -225,7 +225,7 @@ def calibrate(
     margin: float,
     residual_margin: float,
     multi_step_rms: dict[str, float] | None = None,
-    response_margin: float = 4.0,
+    response_margin: float = 5.0,
 ) -> tuple[CommandPathModel, dict[str, dict[str, float]]]:
     """Thresholds = a margin x the largest nominal statistic (with chi-square / 6-sigma floors).
 
@@ -277,6 +277,32 @@ def calibrate(
             figures[f"response:{state}"] = {"nominal_peak_response": float(peak)}
     calibrated = replace(model, channels=tuple(channels), pairs=tuple(pairs), response=response)
     return calibrated, figures
+
+
+RESPONSE_HELD_OUT_MAX_RATIO = 0.5  # held-out peak / threshold a response test may reach
+
+
+def response_generalises(
+    model: CommandPathModel,
+    train: Sequence[FlightArrays],
+    held: Sequence[FlightArrays],
+    margin: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(holds, ratio) per response state: thresholds calibrated on ``train`` with ``model``
+    (identified on it), then the largest statistic on ``held`` over them. A state whose
+    held-out data comes within RESPONSE_HELD_OUT_MAX_RATIO of its threshold (2.5 times the
+    training peak, at the margin of 5) does not generalise from this much data: its test is
+    left off rather than raise false alarms on the next flight."""
+    from scipy.special import chdtri
+
+    bare = replace(model, channels=(), pairs=())  # the response test alone, armed as online
+    peaks = [np.zeros(len(model.response_thresholds)) for _ in range(2)]
+    for side, flights in enumerate((train, held)):
+        for flight in flights:
+            peaks[side] = np.fmax(peaks[side], _peak(run_detector(bare, flight).response))
+    thresholds = np.fmax(margin * peaks[0], float(chdtri(1, 1e-6)))
+    ratio = peaks[1] / thresholds
+    return ratio <= RESPONSE_HELD_OUT_MAX_RATIO, ratio
 
 
 def pair_label(pair: PairModel) -> str:

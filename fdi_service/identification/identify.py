@@ -22,6 +22,7 @@ import numpy as np
 from fdi_service.estimation.command_path import REGRESSORS, CommandPathModel, needed_signals
 from fdi_service.identification.command_path import (
     RESIDUAL_TEST_MAX_RATIO,
+    RESPONSE_HELD_OUT_MAX_RATIO,
     FlightArrays,
     calibrate,
     envelope,
@@ -30,6 +31,7 @@ from fdi_service.identification.command_path import (
     in_modes,
     pair_label,
     regressor_matrix,
+    response_generalises,
 )
 from fdi_service.identification.fit_report import HORIZON
 from fdi_service.identification.logs import LogContents, LogError, flight_arrays, read_log
@@ -63,7 +65,7 @@ class IdentifyOptions:
     startup_s: float = 10.0  # s of complete signals (and one mode) before the tests are armed
     min_mode_s: float = 10.0  # a mode counts as flown (and monitored) from this much data
     response_window: int = 20  # steps of the response test's innovation mean (2 s at 0.1 s)
-    response_margin: float = 4.0  # response-test threshold = this x the largest nominal one
+    response_margin: float = 5.0  # response-test threshold = this x the largest nominal one
     isolation_steps: int = 50  # steps the response test's GLR looks back over (5 s at 0.1 s)
 
     @classmethod
@@ -237,6 +239,9 @@ def identify(
     model, peaks = calibrate(
         model, flights, options.margin, options.residual_margin, multi_step, options.response_margin
     )
+    model = _response_off_where_it_does_not_generalise(
+        model, holdout_model, train, held, options, report
+    )
     for channel in model.channels:
         report["channels"][channel.name].update(peaks[channel.name])
         finite = math.isfinite(channel.threshold)
@@ -288,6 +293,30 @@ def identify(
         fit=fit,
     )
     return doc, report
+
+
+def _response_off_where_it_does_not_generalise(
+    model: CommandPathModel,
+    holdout_model: CommandPathModel,
+    train: Sequence[FlightArrays],
+    held: Sequence[FlightArrays],
+    options: IdentifyOptions,
+    report: dict[str, Any],
+) -> CommandPathModel:
+    """The response tests whose held-out data came near their threshold, off (with a warning)."""
+    holds, ratio = response_generalises(holdout_model, train, held, options.response_margin)
+    response = model.response
+    thresholds = response.thresholds.copy()
+    for i, state in enumerate(response.states):
+        report["response"][state]["heldout_peak_over_threshold"] = round(float(ratio[i]), 3)
+        if not holds[i] and math.isfinite(thresholds[i]):
+            thresholds[i] = math.inf
+            report["warnings"].append(
+                f"response {state}: held-out data reached {ratio[i]:.2f} of its threshold "
+                f"(over {RESPONSE_HELD_OUT_MAX_RATIO:g}): the model does not generalise from "
+                "these logs, so its test is off"
+            )
+    return replace(model, response=response.with_thresholds(thresholds))
 
 
 def _fit(

@@ -103,7 +103,7 @@ def channel_phrase(channel: str | None) -> str:
 def event_alert(event: FaultEvent) -> Alert:
     """The STATUSTEXT an event deserves; it names the filter of the mode the event left."""
     channel = channel_phrase(event.channel)
-    using = event.mode.filter.upper() if event.source == "rakf" else "command-path model"
+    using = event.mode.filter.upper() if event.source == "rakf" else "identified model"
     match event.type:
         case EventType.DETECTED:
             why = event.detail or f"NQI {event.nqi:.1f}"
