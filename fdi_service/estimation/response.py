@@ -88,6 +88,9 @@ def input_names(channels: Sequence[str]) -> tuple[str, ...]:
 def measured(signals: Mapping[str, Any], name: str) -> Any:
     """A state's measurement from the grid's signals (an airspeed under MIN_AIRSPEED: NaN)."""
     value = signals.get(name, math.nan)
+    if np.ndim(value) == 0:  # one step (the online detector): no arrays for a float
+        value = float(value)
+        return math.nan if name == "airspeed" and not value >= MIN_AIRSPEED else value
     if name == "airspeed":
         return np.where(np.asarray(value) >= MIN_AIRSPEED, value, math.nan)
     return np.asarray(value, dtype=float)
@@ -96,7 +99,10 @@ def measured(signals: Mapping[str, Any], name: str) -> Any:
 def speed(signals: Mapping[str, Any]) -> Any:
     """The speed the control power is scheduled on: airspeed, else groundspeed (no pitot)."""
     air = measured(signals, "airspeed")
-    return np.where(np.isfinite(air), air, signals.get("groundspeed", math.nan))
+    ground = signals.get("groundspeed", math.nan)
+    if np.ndim(air) == 0:
+        return air if math.isfinite(air) else float(ground)
+    return np.where(np.isfinite(air), air, ground)
 
 
 def _column(
@@ -106,19 +112,22 @@ def _column(
     dynamic: Any,
 ) -> Any:
     kind, _, base = name.partition(":")
-    roll, pitch = signals.get("roll", math.nan), signals.get("pitch", math.nan)
     if kind == "servo":
         return (np.asarray(outputs.get(base, math.nan)) - PWM_CENTRE) / PWM_SCALE
     if kind == "servo_q":
         return (np.asarray(outputs.get(base, math.nan)) - PWM_CENTRE) / PWM_SCALE * dynamic
-    columns = {
-        "sin_roll_cos_pitch": lambda: np.sin(roll) * np.cos(pitch),
-        "sin_pitch": lambda: np.sin(pitch),
-        "cos_roll_cos_pitch": lambda: np.cos(roll) * np.cos(pitch),
-        "abs": lambda: np.abs(signals.get(base, math.nan)),
-        "bias": lambda: 1.0,
-    }
-    return columns[kind]()
+    roll, pitch = signals.get("roll", math.nan), signals.get("pitch", math.nan)
+    if kind == "sin_roll_cos_pitch":
+        return np.sin(roll) * np.cos(pitch)
+    if kind == "sin_pitch":
+        return np.sin(pitch)
+    if kind == "cos_roll_cos_pitch":
+        return np.cos(roll) * np.cos(pitch)
+    if kind == "abs":
+        return np.abs(signals.get(base, math.nan))
+    if kind == "bias":
+        return 1.0
+    raise ValueError(f"response input {name!r}: not one of {ATTITUDE_INPUTS}, servo:, bias")
 
 
 def inputs(
@@ -181,6 +190,12 @@ class ResponseModel:
 def kinematic_rows(dt: float, roll: Any, pitch: Any) -> tuple[np.ndarray, np.ndarray]:
     """The Euler kinematics over one step: the coefficients of (p, q, r) in the roll and the
     pitch increments, at this attitude (floats for one step, arrays for one row per step)."""
+    if np.ndim(roll) == 0:  # one step: floats, no broadcasting
+        tan_pitch, sin_roll, cos_roll = math.tan(pitch), math.sin(roll), math.cos(roll)
+        return (
+            np.array([dt, dt * tan_pitch * sin_roll, dt * tan_pitch * cos_roll]),
+            np.array([0.0, dt * cos_roll, -dt * sin_roll]),
+        )
     tan_pitch, sin_roll, cos_roll = np.tan(pitch), np.sin(roll), np.cos(roll)
     roll_row = np.stack(
         np.broadcast_arrays(dt, dt * tan_pitch * sin_roll, dt * tan_pitch * cos_roll), -1
@@ -209,10 +224,10 @@ def transition(model: ResponseModel, x: np.ndarray) -> np.ndarray:
     return a
 
 
-def jacobian(model: ResponseModel, x: np.ndarray) -> np.ndarray:
-    """d x(k+1) / d x(k): A(k) and the kinematics' own dependence on the attitude (the
-    extended Kalman filter's F; a roll error tilts where the pitch rate goes)."""
-    a = transition(model, x)
+def jacobian(model: ResponseModel, x: np.ndarray, a: np.ndarray | None = None) -> np.ndarray:
+    """d x(k+1) / d x(k): A(k) (``a``, if already built) and the kinematics' own dependence on
+    the attitude (the extended Kalman filter's F; a roll error tilts where the pitch rate goes)."""
+    a = (transition(model, x) if a is None else a).copy()
     index = _kinematic_index(model)
     if index is None:
         return a
@@ -307,7 +322,7 @@ class ResponseDetector:
         n = len(model.states)
         self._x = np.full(n, math.nan)
         self._p = np.zeros((n, n))
-        self._windows: list[list[tuple[int, float]]] = [[] for _ in range(n)]  # (step, z_i)
+        self._windows = [deque[tuple[int, float]]() for _ in range(n)]  # (step, z_i)
         self._u = np.full(len(model.inputs), math.nan)  # u(k-1), drives the step to k
         self._dynamic = math.nan  # (V / V_ref)^2 of u(k-1)
         self._steps = 0  # steps since the filter started
@@ -333,8 +348,9 @@ class ResponseDetector:
         if not np.all(np.isfinite(u_last)) or not np.all(np.isfinite(self._x)):
             self._start(z)  # a gap in the inputs (lost frames): the filter starts again
             return untested
-        slope = jacobian(model, self._x)
-        self._x = transition(model, self._x) @ self._x + model.b @ u_last  # eq. 1
+        a = transition(model, self._x)
+        slope = jacobian(model, self._x, a)
+        self._x = a @ self._x + model.b @ u_last  # eq. 1
         self._p = slope @ self._p @ slope.T + model.q  # eq. 2, with the kinematics' Jacobian
         self._steps += 1
         self._records.append(_Record(slope, u_last, dynamic_last, []))
@@ -350,7 +366,7 @@ class ResponseDetector:
         self._x = np.nan_to_num(z, nan=0.0)
         variance = np.where(np.isfinite(z), self.model.noise_variance, 1e6)
         self._p = np.diag(variance)
-        self._windows = [[] for _ in self.model.states]
+        self._windows = [deque[tuple[int, float]]() for _ in self.model.states]
         self._steps = 0
         self._records.clear()
         self._named = (-(1 << 30), None)
@@ -369,11 +385,11 @@ class ResponseDetector:
         window = self._windows[i]
         window.append((self._steps, normalised))
         while window[0][0] <= self._steps - self.model.window:
-            window.pop(0)
+            window.popleft()
         if self._steps < self.model.window or len(window) < MIN_WINDOW_SAMPLES:
             return math.nan
-        total = sum(value for _, value in window)
-        return float(total * total / len(window))
+        total = math.fsum(value for _, value in window)
+        return total * total / len(window)
 
     def isolate(self) -> Hypothesis | None:
         """Every hypothesis's GLR over the window's records, ranked (see the module doc).
