@@ -7,7 +7,8 @@ directory of, the user the service runs as: the systemd unit points NUMBA_CACHE_
 CacheDirectory (/var/cache/fdi-service/numba). Without NUMBA_CACHE_DIR the cache goes to the
 user's cache directory (``kernels.cache_dir``), never beside a read-only install. Building one
 supervisor compiles (or loads) its kernels (their types do not depend on the configuration);
-replaying a few seconds of a simulator .tlog compiles the fast log path's (fdi_service.ingest).
+replaying a few seconds of a simulator .tlog compiles the fast log path's (fdi_service.ingest);
+the Monte Carlo's plain OKF (``plain_okf``) is compiled on two steps of zeros.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from __future__ import annotations
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from fdi_service.estimation import kernels
 
@@ -25,9 +28,19 @@ def warm(airframe: str = "zagi") -> float:
     from fdi_service.model import load_model
 
     started = time.perf_counter()
-    BatchSupervisor(load_model(airframe))
+    model = load_model(airframe)
+    BatchSupervisor(model)
+    warm_plain_okf(model)
     warm_log_path()
     return time.perf_counter() - started
+
+
+def warm_plain_okf(model) -> None:
+    """Two steps of one run of the plain OKF (``evaluate``'s yardstick for the RMSE)."""
+    from fdi_service.estimation.plain_okf import plain_okf_estimates
+
+    z, u = np.zeros((2, 1, model.n_measurements)), np.zeros((2, 1, model.n_inputs))
+    plain_okf_estimates(z, u, model.A, model.B, model.H, model.R, model.process_noise)
 
 
 def warm_log_path() -> None:

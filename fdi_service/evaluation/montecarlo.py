@@ -15,6 +15,7 @@ import numpy as np
 
 from fdi_service.estimation import BatchSupervisor, SupervisorConfig
 from fdi_service.estimation.kalman import predict_covariance, predict_state, update
+from fdi_service.estimation.plain_okf import plain_okf_estimates
 from fdi_service.estimation.transitions import ALARMS, DIAGNOSES
 from fdi_service.evaluation.flights import (
     ACTUATOR_KINDS,
@@ -49,7 +50,9 @@ class RunScore:
 
 
 def nominal_filter_estimates(model: LinearModel, flights: Flights) -> np.ndarray:
-    """The plain OKF over the same data, for the RMSE comparison (no detection, no switch)."""
+    """The plain OKF over the same data, for the RMSE comparison (no detection, no switch).
+
+    The numpy reference of ``plain_okf.plain_okf_estimates``, which the chunks use."""
     steps, runs, _ = flights.measurement.shape
     x = np.zeros((runs, model.n_states))
     P = np.tile(np.eye(model.n_states), (runs, 1, 1))
@@ -66,6 +69,14 @@ def nominal_filter_estimates(model: LinearModel, flights: Flights) -> np.ndarray
         x, P = result.x, result.P
         out[j] = x
     return out
+
+
+def compiled_nominal_filter_estimates(model: LinearModel, flights: Flights) -> np.ndarray:
+    """``nominal_filter_estimates``, compiled (``plain_okf``): the same numbers to rounding."""
+    return plain_okf_estimates(
+        flights.measurement, flights.command, model.A, model.B, model.H, model.R,
+        model.process_noise,
+    )  # fmt: skip
 
 
 def monitor(model: LinearModel, config: SupervisorConfig, flights: Flights) -> tuple:
@@ -147,7 +158,7 @@ def evaluate_chunk(
     flights = fly(model, plan, steps, rng)
     config = SupervisorConfig.from_config(MODES[mode])
     estimates, events = monitor(model, config, flights)
-    okf = nominal_filter_estimates(model, flights)
+    okf = compiled_nominal_filter_estimates(model, flights)
     return score_runs(model, plan, flights, estimates, events, okf)
 
 

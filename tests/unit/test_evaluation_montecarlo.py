@@ -3,15 +3,24 @@
 from __future__ import annotations
 
 import json
+from dataclasses import astuple
 
 import numpy as np
 import pytest
 
 from fdi_service.cli import main
 from fdi_service.estimation import SupervisorConfig
-from fdi_service.evaluation.flights import ACTUATOR_KINDS, SENSOR_KINDS, FaultPlan, fly, paper_plan
+from fdi_service.evaluation.flights import (
+    ACTUATOR_KINDS,
+    SENSOR_KINDS,
+    FaultPlan,
+    Flights,
+    fly,
+    paper_plan,
+)
 from fdi_service.evaluation.montecarlo import (
     MODES,
+    compiled_nominal_filter_estimates,
     evaluate,
     monitor,
     nominal_filter_estimates,
@@ -103,6 +112,28 @@ def test_scoring_counts_detection_isolation_and_false_alarms(model):
     assert summary["detection_rate"] == 1.0
     assert summary["isolation_accuracy"] == 1.0
     assert summary["false_alarms_per_flight_hour"] == 0.0
+
+
+def test_compiled_plain_okf_equals_the_numpy_reference(model):
+    """Runs that keep every channel share one covariance in the kernel; runs that lose some
+    (a dropout, an infinite value, a missing first measurement) carry their own."""
+    rows = [(None, False, 0, 0, 0, 0), ("bias", False, 3, 0.1, 40, 80)]
+    rows += [("dropout", False, 4, 0.0, 50, 90), ("dropout", False, 0, 0.0, 0, 30)]
+    rows += [("stuck", False, 2, 0.0, 60, 100), ("loe", True, 0, 0.3, 20, 120)]
+    flights = fly(model, plan_of(rows), 150, np.random.default_rng(6))
+    flights.measurement[70:75, 1, [1, 5]] = np.inf
+    want = nominal_filter_estimates(model, flights)
+    got = compiled_nominal_filter_estimates(model, flights)
+    assert np.isnan(flights.measurement[0, 3]).any()  # the run that starts without channel u
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    for run in (0, 2):  # a run alone gets what it gets in the batch, shared or not
+        alone = Flights(*(values[:, run : run + 1] for values in astuple(flights)))
+        np.testing.assert_allclose(
+            compiled_nominal_filter_estimates(model, alone)[:, 0],
+            got[:, run],
+            rtol=1e-12,
+            atol=1e-15,
+        )
 
 
 def test_paper_detector_false_alarms_about_alpha_per_step(model):
