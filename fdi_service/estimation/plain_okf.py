@@ -20,6 +20,7 @@ from fdi_service.estimation.step_kernels import (
     _matmul_t,
     _matvec,
     _solve_spd,
+    is_identity,
     masked_rows,
     sandwich,
 )
@@ -44,10 +45,15 @@ def gain_and_covariance(P_prior, H, R, gain, P):
     Cholesky), into ``gain``, and P(j/j) in Joseph form (I - K H) P (I - K H)^T + K R K^T,
     symmetrised, into ``P`` (which may not be ``P_prior``)."""
     n, N = P_prior.shape[0], H.shape[0]
+    direct = is_identity(H)  # H = I: P H^T, H P H^T and K H are copies
     PHt = np.empty((n, N))
-    _matmul_t(P_prior, H, PHt)
     S = np.empty((N, N))
-    _matmul(H, PHt, S)
+    if direct:
+        PHt[:] = P_prior
+        S[:] = P_prior
+    else:
+        _matmul_t(P_prior, H, PHt)
+        _matmul(H, PHt, S)
     for i in range(N):
         for j in range(N):
             S[i, j] += R[i, j]
@@ -59,7 +65,10 @@ def gain_and_covariance(P_prior, H, R, gain, P):
         for j in range(N):
             gain[i, j] = solution[j, i]
     KH = np.empty((n, n))
-    _matmul(gain, H, KH)
+    if direct:
+        KH[:] = gain
+    else:
+        _matmul(gain, H, KH)
     I_KH = np.eye(n) - KH
     joseph = np.empty((n, n))
     noise = np.empty((n, n))

@@ -52,9 +52,50 @@ def _matmul_t(X, Y, out):
     _matmul(X, np.ascontiguousarray(Y.T), out)
 
 
+@njit(cache=True)
+def is_identity(M):
+    """M is exactly the identity: H on an airframe that measures its states directly (the
+    ZAGI's), whose products need no arithmetic."""
+    rows, columns = M.shape
+    if rows != columns:
+        return False
+    for i in range(rows):
+        for j in range(columns):
+            if M[i, j] != (1.0 if i == j else 0.0):
+                return False
+    return True
+
+
+@njit(cache=True)
+def is_diagonal(M):
+    """M is square with exact zeros off the diagonal (R, and eq. 11's S* R, when the sensors'
+    noises are independent)."""
+    rows, columns = M.shape
+    if rows != columns:
+        return False
+    for i in range(rows):
+        for j in range(columns):
+            if i != j and M[i, j] != 0.0:
+                return False
+    return True
+
+
 @njit(cache=True, fastmath=SUMS)
 def sandwich(X, P, out):
-    """X P X^T."""
+    """X P X^T. The products with exact zeros are left out, which changes no number (to the
+    order of the sums): X = I gives P itself (H P H^T on the ZAGI), and a diagonal P (R in
+    K R K^T of the Joseph form) the sum over its diagonal, one triangle of a symmetric result."""
+    if is_identity(X):
+        out[:] = P
+        return
+    if is_diagonal(P):
+        for i in range(X.shape[0]):
+            for j in range(i + 1):
+                total = 0.0
+                for k in range(P.shape[0]):
+                    total += X[i, k] * P[k, k] * X[j, k]
+                out[i, j] = out[j, i] = total
+        return
     XP = np.empty((X.shape[0], P.shape[1]))
     _matmul(X, P, XP)
     _matmul_t(XP, X, out)
@@ -118,18 +159,31 @@ def window_statistic(nqi_window, dof_window, widths, tables):
 
 @njit(cache=True, fastmath=SUMS)
 def _window_covariance(values, present, out, counts):
-    """Eq. 6 for one filter: (1/M) sum Delta Delta^T over the samples that had both channels."""
+    """Eq. 6 for one filter: (1/M) sum Delta Delta^T over the samples that had both channels.
+    One triangle is summed and mirrored (the same products in the same order), and the counts
+    are M throughout when every sample had every channel."""
     M, N = values.shape
     out[:] = 0.0
-    counts[:] = 0.0
+    complete = True
     for k in range(M):
         for i in range(N):
-            for j in range(N):
+            complete = complete and present[k, i]
+    if complete:
+        counts[:] = M
+    else:
+        counts[:] = 0.0
+        for k in range(M):
+            for i in range(N):
+                for j in range(N):
+                    counts[i, j] += 1.0 if present[k, i] and present[k, j] else 0.0
+    for k in range(M):
+        for i in range(N):
+            for j in range(i + 1):
                 out[i, j] += values[k, i] * values[k, j]
-                counts[i, j] += 1.0 if present[k, i] and present[k, j] else 0.0
     for i in range(N):
-        for j in range(N):
+        for j in range(i + 1):
             out[i, j] /= max(counts[i, j], 1.0)
+            out[j, i] = out[i, j]
 
 
 @njit(cache=True)
@@ -200,15 +254,23 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
     """Eqs. 1-4, Joseph form, as ``kalman.update`` (a missing channel: zero in z, a zero row in
     H and an identity block in R); returns |K Delta|^2 (eq. 21) and the NQI (eq. 18)."""
     n, N = x_prior.shape[0], H.shape[0]
+    direct = is_identity(H)  # H = I: H x, P H^T, H P H^T and K H are copies (see ``sandwich``)
     for i in range(N):
         predicted = 0.0
-        for k in range(n):
-            predicted += H[i, k] * x_prior[k]
+        if direct:
+            predicted = x_prior[i]
+        else:
+            for k in range(n):
+                predicted += H[i, k] * x_prior[k]
         innovation[i] = z[i] - predicted
     PHt = np.empty((n, N))
-    _matmul_t(P_prior, H, PHt)
     S = np.empty((N, N))
-    _matmul(H, PHt, S)
+    if direct:
+        PHt[:] = P_prior
+        S[:] = P_prior
+    else:
+        _matmul_t(P_prior, H, PHt)
+        _matmul(H, PHt, S)
     for i in range(N):
         for j in range(N):
             S[i, j] += R[i, j]
@@ -235,7 +297,10 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
         x[i] = x_prior[i] + correction
         correction_sq += correction * correction
     KH = np.empty((n, n))
-    _matmul(gain, H, KH)
+    if direct:
+        KH[:] = gain
+    else:
+        _matmul(gain, H, KH)
     I_KH = np.eye(n) - KH
     joseph = np.empty((n, n))
     noise = np.empty((n, n))
@@ -291,7 +356,10 @@ def adaptive_pair(
     for i in range(N):
         enough = enough or counts[AKF, i, i] > 0
     left = np.empty((n, N))
-    _matmul(H_pinv, excess, left)
+    if is_identity(H_pinv):
+        left[:] = excess
+    else:
+        _matmul(H_pinv, excess, left)
     for i in range(n):  # eqs. 13-16: phi*_i = max(1, [H^+ (...) (D H^T)^+]_ii)
         diagonal = 0.0
         for k in range(N):

@@ -4,17 +4,27 @@ modes, events and event steps; numbers to 1e-9)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from _random_models import random_model
 
 from fdi_service.estimation import Supervisor, SupervisorConfig
 from fdi_service.estimation.detection import WindowedSum
-from fdi_service.estimation.step_kernels import adaptive_pair, steady_okf, window_statistic
+from fdi_service.estimation.step_kernels import (
+    adaptive_pair,
+    is_diagonal,
+    is_identity,
+    sandwich,
+    steady_okf,
+    window_statistic,
+)
 from fdi_service.estimation.supervisor import BatchSupervisor
 from fdi_service.evaluation.flights import fly
 from fdi_service.evaluation.reproduction import STEPS, scenario_plan
 from fdi_service.model import load_model
+from fdi_service.model.linear_model import LinearModel
 
 TOL = {"rtol": 1e-9, "atol": 1e-12}
 
@@ -61,17 +71,42 @@ def test_window_statistic_kernel_equals_the_numpy_reference(seed):
         assert got[2] == width[r]
 
 
-@pytest.mark.parametrize("seed", range(6))
+def direct_model(rng: np.random.Generator) -> LinearModel:
+    """A random model whose H is I (every state measured, as on the ZAGI) and whose sensor
+    noises are correlated (R not diagonal): the kernels' shortcuts for H = I, not for R."""
+    model = random_model(rng)
+    n = model.n_states
+    return replace(model, H=np.eye(n), R=spd(rng, n) * 1e-2, measurement_names=model.state_names)
+
+
+def test_sandwich_shortcuts_give_the_full_product():
+    rng = np.random.default_rng(7)
+    X, full = rng.normal(size=(5, 4)), spd(rng, 4)
+    diagonal, out = np.diag(rng.uniform(0.1, 2, 4)), np.empty((5, 5))
+    for P in (full, diagonal):
+        sandwich(X, P, out)
+        np.testing.assert_allclose(out, X @ P @ X.T, rtol=1e-12, atol=1e-14)
+    square = np.empty((4, 4))
+    sandwich(np.eye(4), full, square)
+    np.testing.assert_array_equal(square, full)
+    assert is_identity(np.eye(3)) and not is_identity(np.eye(3)[:2])
+    assert not is_identity(np.eye(3) + 1e-300) and is_diagonal(diagonal)
+    assert not is_diagonal(full) and not is_diagonal(X)
+
+
+@pytest.mark.parametrize("seed", range(9))
 def test_adaptive_pair_kernel_equals_the_numpy_reference(seed):
     rng = np.random.default_rng(seed)
-    model = random_model(rng)
+    model = random_model(rng) if seed < 6 else direct_model(rng)
     n, N = model.n_states, model.n_measurements
     reference = BatchSupervisor(model, runs=2, compiled=False)
     pair = reference.pair
     pair.x[:] = rng.normal(size=pair.x.shape)
     pair.P[:] = [[spd(rng, n) * 1e-2 for _ in range(2)] for _ in range(2)]
     pair.windows.values[:] = rng.normal(size=pair.windows.values.shape) * rng.uniform(0.1, 3)
+    # some samples without some channels; from seed 3 on, a complete window for run 0
     pair.windows.present[:] = rng.random(pair.windows.present.shape) < 0.8
+    pair.windows.present[0] |= seed >= 3
     compiled = {name: getattr(pair, name).copy() for name in ("x", "P", "scale", "fading")}
     values, present = pair.windows.values.copy(), pair.windows.present.copy()
     innovation, correction_sq = np.zeros((2, 2, N)), np.zeros((2, 2))
