@@ -19,9 +19,12 @@ from fdi_service.estimation.step_kernels import (
     _matmul,
     _matmul_t,
     _matvec,
+    _picked_times,
     _solve_spd,
-    is_identity,
+    _times_picked,
+    _times_picked_t,
     masked_rows,
+    picked_states,
     sandwich,
 )
 
@@ -45,12 +48,13 @@ def gain_and_covariance(P_prior, H, R, gain, P):
     Cholesky), into ``gain``, and P(j/j) in Joseph form (I - K H) P (I - K H)^T + K R K^T,
     symmetrised, into ``P`` (which may not be ``P_prior``)."""
     n, N = P_prior.shape[0], H.shape[0]
-    direct = is_identity(H)  # H = I: P H^T, H P H^T and K H are copies
+    columns = np.empty(N, dtype=np.int64)
+    picks = picked_states(H, columns)  # then P H^T, H P H^T and K H are copies
     PHt = np.empty((n, N))
     S = np.empty((N, N))
-    if direct:
-        PHt[:] = P_prior
-        S[:] = P_prior
+    if picks:
+        _times_picked_t(P_prior, columns, PHt)
+        _picked_times(columns, PHt, S)
     else:
         _matmul_t(P_prior, H, PHt)
         _matmul(H, PHt, S)
@@ -65,8 +69,8 @@ def gain_and_covariance(P_prior, H, R, gain, P):
         for j in range(N):
             gain[i, j] = solution[j, i]
     KH = np.empty((n, n))
-    if direct:
-        KH[:] = gain
+    if picks:
+        _times_picked(gain, columns, KH)
     else:
         _matmul(gain, H, KH)
     I_KH = np.eye(n) - KH

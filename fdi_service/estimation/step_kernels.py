@@ -80,6 +80,50 @@ def is_diagonal(M):
     return True
 
 
+@njit(cache=True)
+def picked_states(H, columns):
+    """Whether H only picks states: every row zero (a channel left out, ``masked_rows``) or a
+    unit row (a channel that measures one state, as each of the ZAGI's does; the bank's H
+    padded with zero columns). Writes columns[i], the state row i picks (-1: none). Products
+    with such an H are copies of entries, without arithmetic (the same numbers)."""
+    for i in range(H.shape[0]):
+        columns[i] = -1
+        for j in range(H.shape[1]):
+            h = H[i, j]
+            if h == 0.0:
+                continue
+            if h != 1.0 or columns[i] >= 0:
+                return False
+            columns[i] = j
+    return True
+
+
+@njit(cache=True)
+def _times_picked_t(M, columns, out):
+    """out = M H^T for the H that picks ``columns``."""
+    for a in range(M.shape[0]):
+        for i in range(columns.shape[0]):
+            out[a, i] = M[a, columns[i]] if columns[i] >= 0 else 0.0
+
+
+@njit(cache=True)
+def _picked_times(columns, M, out):
+    """out = H M for the H that picks ``columns``."""
+    for i in range(columns.shape[0]):
+        for b in range(M.shape[1]):
+            out[i, b] = M[columns[i], b] if columns[i] >= 0 else 0.0
+
+
+@njit(cache=True)
+def _times_picked(M, columns, out):
+    """out = M H for the H that picks ``columns`` (rows picking the same state add up)."""
+    out[:] = 0.0
+    for i in range(columns.shape[0]):
+        if columns[i] >= 0:
+            for a in range(M.shape[0]):
+                out[a, columns[i]] += M[a, i]
+
+
 @njit(cache=True, fastmath=SUMS)
 def sandwich(X, P, out):
     """X P X^T. The products with exact zeros are left out, which changes no number (to the
@@ -254,20 +298,21 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
     """Eqs. 1-4, Joseph form, as ``kalman.update`` (a missing channel: zero in z, a zero row in
     H and an identity block in R); returns |K Delta|^2 (eq. 21) and the NQI (eq. 18)."""
     n, N = x_prior.shape[0], H.shape[0]
-    direct = is_identity(H)  # H = I: H x, P H^T, H P H^T and K H are copies (see ``sandwich``)
+    columns = np.empty(N, dtype=np.int64)
+    picks = picked_states(H, columns)  # then H x, P H^T, H P H^T and K H are copies
     for i in range(N):
         predicted = 0.0
-        if direct:
-            predicted = x_prior[i]
+        if picks:
+            predicted = x_prior[columns[i]] if columns[i] >= 0 else 0.0
         else:
             for k in range(n):
                 predicted += H[i, k] * x_prior[k]
         innovation[i] = z[i] - predicted
     PHt = np.empty((n, N))
     S = np.empty((N, N))
-    if direct:
-        PHt[:] = P_prior
-        S[:] = P_prior
+    if picks:
+        _times_picked_t(P_prior, columns, PHt)
+        _picked_times(columns, PHt, S)
     else:
         _matmul_t(P_prior, H, PHt)
         _matmul(H, PHt, S)
@@ -297,8 +342,8 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
         x[i] = x_prior[i] + correction
         correction_sq += correction * correction
     KH = np.empty((n, n))
-    if direct:
-        KH[:] = gain
+    if picks:
+        _times_picked(gain, columns, KH)
     else:
         _matmul(gain, H, KH)
     I_KH = np.eye(n) - KH

@@ -10,14 +10,17 @@ import numpy as np
 import pytest
 from _random_models import random_model
 
-from fdi_service.estimation import Supervisor, SupervisorConfig
+from fdi_service.estimation import Supervisor, SupervisorConfig, kalman
 from fdi_service.estimation.detection import WindowedSum
 from fdi_service.estimation.step_kernels import (
     adaptive_pair,
     is_diagonal,
     is_identity,
+    masked_rows,
+    picked_states,
     sandwich,
     steady_okf,
+    update,
     window_statistic,
 )
 from fdi_service.estimation.supervisor import BatchSupervisor
@@ -92,6 +95,34 @@ def test_sandwich_shortcuts_give_the_full_product():
     assert is_identity(np.eye(3)) and not is_identity(np.eye(3)[:2])
     assert not is_identity(np.eye(3) + 1e-300) and is_diagonal(diagonal)
     assert not is_diagonal(full) and not is_diagonal(X)
+
+
+@pytest.mark.parametrize("H_kind", ["general", "picking", "identity"])
+def test_update_kernel_equals_the_numpy_reference(H_kind):
+    """``update`` against ``kalman.update``, with a missing channel; a picking H (unit and zero
+    rows, two channels on one state) takes the copies instead of the products."""
+    rng = np.random.default_rng(11)
+    n = 5
+    H = {
+        "general": rng.normal(size=(4, n)),
+        "picking": np.eye(n)[[2, 0, 2, 4]] * np.array([[1.0], [0.0], [1.0], [1.0]]),
+        "identity": np.eye(n),
+    }[H_kind]
+    N = H.shape[0]
+    columns = np.empty(N, dtype=np.int64)
+    assert picked_states(H, columns) == (H_kind != "general")
+    R, P_prior = spd(rng, N) * 1e-2, spd(rng, n) * 1e-1
+    x_prior, z = rng.normal(size=n), rng.normal(size=N)
+    mask = np.ones(N, dtype=bool)
+    mask[N - 1] = False
+    want = kalman.update(x_prior, P_prior, z, mask, H, R)
+    Hm, Rm, zm = np.empty_like(H), np.empty_like(R), np.empty(N)
+    masked_rows(H, R, z, mask, Hm, Rm, zm)
+    x, P, innovation = np.empty(n), np.empty((n, n)), np.empty(N)
+    correction_sq, nqi = update(x_prior, P_prior, zm, Hm, Rm, x, P, innovation)
+    for got, reference in ((x, want.x), (P, want.P), (innovation, want.innovation)):
+        np.testing.assert_allclose(got, reference, **TOL)
+    np.testing.assert_allclose([nqi, correction_sq], [want.nqi, want.correction @ want.correction])
 
 
 @pytest.mark.parametrize("seed", range(9))
