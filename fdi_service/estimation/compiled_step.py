@@ -1,8 +1,12 @@
 """The shell of the compiled steady step: hands the supervisor's arrays to
 ``step_kernels.steady_step`` and builds the light single-run result.
 
-The arrays are looked up at every call rather than kept: the numpy paths replace some of them
-(``reset``, the screens, the inputs' record), and a stale reference would step a copy.
+The arrays a kernel takes are looked up once and kept (``KernelArguments``): the next steady
+step hands the same tuple again (looking up some 70 arrays cost about 2.5 us a call). Some
+numpy paths replace arrays rather than write into them (``reset``, the quiet step, the inputs'
+record), and a stale reference would step a copy, so ``reset`` and the general step forget the
+tuples. The work numpy does for the runs a kernel flags (alarm, decision, clearing) writes in
+place; the tests check after every step that the kept tuples are the supervisor's arrays.
 """
 
 from __future__ import annotations
@@ -91,14 +95,25 @@ def steady_runs(s: BatchSupervisor, z: np.ndarray, u: np.ndarray) -> np.ndarray:
     )  # fmt: skip
 
 
-def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
-    """One call of the fused kernel: over every run, checked first (-1 when one of them is not
-    in the steady case, nothing done), or over ``runs`` known to be."""
+@dataclass
+class KernelArguments:
+    """The state and constants each kernel takes, after its per-step arguments, once looked
+    up (``steady_arguments``, ``isolating_arguments``); None until needed or after ``forget``."""
+
+    steady: tuple | None = None
+    isolating: tuple | None = None
+
+    def forget(self) -> None:
+        """A numpy path may have replaced arrays: look them up again at the next call."""
+        self.steady = self.isolating = None
+
+
+def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
+    """What ``steady_step`` takes after runs, check, screened, z and u."""
     cfg, okf, pair, verdict, glr = s.config, s.okf, s.pair, s.verdict, s.glr
     history, inputs = s.history, s.inputs
-    return steady_step(
-        s.everyone if runs is None else runs, runs is None, screened(s),
-        z, u, cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window,
+    return (
+        cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window,
         c.matrices, c.has_noise, s.fixed.std, s.fixed.P, s.fixed.P_scale,
         *c.detector, s.detector.nqi, s.detector.dof,
         c.glr_threshold, glr.correlation if glr else c.no_glr, glr.age if glr else s.scratch_age,
@@ -116,11 +131,10 @@ def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
     )  # fmt: skip
 
 
-def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:
-    """The isolating ``runs`` of a steady step (``bank_kernels.isolating_step``)."""
+def isolating_arguments(s: BatchSupervisor, c: Constants) -> tuple:
+    """What ``isolating_step`` takes after j, m, the isolation mode, runs, z and u."""
     okf, pair, history, inputs, iso = s.okf, s.pair, s.history, s.inputs, s.iso
-    isolating_step(
-        j, s.config.isolation_steps, s.config.isolation != "paper", runs, z, u,
+    return (
         c.matrices, c.has_noise, s.fixed.P, s.fixed.P_scale,
         s.mode, s.verdict.age, okf.x, okf.P, okf.steady, okf.innovation, okf.whitened, okf.nqi,
         okf.dof, okf.fast_path,
@@ -134,6 +148,27 @@ def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z,
         *c.bank, s.steady_x_before, s.steady_P_before, s.steady_flags, s.fixed.std,
         *s.steady_active,
     )  # fmt: skip
+
+
+def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
+    """One call of the fused kernel: over every run, checked first (-1 when one of them is not
+    in the steady case, nothing done), or over ``runs`` known to be."""
+    arguments = s.kernel_arguments
+    if arguments.steady is None:
+        arguments.steady = steady_arguments(s, c)
+    chosen = s.everyone if runs is None else runs
+    return steady_step(chosen, runs is None, screened(s), z, u, *arguments.steady)
+
+
+def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:
+    """The isolating ``runs`` of a steady step (``bank_kernels.isolating_step``)."""
+    arguments = s.kernel_arguments
+    if arguments.isolating is None:
+        arguments.isolating = isolating_arguments(s, c)
+    cfg = s.config
+    isolating_step(
+        j, cfg.isolation_steps, cfg.isolation != "paper", runs, z, u, *arguments.isolating
+    )
 
 
 def _optional(value: float) -> float | None:

@@ -31,6 +31,7 @@ from fdi_service.estimation.adaptation import (
 )
 from fdi_service.estimation.compiled_step import (
     Constants,
+    KernelArguments,
     run_isolating,
     run_steady,
     steady_result,
@@ -144,6 +145,7 @@ class BatchSupervisor:
         R, n, N, p = self.runs, self.model.n_states, self.model.n_measurements, self.model.n_inputs
         cfg = self.config
         self.j = 0
+        self.kernel_arguments = KernelArguments()  # the arrays below are all new
         if getattr(self, "mode", None) is None:
             self.mode = np.full(R, NOMINAL, dtype=np.int8)
         fire(self.mode, slice(None), "restart")  # every run back to NOMINAL
@@ -252,6 +254,7 @@ class BatchSupervisor:
         ``done`` (indices) by the compiled kernel this step, whose ``events`` it adds to."""
         j = self.j
         self.j += 1
+        self.kernel_arguments.forget()  # the numpy step replaces some arrays (quiet, inputs)
         if done is None and self._quiet(z, u):
             self.inputs.observe(u)
             self.input_var = self.input_noise = None

@@ -11,6 +11,7 @@ import pytest
 from _random_models import random_model
 
 from fdi_service.estimation import Supervisor, SupervisorConfig, kalman
+from fdi_service.estimation.compiled_step import isolating_arguments, steady_arguments
 from fdi_service.estimation.detection import WindowedSum
 from fdi_service.estimation.step_kernels import (
     adaptive_pair,
@@ -158,6 +159,16 @@ def test_adaptive_pair_kernel_equals_the_numpy_reference(seed):
     np.testing.assert_array_equal(present, pair.windows.present)
 
 
+def assert_arguments_current(supervisor: BatchSupervisor) -> None:
+    """The argument tuples the kernels keep between steps are the supervisor's arrays now, not
+    ones a numpy path has since replaced."""
+    kept, constants = supervisor.kernel_arguments, supervisor.constants
+    for cached, lookup in ((kept.steady, steady_arguments), (kept.isolating, isolating_arguments)):
+        if cached is not None:
+            fresh = lookup(supervisor, constants)
+            assert all(a is b for a, b in zip(cached, fresh, strict=True))
+
+
 def outcome(result) -> tuple:
     """What must not change: the decisions and the steps they are taken at."""
     events = tuple((e.type, e.step, e.fault_class, e.channel) for e in result.events)
@@ -172,11 +183,13 @@ def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
     settings = {} if mode == "default" else {"detector": "paper", "isolation": "paper"}
     config = SupervisorConfig.from_config(settings)
     compiled, numpy_only = Supervisor(model, config), Supervisor(model, config, compiled=False)
-    modes = set()
+    modes, kept = set(), 0
     for j in range(STEPS):
         u = flights.command[j - 1, 0] if j else np.zeros(model.n_inputs)
         got, want = (s.step(flights.measurement[j, 0], u) for s in (compiled, numpy_only))
         assert outcome(got) == outcome(want), j
+        assert_arguments_current(compiled._batch)
+        kept += compiled._batch.kernel_arguments.steady is not None
         modes.add(got.mode)
         for name in ("estimate", "innovation", "scale_factors", "fading_factors"):
             np.testing.assert_allclose(getattr(got, name), getattr(want, name), **TOL)
@@ -186,6 +199,7 @@ def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
             a, b = getattr(got, name), getattr(want, name)
             assert (a is None) == (b is None) and (a is None or np.isclose(a, b, **TOL)), name
     assert len(modes) >= 3  # nominal, isolating and a fault were all stepped
+    assert kept > STEPS // 2  # most steps handed the kernel the tuple it kept
 
 
 def test_compiled_batch_equals_the_numpy_batch_on_random_faults():
@@ -200,6 +214,7 @@ def test_compiled_batch_equals_the_numpy_batch_on_random_faults():
     for j in range(steps):
         u = flights.command[j - 1] if j else np.zeros_like(flights.command[0])
         got, want = (s.step(flights.measurement[j], u) for s in (compiled, numpy_only))
+        assert_arguments_current(compiled)
         np.testing.assert_array_equal(got.mode, want.mode)
         np.testing.assert_array_equal(got.channel, want.channel)
         # the same events; their order across runs may differ (compiled runs come first)
