@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 class Constants:
     """What the kernel needs of the model and the tests, in the shapes it takes."""
 
-    matrices: np.ndarray  # A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv, zero-padded
+    matrices: np.ndarray  # A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv, flat, C order
     has_noise: np.ndarray  # (n,) states with process noise (eq. 16 fades only those)
     detector: tuple[np.ndarray, np.ndarray]  # widths, inf-padded chi-square tables
     clearing: tuple[np.ndarray, np.ndarray]
@@ -47,12 +47,8 @@ class Constants:
         noise = np.diag(fixed.D)
         matrices = (model.A, model.B, model.H, fixed.K, fixed.S_inv, fixed.D, model.R)
         matrices += (fixed.R_pinv, fixed.H_pinv, fixed.DHt_pinv)
-        size = max(model.n_states, model.n_measurements, model.n_inputs)
-        stack = np.zeros((len(matrices), size, size))
-        for index, matrix in enumerate(matrices):
-            stack[index, : matrix.shape[0], : matrix.shape[1]] = matrix
         return cls(
-            matrices=stack,
+            matrices=np.concatenate([np.ravel(matrix, order="C") for matrix in matrices]),
             has_noise=noise > 1e-15 * max(float(noise.max()), 1e-300),
             detector=padded_tables(supervisor.detector),
             clearing=padded_tables(supervisor.clearing),

@@ -59,14 +59,19 @@ def glr_run(correlation, age, whitened, signature, inverse_information):
     onset age) of the largest c_a^2 / d_a."""
     hypotheses, length = correlation.shape
     channels = whitened.shape[0]
+    # the projections first, channel by channel over every row: each row's sum runs in the
+    # same order as a row-by-row dot product (the same numbers), but the rows' sums no longer
+    # wait on one another
+    projection = np.zeros(hypotheses * length)
+    for i in range(channels):
+        w = whitened[i]
+        for row in range(hypotheses * length):
+            projection[row] += w * signature[row, i]
     best, best_index = -1.0, 0
     for h in range(hypotheses):
         for a in range(length - 1, -1, -1):  # oldest first: c[a - 1] is still last step's
             row = h * length + a
-            projection = 0.0
-            for i in range(channels):
-                projection += whitened[i] * signature[row, i]
-            c = projection if a == 0 else correlation[h, a - 1] + projection
+            c = projection[row] if a == 0 else correlation[h, a - 1] + projection[row]
             correlation[h, a] = c
             stat = c * c * inverse_information[h, a] if a < age else 0.0
             if stat > best or (stat == best and row < best_index):

@@ -437,16 +437,28 @@ ALARM, CLEARED, LEFT_ISOLATING, DECIDED = 1, 2, 3, 4
 
 
 @njit(cache=True)
+def _slab(matrices, start, rows, columns):
+    """The C-contiguous (rows, columns) view of ``matrices`` from ``start``, and its end."""
+    end = start + rows * columns
+    return matrices[start:end].reshape((rows, columns)), end
+
+
+@njit(cache=True)
 def unstack(matrices, x, z, u):
-    """A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv: views of the zero-padded stack."""
+    """A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv: views of the flat buffer that holds
+    them one after the other, each in C order (``compiled_step.Constants``), without copies."""
     n, N, p = x.shape[1], z.shape[1], u.shape[1]
-    c = np.ascontiguousarray  # contiguous rows vectorise
-    return (
-        c(matrices[0, :n, :n]), c(matrices[1, :n, :p]), c(matrices[2, :N, :n]),
-        c(matrices[3, :n, :N]), c(matrices[4, :N, :N]), c(matrices[5, :n, :n]),
-        c(matrices[6, :N, :N]), c(matrices[7, :N, :N]), c(matrices[8, :n, :N]),
-        c(matrices[9, :N, :n]),
-    )  # fmt: skip
+    A, at = _slab(matrices, 0, n, n)
+    B, at = _slab(matrices, at, n, p)
+    H, at = _slab(matrices, at, N, n)
+    K, at = _slab(matrices, at, n, N)
+    S_inv, at = _slab(matrices, at, N, N)
+    D, at = _slab(matrices, at, n, n)
+    R, at = _slab(matrices, at, N, N)
+    R_pinv, at = _slab(matrices, at, N, N)
+    H_pinv, at = _slab(matrices, at, n, N)
+    DHt_pinv, _ = _slab(matrices, at, N, n)
+    return A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv
 
 
 @njit(cache=True)
@@ -624,7 +636,7 @@ def steady_step(
         the active filter's estimate for the clearing test, and the RKF/AKF pair (eqs. 6-17).
         Every run then joins the history, except one that raised an alarm (flags ALARM): the shell
         starts its isolation from the history before this step. A cleared run is flagged CLEARED.
-        ``matrices`` stacks A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (zero-padded). The
+        ``matrices`` holds A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (``unstack``). The
         active filter's estimate, its std and innovation go to ``active_*`` (for the result; the
         OKF's std is the fixed point's, ``steady_std``). Returns the number of flagged runs, or -1
         (nothing touched) when a run checked is not in the steady case.
