@@ -9,6 +9,7 @@ input the plant receives while the commanded input (what the monitor sees) stays
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -135,6 +136,12 @@ class Flights:
 
 def excitation_series(steps: int, dt: float, seeds: int) -> np.ndarray:
     """(seeds, steps, inputs) excitation schedules; runs cycle through the seeds."""
+    return _excitation_series(steps, dt, seeds).copy()
+
+
+@functools.lru_cache(maxsize=8)
+def _excitation_series(steps: int, dt: float, seeds: int) -> np.ndarray:
+    """``excitation_series``, kept: the same for every chunk of a Monte Carlo process."""
     duration = steps * dt
     series = np.zeros((seeds, steps, 4))
     for seed in range(seeds):
