@@ -73,7 +73,10 @@ def gain_and_covariance(P_prior, H, R, gain, P):
         _times_picked(gain, columns, KH)
     else:
         _matmul(gain, H, KH)
-    I_KH = np.eye(n) - KH
+    I_KH = KH  # I - K H, in place
+    for i in range(n):
+        for j in range(n):
+            I_KH[i, j] = (1.0 if i == j else 0.0) - KH[i, j]
     joseph = np.empty((n, n))
     noise = np.empty((n, n))
     sandwich(I_KH, P_prior, joseph)

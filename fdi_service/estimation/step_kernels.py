@@ -48,8 +48,13 @@ def _matmul(X, Y, out):
 
 @njit(cache=True, fastmath=SUMS)
 def _matmul_t(X, Y, out):
-    """out = X Y^T."""
-    _matmul(X, np.ascontiguousarray(Y.T), out)
+    """out = X Y^T, as dot products of rows (both contiguous): no transposed copy."""
+    for i in range(X.shape[0]):
+        for j in range(Y.shape[0]):
+            total = 0.0
+            for k in range(X.shape[1]):
+                total += X[i, k] * Y[j, k]
+            out[i, j] = total
 
 
 @njit(cache=True)
@@ -346,7 +351,10 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
         _times_picked(gain, columns, KH)
     else:
         _matmul(gain, H, KH)
-    I_KH = np.eye(n) - KH
+    I_KH = KH  # I - K H, in place
+    for i in range(n):
+        for j in range(n):
+            I_KH[i, j] = (1.0 if i == j else 0.0) - KH[i, j]
     joseph = np.empty((n, n))
     noise = np.empty((n, n))
     sandwich(I_KH, P_prior, joseph)
