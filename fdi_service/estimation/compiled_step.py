@@ -53,7 +53,7 @@ class Constants:
             detector=padded_tables(supervisor.detector),
             clearing=padded_tables(supervisor.clearing),
             glr_threshold=glr.threshold if glr else np.inf,
-            glr_signature=glr.flat_signature if glr else np.zeros((1, model.n_measurements)),
+            glr_signature=glr.channel_signature if glr else np.zeros((model.n_measurements, 1)),
             glr_inverse_information=glr.inverse_information if glr else np.ones((1, 1)),
             no_glr=np.zeros((supervisor.runs, 0, 0)),
             bank=bank_constants(supervisor.bank),

@@ -59,6 +59,7 @@ class BiasGLR:
     def __post_init__(self) -> None:
         flat = self.signature.reshape(-1, self.signature.shape[-1])
         self.flat_signature = np.ascontiguousarray(flat)
+        self.channel_signature = np.ascontiguousarray(flat.T)  # (N, Hyp * L), for the kernel
         self.inverse_information = np.ascontiguousarray(1.0 / self.information)
 
     @classmethod
@@ -97,7 +98,7 @@ class BiasGLR:
             correlation,
             age,
             np.ascontiguousarray(whitened, dtype=float),
-            self.flat_signature,
+            self.channel_signature,
             self.inverse_information,
         )
         if not isinstance(runs, slice):

@@ -37,7 +37,8 @@ def glr_step(correlation, age, whitened, signature, inverse_information):
 
     correlation (R, Hyp, L): c_a of each hypothesis and onset age a + 1, shifted one age and
     added the projection G(a)^T S^-1 Delta(j) of this step's whitened innovation (R, N) on the
-    signature (Hyp * L, N); age (R,) steps since the last reset, incremented. Returns per run
+    signature, stored channel by channel (N, Hyp * L); age (R,) steps since the last reset,
+    incremented. Returns per run
     the largest c_a^2 / d_a over the onsets since the reset, its hypothesis and its onset age
     (ties go to the first in hypothesis-major order, as numpy's argmax).
     """
@@ -59,14 +60,14 @@ def glr_run(correlation, age, whitened, signature, inverse_information):
     onset age) of the largest c_a^2 / d_a."""
     hypotheses, length = correlation.shape
     channels = whitened.shape[0]
-    # the projections first, channel by channel over every row: each row's sum runs in the
-    # same order as a row-by-row dot product (the same numbers), but the rows' sums no longer
-    # wait on one another
+    # the projections first, channel by channel over every row (contiguous): each row's sum
+    # runs in the same order as a row-by-row dot product (the same numbers), but the rows'
+    # sums no longer wait on one another
     projection = np.zeros(hypotheses * length)
     for i in range(channels):
         w = whitened[i]
         for row in range(hypotheses * length):
-            projection[row] += w * signature[row, i]
+            projection[row] += w * signature[i, row]
     best, best_index = -1.0, 0
     for h in range(hypotheses):
         for a in range(length - 1, -1, -1):  # oldest first: c[a - 1] is still last step's
@@ -82,4 +83,4 @@ def glr_run(correlation, age, whitened, signature, inverse_information):
 def warm() -> None:
     """Compile (or load from the cache) every kernel once."""
     age = np.zeros(1, dtype=np.int64)
-    glr_step(np.zeros((1, 1, 2)), age, np.zeros((1, 1)), np.zeros((2, 1)), np.ones((1, 2)))
+    glr_step(np.zeros((1, 1, 2)), age, np.zeros((1, 1)), np.zeros((1, 2)), np.ones((1, 2)))
