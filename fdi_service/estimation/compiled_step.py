@@ -19,7 +19,8 @@ import numpy as np
 from fdi_service.estimation.bank_kernels import isolating_step
 from fdi_service.estimation.detection import WindowedSum
 from fdi_service.estimation.isolation import HypothesisBank
-from fdi_service.estimation.step_kernels import ready_runs, steady_step
+from fdi_service.estimation.kalman import Update
+from fdi_service.estimation.step_kernels import masked_updates, ready_runs, steady_step
 from fdi_service.estimation.transitions import AKF, CLASSES, MODES, RKF
 from fdi_service.estimation.types import StepResult
 
@@ -164,6 +165,38 @@ def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z,
     cfg = s.config
     isolating_step(
         j, cfg.isolation_steps, cfg.isolation != "paper", runs, z, u, *arguments.isolating
+    )
+
+
+def compiled_update(x_prior, P_prior, z, mask, H, R) -> Update:
+    """``kalman.update`` (the same arguments, broadcast over the leading axes) by the compiled
+    kernel ``step_kernels.masked_updates``: what the general step of a compiled supervisor
+    uses for its OKF and RKF/AKF updates. The same numbers to rounding."""
+    n, N = x_prior.shape[-1], z.shape[-1]
+    batch = np.broadcast_shapes(
+        x_prior.shape[:-1], P_prior.shape[:-2], z.shape[:-1], mask.shape[:-1], R.shape[:-2]
+    )
+
+    def rows(values: np.ndarray, tail: tuple[int, ...], dtype=float) -> np.ndarray:
+        spread = np.broadcast_to(np.asarray(values, dtype=dtype), batch + tail)
+        return np.ascontiguousarray(spread).reshape((-1, *tail))
+
+    present = rows(mask, (N,), bool)
+    x, P = np.empty((present.shape[0], n)), np.empty((present.shape[0], n, n))
+    innovation, correction = np.empty((present.shape[0], N)), np.empty((present.shape[0], n))
+    nqi = np.empty(present.shape[0])
+    masked_updates(
+        rows(x_prior, (n,)), rows(P_prior, (n, n)), rows(z, (N,)), present,
+        np.ascontiguousarray(H, dtype=float), rows(R, (N, N)),
+        x, P, innovation, nqi, correction,
+    )  # fmt: skip
+    return Update(
+        x=x.reshape(*batch, n),
+        P=P.reshape(*batch, n, n),
+        innovation=innovation.reshape(*batch, N),
+        nqi=nqi.reshape(batch),
+        dof=np.asarray(mask, dtype=float).sum(axis=-1),  # the mask's shape, as kalman.update
+        correction=correction.reshape(*batch, n),
     )
 
 

@@ -298,10 +298,30 @@ def masked_rows(H, R, z, mask, Hm, Rm, zm):
     return count
 
 
-@njit(cache=True, fastmath=SUMS)
+@njit(cache=True)
 def update(x_prior, P_prior, z, H, R, x, P, innovation):
     """Eqs. 1-4, Joseph form, as ``kalman.update`` (a missing channel: zero in z, a zero row in
     H and an identity block in R); returns |K Delta|^2 (eq. 21) and the NQI (eq. 18)."""
+    correction = np.empty(x_prior.shape[0])
+    return update_into(x_prior, P_prior, z, H, R, x, P, innovation, correction)
+
+
+@njit(cache=True)
+def masked_updates(x_prior, P_prior, z, mask, H, R, x, P, innovation, nqi, correction):
+    """``kalman.update`` over a batch: member b with the channels in mask[b] only (H shared,
+    R (B, N, N)); writes x, P, innovation, nqi and the correction K Delta of each member."""
+    N = z.shape[1]
+    Hm, Rm, zm = np.empty(H.shape), np.empty((N, N)), np.empty(N)
+    for b in range(z.shape[0]):
+        masked_rows(H, R[b], z[b], mask[b], Hm, Rm, zm)
+        _, nqi[b] = update_into(
+            x_prior[b], P_prior[b], zm, Hm, Rm, x[b], P[b], innovation[b], correction[b]
+        )
+
+
+@njit(cache=True, fastmath=SUMS)
+def update_into(x_prior, P_prior, z, H, R, x, P, innovation, correction):
+    """``update``, writing the correction K Delta (eq. 21's vector) into ``correction`` too."""
     n, N = x_prior.shape[0], H.shape[0]
     columns = np.empty(N, dtype=np.int64)
     picks = picked_states(H, columns)  # then H x, P H^T, H P H^T and K H are copies
@@ -341,11 +361,12 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
         nqi += innovation[i] * solution[i, n]
     correction_sq = 0.0
     for i in range(n):
-        correction = 0.0
+        total = 0.0
         for j in range(N):
-            correction += gain[i, j] * innovation[j]
-        x[i] = x_prior[i] + correction
-        correction_sq += correction * correction
+            total += gain[i, j] * innovation[j]
+        correction[i] = total
+        x[i] = x_prior[i] + total
+        correction_sq += total * total
     KH = np.empty((n, n))
     if picks:
         _times_picked(gain, columns, KH)

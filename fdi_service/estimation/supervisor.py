@@ -32,6 +32,7 @@ from fdi_service.estimation.adaptation import (
 from fdi_service.estimation.compiled_step import (
     Constants,
     KernelArguments,
+    compiled_update,
     run_isolating,
     run_steady,
     steady_result,
@@ -100,6 +101,8 @@ class BatchSupervisor:
     ) -> None:
         kernels.warm()  # compile or load them now, not at the first step that needs them
         self.compiled = compiled  # False: numpy only, the oracle the compiled step is tested on
+        # the general step's measurement updates: compiled too, unless numpy only
+        self.update = compiled_update if compiled else update
         self.model = model
         self.config = config or SupervisorConfig.from_config()
         self.config.validate()
@@ -138,6 +141,9 @@ class BatchSupervisor:
         run_steady(self, self.constants, z, u)
         steady_runs(self, z, u)
         run_isolating(self, self.constants, np.zeros(0, dtype=np.int64), 0, z, u)
+        if compiled:  # and the general step's update, on one run without its first channel
+            present = np.arange(N) > 0
+            self.update(self.okf.x[:1], self.okf.P[:1], z[:1], present, model.H, model.R)
 
     # ----------------------------------------------------------------------------- state
     def reset(self) -> None:
@@ -406,7 +412,7 @@ class BatchSupervisor:
             P_prior = predict_covariance(self.okf.P[slow], model.A, self.fixed.D)
             if self.input_noise is not None:
                 P_prior = P_prior + self.input_noise[slow]
-            result = update(x_prior, P_prior, z[~full], present[~full], model.H, model.R)
+            result = self.update(x_prior, P_prior, z[~full], present[~full], model.H, model.R)
             self.okf.x[slow], self.okf.P[slow] = result.x, result.P
             self.okf.nqi[slow], self.okf.dof[slow] = result.nqi, result.dof.astype(int)
             self.okf.innovation[slow] = result.innovation
@@ -614,7 +620,7 @@ class BatchSupervisor:
             ],
             axis=1,
         )
-        result = update(x_prior, P_prior, z[:, None, :], present[:, None, :], model.H, R_eff)
+        result = self.update(x_prior, P_prior, z[:, None, :], present[:, None, :], model.H, R_eff)
         self.pair.x[runs], self.pair.P[runs] = result.x, result.P
         self.pair.innovation[runs] = result.innovation
         self.pair.scale[runs], self.pair.fading[runs] = s_star, phi_star

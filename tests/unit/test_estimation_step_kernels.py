@@ -11,7 +11,11 @@ import pytest
 from _random_models import random_model
 
 from fdi_service.estimation import Supervisor, SupervisorConfig, kalman
-from fdi_service.estimation.compiled_step import isolating_arguments, steady_arguments
+from fdi_service.estimation.compiled_step import (
+    compiled_update,
+    isolating_arguments,
+    steady_arguments,
+)
 from fdi_service.estimation.detection import WindowedSum
 from fdi_service.estimation.step_kernels import (
     adaptive_pair,
@@ -124,6 +128,25 @@ def test_update_kernel_equals_the_numpy_reference(H_kind):
     for got, reference in ((x, want.x), (P, want.P), (innovation, want.innovation)):
         np.testing.assert_allclose(got, reference, **TOL)
     np.testing.assert_allclose([nqi, correction_sq], [want.nqi, want.correction @ want.correction])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_update_equals_kalman_update_with_broadcasting(seed):
+    """The general step's updates: (runs, filters) stacks, one mask per run, R per filter."""
+    rng = np.random.default_rng(seed)
+    model = random_model(rng) if seed < 2 else direct_model(rng)
+    n, N, runs = model.n_states, model.n_measurements, 3
+    x_prior = rng.normal(size=(runs, 2, n))
+    P_prior = np.array([[spd(rng, n) * 1e-2 for _ in range(2)] for _ in range(runs)])
+    z = rng.normal(size=(runs, 1, N))
+    mask = rng.random((runs, 1, N)) < 0.7
+    R = np.stack([model.R * 2.0, model.R], axis=0)  # (2, N, N): one per filter
+    want = kalman.update(x_prior, P_prior, z, mask, model.H, R)
+    got = compiled_update(x_prior, P_prior, z, mask, model.H, R)
+    for name in ("x", "P", "innovation", "nqi", "dof", "correction"):
+        reference = getattr(want, name)
+        assert getattr(got, name).shape == reference.shape, name
+        np.testing.assert_allclose(getattr(got, name), reference, err_msg=name, **TOL)
 
 
 @pytest.mark.parametrize("seed", range(9))
