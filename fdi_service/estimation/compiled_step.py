@@ -178,8 +178,10 @@ def compiled_update(x_prior, P_prior, z, mask, H, R) -> Update:
     )
 
     def rows(values: np.ndarray, tail: tuple[int, ...], dtype=float) -> np.ndarray:
-        spread = np.broadcast_to(np.asarray(values, dtype=dtype), batch + tail)
-        return np.ascontiguousarray(spread).reshape((-1, *tail))
+        values = np.asarray(values, dtype=dtype)
+        if values.shape != batch + tail:
+            values = np.broadcast_to(values, batch + tail)
+        return np.ascontiguousarray(values).reshape((-1, *tail))
 
     present = rows(mask, (N,), bool)
     x, P = np.empty((present.shape[0], n)), np.empty((present.shape[0], n, n))
