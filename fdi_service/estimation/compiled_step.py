@@ -181,7 +181,9 @@ def compiled_update(x_prior, P_prior, z, mask, H, R) -> Update:
         values = np.asarray(values, dtype=dtype)
         if values.shape != batch + tail:
             values = np.broadcast_to(values, batch + tail)
-        return np.ascontiguousarray(values).reshape((-1, *tail))
+        # always writable and C-contiguous: a read-only array (a broadcast of one run) is
+        # another type to numba, a second compiled version to load at the first alarm
+        return np.require(values, requirements=("C", "W")).reshape((-1, *tail))
 
     present = rows(mask, (N,), bool)
     x, P = np.empty((present.shape[0], n)), np.empty((present.shape[0], n, n))

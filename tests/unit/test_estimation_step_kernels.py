@@ -22,6 +22,7 @@ from fdi_service.estimation.step_kernels import (
     is_diagonal,
     is_identity,
     masked_rows,
+    masked_updates,
     picked_states,
     sandwich,
     steady_okf,
@@ -247,3 +248,6 @@ def test_compiled_batch_equals_the_numpy_batch_on_random_faults():
         events += len(got.events)
         np.testing.assert_allclose(got.estimate, want.estimate, **TOL)
     assert events > runs  # faults were detected, isolated and cleared
+    # one compiled version of the general step's update, the one the constructor loads: none
+    # is loaded (30 ms) at the first alarm or dropout
+    assert len(masked_updates.signatures) == 1
