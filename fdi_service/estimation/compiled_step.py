@@ -1,8 +1,9 @@
 """The shell of the compiled steady step: hands the supervisor's arrays to
-``step_kernels.steady_step`` and builds the light single-run result.
+``step_kernels.steady_step`` and builds the light single-run result; and ``compiled_update``,
+the general step's measurement update when the supervisor is compiled.
 
 The arrays a kernel takes are looked up once and kept (``KernelArguments``): the next steady
-step hands the same tuple again (looking up some 70 arrays cost about 2.5 us a call). Some
+step hands the same tuple again (looking up some 70 arrays cost about 1 us a call). Some
 numpy paths replace arrays rather than write into them (``reset``, the quiet step, the inputs'
 record), and a stale reference would step a copy, so ``reset`` and the general step forget the
 tuples. The work numpy does for the runs a kernel flags (alarm, decision, clearing) writes in
