@@ -51,6 +51,24 @@ def test_glr_kernel_equals_the_numpy_reference(seed):
         np.testing.assert_array_equal(compiled.age, reference.age)
 
 
+def test_glr_kernel_ties_go_to_the_first_hypothesis_and_onset():
+    """Every statistic 0 (run 0: no innovation at all): the first hypothesis and onset, as
+    numpy's argmax; run 1 beside it gets innovations from its fifth step on."""
+    rng = np.random.default_rng(9)
+    model = random_model(rng)
+    compiled, reference = glr_pair(model, 2, 6)
+    for step in range(8):
+        whitened = np.zeros((2, model.n_measurements))
+        whitened[1] = 0.0 if step < 4 else 1.0
+        got, want = (
+            compiled.push(slice(None), whitened),
+            reference.push_reference(slice(None), whitened),
+        )
+        for value, reference_value in zip(got[1:], want[1:], strict=True):
+            np.testing.assert_array_equal(value, reference_value)
+        assert got[1][0] == 0 and got[2][0] == 1  # run 0: every statistic 0
+
+
 def test_compiled_kernels_are_cached_outside_a_read_only_install(tmp_path):
     # the package copied to a folder nothing may write into; the cache goes to the user's
     install, cache = tmp_path / "install", tmp_path / "cache"
