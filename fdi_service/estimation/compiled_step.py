@@ -1,8 +1,13 @@
 """The shell of the compiled steady step: hands the supervisor's arrays to
-``step_kernels.steady_step`` and builds the light single-run result.
+``step_kernels.steady_step`` and builds the light single-run result; and ``compiled_update``,
+the general step's measurement update when the supervisor is compiled.
 
-The arrays are looked up at every call rather than kept: the numpy paths replace some of them
-(``reset``, the screens, the inputs' record), and a stale reference would step a copy.
+The arrays a kernel takes are looked up once and kept (``KernelArguments``): the next steady
+step hands the same tuple again (looking up some 70 arrays cost about 1 us a call). Some
+numpy paths replace arrays rather than write into them (``reset``, the quiet step, the inputs'
+record), and a stale reference would step a copy, so ``reset`` and the general step forget the
+tuples. The work numpy does for the runs a kernel flags (alarm, decision, clearing) writes in
+place; the tests check after every step that the kept tuples are the supervisor's arrays.
 """
 
 from __future__ import annotations
@@ -15,7 +20,8 @@ import numpy as np
 from fdi_service.estimation.bank_kernels import isolating_step
 from fdi_service.estimation.detection import WindowedSum
 from fdi_service.estimation.isolation import HypothesisBank
-from fdi_service.estimation.step_kernels import ready_runs, steady_step
+from fdi_service.estimation.kalman import Update
+from fdi_service.estimation.step_kernels import masked_updates, ready_runs, steady_step
 from fdi_service.estimation.transitions import AKF, CLASSES, MODES, RKF
 from fdi_service.estimation.types import StepResult
 
@@ -27,7 +33,7 @@ if TYPE_CHECKING:
 class Constants:
     """What the kernel needs of the model and the tests, in the shapes it takes."""
 
-    matrices: np.ndarray  # A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv, zero-padded
+    matrices: np.ndarray  # A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv, flat, C order
     has_noise: np.ndarray  # (n,) states with process noise (eq. 16 fades only those)
     detector: tuple[np.ndarray, np.ndarray]  # widths, inf-padded chi-square tables
     clearing: tuple[np.ndarray, np.ndarray]
@@ -43,17 +49,13 @@ class Constants:
         noise = np.diag(fixed.D)
         matrices = (model.A, model.B, model.H, fixed.K, fixed.S_inv, fixed.D, model.R)
         matrices += (fixed.R_pinv, fixed.H_pinv, fixed.DHt_pinv)
-        size = max(model.n_states, model.n_measurements, model.n_inputs)
-        stack = np.zeros((len(matrices), size, size))
-        for index, matrix in enumerate(matrices):
-            stack[index, : matrix.shape[0], : matrix.shape[1]] = matrix
         return cls(
-            matrices=stack,
+            matrices=np.concatenate([np.ravel(matrix, order="C") for matrix in matrices]),
             has_noise=noise > 1e-15 * max(float(noise.max()), 1e-300),
             detector=padded_tables(supervisor.detector),
             clearing=padded_tables(supervisor.clearing),
             glr_threshold=glr.threshold if glr else np.inf,
-            glr_signature=glr.flat_signature if glr else np.zeros((1, model.n_measurements)),
+            glr_signature=glr.channel_signature if glr else np.zeros((model.n_measurements, 1)),
             glr_inverse_information=glr.inverse_information if glr else np.ones((1, 1)),
             no_glr=np.zeros((supervisor.runs, 0, 0)),
             bank=bank_constants(supervisor.bank),
@@ -91,14 +93,25 @@ def steady_runs(s: BatchSupervisor, z: np.ndarray, u: np.ndarray) -> np.ndarray:
     )  # fmt: skip
 
 
-def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
-    """One call of the fused kernel: over every run, checked first (-1 when one of them is not
-    in the steady case, nothing done), or over ``runs`` known to be."""
+@dataclass
+class KernelArguments:
+    """The state and constants each kernel takes, after its per-step arguments, once looked
+    up (``steady_arguments``, ``isolating_arguments``); None until needed or after ``forget``."""
+
+    steady: tuple | None = None
+    isolating: tuple | None = None
+
+    def forget(self) -> None:
+        """A numpy path may have replaced arrays: look them up again at the next call."""
+        self.steady = self.isolating = None
+
+
+def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
+    """What ``steady_step`` takes after runs, check, screened, z and u."""
     cfg, okf, pair, verdict, glr = s.config, s.okf, s.pair, s.verdict, s.glr
     history, inputs = s.history, s.inputs
-    return steady_step(
-        s.everyone if runs is None else runs, runs is None, screened(s),
-        z, u, cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window,
+    return (
+        cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window,
         c.matrices, c.has_noise, s.fixed.std, s.fixed.P, s.fixed.P_scale,
         *c.detector, s.detector.nqi, s.detector.dof,
         c.glr_threshold, glr.correlation if glr else c.no_glr, glr.age if glr else s.scratch_age,
@@ -116,11 +129,10 @@ def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
     )  # fmt: skip
 
 
-def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:
-    """The isolating ``runs`` of a steady step (``bank_kernels.isolating_step``)."""
+def isolating_arguments(s: BatchSupervisor, c: Constants) -> tuple:
+    """What ``isolating_step`` takes after j, m, the isolation mode, runs, z and u."""
     okf, pair, history, inputs, iso = s.okf, s.pair, s.history, s.inputs, s.iso
-    isolating_step(
-        j, s.config.isolation_steps, s.config.isolation != "paper", runs, z, u,
+    return (
         c.matrices, c.has_noise, s.fixed.P, s.fixed.P_scale,
         s.mode, s.verdict.age, okf.x, okf.P, okf.steady, okf.innovation, okf.whitened, okf.nqi,
         okf.dof, okf.fast_path,
@@ -134,6 +146,63 @@ def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z,
         *c.bank, s.steady_x_before, s.steady_P_before, s.steady_flags, s.fixed.std,
         *s.steady_active,
     )  # fmt: skip
+
+
+def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
+    """One call of the fused kernel: over every run, checked first (-1 when one of them is not
+    in the steady case, nothing done), or over ``runs`` known to be."""
+    arguments = s.kernel_arguments
+    if arguments.steady is None:
+        arguments.steady = steady_arguments(s, c)
+    chosen = s.everyone if runs is None else runs
+    return steady_step(chosen, runs is None, screened(s), z, u, *arguments.steady)
+
+
+def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:
+    """The isolating ``runs`` of a steady step (``bank_kernels.isolating_step``)."""
+    arguments = s.kernel_arguments
+    if arguments.isolating is None:
+        arguments.isolating = isolating_arguments(s, c)
+    cfg = s.config
+    isolating_step(
+        j, cfg.isolation_steps, cfg.isolation != "paper", runs, z, u, *arguments.isolating
+    )
+
+
+def compiled_update(x_prior, P_prior, z, mask, H, R) -> Update:
+    """``kalman.update`` (the same arguments, broadcast over the leading axes) by the compiled
+    kernel ``step_kernels.masked_updates``: what the general step of a compiled supervisor
+    uses for its OKF and RKF/AKF updates. The same numbers to rounding."""
+    n, N = x_prior.shape[-1], z.shape[-1]
+    batch = np.broadcast_shapes(
+        x_prior.shape[:-1], P_prior.shape[:-2], z.shape[:-1], mask.shape[:-1], R.shape[:-2]
+    )
+
+    def rows(values: np.ndarray, tail: tuple[int, ...], dtype=float) -> np.ndarray:
+        values = np.asarray(values, dtype=dtype)
+        if values.shape != batch + tail:
+            values = np.broadcast_to(values, batch + tail)
+        # always writable and C-contiguous: a read-only array (a broadcast of one run) is
+        # another type to numba, a second compiled version to load at the first alarm
+        return np.require(values, requirements=("C", "W")).reshape((-1, *tail))
+
+    present = rows(mask, (N,), bool)
+    x, P = np.empty((present.shape[0], n)), np.empty((present.shape[0], n, n))
+    innovation, correction = np.empty((present.shape[0], N)), np.empty((present.shape[0], n))
+    nqi = np.empty(present.shape[0])
+    masked_updates(
+        rows(x_prior, (n,)), rows(P_prior, (n, n)), rows(z, (N,)), present,
+        np.ascontiguousarray(H, dtype=float), rows(R, (N, N)),
+        x, P, innovation, nqi, correction,
+    )  # fmt: skip
+    return Update(
+        x=x.reshape(*batch, n),
+        P=P.reshape(*batch, n, n),
+        innovation=innovation.reshape(*batch, N),
+        nqi=nqi.reshape(batch),
+        dof=np.asarray(mask, dtype=float).sum(axis=-1),  # the mask's shape, as kalman.update
+        correction=correction.reshape(*batch, n),
+    )
 
 
 def _optional(value: float) -> float | None:

@@ -48,13 +48,103 @@ def _matmul(X, Y, out):
 
 @njit(cache=True, fastmath=SUMS)
 def _matmul_t(X, Y, out):
-    """out = X Y^T."""
-    _matmul(X, np.ascontiguousarray(Y.T), out)
+    """out = X Y^T, as dot products of rows (both contiguous): no transposed copy."""
+    for i in range(X.shape[0]):
+        for j in range(Y.shape[0]):
+            total = 0.0
+            for k in range(X.shape[1]):
+                total += X[i, k] * Y[j, k]
+            out[i, j] = total
+
+
+@njit(cache=True)
+def is_identity(M):
+    """M is exactly the identity: H on an airframe that measures its states directly (the
+    ZAGI's), whose products need no arithmetic."""
+    rows, columns = M.shape
+    if rows != columns:
+        return False
+    for i in range(rows):
+        for j in range(columns):
+            if M[i, j] != (1.0 if i == j else 0.0):
+                return False
+    return True
+
+
+@njit(cache=True)
+def is_diagonal(M):
+    """M is square with exact zeros off the diagonal (R, and eq. 11's S* R, when the sensors'
+    noises are independent)."""
+    rows, columns = M.shape
+    if rows != columns:
+        return False
+    for i in range(rows):
+        for j in range(columns):
+            if i != j and M[i, j] != 0.0:
+                return False
+    return True
+
+
+@njit(cache=True)
+def picked_states(H, columns):
+    """Whether H only picks states: every row zero (a channel left out, ``masked_rows``) or a
+    unit row (a channel that measures one state, as each of the ZAGI's does; the bank's H
+    padded with zero columns). Writes columns[i], the state row i picks (-1: none). Products
+    with such an H are copies of entries, without arithmetic (the same numbers)."""
+    for i in range(H.shape[0]):
+        columns[i] = -1
+        for j in range(H.shape[1]):
+            h = H[i, j]
+            if h == 0.0:
+                continue
+            if h != 1.0 or columns[i] >= 0:
+                return False
+            columns[i] = j
+    return True
+
+
+@njit(cache=True)
+def _times_picked_t(M, columns, out):
+    """out = M H^T for the H that picks ``columns``."""
+    for a in range(M.shape[0]):
+        for i in range(columns.shape[0]):
+            out[a, i] = M[a, columns[i]] if columns[i] >= 0 else 0.0
+
+
+@njit(cache=True)
+def _picked_times(columns, M, out):
+    """out = H M for the H that picks ``columns``."""
+    for i in range(columns.shape[0]):
+        for b in range(M.shape[1]):
+            out[i, b] = M[columns[i], b] if columns[i] >= 0 else 0.0
+
+
+@njit(cache=True)
+def _times_picked(M, columns, out):
+    """out = M H for the H that picks ``columns`` (rows picking the same state add up)."""
+    out[:] = 0.0
+    for i in range(columns.shape[0]):
+        if columns[i] >= 0:
+            for a in range(M.shape[0]):
+                out[a, columns[i]] += M[a, i]
 
 
 @njit(cache=True, fastmath=SUMS)
 def sandwich(X, P, out):
-    """X P X^T."""
+    """X P X^T. The products with exact zeros are left out, which changes no number (to the
+    order of the sums): X = I gives P itself (H P H^T on the ZAGI), and a diagonal P (R in
+    K R K^T of the Joseph form) the sum over its diagonal, one triangle of a symmetric result."""
+    if is_identity(X):
+        out[:] = P
+        return
+    if is_diagonal(P):
+        for i in range(X.shape[0]):
+            for j in range(i + 1):
+                total = 0.0
+                for k in range(P.shape[0]):
+                    total += X[i, k] * P[k, k] * X[j, k]
+                out[i, j] = out[j, i] = total
+        return
     XP = np.empty((X.shape[0], P.shape[1]))
     _matmul(X, P, XP)
     _matmul_t(XP, X, out)
@@ -118,18 +208,31 @@ def window_statistic(nqi_window, dof_window, widths, tables):
 
 @njit(cache=True, fastmath=SUMS)
 def _window_covariance(values, present, out, counts):
-    """Eq. 6 for one filter: (1/M) sum Delta Delta^T over the samples that had both channels."""
+    """Eq. 6 for one filter: (1/M) sum Delta Delta^T over the samples that had both channels.
+    One triangle is summed and mirrored (the same products in the same order), and the counts
+    are M throughout when every sample had every channel."""
     M, N = values.shape
     out[:] = 0.0
-    counts[:] = 0.0
+    complete = True
     for k in range(M):
         for i in range(N):
-            for j in range(N):
+            complete = complete and present[k, i]
+    if complete:
+        counts[:] = M
+    else:
+        counts[:] = 0.0
+        for k in range(M):
+            for i in range(N):
+                for j in range(N):
+                    counts[i, j] += 1.0 if present[k, i] and present[k, j] else 0.0
+    for k in range(M):
+        for i in range(N):
+            for j in range(i + 1):
                 out[i, j] += values[k, i] * values[k, j]
-                counts[i, j] += 1.0 if present[k, i] and present[k, j] else 0.0
     for i in range(N):
-        for j in range(N):
+        for j in range(i + 1):
             out[i, j] /= max(counts[i, j], 1.0)
+            out[j, i] = out[i, j]
 
 
 @njit(cache=True)
@@ -195,20 +298,49 @@ def masked_rows(H, R, z, mask, Hm, Rm, zm):
     return count
 
 
-@njit(cache=True, fastmath=SUMS)
+@njit(cache=True)
 def update(x_prior, P_prior, z, H, R, x, P, innovation):
     """Eqs. 1-4, Joseph form, as ``kalman.update`` (a missing channel: zero in z, a zero row in
     H and an identity block in R); returns |K Delta|^2 (eq. 21) and the NQI (eq. 18)."""
+    correction = np.empty(x_prior.shape[0])
+    return update_into(x_prior, P_prior, z, H, R, x, P, innovation, correction)
+
+
+@njit(cache=True)
+def masked_updates(x_prior, P_prior, z, mask, H, R, x, P, innovation, nqi, correction):
+    """``kalman.update`` over a batch: member b with the channels in mask[b] only (H shared,
+    R (B, N, N)); writes x, P, innovation, nqi and the correction K Delta of each member."""
+    N = z.shape[1]
+    Hm, Rm, zm = np.empty(H.shape), np.empty((N, N)), np.empty(N)
+    for b in range(z.shape[0]):
+        masked_rows(H, R[b], z[b], mask[b], Hm, Rm, zm)
+        _, nqi[b] = update_into(
+            x_prior[b], P_prior[b], zm, Hm, Rm, x[b], P[b], innovation[b], correction[b]
+        )
+
+
+@njit(cache=True, fastmath=SUMS)
+def update_into(x_prior, P_prior, z, H, R, x, P, innovation, correction):
+    """``update``, writing the correction K Delta (eq. 21's vector) into ``correction`` too."""
     n, N = x_prior.shape[0], H.shape[0]
+    columns = np.empty(N, dtype=np.int64)
+    picks = picked_states(H, columns)  # then H x, P H^T, H P H^T and K H are copies
     for i in range(N):
         predicted = 0.0
-        for k in range(n):
-            predicted += H[i, k] * x_prior[k]
+        if picks:
+            predicted = x_prior[columns[i]] if columns[i] >= 0 else 0.0
+        else:
+            for k in range(n):
+                predicted += H[i, k] * x_prior[k]
         innovation[i] = z[i] - predicted
     PHt = np.empty((n, N))
-    _matmul_t(P_prior, H, PHt)
     S = np.empty((N, N))
-    _matmul(H, PHt, S)
+    if picks:
+        _times_picked_t(P_prior, columns, PHt)
+        _picked_times(columns, PHt, S)
+    else:
+        _matmul_t(P_prior, H, PHt)
+        _matmul(H, PHt, S)
     for i in range(N):
         for j in range(N):
             S[i, j] += R[i, j]
@@ -229,14 +361,21 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
         nqi += innovation[i] * solution[i, n]
     correction_sq = 0.0
     for i in range(n):
-        correction = 0.0
+        total = 0.0
         for j in range(N):
-            correction += gain[i, j] * innovation[j]
-        x[i] = x_prior[i] + correction
-        correction_sq += correction * correction
+            total += gain[i, j] * innovation[j]
+        correction[i] = total
+        x[i] = x_prior[i] + total
+        correction_sq += total * total
     KH = np.empty((n, n))
-    _matmul(gain, H, KH)
-    I_KH = np.eye(n) - KH
+    if picks:
+        _times_picked(gain, columns, KH)
+    else:
+        _matmul(gain, H, KH)
+    I_KH = KH  # I - K H, in place
+    for i in range(n):
+        for j in range(n):
+            I_KH[i, j] = (1.0 if i == j else 0.0) - KH[i, j]
     joseph = np.empty((n, n))
     noise = np.empty((n, n))
     sandwich(I_KH, P_prior, joseph)
@@ -291,7 +430,10 @@ def adaptive_pair(
     for i in range(N):
         enough = enough or counts[AKF, i, i] > 0
     left = np.empty((n, N))
-    _matmul(H_pinv, excess, left)
+    if is_identity(H_pinv):
+        left[:] = excess
+    else:
+        _matmul(H_pinv, excess, left)
     for i in range(n):  # eqs. 13-16: phi*_i = max(1, [H^+ (...) (D H^T)^+]_ii)
         diagonal = 0.0
         for k in range(N):
@@ -324,16 +466,28 @@ ALARM, CLEARED, LEFT_ISOLATING, DECIDED = 1, 2, 3, 4
 
 
 @njit(cache=True)
+def _slab(matrices, start, rows, columns):
+    """The C-contiguous (rows, columns) view of ``matrices`` from ``start``, and its end."""
+    end = start + rows * columns
+    return matrices[start:end].reshape((rows, columns)), end
+
+
+@njit(cache=True)
 def unstack(matrices, x, z, u):
-    """A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv: views of the zero-padded stack."""
+    """A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv: views of the flat buffer that holds
+    them one after the other, each in C order (``compiled_step.Constants``), without copies."""
     n, N, p = x.shape[1], z.shape[1], u.shape[1]
-    c = np.ascontiguousarray  # contiguous rows vectorise
-    return (
-        c(matrices[0, :n, :n]), c(matrices[1, :n, :p]), c(matrices[2, :N, :n]),
-        c(matrices[3, :n, :N]), c(matrices[4, :N, :N]), c(matrices[5, :n, :n]),
-        c(matrices[6, :N, :N]), c(matrices[7, :N, :N]), c(matrices[8, :n, :N]),
-        c(matrices[9, :N, :n]),
-    )  # fmt: skip
+    A, at = _slab(matrices, 0, n, n)
+    B, at = _slab(matrices, at, n, p)
+    H, at = _slab(matrices, at, N, n)
+    K, at = _slab(matrices, at, n, N)
+    S_inv, at = _slab(matrices, at, N, N)
+    D, at = _slab(matrices, at, n, n)
+    R, at = _slab(matrices, at, N, N)
+    R_pinv, at = _slab(matrices, at, N, N)
+    H_pinv, at = _slab(matrices, at, n, N)
+    DHt_pinv, _ = _slab(matrices, at, N, n)
+    return A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv
 
 
 @njit(cache=True)
@@ -511,7 +665,7 @@ def steady_step(
         the active filter's estimate for the clearing test, and the RKF/AKF pair (eqs. 6-17).
         Every run then joins the history, except one that raised an alarm (flags ALARM): the shell
         starts its isolation from the history before this step. A cleared run is flagged CLEARED.
-        ``matrices`` stacks A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (zero-padded). The
+        ``matrices`` holds A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (``unstack``). The
         active filter's estimate, its std and innovation go to ``active_*`` (for the result; the
         OKF's std is the fixed point's, ``steady_std``). Returns the number of flagged runs, or -1
         (nothing touched) when a run checked is not in the steady case.

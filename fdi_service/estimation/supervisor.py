@@ -31,6 +31,8 @@ from fdi_service.estimation.adaptation import (
 )
 from fdi_service.estimation.compiled_step import (
     Constants,
+    KernelArguments,
+    compiled_update,
     run_isolating,
     run_steady,
     steady_result,
@@ -99,6 +101,8 @@ class BatchSupervisor:
     ) -> None:
         kernels.warm()  # compile or load them now, not at the first step that needs them
         self.compiled = compiled  # False: numpy only, the oracle the compiled step is tested on
+        # the general step's measurement updates: compiled too, unless numpy only
+        self.update = compiled_update if compiled else update
         self.model = model
         self.config = config or SupervisorConfig.from_config()
         self.config.validate()
@@ -137,6 +141,9 @@ class BatchSupervisor:
         run_steady(self, self.constants, z, u)
         steady_runs(self, z, u)
         run_isolating(self, self.constants, np.zeros(0, dtype=np.int64), 0, z, u)
+        if compiled:  # and the general step's update, on one run without its first channel
+            present = np.arange(N) > 0
+            self.update(self.okf.x[:1], self.okf.P[:1], z[:1], present, model.H, model.R)
 
     # ----------------------------------------------------------------------------- state
     def reset(self) -> None:
@@ -144,6 +151,7 @@ class BatchSupervisor:
         R, n, N, p = self.runs, self.model.n_states, self.model.n_measurements, self.model.n_inputs
         cfg = self.config
         self.j = 0
+        self.kernel_arguments = KernelArguments()  # the arrays below are all new
         if getattr(self, "mode", None) is None:
             self.mode = np.full(R, NOMINAL, dtype=np.int8)
         fire(self.mode, slice(None), "restart")  # every run back to NOMINAL
@@ -252,6 +260,7 @@ class BatchSupervisor:
         ``done`` (indices) by the compiled kernel this step, whose ``events`` it adds to."""
         j = self.j
         self.j += 1
+        self.kernel_arguments.forget()  # the numpy step replaces some arrays (quiet, inputs)
         if done is None and self._quiet(z, u):
             self.inputs.observe(u)
             self.input_var = self.input_noise = None
@@ -403,7 +412,7 @@ class BatchSupervisor:
             P_prior = predict_covariance(self.okf.P[slow], model.A, self.fixed.D)
             if self.input_noise is not None:
                 P_prior = P_prior + self.input_noise[slow]
-            result = update(x_prior, P_prior, z[~full], present[~full], model.H, model.R)
+            result = self.update(x_prior, P_prior, z[~full], present[~full], model.H, model.R)
             self.okf.x[slow], self.okf.P[slow] = result.x, result.P
             self.okf.nqi[slow], self.okf.dof[slow] = result.nqi, result.dof.astype(int)
             self.okf.innovation[slow] = result.innovation
@@ -611,7 +620,7 @@ class BatchSupervisor:
             ],
             axis=1,
         )
-        result = update(x_prior, P_prior, z[:, None, :], present[:, None, :], model.H, R_eff)
+        result = self.update(x_prior, P_prior, z[:, None, :], present[:, None, :], model.H, R_eff)
         self.pair.x[runs], self.pair.P[runs] = result.x, result.P
         self.pair.innovation[runs] = result.innovation
         self.pair.scale[runs], self.pair.fading[runs] = s_star, phi_star

@@ -4,17 +4,36 @@ modes, events and event steps; numbers to 1e-9)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from _random_models import random_model
 
-from fdi_service.estimation import Supervisor, SupervisorConfig
+from fdi_service.estimation import Supervisor, SupervisorConfig, kalman
+from fdi_service.estimation.compiled_step import (
+    compiled_update,
+    isolating_arguments,
+    steady_arguments,
+)
 from fdi_service.estimation.detection import WindowedSum
-from fdi_service.estimation.step_kernels import adaptive_pair, steady_okf, window_statistic
+from fdi_service.estimation.step_kernels import (
+    adaptive_pair,
+    is_diagonal,
+    is_identity,
+    masked_rows,
+    masked_updates,
+    picked_states,
+    sandwich,
+    steady_okf,
+    update,
+    window_statistic,
+)
 from fdi_service.estimation.supervisor import BatchSupervisor
 from fdi_service.evaluation.flights import fly
 from fdi_service.evaluation.reproduction import STEPS, scenario_plan
 from fdi_service.model import load_model
+from fdi_service.model.linear_model import LinearModel
 
 TOL = {"rtol": 1e-9, "atol": 1e-12}
 
@@ -61,17 +80,89 @@ def test_window_statistic_kernel_equals_the_numpy_reference(seed):
         assert got[2] == width[r]
 
 
-@pytest.mark.parametrize("seed", range(6))
+def direct_model(rng: np.random.Generator) -> LinearModel:
+    """A random model whose H is I (every state measured, as on the ZAGI) and whose sensor
+    noises are correlated (R not diagonal): the kernels' shortcuts for H = I, not for R."""
+    model = random_model(rng)
+    n = model.n_states
+    return replace(model, H=np.eye(n), R=spd(rng, n) * 1e-2, measurement_names=model.state_names)
+
+
+def test_sandwich_shortcuts_give_the_full_product():
+    rng = np.random.default_rng(7)
+    X, full = rng.normal(size=(5, 4)), spd(rng, 4)
+    diagonal, out = np.diag(rng.uniform(0.1, 2, 4)), np.empty((5, 5))
+    for P in (full, diagonal):
+        sandwich(X, P, out)
+        np.testing.assert_allclose(out, X @ P @ X.T, rtol=1e-12, atol=1e-14)
+    square = np.empty((4, 4))
+    sandwich(np.eye(4), full, square)
+    np.testing.assert_array_equal(square, full)
+    assert is_identity(np.eye(3)) and not is_identity(np.eye(3)[:2])
+    assert not is_identity(np.eye(3) + 1e-300) and is_diagonal(diagonal)
+    assert not is_diagonal(full) and not is_diagonal(X)
+
+
+@pytest.mark.parametrize("H_kind", ["general", "picking", "identity"])
+def test_update_kernel_equals_the_numpy_reference(H_kind):
+    """``update`` against ``kalman.update``, with a missing channel; a picking H (unit and zero
+    rows, two channels on one state) takes the copies instead of the products."""
+    rng = np.random.default_rng(11)
+    n = 5
+    H = {
+        "general": rng.normal(size=(4, n)),
+        "picking": np.eye(n)[[2, 0, 2, 4]] * np.array([[1.0], [0.0], [1.0], [1.0]]),
+        "identity": np.eye(n),
+    }[H_kind]
+    N = H.shape[0]
+    columns = np.empty(N, dtype=np.int64)
+    assert picked_states(H, columns) == (H_kind != "general")
+    R, P_prior = spd(rng, N) * 1e-2, spd(rng, n) * 1e-1
+    x_prior, z = rng.normal(size=n), rng.normal(size=N)
+    mask = np.ones(N, dtype=bool)
+    mask[N - 1] = False
+    want = kalman.update(x_prior, P_prior, z, mask, H, R)
+    Hm, Rm, zm = np.empty_like(H), np.empty_like(R), np.empty(N)
+    masked_rows(H, R, z, mask, Hm, Rm, zm)
+    x, P, innovation = np.empty(n), np.empty((n, n)), np.empty(N)
+    correction_sq, nqi = update(x_prior, P_prior, zm, Hm, Rm, x, P, innovation)
+    for got, reference in ((x, want.x), (P, want.P), (innovation, want.innovation)):
+        np.testing.assert_allclose(got, reference, **TOL)
+    np.testing.assert_allclose([nqi, correction_sq], [want.nqi, want.correction @ want.correction])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_update_equals_kalman_update_with_broadcasting(seed):
+    """The general step's updates: (runs, filters) stacks, one mask per run, R per filter."""
+    rng = np.random.default_rng(seed)
+    model = random_model(rng) if seed < 2 else direct_model(rng)
+    n, N, runs = model.n_states, model.n_measurements, 3
+    x_prior = rng.normal(size=(runs, 2, n))
+    P_prior = np.array([[spd(rng, n) * 1e-2 for _ in range(2)] for _ in range(runs)])
+    z = rng.normal(size=(runs, 1, N))
+    mask = rng.random((runs, 1, N)) < 0.7
+    R = np.stack([model.R * 2.0, model.R], axis=0)  # (2, N, N): one per filter
+    want = kalman.update(x_prior, P_prior, z, mask, model.H, R)
+    got = compiled_update(x_prior, P_prior, z, mask, model.H, R)
+    for name in ("x", "P", "innovation", "nqi", "dof", "correction"):
+        reference = getattr(want, name)
+        assert getattr(got, name).shape == reference.shape, name
+        np.testing.assert_allclose(getattr(got, name), reference, err_msg=name, **TOL)
+
+
+@pytest.mark.parametrize("seed", range(9))
 def test_adaptive_pair_kernel_equals_the_numpy_reference(seed):
     rng = np.random.default_rng(seed)
-    model = random_model(rng)
+    model = random_model(rng) if seed < 6 else direct_model(rng)
     n, N = model.n_states, model.n_measurements
     reference = BatchSupervisor(model, runs=2, compiled=False)
     pair = reference.pair
     pair.x[:] = rng.normal(size=pair.x.shape)
     pair.P[:] = [[spd(rng, n) * 1e-2 for _ in range(2)] for _ in range(2)]
     pair.windows.values[:] = rng.normal(size=pair.windows.values.shape) * rng.uniform(0.1, 3)
+    # some samples without some channels; from seed 3 on, a complete window for run 0
     pair.windows.present[:] = rng.random(pair.windows.present.shape) < 0.8
+    pair.windows.present[0] |= seed >= 3
     compiled = {name: getattr(pair, name).copy() for name in ("x", "P", "scale", "fading")}
     values, present = pair.windows.values.copy(), pair.windows.present.copy()
     innovation, correction_sq = np.zeros((2, 2, N)), np.zeros((2, 2))
@@ -92,6 +183,16 @@ def test_adaptive_pair_kernel_equals_the_numpy_reference(seed):
     np.testing.assert_array_equal(present, pair.windows.present)
 
 
+def assert_arguments_current(supervisor: BatchSupervisor) -> None:
+    """The argument tuples the kernels keep between steps are the supervisor's arrays now, not
+    ones a numpy path has since replaced."""
+    kept, constants = supervisor.kernel_arguments, supervisor.constants
+    for cached, lookup in ((kept.steady, steady_arguments), (kept.isolating, isolating_arguments)):
+        if cached is not None:
+            fresh = lookup(supervisor, constants)
+            assert all(a is b for a, b in zip(cached, fresh, strict=True))
+
+
 def outcome(result) -> tuple:
     """What must not change: the decisions and the steps they are taken at."""
     events = tuple((e.type, e.step, e.fault_class, e.channel) for e in result.events)
@@ -106,11 +207,13 @@ def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
     settings = {} if mode == "default" else {"detector": "paper", "isolation": "paper"}
     config = SupervisorConfig.from_config(settings)
     compiled, numpy_only = Supervisor(model, config), Supervisor(model, config, compiled=False)
-    modes = set()
+    modes, kept = set(), 0
     for j in range(STEPS):
         u = flights.command[j - 1, 0] if j else np.zeros(model.n_inputs)
         got, want = (s.step(flights.measurement[j, 0], u) for s in (compiled, numpy_only))
         assert outcome(got) == outcome(want), j
+        assert_arguments_current(compiled._batch)
+        kept += compiled._batch.kernel_arguments.steady is not None
         modes.add(got.mode)
         for name in ("estimate", "innovation", "scale_factors", "fading_factors"):
             np.testing.assert_allclose(getattr(got, name), getattr(want, name), **TOL)
@@ -120,6 +223,7 @@ def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
             a, b = getattr(got, name), getattr(want, name)
             assert (a is None) == (b is None) and (a is None or np.isclose(a, b, **TOL)), name
     assert len(modes) >= 3  # nominal, isolating and a fault were all stepped
+    assert kept > STEPS // 2  # most steps handed the kernel the tuple it kept
 
 
 def test_compiled_batch_equals_the_numpy_batch_on_random_faults():
@@ -134,6 +238,7 @@ def test_compiled_batch_equals_the_numpy_batch_on_random_faults():
     for j in range(steps):
         u = flights.command[j - 1] if j else np.zeros_like(flights.command[0])
         got, want = (s.step(flights.measurement[j], u) for s in (compiled, numpy_only))
+        assert_arguments_current(compiled)
         np.testing.assert_array_equal(got.mode, want.mode)
         np.testing.assert_array_equal(got.channel, want.channel)
         # the same events; their order across runs may differ (compiled runs come first)
@@ -143,3 +248,6 @@ def test_compiled_batch_equals_the_numpy_batch_on_random_faults():
         events += len(got.events)
         np.testing.assert_allclose(got.estimate, want.estimate, **TOL)
     assert events > runs  # faults were detected, isolated and cleared
+    # one compiled version of the general step's update, the one the constructor loads: none
+    # is loaded (30 ms) at the first alarm or dropout
+    assert len(masked_updates.signatures) == 1
