@@ -95,17 +95,17 @@ def _leave_one_out(
 ) -> tuple[list[Any], list[dict[str, Any] | None]]:
     """A monitor per flight identified without it, and each flight's closest approach."""
     from fdi_service.command_monitor import CommandMonitor
-    from fdi_service.identification.identify import IdentifyOptions, LogSpec, read_inputs
-    from fdi_service.identification.leave_one_out import airframes_without_each, closest_approach
+    from fdi_service.identification.identify import IdentifyOptions
+    from fdi_service.identification.leave_one_out import (
+        airframes_without_each,
+        closest_approach,
+        nominal_parts,
+    )
     from fdi_service.identification.servo_map import parse_servo_map
 
     options = IdentifyOptions.from_config(config.get("identify"))
-    specs = []
-    for path, truth in flights:
-        onset = truth.get("failure_start_s")
-        specs.append(LogSpec(path, ((0.0, float(onset)),) if onset else ()))
     servo_map = parse_servo_map(args.servos) if args.servos else None
-    inputs = read_inputs(specs, servo_map, options.dt)
+    inputs = nominal_parts(flights, servo_map, options.dt)
     airframes = airframes_without_each(inputs, options)
     monitors = [CommandMonitor(airframe, config.get("ingest")) for airframe in airframes]
     approaches = [

@@ -119,13 +119,8 @@ def parse_biases(text: str | None) -> dict[str, float]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     from fdi_service.commands.score import find_flights
-    from fdi_service.identification.identify import (
-        IdentifyOptions,
-        LogSpec,
-        in_flight,
-        read_inputs,
-    )
-    from fdi_service.identification.leave_one_out import airframes_without_each
+    from fdi_service.identification.identify import IdentifyOptions, in_flight
+    from fdi_service.identification.leave_one_out import airframes_without_each, nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map
 
     parser = argparse.ArgumentParser(prog="python -m fdi_service.evaluation.injection")
@@ -145,12 +140,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"injection: {args.dir}: no log with a .truth.json beside it", file=sys.stderr)
         return 2
     options = IdentifyOptions()
-    specs = []
-    for path, truth in flights:
-        onset = truth.get("failure_start_s")
-        specs.append(LogSpec(path, ((0.0, float(onset)),) if onset else ()))
     servo_map = parse_servo_map(args.servos) if args.servos else None
-    inputs = read_inputs(specs, servo_map, options.dt)
+    inputs = nominal_parts(flights, servo_map, options.dt)
     airframes = airframes_without_each(inputs, options)
     rows = []
     for airframe, flight in zip(airframes, inputs.flights, strict=True):

@@ -4,6 +4,8 @@ flight's nominal part came to a threshold (its margin against a false alarm)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,7 +18,27 @@ from fdi_service.identification.command_path import (
     pair_label,
     run_detector,
 )
-from fdi_service.identification.identify import IdentifyOptions, Inputs, identify, in_flight
+from fdi_service.identification.identify import (
+    IdentifyOptions,
+    Inputs,
+    LogSpec,
+    identify,
+    in_flight,
+    read_inputs,
+)
+from fdi_service.identification.servo_map import ServoMap
+
+
+def nominal_parts(
+    flights: Sequence[tuple[Path, Mapping[str, Any]]], servo_map: ServoMap | None, dt: float
+) -> Inputs:
+    """The logs with ground truth, read to their nominal parts: flights without a failure
+    whole, failure flights up to their onset (``failure_start_s``)."""
+    specs = []
+    for path, truth in flights:
+        onset = truth.get("failure_start_s")
+        specs.append(LogSpec(path, ((0.0, float(onset)),) if onset else ()))
+    return read_inputs(specs, servo_map, dt)
 
 
 def airframes_without_each(inputs: Inputs, options: IdentifyOptions) -> list[IdentifiedAirframe]:

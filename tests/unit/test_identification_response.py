@@ -298,3 +298,25 @@ def test_the_detector_raises_the_alarm_then_names_it_a_window_later():
     assert named_step == alarm_step + response.window
     assert (finding.fault_class, finding.channel, finding.test) == ("sensor", "p", "response")
     assert 0.0 < finding.confidence <= 1.0
+
+
+def test_the_injection_measure_finds_a_bias_added_to_a_nominal_flight():
+    """fdi_service.evaluation.injection: a bias added half-way through, scored as the monitor
+    would (detected, then named), and no false alarm before it; a bad --bias refused."""
+    from fdi_service.evaluation.injection import parse_biases, score_injection, summarise
+
+    response = _calibrated([_flight(1), _flight(2)])
+    model = CommandPathModel(dt=DT, regressors=("bias",), channels=(), response=response)
+    row = score_injection(model, _flight(6), "p", 0.05, window_s=5.0)
+    assert row["onset_s"] == pytest.approx(300.0, abs=0.2)
+    assert row["detected_in_window"] and not row["false_alarm"], row
+    assert row["named_right"] and row["isolated_as"] == "sensor p"
+    quiet = score_injection(model, _flight(6), "q", 0.0, window_s=5.0)
+    assert quiet["delay_s"] is None and not quiet["false_alarm"]
+    assert summarise([row, quiet])["p"] == {
+        "flights": 1, "detected": 1, "named_right": 1,
+        "mean_delay_s": row["delay_s"], "false_alarms": 0,
+    }  # fmt: skip
+    assert parse_biases("p=0.1,roll=0.05") == {"p": 0.1, "roll": 0.05}
+    with pytest.raises(ValueError, match="SIGNAL=VALUE"):
+        parse_biases("p:0.1")
