@@ -11,8 +11,9 @@ fi
 if [ ! -f "$stamp" ]; then
     "$venv/bin/python" -m pip install --quiet --upgrade pip
     "$venv/bin/python" -m pip install --quiet -e "$root[test]"
-    # compile the numba kernels now (into the user's cache), not at the first start
-    "$venv/bin/python" -m fdi_service.estimation.warm
     rm -f "$venv"/.installed-*
     touch "$stamp"
 fi
+# compile the numba kernels now (into the user's cache), not at the first start; with the
+# cache valid this only loads it (about 2 s), and after a change to a kernel it compiles again
+"$venv/bin/python" -m fdi_service.estimation.warm
