@@ -9,7 +9,7 @@ links, and returns a summary of what was seen, used, dropped and sent.
 from __future__ import annotations
 
 import asyncio
-import contextlib
+import math
 import sys
 import time
 from collections import deque
@@ -37,6 +37,11 @@ from fdi_service.outputs.alerts import (
 from fdi_service.outputs.report import EventJournal, ReportBuilder, events_path, write_report
 
 TICK_S = 0.1  # heartbeat / periodic telemetry / held-back alert resolution
+# A wake-up of the event loop costs more CPU than the housekeeping it runs (measured: about
+# 0.4 % of a core for a timer at 10 Hz on an idle service). So while the autopilot's data flows,
+# housekeeping rides on the wake-ups its frames cause anyway (at most every TICK_S / 2), and the
+# timer, pushed back each time, fires only once they stop for QUIET_TICK_S.
+QUIET_TICK_S = 1.5 * TICK_S
 # A step is closed by the clock (no later data came) only this long after it is due: a
 # scheduling hiccup of the companion computer must not close steps whose data is on its way
 # (that data would then be late and lost).
@@ -219,6 +224,8 @@ class Service:
         self.autopilot_frames = 0
         self.loss_reports = 0
         self._loss = _LossWindow()
+        self._timer: asyncio.TimerHandle | None = None  # the next housekeeping on a quiet link
+        self._housekept_at = -math.inf  # service time of the last housekeeping
 
     # -- time ------------------------------------------------------------------------------
     def now(self) -> float:
@@ -229,6 +236,7 @@ class Service:
     def _from_autopilot(self, data: bytes) -> None:
         received = time.perf_counter()
         now = self.now()
+        frames_before = self.autopilot_frames
         for msg in self.inbound.feed(data):
             if not self._from_our_autopilot(msg):
                 self.foreign_frames += 1
@@ -243,6 +251,9 @@ class Service:
         if bad != self._bad_seen and hasattr(self.monitor, "note_frames"):
             self.monitor.note_frames(bad_frames=bad - self._bad_seen)
             self._bad_seen = bad
+        ours = self.autopilot_frames > frames_before  # other traffic does not keep the timer off
+        if ours and self._timer is not None and now - self._housekept_at >= 0.5 * TICK_S:
+            self._housekeep(QUIET_TICK_S)  # on this wake-up, instead of one of its own
 
     def _choose_profile(self, heartbeat: Any) -> None:
         """Rebuild the monitor with the profile of the autopilot's HEARTBEAT (once): the frames
@@ -376,22 +387,27 @@ class Service:
                 await link.start()
                 opened.append(link)
             self.started.set()
-            ticker = asyncio.create_task(self._ticker(stop))
+            self._housekeep(TICK_S)
             await stop.wait()
-            ticker.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await ticker
         finally:
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
             self._finish()
             for link in opened:
                 await link.close()
             self.stopped.set()
         return self.summary()
 
-    async def _ticker(self, stop: asyncio.Event) -> None:
-        while not stop.is_set():
-            self._housekeeping(self.now())
-            await asyncio.sleep(TICK_S)
+    def _housekeep(self, next_in_s: float) -> None:
+        """Housekeeping now, and again in ``next_in_s`` unless data comes first. The timer is
+        set before the work, so a failure in it cannot stop the clock."""
+        if self._timer is not None:
+            self._timer.cancel()
+        self._timer = asyncio.get_running_loop().call_later(next_in_s, self._housekeep, TICK_S)
+        now = self.now()
+        self._housekept_at = now
+        self._housekeeping(now)
 
     def _housekeeping(self, now: float) -> None:
         """Steps that time has closed on a silent link, the silence alert, periodic messages."""
