@@ -16,6 +16,7 @@ from functools import partial
 from typing import Any
 
 from fdi_service.mavlink import dialect as dialect_mod
+from fdi_service.mavlink.plain import PlainDecoder
 from fdi_service.mavlink.signing import Signing
 
 STX_V1 = 0xFE
@@ -87,6 +88,8 @@ class Codec:
         self._mav.robust_parsing = True
         if signing is not None:
             signing.apply(self._mav)
+        # pymavlink's decode only where signatures are checked: the plain decoder knows none
+        self._plain = PlainDecoder(self.module) if signing is None else None
         # Decided on the header before any decode: a flood of other ids costs no CRC work.
         self.accept_ids = accept_ids
         self._buf = bytearray()
@@ -215,6 +218,9 @@ class Codec:
 
     def _decode(self, frame: bytearray, pos: int, credible: Callable[[], bool]) -> Any:
         """A message, False for a frame we drop (credible unknown id), None for a bad frame."""
+        msg = self._plain.decode(frame) if self._plain is not None else None
+        if msg is not None:
+            return self._decoded(msg)
         try:
             msg = self._mav.decode(frame)
         except self.module.MAVError as exc:
@@ -234,6 +240,9 @@ class Codec:
             self.stats.unknown_ids += 1
             self.stats.unknown_by_id[msg_id] = self.stats.unknown_by_id.get(msg_id, 0) + 1
             return False
+        return self._decoded(msg)
+
+    def _decoded(self, msg: Any) -> Any:
         self.stats.frames += 1
         self._track_seq(msg)
         return msg
