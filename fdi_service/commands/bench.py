@@ -2,7 +2,8 @@
 
 Always: the supervisor step beside filterpy's KalmanFilter step on the same model, and the
 Monte Carlo throughput. With --replay: an hour-long simulator tlog replayed beside mavlogdump.py.
-With --live: service CPU and datagram-to-alert latency against the simulator on loopback.
+With --live: service CPU and datagram-to-alert latency against the simulator on loopback, and
+the daemon's start to its first step (evaluation/bench_startup.py).
 Figures are printed, never asserted: the machines are noisy.
 """
 
@@ -45,8 +46,10 @@ def run(args: argparse.Namespace) -> int:
         figures["replay"] = bench_replay(duration_s=args.replay_duration)
     if args.live:
         from fdi_service.evaluation.bench_live import bench_live
+        from fdi_service.evaluation.bench_startup import bench_startup
 
         figures["live"] = bench_live(duration_s=args.live_duration)
+        figures["startup"] = bench_startup()
     if args.json:
         print(json.dumps(figures, indent=2))
     else:
