@@ -110,6 +110,9 @@ class Codec:
     # -- receiving -------------------------------------------------------------------------
     def feed(self, data: bytes) -> list[Any]:
         """Decode every complete frame in ``data`` (plus what was buffered); keep the tail."""
+        whole = self._whole_frame(data)
+        if whole is not None:
+            return [whole]
         self.stats.bytes_in += len(data)
         buf = self._buf
         self._had_leftover = bool(buf)
@@ -158,6 +161,26 @@ class Codec:
             self._skip(len(buf))
             buf.clear()
         return out
+
+    def _whole_frame(self, data: bytes) -> Any | None:
+        """The usual datagram, exactly one good frame of a plain message of ours with nothing
+        buffered, decoded without the framing loop (which would find just that frame and end
+        in the same state). None: nothing was changed, the loop decides."""
+        n = len(data)
+        if self._plain is None or self._buf or n < 8 or data[0] not in (STX_V1, STX_V2):
+            return None
+        if _frame_length(data, 0, n) != n:
+            return None
+        ids = (data[5], data[6]) if data[0] == STX_V2 else (data[3], data[4])
+        if self.accept_ids is not None and not self.accept_ids(*ids):
+            return None  # foreign: counted by the loop
+        msg = self._plain.decode(bytearray(data))
+        if msg is None:
+            return None
+        self.stats.bytes_in += n
+        self._had_leftover = False
+        self._resync_until = max(0, self._resync_until - n)
+        return self._decoded(msg)
 
     def _foreign(self, buf: bytearray, pos: int, length: int, n: int) -> bool:
         """A frame of ids we do not take that is exactly the data fed (one datagram, nothing

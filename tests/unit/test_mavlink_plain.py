@@ -96,3 +96,42 @@ def test_codec_with_signing_leaves_every_frame_to_pymavlink(fdi):
     assert codec.stats.unsigned_refused == 1
     (msg,) = codec.feed(bytes(_frame(fdi, attitude, signing=key)))
     assert msg.get_signed() and codec.stats.frames == 1
+
+
+def test_whole_frame_datagrams_end_as_the_framing_loop_would(fdi, monkeypatch):
+    """Datagram by datagram (good, corrupt, foreign, a gap in sequence, a string message), the
+    shortcut for a datagram that is one good frame leaves the codec as the loop does."""
+    ours = fdi.MAVLink(None, srcSystem=1, srcComponent=1)
+    other = fdi.MAVLink(None, srcSystem=9, srcComponent=1)
+    attitude = fdi.MAVLink_attitude_message(5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+    datagrams = []
+    for k in range(12):
+        mav = other if k == 4 else ours
+        msg = fdi.MAVLink_statustext_message(6, b"FDI: x") if k == 7 else attitude
+        frame = bytearray(msg.pack(mav))
+        mav.seq = (mav.seq + (3 if k == 8 else 1)) % 256  # k = 8: two frames lost after it
+        if k == 5:
+            frame[-1] ^= 0x01  # bad CRC
+        datagrams.append(bytes(frame))
+    datagrams.insert(3, datagrams[2][:9])  # a cut frame: buffered, the next datagram joins it
+
+    taken = []
+
+    def run(shortcut: bool):
+        codec = Codec(fdi, accept_ids=lambda system, component: system == 1)
+        whole = codec._whole_frame
+        monkeypatch.setattr(
+            codec,
+            "_whole_frame",
+            lambda d: taken.append(whole(d)) or taken[-1] if shortcut else None,
+        )
+        msgs = [m for d in datagrams for m in codec.feed(d)]
+        return msgs, codec.stats.as_dict(), codec.seq_lost_by, codec._resync_until
+
+    fast, loop = run(True), run(False)
+    assert sum(m is not None for m in taken) == 8  # our 9 good ATTITUDEs but the one after the cut
+    assert fast[1]["bad_crc"] == fast[1]["foreign"] == 1 and fast[1]["seq_lost"] == 2
+    assert len(fast[0]) == len(loop[0]) >= 8
+    for a, b in zip(fast[0], loop[0], strict=True):
+        _same(a, b)
+    assert fast[1:] == loop[1:]
