@@ -130,7 +130,8 @@ def test_whole_frame_datagrams_end_as_the_framing_loop_would(fdi, monkeypatch):
 
     fast, loop = run(True), run(False)
     assert sum(m is not None for m in taken) == 8  # our 9 good ATTITUDEs but the one after the cut
-    assert fast[1]["bad_crc"] == fast[1]["foreign"] == 1 and fast[1]["seq_lost"] == 2
+    assert fast[1]["bad_crc"] == fast[1]["foreign"] == 1
+    assert fast[1]["seq_lost"] == 3  # the corrupt frame and the two never sent
     assert len(fast[0]) == len(loop[0]) >= 8
     for a, b in zip(fast[0], loop[0], strict=True):
         _same(a, b)
