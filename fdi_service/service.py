@@ -241,7 +241,8 @@ class Service:
             if not self._from_our_autopilot(msg):
                 self.foreign_frames += 1
                 continue
-            self._autopilot_alive(now)
+            if self.autopilot_frames == frames_before:
+                self._autopilot_alive(now)  # once a datagram: one sender, one time
             self.autopilot_frames += 1
             if self._chooser is not None and msg.get_type() == "HEARTBEAT":
                 self._choose_profile(msg)

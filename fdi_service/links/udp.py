@@ -138,7 +138,7 @@ class UdpInLink(_UdpLink):
         if not self.confirm_peers:
             self._add_peer(addr)
         try:
-            super()._datagram(data, addr)
+            self._received(data)
         finally:
             self._sender = None
 

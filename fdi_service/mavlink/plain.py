@@ -64,6 +64,14 @@ def _plain_of(cls: Any) -> _Plain:
     )
 
 
+def _crc_function(module: Any) -> Callable[[bytes], int]:
+    """pymavlink's X.25 CRC of some bytes: its C function when it has one, else its class."""
+    fast = getattr(module, "mcrf4xx", None)
+    if fast is not None and module.x25crc is getattr(module, "_x25crc_fast", None):
+        return lambda data: fast(data, 0xFFFF)
+    return lambda data: module.x25crc(data).crc
+
+
 @cache
 def plain_table(module: Any) -> dict[int, _Plain]:
     """The number-only messages of the dialect ``module``, by id."""
@@ -75,7 +83,7 @@ class PlainDecoder:
 
     def __init__(self, module: Any) -> None:
         self.table = plain_table(module)
-        self.x25crc = module.x25crc
+        self.crc = _crc_function(module)
         self.header = module.MAVLink_header
 
     def decode(self, frame: bytearray) -> Any | None:
@@ -94,7 +102,7 @@ class PlainDecoder:
         if plain is None or mlen != len(frame) - head - CRC_LEN:
             return None
         crc = frame[-2] | frame[-1] << 8
-        if crc != self.x25crc(bytes(frame[1:-CRC_LEN]) + plain.crc_extra).crc:
+        if crc != self.crc(bytes(frame[1:-CRC_LEN]) + plain.crc_extra):
             return None
         if mlen >= plain.size:  # a longer payload (a newer dialect's extensions) is cut
             values = plain.unpack_from(frame, head)

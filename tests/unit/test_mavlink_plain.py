@@ -136,3 +136,13 @@ def test_whole_frame_datagrams_end_as_the_framing_loop_would(fdi, monkeypatch):
     for a, b in zip(fast[0], loop[0], strict=True):
         _same(a, b)
     assert fast[1:] == loop[1:]
+
+
+def test_the_crc_is_pymavlinks_with_or_without_its_c_function(fdi):
+    from types import SimpleNamespace
+
+    from fdi_service.mavlink.plain import _crc_function
+
+    data = bytes(range(256)) * 2
+    slow = SimpleNamespace(x25crc=fdi._x25crc_slow)  # a pymavlink without fastcrc
+    assert _crc_function(fdi)(data) == _crc_function(slow)(data) == fdi._x25crc_slow(data).crc
