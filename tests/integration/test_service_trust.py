@@ -169,6 +169,47 @@ def test_replies_go_only_to_the_autopilots_address(fdi, frames):
     assert summary["foreign_frames"] == 20
 
 
+def test_housekeeping_rides_on_the_autopilots_data_and_its_timer_on_a_quiet_link(fdi, frames):
+    """While the autopilot's frames come (every 30 ms) the housekeeping runs with them and its
+    timer does not wake the loop; once they stop the timer ticks at TICK_S."""
+    from fdi_service.service import QUIET_TICK_S, TICK_S
+
+    async def scenario():
+        gcs = Peer()
+        config = load_config()
+        config["link"].update(connect="udpin:127.0.0.1:0", out=[gcs.url])
+        config["outputs"]["print_alerts"] = False
+        service = Service(config, module=fdi)
+        calls: list[float] = []  # next_in_s of each housekeeping: QUIET_TICK_S = by the data
+        housekeep = service._housekeep
+        service._housekeep = lambda next_in_s: calls.append(next_in_s) or housekeep(next_in_s)
+        stop = asyncio.Event()
+        task = asyncio.create_task(service.run(stop))
+        await asyncio.wait_for(service.started.wait(), 5)
+        autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            for frame in frames[:60]:
+                autopilot.sendto(frame, service.source.local_address)
+                await asyncio.sleep(0.03)
+            flowing = list(calls)
+            await asyncio.sleep(0.6)
+            quiet = calls[len(flowing) :]
+        finally:
+            stop.set()
+            await asyncio.wait_for(task, 10)
+            autopilot.close()
+        heartbeats = [m for m in decoded(fdi, gcs.drain()) if m.get_type() == "HEARTBEAT"]
+        gcs.close()
+        return flowing, quiet, heartbeats
+
+    flowing, quiet, heartbeats = asyncio.run(scenario())
+    by_data = flowing.count(QUIET_TICK_S)
+    assert by_data >= 10  # about every other frame in 1.8 s
+    assert len(flowing) - by_data <= 3  # the first at start; a stall of the test may add one
+    assert len(quiet) >= 3 and set(quiet[1:]) == {TICK_S}
+    assert len(heartbeats) >= 2  # the periodic messages still go (1 Hz)
+
+
 # -- signing and spoofing (item 1) --------------------------------------------------------------
 KEY = hashlib.sha256(b"correct horse battery staple").digest()
 
