@@ -37,8 +37,8 @@ from fdi_service.outputs.alerts import (
 from fdi_service.outputs.report import EventJournal, ReportBuilder, events_path, write_report
 
 TICK_S = 0.1  # heartbeat / periodic telemetry / held-back alert resolution
-# A wake-up of the event loop costs more CPU than the housekeeping it runs (measured: about
-# 0.4 % of a core for a timer at 10 Hz on an idle service). So while the autopilot's data flows,
+# A wake-up of the event loop costs more CPU than the housekeeping it runs (an idle service
+# with a 10 Hz timer measured 0.3 to 0.5 % of a core). So while the autopilot's data flows,
 # housekeeping rides on the wake-ups its frames cause anyway (at most every TICK_S / 2), and the
 # timer, pushed back each time, fires only once they stop for QUIET_TICK_S.
 QUIET_TICK_S = 1.5 * TICK_S
