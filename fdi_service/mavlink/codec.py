@@ -16,6 +16,7 @@ from functools import partial
 from typing import Any
 
 from fdi_service.mavlink import dialect as dialect_mod
+from fdi_service.mavlink.plain import PlainDecoder
 from fdi_service.mavlink.signing import Signing
 
 STX_V1 = 0xFE
@@ -87,6 +88,8 @@ class Codec:
         self._mav.robust_parsing = True
         if signing is not None:
             signing.apply(self._mav)
+        # pymavlink's decode only where signatures are checked: the plain decoder knows none
+        self._plain = PlainDecoder(self.module) if signing is None else None
         # Decided on the header before any decode: a flood of other ids costs no CRC work.
         self.accept_ids = accept_ids
         self._buf = bytearray()
@@ -107,6 +110,9 @@ class Codec:
     # -- receiving -------------------------------------------------------------------------
     def feed(self, data: bytes) -> list[Any]:
         """Decode every complete frame in ``data`` (plus what was buffered); keep the tail."""
+        whole = self._whole_frame(data)
+        if whole is not None:
+            return [whole]
         self.stats.bytes_in += len(data)
         buf = self._buf
         self._had_leftover = bool(buf)
@@ -155,6 +161,26 @@ class Codec:
             self._skip(len(buf))
             buf.clear()
         return out
+
+    def _whole_frame(self, data: bytes) -> Any | None:
+        """The usual datagram, exactly one good frame of a plain message of ours with nothing
+        buffered, decoded without the framing loop (which would find just that frame and end
+        in the same state). None: nothing was changed, the loop decides."""
+        n = len(data)
+        if self._plain is None or self._buf or n < 8 or data[0] not in (STX_V1, STX_V2):
+            return None
+        if _frame_length(data, 0, n) != n:
+            return None
+        ids = (data[5], data[6]) if data[0] == STX_V2 else (data[3], data[4])
+        if self.accept_ids is not None and not self.accept_ids(*ids):
+            return None  # foreign: counted by the loop
+        msg = self._plain.decode(bytearray(data))
+        if msg is None:
+            return None
+        self.stats.bytes_in += n
+        self._had_leftover = False
+        self._resync_until = max(0, self._resync_until - n)
+        return self._decoded(msg)
 
     def _foreign(self, buf: bytearray, pos: int, length: int, n: int) -> bool:
         """A frame of ids we do not take that is exactly the data fed (one datagram, nothing
@@ -215,6 +241,9 @@ class Codec:
 
     def _decode(self, frame: bytearray, pos: int, credible: Callable[[], bool]) -> Any:
         """A message, False for a frame we drop (credible unknown id), None for a bad frame."""
+        msg = self._plain.decode(frame) if self._plain is not None else None
+        if msg is not None:
+            return self._decoded(msg)
         try:
             msg = self._mav.decode(frame)
         except self.module.MAVError as exc:
@@ -234,6 +263,9 @@ class Codec:
             self.stats.unknown_ids += 1
             self.stats.unknown_by_id[msg_id] = self.stats.unknown_by_id.get(msg_id, 0) + 1
             return False
+        return self._decoded(msg)
+
+    def _decoded(self, msg: Any) -> Any:
         self.stats.frames += 1
         self._track_seq(msg)
         return msg
