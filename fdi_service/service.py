@@ -210,7 +210,6 @@ class Service:
         self.outputs: list[Link] = [make_link(url, self._from_output(url), "out") for url in lc.out]
         self.latencies_s: deque[float] = deque(maxlen=100_000)  # datagram in -> STATUSTEXT out
         self.step_times_s: deque[float] = deque(maxlen=100_000)  # datagram in -> step sent
-        self.steps_sent = 0
         self.started = asyncio.Event()  # set once every link is open
         self.stopped = asyncio.Event()
         self._bad_seen = 0
@@ -237,7 +236,7 @@ class Service:
     def _from_autopilot(self, data: bytes) -> None:
         received = time.perf_counter()
         now = self.now()
-        frames_before, steps_before = self.autopilot_frames, self.steps_sent
+        frames_before = self.autopilot_frames
         for msg in self.inbound.feed(data):
             if not self._from_our_autopilot(msg):
                 self.foreign_frames += 1
@@ -253,12 +252,9 @@ class Service:
         if bad != self._bad_seen and hasattr(self.monitor, "note_frames"):
             self.monitor.note_frames(bad_frames=bad - self._bad_seen)
             self._bad_seen = bad
-        # on this wake-up instead of one of its own, but only once a step has gone out in it: run
-        # before the datagram that completes a step, housekeeping's sends would delay its alerts
-        # (other traffic does not keep the timer off)
-        stepped = self.steps_sent > steps_before
-        if stepped and self._timer is not None and now - self._housekept_at >= 0.5 * TICK_S:
-            self._housekeep(QUIET_TICK_S)
+        ours = self.autopilot_frames > frames_before  # other traffic does not keep the timer off
+        if ours and self._timer is not None and now - self._housekept_at >= 0.5 * TICK_S:
+            self._housekeep(QUIET_TICK_S)  # on this wake-up, instead of one of its own
 
     def _choose_profile(self, heartbeat: Any) -> None:
         """Rebuild the monitor with the profile of the autopilot's HEARTBEAT (once): the frames
@@ -345,7 +341,6 @@ class Service:
         # Alerts leave first; recording (Rerun, report) must not delay them.
         msgs = self.alerts.on_step(step.step, now, getattr(step, "restart", None))
         self._send(msgs)
-        self.steps_sent += 1
         if received is not None:
             elapsed = time.perf_counter() - received
             self.step_times_s.append(elapsed)
