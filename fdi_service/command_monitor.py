@@ -20,7 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from fdi_service.estimation.command_path import CommandPathDetector, CommandStep, Finding
+from fdi_service.estimation.command_path import (
+    LOST_SERVO_SAMPLE,
+    CommandPathDetector,
+    CommandStep,
+    Finding,
+)
 from fdi_service.estimation.transitions import Filter
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
 from fdi_service.identification.airframe_file import IdentifiedAirframe
@@ -181,6 +186,7 @@ class CommandMonitor:
         values = dict(zip(self.grid.names, grid_step.values, strict=True))
         fresh = dict(zip(self.grid.names, grid_step.fresh, strict=True))
         signals = {n: float(values[n]) for n in self._signal_names}
+        signals[LOST_SERVO_SAMPLE] = float(values[LOST_SERVO_SAMPLE])
         pwm = {s: values[f"servo{s}"] for s in self.airframe.servo_map.servos}
         for servo, value in pwm.items():
             self._servo_seen[servo] += not math.isnan(value)

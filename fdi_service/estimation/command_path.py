@@ -50,6 +50,10 @@ import numpy as np
 
 from fdi_service.estimation.response import ResponseDetector, ResponseModel
 
+#: The signal grid's flag of a step whose servo message followed a lost one
+#: (fdi_service.identification.signals), by name: the estimation does not import the shell.
+LOST_SERVO_SAMPLE = "lost_servo_sample"
+
 #: Regressors, built from the named signals; "abs:x" is |x|, "lag:x" is x three steps earlier.
 REGRESSORS: tuple[str, ...] = (
     "bias",
@@ -268,6 +272,7 @@ class CommandPathDetector:
             response = np.full(len(response), math.nan)
         findings = []
         departure = np.full(n, math.nan)  # fresh samples: (y - prediction) in innovation sigmas
+        after_lost = signals.get(LOST_SERVO_SAMPLE, 0.0) == 1.0  # see _update
         for i, (channel, state) in enumerate(zip(model.channels, self._states, strict=True)):
             y = outputs.get(channel.name, math.nan)
             base = float(channel.theta @ phi)
@@ -280,7 +285,7 @@ class CommandPathDetector:
             if not (fresh.get(channel.name, False) and math.isfinite(y)):
                 continue
             residual_stat[i], frozen_stat[i], departure[i] = self._update(
-                channel, state, y, predicted[i], base
+                channel, state, y, predicted[i], base, after_lost
             )
             if not armed:
                 continue
@@ -418,7 +423,13 @@ class CommandPathDetector:
         return state.past_bias[0][1] if state.past_bias else state.bias
 
     def _update(
-        self, channel: ChannelModel, state: _ChannelState, y: float, predicted: float, base: float
+        self,
+        channel: ChannelModel,
+        state: _ChannelState,
+        y: float,
+        predicted: float,
+        base: float,
+        after_lost: bool = False,
     ) -> tuple[float, float, float]:
         """One fresh sample: the scalar Kalman update of b, both test statistics and how far the
         output stands from the loop's prediction (in innovation sigmas, for naming a pair's part).
@@ -428,10 +439,15 @@ class CommandPathDetector:
         frozen statistic is the gap, in innovation standard deviations, between the repeated
         output and the loop's prediction (a surface stuck while the demand moves, a throttle at
         idle while the loop wants power).
+
+        A sample that repeats the last one across a lost sample (``after_lost``, from the
+        autopilot's time stamps) neither counts in the run nor ends it: the lost one may have
+        moved (a lost 1428 us between two 1412 us throttle samples made a false frozen alarm).
         """
         repeated = y == state.last_output
+        counted = repeated and not after_lost
         state.last_output = y
-        state.run = state.run + 1 if repeated else 1
+        state.run = state.run + 1 if counted else (state.run if repeated else 1)
         past = self._delayed_bias(state)
         if state.run == 1:
             state.run_bias = past
@@ -451,6 +467,9 @@ class CommandPathDetector:
         gap = (y - base - state.run_bias) / math.sqrt(delayed_variance)
         if channel.direction == "low":
             gap = min(gap, 0.0)
-        state.run_sum = state.run_sum + gap * gap if repeated else 0.0
+        if not repeated:
+            state.run_sum = 0.0
+        elif counted:
+            state.run_sum += gap * gap
         frozen = state.run_sum if state.run >= self.model.frozen_samples else 0.0
         return float(sum(state.window)), frozen, delayed / math.sqrt(delayed_variance)

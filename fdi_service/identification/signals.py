@@ -10,7 +10,12 @@ most ``stale_s``, or ``STALE_PERIODS`` of the signal's own interval where it com
 1 Hz HEARTBEAT's mode is not absent because one heartbeat was lost); after that the signal is
 NaN (absent), never an old value passed off as new.
 ``fresh`` marks the steps in which a signal's message arrived: the servo outputs are tested only
-in their own fresh steps (a held PWM is not a new observation of the actuator).
+in their own fresh steps (a held PWM is not a new observation of the actuator). The signal
+``LOST_SERVO_SAMPLE`` is 1 in a step whose servo message came after one that was lost, told by
+the autopilot's own time stamp (``time_usec``): an interval over LOST_INTERVAL_FACTOR times the
+median of the recent ones (ALFA: 330 ms at an uneven 3 Hz, jitter up to 0.5 s, two intervals
+0.56 to 0.8 s), which the receive cadence cannot tell from jitter. A flag in error only keeps
+one repeat out of a frozen run.
 Messages are accepted only from the autopilot's ``system_id``/``component_id``.
 """
 
@@ -24,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from fdi_service.estimation.command_path import LOST_SERVO_SAMPLE
 from fdi_service.ingest.fields import SERVO_FIELDS, servo_value
 
 #: Message names an unstamped field may come from and the factor to SI, for signals the
@@ -52,6 +58,11 @@ DEFAULT_SIGNALS: dict[str, tuple[str, ...]] = {
 }  # fmt: skip
 
 SERVO_MESSAGES = SERVO_FIELDS  # the monitor's table: what is fitted is what flies
+#: The autopilot's time stamp of each servo message (us), per message kind.
+SERVO_STAMPS = {"SERVO_OUTPUT_RAW": "time_usec", "RCOU": "TimeUS", "actuator_outputs": "timestamp",
+                "ACTUATOR_OUTPUT_STATUS": "time_usec"}  # fmt: skip
+LOST_INTERVAL_FACTOR = 1.5
+_STAMP_HISTORY = 21  # recent servo intervals the median is taken over
 _HEARTBEAT_AUTOPILOT_INVALID = 8  # MAV_AUTOPILOT_INVALID: a ground station's heartbeat
 
 
@@ -109,13 +120,16 @@ class SignalGrid:
         self.dt, self.stale_s = float(dt), float(stale_s)
         self.system_id, self.component_id = system_id, component_id
         self.servos = tuple(int(s) for s in servos)
-        self.names = (*signals, *(f"servo{s}" for s in self.servos))
         self._sources: dict[str, list[tuple[int, int, Source]]] = {}
         for column, (_name, texts) in enumerate(signals.items()):
             for rank, text in enumerate(texts):
                 source = parse_source(text)
                 self._sources.setdefault(source.message, []).append((column, rank, source))
-        self._servo_column = len(signals)
+        self.names = (*signals, LOST_SERVO_SAMPLE, *(f"servo{s}" for s in self.servos))
+        self._lost_column = len(signals)
+        self._servo_column = len(signals) + 1
+        self._servo_stamp = math.nan  # the autopilot's time of the last servo message, us
+        self._servo_intervals: list[float] = []
         n = len(self.names)
         self._value = np.full(n, math.nan)
         self._seen = np.full(n, -math.inf)  # caller time of each signal's last sample
@@ -187,6 +201,7 @@ class SignalGrid:
             self._rank[column] = rank
             self._store(column, value, time_s)
         if message in SERVO_MESSAGES and getattr(msg, "port", 0) in (0, None):
+            self._servo_stamp_seen(getattr(msg, SERVO_STAMPS[message], None), time_s)
             for offset, servo in enumerate(self.servos):
                 value = servo_value(msg, message, servo)
                 # 0 and 65535 mean "output disabled": absent, not a deflection
@@ -194,6 +209,26 @@ class SignalGrid:
                     self._store(self._servo_column + offset, float(value), time_s)
                 else:
                     self.counts["bad_pwm"] += 1
+
+    def _servo_stamp_seen(self, stamp: Any, time_s: float) -> None:
+        """LOST_SERVO_SAMPLE for this step: the interval since the last servo message's stamp
+        against the median of the recent regular ones (a lost sample's is not one of them)."""
+        try:
+            stamp = float(stamp)
+        except (TypeError, ValueError):
+            return
+        interval = stamp - self._servo_stamp
+        self._servo_stamp = stamp
+        if not interval > 0:  # the first, a reboot or a repeat: nothing to compare
+            return
+        recent = self._servo_intervals
+        lost = len(recent) >= 5 and interval > LOST_INTERVAL_FACTOR * float(np.median(recent))
+        if lost:
+            self._store(self._lost_column, 1.0, time_s)
+            return
+        recent.append(interval)
+        if len(recent) > _STAMP_HISTORY:
+            recent.pop(0)
 
     def _store(self, column: int, value: float, time_s: float) -> None:
         gap = time_s - self._seen[column]
@@ -211,6 +246,7 @@ class SignalGrid:
         # the step closes at its end: all its samples are in
         time_s = self._origin + (index + 1) * self.dt
         values = np.where(time_s - self._seen <= self._hold + 1e-9, self._value, math.nan)
+        values[self._lost_column] = float(self._fresh[self._lost_column])  # this step's only
         step = GridStep(index, time_s, values, self._fresh.copy())
         self._fresh[:] = False
         self._next = index + 1

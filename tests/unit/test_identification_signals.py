@@ -60,3 +60,48 @@ def test_a_fast_signal_is_absent_after_the_stale_time():
     assert rows[55]["roll"] == 0.1  # 0.7 s since the last sample: held
     assert math.isnan(rows[60]["roll"])  # 1.2 s: absent (the 1 s stale time)
     assert rows[62]["roll"] == 0.1
+
+
+def test_a_servo_sample_lost_in_transit_is_flagged_from_the_autopilots_time_stamps():
+    """SERVO_OUTPUT_RAW every 0.33 s by the autopilot's clock, one lost: the step of the sample
+    after it says so (``lost_servo_sample``), the others do not, jitter of the arrival aside."""
+    grid = SignalGrid(SIGNALS, servos=(3,), dt=0.1, stale_s=1.0)
+    flagged = {}
+    for k in range(30):
+        if k == 12:
+            continue  # lost on the link
+        stamp_us = 330_000 * k + (40_000 if k % 3 == 0 else 0)  # uneven, as ALFA's
+        msg = Message("SERVO_OUTPUT_RAW", time_usec=stamp_us, servo3_raw=1412, port=0)
+        for step in grid.feed(msg, 0.33 * k + 0.01):
+            flagged[step.index] = dict(zip(grid.names, step.values, strict=True))
+    lost_steps = [i for i, row in flagged.items() if row["lost_servo_sample"] == 1.0]
+    assert lost_steps == [math.floor((0.33 * 13 + 0.01 - 0.01) / 0.1)]
+
+
+def test_a_repeat_across_a_lost_sample_neither_counts_in_a_frozen_run_nor_ends_it():
+    """The command path's frozen test (3 samples): the same 1412 us before and after a lost
+    sample (which may have been 1428) is not a repeat; the next real repeat goes on the run."""
+    import numpy as np
+
+    from fdi_service.estimation.command_path import (
+        ChannelModel,
+        CommandPathDetector,
+        CommandPathModel,
+    )
+
+    channel = ChannelModel("throttle", np.array([1500.0]), 4.0, 0.5, "low", 1e9, 1.0)
+    model = CommandPathModel(dt=0.1, regressors=("bias",), channels=(channel,), frozen_samples=3,
+                             startup_s=0.0)  # fmt: skip
+
+    def first_frozen(lost_at: int | None) -> int:
+        detector = CommandPathDetector(model)
+        for k, pwm in enumerate([1500, 1412, 1412, 1412, 1412]):
+            signals = {"lost_servo_sample": 1.0 if k == lost_at else 0.0}
+            step = detector.step(signals, {"throttle": float(pwm)}, {"throttle": True})
+            if step.frozen_stat[0] > 0.0:
+                return k
+        return -1
+
+    assert first_frozen(None) == 3  # 1412 three times
+    assert first_frozen(2) == 4  # the repeat after the lost sample does not count...
+    assert first_frozen(1) == 3  # ...and a new value after one is an ordinary start
