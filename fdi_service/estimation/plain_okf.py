@@ -16,13 +16,10 @@ from numba import njit
 
 from fdi_service.estimation.step_kernels import (
     SUMS,
-    _matmul,
-    _matmul_t,
     _matvec,
-    _picked_times,
     _solve_spd,
-    _times_picked,
-    _times_picked_t,
+    innovation_covariance,
+    joseph_covariance,
     masked_rows,
     picked_states,
     sandwich,
@@ -52,38 +49,12 @@ def gain_and_covariance(P_prior, H, R, gain, P):
     picks = picked_states(H, columns)  # then P H^T, H P H^T and K H are copies
     PHt = np.empty((n, N))
     S = np.empty((N, N))
-    if picks:
-        _times_picked_t(P_prior, columns, PHt)
-        _picked_times(columns, PHt, S)
-    else:
-        _matmul_t(P_prior, H, PHt)
-        _matmul(H, PHt, S)
-    for i in range(N):
-        for j in range(N):
-            S[i, j] += R[i, j]
-    for i in range(N):
-        for j in range(i):
-            S[i, j] = S[j, i] = 0.5 * (S[i, j] + S[j, i])
+    innovation_covariance(P_prior, H, R, picks, columns, PHt, S)
     solution = _solve_spd(S, np.ascontiguousarray(PHt.T))
     for i in range(n):
         for j in range(N):
             gain[i, j] = solution[j, i]
-    KH = np.empty((n, n))
-    if picks:
-        _times_picked(gain, columns, KH)
-    else:
-        _matmul(gain, H, KH)
-    I_KH = KH  # I - K H, in place
-    for i in range(n):
-        for j in range(n):
-            I_KH[i, j] = (1.0 if i == j else 0.0) - KH[i, j]
-    joseph = np.empty((n, n))
-    noise = np.empty((n, n))
-    sandwich(I_KH, P_prior, joseph)
-    sandwich(gain, R, noise)
-    for i in range(n):
-        for j in range(i + 1):
-            P[i, j] = P[j, i] = 0.5 * ((joseph[i, j] + noise[i, j]) + (joseph[j, i] + noise[j, i]))
+    joseph_covariance(gain, H, R, picks, columns, P_prior, P)
 
 
 @njit(cache=True, fastmath=SUMS)

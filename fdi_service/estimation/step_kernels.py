@@ -298,6 +298,47 @@ def masked_rows(H, R, z, mask, Hm, Rm, zm):
     return count
 
 
+@njit(cache=True, fastmath=SUMS)
+def innovation_covariance(P_prior, H, R, picks, columns, PHt, S):
+    """P H^T into ``PHt`` and eq. 4's P_Delta = H P H^T + R, symmetrised, into ``S`` (copies
+    where H only picks states: ``picks`` and ``columns`` of :func:`picked_states`)."""
+    N = H.shape[0]
+    if picks:
+        _times_picked_t(P_prior, columns, PHt)
+        _picked_times(columns, PHt, S)
+    else:
+        _matmul_t(P_prior, H, PHt)
+        _matmul(H, PHt, S)
+    for i in range(N):
+        for j in range(N):
+            S[i, j] += R[i, j]
+    for i in range(N):
+        for j in range(i):
+            S[i, j] = S[j, i] = 0.5 * (S[i, j] + S[j, i])
+
+
+@njit(cache=True, fastmath=SUMS)
+def joseph_covariance(gain, H, R, picks, columns, P_prior, P):
+    """P(j/j) in Joseph form, (I - K H) P (I - K H)^T + K R K^T, symmetrised, into ``P``."""
+    n = P_prior.shape[0]
+    KH = np.empty((n, n))
+    if picks:
+        _times_picked(gain, columns, KH)
+    else:
+        _matmul(gain, H, KH)
+    I_KH = KH  # I - K H, in place
+    for i in range(n):
+        for j in range(n):
+            I_KH[i, j] = (1.0 if i == j else 0.0) - KH[i, j]
+    joseph = np.empty((n, n))
+    noise = np.empty((n, n))
+    sandwich(I_KH, P_prior, joseph)
+    sandwich(gain, R, noise)
+    for i in range(n):
+        for j in range(i + 1):
+            P[i, j] = P[j, i] = 0.5 * ((joseph[i, j] + noise[i, j]) + (joseph[j, i] + noise[j, i]))
+
+
 @njit(cache=True)
 def update(x_prior, P_prior, z, H, R, x, P, innovation):
     """Eqs. 1-4, Joseph form, as ``kalman.update`` (a missing channel: zero in z, a zero row in
@@ -335,19 +376,9 @@ def update_into(x_prior, P_prior, z, H, R, x, P, innovation, correction):
         innovation[i] = z[i] - predicted
     PHt = np.empty((n, N))
     S = np.empty((N, N))
-    if picks:
-        _times_picked_t(P_prior, columns, PHt)
-        _picked_times(columns, PHt, S)
-    else:
-        _matmul_t(P_prior, H, PHt)
-        _matmul(H, PHt, S)
-    for i in range(N):
-        for j in range(N):
-            S[i, j] += R[i, j]
+    innovation_covariance(P_prior, H, R, picks, columns, PHt, S)
     rhs = np.empty((N, n + 1))
     for i in range(N):
-        for j in range(i):
-            S[i, j] = S[j, i] = 0.5 * (S[i, j] + S[j, i])
         for j in range(n):
             rhs[i, j] = PHt[j, i]
         rhs[i, n] = innovation[i]
@@ -367,22 +398,7 @@ def update_into(x_prior, P_prior, z, H, R, x, P, innovation, correction):
         correction[i] = total
         x[i] = x_prior[i] + total
         correction_sq += total * total
-    KH = np.empty((n, n))
-    if picks:
-        _times_picked(gain, columns, KH)
-    else:
-        _matmul(gain, H, KH)
-    I_KH = KH  # I - K H, in place
-    for i in range(n):
-        for j in range(n):
-            I_KH[i, j] = (1.0 if i == j else 0.0) - KH[i, j]
-    joseph = np.empty((n, n))
-    noise = np.empty((n, n))
-    sandwich(I_KH, P_prior, joseph)
-    sandwich(gain, R, noise)
-    for i in range(n):
-        for j in range(i + 1):
-            P[i, j] = P[j, i] = 0.5 * ((joseph[i, j] + noise[i, j]) + (joseph[j, i] + noise[j, i]))
+    joseph_covariance(gain, H, R, picks, columns, P_prior, P)
     return correction_sq, nqi
 
 
