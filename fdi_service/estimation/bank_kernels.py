@@ -17,8 +17,8 @@ from fdi_service.estimation.step_kernels import (
     begin_run,
     end_run,
     masked_rows,
+    predict_covariance,
     report_active,
-    sandwich,
     unstack,
     update,
 )
@@ -58,13 +58,7 @@ def bank_step(x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H,
             for k in range(size):
                 total += Ah[i, k] * x[h, k]
             x_prior[i] = total + Bu[i]
-        sandwich(Ah, P[h], P_prior)
-        for i in range(size):
-            for j in range(size):
-                P_prior[i, j] += Q[h, i, j]
-        for i in range(size):
-            for j in range(i):
-                P_prior[i, j] = P_prior[j, i] = 0.5 * (P_prior[i, j] + P_prior[j, i])
+        predict_covariance(P[h], Ah, Q[h], P_prior)
         for i in range(n):
             for j in range(n):
                 P_prior[i, j] += held[i, j]

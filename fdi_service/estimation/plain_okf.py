@@ -22,21 +22,8 @@ from fdi_service.estimation.step_kernels import (
     joseph_covariance,
     masked_rows,
     picked_states,
-    sandwich,
+    predict_covariance,
 )
-
-
-@njit(cache=True, fastmath=SUMS)
-def predict_covariance(P, A, D, out):
-    """Eq. 5: P(j/j-1) = A P(j-1/j-1) A^T + G Q G^T (D), symmetrised, into ``out``."""
-    n = A.shape[0]
-    sandwich(A, P, out)
-    for i in range(n):
-        for j in range(n):
-            out[i, j] += D[i, j]
-    for i in range(n):
-        for j in range(i):
-            out[i, j] = out[j, i] = 0.5 * (out[i, j] + out[j, i])
 
 
 @njit(cache=True, fastmath=SUMS)

@@ -299,6 +299,19 @@ def masked_rows(H, R, z, mask, Hm, Rm, zm):
 
 
 @njit(cache=True, fastmath=SUMS)
+def predict_covariance(P, A, D, out):
+    """Eq. 5: P(j/j-1) = A P(j-1/j-1) A^T + G Q G^T (D), symmetrised, into ``out``."""
+    n = A.shape[0]
+    sandwich(A, P, out)
+    for i in range(n):
+        for j in range(n):
+            out[i, j] += D[i, j]
+    for i in range(n):
+        for j in range(i):
+            out[i, j] = out[j, i] = 0.5 * (out[i, j] + out[j, i])
+
+
+@njit(cache=True, fastmath=SUMS)
 def innovation_covariance(P_prior, H, R, picks, columns, PHt, S):
     """P H^T into ``PHt`` and eq. 4's P_Delta = H P H^T + R, symmetrised, into ``S`` (copies
     where H only picks states: ``picks`` and ``columns`` of :func:`picked_states`)."""
@@ -608,13 +621,7 @@ def converging_okf(x_before, P_before, z, u, A, B, H, D, R, x, P, innovation):
     _matvec(B, u, Bu)
     for i in range(n):
         x_prior[i] += Bu[i]
-    sandwich(A, P_before, P_prior)
-    for i in range(n):
-        for j in range(n):
-            P_prior[i, j] += D[i, j]
-    for i in range(n):
-        for j in range(i):
-            P_prior[i, j] = P_prior[j, i] = 0.5 * (P_prior[i, j] + P_prior[j, i])
+    predict_covariance(P_before, A, D, P_prior)
     _, nqi = update(x_prior, P_prior, z, H, R, x, P, innovation)
     return nqi
 
