@@ -1,15 +1,16 @@
 """Monte Carlo evaluation: random faults on vectorised flights, scored against the truth.
 
-Each chunk of runs is flown and monitored in one process with one BatchSupervisor (the same
-object that runs live); chunks run in parallel processes.
+Each chunk of runs is flown from its own seed; a process monitors a few chunks at once with one
+BatchSupervisor (the same object that runs live); processes run in parallel.
 """
 
 from __future__ import annotations
 
+import itertools
 import sys
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -149,17 +150,43 @@ def _size_in_sigma(plan: FaultPlan, run: int, sigma: np.ndarray, dt: float) -> f
     return None
 
 
+def evaluate_chunks(
+    model: LinearModel, mode: str, chunks: list[tuple[int, int]], steps: int
+) -> list[list[RunScore]]:
+    """Fly each chunk ``(runs, seed)`` from its own seed, monitor them all as one batch, and
+    score each: one process's work.
+
+    A chunk's runs are what its seed makes of them alone; the batch only shares the per-step
+    cost of the supervisor's shell (measured: 2.5 s per 250 runs in batches of 500, against
+    2.7 s in batches of 250), since the runs of a batch never interact.
+    """
+    plans, flights = [], []
+    for runs, seed in chunks:
+        rng = np.random.default_rng(seed)
+        plans.append(random_plan(model, runs, steps, rng))
+        flights.append(fly(model, plans[-1], steps, rng))
+    plan, flight = _joined(plans, FaultPlan, 0), _joined(flights, Flights, 1)
+    config = SupervisorConfig.from_config(MODES[mode])
+    estimates, events = monitor(model, config, flight)
+    okf = compiled_nominal_filter_estimates(model, flight)
+    scores = score_runs(model, plan, flight, estimates, events, okf)
+    bounds = np.cumsum([0] + [runs for runs, _ in chunks])
+    return [scores[start:end] for start, end in itertools.pairwise(bounds)]
+
+
+def _joined(parts: list, kind: type, run_axis: int):
+    """Dataclasses of per-run arrays (a FaultPlan, Flights) side by side along the runs."""
+    names = [field.name for field in fields(kind)]
+    return kind(
+        **{name: np.concatenate([getattr(p, name) for p in parts], axis=run_axis) for name in names}
+    )
+
+
 def evaluate_chunk(
     model: LinearModel, mode: str, runs: int, steps: int, seed: int
 ) -> list[RunScore]:
-    """Fly, monitor and score one chunk of runs (one process's work)."""
-    rng = np.random.default_rng(seed)
-    plan = random_plan(model, runs, steps, rng)
-    flights = fly(model, plan, steps, rng)
-    config = SupervisorConfig.from_config(MODES[mode])
-    estimates, events = monitor(model, config, flights)
-    okf = compiled_nominal_filter_estimates(model, flights)
-    return score_runs(model, plan, flights, estimates, events, okf)
+    """Fly, monitor and score one chunk of runs."""
+    return evaluate_chunks(model, mode, [(runs, seed)], steps)[0]
 
 
 def evaluate(
@@ -170,32 +197,39 @@ def evaluate(
     seed: int = 0,
     workers: int = 2,
     chunk_runs: int = 250,
+    batch_runs: int = 500,
     progress: Callable[[int, int], None] | None = None,
 ) -> list[RunScore]:
-    """All chunks of ``runs`` runs, in ``workers`` processes (1: in this process)."""
+    """All chunks of ``runs`` runs, in ``workers`` processes (1: in this process).
+
+    Chunks of ``chunk_runs`` fix the runs (one seed each, whatever the workers); a process
+    monitors up to ``batch_runs`` of them at once (memory: about 1 MB per run of 1000 steps).
+    """
     sizes = [min(chunk_runs, runs - start) for start in range(0, runs, chunk_runs)]
-    seeds = np.random.SeedSequence(seed).spawn(len(sizes))
-    jobs = [
-        (model, mode, size, steps, s.generate_state(1)[0])
-        for size, s in zip(sizes, seeds, strict=True)
-    ]
-    results: list[list[RunScore]] = [[] for _ in jobs]
+    seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(len(sizes))]
+    chunks = list(zip(sizes, seeds, strict=True))
+    per_job = max(1, min(batch_runs // chunk_runs, -(-len(chunks) // max(workers, 1))))
+    jobs = [chunks[start : start + per_job] for start in range(0, len(chunks), per_job)]
+    results: list[list[list[RunScore]]] = [[] for _ in jobs]
     done = 0
     if workers <= 1:
         for index, job in enumerate(jobs):
-            results[index] = evaluate_chunk(*job)
-            done += job[2]
+            results[index] = evaluate_chunks(model, mode, job, steps)
+            done += sum(size for size, _ in job)
             if progress:
                 progress(done, runs)
     else:
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(evaluate_chunk, *job): i for i, job in enumerate(jobs)}
+            futures = {
+                pool.submit(evaluate_chunks, model, mode, job, steps): i
+                for i, job in enumerate(jobs)
+            }
             for future in as_completed(futures):
                 results[futures[future]] = future.result()
-                done += jobs[futures[future]][2]
+                done += sum(size for size, _ in jobs[futures[future]])
                 if progress:
                     progress(done, runs)
-    return [score for chunk in results for score in chunk]
+    return [score for job in results for chunk in job for score in chunk]
 
 
 def summarise(scores: list[RunScore], dt: float) -> dict:

@@ -22,6 +22,7 @@ from fdi_service.evaluation.montecarlo import (
     MODES,
     compiled_nominal_filter_estimates,
     evaluate,
+    evaluate_chunks,
     monitor,
     nominal_filter_estimates,
     score_runs,
@@ -175,3 +176,19 @@ def test_evaluate_command_json(capsys):
     document = json.loads(capsys.readouterr().out)
     assert set(document["modes"]) == {"paper", "default"}
     assert document["modes"]["default"]["runs"] == 6
+
+
+def test_chunks_monitored_together_score_as_each_alone(model):
+    """A process monitors several chunks as one batch; the runs never interact, so each chunk
+    scores as it does alone, and the batch size does not change evaluate's runs."""
+    chunks = [(9, 11), (7, 12)]
+    together = evaluate_chunks(model, "default", chunks, 400)
+    alone = [evaluate_chunks(model, "default", [chunk], 400)[0] for chunk in chunks]
+    assert [len(c) for c in together] == [9, 7]
+    assert [astuple(s) for c in together for s in c] == [astuple(s) for c in alone for s in c]
+    assert any(s.detected_step is not None for c in together for s in c)  # not all trivial
+    batched = evaluate(model, "default", runs=12, steps=300, seed=3, workers=1, chunk_runs=4)
+    single = evaluate(
+        model, "default", runs=12, steps=300, seed=3, workers=1, chunk_runs=4, batch_runs=4
+    )
+    assert [astuple(s) for s in batched] == [astuple(s) for s in single]
