@@ -42,41 +42,51 @@ def glr_step(correlation, age, whitened, signature, inverse_information):
     the largest c_a^2 / d_a over the onsets since the reset, its hypothesis and its onset age
     (ties go to the first in hypothesis-major order, as numpy's argmax).
     """
-    runs = correlation.shape[0]
+    runs, hypotheses, length = correlation.shape
+    work = np.empty(hypotheses * length)
     best_stat = np.empty(runs)
     best_hypothesis = np.empty(runs, dtype=np.int64)
     best_onset = np.empty(runs, dtype=np.int64)
     for r in range(runs):
         age[r] += 1
         best_stat[r], best_hypothesis[r], best_onset[r] = glr_run(
-            correlation[r], age[r], whitened[r], signature, inverse_information
+            correlation[r], age[r], whitened[r], signature, inverse_information, work
         )
     return best_stat, best_hypothesis, best_onset
 
 
 @njit(cache=True)
-def glr_run(correlation, age, whitened, signature, inverse_information):
+def glr_run(correlation, age, whitened, signature, inverse_information, work):
     """``glr_step`` for one run whose age is already incremented: (statistic, hypothesis,
-    onset age) of the largest c_a^2 / d_a."""
+    onset age) of the largest c_a^2 / d_a. ``work`` (Hyp * L) is scratch space."""
     hypotheses, length = correlation.shape
-    channels = whitened.shape[0]
-    # the projections first, channel by channel over every row (contiguous): each row's sum
-    # runs in the same order as a row-by-row dot product (the same numbers), but the rows'
-    # sums no longer wait on one another
-    projection = np.zeros(hypotheses * length)
-    for i in range(channels):
+    rows = hypotheses * length
+    # the projections G(a)^T S^-1 Delta, channel by channel over every row (contiguous): each
+    # row's sum runs in the same order as a row-by-row dot product (the same numbers)
+    w = whitened[0]
+    for row in range(rows):
+        work[row] = w * signature[0, row]
+    for i in range(1, whitened.shape[0]):
         w = whitened[i]
-        for row in range(hypotheses * length):
-            projection[row] += w * signature[i, row]
-    best, best_index = -1.0, 0
+        for row in range(rows):
+            work[row] += w * signature[i, row]
+    # c_a += projection, one age older (oldest first: c[a - 1] is still last step's); then
+    # the statistic replaces the projection, 0 for onsets before the reset
+    valid = min(age, length)
     for h in range(hypotheses):
-        for a in range(length - 1, -1, -1):  # oldest first: c[a - 1] is still last step's
-            row = h * length + a
-            c = projection[row] if a == 0 else correlation[h, a - 1] + projection[row]
-            correlation[h, a] = c
-            stat = c * c * inverse_information[h, a] if a < age else 0.0
-            if stat > best or (stat == best and row < best_index):
-                best, best_index = stat, row
+        first = h * length
+        for a in range(length - 1, 0, -1):
+            correlation[h, a] = correlation[h, a - 1] + work[first + a]
+        correlation[h, 0] = work[first]
+        for a in range(valid):
+            c = correlation[h, a]
+            work[first + a] = c * c * inverse_information[h, a]
+        for a in range(valid, length):
+            work[first + a] = 0.0
+    best, best_index = -1.0, 0  # the first of equal maxima (numpy's argmax); NaN never wins
+    for row in range(rows):
+        if work[row] > best:
+            best, best_index = work[row], row
     return best, best_index // length, best_index % length + 1
 
 

@@ -587,7 +587,7 @@ def begin_run(
 @njit(cache=True)
 def detect(
     r, nqi, dof, detector_nqi, detector_dof, detector_widths, detector_tables,
-    glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
+    glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information, glr_work,
     whitened, fast_path, statistic, threshold,
 ):  # fmt: skip
     """Eqs. 18-20 for nominal run r: its NQI into the windows, their sums and the GLR, whichever
@@ -604,8 +604,9 @@ def detect(
     elif glr_correlation.shape[2]:
         glr_age[r] += 1
         glr_stat, _, onset = glr_run(
-            glr_correlation[r], glr_age[r], whitened[r], glr_signature, glr_inverse_information
-        )
+            glr_correlation[r], glr_age[r], whitened[r], glr_signature, glr_inverse_information,
+            glr_work,
+        )  # fmt: skip
         if glr_stat * thr > stat * glr_threshold:  # NaN (0 * inf): not closer
             stat, thr, reach = glr_stat, glr_threshold, onset
     statistic[r], threshold[r] = stat, thr
@@ -699,6 +700,7 @@ def steady_step(
                 return -1
     N = z.shape[1]
     A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv = unstack(matrices, okf_x, z, u)
+    glr_work = np.empty(glr_correlation.shape[1] * glr_correlation.shape[2])
     flags[:] = 0
     flagged = 0
     for r in runs:
@@ -716,7 +718,8 @@ def steady_step(
                 reach = detect(
                     r, nqi, N, detector_nqi, detector_dof, detector_widths, detector_tables,
                     glr_threshold, glr_correlation, glr_age, glr_signature,
-                    glr_inverse_information, okf_whitened, okf_fast_path, statistic, threshold,
+                    glr_inverse_information, glr_work, okf_whitened, okf_fast_path, statistic,
+                    threshold,
                 )  # fmt: skip
                 if statistic[r] > threshold[r]:
                     flags[r], span[r] = ALARM, reach
