@@ -27,13 +27,13 @@ class History:
     @classmethod
     def empty(cls, runs: int, length: int, n: int, N: int, p: int) -> History:
         return cls(
-            x=np.zeros((runs, length, n)),
-            P=np.zeros((runs, length, n, n)),
-            z=np.zeros((runs, length, N)),
-            present=np.zeros((runs, length, N), dtype=bool),
-            u=np.zeros((runs, length, p)),
-            u_var=np.zeros((runs, length, p)),
-            innovation=np.zeros((runs, length, N)),
+            x=_slot_major(runs, length, (n,)),
+            P=_slot_major(runs, length, (n, n)),
+            z=_slot_major(runs, length, (N,)),
+            present=_slot_major(runs, length, (N,), bool),
+            u=_slot_major(runs, length, (p,)),
+            u_var=_slot_major(runs, length, (p,)),
+            innovation=_slot_major(runs, length, (N,)),
             count=np.zeros(runs, dtype=int),
         )
 
@@ -53,3 +53,14 @@ class History:
     def depth(self, runs: np.ndarray) -> np.ndarray:
         """How many valid steps each run has (at most the buffer length)."""
         return np.minimum(self.count[runs], self.x.shape[1])
+
+
+def _slot_major(runs: int, length: int, tail: tuple[int, ...], dtype: type = float) -> np.ndarray:
+    """A (runs, length, *tail) view of zeros stored slot by slot (length, runs, *tail).
+
+    Every run writes the same slot at the same step (the steps advance together), so one step's
+    entries of all runs lie side by side instead of one ring length apart. Measured on 500 runs
+    of the ZAGI model (a ring of 59 steps): the compiled steady step costs 3.2 us per run with
+    run-major rings, of which 0.6-0.9 us are these writes, each to a line of its own.
+    """
+    return np.zeros((length, runs, *tail), dtype=dtype).swapaxes(0, 1)
