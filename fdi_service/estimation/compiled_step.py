@@ -21,7 +21,12 @@ from fdi_service.estimation.bank_kernels import isolating_step
 from fdi_service.estimation.detection import WindowedSum
 from fdi_service.estimation.isolation import HypothesisBank
 from fdi_service.estimation.kalman import Update
-from fdi_service.estimation.step_kernels import masked_updates, ready_runs, steady_step
+from fdi_service.estimation.step_kernels import (
+    adaptive_runs,
+    masked_updates,
+    ready_runs,
+    steady_step,
+)
 from fdi_service.estimation.transitions import AKF, CLASSES, MODES, RKF
 from fdi_service.estimation.types import StepResult
 
@@ -167,6 +172,16 @@ def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z,
     isolating_step(
         j, cfg.isolation_steps, cfg.isolation != "paper", runs, z, u, *arguments.isolating
     )
+
+
+def run_adaptive(s: BatchSupervisor, c: Constants, runs: np.ndarray, z, u) -> None:
+    """The RKF/AKF step of ``runs`` with every channel present and every input known
+    (``step_kernels.adaptive_runs``): ``BatchSupervisor._adaptive_step`` compiled."""
+    pair = s.pair
+    adaptive_runs(
+        runs, z, u, c.matrices, c.has_noise, s.okf.x, pair.x, pair.P, pair.windows.values,
+        pair.windows.present, pair.innovation, pair.correction_sq, pair.scale, pair.fading,
+    )  # fmt: skip
 
 
 def compiled_update(x_prior, P_prior, z, mask, H, R) -> Update:

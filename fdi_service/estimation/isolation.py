@@ -24,7 +24,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import logsumexp
 
 from fdi_service.estimation.chisquare import chi2_logsf, normal_logsf
 from fdi_service.estimation.kalman import predict_covariance, predict_state, update
@@ -46,6 +45,16 @@ def actuator_from_fading(mean_fading: np.ndarray, B: np.ndarray) -> np.ndarray:
     score = (mean_fading - 1.0) @ weights
     score[..., np.linalg.norm(B, axis=0) == 0] = -np.inf
     return np.argmax(score, axis=-1)
+
+
+def log_sum_exp(log_p: np.ndarray) -> np.ndarray:
+    """log(sum(exp(log_p))) over the last axis, scaled by its largest term so that nothing
+    overflows or underflows (scipy.special.logsumexp does the same at 0.4 ms a call, measured
+    at the step that names a fault, where the alert waits on it)."""
+    top = np.max(log_p, axis=-1, keepdims=True)
+    top = np.where(np.isfinite(top), top, 0.0)
+    with np.errstate(divide="ignore"):  # every term -inf: the log of 0 is -inf, as it should be
+        return top[..., 0] + np.log(np.sum(np.exp(log_p - top), axis=-1))
 
 
 def tail_log_probability(nqi_sum: np.ndarray, dof: np.ndarray) -> np.ndarray:
@@ -209,5 +218,5 @@ class HypothesisBank:
         faults = log_p[:, 1:]
         best = 1 + np.argmax(faults, axis=-1)
         best_log_p = np.take_along_axis(log_p, best[:, None], axis=-1)[:, 0]
-        confidence = np.exp(best_log_p - logsumexp(log_p, axis=-1))
+        confidence = np.exp(best_log_p - log_sum_exp(log_p))
         return best, confidence

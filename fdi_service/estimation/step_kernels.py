@@ -495,6 +495,23 @@ ALARM, CLEARED, LEFT_ISOLATING, DECIDED = 1, 2, 3, 4
 
 
 @njit(cache=True)
+def adaptive_runs(
+    runs, z, u, matrices, has_noise, okf_x, pair_x, pair_P, window_values, window_present,
+    pair_innovation, correction_sq, scale, fading,
+):  # fmt: skip
+    """``adaptive_pair`` (eqs. 6-17) for each of ``runs``, every channel present and every
+    input known: the alarm step's first RKF/AKF step, which the shell runs after seeding the
+    pair (``BatchSupervisor._start_isolation``)."""
+    A, B, H, _, _, D, R, R_pinv, H_pinv, DHt_pinv = unstack(matrices, okf_x, z, u)
+    for r in runs:
+        adaptive_pair(
+            pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
+            A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
+            pair_innovation[r], correction_sq[r], scale[r], fading[r],
+        )  # fmt: skip
+
+
+@njit(cache=True)
 def _slab(matrices, start, rows, columns):
     """The C-contiguous (rows, columns) view of ``matrices`` from ``start``, and its end."""
     end = start + rows * columns

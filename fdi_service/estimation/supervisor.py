@@ -33,6 +33,7 @@ from fdi_service.estimation.compiled_step import (
     Constants,
     KernelArguments,
     compiled_update,
+    run_adaptive,
     run_isolating,
     run_steady,
     steady_result,
@@ -141,6 +142,7 @@ class BatchSupervisor:
         run_steady(self, self.constants, z, u)
         steady_runs(self, z, u)
         run_isolating(self, self.constants, np.zeros(0, dtype=np.int64), 0, z, u)
+        run_adaptive(self, self.constants, np.zeros(0, dtype=np.int64), z, u)
         if compiled:  # and the general step's update, on one run without its first channel
             present = np.arange(N) > 0
             self.update(self.okf.x[:1], self.okf.P[:1], z[:1], present, model.H, model.R)
@@ -242,7 +244,7 @@ class BatchSupervisor:
         x_before, P_before = self.steady_x_before[alarmed], self.steady_P_before[alarmed]
         self._alarm(j, alarmed, x_before, P_before, self.steady_span[alarmed], events)
         present = self.all_present
-        self._adaptive_step(alarmed, z[alarmed], present[alarmed], u[alarmed])
+        run_adaptive(self, self.constants, alarmed, z, u)  # _adaptive_step, compiled
         self._isolate(j, alarmed, z, present, u, events)
         self.history.push(
             alarmed,

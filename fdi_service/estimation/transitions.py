@@ -20,6 +20,7 @@ step's value missing, the alerts only relay the event).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -113,6 +114,13 @@ class Transition:
     target: Mode | None  # None: the run keeps its mode
     when: str  # the condition, for the reader and the docs
 
+    @functools.cached_property
+    def fires_from(self) -> np.ndarray:
+        """Per mode code, whether this transition leaves that mode (a lookup, not a search)."""
+        allowed = np.zeros(len(MODES), dtype=bool)
+        allowed[[source.code for source in self.sources]] = True
+        return allowed
+
 
 TABLE: dict[str, Transition] = {
     t.name: t
@@ -189,7 +197,7 @@ def fire(mode: np.ndarray, runs: np.ndarray | slice, name: str) -> Transition:
     """
     transition = TABLE[name]
     current = mode[runs]
-    allowed = np.isin(current, [source.code for source in transition.sources])
+    allowed = transition.fires_from[current]
     if not np.all(allowed):
         wrong = MODES[int(np.asarray(current)[~allowed].flat[0])]
         raise TransitionError(f"transition {name!r} fired from mode {wrong}, not in Fig. B-1")

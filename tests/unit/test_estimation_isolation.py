@@ -10,6 +10,7 @@ from fdi_service.estimation.isolation import (
     BankState,
     HypothesisBank,
     actuator_from_fading,
+    log_sum_exp,
     paper_criterion,
 )
 from fdi_service.estimation.types import FaultClass
@@ -238,3 +239,14 @@ def test_bank_ranking_is_monotone_across_the_logsf_underflow_seam():
     with np.errstate(invalid="ignore"):
         best, _ = HypothesisBank.decide(BankState(None, None, nqi, dof))
     assert int(best[0]) == 3
+
+
+def test_log_sum_exp_is_scipys_over_the_tail_scales():
+    from scipy.special import logsumexp
+
+    rng = np.random.default_rng(4)
+    for scale in (1.0, 100.0, 1e4):  # tail log probabilities run from 0 to about -1e4
+        log_p = rng.normal(size=(50, 13)) * scale - scale
+        np.testing.assert_allclose(log_sum_exp(log_p), logsumexp(log_p, axis=-1), rtol=1e-13)
+    log_p = np.array([[-np.inf, -np.inf], [-np.inf, -3.0]])
+    np.testing.assert_array_equal(log_sum_exp(log_p), [-np.inf, -3.0])

@@ -14,6 +14,7 @@ from fdi_service.estimation import Supervisor, SupervisorConfig, kalman
 from fdi_service.estimation.compiled_step import (
     compiled_update,
     isolating_arguments,
+    run_adaptive,
     steady_arguments,
 )
 from fdi_service.estimation.detection import WindowedSum
@@ -181,6 +182,35 @@ def test_adaptive_pair_kernel_equals_the_numpy_reference(seed):
         np.testing.assert_allclose(got, getattr(pair, name), err_msg=name, **TOL)
     np.testing.assert_allclose(values, pair.windows.values, **TOL)
     np.testing.assert_array_equal(present, pair.windows.present)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_alarm_steps_compiled_adaptive_step_equals_the_numpy_one(seed):
+    """``run_adaptive`` (the first RKF/AKF step of runs that raised an alarm) against
+    ``_adaptive_step``; a run not picked is left alone."""
+    rng = np.random.default_rng(seed)
+    model = random_model(rng)
+    N = model.n_measurements
+    reference = BatchSupervisor(model, runs=3, compiled=False)
+    compiled = BatchSupervisor(model, runs=3)
+    x, P = rng.normal(size=reference.pair.x.shape), rng.normal(size=reference.pair.P.shape)
+    P = np.einsum("rfij,rfkj->rfik", P, P) * 1e-2  # symmetric, positive definite
+    values = rng.normal(size=reference.pair.windows.values.shape)
+    present = rng.random(values.shape) < 0.8
+    for supervisor in (reference, compiled):
+        pair = supervisor.pair
+        pair.x[:], pair.P[:] = x, P
+        pair.windows.values[:], pair.windows.present[:] = values, present
+    z, u = rng.normal(size=(3, N)), rng.normal(size=(3, model.n_inputs))
+    picked = np.array([0, 2])
+    reference._adaptive_step(picked, z[picked], np.ones((2, N), dtype=bool), u[picked])
+    run_adaptive(compiled, compiled.constants, picked, z, u)
+    for name in ("x", "P", "innovation", "correction_sq", "scale", "fading"):
+        got, want = getattr(compiled.pair, name), getattr(reference.pair, name)
+        np.testing.assert_allclose(got[picked], want[picked], err_msg=name, **TOL)
+    np.testing.assert_allclose(compiled.pair.windows.values, reference.pair.windows.values, **TOL)
+    np.testing.assert_array_equal(compiled.pair.x[1], x[1])
+    np.testing.assert_array_equal(compiled.pair.P[1], P[1])
 
 
 def assert_arguments_current(supervisor: BatchSupervisor) -> None:
