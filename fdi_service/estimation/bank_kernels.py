@@ -9,8 +9,8 @@ stays in numpy: it runs once per fault.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from fdi_service.estimation.kernels import kernel
 from fdi_service.estimation.step_kernels import (
     DECIDED,
     adaptive_pair,
@@ -24,7 +24,7 @@ from fdi_service.estimation.step_kernels import (
 )
 
 
-@njit(cache=True)
+@kernel()
 def bank_step(x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H, actuator):
     """Every hypothesis filter of one run one step on (eqs. 1-5 on the augmented state), in
     place, and its NQI (eq. 18) and channel count added to its score.
@@ -70,7 +70,7 @@ def bank_step(x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H,
         dof_sum[h] += dof
 
 
-@njit(cache=True)
+@kernel()
 def bank_start(x, P, nqi_sum, dof_sum, x0, P0, pad_variance):
     """Every hypothesis from the detecting filter's x(j/j), P(j/j); the two extra states at
     their prior variances (theta_j, d_j for an actuator hypothesis, inert padding otherwise)."""
@@ -86,7 +86,7 @@ def bank_start(x, P, nqi_sum, dof_sum, x0, P0, pad_variance):
     dof_sum[:] = 0.0
 
 
-@njit(cache=True)
+@kernel()
 def bank_replay(
     r, back, x, P, nqi_sum, dof_sum, history_x, history_P, history_z, history_present,
     history_u, history_u_var, history_count, B, R, A, Q, used, H, actuator, pad_variance,
@@ -105,7 +105,7 @@ def bank_replay(
         )  # fmt: skip
 
 
-@njit(cache=True)
+@kernel()
 def isolating_step(
     j, m, use_bank, runs, z, u, matrices, has_noise, fixed_P, P_scale,
     mode, age, okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
@@ -167,6 +167,6 @@ def isolating_step(
         )  # fmt: skip
 
 
-@njit(cache=True)
+@kernel()
 def present_all(z):
     return np.ones(z.shape[0], dtype=np.bool_)

@@ -12,10 +12,9 @@ ones each run would get alone (to rounding).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from fdi_service.estimation.kernels import SUMS, kernel
 from fdi_service.estimation.step_kernels import (
-    SUMS,
     _matvec,
     _solve_spd,
     innovation_covariance,
@@ -26,7 +25,7 @@ from fdi_service.estimation.step_kernels import (
 )
 
 
-@njit(cache=True, fastmath=SUMS)
+@kernel(fastmath=SUMS)
 def gain_and_covariance(P_prior, H, R, gain, P):
     """Eq. 2's gain K = P H^T P_Delta^-1 with eq. 4's P_Delta = H P H^T + R (solved by
     Cholesky), into ``gain``, and P(j/j) in Joseph form (I - K H) P (I - K H)^T + K R K^T,
@@ -44,7 +43,7 @@ def gain_and_covariance(P_prior, H, R, gain, P):
     joseph_covariance(gain, H, R, picks, columns, P_prior, P)
 
 
-@njit(cache=True, fastmath=SUMS)
+@kernel(fastmath=SUMS)
 def correct(x_prior, z, H, gain, x):
     """Eqs. 1 and 3: x(j/j) = x(j/j-1) + K (z - H x(j/j-1)), into ``x``."""
     n, N = x_prior.shape[0], H.shape[0]
@@ -61,7 +60,7 @@ def correct(x_prior, z, H, gain, x):
         x[i] = x_prior[i] + total
 
 
-@njit(cache=True)
+@kernel()
 def plain_okf(measurement, command, A, B, H, R, D, estimates):
     """The OKF of every run over every step, x(j/j) into ``estimates`` (steps, runs, n).
 

@@ -16,16 +16,12 @@ another order than numpy's, so results agree to rounding (1e-12 relative), not b
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-from fdi_service.estimation.kernels import glr_run  # sets NUMBA_CACHE_DIR first
+from fdi_service.estimation.kernels import SUMS, glr_run, kernel  # sets NUMBA_CACHE_DIR first
 from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, ISOLATING, NOMINAL, RKF
 
-# sums of products may be reassociated (vectorised) and fused; NaN and inf keep their meaning
-SUMS = {"reassoc", "contract"}
 
-
-@njit(cache=True, fastmath=SUMS)
+@kernel(fastmath=SUMS)
 def _matvec(M, v, out):
     for i in range(M.shape[0]):
         total = 0.0
@@ -34,7 +30,7 @@ def _matvec(M, v, out):
         out[i] = total
 
 
-@njit(cache=True, fastmath=SUMS)
+@kernel(fastmath=SUMS)
 def _matmul(X, Y, out):
     """out = X Y; the inner loop runs along rows of Y and out, which vectorises."""
     for i in range(X.shape[0]):
@@ -46,7 +42,7 @@ def _matmul(X, Y, out):
                 out[i, j] += a * Y[k, j]
 
 
-@njit(cache=True, fastmath=SUMS)
+@kernel(fastmath=SUMS)
 def _matmul_t(X, Y, out):
     """out = X Y^T, as dot products of rows (both contiguous): no transposed copy."""
     for i in range(X.shape[0]):
@@ -57,7 +53,7 @@ def _matmul_t(X, Y, out):
             out[i, j] = total
 
 
-@njit(cache=True)
+@kernel()
 def is_identity(M):
     """M is exactly the identity: H on an airframe that measures its states directly (the
     ZAGI's), whose products need no arithmetic."""
@@ -71,7 +67,7 @@ def is_identity(M):
     return True
 
 
-@njit(cache=True)
+@kernel()
 def is_diagonal(M):
     """M is square with exact zeros off the diagonal (R, and eq. 11's S* R, when the sensors'
     noises are independent)."""
@@ -85,7 +81,7 @@ def is_diagonal(M):
     return True
 
 
-@njit(cache=True)
+@kernel()
 def picked_states(H, columns):
     """Whether H only picks states: every row zero (a channel left out, ``masked_rows``) or a
     unit row (a channel that measures one state, as each of the ZAGI's does; the bank's H
@@ -103,7 +99,7 @@ def picked_states(H, columns):
     return True
 
 
-@njit(cache=True)
+@kernel()
 def _times_picked_t(M, columns, out):
     """out = M H^T for the H that picks ``columns``."""
     for a in range(M.shape[0]):
@@ -111,7 +107,7 @@ def _times_picked_t(M, columns, out):
             out[a, i] = M[a, columns[i]] if columns[i] >= 0 else 0.0
 
 
-@njit(cache=True)
+@kernel()
 def _picked_times(columns, M, out):
     """out = H M for the H that picks ``columns``."""
     for i in range(columns.shape[0]):
@@ -119,7 +115,7 @@ def _picked_times(columns, M, out):
             out[i, b] = M[columns[i], b] if columns[i] >= 0 else 0.0
 
 
-@njit(cache=True)
+@kernel()
 def _times_picked(M, columns, out):
     """out = M H for the H that picks ``columns`` (rows picking the same state add up)."""
     out[:] = 0.0
@@ -129,7 +125,7 @@ def _times_picked(M, columns, out):
                 out[a, columns[i]] += M[a, i]
 
 
-@njit(cache=True, fastmath=SUMS)
+@kernel(fastmath=SUMS)
 def sandwich(X, P, out):
     """X P X^T. The products with exact zeros are left out, which changes no number (to the
     order of the sums): X = I gives P itself (H P H^T on the ZAGI), and a diagonal P (R in
@@ -150,7 +146,7 @@ def sandwich(X, P, out):
     _matmul_t(XP, X, out)
 
 
-@njit(cache=True)
+@kernel()
 def steady_okf(x_before, z, u, A, B, H, K, S_inv, x, innovation, whitened):
     """Eqs. 1-5 with the steady gain K and eq. 18 for one run: writes the posterior ``x``, the
     innovation Delta, the whitened S^-1 Delta, and returns the NQI Delta^T S^-1 Delta."""
@@ -176,7 +172,7 @@ def steady_okf(x_before, z, u, A, B, H, K, S_inv, x, innovation, whitened):
     return nqi
 
 
-@njit(cache=True)
+@kernel()
 def window_push(nqi_window, dof_window, nqi, dof):
     """Shift one run's NQI window by one step and append this step (``WindowedSum.push``)."""
     width = nqi_window.shape[0]
@@ -187,7 +183,7 @@ def window_push(nqi_window, dof_window, nqi, dof):
     dof_window[width - 1] = dof
 
 
-@njit(cache=True)
+@kernel()
 def window_statistic(nqi_window, dof_window, widths, tables):
     """The sum of the last w NQI (eq. 18) of one run for each width w, tested against
     chi2.ppf(1 - p, sum of dof) (eq. 19): the sum, threshold and width of the window closest to
@@ -206,7 +202,7 @@ def window_statistic(nqi_window, dof_window, widths, tables):
     return best_stat, best_thr, best_width
 
 
-@njit(cache=True, fastmath=SUMS)
+@kernel(fastmath=SUMS)
 def _window_covariance(values, present, out, counts):
     """Eq. 6 for one filter: (1/M) sum Delta Delta^T over the samples that had both channels.
     One triangle is summed and mirrored (the same products in the same order), and the counts
@@ -235,7 +231,7 @@ def _window_covariance(values, present, out, counts):
             out[j, i] = out[i, j]
 
 
-@njit(cache=True)
+@kernel()
 def _push_innovation(values, present, innovation):
     M, N = values.shape
     for k in range(M - 1):
@@ -247,7 +243,7 @@ def _push_innovation(values, present, innovation):
         present[M - 1, i] = True
 
 
-@njit(cache=True)
+@kernel()
 def _solve_spd(S, rhs):
     """S X = rhs by Cholesky for a symmetric positive definite S (S Delta of eq. 4 always is,
     R being); LU (numpy's solve) if rounding made it indefinite."""
@@ -281,7 +277,7 @@ def _solve_spd(S, rhs):
     return X
 
 
-@njit(cache=True)
+@kernel()
 def masked_rows(H, R, z, mask, Hm, Rm, zm):
     """H, R and z for ``update`` with only the channels in ``mask``: a missing channel gets a
     zero row in H, an identity block in R and zero in z (``kalman.masked_noise``). Returns
@@ -298,7 +294,7 @@ def masked_rows(H, R, z, mask, Hm, Rm, zm):
     return count
 
 
-@njit(cache=True, fastmath=SUMS)
+@kernel(fastmath=SUMS)
 def predict_covariance(P, A, D, out):
     """Eq. 5: P(j/j-1) = A P(j-1/j-1) A^T + G Q G^T (D), symmetrised, into ``out``."""
     n = A.shape[0]
@@ -311,7 +307,7 @@ def predict_covariance(P, A, D, out):
             out[i, j] = out[j, i] = 0.5 * (out[i, j] + out[j, i])
 
 
-@njit(cache=True, fastmath=SUMS)
+@kernel(fastmath=SUMS)
 def innovation_covariance(P_prior, H, R, picks, columns, PHt, S):
     """P H^T into ``PHt`` and eq. 4's P_Delta = H P H^T + R, symmetrised, into ``S`` (copies
     where H only picks states: ``picks`` and ``columns`` of :func:`picked_states`)."""
@@ -330,7 +326,7 @@ def innovation_covariance(P_prior, H, R, picks, columns, PHt, S):
             S[i, j] = S[j, i] = 0.5 * (S[i, j] + S[j, i])
 
 
-@njit(cache=True, fastmath=SUMS)
+@kernel(fastmath=SUMS)
 def joseph_covariance(gain, H, R, picks, columns, P_prior, P):
     """P(j/j) in Joseph form, (I - K H) P (I - K H)^T + K R K^T, symmetrised, into ``P``."""
     n = P_prior.shape[0]
@@ -352,7 +348,7 @@ def joseph_covariance(gain, H, R, picks, columns, P_prior, P):
             P[i, j] = P[j, i] = 0.5 * ((joseph[i, j] + noise[i, j]) + (joseph[j, i] + noise[j, i]))
 
 
-@njit(cache=True)
+@kernel()
 def update(x_prior, P_prior, z, H, R, x, P, innovation):
     """Eqs. 1-4, Joseph form, as ``kalman.update`` (a missing channel: zero in z, a zero row in
     H and an identity block in R); returns |K Delta|^2 (eq. 21) and the NQI (eq. 18)."""
@@ -360,7 +356,7 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
     return update_into(x_prior, P_prior, z, H, R, x, P, innovation, correction)
 
 
-@njit(cache=True)
+@kernel()
 def masked_updates(x_prior, P_prior, z, mask, H, R, x, P, innovation, nqi, correction):
     """``kalman.update`` over a batch: member b with the channels in mask[b] only (H shared,
     R (B, N, N)); writes x, P, innovation, nqi and the correction K Delta of each member."""
@@ -373,7 +369,7 @@ def masked_updates(x_prior, P_prior, z, mask, H, R, x, P, innovation, nqi, corre
         )
 
 
-@njit(cache=True, fastmath=SUMS)
+@kernel(fastmath=SUMS)
 def update_into(x_prior, P_prior, z, H, R, x, P, innovation, correction):
     """``update``, writing the correction K Delta (eq. 21's vector) into ``correction`` too."""
     n, N = x_prior.shape[0], H.shape[0]
@@ -415,7 +411,7 @@ def update_into(x_prior, P_prior, z, H, R, x, P, innovation, correction):
     return correction_sq, nqi
 
 
-@njit(cache=True)
+@kernel()
 def adaptive_pair(
     x, P, values, present, z, u, A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
     innovation, correction_sq, scale, fading,
@@ -494,7 +490,7 @@ def adaptive_pair(
 ALARM, CLEARED, LEFT_ISOLATING, DECIDED = 1, 2, 3, 4
 
 
-@njit(cache=True)
+@kernel()
 def adaptive_runs(
     runs, z, u, matrices, has_noise, okf_x, pair_x, pair_P, window_values, window_present,
     pair_innovation, correction_sq, scale, fading,
@@ -511,14 +507,14 @@ def adaptive_runs(
         )  # fmt: skip
 
 
-@njit(cache=True)
+@kernel()
 def _slab(matrices, start, rows, columns):
     """The C-contiguous (rows, columns) view of ``matrices`` from ``start``, and its end."""
     end = start + rows * columns
     return matrices[start:end].reshape((rows, columns)), end
 
 
-@njit(cache=True)
+@kernel()
 def unstack(matrices, x, z, u):
     """A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv: views of the flat buffer that holds
     them one after the other, each in C order (``compiled_step.Constants``), without copies."""
@@ -536,7 +532,7 @@ def unstack(matrices, x, z, u):
     return A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv
 
 
-@njit(cache=True)
+@kernel()
 def ready(r, z, u, limit, initialised, unknown_steps, last_z, screened):
     """Run r is in the steady case (checked before any state changes): initialised, no channel
     counted by a screen; every channel present, in range and moving; every input known and in
@@ -552,7 +548,7 @@ def ready(r, z, u, limit, initialised, unknown_steps, last_z, screened):
     return True
 
 
-@njit(cache=True)
+@kernel()
 def ready_runs(z, u, limit, initialised, unknown_steps, last_z, screened):
     """The runs in the steady case (see ``ready``), as indices."""
     chosen = np.empty(z.shape[0], dtype=np.int64)
@@ -564,7 +560,7 @@ def ready_runs(z, u, limit, initialised, unknown_steps, last_z, screened):
     return chosen[:count]
 
 
-@njit(cache=True)
+@kernel()
 def begin_run(
     r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, mode, age, x_before, P_before,
     okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
@@ -601,7 +597,7 @@ def begin_run(
     return nqi
 
 
-@njit(cache=True)
+@kernel()
 def detect(
     r, nqi, dof, detector_nqi, detector_dof, detector_widths, detector_tables,
     glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information, glr_work,
@@ -630,7 +626,7 @@ def detect(
     return reach
 
 
-@njit(cache=True)
+@kernel()
 def converging_okf(x_before, P_before, z, u, A, B, H, D, R, x, P, innovation):
     """Eqs. 1-5 with the full covariance update, every channel present; returns the NQI."""
     n = A.shape[0]
@@ -644,7 +640,7 @@ def converging_okf(x_before, P_before, z, u, A, B, H, D, R, x, P, innovation):
     return nqi
 
 
-@njit(cache=True)
+@kernel()
 def end_run(
     r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
     history_present, history_u, history_u_var, history_innovation, history_count,
@@ -662,7 +658,7 @@ def end_run(
     history_count[r] += 1
 
 
-@njit(cache=True)
+@kernel()
 def report_active(
     r, code, okf_x, okf_P, okf_steady, okf_innovation, pair_x, pair_P, pair_innovation,
     steady_std, active_x, active_std, active_innovation,
@@ -682,7 +678,7 @@ def report_active(
         active_std[r, i] = np.sqrt(max(pair_P[r, slot, i, i], 0.0))
 
 
-@njit(cache=True)
+@kernel()
 def steady_step(
     runs, check, screened, z, u, limit, holdoff, clear_window,
     matrices, has_noise, steady_std, fixed_P, P_scale,
