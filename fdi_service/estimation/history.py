@@ -58,9 +58,9 @@ class History:
 def _slot_major(runs: int, length: int, tail: tuple[int, ...], dtype: type = float) -> np.ndarray:
     """A (runs, length, *tail) view of zeros stored slot by slot (length, runs, *tail).
 
-    Every run writes the same slot at the same step (the steps advance together), so one step's
-    entries of all runs lie side by side instead of one ring length apart. Measured on 500 runs
-    of the ZAGI model (a ring of 59 steps): the compiled steady step costs 3.2 us per run with
-    run-major rings, of which 0.6-0.9 us are these writes, each to a line of its own.
+    The runs of a batch step together, so they mostly write the same slot at the same step: one
+    step's entries of all runs lie side by side instead of one ring length apart. Measured on
+    500 runs of the ZAGI model (a ring of 59 steps): the compiled steady step costs 3.2 us per
+    run with run-major rings, of which 0.6-0.9 us are these writes, each to a line of its own.
     """
     return np.zeros((length, runs, *tail), dtype=dtype).swapaxes(0, 1)

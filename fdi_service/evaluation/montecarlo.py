@@ -7,6 +7,7 @@ BatchSupervisor (the same object that runs live); processes run in parallel.
 from __future__ import annotations
 
 import itertools
+import math
 import sys
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -182,13 +183,6 @@ def _joined(parts: list, kind: type, run_axis: int):
     )
 
 
-def evaluate_chunk(
-    model: LinearModel, mode: str, runs: int, steps: int, seed: int
-) -> list[RunScore]:
-    """Fly, monitor and score one chunk of runs."""
-    return evaluate_chunks(model, mode, [(runs, seed)], steps)[0]
-
-
 def evaluate(
     model: LinearModel,
     mode: str,
@@ -208,7 +202,8 @@ def evaluate(
     sizes = [min(chunk_runs, runs - start) for start in range(0, runs, chunk_runs)]
     seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(len(sizes))]
     chunks = list(zip(sizes, seeds, strict=True))
-    per_job = max(1, min(batch_runs // chunk_runs, -(-len(chunks) // max(workers, 1))))
+    per_worker = math.ceil(len(chunks) / max(workers, 1))  # every worker busy
+    per_job = max(1, min(batch_runs // chunk_runs, per_worker))
     jobs = [chunks[start : start + per_job] for start in range(0, len(chunks), per_job)]
     results: list[list[list[RunScore]]] = [[] for _ in jobs]
     done = 0
