@@ -789,10 +789,13 @@ class BatchSupervisor:
         estimate = self.pair.x[runs, adaptive]
         return np.where((mode == NOMINAL)[:, None], self.okf.x[runs], estimate)
 
-    def _active_covariance(self) -> np.ndarray:
+    def _active_variance(self) -> np.ndarray:
+        """The diagonal of the active filter's P per run (what the result's std needs; the
+        whole matrices of every run would be copied for it)."""
         adaptive = np.where(self.mode == ACTUATOR_FAULT, AKF, RKF)
-        chosen = self.pair.P[np.arange(self.runs), adaptive]
-        return np.where((self.mode == NOMINAL)[:, None, None], self.okf.P, chosen)
+        chosen = np.diagonal(self.pair.P, axis1=-2, axis2=-1)[self.everyone, adaptive]
+        okf = np.diagonal(self.okf.P, axis1=-2, axis2=-1)
+        return np.where((self.mode == NOMINAL)[:, None], okf, chosen)
 
     def _event(self, kind: str, j, run, detail, confidence=None) -> FaultEvent:
         """The event of a mode transition, built after it fired (``mode`` is the new one)."""
@@ -831,11 +834,10 @@ class BatchSupervisor:
             only_dropped = (fault_class == NO_CLASS) & dropped.any(axis=1)
             fault_class[only_dropped] = SENSOR
             channel[only_dropped] = np.argmax(dropped[only_dropped], axis=1)
-        covariance = self._active_covariance()
         return self._batch_step(
             j,
             estimate=self._active_estimate(everyone),
-            estimate_std=np.sqrt(np.maximum(np.diagonal(covariance, axis1=-2, axis2=-1), 0.0)),
+            estimate_std=np.sqrt(np.maximum(self._active_variance(), 0.0)),
             innovation=np.where(present, innovation, np.nan),
             fault_class=fault_class,
             channel=channel,
