@@ -4,6 +4,9 @@ The service runs in this process on its own asyncio loop (so its CPU time is thi
 CPU time); the simulator runs as a separate ``sim-bridge`` process at real time. Figures:
 
 - ``cpu_percent_one_core``: process CPU seconds / wall seconds over the simulator's run, in %.
+- ``cpu_percent_after_warmup``: the same from WARMUP_S after the simulator started (the first
+  HEARTBEAT's profile rebuilds the monitor, and the first steps load the rest of the code) to
+  its end: what a daemon flying for hours costs.
 - ``step_latency_ms``: per supervisor step, from the moment the datagram that completed the step
   is handed to the service (the protocol callback) until every message the step produced
   (STATUSTEXT, FDI_STATUS, ...) has been passed to the sockets. p50 / p99 / max over all steps.
@@ -24,6 +27,8 @@ from typing import Any
 import numpy as np
 
 from fdi_service.config import load_config
+
+WARMUP_S = 10.0  # seconds of a live run left out of the after-warm-up CPU figure
 
 
 def _percentiles(samples: Any) -> dict[str, float | int]:
@@ -60,9 +65,17 @@ async def _run(duration_s: float, scenario: str, speed: float, seed: int) -> dic
         "--duration", str(duration_s), "--speed", str(speed), "--seed", str(seed), "--quiet",
         stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE,
     )  # fmt: skip
+    warm: list[tuple[float, float]] = []
+
+    async def after_warmup() -> None:
+        await asyncio.sleep(WARMUP_S)
+        warm.append((time.process_time(), time.perf_counter()))
+
+    marker = asyncio.create_task(after_warmup())
     try:
         _, err = await asyncio.wait_for(sim.communicate(), duration_s / speed + 60.0)
     finally:
+        marker.cancel()
         if sim.returncode is None:
             sim.kill()
             await sim.wait()
@@ -81,6 +94,9 @@ async def _run(duration_s: float, scenario: str, speed: float, seed: int) -> dic
         "speed": speed,
         "wall_s": round(wall, 2),
         "cpu_percent_one_core": round(100.0 * (cpu1 - cpu0) / wall, 2),
+        "cpu_percent_after_warmup": (
+            round(100.0 * (cpu1 - warm[0][0]) / (wall1 - warm[0][1]), 2) if warm else None
+        ),
         "frames": summary["codec"]["frames"],
         "frames_per_s": round(summary["codec"]["frames"] / wall, 1),
         "steps": summary["monitor"]["steps"],
