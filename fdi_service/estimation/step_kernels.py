@@ -294,36 +294,41 @@ def masked_rows(H, R, z, mask, Hm, Rm, zm):
     return count
 
 
+@kernel()
+def _symmetrise(M):
+    """M = (M + M^T) / 2, in place (each pair averaged once, both entries set)."""
+    for i in range(M.shape[0]):
+        for j in range(i):
+            M[i, j] = M[j, i] = 0.5 * (M[i, j] + M[j, i])
+
+
+@kernel()
+def _add_symmetrised(out, M):
+    """out = sym(out + M), in place: the tail of eqs. 4 and 5 (a noise matrix added)."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] += M[i, j]
+    _symmetrise(out)
+
+
 @kernel(fastmath=SUMS)
 def predict_covariance(P, A, D, out):
     """Eq. 5: P(j/j-1) = A P(j-1/j-1) A^T + G Q G^T (D), symmetrised, into ``out``."""
-    n = A.shape[0]
     sandwich(A, P, out)
-    for i in range(n):
-        for j in range(n):
-            out[i, j] += D[i, j]
-    for i in range(n):
-        for j in range(i):
-            out[i, j] = out[j, i] = 0.5 * (out[i, j] + out[j, i])
+    _add_symmetrised(out, D)
 
 
 @kernel(fastmath=SUMS)
 def innovation_covariance(P_prior, H, R, picks, columns, PHt, S):
     """P H^T into ``PHt`` and eq. 4's P_Delta = H P H^T + R, symmetrised, into ``S`` (copies
     where H only picks states: ``picks`` and ``columns`` of :func:`picked_states`)."""
-    N = H.shape[0]
     if picks:
         _times_picked_t(P_prior, columns, PHt)
         _picked_times(columns, PHt, S)
     else:
         _matmul_t(P_prior, H, PHt)
         _matmul(H, PHt, S)
-    for i in range(N):
-        for j in range(N):
-            S[i, j] += R[i, j]
-    for i in range(N):
-        for j in range(i):
-            S[i, j] = S[j, i] = 0.5 * (S[i, j] + S[j, i])
+    _add_symmetrised(S, R)
 
 
 @kernel(fastmath=SUMS)
@@ -470,9 +475,7 @@ def adaptive_pair(
         for j in range(n):
             P_prior[AKF, i, j] = APA[AKF, i, j] + root[i] * D[i, j] * root[j]
     for f in range(2):
-        for i in range(n):
-            for j in range(i):
-                P_prior[f, i, j] = P_prior[f, j, i] = 0.5 * (P_prior[f, i, j] + P_prior[f, j, i])
+        _symmetrise(P_prior[f])
     scaled_R = np.empty((N, N))
     for i in range(N):  # eq. 11: S* R
         for j in range(N):
