@@ -171,8 +171,7 @@ class Codec:
             return None
         if _frame_length(data, 0, n) != n:
             return None
-        ids = (data[5], data[6]) if data[0] == STX_V2 else (data[3], data[4])
-        if self.accept_ids is not None and not self.accept_ids(*ids):
+        if self.accept_ids is not None and not self.accept_ids(*_sender_ids(data, 0)):
             return None  # foreign: counted by the loop
         msg = self._plain.decode(bytearray(data))
         if msg is None:
@@ -188,10 +187,8 @@ class Codec:
         other frame. Inside a stream a false marker's length could, so there the CRC decides."""
         if pos != 0 or length != n or self._had_leftover:
             return False  # only a whole datagram that is exactly one frame
-        system, component = (buf[pos + 5], buf[pos + 6]) if buf[pos] == STX_V2 else (
-            buf[pos + 3], buf[pos + 4])  # fmt: skip
         assert self.accept_ids is not None
-        return not self.accept_ids(system, component)
+        return not self.accept_ids(*_sender_ids(buf, pos))
 
     def _valid_frame_at(self, buf: bytearray, pos: int, n: int) -> bool:
         """True if a complete frame of a known id with a good CRC starts exactly at ``pos``."""
@@ -322,6 +319,13 @@ def _next_stx(buf: bytearray, pos: int, end: int | None = None) -> int:
     if b < 0:
         return a
     return min(a, b)
+
+
+def _sender_ids(buf: bytes | bytearray, pos: int) -> tuple[int, int]:
+    """(system, component) of the frame header at ``pos``, MAVLink 2 or 1."""
+    if buf[pos] == STX_V2:
+        return buf[pos + 5], buf[pos + 6]
+    return buf[pos + 3], buf[pos + 4]
 
 
 def _frame_length(buf: bytearray, pos: int, n: int) -> int | None:
