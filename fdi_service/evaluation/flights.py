@@ -10,6 +10,7 @@ input the plant receives while the commanded input (what the monitor sees) stays
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -134,6 +135,32 @@ class Flights:
     applied: np.ndarray  # u(j) the plant actually received
 
 
+@dataclass(frozen=True)
+class RunStreams:
+    """Random streams that each own a consecutive block of runs: the blocks flown together
+    draw, block by block, what each would draw flown alone (a Monte Carlo chunk keeps its seed)."""
+
+    generators: Sequence[np.random.Generator]
+    runs: Sequence[int]
+
+    @classmethod
+    def single(cls, rng: np.random.Generator, runs: int) -> RunStreams:
+        return cls((rng,), (runs,))
+
+    def standard_normal(self, shape: tuple[int, int]) -> np.ndarray:
+        """(runs, k) draws, each block's rows from its own stream."""
+        out = np.empty(shape)
+        start = 0
+        for generator, runs in zip(self.generators, self.runs, strict=True):
+            generator.standard_normal(out=out[start : start + runs])
+            start += runs
+        return out
+
+    def index_in_block(self) -> np.ndarray:
+        """Each run's index within its own block."""
+        return np.concatenate([np.arange(runs) for runs in self.runs])
+
+
 def excitation_series(steps: int, dt: float, seeds: int) -> np.ndarray:
     """(seeds, steps, inputs) excitation schedules; runs cycle through the seeds."""
     return _excitation_series(steps, dt, seeds).copy()
@@ -155,16 +182,18 @@ def fly(
     model: LinearModel,
     plan: FaultPlan,
     steps: int,
-    rng: np.random.Generator,
+    rng: np.random.Generator | RunStreams,
     autopilot: bool = True,
     excitation_seeds: int = 8,
     excitation_scale: float = 1.0,
 ) -> Flights:
-    """Fly ``plan.runs`` runs of ``steps`` steps (x(0) = 0, trim)."""
+    """Fly ``plan.runs`` runs of ``steps`` steps (x(0) = 0, trim), from one stream or from
+    ``RunStreams`` (runs in blocks, each flown as if alone)."""
     R, n, N, p = plan.runs, model.n_states, model.n_measurements, model.n_inputs
+    streams = rng if isinstance(rng, RunStreams) else RunStreams.single(rng, R)
     gains = AutopilotGains().matrix() if autopilot else np.zeros((p, n))
     inputs = excitation_scale * excitation_series(steps, model.dt, excitation_seeds)
-    schedule_of_run = np.arange(R) % excitation_seeds
+    schedule_of_run = streams.index_in_block() % excitation_seeds
     process_root = np.linalg.cholesky(model.Q + 1e-300 * np.eye(model.Q.shape[0]))
     noise_root = np.linalg.cholesky(model.R + 1e-300 * np.eye(N))
     truth = np.zeros((steps, R, n))
@@ -179,10 +208,10 @@ def fly(
     frozen_u = np.zeros(R)
     for j in range(steps):
         if j:
-            w = rng.standard_normal((R, process_root.shape[0])) @ process_root.T
+            w = streams.standard_normal((R, process_root.shape[0])) @ process_root.T
             x = x @ model.A.T + applied[j - 1] @ model.B.T + w @ model.G.T
         truth[j] = x
-        v = rng.standard_normal((R, N)) @ noise_root.T
+        v = streams.standard_normal((R, N)) @ noise_root.T
         z = x @ model.H.T + v
         active = plan.active(j)
         sensor = active & ~plan.is_actuator

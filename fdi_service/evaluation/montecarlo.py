@@ -24,6 +24,7 @@ from fdi_service.evaluation.flights import (
     SENSOR_KINDS,
     FaultPlan,
     Flights,
+    RunStreams,
     fly,
     random_plan,
 )
@@ -161,26 +162,24 @@ def evaluate_chunks(
     cost of the supervisor's shell (measured: 2.5 s per 250 runs in batches of 500, against
     2.7 s in batches of 250), since the runs of a batch never interact.
     """
-    plans, flights = [], []
-    for runs, seed in chunks:
-        rng = np.random.default_rng(seed)
-        plans.append(random_plan(model, runs, steps, rng))
-        flights.append(fly(model, plans[-1], steps, rng))
-    plan, flight = _joined(plans, FaultPlan, 0), _joined(flights, Flights, 1)
+    sizes = [runs for runs, _ in chunks]
+    generators = [np.random.default_rng(seed) for _, seed in chunks]
+    plan = _joined(
+        [random_plan(model, runs, steps, rng) for runs, rng in zip(sizes, generators, strict=True)]
+    )
+    flight = fly(model, plan, steps, RunStreams(generators, sizes))  # each chunk as if alone
     config = SupervisorConfig.from_config(MODES[mode])
     estimates, events = monitor(model, config, flight)
     okf = compiled_nominal_filter_estimates(model, flight)
     scores = score_runs(model, plan, flight, estimates, events, okf)
-    bounds = np.cumsum([0] + [runs for runs, _ in chunks])
+    bounds = np.cumsum([0, *sizes])
     return [scores[start:end] for start, end in itertools.pairwise(bounds)]
 
 
-def _joined(parts: list, kind: type, run_axis: int):
-    """Dataclasses of per-run arrays (a FaultPlan, Flights) side by side along the runs."""
-    names = [field.name for field in fields(kind)]
-    return kind(
-        **{name: np.concatenate([getattr(p, name) for p in parts], axis=run_axis) for name in names}
-    )
+def _joined(plans: list[FaultPlan]) -> FaultPlan:
+    """Plans side by side, in the order of their runs."""
+    names = [field.name for field in fields(FaultPlan)]
+    return FaultPlan(**{name: np.concatenate([getattr(p, name) for p in plans]) for name in names})
 
 
 def evaluate(
