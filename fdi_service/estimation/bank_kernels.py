@@ -13,10 +13,15 @@ import numpy as np
 from fdi_service.estimation.kernels import kernel
 from fdi_service.estimation.step_kernels import (
     DECIDED,
+    _solve_spd,
     adaptive_pair,
     begin_run,
+    correct,
     end_run,
+    gain_and_covariance,
+    innovation_covariance,
     masked_rows,
+    picked_states,
     predict_covariance,
     report_active,
     unstack,
@@ -25,13 +30,20 @@ from fdi_service.estimation.step_kernels import (
 
 
 @kernel()
-def bank_step(x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H, actuator):
+def bank_step(
+    x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H, actuator,
+    scheduled, gain, whitening,
+):  # fmt: skip
     """Every hypothesis filter of one run one step on (eqs. 1-5 on the augmented state), in
     place, and its NQI (eq. 18) and channel count added to its score.
 
     x (K, n+2), P (K, n+2, n+2); A, Q (K, n+2, n+2) the transition and process noise of each
     hypothesis, ``actuator`` (K,) its input (-1: none), whose theta_j column is B_j u_j(k);
     ``used`` (K, N) the channels it believes; u_var (p,) the error variance of held inputs.
+    ``scheduled``: the run is on the covariance schedule (``build_schedule``; every channel
+    present, every input known), so the hypotheses without an input take this step's gain
+    (K, n+2, N) and P_Delta^-1 (K, N, N) from it and leave their P as it was; otherwise those
+    two arguments are not read.
     """
     K, size = x.shape
     n, N = B.shape[0], z.shape[0]
@@ -58,16 +70,114 @@ def bank_step(x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H,
             for k in range(size):
                 total += Ah[i, k] * x[h, k]
             x_prior[i] = total + Bu[i]
-        predict_covariance(P[h], Ah, Q[h], P_prior)
-        for i in range(n):
-            for j in range(n):
-                P_prior[i, j] += held[i, j]
         for i in range(N):
             mask[i] = present[i] and used[h, i]
         dof = masked_rows(H, R, z, mask, Hm, Rm, zm)
-        _, nqi = update(x_prior, P_prior, zm, Hm, Rm, x[h], P[h], innovation)
+        if scheduled and actuator[h] < 0:
+            correct(x_prior, zm, Hm, gain[h], x[h], innovation)
+            nqi = _quadratic(innovation, whitening[h])
+        else:
+            predict_covariance(P[h], Ah, Q[h], P_prior)
+            for i in range(n):
+                for j in range(n):
+                    P_prior[i, j] += held[i, j]
+            _, nqi = update(x_prior, P_prior, zm, Hm, Rm, x[h], P[h], innovation)
         nqi_sum[h] += nqi
         dof_sum[h] += dof
+
+
+@kernel()
+def _quadratic(v, M):
+    """v^T M v."""
+    total = 0.0
+    for i in range(v.shape[0]):
+        row = 0.0
+        for j in range(v.shape[0]):
+            row += M[i, j] * v[j]
+        total += v[i] * row
+    return total
+
+
+@kernel()
+def build_schedule(origin, R, A, Q, used, H, actuator, pad_variance, P, gain, whitening):
+    """The covariance schedule of the hypotheses without an input ("none" and the sensor
+    ones): with every channel present and every input known, their P, gain and P_Delta do not
+    depend on the data, only on the bank's start P(0) = ``origin`` (n, n) and the number of
+    steps since, so every run that starts there can share them (as the plain OKF shares its
+    covariance). Fills P (L+1, K, n+2, n+2), P[k] after k steps, gain (L, K, n+2, N) and
+    whitening (L, K, N, N), P_Delta^-1 of step k, for L = the schedule's length."""
+    K, size = A.shape[0], A.shape[1]
+    N = H.shape[0]
+    n = origin.shape[0]
+    x, nqi_sum, dof_sum = np.zeros((K, size)), np.zeros(K), np.zeros(K)
+    bank_start(x, P[0], nqi_sum, dof_sum, np.zeros(n), origin, pad_variance)
+    Hm, Rm, no_z = np.empty((N, size)), np.empty((N, N)), np.zeros(N)
+    P_prior, PHt, S = np.empty((size, size)), np.empty((size, N)), np.empty((N, N))
+    columns = np.empty(N, dtype=np.int64)
+    for k in range(gain.shape[0]):
+        for h in range(K):
+            if actuator[h] >= 0:
+                continue
+            masked_rows(H, R, no_z, used[h], Hm, Rm, no_z)
+            predict_covariance(P[k, h], A[h], Q[h], P_prior)
+            picks = picked_states(Hm, columns)
+            innovation_covariance(P_prior, Hm, Rm, picks, columns, PHt, S)
+            whitening[k, h] = _solve_spd(S, np.eye(N))
+            gain_and_covariance(P_prior, Hm, Rm, gain[k, h], P[k + 1, h])
+
+
+@kernel()
+def joins_schedule(r, first, back, history_P, history_present, history_u_var, origin, length):
+    """Run r's bank, started from history slot ``first`` and replaying ``back`` slots, can
+    follow the schedule: it starts from the schedule's own P(0), bit for bit, and every
+    replayed step had every channel and every input."""
+    if length[0] <= 0:
+        return False
+    start = history_P[r, first]
+    for i in range(origin.shape[0]):
+        for j in range(origin.shape[1]):
+            if start[i, j] != origin[i, j]:
+                return False
+    slots = history_present.shape[1]
+    for step in range(back):
+        s = (first + step) % slots
+        for i in range(history_present.shape[2]):
+            if not history_present[r, s, i]:
+                return False
+        for k in range(history_u_var.shape[2]):
+            if history_u_var[r, s, k] != 0.0:
+                return False
+    return True
+
+
+@kernel()
+def run_bank_step(
+    r, x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H, actuator,
+    schedule_P, schedule_gain, schedule_whitening, schedule_length, schedule_step,
+):  # fmt: skip
+    """``bank_step`` of run r, on the schedule while ``schedule_step[r]`` (steps taken on it)
+    is not -1; at the schedule's end the hypotheses take their P from it and go on alone."""
+    k = schedule_step[r]
+    scheduled = k >= 0
+    bank_step(
+        x[r], P[r], nqi_sum[r], dof_sum[r], z, present, u, u_var, B, R, A, Q, used, H,
+        actuator, scheduled, schedule_gain[max(k, 0)], schedule_whitening[max(k, 0)],
+    )  # fmt: skip
+    if not scheduled:
+        return
+    k += 1
+    if k >= schedule_length[0]:
+        leave_schedule(P[r], schedule_P[k], actuator)
+        k = -1
+    schedule_step[r] = k
+
+
+@kernel()
+def leave_schedule(P, scheduled_P, actuator):
+    """The hypotheses on the schedule take its P for the step they are at (P (K, n+2, n+2))."""
+    for h in range(P.shape[0]):
+        if actuator[h] < 0:
+            P[h] = scheduled_P[h]
 
 
 @kernel()
@@ -90,18 +200,36 @@ def bank_start(x, P, nqi_sum, dof_sum, x0, P0, pad_variance):
 def bank_replay(
     r, back, x, P, nqi_sum, dof_sum, history_x, history_P, history_z, history_present,
     history_u, history_u_var, history_count, B, R, A, Q, used, H, actuator, pad_variance,
+    schedule_origin, schedule_P, schedule_gain, schedule_whitening, schedule_length,
+    schedule_step, fixed_P, P_scale,
 ):  # fmt: skip
     """Start run r's bank ``back`` steps ago from its history ring and replay it up to the
-    last step (``BatchSupervisor._start_bank``)."""
+    last step (``BatchSupervisor._start_bank``), on the covariance schedule if it can be. The
+    first bank to start from the OKF's fixed point (as ``begin_run`` tests it: the P every
+    run that has had all its channels shares, bit for bit) builds the schedule from there."""
     length = history_x.shape[1]
     first = (history_count[r] - back) % length
     bank_start(x[r], P[r], nqi_sum[r], dof_sum[r], history_x[r, first], history_P[r, first],
                pad_variance)  # fmt: skip
+    at_fixed_point = np.abs(history_P[r, first] - fixed_P).max() <= 1e-9 * P_scale
+    if schedule_length[0] < 0 and at_fixed_point:  # not built yet
+        schedule_origin[:] = history_P[r, first]
+        build_schedule(
+            schedule_origin, R, A, Q, used, H, actuator, pad_variance, schedule_P,
+            schedule_gain, schedule_whitening,
+        )  # fmt: skip
+        schedule_length[0] = schedule_gain.shape[0]
+    joins = joins_schedule(
+        r, first, back, history_P, history_present, history_u_var, schedule_origin,
+        schedule_length,
+    )  # fmt: skip
+    schedule_step[r] = 0 if joins else -1
     for step in range(back):
         s = (history_count[r] - back + step) % length
-        bank_step(
-            x[r], P[r], nqi_sum[r], dof_sum[r], history_z[r, s], history_present[r, s],
+        run_bank_step(
+            r, x, P, nqi_sum, dof_sum, history_z[r, s], history_present[r, s],
             history_u[r, s], history_u_var[r, s], B, R, A, Q, used, H, actuator,
+            schedule_P, schedule_gain, schedule_whitening, schedule_length, schedule_step,
         )  # fmt: skip
 
 
@@ -118,6 +246,8 @@ def isolating_step(
     tau, eps_sum, eps_terms, eps, scale_sum, fading_sum, bank_backlog,
     bank_x, bank_P, bank_nqi_sum, bank_dof_sum,
     bank_A, bank_Q, bank_used, bank_H, bank_actuator, bank_pad_variance,
+    schedule_origin, schedule_P, schedule_gain, schedule_whitening, schedule_length,
+    schedule_step,
     x_before, P_before, flags, steady_std, active_x, active_std, active_innovation,
 ):  # fmt: skip
     """The steady step of the isolating ``runs`` (``steady_step`` checked the case): OKF from
@@ -146,12 +276,14 @@ def isolating_step(
                     r, bank_backlog[r], bank_x, bank_P, bank_nqi_sum, bank_dof_sum,
                     history_x, history_P, history_z, history_present, history_u, history_u_var,
                     history_count, B, R, bank_A, bank_Q, bank_used, bank_H, bank_actuator,
-                    bank_pad_variance,
+                    bank_pad_variance, schedule_origin, schedule_P, schedule_gain,
+                    schedule_whitening, schedule_length, schedule_step, fixed_P, P_scale,
                 )  # fmt: skip
                 bank_backlog[r] = 0
-            bank_step(
-                bank_x[r], bank_P[r], bank_nqi_sum[r], bank_dof_sum[r], z[r], present_all(z[r]),
-                u[r], no_input_error, B, R, bank_A, bank_Q, bank_used, bank_H, bank_actuator,
+            run_bank_step(
+                r, bank_x, bank_P, bank_nqi_sum, bank_dof_sum, z[r], present_all(z[r]), u[r],
+                no_input_error, B, R, bank_A, bank_Q, bank_used, bank_H, bank_actuator,
+                schedule_P, schedule_gain, schedule_whitening, schedule_length, schedule_step,
             )  # fmt: skip
         eps_terms[r] += 1
         eps[r] = eps_sum[r] / eps_terms[r]

@@ -68,9 +68,7 @@ class Constants:
 
 
 def bank_constants(bank: HypothesisBank) -> tuple[np.ndarray, ...]:
-    actuator = np.full(bank.size, -1, dtype=np.int64)
-    actuator[bank.actuator_rows] = bank.actuator_inputs
-    return bank.A, bank.process_noise, bank.used, bank.H, actuator, bank.pad_variance
+    return bank.A, bank.process_noise, bank.used, bank.H, bank.inputs(), bank.pad_variance
 
 
 def padded_tables(windows: WindowedSum) -> tuple[np.ndarray, np.ndarray]:
@@ -148,8 +146,8 @@ def isolating_arguments(s: BatchSupervisor, c: Constants) -> tuple:
         history.innovation, history.count,
         iso.tau, iso.eps_sum, iso.eps_terms, iso.eps, iso.scale_sum, iso.fading_sum,
         iso.bank_backlog, iso.bank.x, iso.bank.P, iso.bank.nqi_sum, iso.bank.dof_sum,
-        *c.bank, s.steady_x_before, s.steady_P_before, s.steady_flags, s.fixed.std,
-        *s.steady_active,
+        *c.bank, *s.bank_schedule.arguments(), iso.schedule_step,
+        s.steady_x_before, s.steady_P_before, s.steady_flags, s.fixed.std, *s.steady_active,
     )  # fmt: skip
 
 

@@ -160,6 +160,12 @@ class HypothesisBank:
     def size(self) -> int:
         return len(self.hypotheses)
 
+    def inputs(self) -> np.ndarray:
+        """(K,) the input each hypothesis' theta_j, d_j act on; -1 for the others."""
+        actuator = np.full(self.size, -1, dtype=np.int64)
+        actuator[self.actuator_rows] = self.actuator_inputs
+        return actuator
+
     def start(self, x: np.ndarray, P: np.ndarray) -> BankState:
         """Every hypothesis starts from the detecting filter's x(j/j), P(j/j) (r runs)."""
         runs, n = x.shape

@@ -13,51 +13,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from fdi_service.estimation.kernels import SUMS, kernel
+from fdi_service.estimation.kernels import kernel
 from fdi_service.estimation.step_kernels import (
     _matvec,
-    _solve_spd,
-    innovation_covariance,
-    joseph_covariance,
+    correct,
+    gain_and_covariance,
     masked_rows,
-    picked_states,
     predict_covariance,
 )
-
-
-@kernel(fastmath=SUMS)
-def gain_and_covariance(P_prior, H, R, gain, P):
-    """Eq. 2's gain K = P H^T P_Delta^-1 with eq. 4's P_Delta = H P H^T + R (solved by
-    Cholesky), into ``gain``, and P(j/j) in Joseph form (I - K H) P (I - K H)^T + K R K^T,
-    symmetrised, into ``P`` (which may not be ``P_prior``)."""
-    n, N = P_prior.shape[0], H.shape[0]
-    columns = np.empty(N, dtype=np.int64)
-    picks = picked_states(H, columns)  # then P H^T, H P H^T and K H are copies
-    PHt = np.empty((n, N))
-    S = np.empty((N, N))
-    innovation_covariance(P_prior, H, R, picks, columns, PHt, S)
-    solution = _solve_spd(S, np.ascontiguousarray(PHt.T))
-    for i in range(n):
-        for j in range(N):
-            gain[i, j] = solution[j, i]
-    joseph_covariance(gain, H, R, picks, columns, P_prior, P)
-
-
-@kernel(fastmath=SUMS)
-def correct(x_prior, z, H, gain, x):
-    """Eqs. 1 and 3: x(j/j) = x(j/j-1) + K (z - H x(j/j-1)), into ``x``."""
-    n, N = x_prior.shape[0], H.shape[0]
-    innovation = np.empty(N)
-    for i in range(N):
-        predicted = 0.0
-        for k in range(n):
-            predicted += H[i, k] * x_prior[k]
-        innovation[i] = z[i] - predicted
-    for i in range(n):
-        total = 0.0
-        for k in range(N):
-            total += gain[i, k] * innovation[k]
-        x[i] = x_prior[i] + total
 
 
 @kernel()
@@ -76,7 +39,7 @@ def plain_okf(measurement, command, A, B, H, R, D, estimates):
     shared_gain, own_gain = np.empty((n, N)), np.empty((n, N))
     own = np.zeros(runs, dtype=np.bool_)
     own_P = np.empty((runs, n, n))
-    mask, zm = np.empty(N, dtype=np.bool_), np.empty(N)
+    mask, zm, innovation = np.empty(N, dtype=np.bool_), np.empty(N), np.empty(N)
     Hm, Rm = np.empty((N, H.shape[1])), np.empty((N, N))
     for j in range(steps):
         shared_left = False
@@ -99,7 +62,7 @@ def plain_okf(measurement, command, A, B, H, R, D, estimates):
                 for i in range(n):
                     x_prior[i] += Bu[i]
             if not own[r]:
-                correct(x_prior, measurement[j, r], H, shared_gain, x[r])
+                correct(x_prior, measurement[j, r], H, shared_gain, x[r], innovation)
             else:
                 if j:
                     predict_covariance(own_P[r], A, D, prior_P)
@@ -109,7 +72,7 @@ def plain_okf(measurement, command, A, B, H, R, D, estimates):
                     mask[i] = np.isfinite(measurement[j, r, i])
                 masked_rows(H, R, measurement[j, r], mask, Hm, Rm, zm)
                 gain_and_covariance(prior_P, Hm, Rm, own_gain, own_P[r])
-                correct(x_prior, zm, Hm, own_gain, x[r])
+                correct(x_prior, zm, Hm, own_gain, x[r], innovation)
             estimates[j, r] = x[r]
 
 

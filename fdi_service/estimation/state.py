@@ -118,6 +118,7 @@ class Isolation:
     fading_sum: np.ndarray  # (R, n) for naming the actuator in "paper" mode
     bank_backlog: np.ndarray  # (R,) history steps the bank must replay first
     bank: BankState
+    schedule_step: np.ndarray  # (R,) bank steps taken on the ``BankSchedule``, -1: off it
 
     @classmethod
     def empty(cls, runs: int, n: int, channels: int, bank_size: int, bank_dim: int) -> Isolation:
@@ -135,7 +136,50 @@ class Isolation:
                 nqi_sum=np.zeros((runs, bank_size)),
                 dof_sum=np.zeros((runs, bank_size)),
             ),
+            schedule_step=np.full(runs, -1, dtype=np.int64),
         )
+
+    def leave_schedule(self, runs: np.ndarray, schedule: BankSchedule) -> None:
+        """The numpy bank steps ``runs`` next: those on the schedule take its P for the
+        hypotheses it carries (``bank_kernels.leave_schedule``) and go on without it."""
+        on = runs[self.schedule_step[runs] >= 0]
+        if on.size:
+            shared = schedule.shared
+            steps = self.schedule_step[on]
+            self.bank.P[on[:, None], shared[None, :]] = schedule.P[steps[:, None], shared[None, :]]
+            self.schedule_step[on] = -1
+
+
+@dataclass(frozen=True)
+class BankSchedule:
+    """The covariances the bank's hypotheses without an input ("none", each sensor left out)
+    go through from a start P(0) with every channel and input present: the same for every run
+    that starts there, so computed once (``bank_kernels.build_schedule``, at the first bank to
+    start, from its P(0)) and shared; a run on it steps only its states for those hypotheses.
+    Its arrays are filled in place by the kernels; ``length`` -1 until built."""
+
+    origin: np.ndarray  # (n, n) the P(0) it starts from
+    P: np.ndarray  # (L+1, K, n+2, n+2): P after k steps
+    gain: np.ndarray  # (L, K, n+2, N) of step k
+    whitening: np.ndarray  # (L, K, N, N) P_Delta^-1 of step k
+    length: np.ndarray  # (1,) L once built, -1 before
+    shared: np.ndarray  # hypotheses it carries (indices)
+
+    @classmethod
+    def empty(cls, steps: int, actuator: np.ndarray, n: int, size: int, N: int) -> BankSchedule:
+        K = actuator.size
+        return cls(
+            origin=np.zeros((n, n)),
+            P=np.zeros((steps + 1, K, size, size)),
+            gain=np.zeros((steps, K, size, N)),
+            whitening=np.zeros((steps, K, N, N)),
+            length=np.full(1, -1, dtype=np.int64),
+            shared=np.flatnonzero(actuator < 0),
+        )
+
+    def arguments(self) -> tuple[np.ndarray, ...]:
+        """What the bank kernels take, in their order."""
+        return self.origin, self.P, self.gain, self.whitening, self.length
 
 
 @dataclass

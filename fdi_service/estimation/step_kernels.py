@@ -361,6 +361,41 @@ def update(x_prior, P_prior, z, H, R, x, P, innovation):
     return update_into(x_prior, P_prior, z, H, R, x, P, innovation, correction)
 
 
+@kernel(fastmath=SUMS)
+def gain_and_covariance(P_prior, H, R, gain, P):
+    """Eq. 2's gain K = P H^T P_Delta^-1 with eq. 4's P_Delta = H P H^T + R (solved by
+    Cholesky), into ``gain``, and P(j/j) in Joseph form (I - K H) P (I - K H)^T + K R K^T,
+    symmetrised, into ``P`` (which may not be ``P_prior``)."""
+    n, N = P_prior.shape[0], H.shape[0]
+    columns = np.empty(N, dtype=np.int64)
+    picks = picked_states(H, columns)  # then P H^T, H P H^T and K H are copies
+    PHt = np.empty((n, N))
+    S = np.empty((N, N))
+    innovation_covariance(P_prior, H, R, picks, columns, PHt, S)
+    solution = _solve_spd(S, np.ascontiguousarray(PHt.T))
+    for i in range(n):
+        for j in range(N):
+            gain[i, j] = solution[j, i]
+    joseph_covariance(gain, H, R, picks, columns, P_prior, P)
+
+
+@kernel(fastmath=SUMS)
+def correct(x_prior, z, H, gain, x, innovation):
+    """Eqs. 1 and 3 with a known gain: x(j/j) = x(j/j-1) + K Delta, Delta = z - H x(j/j-1),
+    into ``x`` and ``innovation``."""
+    n, N = x_prior.shape[0], H.shape[0]
+    for i in range(N):
+        predicted = 0.0
+        for k in range(n):
+            predicted += H[i, k] * x_prior[k]
+        innovation[i] = z[i] - predicted
+    for i in range(n):
+        total = 0.0
+        for k in range(N):
+            total += gain[i, k] * innovation[k]
+        x[i] = x_prior[i] + total
+
+
 @kernel()
 def masked_updates(x_prior, P_prior, z, mask, H, R, x, P, innovation, nqi, correction):
     """``kalman.update`` over a batch: member b with the channels in mask[b] only (H shared,

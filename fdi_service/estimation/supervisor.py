@@ -56,6 +56,7 @@ from fdi_service.estimation.kalman import (
 )
 from fdi_service.estimation.state import (
     AdaptivePair,
+    BankSchedule,
     Inputs,
     Isolation,
     NominalFilter,
@@ -135,6 +136,11 @@ class BatchSupervisor:
         )
         self.channel_names = tuple(model.measurement_names) + tuple(model.input_names)
         self.constants = Constants.of(self)
+        n = model.n_states
+        self.bank_schedule = BankSchedule.empty(  # a bank's longest life: its replay, then m
+            self._history_length() + cfg.isolation_steps + 1,
+            self.bank.inputs(), n, n + HypothesisBank.EXTRA, N,
+        )  # fmt: skip
         self.reset()
         # compile or load the steady kernels now: before the first measurement, and for no run,
         # they change nothing
@@ -162,11 +168,7 @@ class BatchSupervisor:
         self.pair = AdaptivePair.empty(R, self.fixed, N, cfg.adaptation_window)
         self.iso = Isolation.empty(R, n, N, self.bank.size, n + HypothesisBank.EXTRA)
         self.screens = Screens.empty(R, N)
-        longest_test = max(max(cfg.detector_windows), cfg.glr_window)
-        # one step more than the bank looks back: its replay runs a step after the alarm
-        self.history = History.empty(
-            R, max(cfg.bank_lookback + longest_test + 1, cfg.adaptation_window - 1), n, N, p
-        )
+        self.history = History.empty(R, self._history_length(), n, N, p)
         self.everyone = np.arange(R)
         self.all_present = np.ones((R, N), dtype=bool)
         self.quiet = False  # every run on the quiet path (see _quiet)
@@ -185,6 +187,13 @@ class BatchSupervisor:
         self.clearing.reset(np.arange(R))
         if self.glr is not None:
             self.glr.reset(np.arange(R))
+
+    def _history_length(self) -> int:
+        """Steps the history ring keeps: what the bank looks back over (one step more, as its
+        replay runs a step after the alarm), and eq. 6's window seed."""
+        cfg = self.config
+        longest_test = max(max(cfg.detector_windows), cfg.glr_window)
+        return max(cfg.bank_lookback + longest_test + 1, cfg.adaptation_window - 1)
 
     # ----------------------------------------------------------------------------- step
     def step(self, z: np.ndarray, u: np.ndarray) -> BatchStep:
@@ -567,6 +576,7 @@ class BatchSupervisor:
             z, present, u = past["z"][:, slot], past["present"][:, slot], past["u"][:, slot]
             self.bank.step(state, z, present, u, past["u_var"][:, slot])
         self.iso.bank.store(runs, state)
+        self.iso.schedule_step[runs] = -1  # every hypothesis carries its own P
 
     def _bank_step(self, j, runs, z, present, u) -> None:
         """Replay the backlog of runs detected at the last step, then step every started bank."""
@@ -580,6 +590,7 @@ class BatchSupervisor:
         self.iso.bank_backlog[due] = 0
         if not started.size:
             return
+        self.iso.leave_schedule(started, self.bank_schedule)
         state = self.iso.bank.subset(started)
         zs = np.where(present[started], z[started], 0.0)
         u_var = None if self.input_var is None else self.input_var[started]

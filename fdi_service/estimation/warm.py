@@ -5,8 +5,10 @@
 Run at install time (deploy/install-onboard.sh, deploy/setup-venv.sh) as, or with the cache
 directory of, the user the service runs as: the systemd unit points NUMBA_CACHE_DIR at its
 CacheDirectory (/var/cache/fdi-service/numba). Without NUMBA_CACHE_DIR the cache goes to the
-user's cache directory (``kernels.cache_dir``), never beside a read-only install. Building one
-supervisor compiles (or loads) its kernels (their types do not depend on the configuration);
+user's cache directory (``kernels.cache_dir``), never beside a read-only install. Building a
+supervisor compiles (or loads) its kernels: their types do not depend on the configuration,
+but do on the number of runs (the history rings, stored slot by slot, are C-contiguous for one
+run only), so one is built for the daemon's single run and one for a Monte Carlo batch;
 replaying a few seconds of a simulator .tlog compiles the fast log path's (fdi_service.ingest);
 the Monte Carlo's plain OKF (``plain_okf``) is compiled on two steps of zeros.
 """
@@ -29,7 +31,8 @@ def warm(airframe: str = "zagi") -> float:
 
     started = time.perf_counter()
     model = load_model(airframe)
-    BatchSupervisor(model)
+    BatchSupervisor(model)  # the daemon, replay
+    BatchSupervisor(model, runs=2)  # evaluate's batches
     warm_plain_okf(model)
     warm_log_path()
     return time.perf_counter() - started
