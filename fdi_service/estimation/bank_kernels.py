@@ -99,39 +99,46 @@ def _quadratic(v, M):
 
 
 @kernel()
-def build_schedule(origin, R, A, Q, used, H, actuator, pad_variance, P, gain, whitening):
-    """The covariance schedule of the hypotheses without an input ("none" and the sensor
-    ones): with every channel present and every input known, their P, gain and P_Delta do not
-    depend on the data, only on the bank's start P(0) = ``origin`` (n, n) and the number of
-    steps since, so every run that starts there can share them (as the plain OKF shares its
-    covariance). Fills P (L+1, K, n+2, n+2), P[k] after k steps, gain (L, K, n+2, N) and
-    whitening (L, K, N, N), P_Delta^-1 of step k, for L = the schedule's length."""
-    K, size = A.shape[0], A.shape[1]
-    N = H.shape[0]
-    n = origin.shape[0]
+def start_schedule(origin, P0, pad_variance, P, built):
+    """The covariance schedule (``state.BankSchedule``) from P(0) = ``P0`` (n, n): the bank's
+    start covariance, padded, into P[0]; no step computed yet."""
+    origin[:] = P0
+    K, size = P.shape[1], P.shape[2]
     x, nqi_sum, dof_sum = np.zeros((K, size)), np.zeros(K), np.zeros(K)
-    bank_start(x, P[0], nqi_sum, dof_sum, np.zeros(n), origin, pad_variance)
-    Hm, Rm, no_z = np.empty((N, size)), np.empty((N, N)), np.zeros(N)
-    P_prior, PHt, S = np.empty((size, size)), np.empty((size, N)), np.empty((N, N))
-    columns = np.empty(N, dtype=np.int64)
-    for k in range(gain.shape[0]):
-        for h in range(K):
-            if actuator[h] >= 0:
-                continue
-            masked_rows(H, R, no_z, used[h], Hm, Rm, no_z)
-            predict_covariance(P[k, h], A[h], Q[h], P_prior)
-            picks = picked_states(Hm, columns)
-            innovation_covariance(P_prior, Hm, Rm, picks, columns, PHt, S)
-            whitening[k, h] = _solve_spd(S, np.eye(N))
-            gain_and_covariance(P_prior, Hm, Rm, gain[k, h], P[k + 1, h])
+    bank_start(x, P[0], nqi_sum, dof_sum, np.zeros(P0.shape[0]), P0, pad_variance)
+    built[0] = 0
 
 
 @kernel()
-def joins_schedule(r, first, back, history_P, history_present, history_u_var, origin, length):
+def extend_schedule(R, A, Q, used, H, actuator, P, gain, whitening, built):
+    """The schedule's next step k = ``built[0]``, for the hypotheses without an input ("none"
+    and the sensor ones): with every channel present and every input known their P, gain and
+    P_Delta depend only on P(0) and k, not on the data. From P[k] (K, n+2, n+2), the gain
+    (K, n+2, N), P_Delta^-1 (K, N, N) of step k and P[k+1]; the same work as one step of those
+    filters, done once for every run on the schedule."""
+    k = built[0]
+    K, size, N = A.shape[0], A.shape[1], H.shape[0]
+    Hm, Rm, no_z = np.empty((N, size)), np.empty((N, N)), np.zeros(N)
+    P_prior, PHt, S = np.empty((size, size)), np.empty((size, N)), np.empty((N, N))
+    columns = np.empty(N, dtype=np.int64)
+    for h in range(K):
+        if actuator[h] >= 0:
+            continue
+        masked_rows(H, R, no_z, used[h], Hm, Rm, no_z)
+        predict_covariance(P[k, h], A[h], Q[h], P_prior)
+        picks = picked_states(Hm, columns)
+        innovation_covariance(P_prior, Hm, Rm, picks, columns, PHt, S)
+        whitening[k, h] = _solve_spd(S, np.eye(N))
+        gain_and_covariance(P_prior, Hm, Rm, gain[k, h], P[k + 1, h])
+    built[0] = k + 1
+
+
+@kernel()
+def joins_schedule(r, first, back, history_P, history_present, history_u_var, origin, built):
     """Run r's bank, started from history slot ``first`` and replaying ``back`` slots, can
     follow the schedule: it starts from the schedule's own P(0), bit for bit, and every
     replayed step had every channel and every input."""
-    if length[0] <= 0:
+    if built[0] < 0:
         return False
     start = history_P[r, first]
     for i in range(origin.shape[0]):
@@ -153,23 +160,28 @@ def joins_schedule(r, first, back, history_P, history_present, history_u_var, or
 @kernel()
 def run_bank_step(
     r, x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H, actuator,
-    schedule_P, schedule_gain, schedule_whitening, schedule_length, schedule_step,
+    schedule_P, schedule_gain, schedule_whitening, schedule_built, schedule_step,
 ):  # fmt: skip
     """``bank_step`` of run r, on the schedule while ``schedule_step[r]`` (steps taken on it)
-    is not -1; at the schedule's end the hypotheses take their P from it and go on alone."""
+    is not -1. The first run to need a step of the schedule computes it; past the schedule's
+    capacity the hypotheses take their P from it and go on alone."""
     k = schedule_step[r]
+    if k >= 0 and k == schedule_built[0]:
+        if k < schedule_gain.shape[0]:
+            extend_schedule(
+                R, A, Q, used, H, actuator, schedule_P, schedule_gain, schedule_whitening,
+                schedule_built,
+            )  # fmt: skip
+        else:
+            leave_schedule(P[r], schedule_P[k], actuator)
+            k = schedule_step[r] = -1
     scheduled = k >= 0
     bank_step(
         x[r], P[r], nqi_sum[r], dof_sum[r], z, present, u, u_var, B, R, A, Q, used, H,
         actuator, scheduled, schedule_gain[max(k, 0)], schedule_whitening[max(k, 0)],
     )  # fmt: skip
-    if not scheduled:
-        return
-    k += 1
-    if k >= schedule_length[0]:
-        leave_schedule(P[r], schedule_P[k], actuator)
-        k = -1
-    schedule_step[r] = k
+    if scheduled:
+        schedule_step[r] = k + 1
 
 
 @kernel()
@@ -200,28 +212,24 @@ def bank_start(x, P, nqi_sum, dof_sum, x0, P0, pad_variance):
 def bank_replay(
     r, back, x, P, nqi_sum, dof_sum, history_x, history_P, history_z, history_present,
     history_u, history_u_var, history_count, B, R, A, Q, used, H, actuator, pad_variance,
-    schedule_origin, schedule_P, schedule_gain, schedule_whitening, schedule_length,
+    schedule_origin, schedule_P, schedule_gain, schedule_whitening, schedule_built,
     schedule_step, fixed_P, P_scale,
 ):  # fmt: skip
     """Start run r's bank ``back`` steps ago from its history ring and replay it up to the
     last step (``BatchSupervisor._start_bank``), on the covariance schedule if it can be. The
     first bank to start from the OKF's fixed point (as ``begin_run`` tests it: the P every
-    run that has had all its channels shares, bit for bit) builds the schedule from there."""
+    run that has had all its channels shares, bit for bit) starts the schedule there."""
     length = history_x.shape[1]
     first = (history_count[r] - back) % length
     bank_start(x[r], P[r], nqi_sum[r], dof_sum[r], history_x[r, first], history_P[r, first],
                pad_variance)  # fmt: skip
     at_fixed_point = np.abs(history_P[r, first] - fixed_P).max() <= 1e-9 * P_scale
-    if schedule_length[0] < 0 and at_fixed_point:  # not built yet
-        schedule_origin[:] = history_P[r, first]
-        build_schedule(
-            schedule_origin, R, A, Q, used, H, actuator, pad_variance, schedule_P,
-            schedule_gain, schedule_whitening,
-        )  # fmt: skip
-        schedule_length[0] = schedule_gain.shape[0]
+    if schedule_built[0] < 0 and at_fixed_point:
+        start_schedule(schedule_origin, history_P[r, first], pad_variance, schedule_P,
+                       schedule_built)  # fmt: skip
     joins = joins_schedule(
         r, first, back, history_P, history_present, history_u_var, schedule_origin,
-        schedule_length,
+        schedule_built,
     )  # fmt: skip
     schedule_step[r] = 0 if joins else -1
     for step in range(back):
@@ -229,7 +237,7 @@ def bank_replay(
         run_bank_step(
             r, x, P, nqi_sum, dof_sum, history_z[r, s], history_present[r, s],
             history_u[r, s], history_u_var[r, s], B, R, A, Q, used, H, actuator,
-            schedule_P, schedule_gain, schedule_whitening, schedule_length, schedule_step,
+            schedule_P, schedule_gain, schedule_whitening, schedule_built, schedule_step,
         )  # fmt: skip
 
 
@@ -246,7 +254,7 @@ def isolating_step(
     tau, eps_sum, eps_terms, eps, scale_sum, fading_sum, bank_backlog,
     bank_x, bank_P, bank_nqi_sum, bank_dof_sum,
     bank_A, bank_Q, bank_used, bank_H, bank_actuator, bank_pad_variance,
-    schedule_origin, schedule_P, schedule_gain, schedule_whitening, schedule_length,
+    schedule_origin, schedule_P, schedule_gain, schedule_whitening, schedule_built,
     schedule_step,
     x_before, P_before, flags, steady_std, active_x, active_std, active_innovation,
 ):  # fmt: skip
@@ -277,13 +285,13 @@ def isolating_step(
                     history_x, history_P, history_z, history_present, history_u, history_u_var,
                     history_count, B, R, bank_A, bank_Q, bank_used, bank_H, bank_actuator,
                     bank_pad_variance, schedule_origin, schedule_P, schedule_gain,
-                    schedule_whitening, schedule_length, schedule_step, fixed_P, P_scale,
+                    schedule_whitening, schedule_built, schedule_step, fixed_P, P_scale,
                 )  # fmt: skip
                 bank_backlog[r] = 0
             run_bank_step(
                 r, bank_x, bank_P, bank_nqi_sum, bank_dof_sum, z[r], present_all(z[r]), u[r],
                 no_input_error, B, R, bank_A, bank_Q, bank_used, bank_H, bank_actuator,
-                schedule_P, schedule_gain, schedule_whitening, schedule_length, schedule_step,
+                schedule_P, schedule_gain, schedule_whitening, schedule_built, schedule_step,
             )  # fmt: skip
         eps_terms[r] += 1
         eps[r] = eps_sum[r] / eps_terms[r]

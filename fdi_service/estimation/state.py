@@ -154,15 +154,16 @@ class Isolation:
 class BankSchedule:
     """The covariances the bank's hypotheses without an input ("none", each sensor left out)
     go through from a start P(0) with every channel and input present: the same for every run
-    that starts there, so computed once (``bank_kernels.build_schedule``, at the first bank to
-    start, from its P(0)) and shared; a run on it steps only its states for those hypotheses.
-    Its arrays are filled in place by the kernels; ``length`` -1 until built."""
+    that starts there, so computed once and shared; a run on it steps only its states for
+    those hypotheses. The first bank to start at the OKF's fixed point sets P(0)
+    (``bank_kernels.start_schedule``), and each step is computed by the first run that needs
+    it (``extend_schedule``), in place: no step costs more than it did without the schedule."""
 
     origin: np.ndarray  # (n, n) the P(0) it starts from
     P: np.ndarray  # (L+1, K, n+2, n+2): P after k steps
     gain: np.ndarray  # (L, K, n+2, N) of step k
     whitening: np.ndarray  # (L, K, N, N) P_Delta^-1 of step k
-    length: np.ndarray  # (1,) L once built, -1 before
+    built: np.ndarray  # (1,) steps computed so far; -1 before P(0) is set
     shared: np.ndarray  # hypotheses it carries (indices)
 
     @classmethod
@@ -173,13 +174,13 @@ class BankSchedule:
             P=np.zeros((steps + 1, K, size, size)),
             gain=np.zeros((steps, K, size, N)),
             whitening=np.zeros((steps, K, N, N)),
-            length=np.full(1, -1, dtype=np.int64),
+            built=np.full(1, -1, dtype=np.int64),
             shared=np.flatnonzero(actuator < 0),
         )
 
     def arguments(self) -> tuple[np.ndarray, ...]:
         """What the bank kernels take, in their order."""
-        return self.origin, self.P, self.gain, self.whitening, self.length
+        return self.origin, self.P, self.gain, self.whitening, self.built
 
 
 @dataclass

@@ -86,10 +86,10 @@ def test_bank_on_the_covariance_schedule_equals_the_bank_without_it(seed):
     constants = bank_constants(bank)
     steps = [(rng.normal(size=(runs, N)), rng.normal(size=(runs, p))) for _ in range(3)]
     banks = {}
-    for name, length in (("with", 6), ("without", 0)):
+    for name in ("with", "without"):
         schedule = BankSchedule.empty(6, bank.inputs(), n, n + 2, N)
-        if not length:
-            schedule.length[0] = 0  # built, empty: nothing joins
+        if name == "without":
+            schedule.built[0] = 0  # from P(0) = 0: nothing joins
         iso = Isolation.empty(runs, n, N, K, n + 2)
         state = iso.bank
         for r in range(runs):
@@ -99,21 +99,22 @@ def test_bank_on_the_covariance_schedule_equals_the_bank_without_it(seed):
                 history["u_var"], history["count"], model.B, model.R, *constants,
                 *schedule.arguments(), iso.schedule_step, P0, float(np.abs(P0).max()),
             )  # fmt: skip
-        if length:
-            assert schedule.length[0] == length
+        if name == "with":
+            assert schedule.built[0] == 4  # the steps replayed
             np.testing.assert_array_equal(iso.schedule_step, [-1, 4, 4, -1, -1])
             np.testing.assert_array_equal(schedule.origin, P0)
-        for step, (z, u) in enumerate(steps):  # 4 + 2 steps reach the schedule's end, 6
+        for step, (z, u) in enumerate(steps):
             for r in range(runs):
                 run_bank_step(
                     r, state.x, state.P, state.nqi_sum, state.dof_sum, z[r],
                     np.ones(N, dtype=bool), u[r], np.zeros(p), model.B, model.R,
                     *constants[:5], schedule.P, schedule.gain, schedule.whitening,
-                    schedule.length, iso.schedule_step,
+                    schedule.built, iso.schedule_step,
                 )  # fmt: skip
             if step == 0:  # run 2 goes to the numpy bank, which needs every P
                 iso.leave_schedule(np.array([0, 2]), schedule)
-        if length:
+        if name == "with":  # run 1 left at the capacity, 6 steps
+            assert schedule.built[0] == 6
             np.testing.assert_array_equal(iso.schedule_step, -1)
         banks[name] = state
     for name in ("x", "P", "nqi_sum", "dof_sum"):
