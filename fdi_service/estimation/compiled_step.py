@@ -79,20 +79,21 @@ def padded_tables(windows: WindowedSum) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(windows.widths, dtype=np.int64), tables
 
 
-def screened(s: BatchSupervisor) -> np.ndarray:
-    """(R, N) channels a screen (dropout, stuck) is counting: the general step's work."""
-    screens = s.screens
-    if not (screens.any_missing or screens.any_frozen):
-        return s.all_clear
-    return (screens.missing_steps > 0) | (screens.frozen_steps > 0)
-
-
 def steady_runs(s: BatchSupervisor, z: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Indices of the runs in the steady case (``step_kernels.ready``)."""
+    """Indices of the runs in a compiled case (``step_kernels.case``)."""
     cfg, inputs = s.config, s.inputs
     return ready_runs(
-        z, u, cfg.max_abs_value, s.verdict.initialised, inputs.unknown_steps, s.screens.last_z,
-        screened(s),
+        z, u, cfg.max_abs_value, s.verdict.initialised, s.mode, inputs.unknown_steps,
+        *screen_arguments(s),
+    )  # fmt: skip
+
+
+def screen_arguments(s: BatchSupervisor) -> tuple:
+    """The screens as ``step_kernels.case`` takes them."""
+    screens, cfg = s.screens, s.config
+    return (
+        screens.last_z, screens.seen, screens.missing_steps, screens.frozen_steps,
+        cfg.dropout_steps, cfg.frozen_steps,
     )  # fmt: skip
 
 
@@ -110,7 +111,7 @@ class KernelArguments:
 
 
 def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
-    """What ``steady_step`` takes after runs, check, screened, z and u."""
+    """What ``steady_step`` takes after runs, check, z and u."""
     cfg, okf, pair, verdict, glr = s.config, s.okf, s.pair, s.verdict, s.glr
     history, inputs = s.history, s.inputs
     return (
@@ -126,9 +127,11 @@ def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
         pair.x, pair.P, pair.windows.values, pair.windows.present, pair.innovation,
         pair.correction_sq, pair.scale, pair.fading,
         s.screens.last_z, s.screens.seen, inputs.last, inputs.unknown_steps,
+        s.screens.missing_steps, s.screens.frozen_steps, cfg.dropout_steps, cfg.frozen_steps,
         history.x, history.P, history.z, history.present, history.u, history.u_var,
         history.innovation, history.count,
-        s.steady_x_before, s.steady_P_before, s.steady_span, s.steady_flags, *s.steady_active,
+        s.steady_x_before, s.steady_P_before, s.steady_span, s.steady_flags, s.steady_usable,
+        *s.steady_active,
     )  # fmt: skip
 
 
@@ -158,7 +161,7 @@ def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
     if arguments.steady is None:
         arguments.steady = steady_arguments(s, c)
     chosen = s.everyone if runs is None else runs
-    return steady_step(chosen, runs is None, screened(s), z, u, *arguments.steady)
+    return steady_step(chosen, runs is None, z, u, *arguments.steady)
 
 
 def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:

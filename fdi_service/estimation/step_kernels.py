@@ -7,7 +7,14 @@ Each function here is the per-run twin of a numpy reference it is tested against
   (``BatchSupervisor._steady_okf``);
 - ``window_statistic``: the windowed NQI sums of eqs. 18-20 (``WindowedSum.statistic``);
 - ``adaptive_pair``: one step of the RKF (eqs. 6-11) and the AKF (eqs. 12-17) side by side
-  (``BatchSupervisor._adaptive_step`` with every channel present and every input known).
+  (``BatchSupervisor._adaptive_step`` with every channel present and every input known);
+- ``screen`` and ``begin_screened_run``: the dropout and stuck screens' counts and the OKF over
+  the channels they leave, for a nominal run whose screens count a channel without a change
+  of its state (``_track_dropouts``, ``_screen_frozen``, ``_nominal_filter``).
+
+``steady_step`` runs the whole step of the runs in a compiled case (``case``): STEADY or
+SCREENED; the rest (an uninitialised run, an unknown input, a refused value, a screen's
+transition, a channel missing while a fault is handled) is the numpy general step's.
 
 Loops over 9x9 matrices: BLAS calls cost more than the arithmetic at this size. The sums run in
 another order than numpy's, so results agree to rounding (1e-12 relative), not bit for bit.
@@ -526,6 +533,8 @@ def adaptive_pair(
 # what the kernels flag for a run: the shell finishes those (an isolating run goes on to
 # ``bank_kernels.isolating_step``, which flags DECIDED at the end of eq. 22's window)
 ALARM, CLEARED, LEFT_ISOLATING, DECIDED = 1, 2, 3, 4
+# the compiled cases of a step (``case``)
+STEADY, SCREENED = 1, 2
 
 
 @kernel()
@@ -571,31 +580,91 @@ def unstack(matrices, x, z, u):
 
 
 @kernel()
-def ready(r, z, u, limit, initialised, unknown_steps, last_z, screened):
-    """Run r is in the steady case (checked before any state changes): initialised, no channel
-    counted by a screen; every channel present, in range and moving; every input known and in
-    range. (NaN fails the range test.)"""
+def case(
+    r, z, u, limit, initialised, mode, unknown_steps, last_z, seen, missing_steps,
+    frozen_steps, dropout_limit, frozen_limit,
+):  # fmt: skip
+    """Which compiled case run r's step is, checked before any state changes: STEADY (every
+    channel present, in range and moving, none counted by a screen), SCREENED (a nominal run
+    whose dropout or stuck screen counts a channel, missing or repeating, without changing any
+    channel's state this step: no dropout, stuck or restored to report), or 0 (the general
+    step's, in numpy). Both need the run initialised and every input known and in range;
+    NaN is a missing channel, any other value beyond ``limit`` a refused step."""
     if not initialised[r]:
-        return False
-    for i in range(z.shape[1]):
-        if not abs(z[r, i]) <= limit or z[r, i] == last_z[r, i] or screened[r, i]:
-            return False
+        return 0
     for k in range(u.shape[1]):
         if not abs(u[r, k]) <= limit or unknown_steps[r, k] != 0:
-            return False
-    return True
+            return 0
+    steady = True
+    for i in range(z.shape[1]):
+        value = z[r, i]
+        if value != value:
+            steady = False
+        elif not abs(value) <= limit:
+            return 0
+        elif value == last_z[r, i] or missing_steps[r, i] != 0 or frozen_steps[r, i] != 0:
+            steady = False
+    if steady:
+        return STEADY
+    if mode[r] != NOMINAL or _screens_change(
+        r, z, last_z, seen, missing_steps, frozen_steps, dropout_limit, frozen_limit
+    ):
+        return 0
+    return SCREENED
 
 
 @kernel()
-def ready_runs(z, u, limit, initialised, unknown_steps, last_z, screened):
-    """The runs in the steady case (see ``ready``), as indices."""
+def _screens_change(r, z, last_z, seen, missing_steps, frozen_steps, dropout_limit, frozen_limit):
+    """Whether a screen would fire for run r this step: a count reaching its limit (dropout,
+    stuck) or ending after it (restored), as ``BatchSupervisor._count_condition``."""
+    for i in range(z.shape[1]):
+        present = z[r, i] == z[r, i]
+        before = missing_steps[r, i]
+        now = before + 1 if not present and seen[r, i] else 0
+        if now == dropout_limit or (before >= dropout_limit and now == 0):
+            return True
+        if frozen_limit:
+            before = frozen_steps[r, i]
+            now = before + 1 if present and z[r, i] == last_z[r, i] else 0
+            if now == frozen_limit or (before >= frozen_limit and now == 0):
+                return True
+    return False
+
+
+@kernel()
+def ready_runs(
+    z, u, limit, initialised, mode, unknown_steps, last_z, seen, missing_steps, frozen_steps,
+    dropout_limit, frozen_limit,
+):  # fmt: skip
+    """The runs in a compiled case (see ``case``), as indices."""
     chosen = np.empty(z.shape[0], dtype=np.int64)
     count = 0
     for r in range(z.shape[0]):
-        if ready(r, z, u, limit, initialised, unknown_steps, last_z, screened):
+        if case(
+            r, z, u, limit, initialised, mode, unknown_steps, last_z, seen, missing_steps,
+            frozen_steps, dropout_limit, frozen_limit,
+        ):  # fmt: skip
             chosen[count] = r
             count += 1
     return chosen[:count]
+
+
+@kernel()
+def screen(r, z, last_z, seen, missing_steps, frozen_steps, frozen_limit, usable):
+    """A SCREENED step's screens (``BatchSupervisor._track_dropouts``, ``_screen_frozen``;
+    ``case`` checked that no channel changes state): the counts, the channels seen and the
+    last values of run r; the channels usable this step (present, not stuck) into ``usable``."""
+    for i in range(z.shape[1]):
+        value = z[r, i]
+        present = value == value
+        seen[r, i] = seen[r, i] or present
+        missing_steps[r, i] = missing_steps[r, i] + 1 if not present and seen[r, i] else 0
+        usable[i] = present
+        if frozen_limit:
+            repeat = present and value == last_z[r, i]
+            last_z[r, i] = value if present else np.nan
+            frozen_steps[r, i] = frozen_steps[r, i] + 1 if repeat else 0
+            usable[i] = present and frozen_steps[r, i] < frozen_limit
 
 
 @kernel()
@@ -636,6 +705,36 @@ def begin_run(
 
 
 @kernel()
+def begin_screened_run(
+    r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, age, x_before, P_before,
+    okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
+    u_last, usable,
+):  # fmt: skip
+    """``begin_run`` of a SCREENED run (nominal, its screens counted by ``screen``) over the
+    ``usable`` channels: with the steady gain at the fixed point while every channel is usable
+    (one that repeats, still counted), else the full covariance update over those channels, as
+    ``_nominal_filter``. Returns its NQI and channel count."""
+    age[r] += 1
+    u_last[r, :] = u[r, :]
+    x_before[r], P_before[r] = okf_x[r], okf_P[r]
+    if okf_steady[r] and usable.all():
+        nqi = steady_okf(
+            x_before[r], z[r], u[r], A, B, H, K, S_inv, okf_x[r], okf_innovation[r],
+            okf_whitened[r],
+        )  # fmt: skip
+        okf_nqi[r], okf_dof[r], okf_fast_path[r] = nqi, z.shape[1], True
+        return nqi, z.shape[1]
+    x_prior, P_prior = okf_prior(x_before[r], P_before[r], u[r], A, B, D)
+    N = z.shape[1]
+    Hm, Rm, zm = np.empty(H.shape), np.empty((N, N)), np.empty(N)
+    dof = masked_rows(H, R, z[r], usable, Hm, Rm, zm)
+    _, nqi = update(x_prior, P_prior, zm, Hm, Rm, okf_x[r], okf_P[r], okf_innovation[r])
+    okf_steady[r] = np.abs(okf_P[r] - fixed_P).max() <= 1e-9 * P_scale
+    okf_nqi[r], okf_dof[r], okf_fast_path[r] = nqi, dof, False
+    return nqi, dof
+
+
+@kernel()
 def detect(
     r, nqi, dof, detector_nqi, detector_dof, detector_widths, detector_tables,
     glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information, glr_work,
@@ -667,6 +766,14 @@ def detect(
 @kernel()
 def converging_okf(x_before, P_before, z, u, A, B, H, D, R, x, P, innovation):
     """Eqs. 1-5 with the full covariance update, every channel present; returns the NQI."""
+    x_prior, P_prior = okf_prior(x_before, P_before, u, A, B, D)
+    _, nqi = update(x_prior, P_prior, z, H, R, x, P, innovation)
+    return nqi
+
+
+@kernel()
+def okf_prior(x_before, P_before, u, A, B, D):
+    """Eqs. 1 and 5: x(j/j-1) = A x + B u, P(j/j-1) = A P A^T + D."""
     n = A.shape[0]
     x_prior, Bu, P_prior = np.empty(n), np.empty(n), np.empty((n, n))
     _matvec(A, x_before, x_prior)
@@ -674,8 +781,7 @@ def converging_okf(x_before, P_before, z, u, A, B, H, D, R, x, P, innovation):
     for i in range(n):
         x_prior[i] += Bu[i]
     predict_covariance(P_before, A, D, P_prior)
-    _, nqi = update(x_prior, P_prior, z, H, R, x, P, innovation)
-    return nqi
+    return x_prior, P_prior
 
 
 @kernel()
@@ -694,6 +800,24 @@ def end_run(
     history_u_var[r, slot] = 0.0
     history_innovation[r, slot] = okf_innovation[r]
     history_count[r] += 1
+
+
+@kernel()
+def end_screened_run(
+    r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
+    history_present, history_u, history_u_var, history_innovation, history_count, usable,
+):  # fmt: skip
+    """``end_run`` of a SCREENED run: its history entry without the channels it left out
+    (zero in z, not present)."""
+    end_run(
+        r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
+        history_present, history_u, history_u_var, history_innovation, history_count,
+    )  # fmt: skip
+    slot = (history_count[r] - 1) % history_x.shape[1]
+    for i in range(z.shape[1]):
+        if not usable[i]:
+            history_z[r, slot, i] = 0.0
+            history_present[r, slot, i] = False
 
 
 @kernel()
@@ -718,7 +842,7 @@ def report_active(
 
 @kernel()
 def steady_step(
-    runs, check, screened, z, u, limit, holdoff, clear_window,
+    runs, check, z, u, limit, holdoff, clear_window,
     matrices, has_noise, steady_std, fixed_P, P_scale,
     detector_widths, detector_tables, detector_nqi, detector_dof,
     glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
@@ -728,11 +852,12 @@ def steady_step(
     pair_x, pair_P, window_values, window_present, pair_innovation, correction_sq,
     scale, fading,
     last_z, seen, u_last, u_unknown_steps,
+    missing_steps, frozen_steps, dropout_limit, frozen_limit,
     history_x, history_P, history_z, history_present, history_u, history_u_var,
     history_innovation, history_count,
-    x_before, P_before, span, flags, active_x, active_std, active_innovation,
+    x_before, P_before, span, flags, usable, active_x, active_std, active_innovation,
 ):  # fmt: skip
-    """The whole supervisor step of ``runs`` in the steady case (see ``ready``; with ``check``
+    """The whole supervisor step of ``runs`` in a compiled case (see ``case``; with ``check``
     it is checked first, for every one of them), in place.
 
         Nominal runs: OKF (eqs. 1-5, steady gain), NQI (eq. 18), windowed sums (eqs. 19-20) and
@@ -742,32 +867,49 @@ def steady_step(
         starts its isolation from the history before this step. A cleared run is flagged CLEARED.
         ``matrices`` holds A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (``unstack``). The
         active filter's estimate, its std and innovation go to ``active_*`` (for the result; the
-        OKF's std is the fixed point's, ``steady_std``). Returns the number of flagged runs, or -1
-        (nothing touched) when a run checked is not in the steady case.
+        OKF's std is the fixed point's, ``steady_std``). A SCREENED run's screens count first,
+        and its OKF and history use the channels they leave (``usable``, R x N; every channel
+        for the other runs). Returns the number of flagged runs, or -1 (nothing touched) when a
+        run checked is in no compiled case.
     """
-    if check:
-        for r in runs:
-            if not ready(r, z, u, limit, initialised, u_unknown_steps, last_z, screened):
-                return -1
+    screens = (
+        last_z, seen, missing_steps, frozen_steps, dropout_limit, frozen_limit
+    )  # fmt: skip
+    kinds = np.zeros(z.shape[0], dtype=np.int8)  # each run's case, found once
+    for r in runs:
+        kinds[r] = case(r, z, u, limit, initialised, mode, u_unknown_steps, *screens)
+        if check and not kinds[r]:
+            return -1
     N = z.shape[1]
     A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv = unstack(matrices, okf_x, z, u)
     glr_work = np.empty(glr_correlation.shape[1] * glr_correlation.shape[2])
     flags[:] = 0
     flagged = 0
     for r in runs:
-        if mode[r] == ISOLATING:
+        screened = kinds[r] == SCREENED
+        for i in range(N):
+            usable[r, i] = True
+        if mode[r] == ISOLATING:  # STEADY
             flags[r] = LEFT_ISOLATING
             flagged += 1
             continue
-        nqi = begin_run(
-            r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, mode, age, x_before,
-            P_before, okf_x, okf_P, steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
-            okf_fast_path, pair_x, last_z, seen, u_last,
-        )  # fmt: skip
+        if screened:
+            screen(r, z, last_z, seen, missing_steps, frozen_steps, frozen_limit, usable[r])
+            nqi, dof = begin_screened_run(
+                r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, age, x_before, P_before,
+                okf_x, okf_P, steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
+                okf_fast_path, u_last, usable[r],
+            )  # fmt: skip
+        else:
+            nqi, dof = begin_run(
+                r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, mode, age, x_before,
+                P_before, okf_x, okf_P, steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
+                okf_fast_path, pair_x, last_z, seen, u_last,
+            ), N  # fmt: skip
         if mode[r] == NOMINAL:
             if age[r] > holdoff:  # the hold-off keeps the start-up transient out of the tests
                 reach = detect(
-                    r, nqi, N, detector_nqi, detector_dof, detector_widths, detector_tables,
+                    r, nqi, dof, detector_nqi, detector_dof, detector_widths, detector_tables,
                     glr_threshold, glr_correlation, glr_age, glr_signature,
                     glr_inverse_information, glr_work, okf_whitened, okf_fast_path, statistic,
                     threshold,
@@ -795,8 +937,15 @@ def steady_step(
             r, mode[r], okf_x, okf_P, steady, okf_innovation, pair_x, pair_P, pair_innovation,
             steady_std, active_x, active_std, active_innovation,
         )  # fmt: skip
-        end_run(
-            r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
-            history_present, history_u, history_u_var, history_innovation, history_count,
-        )  # fmt: skip
+        if screened:
+            end_screened_run(
+                r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
+                history_present, history_u, history_u_var, history_innovation, history_count,
+                usable[r],
+            )  # fmt: skip
+        else:
+            end_run(
+                r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
+                history_present, history_u, history_u_var, history_innovation, history_count,
+            )  # fmt: skip
     return flagged

@@ -178,7 +178,7 @@ class BatchSupervisor:
         self.steady_span = np.zeros(R, dtype=np.int64)
         self.steady_flags = np.zeros(R, dtype=np.int8)
         self.scratch_age = np.zeros(R, dtype=np.int64)  # the GLR's age when there is no GLR
-        self.all_clear = np.zeros((R, N), dtype=bool)  # no channel screened
+        self.steady_usable = np.ones((R, N), dtype=bool)  # the channels a kernel step used
         self.steady_active = (np.zeros((R, n)), np.zeros((R, n)), np.zeros((R, N)))
         self.inputs = Inputs.empty(R, p, cfg.unknown_input_std)
         self.input_var: np.ndarray | None = None  # (R, p) error variance of held inputs
@@ -204,28 +204,34 @@ class BatchSupervisor:
             return self.general_step(z, u)
         events = self.steady_step(z, u)
         if events is not None:
-            return self._collect(self.j - 1, self.all_present, [None] * R, events)
+            return self._collect(self.j - 1, self.steady_usable, [None] * R, events)
         steady = steady_runs(self, z, u) if R > 1 else None
         if steady is None or not steady.size:
             return self.general_step(z, u)
-        # the runs in the steady case compiled, the others in numpy, in the same step
+        # the runs in a compiled case compiled, the others in numpy, in the same step
         flagged = run_steady(self, self.constants, z, u, steady)
+        self._note_screens()
         events = self._finish_steady(self.j, flagged, z, u)
         return self.general_step(z, u, done=steady, events=events)
 
     def steady_step(self, z: np.ndarray, u: np.ndarray) -> list[tuple[int, FaultEvent]] | None:
-        """The compiled step (``step_kernels.steady_step``) when every run is in the steady
-        case, finished here for the runs it flags; None (nothing done) otherwise. z (R, N) and
-        u (R, p) C-contiguous floats."""
-        if self.screens.any_missing or self.screens.any_frozen:
-            return None  # a screen counts or restores a channel: the general step's work
+        """The compiled step (``step_kernels.steady_step``) when every run is in a compiled
+        case (``step_kernels.case``), finished here for the runs it flags; None (nothing done)
+        otherwise. z (R, N) and u (R, p) C-contiguous floats."""
         flagged = run_steady(self, self.constants, z, u)
         if flagged < 0:
             return None
         j = self.j
         self.j += 1
         self.quiet = False  # the numpy quiet path is the oracle's; this one needs no flag
+        self._note_screens()
         return self._finish_steady(j, flagged, z, u)
+
+    def _note_screens(self) -> None:
+        """After a kernel step, whether any screen counts a channel (the numpy paths' flags)."""
+        screens = self.screens
+        screens.any_missing = bool(screens.missing_steps.any())
+        screens.any_frozen = bool(screens.frozen_steps.any())
 
     def _finish_steady(self, j, flagged, z, u) -> list[tuple[int, FaultEvent]]:
         """The runs the kernel flagged: isolating ones to their kernel, then the numpy work
@@ -252,14 +258,17 @@ class BatchSupervisor:
             return
         x_before, P_before = self.steady_x_before[alarmed], self.steady_P_before[alarmed]
         self._alarm(j, alarmed, x_before, P_before, self.steady_span[alarmed], events)
-        present = self.all_present
-        run_adaptive(self, self.constants, alarmed, z, u)  # _adaptive_step, compiled
+        present = self.steady_usable  # a SCREENED run's alarm: without the channels left out
+        if present[alarmed].all():
+            run_adaptive(self, self.constants, alarmed, z, u)  # _adaptive_step, compiled
+        else:
+            self._adaptive_step(alarmed, z[alarmed], present[alarmed], u[alarmed])
         self._isolate(j, alarmed, z, present, u, events)
         self.history.push(
             alarmed,
             x=x_before,
             P=P_before,
-            z=z[alarmed],
+            z=np.where(present[alarmed], z[alarmed], 0.0),
             present=present[alarmed],
             u=u[alarmed],
             u_var=0.0,
@@ -283,6 +292,8 @@ class BatchSupervisor:
             stepped[done] = True
         u = self._known_inputs(u, ~ok | stepped)  # a stepped run has learnt its inputs
         present = np.isfinite(z)
+        if done is not None:
+            present[done] = self.steady_usable[done]
         events = [] if events is None else events
         fresh = ok & ~self.verdict.initialised
         if fresh.any():
@@ -912,8 +923,9 @@ class Supervisor:
         z, u = measurement.reshape(1, -1), control.reshape(1, -1)
         batch = self._batch
         events = batch.steady_step(z, u) if batch.compiled else None
-        if events:  # a run was flagged and finished in numpy: the general view of the state
-            return batch._collect(batch.j - 1, batch.all_present, [None], events).result(0)
+        if events or (events is not None and not batch.steady_usable.all()):
+            # a run flagged and finished in numpy, or a channel left out: the general view
+            return batch._collect(batch.j - 1, batch.steady_usable, [None], events).result(0)
         if events is not None:
             return steady_result(batch, batch.j - 1)
         return batch.general_step(z, u).result(0)

@@ -1,6 +1,6 @@
 """The compiled steady step against its numpy references: each kernel on random models (1e-9),
-and the whole compiled supervisor against the numpy one on the paper's scenarios (the same
-modes, events and event steps; numbers to 1e-9)."""
+and the whole compiled supervisor against the numpy one on the paper's scenarios and on
+channels that drop out or stick (the same modes, events and event steps; numbers to 1e-9)."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ from fdi_service.estimation.step_kernels import (
     window_statistic,
 )
 from fdi_service.estimation.supervisor import BatchSupervisor
-from fdi_service.evaluation.flights import fly
+from fdi_service.evaluation.flights import Flights, fly, paper_plan
 from fdi_service.evaluation.reproduction import STEPS, scenario_plan
 from fdi_service.model import load_model
 from fdi_service.model.linear_model import LinearModel
@@ -229,22 +229,46 @@ def outcome(result) -> tuple:
     return result.mode, result.fault_class, result.channel, events
 
 
-@pytest.mark.parametrize("scenario", ["bias", "noise", "actuator"])
+SCREENED_SCENARIOS = {"dropout": 1, "stuck": 4}  # the channel, out on 300 <= j <= 600
+
+
+def scenario_flights(scenario: str, model: LinearModel) -> Flights:
+    """The paper's scenarios; a channel that drops out or sticks; the bias scenario with the
+    altitude channel out from before its onset to after its end (an alarm, an isolation and
+    a clearing while the dropout screen counts)."""
+    rng = np.random.default_rng(0)
+    if scenario in SCREENED_SCENARIOS:
+        plan = paper_plan(scenario, SCREENED_SCENARIOS[scenario], 0.0, 300, 600)
+        return fly(model, plan, STEPS, rng)
+    flights = fly(model, scenario_plan(scenario.removesuffix("_without_h"), model), STEPS, rng)
+    if scenario.endswith("_without_h"):
+        flights.measurement[250:700, :, model.measurement_names.index("h")] = np.nan
+    return flights
+
+
+@pytest.mark.parametrize(
+    "scenario", ["bias", "noise", "actuator", "dropout", "stuck", "bias_without_h"]
+)
 @pytest.mark.parametrize("mode", ["default", "paper"])
 def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
     model = load_model("zagi")
-    flights = fly(model, scenario_plan(scenario, model), STEPS, np.random.default_rng(0))
+    flights = scenario_flights(scenario, model)
     settings = {} if mode == "default" else {"detector": "paper", "isolation": "paper"}
     config = SupervisorConfig.from_config(settings)
     compiled, numpy_only = Supervisor(model, config), Supervisor(model, config, compiled=False)
-    modes, kept = set(), 0
+    modes, kinds, kept, screened = set(), set(), 0, 0
     for j in range(STEPS):
         u = flights.command[j - 1, 0] if j else np.zeros(model.n_inputs)
         got, want = (s.step(flights.measurement[j, 0], u) for s in (compiled, numpy_only))
         assert outcome(got) == outcome(want), j
         assert_arguments_current(compiled._batch)
-        kept += compiled._batch.kernel_arguments.steady is not None
+        compiled_step = compiled._batch.kernel_arguments.steady is not None
+        kept += compiled_step
+        screens = compiled._batch.screens
+        screened += compiled_step and (screens.any_missing or screens.any_frozen)
         modes.add(got.mode)
+        kinds |= {event.type.value for event in got.events}
+        np.testing.assert_array_equal(np.isnan(got.innovation), np.isnan(want.innovation))
         for name in ("estimate", "innovation", "scale_factors", "fading_factors"):
             np.testing.assert_allclose(getattr(got, name), getattr(want, name), **TOL)
         # the steady P is the Riccati fixed point to 1e-9 of its largest entry
@@ -252,7 +276,15 @@ def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
         for name in ("nqi", "test_statistic", "eps_rkf", "eps_akf"):
             a, b = getattr(got, name), getattr(want, name)
             assert (a is None) == (b is None) and (a is None or np.isclose(a, b, **TOL)), name
-    assert len(modes) >= 3  # nominal, isolating and a fault were all stepped
+    if scenario in SCREENED_SCENARIOS:  # the channel left the filters and came back
+        assert {scenario, "restored"} <= kinds
+    else:
+        assert len(modes) >= 3  # nominal, isolating and a fault were all stepped
+    if mode == "default" and (scenario in SCREENED_SCENARIOS or scenario.endswith("_without_h")):
+        # the steps whose screens count a channel are compiled too, but for the channel's
+        # transitions and what is not nominal (isolating, a fault handled; the paper's
+        # detector raises an alarm on about 5 % of the steps)
+        assert screened > (250 if scenario in SCREENED_SCENARIOS else 100), screened
     assert kept > STEPS // 2  # most steps handed the kernel the tuple it kept
 
 
@@ -271,6 +303,10 @@ def test_compiled_batch_equals_the_numpy_batch_on_random_faults():
         assert_arguments_current(compiled)
         np.testing.assert_array_equal(got.mode, want.mode)
         np.testing.assert_array_equal(got.channel, want.channel)
+        np.testing.assert_array_equal(got.fault_class, want.fault_class)
+        np.testing.assert_array_equal(got.missing, want.missing)  # dropped and stuck channels
+        np.testing.assert_allclose(got.innovation, want.innovation, **TOL)  # NaN where missing
+        np.testing.assert_allclose(got.estimate_std, want.estimate_std, rtol=1e-8)
         # the same events; their order across runs may differ (compiled runs come first)
         assert sorted((r, e.type, e.step, e.channel) for r, e in got.events) == sorted(
             (r, e.type, e.step, e.channel) for r, e in want.events
