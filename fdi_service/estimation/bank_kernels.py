@@ -224,7 +224,7 @@ def bank_replay(
     bank_start(x[r], P[r], nqi_sum[r], dof_sum[r], history_x[r, first], history_P[r, first],
                pad_variance)  # fmt: skip
     at_fixed_point = np.abs(history_P[r, first] - fixed_P).max() <= 1e-9 * P_scale
-    if schedule_built[0] < 0 and at_fixed_point:
+    if schedule_built[0] == -1 and at_fixed_point:  # not started (-2: off)
         start_schedule(schedule_origin, history_P[r, first], pad_variance, schedule_P,
                        schedule_built)  # fmt: skip
     joins = joins_schedule(

@@ -131,7 +131,7 @@ def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
         history.x, history.P, history.z, history.present, history.u, history.u_var,
         history.innovation, history.count,
         s.steady_x_before, s.steady_P_before, s.steady_span, s.steady_flags, s.steady_usable,
-        *s.steady_active,
+        s.steady_screened, *s.steady_active,
     )  # fmt: skip
 
 

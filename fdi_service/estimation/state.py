@@ -157,24 +157,28 @@ class BankSchedule:
     that starts there, so computed once and shared; a run on it steps only its states for
     those hypotheses. The first bank to start at the OKF's fixed point sets P(0)
     (``bank_kernels.start_schedule``), and each step is computed by the first run that needs
-    it (``extend_schedule``), in place: no step costs more than it did without the schedule."""
+    it (``extend_schedule``), in place. That first run pays a little more than without the
+    schedule (measured on one run: 30 % more per isolating step), so a single aircraft's
+    supervisor, which has no other run to share with, keeps it off."""
 
     origin: np.ndarray  # (n, n) the P(0) it starts from
     P: np.ndarray  # (L+1, K, n+2, n+2): P after k steps
     gain: np.ndarray  # (L, K, n+2, N) of step k
     whitening: np.ndarray  # (L, K, N, N) P_Delta^-1 of step k
-    built: np.ndarray  # (1,) steps computed so far; -1 before P(0) is set
+    built: np.ndarray  # (1,) steps computed so far; -1 before P(0) is set, -2 off
     shared: np.ndarray  # hypotheses it carries (indices)
 
     @classmethod
-    def empty(cls, steps: int, actuator: np.ndarray, n: int, size: int, N: int) -> BankSchedule:
-        K = actuator.size
+    def empty(
+        cls, steps: int, actuator: np.ndarray, n: int, size: int, N: int, on: bool = True
+    ) -> BankSchedule:
+        K, steps = actuator.size, steps if on else 1
         return cls(
             origin=np.zeros((n, n)),
             P=np.zeros((steps + 1, K, size, size)),
             gain=np.zeros((steps, K, size, N)),
             whitening=np.zeros((steps, K, N, N)),
-            built=np.full(1, -1, dtype=np.int64),
+            built=np.full(1, -1 if on else -2, dtype=np.int64),
             shared=np.flatnonzero(actuator < 0),
         )
 

@@ -855,7 +855,8 @@ def steady_step(
     missing_steps, frozen_steps, dropout_limit, frozen_limit,
     history_x, history_P, history_z, history_present, history_u, history_u_var,
     history_innovation, history_count,
-    x_before, P_before, span, flags, usable, active_x, active_std, active_innovation,
+    x_before, P_before, span, flags, usable, screened_runs,
+    active_x, active_std, active_innovation,
 ):  # fmt: skip
     """The whole supervisor step of ``runs`` in a compiled case (see ``case``; with ``check``
     it is checked first, for every one of them), in place.
@@ -869,8 +870,8 @@ def steady_step(
         active filter's estimate, its std and innovation go to ``active_*`` (for the result; the
         OKF's std is the fixed point's, ``steady_std``). A SCREENED run's screens count first,
         and its OKF and history use the channels they leave (``usable``, R x N; every channel
-        for the other runs). Returns the number of flagged runs, or -1 (nothing touched) when a
-        run checked is in no compiled case.
+        for the other runs); ``screened_runs[0]`` counts those runs. Returns the number of
+        flagged runs, or -1 (nothing touched) when a run checked is in no compiled case.
     """
     screens = (
         last_z, seen, missing_steps, frozen_steps, dropout_limit, frozen_limit
@@ -885,8 +886,10 @@ def steady_step(
     glr_work = np.empty(glr_correlation.shape[1] * glr_correlation.shape[2])
     flags[:] = 0
     flagged = 0
+    screened_runs[0] = 0
     for r in runs:
         screened = kinds[r] == SCREENED
+        screened_runs[0] += screened
         for i in range(N):
             usable[r, i] = True
         if mode[r] == ISOLATING:  # STEADY

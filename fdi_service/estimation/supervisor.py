@@ -139,7 +139,7 @@ class BatchSupervisor:
         n = model.n_states
         self.bank_schedule = BankSchedule.empty(  # a bank's longest life: its replay, then m
             self._history_length() + cfg.isolation_steps + 1,
-            self.bank.inputs(), n, n + HypothesisBank.EXTRA, N,
+            self.bank.inputs(), n, n + HypothesisBank.EXTRA, N, on=runs > 1,
         )  # fmt: skip
         self.reset()
         # compile or load the steady kernels now: before the first measurement, and for no run,
@@ -179,6 +179,7 @@ class BatchSupervisor:
         self.steady_flags = np.zeros(R, dtype=np.int8)
         self.scratch_age = np.zeros(R, dtype=np.int64)  # the GLR's age when there is no GLR
         self.steady_usable = np.ones((R, N), dtype=bool)  # the channels a kernel step used
+        self.steady_screened = np.zeros(1, dtype=np.int64)  # its SCREENED runs
         self.steady_active = (np.zeros((R, n)), np.zeros((R, n)), np.zeros((R, N)))
         self.inputs = Inputs.empty(R, p, cfg.unknown_input_std)
         self.input_var: np.ndarray | None = None  # (R, p) error variance of held inputs
@@ -228,10 +229,12 @@ class BatchSupervisor:
         return self._finish_steady(j, flagged, z, u)
 
     def _note_screens(self) -> None:
-        """After a kernel step, whether any screen counts a channel (the numpy paths' flags)."""
+        """After a kernel step, whether any screen counts a channel (the numpy paths' flags):
+        only a SCREENED run can have started or ended a count."""
         screens = self.screens
-        screens.any_missing = bool(screens.missing_steps.any())
-        screens.any_frozen = bool(screens.frozen_steps.any())
+        if self.steady_screened[0] or screens.any_missing or screens.any_frozen:
+            screens.any_missing = bool(screens.missing_steps.any())
+            screens.any_frozen = bool(screens.frozen_steps.any())
 
     def _finish_steady(self, j, flagged, z, u) -> list[tuple[int, FaultEvent]]:
         """The runs the kernel flagged: isolating ones to their kernel, then the numpy work
@@ -923,7 +926,7 @@ class Supervisor:
         z, u = measurement.reshape(1, -1), control.reshape(1, -1)
         batch = self._batch
         events = batch.steady_step(z, u) if batch.compiled else None
-        if events or (events is not None and not batch.steady_usable.all()):
+        if events or (events is not None and batch.steady_screened[0]):
             # a run flagged and finished in numpy, or a channel left out: the general view
             return batch._collect(batch.j - 1, batch.steady_usable, [None], events).result(0)
         if events is not None:

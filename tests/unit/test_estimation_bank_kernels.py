@@ -120,3 +120,14 @@ def test_bank_on_the_covariance_schedule_equals_the_bank_without_it(seed):
     for name in ("x", "P", "nqi_sum", "dof_sum"):
         got, want = getattr(banks["with"], name), getattr(banks["without"], name)
         np.testing.assert_allclose(got, want, err_msg=name, **TOL)
+
+
+def test_the_schedule_is_on_for_batches_only():
+    """A single aircraft's supervisor has no other run to share the schedule with, and its
+    first run pays for each step of it: off there (-2), waiting for a first bank in a batch."""
+    from fdi_service.estimation.supervisor import BatchSupervisor
+    from fdi_service.model import load_model
+
+    model = load_model("zagi")
+    assert BatchSupervisor(model).bank_schedule.built[0] == -2
+    assert BatchSupervisor(model, runs=2).bank_schedule.built[0] == -1
