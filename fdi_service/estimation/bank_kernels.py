@@ -3,7 +3,9 @@ step of the supervisor (eqs. 21-22 with the RKF/AKF pair), per run, in place.
 
 The numpy bank is the reference (``tests/unit/test_estimation_bank_kernels.py``, 1e-9). The
 decision at the end of the window (chi-square tail probabilities, the paper's eq. 22 choice)
-stays in numpy: it runs once per fault.
+stays in numpy: it runs once per fault. In a batch, the hypotheses without an input follow the
+covariance schedule (``state.BankSchedule``: ``start_schedule``, ``extend_schedule``,
+``run_bank_step``), whose covariances every run starting from the same P shares.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ def bank_step(
     x (K, n+2), P (K, n+2, n+2); A, Q (K, n+2, n+2) the transition and process noise of each
     hypothesis, ``actuator`` (K,) its input (-1: none), whose theta_j column is B_j u_j(k);
     ``used`` (K, N) the channels it believes; u_var (p,) the error variance of held inputs.
-    ``scheduled``: the run is on the covariance schedule (``build_schedule``; every channel
+    ``scheduled``: the run is on the covariance schedule (``run_bank_step``; every channel
     present, every input known), so the hypotheses without an input take this step's gain
     (K, n+2, N) and P_Delta^-1 (K, N, N) from it and leave their P as it was; otherwise those
     two arguments are not read.
@@ -114,8 +116,8 @@ def extend_schedule(R, A, Q, used, H, actuator, P, gain, whitening, built):
     """The schedule's next step k = ``built[0]``, for the hypotheses without an input ("none"
     and the sensor ones): with every channel present and every input known their P, gain and
     P_Delta depend only on P(0) and k, not on the data. From P[k] (K, n+2, n+2), the gain
-    (K, n+2, N), P_Delta^-1 (K, N, N) of step k and P[k+1]; the same work as one step of those
-    filters, done once for every run on the schedule."""
+    (K, n+2, N), P_Delta^-1 (K, N, N) of step k and P[k+1]: about the work of one step of
+    those filters, done once for every run on the schedule."""
     k = built[0]
     K, size, N = A.shape[0], A.shape[1], H.shape[0]
     Hm, Rm, no_z = np.empty((N, size)), np.empty((N, N)), np.zeros(N)
