@@ -713,7 +713,9 @@ def begin_screened_run(
     """``begin_run`` of a SCREENED run (nominal, its screens counted by ``screen``) over the
     ``usable`` channels: with the steady gain at the fixed point while every channel is usable
     (one that repeats, still counted), else the full covariance update over those channels, as
-    ``_nominal_filter``. Returns its NQI and channel count."""
+    ``_nominal_filter``. Returns its NQI and channel count. (A function of its own: a mask
+    argument in ``begin_run`` made the steady kernel 13 to 18 % slower for every run, the
+    arithmetic the same; measure the steady kernel after changing either.)"""
     age[r] += 1
     u_last[r, :] = u[r, :]
     x_before[r], P_before[r] = okf_x[r], okf_P[r]
