@@ -89,7 +89,7 @@ def steady_runs(s: BatchSupervisor, z: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def screen_arguments(s: BatchSupervisor) -> tuple:
-    """The screens as ``step_kernels.case`` takes them."""
+    """The screens as ``step_kernels.case`` and ``steady_step`` take them."""
     screens, cfg = s.screens, s.config
     return (
         screens.last_z, screens.seen, screens.missing_steps, screens.frozen_steps,
@@ -126,8 +126,7 @@ def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
         okf.x, okf.P, okf.innovation, okf.whitened, okf.nqi, okf.dof, okf.fast_path,
         pair.x, pair.P, pair.windows.values, pair.windows.present, pair.innovation,
         pair.correction_sq, pair.scale, pair.fading,
-        s.screens.last_z, s.screens.seen, inputs.last, inputs.unknown_steps,
-        s.screens.missing_steps, s.screens.frozen_steps, cfg.dropout_steps, cfg.frozen_steps,
+        *screen_arguments(s), inputs.last, inputs.unknown_steps,
         history.x, history.P, history.z, history.present, history.u, history.u_var,
         history.innovation, history.count,
         s.steady_x_before, s.steady_P_before, s.steady_span, s.steady_flags, s.steady_usable,
