@@ -219,7 +219,6 @@ class Service:
         self.last_autopilot_s: float | None = None  # service time of the last autopilot frame
         self.silent = False  # the autopilot has been silent for silence_alert_s
         self.silences = 0
-        self.foreign_frames = 0  # frames from other system/component ids (not used)
         self._warned_no_frame = False
         self.autopilot_frames = 0
         self.loss_reports = 0
@@ -237,10 +236,7 @@ class Service:
         received = time.perf_counter()
         now = self.now()
         frames_before = self.autopilot_frames
-        for msg in self.inbound.feed(data):
-            if not self._from_our_autopilot(msg):
-                self.foreign_frames += 1
-                continue
+        for msg in self.inbound.feed(data):  # the autopilot's frames only (accept_ids)
             if self.autopilot_frames == frames_before:
                 self._autopilot_alive(now)  # once a datagram: one sender, one time
             self.autopilot_frames += 1
@@ -292,9 +288,6 @@ class Service:
     def _autopilot_ids(self, system: int, component: int) -> bool:
         want_system, want_component = self.autopilot_ids
         return want_system in (0, system) and want_component in (0, component)
-
-    def _from_our_autopilot(self, msg: Any) -> bool:
-        return self._autopilot_ids(msg.get_srcSystem(), msg.get_srcComponent())
 
     def _autopilot_alive(self, now: float) -> None:
         confirm = getattr(self.source, "confirm_sender", None)
@@ -436,7 +429,7 @@ class Service:
         """Report lost autopilot frames (sequence gaps): "link overloaded" when foreign traffic
         outnumbers the autopilot's, "link losing frames" otherwise."""
         lost = self.inbound.seq_lost_by.get(self.autopilot_key, 0)
-        foreign = self.foreign_frames + self.inbound.stats.foreign + self._shed()
+        foreign = self.inbound.stats.foreign + self._shed()
         text = self._loss.update(now, lost, self.autopilot_frames, foreign)
         if text is not None:
             self.loss_reports += 1
@@ -467,7 +460,7 @@ class Service:
             "sent": self.alerts.stats(),
             "links": links,
             "internal_errors": self.internal_errors,
-            "foreign_frames": self.foreign_frames + self.inbound.stats.foreign + self._shed(),
+            "foreign_frames": self.inbound.stats.foreign + self._shed(),
             "refused": {
                 "unsigned": self.inbound.stats.unsigned_refused,
                 "bad_signature": self.inbound.stats.bad_signature,

@@ -44,7 +44,7 @@ class CodecStats:
     seq_lost: int = 0  # sequence-number gaps per (system, component): messages lost upstream
     unsigned_refused: int = 0  # frames refused for want of a signature (require_signing)
     bad_signature: int = 0  # frames whose signature did not check out (wrong key, replayed)
-    foreign: int = 0  # frames of other system/component ids, stepped over undecoded
+    foreign: int = 0  # frames of ids accept_ids refuses: never handed on
     frames_out: int = 0
     bytes_out: int = 0
     unknown_by_id: dict[int, int] = field(default_factory=dict)
@@ -90,7 +90,9 @@ class Codec:
             signing.apply(self._mav)
         # pymavlink's decode only where signatures are checked: the plain decoder knows none
         self._plain = PlainDecoder(self.module) if signing is None else None
-        # Decided on the header before any decode: a flood of other ids costs no CRC work.
+        # The one place that decides whose frames are handed on: a datagram that is just one
+        # frame of other ids is stepped over on its header (a flood costs no CRC work); inside
+        # a stream, after the CRC has shown the frame real.
         self.accept_ids = accept_ids
         self._buf = bytearray()
         self._resync_until = 0  # bytes of a CRC-failed frame: later failures inside are not new
@@ -179,7 +181,9 @@ class Codec:
         self.stats.bytes_in += n
         self._had_leftover = False
         self._resync_until = max(0, self._resync_until - n)
-        return self._decoded(msg)
+        self.stats.frames += 1
+        self._track_seq(msg._header)
+        return msg
 
     def _foreign(self, buf: bytearray, pos: int, length: int, n: int) -> bool:
         """A frame of ids we do not take that is exactly the data fed (one datagram, nothing
@@ -263,8 +267,15 @@ class Codec:
         return self._decoded(msg)
 
     def _decoded(self, msg: Any) -> Any:
+        """A decoded frame's message, or False for one of ids we do not take (counted)."""
         self.stats.frames += 1
-        self._track_seq(msg)
+        header = msg._header  # pymavlink's get_srcSystem() and friends read it
+        self._track_seq(header)
+        if self.accept_ids is not None and not self.accept_ids(
+            header.srcSystem, header.srcComponent
+        ):
+            self.stats.foreign += 1
+            return False
         return msg
 
     def _refused_signature(self, frame: bytearray) -> None:
@@ -288,9 +299,9 @@ class Codec:
     def _skip(self, count: int) -> None:
         self.stats.bad_bytes += count
 
-    def _track_seq(self, msg: Any) -> None:
-        key = (msg.get_srcSystem(), msg.get_srcComponent())
-        seq = msg.get_seq()
+    def _track_seq(self, header: Any) -> None:
+        key = (header.srcSystem, header.srcComponent)
+        seq = header.seq
         last = self._last_seq.get(key)
         if last is not None:
             gap = (seq - last - 1) % 256

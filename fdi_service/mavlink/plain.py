@@ -68,7 +68,7 @@ def _crc_function(module: Any) -> Callable[[bytes], int]:
     """pymavlink's X.25 CRC of some bytes: its C function when it has one, else its class."""
     fast = getattr(module, "mcrf4xx", None)
     if fast is not None and module.x25crc is getattr(module, "_x25crc_fast", None):
-        return lambda data: fast(data, 0xFFFF)
+        return fast  # fastcrc's C function; its seed defaults to X.25's 0xFFFF
     return lambda data: module.x25crc(data).crc
 
 

@@ -149,3 +149,22 @@ def test_encode_uses_our_ids_and_advancing_sequence(fdi):
 def test_ids_out_of_range_are_refused(fdi):
     with pytest.raises(ValueError, match=r"1\.\.255"):
         Codec(fdi, system_id=0)
+
+
+@pytest.mark.parametrize("whole_datagrams", [False, True])
+def test_frames_of_other_ids_never_leave_the_codec(fdi, whole_datagrams):
+    """accept_ids decides whose frames are handed on, in a stream of frames as for a datagram
+    that is one frame: the others are counted as foreign, their sequence still followed."""
+    ours = _autopilot_frames(fdi, 6)
+    other = fdi.MAVLink(None, srcSystem=7, srcComponent=1)
+    stranger = bytes(fdi.MAVLink_attitude_message(0, 9.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(other))
+    stream = [*ours[:3], stranger, *ours[3:]]
+    codec = Codec(fdi, accept_ids=lambda system, component: system == 1)
+    if whole_datagrams:
+        msgs = [m for frame in stream for m in codec.feed(frame)]
+    else:
+        msgs = codec.feed(b"".join(stream))
+    assert _rolls(msgs) == [i / 100 for i in range(6)]
+    assert codec.stats.foreign == 1
+    assert codec.stats.seq_lost == 0
+    assert set(codec._last_seq) == ({(1, 1), (7, 1)} if not whole_datagrams else {(1, 1)})
