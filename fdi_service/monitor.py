@@ -65,11 +65,13 @@ class Monitor:
 
     def feed(self, msg: Any, time_s: float) -> list[MonitorStep]:
         """One decoded message (pymavlink MAVLink or DataFlash) received at ``time_s``."""
-        if msg.get_type() == "BAD_DATA":
+        message = msg.get_type()
+        if message == "BAD_DATA":
             self.counts["bad_frames"] += 1
             return []
         self.counts["frames"] += 1
-        return [self._run(sample) for sample in self.assembler.feed(msg, time_s)]
+        samples = self.assembler.feed(msg, time_s, message)
+        return [self._run(sample) for sample in samples] if samples else []
 
     def feed_sample(self, sample: Sample) -> MonitorStep:
         """One step assembled elsewhere (the batch .tlog path, fdi_service.ingest.batch)."""

@@ -52,6 +52,7 @@ from fdi_service.model.observables import (
     Observables,
     inputs_from_controls,
     measurement_from_observables,
+    scalar_measurement,
 )
 
 _UINT32_US_WRAP_S = 2**32 * 1e-6  # SERVO_OUTPUT_RAW.time_usec is uint32 and wraps after 71.6 min
@@ -131,10 +132,11 @@ class SampleAssembler:
         """Message names this assembler reads; everything else may be skipped undecoded."""
         return frozenset(self._by_message) | frozenset(self._controls) | frozenset(FIX_FIELDS)
 
-    def feed(self, msg: Any, time_s: float) -> list[Sample]:
-        """Take one decoded message received at ``time_s`` (caller's clock, seconds)."""
+    def feed(self, msg: Any, time_s: float, message: str | None = None) -> list[Sample]:
+        """Take one decoded message received at ``time_s`` (caller's clock, seconds);
+        ``message``: its type, when the caller has it already."""
         self.counts["messages"] += 1
-        message = msg.get_type()
+        message = msg.get_type() if message is None else message
         if message not in self._by_message and message not in self._controls:
             if message in FIX_FIELDS and self._accept_ids(msg):
                 self._update_fix(msg, message)
@@ -224,13 +226,12 @@ class SampleAssembler:
         self._control_time: float = -math.inf
 
     def _accept_ids(self, msg: Any) -> bool:
-        get_sys = getattr(msg, "get_srcSystem", None)
-        if get_sys is None:  # DataFlash: one vehicle per log
+        header = getattr(msg, "_header", None)  # what pymavlink's get_srcSystem() reads
+        if header is None:  # DataFlash: one vehicle per log
             return True
         cfg = self.config
-        return (cfg.system_id in (0, get_sys())) and (
-            cfg.component_id in (0, msg.get_srcComponent())
-        )
+        system_ok = cfg.system_id in (0, header.srcSystem)
+        return system_ok and cfg.component_id in (0, header.srcComponent)
 
     def _stream_key(self, msg: Any, message: str) -> tuple[str, Any]:
         for name in _INSTANCE_FIELDS:
@@ -344,7 +345,7 @@ class SampleAssembler:
                 return None, f"bad_pwm:{message}.{servo_field(message, servo)}"
             pwm[servo] = float(value)
         controls = np.asarray(self.mapping.controls_from_servo_pwm(pwm), dtype=float)
-        if controls.shape != (self.n_inputs,) or not np.all(np.isfinite(controls)):
+        if controls.shape != (self.n_inputs,) or not np.isfinite(controls).all():
             return None, f"bad_pwm:{message}"
         return controls, None
 
@@ -379,7 +380,7 @@ class SampleAssembler:
         bin_ = self._pending.pop(index, None) or _Bin()
         self._next = index + 1
         t = index * self.dt
-        values = {q: self._pick(q, bin_, t) for q in QUANTITIES}
+        values = self._picks(bin_, t)
         if bin_.control is not None:
             self._control, self._control_time = bin_.control[1], t
         age = t - self._control_time
@@ -410,7 +411,7 @@ class SampleAssembler:
         """The sample of a closed step from what was picked for it (``control``: the held
         absolute controls, None if unknown), counted in the step statistics."""
         t = index * self.dt
-        z = measurement_from_observables(Observables(**values), self.trim, self._alt_ref)
+        z = scalar_measurement(Observables(**values), self.trim, self._alt_ref)
         if control is not None:
             u = inputs_from_controls(control, self.trim)
         else:
@@ -443,15 +444,21 @@ class SampleAssembler:
             self._missing_of[mask] = missing
         return missing
 
-    def _pick(self, quantity: str, bin_: _Bin, t: float) -> float:
-        """The value of the first live source of ``quantity`` in this step, else NaN."""
-        timeout = self.config.stale_timeout_s
-        for rank, message in enumerate(self._streams_of[quantity]):
-            seen = self._last_seen.get(message)
-            if seen is not None and t - seen <= timeout + 1e-9:
-                hit = bin_.values.get((quantity, rank))
-                return math.nan if hit is None else hit[1]
-        return math.nan
+    def _picks(self, bin_: _Bin, t: float) -> dict[str, float]:
+        """Each quantity's value from its first live source in this step, else NaN."""
+        timeout = self.config.stale_timeout_s + 1e-9
+        last_seen, values = self._last_seen, bin_.values
+        picks = {}
+        for quantity, messages in self._streams_of.items():
+            value = math.nan
+            for rank, message in enumerate(messages):
+                seen = last_seen.get(message)
+                if seen is not None and t - seen <= timeout:
+                    hit = values.get((quantity, rank))
+                    value = math.nan if hit is None else hit[1]
+                    break
+            picks[quantity] = value
+        return picks
 
     def _stale_channels(self, t: float) -> tuple[str, ...]:
         timeout = self.config.stale_timeout_s

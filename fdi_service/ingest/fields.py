@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cache
 from typing import Any
 
 DEG = math.pi / 180.0
@@ -110,6 +111,7 @@ SERVO_FIELDS: dict[str, str] = {
 }
 
 
+@cache  # a few (message, servo) pairs, asked for by every servo message
 def servo_field(message: str, servo: int) -> str:
     """The name of servo ``servo``'s (1-based) field in ``message``, e.g. "actuator[0]"."""
     return SERVO_FIELDS[message].format(n=servo, i=servo - 1)

@@ -48,7 +48,7 @@ def measurement_from_observables(
     alpha0 = trim.alpha
     ref = trim.altitude if altitude_ref is None else altitude_ref
     if all(isinstance(value, float | int) for value in vars(obs).values()):  # numpy float64 too
-        return _scalar_measurement(obs, trim, float(ref))
+        return scalar_measurement(obs, trim, float(ref))
     va, alpha, beta = np.asarray(obs.airspeed), np.asarray(obs.alpha), np.asarray(obs.beta)
     u_s = va * np.cos(beta) * np.cos(alpha - alpha0)
     w_s = va * np.cos(beta) * np.sin(alpha - alpha0)
@@ -69,8 +69,9 @@ def measurement_from_observables(
     return np.stack(np.broadcast_arrays(*channels), axis=-1).astype(float)
 
 
-def _scalar_measurement(obs: Observables, trim: Trim, ref: float) -> np.ndarray:
-    """The same map for one sample with plain floats (the ingest's case, every step)."""
+def scalar_measurement(obs: Observables, trim: Trim, ref: float) -> np.ndarray:
+    """:func:`measurement_from_observables` for one sample of plain numbers and an altitude
+    reference (the ingest's case, every step: called directly, without the type check)."""
     alpha0 = trim.alpha
     va, alpha, beta = float(obs.airspeed), float(obs.alpha), float(obs.beta)
     planar = va * math.cos(beta)
