@@ -8,7 +8,12 @@
    datagram and per second of flight, and the slowest datagrams with their log times (the
    alarm at 30 s and the naming of the fault after it among them). No socket waits and no
    sleeps: this is the code's cost with warm caches.
-2. Times the same small piece of plain Python (300 calls, 100 small allocations) in a loop and
+2. Feeds the same frames burst by burst (one step's frames, as the simulator sends them), with
+   a 0.1 s sleep before each burst as live: the CPU per burst, and the median time of a datagram
+   by its place in the burst. The first one closes the step before (the supervisor's step and
+   the alerts run in it) and is the first code the process runs after its sleep. And the
+   Python function calls per step (``sys.setprofile``).
+3. Times the same small piece of plain Python (300 calls, 100 small allocations) in a loop and
    after sleeps of 1, 10 and 100 ms: on a virtual machine a process that slept finds its caches
    cold, and live, the service sleeps about 100 ms between the simulator's bursts.
 
@@ -20,6 +25,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -57,6 +63,69 @@ async def _feed(frames: list[tuple[float, bytes]]) -> tuple[float, list[tuple[fl
     cpu = time.process_time() - cpu
     await service.source.close()
     return cpu, sorted(slowest, reverse=True)[:6]
+
+
+def _bursts(frames: list[tuple[float, bytes]]) -> list[list[tuple[float, bytes]]]:
+    """The frames grouped as the simulator sends them: one step's frames in one burst."""
+    start, grouped = frames[0][0], {}
+    for stamp, data in frames:
+        grouped.setdefault(round((stamp - start) * 10), []).append((stamp, data))
+    return [grouped[k] for k in sorted(grouped)]
+
+
+async def _feed_bursts(frames: list[tuple[float, bytes]], skip_s: float = 5.0) -> dict:
+    """Each burst after a 0.1 s sleep, as live: CPU per burst, and the median wall time of a
+    datagram by its place in the burst (the first one's frame closes the step before)."""
+    config = load_config()
+    config["link"].update(connect="udpin:127.0.0.1:0", out=[], send_on_connect=False)
+    config["outputs"]["print_alerts"] = False
+    now = [0.0]
+    service = Service(config, clock=lambda: now[0])
+    await service.source.start()
+    start = frames[0][0]
+    cpu, by_place = [], {}
+    for burst in _bursts(frames):
+        time.sleep(0.1)
+        began_cpu = time.thread_time()
+        for place, (stamp, data) in enumerate(burst):
+            now[0] = stamp - start
+            began = time.perf_counter()
+            service._from_autopilot(data)
+            if now[0] >= skip_s:
+                by_place.setdefault(place, []).append(time.perf_counter() - began)
+        if now[0] >= skip_s:
+            cpu.append(time.thread_time() - began_cpu)
+    await service.source.close()
+    return {
+        "cpu": statistics.mean(cpu),
+        "places": [statistics.median(by_place[p]) for p in sorted(by_place)],
+    }
+
+
+async def _calls_per_step(frames: list[tuple[float, bytes]], skip_s: float = 10.0) -> float:
+    """Python function calls per supervisor step on the live path (sys.setprofile)."""
+    config = load_config()
+    config["link"].update(connect="udpin:127.0.0.1:0", out=[], send_on_connect=False)
+    config["outputs"]["print_alerts"] = False
+    now = [0.0]
+    service = Service(config, clock=lambda: now[0])
+    await service.source.start()
+    start, calls, steps = frames[0][0], [0], 0
+
+    def count(frame: object, event: str, arg: object) -> None:
+        calls[0] += event == "call"
+
+    for stamp, data in frames:
+        now[0] = stamp - start
+        counting = now[0] >= skip_s
+        before = service.monitor.counts["steps"]
+        if counting:
+            sys.setprofile(count)
+        service._from_autopilot(data)
+        sys.setprofile(None)
+        steps += (service.monitor.counts["steps"] - before) if counting else 0
+    await service.source.close()
+    return calls[0] / max(1, steps)
 
 
 def _piece() -> int:
@@ -100,6 +169,14 @@ def main() -> int:
             f"{1e3 * cpu / args.duration:.2f} ms of CPU per second of flight; slowest (ms @ s): "
             + ", ".join(f"{1e3 * wall:.2f} @ {at:.1f}" for wall, at in slowest)
         )
+    bursts = asyncio.run(_feed_bursts(frames))
+    places = ", ".join(f"{1e6 * t:.0f}" for t in bursts["places"][:8])
+    print(
+        f"in bursts after a 0.1 s sleep: {1e6 * bursts['cpu']:.0f} us of CPU a burst "
+        f"({1e3 * bursts['cpu'] * 10:.1f} ms a second of flight); a datagram by its place in the "
+        f"burst, median us: {places}"
+    )
+    print(f"Python calls per step: {asyncio.run(_calls_per_step(frames)):.1f}")
     for sleep_s in (0.0, 0.001, 0.01, 0.1):
         median_us = 1e6 * _after_sleep(sleep_s)
         print(f"plain Python piece after a {sleep_s * 1e3:g} ms sleep: {median_us:.1f} us")
