@@ -45,13 +45,20 @@ def _frames(tlog: Path) -> list[tuple[float, bytes]]:
     return frames
 
 
-async def _feed(frames: list[tuple[float, bytes]]) -> tuple[float, list[tuple[float, float]]]:
+async def _service() -> tuple[Service, list[float]]:
+    """A real Service, its UDP link open on 127.0.0.1, sending nothing, on a clock the caller
+    sets (``now[0]``: the log's time)."""
     config = load_config()
     config["link"].update(connect="udpin:127.0.0.1:0", out=[], send_on_connect=False)
     config["outputs"]["print_alerts"] = False
     now = [0.0]
     service = Service(config, clock=lambda: now[0])
     await service.source.start()
+    return service, now
+
+
+async def _feed(frames: list[tuple[float, bytes]]) -> tuple[float, list[tuple[float, float]]]:
+    service, now = await _service()
     start = frames[0][0]
     slowest = []
     cpu = time.process_time()
@@ -76,12 +83,7 @@ def _bursts(frames: list[tuple[float, bytes]]) -> list[list[tuple[float, bytes]]
 async def _feed_bursts(frames: list[tuple[float, bytes]], skip_s: float = 5.0) -> dict:
     """Each burst after a 0.1 s sleep, as live: CPU per burst, and the median wall time of a
     datagram by its place in the burst (the first one's frame closes the step before)."""
-    config = load_config()
-    config["link"].update(connect="udpin:127.0.0.1:0", out=[], send_on_connect=False)
-    config["outputs"]["print_alerts"] = False
-    now = [0.0]
-    service = Service(config, clock=lambda: now[0])
-    await service.source.start()
+    service, now = await _service()
     start = frames[0][0]
     cpu, by_place = [], {}
     for burst in _bursts(frames):
@@ -104,12 +106,7 @@ async def _feed_bursts(frames: list[tuple[float, bytes]], skip_s: float = 5.0) -
 
 async def _calls_per_step(frames: list[tuple[float, bytes]], skip_s: float = 10.0) -> float:
     """Python function calls per supervisor step on the live path (sys.setprofile)."""
-    config = load_config()
-    config["link"].update(connect="udpin:127.0.0.1:0", out=[], send_on_connect=False)
-    config["outputs"]["print_alerts"] = False
-    now = [0.0]
-    service = Service(config, clock=lambda: now[0])
-    await service.source.start()
+    service, now = await _service()
     start, calls, steps = frames[0][0], [0], 0
 
     def count(frame: object, event: str, arg: object) -> None:
