@@ -181,9 +181,7 @@ class Codec:
         self.stats.bytes_in += n
         self._had_leftover = False
         self._resync_until = max(0, self._resync_until - n)
-        self.stats.frames += 1
-        self._track_seq(msg._header)
-        return msg
+        return self._decoded(msg, ids_checked=True)
 
     def _foreign(self, buf: bytearray, pos: int, length: int, n: int) -> bool:
         """A frame of ids we do not take that is exactly the data fed (one datagram, nothing
@@ -266,14 +264,14 @@ class Codec:
             return False
         return self._decoded(msg)
 
-    def _decoded(self, msg: Any) -> Any:
+    def _decoded(self, msg: Any, ids_checked: bool = False) -> Any:
         """A decoded frame's message, or False for one of ids we do not take (counted)."""
         self.stats.frames += 1
         header = msg._header  # pymavlink's get_srcSystem() and friends read it
         self._track_seq(header)
-        if self.accept_ids is not None and not self.accept_ids(
-            header.srcSystem, header.srcComponent
-        ):
+        if ids_checked or self.accept_ids is None:
+            return msg
+        if not self.accept_ids(header.srcSystem, header.srcComponent):
             self.stats.foreign += 1
             return False
         return msg
