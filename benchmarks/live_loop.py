@@ -46,13 +46,14 @@ def _frames(tlog: Path) -> list[tuple[float, bytes]]:
 
 
 async def _service() -> tuple[Service, list[float]]:
-    """A real Service, its UDP link open on 127.0.0.1, sending nothing, on a clock the caller
-    sets (``now[0]``: the log's time)."""
+    """A real Service as it starts (its fault rehearsed), its UDP link open on 127.0.0.1,
+    sending nothing, on a clock the caller sets (``now[0]``: the log's time)."""
     config = load_config()
     config["link"].update(connect="udpin:127.0.0.1:0", out=[], send_on_connect=False)
     config["outputs"]["print_alerts"] = False
     now = [0.0]
     service = Service(config, clock=lambda: now[0])
+    service.rehearse_fault()  # as Service.run does before it opens the links
     await service.source.start()
     return service, now
 

@@ -35,6 +35,7 @@ from fdi_service.outputs.alerts import (
     alert_line,
 )
 from fdi_service.outputs.report import EventJournal, ReportBuilder, events_path, write_report
+from fdi_service.rehearsal import rehearse
 
 TICK_S = 0.1  # heartbeat / periodic telemetry / held-back alert resolution
 # A wake-up of the event loop costs more CPU than the housekeeping it runs (an idle service
@@ -225,6 +226,7 @@ class Service:
         self._loss = _LossWindow()
         self._timer: asyncio.TimerHandle | None = None  # the next housekeeping on a quiet link
         self._housekept_at = -math.inf  # service time of the last housekeeping
+        self.rehearsed: list[Any] = []  # the events of the start-up rehearsal
 
     # -- time ------------------------------------------------------------------------------
     def now(self) -> float:
@@ -376,6 +378,7 @@ class Service:
         """Run until ``stop`` is set (or the task is cancelled); returns :meth:`summary`."""
         stop = stop or asyncio.Event()
         opened: list[Link] = []
+        self.rehearse_fault()
         try:
             for link in [self.source, *self.outputs]:
                 await link.start()
@@ -392,6 +395,16 @@ class Service:
                 await link.close()
             self.stopped.set()
         return self.summary()
+
+    def rehearse_fault(self) -> None:
+        """A synthetic fault through objects of our own, before any link opens, so that the
+        first real alert does not run its code for the first time (fdi_service.rehearsal).
+        The command-path monitor of an identified airframe has other code: not rehearsed."""
+        supervisor_config = getattr(self.monitor, "supervisor_config", None)
+        if supervisor_config is not None:
+            self.rehearsed = rehearse(
+                self.monitor.model, supervisor_config, self.alerts_config, self.module
+            )
 
     def _housekeep(self, next_in_s: float) -> None:
         """Housekeeping now, and again in ``next_in_s`` unless data comes first. The timer is

@@ -1,0 +1,55 @@
+"""The start-up rehearsal: a synthetic fault through objects of its own, nothing sent."""
+
+from __future__ import annotations
+
+import asyncio
+
+from fdi_service.config import load_config, section_to_dataclass
+from fdi_service.estimation import SupervisorConfig
+from fdi_service.mavlink import dialect
+from fdi_service.model.airframe import load_airframe
+from fdi_service.outputs.alerts import AlertsConfig
+from fdi_service.rehearsal import rehearse
+from fdi_service.service import Service
+
+
+def test_the_rehearsal_goes_through_every_alert_path_of_a_sensor_fault(tmp_path):
+    config = load_config()
+    model = load_airframe("zagi").linear_model()
+    events = rehearse(
+        model,
+        SupervisorConfig.from_config(config["supervisor"]),
+        section_to_dataclass(AlertsConfig, config["outputs"], "outputs"),
+        dialect.load(tmp_path),
+    )
+    assert [str(e.type) for e in events] == [
+        "detected",
+        "isolated",
+        "cleared",
+        "dropout",
+        "restored",
+    ]
+    isolated = events[1]
+    assert str(isolated.fault_class) == "sensor"
+    assert isolated.channel == model.measurement_names[model.n_measurements // 2]
+
+
+def test_the_service_rehearses_before_its_links_open_and_sends_nothing_of_it():
+    config = load_config()
+    config["link"].update(connect="udpin:127.0.0.1:0", out=[], send_on_connect=True)
+    config["outputs"]["print_alerts"] = False
+    service = Service(config)
+
+    async def start_and_stop() -> dict:
+        stop = asyncio.Event()
+        task = asyncio.create_task(service.run(stop))
+        await asyncio.wait_for(service.started.wait(), 30)
+        stop.set()
+        return await task
+
+    summary = asyncio.run(start_and_stop())
+    assert [str(e.type) for e in service.rehearsed][:3] == ["detected", "isolated", "cleared"]
+    assert service.alerts.sent_alerts == []  # the rehearsal's alerts are its own policy's
+    assert service.monitor.stats()["steps"] == 0  # and its steps its own supervisor's
+    # every frame the service's codec made is one its own policy sent (its start's HEARTBEAT)
+    assert service.sender.stats.frames_out == sum(summary["sent"]["sent"].values()) >= 1
