@@ -5,11 +5,12 @@ The steps that raise an alarm, name the fault and clear it run Python and numpy 
 nominal steps never touch, and a process runs such code slower the first time (Python's
 interpreter specialises a function's bytecode as it runs it, numpy sets up what a function
 needs at its first call): in a loop, the live step that raised the alarm took 0.97 ms the first
-time and 0.65 to 0.84 ms in later runs of the same flight in the same process. The daemon
+time and 0.68 to 0.84 ms in later runs of the same flight in the same process. The daemon
 therefore flies one synthetic fault through a supervisor, an alert policy and a codec of its
 own before it opens its links: a bias on one channel, its detection, isolation and clearing,
-then the channel missing and back.
-Nothing is sent, and the monitor's own supervisor is not touched. Sans-I/O.
+then the channel missing and back. Each phase lasts twice what the configuration needs for it
+(hold-off, isolation window, clearing window, dropout). Nothing is sent, and the monitor's own
+supervisor is not touched. Sans-I/O.
 """
 
 from __future__ import annotations
@@ -22,13 +23,20 @@ import numpy as np
 from fdi_service.mavlink.codec import Codec
 from fdi_service.outputs.alerts import AlertPolicy, AlertsConfig
 
-NOMINAL_STEPS = 60  # past the start-up hold-off, so that the detector is armed
-FAULT_STEPS = 60  # long enough to be detected and isolated
-CLEAR_STEPS = 60  # the fault gone: long enough for the clearing test's window
-DROPOUT_STEPS = 20  # then the channel missing, long enough to be left out, and back
-BACK_STEPS = 10
 BIAS_STD = 30.0  # the rehearsed bias, in standard deviations of the channel's noise
+MARGIN = 2  # each phase lasts this many times what the configuration needs for it
 SEED = 0
+
+
+def _phases(config: Any) -> tuple[int, int, int, int]:
+    """Steps of the nominal start (past the detector's hold-off), the fault (detected and
+    isolated), its clearing (the clearing window) and a dropout (left out, then back)."""
+    return (
+        MARGIN * (config.startup_holdoff_steps + 10),
+        MARGIN * (config.isolation_steps + 10),
+        MARGIN * config.clear_window,
+        MARGIN * config.dropout_steps,
+    )
 
 
 def rehearse(
@@ -45,13 +53,14 @@ def rehearse(
     rng = np.random.default_rng(SEED)
     control = np.zeros(model.n_inputs)
     events: list[Any] = []
-    fault_end = NOMINAL_STEPS + FAULT_STEPS
-    dropout_start = fault_end + CLEAR_STEPS
-    for j in range(dropout_start + DROPOUT_STEPS + BACK_STEPS):
+    nominal, fault, clear, dropout = _phases(supervisor_config)
+    fault_end = nominal + fault
+    dropout_start = fault_end + clear
+    for j in range(dropout_start + 2 * dropout):
         measurement = rng.normal(0.0, noise_std)
-        if NOMINAL_STEPS <= j < fault_end:
+        if nominal <= j < fault_end:
             measurement[channel] += BIAS_STD * noise_std[channel]
-        elif dropout_start <= j < dropout_start + DROPOUT_STEPS:
+        elif dropout_start <= j < dropout_start + dropout:
             measurement[channel] = np.nan
         result = supervisor.step(measurement, control)
         events.extend(result.events)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 
+import pytest
+
 from fdi_service.config import load_config, section_to_dataclass
 from fdi_service.estimation import SupervisorConfig
 from fdi_service.mavlink import dialect
@@ -13,8 +15,15 @@ from fdi_service.rehearsal import rehearse
 from fdi_service.service import Service
 
 
-def test_the_rehearsal_goes_through_every_alert_path_of_a_sensor_fault(tmp_path):
+@pytest.mark.parametrize(
+    "supervisor",
+    [{}, {"clear_window": 120, "isolation_steps": 40, "dropout_steps": 25}],
+    ids=["default", "longer windows"],
+)
+def test_the_rehearsal_goes_through_every_alert_path_of_a_sensor_fault(tmp_path, supervisor):
+    """Detection, isolation, clearing, dropout and restoration, whatever windows are set."""
     config = load_config()
+    config["supervisor"].update(supervisor)
     model = load_airframe("zagi").linear_model()
     events = rehearse(
         model,
