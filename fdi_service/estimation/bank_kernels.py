@@ -20,8 +20,9 @@ from fdi_service.estimation.step_kernels import (
     begin_run,
     correct,
     end_run,
-    gain_and_covariance,
+    gain_of,
     innovation_covariance,
+    joseph_covariance,
     masked_rows,
     picked_states,
     predict_covariance,
@@ -131,7 +132,8 @@ def extend_schedule(R, A, Q, used, H, actuator, P, gain, whitening, built):
         picks = picked_states(Hm, columns)
         innovation_covariance(P_prior, Hm, Rm, picks, columns, PHt, S)
         whitening[k, h] = _solve_spd(S, np.eye(N))
-        gain_and_covariance(P_prior, Hm, Rm, gain[k, h], P[k + 1, h])
+        gain_of(PHt, S, gain[k, h])  # from the same P_Delta, as gain_and_covariance would
+        joseph_covariance(gain[k, h], Hm, Rm, picks, columns, P_prior, P[k + 1, h])
     built[0] = k + 1
 
 

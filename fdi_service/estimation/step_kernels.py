@@ -379,11 +379,18 @@ def gain_and_covariance(P_prior, H, R, gain, P):
     PHt = np.empty((n, N))
     S = np.empty((N, N))
     innovation_covariance(P_prior, H, R, picks, columns, PHt, S)
-    solution = _solve_spd(S, np.ascontiguousarray(PHt.T))
-    for i in range(n):
-        for j in range(N):
-            gain[i, j] = solution[j, i]
+    gain_of(PHt, S, gain)
     joseph_covariance(gain, H, R, picks, columns, P_prior, P)
+
+
+@kernel()
+def gain_of(PHt, S, gain):
+    """Eq. 2's gain K = P H^T P_Delta^-1 from P H^T and eq. 4's P_Delta (solved by Cholesky),
+    into ``gain``."""
+    solution = _solve_spd(S, np.ascontiguousarray(PHt.T))
+    for i in range(gain.shape[0]):
+        for j in range(gain.shape[1]):
+            gain[i, j] = solution[j, i]
 
 
 @kernel(fastmath=SUMS)
