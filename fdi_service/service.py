@@ -378,8 +378,8 @@ class Service:
         """Run until ``stop`` is set (or the task is cancelled); returns :meth:`summary`."""
         stop = stop or asyncio.Event()
         opened: list[Link] = []
-        self.rehearse_fault()
         try:
+            self.rehearse_fault()  # inside: should it fail, the sinks are still closed
             for link in [self.source, *self.outputs]:
                 await link.start()
                 opened.append(link)
