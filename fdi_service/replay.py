@@ -214,13 +214,6 @@ def _clock_boot(msg: Any) -> float | None:
     return boot_stamp_s(msg, message)
 
 
-def wanted_ids(module: Any, names: frozenset[str]) -> frozenset[int]:
-    """MAVLink message ids of the wanted message names in the dialect ``module``."""
-    return frozenset(
-        msg_id for msg_id, cls in module.mavlink_map.items() if getattr(cls, "msgname", "") in names
-    )
-
-
 def _tlog_messages(
     path: Path, monitor: Any, reader_stats: dict[str, Any]
 ) -> Iterator[tuple[float, Any, float]]:
@@ -236,7 +229,7 @@ def _tlog_messages(
             reader_stats["reader"] = {"frames": 0}
             return
         with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
-            reader = TlogReader(data, mav, wanted_ids(module, monitor.wanted_messages))
+            reader = TlogReader(data, mav, dialect.wanted_ids(module, monitor.wanted_messages))
             try:
                 for time_s, msg in reader:
                     yield time_s, msg, reader.position / size

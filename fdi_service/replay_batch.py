@@ -58,13 +58,12 @@ def log_times(frames: LogFrames, backstep_s: float, head: int) -> tuple[np.ndarr
 def read_batch(path: Path, monitor: Any, backstep_s: float, head: int) -> BatchLog:
     """Read and assemble the .tlog at ``path`` for ``monitor`` (raises Unsupported)."""
     from fdi_service.mavlink import dialect
-    from fdi_service.replay import wanted_ids
 
     data = path.read_bytes()
     if not data:
         raise Unsupported("an empty file")  # the reference route reports it
     module = dialect.load()
-    frames = read_frames(data, module, wanted_ids(module, monitor.wanted_messages))
+    frames = read_frames(data, module, dialect.wanted_ids(module, monitor.wanted_messages))
     times, clock = log_times(frames, backstep_s, head)
     samples, triggers = assemble_frames(monitor.assembler, frames, times)
     stats = frames.stats

@@ -197,6 +197,7 @@ class Service:
         outgoing = None if self.signing is None else replace(self.signing, require=False)
         self.sender = Codec(self.module, lc.system_id, lc.component_id, signing=outgoing)
         self.inbound = Codec(self.module, signing=self.signing, accept_ids=self._autopilot_ids)
+        self._build_what_is_read()
         self.gate = ClockGate(
             float(ingest.get("reboot_backstep_s", 1.0)),
             float(ingest.get("max_gap_s", 2.0)),
@@ -238,10 +239,15 @@ class Service:
         received = time.perf_counter()
         now = self.now()
         frames_before = self.autopilot_frames
-        for msg in self.inbound.feed(data):  # the autopilot's frames only (accept_ids)
-            if self.autopilot_frames == frames_before:
-                self._autopilot_alive(now)  # once a datagram: one sender, one time
-            self.autopilot_frames += 1
+        unbuilt = self.inbound.stats.unbuilt
+        msgs = self.inbound.feed(data)  # the autopilot's frames only (accept_ids)
+        unbuilt = self.inbound.stats.unbuilt - unbuilt  # theirs too, but nobody reads them
+        if msgs or unbuilt:
+            self._autopilot_alive(now)  # once a datagram: one sender, one time
+            self.autopilot_frames += len(msgs) + unbuilt
+        if unbuilt and hasattr(self.monitor, "note_frames"):
+            self.monitor.note_frames(frames=unbuilt)  # frames of the log, as in a replay
+        for msg in msgs:
             if self._chooser is not None and msg.get_type() == "HEARTBEAT":
                 self._choose_profile(msg)
             for passed in self.gate.feed(msg, now):  # a clock jump waits for the stream to confirm
@@ -265,7 +271,15 @@ class Service:
         seen = self.monitor.stats()
         self.monitor = _make_monitor(with_profile(self.config, name))
         self.monitor.note_frames(seen["frames"], seen["bad_frames"])
+        self._build_what_is_read()
         print(f"fdi-service: autopilot {heartbeat.autopilot}: profile {name}", flush=True)
+
+    def _build_what_is_read(self) -> None:
+        """Have the codec build only the messages the monitor reads, and the HEARTBEAT read
+        here; a monitor that does not say what it reads gets everything."""
+        names = getattr(self.monitor, "wanted_messages", None)
+        ids = None if names is None else dialect.wanted_ids(self.module, names | {"HEARTBEAT"})
+        self.inbound.build_only(ids)
 
     def _to_monitor(self, msg: Any, now: float, received: float) -> None:
         try:

@@ -73,10 +73,9 @@ def decode_only(path: Path, types: list[str]) -> dict[str, Any]:
     from fdi_service.ingest.tlog import TlogReader
     from fdi_service.ingest.tlog_fast import read_frames
     from fdi_service.mavlink import dialect
-    from fdi_service.replay import wanted_ids
 
     module = dialect.load()
-    ids = wanted_ids(module, frozenset(types))
+    ids = dialect.wanted_ids(module, frozenset(types))
     data = path.read_bytes()
     t0 = _cpu()
     read_frames(data[:65536], module, ids)  # loads the compiled code (compiles if not cached)
@@ -108,13 +107,13 @@ def breakdown(path: Path) -> dict[str, Any]:
     from fdi_service.ingest.tlog_fast import read_frames
     from fdi_service.mavlink import dialect
     from fdi_service.monitor import Monitor
-    from fdi_service.replay import START_RECORDS, wanted_ids
+    from fdi_service.replay import START_RECORDS
     from fdi_service.replay_batch import log_times
 
     module = dialect.load()
     data = path.read_bytes()
     monitor = Monitor(load_config())
-    ids = wanted_ids(module, monitor.wanted_messages)
+    ids = dialect.wanted_ids(module, monitor.wanted_messages)
     read_frames(data[:65536], module, ids)  # load the compiled code before timing
     t0 = _cpu()
     frames = read_frames(data, module, ids)

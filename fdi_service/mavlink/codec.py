@@ -16,7 +16,7 @@ from functools import partial
 from typing import Any
 
 from fdi_service.mavlink import dialect as dialect_mod
-from fdi_service.mavlink.plain import PlainDecoder
+from fdi_service.mavlink.plain import PlainDecoder, Unbuilt
 from fdi_service.mavlink.signing import Signing
 
 STX_V1 = 0xFE
@@ -45,6 +45,7 @@ class CodecStats:
     unsigned_refused: int = 0  # frames refused for want of a signature (require_signing)
     bad_signature: int = 0  # frames whose signature did not check out (wrong key, replayed)
     foreign: int = 0  # frames of ids accept_ids refuses: never handed on
+    unbuilt: int = 0  # good frames of ours of ids nobody reads (build_only): counted, not built
     frames_out: int = 0
     bytes_out: int = 0
     unknown_by_id: dict[int, int] = field(default_factory=dict)
@@ -61,6 +62,7 @@ class CodecStats:
             "unsigned_refused": self.unsigned_refused,
             "bad_signature": self.bad_signature,
             "foreign": self.foreign,
+            "unbuilt": self.unbuilt,
             "frames_out": self.frames_out,
             "bytes_out": self.bytes_out,
         }
@@ -101,6 +103,13 @@ class Codec:
         self.seq_lost_by: dict[tuple[int, int], int] = {}  # (system, component) -> frames lost
         self.stats = CodecStats()
 
+    def build_only(self, ids: frozenset[int] | None) -> None:
+        """Build the messages of these ids only (None: all). A good frame of another plain id
+        is counted (``stats.frames``, ``stats.unbuilt``) and its sequence tracked, but not
+        handed on. A signed link decodes everything with pymavlink, so builds everything."""
+        if self._plain is not None:
+            self._plain.built = ids
+
     @property
     def system_id(self) -> int:
         return self._mav.srcSystem
@@ -114,7 +123,7 @@ class Codec:
         """Decode every complete frame in ``data`` (plus what was buffered); keep the tail."""
         whole = self._whole_frame(data)
         if whole is not None:
-            return [whole]
+            return [] if whole is False else [whole]
         self.stats.bytes_in += len(data)
         buf = self._buf
         self._had_leftover = bool(buf)
@@ -167,7 +176,8 @@ class Codec:
     def _whole_frame(self, data: bytes) -> Any | None:
         """The usual datagram, exactly one good frame of a plain message of ours with nothing
         buffered, decoded without the framing loop (which would find just that frame and end
-        in the same state). None: nothing was changed, the loop decides."""
+        in the same state); False for one that is not handed on (counted). None: nothing was
+        changed, the loop decides."""
         n = len(data)
         if self._plain is None or self._buf or n < 8 or data[0] not in (STX_V1, STX_V2):
             return None
@@ -265,14 +275,21 @@ class Codec:
         return self._decoded(msg)
 
     def _decoded(self, msg: Any, ids_checked: bool = False) -> Any:
-        """A decoded frame's message, or False for one of ids we do not take (counted)."""
+        """A decoded frame's message, or False for one not handed on: of ids we do not take,
+        or of a message nobody reads (an :class:`Unbuilt`); both counted."""
         self.stats.frames += 1
-        header = msg._header  # pymavlink's get_srcSystem() and friends read it
-        self._track_seq(header)
-        if ids_checked or self.accept_ids is None:
-            return msg
-        if not self.accept_ids(header.srcSystem, header.srcComponent):
+        unbuilt = type(msg) is Unbuilt
+        if unbuilt:
+            system, component, seq = msg.system, msg.component, msg.seq
+        else:
+            header = msg._header  # pymavlink's get_srcSystem() and friends read it
+            system, component, seq = header.srcSystem, header.srcComponent, header.seq
+        self._track_seq(system, component, seq)
+        if not (ids_checked or self.accept_ids is None or self.accept_ids(system, component)):
             self.stats.foreign += 1
+            return False
+        if unbuilt:
+            self.stats.unbuilt += 1
             return False
         return msg
 
@@ -297,9 +314,8 @@ class Codec:
     def _skip(self, count: int) -> None:
         self.stats.bad_bytes += count
 
-    def _track_seq(self, header: Any) -> None:
-        key = (header.srcSystem, header.srcComponent)
-        seq = header.seq
+    def _track_seq(self, system: int, component: int, seq: int) -> None:
+        key = (system, component)
         last = self._last_seq.get(key)
         if last is not None:
             gap = (seq - last - 1) % 256

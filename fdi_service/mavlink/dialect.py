@@ -21,6 +21,7 @@ import sys
 import tempfile
 import threading
 import types
+from collections.abc import Collection
 from importlib import resources
 from pathlib import Path
 
@@ -173,3 +174,10 @@ def load(cache_dir: str | Path | None = None, xml: str | Path | None = None) -> 
         module = _import(target / f"{DIALECT_NAME}.py", digest)
         _loaded[target.resolve()] = module
         return module
+
+
+def wanted_ids(module: types.ModuleType, names: Collection[str]) -> frozenset[int]:
+    """MAVLink message ids of the message ``names`` in the dialect ``module``."""
+    return frozenset(
+        msg_id for msg_id, cls in module.mavlink_map.items() if getattr(cls, "msgname", "") in names
+    )

@@ -19,7 +19,7 @@ import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
-from typing import Any
+from typing import Any, NamedTuple
 
 STX_V1 = 0xFE
 HEADER_V1 = 6
@@ -78,16 +78,32 @@ def plain_table(module: Any) -> dict[int, _Plain]:
     return {mid: _plain_of(cls) for mid, cls in module.mavlink_map.items() if _is_plain(cls)}
 
 
-class PlainDecoder:
-    """Decodes a whole frame (framed by the caller) of a plain message, or says it cannot."""
+class Unbuilt(NamedTuple):
+    """A good frame of a plain message nobody reads: checked, but no message built."""
 
-    def __init__(self, module: Any) -> None:
+    msg_id: int
+    seq: int
+    system: int
+    component: int
+
+
+class PlainDecoder:
+    """Decodes a whole frame (framed by the caller) of a plain message, or says it cannot.
+
+    ``built``: the ids whose messages are wanted (None: all). A good frame of another plain id
+    is checked as any (length, CRC) but comes back as an :class:`Unbuilt`, its header only:
+    building a message nobody reads was a quarter of the live decoding work.
+    """
+
+    def __init__(self, module: Any, built: frozenset[int] | None = None) -> None:
         self.table = plain_table(module)
         self.crc = _crc_function(module)
         self.header = module.MAVLink_header
+        self.built = built
 
     def decode(self, frame: bytearray) -> Any | None:
-        """The message pymavlink's decode would return for ``frame``, or None: ask pymavlink."""
+        """The message pymavlink's decode would return for ``frame`` (an :class:`Unbuilt` for
+        an id not in ``built``), or None: ask pymavlink."""
         if frame[0] == STX_V1:
             head, msg_id, incompat, compat = HEADER_V1, frame[5], 0, 0
             seq, system, component = frame[2], frame[3], frame[4]
@@ -104,6 +120,8 @@ class PlainDecoder:
         crc = frame[-2] | frame[-1] << 8
         if crc != self.crc(bytes(frame[1:-CRC_LEN]) + plain.crc_extra):
             return None
+        if self.built is not None and msg_id not in self.built:
+            return Unbuilt(msg_id, seq, system, component)
         if mlen >= plain.size:  # a longer payload (a newer dialect's extensions) is cut
             values = plain.unpack_from(frame, head)
         else:  # MAVLink 2 cut the trailing zeros

@@ -60,6 +60,8 @@ def test_px4_heartbeat_switches_the_live_profile(px4_frames, tmp_path: Path) -> 
     assert summary["profile"] == "px4"
     monitor = summary["monitor"]
     assert summary["autopilot_frames"] == len(px4_frames) == monitor["frames"]
+    # the frames nobody reads (SYS_STATUS, NAV_CONTROLLER_OUTPUT, ...) were counted, not built
+    assert summary["codec"]["unbuilt"] == len(px4_frames) - monitor["messages"] > 0
     assert monitor["steps"] == 401 and monitor["rejected_steps"] == 0
     assert monitor["control_unknown_steps"] == 0  # every step has its ACTUATOR_OUTPUT_STATUS
     events = json.loads((tmp_path / "report.json").read_text())["events"]

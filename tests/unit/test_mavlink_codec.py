@@ -168,3 +168,41 @@ def test_frames_of_other_ids_never_leave_the_codec(fdi, whole_datagrams):
     assert codec.stats.foreign == 1
     assert codec.stats.seq_lost == 0
     assert set(codec._last_seq) == ({(1, 1), (7, 1)} if not whole_datagrams else {(1, 1)})
+
+
+@pytest.mark.parametrize("whole_datagrams", [False, True])
+def test_frames_nobody_reads_are_checked_and_counted_but_not_built(fdi, whole_datagrams):
+    """build_only: a good frame of another id is counted (frames, unbuilt) and its sequence
+    followed, but never handed on; a corrupt one is still corrupt, a stranger's still foreign."""
+    ap = fdi.MAVLink(None, srcSystem=1, srcComponent=1)
+    stream = []
+    for i in range(6):  # ATTITUDE and HIGHRES_IMU in turn, one sequence
+        msg = (
+            fdi.MAVLink_attitude_message(i * 100, i / 100, 0.0, 0.0, 0.0, 0.0, 0.0)
+            if i % 2 == 0
+            else fdi.MAVLink_highres_imu_message(i * 100_000, *[0.0] * 13, 0)
+        )
+        stream.append(bytes(msg.pack(ap)))
+        ap.seq += 1
+    ap.seq += 1  # one frame lost upstream: the gap lies behind an unbuilt frame
+    stream.append(bytes(fdi.MAVLink_attitude_message(700, 0.07, 0, 0, 0, 0, 0).pack(ap)))
+    corrupt = bytearray(stream[1])
+    corrupt[-1] ^= 0xFF  # a HIGHRES_IMU with a bad CRC
+    other = fdi.MAVLink(None, srcSystem=7, srcComponent=1)
+    stranger = bytes(fdi.MAVLink_highres_imu_message(0, *[0.0] * 13, 0).pack(other))
+    stream += [bytes(corrupt), stranger]
+    codec = Codec(fdi, accept_ids=lambda system, component: system == 1)
+    codec.build_only(dialect.wanted_ids(fdi, {"ATTITUDE"}))
+    if whole_datagrams:
+        msgs = [m for frame in stream for m in codec.feed(frame)]
+    else:
+        msgs = codec.feed(b"".join(stream))
+    assert _rolls(msgs) == [0.0, 0.02, 0.04, 0.07]
+    assert {m.get_type() for m in msgs} == {"ATTITUDE"}
+    assert codec.stats.unbuilt == 3
+    assert codec.stats.seq_lost == 1  # the gap after the last HIGHRES_IMU, not more
+    assert codec.stats.bad_crc == 1
+    assert codec.stats.foreign == 1
+    assert codec.stats.frames == 4 + 3 + (1 if not whole_datagrams else 0)  # + the stranger's
+    codec.build_only(None)  # everything again
+    assert [m.get_type() for m in codec.feed(stream[1])] == ["HIGHRES_IMU"]
