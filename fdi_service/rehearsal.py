@@ -28,6 +28,10 @@ MARGIN = 2  # each phase lasts this many times what the configuration needs for 
 SEED = 0
 
 
+class RehearsalError(RuntimeError):
+    """The rehearsed fault raised: the monitor would fail the same way at a real one."""
+
+
 def _phases(config: Any) -> tuple[int, int, int, int]:
     """Steps of the nominal start (past the detector's hold-off), the fault (detected and
     isolated), its clearing (the clearing window) and a dropout (left out, then back)."""
@@ -42,7 +46,8 @@ def _phases(config: Any) -> tuple[int, int, int, int]:
 def rehearse(
     model: Any, supervisor_config: Any, alerts_config: AlertsConfig, module: types.ModuleType
 ) -> list[Any]:
-    """Fly the rehearsal; returns the events its supervisor reported, in order."""
+    """Fly the rehearsal; returns the events its supervisor reported, in order. Raises
+    :class:`RehearsalError`, naming the phase and step, if any part of it raises."""
     from fdi_service.estimation import Supervisor
 
     supervisor = Supervisor(model, supervisor_config)
@@ -56,15 +61,23 @@ def rehearse(
     nominal, fault, clear, dropout = _phases(supervisor_config)
     fault_end = nominal + fault
     dropout_start = fault_end + clear
+    phases = ((nominal, "nominal"), (fault_end, "bias"), (dropout_start, "clearing"))
     for j in range(dropout_start + 2 * dropout):
         measurement = rng.normal(0.0, noise_std)
         if nominal <= j < fault_end:
             measurement[channel] += BIAS_STD * noise_std[channel]
         elif dropout_start <= j < dropout_start + dropout:
             measurement[channel] = np.nan
-        result = supervisor.step(measurement, control)
-        events.extend(result.events)
-        now = j * float(model.dt)
-        for msg in alerts.on_step(result, now) + alerts.tick(now):
-            codec.encode(msg)  # built and framed as for sending, then dropped
+        try:
+            result = supervisor.step(measurement, control)
+            events.extend(result.events)
+            now = j * float(model.dt)
+            for msg in alerts.on_step(result, now) + alerts.tick(now):
+                codec.encode(msg)  # built and framed as for sending, then dropped
+        except Exception as exc:
+            phase = next((name for end, name in phases if j < end), "dropout")
+            raise RehearsalError(
+                f"the start-up rehearsal of a fault failed at its step {j} ({phase} phase, "
+                f"channel {model.measurement_names[channel]}): {type(exc).__name__}: {exc}"
+            ) from exc
     return events

@@ -190,11 +190,16 @@ def _print_summary(summary: dict[str, Any]) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from fdi_service.rehearsal import RehearsalError
+
     config = build_config(args)
     try:
         summary = asyncio.run(serve(args, config))
     except LinkError as exc:
         print(f"fdi-service: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    except RehearsalError as exc:  # it would fail so at the first real fault: not in flight
+        print(f"fdi-service: {exc}; not started", file=sys.stderr)
         return 1
     if args.summary_json:
         print(json.dumps(summary, default=str))

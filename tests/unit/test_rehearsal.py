@@ -62,3 +62,31 @@ def test_the_service_rehearses_before_its_links_open_and_sends_nothing_of_it():
     assert service.monitor.stats()["steps"] == 0  # and its steps its own supervisor's
     # every frame the service's codec made is one its own policy sent (its start's HEARTBEAT)
     assert service.sender.stats.frames_out == sum(summary["sent"]["sent"].values()) >= 1
+
+
+def test_a_rehearsal_that_fails_stops_the_daemon_with_a_message_not_a_traceback(
+    monkeypatch, capsys
+):
+    """A supervisor that raises on the rehearsed fault would raise on a real one: the daemon
+    does not start, and says where the rehearsal failed."""
+    from fdi_service import cli
+    from fdi_service.estimation import Supervisor
+    from fdi_service.rehearsal import _phases
+
+    step = Supervisor.step
+    bias_starts = _phases(SupervisorConfig.from_config(load_config()["supervisor"]))[0]
+    calls = []
+
+    def step_that_fails_on_a_bias(self, measurement, control):
+        calls.append(1)
+        if len(calls) > bias_starts + 3:  # the rehearsal's supervisor, 3 steps into the bias
+            raise FloatingPointError("overflow in the adaptive filter")
+        return step(self, measurement, control)
+
+    monkeypatch.setattr(Supervisor, "step", step_that_fails_on_a_bias)
+    code = cli.main(["run", "--connect", "udpin:127.0.0.1:0", "--quiet", "--duration", "5"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "start-up rehearsal of a fault failed" in err and "(bias phase" in err
+    assert "FloatingPointError: overflow in the adaptive filter; not started" in err
+    assert "Traceback" not in err
