@@ -621,20 +621,35 @@ def case(
 
 
 @kernel()
+def _counts_after(value, last_value, seen, missing, frozen):
+    """A channel's dropout and stuck counts after a step with ``value`` (NaN: missing), as
+    ``BatchSupervisor._track_dropouts`` and ``_screen_frozen`` count: steps missing since it
+    was first seen, and steps repeating the last value exactly."""
+    present = value == value
+    return (
+        missing + 1 if not present and seen else 0,
+        frozen + 1 if present and value == last_value else 0,
+    )
+
+
+@kernel()
+def _fires(before, after, limit):
+    """A count reaching its limit (dropout, stuck), or ending after it (restored), as
+    ``BatchSupervisor._count_condition``."""
+    return after == limit or (before >= limit and after == 0)
+
+
+@kernel()
 def _screens_change(r, z, last_z, seen, missing_steps, frozen_steps, dropout_limit, frozen_limit):
-    """Whether a screen would fire for run r this step: a count reaching its limit (dropout,
-    stuck) or ending after it (restored), as ``BatchSupervisor._count_condition``."""
+    """Whether a screen would fire for run r this step."""
     for i in range(z.shape[1]):
-        present = z[r, i] == z[r, i]
-        before = missing_steps[r, i]
-        now = before + 1 if not present and seen[r, i] else 0
-        if now == dropout_limit or (before >= dropout_limit and now == 0):
+        missing, frozen = _counts_after(
+            z[r, i], last_z[r, i], seen[r, i], missing_steps[r, i], frozen_steps[r, i]
+        )
+        if _fires(missing_steps[r, i], missing, dropout_limit):
             return True
-        if frozen_limit:
-            before = frozen_steps[r, i]
-            now = before + 1 if present and z[r, i] == last_z[r, i] else 0
-            if now == frozen_limit or (before >= frozen_limit and now == 0):
-                return True
+        if frozen_limit and _fires(frozen_steps[r, i], frozen, frozen_limit):
+            return True
     return False
 
 
@@ -664,14 +679,16 @@ def screen(r, z, last_z, seen, missing_steps, frozen_steps, frozen_limit, usable
     for i in range(z.shape[1]):
         value = z[r, i]
         present = value == value
+        missing, frozen = _counts_after(
+            value, last_z[r, i], seen[r, i], missing_steps[r, i], frozen_steps[r, i]
+        )
         seen[r, i] = seen[r, i] or present
-        missing_steps[r, i] = missing_steps[r, i] + 1 if not present and seen[r, i] else 0
+        missing_steps[r, i] = missing
         usable[i] = present
         if frozen_limit:
-            repeat = present and value == last_z[r, i]
             last_z[r, i] = value if present else np.nan
-            frozen_steps[r, i] = frozen_steps[r, i] + 1 if repeat else 0
-            usable[i] = present and frozen_steps[r, i] < frozen_limit
+            frozen_steps[r, i] = frozen
+            usable[i] = present and frozen < frozen_limit
 
 
 @kernel()
