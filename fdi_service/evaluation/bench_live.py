@@ -12,6 +12,9 @@ CPU time); the simulator runs as a separate ``sim-bridge`` process at real time.
   (STATUSTEXT, FDI_STATUS, ...) has been passed to the sockets. p50 / p99 / max over all steps.
 - ``statustext_latency_ms``: the same, only for the steps that sent a STATUSTEXT (few per run:
   detections, isolations, clearings), with their count.
+- ``bare_receiver_cpu_percent_after_warmup``: the peer, run right after in the same process:
+  the same simulator stream into an asyncio loop that only drains the socket. The floor under
+  any asyncio service's figure on this machine.
 
 Kernel queueing before the callback is not included. A benchmark, not a test: it prints figures.
 """
@@ -19,6 +22,8 @@ Kernel queueing before the callback is not included. A benchmark, not a test: it
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import socket
 import sys
 import time
 from pathlib import Path
@@ -58,6 +63,36 @@ async def _run(duration_s: float, scenario: str, speed: float, seed: int) -> dic
             return await task  # raises what went wrong
         await asyncio.sleep(0.01)
     port = service.source.local_address[1]
+    try:
+        cpu = await _fly(port, duration_s, scenario, speed, seed)
+    except RuntimeError:
+        stop.set()
+        await task
+        raise
+    await asyncio.sleep(0.2)
+    stop.set()
+    summary = await task
+    wall = cpu["wall_s"]
+    floor = await _bare_receiver(duration_s, scenario, speed, seed)
+    return {
+        "scenario": scenario,
+        "sim_duration_s": duration_s,
+        "speed": speed,
+        **cpu,
+        "bare_receiver_cpu_percent_after_warmup": floor["cpu_percent_after_warmup"],
+        "frames": summary["codec"]["frames"],
+        "frames_per_s": round(summary["codec"]["frames"] / wall, 1),
+        "steps": summary["monitor"]["steps"],
+        "step_latency_ms": _percentiles(service.step_times_s),
+        "statustext_latency_ms": _percentiles(service.latencies_s),
+        "alerts": [a.text for a in service.alerts.sent_alerts],
+        "sent": summary["sent"]["sent"],
+    }
+
+
+async def _fly(port: int, duration_s: float, scenario: str, speed: float, seed: int) -> dict:
+    """Run the simulator against 127.0.0.1:``port``: this process's CPU over its run, in %
+    of one core, and from WARMUP_S after its start to its end."""
     sim_bin = Path(sys.executable).parent / "sim-bridge"
     cpu0, wall0 = time.process_time(), time.perf_counter()
     sim = await asyncio.create_subprocess_exec(
@@ -81,30 +116,37 @@ async def _run(duration_s: float, scenario: str, speed: float, seed: int) -> dic
             await sim.wait()
     cpu1, wall1 = time.process_time(), time.perf_counter()
     if sim.returncode != 0:
-        stop.set()
-        await task
         raise RuntimeError(f"sim-bridge failed ({sim.returncode}): {err.decode()[-500:]}")
-    await asyncio.sleep(0.2)
-    stop.set()
-    summary = await task
     wall = wall1 - wall0
     return {
-        "scenario": scenario,
-        "sim_duration_s": duration_s,
-        "speed": speed,
         "wall_s": round(wall, 2),
         "cpu_percent_one_core": round(100.0 * (cpu1 - cpu0) / wall, 2),
         "cpu_percent_after_warmup": (
             round(100.0 * (cpu1 - warm[0][0]) / (wall1 - warm[0][1]), 2) if warm else None
         ),
-        "frames": summary["codec"]["frames"],
-        "frames_per_s": round(summary["codec"]["frames"] / wall, 1),
-        "steps": summary["monitor"]["steps"],
-        "step_latency_ms": _percentiles(service.step_times_s),
-        "statustext_latency_ms": _percentiles(service.latencies_s),
-        "alerts": [a.text for a in service.alerts.sent_alerts],
-        "sent": summary["sent"]["sent"],
     }
+
+
+async def _bare_receiver(duration_s: float, scenario: str, speed: float, seed: int) -> dict:
+    """The peer: the same simulator stream into an asyncio loop that only drains the socket
+    (no decoding, no monitor). What any asyncio service pays to receive these datagrams on
+    this machine, measured in the same run."""
+    loop = asyncio.get_running_loop()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+
+    def drain() -> None:
+        with contextlib.suppress(BlockingIOError, InterruptedError):
+            while True:
+                sock.recvfrom(65536)
+
+    loop.add_reader(sock.fileno(), drain)
+    try:
+        return await _fly(sock.getsockname()[1], duration_s, scenario, speed, seed)
+    finally:
+        loop.remove_reader(sock.fileno())
+        sock.close()
 
 
 def bench_live(
