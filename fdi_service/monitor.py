@@ -73,6 +73,12 @@ class Monitor:
         samples = self.assembler.feed(msg, time_s, message)
         return [self._run(sample) for sample in samples] if samples else []
 
+    def close_steps_early(self) -> None:
+        """Live: hand on each step as soon as nothing still to come can change its sample,
+        instead of at the next step's first message: the same samples, up to one step sooner
+        (``SampleAssembler._final``). A log's replay keeps the rule of the batch path."""
+        self.assembler.close_early = True
+
     def feed_sample(self, sample: Sample) -> MonitorStep:
         """One step assembled elsewhere (the batch .tlog path, fdi_service.ingest.batch)."""
         return self._run(sample)

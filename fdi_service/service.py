@@ -197,7 +197,7 @@ class Service:
         outgoing = None if self.signing is None else replace(self.signing, require=False)
         self.sender = Codec(self.module, lc.system_id, lc.component_id, signing=outgoing)
         self.inbound = Codec(self.module, signing=self.signing, accept_ids=self._autopilot_ids)
-        self._build_what_is_read()
+        self._set_up_monitor()
         self.gate = ClockGate(
             float(ingest.get("reboot_backstep_s", 1.0)),
             float(ingest.get("max_gap_s", 2.0)),
@@ -212,6 +212,7 @@ class Service:
         self.outputs: list[Link] = [make_link(url, self._from_output(url), "out") for url in lc.out]
         self.latencies_s: deque[float] = deque(maxlen=100_000)  # datagram in -> STATUSTEXT out
         self.step_times_s: deque[float] = deque(maxlen=100_000)  # datagram in -> step sent
+        self.step_ages_s: deque[float] = deque(maxlen=100_000)  # step's time -> its handing on
         self.started = asyncio.Event()  # set once every link is open
         self.stopped = asyncio.Event()
         self._bad_seen = 0
@@ -271,12 +272,15 @@ class Service:
         seen = self.monitor.stats()
         self.monitor = _make_monitor(with_profile(self.config, name))
         self.monitor.note_frames(seen["frames"], seen["bad_frames"])
-        self._build_what_is_read()
+        self._set_up_monitor()
         print(f"fdi-service: autopilot {heartbeat.autopilot}: profile {name}", flush=True)
 
-    def _build_what_is_read(self) -> None:
-        """Have the codec build only the messages the monitor reads, and the HEARTBEAT read
-        here; a monitor that does not say what it reads gets everything."""
+    def _set_up_monitor(self) -> None:
+        """A new monitor, live: its steps are handed on as soon as nothing still to come can
+        change them, and the codec builds only the messages it reads and the HEARTBEAT read
+        here (a monitor that does not say what it reads gets everything)."""
+        if hasattr(self.monitor, "close_steps_early"):
+            self.monitor.close_steps_early()
         names = getattr(self.monitor, "wanted_messages", None)
         ids = None if names is None else dialect.wanted_ids(self.module, names | {"HEARTBEAT"})
         self.inbound.build_only(ids)
@@ -351,6 +355,7 @@ class Service:
         msgs = self.alerts.on_step(step.step, now, getattr(step, "restart", None))
         self._send(msgs)
         if received is not None:
+            self.step_ages_s.append(now - step.time_s)  # its first data's arrival, on our clock
             elapsed = time.perf_counter() - received
             self.step_times_s.append(elapsed)
             if any(m.get_type() == "STATUSTEXT" for m in msgs):

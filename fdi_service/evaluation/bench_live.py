@@ -12,6 +12,9 @@ CPU time); the simulator runs as a separate ``sim-bridge`` process at real time.
   (STATUSTEXT, FDI_STATUS, ...) has been passed to the sockets. p50 / p99 / max over all steps.
 - ``statustext_latency_ms``: the same, only for the steps that sent a STATUSTEXT (few per run:
   detections, isolations, clearings), with their count.
+- ``step_age_ms``: per step, from its time on the service's clock (when the first of its data
+  arrived) to its handing on: about one step (100 ms) when a step waits for the next one's
+  first frame, a fraction of a millisecond when it closes on its own last frame.
 - ``bare_receiver_cpu_percent_after_warmup``: the peer, run right after in the same process:
   the same simulator stream into an asyncio loop that only drains the socket. The floor under
   any asyncio service's figure on this machine.
@@ -85,6 +88,7 @@ async def _run(duration_s: float, scenario: str, speed: float, seed: int) -> dic
         "steps": summary["monitor"]["steps"],
         "step_latency_ms": _percentiles(service.step_times_s),
         "statustext_latency_ms": _percentiles(service.latencies_s),
+        "step_age_ms": _percentiles(service.step_ages_s),
         "alerts": [a.text for a in service.alerts.sent_alerts],
         "sent": summary["sent"]["sent"],
     }

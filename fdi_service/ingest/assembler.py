@@ -5,7 +5,9 @@ reads a clock, a socket or a file.
 
 Resampling. Steps sit on the autopilot's clock (time since boot, from ``time_boot_ms``,
 ``time_usec`` or ``TimeUS``) at t_j = j * dt; a sample stamped t belongs to step
-round(t / dt). A step closes when data for a later step arrives (or on :meth:`flush`). Within a
+round(t / dt). A step closes when data for a later step arrives (or on :meth:`flush`); with
+``close_early`` (the live service) as soon as nothing still to come can change it (see
+:meth:`_final`), up to one step sooner, with the same sample. Within a
 step each quantity reads its best *live* source (config order; a source is live while its
 stream is not stale), taking the sample nearest to t_j. A lower source is a failover, not a
 filler: while the preferred stream is alive, a step it has no sample for is NaN rather than
@@ -31,7 +33,7 @@ clock drift between the two is followed.
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -57,6 +59,7 @@ from fdi_service.model.observables import (
 
 _UINT32_US_WRAP_S = 2**32 * 1e-6  # SERVO_OUTPUT_RAW.time_usec is uint32 and wraps after 71.6 min
 _INSTANCE_FIELDS = ("I", "id")  # DataFlash instance / RAW_IMU id: part of a stream's identity
+_EARLY_MEMORY = 16  # steps closed early that a sample arriving after its step is checked against
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,7 @@ class SampleAssembler:
             self._alt_ref = float(config.altitude_ref)
         self._max_gap_steps = max(1, round(config.max_gap_s / self.dt))
         self._missing_of: dict[bytes, tuple[str, ...]] = {}
+        self._read_of: dict[frozenset[str], frozenset[str]] = {}  # live streams -> read ones
         self.counts: Counter[str] = Counter()
         self.missing_steps: Counter[str] = Counter()
         self.dropouts: Counter[str] = Counter()
@@ -119,6 +123,8 @@ class SampleAssembler:
         self._alt_first = config.altitude_ref == "first"
         self._restart: str | None = None
         self._offset = 0.0  # caller time minus autopilot time, from the latest stamped message
+        # close a step once nothing still to come can change it (the live service sets it)
+        self.close_early = False
         # quantity -> message of each source, index = rank
         self._streams_of = {
             q: tuple(source.message for source in sources)
@@ -156,7 +162,11 @@ class SampleAssembler:
         if self._next is None:
             self._next = index
         if index < self._next:
-            self.counts["late"] += 1  # its step has already been handed on
+            if self._superseded(index, stamp):
+                self.counts["superseded"] += 1  # after the sample nearest its step: not needed
+                self._saw(message, stamp)  # but its stream is alive, as waiting would have seen
+            else:
+                self.counts["late"] += 1  # its step has already been handed on
             return out
         if self._last_data is not None and index - self._last_data > self._max_gap_steps:
             out.extend(self.flush())
@@ -166,13 +176,16 @@ class SampleAssembler:
         used = self._collect(msg, message, index, abs(stamp - index * self.dt))
         if used:
             self.counts["messages_used"] += 1
-        self._last_seen[message] = max(stamp, self._last_seen.get(message, stamp))
+        self._saw(message, stamp)
         if self._last_index is None or index > self._last_index:
             self._last_index = index
         if self._last_data is None or index > self._last_data:
             self._last_data = index
         while self._next < self._last_index:
             out.append(self._close(self._next))
+        if self.close_early and self._next == index and self._final(index, message):
+            self._closed_early.append(index)
+            out.append(self._close(index))
         return out
 
     def tick(self, time_s: float) -> list[Sample]:
@@ -214,6 +227,10 @@ class SampleAssembler:
     # ------------------------------------------------------------ assembling
     def _reset_segment(self) -> None:
         self._pending: dict[int, _Bin] = {}
+        self._closed_early: deque[int] = deque(maxlen=_EARLY_MEMORY)  # the last steps so closed
+        self._streams_since: float | None = None  # autopilot time the last new stream appeared
+        self._seen: frozenset[str] = frozenset()  # the messages in _last_seen
+        self._awaited: tuple[int, str] | None = None  # (step, a message it waits for)
         self._next: int | None = None
         self._last_index: int | None = None  # highest step with data or closed by tick
         self._last_data: int | None = None  # highest step with data
@@ -397,6 +414,71 @@ class SampleAssembler:
             restart=restart,
         )
 
+    def _saw(self, message: str, stamp: float) -> None:
+        """The latest time of ``message``'s streams (its place on the clock if unstamped)."""
+        last = self._last_seen.get(message)
+        if last is None or stamp - last > self.config.stale_timeout_s:
+            self._streams_since = stamp  # a stream appeared or came back: the live set changed
+            if last is None:
+                self._seen = frozenset((*self._last_seen, message))
+        self._last_seen[message] = stamp if last is None or stamp > last else last
+
+    def _final(self, index: int, message: str) -> bool:
+        """Can nothing still to come change step ``index``'s sample? Then it may close now.
+
+        A stream's samples come in stamp order, so once one stamped at or after t_j has come,
+        none of its later ones is nearer to t_j. The step is final when that holds for the
+        source each quantity reads (its first live source) and for every live control stream,
+        each instance of it; a message placed at the autopilot clock (VFR_HUD) counts at the
+        time it was placed. A stream sampled before t_j holds the step until its next sample.
+        What this cannot foresee, within the step: a stream seen for the first time or coming
+        back after it was dropped (stale), or a sample older than one before it (reordered).
+        Such a sample then finds the step closed (``late``) where waiting would have read it,
+        and its stream counts from the next step on. So no step closes early until the set of
+        live streams has been the same for ``stale_timeout_s`` (after the start of a segment,
+        a new stream or one that comes back); reordering is not foreseen. Called for each
+        message of the open step (``message``: its type): the first one found missing is
+        remembered, since until a frame of it comes nothing else can complete the step.
+        """
+        awaited = self._awaited
+        if awaited is not None and awaited[0] == index and awaited[1] != message:
+            return False
+        t = index * self.dt
+        final_at = t - 1e-9  # stamps in us: a later sample is at least 1 us later
+        timeout = self.config.stale_timeout_s + 1e-9
+        if self._streams_since is None or t - self._streams_since < timeout:
+            return False  # a stream has just appeared or come back: others may follow
+        last_seen = self._last_seen
+        if t - min(last_seen.values()) <= timeout:  # every stream live, as nearly always
+            live = self._seen
+        else:
+            live = frozenset(m for m, seen in last_seen.items() if t - seen <= timeout)
+        read = self._read_by(live)
+        for m in read:
+            if last_seen[m] < final_at:
+                self._awaited = (index, m)
+                return False  # the usual answer, until the step's last frame
+        for (m, _), stamp in self._stream_stamp.items():
+            if stamp < final_at and m in read:
+                self._awaited = (index, m)  # an instance of it
+                return False
+        return True
+
+    def _read_by(self, live: frozenset[str]) -> frozenset[str]:
+        """The messages a step reads when these are live: each quantity's first live source
+        and the live control messages (a few live sets recur: looked up)."""
+        read = self._read_of.get(live)
+        if read is None:
+            sources = (next((m for m in ms if m in live), None) for ms in self._streams_of.values())
+            controls = (m for m in self._controls if m in live)
+            read = self._read_of[live] = frozenset({*sources, *controls} - {None})
+        return read
+
+    def _superseded(self, index: int, stamp: float) -> bool:
+        """A sample for a step closed early, stamped at or after its time: the sample it was
+        closed on is nearer, so waiting would not have used this one either."""
+        return index in self._closed_early and stamp >= index * self.dt - 1e-9
+
     def finish_step(
         self,
         index: int,
@@ -509,4 +591,5 @@ MESSAGE_COUNTS = (
     "reboots",
     "gaps",
 )
-_COUNT_KEYS = (*MESSAGE_COUNTS, "steps", "empty_steps", "control_unknown_steps")
+# "superseded": samples for a step closed early (close_early) that waiting would not have read
+_COUNT_KEYS = (*MESSAGE_COUNTS, "superseded", "steps", "empty_steps", "control_unknown_steps")

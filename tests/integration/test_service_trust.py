@@ -113,7 +113,10 @@ def test_a_silent_autopilot_is_reported_and_data_back_too(fdi, frames):
         try:
             await _send(autopilot, frames[:300], target, service)
             steps_when_silent = service.monitor.stats()["steps"]
-            await asyncio.sleep(1.2)  # silent for longer than silence_alert_s
+            # silent for longer than silence_alert_s, and long enough for the housekeeping to
+            # close a step by the clock (TICK_LAG_S = 1 s, then one dt: the last step with data
+            # was handed on as it completed, so none is left open for the tick to close)
+            await asyncio.sleep(1.5)
             during = decoded(fdi, gcs.drain())
             steps_after_silence = service.monitor.stats()["steps"]
             await _send(autopilot, frames[300:600], target, service)
