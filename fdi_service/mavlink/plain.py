@@ -91,8 +91,8 @@ class PlainDecoder:
     """Decodes a whole frame (framed by the caller) of a plain message, or says it cannot.
 
     ``built``: the ids whose messages are wanted (None: all). A good frame of another plain id
-    is checked as any (length, CRC) but comes back as an :class:`Unbuilt`, its header only:
-    building a message nobody reads was a quarter of the live decoding work.
+    is checked as any (length, CRC) but comes back as an :class:`Unbuilt`, its header only
+    (live, a quarter of the simulator's frames are of messages the monitor does not read).
     """
 
     def __init__(self, module: Any, built: frozenset[int] | None = None) -> None:
