@@ -113,7 +113,7 @@ class SampleAssembler:
             self._alt_ref = float(config.altitude_ref)
         self._max_gap_steps = max(1, round(config.max_gap_s / self.dt))
         self._missing_of: dict[bytes, tuple[str, ...]] = {}
-        self._read_of: dict[frozenset[str], frozenset[str]] = {}  # live streams -> read ones
+        self._reads_of: dict[frozenset[str], Any] = {}  # live streams -> what a step reads
         self.counts: Counter[str] = Counter()
         self.missing_steps: Counter[str] = Counter()
         self.dropouts: Counter[str] = Counter()
@@ -445,15 +445,11 @@ class SampleAssembler:
             return False
         t = index * self.dt
         final_at = t - 1e-9  # stamps in us: a later sample is at least 1 us later
-        timeout = self.config.stale_timeout_s + 1e-9
-        if self._streams_since is None or t - self._streams_since < timeout:
+        since = self._streams_since
+        if since is None or t - since < self.config.stale_timeout_s + 1e-9:
             return False  # a stream has just appeared or come back: others may follow
         last_seen = self._last_seen
-        if t - min(last_seen.values()) <= timeout:  # every stream live, as nearly always
-            live = self._seen
-        else:
-            live = frozenset(m for m, seen in last_seen.items() if t - seen <= timeout)
-        read = self._read_by(live)
+        read = self._reads(self._live_at(t))[1]
         for m in read:
             if last_seen[m] < final_at:
                 self._awaited = (index, m)
@@ -464,15 +460,28 @@ class SampleAssembler:
                 return False
         return True
 
-    def _read_by(self, live: frozenset[str]) -> frozenset[str]:
-        """The messages a step reads when these are live: each quantity's first live source
-        and the live control messages (a few live sets recur: looked up)."""
-        read = self._read_of.get(live)
-        if read is None:
-            sources = (next((m for m in ms if m in live), None) for ms in self._streams_of.values())
-            controls = (m for m in self._controls if m in live)
-            read = self._read_of[live] = frozenset({*sources, *controls} - {None})
-        return read
+    def _live_at(self, t: float) -> frozenset[str]:
+        """The messages whose streams are live at autopilot time ``t`` (seen, and not stale)."""
+        last_seen = self._last_seen
+        timeout = self.config.stale_timeout_s + 1e-9
+        if not last_seen or t - min(last_seen.values()) <= timeout:
+            return self._seen  # every stream live, as nearly always
+        return frozenset(m for m, seen in last_seen.items() if t - seen <= timeout)
+
+    def _reads(self, live: frozenset[str]) -> tuple[tuple[tuple[str, int], ...], frozenset[str]]:
+        """What a step reads when the streams of ``live`` are: each quantity's first live
+        source as (quantity, rank; -1: none), and the messages read, those sources and the
+        live control messages. A few live sets recur: looked up."""
+        reads = self._reads_of.get(live)
+        if reads is None:
+            sources = tuple(
+                (q, next((rank for rank, m in enumerate(ms) if m in live), -1))
+                for q, ms in self._streams_of.items()
+            )
+            messages = {self._streams_of[q][rank] for q, rank in sources if rank >= 0}
+            messages.update(m for m in self._controls if m in live)
+            reads = self._reads_of[live] = (sources, frozenset(messages))
+        return reads
 
     def _superseded(self, index: int, stamp: float) -> bool:
         """A sample for a step closed early, stamped at or after its time: the sample it was
@@ -528,23 +537,15 @@ class SampleAssembler:
 
     def _picks(self, bin_: _Bin, t: float) -> dict[str, float]:
         """Each quantity's value from its first live source in this step, else NaN."""
-        timeout = self.config.stale_timeout_s + 1e-9
-        last_seen, values = self._last_seen, bin_.values
+        values = bin_.values
         picks = {}
-        for quantity, messages in self._streams_of.items():
-            value = math.nan
-            for rank, message in enumerate(messages):
-                seen = last_seen.get(message)
-                if seen is not None and t - seen <= timeout:
-                    hit = values.get((quantity, rank))
-                    value = math.nan if hit is None else hit[1]
-                    break
-            picks[quantity] = value
+        for quantity, rank in self._reads(self._live_at(t))[0]:
+            hit = values.get((quantity, rank)) if rank >= 0 else None
+            picks[quantity] = math.nan if hit is None else hit[1]
         return picks
 
     def _stale_channels(self, t: float) -> tuple[str, ...]:
-        timeout = self.config.stale_timeout_s
-        stale = frozenset(m for m, seen in self._last_seen.items() if t - seen > timeout + 1e-9)
+        stale = self._seen - self._live_at(t)
         for message in stale - self._stale_prev:
             self.dropouts[message] += 1
         self._stale_prev = stale
