@@ -239,27 +239,29 @@ class Service:
     def _from_autopilot(self, data: bytes) -> None:
         received = time.perf_counter()
         now = self.now()
-        frames_before = self.autopilot_frames
         unbuilt = self.inbound.stats.unbuilt
         msgs = self.inbound.feed(data)  # the autopilot's frames only (accept_ids)
         unbuilt = self.inbound.stats.unbuilt - unbuilt  # theirs too, but nobody reads them
-        if msgs or unbuilt:
+        ours = bool(msgs) or unbuilt > 0  # other traffic does not keep the timer off
+        if ours:
             self._autopilot_alive(now)  # once a datagram: one sender, one time
             self.autopilot_frames += len(msgs) + unbuilt
-        if unbuilt and hasattr(self.monitor, "note_frames"):
-            self.monitor.note_frames(frames=unbuilt)  # frames of the log, as in a replay
         for msg in msgs:
             if self._chooser is not None and msg.get_type() == "HEARTBEAT":
                 self._choose_profile(msg)
             for passed in self.gate.feed(msg, now):  # a clock jump waits for the stream to confirm
                 self._to_monitor(passed, now, received)
-        bad = self.inbound.stats.bad_crc + self.inbound.stats.bad_frames
-        if bad != self._bad_seen and hasattr(self.monitor, "note_frames"):
-            self.monitor.note_frames(bad_frames=bad - self._bad_seen)
-            self._bad_seen = bad
-        ours = self.autopilot_frames > frames_before  # other traffic does not keep the timer off
+        self._note_frames(unbuilt)
         if ours and self._timer is not None and now - self._housekept_at >= 0.5 * TICK_S:
             self._housekeep(QUIET_TICK_S)  # on this wake-up, instead of one of its own
+
+    def _note_frames(self, unbuilt: int) -> None:
+        """Tell the monitor of the frames it was not handed: ``unbuilt`` good ones nobody
+        reads (frames of the log, as in a replay) and the corrupt ones since last time."""
+        bad = self.inbound.stats.bad_crc + self.inbound.stats.bad_frames
+        if (unbuilt or bad != self._bad_seen) and hasattr(self.monitor, "note_frames"):
+            self.monitor.note_frames(frames=unbuilt, bad_frames=bad - self._bad_seen)
+            self._bad_seen = bad
 
     def _choose_profile(self, heartbeat: Any) -> None:
         """Rebuild the monitor with the profile of the autopilot's HEARTBEAT (once): the frames
