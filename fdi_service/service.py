@@ -40,8 +40,9 @@ from fdi_service.rehearsal import rehearse
 TICK_S = 0.1  # heartbeat / periodic telemetry / held-back alert resolution
 # A wake-up of the event loop costs more CPU than the housekeeping it runs (an idle service
 # with a 10 Hz timer measured 0.3 to 0.5 % of a core). So while the autopilot's data flows,
-# housekeeping rides on the wake-ups its frames cause anyway (at most every TICK_S / 2), and the
-# timer, pushed back each time, fires only once they stop for QUIET_TICK_S.
+# housekeeping rides on the wake-ups its frames cause anyway, only when something is due (a
+# periodic message, a held alert, the loss window's end: a few times a second, not at every
+# wake-up), and the timer is set past that, to fire only once the frames stop for QUIET_TICK_S.
 QUIET_TICK_S = 1.5 * TICK_S
 # A step is closed by the clock (no later data came) only this long after it is due: a
 # scheduling hiccup of the companion computer must not close steps whose data is on its way
@@ -227,7 +228,7 @@ class Service:
         self.loss_reports = 0
         self._loss = _LossWindow()
         self._timer: asyncio.TimerHandle | None = None  # the next housekeeping on a quiet link
-        self._housekept_at = -math.inf  # service time of the last housekeeping
+        self._housekeeping_due = -math.inf  # when it next has work while the data flows
         self.rehearsed: list[Any] = []  # the events of the start-up rehearsal
 
     # -- time ------------------------------------------------------------------------------
@@ -252,8 +253,8 @@ class Service:
             for passed in self.gate.feed(msg, now):  # a clock jump waits for the stream to confirm
                 self._to_monitor(passed, now, received)
         self._note_frames(unbuilt)
-        if ours and self._timer is not None and now - self._housekept_at >= 0.5 * TICK_S:
-            self._housekeep(QUIET_TICK_S)  # on this wake-up, instead of one of its own
+        if ours and self._timer is not None and now >= self._housekeeping_due:
+            self._housekeep(by_data=True)  # on this wake-up, instead of one of its own
 
     def _note_frames(self, unbuilt: int) -> None:
         """Tell the monitor of the frames it was not handed: ``unbuilt`` good ones nobody
@@ -405,7 +406,7 @@ class Service:
                 await link.start()
                 opened.append(link)
             self.started.set()
-            self._housekeep(TICK_S)
+            self._housekeep()
             await stop.wait()
         finally:
             if self._timer is not None:
@@ -427,15 +428,30 @@ class Service:
                 self.monitor.model, supervisor_config, self.alerts_config, self.module
             )
 
-    def _housekeep(self, next_in_s: float) -> None:
-        """Housekeeping now, and again in ``next_in_s`` unless data comes first. The timer is
-        set before the work, so a failure in it cannot stop the clock."""
+    def _housekeep(self, by_data: bool = False) -> None:
+        """Housekeeping now, then the timer set for the next: at TICK_S on a quiet link; while
+        the data flows (``by_data``: on one of its wake-ups) QUIET_TICK_S after what is due
+        next, which a data wake-up will have done by then. The timer is set even if the work
+        fails, so a failure cannot stop the clock."""
         if self._timer is not None:
             self._timer.cancel()
-        self._timer = asyncio.get_running_loop().call_later(next_in_s, self._housekeep, TICK_S)
         now = self.now()
-        self._housekept_at = now
-        self._housekeeping(now)
+        try:
+            self._housekeeping(now)
+        finally:
+            if by_data:
+                due = max(self._next_due(now), now + 0.5 * TICK_S)
+                next_in_s = min(due - now, 0.5 * TICK_LAG_S) + QUIET_TICK_S
+            else:
+                due, next_in_s = now + 0.5 * TICK_S, TICK_S  # data from now on may take over
+            self._housekeeping_due = due
+            self._timer = asyncio.get_running_loop().call_later(next_in_s, self._housekeep)
+
+    def _next_due(self, now: float) -> float:
+        """While the data flows, when housekeeping next has work: a periodic message or a held
+        alert (``AlertPolicy.next_due``), or the end of the loss window. Steps closed by the
+        clock and the silence alert wait for a quiet link, which the timer notices."""
+        return min(self.alerts.next_due(now), self._loss.start + LOSS_WINDOW_S)
 
     def _housekeeping(self, now: float) -> None:
         """Steps that time has closed on a silent link, the silence alert, periodic messages."""

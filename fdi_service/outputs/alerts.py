@@ -254,6 +254,19 @@ class AlertPolicy:
         out += self._periodic(now)
         return out
 
+    def next_due(self, now: float) -> float:
+        """When :meth:`tick` next has something to send: ``now`` while alerts are held (they
+        go when a token is back), else the next periodic message."""
+        if self.limiter.held:
+            return now
+        due = self._next_heartbeat
+        if self.latest is not None:
+            if self.config.status_rate_hz > 0:
+                due = min(due, self._next_status)
+            if self.config.named_value_rate_hz > 0:
+                due = min(due, self._next_named)
+        return due
+
     def stats(self) -> dict[str, Any]:
         return {
             "sent": dict(self.counts),

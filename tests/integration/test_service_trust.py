@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import itertools
 import random
 import socket
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -173,9 +175,10 @@ def test_replies_go_only_to_the_autopilots_address(fdi, frames):
 
 
 def test_housekeeping_rides_on_the_autopilots_data_and_its_timer_on_a_quiet_link(fdi, frames):
-    """While the autopilot's frames come (every 30 ms) the housekeeping runs with them and its
-    timer does not wake the loop; once they stop the timer ticks at TICK_S."""
-    from fdi_service.service import QUIET_TICK_S, TICK_S
+    """While the autopilot's frames come (every 30 ms) the housekeeping runs on their wake-ups
+    only when something is due (a periodic message, the loss window's end), and its timer does
+    not wake the loop; once they stop the timer ticks at TICK_S."""
+    from fdi_service.service import TICK_S
 
     async def scenario():
         gcs = Peer()
@@ -183,9 +186,11 @@ def test_housekeeping_rides_on_the_autopilots_data_and_its_timer_on_a_quiet_link
         config["link"].update(connect="udpin:127.0.0.1:0", out=[gcs.url])
         config["outputs"]["print_alerts"] = False
         service = Service(config, module=fdi)
-        calls: list[float] = []  # next_in_s of each housekeeping: QUIET_TICK_S = by the data
+        calls: list[tuple[bool, float]] = []  # (by the data, service time) of each housekeeping
         housekeep = service._housekeep
-        service._housekeep = lambda next_in_s: calls.append(next_in_s) or housekeep(next_in_s)
+        service._housekeep = lambda by_data=False: (
+            calls.append((by_data, service.now())) or housekeep(by_data)
+        )
         stop = asyncio.Event()
         task = asyncio.create_task(service.run(stop))
         await asyncio.wait_for(service.started.wait(), 5)
@@ -206,10 +211,13 @@ def test_housekeeping_rides_on_the_autopilots_data_and_its_timer_on_a_quiet_link
         return flowing, quiet, heartbeats
 
     flowing, quiet, heartbeats = asyncio.run(scenario())
-    by_data = flowing.count(QUIET_TICK_S)
-    assert by_data >= 10  # about every other frame in 1.8 s
-    assert len(flowing) - by_data <= 3  # the first at start; a stall of the test may add one
-    assert len(quiet) >= 3 and set(quiet[1:]) == {TICK_S}
+    by_data = [t for data, t in flowing if data]
+    assert 2 <= len(by_data) <= 15  # what was due in 1.8 s, not every frame's wake-up (60)
+    assert len(flowing) - len(by_data) <= 3  # the first at start; a stall of the test may add one
+    assert len(quiet) >= 3 and not any(data for data, _ in quiet)
+    times = [t for _, t in quiet[1:]]
+    ticks = [b - a for a, b in itertools.pairwise(times)]
+    assert abs(statistics.median(ticks) - TICK_S) < 0.03  # once quiet, the timer at TICK_S
     assert len(heartbeats) >= 2  # the periodic messages still go (1 Hz)
 
 

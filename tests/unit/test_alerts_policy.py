@@ -125,6 +125,26 @@ def test_rates_of_status_named_values_and_heartbeat(fdi):
     assert set(types) <= OUTBOUND_TYPES
 
 
+def test_next_due_is_when_tick_has_something_to_send(fdi):
+    """The service's housekeeping waits for this while the data flows: a tick before it sends
+    nothing, a tick at or after it sends something."""
+    policy = AlertPolicy(_quiet(status_rate_hz=2.0, named_value_rate_hz=1.0), fdi)
+    assert policy.next_due(0.0) == 0.0  # the first heartbeat
+    policy.on_step(_result(0), 0.0)
+    for j in range(1, 40):
+        now = j * 0.1
+        due = policy.next_due(now)
+        sent = policy.tick(now)
+        assert bool(sent) == (now >= due - 1e-9), (now, due)
+    off = AlertPolicy(_quiet(status_rate_hz=0.0, named_value_rate_hz=0.0), fdi)
+    off.on_step(_result(0), 0.0)
+    assert off.next_due(0.5) == 1.0  # the heartbeat alone: the status messages are off
+    held = AlertPolicy(_quiet(statustext_burst=1, statustext_per_minute=1.0), fdi)
+    for j, kind in enumerate(["detected", "cleared", "detected"]):
+        held.on_step(_result(j, events=[_event(kind, j)]), 0.1 * j)
+    assert held.limiter.held and held.next_due(0.3) == 0.3  # held alerts: due at every tick
+
+
 def test_heartbeat_is_an_onboard_computer_and_ticks_without_steps(fdi):
     policy = AlertPolicy(_quiet(), fdi)
     beats = [m for t in range(5) for m in policy.tick(float(t))]
