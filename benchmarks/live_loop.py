@@ -10,12 +10,16 @@
    sleeps: this is the code's cost with warm caches.
 2. Feeds the same frames burst by burst (one step's frames, as the simulator sends them), with
    a 0.1 s sleep before each burst as live: the CPU per burst, and the median time of a datagram
-   by its place in the burst. The first one closes the step before (the supervisor's step and
-   the alerts run in it) and is the first code the process runs after its sleep. And the
-   Python function calls per step (``sys.setprofile``).
+   by its place in the burst. The first one is the first code the process runs after its
+   sleep; the one that completes the step (the servo frame) runs the supervisor's step and the
+   alerts. Then the same again with each part of the path timed (its wall time a burst: the
+   codec, the clock gate, the sample assembler, the supervisor and its compiled kernel's call,
+   the step's handling), and the Python function calls per step (``sys.setprofile``).
 3. Times the same small piece of plain Python (300 calls, 100 small allocations) in a loop and
    after sleeps of 1, 10 and 100 ms: on a virtual machine a process that slept finds its caches
-   cold, and live, the service sleeps about 100 ms between the simulator's bursts.
+   cold, and live, the service sleeps about 100 ms between the simulator's bursts. And a numba
+   call that reads one number of each array it is given, with 1 and with 70 arrays (the steady
+   kernel takes 70), after the same sleeps.
 
 Compare (1) with ``python -m fdi_service.evaluation.bench_live``, the same service live.
 """
@@ -30,9 +34,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 from pymavlink import mavutil
 
 from fdi_service.config import load_config
+from fdi_service.estimation import supervisor
+from fdi_service.ingest.assembler import SampleAssembler
+from fdi_service.ingest.clock_gate import ClockGate
+from fdi_service.mavlink.codec import Codec
 from fdi_service.service import Service
 from sim_bridge.cli import main as sim_main
 
@@ -105,6 +114,54 @@ async def _feed_bursts(frames: list[tuple[float, bytes]], skip_s: float = 5.0) -
     }
 
 
+# the parts of the live path timed in the bursts: (label, owner, attribute)
+_PARTS = (
+    ("codec", Codec, "feed"),
+    ("clock gate", ClockGate, "feed"),
+    ("sample assembler (its steps' closing included)", SampleAssembler, "feed"),
+    ("supervisor", supervisor.Supervisor, "step"),
+    ("of it the steady kernel's call", supervisor, "run_steady"),
+    ("step handling (alerts, sending)", Service, "_handle_step"),
+)
+
+
+async def _parts_in_bursts(frames: list[tuple[float, bytes]], skip_s: float = 5.0) -> dict:
+    """The bursts after their 0.1 s sleeps again, each part of the path timed: the mean wall
+    time a burst of each (the kernel's call is a part of the supervisor's step)."""
+    spent = dict.fromkeys([label for label, _, _ in _PARTS], 0.0)
+    originals = [(owner, name, getattr(owner, name)) for _, owner, name in _PARTS]
+
+    def timed(label: str, function):
+        def call(*args, **kwargs):
+            began = time.perf_counter()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                spent[label] += time.perf_counter() - began
+
+        return call
+
+    for (label, owner, name), (_, _, function) in zip(_PARTS, originals, strict=True):
+        setattr(owner, name, timed(label, function))
+    try:
+        service, now = await _service()
+        start, counted = frames[0][0], 0
+        for burst in _bursts(frames):
+            time.sleep(0.1)
+            if burst[0][0] - start < skip_s:
+                spent.update(dict.fromkeys(spent, 0.0))
+            else:
+                counted += 1
+            for stamp, data in burst:
+                now[0] = stamp - start
+                service._from_autopilot(data)
+        await service.source.close()
+    finally:
+        for owner, name, function in originals:
+            setattr(owner, name, function)
+    return {label: total / max(1, counted) for label, total in spent.items()}
+
+
 async def _calls_per_step(frames: list[tuple[float, bytes]], skip_s: float = 10.0) -> float:
     """Python function calls per supervisor step on the live path (sys.setprofile)."""
     service, now = await _service()
@@ -148,6 +205,34 @@ def _after_sleep(sleep_s: float, samples: int = 30) -> float:
     return statistics.median(times)
 
 
+def _numba_calls() -> dict[int, object]:
+    """Compiled functions that read one number of each of their 1 or 70 arrays."""
+    from numba import njit
+
+    functions = {}
+    for count in (1, 70):
+        names = [f"a{i}" for i in range(count)]
+        total = " + ".join(f"{name}[0]" for name in names)
+        source = f"def read({', '.join(names)}):\n    return {total}\n"
+        scope: dict = {}
+        exec(source, scope)  # a benchmark's throw-away function, never cached
+        functions[count] = njit(scope["read"])
+    return functions
+
+
+def _numba_after_sleep(sleep_s: float, count: int, functions: dict, samples: int = 30) -> float:
+    arrays = [np.zeros(9) for _ in range(count)]
+    functions[count](*arrays)  # compiled before the timing
+    times = []
+    for _ in range(samples):
+        if sleep_s:
+            time.sleep(sleep_s)
+        began = time.perf_counter()
+        functions[count](*arrays)
+        times.append(time.perf_counter() - began)
+    return statistics.median(times)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="simulated seconds")
@@ -174,10 +259,23 @@ def main() -> int:
         f"({1e3 * bursts['cpu'] * 10:.1f} ms a second of flight); a datagram by its place in the "
         f"burst, median us: {places}"
     )
+    parts = asyncio.run(_parts_in_bursts(frames))
+    print("the same, by part, wall time a burst (us): " + ", ".join(
+        f"{label} {1e6 * spent:.0f}" for label, spent in parts.items()
+    ))  # fmt: skip
     print(f"Python calls per step: {asyncio.run(_calls_per_step(frames)):.1f}")
+    functions = _numba_calls()
     for sleep_s in (0.0, 0.001, 0.01, 0.1):
         median_us = 1e6 * _after_sleep(sleep_s)
-        print(f"plain Python piece after a {sleep_s * 1e3:g} ms sleep: {median_us:.1f} us")
+        calls = ", ".join(
+            f"with {count} array{'s' * (count > 1)} "
+            f"{1e6 * _numba_after_sleep(sleep_s, count, functions):.1f} us"
+            for count in functions
+        )
+        print(
+            f"after a {sleep_s * 1e3:g} ms sleep: plain Python piece {median_us:.1f} us; "
+            f"numba call {calls}"
+        )
     return 0
 
 
