@@ -18,6 +18,12 @@ CPU time); the simulator runs as a separate ``sim-bridge`` process at real time.
 - ``bare_receiver_cpu_percent_after_warmup``: the peer, run right after in the same process:
   the same simulator stream into an asyncio loop that only drains the socket. The floor under
   any asyncio service's figure on this machine.
+- ``few_calls_floor_cpu_percent_after_warmup``: the second peer, run after it: the bare
+  receiver plus what a live path made of a few compiled calls a burst could not do without:
+  one compiled pass over the burst's frames (framing and every frame's CRC, the fast log
+  path's kernels), the supervisor's step once a step (``Supervisor.step`` on a nominal sample:
+  its compiled steady step), FDI_STATUS encoded and sent at 2 Hz. No ingest, no alerts: a
+  floor under any rewrite of the ingest that keeps the supervisor's shell.
 
 Kernel queueing before the callback is not included. A benchmark, not a test: it prints figures.
 """
@@ -26,6 +32,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import socket
 import sys
 import time
@@ -35,6 +42,13 @@ from typing import Any
 import numpy as np
 
 from fdi_service.config import load_config
+from fdi_service.ingest.tlog_scan import OK, frame_info, frame_status
+
+# isort: off
+import fdi_service.estimation.kernels  # noqa: F401 -- sets numba's cache dir before numba loads
+from numba import njit
+
+# isort: on
 
 WARMUP_S = 10.0  # seconds of a live run left out of the after-warm-up CPU figure
 
@@ -77,12 +91,14 @@ async def _run(duration_s: float, scenario: str, speed: float, seed: int) -> dic
     summary = await task
     wall = cpu["wall_s"]
     floor = await _bare_receiver(duration_s, scenario, speed, seed)
+    few_calls = await _few_calls_floor(duration_s, scenario, speed, seed)
     return {
         "scenario": scenario,
         "sim_duration_s": duration_s,
         "speed": speed,
         **cpu,
         "bare_receiver_cpu_percent_after_warmup": floor["cpu_percent_after_warmup"],
+        "few_calls_floor_cpu_percent_after_warmup": few_calls["cpu_percent_after_warmup"],
         "frames": summary["codec"]["frames"],
         "frames_per_s": round(summary["codec"]["frames"] / wall, 1),
         "steps": summary["monitor"]["steps"],
@@ -146,6 +162,71 @@ async def _bare_receiver(duration_s: float, scenario: str, speed: float, seed: i
                 sock.recvfrom(65536)
 
     loop.add_reader(sock.fileno(), drain)
+    try:
+        return await _fly(sock.getsockname()[1], duration_s, scenario, speed, seed)
+    finally:
+        loop.remove_reader(sock.fileno())
+        sock.close()
+
+
+@njit(cache=True)
+def _good_frames(buf: np.ndarray, crc_extra: np.ndarray) -> int:
+    """Frames of ``buf`` (whole frames back to back, as the simulator's datagrams) whose CRC
+    checks out: the framing and CRC work of a compiled ingest, in one call a burst."""
+    pos, good, n = 0, 0, buf.shape[0]
+    while pos < n:
+        length, _ = frame_info(buf, pos, n)
+        if length < 0 or pos + length > n:
+            break
+        good += frame_status(buf, pos, pos + length, crc_extra) == OK
+        pos += length
+    return good
+
+
+async def _few_calls_floor(duration_s: float, scenario: str, speed: float, seed: int) -> dict:
+    """The second peer (see the module's docstring), on the simulator's stream."""
+    from fdi_service.estimation import Supervisor, SupervisorConfig
+    from fdi_service.ingest.layouts import crc_extra_table, dialect_layouts
+    from fdi_service.mavlink import dialect
+    from fdi_service.mavlink.codec import Codec
+    from fdi_service.model.airframe import load_airframe
+
+    module = dialect.load()
+    crc_extra = crc_extra_table(dialect_layouts(module))
+    model = load_airframe("zagi").linear_model()
+    supervisor = Supervisor(model, SupervisorConfig.from_config(load_config()["supervisor"]))
+    noise = np.sqrt(np.diag(model.R))
+    rng = np.random.default_rng(seed)
+    control = np.zeros(model.n_inputs)
+    codec = Codec(module, 1, 191)
+    status = module.MAVLink_fdi_status_message(
+        0, 0, 0, 0, 0, 0, b"", *[float("nan")] * 7, [1.0] * 9, [1.0] * 9, 0, 0
+    )
+    loop = asyncio.get_running_loop()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    last = {"step": -math.inf, "status": -math.inf}
+    _good_frames(np.frombuffer(codec.encode(status), np.uint8), crc_extra)  # compiled first
+
+    def burst() -> None:
+        data, peer = [], None
+        with contextlib.suppress(BlockingIOError, InterruptedError):
+            while True:
+                datagram, peer = sock.recvfrom(65536)
+                data.append(datagram)
+        if not data:
+            return
+        _good_frames(np.frombuffer(b"".join(data), np.uint8), crc_extra)
+        now = time.monotonic()
+        if now - last["step"] >= 0.8 * model.dt:
+            last["step"] = now
+            supervisor.step(rng.standard_normal(noise.size) * noise, control)
+        if now - last["status"] >= 0.5 and peer is not None:
+            last["status"] = now
+            sock.sendto(codec.encode(status), peer)
+
+    loop.add_reader(sock.fileno(), burst)
     try:
         return await _fly(sock.getsockname()[1], duration_s, scenario, speed, seed)
     finally:
