@@ -3,7 +3,8 @@
 the general step's measurement update when the supervisor is compiled.
 
 The arrays a kernel takes are looked up once and kept (``KernelArguments``): the next steady
-step hands the same tuple again (looking up some 70 arrays cost about 1 us a call). Some
+step hands the same tuple again (looking up some 70 arrays cost about 1 us a call), in one
+numba struct (``held_arguments``: one argument to unbox instead of 70). Some
 numpy paths replace arrays rather than write into them (``reset``, the quiet step, the inputs'
 record), and a stale reference would step a copy, so ``reset`` and the general step forget the
 tuples. The work numpy does for the runs a kernel flags (alarm, decision, clearing) writes in
@@ -19,13 +20,13 @@ import numpy as np
 
 from fdi_service.estimation.bank_kernels import isolating_step
 from fdi_service.estimation.detection import WindowedSum
+from fdi_service.estimation.held_arguments import Held, held, held_steady_step
 from fdi_service.estimation.isolation import HypothesisBank
 from fdi_service.estimation.kalman import Update
 from fdi_service.estimation.step_kernels import (
     adaptive_runs,
     masked_updates,
     ready_runs,
-    steady_step,
 )
 from fdi_service.estimation.transitions import AKF, CLASSES, MODES, RKF
 from fdi_service.estimation.types import StepResult
@@ -100,14 +101,16 @@ def screen_arguments(s: BatchSupervisor) -> tuple:
 @dataclass
 class KernelArguments:
     """The state and constants each kernel takes, after its per-step arguments, once looked
-    up (``steady_arguments``, ``isolating_arguments``); None until needed or after ``forget``."""
+    up (``steady_arguments``, ``isolating_arguments``); None until needed or after ``forget``.
+    ``held``: the steady tuple in one numba struct, the one argument of its call."""
 
     steady: tuple | None = None
     isolating: tuple | None = None
+    held: Held | None = None
 
     def forget(self) -> None:
         """A numpy path may have replaced arrays: look them up again at the next call."""
-        self.steady = self.isolating = None
+        self.steady = self.isolating = self.held = None
 
 
 def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
@@ -157,10 +160,11 @@ def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
     """One call of the fused kernel: over every run, checked first (-1 when one of them is not
     in the steady case, nothing done), or over ``runs`` known to be."""
     arguments = s.kernel_arguments
-    if arguments.steady is None:
+    if arguments.held is None:
         arguments.steady = steady_arguments(s, c)
+        arguments.held = held(arguments.steady)
     chosen = s.everyone if runs is None else runs
-    return steady_step(chosen, runs is None, z, u, *arguments.steady)
+    return held_steady_step(chosen, runs is None, z, u, arguments.held)
 
 
 def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:

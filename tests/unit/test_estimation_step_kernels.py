@@ -221,6 +221,13 @@ def assert_arguments_current(supervisor: BatchSupervisor) -> None:
         if cached is not None:
             fresh = lookup(supervisor, constants)
             assert all(a is b for a, b in zip(cached, fresh, strict=True))
+    if kept.held is not None:  # the struct the steady kernel is called with holds that tuple
+        for held, value in zip(kept.held.arguments, kept.steady, strict=True):
+            if isinstance(value, np.ndarray):
+                assert held.shape == value.shape
+                assert value.size == 0 or np.shares_memory(held, value)
+            else:
+                assert held == value
 
 
 def outcome(result) -> tuple:

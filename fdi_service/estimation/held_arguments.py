@@ -1,0 +1,60 @@
+"""The steady kernel's 70 arguments kept in one numba struct, handed over as one.
+
+numba unboxes every argument of every call, and after the 0.1 s a live service sleeps between
+the simulator's bursts each of them is a cache miss: the steady kernel's call cost 184 us with
+70 arrays and 143 us with this struct (in the service fed burst by burst after real sleeps,
+``benchmarks/live_loop.py``), 8 against 1.5 us warm. The struct holds the tuple
+``compiled_step.steady_arguments`` built (the same arrays, not copies), so it goes stale when
+that tuple does: ``KernelArguments`` keeps both and forgets both.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fdi_service.estimation.kernels import kernel  # sets NUMBA_CACHE_DIR before numba loads
+
+# isort: off
+from numba.core import types
+from numba.experimental import structref
+
+# isort: on
+from fdi_service.estimation.step_kernels import steady_step
+
+
+@structref.register
+class HeldType(types.StructRef):
+    """numba's type of :class:`Held`: one field, the tuple of the kernel's arguments."""
+
+    def preprocess_fields(self, fields: Any) -> tuple:
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class Held(structref.StructRefProxy):
+    """``Held(arguments)``: the tuple, boxed once for every later call (made by :func:`held`)."""
+
+    @property
+    def arguments(self) -> tuple:
+        """The tuple back in Python (for the tests: its arrays are the supervisor's)."""
+        return _arguments(self)
+
+
+structref.define_proxy(Held, HeldType, ["arguments"])
+
+
+@kernel()
+def held(arguments):
+    """``Held(arguments)``, compiled and cached: the constructor numba makes for the proxy is
+    compiled anew in every process (a second at each start for a tuple of 70)."""
+    return Held(arguments)
+
+
+@kernel()
+def _arguments(held):
+    return held.arguments
+
+
+@kernel()
+def held_steady_step(runs, check, z, u, held):
+    """``step_kernels.steady_step(runs, check, z, u, *arguments)``, the arguments from ``held``."""
+    return steady_step(runs, check, z, u, *held.arguments)
