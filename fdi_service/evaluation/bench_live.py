@@ -36,6 +36,7 @@ import math
 import socket
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -151,17 +152,29 @@ async def _bare_receiver(duration_s: float, scenario: str, speed: float, seed: i
     """The peer: the same simulator stream into an asyncio loop that only drains the socket
     (no decoding, no monitor). What any asyncio service pays to receive these datagrams on
     this machine, measured in the same run."""
-    loop = asyncio.get_running_loop()
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    sock.setblocking(False)
 
-    def drain() -> None:
+    def drain(sock: socket.socket) -> None:
         with contextlib.suppress(BlockingIOError, InterruptedError):
             while True:
                 sock.recvfrom(65536)
 
-    loop.add_reader(sock.fileno(), drain)
+    return await _peer(drain, duration_s, scenario, speed, seed)
+
+
+async def _peer(
+    readable: Callable[[socket.socket], None],
+    duration_s: float,
+    scenario: str,
+    speed: float,
+    seed: int,
+) -> dict:
+    """The simulator's stream into a socket of this loop, ``readable(sock)`` at each wake-up:
+    this process's CPU over the flight (``_fly``)."""
+    loop = asyncio.get_running_loop()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    loop.add_reader(sock.fileno(), readable, sock)
     try:
         return await _fly(sock.getsockname()[1], duration_s, scenario, speed, seed)
     finally:
@@ -202,14 +215,10 @@ async def _few_calls_floor(duration_s: float, scenario: str, speed: float, seed:
     status = module.MAVLink_fdi_status_message(
         0, 0, 0, 0, 0, 0, b"", *[float("nan")] * 7, [1.0] * 9, [1.0] * 9, 0, 0
     )
-    loop = asyncio.get_running_loop()
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    sock.setblocking(False)
     last = {"step": -math.inf, "status": -math.inf}
     _good_frames(np.frombuffer(codec.encode(status), np.uint8), crc_extra)  # compiled first
 
-    def burst() -> None:
+    def burst(sock: socket.socket) -> None:
         data, peer = [], None
         with contextlib.suppress(BlockingIOError, InterruptedError):
             while True:
@@ -226,12 +235,7 @@ async def _few_calls_floor(duration_s: float, scenario: str, speed: float, seed:
             last["status"] = now
             sock.sendto(codec.encode(status), peer)
 
-    loop.add_reader(sock.fileno(), burst)
-    try:
-        return await _fly(sock.getsockname()[1], duration_s, scenario, speed, seed)
-    finally:
-        loop.remove_reader(sock.fileno())
-        sock.close()
+    return await _peer(burst, duration_s, scenario, speed, seed)
 
 
 def bench_live(
