@@ -1,9 +1,9 @@
 """The steady kernel's 70 arguments kept in one numba struct, handed over as one.
 
 numba unboxes every argument of every call, and after the 0.1 s a live service sleeps between
-the simulator's bursts each of them is a cache miss: the steady kernel's call cost 184 us with
-70 arrays and 143 us with this struct (in the service fed burst by burst after real sleeps,
-``benchmarks/live_loop.py``), 8 against 1.5 us warm. The struct holds the tuple
+the simulator's bursts each of them is a cache miss: the steady kernel's call cost 164 to 183 us
+with 70 arrays and 111 to 128 us with this struct (the service fed burst by burst after real
+sleeps, as ``benchmarks/live_loop.py`` does), 8 against 1.5 us warm. The struct holds the tuple
 ``compiled_step.steady_arguments`` built (the same arrays, not copies), so it goes stale when
 that tuple does: ``KernelArguments`` keeps both and forgets both.
 """
