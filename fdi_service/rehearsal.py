@@ -15,6 +15,7 @@ supervisor is not touched. Sans-I/O.
 
 from __future__ import annotations
 
+import itertools
 import types
 from typing import Any
 
@@ -32,15 +33,19 @@ class RehearsalError(RuntimeError):
     """The rehearsed fault raised: the monitor would fail the same way at a real one."""
 
 
-def _phases(config: Any) -> tuple[int, int, int, int]:
-    """Steps of the nominal start (past the detector's hold-off), the fault (detected and
-    isolated), its clearing (the clearing window) and a dropout (left out, then back)."""
-    return (
+def _phases(config: Any) -> list[tuple[str, int]]:
+    """The phases in order, each with the step it ends before: the nominal start (past the
+    detector's hold-off), the fault (detected and isolated), its clearing (the clearing
+    window), a dropout (the channel left out) and the channel back for as long."""
+    lengths = (
         MARGIN * (config.startup_holdoff_steps + 10),
         MARGIN * (config.isolation_steps + 10),
         MARGIN * config.clear_window,
         MARGIN * config.dropout_steps,
+        MARGIN * config.dropout_steps,
     )
+    names = ("nominal", "bias", "clearing", "dropout", "restored")
+    return list(zip(names, itertools.accumulate(lengths), strict=True))
 
 
 def rehearse(
@@ -58,15 +63,13 @@ def rehearse(
     rng = np.random.default_rng(SEED)
     control = np.zeros(model.n_inputs)
     events: list[Any] = []
-    nominal, fault, clear, dropout = _phases(supervisor_config)
-    fault_end = nominal + fault
-    dropout_start = fault_end + clear
-    phases = ((nominal, "nominal"), (fault_end, "bias"), (dropout_start, "clearing"))
-    for j in range(dropout_start + 2 * dropout):
+    phases = _phases(supervisor_config)
+    for j in range(phases[-1][1]):
+        phase = next(name for name, end in phases if j < end)
         measurement = rng.normal(0.0, noise_std)
-        if nominal <= j < fault_end:
+        if phase == "bias":
             measurement[channel] += BIAS_STD * noise_std[channel]
-        elif dropout_start <= j < dropout_start + dropout:
+        elif phase == "dropout":
             measurement[channel] = np.nan
         try:
             result = supervisor.step(measurement, control)
@@ -75,7 +78,6 @@ def rehearse(
             for msg in alerts.on_step(result, now) + alerts.tick(now):
                 codec.encode(msg)  # built and framed as for sending, then dropped
         except Exception as exc:
-            phase = next((name for end, name in phases if j < end), "dropout")
             raise RehearsalError(
                 f"the start-up rehearsal of a fault failed at its step {j} ({phase} phase, "
                 f"channel {model.measurement_names[channel]}): {type(exc).__name__}: {exc}"

@@ -74,7 +74,8 @@ def test_a_rehearsal_that_fails_stops_the_daemon_with_a_message_not_a_traceback(
     from fdi_service.rehearsal import _phases
 
     step = Supervisor.step
-    bias_starts = _phases(SupervisorConfig.from_config(load_config()["supervisor"]))[0]
+    phases = dict(_phases(SupervisorConfig.from_config(load_config()["supervisor"])))
+    bias_starts = phases["nominal"]  # the step the nominal start ends before
     calls = []
 
     def step_that_fails_on_a_bias(self, measurement, control):
