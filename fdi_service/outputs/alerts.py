@@ -212,9 +212,14 @@ class AlertPolicy:
             config.statustext_burst, config.statustext_per_minute, config.repeat_interval_s
         )
         self.latest: StepResult | None = None
-        self._next_status = start_time
-        self._next_named = start_time
-        self._next_heartbeat = start_time
+        # the periodic messages, when each is next due, and which are on with and without a
+        # step to report (a rate of 0 is off): what _periodic sends and next_due looks at
+        self._due = dict.fromkeys(("heartbeat", "status", "named"), start_time)
+        rates = (("status", config.status_rate_hz), ("named", config.named_value_rate_hz))
+        self._periodic_before_steps = (("heartbeat", config.heartbeat_rate_hz),)
+        self._periodic_with_steps = self._periodic_before_steps + tuple(
+            (kind, rate) for kind, rate in rates if rate > 0
+        )
         self._confidence: float | None = None  # of the current isolation, for FDI_STATUS
         self.sent_alerts: list[Alert] = []  # every alert text sent, in order (for stats)
         self.counts = {name: 0 for name in OUTBOUND_TYPES}
@@ -227,7 +232,7 @@ class AlertPolicy:
         or a data "gap"). A change of supervisor state sends FDI_STATUS at once, off its grid.
         """
         if self.latest is None or result.mode != self.latest.mode:
-            self._next_status = min(self._next_status, now)
+            self._due["status"] = min(self._due["status"], now)
         self.latest = result
         for event in result.events:
             if event.type == "isolated":
@@ -259,13 +264,7 @@ class AlertPolicy:
         go when a token is back), else the next periodic message."""
         if self.limiter.held:
             return now
-        due = self._next_heartbeat
-        if self.latest is not None:
-            if self.config.status_rate_hz > 0:
-                due = min(due, self._next_status)
-            if self.config.named_value_rate_hz > 0:
-                due = min(due, self._next_named)
-        return due
+        return min(self._due[kind] for kind, _ in self._periodic_on())
 
     def stats(self) -> dict[str, Any]:
         return {
@@ -336,23 +335,23 @@ class AlertPolicy:
 
     def _periodic(self, now: float) -> list[Any]:
         out = []
-        if now >= self._next_heartbeat:
-            out += self._count([self.heartbeat()])
-            self._next_heartbeat = _advance(
-                self._next_heartbeat, now, self.config.heartbeat_rate_hz
-            )
-        result = self.latest
-        if result is None:
-            return out
-        rate = self.config.status_rate_hz
-        if rate > 0 and now >= self._next_status:
-            out += self._count([self.fdi_status(result, now)])
-            self._next_status = _advance(self._next_status, now, rate)
-        rate = self.config.named_value_rate_hz
-        if rate > 0 and now >= self._next_named:
-            out += self._count(self.named_values(result, now))
-            self._next_named = _advance(self._next_named, now, rate)
+        for kind, rate in self._periodic_on():
+            if now >= self._due[kind]:
+                out += self._count(self._periodic_message(kind, now))
+                self._due[kind] = _advance(self._due[kind], now, rate)
         return out
+
+    def _periodic_on(self) -> tuple[tuple[str, float], ...]:
+        """The periodic messages on, with their rates: the heartbeat; once there is a step to
+        report, FDI_STATUS and the named values too (unless their rate is 0)."""
+        return self._periodic_before_steps if self.latest is None else self._periodic_with_steps
+
+    def _periodic_message(self, kind: str, now: float) -> list[Any]:
+        if kind == "heartbeat":
+            return [self.heartbeat()]
+        if kind == "status":
+            return [self.fdi_status(self.latest, now)]
+        return self.named_values(self.latest, now)
 
     def _count(self, msgs: list[Any]) -> list[Any]:
         for msg in msgs:
