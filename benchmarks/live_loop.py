@@ -32,6 +32,8 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -90,9 +92,14 @@ def _bursts(frames: list[tuple[float, bytes]]) -> list[list[tuple[float, bytes]]
     return [grouped[k] for k in sorted(grouped)]
 
 
-async def _feed_bursts(frames: list[tuple[float, bytes]], skip_s: float = 5.0) -> dict:
+async def _feed_bursts(
+    frames: list[tuple[float, bytes]],
+    skip_s: float = 5.0,
+    after_burst: Callable[[bool], None] | None = None,
+) -> dict:
     """Each burst after a 0.1 s sleep, as live: CPU per burst, and the median wall time of a
-    datagram by its place in the burst (the first one's frame closes the step before)."""
+    datagram by its place in the burst (the one that completes the step runs the supervisor).
+    ``after_burst(counted)``: called after each, counted once its data are ``skip_s`` in."""
     service, now = await _service()
     start = frames[0][0]
     cpu, by_place = [], {}
@@ -107,9 +114,12 @@ async def _feed_bursts(frames: list[tuple[float, bytes]], skip_s: float = 5.0) -
                 by_place.setdefault(place, []).append(time.perf_counter() - began)
         if now[0] >= skip_s:
             cpu.append(time.thread_time() - began_cpu)
+        if after_burst is not None:
+            after_burst(now[0] >= skip_s)
     await service.source.close()
     return {
         "cpu": statistics.mean(cpu),
+        "bursts": len(cpu),
         "places": [statistics.median(by_place[p]) for p in sorted(by_place)],
     }
 
@@ -125,9 +135,10 @@ _PARTS = (
 )
 
 
-async def _parts_in_bursts(frames: list[tuple[float, bytes]], skip_s: float = 5.0) -> dict:
-    """The bursts after their 0.1 s sleeps again, each part of the path timed: the mean wall
-    time a burst of each (the kernel's call is a part of the supervisor's step)."""
+async def _parts_in_bursts(frames: list[tuple[float, bytes]]) -> dict:
+    """The bursts after their 0.1 s sleeps again (``_feed_bursts``), each part of the path
+    timed: the mean wall time a burst of each (the kernel's call is a part of the
+    supervisor's step)."""
     spent = dict.fromkeys([label for label, _, _ in _PARTS], 0.0)
     originals = [(owner, name, getattr(owner, name)) for _, owner, name in _PARTS]
 
@@ -141,25 +152,18 @@ async def _parts_in_bursts(frames: list[tuple[float, bytes]], skip_s: float = 5.
 
         return call
 
+    def forget_uncounted(counted: bool) -> None:
+        if not counted:
+            spent.update(dict.fromkeys(spent, 0.0))
+
     for (label, owner, name), (_, _, function) in zip(_PARTS, originals, strict=True):
         setattr(owner, name, timed(label, function))
     try:
-        service, now = await _service()
-        start, counted = frames[0][0], 0
-        for burst in _bursts(frames):
-            time.sleep(0.1)
-            if burst[0][0] - start < skip_s:
-                spent.update(dict.fromkeys(spent, 0.0))
-            else:
-                counted += 1
-            for stamp, data in burst:
-                now[0] = stamp - start
-                service._from_autopilot(data)
-        await service.source.close()
+        bursts = await _feed_bursts(frames, after_burst=forget_uncounted)
     finally:
         for owner, name, function in originals:
             setattr(owner, name, function)
-    return {label: total / max(1, counted) for label, total in spent.items()}
+    return {label: total / max(1, bursts["bursts"]) for label, total in spent.items()}
 
 
 async def _calls_per_step(frames: list[tuple[float, bytes]], skip_s: float = 10.0) -> float:
@@ -194,13 +198,14 @@ def _piece() -> int:
     return total + len(kept)
 
 
-def _after_sleep(sleep_s: float, samples: int = 30) -> float:
+def _after_sleep(sleep_s: float, call: Callable[[], object], samples: int = 30) -> float:
+    """The median wall time of ``call()`` after a sleep of ``sleep_s`` (0: in a loop)."""
     times = []
     for _ in range(samples):
         if sleep_s:
             time.sleep(sleep_s)
         began = time.perf_counter()
-        _piece()
+        call()
         times.append(time.perf_counter() - began)
     return statistics.median(times)
 
@@ -218,19 +223,6 @@ def _numba_calls() -> dict[int, object]:
         exec(source, scope)  # a benchmark's throw-away function, never cached
         functions[count] = njit(scope["read"])
     return functions
-
-
-def _numba_after_sleep(sleep_s: float, count: int, functions: dict, samples: int = 30) -> float:
-    arrays = [np.zeros(9) for _ in range(count)]
-    functions[count](*arrays)  # compiled before the timing
-    times = []
-    for _ in range(samples):
-        if sleep_s:
-            time.sleep(sleep_s)
-        began = time.perf_counter()
-        functions[count](*arrays)
-        times.append(time.perf_counter() - began)
-    return statistics.median(times)
 
 
 def main() -> int:
@@ -265,12 +257,15 @@ def main() -> int:
     ))  # fmt: skip
     print(f"Python calls per step: {asyncio.run(_calls_per_step(frames)):.1f}")
     functions = _numba_calls()
+    arrays = {count: [np.zeros(9) for _ in range(count)] for count in functions}
+    for count, function in functions.items():
+        function(*arrays[count])  # compiled before the timing
     for sleep_s in (0.0, 0.001, 0.01, 0.1):
-        median_us = 1e6 * _after_sleep(sleep_s)
+        median_us = 1e6 * _after_sleep(sleep_s, _piece)
         calls = ", ".join(
             f"with {count} array{'s' * (count > 1)} "
-            f"{1e6 * _numba_after_sleep(sleep_s, count, functions):.1f} us"
-            for count in functions
+            f"{1e6 * _after_sleep(sleep_s, partial(function, *arrays[count])):.1f} us"
+            for count, function in functions.items()
         )
         print(
             f"after a {sleep_s * 1e3:g} ms sleep: plain Python piece {median_us:.1f} us; "
