@@ -4,7 +4,7 @@ the general step's measurement update when the supervisor is compiled.
 
 The arrays a kernel takes are looked up once and kept (``KernelArguments``): the next steady
 step hands the same tuple again (looking up some 70 arrays cost about 1 us a call), in one
-numba struct (``held_arguments``: one argument to unbox instead of 70). Some
+numba struct (``held_arguments``: one argument to unbox instead of 70; ``Kept``). Some
 numpy paths replace arrays rather than write into them (``reset``, the quiet step, the inputs'
 record), and a stale reference would step a copy, so ``reset`` and the general step forget the
 tuples. The work numpy does for the runs a kernel flags (alarm, decision, clearing) writes in
@@ -18,9 +18,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from fdi_service.estimation.bank_kernels import isolating_step
 from fdi_service.estimation.detection import WindowedSum
-from fdi_service.estimation.held_arguments import Held, held, held_steady_step
+from fdi_service.estimation.held_arguments import (
+    Held,
+    held,
+    held_isolating_step,
+    held_steady_step,
+)
 from fdi_service.estimation.isolation import HypothesisBank
 from fdi_service.estimation.kalman import Update
 from fdi_service.estimation.step_kernels import (
@@ -98,19 +102,30 @@ def screen_arguments(s: BatchSupervisor) -> tuple:
     )  # fmt: skip
 
 
+@dataclass(frozen=True)
+class Kept:
+    """A kernel's arguments after its per-step ones, once looked up: the tuple, and the
+    struct holding it that the kernel is called with (``held_arguments``)."""
+
+    arguments: tuple
+    held: Held
+
+    @classmethod
+    def of(cls, arguments: tuple) -> Kept:
+        return cls(arguments, held(arguments))
+
+
 @dataclass
 class KernelArguments:
-    """The state and constants each kernel takes, after its per-step arguments, once looked
-    up (``steady_arguments``, ``isolating_arguments``); None until needed or after ``forget``.
-    ``held``: the steady tuple in one numba struct, the one argument of its call."""
+    """What each kernel keeps (``steady_arguments``, ``isolating_arguments``); None until
+    needed or after ``forget``."""
 
-    steady: tuple | None = None
-    isolating: tuple | None = None
-    held: Held | None = None
+    steady: Kept | None = None
+    isolating: Kept | None = None
 
     def forget(self) -> None:
         """A numpy path may have replaced arrays: look them up again at the next call."""
-        self.steady = self.isolating = self.held = None
+        self.steady = self.isolating = None
 
 
 def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
@@ -159,23 +174,21 @@ def isolating_arguments(s: BatchSupervisor, c: Constants) -> tuple:
 def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
     """One call of the fused kernel: over every run, checked first (-1 when one of them is not
     in the steady case, nothing done), or over ``runs`` known to be."""
-    arguments = s.kernel_arguments
-    if arguments.held is None:
-        arguments.steady = steady_arguments(s, c)
-        arguments.held = held(arguments.steady)
+    kept = s.kernel_arguments
+    if kept.steady is None:
+        kept.steady = Kept.of(steady_arguments(s, c))
     chosen = s.everyone if runs is None else runs
-    return held_steady_step(chosen, runs is None, z, u, arguments.held)
+    return held_steady_step(chosen, runs is None, z, u, kept.steady.held)
 
 
 def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:
     """The isolating ``runs`` of a steady step (``bank_kernels.isolating_step``)."""
-    arguments = s.kernel_arguments
-    if arguments.isolating is None:
-        arguments.isolating = isolating_arguments(s, c)
+    kept = s.kernel_arguments
+    if kept.isolating is None:
+        kept.isolating = Kept.of(isolating_arguments(s, c))
     cfg = s.config
-    isolating_step(
-        j, cfg.isolation_steps, cfg.isolation != "paper", runs, z, u, *arguments.isolating
-    )
+    use_bank = cfg.isolation != "paper"
+    held_isolating_step(j, cfg.isolation_steps, use_bank, runs, z, u, kept.isolating.held)
 
 
 def run_adaptive(s: BatchSupervisor, c: Constants, runs: np.ndarray, z, u) -> None:

@@ -1,11 +1,12 @@
-"""The steady kernel's 70 arguments kept in one numba struct, handed over as one.
+"""The step kernels' 70-odd arguments kept in one numba struct, handed over as one.
 
 numba unboxes every argument of every call, and after the 0.1 s a live service sleeps between
 the simulator's bursts each of them is a cache miss: the steady kernel's call cost 164 to 183 us
 with 70 arrays and 111 to 128 us with this struct (the service fed burst by burst after real
-sleeps, as ``benchmarks/live_loop.py`` does), 8 against 1.5 us warm. The struct holds the tuple
-``compiled_step.steady_arguments`` built (the same arrays, not copies), so it goes stale when
-that tuple does: ``KernelArguments`` keeps both and forgets both.
+sleeps, as ``benchmarks/live_loop.py`` does), 8 against 1.5 us warm. The isolating kernel takes
+74 and runs some 20 steps a fault, the same way. A struct holds the tuple
+``compiled_step.steady_arguments`` (or ``isolating_arguments``) built, the same arrays, not
+copies, so it goes stale when that tuple does: ``compiled_step.Kept`` holds both.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from numba.core import types
 from numba.experimental import structref
 
 # isort: on
+from fdi_service.estimation.bank_kernels import isolating_step
 from fdi_service.estimation.step_kernels import steady_step
 
 
@@ -45,7 +47,8 @@ structref.define_proxy(Held, HeldType, ["arguments"])
 @kernel()
 def held(arguments):
     """``Held(arguments)``, compiled and cached: the constructor numba makes for the proxy is
-    compiled anew in every process (a second at each start for a tuple of 70)."""
+    compiled anew in every process (a second at each start for a tuple of 70). One compiled
+    version for each kernel's tuple."""
     return Held(arguments)
 
 
@@ -58,3 +61,10 @@ def _arguments(held):
 def held_steady_step(runs, check, z, u, held):
     """``step_kernels.steady_step(runs, check, z, u, *arguments)``, the arguments from ``held``."""
     return steady_step(runs, check, z, u, *held.arguments)
+
+
+@kernel()
+def held_isolating_step(j, m, use_bank, runs, z, u, held):
+    """``bank_kernels.isolating_step(j, m, use_bank, runs, z, u, *arguments)``, the arguments
+    from ``held``."""
+    isolating_step(j, m, use_bank, runs, z, u, *held.arguments)

@@ -218,11 +218,12 @@ def assert_arguments_current(supervisor: BatchSupervisor) -> None:
     ones a numpy path has since replaced."""
     kept, constants = supervisor.kernel_arguments, supervisor.constants
     for cached, lookup in ((kept.steady, steady_arguments), (kept.isolating, isolating_arguments)):
-        if cached is not None:
-            fresh = lookup(supervisor, constants)
-            assert all(a is b for a, b in zip(cached, fresh, strict=True))
-    if kept.held is not None:  # the struct the steady kernel is called with holds that tuple
-        for held, value in zip(kept.held.arguments, kept.steady, strict=True):
+        if cached is None:
+            continue
+        fresh = lookup(supervisor, constants)
+        assert all(a is b for a, b in zip(cached.arguments, fresh, strict=True))
+        # the struct the kernel is called with holds that tuple
+        for held, value in zip(cached.held.arguments, cached.arguments, strict=True):
             if isinstance(value, np.ndarray):
                 assert held.shape == value.shape
                 assert value.size == 0 or np.shares_memory(held, value)
