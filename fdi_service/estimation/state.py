@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fdi_service.estimation.adaptation import InnovationWindow
+from fdi_service.estimation.bank_kernels import leave_schedule
 from fdi_service.estimation.isolation import BankState
 from fdi_service.estimation.kalman import predict_covariance, steady_state_covariance
 from fdi_service.estimation.transitions import NO_CLASS
@@ -141,13 +142,11 @@ class Isolation:
 
     def leave_schedule(self, runs: np.ndarray, schedule: BankSchedule) -> None:
         """The numpy bank steps ``runs`` next: those on the schedule take its P for the
-        hypotheses it carries (``bank_kernels.leave_schedule``) and go on without it."""
-        on = runs[self.schedule_step[runs] >= 0]
-        if on.size:
-            shared = schedule.shared
-            steps = self.schedule_step[on]
-            self.bank.P[on[:, None], shared[None, :]] = schedule.P[steps[:, None], shared[None, :]]
-            self.schedule_step[on] = -1
+        hypotheses it carries and go on without it, as a compiled bank does at the schedule's
+        end (``bank_kernels.leave_schedule``)."""
+        for run in runs[self.schedule_step[runs] >= 0]:
+            leave_schedule(self.bank.P[run], schedule.P[self.schedule_step[run]], schedule.actuator)
+            self.schedule_step[run] = -1
 
 
 @dataclass(frozen=True)
@@ -166,7 +165,7 @@ class BankSchedule:
     gain: np.ndarray  # (L, K, n+2, N) of step k
     whitening: np.ndarray  # (L, K, N, N) P_Delta^-1 of step k
     built: np.ndarray  # (1,) steps computed so far; -1 before P(0) is set, -2 off
-    shared: np.ndarray  # hypotheses it carries (indices)
+    actuator: np.ndarray  # (K,) each hypothesis' input, -1 for those it carries
 
     @classmethod
     def empty(
@@ -179,7 +178,7 @@ class BankSchedule:
             gain=np.zeros((steps, K, size, N)),
             whitening=np.zeros((steps, K, N, N)),
             built=np.full(1, -1 if on else -2, dtype=np.int64),
-            shared=np.flatnonzero(actuator < 0),
+            actuator=actuator,
         )
 
     def arguments(self) -> tuple[np.ndarray, ...]:

@@ -694,6 +694,7 @@ class BatchSupervisor:
         self.verdict.fault_class[runs] = np.where(actuator, ACTUATOR, SENSOR)
         self.verdict.channel[runs] = channel
         self.verdict.fault_steps[runs] = 0
+        self.iso.schedule_step[runs] = -1  # their banks are done: off the schedule
         self.clearing.reset(runs)
         for run, conf in zip(runs, confidence, strict=True):
             detail = f"using {MODES[self.mode[run]].filter.upper()}"
