@@ -46,6 +46,7 @@ from fdi_service.ingest.fields import (
     QUANTITIES,
     Source,
     boot_stamp_s,
+    instance_field,
     servo_field,
     servo_value_of,
 )
@@ -58,7 +59,6 @@ from fdi_service.model.observables import (
 )
 
 _UINT32_US_WRAP_S = 2**32 * 1e-6  # SERVO_OUTPUT_RAW.time_usec is uint32 and wraps after 71.6 min
-_INSTANCE_FIELDS = ("I", "id")  # DataFlash instance / RAW_IMU id: part of a stream's identity
 _EARLY_MEMORY = 16  # steps closed early that a sample arriving after its step is checked against
 
 
@@ -113,6 +113,7 @@ class SampleAssembler:
             self._alt_ref = float(config.altitude_ref)
         self._max_gap_steps = max(1, round(config.max_gap_s / self.dt))
         self._missing_of: dict[bytes, tuple[str, ...]] = {}
+        self._instance_field: dict[str, str | None] = {}  # message -> its instance field
         self._reads_of: dict[frozenset[str], Any] = {}  # live streams -> what a step reads
         self.counts: Counter[str] = Counter()
         self.missing_steps: Counter[str] = Counter()
@@ -250,12 +251,16 @@ class SampleAssembler:
         system_ok = cfg.system_id in (0, header.srcSystem)
         return system_ok and cfg.component_id in (0, header.srcComponent)
 
-    def _stream_key(self, msg: Any, message: str) -> tuple[str, Any]:
-        for name in _INSTANCE_FIELDS:
-            instance = getattr(msg, name, None)
-            if isinstance(instance, int):
-                return message, instance
-        return message, None
+    def _stream_key(self, msg: Any, message: str) -> tuple[str, int | None]:
+        """(message, instance): the value of the message's own instance field, never an
+        attribute of its class (every pymavlink message class has ``id``, its message id)."""
+        try:
+            field = self._instance_field[message]
+        except KeyError:
+            own = msg.get_fieldnames() if hasattr(msg, "get_fieldnames") else vars(msg)
+            field = self._instance_field[message] = instance_field(own)
+        instance = None if field is None else getattr(msg, field, None)
+        return message, instance if isinstance(instance, int) else None
 
     def _stamp(self, msg: Any, message: str, time_s: float, out: list[Sample]) -> float | None:
         """The message's autopilot time; detects reboots and repeated/out-of-order stamps."""

@@ -28,7 +28,13 @@ from fdi_service.ingest.batch_kernel import (
     RESTART_REBOOT,
     assemble,
 )
-from fdi_service.ingest.fields import FIX_FIELDS, QUANTITIES, SERVO_FIELDS, servo_field_names
+from fdi_service.ingest.fields import (
+    FIX_FIELDS,
+    QUANTITIES,
+    SERVO_FIELDS,
+    instance_field,
+    servo_field_names,
+)
 from fdi_service.ingest.layouts import Layout
 from fdi_service.ingest.tlog_fast import LogFrames
 
@@ -151,7 +157,8 @@ def _columns(plan: _Plan, frames: LogFrames, time_s: np.ndarray) -> tuple[np.nda
         s = plan.slot[name]
         slot[where] = s
         stamp[where], has_stamp[where] = boot_stamps(layout, table)
-        key = next((f for f in ("I", "id") if layout.scalar(f) and _integer(layout, f)), None)
+        names = layout.dtype.names or ()
+        key = instance_field(f for f in names if layout.scalar(f) and _integer(layout, f))
         if key is not None:
             instance[where] = table[key].astype(np.int64)
         fix_field = FIX_FIELDS.get(name)

@@ -10,7 +10,7 @@ MAVLink messages and DataFlash ``DFMessage`` objects are handled by the same cod
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
@@ -100,6 +100,17 @@ GPS_DERIVED: frozenset[str] = frozenset(
 )
 # Messages that carry the fix type, and the field that holds it.
 FIX_FIELDS: dict[str, str] = {"GPS_RAW_INT": "fix_type", "GPS2_RAW": "fix_type", "GPS": "Status"}
+
+# Fields naming which of several streams of one message a message belongs to (a DataFlash
+# instance, RAW_IMU's id): part of a stream's identity.
+INSTANCE_FIELDS: tuple[str, ...] = ("I", "id")
+
+
+def instance_field(field_names: Iterable[str]) -> str | None:
+    """The instance field among a message's own ``field_names``, if it has one."""
+    names = frozenset(field_names)
+    return next((name for name in INSTANCE_FIELDS if name in names), None)
+
 
 # Servo outputs: message -> field name pattern with the servo number in it, 1-based ({n}) or
 # as a 0-based index into an array field ({i}).

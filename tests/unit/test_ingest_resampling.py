@@ -10,12 +10,15 @@ from _ingest_support import (
     CH,
     assembler,
     attitude,
+    dataflash,
     feed_all,
     global_position,
     highres_imu,
+    mavlink,
     servo,
     small_model,
     vfr_hud,
+    wire,
 )
 
 
@@ -164,6 +167,27 @@ def test_servo_time_usec_wrapping_at_32_bits_is_not_a_reboot():
     stats = asm.stats()
     assert stats["reboots"] == 0 and stats["late"] == 0
     assert all(s.control_age_s == 0.0 for s in out)
+
+
+def test_a_stream_is_its_message_and_its_own_instance_field():
+    """Two IMUs of one message (RAW_IMU ``id``, a DataFlash ``I``) are two streams: the same
+    stamp on each is not a duplicate. A message without such a field is one stream, whatever
+    its class carries (every pymavlink class has ``id``, its message id)."""
+    asm = assembler()
+    messages = []
+    for i in range(5):
+        t_ms = 1000 + 100 * i
+        messages.append((t_ms / 1000, attitude(t_ms)))
+        for imu in (0, 1):
+            raw = mavlink.MAVLink_raw_imu_message(t_ms * 1000, 0, 0, 0, 0, 0, 0, 0, 0, 0, imu)
+            messages.append((t_ms / 1000, wire(raw)))
+            messages.append((t_ms / 1000, dataflash("IMU", TimeUS=t_ms * 1000, I=imu)))
+    feed_all(asm, messages)
+    assert asm.stats()["duplicates"] == 0
+    assert asm._stream_key(messages[0][1], "ATTITUDE") == ("ATTITUDE", None)
+    assert asm._stream_key(messages[1][1], "RAW_IMU") == ("RAW_IMU", 0)
+    assert asm._stream_key(messages[3][1], "RAW_IMU") == ("RAW_IMU", 1)
+    assert asm._stream_key(messages[4][1], "IMU") == ("IMU", 1)
 
 
 def test_tick_keeps_steps_coming_while_the_link_is_silent_then_stops():
