@@ -17,6 +17,7 @@ from fdi_service.estimation.step_kernels import (
     DECIDED,
     _solve_spd,
     adaptive_pair,
+    add_isolation_terms,
     begin_run,
     correct,
     end_run,
@@ -279,9 +280,9 @@ def isolating_step(
             A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
             pair_innovation[r], correction_sq[r], scale[r], fading[r],
         )  # fmt: skip
-        eps_sum[r] += correction_sq[r]
-        scale_sum[r] += scale[r]
-        fading_sum[r] += fading[r]
+        add_isolation_terms(
+            r, correction_sq, scale, fading, eps_sum, scale_sum, fading_sum, eps_terms, eps
+        )
         if use_bank and tau[r] < j:
             if bank_backlog[r] > 0:
                 bank_replay(
@@ -297,8 +298,6 @@ def isolating_step(
                 no_input_error, B, R, bank_A, bank_Q, bank_used, bank_H, bank_actuator,
                 schedule_P, schedule_gain, schedule_whitening, schedule_built, schedule_step,
             )  # fmt: skip
-        eps_terms[r] += 1
-        eps[r] = eps_sum[r] / eps_terms[r]
         if eps_terms[r] == m + 1:
             flags[r] = DECIDED
         end_run(

@@ -28,7 +28,6 @@ from fdi_service.estimation.held_arguments import (
 from fdi_service.estimation.isolation import HypothesisBank
 from fdi_service.estimation.kalman import Update
 from fdi_service.estimation.step_kernels import (
-    adaptive_runs,
     masked_updates,
     ready_runs,
 )
@@ -129,11 +128,11 @@ class KernelArguments:
 
 
 def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
-    """What ``steady_step`` takes after runs, check, z and u."""
+    """What ``steady_step`` takes after runs, check, j, z and u."""
     cfg, okf, pair, verdict, glr = s.config, s.okf, s.pair, s.verdict, s.glr
-    history, inputs = s.history, s.inputs
+    history, inputs, iso = s.history, s.inputs, s.iso
     return (
-        cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window,
+        cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window, cfg.bank_lookback,
         c.matrices, c.has_noise, s.fixed.std, s.fixed.P, s.fixed.P_scale,
         *c.detector, s.detector.nqi, s.detector.dof,
         c.glr_threshold, glr.correlation if glr else c.no_glr, glr.age if glr else s.scratch_age,
@@ -144,6 +143,8 @@ def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
         okf.x, okf.P, okf.innovation, okf.whitened, okf.nqi, okf.dof, okf.fast_path,
         pair.x, pair.P, pair.windows.values, pair.windows.present, pair.innovation,
         pair.correction_sq, pair.scale, pair.fading,
+        iso.tau, iso.eps_sum, iso.eps_terms, iso.eps, iso.scale_sum, iso.fading_sum,
+        iso.bank_backlog,
         *screen_arguments(s), inputs.last, inputs.unknown_steps,
         history.x, history.P, history.z, history.present, history.u, history.u_var,
         history.innovation, history.count,
@@ -178,7 +179,7 @@ def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
     if kept.steady is None:
         kept.steady = Kept.of(steady_arguments(s, c))
     chosen = s.everyone if runs is None else runs
-    return held_steady_step(chosen, runs is None, z, u, kept.steady.held)
+    return held_steady_step(chosen, runs is None, s.j, z, u, kept.steady.held)
 
 
 def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:
@@ -189,16 +190,6 @@ def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z,
     cfg = s.config
     use_bank = cfg.isolation != "paper"
     held_isolating_step(j, cfg.isolation_steps, use_bank, runs, z, u, kept.isolating.held)
-
-
-def run_adaptive(s: BatchSupervisor, c: Constants, runs: np.ndarray, z, u) -> None:
-    """The RKF/AKF step of ``runs`` with every channel present and every input known
-    (``step_kernels.adaptive_runs``): ``BatchSupervisor._adaptive_step`` compiled."""
-    pair = s.pair
-    adaptive_runs(
-        runs, z, u, c.matrices, c.has_noise, s.okf.x, pair.x, pair.P, pair.windows.values,
-        pair.windows.present, pair.innovation, pair.correction_sq, pair.scale, pair.fading,
-    )  # fmt: skip
 
 
 def compiled_update(x_prior, P_prior, z, mask, H, R) -> Update:

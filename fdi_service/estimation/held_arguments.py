@@ -58,9 +58,10 @@ def _arguments(held):
 
 
 @kernel()
-def held_steady_step(runs, check, z, u, held):
-    """``step_kernels.steady_step(runs, check, z, u, *arguments)``, the arguments from ``held``."""
-    return steady_step(runs, check, z, u, *held.arguments)
+def held_steady_step(runs, check, j, z, u, held):
+    """``step_kernels.steady_step(runs, check, j, z, u, *arguments)``, the arguments from
+    ``held``."""
+    return steady_step(runs, check, j, z, u, *held.arguments)
 
 
 @kernel()

@@ -538,27 +538,63 @@ def adaptive_pair(
 
 
 # what the kernels flag for a run: the shell finishes those (an isolating run goes on to
-# ``bank_kernels.isolating_step``, which flags DECIDED at the end of eq. 22's window)
-ALARM, CLEARED, LEFT_ISOLATING, DECIDED = 1, 2, 3, 4
+# ``bank_kernels.isolating_step``, which flags DECIDED at the end of eq. 22's window). An alarm
+# of a run with every channel is STARTED here (its isolation begun, its first adaptive and
+# isolation step taken): the shell fires the transition. A SCREENED run's is left as ALARM.
+ALARM, CLEARED, LEFT_ISOLATING, DECIDED, STARTED = 1, 2, 3, 4, 5
 # the compiled cases of a step (``case``)
 STEADY, SCREENED = 1, 2
 
 
 @kernel()
-def adaptive_runs(
-    runs, z, u, matrices, has_noise, okf_x, pair_x, pair_P, window_values, window_present,
-    pair_innovation, correction_sq, scale, fading,
+def start_isolation(
+    r, j, reach, lookback, x_before, P_before, tau, glr_correlation, glr_age,
+    pair_x, pair_P, window_values, window_present, history_innovation, history_present,
+    history_count, eps_sum, eps_terms, eps, scale_sum, fading_sum, bank_backlog,
 ):  # fmt: skip
-    """``adaptive_pair`` (eqs. 6-17) for each of ``runs``, every channel present and every
-    input known: the alarm step's first RKF/AKF step, which the shell runs after seeding the
-    pair (``BatchSupervisor._start_isolation``)."""
-    A, B, H, _, _, D, R, R_pinv, H_pinv, DHt_pinv = unstack(matrices, okf_x, z, u)
-    for r in runs:
-        adaptive_pair(
-            pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
-            A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
-            pair_innovation[r], correction_sq[r], scale[r], fading[r],
-        )  # fmt: skip
+    """Eq. 20 fired for run r at step j: ``BatchSupervisor._start_isolation`` for one run (the
+    transition is the shell's). The RKF and AKF from the nominal posterior before the step,
+    their eq. 6 windows seeded with the history's last M - 1 innovations, eq. 22's sums empty,
+    the GLR restarted, and the bank's backlog: ``lookback`` steps before the oldest one the
+    alarming test drew on (``reach`` back), at most the history's depth, and this step."""
+    tau[r] = j
+    glr_correlation[r] = 0.0
+    glr_age[r] = 0
+    for f in range(pair_x.shape[1]):
+        pair_x[r, f] = x_before[r]
+        pair_P[r, f] = P_before[r]
+    length, width = history_innovation.shape[1], window_values.shape[2]
+    seed = min(width - 1, length)
+    depth = min(history_count[r], length)
+    window_values[r] = 0.0
+    window_present[r] = False
+    for k in range(seed):
+        slot = (history_count[r] + length - seed + k) % length  # oldest of the last seed first
+        valid = k >= seed - depth
+        for f in range(window_values.shape[1]):
+            window_values[r, f, width - seed + k] = history_innovation[r, slot]
+            for i in range(window_present.shape[3]):
+                window_present[r, f, width - seed + k, i] = valid and history_present[r, slot, i]
+    eps_sum[r] = 0.0
+    eps_terms[r] = 0
+    eps[r] = np.nan
+    scale_sum[r] = 0.0
+    fading_sum[r] = 0.0
+    bank_backlog[r] = min(reach - 1 + lookback, depth) + 1  # this step joins the history too
+
+
+@kernel()
+def add_isolation_terms(
+    r, correction_sq, scale, fading, eps_sum, scale_sum, fading_sum, eps_terms, eps
+):  # fmt: skip
+    """One more step of isolation evidence for run r (``BatchSupervisor._isolate``): eq. 21
+    of the RKF and AKF into eq. 22's running mean, and the sums that name the channel in
+    "paper" mode."""
+    eps_sum[r] += correction_sq[r]
+    scale_sum[r] += scale[r]
+    fading_sum[r] += fading[r]
+    eps_terms[r] += 1
+    eps[r] = eps_sum[r] / eps_terms[r]
 
 
 @kernel()
@@ -868,7 +904,7 @@ def report_active(
 
 @kernel()
 def steady_step(
-    runs, check, z, u, limit, holdoff, clear_window,
+    runs, check, j, z, u, limit, holdoff, clear_window, lookback,
     matrices, has_noise, steady_std, fixed_P, P_scale,
     detector_widths, detector_tables, detector_nqi, detector_dof,
     glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
@@ -877,6 +913,7 @@ def steady_step(
     okf_x, okf_P, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
     pair_x, pair_P, window_values, window_present, pair_innovation, correction_sq,
     scale, fading,
+    tau, eps_sum, eps_terms, eps, scale_sum, fading_sum, bank_backlog,
     last_z, seen, missing_steps, frozen_steps, dropout_limit, frozen_limit,
     u_last, u_unknown_steps,
     history_x, history_P, history_z, history_present, history_u, history_u_var,
@@ -888,10 +925,13 @@ def steady_step(
     it is checked first, for every one of them), in place.
 
         Nominal runs: OKF (eqs. 1-5, steady gain), NQI (eq. 18), windowed sums (eqs. 19-20) and
-        the GLR, whichever is nearer its threshold. Runs handling a fault: the OKF restarted from
-        the active filter's estimate for the clearing test, and the RKF/AKF pair (eqs. 6-17).
-        Every run then joins the history, except one that raised an alarm (flags ALARM): the shell
-        starts its isolation from the history before this step. A cleared run is flagged CLEARED.
+        the GLR, whichever is nearer its threshold. One that raises an alarm at step j starts
+        its isolation from the history before this step (``start_isolation``), takes its first
+        RKF/AKF and isolation step and is flagged STARTED; one whose screens leave a channel out
+        is flagged ALARM and left out of the history, for the shell to do all that (its RKF/AKF
+        without the channel). Runs handling a fault: the OKF
+        restarted from the active filter's estimate for the clearing test, and the RKF/AKF pair
+        (eqs. 6-17). Every other run then joins the history. A cleared run is flagged CLEARED.
         ``matrices`` holds A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (``unstack``). The
         active filter's estimate, its std and innovation go to ``active_*`` (for the result; the
         OKF's std is the fixed point's, ``steady_std``). A SCREENED run's screens count first,
@@ -944,9 +984,26 @@ def steady_step(
                     threshold,
                 )  # fmt: skip
                 if statistic[r] > threshold[r]:
-                    flags[r], span[r] = ALARM, reach
                     flagged += 1
-                    continue
+                    if not usable[r].all():  # its adaptive pair without them: the shell's
+                        flags[r], span[r] = ALARM, reach
+                        continue
+                    flags[r] = STARTED
+                    start_isolation(
+                        r, j, reach, lookback, x_before, P_before, tau, glr_correlation,
+                        glr_age, pair_x, pair_P, window_values, window_present,
+                        history_innovation, history_present, history_count, eps_sum,
+                        eps_terms, eps, scale_sum, fading_sum, bank_backlog,
+                    )  # fmt: skip
+                    adaptive_pair(
+                        pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
+                        A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
+                        pair_innovation[r], correction_sq[r], scale[r], fading[r],
+                    )  # fmt: skip
+                    add_isolation_terms(
+                        r, correction_sq, scale, fading, eps_sum, scale_sum, fading_sum,
+                        eps_terms, eps,
+                    )  # fmt: skip
         else:
             adaptive_pair(
                 pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
@@ -962,10 +1019,11 @@ def steady_step(
             if fault_steps[r] >= clear_window and stat < thr:
                 flags[r] = CLEARED
                 flagged += 1
-        report_active(
-            r, mode[r], okf_x, okf_P, steady, okf_innovation, pair_x, pair_P, pair_innovation,
-            steady_std, active_x, active_std, active_innovation,
-        )  # fmt: skip
+        if flags[r] != STARTED:  # a started run's view is the shell's, after its transition
+            report_active(
+                r, mode[r], okf_x, okf_P, steady, okf_innovation, pair_x, pair_P,
+                pair_innovation, steady_std, active_x, active_std, active_innovation,
+            )  # fmt: skip
         if screened:
             end_screened_run(
                 r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,

@@ -33,7 +33,6 @@ from fdi_service.estimation.compiled_step import (
     Constants,
     KernelArguments,
     compiled_update,
-    run_adaptive,
     run_isolating,
     run_steady,
     steady_result,
@@ -64,7 +63,7 @@ from fdi_service.estimation.state import (
     Steady,
     Verdict,
 )
-from fdi_service.estimation.step_kernels import ALARM, CLEARED, DECIDED, LEFT_ISOLATING
+from fdi_service.estimation.step_kernels import ALARM, CLEARED, DECIDED, LEFT_ISOLATING, STARTED
 from fdi_service.estimation.transitions import (
     ACTUATOR,
     ACTUATOR_FAULT,
@@ -148,7 +147,6 @@ class BatchSupervisor:
         run_steady(self, self.constants, z, u)
         steady_runs(self, z, u)
         run_isolating(self, self.constants, np.zeros(0, dtype=np.int64), 0, z, u)
-        run_adaptive(self, self.constants, np.zeros(0, dtype=np.int64), z, u)
         if compiled:  # and the general step's update, on one run without its first channel
             present = np.arange(N) > 0
             self.update(self.okf.x[:1], self.okf.P[:1], z[:1], present, model.H, model.R)
@@ -246,37 +244,43 @@ class BatchSupervisor:
             isolating = np.flatnonzero(flags == LEFT_ISOLATING)
             if isolating.size:
                 run_isolating(self, self.constants, isolating, j, z, u)
-            self._steady_alarms(j, np.flatnonzero(flags == ALARM), z, u, events)
+            self._steady_alarms(j, z, u, events)
             decided = np.flatnonzero(flags == DECIDED)
             if decided.size:
                 self._decide(j, decided, events)
             self._clear(j, np.flatnonzero(flags == CLEARED), events)
         return events
 
-    def _steady_alarms(self, j, alarmed, z, u, events) -> None:
-        """What the kernel leaves to numpy for a run that raised an alarm: the start of its
-        isolation (from the history before this step), its first adaptive and isolation step,
-        then its history entry; as the general step does."""
-        if not alarmed.size:
+    def _steady_alarms(self, j, z, u, events) -> None:
+        """The runs that raised an alarm: the transition and its events. The kernel started
+        the isolation of those with every channel usable (STARTED); for one whose screens
+        leave a channel out (ALARM) numpy does as the general step does: the start of its
+        isolation (from the history before this step), its first adaptive and isolation step
+        without that channel, then its history entry."""
+        flags = self.steady_flags
+        detected = np.flatnonzero((flags == STARTED) | (flags == ALARM))
+        if not detected.size:
             return
-        x_before, P_before = self.steady_x_before[alarmed], self.steady_P_before[alarmed]
-        self._alarm(j, alarmed, x_before, P_before, self.steady_span[alarmed], events)
-        present = self.steady_usable  # a SCREENED run's alarm: without the channels left out
-        if present[alarmed].all():
-            run_adaptive(self, self.constants, alarmed, z, u)  # _adaptive_step, compiled
-        else:
-            self._adaptive_step(alarmed, z[alarmed], present[alarmed], u[alarmed])
-        self._isolate(j, alarmed, z, present, u, events)
-        self.history.push(
-            alarmed,
-            x=x_before,
-            P=P_before,
-            z=np.where(present[alarmed], z[alarmed], 0.0),
-            present=present[alarmed],
-            u=u[alarmed],
-            u_var=0.0,
-            innovation=self.okf.innovation[alarmed],
-        )
+        alarmed = np.flatnonzero(flags == ALARM)
+        if alarmed.size:
+            x_before, P_before = self.steady_x_before[alarmed], self.steady_P_before[alarmed]
+            self._start_isolation(j, alarmed, x_before, P_before, self.steady_span[alarmed])
+        self._detected(j, detected, events)
+        if alarmed.size:
+            present = self.steady_usable[alarmed]
+            self._adaptive_step(alarmed, z[alarmed], present, u[alarmed])
+            self._add_isolation_terms(j, alarmed, z, self.steady_usable, u)
+            self.history.push(
+                alarmed,
+                x=x_before,
+                P=P_before,
+                z=np.where(present, z[alarmed], 0.0),
+                present=present,
+                u=u[alarmed],
+                u_var=0.0,
+                innovation=self.okf.innovation[alarmed],
+            )
+        self._decide_full(j, detected, events)
 
     def general_step(self, z: np.ndarray, u: np.ndarray, done=None, events=None) -> BatchStep:
         """The numpy step of any case (z, u as in ``steady_step``), for every run but those
@@ -504,6 +508,11 @@ class BatchSupervisor:
     def _alarm(self, j, detected, x_before, P_before, span, events) -> None:
         """Eq. 20 fired for ``detected``: start isolating, and say so."""
         self._start_isolation(j, detected, x_before, P_before, span)
+        self._detected(j, detected, events)
+
+    def _detected(self, j, detected, events) -> None:
+        """The transition of ``detected``, whose isolation has started, and its events."""
+        fire(self.mode, detected, "detected")
         statistic = self.verdict.statistic[detected]
         threshold = self.verdict.statistic_threshold[detected]
         for run, stat, thr in zip(detected, statistic, threshold, strict=True):
@@ -549,9 +558,9 @@ class BatchSupervisor:
 
         The bank's replay of those steps is the costliest work of the supervisor, so it runs at
         the next step (which replays one step more): the step that raises the alarm, and so the
-        "detected" alert, is not held up by it.
+        "detected" alert, is not held up by it. (``step_kernels.start_isolation`` is its
+        compiled twin, for one run; the transition is the caller's.)
         """
-        fire(self.mode, runs, "detected")
         self.iso.tau[runs] = j
         if self.glr is not None:
             self.glr.reset(runs)
@@ -655,17 +664,25 @@ class BatchSupervisor:
 
     # --------------------------------------------------------------- isolation (eqs 21-22)
     def _isolate(self, j, runs, z, present, u, events) -> None:
+        self._add_isolation_terms(j, runs, z, present, u)
+        self._decide_full(j, runs, events)
+
+    def _add_isolation_terms(self, j, runs, z, present, u) -> None:
+        """One more step of evidence: eq. 21 into eq. 22's running mean, the sums that name
+        the channel in "paper" mode, the bank (``step_kernels.add_isolation_terms``)."""
         self.iso.eps_sum[runs] += self.pair.correction_sq[runs]
         self.iso.scale_sum[runs] += self.pair.scale[runs]
         self.iso.fading_sum[runs] += self.pair.fading[runs]
         self._bank_step(j, runs, z, present, u)
-        m = self.config.isolation_steps
         self.iso.eps_terms[runs] += 1
         steps = self.iso.eps_terms[runs]  # terms of eq. 22 so far (accepted steps k = tau..j)
         self.iso.eps[runs] = self.iso.eps_sum[runs] / steps[:, None]
-        done = steps == m + 1
-        if done.any():
-            self._decide(j, runs[done], events)
+
+    def _decide_full(self, j, runs, events) -> None:
+        """Decide the runs whose eq. 22 window of m + 1 terms is full."""
+        done = runs[self.iso.eps_terms[runs] == self.config.isolation_steps + 1]
+        if done.size:
+            self._decide(j, done, events)
 
     def _decide(self, j, runs, events) -> None:
         m = self.config.isolation_steps

@@ -14,18 +14,19 @@ from fdi_service.estimation import Supervisor, SupervisorConfig, kalman
 from fdi_service.estimation.compiled_step import (
     compiled_update,
     isolating_arguments,
-    run_adaptive,
     steady_arguments,
 )
 from fdi_service.estimation.detection import WindowedSum
 from fdi_service.estimation.step_kernels import (
     adaptive_pair,
+    add_isolation_terms,
     is_diagonal,
     is_identity,
     masked_rows,
     masked_updates,
     picked_states,
     sandwich,
+    start_isolation,
     steady_okf,
     update,
     window_statistic,
@@ -185,32 +186,68 @@ def test_adaptive_pair_kernel_equals_the_numpy_reference(seed):
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_alarm_steps_compiled_adaptive_step_equals_the_numpy_one(seed):
-    """``run_adaptive`` (the first RKF/AKF step of runs that raised an alarm) against
-    ``_adaptive_step``; a run not picked is left alone."""
+def test_the_kernels_start_of_an_isolation_equals_the_numpy_one(seed):
+    """``start_isolation`` and ``add_isolation_terms`` (what the steady kernel does for a run
+    that raises an alarm, before its history entry) against ``_start_isolation`` and
+    ``_add_isolation_terms``, on histories of every depth (empty, short, full, wrapped round);
+    a run not picked is left alone."""
     rng = np.random.default_rng(seed)
     model = random_model(rng)
-    N = model.n_measurements
-    reference = BatchSupervisor(model, runs=3, compiled=False)
-    compiled = BatchSupervisor(model, runs=3)
-    x, P = rng.normal(size=reference.pair.x.shape), rng.normal(size=reference.pair.P.shape)
-    P = np.einsum("rfij,rfkj->rfik", P, P) * 1e-2  # symmetric, positive definite
-    values = rng.normal(size=reference.pair.windows.values.shape)
-    present = rng.random(values.shape) < 0.8
+    runs, j = 5, 40
+    reference, compiled = (BatchSupervisor(model, runs=runs, compiled=False) for _ in range(2))
+    length = reference.history.x.shape[1]
+    counts = np.array([0, 3, length, length + 7, 2 * length - 1])
+    state = {
+        "innovation": rng.normal(size=reference.history.innovation.shape),
+        "present": rng.random(reference.history.present.shape) < 0.8,
+        "correlation": rng.normal(size=reference.glr.correlation.shape),
+        "age": rng.integers(1, 30, runs),
+        "x": rng.normal(size=reference.pair.x.shape),
+        "window": rng.normal(size=reference.pair.windows.values.shape),
+        "correction_sq": rng.random(reference.pair.correction_sq.shape),
+        "scale": rng.random(reference.pair.scale.shape) + 1.0,
+        "fading": rng.random(reference.pair.fading.shape) + 1.0,
+    }
     for supervisor in (reference, compiled):
-        pair = supervisor.pair
-        pair.x[:], pair.P[:] = x, P
-        pair.windows.values[:], pair.windows.present[:] = values, present
-    z, u = rng.normal(size=(3, N)), rng.normal(size=(3, model.n_inputs))
-    picked = np.array([0, 2])
-    reference._adaptive_step(picked, z[picked], np.ones((2, N), dtype=bool), u[picked])
-    run_adaptive(compiled, compiled.constants, picked, z, u)
-    for name in ("x", "P", "innovation", "correction_sq", "scale", "fading"):
-        got, want = getattr(compiled.pair, name), getattr(reference.pair, name)
-        np.testing.assert_allclose(got[picked], want[picked], err_msg=name, **TOL)
-    np.testing.assert_allclose(compiled.pair.windows.values, reference.pair.windows.values, **TOL)
-    np.testing.assert_array_equal(compiled.pair.x[1], x[1])
-    np.testing.assert_array_equal(compiled.pair.P[1], P[1])
+        history, pair, glr = supervisor.history, supervisor.pair, supervisor.glr
+        history.innovation[:], history.present[:] = state["innovation"], state["present"]
+        history.count[:] = counts
+        glr.correlation[:], glr.age[:] = state["correlation"], state["age"]
+        pair.x[:], pair.windows.values[:] = state["x"], state["window"]
+        pair.correction_sq[:], pair.scale[:] = state["correction_sq"], state["scale"]
+        pair.fading[:] = state["fading"]
+    x_before = rng.normal(size=(runs, model.n_states))
+    P_before = np.stack([spd(rng, model.n_states) for _ in range(runs)])
+    span = rng.integers(1, 12, runs)
+    picked = np.array([0, 1, 2, 4])
+    present = np.ones((runs, model.n_measurements), dtype=bool)
+    z, u = rng.normal(size=present.shape), rng.normal(size=(runs, model.n_inputs))
+    reference._start_isolation(j, picked, x_before[picked], P_before[picked], span[picked])
+    reference._add_isolation_terms(j, picked, z, present, u)
+    iso, pair, glr = compiled.iso, compiled.pair, compiled.glr
+    for r in picked:
+        start_isolation(
+            r, j, span[r], compiled.config.bank_lookback, x_before, P_before, iso.tau,
+            glr.correlation, glr.age, pair.x, pair.P, pair.windows.values, pair.windows.present,
+            compiled.history.innovation, compiled.history.present, compiled.history.count,
+            iso.eps_sum, iso.eps_terms, iso.eps, iso.scale_sum, iso.fading_sum,
+            iso.bank_backlog,
+        )  # fmt: skip
+        add_isolation_terms(
+            r, pair.correction_sq, pair.scale, pair.fading, iso.eps_sum, iso.scale_sum,
+            iso.fading_sum, iso.eps_terms, iso.eps,
+        )  # fmt: skip
+    for name in ("tau", "eps_sum", "eps_terms", "eps", "scale_sum", "fading_sum", "bank_backlog"):
+        np.testing.assert_array_equal(getattr(iso, name), getattr(reference.iso, name), name)
+    for name in ("x", "P"):
+        np.testing.assert_array_equal(getattr(pair, name), getattr(reference.pair, name), name)
+    for name in ("values", "present"):
+        got, want = getattr(pair.windows, name), getattr(reference.pair.windows, name)
+        np.testing.assert_array_equal(got, want, name)
+    np.testing.assert_array_equal(glr.correlation, reference.glr.correlation)
+    np.testing.assert_array_equal(glr.age, reference.glr.age)
+    np.testing.assert_array_equal(pair.x[3], state["x"][3])  # not picked
+    assert reference.iso.bank_backlog[0] == 1  # an empty history: only this step to replay
 
 
 def assert_arguments_current(supervisor: BatchSupervisor) -> None:
