@@ -30,6 +30,7 @@ from fdi_service.estimation.kalman import Update
 from fdi_service.estimation.step_kernels import (
     masked_updates,
     ready_runs,
+    report_active,
 )
 from fdi_service.estimation.transitions import AKF, CLASSES, MODES, RKF
 from fdi_service.estimation.types import StepResult
@@ -232,9 +233,13 @@ def _optional(value: float) -> float | None:
     return None if value != value else float(value)  # NaN: not computed
 
 
-def steady_result(s: BatchSupervisor, j: int) -> StepResult:
-    """The StepResult of run 0 after a steady step without events, from what the kernel
-    reported (what ``BatchStep.result`` gives, without building the batch arrays first)."""
+def steady_result(s: BatchSupervisor, j: int, events: tuple = ()) -> StepResult:
+    """The StepResult of run 0 after a steady step in which no screen left a channel out,
+    from the active filter's view the kernel reported (what ``BatchStep.result`` gives,
+    without building the batch arrays first). After an event, its transition may have changed
+    the filter in use: the view is reported again first."""
+    if events:
+        report_view(s, 0)
     mode = MODES[int(s.mode[0])]
     estimate, std, innovation = s.steady_active
     channel = int(s.verdict.channel[0])
@@ -256,4 +261,15 @@ def steady_result(s: BatchSupervisor, j: int) -> StepResult:
         eps_akf=_optional(eps[AKF]),
         fault_class=CLASSES[int(s.verdict.fault_class[0])],
         channel=s.channel_names[channel] if channel >= 0 else None,
+        events=events,
     )
+
+
+def report_view(s: BatchSupervisor, run: int) -> None:
+    """The estimate, std and innovation of the filter ``run`` now uses into the kernel's
+    ``steady_active`` (``step_kernels.report_active``)."""
+    okf, pair = s.okf, s.pair
+    report_active(
+        run, int(s.mode[run]), okf.x, okf.P, okf.steady, okf.innovation, pair.x, pair.P,
+        pair.innovation, s.fixed.std, *s.steady_active,
+    )  # fmt: skip

@@ -33,6 +33,7 @@ from fdi_service.estimation.compiled_step import (
     Constants,
     KernelArguments,
     compiled_update,
+    report_view,
     run_isolating,
     run_steady,
     steady_result,
@@ -147,6 +148,7 @@ class BatchSupervisor:
         run_steady(self, self.constants, z, u)
         steady_runs(self, z, u)
         run_isolating(self, self.constants, np.zeros(0, dtype=np.int64), 0, z, u)
+        report_view(self, 0)  # the active filter's view, which no step has read yet
         if compiled:  # and the general step's update, on one run without its first channel
             present = np.arange(N) > 0
             self.update(self.okf.x[:1], self.okf.P[:1], z[:1], present, model.H, model.R)
@@ -944,9 +946,8 @@ class Supervisor:
         z, u = measurement.reshape(1, -1), control.reshape(1, -1)
         batch = self._batch
         events = batch.steady_step(z, u) if batch.compiled else None
-        if events or (events is not None and batch.steady_screened[0]):
-            # a run flagged and finished in numpy, or a channel left out: the general view
+        if events is None:
+            return batch.general_step(z, u).result(0)
+        if batch.steady_screened[0]:  # a channel left out: the general view
             return batch._collect(batch.j - 1, batch.steady_usable, [None], events).result(0)
-        if events is not None:
-            return steady_result(batch, batch.j - 1)
-        return batch.general_step(z, u).result(0)
+        return steady_result(batch, batch.j - 1, tuple(event for _, event in events))
