@@ -155,6 +155,14 @@ class HypothesisBank:
                 self.actuator_inputs.append(hypothesis.index)
         self.H = np.concatenate([model.H, np.zeros((N, self.EXTRA))], axis=1)
         self.model = model
+        # what choosing each hypothesis names: an actuator, and the channel (measurement i, or
+        # N + input j, as the supervisor numbers them)
+        self.names_actuator = np.array(
+            [h.fault_class is FaultClass.ACTUATOR for h in self.hypotheses]
+        )
+        self.channels = np.array(
+            [h.index + N * a for h, a in zip(self.hypotheses, self.names_actuator, strict=True)]
+        )
 
     @property
     def size(self) -> int:
@@ -216,12 +224,13 @@ class HypothesisBank:
         state.dof_sum = state.dof_sum + result.dof
 
     @staticmethod
-    def decide(state: BankState) -> tuple[np.ndarray, np.ndarray]:
-        """Most probable fault hypothesis per run (index into ``hypotheses``, never "none"),
-        and a confidence in [0, 1]: its share of the tail probabilities of all hypotheses,
-        "none" included. Near 1 when nothing else explains the data; small for a false alarm,
-        where the nominal model explains the data as well as any fault does."""
-        log_p = tail_log_probability(state.nqi_sum, state.dof_sum)
+    def decide(nqi_sum: np.ndarray, dof_sum: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Most probable fault hypothesis per run (index into ``hypotheses``, never "none")
+        from the banks' sums (``BankState.nqi_sum``, ``dof_sum``), and a confidence in [0, 1]:
+        its share of the tail probabilities of all hypotheses, "none" included. Near 1 when
+        nothing else explains the data; small for a false alarm, where the nominal model
+        explains the data as well as any fault does."""
+        log_p = tail_log_probability(nqi_sum, dof_sum)
         faults = log_p[:, 1:]
         best = 1 + np.argmax(faults, axis=-1)
         best_log_p = np.take_along_axis(log_p, best[:, None], axis=-1)[:, 0]

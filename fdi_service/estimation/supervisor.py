@@ -698,18 +698,12 @@ class BatchSupervisor:
             channel = np.where(actuator, actuator_channel, sensor_channel)
             confidence = np.full(runs.size, np.nan)
         else:
-            state = self.iso.bank.subset(runs)
-            best, confidence = self.bank.decide(state)
-            chosen = [self.bank.hypotheses[b] for b in best]
-            actuator = np.array([h.fault_class is FaultClass.ACTUATOR for h in chosen])
-            channel = np.array(
-                [
-                    h.index + (self.model.n_measurements if a else 0)
-                    for h, a in zip(chosen, actuator, strict=True)
-                ]
-            )
-        fire(self.mode, runs[~actuator], "isolated_sensor")
-        fire(self.mode, runs[actuator], "isolated_actuator")
+            sums = self.iso.bank
+            best, confidence = self.bank.decide(sums.nqi_sum[runs], sums.dof_sum[runs])
+            actuator, channel = self.bank.names_actuator[best], self.bank.channels[best]
+        for transition, chosen in (("isolated_sensor", ~actuator), ("isolated_actuator", actuator)):
+            if chosen.any():
+                fire(self.mode, runs[chosen], transition)
         self.verdict.fault_class[runs] = np.where(actuator, ACTUATOR, SENSOR)
         self.verdict.channel[runs] = channel
         self.verdict.fault_steps[runs] = 0

@@ -7,7 +7,6 @@ import pytest
 from scipy.linalg import block_diag
 
 from fdi_service.estimation.isolation import (
-    BankState,
     HypothesisBank,
     actuator_from_fading,
     log_sum_exp,
@@ -172,7 +171,7 @@ def run_bank(model, zs, us):
     state = bank.start(np.zeros((1, 3)), np.diag([0.01, 0.01, 0.01])[None])
     for z, u in zip(zs, us, strict=True):
         bank.step(state, z[None], np.ones((1, 3), bool), u[None])
-    best, confidence = bank.decide(state)
+    best, confidence = bank.decide(state.nqi_sum, state.dof_sum)
     return bank.hypotheses[int(best[0])], float(confidence[0])
 
 
@@ -225,7 +224,7 @@ def test_bank_decision_survives_large_nqi_sums():
     # none, sensors a b c, actuators e t: sensor c is by far the least inconsistent
     nqi = np.array([[9000.0, 8000.0, 7000.0, 2500.0, 6000.0, 5000.0]])
     with np.errstate(invalid="ignore"):
-        best, confidence = HypothesisBank.decide(BankState(None, None, nqi, dof))
+        best, confidence = HypothesisBank.decide(nqi, dof)
     assert int(best[0]) == 3
     assert np.isfinite(confidence[0]) and confidence[0] > 0.99
 
@@ -237,7 +236,7 @@ def test_bank_ranking_is_monotone_across_the_logsf_underflow_seam():
     dof = np.full((1, 6), 200.0)
     nqi = np.array([[9000.0, 8000.0, 7000.0, 2091.0, 2152.0, 5000.0]])
     with np.errstate(invalid="ignore"):
-        best, _ = HypothesisBank.decide(BankState(None, None, nqi, dof))
+        best, _ = HypothesisBank.decide(nqi, dof)
     assert int(best[0]) == 3
 
 
