@@ -21,6 +21,11 @@
    call that reads one number of each array it is given, with 1 and with 70 arrays (the steady
    kernel takes 70), after the same sleeps.
 
+4. The steps that send a STATUSTEXT (the alarm at 30 s, the naming of the fault, the clearing
+   when the log is long enough), each after 0.1 s sleeps before its burst and the four before
+   it, as live, over five passes: the latency the service measures for each (the datagram
+   that completes the step to all it sends handed on), the figure of issue 8's 2 ms target.
+
 Compare (1) with ``python -m fdi_service.evaluation.bench_live``, the same service live.
 """
 
@@ -187,6 +192,37 @@ async def _calls_per_step(frames: list[tuple[float, bytes]], skip_s: float = 10.
     return calls[0] / max(1, steps)
 
 
+async def _statustext_latencies(
+    bursts: list[list[tuple[float, bytes]]], sleep_before: frozenset[int]
+) -> dict[int, float]:
+    """Feed every burst (a 0.1 s sleep before those in ``sleep_before``): the latency of each
+    burst whose step sent a STATUSTEXT, by the burst's index."""
+    service, now = await _service()
+    start, latencies = bursts[0][0][0], {}
+    for index, burst in enumerate(bursts):
+        if index in sleep_before:
+            time.sleep(0.1)
+        sent = len(service.latencies_s)
+        for stamp, data in burst:
+            now[0] = stamp - start
+            service._from_autopilot(data)
+        if len(service.latencies_s) > sent:
+            latencies[index] = service.latencies_s[-1]
+    await service.source.close()
+    return latencies
+
+
+async def _statustext_steps(frames: list[tuple[float, bytes]], passes: int = 5) -> dict:
+    """Each STATUSTEXT step's latencies over ``passes``, after sleeps before it and the four
+    bursts before it (found by a first pass without sleeps), by its burst's log time."""
+    bursts = _bursts(frames)
+    events = sorted(await _statustext_latencies(bursts, frozenset()))
+    sleeps = frozenset(k for event in events for k in range(event - 4, event + 1))
+    runs = [await _statustext_latencies(bursts, sleeps) for _ in range(passes)]
+    start = bursts[0][0][0]
+    return {bursts[k][0][0] - start: [run[k] for run in runs if k in run] for k in events}
+
+
 def _piece() -> int:
     def step(value: int) -> int:
         return value + 1
@@ -256,6 +292,12 @@ def main() -> int:
         f"{label} {1e6 * spent:.0f}" for label, spent in parts.items()
     ))  # fmt: skip
     print(f"Python calls per step: {asyncio.run(_calls_per_step(frames)):.1f}")
+    for at, latencies in asyncio.run(_statustext_steps(frames)).items():
+        print(
+            f"the STATUSTEXT step at {at:.1f} s after 0.1 s sleeps: median "
+            f"{1e3 * statistics.median(latencies):.2f} ms, all "
+            + ", ".join(f"{1e3 * latency:.2f}" for latency in latencies)
+        )
     functions = _numba_calls()
     arrays = {count: [np.zeros(9) for _ in range(count)] for count in functions}
     for count, function in functions.items():

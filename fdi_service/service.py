@@ -354,15 +354,17 @@ class Service:
         return lambda data: codec.feed(data)  # a GCS's heartbeats: counted, not used
 
     def _handle_step(self, step: Any, now: float, received: float | None) -> None:
-        # Alerts leave first; recording (Rerun, report) must not delay them.
-        msgs = self.alerts.on_step(step.step, now, getattr(step, "restart", None))
-        self._send(msgs)
+        # Alerts leave first, then the periodic messages; recording (Rerun, report) must not
+        # delay either.
+        alerts = self.alerts.step_alerts(step.step, now, getattr(step, "restart", None))
+        self._send(alerts)
+        alerted = time.perf_counter()
+        self._send(self.alerts.periodic(now))
         if received is not None:
             self.step_ages_s.append(now - step.time_s)  # its first data's arrival, on our clock
-            elapsed = time.perf_counter() - received
-            self.step_times_s.append(elapsed)
-            if any(m.get_type() == "STATUSTEXT" for m in msgs):
-                self.latencies_s.append(elapsed)
+            self.step_times_s.append(time.perf_counter() - received)
+            if alerts:
+                self.latencies_s.append(alerted - received)
         for sink in list(self.sinks):
             try:
                 sink.log(step)
@@ -375,7 +377,6 @@ class Service:
         self.sinks.remove(sink)
 
     def _send(self, msgs: list[Any]) -> None:
-        self._echo_alerts()
         targets = list(self.outputs)
         if self.link_config.send_on_connect:
             targets.append(self.source)
@@ -387,6 +388,7 @@ class Service:
             data = self.sender.encode(msg)
             for link in targets:
                 link.send(data)
+        self._echo_alerts()  # the journal's line after the alert has left
 
     def _echo_alerts(self) -> None:
         sent = self.alerts.sent_alerts

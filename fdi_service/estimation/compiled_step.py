@@ -7,8 +7,9 @@ step hands the same tuple again (looking up some 70 arrays cost about 1 us a cal
 numba struct (``held_arguments``: one argument to unbox instead of 70; ``Kept``). Some
 numpy paths replace arrays rather than write into them (``reset``, the quiet step, the inputs'
 record), and a stale reference would step a copy, so ``reset`` and the general step forget the
-tuples. The work numpy does for the runs a kernel flags (alarm, decision, clearing) writes in
-place; the tests check after every step that the kept tuples are the supervisor's arrays.
+tuples. The work numpy does for the runs a kernel flags (the transitions, an alarm of a run
+whose screens leave a channel out, the decision, the clearing) writes in place; the tests check
+after every step that the kept tuples are the supervisor's arrays.
 """
 
 from __future__ import annotations

@@ -10,7 +10,9 @@ Each function here is the per-run twin of a numpy reference it is tested against
   (``BatchSupervisor._adaptive_step`` with every channel present and every input known);
 - ``screen`` and ``begin_screened_run``: the dropout and stuck screens' counts and the OKF over
   the channels they leave, for a nominal run whose screens count a channel without a change
-  of its state (``_track_dropouts``, ``_screen_frozen``, ``_nominal_filter``).
+  of its state (``_track_dropouts``, ``_screen_frozen``, ``_nominal_filter``);
+- ``start_isolation`` and ``add_isolation_terms``: the start of an isolation at an alarm and
+  one more step of eq. 22's evidence (``_start_isolation``, ``_add_isolation_terms``).
 
 ``steady_step`` runs the whole step of the runs in a compiled case (``case``): STEADY or
 SCREENED; the rest (an uninitialised run, an unknown input, a refused value, a screen's
@@ -539,8 +541,9 @@ def adaptive_pair(
 
 # what the kernels flag for a run: the shell finishes those (an isolating run goes on to
 # ``bank_kernels.isolating_step``, which flags DECIDED at the end of eq. 22's window). An alarm
-# of a run with every channel is STARTED here (its isolation begun, its first adaptive and
-# isolation step taken): the shell fires the transition. A SCREENED run's is left as ALARM.
+# of a run with every channel usable is STARTED here (its isolation begun, its first adaptive
+# and isolation step taken): the shell fires the transition. One whose screens leave a channel
+# out is left as ALARM.
 ALARM, CLEARED, LEFT_ISOLATING, DECIDED, STARTED = 1, 2, 3, 4, 5
 # the compiled cases of a step (``case``)
 STEADY, SCREENED = 1, 2
@@ -929,9 +932,9 @@ def steady_step(
         its isolation from the history before this step (``start_isolation``), takes its first
         RKF/AKF and isolation step and is flagged STARTED; one whose screens leave a channel out
         is flagged ALARM and left out of the history, for the shell to do all that (its RKF/AKF
-        without the channel). Runs handling a fault: the OKF
-        restarted from the active filter's estimate for the clearing test, and the RKF/AKF pair
-        (eqs. 6-17). Every other run then joins the history. A cleared run is flagged CLEARED.
+        without the channel). Runs handling a fault: the OKF restarted from the active filter's
+        estimate for the clearing test, and the RKF/AKF pair (eqs. 6-17). Every run but an
+        ALARM one then joins the history. A cleared run is flagged CLEARED.
         ``matrices`` holds A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (``unstack``). The
         active filter's estimate, its std and innovation go to ``active_*`` (for the result; the
         OKF's std is the fixed point's, ``steady_std``). A SCREENED run's screens count first,

@@ -282,7 +282,7 @@ class BatchSupervisor:
                 u_var=0.0,
                 innovation=self.okf.innovation[alarmed],
             )
-        self._decide_full(j, detected, events)
+        self._decide_when_full(j, detected, events)
 
     def general_step(self, z: np.ndarray, u: np.ndarray, done=None, events=None) -> BatchStep:
         """The numpy step of any case (z, u as in ``steady_step``), for every run but those
@@ -667,7 +667,7 @@ class BatchSupervisor:
     # --------------------------------------------------------------- isolation (eqs 21-22)
     def _isolate(self, j, runs, z, present, u, events) -> None:
         self._add_isolation_terms(j, runs, z, present, u)
-        self._decide_full(j, runs, events)
+        self._decide_when_full(j, runs, events)
 
     def _add_isolation_terms(self, j, runs, z, present, u) -> None:
         """One more step of evidence: eq. 21 into eq. 22's running mean, the sums that name
@@ -680,7 +680,7 @@ class BatchSupervisor:
         steps = self.iso.eps_terms[runs]  # terms of eq. 22 so far (accepted steps k = tau..j)
         self.iso.eps[runs] = self.iso.eps_sum[runs] / steps[:, None]
 
-    def _decide_full(self, j, runs, events) -> None:
+    def _decide_when_full(self, j, runs, events) -> None:
         """Decide the runs whose eq. 22 window of m + 1 terms is full."""
         done = runs[self.iso.eps_terms[runs] == self.config.isolation_steps + 1]
         if done.size:

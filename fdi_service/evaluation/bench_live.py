@@ -10,8 +10,10 @@ CPU time); the simulator runs as a separate ``sim-bridge`` process at real time.
 - ``step_latency_ms``: per supervisor step, from the moment the datagram that completed the step
   is handed to the service (the protocol callback) until every message the step produced
   (STATUSTEXT, FDI_STATUS, ...) has been passed to the sockets. p50 / p99 / max over all steps.
-- ``statustext_latency_ms``: the same, only for the steps that sent a STATUSTEXT (few per run:
-  detections, isolations, clearings), with their count.
+- ``statustext_latency_ms``: for the steps that sent a STATUSTEXT (few per run: detections,
+  isolations, clearings), with their count: from the same moment until the STATUSTEXT has been
+  passed to the sockets (the service sends a step's alerts before it builds the step's
+  periodic messages, FDI_STATUS among them).
 - ``step_age_ms``: per step, from its time on the service's clock (when the first of its data
   arrived) to its handing on: about one step (100 ms) when a step waits for the next one's
   first frame, a fraction of a millisecond when it closes on its own last frame.

@@ -213,7 +213,7 @@ class AlertPolicy:
         )
         self.latest: StepResult | None = None
         # the periodic messages, when each is next due, and which are on with and without a
-        # step to report (a rate of 0 is off): what _periodic sends and next_due looks at
+        # step to report (a rate of 0 is off): what periodic sends and next_due looks at
         self._due = dict.fromkeys(("heartbeat", "status", "named"), start_time)
         rates = (("status", config.status_rate_hz), ("named", config.named_value_rate_hz))
         self._periodic_before_steps = (("heartbeat", config.heartbeat_rate_hz),)
@@ -226,7 +226,14 @@ class AlertPolicy:
 
     # -- public ----------------------------------------------------------------------------
     def on_step(self, result: StepResult, now: float, restart: str | None = None) -> list[Any]:
-        """Messages to send after this supervisor step.
+        """Messages to send after this supervisor step: its alerts (:meth:`step_alerts`), then
+        the periodic messages due (:meth:`periodic`)."""
+        return self.step_alerts(result, now, restart) + self.periodic(now)
+
+    def step_alerts(self, result: StepResult, now: float, restart: str | None = None) -> list[Any]:
+        """The STATUSTEXT alerts of this supervisor step, which the rate limit lets through;
+        it becomes the step the periodic messages report. The service sends these before it
+        builds the periodic messages, so that an alert does not wait for telemetry.
 
         ``restart``: the monitor restarted the filter at this step ("reboot" of the autopilot
         or a data "gap"). A change of supervisor state sends FDI_STATUS at once, off its grid.
@@ -245,7 +252,6 @@ class AlertPolicy:
         out: list[Any] = []
         for alert in alerts:
             out += self._send_alerts(self.limiter.offer(alert, now))
-        out += self._periodic(now)
         return out
 
     def link_alert(self, alert: Alert, now: float) -> list[Any]:
@@ -255,9 +261,7 @@ class AlertPolicy:
 
     def tick(self, now: float) -> list[Any]:
         """Messages due with no new step: heartbeat, held-back alerts, periodic status."""
-        out = self._send_alerts(self.limiter.release(now))
-        out += self._periodic(now)
-        return out
+        return self._send_alerts(self.limiter.release(now)) + self.periodic(now)
 
     def next_due(self, now: float) -> float:
         """When :meth:`tick` next has something to send: ``now`` while alerts are held (they
@@ -333,7 +337,8 @@ class AlertPolicy:
             out += self._count(self.statustext.build(alert.severity, alert.text))
         return out
 
-    def _periodic(self, now: float) -> list[Any]:
+    def periodic(self, now: float) -> list[Any]:
+        """The periodic messages due at ``now``: heartbeat, FDI_STATUS, the named values."""
         out = []
         for kind, rate in self._periodic_on():
             if now >= self._due[kind]:

@@ -321,3 +321,41 @@ def test_without_signing_150_stamp_zero_frames_cause_at_most_one_restart(fdi, q_
     assert summary["refused"]["clock_jump"] >= 140
     isolated = [e["channel"] for e in events if e["type"] == "isolated"]
     assert isolated and isolated[0] == "q"
+
+
+def test_a_steps_alert_has_left_before_its_periodic_messages_are_built(fdi, q_frames):
+    """Whenever the service builds a step's periodic messages (FDI_STATUS among them), every
+    alert sent so far, that step's included, has reached a peer on 127.0.0.1: an alert does
+    not wait for telemetry. The alert latency is measured to it."""
+
+    async def scenario():
+        gcs = Peer()
+        config = load_config()
+        config["link"].update(connect="udpin:127.0.0.1:0", out=[gcs.url])
+        service, stop, task = await _start(config, fdi)
+        behind: list[list[str]] = []  # per periodic build: alerts sent but not yet received
+        periodic = service.alerts.periodic
+
+        def watched(now):
+            arrived = texts(fdi, list(gcs.drain()))
+            behind.append([a.text for a in service.alerts.sent_alerts if a.text not in arrived])
+            return periodic(now)
+
+        service.alerts.periodic = watched
+        autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            await _send(autopilot, q_frames, service.source.local_address, service)
+            await asyncio.sleep(0.3)
+        finally:
+            stop.set()
+            await asyncio.wait_for(task, 10)
+            autopilot.close()
+            gcs.close()
+        return service, behind
+
+    service, behind = asyncio.run(scenario())
+    sent = [a.text for a in service.alerts.sent_alerts]
+    assert any("fault detected" in t for t in sent) and any("sensor fault q" in t for t in sent)
+    assert len(behind) > 400 and not any(behind)
+    assert len(service.latencies_s) == len(sent)
+    assert all(0 < latency < 1 for latency in service.latencies_s)
