@@ -12,6 +12,7 @@ import socket
 import statistics
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -255,10 +256,17 @@ def _spoof(fdi, count: int, rng: random.Random) -> list[bytes]:
     ]
 
 
-async def _serve(fdi, config: dict, datagrams: list[bytes]) -> tuple[dict, list[dict], list]:
+async def _serve(
+    fdi, config: dict, datagrams: list[bytes], watch: Callable | None = None
+) -> tuple[dict, list[dict], list]:
+    """Send ``datagrams`` to a service with a ground station on 127.0.0.1: its summary, its
+    events and what the ground station received. ``watch(service, gcs)``: called once both
+    are up, before the first datagram."""
     gcs = Peer()
     config["link"].update(connect="udpin:127.0.0.1:0", out=[gcs.url])
     service, stop, task = await _start(config, fdi)
+    if watch is not None:
+        watch(service, gcs)
     events: list[dict] = []
 
     class Events:
@@ -327,13 +335,11 @@ def test_a_steps_alert_has_left_before_its_periodic_messages_are_built(fdi, q_fr
     """Whenever the service builds a step's periodic messages (FDI_STATUS among them), every
     alert sent so far, that step's included, has reached a peer on 127.0.0.1: an alert does
     not wait for telemetry. The alert latency is measured to it."""
+    behind: list[list[str]] = []  # per periodic build: alerts sent but not yet received
+    served = []
 
-    async def scenario():
-        gcs = Peer()
-        config = load_config()
-        config["link"].update(connect="udpin:127.0.0.1:0", out=[gcs.url])
-        service, stop, task = await _start(config, fdi)
-        behind: list[list[str]] = []  # per periodic build: alerts sent but not yet received
+    def watch(service: Service, gcs: Peer) -> None:
+        served.append(service)
         periodic = service.alerts.periodic
 
         def watched(now):
@@ -342,18 +348,9 @@ def test_a_steps_alert_has_left_before_its_periodic_messages_are_built(fdi, q_fr
             return periodic(now)
 
         service.alerts.periodic = watched
-        autopilot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            await _send(autopilot, q_frames, service.source.local_address, service)
-            await asyncio.sleep(0.3)
-        finally:
-            stop.set()
-            await asyncio.wait_for(task, 10)
-            autopilot.close()
-            gcs.close()
-        return service, behind
 
-    service, behind = asyncio.run(scenario())
+    asyncio.run(_serve(fdi, load_config(), q_frames, watch))
+    (service,) = served
     sent = [a.text for a in service.alerts.sent_alerts]
     assert any("fault detected" in t for t in sent) and any("sensor fault q" in t for t in sent)
     assert len(behind) > 400 and not any(behind)
