@@ -16,13 +16,12 @@ from fdi_service.estimation.kernels import kernel
 from fdi_service.estimation.step_kernels import (
     DECIDED,
     _solve_spd,
-    adaptive_pair,
-    add_isolation_terms,
     begin_run,
     correct,
     end_run,
     gain_of,
     innovation_covariance,
+    isolating_pair,
     joseph_covariance,
     masked_rows,
     picked_states,
@@ -275,14 +274,11 @@ def isolating_step(
             P_before, okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
             okf_fast_path, pair_x, last_z, seen, u_last,
         )  # fmt: skip
-        adaptive_pair(
-            pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
-            A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
-            pair_innovation[r], correction_sq[r], scale[r], fading[r],
+        isolating_pair(
+            r, z, u, A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise, pair_x, pair_P,
+            window_values, window_present, pair_innovation, correction_sq, scale, fading,
+            eps_sum, scale_sum, fading_sum, eps_terms, eps,
         )  # fmt: skip
-        add_isolation_terms(
-            r, correction_sq, scale, fading, eps_sum, scale_sum, fading_sum, eps_terms, eps
-        )
         if use_bank and tau[r] < j:
             if bank_backlog[r] > 0:
                 bank_replay(

@@ -587,6 +587,24 @@ def start_isolation(
 
 
 @kernel()
+def isolating_pair(
+    r, z, u, A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise, pair_x, pair_P,
+    window_values, window_present, pair_innovation, correction_sq, scale, fading,
+    eps_sum, scale_sum, fading_sum, eps_terms, eps,
+):  # fmt: skip
+    """The RKF/AKF step of isolating run r (``adaptive_pair``, eqs. 6-17) and the evidence it
+    adds (``add_isolation_terms``)."""
+    adaptive_pair(
+        pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
+        A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
+        pair_innovation[r], correction_sq[r], scale[r], fading[r],
+    )  # fmt: skip
+    add_isolation_terms(
+        r, correction_sq, scale, fading, eps_sum, scale_sum, fading_sum, eps_terms, eps
+    )
+
+
+@kernel()
 def add_isolation_terms(
     r, correction_sq, scale, fading, eps_sum, scale_sum, fading_sum, eps_terms, eps
 ):  # fmt: skip
@@ -998,14 +1016,10 @@ def steady_step(
                         history_innovation, history_present, history_count, eps_sum,
                         eps_terms, eps, scale_sum, fading_sum, bank_backlog,
                     )  # fmt: skip
-                    adaptive_pair(
-                        pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
-                        A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
-                        pair_innovation[r], correction_sq[r], scale[r], fading[r],
-                    )  # fmt: skip
-                    add_isolation_terms(
-                        r, correction_sq, scale, fading, eps_sum, scale_sum, fading_sum,
-                        eps_terms, eps,
+                    isolating_pair(
+                        r, z, u, A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise, pair_x,
+                        pair_P, window_values, window_present, pair_innovation, correction_sq,
+                        scale, fading, eps_sum, scale_sum, fading_sum, eps_terms, eps,
                     )  # fmt: skip
         else:
             adaptive_pair(
