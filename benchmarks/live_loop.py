@@ -100,16 +100,19 @@ def _bursts(frames: list[tuple[float, bytes]]) -> list[list[tuple[float, bytes]]
 async def _feed_bursts(
     frames: list[tuple[float, bytes]],
     skip_s: float = 5.0,
-    after_burst: Callable[[bool], None] | None = None,
+    after_burst: Callable[[int, bool, Service], None] | None = None,
+    sleep_before: frozenset[int] | None = None,
 ) -> dict:
-    """Each burst after a 0.1 s sleep, as live: CPU per burst, and the median wall time of a
-    datagram by its place in the burst (the one that completes the step runs the supervisor).
-    ``after_burst(counted)``: called after each, counted once its data are ``skip_s`` in."""
+    """Each burst after a 0.1 s sleep, as live (or only the bursts of index in
+    ``sleep_before``): CPU per burst, and the median wall time of a datagram by its place in the
+    burst (the one that completes the step runs the supervisor). ``after_burst(index, counted,
+    service)``: called after each, counted once its data are ``skip_s`` in."""
     service, now = await _service()
     start = frames[0][0]
     cpu, by_place = [], {}
-    for burst in _bursts(frames):
-        time.sleep(0.1)
+    for index, burst in enumerate(_bursts(frames)):
+        if sleep_before is None or index in sleep_before:
+            time.sleep(0.1)
         began_cpu = time.thread_time()
         for place, (stamp, data) in enumerate(burst):
             now[0] = stamp - start
@@ -120,7 +123,7 @@ async def _feed_bursts(
         if now[0] >= skip_s:
             cpu.append(time.thread_time() - began_cpu)
         if after_burst is not None:
-            after_burst(now[0] >= skip_s)
+            after_burst(index, now[0] >= skip_s, service)
     await service.source.close()
     return {
         "cpu": statistics.mean(cpu),
@@ -157,7 +160,7 @@ async def _parts_in_bursts(frames: list[tuple[float, bytes]]) -> dict:
 
         return call
 
-    def forget_uncounted(counted: bool) -> None:
+    def forget_uncounted(index: int, counted: bool, service: Service) -> None:
         if not counted:
             spent.update(dict.fromkeys(spent, 0.0))
 
@@ -193,32 +196,28 @@ async def _calls_per_step(frames: list[tuple[float, bytes]], skip_s: float = 10.
 
 
 async def _statustext_latencies(
-    bursts: list[list[tuple[float, bytes]]], sleep_before: frozenset[int]
+    frames: list[tuple[float, bytes]], sleep_before: frozenset[int]
 ) -> dict[int, float]:
-    """Feed every burst (a 0.1 s sleep before those in ``sleep_before``): the latency of each
-    burst whose step sent a STATUSTEXT, by the burst's index."""
-    service, now = await _service()
-    start, latencies = bursts[0][0][0], {}
-    for index, burst in enumerate(bursts):
-        if index in sleep_before:
-            time.sleep(0.1)
-        sent = len(service.latencies_s)
-        for stamp, data in burst:
-            now[0] = stamp - start
-            service._from_autopilot(data)
-        if len(service.latencies_s) > sent:
+    """The bursts fed by ``_feed_bursts``, a 0.1 s sleep before those in ``sleep_before``: the
+    latency of each burst whose step sent a STATUSTEXT, by the burst's index."""
+    latencies, seen = {}, [0]
+
+    def note(index: int, counted: bool, service: Service) -> None:
+        if len(service.latencies_s) > seen[0]:
             latencies[index] = service.latencies_s[-1]
-    await service.source.close()
+        seen[0] = len(service.latencies_s)
+
+    await _feed_bursts(frames, after_burst=note, sleep_before=sleep_before)
     return latencies
 
 
 async def _statustext_steps(frames: list[tuple[float, bytes]], passes: int = 5) -> dict:
     """Each STATUSTEXT step's latencies over ``passes``, after sleeps before it and the four
     bursts before it (found by a first pass without sleeps), by its burst's log time."""
-    bursts = _bursts(frames)
-    events = sorted(await _statustext_latencies(bursts, frozenset()))
+    events = sorted(await _statustext_latencies(frames, frozenset()))
     sleeps = frozenset(k for event in events for k in range(event - 4, event + 1))
-    runs = [await _statustext_latencies(bursts, sleeps) for _ in range(passes)]
+    runs = [await _statustext_latencies(frames, sleeps) for _ in range(passes)]
+    bursts = _bursts(frames)
     start = bursts[0][0][0]
     return {bursts[k][0][0] - start: [run[k] for run in runs if k in run] for k in events}
 
