@@ -26,6 +26,12 @@ CPU time); the simulator runs as a separate ``sim-bridge`` process at real time.
   path's kernels), the supervisor's step once a step (``Supervisor.step`` on a nominal sample:
   its compiled steady step), FDI_STATUS encoded and sent at 2 Hz. No ingest, no alerts: a
   floor under any rewrite of the ingest that keeps the supervisor's shell.
+- ``one_call_floor_cpu_percent_after_warmup``: the third peer, run last: the bare receiver plus
+  one compiled call a burst that frames and checks every frame and, once a step, runs the
+  supervisor's steady kernel on its held arguments (``_frames_then_step``), with FDI_STATUS
+  encoded once and sent at 2 Hz. No Python a step beyond that call: the floor under a live path
+  rewritten whole into compiled code, which would still have to assemble the samples, decode
+  them and build what it sends.
 
 Kernel queueing before the callback is not included. A benchmark, not a test: it prints figures.
 """
@@ -39,12 +45,14 @@ import socket
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fdi_service.config import load_config
+from fdi_service.estimation.held_arguments import held_steady_step
 from fdi_service.ingest.tlog_scan import OK, frame_info, frame_status
 
 # isort: off
@@ -95,6 +103,7 @@ async def _run(duration_s: float, scenario: str, speed: float, seed: int) -> dic
     wall = cpu["wall_s"]
     floor = await _bare_receiver(duration_s, scenario, speed, seed)
     few_calls = await _few_calls_floor(duration_s, scenario, speed, seed)
+    one_call = await _one_call_floor(duration_s, scenario, speed, seed)
     return {
         "scenario": scenario,
         "sim_duration_s": duration_s,
@@ -102,6 +111,7 @@ async def _run(duration_s: float, scenario: str, speed: float, seed: int) -> dic
         **cpu,
         "bare_receiver_cpu_percent_after_warmup": floor["cpu_percent_after_warmup"],
         "few_calls_floor_cpu_percent_after_warmup": few_calls["cpu_percent_after_warmup"],
+        "one_call_floor_cpu_percent_after_warmup": one_call["cpu_percent_after_warmup"],
         "frames": summary["codec"]["frames"],
         "frames_per_s": round(summary["codec"]["frames"] / wall, 1),
         "steps": summary["monitor"]["steps"],
@@ -198,44 +208,130 @@ def _good_frames(buf: np.ndarray, crc_extra: np.ndarray) -> int:
     return good
 
 
+@njit(cache=True)
+def _frames_then_step(buf, crc_extra, step, runs, j, z, u, held) -> int:
+    """``_good_frames(buf, crc_extra)``, then, when ``step``, the supervisor's steady kernel at
+    step ``j`` on its held arguments (``held_arguments.held_steady_step``): what it flags (-1
+    when a run is not in the steady case), or the good frames when not ``step``."""
+    good = _good_frames(buf, crc_extra)
+    if step:
+        return held_steady_step(runs, True, j, z, u, held)
+    return good
+
+
+@dataclass
+class _FloorParts:
+    """What the compiled peers share: the dialect's CRC table, the ZAGI supervisor, a nominal
+    sample, a codec and an FDI_STATUS message."""
+
+    crc_extra: np.ndarray
+    supervisor: Any
+    noise: np.ndarray
+    control: np.ndarray
+    rng: np.random.Generator
+    codec: Any
+    status: Any
+
+    @classmethod
+    def make(cls, seed: int) -> _FloorParts:
+        from fdi_service.estimation import Supervisor, SupervisorConfig
+        from fdi_service.ingest.layouts import crc_extra_table, dialect_layouts
+        from fdi_service.mavlink import dialect
+        from fdi_service.mavlink.codec import Codec
+        from fdi_service.model.airframe import load_airframe
+
+        module = dialect.load()
+        model = load_airframe("zagi").linear_model()
+        config = SupervisorConfig.from_config(load_config()["supervisor"])
+        status = module.MAVLink_fdi_status_message(
+            0, 0, 0, 0, 0, 0, b"", *[float("nan")] * 7, [1.0] * 9, [1.0] * 9, 0, 0
+        )
+        return cls(
+            crc_extra=crc_extra_table(dialect_layouts(module)),
+            supervisor=Supervisor(model, config),
+            noise=np.sqrt(np.diag(model.R)),
+            control=np.zeros(model.n_inputs),
+            rng=np.random.default_rng(seed),
+            codec=Codec(module, 1, 191),
+            status=status,
+        )
+
+    @property
+    def dt(self) -> float:
+        return self.supervisor.model.dt
+
+    def measurement(self) -> np.ndarray:
+        return self.rng.standard_normal(self.noise.size) * self.noise
+
+
+def _drain(sock: socket.socket) -> tuple[bytes, Any]:
+    """Every datagram waiting on ``sock``, joined, and the last one's sender."""
+    data, peer = [], None
+    with contextlib.suppress(BlockingIOError, InterruptedError):
+        while True:
+            datagram, peer = sock.recvfrom(65536)
+            data.append(datagram)
+    return b"".join(data), peer
+
+
 async def _few_calls_floor(duration_s: float, scenario: str, speed: float, seed: int) -> dict:
     """The second peer (see the module's docstring), on the simulator's stream."""
-    from fdi_service.estimation import Supervisor, SupervisorConfig
-    from fdi_service.ingest.layouts import crc_extra_table, dialect_layouts
-    from fdi_service.mavlink import dialect
-    from fdi_service.mavlink.codec import Codec
-    from fdi_service.model.airframe import load_airframe
-
-    module = dialect.load()
-    crc_extra = crc_extra_table(dialect_layouts(module))
-    model = load_airframe("zagi").linear_model()
-    supervisor = Supervisor(model, SupervisorConfig.from_config(load_config()["supervisor"]))
-    noise = np.sqrt(np.diag(model.R))
-    rng = np.random.default_rng(seed)
-    control = np.zeros(model.n_inputs)
-    codec = Codec(module, 1, 191)
-    status = module.MAVLink_fdi_status_message(
-        0, 0, 0, 0, 0, 0, b"", *[float("nan")] * 7, [1.0] * 9, [1.0] * 9, 0, 0
-    )
+    parts = _FloorParts.make(seed)
+    crc_extra, codec = parts.crc_extra, parts.codec
     last = {"step": -math.inf, "status": -math.inf}
-    _good_frames(np.frombuffer(codec.encode(status), np.uint8), crc_extra)  # compiled first
+    _good_frames(np.frombuffer(codec.encode(parts.status), np.uint8), crc_extra)  # compiled
 
     def burst(sock: socket.socket) -> None:
-        data, peer = [], None
-        with contextlib.suppress(BlockingIOError, InterruptedError):
-            while True:
-                datagram, peer = sock.recvfrom(65536)
-                data.append(datagram)
+        data, peer = _drain(sock)
         if not data:
             return
-        _good_frames(np.frombuffer(b"".join(data), np.uint8), crc_extra)
+        _good_frames(np.frombuffer(data, np.uint8), crc_extra)
         now = time.monotonic()
-        if now - last["step"] >= 0.8 * model.dt:
+        if now - last["step"] >= 0.8 * parts.dt:
             last["step"] = now
-            supervisor.step(rng.standard_normal(noise.size) * noise, control)
+            parts.supervisor.step(parts.measurement(), parts.control)
         if now - last["status"] >= 0.5 and peer is not None:
             last["status"] = now
-            sock.sendto(codec.encode(status), peer)
+            sock.sendto(codec.encode(parts.status), peer)
+
+    return await _peer(burst, duration_s, scenario, speed, seed)
+
+
+async def _one_call_floor(duration_s: float, scenario: str, speed: float, seed: int) -> dict:
+    """The third peer (see the module's docstring): the measurements are drawn before the
+    flight, and the step index is the only Python state a step."""
+    parts = _FloorParts.make(seed)
+    batch = parts.supervisor._batch
+    for _ in range(batch.config.startup_holdoff_steps + 5):  # out of the start-up hold-off
+        parts.supervisor.step(parts.measurement(), parts.control)
+    held = batch.kernel_arguments.steady.held
+    measurements = np.stack([parts.measurement() for _ in range(1000)])[:, None, :]
+    control = parts.control.reshape(1, -1)
+    status = parts.codec.encode(parts.status)
+    crc_extra, runs = parts.crc_extra, batch.everyone
+    last = {"step": -math.inf, "status": -math.inf, "j": batch.j}
+
+    def call(data: bytes, step: bool) -> int:
+        j = last["j"]
+        z = measurements[j % len(measurements)]
+        return _frames_then_step(np.frombuffer(data, np.uint8), crc_extra, step, runs, j, z,
+                                 control, held)  # fmt: skip
+
+    call(status, True)  # compiled, and one step taken
+    last["j"] += 1
+
+    def burst(sock: socket.socket) -> None:
+        data, peer = _drain(sock)
+        if not data:
+            return
+        now = time.monotonic()
+        step = now - last["step"] >= 0.8 * parts.dt
+        call(data, step)
+        if step:
+            last["step"], last["j"] = now, last["j"] + 1
+        if now - last["status"] >= 0.5 and peer is not None:
+            last["status"] = now
+            sock.sendto(status, peer)
 
     return await _peer(burst, duration_s, scenario, speed, seed)
 

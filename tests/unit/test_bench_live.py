@@ -1,10 +1,11 @@
-"""The live benchmark's second peer counts the frames a compiled ingest would accept."""
+"""The live benchmark's compiled peers: the frames a compiled ingest would accept, and the
+supervisor's own steady step in the one call a burst of the third peer."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from fdi_service.evaluation.bench_live import _good_frames
+from fdi_service.evaluation.bench_live import _FloorParts, _frames_then_step, _good_frames
 from fdi_service.ingest.layouts import crc_extra_table, dialect_layouts
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
@@ -24,3 +25,24 @@ def test_good_frames_checks_each_frames_crc():
     assert _good_frames(np.frombuffer(bytes(burst), np.uint8), crc_extra) == 4
     cut = bytes(burst)[: len(burst) - 3]  # the last frame incomplete: not counted
     assert _good_frames(np.frombuffer(cut, np.uint8), crc_extra) == 3
+
+
+def test_the_one_call_peer_takes_the_supervisors_own_steady_step():
+    """After the third peer's call the supervisor is where ``Supervisor.step`` on the same
+    sample leaves a twin; without a step the call only counts the good frames."""
+    parts, twin = _FloorParts.make(seed=3), _FloorParts.make(seed=3)
+    for _ in range(25):  # past the start-up hold-off: the steady case
+        parts.supervisor.step(parts.measurement(), parts.control)
+        twin.supervisor.step(twin.measurement(), twin.control)
+    batch, other = parts.supervisor._batch, twin.supervisor._batch
+    frames = np.frombuffer(parts.codec.encode(parts.status) * 2, np.uint8)
+    z, u = parts.measurement()[None], parts.control[None]
+    arguments = (batch.everyone, batch.j, z, u, batch.kernel_arguments.steady.held)
+    before = batch.okf.x.copy()
+    assert _frames_then_step(frames, parts.crc_extra, False, *arguments) == 2
+    np.testing.assert_array_equal(batch.okf.x, before)
+    assert _frames_then_step(frames, parts.crc_extra, True, *arguments) == 0  # nothing flagged
+    twin.supervisor.step(twin.measurement(), twin.control)
+    assert not np.array_equal(batch.okf.x, before)
+    for name in ("x", "P", "innovation", "nqi"):
+        np.testing.assert_array_equal(getattr(batch.okf, name), getattr(other.okf, name))
