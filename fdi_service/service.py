@@ -276,7 +276,7 @@ class Service:
         self.monitor = _make_monitor(with_profile(self.config, name))
         self.monitor.note_frames(seen["frames"], seen["bad_frames"])
         self._set_up_monitor()
-        print(f"fdi-service: autopilot {heartbeat.autopilot}: profile {name}", flush=True)
+        print(f"fdi-service: autopilot {heartbeat.autopilot}: profile {name}", file=sys.stderr)
 
     def _set_up_monitor(self) -> None:
         """A new monitor, live: its steps are handed on as soon as nothing still to come can
@@ -347,7 +347,7 @@ class Service:
         if self.internal_errors <= 10:  # say why, but do not flood the journal
             text = f"{msg.get_type()}: {type(exc).__name__}: {exc}"
             self.errors.append(text)
-            print(f"fdi-service: message dropped ({text})", flush=True)
+            print(f"fdi-service: message dropped ({text})", file=sys.stderr)
 
     def _from_output(self, url: str) -> Callable[[bytes], None]:
         codec = self.outbound_codecs.setdefault(url, Codec(self.module))
@@ -373,7 +373,10 @@ class Service:
 
     def _sink_failed(self, sink: StepSink, exc: Exception) -> None:
         self.errors.append(f"{type(sink).__name__}: {exc}")
-        print(f"fdi-service: step sink {type(sink).__name__} failed and is off: {exc}")
+        print(
+            f"fdi-service: step sink {type(sink).__name__} failed and is off: {exc}",
+            file=sys.stderr,
+        )
         self.sinks.remove(sink)
 
     def _send(self, msgs: list[Any]) -> None:

@@ -55,9 +55,12 @@ async def _serve(frames: list[bytes], config: dict, report: Path) -> dict:
     return await asyncio.wait_for(task, 10)
 
 
-def test_px4_heartbeat_switches_the_live_profile(px4_frames, tmp_path: Path) -> None:
+def test_px4_heartbeat_switches_the_live_profile(px4_frames, tmp_path: Path, capsys) -> None:
     summary = asyncio.run(_serve(px4_frames, load_config(), tmp_path / "report.json"))
     assert summary["profile"] == "px4"
+    # said on stderr: stdout carries the alerts and what `bench --live --json` prints
+    said = capsys.readouterr()
+    assert "profile px4" in said.err and "profile" not in said.out
     monitor = summary["monitor"]
     assert summary["autopilot_frames"] == len(px4_frames) == monitor["frames"]
     # the frames nobody reads (SYS_STATUS, NAV_CONTROLLER_OUTPUT, ...) were counted, not built
