@@ -26,12 +26,16 @@ CPU time); the simulator runs as a separate ``sim-bridge`` process at real time.
   path's kernels), the supervisor's step once a step (``Supervisor.step`` on a nominal sample:
   its compiled steady step), FDI_STATUS encoded and sent at 2 Hz. No ingest, no alerts: a
   floor under any rewrite of the ingest that keeps the supervisor's shell.
-- ``one_call_floor_cpu_percent_after_warmup``: the third peer, run last: the bare receiver plus
+- ``one_call_floor_cpu_percent_after_warmup``: the third peer, run after it: the bare receiver plus
   one compiled call a burst that frames and checks every frame and, once a step, runs the
   supervisor's steady kernel on its held arguments (``_frames_then_step``), with FDI_STATUS
   encoded once and sent at 2 Hz. No Python a step beyond that call: the floor under a live path
   rewritten whole into compiled code, which would still have to assemble the samples, decode
   them and build what it sends.
+- ``one_call_with_shell_cpu_percent_after_warmup``: the fourth peer, run last: the third, with
+  what the service's Python does a step whatever its ingest: the step's result built and handed
+  to its ``AlertPolicy``, whose periodic messages (FDI_STATUS 2 Hz, the named values and the
+  heartbeat 1 Hz) are encoded and sent by pymavlink as the service sends them.
 
 Kernel queueing before the callback is not included. A benchmark, not a test: it prints figures.
 """
@@ -51,7 +55,7 @@ from typing import Any
 
 import numpy as np
 
-from fdi_service.config import load_config
+from fdi_service.config import load_config, section_to_dataclass
 from fdi_service.estimation.held_arguments import held_steady_step
 from fdi_service.ingest.tlog_scan import OK, frame_info, frame_status
 
@@ -104,6 +108,7 @@ async def _run(duration_s: float, scenario: str, speed: float, seed: int) -> dic
     floor = await _bare_receiver(duration_s, scenario, speed, seed)
     few_calls = await _few_calls_floor(duration_s, scenario, speed, seed)
     one_call = await _one_call_floor(duration_s, scenario, speed, seed)
+    with_shell = await _one_call_floor(duration_s, scenario, speed, seed, shell=True)
     return {
         "scenario": scenario,
         "sim_duration_s": duration_s,
@@ -112,6 +117,7 @@ async def _run(duration_s: float, scenario: str, speed: float, seed: int) -> dic
         "bare_receiver_cpu_percent_after_warmup": floor["cpu_percent_after_warmup"],
         "few_calls_floor_cpu_percent_after_warmup": few_calls["cpu_percent_after_warmup"],
         "one_call_floor_cpu_percent_after_warmup": one_call["cpu_percent_after_warmup"],
+        "one_call_with_shell_cpu_percent_after_warmup": with_shell["cpu_percent_after_warmup"],
         "frames": summary["codec"]["frames"],
         "frames_per_s": round(summary["codec"]["frames"] / wall, 1),
         "steps": summary["monitor"]["steps"],
@@ -297,9 +303,17 @@ async def _few_calls_floor(duration_s: float, scenario: str, speed: float, seed:
     return await _peer(burst, duration_s, scenario, speed, seed)
 
 
-async def _one_call_floor(duration_s: float, scenario: str, speed: float, seed: int) -> dict:
+async def _one_call_floor(
+    duration_s: float, scenario: str, speed: float, seed: int, shell: bool = False
+) -> dict:
     """The third peer (see the module's docstring): the measurements are drawn before the
-    flight, and the step index is the only Python state a step."""
+    flight, and the step index is the only Python state a step. With ``shell`` (the fourth
+    peer), each step's result is built (``compiled_step.steady_result``) and handed to the
+    service's own ``AlertPolicy``, whose messages (FDI_STATUS 2 Hz, the named values and the
+    heartbeat 1 Hz) are encoded and sent as the service does."""
+    from fdi_service.estimation.compiled_step import steady_result
+    from fdi_service.outputs.alerts import AlertPolicy, AlertsConfig
+
     parts = _FloorParts.make(seed)
     batch = parts.supervisor._batch
     for _ in range(batch.config.startup_holdoff_steps + 5):  # out of the start-up hold-off
@@ -307,7 +321,9 @@ async def _one_call_floor(duration_s: float, scenario: str, speed: float, seed: 
     held = batch.kernel_arguments.steady.held
     measurements = np.stack([parts.measurement() for _ in range(1000)])[:, None, :]
     control = parts.control.reshape(1, -1)
-    status = parts.codec.encode(parts.status)
+    status, codec = parts.codec.encode(parts.status), parts.codec
+    outputs = section_to_dataclass(AlertsConfig, load_config()["outputs"], "outputs")
+    policy = AlertPolicy(outputs, codec.module)
     crc_extra, runs = parts.crc_extra, batch.everyone
     last = {"step": -math.inf, "status": -math.inf, "j": batch.j}
 
@@ -329,7 +345,13 @@ async def _one_call_floor(duration_s: float, scenario: str, speed: float, seed: 
         call(data, step)
         if step:
             last["step"], last["j"] = now, last["j"] + 1
-        if now - last["status"] >= 0.5 and peer is not None:
+        if peer is None:
+            return
+        if shell:
+            if step:
+                for msg in policy.on_step(steady_result(batch, last["j"] - 1), now):
+                    sock.sendto(codec.encode(msg), peer)
+        elif now - last["status"] >= 0.5:
             last["status"] = now
             sock.sendto(status, peer)
 
