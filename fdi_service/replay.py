@@ -323,8 +323,10 @@ def replay_problem(stats: dict[str, Any]) -> str | None:
     frames, used = stats.get("frames", 0), stats.get("messages_used", 0)
     steps, rejected = stats.get("steps", 0), stats.get("rejected_steps", 0)
     if frames == 0:
-        junk = stats.get("reader", {}).get("bad_bytes", 0)
-        return f"no MAVLink frame found ({junk} bytes skipped as not MAVLink)"
+        reader = stats.get("reader", {})
+        junk, cut = reader.get("bad_bytes", 0), reader.get("truncated_bytes", 0)
+        tail = f", {cut} at the end too short for a record" if cut else ""
+        return f"no MAVLink frame found ({junk} bytes skipped as not MAVLink{tail})"
     if used == 0:
         return f"none of the {frames} frames carries a message the monitor uses"
     if steps == 0:

@@ -21,11 +21,12 @@ from fdi_service.replay import ProgressBar, ReplayError, replay_log, replay_prob
 def add_parser(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "replay",
-        help="run the monitor over a .tlog or DataFlash .bin log",
-        description="Replay a telemetry log (.tlog) or DataFlash log (.bin) through the fault "
-        "monitor and write a JSON report of its events and statistics.",
+        help="run the monitor over a .tlog, DataFlash .bin or PX4 .ulg log",
+        description="Replay a telemetry log (.tlog), an ArduPilot DataFlash log (.bin) or a PX4 "
+        "ULog (.ulg) through the fault monitor and write a JSON report of its events and "
+        "statistics.",
     )
-    parser.add_argument("log", type=Path, help="the .tlog or .bin file")
+    parser.add_argument("log", type=Path, help="the .tlog, .bin or .ulg file")
     parser.add_argument("--report", type=Path, help="write the JSON report here")
     parser.add_argument("--rrd", type=Path, help="also write a Rerun recording (.rrd) here")
     parser.add_argument(

@@ -31,7 +31,8 @@ def sim_log(tmp_path_factory):
 @pytest.mark.parametrize(
     ("content", "needle"),
     [
-        (b"", "no MAVLink frame found (0 bytes skipped"),
+        (b"", "no MAVLink frame found (0 bytes skipped as not MAVLink)"),
+        (b"hello\n", "(0 bytes skipped as not MAVLink, 6 at the end too short for a record)"),
         (bytes(range(256)) * 20, "no MAVLink frame found"),
         (b"this is a text file, not a log\n" * 50, "no MAVLink frame found"),
     ],
