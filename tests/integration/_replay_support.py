@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fdi_service.evaluation.robustness import tlog_records
+
 ROOT = Path(__file__).resolve().parents[2]
 SIM = [sys.executable, "-m", "sim_bridge.cli"]
 MAV_AUTOPILOT_PX4 = 12
@@ -30,6 +32,12 @@ def make_sim_log(folder: Path, name: str, *args: str, duration: float = 40.0) ->
     cmd += ["--tlog", str(tlog), "--truth", str(truth), *args]
     subprocess.run(cmd, check=True, timeout=120, cwd=ROOT, capture_output=True)
     return tlog, truth
+
+
+def sim_frames(folder: Path, name: str, *args: str, duration: float = 40.0) -> list[bytes]:
+    """The MAVLink frames of a simulator run (:func:`make_sim_log`), in the order sent."""
+    tlog, _ = make_sim_log(folder, name, *args, duration=duration)
+    return [frame for _stamp, frame in tlog_records(tlog.read_bytes())]
 
 
 def truth_header(truth: Path) -> dict:

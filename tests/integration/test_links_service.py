@@ -9,11 +9,10 @@ import json
 import os
 import random
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from _replay_support import sim_frames
 
 from fdi_service.config import load_config
 from fdi_service.mavlink import dialect
@@ -22,7 +21,6 @@ from fdi_service.mavlink.statustext import StatusTextAssembler
 from fdi_service.service import EventReport, Service
 
 pytestmark = pytest.mark.network
-BIN = Path(sys.executable).parent
 
 
 @pytest.fixture(scope="module")
@@ -33,20 +31,8 @@ def fdi(tmp_path_factory):
 @pytest.fixture(scope="module")
 def frames(tmp_path_factory) -> list[bytes]:
     """The MAVLink frames of a 70 s paper_bias simulator run (bias on theta from 30 s)."""
-    tlog = tmp_path_factory.mktemp("sim") / "bias.tlog"
-    subprocess.run(
-        [str(BIN / "sim-bridge"), "run", "--scenario", "paper_bias", "--duration", "70",
-         "--fast", "--udp", "off", "--tlog", str(tlog), "--quiet"],
-        check=True, timeout=120,
-    )  # fmt: skip
-    data, out, pos = tlog.read_bytes(), [], 0
-    while pos < len(data):
-        pos += 8  # big-endian microsecond stamp
-        length = data[pos + 1]
-        size = 12 + length + (13 if data[pos + 2] & 1 else 0) if data[pos] == 0xFD else 8 + length
-        out.append(data[pos : pos + size])
-        pos += size
-    return out
+    folder = tmp_path_factory.mktemp("sim")
+    return sim_frames(folder, "bias", "--scenario", "paper_bias", duration=70.0)
 
 
 def _corrupt(frames: list[bytes], rng: random.Random) -> tuple[list[bytes], dict[str, int]]:

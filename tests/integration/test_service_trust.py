@@ -10,15 +10,13 @@ import itertools
 import random
 import socket
 import statistics
-import subprocess
-import sys
 from collections.abc import Callable
-from pathlib import Path
 
 import pytest
+from _replay_support import sim_frames
 
 from fdi_service.config import load_config
-from fdi_service.evaluation.robustness import interleave, signed, spoof_frames, tlog_records
+from fdi_service.evaluation.robustness import interleave, signed, spoof_frames
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
 from fdi_service.mavlink.signing import Signing
@@ -26,7 +24,6 @@ from fdi_service.mavlink.statustext import StatusTextAssembler
 from fdi_service.service import Service
 
 pytestmark = pytest.mark.network
-BIN = Path(sys.executable).parent
 
 
 @pytest.fixture(scope="module")
@@ -37,13 +34,7 @@ def fdi(tmp_path_factory):
 @pytest.fixture(scope="module")
 def frames(tmp_path_factory) -> list[bytes]:
     """The MAVLink frames of a 20 s fault-free simulator run."""
-    tlog = tmp_path_factory.mktemp("sim") / "ok.tlog"
-    subprocess.run(
-        [str(BIN / "sim-bridge"), "run", "--duration", "20", "--fast", "--udp", "off",
-         "--tlog", str(tlog), "--quiet"],
-        check=True, timeout=120,
-    )  # fmt: skip
-    return _tlog_frames(tlog)
+    return sim_frames(tmp_path_factory.mktemp("sim"), "ok", duration=20.0)
 
 
 class Peer:
@@ -229,17 +220,8 @@ KEY = hashlib.sha256(b"correct horse battery staple").digest()
 @pytest.fixture(scope="module")
 def q_frames(tmp_path_factory) -> list[bytes]:
     """Frames of a 50 s run with a pitch-rate (q) sensor bias from 20 s to 40 s."""
-    tlog = tmp_path_factory.mktemp("q") / "q.tlog"
-    subprocess.run(
-        [str(BIN / "sim-bridge"), "run", "--duration", "50", "--fast", "--udp", "off",
-         "--fault", "bias:q:0.05@20-40", "--tlog", str(tlog), "--quiet"],
-        check=True, timeout=120,
-    )  # fmt: skip
-    return _tlog_frames(tlog)
-
-
-def _tlog_frames(tlog: Path) -> list[bytes]:
-    return [frame for _stamp, frame in tlog_records(tlog.read_bytes())]
+    folder = tmp_path_factory.mktemp("q")
+    return sim_frames(folder, "q", "--fault", "bias:q:0.05@20-40", duration=50.0)
 
 
 def _spoof(fdi, count: int, rng: random.Random) -> list[bytes]:
