@@ -33,7 +33,11 @@ def add_parser(subparsers: Any) -> None:
     )
     parser.add_argument("--live", action="store_true", help="also time the live service")
     parser.add_argument(
-        "--live-duration", type=float, default=180.0, help="live run length, s (default 180)"
+        "--live-duration",
+        type=float,
+        default=180.0,
+        help="length of the service's live run and of each of its four peers' after it, s "
+        "(default 180: 15 minutes in all)",
     )
     parser.set_defaults(func=run)
 
