@@ -132,7 +132,7 @@ class KernelArguments:
 def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
     """What ``steady_step`` takes after runs, check, j, z and u."""
     cfg, okf, pair, verdict, glr = s.config, s.okf, s.pair, s.verdict, s.glr
-    history, inputs, iso = s.history, s.inputs, s.iso
+    history, inputs, iso, out = s.history, s.inputs, s.iso, s.kernel_out
     return (
         cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window, cfg.bank_lookback,
         c.matrices, c.has_noise, s.fixed.std, s.fixed.P, s.fixed.P_scale,
@@ -150,14 +150,14 @@ def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
         *screen_arguments(s), inputs.last, inputs.unknown_steps,
         history.x, history.P, history.z, history.present, history.u, history.u_var,
         history.innovation, history.count,
-        s.steady_x_before, s.steady_P_before, s.steady_span, s.steady_flags, s.steady_usable,
-        s.steady_screened, *s.steady_active,
+        out.x_before, out.P_before, out.span, out.flags, out.usable, out.screened, *out.active,
     )  # fmt: skip
 
 
 def isolating_arguments(s: BatchSupervisor, c: Constants) -> tuple:
     """What ``isolating_step`` takes after j, m, the isolation mode, runs, z and u."""
     okf, pair, history, inputs, iso = s.okf, s.pair, s.history, s.inputs, s.iso
+    out = s.kernel_out
     return (
         c.matrices, c.has_noise, s.fixed.P, s.fixed.P_scale,
         s.mode, s.verdict.age, okf.x, okf.P, okf.steady, okf.innovation, okf.whitened, okf.nqi,
@@ -170,7 +170,7 @@ def isolating_arguments(s: BatchSupervisor, c: Constants) -> tuple:
         iso.tau, iso.eps_sum, iso.eps_terms, iso.eps, iso.scale_sum, iso.fading_sum,
         iso.bank_backlog, iso.bank.x, iso.bank.P, iso.bank.nqi_sum, iso.bank.dof_sum,
         *c.bank, *s.bank_schedule.arguments(), iso.schedule_step,
-        s.steady_x_before, s.steady_P_before, s.steady_flags, s.fixed.std, *s.steady_active,
+        out.x_before, out.P_before, out.flags, s.fixed.std, *out.active,
     )  # fmt: skip
 
 
@@ -242,7 +242,7 @@ def steady_result(s: BatchSupervisor, j: int, events: tuple = ()) -> StepResult:
     if events:
         report_view(s, 0)
     mode = MODES[int(s.mode[0])]
-    estimate, std, innovation = s.steady_active
+    estimate, std, innovation = s.kernel_out.active
     channel = int(s.verdict.channel[0])
     eps = s.iso.eps[0]
     return StepResult(
@@ -268,9 +268,9 @@ def steady_result(s: BatchSupervisor, j: int, events: tuple = ()) -> StepResult:
 
 def report_view(s: BatchSupervisor, run: int) -> None:
     """The estimate, std and innovation of the filter ``run`` now uses into the kernel's
-    ``steady_active`` (``step_kernels.report_active``)."""
+    ``kernel_out.active`` (``step_kernels.report_active``)."""
     okf, pair = s.okf, s.pair
     report_active(
         run, int(s.mode[run]), okf.x, okf.P, okf.steady, okf.innovation, pair.x, pair.P,
-        pair.innovation, s.fixed.std, *s.steady_active,
+        pair.innovation, s.fixed.std, *s.kernel_out.active,
     )  # fmt: skip

@@ -208,6 +208,34 @@ class Screens:
 
 
 @dataclass
+class KernelOutputs:
+    """What the compiled steady step writes for the shell beside the state: each run's flag
+    (``step_kernels``' codes), and for a run it flags the nominal posterior before the step and
+    the alarm's span; the channels it used; how many runs it SCREENED; and the view of the
+    filter in use (estimate, std, innovation; ``step_kernels.report_active``)."""
+
+    flags: np.ndarray  # (R,) int8
+    x_before: np.ndarray  # (R, n)
+    P_before: np.ndarray  # (R, n, n)
+    span: np.ndarray  # (R,) steps the alarm's test spans
+    usable: np.ndarray  # (R, N) bool
+    screened: np.ndarray  # (1,) the SCREENED runs of the last kernel step
+    active: tuple[np.ndarray, np.ndarray, np.ndarray]  # (R, n), (R, n), (R, N)
+
+    @classmethod
+    def empty(cls, runs: int, n: int, channels: int) -> KernelOutputs:
+        return cls(
+            flags=np.zeros(runs, dtype=np.int8),
+            x_before=np.zeros((runs, n)),
+            P_before=np.zeros((runs, n, n)),
+            span=np.zeros(runs, dtype=np.int64),
+            usable=np.ones((runs, channels), dtype=bool),
+            screened=np.zeros(1, dtype=np.int64),
+            active=(np.zeros((runs, n)), np.zeros((runs, n)), np.zeros((runs, channels))),
+        )
+
+
+@dataclass
 class Verdict:
     """Where each run stands: age, the fault named, and the test figures of the last step."""
 

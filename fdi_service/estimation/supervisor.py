@@ -59,6 +59,7 @@ from fdi_service.estimation.state import (
     BankSchedule,
     Inputs,
     Isolation,
+    KernelOutputs,
     NominalFilter,
     Screens,
     Steady,
@@ -172,15 +173,8 @@ class BatchSupervisor:
         self.everyone = np.arange(R)
         self.all_present = np.ones((R, N), dtype=bool)
         self.quiet = False  # every run on the quiet path (see _quiet)
-        # the compiled steady step's outputs for the runs it flags (alarm, cleared)
-        self.steady_x_before = np.zeros((R, n))
-        self.steady_P_before = np.zeros((R, n, n))
-        self.steady_span = np.zeros(R, dtype=np.int64)
-        self.steady_flags = np.zeros(R, dtype=np.int8)
+        self.kernel_out = KernelOutputs.empty(R, n, N)  # the compiled steady step's, for us
         self.scratch_age = np.zeros(R, dtype=np.int64)  # the GLR's age when there is no GLR
-        self.steady_usable = np.ones((R, N), dtype=bool)  # the channels a kernel step used
-        self.steady_screened = np.zeros(1, dtype=np.int64)  # its SCREENED runs
-        self.steady_active = (np.zeros((R, n)), np.zeros((R, n)), np.zeros((R, N)))
         self.inputs = Inputs.empty(R, p, cfg.unknown_input_std)
         self.input_var: np.ndarray | None = None  # (R, p) error variance of held inputs
         self.input_noise: np.ndarray | None = None  # (R, n, n) B diag(input_var) B^T
@@ -205,7 +199,7 @@ class BatchSupervisor:
             return self.general_step(z, u)
         events = self.steady_step(z, u)
         if events is not None:
-            return self._collect(self.j - 1, self.steady_usable, [None] * R, events)
+            return self._collect(self.j - 1, self.kernel_out.usable, [None] * R, events)
         steady = steady_runs(self, z, u) if R > 1 else None
         if steady is None or not steady.size:
             return self.general_step(z, u)
@@ -232,7 +226,7 @@ class BatchSupervisor:
         """After a kernel step, whether any screen counts a channel (the numpy paths' flags):
         only a SCREENED run can have started or ended a count."""
         screens = self.screens
-        if self.steady_screened[0] or screens.any_missing or screens.any_frozen:
+        if self.kernel_out.screened[0] or screens.any_missing or screens.any_frozen:
             screens.any_missing = bool(screens.missing_steps.any())
             screens.any_frozen = bool(screens.frozen_steps.any())
 
@@ -242,7 +236,7 @@ class BatchSupervisor:
         self.input_var = self.input_noise = None  # every input of these runs was known
         events: list[tuple[int, FaultEvent]] = []
         if flagged:
-            flags = self.steady_flags
+            flags = self.kernel_out.flags
             isolating = np.flatnonzero(flags == LEFT_ISOLATING)
             if isolating.size:
                 run_isolating(self, self.constants, isolating, j, z, u)
@@ -259,19 +253,20 @@ class BatchSupervisor:
         leave a channel out (ALARM) numpy does as the general step does: the start of its
         isolation (from the history before this step), its first adaptive and isolation step
         without that channel, then its history entry."""
-        flags = self.steady_flags
+        flags = self.kernel_out.flags
         detected = np.flatnonzero((flags == STARTED) | (flags == ALARM))
         if not detected.size:
             return
         alarmed = np.flatnonzero(flags == ALARM)
         if alarmed.size:
-            x_before, P_before = self.steady_x_before[alarmed], self.steady_P_before[alarmed]
-            self._start_isolation(j, alarmed, x_before, P_before, self.steady_span[alarmed])
+            out = self.kernel_out
+            x_before, P_before = out.x_before[alarmed], out.P_before[alarmed]
+            self._start_isolation(j, alarmed, x_before, P_before, out.span[alarmed])
         self._detected(j, detected, events)
         if alarmed.size:
-            present = self.steady_usable[alarmed]
+            present = self.kernel_out.usable[alarmed]
             self._adaptive_step(alarmed, z[alarmed], present, u[alarmed])
-            self._add_isolation_terms(j, alarmed, z, self.steady_usable, u)
+            self._add_isolation_terms(j, alarmed, z, self.kernel_out.usable, u)
             self.history.push(
                 alarmed,
                 x=x_before,
@@ -302,7 +297,7 @@ class BatchSupervisor:
         u = self._known_inputs(u, ~ok | stepped)  # a stepped run has learnt its inputs
         present = np.isfinite(z)
         if done is not None:
-            present[done] = self.steady_usable[done]
+            present[done] = self.kernel_out.usable[done]
         events = [] if events is None else events
         fresh = ok & ~self.verdict.initialised
         if fresh.any():
@@ -942,6 +937,6 @@ class Supervisor:
         events = batch.steady_step(z, u) if batch.compiled else None
         if events is None:
             return batch.general_step(z, u).result(0)
-        if batch.steady_screened[0]:  # a channel left out: the general view
-            return batch._collect(batch.j - 1, batch.steady_usable, [None], events).result(0)
+        if batch.kernel_out.screened[0]:  # a channel left out: the general view
+            return batch._collect(batch.j - 1, batch.kernel_out.usable, [None], events).result(0)
         return steady_result(batch, batch.j - 1, tuple(event for _, event in events))
