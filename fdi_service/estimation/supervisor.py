@@ -173,7 +173,7 @@ class BatchSupervisor:
         self.everyone = np.arange(R)
         self.all_present = np.ones((R, N), dtype=bool)
         self.quiet = False  # every run on the quiet path (see _quiet)
-        self.kernel_out = KernelOutputs.empty(R, n, N)  # the compiled steady step's, for us
+        self.kernel_out = KernelOutputs.empty(R, n, N)  # what the steady kernel writes for us
         self.scratch_age = np.zeros(R, dtype=np.int64)  # the GLR's age when there is no GLR
         self.inputs = Inputs.empty(R, p, cfg.unknown_input_std)
         self.input_var: np.ndarray | None = None  # (R, p) error variance of held inputs
@@ -253,20 +253,19 @@ class BatchSupervisor:
         leave a channel out (ALARM) numpy does as the general step does: the start of its
         isolation (from the history before this step), its first adaptive and isolation step
         without that channel, then its history entry."""
-        flags = self.kernel_out.flags
-        detected = np.flatnonzero((flags == STARTED) | (flags == ALARM))
+        out = self.kernel_out
+        detected = np.flatnonzero((out.flags == STARTED) | (out.flags == ALARM))
         if not detected.size:
             return
-        alarmed = np.flatnonzero(flags == ALARM)
+        alarmed = np.flatnonzero(out.flags == ALARM)
         if alarmed.size:
-            out = self.kernel_out
             x_before, P_before = out.x_before[alarmed], out.P_before[alarmed]
             self._start_isolation(j, alarmed, x_before, P_before, out.span[alarmed])
         self._detected(j, detected, events)
         if alarmed.size:
-            present = self.kernel_out.usable[alarmed]
+            present = out.usable[alarmed]
             self._adaptive_step(alarmed, z[alarmed], present, u[alarmed])
-            self._add_isolation_terms(j, alarmed, z, self.kernel_out.usable, u)
+            self._add_isolation_terms(j, alarmed, z, out.usable, u)
             self.history.push(
                 alarmed,
                 x=x_before,
