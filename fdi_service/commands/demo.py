@@ -49,9 +49,13 @@ def _free_udp_port() -> int:
 READY_LINE = "fdi-service: monitoring "  # printed once the link is bound and the monitor built
 
 
+_TERMINAL = threading.Lock()  # the two relays' lines, one whole line at a time
+
+
 def _relay(stream, prefix: str, ready: threading.Event | None = None) -> None:
     for line in iter(stream.readline, ""):
-        print(f"{prefix} {line.rstrip()}", flush=True)
+        with _TERMINAL:  # print writes a line and its newline apart: the other relay's came between
+            print(f"{prefix} {line.rstrip()}", flush=True)
         if ready is not None and line.startswith(READY_LINE):
             ready.set()
 
