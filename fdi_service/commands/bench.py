@@ -35,9 +35,9 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument(
         "--live-duration",
         type=float,
-        default=180.0,
+        default=70.0,
         help="length of the service's live run and of each of its four peers' after it, s "
-        "(default 180: 15 minutes in all)",
+        "(default 70, as bench_live's: about 6 minutes in all)",
     )
     parser.set_defaults(func=run)
 
