@@ -91,6 +91,12 @@ class LinkConfig:
                 raise ConfigError(f"link.{key}", value, "must be between 1 and 255")
 
 
+def _say(text: str) -> None:
+    """A line about the service itself for the journal: on stderr, as stdout carries the alerts
+    (and whatever a caller prints there, a benchmark's JSON)."""
+    print(f"fdi-service: {text}", file=sys.stderr, flush=True)
+
+
 def _signing(lc: LinkConfig) -> Signing | None:
     """The link's signing set-up from [link] (None without a key); a bad key file is refused
     at start like any bad configuration value."""
@@ -276,7 +282,7 @@ class Service:
         self.monitor = _make_monitor(with_profile(self.config, name))
         self.monitor.note_frames(seen["frames"], seen["bad_frames"])
         self._set_up_monitor()
-        print(f"fdi-service: autopilot {heartbeat.autopilot}: profile {name}", file=sys.stderr)
+        _say(f"autopilot {heartbeat.autopilot}: profile {name}")
 
     def _set_up_monitor(self) -> None:
         """A new monitor, live: its steps are handed on as soon as nothing still to come can
@@ -329,11 +335,9 @@ class Service:
         if self.last_autopilot_s is None:
             if now >= lc.no_frame_warning_s and not self._warned_no_frame:
                 self._warned_no_frame = True
-                print(
-                    f"fdi-service: no MAVLink frame from the autopilot on {lc.connect} in "
-                    f"{lc.no_frame_warning_s:g} s: is the autopilot or router sending to it?",
-                    file=sys.stderr,
-                    flush=True,
+                _say(
+                    f"no MAVLink frame from the autopilot on {lc.connect} in "
+                    f"{lc.no_frame_warning_s:g} s: is the autopilot or router sending to it?"
                 )
             return
         if not self.silent and now - self.last_autopilot_s >= lc.silence_alert_s:
@@ -347,7 +351,7 @@ class Service:
         if self.internal_errors <= 10:  # say why, but do not flood the journal
             text = f"{msg.get_type()}: {type(exc).__name__}: {exc}"
             self.errors.append(text)
-            print(f"fdi-service: message dropped ({text})", file=sys.stderr)
+            _say(f"message dropped ({text})")
 
     def _from_output(self, url: str) -> Callable[[bytes], None]:
         codec = self.outbound_codecs.setdefault(url, Codec(self.module))
@@ -373,10 +377,7 @@ class Service:
 
     def _sink_failed(self, sink: StepSink, exc: Exception) -> None:
         self.errors.append(f"{type(sink).__name__}: {exc}")
-        print(
-            f"fdi-service: step sink {type(sink).__name__} failed and is off: {exc}",
-            file=sys.stderr,
-        )
+        _say(f"step sink {type(sink).__name__} failed and is off: {exc}")
         self.sinks.remove(sink)
 
     def _send(self, msgs: list[Any]) -> None:
