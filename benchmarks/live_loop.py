@@ -24,7 +24,7 @@
 4. The steps that send a STATUSTEXT (the alarm at 30 s, the naming of the fault, the clearing
    when the log is long enough), each after 0.1 s sleeps before its burst and the four before
    it, as live, over five passes: the latency the service measures for each (the datagram
-   that completes the step to all it sends handed on), the figure of issue 8's 2 ms target.
+   that completes the step to all it sends handed on), the figure of the 2 ms target.
 
 Compare (1) with ``python -m fdi_service.evaluation.bench_live``, the same service live.
 """

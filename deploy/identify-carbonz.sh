@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Rebuild fdi_service/airframes/carbonz.toml from the shared ALFA flights (the README's command):
+# Rebuild fdi_service/airframes/carbonz.toml from the shared ALFA flights (docs/identification.md):
 # the no-failure flights whole, each failure flight up to its onset (its .truth.json), so the
 # model sees only nominal flight. Usage: deploy/identify-carbonz.sh [ALFA_DIR] [OUT]
 set -euo pipefail

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The identification pipeline on the simulator (the README's "Identification on the simulator"):
+# The identification pipeline on the simulator (docs/identification.md, "Identification on the simulator"):
 # a nominal 6-DOF envelope flight (seed 1, 600 s) -> fdi-service identify -> sim.toml; then 20
 # held-out flights of 200 s (seeds 11-30: engine loss, stuck elevator, stuck aileron, aileron at
 # 30 % effectiveness, fault-free, onsets 80-150 s) for each excitation (envelope, manoeuvres) and

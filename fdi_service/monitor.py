@@ -123,7 +123,7 @@ class Monitor:
             control = np.zeros(self.model.n_inputs)
         result = self.supervisor.step(sample.measurement, control)
         # a control not sampled in this step is unknown, not held: the supervisor decides
-        # what holding it costs (issue 9)
+        # what holding it costs
         fresh = sample.control_age_s < 0.5 * self.model.dt
         self._previous_control = sample.control if fresh else np.full_like(sample.control, np.nan)
         self.counts["steps"] += 1

@@ -4,8 +4,7 @@ the first run of the code that handles it.
 The steps that raise an alarm, name the fault and clear it run Python and numpy code that
 nominal steps never touch, and a process runs such code slower the first time (Python's
 interpreter specialises a function's bytecode as it runs it, numpy sets up what a function
-needs at its first call): in a loop, the live step that raised the alarm took 0.97 ms the first
-time and 0.68 to 0.84 ms in later runs of the same flight in the same process. The daemon
+needs at its first call), and the alarm is the step that should not wait. The daemon
 therefore flies one synthetic fault through a supervisor, an alert policy and a codec of its
 own before it opens its links: a bias on one channel, its detection, isolation and clearing,
 then the channel missing and back. Each phase lasts twice what the configuration needs for it

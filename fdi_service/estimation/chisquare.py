@@ -1,7 +1,7 @@
 """Chi-square and normal tail functions from scipy.special.
 
-scipy.stats would give the same numbers, but importing it costs about 0.6 s at every start of
-the service and of each replay; the special functions it wraps cost a few milliseconds.
+scipy.stats would give the same numbers, but importing it slows every start of the service
+and of each replay; the special functions it wraps import in a fraction of that.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 the general step's measurement update when the supervisor is compiled.
 
 The arrays a kernel takes are looked up once and kept (``KernelArguments``): the next steady
-step hands the same tuple again (looking up some 70 arrays cost about 1 us a call), in one
+step hands the same tuple again instead of looking up some 70 arrays a call, in one
 numba struct (``held_arguments``: one argument to unbox instead of 70; ``Kept``). Some
 numpy paths replace arrays rather than write into them (``reset``, the quiet step, the inputs'
 record), and a stale reference would step a copy, so ``reset`` and the general step forget the

@@ -1,10 +1,10 @@
 """The step kernels' 70-odd arguments kept in one numba struct, handed over as one.
 
 numba unboxes every argument of every call, and after the 0.1 s a live service sleeps between
-the simulator's bursts each of them is a cache miss: the steady kernel's call cost 164 to 183 us
-with 70 arrays and 111 to 128 us with this struct (the service fed burst by burst after real
-sleeps, as ``benchmarks/live_loop.py`` does), 8 against 1.5 us warm. The isolating kernel takes
-74 and runs some 20 steps a fault, the same way. A struct holds the tuple
+the simulator's bursts each of them is a cache miss, so one struct to unbox makes the call
+cheaper than 70 arrays do, warm and cold (``benchmarks/live_loop.py`` measures the live path
+fed burst by burst after real sleeps). The isolating kernel takes 74 and runs some 20 steps a
+fault, the same way. A struct holds the tuple
 ``compiled_step.steady_arguments`` (or ``isolating_arguments``) built, the same arrays, not
 copies, so it goes stale when that tuple does: ``compiled_step.Kept`` holds both.
 """

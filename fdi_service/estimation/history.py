@@ -59,8 +59,8 @@ def _slot_major(runs: int, length: int, tail: tuple[int, ...], dtype: type = flo
     """A (runs, length, *tail) view of zeros stored slot by slot (length, runs, *tail).
 
     The runs of a batch step together, so they mostly write the same slot at the same step: one
-    step's entries of all runs lie side by side instead of one ring length apart. Measured on
-    500 runs of the ZAGI model (a ring of 59 steps): the compiled steady step costs 3.2 us per
-    run with run-major rings, of which 0.6-0.9 us are these writes, each to a line of its own.
+    step's entries of all runs lie side by side instead of one ring length apart. With run-major
+    rings each run's write goes to a cache line of its own, a fifth to a quarter of the compiled
+    steady step's work on 500 runs of the ZAGI model (``benchmarks/HISTORY.md``).
     """
     return np.zeros((length, runs, *tail), dtype=dtype).swapaxes(0, 1)

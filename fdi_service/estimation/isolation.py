@@ -49,9 +49,8 @@ def actuator_from_fading(mean_fading: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 def log_sum_exp(log_p: np.ndarray) -> np.ndarray:
     """log(sum(exp(log_p))) over the last axis, scaled by its largest term so that nothing
-    overflows or underflows. scipy.special.logsumexp does the same but spends 80 us a call in
-    a loop, and 0.4 ms at the step that names a fault (where the alert waits), on handling its
-    arguments."""
+    overflows or underflows. scipy.special.logsumexp does the same, but handling its arguments
+    costs more than the sum at the step that names a fault, where the alert waits."""
     top = np.max(log_p, axis=-1, keepdims=True)
     top = np.where(np.isfinite(top), top, 0.0)
     with np.errstate(divide="ignore"):  # every term -inf: the log of 0 is -inf, as it should be

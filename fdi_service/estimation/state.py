@@ -271,7 +271,7 @@ class Inputs:
     the innovation the input explains (through H B) goes into the estimate and not into the
     NQI. The variance of the input's past changes is no such bound: commands move in steps
     (doublets, manoeuvres), and a sample lost on a step's edge was 6 to 8 of those standard
-    deviations away from the held value (issue 9). The filters add the error as
+    deviations away from the held value. The filters add the error as
     B diag(var) B^T to their process noise (eq. 2 with the input's error).
     """
 

@@ -3,7 +3,7 @@
 
 Both run as child processes from a cold start, one after the other, ``repeats`` times; the
 figures are the best of the repeats. CPU seconds (user + system of the child) are reported
-beside wall seconds because the machine may be shared. Target (issue 8): the replay at least 3
+beside wall seconds because the machine may be shared. Target: the replay at least 3
 times faster than mavlogdump in CPU time (``speedup_cpu >= 3``). Decoding alone is timed in
 this process too: our compiled scan beside pymavlink's reader on the same file and types. With
 ``breakdown`` the replay is also timed stage by stage, by the batch and the reference route.
@@ -191,7 +191,7 @@ def bench_replay(
             result[f"{name}_cpu_s"] = round(min(v[1] for v in values), 3)
         result["ratio_wall"] = round(result["replay_wall_s"] / result["mavlogdump_wall_s"], 3)
         result["ratio_cpu"] = round(result["replay_cpu_s"] / result["mavlogdump_cpu_s"], 3)
-        # issue 8: the replay at least 3 times faster than mavlogdump, CPU time
+        # the target: the replay at least 3 times faster than mavlogdump, CPU time
         result["speedup_cpu"] = round(result["mavlogdump_cpu_s"] / result["replay_cpu_s"], 2)
         result["target_met"] = result["speedup_cpu"] >= SPEEDUP_TARGET
         result["decode_only"] = decode_only(path, types)

@@ -159,8 +159,8 @@ def evaluate_chunks(
     score each: one process's work.
 
     A chunk's runs are what its seed makes of them alone; the batch only shares the per-step
-    cost of the supervisor's shell (measured: 2.5 s per 250 runs in batches of 500, against
-    2.7 s in batches of 250), since the runs of a batch never interact.
+    cost of the supervisor's shell (a larger batch is a little faster, ``benchmarks/HISTORY.md``),
+    since the runs of a batch never interact.
     """
     sizes = [runs for runs, _ in chunks]
     generators = [np.random.default_rng(seed) for _, seed in chunks]

@@ -5,7 +5,7 @@
 - actuator: the first column of B (elevator) times 0.001, loss of effectiveness.
 
 The paper does not give the inputs it flew; we fly the simulator's autopilot and excitation
-schedule (3-2-1-1 elevator, aileron and throttle doublets), which the README states.
+schedule (3-2-1-1 elevator, aileron and throttle doublets), which docs/figures.md states.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Robustness figures of issue 9, measured on loopback (127.0.0.1 only), printed, not asserted.
+"""Robustness figures of the link and the monitor, measured on loopback (127.0.0.1 only),
+printed, not asserted.
 
 ``python -m fdi_service.evaluation.robustness [--quick] [--seed S] [--json]``
 

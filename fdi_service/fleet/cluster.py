@@ -1,6 +1,6 @@
 """Dask settings for a fleet run: whole-log tasks need none of Dask's fine-grained housekeeping.
 
-Measured on an idle 2-worker LocalCluster (README, "Fleet, PX4 and onboard install"), Dask's
+Measured on an idle 2-worker LocalCluster (docs/figures.md, "Screening a fleet's logs"), Dask's
 periodic callbacks burn about 10 % of one core (driver 4 %, workers 6 %) with nothing to do; on
 a 2-core machine that is taken from the replays. With :data:`QUIET` it is about 1 %. The
 settings apply where the Dask servers run, not in the client: :func:`local_cluster` sets them

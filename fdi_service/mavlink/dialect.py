@@ -121,8 +121,8 @@ def _ensure_bytecode(path: Path) -> None:
     """Compile the generated module (about 2 MB of source) once into the cache.
 
     Python reads cached bytecode even where it may not write it (PYTHONDONTWRITEBYTECODE, a
-    read-only tree), and compiling takes about 0.3 s at every start otherwise. A cache that
-    cannot be written is no error: the module then compiles in memory as before.
+    read-only tree), and would otherwise compile it again at every start. A cache that cannot
+    be written is no error: the module then compiles in memory at each start.
     """
     compiled = Path(importlib.util.cache_from_source(str(path)))
     if compiled.exists():

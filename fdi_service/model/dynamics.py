@@ -8,8 +8,8 @@
   here; the caller applies actuator limits);
 - wind_ned: optional steady wind (m/s, NED); the aerodynamics see v_body - R(euler) wind.
 
-Returns d(state12)/dt as a new float array (12,). Scalar math inside: about 10-20 us per call,
-far below the 10-20 ms budget of a 50-100 Hz loop. Singular at theta = +-90 deg (Euler angles).
+Returns d(state12)/dt as a new float array (12,). Scalar math inside, so that a call stays
+well within the budget of a 50-100 Hz loop. Singular at theta = +-90 deg (Euler angles).
 """
 
 from __future__ import annotations

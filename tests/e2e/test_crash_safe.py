@@ -1,5 +1,5 @@
 """SIGKILL the live service mid-flight: the events it had announced are in REPORT.events.jsonl,
-and every Rerun segment but the last passes `rerun rrd verify` (issue 9, item 5).
+and every Rerun segment but the last passes `rerun rrd verify`.
 
 Real processes on 127.0.0.1: sim-bridge flies paper_bias (theta bias from 30 s) at 10x real
 time into `fdi-service run`; Rerun segments are cut every 1.2 s of service time so that a short

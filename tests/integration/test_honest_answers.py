@@ -1,6 +1,6 @@
 """Answers a user can act on: a replay that monitored nothing fails with the reason and the
 counts, output paths are checked before any work, errors go to stderr with the field named,
-and a closed pipe is not a traceback (issue 9, item 7)."""
+and a closed pipe is not a traceback."""
 
 from __future__ import annotations
 

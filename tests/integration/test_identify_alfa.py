@@ -1,6 +1,6 @@
 """`fdi-service identify` and `score` on the real ALFA flights (skipped when absent), the
-README's commands, and the bad input a user meets: one line naming what is missing, exit 2,
-no file written."""
+commands of docs/identification.md, and the bad input a user meets: one line naming what is
+missing, exit 2, no file written."""
 
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ def test_identify_on_some_flights_and_score_on_others(tmp_path):
     result = json.loads(scored.stdout)
     summary = result["summary"]
     # Thresholds for this small split (8 flights identified, 9 failures scored; measured
-    # 2026-12-16: see the README): a real regression shows as a miss or a false alarm.
+    # 2026-12-16: see docs/identification.md): a real regression shows as a miss or a false alarm.
     assert summary["failures"] == 9
     assert summary["recall"] >= 0.75
     assert summary["false_alarms"] <= 1
@@ -98,8 +98,8 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     scored = fdi("score", str(ALFA), "--leave-one-out", "--servos", SERVOS, "--json")
     assert scored.returncode == 0, scored.stderr
     summary = json.loads(scored.stdout)["summary"]
-    # README figures (measured 2026-12-16): recall 1.0 within 5 s, mean 1.34 s, precision 1.0,
-    # part 1.0; the closest nominal approach 0.61 of a threshold.
+    # The figures of docs/identification.md (measured 2026-12-16): recall 1.0 within 5 s,
+    # mean 1.34 s, precision 1.0, part 1.0; the closest nominal approach 0.61 of a threshold.
     assert summary["recall"] >= 0.9
     assert summary["mean_delay_s"] <= 1.5
     assert 0.0 < summary["closest_approach"]["ratio"] < 1.0

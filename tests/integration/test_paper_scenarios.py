@@ -53,8 +53,8 @@ def test_sensor_faults_detected_at_once_and_rkf_beats_akf(default_rows, name):
 
 
 def test_literal_eq22_calls_the_actuator_fault_a_sensor_fault(paper_rows):
-    # Measured, and reported in the README: with literal eqs. 8-11 and 14-17 the R-adaptive
-    # filter always has the smaller eps*, so eq. 22 cannot recognise the elevator fault.
+    # Measured, and reported in docs/how-it-works.md: with literal eqs. 8-11 and 14-17 the
+    # R-adaptive filter always has the smaller eps*, so eq. 22 cannot recognise the elevator fault.
     row = paper_rows["actuator"]
     assert row["eps_rkf"] < row["eps_akf"]
     assert row["decision"] == "sensor"

@@ -1,9 +1,9 @@
-"""Lost servo samples on a simulated flight are unknown input, not faults (issue 9).
+"""Lost servo samples on a simulated flight are unknown input, not faults.
 
-Before: dropping 5 % of SERVO_OUTPUT_RAW made the monitor hold the last servo sample as if it
-were known, and report a false "sensor p" (or q) in 3 of 3 runs. Then, with the held input's
-error taken from the variance of its past changes, losing the samples where the command steps
-(the excitation's doublet edges) still gave a false alarm.
+Holding the last servo sample as if it were known turns a lost sample into a false "sensor p"
+(or q); an error for the held input taken from the variance of its past changes is too small
+where the command steps (the excitation's doublet edges). These flights lose samples both at
+random and on those edges.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Event times come from the autopilot's CRC-protected boot clock; .tlog stamps (outside the
-CRC) are used only where plausible, and a bad stamp never costs a frame (issue 9, item 6)."""
+CRC) are used only where plausible, and a bad stamp never costs a frame."""
 
 from __future__ import annotations
 
@@ -98,7 +98,7 @@ def test_the_log_clock_follows_boot_time_through_a_bad_stamp_and_a_reboot():
 
 
 def test_a_clean_log_keeps_its_stamps(clean):
-    """Where every stamp is plausible the time line is the stamps' own (as before)."""
+    """Where every stamp is plausible the time line is the stamps' own."""
     data, report = clean
     first = records(data)[0][0]
     assert report["stats"]["log_start_s"] == pytest.approx(

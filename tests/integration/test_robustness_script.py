@@ -1,6 +1,6 @@
 """A short run of the robustness script (fdi_service/evaluation/robustness.py) on loopback.
 
-Asserted are the issue's targets for what the link and records own (spoofing, a 25,000/s
+Asserted are the targets for what the link and records own (spoofing, a 25,000/s
 flood, memory with Rerun on); the loss rows depend on the estimator's handling of missing input
 and are only checked to run (the script prints them)."""
 

@@ -1,6 +1,6 @@
 """The service in-process on loopback, as an operator relies on it: a silent autopilot is
 reported (and data back), the housekeeping tick runs the monitor, replies go only to the
-autopilot's address (issue 9, items 1 and 4)."""
+autopilot's address."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Lost input samples are unknown input, not faults (issue 9): the ZAGI model, servo samples
+"""Lost input samples are unknown input, not faults: the ZAGI model, servo samples
 lost at random (5 %) or at the worst moments (the edges of the excitation's steps), as when
 SERVO_OUTPUT_RAW frames are dropped on the link."""
 
