@@ -13,7 +13,7 @@ from pathlib import Path
 
 from fdi_service.mavlink import dialect
 from sim_bridge import bridge
-from sim_bridge.cli import build_simulator
+from sim_bridge.build import build_simulator
 from sim_bridge.faults import parse_fault
 from sim_bridge.simulator import SimConfig
 from sim_bridge.telemetry import TelemetryEncoder

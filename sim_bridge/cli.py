@@ -19,6 +19,7 @@ from typing import Any
 from fdi_service.config import ConfigError
 from fdi_service.mavlink.signing import Signing, load_key
 from sim_bridge import bridge
+from sim_bridge.build import build_simulator, load_dialect
 from sim_bridge.envelope import EnvelopeSpec
 from sim_bridge.faults import (
     FaultSpecError,
@@ -27,7 +28,7 @@ from sim_bridge.faults import (
     load_scenario,
     parse_fault,
 )
-from sim_bridge.simulator import FAULT_SITES, SimConfig, Simulator
+from sim_bridge.simulator import FAULT_SITES, SimConfig
 from sim_bridge.telemetry import (
     DEFAULT_RATES,
     TelemetryEncoder,
@@ -36,7 +37,6 @@ from sim_bridge.telemetry import (
 )
 
 DEFAULT_DURATION = 100.0
-HOME_HEIGHT = 100.0  # m: home lies this far below the trim altitude (relative_alt ~ 100 m)
 
 
 class UsageError(ValueError):
@@ -261,32 +261,6 @@ def _envelope(args: argparse.Namespace) -> EnvelopeSpec | None:
     return EnvelopeSpec(turbulence_sigma_w=args.turbulence)
 
 
-def build_simulator(config: SimConfig, airframe_name: str) -> Simulator:
-    """Load the airframe (model, PWM mapping, 6-DOF parameters) and assemble the simulator."""
-    from fdi_service.model.airframe import load_airframe
-
-    airframe = load_airframe(airframe_name)
-    model = airframe.linear_model()
-    plant = None
-    if config.fidelity == "nonlinear":
-        if airframe.parameters is None:
-            raise UsageError(
-                f"--fidelity nonlinear: airframe {airframe_name!r} gives only a linear model; "
-                "the 6-DOF plant needs a physical airframe file"
-            )
-        from sim_bridge.plant.nonlinear import NonlinearPlant
-        from sim_bridge.plant.turbulence import DrydenGusts
-
-        sigma = config.envelope.turbulence_sigma_w if config.envelope else 0.0
-        gusts = DrydenGusts(model.trim.airspeed, model.dt, sigma, config.seed) if sigma else None
-        plant = NonlinearPlant(
-            airframe.parameters, model.trim, model, config.substeps, config.seed,
-            config.process_noise, gusts,
-        )  # fmt: skip
-    home = replace(config.home, alt_amsl=model.trim.altitude - HOME_HEIGHT)
-    return Simulator(replace(config, home=home), model, airframe.mavlink, plant=plant)
-
-
 def _options(args: argparse.Namespace) -> bridge.BridgeOptions:
     udp = None if args.udp.strip().lower() == "off" else bridge.parse_host_port(args.udp)
     if args.expect and udp is None:
@@ -305,18 +279,6 @@ def _options(args: argparse.Namespace) -> bridge.BridgeOptions:
     )
 
 
-def _load_dialect():
-    try:
-        from fdi_service.mavlink import dialect
-
-        return dialect.load()
-    except Exception as exc:  # the FDI dialect is generated at run time; fall back to APM
-        print(f"sim-bridge: FDI dialect unavailable ({exc}); using ardupilotmega", file=sys.stderr)
-        from pymavlink.dialects.v20 import ardupilotmega
-
-        return ardupilotmega
-
-
 def run_command(args: argparse.Namespace) -> int:
     try:
         scenario = _scenario(args)
@@ -325,7 +287,7 @@ def run_command(args: argparse.Namespace) -> int:
         rates = _rates(args.rate)
         sim = build_simulator(config, args.airframe)
         encoder = TelemetryEncoder(
-            _load_dialect(), sim.dt, rates, home=sim.config.home,
+            load_dialect(), sim.dt, rates, home=sim.config.home,
             parameters=servo_function_parameters(sim.mapping),
         )  # fmt: skip
         if args.signing_key is not None:

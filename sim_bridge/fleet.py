@@ -126,14 +126,14 @@ def truth_record(plan: FlightPlan, first_frame_s: float, fidelity: str) -> dict[
 def fly_one(plan: FlightPlan, out: Path, fidelity: str, airframe: str) -> Path:
     """Simulate one flight into ``out``/<name>.tlog and write its truth file beside it."""
     from sim_bridge import bridge
-    from sim_bridge.cli import _load_dialect, build_simulator
+    from sim_bridge.build import build_simulator, load_dialect
     from sim_bridge.simulator import SimConfig
     from sim_bridge.telemetry import DEFAULT_RATES, TelemetryEncoder
 
     faults = () if plan.fault is None else (plan.fault,)
     config = SimConfig(duration=plan.duration_s, seed=plan.seed, fidelity=fidelity, faults=faults)
     sim = build_simulator(config, airframe)
-    encoder = TelemetryEncoder(_load_dialect(), sim.dt, dict(DEFAULT_RATES), home=sim.config.home)
+    encoder = TelemetryEncoder(load_dialect(), sim.dt, dict(DEFAULT_RATES), home=sim.config.home)
     tlog = out / f"{plan.name}.tlog"
     partial = tlog.with_name(tlog.name + ".part")
     options = bridge.BridgeOptions(udp=None, tlog=partial, speed=None, quiet=True)
