@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     monitor = make_monitor(config)
     sink = None
     if args.rrd is not None:
-        from fdi_service.outputs.rerun_log import rerun_logger_for
+        from fdi_service.outputs.rerun_factory import rerun_logger_for
 
         sink = rerun_logger_for(monitor, config.get("rerun"), save=args.rrd)
     progress = None if args.no_progress or not sys.stderr.isatty() else ProgressBar(sys.stderr)

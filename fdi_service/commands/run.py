@@ -141,7 +141,7 @@ def rerun_options(option: str) -> dict[str, Any]:
 
 def rerun_sink(option: str, config: dict[str, Any], monitor: Any) -> _RerunSink:
     """A step sink for ``--rerun`` (fdi_service.outputs.rerun_log) fitting the monitor."""
-    from fdi_service.outputs.rerun_log import rerun_logger_for
+    from fdi_service.outputs.rerun_factory import rerun_logger_for
 
     return _RerunSink(rerun_logger_for(monitor, config.get("rerun"), **rerun_options(option)))
 

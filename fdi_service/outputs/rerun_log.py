@@ -345,26 +345,6 @@ class RerunLogger:
         self.rec.disconnect()
 
 
-def rerun_logger_for(monitor: Any, section: Mapping[str, Any] | None, **sinks: Any) -> RerunLogger:
-    """The Rerun logger that fits the monitor: the RAKF's figures for a derived model, the
-    command path's for an identified airframe (fdi_service.outputs.rerun_command)."""
-    from fdi_service.command_monitor import CommandMonitor
-
-    if isinstance(monitor, CommandMonitor):
-        from fdi_service.outputs.rerun_command import CommandPathRerunLogger
-
-        return CommandPathRerunLogger.from_config(section, model=monitor.model, **sinks)
-    model = monitor.model
-    return RerunLogger.from_config(
-        section,
-        channels=model.measurement_names,
-        inputs=model.input_names,
-        states=model.state_names,
-        H=model.H,
-        **sinks,
-    )
-
-
 def segment_path(save: Path, index: int) -> Path:
     """Segment ``index`` of ``--rerun save:PATH``: PATH itself, then PATH-stem.001.rrd, ..."""
     if index == 0:
