@@ -43,9 +43,9 @@ class Monitor:
 
         config = default_config() if config is None else config
         if model is None or mapping is None:
-            from fdi_service.model.airframe import load_airframe
+            from fdi_service.model.airframe import load_model_airframe
 
-            airframe = load_airframe(config.get("airframe", {}).get("name", "zagi"))
+            airframe = load_model_airframe(config.get("airframe", {}).get("name", "zagi"))
             model = airframe.linear_model() if model is None else model
             mapping = airframe.mavlink if mapping is None else mapping
         self.model = model
@@ -147,8 +147,8 @@ class Monitor:
 def make_monitor(config: dict[str, Any] | None = None) -> Any:
     """The monitor the configured airframe calls for: the RAKF :class:`Monitor` for a model
     airframe (ZAGI, linear), the command-path monitor for an identified one."""
+    from fdi_service.airframes import load_airframe
     from fdi_service.command_monitor import CommandMonitor, is_identified
-    from fdi_service.model.airframe import load_airframe
 
     config = default_config() if config is None else config
     airframe = load_airframe(config.get("airframe", {}).get("name", "zagi"))

@@ -21,9 +21,9 @@ class BuildError(ValueError):
 
 def build_simulator(config: SimConfig, airframe_name: str) -> Simulator:
     """Load the airframe (model, PWM mapping, 6-DOF parameters) and assemble the simulator."""
-    from fdi_service.model.airframe import load_airframe
+    from fdi_service.model.airframe import load_model_airframe
 
-    airframe = load_airframe(airframe_name)
+    airframe = load_model_airframe(airframe_name)
     model = airframe.linear_model()
     plant = None
     if config.fidelity == "nonlinear":

@@ -244,10 +244,10 @@ class _FloorParts:
         from fdi_service.ingest.layouts import crc_extra_table, dialect_layouts
         from fdi_service.mavlink import dialect
         from fdi_service.mavlink.codec import Codec
-        from fdi_service.model.airframe import load_airframe
+        from fdi_service.model.airframe import load_model_airframe
 
         module = dialect.load()
-        model = load_airframe("zagi").linear_model()
+        model = load_model_airframe("zagi").linear_model()
         config = SupervisorConfig.from_config(load_config()["supervisor"])
         status = module.MAVLink_fdi_status_message(
             0, 0, 0, 0, 0, 0, b"", *[float("nan")] * 7, [1.0] * 9, [1.0] * 9, 0, 0

@@ -8,13 +8,13 @@ import sys
 import numpy as np
 
 from fdi_service.config import ConfigError
-from fdi_service.model.airframe import load_airframe
+from fdi_service.model.airframe import load_model_airframe
 from fdi_service.model.linearise import modes_table
 
 
 def main(argv: list[str]) -> int:
     try:
-        airframe = load_airframe(argv[0] if argv else "zagi")
+        airframe = load_model_airframe(argv[0] if argv else "zagi")
         model = airframe.linear_model()
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)

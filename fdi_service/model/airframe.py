@@ -9,8 +9,10 @@ Two formats (the top-level ``format`` key):
   directly (eq. A-3), optional names and trim, so other aircraft can be used; H may be any
   full-rank matrix (the example's is 5 x 4).
 
-``load_airframe("zagi")`` reads the bundled fdi_service/airframes/zagi.toml; an argument that is
-a Path, ends in ".toml" or contains "/" is read as a file path instead.
+``load_model_airframe("zagi")`` reads the bundled fdi_service/airframes/zagi.toml; an argument
+that is a Path, ends in ".toml" or contains "/" is read as a file path instead. The third format,
+``"identified"``, belongs to :mod:`fdi_service.identification`; :func:`fdi_service.airframes.
+load_airframe` reads all three.
 
 Both carry a [mavlink] table (:class:`MavlinkMapping`). Every key is checked: a missing,
 unknown or bad value raises :class:`ConfigError` naming the key, the value and what is allowed.
@@ -42,8 +44,10 @@ __all__ = [
     "ConfigError",
     "MavlinkMapping",
     "ModelOptions",
+    "airframe_from_document",
     "bundled_airframe_path",
-    "load_airframe",
+    "load_model_airframe",
+    "read_airframe_document",
 ]
 
 # Beside the package's modules, both in a checkout and in an installed wheel (package data).
@@ -196,26 +200,36 @@ def bundled_airframe_path(name: str) -> Path:
     return _BUNDLED / f"{name}.toml"
 
 
-def load_airframe(name_or_path: str | Path = "zagi") -> Airframe | Any:
-    """A bundled airframe (fdi_service/airframes/<name>.toml) or any airframe .toml file.
-
-    An ``"identified"`` file (written by ``fdi-service identify``) loads as an
-    :class:`fdi_service.identification.airframe_file.IdentifiedAirframe`.
-    """
+def read_airframe_document(name_or_path: str | Path) -> tuple[str, dict[str, Any]]:
+    """(source label, parsed TOML) of a bundled airframe name or an airframe .toml file."""
     source, text = _read(name_or_path)
     try:
-        doc = tomllib.loads(text)
+        return source, tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("airframe", source, f"is not valid TOML ({exc})") from exc
+
+
+def airframe_from_document(doc: Mapping[str, Any], source: str) -> Airframe:
+    """The :class:`Airframe` of a ``"physical"`` or ``"linear"`` airframe document.
+
+    An ``"identified"`` document has no linear model of eq. A-3; it is refused here with a
+    ConfigError (fdi_service.airframes.load_airframe reads it).
+    """
     ctx = FileChecker(source)
     fmt = ctx.choice(doc, "format", ("physical", "linear", "identified"), "")
     if fmt == "identified":
-        from fdi_service.identification.airframe_file import load_identified
-
-        return load_identified(doc, source)
+        raise ConfigError(
+            "airframe", source, "is an identified airframe: it has no linear model (eq. A-3)"
+        )
     if fmt == "physical":
         return _load_physical(doc, ctx)
     return _load_linear(doc, ctx)
+
+
+def load_model_airframe(name_or_path: str | Path = "zagi") -> Airframe:
+    """A bundled or given ``"physical"`` or ``"linear"`` airframe file as an :class:`Airframe`."""
+    source, doc = read_airframe_document(name_or_path)
+    return airframe_from_document(doc, source)
 
 
 def _read(name_or_path: str | Path) -> tuple[str, str]:

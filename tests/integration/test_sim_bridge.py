@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fdi_service.airframes import load_airframe
 from fdi_service.mavlink import dialect as dialect_mod
-from fdi_service.model.airframe import load_airframe
 from fdi_service.model.observables import Observables, measurement_from_observables
 from sim_bridge import cli
 from sim_bridge.faults import bundled_scenarios, parse_fault

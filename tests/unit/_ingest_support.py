@@ -57,7 +57,7 @@ class ContractMapping:
 def mapping():
     """The airframe's mapping when the airframe module exists, else the contract stand-in."""
     try:
-        from fdi_service.model.airframe import load_airframe
+        from fdi_service.airframes import load_airframe
     except ImportError:
         return ContractMapping()
     return load_airframe("zagi").mavlink

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from fdi_service.airframes import bundled_airframe_path, load_airframe
 from fdi_service.config import ConfigError
 from fdi_service.model import load_model
-from fdi_service.model.airframe import bundled_airframe_path, load_airframe
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 ZAGI = tomllib.loads(bundled_airframe_path("zagi").read_text())
@@ -93,6 +93,19 @@ def test_unknown_bundled_name_lists_the_known_ones():
     with pytest.raises(ConfigError) as info:
         load_airframe("zagii")
     assert info.value.key == "airframe" and "zagi" in info.value.allowed
+
+
+def test_each_format_loads_through_the_registry_and_the_model_refuses_identified():
+    from fdi_service.identification.airframe_file import IdentifiedAirframe
+    from fdi_service.model.airframe import Airframe, load_model_airframe
+
+    assert isinstance(load_airframe("carbonz"), IdentifiedAirframe)
+    assert isinstance(load_airframe("example_direct"), Airframe)
+    assert load_model_airframe("zagi").linear_model().A.shape == (9, 9)
+    with pytest.raises(ConfigError, match="identified airframe"):
+        load_model_airframe("carbonz")
+    with pytest.raises(ConfigError, match="identified airframe"):
+        load_model("carbonz")
 
 
 def test_missing_path_and_bad_toml_are_refused(tmp_path):

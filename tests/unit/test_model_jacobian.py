@@ -11,7 +11,7 @@ numeric Jacobian to the finite-difference accuracy: measured 9e-7 (step 1e-4); a
 import numpy as np
 import pytest
 
-from fdi_service.model.airframe import bundled_airframe_path, load_airframe
+from fdi_service.airframes import bundled_airframe_path, load_airframe
 from fdi_service.model.dynamics import state_derivative
 from fdi_service.model.frames import body_state, stability_state
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fdi_service.model.airframe import load_airframe
+from fdi_service.airframes import load_airframe
 from fdi_service.model.linear_model import Trim
 
 MAP = load_airframe("zagi").mavlink

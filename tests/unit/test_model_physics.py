@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from fdi_service.airframes import load_airframe
 from fdi_service.model import aerodynamics as aero
-from fdi_service.model.airframe import load_airframe
 from fdi_service.model.dynamics import state_derivative
 from fdi_service.model.trim import TrimError, level_flight_state, solve_trim
 

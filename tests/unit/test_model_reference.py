@@ -14,8 +14,8 @@ import model_reference as ref
 import numpy as np
 import pytest
 
+from fdi_service.airframes import bundled_airframe_path, load_airframe
 from fdi_service.model import load_model
-from fdi_service.model.airframe import bundled_airframe_path, load_airframe
 from fdi_service.model.linearise import modes, modes_table, named_modes
 
 TOL = 6e-6  # half a unit in the 5th decimal, plus float noise

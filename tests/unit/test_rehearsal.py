@@ -6,10 +6,10 @@ import asyncio
 
 import pytest
 
+from fdi_service.airframes import load_airframe
 from fdi_service.config import load_config, section_to_dataclass
 from fdi_service.estimation import SupervisorConfig
 from fdi_service.mavlink import dialect
-from fdi_service.model.airframe import load_airframe
 from fdi_service.outputs.alerts import AlertsConfig
 from fdi_service.rehearsal import rehearse
 from fdi_service.service import Service

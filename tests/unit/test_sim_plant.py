@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fdi_service.model.airframe import load_airframe
+from fdi_service.airframes import load_airframe
 from sim_bridge.excitation import Manoeuvre, default_schedule, excitation
 from sim_bridge.plant.autopilot import Autopilot
 from sim_bridge.plant.linear import LinearPlant
