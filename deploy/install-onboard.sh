@@ -56,9 +56,9 @@ fi
 "$venv/bin/fdi-service" --help >/dev/null
 "$venv/bin/python" -c 'import fdi_service.monitor, fdi_service.service'
 if [ -n "$numba_cache" ]; then
-    NUMBA_CACHE_DIR=$numba_cache "$venv/bin/python" -m fdi_service.estimation.warm
+    NUMBA_CACHE_DIR=$numba_cache "$venv/bin/python" -m fdi_service.commands.warm
 else
-    env -u NUMBA_CACHE_DIR "$venv/bin/python" -m fdi_service.estimation.warm
+    env -u NUMBA_CACHE_DIR "$venv/bin/python" -m fdi_service.commands.warm
 fi
 echo "install-onboard.sh: $(du -sm "$venv" | cut -f1) MB in $venv; largest:"
 du -sm "$site"/* | sort -rn | head -8 | sed "s|$site/|    |"

@@ -5,7 +5,7 @@ Compiled code is cached on disk so only the first start pays for compilation. nu
 cache sits next to this file, which a read-only install (a system package, a container image)
 cannot write; unless NUMBA_CACHE_DIR is set, the cache goes to the user's cache directory
 instead ($XDG_CACHE_HOME/fdi-service/numba, else ~/.cache/fdi-service/numba). ``warm()``
-compiles the kernels of this module; ``python -m fdi_service.estimation.warm`` compiles every
+compiles the kernels of this module; ``python -m fdi_service.commands.warm`` compiles every
 kernel of the supervisor, for an install step (deploy/install-onboard.sh, deploy/setup-venv.sh).
 """
 

@@ -6,7 +6,7 @@ of ours. Its first FDI_STATUS marks the first supervisor step (FDI_STATUS goes o
 the first step and never before one); its first HEARTBEAT, that it is up and listening. Figures,
 seconds from ``Popen``: ``listening_s`` and ``first_step_s`` per start, and their medians.
 The numba cache is whatever ``NUMBA_CACHE_DIR`` (or the default) holds: warm it first
-(``python -m fdi_service.estimation.warm``) for the warm figure. A benchmark, not a test.
+(``python -m fdi_service.commands.warm``) for the warm figure. A benchmark, not a test.
 """
 
 from __future__ import annotations

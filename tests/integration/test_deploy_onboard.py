@@ -36,4 +36,4 @@ def test_the_install_scripts_and_the_unit_warm_the_numba_cache_the_service_reads
     readme = (DEPLOY / "README.md").read_text()
     assert "--numba-cache /var/cache/fdi-service/numba" in readme
     for script in ("install-onboard.sh", "setup-venv.sh"):
-        assert "-m fdi_service.estimation.warm" in (DEPLOY / script).read_text(), script
+        assert "-m fdi_service.commands.warm" in (DEPLOY / script).read_text(), script

@@ -1,6 +1,9 @@
 """Compile every kernel into the numba cache, so the daemon's first start does not.
 
-    python -m fdi_service.estimation.warm
+    python -m fdi_service.commands.warm
+
+An install tool, kept beside the commands because it drives the simulator and a replay, which
+the estimation (pure numpy and its kernels) does not import.
 
 Run at install time (deploy/install-onboard.sh, deploy/setup-venv.sh) as, or with the cache
 directory of, the user the service runs as: the systemd unit points NUMBA_CACHE_DIR at its
