@@ -16,8 +16,6 @@ from typing import Any
 
 from fdi_service.config import load_config
 
-LOG_SUFFIXES = (".tlog", ".bin", ".BIN", ".log", ".ulg")
-
 
 def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -36,20 +34,9 @@ def add_parser(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def find_flights(folder: Path) -> list[tuple[Path, dict[str, Any]]]:
-    flights = []
-    for path in sorted(folder.iterdir()):
-        if path.suffix not in LOG_SUFFIXES:
-            continue
-        truth = path.with_name(path.stem + ".truth.json")
-        if truth.is_file():
-            flights.append((path, json.loads(truth.read_text())))
-    return flights
-
-
 def run(args: argparse.Namespace) -> int:
     from fdi_service.commands.replay import with_airframe
-    from fdi_service.evaluation.scoring import format_scores, score_flight, summarise
+    from fdi_service.evaluation.scoring import find_flights, format_scores, score_flight, summarise
     from fdi_service.identification.identify import IdentifyError
     from fdi_service.identification.servo_map import ServoMapError
     from fdi_service.replay import ReplayError, replay_log

@@ -118,7 +118,7 @@ def parse_biases(text: str | None) -> dict[str, float]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from fdi_service.commands.score import find_flights
+    from fdi_service.evaluation.scoring import find_flights
     from fdi_service.identification.identify import IdentifyOptions, in_flight
     from fdi_service.identification.leave_one_out import airframes_without_each, nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map

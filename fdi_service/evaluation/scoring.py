@@ -9,9 +9,13 @@ aileron subtypes are the part "aileron", and left/right is scored apart where it
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
+
+LOG_SUFFIXES = (".tlog", ".bin", ".BIN", ".log", ".ulg")
 
 PART_OF_CHANNEL = {
     "throttle": "engine",
@@ -22,6 +26,19 @@ PART_OF_CHANNEL = {
     "aileron_right": "aileron",
 }
 SIDE_OF_SUBTYPE = {"left_stuck_zero": "aileron_left", "right_stuck_zero": "aileron_right"}
+
+
+def find_flights(folder: Path) -> list[tuple[Path, dict[str, Any]]]:
+    """(log, parsed truth) for every log directly in ``folder`` that has a ``<name>.truth.json``
+    beside it, in name order: the flights that ``score`` and the injection study can score."""
+    flights = []
+    for path in sorted(folder.iterdir()):
+        if path.suffix not in LOG_SUFFIXES:
+            continue
+        truth = path.with_name(path.stem + ".truth.json")
+        if truth.is_file():
+            flights.append((path, json.loads(truth.read_text())))
+    return flights
 
 
 def score_flight(
