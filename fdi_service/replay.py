@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from fdi_service.config import load_config
-from fdi_service.ingest.fields import boot_stamp_s
+from fdi_service.ingest.fields import boot_stamp_s, stamp_wraps
 from fdi_service.ingest.tlog import LogClock, start_offset
 from fdi_service.outputs.report import ReportBuilder
 
@@ -206,10 +206,10 @@ def _drive_batch(run: _Run, monitor: Any, batch: Any) -> None:
 
 
 def _clock_boot(msg: Any) -> float | None:
-    """The boot time a message gives the log clock; SERVO_OUTPUT_RAW's 32-bit time_usec wraps
-    after 71.6 min, which is not a clock jump, so it gives none."""
+    """The boot time a message gives the log clock; a wrapping stamp (fields.stamp_wraps) gives
+    none, as its wrap is not a clock jump."""
     message = msg.get_type()
-    if message == "SERVO_OUTPUT_RAW":
+    if stamp_wraps(message):
         return None
     return boot_stamp_s(msg, message)
 

@@ -14,10 +14,9 @@ from typing import Any
 import numpy as np
 
 from fdi_service.ingest.batch import Unsupported, assemble_frames, boot_stamps
+from fdi_service.ingest.fields import stamp_wraps
 from fdi_service.ingest.tlog import LogClock, start_offset
 from fdi_service.ingest.tlog_fast import LogFrames, read_frames
-
-_NO_CLOCK_BOOT = "SERVO_OUTPUT_RAW"  # its 32-bit time_usec wraps: no boot time for the clock
 
 
 @dataclass
@@ -38,7 +37,7 @@ def clock_boots(frames: LogFrames) -> list[float | None]:
     boot = np.full(len(frames), np.nan)
     for msg_id, table in frames.tables.items():
         layout = frames.layouts[msg_id]
-        if layout.name == _NO_CLOCK_BOOT:
+        if stamp_wraps(layout.name):  # no boot time for the clock
             continue
         seconds, present = boot_stamps(layout, table)
         boot[frames.ids == msg_id] = np.where(present, seconds, np.nan)

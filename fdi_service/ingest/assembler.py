@@ -49,6 +49,8 @@ from fdi_service.ingest.fields import (
     instance_field,
     servo_field,
     servo_value_of,
+    stamp_wraps,
+    unwrap_stamp,
 )
 from fdi_service.model.linear_model import LinearModel
 from fdi_service.model.observables import (
@@ -58,7 +60,6 @@ from fdi_service.model.observables import (
     scalar_measurement,
 )
 
-_UINT32_US_WRAP_S = 2**32 * 1e-6  # SERVO_OUTPUT_RAW.time_usec is uint32 and wraps after 71.6 min
 _EARLY_MEMORY = 16  # steps closed early that a sample arriving after its step is checked against
 
 
@@ -270,9 +271,8 @@ class SampleAssembler:
                 self.counts["unstamped"] += 1  # no autopilot time yet to place it at
                 return None
             return self._clock
-        if message == "SERVO_OUTPUT_RAW" and self._clock is not None:
-            wraps = round((self._clock - stamp) / _UINT32_US_WRAP_S)
-            stamp += wraps * _UINT32_US_WRAP_S
+        if self._clock is not None and stamp_wraps(message):
+            stamp = unwrap_stamp(stamp, self._clock)
         key = self._stream_key(msg, message)
         previous = self._stream_stamp.get(key)
         if previous is not None and stamp < previous - self.config.reboot_backstep_s:

@@ -34,13 +34,13 @@ from fdi_service.ingest.fields import (
     SERVO_FIELDS,
     instance_field,
     servo_field_names,
+    stamp_wraps,
 )
 from fdi_service.ingest.layouts import Layout
 from fdi_service.ingest.tlog_fast import LogFrames
 
 _MAX_SLOTS = 62  # stale streams travel as bits of an int64
 _RESTARTS = {RESTART_REBOOT: "reboot", RESTART_GAP: "gap"}
-_SERVO_WRAPS = "SERVO_OUTPUT_RAW"  # its 32-bit time_usec wraps (SampleAssembler._stamp)
 
 
 class Unsupported(ValueError):
@@ -171,7 +171,7 @@ def _columns(plan: _Plan, frames: LogFrames, time_s: np.ndarray) -> tuple[np.nda
         if plan.control[s]:
             ctl_status[where], ctl[where] = _controls(plan, name, table)
     accept = _accepted(plan.assembler, frames)
-    wraps = slot == plan.slot.get(_SERVO_WRAPS, -1)
+    wraps = np.isin(slot, [s for name, s in plan.slot.items() if stamp_wraps(name)])
     return (
         slot,
         accept,

@@ -23,6 +23,7 @@ from numba import njit
 # isort: on
 
 from fdi_service.ingest.assembler import MESSAGE_COUNTS as BATCH_COUNTS
+from fdi_service.ingest.fields import unwrap_stamp
 
 # counters, by position in BATCH_COUNTS
 _MSG, _USED, _IGNORED, _FOREIGN, _UNSTAMPED, _DUP, _OOO, _LATE, _REBOOTS, _GAPS = range(10)
@@ -31,9 +32,9 @@ REFUSALS = ("no_gps_fix", "out_of_range", "non_finite")
 # control status of a servo message; CTL_REFUSED + i: refused for the i-th reason
 CTL_OK, CTL_OTHER_PORT, CTL_REFUSED = 0, 1, 2
 RESTART_NONE, RESTART_REBOOT, RESTART_GAP = 0, 1, 2
-_WRAP_S = 2**32 * 1e-6  # SERVO_OUTPUT_RAW.time_usec is uint32 and wraps after 71.6 min
 _KEY = 1 << 33  # stream key = slot * _KEY + instance + 1
 _MAX_STREAMS = 4096
+_unwrap_stamp = njit(cache=True)(unwrap_stamp)  # the assembler's rule, compiled
 
 
 @njit(cache=True)
@@ -328,7 +329,7 @@ def assemble(
         else:
             st = stamp[k]
             if wraps[k] and seg[HAS_CLOCK]:
-                st += np.rint((segf[CLOCK] - st) / _WRAP_S) * _WRAP_S
+                st = _unwrap_stamp(st, segf[CLOCK])
             at = _stream(stream_keys, seg, s * _KEY + instance[k] + 1)
             has_prev = has_stamped[at]
             prev = stream_stamp[at]

@@ -15,9 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from fdi_service.ingest.fields import boot_stamp_s
-
-_UINT32_US_WRAP_S = 2**32 * 1e-6  # SERVO_OUTPUT_RAW.time_usec wraps: that is not a jump
+from fdi_service.ingest.fields import boot_stamp_s, stamp_wraps, unwrap_stamp
 
 
 @dataclass
@@ -73,7 +71,7 @@ class ClockGate:
         return out
 
     def _fits(self, previous: float, stamp: float, name: str, silence: float = 0.0) -> bool:
+        if stamp_wraps(name):  # its wrap is not a jump
+            stamp = unwrap_stamp(stamp, previous)
         step = stamp - previous
-        if name == "SERVO_OUTPUT_RAW" and step < -0.5 * _UINT32_US_WRAP_S:
-            step += _UINT32_US_WRAP_S
         return -self.backstep_s <= step <= self.max_gap_s + silence

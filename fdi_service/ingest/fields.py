@@ -191,6 +191,25 @@ def parse_source(text: str, raw_gyro_scale: float) -> Source:
     return Source(text, message, field, scale, gps_derived=message in GPS_DERIVED)
 
 
+# Messages whose boot stamp is a 32-bit count of microseconds (SERVO_OUTPUT_RAW.time_usec):
+# it wraps every STAMP_WRAP_S, which is no clock jump.
+WRAPPING_STAMPS = frozenset({"SERVO_OUTPUT_RAW"})
+STAMP_WRAP_S = 2**32 * 1e-6  # 71.6 min
+
+
+def stamp_wraps(message: str) -> bool:
+    """Whether ``message``'s boot stamp wraps (see WRAPPING_STAMPS): such a stamp is unwrapped
+    against the clock of the other streams and never anchors or moves a log clock itself."""
+    return message in WRAPPING_STAMPS
+
+
+def unwrap_stamp(stamp_s: float, reference_s: float) -> float:
+    """A wrapping stamp moved by the whole number of wraps that brings it nearest
+    ``reference_s`` (the time the other streams give). Plain arithmetic, so the compiled fast
+    log path (fdi_service.ingest.batch_kernel) compiles this same function."""
+    return stamp_s + round((reference_s - stamp_s) / STAMP_WRAP_S) * STAMP_WRAP_S
+
+
 def boot_stamp_s(msg: object, message: str) -> float | None:
     """The autopilot's time since boot carried by ``msg``, in seconds, or None if it has none.
 
