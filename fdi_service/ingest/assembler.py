@@ -33,6 +33,7 @@ clock drift between the two is followed.
 from __future__ import annotations
 
 import math
+import types
 from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -84,6 +85,23 @@ class _Bin:
     control: tuple[float, np.ndarray] | None = None  # |dt|, absolute controls
 
 
+@dataclass(frozen=True)
+class AssemblyPlan:
+    """What an assembler reads and the rules it closes steps by, fixed when it is built.
+
+    Read-only, so another route to the same samples (the compiled fast log path,
+    fdi_service.ingest.batch) can follow the assembler's configuration without its internals.
+    """
+
+    sources: Mapping[str, tuple[tuple[str, int, Source], ...]]  # message -> (quantity, rank, src)
+    streams_of: Mapping[str, tuple[str, ...]]  # quantity -> message of each source, by rank
+    controls: tuple[str, ...]  # messages the controls are read from
+    limits: Mapping[str, tuple[float, float]]  # quantity -> accepted (low, high)
+    max_gap_steps: int  # a gap of more steps without data restarts the filter
+    altitude_first: bool  # altitude is measured from the first value of each source
+    depends: Mapping[str, frozenset[str]]  # channel -> the quantities it is computed from
+
+
 class SampleAssembler:
     """Feed decoded messages in arrival order; get closed :class:`Sample` s back."""
 
@@ -132,9 +150,23 @@ class SampleAssembler:
             q: tuple(source.message for source in sources)
             for q, sources in config.parsed_sources().items()
         }
+        self.plan = AssemblyPlan(
+            sources=types.MappingProxyType({m: tuple(v) for m, v in self._by_message.items()}),
+            streams_of=types.MappingProxyType(dict(self._streams_of)),
+            controls=self._controls,
+            limits=types.MappingProxyType(dict(self._limits)),
+            max_gap_steps=self._max_gap_steps,
+            altitude_first=self._alt_first,
+            depends=types.MappingProxyType(dict(self._depends)),
+        )
         self._reset_segment()
 
     # ----------------------------------------------------------------- public
+    @property
+    def fed(self) -> bool:
+        """Whether any message has been fed (counted, or a step opened) since it was built."""
+        return bool(self.counts) or self._next is not None
+
     @property
     def wanted_messages(self) -> frozenset[str]:
         """Message names this assembler reads; everything else may be skipped undecoded."""

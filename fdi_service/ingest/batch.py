@@ -64,7 +64,8 @@ class _Plan:
 
     def __init__(self, assembler: SampleAssembler) -> None:
         self.assembler = assembler
-        streams_of = assembler._streams_of
+        reads = assembler.plan
+        streams_of = reads.streams_of
         names = set(assembler.wanted_messages)
         for messages in streams_of.values():
             names.update(messages)
@@ -72,8 +73,8 @@ class _Plan:
         if len(self.names) > _MAX_SLOTS:
             raise Unsupported(f"{len(self.names)} message kinds (at most {_MAX_SLOTS})")
         self.slot = {name: i for i, name in enumerate(self.names)}
-        by_message = assembler._by_message
-        controls = set(assembler._controls)
+        by_message = reads.sources
+        controls = set(reads.controls)
         n = len(self.names)
         self.data = np.array([m in by_message or m in controls for m in self.names])
         self.fix = np.array([m in FIX_FIELDS for m in self.names])
@@ -101,20 +102,20 @@ class _Plan:
         for quantity, messages in streams_of.items():
             for rank, message in enumerate(messages):
                 self.streams[QUANTITIES.index(quantity), rank] = self.slot[message]
-        limits = assembler._limits
+        limits = reads.limits
         self.limits = np.array([limits[q] for q in QUANTITIES], dtype=np.float64)
         cfg = assembler.config
         self.params = np.array(
             [
                 assembler.dt,
                 cfg.reboot_backstep_s,
-                assembler._max_gap_steps,
+                reads.max_gap_steps,
                 cfg.stale_timeout_s,
                 cfg.control_hold_s,
                 cfg.gps_min_fix,
                 QUANTITIES.index("altitude"),
-                1.0 if assembler._alt_first else 0.0,
-                assembler._max_gap_steps + 2,  # open steps never span more than max gap + 1
+                1.0 if reads.altitude_first else 0.0,
+                reads.max_gap_steps + 2,  # open steps never span more than max gap + 1
             ]
         )
         self.refusals: list[str] = []  # servo refusal keys, by CTL_REFUSED offset
@@ -164,7 +165,7 @@ def _columns(plan: _Plan, frames: LogFrames, time_s: np.ndarray) -> tuple[np.nda
         fix_field = FIX_FIELDS.get(name)
         if fix_field is not None and layout.scalar(fix_field):
             fix_value[where] = table[fix_field].astype(np.float64)
-        for j, (_, _, source) in enumerate(plan.assembler._by_message.get(name, ())):
+        for j, (_, _, source) in enumerate(plan.assembler.plan.sources.get(name, ())):
             if not layout.scalar(source.field):
                 raise Unsupported(f"{source.text}: not a single number in {name}")
             values[where, j] = table[source.field].astype(np.float64) * source.scale
@@ -235,7 +236,7 @@ def assemble_frames(
 ) -> tuple[list[Sample], np.ndarray]:
     """The samples of the log (flushed at its end) and, per sample, the message whose feeding
     closed it (``len(frames)``: the final flush)."""
-    if assembler.counts or assembler._next is not None:
+    if assembler.fed:
         raise Unsupported("the assembler has already been fed")
     plan = _Plan(assembler)
     messages = _columns(plan, frames, np.asarray(time_s, dtype=np.float64))
@@ -290,4 +291,4 @@ def _samples(plan: _Plan, rows: Any) -> list[Sample]:
 
 def _stale_channels(assembler: SampleAssembler, dead_mask: int) -> tuple[str, ...]:
     dead = {q for i, q in enumerate(QUANTITIES) if dead_mask >> i & 1}
-    return tuple(c for c in assembler.channels if assembler._depends[c] & dead)
+    return tuple(c for c in assembler.channels if assembler.plan.depends[c] & dead)
