@@ -149,7 +149,7 @@ def _map_from_logs(contents: Sequence[LogContents]) -> ServoMap:
                 raise IdentifyError(f"{content.path.name}: {names} parameters: {exc}") from exc
             if found is not None:
                 return found
-    from fdi_service.replay import log_kind
+    from fdi_service.ingest.readers import log_kind
 
     px4 = [c for c in contents if log_kind(c.path) == "ulog"]
     # e.g. "this PX4 names its outputs in the mixer of airframe SYS_AUTOSTART=13014"

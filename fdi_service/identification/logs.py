@@ -1,7 +1,7 @@
 """Read a log into :class:`FlightArrays` on the grid (the shell of the identification).
 
-The messages come from the replay driver's readers (fdi_service.replay), so identification
-and replay read a log the same way; the grid is :class:`SignalGrid`, as online.
+The messages come from the log readers the replay driver uses too (fdi_service.ingest.readers),
+so identification and replay read a log the same way; the grid is :class:`SignalGrid`, as online.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def read_log(
     path: Path, signals: Mapping[str, Sequence[str]], servos: Sequence[int], dt: float
 ) -> LogContents:
     """Every step of the log on the grid, and its parameters (for the servo map)."""
-    from fdi_service.replay import READERS, ReplayError, log_kind
+    from fdi_service.ingest.readers import READERS, ReplayError, log_kind
 
     path = Path(path)
     if not path.is_file():

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from fdi_service.replay import ReplayError, log_kind, replay_log
+from fdi_service.ingest.readers import log_kind
+from fdi_service.replay import ReplayError, replay_log
 
 ULOG = Path(__file__).resolve().parents[3] / "shared" / "data" / "real" / "px4_vtol_cubeorange.ulg"
 needs_log = pytest.mark.skipif(not ULOG.is_file(), reason=f"{ULOG} not present")

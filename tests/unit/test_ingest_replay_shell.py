@@ -7,6 +7,7 @@ import io
 import pytest
 
 from fdi_service import replay as replay_cmd
+from fdi_service.ingest.readers import log_kind
 from fdi_service.outputs.report import summary
 
 
@@ -15,10 +16,10 @@ def test_log_kind_by_suffix_then_by_content(tmp_path):
     bin_like.write_bytes(b"\xa3\x95\x80" + bytes(20))
     tlog_like = tmp_path / "flight.raw"
     tlog_like.write_bytes(bytes(8) + b"\xfd")
-    assert replay_cmd.log_kind(tmp_path / "x.tlog") == "tlog"
-    assert replay_cmd.log_kind(tmp_path / "x.BIN") == "dataflash"
-    assert replay_cmd.log_kind(bin_like) == "dataflash"
-    assert replay_cmd.log_kind(tlog_like) == "tlog"
+    assert log_kind(tmp_path / "x.tlog") == "tlog"
+    assert log_kind(tmp_path / "x.BIN") == "dataflash"
+    assert log_kind(bin_like) == "dataflash"
+    assert log_kind(tlog_like) == "tlog"
 
 
 def test_pacer_sleeps_the_log_time_minus_the_time_already_spent(monkeypatch):
