@@ -10,14 +10,17 @@ the model does not import the identification.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from fdi_service.identification.airframe_file import IdentifiedAirframe, load_identified
 from fdi_service.model.airframe import (
     Airframe,
     airframe_from_document,
     bundled_airframe_path,
     read_airframe_document,
 )
+
+if TYPE_CHECKING:
+    from fdi_service.identification.airframe_file import IdentifiedAirframe
 
 __all__ = ["bundled_airframe_path", "load_airframe"]
 
@@ -30,5 +33,8 @@ def load_airframe(name_or_path: str | Path = "zagi") -> Airframe | IdentifiedAir
     """
     source, doc = read_airframe_document(name_or_path)
     if doc.get("format") == "identified":
+        # only now: a daemon on a model airframe never loads the identification
+        from fdi_service.identification.airframe_file import load_identified
+
         return load_identified(doc, source)
     return airframe_from_document(doc, source)
