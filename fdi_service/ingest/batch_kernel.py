@@ -34,7 +34,9 @@ CTL_OK, CTL_OTHER_PORT, CTL_REFUSED = 0, 1, 2
 RESTART_NONE, RESTART_REBOOT, RESTART_GAP = 0, 1, 2
 _KEY = 1 << 33  # stream key = slot * _KEY + instance + 1
 _MAX_STREAMS = 4096
-_unwrap_stamp = njit(cache=True)(unwrap_stamp)  # the assembler's rule, compiled
+# The assembler's rule, compiled. numba's cache of the kernels here is keyed on this file only:
+# after changing fields.unwrap_stamp, touch this file (or clear the cache) so they recompile.
+_unwrap_stamp = njit(cache=True)(unwrap_stamp)
 
 
 @njit(cache=True)
