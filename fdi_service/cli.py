@@ -14,6 +14,7 @@ single_threaded_defaults()  # before anything imports numpy (fdi_service.threads
 
 from fdi_service.config import ConfigError  # noqa: E402
 from fdi_service.outputs.paths import OutputPathError  # noqa: E402
+from fdi_service.provenance import package_version  # noqa: E402
 
 COMMANDS = ("run", "replay", "identify", "score", "fleet", "demo", "reproduce", "evaluate", "bench")
 
@@ -23,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="fdi-service",
         description="Onboard sensor/actuator fault detection and isolation (RAKF) over MAVLink.",
     )
+    parser.add_argument("--version", action="version", version=f"fdi-service {package_version()}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
         module = importlib.import_module(f"fdi_service.commands.{name}")

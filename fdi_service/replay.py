@@ -26,6 +26,7 @@ from fdi_service.config import load_config
 from fdi_service.ingest.fields import boot_stamp_s
 from fdi_service.ingest.tlog import LogClock, start_offset
 from fdi_service.outputs.report import ReportBuilder
+from fdi_service.provenance import Provenance, for_config
 
 DATAFLASH_MAGIC = b"\xa3\x95"
 DATAFLASH_SUFFIXES = (".bin", ".log")
@@ -74,12 +75,15 @@ def replay_log(
     realtime: bool = False,
     progress: Any = None,
     reference: bool = False,
+    provenance: Provenance | None = None,
 ) -> ReplayResult:
     """Run ``monitor`` (a new Monitor of ``config`` by default) over the log at ``path``.
 
     A .tlog replayed as fast as possible by the RAKF Monitor takes the batch route
     (fdi_service.replay_batch); ``reference`` forces the message-by-message route, which the
-    batch route reproduces exactly and falls back to where it cannot.
+    batch route reproduces exactly and falls back to where it cannot. The report's provenance
+    is ``provenance``, by default that of the configured airframe (give it for a ``monitor``
+    built from another airframe).
     """
     from fdi_service.monitor import Monitor, make_monitor
 
@@ -89,7 +93,8 @@ def replay_log(
     config = load_config() if config is None else config
     monitor = make_monitor(config) if monitor is None else monitor
     kind = log_kind(path)
-    run = _Run(ReportBuilder(), on_step, progress)
+    provenance = for_config(config) if provenance is None else provenance
+    run = _Run(ReportBuilder(provenance=provenance), on_step, progress)
     started = time.perf_counter()
     reader_stats: dict[str, Any] = {}
     backstep = float(config.get("ingest", {}).get("reboot_backstep_s", 1.0))

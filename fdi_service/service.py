@@ -152,13 +152,14 @@ class StepSink(Protocol):
 
 class EventReport:
     """Events to ``REPORT.events.jsonl`` as they happen (a crash loses at most the last
-    second); the whole report (the replay's format) written atomically when the service stops."""
+    second); the whole report (the replay's format) written atomically when the service stops.
+    Both carry ``provenance`` (the journal as its first record) when it is given."""
 
-    def __init__(self, path: str | Path, stats: Callable[[], dict]) -> None:
+    def __init__(self, path: str | Path, stats: Callable[[], dict], provenance: Any = None) -> None:
         self.path = Path(path)
         self.stats = stats
-        self.builder = ReportBuilder()  # time_s on the service's own clock
-        self.journal = EventJournal(events_path(self.path))
+        self.builder = ReportBuilder(provenance=provenance)  # time_s on the service's own clock
+        self.journal = EventJournal(events_path(self.path), provenance)
 
     def log(self, step: Any) -> None:
         self.journal.write(self.builder.add(step))

@@ -18,6 +18,7 @@ from typing import Any
 
 from fdi_service.config import ConfigError
 from fdi_service.mavlink.signing import Signing, load_key
+from fdi_service.provenance import package_version
 from sim_bridge import bridge
 from sim_bridge.envelope import EnvelopeSpec
 from sim_bridge.faults import (
@@ -163,6 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sim-bridge", description="ZAGI software-in-the-loop simulator speaking MAVLink 2."
     )
+    parser.add_argument("--version", action="version", version=f"sim-bridge {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_run_parser(sub)
     lister = sub.add_parser("list", help="list bundled scenarios, fault kinds and targets")

@@ -59,8 +59,10 @@ def run(args: argparse.Namespace) -> int:
     sink = None
     if args.rrd is not None:
         from fdi_service.outputs.rerun_log import rerun_logger_for
+        from fdi_service.provenance import for_config
 
-        sink = rerun_logger_for(monitor, config.get("rerun"), save=args.rrd)
+        rerun = config.get("rerun")
+        sink = rerun_logger_for(monitor, rerun, save=args.rrd, provenance=for_config(config))
     progress = None if args.no_progress or not sys.stderr.isatty() else ProgressBar(sys.stderr)
     try:
         result = replay_log(

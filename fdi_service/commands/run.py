@@ -139,23 +139,30 @@ def rerun_options(option: str) -> dict[str, Any]:
     raise ConfigError("--rerun", option, "must be spawn, serve, save:PATH or connect[:URL]")
 
 
-def rerun_sink(option: str, config: dict[str, Any], monitor: Any) -> _RerunSink:
+def rerun_sink(
+    option: str, config: dict[str, Any], monitor: Any, provenance: Any = None
+) -> _RerunSink:
     """A step sink for ``--rerun`` (fdi_service.outputs.rerun_log) fitting the monitor."""
     from fdi_service.outputs.rerun_log import rerun_logger_for
 
-    return _RerunSink(rerun_logger_for(monitor, config.get("rerun"), **rerun_options(option)))
+    sinks = rerun_options(option)
+    return _RerunSink(
+        rerun_logger_for(monitor, config.get("rerun"), provenance=provenance, **sinks)
+    )
 
 
 async def serve(args: argparse.Namespace, config: dict[str, Any]) -> dict[str, Any]:
     from fdi_service.mavlink import dialect
+    from fdi_service.provenance import for_config
     from fdi_service.service import EventReport, Service
 
     module = dialect.load()
     service = Service(config, module=module)
+    provenance = for_config(config)
     if args.rerun:
-        service.sinks.append(rerun_sink(args.rerun, config, service.monitor))
+        service.sinks.append(rerun_sink(args.rerun, config, service.monitor, provenance))
     if args.report:
-        service.sinks.append(EventReport(args.report, service.summary))
+        service.sinks.append(EventReport(args.report, service.summary, provenance))
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -168,12 +175,13 @@ async def serve(args: argparse.Namespace, config: dict[str, Any]) -> dict[str, A
     started.cancel()
     if service.started.is_set():
         lc = service.link_config
+        print(provenance.line(), flush=True)  # what made every alert and file of this run
         print(
             f"fdi-service: monitoring {lc.connect} as {lc.system_id}/{lc.component_id}"
             f"{' -> ' + ', '.join(lc.out) if lc.out else ''} (dialect {module.__file__})",
             flush=True,
         )
-    return await task
+    return {**await task, "provenance": provenance.as_dict()}
 
 
 def _print_summary(summary: dict[str, Any]) -> None:

@@ -17,6 +17,8 @@ from typing import Any
 from fdi_service.config import load_config
 
 LOG_SUFFIXES = (".tlog", ".bin", ".BIN", ".log", ".ulg")
+# The airframe of --leave-one-out: one per flight, identified in memory, so no file to hash.
+LEAVE_ONE_OUT = "leave-one-out: identified from the other flights"
 
 
 def add_parser(subparsers: Any) -> None:
@@ -52,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     from fdi_service.evaluation.scoring import format_scores, score_flight, summarise
     from fdi_service.identification.identify import IdentifyError
     from fdi_service.identification.servo_map import ServoMapError
+    from fdi_service.provenance import for_config, in_memory
     from fdi_service.replay import ReplayError, replay_log
 
     if not args.dir.is_dir():
@@ -71,11 +74,12 @@ def run(args: argparse.Namespace) -> int:
     except (IdentifyError, ServoMapError) as exc:
         print(f"fdi-service score: {exc}", file=sys.stderr)
         return 2
+    provenance = in_memory(LEAVE_ONE_OUT) if monitors else for_config(config)
     scores = []
     for i, (path, truth) in enumerate(flights):
         monitor = monitors[i] if monitors else None
         try:
-            result = replay_log(path, config, monitor=monitor)
+            result = replay_log(path, config, monitor=monitor, provenance=provenance)
         except ReplayError as exc:
             print(f"fdi-service score: {exc}", file=sys.stderr)
             return 1
@@ -84,9 +88,11 @@ def run(args: argparse.Namespace) -> int:
             scores[-1]["closest_approach"] = approaches[i]
     summary = summarise(scores, args.window)
     if args.json:
-        print(json.dumps({"flights": scores, "summary": summary}, indent=2, allow_nan=False))
+        report = {"provenance": provenance.as_dict(), "flights": scores, "summary": summary}
+        print(json.dumps(report, indent=2, allow_nan=False))
     else:
         print(format_scores(scores, summary))
+        print(provenance.line())
     return 0
 
 

@@ -54,6 +54,9 @@ def empty_row(path: Path, sha256: str | None) -> dict[str, Any]:
         "confidence": None,
         **empty_score(),
         "error": None,
+        "version": None,
+        "airframe": None,
+        "airframe_sha256": None,
     }
 
 
@@ -91,11 +94,13 @@ def _fill(row: dict[str, Any], report: dict[str, Any]) -> None:
 
 def replay_flight(path: str | Path, config: dict[str, Any]) -> FlightResult:
     """Replay the log at ``path`` with ``config``; score it if a truth file is beside it."""
+    from fdi_service.provenance import for_config
     from fdi_service.replay import replay_log
 
     path = Path(path)
     sha256 = None
     row = empty_row(path, sha256)
+    row.update(for_config(config).as_dict())  # also in the row of a log that fails
     truth = None
     try:
         sha256 = row["sha256"] = sha256_of(path)

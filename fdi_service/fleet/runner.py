@@ -23,6 +23,7 @@ from typing import Any
 from fdi_service.fleet.discover import FleetError, find_logs
 from fdi_service.fleet.flight import FlightResult, empty_row, replay_flight, sha256_of
 from fdi_service.fleet.tables import events_table, flights_table, read_previous, write_tables
+from fdi_service.provenance import for_config
 from fdi_service.threads import SINGLE_THREADED  # one worker, one core (Dask's nanny does too)
 
 Progress = Callable[[int, int], None]
@@ -41,13 +42,21 @@ class FleetRun:
     total_rows: int = 0
 
 
-def _pending(logs: list[Path], out: Path, resume: bool) -> tuple[list[Path], list, list, int]:
+def _pending(
+    logs: list[Path], out: Path, resume: bool, made_by: Mapping[str, Any]
+) -> tuple[list[Path], list, list, int]:
     """Logs still to replay, and the previous rows kept (--resume: logs hashed already in DIR
-    without an error are skipped; a failed one is tried again)."""
+    without an error, by this version with this airframe file, are skipped; a failed one, or
+    one replayed by another version or airframe, is replayed again)."""
     if not resume:
         return logs, [], [], 0
     old_flights, old_events = read_previous(out)
-    done = {r["sha256"] for r in old_flights if r["sha256"] and not r["error"]}
+    same = ("version", "airframe_sha256")
+    done = {
+        r["sha256"]
+        for r in old_flights
+        if r["sha256"] and not r["error"] and all(r[k] == made_by[k] for k in same)
+    }
     todo = [log for log in logs if sha256_of(log) not in done]
     keep = {r["sha256"] for r in old_flights if r["sha256"] in done}
     kept_flights = [r for r in old_flights if r["sha256"] in keep]
@@ -55,8 +64,9 @@ def _pending(logs: list[Path], out: Path, resume: bool) -> tuple[list[Path], lis
     return todo, kept_flights, kept_events, len(logs) - len(todo)
 
 
-def _failed(path: Path, exc: BaseException) -> FlightResult:
+def _failed(path: Path, exc: BaseException, config: dict[str, Any]) -> FlightResult:
     row = empty_row(path, None)
+    row.update(for_config(config).as_dict())
     row["error"] = f"{type(exc).__name__}: {exc} (the worker running this log failed)"
     return FlightResult(row)
 
@@ -87,7 +97,7 @@ def _run_pool(logs: list[Path], config: dict[str, Any], workers: int) -> Iterato
             }
         for future in as_completed(futures):
             exc = future.exception()
-            yield _failed(futures[future], exc) if exc else future.result()
+            yield _failed(futures[future], exc, config) if exc else future.result()
 
 
 def _run_dask(logs: list[Path], config: dict[str, Any], address: str) -> Iterator[FlightResult]:
@@ -107,7 +117,7 @@ def _run_dask(logs: list[Path], config: dict[str, Any], address: str) -> Iterato
             try:
                 yield future.result()
             except Exception as exc:  # a worker died or the task could not run there
-                yield _failed(where[future], exc)
+                yield _failed(where[future], exc, config)
 
 
 def run_fleet(
@@ -126,7 +136,7 @@ def run_fleet(
     if not logs:
         raise FleetError(f"no .tlog, .bin or .ulg file under {', '.join(map(str, paths))}")
     started = time.perf_counter()
-    todo, flights, events, skipped = _pending(logs, out, resume)
+    todo, flights, events, skipped = _pending(logs, out, resume, for_config(config).as_dict())
     todo.sort(key=lambda p: p.stat().st_size, reverse=True)
     if dask_address:
         source, executor = _run_dask(todo, config, dask_address), f"dask {dask_address}"

@@ -3,6 +3,10 @@
 The schemas are fixed here, so a table of only failed logs or without any truth has the same
 columns and types as any other; rows are sorted by path (and event index), so the same logs give
 the same tables whatever ran them and in whatever order they finished.
+
+Each flight row says what made it: ``version``, ``airframe`` and ``airframe_sha256`` (the
+SHA-256 of the airframe file, fdi_service.provenance). Tables written before these columns
+existed are read with them empty.
 """
 
 from __future__ import annotations
@@ -46,6 +50,9 @@ FLIGHTS_SCHEMA = pa.schema(
         ("class_correct", pa.bool_()),
         ("channel_correct", pa.bool_()),
         ("error", pa.string()),
+        ("version", pa.string()),
+        ("airframe", pa.string()),
+        ("airframe_sha256", pa.string()),
     ]
 )
 
@@ -82,9 +89,19 @@ def read_previous(out: Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]
     flights, events = out / FLIGHTS_FILE, out / EVENTS_FILE
     if not flights.is_file():
         return [], []
-    old_flights = pq.read_table(flights).cast(FLIGHTS_SCHEMA).to_pylist()
-    old_events = pq.read_table(events).cast(EVENTS_SCHEMA).to_pylist() if events.is_file() else []
+    old_flights = _conform(pq.read_table(flights), FLIGHTS_SCHEMA).to_pylist()
+    old_events = (
+        _conform(pq.read_table(events), EVENTS_SCHEMA).to_pylist() if events.is_file() else []
+    )
     return old_flights, old_events
+
+
+def _conform(table: pa.Table, schema: pa.Schema) -> pa.Table:
+    """``table`` in ``schema``: columns it lacks (an older table) are added empty."""
+    for column in schema:
+        if column.name not in table.column_names:
+            table = table.append_column(column, pa.nulls(len(table), column.type))
+    return table.select(schema.names).cast(schema)
 
 
 def write_tables(out: Path, flights: pa.Table, events: pa.Table) -> None:

@@ -1,4 +1,10 @@
-"""The replay report: events with log times, the run's statistics, and a one-screen summary."""
+"""The replay report: events with log times, the run's statistics, what made them (version and
+airframe file, :mod:`fdi_service.provenance`), and a one-screen summary.
+
+The event journal (REPORT.events.jsonl) starts with one header record of ``"type":
+"provenance"`` (the version and the airframe file's hash, written before any event so that a
+journal of a flight without events, or one cut short, still says what watched it); every later
+line is one event record, as in the report's ``events``. :func:`read_journal` splits the two."""
 
 from __future__ import annotations
 
@@ -9,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from fdi_service.model.linear_model import STATE_LABELS
+from fdi_service.provenance import Provenance
 
 MAX_SUMMARY_EVENTS = 12
 
@@ -20,11 +27,16 @@ def _number(value: Any) -> float | None:
     return value if math.isfinite(value) else None  # JSON has no NaN/inf
 
 
-class ReportBuilder:
-    """Collects the events of MonitorSteps; ``time_s`` counts from ``origin_s`` (first frame)."""
+PROVENANCE_RECORD = "provenance"  # the "type" of the journal's header record
 
-    def __init__(self, origin_s: float | None = None) -> None:
+
+class ReportBuilder:
+    """Collects the events of MonitorSteps; ``time_s`` counts from ``origin_s`` (first frame).
+    The report's ``provenance`` block is None when no provenance was given."""
+
+    def __init__(self, origin_s: float | None = None, provenance: Provenance | None = None) -> None:
         self.origin_s = origin_s
+        self.provenance = provenance
         self.events: list[dict[str, Any]] = []
 
     def add(self, monitor_step: Any) -> list[dict[str, Any]]:
@@ -51,7 +63,8 @@ class ReportBuilder:
         return self.events[first:]
 
     def build(self, stats: dict[str, Any]) -> dict[str, Any]:
-        return {"events": list(self.events), "stats": stats}
+        provenance = None if self.provenance is None else self.provenance.as_dict()
+        return {"provenance": provenance, "events": list(self.events), "stats": stats}
 
 
 def write_report(path: str | Path, report: dict[str, Any]) -> None:
@@ -75,25 +88,47 @@ def events_path(report: str | Path) -> Path:
 class EventJournal:
     """Events appended as they happen, one JSON object a line, flushed and synced to disk at
     once: events are few (a handful per flight), so a SIGKILL or a power loss loses none that
-    was written. The file is started afresh for each run."""
+    was written. The file is started afresh for each run, with the header record of
+    ``provenance`` first when one is given."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, provenance: Provenance | None = None) -> None:
         self.path = Path(path)
         self._fh = self.path.open("w", encoding="utf-8")
-        self.written = 0
+        self.written = 0  # event records (the header is not counted)
+        if provenance is not None:
+            self._append([{"type": PROVENANCE_RECORD, **provenance.as_dict()}])
 
     def write(self, records: list[dict[str, Any]]) -> None:
-        if not records:
-            return
+        if records:
+            self._append(records)
+            self.written += len(records)
+
+    def _append(self, records: list[dict[str, Any]]) -> None:
         for record in records:
             self._fh.write(json.dumps(record, allow_nan=False) + "\n")
-            self.written += 1
         self._fh.flush()
         os.fsync(self._fh.fileno())
 
     def close(self) -> None:
         if not self._fh.closed:
             self._fh.close()
+
+
+def read_journal(path: str | Path) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
+    """An event journal's provenance header (None in a journal without one) and its events.
+    A last line cut short by a crash is left out (every whole line was synced)."""
+    header: dict[str, Any] | None = None
+    events: list[dict[str, Any]] = []
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if record.get("type") == PROVENANCE_RECORD and header is None and not events:
+            header = {k: v for k, v in record.items() if k != "type"}
+        else:
+            events.append(record)
+    return header, events
 
 
 def _channel_label(channel: str | None) -> str:
@@ -113,6 +148,9 @@ def summary(report: dict[str, Any], log_name: str) -> str:
         f"steps {s['steps']} (rejected {s.get('rejected_steps', 0)}, "
         f"restarts {s.get('restarts', 0)})",
     ]
+    made_by = report.get("provenance")
+    if made_by:
+        lines.append(f"  by {Provenance(**made_by).line()}")
     reasons = s.get("rejected_reasons") or {}
     if reasons:
         reason, count = next(iter(reasons.items()))

@@ -11,7 +11,9 @@ What is logged (entity paths), on two timelines, ``step`` (supervisor step) and 
 - ``isolation/eps``: eps*_RKF and eps*_AKF of eq. 22;
 - ``inputs``: the control perturbations given to the filter;
 - ``supervisor/mode``: the Fig. B-1 state as a state timeline;
-- ``events``: detections, isolations, clears, dropped streams and restarts as text logs.
+- ``events``: detections, isolations, clears, dropped streams and restarts as text logs;
+- the recording property ``provenance`` (``/__properties/provenance``): the version, the
+  airframe and its file's SHA-256 (fdi_service.provenance), in every segment.
 
 Series are buffered and sent as columns every ``flush_steps`` steps (one ``send_columns`` per
 entity instead of one ``log`` call per value), which keeps an hour-long replay cheap.
@@ -116,6 +118,7 @@ class RerunLogger:
     ``save``: an .rrd path. ``spawn``: start a local viewer. ``serve``: a gRPC server the viewer
     connects to, buffering at most ``server_memory_limit`` (bounded for onboard use).
     ``connect``: push to a running viewer at that url. Several may be combined.
+    ``provenance`` (fdi_service.provenance.Provenance) is sent as a recording property.
     """
 
     def __init__(
@@ -130,8 +133,10 @@ class RerunLogger:
         inputs: Sequence[str] = INPUT_NAMES,
         states: Sequence[str] = STATE_NAMES,
         H: np.ndarray | None = None,
+        provenance: Any = None,
     ) -> None:
         self.config = config or RerunConfig()
+        self.provenance = provenance
         self.channels, self.inputs, self.states = tuple(channels), tuple(inputs), tuple(states)
         self.H = np.eye(len(self.channels), len(self.states)) if H is None else np.asarray(H)
         self.rec = rr.RecordingStream(self.config.application_id)
@@ -143,6 +148,7 @@ class RerunLogger:
         self._segment_s = 60.0 * self.config.segment_minutes
         self._set_sinks(save, spawn, serve, connect)
         self._log_styles()
+        self._log_provenance()
         self._rows: dict[str, list[np.ndarray]] = {}
         self._steps: list[int] = []
         self._times: list[float] = []
@@ -200,6 +206,7 @@ class RerunLogger:
         self.segments.append(path)
         self.rec.set_sinks(rr.FileSink(str(path)))
         self._log_styles()
+        self._log_provenance()
         self._mode = None  # the new file starts with the current state
         self._stale = frozenset()
 
@@ -230,6 +237,12 @@ class RerunLogger:
         log("isolation/eps", rr.SeriesLines(names=["eps* RKF", "eps* AKF"]), static=True)
         log("inputs", rr.SeriesLines(names=list(self.inputs)), static=True)
         self._log_mode_styles()
+
+    def _log_provenance(self) -> None:
+        """What made the recording, as its ``provenance`` property (a missing hash is left out:
+        an airframe identified in memory has no file)."""
+        if self.provenance is not None:
+            self.rec.send_property("provenance", rr.AnyValues(**self.provenance.as_dict()))
 
     def _log_mode_styles(self) -> None:
         """The monitor state's names and colours (every recording has the timeline)."""
