@@ -9,7 +9,6 @@ the "fault detected" alert (about 5.5 s in on a quiet machine; later under load,
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -20,6 +19,8 @@ import time
 from pathlib import Path
 
 import pytest
+
+from fdi_service.outputs.report import read_journal
 
 pytestmark = [pytest.mark.e2e, pytest.mark.network, pytest.mark.slow]
 BIN = Path(sys.executable).parent
@@ -77,9 +78,8 @@ def test_sigkill_loses_no_announced_event_and_only_the_last_segment(tmp_path):
     reader.join(5)
     announced = [text for t, text in lines if t <= killed_at - 1.0 and "] FDI: " in text]
     assert any("fault detected" in text for text in announced), lines  # the run got that far
-    events = [
-        json.loads(line) for line in (tmp_path / "r.json.events.jsonl").read_text().splitlines()
-    ]
+    header, events = read_journal(tmp_path / "r.json.events.jsonl")
+    assert header is not None and header["airframe"] == "zagi"  # written before any event
     types = [e["type"] for e in events]
     assert types.count("detected") >= sum("fault detected" in t for t in announced)
     assert types.count("isolated") >= sum("sensor fault" in t for t in announced)
