@@ -4,6 +4,7 @@ no file written."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import subprocess
@@ -58,6 +59,8 @@ def test_identify_on_some_flights_and_score_on_others(tmp_path):
     scored = fdi("score", str(test_dir), "--airframe", str(airframe), "--json")
     assert scored.returncode == 0, scored.stderr
     result = json.loads(scored.stdout)
+    digest = hashlib.sha256(airframe.read_bytes()).hexdigest()
+    assert result["provenance"]["airframe_sha256"] == digest  # the file identified above
     summary = result["summary"]
     # Thresholds for this small split (8 flights identified, 9 failures scored; measured
     # 2026-12-16: see the README): a real regression shows as a miss or a false alarm.
@@ -97,7 +100,9 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     ]
     scored = fdi("score", str(ALFA), "--leave-one-out", "--servos", SERVOS, "--json")
     assert scored.returncode == 0, scored.stderr
-    summary = json.loads(scored.stdout)["summary"]
+    scores = json.loads(scored.stdout)
+    assert scores["provenance"]["airframe_sha256"] is None  # identified in memory, no file
+    summary = scores["summary"]
     # README figures (measured 2026-12-16): recall 1.0 within 5 s, mean 1.34 s, precision 1.0,
     # part 1.0; the closest nominal approach 0.61 of a threshold.
     assert summary["recall"] >= 0.9
