@@ -16,6 +16,7 @@ from typing import Any
 
 from fdi_service.evaluation.montecarlo import MODES, evaluate, summarise, terminal_progress
 from fdi_service.model import load_model
+from fdi_service.provenance import for_airframe
 
 
 def add_parser(subparsers: Any) -> None:
@@ -62,7 +63,9 @@ def run(args: argparse.Namespace) -> int:
         summary["seconds"] = round(time.perf_counter() - started, 2)
         results[mode] = summary
     if args.json:
-        print(json.dumps({"seed": args.seed, "steps": args.steps, "modes": results}, indent=2))
+        made_by = for_airframe(args.airframe).as_dict()
+        document = {"provenance": made_by, "seed": args.seed, "steps": args.steps, "modes": results}
+        print(json.dumps(document, indent=2))
     else:
         print(format_summary(results))
     return 0

@@ -15,6 +15,7 @@ from typing import Any
 from fdi_service.evaluation.reproduction import format_table, reproduce
 from fdi_service.model import load_model
 from fdi_service.outputs.paths import check_output_folder
+from fdi_service.provenance import for_airframe
 
 
 def add_parser(subparsers: Any) -> None:
@@ -44,7 +45,9 @@ def run(args: argparse.Namespace) -> int:
     model = load_model(args.airframe)
     rows, traces = reproduce(model, args.mode, args.seed, args.armed_at_onset)
     if args.json:
-        print(json.dumps({"mode": args.mode, "seed": args.seed, "scenarios": rows}, indent=2))
+        made_by = for_airframe(args.airframe).as_dict()
+        document = {"provenance": made_by, "mode": args.mode, "seed": args.seed, "scenarios": rows}
+        print(json.dumps(document, indent=2))
     else:
         print(format_table(rows, args.mode))
     if args.plots:

@@ -18,8 +18,13 @@ import pytest
 import fdi_service
 from fdi_service import provenance
 from fdi_service.fleet.tables import FLIGHTS_FILE, FLIGHTS_SCHEMA, read_previous
-from fdi_service.model.airframe import bundled_airframe_path, load_airframe
+from fdi_service.model.airframe import bundled_airframe_path
 from fdi_service.outputs.report import EventJournal, ReportBuilder, read_journal
+
+try:  # the loader of every airframe format, above the model and the identification
+    from fdi_service.airframes import load_airframe
+except ImportError:  # a checkout where the model's module holds it
+    from fdi_service.model.airframe import load_airframe
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
