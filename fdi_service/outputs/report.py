@@ -18,6 +18,7 @@ from fdi_service.model.linear_model import STATE_LABELS
 from fdi_service.provenance import Provenance
 
 MAX_SUMMARY_EVENTS = 12
+PROVENANCE_RECORD = "provenance"  # the "type" of the journal's header record
 
 
 def _number(value: Any) -> float | None:
@@ -25,9 +26,6 @@ def _number(value: Any) -> float | None:
         return None
     value = float(value)
     return value if math.isfinite(value) else None  # JSON has no NaN/inf
-
-
-PROVENANCE_RECORD = "provenance"  # the "type" of the journal's header record
 
 
 class ReportBuilder:
