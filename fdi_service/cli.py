@@ -33,6 +33,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    words = list(sys.argv[1:] if argv is None else argv)
+    if words == ["--version"]:  # at once, without loading the commands and the estimator
+        print(f"fdi-service {package_version()}")
+        return 0
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -47,6 +47,15 @@ def test_version_flag_of_both_commands(program: str) -> None:
     assert done.stdout.strip() == f"{program} {importlib.metadata.version('zagi-fdi')}"
 
 
+def test_the_version_flag_among_other_words_is_argparse_s(capsys) -> None:
+    from fdi_service.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["--version", "run"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out.strip() == f"fdi-service {provenance.package_version()}"
+
+
 def test_the_package_and_the_distribution_agree_on_the_version() -> None:
     declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
     assert fdi_service.__version__ == declared  # the fallback without an install says the same
