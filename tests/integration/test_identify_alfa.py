@@ -100,9 +100,8 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     ]
     scored = fdi("score", str(ALFA), "--leave-one-out", "--servos", SERVOS, "--json")
     assert scored.returncode == 0, scored.stderr
-    scores = json.loads(scored.stdout)
-    assert scores["provenance"]["airframe_sha256"] is None  # identified in memory, no file
-    summary = scores["summary"]
+    assert json.loads(scored.stdout)["provenance"]["airframe_sha256"] is None  # in memory
+    summary = json.loads(scored.stdout)["summary"]
     # README figures (measured 2026-12-16): recall 1.0 within 5 s, mean 1.34 s, precision 1.0,
     # part 1.0; the closest nominal approach 0.61 of a threshold.
     assert summary["recall"] >= 0.9
