@@ -15,6 +15,7 @@ from typing import Any
 from fdi_service.config import load_config
 from fdi_service.outputs.paths import check_output_file
 from fdi_service.outputs.report import summary, write_report
+from fdi_service.provenance import for_config
 from fdi_service.replay import ProgressBar, ReplayError, replay_log, replay_problem
 
 
@@ -56,13 +57,12 @@ def run(args: argparse.Namespace) -> int:
             check_output_file(path, option)  # a typo costs one line, not a whole replay
     config = with_airframe(load_config(args.config), getattr(args, "airframe", None))
     monitor = make_monitor(config)
+    provenance = for_config(config)
     sink = None
     if args.rrd is not None:
         from fdi_service.outputs.rerun_log import rerun_logger_for
-        from fdi_service.provenance import for_config
 
-        rerun = config.get("rerun")
-        sink = rerun_logger_for(monitor, rerun, save=args.rrd, provenance=for_config(config))
+        sink = rerun_logger_for(monitor, config.get("rerun"), save=args.rrd, provenance=provenance)
     progress = None if args.no_progress or not sys.stderr.isatty() else ProgressBar(sys.stderr)
     try:
         result = replay_log(
@@ -72,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
             on_step=sink.log_step if sink else None,
             realtime=args.realtime,
             progress=progress,
+            provenance=provenance,
         )
     except ReplayError as exc:
         print(f"fdi-service replay: {exc}", file=sys.stderr)

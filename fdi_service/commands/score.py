@@ -17,8 +17,6 @@ from typing import Any
 from fdi_service.config import load_config
 
 LOG_SUFFIXES = (".tlog", ".bin", ".BIN", ".log", ".ulg")
-# The airframe of --leave-one-out: one per flight, identified in memory, so no file to hash.
-LEAVE_ONE_OUT = "leave-one-out: identified from the other flights"
 
 
 def add_parser(subparsers: Any) -> None:
@@ -94,6 +92,10 @@ def run(args: argparse.Namespace) -> int:
         print(format_scores(scores, summary))
         print(provenance.line())
     return 0
+
+
+# The airframe of --leave-one-out: one per flight, identified in memory, so no file to hash.
+LEAVE_ONE_OUT = "leave-one-out: identified from the other flights"
 
 
 def _leave_one_out(

@@ -9,7 +9,6 @@ import pytest
 from fdi_service.cli import main
 from fdi_service.evaluation.reproduction import ONSET, reproduce
 from fdi_service.model import load_model
-from fdi_service.provenance import for_airframe
 
 
 @pytest.fixture(scope="module")
@@ -65,8 +64,6 @@ def test_literal_eq22_calls_the_actuator_fault_a_sensor_fault(paper_rows):
 def test_reproduce_json_schema(capsys):
     assert main(["reproduce", "--json"]) == 0
     document = json.loads(capsys.readouterr().out)
-    assert document["provenance"] == for_airframe("zagi").as_dict()
-    assert len(document["provenance"]["airframe_sha256"]) == 64
     names = [scenario["name"] for scenario in document["scenarios"]]
     assert names == ["bias", "noise", "actuator"]
     for scenario in document["scenarios"]:

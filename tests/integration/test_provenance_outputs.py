@@ -158,3 +158,18 @@ def test_every_rerun_segment_names_the_airframe(flight, tmp_path) -> None:
             capture_output=True, text=True, timeout=60, check=True,
         ).stdout  # fmt: skip
         assert f"[{made_by.airframe_sha256}]" in printed, segment
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["reproduce", "--json"],
+        ["evaluate", "--runs", "2", "--steps", "200", "--workers", "1", "--json"],
+    ],
+)
+def test_paper_and_monte_carlo_documents_name_the_airframe(command, capsys) -> None:
+    from fdi_service.cli import main
+
+    assert main(command) == 0
+    document = json.loads(capsys.readouterr().out)
+    assert document["provenance"] == _made_by("zagi", bundled_airframe_path("zagi"))

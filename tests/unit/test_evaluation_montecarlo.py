@@ -29,7 +29,6 @@ from fdi_service.evaluation.montecarlo import (
     summarise,
 )
 from fdi_service.model import load_model
-from fdi_service.provenance import for_airframe
 
 
 @pytest.fixture(scope="module")
@@ -175,7 +174,6 @@ def test_evaluate_command_json(capsys):
     code = main(["evaluate", "--runs", "6", "--steps", "300", "--workers", "1", "--json"])
     assert code == 0
     document = json.loads(capsys.readouterr().out)
-    assert document["provenance"] == for_airframe("zagi").as_dict()
     assert set(document["modes"]) == {"paper", "default"}
     assert document["modes"]["default"]["runs"] == 6
 
