@@ -39,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from fdi_service.evaluation.scoring import find_flights, format_scores, score_flight, summarise
     from fdi_service.identification.identify import IdentifyError
     from fdi_service.identification.servo_map import ServoMapError
+    from fdi_service.provenance import for_config, in_memory
     from fdi_service.replay import ReplayError, replay_log
 
     if not args.dir.is_dir():
@@ -58,11 +59,12 @@ def run(args: argparse.Namespace) -> int:
     except (IdentifyError, ServoMapError) as exc:
         print(f"fdi-service score: {exc}", file=sys.stderr)
         return 2
+    provenance = in_memory(LEAVE_ONE_OUT) if monitors else for_config(config)
     scores = []
     for i, (path, truth) in enumerate(flights):
         monitor = monitors[i] if monitors else None
         try:
-            result = replay_log(path, config, monitor=monitor)
+            result = replay_log(path, config, monitor=monitor, provenance=provenance)
         except ReplayError as exc:
             print(f"fdi-service score: {exc}", file=sys.stderr)
             return 1
@@ -71,10 +73,16 @@ def run(args: argparse.Namespace) -> int:
             scores[-1]["closest_approach"] = approaches[i]
     summary = summarise(scores, args.window)
     if args.json:
-        print(json.dumps({"flights": scores, "summary": summary}, indent=2, allow_nan=False))
+        report = {"provenance": provenance.as_dict(), "flights": scores, "summary": summary}
+        print(json.dumps(report, indent=2, allow_nan=False))
     else:
         print(format_scores(scores, summary))
+        print(provenance.line())
     return 0
+
+
+# The airframe of --leave-one-out: one per flight, identified in memory, so no file to hash.
+LEAVE_ONE_OUT = "leave-one-out: identified from the other flights"
 
 
 def _leave_one_out(
