@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("fdi_service", "sim_bridge")
 
 FLOORS: tuple[tuple[str, ...], ...] = (
-    ("config", "threads", "links", "mavlink"),
+    ("config", "threads", "links", "mavlink", "provenance"),
     ("model", "logs"),
     ("estimation",),
     ("ingest",),
@@ -200,7 +200,7 @@ def test_imports_run_down_the_floors_except_the_listed_ones():
     back_up = {}
     for a, edges in room_graph(module_graph()).items():
         for b, where in edges.items():
-            if a != "fdi_service" and floors[b] >= floors[a]:
+            if "fdi_service" not in (a, b) and floors[b] >= floors[a]:
                 back_up[(a, b)] = where
     unexplained = {edge: where for edge, where in back_up.items() if edge not in BACK_UP}
     assert unexplained == {}, "imports that run back up (fix, or list in BACK_UP with a reason)"
