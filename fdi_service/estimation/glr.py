@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from fdi_service.estimation.chisquare import chi2_isf
-from fdi_service.estimation.kernels import glr_step
 from fdi_service.model.linear_model import LinearModel
 
 
@@ -55,6 +54,7 @@ class BiasGLR:
     age: np.ndarray  # (R,) steps since the last reset
     threshold: float
     names: list[str]
+    compiled: bool = True  # False: numpy only (push_reference), numba never imported
 
     def __post_init__(self) -> None:
         flat = self.signature.reshape(-1, self.signature.shape[-1])
@@ -71,6 +71,7 @@ class BiasGLR:
         runs: int,
         length: int,
         probability: float,
+        compiled: bool = True,
     ) -> BiasGLR:
         signature, names = signatures(model, gain, length)
         per_step = np.einsum("hti,ij,htj->ht", signature, S_inv, signature)
@@ -82,6 +83,7 @@ class BiasGLR:
             age=np.zeros(runs, dtype=np.int64),
             threshold=float(chi2_isf(probability / tests, 1)),
             names=names,
+            compiled=compiled,
         )
 
     def reset(self, runs: np.ndarray) -> None:
@@ -90,8 +92,12 @@ class BiasGLR:
 
     def push(self, runs: np.ndarray | slice, whitened: np.ndarray) -> tuple[np.ndarray, ...]:
         """Add S^-1 Delta(j) of ``runs``; return the largest statistic, its hypothesis and its
-        onset age in steps (1: the bias began at this step). Compiled (``kernels.glr_step``);
-        :meth:`push_reference` is the same in numpy."""
+        onset age in steps (1: the bias began at this step). Compiled (``kernels.glr_step``)
+        unless ``compiled`` is False; :meth:`push_reference` is the same in numpy."""
+        if not self.compiled:
+            return self.push_reference(runs, whitened)
+        from fdi_service.estimation.kernels import glr_step
+
         correlation = self.correlation[runs]  # a copy for index arrays, a view for slices
         age = self.age[runs]
         result = glr_step(

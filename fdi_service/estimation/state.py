@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from fdi_service.estimation.adaptation import InnovationWindow
-from fdi_service.estimation.bank_kernels import leave_schedule
 from fdi_service.estimation.isolation import BankState
 from fdi_service.estimation.kalman import predict_covariance, steady_state_covariance
 from fdi_service.estimation.transitions import NO_CLASS
@@ -143,8 +142,13 @@ class Isolation:
     def leave_schedule(self, runs: np.ndarray, schedule: BankSchedule) -> None:
         """The numpy bank steps ``runs`` next: those on the schedule take its P for the
         hypotheses it carries and go on without it, as a compiled bank does at the schedule's
-        end (``bank_kernels.leave_schedule``)."""
-        for run in runs[self.schedule_step[runs] >= 0]:
+        end (``bank_kernels.leave_schedule``). Only a compiled batch's bank is scheduled."""
+        scheduled = runs[self.schedule_step[runs] >= 0]
+        if not scheduled.size:
+            return
+        from fdi_service.estimation.bank_kernels import leave_schedule
+
+        for run in scheduled:
             leave_schedule(self.bank.P[run], schedule.P[self.schedule_step[run]], schedule.actuator)
             self.schedule_step[run] = -1
 

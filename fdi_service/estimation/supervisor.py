@@ -18,26 +18,16 @@ cleared and the OKF takes over again from the active filter's estimate.
 
 from __future__ import annotations
 
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
-from fdi_service.estimation import kernels
 from fdi_service.estimation.adaptation import (
     InnovationWindow,
     fading_factors,
     scale_factors,
     scaled_noise,
-)
-from fdi_service.estimation.compiled_step import (
-    Constants,
-    KernelArguments,
-    compiled_update,
-    report_view,
-    run_isolating,
-    run_steady,
-    steady_result,
-    steady_runs,
 )
 from fdi_service.estimation.config import SupervisorConfig
 from fdi_service.estimation.detection import WindowedSum, chi2_table
@@ -65,7 +55,6 @@ from fdi_service.estimation.state import (
     Steady,
     Verdict,
 )
-from fdi_service.estimation.step_kernels import ALARM, CLEARED, DECIDED, LEFT_ISOLATING, STARTED
 from fdi_service.estimation.transitions import (
     ACTUATOR,
     ACTUATOR_FAULT,
@@ -102,10 +91,12 @@ class BatchSupervisor:
         runs: int = 1,
         compiled: bool = True,
     ) -> None:
-        kernels.warm()  # compile or load them now, not at the first step that needs them
         self.compiled = compiled  # False: numpy only, the oracle the compiled step is tested on
+        # the compiled step's shell (compiled_step), None on the numpy path, which then never
+        # imports numba (its import alone costs a process more memory than the whole numpy path)
+        self.kernels: Any = _compiled_step() if compiled else None
         # the general step's measurement updates: compiled too, unless numpy only
-        self.update = compiled_update if compiled else update
+        self.update = self.kernels.compiled_update if compiled else update
         self.model = model
         self.config = config or SupervisorConfig.from_config()
         self.config.validate()
@@ -125,7 +116,7 @@ class BatchSupervisor:
             )
             if cfg.glr_window:
                 self.glr = BiasGLR.create(
-                    model, self.fixed.K, self.fixed.S_inv, runs, cfg.glr_window, share
+                    model, self.fixed.K, self.fixed.S_inv, runs, cfg.glr_window, share, compiled
                 )
         self.clearing = WindowedSum.create(runs, cfg.clear_window, N, cfg.clear_probability)
         self.bank = HypothesisBank(
@@ -136,23 +127,33 @@ class BatchSupervisor:
             cfg.actuator_effectiveness_initial_std,
         )
         self.channel_names = tuple(model.measurement_names) + tuple(model.input_names)
-        self.constants = Constants.of(self)
         n = model.n_states
         self.bank_schedule = BankSchedule.empty(  # a bank's longest life: its replay, then m
             self._history_length() + cfg.isolation_steps + 1,
             self.bank.inputs(), n, n + HypothesisBank.EXTRA, N, on=runs > 1,
         )  # fmt: skip
         self.reset()
-        # compile or load the steady kernels now: before the first measurement, and for no run,
-        # they change nothing
-        z, u = np.zeros((runs, N)), np.zeros((runs, model.n_inputs))
-        run_steady(self, self.constants, z, u)
-        steady_runs(self, z, u)
-        run_isolating(self, self.constants, np.zeros(0, dtype=np.int64), 0, z, u)
-        report_view(self, 0)  # the active filter's view, which no step has read yet
-        if compiled:  # and the general step's update, on one run without its first channel
-            present = np.arange(N) > 0
-            self.update(self.okf.x[:1], self.okf.P[:1], z[:1], present, model.H, model.R)
+        if compiled:
+            self._load_kernels()
+
+    def _load_kernels(self) -> None:
+        """Compile or load the kernels now, not at the first step that needs them: before the
+        first measurement, and for no run, they change nothing."""
+        N, kernels = self.model.n_measurements, self.kernels
+        z, u = np.zeros((self.runs, N)), np.zeros((self.runs, self.model.n_inputs))
+        kernels.run_steady(self, self.constants, z, u)
+        kernels.steady_runs(self, z, u)
+        kernels.run_isolating(self, self.constants, np.zeros(0, dtype=np.int64), 0, z, u)
+        kernels.report_view(self, 0)  # the active filter's view, which no step has read yet
+        present = np.arange(N) > 0  # and the general step's update, one channel left out
+        self.update(self.okf.x[:1], self.okf.P[:1], z[:1], present, self.model.H, self.model.R)
+
+    @cached_property
+    def constants(self) -> Any:
+        """What the kernels take of the model and the tests (``compiled_step.Constants``)."""
+        from fdi_service.estimation.compiled_step import Constants
+
+        return Constants.of(self)
 
     # ----------------------------------------------------------------------------- state
     def reset(self) -> None:
@@ -160,7 +161,8 @@ class BatchSupervisor:
         R, n, N, p = self.runs, self.model.n_states, self.model.n_measurements, self.model.n_inputs
         cfg = self.config
         self.j = 0
-        self.kernel_arguments = KernelArguments()  # the arrays below are all new
+        # the arrays below are all new: what the kernels keep of them is forgotten
+        self.kernel_arguments = self.kernels.KernelArguments() if self.compiled else None
         if getattr(self, "mode", None) is None:
             self.mode = np.full(R, NOMINAL, dtype=np.int8)
         fire(self.mode, slice(None), "restart")  # every run back to NOMINAL
@@ -200,11 +202,11 @@ class BatchSupervisor:
         events = self.steady_step(z, u)
         if events is not None:
             return self._collect(self.j - 1, self.kernel_out.usable, [None] * R, events)
-        steady = steady_runs(self, z, u) if R > 1 else None
+        steady = self.kernels.steady_runs(self, z, u) if R > 1 else None
         if steady is None or not steady.size:
             return self.general_step(z, u)
         # the runs in a compiled case compiled, the others in numpy, in the same step
-        flagged = run_steady(self, self.constants, z, u, steady)
+        flagged = self.kernels.run_steady(self, self.constants, z, u, steady)
         self._note_screens()
         events = self._finish_steady(self.j, flagged, z, u)
         return self.general_step(z, u, done=steady, events=events)
@@ -213,7 +215,7 @@ class BatchSupervisor:
         """The compiled step (``step_kernels.steady_step``) when every run is in a compiled
         case (``step_kernels.case``), finished here for the runs it flags; None (nothing done)
         otherwise. z (R, N) and u (R, p) C-contiguous floats."""
-        flagged = run_steady(self, self.constants, z, u)
+        flagged = self.kernels.run_steady(self, self.constants, z, u)
         if flagged < 0:
             return None
         j = self.j
@@ -236,10 +238,12 @@ class BatchSupervisor:
         self.input_var = self.input_noise = None  # every input of these runs was known
         events: list[tuple[int, FaultEvent]] = []
         if flagged:
+            from fdi_service.estimation.step_kernels import CLEARED, DECIDED, LEFT_ISOLATING
+
             flags = self.kernel_out.flags
             isolating = np.flatnonzero(flags == LEFT_ISOLATING)
             if isolating.size:
-                run_isolating(self, self.constants, isolating, j, z, u)
+                self.kernels.run_isolating(self, self.constants, isolating, j, z, u)
             self._steady_alarms(j, z, u, events)
             decided = np.flatnonzero(flags == DECIDED)
             if decided.size:
@@ -253,6 +257,8 @@ class BatchSupervisor:
         leave a channel out (ALARM) numpy does as the general step does: the start of its
         isolation (from the history before this step), its first adaptive and isolation step
         without that channel, then its history entry."""
+        from fdi_service.estimation.step_kernels import ALARM, STARTED
+
         out = self.kernel_out
         detected = np.flatnonzero((out.flags == STARTED) | (out.flags == ALARM))
         if not detected.size:
@@ -283,7 +289,8 @@ class BatchSupervisor:
         ``done`` (indices) by the compiled kernel this step, whose ``events`` it adds to."""
         j = self.j
         self.j += 1
-        self.kernel_arguments.forget()  # the numpy step replaces some arrays (quiet, inputs)
+        if self.kernel_arguments is not None:  # the numpy step replaces some arrays
+            self.kernel_arguments.forget()
         if done is None and self._quiet(z, u):
             self.inputs.observe(u)
             self.input_var = self.input_noise = None
@@ -898,6 +905,14 @@ class BatchSupervisor:
         )
 
 
+def _compiled_step() -> Any:
+    """The compiled step's shell, imported (with numba) only by a compiled supervisor."""
+    from fdi_service.estimation import compiled_step, kernels
+
+    kernels.warm()
+    return compiled_step
+
+
 class Supervisor:
     """The single-aircraft supervisor: ``step(measurement, control) -> StepResult``.
 
@@ -938,4 +953,4 @@ class Supervisor:
             return batch.general_step(z, u).result(0)
         if batch.kernel_out.screened[0]:  # a channel left out: the general view
             return batch._collect(batch.j - 1, batch.kernel_out.usable, [None], events).result(0)
-        return steady_result(batch, batch.j - 1, tuple(event for _, event in events))
+        return batch.kernels.steady_result(batch, batch.j - 1, tuple(e for _, e in events))
