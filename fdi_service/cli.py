@@ -18,20 +18,24 @@ from fdi_service.outputs.paths import OutputPathError  # noqa: E402
 COMMANDS = ("run", "replay", "identify", "score", "fleet", "demo", "reproduce", "evaluate", "bench")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Sequence[str] = COMMANDS) -> argparse.ArgumentParser:
+    """The parser of ``commands``: each one's module is imported to add its own, so a run of
+    one command imports only what it needs (the daemon none of the batch work)."""
     parser = argparse.ArgumentParser(
         prog="fdi-service",
         description="Onboard sensor/actuator fault detection and isolation (RAKF) over MAVLink.",
     )
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMANDS:
+    for name in commands:
         module = importlib.import_module(f"fdi_service.commands.{name}")
         module.add_parser(subparsers)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    named = argv[0] if argv and argv[0] in COMMANDS else None
+    parser = build_parser((named,) if named else COMMANDS)
     args = parser.parse_args(argv)
     try:
         code = int(args.func(args) or 0)

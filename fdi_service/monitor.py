@@ -10,6 +10,7 @@ the servo command stamped t_j is applied from t_j to t_{j+1}, so step j is run a
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,7 +38,11 @@ class Monitor:
     """Sample assembler + supervisor. ``config`` is a full configuration dict (load_config)."""
 
     def __init__(
-        self, config: dict[str, Any] | None = None, model: Any = None, mapping: Any = None
+        self,
+        config: dict[str, Any] | None = None,
+        model: Any = None,
+        mapping: Any = None,
+        compiled: bool = True,
     ) -> None:
         from fdi_service.estimation import Supervisor, SupervisorConfig
 
@@ -52,7 +57,8 @@ class Monitor:
         self.ingest_config = IngestConfig.from_config(config.get("ingest"))
         self.supervisor_config = SupervisorConfig.from_config(config.get("supervisor"))
         self.assembler = SampleAssembler(self.ingest_config, model, mapping)
-        self.supervisor = Supervisor(model, self.supervisor_config)
+        self.compiled = compiled  # the compiled supervisor (numba), else numpy only
+        self.supervisor = Supervisor(model, self.supervisor_config, compiled=compiled)
         self._previous_control: np.ndarray | None = None
         self.counts: Counter[str] = Counter()
         self.events: Counter[str] = Counter()
@@ -144,14 +150,33 @@ class Monitor:
         )
 
 
-def make_monitor(config: dict[str, Any] | None = None) -> Any:
+def make_monitor(
+    config: dict[str, Any] | None = None,
+    use: str = "logs",
+    say: Callable[[str], None] | None = None,
+) -> Any:
     """The monitor the configured airframe calls for: the RAKF :class:`Monitor` for a model
-    airframe (ZAGI, linear), the command-path monitor for an identified one."""
+    airframe (ZAGI, linear), the command-path monitor (numpy only) for an identified one.
+    The RAKF's supervisor is compiled or numpy as ``[kernels]`` says for ``use`` ("live" or
+    "logs", ``kernel_cache.use_compiled``); ``say`` gets the one line about it, if any."""
     from fdi_service.command_monitor import CommandMonitor, is_identified
+    from fdi_service.estimation import kernel_cache
     from fdi_service.model.airframe import load_airframe
 
     config = default_config() if config is None else config
+    settings = kernel_cache.KernelsConfig.from_config(config)  # a bad value stops the start
     airframe = load_airframe(config.get("airframe", {}).get("name", "zagi"))
     if is_identified(airframe):
         return CommandMonitor(airframe, config.get("ingest"))
-    return Monitor(config, model=airframe.linear_model(), mapping=airframe.mavlink)
+    say = say or kernel_cache.say_on_stderr
+    compiled = kernel_cache.use_compiled(config, use, say)
+    model, mapping = airframe.linear_model(), airframe.mavlink
+    if compiled and getattr(settings, use) == "auto":
+        try:
+            return Monitor(config, model=model, mapping=mapping, compiled=True)
+        except Exception as exc:  # a cache numba cannot read: numpy, and compile it anew
+            say(f"compiled kernels failed to load ({type(exc).__name__}): running uncompiled")
+            kernel_cache.forget(kernel_cache.USES[use])
+            kernel_cache.compile_in_background(kernel_cache.USES[use], say)
+            compiled = False
+    return Monitor(config, model=model, mapping=mapping, compiled=compiled)

@@ -49,13 +49,18 @@ def _phases(config: Any) -> list[tuple[str, int]]:
 
 
 def rehearse(
-    model: Any, supervisor_config: Any, alerts_config: AlertsConfig, module: types.ModuleType
+    model: Any,
+    supervisor_config: Any,
+    alerts_config: AlertsConfig,
+    module: types.ModuleType,
+    compiled: bool = True,
 ) -> list[Any]:
-    """Fly the rehearsal; returns the events its supervisor reported, in order. Raises
-    :class:`RehearsalError`, naming the phase and step, if any part of it raises."""
+    """Fly the rehearsal on a supervisor compiled or numpy as the monitor's (``compiled``);
+    returns the events it reported, in order. Raises :class:`RehearsalError`, naming the
+    phase and step, if any part of it raises."""
     from fdi_service.estimation import Supervisor
 
-    supervisor = Supervisor(model, supervisor_config)
+    supervisor = Supervisor(model, supervisor_config, compiled=compiled)
     alerts = AlertPolicy(alerts_config, module, measurement_names=model.measurement_names)
     codec = Codec(module)
     noise_std = np.sqrt(np.diag(model.R))

@@ -94,8 +94,10 @@ def replay_log(
     reader_stats: dict[str, Any] = {}
     backstep = float(config.get("ingest", {}).get("reboot_backstep_s", 1.0))
     batch = None
-    # exactly a Monitor: a subclass may feed messages its own way
-    if kind == "tlog" and not realtime and not reference and type(monitor) is Monitor:
+    # exactly a Monitor (a subclass may feed messages its own way), compiled: the batch route's
+    # own kernels are compiled along with the supervisor's ([kernels] logs)
+    fast = type(monitor) is Monitor and monitor.compiled
+    if kind == "tlog" and not realtime and not reference and fast:
         batch = _read_batch(path, monitor, backstep)
     if batch is not None:
         clock = batch.clock

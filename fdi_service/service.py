@@ -139,7 +139,8 @@ class _LossWindow:
 def _make_monitor(config: dict[str, Any]) -> Any:
     from fdi_service.monitor import make_monitor
 
-    return make_monitor(config)  # the RAKF, or the command path of an identified one
+    # the RAKF (numpy or compiled, as [kernels] live says), or an identified one's command path
+    return make_monitor(config, use="live", say=_say)
 
 
 class StepSink(Protocol):
@@ -431,7 +432,11 @@ class Service:
         supervisor_config = getattr(self.monitor, "supervisor_config", None)
         if supervisor_config is not None:
             self.rehearsed = rehearse(
-                self.monitor.model, supervisor_config, self.alerts_config, self.module
+                self.monitor.model,
+                supervisor_config,
+                self.alerts_config,
+                self.module,
+                compiled=getattr(self.monitor, "compiled", True),
             )
 
     def _housekeep(self, by_data: bool = False) -> None:

@@ -12,23 +12,14 @@ kernel of the supervisor, for an install step (deploy/install-onboard.sh, deploy
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
-
-def cache_dir() -> Path:
-    """Where compiled kernels are cached (NUMBA_CACHE_DIR wins)."""
-    explicit = os.environ.get("NUMBA_CACHE_DIR")
-    if explicit:
-        return Path(explicit)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "fdi-service" / "numba"
-
+from fdi_service.estimation.kernel_cache import cache_dir
 
 # numba reads its configuration when it is first imported
 os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
 
-import numpy as np  # noqa: E402
-from numba import njit  # noqa: E402
+import numpy as np
+from numba import njit
 
 # sums of products may be reassociated (vectorised) and fused; NaN and inf keep their meaning
 SUMS = {"reassoc", "contract"}

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fdi_service.estimation import kernels
+from fdi_service.estimation import kernel_cache, kernels
 
 
 def warm(airframe: str = "zagi") -> float:
@@ -61,6 +61,7 @@ def warm_log_path() -> None:
 
 def main() -> int:
     seconds = warm()
+    kernel_cache.mark_ready()  # a run under [kernels] "auto" takes them from now on
     print(f"numba cache {kernels.cache_dir()} ready ({seconds:.1f} s)")
     return 0
 

@@ -6,11 +6,21 @@ of ours. Its first FDI_STATUS marks the first supervisor step (FDI_STATUS goes o
 the first step and never before one); its first HEARTBEAT, that it is up and listening. Figures,
 seconds from ``Popen``: ``listening_s`` and ``first_step_s`` per start, and their medians.
 The numba cache is whatever ``NUMBA_CACHE_DIR`` (or the default) holds: warm it first
-(``python -m fdi_service.estimation.warm``) for the warm figure. A benchmark, not a test.
+(``python -m fdi_service.estimation.warm``) for the warm figure; ``--empty-cache`` gives each
+start a new, empty one (and ``--kernels auto`` or ``compiled`` the daemon's choice of kernels,
+``[kernels] live``). ``--memory`` instead streams for a while and reads the daemon's memory
+(``/proc/PID/status``) and whether numba's LLVM or pyarrow is loaded (``/proc/PID/maps``), for
+the ZAGI on a simulator log or ``--airframe carbonz`` on an ALFA flight. A benchmark, not a
+test:
+
+    python -m fdi_service.evaluation.bench_startup [STARTS] [--empty-cache] [--kernels MODE]
+    python -m fdi_service.evaluation.bench_startup --memory [--airframe carbonz] [--seconds S]
 """
 
 from __future__ import annotations
 
+import argparse
+import os
 import socket
 import statistics
 import struct
@@ -81,9 +91,16 @@ def _first_arrivals(rx: socket.socket, t0: float, timeout_s: float) -> dict[str,
     return seen
 
 
-def _one_start(frames: list[tuple[float, bytes]], timeout_s: float) -> dict[str, float]:
-    port = _free_port()
+def daemon_command(port: int, out: str, *extra: str) -> list[str]:
+    """``fdi-service run`` on 127.0.0.1:port, sending to ``out``."""
     daemon = Path(sys.executable).parent / "fdi-service"
+    return [str(daemon), "run", "--connect", f"udpin:127.0.0.1:{port}", "--out", out, *extra]
+
+
+def _one_start(
+    frames: list[tuple[float, bytes]], timeout_s: float, env: dict[str, str] | None = None
+) -> dict[str, float]:
+    port = _free_port()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
         rx.bind(("127.0.0.1", 0))
         out = f"udp:127.0.0.1:{rx.getsockname()[1]}"
@@ -92,9 +109,10 @@ def _one_start(frames: list[tuple[float, bytes]], timeout_s: float) -> dict[str,
         sender.start()
         t0 = time.perf_counter()
         proc = subprocess.Popen(
-            [str(daemon), "run", "--connect", f"udpin:127.0.0.1:{port}", "--out", out, "--quiet"],
+            daemon_command(port, out, "--quiet"),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            env=env,
         )
         try:
             seen = _first_arrivals(rx, t0, timeout_s)
@@ -120,18 +138,109 @@ def _simulator_log(duration_s: float) -> bytes:
         return path.read_bytes()
 
 
-def bench_startup(starts: int = 3, timeout_s: float = 30.0) -> dict[str, Any]:
-    """Start the daemon ``starts`` times against a streamed simulator log (see above)."""
+def bench_startup(
+    starts: int = 3, timeout_s: float = 30.0, empty_cache: bool = False, kernels: str | None = None
+) -> dict[str, Any]:
+    """Start the daemon ``starts`` times against a streamed simulator log (see above); with
+    ``empty_cache`` each start gets a new, empty numba cache; ``kernels`` sets
+    FDI_SERVICE_KERNELS for it."""
     frames = tlog_frames(_simulator_log(timeout_s + 10.0))
-    runs = [_one_start(frames, timeout_s) for _ in range(starts)]
+    runs = []
+    for _ in range(starts):
+        with tempfile.TemporaryDirectory() as cache:
+            env = dict(os.environ)
+            if empty_cache:
+                env["NUMBA_CACHE_DIR"] = cache
+            if kernels:
+                env["FDI_SERVICE_KERNELS"] = kernels
+            runs.append(_one_start(frames, timeout_s, env))
     return {
+        "empty_cache": empty_cache,
+        "kernels": kernels or "[kernels] live",
         "starts": runs,
         "first_step_s_median": statistics.median(r["first_step_s"] for r in runs),
         "listening_s_median": statistics.median(r.get("listening_s", float("nan")) for r in runs),
     }
 
 
-if __name__ == "__main__":
+ALFA = Path("/work/shared/data/real/alfa/carbonZ_2018-09-11-15-06-34_1_rudder_right_failure.tlog")
+
+
+def _status(pid: int) -> dict[str, int]:
+    """The memory figures of /proc/PID/status, kB."""
+    keys = ("VmRSS", "VmHWM", "RssAnon", "RssFile")
+    figures = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        key, _, value = line.partition(":")
+        if key in keys:
+            figures[key] = int(value.split()[0])
+    return figures
+
+
+def _mapped(pid: int) -> dict[str, bool]:
+    """Whether numba's LLVM and pyarrow are loaded in the process."""
+    maps = Path(f"/proc/{pid}/maps").read_text()
+    return {"llvmlite": "libllvmlite" in maps, "pyarrow": "libarrow" in maps}
+
+
+def daemon_memory(airframe: str = "zagi", seconds: float = 20.0, log: Path = ALFA) -> dict:
+    """The daemon's memory after ``seconds`` on a stream at its own pace: a simulator log
+    for the ZAGI, the ALFA flight ``log`` for an identified airframe (carbonz)."""
+    if airframe == "zagi":
+        frames = tlog_frames(_simulator_log(seconds + 10.0))
+    else:
+        frames = tlog_frames(log.read_bytes())
+        start = frames[0][0] + 30.0  # in the air
+        frames = [(t, f) for t, f in frames if t >= start]
+    port = _free_port()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        out = f"udp:127.0.0.1:{rx.getsockname()[1]}"
+        stop = threading.Event()
+        sender = threading.Thread(target=_stream, args=(frames, port, stop), daemon=True)
+        proc = subprocess.Popen(
+            daemon_command(port, out, "--quiet", "--airframe", airframe),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            sender.start()
+            deadline = time.monotonic() + seconds
+            steps = 0
+            while time.monotonic() < deadline:  # drain what it sends, count its steps
+                rx.settimeout(max(0.01, deadline - time.monotonic()))
+                try:
+                    steps += _message_id(rx.recv(65536)) == FDI_STATUS_ID
+                except TimeoutError:
+                    break
+            figures = {"airframe": airframe, "seconds": seconds, "fdi_status_received": steps}
+            figures |= _status(proc.pid) | _mapped(proc.pid)
+        finally:
+            stop.set()
+            proc.terminate()
+            proc.wait(30)
+            sender.join(5)
+    return figures
+
+
+def main(argv: list[str] | None = None) -> int:
     import json
 
-    print(json.dumps(bench_startup(int(sys.argv[1]) if len(sys.argv) > 1 else 3), indent=2))
+    parser = argparse.ArgumentParser(description="the daemon's start-up and memory")
+    parser.add_argument("starts", nargs="?", type=int, default=3)
+    parser.add_argument("--empty-cache", action="store_true")
+    parser.add_argument("--kernels", choices=("numpy", "auto", "compiled"))
+    parser.add_argument("--memory", action="store_true")
+    parser.add_argument("--airframe", default="zagi")
+    parser.add_argument("--seconds", type=float, default=20.0)
+    args = parser.parse_args(argv)
+    if args.memory:
+        print(json.dumps(daemon_memory(args.airframe, args.seconds), indent=2))
+    else:
+        figures = bench_startup(args.starts, 30.0, args.empty_cache, args.kernels)
+        print(json.dumps(figures, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
