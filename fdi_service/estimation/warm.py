@@ -15,6 +15,7 @@ the Monte Carlo's plain OKF (``plain_okf``) is compiled on two steps of zeros.
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -30,6 +31,7 @@ def warm(airframe: str = "zagi") -> float:
     from fdi_service.model import load_model
 
     started = time.perf_counter()
+    os.environ[kernel_cache.ENVIRONMENT] = "compiled"  # the log path too, whatever [kernels] says
     model = load_model(airframe)
     BatchSupervisor(model)  # the daemon, replay
     BatchSupervisor(model, runs=2)  # evaluate's batches
