@@ -177,6 +177,7 @@ def make_monitor(
         except Exception as exc:  # a cache numba cannot read: numpy, and compile it anew
             say(f"compiled kernels failed to load ({type(exc).__name__}): running uncompiled")
             kernel_cache.forget(kernel_cache.USES[use])
-            kernel_cache.compile_in_background(kernel_cache.USES[use], say)
+            if settings.background:
+                kernel_cache.compile_in_background(kernel_cache.USES[use], say)
             compiled = False
     return Monitor(config, model=model, mapping=mapping, compiled=compiled)

@@ -1,0 +1,187 @@
+"""Which kernels a run takes ([kernels], ``estimation.kernel_cache``): numpy unless the cache
+holds the compiled ones for this machine, an unwritable or foreign cache never a crash, and
+the numpy path without numba. No compile runs here: a stamp is what says "compiled"."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fdi_service.config import ConfigError, default_config
+from fdi_service.estimation import kernel_cache
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    """An empty NUMBA_CACHE_DIR of its own; nothing said or started before."""
+    folder = tmp_path / "numba"
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(folder))
+    monkeypatch.delenv(kernel_cache.ENVIRONMENT, raising=False)
+    monkeypatch.setattr(kernel_cache, "_said", set())
+    monkeypatch.setattr(kernel_cache, "_started", {})
+    return folder
+
+
+def config_with(**kernels) -> dict:
+    config = default_config()
+    config["kernels"] = {**config["kernels"], **kernels}
+    return config
+
+
+def test_bad_values_are_refused_with_the_key(cache, monkeypatch):
+    with pytest.raises(ConfigError, match=r"kernels\.live"):
+        kernel_cache.KernelsConfig.from_config(config_with(live="fast"))
+    with pytest.raises(ConfigError, match=r"kernels\.background"):
+        kernel_cache.KernelsConfig.from_config(config_with(background="yes"))
+    monkeypatch.setenv(kernel_cache.ENVIRONMENT, "jit")
+    with pytest.raises(ConfigError, match=kernel_cache.ENVIRONMENT):
+        kernel_cache.KernelsConfig.from_config(default_config())
+
+
+def test_the_environment_overrides_both_kinds_of_run(cache, monkeypatch):
+    monkeypatch.setenv(kernel_cache.ENVIRONMENT, "compiled")
+    settings = kernel_cache.KernelsConfig.from_config(default_config())
+    assert (settings.live, settings.logs) == ("compiled", "compiled")
+
+
+def test_the_daemon_defaults_to_numpy_and_says_nothing(cache):
+    said: list[str] = []
+    assert not kernel_cache.use_compiled(default_config(), "live", said.append)
+    assert said == [] and not cache.exists()
+
+
+def test_an_empty_cache_runs_numpy_and_says_so_once(cache):
+    said: list[str] = []
+    config = config_with(live="auto", background=False)
+    assert not kernel_cache.use_compiled(config, "live", said.append)
+    assert not kernel_cache.use_compiled(config, "live", said.append)  # a monitor rebuilt
+    assert len(said) == 1 and "running uncompiled" in said[0] and str(cache) in said[0]
+    assert kernel_cache._started == {}
+
+
+@pytest.mark.parametrize("mode", ["auto", "compiled"])
+def test_a_cache_that_cannot_be_written_runs_numpy_and_says_so_once(
+    tmp_path, cache, monkeypatch, mode
+):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(blocker / "numba"))  # under a file: never writable
+    said: list[str] = []
+    config = config_with(live=mode, logs=mode)
+    assert not kernel_cache.use_compiled(config, "live", said.append)
+    assert not kernel_cache.use_compiled(config, "logs", said.append)
+    assert len(said) == 1 and "cannot be written" in said[0] and "uncompiled" in said[0]
+    assert kernel_cache._started == {}  # nothing to compile into
+
+
+def test_a_stamp_for_this_machine_says_compiled(cache):
+    cache.mkdir()
+    kernel_cache.mark_ready(("supervisor",))
+    config = config_with(live="auto", background=False)
+    assert kernel_cache.use_compiled(config, "live", print)
+    assert not kernel_cache.ready("logs")  # the log path's kernels are not stamped
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"numba": "0.1.0"},  # another numba
+        {"cpu": "0123456789abcdef"},  # another CPU
+        {"python": "3.0.0"},
+    ],
+)
+def test_a_cache_from_another_version_or_cpu_is_not_trusted(cache, change):
+    cache.mkdir()
+    kernel_cache.mark_ready(("supervisor",))
+    path = kernel_cache.stamp_path("supervisor")
+    path.write_text(json.dumps(json.loads(path.read_text()) | change))
+    said: list[str] = []
+    config = config_with(live="auto", background=False)
+    assert not kernel_cache.use_compiled(config, "live", said.append)
+    assert len(said) == 1 and "not compiled yet" in said[0]
+
+
+def test_an_edited_kernel_source_makes_the_stamp_stale(cache, monkeypatch, tmp_path):
+    source = tmp_path / "kernels.py"
+    source.write_text("x = 1\n")
+    monkeypatch.setitem(kernel_cache.GROUPS, "supervisor", (source,))
+    cache.mkdir()
+    kernel_cache.mark_ready(("supervisor",))
+    assert kernel_cache.ready("supervisor")
+    source.write_text("x = 22\n")
+    assert not kernel_cache.ready("supervisor")
+
+
+def test_a_garbled_stamp_is_not_ready(cache):
+    cache.mkdir()
+    kernel_cache.stamp_path("supervisor").write_text("{not json")
+    assert not kernel_cache.ready("supervisor")
+
+
+def test_the_numpy_monitor_and_its_rehearsal_never_load_numba(tmp_path):
+    """The daemon's monitor under the defaults, stepped through a synthetic fault and its
+    rehearsal, in a fresh interpreter: numba is not imported."""
+    code = (
+        "import sys\n"
+        "from fdi_service.monitor import make_monitor\n"
+        "from fdi_service.rehearsal import rehearse\n"
+        "from fdi_service.outputs.alerts import AlertsConfig\n"
+        "from fdi_service.mavlink import dialect\n"
+        "from fdi_service.config import default_config\n"
+        "config = default_config()\n"
+        "monitor = make_monitor(config, use='live')\n"
+        "events = rehearse(monitor.model, monitor.supervisor_config, AlertsConfig(),\n"
+        "                  dialect.load(), compiled=monitor.compiled)\n"
+        "assert not monitor.compiled and events\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'llvmlite')))\n"
+    )
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    env.pop(kernel_cache.ENVIRONMENT, None)
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+def test_the_run_command_imports_none_of_the_batch_work():
+    code = (
+        "import sys\n"
+        "from fdi_service.cli import build_parser\n"
+        "build_parser(('run',))\n"
+        "from fdi_service import service, monitor\n"
+        "heavy = ('numba', 'llvmlite', 'dask', 'pyarrow', 'rerun')\n"
+        "print(sorted({m.split('.')[0] for m in sys.modules} & set(heavy)))\n"
+        "print(sorted(m for m in sys.modules if m.startswith(('fdi_service.evaluation',\n"
+        "      'fdi_service.fleet', 'fdi_service.ingest.batch', 'fdi_service.estimation.warm'))))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:2] == ["[]", "[]"]
+
+
+def test_unreadable_index_files_are_dropped(tmp_path):
+    """What the background compile does first: numba fails on an index it cannot unpickle;
+    dropped, it compiles that kernel again."""
+    folder = tmp_path / "numba" / "estimation_0"
+    folder.mkdir(parents=True)
+    (folder / "kernels.glr_step-45.py311.nbi").write_bytes(b"\x80\x04truncated")
+    kept = folder / "notes.txt"
+    kept.write_text("not numba's")
+    assert kernel_cache.drop_unreadable_indexes(tmp_path / "numba") == 1
+    assert sorted(p.name for p in folder.iterdir()) == ["notes.txt"]
+
+
+def test_the_background_compile_refuses_an_unknown_group(capsys):
+    assert kernel_cache.background_main(["everything"]) == 2
+    assert "usage" in capsys.readouterr().err
+
+
+def test_groups_name_real_sources():
+    for sources in kernel_cache.GROUPS.values():
+        assert all(Path(path).is_file() for path in sources)
