@@ -11,3 +11,7 @@ from hypothesis import settings
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+# Runs take the compiled kernels in the suite, as they did before there was a choice ([kernels]
+# in the configuration); the tests of the numpy daemon and of the choice set their own.
+os.environ.setdefault("FDI_SERVICE_KERNELS", "compiled")

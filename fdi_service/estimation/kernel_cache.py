@@ -56,7 +56,9 @@ GROUPS: dict[str, tuple[Path, ...]] = {
     + tuple(INGEST / name for name in ("batch_kernel.py", "tlog_scan.py", "tlog_fast.py")),
 }
 USES = {"live": "supervisor", "logs": "logs"}  # what each kind of run needs compiled
-STAMP = "fdi-service-{group}.json"
+# numba keeps each source file's kernels apart by the file's path; so do the stamps, as one
+# cache may serve several installs (a virtualenv and a checkout)
+STAMP = "fdi-service-{group}-" + hashlib.sha256(str(HERE).encode()).hexdigest()[:12] + ".json"
 PROGRESS_S = 10.0  # the background compile's progress lines, at most one this often
 
 
@@ -229,7 +231,7 @@ def compile_in_background(group: str, say: Callable[[str], None] = say_on_stderr
         stderr=subprocess.STDOUT,
         text=True,
         start_new_session=True,
-        env=dict(os.environ, NUMBA_CACHE_DIR=str(cache_dir()), **{ENVIRONMENT: "compiled"}),
+        env=dict(os.environ, NUMBA_CACHE_DIR=str(cache_dir())),
     )
     _started[group] = process
     relay = threading.Thread(target=_relay, args=(process, say), daemon=True)
@@ -296,11 +298,13 @@ def _compile(group: str) -> None:
             pass
 
         def on_end(self, ev: Any) -> None:
-            done.add(ev.data["dispatcher"].py_func.__qualname__)
-            if time.monotonic() - last[0] >= PROGRESS_S:
-                last[0] = time.monotonic()
-                n = min(len(done), total)
-                _write(f"compiling kernels in the background ({n}/{total})...")
+            name = ev.data["dispatcher"].py_func.__qualname__
+            if name not in done:
+                done.add(name)
+                if time.monotonic() - last[0] >= PROGRESS_S:
+                    last[0] = time.monotonic()
+                    n = min(len(done), total)
+                    _write(f"compiling kernels in the background ({n}/{total})...")
 
     with event.install_listener("numba:compile", Progress()):
         from fdi_service.estimation.supervisor import BatchSupervisor
@@ -319,6 +323,7 @@ def background_main(argv: list[str]) -> int:
         print(f"usage: python -m {__spec__.name} {{{','.join(GROUPS)}}}", file=sys.stderr)
         return 2
     group = argv[0]
+    os.environ[ENVIRONMENT] = "compiled"  # the replay that compiles the log path, too
     os.nice(10)
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
