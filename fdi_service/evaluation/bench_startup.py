@@ -74,8 +74,18 @@ def _message_id(frame: bytes) -> int | None:
     return frame[5] if len(frame) >= 6 and frame[0] == 0xFE else None
 
 
-def _first_arrivals(rx: socket.socket, t0: float, timeout_s: float) -> dict[str, float]:
-    """Seconds from t0 to the first HEARTBEAT and the first FDI_STATUS received on ``rx``."""
+def _cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) the process has used: its start-up's cost whatever else
+    the machine runs at the time (the wall clock's figure depends on that)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _first_arrivals(
+    rx: socket.socket, t0: float, timeout_s: float, pid: int | None = None
+) -> dict[str, float]:
+    """Seconds from t0 to the first HEARTBEAT and the first FDI_STATUS received on ``rx``,
+    and the CPU seconds process ``pid`` had used by the FDI_STATUS."""
     seen: dict[str, float] = {}
     while "first_step_s" not in seen and time.perf_counter() - t0 < timeout_s:
         rx.settimeout(max(0.01, timeout_s - (time.perf_counter() - t0)))
@@ -88,6 +98,8 @@ def _first_arrivals(rx: socket.socket, t0: float, timeout_s: float) -> dict[str,
             seen.setdefault("listening_s", now)
         elif msg_id == FDI_STATUS_ID:
             seen["first_step_s"] = now
+            if pid is not None:
+                seen["first_step_cpu_s"] = _cpu_s(pid)
     return seen
 
 
@@ -115,7 +127,7 @@ def _one_start(
             env=env,
         )
         try:
-            seen = _first_arrivals(rx, t0, timeout_s)
+            seen = _first_arrivals(rx, t0, timeout_s, proc.pid)
         finally:
             stop.set()
             proc.terminate()
@@ -159,6 +171,8 @@ def bench_startup(
         "kernels": kernels or "[kernels] live",
         "starts": runs,
         "first_step_s_median": statistics.median(r["first_step_s"] for r in runs),
+        "first_step_cpu_s_median": statistics.median(r["first_step_cpu_s"] for r in runs),
+        "load_average": os.getloadavg()[0],
         "listening_s_median": statistics.median(r.get("listening_s", float("nan")) for r in runs),
     }
 
