@@ -1,9 +1,10 @@
 """Whether to run the compiled kernels, and compiling them without making anyone wait.
 
-The compiled kernels (numba) make the same decisions as the numpy path with steps about ten
-times cheaper, but numba and LLVM cost a process more memory than the whole numpy daemon, and
-on an empty cache the first use compiles for minutes. So this module, which never imports
-numba, decides per process (``[kernels]`` in the configuration, or ``FDI_SERVICE_KERNELS``):
+The compiled kernels (numba) make the same decisions as the numpy path with steps 8 to 25 times
+cheaper (by the supervisor's state), but numba and LLVM cost a process more memory than the
+whole numpy daemon, and on an empty cache the first use compiles for minutes. So this module,
+which never imports numba, decides per process (``[kernels]`` in the configuration, or
+``FDI_SERVICE_KERNELS``):
 
 - ``numpy``: the numpy supervisor and the message-by-message log path; numba is never loaded.
 - ``auto``: the compiled kernels if the cache holds them for this machine (a stamp written when
