@@ -212,7 +212,8 @@ def use_compiled(
     if mode == "compiled" or ready(group):
         return True
     if settings.background:
-        _say_once(group, f"kernels not compiled yet in {folder}: running uncompiled (numpy)", say)
+        text = f"kernels not compiled yet in {folder}: running uncompiled (numpy) while they"
+        _say_once(group, f"{text} compile in the background for the next start", say)
         compile_in_background(group, say)
     else:
         _say_once(group, f"kernels not compiled yet in {folder}: running uncompiled", say)

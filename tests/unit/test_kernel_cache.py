@@ -185,3 +185,40 @@ def test_the_background_compile_refuses_an_unknown_group(capsys):
 def test_groups_name_real_sources():
     for sources in kernel_cache.GROUPS.values():
         assert all(Path(path).is_file() for path in sources)
+
+
+def test_a_stamped_cache_numba_cannot_read_falls_back_to_numpy(cache, tmp_path):
+    """A stamp says compiled, but an index file is garbage (numba raises on it): the monitor
+    runs numpy, says so, and drops the stamp so that the next compile repairs the cache."""
+    where = (  # where numba looks for the first kernel loaded (in a process of its own: numba
+        # takes its cache folder once, at import)
+        "from pathlib import Path\n"
+        "from fdi_service.estimation import kernels\n"
+        "cache = kernels.glr_step._cache\n"
+        "print(Path(cache._cache_path).name, cache._cache_file._index_name)\n"
+    )
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "elsewhere"))
+    names = subprocess.run(
+        [sys.executable, "-c", where], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert names.returncode == 0, names.stderr
+    subfolder, index = names.stdout.split()
+    (cache / subfolder).mkdir(parents=True)
+    (cache / subfolder / index).write_bytes(b"\x80\x04garbage")
+    kernel_cache.mark_ready(("supervisor",))
+    code = (
+        "from fdi_service.config import default_config\n"
+        "from fdi_service.monitor import make_monitor\n"
+        "config = default_config()\n"
+        "config['kernels'] = {'live': 'auto', 'logs': 'auto', 'background': False}\n"
+        "monitor = make_monitor(config, use='live', say=print)\n"
+        "print('compiled', monitor.compiled)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=dict(os.environ), capture_output=True, text=True,
+        timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "compiled kernels failed to load" in out.stdout and "running uncompiled" in out.stdout
+    assert out.stdout.strip().endswith("compiled False")
+    assert not kernel_cache.stamp_path("supervisor").exists()
