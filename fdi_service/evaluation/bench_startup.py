@@ -14,7 +14,7 @@ the ZAGI on a simulator log or ``--airframe carbonz`` on an ALFA flight. A bench
 test:
 
     python -m fdi_service.evaluation.bench_startup [STARTS] [--empty-cache] [--kernels MODE]
-    python -m fdi_service.evaluation.bench_startup --memory [--airframe carbonz] [--seconds S]
+    python -m fdi_service.evaluation.bench_startup --memory [--airframe carbonz [--log TLOG]]
 """
 
 from __future__ import annotations
@@ -177,7 +177,14 @@ def bench_startup(
     }
 
 
-ALFA = Path("/work/shared/data/real/alfa/carbonZ_2018-09-11-15-06-34_1_rudder_right_failure.tlog")
+ALFA = "alfa/carbonZ_2018-09-11-15-06-34_1_rudder_right_failure.tlog"  # in FDI_REAL_DATA
+
+
+def alfa_log() -> Path:
+    """The ALFA flight streamed for an identified airframe: under FDI_REAL_DATA, else the
+    shared data beside the checkout (as the tests find it)."""
+    root = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
+    return Path(os.environ.get("FDI_REAL_DATA") or root) / ALFA
 
 
 def _status(pid: int) -> dict[str, int]:
@@ -197,13 +204,13 @@ def _mapped(pid: int) -> dict[str, bool]:
     return {"llvmlite": "libllvmlite" in maps, "pyarrow": "libarrow" in maps}
 
 
-def daemon_memory(airframe: str = "zagi", seconds: float = 20.0, log: Path = ALFA) -> dict:
+def daemon_memory(airframe: str = "zagi", seconds: float = 20.0, log: Path | None = None) -> dict:
     """The daemon's memory after ``seconds`` on a stream at its own pace: a simulator log
     for the ZAGI, the ALFA flight ``log`` for an identified airframe (carbonz)."""
     if airframe == "zagi":
         frames = tlog_frames(_simulator_log(seconds + 10.0))
     else:
-        frames = tlog_frames(log.read_bytes())
+        frames = tlog_frames((log or alfa_log()).read_bytes())
         start = frames[0][0] + 30.0  # in the air
         frames = [(t, f) for t, f in frames if t >= start]
     port = _free_port()
@@ -247,9 +254,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--memory", action="store_true")
     parser.add_argument("--airframe", default="zagi")
     parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--log", type=Path, help="the .tlog streamed for an identified airframe")
     args = parser.parse_args(argv)
     if args.memory:
-        print(json.dumps(daemon_memory(args.airframe, args.seconds), indent=2))
+        print(json.dumps(daemon_memory(args.airframe, args.seconds, args.log), indent=2))
     else:
         figures = bench_startup(args.starts, 30.0, args.empty_cache, args.kernels)
         print(json.dumps(figures, indent=2))
