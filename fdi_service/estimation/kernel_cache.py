@@ -97,13 +97,19 @@ class KernelsConfig:
         return section_to_dataclass(cls, section, "kernels")
 
 
+PROBE_BYTES = 1 << 16  # about one compiled kernel's file: a full disk refuses it
+
+
 def unwritable(folder: Path) -> str | None:
     """Why numba could not save compiled code in ``folder`` (None: it can): the folder is
-    made if missing and a file written and removed in it, as numba checks."""
+    made if missing and a file of a kernel's size written to disk and removed in it (numba
+    itself only checks that an empty file can be made, which a full disk still allows)."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=folder):
-            pass
+        with tempfile.TemporaryFile(dir=folder) as probe:
+            probe.write(bytes(PROBE_BYTES))
+            probe.flush()
+            os.fsync(probe.fileno())
     except OSError as exc:
         return exc.strerror or str(exc)
     return None
@@ -244,7 +250,8 @@ def _relay(process: subprocess.Popen, say: Callable[[str], None]) -> None:
     assert process.stdout is not None
     for line in process.stdout:
         say(line.rstrip())
-    process.wait()
+    if process.wait():
+        say(f"background compile failed (exit {process.returncode}): staying uncompiled")
 
 
 # ------------------------------------------------------------------ the background process
