@@ -19,25 +19,28 @@ from fdi_service.provenance import package_version  # noqa: E402
 COMMANDS = ("run", "replay", "identify", "score", "fleet", "demo", "reproduce", "evaluate", "bench")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Sequence[str] = COMMANDS) -> argparse.ArgumentParser:
+    """The parser of ``commands``: each one's module is imported to add its own, so a run of
+    one command imports only what it needs (the daemon none of the batch work)."""
     parser = argparse.ArgumentParser(
         prog="fdi-service",
         description="Onboard sensor/actuator fault detection and isolation (RAKF) over MAVLink.",
     )
     parser.add_argument("--version", action="version", version=f"fdi-service {package_version()}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMANDS:
+    for name in commands:
         module = importlib.import_module(f"fdi_service.commands.{name}")
         module.add_parser(subparsers)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    words = list(sys.argv[1:] if argv is None else argv)
-    if words == ["--version"]:  # at once, without loading the commands and the estimator
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv == ["--version"]:  # at once, without loading the commands and the estimator
         print(f"fdi-service {package_version()}")
         return 0
-    parser = build_parser()
+    named = argv[0] if argv and argv[0] in COMMANDS else None
+    parser = build_parser((named,) if named else COMMANDS)
     args = parser.parse_args(argv)
     try:
         code = int(args.func(args) or 0)

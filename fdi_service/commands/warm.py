@@ -18,13 +18,17 @@ the Monte Carlo's plain OKF (``plain_okf``) is compiled on two steps of zeros.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from fdi_service.estimation import kernels
+from fdi_service.estimation import kernel_cache, kernels
 
 
 def warm(airframe: str = "zagi") -> float:
@@ -33,6 +37,7 @@ def warm(airframe: str = "zagi") -> float:
     from fdi_service.model import load_model
 
     started = time.perf_counter()
+    os.environ[kernel_cache.ENVIRONMENT] = "compiled"  # the log path too, whatever [kernels] says
     model = load_model(airframe)
     BatchSupervisor(model)  # the daemon, replay
     BatchSupervisor(model, runs=2)  # evaluate's batches
@@ -62,8 +67,95 @@ def warm_log_path() -> None:
         replay_log(tlog)
 
 
-def main() -> int:
+def _write(text: str) -> None:
+    """A progress line to whoever started us; once they have gone, compile on in silence."""
+    with contextlib.suppress(OSError, ValueError):
+        print(text, flush=True)
+
+
+def _compile(group: str) -> None:
+    """Compile (or load) the group's kernels, one progress line per kernel compiled."""
+    from numba.core import event
+    from numba.core.registry import CPUDispatcher
+
+    modules = [
+        f"fdi_service.estimation.{p.stem}"
+        for p in kernel_cache.GROUPS[group]
+        if p.parent == kernel_cache.HERE
+    ]
+    modules += [
+        f"fdi_service.ingest.{p.stem}"
+        for p in kernel_cache.GROUPS[group]
+        if p.parent == kernel_cache.INGEST
+    ]
+    total = 0
+    for name in modules:
+        module = __import__(name, fromlist=["_"])
+        total += sum(isinstance(value, CPUDispatcher) for value in vars(module).values())
+    done: set[str] = set()
+    last = [time.monotonic()]
+    _write(f"compiling kernels in the background (0/{total})...")
+
+    class Progress(event.Listener):
+        """A line per kernel compiled, at most one every ``PROGRESS_S`` seconds."""
+
+        def on_start(self, ev: Any) -> None:
+            pass
+
+        def on_end(self, ev: Any) -> None:
+            name = ev.data["dispatcher"].py_func.__qualname__
+            if name not in done:
+                done.add(name)
+                if time.monotonic() - last[0] >= kernel_cache.PROGRESS_S:
+                    last[0] = time.monotonic()
+                    n = min(len(done), total)
+                    _write(f"compiling kernels in the background ({n}/{total})...")
+
+    with event.install_listener("numba:compile", Progress()):
+        from fdi_service.estimation.supervisor import BatchSupervisor
+        from fdi_service.model import load_model
+
+        BatchSupervisor(load_model("zagi"))  # the single-run supervisor: daemon, replay
+        if group == "logs":
+            warm_log_path()
+
+
+def background_compile(argv: list[str]) -> int:
+    """The background compile: one group at a time per cache (a lock), then its stamp."""
+    import fcntl
+
+    if len(argv) != 1 or argv[0] not in kernel_cache.GROUPS:
+        groups = ",".join(kernel_cache.GROUPS)
+        print(f"usage: python -m fdi_service.commands.warm [{{{groups}}}]", file=sys.stderr)
+        return 2
+    group = argv[0]
+    os.environ[kernel_cache.ENVIRONMENT] = "compiled"  # the replay that compiles the log path, too
+    os.nice(10)
+    folder = kernel_cache.cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    with open(folder / "fdi-service-compile.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another process compiling: wait for it
+        if kernel_cache.ready(group):
+            return 0
+        dropped = kernel_cache.drop_unreadable_indexes(folder)
+        if dropped:
+            _write(f"dropped {dropped} unreadable kernel cache files from {folder}")
+        _compile(group)
+        kernel_cache.mark_ready(("supervisor", "logs") if group == "logs" else (group,))
+    seconds = time.perf_counter() - started
+    _write(f"kernels compiled into {folder} in {seconds:.0f} s; the next start uses them")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """No argument: compile every kernel. ``GROUP``: the background compile a run under
+    ``[kernels] auto`` starts (``kernel_cache.compile_in_background``)."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv:
+        return background_compile(argv)
     seconds = warm()
+    kernel_cache.mark_ready()  # a run under [kernels] "auto" takes them from now on
     print(f"numba cache {kernels.cache_dir()} ready ({seconds:.1f} s)")
     return 0
 
