@@ -158,7 +158,7 @@ def test_the_run_command_imports_none_of_the_batch_work():
         "heavy = ('numba', 'llvmlite', 'dask', 'pyarrow', 'rerun')\n"
         "print(sorted({m.split('.')[0] for m in sys.modules} & set(heavy)))\n"
         "print(sorted(m for m in sys.modules if m.startswith(('fdi_service.evaluation',\n"
-        "      'fdi_service.fleet', 'fdi_service.ingest.batch', 'fdi_service.estimation.warm'))))\n"
+        "      'fdi_service.fleet', 'fdi_service.ingest.batch', 'fdi_service.commands.warm'))))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -178,7 +178,9 @@ def test_unreadable_index_files_are_dropped(tmp_path):
 
 
 def test_the_background_compile_refuses_an_unknown_group(capsys):
-    assert kernel_cache.background_main(["everything"]) == 2
+    from fdi_service.commands import warm
+
+    assert warm.main(["everything"]) == 2
     assert "usage" in capsys.readouterr().err
 
 
