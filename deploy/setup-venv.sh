@@ -14,6 +14,3 @@ if [ ! -f "$stamp" ]; then
     rm -f "$venv"/.installed-*
     touch "$stamp"
 fi
-# compile the numba kernels now (into the user's cache), not at the first start; with the
-# cache valid this only loads it (about 2 s), and after a change to a kernel it compiles again
-"$venv/bin/python" -m fdi_service.commands.warm

@@ -5,6 +5,10 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 bash "$root/deploy/setup-venv.sh"
 cd "$root"
+# the suite runs the compiled kernels (tests/conftest.py): compile them now, with progress, into
+# the user's cache; with the cache valid this only loads them (about 2 s). The daemon and the demo
+# need none of this: they run the numpy supervisor ([kernels] live).
+.venv/bin/python -m fdi_service.commands.warm
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 status=0

@@ -23,6 +23,7 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -38,11 +39,13 @@ def warm(airframe: str = "zagi") -> float:
 
     started = time.perf_counter()
     os.environ[kernel_cache.ENVIRONMENT] = "compiled"  # the log path too, whatever [kernels] says
-    model = load_model(airframe)
-    BatchSupervisor(model)  # the daemon, replay
-    BatchSupervisor(model, runs=2)  # evaluate's batches
-    warm_plain_okf(model)
-    warm_log_path()
+    modules = sorted({m for group in kernel_cache.GROUPS for m in _group_modules(group)})
+    with _progress(_dispatchers(modules), "for the tests and batch work"):
+        model = load_model(airframe)
+        BatchSupervisor(model)  # the daemon, replay
+        BatchSupervisor(model, runs=2)  # evaluate's batches
+        warm_plain_okf(model)
+        warm_log_path()
     return time.perf_counter() - started
 
 
@@ -73,32 +76,37 @@ def _write(text: str) -> None:
         print(text, flush=True)
 
 
-def _compile(group: str) -> None:
-    """Compile (or load) the group's kernels, one progress line per kernel compiled."""
-    from numba.core import event
+def _dispatchers(modules: list[str]) -> int:
+    """How many kernels the modules define (the progress lines' total)."""
     from numba.core.registry import CPUDispatcher
 
-    modules = [
-        f"fdi_service.estimation.{p.stem}"
-        for p in kernel_cache.GROUPS[group]
-        if p.parent == kernel_cache.HERE
-    ]
-    modules += [
-        f"fdi_service.ingest.{p.stem}"
-        for p in kernel_cache.GROUPS[group]
-        if p.parent == kernel_cache.INGEST
-    ]
     total = 0
     for name in modules:
         module = __import__(name, fromlist=["_"])
         total += sum(isinstance(value, CPUDispatcher) for value in vars(module).values())
+    return total
+
+
+def _group_modules(group: str) -> list[str]:
+    sources = kernel_cache.GROUPS[group]
+    return [
+        f"fdi_service.{'estimation' if p.parent == kernel_cache.HERE else 'ingest'}.{p.stem}"
+        for p in sources
+        if p.parent in (kernel_cache.HERE, kernel_cache.INGEST)
+    ]
+
+
+@contextlib.contextmanager
+def _progress(total: int, what: str) -> Iterator[None]:
+    """A line "compiling kernels WHAT (n/total)..." as kernels compile, at most one every
+    ``PROGRESS_S`` seconds; a kernel loaded from the cache says nothing."""
+    from numba.core import event
+
     done: set[str] = set()
     last = [time.monotonic()]
-    _write(f"compiling kernels in the background (0/{total})...")
+    _write(f"compiling kernels {what} (0/{total})...")
 
     class Progress(event.Listener):
-        """A line per kernel compiled, at most one every ``PROGRESS_S`` seconds."""
-
         def on_start(self, ev: Any) -> None:
             pass
 
@@ -108,10 +116,16 @@ def _compile(group: str) -> None:
                 done.add(name)
                 if time.monotonic() - last[0] >= kernel_cache.PROGRESS_S:
                     last[0] = time.monotonic()
-                    n = min(len(done), total)
-                    _write(f"compiling kernels in the background ({n}/{total})...")
+                    _write(f"compiling kernels {what} ({min(len(done), total)}/{total})...")
 
     with event.install_listener("numba:compile", Progress()):
+        yield
+
+
+def _compile(group: str) -> None:
+    """Compile (or load) the group's kernels, with progress lines."""
+    modules = _group_modules(group)
+    with _progress(_dispatchers(modules), "in the background"):
         from fdi_service.estimation.supervisor import BatchSupervisor
         from fdi_service.model import load_model
 
