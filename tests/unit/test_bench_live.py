@@ -44,5 +44,7 @@ def test_the_one_call_peer_takes_the_supervisors_own_steady_step():
     assert _frames_then_step(frames, parts.crc_extra, True, *arguments) == 0  # nothing flagged
     twin.supervisor.step(twin.measurement(), twin.control)
     assert not np.array_equal(batch.okf.x, before)
-    for name in ("x", "P", "innovation", "nqi"):
-        np.testing.assert_array_equal(getattr(batch.okf, name), getattr(other.okf, name))
+    for name in ("x", "P", "innovation", "nqi"):  # another compiled caller: sums may reorder
+        np.testing.assert_allclose(
+            getattr(batch.okf, name), getattr(other.okf, name), rtol=1e-9, atol=1e-12
+        )

@@ -237,14 +237,15 @@ def test_the_kernels_start_of_an_isolation_equals_the_numpy_one(seed):
             r, pair.correction_sq, pair.scale, pair.fading, iso.eps_sum, iso.scale_sum,
             iso.fading_sum, iso.eps_terms, iso.eps,
         )  # fmt: skip
-    for name in ("tau", "eps_sum", "eps_terms", "eps", "scale_sum", "fading_sum", "bank_backlog"):
+    for name in ("tau", "eps_terms", "bank_backlog"):
         np.testing.assert_array_equal(getattr(iso, name), getattr(reference.iso, name), name)
+    for name in ("eps_sum", "eps", "scale_sum", "fading_sum"):  # sums: their order may differ
+        np.testing.assert_allclose(getattr(iso, name), getattr(reference.iso, name), **TOL)
     for name in ("x", "P"):
-        np.testing.assert_array_equal(getattr(pair, name), getattr(reference.pair, name), name)
-    for name in ("values", "present"):
-        got, want = getattr(pair.windows, name), getattr(reference.pair.windows, name)
-        np.testing.assert_array_equal(got, want, name)
-    np.testing.assert_array_equal(glr.correlation, reference.glr.correlation)
+        np.testing.assert_allclose(getattr(pair, name), getattr(reference.pair, name), **TOL)
+    np.testing.assert_allclose(pair.windows.values, reference.pair.windows.values, **TOL)
+    np.testing.assert_array_equal(pair.windows.present, reference.pair.windows.present)
+    np.testing.assert_allclose(glr.correlation, reference.glr.correlation, **TOL)
     np.testing.assert_array_equal(glr.age, reference.glr.age)
     np.testing.assert_array_equal(pair.x[3], state["x"][3])  # not picked
     assert reference.iso.bank_backlog[0] == 1  # an empty history: only this step to replay

@@ -7,6 +7,7 @@ from dataclasses import astuple
 
 import numpy as np
 import pytest
+from _compare import assert_same
 
 from fdi_service.cli import main
 from fdi_service.estimation import SupervisorConfig
@@ -185,10 +186,11 @@ def test_chunks_monitored_together_score_as_each_alone(model):
     together = evaluate_chunks(model, "default", chunks, 400)
     alone = [evaluate_chunks(model, "default", [chunk], 400)[0] for chunk in chunks]
     assert [len(c) for c in together] == [9, 7]
-    assert [astuple(s) for c in together for s in c] == [astuple(s) for c in alone for s in c]
+    # the same decisions and steps; the RMSEs to the last bits a batch's sums may reorder
+    assert_same(together, alone)
     assert any(s.detected_step is not None for c in together for s in c)  # not all trivial
     batched = evaluate(model, "default", runs=12, steps=300, seed=3, workers=1, chunk_runs=4)
     single = evaluate(
         model, "default", runs=12, steps=300, seed=3, workers=1, chunk_runs=4, batch_runs=4
     )
-    assert [astuple(s) for s in batched] == [astuple(s) for s in single]
+    assert_same(batched, single)
