@@ -54,6 +54,12 @@ def simulate(tmp_path: Path, tag: str, *extra: str, duration: float = 10.0):
     return header, rows, tlog
 
 
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    """The fault-free run the fault tests compare with (read only): (header, rows, tlog)."""
+    return simulate(tmp_path_factory.mktemp("base"), "base")
+
+
 def by_step(records):
     steps: dict[int, dict[str, object]] = defaultdict(dict)
     for stamp, msg in records:
@@ -129,7 +135,7 @@ def test_tlog_decodes_with_rates_and_units(tmp_path, dialect, airframe):
     assert steps[10]["SYSTEM_TIME"].time_unix_usec == round((EPOCH + 1.0) * 1e6)
     # the standard tool reads it too
     dump = subprocess.run(
-        [str(ROOT / ".venv" / "bin" / "mavlogdump.py"), "--types", "AOA_SSA", str(tlog)],
+        [str(Path(sys.executable).with_name("mavlogdump.py")), "--types", "AOA_SSA", str(tlog)],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert dump.returncode == 0, dump.stderr
@@ -137,8 +143,8 @@ def test_tlog_decodes_with_rates_and_units(tmp_path, dialect, airframe):
     assert len(lines) == 101 and "2026-01-01 00:00:00" in lines[0]
 
 
-def test_fields_carry_exactly_the_sent_channels(tmp_path, dialect, airframe):
-    _, rows, tlog = simulate(tmp_path, "base")
+def test_fields_carry_exactly_the_sent_channels(dialect, airframe, base):
+    _, rows, tlog = base
     z = received_z(read_tlog(tlog, dialect), airframe.linear_model().trim)
     sent, true, noise = column(rows, "z_sent"), column(rows, "z_true"), column(rows, "noise")
     assert np.all(np.abs(z - sent) <= ATOL)
@@ -181,9 +187,11 @@ W = np.array([3 - 1e-9 <= j * DT <= 6 + 1e-9 for j in range(101)])  # the window
 
 
 @pytest.mark.parametrize("spec", list(SENSOR_CASES))
-def test_sensor_fault_appears_in_its_window_and_channel_only(tmp_path, dialect, airframe, spec):
+def test_sensor_fault_appears_in_its_window_and_channel_only(
+    tmp_path, dialect, airframe, base, spec
+):
     trim = airframe.linear_model().trim
-    _, base_rows, base_tlog = simulate(tmp_path, "base")
+    _, base_rows, base_tlog = base
     _, rows, tlog = simulate(tmp_path, "fault", "--fault", spec)
     z0 = received_z(read_tlog(base_tlog, dialect), trim)
     z1 = received_z(read_tlog(tlog, dialect), trim)
@@ -226,8 +234,8 @@ ACTUATOR_CASES = ["loe:elevator:0.001@3-6", "stuck:aileron@3-6", "hardover:eleva
 
 
 @pytest.mark.parametrize("spec", ACTUATOR_CASES)
-def test_actuator_fault_changes_the_plant_not_the_servo_output(tmp_path, dialect, spec):
-    _, base_rows, _ = simulate(tmp_path, "base")
+def test_actuator_fault_changes_the_plant_not_the_servo_output(tmp_path, dialect, base, spec):
+    _, base_rows, _ = base
     _, rows, tlog = simulate(tmp_path, "fault", "--fault", spec)
     fault = parse_fault(spec)
     k = fault.channel
