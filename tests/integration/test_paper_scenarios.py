@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 
 import pytest
@@ -17,9 +19,19 @@ def model():
 
 
 @pytest.fixture(scope="module")
-def default_rows(model):
-    rows, _ = reproduce(model, "default", seed=0)
-    return {row["name"]: row for row in rows}
+def reproduced(tmp_path_factory):
+    """`fdi-service reproduce --json --plots DIR` (the default mode, seed 0), run once for the
+    tests of its rows, its JSON and its figures: (document, folder of the figures)."""
+    folder = tmp_path_factory.mktemp("figures")
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["reproduce", "--json", "--plots", str(folder)]) == 0
+    return json.loads(out.getvalue()), folder
+
+
+@pytest.fixture(scope="module")
+def default_rows(reproduced):
+    return {row["name"]: row for row in reproduced[0]["scenarios"]}
 
 
 @pytest.fixture(scope="module")
@@ -61,9 +73,9 @@ def test_literal_eq22_calls_the_actuator_fault_a_sensor_fault(paper_rows):
     assert paper_rows["bias"]["decision"] == "sensor"
 
 
-def test_reproduce_json_schema(capsys):
-    assert main(["reproduce", "--json"]) == 0
-    document = json.loads(capsys.readouterr().out)
+def test_reproduce_json_schema(reproduced):
+    document = reproduced[0]
+    assert (document["mode"], document["seed"]) == ("default", 0)
     names = [scenario["name"] for scenario in document["scenarios"]]
     assert names == ["bias", "noise", "actuator"]
     for scenario in document["scenarios"]:
@@ -72,8 +84,7 @@ def test_reproduce_json_schema(capsys):
     assert document["scenarios"][0]["paper"] == {"eps_rkf": 0.0503, "eps_akf": 7.7804}
 
 
-def test_reproduce_plots_write_eighteen_pngs(tmp_path, capsys):
-    assert main(["reproduce", "--plots", str(tmp_path)]) == 0
-    pngs = sorted(tmp_path.glob("fig*.png"))
+def test_reproduce_plots_write_eighteen_pngs(reproduced):
+    pngs = sorted(reproduced[1].glob("fig*.png"))
     assert len(pngs) == 18
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
