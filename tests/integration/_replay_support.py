@@ -7,7 +7,10 @@ import os
 import struct
 import subprocess
 import sys
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -32,6 +35,14 @@ def make_sim_log(folder: Path, name: str, *args: str, duration: float = 40.0) ->
     cmd += ["--tlog", str(tlog), "--truth", str(truth), *args]
     subprocess.run(cmd, check=True, timeout=120, cwd=ROOT, capture_output=True)
     return tlog, truth
+
+
+def at_once(calls: dict[str, Callable[[], Any]]) -> dict[str, Any]:
+    """Each call's result by name, the calls run side by side: a fixture's simulator runs are
+    separate processes, so on a machine with idle cores they need not wait for each other."""
+    with ThreadPoolExecutor(max_workers=max(1, min(len(calls), os.cpu_count() or 1))) as pool:
+        futures = {name: pool.submit(call) for name, call in calls.items()}
+        return {name: future.result() for name, future in futures.items()}
 
 
 def sim_frames(folder: Path, name: str, *args: str, duration: float = 40.0) -> list[bytes]:

@@ -9,10 +9,11 @@ error taken from the variance of its past changes, losing the samples where the 
 from __future__ import annotations
 
 import random
+from functools import partial
 
 import numpy as np
 import pytest
-from _replay_support import make_sim_log, record_msg_id, records, replay
+from _replay_support import at_once, make_sim_log, record_msg_id, records, replay
 
 from fdi_service.mavlink import dialect
 
@@ -22,9 +23,14 @@ SERVO_OUTPUT_RAW = 36
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("lost")
-    clean, _ = make_sim_log(folder, "clean", duration=60.0)
-    faulty, _ = make_sim_log(folder, "qbias", "--fault", "bias:q:0.05@30-45", duration=60.0)
-    return folder, {"clean": clean, "qbias": faulty}
+    run = partial(make_sim_log, folder, duration=60.0)
+    made = at_once(
+        {
+            "clean": partial(run, "clean"),
+            "qbias": partial(run, "qbias", "--fault", "bias:q:0.05@30-45"),
+        }
+    )
+    return folder, {name: tlog for name, (tlog, _) in made.items()}
 
 
 def _drop_servo(folder, tlog, rate, seed):

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+from functools import partial
 
 import numpy as np
 import pytest
-from _replay_support import make_sim_log, replay, truth_header
+from _replay_support import at_once, make_sim_log, replay, truth_header
 
 from fdi_service.model.linear_model import INPUT_NAMES, STATE_NAMES
 
@@ -16,9 +17,8 @@ SCENARIOS = ("paper_bias", "paper_noise", "paper_actuator")
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("paper")
-    return {
-        name: make_sim_log(folder, name, "--scenario", name, duration=80.0) for name in SCENARIOS
-    }
+    run = partial(make_sim_log, folder, duration=80.0)
+    return at_once({name: partial(run, name, "--scenario", name) for name in SCENARIOS})
 
 
 @pytest.fixture(scope="module")
