@@ -31,6 +31,13 @@ def fleet_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return folder
 
 
+@pytest.fixture(scope="module")
+def local_run(fleet_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple:
+    """The fleet replayed by two local processes, once for the tests that read it: (out, run)."""
+    out = tmp_path_factory.mktemp("local")
+    return out, run_fleet([fleet_dir], out, load_config(), workers=2)
+
+
 def _tables(out: Path) -> tuple:
     return pq.read_table(out / FLIGHTS_FILE), pq.read_table(out / EVENTS_FILE)
 
@@ -42,9 +49,9 @@ def test_sim_fleet_writes_logs_and_alfa_truth(fleet_dir: Path) -> None:
     assert len(logs) == 4
 
 
-def test_failing_logs_are_rows_with_their_error(fleet_dir: Path, tmp_path: Path) -> None:
-    run = run_fleet([fleet_dir], tmp_path, load_config(), workers=2)
-    flights, events = _tables(tmp_path)
+def test_failing_logs_are_rows_with_their_error(local_run: tuple) -> None:
+    out, run = local_run
+    flights, events = _tables(out)
     rows = {r["name"]: r for r in flights.to_pylist()}
     assert set(rows) == {f"flight-000{i}.tlog" for i in range(4)} | {"garbage.tlog", "empty.bin"}
     assert "0 monitor steps" in rows["garbage.tlog"]["error"]
@@ -58,12 +65,13 @@ def test_failing_logs_are_rows_with_their_error(fleet_dir: Path, tmp_path: Path)
     assert len(run.results) == 6
 
 
-def test_dask_local_cluster_gives_the_same_tables(fleet_dir: Path, tmp_path: Path) -> None:
+def test_dask_local_cluster_gives_the_same_tables(
+    fleet_dir: Path, local_run: tuple, tmp_path: Path
+) -> None:
     pytest.importorskip("distributed")
     from fdi_service.fleet.cluster import local_cluster
 
-    local, remote = tmp_path / "local", tmp_path / "dask"
-    run_fleet([fleet_dir], local, load_config(), workers=2)
+    local, remote = local_run[0], tmp_path / "dask"
     with local_cluster(2) as cluster:  # with the fleet's quiet settings
         run = run_fleet([fleet_dir], remote, load_config(), dask_address=cluster.scheduler_address)
     assert run.executor.startswith("dask tcp://127.0.0.1:")
