@@ -278,6 +278,14 @@ def outcome(result) -> tuple:
 SCREENED_SCENARIOS = {"dropout": 1, "stuck": 4}  # the channel, out on 300 <= j <= 600
 
 
+def flight_steps(scenario: str) -> int:
+    """The steps flown: the faults are on 300 <= j <= 600 of the reproduction's STEPS, and
+    every kind of event a scenario raises (in either mode) has been raised by step 630 (h comes
+    back at 700); the bias without h keeps them all, as most of its steps must be kept ones
+    (its h is out on 250 <= j < 700)."""
+    return STEPS if scenario.endswith("_without_h") else 720
+
+
 def scenario_flights(scenario: str, model: LinearModel) -> Flights:
     """The paper's scenarios; a channel that drops out or sticks; the bias scenario with the
     altitude channel out from before its onset to after its end (an alarm, an isolation and
@@ -285,8 +293,9 @@ def scenario_flights(scenario: str, model: LinearModel) -> Flights:
     rng = np.random.default_rng(0)
     if scenario in SCREENED_SCENARIOS:
         plan = paper_plan(scenario, SCREENED_SCENARIOS[scenario], 0.0, 300, 600)
-        return fly(model, plan, STEPS, rng)
-    flights = fly(model, scenario_plan(scenario.removesuffix("_without_h"), model), STEPS, rng)
+        return fly(model, plan, flight_steps(scenario), rng)
+    plan = scenario_plan(scenario.removesuffix("_without_h"), model)
+    flights = fly(model, plan, flight_steps(scenario), rng)
     if scenario.endswith("_without_h"):
         flights.measurement[250:700, :, model.measurement_names.index("h")] = np.nan
     return flights
@@ -303,7 +312,8 @@ def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
     config = SupervisorConfig.from_config(settings)
     compiled, numpy_only = Supervisor(model, config), Supervisor(model, config, compiled=False)
     modes, kinds, kept, screened = set(), set(), 0, 0
-    for j in range(STEPS):
+    steps = flight_steps(scenario)
+    for j in range(steps):
         u = flights.command[j - 1, 0] if j else np.zeros(model.n_inputs)
         got, want = (s.step(flights.measurement[j, 0], u) for s in (compiled, numpy_only))
         assert outcome(got) == outcome(want), j
@@ -326,12 +336,15 @@ def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
         assert {scenario, "restored"} <= kinds
     else:
         assert len(modes) >= 3  # nominal, isolating and a fault were all stepped
+        assert {"detected", "isolated", "cleared"} <= kinds  # and the way back to nominal
+    if scenario.endswith("_without_h"):
+        assert {"dropout", "restored"} <= kinds
     if mode == "default" and (scenario in SCREENED_SCENARIOS or scenario.endswith("_without_h")):
         # the steps whose screens count a channel are compiled too, but for the channel's
         # transitions and what is not nominal (isolating, a fault handled; the paper's
         # detector raises an alarm on about 5 % of the steps)
         assert screened > (250 if scenario in SCREENED_SCENARIOS else 100), screened
-    assert kept > STEPS // 2  # most steps handed the kernel the tuple it kept
+    assert kept > steps // 2  # most steps handed the kernel the tuple it kept
 
 
 def test_compiled_batch_equals_the_numpy_batch_on_random_faults():
