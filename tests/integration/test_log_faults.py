@@ -1,0 +1,247 @@
+"""Sensor faults written into a real .tlog's frames (fdi_service.evaluation.log_faults).
+
+The log is the simulator's (MAVLink 2), with the IMU and pressure messages an ArduPlane sends
+added beside its HIGHRES_IMU frames from the same samples: RAW_IMU and SCALED_PRESSURE as
+MAVLink 1, SCALED_IMU2 as MAVLink 2, so both versions are re-packed. Reading back goes through
+pymavlink's own reader (mavutil), which checks every CRC.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from fdi_service.evaluation.log_faults import (
+    LogFault,
+    LogFaultError,
+    altitude_pressure,
+    pressure_altitude,
+    write_fault,
+)
+from fdi_service.mavlink import dialect
+from tests.integration._replay_support import make_sim_log, real_data_dir
+
+HPA_PER_V2 = 0.00527  # the ALFA Carbon Z's press_diff / airspeed^2
+START, END = 6.0, 14.0
+
+
+def _with_ardupilot_sensors(sim_tlog: Path, out: Path) -> None:
+    """The simulator's log with RAW_IMU (v1), SCALED_IMU2 (v2) and SCALED_PRESSURE (v1) after
+    each HIGHRES_IMU, from its gyros, its pressure altitude and the latest VFR_HUD airspeed."""
+    module = dialect.load()
+    mav = module.MAVLink(None)
+    data = sim_tlog.read_bytes()
+    pos, chunks, airspeed, seq = 0, [], 0.0, 0
+    while pos < len(data):
+        length = 8 + 12 + data[pos + 9] + (13 if data[pos + 10] & 1 else 0)
+        record = data[pos : pos + length]
+        chunks.append(record)
+        msg = mav.decode(bytearray(record[8:]))
+        stamp = record[:8]
+        if msg.get_type() == "VFR_HUD":
+            airspeed = msg.airspeed
+        elif msg.get_type() == "HIGHRES_IMU":
+            boot_ms = int(msg.time_usec // 1000)
+            gyro = [round(1000 * g) for g in (msg.xgyro, msg.ygyro, msg.zgyro)]
+            sender = module.MAVLink(None, msg.get_srcSystem(), msg.get_srcComponent())
+            sender.seq = seq
+            raw = module.MAVLink_raw_imu_message(msg.time_usec, 1, 2, -980, *gyro, 3, 4, 5)
+            chunks.append(stamp + raw.pack(sender, force_mavlink1=True))
+            imu2 = module.MAVLink_scaled_imu2_message(boot_ms, 1, 2, -980, *gyro, 3, 4, 5, 4100)
+            chunks.append(stamp + imu2.pack(sender))
+            pressure = module.MAVLink_scaled_pressure_message(
+                boot_ms, altitude_pressure(msg.pressure_alt), HPA_PER_V2 * airspeed**2, 2500
+            )
+            chunks.append(stamp + pressure.pack(sender, force_mavlink1=True))
+            seq = sender.seq
+        pos += length
+    out.write_bytes(b"".join(chunks))
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("log_faults")
+    tlog, _ = make_sim_log(folder, "nominal", duration=20.0)
+    out = folder / "sensors.tlog"
+    _with_ardupilot_sensors(tlog, out)
+    return out
+
+
+def _read(path: Path) -> list:
+    """Every message pymavlink reads, with its raw frame and record stamp."""
+    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    out = []
+    while (msg := conn.recv_match()) is not None:
+        out.append(msg)
+    return out
+
+
+def _stamps_and_frames(path: Path) -> list[tuple[bytes, bytes]]:
+    data, pos, out = path.read_bytes(), 0, []
+    while pos < len(data):
+        stx, n = data[pos + 8], data[pos + 9]
+        length = 8 + (8 + n if stx == 0xFE else 12 + n + (13 if data[pos + 10] & 1 else 0))
+        out.append((data[pos : pos + 8], data[pos + 8 : pos + length]))
+        pos += length
+    return out
+
+
+def _time(path: Path) -> list[float]:
+    first = None
+    times = []
+    for stamp, _ in _stamps_and_frames(path):
+        us = struct.unpack(">Q", stamp)[0]
+        first = us if first is None else first
+        times.append((us - first) * 1e-6)
+    return times
+
+
+def _write(log: Path, tmp_path: Path, fault: LogFault) -> tuple[list, list, list[float], dict]:
+    out = tmp_path / "faulty.tlog"
+    counts = write_fault(log, out, fault)
+    before, after = _read(log), _read(out)
+    assert len(before) == len(after)
+    assert [m.get_type() for m in after].count("BAD_DATA") == 0
+    return before, after, _time(log), counts
+
+
+def _check_frames(log: Path, out: Path, messages: set[str], times: list[float], fault: LogFault):
+    """Unchanged frames byte for byte; changed ones keep stamp, version, seq and ids."""
+    module = dialect.load()
+    mav = module.MAVLink(None)
+    changed = 0
+    for (stamp_a, a), (stamp_b, b), t in zip(
+        _stamps_and_frames(log), _stamps_and_frames(out), times, strict=True
+    ):
+        assert stamp_a == stamp_b
+        kind = mav.decode(bytearray(a)).get_type()
+        if kind in messages and fault.active(t) and a != b:
+            changed += 1
+            msg_a, msg_b = mav.decode(bytearray(a)), mav.decode(bytearray(b))
+            assert a[0] == b[0]  # the MAVLink version
+            assert (msg_a.get_seq(), msg_a.get_srcSystem(), msg_a.get_srcComponent()) == (
+                msg_b.get_seq(),
+                msg_b.get_srcSystem(),
+                msg_b.get_srcComponent(),
+            )
+        else:
+            assert a == b, f"{kind} at {t:.2f} s changed"
+    return changed
+
+
+def _pairs(before, after, times, message):
+    return [
+        (a, b, t) for a, b, t in zip(before, after, times, strict=True) if a.get_type() == message
+    ]
+
+
+@pytest.mark.parametrize("unit", ["SCALED_IMU2", "RAW_IMU"])
+def test_gyro_bias_decodes_to_the_value_and_the_rest_is_unchanged(log, tmp_path, unit):
+    fault = LogFault("gyro_q", unit, "bias", 0.05, START, END)
+    before, after, times, counts = _write(log, tmp_path, fault)
+    pairs = _pairs(before, after, times, unit)
+    inside = [(a, b) for a, b, t in pairs if fault.active(t)]
+    assert counts == {unit: len(inside)} and len(inside) > 50
+    for a, b in inside:
+        assert b.ygyro == a.ygyro + 50
+        assert (b.xgyro, b.zgyro, b.xacc, b.time_boot_ms if unit != "RAW_IMU" else 0) == (
+            a.xgyro,
+            a.zgyro,
+            a.xacc,
+            a.time_boot_ms if unit != "RAW_IMU" else 0,
+        )
+    assert all(a.ygyro == b.ygyro for a, b, t in pairs if not fault.active(t))
+    changed = _check_frames(log, tmp_path / "faulty.tlog", {unit}, times, fault)
+    assert changed == len(inside)
+
+
+def test_stuck_holds_the_first_faulty_value_and_zero_writes_zero(log, tmp_path):
+    stuck = LogFault("gyro_r", "RAW_IMU", "stuck", 0.0, START)
+    before, after, times, _ = _write(log, tmp_path, stuck)
+    inside = [(a, b) for a, b, t in _pairs(before, after, times, "RAW_IMU") if t >= START]
+    assert {b.zgyro for _, b in inside} == {inside[0][0].zgyro}
+    assert len({a.zgyro for a, _ in inside}) > 5  # the true gyro kept moving
+    zero = LogFault("gyro_p", "SCALED_IMU2", "zero", 0.0, START, END)
+    before, after, times, _ = _write(log, tmp_path, zero)
+    pairs = _pairs(before, after, times, "SCALED_IMU2")
+    assert all(b.xgyro == 0 for _, b, t in pairs if zero.active(t))
+    assert all(a.xgyro == b.xgyro for a, b, t in pairs if not zero.active(t))
+
+
+def test_pitot_drift_changes_airspeed_and_press_diff_consistently(log, tmp_path):
+    fault = LogFault("airspeed", "pitot", "drift", -1.0, START, END)
+    before, after, times, counts = _write(log, tmp_path, fault)
+    hud = [(a, b, t) for a, b, t in _pairs(before, after, times, "VFR_HUD") if fault.active(t)]
+    pressure = _pairs(before, after, times, "SCALED_PRESSURE")
+    inside = [(a, b, t) for a, b, t in pressure if fault.active(t)]
+    assert counts == {"VFR_HUD": len(hud), "SCALED_PRESSURE": len(inside)}
+    for a, b, t in hud:
+        assert b.airspeed == pytest.approx(max(a.airspeed - (t - START), 0.0), abs=1e-4)
+        assert (b.groundspeed, b.alt, b.climb) == (a.groundspeed, a.alt, a.climb)
+    for a, b, t in inside:  # the pressure says the same airspeed change, by the same ratio
+        true, faulty = math.sqrt(a.press_diff / HPA_PER_V2), math.sqrt(b.press_diff / HPA_PER_V2)
+        assert faulty == pytest.approx(max(true - (t - START), 0.0), abs=2e-3)
+        assert b.press_abs == a.press_abs
+    assert all(a.press_diff == b.press_diff for a, b, t in pressure if not fault.active(t))
+    changed = _check_frames(
+        log, tmp_path / "faulty.tlog", {"VFR_HUD", "SCALED_PRESSURE"}, times, fault
+    )
+    assert changed == len(hud) + len(inside) - 2  # at START itself the drift is still 0
+
+
+def test_baro_drift_is_an_exact_pressure_altitude_change(log, tmp_path):
+    fault = LogFault("baro_alt", "baro", "drift", 0.5, START)
+    before, after, times, _ = _write(log, tmp_path, fault)
+    for a, b, t in _pairs(before, after, times, "SCALED_PRESSURE"):
+        change = pressure_altitude(b.press_abs) - pressure_altitude(a.press_abs)
+        assert change == pytest.approx(0.5 * (t - START) if t >= START else 0.0, abs=0.02)
+        assert b.press_diff == a.press_diff
+
+
+def test_noise_follows_its_seed(log, tmp_path):
+    fault = LogFault("gyro_q", "SCALED_IMU2", "noise", 0.05, START, END, seed=4)
+    before, after, times, _ = _write(log, tmp_path, fault)
+    first = (tmp_path / "faulty.tlog").read_bytes()
+    write_fault(log, tmp_path / "again.tlog", fault)
+    assert (tmp_path / "again.tlog").read_bytes() == first
+    pairs = _pairs(before, after, times, "SCALED_IMU2")
+    inside = np.array([b.ygyro - a.ygyro for a, b, t in pairs if fault.active(t)])
+    assert all(a.ygyro == b.ygyro for a, b, t in pairs if not fault.active(t))
+    assert 35.0 < float(np.std(inside)) < 65.0  # 50 mrad/s
+
+
+def test_bad_faults_and_logs_are_refused_by_name(log, tmp_path):
+    with pytest.raises(LogFaultError, match="airspeed is carried by the pitot"):
+        LogFault("airspeed", "RAW_IMU", "bias", 1.0, 5.0)
+    with pytest.raises(LogFaultError, match="kind 'offset'"):
+        LogFault("gyro_q", "RAW_IMU", "offset", 1.0, 5.0)
+    with pytest.raises(LogFaultError, match="end_s"):
+        LogFault("gyro_q", "RAW_IMU", "bias", 1.0, 5.0, 4.0)
+    with pytest.raises(LogFaultError, match="SCALED_IMU3"):
+        write_fault(log, tmp_path / "x.tlog", LogFault("gyro_q", "SCALED_IMU3", "bias", 1.0, 5.0))
+    with pytest.raises(LogFaultError, match="overwrite"):
+        write_fault(log, log, LogFault("gyro_q", "RAW_IMU", "bias", 1.0, 5.0))
+
+
+def test_a_real_alfa_flight_reads_back_without_new_bad_data(tmp_path):
+    src = real_data_dir() / "alfa" / "carbonZ_2018-07-18-16-37-39_1_no_failure.tlog"
+    if not src.is_file():
+        pytest.skip("the shared ALFA logs are not here")
+    fault = LogFault("airspeed", "pitot", "stuck", 0.0, 10.0, 20.0)
+    counts = write_fault(src, tmp_path / "faulty.tlog", fault)
+    before, after = _read(src), _read(tmp_path / "faulty.tlog")
+    kinds = [m.get_type() for m in before]
+    assert kinds == [m.get_type() for m in after]  # BAD_DATA where it was, nowhere else
+    assert counts["VFR_HUD"] > 20 and counts["SCALED_PRESSURE"] > 90
+    first = after[0]._timestamp
+    held = {
+        m.airspeed
+        for m in after
+        if m.get_type() == "VFR_HUD" and 10.05 <= m._timestamp - first < 19.95
+    }
+    assert len(held) == 1
