@@ -31,7 +31,9 @@ Kinds (``size`` in SI: rad/s, m/s, m): ``bias`` adds ``size``; ``drift`` adds
 
 from __future__ import annotations
 
+import itertools
 import math
+import re
 import struct
 import sys
 from collections.abc import Callable, Iterator
@@ -366,3 +368,472 @@ def _pitot_ratio(data: bytes, records: list[_Record], module: Any, before_us: fl
     if len(ratios) >= RATIO_FIT_MIN_PAIRS:
         return float(np.median(ratios))
     return 1.0 / (ARSPD_RATIO_DEFAULT * 100.0)
+
+
+# -- is the unit working? --------------------------------------------------------------------
+PITOT_DEAD_AIRSPEED = 1.0  # m/s: a flying aircraft's pitot reads more than this
+PITOT_DEAD_SHARE = 0.5  # of the frames before the fault
+
+
+def unit_messages(unit: str) -> tuple[str, ...]:
+    """The messages a unit's readings come in."""
+    if unit in IMU_UNITS:
+        return (unit,)
+    return ("VFR_HUD", "SCALED_PRESSURE") if unit == "pitot" else ("SCALED_PRESSURE",)
+
+
+def unit_problem(src: Path, unit: str, until_s: float) -> str | None:
+    """Why ``unit`` cannot carry a fault in the log ``src`` (absent, or reading 0 through the
+    part before ``until_s``), or None. A fault written into a dead unit measures nothing."""
+    from fdi_service.mavlink import dialect
+
+    data = Path(src).read_bytes()
+    records = list(_records(data))
+    if not records:
+        return "no .tlog record"
+    module = dialect.load()
+    mav = module.MAVLink(None)
+    wanted = {getattr(module, f"MAVLINK_MSG_ID_{m}"): m for m in unit_messages(unit)}
+    seen: dict[str, list[Any]] = {m: [] for m in wanted.values()}
+    for record in records:
+        message = wanted.get(_msg_id(data, record))
+        if message is None or (record.stamp_us - records[0].stamp_us) * 1e-6 >= until_s:
+            continue
+        try:
+            seen[message].append(mav.decode(bytearray(data[record.start : record.end])))
+        except module.MAVError:
+            continue
+    missing = [m for m, msgs in seen.items() if not msgs]
+    if missing:
+        return f"no {' or '.join(missing)} frame before {until_s:.1f} s"
+    return _dead_reading(unit, seen, until_s)
+
+
+def _dead_reading(unit: str, seen: dict[str, list[Any]], until_s: float) -> str | None:
+    if unit == "pitot":
+        low = sum(m.airspeed < PITOT_DEAD_AIRSPEED for m in seen["VFR_HUD"])
+        if low > PITOT_DEAD_SHARE * len(seen["VFR_HUD"]):
+            return (
+                f"the pitot reads 0: VFR_HUD.airspeed under {PITOT_DEAD_AIRSPEED:g} m/s in "
+                f"{low} of {len(seen['VFR_HUD'])} frames before {until_s:.1f} s"
+            )
+        return None
+    if unit == "baro":
+        if all(m.press_abs <= 0 for m in seen["SCALED_PRESSURE"]):
+            return "the barometer reads 0 hPa"
+        return None
+    if all(m.xgyro == m.ygyro == m.zgyro == 0 for m in seen[unit]):
+        return f"the {unit} gyros read 0"
+    return None
+
+
+def log_duration_s(src: Path) -> float:
+    """Seconds from the log's first record to its last."""
+    records = list(_records(Path(src).read_bytes()))
+    return (records[-1].stamp_us - records[0].stamp_us) * 1e-6 if records else 0.0
+
+
+# -- naming: did the monitor name the fault right? ---------------------------------------------
+QUANTITY_WORDS = {
+    "gyro_p": {"p"},
+    "gyro_q": {"q"},
+    "gyro_r": {"r"},
+    "airspeed": {"airspeed"},
+    "baro_alt": {"alt", "altitude", "baro", "h"},
+}
+IMU_NUMBER = {"RAW_IMU": 1, "SCALED_IMU": 1, "SCALED_IMU2": 2, "SCALED_IMU3": 3}
+AIRSPEED_UNIT_WORDS = {"pitot", "gps", "wind", "synthetic"}
+ALTITUDE_UNIT_WORDS = {"baro", "barometer", "gps"}
+
+
+def named_right(fault: LogFault, fault_class: str | None, name: str | None) -> bool:
+    """The monitor's name for a finding fits the fault written: class sensor, the quantity's
+    word ("q", "airspeed", "altitude") and, where the name says which unit, that unit
+    ("gyro q, IMU 2"; "airspeed (pitot)"; "baro altitude"). A name with no unit word (the
+    monitor reads one unit of each quantity) is judged on the quantity alone."""
+    if fault_class != "sensor" or not name:
+        return False
+    words = re.findall(r"[a-z]+|\d+", name.lower())
+    if not QUANTITY_WORDS[fault.quantity] & set(words):
+        return False
+    if fault.unit in IMU_UNITS:
+        named = {int(b) for a, b in itertools.pairwise(words) if a == "imu" and b.isdigit()}
+        named |= {1} if "raw" in words else set()
+        return not named or named == {IMU_NUMBER[fault.unit]}
+    units = (AIRSPEED_UNIT_WORDS if fault.unit == "pitot" else ALTITUDE_UNIT_WORDS) & set(words)
+    wanted = {"pitot"} if fault.unit == "pitot" else {"baro", "barometer"}
+    return units <= wanted
+
+
+# -- scoring a replay of a faulty log ----------------------------------------------------------
+WINDOW_S = {"gyro": 2.0, "airspeed": 3.0, "baro_alt": 5.0}  # the issue's targets
+LONG_WINDOW_S = 5.0
+CLEAR_WINDOW_S = 5.0
+ALARM_EVENTS = ("detected", "isolated")
+
+
+def window_s(fault: LogFault) -> float:
+    return WINDOW_S["gyro" if fault.quantity.startswith("gyro") else fault.quantity]
+
+
+def score_replay(
+    fault: LogFault,
+    events: list[dict[str, Any]],
+    baseline: list[dict[str, Any]],
+    failure_onset_s: float | None,
+) -> dict[str, Any]:
+    """One faulty replay's events (``time_s`` from the log's first frame) against the fault:
+    the first alarm at or after its start, the first name given within the long window, a
+    false alarm before it, whether the fault-free replay also alarmed in that window, the
+    clearing after ``end_s`` and a real failure still found after the fault. An alarm after
+    the real failure's onset is that failure's, not the sensor fault's."""
+    start = fault.start_s
+    until = math.inf if failure_onset_s is None else failure_onset_s  # then the real failure
+    alarms = [e for e in events if e["type"] in ALARM_EVENTS]
+    first = next((e for e in alarms if start <= e["time_s"] < until), None)
+    delay = None if first is None else round(first["time_s"] - start, 3)
+    named = next(
+        (
+            e
+            for e in events
+            if e["type"] == "isolated" and start <= e["time_s"] <= start + LONG_WINDOW_S
+        ),
+        None,
+    )
+    window = window_s(fault)
+    return {
+        "fault": fault.describe(),
+        "kind": fault.kind,
+        "quantity": fault.quantity,
+        "unit": fault.unit,
+        "size": fault.size,
+        "start_s": round(start, 2),
+        "false_alarm": any(e["time_s"] < start for e in alarms),
+        "delay_s": delay,
+        "window_s": window,
+        "detected_in_window": delay is not None and delay <= window,
+        "detected_in_5s": delay is not None and delay <= LONG_WINDOW_S,
+        "named_as": None if named is None else f"{named['fault_class']} {named['channel']}",
+        "named_right": named is not None
+        and named_right(fault, named["fault_class"], named["channel"]),
+        "baseline_alarm": any(
+            e["type"] in ALARM_EVENTS and start <= e["time_s"] <= start + LONG_WINDOW_S
+            for e in baseline
+        ),
+        "cleared_in_5s": _cleared(fault, events),
+        "failure_found_5s": _failure_found(events, failure_onset_s),
+    }
+
+
+def _cleared(fault: LogFault, events: list[dict[str, Any]]) -> bool | None:
+    if fault.end_s is None:
+        return None
+    end = fault.end_s
+    return any(
+        e["type"] == "cleared" and end <= e["time_s"] <= end + CLEAR_WINDOW_S for e in events
+    )
+
+
+def _failure_found(events: list[dict[str, Any]], onset: float | None) -> bool | None:
+    """An actuator named within 5 s of the real failure's onset (None: no failure)."""
+    if onset is None:
+        return None
+    return any(
+        e["type"] == "isolated"
+        and e["fault_class"] == "actuator"
+        and onset <= e["time_s"] <= onset + LONG_WINDOW_S
+        for e in events
+    )
+
+
+# -- the measure over a folder of flights -------------------------------------------------------
+@dataclass(frozen=True)
+class FaultSpec:
+    """A fault to write into every flight; ``unit`` None is the quantity's own unit (for a
+    gyro: each IMU the log has)."""
+
+    kind: str
+    quantity: str
+    size: float
+    unit: str | None = None
+
+    def units(self, src: Path) -> tuple[str, ...]:
+        if self.unit is not None:
+            return (self.unit,)
+        if self.quantity in UNIT_OF_QUANTITY:
+            return (UNIT_OF_QUANTITY[self.quantity],)
+        return tuple(u for u in IMU_UNITS if unit_problem(src, u, math.inf) is None) or IMU_UNITS
+
+
+DEFAULT_FAULTS = (
+    FaultSpec("bias", "gyro_p", 0.05),
+    FaultSpec("bias", "gyro_q", 0.05),
+    FaultSpec("bias", "gyro_r", 0.05),
+    FaultSpec("stuck", "airspeed", 0.0),
+    FaultSpec("zero", "airspeed", 0.0),
+    FaultSpec("drift", "airspeed", -1.0),
+    FaultSpec("drift", "baro_alt", 0.5),
+)
+
+
+def parse_faults(text: str | None) -> tuple[FaultSpec, ...]:
+    """``KIND:QUANTITY[@UNIT][=SIZE],...``, e.g. ``bias:gyro_q@SCALED_IMU2=0.05,stuck:airspeed``
+    (no unit: the quantity's own, each IMU for a gyro; no size: 0)."""
+    if not text:
+        return DEFAULT_FAULTS
+    specs = []
+    for item in text.split(","):
+        head, _, size = item.strip().partition("=")
+        kind, colon, target = head.partition(":")
+        quantity, _, unit = target.partition("@")
+        try:
+            value = float(size) if size else 0.0
+        except ValueError:
+            raise LogFaultError(f"--faults {item!r}: SIZE must be a number") from None
+        if not colon:
+            raise LogFaultError(f"--faults {item!r}: expected KIND:QUANTITY[@UNIT][=SIZE]")
+        spec = FaultSpec(kind.strip(), quantity.strip(), value, unit.strip() or None)
+        LogFault(spec.quantity, spec.unit or _some_unit(spec.quantity), spec.kind, value, 0.0)
+        specs.append(spec)
+    return tuple(specs)
+
+
+def _some_unit(quantity: str) -> str:
+    return UNIT_OF_QUANTITY.get(quantity, IMU_UNITS[0])
+
+
+def fault_start_s(truth: dict[str, Any], duration_s: float) -> float:
+    """Half-way through the nominal part: to the failure's onset, else the whole flight."""
+    onset = truth.get("failure_start_s")
+    return float(onset) / 2.0 if onset else duration_s / 2.0
+
+
+def score_flight(
+    index: int,
+    src: Path,
+    truth: dict[str, Any],
+    doc: dict[str, Any],
+    config: dict[str, Any],
+    specs: tuple[FaultSpec, ...],
+    fault_duration_s: float | None,
+    work: Path,
+) -> list[dict[str, Any]]:
+    """Every fault of ``specs`` written into ``src`` in turn and replayed with the airframe
+    ``doc`` (identified without this flight), as ``fdi-service replay --airframe``."""
+    from fdi_service.commands.replay import with_airframe
+    from fdi_service.identification.airframe_file import to_toml
+    from fdi_service.replay import replay_log
+
+    airframe = work / f"fold-{index}.toml"
+    airframe.write_text(to_toml(doc))
+    config = with_airframe(config, str(airframe))
+    start = fault_start_s(truth, log_duration_s(src))
+    end = None if fault_duration_s is None else start + fault_duration_s
+    onset = truth.get("failure_start_s") or None
+    baseline = replay_log(src, config).report["events"]
+    faulty = work / f"faulty-{index}{src.suffix}"
+    rows = []
+    for spec in specs:
+        for unit in spec.units(src):
+            row = {"log": src.name, "kind": spec.kind, "quantity": spec.quantity, "unit": unit}
+            problem = unit_problem(src, unit, start)
+            if problem:
+                rows.append({**row, "size": spec.size, "skipped": problem})
+                continue
+            fault = LogFault(spec.quantity, unit, spec.kind, spec.size, start, end)
+            write_fault(src, faulty, fault)
+            events = replay_log(faulty, config).report["events"]
+            rows.append({"log": src.name, **score_replay(fault, events, baseline, onset)})
+    faulty.unlink(missing_ok=True)
+    return rows
+
+
+def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per fault (kind, quantity, unit, size): cases scored and skipped, found within the
+    window and within 5 s, named right, delays, false alarms, clearing; and a line for all the
+    gyro biases together."""
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault((row["kind"], row["quantity"], row["unit"], row["size"]), []).append(row)
+    biases = [r for r in rows if r["kind"] == "bias" and r["quantity"].startswith("gyro")]
+    out = [_line(key, mine) for key, mine in groups.items()]
+    sizes = {r["size"] for r in biases}
+    if len(groups) > 1 and biases and len(sizes) == 1:
+        out.append(_line(("bias", "gyro (all)", "all IMUs", sizes.pop()), biases))
+    return out
+
+
+def _line(key: tuple[Any, ...], rows: list[dict[str, Any]]) -> dict[str, Any]:
+    kind, quantity, unit, size = key
+    scored = [r for r in rows if "skipped" not in r]
+    delays = [r["delay_s"] for r in scored if r["detected_in_5s"]]
+    cleared = [r["cleared_in_5s"] for r in scored if r["cleared_in_5s"] is not None]
+    failures = [r["failure_found_5s"] for r in scored if r["failure_found_5s"] is not None]
+    return {
+        "kind": kind,
+        "quantity": quantity,
+        "unit": unit,
+        "size": size,
+        "window_s": scored[0]["window_s"] if scored else None,
+        "cases": len(scored),
+        "skipped": len(rows) - len(scored),
+        "skip_reasons": sorted({r["skipped"].split(":")[0] for r in rows if "skipped" in r}),
+        "detected_in_window": sum(r["detected_in_window"] for r in scored),
+        "detected_in_5s": sum(r["detected_in_5s"] for r in scored),
+        "named_right": sum(r["named_right"] for r in scored),
+        "median_delay_s": round(float(np.median(delays)), 2) if delays else None,
+        "false_alarms_before": sum(r["false_alarm"] for r in scored),
+        "baseline_alarms": sum(r["baseline_alarm"] for r in scored),
+        "cleared_in_5s": f"{sum(cleared)}/{len(cleared)}" if cleared else None,
+        "failure_found_5s": f"{sum(failures)}/{len(failures)}" if failures else None,
+    }
+
+
+def format_table(summary: list[dict[str, Any]]) -> str:
+    """The summary as a Markdown table (what docs/sensor-faults-on-real-flights.md holds)."""
+    head = (
+        "| fault | unit | cases | skipped | found in window | in 5 s | named right | "
+        "median delay s | false alarm before | fault-free run alarmed too | cleared in 5 s | "
+        "real failure found |"
+    )
+    lines = [head, "|" + "---|" * 12]
+    for s in summary:
+        window = "-" if s["window_s"] is None else f"{s['window_s']:g} s"
+        lines.append(
+            f"| {s['kind']} {s['size']:g} {s['quantity']} | {s['unit']} | {s['cases']} | "
+            f"{s['skipped']} | {s['detected_in_window']} ({window}) | {s['detected_in_5s']} | "
+            f"{s['named_right']} | {_dash(s['median_delay_s'])} | {s['false_alarms_before']} | "
+            f"{s['baseline_alarms']} | {_dash(s['cleared_in_5s'])} | "
+            f"{_dash(s['failure_found_5s'])} |"
+        )
+    return "\n".join(lines)
+
+
+def _dash(value: Any) -> str:
+    return "-" if value is None else str(value)
+
+
+def _fold_documents(
+    inputs: Any, options: Any, indices: list[int]
+) -> Iterator[tuple[int, dict[str, Any]]]:
+    """The airframe identified without flight i, for each i (the slow part)."""
+    from fdi_service.identification.identify import Inputs, identify
+
+    for i in indices:
+        keep = [j for j in range(len(inputs.flights)) if j != i]
+        others = Inputs(
+            [inputs.flights[j] for j in keep], inputs.servo_map, [inputs.sources[j] for j in keep]
+        )
+        doc, _ = identify(others, options, name=f"without-{inputs.flights[i].name}")
+        yield i, doc
+
+
+def _score_fold(job: tuple[Any, ...]) -> list[dict[str, Any]]:
+    """One held-out flight: identify without it, then every fault (a worker's task)."""
+    i, src, truth, inputs, options, config, specs, duration, work = job
+    ((_, doc),) = _fold_documents(inputs, options, [i])
+    return score_flight(i, src, truth, doc, config, specs, duration, work)
+
+
+def measure(
+    folder: Path,
+    servos: str | None,
+    specs: tuple[FaultSpec, ...],
+    fault_duration_s: float | None = None,
+    workers: int = 1,
+    progress: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Each flight of ``folder`` with ground truth, against an airframe identified without
+    it (``score --leave-one-out``'s folds), with each fault written in from half-way through
+    its nominal part. Everything written goes to a temporary folder, removed at the end."""
+    import tempfile
+    from concurrent.futures import ProcessPoolExecutor
+
+    from fdi_service.commands.score import find_flights
+    from fdi_service.config import load_config
+    from fdi_service.identification.identify import IdentifyOptions
+    from fdi_service.identification.leave_one_out import nominal_parts
+    from fdi_service.identification.servo_map import parse_servo_map
+
+    flights = find_flights(folder)
+    if len(flights) < 2:
+        raise LogFaultError(f"{folder}: need at least two logs with a .truth.json beside them")
+    config = load_config()
+    options = IdentifyOptions.from_config(config.get("identify"))
+    servo_map = parse_servo_map(servos) if servos else None
+    inputs = nominal_parts(flights, servo_map, options.dt)
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="log-faults-") as tmp:
+        jobs = [
+            (i, src, truth, inputs, options, config, specs, fault_duration_s, Path(tmp))
+            for i, (src, truth) in enumerate(flights)
+        ]
+        if workers > 1:
+            with ProcessPoolExecutor(workers) as pool:
+                results = pool.map(_score_fold, jobs)
+                for (_, src, *_rest), result in zip(jobs, results, strict=True):
+                    rows += result
+                    if progress:
+                        progress(f"{src.name}: {len(result)} faults scored")
+        else:
+            for job in jobs:
+                rows += _score_fold(job)
+                if progress:
+                    progress(f"{job[1].name}: {len(rows)} faults scored so far")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import json
+    import time
+
+    parser = argparse.ArgumentParser(
+        prog="python -m fdi_service.evaluation.log_faults",
+        description="Write sensor faults into the frames of each flight with ground truth, "
+        "replay them with an airframe identified without that flight, and score the monitor.",
+    )
+    parser.add_argument("dir", type=Path, help="folder of .tlog files with .truth.json beside")
+    parser.add_argument("--servos", help="servo map when the logs carry none")
+    parser.add_argument("--faults", help="KIND:QUANTITY[@UNIT][=SIZE],... (default: the targets)")
+    parser.add_argument(
+        "--fault-duration", type=float, help="s the sensor stays faulty (default: to the end)"
+    )
+    parser.add_argument("--workers", type=int, default=1, help="processes (one per flight)")
+    parser.add_argument("--json", action="store_true", help="print rows and summary as JSON")
+    args = parser.parse_args(argv)
+    try:
+        specs = parse_faults(args.faults)
+        if args.fault_duration is not None and not args.fault_duration > 0:
+            raise LogFaultError(f"--fault-duration must be > 0 s, got {args.fault_duration}")
+        if not args.dir.is_dir():
+            raise LogFaultError(f"{args.dir}: no such folder")
+        started = time.monotonic()
+        say = None if args.json else lambda text: print(text, file=sys.stderr, flush=True)
+        rows = measure(args.dir, args.servos, specs, args.fault_duration, args.workers, say)
+    except (LogFaultError, ValueError) as exc:
+        print(f"log_faults: {exc}", file=sys.stderr)
+        return 2
+    summary = summarise(rows)
+    elapsed = round(time.monotonic() - started, 1)
+    if args.json:
+        print(json.dumps({"rows": rows, "summary": summary, "wall_s": elapsed}, indent=1))
+        return 0
+    print(format_table(summary))
+    for line in _skips(rows):
+        print(line)
+    print(f"({len(rows)} faults on {len({r['log'] for r in rows})} flights in {elapsed:.0f} s)")
+    return 0
+
+
+def _skips(rows: list[dict[str, Any]]) -> list[str]:
+    """One line per flight and unit left out, with the reason."""
+    seen: dict[tuple[str, str], str] = {}
+    for r in rows:
+        if "skipped" in r:
+            seen.setdefault((r["log"], r["unit"]), r["skipped"])
+    return [f"skipped {unit} on {log}: {why}" for (log, unit), why in sorted(seen.items())]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

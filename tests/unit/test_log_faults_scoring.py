@@ -1,0 +1,101 @@
+"""The scorer of faults written into logs: the naming rule, the fault list, one replay's score."""
+
+from __future__ import annotations
+
+import pytest
+
+from fdi_service.evaluation.log_faults import (
+    DEFAULT_FAULTS,
+    FaultSpec,
+    LogFault,
+    LogFaultError,
+    named_right,
+    parse_faults,
+    score_replay,
+    summarise,
+)
+
+Q2 = LogFault("gyro_q", "SCALED_IMU2", "bias", 0.05, 40.0)
+Q1 = LogFault("gyro_q", "RAW_IMU", "bias", 0.05, 40.0)
+PITOT = LogFault("airspeed", "pitot", "stuck", 0.0, 40.0)
+BARO = LogFault("baro_alt", "baro", "drift", 0.5, 40.0)
+
+
+@pytest.mark.parametrize(
+    ("fault", "fault_class", "name", "right"),
+    [
+        (Q2, "sensor", "q", True),  # today's identified monitor: the measurement alone
+        (Q2, "sensor", "gyro q, IMU 2", True),
+        (Q2, "sensor", "gyro q, IMU 1", False),
+        (Q1, "sensor", "gyro q, IMU 1", True),
+        (Q1, "sensor", "gyro q (RAW_IMU)", True),
+        (Q2, "sensor", "gyro p, IMU 2", False),
+        (Q2, "actuator", "q", False),
+        (Q2, "sensor", None, False),
+        (PITOT, "sensor", "airspeed (pitot)", True),
+        (PITOT, "sensor", "airspeed", True),
+        (PITOT, "sensor", "airspeed (GPS/wind)", False),
+        (PITOT, "sensor", "groundspeed", False),
+        (BARO, "sensor", "baro altitude", True),
+        (BARO, "sensor", "GPS altitude", False),
+        (BARO, "sensor", "q", False),
+    ],
+)
+def test_named_right_matches_the_quantity_and_the_unit_where_one_is_named(
+    fault, fault_class, name, right
+):
+    assert named_right(fault, fault_class, name) is right
+
+
+def test_parse_faults_reads_units_and_sizes_and_refuses_bad_items():
+    assert parse_faults(None) == DEFAULT_FAULTS
+    assert parse_faults("bias:gyro_q@SCALED_IMU2=0.05, stuck:airspeed") == (
+        FaultSpec("bias", "gyro_q", 0.05, "SCALED_IMU2"),
+        FaultSpec("stuck", "airspeed", 0.0, None),
+    )
+    with pytest.raises(LogFaultError, match="SIZE must be a number"):
+        parse_faults("bias:gyro_q=fast")
+    with pytest.raises(LogFaultError, match="carried by the pitot"):
+        parse_faults("bias:airspeed@RAW_IMU=1")
+    with pytest.raises(LogFaultError, match="KIND:QUANTITY"):
+        parse_faults("gyro_q")
+
+
+def _event(kind, t, fault_class=None, channel=None):
+    return {"type": kind, "time_s": t, "fault_class": fault_class, "channel": channel}
+
+
+def test_score_replay_delay_name_false_alarm_clearing_and_the_failure_after():
+    fault = LogFault("gyro_q", "SCALED_IMU2", "bias", 0.05, 40.0, 60.0)
+    events = [
+        _event("detected", 41.5),
+        _event("isolated", 41.5, "sensor", "gyro q, IMU 2"),
+        _event("cleared", 63.0, "sensor", "gyro q, IMU 2"),
+        _event("isolated", 81.0, "actuator", "throttle"),
+    ]
+    row = score_replay(fault, events, baseline=[], failure_onset_s=80.0)
+    assert row["delay_s"] == 1.5 and row["detected_in_window"] and row["named_right"]
+    assert not row["false_alarm"] and not row["baseline_alarm"]
+    assert row["cleared_in_5s"] is True and row["failure_found_5s"] is True
+    late = score_replay(fault, [_event("detected", 42.5), _event("detected", 30.0)], [], None)
+    assert late["detected_in_5s"] and not late["detected_in_window"]  # 2.5 s > the 2 s window
+    assert late["false_alarm"] and not late["named_right"] and late["cleared_in_5s"] is False
+    assert late["failure_found_5s"] is None
+
+
+def test_summarise_counts_skips_and_groups_the_gyro_biases():
+    ok = score_replay(Q2, [_event("isolated", 41.0, "sensor", "q")], [], None)
+    miss = score_replay(Q1, [], [], None)
+    skipped = {"kind": "stuck", "quantity": "airspeed", "unit": "pitot", "size": 0.0}
+    rows = [{"log": "a", **ok}, {"log": "a", **miss}, {"log": "b", **skipped, "skipped": "x: y"}]
+    lines = {(s["quantity"], s["unit"]): s for s in summarise(rows)}
+    assert lines[("gyro_q", "SCALED_IMU2")]["detected_in_window"] == 1
+    assert lines[("gyro (all)", "all IMUs")]["cases"] == 2
+    assert lines[("gyro (all)", "all IMUs")]["named_right"] == 1
+    assert lines[("airspeed", "pitot")]["cases"] == 0
+    assert lines[("airspeed", "pitot")]["skipped"] == 1
+
+
+def test_an_alarm_after_the_real_failure_is_not_the_sensor_fault_found():
+    row = score_replay(Q2, [_event("detected", 80.5)], [], failure_onset_s=80.0)
+    assert row["delay_s"] is None and not row["detected_in_5s"]
