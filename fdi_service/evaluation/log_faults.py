@@ -713,7 +713,7 @@ def _dash(value: Any) -> str:
     return "-" if value is None else str(value)
 
 
-def _fold_documents(
+def fold_documents(
     inputs: Any, options: Any, indices: list[int]
 ) -> Iterator[tuple[int, dict[str, Any]]]:
     """The airframe identified without flight i, for each i (the slow part)."""
@@ -731,7 +731,7 @@ def _fold_documents(
 def _score_fold(job: tuple[Any, ...]) -> list[dict[str, Any]]:
     """One held-out flight: identify without it, then every fault (a worker's task)."""
     i, src, truth, inputs, options, config, specs, duration, work = job
-    ((_, doc),) = _fold_documents(inputs, options, [i])
+    ((_, doc),) = fold_documents(inputs, options, [i])
     return score_flight(i, src, truth, doc, config, specs, duration, work)
 
 

@@ -245,3 +245,40 @@ def test_a_real_alfa_flight_reads_back_without_new_bad_data(tmp_path):
         if m.get_type() == "VFR_HUD" and 10.05 <= m._timestamp - first < 19.95
     }
     assert len(held) == 1
+
+
+def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(tmp_path):
+    """Identified on two shared flights, the third replayed with a 0.15 rad/s q bias on the
+    IMU the monitor reads is found and named; a September flight's pitot reads 0."""
+    from fdi_service.config import load_config
+    from fdi_service.evaluation.log_faults import (
+        FaultSpec,
+        fold_documents,
+        score_flight,
+        unit_problem,
+    )
+    from fdi_service.identification.identify import IdentifyOptions
+    from fdi_service.identification.leave_one_out import nominal_parts
+    from fdi_service.identification.servo_map import parse_servo_map
+
+    alfa = real_data_dir() / "alfa"
+    names = [
+        "07-18-16-37-39_1_no_failure",
+        "09-11-14-16-55_no_failure",
+        "10-05-14-34-20_1_no_failure",
+    ]
+    paths = [alfa / f"carbonZ_2018-{n}.tlog" for n in names]
+    if not all(p.is_file() for p in paths):
+        pytest.skip("the shared ALFA logs are not here")
+    flights = [(p, {"failure_type": None}) for p in paths]
+    options = IdentifyOptions()
+    servo_map = parse_servo_map("2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right")
+    inputs = nominal_parts(flights, servo_map, options.dt)
+    specs = (FaultSpec("bias", "gyro_q", 0.15, "SCALED_IMU2"), FaultSpec("stuck", "airspeed", 0.0))
+    ((_, doc),) = fold_documents(inputs, options, [0])
+    rows = score_flight(0, paths[0], {}, doc, load_config(), specs, 10.0, tmp_path)
+    gyro, airspeed = rows
+    assert gyro["start_s"] == pytest.approx(15.2, abs=0.1)  # half-way through the 30 s flight
+    assert gyro["detected_in_5s"] and gyro["named_right"]
+    assert "skipped" not in airspeed  # the July pitot works
+    assert unit_problem(paths[1], "pitot", 16.0).startswith("the pitot reads 0")
