@@ -809,8 +809,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.dir.is_dir():
             raise LogFaultError(f"{args.dir}: no such folder")
         started = time.monotonic()
-        say = None if args.json else lambda text: print(text, file=sys.stderr, flush=True)
-        rows = measure(args.dir, args.servos, specs, args.fault_duration, args.workers, say)
+        rows = measure(args.dir, args.servos, specs, args.fault_duration, args.workers, _say)
     except (LogFaultError, ValueError) as exc:
         print(f"log_faults: {exc}", file=sys.stderr)
         return 2
@@ -824,6 +823,11 @@ def main(argv: list[str] | None = None) -> int:
         print(line)
     print(f"({len(rows)} faults on {len({r['log'] for r in rows})} flights in {elapsed:.0f} s)")
     return 0
+
+
+def _say(text: str) -> None:
+    """Progress on stderr, beside the table or the JSON on stdout."""
+    print(text, file=sys.stderr, flush=True)
 
 
 def _skips(rows: list[dict[str, Any]]) -> list[str]:
