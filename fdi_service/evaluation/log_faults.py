@@ -328,8 +328,11 @@ def _check(mav: Any, frame: bytes, field: _Field, value: float, cls: Any) -> Non
     """The re-packed frame decodes (its CRC checks) to the value written."""
     msg = mav.decode(bytearray(frame))
     expected = _coerce(value, cls.fieldtypes[cls.fieldnames.index(field.name)])
-    if getattr(msg, field.name) != expected:
-        raise AssertionError(f"{field.message}.{field.name}: wrote {expected}, read back")
+    read = getattr(msg, field.name)
+    if read != expected:
+        raise LogFaultError(
+            f"{field.message}.{field.name}: wrote {expected} but the frame reads back {read}"
+        )
 
 
 def _fields(
