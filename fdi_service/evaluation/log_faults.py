@@ -430,6 +430,16 @@ def _dead_reading(unit: str, seen: dict[str, list[Any]], until_s: float) -> str 
     return None
 
 
+def messages_in(src: Path) -> set[str]:
+    """The names of the messages the .tlog ``src`` holds (of the dialect's, by id)."""
+    from fdi_service.mavlink import dialect
+
+    module = dialect.load()
+    data = Path(src).read_bytes()
+    ids = {_msg_id(data, record) for record in _records(data)}
+    return {module.mavlink_map[i].msgname for i in ids if i in module.mavlink_map}
+
+
 def log_duration_s(src: Path) -> float:
     """Seconds from the log's first record to its last."""
     records = list(_records(Path(src).read_bytes()))
@@ -553,7 +563,7 @@ def _failure_found(events: list[dict[str, Any]], onset: float | None) -> bool | 
 @dataclass(frozen=True)
 class FaultSpec:
     """A fault to write into every flight; ``unit`` None is the quantity's own unit (for a
-    gyro: each IMU the log has)."""
+    gyro: each IMU the log has; one that reads nothing is then skipped with its reason)."""
 
     kind: str
     quantity: str
@@ -565,7 +575,8 @@ class FaultSpec:
             return (self.unit,)
         if self.quantity in UNIT_OF_QUANTITY:
             return (UNIT_OF_QUANTITY[self.quantity],)
-        return tuple(u for u in IMU_UNITS if unit_problem(src, u, math.inf) is None) or IMU_UNITS
+        present = messages_in(src)
+        return tuple(u for u in IMU_UNITS if u in present) or IMU_UNITS  # none: each skipped
 
 
 DEFAULT_FAULTS = (

@@ -282,3 +282,10 @@ def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(tmp_
     assert gyro["detected_in_5s"] and gyro["named_right"]
     assert "skipped" not in airspeed  # the July pitot works
     assert unit_problem(paths[1], "pitot", 16.0).startswith("the pitot reads 0")
+
+
+def test_a_gyro_fault_without_a_unit_goes_on_each_imu_the_log_has(log):
+    from fdi_service.evaluation.log_faults import FaultSpec
+
+    assert FaultSpec("bias", "gyro_q", 0.05).units(log) == ("RAW_IMU", "SCALED_IMU2")
+    assert FaultSpec("stuck", "airspeed", 0.0).units(log) == ("pitot",)
