@@ -1,0 +1,857 @@
+"""Sensor faults written into a .tlog's own frames, as the failing sensor would have sent them.
+
+:func:`write_fault` copies a telemetry log and changes one quantity of one unit inside a time
+window: every frame of the unit's message in ``[start_s, end_s)`` is decoded, the field is
+changed in the message's own units (mrad/s for the IMU gyros, m/s for VFR_HUD.airspeed, hPa
+for SCALED_PRESSURE) and the frame is re-packed with the same MAVLink version, sequence
+number, system and component ids and a fresh CRC (CRC-16/MCRF4XX over the frame and the
+dialect's crc_extra, computed by pymavlink). The 8-byte record stamps and every other byte of
+the file stay as they were. A replay of the result therefore goes through the whole ingest
+(``fdi-service replay``), unlike the array-level ``evaluation/injection.py``.
+
+Units and what they change:
+
+- ``RAW_IMU``, ``SCALED_IMU``, ``SCALED_IMU2``, ``SCALED_IMU3``: ``xgyro``/``ygyro``/``zgyro``
+  (mrad/s, int16: rounded and saturated as the sensor's own integer would be).
+- ``pitot``: ``VFR_HUD.airspeed`` (m/s) and ``SCALED_PRESSURE.press_diff`` (hPa) together. The
+  pressure follows the airspeed through the log's own ratio ``press_diff = k V^2`` (ArduPilot's
+  ``V = sqrt(ARSPD_RATIO * dp)``), fitted on the log before the fault where the pitot reads
+  above 5 m/s; without such samples ArduPilot's default ratio 1.9936 is used.
+- ``baro``: ``SCALED_PRESSURE.press_abs`` (hPa), through the standard atmosphere's
+  pressure-altitude relation, so that an altitude fault in metres is an exact pressure change.
+  ``VFR_HUD.alt`` is left alone: in ArduPlane it is the EKF's position altitude (on the ALFA
+  flights it equals GLOBAL_POSITION_INT.alt within 0.03 m while it sits 43 m from the baro's
+  pressure altitude), not the barometer's own reading.
+
+Kinds (``size`` in SI: rad/s, m/s, m): ``bias`` adds ``size``; ``drift`` adds
+``size * (t - start_s)``; ``stuck`` holds the first faulty frame's true value (per message);
+``zero`` writes 0 in the field; ``noise`` adds Gaussian noise of std ``size`` drawn from
+``seed``. Time ``t`` is the record stamp in seconds after the log's first record.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import re
+import struct
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+QUANTITIES = ("gyro_p", "gyro_q", "gyro_r", "airspeed", "baro_alt")
+IMU_UNITS = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
+UNITS = (*IMU_UNITS, "pitot", "baro")
+KINDS = ("bias", "stuck", "drift", "zero", "noise")
+GYRO_FIELDS = {"gyro_p": "xgyro", "gyro_q": "ygyro", "gyro_r": "zgyro"}
+UNIT_OF_QUANTITY = {"airspeed": "pitot", "baro_alt": "baro"}
+
+ARSPD_RATIO_DEFAULT = 1.9936  # ArduPilot's ARSPD_RATIO: dp [Pa] = V^2 / ratio
+RATIO_FIT_MIN_AIRSPEED = 5.0  # m/s: below it the pitot reading says little about the ratio
+RATIO_FIT_MIN_PAIRS = 5
+SEA_LEVEL_HPA = 1013.25
+ISA_HEIGHT_M = 44330.77  # h = H (1 - (p / p0)^n), the standard atmosphere's pressure altitude
+ISA_EXPONENT = 0.190263
+
+_STX_V1, _STX_V2 = 0xFE, 0xFD
+_SIGNED = 0x01
+_INT_RANGES = {
+    "int8_t": (-(2**7), 2**7 - 1),
+    "uint8_t": (0, 2**8 - 1),
+    "int16_t": (-(2**15), 2**15 - 1),
+    "uint16_t": (0, 2**16 - 1),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "uint32_t": (0, 2**32 - 1),
+}
+
+
+class LogFaultError(ValueError):
+    """A fault that cannot be written: a bad description, or a log that lacks the unit."""
+
+
+@dataclass(frozen=True)
+class LogFault:
+    """One sensor fault to write into a log (see the module docstring for the units)."""
+
+    quantity: str  # "gyro_p" | "gyro_q" | "gyro_r" | "airspeed" | "baro_alt"
+    unit: str  # "RAW_IMU" | "SCALED_IMU" | "SCALED_IMU2" | "SCALED_IMU3" | "pitot" | "baro"
+    kind: str  # "bias" | "stuck" | "drift" | "zero" | "noise"
+    size: float  # SI: rad/s, m/s, m; drift: units per second; noise: std
+    start_s: float  # seconds after the log's first frame
+    end_s: float | None = None  # the sensor comes right again (None: to the end)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        problem = fault_problem(self)
+        if problem:
+            raise LogFaultError(f"{self.describe()}: {problem}")
+
+    def describe(self) -> str:
+        """'bias 0.05 on gyro_q of SCALED_IMU2 from 30 s' (for messages and tables)."""
+        until = "" if self.end_s is None else f" to {self.end_s:g} s"
+        return (
+            f"{self.kind} {self.size:g} on {self.quantity} of {self.unit} "
+            f"from {self.start_s:g} s{until}"
+        )
+
+    def active(self, time_s: float) -> bool:
+        return time_s >= self.start_s and (self.end_s is None or time_s < self.end_s)
+
+
+def fault_problem(fault: LogFault) -> str | None:
+    """What is wrong with a fault's description, or None."""
+    if fault.quantity not in QUANTITIES:
+        return f"quantity {fault.quantity!r} is not one of {', '.join(QUANTITIES)}"
+    if fault.unit not in UNITS:
+        return f"unit {fault.unit!r} is not one of {', '.join(UNITS)}"
+    if fault.kind not in KINDS:
+        return f"kind {fault.kind!r} is not one of {', '.join(KINDS)}"
+    wanted = UNIT_OF_QUANTITY.get(fault.quantity)
+    if wanted is not None and fault.unit != wanted:
+        return f"{fault.quantity} is carried by the {wanted} unit, not {fault.unit}"
+    if wanted is None and fault.unit not in IMU_UNITS:
+        return f"{fault.quantity} is carried by an IMU ({', '.join(IMU_UNITS)}), not {fault.unit}"
+    numbers = {"size": fault.size, "start_s": fault.start_s}
+    if fault.end_s is not None:
+        numbers["end_s"] = fault.end_s
+    for name, value in numbers.items():
+        if not isinstance(value, int | float) or not math.isfinite(value):
+            return f"{name} must be a finite number, got {value!r}"
+    if fault.start_s < 0:
+        return f"start_s must be >= 0, got {fault.start_s}"
+    if fault.end_s is not None and fault.end_s <= fault.start_s:
+        return f"end_s ({fault.end_s}) must come after start_s ({fault.start_s})"
+    if fault.kind == "noise" and fault.size < 0:
+        return f"a noise std cannot be negative, got {fault.size}"
+    return None
+
+
+# -- the .tlog's records --------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Record:
+    stamp_us: int
+    start: int  # offset of the frame (after the 8-byte stamp)
+    end: int  # one past the frame's last byte
+
+
+def _records(data: bytes) -> Iterator[_Record]:
+    """The well-formed ``[stamp][frame]`` records; bytes that are no record start are passed
+    over one at a time (they are copied unchanged)."""
+    pos, size = 0, len(data)
+    while pos + 8 + 8 <= size:
+        stx, length = data[pos + 8], data[pos + 9]
+        if stx == _STX_V1:
+            end = pos + 8 + 8 + length
+        elif stx == _STX_V2:
+            end = pos + 8 + 12 + length + (13 if data[pos + 10] & _SIGNED else 0)
+        else:
+            pos += 1
+            continue
+        if end > size:
+            return
+        yield _Record(struct.unpack_from(">Q", data, pos)[0], pos + 8, end)
+        pos = end
+
+
+def _msg_id(data: bytes, record: _Record) -> int:
+    if data[record.start] == _STX_V1:
+        return data[record.start + 5]
+    i = record.start
+    return data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+
+
+# -- converting a field to SI and back --------------------------------------------------------
+@dataclass(frozen=True)
+class _Field:
+    """One field the fault changes, with its conversion to the fault's SI quantity and back."""
+
+    message: str
+    name: str
+    to_si: Callable[[float], float]
+    from_si: Callable[[float], float]
+
+
+def _gyro(message: str, quantity: str) -> _Field:
+    return _Field(message, GYRO_FIELDS[quantity], lambda v: v * 1e-3, lambda si: si * 1e3)
+
+
+def _pitot(hpa_per_v2: float) -> tuple[_Field, _Field]:
+    """VFR_HUD.airspeed as it is, press_diff through ``dp = k V^2`` (a pitot cannot read a
+    negative airspeed, so a falling or noisy value stops at 0)."""
+    airspeed = _Field("VFR_HUD", "airspeed", lambda v: v, lambda si: max(si, 0.0))
+    pressure = _Field(
+        "SCALED_PRESSURE",
+        "press_diff",
+        lambda dp: math.sqrt(max(dp, 0.0) / hpa_per_v2),
+        lambda si: hpa_per_v2 * max(si, 0.0) ** 2,
+    )
+    return airspeed, pressure
+
+
+def pressure_altitude(press_hpa: float) -> float:
+    """The standard atmosphere's altitude (m) of a static pressure (hPa)."""
+    return ISA_HEIGHT_M * (1.0 - (max(press_hpa, 0.0) / SEA_LEVEL_HPA) ** ISA_EXPONENT)
+
+
+def altitude_pressure(altitude_m: float) -> float:
+    """The inverse of :func:`pressure_altitude` (0 hPa above the model's top)."""
+    ratio = max(1.0 - altitude_m / ISA_HEIGHT_M, 0.0)
+    return SEA_LEVEL_HPA * ratio ** (1.0 / ISA_EXPONENT)
+
+
+def _baro() -> _Field:
+    return _Field("SCALED_PRESSURE", "press_abs", pressure_altitude, altitude_pressure)
+
+
+# -- one frame --------------------------------------------------------------------------------
+def _coerce(value: float, field_type: str) -> float | int:
+    """A value as the field's wire type holds it: integers rounded and saturated."""
+    if field_type in _INT_RANGES:
+        low, high = _INT_RANGES[field_type]
+        return int(min(max(round(value), low), high))
+    return float(np.float32(value)) if field_type == "float" else float(value)
+
+
+def repack(frame: bytes, cls: Any, values: dict[str, float]) -> bytes:
+    """``frame`` with ``values`` written into its payload: header (but for the MAVLink 2
+    length byte), version, sequence and ids kept, CRC computed over it with ``cls.crc_extra``.
+
+    A MAVLink 2 payload keeps the sender's trailing-zero truncation: if the original was
+    truncated the new one is too; one sent at full length stays at full length."""
+    v2 = frame[0] == _STX_V2
+    header_len = 10 if v2 else 6
+    if v2 and frame[2] & _SIGNED:
+        raise LogFaultError(f"{cls.msgname}: a signed frame cannot be re-signed without its key")
+    length = frame[1]
+    payload = frame[header_len : header_len + length]
+    unpacker = cls.unpacker
+    fields = list(unpacker.unpack(payload.ljust(unpacker.size, b"\0")[: unpacker.size]))
+    for name, value in values.items():
+        index = cls.ordered_fieldnames.index(name)
+        fields[index] = _coerce(value, cls.fieldtypes[cls.fieldnames.index(name)])
+    full = unpacker.pack(*fields)
+    if v2:
+        truncated = length < unpacker.size or payload[-1:] != b"\0"
+        new_len = max(1, len(full.rstrip(b"\0"))) if truncated else length
+    else:
+        if full[length:].strip(b"\0"):
+            raise LogFaultError(f"{cls.msgname}: the field lies outside a short MAVLink 1 frame")
+        new_len = length
+    header = bytearray(frame[:header_len])
+    header[1] = new_len
+    body = bytes(header) + full[:new_len]
+    checksum = sys.modules[cls.__module__].x25crc(body[1:])  # the dialect's own CRC
+    checksum.accumulate(bytes([cls.crc_extra]))
+    return body + struct.pack("<H", checksum.crc)
+
+
+# -- the whole log ---------------------------------------------------------------------------
+def write_fault(src: Path, dst: Path, fault: LogFault) -> dict[str, int]:
+    """Copy the .tlog ``src`` to ``dst`` with ``fault`` written into its frames.
+
+    Returns the frames changed per message (every message the unit carries, 0 where the
+    window held none). Frames of that message whose CRC fails are left as they were.
+    Raises LogFaultError if ``src`` holds no frame of the unit's message(s).
+    """
+    from fdi_service.mavlink import dialect
+
+    src, dst = Path(src), Path(dst)
+    if not src.is_file():
+        raise LogFaultError(f"{src}: no such file")
+    if src.resolve() == dst.resolve():
+        raise LogFaultError(f"{dst}: the copy must not overwrite its source")
+    data = src.read_bytes()
+    records = list(_records(data))
+    if not records:
+        raise LogFaultError(f"{src}: no .tlog record found")
+    module = dialect.load()
+    mav = module.MAVLink(None)
+    first_us = records[0].stamp_us
+    fields = _fields(fault, data, records, module, first_us)
+    by_id = {getattr(module, f"MAVLINK_MSG_ID_{f.message}"): f for f in fields}
+    counts = dict.fromkeys((f.message for f in fields), 0)
+    present = dict.fromkeys(counts, False)
+    rng = np.random.default_rng(fault.seed)
+    held: dict[str, float] = {}
+    out, copied = [], 0
+    for record in records:
+        field = by_id.get(_msg_id(data, record))
+        if field is None:
+            continue
+        present[field.message] = True
+        time_s = (record.stamp_us - first_us) * 1e-6
+        if not fault.active(time_s):
+            continue
+        frame = data[record.start : record.end]
+        try:
+            msg = mav.decode(bytearray(frame))
+        except module.MAVError:
+            continue  # a damaged frame: left as it was
+        true_si = field.to_si(float(getattr(msg, field.name)))
+        held.setdefault(field.message, true_si)
+        value = _faulty(fault, true_si, time_s, held[field.message], rng, field)
+        new = repack(frame, type(msg), {field.name: value})
+        _check(mav, new, field, value, type(msg))
+        out += [data[copied : record.start], new]
+        copied = record.end
+        counts[field.message] += 1
+    missing = [m for m, seen in present.items() if not seen]
+    if missing:
+        raise LogFaultError(f"{src}: no {' or '.join(missing)} frame: the log lacks {fault.unit}")
+    out.append(data[copied:])
+    dst.write_bytes(b"".join(out))
+    return counts
+
+
+def _faulty(
+    fault: LogFault, true_si: float, time_s: float, held: float, rng: Any, field: _Field
+) -> float:
+    """The field's new raw value (in the message's units) at ``time_s``."""
+    if fault.kind == "zero":
+        return 0.0
+    if fault.kind == "bias":
+        si = true_si + fault.size
+    elif fault.kind == "drift":
+        si = true_si + fault.size * (time_s - fault.start_s)
+    elif fault.kind == "stuck":
+        si = held
+    else:
+        si = true_si + float(rng.normal(0.0, fault.size))
+    return field.from_si(si)
+
+
+def _check(mav: Any, frame: bytes, field: _Field, value: float, cls: Any) -> None:
+    """The re-packed frame decodes (its CRC checks) to the value written."""
+    msg = mav.decode(bytearray(frame))
+    expected = _coerce(value, cls.fieldtypes[cls.fieldnames.index(field.name)])
+    read = getattr(msg, field.name)
+    if read != expected:
+        raise LogFaultError(
+            f"{field.message}.{field.name}: wrote {expected} but the frame reads back {read}"
+        )
+
+
+def _fields(
+    fault: LogFault, data: bytes, records: list[_Record], module: Any, first_us: int
+) -> tuple[_Field, ...]:
+    if fault.unit in IMU_UNITS:
+        return (_gyro(fault.unit, fault.quantity),)
+    if fault.unit == "baro":
+        return (_baro(),)
+    return _pitot(_pitot_ratio(data, records, module, (fault.start_s * 1e6) + first_us))
+
+
+def _pitot_ratio(data: bytes, records: list[_Record], module: Any, before_us: float) -> float:
+    """k in ``press_diff [hPa] = k airspeed^2``: the median over the log's SCALED_PRESSURE
+    frames before ``before_us`` paired with the latest VFR_HUD airspeed above 5 m/s (the
+    whole log if the part before has too few), else ArduPilot's default ratio."""
+    mav = module.MAVLink(None)
+    hud, pressure = module.MAVLINK_MSG_ID_VFR_HUD, module.MAVLINK_MSG_ID_SCALED_PRESSURE
+    early: list[float] = []
+    late: list[float] = []
+    airspeed = math.nan
+    for record in records:
+        msg_id = _msg_id(data, record)
+        if msg_id not in (hud, pressure):
+            continue
+        try:
+            msg = mav.decode(bytearray(data[record.start : record.end]))
+        except module.MAVError:
+            continue
+        if msg_id == hud:
+            airspeed = float(msg.airspeed)
+        elif airspeed > RATIO_FIT_MIN_AIRSPEED and msg.press_diff > 0:
+            pick = early if record.stamp_us < before_us else late
+            pick.append(float(msg.press_diff) / airspeed**2)
+    ratios = early if len(early) >= RATIO_FIT_MIN_PAIRS else early + late
+    if len(ratios) >= RATIO_FIT_MIN_PAIRS:
+        return float(np.median(ratios))
+    return 1.0 / (ARSPD_RATIO_DEFAULT * 100.0)
+
+
+# -- is the unit working? --------------------------------------------------------------------
+PITOT_DEAD_AIRSPEED = 1.0  # m/s: a flying aircraft's pitot reads more than this
+PITOT_DEAD_SHARE = 0.5  # of the frames before the fault
+
+
+def unit_messages(unit: str) -> tuple[str, ...]:
+    """The messages a unit's readings come in."""
+    if unit in IMU_UNITS:
+        return (unit,)
+    return ("VFR_HUD", "SCALED_PRESSURE") if unit == "pitot" else ("SCALED_PRESSURE",)
+
+
+def unit_problem(src: Path, unit: str, until_s: float) -> str | None:
+    """Why ``unit`` cannot carry a fault in the log ``src`` (absent, or reading 0 through the
+    part before ``until_s``), or None. A fault written into a dead unit measures nothing."""
+    from fdi_service.mavlink import dialect
+
+    data = Path(src).read_bytes()
+    records = list(_records(data))
+    if not records:
+        return "no .tlog record"
+    module = dialect.load()
+    mav = module.MAVLink(None)
+    wanted = {getattr(module, f"MAVLINK_MSG_ID_{m}"): m for m in unit_messages(unit)}
+    seen: dict[str, list[Any]] = {m: [] for m in wanted.values()}
+    for record in records:
+        message = wanted.get(_msg_id(data, record))
+        if message is None or (record.stamp_us - records[0].stamp_us) * 1e-6 >= until_s:
+            continue
+        try:
+            seen[message].append(mav.decode(bytearray(data[record.start : record.end])))
+        except module.MAVError:
+            continue
+    missing = [m for m, msgs in seen.items() if not msgs]
+    if missing:
+        return f"no {' or '.join(missing)} frame before {until_s:.1f} s"
+    return _dead_reading(unit, seen, until_s)
+
+
+def _dead_reading(unit: str, seen: dict[str, list[Any]], until_s: float) -> str | None:
+    if unit == "pitot":
+        low = sum(m.airspeed < PITOT_DEAD_AIRSPEED for m in seen["VFR_HUD"])
+        if low > PITOT_DEAD_SHARE * len(seen["VFR_HUD"]):
+            return (
+                f"the pitot reads 0: VFR_HUD.airspeed under {PITOT_DEAD_AIRSPEED:g} m/s in "
+                f"{low} of {len(seen['VFR_HUD'])} frames before {until_s:.1f} s"
+            )
+        return None
+    if unit == "baro":
+        if all(m.press_abs <= 0 for m in seen["SCALED_PRESSURE"]):
+            return "the barometer reads 0 hPa"
+        return None
+    if all(m.xgyro == m.ygyro == m.zgyro == 0 for m in seen[unit]):
+        return f"the {unit} gyros read 0"
+    return None
+
+
+def messages_in(src: Path) -> set[str]:
+    """The names of the messages the .tlog ``src`` holds (of the dialect's, by id)."""
+    from fdi_service.mavlink import dialect
+
+    module = dialect.load()
+    data = Path(src).read_bytes()
+    ids = {_msg_id(data, record) for record in _records(data)}
+    return {module.mavlink_map[i].msgname for i in ids if i in module.mavlink_map}
+
+
+def log_duration_s(src: Path) -> float:
+    """Seconds from the log's first record to its last."""
+    records = list(_records(Path(src).read_bytes()))
+    return (records[-1].stamp_us - records[0].stamp_us) * 1e-6 if records else 0.0
+
+
+# -- naming: did the monitor name the fault right? ---------------------------------------------
+QUANTITY_WORDS = {
+    "gyro_p": {"p"},
+    "gyro_q": {"q"},
+    "gyro_r": {"r"},
+    "airspeed": {"airspeed"},
+    "baro_alt": {"alt", "altitude", "baro", "h"},
+}
+IMU_NUMBER = {"RAW_IMU": 1, "SCALED_IMU": 1, "SCALED_IMU2": 2, "SCALED_IMU3": 3}
+AIRSPEED_UNIT_WORDS = {"pitot", "gps", "wind", "synthetic"}
+ALTITUDE_UNIT_WORDS = {"baro", "barometer", "gps"}
+
+
+def named_right(fault: LogFault, fault_class: str | None, name: str | None) -> bool:
+    """The monitor's name for a finding fits the fault written: class sensor, the quantity's
+    word ("q", "airspeed", "altitude") and, where the name says which unit, that unit
+    ("gyro q, IMU 2"; "airspeed (pitot)"; "baro altitude"). A name with no unit word (the
+    monitor reads one unit of each quantity) is judged on the quantity alone."""
+    if fault_class != "sensor" or not name:
+        return False
+    words = re.findall(r"[a-z]+|\d+", name.lower())
+    if not QUANTITY_WORDS[fault.quantity] & set(words):
+        return False
+    if fault.unit in IMU_UNITS:
+        named = {int(b) for a, b in itertools.pairwise(words) if a == "imu" and b.isdigit()}
+        named |= {1} if "raw" in words else set()
+        return not named or named == {IMU_NUMBER[fault.unit]}
+    units = (AIRSPEED_UNIT_WORDS if fault.unit == "pitot" else ALTITUDE_UNIT_WORDS) & set(words)
+    wanted = {"pitot"} if fault.unit == "pitot" else {"baro", "barometer"}
+    return units <= wanted
+
+
+# -- scoring a replay of a faulty log ----------------------------------------------------------
+WINDOW_S = {"gyro": 2.0, "airspeed": 3.0, "baro_alt": 5.0}  # the issue's targets
+LONG_WINDOW_S = 5.0
+CLEAR_WINDOW_S = 5.0
+ALARM_EVENTS = ("detected", "isolated")
+
+
+def window_s(fault: LogFault) -> float:
+    return WINDOW_S["gyro" if fault.quantity.startswith("gyro") else fault.quantity]
+
+
+def score_replay(
+    fault: LogFault,
+    events: list[dict[str, Any]],
+    baseline: list[dict[str, Any]],
+    failure_onset_s: float | None,
+) -> dict[str, Any]:
+    """One faulty replay's events (``time_s`` from the log's first frame) against the fault:
+    the first alarm at or after its start, the first name given within the long window, a
+    false alarm before it, whether the fault-free replay also alarmed in that window, the
+    clearing after ``end_s`` and a real failure still found after the fault. An alarm after
+    the real failure's onset is that failure's, not the sensor fault's."""
+    start = fault.start_s
+    until = math.inf if failure_onset_s is None else failure_onset_s  # then the real failure
+    alarms = [e for e in events if e["type"] in ALARM_EVENTS]
+    first = next((e for e in alarms if start <= e["time_s"] < until), None)
+    delay = None if first is None else round(first["time_s"] - start, 3)
+    named = next(
+        (
+            e
+            for e in events
+            if e["type"] == "isolated" and start <= e["time_s"] <= start + LONG_WINDOW_S
+        ),
+        None,
+    )
+    window = window_s(fault)
+    return {
+        "fault": fault.describe(),
+        "kind": fault.kind,
+        "quantity": fault.quantity,
+        "unit": fault.unit,
+        "size": fault.size,
+        "start_s": round(start, 2),
+        "false_alarm": any(e["time_s"] < start for e in alarms),
+        "delay_s": delay,
+        "window_s": window,
+        "detected_in_window": delay is not None and delay <= window,
+        "detected_in_5s": delay is not None and delay <= LONG_WINDOW_S,
+        "named_as": None if named is None else f"{named['fault_class']} {named['channel']}",
+        "named_right": named is not None
+        and named_right(fault, named["fault_class"], named["channel"]),
+        "baseline_alarm": any(
+            e["type"] in ALARM_EVENTS and start <= e["time_s"] <= start + LONG_WINDOW_S
+            for e in baseline
+        ),
+        "cleared_in_5s": _cleared(fault, events),
+        "failure_found_5s": _failure_found(events, failure_onset_s),
+    }
+
+
+def _cleared(fault: LogFault, events: list[dict[str, Any]]) -> bool | None:
+    if fault.end_s is None:
+        return None
+    end = fault.end_s
+    return any(
+        e["type"] == "cleared" and end <= e["time_s"] <= end + CLEAR_WINDOW_S for e in events
+    )
+
+
+def _failure_found(events: list[dict[str, Any]], onset: float | None) -> bool | None:
+    """An actuator named within 5 s of the real failure's onset (None: no failure)."""
+    if onset is None:
+        return None
+    return any(
+        e["type"] == "isolated"
+        and e["fault_class"] == "actuator"
+        and onset <= e["time_s"] <= onset + LONG_WINDOW_S
+        for e in events
+    )
+
+
+# -- the measure over a folder of flights -------------------------------------------------------
+@dataclass(frozen=True)
+class FaultSpec:
+    """A fault to write into every flight; ``unit`` None is the quantity's own unit (for a
+    gyro: each IMU the log has; one that reads nothing is then skipped with its reason)."""
+
+    kind: str
+    quantity: str
+    size: float
+    unit: str | None = None
+
+    def units(self, src: Path) -> tuple[str, ...]:
+        if self.unit is not None:
+            return (self.unit,)
+        if self.quantity in UNIT_OF_QUANTITY:
+            return (UNIT_OF_QUANTITY[self.quantity],)
+        present = messages_in(src)
+        return tuple(u for u in IMU_UNITS if u in present) or IMU_UNITS  # none: each skipped
+
+
+DEFAULT_FAULTS = (
+    FaultSpec("bias", "gyro_p", 0.05),
+    FaultSpec("bias", "gyro_q", 0.05),
+    FaultSpec("bias", "gyro_r", 0.05),
+    FaultSpec("stuck", "airspeed", 0.0),
+    FaultSpec("zero", "airspeed", 0.0),
+    FaultSpec("drift", "airspeed", -1.0),
+    FaultSpec("drift", "baro_alt", 0.5),
+)
+
+
+def parse_faults(text: str | None) -> tuple[FaultSpec, ...]:
+    """``KIND:QUANTITY[@UNIT][=SIZE],...``, e.g. ``bias:gyro_q@SCALED_IMU2=0.05,stuck:airspeed``
+    (no unit: the quantity's own, each IMU for a gyro; no size: 0)."""
+    if not text:
+        return DEFAULT_FAULTS
+    specs = []
+    for item in text.split(","):
+        head, _, size = item.strip().partition("=")
+        kind, colon, target = head.partition(":")
+        quantity, _, unit = target.partition("@")
+        try:
+            value = float(size) if size else 0.0
+        except ValueError:
+            raise LogFaultError(f"--faults {item!r}: SIZE must be a number") from None
+        if not colon:
+            raise LogFaultError(f"--faults {item!r}: expected KIND:QUANTITY[@UNIT][=SIZE]")
+        spec = FaultSpec(kind.strip(), quantity.strip(), value, unit.strip() or None)
+        LogFault(spec.quantity, spec.unit or _some_unit(spec.quantity), spec.kind, value, 0.0)
+        specs.append(spec)
+    return tuple(specs)
+
+
+def _some_unit(quantity: str) -> str:
+    return UNIT_OF_QUANTITY.get(quantity, IMU_UNITS[0])
+
+
+def fault_start_s(truth: dict[str, Any], duration_s: float) -> float:
+    """Half-way through the nominal part: to the failure's onset, else the whole flight."""
+    onset = truth.get("failure_start_s")
+    return float(onset) / 2.0 if onset else duration_s / 2.0
+
+
+def score_flight(
+    index: int,
+    src: Path,
+    truth: dict[str, Any],
+    doc: dict[str, Any],
+    config: dict[str, Any],
+    specs: tuple[FaultSpec, ...],
+    fault_duration_s: float | None,
+    work: Path,
+) -> list[dict[str, Any]]:
+    """Every fault of ``specs`` written into ``src`` in turn and replayed with the airframe
+    ``doc`` (identified without this flight), as ``fdi-service replay --airframe``."""
+    from fdi_service.commands.replay import with_airframe
+    from fdi_service.identification.airframe_file import to_toml
+    from fdi_service.replay import replay_log
+
+    airframe = work / f"fold-{index}.toml"
+    airframe.write_text(to_toml(doc))
+    config = with_airframe(config, str(airframe))
+    start = fault_start_s(truth, log_duration_s(src))
+    end = None if fault_duration_s is None else start + fault_duration_s
+    onset = truth.get("failure_start_s") or None
+    baseline = replay_log(src, config).report["events"]
+    faulty = work / f"faulty-{index}{src.suffix}"
+    rows = []
+    for spec in specs:
+        for unit in spec.units(src):
+            row = {"log": src.name, "kind": spec.kind, "quantity": spec.quantity, "unit": unit}
+            problem = unit_problem(src, unit, start)
+            if problem:
+                rows.append({**row, "size": spec.size, "skipped": problem})
+                continue
+            fault = LogFault(spec.quantity, unit, spec.kind, spec.size, start, end)
+            write_fault(src, faulty, fault)
+            events = replay_log(faulty, config).report["events"]
+            rows.append({"log": src.name, **score_replay(fault, events, baseline, onset)})
+    faulty.unlink(missing_ok=True)
+    return rows
+
+
+def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per fault (kind, quantity, unit, size): cases scored and skipped, found within the
+    window and within 5 s, named right, delays, false alarms, clearing; and a line for all the
+    gyro biases together."""
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault((row["kind"], row["quantity"], row["unit"], row["size"]), []).append(row)
+    biases = [r for r in rows if r["kind"] == "bias" and r["quantity"].startswith("gyro")]
+    out = [_line(key, mine) for key, mine in groups.items()]
+    sizes = {r["size"] for r in biases}
+    if len(groups) > 1 and biases and len(sizes) == 1:
+        out.append(_line(("bias", "gyro (all)", "all IMUs", sizes.pop()), biases))
+    return out
+
+
+def _line(key: tuple[Any, ...], rows: list[dict[str, Any]]) -> dict[str, Any]:
+    kind, quantity, unit, size = key
+    scored = [r for r in rows if "skipped" not in r]
+    delays = [r["delay_s"] for r in scored if r["detected_in_5s"]]
+    cleared = [r["cleared_in_5s"] for r in scored if r["cleared_in_5s"] is not None]
+    failures = [r["failure_found_5s"] for r in scored if r["failure_found_5s"] is not None]
+    return {
+        "kind": kind,
+        "quantity": quantity,
+        "unit": unit,
+        "size": size,
+        "window_s": scored[0]["window_s"] if scored else None,
+        "cases": len(scored),
+        "skipped": len(rows) - len(scored),
+        "skip_reasons": sorted({r["skipped"].split(":")[0] for r in rows if "skipped" in r}),
+        "detected_in_window": sum(r["detected_in_window"] for r in scored),
+        "detected_in_5s": sum(r["detected_in_5s"] for r in scored),
+        "named_right": sum(r["named_right"] for r in scored),
+        "median_delay_s": round(float(np.median(delays)), 2) if delays else None,
+        "false_alarms_before": sum(r["false_alarm"] for r in scored),
+        "baseline_alarms": sum(r["baseline_alarm"] for r in scored),
+        "cleared_in_5s": f"{sum(cleared)}/{len(cleared)}" if cleared else None,
+        "failure_found_5s": f"{sum(failures)}/{len(failures)}" if failures else None,
+    }
+
+
+def format_table(summary: list[dict[str, Any]]) -> str:
+    """The summary as a Markdown table (what docs/sensor-faults-on-real-flights.md holds)."""
+    head = (
+        "| fault | unit | cases | skipped | found in window | in 5 s | named right | "
+        "median delay s | false alarm before | fault-free run alarmed too | cleared in 5 s | "
+        "real failure found |"
+    )
+    lines = [head, "|" + "---|" * 12]
+    for s in summary:
+        window = "-" if s["window_s"] is None else f"{s['window_s']:g} s"
+        lines.append(
+            f"| {s['kind']} {s['size']:g} {s['quantity']} | {s['unit']} | {s['cases']} | "
+            f"{s['skipped']} | {s['detected_in_window']} ({window}) | {s['detected_in_5s']} | "
+            f"{s['named_right']} | {_dash(s['median_delay_s'])} | {s['false_alarms_before']} | "
+            f"{s['baseline_alarms']} | {_dash(s['cleared_in_5s'])} | "
+            f"{_dash(s['failure_found_5s'])} |"
+        )
+    return "\n".join(lines)
+
+
+def _dash(value: Any) -> str:
+    return "-" if value is None else str(value)
+
+
+def fold_documents(
+    inputs: Any, options: Any, indices: list[int]
+) -> Iterator[tuple[int, dict[str, Any]]]:
+    """The airframe identified without flight i, for each i (the slow part)."""
+    from fdi_service.identification.identify import Inputs, identify
+
+    for i in indices:
+        keep = [j for j in range(len(inputs.flights)) if j != i]
+        others = Inputs(
+            [inputs.flights[j] for j in keep], inputs.servo_map, [inputs.sources[j] for j in keep]
+        )
+        doc, _ = identify(others, options, name=f"without-{inputs.flights[i].name}")
+        yield i, doc
+
+
+def _score_fold(job: tuple[Any, ...]) -> list[dict[str, Any]]:
+    """One held-out flight: identify without it, then every fault (a worker's task)."""
+    i, src, truth, inputs, options, config, specs, duration, work = job
+    ((_, doc),) = fold_documents(inputs, options, [i])
+    return score_flight(i, src, truth, doc, config, specs, duration, work)
+
+
+def measure(
+    folder: Path,
+    servos: str | None,
+    specs: tuple[FaultSpec, ...],
+    fault_duration_s: float | None = None,
+    workers: int = 1,
+    progress: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Each flight of ``folder`` with ground truth, against an airframe identified without
+    it (``score --leave-one-out``'s folds), with each fault written in from half-way through
+    its nominal part. Everything written goes to a temporary folder, removed at the end."""
+    import tempfile
+    from concurrent.futures import ProcessPoolExecutor
+
+    from fdi_service.commands.score import find_flights
+    from fdi_service.config import load_config
+    from fdi_service.identification.identify import IdentifyOptions
+    from fdi_service.identification.leave_one_out import nominal_parts
+    from fdi_service.identification.servo_map import parse_servo_map
+
+    flights = find_flights(folder)
+    if len(flights) < 2:
+        raise LogFaultError(f"{folder}: need at least two logs with a .truth.json beside them")
+    config = load_config()
+    options = IdentifyOptions.from_config(config.get("identify"))
+    servo_map = parse_servo_map(servos) if servos else None
+    inputs = nominal_parts(flights, servo_map, options.dt)
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="log-faults-") as tmp:
+        jobs = [
+            (i, src, truth, inputs, options, config, specs, fault_duration_s, Path(tmp))
+            for i, (src, truth) in enumerate(flights)
+        ]
+        if workers > 1:
+            with ProcessPoolExecutor(workers) as pool:
+                results = pool.map(_score_fold, jobs)
+                for (_, src, *_rest), result in zip(jobs, results, strict=True):
+                    rows += result
+                    if progress:
+                        progress(f"{src.name}: {len(result)} faults scored")
+        else:
+            for job in jobs:
+                rows += _score_fold(job)
+                if progress:
+                    progress(f"{job[1].name}: {len(rows)} faults scored so far")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import json
+    import time
+
+    parser = argparse.ArgumentParser(
+        prog="python -m fdi_service.evaluation.log_faults",
+        description="Write sensor faults into the frames of each flight with ground truth, "
+        "replay them with an airframe identified without that flight, and score the monitor.",
+    )
+    parser.add_argument("dir", type=Path, help="folder of .tlog files with .truth.json beside")
+    parser.add_argument("--servos", help="servo map when the logs carry none")
+    parser.add_argument("--faults", help="KIND:QUANTITY[@UNIT][=SIZE],... (default: the targets)")
+    parser.add_argument(
+        "--fault-duration", type=float, help="s the sensor stays faulty (default: to the end)"
+    )
+    parser.add_argument("--workers", type=int, default=1, help="processes (one per flight)")
+    parser.add_argument("--json", action="store_true", help="print rows and summary as JSON")
+    args = parser.parse_args(argv)
+    try:
+        specs = parse_faults(args.faults)
+        if args.fault_duration is not None and not args.fault_duration > 0:
+            raise LogFaultError(f"--fault-duration must be > 0 s, got {args.fault_duration}")
+        if not args.dir.is_dir():
+            raise LogFaultError(f"{args.dir}: no such folder")
+        started = time.monotonic()
+        rows = measure(args.dir, args.servos, specs, args.fault_duration, args.workers, _say)
+    except (LogFaultError, ValueError) as exc:
+        print(f"log_faults: {exc}", file=sys.stderr)
+        return 2
+    summary = summarise(rows)
+    elapsed = round(time.monotonic() - started, 1)
+    if args.json:
+        print(json.dumps({"rows": rows, "summary": summary, "wall_s": elapsed}, indent=1))
+        return 0
+    print(format_table(summary))
+    for line in _skips(rows):
+        print(line)
+    print(f"({len(rows)} faults on {len({r['log'] for r in rows})} flights in {elapsed:.0f} s)")
+    return 0
+
+
+def _say(text: str) -> None:
+    """Progress on stderr, beside the table or the JSON on stdout."""
+    print(text, file=sys.stderr, flush=True)
+
+
+def _skips(rows: list[dict[str, Any]]) -> list[str]:
+    """One line per flight and unit left out, with the reason."""
+    seen: dict[tuple[str, str], str] = {}
+    for r in rows:
+        if "skipped" in r:
+            seen.setdefault((r["log"], r["unit"]), r["skipped"])
+    return [f"skipped {unit} on {log}: {why}" for (log, unit), why in sorted(seen.items())]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
