@@ -46,7 +46,7 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fdi_service.commands.replay import with_airframe
+    from fdi_service.config import with_airframe
     from fdi_service.fleet.discover import FleetError
     from fdi_service.fleet.runner import run_fleet
     from fdi_service.fleet.summary import summary

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from fdi_service.config import load_config
+from fdi_service.config import load_config, with_airframe
 from fdi_service.outputs.paths import check_output_file
 from fdi_service.outputs.report import summary, write_report
 from fdi_service.provenance import for_config
@@ -97,13 +97,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"fdi-service replay: {args.log}: {failure}", file=sys.stderr)
         return 1
     return 2 if problems else 0
-
-
-def with_airframe(config: dict[str, Any], airframe: str | None) -> dict[str, Any]:
-    """The configuration with ``--airframe`` in [airframe] name (the flag wins)."""
-    if airframe is None:
-        return config
-    return {**config, "airframe": {**config.get("airframe", {}), "name": airframe}}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -83,7 +83,7 @@ def add_parser(subparsers: Any) -> None:
 
 def build_config(args: argparse.Namespace) -> dict[str, Any]:
     """Defaults < --config file < flags."""
-    from fdi_service.commands.replay import with_airframe
+    from fdi_service.config import with_airframe
 
     config = with_airframe(load_config(args.config), getattr(args, "airframe", None))
     link = config.setdefault("link", {})

@@ -35,7 +35,7 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fdi_service.commands.replay import with_airframe
+    from fdi_service.config import with_airframe
     from fdi_service.evaluation.scoring import find_flights, format_scores, score_flight, summarise
     from fdi_service.identification.identify import IdentifyError
     from fdi_service.identification.servo_map import ServoMapError

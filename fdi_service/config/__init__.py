@@ -67,6 +67,13 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
     return merge(config, override)
 
 
+def with_airframe(config: dict[str, Any], airframe: str | None) -> dict[str, Any]:
+    """The configuration with ``--airframe`` in [airframe] name (the flag wins)."""
+    if airframe is None:
+        return config
+    return {**config, "airframe": {**config.get("airframe", {}), "name": airframe}}
+
+
 def _check_type(key: str, value: object, expected: object) -> object:
     origin = typing.get_origin(expected)
     if origin in (typing.Union, types.UnionType):

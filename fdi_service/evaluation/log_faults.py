@@ -634,7 +634,7 @@ def score_flight(
 ) -> list[dict[str, Any]]:
     """Every fault of ``specs`` written into ``src`` in turn and replayed with the airframe
     ``doc`` (identified without this flight), as ``fdi-service replay --airframe``."""
-    from fdi_service.commands.replay import with_airframe
+    from fdi_service.config import with_airframe
     from fdi_service.identification.airframe_file import to_toml
     from fdi_service.replay import replay_log
 
@@ -763,8 +763,8 @@ def measure(
     import tempfile
     from concurrent.futures import ProcessPoolExecutor
 
-    from fdi_service.commands.score import find_flights
     from fdi_service.config import load_config
+    from fdi_service.evaluation.scoring import find_flights
     from fdi_service.identification.identify import IdentifyOptions
     from fdi_service.identification.leave_one_out import nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map
