@@ -17,6 +17,7 @@ import numpy as np
 
 from fdi_service.config import ConfigError
 from fdi_service.estimation.command_path import ChannelModel, CommandPathModel, PairModel
+from fdi_service.estimation.redundancy import RedundancyModel, RedundantPair
 from fdi_service.estimation.response import ResponseModel, input_names
 from fdi_service.identification.servo_map import ServoMap, ServoMapError, servo_map_from_table
 
@@ -36,6 +37,7 @@ class IdentifiedAirframe:
     fit: dict[str, Any]
 
     format: str = FORMAT
+    redundancy: RedundancyModel | None = None  # files without [redundancy]: no such tests
 
 
 # ----------------------------------------------------------------------------- writing
@@ -106,8 +108,11 @@ def airframe_document(
     model: CommandPathModel,
     provenance: Mapping[str, Any],
     fit: Mapping[str, Any],
+    redundancy: RedundancyModel | None = None,
 ) -> dict[str, Any]:
     response = {} if model.response is None else {"response": _response_table(model.response)}
+    if redundancy is not None:
+        response["redundancy"] = redundancy_table(redundancy)
     return {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
@@ -153,6 +158,31 @@ def airframe_document(
         **response,
         "fit": dict(fit),
     }
+
+
+_PAIR_KEYS = ("quantity", "first", "second", "first_signal", "second_signal", "scale", "offset",
+              "lag", "sigma", "windows", "window_ratio", "threshold", "start_limit",
+              "frozen_samples", "single", "min_second", "sample_on")  # fmt: skip
+
+
+def redundancy_table(model: RedundancyModel) -> dict[str, Any]:
+    """The [redundancy] table: the redundant pairs, what the logs lacked, what disagreed."""
+    return {
+        "dt": model.dt,
+        "rate_per_hour": model.rate_per_hour,
+        "baseline_s": model.baseline_s,
+        "startup_steps": model.startup_steps,
+        "clear_steps": model.clear_steps,
+        "isolation_steps": model.isolation_steps,
+        "missing": list(model.missing),
+        "disagreements": list(model.disagreements),
+        "signals": {k: list(v) for k, v in model.signals.items()},
+        "pair": [
+            {k: list(getattr(p, k)) if isinstance(getattr(p, k), tuple) else getattr(p, k)
+             for k in _PAIR_KEYS}
+            for p in model.pairs
+        ],
+    }  # fmt: skip
 
 
 def _response_table(response: ResponseModel) -> dict[str, Any]:
@@ -277,6 +307,9 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
     if "response" in doc:  # files without it: the command path only
         response = _response(_need(doc, "response", "", dict), servo_map.channels)
         model = replace(model, response=response)
+    redundancy = None
+    if "redundancy" in doc:  # files without it: no redundancy tests
+        redundancy = load_redundancy(_need(doc, "redundancy", "", dict))
     return IdentifiedAirframe(
         name=str(doc.get("name", "")),
         description=str(doc.get("description", "")),
@@ -286,6 +319,61 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
         command_path=model,
         provenance=dict(doc.get("provenance", {})),
         fit=dict(doc.get("fit", {})),
+        redundancy=redundancy,
+    )
+
+
+def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
+    """The [redundancy] table, checked; ConfigError names the bad key."""
+    where = "redundancy."
+    signals = {str(k): tuple(str(s) for s in v)
+               for k, v in _need(table, "signals", where, dict).items()}  # fmt: skip
+    pairs = []
+    for i, t in enumerate(table.get("pair", [])):
+        at = f"redundancy.pair[{i}]."
+        windows = tuple(int(w) for w in _need(t, "windows", at, list))
+        ratios = tuple(float(r) for r in _need(t, "window_ratio", at, list))
+        if not windows or len(ratios) != len(windows) or min(windows) < 1 or min(ratios) <= 0:
+            raise ConfigError(
+                f"{at}window_ratio",
+                list(ratios),
+                f"needs {len(windows)} positive numbers, one per window",
+            )
+        sample_on = _need(t, "sample_on", at, str)
+        if sample_on not in ("both", "first", "second"):
+            raise ConfigError(f"{at}sample_on", sample_on, "must be 'both', 'first' or 'second'")
+        pairs.append(
+            RedundantPair(
+                quantity=_need(t, "quantity", at, str),
+                first=_need(t, "first", at, str),
+                second=_need(t, "second", at, str),
+                first_signal=_need(t, "first_signal", at, str),
+                second_signal=_need(t, "second_signal", at, str),
+                scale=_number(t, "scale", at),
+                offset=_number(t, "offset", at),
+                lag=int(_need(t, "lag", at, int)),
+                sigma=_number(t, "sigma", at, positive=True),
+                windows=windows,
+                window_ratio=ratios,
+                threshold=_number(t, "threshold", at, positive=True),
+                start_limit=_number(t, "start_limit", at, positive=True),
+                frozen_samples=int(_need(t, "frozen_samples", at, int)),
+                single=bool(_need(t, "single", at, bool)),
+                min_second=_number(t, "min_second", at),
+                sample_on=sample_on,
+            )
+        )  # fmt: skip
+    return RedundancyModel(
+        dt=_number(table, "dt", where, positive=True),
+        pairs=tuple(pairs),
+        rate_per_hour=_number(table, "rate_per_hour", where, positive=True),
+        baseline_s=_number(table, "baseline_s", where, positive=True),
+        startup_steps=int(_number(table, "startup_steps", where, positive=True)),
+        clear_steps=int(_number(table, "clear_steps", where, positive=True)),
+        isolation_steps=int(_number(table, "isolation_steps", where, positive=True)),
+        missing=tuple(str(m) for m in table.get("missing", [])),
+        disagreements=tuple(str(m) for m in table.get("disagreements", [])),
+        signals=signals,
     )
 
 

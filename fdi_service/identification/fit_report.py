@@ -129,6 +129,7 @@ def format_report(report: dict[str, Any]) -> str:
             f"{pair['offset_us']:+g} us within {pair['sigma_us']:g} us (driven by one command)"
         )
     lines += _format_response(report.get("response", {}))
+    lines += _format_redundancy(report.get("redundancy"))
     lines += [f"  warning: {w}" for w in report["warnings"]]
     return "\n".join(lines)
 
@@ -151,4 +152,26 @@ def _format_response(states: dict[str, dict[str, Any]]) -> list[str]:
             f"{s[f'heldout_{HORIZON}_step_rms']:9.4f}   "
             + (f"{threshold:10.1f}" if threshold is not None else f"{'off':>10s}")
         )
+    return lines
+
+
+def _format_redundancy(redundancy: dict[str, Any] | None) -> list[str]:
+    """The redundant measurements: each pair's fit, what the logs lacked, what disagreed."""
+    if not redundancy:
+        return []
+    lines = [
+        "  redundant measurements: first = scale x second(k - lag) + offset, tested for a "
+        "step against its baseline",
+        f"  {'quantity':14s} {'first':15s} {'second':15s} {'scale':>7s} {'offset':>9s} "
+        f"{'lag':>3s} {'sigma':>8s} {'flights':>7s}",
+    ]
+    for p in redundancy["pairs"]:
+        lines.append(
+            f"  {p['quantity']:14s} {p['first']:15s} {p['second']:15s} {p['scale']:7.3f} "
+            f"{p['offset']:9.4g} {p['lag_steps']:3d} {p['sigma']:8.4g} {p['flights']:7d}"
+        )
+    rate = redundancy["expected_false_alarms_per_hour"]
+    lines.append(f"  expected false alarms of these tests: {rate:g} per flight hour (Gaussian)")
+    lines += [f"  missing: {m}" for m in redundancy["missing"]]
+    lines += [f"  disagrees from the start: {d}" for d in redundancy["disagreements"]]
     return lines

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from fdi_service.estimation.command_path import REGRESSORS, CommandPathModel, needed_signals
+from fdi_service.estimation.redundancy import UNIT_SIGNALS
 from fdi_service.identification.command_path import (
     RESIDUAL_TEST_MAX_RATIO,
     RESPONSE_HELD_OUT_MAX_RATIO,
@@ -35,6 +36,7 @@ from fdi_service.identification.command_path import (
 )
 from fdi_service.identification.fit_report import HORIZON
 from fdi_service.identification.logs import LogContents, LogError, flight_arrays, read_log
+from fdi_service.identification.redundancy import fit_redundancy
 from fdi_service.identification.response import fit_response
 from fdi_service.identification.servo_map import (
     ServoMap,
@@ -46,6 +48,8 @@ from fdi_service.identification.signals import DEFAULT_SIGNALS, SERVO_MESSAGES
 from fdi_service.logs.px4_outputs import output_names
 
 ALL_SERVOS = tuple(range(1, 17))
+#: What identify reads: the monitor's signals and every redundant unit.
+READ_SIGNALS = {**DEFAULT_SIGNALS, **UNIT_SIGNALS}
 
 
 class IdentifyError(ValueError):
@@ -117,7 +121,7 @@ def read_inputs(specs: Sequence[LogSpec], servo_map: ServoMap | None, dt: float)
     contents = []
     for spec in specs:
         try:
-            contents.append(read_log(spec.path, DEFAULT_SIGNALS, ALL_SERVOS, dt))
+            contents.append(read_log(spec.path, READ_SIGNALS, ALL_SERVOS, dt))
         except LogError as exc:
             raise IdentifyError(str(exc)) from exc
     if servo_map is None:
@@ -283,6 +287,7 @@ def identify(
             *((f"response_{s}", f) for s, f in report["response"].items()),
         ]
     }
+    redundancy, report["redundancy"] = fit_redundancy(flights, options.dt)
     doc = airframe_document(
         name=name,
         description=f"identified by fdi-service identify from {len(flights)} log(s)",
@@ -291,6 +296,7 @@ def identify(
         model=model,
         provenance=provenance,
         fit=fit,
+        redundancy=redundancy,
     )
     return doc, report
 

@@ -1,0 +1,561 @@
+"""Redundant measurements of one quantity, tested against each other (pure numpy, no I/O).
+
+An autopilot streams several measurements of the same quantity: two or three IMUs' gyros, the
+pitot's airspeed beside the airspeed triangle (GPS ground velocity minus the autopilot's wind
+estimate), the barometer's altitude beside the GPS altitude. Each *pair* relates a unit to a
+reference, ``first ~ scale * second(k - lag) + offset``, with the scale and lag fitted on nominal
+flight. Online, the difference ``d(k)`` is compared with its own slowly tracked baseline ``m``
+(so a different offset on another day is not a fault): for each window of the last ``k`` steps
+the mean departure is whitened by that window's nominal spread, ``z_k = (mean_k(d) - m) /
+sd_k``. This is the generalised likelihood ratio for a step of unknown size that began up to
+``k_max`` steps ago, ``max_k z_k**2`` (the windowed form of the GLR the response test uses);
+a slow drift (a baro drifting 0.5 m/s) shows in the longest window once the baseline stops
+following it (the baseline is frozen while any window stands over half the threshold).
+
+The window spreads ``sd_k`` are measured on nominal flight, not derived from one sample's
+sigma, because the differences are coloured (a 2.5 Hz airspeed held on a 10 Hz grid, slow
+wind-estimate errors). The threshold comes from a stated false-alarm rate per flight hour by
+the Gaussian tail of ``z`` (:func:`threshold_for_rate`), and is checked against the closest
+approach of held-out nominal flights.
+
+Which unit of two is at fault: the one whose own residual against an independent reference
+moved since the onset. For gyros the reference is the attitude kinematics: the Euler angles'
+change over the interval (ATTITUDE) against each unit's body rates carried through the
+kinematic equations and integrated over the same interval. The pitot and the barometer are
+the single unit of their pair: their reference (the triangle, GPS) is not a sensor the owner
+replaces, so a disagreement names them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import norm
+
+AIR_DENSITY = 1.225  # kg/m^3, sea level: the pitot's indicated airspeed
+SEA_LEVEL_PA = 101325.0
+GYRO_AXES = ("p", "q", "r")
+CLEAR_WINDOW = 10  # steps: the window whose mean must be back at the baseline to clear
+IMU_UNITS = ("IMU 1", "IMU 2", "IMU 3")
+
+#: Signal name -> sources (as in fdi_service.identification.signals), one unit per signal, so
+#: that the grid keeps every unit apart. IMU 1 is SCALED_IMU where sent, else RAW_IMU (the
+#: same first IMU in ArduPilot, in mrad/s).
+UNIT_SIGNALS: dict[str, tuple[str, ...]] = {
+    **{f"imu1_{a}": (f"SCALED_IMU.{f}gyro*0.001", f"RAW_IMU.{f}gyro*0.001")
+       for a, f in zip(GYRO_AXES, "xyz", strict=True)},
+    **{f"imu2_{a}": (f"SCALED_IMU2.{f}gyro*0.001",) for a, f in zip(GYRO_AXES, "xyz", strict=True)},
+    **{f"imu3_{a}": (f"SCALED_IMU3.{f}gyro*0.001",) for a, f in zip(GYRO_AXES, "xyz", strict=True)},
+    "imu1_ms": ("SCALED_IMU.time_boot_ms", "RAW_IMU.time_usec*0.001"),
+    "imu2_ms": ("SCALED_IMU2.time_boot_ms",),
+    "imu3_ms": ("SCALED_IMU3.time_boot_ms",),
+    "att_roll": ("ATTITUDE.roll",),
+    "att_pitch": ("ATTITUDE.pitch",),
+    "att_yaw": ("ATTITUDE.yaw",),
+    "pitot_airspeed": ("VFR_HUD.airspeed",),
+    "pitot_diff_pa": ("SCALED_PRESSURE.press_diff*100",),
+    "baro_pa": ("SCALED_PRESSURE.press_abs*100",),
+    "gps_alt": ("GPS_RAW_INT.alt*0.001",),
+    "gps_vn": ("GLOBAL_POSITION_INT.vx*0.01",),
+    "gps_ve": ("GLOBAL_POSITION_INT.vy*0.01",),
+    "gps_vd": ("GLOBAL_POSITION_INT.vz*0.01",),
+    "wind_dir": ("WIND.direction",),
+    "wind_speed": ("WIND.speed",),
+    "wind_speed_z": ("WIND.speed_z",),
+}  # fmt: skip
+
+
+def imu_signal(unit: str, axis: str) -> str:
+    """The grid signal of one gyro axis of one IMU ("IMU 2", "q" -> "imu2_q")."""
+    return f"imu{unit.split()[-1]}_{axis}"
+
+
+STAMP_TOLERANCE_MS = 5.0  # two IMU samples are of one instant when stamped this close
+
+
+def stamp_signal(name: str) -> str | None:
+    """The autopilot's time stamp (ms) of an IMU signal ("imu2_q" -> "imu2_ms")."""
+    return f"{name[:4]}_ms" if name.startswith("imu") and name[3:4].isdigit() else None
+
+
+# ----------------------------------------------------------------------------- derived values
+def pitot_pressure_airspeed(diff_pa: np.ndarray | float) -> np.ndarray:
+    """Indicated airspeed from the pitot's differential pressure, sqrt(2 dp / rho0)."""
+    dp = np.asarray(diff_pa, dtype=float)
+    return np.sqrt(2.0 * np.clip(dp, 0.0, None) / AIR_DENSITY)
+
+
+def baro_altitude(pressure_pa: np.ndarray | float) -> np.ndarray:
+    """Pressure altitude of the standard atmosphere (m) from the static pressure."""
+    p = np.asarray(pressure_pa, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return 44330.77 * (1.0 - np.power(p / SEA_LEVEL_PA, 0.190263))
+
+
+def triangle_airspeed(s: Mapping[str, np.ndarray | float]) -> np.ndarray:
+    """|v_ground - v_wind|: the GPS velocity (north, east, down) minus the wind the autopilot
+    estimates (WIND.direction is where it blows from, in degrees; speed_z positive up)."""
+    direction = np.radians(np.asarray(s["wind_dir"], dtype=float))
+    speed = np.asarray(s["wind_speed"], dtype=float)
+    north = np.asarray(s["gps_vn"], dtype=float) + speed * np.cos(direction)
+    east = np.asarray(s["gps_ve"], dtype=float) + speed * np.sin(direction)
+    down = np.asarray(s["gps_vd"], dtype=float) + np.asarray(s["wind_speed_z"], dtype=float)
+    return np.sqrt(north**2 + east**2 + down**2)
+
+
+#: Derived measurement -> function of the signals (arrays on the grid or one step's floats).
+DERIVED = {
+    "pitot_pressure_airspeed": lambda s: pitot_pressure_airspeed(s["pitot_diff_pa"]),
+    "triangle_airspeed": triangle_airspeed,
+    "baro_altitude": lambda s: baro_altitude(s["baro_pa"]),
+}
+
+
+def measurement(name: str, signals: Mapping[str, np.ndarray | float]) -> np.ndarray:
+    """A pair member's value: a grid signal by name, or a derived one (:data:`DERIVED`)."""
+    if name in DERIVED:
+        return np.asarray(DERIVED[name](signals), dtype=float)
+    return np.asarray(signals[name], dtype=float)
+
+
+def euler_rates(
+    p: np.ndarray, q: np.ndarray, r: np.ndarray, roll: np.ndarray, pitch: np.ndarray
+) -> np.ndarray:
+    """Euler-angle rates (roll, pitch, yaw) from body rates: the attitude kinematics."""
+    sr, cr = np.sin(roll), np.cos(roll)
+    cp = np.cos(pitch)
+    cp = np.where(np.abs(cp) < 0.1, np.sign(cp) * 0.1 + (cp == 0) * 0.1, cp)
+    tp = np.sin(pitch) / cp
+    return np.stack([p + (q * sr + r * cr) * tp, q * cr - r * sr, (q * sr + r * cr) / cp], -1)
+
+
+# ----------------------------------------------------------------------------- the model
+@dataclass(frozen=True)
+class RedundantPair:
+    """``first ~ scale * second(k - lag) + offset`` for one quantity; the test's figures."""
+
+    quantity: str  # "gyro q", "airspeed", "baro altitude"
+    first: str  # unit label of the tested unit ("IMU 2", "pitot", "baro")
+    second: str  # unit label of the other ("IMU 1", "triangle", "GPS")
+    first_signal: str  # measurement name (a grid signal or a DERIVED one)
+    second_signal: str
+    scale: float
+    offset: float
+    lag: int  # steps the second lags the first by
+    sigma: float  # one step's spread of the difference about its baseline (nominal)
+    windows: tuple[int, ...]  # steps of each window of the step test
+    window_ratio: tuple[float, ...]  # each window mean's spread over the running sigma
+    threshold: float  # on max_k z_k**2
+    start_limit: float  # |baseline - offset| at the start beyond which the pair disagrees
+    frozen_samples: int = 0  # a first unit repeating one value this often is stuck (0: off)
+    single: bool = False  # the first is the only sensor of the pair (pitot, baro)
+    min_second: float = -math.inf  # the pair tests only while the second reads above this
+    sample_on: str = "both"  # which unit's fresh sample makes a sample of the difference
+
+    @property
+    def label(self) -> str:
+        return f"{self.quantity}: {self.first} / {self.second}"
+
+
+@dataclass(frozen=True)
+class RedundancyModel:
+    dt: float
+    pairs: tuple[RedundantPair, ...]
+    rate_per_hour: float = 0.01  # stated false alarms per flight hour of all pairs together
+    baseline_s: float = 30.0  # time constant of each pair's baseline
+    startup_steps: int = 50  # valid steps before a pair's test arms (its first baseline)
+    clear_steps: int = 30  # steps of agreement before a named unit is cleared
+    isolation_steps: int = 15  # steps after the onset over which the gyro unit is named
+    missing: tuple[str, ...] = ()  # redundancies the logs did not hold ("no second IMU")
+    disagreements: tuple[str, ...] = ()  # pairs that disagreed from the start, with size
+    signals: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+
+def threshold_for_rate(rate_per_hour: float, dt: float, tests: int, windows: int) -> float:
+    """Threshold on ``max_k z_k**2`` for a false-alarm rate per flight hour.
+
+    Each step each test compares ``windows`` Gaussian z (two-sided); counting every step as
+    a fresh chance (conservative: overlapping windows are correlated) gives a per-step tail
+    probability ``rate * dt / (3600 * tests * windows)``.
+    """
+    if not (rate_per_hour > 0 and dt > 0 and tests > 0 and windows > 0):
+        raise ValueError(
+            f"threshold_for_rate needs positive rate, dt, tests and windows, got "
+            f"{rate_per_hour!r}, {dt!r}, {tests!r}, {windows!r}"
+        )
+    p = rate_per_hour * dt / (3600.0 * tests * windows)
+    return float(norm.isf(p / 2.0) ** 2)
+
+
+def expected_rate(threshold: float, dt: float, tests: int, windows: int) -> float:
+    """The inverse of :func:`threshold_for_rate`: false alarms per flight hour."""
+    return float(2.0 * norm.sf(math.sqrt(threshold)) * 3600.0 * tests * windows / dt)
+
+
+# ----------------------------------------------------------------------------- the detector
+@dataclass(frozen=True)
+class RedundancyFinding:
+    """A unit named at fault (or cleared): ``name`` is the owner's term ("gyro q, IMU 2")."""
+
+    kind: str  # "detected", "isolated" or "cleared"
+    quantity: str
+    unit: str
+    statistic: float
+    threshold: float
+    test: str  # "step" or "stuck"
+    pair: str
+
+    @property
+    def name(self) -> str:
+        return sensor_name(self.quantity, self.unit)
+
+
+def sensor_name(quantity: str, unit: str) -> str:
+    """The owner's name of a sensor: "gyro q, IMU 2", "airspeed (pitot)", "baro altitude"."""
+    if quantity.startswith("gyro"):
+        return f"{quantity}, {unit}"
+    if quantity == "airspeed":
+        return "airspeed (pitot)"
+    return quantity
+
+
+def _sampled(pair: RedundantPair, fresh: Mapping[str, bool], signals: Mapping[str, float]) -> bool:
+    """Whether this step holds a new sample of the pair's difference: the units' own messages
+    arrived in it, and two IMUs' samples carry the same autopilot time stamp (the grid's step
+    may hold one IMU's sample of one instant and the other's of the next)."""
+    first = _fresh(pair.first_signal, fresh)
+    second = _fresh(pair.second_signal, fresh)
+    sampled = {"both": first and second, "first": first, "second": second}.get(pair.sample_on, True)
+    stamps = stamp_signal(pair.first_signal), stamp_signal(pair.second_signal)
+    if sampled and None not in stamps:
+        a, b = (signals.get(s, math.nan) for s in stamps)
+        sampled = abs(a - b) <= STAMP_TOLERANCE_MS  # False also when a stamp is absent
+    return sampled
+
+
+#: The grid signals a derived measurement's freshness is told by.
+_FRESH_OF = {"pitot_pressure_airspeed": "pitot_diff_pa", "triangle_airspeed": "gps_vn",
+             "baro_altitude": "baro_pa"}  # fmt: skip
+
+
+def _fresh(name: str, fresh: Mapping[str, bool]) -> bool:
+    return bool(fresh.get(_FRESH_OF.get(name, name), False))
+
+
+@dataclass
+class _PairState:
+    baseline: float = math.nan
+    var: float = math.nan  # running variance of the difference about the baseline
+    valid: int = 0
+    history: list[float] = field(default_factory=list)  # recent differences (NaN = absent)
+    peak: float = 0.0  # this step's max z**2
+    alarm: bool = False
+    onset: int = -1  # step the alarm began
+    agree: int = 0  # steps in a row back at the baseline while alarmed
+    repeat: int = 0  # steps the first unit has repeated one fresh value
+    last: float = math.nan
+    off: str = ""  # why the pair does not test (a disagreement at the start)
+    seconds: list[float] = field(default_factory=list)  # the second unit's recent values
+    departures: tuple[float, ...] = ()  # this step's per-window departures (over sigma)
+
+
+@dataclass
+class _Fault:
+    quantity: str
+    unit: str | None  # None while not yet named
+    pair: int
+    onset: int
+    statistic: float
+    threshold: float
+    test: str
+
+
+class RedundancyDetector:
+    """Per step: the pairs' tests, the unit named, and its clearing (pure, no I/O)."""
+
+    def __init__(self, model: RedundancyModel) -> None:
+        self.model = model
+        self._state = [_PairState() for _ in model.pairs]
+        self._history = max((max(p.windows) for p in model.pairs), default=1) + max(
+            (p.lag for p in model.pairs), default=0
+        )
+        self._step = 0
+        self._faults: dict[str, _Fault] = {}  # quantity -> its open fault
+        self._attitude: list[tuple[int, np.ndarray]] = []  # (step, roll pitch yaw) fresh
+        self._rates: dict[str, list[np.ndarray]] = {}  # unit -> euler rates per step
+        self.problems: list[str] = []
+        self._alpha = model.dt / model.baseline_s
+
+    # ------------------------------------------------------------------ public
+    @property
+    def faulty(self) -> dict[str, str]:
+        """Quantity -> unit named at fault and not yet cleared."""
+        return {q: f.unit for q, f in self._faults.items() if f.unit is not None}
+
+    def step(
+        self, signals: Mapping[str, float], fresh: Mapping[str, bool]
+    ) -> list[RedundancyFinding]:
+        """One grid step; returns what changed (a detection, a unit named, a clearing)."""
+        out: list[RedundancyFinding] = []
+        self._kinematics(signals, fresh)
+        for index, pair in enumerate(self.model.pairs):
+            out += self._pair_step(index, pair, signals, fresh)
+        out += self._isolate()
+        self._step += 1
+        return out
+
+    def peak_ratio(self) -> float:
+        """The largest statistic over its threshold this step (1 would be an alarm)."""
+        ratios = [s.peak / p.threshold for s, p in zip(self._state, self.model.pairs, strict=True)]
+        return max(ratios, default=0.0)
+
+    def statistics(self) -> np.ndarray:
+        return np.array([s.peak for s in self._state])
+
+    # ------------------------------------------------------------------ one pair
+    def _pair_step(
+        self,
+        index: int,
+        pair: RedundantPair,
+        signals: Mapping[str, float],
+        fresh: Mapping[str, bool],
+    ) -> list[RedundancyFinding]:
+        state = self._state[index]
+        d = self._difference(pair, signals, state)
+        state.peak = 0.0
+        if not _sampled(pair, fresh, signals):
+            return []  # no new sample of the difference in this step
+        state.departures = ()
+        if state.off or math.isnan(d):
+            return []  # a unit that is absent is a dropout of that unit, not a fault
+        state.history.append(d)
+        if len(state.history) > self._history + 1:
+            state.history.pop(0)
+        state.valid += 1
+        if state.valid <= self.model.startup_steps:
+            self._start(pair, state, d)
+            return []
+        state.departures = self._departures(pair, state)
+        ratios = np.asarray(pair.window_ratio, dtype=float)
+        z2 = float(np.nanmax(np.square(np.asarray(state.departures) / ratios), initial=0.0))
+        state.peak = z2
+        stuck = self._stuck(pair, state, signals, fresh)
+        if not state.alarm:
+            if z2 < 0.25 * pair.threshold:  # the baseline follows only a quiet difference
+                self._follow(pair, state, d)
+            if z2 > pair.threshold or stuck:
+                return self._onset(index, pair, state, z2, "stuck" if stuck else "step")
+            return []
+        return self._maybe_clear(index, pair, state, stuck)
+
+    def _difference(
+        self, pair: RedundantPair, signals: Mapping[str, float], state: _PairState
+    ) -> float:
+        first = float(measurement(pair.first_signal, signals))
+        second = float(measurement(pair.second_signal, signals))
+        state.seconds.append(second)  # the lag: the second's value `lag` steps back
+        if len(state.seconds) > pair.lag + 1:
+            state.seconds.pop(0)
+        second = state.seconds[0] if len(state.seconds) == pair.lag + 1 else math.nan
+        if not second > pair.min_second:
+            return math.nan
+        return first - (pair.scale * second + pair.offset)
+
+    def _start(self, pair: RedundantPair, state: _PairState, d: float) -> None:
+        """The first steps: the baseline is their mean; a baseline already far from the fitted
+        offset is a disagreement from the start (reported, and the pair does not test)."""
+        n = state.valid
+        if n == 1:
+            state.baseline, state.var = d, 0.0
+        else:
+            delta = d - state.baseline
+            state.baseline += delta / n
+            state.var += (delta * (d - state.baseline) - state.var) / n
+        if n == self.model.startup_steps and abs(state.baseline) > pair.start_limit:
+            state.off = (
+                f"{sensor_name(pair.quantity, pair.first)} against {pair.second}: the units "
+                f"disagree from the start by {state.baseline:+.3g} (allowed "
+                f"{pair.start_limit:.3g}); not tested"
+            )
+            self.problems.append(state.off)
+
+    def _follow(self, pair: RedundantPair, state: _PairState, d: float) -> None:
+        """The baseline and the spread follow a quiet difference slowly (time constant
+        ``baseline_s``); the spread never falls under a quarter of the nominal sigma."""
+        delta = d - state.baseline
+        state.baseline += self._alpha * delta
+        state.var += self._alpha * (delta * delta - state.var)
+        state.var = max(state.var, (0.25 * pair.sigma) ** 2)
+
+    def _departures(self, pair: RedundantPair, state: _PairState) -> tuple[float, ...]:
+        """Each window's mean departure from the baseline over the running sigma (NaN where
+        the window is not complete)."""
+        recent = np.asarray(state.history[-max(pair.windows) :], dtype=float)
+        sigma = math.sqrt(max(state.var, (0.25 * pair.sigma) ** 2))
+        out = []
+        for k in pair.windows:
+            window = recent[-k:]
+            complete = len(window) == k and not np.isnan(window).any()
+            out.append((float(window.mean()) - state.baseline) / sigma if complete else math.nan)
+        return tuple(out)
+
+    def _stuck(
+        self,
+        pair: RedundantPair,
+        state: _PairState,
+        signals: Mapping[str, float],
+        fresh: Mapping[str, bool],
+    ) -> bool:
+        if pair.frozen_samples <= 0 or not fresh.get(pair.first_signal, False):
+            return False
+        value = signals.get(pair.first_signal, math.nan)
+        state.repeat = state.repeat + 1 if value == state.last else 0
+        state.last = value
+        return state.repeat >= pair.frozen_samples
+
+    def _onset(
+        self, index: int, pair: RedundantPair, state: _PairState, z2: float, test: str
+    ) -> list[RedundancyFinding]:
+        state.alarm, state.onset, state.agree = True, self._step, 0
+        if pair.quantity in self._faults:
+            return []  # the quantity's fault is already open (another pair saw it first)
+        unit = pair.first if pair.single else None
+        self._faults[pair.quantity] = _Fault(
+            pair.quantity, unit, index, self._step, z2, pair.threshold, test
+        )
+        found = [
+            RedundancyFinding(
+                "detected", pair.quantity, unit or "", z2, pair.threshold, test, pair.label
+            )
+        ]
+        if unit is not None:
+            found.append(
+                RedundancyFinding(
+                    "isolated", pair.quantity, unit, z2, pair.threshold, test, pair.label
+                )
+            )
+        return found
+
+    def _maybe_clear(
+        self, index: int, pair: RedundantPair, state: _PairState, stuck: bool
+    ) -> list[RedundancyFinding]:
+        """Back within three spreads of the pre-fault baseline in the clearing window (the
+        first of at least ``CLEAR_WINDOW`` steps), for ``clear_steps`` in a row."""
+        j = next((i for i, k in enumerate(pair.windows) if k >= CLEAR_WINDOW), -1)
+        z = state.departures[j] if state.departures else math.nan
+        quiet = abs(z) < 3.0 * pair.window_ratio[j]
+        state.agree = state.agree + 1 if quiet and not stuck else 0
+        if state.agree < self.model.clear_steps:
+            return []
+        state.alarm = False
+        fault = self._faults.get(pair.quantity)
+        if fault is None or fault.pair != index:
+            return []
+        others = [
+            s
+            for j, (s, p) in enumerate(zip(self._state, self.model.pairs, strict=True))
+            if j != index and p.quantity == pair.quantity and s.alarm
+        ]
+        if others:
+            return []
+        del self._faults[pair.quantity]
+        if fault.unit is None:
+            return []
+        return [
+            RedundancyFinding(
+                "cleared",
+                pair.quantity,
+                fault.unit,
+                state.peak,
+                pair.threshold,
+                fault.test,
+                pair.label,
+            )
+        ]
+
+    # ------------------------------------------------------------------ naming a gyro unit
+    def _kinematics(self, signals: Mapping[str, float], fresh: Mapping[str, bool]) -> None:
+        """Keep each IMU's Euler rates per step and the fresh attitude samples."""
+        roll = signals.get("att_roll", math.nan)
+        pitch = signals.get("att_pitch", math.nan)
+        for unit in IMU_UNITS:
+            rates = [signals.get(imu_signal(unit, a), math.nan) for a in GYRO_AXES]
+            row = euler_rates(*np.asarray(rates), np.asarray(roll), np.asarray(pitch))
+            series = self._rates.setdefault(unit, [])
+            series.append(np.asarray(row, dtype=float))
+            if len(series) > 4 * self.model.isolation_steps + self._history:
+                series.pop(0)
+        if fresh.get("att_roll", False) and math.isfinite(roll):
+            angles = np.array([roll, pitch, signals.get("att_yaw", math.nan)], dtype=float)
+            self._attitude.append((self._step, angles))
+            keep = 4 * self.model.isolation_steps + self._history
+            self._attitude = [(k, a) for k, a in self._attitude if k > self._step - keep]
+
+    def _isolate(self) -> list[RedundancyFinding]:
+        out = []
+        for fault in self._faults.values():
+            if fault.unit is not None or self._step - fault.onset < self.model.isolation_steps:
+                continue
+            pair = self.model.pairs[fault.pair]
+            fault.unit = self._kinematic_choice(pair, fault.onset)
+            out.append(
+                RedundancyFinding(
+                    "isolated",
+                    pair.quantity,
+                    fault.unit,
+                    fault.statistic,
+                    fault.threshold,
+                    fault.test,
+                    pair.label,
+                )
+            )
+        return out
+
+    def _kinematic_choice(self, pair: RedundantPair, onset: int) -> str:
+        """The unit whose integrated Euler rates departed more from the attitude's change
+        since the onset (less the rate of departure it had before it)."""
+        scores = {u: self._kinematic_departure(u, onset) for u in (pair.first, pair.second)}
+        finite = {u: s for u, s in scores.items() if math.isfinite(s)}
+        if not finite:
+            return pair.first  # no attitude: the tested unit (a guess, said in the detail)
+        return max(finite, key=finite.get)
+
+    def _kinematic_departure(self, unit: str, onset: int) -> float:
+        series = self._rates.get(unit, [])
+        if not series or len(self._attitude) < 2:
+            return math.nan
+        first_step = self._step - len(series) + 1
+        rates = np.vstack(series)
+
+        def residual(a: int, b: int) -> np.ndarray:
+            (ka, angles_a), (kb, angles_b) = self._attitude[a], self._attitude[b]
+            seen = angles_b - angles_a
+            seen[2] = (seen[2] + math.pi) % (2 * math.pi) - math.pi
+            lo, hi = ka - first_step + 1, kb - first_step + 1
+            if lo < 0:
+                return np.full(3, math.nan)
+            return np.nansum(rates[lo:hi], axis=0) * self.model.dt - seen
+
+        times = [k for k, _ in self._attitude]
+        after = [i for i, k in enumerate(times) if k >= onset]
+        before = [i for i, k in enumerate(times) if k < onset]
+        if not after or not before:
+            return math.nan
+        a, b = before[-1], len(times) - 1
+        moved = residual(a, b)
+        span = times[b] - times[a]
+        if len(before) >= 2:  # its own rate of departure before the onset
+            pre = residual(before[0], a)
+            pre_span = times[a] - times[before[0]]
+            if pre_span > 0 and np.all(np.isfinite(pre)):
+                moved = moved - pre * span / pre_span
+        return float(np.sqrt(np.nansum(moved**2))) if np.isfinite(moved).any() else math.nan
+
+
+def units_for(quantity: str, faulty: Mapping[str, str], units: Sequence[str]) -> list[str]:
+    """The healthy units of a quantity, in the order given."""
+    bad = faulty.get(quantity)
+    return [u for u in units if u != bad]

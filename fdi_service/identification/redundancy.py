@@ -1,0 +1,409 @@
+"""Find the redundant measurements a log holds and fit what each pair needs (scale, offset, lag).
+
+The candidates are every pair of units of one quantity the autopilot may stream (the IMUs'
+gyros axis by axis; the pitot's airspeed, its pressure and the airspeed triangle; the baro and
+GPS altitudes, see :data:`fdi_service.estimation.redundancy.UNIT_SIGNALS`). A pair is fitted
+where both units are present and moving in flight. A unit that does not move while its partner
+does (a pitot reading 0 while the triangle says 18 m/s), or whose scale is far from its
+partner's on one flight (a miscalibrated IMU), is reported with its size and left out of the
+fit; a unit that no log holds is reported by name ("no IMU 3").
+
+The test's spreads are measured by running the online detector itself over the nominal data
+(its running baseline and sigma included), so what is fitted is what flies.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from scipy.stats import norm
+
+from fdi_service.estimation.redundancy import (
+    GYRO_AXES,
+    IMU_UNITS,
+    UNIT_SIGNALS,
+    RedundancyDetector,
+    RedundancyModel,
+    RedundantPair,
+    _sampled,
+    expected_rate,
+    imu_signal,
+    measurement,
+    sensor_name,
+    threshold_for_rate,
+)
+from fdi_service.identification.command_path import FlightArrays
+
+WINDOWS = (1, 3, 10, 30)  # steps of the step test's windows
+MAX_LAG = 3  # steps of lag tried between two units
+RATE_PER_HOUR = 0.01  # stated false alarms per flight hour, all redundancy tests together
+TAIL_QUANTILE = 0.999  # the spreads are set so that this quantile of |z| is Gaussian's
+MIN_PRESENT = 0.5  # a unit is present in a flight when finite in this fraction of it
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A pair that may be in a log: how to tell it moves, how far its scale may stray."""
+
+    quantity: str
+    first: str
+    second: str
+    first_signal: str
+    second_signal: str
+    moving: float  # a unit whose spread in flight is under this is not moving
+    scale_tolerance: float  # a flight's scale further than this from the pooled one disagrees
+    start_floor: float  # the least start limit (units of the quantity)
+    single: bool = False
+    frozen_samples: int = 0
+    min_second: float = -math.inf
+    unit_of: str = ""
+    scale_fit: str = "ls"  # "ls": least squares (per-flight offsets); "ratio": of the medians
+    sample_on: str = "both"
+
+
+def candidates() -> list[Candidate]:
+    """Every pair the monitor knows how to test, in the order they are reported."""
+    out = []
+    for axis in GYRO_AXES:
+        for i, a in enumerate(IMU_UNITS):
+            for b in IMU_UNITS[i + 1 :]:
+                out.append(
+                    Candidate(f"gyro {axis}", b, a, imu_signal(b, axis), imu_signal(a, axis),
+                              moving=0.01, scale_tolerance=0.1, start_floor=0.05,
+                              frozen_samples=8, unit_of="rad/s", sample_on="both")
+                )  # fmt: skip
+    speed = {"moving": 1.0, "scale_tolerance": 0.25, "start_floor": 4.0, "single": True,
+             "min_second": 8.0, "unit_of": "m/s", "scale_fit": "ratio",
+             "sample_on": "first"}  # fmt: skip
+    out += [
+        Candidate("airspeed", "pitot", "triangle", "pitot_airspeed", "triangle_airspeed",
+                  frozen_samples=4, **speed),
+        Candidate("airspeed", "pitot", "pitot pressure", "pitot_airspeed",
+                  "pitot_pressure_airspeed", frozen_samples=4, **speed),
+        Candidate("airspeed", "pitot pressure", "triangle", "pitot_pressure_airspeed",
+                  "triangle_airspeed", frozen_samples=12, **speed),
+        Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", moving=0.5,
+                  scale_tolerance=0.25, start_floor=30.0, single=True, unit_of="m",
+                  sample_on="second"),
+    ]  # fmt: skip
+    return out
+
+
+def _series(flight: FlightArrays, name: str) -> np.ndarray:
+    values = measurement(name, flight.signals)
+    return np.where(flight.use, values, math.nan)
+
+
+def _sampled_steps(c: Candidate, flight: FlightArrays) -> np.ndarray:
+    """The steps holding a new sample of the difference, as the detector takes them."""
+    probe = RedundantPair(c.quantity, c.first, c.second, c.first_signal, c.second_signal, 1.0,
+                          0.0, 0, 1.0, WINDOWS, (1.0,) * len(WINDOWS), 1.0, 1.0,
+                          sample_on=c.sample_on)  # fmt: skip
+    steps = len(flight.time_s)
+    out = np.zeros(steps, dtype=bool)
+    fresh = {n: v for n, v in flight.fresh.items() if n in UNIT_SIGNALS}
+    stamps = {n: v for n, v in flight.signals.items() if n.endswith("_ms")}
+    for k in range(steps):
+        signals = {n: float(v[k]) for n, v in stamps.items()}
+        out[k] = _sampled(probe, {n: bool(v[k]) for n, v in fresh.items()}, signals)
+    return out
+
+
+def _present(values: np.ndarray, use: np.ndarray) -> bool:
+    return bool(use.any()) and np.isfinite(values[use]).mean() >= MIN_PRESENT
+
+
+def _lagged(values: np.ndarray, lag: int) -> np.ndarray:
+    if lag == 0:
+        return values
+    out = np.full_like(values, math.nan)
+    out[lag:] = values[:-lag]
+    return out
+
+
+def _scale(pairs: Sequence[tuple[np.ndarray, np.ndarray]], how: str) -> tuple[float, float]:
+    """(scale, residual variance) by least squares with one offset per flight, or for a
+    speed (whose own range is small beside its noise, so least squares would shrink the
+    scale) as the ratio of the medians."""
+    if how == "ls":
+        return _pooled_scale(pairs)
+    a = np.concatenate([a for a, _ in pairs]) if pairs else np.zeros(0)
+    b = np.concatenate([b for _, b in pairs]) if pairs else np.zeros(0)
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 10 or np.median(b[ok]) == 0:
+        return 1.0, math.inf
+    scale = float(np.median(a[ok]) / np.median(b[ok]))
+    return scale, float(np.var(a[ok] - scale * b[ok]))
+
+
+def _pooled_scale(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float]:
+    """first ~ scale * second + offset_f with one offset per flight: (scale, residual var)."""
+    sxy = sxx = n = 0.0
+    for a, b in pairs:
+        ok = np.isfinite(a) & np.isfinite(b)
+        if ok.sum() < 10:
+            continue
+        x, y = b[ok] - b[ok].mean(), a[ok] - a[ok].mean()
+        sxy, sxx, n = sxy + float(x @ y), sxx + float(x @ x), n + ok.sum()
+    if sxx <= 0 or n == 0:
+        return 1.0, math.inf
+    scale = sxy / sxx
+    rss = 0.0
+    for a, b in pairs:
+        ok = np.isfinite(a) & np.isfinite(b)
+        if ok.sum() >= 10:
+            e = a[ok] - scale * b[ok]
+            rss += float(np.sum((e - e.mean()) ** 2))
+    return scale, rss / n
+
+
+@dataclass
+class _Usable:
+    flights: list[int]
+    disagree: list[str]
+
+
+def _usable(c: Candidate, flights: Sequence[FlightArrays]) -> _Usable | None:
+    """The flights where both units are present and moving; None when none holds both."""
+    usable, disagree, held = [], [], False
+    for i, f in enumerate(flights):
+        a, b = _series(f, c.first_signal), _series(f, c.second_signal)
+        in_range = f.use & (np.nan_to_num(b, nan=-math.inf) > c.min_second)
+        if not (_present(a, f.use) and _present(b, f.use)) or not in_range.any():
+            continue
+        held = True
+        spread_a, spread_b = np.nanstd(a[in_range]), np.nanstd(b[in_range])
+        if spread_b >= c.moving > spread_a:
+            disagree.append(
+                f"{f.name}: {sensor_name(c.quantity, c.first)} does not move (reads "
+                f"{np.nanmedian(a[in_range]):.3g} {c.unit_of}, spread {spread_a:.2g}) while "
+                f"{c.second} reads {np.nanmedian(b[in_range]):.3g} {c.unit_of}"
+            )
+            continue
+        usable.append(i)
+    return _Usable(usable, disagree) if held else None
+
+
+def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[dict, list[str]]:
+    """Lag, scale and offsets of one pair on its usable flights; the disagreements found."""
+    found = _usable(c, flights)
+    if found is None:
+        return {"flights": []}, []
+    disagree = list(found.disagree)
+    data = []
+    for i in found.flights:
+        f = flights[i]
+        sampled = _sampled_steps(c, f)
+        a = np.where(sampled, _series(f, c.first_signal), math.nan)
+        data.append((f, a, _series(f, c.second_signal)))
+    data = [(f, a, np.where(b > c.min_second, b, math.nan)) for f, a, b in data]
+    best = None
+    for lag in range(MAX_LAG + 1):
+        scale, var = _scale([(a, _lagged(b, lag)) for _, a, b in data], c.scale_fit)
+        if best is None or var < best[2]:
+            best = (lag, scale, var)
+    lag, scale, _ = best
+    kept, offsets = [], []
+    for f, a, b in data:
+        b = _lagged(b, lag)
+        one, _ = _scale([(a, b)], c.scale_fit)
+        if abs(one / scale - 1.0) > c.scale_tolerance:
+            disagree.append(
+                f"{f.name}: {sensor_name(c.quantity, c.first)} reads {one / scale:.3g} x "
+                f"{c.second} (the other flights' scale {scale:.3g}): a unit miscalibrated"
+            )
+            continue
+        kept.append((f, a, b))
+        offsets.append(float(np.nanmean(a - scale * b)))
+    if kept and len(kept) < len(data):
+        scale, _ = _scale([(a, b) for _, a, b in kept], c.scale_fit)
+        offsets = [float(np.nanmean(a - scale * b)) for _, a, b in kept]
+    spread = float(np.std(offsets)) if len(offsets) > 1 else 0.0
+    residual = np.concatenate(
+        [a - scale * b - o for (_, a, b), o in zip(kept, offsets, strict=True)]
+    )
+    sigma = float(np.sqrt(np.nanmean(residual**2))) if kept else math.nan
+    fitted = {
+        "lag": lag,
+        "scale": float(scale),
+        "offset": float(np.median(offsets)) if offsets else 0.0,
+        "sigma": sigma,
+        "start_limit": max(c.start_floor, 4.0 * spread, 6.0 * sigma),
+        "flights": [f.name for f, _, _ in kept],
+    }
+    return fitted, disagree
+
+
+def _pair_of(
+    c: Candidate, fitted: dict, ratios: Sequence[float], threshold: float
+) -> RedundantPair:
+    return RedundantPair(
+        quantity=c.quantity,
+        first=c.first,
+        second=c.second,
+        first_signal=c.first_signal,
+        second_signal=c.second_signal,
+        scale=fitted["scale"],
+        offset=fitted["offset"],
+        lag=int(fitted["lag"]),
+        sigma=fitted["sigma"],
+        windows=WINDOWS,
+        window_ratio=tuple(float(r) for r in ratios),
+        threshold=threshold,
+        start_limit=fitted["start_limit"],
+        frozen_samples=c.frozen_samples,
+        single=c.single,
+        min_second=c.min_second,
+        sample_on=c.sample_on,
+    )
+
+
+def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any]:
+    """The online detector over one flight's arrays (its ``use`` steps): per step, each pair's
+    statistic and departures, and the findings."""
+    detector = RedundancyDetector(model)
+    names = [n for n in flight.signals if n in UNIT_SIGNALS or n == "airspeed"]
+    idx = np.flatnonzero(flight.use)
+    stats = np.zeros((len(idx), len(model.pairs)))
+    departures = np.full((len(idx), len(model.pairs), len(WINDOWS)), math.nan)
+    findings = []
+    columns = {n: flight.signals[n] for n in names}
+    fresh = {n: flight.fresh.get(n) for n in names}
+    for row, k in enumerate(idx):
+        signals = {n: float(v[k]) for n, v in columns.items()}
+        is_fresh = {n: bool(v[k]) if v is not None else True for n, v in fresh.items()}
+        for finding in detector.step(signals, is_fresh):
+            findings.append((float(flight.time_s[k]), finding))
+        stats[row] = detector.statistics()
+        for j, state in enumerate(detector._state):
+            if state.departures:
+                departures[row, j] = state.departures
+    return {"time_s": flight.time_s[idx], "statistics": stats, "departures": departures,
+            "findings": findings, "problems": list(detector.problems)}  # fmt: skip
+
+
+def fit_redundancy(
+    flights: Sequence[FlightArrays], dt: float, rate_per_hour: float = RATE_PER_HOUR
+) -> tuple[RedundancyModel, dict[str, Any]]:
+    """The redundancy model of nominal flights and its report (pairs, missing, disagreements)."""
+    chosen, missing, disagreements = [], [], []
+    for c in candidates():
+        if _usable(c, flights) is None:
+            continue
+        fitted, disagree = fit_pair(c, flights, dt)
+        disagreements += disagree
+        if fitted["flights"]:
+            chosen.append((c, fitted))
+        else:
+            disagreements.append(f"{c.quantity}: {c.first} / {c.second}: no flight agrees; "
+                                 "not tested")  # fmt: skip
+    missing = _missing(flights)
+    disagreements = list(dict.fromkeys(disagreements))
+    pairs = [_pair_of(c, f, [1.0] * len(WINDOWS), math.inf) for c, f in chosen]
+    model = RedundancyModel(dt=dt, pairs=tuple(pairs), rate_per_hour=rate_per_hour,
+                            missing=tuple(missing), disagreements=tuple(disagreements),
+                            signals=dict(UNIT_SIGNALS))  # fmt: skip
+    ratios = _window_ratios(model, flights)
+    threshold = threshold_for_rate(rate_per_hour, dt, max(1, len(pairs)), len(WINDOWS))
+    pairs = [_pair_of(c, f, r, threshold) for (c, f), r in zip(chosen, ratios, strict=True)]
+    model = replace(model, pairs=tuple(pairs))
+    report = redundancy_report(model, chosen)
+    return model, report
+
+
+def _window_ratios(model: RedundancyModel, flights: Sequence[FlightArrays]) -> list[list[float]]:
+    """Per pair and window: the spread of the departure, from the detector run on the data, set
+    so that the TAIL_QUANTILE of |z| is the Gaussian one (a heavier tail widens it)."""
+    pooled = [[] for _ in model.pairs]
+    for flight in flights:
+        run = run_on_flight(model, flight)
+        for j in range(len(model.pairs)):
+            pooled[j].append(run["departures"][:, j, :])
+    gaussian = float(norm.isf((1.0 - TAIL_QUANTILE) / 2.0))
+    ratios = []
+    for chunks in pooled:
+        values = np.concatenate(chunks) if chunks else np.full((0, len(WINDOWS)), math.nan)
+        row = []
+        for w in range(len(WINDOWS)):
+            v = values[:, w]
+            v = np.abs(v[np.isfinite(v)])
+            if len(v) < 100:
+                row.append(1.0)
+                continue
+            rms = float(np.sqrt(np.mean(v**2)))
+            row.append(max(rms, float(np.quantile(v, TAIL_QUANTILE)) / gaussian, 1e-3))
+        ratios.append(row)
+    return ratios
+
+
+def _missing(flights: Sequence[FlightArrays]) -> list[str]:
+    """Redundancies no flight holds, named for the owner."""
+
+    def held(name: str) -> bool:
+        return any(_present(_series(f, name), f.use) for f in flights)
+
+    imus = [u for u in IMU_UNITS if held(imu_signal(u, "q"))]
+    out = []
+    if len(imus) < 2:
+        out.append("no second IMU: the gyros are not tested against each other")
+    elif len(imus) == 2:
+        out.append("no third IMU: a gyro disagreement is named by the attitude kinematics")
+    if not held("pitot_airspeed") and not held("pitot_pressure_airspeed"):
+        out.append("no pitot airspeed: no airspeed test")
+    if not held("triangle_airspeed"):
+        out.append("no airspeed triangle (GPS velocity and WIND): the pitot is tested only "
+                   "against its own pressure")  # fmt: skip
+    if not held("baro_altitude") or not held("gps_alt"):
+        out.append("no baro or no GPS altitude: no altitude test")
+    if not held("att_roll"):
+        out.append("no attitude (ATTITUDE): a gyro disagreement cannot name its IMU")
+    return out
+
+
+def redundancy_report(model: RedundancyModel, chosen: Sequence[tuple[Candidate, dict]]) -> dict:
+    tests = max(1, len(model.pairs))
+    return {
+        "pairs": [
+            {
+                "quantity": p.quantity,
+                "first": p.first,
+                "second": p.second,
+                "scale": round(p.scale, 4),
+                "offset": round(p.offset, 4),
+                "lag_steps": p.lag,
+                "sigma": round(p.sigma, 4),
+                "threshold": round(p.threshold, 2),
+                "flights": len(fitted["flights"]),
+            }
+            for p, (_, fitted) in zip(model.pairs, chosen, strict=True)
+        ],
+        "expected_false_alarms_per_hour": round(
+            expected_rate(model.pairs[0].threshold, model.dt, tests, len(WINDOWS)), 4
+        )
+        if model.pairs
+        else 0.0,
+        "missing": list(model.missing),
+        "disagreements": list(model.disagreements),
+    }
+
+
+def closest_approach(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any] | None:
+    """The largest statistic over its threshold on a nominal flight (1.0: a false alarm)."""
+    if not model.pairs:
+        return None
+    run = run_on_flight(model, flight)
+    thresholds = np.array([p.threshold for p in model.pairs])
+    ratio = run["statistics"] / thresholds
+    if not ratio.size:
+        return None
+    step, column = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+    return {
+        "ratio": round(float(ratio[step, column]), 3),
+        "pair": model.pairs[column].label,
+        "time_s": round(float(run["time_s"][step]), 1),
+        "findings": [f"{t:.1f} s {f.kind} {f.name} ({f.test})" for t, f in run["findings"]],
+    }
