@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -25,6 +25,10 @@ from fdi_service.estimation.command_path import (
     CommandPathDetector,
     CommandStep,
     Finding,
+)
+from fdi_service.estimation.redundancy import (
+    RedundancyDetector,
+    RedundancyFinding,
 )
 from fdi_service.estimation.transitions import Filter
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
@@ -114,8 +118,10 @@ class CommandMonitor:
         ingest = ingest or {}
         self.airframe = airframe
         model = airframe.command_path
+        redundancy = airframe.redundancy
+        extra = {} if redundancy is None else redundancy.signals
         self.grid = SignalGrid(
-            airframe.signals,
+            {**airframe.signals, **{k: v for k, v in extra.items() if k not in airframe.signals}},
             airframe.servo_map.servos,
             model.dt,
             stale_s=float(ingest.get("stale_timeout_s", 1.0)),
@@ -132,6 +138,9 @@ class CommandMonitor:
         self.problems: set[str] = set()
         self._servo_seen: Counter[int] = Counter()
         self.model = model
+        self.redundancy = None if redundancy is None else RedundancyDetector(redundancy)
+        self._redundant_names = tuple(extra)
+        self._read_units = _units_read(airframe.signals)
 
     @property
     def wanted_messages(self) -> frozenset[str]:
@@ -175,6 +184,7 @@ class CommandMonitor:
             "events": dict(self.events),
             "airframe": self.airframe.name,
             "airframe_problems": self.finish_problems(),
+            "redundancy_problems": list(self.redundancy.problems) if self.redundancy else [],
             **{k: v for k, v in self.grid.counts.items() if k != "steps"},
         }
 
@@ -193,12 +203,14 @@ class CommandMonitor:
         outputs = self.airframe.servo_map.channel_values(pwm)
         channel_fresh = self._channel_fresh(fresh)
         channel_fresh.update({n: bool(fresh[n]) for n in self._signal_names})
-        command = self.detector.step(signals, outputs, channel_fresh)
+        found = self._redundancy_step(values, fresh)
+        signals, channel_fresh = self._healthy_units(signals, channel_fresh, values, fresh)
+        command = self._defer_sensor_findings(self.detector.step(signals, outputs, channel_fresh))
         missing = tuple(n for n in self._signal_names if math.isnan(signals[n]))
         for name in missing:
             self.counts[f"missing:{name}"] += 1
         self.counts["observable"] += command.observable
-        events = self._decide(command)
+        events = self._decide(command) + self._redundancy_events(found)
         index = self._steps
         self._steps += 1
         result = CommandResult(
@@ -305,6 +317,125 @@ class CommandMonitor:
             mode=mode,
             source="command_path",
         )
+
+    # ------------------------------------------------------------------ redundant units
+    def _redundancy_step(
+        self, values: Mapping[str, float], fresh: Mapping[str, bool]
+    ) -> list[RedundancyFinding]:
+        """The redundant pairs' tests on this step's units (fdi_service.estimation.redundancy)."""
+        if self.redundancy is None:
+            return []
+        names = self._redundant_names
+        signals = {n: float(values[n]) for n in names}
+        return self.redundancy.step(signals, {n: bool(fresh[n]) for n in names})
+
+    def _healthy_units(
+        self,
+        signals: dict[str, float],
+        channel_fresh: dict[str, bool],
+        values: Mapping[str, float],
+        fresh: Mapping[str, bool],
+    ) -> tuple[dict[str, float], dict[str, bool]]:
+        """After a unit is named, the command path reads the healthy unit of that quantity
+        instead (carried into the named unit's frame by the pair's fitted scale and offset and
+        the flight's baseline), so the response test goes on; a quantity without a healthy
+        unit is left out (NaN) rather than read from the faulty one."""
+        if self.redundancy is None or not self.redundancy.faulty:
+            return signals, channel_fresh
+        signals, channel_fresh = dict(signals), dict(channel_fresh)
+        for quantity, unit in self.redundancy.faulty.items():
+            signal = _COMMAND_SIGNAL.get(quantity.split()[-1] if "gyro" in quantity else quantity)
+            if signal is None or signal not in signals:
+                continue
+            if quantity.startswith("gyro") and self._read_units.get(signal) not in (None, unit):
+                continue  # the command path does not read the faulty unit
+            value, is_fresh = self.redundancy.substitute(quantity, unit, values, fresh)
+            signals[signal] = value
+            channel_fresh[signal] = is_fresh
+        return signals, channel_fresh
+
+    def _defer_sensor_findings(self, command: CommandStep) -> CommandStep:
+        """A response-test sensor finding on a quantity that redundant units measure is left to
+        the redundancy tests: two agreeing units are not a sensor fault, and the redundancy
+        names the unit."""
+        if self.redundancy is None or not command.findings:
+            return command
+        covered = self.redundancy.covered()
+        kept = tuple(
+            f for f in command.findings
+            if not (f.fault_class == "sensor" and _quantity_of(f.channel) in covered)
+        )  # fmt: skip
+        if len(kept) == len(command.findings):
+            return command
+        return replace(command, findings=kept)
+
+    def _redundancy_events(self, found: list[RedundancyFinding]) -> tuple[FaultEvent, ...]:
+        """A unit named by the redundancy tests is a sensor fault in the owner's terms ("gyro
+        q, IMU 2"); it clears when the unit agrees again (unlike the command path's latch)."""
+        events = []
+        for finding in found:
+            name = finding.name
+            if finding.kind == "isolated" and name not in self._latch.parts:
+                self._latch.parts.append(name)
+                self._latch.classes.append(FaultClass.SENSOR)
+                events.append(self._sensor_event("isolated", finding, FaultClass.SENSOR))
+            elif finding.kind == "detected" and not self._latch.parts:
+                events.append(self._sensor_event("detected", finding, None))
+            elif finding.kind == "cleared" and name in self._latch.parts:
+                i = self._latch.parts.index(name)
+                del self._latch.parts[i], self._latch.classes[i]
+                events.append(self._sensor_event("cleared", finding, FaultClass.SENSOR))
+        return tuple(events)
+
+    def _sensor_event(
+        self, kind: str, finding: RedundancyFinding, fault_class: FaultClass | None
+    ) -> FaultEvent:
+        self.events[kind] += 1
+        what = (
+            finding.name
+            if finding.unit or not finding.quantity.startswith("gyro")
+            else (f"{finding.quantity} (units disagree)")
+        )
+        detail = f"{what}: {finding.test} test on {finding.pair} "
+        detail += f"{finding.statistic:.1f} > {finding.threshold:.1f}"
+        if kind == "cleared":
+            detail = f"{what}: back in agreement on {finding.pair}"
+        return FaultEvent(
+            type=kind,
+            step=self._steps,
+            fault_class=fault_class,
+            channel=finding.name if kind != "detected" else None,
+            nqi=float(finding.statistic),
+            eps_rkf=None,
+            eps_akf=None,
+            confidence=None,
+            detail=detail,
+            mode=self._latch.mode,
+            source="command_path",
+        )
+
+
+#: The command path's signal of each redundant quantity (the gyro axes, the airspeed).
+_COMMAND_SIGNAL = {"p": "p", "q": "q", "r": "r", "airspeed": "airspeed"}
+_SOURCE_UNIT = {"SCALED_IMU2": "IMU 2", "SCALED_IMU3": "IMU 3", "SCALED_IMU": "IMU 1",
+                "RAW_IMU": "IMU 1"}  # fmt: skip
+
+
+def _units_read(signals: Mapping[str, tuple[str, ...]]) -> dict[str, str]:
+    """Which IMU the command path's p, q, r read: the first IMU message among its sources."""
+    out = {}
+    for axis in ("p", "q", "r"):
+        for source in signals.get(axis, ()):
+            unit = _SOURCE_UNIT.get(source.split(".")[0])
+            if unit is not None:
+                out[axis] = unit
+                break
+    return out
+
+
+def _quantity_of(state: str) -> str:
+    """The redundancy's quantity of a response-model state ("q" -> "gyro q")."""
+    return f"gyro {state}" if state in ("p", "q", "r") else state
 
 
 def _confidence(finding: Finding) -> float:

@@ -38,8 +38,11 @@ from scipy.stats import norm
 AIR_DENSITY = 1.225  # kg/m^3, sea level: the pitot's indicated airspeed
 SEA_LEVEL_PA = 101325.0
 GYRO_AXES = ("p", "q", "r")
+SIGMA_FLOOR = 1.0  # the running sigma of a pair never falls under this part of the nominal
+KINEMATIC_PRE_STEPS = 40  # steps of attitude before the onset the kinematic drift is fitted on
 CLEAR_WINDOW = 10  # steps: the window whose mean must be back at the baseline to clear
 IMU_UNITS = ("IMU 1", "IMU 2", "IMU 3")
+PITOT_PRESSURE = "pitot pressure"  # the pitot's own pressure: the same sensor as its airspeed
 
 #: Signal name -> sources (as in fdi_service.identification.signals), one unit per signal, so
 #: that the grid keeps every unit apart. IMU 1 is SCALED_IMU where sent, else RAW_IMU (the
@@ -166,7 +169,8 @@ class RedundancyModel:
     pairs: tuple[RedundantPair, ...]
     rate_per_hour: float = 0.01  # stated false alarms per flight hour of all pairs together
     baseline_s: float = 30.0  # time constant of each pair's baseline
-    startup_steps: int = 50  # valid steps before a pair's test arms (its first baseline)
+    startup_steps: int = 100  # steps from a pair's first sample to its test's arming
+    min_startup_samples: int = 10  # and at least this many samples of it by then
     clear_steps: int = 30  # steps of agreement before a named unit is cleared
     isolation_steps: int = 15  # steps after the onset over which the gyro unit is named
     missing: tuple[str, ...] = ()  # redundancies the logs did not hold ("no second IMU")
@@ -250,6 +254,8 @@ class _PairState:
     baseline: float = math.nan
     var: float = math.nan  # running variance of the difference about the baseline
     valid: int = 0
+    first_step: int = -1  # step of the pair's first sample
+    armed: bool = False
     history: list[float] = field(default_factory=list)  # recent differences (NaN = absent)
     peak: float = 0.0  # this step's max z**2
     alarm: bool = False
@@ -315,6 +321,36 @@ class RedundancyDetector:
     def statistics(self) -> np.ndarray:
         return np.array([s.peak for s in self._state])
 
+    def covered(self) -> set[str]:
+        """Quantities with a pair that tests (armed, and not off since the start)."""
+        return {
+            p.quantity for s, p in zip(self._state, self.model.pairs, strict=True)
+            if s.armed and not s.off
+        }  # fmt: skip
+
+    def substitute(
+        self, quantity: str, unit: str, signals: Mapping[str, float], fresh: Mapping[str, bool]
+    ) -> tuple[float, bool]:
+        """The named unit's value as a healthy partner tells it: the partner carried through
+        the pair's scale, offset and this flight's baseline. (NaN, False) without a partner
+        (the pitot's own pressure is not one: it is the same pitot)."""
+        for pair, state in zip(self.model.pairs, self._state, strict=True):
+            if pair.quantity != quantity or not state.armed or state.off:
+                continue
+            if unit not in (pair.first, pair.second) or PITOT_PRESSURE in (pair.first, pair.second):
+                continue
+            partner = pair.second if unit == pair.first else pair.first
+            partner_signal = pair.second_signal if unit == pair.first else pair.first_signal
+            value = float(measurement(partner_signal, signals))
+            shift = pair.offset + state.baseline
+            if unit == pair.first:
+                value = pair.scale * value + shift
+            else:
+                value = (value - shift) / pair.scale
+            if partner != self.faulty.get(quantity) and math.isfinite(value):
+                return value, _fresh(partner_signal, fresh)
+        return math.nan, False
+
     # ------------------------------------------------------------------ one pair
     def _pair_step(
         self,
@@ -335,7 +371,9 @@ class RedundancyDetector:
         if len(state.history) > self._history + 1:
             state.history.pop(0)
         state.valid += 1
-        if state.valid <= self.model.startup_steps:
+        if state.first_step < 0:
+            state.first_step = self._step
+        if not state.armed:
             self._start(pair, state, d)
             return []
         state.departures = self._departures(pair, state)
@@ -374,7 +412,9 @@ class RedundancyDetector:
             delta = d - state.baseline
             state.baseline += delta / n
             state.var += (delta * (d - state.baseline) - state.var) / n
-        if n == self.model.startup_steps and abs(state.baseline) > pair.start_limit:
+        started = self._step - state.first_step >= self.model.startup_steps
+        state.armed = started and n >= self.model.min_startup_samples
+        if state.armed and abs(state.baseline) > pair.start_limit:
             state.off = (
                 f"{sensor_name(pair.quantity, pair.first)} against {pair.second}: the units "
                 f"disagree from the start by {state.baseline:+.3g} (allowed "
@@ -384,17 +424,17 @@ class RedundancyDetector:
 
     def _follow(self, pair: RedundantPair, state: _PairState, d: float) -> None:
         """The baseline and the spread follow a quiet difference slowly (time constant
-        ``baseline_s``); the spread never falls under a quarter of the nominal sigma."""
+        ``baseline_s``); the spread never falls under SIGMA_FLOOR of the nominal sigma."""
         delta = d - state.baseline
         state.baseline += self._alpha * delta
         state.var += self._alpha * (delta * delta - state.var)
-        state.var = max(state.var, (0.25 * pair.sigma) ** 2)
+        state.var = max(state.var, (SIGMA_FLOOR * pair.sigma) ** 2)
 
     def _departures(self, pair: RedundantPair, state: _PairState) -> tuple[float, ...]:
         """Each window's mean departure from the baseline over the running sigma (NaN where
         the window is not complete)."""
         recent = np.asarray(state.history[-max(pair.windows) :], dtype=float)
-        sigma = math.sqrt(max(state.var, (0.25 * pair.sigma) ** 2))
+        sigma = math.sqrt(max(state.var, (SIGMA_FLOOR * pair.sigma) ** 2))
         out = []
         for k in pair.windows:
             window = recent[-k:]
@@ -524,35 +564,34 @@ class RedundancyDetector:
         return max(finite, key=finite.get)
 
     def _kinematic_departure(self, unit: str, onset: int) -> float:
+        """How much the drift of this unit's kinematic residual changed at the onset (rad/s).
+
+        The residual at each attitude sample is the unit's Euler rates integrated from the
+        first sample minus the attitude's change; fitted per angle as ``c + s1 t + s2 (t -
+        t_onset)+`` over KINEMATIC_PRE_STEPS before the onset and all after, ``s2`` is the
+        bias the unit took on (in Euler rates), ``|s2|`` the score."""
         series = self._rates.get(unit, [])
-        if not series or len(self._attitude) < 2:
+        if not series:
             return math.nan
-        first_step = self._step - len(series) + 1
-        rates = np.vstack(series)
-
-        def residual(a: int, b: int) -> np.ndarray:
-            (ka, angles_a), (kb, angles_b) = self._attitude[a], self._attitude[b]
-            seen = angles_b - angles_a
-            seen[2] = (seen[2] + math.pi) % (2 * math.pi) - math.pi
-            lo, hi = ka - first_step + 1, kb - first_step + 1
-            if lo < 0:
-                return np.full(3, math.nan)
-            return np.nansum(rates[lo:hi], axis=0) * self.model.dt - seen
-
-        times = [k for k, _ in self._attitude]
-        after = [i for i, k in enumerate(times) if k >= onset]
-        before = [i for i, k in enumerate(times) if k < onset]
-        if not after or not before:
+        first_step = self._step - len(series) + 1  # the step of series[0]
+        samples = [(k, a) for k, a in self._attitude
+                   if k >= max(first_step, onset - KINEMATIC_PRE_STEPS)]  # fmt: skip
+        if len(samples) < 4 or samples[0][0] >= onset or samples[-1][0] <= onset:
             return math.nan
-        a, b = before[-1], len(times) - 1
-        moved = residual(a, b)
-        span = times[b] - times[a]
-        if len(before) >= 2:  # its own rate of departure before the onset
-            pre = residual(before[0], a)
-            pre_span = times[a] - times[before[0]]
-            if pre_span > 0 and np.all(np.isfinite(pre)):
-                moved = moved - pre * span / pre_span
-        return float(np.sqrt(np.nansum(moved**2))) if np.isfinite(moved).any() else math.nan
+        rates = np.nan_to_num(np.vstack(series)) * self.model.dt
+        cumulative = np.cumsum(rates, axis=0)  # through each step, from series[0]
+        steps = np.array([k for k, _ in samples])
+        angles = np.unwrap(np.vstack([a for _, a in samples]), axis=0)
+        integrated = cumulative[steps - first_step] - cumulative[steps[0] - first_step]
+        residual = integrated - (angles - angles[0])
+        t = (steps - steps[0]) * self.model.dt
+        after = np.clip((steps - onset) * self.model.dt, 0.0, None)
+        design = np.column_stack([np.ones_like(t), t, after])
+        ok = np.all(np.isfinite(residual), axis=1)
+        if ok.sum() < 4:
+            return math.nan
+        coef, *_ = np.linalg.lstsq(design[ok], residual[ok], rcond=None)
+        return float(np.linalg.norm(coef[2]))
 
 
 def units_for(quantity: str, faulty: Mapping[str, str], units: Sequence[str]) -> list[str]:

@@ -25,6 +25,7 @@ from scipy.stats import norm
 from fdi_service.estimation.redundancy import (
     GYRO_AXES,
     IMU_UNITS,
+    PITOT_PRESSURE,
     UNIT_SIGNALS,
     RedundancyDetector,
     RedundancyModel,
@@ -82,9 +83,9 @@ def candidates() -> list[Candidate]:
     out += [
         Candidate("airspeed", "pitot", "triangle", "pitot_airspeed", "triangle_airspeed",
                   frozen_samples=4, **speed),
-        Candidate("airspeed", "pitot", "pitot pressure", "pitot_airspeed",
+        Candidate("airspeed", "pitot", PITOT_PRESSURE, "pitot_airspeed",
                   "pitot_pressure_airspeed", frozen_samples=4, **speed),
-        Candidate("airspeed", "pitot pressure", "triangle", "pitot_pressure_airspeed",
+        Candidate("airspeed", PITOT_PRESSURE, "triangle", "pitot_pressure_airspeed",
                   "triangle_airspeed", frozen_samples=12, **speed),
         Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", moving=0.5,
                   scale_tolerance=0.25, start_floor=30.0, single=True, unit_of="m",
