@@ -40,7 +40,7 @@ SEA_LEVEL_PA = 101325.0
 GYRO_AXES = ("p", "q", "r")
 SIGMA_FLOOR = 1.0  # the running sigma of a pair never falls under this part of the nominal
 KINEMATIC_PRE_STEPS = 40  # steps of attitude before the onset the kinematic drift is fitted on
-CLEAR_WINDOW = 10  # steps: the window whose mean must be back at the baseline to clear
+CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline to clear
 IMU_UNITS = ("IMU 1", "IMU 2", "IMU 3")
 PITOT_PRESSURE = "pitot pressure"  # the pitot's own pressure: the same sensor as its airspeed
 
@@ -119,9 +119,17 @@ DERIVED = {
 
 def measurement(name: str, signals: Mapping[str, np.ndarray | float]) -> np.ndarray:
     """A pair member's value: a grid signal by name, or a derived one (:data:`DERIVED`)."""
+    signals = _OrAbsent(signals)
     if name in DERIVED:
         return np.asarray(DERIVED[name](signals), dtype=float)
     return np.asarray(signals[name], dtype=float)
+
+
+class _OrAbsent(dict):
+    """Signals by name; a signal the log does not hold reads NaN (absent)."""
+
+    def __missing__(self, key: str) -> float:
+        return math.nan
 
 
 def euler_rates(
@@ -171,7 +179,7 @@ class RedundancyModel:
     baseline_s: float = 30.0  # time constant of each pair's baseline
     startup_steps: int = 100  # steps from a pair's first sample to its test's arming
     min_startup_samples: int = 10  # and at least this many samples of it by then
-    clear_steps: int = 30  # steps of agreement before a named unit is cleared
+    clear_steps: int = 25  # steps of agreement before a named unit is cleared
     isolation_steps: int = 15  # steps after the onset over which the gyro unit is named
     missing: tuple[str, ...] = ()  # redundancies the logs did not hold ("no second IMU")
     disagreements: tuple[str, ...] = ()  # pairs that disagreed from the start, with size
@@ -260,7 +268,8 @@ class _PairState:
     peak: float = 0.0  # this step's max z**2
     alarm: bool = False
     onset: int = -1  # step the alarm began
-    agree: int = 0  # steps in a row back at the baseline while alarmed
+    agree: int = -1  # step since which the alarmed difference is back at its baseline
+    last_sample: int = -1  # step of the pair's latest sample
     repeat: int = 0  # steps the first unit has repeated one fresh value
     last: float = math.nan
     off: str = ""  # why the pair does not test (a disagreement at the start)
@@ -368,6 +377,7 @@ class RedundancyDetector:
         if state.off or math.isnan(d):
             return []  # a unit that is absent is a dropout of that unit, not a fault
         state.history.append(d)
+        state.last_sample = self._step
         if len(state.history) > self._history + 1:
             state.history.pop(0)
         state.valid += 1
@@ -459,7 +469,7 @@ class RedundancyDetector:
     def _onset(
         self, index: int, pair: RedundantPair, state: _PairState, z2: float, test: str
     ) -> list[RedundancyFinding]:
-        state.alarm, state.onset, state.agree = True, self._step, 0
+        state.alarm, state.onset, state.agree = True, self._step, -1
         if pair.quantity in self._faults:
             return []  # the quantity's fault is already open (another pair saw it first)
         unit = pair.first if pair.single else None
@@ -483,38 +493,37 @@ class RedundancyDetector:
         self, index: int, pair: RedundantPair, state: _PairState, stuck: bool
     ) -> list[RedundancyFinding]:
         """Back within three spreads of the pre-fault baseline in the clearing window (the
-        first of at least ``CLEAR_WINDOW`` steps), for ``clear_steps`` in a row."""
+        first of at least ``CLEAR_WINDOW`` samples) for ``clear_steps`` steps. The quantity's
+        fault clears when no other pair of it that still samples is alarmed."""
         j = next((i for i, k in enumerate(pair.windows) if k >= CLEAR_WINDOW), -1)
         z = state.departures[j] if state.departures else math.nan
-        quiet = abs(z) < 3.0 * pair.window_ratio[j]
-        state.agree = state.agree + 1 if quiet and not stuck else 0
-        if state.agree < self.model.clear_steps:
+        quiet = abs(z) < 3.0 * pair.window_ratio[j] and not stuck
+        if not quiet:
+            state.agree = -1
             return []
-        state.alarm = False
+        if state.agree < 0:
+            state.agree = self._step  # quiet since this step
+        if self._step - state.agree < self.model.clear_steps:
+            return []
+        state.alarm, state.agree = False, -1
         fault = self._faults.get(pair.quantity)
-        if fault is None or fault.pair != index:
+        if fault is None:
             return []
-        others = [
-            s
-            for j, (s, p) in enumerate(zip(self._state, self.model.pairs, strict=True))
-            if j != index and p.quantity == pair.quantity and s.alarm
-        ]
-        if others:
-            return []
+        recent = self._step - self.model.clear_steps
+        for other, p in zip(self._state, self.model.pairs, strict=True):
+            if other is not state and p.quantity == pair.quantity and other.alarm:
+                if other.last_sample >= recent:
+                    return []
+                other.alarm = False  # an alarmed pair that no longer samples does not hold it
         del self._faults[pair.quantity]
         if fault.unit is None:
             return []
         return [
             RedundancyFinding(
-                "cleared",
-                pair.quantity,
-                fault.unit,
-                state.peak,
-                pair.threshold,
-                fault.test,
+                "cleared", pair.quantity, fault.unit, state.peak, pair.threshold, fault.test,
                 pair.label,
             )
-        ]
+        ]  # fmt: skip
 
     # ------------------------------------------------------------------ naming a gyro unit
     def _kinematics(self, signals: Mapping[str, float], fresh: Mapping[str, bool]) -> None:

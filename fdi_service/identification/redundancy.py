@@ -208,14 +208,15 @@ def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[
         if best is None or var < best[2]:
             best = (lag, scale, var)
     lag, scale, _ = best
+    ones = [_scale([(a, _lagged(b, lag))], c.scale_fit)[0] for _, a, b in data]
+    typical = float(np.median(ones))  # a miscalibrated flight does not move the median
     kept, offsets = [], []
-    for f, a, b in data:
+    for (f, a, b), one in zip(data, ones, strict=True):
         b = _lagged(b, lag)
-        one, _ = _scale([(a, b)], c.scale_fit)
-        if abs(one / scale - 1.0) > c.scale_tolerance:
+        if abs(one / typical - 1.0) > c.scale_tolerance:
             disagree.append(
-                f"{f.name}: {sensor_name(c.quantity, c.first)} reads {one / scale:.3g} x "
-                f"{c.second} (the other flights' scale {scale:.3g}): a unit miscalibrated"
+                f"{f.name}: {sensor_name(c.quantity, c.first)} reads {one:.3g} x {c.second} "
+                f"where the flights read {typical:.3g} x: miscalibrated (not fitted)"
             )
             continue
         kept.append((f, a, b))

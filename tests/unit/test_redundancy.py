@@ -1,0 +1,195 @@
+"""Redundant units tested against each other: fitted on synthetic nominal flights, then a fault
+written into one unit is found, named by its unit and cleared when it goes; a unit that
+vanishes is a dropout; units that disagree from the start are reported, not fitted away."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fdi_service.estimation.redundancy import (
+    SEA_LEVEL_PA,
+    RedundancyDetector,
+    expected_rate,
+    sensor_name,
+    threshold_for_rate,
+)
+from fdi_service.identification.airframe_file import load_redundancy, redundancy_table
+from fdi_service.identification.command_path import FlightArrays
+from fdi_service.identification.redundancy import fit_redundancy, run_on_flight
+
+DT = 0.1
+STEPS = 1200  # 120 s
+
+
+def _flight(seed: int, name: str = "", steps: int = STEPS) -> FlightArrays:
+    """A flight with two IMUs (same instants), an attitude at 2.5 Hz that is the body rates'
+    own kinematics, a pitot at 2.5 Hz with its pressure at 10 Hz, GPS velocity and wind."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(steps) * DT
+    p = 0.3 * np.sin(0.5 * t + seed) + 0.02 * rng.standard_normal(steps)
+    q = 0.1 * np.sin(0.3 * t) + 0.01 * rng.standard_normal(steps)
+    r = 0.15 * np.cos(0.2 * t + seed) + 0.01 * rng.standard_normal(steps)
+    roll, pitch, yaw = np.zeros(steps), np.zeros(steps), np.zeros(steps)
+    for k in range(1, steps):
+        sr, cr, cp = math.sin(roll[k - 1]), math.cos(roll[k - 1]), math.cos(pitch[k - 1])
+        tp = math.tan(pitch[k - 1])
+        roll[k] = roll[k - 1] + DT * (p[k] + (q[k] * sr + r[k] * cr) * tp)
+        pitch[k] = pitch[k - 1] + DT * (q[k] * cr - r[k] * sr)
+        yaw[k] = yaw[k - 1] + DT * (q[k] * sr + r[k] * cr) / cp
+    stamps = 1000.0 * t
+    speed = 18.0 + 2.0 * np.sin(0.05 * t)
+    heading = 0.1 * t
+    noise = lambda s: s * rng.standard_normal(steps)  # noqa: E731
+    altitude = 100.0 + 5.0 * np.sin(0.02 * t)
+    signals = {
+        **{f"imu1_{a}": v + noise(0.005) for a, v in zip("pqr", (p, q, r), strict=True)},
+        **{f"imu2_{a}": v + 0.01 + noise(0.005) for a, v in zip("pqr", (p, q, r), strict=True)},
+        "imu1_ms": stamps,
+        "imu2_ms": stamps.copy(),
+        "att_roll": roll,
+        "att_pitch": pitch,
+        "att_yaw": yaw,
+        "pitot_airspeed": speed + noise(0.3),
+        "pitot_diff_pa": 0.5 * 1.225 * (speed + noise(0.3)) ** 2,
+        "baro_pa": SEA_LEVEL_PA * (1 - (altitude + noise(0.5)) / 44330.77) ** (1 / 0.190263),
+        "gps_alt": altitude + 40.0 + noise(0.5),
+        "gps_vn": speed * np.cos(heading) + noise(0.2),
+        "gps_ve": speed * np.sin(heading) + noise(0.2),
+        "gps_vd": noise(0.2),
+        "wind_dir": np.zeros(steps),
+        "wind_speed": np.zeros(steps),
+        "wind_speed_z": np.zeros(steps),
+    }
+    every = np.ones(steps, dtype=bool)
+    slow = (np.arange(steps) % 4) == 0
+    fresh = {n: every for n in signals}
+    fresh |= {n: slow for n in ("att_roll", "att_pitch", "att_yaw", "pitot_airspeed")}
+    return FlightArrays(name or f"synthetic-{seed}", t, signals, {}, fresh, every)
+
+
+def _changed(flight: FlightArrays, **signals: np.ndarray) -> FlightArrays:
+    return replace(flight, signals={**flight.signals, **signals})
+
+
+@pytest.fixture(scope="module")
+def model():
+    fitted, report = fit_redundancy([_flight(s) for s in range(3)], DT)
+    assert not report["disagreements"]
+    return fitted
+
+
+def _events(model, flight):
+    return [(round(t, 1), f.kind, f.name) for t, f in run_on_flight(model, flight)["findings"]]
+
+
+def test_fit_finds_each_pair_with_its_offset(model):
+    labels = {p.label for p in model.pairs}
+    assert {
+        "gyro q: IMU 2 / IMU 1",
+        "airspeed: pitot / triangle",
+        "baro altitude: baro / GPS",
+    } <= labels
+    q = next(p for p in model.pairs if p.quantity == "gyro q")
+    assert q.scale == pytest.approx(1.0, abs=0.02)
+    assert q.offset == pytest.approx(0.01, abs=0.002)
+    assert q.lag == 0
+    assert any("third IMU" in m for m in model.missing)
+
+
+def test_nominal_flight_raises_nothing(model):
+    assert _events(model, _flight(7)) == []
+
+
+def test_a_bias_on_one_gyro_is_named_that_unit_and_cleared_when_it_goes(model):
+    flight = _flight(8)
+    t = flight.time_s
+    on = (t >= 60.0) & (t < 80.0)
+    biased = _changed(flight, imu2_q=flight.signals["imu2_q"] + 0.05 * on)
+    events = _events(model, biased)
+    isolated = [e for e in events if e[1] == "isolated"]
+    assert isolated and isolated[0][2] == "gyro q, IMU 2"
+    detected = [e for e in events if e[1] == "detected"]
+    assert 60.0 <= detected[0][0] <= 62.0
+    cleared = [e for e in events if e[1] == "cleared"]
+    assert cleared and cleared[0][2] == "gyro q, IMU 2" and 80.0 < cleared[0][0] <= 85.0
+
+
+def test_a_bias_on_the_other_imu_names_it(model):
+    flight = _flight(9)
+    on = flight.time_s >= 60.0
+    biased = _changed(flight, imu1_p=flight.signals["imu1_p"] - 0.05 * on)
+    isolated = [e for e in _events(model, biased) if e[1] == "isolated"]
+    assert isolated and isolated[0][2] == "gyro p, IMU 1"
+
+
+def test_a_pitot_reading_zero_names_the_airspeed(model):
+    flight = _flight(10)
+    on = flight.time_s >= 60.0
+    zero = _changed(
+        flight,
+        pitot_airspeed=np.where(on, 0.0, flight.signals["pitot_airspeed"]),
+        pitot_diff_pa=np.where(on, 0.0, flight.signals["pitot_diff_pa"]),
+    )
+    events = _events(model, zero)
+    assert "airspeed (pitot)" in {e[2] for e in events if e[1] == "isolated"}
+    assert min(e[0] for e in events) <= 63.0
+
+
+def test_a_unit_that_vanishes_is_a_dropout_not_a_fault(model):
+    flight = _flight(11)
+    gone = (flight.time_s >= 50.0) & (flight.time_s < 70.0)
+    vanished = {f"imu2_{a}": np.where(gone, math.nan, flight.signals[f"imu2_{a}"]) for a in "pqr"}
+    assert _events(model, _changed(flight, **vanished)) == []
+
+
+def test_a_pitot_at_zero_from_the_start_is_reported_with_its_size():
+    dead = _flight(4, "dead-pitot")
+    dead = _changed(dead, pitot_airspeed=np.zeros(STEPS), pitot_diff_pa=np.zeros(STEPS))
+    _, report = fit_redundancy([_flight(s) for s in range(3)] + [dead], DT)
+    text = " ".join(report["disagreements"])
+    assert "dead-pitot: airspeed (pitot) does not move (reads 0 m/s" in text
+    assert "triangle reads 18" in text
+
+
+def test_a_miscalibrated_imu_is_reported_not_fitted_away():
+    bad = _flight(5, "bad-imu")
+    bad = _changed(bad, imu2_r=1.3 * bad.signals["imu2_r"])
+    fitted, report = fit_redundancy([_flight(s) for s in range(3)] + [bad], DT)
+    assert any("bad-imu: gyro r, IMU 2 reads 1.3" in d for d in report["disagreements"])
+    r = next(p for p in fitted.pairs if p.quantity == "gyro r")
+    assert r.scale == pytest.approx(1.0, abs=0.02)
+
+
+def test_units_that_disagree_at_the_start_of_a_flight_are_not_tested(model):
+    flight = _flight(12)
+    shifted = _changed(flight, imu2_q=flight.signals["imu2_q"] + 0.5)
+    detector = RedundancyDetector(model)
+    run = run_on_flight(model, shifted)
+    assert [f for _, f in run["findings"] if f.quantity == "gyro q"] == []
+    assert any("gyro q, IMU 2 against IMU 1: the units disagree from the start by +0.5" in p
+               for p in run["problems"])  # fmt: skip
+    assert detector.problems == []
+
+
+def test_the_table_round_trips(model):
+    back = load_redundancy(redundancy_table(model))
+    assert back.pairs == model.pairs
+    assert back.missing == model.missing
+
+
+def test_threshold_for_a_rate_and_back():
+    h = threshold_for_rate(0.01, DT, 7, 4)
+    assert expected_rate(h, DT, 7, 4) == pytest.approx(0.01, rel=1e-6)
+    assert threshold_for_rate(0.001, DT, 7, 4) > h
+    with pytest.raises(ValueError, match="positive rate"):
+        threshold_for_rate(0.0, DT, 7, 4)
+
+
+def test_owner_names():
+    assert sensor_name("gyro q", "IMU 2") == "gyro q, IMU 2"
+    assert sensor_name("airspeed", "pitot pressure") == "airspeed (pitot)"
+    assert sensor_name("baro altitude", "baro") == "baro altitude"
