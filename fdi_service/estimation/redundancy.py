@@ -117,6 +117,25 @@ DERIVED = {
 }
 
 
+def scalar_measurement(name: str, signals: Mapping[str, float]) -> float:
+    """:func:`measurement` of one step's floats, without numpy (the online path)."""
+    get = signals.get
+    if name == "triangle_airspeed":
+        direction = math.radians(get("wind_dir", math.nan))
+        speed = get("wind_speed", math.nan)
+        north = get("gps_vn", math.nan) + speed * math.cos(direction)
+        east = get("gps_ve", math.nan) + speed * math.sin(direction)
+        down = get("gps_vd", math.nan) + get("wind_speed_z", math.nan)
+        return math.sqrt(north * north + east * east + down * down)
+    if name == "pitot_pressure_airspeed":
+        dp = get("pitot_diff_pa", math.nan)
+        return math.sqrt(2.0 * max(dp, 0.0) / AIR_DENSITY) if dp == dp else math.nan
+    if name == "baro_altitude":
+        p = get("baro_pa", math.nan)
+        return 44330.77 * (1.0 - (p / SEA_LEVEL_PA) ** 0.190263) if p > 0 else math.nan
+    return float(get(name, math.nan))
+
+
 def measurement(name: str, signals: Mapping[str, np.ndarray | float]) -> np.ndarray:
     """A pair member's value: a grid signal by name, or a derived one (:data:`DERIVED`)."""
     signals = _OrAbsent(signals)
@@ -241,10 +260,11 @@ def _sampled(pair: RedundantPair, fresh: Mapping[str, bool], signals: Mapping[st
     first = _fresh(pair.first_signal, fresh)
     second = _fresh(pair.second_signal, fresh)
     sampled = {"both": first and second, "first": first, "second": second}.get(pair.sample_on, True)
-    stamps = stamp_signal(pair.first_signal), stamp_signal(pair.second_signal)
-    if sampled and None not in stamps:
-        a, b = (signals.get(s, math.nan) for s in stamps)
-        sampled = abs(a - b) <= STAMP_TOLERANCE_MS  # False also when a stamp is absent
+    if sampled and pair.sample_on == "both":
+        stamps = stamp_signal(pair.first_signal), stamp_signal(pair.second_signal)
+        if None not in stamps:
+            a, b = (signals.get(s, math.nan) for s in stamps)
+            sampled = abs(a - b) <= STAMP_TOLERANCE_MS  # False also when a stamp is absent
     return sampled
 
 
@@ -300,9 +320,14 @@ class RedundancyDetector:
         self._step = 0
         self._faults: dict[str, _Fault] = {}  # quantity -> its open fault
         self._attitude: list[tuple[int, np.ndarray]] = []  # (step, roll pitch yaw) fresh
-        self._rates: dict[str, list[np.ndarray]] = {}  # unit -> euler rates per step
+        self._rates: dict[str, list[tuple[float, ...]]] = {}  # unit -> Euler rates per step
         self.problems: list[str] = []
         self._alpha = model.dt / model.baseline_s
+        self._imus = tuple(  # the IMUs of the gyro pairs, whose kinematics name a unit
+            u for u in IMU_UNITS
+            if any(p.quantity.startswith("gyro") and u in (p.first, p.second)
+                   for p in model.pairs)
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ public
     @property
@@ -350,7 +375,7 @@ class RedundancyDetector:
                 continue
             partner = pair.second if unit == pair.first else pair.first
             partner_signal = pair.second_signal if unit == pair.first else pair.first_signal
-            value = float(measurement(partner_signal, signals))
+            value = scalar_measurement(partner_signal, signals)
             shift = pair.offset + state.baseline
             if unit == pair.first:
                 value = pair.scale * value + shift
@@ -387,8 +412,11 @@ class RedundancyDetector:
             self._start(pair, state, d)
             return []
         state.departures = self._departures(pair, state)
-        ratios = np.asarray(pair.window_ratio, dtype=float)
-        z2 = float(np.nanmax(np.square(np.asarray(state.departures) / ratios), initial=0.0))
+        z2 = max(
+            ((z / r) ** 2 for z, r in zip(state.departures, pair.window_ratio, strict=True)
+             if z == z),
+            default=0.0,
+        )  # fmt: skip
         state.peak = z2
         stuck = self._stuck(pair, state, signals, fresh)
         if not state.alarm:
@@ -402,8 +430,8 @@ class RedundancyDetector:
     def _difference(
         self, pair: RedundantPair, signals: Mapping[str, float], state: _PairState
     ) -> float:
-        first = float(measurement(pair.first_signal, signals))
-        second = float(measurement(pair.second_signal, signals))
+        first = scalar_measurement(pair.first_signal, signals)
+        second = scalar_measurement(pair.second_signal, signals)
         state.seconds.append(second)  # the lag: the second's value `lag` steps back
         if len(state.seconds) > pair.lag + 1:
             state.seconds.pop(0)
@@ -442,14 +470,16 @@ class RedundancyDetector:
 
     def _departures(self, pair: RedundantPair, state: _PairState) -> tuple[float, ...]:
         """Each window's mean departure from the baseline over the running sigma (NaN where
-        the window is not complete)."""
-        recent = np.asarray(state.history[-max(pair.windows) :], dtype=float)
+        the window is not complete). The history holds valid samples only."""
+        history = state.history
         sigma = math.sqrt(max(state.var, (SIGMA_FLOOR * pair.sigma) ** 2))
         out = []
         for k in pair.windows:
-            window = recent[-k:]
-            complete = len(window) == k and not np.isnan(window).any()
-            out.append((float(window.mean()) - state.baseline) / sigma if complete else math.nan)
+            if len(history) < k:
+                out.append(math.nan)
+                continue
+            mean = sum(history[-k:]) / k
+            out.append((mean - state.baseline) / sigma)
         return tuple(out)
 
     def _stuck(
@@ -527,20 +557,23 @@ class RedundancyDetector:
 
     # ------------------------------------------------------------------ naming a gyro unit
     def _kinematics(self, signals: Mapping[str, float], fresh: Mapping[str, bool]) -> None:
-        """Keep each IMU's Euler rates per step and the fresh attitude samples."""
+        """Keep each tested IMU's Euler rates per step and the fresh attitude samples."""
         roll = signals.get("att_roll", math.nan)
         pitch = signals.get("att_pitch", math.nan)
-        for unit in IMU_UNITS:
-            rates = [signals.get(imu_signal(unit, a), math.nan) for a in GYRO_AXES]
-            row = euler_rates(*np.asarray(rates), np.asarray(roll), np.asarray(pitch))
+        keep = KINEMATIC_PRE_STEPS + 2 * self.model.isolation_steps + self._history
+        sr, cr, cp = math.sin(roll), math.cos(roll), math.cos(pitch)
+        cp = math.copysign(max(abs(cp), 0.1), cp) if cp == cp else cp
+        tp = math.sin(pitch) / cp
+        for unit in self._imus:
+            p, q, r = (signals.get(imu_signal(unit, a), math.nan) for a in GYRO_AXES)
+            turn = q * sr + r * cr
             series = self._rates.setdefault(unit, [])
-            series.append(np.asarray(row, dtype=float))
-            if len(series) > 4 * self.model.isolation_steps + self._history:
+            series.append((p + turn * tp, q * cr - r * sr, turn / cp))
+            if len(series) > keep:
                 series.pop(0)
         if fresh.get("att_roll", False) and math.isfinite(roll):
             angles = np.array([roll, pitch, signals.get("att_yaw", math.nan)], dtype=float)
             self._attitude.append((self._step, angles))
-            keep = 4 * self.model.isolation_steps + self._history
             self._attitude = [(k, a) for k, a in self._attitude if k > self._step - keep]
 
     def _isolate(self) -> list[RedundancyFinding]:
