@@ -83,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
     problems = result.report["stats"].get("airframe_problems") or []
     for problem in problems:
         print(f"fdi-service replay: {args.log.name}: {problem}", file=sys.stderr)
+    for note in result.report["stats"].get("redundancy_problems") or []:  # the rest is tested
+        print(f"fdi-service replay: {args.log.name}: {note}", file=sys.stderr)
     if args.report is not None:
         print(f"  report: {args.report}")
     if args.rrd is not None:

@@ -10,7 +10,7 @@ the mean departure is whitened by that window's nominal spread, ``z_k = (mean_k(
 sd_k``. This is the generalised likelihood ratio for a step of unknown size that began up to
 ``k_max`` steps ago, ``max_k z_k**2`` (the windowed form of the GLR the response test uses);
 a slow drift (a baro drifting 0.5 m/s) shows in the longest window once the baseline stops
-following it (the baseline is frozen while any window stands over half the threshold).
+following it (the baseline is frozen while any window's z stands over half the threshold's).
 
 The window spreads ``sd_k`` are measured on nominal flight, not derived from one sample's
 sigma, because the differences are coloured (a 2.5 Hz airspeed held on a 10 Hz grid, slow
@@ -29,7 +29,7 @@ replaces, so a disagreement names them.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -454,7 +454,7 @@ class RedundancyDetector:
         state.armed = started and n >= self.model.min_startup_samples
         if state.armed and abs(state.baseline) > pair.start_limit:
             state.off = (
-                f"{sensor_name(pair.quantity, pair.first)} against {pair.second}: the units "
+                f"{pair.quantity}: {pair.first} against {pair.second}: the units "
                 f"disagree from the start by {state.baseline:+.3g} (allowed "
                 f"{pair.start_limit:.3g}); not tested"
             )
@@ -634,9 +634,3 @@ class RedundancyDetector:
             return math.nan
         coef, *_ = np.linalg.lstsq(design[ok], residual[ok], rcond=None)
         return float(np.linalg.norm(coef[2]))
-
-
-def units_for(quantity: str, faulty: Mapping[str, str], units: Sequence[str]) -> list[str]:
-    """The healthy units of a quantity, in the order given."""
-    bad = faulty.get(quantity)
-    return [u for u in units if u != bad]

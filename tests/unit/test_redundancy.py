@@ -170,7 +170,7 @@ def test_units_that_disagree_at_the_start_of_a_flight_are_not_tested(model):
     detector = RedundancyDetector(model)
     run = run_on_flight(model, shifted)
     assert [f for _, f in run["findings"] if f.quantity == "gyro q"] == []
-    assert any("gyro q, IMU 2 against IMU 1: the units disagree from the start by +0.5" in p
+    assert any("gyro q: IMU 2 against IMU 1: the units disagree from the start by +0.5" in p
                for p in run["problems"])  # fmt: skip
     assert detector.problems == []
 
