@@ -193,3 +193,24 @@ def test_owner_names():
     assert sensor_name("gyro q", "IMU 2") == "gyro q, IMU 2"
     assert sensor_name("airspeed", "pitot pressure") == "airspeed (pitot)"
     assert sensor_name("baro altitude", "baro") == "baro altitude"
+
+
+def test_after_a_unit_is_named_the_command_path_reads_the_healthy_one(model):
+    from fdi_service.command_monitor import CommandMonitor
+    from fdi_service.model.airframe import load_airframe
+
+    monitor = CommandMonitor(replace(load_airframe("carbonz"), redundancy=model))
+    assert monitor._read_units["q"] == "IMU 2"  # carbonz reads SCALED_IMU2 first
+    flight = _flight(13)
+    on = flight.time_s >= 60.0
+    biased = _changed(flight, imu2_q=flight.signals["imu2_q"] + 0.05 * on)
+    names = list(biased.signals)
+    for k in range(int(np.searchsorted(flight.time_s, 64.0))):
+        values = {n: float(biased.signals[n][k]) for n in names}
+        fresh = {n: bool(biased.fresh[n][k]) for n in names}
+        monitor.redundancy.step(values, fresh)
+    assert monitor.redundancy.faulty == {"gyro q": "IMU 2"}
+    signals, channel_fresh = monitor._healthy_units({"q": values["imu2_q"]}, {}, values, fresh)
+    healthy = values["imu1_q"] + 0.01  # IMU 1 carried into IMU 2's frame
+    assert signals["q"] == pytest.approx(healthy, abs=0.005)
+    assert abs(values["imu2_q"] - healthy) > 0.04
