@@ -210,7 +210,8 @@ def test_after_a_unit_is_named_the_command_path_reads_the_healthy_one(model):
         fresh = {n: bool(biased.fresh[n][k]) for n in names}
         monitor.redundancy.step(values, fresh)
     assert monitor.redundancy.faulty == {"gyro q": "IMU 2"}
-    signals, channel_fresh = monitor._healthy_units({"q": values["imu2_q"]}, {}, values, fresh)
+    signals, fresh_now = monitor._healthy_units({"q": values["imu2_q"]}, {}, values, fresh)
+    assert fresh_now["q"] == fresh["imu1_q"]
     healthy = values["imu1_q"] + 0.01  # IMU 1 carried into IMU 2's frame
     assert signals["q"] == pytest.approx(healthy, abs=0.005)
     assert abs(values["imu2_q"] - healthy) > 0.04
