@@ -121,12 +121,13 @@ class CommandMonitor:
         redundancy = airframe.redundancy
         extra = {} if redundancy is None else redundancy.signals
         self.grid = SignalGrid(
-            {**airframe.signals, **{k: v for k, v in extra.items() if k not in airframe.signals}},
+            airframe.signals,
             airframe.servo_map.servos,
             model.dt,
             stale_s=float(ingest.get("stale_timeout_s", 1.0)),
             system_id=int(ingest.get("system_id", 1)),
             component_id=int(ingest.get("component_id", 1)),
+            extra_signals=extra,
         )
         self.detector = CommandPathDetector(model)
         self.channels = tuple(c.name for c in model.channels)
@@ -139,7 +140,7 @@ class CommandMonitor:
         self._servo_seen: Counter[int] = Counter()
         self.model = model
         self.redundancy = None if redundancy is None else RedundancyDetector(redundancy)
-        self._redundant_names = tuple(extra)
+        self._redundant_names = tuple(n for n in extra if n in self.grid.names)
         self._read_units = _units_read(airframe.signals)
 
     @property

@@ -48,8 +48,6 @@ from fdi_service.identification.signals import DEFAULT_SIGNALS, SERVO_MESSAGES
 from fdi_service.logs.px4_outputs import output_names
 
 ALL_SERVOS = tuple(range(1, 17))
-#: What identify reads: the monitor's signals and every redundant unit.
-READ_SIGNALS = {**DEFAULT_SIGNALS, **UNIT_SIGNALS}
 
 
 class IdentifyError(ValueError):
@@ -121,7 +119,7 @@ def read_inputs(specs: Sequence[LogSpec], servo_map: ServoMap | None, dt: float)
     contents = []
     for spec in specs:
         try:
-            contents.append(read_log(spec.path, READ_SIGNALS, ALL_SERVOS, dt))
+            contents.append(read_log(spec.path, DEFAULT_SIGNALS, ALL_SERVOS, dt, UNIT_SIGNALS))
         except LogError as exc:
             raise IdentifyError(str(exc)) from exc
     if servo_map is None:

@@ -75,15 +75,20 @@ def sha256_of(path: Path) -> str:
 
 
 def read_log(
-    path: Path, signals: Mapping[str, Sequence[str]], servos: Sequence[int], dt: float
+    path: Path,
+    signals: Mapping[str, Sequence[str]],
+    servos: Sequence[int],
+    dt: float,
+    extra_signals: Mapping[str, Sequence[str]] | None = None,
 ) -> LogContents:
-    """Every step of the log on the grid, and its parameters (for the servo map)."""
+    """Every step of the log on the grid, and its parameters (for the servo map);
+    ``extra_signals`` are columns that do not move the grid's clock (the redundant units)."""
     from fdi_service.replay import READERS, ReplayError, log_kind
 
     path = Path(path)
     if not path.is_file():
         raise LogError(f"{path}: no such file")
-    grid = SignalGrid(signals, servos, dt)
+    grid = SignalGrid(signals, servos, dt, extra_signals=extra_signals)
     wanted = grid.wanted_messages | frozenset(PARAMETER_MESSAGES)
     collector = _Collector(wanted)
     reader = READERS[log_kind(path)]  # tlog, DataFlash or PX4 ULog, as replay reads them

@@ -114,6 +114,7 @@ class SignalGrid:
         system_id: int = 1,
         component_id: int = 1,
         max_gap_s: float = 5.0,
+        extra_signals: Mapping[str, Sequence[str]] | None = None,
     ) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
@@ -121,6 +122,12 @@ class SignalGrid:
         self.system_id, self.component_id = system_id, component_id
         self.servos = tuple(int(s) for s in servos)
         self._sources: dict[str, list[tuple[int, int, Source]]] = {}
+        extra = {k: v for k, v in (extra_signals or {}).items() if k not in signals}
+        # the grid's clock starts at the first message of the signals or servos proper, so
+        # that extra columns (the redundant units) leave every other column as it was
+        self._clock_messages = {parse_source(t).message for v in signals.values() for t in v}
+        self._clock_messages |= set(SERVO_MESSAGES)
+        signals = {**signals, **extra}
         for column, (_name, texts) in enumerate(signals.items()):
             for rank, text in enumerate(texts):
                 source = parse_source(text)
@@ -155,6 +162,8 @@ class SignalGrid:
             self.counts["foreign_ids"] += 1
             return []
         if self._origin is None:
+            if message not in self._clock_messages:
+                return []  # an extra column's message before the grid's clock has started
             self._origin = time_s  # the grid starts at the first sample, live or in a log
         index = math.floor((time_s - self._origin) / self.dt + 1e-9)
         out: list[GridStep] = []
