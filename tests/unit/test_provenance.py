@@ -24,7 +24,7 @@ from fdi_service.outputs.report import EventJournal, ReportBuilder, read_journal
 try:  # the loader of every airframe format, above the model and the identification
     from fdi_service.airframes import load_airframe
 except ImportError:  # a checkout where the model's module holds it
-    from fdi_service.model.airframe import load_airframe
+    from fdi_service.airframes import load_airframe
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
