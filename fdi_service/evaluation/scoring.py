@@ -5,6 +5,11 @@ and the false alarms (detections before the onset, or any in a flight without a 
 Overall: recall within the window, mean and max delay, precision, false alarms per flight hour,
 class and channel (part) accuracy. failure_type "engine" is the throttle channel; the three
 aileron subtypes are the part "aileron", and left/right is scored apart where it is known.
+
+A part named from the first detection on that did not fail is a "wrong part" (a pilot told in
+an emergency that a second part failed): naming the failed part again is not, nor either
+aileron where both failed, nor a generic "aileron" where one did. The mean delay per failure
+class stands beside the RLS baseline's (Keipour, Mousaei, Scherer, ICRA 2019).
 """
 
 from __future__ import annotations
@@ -22,6 +27,63 @@ PART_OF_CHANNEL = {
     "aileron_right": "aileron",
 }
 SIDE_OF_SUBTYPE = {"left_stuck_zero": "aileron_left", "right_stuck_zero": "aileron_right"}
+AILERONS = frozenset({"aileron", "aileron_left", "aileron_right"})
+#: Mean detection delay (s) per failure class of the RLS baseline on ALFA (ICRA 2019).
+RLS_BASELINE_DELAY_S = {
+    "engine": 2.28,
+    "rudder": 0.21,
+    "elevator": 0.36,
+    "aileron": 3.31,
+    "rudder_and_aileron": 3.48,
+}
+
+
+def failure_class_of(failure: str | None) -> str | None:
+    """The failure class a delay is averaged over: ``failure_type``, with a failure of the
+    rudder and an aileron together as one class ("rudder_and_aileron")."""
+    if not failure:
+        return None
+    text = failure.lower()
+    if "rudder" in text and "aileron" in text:
+        return "rudder_and_aileron"
+    return text
+
+
+def failed_parts(failure: str | None, subtype: str | None) -> frozenset[str]:
+    """The channels that failed: naming any of these is not a wrong part."""
+    kind = failure_class_of(failure)
+    if kind is None:
+        return frozenset()
+    side = SIDE_OF_SUBTYPE.get(subtype or "")
+    if side is None:  # the subtype names the side in some spellings ("left_aileron...")
+        text = (subtype or "").lower()
+        side = next((s for s in ("aileron_left", "aileron_right") if s[8:] in text), None)
+    ailerons = frozenset({"aileron", side}) if side else AILERONS
+    parts = {c for c, p in PART_OF_CHANNEL.items() if p == kind and p != "aileron"}
+    if kind in ("aileron", "rudder_and_aileron"):
+        parts |= ailerons
+    if kind == "rudder_and_aileron":
+        parts.add("rudder")
+    return frozenset(parts)
+
+
+def wrong_parts(
+    isolated: Sequence[Mapping[str, Any]], failed: frozenset[str]
+) -> list[dict[str, Any]]:
+    """Each part or measurement named (in ``isolated``) that is not one of ``failed``, at its
+    first naming, with its class and time."""
+    wrong: dict[str, dict[str, Any]] = {}
+    for event in isolated:
+        channel = event.get("channel")
+        if channel is None or channel in failed or channel in wrong:
+            continue
+        wrong[channel] = {
+            "channel": channel,
+            "fault_class": event.get("fault_class"),
+            "time_s": event.get("time_s"),
+            "detail": event.get("detail"),
+        }
+    return list(wrong.values())
 
 
 def score_flight(
@@ -43,6 +105,7 @@ def score_flight(
     named = isolated[0] if isolated else first
     delay = None if first is None else round(first["time_s"] - onset, 3)
     channel = named["channel"] if named else None
+    wrong = wrong_parts(isolated, failed_parts(failure, truth.get("failure_subtype")))
     return {
         "log": report["stats"].get("log"),
         "failure_type": failure,
@@ -56,6 +119,7 @@ def score_flight(
         "part_right": channel is not None and PART_OF_CHANNEL.get(channel) == failure,
         "side_right": _side_right(truth, isolated),
         "false_alarms": len(before),
+        "wrong_parts": wrong,
         "duration_s": report["stats"].get("log_duration_s", 0.0),
     }
 
@@ -96,8 +160,28 @@ def summarise(flights: Sequence[Mapping[str, Any]], window_s: float) -> dict[str
         ),
         "channel_accuracy": ratio(sum(f["part_right"] for f in detected), len(detected)),
         "side_accuracy": ratio(sum(sides), len(sides)),
+        "wrong_parts": sum(len(f.get("wrong_parts", ())) for f in flights),
+        "flights_with_wrong_parts": sum(1 for f in flights if f.get("wrong_parts")),
+        "by_class": by_class(detected),
         "flight_hours": round(hours, 4),
         **_closest(flights),
+    }
+
+
+def by_class(detected: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per failure class of the flights detected in the window: how many, the mean delay, and
+    the RLS baseline's mean delay for that class (None where it published none)."""
+    classes: dict[str, list[float]] = {}
+    for flight in detected:
+        kind = failure_class_of(flight["failure_type"])
+        classes.setdefault(str(kind), []).append(float(flight["delay_s"]))
+    return {
+        kind: {
+            "detected": len(delays),
+            "mean_delay_s": round(sum(delays) / len(delays), 3),
+            "rls_baseline_delay_s": RLS_BASELINE_DELAY_S.get(kind),
+        }
+        for kind, delays in sorted(classes.items())
     }
 
 
@@ -121,13 +205,17 @@ def format_scores(flights: Sequence[Mapping[str, Any]], summary: Mapping[str, An
 
     lines = [
         f"  {'log':58s} {'failure':9s} {'onset':>7s} {'delay':>6s} {'class':9s} {'part':14s} FA"
+        "  wrong parts"
     ]
     for f in flights:
         name = str(f["log"]).rsplit("/", 1)[-1][:58]
+        wrong = ", ".join(
+            f"{w['channel']} at {num(w['time_s'], '.1f')} s" for w in f.get("wrong_parts", ())
+        )
         lines.append(
             f"  {name:58s} {f['failure_type'] or '-':9s} {num(f['failure_start_s'], '7.1f')} "
             f"{num(f['delay_s'])} {f['fault_class'] or '-':9s} {f['channel'] or '-':14s} "
-            f"{f['false_alarms']}"
+            f"{f['false_alarms']:2d}  {wrong or '-'}"
         )
     s = summary
     closest = s.get("closest_approach")
@@ -145,4 +233,14 @@ def format_scores(flights: Sequence[Mapping[str, Any]], summary: Mapping[str, An
         f"({num(s['false_alarms_per_hour'], '.1f')}/h); class {num(s['class_accuracy'], '.3f')}, "
         f"part {num(s['channel_accuracy'], '.3f')}, left/right {num(s['side_accuracy'], '.3f')}"
     )
+    lines.append(
+        f"  wrong parts named after a failure: {s['wrong_parts']} in "
+        f"{s['flights_with_wrong_parts']} flights"
+    )
+    for kind, c in s["by_class"].items():
+        lines.append(
+            f"  {kind:20s} {c['detected']:3d} detected, mean delay "
+            f"{num(c['mean_delay_s'], '.2f')} s "
+            f"(RLS baseline {num(c['rls_baseline_delay_s'], '.2f')} s)"
+        )
     return "\n".join(lines)
