@@ -7,7 +7,8 @@ grid (fdi_service.identification.signals) and the command-path detector
 fdi_service.estimation.response where the airframe has one); the first finding is reported as
 "detected" and "isolated" fault naming the part (an actuator) or the measurement (a sensor,
 named by the response test's GLR), and held: a part that looks right again is not shown to be
-repaired. A further part found later is reported too (both ailerons, say).
+repaired. A further part found later is reported too (both ailerons, say), but only on evidence
+that holds after a failure (see :data:`AFTER_A_FAILURE`).
 """
 
 from __future__ import annotations
@@ -32,6 +33,18 @@ from fdi_service.identification.airframe_file import IdentifiedAirframe
 from fdi_service.identification.logs import PARAMETER_MESSAGES, parameter
 from fdi_service.identification.servo_map import FUNCTIONS, PART_LABELS
 from fdi_service.identification.signals import SignalGrid
+
+#: The tests that may name a further part once one is named. A failure changes the flight (an
+#: engine-out glide, an emergency trajectory, a stuck surface the loop works around): the
+#: residual test compares each output with what the loop's identified law asks of it, and the
+#: response test the aircraft with its identified response, both identified in nominal flight
+#: and neither valid after it. On the shared ALFA flights they named the elevator (residual
+#: test) 10-12 s into an engine-out glide, and the rudder (response test on p) 6 s after both
+#: ailerons stuck. What stays valid is evidence in the outputs themselves: an output that
+#: stops moving while it stood apart from its demand (frozen), and two outputs the
+#: autopilot drives from one command that disagree (pair); the second aileron of the
+#: both-ailerons flight is found by the frozen test.
+AFTER_A_FAILURE = frozenset({"frozen", "pair"})
 
 
 @dataclass(frozen=True)
@@ -264,7 +277,8 @@ class CommandMonitor:
 
     def _decide(self, command: CommandStep) -> tuple[FaultEvent, ...]:
         """Events of this step: a response alarm is "detected" at once and "isolated" when its
-        GLR names it; a command-path finding is both at once (its test names the part)."""
+        GLR names it; a command-path finding is both at once (its test names the part). Once a
+        part is named, only the tests of AFTER_A_FAILURE name another."""
         events = []
         if command.alarm is not None and not self._latch.parts and not self._latch.isolating:
             self._latch.isolating = True
@@ -275,6 +289,8 @@ class CommandMonitor:
             if finding.channel not in best or finding.ratio > best[finding.channel].ratio:
                 best[finding.channel] = finding
         for finding in sorted(best.values(), key=lambda f: -f.ratio):
+            if self._latch.parts and finding.test not in AFTER_A_FAILURE:
+                continue
             first = not self._latch.parts and not self._latch.isolating
             fault_class = FaultClass(finding.fault_class)
             self._latch.parts.append(finding.channel)
@@ -319,4 +335,4 @@ def is_identified(airframe: Any) -> bool:
     return getattr(airframe, "format", "") == "identified"
 
 
-__all__ = ["CommandMonitor", "CommandMonitorStep", "is_identified"]
+__all__ = ["AFTER_A_FAILURE", "CommandMonitor", "CommandMonitorStep", "is_identified"]

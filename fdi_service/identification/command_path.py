@@ -4,8 +4,9 @@ Least squares with a small ridge term on standardised regressors (scipy.linalg.l
 steps where that servo's sample is fresh; the noise split into a white part sigma and a random
 walk (the autopilot's integrators) from the variance of the residual's differences at two lags:
 var(r(k+L) - r(k)) = 2 sigma^2 + L dt q^2. Thresholds are calibrated by running the online
-detector itself (fdi_service.estimation.command_path) over the nominal data: the largest
-statistic seen, times a margin, so nominal flight raises no alarm with that margin.
+detector itself (fdi_service.estimation.command_path) over the nominal data, each test for a
+share of a stated false-alarm rate per flight hour by an extreme-value fit of its statistic's
+block maxima (fdi_service.identification.thresholds).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from fdi_service.estimation.command_path import (
     PairModel,
     regressors,
 )
+from fdi_service.identification.thresholds import BLOCK_S, block_maxima, fit_tail
 
 #: The throttle is tested one-sided: an engine failure gives less thrust, never more.
 ONE_SIDED = {"throttle": "low"}
@@ -219,90 +221,147 @@ def residual_test_holds(channel: ChannelModel, multi_step_rms: float) -> bool:
     return not multi_step_rms > RESIDUAL_TEST_MAX_RATIO * math.sqrt(2.0) * channel.sigma
 
 
+@dataclass(frozen=True)
+class _Test:
+    """One test of the model: its kind, column, name in the report and chi-square floor."""
+
+    kind: str  # "residual", "frozen", "pair" or "response" (a DetectorRun field)
+    column: int
+    label: str  # the report's key: a channel, a pair label or "response:<state>"
+    floor: float
+
+
+def _tests(model: CommandPathModel, multi_step_rms: dict[str, float]) -> list[_Test]:
+    """The tests that run: a residual test where its model holds (residual_test_holds), every
+    frozen test, every pair's, and the response test of every state with a row."""
+    from scipy.special import chdtri
+
+    floors = {
+        "residual": float(chdtri(model.window, 1e-6)),
+        "frozen": float(chdtri(model.frozen_samples - 1, 1e-6)),
+        "pair": float(chdtri(1, 1e-6)),  # each sample of the pair's window on its own
+        "response": float(chdtri(1, 1e-6)),
+    }
+    tests = []
+    for i, channel in enumerate(model.channels):
+        if residual_test_holds(channel, multi_step_rms.get(channel.name, math.nan)):
+            tests.append(_Test("residual", i, channel.name, floors["residual"]))
+        tests.append(_Test("frozen", i, channel.name, floors["frozen"]))
+    for j, pair in enumerate(model.pairs):
+        tests.append(_Test("pair", j, pair_label(pair), floors["pair"]))
+    if model.response is not None:
+        for i, state in enumerate(model.response.states):
+            if not np.isinf(model.response.thresholds[i]):  # a state without a row: no test
+                tests.append(_Test("response", i, f"response:{state}", floors["response"]))
+    return tests
+
+
 def calibrate(
     model: CommandPathModel,
     flights: Sequence[FlightArrays],
-    margin: float,
-    residual_margin: float,
+    false_alarms_per_hour: float,
     multi_step_rms: dict[str, float] | None = None,
-    response_margin: float = 5.0,
+    block_s: float = BLOCK_S,
 ) -> tuple[CommandPathModel, dict[str, dict[str, float]]]:
-    """Thresholds = a margin x the largest nominal statistic (with chi-square / 6-sigma floors).
+    """Thresholds for ``false_alarms_per_hour`` expected false alarms per flight hour in all.
 
-    The residual test gets the wider margin: its nominal peaks come from the loop's own fast
-    transients (a TECS throttle cut, a gust), which a flight not seen in the fit may exceed;
-    the frozen test's statistic is small in nominal flight by construction. The response
-    test's (fdi_service.estimation.response) peaks are gusts and manoeuvres beyond the linear
-    model: ``response_margin``.
+    The rate is shared evenly among the tests that run (each gets the total over their
+    number), and each test's threshold is the quantile of the extreme-value law fitted to the
+    maxima of its nominal statistic over blocks of ``block_s`` seconds
+    (fdi_service.identification.thresholds), never below its chi-square floor (the value white
+    residuals would cross with probability 1e-6 per sample). The detector itself is run over
+    the nominal data, so the statistics are the ones the monitor computes online. A residual
+    test whose model does not predict over the test's delay (residual_test_holds) does not run.
+
+    Returns the model and, per test (by channel, pair label or "response:<state>"), the largest
+    nominal statistic, the expected false alarms per hour at the threshold (NaN where too few
+    nominal blocks had a statistic to fit a tail: no rate is claimed) and the tail's shape.
     """
-    from scipy.special import chdtri
-
     multi_step_rms = multi_step_rms or {}
-    floor_residual = float(chdtri(model.window, 1e-6))
-    floor_frozen = float(chdtri(model.frozen_samples - 1, 1e-6))
-    floor_pair = float(chdtri(1, 1e-6))  # each sample of the pair's window on its own
-    peaks = np.zeros((2, len(model.channels)))
-    pair_peaks = np.zeros(len(model.pairs))
-    response_peaks = np.zeros(len(model.response_thresholds))
-    for flight in flights:
-        run = run_detector(model, flight)
-        peaks[0] = np.fmax(peaks[0], _peak(run.residual))
-        peaks[1] = np.fmax(peaks[1], _peak(run.frozen))
-        pair_peaks = np.fmax(pair_peaks, _peak(run.pair))
-        response_peaks = np.fmax(response_peaks, _peak(run.response))
-    channels, figures = [], {}
-    for i, channel in enumerate(model.channels):
-        threshold = max(residual_margin * peaks[0, i], floor_residual)
-        if not residual_test_holds(channel, multi_step_rms.get(channel.name, math.nan)):
-            threshold = math.inf  # the loop moves faster than the model follows (see below)
-        frozen_threshold = max(margin * peaks[1, i], floor_frozen)
-        channels.append(replace(channel, threshold=threshold, frozen_threshold=frozen_threshold))
-        figures[channel.name] = {
-            "nominal_peak_residual": float(peaks[0, i]),
-            "nominal_peak_frozen_sigma": float(peaks[1, i]),
-        }
-    pairs = []
-    for pair, peak in zip(model.pairs, pair_peaks, strict=True):
-        pairs.append(replace(pair, threshold=max(margin * float(peak), floor_pair)))
-        figures[pair_label(pair)] = {"nominal_peak_pair": float(peak)}
+    tests = _tests(model, multi_step_rms)
+    runs = [run_detector(model, flight) for flight in flights]
+    block_steps = max(1, round(block_s / model.dt))
+    rate = false_alarms_per_hour / max(1, len(tests))
+    thresholds = {
+        "residual": np.full(len(model.channels), math.inf),
+        "frozen": np.full(len(model.channels), math.inf),
+        "pair": np.full(len(model.pairs), math.inf),
+        "response": np.array(model.response_thresholds, dtype=float),
+    }
+    figures: dict[str, dict[str, float]] = {}
+    for test in tests:
+        maxima = np.concatenate(
+            [
+                block_maxima(getattr(run, test.kind)[:, test.column], flight.use, block_steps)
+                for run, flight in zip(runs, flights, strict=True)
+            ]
+        )
+        tail = fit_tail(maxima, block_steps * model.dt)
+        threshold = max(tail.threshold(rate), test.floor)
+        thresholds[test.kind][test.column] = threshold
+        name = "frozen_sigma" if test.kind == "frozen" else test.kind
+        figures.setdefault(test.label, {}).update(
+            {
+                f"nominal_peak_{name}": tail.largest,
+                f"{test.kind}_per_hour": tail.rate_per_hour(threshold),
+                f"{test.kind}_tail_shape": tail.shape,
+                f"{test.kind}_blocks": tail.blocks,
+            }
+        )
+    channels = [
+        replace(c, threshold=thresholds["residual"][i], frozen_threshold=thresholds["frozen"][i])
+        for i, c in enumerate(model.channels)
+    ]
+    pairs = [replace(p, threshold=thresholds["pair"][j]) for j, p in enumerate(model.pairs)]
     response = model.response
     if response is not None:
-        floor_response = float(chdtri(1, 1e-6))
-        fitted = ~np.isinf(response.thresholds)  # a state without a row has no test
-        thresholds = np.where(
-            fitted, np.fmax(response_margin * response_peaks, floor_response), math.inf
-        )
-        response = response.with_thresholds(thresholds)
-        for state, peak in zip(response.states, response_peaks, strict=True):
-            figures[f"response:{state}"] = {"nominal_peak_response": float(peak)}
+        response = response.with_thresholds(thresholds["response"])
     calibrated = replace(model, channels=tuple(channels), pairs=tuple(pairs), response=response)
     return calibrated, figures
+
+
+def expected_false_alarms(figures: dict[str, dict[str, float]]) -> tuple[float, int]:
+    """(the sum of the tests' expected false alarms per hour, how many tests claim none: too
+    few nominal blocks had a statistic to fit a tail) from :func:`calibrate`'s figures."""
+    rates = [v for f in figures.values() for k, v in f.items() if k.endswith("_per_hour")]
+    finite = [r for r in rates if math.isfinite(r)]
+    return float(sum(finite)), len(rates) - len(finite)
 
 
 RESPONSE_HELD_OUT_MAX_RATIO = 0.5  # held-out peak / threshold a response test may reach
 
 
-def response_generalises(
+def heldout_approach(
     model: CommandPathModel,
     train: Sequence[FlightArrays],
     held: Sequence[FlightArrays],
-    margin: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(holds, ratio) per response state: thresholds calibrated on ``train`` with ``model``
-    (identified on it), then the largest statistic on ``held`` over them. A state whose
-    held-out data comes within RESPONSE_HELD_OUT_MAX_RATIO of its threshold (2.5 times the
-    training peak, at the margin of 5) does not generalise from this much data: its test is
-    left off rather than raise false alarms on the next flight."""
-    from scipy.special import chdtri
-
-    bare = replace(model, channels=(), pairs=())  # the response test alone, armed as online
-    peaks = [np.zeros(len(model.response_thresholds)) for _ in range(2)]
-    for side, flights in enumerate((train, held)):
-        for flight in flights:
-            peaks[side] = np.fmax(peaks[side], _peak(run_detector(bare, flight).response))
-    thresholds = np.fmax(margin * peaks[0], float(chdtri(1, 1e-6)))
-    ratio = peaks[1] / thresholds
-    return ratio <= RESPONSE_HELD_OUT_MAX_RATIO, ratio
+    false_alarms_per_hour: float,
+    multi_step_rms: dict[str, float] | None = None,
+    block_s: float = BLOCK_S,
+) -> dict[str, np.ndarray]:
+    """Per test kind ("residual", "frozen", "pair", "response"), per column: the largest
+    statistic on ``held`` over the threshold calibrated on ``train`` with ``model`` (identified
+    on it); 1.0 would have been a false alarm on data the calibration did not see (NaN: the test
+    does not run or saw nothing)."""
+    calibrated, _ = calibrate(model, train, false_alarms_per_hour, multi_step_rms, block_s)
+    peaks: dict[str, np.ndarray] = {}
+    for flight in held:
+        run = run_detector(calibrated, flight)
+        for kind in ("residual", "frozen", "pair", "response"):
+            peak = _peak(getattr(run, kind))
+            peaks[kind] = np.fmax(peaks.get(kind, peak), peak)
+    limits = {
+        "residual": calibrated.residual_thresholds,
+        "frozen": calibrated.frozen_thresholds,
+        "pair": calibrated.pair_thresholds,
+        "response": calibrated.response_thresholds,
+    }
+    out = {}
+    for kind, limit in limits.items():
+        peak = peaks.get(kind, np.zeros(len(limit)))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[kind] = np.where(np.isfinite(limit), peak / limit, math.nan)
+    return out
 
 
 def pair_label(pair: PairModel) -> str:

@@ -129,6 +129,7 @@ def format_report(report: dict[str, Any]) -> str:
             f"{pair['offset_us']:+g} us within {pair['sigma_us']:g} us (driven by one command)"
         )
     lines += _format_response(report.get("response", {}))
+    lines += _format_false_alarms(report)
     lines += [f"  warning: {w}" for w in report["warnings"]]
     return "\n".join(lines)
 
@@ -150,5 +151,57 @@ def _format_response(states: dict[str, dict[str, Any]]) -> list[str]:
             f"  {name:14s} {s['noise_std']:9.4f} {s['heldout_one_step_rms']:10.4f} "
             f"{s[f'heldout_{HORIZON}_step_rms']:9.4f}   "
             + (f"{threshold:10.1f}" if threshold is not None else f"{'off':>10s}")
+        )
+    return lines
+
+
+def _test_rows(report: dict[str, Any]) -> list[tuple[str, str, Any, dict[str, Any], str]]:
+    """(test, part, threshold, figures, key of the held-out ratio) of every test reported."""
+    rows = []
+    for name, c in report["channels"].items():
+        rows.append(("residual", name, c.get("threshold"), c, "heldout_peak_over_threshold"))
+        rows.append(
+            ("frozen", name, c.get("frozen_threshold_sigma"), c,
+             "heldout_frozen_peak_over_threshold")
+        )  # fmt: skip
+    for pair in report.get("pairs", []):
+        label = f"{pair['first']}+{pair['second']}"
+        rows.append(("pair", label, pair.get("threshold"), pair, "heldout_peak_over_threshold"))
+    for name, r in report.get("response", {}).items():
+        rows.append(("response", name, r.get("threshold"), r, "heldout_peak_over_threshold"))
+    return rows
+
+
+def _format_false_alarms(report: dict[str, Any]) -> list[str]:
+    """Per test: its threshold, the expected false alarms per flight hour there (from the
+    extreme-value fit of its nominal block maxima) and the closest approach of the data held
+    out of the fit to the threshold calibrated without it (1.00 would be a false alarm)."""
+    budget = report.get("false_alarms")
+    if not budget:
+        return []
+    lines = [
+        f"  false alarms: {budget['asked_per_hour']:g} per flight hour asked for all tests "
+        f"together, {budget['expected_per_hour']:.3f} expected (blocks of "
+        f"{budget['block_s']:g} s); held-out: peak / threshold on the held-out data",
+        f"  {'test':9s} {'part':28s} {'threshold':>10s} {'per hour':>10s} {'shape':>6s} "
+        f"{'held-out':>9s}",
+    ]
+    for test, part, threshold, figures, heldout in _test_rows(report):
+        rate = figures.get(f"{test}_per_hour")
+        if threshold is None or rate is None:
+            lines.append(f"  {test:9s} {part:28s} {'off':>10s}")
+            continue
+        shape = figures.get(f"{test}_tail_shape")
+        ratio = figures.get(heldout)
+        lines.append(
+            f"  {test:9s} {part:28s} {threshold:10.1f} "
+            + (f"{rate:10.4f}" if rate == rate else f"{'floor':>10s}")
+            + (f" {shape:6.2f}" if shape == shape else f" {'-':>6s}")
+            + (f" {ratio:9.2f}" if ratio is not None else f" {'-':>9s}")
+        )
+    if budget["tests_without_a_tail"]:
+        lines.append(
+            f"  ({budget['tests_without_a_tail']} test(s) had too few nominal blocks with a "
+            "statistic to fit a tail: their threshold is the chi-square floor, no rate claimed)"
         )
     return lines

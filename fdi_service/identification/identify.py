@@ -4,8 +4,10 @@ The steps: read each log on the grid; decide the servo map (flag, else the log's
 SERVOn_FUNCTION parameters); keep the in-flight steps inside the asked segments; fit each
 command-path channel (fdi_service.identification.command_path); report held-out prediction
 errors (fit on the first part of each segment, scored on the last part); refit on all of it;
-calibrate the thresholds on all of it. Bad input raises :class:`IdentifyError` with one line
-that names what is missing, before anything is written.
+calibrate the thresholds on all of it, each test for its share of a stated false-alarm rate
+per flight hour (fdi_service.identification.thresholds), and report how near the data held
+out came to the thresholds calibrated without it. Bad input raises :class:`IdentifyError`
+with one line that names what is missing, before anything is written.
 """
 
 from __future__ import annotations
@@ -26,12 +28,13 @@ from fdi_service.identification.command_path import (
     FlightArrays,
     calibrate,
     envelope,
+    expected_false_alarms,
     fit_channel,
     fit_pairs,
+    heldout_approach,
     in_modes,
     pair_label,
     regressor_matrix,
-    response_generalises,
 )
 from fdi_service.identification.fit_report import HORIZON
 from fdi_service.identification.logs import LogContents, LogError, flight_arrays, read_log
@@ -55,8 +58,8 @@ class IdentifyError(ValueError):
 @dataclass(frozen=True)
 class IdentifyOptions:
     dt: float = 0.1
-    margin: float = 1.5  # frozen-test threshold = margin x the largest nominal statistic
-    residual_margin: float = 4.0  # the same for the residual test (see calibrate)
+    false_alarms_per_hour: float = 0.1  # expected, all tests together (see calibrate)
+    block_s: float = 20.0  # s per block of the extreme-value fit of the nominal statistics
     min_flight_s: float = 60.0  # in-flight data needed in all
     min_groundspeed: float = 5.0  # m/s: below this the aircraft is taken as on the ground
     holdout_fraction: float = 0.2  # last part of each segment, for the fit report
@@ -65,7 +68,6 @@ class IdentifyOptions:
     startup_s: float = 10.0  # s of complete signals (and one mode) before the tests are armed
     min_mode_s: float = 10.0  # a mode counts as flown (and monitored) from this much data
     response_window: int = 20  # steps of the response test's innovation mean (2 s at 0.1 s)
-    response_margin: float = 5.0  # response-test threshold = this x the largest nominal one
     isolation_steps: int = 50  # steps the response test's GLR looks back over (5 s at 0.1 s)
 
     @classmethod
@@ -236,14 +238,28 @@ def identify(
     model = _fit(flights, channels, options, modes)
     report = fit_report(holdout_model, model, list(held), flights, options)
     multi_step = {c: f[f"heldout_{HORIZON}_step_rms_us"] for c, f in report["channels"].items()}
+    approach = heldout_approach(
+        holdout_model, train, held, options.false_alarms_per_hour, multi_step, options.block_s
+    )
     model, peaks = calibrate(
-        model, flights, options.margin, options.residual_margin, multi_step, options.response_margin
+        model, flights, options.false_alarms_per_hour, multi_step, options.block_s
     )
-    model = _response_off_where_it_does_not_generalise(
-        model, holdout_model, train, held, options, report
-    )
-    for channel in model.channels:
+    model = _response_off_where_it_does_not_generalise(model, approach["response"], report)
+    total, unclaimed = expected_false_alarms(peaks)
+    report["false_alarms"] = {
+        "asked_per_hour": options.false_alarms_per_hour,
+        "expected_per_hour": round(total, 4),
+        "tests_without_a_tail": unclaimed,
+        "block_s": options.block_s,
+    }
+    for i, channel in enumerate(model.channels):
         report["channels"][channel.name].update(peaks[channel.name])
+        report["channels"][channel.name]["heldout_peak_over_threshold"] = _round(
+            approach["residual"][i]
+        )
+        report["channels"][channel.name]["heldout_frozen_peak_over_threshold"] = _round(
+            approach["frozen"][i]
+        )
         finite = math.isfinite(channel.threshold)
         report["channels"][channel.name]["threshold"] = channel.threshold if finite else None
         report["channels"][channel.name]["frozen_threshold_sigma"] = channel.frozen_threshold
@@ -254,7 +270,7 @@ def identify(
             )
     for i, state in enumerate(model.response.states):
         figures = report["response"][state]
-        figures.update(peaks[f"response:{state}"])
+        figures.update(peaks.get(f"response:{state}", {}))
         threshold = float(model.response.thresholds[i])
         figures["threshold"] = round(threshold, 2) if math.isfinite(threshold) else None
     report["pairs"] = [
@@ -265,9 +281,10 @@ def identify(
             "offset_us": round(pair.offset, 2),
             "sigma_us": round(pair.sigma, 2),
             "threshold": round(pair.threshold, 2),
+            "heldout_peak_over_threshold": _round(approach["pair"][j]),
             **peaks[pair_label(pair)],
         }
-        for pair in model.pairs
+        for j, pair in enumerate(model.pairs)
     ]
     provenance = {
         "created": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
@@ -295,21 +312,21 @@ def identify(
     return doc, report
 
 
+def _round(value: float) -> float | None:
+    return round(float(value), 3) if np.isfinite(value) else None
+
+
 def _response_off_where_it_does_not_generalise(
-    model: CommandPathModel,
-    holdout_model: CommandPathModel,
-    train: Sequence[FlightArrays],
-    held: Sequence[FlightArrays],
-    options: IdentifyOptions,
-    report: dict[str, Any],
+    model: CommandPathModel, ratio: np.ndarray, report: dict[str, Any]
 ) -> CommandPathModel:
-    """The response tests whose held-out data came near their threshold, off (with a warning)."""
-    holds, ratio = response_generalises(holdout_model, train, held, options.response_margin)
+    """The response tests whose held-out data came within RESPONSE_HELD_OUT_MAX_RATIO of the
+    threshold calibrated without it, off (with a warning): the response model does not
+    generalise from these logs, and the next flight would raise false alarms."""
     response = model.response
     thresholds = response.thresholds.copy()
     for i, state in enumerate(response.states):
-        report["response"][state]["heldout_peak_over_threshold"] = round(float(ratio[i]), 3)
-        if not holds[i] and math.isfinite(thresholds[i]):
+        report["response"][state]["heldout_peak_over_threshold"] = _round(ratio[i])
+        if ratio[i] > RESPONSE_HELD_OUT_MAX_RATIO and math.isfinite(thresholds[i]):
             thresholds[i] = math.inf
             report["warnings"].append(
                 f"response {state}: held-out data reached {ratio[i]:.2f} of its threshold "
