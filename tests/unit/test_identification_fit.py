@@ -92,7 +92,7 @@ def test_fit_recovers_a_known_command_path():
 def _model(flights) -> CommandPathModel:
     channel, _ = fit_channel(flights, "aileron", REGRESSORS, DT)
     model = CommandPathModel(DT, REGRESSORS, (channel,), modes=(10,), startup_s=5.0)
-    calibrated, _ = calibrate(model, flights, margin=1.5, residual_margin=3.0)
+    calibrated, _ = calibrate(model, flights, false_alarms_per_hour=0.1)
     return calibrated
 
 
@@ -147,7 +147,7 @@ def _pair_model(flights) -> CommandPathModel:
     model = CommandPathModel(
         DT, REGRESSORS, channels, modes=(10,), startup_s=5.0, pairs=fit_pairs(flights, sides)
     )
-    return calibrate(model, flights, margin=1.5, residual_margin=3.0)[0]
+    return calibrate(model, flights, false_alarms_per_hour=0.1)[0]
 
 
 def _first_pair_finding(model: CommandPathModel, flight: FlightArrays):

@@ -114,7 +114,7 @@ def _inputs(signals, outputs) -> np.ndarray:
 
 
 def _calibrated(flights, margin: float = 3.0):
-    """Fit, then thresholds = margin x the largest nominal statistic (as calibrate does)."""
+    """Fit, then thresholds = margin x the largest nominal statistic (a simple calibration)."""
     model, _ = fit_response(flights, CHANNELS, DT, window=20, isolation_steps=50)
     peaks = np.zeros(len(STATES))
     for flight in flights:
