@@ -15,7 +15,10 @@ the maximum-likelihood xi is 0.2-0.9: the identified models miss some nominal ma
 a Gumbel fit there put thresholds that a held-out flight crossed. xi is therefore fitted, but
 kept in [0, XI_MAX]: a fitted bounded tail (xi < 0) would put the threshold just over the
 largest value seen, and xi over 0.5 (a statistic of infinite variance) comes from a few large
-blocks out of some tens, where the estimate's own error is about 0.2.
+blocks out of some tens, where the estimate's own error is about 0.2. With fewer than
+MIN_SHAPE_BLOCKS positive blocks the shape is not estimated at all but taken as XI_MAX, the
+heaviest tail allowed (a test with little data, such as the airspeed's where only some flights
+have a pitot, gets the more cautious threshold, not the one a few blocks happen to suggest).
 
 Many tests are zero in most blocks (the frozen-output test has no statistic while the output
 moves): the law is fitted to the blocks whose maximum is positive, and the probability of a
@@ -40,7 +43,8 @@ import scipy.stats
 BLOCK_S = 20.0  # s of flight per block
 XI_MAX = 0.5  # the largest shape of the extreme-value law fitted (see the module doc)
 MIN_BLOCK_FRACTION = 0.5  # a block at a segment's end counts if it has half the steps
-MIN_FIT_BLOCKS = 10  # positive block maxima a Gumbel fit needs
+MIN_FIT_BLOCKS = 10  # positive block maxima a fit of location and scale needs
+MIN_SHAPE_BLOCKS = 30  # and one of the shape too; with fewer, the shape is XI_MAX
 FEW_BLOCKS_MARGIN = 2.0  # with fewer: this times the largest value seen (over the floor)
 SECONDS_PER_HOUR = 3600.0
 
@@ -122,11 +126,13 @@ def fit_tail(maxima: np.ndarray, block_s: float) -> TailFit:
     fraction = len(positive) / len(values) if len(values) else 0.0
     if len(positive) < MIN_FIT_BLOCKS or np.ptp(positive) == 0:
         return TailFit(math.nan, math.nan, math.nan, fraction, len(values), largest, block_s)
-    c, location, scale = scipy.stats.genextreme.fit(positive)
-    shape = -c
+    shape = XI_MAX
+    if len(positive) >= MIN_SHAPE_BLOCKS:
+        c, location, scale = scipy.stats.genextreme.fit(positive)
+        shape = -c
     if shape < 0.0:
         shape, (location, scale) = 0.0, scipy.stats.gumbel_r.fit(positive)
-    elif shape > XI_MAX:
+    elif shape >= XI_MAX:
         shape = XI_MAX
         _, location, scale = scipy.stats.genextreme.fit(positive, f0=-XI_MAX)
     return TailFit(

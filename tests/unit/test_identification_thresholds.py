@@ -11,6 +11,7 @@ import scipy.stats
 
 from fdi_service.identification.thresholds import (
     MIN_FIT_BLOCKS,
+    XI_MAX,
     block_maxima,
     fit_tail,
     threshold_for_rate,
@@ -100,3 +101,11 @@ def test_bad_arguments_are_named() -> None:
         fit_tail(np.ones(20), 0.0)
     with pytest.raises(ValueError, match="block_steps"):
         block_maxima(np.ones(20), np.ones(20, bool), 0)
+
+
+def test_few_blocks_take_the_heaviest_tail_allowed_instead_of_estimating_it() -> None:
+    rng = np.random.default_rng(2)
+    few = scipy.stats.gumbel_r.rvs(10.0, 2.0, size=20, random_state=rng)
+    fit = fit_tail(few, BLOCK_S)
+    assert fit.shape == XI_MAX
+    assert fit.threshold(0.1) > scipy.stats.gumbel_r.isf(_per_block(0.1), 10.0, 2.0)
