@@ -162,27 +162,30 @@ def summarise(flights: Sequence[Mapping[str, Any]], window_s: float) -> dict[str
         "side_accuracy": ratio(sum(sides), len(sides)),
         "wrong_parts": sum(len(f.get("wrong_parts", ())) for f in flights),
         "flights_with_wrong_parts": sum(1 for f in flights if f.get("wrong_parts")),
-        "by_class": by_class(detected),
+        "by_class": by_class(failures),
         "flight_hours": round(hours, 4),
         **_closest(flights),
     }
 
 
-def by_class(detected: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
-    """Per failure class of the flights detected in the window: how many, the mean delay, and
-    the RLS baseline's mean delay for that class (None where it published none)."""
-    classes: dict[str, list[float]] = {}
-    for flight in detected:
-        kind = failure_class_of(flight["failure_type"])
-        classes.setdefault(str(kind), []).append(float(flight["delay_s"]))
-    return {
-        kind: {
+def by_class(failures: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per failure class: the failures, how many were detected (at all and within the window),
+    the mean delay of those detected at all (a late detection counts with its delay) and the
+    RLS baseline's mean delay for that class (None where it published none)."""
+    classes: dict[str, list[Mapping[str, Any]]] = {}
+    for flight in failures:
+        classes.setdefault(str(failure_class_of(flight["failure_type"])), []).append(flight)
+    out = {}
+    for kind, flights in sorted(classes.items()):
+        delays = [float(f["delay_s"]) for f in flights if f["delay_s"] is not None]
+        out[kind] = {
+            "failures": len(flights),
             "detected": len(delays),
-            "mean_delay_s": round(sum(delays) / len(delays), 3),
+            "within_window": sum(1 for f in flights if f["detected_in_window"]),
+            "mean_delay_s": round(sum(delays) / len(delays), 3) if delays else None,
             "rls_baseline_delay_s": RLS_BASELINE_DELAY_S.get(kind),
         }
-        for kind, delays in sorted(classes.items())
-    }
+    return out
 
 
 def _closest(flights: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -239,7 +242,8 @@ def format_scores(flights: Sequence[Mapping[str, Any]], summary: Mapping[str, An
     )
     for kind, c in s["by_class"].items():
         lines.append(
-            f"  {kind:20s} {c['detected']:3d} detected, mean delay "
+            f"  {kind:20s} {c['within_window']} of {c['failures']} within {s['window_s']:g} s, "
+            f"{c['detected']} detected, mean delay "
             f"{num(c['mean_delay_s'], '.2f')} s "
             f"(RLS baseline {num(c['rls_baseline_delay_s'], '.2f')} s)"
         )

@@ -98,10 +98,12 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     scored = fdi("score", str(ALFA), "--leave-one-out", "--servos", SERVOS, "--json")
     assert scored.returncode == 0, scored.stderr
     summary = json.loads(scored.stdout)["summary"]
-    # README figures (measured 2026-12-16): recall 1.0 within 5 s, mean 1.34 s, precision 1.0,
-    # part 1.0; the closest nominal approach 0.61 of a threshold.
+    # README figures (measured 2026-12-22, thresholds for 0.1 false alarms per flight hour):
+    # 12 of 13 within 5 s (the elevator at 6.2 s), mean 1.54 s, precision 1.0, part 1.0, no
+    # part named that did not fail; the closest nominal approach 0.41 of a threshold.
     assert summary["recall"] >= 0.9
-    assert summary["mean_delay_s"] <= 1.5
+    assert summary["mean_delay_s"] <= 2.0
+    assert summary["wrong_parts"] == 0
     assert 0.0 < summary["closest_approach"]["ratio"] < 1.0
     assert summary["precision"] == 1.0
     assert summary["channel_accuracy"] >= 0.9

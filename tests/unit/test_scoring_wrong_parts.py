@@ -86,10 +86,30 @@ def test_summary_totals_wrong_parts_and_gives_each_class_beside_the_rls_baseline
     summary = summarise(flights, 5.0)
     assert summary["wrong_parts"] == 1 and summary["flights_with_wrong_parts"] == 1
     assert summary["by_class"] == {
-        "engine": {"detected": 2, "mean_delay_s": 1.5, "rls_baseline_delay_s": 2.28},
-        "rudder": {"detected": 1, "mean_delay_s": 0.5, "rls_baseline_delay_s": 0.21},
+        "elevator": {
+            "failures": 1,
+            "detected": 1,
+            "within_window": 0,
+            "mean_delay_s": 9.0,
+            "rls_baseline_delay_s": 0.36,
+        },
+        "engine": {
+            "failures": 2,
+            "detected": 2,
+            "within_window": 2,
+            "mean_delay_s": 1.5,
+            "rls_baseline_delay_s": 2.28,
+        },
+        "rudder": {
+            "failures": 1,
+            "detected": 1,
+            "within_window": 1,
+            "mean_delay_s": 0.5,
+            "rls_baseline_delay_s": 0.21,
+        },
     }
     text = format_scores(flights, summary)
     assert "elevator at 110.0 s" in text
     assert "wrong parts named after a failure: 1 in 1 flights" in text
     assert "engine" in text and "RLS baseline 2.28 s" in text
+    assert "elevator             0 of 1 within 5 s, 1 detected, mean delay 9.00 s" in text
