@@ -33,8 +33,8 @@ it, actuator or sensor, by its GLR; it is armed after the same start-up, but not
 command path's envelope (a failure takes the loop's demands out of it, not the aircraft out
 of its physics).
 
-Thresholds are set by the identification from the nominal data (max statistic times a margin).
-A detection names the part (the channel with the largest statistic over its threshold) and is
+Thresholds are set by the identification from the nominal data, for a stated false-alarm rate
+per flight hour (fdi_service.identification.thresholds). A detection names the part (the channel with the largest statistic over its threshold) and is
 held: the output of a failed actuator looking normal again is not the fault being gone.
 """
 

@@ -28,7 +28,8 @@ the last ``window`` steps (chi-square with one degree of freedom for a white inn
 
 The window is in steps, not samples, so a 2.5 Hz airspeed and 8 Hz gyros look back as far.
 
-Thresholds are set by the identification from nominal flight (largest statistic x a margin).
+Thresholds are set by the identification from nominal flight, for a stated false-alarm rate
+per flight hour (fdi_service.identification.thresholds).
 
 Isolation is a generalised likelihood ratio over the window that raised the alarm (the GLR of
 Willsky and Jones for a fault of known signature and unknown size in a Kalman filter; the
