@@ -34,8 +34,9 @@ command path's envelope (a failure takes the loop's demands out of it, not the a
 of its physics).
 
 Thresholds are set by the identification from the nominal data, for a stated false-alarm rate
-per flight hour (fdi_service.identification.thresholds). A detection names the part (the channel with the largest statistic over its threshold) and is
-held: the output of a failed actuator looking normal again is not the fault being gone.
+per flight hour (fdi_service.identification.thresholds). A detection names the part (the
+channel with the largest statistic over its threshold) and is held: the output of a failed
+actuator looking normal again is not the fault being gone.
 """
 
 from __future__ import annotations
