@@ -262,7 +262,7 @@ def calibrate(
     false_alarms_per_hour: float,
     multi_step_rms: dict[str, float] | None = None,
     block_s: float = BLOCK_S,
-) -> tuple[CommandPathModel, dict[str, dict[str, float]]]:
+) -> tuple[CommandPathModel, dict[str, dict[str, float | None]]]:
     """Thresholds for ``false_alarms_per_hour`` expected false alarms per flight hour in all.
 
     The rate is shared evenly among the tests that run (each gets the total over their
@@ -274,7 +274,7 @@ def calibrate(
     test whose model does not predict over the test's delay (residual_test_holds) does not run.
 
     Returns the model and, per test (by channel, pair label or "response:<state>"), the largest
-    nominal statistic, the expected false alarms per hour at the threshold (NaN where too few
+    nominal statistic, the expected false alarms per hour at the threshold (None where too few
     nominal blocks had a statistic to fit a tail: no rate is claimed) and the tail's shape.
     """
     multi_step_rms = multi_step_rms or {}
@@ -288,7 +288,7 @@ def calibrate(
         "pair": np.full(len(model.pairs), math.inf),
         "response": np.array(model.response_thresholds, dtype=float),
     }
-    figures: dict[str, dict[str, float]] = {}
+    figures: dict[str, dict[str, float | None]] = {}
     for test in tests:
         maxima = np.concatenate(
             [
@@ -303,8 +303,8 @@ def calibrate(
         figures.setdefault(test.label, {}).update(
             {
                 f"nominal_peak_{name}": tail.largest,
-                f"{test.kind}_per_hour": tail.rate_per_hour(threshold),
-                f"{test.kind}_tail_shape": tail.shape,
+                f"{test.kind}_per_hour": _finite(tail.rate_per_hour(threshold)),
+                f"{test.kind}_tail_shape": _finite(tail.shape),
                 f"{test.kind}_blocks": tail.blocks,
             }
         )
@@ -320,11 +320,16 @@ def calibrate(
     return calibrated, figures
 
 
-def expected_false_alarms(figures: dict[str, dict[str, float]]) -> tuple[float, int]:
+def _finite(value: float) -> float | None:
+    """None for a figure that is not a number (the reports are JSON)."""
+    return float(value) if math.isfinite(value) else None
+
+
+def expected_false_alarms(figures: dict[str, dict[str, float | None]]) -> tuple[float, int]:
     """(the sum of the tests' expected false alarms per hour, how many tests claim none: too
     few nominal blocks had a statistic to fit a tail) from :func:`calibrate`'s figures."""
     rates = [v for f in figures.values() for k, v in f.items() if k.endswith("_per_hour")]
-    finite = [r for r in rates if math.isfinite(r)]
+    finite = [r for r in rates if r is not None]
     return float(sum(finite)), len(rates) - len(finite)
 
 

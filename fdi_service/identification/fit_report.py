@@ -187,16 +187,15 @@ def _format_false_alarms(report: dict[str, Any]) -> list[str]:
         f"{'held-out':>9s}",
     ]
     for test, part, threshold, figures, heldout in _test_rows(report):
-        rate = figures.get(f"{test}_per_hour")
-        if threshold is None or rate is None:
+        if threshold is None or f"{test}_per_hour" not in figures:
             lines.append(f"  {test:9s} {part:28s} {'off':>10s}")
             continue
-        shape = figures.get(f"{test}_tail_shape")
+        rate, shape = figures[f"{test}_per_hour"], figures.get(f"{test}_tail_shape")
         ratio = figures.get(heldout)
         lines.append(
             f"  {test:9s} {part:28s} {threshold:10.1f} "
-            + (f"{rate:10.4f}" if rate == rate else f"{'floor':>10s}")
-            + (f" {shape:6.2f}" if shape == shape else f" {'-':>6s}")
+            + (f"{rate:10.4f}" if rate is not None else f"{'floor':>10s}")
+            + (f" {shape:6.2f}" if shape is not None else f" {'-':>6s}")
             + (f" {ratio:9.2f}" if ratio is not None else f" {'-':>9s}")
         )
     if budget["tests_without_a_tail"]:
