@@ -139,7 +139,8 @@ class _LossWindow:
 def _make_monitor(config: dict[str, Any]) -> Any:
     from fdi_service.monitor import make_monitor
 
-    return make_monitor(config)  # the RAKF, or the command path of an identified one
+    # the RAKF (numpy or compiled, as [kernels] live says), or an identified one's command path
+    return make_monitor(config, use="live", say=_say)
 
 
 class StepSink(Protocol):
@@ -152,13 +153,14 @@ class StepSink(Protocol):
 
 class EventReport:
     """Events to ``REPORT.events.jsonl`` as they happen (a crash loses at most the last
-    second); the whole report (the replay's format) written atomically when the service stops."""
+    second); the whole report (the replay's format) written atomically when the service stops.
+    Both carry ``provenance`` (the journal as its first record) when it is given."""
 
-    def __init__(self, path: str | Path, stats: Callable[[], dict]) -> None:
+    def __init__(self, path: str | Path, stats: Callable[[], dict], provenance: Any = None) -> None:
         self.path = Path(path)
         self.stats = stats
-        self.builder = ReportBuilder()  # time_s on the service's own clock
-        self.journal = EventJournal(events_path(self.path))
+        self.builder = ReportBuilder(provenance=provenance)  # time_s on the service's own clock
+        self.journal = EventJournal(events_path(self.path), provenance)
 
     def log(self, step: Any) -> None:
         self.journal.write(self.builder.add(step))
@@ -431,7 +433,11 @@ class Service:
         supervisor_config = getattr(self.monitor, "supervisor_config", None)
         if supervisor_config is not None:
             self.rehearsed = rehearse(
-                self.monitor.model, supervisor_config, self.alerts_config, self.module
+                self.monitor.model,
+                supervisor_config,
+                self.alerts_config,
+                self.module,
+                compiled=getattr(self.monitor, "compiled", True),
             )
 
     def _housekeep(self, by_data: bool = False) -> None:

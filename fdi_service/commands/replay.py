@@ -12,9 +12,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from fdi_service.config import load_config
+from fdi_service.config import load_config, with_airframe
 from fdi_service.outputs.paths import check_output_file
 from fdi_service.outputs.report import summary, write_report
+from fdi_service.provenance import for_config
 from fdi_service.replay import ProgressBar, ReplayError, replay_log, replay_problem
 
 
@@ -56,11 +57,12 @@ def run(args: argparse.Namespace) -> int:
             check_output_file(path, option)  # a typo costs one line, not a whole replay
     config = with_airframe(load_config(args.config), getattr(args, "airframe", None))
     monitor = make_monitor(config)
+    provenance = for_config(config)
     sink = None
     if args.rrd is not None:
-        from fdi_service.outputs.rerun_log import rerun_logger_for
+        from fdi_service.outputs.rerun_factory import rerun_logger_for
 
-        sink = rerun_logger_for(monitor, config.get("rerun"), save=args.rrd)
+        sink = rerun_logger_for(monitor, config.get("rerun"), save=args.rrd, provenance=provenance)
     progress = None if args.no_progress or not sys.stderr.isatty() else ProgressBar(sys.stderr)
     try:
         result = replay_log(
@@ -70,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
             on_step=sink.log_step if sink else None,
             realtime=args.realtime,
             progress=progress,
+            provenance=provenance,
         )
     except ReplayError as exc:
         print(f"fdi-service replay: {exc}", file=sys.stderr)
@@ -94,13 +97,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"fdi-service replay: {args.log}: {failure}", file=sys.stderr)
         return 1
     return 2 if problems else 0
-
-
-def with_airframe(config: dict[str, Any], airframe: str | None) -> dict[str, Any]:
-    """The configuration with ``--airframe`` in [airframe] name (the flag wins)."""
-    if airframe is None:
-        return config
-    return {**config, "airframe": {**config.get("airframe", {}), "name": airframe}}
 
 
 def main(argv: list[str] | None = None) -> int:

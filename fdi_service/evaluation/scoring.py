@@ -14,9 +14,13 @@ class stands beside the RLS baseline's (Keipour, Mousaei, Scherer, ICRA 2019).
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
+
+LOG_SUFFIXES = (".tlog", ".bin", ".BIN", ".log", ".ulg")
 
 PART_OF_CHANNEL = {
     "throttle": "engine",
@@ -84,6 +88,19 @@ def wrong_parts(
             "detail": event.get("detail"),
         }
     return list(wrong.values())
+
+
+def find_flights(folder: Path) -> list[tuple[Path, dict[str, Any]]]:
+    """(log, parsed truth) for every log directly in ``folder`` that has a ``<name>.truth.json``
+    beside it, in name order: the flights that ``score`` and the injection study can score."""
+    flights = []
+    for path in sorted(folder.iterdir()):
+        if path.suffix not in LOG_SUFFIXES:
+            continue
+        truth = path.with_name(path.stem + ".truth.json")
+        if truth.is_file():
+            flights.append((path, json.loads(truth.read_text())))
+    return flights
 
 
 def score_flight(

@@ -33,6 +33,7 @@ clock drift between the two is followed.
 from __future__ import annotations
 
 import math
+import types
 from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -49,6 +50,8 @@ from fdi_service.ingest.fields import (
     instance_field,
     servo_field,
     servo_value_of,
+    stamp_wraps,
+    unwrap_stamp,
 )
 from fdi_service.model.linear_model import LinearModel
 from fdi_service.model.observables import (
@@ -58,7 +61,6 @@ from fdi_service.model.observables import (
     scalar_measurement,
 )
 
-_UINT32_US_WRAP_S = 2**32 * 1e-6  # SERVO_OUTPUT_RAW.time_usec is uint32 and wraps after 71.6 min
 _EARLY_MEMORY = 16  # steps closed early that a sample arriving after its step is checked against
 
 
@@ -81,6 +83,23 @@ class Sample:
 class _Bin:
     values: dict[tuple[str, int], tuple[float, float]] = field(default_factory=dict)  # |dt|, v
     control: tuple[float, np.ndarray] | None = None  # |dt|, absolute controls
+
+
+@dataclass(frozen=True)
+class AssemblyPlan:
+    """What an assembler reads and the rules it closes steps by, fixed when it is built.
+
+    Read-only, so another route to the same samples (the compiled fast log path,
+    fdi_service.ingest.batch) can follow the assembler's configuration without its internals.
+    """
+
+    sources: Mapping[str, tuple[tuple[str, int, Source], ...]]  # message -> (quantity, rank, src)
+    streams_of: Mapping[str, tuple[str, ...]]  # quantity -> message of each source, by rank
+    controls: tuple[str, ...]  # messages the controls are read from
+    limits: Mapping[str, tuple[float, float]]  # quantity -> accepted (low, high)
+    max_gap_steps: int  # a gap of more steps without data restarts the filter
+    altitude_first: bool  # altitude is measured from the first value of each source
+    depends: Mapping[str, frozenset[str]]  # channel -> the quantities it is computed from
 
 
 class SampleAssembler:
@@ -131,9 +150,23 @@ class SampleAssembler:
             q: tuple(source.message for source in sources)
             for q, sources in config.parsed_sources().items()
         }
+        self.plan = AssemblyPlan(
+            sources=types.MappingProxyType({m: tuple(v) for m, v in self._by_message.items()}),
+            streams_of=types.MappingProxyType(dict(self._streams_of)),
+            controls=self._controls,
+            limits=types.MappingProxyType(dict(self._limits)),
+            max_gap_steps=self._max_gap_steps,
+            altitude_first=self._alt_first,
+            depends=types.MappingProxyType(dict(self._depends)),
+        )
         self._reset_segment()
 
     # ----------------------------------------------------------------- public
+    @property
+    def fed(self) -> bool:
+        """Whether any message has been fed (counted, or a step opened) since it was built."""
+        return bool(self.counts) or self._next is not None
+
     @property
     def wanted_messages(self) -> frozenset[str]:
         """Message names this assembler reads; everything else may be skipped undecoded."""
@@ -270,9 +303,8 @@ class SampleAssembler:
                 self.counts["unstamped"] += 1  # no autopilot time yet to place it at
                 return None
             return self._clock
-        if message == "SERVO_OUTPUT_RAW" and self._clock is not None:
-            wraps = round((self._clock - stamp) / _UINT32_US_WRAP_S)
-            stamp += wraps * _UINT32_US_WRAP_S
+        if self._clock is not None and stamp_wraps(message):
+            stamp = unwrap_stamp(stamp, self._clock)
         key = self._stream_key(msg, message)
         previous = self._stream_stamp.get(key)
         if previous is not None and stamp < previous - self.config.reboot_backstep_s:

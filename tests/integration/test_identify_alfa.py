@@ -1,9 +1,10 @@
 """`fdi-service identify` and `score` on the real ALFA flights (skipped when absent), the
-README's commands, and the bad input a user meets: one line naming what is missing, exit 2,
-no file written."""
+commands of docs/identification.md, and the bad input a user meets: one line naming what is
+missing, exit 2, no file written."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import subprocess
@@ -58,9 +59,11 @@ def test_identify_on_some_flights_and_score_on_others(tmp_path):
     scored = fdi("score", str(test_dir), "--airframe", str(airframe), "--json")
     assert scored.returncode == 0, scored.stderr
     result = json.loads(scored.stdout)
+    digest = hashlib.sha256(airframe.read_bytes()).hexdigest()
+    assert result["provenance"]["airframe_sha256"] == digest  # the file identified above
     summary = result["summary"]
     # Thresholds for this small split (8 flights identified, 9 failures scored; measured
-    # 2026-12-16: see the README): a real regression shows as a miss or a false alarm.
+    # 2026-12-16: see docs/identification.md): a real regression shows as a miss or a false alarm.
     assert summary["failures"] == 9
     assert summary["recall"] >= 0.75
     assert summary["false_alarms"] <= 1
@@ -97,10 +100,12 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     ]
     scored = fdi("score", str(ALFA), "--leave-one-out", "--servos", SERVOS, "--json")
     assert scored.returncode == 0, scored.stderr
+    assert json.loads(scored.stdout)["provenance"]["airframe_sha256"] is None  # in memory
     summary = json.loads(scored.stdout)["summary"]
-    # README figures (measured 2026-12-22, thresholds for 0.1 false alarms per flight hour):
-    # 12 of 13 within 5 s (the elevator at 6.2 s), mean 1.54 s, precision 1.0, part 1.0, no
-    # part named that did not fail; the closest nominal approach 0.41 of a threshold.
+    # The figures of docs/identification.md (measured 2026-12-22, thresholds for 0.1 false
+    # alarms per flight hour): 12 of 13 within 5 s (the elevator at 6.2 s), mean 1.54 s,
+    # precision 1.0, part 1.0, no part named that did not fail; the closest nominal approach
+    # 0.41 of a threshold.
     assert summary["recall"] >= 0.9
     assert summary["mean_delay_s"] <= 2.0
     assert summary["wrong_parts"] == 0

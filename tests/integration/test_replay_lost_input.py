@@ -1,18 +1,19 @@
-"""Lost servo samples on a simulated flight are unknown input, not faults (issue 9).
+"""Lost servo samples on a simulated flight are unknown input, not faults.
 
-Before: dropping 5 % of SERVO_OUTPUT_RAW made the monitor hold the last servo sample as if it
-were known, and report a false "sensor p" (or q) in 3 of 3 runs. Then, with the held input's
-error taken from the variance of its past changes, losing the samples where the command steps
-(the excitation's doublet edges) still gave a false alarm.
+Holding the last servo sample as if it were known turns a lost sample into a false "sensor p"
+(or q); an error for the held input taken from the variance of its past changes is too small
+where the command steps (the excitation's doublet edges). These flights lose samples both at
+random and on those edges.
 """
 
 from __future__ import annotations
 
 import random
+from functools import partial
 
 import numpy as np
 import pytest
-from _replay_support import make_sim_log, record_msg_id, records, replay
+from _replay_support import at_once, make_sim_log, record_msg_id, records, replay
 
 from fdi_service.mavlink import dialect
 
@@ -22,9 +23,14 @@ SERVO_OUTPUT_RAW = 36
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("lost")
-    clean, _ = make_sim_log(folder, "clean", duration=60.0)
-    faulty, _ = make_sim_log(folder, "qbias", "--fault", "bias:q:0.05@30-45", duration=60.0)
-    return folder, {"clean": clean, "qbias": faulty}
+    run = partial(make_sim_log, folder, duration=60.0)
+    made = at_once(
+        {
+            "clean": partial(run, "clean"),
+            "qbias": partial(run, "qbias", "--fault", "bias:q:0.05@30-45"),
+        }
+    )
+    return folder, {name: tlog for name, (tlog, _) in made.items()}
 
 
 def _drop_servo(folder, tlog, rate, seed):

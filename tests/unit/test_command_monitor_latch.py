@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fdi_service.airframes import load_airframe
 from fdi_service.command_monitor import AFTER_A_FAILURE, CommandMonitor
 from fdi_service.estimation.command_path import CommandStep, Finding
-from fdi_service.model.airframe import load_airframe
 
 
 @pytest.fixture

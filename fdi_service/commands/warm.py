@@ -1,0 +1,178 @@
+"""Compile every kernel into the numba cache, so the daemon's first start does not.
+
+    python -m fdi_service.commands.warm
+
+An install tool, kept beside the commands because it drives the simulator and a replay, which
+the estimation (pure numpy and its kernels) does not import.
+
+Run at install time (deploy/install-onboard.sh, deploy/setup-venv.sh) as, or with the cache
+directory of, the user the service runs as: the systemd unit points NUMBA_CACHE_DIR at its
+CacheDirectory (/var/cache/fdi-service/numba). Without NUMBA_CACHE_DIR the cache goes to the
+user's cache directory (``kernels.cache_dir``), never beside a read-only install. Building a
+supervisor compiles (or loads) its kernels: their types do not depend on the configuration,
+but do on the number of runs (the history rings, stored slot by slot, are C-contiguous for one
+run only), so one is built for the daemon's single run and one for a Monte Carlo batch;
+replaying a few seconds of a simulator .tlog compiles the fast log path's (fdi_service.ingest);
+the Monte Carlo's plain OKF (``plain_okf``) is compiled on two steps of zeros.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdi_service.estimation import kernel_cache, kernels
+
+
+def warm(airframe: str = "zagi") -> float:
+    """Compile or load every kernel; returns the seconds it took."""
+    from fdi_service.estimation.supervisor import BatchSupervisor
+    from fdi_service.model import load_model
+
+    started = time.perf_counter()
+    os.environ[kernel_cache.ENVIRONMENT] = "compiled"  # the log path too, whatever [kernels] says
+    modules = sorted({m for group in kernel_cache.GROUPS for m in _group_modules(group)})
+    with _progress(_dispatchers(modules), "for the tests and batch work"):
+        model = load_model(airframe)
+        BatchSupervisor(model)  # the daemon, replay
+        BatchSupervisor(model, runs=2)  # evaluate's batches
+        warm_plain_okf(model)
+        warm_log_path()
+    return time.perf_counter() - started
+
+
+def warm_plain_okf(model) -> None:
+    """Two steps of one run of the plain OKF (``evaluate``'s yardstick for the RMSE)."""
+    from fdi_service.estimation.plain_okf import plain_okf_estimates
+
+    z, u = np.zeros((2, 1, model.n_measurements)), np.zeros((2, 1, model.n_inputs))
+    plain_okf_estimates(z, u, model.A, model.B, model.H, model.R, model.process_noise)
+
+
+def warm_log_path() -> None:
+    """A 3 s simulator flight written as a .tlog and replayed by the batch route."""
+    from fdi_service.replay import replay_log
+    from sim_bridge.cli import main as sim_main
+
+    with tempfile.TemporaryDirectory() as folder:
+        tlog = Path(folder) / "warm.tlog"
+        sim_main(
+            ["run", "--fast", "--udp", "off", "--quiet", "--duration", "3", "--tlog", str(tlog)]
+        )
+        replay_log(tlog)
+
+
+def _write(text: str) -> None:
+    """A progress line to whoever started us; once they have gone, compile on in silence."""
+    with contextlib.suppress(OSError, ValueError):
+        print(text, flush=True)
+
+
+def _dispatchers(modules: list[str]) -> int:
+    """How many kernels the modules define (the progress lines' total)."""
+    from numba.core.registry import CPUDispatcher
+
+    total = 0
+    for name in modules:
+        module = __import__(name, fromlist=["_"])
+        total += sum(isinstance(value, CPUDispatcher) for value in vars(module).values())
+    return total
+
+
+def _group_modules(group: str) -> list[str]:
+    sources = kernel_cache.GROUPS[group]
+    return [
+        f"fdi_service.{'estimation' if p.parent == kernel_cache.HERE else 'ingest'}.{p.stem}"
+        for p in sources
+        if p.parent in (kernel_cache.HERE, kernel_cache.INGEST)
+    ]
+
+
+@contextlib.contextmanager
+def _progress(total: int, what: str) -> Iterator[None]:
+    """A line "compiling kernels WHAT (n/total)..." as kernels compile, at most one every
+    ``PROGRESS_S`` seconds; a kernel loaded from the cache says nothing."""
+    from numba.core import event
+
+    done: set[str] = set()
+    last = [time.monotonic()]
+    _write(f"compiling kernels {what} (0/{total})...")
+
+    class Progress(event.Listener):
+        def on_start(self, ev: Any) -> None:
+            pass
+
+        def on_end(self, ev: Any) -> None:
+            name = ev.data["dispatcher"].py_func.__qualname__
+            if name not in done:
+                done.add(name)
+                if time.monotonic() - last[0] >= kernel_cache.PROGRESS_S:
+                    last[0] = time.monotonic()
+                    _write(f"compiling kernels {what} ({min(len(done), total)}/{total})...")
+
+    with event.install_listener("numba:compile", Progress()):
+        yield
+
+
+def _compile(group: str) -> None:
+    """Compile (or load) the group's kernels, with progress lines."""
+    modules = _group_modules(group)
+    with _progress(_dispatchers(modules), "in the background"):
+        from fdi_service.estimation.supervisor import BatchSupervisor
+        from fdi_service.model import load_model
+
+        BatchSupervisor(load_model("zagi"))  # the single-run supervisor: daemon, replay
+        if group == "logs":
+            warm_log_path()
+
+
+def background_compile(argv: list[str]) -> int:
+    """The background compile: one group at a time per cache (a lock), then its stamp."""
+    import fcntl
+
+    if len(argv) != 1 or argv[0] not in kernel_cache.GROUPS:
+        groups = ",".join(kernel_cache.GROUPS)
+        print(f"usage: python -m fdi_service.commands.warm [{{{groups}}}]", file=sys.stderr)
+        return 2
+    group = argv[0]
+    os.environ[kernel_cache.ENVIRONMENT] = "compiled"  # the replay that compiles the log path, too
+    os.nice(10)
+    folder = kernel_cache.cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    with open(folder / "fdi-service-compile.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another process compiling: wait for it
+        if kernel_cache.ready(group):
+            return 0
+        dropped = kernel_cache.drop_unreadable_indexes(folder)
+        if dropped:
+            _write(f"dropped {dropped} unreadable kernel cache files from {folder}")
+        _compile(group)
+        kernel_cache.mark_ready(("supervisor", "logs") if group == "logs" else (group,))
+    seconds = time.perf_counter() - started
+    _write(f"kernels compiled into {folder} in {seconds:.0f} s; the next start uses them")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """No argument: compile every kernel. ``GROUP``: the background compile a run under
+    ``[kernels] auto`` starts (``kernel_cache.compile_in_background``)."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv:
+        return background_compile(argv)
+    seconds = warm()
+    kernel_cache.mark_ready()  # a run under [kernels] "auto" takes them from now on
+    print(f"numba cache {kernels.cache_dir()} ready ({seconds:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
