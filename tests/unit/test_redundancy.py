@@ -196,8 +196,8 @@ def test_owner_names():
 
 
 def test_after_a_unit_is_named_the_command_path_reads_the_healthy_one(model):
-    from fdi_service.command_monitor import CommandMonitor
     from fdi_service.airframes import load_airframe
+    from fdi_service.command_monitor import CommandMonitor
 
     monitor = CommandMonitor(replace(load_airframe("carbonz"), redundancy=model))
     assert monitor._read_units["q"] == "IMU 2"  # carbonz reads SCALED_IMU2 first
