@@ -225,10 +225,12 @@ def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[
         scale, _ = _scale([(a, b) for _, a, b in kept], c.scale_fit)
         offsets = [float(np.nanmean(a - scale * b)) for _, a, b in kept]
     spread = float(np.std(offsets)) if len(offsets) > 1 else 0.0
-    residual = np.concatenate(
-        [a - scale * b - o for (_, a, b), o in zip(kept, offsets, strict=True)]
-    )
-    sigma = float(np.sqrt(np.nanmean(residual**2))) if kept else math.nan
+    sigma = math.nan  # no flight agrees: the caller reports the pair untested
+    if kept:
+        residual = np.concatenate(
+            [a - scale * b - o for (_, a, b), o in zip(kept, offsets, strict=True)]
+        )
+        sigma = float(np.sqrt(np.nanmean(residual**2)))
     fitted = {
         "lag": lag,
         "scale": float(scale),

@@ -35,5 +35,8 @@ def test_the_install_scripts_and_the_unit_warm_the_numba_cache_the_service_reads
     assert "CacheDirectory=fdi-service" in unit
     readme = (DEPLOY / "README.md").read_text()
     assert "--numba-cache /var/cache/fdi-service/numba" in readme
-    for script in ("install-onboard.sh", "setup-venv.sh"):
+    # the onboard install and the test command compile; the development set-up (and so the
+    # demo, whose daemon runs the numpy supervisor) does not
+    for script in ("install-onboard.sh", "test.sh"):
         assert "-m fdi_service.commands.warm" in (DEPLOY / script).read_text(), script
+    assert "fdi_service.commands.warm" not in (DEPLOY / "setup-venv.sh").read_text()

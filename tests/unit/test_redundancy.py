@@ -155,6 +155,21 @@ def test_a_pitot_at_zero_from_the_start_is_reported_with_its_size():
     assert "triangle reads 18" in text
 
 
+def test_a_pitot_dead_in_every_flight_leaves_the_airspeed_untested_and_the_rest_fitted():
+    """Identified on flights whose pitot all read 0 (ALFA's September flights): no airspeed
+    pair is tested, each flight is reported, and the gyros are still fitted."""
+    dead = [
+        _changed(_flight(s, f"dead-{s}"), pitot_airspeed=np.zeros(STEPS),
+                 pitot_diff_pa=np.zeros(STEPS))
+        for s in range(2)
+    ]  # fmt: skip
+    fitted, report = fit_redundancy(dead, DT)
+    quantities = {p.quantity for p in fitted.pairs}
+    assert "airspeed" not in quantities
+    assert {"gyro p", "gyro q", "gyro r"} <= quantities
+    assert sum("does not move" in d for d in report["disagreements"]) >= 2
+
+
 def test_a_miscalibrated_imu_is_reported_not_fitted_away():
     bad = _flight(5, "bad-imu")
     bad = _changed(bad, imu2_r=1.3 * bad.signals["imu2_r"])
