@@ -49,6 +49,11 @@ from fdi_service.identification.signals import SignalGrid
 #: autopilot drives from one command that disagree (pair); the second aileron of the
 #: both-ailerons flight is found by the frozen test.
 AFTER_A_FAILURE = frozenset({"frozen", "pair"})
+# After an actuator is named, the redundant units that still name a sensor: two gyros measure
+# the same body rate in any regime, while the pitot against its pressure or the airspeed
+# triangle, and the baro against the GPS, are relations fitted in nominal flight that an
+# engine-out glide or an emergency descent leaves (sideslip, the baro's lag in a fast descent).
+REDUNDANT_AFTER_A_FAILURE = frozenset({"gyro p", "gyro q", "gyro r"})
 
 
 @dataclass(frozen=True)
@@ -392,6 +397,8 @@ class CommandMonitor:
         events = []
         for finding in found:
             name = finding.name
+            if finding.kind != "cleared" and self._after_an_actuator_failure(finding):
+                continue
             if finding.kind == "isolated" and name not in self._latch.parts:
                 self._latch.parts.append(name)
                 self._latch.classes.append(FaultClass.SENSOR)
@@ -403,6 +410,12 @@ class CommandMonitor:
                 del self._latch.parts[i], self._latch.classes[i]
                 events.append(self._sensor_event("cleared", finding, FaultClass.SENSOR))
         return tuple(events)
+
+    def _after_an_actuator_failure(self, finding: RedundancyFinding) -> bool:
+        """Whether a part has failed and this redundancy no longer holds in the new regime
+        (:data:`REDUNDANT_AFTER_A_FAILURE`)."""
+        failed = FaultClass.ACTUATOR in self._latch.classes
+        return failed and finding.quantity not in REDUNDANT_AFTER_A_FAILURE
 
     def _sensor_event(
         self, kind: str, finding: RedundancyFinding, fault_class: FaultClass | None
@@ -467,4 +480,10 @@ def is_identified(airframe: Any) -> bool:
     return getattr(airframe, "format", "") == "identified"
 
 
-__all__ = ["AFTER_A_FAILURE", "CommandMonitor", "CommandMonitorStep", "is_identified"]
+__all__ = [
+    "AFTER_A_FAILURE",
+    "REDUNDANT_AFTER_A_FAILURE",
+    "CommandMonitor",
+    "CommandMonitorStep",
+    "is_identified",
+]

@@ -312,11 +312,42 @@ def fit_redundancy(
                             missing=tuple(missing), disagreements=tuple(disagreements),
                             signals=dict(UNIT_SIGNALS))  # fmt: skip
     ratios = _window_ratios(model, flights)
-    threshold = threshold_for_rate(rate_per_hour, dt, max(1, len(pairs)), len(WINDOWS))
-    pairs = [_pair_of(c, f, r, threshold) for (c, f), r in zip(chosen, ratios, strict=True)]
+    floor = threshold_for_rate(rate_per_hour, dt, max(1, len(pairs)), len(WINDOWS))
+    pairs = [_pair_of(c, f, r, math.inf) for (c, f), r in zip(chosen, ratios, strict=True)]
+    model = replace(model, pairs=tuple(pairs))
+    thresholds = _thresholds_for_rate(model, flights, rate_per_hour, floor)
+    pairs = [replace(pair, threshold=t) for pair, t in zip(pairs, thresholds, strict=True)]
     model = replace(model, pairs=tuple(pairs))
     report = redundancy_report(model, chosen)
     return model, report
+
+
+def _thresholds_for_rate(
+    model: RedundancyModel, flights: Sequence[FlightArrays], rate_per_hour: float, floor: float
+) -> list[float]:
+    """Each pair's threshold for its share of ``rate_per_hour``, from an extreme-value fit of
+    its statistic's nominal block maxima (``identification.thresholds``, as the command path's
+    tests), never below the Gaussian ``floor``: the whitened differences have heavier tails
+    than a Gaussian (gusts, the wind estimate, the baro's lag), so the Gaussian threshold alone
+    fired on nominal flight."""
+    from fdi_service.identification.thresholds import BLOCK_S, block_maxima
+    from fdi_service.identification.thresholds import threshold_for_rate as evt_threshold
+
+    block_steps = max(1, round(BLOCK_S / model.dt))
+    maxima = [[] for _ in model.pairs]
+    for flight in flights:
+        run = run_on_flight(model, flight)
+        stats = run["statistics"]
+        if not len(stats):
+            continue
+        blocks = block_maxima(stats, np.ones(len(stats), dtype=bool), block_steps)
+        for j in range(len(model.pairs)):
+            maxima[j].append(blocks[:, j])
+    share = rate_per_hour / max(1, len(model.pairs))
+    return [
+        evt_threshold(np.concatenate(m) if m else np.zeros(0), BLOCK_S, share, floor)
+        for m in maxima
+    ]
 
 
 def _window_ratios(model: RedundancyModel, flights: Sequence[FlightArrays]) -> list[list[float]]:

@@ -77,7 +77,9 @@ def _changed(flight: FlightArrays, **signals: np.ndarray) -> FlightArrays:
 
 @pytest.fixture(scope="module")
 def model():
-    fitted, report = fit_redundancy([_flight(s) for s in range(3)], DT)
+    # 12 flights of 120 s: 72 blocks of 20 s per pair, enough for the thresholds' extreme-value
+    # fit to estimate the tail's shape (with fewer it takes the heaviest allowed)
+    fitted, report = fit_redundancy([_flight(s) for s in range(12)], DT)
     assert not report["disagreements"]
     return fitted
 
@@ -230,3 +232,24 @@ def test_after_a_unit_is_named_the_command_path_reads_the_healthy_one(model):
     healthy = values["imu1_q"] + 0.01  # IMU 1 carried into IMU 2's frame
     assert signals["q"] == pytest.approx(healthy, abs=0.005)
     assert abs(values["imu2_q"] - healthy) > 0.04
+
+
+def test_after_an_actuator_failure_only_the_gyro_pairs_name_a_sensor(model):
+    """An engine-out glide leaves the pitot's and the baro's fitted relations; two gyros still
+    measure the same rate, so only they may name a sensor once a part has failed."""
+    from fdi_service.airframes import load_airframe
+    from fdi_service.command_monitor import CommandMonitor
+    from fdi_service.estimation.redundancy import RedundancyFinding
+    from fdi_service.estimation.types import FaultClass
+
+    monitor = CommandMonitor(replace(load_airframe("carbonz"), redundancy=model))
+
+    def finding(quantity: str, unit: str) -> RedundancyFinding:
+        return RedundancyFinding("isolated", quantity, unit, 50.0, 30.0, "step", "pair")
+
+    pitot, gyro = finding("airspeed", "pitot"), finding("gyro q", "IMU 2")
+    assert len(monitor._redundancy_events([pitot])) == 1  # nominal: the pitot is named
+    monitor._latch.parts[:], monitor._latch.classes[:] = ["throttle"], [FaultClass.ACTUATOR]
+    assert monitor._redundancy_events([finding("baro altitude", "baro")]) == ()
+    assert monitor._redundancy_events([finding("airspeed", "pitot pressure")]) == ()
+    assert [e.channel for e in monitor._redundancy_events([gyro])] == [gyro.name]
