@@ -51,7 +51,7 @@ def tlog_frames(data: bytes) -> list[tuple[float, bytes]]:
     return out
 
 
-def _stream(frames: list[tuple[float, bytes]], port: int, stop: threading.Event) -> None:
+def stream_frames(frames: list[tuple[float, bytes]], port: int, stop: threading.Event) -> None:
     """Send the frames to 127.0.0.1:port at the log's pace until done or stopped."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         t0, first = time.perf_counter(), frames[0][0]
@@ -62,7 +62,7 @@ def _stream(frames: list[tuple[float, bytes]], port: int, stop: threading.Event)
             sock.sendto(frame, ("127.0.0.1", port))
 
 
-def _free_port() -> int:
+def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
@@ -112,12 +112,12 @@ def daemon_command(port: int, out: str, *extra: str) -> list[str]:
 def _one_start(
     frames: list[tuple[float, bytes]], timeout_s: float, env: dict[str, str] | None = None
 ) -> dict[str, float]:
-    port = _free_port()
+    port = free_udp_port()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
         rx.bind(("127.0.0.1", 0))
         out = f"udp:127.0.0.1:{rx.getsockname()[1]}"
         stop = threading.Event()
-        sender = threading.Thread(target=_stream, args=(frames, port, stop), daemon=True)
+        sender = threading.Thread(target=stream_frames, args=(frames, port, stop), daemon=True)
         sender.start()
         t0 = time.perf_counter()
         proc = subprocess.Popen(
@@ -213,12 +213,12 @@ def daemon_memory(airframe: str = "zagi", seconds: float = 20.0, log: Path | Non
         frames = tlog_frames((log or alfa_log()).read_bytes())
         start = frames[0][0] + 30.0  # in the air
         frames = [(t, f) for t, f in frames if t >= start]
-    port = _free_port()
+    port = free_udp_port()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
         rx.bind(("127.0.0.1", 0))
         out = f"udp:127.0.0.1:{rx.getsockname()[1]}"
         stop = threading.Event()
-        sender = threading.Thread(target=_stream, args=(frames, port, stop), daemon=True)
+        sender = threading.Thread(target=stream_frames, args=(frames, port, stop), daemon=True)
         proc = subprocess.Popen(
             daemon_command(port, out, "--quiet", "--airframe", airframe),
             stdout=subprocess.DEVNULL,

@@ -18,7 +18,13 @@ from pathlib import Path
 
 import pytest
 
-from fdi_service.evaluation.bench_startup import FDI_STATUS_ID, daemon_command, tlog_frames
+from fdi_service.evaluation.bench_startup import (
+    FDI_STATUS_ID,
+    daemon_command,
+    free_udp_port,
+    stream_frames,
+    tlog_frames,
+)
 
 pytestmark = [pytest.mark.e2e, pytest.mark.network]
 BOUND_S = 60.0  # far above the measured first step (see the module docstring)
@@ -38,31 +44,15 @@ def frames(tmp_path_factory) -> list[tuple[float, bytes]]:
     return tlog_frames(tlog.read_bytes())
 
 
-def _stream(frames, port: int, stop: threading.Event) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        t0, first = time.monotonic(), frames[0][0]
-        for stamp, frame in frames:
-            delay = (stamp - first) - (time.monotonic() - t0)
-            if delay > 0 and stop.wait(delay):
-                return
-            sock.sendto(frame, ("127.0.0.1", port))
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def _first_status(frames, env: dict[str, str], *extra: str) -> tuple[float | None, str, bool]:
     """Seconds to the first FDI_STATUS (None: none within BOUND_S), the daemon's stderr, and
     whether numba's LLVM was loaded in it when the FDI_STATUS came."""
-    port = _free_port()
+    port = free_udp_port()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
         rx.bind(("127.0.0.1", 0))
         out = f"udp:127.0.0.1:{rx.getsockname()[1]}"
         stop = threading.Event()
-        sender = threading.Thread(target=_stream, args=(frames, port, stop), daemon=True)
+        sender = threading.Thread(target=stream_frames, args=(frames, port, stop), daemon=True)
         sender.start()
         t0 = time.monotonic()
         proc = subprocess.Popen(
