@@ -333,6 +333,8 @@ def _thresholds_for_rate(
     from fdi_service.identification.thresholds import BLOCK_S, block_maxima
     from fdi_service.identification.thresholds import threshold_for_rate as evt_threshold
 
+    if not model.pairs:
+        return []
     block_steps = max(1, round(BLOCK_S / model.dt))
     maxima = [[] for _ in model.pairs]
     for flight in flights:

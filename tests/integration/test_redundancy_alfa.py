@@ -8,30 +8,29 @@ import pytest
 
 from tests.integration._replay_support import real_data_dir
 
-NAMES = (
-    "07-18-16-37-39_1_no_failure",
-    "07-18-15-53-31_1_engine_failure",
-    "07-30-16-39-00_1_engine_failure",
-)
+HELD_OUT = "07-18-16-37-39_1_no_failure"
 
 
 @pytest.fixture(scope="module")
 def fold():
+    """The held-out flight and an airframe identified on the nominal parts of the other 16:
+    the thresholds are set for a rate from the nominal block maxima, which a fit on two or
+    three flights cannot place (too few blocks: it takes the heaviest tail)."""
     from fdi_service.evaluation.log_faults import fold_documents
+    from fdi_service.evaluation.scoring import find_flights
     from fdi_service.identification.identify import IdentifyOptions
     from fdi_service.identification.leave_one_out import nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map
 
     alfa = real_data_dir() / "alfa"
-    paths = [alfa / f"carbonZ_2018-{n}.tlog" for n in NAMES]
-    if not all(p.is_file() for p in paths):
+    if not (alfa / f"carbonZ_2018-{HELD_OUT}.tlog").is_file():
         pytest.skip("the shared ALFA logs are not here")
-    truths = [{"failure_start_s": None}, {"failure_start_s": 116.269}, {"failure_start_s": 116.8}]
+    flights = sorted(find_flights(alfa), key=lambda f: HELD_OUT not in f[0].name)
     options = IdentifyOptions()
     servo_map = parse_servo_map("2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right")
-    inputs = nominal_parts(list(zip(paths, truths, strict=True)), servo_map, options.dt)
+    inputs = nominal_parts(flights, servo_map, options.dt)
     ((_, doc),) = fold_documents(inputs, options, [0])
-    return paths[0], doc
+    return flights[0][0], doc
 
 
 def test_the_airframe_lists_its_redundancies(fold):
