@@ -20,6 +20,7 @@ test:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import socket
 import statistics
@@ -29,6 +30,8 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -68,7 +71,7 @@ def free_udp_port() -> int:
         return sock.getsockname()[1]
 
 
-def _message_id(frame: bytes) -> int | None:
+def message_id(frame: bytes) -> int | None:
     if len(frame) >= 10 and frame[0] == 0xFD:
         return frame[7] | frame[8] << 8 | frame[9] << 16
     return frame[5] if len(frame) >= 6 and frame[0] == 0xFE else None
@@ -93,7 +96,7 @@ def _first_arrivals(
             data = rx.recv(65536)
         except TimeoutError:
             break
-        msg_id, now = _message_id(data), time.perf_counter() - t0
+        msg_id, now = message_id(data), time.perf_counter() - t0
         if msg_id == HEARTBEAT_ID:
             seen.setdefault("listening_s", now)
         elif msg_id == FDI_STATUS_ID:
@@ -109,30 +112,65 @@ def daemon_command(port: int, out: str, *extra: str) -> list[str]:
     return [str(daemon), "run", "--connect", f"udpin:127.0.0.1:{port}", "--out", out, *extra]
 
 
-def _one_start(
-    frames: list[tuple[float, bytes]], timeout_s: float, env: dict[str, str] | None = None
-) -> dict[str, float]:
+@dataclass
+class FedDaemon:
+    """A daemon started by :func:`fed_daemon`: its process, the socket it sends to, the time it
+    was started (``time.perf_counter``), and its stderr once stopped (when captured)."""
+
+    proc: subprocess.Popen
+    rx: socket.socket
+    t0: float
+    stderr: str = ""
+
+
+@contextlib.contextmanager
+def fed_daemon(
+    frames: list[tuple[float, bytes]],
+    *extra: str,
+    env: dict[str, str] | None = None,
+    capture_stderr: bool = False,
+    stream_first: bool = True,
+) -> Iterator[FedDaemon]:
+    """``fdi-service run`` on a free 127.0.0.1 port, fed ``frames`` at their own pace (the
+    stream started before the daemon, or just after it), sending to a socket of ours; stopped,
+    with its stream, on leaving."""
     port = free_udp_port()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
         rx.bind(("127.0.0.1", 0))
         out = f"udp:127.0.0.1:{rx.getsockname()[1]}"
         stop = threading.Event()
         sender = threading.Thread(target=stream_frames, args=(frames, port, stop), daemon=True)
-        sender.start()
+        if stream_first:
+            sender.start()
         t0 = time.perf_counter()
         proc = subprocess.Popen(
-            daemon_command(port, out, "--quiet"),
+            daemon_command(port, out, "--quiet", *extra),
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
+            stderr=subprocess.PIPE if capture_stderr else subprocess.DEVNULL,
+            stdin=subprocess.DEVNULL,
+            text=True,
             env=env,
         )
+        daemon = FedDaemon(proc, rx, t0)
         try:
-            seen = _first_arrivals(rx, t0, timeout_s, proc.pid)
+            if not stream_first:
+                sender.start()
+            yield daemon
         finally:
             stop.set()
             proc.terminate()
-            proc.wait(30)
+            if capture_stderr:
+                daemon.stderr = proc.communicate(timeout=30)[1]
+            else:
+                proc.wait(30)
             sender.join(5)
+
+
+def _one_start(
+    frames: list[tuple[float, bytes]], timeout_s: float, env: dict[str, str] | None = None
+) -> dict[str, float]:
+    with fed_daemon(frames, env=env) as daemon:
+        seen = _first_arrivals(daemon.rx, daemon.t0, timeout_s, daemon.proc.pid)
     if "first_step_s" not in seen:
         raise RuntimeError(f"fdi-service made no step within {timeout_s:g} s")
     return {k: round(v, 3) for k, v in seen.items()}
@@ -213,34 +251,16 @@ def daemon_memory(airframe: str = "zagi", seconds: float = 20.0, log: Path | Non
         frames = tlog_frames((log or alfa_log()).read_bytes())
         start = frames[0][0] + 30.0  # in the air
         frames = [(t, f) for t, f in frames if t >= start]
-    port = free_udp_port()
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
-        rx.bind(("127.0.0.1", 0))
-        out = f"udp:127.0.0.1:{rx.getsockname()[1]}"
-        stop = threading.Event()
-        sender = threading.Thread(target=stream_frames, args=(frames, port, stop), daemon=True)
-        proc = subprocess.Popen(
-            daemon_command(port, out, "--quiet", "--airframe", airframe),
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        try:
-            sender.start()
-            deadline = time.monotonic() + seconds
-            steps = 0
-            while time.monotonic() < deadline:  # drain what it sends, count its steps
-                rx.settimeout(max(0.01, deadline - time.monotonic()))
-                try:
-                    steps += _message_id(rx.recv(65536)) == FDI_STATUS_ID
-                except TimeoutError:
-                    break
-            figures = {"airframe": airframe, "seconds": seconds, "fdi_status_received": steps}
-            figures |= _status(proc.pid) | _mapped(proc.pid)
-        finally:
-            stop.set()
-            proc.terminate()
-            proc.wait(30)
-            sender.join(5)
+    with fed_daemon(frames, "--airframe", airframe, stream_first=False) as daemon:
+        rx, deadline, steps = daemon.rx, time.monotonic() + seconds, 0
+        while time.monotonic() < deadline:  # drain what it sends, count its steps
+            rx.settimeout(max(0.01, deadline - time.monotonic()))
+            try:
+                steps += message_id(rx.recv(65536)) == FDI_STATUS_ID
+            except TimeoutError:
+                break
+        figures = {"airframe": airframe, "seconds": seconds, "fdi_status_received": steps}
+        figures |= _status(daemon.proc.pid) | _mapped(daemon.proc.pid)
     return figures
 
 

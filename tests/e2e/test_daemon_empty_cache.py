@@ -9,10 +9,8 @@ The bound is generous, not a timing target: ``python -m fdi_service.evaluation.b
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -20,9 +18,8 @@ import pytest
 
 from fdi_service.evaluation.bench_startup import (
     FDI_STATUS_ID,
-    daemon_command,
-    free_udp_port,
-    stream_frames,
+    fed_daemon,
+    message_id,
     tlog_frames,
 )
 
@@ -47,42 +44,20 @@ def frames(tmp_path_factory) -> list[tuple[float, bytes]]:
 def _first_status(frames, env: dict[str, str], *extra: str) -> tuple[float | None, str, bool]:
     """Seconds to the first FDI_STATUS (None: none within BOUND_S), the daemon's stderr, and
     whether numba's LLVM was loaded in it when the FDI_STATUS came."""
-    port = free_udp_port()
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
-        rx.bind(("127.0.0.1", 0))
-        out = f"udp:127.0.0.1:{rx.getsockname()[1]}"
-        stop = threading.Event()
-        sender = threading.Thread(target=stream_frames, args=(frames, port, stop), daemon=True)
-        sender.start()
-        t0 = time.monotonic()
-        proc = subprocess.Popen(
-            daemon_command(port, out, "--quiet", *extra),
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            stdin=subprocess.DEVNULL,
-            text=True,
-            env=env,
-        )
-        first, llvm = None, False
-        try:
-            while first is None and time.monotonic() - t0 < BOUND_S:
-                assert proc.poll() is None, proc.communicate()[1]
-                rx.settimeout(0.5)
-                try:
-                    data = rx.recv(65536)
-                except TimeoutError:
-                    continue
-                if len(data) >= 10 and data[0] == 0xFD:
-                    msg_id = data[7] | data[8] << 8 | data[9] << 16
-                    if msg_id == FDI_STATUS_ID:
-                        first = time.monotonic() - t0
-                        llvm = "libllvmlite" in Path(f"/proc/{proc.pid}/maps").read_text()
-        finally:
-            stop.set()
-            proc.terminate()
-            _, err = proc.communicate(timeout=30)
-            sender.join(5)
-    return first, err, llvm
+    first, llvm = None, False
+    with fed_daemon(frames, *extra, env=env, capture_stderr=True) as daemon:
+        proc, rx = daemon.proc, daemon.rx
+        while first is None and time.perf_counter() - daemon.t0 < BOUND_S:
+            assert proc.poll() is None, proc.communicate()[1]
+            rx.settimeout(0.5)
+            try:
+                data = rx.recv(65536)
+            except TimeoutError:
+                continue
+            if message_id(data) == FDI_STATUS_ID:
+                first = time.perf_counter() - daemon.t0
+                llvm = "libllvmlite" in Path(f"/proc/{proc.pid}/maps").read_text()
+    return first, daemon.stderr, llvm
 
 
 def _env(cache: Path, kernels: str | None = None) -> dict[str, str]:
