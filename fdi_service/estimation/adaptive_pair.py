@@ -1,0 +1,187 @@
+"""The paper's adaptive pair for one aircraft on a time-varying model: the R-adaptive filter
+(RKF, eqs. 6-11) and the Q-adaptive filter (AKF, eqs. 12-17) run side by side from a
+detection, compared by eq. 22, and kept running after the decision. (Pure numpy, no I/O.)
+
+The ZAGI's supervisor (fdi_service.estimation.supervisor) runs the pair on a batch of runs of
+one constant model. This is the same pair for one aircraft whose model changes every step: an
+identified response model (fdi_service.estimation.response) with its attitude kinematics, so
+``step`` takes A(k) (the state's transition), F(k) (its Jacobian, which carries the covariance)
+and H = I with the step's present rows. Both are built from the same pure functions
+(fdi_service.estimation.kalman, fdi_service.estimation.adaptation), so on a constant model
+with H = I the pair here and the ZAGI's numpy pair compute the same numbers and decisions
+(tests/unit/test_adaptive_pair.py holds the two side by side).
+
+- RKF: R is replaced by S* R (eq. 11), the scale factors s*_i = max(1, S_ii) of eq. 10 from the
+  innovation sample covariance over the last M steps (eq. 6). A faulty measurement's factor grows
+  with its fault, so the filter leans on the model and the other measurements for that quantity
+  instead of following the fault: monitoring goes on after a sensor fault.
+- AKF: G Q G^T is replaced by Psi* G Q G^T (eq. 17), the fading factors of eq. 16.
+- eq. 21: each filter's squared correction |x(k/k) - x(k/k-1)|^2 per step; eq. 22: its sum over
+  k = tau..tau+m divided by m. The smaller one says which filter fits: RKF a sensor fault, AKF
+  an actuator fault.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from fdi_service.estimation.adaptation import (
+    InnovationWindow,
+    fading_factors,
+    scale_factors,
+    scaled_noise,
+)
+from fdi_service.estimation.isolation import paper_criterion
+from fdi_service.estimation.kalman import predict_state, symmetrise, update
+from fdi_service.estimation.transitions import AKF, RKF, Filter
+
+
+@dataclass(frozen=True)
+class PairStep:
+    """The pair after one step (NaN before it has run)."""
+
+    estimate: np.ndarray  # x(k/k) per filter, (2, n): rows RKF, AKF
+    variance: np.ndarray  # diag P(k/k) per filter, (2, n)
+    scale_factors: np.ndarray  # s*_i of eq. 10 (RKF)
+    fading_factors: np.ndarray  # phi*_i of eq. 16 (AKF)
+    eps: np.ndarray  # eq. 22 so far (the running mean of eq. 21 since tau), RKF and AKF
+    terms: int  # steps in it
+
+
+class AdaptivePair:
+    """RKF and AKF on one aircraft's model, started at a detection (see the module doc).
+
+    ``process_noise`` is G Q G^T and ``noise`` R (n x n, H = I: each state is measured by its
+    own channel); ``angles`` marks the states whose innovations wrap at +-pi; ``window`` is M
+    of eqs. 6-8 and 12-14 and ``isolation_steps`` m of eq. 22.
+    """
+
+    def __init__(
+        self,
+        b: np.ndarray,
+        process_noise: np.ndarray,
+        noise: np.ndarray,
+        window: int,
+        isolation_steps: int,
+        angles: np.ndarray | None = None,
+    ) -> None:
+        n = b.shape[0]
+        self.b = b
+        self.process_noise = process_noise
+        self.noise = noise
+        self.window = window
+        self.isolation_steps = isolation_steps
+        self.angles = np.zeros(n, dtype=bool) if angles is None else np.asarray(angles, bool)
+        self._h = np.eye(n)
+        self._noise_pinv = np.linalg.pinv(noise)
+        self._process_pinv = np.linalg.pinv(process_noise)  # (G Q G^T H^T)^+ with H = I
+        self._process_diag = np.diag(process_noise).copy()
+        # the nominal filter's last M - 1 innovations: eq. 6's window is full from tau on
+        self._nominal: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=max(window - 1, 0))
+        self.running = False
+        self._x = np.zeros((2, n))
+        self._p = np.zeros((2, n, n))
+        self._windows = InnovationWindow.empty((2,), window, n)
+        self._eps_sum = np.zeros(2)
+        self._terms = 0
+        self.last: PairStep | None = None
+
+    @property
+    def n(self) -> int:
+        return self.b.shape[0]
+
+    def note_nominal(self, innovation: np.ndarray, present: np.ndarray) -> None:
+        """The nominal filter's innovation z - H x(k/k-1) of a step (0 where absent)."""
+        self._nominal.append((np.where(present, innovation, 0.0), present.copy()))
+
+    def start(self, x_before: np.ndarray, p_before: np.ndarray) -> None:
+        """Both filters from the nominal posterior of the step before tau; eq. 6's window seeded
+        with the nominal filter's innovations before tau, as the ZAGI's supervisor does."""
+        self.running = True
+        self._x = np.broadcast_to(x_before, (2, self.n)).copy()
+        self._p = np.broadcast_to(p_before, (2, self.n, self.n)).copy()
+        self._windows = InnovationWindow.empty((2,), self.window, self.n)
+        seed = list(self._nominal)
+        for slot, (innovation, present) in enumerate(seed):
+            at = self.window - len(seed) + slot  # the last slots: step's push shifts them left
+            self._windows.values[:, at] = innovation
+            self._windows.present[:, at] = present
+        self._eps_sum = np.zeros(2)
+        self._terms = 0
+        self.last = None
+
+    def stop(self) -> None:
+        """Back to the nominal filter alone (a fault cleared, a restart)."""
+        self.running = False
+        self.last = None
+
+    def step(
+        self,
+        a: np.ndarray,
+        slope: np.ndarray,
+        z: np.ndarray,
+        present: np.ndarray,
+        u: np.ndarray,
+    ) -> PairStep:
+        """One step of both filters: x(k/k-1) = A(k) x + B u(k-1), P by F(k) (eqs. 1, 5, 17),
+        the adaptive factors (eqs. 6-10, 12-16), the update with S* R (eq. 11) or plain R."""
+        propagated = slope @ self._p @ slope.T  # F P F^T per filter
+        x_prior = predict_state(self._x, a, self.b @ u)
+        innovation = self._innovation(z, present, x_prior)
+        self._windows.push(innovation, np.broadcast_to(present, innovation.shape))
+        sample_cov, counts = self._windows.sample_covariance()
+        p_nominal = propagated[RKF] + self.process_noise
+        s_star = scale_factors(sample_cov[RKF], counts[RKF], p_nominal, self._noise_pinv)
+        phi_star = fading_factors(
+            sample_cov[AKF],
+            counts[AKF],
+            propagated[AKF],
+            self.noise,
+            self._h,
+            self._process_pinv,
+            self._process_diag,
+        )
+        p_prior = symmetrise(
+            np.stack([p_nominal, propagated[AKF] + scaled_noise(self.process_noise, phi_star)])
+        )
+        noise = np.stack([scaled_noise(self.noise, s_star), self.noise])
+        measured = x_prior + innovation  # z with the angles unwrapped to the prediction
+        result = update(x_prior, p_prior, measured, np.broadcast_to(present, (2, self.n)),
+                        self._h, noise)  # fmt: skip
+        self._x, self._p = result.x, result.P
+        self._eps_sum += np.sum(result.correction**2, axis=-1)  # eq. 21
+        self._terms += 1
+        self.last = PairStep(
+            estimate=self._x.copy(),
+            variance=np.diagonal(self._p, axis1=-2, axis2=-1).copy(),
+            scale_factors=s_star,
+            fading_factors=phi_star,
+            eps=self._eps_sum / self._terms,
+            terms=self._terms,
+        )
+        return self.last
+
+    def criterion(self) -> np.ndarray:
+        """eq. 22 over the terms so far (m + 1 terms once the isolating interval is over);
+        NaN before the pair has run a step."""
+        if not self._terms:
+            return np.full(2, math.nan)
+        return paper_criterion(self._eps_sum, max(self._terms - 1, 1))
+
+    def fits(self) -> Filter:
+        """The filter of the smaller eq. 22 (a tie: the RKF, as the ZAGI's paper mode)."""
+        eps = self.criterion()
+        return Filter.AKF if eps[AKF] < eps[RKF] else Filter.RKF
+
+    def _innovation(self, z: np.ndarray, present: np.ndarray, x_prior: np.ndarray) -> np.ndarray:
+        """z - x(k/k-1) per filter (H = I), 0 where absent, the angles wrapped to +-pi."""
+        raw = np.where(present, z, 0.0) - x_prior
+        wrapped = (raw + math.pi) % (2 * math.pi) - math.pi
+        return np.where(present, np.where(self.angles, wrapped, raw), 0.0)
+
+
+__all__ = ["AdaptivePair", "PairStep"]
