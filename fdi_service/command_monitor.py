@@ -6,9 +6,18 @@ grid (fdi_service.identification.signals) and the command-path detector
 (fdi_service.estimation.command_path, with the aircraft-response test of
 fdi_service.estimation.response where the airframe has one); the first finding is reported as
 "detected" and "isolated" fault naming the part (an actuator) or the measurement (a sensor,
-named by the response test's GLR), and held: a part that looks right again is not shown to be
-repaired. A further part found later is reported too (both ailerons, say), but only on evidence
-that holds after a failure (see :data:`AFTER_A_FAILURE`).
+named by the response test's GLR or a redundant pair). The modes are Fig. B-1's
+(fdi_service.estimation.transitions: every change of mode fires one of its arrows), and the
+paper's filters run on the identified response model: from a detection the RKF and the AKF side
+by side (fdi_service.estimation.adaptive_pair, eq. 22 reported with the isolation), and after
+it the one that fits the class named: the RKF (the faulty measurement's R inflated, eq. 11)
+after a sensor fault, the AKF after an actuator fault; the OKF again once every fault named has
+cleared. An actuator stays named: a part that looks right again is not shown to be repaired. A
+sensor clears: a redundant unit once it agrees again, a response-model measurement once its
+test has stayed under its threshold for ``[supervisor] clear_window`` steps (the ZAGI's rule:
+the nominal model consistent again). Monitoring goes on after a sensor fault (every test may
+name a further part); after an actuator failure only on evidence that holds in the new regime
+(see :data:`AFTER_A_FAILURE`).
 """
 
 from __future__ import annotations
@@ -21,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from fdi_service.estimation.adaptive_pair import PairStep
 from fdi_service.estimation.command_path import (
     LOST_SERVO_SAMPLE,
     CommandPathDetector,
@@ -31,7 +41,8 @@ from fdi_service.estimation.redundancy import (
     RedundancyDetector,
     RedundancyFinding,
 )
-from fdi_service.estimation.transitions import Filter
+from fdi_service.estimation.response import ADAPTATION_WINDOW, PAIR_ISOLATION_STEPS
+from fdi_service.estimation.transitions import AKF, MODES, NOMINAL, RKF, Filter, fire
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
 from fdi_service.identification.airframe_file import IdentifiedAirframe
 from fdi_service.identification.logs import PARAMETER_MESSAGES, parameter
@@ -62,8 +73,10 @@ class CommandResult:
 
     The live shell's statistics mean here: ``nqi`` the largest residual statistic of the step
     and ``nqi_threshold`` its threshold; ``test_statistic`` the largest statistic over its own
-    threshold (either test) against ``test_threshold`` = 1. No RKF or AKF runs: their fields
-    are empty (NaN / None), and ``active_filter`` is the OKF, the per-channel Kalman filter.
+    threshold (either test) against ``test_threshold`` = 1. ``active_filter`` is the filter
+    the mode uses (Fig. B-1); while the RKF and AKF run on the response model, ``eps_rkf`` and
+    ``eps_akf`` are eq. 22 so far and the factors theirs (eqs. 10, 16), ``estimate`` and
+    ``estimate_std`` the active filter's response state (None without a response model).
     """
 
     step: int
@@ -80,6 +93,8 @@ class CommandResult:
     eps_akf: float | None = None
     scale_factors: tuple[float, ...] = ()
     fading_factors: tuple[float, ...] = ()
+    estimate: np.ndarray | None = None  # x(k/k) of the active filter over the response states
+    estimate_std: np.ndarray | None = None
 
     @property
     def nqi(self) -> float:
@@ -116,24 +131,63 @@ class CommandMonitorStep:
 
 @dataclass
 class _Latch:
+    """What is named, in order, and the mode of Fig. B-1 it puts the monitor in: every change of
+    mode fires an arrow of fdi_service.estimation.transitions.TABLE, which refuses any other."""
+
     parts: list[str] = field(default_factory=list)  # parts or measurements, in order found
     classes: list[FaultClass] = field(default_factory=list)  # of each
-    isolating: bool = False  # a response alarm detected, its GLR not yet decided
+    code: np.ndarray = field(default_factory=lambda: np.array([NOMINAL]))  # FDI_STATE
+
+    @property
+    def mode(self) -> Mode:
+        return MODES[int(self.code[0])]
 
     @property
     def fault_class(self) -> FaultClass | None:
         return self.classes[0] if self.classes else None
 
     @property
-    def mode(self) -> Mode:
-        if not self.classes:
-            return Mode.ISOLATING if self.isolating else Mode.NOMINAL
-        return Mode.SENSOR_FAULT if self.fault_class == FaultClass.SENSOR else Mode.ACTUATOR_FAULT
+    def isolating(self) -> bool:
+        """A departure detected, not yet named."""
+        return self.mode is Mode.ISOLATING
+
+    def detect(self) -> None:
+        fire(self.code, 0, "detected")
+
+    def withdraw(self) -> None:
+        fire(self.code, 0, "withdrawn")
+
+    def name(self, part: str, fault_class: FaultClass) -> None:
+        """A part named: the first one moves the monitor into its fault mode."""
+        if self.mode is Mode.NOMINAL:
+            fire(self.code, 0, "detected")
+        if self.mode is Mode.ISOLATING:
+            fire(self.code, 0, f"isolated_{fault_class.value}")
+        self.parts.append(part)
+        self.classes.append(fault_class)
+
+    def clear(self, part: str) -> bool:
+        """A named part clears; True if the first-named one did (the mode goes back to nominal,
+        and to the fault mode of the next one named, if any)."""
+        i = self.parts.index(part)
+        del self.parts[i], self.classes[i]
+        if i:
+            return False
+        fire(self.code, 0, "cleared")
+        if self.classes:
+            fire(self.code, 0, "detected")
+            fire(self.code, 0, f"isolated_{self.classes[0].value}")
+        return True
 
 
 class CommandMonitor:
-    def __init__(self, airframe: IdentifiedAirframe, ingest: dict[str, Any] | None = None) -> None:
-        ingest = ingest or {}
+    def __init__(
+        self,
+        airframe: IdentifiedAirframe,
+        ingest: dict[str, Any] | None = None,
+        supervisor: dict[str, Any] | None = None,
+    ) -> None:
+        ingest, supervisor = ingest or {}, supervisor or {}
         self.airframe = airframe
         model = airframe.command_path
         redundancy = airframe.redundancy
@@ -147,7 +201,14 @@ class CommandMonitor:
             component_id=int(ingest.get("component_id", 1)),
             extra_signals=extra,
         )
-        self.detector = CommandPathDetector(model)
+        pair_shape = (
+            int(supervisor.get("adaptation_window", ADAPTATION_WINDOW)),
+            int(supervisor.get("isolation_steps", PAIR_ISOLATION_STEPS)),
+        )
+        self.detector = CommandPathDetector(model, pair_shape)
+        self.clear_window = int(supervisor.get("clear_window", 30))
+        self._quiet: dict[str, int] = {}  # response-model sensor named -> steps under threshold
+        self._alarm_open = False  # the response test's departure awaits its GLR
         self.channels = tuple(c.name for c in model.channels)
         self._signal_names = tuple(airframe.signals)
         self._latch = _Latch()
@@ -230,6 +291,9 @@ class CommandMonitor:
             self.counts[f"missing:{name}"] += 1
         self.counts["observable"] += command.observable
         events = self._decide(command) + self._redundancy_events(found)
+        events += self._response_sensors_cleared(command)
+        adaptive = self._adaptive_after(events, command.adaptive)
+        events = _with_criterion(events, adaptive)
         index = self._steps
         self._steps += 1
         result = CommandResult(
@@ -240,6 +304,7 @@ class CommandMonitor:
             channel=self._latch.parts[0] if self._latch.parts else None,
             events=events,
             missing=missing,
+            **_adaptive_fields(self._latch.mode, adaptive),
         )
         return CommandMonitorStep(
             grid_step.time_s,
@@ -298,8 +363,9 @@ class CommandMonitor:
         GLR names it; a command-path finding is both at once (its test names the part). Once a
         part is named, only the tests of AFTER_A_FAILURE name another."""
         events = []
-        if command.alarm is not None and not self._latch.parts and not self._latch.isolating:
-            self._latch.isolating = True
+        self._alarm_open = command.alarm is not None
+        if command.alarm is not None and self._latch.mode is Mode.NOMINAL:
+            self._latch.detect()
             events.append(self._event("detected", command.alarm, None, Mode.ISOLATING))
         new = [f for f in command.findings if f.channel not in self._latch.parts]
         best: dict[str, Finding] = {}
@@ -307,13 +373,15 @@ class CommandMonitor:
             if finding.channel not in best or finding.ratio > best[finding.channel].ratio:
                 best[finding.channel] = finding
         for finding in sorted(best.values(), key=lambda f: -f.ratio):
-            if self._latch.parts and finding.test not in AFTER_A_FAILURE:
+            if FaultClass.ACTUATOR in self._latch.classes and finding.test not in AFTER_A_FAILURE:
                 continue
-            first = not self._latch.parts and not self._latch.isolating
+            if self._sensor_already_named(finding):
+                continue
+            first = self._latch.mode is Mode.NOMINAL
             fault_class = FaultClass(finding.fault_class)
-            self._latch.parts.append(finding.channel)
-            self._latch.classes.append(fault_class)
-            self._latch.isolating = False
+            self._latch.name(finding.channel, fault_class)
+            if fault_class is FaultClass.SENSOR and finding.test == "response":
+                self._quiet[finding.channel] = 0
             kinds = ("detected", "isolated") if first else ("isolated",)
             events += [self._event(kind, finding, fault_class, self._latch.mode) for kind in kinds]
         return tuple(events)
@@ -339,6 +407,63 @@ class CommandMonitor:
             mode=mode,
             source="command_path",
         )
+
+    def _sensor_already_named(self, finding: Finding) -> bool:
+        """A response-test sensor finding on a quantity a redundant unit of which is named: the
+        same fault seen through the model, not a second one."""
+        if finding.fault_class != "sensor":
+            return False
+        quantity = _quantity_of(finding.channel)
+        return any(part.startswith(quantity) for part in self._latch.parts)
+
+    def _response_sensors_cleared(self, command: CommandStep) -> tuple[FaultEvent, ...]:
+        """A measurement the response test named clears once its test has stayed under its
+        threshold for ``clear_window`` steps (the nominal model consistent again)."""
+        response = self.model.response
+        if not self._quiet or response is None:
+            return ()
+        events = []
+        for state in list(self._quiet):
+            i = response.states.index(state)
+            statistic = command.response_stat[i] if len(command.response_stat) else math.nan
+            under = not statistic > response.thresholds[i]  # untested (NaN) is not over
+            self._quiet[state] = self._quiet[state] + 1 if under else 0
+            if self._quiet[state] < self.clear_window:
+                continue
+            del self._quiet[state]
+            self._latch.clear(state)
+            self.events["cleared"] += 1
+            events.append(
+                FaultEvent(
+                    type="cleared",
+                    step=self._steps,
+                    fault_class=FaultClass.SENSOR,
+                    channel=state,
+                    nqi=float(statistic),
+                    eps_rkf=None,
+                    eps_akf=None,
+                    confidence=None,
+                    detail=f"{state}: response test under {response.thresholds[i]:.1f} for "
+                    f"{self.clear_window} steps",
+                    mode=self._latch.mode,
+                    source="command_path",
+                )
+            )
+        return tuple(events)
+
+    def _adaptive_after(
+        self, events: tuple[FaultEvent, ...], adaptive: PairStep | None
+    ) -> PairStep | None:
+        """The RKF and AKF start at the step a fault is detected, and stop once the monitor is
+        nominal again (restarted for the next fault named, if one is left)."""
+        kinds = [event.type for event in events]
+        if self._latch.mode is Mode.NOMINAL:
+            if "cleared" in kinds:
+                self.detector.stop_adaptive()
+            return None
+        if "cleared" in kinds or adaptive is None:
+            return self.detector.start_adaptive()
+        return adaptive
 
     # ------------------------------------------------------------------ redundant units
     def _redundancy_step(
@@ -400,15 +525,17 @@ class CommandMonitor:
             if finding.kind != "cleared" and self._after_an_actuator_failure(finding):
                 continue
             if finding.kind == "isolated" and name not in self._latch.parts:
-                self._latch.parts.append(name)
-                self._latch.classes.append(FaultClass.SENSOR)
+                self._latch.name(name, FaultClass.SENSOR)
                 events.append(self._sensor_event("isolated", finding, FaultClass.SENSOR))
-            elif finding.kind == "detected" and not self._latch.parts:
+            elif finding.kind == "detected" and self._latch.mode is Mode.NOMINAL:
+                self._latch.detect()
                 events.append(self._sensor_event("detected", finding, None))
             elif finding.kind == "cleared" and name in self._latch.parts:
-                i = self._latch.parts.index(name)
-                del self._latch.parts[i], self._latch.classes[i]
+                self._latch.clear(name)
                 events.append(self._sensor_event("cleared", finding, FaultClass.SENSOR))
+            elif finding.kind == "withdrawn" and self._latch.isolating and not self._alarm_open:
+                self._latch.withdraw()
+                events.append(self._sensor_event("cleared", finding, None))
         return tuple(events)
 
     def _after_an_actuator_failure(self, finding: RedundancyFinding) -> bool:
@@ -474,6 +601,41 @@ def _confidence(finding: Finding) -> float:
     if finding.confidence is not None:
         return float(finding.confidence)
     return float(min(1.0, 1.0 - 1.0 / max(finding.ratio, 1.0)))
+
+
+def _with_criterion(
+    events: tuple[FaultEvent, ...], adaptive: PairStep | None
+) -> tuple[FaultEvent, ...]:
+    """An isolation carries eq. 22 as far as the pair has run (the paper's decision beside the
+    tests' own: the detail says which filter eq. 22 would keep)."""
+    if adaptive is None or not any(event.type == "isolated" for event in events):
+        return events
+    eps_rkf, eps_akf = (float(v) for v in adaptive.eps)
+    fits = "AKF" if eps_akf < eps_rkf else "RKF"
+    note = f"; eq. 22 over {adaptive.terms} steps: RKF {eps_rkf:.3g}, AKF {eps_akf:.3g} ({fits})"
+    return tuple(
+        replace(event, eps_rkf=eps_rkf, eps_akf=eps_akf, detail=event.detail + note)
+        if event.type == "isolated"
+        else event
+        for event in events
+    )
+
+
+def _adaptive_fields(mode: Mode, adaptive: PairStep | None) -> dict[str, Any]:
+    """The result's filter fields: the mode's filter, and the pair's figures while it runs."""
+    if adaptive is None:
+        return {"active_filter": Filter.OKF}
+    active = mode.filter
+    row = AKF if active is Filter.AKF else RKF
+    return {
+        "active_filter": active,
+        "eps_rkf": float(adaptive.eps[RKF]),
+        "eps_akf": float(adaptive.eps[AKF]),
+        "scale_factors": tuple(float(v) for v in adaptive.scale_factors),
+        "fading_factors": tuple(float(v) for v in adaptive.fading_factors),
+        "estimate": adaptive.estimate[row].copy(),
+        "estimate_std": np.sqrt(np.maximum(adaptive.variance[row], 0.0)),
+    }
 
 
 def is_identified(airframe: Any) -> bool:

@@ -167,7 +167,7 @@ def make_monitor(
     settings = kernel_cache.KernelsConfig.from_config(config)  # a bad value stops the start
     airframe = load_airframe(config.get("airframe", {}).get("name", "zagi"))
     if is_identified(airframe):
-        return CommandMonitor(airframe, config.get("ingest"))
+        return CommandMonitor(airframe, config.get("ingest"), config.get("supervisor"))
     say = say or kernel_cache.say_on_stderr
     compiled = kernel_cache.use_compiled(config, use, say)
     model, mapping = airframe.linear_model(), airframe.mavlink

@@ -102,7 +102,10 @@ def _leave_one_out(
     servo_map = parse_servo_map(args.servos) if args.servos else None
     inputs = nominal_parts(flights, servo_map, options.dt)
     airframes = airframes_without_each(inputs, options)
-    monitors = [CommandMonitor(airframe, config.get("ingest")) for airframe in airframes]
+    monitors = [
+        CommandMonitor(airframe, config.get("ingest"), config.get("supervisor"))
+        for airframe in airframes
+    ]
     approaches = [
         closest_approach(airframe.command_path, flight, options)
         for airframe, flight in zip(airframes, inputs.flights, strict=True)

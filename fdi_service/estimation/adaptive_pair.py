@@ -94,9 +94,18 @@ class AdaptivePair:
     def n(self) -> int:
         return self.b.shape[0]
 
+    @property
+    def estimates(self) -> np.ndarray:
+        """x(k/k) of the RKF and the AKF (rows), as of the last step or the start."""
+        return self._x
+
     def note_nominal(self, innovation: np.ndarray, present: np.ndarray) -> None:
         """The nominal filter's innovation z - H x(k/k-1) of a step (0 where absent)."""
         self._nominal.append((np.where(present, innovation, 0.0), present.copy()))
+
+    def forget_nominal(self) -> None:
+        """The nominal filter started again: its earlier innovations seed nothing."""
+        self._nominal.clear()
 
     def start(self, x_before: np.ndarray, p_before: np.ndarray) -> None:
         """Both filters from the nominal posterior of the step before tau; eq. 6's window seeded
@@ -128,10 +137,11 @@ class AdaptivePair:
         u: np.ndarray,
     ) -> PairStep:
         """One step of both filters: x(k/k-1) = A(k) x + B u(k-1), P by F(k) (eqs. 1, 5, 17),
-        the adaptive factors (eqs. 6-10, 12-16), the update with S* R (eq. 11) or plain R."""
-        propagated = slope @ self._p @ slope.T  # F P F^T per filter
+        the adaptive factors (eqs. 6-10, 12-16), the update with S* R (eq. 11) or plain R.
+        ``a`` and ``slope`` are one matrix for both filters or one per filter (2, n, n)."""
+        propagated = slope @ self._p @ np.swapaxes(slope, -1, -2)  # F P F^T per filter
         x_prior = predict_state(self._x, a, self.b @ u)
-        innovation = self._innovation(z, present, x_prior)
+        innovation = self.innovation(z, present, x_prior)
         self._windows.push(innovation, np.broadcast_to(present, innovation.shape))
         sample_cov, counts = self._windows.sample_covariance()
         p_nominal = propagated[RKF] + self.process_noise
@@ -177,8 +187,9 @@ class AdaptivePair:
         eps = self.criterion()
         return Filter.AKF if eps[AKF] < eps[RKF] else Filter.RKF
 
-    def _innovation(self, z: np.ndarray, present: np.ndarray, x_prior: np.ndarray) -> np.ndarray:
-        """z - x(k/k-1) per filter (H = I), 0 where absent, the angles wrapped to +-pi."""
+    def innovation(self, z: np.ndarray, present: np.ndarray, x_prior: np.ndarray) -> np.ndarray:
+        """z - x(k/k-1) (H = I; per filter for stacked priors), 0 where absent, the angles
+        wrapped to +-pi."""
         raw = np.where(present, z, 0.0) - x_prior
         wrapped = (raw + math.pi) % (2 * math.pi) - math.pi
         return np.where(present, np.where(self.angles, wrapped, raw), 0.0)

@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from fdi_service.estimation.adaptive_pair import PairStep
 from fdi_service.estimation.response import ResponseDetector, ResponseModel
 
 #: The signal grid's flag of a step whose servo message followed a lost one
@@ -211,13 +212,15 @@ class CommandStep:
     pair_stat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per pair, see PairModel
     response_stat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per response state
     alarm: Finding | None = None  # the response test's departure, detected but not yet named
+    adaptive: PairStep | None = None  # the RKF and AKF on the response model, while they run
 
 
 class CommandPathDetector:
     """Feed one grid step at a time: signals by name, servo outputs by channel, fresh flags."""
 
-    def __init__(self, model: CommandPathModel) -> None:
+    def __init__(self, model: CommandPathModel, pair_shape: tuple[int, int] | None = None) -> None:
         self.model = model
+        self._pair_shape = pair_shape
         self.names = tuple(c.name for c in model.channels)
         self._history: list[dict[str, float]] = []
         self._states = [_ChannelState() for _ in model.channels]
@@ -226,12 +229,26 @@ class CommandPathDetector:
         self._ready_s = 0.0
         self._time_s = 0.0
         self._mode = math.nan
-        self._response = None if model.response is None else ResponseDetector(model.response)
+        self._response = (
+            None
+            if model.response is None
+            else ResponseDetector(model.response, *(pair_shape or ()))
+        )
+        self._adaptive: PairStep | None = None
         self._alarm: tuple[int, Finding] | None = None  # (step raised, departure) not yet named
         self._steps = 0
 
     def reset(self) -> None:
-        self.__init__(self.model)
+        self.__init__(self.model, self._pair_shape)
+
+    def start_adaptive(self) -> PairStep | None:
+        """A fault detected at this step: the response model's RKF and AKF start (None on an
+        airframe without a response model, or before its filter has run)."""
+        return None if self._response is None else self._response.start_adaptive()
+
+    def stop_adaptive(self) -> None:
+        if self._response is not None:
+            self._response.stop_adaptive()
 
     def step(
         self,
@@ -264,7 +281,13 @@ class CommandPathDetector:
             # goes on across it, so a throttle at idle is not forgotten for a lost message.
             untested = np.full(len(response), math.nan)
             return CommandStep(
-                False, predicted, residual_stat, frozen_stat, (), response_stat=untested
+                False,
+                predicted,
+                residual_stat,
+                frozen_stat,
+                (),
+                response_stat=untested,
+                adaptive=self._adaptive,
             )
         self._ready_s += model.dt
         started = self._ready_s >= model.startup_s
@@ -327,6 +350,7 @@ class CommandPathDetector:
             pair_stat,
             response,
             alarm,
+            self._adaptive,
         )
 
     def _response_step(
@@ -338,7 +362,9 @@ class CommandPathDetector:
         """The response filter runs every step (its state must not go stale in a pause)."""
         if self._response is None:
             return np.zeros(0)
-        return self._response.step(signals, outputs, fresh).statistic
+        step = self._response.step(signals, outputs, fresh)
+        self._adaptive = step.adaptive
+        return step.statistic
 
     def _response_findings(self, statistic: np.ndarray) -> tuple[Finding | None, list[Finding]]:
         """(alarm, findings) of the response test. A state over its threshold raises the alarm

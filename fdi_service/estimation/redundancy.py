@@ -231,7 +231,7 @@ def expected_rate(threshold: float, dt: float, tests: int, windows: int) -> floa
 class RedundancyFinding:
     """A unit named at fault (or cleared): ``name`` is the owner's term ("gyro q, IMU 2")."""
 
-    kind: str  # "detected", "isolated" or "cleared"
+    kind: str  # "detected", "isolated", "cleared" or "withdrawn" (agreeing before it was named)
     quantity: str
     unit: str
     statistic: float
@@ -546,8 +546,13 @@ class RedundancyDetector:
                     return []
                 other.alarm = False  # an alarmed pair that no longer samples does not hold it
         del self._faults[pair.quantity]
-        if fault.unit is None:
-            return []
+        if fault.unit is None:  # back in agreement before a unit was named
+            return [
+                RedundancyFinding(
+                    "withdrawn", pair.quantity, "", state.peak, pair.threshold, fault.test,
+                    pair.label,
+                )
+            ]  # fmt: skip
         return [
             RedundancyFinding(
                 "cleared", pair.quantity, fault.unit, state.peak, pair.threshold, fault.test,

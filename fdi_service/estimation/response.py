@@ -31,6 +31,12 @@ The window is in steps, not samples, so a 2.5 Hz airspeed and 8 Hz gyros look ba
 Thresholds are set by the identification from nominal flight, for a stated false-alarm rate
 per flight hour (fdi_service.identification.thresholds).
 
+From a detection on, the paper's adaptive pair runs beside this filter on the same model
+(fdi_service.estimation.adaptive_pair): the RKF (eqs. 6-11) and the AKF (eqs. 12-17), started
+from this filter's posterior before the detection, compared by eq. 22, and kept running after a
+fault is named: the RKF's estimate, with the faulty measurement's R inflated by its scale
+factor, is the monitor's estimate after a sensor fault; the AKF's after an actuator fault.
+
 Isolation is a generalised likelihood ratio over the window that raised the alarm (the GLR of
 Willsky and Jones for a fault of known signature and unknown size in a Kalman filter; the
 paper's eq. 19 detects, this names). Each hypothesis h has a signature of unknown size f:
@@ -60,6 +66,8 @@ from typing import Any
 
 import numpy as np
 from scipy.special import log_ndtr
+
+from fdi_service.estimation.adaptive_pair import AdaptivePair, PairStep
 
 #: The measured response modelled: body rates (rad/s), airspeed (m/s), attitude (rad).
 STATES: tuple[str, ...] = ("p", "q", "r", "airspeed", "roll", "pitch")
@@ -283,6 +291,12 @@ class ResponseStep:
 
     predicted: np.ndarray  # the filter's prediction of each measurement, before the update
     statistic: np.ndarray  # beta_i, per state
+    adaptive: PairStep | None = None  # the RKF and AKF, while they run
+
+
+#: M of eqs. 6-8 and 12-14 and m of eq. 22, in steps, unless the configuration says otherwise
+#: ([supervisor] adaptation_window, isolation_steps: the ZAGI's, the paper's advice 10..30).
+ADAPTATION_WINDOW, PAIR_ISOLATION_STEPS = 10, 20
 
 
 def gravity_sensitivity(names: Sequence[str], u: np.ndarray, angle: str) -> np.ndarray:
@@ -318,8 +332,22 @@ def log_tail(statistic: float, dof: int) -> float:
 class ResponseDetector:
     """The Kalman filter on the response model, its innovation-mean tests and the GLR."""
 
-    def __init__(self, model: ResponseModel) -> None:
+    def __init__(
+        self,
+        model: ResponseModel,
+        adaptation_window: int = ADAPTATION_WINDOW,
+        isolation_steps: int = PAIR_ISOLATION_STEPS,
+    ) -> None:
         self.model = model
+        self._pair_shape = (adaptation_window, isolation_steps)
+        self.pair = AdaptivePair(
+            model.b,
+            model.q,
+            np.diag(model.noise_variance),
+            adaptation_window,
+            isolation_steps,
+            angles=model.angles,
+        )
         n = len(model.states)
         self._x = np.full(n, math.nan)
         self._p = np.zeros((n, n))
@@ -329,9 +357,26 @@ class ResponseDetector:
         self._steps = 0  # steps since the filter started
         self._records: deque[_Record] = deque(maxlen=model.isolation_steps)
         self._named: tuple[int, Hypothesis | None] = (-(1 << 30), None)  # (step, last GLR)
+        # what the pair needs of this step, should it start at it (start_adaptive), and the
+        # nominal innovation it is told of at the next step (so a start at this step is
+        # seeded with the steps before it only, as on the ZAGI)
+        self._this_step: tuple[np.ndarray, ...] | None = None
+        self._nominal: tuple[np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:
-        self.__init__(self.model)
+        self.__init__(self.model, *self._pair_shape)
+
+    def start_adaptive(self) -> PairStep | None:
+        """A detection at this step: the RKF and AKF start from this filter's posterior of the
+        step before and run this step (the paper's tau); None if the filter has no step yet."""
+        if self._this_step is None:
+            return None
+        x_before, p_before, z, present, u = self._this_step
+        self.pair.start(x_before, p_before)
+        return self._pair_step(z, present, u)
+
+    def stop_adaptive(self) -> None:
+        self.pair.stop()
 
     def step(
         self,
@@ -349,6 +394,9 @@ class ResponseDetector:
         if not np.all(np.isfinite(u_last)) or not np.all(np.isfinite(self._x)):
             self._start(z)  # a gap in the inputs (lost frames): the filter starts again
             return untested
+        if self._nominal is not None:
+            self.pair.note_nominal(*self._nominal)
+        x_before, p_before = self._x.copy(), self._p.copy()
         a = transition(model, self._x)
         slope = jacobian(model, self._x, a)
         self._x = a @ self._x + model.b @ u_last  # eq. 1
@@ -357,10 +405,23 @@ class ResponseDetector:
         self._records.append(_Record(slope, u_last, dynamic_last, []))
         predicted = self._x.copy()
         statistic = np.full(n, math.nan)
-        for i, name in enumerate(model.states):
-            if fresh.get(name, False) and math.isfinite(z[i]):
-                statistic[i] = self._update(i, z[i])
-        return ResponseStep(predicted, statistic)
+        present = np.array(
+            [fresh.get(name, False) and math.isfinite(z[i]) for i, name in enumerate(model.states)]
+        )
+        for i in np.flatnonzero(present):
+            statistic[i] = self._update(i, z[i])
+        self._this_step = (x_before, p_before, z, present, u_last)
+        self._nominal = (self.pair.innovation(z, present, predicted), present)
+        adaptive = self._pair_step(z, present, u_last) if self.pair.running else None
+        return ResponseStep(predicted, statistic, adaptive)
+
+    def _pair_step(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> PairStep:
+        """The pair's step, each filter's A(k) and Jacobian at its own attitude."""
+        model = self.model
+        estimates = self.pair.estimates
+        a = np.stack([transition(model, x) for x in estimates])
+        slope = np.stack([jacobian(model, x, a_f) for x, a_f in zip(estimates, a, strict=True)])
+        return self.pair.step(a, slope, z, present, u)
 
     def _start(self, z: np.ndarray) -> None:
         """x from the measurements (an absent one at 0 with a covariance that says so)."""
@@ -371,6 +432,9 @@ class ResponseDetector:
         self._steps = 0
         self._records.clear()
         self._named = (-(1 << 30), None)
+        self.pair.stop()  # and the pair with it: its state is of the flight before the gap
+        self.pair.forget_nominal()
+        self._this_step, self._nominal = None, None
 
     def _update(self, i: int, z: float) -> float:
         """One measurement's update (eqs. 3-5 with H the i-th unit row) and its test."""

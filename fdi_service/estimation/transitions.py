@@ -7,6 +7,7 @@ these integer codes (the codes are the FDI_STATE, FDI_FAULT_CLASS and FDI_FILTER
 
     NOMINAL --detected--> ISOLATING --isolated_sensor----> SENSOR_FAULT (RKF)
                                     \-isolated_actuator--> ACTUATOR_FAULT (AKF)
+    ISOLATING --withdrawn--> NOMINAL (the departure ended before it could be named)
     SENSOR_FAULT / ACTUATOR_FAULT --cleared--> NOMINAL (OKF)
     any mode --restart--> NOMINAL (the next measurement initialises the filter)
     any mode --dropout / stuck / restored--> the same mode: a channel screen, not a fault
@@ -145,6 +146,14 @@ TABLE: dict[str, Transition] = {
             (Mode.ISOLATING,),
             Mode.ACTUATOR_FAULT,
             "m steps after tau the decision (eq. 22 or the hypothesis bank) says actuator",
+        ),
+        Transition(
+            "withdrawn",
+            EventType.CLEARED,
+            (Mode.ISOLATING,),
+            Mode.NOMINAL,
+            "the departure that raised the alarm ends before it is named (an identified "
+            "airframe's redundant pair back in agreement within its isolating interval)",
         ),
         Transition(
             "cleared",

@@ -1,5 +1,6 @@
 """The identified airframe's monitor names a further part after a failure only on evidence that
-holds in the new regime (frozen or pair tests), never on the nominal-flight models."""
+holds in the new regime (frozen or pair tests), never on the nominal-flight models; after a
+sensor fault every test goes on; its modes move only by the arrows of Fig. B-1's table."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import pytest
 from fdi_service.airframes import load_airframe
 from fdi_service.command_monitor import AFTER_A_FAILURE, CommandMonitor
 from fdi_service.estimation.command_path import CommandStep, Finding
+from fdi_service.estimation.redundancy import RedundancyFinding
+from fdi_service.estimation.types import Mode
 
 
 @pytest.fixture
@@ -16,9 +19,10 @@ def monitor() -> CommandMonitor:
     return CommandMonitor(load_airframe("carbonz"))
 
 
-def _step(*findings: Finding) -> CommandStep:
+def _step(*findings: Finding, response_stat: np.ndarray | None = None) -> CommandStep:
     empty = np.zeros(5)
-    return CommandStep(True, empty, empty, empty, tuple(findings))
+    stat = np.zeros(0) if response_stat is None else response_stat
+    return CommandStep(True, empty, empty, empty, tuple(findings), response_stat=stat)
 
 
 def _named(monitor: CommandMonitor, *findings: Finding) -> list[tuple[str, str | None]]:
@@ -52,3 +56,55 @@ def test_two_outputs_of_one_command_that_disagree_name_a_part_after_a_failure(mo
     _named(monitor, Finding("throttle", "frozen", 200.0, 164.0))
     pair = Finding("aileron_right", "pair", 170.0, 23.9)
     assert _named(monitor, pair) == [("isolated", "aileron_right")]
+
+
+def test_after_a_sensor_fault_every_test_still_names_a_part(monitor):
+    roll = Finding("roll", "response", 80.0, 40.0, measurement="roll", fault_class="sensor")
+    assert _named(monitor, roll) == [("detected", "roll"), ("isolated", "roll")]
+    assert monitor._latch.mode is Mode.SENSOR_FAULT
+    engine = Finding("throttle", "residual", 900.0, 490.0)  # a nominal-flight model: still valid
+    assert _named(monitor, engine) == [("isolated", "throttle")]
+    assert monitor._latch.parts == ["roll", "throttle"]
+
+
+def test_a_response_sensor_clears_after_clear_window_quiet_steps(monitor):
+    response = monitor.model.response
+    roll = response.states.index("roll")
+    finding = Finding("roll", "response", 80.0, 40.0, measurement="roll", fault_class="sensor")
+    monitor._decide(_step(finding))
+    assert monitor._latch.mode is Mode.SENSOR_FAULT
+    over = np.zeros(len(response.states))
+    over[roll] = 2.0 * response.thresholds[roll]
+    quiet = np.zeros(len(response.states))
+    assert monitor._response_sensors_cleared(_step(response_stat=over)) == ()
+    for _ in range(monitor.clear_window - 1):
+        assert monitor._response_sensors_cleared(_step(response_stat=quiet)) == ()
+    (event,) = monitor._response_sensors_cleared(_step(response_stat=quiet))
+    assert (event.type, event.channel, event.mode) == ("cleared", "roll", Mode.NOMINAL)
+    assert monitor._latch.parts == []
+
+
+def test_a_pair_back_in_agreement_before_it_names_a_unit_withdraws_the_alarm(monitor):
+    def seen(kind: str) -> RedundancyFinding:
+        return RedundancyFinding(kind, "gyro q", "", 90.0, 60.0, "pair", "IMU 1 / IMU 2")
+
+    (detected,) = monitor._redundancy_events([seen("detected")])
+    assert (detected.type, monitor._latch.mode) == ("detected", Mode.ISOLATING)
+    (withdrawn,) = monitor._redundancy_events([seen("withdrawn")])
+    assert (withdrawn.type, withdrawn.fault_class, withdrawn.mode) == (
+        "cleared",
+        None,
+        Mode.NOMINAL,
+    )
+    engine = Finding("throttle", "frozen", 200.0, 164.0)  # and the next alarm is a detection
+    assert _named(monitor, engine) == [("detected", "throttle"), ("isolated", "throttle")]
+
+
+def test_an_actuator_named_first_keeps_its_mode_when_a_later_sensor_clears(monitor):
+    _named(monitor, Finding("throttle", "frozen", 200.0, 164.0))
+    isolated = RedundancyFinding("isolated", "gyro p", "IMU 2", 90.0, 60.0, "pair", "IMU 1 / 2")
+    monitor._redundancy_events([isolated])  # a gyro pair still names a unit after a failure
+    assert monitor._latch.parts == ["throttle", "gyro p, IMU 2"]
+    cleared = RedundancyFinding("cleared", "gyro p", "IMU 2", 90.0, 60.0, "pair", "IMU 1 / 2")
+    (event,) = monitor._redundancy_events([cleared])
+    assert event.type == "cleared" and monitor._latch.mode is Mode.ACTUATOR_FAULT

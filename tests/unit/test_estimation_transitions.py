@@ -95,7 +95,9 @@ def test_every_table_row_is_reached_by_a_flight(zagi, fdi):
                 fired += matches
                 previous = event.mode
             assert result.mode is previous
-    expected = set(TABLE) - {"restart"}  # the restart is the monitor's reset, below
+    # the restart is the monitor's reset, below; a withdrawn alarm is an identified airframe's
+    # (tests/unit/test_command_monitor_latch.py)
+    expected = set(TABLE) - {"restart", "withdrawn"}
     assert expected <= set(fired)
 
 
