@@ -209,6 +209,8 @@ class CommandMonitor:
         self.clear_window = int(supervisor.get("clear_window", 30))
         self._quiet: dict[str, int] = {}  # response-model sensor named -> steps under threshold
         self._alarm_open = False  # the response test's departure awaits its GLR
+        # "rakf" where the response model's RKF and AKF run (the alert names the mode's filter)
+        self._source = "command_path" if model.response is None else "rakf"
         self.channels = tuple(c.name for c in model.channels)
         self._signal_names = tuple(airframe.signals)
         self._latch = _Latch()
@@ -405,7 +407,7 @@ class CommandMonitor:
             confidence=_confidence(finding) if fault_class is not None else None,
             detail=f"{part}: {detail}" if part else detail,
             mode=mode,
-            source="command_path",
+            source=self._source,
         )
 
     def _sensor_already_named(self, finding: Finding) -> bool:
@@ -446,7 +448,7 @@ class CommandMonitor:
                     detail=f"{state}: response test under {response.thresholds[i]:.1f} for "
                     f"{self.clear_window} steps",
                     mode=self._latch.mode,
-                    source="command_path",
+                    source=self._source,
                 )
             )
         return tuple(events)
@@ -568,7 +570,7 @@ class CommandMonitor:
             confidence=None,
             detail=detail,
             mode=self._latch.mode,
-            source="command_path",
+            source=self._source,
         )
 
 

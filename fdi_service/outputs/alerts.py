@@ -103,6 +103,8 @@ def channel_phrase(channel: str | None) -> str:
 def event_alert(event: FaultEvent) -> Alert:
     """The STATUSTEXT an event deserves; it names the filter of the mode the event left."""
     channel = channel_phrase(event.channel)
+    # the filter the monitor goes on with; an identified airframe without a response model runs
+    # its command-path tests alone, with no RKF or AKF to name
     using = event.mode.filter.upper() if event.source == "rakf" else "identified model"
     match event.type:
         case EventType.DETECTED:

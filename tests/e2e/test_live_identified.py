@@ -100,7 +100,7 @@ def test_live_identified_airframe_names_the_stuck_rudder(tmp_path):
     assert service.returncode == 0, err
     rudder = [t for t in texts if "actuator fault rudder" in t]
     assert rudder, texts
-    assert "identified model" in rudder[0]
+    assert "using AKF" in rudder[0]  # the response model's AKF goes on after an actuator fault
     events = json.loads(report.read_text())["events"]
     isolated = [e for e in events if e["type"] == "isolated"]
     assert isolated and isolated[0]["channel"] == "rudder"
