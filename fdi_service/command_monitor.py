@@ -306,7 +306,7 @@ class CommandMonitor:
             channel=self._latch.parts[0] if self._latch.parts else None,
             events=events,
             missing=missing,
-            **_adaptive_fields(self._latch.mode, adaptive),
+            **_filter_fields(self._latch.mode, adaptive, command.nominal),
         )
         return CommandMonitorStep(
             grid_step.time_s,
@@ -623,10 +623,14 @@ def _with_criterion(
     )
 
 
-def _adaptive_fields(mode: Mode, adaptive: PairStep | None) -> dict[str, Any]:
-    """The result's filter fields: the mode's filter, and the pair's figures while it runs."""
+def _filter_fields(
+    mode: Mode, adaptive: PairStep | None, nominal: tuple[np.ndarray, np.ndarray] | None
+) -> dict[str, Any]:
+    """The result's filter fields: the mode's filter and its estimate; the pair's figures while
+    it runs (the OKF's estimate otherwise, if the airframe has a response model)."""
     if adaptive is None:
-        return {"active_filter": Filter.OKF}
+        estimate, std = nominal if nominal is not None else (None, None)
+        return {"active_filter": Filter.OKF, "estimate": estimate, "estimate_std": std}
     active = mode.filter
     row = AKF if active is Filter.AKF else RKF
     return {

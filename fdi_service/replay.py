@@ -35,6 +35,7 @@ class ReplayResult:
     steps: int = 0
     interrupted: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
+    origin_s: float | None = None  # the earliest time seen: the report's time_s counts from it
 
 
 def replay_log(
@@ -103,7 +104,10 @@ def replay_log(
         }
     )
     return ReplayResult(
-        report=run.builder.build(stats), steps=run.steps, interrupted=run.interrupted
+        report=run.builder.build(stats),
+        steps=run.steps,
+        interrupted=run.interrupted,
+        origin_s=run.first,
     )
 
 

@@ -213,6 +213,7 @@ class CommandStep:
     response_stat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per response state
     alarm: Finding | None = None  # the response test's departure, detected but not yet named
     adaptive: PairStep | None = None  # the RKF and AKF on the response model, while they run
+    nominal: tuple[np.ndarray, np.ndarray] | None = None  # the response OKF's x(k/k), its std
 
 
 class CommandPathDetector:
@@ -235,6 +236,7 @@ class CommandPathDetector:
             else ResponseDetector(model.response, *(pair_shape or ()))
         )
         self._adaptive: PairStep | None = None
+        self._nominal: tuple[np.ndarray, np.ndarray] | None = None
         self._alarm: tuple[int, Finding] | None = None  # (step raised, departure) not yet named
         self._steps = 0
 
@@ -288,6 +290,7 @@ class CommandPathDetector:
                 (),
                 response_stat=untested,
                 adaptive=self._adaptive,
+                nominal=self._nominal,
             )
         self._ready_s += model.dt
         started = self._ready_s >= model.startup_s
@@ -351,6 +354,7 @@ class CommandPathDetector:
             response,
             alarm,
             self._adaptive,
+            self._nominal,
         )
 
     def _response_step(
@@ -364,6 +368,8 @@ class CommandPathDetector:
             return np.zeros(0)
         step = self._response.step(signals, outputs, fresh)
         self._adaptive = step.adaptive
+        ok = step.estimate is not None and step.estimate_std is not None
+        self._nominal = (step.estimate, step.estimate_std) if ok else None
         return step.statistic
 
     def _response_findings(self, statistic: np.ndarray) -> tuple[Finding | None, list[Finding]]:

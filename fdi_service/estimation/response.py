@@ -292,6 +292,8 @@ class ResponseStep:
     predicted: np.ndarray  # the filter's prediction of each measurement, before the update
     statistic: np.ndarray  # beta_i, per state
     adaptive: PairStep | None = None  # the RKF and AKF, while they run
+    estimate: np.ndarray | None = None  # this filter's (the OKF's) x(k/k)
+    estimate_std: np.ndarray | None = None  # sqrt diag P(k/k)
 
 
 #: M of eqs. 6-8 and 12-14 and m of eq. 22, in steps, unless the configuration says otherwise
@@ -413,7 +415,8 @@ class ResponseDetector:
         self._this_step = (x_before, p_before, z, present, u_last)
         self._nominal = (self.pair.innovation(z, present, predicted), present)
         adaptive = self._pair_step(z, present, u_last) if self.pair.running else None
-        return ResponseStep(predicted, statistic, adaptive)
+        std = np.sqrt(np.maximum(np.diag(self._p), 0.0))
+        return ResponseStep(predicted, statistic, adaptive, self._x.copy(), std)
 
     def _pair_step(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> PairStep:
         """The pair's step, each filter's A(k) and Jacobian at its own attitude."""

@@ -489,17 +489,53 @@ def window_s(fault: LogFault) -> float:
     return WINDOW_S["gyro" if fault.quantity.startswith("gyro") else fault.quantity]
 
 
+#: The response model's state of each quantity whose estimate is compared with the fault-free
+#: run's (the baro altitude is not a state of it).
+ESTIMATED_STATE = {"gyro_p": "p", "gyro_q": "q", "gyro_r": "r", "airspeed": "airspeed"}
+
+Estimates = dict[float, tuple[np.ndarray, np.ndarray]]  # step time -> (x(k/k), its std)
+
+
+def estimates_of(result_steps: list[Any], origin_s: float | None) -> Estimates:
+    """The monitor's estimate at each step of a replay, by the step's time in the report's
+    terms (from ``origin_s``); steps without one left out."""
+    out: Estimates = {}
+    origin = origin_s or 0.0
+    for monitor_step in result_steps:
+        estimate = getattr(monitor_step.step, "estimate", None)
+        std = getattr(monitor_step.step, "estimate_std", None)
+        if estimate is not None and std is not None:
+            out[round(monitor_step.time_s - origin, 3)] = (estimate, std)
+    return out
+
+
+def estimate_kept(
+    faulty: Estimates, fault_free: Estimates, state: int, start_s: float, end_s: float
+) -> float | None:
+    """The share of the steps in [start_s, end_s) whose estimate of ``state`` is within 2 of
+    its own sigmas of the fault-free run's (None: no step to compare)."""
+    kept = [
+        abs(faulty[t][0][state] - fault_free[t][0][state]) < 2.0 * faulty[t][1][state]
+        for t in faulty
+        if start_s <= t < end_s and t in fault_free
+    ]
+    return round(float(sum(kept)) / len(kept), 3) if kept else None
+
+
 def score_replay(
     fault: LogFault,
     events: list[dict[str, Any]],
     baseline: list[dict[str, Any]],
     failure_onset_s: float | None,
+    kept: Callable[[float, float], float | None] | None = None,
 ) -> dict[str, Any]:
     """One faulty replay's events (``time_s`` from the log's first frame) against the fault:
     the first alarm at or after its start, the first name given within the long window, a
     false alarm before it, whether the fault-free replay also alarmed in that window, the
     clearing after ``end_s`` and a real failure still found after the fault. An alarm after
-    the real failure's onset is that failure's, not the sensor fault's."""
+    the real failure's onset is that failure's, not the sensor fault's. ``kept(start, end)``,
+    if given, says how much of that span the monitor's estimate of the quantity stayed with
+    the fault-free run's: scored from the naming to the fault's end."""
     start = fault.start_s
     until = math.inf if failure_onset_s is None else failure_onset_s  # then the real failure
     alarms = [e for e in events if e["type"] in ALARM_EVENTS]
@@ -535,7 +571,20 @@ def score_replay(
         ),
         "cleared_in_5s": _cleared(fault, events),
         "failure_found_5s": _failure_found(events, failure_onset_s),
+        "estimate_kept": _estimate_kept(fault, named, kept, until),
     }
+
+
+def _estimate_kept(
+    fault: LogFault,
+    named: dict[str, Any] | None,
+    kept: Callable[[float, float], float | None] | None,
+    until: float,
+) -> float | None:
+    if kept is None or named is None:
+        return None
+    end = min(until, math.inf if fault.end_s is None else fault.end_s)
+    return kept(named["time_s"], end)
 
 
 def _cleared(fault: LogFault, events: list[dict[str, Any]]) -> bool | None:
@@ -634,6 +683,7 @@ def score_flight(
 ) -> list[dict[str, Any]]:
     """Every fault of ``specs`` written into ``src`` in turn and replayed with the airframe
     ``doc`` (identified without this flight), as ``fdi-service replay --airframe``."""
+    from fdi_service.airframes import load_airframe
     from fdi_service.config import with_airframe
     from fdi_service.identification.airframe_file import to_toml
     from fdi_service.replay import replay_log
@@ -644,7 +694,12 @@ def score_flight(
     start = fault_start_s(truth, log_duration_s(src))
     end = None if fault_duration_s is None else start + fault_duration_s
     onset = truth.get("failure_start_s") or None
-    baseline = replay_log(src, config).report["events"]
+    response = load_airframe(str(airframe)).command_path.response
+    states = () if response is None else response.states
+    free_steps: list[Any] = []
+    fault_free = replay_log(src, config, on_step=free_steps.append)
+    baseline = fault_free.report["events"]
+    free_estimates = estimates_of(free_steps, fault_free.origin_s)
     faulty = work / f"faulty-{index}{src.suffix}"
     rows = []
     for spec in specs:
@@ -656,10 +711,24 @@ def score_flight(
                 continue
             fault = LogFault(spec.quantity, unit, spec.kind, spec.size, start, end)
             write_fault(src, faulty, fault)
-            events = replay_log(faulty, config).report["events"]
-            rows.append({"log": src.name, **score_replay(fault, events, baseline, onset)})
+            steps: list[Any] = []
+            result = replay_log(faulty, config, on_step=steps.append)
+            estimates = estimates_of(steps, result.origin_s)
+            kept = _kept_for(spec.quantity, states, estimates, free_estimates)
+            scored = score_replay(fault, result.report["events"], baseline, onset, kept)
+            rows.append({"log": src.name, **scored})
     faulty.unlink(missing_ok=True)
     return rows
+
+
+def _kept_for(
+    quantity: str, states: tuple[str, ...], faulty: Estimates, fault_free: Estimates
+) -> Callable[[float, float], float | None] | None:
+    state = ESTIMATED_STATE.get(quantity)
+    if state not in states:
+        return None
+    index = states.index(state)
+    return lambda start, end: estimate_kept(faulty, fault_free, index, start, end)
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -700,7 +769,14 @@ def _line(key: tuple[Any, ...], rows: list[dict[str, Any]]) -> dict[str, Any]:
         "baseline_alarms": sum(r["baseline_alarm"] for r in scored),
         "cleared_in_5s": f"{sum(cleared)}/{len(cleared)}" if cleared else None,
         "failure_found_5s": f"{sum(failures)}/{len(failures)}" if failures else None,
+        "estimate_kept_median": _median_or_none(
+            [r["estimate_kept"] for r in scored if r.get("estimate_kept") is not None]
+        ),
     }
+
+
+def _median_or_none(values: list[float]) -> float | None:
+    return round(float(np.median(values)), 3) if values else None
 
 
 def format_table(summary: list[dict[str, Any]]) -> str:
@@ -708,9 +784,9 @@ def format_table(summary: list[dict[str, Any]]) -> str:
     head = (
         "| fault | unit | cases | skipped | found in window | in 5 s | named right | "
         "median delay s | false alarm before | fault-free run alarmed too | cleared in 5 s | "
-        "real failure found |"
+        "real failure found | estimate kept (median share) |"
     )
-    lines = [head, "|" + "---|" * 12]
+    lines = [head, "|" + "---|" * 13]
     for s in summary:
         window = "-" if s["window_s"] is None else f"{s['window_s']:g} s"
         lines.append(
@@ -718,7 +794,7 @@ def format_table(summary: list[dict[str, Any]]) -> str:
             f"{s['skipped']} | {s['detected_in_window']} ({window}) | {s['detected_in_5s']} | "
             f"{s['named_right']} | {_dash(s['median_delay_s'])} | {s['false_alarms_before']} | "
             f"{s['baseline_alarms']} | {_dash(s['cleared_in_5s'])} | "
-            f"{_dash(s['failure_found_5s'])} |"
+            f"{_dash(s['failure_found_5s'])} | {_dash(s.get('estimate_kept_median'))} |"
         )
     return "\n".join(lines)
 

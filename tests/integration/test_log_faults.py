@@ -280,6 +280,7 @@ def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(tmp_
     gyro, airspeed = rows
     assert gyro["start_s"] == pytest.approx(15.2, abs=0.1)  # half-way through the 30 s flight
     assert gyro["detected_in_5s"] and gyro["named_right"]
+    assert gyro["estimate_kept"] is not None and 0.0 <= gyro["estimate_kept"] <= 1.0
     assert "skipped" not in airspeed  # the July pitot works
     assert unit_problem(paths[1], "pitot", 16.0).startswith("the pitot reads 0")
 
@@ -289,3 +290,20 @@ def test_a_gyro_fault_without_a_unit_goes_on_each_imu_the_log_has(log):
 
     assert FaultSpec("bias", "gyro_q", 0.05).units(log) == ("RAW_IMU", "SCALED_IMU2")
     assert FaultSpec("stuck", "airspeed", 0.0).units(log) == ("pitot",)
+
+
+def test_estimate_kept_counts_the_steps_within_two_sigma_of_the_fault_free_run():
+    import numpy as np
+
+    from fdi_service.evaluation.log_faults import estimate_kept
+
+    free = {t: (np.array([0.0, 1.0]), np.array([1.0, 1.0])) for t in (0.0, 0.1, 0.2, 0.3)}
+    faulty = {
+        0.0: (np.array([5.0, 1.0]), np.array([1.0, 1.0])),  # before the span: not counted
+        0.1: (np.array([1.9, 1.0]), np.array([1.0, 1.0])),  # 1.9 < 2 sigma: kept
+        0.2: (np.array([2.5, 1.0]), np.array([1.0, 1.0])),  # off by 2.5 sigma
+        0.3: (np.array([2.5, 1.0]), np.array([2.0, 1.0])),  # 2.5 < 2 x 2.0: kept
+    }
+    assert estimate_kept(faulty, free, 0, 0.1, 1.0) == pytest.approx(2 / 3, abs=1e-3)
+    assert estimate_kept(faulty, free, 1, 0.1, 1.0) == 1.0
+    assert estimate_kept(faulty, free, 0, 5.0, 6.0) is None
