@@ -37,11 +37,11 @@ from fdi_service.estimation.command_path import (
     CommandStep,
     Finding,
 )
+from fdi_service.estimation.config import SupervisorConfig
 from fdi_service.estimation.redundancy import (
     RedundancyDetector,
     RedundancyFinding,
 )
-from fdi_service.estimation.response import ADAPTATION_WINDOW, PAIR_ISOLATION_STEPS
 from fdi_service.estimation.transitions import AKF, MODES, NOMINAL, RKF, Filter, fire
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
 from fdi_service.identification.airframe_file import IdentifiedAirframe
@@ -166,18 +166,17 @@ class _Latch:
         self.parts.append(part)
         self.classes.append(fault_class)
 
-    def clear(self, part: str) -> bool:
-        """A named part clears; True if the first-named one did (the mode goes back to nominal,
-        and to the fault mode of the next one named, if any)."""
+    def clear(self, part: str) -> None:
+        """A named part clears; if it was the first named, the mode goes back to nominal, and
+        on to the fault mode of the next one named, if any."""
         i = self.parts.index(part)
         del self.parts[i], self.classes[i]
         if i:
-            return False
+            return
         fire(self.code, 0, "cleared")
         if self.classes:
             fire(self.code, 0, "detected")
             fire(self.code, 0, f"isolated_{self.classes[0].value}")
-        return True
 
 
 class CommandMonitor:
@@ -187,7 +186,7 @@ class CommandMonitor:
         ingest: dict[str, Any] | None = None,
         supervisor: dict[str, Any] | None = None,
     ) -> None:
-        ingest, supervisor = ingest or {}, supervisor or {}
+        ingest = ingest or {}
         self.airframe = airframe
         model = airframe.command_path
         redundancy = airframe.redundancy
@@ -201,12 +200,11 @@ class CommandMonitor:
             component_id=int(ingest.get("component_id", 1)),
             extra_signals=extra,
         )
-        pair_shape = (
-            int(supervisor.get("adaptation_window", ADAPTATION_WINDOW)),
-            int(supervisor.get("isolation_steps", PAIR_ISOLATION_STEPS)),
+        settings = SupervisorConfig.from_config(supervisor)  # M, m and the clearing, as the ZAGI's
+        self.detector = CommandPathDetector(
+            model, (settings.adaptation_window, settings.isolation_steps)
         )
-        self.detector = CommandPathDetector(model, pair_shape)
-        self.clear_window = int(supervisor.get("clear_window", 30))
+        self.clear_window = settings.clear_window
         self._quiet: dict[str, int] = {}  # response-model sensor named -> steps under threshold
         self._alarm_open = False  # the response test's departure awaits its GLR
         # "rakf" where the response model's RKF and AKF run (the alert names the mode's filter)
@@ -362,8 +360,9 @@ class CommandMonitor:
 
     def _decide(self, command: CommandStep) -> tuple[FaultEvent, ...]:
         """Events of this step: a response alarm is "detected" at once and "isolated" when its
-        GLR names it; a command-path finding is both at once (its test names the part). Once a
-        part is named, only the tests of AFTER_A_FAILURE name another."""
+        GLR names it; a command-path finding is both at once (its test names the part). Once an
+        actuator is named, only the tests of AFTER_A_FAILURE name another; after a sensor, any
+        test, but not the same quantity again through the model."""
         events = []
         self._alarm_open = command.alarm is not None
         if command.alarm is not None and self._latch.mode is Mode.NOMINAL:

@@ -68,6 +68,7 @@ import numpy as np
 from scipy.special import log_ndtr
 
 from fdi_service.estimation.adaptive_pair import AdaptivePair, PairStep
+from fdi_service.estimation.config import SupervisorConfig
 
 #: The measured response modelled: body rates (rad/s), airspeed (m/s), attitude (rad).
 STATES: tuple[str, ...] = ("p", "q", "r", "airspeed", "roll", "pitch")
@@ -296,11 +297,6 @@ class ResponseStep:
     estimate_std: np.ndarray | None = None  # sqrt diag P(k/k)
 
 
-#: M of eqs. 6-8 and 12-14 and m of eq. 22, in steps, unless the configuration says otherwise
-#: ([supervisor] adaptation_window, isolation_steps: the ZAGI's, the paper's advice 10..30).
-ADAPTATION_WINDOW, PAIR_ISOLATION_STEPS = 10, 20
-
-
 def gravity_sensitivity(names: Sequence[str], u: np.ndarray, angle: str) -> np.ndarray:
     """d u / d roll or d u / d pitch at the attitude u was built from (its gravity terms)."""
     index = {name: i for i, name in enumerate(names)}
@@ -337,9 +333,11 @@ class ResponseDetector:
     def __init__(
         self,
         model: ResponseModel,
-        adaptation_window: int = ADAPTATION_WINDOW,
-        isolation_steps: int = PAIR_ISOLATION_STEPS,
+        adaptation_window: int = SupervisorConfig.adaptation_window,
+        isolation_steps: int = SupervisorConfig.isolation_steps,
     ) -> None:
+        """``adaptation_window`` is M of eqs. 6-8 and 12-14, ``isolation_steps`` m of eq. 22
+        ([supervisor], as on the ZAGI)."""
         self.model = model
         self._pair_shape = (adaptation_window, isolation_steps)
         self.pair = AdaptivePair(
