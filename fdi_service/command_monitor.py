@@ -13,11 +13,11 @@ by side (fdi_service.estimation.adaptive_pair, eq. 22 reported with the isolatio
 it the one that fits the class named: the RKF (the faulty measurement's R inflated, eq. 11)
 after a sensor fault, the AKF after an actuator fault; the OKF again once every fault named has
 cleared. An actuator stays named: a part that looks right again is not shown to be repaired. A
-sensor clears: a redundant unit once it agrees again, a response-model measurement once its
-test has stayed under its threshold for ``[supervisor] clear_window`` steps (the ZAGI's rule:
-the nominal model consistent again). Monitoring goes on after a sensor fault (every test may
-name a further part); after an actuator failure only on evidence that holds in the new regime
-(see :data:`AFTER_A_FAILURE`).
+sensor clears: a redundant unit once it agrees again, a response-model measurement once the
+GLR has not found its bias for ``[supervisor] clear_window`` steps (the ZAGI's rule and
+probability: the nominal model consistent again). Monitoring goes on after a sensor fault
+(every test may name a further part); after an actuator failure only on evidence that holds in
+the new regime (see :data:`AFTER_A_FAILURE`).
 """
 
 from __future__ import annotations
@@ -205,6 +205,7 @@ class CommandMonitor:
             model, (settings.adaptation_window, settings.isolation_steps)
         )
         self.clear_window = settings.clear_window
+        self._clear_probability = settings.clear_probability
         self._quiet: dict[str, int] = {}  # response-model sensor named -> steps under threshold
         self._alarm_open = False  # the response test's departure awaits its GLR
         # "rakf" where the response model's RKF and AKF run (the alert names the mode's filter)
@@ -418,17 +419,22 @@ class CommandMonitor:
         return any(part.startswith(quantity) for part in self._latch.parts)
 
     def _response_sensors_cleared(self, command: CommandStep) -> tuple[FaultEvent, ...]:
-        """A measurement the response test named clears once its test has stayed under its
-        threshold for ``clear_window`` steps (the nominal model consistent again)."""
-        response = self.model.response
-        if not self._quiet or response is None:
+        """A measurement the response test named clears once the GLR no longer finds its bias
+        (tail probability over ``clear_probability``, the ZAGI's) at every look over
+        ``clear_window`` steps; it looks once every test window, as the isolation does. Not
+        the innovation test itself: its filter follows a lasting bias, and the test falls quiet
+        while the bias is still there (on the simulator, a q bias of 0.05 rad/s was "cleared"
+        3 s after it was named that way)."""
+        if not self._quiet:
             return ()
+        every = self.model.response.window
         events = []
         for state in list(self._quiet):
-            i = response.states.index(state)
-            statistic = command.response_stat[i] if len(command.response_stat) else math.nan
-            under = not statistic > response.thresholds[i]  # untested (NaN) is not over
-            self._quiet[state] = self._quiet[state] + 1 if under else 0
+            quiet = self._quiet[state]
+            if quiet % every == 0:  # a look: the bias still found resets the count
+                found = self.detector.still_explains(state, self._clear_probability)
+                quiet = -1 if found else quiet
+            self._quiet[state] = quiet + 1
             if self._quiet[state] < self.clear_window:
                 continue
             del self._quiet[state]
@@ -440,12 +446,11 @@ class CommandMonitor:
                     step=self._steps,
                     fault_class=FaultClass.SENSOR,
                     channel=state,
-                    nqi=float(statistic),
+                    nqi=math.nan,
                     eps_rkf=None,
                     eps_akf=None,
                     confidence=None,
-                    detail=f"{state}: response test under {response.thresholds[i]:.1f} for "
-                    f"{self.clear_window} steps",
+                    detail=f"{state}: no bias found by the GLR over {self.clear_window} steps",
                     mode=self._latch.mode,
                     source=self._source,
                 )

@@ -248,6 +248,10 @@ class CommandPathDetector:
         airframe without a response model, or before its filter has run)."""
         return None if self._response is None else self._response.start_adaptive()
 
+    def still_explains(self, sensor: str, probability: float) -> bool:
+        """Whether the response model's GLR still finds a bias on ``sensor`` (see there)."""
+        return self._response is None or self._response.still_explains(sensor, probability)
+
     def stop_adaptive(self) -> None:
         if self._response is not None:
             self._response.stop_adaptive()

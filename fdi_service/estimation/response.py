@@ -470,13 +470,39 @@ class ResponseDetector:
         return named
 
     def _rank(self) -> Hypothesis | None:
-        """Each hypothesis's GLR maximised over its onset too (every ONSET_STRIDE steps of the
-        window): a fault assumed from the window's start fits the steps before it badly, and
-        less badly for a drifting signature (a gyro bias) than a step (an attitude bias)."""
-        records = list(self._records)
-        if not records:
+        """Each hypothesis's GLR maximised over its onset too (:meth:`_best_glr`), ranked by
+        its tail probability under no fault."""
+        if not self._records:
             return None
         hypotheses = self._hypotheses()
+        best = self._best_glr(hypotheses, list(self._records))
+        scores = [
+            (fault_class, name, best[name], log_tail(best[name], len(columns)))
+            for fault_class, name, columns in hypotheses
+        ]
+        scores.sort(key=lambda item: item[3])
+        runner_up = scores[1][3] if len(scores) > 1 else 0.0
+        fault_class, name, glr, tail = scores[0]
+        return Hypothesis(fault_class, name, glr, tail, runner_up)
+
+    def still_explains(self, name: str, probability: float) -> bool:
+        """Whether the sensor hypothesis ``name`` still explains the last test window (``window``
+        steps): its GLR there has a tail probability under no fault below ``probability``. A
+        lasting bias does; one that went away no longer does once the window has left it
+        behind. (The innovation test alone cannot tell: the filter follows a lasting bias, and
+        the test falls quiet while it is still there.)"""
+        hypotheses = self._hypotheses()  # all of them: the signature columns are laid out so
+        if not self._records or not any(h[0] == "sensor" and h[1] == name for h in hypotheses):
+            return True  # nothing to judge by: the fault stays named
+        recent = list(self._records)[-self.model.window :]
+        return log_tail(self._best_glr(hypotheses, recent)[name], 1) < math.log(probability)
+
+    def _best_glr(
+        self, hypotheses: list[tuple[str, str, list[int]]], records: list[_Record]
+    ) -> dict[str, float]:
+        """Each hypothesis's GLR over ``records`` maximised over its onset (every ONSET_STRIDE
+        steps): a fault assumed from the records' start fits the steps before it badly, and
+        less badly for a drifting signature (a gyro bias) than a step (an attitude bias)."""
         best = {name: 0.0 for _, name, _ in hypotheses}
         for onset in range(0, max(1, len(records) - MIN_ONSET_TAIL), ONSET_STRIDE):
             rho, info = self._signatures(records[onset:], hypotheses)
@@ -489,14 +515,7 @@ class ResponseDetector:
                 except np.linalg.LinAlgError:
                     continue
                 best[name] = max(best[name], float(rho[columns] @ solved))
-        scores = [
-            (fault_class, name, best[name], log_tail(best[name], len(columns)))
-            for fault_class, name, columns in hypotheses
-        ]
-        scores.sort(key=lambda item: item[3])
-        runner_up = scores[1][3] if len(scores) > 1 else 0.0
-        fault_class, name, glr, tail = scores[0]
-        return Hypothesis(fault_class, name, glr, tail, runner_up)
+        return best
 
     def _hypotheses(self) -> list[tuple[str, str, list[int]]]:
         """(class, name, signature columns): 2 per actuator part, then 1 per modelled sensor."""

@@ -1,7 +1,8 @@
 """The aircraft-response test on the 6-DOF simulator, where the truth is known: identified from
 a nominal envelope flight, it finds what the command path cannot see, a failure after the
 servo output (an engine loss while the ESC follows the throttle), and a gyro bias, and names
-each (actuator throttle, sensor p); a fault-free flight raises nothing."""
+each (actuator throttle, sensor p), and clears a bias that goes away; a fault-free flight
+raises nothing."""
 
 from __future__ import annotations
 
@@ -66,3 +67,20 @@ def test_a_roll_rate_gyro_bias_is_found_and_named_a_sensor_fault(airframe):
 def test_a_fault_free_flight_raises_nothing(airframe):
     folder, sim = airframe
     assert events_of(folder, sim, fly(folder, "quiet", 15)) == []
+
+
+def test_a_pitch_gyro_bias_is_held_while_there_and_cleared_once_gone(airframe):
+    """The RKF goes on after the sensor fault and the monitor stays on watch: a q bias from 60
+    to 120 s is named q, stays named while it lasts (the response filter follows it, so its own
+    innovation test falls quiet; the GLR still finds it) and clears within 5 s of its end."""
+    folder, sim = airframe
+    flight = fly(folder, "gyro_q", 47, "--fault", "bias:q:0.1@60-120", duration="140")
+    events = events_of(folder, sim, flight)
+    isolated, cleared = first(events, "isolated"), first(events, "cleared")
+    assert isolated is not None and (isolated["fault_class"], isolated["channel"]) == (
+        "sensor",
+        "q",
+    ), events
+    assert 60.0 <= isolated["time_s"] <= 65.0
+    assert "eq. 22 over" in isolated["detail"]  # the RKF and AKF ran from the detection
+    assert cleared is not None and 120.0 <= cleared["time_s"] <= 125.0, events

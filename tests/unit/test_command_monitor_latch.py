@@ -67,19 +67,24 @@ def test_after_a_sensor_fault_every_test_still_names_a_part(monitor):
     assert monitor._latch.parts == ["roll", "throttle"]
 
 
-def test_a_response_sensor_clears_after_clear_window_quiet_steps(monitor):
-    response = monitor.model.response
-    roll = response.states.index("roll")
+def test_a_response_sensor_clears_once_the_glr_no_longer_finds_its_bias(monitor):
+    """The GLR's verdict is the response model's (tests/unit/test_identification_response.py);
+    here, what the latch does with it: a look every test window, clear_window steps of looks
+    that find no bias clear the sensor, one that finds it starts the count again."""
+    bias_there = {"roll": True}
+    monitor.detector.still_explains = lambda state, probability: bias_there[state]
     finding = Finding("roll", "response", 80.0, 40.0, measurement="roll", fault_class="sensor")
     monitor._decide(_step(finding))
     assert monitor._latch.mode is Mode.SENSOR_FAULT
-    over = np.zeros(len(response.states))
-    over[roll] = 2.0 * response.thresholds[roll]
-    quiet = np.zeros(len(response.states))
-    assert monitor._response_sensors_cleared(_step(response_stat=over)) == ()
-    for _ in range(monitor.clear_window - 1):
-        assert monitor._response_sensors_cleared(_step(response_stat=quiet)) == ()
-    (event,) = monitor._response_sensors_cleared(_step(response_stat=quiet))
+    for _ in range(3 * monitor.clear_window):
+        assert monitor._response_sensors_cleared(_step()) == ()
+    bias_there["roll"] = False
+    steps = 0
+    while not (events := monitor._response_sensors_cleared(_step())):
+        steps += 1
+        assert steps < 2 * monitor.clear_window
+    assert steps >= monitor.clear_window - 1
+    (event,) = events
     assert (event.type, event.channel, event.mode) == ("cleared", "roll", Mode.NOMINAL)
     assert monitor._latch.parts == []
 
