@@ -1,7 +1,7 @@
 """The monitor of an identified airframe: messages in, command-path decisions out (sans-I/O).
 
-The same interface as :class:`fdi_service.monitor.Monitor` (``feed``, ``flush``, ``stats``,
-``wanted_messages``), so the replay driver and the service drive either. It owns the signal
+It keeps the monitor contract (:class:`fdi_service.monitor_contract.FaultMonitor`), as the
+RAKF's :class:`fdi_service.monitor.Monitor` does, so every shell drives either. It owns the signal
 grid (fdi_service.identification.signals) and the command-path detector
 (fdi_service.estimation.command_path, with the aircraft-response test of
 fdi_service.estimation.response where the airframe has one); the first finding is reported as
@@ -37,6 +37,8 @@ from fdi_service.identification.airframe_file import IdentifiedAirframe
 from fdi_service.identification.logs import PARAMETER_MESSAGES, parameter
 from fdi_service.identification.servo_map import FUNCTIONS, PART_LABELS
 from fdi_service.identification.signals import SignalGrid
+from fdi_service.ingest.config import IngestConfig
+from fdi_service.monitor_contract import Lines, MonitorStep, Panel, Plot, PlotLayout
 
 #: The tests that may name a further part once one is named. A failure changes the flight (an
 #: engine-out glide, an emergency trajectory, a stuck surface the loop works around): the
@@ -58,7 +60,8 @@ REDUNDANT_AFTER_A_FAILURE = frozenset({"gyro p", "gyro q", "gyro r"})
 
 @dataclass(frozen=True)
 class CommandResult:
-    """One step's decision, shaped like the supervisor's StepResult where the shell reads it.
+    """One step's decision (a :class:`fdi_service.monitor_contract.StepOutcome`, as the
+    supervisor's StepResult is).
 
     The live shell's statistics mean here: ``nqi`` the largest residual statistic of the step
     and ``nqi_threshold`` its threshold; ``test_statistic`` the largest statistic over its own
@@ -102,18 +105,6 @@ class CommandResult:
         return 1.0
 
 
-@dataclass(frozen=True)
-class CommandMonitorStep:
-    time_s: float
-    step: CommandResult
-    boot_time_s: float
-    missing: tuple[str, ...] = ()
-    stale: tuple[str, ...] = ()
-    restart: str | None = None
-    outputs: tuple[float, ...] = ()  # per command-path channel, the servo output (us)
-    signals: Mapping[str, float] = field(default_factory=dict)  # the grid's signals by name
-
-
 @dataclass
 class _Latch:
     parts: list[str] = field(default_factory=list)  # parts or measurements, in order found
@@ -132,8 +123,15 @@ class _Latch:
 
 
 class CommandMonitor:
+    """The grid and the command-path and redundancy tests. Its steps' measurement is the
+    signals the tests read (``channel_names``, the healthy unit where one is named faulty), its
+    control the servo output of each command-path channel (``input_names``, us)."""
+
+    batch_route = False  # the batch .tlog route assembles the RAKF's samples, not the grid's
+    rehearsal = None  # the start-up rehearsal runs the RAKF, which does not run here
+
     def __init__(self, airframe: IdentifiedAirframe, ingest: dict[str, Any] | None = None) -> None:
-        ingest = ingest or {}
+        settings = IngestConfig.from_config(ingest)  # the [ingest] section, as the RAKF reads it
         self.airframe = airframe
         model = airframe.command_path
         redundancy = airframe.redundancy
@@ -142,9 +140,10 @@ class CommandMonitor:
             airframe.signals,
             airframe.servo_map.servos,
             model.dt,
-            stale_s=float(ingest.get("stale_timeout_s", 1.0)),
-            system_id=int(ingest.get("system_id", 1)),
-            component_id=int(ingest.get("component_id", 1)),
+            stale_s=settings.stale_timeout_s,
+            system_id=settings.system_id,
+            component_id=settings.component_id,
+            max_gap_s=settings.max_gap_s,
             extra_signals=extra,
         )
         self.detector = CommandPathDetector(model)
@@ -160,12 +159,15 @@ class CommandMonitor:
         self.redundancy = None if redundancy is None else RedundancyDetector(redundancy)
         self._redundant_names = tuple(n for n in extra if n in self.grid.names)
         self._read_units = _units_read(airframe.signals)
+        self.channel_names = self._signal_names
+        self.input_names = self.channels
+        self.plot_layout = command_path_layout(model, self.channel_names)
 
     @property
     def wanted_messages(self) -> frozenset[str]:
         return self.grid.wanted_messages | frozenset(PARAMETER_MESSAGES)
 
-    def feed(self, msg: Any, time_s: float) -> list[CommandMonitorStep]:
+    def feed(self, msg: Any, time_s: float) -> list[MonitorStep]:
         kind = msg.get_type()
         if kind == "BAD_DATA":
             self.counts["bad_frames"] += 1
@@ -178,11 +180,15 @@ class CommandMonitor:
         self.counts["messages_used"] += msg.get_type() in self.grid.wanted_messages
         return [self._run(step) for step in self.grid.feed(msg, time_s)]
 
-    def tick(self, time_s: float) -> list[CommandMonitorStep]:
+    def tick(self, time_s: float) -> list[MonitorStep]:
+        """The grid closes its steps on data only: a silent link makes none."""
         return []
 
-    def flush(self) -> list[CommandMonitorStep]:
+    def flush(self) -> list[MonitorStep]:
         return [self._run(step) for step in self.grid.flush()]
+
+    def close_steps_early(self) -> None:
+        """The grid hands a step on at the first message of the next, live as in a log."""
 
     def note_frames(self, frames: int = 0, bad_frames: int = 0) -> None:
         self.counts["frames"] += frames
@@ -211,7 +217,7 @@ class CommandMonitor:
     def counts_missing(self) -> Counter[str]:
         return Counter({k[8:]: v for k, v in self.counts.items() if k.startswith("missing:")})
 
-    def _run(self, grid_step: Any) -> CommandMonitorStep:
+    def _run(self, grid_step: Any) -> MonitorStep:
         values = dict(zip(self.grid.names, grid_step.values, strict=True))
         fresh = dict(zip(self.grid.names, grid_step.fresh, strict=True))
         signals = {n: float(values[n]) for n in self._signal_names}
@@ -241,13 +247,17 @@ class CommandMonitor:
             events=events,
             missing=missing,
         )
-        return CommandMonitorStep(
-            grid_step.time_s,
-            result,
-            grid_step.time_s,
-            missing,
-            outputs=tuple(float(outputs.get(c, math.nan)) for c in self.channels),
-            signals=signals,
+        names = self._signal_names
+        return MonitorStep(
+            time_s=grid_step.time_s,
+            step=result,
+            measurement=np.fromiter((signals[n] for n in names), float, len(names)),
+            control=np.fromiter(
+                (outputs.get(c, math.nan) for c in self.channels), float, len(self.channels)
+            ),
+            missing=missing,
+            stale=(),
+            boot_time_s=grid_step.time_s,
         )
 
     def _check_parameter(self, msg: Any, kind: str) -> None:
@@ -480,10 +490,103 @@ def is_identified(airframe: Any) -> bool:
     return getattr(airframe, "format", "") == "identified"
 
 
+# ---------------------------------------------------------------------------- the recording
+#: The loops drawn against the attitude: (entity name, demand signal, attitude signal).
+_LOOPS = (("roll", "nav_roll", "roll"), ("pitch", "nav_pitch", "pitch"))
+
+
+def command_path_layout(model: Any, signal_names: tuple[str, ...]) -> PlotLayout:
+    """The command path's recording: ``servos/<part>``, the output against the autopilot
+    loop's prediction (us); ``tests/<part>``, the residual and frozen statistics over their
+    thresholds (1 = alarm); ``tests/pairs``, each pair of outputs one command drives;
+    ``tests/response``, the aircraft-response test of each state (where the airframe has one);
+    ``loop/roll`` and ``loop/pitch``, the demand against the attitude (deg), the context of a
+    surface that stops following. ``signal_names`` name the steps' measurement."""
+    from fdi_service.identification.command_path import pair_label
+
+    parts = tuple(c.name for c in model.channels)
+    lines = [Lines(f"servos/{p}", ("output", "loop's prediction")) for p in parts]
+    lines += [Lines(f"tests/{p}", ("residual / threshold", "frozen / threshold")) for p in parts]
+    tests = [Plot(f"tests/{p}", f"{_part(p)}: tests") for p in parts]
+    if model.pairs:
+        lines.append(Lines("tests/pairs", tuple(pair_label(p) for p in model.pairs)))
+        tests.append(Plot("tests/pairs", "Pairs"))
+    if model.response is not None:
+        lines.append(Lines("tests/response", tuple(model.response.states)))
+        tests.append(Plot("tests/response", "Response"))
+    lines += [Lines(f"loop/{name}", (demand, name)) for name, demand, _ in _LOOPS]
+    servos = tuple(Plot(f"servos/{p}", f"{_part(p)}: output") for p in parts)
+    return PlotLayout(
+        lines=tuple(lines),
+        overview=Panel("Tests over threshold (1 = alarm)", tuple(tests), columns=3),
+        beside=(Plot("loop", "Demand vs attitude (deg)"),),
+        panels=(Panel("Servo outputs vs the loop", servos, columns=3),),
+        row_shares=(3, 2),
+        rows=_CommandPathRows(model, signal_names),
+        event_text=_command_event_text,
+    )
+
+
+class _CommandPathRows:
+    """A step's values by entity, as :func:`command_path_layout` lays them out."""
+
+    def __init__(self, model: Any, signal_names: tuple[str, ...]) -> None:
+        self.model = model
+        index = {name: i for i, name in enumerate(signal_names)}
+        self.loops = tuple((name, index.get(d), index.get(a)) for name, d, a in _LOOPS)
+        self.parts = tuple(c.name for c in model.channels)
+        self.n_pairs = len(model.pairs)
+        self.n_states = 0 if model.response is None else len(model.response.states)
+
+    def __call__(self, monitor_step: MonitorStep) -> dict[str, Any]:
+        result: Any = monitor_step.step  # a CommandResult: it has the command-path step
+        command, model = result.command, self.model
+        with np.errstate(invalid="ignore", divide="ignore"):
+            residual = command.residual_stat / model.residual_thresholds
+            frozen = command.frozen_stat / model.frozen_thresholds
+        out: dict[str, Any] = {}
+        outputs = monitor_step.control
+        for i, part in enumerate(self.parts):
+            out[f"servos/{part}"] = (outputs[i], command.predicted[i])
+            out[f"tests/{part}"] = (residual[i], frozen[i])
+        if self.n_pairs:
+            out["tests/pairs"] = _over(command.pair_stat, model.pair_thresholds, self.n_pairs)
+        if self.n_states:
+            out["tests/response"] = _over(
+                command.response_stat, model.response_thresholds, self.n_states
+            )
+        signals = monitor_step.measurement
+        for name, demand, attitude in self.loops:
+            measured = math.nan if attitude is None else math.degrees(signals[attitude])
+            out[f"loop/{name}"] = (math.nan if demand is None else signals[demand], measured)
+        return out
+
+
+def _over(statistics: np.ndarray, thresholds: np.ndarray, n: int) -> Any:
+    """Each statistic over its threshold; NaN for all where none was computed this step."""
+    if not statistics.size:
+        return [math.nan] * n
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return statistics / thresholds
+
+
+def _part(channel: str) -> str:
+    return PART_LABELS.get(channel, channel)
+
+
+def _command_event_text(event: FaultEvent) -> str:
+    detail = f" - {event.detail}" if event.detail else ""
+    if event.fault_class is None:  # a response alarm, its GLR not yet decided
+        return f"{event.type}: isolating{detail}"
+    part = PART_LABELS.get(event.channel or "", event.channel or "?")
+    return f"{event.type}: {event.fault_class} fault {part}{detail}"
+
+
 __all__ = [
     "AFTER_A_FAILURE",
     "REDUNDANT_AFTER_A_FAILURE",
     "CommandMonitor",
-    "CommandMonitorStep",
+    "CommandResult",
+    "command_path_layout",
     "is_identified",
 ]

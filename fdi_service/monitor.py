@@ -9,33 +9,34 @@ the servo command stamped t_j is applied from t_j to t_{j+1}, so step j is run a
 
 from __future__ import annotations
 
+import math
 from collections import Counter
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from fdi_service.config import default_config
+from fdi_service.estimation.types import FaultEvent
 from fdi_service.ingest import IngestConfig, Sample, SampleAssembler
-
-
-@dataclass(frozen=True)
-class MonitorStep:
-    """One supervisor step with the sample it was run on."""
-
-    time_s: float  # on the caller's clock (receive time live, log time in a replay)
-    step: Any  # fdi_service.estimation.types.StepResult
-    measurement: np.ndarray  # z(j) given to the supervisor (perturbations, NaN = missing)
-    control: np.ndarray  # u(j-1) given with it: the input applied since the previous step
-    missing: tuple[str, ...]  # channels without a fresh sample in this step
-    stale: tuple[str, ...]  # channels whose streams are reported dropped
-    boot_time_s: float  # the step's time on the autopilot clock
-    restart: str | None = None  # "reboot" or "gap": the filter was restarted at this step
+from fdi_service.model.linear_model import STATE_LABELS
+from fdi_service.monitor_contract import (
+    FaultMonitor,
+    Lines,
+    MonitorStep,
+    Panel,
+    Plot,
+    PlotLayout,
+    Rehearsal,
+)
 
 
 class Monitor:
-    """Sample assembler + supervisor. ``config`` is a full configuration dict (load_config)."""
+    """Sample assembler + supervisor. ``config`` is a full configuration dict (load_config).
+
+    Keeps :class:`~fdi_service.monitor_contract.FaultMonitor`; its steps' measurement and
+    control are z(j) and u(j-1) named by the model's measurement and input names.
+    """
 
     def __init__(
         self,
@@ -63,6 +64,19 @@ class Monitor:
         self.counts: Counter[str] = Counter()
         self.events: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()  # reason -> steps
+        self.channel_names = tuple(model.measurement_names)
+        self.input_names = tuple(model.input_names)
+        self.plot_layout = rakf_layout(model)
+
+    @property
+    def batch_route(self) -> bool:
+        """The batch .tlog route's own kernels are compiled along with the supervisor's
+        ([kernels] logs): a numpy-only monitor reads its logs message by message."""
+        return self.compiled
+
+    @property
+    def rehearsal(self) -> Rehearsal:
+        return Rehearsal(self.model, self.supervisor_config, self.compiled)
 
     @property
     def wanted_messages(self) -> frozenset[str]:
@@ -150,13 +164,97 @@ class Monitor:
         )
 
 
+# ---------------------------------------------------------------------------- the recording
+_NQI_COLORS = ((40, 110, 220), (220, 40, 40))
+
+
+def state_label(name: str) -> str:
+    """A state's name with what it is, "theta (pitch attitude)"; other names as they are."""
+    label = STATE_LABELS.get(name)
+    return f"{name} ({label})" if label else name
+
+
+def rakf_layout(model: Any) -> PlotLayout:
+    """The RAKF's recording, the paper's figures. Top: is something wrong (the NQI of eq. 18
+    against its eq. 19 threshold, and the configured detector's test). Middle: which filter
+    wins (eps* of eq. 22) and how they adapt (S* of eq. 10, Psi* of eq. 16), and the inputs.
+    Bottom: every channel, measured against the active filter's estimate H x(j/j)."""
+    channels, states = tuple(model.measurement_names), tuple(model.state_names)
+    lines = [Lines(f"channels/{c}", ("measured", "estimate")) for c in channels]
+    lines += [
+        Lines("detector/nqi", ("NQI (eq. 18)", "chi2 threshold"), _NQI_COLORS),
+        Lines("detector/test", ("test statistic", "test threshold")),
+        Lines("adaptation/scale_factors", tuple(f"S* {c}" for c in channels)),
+        Lines("adaptation/fading_factors", tuple(f"Psi* {s}" for s in states)),
+        Lines("isolation/eps", ("eps* RKF", "eps* AKF")),
+        Lines("inputs", tuple(model.input_names)),
+    ]
+    middle = (
+        Plot("isolation", "Isolation: eps* RKF vs AKF"),
+        Plot("adaptation/scale_factors", "RKF scale factors S*"),
+        Plot("adaptation/fading_factors", "AKF fading factors Psi*"),
+        Plot("inputs", "Inputs (perturbations)"),
+    )
+    measured = tuple(Plot(f"channels/{c}", state_label(c)) for c in channels)
+    return PlotLayout(
+        lines=tuple(lines),
+        overview=Panel("", (Plot("detector", "Detection: NQI vs threshold"),)),
+        beside=(),
+        panels=(Panel("", middle), Panel("Measured vs estimated", measured, columns=3)),
+        row_shares=(2, 2, 4),
+        rows=_rakf_rows(channels, np.asarray(model.H, dtype=float)),
+        event_text=_rakf_event_text,
+        label=state_label,
+    )
+
+
+def _rakf_rows(
+    channels: tuple[str, ...], H: np.ndarray
+) -> Callable[[MonitorStep], Mapping[str, Sequence[float]]]:
+    entities = tuple(f"channels/{c}" for c in channels)
+
+    def rows(monitor_step: MonitorStep) -> Mapping[str, Sequence[float]]:
+        result: Any = monitor_step.step  # the supervisor's StepResult: it has the estimate
+        estimate = H @ np.asarray(result.estimate, dtype=float)
+        out: dict[str, Sequence[float]] = {
+            entity: (monitor_step.measurement[i], estimate[i]) for i, entity in enumerate(entities)
+        }
+        out["detector/nqi"] = (result.nqi, result.nqi_threshold)
+        out["detector/test"] = (result.test_statistic, result.test_threshold)
+        out["adaptation/scale_factors"] = result.scale_factors
+        out["adaptation/fading_factors"] = result.fading_factors
+        out["isolation/eps"] = (_num(result.eps_rkf), _num(result.eps_akf))
+        out["inputs"] = monitor_step.control
+        return out
+
+    return rows
+
+
+def _rakf_event_text(event: FaultEvent) -> str:
+    text = f"{event.type}"
+    if event.fault_class is not None:
+        text += f": {event.fault_class} fault {state_label(event.channel or '?')}"
+    text += f" (NQI {event.nqi:.1f}"
+    if event.eps_rkf is not None and event.eps_akf is not None:
+        text += f", eps* RKF {event.eps_rkf:.4g} / AKF {event.eps_akf:.4g}"
+    return text + ")" + (f" - {event.detail}" if event.detail else "")
+
+
+def _num(value: float | None) -> float:
+    return math.nan if value is None else float(value)
+
+
 def make_monitor(
     config: dict[str, Any] | None = None,
     use: str = "logs",
     say: Callable[[str], None] | None = None,
-) -> Any:
+    airframe: Any = None,
+) -> FaultMonitor:
     """The monitor the configured airframe calls for: the RAKF :class:`Monitor` for a model
     airframe (ZAGI, linear), the command-path monitor (numpy only) for an identified one.
+    The one place that asks which kind: both keep the FaultMonitor contract, by which every
+    shell drives them. ``airframe``: one already loaded or identified in memory (the
+    leave-one-out's), instead of ``[airframe] name``.
     The RAKF's supervisor is compiled or numpy as ``[kernels]`` says for ``use`` ("live" or
     "logs", ``kernel_cache.use_compiled``); ``say`` gets the one line about it, if any."""
     from fdi_service.airframes import load_airframe
@@ -165,7 +263,8 @@ def make_monitor(
 
     config = default_config() if config is None else config
     settings = kernel_cache.KernelsConfig.from_config(config)  # a bad value stops the start
-    airframe = load_airframe(config.get("airframe", {}).get("name", "zagi"))
+    if airframe is None:
+        airframe = load_airframe(config.get("airframe", {}).get("name", "zagi"))
     if is_identified(airframe):
         return CommandMonitor(airframe, config.get("ingest"))
     say = say or kernel_cache.say_on_stderr

@@ -14,12 +14,13 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from fdi_service.config import load_config
 from fdi_service.ingest.fields import boot_stamp_s, stamp_wraps
 from fdi_service.ingest.readers import READERS, ReplayError, log_kind
 from fdi_service.ingest.tlog import LogClock, start_offset
+from fdi_service.monitor_contract import BatchFed, FaultMonitor, MonitorStep
 from fdi_service.outputs.report import ReportBuilder
 from fdi_service.provenance import Provenance, for_config
 
@@ -40,22 +41,22 @@ class ReplayResult:
 def replay_log(
     path: str | Path,
     config: dict[str, Any] | None = None,
-    monitor: Any = None,
-    on_step: Callable[[Any], None] | None = None,
+    monitor: FaultMonitor | None = None,
+    on_step: Callable[[MonitorStep], None] | None = None,
     realtime: bool = False,
     progress: Any = None,
     reference: bool = False,
     provenance: Provenance | None = None,
 ) -> ReplayResult:
-    """Run ``monitor`` (a new Monitor of ``config`` by default) over the log at ``path``.
+    """Run ``monitor`` (by default the one the airframe of ``config`` calls for) over ``path``.
 
-    A .tlog replayed as fast as possible by the RAKF Monitor takes the batch route
-    (fdi_service.replay_batch); ``reference`` forces the message-by-message route, which the
-    batch route reproduces exactly and falls back to where it cannot. The report's provenance
-    is ``provenance``, by default that of the configured airframe (give it for a ``monitor``
-    built from another airframe).
+    A .tlog replayed as fast as possible by a monitor with ``batch_route`` (the compiled RAKF)
+    takes the batch route (fdi_service.replay_batch); ``reference`` forces the
+    message-by-message route, which the batch route reproduces exactly and falls back to where
+    it cannot. The report's provenance is ``provenance``, by default that of the configured
+    airframe (give it for a ``monitor`` built from another airframe).
     """
-    from fdi_service.monitor import Monitor, make_monitor
+    from fdi_service.monitor import make_monitor
 
     path = Path(path)
     if not path.is_file():
@@ -69,15 +70,12 @@ def replay_log(
     reader_stats: dict[str, Any] = {}
     backstep = float(config.get("ingest", {}).get("reboot_backstep_s", 1.0))
     batch = None
-    # exactly a Monitor (a subclass may feed messages its own way), compiled: the batch route's
-    # own kernels are compiled along with the supervisor's ([kernels] logs)
-    fast = type(monitor) is Monitor and monitor.compiled
-    if kind == "tlog" and not realtime and not reference and fast:
-        batch = _read_batch(path, monitor, backstep)
+    if kind == "tlog" and not realtime and not reference and monitor.batch_route:
+        batch = _read_batch(path, cast(BatchFed, monitor), backstep)
     if batch is not None:
         clock = batch.clock
         reader_stats["reader"] = batch.reader
-        _drive_batch(run, monitor, batch)
+        _drive_batch(run, cast(BatchFed, monitor), batch)
     else:
         records = READERS[kind](path, monitor, reader_stats)
         head = list(itertools.islice(records, START_RECORDS))  # anchor the clock by a median
@@ -123,7 +121,7 @@ class _Run:
             self.first = self.builder.origin_s = time_s
         self.last = time_s if self.last is None else max(self.last, time_s)
 
-    def handle(self, monitor_steps: list[Any]) -> None:
+    def handle(self, monitor_steps: list[MonitorStep]) -> None:
         for monitor_step in monitor_steps:
             # a step sits on the dt grid: up to dt/2 before the first record's time
             self.see(monitor_step.time_s)
@@ -134,7 +132,7 @@ class _Run:
 
 
 def _drive_messages(
-    run: _Run, monitor: Any, records: Iterator[Any], clock: LogClock, pacer: Any
+    run: _Run, monitor: FaultMonitor, records: Iterator[Any], clock: LogClock, pacer: Any
 ) -> None:
     """The reference route: every message fed to the monitor in turn."""
     try:
@@ -151,7 +149,7 @@ def _drive_messages(
     run.handle(monitor.flush())
 
 
-def _read_batch(path: Path, monitor: Any, backstep: float) -> Any:
+def _read_batch(path: Path, monitor: BatchFed, backstep: float) -> Any:
     from fdi_service.ingest.batch import Unsupported
     from fdi_service.replay_batch import read_batch
 
@@ -161,7 +159,7 @@ def _read_batch(path: Path, monitor: Any, backstep: float) -> Any:
         return None  # the reference route reads it (and says what is wrong, if anything)
 
 
-def _drive_batch(run: _Run, monitor: Any, batch: Any) -> None:
+def _drive_batch(run: _Run, monitor: BatchFed, batch: Any) -> None:
     """The batch route: the samples were assembled from the whole log; the report's origin at
     each step is the earliest time seen when the reference route would have reached it."""
     import numpy as np

@@ -25,6 +25,7 @@ from fdi_service.logs.profiles import AUTO, HeartbeatProfile, follows_heartbeat,
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
 from fdi_service.mavlink.signing import Signing, SigningKeyError, load_key
+from fdi_service.monitor_contract import FaultMonitor, MonitorStep
 from fdi_service.outputs.alerts import (
     INFO,
     OUTBOUND_TYPES,
@@ -136,7 +137,7 @@ class _LossWindow:
         return f"FDI: link losing frames: {count} dropped"
 
 
-def _make_monitor(config: dict[str, Any]) -> Any:
+def _make_monitor(config: dict[str, Any]) -> FaultMonitor:
     from fdi_service.monitor import make_monitor
 
     # the RAKF (numpy or compiled, as [kernels] live says), or an identified one's command path
@@ -146,7 +147,7 @@ def _make_monitor(config: dict[str, Any]) -> Any:
 class StepSink(Protocol):
     """Where supervisor steps go besides the alerts (Rerun, a report)."""
 
-    def log(self, step: Any) -> None: ...
+    def log(self, step: MonitorStep) -> None: ...
 
     def close(self) -> None: ...
 
@@ -162,7 +163,7 @@ class EventReport:
         self.builder = ReportBuilder(provenance=provenance)  # time_s on the service's own clock
         self.journal = EventJournal(events_path(self.path), provenance)
 
-    def log(self, step: Any) -> None:
+    def log(self, step: MonitorStep) -> None:
         self.journal.write(self.builder.add(step))
 
     def close(self) -> None:
@@ -176,7 +177,7 @@ class Service:
     def __init__(
         self,
         config: dict[str, Any],
-        monitor: Any = None,
+        monitor: FaultMonitor | None = None,
         module: Any = None,
         sinks: Iterable[StepSink] = (),
         clock: Callable[[], float] = time.monotonic,
@@ -195,9 +196,13 @@ class Service:
         self.sinks = list(sinks)
         self.clock = clock
         self.start_time = clock()
-        names = getattr(getattr(monitor, "model", None), "measurement_names", None)
-        kwargs = {"measurement_names": names} if names else {}
-        self.alerts = AlertPolicy(self.alerts_config, self.module, start_time=0.0, **kwargs)
+        # FDI_STATUS's missing-channel mask counts the monitor's own channels
+        self.alerts = AlertPolicy(
+            self.alerts_config,
+            self.module,
+            measurement_names=self.monitor.channel_names,
+            start_time=0.0,
+        )
         lc = self.link_config
         ingest = config.get("ingest", {})
         self.autopilot_ids = (ingest.get("system_id", 1), ingest.get("component_id", 1))
@@ -268,7 +273,7 @@ class Service:
         """Tell the monitor of the frames it was not handed: ``unbuilt`` good ones nobody
         reads (frames of the log, as in a replay) and the corrupt ones since last time."""
         bad = self.inbound.stats.bad_crc + self.inbound.stats.bad_frames
-        if (unbuilt or bad != self._bad_seen) and hasattr(self.monitor, "note_frames"):
+        if unbuilt or bad != self._bad_seen:
             self.monitor.note_frames(frames=unbuilt, bad_frames=bad - self._bad_seen)
             self._bad_seen = bad
 
@@ -289,12 +294,10 @@ class Service:
     def _set_up_monitor(self) -> None:
         """A new monitor, live: its steps are handed on as soon as nothing still to come can
         change them, and the codec builds only the messages it reads and the HEARTBEAT read
-        here (a monitor that does not say what it reads gets everything)."""
-        if hasattr(self.monitor, "close_steps_early"):
-            self.monitor.close_steps_early()
-        names = getattr(self.monitor, "wanted_messages", None)
-        ids = None if names is None else dialect.wanted_ids(self.module, names | {"HEARTBEAT"})
-        self.inbound.build_only(ids)
+        here."""
+        self.monitor.close_steps_early()
+        names = self.monitor.wanted_messages | {"HEARTBEAT"}
+        self.inbound.build_only(dialect.wanted_ids(self.module, names))
 
     def _to_monitor(self, msg: Any, now: float, received: float) -> None:
         try:
@@ -359,10 +362,10 @@ class Service:
         codec = self.outbound_codecs.setdefault(url, Codec(self.module))
         return lambda data: codec.feed(data)  # a GCS's heartbeats: counted, not used
 
-    def _handle_step(self, step: Any, now: float, received: float | None) -> None:
+    def _handle_step(self, step: MonitorStep, now: float, received: float | None) -> None:
         # Alerts leave first, then the periodic messages; recording (Rerun, report) must not
         # delay either.
-        alerts = self.alerts.step_alerts(step.step, now, getattr(step, "restart", None))
+        alerts = self.alerts.step_alerts(step.step, now, step.restart)
         self._send(alerts)
         alerted = time.perf_counter()
         self._send(self.alerts.periodic(now))
@@ -429,15 +432,15 @@ class Service:
     def rehearse_fault(self) -> None:
         """A synthetic fault through objects of our own, before any link opens, so that the
         first real alert does not run its code for the first time (fdi_service.rehearsal).
-        The command-path monitor of an identified airframe has other code: not rehearsed."""
-        supervisor_config = getattr(self.monitor, "supervisor_config", None)
-        if supervisor_config is not None:
+        A monitor without an RAKF (``rehearsal`` None) has other code: not rehearsed."""
+        setup = self.monitor.rehearsal
+        if setup is not None:
             self.rehearsed = rehearse(
-                self.monitor.model,
-                supervisor_config,
+                setup.model,
+                setup.supervisor_config,
                 self.alerts_config,
                 self.module,
-                compiled=getattr(self.monitor, "compiled", True),
+                compiled=setup.compiled,
             )
 
     def _housekeep(self, by_data: bool = False) -> None:
@@ -479,7 +482,7 @@ class Service:
         self._check_loss(now)
         self._send(self.alerts.tick(now))
 
-    def _tick_monitor(self, now: float) -> list[Any]:
+    def _tick_monitor(self, now: float) -> list[MonitorStep]:
         try:
             return self.monitor.tick(now - TICK_LAG_S)
         except Exception as exc:  # the tick must keep running whatever the monitor does

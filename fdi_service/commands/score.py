@@ -89,7 +89,6 @@ def _leave_one_out(
     flights: list[tuple[Path, dict[str, Any]]], args: argparse.Namespace, config: dict[str, Any]
 ) -> tuple[list[Any], list[dict[str, Any] | None]]:
     """A monitor per flight identified without it, and each flight's closest approach."""
-    from fdi_service.command_monitor import CommandMonitor
     from fdi_service.identification.identify import IdentifyOptions
     from fdi_service.identification.leave_one_out import (
         airframes_without_each,
@@ -97,12 +96,13 @@ def _leave_one_out(
         nominal_parts,
     )
     from fdi_service.identification.servo_map import parse_servo_map
+    from fdi_service.monitor import make_monitor
 
     options = IdentifyOptions.from_config(config.get("identify"))
     servo_map = parse_servo_map(args.servos) if args.servos else None
     inputs = nominal_parts(flights, servo_map, options.dt)
     airframes = airframes_without_each(inputs, options)
-    monitors = [CommandMonitor(airframe, config.get("ingest")) for airframe in airframes]
+    monitors = [make_monitor(config, airframe=airframe) for airframe in airframes]
     approaches = [
         closest_approach(airframe.command_path, flight, options)
         for airframe, flight in zip(airframes, inputs.flights, strict=True)

@@ -334,9 +334,9 @@ def memory_figures(
     fault-free log again and again, boot times shifted so the flight goes on."""
     from fdi_service.config import load_config
     from fdi_service.mavlink import dialect
-    from fdi_service.monitor import Monitor
+    from fdi_service.monitor import make_monitor
     from fdi_service.outputs.report import EventJournal, ReportBuilder
-    from fdi_service.outputs.rerun_log import RerunLogger
+    from fdi_service.outputs.rerun_factory import rerun_logger_for
 
     module = dialect.load()
     codec_mav = module.MAVLink(None)
@@ -344,11 +344,8 @@ def memory_figures(
     span_ms = 1000 * (max(getattr(m, "time_boot_ms", 0) for m in msgs) + 100) // 1000
     config = load_config()
     config["rerun"]["segment_minutes"] = segment_minutes
-    monitor = Monitor(config)
-    model = monitor.model
-    rerun = RerunLogger.from_config(config["rerun"], save=folder / "mem.rrd",
-                                    channels=model.measurement_names, inputs=model.input_names,
-                                    states=model.state_names, H=model.H)  # fmt: skip
+    monitor = make_monitor(config)
+    rerun = rerun_logger_for(monitor, config["rerun"], save=folder / "mem.rrd")
     builder, journal = ReportBuilder(), EventJournal(folder / "mem.events.jsonl")
     samples = []
     loops = int(hours * 3600_000 / span_ms)

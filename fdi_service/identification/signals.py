@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from fdi_service.estimation.command_path import LOST_SERVO_SAMPLE
+from fdi_service.ingest.config import IngestConfig
 from fdi_service.ingest.fields import SERVO_FIELDS, servo_value
 
 #: Message names an unstamped field may come from and the factor to SI, for signals the
@@ -113,7 +114,7 @@ class SignalGrid:
         stale_s: float = 1.0,
         system_id: int = 1,
         component_id: int = 1,
-        max_gap_s: float = 5.0,
+        max_gap_s: float = IngestConfig.max_gap_s,  # [ingest] owns it, as for the RAKF's samples
         extra_signals: Mapping[str, Sequence[str]] | None = None,
     ) -> None:
         if not (math.isfinite(dt) and dt > 0):

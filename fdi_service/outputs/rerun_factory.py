@@ -1,33 +1,18 @@
-"""Choose the Rerun logger that fits a monitor.
-
-This sits above both loggers (:mod:`fdi_service.outputs.rerun_log` for the RAKF on a derived
-model, :mod:`fdi_service.outputs.rerun_command` for the command path of an identified
-airframe), so neither logger module needs to know the other.
-"""
+"""The Rerun logger of a monitor: laid out and filled as the monitor's own ``plot_layout``
+says (fdi_service.monitor_contract), so one logger serves every airframe."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from typing import Any
 
+from fdi_service.monitor_contract import FaultMonitor
 from fdi_service.outputs.rerun_log import RerunLogger
 
 
-def rerun_logger_for(monitor: Any, section: Mapping[str, Any] | None, **sinks: Any) -> RerunLogger:
-    """The Rerun logger that fits the monitor: the RAKF's figures for a derived model, the
-    command path's for an identified airframe (fdi_service.outputs.rerun_command)."""
-    from fdi_service.command_monitor import CommandMonitor
-
-    if isinstance(monitor, CommandMonitor):
-        from fdi_service.outputs.rerun_command import CommandPathRerunLogger
-
-        return CommandPathRerunLogger.from_config(section, model=monitor.model, **sinks)
-    model = monitor.model
-    return RerunLogger.from_config(
-        section,
-        channels=model.measurement_names,
-        inputs=model.input_names,
-        states=model.state_names,
-        H=model.H,
-        **sinks,
-    )
+def rerun_logger_for(
+    monitor: FaultMonitor, section: Mapping[str, Any] | None, **sinks: Any
+) -> RerunLogger:
+    """The Rerun logger of ``monitor`` from the [rerun] ``section``, with ``sinks`` (save,
+    spawn, serve, connect, provenance) as :class:`RerunLogger` takes them."""
+    return RerunLogger.from_config(section, layout=monitor.plot_layout, **sinks)

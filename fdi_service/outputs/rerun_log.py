@@ -1,16 +1,12 @@
 """MonitorSteps -> Rerun (rerun-sdk 0.41): live viewer and/or .rrd file.
 
-What is logged (entity paths), on two timelines, ``step`` (supervisor step) and ``time``
-(seconds since the first step, as a duration):
+One logger for every monitor: the monitor's :class:`~fdi_service.monitor_contract.PlotLayout`
+names the series it draws, lays out the views, and fills each step's rows (the RAKF's are the
+paper's figures, ``fdi_service.monitor.rakf_layout``; an identified airframe's the command
+path's, ``fdi_service.command_monitor.command_path_layout``). Every recording also has, on two
+timelines, ``step`` (monitor step) and ``time`` (seconds since the first step, as a duration):
 
-- ``channels/<name>``: measured z and the estimate H x(j/j) of the active filter (the paper's
-  measurement-vs-estimate figures), one plot per channel;
-- ``detector/nqi``: the NQI of eq. 18 with its chi-square threshold (eq. 19);
-  ``detector/test``: the configured detector's statistic and threshold;
-- ``adaptation/scale_factors`` S* (eq. 10) and ``adaptation/fading_factors`` Psi* (eq. 16);
-- ``isolation/eps``: eps*_RKF and eps*_AKF of eq. 22;
-- ``inputs``: the control perturbations given to the filter;
-- ``supervisor/mode``: the Fig. B-1 state as a state timeline;
+- ``supervisor/mode``: the monitor's state (Fig. B-1) as a state timeline;
 - ``events``: detections, isolations, clears, dropped streams and restarts as text logs;
 - the recording property ``provenance`` (``/__properties/provenance``): the version, the
   airframe and its file's SHA-256 (fdi_service.provenance), in every segment.
@@ -21,8 +17,7 @@ entity instead of one ``log`` call per value), which keeps an hour-long replay c
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +27,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from fdi_service.config import ConfigError, section_to_dataclass
-from fdi_service.model.linear_model import INPUT_NAMES, STATE_LABELS, STATE_NAMES
+from fdi_service.monitor_contract import Panel, Plot, PlotLayout
 
 MODE_COLORS = {
     "nominal": (80, 170, 80),
@@ -77,43 +72,38 @@ class RerunConfig:
             )
 
 
-def _label(name: str) -> str:
-    label = STATE_LABELS.get(name)
-    return f"{name} ({label})" if label else name
+def _view(plot: Plot) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(origin=plot.origin, name=plot.title)
 
 
-def default_blueprint(channels: Sequence[str]) -> rrb.Blueprint:
-    """Top: is something wrong (NQI vs threshold, supervisor state, events). Middle: which
-    filter wins (eps) and how it adapts (S*, Psi*). Bottom: every channel, measured vs estimate.
-    """
-    channel_views = [rrb.TimeSeriesView(origin=f"channels/{c}", name=_label(c)) for c in channels]
+def _container(panel: Panel) -> rrb.Container | rrb.View:
+    """A panel's views: one view alone as itself, else a grid or a row."""
+    views = [_view(plot) for plot in panel.plots]
+    if panel.columns:
+        return rrb.Grid(*views, grid_columns=panel.columns, name=panel.title or None)
+    if len(views) == 1:
+        return views[0]
+    return rrb.Horizontal(*views, name=panel.title or None)
+
+
+def layout_blueprint(layout: PlotLayout) -> rrb.Blueprint:
+    """Top: is something wrong (the layout's overview; the monitor state, the events and the
+    layout's views beside it). Below: the layout's panels, one row each."""
+    side = rrb.Vertical(
+        rrb.StateTimelineView(origin="supervisor", name="Monitor state"),
+        rrb.TextLogView(origin="events", name="Events"),
+        *[_view(plot) for plot in layout.beside],
+    )
+    top = rrb.Horizontal(_container(layout.overview), side, column_shares=[2, 1])
+    rows = [top, *[_container(panel) for panel in layout.panels]]
     return rrb.Blueprint(
-        rrb.Vertical(
-            rrb.Horizontal(
-                rrb.TimeSeriesView(origin="detector", name="Detection: NQI vs threshold"),
-                rrb.Vertical(
-                    rrb.StateTimelineView(origin="supervisor", name="Supervisor state"),
-                    rrb.TextLogView(origin="events", name="Events"),
-                ),
-                column_shares=[2, 1],
-            ),
-            rrb.Horizontal(
-                rrb.TimeSeriesView(origin="isolation", name="Isolation: eps* RKF vs AKF"),
-                rrb.TimeSeriesView(origin="adaptation/scale_factors", name="RKF scale factors S*"),
-                rrb.TimeSeriesView(
-                    origin="adaptation/fading_factors", name="AKF fading factors Psi*"
-                ),
-                rrb.TimeSeriesView(origin="inputs", name="Inputs (perturbations)"),
-            ),
-            rrb.Grid(*channel_views, grid_columns=3, name="Measured vs estimated"),
-            row_shares=[2, 2, 4],
-        ),
-        collapse_panels=True,
+        rrb.Vertical(*rows, row_shares=list(layout.row_shares)), collapse_panels=True
     )
 
 
 class RerunLogger:
-    """Logs MonitorSteps to one Rerun recording with the sinks asked for.
+    """Logs MonitorSteps to one Rerun recording, laid out and filled as ``layout`` says (the
+    monitor's ``plot_layout``), with the sinks asked for.
 
     ``save``: an .rrd path. ``spawn``: start a local viewer. ``serve``: a gRPC server the viewer
     connects to, buffering at most ``server_memory_limit`` (bounded for onboard use).
@@ -125,23 +115,19 @@ class RerunLogger:
         self,
         config: RerunConfig | None = None,
         *,
+        layout: PlotLayout,
         save: str | Path | None = None,
         spawn: bool = False,
         serve: bool = False,
         connect: str | None = None,
-        channels: Sequence[str] = STATE_NAMES,
-        inputs: Sequence[str] = INPUT_NAMES,
-        states: Sequence[str] = STATE_NAMES,
-        H: np.ndarray | None = None,
         provenance: Any = None,
     ) -> None:
         self.config = config or RerunConfig()
         self.provenance = provenance
-        self.channels, self.inputs, self.states = tuple(channels), tuple(inputs), tuple(states)
-        self.H = np.eye(len(self.channels), len(self.states)) if H is None else np.asarray(H)
+        self.layout = layout
         self.rec = rr.RecordingStream(self.config.application_id)
         self.rec.set_log_time_enabled(False)  # log time is not data time in a replay
-        self.blueprint = self._blueprint()
+        self.blueprint = layout_blueprint(layout)
         self.serve_url: str | None = None
         self.save = None if save is None else Path(save)
         self.segments: list[Path] = []  # .rrd files written so far (the last one open)
@@ -161,9 +147,6 @@ class RerunLogger:
     def from_config(cls, section: Mapping[str, Any] | None, **kwargs: Any) -> RerunLogger:
         config = section_to_dataclass(RerunConfig, dict(section or {}), "rerun")
         return cls(config, **kwargs)
-
-    def _blueprint(self) -> rrb.Blueprint:
-        return default_blueprint(self.channels)
 
     # ----------------------------------------------------------------- sinks
     def _set_sinks(self, save: Any, spawn: bool, serve: bool, connect: str | None) -> None:
@@ -211,31 +194,10 @@ class RerunLogger:
         self._stale = frozenset()
 
     def _log_styles(self) -> None:
-        log = self.rec.log
-        for c in self.channels:
-            log(f"channels/{c}", rr.SeriesLines(names=["measured", "estimate"]), static=True)
-        log(
-            "detector/nqi",
-            rr.SeriesLines(
-                names=["NQI (eq. 18)", "chi2 threshold"], colors=[[40, 110, 220], [220, 40, 40]]
-            ),
-            static=True,
-        )
-        log(
-            "detector/test", rr.SeriesLines(names=["test statistic", "test threshold"]), static=True
-        )
-        log(
-            "adaptation/scale_factors",
-            rr.SeriesLines(names=[f"S* {c}" for c in self.channels]),
-            static=True,
-        )
-        log(
-            "adaptation/fading_factors",
-            rr.SeriesLines(names=[f"Psi* {s}" for s in self.states]),
-            static=True,
-        )
-        log("isolation/eps", rr.SeriesLines(names=["eps* RKF", "eps* AKF"]), static=True)
-        log("inputs", rr.SeriesLines(names=list(self.inputs)), static=True)
+        for lines in self.layout.lines:
+            colors = [list(c) for c in lines.colors] or None
+            style = rr.SeriesLines(names=list(lines.names), colors=colors)
+            self.rec.log(lines.entity, style, static=True)
         self._log_mode_styles()
 
     def _log_provenance(self) -> None:
@@ -259,17 +221,9 @@ class RerunLogger:
     # ----------------------------------------------------------------- steps
     def log_step(self, monitor_step: Any) -> None:
         """Buffer one step's series; events and state changes go out at once."""
-        result = monitor_step.step
         j, t = self._begin(monitor_step)
-        estimate = self.H @ np.asarray(result.estimate, dtype=float)
-        for i, c in enumerate(self.channels):
-            self._row(f"channels/{c}", [monitor_step.measurement[i], estimate[i]])
-        self._row("detector/nqi", [result.nqi, result.nqi_threshold])
-        self._row("detector/test", [result.test_statistic, result.test_threshold])
-        self._row("adaptation/scale_factors", result.scale_factors)
-        self._row("adaptation/fading_factors", result.fading_factors)
-        self._row("isolation/eps", [_num(result.eps_rkf), _num(result.eps_akf)])
-        self._row("inputs", monitor_step.control)
+        for entity, values in self.layout.rows(monitor_step).items():
+            self._row(entity, values)
         self._events(monitor_step, j, t)
         self._end()
 
@@ -305,32 +259,24 @@ class RerunLogger:
             self._mode = mode
         for event in result.events:
             self._at(j, t)
-            text = self._event_text(event)
+            text = self.layout.event_text(event)
             self.rec.log("events", rr.TextLog(text, level=_LEVELS.get(event.type, "INFO")))
         stale = frozenset(monitor_step.stale)
         if stale != self._stale:
             self._at(j, t)
+            label = self.layout.label
             for channel in sorted(stale - self._stale):
                 self.rec.log(
-                    "events", rr.TextLog(f"stream dropped: {_label(channel)}", level="WARN")
+                    "events", rr.TextLog(f"stream dropped: {label(channel)}", level="WARN")
                 )
             for channel in sorted(self._stale - stale):
-                self.rec.log("events", rr.TextLog(f"stream back: {_label(channel)}", level="INFO"))
+                self.rec.log("events", rr.TextLog(f"stream back: {label(channel)}", level="INFO"))
             self._stale = stale
         if monitor_step.restart is not None:
             self._at(j, t)
             self.rec.log(
                 "events", rr.TextLog(f"filter restarted ({monitor_step.restart})", level="WARN")
             )
-
-    def _event_text(self, event: Any) -> str:
-        text = f"{event.type}"
-        if event.fault_class is not None:
-            text += f": {event.fault_class} fault {_label(event.channel or '?')}"
-        text += f" (NQI {event.nqi:.1f}"
-        if event.eps_rkf is not None and event.eps_akf is not None:
-            text += f", eps* RKF {event.eps_rkf:.4g} / AKF {event.eps_akf:.4g}"
-        return text + ")" + (f" - {event.detail}" if event.detail else "")
 
     def flush(self) -> None:
         """Send the buffered series as columns."""
@@ -368,7 +314,3 @@ def segment_path(save: Path, index: int) -> Path:
 def blueprint_path(save: Path) -> Path:
     """The layout of a segmented ``--rerun save:PATH``, for any segment: PATH-stem.rbl."""
     return save.with_suffix(".rbl")
-
-
-def _num(value: float | None) -> float:
-    return math.nan if value is None else float(value)

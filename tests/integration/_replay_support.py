@@ -96,6 +96,14 @@ def replay(path: Path, config: dict | None = None):
     return result.report, steps
 
 
+def zagi_layout():
+    """The ZAGI RAKF's recording layout, as its monitor names it (rerun_logger_for)."""
+    from fdi_service.model.airframe import load_model_airframe
+    from fdi_service.monitor import rakf_layout
+
+    return rakf_layout(load_model_airframe("zagi").linear_model())
+
+
 def z_by_index(steps) -> dict[float, np.ndarray]:
     return {round(s.boot_time_s, 3): s.measurement for s in steps}
 

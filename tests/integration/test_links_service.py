@@ -185,12 +185,27 @@ def test_serial_autopilot_link_end_to_end(fdi, frames):
 
 
 class _FlakyMonitor:
-    """Stands in for a monitor with a bug on one message type (the rest must still flow)."""
+    """Stands in for a monitor with a bug on one message type (the rest must still flow); the
+    rest of the monitor contract (fdi_service.monitor_contract) does nothing."""
 
-    model = None
+    channel_names = input_names = ()
+    batch_route = False
+    rehearsal = None
+    plot_layout = None
 
-    def __init__(self) -> None:
+    def __init__(self, module) -> None:
         self.seen = 0
+        # every message of the dialect: each one the codec builds is fed and counted
+        self.wanted_messages = frozenset(c.msgname for c in module.mavlink_map.values())
+
+    def tick(self, time_s):
+        return []
+
+    def note_frames(self, frames=0, bad_frames=0):
+        pass
+
+    def close_steps_early(self):
+        pass
 
     def feed(self, msg, time_s):
         if msg.get_type() == "ATTITUDE":
@@ -209,7 +224,7 @@ def test_a_message_the_monitor_raises_on_is_dropped_and_counted(fdi, frames):
     config = load_config()
     config["link"].update(connect="udpin:127.0.0.1:0")
     config["outputs"]["print_alerts"] = False
-    monitor = _FlakyMonitor()
+    monitor = _FlakyMonitor(fdi)
     service = Service(config, monitor=monitor, module=fdi)
     service._from_autopilot(b"".join(frames[:200]))
     attitude = sum(1 for m in Codec(fdi).feed(b"".join(frames[:200])) if m.get_type() == "ATTITUDE")

@@ -135,7 +135,7 @@ def test_fleet_rows_name_the_airframe_and_resume_only_the_same(flight, tmp_path)
 
 
 def test_every_rerun_segment_names_the_airframe(flight, tmp_path) -> None:
-    from _replay_support import replay
+    from _replay_support import replay, zagi_layout
 
     from fdi_service.outputs.rerun_log import RerunConfig, RerunLogger
     from fdi_service.provenance import for_airframe
@@ -147,7 +147,9 @@ def test_every_rerun_segment_names_the_airframe(flight, tmp_path) -> None:
     _, steps = replay(tlog)
     made_by = for_airframe("zagi")
     config = RerunConfig(segment_minutes=0.01)  # a new segment every 0.6 s of flight
-    logger = RerunLogger(config, save=tmp_path / "seg.rrd", provenance=made_by)
+    logger = RerunLogger(
+        config, layout=zagi_layout(), save=tmp_path / "seg.rrd", provenance=made_by
+    )
     for step in steps[:20]:
         logger.log_step(step)
     logger.close()

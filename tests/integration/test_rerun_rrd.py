@@ -95,14 +95,15 @@ def _threads() -> int:
 def test_segments_do_not_pile_up_in_the_process(tmp_path):
     """Before: every segment sent the layout again, and rerun-sdk 0.41 kept each blueprint
     stream alive with two threads (about 1 MB each): +13 MB in 3 hours of flight."""
-    from _replay_support import replay
+    from _replay_support import replay, zagi_layout
 
     from fdi_service.outputs.rerun_log import RerunConfig, RerunLogger, blueprint_path
 
     tlog, _ = make_sim_log(tmp_path, "ok", duration=20.0)
     _, steps = replay(tlog)
     save = tmp_path / "seg.rrd"
-    logger = RerunLogger(RerunConfig(segment_minutes=0.01), save=save)  # a segment every 0.6 s
+    config = RerunConfig(segment_minutes=0.01)  # a segment every 0.6 s
+    logger = RerunLogger(config, layout=zagi_layout(), save=save)
     for step in steps[:20]:  # the first segments, and rerun's own threads, started
         logger.log_step(step)
     before = _threads()

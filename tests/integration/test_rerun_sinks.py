@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
-from _replay_support import make_sim_log, replay
+from _replay_support import make_sim_log, replay, zagi_layout
 
 from fdi_service.outputs.rerun_log import RerunConfig, RerunLogger
 
@@ -83,7 +83,7 @@ def test_connect_pushes_to_a_running_receiver(tmp_path, steps):
     receiver = start([str(RERUN), "--port", str(port), "--save", str(saved)])
     try:
         wait_listening(port)
-        logger = RerunLogger(connect=f"rerun+http://127.0.0.1:{port}/proxy")
+        logger = RerunLogger(layout=zagi_layout(), connect=f"rerun+http://127.0.0.1:{port}/proxy")
         for step in steps:
             logger.log_step(step)
         logger.close()
@@ -99,7 +99,7 @@ def test_serve_keeps_the_recording_for_a_late_viewer(tmp_path, steps):
     port, viewer_port = free_port(), free_port()
     saved = tmp_path / "served.rrd"
     config = RerunConfig(serve_port=port, server_memory_limit="16MiB")
-    logger = RerunLogger(config, serve=True)
+    logger = RerunLogger(config, layout=zagi_layout(), serve=True)
     assert logger.serve_url == f"rerun+http://127.0.0.1:{port}/proxy"
     for step in steps:
         logger.log_step(step)
@@ -120,7 +120,7 @@ def test_no_sink_and_bad_settings_are_refused():
     from fdi_service.config import ConfigError
 
     with pytest.raises(ValueError, match="at least one"):
-        RerunLogger()
+        RerunLogger(layout=zagi_layout())
     with pytest.raises(ConfigError) as info:
-        RerunLogger.from_config({"server_memory_limit": "lots"}, save="x.rrd")
+        RerunLogger.from_config({"server_memory_limit": "lots"}, layout=zagi_layout(), save="x.rrd")
     assert info.value.key == "rerun.server_memory_limit"

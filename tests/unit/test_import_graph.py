@@ -9,7 +9,8 @@ The floors, lowest first (a room imports only rooms on lower floors):
 0. config, threads, links, mavlink: settings, worker threads, sockets, the MAVLink codec;
 1. model, logs: the airframe physics and linear model (eq. A-3); log-format facts;
 2. estimation: the RAKF itself, pure numpy and its compiled kernels;
-3. ingest: messages -> samples on the filter's grid, the log readers;
+3. ingest, monitor_contract: messages -> samples on the filter's grid, the log readers; the
+   contract every monitor keeps and the step it hands out;
 4. identification, replay_batch: fitting an airframe's command path; the fast log route;
 5. airframes, command_monitor: the loader that picks an airframe's format; the identified
    airframe's monitor;
@@ -42,7 +43,7 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("config", "threads", "links", "mavlink", "provenance"),
     ("model", "logs"),
     ("estimation",),
-    ("ingest",),
+    ("ingest", "monitor_contract"),
     ("identification", "replay_batch"),
     ("airframes", "command_monitor"),
     ("monitor", "outputs"),
