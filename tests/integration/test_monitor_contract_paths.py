@@ -42,12 +42,8 @@ def _replayed(log: Path, airframe: str, folder: Path) -> tuple[Path, dict]:
     return out, json.loads(report.read_text())
 
 
-@pytest.mark.parametrize(
-    ("airframe", "first_channel"), [("zagi", "theta"), ("carbonz", "aileron_right")]
-)
-def test_replay_records_every_series_of_the_monitors_layout(
-    logs, airframe, first_channel, tmp_path
-):
+@pytest.mark.parametrize(("airframe", "named"), [("zagi", "theta"), ("carbonz", "aileron_right")])
+def test_replay_records_every_series_of_the_monitors_layout(logs, airframe, named, tmp_path):
     if not logs[airframe].is_file():
         pytest.skip(f"ALFA flight not in {logs[airframe].parent}")
     if not RERUN.exists():
@@ -67,7 +63,8 @@ def test_replay_records_every_series_of_the_monitors_layout(
     for lines in layout.lines:
         assert rows[f"/{lines.entity}"] == steps, lines.entity
     assert set(rows) == {f"/{lines.entity}" for lines in layout.lines}
-    assert report["events"][0]["channel"] == first_channel
+    isolated = [e["channel"] for e in report["events"] if e["type"] == "isolated"]
+    assert isolated[:1] == [named]
 
 
 def test_the_daemon_runs_an_identified_airframe_and_masks_its_own_channels():
