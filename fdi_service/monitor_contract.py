@@ -40,6 +40,8 @@ class StepOutcome(Protocol):
     eps_akf: float | None  # eq. 22 for the AKF
     scale_factors: Any  # S* of eq. 10 per measurement channel (may be empty)
     fading_factors: Any  # Psi* of eq. 16 per state (may be empty)
+    estimate: Any  # x(k/k) of the active filter (None: the monitor has no state estimate)
+    estimate_std: Any  # sqrt diag P(k/k), as estimate
 
     @property
     def nqi(self) -> float: ...

@@ -502,8 +502,7 @@ def estimates_of(result_steps: list[Any], origin_s: float | None) -> Estimates:
     out: Estimates = {}
     origin = origin_s or 0.0
     for monitor_step in result_steps:
-        estimate = getattr(monitor_step.step, "estimate", None)
-        std = getattr(monitor_step.step, "estimate_std", None)
+        estimate, std = monitor_step.step.estimate, monitor_step.step.estimate_std
         if estimate is not None and std is not None:
             out[round(monitor_step.time_s - origin, 3)] = (estimate, std)
     return out
