@@ -673,7 +673,10 @@ def command_path_layout(model: Any, signal_names: tuple[str, ...]) -> PlotLayout
     thresholds (1 = alarm); ``tests/pairs``, each pair of outputs one command drives;
     ``tests/response``, the aircraft-response test of each state (where the airframe has one);
     ``loop/roll`` and ``loop/pitch``, the demand against the attitude (deg), the context of a
-    surface that stops following. ``signal_names`` name the steps' measurement."""
+    surface that stops following; with a response model, ``filters/*``: eq. 22 of the RKF and
+    the AKF and their scale and fading factors (eqs. 10, 16) while they run, and each state's
+    measurement against the active filter's estimate. ``signal_names`` name the steps'
+    measurement."""
     from fdi_service.identification.command_path import pair_label
 
     parts = tuple(c.name for c in model.channels)
@@ -688,12 +691,28 @@ def command_path_layout(model: Any, signal_names: tuple[str, ...]) -> PlotLayout
         tests.append(Plot("tests/response", "Response"))
     lines += [Lines(f"loop/{name}", (demand, name)) for name, demand, _ in _LOOPS]
     servos = tuple(Plot(f"servos/{p}", f"{_part(p)}: output") for p in parts)
+    panels = [Panel("Servo outputs vs the loop", servos, columns=3)]
+    if model.response is not None:
+        states = tuple(model.response.states)
+        lines += [
+            Lines("filters/eq22", ("RKF", "AKF")),
+            Lines("filters/scale", states),
+            Lines("filters/fading", states),
+            *(Lines(f"filters/state/{state}", ("measured", "estimate")) for state in states),
+        ]
+        plots = (
+            Plot("filters/eq22", "eq. 22"),
+            Plot("filters/scale", "RKF scale factors (eq. 10)"),
+            Plot("filters/fading", "AKF fading factors (eq. 16)"),
+            *(Plot(f"filters/state/{state}", state) for state in states),
+        )
+        panels.append(Panel("The paper's filters on the response model", plots, columns=3))
     return PlotLayout(
         lines=tuple(lines),
         overview=Panel("Tests over threshold (1 = alarm)", tuple(tests), columns=3),
         beside=(Plot("loop", "Demand vs attitude (deg)"),),
-        panels=(Panel("Servo outputs vs the loop", servos, columns=3),),
-        row_shares=(3, 2),
+        panels=tuple(panels),
+        row_shares=(3, 2) if len(panels) == 1 else (3, 2, 2),
         rows=_CommandPathRows(model, signal_names),
         event_text=_command_event_text,
     )
@@ -709,6 +728,9 @@ class _CommandPathRows:
         self.parts = tuple(c.name for c in model.channels)
         self.n_pairs = len(model.pairs)
         self.n_states = 0 if model.response is None else len(model.response.states)
+        self.state_signals = tuple(
+            index.get(state) for state in (model.response.states if model.response else ())
+        )
 
     def __call__(self, monitor_step: MonitorStep) -> dict[str, Any]:
         result: Any = monitor_step.step  # a CommandResult: it has the command-path step
@@ -731,6 +753,22 @@ class _CommandPathRows:
         for name, demand, attitude in self.loops:
             measured = math.nan if attitude is None else math.degrees(signals[attitude])
             out[f"loop/{name}"] = (math.nan if demand is None else signals[demand], measured)
+        if self.n_states:
+            out.update(self._filters(result, signals))
+        return out
+
+    def _filters(self, result: Any, signals: np.ndarray) -> dict[str, Any]:
+        n, nan = self.n_states, [math.nan] * self.n_states
+        running = result.eps_rkf is not None
+        estimate = [math.nan] * n if result.estimate is None else result.estimate
+        out: dict[str, Any] = {
+            "filters/eq22": (result.eps_rkf, result.eps_akf) if running else (math.nan,) * 2,
+            "filters/scale": result.scale_factors if running else nan,
+            "filters/fading": result.fading_factors if running else nan,
+        }
+        states = self.model.response.states
+        for i, (state, at) in enumerate(zip(states, self.state_signals, strict=True)):
+            out[f"filters/state/{state}"] = (math.nan if at is None else signals[at], estimate[i])
         return out
 
 

@@ -1,6 +1,7 @@
 """With an identified airframe the recording shows the command path: each servo output against
-the loop's prediction, every test over its threshold, the demands, the events (real ALFA
-flight, skipped when absent; read back with the bundled `rerun rrd print`)."""
+the loop's prediction, every test over its threshold, the demands, the paper's filters on the
+response model, the events (real ALFA flight, skipped when absent; read back with the bundled
+`rerun rrd print`)."""
 
 from __future__ import annotations
 
@@ -55,6 +56,7 @@ def test_every_command_path_series_has_a_row_per_step(recording):
             rows[entity] += int(count)
     expected = [f"/servos/{p}" for p in PARTS] + [f"/tests/{p}" for p in PARTS]
     expected += ["/tests/pairs", "/tests/response", "/loop/roll", "/loop/pitch"]
+    expected += ["/filters/eq22", "/filters/scale", "/filters/fading", "/filters/state/q"]
     for entity in expected:
         assert rows[entity] == report["stats"]["steps"], entity
     assert "verified" in rrd("verify", str(path))
