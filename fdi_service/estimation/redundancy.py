@@ -33,7 +33,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import norm
+
+from fdi_service.estimation.chisquare import norm
 
 AIR_DENSITY = 1.225  # kg/m^3, sea level: the pitot's indicated airspeed
 SEA_LEVEL_PA = 101325.0

@@ -38,7 +38,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.stats
 
 BLOCK_S = 20.0  # s of flight per block
 XI_MAX = 0.5  # the largest shape of the extreme-value law fitted (see the module doc)
@@ -101,6 +100,8 @@ class TailFit:
             return 0.0
         if not self.fitted:
             return math.nan  # no tail to read a rate from (see the module doc)
+        import scipy.stats  # here, not at the top: the daemon imports this module, not the fit
+
         tail = float(scipy.stats.genextreme.sf(threshold, -self.shape, self.location, self.scale))
         return self.positive_fraction * tail * SECONDS_PER_HOUR / self.block_s
 
@@ -111,12 +112,16 @@ class TailFit:
         per_block = rate_per_hour * self.block_s / SECONDS_PER_HOUR / self.positive_fraction
         if per_block >= 1.0:
             return 0.0
+        import scipy.stats
+
         return float(scipy.stats.genextreme.isf(per_block, -self.shape, self.location, self.scale))
 
 
 def fit_tail(maxima: np.ndarray, block_s: float) -> TailFit:
     """The extreme-value fit of the block maxima (NaN ones dropped: blocks the test did not
     run in), its shape held in [0, XI_MAX] (scipy's ``c`` is -xi)."""
+    import scipy.stats
+
     if not block_s > 0:
         raise ValueError(f"block_s must be positive, not {block_s}")
     values = np.asarray(maxima, dtype=float)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import root
 
 from fdi_service.model.dynamics import state_derivative
 from fdi_service.model.linear_model import Trim
@@ -56,6 +55,8 @@ def solve_trim(
     such as propeller torque k_Tp need no aileron), alpha is below the stall angle alpha0,
     |elevator| <= elevator_limit (rad) and the throttle lies in throttle_range.
     """
+    from scipy.optimize import root  # here: an airframe given by its matrices needs no trim
+
     if not (math.isfinite(airspeed) and airspeed > 0.0):
         raise TrimError(f"trim airspeed {airspeed!r} m/s: must be a finite number > 0")
     # Start from the lift balance with zero elevator: C_L0 + C_La alpha = m g / (qbar S).
