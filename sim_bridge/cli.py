@@ -14,28 +14,18 @@ import sys
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from fdi_service.config import ConfigError
-from fdi_service.mavlink.signing import Signing, load_key
 from fdi_service.provenance import package_version
-from sim_bridge import bridge
-from sim_bridge.build import build_simulator, load_dialect
-from sim_bridge.envelope import EnvelopeSpec
-from sim_bridge.faults import (
-    FaultSpecError,
-    Scenario,
-    bundled_scenarios,
-    load_scenario,
-    parse_fault,
-)
-from sim_bridge.simulator import FAULT_SITES, SimConfig
-from sim_bridge.telemetry import (
-    DEFAULT_RATES,
-    TelemetryEncoder,
-    TelemetryError,
-    servo_function_parameters,
-)
+
+if TYPE_CHECKING:
+    from sim_bridge.bridge import BridgeOptions
+    from sim_bridge.envelope import EnvelopeSpec
+    from sim_bridge.faults import Scenario
+    from sim_bridge.simulator import SimConfig
+
+# The simulator, its plant and the telemetry are imported by the functions that use them, so
+# that `sim-bridge --version` prints at once.
 
 DEFAULT_DURATION = 100.0
 
@@ -45,6 +35,10 @@ class UsageError(ValueError):
 
 
 def add_run_parser(subparsers: Any) -> None:
+    from sim_bridge.envelope import EnvelopeSpec
+    from sim_bridge.faults import bundled_scenarios
+    from sim_bridge.simulator import FAULT_SITES
+
     p = subparsers.add_parser(
         "run",
         help="fly the simulated ZAGI and send MAVLink 2 over UDP",
@@ -177,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def list_command(args: argparse.Namespace) -> int:
     from sim_bridge import faults
+    from sim_bridge.faults import bundled_scenarios, load_scenario
 
     print("bundled scenarios:")
     for name in bundled_scenarios():
@@ -192,6 +187,8 @@ def list_command(args: argparse.Namespace) -> int:
 
 
 def _rates(items: Sequence[str]) -> dict[str, float]:
+    from sim_bridge.telemetry import DEFAULT_RATES
+
     rates = dict(DEFAULT_RATES)
     for item in items:
         name, sep, value = item.partition("=")
@@ -205,6 +202,8 @@ def _rates(items: Sequence[str]) -> dict[str, float]:
 
 
 def _scenario(args: argparse.Namespace) -> Scenario:
+    from sim_bridge.faults import Scenario, load_scenario, parse_fault
+
     scenario = load_scenario(args.scenario) if args.scenario else Scenario(name="command-line")
     extra = tuple(parse_fault(text) for text in args.fault)
     faults = scenario.faults + extra
@@ -229,6 +228,8 @@ def overlapping_faults(faults: Sequence[Any]) -> tuple[Any, Any] | None:
 
 
 def _config(args: argparse.Namespace, scenario: Scenario) -> SimConfig:
+    from sim_bridge.simulator import SimConfig
+
     duration = args.duration if args.duration is not None else scenario.duration
     duration = DEFAULT_DURATION if duration is None else duration
     if not (math.isfinite(duration) and duration > 0):
@@ -252,6 +253,8 @@ def _config(args: argparse.Namespace, scenario: Scenario) -> SimConfig:
 
 
 def _envelope(args: argparse.Namespace) -> EnvelopeSpec | None:
+    from sim_bridge.envelope import EnvelopeSpec
+
     if args.excitation != "envelope":
         if args.turbulence is not None:
             raise UsageError("--turbulence is for --excitation envelope")
@@ -263,7 +266,9 @@ def _envelope(args: argparse.Namespace) -> EnvelopeSpec | None:
     return EnvelopeSpec(turbulence_sigma_w=args.turbulence)
 
 
-def _options(args: argparse.Namespace) -> bridge.BridgeOptions:
+def _options(args: argparse.Namespace) -> BridgeOptions:
+    from sim_bridge import bridge
+
     udp = None if args.udp.strip().lower() == "off" else bridge.parse_host_port(args.udp)
     if args.expect and udp is None:
         raise UsageError("--expect needs a socket: it cannot be used with --udp off")
@@ -282,6 +287,13 @@ def _options(args: argparse.Namespace) -> bridge.BridgeOptions:
 
 
 def run_command(args: argparse.Namespace) -> int:
+    from fdi_service.config import ConfigError
+    from fdi_service.mavlink.signing import Signing, load_key
+    from sim_bridge import bridge
+    from sim_bridge.build import build_simulator, load_dialect
+    from sim_bridge.faults import FaultSpecError
+    from sim_bridge.telemetry import TelemetryEncoder, TelemetryError, servo_function_parameters
+
     try:
         scenario = _scenario(args)
         config = _config(args, scenario)
@@ -328,6 +340,10 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv == ["--version"]:  # at once, without the parsers (which load the simulator)
+        print(f"sim-bridge {package_version()}")
+        return 0
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)

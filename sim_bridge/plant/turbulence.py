@@ -20,8 +20,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
 FT = 0.3048
 
@@ -37,6 +35,9 @@ def scales(height: float, sigma_w: float) -> tuple[tuple[float, float, float], n
 
 
 def _discrete(tau: float, second_order: bool, dt: float, sigma: float) -> tuple:
+    import scipy.linalg  # here: scipy.signal takes a second to import, and only a flight in
+    import scipy.signal  # turbulence needs it
+
     if second_order:
         num, den = [math.sqrt(3.0) * tau, 1.0], [tau * tau, 2.0 * tau, 1.0]
     else:

@@ -85,3 +85,28 @@ def test_the_normal_tails_are_scipy_stats_norms():
     x = np.array([-np.inf, -3.0, 0.0, 1.5, 7.0, 37.0, np.inf])
     np.testing.assert_allclose(norm.sf(x), scipy.stats.norm.sf(x), rtol=1e-14, atol=0)
     assert np.isnan(norm.isf(1.5)) and np.isnan(scipy.stats.norm.isf(1.5))
+
+
+VERSION = """
+import json, sys
+from {module} import main
+assert main(["--version"]) == 0
+print(json.dumps(sorted(sys.modules)))
+"""
+
+
+@pytest.mark.parametrize(
+    ("module", "program"), [("fdi_service.cli", "fdi-service"), ("sim_bridge.cli", "sim-bridge")]
+)
+def test_the_version_is_printed_without_the_simulator_or_the_estimator(module, program):
+    out = subprocess.run(
+        [sys.executable, "-c", VERSION.format(module=module)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    first, *_, last = out.stdout.strip().splitlines()
+    assert first.startswith(f"{program} ")
+    heavy = ("numpy", "scipy", "sim_bridge.simulator", "fdi_service.estimation")
+    assert _loaded(set(json.loads(last)), heavy) == []
