@@ -55,16 +55,26 @@ def log_times(frames: LogFrames, backstep_s: float, head: int) -> tuple[np.ndarr
 
 
 def read_batch(path: Path, monitor: Any, backstep_s: float, head: int) -> BatchLog:
-    """Read and assemble the .tlog at ``path`` for ``monitor`` (raises Unsupported)."""
+    """Read and assemble the .tlog at ``path`` for ``monitor`` (raises Unsupported, also when
+    the compiled kernels of this route cannot be loaded from numba's cache: the reference
+    route then reads the log, and the cache is repaired for the next run)."""
+    from fdi_service.estimation import kernel_cache
     from fdi_service.mavlink import dialect
 
     data = path.read_bytes()
     if not data:
         raise Unsupported("an empty file")  # the reference route reports it
     module = dialect.load()
-    frames = read_frames(data, module, dialect.wanted_ids(module, monitor.wanted_messages))
-    times, clock = log_times(frames, backstep_s, head)
-    samples, triggers = assemble_frames(monitor.assembler, frames, times)
+    try:
+        frames = read_frames(data, module, dialect.wanted_ids(module, monitor.wanted_messages))
+        times, clock = log_times(frames, backstep_s, head)
+        samples, triggers = assemble_frames(monitor.assembler, frames, times)
+    except Exception as exc:
+        if not kernel_cache.raised_by_numba_cache(exc):
+            raise
+        instead = "reading the log message by message"
+        kernel_cache.load_failed("logs", type(exc).__name__, instead=instead)
+        raise Unsupported("the compiled log kernels failed to load") from exc
     stats = frames.stats
     return BatchLog(
         times=times,

@@ -21,8 +21,11 @@ A cache directory that cannot be written (a read-only install, a full disk) leav
 nothing to load or save: the monitor runs uncompiled and says so once. A cache from another
 numba version or CPU fails the stamp, so it is treated as empty: numpy now, compiled in the
 background (numba itself ignores another version's files and keys compiled code by CPU). A
-cache whose files cannot be read is repaired by the background compile (the unreadable index
-files are dropped, so numba compiles those kernels again).
+stamped cache whose files numba cannot read (corrupt, truncated) would raise inside numba when
+a kernel first loads, so before any does the group's index files are read as numba reads them
+and the unreadable ones dropped (:func:`drop_unreadable`; numba then compiles those kernels
+again): under ``compiled`` at once, under ``auto`` by the background compile while this run
+goes on uncompiled (:func:`load_failed`, also what a load that still fails calls).
 """
 
 from __future__ import annotations
@@ -174,10 +177,11 @@ def mark_ready(groups: tuple[str, ...] = tuple(GROUPS)) -> None:
 
 
 def forget(group: str) -> None:
-    """The group's kernels failed to load: drop its stamp (and of the groups holding it), so
-    the next compile repairs the cache instead of trusting it."""
+    """The group's kernels failed to load: drop its stamp and those of the groups sharing a
+    source with it (their files may be the broken ones), so the next compile repairs the cache
+    instead of trusting it."""
     for name, sources in GROUPS.items():
-        if set(GROUPS[group]) <= set(sources):
+        if set(GROUPS[group]) & set(sources):
             stamp_path(name).unlink(missing_ok=True)
 
 
@@ -187,6 +191,7 @@ def say_on_stderr(text: str) -> None:
 
 _said: set[str] = set()  # what this process has said already (a monitor may be rebuilt)
 _started: dict[str, subprocess.Popen] = {}  # background compiles this process started
+_background: dict[str, bool] = {}  # per group, whether [kernels] lets a failed load repair it
 
 
 def _say_once(key: str, text: str, say: Callable[[str], None]) -> None:
@@ -214,14 +219,54 @@ def use_compiled(
         )
         return False
     group = USES[use]
-    if mode == "compiled" or ready(group):
+    _background[group] = settings.background
+    if mode == "compiled":
+        dropped = drop_unreadable(group)
+        if dropped:
+            text = f"dropped {dropped} unreadable kernel cache files from {folder}: compiling"
+            _say_once(f"dropped-{group}", f"{text} those kernels again", say)
         return True
+    if ready(group):
+        dropped = drop_unreadable(group)
+        if not dropped:
+            return True
+        load_failed(group, f"{dropped} unreadable files dropped", say)
+        return False
     if settings.background:
         text = f"kernels not compiled yet in {folder}: running uncompiled (numpy) while they"
         _say_once(group, f"{text} compile in the background for the next start", say)
         compile_in_background(group, say)
     else:
         _say_once(group, f"kernels not compiled yet in {folder}: running uncompiled", say)
+    return False
+
+
+def load_failed(
+    group: str,
+    why: str,
+    say: Callable[[str], None] = say_on_stderr,
+    instead: str = "running uncompiled",
+) -> None:
+    """The group's compiled kernels cannot be loaded from a stamped cache (``why``): say so
+    once, with what the caller does ``instead``, drop the stamp and, as ``[kernels]
+    background`` says, start the compile that repairs the cache."""
+    text = f"compiled kernels failed to load from {cache_dir()} ({why})"
+    _say_once(f"failed-{group}", f"{text}: {instead}", say)
+    _said.add(group)  # and not again as "not compiled yet" by a monitor built after this one
+    forget(group)
+    if _background.get(group, True):
+        compile_in_background(group, say)
+
+
+def raised_by_numba_cache(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised while numba loaded compiled code from its cache (a corrupt
+    or unreadable file), not by the kernel's own work."""
+    tb = exc.__traceback__
+    while tb is not None:
+        name = tb.tb_frame.f_code.co_filename.replace(os.sep, "/")
+        if name.endswith("numba/core/caching.py"):
+            return True
+        tb = tb.tb_next
     return False
 
 
@@ -254,23 +299,56 @@ def _relay(process: subprocess.Popen, say: Callable[[str], None]) -> None:
 
 
 # ------------------------------------------------------------------ repairing a cache
-def drop_unreadable_indexes(folder: Path) -> int:
-    """Remove the index files (``*.nbi``) numba could not read, nor the data files they name:
-    numba then compiles those kernels again instead of failing on them. Needs numba (the
-    indexes hold its types); returns how many were dropped."""
+def numba_folder(source: Path, folder: Path | None = None) -> Path:
+    """Where numba caches the kernels of ``source`` under the cache directory ``folder``: a
+    subfolder named by the source's folder and the SHA-1 of its absolute path, as numba's
+    cache locator for an explicit NUMBA_CACHE_DIR names it."""
+    parent = os.path.dirname(os.path.abspath(source))
+    name = f"{os.path.basename(parent)}_{hashlib.sha1(parent.encode()).hexdigest()}"
+    return (cache_dir() if folder is None else folder) / name
+
+
+def _readable(index: Path) -> bool:
+    """Whether numba can read the index file and every data file it names (as it unpickles
+    them; building the code from them is numba's own, later step). Imports numba: the index
+    holds its types."""
     import pickle
 
-    import numba  # noqa: F401 -- the indexes' keys are numba types
+    import numba
 
+    try:
+        with index.open("rb") as f:
+            if pickle.load(f) != numba.__version__:
+                return True  # another numba's: numba ignores it and overwrites it
+            _, overloads = pickle.loads(f.read())
+        for data in overloads.values():
+            pickle.loads((index.parent / data).read_bytes())
+    except Exception:  # anything numba would trip over
+        return False
+    return True
+
+
+def _drop(indexes: list[Path]) -> int:
+    """Remove the unreadable ones of ``indexes`` (numba then compiles those kernels again
+    instead of failing on them); returns how many."""
     dropped = 0
-    for index in folder.rglob("*.nbi"):
-        try:
-            with index.open("rb") as f:
-                pickle.load(f)  # numba's version
-                _, overloads = pickle.loads(f.read())
-            for data in overloads.values():
-                pickle.loads((index.parent / data).read_bytes())
-        except Exception:  # anything numba would trip over
+    for index in indexes:
+        if not _readable(index):
             index.unlink(missing_ok=True)
             dropped += 1
     return dropped
+
+
+def drop_unreadable(group: str) -> int:
+    """:func:`drop_unreadable_indexes` for the group's own source files in the cache only
+    (a shared cache holds other installs' kernels too)."""
+    indexes = []
+    for source in GROUPS[group]:
+        indexes += sorted(numba_folder(source).glob(f"{source.stem}.*.nbi"))
+    return _drop(indexes)
+
+
+def drop_unreadable_indexes(folder: Path) -> int:
+    """Remove every index file (``*.nbi``) under ``folder`` numba could not read, nor the data
+    files it names; returns how many were dropped."""
+    return _drop(sorted(folder.rglob("*.nbi")))
