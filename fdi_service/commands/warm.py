@@ -152,7 +152,7 @@ def background_compile(argv: list[str]) -> int:
         fcntl.flock(lock, fcntl.LOCK_EX)  # another process compiling: wait for it
         if kernel_cache.ready(group):
             return 0
-        dropped = kernel_cache.drop_unreadable_indexes(folder)
+        dropped = kernel_cache.drop_unreadable(group)  # this install's files only
         if dropped:
             _write(f"dropped {dropped} unreadable kernel cache files from {folder}")
         _compile(group)

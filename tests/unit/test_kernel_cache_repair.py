@@ -208,12 +208,14 @@ def test_a_data_file_numba_cannot_rebuild_on_the_fast_tlog_path(tlog, tmp_path, 
 
 def test_the_background_compile_on_a_compiled_cache_stamps_it(tmp_path, monkeypatch):
     """`python -m fdi_service.commands.warm supervisor`, as a run under ``auto`` starts it, on
-    a cache that holds the kernels but no stamp: it loads them (no compile), says where, and
-    stamps the group; its lines reach the caller through the relay."""
+    a cache that holds the kernels but no stamp, and one unreadable index: it drops that,
+    loads the kernels (no compile), says where, and stamps the group; its lines reach the
+    caller through the relay."""
     cache = tmp_path / "numba"
     _copy_group("supervisor", cache)
     for path in cache.glob("fdi-service-*.json"):
         path.unlink()
+    broken = _garbage_index(KERNELS, "gone-10.py311.nbi", cache)  # what it repairs first
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
     monkeypatch.setattr(kernel_cache, "_started", {})
     said: list[str] = []
@@ -227,6 +229,8 @@ def test_the_background_compile_on_a_compiled_cache_stamps_it(tmp_path, monkeypa
     deadline = time.monotonic() + 5.0  # the relay thread hands on the last lines
     while not any("kernels compiled into" in line for line in said) and time.monotonic() < deadline:
         time.sleep(0.1)
+    assert any(line.startswith("dropped 1 unreadable") for line in said), said
+    assert not broken.exists()
     assert any(line.startswith("compiling kernels in the background") for line in said), said
     assert any(f"kernels compiled into {cache}" in line for line in said), said
     assert kernel_cache.ready("supervisor") and not kernel_cache.ready("logs")
