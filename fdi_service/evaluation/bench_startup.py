@@ -8,20 +8,29 @@ seconds from ``Popen``: ``listening_s`` and ``first_step_s`` per start, and thei
 The numba cache is whatever ``NUMBA_CACHE_DIR`` (or the default) holds: warm it first
 (``python -m fdi_service.commands.warm``) for the warm figure; ``--empty-cache`` gives each
 start a new, empty one (and ``--kernels auto`` or ``compiled`` the daemon's choice of kernels,
-``[kernels] live``). ``--memory`` instead streams for a while and reads the daemon's memory
-(``/proc/PID/status``) and whether numba's LLVM or pyarrow is loaded (``/proc/PID/maps``), for
-the ZAGI on a simulator log or ``--airframe carbonz`` on an ALFA flight. A benchmark, not a
-test:
+``[kernels] live``). Beside the daemon, ``fdi-service replay`` of a simulator .tlog is timed
+from ``Popen`` to its first step (the command as it runs, its driver's step callback noting the
+time), under ``[kernels] logs`` (``auto``: on an empty cache the numpy path while a background
+compile starts, which is stopped by its pid when the replay ends). ``--phases`` gives where a
+start's time goes, in one process: imports, configuration, airframe, monitor, rehearsal.
+``--memory`` instead streams for a while and reads the daemon's memory (``/proc/PID/status``)
+and whether numba's LLVM or pyarrow is loaded (``/proc/PID/maps``), for the ZAGI on a
+simulator log and the identified carbonz on an ALFA flight, side by side (``--airframe`` for
+one). ``--checkout DIR`` (repeatable) measures another checkout's code in the same run (its
+PYTHONPATH), so that two are compared at the same load. A benchmark, not a test:
 
     python -m fdi_service.evaluation.bench_startup [STARTS] [--empty-cache] [--kernels MODE]
-    python -m fdi_service.evaluation.bench_startup --memory [--airframe carbonz [--log TLOG]]
+    python -m fdi_service.evaluation.bench_startup --phases
+    python -m fdi_service.evaluation.bench_startup --memory [--airframe NAME] [--log TLOG]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
+import signal
 import socket
 import statistics
 import struct
@@ -188,21 +197,39 @@ def _simulator_log(duration_s: float) -> bytes:
         return path.read_bytes()
 
 
+CHECKOUT = Path(__file__).resolve().parents[2]  # the code measured unless told another
+
+
+def _environment(cache: str | None, kernels: str | None, checkout: Path | None) -> dict[str, str]:
+    """This process's environment, with the numba cache ``cache`` and FDI_SERVICE_KERNELS
+    ``kernels`` where given, and the code of ``checkout`` (else this one) first on the path.
+    (A ``python -c`` child is started in a folder of no code: its path begins there.)"""
+    env = dict(os.environ)
+    if cache:
+        env["NUMBA_CACHE_DIR"] = cache
+    if kernels:
+        env["FDI_SERVICE_KERNELS"] = kernels
+    env["PYTHONPATH"] = os.pathsep.join(
+        p for p in (str(checkout or CHECKOUT), os.environ.get("PYTHONPATH")) if p
+    )
+    return env
+
+
 def bench_startup(
-    starts: int = 3, timeout_s: float = 30.0, empty_cache: bool = False, kernels: str | None = None
+    starts: int = 3,
+    timeout_s: float = 30.0,
+    empty_cache: bool = False,
+    kernels: str | None = None,
+    checkout: Path | None = None,
 ) -> dict[str, Any]:
     """Start the daemon ``starts`` times against a streamed simulator log (see above); with
     ``empty_cache`` each start gets a new, empty numba cache; ``kernels`` sets
-    FDI_SERVICE_KERNELS for it."""
+    FDI_SERVICE_KERNELS for it; ``checkout``, the code run."""
     frames = tlog_frames(_simulator_log(timeout_s + 10.0))
     runs = []
     for _ in range(starts):
         with tempfile.TemporaryDirectory() as cache:
-            env = dict(os.environ)
-            if empty_cache:
-                env["NUMBA_CACHE_DIR"] = cache
-            if kernels:
-                env["FDI_SERVICE_KERNELS"] = kernels
+            env = _environment(cache if empty_cache else None, kernels, checkout)
             runs.append(_one_start(frames, timeout_s, env))
     return {
         "empty_cache": empty_cache,
@@ -215,14 +242,143 @@ def bench_startup(
     }
 
 
+# the replay's first step: the command as it runs, its driver's step callback noting the time
+_REPLAY = """
+import os, sys, time
+import fdi_service.cli as cli
+import fdi_service.commands.replay as command
+
+started, replay_log = float(os.environ["BENCH_T0"]), command.replay_log
+
+def noting_the_first_step(*args, on_step=None, **kwargs):
+    seen = []
+
+    def step(monitor_step):
+        if not seen:
+            seen.append(time.time() - started)
+            print(f"BENCH first_step {seen[0]:.3f} {time.process_time():.3f}", file=sys.stderr)
+        if on_step is not None:
+            on_step(monitor_step)
+
+    return replay_log(*args, on_step=step, **kwargs)
+
+command.replay_log = noting_the_first_step
+code = cli.main(sys.argv[1:])
+from fdi_service.estimation import kernel_cache
+print("BENCH background", *[p.pid for p in kernel_cache._started.values()], file=sys.stderr)
+sys.exit(code)
+"""
+
+
+def _one_replay(tlog: Path, env: dict[str, str], timeout_s: float) -> dict[str, float]:
+    """``fdi-service replay TLOG`` once: seconds from Popen to its first step and the CPU
+    seconds it had used by then; a background compile it started is stopped by its pid."""
+    command = [sys.executable, "-c", _REPLAY, "replay", str(tlog), "--no-progress"]
+    env = dict(env, BENCH_T0=repr(time.time()))
+    done = subprocess.run(
+        command, env=env, capture_output=True, text=True, timeout=timeout_s, check=False,
+        cwd=tlog.parent,
+    )  # fmt: skip
+    figures: dict[str, float] = {}
+    for line in done.stderr.splitlines():
+        words = line.split()
+        if words[:2] == ["BENCH", "first_step"]:
+            figures = {"first_step_s": float(words[2]), "first_step_cpu_s": float(words[3])}
+        elif words[:2] == ["BENCH", "background"]:
+            for pid in words[2:]:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(int(pid), signal.SIGTERM)  # its own session: it and its children
+                figures["background_compile_started"] = 1
+    if done.returncode != 0 or "first_step_s" not in figures:
+        raise RuntimeError(f"fdi-service replay failed (exit {done.returncode}): {done.stderr}")
+    return figures
+
+
+def bench_replay_startup(
+    starts: int = 3,
+    empty_cache: bool = False,
+    kernels: str | None = None,
+    checkout: Path | None = None,
+) -> dict[str, Any]:
+    """``fdi-service replay`` of a 20 s simulator .tlog ``starts`` times, to its first step."""
+    runs = []
+    with tempfile.TemporaryDirectory() as folder:
+        tlog = Path(folder) / "replay.tlog"
+        tlog.write_bytes(_simulator_log(20.0))
+        for _ in range(starts):
+            with tempfile.TemporaryDirectory() as cache:
+                env = _environment(cache if empty_cache else None, kernels, checkout)
+                runs.append(_one_replay(tlog, env, 300.0))
+    return {
+        "empty_cache": empty_cache,
+        "kernels": kernels or "[kernels] logs",
+        "starts": runs,
+        "first_step_s_median": statistics.median(r["first_step_s"] for r in runs),
+        "first_step_cpu_s_median": statistics.median(r["first_step_cpu_s"] for r in runs),
+        "load_average": os.getloadavg()[0],
+    }
+
+
+# where a start's time goes, in one process (the daemon's steps up to its first real one)
+_PHASES = """
+import json, sys, time
+marks = [("start", time.perf_counter(), time.process_time())]
+def mark(name):
+    marks.append((name, time.perf_counter(), time.process_time()))
+from fdi_service.cli import build_parser
+build_parser(("run",))
+mark("import the CLI and the run command")
+from fdi_service.service import Service
+mark("import the service")
+import fdi_service
+assert fdi_service.__file__.startswith(sys.argv[2]), fdi_service.__file__
+from fdi_service.config import load_config, with_airframe
+config = with_airframe(load_config(None), sys.argv[1])
+mark("configuration")
+from fdi_service.airframes import load_airframe
+load_airframe(sys.argv[1])
+mark("airframe file")
+config["link"] = dict(config.get("link", {}), connect="udpin:127.0.0.1:0", out=[])
+service = Service(config)
+mark("monitor (model, supervisor, kernel choice)")
+service.rehearse_fault()
+mark("rehearsal of a fault")
+print(json.dumps({b[0]: [round(b[1] - a[1], 3), round(b[2] - a[2], 3)]
+                  for a, b in zip(marks, marks[1:])}))
+"""
+
+
+def phases(airframe: str = "zagi", checkout: Path | None = None) -> dict[str, Any]:
+    """Wall and CPU seconds of each phase of a daemon's start before its links open (an empty
+    numba cache; ``[kernels] live``), and the interpreter's own start (``python -c pass``)."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = _environment(cache, None, checkout)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "pass"], env=env, check=True, cwd=cache)
+        interpreter = time.perf_counter() - t0
+        out = subprocess.run(
+            [sys.executable, "-c", _PHASES, airframe, str(checkout or CHECKOUT)],
+            env=env, capture_output=True, text=True, check=True, timeout=120, cwd=cache,
+        )  # fmt: skip
+    figures = {"interpreter start": [round(interpreter, 3), None]}
+    figures |= json.loads(out.stdout.strip().splitlines()[-1])
+    return {"airframe": airframe, "wall_s, cpu_s": figures, "load_average": os.getloadavg()[0]}
+
+
 ALFA = "alfa/carbonZ_2018-09-11-15-06-34_1_rudder_right_failure.tlog"  # in FDI_REAL_DATA
 
 
 def alfa_log() -> Path:
-    """The ALFA flight streamed for an identified airframe: under FDI_REAL_DATA, else the
-    shared data beside the checkout (as the tests find it)."""
-    root = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
-    return Path(os.environ.get("FDI_REAL_DATA") or root) / ALFA
+    """The ALFA flight streamed for an identified airframe: under FDI_REAL_DATA, else in the
+    shared data beside the checkout or beside a folder holding it (a worktree's)."""
+    if os.environ.get("FDI_REAL_DATA"):
+        return Path(os.environ["FDI_REAL_DATA"]) / ALFA
+    here = Path(__file__).resolve().parents[2]
+    for folder in here.parents:
+        candidate = folder / "shared" / "data" / "real" / ALFA
+        if candidate.is_file():
+            return candidate
+    return here.parent / "shared" / "data" / "real" / ALFA
 
 
 def _status(pid: int) -> dict[str, int]:
@@ -242,16 +398,23 @@ def _mapped(pid: int) -> dict[str, bool]:
     return {"llvmlite": "libllvmlite" in maps, "pyarrow": "libarrow" in maps}
 
 
-def daemon_memory(airframe: str = "zagi", seconds: float = 20.0, log: Path | None = None) -> dict:
+def daemon_memory(
+    airframe: str = "zagi",
+    seconds: float = 20.0,
+    log: Path | None = None,
+    checkout: Path | None = None,
+) -> dict:
     """The daemon's memory after ``seconds`` on a stream at its own pace: a simulator log
-    for the ZAGI, the ALFA flight ``log`` for an identified airframe (carbonz)."""
+    for the ZAGI, the ALFA flight ``log`` for an identified airframe (carbonz); ``checkout``,
+    the code run."""
     if airframe == "zagi":
         frames = tlog_frames(_simulator_log(seconds + 10.0))
     else:
         frames = tlog_frames((log or alfa_log()).read_bytes())
         start = frames[0][0] + 30.0  # in the air
         frames = [(t, f) for t, f in frames if t >= start]
-    with fed_daemon(frames, "--airframe", airframe, stream_first=False) as daemon:
+    env = _environment(None, None, checkout)
+    with fed_daemon(frames, "--airframe", airframe, env=env, stream_first=False) as daemon:
         rx, deadline, steps = daemon.rx, time.monotonic() + seconds, 0
         while time.monotonic() < deadline:  # drain what it sends, count its steps
             rx.settimeout(max(0.01, deadline - time.monotonic()))
@@ -264,23 +427,62 @@ def daemon_memory(airframe: str = "zagi", seconds: float = 20.0, log: Path | Non
     return figures
 
 
-def main(argv: list[str] | None = None) -> int:
-    import json
+def memory_side_by_side(
+    airframes: list[str], seconds: float, log: Path | None, checkouts: list[Path | None]
+) -> dict[str, Any]:
+    """:func:`daemon_memory` of each airframe for each checkout, and a table of RSS in MB
+    (rows: checkouts; columns: airframes), with the load average beside it."""
+    runs, table = [], {}
+    for checkout in checkouts:
+        row = {}
+        for airframe in airframes:
+            figures = daemon_memory(airframe, seconds, log, checkout)
+            figures["checkout"] = str(checkout or "this one")
+            runs.append(figures)
+            row[airframe] = round(figures["VmRSS"] / 1024, 1)
+        table[str(checkout or "this one")] = row
+    return {"rss_mb": table, "load_average": os.getloadavg()[0], "runs": runs}
 
+
+def _airframes(asked: str | None, log: Path | None) -> list[str]:
+    if asked:
+        return [asked]
+    return ["zagi", "carbonz"] if (log or alfa_log()).is_file() else ["zagi"]
+
+
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="the daemon's start-up and memory")
     parser.add_argument("starts", nargs="?", type=int, default=3)
     parser.add_argument("--empty-cache", action="store_true")
     parser.add_argument("--kernels", choices=("numpy", "auto", "compiled"))
+    parser.add_argument("--phases", action="store_true", help="where a start's time goes")
     parser.add_argument("--memory", action="store_true")
-    parser.add_argument("--airframe", default="zagi")
+    parser.add_argument("--airframe", help="one airframe (default: zagi and carbonz)")
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--log", type=Path, help="the .tlog streamed for an identified airframe")
+    parser.add_argument(
+        "--checkout", action="append", type=Path, default=[], metavar="DIR",
+        help="also measure the code of this checkout, in the same run (repeatable)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
+    checkouts: list[Path | None] = [None, *(c.resolve() for c in args.checkout)]
     if args.memory:
-        print(json.dumps(daemon_memory(args.airframe, args.seconds, args.log), indent=2))
+        airframes = _airframes(args.airframe, args.log)
+        figures = memory_side_by_side(airframes, args.seconds, args.log, checkouts)
+    elif args.phases:
+        figures = {
+            str(c or "this one"): [phases(a, c) for a in _airframes(args.airframe, None)]
+            for c in checkouts
+        }
     else:
-        figures = bench_startup(args.starts, 30.0, args.empty_cache, args.kernels)
-        print(json.dumps(figures, indent=2))
+        figures = {
+            str(c or "this one"): {
+                "daemon": bench_startup(args.starts, 30.0, args.empty_cache, args.kernels, c),
+                "replay": bench_replay_startup(args.starts, args.empty_cache, args.kernels, c),
+            }
+            for c in checkouts
+        }
+    print(json.dumps(figures, indent=2))
     return 0
 
 
