@@ -192,6 +192,7 @@ def say_on_stderr(text: str) -> None:
 _said: set[str] = set()  # what this process has said already (a monitor may be rebuilt)
 _started: dict[str, subprocess.Popen] = {}  # background compiles this process started
 _background: dict[str, bool] = {}  # per group, whether [kernels] lets a failed load repair it
+_checked: set[str] = set()  # groups whose cache files this process has read once already
 
 
 def _say_once(key: str, text: str, say: Callable[[str], None]) -> None:
@@ -341,7 +342,12 @@ def _drop(indexes: list[Path]) -> int:
 
 def drop_unreadable(group: str) -> int:
     """:func:`drop_unreadable_indexes` for the group's own source files in the cache only
-    (a shared cache holds other installs' kernels too)."""
+    (a shared cache holds other installs' kernels too); once per process and cache (numba
+    keeps what it has loaded, and a monitor may be built many times)."""
+    key = f"{cache_dir()}:{group}"
+    if key in _checked:
+        return 0
+    _checked.add(key)
     indexes = []
     for source in GROUPS[group]:
         indexes += sorted(numba_folder(source).glob(f"{source.stem}.*.nbi"))

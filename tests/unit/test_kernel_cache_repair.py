@@ -35,6 +35,7 @@ def cache(tmp_path, monkeypatch):
     monkeypatch.setattr(kernel_cache, "_said", set())
     monkeypatch.setattr(kernel_cache, "_started", {})
     monkeypatch.setattr(kernel_cache, "_background", {})
+    monkeypatch.setattr(kernel_cache, "_checked", set())
     return folder
 
 
