@@ -134,6 +134,26 @@ def _compile(group: str) -> None:
             warm_log_path()
 
 
+REPAIRS = 20  # kernels whose cache files may each fail to load once in a compile
+
+
+def _compile_repairing(group: str) -> None:
+    """:func:`_compile`; a kernel whose cache files numba reads but cannot rebuild code from
+    (well-formed, but not what it wrote) has its index file dropped, and the compile goes on,
+    making that kernel anew."""
+    for _ in range(REPAIRS):
+        try:
+            _compile(group)
+            return
+        except Exception as exc:
+            index = kernel_cache.failing_index(exc)
+            if index is None or not index.exists():
+                raise
+            index.unlink()
+            _write(f"dropped {index.name} (numba could not load it): compiling that kernel anew")
+    _compile(group)
+
+
 def background_compile(argv: list[str]) -> int:
     """The background compile: one group at a time per cache (a lock), then its stamp."""
     import fcntl
@@ -155,7 +175,7 @@ def background_compile(argv: list[str]) -> int:
         dropped = kernel_cache.drop_unreadable(group)  # this install's files only
         if dropped:
             _write(f"dropped {dropped} unreadable kernel cache files from {folder}")
-        _compile(group)
+        _compile_repairing(group)
         kernel_cache.mark_ready(("supervisor", "logs") if group == "logs" else (group,))
     seconds = time.perf_counter() - started
     _write(f"kernels compiled into {folder} in {seconds:.0f} s; the next start uses them")

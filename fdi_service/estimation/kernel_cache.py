@@ -271,6 +271,22 @@ def raised_by_numba_cache(exc: BaseException) -> bool:
     return False
 
 
+def failing_index(exc: BaseException) -> Path | None:
+    """The index file numba's cache loader was reading when ``exc`` was raised (None: not
+    raised there), from the loader's own frames."""
+    found = None
+    tb = exc.__traceback__
+    while tb is not None:
+        frame = tb.tb_frame
+        if frame.f_code.co_filename.replace(os.sep, "/").endswith("numba/core/caching.py"):
+            owner = frame.f_locals.get("self")
+            owner = getattr(owner, "_cache_file", owner)  # the Cache holds its IndexDataCacheFile
+            index = getattr(owner, "_index_path", None)
+            found = Path(index) if index else found
+        tb = tb.tb_next
+    return found
+
+
 def compile_in_background(group: str, say: Callable[[str], None] = say_on_stderr) -> None:
     """Start ``python -m fdi_service.commands.warm GROUP``, niced, in its own
     session (a replay that ends first leaves it to finish for the next start); its progress

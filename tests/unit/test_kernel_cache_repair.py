@@ -209,14 +209,18 @@ def test_a_data_file_numba_cannot_rebuild_on_the_fast_tlog_path(tlog, tmp_path, 
 
 def test_the_background_compile_on_a_compiled_cache_stamps_it(tmp_path, monkeypatch):
     """`python -m fdi_service.commands.warm supervisor`, as a run under ``auto`` starts it, on
-    a cache that holds the kernels but no stamp, and one unreadable index: it drops that,
-    loads the kernels (no compile), says where, and stamps the group; its lines reach the
-    caller through the relay."""
+    a cache that holds the kernels but no stamp, one unreadable index, and one kernel whose
+    data file is well-formed but not numba's: it drops the index, loads the kernels, makes
+    that one anew (a small kernel: seconds), says where, and stamps the group; its lines
+    reach the caller through the relay."""
     cache = tmp_path / "numba"
     _copy_group("supervisor", cache)
     for path in cache.glob("fdi-service-*.json"):
         path.unlink()
     broken = _garbage_index(KERNELS, "gone-10.py311.nbi", cache)  # what it repairs first
+    folder = kernel_cache.numba_folder(KERNELS, cache)
+    for data in folder.glob("kernels.glr_step-*.nbc"):  # what it repairs on loading it
+        data.write_bytes(pickle.dumps(("not", "compiled code")))
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
     monkeypatch.setattr(kernel_cache, "_started", {})
     said: list[str] = []
@@ -232,6 +236,7 @@ def test_the_background_compile_on_a_compiled_cache_stamps_it(tmp_path, monkeypa
         time.sleep(0.1)
     assert any(line.startswith("dropped 1 unreadable") for line in said), said
     assert not broken.exists()
+    assert any(line.startswith("dropped kernels.glr_step-") for line in said), said
     assert any(line.startswith("compiling kernels in the background") for line in said), said
     assert any(f"kernels compiled into {cache}" in line for line in said), said
     assert kernel_cache.ready("supervisor") and not kernel_cache.ready("logs")
@@ -239,7 +244,8 @@ def test_the_background_compile_on_a_compiled_cache_stamps_it(tmp_path, monkeypa
 
 def test_raised_by_numba_cache_knows_numbas_loader_from_a_kernels_own_error(tmp_path):
     """A tiny cached kernel, compiled once, its data file replaced by a wrong pickle: numba's
-    loader raises, and that is told apart from an error of the kernel's own."""
+    loader raises, which is told apart from an error of the kernel's own, and the index file
+    it was loading is named."""
     module = tmp_path / "tiny_kernel.py"
     module.write_text(
         "from numba import njit\n\n\n@njit(cache=True)\ndef twice(x):\n    return 2 * x\n"
@@ -248,11 +254,11 @@ def test_raised_by_numba_cache_knows_numbas_loader_from_a_kernels_own_error(tmp_
         "import sys\n"
         "sys.path.insert(0, sys.argv[1])\n"
         "from tiny_kernel import twice\n"
-        "from fdi_service.estimation.kernel_cache import raised_by_numba_cache\n"
+        "from fdi_service.estimation.kernel_cache import failing_index, raised_by_numba_cache\n"
         "try:\n"
         "    print('result', twice(21))\n"
         "except Exception as exc:\n"
-        "    print('cache', raised_by_numba_cache(exc), type(exc).__name__)\n"
+        "    print('cache', raised_by_numba_cache(exc), failing_index(exc).name)\n"
         "try:\n"
         "    1 / 0\n"
         "except ZeroDivisionError as exc:\n"
@@ -271,5 +277,5 @@ def test_raised_by_numba_cache_knows_numbas_loader_from_a_kernels_own_error(tmp_
     assert run()[:2] == ["result 42", "own False"]  # compiled and cached
     (data,) = kernel_cache.numba_folder(module, tmp_path / "numba").glob("*.nbc")
     data.write_bytes(pickle.dumps(("not", "compiled code")))
-    first, own = run()[:2]
-    assert first.startswith("cache True") and own == "own False"
+    (index,) = data.parent.glob("*.nbi")
+    assert run()[:2] == [f"cache True {index.name}", "own False"]
