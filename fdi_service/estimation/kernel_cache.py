@@ -3,8 +3,8 @@
 The compiled kernels (numba) make the same decisions as the numpy path with steps 8 to 25 times
 cheaper (by the supervisor's state), but numba and LLVM cost a process more memory than the
 whole numpy daemon, and on an empty cache the first use compiles for minutes. So this module,
-which never imports numba, decides per process (``[kernels]`` in the configuration, or
-``FDI_SERVICE_KERNELS``):
+which imports numba only where the compiled kernels are to be taken (to check their cache
+files), decides per process (``[kernels]`` in the configuration, or ``FDI_SERVICE_KERNELS``):
 
 - ``numpy``: the numpy supervisor and the message-by-message log path; numba is never loaded.
 - ``auto``: the compiled kernels if the cache holds them for this machine (a stamp written when
@@ -25,7 +25,9 @@ stamped cache whose files numba cannot read (corrupt, truncated) would raise ins
 a kernel first loads, so before any does the group's index files are read as numba reads them
 and the unreadable ones dropped (:func:`drop_unreadable`; numba then compiles those kernels
 again): under ``compiled`` at once, under ``auto`` by the background compile while this run
-goes on uncompiled (:func:`load_failed`, also what a load that still fails calls).
+goes on uncompiled (:func:`load_failed`, also what a load that still fails calls: files numba
+reads but cannot rebuild code from). The background compile drops such a kernel's index file
+when numba fails on it (:func:`failing_index`) and makes that kernel anew.
 """
 
 from __future__ import annotations
