@@ -201,12 +201,14 @@ CHECKOUT = Path(__file__).resolve().parents[2]  # the code measured unless told 
 
 
 def _environment(cache: str | None, kernels: str | None, checkout: Path | None) -> dict[str, str]:
-    """This process's environment, with the numba cache ``cache`` and FDI_SERVICE_KERNELS
-    ``kernels`` where given, and the code of ``checkout`` (else this one) first on the path.
-    (A ``python -c`` child is started in a folder of no code: its path begins there.)"""
+    """This process's environment, with the numba cache ``cache`` where given, FDI_SERVICE_KERNELS
+    ``kernels`` (none: ``[kernels]`` decides), and the code of ``checkout`` (else this one)
+    first on the path. (A ``python -c`` child is started in a folder of no code: its path
+    begins there.)"""
     env = dict(os.environ)
     if cache:
         env["NUMBA_CACHE_DIR"] = cache
+    env.pop("FDI_SERVICE_KERNELS", None)
     if kernels:
         env["FDI_SERVICE_KERNELS"] = kernels
     env["PYTHONPATH"] = os.pathsep.join(
@@ -288,7 +290,7 @@ def _one_replay(tlog: Path, env: dict[str, str], timeout_s: float) -> dict[str, 
             for pid in words[2:]:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(int(pid), signal.SIGTERM)  # its own session: it and its children
-                figures["background_compile_started"] = 1
+            figures["background_compiles_stopped"] = [int(pid) for pid in words[2:]]
     if done.returncode != 0 or "first_step_s" not in figures:
         raise RuntimeError(f"fdi-service replay failed (exit {done.returncode}): {done.stderr}")
     return figures
