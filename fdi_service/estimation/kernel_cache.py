@@ -327,10 +327,12 @@ def numba_folder(source: Path, folder: Path | None = None) -> Path:
     return (cache_dir() if folder is None else folder) / name
 
 
-def _readable(index: Path) -> bool:
+def _readable(index: Path, source: Path | None = None) -> bool:
     """Whether numba can read the index file and every data file it names (as it unpickles
-    them; building the code from them is numba's own, later step). Imports numba: the index
-    holds its types."""
+    them; building the code from them is numba's own, later step). An index of another
+    version of ``source`` is not read further: numba ignores it too (it stamps an index with
+    the source's SHA-256, older numbas with its time and size). Imports numba: the index holds
+    its types."""
     import pickle
 
     import numba
@@ -339,7 +341,9 @@ def _readable(index: Path) -> bool:
         with index.open("rb") as f:
             if pickle.load(f) != numba.__version__:
                 return True  # another numba's: numba ignores it and overwrites it
-            _, overloads = pickle.loads(f.read())
+            stamp, overloads = pickle.loads(f.read())
+        if source is not None and stamp not in _source_stamps(source):
+            return True  # another version of the source's: numba ignores it likewise
         for data in overloads.values():
             pickle.loads((index.parent / data).read_bytes())
     except Exception:  # anything numba would trip over
@@ -347,12 +351,18 @@ def _readable(index: Path) -> bool:
     return True
 
 
-def _drop(indexes: list[Path]) -> int:
-    """Remove the unreadable ones of ``indexes`` (numba then compiles those kernels again
-    instead of failing on them); returns how many."""
+def _source_stamps(source: Path) -> tuple[Any, ...]:
+    """What numba stamps an index of ``source`` with, in the forms its versions use."""
+    stat = source.stat()
+    return hashlib.sha256(source.read_bytes()).digest(), (stat.st_mtime, stat.st_size)
+
+
+def _drop(indexes: list[tuple[Path, Path | None]]) -> int:
+    """Remove the unreadable ones of ``indexes`` (each with its source file, if known; numba
+    then compiles those kernels again instead of failing on them); returns how many."""
     dropped = 0
-    for index in indexes:
-        if not _readable(index):
+    for index, source in indexes:
+        if not _readable(index, source):
             index.unlink(missing_ok=True)
             dropped += 1
     return dropped
@@ -368,11 +378,11 @@ def drop_unreadable(group: str) -> int:
     _checked.add(key)
     indexes = []
     for source in GROUPS[group]:
-        indexes += sorted(numba_folder(source).glob(f"{source.stem}.*.nbi"))
+        indexes += [(i, source) for i in sorted(numba_folder(source).glob(f"{source.stem}.*.nbi"))]
     return _drop(indexes)
 
 
 def drop_unreadable_indexes(folder: Path) -> int:
     """Remove every index file (``*.nbi``) under ``folder`` numba could not read, nor the data
     files it names; returns how many were dropped."""
-    return _drop(sorted(folder.rglob("*.nbi")))
+    return _drop([(index, None) for index in sorted(folder.rglob("*.nbi"))])

@@ -79,10 +79,18 @@ def test_a_compiled_run_drops_only_this_installs_unreadable_files(cache):
     assert len(said) == 1 and "dropped 1 unreadable" in said[0]
 
 
-def test_another_numbas_index_is_left_for_numba_to_replace(cache):
+@pytest.mark.parametrize("other", ["numba", "source"])
+def test_an_index_numba_ignores_is_left_for_numba_to_replace(cache, other):
+    """Another numba's index, or one of another version of the source, whose data file is
+    garbage: numba reads neither (it overwrites them), so neither is judged."""
+    import numba
+
     index = kernel_cache.numba_folder(KERNELS) / "kernels.f-10.py311.nbi"
     index.parent.mkdir(parents=True)
-    index.write_bytes(pickle.dumps("0.1.0") + pickle.dumps(((0.0, 0), {})))
+    version = "0.1.0" if other == "numba" else numba.__version__
+    (index.parent / "kernels.f-10.py311.1.nbc").write_bytes(GARBAGE)
+    overloads = {"a key": "kernels.f-10.py311.1.nbc"}
+    index.write_bytes(pickle.dumps(version) + pickle.dumps((b"an older source", overloads)))
     said: list[str] = []
     assert kernel_cache.use_compiled(_config("compiled"), "logs", said.append)
     assert index.exists() and said == []
