@@ -3,8 +3,8 @@
 The compiled kernels (numba) make the same decisions as the numpy path with steps 8 to 25 times
 cheaper (by the supervisor's state), but numba and LLVM cost a process more memory than the
 whole numpy daemon, and on an empty cache the first use compiles for minutes. So this module,
-which never imports numba, decides per process (``[kernels]`` in the configuration, or
-``FDI_SERVICE_KERNELS``):
+which imports numba only where the compiled kernels are to be taken (to check their cache
+files), decides per process (``[kernels]`` in the configuration, or ``FDI_SERVICE_KERNELS``):
 
 - ``numpy``: the numpy supervisor and the message-by-message log path; numba is never loaded.
 - ``auto``: the compiled kernels if the cache holds them for this machine (a stamp written when
@@ -21,8 +21,13 @@ A cache directory that cannot be written (a read-only install, a full disk) leav
 nothing to load or save: the monitor runs uncompiled and says so once. A cache from another
 numba version or CPU fails the stamp, so it is treated as empty: numpy now, compiled in the
 background (numba itself ignores another version's files and keys compiled code by CPU). A
-cache whose files cannot be read is repaired by the background compile (the unreadable index
-files are dropped, so numba compiles those kernels again).
+stamped cache whose files numba cannot read (corrupt, truncated) would raise inside numba when
+a kernel first loads, so before any does the group's index files are read as numba reads them
+and the unreadable ones dropped (:func:`drop_unreadable`; numba then compiles those kernels
+again): under ``compiled`` at once, under ``auto`` by the background compile while this run
+goes on uncompiled (:func:`load_failed`, also what a load that still fails calls: files numba
+reads but cannot rebuild code from). The background compile drops such a kernel's index file
+when numba fails on it (:func:`failing_index`) and makes that kernel anew.
 """
 
 from __future__ import annotations
@@ -174,10 +179,11 @@ def mark_ready(groups: tuple[str, ...] = tuple(GROUPS)) -> None:
 
 
 def forget(group: str) -> None:
-    """The group's kernels failed to load: drop its stamp (and of the groups holding it), so
-    the next compile repairs the cache instead of trusting it."""
+    """The group's kernels failed to load: drop its stamp and those of the groups sharing a
+    source with it (their files may be the broken ones), so the next compile repairs the cache
+    instead of trusting it."""
     for name, sources in GROUPS.items():
-        if set(GROUPS[group]) <= set(sources):
+        if set(GROUPS[group]) & set(sources):
             stamp_path(name).unlink(missing_ok=True)
 
 
@@ -187,6 +193,8 @@ def say_on_stderr(text: str) -> None:
 
 _said: set[str] = set()  # what this process has said already (a monitor may be rebuilt)
 _started: dict[str, subprocess.Popen] = {}  # background compiles this process started
+_background: dict[str, bool] = {}  # per group, whether [kernels] lets a failed load repair it
+_checked: set[str] = set()  # groups whose cache files this process has read once already
 
 
 def _say_once(key: str, text: str, say: Callable[[str], None]) -> None:
@@ -214,8 +222,19 @@ def use_compiled(
         )
         return False
     group = USES[use]
-    if mode == "compiled" or ready(group):
+    _background[group] = settings.background
+    if mode == "compiled":
+        dropped = drop_unreadable(group)
+        if dropped:
+            text = f"dropped {dropped} unreadable kernel cache files from {folder}: compiling"
+            _say_once(f"dropped-{group}", f"{text} those kernels again", say)
         return True
+    if ready(group):
+        dropped = drop_unreadable(group)
+        if not dropped:
+            return True
+        load_failed(group, f"{dropped} unreadable files dropped", say)
+        return False
     if settings.background:
         text = f"kernels not compiled yet in {folder}: running uncompiled (numpy) while they"
         _say_once(group, f"{text} compile in the background for the next start", say)
@@ -223,6 +242,51 @@ def use_compiled(
     else:
         _say_once(group, f"kernels not compiled yet in {folder}: running uncompiled", say)
     return False
+
+
+def load_failed(
+    group: str,
+    why: str,
+    say: Callable[[str], None] = say_on_stderr,
+    instead: str = "running uncompiled",
+) -> None:
+    """The group's compiled kernels cannot be loaded from a stamped cache (``why``): say so
+    once, with what the caller does ``instead``, drop the stamp and, as ``[kernels]
+    background`` says, start the compile that repairs the cache."""
+    text = f"compiled kernels failed to load from {cache_dir()} ({why})"
+    _say_once(f"failed-{group}", f"{text}: {instead}", say)
+    _said.add(group)  # and not again as "not compiled yet" by a monitor built after this one
+    forget(group)
+    if _background.get(group, True):
+        compile_in_background(group, say)
+
+
+def raised_by_numba_cache(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised while numba loaded compiled code from its cache (a corrupt
+    or unreadable file), not by the kernel's own work."""
+    tb = exc.__traceback__
+    while tb is not None:
+        name = tb.tb_frame.f_code.co_filename.replace(os.sep, "/")
+        if name.endswith("numba/core/caching.py"):
+            return True
+        tb = tb.tb_next
+    return False
+
+
+def failing_index(exc: BaseException) -> Path | None:
+    """The index file numba's cache loader was reading when ``exc`` was raised (None: not
+    raised there), from the loader's own frames."""
+    found = None
+    tb = exc.__traceback__
+    while tb is not None:
+        frame = tb.tb_frame
+        if frame.f_code.co_filename.replace(os.sep, "/").endswith("numba/core/caching.py"):
+            owner = frame.f_locals.get("self")
+            owner = getattr(owner, "_cache_file", owner)  # the Cache holds its IndexDataCacheFile
+            index = getattr(owner, "_index_path", None)
+            found = Path(index) if index else found
+        tb = tb.tb_next
+    return found
 
 
 def compile_in_background(group: str, say: Callable[[str], None] = say_on_stderr) -> None:
@@ -254,23 +318,71 @@ def _relay(process: subprocess.Popen, say: Callable[[str], None]) -> None:
 
 
 # ------------------------------------------------------------------ repairing a cache
-def drop_unreadable_indexes(folder: Path) -> int:
-    """Remove the index files (``*.nbi``) numba could not read, nor the data files they name:
-    numba then compiles those kernels again instead of failing on them. Needs numba (the
-    indexes hold its types); returns how many were dropped."""
+def numba_folder(source: Path, folder: Path | None = None) -> Path:
+    """Where numba caches the kernels of ``source`` under the cache directory ``folder``: a
+    subfolder named by the source's folder and the SHA-1 of its absolute path, as numba's
+    cache locator for an explicit NUMBA_CACHE_DIR names it."""
+    parent = os.path.dirname(os.path.abspath(source))
+    name = f"{os.path.basename(parent)}_{hashlib.sha1(parent.encode()).hexdigest()}"
+    return (cache_dir() if folder is None else folder) / name
+
+
+def _readable(index: Path, source: Path | None = None) -> bool:
+    """Whether numba can read the index file and every data file it names (as it unpickles
+    them; building the code from them is numba's own, later step). An index of another
+    version of ``source`` is not read further: numba ignores it too (it stamps an index with
+    the source's SHA-256, older numbas with its time and size). Imports numba: the index holds
+    its types."""
     import pickle
 
-    import numba  # noqa: F401 -- the indexes' keys are numba types
+    import numba
 
+    try:
+        with index.open("rb") as f:
+            if pickle.load(f) != numba.__version__:
+                return True  # another numba's: numba ignores it and overwrites it
+            stamp, overloads = pickle.loads(f.read())
+        if source is not None and stamp not in _source_stamps(source):
+            return True  # another version of the source's: numba ignores it likewise
+        for data in overloads.values():
+            pickle.loads((index.parent / data).read_bytes())
+    except Exception:  # anything numba would trip over
+        return False
+    return True
+
+
+def _source_stamps(source: Path) -> tuple[Any, ...]:
+    """What numba stamps an index of ``source`` with, in the forms its versions use."""
+    stat = source.stat()
+    return hashlib.sha256(source.read_bytes()).digest(), (stat.st_mtime, stat.st_size)
+
+
+def _drop(indexes: list[tuple[Path, Path | None]]) -> int:
+    """Remove the unreadable ones of ``indexes`` (each with its source file, if known; numba
+    then compiles those kernels again instead of failing on them); returns how many."""
     dropped = 0
-    for index in folder.rglob("*.nbi"):
-        try:
-            with index.open("rb") as f:
-                pickle.load(f)  # numba's version
-                _, overloads = pickle.loads(f.read())
-            for data in overloads.values():
-                pickle.loads((index.parent / data).read_bytes())
-        except Exception:  # anything numba would trip over
+    for index, source in indexes:
+        if not _readable(index, source):
             index.unlink(missing_ok=True)
             dropped += 1
     return dropped
+
+
+def drop_unreadable(group: str) -> int:
+    """:func:`drop_unreadable_indexes` for the group's own source files in the cache only
+    (a shared cache holds other installs' kernels too); once per process and cache (numba
+    keeps what it has loaded, and a monitor may be built many times)."""
+    key = f"{cache_dir()}:{group}"
+    if key in _checked:
+        return 0
+    _checked.add(key)
+    indexes = []
+    for source in GROUPS[group]:
+        indexes += [(i, source) for i in sorted(numba_folder(source).glob(f"{source.stem}.*.nbi"))]
+    return _drop(indexes)
+
+
+def drop_unreadable_indexes(folder: Path) -> int:
+    """Remove every index file (``*.nbi``) under ``folder`` numba could not read, nor the data
+    files it names; returns how many were dropped."""
+    return _drop([(index, None) for index in sorted(folder.rglob("*.nbi"))])
