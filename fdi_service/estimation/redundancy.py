@@ -4,8 +4,18 @@ An autopilot streams several measurements of the same quantity: two or three IMU
 pitot's airspeed beside the airspeed triangle (GPS ground velocity minus the autopilot's wind
 estimate), the barometer's altitude beside the GPS altitude. Each *pair* relates a unit to a
 reference, ``first ~ scale * second(k - lag) + offset``, with the scale and lag fitted on nominal
-flight. Online, the difference ``d(k)`` is compared with its own slowly tracked baseline ``m``
-(so a different offset on another day is not a fault): for each window of the last ``k`` steps
+flight. Two IMUs are not mounted exactly alike: each gyro axis of one also sees a per cent or two
+of the other's other axes (misalignment and cross-axis sensitivity), so a gyro pair carries the
+rest of its reference's rate vector too, ``+ sum_j c_j * second_j(k - lag)``: in a 1.8 rad/s roll
+2 % of p is 35 mrad/s on r, five of the differences' spreads. And the coupling is a property of
+the installation, which changes when the autopilot is remounted or recalibrated (on ALFA's
+Carbon Z yaw rate on roll rate is 0.000 in every July flight and 0.028-0.033 in every September
+and October one). So the fitted coefficients are the prior of a small Kalman filter that goes on
+estimating this flight's baseline and coupling together, ``d(k) = m + delta . w(k) + noise``
+(``w`` the reference unit's rate vector), from the quiet samples only, as the baseline alone did.
+
+Online, the difference ``d(k)`` is compared with its own slowly tracked baseline ``m`` (so a
+different offset on another day is not a fault): for each window of the last ``k`` steps
 the mean departure is whitened by that window's nominal spread, ``z_k = (mean_k(d) - m) /
 sd_k``. This is the generalised likelihood ratio for a step of unknown size that began up to
 ``k_max`` steps ago, ``max_k z_k**2`` (the windowed form of the GLR the response test uses);
@@ -41,6 +51,11 @@ GYRO_AXES = ("p", "q", "r")
 SIGMA_FLOOR = 1.0  # the running sigma of a pair never falls under this part of the nominal
 KINEMATIC_PRE_STEPS = 40  # steps of attitude before the onset the kinematic drift is fitted on
 CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline to clear
+# A coupled pair's baseline walks this many times faster (in variance) than an uncoupled one's
+# follows: with the coupling beside it, a baseline walking as slowly left a slow shift of the
+# difference to the longest window (closest approach of ALFA's held-out flights 0.78 at 1x,
+# 0.71 at 10x).
+BASELINE_WALK = 10.0
 IMU_UNITS = ("IMU 1", "IMU 2", "IMU 3")
 PITOT_PRESSURE = "pitot pressure"  # the pitot's own pressure: the same sensor as its airspeed
 
@@ -184,6 +199,21 @@ class RedundantPair:
     single: bool = False  # the first is the only sensor of the pair (pitot, baro)
     min_second: float = -math.inf  # the pair tests only while the second reads above this
     sample_on: str = "both"  # which unit's fresh sample makes a sample of the difference
+    cross_signals: tuple[str, ...] = ()  # the reference unit's other axes (gyro pairs)
+    cross: tuple[float, ...] = ()  # their coefficients in the relation (cross-axis coupling)
+    coupling_sd: float = 0.0  # spread of one installation's coefficients about them (0: fixed)
+
+    def __post_init__(self) -> None:
+        if len(self.cross) != len(self.cross_signals):
+            raise ValueError(
+                f"{self.label}: {len(self.cross)} cross coefficients for "
+                f"{len(self.cross_signals)} cross signals {self.cross_signals}"
+            )
+
+    def reference(self, second: float, others: tuple[float, ...]) -> float:
+        """The first unit's value as the second tells it: scale, cross-axis terms, offset."""
+        coupled = sum(c * v for c, v in zip(self.cross, others, strict=True))
+        return self.scale * second + coupled + self.offset
 
     @property
     def label(self) -> str:
@@ -196,6 +226,7 @@ class RedundancyModel:
     pairs: tuple[RedundantPair, ...]
     rate_per_hour: float = 0.01  # stated false alarms per flight hour of all pairs together
     baseline_s: float = 30.0  # time constant of each pair's baseline
+    coupling_s: float = 600.0  # time over which a pair's coupling may drift by its coupling_sd
     startup_steps: int = 100  # steps from a pair's first sample to its test's arming
     min_startup_samples: int = 10  # and at least this many samples of it by then
     clear_steps: int = 25  # steps of agreement before a named unit is cleared
@@ -277,6 +308,18 @@ def _fresh(name: str, fresh: Mapping[str, bool]) -> bool:
     return bool(fresh.get(_FRESH_OF.get(name, name), False))
 
 
+def _coupling(state: _PairState, size: int) -> np.ndarray:
+    """This flight's coupling correction of a pair (zeros before any is estimated)."""
+    return state.coupling if state.coupling is not None else np.zeros(size)
+
+
+def _correction(state: _PairState) -> float:
+    """This sample's part of the difference the flight's coupling explains."""
+    if state.coupling is None or not state.regressors:
+        return 0.0
+    return float(state.coupling @ np.array(state.regressors))
+
+
 @dataclass
 class _PairState:
     baseline: float = math.nan
@@ -293,8 +336,12 @@ class _PairState:
     repeat: int = 0  # steps the first unit has repeated one fresh value
     last: float = math.nan
     off: str = ""  # why the pair does not test (a disagreement at the start)
-    seconds: list[float] = field(default_factory=list)  # the second unit's recent values
+    # the second unit's recent values: its own and its cross signals'
+    seconds: list[tuple[float, tuple[float, ...]]] = field(default_factory=list)
     departures: tuple[float, ...] = ()  # this step's per-window departures (over sigma)
+    regressors: tuple[float, ...] = ()  # this sample's reference rate vector (coupled pairs)
+    coupling: np.ndarray | None = None  # this flight's coupling correction delta
+    cov: np.ndarray | None = None  # covariance of (baseline, delta)
 
 
 @dataclass
@@ -376,11 +423,14 @@ class RedundancyDetector:
             partner = pair.second if unit == pair.first else pair.first
             partner_signal = pair.second_signal if unit == pair.first else pair.first_signal
             value = scalar_measurement(partner_signal, signals)
-            shift = pair.offset + state.baseline
+            others = tuple(signals.get(n, math.nan) for n in pair.cross_signals)
+            delta = _coupling(state, len(others) + 1)
             if unit == pair.first:
-                value = pair.scale * value + shift
-            else:
-                value = (value - shift) / pair.scale
+                coupled = float(delta @ np.array((value, *others))) if others else 0.0
+                value = pair.reference(value, others) + state.baseline + coupled
+            else:  # the cross terms are the named unit's other axes: healthy or not, small
+                coupled = pair.reference(0.0, others) - pair.offset + float(delta[1:] @ others)
+                value = (value - pair.offset - state.baseline - coupled) / (pair.scale + delta[0])
             if partner != self.faulty.get(quantity) and math.isfinite(value):
                 return value, _fresh(partner_signal, fresh)
         return math.nan, False
@@ -401,7 +451,7 @@ class RedundancyDetector:
         state.departures = ()
         if state.off or math.isnan(d):
             return []  # a unit that is absent is a dropout of that unit, not a fault
-        state.history.append(d)
+        state.history.append(d - _correction(state))
         state.last_sample = self._step
         if len(state.history) > self._history + 1:
             state.history.pop(0)
@@ -432,19 +482,25 @@ class RedundancyDetector:
     ) -> float:
         first = scalar_measurement(pair.first_signal, signals)
         second = scalar_measurement(pair.second_signal, signals)
-        state.seconds.append(second)  # the lag: the second's value `lag` steps back
+        others = tuple(float(signals.get(n, math.nan)) for n in pair.cross_signals)
+        state.seconds.append((second, others))  # the lag: the second's values `lag` steps back
         if len(state.seconds) > pair.lag + 1:
             state.seconds.pop(0)
-        second = state.seconds[0] if len(state.seconds) == pair.lag + 1 else math.nan
+        if len(state.seconds) < pair.lag + 1:
+            return math.nan
+        second, others = state.seconds[0]
         if not second > pair.min_second:
             return math.nan
-        return first - (pair.scale * second + pair.offset)
+        state.regressors = (second, *others) if pair.coupling_sd > 0 else ()
+        return first - pair.reference(second, others)
 
     def _start(self, pair: RedundantPair, state: _PairState, d: float) -> None:
         """The first steps: the baseline is their mean; a baseline already far from the fitted
         offset is a disagreement from the start (reported, and the pair does not test)."""
         n = state.valid
-        if n == 1:
+        if state.regressors:
+            self._estimate(pair, state, d, startup=True)
+        elif n == 1:
             state.baseline, state.var = d, 0.0
         else:
             delta = d - state.baseline
@@ -463,10 +519,43 @@ class RedundancyDetector:
     def _follow(self, pair: RedundantPair, state: _PairState, d: float) -> None:
         """The baseline and the spread follow a quiet difference slowly (time constant
         ``baseline_s``); the spread never falls under SIGMA_FLOOR of the nominal sigma."""
+        if state.regressors:
+            self._estimate(pair, state, d, startup=False)
+            return
         delta = d - state.baseline
         state.baseline += self._alpha * delta
         state.var += self._alpha * (delta * delta - state.var)
         state.var = max(state.var, (SIGMA_FLOOR * pair.sigma) ** 2)
+
+    def _estimate(self, pair: RedundantPair, state: _PairState, d: float, startup: bool) -> None:
+        """One Kalman step of (baseline, coupling) on a quiet sample of a coupled pair.
+
+        The state random-walks: the baseline by BASELINE_WALK times the variance that alone
+        would give it the steady gain ``alpha`` of ``baseline_s``, the coupling by
+        ``coupling_sd`` over ``coupling_s``. While starting, the baseline has no prior (its first
+        sample sets it) and the running variance is the mean square innovation."""
+        h = np.array((1.0, *state.regressors))
+        r = max(state.var, pair.sigma**2) if state.valid > 1 else pair.sigma**2
+        if state.cov is None:
+            state.coupling = np.zeros(len(h) - 1)
+            state.cov = np.diag([1e6 * pair.sigma**2, *([pair.coupling_sd**2] * (len(h) - 1))])
+            state.baseline = 0.0
+        drift = pair.coupling_sd**2 * self.model.dt / self.model.coupling_s
+        walk = BASELINE_WALK * self._alpha**2 * r
+        state.cov += np.diag([walk, *([drift] * (len(h) - 1))])
+        theta = np.array((state.baseline, *state.coupling))
+        innovation = d - float(h @ theta)
+        ph = state.cov @ h
+        gain = ph / (float(h @ ph) + r)
+        theta = theta + gain * innovation
+        state.cov -= np.outer(gain, ph)
+        state.baseline, state.coupling = float(theta[0]), theta[1:]
+        n = state.valid
+        if startup:  # the mean square innovation (none yet at the first sample)
+            state.var = 0.0 if n == 1 else state.var + (innovation**2 - state.var) / n
+        else:
+            state.var += self._alpha * (innovation**2 - state.var)
+            state.var = max(state.var, (SIGMA_FLOOR * pair.sigma) ** 2)
 
     def _departures(self, pair: RedundantPair, state: _PairState) -> tuple[float, ...]:
         """Each window's mean departure from the baseline over the running sigma (NaN where

@@ -162,7 +162,8 @@ def airframe_document(
 
 _PAIR_KEYS = ("quantity", "first", "second", "first_signal", "second_signal", "scale", "offset",
               "lag", "sigma", "windows", "window_ratio", "threshold", "start_limit",
-              "frozen_samples", "single", "min_second", "sample_on")  # fmt: skip
+              "frozen_samples", "single", "min_second", "sample_on", "cross_signals",
+              "cross", "coupling_sd")  # fmt: skip
 
 
 def redundancy_table(model: RedundancyModel) -> dict[str, Any]:
@@ -171,6 +172,7 @@ def redundancy_table(model: RedundancyModel) -> dict[str, Any]:
         "dt": model.dt,
         "rate_per_hour": model.rate_per_hour,
         "baseline_s": model.baseline_s,
+        "coupling_s": model.coupling_s,
         "startup_steps": model.startup_steps,
         "clear_steps": model.clear_steps,
         "isolation_steps": model.isolation_steps,
@@ -342,6 +344,15 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
         sample_on = _need(t, "sample_on", at, str)
         if sample_on not in ("both", "first", "second"):
             raise ConfigError(f"{at}sample_on", sample_on, "must be 'both', 'first' or 'second'")
+        cross_signals = tuple(str(n) for n in t.get("cross_signals", []))
+        cross = tuple(float(c) for c in t.get("cross", []))
+        if len(cross) != len(cross_signals) or not all(map(math.isfinite, cross)):
+            raise ConfigError(
+                f"{at}cross",
+                list(cross),
+                f"needs one finite number per cross signal "
+                f"({len(cross_signals)}: {list(cross_signals)})",
+            )
         pairs.append(
             RedundantPair(
                 quantity=_need(t, "quantity", at, str),
@@ -361,6 +372,9 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 single=bool(_need(t, "single", at, bool)),
                 min_second=_number(t, "min_second", at),
                 sample_on=sample_on,
+                cross_signals=cross_signals,
+                cross=cross,
+                coupling_sd=float(t.get("coupling_sd", 0.0)),
             )
         )  # fmt: skip
     return RedundancyModel(
@@ -368,6 +382,7 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
         pairs=tuple(pairs),
         rate_per_hour=_number(table, "rate_per_hour", where, positive=True),
         baseline_s=_number(table, "baseline_s", where, positive=True),
+        coupling_s=float(table.get("coupling_s", 600.0)),
         startup_steps=int(_number(table, "startup_steps", where, positive=True)),
         clear_steps=int(_number(table, "clear_steps", where, positive=True)),
         isolation_steps=int(_number(table, "isolation_steps", where, positive=True)),

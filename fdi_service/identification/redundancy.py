@@ -8,6 +8,11 @@ does (a pitot reading 0 while the triangle says 18 m/s), or whose scale is far f
 partner's on one flight (a miscalibrated IMU), is reported with its size and left out of the
 fit; a unit that no log holds is reported by name ("no IMU 3").
 
+A gyro pair relates one IMU's axis to the other IMU's whole rate vector: its own axis (the
+scale) and the other two (the cross-axis coupling of two units not mounted exactly alike, a per
+cent or two on ALFA's Carbon Z), fitted jointly by least squares. Without the cross terms a
+fast roll shows on the yaw-rate pair as a disagreement.
+
 The test's spreads are measured by running the online detector itself over the nominal data
 (its running baseline and sigma included), so what is fitted is what flies.
 """
@@ -44,6 +49,7 @@ MAX_LAG = 3  # steps of lag tried between two units
 RATE_PER_HOUR = 0.01  # stated false alarms per flight hour, all redundancy tests together
 TAIL_QUANTILE = 0.999  # the spreads are set so that this quantile of |z| is Gaussian's
 MIN_PRESENT = 0.5  # a unit is present in a flight when finite in this fraction of it
+COUPLING_SD_FLOOR = 0.003  # the least spread of a coupled pair's coefficients between flights
 
 
 @dataclass(frozen=True)
@@ -64,6 +70,7 @@ class Candidate:
     unit_of: str = ""
     scale_fit: str = "ls"  # "ls": least squares (per-flight offsets); "ratio": of the medians
     sample_on: str = "both"
+    cross_signals: tuple[str, ...] = ()  # the second unit's other axes, fitted beside its own
 
 
 def candidates() -> list[Candidate]:
@@ -75,7 +82,9 @@ def candidates() -> list[Candidate]:
                 out.append(
                     Candidate(f"gyro {axis}", b, a, imu_signal(b, axis), imu_signal(a, axis),
                               moving=0.01, scale_tolerance=0.1, start_floor=0.05,
-                              frozen_samples=8, unit_of="rad/s", sample_on="both")
+                              frozen_samples=8, unit_of="rad/s", sample_on="both",
+                              cross_signals=tuple(imu_signal(a, o) for o in GYRO_AXES
+                                                  if o != axis))
                 )  # fmt: skip
     speed = {"moving": 1.0, "scale_tolerance": 0.25, "start_floor": 4.0, "single": True,
              "min_second": 8.0, "unit_of": "m/s", "scale_fit": "ratio",
@@ -119,6 +128,7 @@ def _present(values: np.ndarray, use: np.ndarray) -> bool:
 
 
 def _lagged(values: np.ndarray, lag: int) -> np.ndarray:
+    """``values`` delayed by ``lag`` steps (rows), NaN where nothing came yet."""
     if lag == 0:
         return values
     out = np.full_like(values, math.nan)
@@ -126,40 +136,41 @@ def _lagged(values: np.ndarray, lag: int) -> np.ndarray:
     return out
 
 
-def _scale(pairs: Sequence[tuple[np.ndarray, np.ndarray]], how: str) -> tuple[float, float]:
-    """(scale, residual variance) by least squares with one offset per flight, or for a
-    speed (whose own range is small beside its noise, so least squares would shrink the
-    scale) as the ratio of the medians."""
+def _scale(pairs: Sequence[tuple[np.ndarray, np.ndarray]], how: str) -> tuple[np.ndarray, float]:
+    """(coefficients, residual variance): the second unit's columns (its own value, then its
+    cross signals) by least squares with one offset per flight, or for a speed (whose own range
+    is small beside its noise, so least squares would shrink the scale) the ratio of the
+    medians."""
     if how == "ls":
-        return _pooled_scale(pairs)
+        return _pooled_fit(pairs)
     a = np.concatenate([a for a, _ in pairs]) if pairs else np.zeros(0)
-    b = np.concatenate([b for _, b in pairs]) if pairs else np.zeros(0)
+    b = np.concatenate([b[:, 0] for _, b in pairs]) if pairs else np.zeros(0)
     ok = np.isfinite(a) & np.isfinite(b)
     if ok.sum() < 10 or np.median(b[ok]) == 0:
-        return 1.0, math.inf
+        return np.array([1.0]), math.inf
     scale = float(np.median(a[ok]) / np.median(b[ok]))
-    return scale, float(np.var(a[ok] - scale * b[ok]))
+    return np.array([scale]), float(np.var(a[ok] - scale * b[ok]))
 
 
-def _pooled_scale(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float]:
-    """first ~ scale * second + offset_f with one offset per flight: (scale, residual var)."""
-    sxy = sxx = n = 0.0
+def _pooled_fit(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, float]:
+    """first ~ second_columns @ c + offset_f with one offset per flight: (c, residual var).
+    Each flight's data are centred (which takes out its offset) and the normal equations
+    summed over the flights."""
+    columns = pairs[0][1].shape[1] if pairs else 1
+    xx, xy, n = np.zeros((columns, columns)), np.zeros(columns), 0
+    centred = []
     for a, b in pairs:
-        ok = np.isfinite(a) & np.isfinite(b)
+        ok = np.isfinite(a) & np.all(np.isfinite(b), axis=1)
         if ok.sum() < 10:
             continue
-        x, y = b[ok] - b[ok].mean(), a[ok] - a[ok].mean()
-        sxy, sxx, n = sxy + float(x @ y), sxx + float(x @ x), n + ok.sum()
-    if sxx <= 0 or n == 0:
-        return 1.0, math.inf
-    scale = sxy / sxx
-    rss = 0.0
-    for a, b in pairs:
-        ok = np.isfinite(a) & np.isfinite(b)
-        if ok.sum() >= 10:
-            e = a[ok] - scale * b[ok]
-            rss += float(np.sum((e - e.mean()) ** 2))
-    return scale, rss / n
+        x, y = b[ok] - b[ok].mean(axis=0), a[ok] - a[ok].mean()
+        xx, xy, n = xx + x.T @ x, xy + x.T @ y, n + int(ok.sum())
+        centred.append((x, y))
+    if n == 0 or xx[0, 0] <= 0 or np.linalg.cond(xx) > 1e12:
+        return np.r_[1.0, np.zeros(columns - 1)], math.inf
+    coef = np.linalg.solve(xx, xy)
+    rss = sum(float(np.sum((y - x @ coef) ** 2)) for x, y in centred)
+    return coef, rss / n
 
 
 @dataclass
@@ -200,15 +211,17 @@ def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[
         f = flights[i]
         sampled = _sampled_steps(c, f)
         a = np.where(sampled, _series(f, c.first_signal), math.nan)
-        data.append((f, a, _series(f, c.second_signal)))
-    data = [(f, a, np.where(b > c.min_second, b, math.nan)) for f, a, b in data]
+        second = _series(f, c.second_signal)
+        second = np.where(second > c.min_second, second, math.nan)
+        b = np.column_stack([second, *(_series(f, n) for n in c.cross_signals)])
+        data.append((f, a, b))
     best = None
     for lag in range(MAX_LAG + 1):
-        scale, var = _scale([(a, _lagged(b, lag)) for _, a, b in data], c.scale_fit)
+        coef, var = _scale([(a, _lagged(b, lag)) for _, a, b in data], c.scale_fit)
         if best is None or var < best[2]:
-            best = (lag, scale, var)
-    lag, scale, _ = best
-    ones = [_scale([(a, _lagged(b, lag))], c.scale_fit)[0] for _, a, b in data]
+            best = (lag, coef, var)
+    lag, coef, _ = best
+    ones = [_scale([(a, _lagged(b, lag))], c.scale_fit)[0][0] for _, a, b in data]
     typical = float(np.median(ones))  # a miscalibrated flight does not move the median
     kept, offsets = [], []
     for (f, a, b), one in zip(data, ones, strict=True):
@@ -220,20 +233,26 @@ def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[
             )
             continue
         kept.append((f, a, b))
-        offsets.append(float(np.nanmean(a - scale * b)))
+        offsets.append(float(np.nanmean(a - b @ coef)))
     if kept and len(kept) < len(data):
-        scale, _ = _scale([(a, b) for _, a, b in kept], c.scale_fit)
-        offsets = [float(np.nanmean(a - scale * b)) for _, a, b in kept]
+        coef, _ = _scale([(a, b) for _, a, b in kept], c.scale_fit)
+        offsets = [float(np.nanmean(a - b @ coef)) for _, a, b in kept]
     spread = float(np.std(offsets)) if len(offsets) > 1 else 0.0
+    coupling_sd = 0.0  # how far one flight's coefficients stray: the online estimate's prior
+    if c.cross_signals and kept:
+        each = np.array([_scale([(a, b)], c.scale_fit)[0] for _, a, b in kept])
+        coupling_sd = max(COUPLING_SD_FLOOR, float(np.max(np.std(each, axis=0))))
     sigma = math.nan  # no flight agrees: the caller reports the pair untested
     if kept:
         residual = np.concatenate(
-            [a - scale * b - o for (_, a, b), o in zip(kept, offsets, strict=True)]
+            [a - b @ coef - o for (_, a, b), o in zip(kept, offsets, strict=True)]
         )
         sigma = float(np.sqrt(np.nanmean(residual**2)))
     fitted = {
         "lag": lag,
-        "scale": float(scale),
+        "scale": float(coef[0]),
+        "cross": tuple(float(v) for v in coef[1:]),
+        "coupling_sd": coupling_sd,
         "offset": float(np.median(offsets)) if offsets else 0.0,
         "sigma": sigma,
         "start_limit": max(c.start_floor, 4.0 * spread, 6.0 * sigma),
@@ -263,6 +282,9 @@ def _pair_of(
         single=c.single,
         min_second=c.min_second,
         sample_on=c.sample_on,
+        cross_signals=c.cross_signals,
+        cross=fitted["cross"],
+        coupling_sd=fitted["coupling_sd"],
     )
 
 
@@ -410,6 +432,8 @@ def redundancy_report(model: RedundancyModel, chosen: Sequence[tuple[Candidate, 
                 "first": p.first,
                 "second": p.second,
                 "scale": round(p.scale, 4),
+                "cross": {n: round(v, 4) for n, v in zip(p.cross_signals, p.cross, strict=True)},
+                "coupling_sd": round(p.coupling_sd, 4),
                 "offset": round(p.offset, 4),
                 "lag_steps": p.lag,
                 "sigma": round(p.sigma, 4),

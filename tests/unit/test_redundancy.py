@@ -25,12 +25,17 @@ DT = 0.1
 STEPS = 1200  # 120 s
 
 
-def _flight(seed: int, name: str = "", steps: int = STEPS) -> FlightArrays:
+def _flight(
+    seed: int, name: str = "", steps: int = STEPS, coupling: float = 0.0, roll_at: float = -1.0
+) -> FlightArrays:
     """A flight with two IMUs (same instants), an attitude at 2.5 Hz that is the body rates'
-    own kinematics, a pitot at 2.5 Hz with its pressure at 10 Hz, GPS velocity and wind."""
+    own kinematics, a pitot at 2.5 Hz with its pressure at 10 Hz, GPS velocity and wind.
+    ``coupling``: IMU 2's yaw rate also sees this part of the roll rate (its mounting);
+    ``roll_at``: a 2 rad/s roll of 0.6 s begins then."""
     rng = np.random.default_rng(seed)
     t = np.arange(steps) * DT
     p = 0.3 * np.sin(0.5 * t + seed) + 0.02 * rng.standard_normal(steps)
+    p += 2.0 * ((t >= roll_at) & (t < roll_at + 0.6))
     q = 0.1 * np.sin(0.3 * t) + 0.01 * rng.standard_normal(steps)
     r = 0.15 * np.cos(0.2 * t + seed) + 0.01 * rng.standard_normal(steps)
     roll, pitch, yaw = np.zeros(steps), np.zeros(steps), np.zeros(steps)
@@ -64,6 +69,7 @@ def _flight(seed: int, name: str = "", steps: int = STEPS) -> FlightArrays:
         "wind_speed": np.zeros(steps),
         "wind_speed_z": np.zeros(steps),
     }
+    signals["imu2_r"] = signals["imu2_r"] + coupling * p
     every = np.ones(steps, dtype=bool)
     slow = (np.arange(steps) % 4) == 0
     fresh = {n: every for n in signals}
@@ -253,3 +259,48 @@ def test_after_an_actuator_failure_only_the_gyro_pairs_name_a_sensor(model):
     assert monitor._redundancy_events([finding("baro altitude", "baro")]) == ()
     assert monitor._redundancy_events([finding("airspeed", "pitot pressure")]) == ()
     assert [e.channel for e in monitor._redundancy_events([gyro])] == [gyro.name]
+
+
+@pytest.fixture(scope="module")
+def two_mountings():
+    """Six flights with IMU 2 mounted as IMU 1 and six with its yaw rate seeing 3 % of the
+    roll rate (ALFA's Carbon Z between July and September): the pooled fit sits between."""
+    flights = [_flight(s, coupling=0.03 * (s % 2)) for s in range(12)]
+    fitted, _ = fit_redundancy(flights, DT)
+    return fitted
+
+
+def test_the_fit_finds_the_cross_axis_coupling():
+    fitted, report = fit_redundancy([_flight(s, coupling=0.03) for s in range(4)], DT)
+    r = next(p for p in fitted.pairs if p.quantity == "gyro r")
+    assert r.cross_signals == ("imu1_p", "imu1_q")
+    assert r.cross[0] == pytest.approx(0.03, abs=0.003)
+    assert r.cross[1] == pytest.approx(0.0, abs=0.005)
+    listed = next(p for p in report["pairs"] if p["quantity"] == "gyro r")
+    assert listed["cross"]["imu1_p"] == pytest.approx(0.03, abs=0.003)
+
+
+def test_a_fast_roll_on_either_mounting_is_no_disagreement(two_mountings):
+    r = next(p for p in two_mountings.pairs if p.quantity == "gyro r")
+    assert 0.005 < r.cross[0] < 0.025 and r.coupling_sd > 0.01
+    for coupling in (0.0, 0.03):
+        assert _events(two_mountings, _flight(20, coupling=coupling, roll_at=70.0)) == []
+
+
+def test_with_the_coupling_held_at_the_pooled_fit_the_same_roll_is_a_disagreement(two_mountings):
+    """What the flight's own estimate of the coupling prevents (so the test above can fail)."""
+    held = [replace(p, coupling_sd=0.0) for p in two_mountings.pairs]
+    fixed = replace(two_mountings, pairs=tuple(held))
+    events = _events(fixed, _flight(20, coupling=0.03, roll_at=70.0))
+    assert "gyro r" in {e[2].split(",")[0] for e in events if e[1] == "isolated"}, events
+
+
+def test_a_bias_is_found_on_the_second_mounting(two_mountings):
+    flight = _flight(21, coupling=0.03, roll_at=40.0)
+    on = flight.time_s >= 60.0
+    biased = _changed(flight, imu2_r=flight.signals["imu2_r"] + 0.05 * on)
+    events = _events(two_mountings, biased)
+    detected = [e for e in events if e[1] == "detected"]
+    assert detected and 60.0 <= detected[0][0] <= 62.0, events
+    isolated = [e for e in events if e[1] == "isolated"]
+    assert isolated[0][2] == "gyro r, IMU 2"
