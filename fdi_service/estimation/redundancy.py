@@ -308,16 +308,16 @@ def _fresh(name: str, fresh: Mapping[str, bool]) -> bool:
     return bool(fresh.get(_FRESH_OF.get(name, name), False))
 
 
-def _coupling(state: _PairState, size: int) -> np.ndarray:
+def _coupling(state: _PairState, size: int) -> list[float]:
     """This flight's coupling correction of a pair (zeros before any is estimated)."""
-    return state.coupling if state.coupling is not None else np.zeros(size)
+    return list(state.coupling) if state.coupling is not None else [0.0] * size
 
 
 def _correction(state: _PairState) -> float:
     """This sample's part of the difference the flight's coupling explains."""
     if state.coupling is None or not state.regressors:
         return 0.0
-    return float(state.coupling @ np.array(state.regressors))
+    return sum(c * x for c, x in zip(state.coupling, state.regressors, strict=True))
 
 
 @dataclass
@@ -340,8 +340,8 @@ class _PairState:
     seconds: list[tuple[float, tuple[float, ...]]] = field(default_factory=list)
     departures: tuple[float, ...] = ()  # this step's per-window departures (over sigma)
     regressors: tuple[float, ...] = ()  # this sample's reference rate vector (coupled pairs)
-    coupling: np.ndarray | None = None  # this flight's coupling correction delta
-    cov: np.ndarray | None = None  # covariance of (baseline, delta)
+    coupling: list[float] | None = None  # this flight's coupling correction delta
+    cov: list[list[float]] | None = None  # covariance of (baseline, delta)
 
 
 @dataclass
@@ -426,10 +426,11 @@ class RedundancyDetector:
             others = tuple(signals.get(n, math.nan) for n in pair.cross_signals)
             delta = _coupling(state, len(others) + 1)
             if unit == pair.first:
-                coupled = float(delta @ np.array((value, *others))) if others else 0.0
+                coupled = sum(c * x for c, x in zip(delta, (value, *others), strict=True))
                 value = pair.reference(value, others) + state.baseline + coupled
             else:  # the cross terms are the named unit's other axes: healthy or not, small
-                coupled = pair.reference(0.0, others) - pair.offset + float(delta[1:] @ others)
+                coupled = pair.reference(0.0, others) - pair.offset
+                coupled += sum(c * x for c, x in zip(delta[1:], others, strict=True))
                 value = (value - pair.offset - state.baseline - coupled) / (pair.scale + delta[0])
             if partner != self.faulty.get(quantity) and math.isfinite(value):
                 return value, _fresh(partner_signal, fresh)
@@ -534,22 +535,27 @@ class RedundancyDetector:
         would give it the steady gain ``alpha`` of ``baseline_s``, the coupling by
         ``coupling_sd`` over ``coupling_s``. While starting, the baseline has no prior (its first
         sample sets it) and the running variance is the mean square innovation."""
-        h = np.array((1.0, *state.regressors))
+        h = (1.0, *state.regressors)
+        size = len(h)
         r = max(state.var, pair.sigma**2) if state.valid > 1 else pair.sigma**2
         if state.cov is None:
-            state.coupling = np.zeros(len(h) - 1)
-            state.cov = np.diag([1e6 * pair.sigma**2, *([pair.coupling_sd**2] * (len(h) - 1))])
+            state.coupling = [0.0] * (size - 1)
+            prior = [1e6 * pair.sigma**2] + [pair.coupling_sd**2] * (size - 1)
+            state.cov = [[prior[i] if i == j else 0.0 for j in range(size)] for i in range(size)]
             state.baseline = 0.0
-        drift = pair.coupling_sd**2 * self.model.dt / self.model.coupling_s
-        walk = BASELINE_WALK * self._alpha**2 * r
-        state.cov += np.diag([walk, *([drift] * (len(h) - 1))])
-        theta = np.array((state.baseline, *state.coupling))
-        innovation = d - float(h @ theta)
-        ph = state.cov @ h
-        gain = ph / (float(h @ ph) + r)
-        theta = theta + gain * innovation
-        state.cov -= np.outer(gain, ph)
-        state.baseline, state.coupling = float(theta[0]), theta[1:]
+        cov = state.cov  # plain floats: a 3-4 state filter is quicker without numpy
+        cov[0][0] += BASELINE_WALK * self._alpha**2 * r
+        for i in range(1, size):
+            cov[i][i] += pair.coupling_sd**2 * self.model.dt / self.model.coupling_s
+        theta = [state.baseline, *state.coupling]
+        innovation = d - sum(a * b for a, b in zip(h, theta, strict=True))
+        ph = [sum(c * b for c, b in zip(row, h, strict=True)) for row in cov]
+        gain = [v / (sum(a * b for a, b in zip(h, ph, strict=True)) + r) for v in ph]
+        for i in range(size):
+            theta[i] += gain[i] * innovation
+            for j in range(size):
+                cov[i][j] -= gain[i] * ph[j]
+        state.baseline, state.coupling = theta[0], theta[1:]
         n = state.valid
         if startup:  # the mean square innovation (none yet at the first sample)
             state.var = 0.0 if n == 1 else state.var + (innovation**2 - state.var) / n
