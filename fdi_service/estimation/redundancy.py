@@ -262,7 +262,7 @@ def expected_rate(threshold: float, dt: float, tests: int, windows: int) -> floa
 class RedundancyFinding:
     """A unit named at fault (or cleared): ``name`` is the owner's term ("gyro q, IMU 2")."""
 
-    kind: str  # "detected", "isolated" or "cleared"
+    kind: str  # "detected", "isolated", "cleared" or "withdrawn" (passed before it was named)
     quantity: str
     unit: str
     statistic: float
@@ -672,11 +672,27 @@ class RedundancyDetector:
             self._attitude = [(k, a) for k, a in self._attitude if k > self._step - keep]
 
     def _isolate(self) -> list[RedundancyFinding]:
+        """Name the unit of each open fault ``isolation_steps`` after its onset, if the
+        disagreement still stands then (over the threshold, or the unit still frozen); one
+        that has passed (a manoeuvre beyond what the nominal flights held: a rudder hard over
+        after a failure) is withdrawn and its pairs test again on new samples."""
         out = []
-        for fault in self._faults.values():
+        for quantity, fault in list(self._faults.items()):
             if fault.unit is not None or self._step - fault.onset < self.model.isolation_steps:
                 continue
             pair = self.model.pairs[fault.pair]
+            if not self._standing(pair, self._state[fault.pair], self._step - fault.onset):
+                del self._faults[quantity]
+                for state, other in zip(self._state, self.model.pairs, strict=True):
+                    if other.quantity == quantity:  # the samples that raised it are let go
+                        state.alarm, state.agree, state.history = False, -1, []
+                out.append(
+                    RedundancyFinding(
+                        "withdrawn", quantity, "", fault.statistic, fault.threshold,
+                        fault.test, pair.label,
+                    )
+                )  # fmt: skip
+                continue
             fault.unit = self._kinematic_choice(pair, fault.onset)
             out.append(
                 RedundancyFinding(
@@ -690,6 +706,20 @@ class RedundancyDetector:
                 )
             )
         return out
+
+    @staticmethod
+    def _standing(pair: RedundantPair, state: _PairState, since: int) -> bool:
+        """Whether the pair still disagrees ``since`` steps after the onset: the step statistic
+        of the windows that lie after the onset over the threshold (a longer one still holds
+        the samples that raised the alarm), or its first unit frozen."""
+        z2 = max(
+            ((z / r) ** 2 for z, r, k in zip(state.departures, pair.window_ratio, pair.windows,
+                                             strict=False)
+             if z == z and k <= since),
+            default=0.0,
+        )  # fmt: skip
+        frozen = pair.frozen_samples > 0 and state.repeat >= pair.frozen_samples
+        return z2 > pair.threshold or frozen
 
     def _kinematic_choice(self, pair: RedundantPair, onset: int) -> str:
         """The unit whose integrated Euler rates departed more from the attitude's change

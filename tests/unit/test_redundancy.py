@@ -292,7 +292,7 @@ def test_with_the_coupling_held_at_the_pooled_fit_the_same_roll_is_a_disagreemen
     held = [replace(p, coupling_sd=0.0) for p in two_mountings.pairs]
     fixed = replace(two_mountings, pairs=tuple(held))
     events = _events(fixed, _flight(20, coupling=0.03, roll_at=70.0))
-    assert "gyro r" in {e[2].split(",")[0] for e in events if e[1] == "isolated"}, events
+    assert any(e[1] == "detected" and e[2].startswith("gyro r") for e in events), events
 
 
 def test_a_bias_is_found_on_the_second_mounting(two_mountings):
@@ -304,3 +304,14 @@ def test_a_bias_is_found_on_the_second_mounting(two_mountings):
     assert detected and 60.0 <= detected[0][0] <= 62.0, events
     isolated = [e for e in events if e[1] == "isolated"]
     assert isolated[0][2] == "gyro r, IMU 2"
+
+
+def test_a_disagreement_that_passes_before_the_unit_is_named_is_withdrawn(model):
+    """Half a second of disagreement (a manoeuvre beyond the nominal flights') is detected but
+    names no unit: by the end of the isolation window it no longer stands."""
+    flight = _flight(13)
+    on = (flight.time_s >= 60.0) & (flight.time_s < 60.5)
+    brief = _changed(flight, imu2_r=flight.signals["imu2_r"] + 0.08 * on)
+    events = _events(model, brief)
+    assert [e[1] for e in events] == ["detected", "withdrawn"], events
+    assert 60.0 <= events[0][0] <= 60.6 and events[1][0] - events[0][0] == pytest.approx(1.5)
