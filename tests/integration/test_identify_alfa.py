@@ -105,14 +105,14 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     # The figures of docs/identification.md (thresholds for 0.1 false alarms per flight hour):
     # 12 of 13 within 5 s (the elevator at 6.2 s), mean 1.54 s, part 1.0, no part named that
     # did not fail; the closest nominal approach of the command path and response tests 0.41
-    # of a threshold. One false alarm, by the gyro r pair of the two IMUs in a fast yaw
-    # reversal of 10-05-15-52 (their sampling delays differ by a few ms): known, not accepted
-    # as the floor, so the count is held at it.
+    # of a threshold. No false alarm: the gyro pairs carry the two IMUs' cross-axis coupling
+    # (docs/sensor-faults-on-real-flights.md), whose absence raised one in a fast roll of
+    # 10-05-15-52.
     assert summary["recall"] >= 0.9
     assert summary["mean_delay_s"] <= 2.0
     assert summary["wrong_parts"] == 0
     assert 0.0 < summary["closest_approach"]["ratio"] < 1.0
-    assert summary["false_alarms"] <= 1
+    assert summary["false_alarms"] == 0
     assert summary["channel_accuracy"] >= 0.9
     assert summary["side_accuracy"] == 1.0
 
