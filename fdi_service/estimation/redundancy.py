@@ -4,8 +4,18 @@ An autopilot streams several measurements of the same quantity: two or three IMU
 pitot's airspeed beside the airspeed triangle (GPS ground velocity minus the autopilot's wind
 estimate), the barometer's altitude beside the GPS altitude. Each *pair* relates a unit to a
 reference, ``first ~ scale * second(k - lag) + offset``, with the scale and lag fitted on nominal
-flight. Online, the difference ``d(k)`` is compared with its own slowly tracked baseline ``m``
-(so a different offset on another day is not a fault): for each window of the last ``k`` steps
+flight. Two IMUs are not mounted exactly alike: each gyro axis of one also sees a per cent or two
+of the other's other axes (misalignment and cross-axis sensitivity), so a gyro pair carries the
+rest of its reference's rate vector too, ``+ sum_j c_j * second_j(k - lag)``: in a 1.8 rad/s roll
+2 % of p is 35 mrad/s on r, five of the differences' spreads. And the coupling is a property of
+the installation, which changes when the autopilot is remounted or recalibrated (on ALFA's
+Carbon Z yaw rate on roll rate is 0.000 in every July flight and 0.028-0.033 in every September
+and October one). So the fitted coefficients are the prior of a small Kalman filter that goes on
+estimating this flight's baseline and coupling together, ``d(k) = m + delta . w(k) + noise``
+(``w`` the reference unit's rate vector), from the quiet samples only, as the baseline alone did.
+
+Online, the difference ``d(k)`` is compared with its own slowly tracked baseline ``m`` (so a
+different offset on another day is not a fault): for each window of the last ``k`` steps
 the mean departure is whitened by that window's nominal spread, ``z_k = (mean_k(d) - m) /
 sd_k``. This is the generalised likelihood ratio for a step of unknown size that began up to
 ``k_max`` steps ago, ``max_k z_k**2`` (the windowed form of the GLR the response test uses);
@@ -42,6 +52,11 @@ GYRO_AXES = ("p", "q", "r")
 SIGMA_FLOOR = 1.0  # the running sigma of a pair never falls under this part of the nominal
 KINEMATIC_PRE_STEPS = 40  # steps of attitude before the onset the kinematic drift is fitted on
 CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline to clear
+# A coupled pair's baseline walks this many times faster (in variance) than an uncoupled one's
+# follows: with the coupling beside it, a baseline walking as slowly left a slow shift of the
+# difference to the longest window (closest approach of ALFA's held-out flights 0.78 at 1x,
+# 0.71 at 10x).
+BASELINE_WALK = 10.0
 IMU_UNITS = ("IMU 1", "IMU 2", "IMU 3")
 PITOT_PRESSURE = "pitot pressure"  # the pitot's own pressure: the same sensor as its airspeed
 
@@ -185,6 +200,21 @@ class RedundantPair:
     single: bool = False  # the first is the only sensor of the pair (pitot, baro)
     min_second: float = -math.inf  # the pair tests only while the second reads above this
     sample_on: str = "both"  # which unit's fresh sample makes a sample of the difference
+    cross_signals: tuple[str, ...] = ()  # the reference unit's other axes (gyro pairs)
+    cross: tuple[float, ...] = ()  # their coefficients in the relation (cross-axis coupling)
+    coupling_sd: float = 0.0  # spread of one installation's coefficients about them (0: fixed)
+
+    def __post_init__(self) -> None:
+        if len(self.cross) != len(self.cross_signals):
+            raise ValueError(
+                f"{self.label}: {len(self.cross)} cross coefficients for "
+                f"{len(self.cross_signals)} cross signals {self.cross_signals}"
+            )
+
+    def reference(self, second: float, others: tuple[float, ...]) -> float:
+        """The first unit's value as the second tells it: scale, cross-axis terms, offset."""
+        coupled = sum(c * v for c, v in zip(self.cross, others, strict=True))
+        return self.scale * second + coupled + self.offset
 
     @property
     def label(self) -> str:
@@ -197,6 +227,7 @@ class RedundancyModel:
     pairs: tuple[RedundantPair, ...]
     rate_per_hour: float = 0.01  # stated false alarms per flight hour of all pairs together
     baseline_s: float = 30.0  # time constant of each pair's baseline
+    coupling_s: float = 600.0  # time over which a pair's coupling may drift by its coupling_sd
     startup_steps: int = 100  # steps from a pair's first sample to its test's arming
     min_startup_samples: int = 10  # and at least this many samples of it by then
     clear_steps: int = 25  # steps of agreement before a named unit is cleared
@@ -232,7 +263,7 @@ def expected_rate(threshold: float, dt: float, tests: int, windows: int) -> floa
 class RedundancyFinding:
     """A unit named at fault (or cleared): ``name`` is the owner's term ("gyro q, IMU 2")."""
 
-    kind: str  # "detected", "isolated", "cleared" or "withdrawn" (agreeing before it was named)
+    kind: str  # "detected", "isolated", "cleared" or "withdrawn" (passed before it was named)
     quantity: str
     unit: str
     statistic: float
@@ -278,6 +309,18 @@ def _fresh(name: str, fresh: Mapping[str, bool]) -> bool:
     return bool(fresh.get(_FRESH_OF.get(name, name), False))
 
 
+def _coupling(state: _PairState, size: int) -> list[float]:
+    """This flight's coupling correction of a pair (zeros before any is estimated)."""
+    return list(state.coupling) if state.coupling is not None else [0.0] * size
+
+
+def _correction(state: _PairState) -> float:
+    """This sample's part of the difference the flight's coupling explains."""
+    if state.coupling is None or not state.regressors:
+        return 0.0
+    return sum(c * x for c, x in zip(state.coupling, state.regressors, strict=True))
+
+
 @dataclass
 class _PairState:
     baseline: float = math.nan
@@ -294,8 +337,12 @@ class _PairState:
     repeat: int = 0  # steps the first unit has repeated one fresh value
     last: float = math.nan
     off: str = ""  # why the pair does not test (a disagreement at the start)
-    seconds: list[float] = field(default_factory=list)  # the second unit's recent values
+    # the second unit's recent values: its own and its cross signals'
+    seconds: list[tuple[float, tuple[float, ...]]] = field(default_factory=list)
     departures: tuple[float, ...] = ()  # this step's per-window departures (over sigma)
+    regressors: tuple[float, ...] = ()  # this sample's reference rate vector (coupled pairs)
+    coupling: list[float] | None = None  # this flight's coupling correction delta
+    cov: list[list[float]] | None = None  # covariance of (baseline, delta)
 
 
 @dataclass
@@ -377,11 +424,15 @@ class RedundancyDetector:
             partner = pair.second if unit == pair.first else pair.first
             partner_signal = pair.second_signal if unit == pair.first else pair.first_signal
             value = scalar_measurement(partner_signal, signals)
-            shift = pair.offset + state.baseline
+            others = tuple(signals.get(n, math.nan) for n in pair.cross_signals)
+            delta = _coupling(state, len(others) + 1)
             if unit == pair.first:
-                value = pair.scale * value + shift
-            else:
-                value = (value - shift) / pair.scale
+                coupled = sum(c * x for c, x in zip(delta, (value, *others), strict=True))
+                value = pair.reference(value, others) + state.baseline + coupled
+            else:  # the cross terms are the named unit's other axes: healthy or not, small
+                coupled = pair.reference(0.0, others) - pair.offset
+                coupled += sum(c * x for c, x in zip(delta[1:], others, strict=True))
+                value = (value - pair.offset - state.baseline - coupled) / (pair.scale + delta[0])
             if partner != self.faulty.get(quantity) and math.isfinite(value):
                 return value, _fresh(partner_signal, fresh)
         return math.nan, False
@@ -402,7 +453,7 @@ class RedundancyDetector:
         state.departures = ()
         if state.off or math.isnan(d):
             return []  # a unit that is absent is a dropout of that unit, not a fault
-        state.history.append(d)
+        state.history.append(d - _correction(state))
         state.last_sample = self._step
         if len(state.history) > self._history + 1:
             state.history.pop(0)
@@ -433,19 +484,25 @@ class RedundancyDetector:
     ) -> float:
         first = scalar_measurement(pair.first_signal, signals)
         second = scalar_measurement(pair.second_signal, signals)
-        state.seconds.append(second)  # the lag: the second's value `lag` steps back
+        others = tuple(float(signals.get(n, math.nan)) for n in pair.cross_signals)
+        state.seconds.append((second, others))  # the lag: the second's values `lag` steps back
         if len(state.seconds) > pair.lag + 1:
             state.seconds.pop(0)
-        second = state.seconds[0] if len(state.seconds) == pair.lag + 1 else math.nan
+        if len(state.seconds) < pair.lag + 1:
+            return math.nan
+        second, others = state.seconds[0]
         if not second > pair.min_second:
             return math.nan
-        return first - (pair.scale * second + pair.offset)
+        state.regressors = (second, *others) if pair.coupling_sd > 0 else ()
+        return first - pair.reference(second, others)
 
     def _start(self, pair: RedundantPair, state: _PairState, d: float) -> None:
         """The first steps: the baseline is their mean; a baseline already far from the fitted
         offset is a disagreement from the start (reported, and the pair does not test)."""
         n = state.valid
-        if n == 1:
+        if state.regressors:
+            self._estimate(pair, state, d, startup=True)
+        elif n == 1:
             state.baseline, state.var = d, 0.0
         else:
             delta = d - state.baseline
@@ -464,10 +521,48 @@ class RedundancyDetector:
     def _follow(self, pair: RedundantPair, state: _PairState, d: float) -> None:
         """The baseline and the spread follow a quiet difference slowly (time constant
         ``baseline_s``); the spread never falls under SIGMA_FLOOR of the nominal sigma."""
+        if state.regressors:
+            self._estimate(pair, state, d, startup=False)
+            return
         delta = d - state.baseline
         state.baseline += self._alpha * delta
         state.var += self._alpha * (delta * delta - state.var)
         state.var = max(state.var, (SIGMA_FLOOR * pair.sigma) ** 2)
+
+    def _estimate(self, pair: RedundantPair, state: _PairState, d: float, startup: bool) -> None:
+        """One Kalman step of (baseline, coupling) on a quiet sample of a coupled pair.
+
+        The state random-walks: the baseline by BASELINE_WALK times the variance that alone
+        would give it the steady gain ``alpha`` of ``baseline_s``, the coupling by
+        ``coupling_sd`` over ``coupling_s``. While starting, the baseline has no prior (its first
+        sample sets it) and the running variance is the mean square innovation."""
+        h = (1.0, *state.regressors)
+        size = len(h)
+        r = max(state.var, pair.sigma**2) if state.valid > 1 else pair.sigma**2
+        if state.cov is None:
+            state.coupling = [0.0] * (size - 1)
+            prior = [1e6 * pair.sigma**2] + [pair.coupling_sd**2] * (size - 1)
+            state.cov = [[prior[i] if i == j else 0.0 for j in range(size)] for i in range(size)]
+            state.baseline = 0.0
+        cov = state.cov  # plain floats: a 3-4 state filter is quicker without numpy
+        cov[0][0] += BASELINE_WALK * self._alpha**2 * r
+        for i in range(1, size):
+            cov[i][i] += pair.coupling_sd**2 * self.model.dt / self.model.coupling_s
+        theta = [state.baseline, *state.coupling]
+        innovation = d - sum(a * b for a, b in zip(h, theta, strict=True))
+        ph = [sum(c * b for c, b in zip(row, h, strict=True)) for row in cov]
+        gain = [v / (sum(a * b for a, b in zip(h, ph, strict=True)) + r) for v in ph]
+        for i in range(size):
+            theta[i] += gain[i] * innovation
+            for j in range(size):
+                cov[i][j] -= gain[i] * ph[j]
+        state.baseline, state.coupling = theta[0], theta[1:]
+        n = state.valid
+        if startup:  # the mean square innovation (none yet at the first sample)
+            state.var = 0.0 if n == 1 else state.var + (innovation**2 - state.var) / n
+        else:
+            state.var += self._alpha * (innovation**2 - state.var)
+            state.var = max(state.var, (SIGMA_FLOOR * pair.sigma) ** 2)
 
     def _departures(self, pair: RedundantPair, state: _PairState) -> tuple[float, ...]:
         """Each window's mean departure from the baseline over the running sigma (NaN where
@@ -583,11 +678,27 @@ class RedundancyDetector:
             self._attitude = [(k, a) for k, a in self._attitude if k > self._step - keep]
 
     def _isolate(self) -> list[RedundancyFinding]:
+        """Name the unit of each open fault ``isolation_steps`` after its onset, if the
+        disagreement still stands then (over the threshold, or the unit still frozen); one
+        that has passed (a manoeuvre beyond what the nominal flights held: a rudder hard over
+        after a failure) is withdrawn and its pairs test again on new samples."""
         out = []
-        for fault in self._faults.values():
+        for quantity, fault in list(self._faults.items()):
             if fault.unit is not None or self._step - fault.onset < self.model.isolation_steps:
                 continue
             pair = self.model.pairs[fault.pair]
+            if not self._standing(pair, self._state[fault.pair], self._step - fault.onset):
+                del self._faults[quantity]
+                for state, other in zip(self._state, self.model.pairs, strict=True):
+                    if other.quantity == quantity:  # the samples that raised it are let go
+                        state.alarm, state.agree, state.history = False, -1, []
+                out.append(
+                    RedundancyFinding(
+                        "withdrawn", quantity, "", fault.statistic, fault.threshold,
+                        fault.test, pair.label,
+                    )
+                )  # fmt: skip
+                continue
             fault.unit = self._kinematic_choice(pair, fault.onset)
             out.append(
                 RedundancyFinding(
@@ -601,6 +712,20 @@ class RedundancyDetector:
                 )
             )
         return out
+
+    @staticmethod
+    def _standing(pair: RedundantPair, state: _PairState, since: int) -> bool:
+        """Whether the pair still disagrees ``since`` steps after the onset: the step statistic
+        of the windows that lie after the onset over the threshold (a longer one still holds
+        the samples that raised the alarm), or its first unit frozen."""
+        z2 = max(
+            ((z / r) ** 2 for z, r, k in zip(state.departures, pair.window_ratio, pair.windows,
+                                             strict=False)
+             if z == z and k <= since),
+            default=0.0,
+        )  # fmt: skip
+        frozen = pair.frozen_samples > 0 and state.repeat >= pair.frozen_samples
+        return z2 > pair.threshold or frozen
 
     def _kinematic_choice(self, pair: RedundantPair, onset: int) -> str:
         """The unit whose integrated Euler rates departed more from the attitude's change
