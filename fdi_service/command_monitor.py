@@ -62,11 +62,13 @@ from fdi_service.monitor_contract import Lines, MonitorStep, Panel, Plot, PlotLa
 #: autopilot drives from one command that disagree (pair); the second aileron of the
 #: both-ailerons flight is found by the frozen test.
 AFTER_A_FAILURE = frozenset({"frozen", "pair"})
-# After an actuator is named, the redundant units that still name a sensor: two gyros measure
-# the same body rate in any regime, while the pitot against its pressure or the airspeed
-# triangle, and the baro against the GPS, are relations fitted in nominal flight that an
-# engine-out glide or an emergency descent leaves (sideslip, the baro's lag in a fast descent).
-REDUNDANT_AFTER_A_FAILURE = frozenset({"gyro p", "gyro q", "gyro r"})
+# After an actuator is named, the redundant units that still name a sensor: none. The pitot
+# against its pressure or the airspeed triangle, and the baro against the GPS, are relations
+# fitted in nominal flight that an engine-out glide or an emergency descent leaves (sideslip,
+# the baro's lag in a fast descent); so are the gyro pairs once their cross-axis coupling is
+# modelled (estimated online in nominal flight): on the shared ALFA flights identified on eight
+# of them, the gyro r pair named IMU 1 at 87 s, 4 s into the both-ailerons failure's steep turn.
+REDUNDANT_AFTER_A_FAILURE: frozenset[str] = frozenset()
 
 
 @dataclass(frozen=True)

@@ -62,11 +62,15 @@ def test_identify_on_some_flights_and_score_on_others(tmp_path):
     digest = hashlib.sha256(airframe.read_bytes()).hexdigest()
     assert result["provenance"]["airframe_sha256"] == digest  # the file identified above
     summary = result["summary"]
-    # Thresholds for this small split (8 flights identified, 9 failures scored; measured
-    # 2026-12-16: see docs/identification.md): a real regression shows as a miss or a false alarm.
+    # Thresholds for this small split (8 flights identified, 9 failures scored; see
+    # docs/identification.md): a real regression shows as a miss or a false alarm. Its 8 flights
+    # are mostly of the July IMU installation, so the gyro r pair's coupling prior is July's and
+    # two September flights raise an alarm that is withdrawn without naming a part (measured;
+    # docs/sensor-faults-on-real-flights.md); none names a part that did not fail.
     assert summary["failures"] == 9
     assert summary["recall"] >= 0.75
-    assert summary["false_alarms"] <= 1
+    assert summary["false_alarms"] <= 2
+    assert summary["wrong_parts"] == 0
     assert summary["class_accuracy"] == 1.0
     assert summary["channel_accuracy"] >= 0.85
     flight = result["flights"][0]

@@ -105,11 +105,21 @@ def test_a_pair_back_in_agreement_before_it_names_a_unit_withdraws_the_alarm(mon
     assert _named(monitor, engine) == [("detected", "throttle"), ("isolated", "throttle")]
 
 
-def test_an_actuator_named_first_keeps_its_mode_when_a_later_sensor_clears(monitor):
-    _named(monitor, Finding("throttle", "frozen", 200.0, 164.0))
+def test_when_the_first_fault_clears_the_mode_is_the_next_ones(monitor):
     isolated = RedundancyFinding("isolated", "gyro p", "IMU 2", 90.0, 60.0, "pair", "IMU 1 / 2")
-    monitor._redundancy_events([isolated])  # a gyro pair still names a unit after a failure
-    assert monitor._latch.parts == ["throttle", "gyro p, IMU 2"]
+    monitor._redundancy_events([isolated])
+    assert monitor._latch.mode is Mode.SENSOR_FAULT
+    assert _named(monitor, Finding("throttle", "frozen", 200.0, 164.0)) == [
+        ("isolated", "throttle")
+    ]
+    assert monitor._latch.parts == ["gyro p, IMU 2", "throttle"]
     cleared = RedundancyFinding("cleared", "gyro p", "IMU 2", 90.0, 60.0, "pair", "IMU 1 / 2")
     (event,) = monitor._redundancy_events([cleared])
     assert event.type == "cleared" and monitor._latch.mode is Mode.ACTUATOR_FAULT
+
+
+def test_after_an_actuator_failure_no_redundant_pair_names_a_sensor(monitor):
+    _named(monitor, Finding("aileron_left", "frozen", 36.7, 27.6))
+    turn = RedundancyFinding("isolated", "gyro r", "IMU 1", 46.9, 42.8, "step", "IMU 2 / IMU 1")
+    assert monitor._redundancy_events([turn]) == ()
+    assert monitor._latch.parts == ["aileron_left"]
