@@ -11,8 +11,10 @@ cd "$root"
 .venv/bin/python -m fdi_service.commands.warm
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
+# on every core (at most 4: each worker loads the kernels), one test module to a worker so that a
+# module's fixtures are built once; tests/conftest.py starts the modules with slow tests first.
 status=0
-.venv/bin/python -m pytest "$@" || status=$?
+.venv/bin/python -m pytest -n auto --maxprocesses 4 --dist loadscope "$@" || status=$?
 if [ "$status" -eq 5 ]; then
     echo "pytest collected no tests: failing" >&2
 fi

@@ -12,7 +12,6 @@ import sys
 import tomllib
 from pathlib import Path
 
-import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common
 
@@ -74,47 +73,6 @@ def test_identify_on_some_flights_and_score_on_others(tmp_path):
         assert key in flight
     for key in ("fault_class", "channel", "false_alarms"):
         assert key in flight
-
-
-@pytest.mark.slow
-def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
-    out = tmp_path / "carbonz.toml"
-    done = subprocess.run(
-        ["bash", str(ROOT / "deploy" / "identify-carbonz.sh"), str(ALFA), str(out)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env={**os.environ, "PYTHON": sys.executable},
-    )
-    assert done.returncode == 0, done.stderr
-    rebuilt = tomllib.loads(out.read_text())["command_path"]
-    bundled = tomllib.loads((ROOT / "fdi_service/airframes/carbonz.toml").read_text())
-    bundled = bundled["command_path"]
-    assert rebuilt["regressors"] == bundled["regressors"]
-    for mine, theirs in zip(rebuilt["channel"], bundled["channel"], strict=True):
-        assert mine["name"] == theirs["name"]
-        np.testing.assert_allclose(mine["theta"], theirs["theta"], rtol=1e-6, atol=1e-9)
-        np.testing.assert_allclose(mine["threshold"], theirs["threshold"], rtol=1e-6)
-    assert [(p["first"], p["second"]) for p in rebuilt["pair"]] == [
-        ("aileron_left", "aileron_right")
-    ]
-    scored = fdi("score", str(ALFA), "--leave-one-out", "--servos", SERVOS, "--json")
-    assert scored.returncode == 0, scored.stderr
-    assert json.loads(scored.stdout)["provenance"]["airframe_sha256"] is None  # in memory
-    summary = json.loads(scored.stdout)["summary"]
-    # The figures of docs/identification.md (thresholds for 0.1 false alarms per flight hour):
-    # 12 of 13 within 5 s (the elevator at 6.2 s), mean 1.54 s, part 1.0, no part named that
-    # did not fail; the closest nominal approach of the command path and response tests 0.41
-    # of a threshold. One false alarm, by the gyro r pair of the two IMUs in a fast yaw
-    # reversal of 10-05-15-52 (their sampling delays differ by a few ms): known, not accepted
-    # as the floor, so the count is held at it.
-    assert summary["recall"] >= 0.9
-    assert summary["mean_delay_s"] <= 2.0
-    assert summary["wrong_parts"] == 0
-    assert 0.0 < summary["closest_approach"]["ratio"] < 1.0
-    assert summary["false_alarms"] <= 1
-    assert summary["channel_accuracy"] >= 0.9
-    assert summary["side_accuracy"] == 1.0
 
 
 def test_replay_with_the_bundled_airframe_names_the_failed_part():

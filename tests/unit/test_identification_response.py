@@ -3,6 +3,7 @@ its GLR (an actuator that stops acting, a gyro bias), and the airframe file's [r
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from dataclasses import replace
@@ -53,6 +54,7 @@ def _true_model() -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
+@functools.cache
 def _flight(
     seed: int,
     steps: int = 6000,
@@ -64,7 +66,8 @@ def _flight(
 
     ``stuck``: from ``onset`` on that part acts at the value it had there while its logged
     output goes on following the loop (a failure after the servo). ``gyro_bias``: added to the
-    measured p from ``onset`` on.
+    measured p from ``onset`` on. Flown once per set of arguments and shared by the tests
+    (its arrays read-only, so no test can change another's flight).
     """
     from fdi_service.estimation.response import ResponseModel
 
@@ -103,14 +106,24 @@ def _flight(
     outputs = {c: pwm[:, i] for i, c in enumerate(CHANNELS)}
     fresh = {name: np.ones(steps, dtype=bool) for name in (*CHANNELS, *names)}
     fresh["airspeed"] = np.arange(steps) % 4 == 0  # a slow pitot, as on ALFA
-    return FlightArrays(f"synthetic-{seed}", np.arange(steps) * DT, signals, outputs, fresh,
-                        np.ones(steps, dtype=bool))  # fmt: skip
+    flight = FlightArrays(f"synthetic-{seed}", np.arange(steps) * DT, signals, outputs, fresh,
+                          np.ones(steps, dtype=bool))  # fmt: skip
+    for values in (flight.time_s, flight.use, *signals.values(), *outputs.values(),
+                   *fresh.values()):  # fmt: skip
+        values.flags.writeable = False
+    return flight
 
 
 def _inputs(signals, outputs) -> np.ndarray:
     from fdi_service.estimation.response import inputs
 
     return inputs(NAMES, signals, outputs, SPEED_REF)
+
+
+@functools.cache
+def _calibrated_on_two():
+    """The model calibrated on flights 1 and 2, which four tests share (fitted once)."""
+    return _calibrated([_flight(1), _flight(2)])
 
 
 def _calibrated(flights, margin: float = 3.0):
@@ -231,7 +244,7 @@ def test_identification_recovers_a_known_response():
 
 
 def test_a_part_that_stops_acting_is_found_and_named_an_actuator():
-    model = _calibrated([_flight(1), _flight(2)])
+    model = _calibrated_on_two()
     quiet = _statistics(model, _flight(3))
     assert not np.any(quiet > model.thresholds), "a false alarm on a nominal flight"
     for part in ("elevator", "aileron"):
@@ -241,7 +254,7 @@ def test_a_part_that_stops_acting_is_found_and_named_an_actuator():
 
 
 def test_a_gyro_bias_is_found_and_named_a_sensor_fault():
-    model = _calibrated([_flight(1), _flight(2)])
+    model = _calibrated_on_two()
     step, named = _first_alarm(model, _flight(5, gyro_bias=0.05))
     assert step is not None and 4000 <= step < 4000 + 50, step
     assert (named.fault_class, named.name) == ("sensor", "p")
@@ -277,7 +290,7 @@ def test_the_detector_raises_the_alarm_then_names_it_a_window_later():
     alarm at once and named by the GLR ``window`` steps later, with its class and confidence."""
     from fdi_service.estimation.command_path import CommandPathDetector
 
-    response = _calibrated([_flight(1), _flight(2)])
+    response = _calibrated_on_two()
     model = CommandPathModel(dt=DT, regressors=("bias",), channels=(), response=response)
     detector = CommandPathDetector(model)
     flight = _flight(5, gyro_bias=0.05)
@@ -305,7 +318,7 @@ def test_the_injection_measure_finds_a_bias_added_to_a_nominal_flight():
     would (detected, then named), and no false alarm before it; a bad --bias refused."""
     from fdi_service.evaluation.injection import parse_biases, score_injection, summarise
 
-    response = _calibrated([_flight(1), _flight(2)])
+    response = _calibrated_on_two()
     model = CommandPathModel(dt=DT, regressors=("bias",), channels=(), response=response)
     row = score_injection(model, _flight(6), "p", 0.05, window_s=5.0)
     assert row["onset_s"] == pytest.approx(300.0, abs=0.2)
