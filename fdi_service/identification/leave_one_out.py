@@ -4,6 +4,7 @@ flight's nominal part came to a threshold (its margin against a false alarm)."""
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -41,18 +42,42 @@ def nominal_parts(
     return read_inputs(specs, servo_map, dt)
 
 
-def airframes_without_each(inputs: Inputs, options: IdentifyOptions) -> list[IdentifiedAirframe]:
-    """Fold i: identified from every flight's nominal data but flight i's."""
-    airframes = []
-    for i, flight in enumerate(inputs.flights):
-        others = Inputs(
-            [f for j, f in enumerate(inputs.flights) if j != i],
-            inputs.servo_map,
-            [s for j, s in enumerate(inputs.sources) if j != i],
-        )
-        doc, _ = identify(others, options, name=f"without-{flight.name}")
-        airframes.append(load_identified(doc, f"leave-one-out fold {i}"))
-    return airframes
+def airframes_without_each(
+    inputs: Inputs, options: IdentifyOptions, workers: int | None = None
+) -> list[IdentifiedAirframe]:
+    """Fold i: identified from every flight's nominal data but flight i's.
+
+    The folds do not depend on each other, so they are identified in ``workers`` processes
+    (default: one per core, never more than there are folds); each fold is the same identify
+    on the same data whichever process runs it, so the airframes do not depend on ``workers``.
+    """
+    jobs = [(inputs, i, options) for i in range(len(inputs.flights))]
+    workers = min(len(jobs), os.cpu_count() or 1) if workers is None else workers
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    if workers == 1 or len(jobs) < 2:
+        docs = [_fold_document(job) for job in jobs]
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawn, not fork: the parent may hold threads (numba, a logger) a fork would copy
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            docs = list(pool.map(_fold_document, jobs))
+    return [load_identified(doc, f"leave-one-out fold {i}") for i, doc in enumerate(docs)]
+
+
+def _fold_document(job: tuple[Inputs, int, IdentifyOptions]) -> dict[str, Any]:
+    """The airframe document identified without flight i (one worker's task)."""
+    inputs, i, options = job
+    others = Inputs(
+        [f for j, f in enumerate(inputs.flights) if j != i],
+        inputs.servo_map,
+        [s for j, s in enumerate(inputs.sources) if j != i],
+    )
+    doc, _ = identify(others, options, name=f"without-{inputs.flights[i].name}")
+    return doc
 
 
 def closest_approach(

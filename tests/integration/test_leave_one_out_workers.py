@@ -1,0 +1,74 @@
+"""The leave-one-out folds identified in worker processes give the airframes a single process
+gives (three shared ALFA nominal flights, skipped when absent); a worker count below one is
+refused with a message naming it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.integration._replay_support import real_data_dir
+
+NAMES = ("07-18-16-37-39_1_no_failure", "09-11-14-16-55_no_failure", "10-05-14-34-20_1_no_failure")
+SERVOS = "2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"
+
+
+@pytest.fixture(scope="module")
+def inputs():
+    from fdi_service.identification.identify import IdentifyOptions
+    from fdi_service.identification.leave_one_out import nominal_parts
+    from fdi_service.identification.servo_map import parse_servo_map
+
+    paths = [real_data_dir() / "alfa" / f"carbonZ_2018-{n}.tlog" for n in NAMES]
+    if not all(p.is_file() for p in paths):
+        pytest.skip("the shared ALFA logs are not here")
+    options = IdentifyOptions()
+    flights = [(p, {"failure_type": None}) for p in paths]
+    return nominal_parts(flights, parse_servo_map(SERVOS), options.dt), options
+
+
+def _figures(airframe) -> dict[str, np.ndarray]:
+    model = airframe.command_path
+    return {
+        "theta": np.array([c.theta for c in model.channels]),
+        "residual": model.residual_thresholds,
+        "frozen": model.frozen_thresholds,
+        "pair": model.pair_thresholds,
+        "response": model.response_thresholds,
+        "response_a": model.response.a,
+        "unit_pair": np.array([p.threshold for p in airframe.redundancy.pairs]),
+    }
+
+
+def _names(airframe) -> tuple[list[str], list[str]]:
+    """The command-path channels and the redundant pairs the airframe tests."""
+    return (
+        [c.name for c in airframe.command_path.channels],
+        [p.label for p in airframe.redundancy.pairs],
+    )
+
+
+def test_folds_in_two_processes_are_the_folds_of_one(inputs):
+    from fdi_service.identification.leave_one_out import airframes_without_each
+
+    flights, options = inputs
+    alone = airframes_without_each(flights, options, workers=1)
+    pooled = airframes_without_each(flights, options, workers=2)
+    assert (
+        [a.name for a in pooled]
+        == [a.name for a in alone]
+        == [f"without-{f.name}" for f in flights.flights]
+    )
+    for mine, theirs in zip(pooled, alone, strict=True):
+        assert mine.command_path.modes == theirs.command_path.modes
+        assert _names(mine) == _names(theirs)
+        for key, values in _figures(mine).items():
+            np.testing.assert_allclose(values, _figures(theirs)[key], rtol=1e-9, err_msg=key)
+
+
+def test_a_worker_count_below_one_is_refused(inputs):
+    from fdi_service.identification.leave_one_out import airframes_without_each
+
+    flights, options = inputs
+    with pytest.raises(ValueError, match="workers must be at least 1, got 0"):
+        airframes_without_each(flights, options, workers=0)
