@@ -12,9 +12,11 @@ cd "$root"
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 # on every core (at most 4: each worker loads the kernels), one test module to a worker so that a
-# module's fixtures are built once; tests/conftest.py starts the modules with slow tests first.
+# module's fixtures are built once, in the order tests/conftest.py gives (the longest first; not
+# xdist's reordering by the number of tests in a module).
 status=0
-.venv/bin/python -m pytest -n auto --maxprocesses 4 --dist loadscope "$@" || status=$?
+.venv/bin/python -m pytest -n auto --maxprocesses 4 --dist loadscope --no-loadscope-reorder "$@" \
+    || status=$?
 if [ "$status" -eq 5 ]; then
     echo "pytest collected no tests: failing" >&2
 fi

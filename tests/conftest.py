@@ -18,8 +18,14 @@ os.environ.setdefault("FDI_SERVICE_KERNELS", "compiled")
 
 
 def pytest_collection_modifyitems(config, items) -> None:
-    """Modules holding a ``slow`` test first, each module kept whole (its fixtures are set up
-    once): spread over workers (``-n``, ``--dist loadscope`` in deploy/test.sh), the longest
-    modules start at once instead of leaving one worker on them after the rest are done."""
-    slow = {item.module.__name__ for item in items if item.get_closest_marker("slow")}
-    items.sort(key=lambda item: item.module.__name__ not in slow)  # stable: order kept within
+    """The longest work first, each module kept whole (its fixtures are set up once): first the
+    modules with a test marked ``slow`` by itself (one long test, which no worker can share),
+    then the modules marked ``slow`` as a whole, then the rest, each in collection order.
+    Spread over workers in this order (deploy/test.sh: ``--dist loadscope``), no worker is left
+    on a long test after the others have run out of work."""
+    tier: dict[str, int] = {}
+    for item in items:
+        own = any(mark.name == "slow" for mark in item.own_markers)
+        rank = 0 if own else 1 if item.get_closest_marker("slow") else 2
+        tier[item.module.__name__] = min(rank, tier.get(item.module.__name__, 2))
+    items.sort(key=lambda item: tier[item.module.__name__])  # stable: order kept within

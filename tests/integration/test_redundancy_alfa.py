@@ -9,6 +9,7 @@ import pytest
 from tests.integration._replay_support import real_data_dir
 
 HELD_OUT = "07-18-16-37-39_1_no_failure"
+pytestmark = pytest.mark.slow  # identified on 16 ALFA flights
 
 
 @pytest.fixture(scope="module")

@@ -59,6 +59,7 @@ def sim_log(tmp_path_factory) -> Path:
     return tlog
 
 
+@pytest.mark.slow  # every shared log replayed twice
 @pytest.mark.skipif(not REAL_TLOGS, reason="../shared/data/real is absent")
 @pytest.mark.parametrize("path", REAL_TLOGS, ids=lambda p: p.stem[:40])
 def test_real_logs_replay_the_same_by_both_routes(path):

@@ -13,6 +13,7 @@ from fdi_service import cli as fdi_cli
 from sim_bridge import cli
 
 ONSET = 100.0
+pytestmark = pytest.mark.slow  # a 600 s envelope flight identified, then three flights
 
 
 def fly(folder, name, seed, *extra, duration="125"):
