@@ -50,6 +50,8 @@ def airframes_without_each(
     The folds do not depend on each other, so they are identified in ``workers`` processes
     (default: one per core, never more than there are folds); each fold is the same identify
     on the same data whichever process runs it, so the airframes do not depend on ``workers``.
+    The workers are spawned: a script that calls this with more than one needs the
+    ``if __name__ == "__main__":`` guard (the commands have it).
     """
     jobs = [(inputs, i, options) for i in range(len(inputs.flights))]
     workers = min(len(jobs), os.cpu_count() or 1) if workers is None else workers
