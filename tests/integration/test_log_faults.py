@@ -8,6 +8,7 @@ pymavlink's own reader (mavutil), which checks every CRC.
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 from pathlib import Path
@@ -248,8 +249,11 @@ def test_a_real_alfa_flight_reads_back_without_new_bad_data(tmp_path):
 
 
 def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(tmp_path):
-    """Identified on two shared flights, the third replayed with a 0.15 rad/s q bias on the
-    IMU the monitor reads is found and named; a September flight's pitot reads 0."""
+    """Identified on three shared flights (two no-failure flights and a July flight's nominal
+    part before its engine failure: with the two alone the airframe's throttle test raised a
+    false alarm at 11 s of the July flight, after which no pair names a sensor), the July
+    no-failure flight replayed with a 0.15 rad/s q bias on IMU 2 is found and named; a
+    September flight's pitot reads 0."""
     from fdi_service.config import load_config
     from fdi_service.evaluation.log_faults import (
         FaultSpec,
@@ -268,9 +272,11 @@ def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(tmp_
         "10-05-14-34-20_1_no_failure",
     ]
     paths = [alfa / f"carbonZ_2018-{n}.tlog" for n in names]
-    if not all(p.is_file() for p in paths):
+    july = alfa / "carbonZ_2018-07-30-16-39-00_1_engine_failure.tlog"
+    if not all(p.is_file() for p in (*paths, july)):
         pytest.skip("the shared ALFA logs are not here")
-    flights = [(p, {"failure_type": None}) for p in paths]
+    truth = json.loads(july.with_suffix(".truth.json").read_text())
+    flights = [(p, {"failure_type": None}) for p in paths] + [(july, truth)]
     options = IdentifyOptions()
     servo_map = parse_servo_map("2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right")
     inputs = nominal_parts(flights, servo_map, options.dt)

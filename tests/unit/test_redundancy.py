@@ -240,9 +240,10 @@ def test_after_a_unit_is_named_the_command_path_reads_the_healthy_one(model):
     assert abs(values["imu2_q"] - healthy) > 0.04
 
 
-def test_after_an_actuator_failure_only_the_gyro_pairs_name_a_sensor(model):
-    """An engine-out glide leaves the pitot's and the baro's fitted relations; two gyros still
-    measure the same rate, so only they may name a sensor once a part has failed."""
+def test_after_an_actuator_failure_no_pair_names_a_sensor(model):
+    """An engine-out glide leaves the pitot's and the baro's fitted relations, and a failure's
+    manoeuvres the gyro pairs' coupling estimated in nominal flight: once a part has failed, no
+    pair names a sensor (command_monitor.REDUNDANT_AFTER_A_FAILURE)."""
     from fdi_service.airframes import load_airframe
     from fdi_service.command_monitor import CommandMonitor
     from fdi_service.estimation.redundancy import RedundancyFinding
@@ -258,7 +259,7 @@ def test_after_an_actuator_failure_only_the_gyro_pairs_name_a_sensor(model):
     monitor._latch.parts[:], monitor._latch.classes[:] = ["throttle"], [FaultClass.ACTUATOR]
     assert monitor._redundancy_events([finding("baro altitude", "baro")]) == ()
     assert monitor._redundancy_events([finding("airspeed", "pitot pressure")]) == ()
-    assert [e.channel for e in monitor._redundancy_events([gyro])] == [gyro.name]
+    assert monitor._redundancy_events([gyro]) == ()
 
 
 @pytest.fixture(scope="module")
