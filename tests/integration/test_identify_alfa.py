@@ -23,12 +23,12 @@ SERVOS = "2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"
 pytestmark = pytest.mark.skipif(not ALFA.is_dir(), reason=f"ALFA flights not in {ALFA}")
 
 
-def fdi(*args: str) -> subprocess.CompletedProcess:
+def fdi(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "fdi_service.cli", *args],
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=timeout,
         cwd=ROOT,
     )
 

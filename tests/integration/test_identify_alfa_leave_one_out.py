@@ -41,7 +41,9 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     assert [(p["first"], p["second"]) for p in rebuilt["pair"]] == [
         ("aileron_left", "aileron_right")
     ]
-    scored = fdi("score", str(ALFA), "--leave-one-out", "--servos", SERVOS, "--json")
+    # 17 identifications (about 6 CPU minutes): bounded, with room for a machine whose other
+    # core runs the rest of the suite
+    scored = fdi("score", str(ALFA), "--leave-one-out", "--servos", SERVOS, "--json", timeout=1800)
     assert scored.returncode == 0, scored.stderr
     assert json.loads(scored.stdout)["provenance"]["airframe_sha256"] is None  # in memory
     summary = json.loads(scored.stdout)["summary"]
