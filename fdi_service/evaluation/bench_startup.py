@@ -233,14 +233,20 @@ def bench_startup(
         with tempfile.TemporaryDirectory() as cache:
             env = _environment(cache if empty_cache else None, kernels, checkout)
             runs.append(_one_start(frames, timeout_s, env))
+    summary = _starts_summary(runs, empty_cache, kernels or "[kernels] live")
+    listening = (r.get("listening_s", float("nan")) for r in runs)
+    return {**summary, "listening_s_median": statistics.median(listening)}
+
+
+def _starts_summary(runs: list[dict[str, Any]], empty_cache: bool, kernels: str) -> dict[str, Any]:
+    """The starts and their medians, with the load they were measured at."""
     return {
         "empty_cache": empty_cache,
-        "kernels": kernels or "[kernels] live",
+        "kernels": kernels,
         "starts": runs,
         "first_step_s_median": statistics.median(r["first_step_s"] for r in runs),
         "first_step_cpu_s_median": statistics.median(r["first_step_cpu_s"] for r in runs),
         "load_average": os.getloadavg()[0],
-        "listening_s_median": statistics.median(r.get("listening_s", float("nan")) for r in runs),
     }
 
 
@@ -311,14 +317,7 @@ def bench_replay_startup(
             with tempfile.TemporaryDirectory() as cache:
                 env = _environment(cache if empty_cache else None, kernels, checkout)
                 runs.append(_one_replay(tlog, env, 300.0))
-    return {
-        "empty_cache": empty_cache,
-        "kernels": kernels or "[kernels] logs",
-        "starts": runs,
-        "first_step_s_median": statistics.median(r["first_step_s"] for r in runs),
-        "first_step_cpu_s_median": statistics.median(r["first_step_cpu_s"] for r in runs),
-        "load_average": os.getloadavg()[0],
-    }
+    return _starts_summary(runs, empty_cache, kernels or "[kernels] logs")
 
 
 # where a start's time goes, in one process (the daemon's steps up to its first real one)
