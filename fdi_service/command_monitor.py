@@ -201,10 +201,8 @@ class CommandMonitor:
             max_gap_s=settings.max_gap_s,
             extra_signals=extra,
         )
-        adaptive = SupervisorConfig.from_config(supervisor)  # M, m and the clearing: the ZAGI's
-        self.detector = CommandPathDetector(
-            model, (adaptive.adaptation_window, adaptive.isolation_steps)
-        )
+        adaptive = SupervisorConfig.from_config(supervisor)  # M and the clearing: the ZAGI's
+        self.detector = CommandPathDetector(model, adaptive.adaptation_window)
         self.clear_window = adaptive.clear_window
         self._clear_probability = adaptive.clear_probability
         self._quiet: dict[str, int] = {}  # response-model sensor named -> steps under threshold
@@ -629,7 +627,7 @@ def _with_criterion(
     if adaptive is None or not any(event.type == "isolated" for event in events):
         return events
     eps_rkf, eps_akf = (float(v) for v in adaptive.eps)
-    fits = "AKF" if eps_akf < eps_rkf else "RKF"
+    fits = adaptive.fits.upper()
     note = f"; eq. 22 over {adaptive.terms} steps: RKF {eps_rkf:.3g}, AKF {eps_akf:.3g} ({fits})"
     return tuple(
         replace(event, eps_rkf=eps_rkf, eps_akf=eps_akf, detail=event.detail + note)

@@ -51,13 +51,19 @@ class PairStep:
     eps: np.ndarray  # eq. 22 so far (the running mean of eq. 21 since tau), RKF and AKF
     terms: int  # steps in it
 
+    @property
+    def fits(self) -> Filter:
+        """The filter of the smaller eq. 22 (a tie: the RKF, as the ZAGI's paper mode); the
+        same whether the sum is divided by its terms or, as eq. 22 literally, by one fewer."""
+        return Filter.AKF if self.eps[AKF] < self.eps[RKF] else Filter.RKF
+
 
 class AdaptivePair:
     """RKF and AKF on one aircraft's model, started at a detection (see the module doc).
 
     ``process_noise`` is G Q G^T and ``noise`` R (n x n, H = I: each state is measured by its
     own channel); ``angles`` marks the states whose innovations wrap at +-pi; ``window`` is M
-    of eqs. 6-8 and 12-14 and ``isolation_steps`` m of eq. 22.
+    of eqs. 6-8 and 12-14. The pair runs until stopped; eq. 22 is over the steps so far.
     """
 
     def __init__(
@@ -66,7 +72,6 @@ class AdaptivePair:
         process_noise: np.ndarray,
         noise: np.ndarray,
         window: int,
-        isolation_steps: int,
         angles: np.ndarray | None = None,
     ) -> None:
         n = b.shape[0]
@@ -74,7 +79,6 @@ class AdaptivePair:
         self.process_noise = process_noise
         self.noise = noise
         self.window = window
-        self.isolation_steps = isolation_steps
         self.angles = np.zeros(n, dtype=bool) if angles is None else np.asarray(angles, bool)
         self._h = np.eye(n)
         self._noise_pinv = np.linalg.pinv(noise)
@@ -88,7 +92,6 @@ class AdaptivePair:
         self._windows = InnovationWindow.empty((2,), window, n)
         self._eps_sum = np.zeros(2)
         self._terms = 0
-        self.last: PairStep | None = None
 
     @property
     def n(self) -> int:
@@ -121,12 +124,10 @@ class AdaptivePair:
             self._windows.present[:, at] = present
         self._eps_sum = np.zeros(2)
         self._terms = 0
-        self.last = None
 
     def stop(self) -> None:
         """Back to the nominal filter alone (a fault cleared, a restart)."""
         self.running = False
-        self.last = None
 
     def step(
         self,
@@ -165,7 +166,7 @@ class AdaptivePair:
         self._x, self._p = result.x, result.P
         self._eps_sum += np.sum(result.correction**2, axis=-1)  # eq. 21
         self._terms += 1
-        self.last = PairStep(
+        return PairStep(
             estimate=self._x.copy(),
             variance=np.diagonal(self._p, axis1=-2, axis2=-1).copy(),
             scale_factors=s_star,
@@ -173,7 +174,6 @@ class AdaptivePair:
             eps=self._eps_sum / self._terms,
             terms=self._terms,
         )
-        return self.last
 
     def criterion(self) -> np.ndarray:
         """eq. 22 over the terms so far (m + 1 terms once the isolating interval is over);
@@ -181,11 +181,6 @@ class AdaptivePair:
         if not self._terms:
             return np.full(2, math.nan)
         return paper_criterion(self._eps_sum, max(self._terms - 1, 1))
-
-    def fits(self) -> Filter:
-        """The filter of the smaller eq. 22 (a tie: the RKF, as the ZAGI's paper mode)."""
-        eps = self.criterion()
-        return Filter.AKF if eps[AKF] < eps[RKF] else Filter.RKF
 
     def innovation(self, z: np.ndarray, present: np.ndarray, x_prior: np.ndarray) -> np.ndarray:
         """z - x(k/k-1) (H = I; per filter for stacked priors), 0 where absent, the angles

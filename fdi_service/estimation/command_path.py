@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from fdi_service.estimation.adaptive_pair import PairStep
+from fdi_service.estimation.config import SupervisorConfig
 from fdi_service.estimation.response import ResponseDetector, ResponseModel
 
 #: The signal grid's flag of a step whose servo message followed a lost one
@@ -219,9 +220,14 @@ class CommandStep:
 class CommandPathDetector:
     """Feed one grid step at a time: signals by name, servo outputs by channel, fresh flags."""
 
-    def __init__(self, model: CommandPathModel, pair_shape: tuple[int, int] | None = None) -> None:
+    def __init__(
+        self,
+        model: CommandPathModel,
+        adaptation_window: int = SupervisorConfig.adaptation_window,
+    ) -> None:
+        """``adaptation_window``: M of the response model's RKF and AKF ([supervisor])."""
         self.model = model
-        self._pair_shape = pair_shape
+        self._adaptation_window = adaptation_window
         self.names = tuple(c.name for c in model.channels)
         self._history: list[dict[str, float]] = []
         self._states = [_ChannelState() for _ in model.channels]
@@ -231,9 +237,7 @@ class CommandPathDetector:
         self._time_s = 0.0
         self._mode = math.nan
         self._response = (
-            None
-            if model.response is None
-            else ResponseDetector(model.response, *(pair_shape or ()))
+            None if model.response is None else ResponseDetector(model.response, adaptation_window)
         )
         self._adaptive: PairStep | None = None
         self._nominal: tuple[np.ndarray, np.ndarray] | None = None
@@ -241,7 +245,7 @@ class CommandPathDetector:
         self._steps = 0
 
     def reset(self) -> None:
-        self.__init__(self.model, self._pair_shape)
+        self.__init__(self.model, self._adaptation_window)
 
     def start_adaptive(self) -> PairStep | None:
         """A fault detected at this step: the response model's RKF and AKF start (None on an

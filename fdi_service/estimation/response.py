@@ -334,18 +334,15 @@ class ResponseDetector:
         self,
         model: ResponseModel,
         adaptation_window: int = SupervisorConfig.adaptation_window,
-        isolation_steps: int = SupervisorConfig.isolation_steps,
     ) -> None:
-        """``adaptation_window`` is M of eqs. 6-8 and 12-14, ``isolation_steps`` m of eq. 22
-        ([supervisor], as on the ZAGI)."""
+        """``adaptation_window`` is M of eqs. 6-8 and 12-14 ([supervisor], as on the ZAGI)."""
         self.model = model
-        self._pair_shape = (adaptation_window, isolation_steps)
+        self._adaptation_window = adaptation_window
         self.pair = AdaptivePair(
             model.b,
             model.q,
             np.diag(model.noise_variance),
             adaptation_window,
-            isolation_steps,
             angles=model.angles,
         )
         n = len(model.states)
@@ -364,7 +361,7 @@ class ResponseDetector:
         self._nominal: tuple[np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:
-        self.__init__(self.model, *self._pair_shape)
+        self.__init__(self.model, self._adaptation_window)
 
     def start_adaptive(self) -> PairStep | None:
         """A detection at this step: the RKF and AKF start from this filter's posterior of the

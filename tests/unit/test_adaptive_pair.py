@@ -21,9 +21,7 @@ from tests.unit.test_estimation_supervisor import (
 
 
 def pair_of(model, config) -> AdaptivePair:
-    return AdaptivePair(
-        model.B, model.process_noise, model.R, config.adaptation_window, config.isolation_steps
-    )
+    return AdaptivePair(model.B, model.process_noise, model.R, config.adaptation_window)
 
 
 def run_pair(model, config, reference, zs, us, tau):
@@ -66,7 +64,7 @@ def test_pair_on_a_constant_model_matches_the_zagi_supervisor(seed, fault):
     assert eps[RKF] == pytest.approx(event.eps_rkf, rel=1e-6)
     assert eps[AKF] == pytest.approx(event.eps_akf, rel=1e-6)
     expected = Filter.AKF if event.fault_class is FaultClass.ACTUATOR else Filter.RKF
-    assert pair.fits() is expected
+    assert steps[-1].fits is expected
     active = AKF if expected is Filter.AKF else RKF
     np.testing.assert_allclose(
         steps[-1].estimate[active], results[tau + config.isolation_steps].estimate, rtol=1e-6
@@ -105,7 +103,7 @@ def test_rkf_estimate_of_a_biased_channel_stays_with_the_fault_free_one():
 def test_angles_wrap_at_pi():
     """An attitude measured at +179 deg when the filter predicts -179 deg is 2 deg away."""
     b = np.zeros((1, 1))
-    pair = AdaptivePair(b, np.eye(1) * 1e-4, np.eye(1) * 1e-4, 5, 10, angles=np.array([True]))
+    pair = AdaptivePair(b, np.eye(1) * 1e-4, np.eye(1) * 1e-4, 5, angles=np.array([True]))
     pair.start(np.array([-np.pi + 0.017]), np.eye(1) * 1e-4)
     step = pair.step(np.eye(1), np.eye(1), np.array([np.pi - 0.017]), np.ones(1, bool), np.zeros(1))
     assert abs(step.estimate[RKF, 0]) > 3.0  # stayed near +-pi, not pulled through 0
