@@ -274,9 +274,6 @@ def make_monitor(
         try:
             return Monitor(config, model=model, mapping=mapping, compiled=True)
         except Exception as exc:  # a cache numba cannot read: numpy, and compile it anew
-            say(f"compiled kernels failed to load ({type(exc).__name__}): running uncompiled")
-            kernel_cache.forget(kernel_cache.USES[use])
-            if settings.background:
-                kernel_cache.compile_in_background(kernel_cache.USES[use], say)
+            kernel_cache.load_failed(kernel_cache.USES[use], type(exc).__name__, say)
             compiled = False
     return Monitor(config, model=model, mapping=mapping, compiled=compiled)
