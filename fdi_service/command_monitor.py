@@ -402,21 +402,44 @@ class CommandMonitor:
         self, kind: str, finding: Finding, fault_class: FaultClass | None, mode: Mode
     ) -> FaultEvent:
         """One event; ``mode`` is the one the result reports from now on."""
-        self.events[kind] += 1
         on = f" on {finding.measurement}" if finding.measurement else ""
         part = PART_LABELS.get(finding.channel, finding.channel)
         detail = f"{finding.test} test{on} {finding.statistic:.1f} > {finding.threshold:.1f}"
+        return self._new_event(
+            kind,
+            fault_class,
+            finding.channel or None,
+            float(finding.statistic),
+            f"{part}: {detail}" if part else detail,
+            confidence=_confidence(finding) if fault_class is not None else None,
+            mode=mode,
+        )
+
+    def _new_event(
+        self,
+        kind: str,
+        fault_class: FaultClass | None,
+        channel: str | None,
+        statistic: float,
+        detail: str,
+        confidence: float | None = None,
+        mode: Mode | None = None,
+    ) -> FaultEvent:
+        """An event of this step, counted; ``mode`` the one the result reports from now on
+        (the latch's, unless given). eq. 22 is added to an isolation once the step's pair has
+        run (:func:`_with_criterion`)."""
+        self.events[kind] += 1
         return FaultEvent(
             type=kind,
             step=self._steps,
             fault_class=fault_class,
-            channel=finding.channel or None,
-            nqi=float(finding.statistic),
+            channel=channel,
+            nqi=statistic,
             eps_rkf=None,
             eps_akf=None,
-            confidence=_confidence(finding) if fault_class is not None else None,
-            detail=f"{part}: {detail}" if part else detail,
-            mode=mode,
+            confidence=confidence,
+            detail=detail,
+            mode=self._latch.mode if mode is None else mode,
             source=self._source,
         )
 
@@ -449,22 +472,8 @@ class CommandMonitor:
                 continue
             del self._quiet[state]
             self._latch.clear(state)
-            self.events["cleared"] += 1
-            events.append(
-                FaultEvent(
-                    type="cleared",
-                    step=self._steps,
-                    fault_class=FaultClass.SENSOR,
-                    channel=state,
-                    nqi=math.nan,
-                    eps_rkf=None,
-                    eps_akf=None,
-                    confidence=None,
-                    detail=f"{state}: no bias found by the GLR over {self.clear_window} steps",
-                    mode=self._latch.mode,
-                    source=self._source,
-                )
-            )
+            detail = f"{state}: no bias found by the GLR over {self.clear_window} steps"
+            events.append(self._new_event("cleared", FaultClass.SENSOR, state, math.nan, detail))
         return tuple(events)
 
     def _adaptive_after(
@@ -563,7 +572,6 @@ class CommandMonitor:
     def _sensor_event(
         self, kind: str, finding: RedundancyFinding, fault_class: FaultClass | None
     ) -> FaultEvent:
-        self.events[kind] += 1
         what = (
             finding.name
             if finding.unit or not finding.quantity.startswith("gyro")
@@ -573,19 +581,8 @@ class CommandMonitor:
         detail += f"{finding.statistic:.1f} > {finding.threshold:.1f}"
         if kind == "cleared":
             detail = f"{what}: back in agreement on {finding.pair}"
-        return FaultEvent(
-            type=kind,
-            step=self._steps,
-            fault_class=fault_class,
-            channel=finding.name if kind != "detected" else None,
-            nqi=float(finding.statistic),
-            eps_rkf=None,
-            eps_akf=None,
-            confidence=None,
-            detail=detail,
-            mode=self._latch.mode,
-            source=self._source,
-        )
+        channel = finding.name if kind != "detected" else None
+        return self._new_event(kind, fault_class, channel, float(finding.statistic), detail)
 
 
 #: The command path's signal of each redundant quantity (the gyro axes, the airspeed).
