@@ -203,6 +203,7 @@ class RedundantPair:
     cross_signals: tuple[str, ...] = ()  # the reference unit's other axes (gyro pairs)
     cross: tuple[float, ...] = ()  # their coefficients in the relation (cross-axis coupling)
     coupling_sd: float = 0.0  # spread of one installation's coefficients about them (0: fixed)
+    drift: float = 0.0  # > 0: a CUSUM of the first window's z with this allowance (0: step test)
 
     def __post_init__(self) -> None:
         if len(self.cross) != len(self.cross_signals):
@@ -268,7 +269,7 @@ class RedundancyFinding:
     unit: str
     statistic: float
     threshold: float
-    test: str  # "step" or "stuck"
+    test: str  # "step", "drift" or "stuck"
     pair: str
 
     @property
@@ -321,6 +322,23 @@ def _correction(state: _PairState) -> float:
     return sum(c * x for c, x in zip(state.coupling, state.regressors, strict=True))
 
 
+def _cusum_step(pair: RedundantPair, state: _PairState) -> float:
+    """One sample of a drift pair's two-sided CUSUM; returns its statistic, the larger sum.
+
+    A slow drift (a baro drifting 0.5 m/s) departs from the baseline less than the nominal
+    wander does in any one window for several seconds, but keeps departing on one side. Page's
+    cumulative sum of the first window's whitened departure ``z`` less an allowance ``drift``,
+    ``g = max(0, g + z - drift)`` (and its mirror), stays at 0 while the departures are
+    nominal and grows with the square of the time since a ramp began. Its nominal maxima are
+    fitted for the stated rate like the step statistic's."""
+    z = state.departures[0] / pair.window_ratio[0] if state.departures else math.nan
+    if z != z:
+        return max(state.cusum)
+    up, down = state.cusum
+    state.cusum = (max(0.0, up + z - pair.drift), max(0.0, down - z - pair.drift))
+    return max(state.cusum)
+
+
 @dataclass
 class _PairState:
     baseline: float = math.nan
@@ -343,6 +361,7 @@ class _PairState:
     regressors: tuple[float, ...] = ()  # this sample's reference rate vector (coupled pairs)
     coupling: list[float] | None = None  # this flight's coupling correction delta
     cov: list[list[float]] | None = None  # covariance of (baseline, delta)
+    cusum: tuple[float, float] = (0.0, 0.0)  # a drift pair's upward and downward sums
 
 
 @dataclass
@@ -469,13 +488,16 @@ class RedundancyDetector:
              if z == z),
             default=0.0,
         )  # fmt: skip
+        if pair.drift > 0:
+            z2 = _cusum_step(pair, state)
         state.peak = z2
         stuck = self._stuck(pair, state, signals, fresh)
         if not state.alarm:
             if z2 < 0.25 * pair.threshold:  # the baseline follows only a quiet difference
                 self._follow(pair, state, d)
             if z2 > pair.threshold or stuck:
-                return self._onset(index, pair, state, z2, "stuck" if stuck else "step")
+                test = "stuck" if stuck else "drift" if pair.drift > 0 else "step"
+                return self._onset(index, pair, state, z2, test)
             return []
         return self._maybe_clear(index, pair, state, stuck)
 
@@ -631,7 +653,7 @@ class RedundancyDetector:
             state.agree = self._step  # quiet since this step
         if self._step - state.agree < self.model.clear_steps:
             return []
-        state.alarm, state.agree = False, -1
+        state.alarm, state.agree, state.cusum = False, -1, (0.0, 0.0)
         fault = self._faults.get(pair.quantity)
         if fault is None:
             return []

@@ -569,8 +569,26 @@ def score_replay(
             for e in baseline
         ),
         "cleared_in_5s": _cleared(fault, events),
+        **_during_fault(fault, events, delay, until),
         "failure_found_5s": _failure_found(events, failure_onset_s),
         "estimate_kept": _estimate_kept(fault, named, kept, until),
+    }
+
+
+def _during_fault(
+    fault: LogFault, events: list[dict[str, Any]], delay: float | None, until: float
+) -> dict[str, bool]:
+    """Whether the fault was found, and named right, at any time while it lasted (before
+    ``end_s`` and any real failure): a slow drift may be found only after the 5-s window."""
+    end = min(until, math.inf if fault.end_s is None else fault.end_s)
+    named = next(
+        (e for e in events if e["type"] == "isolated" and fault.start_s <= e["time_s"] < end),
+        None,
+    )
+    return {
+        "found_during_fault": delay is not None and fault.start_s + delay < end,
+        "named_during_fault": named is not None
+        and named_right(fault, named["fault_class"], named["channel"]),
     }
 
 
@@ -764,6 +782,11 @@ def _line(key: tuple[Any, ...], rows: list[dict[str, Any]]) -> dict[str, Any]:
         "detected_in_5s": sum(r["detected_in_5s"] for r in scored),
         "named_right": sum(r["named_right"] for r in scored),
         "median_delay_s": round(float(np.median(delays)), 2) if delays else None,
+        "found_during_fault": sum(r.get("found_during_fault", False) for r in scored),
+        "named_during_fault": sum(r.get("named_during_fault", False) for r in scored),
+        "median_delay_during_fault_s": _median_or_none(
+            [r["delay_s"] for r in scored if r.get("found_during_fault")]
+        ),
         "false_alarms_before": sum(r["false_alarm"] for r in scored),
         "baseline_alarms": sum(r["baseline_alarm"] for r in scored),
         "cleared_in_5s": f"{sum(cleared)}/{len(cleared)}" if cleared else None,

@@ -163,7 +163,7 @@ def airframe_document(
 _PAIR_KEYS = ("quantity", "first", "second", "first_signal", "second_signal", "scale", "offset",
               "lag", "sigma", "windows", "window_ratio", "threshold", "start_limit",
               "frozen_samples", "single", "min_second", "sample_on", "cross_signals",
-              "cross", "coupling_sd")  # fmt: skip
+              "cross", "coupling_sd", "drift")  # fmt: skip
 
 
 def redundancy_table(model: RedundancyModel) -> dict[str, Any]:
@@ -375,6 +375,7 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 cross_signals=cross_signals,
                 cross=cross,
                 coupling_sd=float(t.get("coupling_sd", 0.0)),
+                drift=float(t.get("drift", 0.0)),
             )
         )  # fmt: skip
     return RedundancyModel(

@@ -50,6 +50,10 @@ RATE_PER_HOUR = 0.01  # stated false alarms per flight hour, all redundancy test
 TAIL_QUANTILE = 0.999  # the spreads are set so that this quantile of |z| is Gaussian's
 MIN_PRESENT = 0.5  # a unit is present in a flight when finite in this fraction of it
 COUPLING_SD_FLOOR = 0.003  # the least spread of a coupled pair's coefficients between flights
+# A drift pair's CUSUM allowance, in spreads of its window's departure (whose 0.999 quantile the
+# window ratio sets to the Gaussian 3.29): on ALFA's 17 shared flights the sums are then positive
+# in a few blocks only (largest 0.6 for the baro, 1.1 for the pitot); at 2.5 they were 3.0.
+DRIFT_ALLOWANCE = 3.0
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,8 @@ class Candidate:
     scale_fit: str = "ls"  # "ls": least squares (per-flight offsets); "ratio": of the medians
     sample_on: str = "both"
     cross_signals: tuple[str, ...] = ()  # the second unit's other axes, fitted beside its own
+    windows: tuple[int, ...] = WINDOWS  # the test's windows (a drift pair's CUSUM reads the first)
+    drift: float = 0.0  # > 0: the test is a CUSUM with this allowance (estimation.redundancy)
 
 
 def candidates() -> list[Candidate]:
@@ -100,7 +106,22 @@ def candidates() -> list[Candidate]:
                   scale_tolerance=0.25, start_floor=30.0, single=True, unit_of="m",
                   sample_on="second"),
     ]  # fmt: skip
-    return out
+    return out + drift_candidates(speed)
+
+
+def drift_candidates(speed: dict[str, Any]) -> list[Candidate]:
+    """The pitot against the triangle and the baro against GPS once more, tested for a slow
+    drift (a CUSUM of one window's departures, allowance DRIFT_ALLOWANCE spreads): a pitot
+    falling 1 m/s each second or a baro drifting 0.5 m/s departs less than the nominal wander
+    within any one window for several seconds, but keeps departing on one side."""
+    drift = {"drift": DRIFT_ALLOWANCE}
+    return [
+        Candidate("airspeed", "pitot", "triangle", "pitot_airspeed", "triangle_airspeed",
+                  windows=(5,), **speed, **drift),
+        Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", moving=0.5,
+                  scale_tolerance=0.25, start_floor=30.0, single=True, unit_of="m",
+                  sample_on="second", windows=(10,), **drift),
+    ]  # fmt: skip
 
 
 def _series(flight: FlightArrays, name: str) -> np.ndarray:
@@ -274,8 +295,8 @@ def _pair_of(
         offset=fitted["offset"],
         lag=int(fitted["lag"]),
         sigma=fitted["sigma"],
-        windows=WINDOWS,
-        window_ratio=tuple(float(r) for r in ratios),
+        windows=c.windows,
+        window_ratio=tuple(float(r) for r in ratios)[: len(c.windows)],
         threshold=threshold,
         start_limit=fitted["start_limit"],
         frozen_samples=c.frozen_samples,
@@ -285,6 +306,7 @@ def _pair_of(
         cross_signals=c.cross_signals,
         cross=fitted["cross"],
         coupling_sd=fitted["coupling_sd"],
+        drift=c.drift,
     )
 
 
@@ -307,7 +329,7 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
         stats[row] = detector.statistics()
         for j, state in enumerate(detector._state):
             if state.departures:
-                departures[row, j] = state.departures
+                departures[row, j, : len(state.departures)] = state.departures
     return {"time_s": flight.time_s[idx], "statistics": stats, "departures": departures,
             "findings": findings, "problems": list(detector.problems)}  # fmt: skip
 
@@ -369,9 +391,15 @@ def _thresholds_for_rate(
             maxima[j].append(blocks[:, j])
     share = rate_per_hour / max(1, len(model.pairs))
     return [
-        evt_threshold(np.concatenate(m) if m else np.zeros(0), BLOCK_S, share, floor)
-        for m in maxima
+        evt_threshold(np.concatenate(m) if m else np.zeros(0), BLOCK_S, share, _floor(p, floor))
+        for m, p in zip(maxima, model.pairs, strict=True)
     ]
+
+
+def _floor(pair: RedundantPair, floor: float) -> float:
+    """The least threshold of a pair: the Gaussian one on ``z**2``; for a drift pair's CUSUM
+    (a sum of ``z`` less its allowance) the ``|z|`` one sample alone would need."""
+    return math.sqrt(floor) if pair.drift > 0 else floor
 
 
 def _window_ratios(model: RedundancyModel, flights: Sequence[FlightArrays]) -> list[list[float]]:
@@ -439,6 +467,7 @@ def redundancy_report(model: RedundancyModel, chosen: Sequence[tuple[Candidate, 
                 "sigma": round(p.sigma, 4),
                 "threshold": round(p.threshold, 2),
                 "flights": len(fitted["flights"]),
+                **({"drift_allowance": p.drift} if p.drift > 0 else {}),
             }
             for p, (_, fitted) in zip(model.pairs, chosen, strict=True)
         ],
