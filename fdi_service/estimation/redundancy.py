@@ -19,8 +19,11 @@ different offset on another day is not a fault): for each window of the last ``k
 the mean departure is whitened by that window's nominal spread, ``z_k = (mean_k(d) - m) /
 sd_k``. This is the generalised likelihood ratio for a step of unknown size that began up to
 ``k_max`` steps ago, ``max_k z_k**2`` (the windowed form of the GLR the response test uses);
-a slow drift (a baro drifting 0.5 m/s) shows in the longest window once the baseline stops
-following it (the baseline is frozen while any window's z stands over half the threshold's).
+the baseline is frozen while any window's z stands over half the threshold's. A slow drift (a
+baro drifting 0.5 m/s, a pitot falling 1 m/s each second) departs less in any one window than
+the nominal wander of the pair does for several seconds, so a *drift pair* tests the same
+difference by Page's two-sided CUSUM of one window's z instead (:func:`_cusum_step`): nothing
+while the departures stay within an allowance, then their sum on the side they keep to.
 
 The window spreads ``sd_k`` are measured on nominal flight, not derived from one sample's
 sigma, because the differences are coloured (a 2.5 Hz airspeed held on a 10 Hz grid, slow
