@@ -52,7 +52,7 @@ MIN_PRESENT = 0.5  # a unit is present in a flight when finite in this fraction 
 COUPLING_SD_FLOOR = 0.003  # the least spread of a coupled pair's coefficients between flights
 # A drift pair's CUSUM allowance, in spreads of its window's departure (whose 0.999 quantile the
 # window ratio sets to the Gaussian 3.29): on ALFA's 17 shared flights the sums are then positive
-# in a few blocks only (largest 0.6 for the baro, 1.1 for the pitot); at 2.5 they were 3.0.
+# in a few blocks only (largest 0.6 for the baro, 1.1 for the pitot; 3.0 for the baro at 2.75).
 DRIFT_ALLOWANCE = 3.0
 
 
