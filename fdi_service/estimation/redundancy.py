@@ -332,8 +332,9 @@ def _cusum_step(pair: RedundantPair, state: _PairState) -> float:
     wander does in any one window for several seconds, but keeps departing on one side. Page's
     cumulative sum of the first window's whitened departure ``z`` less an allowance ``drift``,
     ``g = max(0, g + z - drift)`` (and its mirror), stays at 0 while the departures are
-    nominal and grows with the square of the time since a ramp began. Its nominal maxima are
-    fitted for the stated rate like the step statistic's."""
+    nominal and grows with the square of the time since a ramp began. Its threshold comes
+    from its nominal block maxima for the stated rate like the step statistic's (with too few
+    positive blocks for a tail, the floor: see identification.redundancy)."""
     z = state.departures[0] / pair.window_ratio[0] if state.departures else math.nan
     if z != z:
         return max(state.cusum)

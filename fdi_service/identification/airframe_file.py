@@ -353,6 +353,10 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 f"needs one finite number per cross signal "
                 f"({len(cross_signals)}: {list(cross_signals)})",
             )
+        drift = t.get("drift", 0.0)  # files without it: the step test
+        numeric = isinstance(drift, int | float) and not isinstance(drift, bool)
+        if not numeric or not 0 <= drift < math.inf:
+            raise ConfigError(f"{at}drift", drift, "must be a number >= 0 (0: the step test)")
         pairs.append(
             RedundantPair(
                 quantity=_need(t, "quantity", at, str),
@@ -375,7 +379,7 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 cross_signals=cross_signals,
                 cross=cross,
                 coupling_sd=float(t.get("coupling_sd", 0.0)),
-                drift=float(t.get("drift", 0.0)),
+                drift=float(drift),
             )
         )  # fmt: skip
     return RedundancyModel(

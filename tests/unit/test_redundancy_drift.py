@@ -147,3 +147,14 @@ def test_a_cleared_drift_fault_starts_its_sums_again(fitted):
     assert cleared and 70.0 < cleared[0] <= 76.0
     baro = next(i for i, p in enumerate(drift.pairs) if p.quantity == "baro altitude")
     assert detector._state[baro].cusum == (0.0, 0.0) or not detector._state[baro].alarm
+
+
+@pytest.mark.parametrize("bad", [-1.0, math.inf, "3", True])
+def test_an_airframe_with_a_bad_drift_allowance_is_refused_by_name(fitted, bad):
+    from fdi_service.config import ConfigError
+
+    model, _ = fitted
+    table = redundancy_table(model)
+    table["pair"][-1]["drift"] = bad
+    with pytest.raises(ConfigError, match=r"redundancy\.pair\[\d+\]\.drift"):
+        load_redundancy(table)
