@@ -133,6 +133,12 @@ def add_run_parser(subparsers: Any) -> None:
         help="actuator: faults act after the servo output, which shows the command (default); "
         "autopilot: inside the autopilot as in the ALFA flights, the output shows the failure",
     )
+    p.add_argument(
+        "--redundant-units",
+        action="store_true",
+        help="also stream the redundant units an ArduPlane sends (RAW_IMU and SCALED_IMU2, "
+        "SCALED_PRESSURE, GPS_RAW_INT, AHRS2, WIND); sensor faults hit the primary unit only",
+    )
     p.add_argument("--no-process-noise", action="store_true", help="switch process noise off")
     p.add_argument("--no-sensor-noise", action="store_true", help="switch sensor noise off")
     p.add_argument(
@@ -186,10 +192,10 @@ def list_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _rates(items: Sequence[str]) -> dict[str, float]:
-    from sim_bridge.telemetry import DEFAULT_RATES
+def _rates(items: Sequence[str], redundant: bool = False) -> dict[str, float]:
+    from sim_bridge.telemetry import DEFAULT_RATES, REDUNDANT_RATES
 
-    rates = dict(DEFAULT_RATES)
+    rates = {**DEFAULT_RATES, **(REDUNDANT_RATES if redundant else {})}
     for item in items:
         name, sep, value = item.partition("=")
         if not sep:
@@ -249,6 +255,7 @@ def _config(args: argparse.Namespace, scenario: Scenario) -> SimConfig:
         measurement_noise=not args.no_sensor_noise,
         envelope=_envelope(args),
         fault_site=args.fault_site,
+        redundant_units=args.redundant_units,
     )
 
 
@@ -298,7 +305,7 @@ def run_command(args: argparse.Namespace) -> int:
         scenario = _scenario(args)
         config = _config(args, scenario)
         opts = _options(args)
-        rates = _rates(args.rate)
+        rates = _rates(args.rate, args.redundant_units)
         sim = build_simulator(config, args.airframe)
         encoder = TelemetryEncoder(
             load_dialect(), sim.dt, rates, home=sim.config.home,
@@ -327,6 +334,8 @@ def run_command(args: argparse.Namespace) -> int:
         "trim": {k: getattr(sim.trim, k) for k in (
             "airspeed", "alpha", "theta", "elevator", "throttle", "aileron", "rudder", "altitude")},
     }  # fmt: skip
+    if config.redundant_units:
+        header["redundant_units"] = True
     if not args.quiet:
         faults = ", ".join(f.spec for f in config.faults) or "none"
         where = "off" if opts.udp is None else f"{opts.udp[0]}:{opts.udp[1]}"

@@ -24,6 +24,12 @@ Where an actuator fault sits (``fault_site``): ``actuator`` (default) fails the 
 the servo output, so SERVO_OUTPUT_RAW shows the healthy command and only the aircraft's response
 shows the fault; ``autopilot`` fails the output inside the autopilot, as the ALFA flights were
 made, so SERVO_OUTPUT_RAW shows the failed output (and the plant gets exactly that).
+
+Redundant units (``redundant_units``, off by default): the measured channels z are the
+primary units (IMU 1, the ATTITUDE estimate, the baro, the pitot), and a second IMU, a second
+attitude estimate (AHRS2) and a GPS altitude read the true state through their own errors
+(:mod:`sim_bridge.units`), each from its own random stream, so a sensor fault (which acts on
+z) hits one unit and the others keep reading right.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from fdi_service.model.linear_model import INPUT_NAMES, STATE_NAMES, LinearModel
-from fdi_service.model.observables import observables_from_state
+from fdi_service.model.observables import Observables, observables_from_state
 from sim_bridge.envelope import EnvelopeSpec, TrackingAutopilot, envelope_schedule
 from sim_bridge.excitation import Manoeuvre, default_schedule, excitation
 from sim_bridge.faults import ActuatorFaults, FaultSpec, SensorFaults
@@ -44,6 +50,7 @@ from sim_bridge.plant.autopilot import Autopilot
 from sim_bridge.plant.linear import LinearPlant, _chol
 from sim_bridge.plant.nonlinear import body_to_ned
 from sim_bridge.telemetry import Frame, Home, NavDemand
+from sim_bridge.units import RedundantUnits, UnitSensors
 
 G0 = 9.80665
 FAULT_SITES = ("actuator", "autopilot")
@@ -70,6 +77,7 @@ class SimConfig:
     home: Home = field(default_factory=Home)
     envelope: EnvelopeSpec | None = None  # fly the envelope (6-DOF) instead of the manoeuvres
     fault_site: str = "actuator"  # or "autopilot": the servo output shows the failed actuator
+    redundant_units: bool = False  # also read IMU 2, AHRS2 and the GPS altitude (sim_bridge.units)
 
     def __post_init__(self) -> None:
         if self.fault_site not in FAULT_SITES:
@@ -123,6 +131,11 @@ class Simulator:
         )
         self._r_chol = _chol(model.R)
         self._noise_rng = np.random.default_rng([config.seed, 2])
+        self.units = (
+            UnitSensors(self.dt, config.seed, config.measurement_noise)
+            if config.redundant_units
+            else None
+        )
         self.step_index = 0
         self._north = self._east = self._yaw = 0.0
 
@@ -247,7 +260,18 @@ class Simulator:
             servo_pwm=pwm,
             throttle=float(applied[1] if self.config.fault_site == "autopilot" else commanded[1]),
             nav=demand,
+            units=self._units(true_obs, accel, nav["yaw"]),
         )
+
+    def _units(
+        self, true_obs: Observables, accel: tuple[float, float, float], yaw: float
+    ) -> RedundantUnits | None:
+        """The redundant units' readings of the true state (None when they are off)."""
+        if self.units is None:
+            return None
+        rates = (float(true_obs.p), float(true_obs.q), float(true_obs.r))
+        attitude = (float(true_obs.roll), float(true_obs.pitch), float(yaw))
+        return self.units.read(rates, tuple(accel), attitude, float(true_obs.altitude))
 
     def _truth(self, j, t, x, z_true, v, z_sent, commanded, applied, pwm) -> dict[str, Any]:
         names = self.model.state_names

@@ -21,6 +21,17 @@ that carry them, the MAVLink convention for "unknown"; HIGHRES_IMU also clears t
 ``fields_updated`` bits and SYS_STATUS the health bit of that sensor. A message stops altogether
 when every measured quantity it carries is missing; GLOBAL_POSITION_INT, whose altitude is an
 integer field that cannot hold NaN, stops whenever the altitude is missing.
+
+Redundant units (``REDUNDANT_RATES``, sent only when named in ``rates`` and the frame carries
+``units``; ``sim-bridge run --redundant-units``): what an ArduPlane streams of its other
+sensors, in the ardupilotmega dialect's units, so that an airframe identified on such a log
+reads them as it reads the ALFA logs. RAW_IMU is IMU 1 (the primary: the transmitted p, q, r
+and HIGHRES_IMU's specific force) and SCALED_IMU2 is IMU 2, both with gyros in mrad/s and
+accelerometers in mG as ArduPilot sends them; RAW_IMU, whose fields are integers, stops when
+any of IMU 1's rates is missing. SCALED_PRESSURE is the baro and the pitot (press_abs in hPa
+from the transmitted altitude through the standard atmosphere, press_diff in hPa from the
+transmitted airspeed, as HIGHRES_IMU), GPS_RAW_INT the GPS (alt in mm, its own error), AHRS2
+the second attitude estimate and WIND the wind estimate (degrees it blows from, m/s).
 """
 
 from __future__ import annotations
@@ -29,6 +40,8 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import ModuleType
+
+from sim_bridge.units import RedundantUnits
 
 G0 = 9.80665
 DEFAULT_RATES: dict[str, float] = {
@@ -45,6 +58,16 @@ DEFAULT_RATES: dict[str, float] = {
     "NAV_CONTROLLER_OUTPUT": 10.0,  # ArduPlane streams it at up to 20 Hz; here the step rate
 }
 MESSAGES: tuple[str, ...] = tuple(DEFAULT_RATES)
+#: The redundant units' messages (off unless given a rate; ``sim-bridge run --redundant-units``).
+REDUNDANT_RATES: dict[str, float] = {
+    "RAW_IMU": 10.0,
+    "SCALED_IMU2": 10.0,
+    "SCALED_PRESSURE": 10.0,
+    "GPS_RAW_INT": 5.0,
+    "AHRS2": 10.0,
+    "WIND": 10.0,
+}
+KNOWN_MESSAGES: tuple[str, ...] = (*MESSAGES, *REDUNDANT_RATES)
 EARTH_RADIUS = 6378137.0  # m, WGS-84 equatorial, for the flat-earth lat/lon of the track
 PLANE_MODE_AUTO = 10  # ArduPlane custom_mode: the autopilot flies its own targets
 PARAM_STEPS = (0, 10, 20)  # steps at which the parameters go out (t = 0, 1, 2 s at dt 0.1 s)
@@ -97,6 +120,7 @@ class Frame:
     servo_pwm: Mapping[int, float]  # servo number (1-based) -> commanded PWM, us
     throttle: float  # commanded, 0..1
     nav: NavDemand | None = None  # the autopilot's demands; None: no NAV_CONTROLLER_OUTPUT
+    units: RedundantUnits | None = None  # the redundant units; None: their messages not sent
 
 
 @dataclass(frozen=True)
@@ -134,7 +158,7 @@ class TelemetryEncoder:
     def encode(self, frame: Frame) -> list[tuple[str, bytes]]:
         """(message name, MAVLink 2 frame bytes) for each message due at ``frame.step``."""
         out = []
-        for name in MESSAGES:
+        for name in KNOWN_MESSAGES:
             period = self.periods.get(name)
             if period is None or frame.step % period:
                 continue
@@ -271,6 +295,80 @@ class TelemetryEncoder:
             nav.altitude_error, nav.airspeed_error * 100.0, 0.0,
         )  # fmt: skip
 
+    # ---- the redundant units -------------------------------------------------------------
+
+    def _temperature_cdeg(self, f: Frame) -> int:
+        t = _isa_temperature_c(f.altitude) if _ok(f.altitude) else 15.0
+        return max(1, round(t * 100.0))  # 0 would mean "no temperature"
+
+    def _raw_imu(self, f: Frame):
+        if f.units is None or not _ok(f.p, f.q, f.r):
+            return None
+        return self.mav.raw_imu_encode(
+            self._boot_us(f), *_milli_g(f.accel), *_milli_rad(f.p, f.q, f.r), 0, 0, 0, 0,
+            self._temperature_cdeg(f),
+        )  # fmt: skip
+
+    def _scaled_imu2(self, f: Frame):
+        u = f.units
+        if u is None:
+            return None
+        return self.mav.scaled_imu2_encode(
+            self._boot_ms(f), *_milli_g(u.imu2_accel), *_milli_rad(*u.imu2_rates), 0, 0, 0,
+            self._temperature_cdeg(f),
+        )  # fmt: skip
+
+    def _scaled_pressure(self, f: Frame):
+        if f.units is None or (not _ok(f.altitude) and not _ok(f.airspeed)):
+            return None
+        abs_p = _isa_pressure_hpa(f.altitude)
+        diff_p = 0.5 * 1.225 * f.airspeed**2 / 100.0  # hPa, indicated at sea-level density
+        return self.mav.scaled_pressure_encode(
+            self._boot_ms(f), abs_p, diff_p, self._temperature_cdeg(f)
+        )
+
+    def _gps_raw_int(self, f: Frame):
+        u = f.units
+        if u is None or not _ok(u.gps_altitude):
+            return None
+        lat, lon = self._lat_lon(f)
+        ground = math.hypot(f.v_north, f.v_east)
+        cog = round(math.degrees(math.atan2(f.v_east, f.v_north)) * 100.0) % 36000
+        fix_3d = self.dialect.GPS_FIX_TYPE_3D_FIX
+        return self.mav.gps_raw_int_encode(
+            self._boot_us(f), fix_3d, lat, lon, round(u.gps_altitude * 1000.0), 121, 200,
+            round(ground * 100.0), cog, 12,
+        )  # fmt: skip
+
+    def _ahrs2(self, f: Frame):
+        u = f.units
+        if u is None:
+            return None
+        lat, lon = self._lat_lon(f)
+        roll, pitch, yaw = u.ahrs2
+        return self.mav.ahrs2_encode(roll, pitch, _wrap_pi(yaw), u.gps_altitude, lat, lon)
+
+    def _wind(self, f: Frame):
+        u = f.units
+        if u is None:
+            return None
+        direction, speed, speed_z = u.wind
+        return self.mav.wind_encode(math.degrees(direction), speed, speed_z)
+
+
+def _milli_g(accel: tuple[float, float, float]) -> list[int]:
+    """Specific force (m/s^2) in mG, int16 as ArduPilot's RAW_IMU and SCALED_IMUn send it."""
+    return [_int16(a * 1000.0 / G0) for a in accel]
+
+
+def _milli_rad(*rates: float) -> list[int]:
+    """Body rates (rad/s) in mrad/s, int16 as ArduPilot's RAW_IMU and SCALED_IMUn send them."""
+    return [_int16(w * 1000.0) for w in rates]
+
+
+def _int16(value: float) -> int:
+    return max(-32768, min(32767, round(value)))
+
 
 #: ArduPilot SERVOn_FUNCTION of each servo role of the airframe's [mavlink] mapping.
 SERVO_FUNCTIONS = {
@@ -295,9 +393,9 @@ def message_periods(rates: Mapping[str, float], dt: float) -> dict[str, int]:
     """Steps between sends per message; a rate of 0 switches the message off."""
     periods = {}
     for name, hz in rates.items():
-        if name not in DEFAULT_RATES:
+        if name not in KNOWN_MESSAGES:
             raise TelemetryError(
-                f"rate for {name!r}: unknown message; known: {', '.join(MESSAGES)}"
+                f"rate for {name!r}: unknown message; known: {', '.join(KNOWN_MESSAGES)}"
             )
         if not isinstance(hz, int | float) or hz < 0 or not math.isfinite(hz):
             raise TelemetryError(f"rate for {name}: must be a number of Hz >= 0, got {hz!r}")

@@ -33,7 +33,9 @@ moved since the onset. For gyros the reference is the attitude kinematics: the E
 change over the interval (ATTITUDE) against each unit's body rates carried through the
 kinematic equations and integrated over the same interval. The pitot and the barometer are
 the single unit of their pair: their reference (the triangle, GPS) is not a sensor the owner
-replaces, so a disagreement names them.
+replaces, so a disagreement names them. So is the autopilot's attitude estimate (ATTITUDE)
+against the second one (AHRS2): with two estimates the one named is the one the autopilot
+flies on and the monitor reads, a choice the data of two units cannot make.
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline 
 # 0.71 at 10x).
 BASELINE_WALK = 10.0
 IMU_UNITS = ("IMU 1", "IMU 2", "IMU 3")
+ATTITUDE_ANGLES = ("roll", "pitch")  # the attitude estimates' pairs, ATTITUDE / AHRS2
 PITOT_PRESSURE = "pitot pressure"  # the pitot's own pressure: the same sensor as its airspeed
 
 #: Signal name -> sources (as in fdi_service.identification.signals), one unit per signal, so
@@ -74,6 +77,8 @@ UNIT_SIGNALS: dict[str, tuple[str, ...]] = {
     "att_roll": ("ATTITUDE.roll",),
     "att_pitch": ("ATTITUDE.pitch",),
     "att_yaw": ("ATTITUDE.yaw",),
+    "ahrs2_roll": ("AHRS2.roll",),
+    "ahrs2_pitch": ("AHRS2.pitch",),
     "pitot_airspeed": ("VFR_HUD.airspeed",),
     "pitot_diff_pa": ("SCALED_PRESSURE.press_diff*100",),
     "baro_pa": ("SCALED_PRESSURE.press_abs*100",),
@@ -282,6 +287,8 @@ def sensor_name(quantity: str, unit: str) -> str:
         return f"{quantity}, {unit}"
     if quantity == "airspeed":
         return "airspeed (pitot)"
+    if quantity in ATTITUDE_ANGLES:
+        return f"{quantity} ({unit})"
     return quantity
 
 

@@ -2,7 +2,8 @@
 
 The candidates are every pair of units of one quantity the autopilot may stream (the IMUs'
 gyros axis by axis; the pitot's airspeed, its pressure and the airspeed triangle; the baro and
-GPS altitudes, see :data:`fdi_service.estimation.redundancy.UNIT_SIGNALS`). A pair is fitted
+GPS altitudes; the attitude estimates ATTITUDE and AHRS2, see
+:data:`fdi_service.estimation.redundancy.UNIT_SIGNALS`). A pair is fitted
 where both units are present and moving in flight. A unit that does not move while its partner
 does (a pitot reading 0 while the triangle says 18 m/s), or whose scale is far from its
 partner's on one flight (a miscalibrated IMU), is reported with its size and left out of the
@@ -28,6 +29,7 @@ import numpy as np
 from scipy.stats import norm
 
 from fdi_service.estimation.redundancy import (
+    ATTITUDE_ANGLES,
     GYRO_AXES,
     IMU_UNITS,
     PITOT_PRESSURE,
@@ -99,6 +101,11 @@ def candidates() -> list[Candidate]:
         Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", moving=0.5,
                   scale_tolerance=0.25, start_floor=30.0, single=True, unit_of="m",
                   sample_on="second"),
+    ]  # fmt: skip
+    out += [
+        Candidate(angle, "ATTITUDE", "AHRS2", f"att_{angle}", f"ahrs2_{angle}", moving=0.01,
+                  scale_tolerance=0.1, start_floor=0.05, single=True, unit_of="rad")
+        for angle in ATTITUDE_ANGLES
     ]  # fmt: skip
     return out
 
@@ -418,6 +425,8 @@ def _missing(flights: Sequence[FlightArrays]) -> list[str]:
                    "against its own pressure")  # fmt: skip
     if not held("baro_altitude") or not held("gps_alt"):
         out.append("no baro or no GPS altitude: no altitude test")
+    if held("att_roll") and not held("ahrs2_roll"):
+        out.append("no second attitude estimate (AHRS2): the attitude is not tested")
     if not held("att_roll"):
         out.append("no attitude (ATTITUDE): a gyro disagreement cannot name its IMU")
     return out
