@@ -11,7 +11,14 @@ Magnitudes are in the model's SI units (m/s, rad, rad/s, m, throttle 0..1) so th
 angle, angular rate or surface magnitude from degrees.
 
 Sensor faults (targets: the measured channels u, w, q, theta, h, beta, p, r, phi) act on the
-transmitted channel value z_i = (H x)_i + v_i, before it is mapped to MAVLink fields:
+transmitted channel value z_i = (H x)_i + v_i, before it is mapped to MAVLink fields. The
+channels are the primary units, as on a real aircraft a fault hits one sensor: p, q, r are IMU
+1 (HIGHRES_IMU, ATTITUDE's rates, RAW_IMU), theta and phi the autopilot's attitude estimate
+(ATTITUDE), h the baro (SCALED_PRESSURE.press_abs and the altitudes of GLOBAL_POSITION_INT and
+VFR_HUD, which the autopilot takes from it), u, w and beta the air data (the pitot's VFR_HUD
+airspeed and SCALED_PRESSURE.press_diff, AOA_SSA). With ``--redundant-units`` the other units
+(IMU 2 in SCALED_IMU2, AHRS2, the GPS altitude of GPS_RAW_INT; :mod:`sim_bridge.units`) keep
+reading the true state through their own errors:
 
 ========  =========  =====================================================================
 kind      magnitude  effect on channel i while active

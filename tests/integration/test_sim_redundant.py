@@ -1,0 +1,69 @@
+"""Redundant units on the 6-DOF simulator, end to end: an airframe identified from a nominal
+envelope flight with the units an ArduPlane streams (sim-bridge run --redundant-units) finds
+the pairs (each gyro axis IMU 2 against IMU 1, the baro against the GPS, the attitude estimates),
+names a q bias on IMU 1 "gyro q, IMU 1" through real pymavlink frames in a .tlog, and raises
+nothing on a fault-free flight."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import pytest
+
+from fdi_service import cli as fdi_cli
+from sim_bridge import cli
+
+ONSET = 60.0
+pytestmark = pytest.mark.slow  # a 600 s envelope flight identified, then two flights
+
+
+def fly(folder, name, seed, *extra, duration="100"):
+    tlog = folder / f"{name}.tlog"
+    argv = ["run", "--fast", "--udp", "off", "--quiet", "--fidelity", "nonlinear",
+            "--excitation", "envelope", "--redundant-units", "--duration", duration,
+            "--seed", str(seed), "--tlog", str(tlog), *extra]  # fmt: skip
+    assert cli.main(argv) == 0
+    return tlog
+
+
+@pytest.fixture(scope="module")
+def airframe(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("redundant")
+    tlog = fly(folder, "nominal", 1, duration="600")
+    out = folder / "sim.toml"
+    assert fdi_cli.main(["identify", str(tlog), "--out", str(out)]) == 0
+    return folder, out
+
+
+def events_of(folder, airframe, tlog):
+    report = folder / f"{tlog.stem}.json"
+    argv = ["replay", str(tlog), "--airframe", str(airframe), "--report", str(report)]
+    assert fdi_cli.main(argv) == 0
+    return json.loads(report.read_text())["events"]
+
+
+def test_identify_finds_the_pairs_of_the_redundant_units(airframe):
+    _, sim = airframe
+    doc = tomllib.loads(sim.read_text())
+    pairs = {(p["quantity"], p["first"], p["second"]) for p in doc["redundancy"]["pair"]}
+    for axis in "pqr":
+        assert (f"gyro {axis}", "IMU 2", "IMU 1") in pairs
+    assert ("baro altitude", "baro", "GPS") in pairs
+    assert {("roll", "ATTITUDE", "AHRS2"), ("pitch", "ATTITUDE", "AHRS2")} <= pairs
+    assert not any("second IMU" in m for m in doc["redundancy"].get("missing", []))
+
+
+def test_a_q_bias_on_imu_1_is_named_that_gyro_of_that_imu(airframe):
+    folder, sim = airframe
+    events = events_of(folder, sim, fly(folder, "q_bias", 11, "--fault", f"bias:q:0.05@{ONSET:g}-"))
+    alarms = [e for e in events if e["type"] in ("detected", "isolated")]
+    assert alarms and ONSET <= alarms[0]["time_s"] <= ONSET + 2.0, events
+    isolated = next(e for e in events if e["type"] == "isolated")
+    assert (isolated["fault_class"], isolated["channel"]) == ("sensor", "gyro q, IMU 1"), events
+    assert isolated["time_s"] <= ONSET + 5.0
+
+
+def test_a_fault_free_redundant_flight_raises_nothing(airframe):
+    folder, sim = airframe
+    assert events_of(folder, sim, fly(folder, "quiet", 15)) == []
