@@ -1,8 +1,9 @@
 """Redundant units on the 6-DOF simulator, end to end: an airframe identified from a nominal
 envelope flight with the units an ArduPlane streams (sim-bridge run --redundant-units) finds
 the pairs (each gyro axis IMU 2 against IMU 1, the baro against the GPS, the attitude estimates),
-names a q bias on IMU 1 "gyro q, IMU 1" through real pymavlink frames in a .tlog, and raises
-nothing on a fault-free flight."""
+names a q bias on IMU 1 "gyro q, IMU 1", noise on the attitude estimate "pitch (ATTITUDE)" and a
+baro bias "baro altitude", through real pymavlink frames in a .tlog, and raises nothing on a
+fault-free flight."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from fdi_service import cli as fdi_cli
 from sim_bridge import cli
 
 ONSET = 60.0
-pytestmark = pytest.mark.slow  # a 600 s envelope flight identified, then two flights
+pytestmark = pytest.mark.slow  # a 600 s envelope flight identified, then four flights
 
 
 def fly(folder, name, seed, *extra, duration="100"):
@@ -62,6 +63,22 @@ def test_a_q_bias_on_imu_1_is_named_that_gyro_of_that_imu(airframe):
     isolated = next(e for e in events if e["type"] == "isolated")
     assert (isolated["fault_class"], isolated["channel"]) == ("sensor", "gyro q, IMU 1"), events
     assert isolated["time_s"] <= ONSET + 5.0
+
+
+@pytest.mark.parametrize(
+    ("fault", "seed", "named"),
+    [("noise:theta:10", 12, "pitch (ATTITUDE)"), ("bias:h:3", 13, "baro altitude")],
+)
+def test_theta_noise_and_a_baro_bias_are_named_their_unit(airframe, fault, seed, named):
+    """Theta noise of std 0.05 rad (10 x the attitude's 0.005 rad) on ATTITUDE, and 3 m on the
+    baro: each disagrees with its other unit (AHRS2, the GPS altitude)."""
+    folder, sim = airframe
+    flight = fly(folder, fault.split(":")[1], seed, "--fault", f"{fault}@{ONSET:g}-")
+    events = events_of(folder, sim, flight)
+    alarms = [e for e in events if e["type"] in ("detected", "isolated")]
+    assert alarms and ONSET <= alarms[0]["time_s"] <= ONSET + 5.0, events
+    isolated = next(e for e in events if e["type"] == "isolated")
+    assert (isolated["fault_class"], isolated["channel"]) == ("sensor", named), events
 
 
 def test_a_fault_free_redundant_flight_raises_nothing(airframe):
