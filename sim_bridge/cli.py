@@ -204,6 +204,10 @@ def _rates(items: Sequence[str], redundant: bool = False) -> dict[str, float]:
             rates[name.strip().upper()] = float(value)
         except ValueError:
             raise UsageError(f"--rate {item!r}: {value!r} is not a number of Hz") from None
+        if name.strip().upper() in REDUNDANT_RATES and not redundant and float(value) > 0:
+            raise UsageError(
+                f"--rate {item!r}: the redundant units' messages need --redundant-units"
+            )
     return rates
 
 

@@ -163,3 +163,11 @@ def test_the_monitor_signals_read_the_units_as_on_the_alfa_logs(dialect):
     assert baro_altitude(values["baro_pa"]) == pytest.approx(100.0, abs=0.05)
     assert values["gps_alt"] == pytest.approx(101.234)
     assert (values["att_pitch"], values["ahrs2_pitch"]) == pytest.approx((0.2, 0.195), abs=1e-6)
+
+
+def test_a_rate_for_a_redundant_unit_without_the_units_is_refused(capsys):
+    from sim_bridge import cli
+
+    argv = ["run", "--fast", "--udp", "off", "--duration", "1", "--rate", "RAW_IMU=5"]
+    assert cli.main(argv) == 2
+    assert "need --redundant-units" in capsys.readouterr().err
