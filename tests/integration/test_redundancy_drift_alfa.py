@@ -1,0 +1,55 @@
+"""Identified on 16 shared ALFA flights, the 17th replayed with a baro drifting 0.5 m/s and
+with a pitot falling 1 m/s each second written into its frames: the drift pairs find both
+while they last, name them in the owner's terms, raise nothing before, clear after, and the
+engine failure later in the flight is still named."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.integration._replay_support import real_data_dir
+
+HELD_OUT = "07-30-16-39-00_1_engine_failure"  # a July flight: its pitot works
+pytestmark = pytest.mark.slow  # identified on 16 ALFA flights
+
+
+@pytest.fixture(scope="module")
+def fold():
+    """The held-out flight and an airframe identified on the nominal parts of the other 16."""
+    from fdi_service.evaluation.log_faults import fold_documents
+    from fdi_service.evaluation.scoring import find_flights
+    from fdi_service.identification.identify import IdentifyOptions
+    from fdi_service.identification.leave_one_out import nominal_parts
+    from fdi_service.identification.servo_map import parse_servo_map
+
+    alfa = real_data_dir() / "alfa"
+    if not (alfa / f"carbonZ_2018-{HELD_OUT}.tlog").is_file():
+        pytest.skip("the shared ALFA logs are not here")
+    flights = sorted(find_flights(alfa), key=lambda f: HELD_OUT not in f[0].name)
+    options = IdentifyOptions()
+    servo_map = parse_servo_map("2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right")
+    inputs = nominal_parts(flights, servo_map, options.dt)
+    ((_, doc),) = fold_documents(inputs, options, [0])
+    return flights[0][0], flights[0][1], doc
+
+
+def test_the_airframe_holds_a_drift_pair_for_the_pitot_and_the_baro(fold):
+    _, _, doc = fold
+    drift = {(p["quantity"], p["first"], p["second"]) for p in doc["redundancy"]["pair"]
+             if p.get("drift", 0.0) > 0}  # fmt: skip
+    assert drift == {("airspeed", "pitot", "triangle"), ("baro altitude", "baro", "GPS")}
+
+
+def test_a_baro_drift_and_a_falling_pitot_are_found_named_and_cleared(fold, tmp_path):
+    from fdi_service.config import load_config
+    from fdi_service.evaluation.log_faults import FaultSpec, score_flight
+
+    path, truth, doc = fold
+    specs = (FaultSpec("drift", "baro_alt", 0.5), FaultSpec("drift", "airspeed", -1.0))
+    rows = score_flight(0, path, truth, doc, load_config(), specs, 12.0, tmp_path)
+    for row in rows:  # from half-way to the engine failure (58 s) for 12 s
+        assert not row["false_alarm"], row
+        assert row["found_during_fault"] and row["named_during_fault"], row
+        assert 5.0 < row["delay_s"] < 12.0, row  # slow: after the 3-5 s windows (docs)
+        assert row["cleared_in_5s"], row
+        assert row["failure_found_5s"], row  # the engine failure after it is still named
