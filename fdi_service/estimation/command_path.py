@@ -42,6 +42,7 @@ actuator looking normal again is not the fault being gone.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -113,6 +114,40 @@ def regressors(
     if all(np.ndim(column) == 0 for column in columns):
         return np.array(columns, dtype=float)
     return np.stack(np.broadcast_arrays(*columns), axis=-1).astype(float)
+
+
+def step_regressors(
+    plan: Sequence[tuple[str, str]], current: Mapping[str, float], lagged: Mapping[str, float]
+) -> list[float]:
+    """phi(k) of one step from floats, by a plan of (kind, base) per regressor
+    (:func:`regressor_plan`): the columns of :func:`regressors` without an array per column
+    (the online detector builds this every step)."""
+    row = []
+    for kind, base in plan:
+        if kind == "bias":
+            row.append(1.0)
+        elif kind == "abs":
+            row.append(abs(float(current.get(base, math.nan))))
+        elif kind == "lag":
+            row.append(float(lagged.get(base, math.nan)))
+        else:
+            row.append(float(current.get(base, math.nan)))
+    return row
+
+
+def regressor_plan(names: Sequence[str]) -> tuple[tuple[str, str], ...]:
+    """(kind, base) of each regressor name, as :func:`_column` reads it: "bias", "abs",
+    "lag" or "" (the signal itself)."""
+    plan = []
+    for name in names:
+        kind, _, base = name.rpartition(":")
+        if name == "bias":
+            plan.append(("bias", ""))
+        elif kind in ("abs", "lag"):
+            plan.append((kind, base))
+        else:
+            plan.append(("", name))
+    return tuple(plan)
 
 
 @dataclass(frozen=True)
@@ -229,7 +264,12 @@ class CommandPathDetector:
         self.model = model
         self._adaptation_window = adaptation_window
         self.names = tuple(c.name for c in model.channels)
-        self._history: list[dict[str, float]] = []
+        self._untested = np.full(len(model.channels), math.nan)  # a channel not tested
+        self._plan = regressor_plan(model.regressors)
+        self._lagged_names = tuple(dict.fromkeys(b for k, b in self._plan if k == "lag"))
+        self._history: deque[dict[str, float]] = deque(maxlen=LAG_STEPS + 1)  # lagged signals
+        if model.envelope:
+            self._low, self._high = np.asarray(model.envelope, dtype=float).T
         self._states = [_ChannelState() for _ in model.channels]
         self._pair_windows: list[list[float]] = [[] for _ in model.pairs]
         self._index = {name: i for i, name in enumerate(self.names)}
@@ -268,15 +308,13 @@ class CommandPathDetector:
     ) -> CommandStep:
         model = self.model
         self._steps += 1
-        self._history.append(dict(signals))
-        if len(self._history) > LAG_STEPS + 1:
-            self._history.pop(0)
+        self._history.append({name: signals.get(name, math.nan) for name in self._lagged_names})
         lagged = self._history[0] if len(self._history) > LAG_STEPS else {}
-        phi = regressors(model.regressors, signals, lagged)
-        n = len(model.channels)
-        predicted = np.full(n, math.nan)
-        residual_stat = np.full(n, math.nan)
-        frozen_stat = np.full(n, math.nan)
+        row = step_regressors(self._plan, signals, lagged)
+        complete = all(map(math.isfinite, row))
+        phi = np.array(row)
+        untested = self._untested
+        predicted, residual_stat, frozen_stat = untested.copy(), untested.copy(), untested.copy()
         response = self._response_step(signals, outputs, fresh)
         mode = signals.get("mode", math.nan)
         known_mode = not model.modes or (mode == mode and int(mode) in model.modes)
@@ -286,17 +324,16 @@ class CommandPathDetector:
                 state.run, state.window = 0, []
             self._pair_windows = [[] for _ in model.pairs]
         self._time_s += model.dt
-        if not (np.all(np.isfinite(phi)) and known_mode):
+        if not (complete and known_mode):
             # A gap in the regressors (lost frames) pauses the tests; a run of repeated outputs
             # goes on across it, so a throttle at idle is not forgotten for a lost message.
-            untested = np.full(len(response), math.nan)
             return CommandStep(
                 False,
                 predicted,
                 residual_stat,
                 frozen_stat,
                 (),
-                response_stat=untested,
+                response_stat=np.full(len(response), math.nan),
                 adaptive=self._adaptive,
                 nominal=self._nominal,
             )
@@ -306,7 +343,7 @@ class CommandPathDetector:
         if not started:
             response = np.full(len(response), math.nan)
         findings = []
-        departure = np.full(n, math.nan)  # fresh samples: (y - prediction) in innovation sigmas
+        departure = untested.copy()  # fresh samples: (y - prediction) in innovation sigmas
         after_lost = signals.get(LOST_SERVO_SAMPLE, 0.0) == 1.0  # see _update
         for i, (channel, state) in enumerate(zip(model.channels, self._states, strict=True)):
             y = outputs.get(channel.name, math.nan)
@@ -450,11 +487,9 @@ class CommandPathDetector:
 
     def _inside(self, phi: np.ndarray) -> bool:
         """Within the envelope the model was identified over (outside it, no test judges)."""
-        envelope = self.model.envelope
-        if not envelope:
+        if not self.model.envelope:
             return True
-        low, high = np.asarray(envelope).T
-        return bool(np.all((phi >= low) & (phi <= high)))
+        return bool(((phi >= self._low) & (phi <= self._high)).all())
 
     def _delayed_bias(self, state: _ChannelState) -> float:
         """b as it was ``delay_s`` ago (the oldest kept value until there is one that old)."""

@@ -62,6 +62,7 @@ from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -155,6 +156,63 @@ def inputs(
     return np.stack(np.broadcast_arrays(*columns), axis=-1).astype(float)
 
 
+def step_measurements(states: Sequence[str], signals: Mapping[str, float]) -> np.ndarray:
+    """z(k) of one step: :func:`measured` of each state from floats (the online detector)."""
+    z = []
+    for name in states:
+        value = float(signals.get(name, math.nan))
+        z.append(math.nan if name == "airspeed" and not value >= MIN_AIRSPEED else value)
+    return np.array(z)
+
+
+def step_speed(signals: Mapping[str, float]) -> float:
+    """:func:`speed` of one step's floats."""
+    air = float(signals.get("airspeed", math.nan))
+    if not air >= MIN_AIRSPEED:
+        air = math.nan
+    return air if math.isfinite(air) else float(signals.get("groundspeed", math.nan))
+
+
+def step_inputs(
+    names: Sequence[str],
+    signals: Mapping[str, float],
+    outputs: Mapping[str, float],
+    speed_ref: float,
+) -> tuple[np.ndarray, float]:
+    """(u(k), (V / V_ref)^2) of one step from floats: the columns of :func:`inputs`, the same
+    sums, without an array per column (the online detector runs this every step)."""
+    dynamic = (step_speed(signals) / speed_ref) ** 2
+    roll, pitch = signals.get("roll", math.nan), signals.get("pitch", math.nan)
+    trig: tuple[float, ...] = ()
+    row = []
+    for name in names:
+        kind, _, base = name.partition(":")
+        if kind == "servo":
+            row.append((float(outputs.get(base, math.nan)) - PWM_CENTRE) / PWM_SCALE)
+        elif kind == "servo_q":
+            row.append((float(outputs.get(base, math.nan)) - PWM_CENTRE) / PWM_SCALE * dynamic)
+        elif kind == "bias":
+            row.append(1.0)
+        elif kind == "abs":
+            row.append(abs(float(signals.get(base, math.nan))))
+        elif kind in ("sin_roll_cos_pitch", "sin_pitch", "cos_roll_cos_pitch"):
+            if not trig:  # numpy's sin and cos, as the columns of the arrays use
+                trig = (
+                    float(np.sin(roll)),
+                    float(np.cos(roll)),
+                    float(np.sin(pitch)),
+                    float(np.cos(pitch)),
+                )
+            sin_roll, cos_roll, sin_pitch, cos_pitch = trig
+            if kind == "sin_pitch":
+                row.append(sin_pitch)
+            else:
+                row.append((sin_roll if kind == "sin_roll_cos_pitch" else cos_roll) * cos_pitch)
+        else:
+            _column(name, signals, outputs, dynamic)  # raises: not an input name
+    return np.array(row), dynamic
+
+
 @dataclass(frozen=True)
 class ResponseModel:
     """The identified response x(k+1) = A x(k) + B u(k) and its tests (one per state)."""
@@ -196,6 +254,14 @@ class ResponseModel:
         """Which states are angles (their innovation is wrapped to +-pi)."""
         return np.array([name in KINEMATIC for name in self.states])
 
+    @cached_property
+    def kinematic_index(self) -> tuple[list[int], int, int] | None:
+        """(p, q, r), roll and pitch rows, if the model has the attitude kinematics."""
+        names = self.states
+        if not all(name in names for name in (*KINEMATIC, "p", "q", "r")):
+            return None
+        return [names.index(n) for n in ("p", "q", "r")], names.index("roll"), names.index("pitch")
+
 
 def kinematic_rows(dt: float, roll: Any, pitch: Any) -> tuple[np.ndarray, np.ndarray]:
     """The Euler kinematics over one step: the coefficients of (p, q, r) in the roll and the
@@ -215,22 +281,28 @@ def kinematic_rows(dt: float, roll: Any, pitch: Any) -> tuple[np.ndarray, np.nda
 
 
 def _kinematic_index(model: ResponseModel) -> tuple[list[int], int, int] | None:
-    names = model.states
-    if not all(name in names for name in (*KINEMATIC, "p", "q", "r")):
-        return None
-    return [names.index(n) for n in ("p", "q", "r")], names.index("roll"), names.index("pitch")
+    return model.kinematic_index
 
 
 def transition(model: ResponseModel, x: np.ndarray) -> np.ndarray:
-    """A(k): the identified rows, and the Euler kinematics at the attitude x holds."""
-    index = _kinematic_index(model)
+    """A(k): the identified rows, and the Euler kinematics at the attitude x holds.
+
+    Element by element, as :func:`kinematic_rows` of one step adds its rows (the filter calls
+    this every step, on six states: array building would cost more than the sums)."""
+    index = model.kinematic_index
     if index is None:
         return model.a
-    rates, roll, pitch = index
-    roll_row, pitch_row = kinematic_rows(model.dt, x[roll], x[pitch])
+    (p, q, r), roll, pitch = index
+    dt = model.dt
+    roll_x, pitch_x = float(x[roll]), float(x[pitch])
+    tan_pitch, sin_roll, cos_roll = math.tan(pitch_x), math.sin(roll_x), math.cos(roll_x)
     a = model.a.copy()
-    a[roll, rates] += roll_row
-    a[pitch, rates] += pitch_row
+    a[roll, p] += dt
+    a[roll, q] += dt * tan_pitch * sin_roll
+    a[roll, r] += dt * tan_pitch * cos_roll
+    a[pitch, p] += 0.0
+    a[pitch, q] += dt * cos_roll
+    a[pitch, r] += -dt * sin_roll
     return a
 
 
@@ -238,14 +310,15 @@ def jacobian(model: ResponseModel, x: np.ndarray, a: np.ndarray | None = None) -
     """d x(k+1) / d x(k): A(k) (``a``, if already built) and the kinematics' own dependence on
     the attitude (the extended Kalman filter's F; a roll error tilts where the pitch rate goes)."""
     a = (transition(model, x) if a is None else a).copy()
-    index = _kinematic_index(model)
+    index = model.kinematic_index
     if index is None:
         return a
     (_, q, r), roll, pitch = index
-    sin_roll, cos_roll = math.sin(x[roll]), math.cos(x[roll])
-    cos_pitch, tan_pitch = math.cos(x[pitch]), math.tan(x[pitch])
-    across = x[q] * sin_roll + x[r] * cos_roll  # the body rates across the roll axis
-    along = x[q] * cos_roll - x[r] * sin_roll
+    roll_x, pitch_x, q_x, r_x = float(x[roll]), float(x[pitch]), float(x[q]), float(x[r])
+    sin_roll, cos_roll = math.sin(roll_x), math.cos(roll_x)
+    cos_pitch, tan_pitch = math.cos(pitch_x), math.tan(pitch_x)
+    across = q_x * sin_roll + r_x * cos_roll  # the body rates across the roll axis
+    along = q_x * cos_roll - r_x * sin_roll
     a[roll, roll] += model.dt * tan_pitch * along
     a[roll, pitch] += model.dt * across / cos_pitch**2
     a[pitch, roll] -= model.dt * across
@@ -346,6 +419,8 @@ class ResponseDetector:
             angles=model.angles,
         )
         n = len(model.states)
+        self._angles = model.angles.tolist()
+        self._noise_variance = model.noise_variance.tolist()
         self._x = np.full(n, math.nan)
         self._p = np.zeros((n, n))
         self._windows = [deque[tuple[int, float]]() for _ in range(n)]  # (step, z_i)
@@ -383,14 +458,13 @@ class ResponseDetector:
     ) -> ResponseStep:
         model = self.model
         n = len(model.states)
-        untested = ResponseStep(np.full(n, math.nan), np.full(n, math.nan))
-        z = np.array([float(measured(signals, name)) for name in model.states])
-        u_now = inputs(model.inputs, signals, outputs, model.speed_ref)
+        z = step_measurements(model.states, signals)
+        u_now, dynamic_now = step_inputs(model.inputs, signals, outputs, model.speed_ref)
         u_last, self._u = self._u, u_now
-        dynamic_last, self._dynamic = self._dynamic, float(speed(signals) / model.speed_ref) ** 2
-        if not np.all(np.isfinite(u_last)) or not np.all(np.isfinite(self._x)):
+        dynamic_last, self._dynamic = self._dynamic, dynamic_now
+        if not (np.isfinite(u_last).all() and np.isfinite(self._x).all()):
             self._start(z)  # a gap in the inputs (lost frames): the filter starts again
-            return untested
+            return ResponseStep(np.full(n, math.nan), np.full(n, math.nan))
         if self._nominal is not None:
             self.pair.note_nominal(*self._nominal)
         x_before, p_before = self._x.copy(), self._p.copy()
@@ -402,11 +476,13 @@ class ResponseDetector:
         self._records.append(_Record(slope, u_last, dynamic_last, []))
         predicted = self._x.copy()
         statistic = np.full(n, math.nan)
+        z_values = z.tolist()
         present = np.array(
-            [fresh.get(name, False) and math.isfinite(z[i]) for i, name in enumerate(model.states)]
-        )
-        for i in np.flatnonzero(present):
-            statistic[i] = self._update(i, z[i])
+            [bool(fresh.get(name, False)) and math.isfinite(value)
+             for name, value in zip(model.states, z_values, strict=True)]
+        )  # fmt: skip
+        for i in np.flatnonzero(present).tolist():
+            statistic[i] = self._update(i, z_values[i])
         self._this_step = (x_before, p_before, z, present, u_last)
         self._nominal = (self.pair.innovation(z, present, predicted), present)
         adaptive = self._pair_step(z, present, u_last) if self.pair.running else None
@@ -436,10 +512,10 @@ class ResponseDetector:
 
     def _update(self, i: int, z: float) -> float:
         """One measurement's update (eqs. 3-5 with H the i-th unit row) and its test."""
-        innovation = z - self._x[i]
-        if self.model.angles[i]:  # an attitude across +-180 deg is not a jump of 360
+        innovation = z - float(self._x[i])
+        if self._angles[i]:  # an attitude across +-180 deg is not a jump of 360
             innovation = (innovation + math.pi) % (2 * math.pi) - math.pi
-        variance = self._p[i, i] + self.model.noise_variance[i]
+        variance = float(self._p[i, i]) + self._noise_variance[i]
         gain = self._p[:, i] / variance
         self._x = self._x + gain * innovation
         self._p = self._p - np.outer(gain, self._p[i, :])
@@ -451,7 +527,7 @@ class ResponseDetector:
             window.popleft()
         if self._steps < self.model.window or len(window) < MIN_WINDOW_SAMPLES:
             return math.nan
-        total = math.fsum(value for _, value in window)
+        total = math.fsum(map(itemgetter(1), window))
         return total * total / len(window)
 
     def isolate(self) -> Hypothesis | None:

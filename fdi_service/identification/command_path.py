@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -184,21 +185,27 @@ def fit_pairs(flights: Sequence[FlightArrays], channels: Sequence[str]) -> tuple
 
 
 def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
-    """Run the online detector over a flight, as the monitor would."""
+    """Run the online detector over a flight, as the monitor would: each used step's signals,
+    outputs and fresh flags as the floats and flags of one step, the tests started again at
+    each segment boundary."""
     detector = CommandPathDetector(model)
-    names = tuple(flight.signals)
     n, m = len(flight.time_s), len(model.channels)
     untested = lambda columns: np.full((n, columns), math.nan)  # noqa: E731
     states = 0 if model.response is None else len(model.response.states)
     run = DetectorRun(untested(m), untested(m), untested(len(model.pairs)), untested(states))
-    for k in range(n):
-        if not flight.use[k]:
-            if k and flight.use[k - 1]:
-                detector.reset()  # a segment boundary: the tests start again
-            continue
-        signals = {name: float(flight.signals[name][k]) for name in names}
-        outputs = {c: float(flight.outputs[c][k]) for c in flight.outputs}
-        fresh = {c: bool(flight.fresh[c][k]) for c in flight.fresh}
+    used = np.flatnonzero(flight.use)
+    rows = zip(
+        used.tolist(),
+        _step_rows(flight.signals, used, float),
+        _step_rows(flight.outputs, used, float),
+        _step_rows(flight.fresh, used, bool),
+        strict=True,
+    )
+    last = None
+    for k, signals, outputs, fresh in rows:
+        if last is not None and k != last + 1:
+            detector.reset()  # a segment boundary: the tests start again
+        last = k
         step = detector.step(signals, outputs, fresh)
         if step.observable:
             run.residual[k], run.frozen[k] = step.residual_stat, step.frozen_stat
@@ -207,6 +214,19 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
         if step.pair_stat.size:
             run.pair[k] = step.pair_stat
     return run
+
+
+def _step_rows(
+    columns: dict[str, np.ndarray], steps: np.ndarray, kind: type
+) -> Iterator[dict[str, Any]]:
+    """One dict per step of ``steps``: each column's value there as a Python ``kind`` (what one
+    step of the monitor's grid holds), built from lists taken once for the whole flight."""
+    names = tuple(columns)
+    values = [np.asarray(columns[name])[steps].astype(kind).tolist() for name in names]
+    if not names:
+        values = [[None] * len(steps)]  # no columns: an empty dict per step
+    for row in zip(*values, strict=True):
+        yield dict(zip(names, row, strict=True))
 
 
 RESIDUAL_TEST_MAX_RATIO = 2.0
