@@ -41,6 +41,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from operator import mul
+from typing import Any
 
 import numpy as np
 
@@ -213,7 +215,9 @@ class RedundantPair:
 
     def reference(self, second: float, others: tuple[float, ...]) -> float:
         """The first unit's value as the second tells it: scale, cross-axis terms, offset."""
-        coupled = sum(c * v for c, v in zip(self.cross, others, strict=True))
+        if len(others) != len(self.cross):
+            raise ValueError(f"{self.label}: {len(others)} cross values for {len(self.cross)}")
+        coupled = sum(map(mul, self.cross, others))
         return self.scale * second + coupled + self.offset
 
     @property
@@ -285,19 +289,52 @@ def sensor_name(quantity: str, unit: str) -> str:
     return quantity
 
 
-def _sampled(pair: RedundantPair, fresh: Mapping[str, bool], signals: Mapping[str, float]) -> bool:
+def _sampled(pair: RedundantPair, fresh: Mapping[str, Any], signals: Mapping[str, Any]) -> Any:
     """Whether this step holds a new sample of the pair's difference: the units' own messages
     arrived in it, and two IMUs' samples carry the same autopilot time stamp (the grid's step
-    may hold one IMU's sample of one instant and the other's of the next)."""
-    first = _fresh(pair.first_signal, fresh)
-    second = _fresh(pair.second_signal, fresh)
-    sampled = {"both": first and second, "first": first, "second": second}.get(pair.sample_on, True)
-    if sampled and pair.sample_on == "both":
+    may hold one IMU's sample of one instant and the other's of the next). One step's flags and
+    floats give a bool; arrays of flags and stamps give one per step."""
+    return _sampled_by(sampling_plan(pair), fresh, signals)
+
+
+def sampling_plan(pair: RedundantPair) -> tuple[str, str, str, str | None, str | None]:
+    """What :func:`_sampled` reads of a pair: its units' fresh flags, its ``sample_on`` and
+    (two IMUs sampled together) their time stamps' signals."""
+    stamps = (None, None)
+    if pair.sample_on == "both":
         stamps = stamp_signal(pair.first_signal), stamp_signal(pair.second_signal)
-        if None not in stamps:
-            a, b = (signals.get(s, math.nan) for s in stamps)
-            sampled = abs(a - b) <= STAMP_TOLERANCE_MS  # False also when a stamp is absent
+        if None in stamps:
+            stamps = (None, None)
+    first = _FRESH_OF.get(pair.first_signal, pair.first_signal)
+    second = _FRESH_OF.get(pair.second_signal, pair.second_signal)
+    return first, second, pair.sample_on, *stamps
+
+
+def _sampled_by(
+    plan: tuple[str, str, str, str | None, str | None],
+    fresh: Mapping[str, Any],
+    signals: Mapping[str, Any],
+) -> Any:
+    first_name, second_name, sample_on, first_stamp, second_stamp = plan
+    first = _flag(fresh.get(first_name, False))
+    second = _flag(fresh.get(second_name, False))
+    if sample_on == "both":
+        sampled = first & second
+    elif sample_on == "first":
+        return first
+    elif sample_on == "second":
+        return second
+    else:
+        return True
+    if first_stamp is not None:
+        gap = abs(signals.get(first_stamp, math.nan) - signals.get(second_stamp, math.nan))
+        sampled = sampled & (gap <= STAMP_TOLERANCE_MS)  # False also when a stamp is absent
     return sampled
+
+
+def _flag(value: Any) -> Any:
+    """A fresh flag as a bool (arrays of flags as they are)."""
+    return value if isinstance(value, np.ndarray) else bool(value)
 
 
 #: The grid signals a derived measurement's freshness is told by.
@@ -362,6 +399,7 @@ class RedundancyDetector:
     def __init__(self, model: RedundancyModel) -> None:
         self.model = model
         self._state = [_PairState() for _ in model.pairs]
+        self._plans = [sampling_plan(pair) for pair in model.pairs]
         self._history = max((max(p.windows) for p in model.pairs), default=1) + max(
             (p.lag for p in model.pairs), default=0
         )
@@ -448,7 +486,7 @@ class RedundancyDetector:
         state = self._state[index]
         d = self._difference(pair, signals, state)
         state.peak = 0.0
-        if not _sampled(pair, fresh, signals):
+        if not _sampled_by(self._plans[index], fresh, signals):
             return []  # no new sample of the difference in this step
         state.departures = ()
         if state.off or math.isnan(d):
@@ -549,13 +587,13 @@ class RedundancyDetector:
         for i in range(1, size):
             cov[i][i] += pair.coupling_sd**2 * self.model.dt / self.model.coupling_s
         theta = [state.baseline, *state.coupling]
-        innovation = d - sum(a * b for a, b in zip(h, theta, strict=True))
-        ph = [sum(c * b for c, b in zip(row, h, strict=True)) for row in cov]
-        gain = [v / (sum(a * b for a, b in zip(h, ph, strict=True)) + r) for v in ph]
-        for i in range(size):
-            theta[i] += gain[i] * innovation
-            for j in range(size):
-                cov[i][j] -= gain[i] * ph[j]
+        innovation = d - sum(map(mul, h, theta))
+        ph = [sum(map(mul, row, h)) for row in cov]
+        total = sum(map(mul, h, ph)) + r
+        gain = [v / total for v in ph]
+        for i, g in enumerate(gain):
+            theta[i] += g * innovation
+            cov[i] = [c - g * v for c, v in zip(cov[i], ph, strict=True)]
         state.baseline, state.coupling = theta[0], theta[1:]
         n = state.valid
         if startup:  # the mean square innovation (none yet at the first sample)

@@ -196,9 +196,9 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
     used = np.flatnonzero(flight.use)
     rows = zip(
         used.tolist(),
-        _step_rows(flight.signals, used, float),
-        _step_rows(flight.outputs, used, float),
-        _step_rows(flight.fresh, used, bool),
+        step_rows(flight.signals, used, float),
+        step_rows(flight.outputs, used, float),
+        step_rows(flight.fresh, used, bool),
         strict=True,
     )
     last = None
@@ -216,7 +216,7 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
     return run
 
 
-def _step_rows(
+def step_rows(
     columns: dict[str, np.ndarray], steps: np.ndarray, kind: type
 ) -> Iterator[dict[str, Any]]:
     """One dict per step of ``steps``: each column's value there as a Python ``kind`` (what one

@@ -42,7 +42,7 @@ from fdi_service.estimation.redundancy import (
     sensor_name,
     threshold_for_rate,
 )
-from fdi_service.identification.command_path import FlightArrays
+from fdi_service.identification.command_path import FlightArrays, step_rows
 
 WINDOWS = (1, 3, 10, 30)  # steps of the step test's windows
 MAX_LAG = 3  # steps of lag tried between two units
@@ -114,13 +114,12 @@ def _sampled_steps(c: Candidate, flight: FlightArrays) -> np.ndarray:
                           0.0, 0, 1.0, WINDOWS, (1.0,) * len(WINDOWS), 1.0, 1.0,
                           sample_on=c.sample_on)  # fmt: skip
     steps = len(flight.time_s)
-    out = np.zeros(steps, dtype=bool)
-    fresh = {n: v for n, v in flight.fresh.items() if n in UNIT_SIGNALS}
-    stamps = {n: v for n, v in flight.signals.items() if n.endswith("_ms")}
-    for k in range(steps):
-        signals = {n: float(v[k]) for n, v in stamps.items()}
-        out[k] = _sampled(probe, {n: bool(v[k]) for n, v in fresh.items()}, signals)
-    return out
+    fresh = {n: np.asarray(v, dtype=bool) for n, v in flight.fresh.items() if n in UNIT_SIGNALS}
+    stamps = {n: np.asarray(v, dtype=float) for n, v in flight.signals.items()
+              if n.endswith("_ms")}  # fmt: skip
+    with np.errstate(invalid="ignore"):  # an absent stamp (NaN) is no sample
+        sampled = _sampled(probe, fresh, stamps)  # the detector's own rule, on every step at once
+    return np.broadcast_to(np.asarray(sampled, dtype=bool), (steps,)).copy()
 
 
 def _present(values: np.ndarray, use: np.ndarray) -> bool:
@@ -298,12 +297,12 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
     departures = np.full((len(idx), len(model.pairs), len(WINDOWS)), math.nan)
     findings = []
     columns = {n: flight.signals[n] for n in names}
-    fresh = {n: flight.fresh.get(n) for n in names}
-    for row, k in enumerate(idx):
-        signals = {n: float(v[k]) for n, v in columns.items()}
-        is_fresh = {n: bool(v[k]) if v is not None else True for n, v in fresh.items()}
+    always = np.ones(len(flight.time_s), dtype=bool)  # a signal without fresh flags: every step
+    fresh = {n: always if flight.fresh.get(n) is None else flight.fresh[n] for n in names}
+    rows = zip(step_rows(columns, idx, float), step_rows(fresh, idx, bool), strict=True)
+    for row, (signals, is_fresh) in enumerate(rows):
         for finding in detector.step(signals, is_fresh):
-            findings.append((float(flight.time_s[k]), finding))
+            findings.append((float(flight.time_s[idx[row]]), finding))
         stats[row] = detector.statistics()
         for j, state in enumerate(detector._state):
             if state.departures:
