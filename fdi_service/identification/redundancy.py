@@ -289,7 +289,8 @@ def _pair_of(
 
 def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any]:
     """The online detector over one flight's arrays (its ``use`` steps): per step, each pair's
-    statistic and departures, and the findings."""
+    statistic and departures (a pair's last ones, where it had no new sample), whether it had
+    a new sample, and the findings."""
     detector = RedundancyDetector(model)
     names = [n for n in flight.signals if n in UNIT_SIGNALS or n == "airspeed"]
     idx = np.flatnonzero(flight.use)
@@ -307,8 +308,35 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
         for j, state in enumerate(detector._state):
             if state.departures:
                 departures[row, j] = state.departures
+    with np.errstate(invalid="ignore"):  # an absent stamp (NaN) is no sample
+        flags = {n: np.asarray(v, dtype=bool) for n, v in fresh.items()}
+        sampled = [_sampled(pair, flags, columns) for pair in model.pairs]  # the detector's rule
+    sampled = np.stack([np.broadcast_to(s, len(flight.time_s)) for s in sampled], axis=-1)
     return {"time_s": flight.time_s[idx], "statistics": stats, "departures": departures,
+            "sampled": sampled[idx] if model.pairs else np.zeros((len(idx), 0), dtype=bool),
             "findings": findings, "problems": list(detector.problems)}  # fmt: skip
+
+
+def _statistics_with_ratios(model: RedundancyModel, run: dict[str, Any]) -> np.ndarray | None:
+    """The statistics a run of ``model`` would give, from a run over the same flight of a model
+    that differs from it only in its window ratios, where no threshold can be crossed (both
+    thresholds infinite) and nothing was found: then no pair ever alarms, the detector's state
+    does not depend on the ratios, and each step's statistic is max_k (z_k / ratio_k)^2 over
+    the departures of the pairs sampled in it (0 elsewhere). None where that does not hold
+    (a finding, a statistic out of range): the detector has to run again."""
+    if run["findings"] or any(math.isfinite(p.threshold) for p in model.pairs):
+        return None
+    if not model.pairs:
+        return np.zeros((len(run["time_s"]), 0))
+    ratios = np.array([p.window_ratio for p in model.pairs])
+    departures = run["departures"]
+    with np.errstate(invalid="ignore", over="ignore"):
+        # float_power is the C library's pow, as the detector's (z / r) ** 2 on floats
+        z2 = np.where(np.isnan(departures), -np.inf, np.float_power(departures / ratios, 2.0))
+    statistics = np.where(run["sampled"], np.maximum(z2.max(axis=-1), 0.0), 0.0)
+    if not np.array_equal(np.isfinite(statistics), np.isfinite(run["statistics"])):
+        return None  # an overflow that the first run did not have: run it exactly
+    return statistics
 
 
 def fit_redundancy(
@@ -332,11 +360,12 @@ def fit_redundancy(
     model = RedundancyModel(dt=dt, pairs=tuple(pairs), rate_per_hour=rate_per_hour,
                             missing=tuple(missing), disagreements=tuple(disagreements),
                             signals=dict(UNIT_SIGNALS))  # fmt: skip
-    ratios = _window_ratios(model, flights)
+    runs = [run_on_flight(model, flight) for flight in flights]
+    ratios = _window_ratios(model, flights, runs)
     floor = threshold_for_rate(rate_per_hour, dt, max(1, len(pairs)), len(WINDOWS))
     pairs = [_pair_of(c, f, r, math.inf) for (c, f), r in zip(chosen, ratios, strict=True)]
     model = replace(model, pairs=tuple(pairs))
-    thresholds = _thresholds_for_rate(model, flights, rate_per_hour, floor)
+    thresholds = _thresholds_for_rate(model, flights, rate_per_hour, floor, runs)
     pairs = [replace(pair, threshold=t) for pair, t in zip(pairs, thresholds, strict=True)]
     model = replace(model, pairs=tuple(pairs))
     report = redundancy_report(model, chosen)
@@ -344,13 +373,19 @@ def fit_redundancy(
 
 
 def _thresholds_for_rate(
-    model: RedundancyModel, flights: Sequence[FlightArrays], rate_per_hour: float, floor: float
+    model: RedundancyModel,
+    flights: Sequence[FlightArrays],
+    rate_per_hour: float,
+    floor: float,
+    earlier: Sequence[dict[str, Any]] | None = None,
 ) -> list[float]:
     """Each pair's threshold for its share of ``rate_per_hour``, from an extreme-value fit of
     its statistic's nominal block maxima (``identification.thresholds``, as the command path's
     tests), never below the Gaussian ``floor``: the whitened differences have heavier tails
     than a Gaussian (gusts, the wind estimate, the baro's lag), so the Gaussian threshold alone
-    fired on nominal flight."""
+    fired on nominal flight. ``earlier``: runs over the same flights of this model with its
+    window ratios at 1, whose statistics are reused where they tell this model's
+    (:func:`_statistics_with_ratios`)."""
     from fdi_service.identification.thresholds import BLOCK_S, block_maxima
     from fdi_service.identification.thresholds import threshold_for_rate as evt_threshold
 
@@ -358,9 +393,10 @@ def _thresholds_for_rate(
         return []
     block_steps = max(1, round(BLOCK_S / model.dt))
     maxima = [[] for _ in model.pairs]
-    for flight in flights:
-        run = run_on_flight(model, flight)
-        stats = run["statistics"]
+    for i, flight in enumerate(flights):
+        stats = None if earlier is None else _statistics_with_ratios(model, earlier[i])
+        if stats is None:
+            stats = run_on_flight(model, flight)["statistics"]
         if not len(stats):
             continue
         blocks = block_maxima(stats, np.ones(len(stats), dtype=bool), block_steps)
@@ -373,12 +409,17 @@ def _thresholds_for_rate(
     ]
 
 
-def _window_ratios(model: RedundancyModel, flights: Sequence[FlightArrays]) -> list[list[float]]:
-    """Per pair and window: the spread of the departure, from the detector run on the data, set
-    so that the TAIL_QUANTILE of |z| is the Gaussian one (a heavier tail widens it)."""
+def _window_ratios(
+    model: RedundancyModel,
+    flights: Sequence[FlightArrays],
+    runs: Sequence[dict[str, Any]] | None = None,
+) -> list[list[float]]:
+    """Per pair and window: the spread of the departure, from the detector run on the data
+    (``runs``: already run), set so that the TAIL_QUANTILE of |z| is the Gaussian one (a
+    heavier tail widens it)."""
     pooled = [[] for _ in model.pairs]
-    for flight in flights:
-        run = run_on_flight(model, flight)
+    for i, flight in enumerate(flights):
+        run = run_on_flight(model, flight) if runs is None else runs[i]
         for j in range(len(model.pairs)):
             pooled[j].append(run["departures"][:, j, :])
     gaussian = float(norm.isf((1.0 - TAIL_QUANTILE) / 2.0))
