@@ -264,7 +264,14 @@ class CommandPathDetector:
         self.model = model
         self._adaptation_window = adaptation_window
         self.names = tuple(c.name for c in model.channels)
-        self._untested = np.full(len(model.channels), math.nan)  # a channel not tested
+        self._thresholds = np.concatenate(  # of every test, in the order of the statistics
+            [
+                model.residual_thresholds,
+                model.frozen_thresholds,
+                model.pair_thresholds,
+                model.response_thresholds,
+            ]
+        )
         self._plan = regressor_plan(model.regressors)
         self._lagged_names = tuple(dict.fromkeys(b for k, b in self._plan if k == "lag"))
         self._history: deque[dict[str, float]] = deque(maxlen=LAG_STEPS + 1)  # lagged signals
@@ -313,8 +320,8 @@ class CommandPathDetector:
         row = step_regressors(self._plan, signals, lagged)
         complete = all(map(math.isfinite, row))
         phi = np.array(row)
-        untested = self._untested
-        predicted, residual_stat, frozen_stat = untested.copy(), untested.copy(), untested.copy()
+        n = len(model.channels)
+        predicted, residual_stat, frozen_stat = [math.nan] * n, [math.nan] * n, [math.nan] * n
         response = self._response_step(signals, outputs, fresh)
         mode = signals.get("mode", math.nan)
         known_mode = not model.modes or (mode == mode and int(mode) in model.modes)
@@ -329,9 +336,9 @@ class CommandPathDetector:
             # goes on across it, so a throttle at idle is not forgotten for a lost message.
             return CommandStep(
                 False,
-                predicted,
-                residual_stat,
-                frozen_stat,
+                np.array(predicted),
+                np.array(residual_stat),
+                np.array(frozen_stat),
                 (),
                 response_stat=np.full(len(response), math.nan),
                 adaptive=self._adaptive,
@@ -343,7 +350,7 @@ class CommandPathDetector:
         if not started:
             response = np.full(len(response), math.nan)
         findings = []
-        departure = untested.copy()  # fresh samples: (y - prediction) in innovation sigmas
+        departure = [math.nan] * n  # fresh samples: (y - prediction) in innovation sigmas
         after_lost = signals.get(LOST_SERVO_SAMPLE, 0.0) == 1.0  # see _update
         for i, (channel, state) in enumerate(zip(model.channels, self._states, strict=True)):
             y = outputs.get(channel.name, math.nan)
@@ -376,24 +383,18 @@ class CommandPathDetector:
         # demands out of the command path's envelope, not the aircraft out of its physics
         alarm, named = self._response_findings(response)
         findings.extend(named)
-        thresholds = model.residual_thresholds
+        residual_stat, frozen_stat = np.array(residual_stat), np.array(frozen_stat)
+        statistics = np.concatenate([residual_stat, frozen_stat, pair_stat, response])
         with np.errstate(invalid="ignore"):
-            ratios = np.concatenate(
-                [
-                    residual_stat / thresholds,
-                    frozen_stat / model.frozen_thresholds,
-                    pair_stat / model.pair_thresholds,
-                    response / model.response_thresholds,
-                ]
-            )
-        peak = float(np.nanmax(ratios)) if np.isfinite(ratios).any() else math.nan
+            ratios = statistics / self._thresholds
+        peak = float(ratios[~np.isnan(ratios)].max()) if np.isfinite(ratios).any() else math.nan
         return CommandStep(
             armed,
-            predicted,
+            np.array(predicted),
             residual_stat,
             frozen_stat,
             tuple(findings),
-            thresholds,
+            model.residual_thresholds,
             peak,
             pair_stat,
             response,
@@ -454,12 +455,12 @@ class CommandPathDetector:
         )
         return None, [finding]
 
-    def _pair_tests(self, outputs: Mapping[str, float], departure: np.ndarray) -> np.ndarray:
+    def _pair_tests(self, outputs: Mapping[str, float], departure: list[float]) -> np.ndarray:
         """Per pair with both samples fresh: the smallest disagreement^2/sigma^2 of the window."""
         stats = np.full(len(self.model.pairs), math.nan)
         for j, pair in enumerate(self.model.pairs):
             first, second = self._index[pair.first], self._index[pair.second]
-            if not (np.isfinite(departure[first]) and np.isfinite(departure[second])):
+            if not (math.isfinite(departure[first]) and math.isfinite(departure[second])):
                 continue
             gap = outputs[pair.second] - (pair.gain * outputs[pair.first] + pair.offset)
             window = self._pair_windows[j]
@@ -470,7 +471,7 @@ class CommandPathDetector:
                 stats[j] = min(window)
         return stats
 
-    def _pair_findings(self, pair_stat: np.ndarray, departure: np.ndarray) -> list[Finding]:
+    def _pair_findings(self, pair_stat: np.ndarray, departure: list[float]) -> list[Finding]:
         findings = []
         for pair, stat in zip(self.model.pairs, pair_stat, strict=True):
             if not stat > pair.threshold:

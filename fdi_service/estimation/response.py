@@ -467,7 +467,7 @@ class ResponseDetector:
             return ResponseStep(np.full(n, math.nan), np.full(n, math.nan))
         if self._nominal is not None:
             self.pair.note_nominal(*self._nominal)
-        x_before, p_before = self._x.copy(), self._p.copy()
+        x_before, p_before = self._x, self._p  # never changed in place: each step makes new ones
         a = transition(model, self._x)
         slope = jacobian(model, self._x, a)
         self._x = a @ self._x + model.b @ u_last  # eq. 1
@@ -475,19 +475,21 @@ class ResponseDetector:
         self._steps += 1
         self._records.append(_Record(slope, u_last, dynamic_last, []))
         predicted = self._x.copy()
-        statistic = np.full(n, math.nan)
+        statistic = [math.nan] * n
         z_values = z.tolist()
-        present = np.array(
-            [bool(fresh.get(name, False)) and math.isfinite(value)
-             for name, value in zip(model.states, z_values, strict=True)]
-        )  # fmt: skip
-        for i in np.flatnonzero(present).tolist():
-            statistic[i] = self._update(i, z_values[i])
+        flags = [
+            bool(fresh.get(name, False)) and math.isfinite(value)
+            for name, value in zip(model.states, z_values, strict=True)
+        ]
+        for i, flag in enumerate(flags):
+            if flag:
+                statistic[i] = self._update(i, z_values[i])
+        present = np.array(flags)
         self._this_step = (x_before, p_before, z, present, u_last)
         self._nominal = (self.pair.innovation(z, present, predicted), present)
         adaptive = self._pair_step(z, present, u_last) if self.pair.running else None
-        std = np.sqrt(np.maximum(np.diag(self._p), 0.0))
-        return ResponseStep(predicted, statistic, adaptive, self._x.copy(), std)
+        std = np.sqrt(np.maximum(self._p.diagonal(), 0.0))
+        return ResponseStep(predicted, np.array(statistic), adaptive, self._x.copy(), std)
 
     def _pair_step(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> PairStep:
         """The pair's step, each filter's A(k) and Jacobian at its own attitude."""
@@ -518,7 +520,7 @@ class ResponseDetector:
         variance = float(self._p[i, i]) + self._noise_variance[i]
         gain = self._p[:, i] / variance
         self._x = self._x + gain * innovation
-        self._p = self._p - np.outer(gain, self._p[i, :])
+        self._p = self._p - gain[:, None] * self._p[i, :]  # the outer product gain x P[i, :]
         normalised = innovation / math.sqrt(variance)
         self._records[-1].updates.append((i, normalised, variance, gain))
         window = self._windows[i]
