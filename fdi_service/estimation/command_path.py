@@ -234,6 +234,11 @@ class _ChannelState:
     run_sum: float = 0.0  # sum of squared gaps over the run's repeats
 
 
+#: One step's inputs built ahead by an offline run: phi(k), whether it is complete (finite),
+#: and the response model's (z, u, (V / V_ref)^2) of the step (None without a response model).
+PreparedStep = tuple[np.ndarray, bool, "tuple[np.ndarray, np.ndarray, float] | None"]
+
+
 @dataclass(frozen=True)
 class CommandStep:
     """What the command path said at one step (statistics are NaN where not tested)."""
@@ -312,17 +317,25 @@ class CommandPathDetector:
         signals: Mapping[str, float],
         outputs: Mapping[str, float],
         fresh: Mapping[str, bool],
+        prepared: PreparedStep | None = None,
     ) -> CommandStep:
+        """One grid step. ``prepared``: what this step's phi(k) and response inputs are, built
+        for a whole flight at once by an offline run (given for every step since the detector
+        started or was reset, or for none: the lagged regressors come from one or the other)."""
         model = self.model
         self._steps += 1
-        self._history.append({name: signals.get(name, math.nan) for name in self._lagged_names})
-        lagged = self._history[0] if len(self._history) > LAG_STEPS else {}
-        row = step_regressors(self._plan, signals, lagged)
-        complete = all(map(math.isfinite, row))
-        phi = np.array(row)
+        if prepared is None:
+            self._history.append({name: signals.get(name, math.nan) for name in self._lagged_names})
+            lagged = self._history[0] if len(self._history) > LAG_STEPS else {}
+            row = step_regressors(self._plan, signals, lagged)
+            complete = all(map(math.isfinite, row))
+            phi = np.array(row)
+            prepared_response = None
+        else:
+            phi, complete, prepared_response = prepared
         n = len(model.channels)
         predicted, residual_stat, frozen_stat = [math.nan] * n, [math.nan] * n, [math.nan] * n
-        response = self._response_step(signals, outputs, fresh)
+        response = self._response_step(signals, outputs, fresh, prepared_response)
         mode = signals.get("mode", math.nan)
         known_mode = not model.modes or (mode == mode and int(mode) in model.modes)
         if mode == mode and mode != self._mode:  # a mode change: the loop settles again
@@ -408,11 +421,12 @@ class CommandPathDetector:
         signals: Mapping[str, float],
         outputs: Mapping[str, float],
         fresh: Mapping[str, bool],
+        prepared: tuple[np.ndarray, np.ndarray, float] | None = None,
     ) -> np.ndarray:
         """The response filter runs every step (its state must not go stale in a pause)."""
         if self._response is None:
             return np.zeros(0)
-        step = self._response.step(signals, outputs, fresh)
+        step = self._response.step(signals, outputs, fresh, prepared)
         self._adaptive = step.adaptive
         ok = step.estimate is not None and step.estimate_std is not None
         self._nominal = (step.estimate, step.estimate_std) if ok else None

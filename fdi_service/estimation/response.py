@@ -213,6 +213,51 @@ def step_inputs(
     return np.array(row), dynamic
 
 
+def prepared_steps(
+    model: ResponseModel,
+    signals: Mapping[str, np.ndarray],
+    outputs: Mapping[str, np.ndarray],
+    steps: int,
+) -> tuple[np.ndarray, np.ndarray, list[float]]:
+    """(z, u, (V / V_ref)^2) of every step of a flight's arrays at once: row k is what
+    :func:`step_measurements` and :func:`step_inputs` give from step k's floats, the same sums
+    in the same order (the square by the C library's pow, as Python's ``**`` on a float), so
+    an offline run fed these rows steps exactly as the online detector does. A signal or an
+    output the flight lacks reads NaN, as in one step's dicts."""
+    column = lambda values: np.broadcast_to(np.asarray(values, dtype=float), (steps,))  # noqa: E731
+    get = lambda name: column(signals.get(name, math.nan))  # noqa: E731
+    z = np.stack([get(name) for name in model.states], axis=-1)
+    if "airspeed" in model.states:
+        i = model.states.index("airspeed")
+        z[:, i] = np.where(z[:, i] >= MIN_AIRSPEED, z[:, i], math.nan)
+    with np.errstate(invalid="ignore"):
+        air = get("airspeed")
+        air = np.where(air >= MIN_AIRSPEED, air, math.nan)
+        ground = get("groundspeed")
+        dynamic = np.float_power(np.where(np.isfinite(air), air, ground) / model.speed_ref, 2.0)
+    roll, pitch = get("roll"), get("pitch")
+    columns = []
+    for name in model.inputs:
+        kind, _, base = name.partition(":")
+        if kind in ("servo", "servo_q"):
+            servo = (column(outputs.get(base, math.nan)) - PWM_CENTRE) / PWM_SCALE
+            columns.append(servo if kind == "servo" else servo * dynamic)
+        elif kind == "bias":
+            columns.append(np.ones(steps))
+        elif kind == "abs":
+            columns.append(np.abs(get(base)))
+        elif kind == "sin_roll_cos_pitch":
+            columns.append(np.sin(roll) * np.cos(pitch))
+        elif kind == "sin_pitch":
+            columns.append(np.sin(pitch))
+        elif kind == "cos_roll_cos_pitch":
+            columns.append(np.cos(roll) * np.cos(pitch))
+        else:
+            _column(name, signals, outputs, dynamic)  # raises: not an input name
+    u = np.stack(columns, axis=-1) if columns else np.zeros((steps, 0))
+    return z, u, dynamic.tolist()
+
+
 @dataclass(frozen=True)
 class ResponseModel:
     """The identified response x(k+1) = A x(k) + B u(k) and its tests (one per state)."""
@@ -455,11 +500,17 @@ class ResponseDetector:
         signals: Mapping[str, float],
         outputs: Mapping[str, float],
         fresh: Mapping[str, bool],
+        prepared: tuple[np.ndarray, np.ndarray, float] | None = None,
     ) -> ResponseStep:
+        """One step. ``prepared``: this step's (z, u, (V / V_ref)^2) already built from these
+        signals and outputs (a row of :func:`prepared_steps`, for an offline run)."""
         model = self.model
         n = len(model.states)
-        z = step_measurements(model.states, signals)
-        u_now, dynamic_now = step_inputs(model.inputs, signals, outputs, model.speed_ref)
+        if prepared is None:
+            z = step_measurements(model.states, signals)
+            u_now, dynamic_now = step_inputs(model.inputs, signals, outputs, model.speed_ref)
+        else:
+            z, u_now, dynamic_now = prepared
         u_last, self._u = self._u, u_now
         dynamic_last, self._dynamic = self._dynamic, dynamic_now
         if not (np.isfinite(u_last).all() and np.isfinite(self._x).all()):
@@ -655,6 +706,7 @@ __all__ = [
     "kinematic_rows",
     "log_tail",
     "measured",
+    "prepared_steps",
     "propagate",
     "transition",
 ]

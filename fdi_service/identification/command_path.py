@@ -26,8 +26,10 @@ from fdi_service.estimation.command_path import (
     CommandPathDetector,
     CommandPathModel,
     PairModel,
+    PreparedStep,
     regressors,
 )
+from fdi_service.estimation.response import prepared_steps
 from fdi_service.identification.thresholds import BLOCK_S, block_maxima, fit_tail
 
 #: The throttle is tested one-sided: an engine failure gives less thrust, never more.
@@ -199,14 +201,15 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
         step_rows(flight.signals, used, float),
         step_rows(flight.outputs, used, float),
         step_rows(flight.fresh, used, bool),
+        _prepared(model, flight),
         strict=True,
     )
     last = None
-    for k, signals, outputs, fresh in rows:
+    for k, signals, outputs, fresh, prepared in rows:
         if last is not None and k != last + 1:
             detector.reset()  # a segment boundary: the tests start again
         last = k
-        step = detector.step(signals, outputs, fresh)
+        step = detector.step(signals, outputs, fresh, prepared)
         if step.observable:
             run.residual[k], run.frozen[k] = step.residual_stat, step.frozen_stat
         if states:  # tested from the start-up on, inside the envelope or not (see detector)
@@ -214,6 +217,32 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
         if step.pair_stat.size:
             run.pair[k] = step.pair_stat
     return run
+
+
+def _prepared(model: CommandPathModel, flight: FlightArrays) -> Iterator[PreparedStep]:
+    """Each used step's phi(k) and response inputs, built per segment of used steps with numpy:
+    the lagged regressors look back within the segment only, as the detector's own history
+    does after the reset at the segment's start."""
+    edges = np.flatnonzero(np.diff(np.r_[0, flight.use.astype(int), 0]))
+    for start, end in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
+        signals = {name: values[start:end] for name, values in flight.signals.items()}
+        outputs = {name: values[start:end] for name, values in flight.outputs.items()}
+        lagged = {}
+        for name in model.regressors:
+            kind, _, base = name.rpartition(":")
+            if kind == "lag" and base in signals:
+                lagged[base] = np.full(end - start, math.nan)
+                lagged[base][LAG_STEPS:] = signals[base][:-LAG_STEPS]
+        phi = np.broadcast_to(
+            regressors(model.regressors, signals, lagged), (end - start, len(model.regressors))
+        )
+        complete = np.isfinite(phi).all(axis=1).tolist()
+        if model.response is None:
+            response: Iterator[Any] = itertools.repeat(None)
+        else:
+            z, u, dynamic = prepared_steps(model.response, signals, outputs, end - start)
+            response = zip(z, u, dynamic, strict=True)
+        yield from zip(phi, complete, response, strict=False)
 
 
 def step_rows(

@@ -27,6 +27,7 @@ from fdi_service.estimation.response import (
     jacobian,
     kinematic_rows,
     measured,
+    prepared_steps,
     speed,
     step_inputs,
     step_measurements,
@@ -108,6 +109,29 @@ def test_one_steps_inputs_and_measurements_are_the_rows_of_the_arrays():
         assert step_speed(at_k) == pytest.approx(float(speed(signals)[k]), nan_ok=True)
         z = step_measurements(STATES, at_k)
         np.testing.assert_array_equal(z, [states[name][k] for name in STATES])
+
+
+def test_a_flights_prepared_rows_are_each_steps_own():
+    rng = np.random.default_rng(5)
+    steps = 300
+    signals = _signals(rng, steps)
+    del signals["pitch"]  # absent: NaN in both
+    outputs = {c: rng.uniform(1000.0, 2000.0, steps) for c in CHANNELS[:-1]}
+    n = len(STATES)
+    model = ResponseModel(
+        DT, STATES, NAMES, np.eye(n), np.zeros((n, len(NAMES))), np.ones(n), np.ones(n), SPEED_REF
+    )
+    z, u, dynamic = prepared_steps(model, signals, outputs, steps)
+    assert z.shape == (steps, n) and u.shape == (steps, len(NAMES)) and len(dynamic) == steps
+    for k in range(steps):
+        at_k = {name: float(v[k]) for name, v in signals.items()}
+        row, row_dynamic = step_inputs(
+            NAMES, at_k, {c: float(v[k]) for c, v in outputs.items()}, SPEED_REF
+        )
+        np.testing.assert_allclose(u[k], row, rtol=1e-13, atol=0.0, equal_nan=True)
+        np.testing.assert_array_equal(np.isnan(u[k]), np.isnan(row))
+        np.testing.assert_array_equal(z[k], step_measurements(STATES, at_k))
+        assert dynamic[k] == pytest.approx(row_dynamic, rel=1e-13, nan_ok=True)
 
 
 def test_a_name_that_is_no_input_is_refused_by_name():
