@@ -308,13 +308,14 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
         for j, state in enumerate(detector._state):
             if state.departures:
                 departures[row, j] = state.departures
-    with np.errstate(invalid="ignore"):  # an absent stamp (NaN) is no sample
-        flags = {n: np.asarray(v, dtype=bool) for n, v in fresh.items()}
-        sampled = [_sampled(pair, flags, columns) for pair in model.pairs]  # the detector's rule
-    sampled = np.stack([np.broadcast_to(s, len(flight.time_s)) for s in sampled], axis=-1)
+    sampled = np.zeros((len(flight.time_s), len(model.pairs)), dtype=bool)
+    flags = {n: np.asarray(v, dtype=bool) for n, v in fresh.items()}
+    for j, pair in enumerate(model.pairs):
+        with np.errstate(invalid="ignore"):  # an absent stamp (NaN) is no sample
+            sampled[:, j] = _sampled(pair, flags, columns)  # the detector's own rule
     return {"time_s": flight.time_s[idx], "statistics": stats, "departures": departures,
-            "sampled": sampled[idx] if model.pairs else np.zeros((len(idx), 0), dtype=bool),
-            "findings": findings, "problems": list(detector.problems)}  # fmt: skip
+            "sampled": sampled[idx], "findings": findings,
+            "problems": list(detector.problems)}  # fmt: skip
 
 
 def _statistics_with_ratios(model: RedundancyModel, run: dict[str, Any]) -> np.ndarray | None:

@@ -85,3 +85,11 @@ def test_a_model_with_a_threshold_is_not_derived(fitted):
     flight = _flight(13)
     first = run_on_flight(_untested(fitted, ratios=False), flight)
     assert _statistics_with_ratios(fitted, first) is None
+
+
+def test_a_model_without_pairs_runs_and_derives_nothing_to_test():
+    flight = _flight(14, steps=200)
+    empty = RedundancyModel(dt=DT, pairs=())
+    run = run_on_flight(empty, flight)
+    assert run["statistics"].shape == run["sampled"].shape == (200, 0)
+    assert _statistics_with_ratios(empty, run).shape == (200, 0)
