@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -25,8 +26,10 @@ from fdi_service.estimation.command_path import (
     CommandPathDetector,
     CommandPathModel,
     PairModel,
+    PreparedStep,
     regressors,
 )
+from fdi_service.estimation.response import prepared_steps
 from fdi_service.identification.thresholds import BLOCK_S, block_maxima, fit_tail
 
 #: The throttle is tested one-sided: an engine failure gives less thrust, never more.
@@ -184,22 +187,29 @@ def fit_pairs(flights: Sequence[FlightArrays], channels: Sequence[str]) -> tuple
 
 
 def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
-    """Run the online detector over a flight, as the monitor would."""
+    """Run the online detector over a flight, as the monitor would: each used step's signals,
+    outputs and fresh flags as the floats and flags of one step, the tests started again at
+    each segment boundary."""
     detector = CommandPathDetector(model)
-    names = tuple(flight.signals)
     n, m = len(flight.time_s), len(model.channels)
     untested = lambda columns: np.full((n, columns), math.nan)  # noqa: E731
     states = 0 if model.response is None else len(model.response.states)
     run = DetectorRun(untested(m), untested(m), untested(len(model.pairs)), untested(states))
-    for k in range(n):
-        if not flight.use[k]:
-            if k and flight.use[k - 1]:
-                detector.reset()  # a segment boundary: the tests start again
-            continue
-        signals = {name: float(flight.signals[name][k]) for name in names}
-        outputs = {c: float(flight.outputs[c][k]) for c in flight.outputs}
-        fresh = {c: bool(flight.fresh[c][k]) for c in flight.fresh}
-        step = detector.step(signals, outputs, fresh)
+    used = np.flatnonzero(flight.use)
+    rows = zip(
+        used.tolist(),
+        step_rows(flight.signals, used, float),
+        step_rows(flight.outputs, used, float),
+        step_rows(flight.fresh, used, bool),
+        _prepared(model, flight),
+        strict=True,
+    )
+    last = None
+    for k, signals, outputs, fresh, prepared in rows:
+        if last is not None and k != last + 1:
+            detector.reset()  # a segment boundary: the tests start again
+        last = k
+        step = detector.step(signals, outputs, fresh, prepared)
         if step.observable:
             run.residual[k], run.frozen[k] = step.residual_stat, step.frozen_stat
         if states:  # tested from the start-up on, inside the envelope or not (see detector)
@@ -207,6 +217,45 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
         if step.pair_stat.size:
             run.pair[k] = step.pair_stat
     return run
+
+
+def _prepared(model: CommandPathModel, flight: FlightArrays) -> Iterator[PreparedStep]:
+    """Each used step's phi(k) and response inputs, built per segment of used steps with numpy:
+    the lagged regressors look back within the segment only, as the detector's own history
+    does after the reset at the segment's start."""
+    edges = np.flatnonzero(np.diff(np.r_[0, flight.use.astype(int), 0]))
+    for start, end in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
+        signals = {name: values[start:end] for name, values in flight.signals.items()}
+        outputs = {name: values[start:end] for name, values in flight.outputs.items()}
+        lagged = {}
+        for name in model.regressors:
+            kind, _, base = name.rpartition(":")
+            if kind == "lag" and base in signals:
+                lagged[base] = np.full(end - start, math.nan)
+                lagged[base][LAG_STEPS:] = signals[base][:-LAG_STEPS]
+        phi = np.broadcast_to(
+            regressors(model.regressors, signals, lagged), (end - start, len(model.regressors))
+        )
+        complete = np.isfinite(phi).all(axis=1).tolist()
+        if model.response is None:
+            response: Iterator[Any] = itertools.repeat(None)
+        else:
+            z, u, dynamic = prepared_steps(model.response, signals, outputs, end - start)
+            response = zip(z, u, dynamic, strict=True)
+        yield from zip(phi, complete, response, strict=False)
+
+
+def step_rows(
+    columns: dict[str, np.ndarray], steps: np.ndarray, kind: type
+) -> Iterator[dict[str, Any]]:
+    """One dict per step of ``steps``: each column's value there as a Python ``kind`` (what one
+    step of the monitor's grid holds), built from lists taken once for the whole flight."""
+    names = tuple(columns)
+    values = [np.asarray(columns[name])[steps].astype(kind).tolist() for name in names]
+    if not names:
+        values = [[None] * len(steps)]  # no columns: an empty dict per step
+    for row in zip(*values, strict=True):
+        yield dict(zip(names, row, strict=True))
 
 
 RESIDUAL_TEST_MAX_RATIO = 2.0
