@@ -36,11 +36,11 @@ def add_parser(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fdi_service.config import with_airframe
-    from fdi_service.evaluation.scoring import find_flights, format_scores, score_flight, summarise
+    from fdi_service.evaluation.scoring import find_flights, format_scores, summarise
     from fdi_service.identification.identify import IdentifyError
     from fdi_service.identification.servo_map import ServoMapError
     from fdi_service.provenance import for_config, in_memory
-    from fdi_service.replay import ReplayError, replay_log
+    from fdi_service.replay import ReplayError
 
     if not args.dir.is_dir():
         print(f"fdi-service score: {args.dir}: no such folder", file=sys.stderr)
@@ -52,25 +52,21 @@ def run(args: argparse.Namespace) -> int:
         )
         return 2
     config = with_airframe(load_config(args.config), args.airframe)
+    provenance = in_memory(LEAVE_ONE_OUT) if args.leave_one_out else for_config(config)
     try:
-        monitors, approaches = (
-            _leave_one_out(flights, args, config) if args.leave_one_out else (None, None)
-        )
+        if args.leave_one_out:
+            scores = _leave_one_out(flights, args, config, provenance)
+        else:
+            scores = [
+                _scored(path, truth, config, None, provenance, args.window)
+                for path, truth in flights
+            ]
     except (IdentifyError, ServoMapError) as exc:
         print(f"fdi-service score: {exc}", file=sys.stderr)
         return 2
-    provenance = in_memory(LEAVE_ONE_OUT) if monitors else for_config(config)
-    scores = []
-    for i, (path, truth) in enumerate(flights):
-        monitor = monitors[i] if monitors else None
-        try:
-            result = replay_log(path, config, monitor=monitor, provenance=provenance)
-        except ReplayError as exc:
-            print(f"fdi-service score: {exc}", file=sys.stderr)
-            return 1
-        scores.append(score_flight(result.report, truth, args.window))
-        if approaches:  # how near the unseen flight's nominal part came to a false alarm
-            scores[-1]["closest_approach"] = approaches[i]
+    except ReplayError as exc:
+        print(f"fdi-service score: {exc}", file=sys.stderr)
+        return 1
     summary = summarise(scores, args.window)
     if args.json:
         report = {"provenance": provenance.as_dict(), "flights": scores, "summary": summary}
@@ -85,26 +81,60 @@ def run(args: argparse.Namespace) -> int:
 LEAVE_ONE_OUT = "leave-one-out: identified from the other flights"
 
 
+def _scored(
+    path: Path,
+    truth: dict[str, Any],
+    config: dict[str, Any],
+    monitor: Any,
+    provenance: Any,
+    window: float,
+) -> dict[str, Any]:
+    """One flight replayed (by ``monitor``, else the one ``config`` calls for) and scored."""
+    from fdi_service.evaluation.scoring import score_flight
+    from fdi_service.replay import replay_log
+
+    result = replay_log(path, config, monitor=monitor, provenance=provenance)
+    return score_flight(result.report, truth, window)
+
+
 def _leave_one_out(
-    flights: list[tuple[Path, dict[str, Any]]], args: argparse.Namespace, config: dict[str, Any]
-) -> tuple[list[Any], list[dict[str, Any] | None]]:
-    """A monitor per flight identified without it, and each flight's closest approach."""
+    flights: list[tuple[Path, dict[str, Any]]],
+    args: argparse.Namespace,
+    config: dict[str, Any],
+    provenance: Any,
+) -> list[dict[str, Any]]:
+    """Each flight scored against an airframe identified without it, with its closest
+    approach; each in the worker that identified its fold."""
+    from functools import partial
+
     from fdi_service.identification.identify import IdentifyOptions
-    from fdi_service.identification.leave_one_out import (
-        airframes_without_each,
-        closest_approach,
-        nominal_parts,
-    )
+    from fdi_service.identification.leave_one_out import each_fold, nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map
-    from fdi_service.monitor import make_monitor
 
     options = IdentifyOptions.from_config(config.get("identify"))
     servo_map = parse_servo_map(args.servos) if args.servos else None
     inputs = nominal_parts(flights, servo_map, options.dt)
-    airframes = airframes_without_each(inputs, options)
-    monitors = [make_monitor(config, airframe=airframe) for airframe in airframes]
-    approaches = [
-        closest_approach(airframe.command_path, flight, options)
-        for airframe, flight in zip(airframes, inputs.flights, strict=True)
-    ]
-    return monitors, approaches
+    task = partial(_held_out_score, flights, config, options, provenance, args.window)
+    return [score for _, score in each_fold(inputs, options, task)]
+
+
+def _held_out_score(
+    flights: list[tuple[Path, dict[str, Any]]],
+    config: dict[str, Any],
+    options: Any,
+    provenance: Any,
+    window: float,
+    i: int,
+    airframe: Any,
+    flight: Any,
+) -> dict[str, Any]:
+    """Fold i's task: flight i replayed by a monitor of the airframe identified without it,
+    scored, with how near its nominal part came to a false alarm."""
+    from fdi_service.identification.leave_one_out import closest_approach
+    from fdi_service.monitor import make_monitor
+
+    path, truth = flights[i]
+    monitor = make_monitor(config, airframe=airframe)
+    score = _scored(path, truth, config, monitor, provenance, window)
+    score["closest_approach"] = closest_approach(airframe.command_path, flight, options)
+    return score

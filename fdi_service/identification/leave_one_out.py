@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -53,12 +53,27 @@ def airframes_without_each(
     The workers are spawned: a script that calls this with more than one needs the
     ``if __name__ == "__main__":`` guard (the commands have it).
     """
-    jobs = [(inputs, i, options) for i in range(len(inputs.flights))]
+    return [airframe for airframe, _ in each_fold(inputs, options, None, workers)]
+
+
+FoldTask = Callable[[int, IdentifiedAirframe, FlightArrays], Any]
+
+
+def each_fold(
+    inputs: Inputs, options: IdentifyOptions, task: FoldTask | None, workers: int | None = None
+) -> list[tuple[IdentifiedAirframe, Any]]:
+    """Each fold's airframe (as :func:`airframes_without_each`) and ``task(i, airframe,
+    flight)`` on it (``flight``: the held-out flight's arrays; None without a task), run in the
+    worker that identified the fold: what is done with a fold's airframe (scoring its held-out
+    flight) then shares the cores with the identification instead of following it in one
+    process. ``task`` must be picklable (a module-level function, or a ``functools.partial``
+    of one), and so must its result."""
+    jobs = [(inputs, i, options, task) for i in range(len(inputs.flights))]
     workers = min(len(jobs), os.cpu_count() or 1) if workers is None else workers
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     if workers == 1 or len(jobs) < 2:
-        docs = [_fold_document(job) for job in jobs]
+        done = [_fold(job) for job in jobs]
     else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
@@ -66,8 +81,21 @@ def airframes_without_each(
         # spawn, not fork: the parent may hold threads (numba, a logger) a fork would copy
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
-            docs = list(pool.map(_fold_document, jobs))
-    return [load_identified(doc, f"leave-one-out fold {i}") for i, doc in enumerate(docs)]
+            done = list(pool.map(_fold, jobs))
+    return [
+        (load_identified(doc, f"leave-one-out fold {i}"), result)
+        for i, (doc, result) in enumerate(done)
+    ]
+
+
+def _fold(job: tuple[Inputs, int, IdentifyOptions, FoldTask | None]) -> tuple[dict, Any]:
+    """One worker's task: fold i's airframe document, and the task's result on it."""
+    inputs, i, options, task = job
+    doc = _fold_document((inputs, i, options))
+    if task is None:
+        return doc, None
+    airframe = load_identified(doc, f"leave-one-out fold {i}")
+    return doc, task(i, airframe, inputs.flights[i])
 
 
 def _fold_document(job: tuple[Inputs, int, IdentifyOptions]) -> dict[str, Any]:

@@ -72,3 +72,20 @@ def test_a_worker_count_below_one_is_refused(inputs):
     flights, options = inputs
     with pytest.raises(ValueError, match="workers must be at least 1, got 0"):
         airframes_without_each(flights, options, workers=0)
+
+
+def held_out_name(i: int, airframe, flight) -> tuple[int, str, str]:
+    """A fold task (module level, so a spawned worker can unpickle it)."""
+    return i, airframe.name, flight.name
+
+
+def test_a_fold_task_runs_in_the_worker_on_that_fold_and_its_held_out_flight(inputs):
+    from fdi_service.identification.leave_one_out import each_fold
+
+    flights, options = inputs
+    done = each_fold(flights, options, held_out_name, workers=2)
+    names = [f.name for f in flights.flights]
+    assert [result for _, result in done] == [
+        (i, f"without-{name}", name) for i, name in enumerate(names)
+    ]
+    assert [airframe.name for airframe, _ in done] == [f"without-{n}" for n in names]
