@@ -5,8 +5,8 @@
 # flights of 200 s, seeds 11-14, each with one fault from 100 s to the end: a 0.05 rad/s q bias
 # (IMU 1), theta noise of std 0.05 rad (the attitude estimate ATTITUDE: 10 x its 0.005 rad), a
 # 10 % loss of elevator effect, a 3 m baro altitude bias, and fault-free; each replayed with
-# sim.toml and scored by python -m sim_bridge.sensor_holdout (found within 5 s, delay, named
-# right, false alarms).
+# sim.toml and scored by python -m fdi_service.evaluation.sim_sensor_holdout (found within 5 s,
+# delay, named right, false alarms).
 # With the redundant units an ArduPlane streams (sim-bridge run --redundant-units) by default;
 # REDUNDANT=0 flies today's single units (one IMU, one attitude, one altitude).
 # Usage: deploy/sim-sensor-holdout.sh [OUTDIR]
@@ -40,4 +40,4 @@ for i in "${!names[@]}"; do
 done
 echo "== sensor faults from 100 s, airframe identified on the nominal flight" \
     "(redundant units: ${REDUNDANT:-1})"
-"$py" -m sim_bridge.sensor_holdout "$out/flights"
+"$py" -m fdi_service.evaluation.sim_sensor_holdout "$out/flights"

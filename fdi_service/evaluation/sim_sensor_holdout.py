@@ -8,7 +8,7 @@ sensor or actuator named after the onset is the faulty quantity and, where the n
 unit, the faulty unit: the primary one, IMU 1, ATTITUDE or the baro), and false alarms (an
 alarm before the onset, or any in a fault-free flight).
 
-  python -m sim_bridge.sensor_holdout DIR [--json]
+  python -m fdi_service.evaluation.sim_sensor_holdout DIR [--json]
 """
 
 from __future__ import annotations
@@ -131,7 +131,7 @@ def format_table(summary: Sequence[Mapping[str, Any]]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m sim_bridge.sensor_holdout", description=__doc__
+        prog="python -m fdi_service.evaluation.sim_sensor_holdout", description=__doc__
     )
     parser.add_argument("directory", type=Path, help="truth files and replay reports")
     parser.add_argument("--json", action="store_true", help="print the rows as JSON too")
@@ -139,10 +139,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         rows = score_dir(args.directory)
     except (OSError, ValueError, KeyError) as exc:
-        print(f"sensor_holdout: {exc}", file=sys.stderr)
+        print(f"sim_sensor_holdout: {exc}", file=sys.stderr)
         return 2
     if not rows:
-        print(f"sensor_holdout: {args.directory}: no *.jsonl truth files", file=sys.stderr)
+        print(f"sim_sensor_holdout: {args.directory}: no *.jsonl truth files", file=sys.stderr)
         return 2
     print(format_table(summarise(rows)))
     if args.json:
