@@ -42,6 +42,7 @@ actuator looking normal again is not the fault being gone.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -113,6 +114,40 @@ def regressors(
     if all(np.ndim(column) == 0 for column in columns):
         return np.array(columns, dtype=float)
     return np.stack(np.broadcast_arrays(*columns), axis=-1).astype(float)
+
+
+def step_regressors(
+    plan: Sequence[tuple[str, str]], current: Mapping[str, float], lagged: Mapping[str, float]
+) -> list[float]:
+    """phi(k) of one step from floats, by a plan of (kind, base) per regressor
+    (:func:`regressor_plan`): the columns of :func:`regressors` without an array per column
+    (the online detector builds this every step)."""
+    row = []
+    for kind, base in plan:
+        if kind == "bias":
+            row.append(1.0)
+        elif kind == "abs":
+            row.append(abs(float(current.get(base, math.nan))))
+        elif kind == "lag":
+            row.append(float(lagged.get(base, math.nan)))
+        else:
+            row.append(float(current.get(base, math.nan)))
+    return row
+
+
+def regressor_plan(names: Sequence[str]) -> tuple[tuple[str, str], ...]:
+    """(kind, base) of each regressor name, as :func:`_column` reads it: "bias", "abs",
+    "lag" or "" (the signal itself)."""
+    plan = []
+    for name in names:
+        kind, _, base = name.rpartition(":")
+        if name == "bias":
+            plan.append(("bias", ""))
+        elif kind in ("abs", "lag"):
+            plan.append((kind, base))
+        else:
+            plan.append(("", name))
+    return tuple(plan)
 
 
 @dataclass(frozen=True)
@@ -199,6 +234,11 @@ class _ChannelState:
     run_sum: float = 0.0  # sum of squared gaps over the run's repeats
 
 
+#: One step's inputs built ahead by an offline run: phi(k), whether it is complete (finite),
+#: and the response model's (z, u, (V / V_ref)^2) of the step (None without a response model).
+PreparedStep = tuple[np.ndarray, bool, "tuple[np.ndarray, np.ndarray, float] | None"]
+
+
 @dataclass(frozen=True)
 class CommandStep:
     """What the command path said at one step (statistics are NaN where not tested)."""
@@ -229,7 +269,19 @@ class CommandPathDetector:
         self.model = model
         self._adaptation_window = adaptation_window
         self.names = tuple(c.name for c in model.channels)
-        self._history: list[dict[str, float]] = []
+        self._thresholds = np.concatenate(  # of every test, in the order of the statistics
+            [
+                model.residual_thresholds,
+                model.frozen_thresholds,
+                model.pair_thresholds,
+                model.response_thresholds,
+            ]
+        )
+        self._plan = regressor_plan(model.regressors)
+        self._lagged_names = tuple(dict.fromkeys(b for k, b in self._plan if k == "lag"))
+        self._history: deque[dict[str, float]] = deque(maxlen=LAG_STEPS + 1)  # lagged signals
+        if model.envelope:
+            self._low, self._high = np.asarray(model.envelope, dtype=float).T
         self._states = [_ChannelState() for _ in model.channels]
         self._pair_windows: list[list[float]] = [[] for _ in model.pairs]
         self._index = {name: i for i, name in enumerate(self.names)}
@@ -265,19 +317,25 @@ class CommandPathDetector:
         signals: Mapping[str, float],
         outputs: Mapping[str, float],
         fresh: Mapping[str, bool],
+        prepared: PreparedStep | None = None,
     ) -> CommandStep:
+        """One grid step. ``prepared``: what this step's phi(k) and response inputs are, built
+        for a whole flight at once by an offline run (given for every step since the detector
+        started or was reset, or for none: the lagged regressors come from one or the other)."""
         model = self.model
         self._steps += 1
-        self._history.append(dict(signals))
-        if len(self._history) > LAG_STEPS + 1:
-            self._history.pop(0)
-        lagged = self._history[0] if len(self._history) > LAG_STEPS else {}
-        phi = regressors(model.regressors, signals, lagged)
+        if prepared is None:
+            self._history.append({name: signals.get(name, math.nan) for name in self._lagged_names})
+            lagged = self._history[0] if len(self._history) > LAG_STEPS else {}
+            row = step_regressors(self._plan, signals, lagged)
+            complete = all(map(math.isfinite, row))
+            phi = np.array(row)
+            prepared_response = None
+        else:
+            phi, complete, prepared_response = prepared
         n = len(model.channels)
-        predicted = np.full(n, math.nan)
-        residual_stat = np.full(n, math.nan)
-        frozen_stat = np.full(n, math.nan)
-        response = self._response_step(signals, outputs, fresh)
+        predicted, residual_stat, frozen_stat = [math.nan] * n, [math.nan] * n, [math.nan] * n
+        response = self._response_step(signals, outputs, fresh, prepared_response)
         mode = signals.get("mode", math.nan)
         known_mode = not model.modes or (mode == mode and int(mode) in model.modes)
         if mode == mode and mode != self._mode:  # a mode change: the loop settles again
@@ -286,17 +344,16 @@ class CommandPathDetector:
                 state.run, state.window = 0, []
             self._pair_windows = [[] for _ in model.pairs]
         self._time_s += model.dt
-        if not (np.all(np.isfinite(phi)) and known_mode):
+        if not (complete and known_mode):
             # A gap in the regressors (lost frames) pauses the tests; a run of repeated outputs
             # goes on across it, so a throttle at idle is not forgotten for a lost message.
-            untested = np.full(len(response), math.nan)
             return CommandStep(
                 False,
-                predicted,
-                residual_stat,
-                frozen_stat,
+                np.array(predicted),
+                np.array(residual_stat),
+                np.array(frozen_stat),
                 (),
-                response_stat=untested,
+                response_stat=np.full(len(response), math.nan),
                 adaptive=self._adaptive,
                 nominal=self._nominal,
             )
@@ -306,7 +363,7 @@ class CommandPathDetector:
         if not started:
             response = np.full(len(response), math.nan)
         findings = []
-        departure = np.full(n, math.nan)  # fresh samples: (y - prediction) in innovation sigmas
+        departure = [math.nan] * n  # fresh samples: (y - prediction) in innovation sigmas
         after_lost = signals.get(LOST_SERVO_SAMPLE, 0.0) == 1.0  # see _update
         for i, (channel, state) in enumerate(zip(model.channels, self._states, strict=True)):
             y = outputs.get(channel.name, math.nan)
@@ -339,24 +396,18 @@ class CommandPathDetector:
         # demands out of the command path's envelope, not the aircraft out of its physics
         alarm, named = self._response_findings(response)
         findings.extend(named)
-        thresholds = model.residual_thresholds
+        residual_stat, frozen_stat = np.array(residual_stat), np.array(frozen_stat)
+        statistics = np.concatenate([residual_stat, frozen_stat, pair_stat, response])
         with np.errstate(invalid="ignore"):
-            ratios = np.concatenate(
-                [
-                    residual_stat / thresholds,
-                    frozen_stat / model.frozen_thresholds,
-                    pair_stat / model.pair_thresholds,
-                    response / model.response_thresholds,
-                ]
-            )
-        peak = float(np.nanmax(ratios)) if np.isfinite(ratios).any() else math.nan
+            ratios = statistics / self._thresholds
+        peak = float(ratios[~np.isnan(ratios)].max()) if np.isfinite(ratios).any() else math.nan
         return CommandStep(
             armed,
-            predicted,
+            np.array(predicted),
             residual_stat,
             frozen_stat,
             tuple(findings),
-            thresholds,
+            model.residual_thresholds,
             peak,
             pair_stat,
             response,
@@ -370,11 +421,12 @@ class CommandPathDetector:
         signals: Mapping[str, float],
         outputs: Mapping[str, float],
         fresh: Mapping[str, bool],
+        prepared: tuple[np.ndarray, np.ndarray, float] | None = None,
     ) -> np.ndarray:
         """The response filter runs every step (its state must not go stale in a pause)."""
         if self._response is None:
             return np.zeros(0)
-        step = self._response.step(signals, outputs, fresh)
+        step = self._response.step(signals, outputs, fresh, prepared)
         self._adaptive = step.adaptive
         ok = step.estimate is not None and step.estimate_std is not None
         self._nominal = (step.estimate, step.estimate_std) if ok else None
@@ -417,12 +469,12 @@ class CommandPathDetector:
         )
         return None, [finding]
 
-    def _pair_tests(self, outputs: Mapping[str, float], departure: np.ndarray) -> np.ndarray:
+    def _pair_tests(self, outputs: Mapping[str, float], departure: list[float]) -> np.ndarray:
         """Per pair with both samples fresh: the smallest disagreement^2/sigma^2 of the window."""
         stats = np.full(len(self.model.pairs), math.nan)
         for j, pair in enumerate(self.model.pairs):
             first, second = self._index[pair.first], self._index[pair.second]
-            if not (np.isfinite(departure[first]) and np.isfinite(departure[second])):
+            if not (math.isfinite(departure[first]) and math.isfinite(departure[second])):
                 continue
             gap = outputs[pair.second] - (pair.gain * outputs[pair.first] + pair.offset)
             window = self._pair_windows[j]
@@ -433,7 +485,7 @@ class CommandPathDetector:
                 stats[j] = min(window)
         return stats
 
-    def _pair_findings(self, pair_stat: np.ndarray, departure: np.ndarray) -> list[Finding]:
+    def _pair_findings(self, pair_stat: np.ndarray, departure: list[float]) -> list[Finding]:
         findings = []
         for pair, stat in zip(self.model.pairs, pair_stat, strict=True):
             if not stat > pair.threshold:
@@ -450,11 +502,9 @@ class CommandPathDetector:
 
     def _inside(self, phi: np.ndarray) -> bool:
         """Within the envelope the model was identified over (outside it, no test judges)."""
-        envelope = self.model.envelope
-        if not envelope:
+        if not self.model.envelope:
             return True
-        low, high = np.asarray(envelope).T
-        return bool(np.all((phi >= low) & (phi <= high)))
+        return bool(((phi >= self._low) & (phi <= self._high)).all())
 
     def _delayed_bias(self, state: _ChannelState) -> float:
         """b as it was ``delay_s`` ago (the oldest kept value until there is one that old)."""
