@@ -358,7 +358,9 @@ def _statistics_with_ratios(model: RedundancyModel, run: dict[str, Any]) -> np.n
         return None
     if not model.pairs:
         return np.zeros((len(run["time_s"]), 0))
-    ratios = np.array([p.window_ratio for p in model.pairs])
+    width = run["departures"].shape[-1]  # a pair with fewer windows: NaN departures beyond them
+    ratios = np.array([(*p.window_ratio, *(1.0,) * (width - len(p.window_ratio)))
+                       for p in model.pairs])  # fmt: skip
     departures = run["departures"]
     with np.errstate(invalid="ignore", over="ignore"):
         # float_power is the C library's pow, as the detector's (z / r) ** 2 on floats

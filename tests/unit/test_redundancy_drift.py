@@ -158,3 +158,19 @@ def test_an_airframe_with_a_bad_drift_allowance_is_refused_by_name(fitted, bad):
     table["pair"][-1]["drift"] = bad
     with pytest.raises(ConfigError, match=r"redundancy\.pair\[\d+\]\.drift"):
         load_redundancy(table)
+
+
+def test_the_fit_derives_a_drift_pair_s_sums_for_its_ratios_as_the_detector_sums_them(fitted):
+    from fdi_service.identification.redundancy import _statistics_with_ratios
+
+    model, _ = fitted
+    untested = replace(model, pairs=tuple(replace(p, threshold=math.inf) for p in model.pairs))
+    at_one = replace(untested, pairs=tuple(replace(p, window_ratio=(1.0,) * len(p.windows))
+                                           for p in untested.pairs))  # fmt: skip
+    flight = _pitot_fall(_baro_drift(_flight(26), 0.5, 40.0), 0.3, 80.0)  # not down to 0
+    first = run_on_flight(at_one, flight)
+    derived = _statistics_with_ratios(untested, first)
+    rerun = run_on_flight(untested, flight)["statistics"]
+    columns = [j for j, p in enumerate(model.pairs) if p.drift > 0]
+    assert derived is not None and all((rerun[:, j] > 10.0).any() for j in columns)
+    np.testing.assert_allclose(derived, rerun, rtol=1e-12)

@@ -48,7 +48,11 @@ def _untested(model: RedundancyModel, ratios: bool) -> RedundancyModel:
     return replace(
         model,
         pairs=tuple(
-            replace(p, threshold=np.inf, window_ratio=p.window_ratio if ratios else (1.0,) * 4)
+            replace(
+                p,
+                threshold=np.inf,
+                window_ratio=p.window_ratio if ratios else (1.0,) * len(p.windows),
+            )
             for p in model.pairs
         ),
     )
