@@ -19,8 +19,11 @@ different offset on another day is not a fault): for each window of the last ``k
 the mean departure is whitened by that window's nominal spread, ``z_k = (mean_k(d) - m) /
 sd_k``. This is the generalised likelihood ratio for a step of unknown size that began up to
 ``k_max`` steps ago, ``max_k z_k**2`` (the windowed form of the GLR the response test uses);
-a slow drift (a baro drifting 0.5 m/s) shows in the longest window once the baseline stops
-following it (the baseline is frozen while any window's z stands over half the threshold's).
+the baseline is frozen while any window's z stands over half the threshold's. A slow drift (a
+baro drifting 0.5 m/s, a pitot falling 1 m/s each second) departs less in any one window than
+the nominal wander of the pair does for several seconds, so a *drift pair* tests the same
+difference by Page's two-sided CUSUM of one window's z instead (:func:`_cusum_step`): nothing
+while the departures stay within an allowance, then their sum on the side they keep to.
 
 The window spreads ``sd_k`` are measured on nominal flight, not derived from one sample's
 sigma, because the differences are coloured (a 2.5 Hz airspeed held on a 10 Hz grid, slow
@@ -210,6 +213,7 @@ class RedundantPair:
     cross_signals: tuple[str, ...] = ()  # the reference unit's other axes (gyro pairs)
     cross: tuple[float, ...] = ()  # their coefficients in the relation (cross-axis coupling)
     coupling_sd: float = 0.0  # spread of one installation's coefficients about them (0: fixed)
+    drift: float = 0.0  # > 0: a CUSUM of the first window's z with this allowance (0: step test)
 
     def __post_init__(self) -> None:
         if len(self.cross) != len(self.cross_signals):
@@ -277,7 +281,7 @@ class RedundancyFinding:
     unit: str
     statistic: float
     threshold: float
-    test: str  # "step" or "stuck"
+    test: str  # "step", "drift" or "stuck"
     pair: str
 
     @property
@@ -365,6 +369,24 @@ def _correction(state: _PairState) -> float:
     return sum(c * x for c, x in zip(state.coupling, state.regressors, strict=True))
 
 
+def _cusum_step(pair: RedundantPair, state: _PairState) -> float:
+    """One sample of a drift pair's two-sided CUSUM; returns its statistic, the larger sum.
+
+    A slow drift (a baro drifting 0.5 m/s) departs from the baseline less than the nominal
+    wander does in any one window for several seconds, but keeps departing on one side. Page's
+    cumulative sum of the first window's whitened departure ``z`` less an allowance ``drift``,
+    ``g = max(0, g + z - drift)`` (and its mirror), stays at 0 while the departures are
+    nominal and grows with the square of the time since a ramp began. Its threshold comes
+    from its nominal block maxima for the stated rate like the step statistic's (with too few
+    positive blocks for a tail, the floor: see identification.redundancy)."""
+    z = state.departures[0] / pair.window_ratio[0] if state.departures else math.nan
+    if z != z:
+        return max(state.cusum)
+    up, down = state.cusum
+    state.cusum = (max(0.0, up + z - pair.drift), max(0.0, down - z - pair.drift))
+    return max(state.cusum)
+
+
 @dataclass
 class _PairState:
     baseline: float = math.nan
@@ -387,6 +409,7 @@ class _PairState:
     regressors: tuple[float, ...] = ()  # this sample's reference rate vector (coupled pairs)
     coupling: list[float] | None = None  # this flight's coupling correction delta
     cov: list[list[float]] | None = None  # covariance of (baseline, delta)
+    cusum: tuple[float, float] = (0.0, 0.0)  # a drift pair's upward and downward sums
 
 
 @dataclass
@@ -514,13 +537,16 @@ class RedundancyDetector:
              if z == z),
             default=0.0,
         )  # fmt: skip
+        if pair.drift > 0:
+            z2 = _cusum_step(pair, state)
         state.peak = z2
         stuck = self._stuck(pair, state, signals, fresh)
         if not state.alarm:
             if z2 < 0.25 * pair.threshold:  # the baseline follows only a quiet difference
                 self._follow(pair, state, d)
             if z2 > pair.threshold or stuck:
-                return self._onset(index, pair, state, z2, "stuck" if stuck else "step")
+                test = "stuck" if stuck else "drift" if pair.drift > 0 else "step"
+                return self._onset(index, pair, state, z2, test)
             return []
         return self._maybe_clear(index, pair, state, stuck)
 
@@ -676,7 +702,7 @@ class RedundancyDetector:
             state.agree = self._step  # quiet since this step
         if self._step - state.agree < self.model.clear_steps:
             return []
-        state.alarm, state.agree = False, -1
+        state.alarm, state.agree, state.cusum = False, -1, (0.0, 0.0)
         fault = self._faults.get(pair.quantity)
         if fault is None:
             return []
