@@ -52,6 +52,11 @@ RATE_PER_HOUR = 0.01  # stated false alarms per flight hour, all redundancy test
 TAIL_QUANTILE = 0.999  # the spreads are set so that this quantile of |z| is Gaussian's
 MIN_PRESENT = 0.5  # a unit is present in a flight when finite in this fraction of it
 COUPLING_SD_FLOOR = 0.003  # the least spread of a coupled pair's coefficients between flights
+# A pair is a redundancy only where one relation holds from flight to flight: when the scale
+# strays in more than a quarter of the flights whose unit reads at all (on ALFA the EKF's and the
+# DCM's pitch, ATTITUDE / AHRS2, at 0.41-0.98 x from flight to flight), the pair is not tested.
+MIN_AGREEING_SHARE = 0.75
+DEAD_SCALE = 0.1  # a flight reading under this part of the typical scale is a dead unit
 # A drift pair's CUSUM allowance, in spreads of its window's departure (whose 0.999 quantile the
 # window ratio sets to the Gaussian 3.29): on ALFA's 17 shared flights the sums are then positive
 # in a few blocks only (largest 0.6 for the baro, 1.1 for the pitot; 3.0 for the baro at 2.75).
@@ -261,6 +266,9 @@ def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[
             continue
         kept.append((f, a, b))
         offsets.append(float(np.nanmean(a - b @ coef)))
+    unstable = _no_fixed_relation(c, ones, typical, len(kept))
+    if unstable:
+        return {"flights": [], "untested": unstable}, disagree
     if kept and len(kept) < len(data):
         coef, _ = _scale([(a, b) for _, a, b in kept], c.scale_fit)
         offsets = [float(np.nanmean(a - b @ coef)) for _, a, b in kept]
@@ -286,6 +294,18 @@ def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[
         "flights": [f.name for f, _, _ in kept],
     }
     return fitted, disagree
+
+
+def _no_fixed_relation(c: Candidate, ones: list[float], typical: float, agreeing: int) -> str:
+    """Why the pair is not tested when its scale strays in too many flights (MIN_AGREEING_SHARE
+    of those whose unit reads at all; a dead unit is its own disagreement), else ""."""
+    reading = [one for one in ones if abs(one / typical) >= DEAD_SCALE]
+    if agreeing >= MIN_AGREEING_SHARE * len(reading):
+        return ""
+    return (
+        f"the scale strays by more than {c.scale_tolerance:.0%} in {len(reading) - agreeing} of "
+        f"{len(reading)} flights ({min(reading):.3g}-{max(reading):.3g} x): no fixed relation"
+    )
 
 
 def _pair_of(
@@ -403,8 +423,8 @@ def fit_redundancy(
         if fitted["flights"]:
             chosen.append((c, fitted))
         else:
-            disagreements.append(f"{c.quantity}: {c.first} / {c.second}: no flight agrees; "
-                                 "not tested")  # fmt: skip
+            why = fitted.get("untested", "no flight agrees")
+            disagreements.append(f"{c.quantity}: {c.first} / {c.second}: {why}; not tested")
     missing = _missing(flights)
     disagreements = list(dict.fromkeys(disagreements))
     pairs = [_pair_of(c, f, [1.0] * len(WINDOWS), math.inf) for c, f in chosen]

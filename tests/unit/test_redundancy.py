@@ -187,6 +187,22 @@ def test_a_miscalibrated_imu_is_reported_not_fitted_away():
     assert r.scale == pytest.approx(1.0, abs=0.02)
 
 
+def test_a_pair_whose_scale_strays_in_many_flights_is_not_tested():
+    # one flight in four miscalibrated is that flight's problem (above); two in four is no
+    # fixed relation between the units, which a threshold fitted on the others would not hold
+    flights = [_flight(s, f"flight-{s}") for s in range(4)]
+    for i, factor in ((1, 1.3), (3, 0.6)):
+        flights[i] = _changed(flights[i], imu2_r=factor * flights[i].signals["imu2_r"])
+    fitted, report = fit_redundancy(flights, DT)
+    assert "gyro r" not in {p.quantity for p in fitted.pairs}
+    assert {"gyro p", "gyro q"} <= {p.quantity for p in fitted.pairs}
+    assert any(
+        d.startswith("gyro r: IMU 2 / IMU 1: the scale strays by more than 10% in 2 of 4")
+        and d.endswith("no fixed relation; not tested")
+        for d in report["disagreements"]
+    ), report["disagreements"]
+
+
 def test_units_that_disagree_at_the_start_of_a_flight_are_not_tested(model):
     flight = _flight(12)
     shifted = _changed(flight, imu2_q=flight.signals["imu2_q"] + 0.5)
