@@ -132,3 +132,58 @@ def as_px4(tlog: Path, out: Path, actuator_status: bool = False) -> None:
             continue
         stamped.append(struct.pack(">Q", round(stamp * 1e6)) + bytes(msg.pack(mav)))
     out.write_bytes(b"".join(stamped))
+
+
+ALFA_SERVOS = "2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"
+
+
+def held_out_fold(held_out: str) -> tuple[Path, dict[str, Any], dict[str, Any]]:
+    """An ALFA flight (``carbonZ_2018-<held_out>.tlog``), its ground truth, and the airframe
+    document identified on the nominal parts of the other shared flights (skips when absent)."""
+    import pytest
+
+    from fdi_service.evaluation.log_faults import fold_documents
+    from fdi_service.evaluation.scoring import find_flights
+    from fdi_service.identification.identify import IdentifyOptions
+    from fdi_service.identification.leave_one_out import nominal_parts
+    from fdi_service.identification.servo_map import parse_servo_map
+
+    alfa = real_data_dir() / "alfa"
+    if not (alfa / f"carbonZ_2018-{held_out}.tlog").is_file():
+        pytest.skip("the shared ALFA logs are not here")
+    flights = sorted(find_flights(alfa), key=lambda f: held_out not in f[0].name)
+    options = IdentifyOptions()
+    inputs = nominal_parts(flights, parse_servo_map(ALFA_SERVOS), options.dt)
+    ((_, doc),) = fold_documents(inputs, options, [0])
+    return flights[0][0], flights[0][1], doc
+
+
+def fly_envelope(folder: Path, name: str, seed: int, *extra: str, duration: str) -> Path:
+    """A 6-DOF envelope flight of the simulator (in this process) into ``folder/name.tlog``."""
+    from sim_bridge import cli
+
+    tlog = folder / f"{name}.tlog"
+    argv = ["run", "--fast", "--udp", "off", "--quiet", "--fidelity", "nonlinear",
+            "--excitation", "envelope", "--duration", duration, "--seed", str(seed),
+            "--tlog", str(tlog), *extra]  # fmt: skip
+    assert cli.main(argv) == 0
+    return tlog
+
+
+def identified_from(tlog: Path) -> Path:
+    """``fdi-service identify`` of one log, into ``sim.toml`` beside it."""
+    from fdi_service import cli
+
+    out = tlog.parent / "sim.toml"
+    assert cli.main(["identify", str(tlog), "--out", str(out)]) == 0
+    return out
+
+
+def replayed_events(airframe: Path, tlog: Path) -> list[dict[str, Any]]:
+    """The events of ``fdi-service replay`` of ``tlog`` with ``airframe`` (its report beside)."""
+    from fdi_service import cli
+
+    report = tlog.with_suffix(".json")
+    argv = ["replay", str(tlog), "--airframe", str(airframe), "--report", str(report)]
+    assert cli.main(argv) == 0
+    return json.loads(report.read_text())["events"]

@@ -7,41 +7,28 @@ fault-free flight."""
 
 from __future__ import annotations
 
-import json
 import tomllib
 
 import pytest
 
-from fdi_service import cli as fdi_cli
-from sim_bridge import cli
+from tests.integration._replay_support import fly_envelope, identified_from, replayed_events
 
 ONSET = 60.0
 pytestmark = pytest.mark.slow  # a 600 s envelope flight identified, then four flights
 
 
 def fly(folder, name, seed, *extra, duration="100"):
-    tlog = folder / f"{name}.tlog"
-    argv = ["run", "--fast", "--udp", "off", "--quiet", "--fidelity", "nonlinear",
-            "--excitation", "envelope", "--redundant-units", "--duration", duration,
-            "--seed", str(seed), "--tlog", str(tlog), *extra]  # fmt: skip
-    assert cli.main(argv) == 0
-    return tlog
+    return fly_envelope(folder, name, seed, "--redundant-units", *extra, duration=duration)
 
 
 @pytest.fixture(scope="module")
 def airframe(tmp_path_factory):
     folder = tmp_path_factory.mktemp("redundant")
-    tlog = fly(folder, "nominal", 1, duration="600")
-    out = folder / "sim.toml"
-    assert fdi_cli.main(["identify", str(tlog), "--out", str(out)]) == 0
-    return folder, out
+    return folder, identified_from(fly(folder, "nominal", 1, duration="600"))
 
 
 def events_of(folder, airframe, tlog):
-    report = folder / f"{tlog.stem}.json"
-    argv = ["replay", str(tlog), "--airframe", str(airframe), "--report", str(report)]
-    assert fdi_cli.main(argv) == 0
-    return json.loads(report.read_text())["events"]
+    return replayed_events(airframe, tlog)
 
 
 def test_identify_finds_the_pairs_of_the_redundant_units(airframe):
