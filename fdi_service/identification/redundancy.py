@@ -37,6 +37,8 @@ from fdi_service.estimation.redundancy import (
     RedundancyDetector,
     RedundancyModel,
     RedundantPair,
+    _cusum_step,
+    _PairState,
     _sampled,
     expected_rate,
     imu_signal,
@@ -398,15 +400,14 @@ def _cusum_statistics(
     pair: RedundantPair, departures: np.ndarray, sampled: np.ndarray
 ) -> np.ndarray:
     """A drift pair's statistic at each step from its first window's departures, as the
-    detector's ``_cusum_step`` sums them: on the sampled steps with a departure, 0 elsewhere
+    detector's own ``_cusum_step``: on the sampled steps with a departure, 0 elsewhere
     (where a window is not yet complete the sums have not begun, so they are 0 there too)."""
     out = np.zeros(len(sampled))
-    up = down = 0.0
+    state = _PairState()
     for k in np.flatnonzero(sampled):
-        z = float(departures[k]) / pair.window_ratio[0]
-        if z == z:
-            up, down = max(0.0, up + z - pair.drift), max(0.0, down - z - pair.drift)
-            out[k] = max(up, down)
+        if departures[k] == departures[k]:
+            state.departures = (float(departures[k]),)
+            out[k] = _cusum_step(pair, state)
     return out
 
 
