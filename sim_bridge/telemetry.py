@@ -232,7 +232,7 @@ class TelemetryEncoder:
         for bit, value in zip((3, 4, 5), gyro, strict=True):
             updated |= (1 << bit) if _ok(value) else 0
         abs_p, temp = _isa_pressure_hpa(f.altitude), _isa_temperature_c(f.altitude)
-        diff_p = 0.5 * 1.225 * f.airspeed**2 / 100.0  # hPa, indicated at sea-level density
+        diff_p = _pitot_pressure_hpa(f.airspeed)
         updated |= (1 << 9 | 1 << 11 | 1 << 12) if _ok(f.altitude) else 0
         updated |= (1 << 10) if _ok(f.airspeed) else 0
         return self.mav.highres_imu_encode(
@@ -322,7 +322,7 @@ class TelemetryEncoder:
         if f.units is None or (not _ok(f.altitude) and not _ok(f.airspeed)):
             return None
         abs_p = _isa_pressure_hpa(f.altitude)
-        diff_p = 0.5 * 1.225 * f.airspeed**2 / 100.0  # hPa, indicated at sea-level density
+        diff_p = _pitot_pressure_hpa(f.airspeed)
         return self.mav.scaled_pressure_encode(
             self._boot_ms(f), abs_p, diff_p, self._temperature_cdeg(f)
         )
@@ -414,6 +414,11 @@ def message_periods(rates: Mapping[str, float], dt: float) -> dict[str, int]:
 
 def _wrap_pi(angle: float) -> float:
     return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def _pitot_pressure_hpa(airspeed: float) -> float:
+    """The pitot's differential pressure (hPa) of an indicated airspeed (sea-level density)."""
+    return 0.5 * 1.225 * airspeed**2 / 100.0
 
 
 def _isa_pressure_hpa(alt: float) -> float:
