@@ -39,7 +39,7 @@ from fdi_service.identification.command_path import (
 )
 from fdi_service.identification.fit_report import HORIZON
 from fdi_service.identification.logs import LogContents, LogError, flight_arrays, read_log
-from fdi_service.identification.redundancy import fit_redundancy
+from fdi_service.identification.redundancy import REPORTED_SIGNALS, fit_redundancy
 from fdi_service.identification.response import fit_response
 from fdi_service.identification.servo_map import (
     ServoMap,
@@ -49,6 +49,8 @@ from fdi_service.identification.servo_map import (
 )
 from fdi_service.identification.signals import DEFAULT_SIGNALS, SERVO_MESSAGES
 from fdi_service.logs.px4_outputs import output_names
+
+LOGGED_UNITS = {**UNIT_SIGNALS, **REPORTED_SIGNALS}  # the units read beside the grid's signals
 
 ALL_SERVOS = tuple(range(1, 17))
 
@@ -121,7 +123,7 @@ def read_inputs(specs: Sequence[LogSpec], servo_map: ServoMap | None, dt: float)
     contents = []
     for spec in specs:
         try:
-            contents.append(read_log(spec.path, DEFAULT_SIGNALS, ALL_SERVOS, dt, UNIT_SIGNALS))
+            contents.append(read_log(spec.path, DEFAULT_SIGNALS, ALL_SERVOS, dt, LOGGED_UNITS))
         except LogError as exc:
             raise IdentifyError(str(exc)) from exc
     if servo_map is None:

@@ -63,6 +63,14 @@ DEAD_SCALE = 0.1  # a flight reading under this part of the typical scale is a d
 # window ratio sets to the Gaussian 3.29): on ALFA's 17 shared flights the sums are then positive
 # in a few blocks only (largest 0.6 for the baro, 1.1 for the pitot; 3.0 for the baro at 2.75).
 DRIFT_ALLOWANCE = 3.0
+# Estimates an autopilot may stream beside the ones tested, read only to say what they are: on
+# ALFA's ArduPlane, AHRS3 is the EKF that ATTITUDE reports (roll within 1-3 mrad, pitch 0.5 mrad,
+# against 0.14-0.48 and 0.05-0.12 rad of their own spread), one estimator sent twice.
+REPORTED_SIGNALS: dict[str, tuple[str, ...]] = {
+    "ahrs3_roll": ("AHRS3.roll",),
+    "ahrs3_pitch": ("AHRS3.pitch",),
+}
+COPY_SHARE = 0.02  # a unit whose difference from another spreads under this part of its own
 
 
 @dataclass(frozen=True)
@@ -426,7 +434,7 @@ def fit_redundancy(
         else:
             why = fitted.get("untested", "no flight agrees")
             disagreements.append(f"{c.quantity}: {c.first} / {c.second}: {why}; not tested")
-    missing = _missing(flights)
+    missing = _missing(flights) + _copies(flights)
     disagreements = list(dict.fromkeys(disagreements))
     pairs = [_pair_of(c, f, [1.0] * len(WINDOWS), math.inf) for c, f in chosen]
     model = RedundancyModel(dt=dt, pairs=tuple(pairs), rate_per_hour=rate_per_hour,
@@ -540,6 +548,40 @@ def _missing(flights: Sequence[FlightArrays]) -> list[str]:
         out.append("no second attitude estimate (AHRS2): the attitude is not tested")
     if not held("att_roll"):
         out.append("no attitude (ATTITUDE): a gyro disagreement cannot name its IMU")
+    return out
+
+
+def _copies(flights: Sequence[FlightArrays]) -> list[str]:
+    """What the estimates of :data:`REPORTED_SIGNALS` are, named for the owner: a copy of
+    ATTITUDE (the difference spreads under COPY_SHARE of the angle's own spread, median over the
+    flights that hold both) is no second unit; otherwise a third estimate the monitor leaves
+    untested."""
+    out = []
+    for angle in ATTITUDE_ANGLES:
+        ratios, spreads = [], []
+        for flight in flights:
+            first, second = f"att_{angle}", f"ahrs3_{angle}"
+            if second not in flight.signals or first not in flight.signals:
+                continue
+            both = flight.use & flight.fresh.get(first, False) & flight.fresh.get(second, False)
+            both &= np.isfinite(flight.signals[first]) & np.isfinite(flight.signals[second])
+            if both.sum() < 10:
+                continue
+            difference = flight.signals[second][both] - flight.signals[first][both]
+            own = float(np.std(flight.signals[first][both]))
+            if own > 0.0:
+                spreads.append(float(np.std(difference)))
+                ratios.append(spreads[-1] / own)
+        if not ratios:
+            continue
+        share, spread = float(np.median(ratios)), float(np.median(spreads))
+        size = f"{angle} differs by {spread * 1e3:.2g} mrad sd, {share:.1%} of its spread"
+        of = f"median of {len(ratios)} flights"
+        if share < COPY_SHARE:
+            out.append(f"AHRS3 repeats ATTITUDE ({size}, {of}): one estimator sent twice, "
+                       "not a second unit; not tested")  # fmt: skip
+        else:
+            out.append(f"AHRS3 is a third attitude estimate ({size}, {of}); not tested")
     return out
 
 

@@ -27,6 +27,9 @@ def test_the_airframe_lists_its_redundancies(fold):
     assert ("gyro q", "IMU 2", "IMU 1") in labels
     assert ("airspeed", "pitot", "triangle") in labels
     assert ("baro altitude", "baro", "GPS") in labels
+    # ArduPlane's AHRS3 is the EKF that ATTITUDE reports: said so, not tested as a second unit
+    copies = [m for m in doc["redundancy"]["missing"] if m.startswith("AHRS3 repeats ATTITUDE")]
+    assert [c.split()[3] for c in copies] == ["(roll", "(pitch"], doc["redundancy"]["missing"]
 
 
 def test_a_gyro_bias_on_each_imu_and_a_zero_pitot_are_found_named_and_cleared(fold, tmp_path):

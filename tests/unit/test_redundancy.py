@@ -19,7 +19,7 @@ from fdi_service.estimation.redundancy import (
 )
 from fdi_service.identification.airframe_file import load_redundancy, redundancy_table
 from fdi_service.identification.command_path import FlightArrays
-from fdi_service.identification.redundancy import fit_redundancy, run_on_flight
+from fdi_service.identification.redundancy import _copies, fit_redundancy, run_on_flight
 
 DT = 0.1
 STEPS = 1200  # 120 s
@@ -201,6 +201,25 @@ def test_a_pair_whose_scale_strays_in_many_flights_is_not_tested():
         and d.endswith("no fixed relation; not tested")
         for d in report["disagreements"]
     ), report["disagreements"]
+
+
+def _with_ahrs3(flight: FlightArrays, spread: float, seed: int) -> FlightArrays:
+    """``flight`` with an AHRS3 that reads its attitude plus noise of ``spread`` rad."""
+    rng = np.random.default_rng(seed)
+    extra = {f"ahrs3_{a}": flight.signals[f"att_{a}"] + spread * rng.standard_normal(STEPS)
+             for a in ("roll", "pitch")}  # fmt: skip
+    fresh = {name: flight.fresh["att_roll"] for name in extra}
+    return replace(flight, signals={**flight.signals, **extra}, fresh={**flight.fresh, **fresh})
+
+
+def test_an_estimate_that_repeats_another_is_named_a_copy_and_a_third_one_is_not():
+    flights = [_flight(s) for s in range(3)]
+    assert _copies(flights) == []  # no AHRS3: nothing to say
+    copies = _copies([_with_ahrs3(f, 1e-4, s) for s, f in enumerate(flights)])
+    assert [c.split(" (")[0] for c in copies] == ["AHRS3 repeats ATTITUDE"] * 2
+    assert "roll differs by" in copies[0] and "median of 3 flights" in copies[0]
+    third = _copies([_with_ahrs3(f, 0.05, s) for s, f in enumerate(flights)])
+    assert [c.split(" (")[0] for c in third] == ["AHRS3 is a third attitude estimate"] * 2
 
 
 def test_units_that_disagree_at_the_start_of_a_flight_are_not_tested(model):
