@@ -583,6 +583,12 @@ class ResponseDetector:
         total = math.fsum(map(itemgetter(1), window))
         return total * total / len(window)
 
+    @property
+    def last_record(self) -> _Record | None:
+        """The latest step's Jacobian, input and scalar updates (None before the filter's first
+        step after a start): what a signature run beside the filter needs (EffectInformation)."""
+        return self._records[-1] if self._steps and self._records else None
+
     def isolate(self) -> Hypothesis | None:
         """Every hypothesis's GLR over the window's records, ranked (see the module doc).
 
@@ -692,9 +698,72 @@ class ResponseDetector:
         return rho, info
 
 
+class EffectInformation:
+    """What a flight tells of one part's effect: the part's signature [b_j(k), b_j(k) u_j(k)]
+    (its actuator hypothesis in the GLR) run through the filter's own predictions and updates
+    (eqs. 1-5 on the fault alone), summed as rho = sum g' S^-1 nu and J = sum g' S^-1 g.
+
+    A loss of a fraction l of the part's effect about a deflection u_0 (0: the whole deflection;
+    the simulator's loss of effect: about its trim) adds b_j (u_0 + (1 - l)(u_j - u_0)) - b_j
+    u_j to x(k+1), the fault f = (l u_0, -l) of the signature. Its noncentrality f' J f
+    (:func:`loss_noncentrality`) is twice the expected log-likelihood ratio of that loss
+    against none (the innovations' Kullback-Leibler divergence), so a sequential test with a
+    threshold of h nats needs about the time f' J f takes to reach 2 h. Not knowing u_0
+    leaves the Schur complement of J (:func:`trim_free_noncentrality`): the information in
+    the deflection's spread only."""
+
+    def __init__(self, model: ResponseModel, part: str) -> None:
+        if part not in model.parts:
+            raise ValueError(f"part {part!r}: the response model's parts are {model.parts}")
+        self.model = model
+        self.part = part
+        self._columns = model.part_columns(part)
+        self._error = np.zeros((len(model.states), 2))
+
+    def reset(self) -> None:
+        """The filter started again: the signature's share of its prediction is gone too."""
+        self._error = np.zeros((len(self.model.states), 2))
+
+    def add(self, record: _Record | None) -> tuple[np.ndarray, np.ndarray]:
+        """This step's (rho, J) terms from the filter's record of it (zeros for none)."""
+        if record is None:
+            self.reset()
+            return np.zeros(2), np.zeros((2, 2))
+        plain, scheduled = self._columns
+        power = self.model.b[:, plain] + self.model.b[:, scheduled] * record.dynamic
+        error = record.a @ self._error
+        error[:, 0] += power
+        error[:, 1] += power * record.u[plain]
+        rho, info = np.zeros(2), np.zeros((2, 2))
+        for i, normalised, variance, gain in record.updates:
+            effect = error[i].copy()  # what the innovation gets (eq. 3)
+            scaled = effect / math.sqrt(variance)
+            rho += scaled * normalised
+            info += np.outer(scaled, scaled)
+            error -= np.outer(gain, effect)  # the update takes its share of it (eq. 4)
+        self._error = error
+        return rho, info
+
+
+def loss_noncentrality(info: np.ndarray, loss: float, about: float) -> float:
+    """f' J f for a loss of ``loss`` (a fraction) of the effect about the deflection ``about``
+    (in the model's input units, (PWM - 1500) / 100): see :class:`EffectInformation`."""
+    fault = np.array([loss * about, -loss])
+    return float(fault @ info @ fault)
+
+
+def trim_free_noncentrality(info: np.ndarray, loss: float) -> float:
+    """The noncentrality of a loss of ``loss`` about a deflection not known: J's Schur
+    complement J_11 - J_01^2 / J_00 times loss^2 (0 where J_00 is 0: nothing seen)."""
+    if not info[0, 0] > 0:
+        return 0.0
+    return float(loss**2 * (info[1, 1] - info[0, 1] ** 2 / info[0, 0]))
+
+
 __all__ = [
     "KINEMATIC",
     "STATES",
+    "EffectInformation",
     "Hypothesis",
     "ResponseDetector",
     "ResponseModel",
@@ -705,8 +774,10 @@ __all__ = [
     "jacobian",
     "kinematic_rows",
     "log_tail",
+    "loss_noncentrality",
     "measured",
     "prepared_steps",
     "propagate",
     "transition",
+    "trim_free_noncentrality",
 ]
