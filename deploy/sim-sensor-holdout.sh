@@ -6,7 +6,9 @@
 # (IMU 1), theta noise of std 0.05 rad (the attitude estimate ATTITUDE: 10 x its 0.005 rad), a
 # 10 % loss of elevator effect, a 3 m baro altitude bias, and fault-free; each replayed with
 # sim.toml and scored by python -m fdi_service.evaluation.sim_sensor_holdout (found within 5 s,
-# delay, named right, false alarms).
+# delay, named right, false alarms). Then how much the elevator-loss flights tell of a 10 % loss at
+# all (python -m fdi_service.evaluation.effect_information): about the simulator's trim, which is
+# what its loe scales about, and about the centre (a loss of the whole deflection).
 # With the redundant units an ArduPlane streams (sim-bridge run --redundant-units) by default;
 # REDUNDANT=0 flies today's single units (one IMU, one attitude, one altitude).
 # Usage: deploy/sim-sensor-holdout.sh [OUTDIR]
@@ -41,3 +43,12 @@ done
 echo "== sensor faults from 100 s, airframe identified on the nominal flight" \
     "(redundant units: ${REDUNDANT:-1})"
 "$py" -m fdi_service.evaluation.sim_sensor_holdout "$out/flights"
+trim_us=$("$py" -c "from sim_bridge.build import build_simulator
+from sim_bridge.simulator import SimConfig
+sim = build_simulator(SimConfig(duration=1, fidelity='nonlinear'), 'zagi')
+print(round(sim.mapping.pwm_center_us + sim.mapping.pwm_per_rad * sim.trim.inputs()[0], 1))")
+for about in "$trim_us" 1500; do
+    echo "== the information about the elevator's effect after the onset (about $about us)"
+    "$py" -m fdi_service.evaluation.effect_information "$out/sim.toml" \
+        "$out"/flights/s*_elevator_loe.tlog --part elevator --loss 0.1 --about-pwm "$about" --from 100
+done
