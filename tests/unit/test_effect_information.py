@@ -17,7 +17,7 @@ from fdi_service.estimation.response import (
     loss_noncentrality,
     trim_free_noncentrality,
 )
-from fdi_service.evaluation.effect_information import main
+from fdi_service.evaluation.effect_information import FlightInformation, main, summarise
 
 INPUTS = ("servo:elevator", "servo_q:elevator", "bias")
 B = np.array([[0.03, 0.02, 0.001]])  # q's response to u, u x (V / V_ref)^2, the bias
@@ -107,3 +107,19 @@ def test_the_command_says_when_the_airframe_has_no_response_model(capsys, tmp_pa
     log.write_bytes(b"")
     assert main(["zagi", str(log)]) == 2
     assert "not an identified airframe" in capsys.readouterr().err
+
+
+def test_the_summary_says_when_the_information_reaches_twice_the_threshold() -> None:
+    """J of 100 per step for the gain alone, a 10 % loss about the centre: f'Jf grows by 1 a
+    step (0.1 s), so 2 h = 20 is reached at the 20th step from the start; at h = 100, never."""
+    steps = 200
+    info = np.zeros((steps, 2, 2))
+    info[:, 1, 1] = 100.0
+    flight = FlightInformation(np.arange(steps) * 0.1, np.full(steps, 2.0), info)
+    found = summarise(flight, 0.1, 0.0, 5.0, [1.0, 10.0], nats=10.0)
+    assert found["noncentrality"] == {"1": 10.0, "10": 100.0}
+    assert found["seconds_to_2h"] == pytest.approx(1.9)  # the 20th step from 5 s: 5.0 + 1.9
+    assert found["kl_per_s"] == pytest.approx(5.0)
+    assert found["rms_deflection_about"] == pytest.approx(200.0)
+    assert found["trim_free_noncentrality"] == 0.0  # J_00 is 0: no bias column seen
+    assert summarise(flight, 0.1, 0.0, 5.0, [10.0], nats=100.0)["seconds_to_2h"] is None
