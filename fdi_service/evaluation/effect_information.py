@@ -10,7 +10,7 @@ expected log-likelihood ratio of that loss against none, the most any test on th
 measurements can gather, whatever its form. A sequential test (a CUSUM) with a threshold of h
 nats finds the loss about when f' J f reaches 2 h, and raises a false alarm about once in
 (e^h - h - 1) / (KL per second) seconds of nominal flight (Siegmund's approximation), so h of
-8-12 nats for one false alarm in 10-400 flight hours at the rates seen on the simulator.
+8-12 nats for one false alarm in about 8-450 flight hours at 0.1 nats per second.
 
   python -m fdi_service.evaluation.effect_information AIRFRAME.toml LOG... --part elevator \\
       --loss 0.1 --about-pwm 1120 --from 100 --after 5,10,20,50,100 [--nats 10] [--json]
