@@ -18,7 +18,8 @@ channel at a time); two tests per channel run on the steps where a servo sample 
   (one-sided for the throttle: only less thrust than the loop asks for is an engine failure);
 - frozen: the output has not changed for ``frozen_samples`` fresh samples (b held meanwhile) and
   stands more than ``frozen_threshold`` innovation sigmas from the loop's prediction (a surface
-  stuck while the loop drives it, a throttle at idle while the loop asks for power).
+  stuck while the loop drives it, a throttle at idle while the loop asks for power); an output
+  at its identified floor (idle) counts from its first sample there.
 
 A third test runs on pairs of outputs the autopilot drives from one command (on ALFA's Carbon Z
 both aileron outputs carry the same PWM in every nominal sample): ``second = gain * first +
@@ -80,6 +81,7 @@ REGRESSORS: tuple[str, ...] = (
     "lag:alt_error",
 )
 LAG_STEPS = 3
+RUN_VARIANCE_GROWS = False
 
 
 def needed_signals(regressors: Sequence[str]) -> tuple[str, ...]:
@@ -161,6 +163,11 @@ class ChannelModel:
     direction: str = "both"  # "low": only an output below the prediction counts (throttle)
     threshold: float = math.inf  # residual test: windowed sum of nu^2/S
     frozen_threshold: float = math.inf  # frozen test: prediction range while frozen, in sigma
+    floor: float = math.nan  # us: where the output saturates low (idle), NaN: none identified
+
+    def at_floor(self, y: float) -> bool:
+        """Whether ``y`` is at the output's floor, where it can go no lower (see _update)."""
+        return y <= self.floor
 
 
 @dataclass(frozen=True)
@@ -231,6 +238,7 @@ class _ChannelState:
     last_output: float = math.nan
     run: int = 0
     run_bias: float = math.nan  # b as it was delay_s before the run of repeated outputs began
+    run_start_s: float = 0.0  # when that run began
     run_sum: float = 0.0  # sum of squared gaps over the run's repeats
 
 
@@ -531,36 +539,46 @@ class CommandPathDetector:
         output and the loop's prediction (a surface stuck while the demand moves, a throttle at
         idle while the loop wants power).
 
+        An output at its floor (the throttle at idle) is held from its first sample there: it
+        can go no lower, so its value says nothing of the loop, and the run need not repeat
+        ``frozen_samples`` times before it counts (an engine failure slews the throttle to idle
+        in one or two samples; the loop's prediction standing above idle is the evidence).
+
         A sample that repeats the last one across a lost sample (``after_lost``, from the
         autopilot's time stamps) neither counts in the run nor ends it: the lost one may have
         moved (a lost 1428 us between two 1412 us throttle samples made a false frozen alarm).
         """
+        at_floor = channel.at_floor(y)  # saturated: held as a repeat from its first sample
         repeated = y == state.last_output
         counted = repeated and not after_lost
         state.last_output = y
         state.run = state.run + 1 if counted else (state.run if repeated else 1)
         past = self._delayed_bias(state)
         if state.run == 1:
-            state.run_bias = past
+            state.run_bias, state.run_start_s = past, self._time_s
         delayed = y - (base + past)
         delayed_variance = 2.0 * channel.sigma**2 + channel.drift**2 * self.model.delay_s
         counts = channel.direction == "both" or delayed < 0.0
         state.window.append(delayed * delayed / delayed_variance if counts else 0.0)
         if len(state.window) > self.model.window:
             state.window.pop(0)
-        if not repeated:
+        if not (repeated or at_floor):
             innovation = y - predicted
             variance = state.variance + channel.sigma**2
             gain = state.variance / variance
             state.bias += gain * innovation
             state.variance *= 1.0 - gain
         state.past_bias.append((self._time_s, state.bias))
-        gap = (y - base - state.run_bias) / math.sqrt(delayed_variance)
+        run_variance = delayed_variance
+        if RUN_VARIANCE_GROWS:
+            run_variance += channel.drift**2 * (self._time_s - state.run_start_s)
+        gap = (y - base - state.run_bias) / math.sqrt(run_variance)
         if channel.direction == "low":
             gap = min(gap, 0.0)
         if not repeated:
             state.run_sum = 0.0
-        elif counted:
+        if counted or (at_floor and not repeated):
             state.run_sum += gap * gap
-        frozen = state.run_sum if state.run >= self.model.frozen_samples else 0.0
+        held = at_floor or state.run >= self.model.frozen_samples
+        frozen = state.run_sum if held else 0.0
         return float(sum(state.window)), frozen, delayed / math.sqrt(delayed_variance)

@@ -138,6 +138,7 @@ def airframe_document(
                     "drift_us_per_sqrt_s": c.drift,
                     "threshold": c.threshold,
                     "frozen_threshold_sigma": c.frozen_threshold,
+                    **({"floor_us": c.floor} if math.isfinite(c.floor) else {}),
                     "theta": [float(v) for v in c.theta],
                 }
                 for c in model.channels
@@ -286,6 +287,7 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
                 direction=direction,
                 threshold=_number(ch, "threshold", where, positive=True),
                 frozen_threshold=_number(ch, "frozen_threshold_sigma", where, positive=True),
+                floor=_number(ch, "floor_us", where) if "floor_us" in ch else math.nan,
             )
         )
     unknown = {c.name for c in channels} - set(servo_map.channels)

@@ -34,6 +34,26 @@ from fdi_service.identification.thresholds import BLOCK_S, block_maxima, fit_tai
 
 #: The throttle is tested one-sided: an engine failure gives less thrust, never more.
 ONE_SIDED = {"throttle": "low"}
+#: The throttle is predicted from the loop's own demands only (the energy errors, the pitch
+#: demand, the bank): the aircraft's states respond to the throttle itself, so a fit on them
+#: learns the closed loop backwards (the aircraft slowing "predicts" less throttle) and, after
+#: an engine failure, pulls the prediction towards the idle the failure put out.
+CHANNEL_REGRESSORS: dict[str, tuple[str, ...]] = {
+    "throttle": (
+        "bias",
+        "nav_roll",
+        "nav_pitch",
+        "abs:roll",
+        "aspd_error",
+        "alt_error",
+        "lag:nav_pitch",
+        "lag:aspd_error",
+        "lag:alt_error",
+    ),
+}
+#: A one-sided output's floor (idle) is the lowest value of the nominal data where the output
+#: sat in at least this many samples: a saturation leaves a mass point at the bottom.
+FLOOR_MIN_SAMPLES = 5
 SIGMA_FLOOR_US = 2.0  # below PWM quantisation no output is that repeatable
 RIDGE = 1e-3
 
@@ -93,12 +113,17 @@ def in_modes(flight: FlightArrays, modes: Sequence[int]) -> np.ndarray:
 def fit_channel(
     flights: Sequence[FlightArrays], name: str, regressors: Sequence[str], dt: float
 ) -> tuple[ChannelModel, dict[str, float]]:
+    """The output ``name`` over ``regressors`` (theta over all of them; a channel of
+    CHANNEL_REGRESSORS is fitted on its own subset, the others' entries 0), its noise split, its
+    direction and, one-sided, its floor (FLOOR_MIN_SAMPLES)."""
+    allowed = CHANNEL_REGRESSORS.get(name)
+    used = [i for i, r in enumerate(regressors) if allowed is None or r in allowed]
     xs, ys, residual_runs = [], [], []
     for flight in flights:
         phi = regressor_matrix(flight, regressors)
         y = flight.outputs[name]
         ok = flight.use & flight.fresh[name] & np.isfinite(y) & np.all(np.isfinite(phi), axis=1)
-        xs.append(phi[ok])
+        xs.append(phi[ok][:, used])
         ys.append(y[ok])
     x, y = np.vstack(xs), np.concatenate(ys)
     if len(y) < 3 * x.shape[1]:
@@ -109,22 +134,32 @@ def fit_channel(
     augmented = np.vstack([xs_, math.sqrt(RIDGE * len(y)) * np.eye(x.shape[1])[1:]])
     target = np.concatenate([y, np.zeros(x.shape[1] - 1)])
     solution, *_ = scipy.linalg.lstsq(augmented, target)
-    theta = solution / scale
+    theta = np.zeros(len(regressors))
+    theta[used] = solution / scale
     for flight in flights:  # residual time series per flight, for the noise split
         phi = regressor_matrix(flight, regressors)
         out = flight.outputs[name]
         ok = flight.use & flight.fresh[name] & np.isfinite(out) & np.all(np.isfinite(phi), axis=1)
         residual_runs.append((flight.time_s[ok], out[ok] - phi[ok] @ theta))
     sigma, drift = _noise_split(residual_runs)
+    direction = ONE_SIDED.get(name, "both")
     channel = ChannelModel(
         name=name,
         theta=theta,
         sigma=max(sigma, SIGMA_FLOOR_US),
         drift=drift,
-        direction=ONE_SIDED.get(name, "both"),
+        direction=direction,
+        floor=_floor(y) if direction == "low" else math.nan,
     )
-    static = y - x @ theta
+    static = y - x @ theta[used]
     return channel, {"samples": len(y), "static_residual_std_us": float(static.std())}
+
+
+def _floor(outputs: np.ndarray) -> float:
+    """The lowest nominal output if the output sat there in FLOOR_MIN_SAMPLES samples (a
+    saturation), else NaN: an output that merely passed its lowest value has no known floor."""
+    lowest = float(outputs.min())
+    return lowest if int((outputs == lowest).sum()) >= FLOOR_MIN_SAMPLES else math.nan
 
 
 def _noise_split(runs: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float]:

@@ -3,6 +3,7 @@ and a warning where the data does not excite a channel."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -67,6 +68,8 @@ def fit_report(
             "threshold": round(channel.threshold, 2),
             "frozen_threshold_sigma": round(channel.frozen_threshold, 2),
         }
+        if math.isfinite(channel.floor):  # the frozen test holds it from its first sample there
+            channels[channel.name]["floor_us"] = channel.floor
         if spread < EXCITATION_SIGMA * channel.sigma or spread < 5.0:
             warnings.append(
                 f"{channel.name}: output barely moves in the data (std {spread:.1f} us): "
@@ -123,6 +126,12 @@ def format_report(report: dict[str, Any]) -> str:
             f"{c['heldout_one_step_rms_us']:10.1f} {c[f'heldout_{HORIZON}_step_rms_us']:11.1f} "
             + (f"{c['threshold']:10.1f}" if c["threshold"] is not None else f"{'off':>10s}")
         )
+    for name, c in report["channels"].items():
+        if c.get("floor_us") is not None:
+            lines.append(
+                f"  {name}: floor {c['floor_us']:g} us (it sits there in the data): the frozen "
+                "test holds it from its first sample there"
+            )
     for pair in report.get("pairs", []):
         lines.append(
             f"  pair: {pair['second']} = {pair['gain']:g} x {pair['first']} "

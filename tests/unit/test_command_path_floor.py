@@ -1,0 +1,145 @@
+"""An output at its floor (the throttle at idle): the frozen test holds it from its first sample
+there; identify finds the floor where the nominal data sits at it, and fits the throttle on the
+loop's demands alone."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import replace
+
+import numpy as np
+
+from fdi_service.estimation.command_path import (
+    REGRESSORS,
+    ChannelModel,
+    CommandPathDetector,
+    CommandPathModel,
+    needed_signals,
+)
+from fdi_service.identification.airframe_file import airframe_document, load_identified, to_toml
+from fdi_service.identification.command_path import (
+    CHANNEL_REGRESSORS,
+    FLOOR_MIN_SAMPLES,
+    FlightArrays,
+    fit_channel,
+)
+from fdi_service.identification.servo_map import parse_servo_map
+
+DT = 0.1
+SIGMA, DRIFT = 4.0, 0.5  # us, us/sqrt(s)
+# cruise, one sample on the way down, then idle: an engine failure as SERVO_OUTPUT_RAW shows it
+ENGINE_OUT = [1500, 1504, 1496, 1500, 1300, 1100, 1100, 1100, 1100]
+
+
+def _first_frozen(floor: float) -> tuple[int, float]:
+    """(the sample the frozen statistic is first positive at, its value there) of ENGINE_OUT
+    against a loop that asks for 1500 us throughout."""
+    channel = ChannelModel("throttle", np.array([1500.0]), SIGMA, DRIFT, "low", math.inf, 1e9,
+                           floor=floor)  # fmt: skip
+    model = CommandPathModel(DT, ("bias",), (channel,), frozen_samples=3, startup_s=0.0)
+    detector = CommandPathDetector(model)
+    for k, pwm in enumerate(ENGINE_OUT):
+        step = detector.step({}, {"throttle": float(pwm)}, {"throttle": True})
+        if step.frozen_stat[0] > 0.0:
+            return k, float(step.frozen_stat[0])
+    return -1, 0.0
+
+
+def test_an_output_at_its_floor_counts_from_its_first_sample_there():
+    at, statistic = _first_frozen(1100.0)
+    assert at == ENGINE_OUT.index(1100)
+    # the gap of that one sample to the loop's 1500 us, in the delayed innovation's sigma
+    sd = math.sqrt(2.0 * SIGMA**2 + DRIFT**2 * 1.0)
+    assert math.isclose(statistic, (400.0 / sd) ** 2, rel_tol=0.02)
+
+
+def test_without_a_floor_the_idle_output_must_repeat_frozen_samples_times():
+    at, _ = _first_frozen(math.nan)
+    assert at == ENGINE_OUT.index(1100) + 2  # 1100 three times
+
+
+def test_above_its_floor_a_repeat_counts_only_after_frozen_samples():
+    # a floor that the outputs never reach changes nothing
+    assert _first_frozen(1000.0)[0] == _first_frozen(math.nan)[0]
+
+
+def _throttle_flight(seed: int, idle_samples: int, steps: int = 3000) -> FlightArrays:
+    """Smooth random demands and states; the throttle follows the demands, and sits at
+    1100 us in ``idle_samples`` fresh samples (where the loop asks for less)."""
+    rng = np.random.default_rng(seed)
+    signals = {}
+    for name in needed_signals(REGRESSORS):
+        walk = np.cumsum(rng.normal(0.0, 1.0, steps))
+        smooth = np.convolve(np.diff(walk, prepend=0.0), np.ones(3) / 3, mode="same")
+        signals[name] = smooth / (smooth.std() or 1.0)
+    signals["mode"] = np.full(steps, 10.0)
+    y = 1400.0 + 30.0 * signals["aspd_error"] + 20.0 * signals["alt_error"]
+    y = y + rng.normal(0.0, SIGMA, steps)
+    fresh = np.zeros(steps, dtype=bool)
+    fresh[::3] = True
+    idle = np.flatnonzero(fresh)[100 : 100 + idle_samples]
+    y[idle] = 1100.0
+    y = np.maximum(np.round(y), 1101.0 if idle_samples == 0 else 1100.0)
+    return FlightArrays(
+        name=f"throttle-{seed}",
+        time_s=np.arange(steps) * DT,
+        signals=signals,
+        outputs={"throttle": y},
+        fresh={"throttle": fresh},
+        use=np.ones(steps, dtype=bool),
+    )
+
+
+def test_identify_takes_the_floor_where_the_nominal_throttle_sits_at_it():
+    channel, _ = fit_channel([_throttle_flight(1, FLOOR_MIN_SAMPLES)], "throttle", REGRESSORS, DT)
+    assert channel.floor == 1100.0
+    assert channel.direction == "low"
+
+
+def test_an_output_that_only_passes_its_lowest_value_has_no_floor():
+    flight = _throttle_flight(2, FLOOR_MIN_SAMPLES - 1)
+    assert math.isnan(fit_channel([flight], "throttle", REGRESSORS, DT)[0].floor)
+    surface = FlightArrays(  # a two-sided output gets no floor, wherever it sits
+        flight.name, flight.time_s, flight.signals, {"elevator": flight.outputs["throttle"]},
+        {"elevator": flight.fresh["throttle"]}, flight.use,
+    )  # fmt: skip
+    assert math.isnan(fit_channel([surface], "elevator", REGRESSORS, DT)[0].floor)
+
+
+def test_the_throttle_is_fitted_on_the_loops_demands_alone():
+    channel, _ = fit_channel([_throttle_flight(3, 10)], "throttle", REGRESSORS, DT)
+    demands = np.array([name in CHANNEL_REGRESSORS["throttle"] for name in REGRESSORS])
+    assert np.all(channel.theta[~demands] == 0.0)  # no aircraft state in its prediction
+    aspd = REGRESSORS.index("aspd_error")
+    assert abs(channel.theta[aspd] - 30.0) < 3.0  # the demand it follows, recovered
+
+
+def test_the_floor_round_trips_through_the_airframe_file():
+    flight = _throttle_flight(4, 10)
+    channel, _ = fit_channel([flight], "throttle", REGRESSORS, DT)
+    model = CommandPathModel(DT, REGRESSORS, (channel,), modes=(10,))
+    doc = airframe_document(
+        name="t",
+        description="test",
+        servo_map=parse_servo_map("3:throttle"),
+        signals={},
+        model=model,
+        provenance={},
+        fit={},
+    )
+    loaded = load_identified(tomllib.loads(to_toml(doc)), "test").command_path
+    assert loaded.channels[0].floor == 1100.0
+    no_floor = replace(channel, floor=math.nan)
+    doc = airframe_document(
+        name="t",
+        description="test",
+        servo_map=parse_servo_map("3:throttle"),
+        signals={},
+        model=CommandPathModel(DT, REGRESSORS, (no_floor,), modes=(10,)),
+        provenance={},
+        fit={},
+    )
+    assert "floor_us" not in to_toml(doc)
+    loaded = load_identified(tomllib.loads(to_toml(doc)), "test").command_path
+    assert math.isnan(loaded.channels[0].floor)
