@@ -81,7 +81,6 @@ REGRESSORS: tuple[str, ...] = (
     "lag:alt_error",
 )
 LAG_STEPS = 3
-RUN_VARIANCE_GROWS = False
 
 
 def needed_signals(regressors: Sequence[str]) -> tuple[str, ...]:
@@ -535,9 +534,12 @@ class CommandPathDetector:
 
         While the output repeats itself, b is held: a frozen output says nothing new about the
         loop's integrators, and letting b follow it would explain a stuck actuator away. The
-        frozen statistic is the gap, in innovation standard deviations, between the repeated
-        output and the loop's prediction (a surface stuck while the demand moves, a throttle at
-        idle while the loop wants power).
+        frozen statistic sums the squared gap between the repeated output and the loop's
+        prediction (a surface stuck while the demand moves, a throttle at idle while the loop
+        wants power), each in the standard deviation the prediction has by then: the delayed
+        innovation's, widened by the random walk of b over the time since the run began (the
+        integrators the held b no longer follows), so a long nominal run near the prediction
+        does not add up as if b were known.
 
         An output at its floor (the throttle at idle) is held from its first sample there: it
         can go no lower, so its value says nothing of the loop, and the run need not repeat
@@ -569,9 +571,9 @@ class CommandPathDetector:
             state.bias += gain * innovation
             state.variance *= 1.0 - gain
         state.past_bias.append((self._time_s, state.bias))
-        run_variance = delayed_variance
-        if RUN_VARIANCE_GROWS:
-            run_variance += channel.drift**2 * (self._time_s - state.run_start_s)
+        # b is held at its value from before the run while the loop's integrators go on: the
+        # gap's variance grows by the random walk's q_c^2 per second of the run
+        run_variance = delayed_variance + channel.drift**2 * (self._time_s - state.run_start_s)
         gap = (y - base - state.run_bias) / math.sqrt(run_variance)
         if channel.direction == "low":
             gap = min(gap, 0.0)

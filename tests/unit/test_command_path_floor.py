@@ -32,18 +32,22 @@ SIGMA, DRIFT = 4.0, 0.5  # us, us/sqrt(s)
 ENGINE_OUT = [1500, 1504, 1496, 1500, 1300, 1100, 1100, 1100, 1100]
 
 
-def _first_frozen(floor: float) -> tuple[int, float]:
-    """(the sample the frozen statistic is first positive at, its value there) of ENGINE_OUT
-    against a loop that asks for 1500 us throughout."""
-    channel = ChannelModel("throttle", np.array([1500.0]), SIGMA, DRIFT, "low", math.inf, 1e9,
+def _frozen(floor: float, drift: float = DRIFT) -> list[float]:
+    """The frozen statistic at each sample of ENGINE_OUT against a loop that asks for 1500 us
+    throughout (one fresh sample a step); ``drift``: b's random walk, us/sqrt(s)."""
+    channel = ChannelModel("throttle", np.array([1500.0]), SIGMA, drift, "low", math.inf, 1e9,
                            floor=floor)  # fmt: skip
     model = CommandPathModel(DT, ("bias",), (channel,), frozen_samples=3, startup_s=0.0)
     detector = CommandPathDetector(model)
-    for k, pwm in enumerate(ENGINE_OUT):
-        step = detector.step({}, {"throttle": float(pwm)}, {"throttle": True})
-        if step.frozen_stat[0] > 0.0:
-            return k, float(step.frozen_stat[0])
-    return -1, 0.0
+    steps = [detector.step({}, {"throttle": float(pwm)}, {"throttle": True}) for pwm in ENGINE_OUT]
+    return [float(step.frozen_stat[0]) for step in steps]
+
+
+def _first_frozen(floor: float) -> tuple[int, float]:
+    """(the sample the frozen statistic is first positive at, its value there)."""
+    statistic = _frozen(floor)
+    at = next((k for k, value in enumerate(statistic) if value > 0.0), -1)
+    return at, statistic[at] if at >= 0 else 0.0
 
 
 def test_an_output_at_its_floor_counts_from_its_first_sample_there():
@@ -52,6 +56,18 @@ def test_an_output_at_its_floor_counts_from_its_first_sample_there():
     # the gap of that one sample to the loop's 1500 us, in the delayed innovation's sigma
     sd = math.sqrt(2.0 * SIGMA**2 + DRIFT**2 * 1.0)
     assert math.isclose(statistic, (400.0 / sd) ** 2, rel_tol=0.02)
+
+
+def test_each_idle_sample_weighs_by_the_predictions_spread_since_the_run_began():
+    """b is held from before the run while the loop's integrators go on, so the k-th sample of
+    the run is compared in sqrt(2 sigma^2 + q^2 (delay + k dt)), not in the first one's."""
+    drift = 20.0  # us/sqrt(s): the spread grows by a tenth each step of the run
+    statistic = _frozen(1100.0, drift)
+    first = ENGINE_OUT.index(1100)
+    expected = np.cumsum(
+        [400.0**2 / (2.0 * SIGMA**2 + drift**2 * (1.0 + k * DT)) for k in range(4)]
+    )
+    assert np.allclose(statistic[first:], expected, rtol=0.01)
 
 
 def test_without_a_floor_the_idle_output_must_repeat_frozen_samples_times():
