@@ -62,5 +62,10 @@ def _slot_major(runs: int, length: int, tail: tuple[int, ...], dtype: type = flo
     step's entries of all runs lie side by side instead of one ring length apart. With run-major
     rings each run's write goes to a cache line of its own, a fifth to a quarter of the compiled
     steady step's work on 500 runs of the ZAGI model (``benchmarks/HISTORY.md``).
+
+    A single run's ring is stored as the first of two, so that it is not C-contiguous either:
+    numba types an array by its layout, and one layout for every batch size means one compiled
+    version of each kernel that takes the history, for the daemon and a Monte Carlo batch alike.
     """
-    return np.zeros((length, runs, *tail), dtype=dtype).swapaxes(0, 1)
+    storage = np.zeros((length, max(runs, 2), *tail), dtype=dtype)
+    return storage[:, :runs].swapaxes(0, 1)
