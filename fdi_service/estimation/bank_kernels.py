@@ -17,6 +17,8 @@ from fdi_service.estimation.step_kernels import (
     DECIDED,
     _solve_spd,
     begin_run,
+    copy_matrix,
+    copy_vector,
     correct,
     end_run,
     gain_of,
@@ -105,7 +107,7 @@ def _quadratic(v, M):
 def start_schedule(origin, P0, pad_variance, P, built):
     """The covariance schedule (``state.BankSchedule``) from P(0) = ``P0`` (n, n): the bank's
     start covariance, padded, into P[0]; no step computed yet."""
-    origin[:] = P0
+    copy_matrix(P0, origin)
     K, size = P.shape[1], P.shape[2]
     x, nqi_sum, dof_sum = np.zeros((K, size)), np.zeros(K), np.zeros(K)
     bank_start(x, P[0], nqi_sum, dof_sum, np.zeros(P0.shape[0]), P0, pad_variance)
@@ -131,7 +133,7 @@ def extend_schedule(R, A, Q, used, H, actuator, P, gain, whitening, built):
         predict_covariance(P[k, h], A[h], Q[h], P_prior)
         picks = picked_states(Hm, columns)
         innovation_covariance(P_prior, Hm, Rm, picks, columns, PHt, S)
-        whitening[k, h] = _solve_spd(S, np.eye(N))
+        copy_matrix(_solve_spd(S, np.eye(N)), whitening[k, h])
         gain_of(PHt, S, gain[k, h])  # from the same P_Delta, as gain_and_covariance would
         joseph_covariance(gain[k, h], Hm, Rm, picks, columns, P_prior, P[k + 1, h])
     built[0] = k + 1
@@ -193,7 +195,7 @@ def leave_schedule(P, scheduled_P, actuator):
     """The hypotheses on the schedule take its P for the step they are at (P (K, n+2, n+2))."""
     for h in range(P.shape[0]):
         if actuator[h] < 0:
-            P[h] = scheduled_P[h]
+            copy_matrix(scheduled_P[h], P[h])
 
 
 @kernel()
@@ -204,8 +206,8 @@ def bank_start(x, P, nqi_sum, dof_sum, x0, P0, pad_variance):
     x[:] = 0.0
     P[:] = 0.0
     for h in range(x.shape[0]):
-        x[h, :n] = x0
-        P[h, :n, :n] = P0
+        copy_vector(x0, x[h, :n])
+        copy_matrix(P0, P[h, :n, :n])
         P[h, n, n] = pad_variance[h, 0]
         P[h, n + 1, n + 1] = pad_variance[h, 1]
     nqi_sum[:] = 0.0
@@ -246,26 +248,31 @@ def bank_replay(
 
 
 @kernel()
-def isolating_step(
-    j, m, use_bank, runs, z, u, matrices, has_noise, fixed_P, P_scale,
-    mode, age, okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
-    okf_fast_path,
-    pair_x, pair_P, window_values, window_present, pair_innovation, correction_sq,
-    scale, fading,
-    last_z, seen, u_last,
-    history_x, history_P, history_z, history_present, history_u, history_u_var,
-    history_innovation, history_count,
-    tau, eps_sum, eps_terms, eps, scale_sum, fading_sum, bank_backlog,
-    bank_x, bank_P, bank_nqi_sum, bank_dof_sum,
-    bank_A, bank_Q, bank_used, bank_H, bank_actuator, bank_pad_variance,
-    schedule_origin, schedule_P, schedule_gain, schedule_whitening, schedule_built,
-    schedule_step,
-    x_before, P_before, flags, steady_std, active_x, active_std, active_innovation,
-):  # fmt: skip
+def isolating_step(j, m, use_bank, runs, z, u, held):
     """The steady step of the isolating ``runs`` (``steady_step`` checked the case): OKF from
     the RKF's estimate, the RKF/AKF pair (eqs. 6-17), eq. 22's running mean of eq. 21 and
     the sums naming the channel, the bank (replaying its backlog first). A run whose window of
-    m + 1 terms is full is flagged DECIDED for the shell's decision."""
+    m + 1 terms is full is flagged DECIDED for the shell's decision.
+
+    The arrays after u come in one struct, ``held`` (``held_arguments.Held`` of the tuple
+    ``compiled_step.isolating_arguments`` builds, in the order unpacked here).
+    """
+    (
+        matrices, has_noise, fixed_P, P_scale,
+        mode, age, okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
+        okf_fast_path,
+        pair_x, pair_P, window_values, window_present, pair_innovation, correction_sq,
+        scale, fading,
+        last_z, seen, u_last,
+        history_x, history_P, history_z, history_present, history_u, history_u_var,
+        history_innovation, history_count,
+        tau, eps_sum, eps_terms, eps, scale_sum, fading_sum, bank_backlog,
+        bank_x, bank_P, bank_nqi_sum, bank_dof_sum,
+        bank_A, bank_Q, bank_used, bank_H, bank_actuator, bank_pad_variance,
+        schedule_origin, schedule_P, schedule_gain, schedule_whitening, schedule_built,
+        schedule_step,
+        x_before, P_before, flags, steady_std, active_x, active_std, active_innovation,
+    ) = held.arguments  # fmt: skip
     A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv = unstack(matrices, okf_x, z, u)
     no_input_error = np.zeros(u.shape[1])
     for r in runs:

@@ -19,19 +19,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fdi_service.estimation.bank_kernels import isolating_step
 from fdi_service.estimation.detection import WindowedSum
-from fdi_service.estimation.held_arguments import (
-    Held,
-    held,
-    held_isolating_step,
-    held_steady_step,
-)
+from fdi_service.estimation.held_arguments import Held, held
 from fdi_service.estimation.isolation import HypothesisBank
 from fdi_service.estimation.kalman import Update
 from fdi_service.estimation.step_kernels import (
     masked_updates,
     ready_runs,
     report_active,
+    steady_step,
 )
 from fdi_service.estimation.transitions import AKF, CLASSES, MODES, RKF
 from fdi_service.estimation.types import StepResult
@@ -181,7 +178,7 @@ def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
     if kept.steady is None:
         kept.steady = Kept.of(steady_arguments(s, c))
     chosen = s.everyone if runs is None else runs
-    return held_steady_step(chosen, runs is None, s.j, z, u, kept.steady.held)
+    return steady_step(chosen, runs is None, s.j, z, u, kept.steady.held)
 
 
 def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:
@@ -191,7 +188,7 @@ def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z,
         kept.isolating = Kept.of(isolating_arguments(s, c))
     cfg = s.config
     use_bank = cfg.isolation != "paper"
-    held_isolating_step(j, cfg.isolation_steps, use_bank, runs, z, u, kept.isolating.held)
+    isolating_step(j, cfg.isolation_steps, use_bank, runs, z, u, kept.isolating.held)
 
 
 def compiled_update(x_prior, P_prior, z, mask, H, R) -> Update:

@@ -7,6 +7,9 @@ fed burst by burst after real sleeps). The isolating kernel takes 74 and runs so
 fault, the same way. A struct holds the tuple
 ``compiled_step.steady_arguments`` (or ``isolating_arguments``) built, the same arrays, not
 copies, so it goes stale when that tuple does: ``compiled_step.Kept`` holds both.
+``step_kernels.steady_step`` and ``bank_kernels.isolating_step`` take the struct themselves
+and unpack it: a wrapper kernel that unpacked it for them would link the whole step into a
+second compiled function and optimise it again.
 """
 
 from __future__ import annotations
@@ -20,8 +23,6 @@ from numba.core import types
 from numba.experimental import structref
 
 # isort: on
-from fdi_service.estimation.bank_kernels import isolating_step
-from fdi_service.estimation.step_kernels import steady_step
 
 
 @structref.register
@@ -55,17 +56,3 @@ def held(arguments):
 @kernel()
 def _arguments(held):
     return held.arguments
-
-
-@kernel()
-def held_steady_step(runs, check, j, z, u, held):
-    """``step_kernels.steady_step(runs, check, j, z, u, *arguments)``, the arguments from
-    ``held``."""
-    return steady_step(runs, check, j, z, u, *held.arguments)
-
-
-@kernel()
-def held_isolating_step(j, m, use_bank, runs, z, u, held):
-    """``bank_kernels.isolating_step(j, m, use_bank, runs, z, u, *arguments)``, the arguments
-    from ``held``."""
-    isolating_step(j, m, use_bank, runs, z, u, *held.arguments)

@@ -16,6 +16,8 @@ import numpy as np
 from fdi_service.estimation.kernels import kernel
 from fdi_service.estimation.step_kernels import (
     _matvec,
+    copy_matrix,
+    copy_vector,
     correct,
     gain_and_covariance,
     masked_rows,
@@ -46,16 +48,16 @@ def plain_okf(measurement, command, A, B, H, R, D, estimates):
         for r in range(runs):
             if not own[r] and not np.isfinite(measurement[j, r]).all():
                 own[r] = True
-                own_P[r] = shared_P
+                copy_matrix(shared_P, own_P[r])
             shared_left = shared_left or not own[r]
         if shared_left:
             if j:
                 predict_covariance(shared_P, A, D, prior_P)
             else:
-                prior_P[:] = shared_P
+                copy_matrix(shared_P, prior_P)
             gain_and_covariance(prior_P, H, R, shared_gain, shared_P)
         for r in range(runs):
-            x_prior[:] = x[r]
+            copy_vector(x[r], x_prior)
             if j:
                 _matvec(A, x[r], x_prior)
                 _matvec(B, command[j - 1, r], Bu)
@@ -67,13 +69,13 @@ def plain_okf(measurement, command, A, B, H, R, D, estimates):
                 if j:
                     predict_covariance(own_P[r], A, D, prior_P)
                 else:
-                    prior_P[:] = own_P[r]
+                    copy_matrix(own_P[r], prior_P)
                 for i in range(N):
                     mask[i] = np.isfinite(measurement[j, r, i])
                 masked_rows(H, R, measurement[j, r], mask, Hm, Rm, zm)
                 gain_and_covariance(prior_P, Hm, Rm, own_gain, own_P[r])
                 correct(x_prior, zm, Hm, own_gain, x[r], innovation)
-            estimates[j, r] = x[r]
+            copy_vector(x[r], estimates[j, r])
 
 
 def plain_okf_estimates(measurement: np.ndarray, command: np.ndarray, A, B, H, R, D) -> np.ndarray:

@@ -30,6 +30,24 @@ from fdi_service.estimation.kernels import SUMS, glr_run, kernel  # sets NUMBA_C
 from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, ISOLATING, NOMINAL, RKF
 
 
+@kernel()
+def copy_vector(source, out):
+    """out = source, element by element. The kernels copy arrays by loops rather than
+    ``out[:] = source``: numba compiles every assignment of an array into a slice with a shape
+    check whose error message (the shapes formatted as strings) was a large part of the
+    kernels' compile."""
+    for i in range(source.shape[0]):
+        out[i] = source[i]
+
+
+@kernel()
+def copy_matrix(source, out):
+    """out = source for matrices (see :func:`copy_vector`)."""
+    for i in range(source.shape[0]):
+        for j in range(source.shape[1]):
+            out[i, j] = source[i, j]
+
+
 @kernel(fastmath=SUMS)
 def _matvec(M, v, out):
     for i in range(M.shape[0]):
@@ -140,7 +158,7 @@ def sandwich(X, P, out):
     order of the sums): X = I gives P itself (H P H^T on the ZAGI), and a diagonal P (R in
     K R K^T of the Joseph form) the sum over its diagonal, one triangle of a symmetric result."""
     if is_identity(X):
-        out[:] = P
+        copy_matrix(P, out)
         return
     if is_diagonal(P):
         for i in range(X.shape[0]):
@@ -265,7 +283,7 @@ def _solve_spd(S, rhs):
                 total -= L[i, k] * L[j, k]
             if i == j:
                 if total <= 0.0:
-                    return np.linalg.solve(S, rhs)
+                    return _solve_pivoted(S, rhs)
                 L[i, i] = np.sqrt(total)
             else:
                 L[i, j] = total / L[j, j]
@@ -283,6 +301,38 @@ def _solve_spd(S, rhs):
                 X[i, c] -= L[k, i] * X[k, c]
         for c in range(columns):
             X[i, c] /= L[i, i]
+    return X
+
+
+@kernel()
+def _solve_pivoted(S, rhs):
+    """S X = rhs by Gaussian elimination with partial pivoting (as LAPACK's gesv, numpy's
+    solve): for an S that rounding made indefinite. A singular S gives inf or NaN (numpy's
+    error model) instead of an exception."""
+    N, columns = rhs.shape
+    LU, X = S.copy(), rhs.copy()
+    for k in range(N):
+        pivot_row, largest = k, abs(LU[k, k])
+        for i in range(k + 1, N):
+            if abs(LU[i, k]) > largest:
+                pivot_row, largest = i, abs(LU[i, k])
+        if pivot_row != k:
+            for j in range(N):
+                LU[k, j], LU[pivot_row, j] = LU[pivot_row, j], LU[k, j]
+            for c in range(columns):
+                X[k, c], X[pivot_row, c] = X[pivot_row, c], X[k, c]
+        for i in range(k + 1, N):
+            factor = LU[i, k] / LU[k, k]
+            for j in range(k + 1, N):
+                LU[i, j] -= factor * LU[k, j]
+            for c in range(columns):
+                X[i, c] -= factor * X[k, c]
+    for i in range(N - 1, -1, -1):
+        for k in range(i + 1, N):
+            for c in range(columns):
+                X[i, c] -= LU[i, k] * X[k, c]
+        for c in range(columns):
+            X[i, c] /= LU[i, i]
     return X
 
 
@@ -495,7 +545,9 @@ def adaptive_pair(
         _push_innovation(values[f], present[f], innovation[f])
         _window_covariance(values[f], present[f], sample[f], counts[f])
     P_prior = np.empty((2, n, n))
-    P_prior[RKF] = APA[RKF] + D
+    for i in range(n):
+        for j in range(n):
+            P_prior[RKF, i, j] = APA[RKF, i, j] + D[i, j]
     predicted = np.empty((N, N))
     sandwich(H, P_prior[RKF], predicted)
     excess = sample[RKF] - predicted
@@ -512,7 +564,7 @@ def adaptive_pair(
         enough = enough or counts[AKF, i, i] > 0
     left = np.empty((n, N))
     if is_identity(H_pinv):
-        left[:] = excess
+        copy_matrix(excess, left)
     else:
         _matmul(H_pinv, excess, left)
     for i in range(n):  # eqs. 13-16: phi*_i = max(1, [H^+ (...) (D H^T)^+]_ii)
@@ -564,8 +616,8 @@ def start_isolation(
     glr_correlation[r] = 0.0
     glr_age[r] = 0
     for f in range(pair_x.shape[1]):
-        pair_x[r, f] = x_before[r]
-        pair_P[r, f] = P_before[r]
+        copy_vector(x_before[r], pair_x[r, f])
+        copy_matrix(P_before[r], pair_P[r, f])
     length, width = history_innovation.shape[1], window_values.shape[2]
     seed = min(width - 1, length)
     depth = min(history_count[r], length)
@@ -575,7 +627,7 @@ def start_isolation(
         slot = (history_count[r] + length - seed + k) % length  # oldest of the last seed first
         valid = k >= seed - depth
         for f in range(window_values.shape[1]):
-            window_values[r, f, width - seed + k] = history_innovation[r, slot]
+            copy_vector(history_innovation[r, slot], window_values[r, f, width - seed + k])
             for i in range(window_present.shape[3]):
                 window_present[r, f, width - seed + k, i] = valid and history_present[r, slot, i]
     eps_sum[r] = 0.0
@@ -611,11 +663,14 @@ def add_isolation_terms(
     """One more step of isolation evidence for run r (``BatchSupervisor._isolate``): eq. 21
     of the RKF and AKF into eq. 22's running mean, and the sums that name the channel in
     "paper" mode."""
-    eps_sum[r] += correction_sq[r]
-    scale_sum[r] += scale[r]
-    fading_sum[r] += fading[r]
     eps_terms[r] += 1
-    eps[r] = eps_sum[r] / eps_terms[r]
+    for f in range(eps_sum.shape[1]):
+        eps_sum[r, f] += correction_sq[r, f]
+        eps[r, f] = eps_sum[r, f] / eps_terms[r]
+    for i in range(scale_sum.shape[1]):
+        scale_sum[r, i] += scale[r, i]
+    for i in range(fading_sum.shape[1]):
+        fading_sum[r, i] += fading[r, i]
 
 
 @kernel()
@@ -760,12 +815,12 @@ def begin_run(
     covariance update until P reaches it (``_nominal_filter``). Returns its NQI (eq. 18);
     x_before[r], P_before[r] keep the start point."""
     age[r] += 1
-    u_last[r, :] = u[r, :]  # the last known input, held if the next is lost (``state.Inputs``)
+    copy_vector(u[r], u_last[r])  # the last known input, held if lost (``state.Inputs``)
     if mode[r] == NOMINAL:
-        x_before[r] = okf_x[r]
+        copy_vector(okf_x[r], x_before[r])
     else:  # the RKF while isolating, as the reported estimate
-        x_before[r] = pair_x[r, AKF if mode[r] == ACTUATOR_FAULT else RKF]
-    P_before[r] = okf_P[r]
+        copy_vector(pair_x[r, AKF if mode[r] == ACTUATOR_FAULT else RKF], x_before[r])
+    copy_matrix(okf_P[r], P_before[r])
     fast = okf_steady[r]  # the fast path this step: P at the fixed point before it
     if fast:
         nqi = steady_okf(
@@ -798,8 +853,9 @@ def begin_screened_run(
     argument in ``begin_run`` made the steady kernel 13 to 18 % slower for every run, the
     arithmetic the same; measure the steady kernel after changing either.)"""
     age[r] += 1
-    u_last[r, :] = u[r, :]
-    x_before[r], P_before[r] = okf_x[r], okf_P[r]
+    copy_vector(u[r], u_last[r])
+    copy_vector(okf_x[r], x_before[r])
+    copy_matrix(okf_P[r], P_before[r])
     if okf_steady[r] and usable.all():
         nqi = steady_okf(
             x_before[r], z[r], u[r], A, B, H, K, S_inv, okf_x[r], okf_innovation[r],
@@ -875,13 +931,13 @@ def end_run(
     """The step joins the run's history ring (what the bank replays and eq. 6's windows are
     seeded from)."""
     slot = history_count[r] % history_x.shape[1]
-    history_x[r, slot] = x_before[r]
-    history_P[r, slot] = P_before[r]
-    history_z[r, slot] = z[r]
+    copy_vector(x_before[r], history_x[r, slot])
+    copy_matrix(P_before[r], history_P[r, slot])
+    copy_vector(z[r], history_z[r, slot])
     history_present[r, slot] = True
-    history_u[r, slot] = u[r]
+    copy_vector(u[r], history_u[r, slot])
     history_u_var[r, slot] = 0.0
-    history_innovation[r, slot] = okf_innovation[r]
+    copy_vector(okf_innovation[r], history_innovation[r, slot])
     history_count[r] += 1
 
 
@@ -910,38 +966,23 @@ def report_active(
 ):  # fmt: skip
     """The estimate, std and innovation of the filter in use (the result's view of run r)."""
     if code == NOMINAL:
-        active_x[r], active_innovation[r] = okf_x[r], okf_innovation[r]
+        copy_vector(okf_x[r], active_x[r])
+        copy_vector(okf_innovation[r], active_innovation[r])
         if okf_steady[r]:
-            active_std[r] = steady_std
+            copy_vector(steady_std, active_std[r])
             return
         for i in range(active_std.shape[1]):
             active_std[r, i] = np.sqrt(max(okf_P[r, i, i], 0.0))
         return
     slot = AKF if code == ACTUATOR_FAULT else RKF
-    active_x[r], active_innovation[r] = pair_x[r, slot], pair_innovation[r, slot]
+    copy_vector(pair_x[r, slot], active_x[r])
+    copy_vector(pair_innovation[r, slot], active_innovation[r])
     for i in range(active_std.shape[1]):
         active_std[r, i] = np.sqrt(max(pair_P[r, slot, i, i], 0.0))
 
 
 @kernel()
-def steady_step(
-    runs, check, j, z, u, limit, holdoff, clear_window, lookback,
-    matrices, has_noise, steady_std, fixed_P, P_scale,
-    detector_widths, detector_tables, detector_nqi, detector_dof,
-    glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
-    clearing_widths, clearing_tables, clearing_nqi, clearing_dof,
-    mode, initialised, steady, age, fault_steps, statistic, threshold,
-    okf_x, okf_P, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
-    pair_x, pair_P, window_values, window_present, pair_innovation, correction_sq,
-    scale, fading,
-    tau, eps_sum, eps_terms, eps, scale_sum, fading_sum, bank_backlog,
-    last_z, seen, missing_steps, frozen_steps, dropout_limit, frozen_limit,
-    u_last, u_unknown_steps,
-    history_x, history_P, history_z, history_present, history_u, history_u_var,
-    history_innovation, history_count,
-    x_before, P_before, span, flags, usable, screened_runs,
-    active_x, active_std, active_innovation,
-):  # fmt: skip
+def steady_step(runs, check, j, z, u, held):
     """The whole supervisor step of ``runs`` in a compiled case (see ``case``; with ``check``
     it is checked first, for every one of them), in place.
 
@@ -959,7 +1000,29 @@ def steady_step(
         and its OKF and history use the channels they leave (``usable``, R x N; every channel
         for the other runs); ``screened_runs[0]`` counts those runs. Returns the number of
         flagged runs, or -1 (nothing touched) when a run checked is in no compiled case.
+
+    The arrays after u come in one struct, ``held`` (``held_arguments.Held`` of the tuple
+    ``compiled_step.steady_arguments`` builds, in the order unpacked here): one argument to
+    unbox at each call instead of 70.
     """
+    (
+        limit, holdoff, clear_window, lookback,
+        matrices, has_noise, steady_std, fixed_P, P_scale,
+        detector_widths, detector_tables, detector_nqi, detector_dof,
+        glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
+        clearing_widths, clearing_tables, clearing_nqi, clearing_dof,
+        mode, initialised, steady, age, fault_steps, statistic, threshold,
+        okf_x, okf_P, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
+        pair_x, pair_P, window_values, window_present, pair_innovation, correction_sq,
+        scale, fading,
+        tau, eps_sum, eps_terms, eps, scale_sum, fading_sum, bank_backlog,
+        last_z, seen, missing_steps, frozen_steps, dropout_limit, frozen_limit,
+        u_last, u_unknown_steps,
+        history_x, history_P, history_z, history_present, history_u, history_u_var,
+        history_innovation, history_count,
+        x_before, P_before, span, flags, usable, screened_runs,
+        active_x, active_std, active_innovation,
+    ) = held.arguments  # fmt: skip
     screens = (
         last_z, seen, missing_steps, frozen_steps, dropout_limit, frozen_limit
     )  # fmt: skip

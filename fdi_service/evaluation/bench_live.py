@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from fdi_service.config import load_config, section_to_dataclass
-from fdi_service.estimation.held_arguments import held_steady_step
+from fdi_service.estimation.step_kernels import steady_step
 from fdi_service.ingest.tlog_scan import OK, frame_info, frame_status
 
 # isort: off
@@ -217,11 +217,11 @@ def _good_frames(buf: np.ndarray, crc_extra: np.ndarray) -> int:
 @njit(cache=True)
 def _frames_then_step(buf, crc_extra, step, runs, j, z, u, held) -> int:
     """``_good_frames(buf, crc_extra)``, then, when ``step``, the supervisor's steady kernel at
-    step ``j`` on its held arguments (``held_arguments.held_steady_step``): what it flags (-1
+    step ``j`` on its held arguments (``step_kernels.steady_step``): what it flags (-1
     when a run is not in the steady case), or the good frames when not ``step``."""
     good = _good_frames(buf, crc_extra)
     if step:
-        return held_steady_step(runs, True, j, z, u, held)
+        return steady_step(runs, True, j, z, u, held)
     return good
 
 

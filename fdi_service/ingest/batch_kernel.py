@@ -41,8 +41,12 @@ _unwrap_stamp = njit(cache=True)(unwrap_stamp)
 
 @njit(cache=True)
 def _grow(a: np.ndarray) -> np.ndarray:
+    """``a`` (C order) in the first half of an array of twice its rows, copied element by
+    element: a slice assignment would compile numba's shape-error message with it."""
     out = np.empty((2 * a.shape[0],) + a.shape[1:], a.dtype)  # noqa: RUF005 (numba)
-    out[: a.shape[0]] = a
+    source, target = a.reshape(-1), out.reshape(-1)
+    for i in range(source.shape[0]):
+        target[i] = source[i]
     return out
 
 

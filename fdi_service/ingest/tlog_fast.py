@@ -50,7 +50,8 @@ def _payloads(buf: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
         start = starts[k]
         head = 6 if buf[start] == STX_V1 else 10
         length = min(np.int64(buf[start + 1]), size)
-        out[k, :length] = buf[start + head : start + head + length]
+        for i in range(length):  # not a slice assignment: no shape-error message to compile
+            out[k, i] = buf[start + head + i]
     return out
 
 
