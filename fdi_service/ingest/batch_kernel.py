@@ -50,6 +50,13 @@ def _grow(a: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def _copy_row(source: np.ndarray, out: np.ndarray) -> None:
+    """out = source, element by element (see :func:`_grow`)."""
+    for i in range(source.shape[0]):
+        out[i] = source[i]
+
+
 # the row arrays: step index, triggering message (n = the end), offset, picked values (n_q),
 # control held (bool), held controls (n_ctl), control age, no value in the step (bool), stale
 # slots (mask), dead quantities (mask), restart
@@ -123,11 +130,11 @@ def _close_one(rows: Any, k: int, ctx: Any) -> None:
                 break
         rows[3][row, q] = value
     if mine and b_has_ctl[w]:
-        control[:] = b_ctl[w]
+        _copy_row(b_ctl[w], control)
         seg[HAS_CONTROL], segf[CONTROL_TIME] = 1, t
     age = t - segf[CONTROL_TIME]
     rows[4][row] = seg[HAS_CONTROL] == 1 and age <= hold + 1e-9
-    rows[5][row] = control
+    _copy_row(control, rows[5][row])
     rows[6][row] = age if seg[HAS_CONTROL] else math.inf
     rows[7][row] = not (mine and b_has[w].any())
     rows[10][row] = seg[RESTART]
@@ -225,7 +232,7 @@ def _collect(
         if ctl_status[k] == CTL_OK:
             if not b_has_ctl[w] or off < b_ctl_off[w]:
                 b_has_ctl[w], b_ctl_off[w] = True, off
-                b_ctl[w] = ctl[k]
+                _copy_row(ctl[k], b_ctl[w])
             used = True
         elif ctl_status[k] >= CTL_REFUSED:
             ctl_refused[ctl_status[k] - CTL_REFUSED] += 1
