@@ -9,17 +9,21 @@ Run at install time (deploy/install-onboard.sh, deploy/setup-venv.sh) as, or wit
 directory of, the user the service runs as: the systemd unit points NUMBA_CACHE_DIR at its
 CacheDirectory (/var/cache/fdi-service/numba). Without NUMBA_CACHE_DIR the cache goes to the
 user's cache directory (``kernels.cache_dir``), never beside a read-only install. Building a
-supervisor compiles (or loads) its kernels: their types do not depend on the configuration,
-but do on the number of runs (the history rings, stored slot by slot, are C-contiguous for one
-run only), so one is built for the daemon's single run and one for a Monte Carlo batch;
-replaying a few seconds of a simulator .tlog compiles the fast log path's (fdi_service.ingest);
-the Monte Carlo's plain OKF (``plain_okf``) is compiled on two steps of zeros.
+supervisor compiles (or loads) its kernels: their types depend neither on the configuration
+nor on the number of runs, so the daemon's single-run supervisor compiles what a Monte Carlo
+batch loads; replaying a few seconds of a simulator .tlog compiles the fast log path's
+(fdi_service.ingest); the Monte Carlo's plain OKF (``plain_okf``) is compiled on two steps of
+zeros. Each of these parts compiles in a process of its own, one after the other (``PARTS``):
+numba and LLVM keep what a process compiled in memory, so apart the peak is the largest
+part's instead of the sum, and a later part loads what an earlier one cached.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -31,22 +35,60 @@ import numpy as np
 
 from fdi_service.estimation import kernel_cache, kernels
 
+# what each part compiles: what the progress lines call it, and the modules its kernels are in
+PARTS = {
+    "supervisor": (
+        "of the supervisor",
+        tuple(f"fdi_service.estimation.{path.stem}" for path in kernel_cache.GROUPS["supervisor"]),
+    ),
+    "plain-okf": ("of the Monte Carlo's plain OKF", ("fdi_service.estimation.plain_okf",)),
+    "logs": (
+        "of the fast log path",
+        tuple(f"fdi_service.ingest.{name}" for name in ("batch_kernel", "tlog_scan", "tlog_fast")),
+    ),
+}
+PART_FLAG = "--part"
+
+
+class PartFailed(RuntimeError):
+    """A part's process ended with an error (its own message is on stderr above)."""
+
 
 def warm(airframe: str = "zagi") -> float:
-    """Compile or load every kernel; returns the seconds it took."""
+    """Compile or load every kernel, each part (``PARTS``) in a process of its own, one after
+    the other; returns the seconds it took."""
+    started = time.perf_counter()
+    # the log path too, whatever [kernels] says
+    env = dict(os.environ, **{kernel_cache.ENVIRONMENT: "compiled"})
+    for part in PARTS:
+        command = [sys.executable, "-m", "fdi_service.commands.warm", PART_FLAG, part, airframe]
+        code = subprocess.run(command, env=env).returncode
+        if code:
+            raise PartFailed(f"compiling the kernels {PARTS[part][0]} failed (exit code {code})")
+    return time.perf_counter() - started
+
+
+def warm_part(part: str, airframe: str) -> None:
+    """Compile or load the kernels of one part, with progress lines, and say how long it took
+    and its peak memory."""
     from fdi_service.estimation.supervisor import BatchSupervisor
     from fdi_service.model import load_model
 
     started = time.perf_counter()
     os.environ[kernel_cache.ENVIRONMENT] = "compiled"  # the log path too, whatever [kernels] says
-    modules = sorted({m for group in kernel_cache.GROUPS for m in _group_modules(group)})
-    with _progress(_dispatchers(modules), "for the tests and batch work"):
+    what, modules = PARTS[part]
+    with _progress(_dispatchers(list(modules)), what):
         model = load_model(airframe)
-        BatchSupervisor(model)  # the daemon, replay
-        BatchSupervisor(model, runs=2)  # evaluate's batches
-        warm_plain_okf(model)
-        warm_log_path()
-    return time.perf_counter() - started
+        if part == "supervisor":
+            BatchSupervisor(model)  # the daemon, replay
+            BatchSupervisor(model, runs=2)  # evaluate's batches: the same types, loaded
+        elif part == "plain-okf":
+            warm_plain_okf(model)
+        else:
+            warm_log_path()
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    seconds = time.perf_counter() - started
+    _write(f"kernels {what}: {seconds:.1f} s, peak {peak_mb:.0f} MB")
 
 
 def warm_plain_okf(model) -> None:
@@ -186,9 +228,19 @@ def main(argv: list[str] | None = None) -> int:
     """No argument: compile every kernel. ``GROUP``: the background compile a run under
     ``[kernels] auto`` starts (``kernel_cache.compile_in_background``)."""
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == PART_FLAG:
+        if len(argv) != 3 or argv[1] not in PARTS:
+            print(f"usage: {PART_FLAG} {{{','.join(PARTS)}}} AIRFRAME", file=sys.stderr)
+            return 2
+        warm_part(argv[1], argv[2])
+        return 0
     if argv:
         return background_compile(argv)
-    seconds = warm()
+    try:
+        seconds = warm()
+    except PartFailed as exc:
+        print(exc, file=sys.stderr)
+        return 1
     kernel_cache.mark_ready()  # a run under [kernels] "auto" takes them from now on
     print(f"numba cache {kernels.cache_dir()} ready ({seconds:.1f} s)")
     return 0

@@ -18,6 +18,8 @@ from fdi_service.estimation.compiled_step import (
 )
 from fdi_service.estimation.detection import WindowedSum
 from fdi_service.estimation.step_kernels import (
+    _solve_pivoted,
+    _solve_spd,
     adaptive_pair,
     add_isolation_terms,
     is_diagonal,
@@ -103,6 +105,31 @@ def test_sandwich_shortcuts_give_the_full_product():
     assert is_identity(np.eye(3)) and not is_identity(np.eye(3)[:2])
     assert not is_identity(np.eye(3) + 1e-300) and is_diagonal(diagonal)
     assert not is_diagonal(full) and not is_diagonal(X)
+
+
+def test_an_indefinite_system_is_solved_by_pivoting_as_numpy_solves_it():
+    rng = np.random.default_rng(11)
+    S = rng.normal(size=(5, 5))
+    S = S + S.T  # symmetric, and indefinite: Cholesky fails, the pivoted elimination takes it
+    assert np.linalg.eigvalsh(S).min() < 0
+    S[0, 0] = 1e-12  # a tiny first pivot: the elimination has to swap rows
+    rhs = rng.normal(size=(5, 3))
+    np.testing.assert_allclose(_solve_spd(S, rhs), np.linalg.solve(S, rhs), rtol=1e-9)
+    np.testing.assert_allclose(_solve_pivoted(S, rhs), np.linalg.solve(S, rhs), rtol=1e-9)
+    singular = np.ones((2, 2))
+    assert not np.isfinite(_solve_pivoted(singular, np.ones((2, 1)))).all()
+
+
+def test_one_run_and_a_batch_hand_the_kernels_arrays_of_the_same_types():
+    """The history rings of one run have a batch's layout, so the daemon's supervisor and a
+    Monte Carlo batch use one compiled version of each kernel."""
+    from numba import typeof
+
+    model = load_model("zagi")
+    one, two = BatchSupervisor(model, runs=1), BatchSupervisor(model, runs=2)
+    for arguments in (steady_arguments, isolating_arguments):
+        types_one = [typeof(a) for a in arguments(one, one.constants)]
+        assert types_one == [typeof(a) for a in arguments(two, two.constants)]
 
 
 @pytest.mark.parametrize("H_kind", ["general", "picking", "identity"])

@@ -184,6 +184,23 @@ def test_the_background_compile_refuses_an_unknown_group(capsys):
     assert "usage" in capsys.readouterr().err
 
 
+def test_a_warm_part_must_be_one_of_the_parts(capsys):
+    from fdi_service.commands import warm
+
+    assert warm.main(["--part", "everything", "zagi"]) == 2
+    assert "usage" in capsys.readouterr().err
+
+
+def test_the_warm_parts_compile_every_kernel_module_of_the_groups():
+    from fdi_service.commands import warm
+
+    parted = {module for _, modules in warm.PARTS.values() for module in modules}
+    for sources in kernel_cache.GROUPS.values():
+        for path in sources:
+            package = "estimation" if path.parent == kernel_cache.HERE else "ingest"
+            assert f"fdi_service.{package}.{path.stem}" in parted, path
+
+
 def test_groups_name_real_sources():
     for sources in kernel_cache.GROUPS.values():
         assert all(Path(path).is_file() for path in sources)
