@@ -163,7 +163,7 @@ def joins_schedule(r, first, back, history_P, history_present, history_u_var, or
     return True
 
 
-@kernel()
+@kernel(inline=True)
 def run_bank_step(
     r, x, P, nqi_sum, dof_sum, z, present, u, u_var, B, R, A, Q, used, H, actuator,
     schedule_P, schedule_gain, schedule_whitening, schedule_built, schedule_step,
@@ -214,7 +214,7 @@ def bank_start(x, P, nqi_sum, dof_sum, x0, P0, pad_variance):
     dof_sum[:] = 0.0
 
 
-@kernel()
+@kernel(inline=True)
 def bank_replay(
     r, back, x, P, nqi_sum, dof_sum, history_x, history_P, history_z, history_present,
     history_u, history_u_var, history_count, B, R, A, Q, used, H, actuator, pad_variance,

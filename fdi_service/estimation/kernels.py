@@ -31,12 +31,19 @@ from numba import njit
 SUMS = {"reassoc", "contract"}
 
 
-def kernel(fastmath: set[str] | bool = False):
+def kernel(fastmath: set[str] | bool = False, inline: bool = False):
     """``njit`` as every estimation kernel is compiled: cached on disk, and with numpy's error
     model, so that a division by zero gives inf or NaN as the numpy reference does, instead of
     a check before every division for a Python exception (measured: the Monte Carlo's
-    supervisor 4 % faster, every run of ``evaluate --runs 1000 --seed 0`` the same)."""
-    return njit(cache=True, error_model="numpy", fastmath=fastmath)
+    supervisor 4 % faster, every run of ``evaluate --runs 1000 --seed 0`` the same).
+
+    ``inline``: a kernel called from other kernels is typed into each of them instead of being
+    compiled as a function of its own (which numba would then link into every caller and
+    optimise again with it). Only for kernels without fastmath flags called from kernels
+    without them, so the arithmetic is compiled under the same flags either way."""
+    return njit(
+        cache=True, error_model="numpy", fastmath=fastmath, inline="always" if inline else "never"
+    )
 
 
 @kernel()

@@ -412,7 +412,7 @@ def joseph_covariance(gain, H, R, picks, columns, P_prior, P):
             P[i, j] = P[j, i] = 0.5 * ((joseph[i, j] + noise[i, j]) + (joseph[j, i] + noise[j, i]))
 
 
-@kernel()
+@kernel(inline=True)
 def update(x_prior, P_prior, z, H, R, x, P, innovation):
     """Eqs. 1-4, Joseph form, as ``kalman.update`` (a missing channel: zero in z, a zero row in
     H and an identity block in R); returns |K Delta|^2 (eq. 21) and the NQI (eq. 18)."""
@@ -601,7 +601,7 @@ ALARM, CLEARED, LEFT_ISOLATING, DECIDED, STARTED = 1, 2, 3, 4, 5
 STEADY, SCREENED = 1, 2
 
 
-@kernel()
+@kernel(inline=True)
 def start_isolation(
     r, j, reach, lookback, x_before, P_before, tau, glr_correlation, glr_age,
     pair_x, pair_P, window_values, window_present, history_innovation, history_present,
@@ -638,7 +638,7 @@ def start_isolation(
     bank_backlog[r] = min(reach - 1 + lookback, depth) + 1  # this step joins the history too
 
 
-@kernel()
+@kernel(inline=True)
 def isolating_pair(
     r, z, u, A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise, pair_x, pair_P,
     window_values, window_present, pair_innovation, correction_sq, scale, fading,
@@ -656,7 +656,7 @@ def isolating_pair(
     )
 
 
-@kernel()
+@kernel(inline=True)
 def add_isolation_terms(
     r, correction_sq, scale, fading, eps_sum, scale_sum, fading_sum, eps_terms, eps
 ):  # fmt: skip
@@ -783,7 +783,7 @@ def ready_runs(
     return chosen[:count]
 
 
-@kernel()
+@kernel(inline=True)
 def screen(r, z, last_z, seen, missing_steps, frozen_steps, frozen_limit, usable):
     """A SCREENED step's screens (``BatchSupervisor._track_dropouts``, ``_screen_frozen``;
     ``case`` checked that no channel changes state): the counts, the channels seen and the
@@ -803,7 +803,7 @@ def screen(r, z, last_z, seen, missing_steps, frozen_steps, frozen_limit, usable
             usable[i] = present and frozen < frozen_limit
 
 
-@kernel()
+@kernel(inline=True)
 def begin_run(
     r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, mode, age, x_before, P_before,
     okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
@@ -840,7 +840,7 @@ def begin_run(
     return nqi
 
 
-@kernel()
+@kernel(inline=True)
 def begin_screened_run(
     r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, age, x_before, P_before,
     okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
@@ -873,7 +873,7 @@ def begin_screened_run(
     return nqi, dof
 
 
-@kernel()
+@kernel(inline=True)
 def detect(
     r, nqi, dof, detector_nqi, detector_dof, detector_widths, detector_tables,
     glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information, glr_work,
@@ -902,7 +902,7 @@ def detect(
     return reach
 
 
-@kernel()
+@kernel(inline=True)
 def converging_okf(x_before, P_before, z, u, A, B, H, D, R, x, P, innovation):
     """Eqs. 1-5 with the full covariance update, every channel present; returns the NQI."""
     x_prior, P_prior = okf_prior(x_before, P_before, u, A, B, D)
@@ -910,7 +910,7 @@ def converging_okf(x_before, P_before, z, u, A, B, H, D, R, x, P, innovation):
     return nqi
 
 
-@kernel()
+@kernel(inline=True)
 def okf_prior(x_before, P_before, u, A, B, D):
     """Eqs. 1 and 5: x(j/j-1) = A x + B u, P(j/j-1) = A P A^T + D."""
     n = A.shape[0]
@@ -923,7 +923,7 @@ def okf_prior(x_before, P_before, u, A, B, D):
     return x_prior, P_prior
 
 
-@kernel()
+@kernel(inline=True)
 def end_run(
     r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
     history_present, history_u, history_u_var, history_innovation, history_count,
@@ -941,7 +941,7 @@ def end_run(
     history_count[r] += 1
 
 
-@kernel()
+@kernel(inline=True)
 def end_screened_run(
     r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
     history_present, history_u, history_u_var, history_innovation, history_count, usable,
