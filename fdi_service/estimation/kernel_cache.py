@@ -2,7 +2,7 @@
 
 The compiled kernels (numba) make the same decisions as the numpy path with steps 8 to 25 times
 cheaper (by the supervisor's state), but numba and LLVM cost a process more memory than the
-whole numpy daemon, and on an empty cache the first use compiles for minutes. So this module,
+whole numpy daemon, and on an empty cache the first use compiles for over a minute. So this module,
 which imports numba only where the compiled kernels are to be taken (to check their cache
 files), decides per process (``[kernels]`` in the configuration, or ``FDI_SERVICE_KERNELS``):
 
