@@ -27,7 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -61,11 +61,16 @@ def warm(airframe: str = "zagi") -> float:
     # the log path too, whatever [kernels] says
     env = dict(os.environ, **{kernel_cache.ENVIRONMENT: "compiled"})
     for part in PARTS:
-        command = [sys.executable, "-m", "fdi_service.commands.warm", PART_FLAG, part, airframe]
-        code = subprocess.run(command, env=env).returncode
-        if code:
-            raise PartFailed(f"compiling the kernels {PARTS[part][0]} failed (exit code {code})")
+        _part_apart(part, airframe, env)
     return time.perf_counter() - started
+
+
+def _part_apart(part: str, airframe: str, env: dict[str, str]) -> None:
+    """``warm_part`` in a process of its own."""
+    command = [sys.executable, "-m", "fdi_service.commands.warm", PART_FLAG, part, airframe]
+    code = subprocess.run(command, env=env).returncode
+    if code:
+        raise PartFailed(f"compiling the kernels {PARTS[part][0]} failed (exit code {code})")
 
 
 def warm_part(part: str, airframe: str) -> None:
@@ -165,7 +170,11 @@ def _progress(total: int, what: str) -> Iterator[None]:
 
 
 def _compile(group: str) -> None:
-    """Compile (or load) the group's kernels, with progress lines."""
+    """Compile (or load) the group's kernels, with progress lines. The log path's group first
+    compiles the supervisor's in a process of its own (as ``warm`` does: the peak is then the
+    larger part's), then the log path's here."""
+    if group == "logs":
+        _part_apart("supervisor", "zagi", dict(os.environ))
     modules = _group_modules(group)
     with _progress(_dispatchers(modules), "in the background"):
         from fdi_service.estimation.supervisor import BatchSupervisor
@@ -180,12 +189,17 @@ REPAIRS = 20  # kernels whose cache files may each fail to load once in a compil
 
 
 def _compile_repairing(group: str) -> None:
-    """:func:`_compile`; a kernel whose cache files numba reads but cannot rebuild code from
+    """:func:`_compile`, repairing (:func:`_repairing`)."""
+    _repairing(lambda: _compile(group))
+
+
+def _repairing(compile_: Callable[[], None]) -> None:
+    """``compile_()``; a kernel whose cache files numba reads but cannot rebuild code from
     (well-formed, but not what it wrote) has its index file dropped, and the compile goes on,
     making that kernel anew."""
     for _ in range(REPAIRS):
         try:
-            _compile(group)
+            compile_()
             return
         except Exception as exc:
             index = kernel_cache.failing_index(exc)
@@ -193,7 +207,7 @@ def _compile_repairing(group: str) -> None:
                 raise
             index.unlink()
             _write(f"dropped {index.name} (numba could not load it): compiling that kernel anew")
-    _compile(group)
+    compile_()
 
 
 def background_compile(argv: list[str]) -> int:
@@ -232,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
         if len(argv) != 3 or argv[1] not in PARTS:
             print(f"usage: {PART_FLAG} {{{','.join(PARTS)}}} AIRFRAME", file=sys.stderr)
             return 2
-        warm_part(argv[1], argv[2])
+        _repairing(lambda: warm_part(argv[1], argv[2]))
         return 0
     if argv:
         return background_compile(argv)
