@@ -41,9 +41,20 @@ _unwrap_stamp = njit(cache=True)(unwrap_stamp)
 
 @njit(cache=True)
 def _grow(a: np.ndarray) -> np.ndarray:
+    """``a`` (C order) in the first half of an array of twice its rows, copied element by
+    element: a slice assignment would compile numba's shape-error message with it."""
     out = np.empty((2 * a.shape[0],) + a.shape[1:], a.dtype)  # noqa: RUF005 (numba)
-    out[: a.shape[0]] = a
+    source, target = a.reshape(-1), out.reshape(-1)
+    for i in range(source.shape[0]):
+        target[i] = source[i]
     return out
+
+
+@njit(cache=True)
+def _copy_row(source: np.ndarray, out: np.ndarray) -> None:
+    """out = source, element by element (see :func:`_grow`)."""
+    for i in range(source.shape[0]):
+        out[i] = source[i]
 
 
 # the row arrays: step index, triggering message (n = the end), offset, picked values (n_q),
@@ -119,11 +130,11 @@ def _close_one(rows: Any, k: int, ctx: Any) -> None:
                 break
         rows[3][row, q] = value
     if mine and b_has_ctl[w]:
-        control[:] = b_ctl[w]
+        _copy_row(b_ctl[w], control)
         seg[HAS_CONTROL], segf[CONTROL_TIME] = 1, t
     age = t - segf[CONTROL_TIME]
     rows[4][row] = seg[HAS_CONTROL] == 1 and age <= hold + 1e-9
-    rows[5][row] = control
+    _copy_row(control, rows[5][row])
     rows[6][row] = age if seg[HAS_CONTROL] else math.inf
     rows[7][row] = not (mine and b_has[w].any())
     rows[10][row] = seg[RESTART]
@@ -221,7 +232,7 @@ def _collect(
         if ctl_status[k] == CTL_OK:
             if not b_has_ctl[w] or off < b_ctl_off[w]:
                 b_has_ctl[w], b_ctl_off[w] = True, off
-                b_ctl[w] = ctl[k]
+                _copy_row(ctl[k], b_ctl[w])
             used = True
         elif ctl_status[k] >= CTL_REFUSED:
             ctl_refused[ctl_status[k] - CTL_REFUSED] += 1
