@@ -683,19 +683,44 @@ class ResponseDetector:
         rho, info = np.zeros(width), np.zeros((width, width))
         actuators = 2 * len(plain)
         for record in records:
-            error = record.a @ error
-            power = model.b[:, plain] + model.b[:, scheduled] * record.dynamic  # b_j(k)
-            error[:, 0:actuators:2] += power
-            error[:, 1:actuators:2] += power * record.u[plain]
+            entering = np.zeros_like(error)
+            power = control_power(model, record, plain, scheduled)
+            entering[:, 0:actuators:2] = power
+            entering[:, 1:actuators:2] = power * record.u[plain]
             for column, name in attitude:
-                error[:, column] += model.b @ gravity_sensitivity(model.inputs, record.u, name)
-            for i, normalised, variance, gain in record.updates:
-                effect = error[i] + bias[i]  # what the innovation gets (eq. 3)
-                scaled = effect / math.sqrt(variance)
-                rho += scaled * normalised
-                info += np.outer(scaled, scaled)
-                error -= np.outer(gain, effect)  # the update takes its share of it (eq. 4)
+                entering[:, column] = model.b @ gravity_sensitivity(model.inputs, record.u, name)
+            error = signature_step(record, error, entering, rho, info, bias)
         return rho, info
+
+
+def control_power(model: ResponseModel, record: _Record, plain: Any, scheduled: Any) -> Any:
+    """b_j(k): the B columns of the parts, the scheduled one by the step's (V / V_ref)^2."""
+    return model.b[:, plain] + model.b[:, scheduled] * record.dynamic
+
+
+def signature_step(
+    record: _Record,
+    error: np.ndarray,
+    entering: np.ndarray,
+    rho: np.ndarray,
+    info: np.ndarray,
+    bias: np.ndarray | None = None,
+) -> np.ndarray:
+    """One recorded step of fault signatures through the filter (eqs. 1-5 on the fault alone):
+    ``error`` (states, signatures), the faults' share of the prediction before the step, is
+    propagated and takes what each fault adds to x(k+1) (``entering``); each scalar update then
+    sees it (with a sensor's own ``bias``) in its innovation and takes its share. Adds the
+    step's terms to ``rho`` (sum g' S^-1 nu) and ``info`` (J = sum g' S^-1 g) in place, in the
+    order of the updates; returns the new error."""
+    error = record.a @ error + entering
+    for i, normalised, variance, gain in record.updates:
+        # what the innovation gets (eq. 3): a copy, as the update below writes the row
+        effect = error[i].copy() if bias is None else error[i] + bias[i]
+        scaled = effect / math.sqrt(variance)
+        rho += scaled * normalised
+        info += np.outer(scaled, scaled)
+        error -= np.outer(gain, effect)  # the update takes its share of it (eq. 4)
+    return error
 
 
 class EffectInformation:
@@ -730,18 +755,10 @@ class EffectInformation:
             self.reset()
             return np.zeros(2), np.zeros((2, 2))
         plain, scheduled = self._columns
-        power = self.model.b[:, plain] + self.model.b[:, scheduled] * record.dynamic
-        error = record.a @ self._error
-        error[:, 0] += power
-        error[:, 1] += power * record.u[plain]
+        power = control_power(self.model, record, plain, scheduled)
+        entering = np.column_stack([power, power * record.u[plain]])
         rho, info = np.zeros(2), np.zeros((2, 2))
-        for i, normalised, variance, gain in record.updates:
-            effect = error[i].copy()  # what the innovation gets (eq. 3)
-            scaled = effect / math.sqrt(variance)
-            rho += scaled * normalised
-            info += np.outer(scaled, scaled)
-            error -= np.outer(gain, effect)  # the update takes its share of it (eq. 4)
-        self._error = error
+        self._error = signature_step(record, self._error, entering, rho, info)
         return rho, info
 
 
