@@ -35,16 +35,27 @@ import numpy as np
 
 from fdi_service.estimation import kernel_cache, kernels
 
+
+def _module_names(sources: tuple[Path, ...]) -> tuple[str, ...]:
+    """The modules of kernel_cache's source files (estimation's and ingest's)."""
+    return tuple(
+        f"fdi_service.{'estimation' if p.parent == kernel_cache.HERE else 'ingest'}.{p.stem}"
+        for p in sources
+        if p.parent in (kernel_cache.HERE, kernel_cache.INGEST)
+    )
+
+
+_SUPERVISOR_MODULES = _module_names(kernel_cache.GROUPS["supervisor"])
 # what each part compiles: what the progress lines call it, and the modules its kernels are in
+# (the log path's: those of kernel_cache's "logs" group beyond the supervisor's)
 PARTS = {
-    "supervisor": (
-        "of the supervisor",
-        tuple(f"fdi_service.estimation.{path.stem}" for path in kernel_cache.GROUPS["supervisor"]),
-    ),
+    "supervisor": ("of the supervisor", _SUPERVISOR_MODULES),
     "plain-okf": ("of the Monte Carlo's plain OKF", ("fdi_service.estimation.plain_okf",)),
     "logs": (
         "of the fast log path",
-        tuple(f"fdi_service.ingest.{name}" for name in ("batch_kernel", "tlog_scan", "tlog_fast")),
+        tuple(
+            m for m in _module_names(kernel_cache.GROUPS["logs"]) if m not in _SUPERVISOR_MODULES
+        ),
     ),
 }
 PART_FLAG = "--part"
@@ -134,15 +145,6 @@ def _dispatchers(modules: list[str]) -> int:
     return total
 
 
-def _group_modules(group: str) -> list[str]:
-    sources = kernel_cache.GROUPS[group]
-    return [
-        f"fdi_service.{'estimation' if p.parent == kernel_cache.HERE else 'ingest'}.{p.stem}"
-        for p in sources
-        if p.parent in (kernel_cache.HERE, kernel_cache.INGEST)
-    ]
-
-
 @contextlib.contextmanager
 def _progress(total: int, what: str) -> Iterator[None]:
     """A line "compiling kernels WHAT (n/total)..." as kernels compile, at most one every
@@ -175,7 +177,7 @@ def _compile(group: str) -> None:
     larger part's), then the log path's here."""
     if group == "logs":
         _part_apart("supervisor", "zagi", dict(os.environ))
-    modules = _group_modules(group)
+    modules = list(_module_names(kernel_cache.GROUPS[group]))
     with _progress(_dispatchers(modules), "in the background"):
         from fdi_service.estimation.supervisor import BatchSupervisor
         from fdi_service.model import load_model
