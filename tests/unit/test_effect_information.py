@@ -117,7 +117,7 @@ def test_the_summary_says_when_the_information_reaches_twice_the_threshold() -> 
     info[:, 1, 1] = 100.0
     flight = FlightInformation(np.arange(steps) * 0.1, np.full(steps, 2.0), info)
     found = summarise(flight, 0.1, 0.0, 5.0, [1.0, 10.0], nats=10.0)
-    assert found["noncentrality"] == {"1": 10.0, "10": 100.0}
+    assert found["noncentrality"] == pytest.approx({"1": 10.0, "10": 100.0})
     assert found["seconds_to_2h"] == pytest.approx(1.9)  # the 20th step from 5 s: 5.0 + 1.9
     assert found["kl_per_s"] == pytest.approx(5.0)
     assert found["rms_deflection_about"] == pytest.approx(200.0)
