@@ -65,23 +65,37 @@ CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline 
 # 0.71 at 10x).
 BASELINE_WALK = 10.0
 IMU_UNITS = ("IMU 1", "IMU 2", "IMU 3")
+#: HIGHRES_IMU is named by its message: ArduPilot and PX4 send it from whichever IMU they fly on
+#: (the primary), so it may repeat one of the numbered units; identify tells which it is.
+HIGHRES_UNIT = "HIGHRES_IMU"
+GYRO_UNITS = (*IMU_UNITS, HIGHRES_UNIT)
+#: Each gyro unit's grid signals begin with this prefix ("imu2_q", "himu_ms").
+GYRO_PREFIX = {"IMU 1": "imu1", "IMU 2": "imu2", "IMU 3": "imu3", HIGHRES_UNIT: "himu"}
 ATTITUDE_ANGLES = ("roll", "pitch")  # the attitude estimates' pairs, ATTITUDE / AHRS2
 PITOT_PRESSURE = "pitot pressure"  # the pitot's own pressure: the same sensor as its airspeed
 
 #: Signal name -> sources (as in fdi_service.identification.signals), one unit per signal, so
 #: that the grid keeps every unit apart. IMU 1 is SCALED_IMU where sent, else RAW_IMU (the
-#: same first IMU in ArduPilot, in mrad/s).
+#: same first IMU in ArduPilot, in mrad/s); IMU 2 and 3 are SCALED_IMU2/3. A DataFlash log
+#: writes the IMUs as message types IMU, IMU2, IMU3 (older ArduPilot) or as instances of one
+#: IMU type ("IMU[1]": instance 1, the second IMU; a plain "IMU" source reads instance 0), gyros
+#: in rad/s and TimeUS in microseconds. HIGHRES_IMU sends rad/s, stamped time_usec.
 UNIT_SIGNALS: dict[str, tuple[str, ...]] = {
-    **{f"imu1_{a}": (f"SCALED_IMU.{f}gyro*0.001", f"RAW_IMU.{f}gyro*0.001")
+    **{f"imu1_{a}": (f"SCALED_IMU.{f}gyro*0.001", f"RAW_IMU.{f}gyro*0.001", f"IMU.Gyr{f.upper()}")
        for a, f in zip(GYRO_AXES, "xyz", strict=True)},
-    **{f"imu2_{a}": (f"SCALED_IMU2.{f}gyro*0.001",) for a, f in zip(GYRO_AXES, "xyz", strict=True)},
-    **{f"imu3_{a}": (f"SCALED_IMU3.{f}gyro*0.001",) for a, f in zip(GYRO_AXES, "xyz", strict=True)},
-    "imu1_ms": ("SCALED_IMU.time_boot_ms", "RAW_IMU.time_usec*0.001"),
-    "imu2_ms": ("SCALED_IMU2.time_boot_ms",),
-    "imu3_ms": ("SCALED_IMU3.time_boot_ms",),
-    "att_roll": ("ATTITUDE.roll",),
-    "att_pitch": ("ATTITUDE.pitch",),
-    "att_yaw": ("ATTITUDE.yaw",),
+    **{f"imu2_{a}": (f"SCALED_IMU2.{f}gyro*0.001", f"IMU2.Gyr{f.upper()}",
+                     f"IMU[1].Gyr{f.upper()}") for a, f in zip(GYRO_AXES, "xyz", strict=True)},
+    **{f"imu3_{a}": (f"SCALED_IMU3.{f}gyro*0.001", f"IMU3.Gyr{f.upper()}",
+                     f"IMU[2].Gyr{f.upper()}") for a, f in zip(GYRO_AXES, "xyz", strict=True)},
+    **{f"himu_{a}": (f"HIGHRES_IMU.{f}gyro",) for a, f in zip(GYRO_AXES, "xyz", strict=True)},
+    "imu1_ms": ("SCALED_IMU.time_boot_ms", "RAW_IMU.time_usec*0.001", "IMU.TimeUS*0.001"),
+    "imu2_ms": ("SCALED_IMU2.time_boot_ms", "IMU2.TimeUS*0.001", "IMU[1].TimeUS*0.001"),
+    "imu3_ms": ("SCALED_IMU3.time_boot_ms", "IMU3.TimeUS*0.001", "IMU[2].TimeUS*0.001"),
+    "himu_ms": ("HIGHRES_IMU.time_usec*0.001",),
+    # DataFlash ATT is in degrees: the attitude that names a gyro unit on a .bin log
+    "att_roll": ("ATTITUDE.roll", "ATT.Roll*0.0174532925"),
+    "att_pitch": ("ATTITUDE.pitch", "ATT.Pitch*0.0174532925"),
+    "att_yaw": ("ATTITUDE.yaw", "ATT.Yaw*0.0174532925"),
     "ahrs2_roll": ("AHRS2.roll",),
     "ahrs2_pitch": ("AHRS2.pitch",),
     "pitot_airspeed": ("VFR_HUD.airspeed",),
@@ -98,16 +112,19 @@ UNIT_SIGNALS: dict[str, tuple[str, ...]] = {
 
 
 def imu_signal(unit: str, axis: str) -> str:
-    """The grid signal of one gyro axis of one IMU ("IMU 2", "q" -> "imu2_q")."""
-    return f"imu{unit.split()[-1]}_{axis}"
+    """The grid signal of one gyro axis of one unit ("IMU 2", "q" -> "imu2_q")."""
+    if unit not in GYRO_PREFIX or axis not in GYRO_AXES:
+        raise ValueError(f"no gyro signal for unit {unit!r} axis {axis!r}: units {GYRO_UNITS}")
+    return f"{GYRO_PREFIX[unit]}_{axis}"
 
 
 STAMP_TOLERANCE_MS = 5.0  # two IMU samples are of one instant when stamped this close
 
 
 def stamp_signal(name: str) -> str | None:
-    """The autopilot's time stamp (ms) of an IMU signal ("imu2_q" -> "imu2_ms")."""
-    return f"{name[:4]}_ms" if name.startswith("imu") and name[3:4].isdigit() else None
+    """The autopilot's time stamp (ms) of a gyro unit's signal ("imu2_q" -> "imu2_ms")."""
+    prefix = name.partition("_")[0]
+    return f"{prefix}_ms" if prefix in GYRO_PREFIX.values() else None
 
 
 # ----------------------------------------------------------------------------- derived values
@@ -440,7 +457,7 @@ class RedundancyDetector:
         self.problems: list[str] = []
         self._alpha = model.dt / model.baseline_s
         self._imus = tuple(  # the IMUs of the gyro pairs, whose kinematics name a unit
-            u for u in IMU_UNITS
+            u for u in GYRO_UNITS
             if any(p.quantity.startswith("gyro") and u in (p.first, p.second)
                    for p in model.pairs)
         )  # fmt: skip

@@ -21,7 +21,7 @@ The test's spreads are measured by running the online detector itself over the n
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -31,7 +31,8 @@ from scipy.stats import norm
 from fdi_service.estimation.redundancy import (
     ATTITUDE_ANGLES,
     GYRO_AXES,
-    IMU_UNITS,
+    GYRO_UNITS,
+    HIGHRES_UNIT,
     PITOT_PRESSURE,
     UNIT_SIGNALS,
     RedundancyDetector,
@@ -71,6 +72,11 @@ REPORTED_SIGNALS: dict[str, tuple[str, ...]] = {
     "ahrs3_pitch": ("AHRS3.pitch",),
 }
 COPY_SHARE = 0.02  # a unit whose difference from another spreads under this part of its own
+# A gyro unit is a copy of another when, on samples of one instant, their difference spreads
+# under this part of the rate's own spread on every axis (median over the flights): ALFA's two
+# IMUs (RAW_IMU, SCALED_IMU2) differ by 2.0-7.8 % per flight and axis; a unit sent twice differs
+# by its rounding only (the simulator's HIGHRES_IMU and its mrad/s RAW_IMU, see the docs).
+GYRO_COPY_SHARE = 0.01
 
 
 @dataclass(frozen=True)
@@ -100,8 +106,8 @@ def candidates() -> list[Candidate]:
     """Every pair the monitor knows how to test, in the order they are reported."""
     out = []
     for axis in GYRO_AXES:
-        for i, a in enumerate(IMU_UNITS):
-            for b in IMU_UNITS[i + 1 :]:
+        for i, a in enumerate(GYRO_UNITS):
+            for b in GYRO_UNITS[i + 1 :]:
                 out.append(
                     Candidate(f"gyro {axis}", b, a, imu_signal(b, axis), imu_signal(a, axis),
                               moving=0.01, scale_tolerance=0.1, start_floor=0.05,
@@ -424,8 +430,9 @@ def fit_redundancy(
 ) -> tuple[RedundancyModel, dict[str, Any]]:
     """The redundancy model of nominal flights and its report (pairs, missing, disagreements)."""
     chosen, missing, disagreements = [], [], []
+    copied, copy_lines = gyro_copies(flights)
     for c in candidates():
-        if _usable(c, flights) is None:
+        if c.first in copied or c.second in copied or _usable(c, flights) is None:
             continue
         fitted, disagree = fit_pair(c, flights, dt)
         disagreements += disagree
@@ -434,7 +441,7 @@ def fit_redundancy(
         else:
             why = fitted.get("untested", "no flight agrees")
             disagreements.append(f"{c.quantity}: {c.first} / {c.second}: {why}; not tested")
-    missing = _missing(flights) + _copies(flights)
+    missing = _missing(flights, copied) + copy_lines + _copies(flights)
     disagreements = list(dict.fromkeys(disagreements))
     pairs = [_pair_of(c, f, [1.0] * len(WINDOWS), math.inf) for c, f in chosen]
     model = RedundancyModel(dt=dt, pairs=tuple(pairs), rate_per_hour=rate_per_hour,
@@ -525,13 +532,14 @@ def _window_ratios(
     return ratios
 
 
-def _missing(flights: Sequence[FlightArrays]) -> list[str]:
-    """Redundancies no flight holds, named for the owner."""
+def _missing(flights: Sequence[FlightArrays], copied: Mapping[str, str]) -> list[str]:
+    """Redundancies no flight holds, named for the owner; a gyro unit that repeats another
+    (``copied``) is not a second IMU."""
 
     def held(name: str) -> bool:
         return any(_present(_series(f, name), f.use) for f in flights)
 
-    imus = [u for u in IMU_UNITS if held(imu_signal(u, "q"))]
+    imus = [u for u in GYRO_UNITS if u not in copied and held(imu_signal(u, "q"))]
     out = []
     if len(imus) < 2:
         out.append("no second IMU: the gyros are not tested against each other")
@@ -549,6 +557,69 @@ def _missing(flights: Sequence[FlightArrays]) -> list[str]:
     if not held("att_roll"):
         out.append("no attitude (ATTITUDE): a gyro disagreement cannot name its IMU")
     return out
+
+
+def gyro_copies(flights: Sequence[FlightArrays]) -> tuple[dict[str, str], list[str]]:
+    """Gyro units that repeat another (copy -> the unit it repeats) and the report's lines.
+
+    HIGHRES_IMU is sent from the IMU the autopilot flies on, so it may be that IMU a second
+    time: tested against it, a fault of the IMU would show on both and the pair would see
+    nothing, and tested against a third unit it would be one IMU counted twice. A unit is a
+    copy of an earlier one (in GYRO_UNITS order) when their difference on the samples of one
+    instant spreads under GYRO_COPY_SHARE of the rate's own spread on every axis (median over
+    the flights that hold both). HIGHRES_IMU found to be a unit of its own is said so too."""
+    copied: dict[str, str] = {}
+    lines: list[str] = []
+    for j, unit in enumerate(GYRO_UNITS):
+        for other in GYRO_UNITS[:j]:
+            if other in copied:
+                continue
+            shares, spreads = _gyro_differences(flights, unit, other)
+            if not shares:
+                continue
+            share, spread = float(np.median(shares)), float(np.median(spreads))
+            size = (f"gyros differ by {spread * 1e3:.2g} mrad/s sd, {share:.1%} of their "
+                    f"spread on the worst axis, median of {len(shares)} flights")  # fmt: skip
+            if share < GYRO_COPY_SHARE:
+                copied[unit] = other
+                lines.append(f"{unit} repeats {other} ({size}): one IMU sent twice, not a "
+                             "second unit; not tested")  # fmt: skip
+                break
+            if unit == HIGHRES_UNIT:
+                lines.append(f"{unit} is a gyro unit of its own beside {other} ({size}): "
+                             "tested against it")  # fmt: skip
+    return copied, lines
+
+
+def _gyro_differences(
+    flights: Sequence[FlightArrays], unit: str, other: str
+) -> tuple[list[float], list[float]]:
+    """Per flight holding both units: the worst axis's spread of ``unit - other`` over the
+    rate's own spread, and that difference's spread (rad/s), on the steps where both units
+    sampled one instant (the detector's own rule, their time stamps agreeing)."""
+    probe = Candidate("gyro q", unit, other, imu_signal(unit, "q"), imu_signal(other, "q"),
+                      moving=0.0, scale_tolerance=0.0, start_floor=0.0)  # fmt: skip
+    shares, spreads = [], []
+    for flight in flights:
+        names = [(imu_signal(unit, a), imu_signal(other, a)) for a in GYRO_AXES]
+        if any(n not in flight.signals for pair in names for n in pair):
+            continue
+        both = flight.use & _sampled_steps(probe, flight)
+        worst, worst_spread = -1.0, math.nan
+        for mine, theirs in names:
+            a, b = flight.signals[mine][both], flight.signals[theirs][both]
+            ok = np.isfinite(a) & np.isfinite(b)
+            own = float(np.std(b[ok])) if ok.sum() >= 10 else 0.0
+            if own <= 0.0:
+                worst = -1.0
+                break
+            spread = float(np.std(a[ok] - b[ok]))
+            if spread / own > worst:
+                worst, worst_spread = spread / own, spread
+        if worst >= 0.0:
+            shares.append(worst)
+            spreads.append(worst_spread)
+    return shares, spreads
 
 
 def _copies(flights: Sequence[FlightArrays]) -> list[str]:

@@ -5,10 +5,13 @@ the time it received them; nothing here reads a clock or a file. The identificat
 online monitor of an identified airframe use the same grid, so what is fitted is what flies.
 
 A signal is ``name = "MESSAGE.field"`` (optionally ``*factor``); several sources may be listed,
-best first, and the first one seen in the log is used. Values are held (zero-order hold) for at
-most ``stale_s``, or ``STALE_PERIODS`` of the signal's own interval where it comes slower (a
-1 Hz HEARTBEAT's mode is not absent because one heartbeat was lost); after that the signal is
-NaN (absent), never an old value passed off as new.
+best first, and the first one seen in the log is used. A DataFlash message that logs several
+units under one type with an instance field (ArduPilot's IMU, GPS, BARO, ARSP: the field the
+format's units mark ``#``) is read one instance at a time: ``"IMU[1].GyrY"`` is the second IMU,
+and a plain ``"IMU.GyrY"`` the first (instance 0), never the instances mixed in one column.
+Values are held (zero-order hold) for at most ``stale_s``, or ``STALE_PERIODS`` of the signal's
+own interval where it comes slower (a 1 Hz HEARTBEAT's mode is not absent because one heartbeat
+was lost); after that the signal is NaN (absent), never an old value passed off as new.
 ``fresh`` marks the steps in which a signal's message arrived: the servo outputs are tested only
 in their own fresh steps (a held PWM is not a new observation of the actuator). The signal
 ``LOST_SERVO_SAMPLE`` is 1 in a step whose servo message came after one that was lost, told by
@@ -72,21 +75,44 @@ class Source:
     message: str
     field: str
     scale: float
+    instance: int = 0  # of a message type with an instance field (DataFlash IMU[1]); else unused
 
 
 def parse_source(text: str) -> Source:
-    """``"MSG.field"`` or ``"MSG.field*factor"``; ValueError naming what is wrong."""
+    """``"MSG.field"``, ``"MSG[i].field"`` (instance ``i``) or either ``*factor``; ValueError
+    naming what is wrong."""
     spec, _, factor = text.partition("*")
     message, dot, field = spec.strip().partition(".")
     if not (dot and message and field):
         raise ValueError(f"signal source {text!r} must be 'MESSAGE.field' or 'MESSAGE.field*k'")
+    instance = 0
+    if message.endswith("]"):
+        message, _, number = message[:-1].partition("[")
+        if not (message and number.isdigit()):
+            raise ValueError(
+                f"signal source {text!r}: an instance is written 'MESSAGE[n].field', n >= 0"
+            )
+        instance = int(number)
     try:
         scale = float(factor) if factor else 1.0
     except ValueError as exc:
         raise ValueError(f"signal source {text!r}: factor {factor!r} is not a number") from exc
     if not math.isfinite(scale) or scale == 0.0:
         raise ValueError(f"signal source {text!r}: factor must be finite and non-zero")
-    return Source(message, field, scale)
+    return Source(message, field, scale, instance)
+
+
+def message_instance(msg: Any) -> int | None:
+    """The instance of a DataFlash message whose type logs several units (its format's
+    instance field, e.g. IMU's ``I``); None for a message without one (MAVLink, ULog, older
+    DataFlash types such as IMU2)."""
+    name = getattr(getattr(msg, "fmt", None), "instance_field", None)
+    if name is None:
+        return None
+    try:
+        return int(getattr(msg, name))
+    except (AttributeError, TypeError, ValueError):
+        return None
 
 
 @dataclass(frozen=True)
@@ -197,9 +223,13 @@ class SignalGrid:
         return ids_ok and self.component_id in (0, msg.get_srcComponent())
 
     def _collect(self, msg: Any, message: str, time_s: float) -> None:
-        for column, rank, source in self._sources.get(message, ()):
+        sources = self._sources.get(message, ())
+        instance = message_instance(msg) if sources else None
+        for column, rank, source in sources:
             if rank > self._rank[column]:
                 continue  # a better source of this signal is in the log
+            if (instance or 0) != source.instance:
+                continue  # another unit logged under the same message type (no field: 0)
             try:
                 value = float(getattr(msg, source.field)) * source.scale
             except (AttributeError, TypeError, ValueError):
