@@ -73,10 +73,12 @@ REPORTED_SIGNALS: dict[str, tuple[str, ...]] = {
 }
 COPY_SHARE = 0.02  # a unit whose difference from another spreads under this part of its own
 # A gyro unit is a copy of another when, on samples of one instant, their difference spreads
-# under this part of the rate's own spread on every axis (median over the flights): ALFA's two
-# IMUs (RAW_IMU, SCALED_IMU2) differ by 2.0-7.8 % per flight and axis; a unit sent twice differs
-# by its rounding only (the simulator's HIGHRES_IMU and its mrad/s RAW_IMU, see the docs).
+# under this part of the rate's own spread on every axis, or under GYRO_COPY_SD (median over the
+# flights): ALFA's two IMUs (RAW_IMU, SCALED_IMU2) differ by 2.0-7.8 % per flight and axis, 3.9-12
+# mrad/s; a unit sent twice differs by its rounding only (the simulator's HIGHRES_IMU from its
+# RAW_IMU, whose integer mrad/s round it: 0.29 mrad/s, 0.5 % of the spread).
 GYRO_COPY_SHARE = 0.01
+GYRO_COPY_SD = 0.0005  # rad/s
 
 
 @dataclass(frozen=True)
@@ -566,8 +568,9 @@ def gyro_copies(flights: Sequence[FlightArrays]) -> tuple[dict[str, str], list[s
     time: tested against it, a fault of the IMU would show on both and the pair would see
     nothing, and tested against a third unit it would be one IMU counted twice. A unit is a
     copy of an earlier one (in GYRO_UNITS order) when their difference on the samples of one
-    instant spreads under GYRO_COPY_SHARE of the rate's own spread on every axis (median over
-    the flights that hold both). HIGHRES_IMU found to be a unit of its own is said so too."""
+    instant spreads under GYRO_COPY_SHARE of the rate's own spread on every axis, or under
+    GYRO_COPY_SD (medians over the flights that hold both). HIGHRES_IMU found to be a unit of
+    its own is said so too."""
     copied: dict[str, str] = {}
     lines: list[str] = []
     for j, unit in enumerate(GYRO_UNITS):
@@ -578,9 +581,10 @@ def gyro_copies(flights: Sequence[FlightArrays]) -> tuple[dict[str, str], list[s
             if not shares:
                 continue
             share, spread = float(np.median(shares)), float(np.median(spreads))
+            flights_text = f"{len(shares)} flight" + ("s" if len(shares) > 1 else "")
             size = (f"gyros differ by {spread * 1e3:.2g} mrad/s sd, {share:.1%} of their "
-                    f"spread on the worst axis, median of {len(shares)} flights")  # fmt: skip
-            if share < GYRO_COPY_SHARE:
+                    f"spread, on the worst axis, median of {flights_text}")  # fmt: skip
+            if share < GYRO_COPY_SHARE or spread < GYRO_COPY_SD:
                 copied[unit] = other
                 lines.append(f"{unit} repeats {other} ({size}): one IMU sent twice, not a "
                              "second unit; not tested")  # fmt: skip
@@ -594,9 +598,9 @@ def gyro_copies(flights: Sequence[FlightArrays]) -> tuple[dict[str, str], list[s
 def _gyro_differences(
     flights: Sequence[FlightArrays], unit: str, other: str
 ) -> tuple[list[float], list[float]]:
-    """Per flight holding both units: the worst axis's spread of ``unit - other`` over the
-    rate's own spread, and that difference's spread (rad/s), on the steps where both units
-    sampled one instant (the detector's own rule, their time stamps agreeing)."""
+    """Per flight holding both units: the largest over the axes of the spread of ``unit -
+    other`` over the rate's own spread, and of that difference's spread (rad/s), on the steps
+    where both units sampled one instant (the detector's own rule, their time stamps agreeing)."""
     probe = Candidate("gyro q", unit, other, imu_signal(unit, "q"), imu_signal(other, "q"),
                       moving=0.0, scale_tolerance=0.0, start_floor=0.0)  # fmt: skip
     shares, spreads = [], []
@@ -614,8 +618,8 @@ def _gyro_differences(
                 worst = -1.0
                 break
             spread = float(np.std(a[ok] - b[ok]))
-            if spread / own > worst:
-                worst, worst_spread = spread / own, spread
+            worst = max(worst, spread / own)
+            worst_spread = spread if worst_spread != worst_spread else max(worst_spread, spread)
         if worst >= 0.0:
             shares.append(worst)
             spreads.append(worst_spread)

@@ -71,3 +71,16 @@ def test_theta_noise_and_a_baro_bias_are_named_their_unit(airframe, fault, seed,
 def test_a_fault_free_redundant_flight_raises_nothing(airframe):
     folder, sim = airframe
     assert events_of(folder, sim, fly(folder, "quiet", 15)) == []
+
+
+def test_the_highres_imu_repeating_imu_1_is_reported_a_copy_and_not_paired(airframe):
+    """The simulator's HIGHRES_IMU carries IMU 1's p, q, r (RAW_IMU, rounded to mrad/s): one
+    IMU sent twice, which identify says with its size and does not test as a third unit."""
+    _, sim = airframe
+    doc = tomllib.loads(sim.read_text())
+    missing = doc["redundancy"].get("missing", [])
+    copy = [m for m in missing if m.startswith("HIGHRES_IMU repeats IMU 1 (gyros differ by")]
+    assert copy and copy[0].endswith("one IMU sent twice, not a second unit; not tested"), missing
+    assert any("no third IMU" in m for m in missing), missing
+    units = {u for p in doc["redundancy"]["pair"] for u in (p["first"], p["second"])}
+    assert "HIGHRES_IMU" not in units
