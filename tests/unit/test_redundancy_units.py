@@ -134,3 +134,25 @@ def test_two_imus_that_disagree_by_their_noise_are_not_copies():
     mrad/s, as ALFA's two IMUs do): two units, not one sent twice."""
     copied, lines = gyro_copies([_flight(s) for s in range(3)])
     assert copied == {} and lines == []
+
+
+def test_one_imu_and_its_copy_is_no_second_imu():
+    flights = []
+    for s in range(2):
+        flight = _with_highres(_flight(s), s, copy=True)
+        kept = {n: v for n, v in flight.signals.items() if not n.startswith("imu2")}
+        fresh = {n: v for n, v in flight.fresh.items() if n in kept}
+        flights.append(FlightArrays(flight.name, flight.time_s, kept, {}, fresh, flight.use))
+    model, report = fit_redundancy(flights, DT)
+    assert not any(p.quantity.startswith("gyro") for p in model.pairs)
+    assert report["missing"][0] == "no second IMU: the gyros are not tested against each other"
+    assert any(m.startswith("HIGHRES_IMU repeats IMU 1") for m in report["missing"])
+
+
+def test_a_miscalibrated_highres_imu_is_reported_with_its_size():
+    flights = [_with_highres(_flight(s), s, copy=False) for s in range(3)]
+    bad = _with_highres(_flight(5, "bad-highres"), 5, copy=False)
+    flights.append(_changed(bad, himu_r=1.3 * bad.signals["himu_r"]))
+    _, report = fit_redundancy(flights, DT)
+    assert any(d.startswith("bad-highres: gyro r, HIGHRES_IMU reads 1.3") for d in
+               report["disagreements"]), report["disagreements"]  # fmt: skip
