@@ -17,7 +17,8 @@ HEAD = b"\xa3\x95"
 FMT_ID = 0x80
 FMTU_ID = 0xBF
 #: DataFlash format letter -> struct letter (the ones this writer supports).
-LETTERS = {"B": "B", "I": "I", "Q": "Q", "f": "f", "d": "d", "N": "16s", "n": "4s", "Z": "64s"}
+LETTERS = {"B": "B", "H": "H", "I": "I", "Q": "Q", "f": "f", "d": "d", "N": "16s", "n": "4s",
+           "Z": "64s"}  # fmt: skip
 
 
 @dataclass(frozen=True)

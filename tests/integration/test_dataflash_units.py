@@ -6,21 +6,26 @@ pymavlink_test.BIN: 45 samples each, too short to fit, enough to read); a newer 
 IMU type with an instance field I. A synthetic log of the newer kind, written by our own
 DataFlash writer, is identified (the redundancy fit over its read-back flights) and a q bias
 written into its second instance is named "gyro q, IMU 2" by the detector over the log read
-through the airframe file's own signal table."""
+through the airframe file's own signal table, and by `fdi-service replay` of the .bin with the
+bundled Carbon Z airframe carrying that redundancy model."""
 
 from __future__ import annotations
 
+import json
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 from pymavlink import DFReader
 
+from fdi_service import cli
 from fdi_service.estimation.redundancy import UNIT_SIGNALS
 from fdi_service.identification.airframe_file import (
     load_redundancy,
     redundancy_table,
+    to_toml,
 )
 from fdi_service.identification.command_path import FlightArrays
 from fdi_service.identification.logs import LogContents, read_log
@@ -30,12 +35,13 @@ from fdi_service.identification.redundancy import (
     run_on_flight,
 )
 from tests._dataflash import DataFlashWriter, Format
-from tests.integration._replay_support import real_data_dir
+from tests.integration._replay_support import ROOT, real_data_dir
 from tests.unit.test_redundancy import DT, _flight
 
 DEG = 180.0 / math.pi
 IMU = Format(0x40, "IMU", "QBfff", ("TimeUS", "I", "GyrX", "GyrY", "GyrZ"), "s#EEE")
 ATT = Format(0x41, "ATT", "Qfff", ("TimeUS", "Roll", "Pitch", "Yaw"), "sddd")
+RCOU = Format(0x42, "RCOU", "QHHHHHHHH", ("TimeUS", *(f"C{i}" for i in range(1, 9))))
 
 
 def _arrays(contents: LogContents, name: str) -> FlightArrays:
@@ -89,8 +95,9 @@ def test_the_shared_bins_imu_and_imu2_read_as_imu_1_and_imu_2(pymavlink_bin):
 def _write_flight(path: Path, flight: FlightArrays, q_bias_on_second: float = 0.0) -> Path:
     """The synthetic flight's two IMUs as instances 0 and 1 of one IMU type at 10 Hz (from
     ``q_bias_on_second``'s onset at 60 s, a 0.05 rad/s bias on the second's q), its attitude
-    as ATT in degrees when fresh; stamps half-way through each 0.1 s step."""
-    writer = DataFlashWriter([IMU, ATT])
+    as ATT in degrees when fresh, the servo outputs at 3.3 Hz (all centred: the Carbon Z
+    airframe's servo map is then set); stamps half-way through each 0.1 s step."""
+    writer = DataFlashWriter([IMU, ATT, RCOU])
     s = flight.signals
     for k, t in enumerate(flight.time_s):
         stamp = round(t * 1e6) + 50_000
@@ -101,6 +108,8 @@ def _write_flight(path: Path, flight: FlightArrays, q_bias_on_second: float = 0.
         if flight.fresh["att_roll"][k]:
             writer.add("ATT", TimeUS=stamp, Roll=s["att_roll"][k] * DEG,
                        Pitch=s["att_pitch"][k] * DEG, Yaw=s["att_yaw"][k] * DEG)  # fmt: skip
+        if k % 3 == 0:
+            writer.add("RCOU", TimeUS=stamp, **{f"C{i}": 1500 for i in range(1, 9)})
     return writer.write(path)
 
 
@@ -161,3 +170,26 @@ def test_a_q_bias_on_the_second_instance_is_named_imu_2(instanced):
     assert detected and 60.0 <= detected[0][0] <= 62.0, found
     isolated = [e for e in found if e[1] == "isolated"]
     assert isolated and isolated[0][2] == "gyro q, IMU 2", found
+
+
+def test_replay_of_the_bin_names_the_second_instance(instanced):
+    """`fdi-service replay` of a .bin with a q bias on instance 1 from 60 s: the bundled Carbon Z
+    airframe with the redundancy fitted on the synthetic logs. The log holds no airspeed or
+    autopilot demands, so the command path is never observable there (exit 2, said); the gyro
+    pair still tests and names the unit."""
+    folder, _, _, model, _ = instanced
+    doc = tomllib.loads((ROOT / "fdi_service/airframes/carbonz.toml").read_text())
+    doc["redundancy"] = redundancy_table(model)
+    airframe = folder / "carbonz_synthetic_imus.toml"
+    airframe.write_text(to_toml(doc))
+    biased = _write_flight(folder / "replayed-21.bin", _flight(21), q_bias_on_second=0.05)
+    report = folder / "replayed-21.json"
+    argv = ["replay", str(biased), "--airframe", str(airframe), "--report", str(report)]
+    assert cli.main(argv) == 2  # the command path never observable: no airspeed in the log
+    events = json.loads(report.read_text())["events"]
+    detected = [e for e in events if e["type"] == "detected"]
+    assert detected and 60.0 <= detected[0]["time_s"] <= 62.0, events
+    isolated = [e for e in events if e["type"] == "isolated"]
+    assert isolated and (isolated[0]["fault_class"], isolated[0]["channel"]) == (
+        "sensor", "gyro q, IMU 2"), events  # fmt: skip
+    assert isolated[0]["time_s"] <= 65.0
