@@ -609,20 +609,18 @@ def _gyro_differences(
         if any(n not in flight.signals for pair in names for n in pair):
             continue
         both = flight.use & _sampled_steps(probe, flight)
-        worst, worst_spread = -1.0, math.nan
+        ratios, differences = [], []
         for mine, theirs in names:
             a, b = flight.signals[mine][both], flight.signals[theirs][both]
             ok = np.isfinite(a) & np.isfinite(b)
             own = float(np.std(b[ok])) if ok.sum() >= 10 else 0.0
             if own <= 0.0:
-                worst = -1.0
-                break
-            spread = float(np.std(a[ok] - b[ok]))
-            worst = max(worst, spread / own)
-            worst_spread = spread if worst_spread != worst_spread else max(worst_spread, spread)
-        if worst >= 0.0:
-            shares.append(worst)
-            spreads.append(worst_spread)
+                break  # too few samples of one instant, or a rate that does not move
+            differences.append(float(np.std(a[ok] - b[ok])))
+            ratios.append(differences[-1] / own)
+        else:
+            shares.append(max(ratios))
+            spreads.append(max(differences))
     return shares, spreads
 
 
