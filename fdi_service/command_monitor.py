@@ -39,6 +39,9 @@ from fdi_service.estimation.command_path import (
 )
 from fdi_service.estimation.config import SupervisorConfig
 from fdi_service.estimation.redundancy import (
+    GYRO_AXES,
+    GYRO_PREFIX,
+    UNIT_SIGNALS,
     RedundancyDetector,
     RedundancyFinding,
 )
@@ -220,7 +223,6 @@ class CommandMonitor:
         self.model = model
         self.redundancy = None if redundancy is None else RedundancyDetector(redundancy)
         self._redundant_names = tuple(n for n in extra if n in self.grid.names)
-        self._read_units = _units_read(airframe.signals)
         self.channel_names = self._signal_names
         self.input_names = self.channels
         self.plot_layout = command_path_layout(model, self.channel_names)
@@ -519,7 +521,8 @@ class CommandMonitor:
             signal = _COMMAND_SIGNAL.get(quantity.split()[-1] if "gyro" in quantity else quantity)
             if signal is None or signal not in signals:
                 continue
-            if quantity.startswith("gyro") and self._read_units.get(signal) not in (None, unit):
+            read = _SOURCE_UNIT.get(self.grid.source_read(signal) or "")
+            if quantity.startswith("gyro") and read not in (None, unit):
                 continue  # the command path does not read the faulty unit
             value, is_fresh = self.redundancy.substitute(quantity, unit, values, fresh)
             signals[signal] = value
@@ -587,20 +590,14 @@ class CommandMonitor:
 
 #: The command path's signal of each redundant quantity (the gyro axes, the airspeed).
 _COMMAND_SIGNAL = {"p": "p", "q": "q", "r": "r", "airspeed": "airspeed"}
-_SOURCE_UNIT = {"SCALED_IMU2": "IMU 2", "SCALED_IMU3": "IMU 3", "SCALED_IMU": "IMU 1",
-                "RAW_IMU": "IMU 1"}  # fmt: skip
-
-
-def _units_read(signals: Mapping[str, tuple[str, ...]]) -> dict[str, str]:
-    """Which IMU the command path's p, q, r read: the first IMU message among its sources."""
-    out = {}
-    for axis in ("p", "q", "r"):
-        for source in signals.get(axis, ()):
-            unit = _SOURCE_UNIT.get(source.split(".")[0])
-            if unit is not None:
-                out[axis] = unit
-                break
-    return out
+#: The gyro unit of each source a unit's signal is read from ("SCALED_IMU2.ygyro*0.001" ->
+#: "IMU 2", "IMU[1].GyrY" -> "IMU 2"), from the redundancy's own table of the units.
+_SOURCE_UNIT = {
+    source: unit
+    for unit, prefix in GYRO_PREFIX.items()
+    for axis in GYRO_AXES
+    for source in UNIT_SIGNALS.get(f"{prefix}_{axis}", ())
+}
 
 
 def _quantity_of(state: str) -> str:

@@ -155,6 +155,7 @@ class SignalGrid:
         self._clock_messages = {parse_source(t).message for v in signals.values() for t in v}
         self._clock_messages |= set(SERVO_MESSAGES)
         signals = {**signals, **extra}
+        self._texts = {name: tuple(texts) for name, texts in signals.items()}
         for column, (_name, texts) in enumerate(signals.items()):
             for rank, text in enumerate(texts):
                 source = parse_source(text)
@@ -179,6 +180,13 @@ class SignalGrid:
     @property
     def wanted_messages(self) -> frozenset[str]:
         return frozenset(self._sources) | frozenset(SERVO_MESSAGES)
+
+    def source_read(self, name: str) -> str | None:
+        """The source a signal is read from: the best of its sources the log has sent so far
+        (the grid takes a better one from its first sample on); None before any."""
+        texts = self._texts.get(name, ())
+        rank = int(self._rank[self.names.index(name)]) if name in self._texts else len(texts)
+        return texts[rank] if rank < len(texts) else None
 
     def feed(self, msg: Any, time_s: float) -> list[GridStep]:
         """One decoded message received at ``time_s``; returns the steps it closed."""

@@ -105,3 +105,19 @@ def test_a_repeat_across_a_lost_sample_neither_counts_in_a_frozen_run_nor_ends_i
     assert first_frozen(None) == 3  # 1412 three times
     assert first_frozen(2) == 4  # the repeat after the lost sample does not count...
     assert first_frozen(1) == 3  # ...and a new value after one is an ordinary start
+
+
+def test_the_source_read_is_the_best_one_the_log_has_sent_and_names_its_unit():
+    from fdi_service.command_monitor import _SOURCE_UNIT
+
+    grid = SignalGrid({"q": ("SCALED_IMU2.ygyro*0.001", "SCALED_IMU.ygyro*0.001")}, (), 0.1)
+    assert grid.source_read("q") is None
+    grid.feed(Message("SCALED_IMU", ygyro=10.0), 0.0)
+    assert grid.source_read("q") == "SCALED_IMU.ygyro*0.001"
+    assert _SOURCE_UNIT[grid.source_read("q")] == "IMU 1"
+    grid.feed(Message("SCALED_IMU2", ygyro=12.0), 0.05)  # a better source: read from now on
+    assert _SOURCE_UNIT[grid.source_read("q")] == "IMU 2"
+    grid.feed(Message("SCALED_IMU", ygyro=10.0), 0.08)
+    assert grid.source_read("q") == "SCALED_IMU2.ygyro*0.001"
+    assert _SOURCE_UNIT["IMU.GyrY"] == "IMU 1"  # a DataFlash log's first IMU
+    assert _SOURCE_UNIT["IMU[1].GyrY"] == "IMU 2"

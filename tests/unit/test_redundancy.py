@@ -253,12 +253,20 @@ def test_owner_names():
     assert sensor_name("baro altitude", "baro") == "baro altitude"
 
 
+def _scaled_imu2():
+    """A SCALED_IMU2 frame from the autopilot (system 1, component 1), packed and decoded."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    link = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frame = link.scaled_imu2_encode(1000, 0, 0, -1000, 1, 20, -3, 0, 0, 0).pack(link)
+    return mavlink.MAVLink(None).decode(bytearray(frame))
+
+
 def test_after_a_unit_is_named_the_command_path_reads_the_healthy_one(model):
     from fdi_service.airframes import load_airframe
     from fdi_service.command_monitor import CommandMonitor
 
     monitor = CommandMonitor(replace(load_airframe("carbonz"), redundancy=model))
-    assert monitor._read_units["q"] == "IMU 2"  # carbonz reads SCALED_IMU2 first
     flight = _flight(13)
     on = flight.time_s >= 60.0
     biased = _changed(flight, imu2_q=flight.signals["imu2_q"] + 0.05 * on)
@@ -268,6 +276,8 @@ def test_after_a_unit_is_named_the_command_path_reads_the_healthy_one(model):
         fresh = {n: bool(biased.fresh[n][k]) for n in names}
         monitor.redundancy.step(values, fresh)
     assert monitor.redundancy.faulty == {"gyro q": "IMU 2"}
+    monitor.grid.feed(_scaled_imu2(), 0.0)  # the command path's q comes from SCALED_IMU2
+    assert monitor.grid.source_read("q") == "SCALED_IMU2.ygyro*0.001"
     signals, fresh_now = monitor._healthy_units({"q": values["imu2_q"]}, {}, values, fresh)
     assert fresh_now["q"] == fresh["imu1_q"]
     healthy = values["imu1_q"] + 0.01  # IMU 1 carried into IMU 2's frame
