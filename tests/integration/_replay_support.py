@@ -137,25 +137,96 @@ def as_px4(tlog: Path, out: Path, actuator_status: bool = False) -> None:
 ALFA_SERVOS = "2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"
 
 
-def held_out_fold(held_out: str) -> tuple[Path, dict[str, Any], dict[str, Any]]:
-    """An ALFA flight (``carbonZ_2018-<held_out>.tlog``), its ground truth, and the airframe
-    document identified on the nominal parts of the other shared flights (skips when absent)."""
+def shared(tmp_path_factory: Any, name: str, build: Callable[[], Any]) -> Any:
+    """``build()``, built once for the whole test run and read by every module that asks.
+
+    The xdist workers are separate processes, so the first to ask builds it under a file lock
+    in the run's common temporary folder (the parent of the workers' own) and leaves it there
+    as a pickle; the others wait on the lock and read it. Without xdist the run's own
+    temporary folder holds it. For expensive inputs many modules share, never for what a test
+    asserts about how it was built."""
+    import fcntl
+    import pickle
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    done, lock = root / f"shared-{name}.pickle", root / f"shared-{name}.lock"
+    with lock.open("w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)  # released when closed
+        if done.is_file():
+            return pickle.loads(done.read_bytes())
+        value = build()
+        part = done.with_suffix(".part")
+        part.write_bytes(pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
+        part.replace(done)
+        return value
+
+
+def alfa_nominal_inputs(tmp_path_factory: Any) -> tuple[list[tuple[Path, Any]], Any]:
+    """Every shared ALFA flight with ground truth and all of them read to their nominal parts
+    (``nominal_parts``: no-failure flights whole, failure flights up to their onset), read once
+    for the run (:func:`shared`); skips when the flights are absent. A subset of these is what
+    ``nominal_parts`` of those flights alone reads (:func:`alfa_subset`): each log is read on
+    its own."""
     import pytest
 
-    from fdi_service.evaluation.log_faults import fold_documents
     from fdi_service.evaluation.scoring import find_flights
     from fdi_service.identification.identify import IdentifyOptions
     from fdi_service.identification.leave_one_out import nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map
 
     alfa = real_data_dir() / "alfa"
-    if not (alfa / f"carbonZ_2018-{held_out}.tlog").is_file():
+    flights = find_flights(alfa) if alfa.is_dir() else []
+    if not flights:
         pytest.skip("the shared ALFA logs are not here")
-    flights = sorted(find_flights(alfa), key=lambda f: held_out not in f[0].name)
-    options = IdentifyOptions()
-    inputs = nominal_parts(flights, parse_servo_map(ALFA_SERVOS), options.dt)
-    ((_, doc),) = fold_documents(inputs, options, [0])
-    return flights[0][0], flights[0][1], doc
+
+    def read() -> Any:
+        return nominal_parts(flights, parse_servo_map(ALFA_SERVOS), IdentifyOptions().dt)
+
+    return flights, shared(tmp_path_factory, "alfa-nominal-parts", read)
+
+
+def alfa_subset(inputs: Any, flights: list[tuple[Path, Any]], keep: list[str]) -> Any:
+    """The flights of ``inputs`` (read from ``flights``) whose log names hold one of ``keep``,
+    in ``keep``'s order."""
+    from fdi_service.identification.identify import Inputs
+
+    index = [next(i for i, (p, _) in enumerate(flights) if name in p.name) for name in keep]
+    return Inputs(
+        [inputs.flights[i] for i in index], inputs.servo_map, [inputs.sources[i] for i in index]
+    )
+
+
+def held_out_fold(
+    tmp_path_factory: Any, held_out: str, *unseen: str
+) -> tuple[Path, dict[str, Any], dict[str, Any]]:
+    """An ALFA flight (``carbonZ_2018-<held_out>.tlog``), its ground truth, and the airframe
+    document identified on the nominal parts of the other shared flights but ``unseen`` (held
+    out too, for another module's fault: both modules then share the one identification);
+    skips when absent."""
+    from fdi_service.evaluation.log_faults import fold_documents
+    from fdi_service.identification.identify import IdentifyOptions
+
+    flights, inputs = alfa_nominal_inputs(tmp_path_factory)
+    names = sorted((held_out, *unseen))  # whichever module asks first, the same fold
+    found = [[i for i, (p, _) in enumerate(flights) if n in p.name] for n in names]
+    if not all(len(f) == 1 for f in found):
+        import pytest
+
+        pytest.skip(f"not each of {names} names one shared ALFA flight")
+    out = [i for (i,) in found]
+    # fold 0 of these: the first held-out flight, then every flight not held out, in order
+    keep = [out[0], *(i for i in range(len(flights)) if i not in out)]
+    fold = alfa_subset(inputs, flights, [flights[i][0].name for i in keep])
+
+    def identify() -> dict[str, Any]:
+        ((_, doc),) = fold_documents(fold, IdentifyOptions(), [0])
+        return doc
+
+    doc = shared(tmp_path_factory, "alfa-fold-without-" + "-".join(names), identify)
+    (mine,) = [i for i, (p, _) in enumerate(flights) if held_out in p.name]
+    return flights[mine][0], flights[mine][1], doc
 
 
 def fly_envelope(folder: Path, name: str, seed: int, *extra: str, duration: str) -> Path:

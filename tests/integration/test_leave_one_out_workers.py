@@ -7,24 +7,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.integration._replay_support import real_data_dir
+from tests.integration._replay_support import alfa_nominal_inputs, alfa_subset
 
 NAMES = ("07-18-16-37-39_1_no_failure", "09-11-14-16-55_no_failure", "10-05-14-34-20_1_no_failure")
-SERVOS = "2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"
 
 
 @pytest.fixture(scope="module")
-def inputs():
+def inputs(tmp_path_factory):
+    """Three no-failure flights, as the run's other ALFA modules read them (whole)."""
     from fdi_service.identification.identify import IdentifyOptions
-    from fdi_service.identification.leave_one_out import nominal_parts
-    from fdi_service.identification.servo_map import parse_servo_map
 
-    paths = [real_data_dir() / "alfa" / f"carbonZ_2018-{n}.tlog" for n in NAMES]
-    if not all(p.is_file() for p in paths):
-        pytest.skip("the shared ALFA logs are not here")
-    options = IdentifyOptions()
-    flights = [(p, {"failure_type": None}) for p in paths]
-    return nominal_parts(flights, parse_servo_map(SERVOS), options.dt), options
+    flights, every = alfa_nominal_inputs(tmp_path_factory)
+    return alfa_subset(every, flights, list(NAMES)), IdentifyOptions()
 
 
 def _figures(airframe) -> dict[str, np.ndarray]:

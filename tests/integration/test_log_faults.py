@@ -8,7 +8,6 @@ pymavlink's own reader (mavutil), which checks every CRC.
 
 from __future__ import annotations
 
-import json
 import math
 import struct
 from pathlib import Path
@@ -25,7 +24,12 @@ from fdi_service.evaluation.log_faults import (
     write_fault,
 )
 from fdi_service.mavlink import dialect
-from tests.integration._replay_support import make_sim_log, real_data_dir
+from tests.integration._replay_support import (
+    alfa_nominal_inputs,
+    alfa_subset,
+    make_sim_log,
+    real_data_dir,
+)
 
 HPA_PER_V2 = 0.00527  # the ALFA Carbon Z's press_diff / airspeed^2
 START, END = 6.0, 14.0
@@ -248,12 +252,15 @@ def test_a_real_alfa_flight_reads_back_without_new_bad_data(tmp_path):
     assert len(held) == 1
 
 
-def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(tmp_path):
+def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(
+    tmp_path, tmp_path_factory
+):
     """Identified on three shared flights (two no-failure flights and a July flight's nominal
     part before its engine failure: with the two alone the airframe's throttle test raised a
     false alarm at 11 s of the July flight, after which no pair names a sensor), the July
     no-failure flight replayed with a 0.15 rad/s q bias on IMU 2 is found and named; a
-    September flight's pitot reads 0."""
+    September flight's pitot reads 0. The flights as the run's other ALFA modules read them
+    (alfa_nominal_inputs: the same nominal parts)."""
     from fdi_service.config import load_config
     from fdi_service.evaluation.log_faults import (
         FaultSpec,
@@ -262,24 +269,19 @@ def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(tmp_
         unit_problem,
     )
     from fdi_service.identification.identify import IdentifyOptions
-    from fdi_service.identification.leave_one_out import nominal_parts
-    from fdi_service.identification.servo_map import parse_servo_map
 
-    alfa = real_data_dir() / "alfa"
     names = [
         "07-18-16-37-39_1_no_failure",
         "09-11-14-16-55_no_failure",
         "10-05-14-34-20_1_no_failure",
+        "07-30-16-39-00_1_engine_failure",  # up to its onset
     ]
-    paths = [alfa / f"carbonZ_2018-{n}.tlog" for n in names]
-    july = alfa / "carbonZ_2018-07-30-16-39-00_1_engine_failure.tlog"
-    if not all(p.is_file() for p in (*paths, july)):
+    flights, every = alfa_nominal_inputs(tmp_path_factory)
+    paths = [real_data_dir() / "alfa" / f"carbonZ_2018-{n}.tlog" for n in names[:3]]
+    if not all(p.is_file() for p in paths):
         pytest.skip("the shared ALFA logs are not here")
-    truth = json.loads(july.with_suffix(".truth.json").read_text())
-    flights = [(p, {"failure_type": None}) for p in paths] + [(july, truth)]
     options = IdentifyOptions()
-    servo_map = parse_servo_map("2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right")
-    inputs = nominal_parts(flights, servo_map, options.dt)
+    inputs = alfa_subset(every, flights, names)
     specs = (FaultSpec("bias", "gyro_q", 0.15, "SCALED_IMU2"), FaultSpec("stuck", "airspeed", 0.0))
     ((_, doc),) = fold_documents(inputs, options, [0])
     rows = score_flight(0, paths[0], {}, doc, load_config(), specs, 10.0, tmp_path)

@@ -1,4 +1,4 @@
-"""Identified on two shared ALFA flights, a third replayed with a gyro bias written into one
+"""Identified on 15 shared ALFA flights, a 16th replayed with a gyro bias written into one
 IMU's frames, or its pitot reading 0, is found by the redundancy tests, named in the owner's
 terms (the quantity and the unit) and cleared when the sensor comes right."""
 
@@ -9,15 +9,18 @@ import pytest
 from tests.integration._replay_support import held_out_fold
 
 HELD_OUT = "07-18-16-37-39_1_no_failure"
-pytestmark = pytest.mark.slow  # identified on 16 ALFA flights
+# test_redundancy_drift_alfa's flight, held out too: the two modules share one identification
+DRIFT_HELD_OUT = "07-30-16-39-00_1_engine_failure"
+pytestmark = pytest.mark.slow  # identified on 15 ALFA flights
 
 
 @pytest.fixture(scope="module")
-def fold():
-    """The held-out flight and an airframe identified on the nominal parts of the other 16:
-    the thresholds are set for a rate from the nominal block maxima, which a fit on two or
-    three flights cannot place (too few blocks: it takes the heaviest tail)."""
-    path, _, doc = held_out_fold(HELD_OUT)
+def fold(tmp_path_factory):
+    """The held-out flight and an airframe identified on the nominal parts of the other 15
+    (neither this flight nor the drift module's): the thresholds are set for a rate from the
+    nominal block maxima, which a fit on two or three flights cannot place (too few blocks: it
+    takes the heaviest tail)."""
+    path, _, doc = held_out_fold(tmp_path_factory, HELD_OUT, DRIFT_HELD_OUT)
     return path, doc
 
 

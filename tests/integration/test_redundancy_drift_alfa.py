@@ -1,4 +1,4 @@
-"""Identified on 16 shared ALFA flights, the 17th replayed with a baro drifting 0.5 m/s and
+"""Identified on 15 shared ALFA flights, a 16th replayed with a baro drifting 0.5 m/s and
 with a pitot falling 1 m/s each second written into its frames: the drift pairs find both
 while they last, name them in the owner's terms, raise nothing before, clear after, and the
 engine failure later in the flight is still named."""
@@ -10,13 +10,16 @@ import pytest
 from tests.integration._replay_support import held_out_fold
 
 HELD_OUT = "07-30-16-39-00_1_engine_failure"  # a July flight: its pitot works
-pytestmark = pytest.mark.slow  # identified on 16 ALFA flights
+# test_redundancy_alfa's flight, held out too: the two modules share one identification
+BIAS_HELD_OUT = "07-18-16-37-39_1_no_failure"
+pytestmark = pytest.mark.slow  # identified on 15 ALFA flights
 
 
 @pytest.fixture(scope="module")
-def fold():
-    """The held-out flight and an airframe identified on the nominal parts of the other 16."""
-    path, truth, doc = held_out_fold(HELD_OUT)
+def fold(tmp_path_factory):
+    """The held-out flight and an airframe identified on the nominal parts of the other 15
+    (neither this flight nor the bias module's)."""
+    path, truth, doc = held_out_fold(tmp_path_factory, HELD_OUT, BIAS_HELD_OUT)
     return path, truth, doc
 
 
