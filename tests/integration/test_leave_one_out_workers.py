@@ -42,12 +42,22 @@ def _names(airframe) -> tuple[list[str], list[str]]:
     )
 
 
-def test_folds_in_two_processes_are_the_folds_of_one(inputs):
+@pytest.fixture(scope="module")
+def pooled(inputs):
+    """The folds identified in two worker processes, each with a task run on it there (one
+    pool for the tests of the airframes and of the tasks: each fold is identified once)."""
+    from fdi_service.identification.leave_one_out import each_fold
+
+    flights, options = inputs
+    return each_fold(flights, options, held_out_name, workers=2)
+
+
+def test_folds_in_two_processes_are_the_folds_of_one(inputs, pooled):
     from fdi_service.identification.leave_one_out import airframes_without_each
 
     flights, options = inputs
     alone = airframes_without_each(flights, options, workers=1)
-    pooled = airframes_without_each(flights, options, workers=2)
+    pooled = [airframe for airframe, _ in pooled]
     assert (
         [a.name for a in pooled]
         == [a.name for a in alone]
@@ -73,11 +83,9 @@ def held_out_name(i: int, airframe, flight) -> tuple[int, str, str]:
     return i, airframe.name, flight.name
 
 
-def test_a_fold_task_runs_in_the_worker_on_that_fold_and_its_held_out_flight(inputs):
-    from fdi_service.identification.leave_one_out import each_fold
-
-    flights, options = inputs
-    done = each_fold(flights, options, held_out_name, workers=2)
+def test_a_fold_task_runs_in_the_worker_on_that_fold_and_its_held_out_flight(inputs, pooled):
+    flights, _ = inputs
+    done = pooled
     names = [f.name for f in flights.flights]
     assert [result for _, result in done] == [
         (i, f"without-{name}", name) for i, name in enumerate(names)
