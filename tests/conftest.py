@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import os
 
-from hypothesis import settings
+from fdi_service.threads import single_threaded_defaults
+
+# One BLAS thread per process, as the commands run (fdi_service.threads): set before numpy is
+# first imported, here and in the xdist workers and subprocesses that inherit it. With
+# OpenBLAS's default of a thread per core, the suite's in-process fits (a least-squares solve
+# 68 ms against 4 ms with one thread) spin on the cores the other worker needs.
+single_threaded_defaults()
+
+from hypothesis import settings  # noqa: E402
 
 # CI runs the property tests with a fixed example sequence, so a submission's result does not
 # depend on the draw; a developer's run keeps exploring new examples (and its local database).

@@ -24,6 +24,7 @@ with too few usable samples (no pitot at all) gets no row and no test.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -59,13 +60,22 @@ def smoothed(values: np.ndarray, cutoff: float = SMOOTHING_CUTOFF) -> np.ndarray
     if finite.sum() < 20:
         return out
     index = np.flatnonzero(finite)
-    b, a = scipy.signal.butter(2, cutoff)
+    b, a = _low_pass(cutoff)
     out = scipy.signal.filtfilt(b, a, np.interp(np.arange(len(values)), index, values[finite]))
     gap_after = np.diff(index) > MAX_GAP_STEPS
     for start, end in zip(index[:-1][gap_after], index[1:][gap_after], strict=True):
         out[start + 1 : end] = math.nan
     out[: index[0]] = out[index[-1] + 1 :] = math.nan
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _low_pass(cutoff: float) -> tuple[np.ndarray, np.ndarray]:
+    """The second-order Butterworth filter of :func:`smoothed` (b, a), designed once per
+    cutoff: an identification smooths every column of every flight with the same few."""
+    b, a = scipy.signal.butter(2, cutoff)
+    b.flags.writeable = a.flags.writeable = False  # shared between calls
+    return b, a
 
 
 def state_columns(i: int) -> list[int]:
