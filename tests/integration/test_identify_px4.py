@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
-ULOG = Path(__file__).resolve().parents[3] / "shared" / "data" / "real" / "px4_vtol_cubeorange.ulg"
+from tests.integration._replay_support import real_data_dir
+
+ULOG = real_data_dir() / "px4_vtol_cubeorange.ulg"  # FDI_REAL_DATA, else ../shared/data/real
 pytestmark = pytest.mark.skipif(not ULOG.is_file(), reason=f"{ULOG} not present")
 
 

@@ -8,8 +8,9 @@ import pytest
 
 from fdi_service.ingest.readers import log_kind
 from fdi_service.replay import ReplayError, replay_log
+from tests.integration._replay_support import real_data_dir
 
-ULOG = Path(__file__).resolve().parents[3] / "shared" / "data" / "real" / "px4_vtol_cubeorange.ulg"
+ULOG = real_data_dir() / "px4_vtol_cubeorange.ulg"  # FDI_REAL_DATA, else ../shared/data/real
 needs_log = pytest.mark.skipif(not ULOG.is_file(), reason=f"{ULOG} not present")
 
 
