@@ -148,9 +148,7 @@ def shared(tmp_path_factory: Any, name: str, build: Callable[[], Any]) -> Any:
     import fcntl
     import pickle
 
-    root = tmp_path_factory.getbasetemp()
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        root = root.parent
+    root = _shared_root(tmp_path_factory)
     done, lock = root / f"shared-{name}.pickle", root / f"shared-{name}.lock"
     with lock.open("w") as held:
         fcntl.flock(held, fcntl.LOCK_EX)  # released when closed
@@ -161,6 +159,30 @@ def shared(tmp_path_factory: Any, name: str, build: Callable[[], Any]) -> Any:
         part.write_bytes(pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
         part.replace(done)
         return value
+
+
+def _shared_root(tmp_path_factory: Any) -> Path:
+    """The temporary folder of the whole run: every xdist worker's parent, else the run's own."""
+    root = tmp_path_factory.getbasetemp()
+    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+
+
+def shared_sim_log(
+    tmp_path_factory: Any, name: str, *args: str, duration: float = 40.0
+) -> tuple[Path, Path]:
+    """:func:`make_sim_log` flown once a run for each name and arguments, its .tlog and truth
+    shared by the modules that fly the same (the simulator is seeded: the same arguments fly
+    the same log) in a folder of the run's; read them, never write beside them."""
+    import hashlib
+
+    key = hashlib.sha256(repr((name, args, duration)).encode()).hexdigest()[:16]
+
+    def fly() -> tuple[Path, Path]:
+        folder = _shared_root(tmp_path_factory) / f"sim-{key}"
+        folder.mkdir(exist_ok=True)
+        return make_sim_log(folder, name, *args, duration=duration)
+
+    return shared(tmp_path_factory, f"sim-{key}", fly)
 
 
 def alfa_nominal_inputs(tmp_path_factory: Any) -> tuple[list[tuple[Path, Any]], Any]:

@@ -14,7 +14,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from _replay_support import make_sim_log, real_data_dir
+from _replay_support import real_data_dir, shared_sim_log
 
 from fdi_service.commands import replay as replay_cmd
 from fdi_service.config import load_config, with_airframe
@@ -27,8 +27,9 @@ CHUNK = re.compile(r"with (\d+) rows .*? - (/\S+) - data columns: \[(.*)\]")
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory) -> dict[str, Path]:
-    folder = tmp_path_factory.mktemp("logs")
-    sim, _ = make_sim_log(folder, "fault", "--fault", "bias:theta:0.3@10-20", duration=30.0)
+    # the flight test_rerun_rrd replays too
+    fault = ("--fault", "bias:theta:0.3@10-20")
+    sim, _ = shared_sim_log(tmp_path_factory, "fault", *fault, duration=30.0)
     return {"zagi": sim, "carbonz": FLIGHT}
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from fdi_service.config import default_config
-from tests.integration._replay_support import make_sim_log, replay
+from tests.integration._replay_support import replay, shared_sim_log
 
 
 def _with_kernels(mode: str) -> dict:
@@ -16,9 +16,10 @@ def _with_kernels(mode: str) -> dict:
 
 
 @pytest.mark.parametrize("scenario", ["paper_bias", "paper_actuator"])
-def test_numpy_and_compiled_replays_decide_alike(tmp_path, monkeypatch, scenario):
+def test_numpy_and_compiled_replays_decide_alike(tmp_path_factory, monkeypatch, scenario):
     monkeypatch.delenv("FDI_SERVICE_KERNELS", raising=False)
-    tlog, _ = make_sim_log(tmp_path, scenario, "--scenario", scenario, duration=80.0)
+    # the flight test_replay_scenarios flies too
+    tlog, _ = shared_sim_log(tmp_path_factory, scenario, "--scenario", scenario, duration=80.0)
     numpy_report, numpy_steps = replay(tlog, _with_kernels("numpy"))
     compiled_report, compiled_steps = replay(tlog, _with_kernels("compiled"))
     assert not any(s.step is None for s in numpy_steps)

@@ -10,7 +10,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from _replay_support import make_sim_log
+from _replay_support import make_sim_log, shared_sim_log
 
 from fdi_service.commands import replay as replay_cmd
 from fdi_service.model.linear_model import STATE_NAMES
@@ -35,7 +35,9 @@ def replayed(tmp_path_factory):
     if not RERUN.exists():
         pytest.skip("the rerun CLI of rerun-sdk is not installed in this environment")
     folder = tmp_path_factory.mktemp("rrd")
-    tlog, _ = make_sim_log(folder, "fault", "--fault", "bias:theta:0.3@10-20", duration=30.0)
+    # the flight test_monitor_contract_paths replays too
+    fault = ("--fault", "bias:theta:0.3@10-20")
+    tlog, _ = shared_sim_log(tmp_path_factory, "fault", *fault, duration=30.0)
     rrd, report = folder / "out.rrd", folder / "out.json"
     parser = argparse.ArgumentParser()
     replay_cmd.add_parser(parser.add_subparsers())
