@@ -7,24 +7,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.integration._replay_support import real_data_dir
+from tests.integration._replay_support import alfa_nominal_inputs, alfa_subset
 
 NAMES = ("07-18-16-37-39_1_no_failure", "09-11-14-16-55_no_failure", "10-05-14-34-20_1_no_failure")
-SERVOS = "2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"
 
 
 @pytest.fixture(scope="module")
-def inputs():
+def inputs(tmp_path_factory):
+    """Three no-failure flights, as the run's other ALFA modules read them (whole)."""
     from fdi_service.identification.identify import IdentifyOptions
-    from fdi_service.identification.leave_one_out import nominal_parts
-    from fdi_service.identification.servo_map import parse_servo_map
 
-    paths = [real_data_dir() / "alfa" / f"carbonZ_2018-{n}.tlog" for n in NAMES]
-    if not all(p.is_file() for p in paths):
-        pytest.skip("the shared ALFA logs are not here")
-    options = IdentifyOptions()
-    flights = [(p, {"failure_type": None}) for p in paths]
-    return nominal_parts(flights, parse_servo_map(SERVOS), options.dt), options
+    flights, every = alfa_nominal_inputs(tmp_path_factory)
+    return alfa_subset(every, flights, list(NAMES)), IdentifyOptions()
 
 
 def _figures(airframe) -> dict[str, np.ndarray]:
@@ -48,12 +42,22 @@ def _names(airframe) -> tuple[list[str], list[str]]:
     )
 
 
-def test_folds_in_two_processes_are_the_folds_of_one(inputs):
+@pytest.fixture(scope="module")
+def pooled(inputs):
+    """The folds identified in two worker processes, each with a task run on it there (one
+    pool for the tests of the airframes and of the tasks: each fold is identified once)."""
+    from fdi_service.identification.leave_one_out import each_fold
+
+    flights, options = inputs
+    return each_fold(flights, options, held_out_name, workers=2)
+
+
+def test_folds_in_two_processes_are_the_folds_of_one(inputs, pooled):
     from fdi_service.identification.leave_one_out import airframes_without_each
 
     flights, options = inputs
     alone = airframes_without_each(flights, options, workers=1)
-    pooled = airframes_without_each(flights, options, workers=2)
+    pooled = [airframe for airframe, _ in pooled]
     assert (
         [a.name for a in pooled]
         == [a.name for a in alone]
@@ -79,11 +83,9 @@ def held_out_name(i: int, airframe, flight) -> tuple[int, str, str]:
     return i, airframe.name, flight.name
 
 
-def test_a_fold_task_runs_in_the_worker_on_that_fold_and_its_held_out_flight(inputs):
-    from fdi_service.identification.leave_one_out import each_fold
-
-    flights, options = inputs
-    done = each_fold(flights, options, held_out_name, workers=2)
+def test_a_fold_task_runs_in_the_worker_on_that_fold_and_its_held_out_flight(inputs, pooled):
+    flights, _ = inputs
+    done = pooled
     names = [f.name for f in flights.flights]
     assert [result for _, result in done] == [
         (i, f"without-{name}", name) for i, name in enumerate(names)
