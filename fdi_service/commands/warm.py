@@ -12,10 +12,10 @@ user's cache directory (``kernels.cache_dir``), never beside a read-only install
 supervisor compiles (or loads) its kernels: their types depend neither on the configuration
 nor on the number of runs, so the daemon's single-run supervisor compiles what a Monte Carlo
 batch loads; replaying a few seconds of a simulator .tlog compiles the fast log path's
-(fdi_service.ingest); the Monte Carlo's plain OKF (``plain_okf``) is compiled on two steps of
-zeros. Each of these parts compiles in a process of its own, one after the other (``PARTS``):
-numba and LLVM keep what a process compiled in memory, so apart the peak is the largest
-part's instead of the sum, and a later part loads what an earlier one cached.
+(fdi_service.ingest), and the Monte Carlo's plain OKF (``plain_okf``) is compiled beside it on
+two steps of zeros. The supervisor and the rest compile in a process each, one after the other
+(``PARTS``): numba and LLVM keep what a process compiled in memory, so apart the peak is the
+larger part's instead of the sum, and the second part loads what the first one cached.
 """
 
 from __future__ import annotations
@@ -47,14 +47,19 @@ def _module_names(sources: tuple[Path, ...]) -> tuple[str, ...]:
 
 _SUPERVISOR_MODULES = _module_names(kernel_cache.GROUPS["supervisor"])
 # what each part compiles: what the progress lines call it, and the modules its kernels are in
-# (the log path's: those of kernel_cache's "logs" group beyond the supervisor's)
+# (the second part's: the plain OKF's and those of kernel_cache's "logs" group beyond the
+# supervisor's; the two share a process, which saves a start and numba's import)
 PARTS = {
     "supervisor": ("of the supervisor", _SUPERVISOR_MODULES),
-    "plain-okf": ("of the Monte Carlo's plain OKF", ("fdi_service.estimation.plain_okf",)),
     "logs": (
-        "of the fast log path",
-        tuple(
-            m for m in _module_names(kernel_cache.GROUPS["logs"]) if m not in _SUPERVISOR_MODULES
+        "of the Monte Carlo's plain OKF and the fast log path",
+        (
+            "fdi_service.estimation.plain_okf",
+            *(
+                m
+                for m in _module_names(kernel_cache.GROUPS["logs"])
+                if m not in _SUPERVISOR_MODULES
+            ),
         ),
     ),
 }
@@ -98,9 +103,8 @@ def warm_part(part: str, airframe: str) -> None:
         if part == "supervisor":
             BatchSupervisor(model)  # the daemon, replay
             BatchSupervisor(model, runs=2)  # evaluate's batches: the same types, loaded
-        elif part == "plain-okf":
-            warm_plain_okf(model)
         else:
+            warm_plain_okf(model)
             warm_log_path()
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     seconds = time.perf_counter() - started

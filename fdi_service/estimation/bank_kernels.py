@@ -1,5 +1,5 @@
-"""Compiled isolation: the hypothesis bank (``isolation.HypothesisBank``) and the isolating
-step of the supervisor (eqs. 21-22 with the RKF/AKF pair), per run, in place.
+"""Compiled isolation: the hypothesis bank (``isolation.HypothesisBank``) of the isolating
+step (eq. 22 with the bank; ``fused_step.isolate``), per run, in place.
 
 The numpy bank is the reference (``tests/unit/test_estimation_bank_kernels.py``, 1e-9). The
 decision at the end of the window (chi-square tail probabilities, the paper's eq. 22 choice)
@@ -14,22 +14,16 @@ import numpy as np
 
 from fdi_service.estimation.kernels import kernel
 from fdi_service.estimation.step_kernels import (
-    DECIDED,
     _solve_spd,
-    begin_run,
     copy_matrix,
     copy_vector,
     correct,
-    end_run,
     gain_of,
     innovation_covariance,
-    isolating_pair,
     joseph_covariance,
     masked_rows,
     picked_states,
     predict_covariance,
-    report_active,
-    unstack,
     update,
 )
 
@@ -227,12 +221,13 @@ def bank_replay(
     run that has had all its channels shares, bit for bit) starts the schedule there."""
     length = history_x.shape[1]
     first = (history_count[r] - back) % length
-    bank_start(x[r], P[r], nqi_sum[r], dof_sum[r], history_x[r, first], history_P[r, first],
-               pad_variance)  # fmt: skip
-    at_fixed_point = np.abs(history_P[r, first] - fixed_P).max() <= 1e-9 * P_scale
+    # the history's rows copied (C-contiguous, as the step's own arrays): the bank's kernels
+    # then take the same types from the replay as from the step, one compiled version each
+    x0, P0 = history_x[r, first].copy(), history_P[r, first].copy()
+    bank_start(x[r], P[r], nqi_sum[r], dof_sum[r], x0, P0, pad_variance)
+    at_fixed_point = np.abs(P0 - fixed_P).max() <= 1e-9 * P_scale
     if schedule_built[0] == -1 and at_fixed_point:  # not started (-2: off)
-        start_schedule(schedule_origin, history_P[r, first], pad_variance, schedule_P,
-                       schedule_built)  # fmt: skip
+        start_schedule(schedule_origin, P0, pad_variance, schedule_P, schedule_built)
     joins = joins_schedule(
         r, first, back, history_P, history_present, history_u_var, schedule_origin,
         schedule_built,
@@ -241,75 +236,9 @@ def bank_replay(
     for step in range(back):
         s = (history_count[r] - back + step) % length
         run_bank_step(
-            r, x, P, nqi_sum, dof_sum, history_z[r, s], history_present[r, s],
-            history_u[r, s], history_u_var[r, s], B, R, A, Q, used, H, actuator,
+            r, x, P, nqi_sum, dof_sum, history_z[r, s].copy(), history_present[r, s].copy(),
+            history_u[r, s].copy(), history_u_var[r, s].copy(), B, R, A, Q, used, H, actuator,
             schedule_P, schedule_gain, schedule_whitening, schedule_built, schedule_step,
-        )  # fmt: skip
-
-
-@kernel()
-def isolating_step(j, m, use_bank, runs, z, u, held):
-    """The steady step of the isolating ``runs`` (``steady_step`` checked the case): OKF from
-    the RKF's estimate, the RKF/AKF pair (eqs. 6-17), eq. 22's running mean of eq. 21 and
-    the sums naming the channel, the bank (replaying its backlog first). A run whose window of
-    m + 1 terms is full is flagged DECIDED for the shell's decision.
-
-    The arrays after u come in one struct, ``held`` (``held_arguments.Held`` of the tuple
-    ``compiled_step.isolating_arguments`` builds, in the order unpacked here).
-    """
-    (
-        matrices, has_noise, fixed_P, P_scale,
-        mode, age, okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
-        okf_fast_path,
-        pair_x, pair_P, window_values, window_present, pair_innovation, correction_sq,
-        scale, fading,
-        last_z, seen, u_last,
-        history_x, history_P, history_z, history_present, history_u, history_u_var,
-        history_innovation, history_count,
-        tau, eps_sum, eps_terms, eps, scale_sum, fading_sum, bank_backlog,
-        bank_x, bank_P, bank_nqi_sum, bank_dof_sum,
-        bank_A, bank_Q, bank_used, bank_H, bank_actuator, bank_pad_variance,
-        schedule_origin, schedule_P, schedule_gain, schedule_whitening, schedule_built,
-        schedule_step,
-        x_before, P_before, flags, steady_std, active_x, active_std, active_innovation,
-    ) = held.arguments  # fmt: skip
-    A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv = unstack(matrices, okf_x, z, u)
-    no_input_error = np.zeros(u.shape[1])
-    for r in runs:
-        begin_run(
-            r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, mode, age, x_before,
-            P_before, okf_x, okf_P, okf_steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
-            okf_fast_path, pair_x, last_z, seen, u_last,
-        )  # fmt: skip
-        isolating_pair(
-            r, z, u, A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise, pair_x, pair_P,
-            window_values, window_present, pair_innovation, correction_sq, scale, fading,
-            eps_sum, scale_sum, fading_sum, eps_terms, eps,
-        )  # fmt: skip
-        if use_bank and tau[r] < j:
-            if bank_backlog[r] > 0:
-                bank_replay(
-                    r, bank_backlog[r], bank_x, bank_P, bank_nqi_sum, bank_dof_sum,
-                    history_x, history_P, history_z, history_present, history_u, history_u_var,
-                    history_count, B, R, bank_A, bank_Q, bank_used, bank_H, bank_actuator,
-                    bank_pad_variance, schedule_origin, schedule_P, schedule_gain,
-                    schedule_whitening, schedule_built, schedule_step, fixed_P, P_scale,
-                )  # fmt: skip
-                bank_backlog[r] = 0
-            run_bank_step(
-                r, bank_x, bank_P, bank_nqi_sum, bank_dof_sum, z[r], present_all(z[r]), u[r],
-                no_input_error, B, R, bank_A, bank_Q, bank_used, bank_H, bank_actuator,
-                schedule_P, schedule_gain, schedule_whitening, schedule_built, schedule_step,
-            )  # fmt: skip
-        if eps_terms[r] == m + 1:
-            flags[r] = DECIDED
-        end_run(
-            r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
-            history_present, history_u, history_u_var, history_innovation, history_count,
-        )  # fmt: skip
-        report_active(
-            r, mode[r], okf_x, okf_P, okf_steady, okf_innovation, pair_x, pair_P,
-            pair_innovation, steady_std, active_x, active_std, active_innovation,
         )  # fmt: skip
 
 

@@ -1,15 +1,16 @@
 """The shell of the compiled steady step: hands the supervisor's arrays to
-``step_kernels.steady_step`` and builds the light single-run result; and ``compiled_update``,
+``fused_step.steady_step`` and builds the light single-run result; and ``compiled_update``,
 the general step's measurement update when the supervisor is compiled.
 
-The arrays a kernel takes are looked up once and kept (``KernelArguments``): the next steady
-step hands the same tuple again instead of looking up some 70 arrays a call, in one
-numba struct (``held_arguments``: one argument to unbox instead of 70; ``Kept``). Some
-numpy paths replace arrays rather than write into them (``reset``, the quiet step, the inputs'
-record), and a stale reference would step a copy, so ``reset`` and the general step forget the
-tuples. The work numpy does for the runs a kernel flags (the transitions, an alarm of a run
-whose screens leave a channel out, the decision, the clearing) writes in place; the tests check
-after every step that the kept tuples are the supervisor's arrays.
+The arrays the kernels take are looked up once, in named groups (``kernel_state``,
+``held_arguments.KernelState``), and kept (``KernelArguments``): the next step hands the same
+state again instead of looking up some 90 arrays a call, in one numba struct
+(``held_arguments``: one argument to unbox instead of 90; ``Kept``). Some numpy paths replace
+arrays rather than write into them (``reset``, the quiet step, the inputs' record), and a stale
+reference would step a copy, so ``reset`` and the general step forget the state. The work numpy
+does for the runs a kernel flags (the transitions, an alarm of a run whose screens leave a
+channel out, the decision, the clearing) writes in place; the tests check after every step that
+the kept state holds the supervisor's arrays.
 """
 
 from __future__ import annotations
@@ -19,8 +20,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from fdi_service.estimation.bank_kernels import isolating_step
+from fdi_service.estimation import held_arguments as ha
 from fdi_service.estimation.detection import WindowedSum
+from fdi_service.estimation.fused_step import steady_step
 from fdi_service.estimation.held_arguments import Held, held
 from fdi_service.estimation.isolation import HypothesisBank
 from fdi_service.estimation.kalman import Update
@@ -28,7 +30,6 @@ from fdi_service.estimation.step_kernels import (
     masked_updates,
     ready_runs,
     report_active,
-    steady_step,
 )
 from fdi_service.estimation.transitions import AKF, CLASSES, MODES, RKF
 from fdi_service.estimation.types import StepResult
@@ -102,93 +103,121 @@ def screen_arguments(s: BatchSupervisor) -> tuple:
 
 @dataclass(frozen=True)
 class Kept:
-    """A kernel's arguments after its per-step ones, once looked up: the tuple, and the
-    struct holding it that the kernel is called with (``held_arguments``)."""
+    """The kernels' state after their per-step arguments, once looked up: the named groups,
+    and the struct holding them that the kernels are called with (``held_arguments``)."""
 
-    arguments: tuple
+    state: ha.KernelState
     held: Held
 
     @classmethod
-    def of(cls, arguments: tuple) -> Kept:
-        return cls(arguments, held(arguments))
+    def of(cls, state: ha.KernelState) -> Kept:
+        return cls(state, held(state))
 
 
 @dataclass
 class KernelArguments:
-    """What each kernel keeps (``steady_arguments``, ``isolating_arguments``); None until
-    needed or after ``forget``."""
+    """What the kernels keep (``kernel_state``); None until needed or after ``forget``."""
 
-    steady: Kept | None = None
-    isolating: Kept | None = None
+    kept: Kept | None = None
 
     def forget(self) -> None:
         """A numpy path may have replaced arrays: look them up again at the next call."""
-        self.steady = self.isolating = None
+        self.kept = None
+
+    @property
+    def steady(self) -> Kept | None:
+        """What the steady step is called with."""
+        return self.kept
+
+    def held(self, s: BatchSupervisor, c: Constants) -> Held:
+        """The struct the kernels take, looked up first if need be."""
+        if self.kept is None:
+            self.kept = Kept.of(kernel_state(s, c))
+        return self.kept.held
 
 
-def steady_arguments(s: BatchSupervisor, c: Constants) -> tuple:
-    """What ``steady_step`` takes after runs, check, j, z and u."""
-    cfg, okf, pair, verdict, glr = s.config, s.okf, s.pair, s.verdict, s.glr
-    history, inputs, iso, out = s.history, s.inputs, s.iso, s.kernel_out
-    return (
-        cfg.max_abs_value, cfg.startup_holdoff_steps, cfg.clear_window, cfg.bank_lookback,
-        c.matrices, c.has_noise, s.fixed.std, s.fixed.P, s.fixed.P_scale,
-        *c.detector, s.detector.nqi, s.detector.dof,
-        c.glr_threshold, glr.correlation if glr else c.no_glr, glr.age if glr else s.scratch_age,
-        c.glr_signature, c.glr_inverse_information,
-        *c.clearing, s.clearing.nqi, s.clearing.dof,
-        s.mode, verdict.initialised, okf.steady, verdict.age, verdict.fault_steps,
-        verdict.statistic, verdict.statistic_threshold,
-        okf.x, okf.P, okf.innovation, okf.whitened, okf.nqi, okf.dof, okf.fast_path,
-        pair.x, pair.P, pair.windows.values, pair.windows.present, pair.innovation,
-        pair.correction_sq, pair.scale, pair.fading,
-        iso.tau, iso.eps_sum, iso.eps_terms, iso.eps, iso.scale_sum, iso.fading_sum,
-        iso.bank_backlog,
-        *screen_arguments(s), inputs.last, inputs.unknown_steps,
-        history.x, history.P, history.z, history.present, history.u, history.u_var,
-        history.innovation, history.count,
-        out.x_before, out.P_before, out.span, out.flags, out.usable, out.screened, *out.active,
+def windows_group(windows: WindowedSum, tables: tuple[np.ndarray, np.ndarray]) -> ha.Windows:
+    return ha.Windows(*tables, windows.nqi, windows.dof)
+
+
+def glr_group(s: BatchSupervisor, c: Constants) -> ha.Glr:
+    glr = s.glr
+    correlation, age = (glr.correlation, glr.age) if glr else (c.no_glr, s.scratch_age)
+    return ha.Glr(c.glr_threshold, correlation, age, c.glr_signature, c.glr_inverse_information)
+
+
+def verdict_group(s: BatchSupervisor) -> ha.Verdict:
+    v = s.verdict
+    return ha.Verdict(
+        s.mode, v.initialised, v.age, v.fault_steps, v.statistic, v.statistic_threshold
+    )
+
+
+def okf_group(s: BatchSupervisor) -> ha.Okf:
+    o = s.okf
+    return ha.Okf(o.x, o.P, o.steady, o.innovation, o.whitened, o.nqi, o.dof, o.fast_path)
+
+
+def pair_group(s: BatchSupervisor) -> ha.Pair:
+    p = s.pair
+    return ha.Pair(
+        p.x, p.P, p.windows.values, p.windows.present, p.innovation, p.correction_sq,
+        p.scale, p.fading,
     )  # fmt: skip
 
 
-def isolating_arguments(s: BatchSupervisor, c: Constants) -> tuple:
-    """What ``isolating_step`` takes after j, m, the isolation mode, runs, z and u."""
-    okf, pair, history, inputs, iso = s.okf, s.pair, s.history, s.inputs, s.iso
-    out = s.kernel_out
-    return (
-        c.matrices, c.has_noise, s.fixed.P, s.fixed.P_scale,
-        s.mode, s.verdict.age, okf.x, okf.P, okf.steady, okf.innovation, okf.whitened, okf.nqi,
-        okf.dof, okf.fast_path,
-        pair.x, pair.P, pair.windows.values, pair.windows.present, pair.innovation,
-        pair.correction_sq, pair.scale, pair.fading,
-        s.screens.last_z, s.screens.seen, inputs.last,
-        history.x, history.P, history.z, history.present, history.u, history.u_var,
-        history.innovation, history.count,
-        iso.tau, iso.eps_sum, iso.eps_terms, iso.eps, iso.scale_sum, iso.fading_sum,
-        iso.bank_backlog, iso.bank.x, iso.bank.P, iso.bank.nqi_sum, iso.bank.dof_sum,
-        *c.bank, *s.bank_schedule.arguments(), iso.schedule_step,
-        out.x_before, out.P_before, out.flags, s.fixed.std, *out.active,
-    )  # fmt: skip
+def isolation_group(s: BatchSupervisor) -> ha.Isolation:
+    i = s.iso
+    return ha.Isolation(
+        i.tau, i.eps_sum, i.eps_terms, i.eps, i.scale_sum, i.fading_sum, i.bank_backlog
+    )
+
+
+def history_group(s: BatchSupervisor) -> ha.History:
+    h = s.history
+    return ha.History(h.x, h.P, h.z, h.present, h.u, h.u_var, h.innovation, h.count)
+
+
+def outputs_group(s: BatchSupervisor) -> ha.Outputs:
+    o = s.kernel_out
+    return ha.Outputs(o.x_before, o.P_before, o.span, o.flags, o.usable, o.screened, *o.active)
+
+
+def kernel_state(s: BatchSupervisor, c: Constants) -> ha.KernelState:
+    """What ``fused_step.steady_step`` takes after its per-step arguments."""
+    cfg, iso = s.config, s.iso
+    bank = iso.bank
+    return ha.KernelState(
+        limits=ha.Limits(
+            cfg.max_abs_value,
+            cfg.startup_holdoff_steps,
+            cfg.clear_window,
+            cfg.bank_lookback,
+            cfg.isolation_steps,
+            cfg.isolation != "paper",
+        ),
+        model=ha.Model(c.matrices, c.has_noise, s.fixed.std, s.fixed.P, s.fixed.P_scale),
+        detector=windows_group(s.detector, c.detector),
+        glr=glr_group(s, c),
+        clearing=windows_group(s.clearing, c.clearing),
+        verdict=verdict_group(s),
+        okf=okf_group(s),
+        pair=pair_group(s),
+        iso=isolation_group(s),
+        screens=ha.Screens(*screen_arguments(s)),
+        inputs=ha.Inputs(s.inputs.last, s.inputs.unknown_steps),
+        history=history_group(s),
+        bank=ha.Bank(bank.x, bank.P, bank.nqi_sum, bank.dof_sum, *c.bank),
+        schedule=ha.Schedule(*s.bank_schedule.arguments(), iso.schedule_step),
+        out=outputs_group(s),
+    )
 
 
 def run_steady(s: BatchSupervisor, c: Constants, z, u, runs=None) -> int:
     """One call of the fused kernel: over every run, checked first (-1 when one of them is not
     in the steady case, nothing done), or over ``runs`` known to be."""
-    kept = s.kernel_arguments
-    if kept.steady is None:
-        kept.steady = Kept.of(steady_arguments(s, c))
     chosen = s.everyone if runs is None else runs
-    return steady_step(chosen, runs is None, s.j, z, u, kept.steady.held)
-
-
-def run_isolating(s: BatchSupervisor, c: Constants, runs: np.ndarray, j: int, z, u) -> None:
-    """The isolating ``runs`` of a steady step (``bank_kernels.isolating_step``)."""
-    kept = s.kernel_arguments
-    if kept.isolating is None:
-        kept.isolating = Kept.of(isolating_arguments(s, c))
-    cfg = s.config
-    use_bank = cfg.isolation != "paper"
-    isolating_step(j, cfg.isolation_steps, use_bank, runs, z, u, kept.isolating.held)
+    return steady_step(chosen, runs is None, s.j, z, u, s.kernel_arguments.held(s, c))
 
 
 def compiled_update(x_prior, P_prior, z, mask, H, R) -> Update:
@@ -267,7 +296,7 @@ def report_view(s: BatchSupervisor, run: int) -> None:
     """The estimate, std and innovation of the filter ``run`` now uses into the kernel's
     ``kernel_out.active`` (``step_kernels.report_active``)."""
     okf, pair = s.okf, s.pair
-    report_active(
-        run, int(s.mode[run]), okf.x, okf.P, okf.steady, okf.innovation, pair.x, pair.P,
+    report_active(  # the mode as the kernel reads it (int8): one compiled version
+        run, s.mode[run], okf.x, okf.P, okf.steady, okf.innovation, pair.x, pair.P,
         pair.innovation, s.fixed.std, *s.kernel_out.active,
     )  # fmt: skip

@@ -54,7 +54,9 @@ ENVIRONMENT = "FDI_SERVICE_KERNELS"  # overrides [kernels] live and logs
 HERE = Path(__file__).resolve().parent
 INGEST = HERE.parent / "ingest"
 # the modules whose kernels each group compiles (numba keys its cache by each source file)
-SUPERVISOR_SOURCES = ("kernels.py", "step_kernels.py", "bank_kernels.py", "held_arguments.py")
+SUPERVISOR_SOURCES = (
+    "kernels.py", "step_kernels.py", "bank_kernels.py", "held_arguments.py", "fused_step.py"
+)  # fmt: skip
 GROUPS: dict[str, tuple[Path, ...]] = {
     "supervisor": tuple(HERE / name for name in SUPERVISOR_SOURCES),
     "logs": tuple(HERE / name for name in SUPERVISOR_SOURCES)

@@ -14,8 +14,8 @@ Each function here is the per-run twin of a numpy reference it is tested against
 - ``start_isolation`` and ``add_isolation_terms``: the start of an isolation at an alarm and
   one more step of eq. 22's evidence (``_start_isolation``, ``_add_isolation_terms``).
 
-``steady_step`` runs the whole step of the runs in a compiled case (``case``): STEADY or
-SCREENED; the rest (an uninitialised run, an unknown input, a refused value, a screen's
+``fused_step.steady_step`` runs the whole step of the runs in a compiled case (``case``): STEADY
+or SCREENED; the rest (an uninitialised run, an unknown input, a refused value, a screen's
 transition, a channel missing while a fault is handled) is the numpy general step's.
 
 Loops over 9x9 matrices: BLAS calls cost more than the arithmetic at this size. The sums run in
@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from fdi_service.estimation.kernels import SUMS, glr_run, kernel  # sets NUMBA_CACHE_DIR first
-from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, ISOLATING, NOMINAL, RKF
+from fdi_service.estimation.transitions import ACTUATOR_FAULT, AKF, NOMINAL, RKF
 
 
 @kernel()
@@ -591,8 +591,8 @@ def adaptive_pair(
     )
 
 
-# what the kernels flag for a run: the shell finishes those (an isolating run goes on to
-# ``bank_kernels.isolating_step``, which flags DECIDED at the end of eq. 22's window). An alarm
+# what the kernels flag for a run: the shell finishes those (an isolating run is flagged
+# LEFT_ISOLATING, or DECIDED at the end of eq. 22's window). An alarm
 # of a run with every channel usable is STARTED here (its isolation begun, its first adaptive
 # and isolation step taken): the shell fires the transition. One whose screens leave a channel
 # out is left as ALARM.
@@ -979,140 +979,3 @@ def report_active(
     copy_vector(pair_innovation[r, slot], active_innovation[r])
     for i in range(active_std.shape[1]):
         active_std[r, i] = np.sqrt(max(pair_P[r, slot, i, i], 0.0))
-
-
-@kernel()
-def steady_step(runs, check, j, z, u, held):
-    """The whole supervisor step of ``runs`` in a compiled case (see ``case``; with ``check``
-    it is checked first, for every one of them), in place.
-
-        Nominal runs: OKF (eqs. 1-5, steady gain), NQI (eq. 18), windowed sums (eqs. 19-20) and
-        the GLR, whichever is nearer its threshold. One that raises an alarm at step j starts
-        its isolation from the history before this step (``start_isolation``), takes its first
-        RKF/AKF and isolation step and is flagged STARTED; one whose screens leave a channel out
-        is flagged ALARM and left out of the history, for the shell to do all that (its RKF/AKF
-        without the channel). Runs handling a fault: the OKF restarted from the active filter's
-        estimate for the clearing test, and the RKF/AKF pair (eqs. 6-17). Every run but an
-        ALARM one then joins the history. A cleared run is flagged CLEARED.
-        ``matrices`` holds A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv (``unstack``). The
-        active filter's estimate, its std and innovation go to ``active_*`` (for the result; the
-        OKF's std is the fixed point's, ``steady_std``). A SCREENED run's screens count first,
-        and its OKF and history use the channels they leave (``usable``, R x N; every channel
-        for the other runs); ``screened_runs[0]`` counts those runs. Returns the number of
-        flagged runs, or -1 (nothing touched) when a run checked is in no compiled case.
-
-    The arrays after u come in one struct, ``held`` (``held_arguments.Held`` of the tuple
-    ``compiled_step.steady_arguments`` builds, in the order unpacked here): one argument to
-    unbox at each call instead of 70.
-    """
-    (
-        limit, holdoff, clear_window, lookback,
-        matrices, has_noise, steady_std, fixed_P, P_scale,
-        detector_widths, detector_tables, detector_nqi, detector_dof,
-        glr_threshold, glr_correlation, glr_age, glr_signature, glr_inverse_information,
-        clearing_widths, clearing_tables, clearing_nqi, clearing_dof,
-        mode, initialised, steady, age, fault_steps, statistic, threshold,
-        okf_x, okf_P, okf_innovation, okf_whitened, okf_nqi, okf_dof, okf_fast_path,
-        pair_x, pair_P, window_values, window_present, pair_innovation, correction_sq,
-        scale, fading,
-        tau, eps_sum, eps_terms, eps, scale_sum, fading_sum, bank_backlog,
-        last_z, seen, missing_steps, frozen_steps, dropout_limit, frozen_limit,
-        u_last, u_unknown_steps,
-        history_x, history_P, history_z, history_present, history_u, history_u_var,
-        history_innovation, history_count,
-        x_before, P_before, span, flags, usable, screened_runs,
-        active_x, active_std, active_innovation,
-    ) = held.arguments  # fmt: skip
-    screens = (
-        last_z, seen, missing_steps, frozen_steps, dropout_limit, frozen_limit
-    )  # fmt: skip
-    kinds = np.zeros(z.shape[0], dtype=np.int8)  # each run's case, found once
-    for r in runs:
-        kinds[r] = case(r, z, u, limit, initialised, mode, u_unknown_steps, *screens)
-        if check and not kinds[r]:
-            return -1
-    N = z.shape[1]
-    A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv = unstack(matrices, okf_x, z, u)
-    glr_work = np.empty(glr_correlation.shape[1] * glr_correlation.shape[2])
-    flags[:] = 0
-    flagged = 0
-    screened_runs[0] = 0
-    for r in runs:
-        screened = kinds[r] == SCREENED
-        screened_runs[0] += screened
-        for i in range(N):
-            usable[r, i] = True
-        if mode[r] == ISOLATING:  # STEADY
-            flags[r] = LEFT_ISOLATING
-            flagged += 1
-            continue
-        if screened:
-            screen(r, z, last_z, seen, missing_steps, frozen_steps, frozen_limit, usable[r])
-            nqi, dof = begin_screened_run(
-                r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, age, x_before, P_before,
-                okf_x, okf_P, steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
-                okf_fast_path, u_last, usable[r],
-            )  # fmt: skip
-        else:
-            nqi, dof = begin_run(
-                r, z, u, A, B, H, K, S_inv, D, R, fixed_P, P_scale, mode, age, x_before,
-                P_before, okf_x, okf_P, steady, okf_innovation, okf_whitened, okf_nqi, okf_dof,
-                okf_fast_path, pair_x, last_z, seen, u_last,
-            ), N  # fmt: skip
-        if mode[r] == NOMINAL:
-            if age[r] > holdoff:  # the hold-off keeps the start-up transient out of the tests
-                reach = detect(
-                    r, nqi, dof, detector_nqi, detector_dof, detector_widths, detector_tables,
-                    glr_threshold, glr_correlation, glr_age, glr_signature,
-                    glr_inverse_information, glr_work, okf_whitened, okf_fast_path, statistic,
-                    threshold,
-                )  # fmt: skip
-                if statistic[r] > threshold[r]:
-                    flagged += 1
-                    if not usable[r].all():  # its adaptive pair without them: the shell's
-                        flags[r], span[r] = ALARM, reach
-                        continue
-                    flags[r] = STARTED
-                    start_isolation(
-                        r, j, reach, lookback, x_before, P_before, tau, glr_correlation,
-                        glr_age, pair_x, pair_P, window_values, window_present,
-                        history_innovation, history_present, history_count, eps_sum,
-                        eps_terms, eps, scale_sum, fading_sum, bank_backlog,
-                    )  # fmt: skip
-                    isolating_pair(
-                        r, z, u, A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise, pair_x,
-                        pair_P, window_values, window_present, pair_innovation, correction_sq,
-                        scale, fading, eps_sum, scale_sum, fading_sum, eps_terms, eps,
-                    )  # fmt: skip
-        else:
-            adaptive_pair(
-                pair_x[r], pair_P[r], window_values[r], window_present[r], z[r], u[r],
-                A, B, H, D, R, R_pinv, H_pinv, DHt_pinv, has_noise,
-                pair_innovation[r], correction_sq[r], scale[r], fading[r],
-            )  # fmt: skip
-            window_push(clearing_nqi[r], clearing_dof[r], nqi, N)
-            fault_steps[r] += 1
-            stat, thr, _ = window_statistic(
-                clearing_nqi[r], clearing_dof[r], clearing_widths, clearing_tables
-            )
-            statistic[r], threshold[r] = stat, thr
-            if fault_steps[r] >= clear_window and stat < thr:
-                flags[r] = CLEARED
-                flagged += 1
-        if flags[r] != STARTED:  # a started run's view is the shell's, after its transition
-            report_active(
-                r, mode[r], okf_x, okf_P, steady, okf_innovation, pair_x, pair_P,
-                pair_innovation, steady_std, active_x, active_std, active_innovation,
-            )  # fmt: skip
-        if screened:
-            end_screened_run(
-                r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
-                history_present, history_u, history_u_var, history_innovation, history_count,
-                usable[r],
-            )  # fmt: skip
-        else:
-            end_run(
-                r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
-                history_present, history_u, history_u_var, history_innovation, history_count,
-            )  # fmt: skip
-    return flagged

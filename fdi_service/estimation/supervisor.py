@@ -143,7 +143,6 @@ class BatchSupervisor:
         z, u = np.zeros((self.runs, N)), np.zeros((self.runs, self.model.n_inputs))
         kernels.run_steady(self, self.constants, z, u)
         kernels.steady_runs(self, z, u)
-        kernels.run_isolating(self, self.constants, np.zeros(0, dtype=np.int64), 0, z, u)
         kernels.report_view(self, 0)  # the active filter's view, which no step has read yet
         present = np.arange(N) > 0  # and the general step's update, one channel left out
         self.update(self.okf.x[:1], self.okf.P[:1], z[:1], present, self.model.H, self.model.R)
@@ -233,17 +232,14 @@ class BatchSupervisor:
             screens.any_frozen = bool(screens.frozen_steps.any())
 
     def _finish_steady(self, j, flagged, z, u) -> list[tuple[int, FaultEvent]]:
-        """The runs the kernel flagged: isolating ones to their kernel, then the numpy work
-        of an alarm, a decision or a clearing."""
+        """The runs the kernel flagged: the numpy work of an alarm, a decision (an isolating
+        run the kernel flagged DECIDED) or a clearing."""
         self.input_var = self.input_noise = None  # every input of these runs was known
         events: list[tuple[int, FaultEvent]] = []
         if flagged:
-            from fdi_service.estimation.step_kernels import CLEARED, DECIDED, LEFT_ISOLATING
+            from fdi_service.estimation.step_kernels import CLEARED, DECIDED
 
             flags = self.kernel_out.flags
-            isolating = np.flatnonzero(flags == LEFT_ISOLATING)
-            if isolating.size:
-                self.kernels.run_isolating(self, self.constants, isolating, j, z, u)
             self._steady_alarms(j, z, u, events)
             decided = np.flatnonzero(flags == DECIDED)
             if decided.size:

@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from fdi_service.config import load_config, section_to_dataclass
-from fdi_service.estimation.step_kernels import steady_step
+from fdi_service.estimation.fused_step import steady_step
 from fdi_service.ingest.tlog_scan import OK, frame_info, frame_status
 
 # isort: off

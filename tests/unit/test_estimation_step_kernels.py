@@ -13,8 +13,7 @@ from _random_models import random_model
 from fdi_service.estimation import Supervisor, SupervisorConfig, kalman
 from fdi_service.estimation.compiled_step import (
     compiled_update,
-    isolating_arguments,
-    steady_arguments,
+    kernel_state,
 )
 from fdi_service.estimation.detection import WindowedSum
 from fdi_service.estimation.step_kernels import (
@@ -127,9 +126,7 @@ def test_one_run_and_a_batch_hand_the_kernels_arrays_of_the_same_types():
 
     model = load_model("zagi")
     one, two = BatchSupervisor(model, runs=1), BatchSupervisor(model, runs=2)
-    for arguments in (steady_arguments, isolating_arguments):
-        types_one = [typeof(a) for a in arguments(one, one.constants)]
-        assert types_one == [typeof(a) for a in arguments(two, two.constants)]
+    assert typeof(kernel_state(one, one.constants)) == typeof(kernel_state(two, two.constants))
 
 
 @pytest.mark.parametrize("H_kind", ["general", "picking", "identity"])
@@ -279,16 +276,20 @@ def test_the_kernels_start_of_an_isolation_equals_the_numpy_one(seed):
 
 
 def assert_arguments_current(supervisor: BatchSupervisor) -> None:
-    """The argument tuples the kernels keep between steps are the supervisor's arrays now, not
-    ones a numpy path has since replaced."""
-    kept, constants = supervisor.kernel_arguments, supervisor.constants
-    for cached, lookup in ((kept.steady, steady_arguments), (kept.isolating, isolating_arguments)):
-        if cached is None:
-            continue
-        fresh = lookup(supervisor, constants)
-        assert all(a is b for a, b in zip(cached.arguments, fresh, strict=True))
-        # the struct the kernel is called with holds that tuple
-        for held, value in zip(cached.held.arguments, cached.arguments, strict=True):
+    """The state the kernels keep between steps holds the supervisor's arrays now, not ones a
+    numpy path has since replaced."""
+    kept = supervisor.kernel_arguments.kept
+    if kept is None:
+        return
+    fresh = kernel_state(supervisor, supervisor.constants)
+    assert kept.state._fields == fresh._fields
+    for group, fresh_group in zip(kept.state, fresh, strict=True):
+        assert group._fields == fresh_group._fields
+        assert all(a is b for a, b in zip(group, fresh_group, strict=True))
+    # the struct the kernels are called with holds those groups, by the same names
+    for group, kept_group in zip(kept.held.state, kept.state, strict=True):
+        assert group._fields == kept_group._fields
+        for held, value in zip(group, kept_group, strict=True):
             if isinstance(value, np.ndarray):
                 assert held.shape == value.shape
                 assert value.size == 0 or np.shares_memory(held, value)
