@@ -28,8 +28,8 @@ from fdi_service.estimation.step_kernels import (
     case,
     detect,
     end_run,
-    end_screened_run,
     isolating_pair,
+    leave_out_unusable,
     report_active,
     screen,
     start_isolation,
@@ -162,18 +162,13 @@ def steady_step(runs, check, j, z, u, held):
                 pair.innovation, model.steady_std, out.active_x, out.active_std,
                 out.active_innovation,
             )  # fmt: skip
+        end_run(
+            r, z, u, out.x_before, out.P_before, okf.innovation, history.x, history.P,
+            history.z, history.present, history.u, history.u_var, history.innovation,
+            history.count,
+        )  # fmt: skip
         if screened:
-            end_screened_run(
-                r, z, u, out.x_before, out.P_before, okf.innovation, history.x, history.P,
-                history.z, history.present, history.u, history.u_var, history.innovation,
-                history.count, usable[r],
-            )  # fmt: skip
-        else:
-            end_run(
-                r, z, u, out.x_before, out.P_before, okf.innovation, history.x, history.P,
-                history.z, history.present, history.u, history.u_var, history.innovation,
-                history.count,
-            )  # fmt: skip
+            leave_out_unusable(r, z, history.z, history.present, history.count, usable[r])
     return flagged
 
 

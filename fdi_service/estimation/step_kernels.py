@@ -680,7 +680,7 @@ def _slab(matrices, start, rows, columns):
     return matrices[start:end].reshape((rows, columns)), end
 
 
-@kernel()
+@kernel(inline=True)
 def unstack(matrices, x, z, u):
     """A, B, H, K, S_inv, D, R, R_pinv, H_pinv, DHt_pinv: views of the flat buffer that holds
     them one after the other, each in C order (``compiled_step.Constants``), without copies."""
@@ -942,17 +942,10 @@ def end_run(
 
 
 @kernel(inline=True)
-def end_screened_run(
-    r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
-    history_present, history_u, history_u_var, history_innovation, history_count, usable,
-):  # fmt: skip
-    """``end_run`` of a SCREENED run: its history entry without the channels it left out
+def leave_out_unusable(r, z, history_z, history_present, history_count, usable):
+    """After ``end_run`` of a SCREENED run: its history entry without the channels it left out
     (zero in z, not present)."""
-    end_run(
-        r, z, u, x_before, P_before, okf_innovation, history_x, history_P, history_z,
-        history_present, history_u, history_u_var, history_innovation, history_count,
-    )  # fmt: skip
-    slot = (history_count[r] - 1) % history_x.shape[1]
+    slot = (history_count[r] - 1) % history_z.shape[1]
     for i in range(z.shape[1]):
         if not usable[i]:
             history_z[r, slot, i] = 0.0
