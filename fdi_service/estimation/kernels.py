@@ -19,7 +19,7 @@ from fdi_service.estimation.kernel_cache import cache_dir
 os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
 # LLVM's optimisation level for every kernel compiled in this process (numba's default is 3).
 # numba links each kernel's callees into it and optimises the whole again, so the level weighs
-# on every layer of the steady and isolating kernels; level 1 keeps the inlining and the loops
+# on every layer of the fused step's kernel tree; level 1 keeps the inlining and the loops
 # of 9x9 products fast (measured in docs/figures.md). Not part of numba's cache key: a kernel
 # cached at another level loads as it is.
 os.environ.setdefault("NUMBA_OPT", "1")
