@@ -45,7 +45,7 @@ import numpy as np
 from pymavlink import mavutil
 
 from fdi_service.config import load_config
-from fdi_service.estimation import supervisor
+from fdi_service.estimation import compiled_step, supervisor
 from fdi_service.ingest.assembler import SampleAssembler
 from fdi_service.ingest.clock_gate import ClockGate
 from fdi_service.mavlink.codec import Codec
@@ -138,7 +138,7 @@ _PARTS = (
     ("clock gate", ClockGate, "feed"),
     ("sample assembler (its steps' closing included)", SampleAssembler, "feed"),
     ("supervisor", supervisor.Supervisor, "step"),
-    ("of it the steady kernel's call", supervisor, "run_steady"),
+    ("of it the steady kernel's call", compiled_step, "run_steady"),
     ("step handling (alerts, sending)", Service, "_handle_step"),
 )
 
