@@ -137,16 +137,19 @@ class KernelArguments:
 
 
 def windows_group(windows: WindowedSum, tables: tuple[np.ndarray, np.ndarray]) -> ha.Windows:
+    """A windowed NQI sum's widths and padded tables (``padded_tables``) with its windows."""
     return ha.Windows(*tables, windows.nqi, windows.dof)
 
 
 def glr_group(s: BatchSupervisor, c: Constants) -> ha.Glr:
+    """The GLR's state, or empty stand-ins of the same types when none is configured."""
     glr = s.glr
     correlation, age = (glr.correlation, glr.age) if glr else (c.no_glr, s.scratch_age)
     return ha.Glr(c.glr_threshold, correlation, age, c.glr_signature, c.glr_inverse_information)
 
 
 def verdict_group(s: BatchSupervisor) -> ha.Verdict:
+    """Each run's mode and verdict."""
     v = s.verdict
     return ha.Verdict(
         s.mode, v.initialised, v.age, v.fault_steps, v.statistic, v.statistic_threshold
@@ -154,11 +157,13 @@ def verdict_group(s: BatchSupervisor) -> ha.Verdict:
 
 
 def okf_group(s: BatchSupervisor) -> ha.Okf:
+    """The OKF's arrays."""
     o = s.okf
     return ha.Okf(o.x, o.P, o.steady, o.innovation, o.whitened, o.nqi, o.dof, o.fast_path)
 
 
 def pair_group(s: BatchSupervisor) -> ha.Pair:
+    """The RKF/AKF pair's arrays, eq. 6's windows among them."""
     p = s.pair
     return ha.Pair(
         p.x, p.P, p.windows.values, p.windows.present, p.innovation, p.correction_sq,
@@ -167,6 +172,7 @@ def pair_group(s: BatchSupervisor) -> ha.Pair:
 
 
 def isolation_group(s: BatchSupervisor) -> ha.Isolation:
+    """Eq. 22's sums and the bank's backlog."""
     i = s.iso
     return ha.Isolation(
         i.tau, i.eps_sum, i.eps_terms, i.eps, i.scale_sum, i.fading_sum, i.bank_backlog
@@ -174,11 +180,13 @@ def isolation_group(s: BatchSupervisor) -> ha.Isolation:
 
 
 def history_group(s: BatchSupervisor) -> ha.History:
+    """The history rings."""
     h = s.history
     return ha.History(h.x, h.P, h.z, h.present, h.u, h.u_var, h.innovation, h.count)
 
 
 def outputs_group(s: BatchSupervisor) -> ha.Outputs:
+    """What the kernel writes for the shell."""
     o = s.kernel_out
     return ha.Outputs(o.x_before, o.P_before, o.span, o.flags, o.usable, o.screened, *o.active)
 

@@ -242,6 +242,7 @@ def held(state):
 
 @kernel()
 def _groups(held):
+    """The struct's groups in ``KernelState``'s order (read back for :attr:`Held.state`)."""
     return (
         held.limits, held.model, held.detector, held.glr, held.clearing, held.verdict,
         held.okf, held.pair, held.iso, held.screens, held.inputs, held.history, held.bank,
