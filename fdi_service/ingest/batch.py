@@ -23,6 +23,15 @@ from fdi_service.ingest.batch_kernel import (
     CTL_OK,
     CTL_OTHER_PORT,
     CTL_REFUSED,
+    R_AGE,
+    R_DEAD,
+    R_EMPTY,
+    R_HELD,
+    R_OFFSET,
+    R_RESTART,
+    R_STEP,
+    R_TRIGGER,
+    R_VALUES,
     REFUSALS,
     RESTART_GAP,
     RESTART_REBOOT,
@@ -244,7 +253,7 @@ def assemble_frames(
         messages, plan.data, plan.fix, plan.tables(), plan.streams, plan.limits, plan.params
     )
     _count(plan, counts, refused, ctl_refused, dropouts)
-    return _samples(plan, rows), rows[1]
+    return _samples(plan, rows), rows[0][:, R_TRIGGER].copy()
 
 
 def _count(plan: _Plan, counts: Any, refused: Any, ctl_refused: Any, dropouts: Any) -> None:
@@ -265,25 +274,27 @@ def _count(plan: _Plan, counts: Any, refused: Any, ctl_refused: Any, dropouts: A
 
 
 def _samples(plan: _Plan, rows: Any) -> list[Sample]:
-    index, _, offset, values, held, control, age, empty, _, dead, restart = rows
+    ints, floats = rows
+    n_q = len(QUANTITIES)
     assembler = plan.assembler
     stale_of: dict[int, tuple[str, ...]] = {}
     out = []
-    for i in range(index.shape[0]):
-        mask = int(dead[i])
+    for i in range(ints.shape[0]):
+        mask = int(ints[i, R_DEAD])
         stale = stale_of.get(mask)
         if stale is None:
             stale = stale_of[mask] = _stale_channels(assembler, mask)
+        values = floats[i, R_VALUES : R_VALUES + n_q]
         out.append(
             assembler.finish_step(
-                int(index[i]),
-                dict(zip(QUANTITIES, values[i].tolist(), strict=True)),
-                control[i].copy() if held[i] else None,
-                float(age[i]),
-                empty=bool(empty[i]),
+                int(ints[i, R_STEP]),
+                dict(zip(QUANTITIES, values.tolist(), strict=True)),
+                floats[i, R_VALUES + n_q :].copy() if ints[i, R_HELD] else None,
+                float(floats[i, R_AGE]),
+                empty=bool(ints[i, R_EMPTY]),
                 stale=stale,
-                offset=float(offset[i]),
-                restart=_RESTARTS.get(int(restart[i])),
+                offset=float(floats[i, R_OFFSET]),
+                restart=_RESTARTS.get(int(ints[i, R_RESTART])),
             )
         )
     return out

@@ -57,43 +57,25 @@ def _copy_row(source: np.ndarray, out: np.ndarray) -> None:
         out[i] = source[i]
 
 
-# the row arrays: step index, triggering message (n = the end), offset, picked values (n_q),
-# control held (bool), held controls (n_ctl), control age, no value in the step (bool), stale
-# slots (mask), dead quantities (mask), restart
+# the rows, one per closed step, in two arrays: integers (step index, triggering message (n =
+# the end), control held (1/0), no value in the step (1/0), stale slots (mask), dead
+# quantities (mask), restart) and floats (offset, control age, picked values (n_q), held
+# controls (n_ctl)). Two arrays instead of one per column: the kernels that carry, grow and
+# cut them stay small.
+R_STEP, R_TRIGGER, R_HELD, R_EMPTY, R_STALE, R_DEAD, R_RESTART = range(7)
+R_OFFSET, R_AGE, R_VALUES = range(3)  # the held controls follow the n_q values
+
+
 @njit(cache=True)
 def _rows(cap: int, n_q: int, n_ctl: int) -> Any:
-    return (
-        np.empty(cap, np.int64),
-        np.empty(cap, np.int64),
-        np.empty(cap),
-        np.empty((cap, n_q)),
-        np.empty(cap, np.bool_),
-        np.empty((cap, n_ctl)),
-        np.empty(cap),
-        np.empty(cap, np.bool_),
-        np.empty(cap, np.int64),
-        np.empty(cap, np.int64),
-        np.empty(cap, np.int8),
-    )
+    return np.empty((cap, 7), np.int64), np.empty((cap, R_VALUES + n_q + n_ctl))
 
 
 @njit(cache=True)
 def _room(rows: Any, n_rows: int) -> Any:
     if n_rows < rows[0].shape[0]:
         return rows
-    return (
-        _grow(rows[0]),
-        _grow(rows[1]),
-        _grow(rows[2]),
-        _grow(rows[3]),
-        _grow(rows[4]),
-        _grow(rows[5]),
-        _grow(rows[6]),
-        _grow(rows[7]),
-        _grow(rows[8]),
-        _grow(rows[9]),
-        _grow(rows[10]),
-    )
+    return _grow(rows[0]), _grow(rows[1])
 
 
 # integer and float state of a segment, by position
@@ -114,6 +96,7 @@ def _close_one(rows: Any, k: int, ctx: Any) -> None:
     b_index, b_has, _, b_val, b_has_ctl, _, b_ctl = bins
     dt, timeout, hold = params[0], params[3], params[4]
     n_q, n_r = streams.shape
+    ints, floats = rows
     row, step = seg[N_ROWS], seg[NXT]
     w = step % b_index.shape[0]
     mine = b_index[w] == step
@@ -128,16 +111,17 @@ def _close_one(rows: Any, k: int, ctx: Any) -> None:
                 if mine and b_has[w, q, r]:
                     value = b_val[w, q, r]
                 break
-        rows[3][row, q] = value
+        floats[row, R_VALUES + q] = value
     if mine and b_has_ctl[w]:
         _copy_row(b_ctl[w], control)
         seg[HAS_CONTROL], segf[CONTROL_TIME] = 1, t
     age = t - segf[CONTROL_TIME]
-    rows[4][row] = seg[HAS_CONTROL] == 1 and age <= hold + 1e-9
-    _copy_row(control, rows[5][row])
-    rows[6][row] = age if seg[HAS_CONTROL] else math.inf
-    rows[7][row] = not (mine and b_has[w].any())
-    rows[10][row] = seg[RESTART]
+    ints[row, R_HELD] = seg[HAS_CONTROL] == 1 and age <= hold + 1e-9
+    for i in range(control.shape[0]):
+        floats[row, R_VALUES + n_q + i] = control[i]
+    floats[row, R_AGE] = age if seg[HAS_CONTROL] else math.inf
+    ints[row, R_EMPTY] = not (mine and b_has[w].any())
+    ints[row, R_RESTART] = seg[RESTART]
     seg[RESTART] = RESTART_NONE
     stale = 0
     for m in range(seen.shape[0]):
@@ -159,8 +143,8 @@ def _close_one(rows: Any, k: int, ctx: Any) -> None:
                     all_stale = all_stale and (stale >> m) & 1 == 1
             if any_seen and all_stale:
                 dead |= 1 << q
-    rows[8][row], rows[9][row] = stale, dead
-    rows[0][row], rows[1][row], rows[2][row] = step, k, segf[OFFSET]
+    ints[row, R_STALE], ints[row, R_DEAD] = stale, dead
+    ints[row, R_STEP], ints[row, R_TRIGGER], floats[row, R_OFFSET] = step, k, segf[OFFSET]
     if mine:
         b_index[w] = -1
     seg[N_ROWS] += 1
@@ -177,7 +161,7 @@ def _close_through(last: int, rows: Any, k: int, ctx: Any) -> Any:
     return rows
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _collect(
     k: int,
     s: int,
@@ -274,7 +258,7 @@ def assemble(
     limits: np.ndarray,
     params: np.ndarray,
 ) -> Any:
-    """Closed-step rows and counters of the messages, given in arrival order.
+    """Closed-step rows (``_rows``) and counters of the messages, given in arrival order.
 
     ``messages``: slot, accepted ids, boot stamp, has a stamp, wraps (uint32 us), instance
     (-1: none), caller time, fix type (NaN: none), source values (n, j), control status, controls
@@ -424,16 +408,4 @@ def assemble(
 
 @njit(cache=True)
 def tuple_head(rows: Any, count: int) -> Any:
-    return (
-        rows[0][:count],
-        rows[1][:count],
-        rows[2][:count],
-        rows[3][:count],
-        rows[4][:count],
-        rows[5][:count],
-        rows[6][:count],
-        rows[7][:count],
-        rows[8][:count],
-        rows[9][:count],
-        rows[10][:count],
-    )
+    return rows[0][:count], rows[1][:count]
