@@ -272,32 +272,43 @@ def assemble(
     n_q, n_r = streams.shape
     n_slots = slot_data.shape[0]
     src_id = tables[6]
-    n_src = int(src_id.max()) + 1 if src_id.size else 1
+    n_src = 1  # sources are numbered from 0
+    for i in range(src_id.shape[0]):
+        for j in range(src_id.shape[1]):
+            if src_id[i, j] >= n_src:
+                n_src = src_id[i, j] + 1
+    top = 0  # the largest control status
+    for i in range(ctl_status.shape[0]):
+        if ctl_status[i] > top:
+            top = ctl_status[i]
+    n_ctl = ctl.shape[1]
+    # every array below comes from one of three 1-D np.zeros (int64, float64, bool), reshaped:
+    # each further signature of np.zeros is one more function to compile
     counts = np.zeros(len(BATCH_COUNTS), np.int64)
-    refused = np.zeros((n_src, len(REFUSALS)), np.int64)
-    top = int(ctl_status.max()) if ctl_status.size else 0
-    ctl_refused = np.zeros(max(1, top - CTL_REFUSED + 1), np.int64)
+    refused = np.zeros(n_src * len(REFUSALS), np.int64).reshape((n_src, len(REFUSALS)))
+    ctl_refused = np.zeros(top - CTL_REFUSED + 1 if top >= CTL_REFUSED else 1, np.int64)
     dropouts = np.zeros(n_slots, np.int64)
-    first_alt = np.zeros(n_src)
+    first_alt = np.zeros(n_src, np.float64)
     has_first = np.zeros(n_src, np.bool_)
-    rows = _rows(max(16, slot.shape[0] // 4), n_q, ctl.shape[1])
+    rows = _rows(max(16, slot.shape[0] // 4), n_q, n_ctl)
     bins = (
-        np.full(window, -1, np.int64),
-        np.zeros((window, n_q, n_r), np.bool_),
-        np.zeros((window, n_q, n_r)),
-        np.zeros((window, n_q, n_r)),
+        np.zeros(window, np.int64),  # set to -1 by _reset_segment
+        np.zeros(window * n_q * n_r, np.bool_).reshape((window, n_q, n_r)),
+        np.zeros(window * n_q * n_r, np.float64).reshape((window, n_q, n_r)),
+        np.zeros(window * n_q * n_r, np.float64).reshape((window, n_q, n_r)),
         np.zeros(window, np.bool_),
-        np.zeros(window),
-        np.zeros((window, ctl.shape[1])),
+        np.zeros(window, np.float64),
+        np.zeros(window * n_ctl, np.float64).reshape((window, n_ctl)),
     )
     fix, has_fix = 0.0, False
     seg = np.zeros(13, np.int64)
-    segf = np.zeros(4)
-    control = np.zeros(ctl.shape[1])
-    seen = np.zeros(n_slots)
+    segf = np.zeros(4, np.float64)
+    control = np.zeros(n_ctl, np.float64)
+    seen = np.zeros(n_slots, np.float64)
     has_seen = np.zeros(n_slots, np.bool_)
     stream_keys = np.zeros(_MAX_STREAMS, np.int64)
-    stream_stamp = np.zeros(_MAX_STREAMS)  # latest stamp of each stream (by stream_keys)
+    # latest stamp of each stream (by stream_keys)
+    stream_stamp = np.zeros(_MAX_STREAMS, np.float64)
     has_stamped = np.zeros(_MAX_STREAMS, np.bool_)
     _reset_segment(seg, segf, has_seen, bins)
     ctx = (seg, segf, control, seen, has_seen, bins, streams, params, dropouts)
