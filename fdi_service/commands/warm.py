@@ -14,8 +14,9 @@ nor on the number of runs, so the daemon's single-run supervisor compiles what a
 batch loads; replaying a few seconds of a simulator .tlog compiles the fast log path's
 (fdi_service.ingest), and the Monte Carlo's plain OKF (``plain_okf``) is compiled beside it on
 two steps of zeros. The supervisor and the rest compile in a process each, one after the other
-(``PARTS``): numba and LLVM keep what a process compiled in memory, so apart the peak is the
-larger part's instead of the sum, and the second part loads what the first one cached.
+(``PARTS``; the supervisor in a child process, the rest in this one): numba and LLVM keep what a
+process compiled in memory, so apart the peak is the larger part's instead of the sum, and the
+second part loads what the first one cached.
 """
 
 from __future__ import annotations
@@ -72,12 +73,18 @@ class PartFailed(RuntimeError):
 
 def warm(airframe: str = "zagi") -> float:
     """Compile or load every kernel, each part (``PARTS``) in a process of its own, one after
-    the other; returns the seconds it took."""
+    the other (the last in this process); returns the seconds it took."""
     started = time.perf_counter()
     # the log path too, whatever [kernels] says
     env = dict(os.environ, **{kernel_cache.ENVIRONMENT: "compiled"})
-    for part in PARTS:
+    *apart, last = PARTS
+    for part in apart:
         _part_apart(part, airframe, env)
+    # the last part here: one process start fewer, and this process has compiled nothing yet
+    try:
+        _repairing(lambda: warm_part(last, airframe))
+    except Exception as exc:
+        raise PartFailed(f"compiling the kernels {PARTS[last][0]} failed: {exc!r}") from exc
     return time.perf_counter() - started
 
 
