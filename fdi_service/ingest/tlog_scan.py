@@ -59,6 +59,11 @@ STAT_NAMES = (
 ) = range(len(STAT_NAMES))
 
 
+# True and False as numpy scalars: a Python literal handed to a kernel is typed as that literal
+# value, and each such type compiles the kernel (and those it calls) once more
+_TRUE, _FALSE = np.bool_(True), np.bool_(False)
+
+
 @njit(cache=True)
 def _stamp(buf: np.ndarray, pos: int) -> np.uint64:
     value = np.uint64(0)
@@ -136,7 +141,7 @@ def _aligned(
     if length < 0:
         return False
     nxt = _stamp(buf, end)
-    if _plausible(nxt, ts, True) or (has_ref and _plausible(nxt, ref, True)):
+    if _plausible(nxt, ts, _TRUE) or (has_ref and _plausible(nxt, ref, _TRUE)):
         return True
     frame_end = end + 8 + length
     return frame_end <= n and frame_status(buf, end + 8, frame_end, crc_extra) == OK
@@ -148,7 +153,7 @@ def _checks_out(
 ) -> bool:
     status = frame_status(buf, start, end, crc_extra)
     if status == UNKNOWN:  # no CRC extra to check with: trust the framing
-        return _aligned(buf, end, n, ts, ts, False, crc_extra)
+        return _aligned(buf, end, n, ts, ts, _FALSE, crc_extra)
     return status == OK
 
 
@@ -205,9 +210,9 @@ def scan(
     stamps = np.empty(capacity, np.uint64)
     stats = np.zeros(len(STAT_NAMES), np.int64)
     count = 0
-    pos = 0
+    pos = np.int64(0)  # not a literal (see _TRUE)
     ref = np.uint64(0)  # the reference stamp (TlogReader's _last_ts)
-    has_ref = False
+    has_ref = _FALSE
     odd_last = np.uint64(0)  # latest of the consecutive implausible stamps
     odd_run = 0
     while pos + 8 < n:
@@ -251,7 +256,7 @@ def scan(
             ref, has_ref, odd_run = ts, True, 0
         else:
             stats[BAD_STAMPS] += 1
-            if odd_run and not _plausible(ts, odd_last, True):
+            if odd_run and not _plausible(ts, odd_last, _TRUE):
                 odd_run = 0
             odd_last, odd_run = ts, odd_run + 1
             if odd_run >= _REANCHOR_RUN:
