@@ -85,9 +85,10 @@ N_STREAMS = 12
 CONTROL_TIME, OFFSET, CLOCK, OFFSET_TIME = range(4)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _close_one(rows: Any, k: int, ctx: Any) -> None:
-    """Close step seg[NXT] into row seg[N_ROWS] (as SampleAssembler._close and _pick).
+    """Close step seg[NXT] into row seg[N_ROWS] (as SampleAssembler._close and _pick); typed
+    into its one caller, _close_through, which compiles faster so.
 
     ``ctx``: the segment's state (seg, segf, held control, last seen per slot and whether
     seen), the bins, the stream table, params and the dropout counts.
