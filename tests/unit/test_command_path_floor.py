@@ -15,7 +15,6 @@ from fdi_service.estimation.command_path import (
     ChannelModel,
     CommandPathDetector,
     CommandPathModel,
-    needed_signals,
 )
 from fdi_service.identification.airframe_file import airframe_document, load_identified, to_toml
 from fdi_service.identification.command_path import (
@@ -25,6 +24,7 @@ from fdi_service.identification.command_path import (
     fit_channel,
 )
 from fdi_service.identification.servo_map import parse_servo_map
+from tests.unit._command_path_support import smooth_signals
 
 DT = 0.1
 SIGMA, DRIFT = 4.0, 0.5  # us, us/sqrt(s)
@@ -84,12 +84,7 @@ def _throttle_flight(seed: int, idle_samples: int, steps: int = 3000) -> FlightA
     """Smooth random demands and states; the throttle follows the demands, and sits at
     1100 us in ``idle_samples`` fresh samples (where the loop asks for less)."""
     rng = np.random.default_rng(seed)
-    signals = {}
-    for name in needed_signals(REGRESSORS):
-        walk = np.cumsum(rng.normal(0.0, 1.0, steps))
-        smooth = np.convolve(np.diff(walk, prepend=0.0), np.ones(3) / 3, mode="same")
-        signals[name] = smooth / (smooth.std() or 1.0)
-    signals["mode"] = np.full(steps, 10.0)
+    signals = smooth_signals(rng, steps)
     y = 1400.0 + 30.0 * signals["aspd_error"] + 20.0 * signals["alt_error"]
     y = y + rng.normal(0.0, SIGMA, steps)
     fresh = np.zeros(steps, dtype=bool)

@@ -30,6 +30,7 @@ from fdi_service.identification.command_path import (
     run_detector,
 )
 from fdi_service.identification.servo_map import parse_servo_map
+from tests.unit._command_path_support import smooth_signals
 
 DT = 0.1
 SIGMA, DRIFT = 4.0, 0.5  # us, us/sqrt(s)
@@ -38,12 +39,7 @@ SIGMA, DRIFT = 4.0, 0.5  # us, us/sqrt(s)
 def _flight(seed: int, steps: int = 6000, stuck_from: int | None = None):
     """A synthetic flight: smooth random signals, y = theta' phi + b + e on every third step."""
     rng = np.random.default_rng(seed)
-    signals = {}
-    for name in needed_signals(REGRESSORS):
-        walk = np.cumsum(rng.normal(0.0, 1.0, steps))
-        smooth = np.convolve(np.diff(walk, prepend=0.0), np.ones(3) / 3, mode="same")
-        signals[name] = smooth / (smooth.std() or 1.0)
-    signals["mode"] = np.full(steps, 10.0)
+    signals = smooth_signals(rng, steps)
     names = list(needed_signals(REGRESSORS))
     theta = np.zeros(len(REGRESSORS))
     theta[0] = 1500.0
