@@ -611,17 +611,29 @@ def _gyro_differences(
         both = flight.use & _sampled_steps(probe, flight)
         ratios, differences = [], []
         for mine, theirs in names:
-            a, b = flight.signals[mine][both], flight.signals[theirs][both]
-            ok = np.isfinite(a) & np.isfinite(b)
-            own = float(np.std(b[ok])) if ok.sum() >= 10 else 0.0
-            if own <= 0.0:
+            sizes = _difference_spread(flight.signals[mine][both], flight.signals[theirs][both])
+            if sizes is None:
                 break  # too few samples of one instant, or a rate that does not move
-            differences.append(float(np.std(a[ok] - b[ok])))
-            ratios.append(differences[-1] / own)
+            differences.append(sizes[0])
+            ratios.append(sizes[1])
         else:
             shares.append(max(ratios))
             spreads.append(max(differences))
     return shares, spreads
+
+
+def _difference_spread(copy: np.ndarray, reference: np.ndarray) -> tuple[float, float] | None:
+    """The spread (sd) of ``copy - reference`` where both are finite, and that over the
+    reference's own spread: how far a unit that may repeat another is from it. None under 10
+    samples, or for a reference that does not move."""
+    ok = np.isfinite(copy) & np.isfinite(reference)
+    if ok.sum() < 10:
+        return None
+    own = float(np.std(reference[ok]))
+    if own <= 0.0:
+        return None
+    spread = float(np.std(copy[ok] - reference[ok]))
+    return spread, spread / own
 
 
 def _copies(flights: Sequence[FlightArrays]) -> list[str]:
@@ -637,14 +649,10 @@ def _copies(flights: Sequence[FlightArrays]) -> list[str]:
             if second not in flight.signals or first not in flight.signals:
                 continue
             both = flight.use & flight.fresh.get(first, False) & flight.fresh.get(second, False)
-            both &= np.isfinite(flight.signals[first]) & np.isfinite(flight.signals[second])
-            if both.sum() < 10:
-                continue
-            difference = flight.signals[second][both] - flight.signals[first][both]
-            own = float(np.std(flight.signals[first][both]))
-            if own > 0.0:
-                spreads.append(float(np.std(difference)))
-                ratios.append(spreads[-1] / own)
+            sizes = _difference_spread(flight.signals[second][both], flight.signals[first][both])
+            if sizes is not None:
+                spreads.append(sizes[0])
+                ratios.append(sizes[1])
         if not ratios:
             continue
         share, spread = float(np.median(ratios)), float(np.median(spreads))

@@ -184,9 +184,10 @@ class SignalGrid:
     def source_read(self, name: str) -> str | None:
         """The source a signal is read from: the best of its sources the log has sent so far
         (the grid takes a better one from its first sample on); None before any."""
-        texts = self._texts.get(name, ())
-        rank = int(self._rank[self.names.index(name)]) if name in self._texts else len(texts)
-        return texts[rank] if rank < len(texts) else None
+        if name not in self._texts:
+            return None
+        texts, rank = self._texts[name], int(self._rank[self.names.index(name)])
+        return texts[rank] if rank < len(texts) else None  # the rank of none yet is out of range
 
     def feed(self, msg: Any, time_s: float) -> list[GridStep]:
         """One decoded message received at ``time_s``; returns the steps it closed."""
