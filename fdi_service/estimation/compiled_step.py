@@ -124,11 +124,6 @@ class KernelArguments:
         """A numpy path may have replaced arrays: look them up again at the next call."""
         self.kept = None
 
-    @property
-    def steady(self) -> Kept | None:
-        """What the steady step is called with."""
-        return self.kept
-
     def held(self, s: BatchSupervisor, c: Constants) -> Held:
         """The struct the kernels take, looked up first if need be."""
         if self.kept is None:

@@ -318,7 +318,7 @@ async def _one_call_floor(
     batch = parts.supervisor._batch
     for _ in range(batch.config.startup_holdoff_steps + 5):  # out of the start-up hold-off
         parts.supervisor.step(parts.measurement(), parts.control)
-    held = batch.kernel_arguments.steady.held
+    held = batch.kernel_arguments.kept.held
     measurements = np.stack([parts.measurement() for _ in range(1000)])[:, None, :]
     control = parts.control.reshape(1, -1)
     status, codec = parts.codec.encode(parts.status), parts.codec

@@ -37,7 +37,7 @@ def test_the_one_call_peer_takes_the_supervisors_own_steady_step():
     batch, other = parts.supervisor._batch, twin.supervisor._batch
     frames = np.frombuffer(parts.codec.encode(parts.status) * 2, np.uint8)
     z, u = parts.measurement()[None], parts.control[None]
-    arguments = (batch.everyone, batch.j, z, u, batch.kernel_arguments.steady.held)
+    arguments = (batch.everyone, batch.j, z, u, batch.kernel_arguments.kept.held)
     before = batch.okf.x.copy()
     assert _frames_then_step(frames, parts.crc_extra, False, *arguments) == 2
     np.testing.assert_array_equal(batch.okf.x, before)

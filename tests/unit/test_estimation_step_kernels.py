@@ -346,7 +346,7 @@ def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
         got, want = (s.step(flights.measurement[j, 0], u) for s in (compiled, numpy_only))
         assert outcome(got) == outcome(want), j
         assert_arguments_current(compiled._batch)
-        compiled_step = compiled._batch.kernel_arguments.steady is not None
+        compiled_step = compiled._batch.kernel_arguments.kept is not None
         kept += compiled_step
         screens = compiled._batch.screens
         screened += compiled_step and (screens.any_missing or screens.any_frozen)
