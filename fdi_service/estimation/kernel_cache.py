@@ -67,6 +67,9 @@ USES = {"live": "supervisor", "logs": "logs"}  # what each kind of run needs com
 # cache may serve several installs (a virtualenv and a checkout)
 STAMP = "fdi-service-{group}-" + hashlib.sha256(str(HERE).encode()).hexdigest()[:12] + ".json"
 PROGRESS_S = 10.0  # the background compile's progress lines, at most one this often
+# the stamp's record of the data files as compiled: unpickling all of them (58 MB) to check
+# them costs a process about 0.4 s, a stat of each next to nothing
+FILES = "files"
 
 
 def cache_dir() -> Path:
@@ -164,20 +167,36 @@ def stamp_path(group: str, folder: Path | None = None) -> Path:
 
 def ready(group: str) -> bool:
     """Whether the cache holds the group's kernels for this machine and these sources."""
+    stamp = _stamp(group)
+    return {k: v for k, v in stamp.items() if k != FILES} == fingerprint(group)
+
+
+def _stamp(group: str) -> dict[str, Any]:
     try:
         stamp = json.loads(stamp_path(group).read_text())
     except (OSError, ValueError):
-        return False
-    return stamp == fingerprint(group)
+        return {}
+    return stamp if isinstance(stamp, dict) else {}
 
 
 def mark_ready(groups: tuple[str, ...] = tuple(GROUPS)) -> None:
-    """Stamp the groups as compiled into the cache (after compiling them all)."""
+    """Stamp the groups as compiled into the cache (after compiling them all), with the size
+    and time of each of their data files, which :func:`drop_unreadable` then trusts unread."""
     for group in groups:
         path = stamp_path(group)
         temporary = path.with_suffix(".tmp")
-        temporary.write_text(json.dumps(fingerprint(group)))
+        temporary.write_text(json.dumps({**fingerprint(group), FILES: _data_files(group)}))
         temporary.replace(path)
+
+
+def _data_files(group: str) -> dict[str, list[int]]:
+    """Each of the group's numba data files (``*.nbc``) in the cache: its size and mtime_ns."""
+    files = {}
+    for source in GROUPS[group]:
+        for data in sorted(numba_folder(source).glob(f"{source.stem}.*.nbc")):
+            stat = data.stat()
+            files[str(data)] = [stat.st_size, stat.st_mtime_ns]
+    return files
 
 
 def forget(group: str) -> None:
@@ -329,11 +348,15 @@ def numba_folder(source: Path, folder: Path | None = None) -> Path:
     return (cache_dir() if folder is None else folder) / name
 
 
-def _readable(index: Path, source: Path | None = None) -> bool:
+def _readable(
+    index: Path, source: Path | None = None, trusted: Mapping[str, Any] | None = None
+) -> bool:
     """Whether numba can read the index file and every data file it names (as it unpickles
     them; building the code from them is numba's own, later step). An index of another
     version of ``source`` is not read further: numba ignores it too (it stamps an index with
-    the source's SHA-256, older numbas with its time and size). Imports numba: the index holds
+    the source's SHA-256, older numbas with its time and size). A data file whose size and
+    mtime_ns are as ``trusted`` records them (the stamp's, written when it was compiled) is
+    not read: only a file changed since can have been broken. Imports numba: the index holds
     its types."""
     import pickle
 
@@ -347,7 +370,8 @@ def _readable(index: Path, source: Path | None = None) -> bool:
         if source is not None and stamp not in _source_stamps(source):
             return True  # another version of the source's: numba ignores it likewise
         for data in overloads.values():
-            pickle.loads((index.parent / data).read_bytes())
+            if not _unchanged(index.parent / data, trusted or {}):
+                pickle.loads((index.parent / data).read_bytes())
     except Exception:  # anything numba would trip over
         return False
     return True
@@ -359,12 +383,20 @@ def _source_stamps(source: Path) -> tuple[Any, ...]:
     return hashlib.sha256(source.read_bytes()).digest(), (stat.st_mtime, stat.st_size)
 
 
-def _drop(indexes: list[tuple[Path, Path | None]]) -> int:
+def _unchanged(data: Path, trusted: Mapping[str, Any]) -> bool:
+    try:
+        stat = data.stat()
+    except OSError:
+        return False
+    return trusted.get(str(data)) == [stat.st_size, stat.st_mtime_ns]
+
+
+def _drop(indexes: list[tuple[Path, Path | None]], trusted: Mapping[str, Any] | None = None) -> int:
     """Remove the unreadable ones of ``indexes`` (each with its source file, if known; numba
     then compiles those kernels again instead of failing on them); returns how many."""
     dropped = 0
     for index, source in indexes:
-        if not _readable(index, source):
+        if not _readable(index, source, trusted):
             index.unlink(missing_ok=True)
             dropped += 1
     return dropped
@@ -381,7 +413,9 @@ def drop_unreadable(group: str) -> int:
     indexes = []
     for source in GROUPS[group]:
         indexes += [(i, source) for i in sorted(numba_folder(source).glob(f"{source.stem}.*.nbi"))]
-    return _drop(indexes)
+    stamp = _stamp(group)
+    trusted = stamp.get(FILES) if ready(group) else None  # a stale stamp's record is not
+    return _drop(indexes, trusted if isinstance(trusted, dict) else None)
 
 
 def drop_unreadable_indexes(folder: Path) -> int:

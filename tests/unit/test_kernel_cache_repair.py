@@ -287,3 +287,49 @@ def test_raised_by_numba_cache_knows_numbas_loader_from_a_kernels_own_error(tmp_
     data.write_bytes(pickle.dumps(("not", "compiled code")))
     (index,) = data.parent.glob("*.nbi")
     assert run()[:2] == [f"cache True {index.name}", "own False"]
+
+
+def _index_with_data(source: Path, data: bytes) -> tuple[Path, Path]:
+    """An index of this numba and of ``source`` as it is now, naming one data file."""
+    import numba
+
+    where = kernel_cache.numba_folder(source)
+    where.mkdir(parents=True, exist_ok=True)
+    index, datafile = where / f"{source.stem}.f-10.py311.nbi", where / f"{source.stem}.f-10.1.nbc"
+    datafile.write_bytes(data)
+    stamp = kernel_cache._source_stamps(source)[0]
+    overloads = {"a key": datafile.name}
+    index.write_bytes(pickle.dumps(numba.__version__) + pickle.dumps((stamp, overloads)))
+    return index, datafile
+
+
+def test_a_data_file_broken_after_the_stamp_is_dropped_and_one_as_stamped_not_read(cache):
+    """The stamp records each data file's size and mtime_ns as compiled: one changed since is
+    read (and, unreadable, dropped with its index); one as recorded is trusted unread, which is
+    what spares each process unpickling the whole cache."""
+    index, datafile = _index_with_data(KERNELS, pickle.dumps("compiled code"))
+    kernel_cache.mark_ready()
+    record = json.loads(kernel_cache.stamp_path("supervisor").read_text())["files"]
+    assert record[str(datafile)][0] == datafile.stat().st_size
+    assert kernel_cache.ready("supervisor")  # the record is no part of what must match
+    stat = datafile.stat()
+    datafile.write_bytes(GARBAGE + b"." * (stat.st_size - len(GARBAGE)))  # same size
+    os.utime(datafile, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # and time: as stamped
+    assert kernel_cache.drop_unreadable("supervisor") == 0 and index.exists()
+    kernel_cache._checked.clear()
+    datafile.write_bytes(GARBAGE)  # a write after the stamp: size and time changed
+    assert kernel_cache.drop_unreadable("supervisor") == 1 and not index.exists()
+
+
+def test_a_stale_stamps_record_is_not_trusted(cache):
+    """A stamp of another Python (or numba, CPU, source): its record is of other kernels, so
+    every data file is read again."""
+    index, datafile = _index_with_data(KERNELS, pickle.dumps("compiled code"))
+    kernel_cache.mark_ready()
+    stat = datafile.stat()
+    datafile.write_bytes(GARBAGE + b"." * (stat.st_size - len(GARBAGE)))
+    os.utime(datafile, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # as the record says
+    path = kernel_cache.stamp_path("supervisor")
+    path.write_text(json.dumps({**json.loads(path.read_text()), "python": "2.7.18"}))
+    assert not kernel_cache.ready("supervisor")
+    assert kernel_cache.drop_unreadable("supervisor") == 1 and not index.exists()
