@@ -5,7 +5,7 @@ A test raises a false alarm when its nominal statistic crosses the threshold. Ov
 flight hour is P(block maximum > threshold) x 3600 / block_s. Block maxima follow a
 generalised extreme-value law (Fisher-Tippett-Gnedenko), so the maxima of the nominal blocks,
 across all nominal segments of all flights, are fitted by one (maximum likelihood,
-scipy.stats.genextreme) and the threshold is its quantile for the rate asked. This extrapolates
+:func:`fit_gev`) and the threshold is its quantile for the rate asked. This extrapolates
 the tail from the whole body of nominal flight instead of scaling the one largest value seen,
 which the next flight is likely to exceed.
 
@@ -46,6 +46,7 @@ MIN_FIT_BLOCKS = 10  # positive block maxima a fit of location and scale needs
 MIN_SHAPE_BLOCKS = 30  # and one of the shape too; with fewer, the shape is XI_MAX
 FEW_BLOCKS_MARGIN = 2.0  # with fewer: this times the largest value seen (over the floor)
 SECONDS_PER_HOUR = 3600.0
+EULER_GAMMA = 0.5772156649015329
 
 
 def block_maxima(statistic: np.ndarray, use: np.ndarray, block_steps: int) -> np.ndarray:
@@ -119,9 +120,8 @@ class TailFit:
 
 def fit_tail(maxima: np.ndarray, block_s: float) -> TailFit:
     """The extreme-value fit of the block maxima (NaN ones dropped: blocks the test did not
-    run in), its shape held in [0, XI_MAX] (scipy's ``c`` is -xi)."""
-    import scipy.stats
-
+    run in), its shape held in [0, XI_MAX]: a fitted xi below 0 gives the Gumbel fit (xi = 0),
+    one at or over XI_MAX the fit of location and scale with xi = XI_MAX."""
     if not block_s > 0:
         raise ValueError(f"block_s must be positive, not {block_s}")
     values = np.asarray(maxima, dtype=float)
@@ -131,18 +131,188 @@ def fit_tail(maxima: np.ndarray, block_s: float) -> TailFit:
     fraction = len(positive) / len(values) if len(values) else 0.0
     if len(positive) < MIN_FIT_BLOCKS or np.ptp(positive) == 0:
         return TailFit(math.nan, math.nan, math.nan, fraction, len(values), largest, block_s)
-    shape = XI_MAX
     if len(positive) >= MIN_SHAPE_BLOCKS:
-        c, location, scale = scipy.stats.genextreme.fit(positive)
-        shape = -c
-    if shape < 0.0:
-        shape, (location, scale) = 0.0, scipy.stats.gumbel_r.fit(positive)
-    elif shape >= XI_MAX:
-        shape = XI_MAX
-        _, location, scale = scipy.stats.genextreme.fit(positive, f0=-XI_MAX)
-    return TailFit(
-        float(location), float(scale), float(shape), fraction, len(values), largest, block_s
+        location, scale, shape = fit_gev(positive, 0.0, XI_MAX)
+    else:
+        location, scale, shape = fit_gev(positive, XI_MAX, XI_MAX)
+    return TailFit(location, scale, shape, fraction, len(values), largest, block_s)
+
+
+def gev_negative_log_likelihood(
+    values: np.ndarray, location: float, log_scale: float, shape: float
+) -> tuple[float, np.ndarray]:
+    """The generalised extreme-value law's negative log-likelihood of ``values`` and its
+    gradient in (location, log scale, shape xi), for xi >= 0; +inf outside the support.
+
+    With y = (x - location) / scale and z = 1 + xi y, the law's distribution function is
+    exp(-t), t = z^(-1/xi) (t = exp(-y) at xi = 0), so the negative log-likelihood is
+    n log scale + sum(log z + h + t) with h = log(z) / xi = -log t. The derivative of h in xi,
+    (xi y / z - log z) / xi^2, loses its digits to cancellation for small xi y: there its
+    series, y^2 sum_k (-1)^(k+1) (k - 1) / k (xi y)^(k-2), is used instead.
+    """
+    y = (values - location) / math.exp(log_scale)
+    u = shape * y
+    z = 1.0 + u
+    if shape < 0 or not np.all(z > 0):
+        return math.inf, np.full(3, np.nan)
+    log_z = np.log1p(u)
+    h = log_z / shape if shape > 0 else y
+    t = np.exp(-h)
+    value = len(values) * log_scale + float(np.sum(log_z + h + t))
+    q = (1.0 + shape - t) / z  # d(log z + h + t) / dy
+    small = np.abs(u) < 1e-3
+    series = y * y * (-1 / 2 + u * (2 / 3 + u * (-3 / 4 + u * (4 / 5 - u * 5 / 6))))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        direct = (u / z - log_z) / (shape * shape)
+    dh = np.where(small, series, direct)
+    scale = math.exp(log_scale)
+    gradient = np.array(
+        [
+            -float(np.sum(q)) / scale,
+            len(values) - float(np.sum(q * y)),
+            float(np.sum(y / z + (1.0 - t) * dh)),
+        ]
     )
+    return value, gradient
+
+
+def fit_gev(values: np.ndarray, shape_low: float, shape_high: float) -> tuple[float, float, float]:
+    """The maximum-likelihood (location, scale, shape xi) of the generalised extreme-value law
+    of ``values``, xi held in [shape_low, shape_high] (0 <= shape_low <= shape_high).
+
+    The likelihood is maximised over (location, log scale, xi) of the standardised values by
+    L-BFGS-B with the analytic gradient (:func:`gev_negative_log_likelihood`), from the Gumbel
+    fit and from the probability-weighted-moment estimate (Hosking, Wallis and Wood 1985), the
+    better of the two kept: the likelihood of a three-parameter extreme-value law may have
+    more than one maximum. Where the best shape is outside the bounds (a bounded tail, or one
+    heavier than XI_MAX), the maximum found is on the bound: the fit of location and scale with
+    xi at the bound, which is what the bounds are for.
+    """
+    if not 0 <= shape_low <= shape_high:
+        raise ValueError(f"need 0 <= shape_low <= shape_high, got {shape_low}, {shape_high}")
+    x = np.asarray(values, dtype=float)
+    centre, spread = float(np.mean(x)), float(np.std(x))
+    if not spread > 0:
+        raise ValueError("the values must not all be equal")
+    x = (x - centre) / spread
+    starts = [_feasible(x, *_gumbel_start(x), shape_low)]
+    if shape_high > shape_low:
+        pwm = _pwm_start(x)
+        starts.append(_feasible(x, pwm[0], pwm[1], min(max(pwm[2], shape_low), shape_high)))
+    best = None
+    for start in starts:
+        result = _minimise(x, start, shape_low, shape_high)
+        if best is None or result[0] < best[0]:
+            best = result
+    _, (location, log_scale, shape) = best
+    return centre + spread * location, spread * math.exp(log_scale), shape
+
+
+def _minimise(
+    x: np.ndarray, start: tuple[float, float, float], shape_low: float, shape_high: float
+) -> tuple[float, tuple[float, float, float]]:
+    """One L-BFGS-B run from ``start`` (location, log scale, xi): its value and point.
+
+    The location is replaced by v, the value of h = log(z) / xi at the smallest value x_min
+    (h = y at xi = 0): location = x_min - scale (e^(xi v) - 1) / xi. Every (v, log scale, xi)
+    is then a law whose support holds all the values (z at x_min is e^(xi v) > 0), so no step
+    of the search leaves the support, where the likelihood is zero and a line search fails.
+    Should the search stop short all the same (an overflow far from the maximum),
+    Nelder-Mead continues from where it stopped.
+    """
+    import scipy.optimize
+
+    fixed = shape_low == shape_high
+    x_min = float(np.min(x))
+
+    def objective(q: np.ndarray) -> tuple[float, np.ndarray]:
+        shape = shape_low if fixed else float(q[2])
+        value, gradient = _in_endpoint_terms(x, x_min, float(q[0]), float(q[1]), shape)
+        return value, gradient[: len(q)]
+
+    location, log_scale, shape = start
+    gap = (x_min - location) / math.exp(log_scale)
+    v = math.log1p(shape * gap) / shape if shape > 0 else gap
+    q0 = np.array([v, log_scale] if fixed else [v, log_scale, shape])
+    bounds = [(None, None), (None, None)] + ([] if fixed else [(shape_low, shape_high)])
+    options = {"ftol": 1e-15, "gtol": 1e-10, "maxiter": 1000}
+    with np.errstate(over="ignore", invalid="ignore"):
+        result = scipy.optimize.minimize(
+            objective, q0, jac=True, method="L-BFGS-B", bounds=bounds, options=options
+        )
+        if not (result.success and math.isfinite(result.fun)):
+            result = scipy.optimize.minimize(
+                lambda q: objective(q)[0],
+                result.x if math.isfinite(result.fun) else q0,
+                method="Nelder-Mead",
+                bounds=bounds,
+                options={"xatol": 1e-10, "fatol": 1e-13, "maxiter": 5000},
+            )
+    v, log_scale = float(result.x[0]), float(result.x[1])
+    shape = shape_low if fixed else float(result.x[2])
+    location = x_min - math.exp(log_scale) * _expm1_over(shape, v)[0]
+    return float(result.fun), (location, log_scale, shape)
+
+
+def _in_endpoint_terms(
+    x: np.ndarray, x_min: float, v: float, log_scale: float, shape: float
+) -> tuple[float, np.ndarray]:
+    """The negative log-likelihood and its gradient in (v, log scale, xi) of
+    :func:`_minimise` (the chain rule through location = x_min - scale E(xi, v),
+    E = (e^(xi v) - 1) / xi)."""
+    scale = math.exp(log_scale)
+    e, de_dshape = _expm1_over(shape, v)
+    value, g = gev_negative_log_likelihood(x, x_min - scale * e, log_scale, shape)
+    d_location = np.array([-scale * math.exp(shape * v), -scale * e, -scale * de_dshape])
+    return value, g[0] * d_location + np.array([0.0, g[1], g[2]])
+
+
+def _expm1_over(shape: float, v: float) -> tuple[float, float]:
+    """E = (e^(xi v) - 1) / xi (v at xi = 0) and its derivative in xi,
+    (xi v e^(xi v) - (e^(xi v) - 1)) / xi^2, by its series
+    v^2 (1/2 + u/3 + u^2/8 + u^3/30 + u^4/144), u = xi v, where the difference cancels."""
+    u = shape * v
+    e = math.expm1(u) / shape if shape > 0 else v
+    if abs(u) < 1e-3:
+        return e, v * v * (1 / 2 + u * (1 / 3 + u * (1 / 8 + u * (1 / 30 + u / 144))))
+    return e, (u * math.exp(u) - math.expm1(u)) / (shape * shape)
+
+
+def _gumbel_start(x: np.ndarray) -> tuple[float, float]:
+    """Location and log scale of the Gumbel law with the values' mean and variance."""
+    scale = math.sqrt(6.0) / math.pi * float(np.std(x))
+    return float(np.mean(x)) - EULER_GAMMA * scale, math.log(scale)
+
+
+def _pwm_start(x: np.ndarray) -> tuple[float, float, float]:
+    """Location, log scale and shape xi from the probability-weighted moments (Hosking, Wallis
+    and Wood 1985), in their approximation of the shape; the Gumbel start where they give no
+    law (a shape that makes the scale non-positive)."""
+    s = np.sort(x)
+    n = len(s)
+    ranks = np.arange(n, dtype=float)
+    b0 = float(np.mean(s))
+    b1 = float(np.sum(ranks / (n - 1) * s)) / n
+    b2 = float(np.sum(ranks * (ranks - 1) / ((n - 1) * (n - 2)) * s)) / n
+    c = (2 * b1 - b0) / (3 * b2 - b0) - math.log(2) / math.log(3)
+    k = min(max(7.8590 * c + 2.9554 * c * c, -0.9), 0.9)  # Hosking's k is -xi
+    if abs(k) < 1e-6:
+        return (*_gumbel_start(x), 0.0)
+    scale = (2 * b1 - b0) * k / (math.gamma(1 + k) * (1 - 2.0**-k))
+    if not scale > 0 or not math.isfinite(scale):
+        return (*_gumbel_start(x), 0.0)
+    location = b0 + scale * (math.gamma(1 + k) - 1) / k
+    return location, math.log(scale), -k
+
+
+def _feasible(
+    x: np.ndarray, location: float, log_scale: float, shape: float
+) -> tuple[float, float, float]:
+    """The start with its scale widened, where needed, so that every value is inside the
+    law's support (x > location - scale / xi): the likelihood is zero outside it."""
+    if shape > 0 and location - math.exp(log_scale) / shape >= float(np.min(x)):
+        log_scale = math.log(1.5 * shape * (location - float(np.min(x))))
+    return location, log_scale, shape
 
 
 def threshold_for_rate(
