@@ -35,6 +35,7 @@ shared evenly among the tests).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,6 +48,7 @@ MIN_SHAPE_BLOCKS = 30  # and one of the shape too; with fewer, the shape is XI_M
 FEW_BLOCKS_MARGIN = 2.0  # with fewer: this times the largest value seen (over the floor)
 SECONDS_PER_HOUR = 3600.0
 EULER_GAMMA = 0.5772156649015329
+LEAST_LOG_SCALE = math.log(1e-8)  # of the fit's scale over the values' standard deviation
 
 
 def block_maxima(statistic: np.ndarray, use: np.ndarray, block_steps: int) -> np.ndarray:
@@ -218,7 +220,9 @@ def _minimise(
     is then a law whose support holds all the values (z at x_min is e^(xi v) > 0), so no step
     of the search leaves the support, where the likelihood is zero and a line search fails.
     Should the search stop short all the same (an overflow far from the maximum),
-    Nelder-Mead continues from where it stopped.
+    Nelder-Mead continues from where it stopped. The scale is kept over e^LEAST_LOG_SCALE of
+    the values' spread: a statistic that is rounding noise takes a few values, many times
+    each, and the likelihood of such ties grows without bound as the scale goes to 0.
     """
     import scipy.optimize
 
@@ -234,13 +238,14 @@ def _minimise(
     gap = (x_min - location) / math.exp(log_scale)
     v = math.log1p(shape * gap) / shape if shape > 0 else gap
     q0 = np.array([v, log_scale] if fixed else [v, log_scale, shape])
-    bounds = [(None, None), (None, None)] + ([] if fixed else [(shape_low, shape_high)])
+    bounds = [(None, None), (LEAST_LOG_SCALE, None)]
+    bounds += [] if fixed else [(shape_low, shape_high)]
     options = {"ftol": 1e-15, "gtol": 1e-10, "maxiter": 1000}
-    with np.errstate(over="ignore", invalid="ignore"):
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         result = scipy.optimize.minimize(
             objective, q0, jac=True, method="L-BFGS-B", bounds=bounds, options=options
         )
-        if not (result.success and math.isfinite(result.fun)):
+        if not (result.success or _stationary(objective, result.x, bounds, len(x))):
             result = scipy.optimize.minimize(
                 lambda q: objective(q)[0],
                 result.x if math.isfinite(result.fun) else q0,
@@ -252,6 +257,25 @@ def _minimise(
     shape = shape_low if fixed else float(result.x[2])
     location = x_min - math.exp(log_scale) * _expm1_over(shape, v)[0]
     return float(result.fun), (location, log_scale, shape)
+
+
+def _stationary(
+    objective: Callable[[np.ndarray], tuple[float, np.ndarray]],
+    q: np.ndarray,
+    bounds: list[tuple[float | None, float | None]],
+    count: int,
+) -> bool:
+    """Whether ``q`` is a maximum of the likelihood as far as its rounding tells: its value
+    finite and its gradient, projected on the bounds, under 1e-7 per value. L-BFGS-B ends
+    "abnormally" when its line search finds no decrease below the rounding of the sum, which
+    at the maximum is the normal end."""
+    value, gradient = objective(q)
+    if not math.isfinite(value):
+        return False
+    low = np.array([-math.inf if b[0] is None else b[0] for b in bounds])
+    high = np.array([math.inf if b[1] is None else b[1] for b in bounds])
+    held = ((q <= low) & (gradient > 0)) | ((q >= high) & (gradient < 0))
+    return bool(np.max(np.abs(np.where(held, 0.0, gradient))) <= 1e-7 * count)
 
 
 def _in_endpoint_terms(
