@@ -25,6 +25,7 @@ Messages are accepted only from the autopilot's ``system_id``/``component_id``.
 from __future__ import annotations
 
 import math
+import statistics
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -165,13 +166,15 @@ class SignalGrid:
         self._servo_column = len(signals) + 1
         self._servo_stamp = math.nan  # the autopilot's time of the last servo message, us
         self._servo_intervals: list[float] = []
+        # per signal, in lists: each message updates a few of them, one at a time, which a
+        # list does several times faster than an array; a closed step takes them as arrays
         n = len(self.names)
-        self._value = np.full(n, math.nan)
-        self._seen = np.full(n, -math.inf)  # caller time of each signal's last sample
-        self._interval = np.full(n, math.nan)  # running mean of its arrival intervals, s
-        self._hold = np.full(n, self.stale_s)  # how long each signal's value is held, s
-        self._rank = np.full(n, 1 << 30)  # best source rank seen so far per signal
-        self._fresh = np.zeros(n, dtype=bool)
+        self._value = [math.nan] * n
+        self._seen = [-math.inf] * n  # caller time of each signal's last sample
+        self._interval = [math.nan] * n  # running mean of its arrival intervals, s
+        self._hold = [self.stale_s] * n  # how long each signal's value is held, s
+        self._rank = [1 << 30] * n  # best source rank seen so far per signal
+        self._fresh = [False] * n
         self._next: int | None = None
         self._origin: float | None = None
         self._max_gap_steps = max(1, round(max_gap_s / self.dt))
@@ -186,7 +189,7 @@ class SignalGrid:
         (the grid takes a better one from its first sample on); None before any."""
         if name not in self._texts:
             return None
-        texts, rank = self._texts[name], int(self._rank[self.names.index(name)])
+        texts, rank = self._texts[name], self._rank[self.names.index(name)]
         return texts[rank] if rank < len(texts) else None  # the rank of none yet is out of range
 
     def feed(self, msg: Any, time_s: float) -> list[GridStep]:
@@ -233,11 +236,12 @@ class SignalGrid:
 
     def _collect(self, msg: Any, message: str, time_s: float) -> None:
         sources = self._sources.get(message, ())
-        instance = message_instance(msg) if sources else None
+        instance = (message_instance(msg) or 0) if sources else 0
+        best = self._rank
         for column, rank, source in sources:
-            if rank > self._rank[column]:
+            if rank > best[column]:
                 continue  # a better source of this signal is in the log
-            if (instance or 0) != source.instance:
+            if instance != source.instance:
                 continue  # another unit logged under the same message type (no field: 0)
             try:
                 value = float(getattr(msg, source.field)) * source.scale
@@ -247,7 +251,7 @@ class SignalGrid:
             if not math.isfinite(value):
                 self.counts["non_finite"] += 1
                 continue
-            self._rank[column] = rank
+            best[column] = rank
             self._store(column, value, time_s)
         if message in SERVO_MESSAGES and getattr(msg, "port", 0) in (0, None):
             self._servo_stamp_seen(getattr(msg, SERVO_STAMPS[message], None), time_s)
@@ -271,7 +275,7 @@ class SignalGrid:
         if not interval > 0:  # the first, a reboot or a repeat: nothing to compare
             return
         recent = self._servo_intervals
-        lost = len(recent) >= 5 and interval > LOST_INTERVAL_FACTOR * float(np.median(recent))
+        lost = len(recent) >= 5 and interval > LOST_INTERVAL_FACTOR * statistics.median(recent)
         if lost:
             self._store(self._lost_column, 1.0, time_s)
             return
@@ -294,10 +298,11 @@ class SignalGrid:
         index = self._next
         # the step closes at its end: all its samples are in
         time_s = self._origin + (index + 1) * self.dt
-        values = np.where(time_s - self._seen <= self._hold + 1e-9, self._value, math.nan)
+        held = time_s - np.array(self._seen) <= np.array(self._hold) + 1e-9
+        values = np.where(held, self._value, math.nan)
         values[self._lost_column] = float(self._fresh[self._lost_column])  # this step's only
-        step = GridStep(index, time_s, values, self._fresh.copy())
-        self._fresh[:] = False
+        step = GridStep(index, time_s, values, np.array(self._fresh))
+        self._fresh = [False] * len(self._fresh)
         self._next = index + 1
         self.counts["steps"] += 1
         return step
