@@ -136,12 +136,8 @@ def flight_arrays(contents: LogContents, servo_map: ServoMap, name: str) -> Flig
     signals = {n: values[:, i] for n, i in column.items() if not n.startswith("servo")}
     pwm = {s: values[:, column[f"servo{s}"]] for s in servo_map.servos}
     pwm_fresh = {s: fresh[:, column[f"servo{s}"]] for s in servo_map.servos}
-    outputs: dict[str, np.ndarray] = {}
+    outputs: dict[str, np.ndarray] = servo_map.channel_values(pwm)  # every step at once
     fresh_out: dict[str, np.ndarray] = {}
-    for k in range(len(time_s)):
-        row = servo_map.channel_values({s: pwm[s][k] for s in servo_map.servos})
-        for channel, value in row.items():
-            outputs.setdefault(channel, np.full(len(time_s), math.nan))[k] = value
     for channel in outputs:
         servos = [s for s in servo_map.servos if channel in servo_map.channels_of(s)]
         fresh_out[channel] = np.logical_or.reduce([pwm_fresh[s] for s in servos])

@@ -16,6 +16,9 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
 
 #: ArduPilot SERVOn_FUNCTION values we understand -> part name.
 FUNCTIONS: dict[int, str] = {
@@ -79,9 +82,11 @@ class ServoMap:
         part = self.outputs[servo]
         return ("elevator", "aileron") if part in ELEVONS else (part,)
 
-    def channel_values(self, pwm: Mapping[int, float]) -> dict[str, float]:
-        """PWM per servo -> value per channel (elevons split back into their two commands)."""
-        by_part = {self.outputs[s]: float(pwm[s]) for s in self.servos if s in pwm}
+    def channel_values(self, pwm: Mapping[int, Any]) -> dict[str, Any]:
+        """PWM per servo -> value per channel (elevons split back into their two commands):
+        one step's floats (the monitor), or each servo's array of steps (a log read whole),
+        with the same arithmetic on every element."""
+        by_part = {self.outputs[s]: _as_float(pwm[s]) for s in self.servos if s in pwm}
         if set(ELEVONS) <= set(by_part):
             left, right = by_part.pop("elevon_left"), by_part.pop("elevon_right")
             by_part["elevator"] = (left + right) / 2.0
@@ -90,6 +95,11 @@ class ServoMap:
 
     def as_table(self) -> dict[str, str]:
         return {str(s): self.outputs[s] for s in self.servos}
+
+
+def _as_float(value: Any) -> Any:
+    """A PWM as a float, or an array of them as a float array (a copy)."""
+    return value.astype(float) if isinstance(value, np.ndarray) else float(value)
 
 
 def _part(text: str, entry: str) -> str:
