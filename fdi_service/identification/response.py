@@ -60,8 +60,7 @@ def smoothed(values: np.ndarray, cutoff: float = SMOOTHING_CUTOFF) -> np.ndarray
     if finite.sum() < 20:
         return out
     index = np.flatnonzero(finite)
-    b, a = _low_pass(cutoff)
-    out = scipy.signal.filtfilt(b, a, np.interp(np.arange(len(values)), index, values[finite]))
+    out = _zero_phase(cutoff, np.interp(np.arange(len(values)), index, values[finite]))
     gap_after = np.diff(index) > MAX_GAP_STEPS
     for start, end in zip(index[:-1][gap_after], index[1:][gap_after], strict=True):
         out[start + 1 : end] = math.nan
@@ -70,12 +69,32 @@ def smoothed(values: np.ndarray, cutoff: float = SMOOTHING_CUTOFF) -> np.ndarray
 
 
 @functools.lru_cache(maxsize=64)
-def _low_pass(cutoff: float) -> tuple[np.ndarray, np.ndarray]:
-    """The second-order Butterworth filter of :func:`smoothed` (b, a), designed once per
-    cutoff: an identification smooths every column of every flight with the same few."""
+def _low_pass(cutoff: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The second-order Butterworth filter of :func:`smoothed` (b, a) and its steady state per
+    unit input (scipy.signal.lfilter_zi), designed once per cutoff: an identification smooths
+    every column of every flight with the same few."""
     b, a = scipy.signal.butter(2, cutoff)
-    b.flags.writeable = a.flags.writeable = False  # shared between calls
-    return b, a
+    zi = scipy.signal.lfilter_zi(b, a)
+    for array in (b, a, zi):
+        array.flags.writeable = False  # shared between calls
+    return b, a, zi
+
+
+def _zero_phase(cutoff: float, x: np.ndarray) -> np.ndarray:
+    """``x`` filtered forward and back by :func:`_low_pass` (no phase lag), as
+    scipy.signal.filtfilt does by default, with the filter's steady state designed once
+    instead of on every call: each end extended by its point reflection over 3 x the filter's
+    order + 1 samples, and each pass started in the steady state of its first sample."""
+    b, a, zi = _low_pass(cutoff)
+    edge = 3 * max(len(a), len(b))
+    if len(x) <= edge:
+        raise ValueError(f"a zero-phase filter needs over {edge} samples, got {len(x)}")
+    before = 2 * x[0] - x[edge:0:-1]
+    after = 2 * x[-1] - x[-2 : -(edge + 2) : -1]
+    extended = np.concatenate((before, x, after))
+    forward, _ = scipy.signal.lfilter(b, a, extended, zi=zi * extended[0])
+    backward, _ = scipy.signal.lfilter(b, a, forward[::-1], zi=zi * forward[-1])
+    return backward[::-1][edge:-edge]
 
 
 def state_columns(i: int) -> list[int]:
