@@ -183,8 +183,9 @@ def fit_gev(values: np.ndarray, shape_low: float, shape_high: float) -> tuple[fl
     of ``values``, xi held in [shape_low, shape_high] (0 <= shape_low <= shape_high).
 
     The likelihood is maximised over (location, log scale, xi) of the standardised values by
-    L-BFGS-B with the analytic gradient (:func:`gev_negative_log_likelihood`), from the Gumbel
-    fit and from the probability-weighted-moment estimate (Hosking, Wallis and Wood 1985), the
+    a truncated Newton search with bounds (scipy's TNC) on the analytic gradient
+    (:func:`gev_negative_log_likelihood`), from the Gumbel law of the values' mean and variance
+    and from the probability-weighted-moment estimate (Hosking, Wallis and Wood 1985), the
     better of the two kept: the likelihood of a three-parameter extreme-value law may have
     more than one maximum. Where the best shape is outside the bounds (a bounded tail, or one
     heavier than XI_MAX), the maximum found is on the bound: the fit of location and scale with
@@ -198,7 +199,7 @@ def fit_gev(values: np.ndarray, shape_low: float, shape_high: float) -> tuple[fl
         raise ValueError("the values must not all be equal")
     x = (x - centre) / spread
     starts = [_feasible(x, *_gumbel_start(x), shape_low)]
-    if shape_high > shape_low:
+    if shape_high > shape_low and len(x) >= 3:  # the moments need three values
         pwm = _pwm_start(x)
         starts.append(_feasible(x, pwm[0], pwm[1], min(max(pwm[2], shape_low), shape_high)))
     best = None
@@ -213,7 +214,10 @@ def fit_gev(values: np.ndarray, shape_low: float, shape_high: float) -> tuple[fl
 def _minimise(
     x: np.ndarray, start: tuple[float, float, float], shape_low: float, shape_high: float
 ) -> tuple[float, tuple[float, float, float]]:
-    """One L-BFGS-B run from ``start`` (location, log scale, xi): its value and point.
+    """One bounded truncated Newton run from ``start`` (location, log scale, xi): its value and
+    point. TNC, not L-BFGS-B: L-BFGS-B calls BLAS on its few numbers, and OpenBLAS's threads,
+    where a process has not been held to one (fdi_service.threads), made it ten times slower
+    on a loaded machine.
 
     The location is replaced by v, the value of h = log(z) / xi at the smallest value x_min
     (h = y at xi = 0): location = x_min - scale (e^(xi v) - 1) / xi. Every (v, log scale, xi)
@@ -240,10 +244,10 @@ def _minimise(
     q0 = np.array([v, log_scale] if fixed else [v, log_scale, shape])
     bounds = [(None, None), (LEAST_LOG_SCALE, None)]
     bounds += [] if fixed else [(shape_low, shape_high)]
-    options = {"ftol": 1e-15, "gtol": 1e-10, "maxiter": 1000}
+    options = {"ftol": 0.0, "xtol": 0.0, "gtol": 1e-10, "maxfun": 1000}
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         result = scipy.optimize.minimize(
-            objective, q0, jac=True, method="L-BFGS-B", bounds=bounds, options=options
+            objective, q0, jac=True, method="TNC", bounds=bounds, options=options
         )
         if not (result.success or _stationary(objective, result.x, bounds, len(x))):
             result = scipy.optimize.minimize(
@@ -266,8 +270,8 @@ def _stationary(
     count: int,
 ) -> bool:
     """Whether ``q`` is a maximum of the likelihood as far as its rounding tells: its value
-    finite and its gradient, projected on the bounds, under 1e-7 per value. L-BFGS-B ends
-    "abnormally" when its line search finds no decrease below the rounding of the sum, which
+    finite and its gradient, projected on the bounds, under 1e-7 per value. The search ends
+    with a failed line search when it finds no decrease below the rounding of the sum, which
     at the maximum is the normal end."""
     value, gradient = objective(q)
     if not math.isfinite(value):
@@ -310,14 +314,16 @@ def _gumbel_start(x: np.ndarray) -> tuple[float, float]:
 
 def _pwm_start(x: np.ndarray) -> tuple[float, float, float]:
     """Location, log scale and shape xi from the probability-weighted moments (Hosking, Wallis
-    and Wood 1985), in their approximation of the shape; the Gumbel start where they give no
-    law (a shape that makes the scale non-positive)."""
+    and Wood 1985), in their approximation of the shape (held in [-0.9, 0.9], where its gamma
+    functions are finite); the Gumbel start where they give no law."""
     s = np.sort(x)
     n = len(s)
     ranks = np.arange(n, dtype=float)
     b0 = float(np.mean(s))
     b1 = float(np.sum(ranks / (n - 1) * s)) / n
     b2 = float(np.sum(ranks * (ranks - 1) / ((n - 1) * (n - 2)) * s)) / n
+    if 3 * b2 - b0 == 0:
+        return (*_gumbel_start(x), 0.0)
     c = (2 * b1 - b0) / (3 * b2 - b0) - math.log(2) / math.log(3)
     k = min(max(7.8590 * c + 2.9554 * c * c, -0.9), 0.9)  # Hosking's k is -xi
     if abs(k) < 1e-6:
