@@ -232,8 +232,8 @@ class Finding:
 class _ChannelState:
     bias: float = math.nan
     variance: float = 0.0
-    window: list[float] = field(default_factory=list)
-    past_bias: list[tuple[float, float]] = field(default_factory=list)  # (time, b) fresh steps
+    window: deque[float] = field(default_factory=deque)  # the residual test's last terms
+    past_bias: deque[tuple[float, float]] = field(default_factory=deque)  # (time, b) fresh steps
     last_output: float = math.nan
     run: int = 0
     run_bias: float = math.nan  # b as it was delay_s before the run of repeated outputs began
@@ -244,6 +244,50 @@ class _ChannelState:
 #: One step's inputs built ahead by an offline run: phi(k), whether it is complete (finite),
 #: and the response model's (z, u, (V / V_ref)^2) of the step (None without a response model).
 PreparedStep = tuple[np.ndarray, bool, "tuple[np.ndarray, np.ndarray, float] | None"]
+
+
+@dataclass(frozen=True)
+class _ChannelConstants:
+    """A channel's variances that stay the same over the flight, computed once: sigma^2, the
+    random walk of b over one step and per second, and the delayed innovation's variance (b as
+    it was ``delay_s`` ago: 2 sigma^2 + q^2 delay_s) and standard deviation."""
+
+    noise: float
+    walk_step: float
+    walk_rate: float
+    delayed: float
+    delayed_std: float
+
+    @classmethod
+    def of(cls, channel: ChannelModel, model: CommandPathModel) -> _ChannelConstants:
+        delayed = 2.0 * channel.sigma**2 + channel.drift**2 * model.delay_s
+        return cls(
+            channel.sigma**2,
+            channel.drift**2 * model.dt,
+            channel.drift**2,
+            delayed,
+            math.sqrt(delayed),
+        )
+
+
+def _ratio(statistic: float, threshold: float) -> float:
+    """statistic / threshold as numpy divides (a zero threshold: +-inf, or NaN for 0 or NaN)."""
+    if threshold:
+        return statistic / threshold
+    if statistic == 0 or statistic != statistic:
+        return math.nan
+    return math.copysign(math.inf, statistic)
+
+
+def _peak_ratio(statistics: Sequence[float], thresholds: Sequence[float]) -> float:
+    """The largest statistic / its threshold, NaN ones left out; NaN if none is finite."""
+    peak, finite = -math.inf, False
+    for statistic, threshold in zip(statistics, thresholds, strict=True):
+        ratio = _ratio(statistic, threshold)
+        if ratio == ratio:
+            peak = max(peak, ratio)
+            finite = finite or math.isfinite(ratio)
+    return peak if finite else math.nan
 
 
 @dataclass(frozen=True)
@@ -284,12 +328,14 @@ class CommandPathDetector:
                 model.response_thresholds,
             ]
         )
+        self._threshold_list = self._thresholds.tolist()
+        self._response_thresholds = model.response_thresholds.tolist()
         self._plan = regressor_plan(model.regressors)
         self._lagged_names = tuple(dict.fromkeys(b for k, b in self._plan if k == "lag"))
         self._history: deque[dict[str, float]] = deque(maxlen=LAG_STEPS + 1)  # lagged signals
-        if model.envelope:
-            self._low, self._high = np.asarray(model.envelope, dtype=float).T
-        self._states = [_ChannelState() for _ in model.channels]
+        self._envelope = [(float(low), float(high)) for low, high in model.envelope]
+        self._constants = [_ChannelConstants.of(c, model) for c in model.channels]
+        self._states = [_ChannelState(window=deque(maxlen=model.window)) for _ in model.channels]
         self._pair_windows: list[list[float]] = [[] for _ in model.pairs]
         self._index = {name: i for i, name in enumerate(self.names)}
         self._ready_s = 0.0
@@ -340,6 +386,7 @@ class CommandPathDetector:
             prepared_response = None
         else:
             phi, complete, prepared_response = prepared
+            row = None
         n = len(model.channels)
         predicted, residual_stat, frozen_stat = [math.nan] * n, [math.nan] * n, [math.nan] * n
         response = self._response_step(signals, outputs, fresh, prepared_response)
@@ -348,7 +395,8 @@ class CommandPathDetector:
         if mode == mode and mode != self._mode:  # a mode change: the loop settles again
             self._mode, self._ready_s = mode, 0.0
             for state in self._states:  # and the tests start their windows again
-                state.run, state.window = 0, []
+                state.run = 0
+                state.window.clear()
             self._pair_windows = [[] for _ in model.pairs]
         self._time_s += model.dt
         if not (complete and known_mode):
@@ -366,25 +414,26 @@ class CommandPathDetector:
             )
         self._ready_s += model.dt
         started = self._ready_s >= model.startup_s
-        armed = started and self._inside(phi)
+        armed = started and self._inside(phi.tolist() if row is None else row)
         if not started:
             response = np.full(len(response), math.nan)
         findings = []
         departure = [math.nan] * n  # fresh samples: (y - prediction) in innovation sigmas
         after_lost = signals.get(LOST_SERVO_SAMPLE, 0.0) == 1.0  # see _update
-        for i, (channel, state) in enumerate(zip(model.channels, self._states, strict=True)):
+        channels = zip(model.channels, self._states, self._constants, strict=True)
+        for i, (channel, state, constants) in enumerate(channels):
             y = outputs.get(channel.name, math.nan)
             base = float(channel.theta @ phi)
             if math.isnan(state.bias):  # start b where the output is
                 if math.isnan(y):
                     continue
-                state.bias, state.variance = y - base, channel.sigma**2
-            state.variance += channel.drift**2 * model.dt
+                state.bias, state.variance = y - base, constants.noise
+            state.variance += constants.walk_step
             predicted[i] = base + state.bias
             if not (fresh.get(channel.name, False) and math.isfinite(y)):
                 continue
             residual_stat[i], frozen_stat[i], departure[i] = self._update(
-                channel, state, y, predicted[i], base, after_lost
+                channel, state, constants, y, predicted[i], base, after_lost
             )
             if not armed:
                 continue
@@ -401,22 +450,19 @@ class CommandPathDetector:
             findings.extend(self._pair_findings(pair_stat, departure))
         # the response test holds wherever the aircraft flies: a failure takes the loop's
         # demands out of the command path's envelope, not the aircraft out of its physics
-        alarm, named = self._response_findings(response)
+        response_list = response.tolist()
+        alarm, named = self._response_findings(response_list)
         findings.extend(named)
-        residual_stat, frozen_stat = np.array(residual_stat), np.array(frozen_stat)
-        statistics = np.concatenate([residual_stat, frozen_stat, pair_stat, response])
-        with np.errstate(invalid="ignore"):
-            ratios = statistics / self._thresholds
-        peak = float(ratios[~np.isnan(ratios)].max()) if np.isfinite(ratios).any() else math.nan
+        statistics = [*residual_stat, *frozen_stat, *pair_stat, *response_list]
         return CommandStep(
             armed,
             np.array(predicted),
-            residual_stat,
-            frozen_stat,
+            np.array(residual_stat),
+            np.array(frozen_stat),
             tuple(findings),
             model.residual_thresholds,
-            peak,
-            pair_stat,
+            _peak_ratio(statistics, self._threshold_list),
+            np.array(pair_stat, dtype=float),
             response,
             alarm,
             self._adaptive,
@@ -439,7 +485,7 @@ class CommandPathDetector:
         self._nominal = (step.estimate, step.estimate_std) if ok else None
         return step.statistic
 
-    def _response_findings(self, statistic: np.ndarray) -> tuple[Finding | None, list[Finding]]:
+    def _response_findings(self, statistic: list[float]) -> tuple[Finding | None, list[Finding]]:
         """(alarm, findings) of the response test. A state over its threshold raises the alarm
         (a departure, not yet named); ``window`` steps later the GLR over the isolation window,
         which holds the onset by then, names the fault: the paper's isolating interval (Fig.
@@ -447,16 +493,11 @@ class CommandPathDetector:
         response = self.model.response
         if response is None:
             return None, []
-        over = np.flatnonzero(statistic > response.thresholds)
-        if len(over):
-            i = int(over[np.argmax(statistic[over] / response.thresholds[over])])
-            departure = Finding(
-                "",
-                "response",
-                float(statistic[i]),
-                float(response.thresholds[i]),
-                response.states[i],
-            )
+        thresholds = self._response_thresholds
+        over = [i for i, (s, t) in enumerate(zip(statistic, thresholds, strict=True)) if s > t]
+        if over:  # the first of the largest ratios, as numpy's argmax
+            i = max(over, key=lambda j: _ratio(statistic[j], thresholds[j]))
+            departure = Finding("", "response", statistic[i], thresholds[i], response.states[i])
             if self._alarm is None:
                 self._alarm = (self._steps, departure)
         if self._alarm is None:
@@ -464,7 +505,7 @@ class CommandPathDetector:
         raised, departure = self._alarm
         if self._steps - raised < response.window:
             return departure, []
-        if not len(over):
+        if not over:
             self._alarm = None
         named = self._response.isolate()
         if named is None:
@@ -476,9 +517,9 @@ class CommandPathDetector:
         )
         return None, [finding]
 
-    def _pair_tests(self, outputs: Mapping[str, float], departure: list[float]) -> np.ndarray:
+    def _pair_tests(self, outputs: Mapping[str, float], departure: list[float]) -> list[float]:
         """Per pair with both samples fresh: the smallest disagreement^2/sigma^2 of the window."""
-        stats = np.full(len(self.model.pairs), math.nan)
+        stats = [math.nan] * len(self.model.pairs)
         for j, pair in enumerate(self.model.pairs):
             first, second = self._index[pair.first], self._index[pair.second]
             if not (math.isfinite(departure[first]) and math.isfinite(departure[second])):
@@ -492,7 +533,7 @@ class CommandPathDetector:
                 stats[j] = min(window)
         return stats
 
-    def _pair_findings(self, pair_stat: np.ndarray, departure: list[float]) -> list[Finding]:
+    def _pair_findings(self, pair_stat: list[float], departure: list[float]) -> list[Finding]:
         findings = []
         for pair, stat in zip(self.model.pairs, pair_stat, strict=True):
             if not stat > pair.threshold:
@@ -507,23 +548,24 @@ class CommandPathDetector:
             findings.append(Finding(failed, "pair", float(stat), pair.threshold))
         return findings
 
-    def _inside(self, phi: np.ndarray) -> bool:
+    def _inside(self, phi: Sequence[float]) -> bool:
         """Within the envelope the model was identified over (outside it, no test judges)."""
-        if not self.model.envelope:
+        if not self._envelope:
             return True
-        return bool(((phi >= self._low) & (phi <= self._high)).all())
+        return all(low <= v <= high for v, (low, high) in zip(phi, self._envelope, strict=True))
 
     def _delayed_bias(self, state: _ChannelState) -> float:
         """b as it was ``delay_s`` ago (the oldest kept value until there is one that old)."""
         horizon = self._time_s - self.model.delay_s
         while len(state.past_bias) > 1 and state.past_bias[1][0] <= horizon:
-            state.past_bias.pop(0)
+            state.past_bias.popleft()
         return state.past_bias[0][1] if state.past_bias else state.bias
 
     def _update(
         self,
         channel: ChannelModel,
         state: _ChannelState,
+        constants: _ChannelConstants,
         y: float,
         predicted: float,
         base: float,
@@ -559,21 +601,19 @@ class CommandPathDetector:
         if state.run == 1:
             state.run_bias, state.run_start_s = past, self._time_s
         delayed = y - (base + past)
-        delayed_variance = 2.0 * channel.sigma**2 + channel.drift**2 * self.model.delay_s
+        delayed_variance = constants.delayed
         counts = channel.direction == "both" or delayed < 0.0
-        state.window.append(delayed * delayed / delayed_variance if counts else 0.0)
-        if len(state.window) > self.model.window:
-            state.window.pop(0)
+        state.window.append(delayed * delayed / delayed_variance if counts else 0.0)  # the last
         if not (repeated or at_floor):
             innovation = y - predicted
-            variance = state.variance + channel.sigma**2
+            variance = state.variance + constants.noise
             gain = state.variance / variance
             state.bias += gain * innovation
             state.variance *= 1.0 - gain
         state.past_bias.append((self._time_s, state.bias))
         # b is held at its value from before the run while the loop's integrators go on: the
         # gap's variance grows by the random walk's q_c^2 per second of the run
-        run_variance = delayed_variance + channel.drift**2 * (self._time_s - state.run_start_s)
+        run_variance = delayed_variance + constants.walk_rate * (self._time_s - state.run_start_s)
         gap = (y - base - state.run_bias) / math.sqrt(run_variance)
         if channel.direction == "low":
             gap = min(gap, 0.0)
@@ -583,4 +623,4 @@ class CommandPathDetector:
             state.run_sum += gap * gap
         held = at_floor or state.run >= self.model.frozen_samples
         frozen = state.run_sum if held else 0.0
-        return float(sum(state.window)), frozen, delayed / math.sqrt(delayed_variance)
+        return float(sum(state.window)), frozen, delayed / constants.delayed_std

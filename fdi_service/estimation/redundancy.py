@@ -44,6 +44,7 @@ flies on and the monitor reads, a choice the data of two units cannot make.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from operator import mul
@@ -344,16 +345,13 @@ def _sampled_by(
     signals: Mapping[str, Any],
 ) -> Any:
     first_name, second_name, sample_on, first_stamp, second_stamp = plan
-    first = _flag(fresh.get(first_name, False))
-    second = _flag(fresh.get(second_name, False))
-    if sample_on == "both":
-        sampled = first & second
-    elif sample_on == "first":
-        return first
-    elif sample_on == "second":
-        return second
-    else:
+    if sample_on == "first":
+        return _flag(fresh.get(first_name, False))
+    if sample_on == "second":
+        return _flag(fresh.get(second_name, False))
+    if sample_on != "both":
         return True
+    sampled = _flag(fresh.get(first_name, False)) & _flag(fresh.get(second_name, False))
     if first_stamp is not None:
         gap = abs(signals.get(first_stamp, math.nan) - signals.get(second_stamp, math.nan))
         sampled = sampled & (gap <= STAMP_TOLERANCE_MS)  # False also when a stamp is absent
@@ -420,13 +418,36 @@ class _PairState:
     repeat: int = 0  # steps the first unit has repeated one fresh value
     last: float = math.nan
     off: str = ""  # why the pair does not test (a disagreement at the start)
-    # the second unit's recent values: its own and its cross signals'
-    seconds: list[tuple[float, tuple[float, ...]]] = field(default_factory=list)
+    # the second unit's recent values: its own and its cross signals' (``lag`` + 1 of them)
+    seconds: deque[tuple[float, tuple[float, ...]]] = field(default_factory=deque)
     departures: tuple[float, ...] = ()  # this step's per-window departures (over sigma)
     regressors: tuple[float, ...] = ()  # this sample's reference rate vector (coupled pairs)
     coupling: list[float] | None = None  # this flight's coupling correction delta
     cov: list[list[float]] | None = None  # covariance of (baseline, delta)
     cusum: tuple[float, float] = (0.0, 0.0)  # a drift pair's upward and downward sums
+
+
+@dataclass(frozen=True)
+class _PairConstants:
+    """What one pair's step uses that stays the same over the flight: its sampling rule
+    (:func:`sampling_plan`) and the variances its filters add or floor at, computed once."""
+
+    plan: tuple[str, str, str, str | None, str | None]
+    sigma2: float  # sigma**2, the nominal one-sample variance
+    floor: float  # (SIGMA_FLOOR * sigma)**2, the least running variance
+    baseline_walk: float  # BASELINE_WALK * alpha**2, times r: the baseline's walk per sample
+    coupling_walk: float  # coupling_sd**2 * dt / coupling_s: each coupling's walk per sample
+
+    @classmethod
+    def of(cls, pair: RedundantPair, model: RedundancyModel) -> _PairConstants:
+        alpha = model.dt / model.baseline_s
+        return cls(
+            sampling_plan(pair),
+            pair.sigma**2,
+            (SIGMA_FLOOR * pair.sigma) ** 2,
+            BASELINE_WALK * alpha**2,
+            pair.coupling_sd**2 * model.dt / model.coupling_s,
+        )
 
 
 @dataclass
@@ -445,15 +466,15 @@ class RedundancyDetector:
 
     def __init__(self, model: RedundancyModel) -> None:
         self.model = model
-        self._state = [_PairState() for _ in model.pairs]
-        self._plans = [sampling_plan(pair) for pair in model.pairs]
+        self._state = [_PairState(seconds=deque(maxlen=p.lag + 1)) for p in model.pairs]
+        self._constants = [_PairConstants.of(pair, model) for pair in model.pairs]
         self._history = max((max(p.windows) for p in model.pairs), default=1) + max(
             (p.lag for p in model.pairs), default=0
         )
         self._step = 0
         self._faults: dict[str, _Fault] = {}  # quantity -> its open fault
-        self._attitude: list[tuple[int, np.ndarray]] = []  # (step, roll pitch yaw) fresh
-        self._rates: dict[str, list[tuple[float, ...]]] = {}  # unit -> Euler rates per step
+        self._attitude: deque[tuple[int, np.ndarray]] = deque()  # (step, roll pitch yaw) fresh
+        self._rates: dict[str, deque[tuple[float, ...]]] = {}  # unit -> Euler rates per step
         self.problems: list[str] = []
         self._alpha = model.dt / model.baseline_s
         self._imus = tuple(  # the IMUs of the gyro pairs, whose kinematics name a unit
@@ -461,6 +482,9 @@ class RedundancyDetector:
             if any(p.quantity.startswith("gyro") and u in (p.first, p.second)
                    for p in model.pairs)
         )  # fmt: skip
+        self._gyro_signals = {u: tuple(imu_signal(u, a) for a in GYRO_AXES) for u in self._imus}
+        # steps of attitude and Euler rates kept for naming a gyro unit
+        self._keep = KINEMATIC_PRE_STEPS + 2 * model.isolation_steps + self._history
 
     # ------------------------------------------------------------------ public
     @property
@@ -531,9 +555,11 @@ class RedundancyDetector:
         fresh: Mapping[str, bool],
     ) -> list[RedundancyFinding]:
         state = self._state[index]
-        d = self._difference(pair, signals, state)
+        constants = self._constants[index]
+        sampled = _sampled_by(constants.plan, fresh, signals)
+        d = self._difference(pair, signals, state, sampled)
         state.peak = 0.0
-        if not _sampled_by(self._plans[index], fresh, signals):
+        if not sampled:
             return []  # no new sample of the difference in this step
         state.departures = ()
         if state.off or math.isnan(d):
@@ -546,21 +572,20 @@ class RedundancyDetector:
         if state.first_step < 0:
             state.first_step = self._step
         if not state.armed:
-            self._start(pair, state, d)
+            self._start(pair, state, d, constants)
             return []
-        state.departures = self._departures(pair, state)
-        z2 = max(
-            ((z / r) ** 2 for z, r in zip(state.departures, pair.window_ratio, strict=True)
-             if z == z),
-            default=0.0,
-        )  # fmt: skip
+        state.departures = self._departures(state, pair.windows, constants.floor)
+        z2 = 0.0
+        for z, r in zip(state.departures, pair.window_ratio, strict=True):
+            if z == z:
+                z2 = max(z2, (z / r) ** 2)
         if pair.drift > 0:
             z2 = _cusum_step(pair, state)
         state.peak = z2
         stuck = self._stuck(pair, state, signals, fresh)
         if not state.alarm:
             if z2 < 0.25 * pair.threshold:  # the baseline follows only a quiet difference
-                self._follow(pair, state, d)
+                self._follow(pair, state, d, constants)
             if z2 > pair.threshold or stuck:
                 test = "stuck" if stuck else "drift" if pair.drift > 0 else "step"
                 return self._onset(index, pair, state, z2, test)
@@ -568,28 +593,30 @@ class RedundancyDetector:
         return self._maybe_clear(index, pair, state, stuck)
 
     def _difference(
-        self, pair: RedundantPair, signals: Mapping[str, float], state: _PairState
+        self, pair: RedundantPair, signals: Mapping[str, float], state: _PairState, sampled: bool
     ) -> float:
-        first = scalar_measurement(pair.first_signal, signals)
-        second = scalar_measurement(pair.second_signal, signals)
-        others = tuple(float(signals.get(n, math.nan)) for n in pair.cross_signals)
-        state.seconds.append((second, others))  # the lag: the second's values `lag` steps back
-        if len(state.seconds) > pair.lag + 1:
-            state.seconds.pop(0)
-        if len(state.seconds) < pair.lag + 1:
+        """The difference of a new sample (NaN without one). The second's values are kept every
+        step for the lag (``lag`` steps back); without a lag only a sampled step's is read."""
+        if pair.lag or sampled:
+            second = scalar_measurement(pair.second_signal, signals)
+            others = tuple([float(signals.get(n, math.nan)) for n in pair.cross_signals])
+            state.seconds.append((second, others))  # holds the last lag + 1
+        if not sampled or len(state.seconds) <= pair.lag:
             return math.nan
         second, others = state.seconds[0]
         if not second > pair.min_second:
             return math.nan
         state.regressors = (second, *others) if pair.coupling_sd > 0 else ()
-        return first - pair.reference(second, others)
+        return scalar_measurement(pair.first_signal, signals) - pair.reference(second, others)
 
-    def _start(self, pair: RedundantPair, state: _PairState, d: float) -> None:
+    def _start(
+        self, pair: RedundantPair, state: _PairState, d: float, constants: _PairConstants
+    ) -> None:
         """The first steps: the baseline is their mean; a baseline already far from the fitted
         offset is a disagreement from the start (reported, and the pair does not test)."""
         n = state.valid
         if state.regressors:
-            self._estimate(pair, state, d, startup=True)
+            self._estimate(pair, state, d, constants, startup=True)
         elif n == 1:
             state.baseline, state.var = d, 0.0
         else:
@@ -606,18 +633,27 @@ class RedundancyDetector:
             )
             self.problems.append(state.off)
 
-    def _follow(self, pair: RedundantPair, state: _PairState, d: float) -> None:
+    def _follow(
+        self, pair: RedundantPair, state: _PairState, d: float, constants: _PairConstants
+    ) -> None:
         """The baseline and the spread follow a quiet difference slowly (time constant
         ``baseline_s``); the spread never falls under SIGMA_FLOOR of the nominal sigma."""
         if state.regressors:
-            self._estimate(pair, state, d, startup=False)
+            self._estimate(pair, state, d, constants, startup=False)
             return
         delta = d - state.baseline
         state.baseline += self._alpha * delta
         state.var += self._alpha * (delta * delta - state.var)
-        state.var = max(state.var, (SIGMA_FLOOR * pair.sigma) ** 2)
+        state.var = max(state.var, constants.floor)
 
-    def _estimate(self, pair: RedundantPair, state: _PairState, d: float, startup: bool) -> None:
+    def _estimate(
+        self,
+        pair: RedundantPair,
+        state: _PairState,
+        d: float,
+        constants: _PairConstants,
+        startup: bool,
+    ) -> None:
         """One Kalman step of (baseline, coupling) on a quiet sample of a coupled pair.
 
         The state random-walks: the baseline by BASELINE_WALK times the variance that alone
@@ -626,45 +662,43 @@ class RedundancyDetector:
         sample sets it) and the running variance is the mean square innovation."""
         h = (1.0, *state.regressors)
         size = len(h)
-        r = max(state.var, pair.sigma**2) if state.valid > 1 else pair.sigma**2
+        r = max(state.var, constants.sigma2) if state.valid > 1 else constants.sigma2
         if state.cov is None:
             state.coupling = [0.0] * (size - 1)
-            prior = [1e6 * pair.sigma**2] + [pair.coupling_sd**2] * (size - 1)
+            prior = [1e6 * constants.sigma2] + [pair.coupling_sd**2] * (size - 1)
             state.cov = [[prior[i] if i == j else 0.0 for j in range(size)] for i in range(size)]
             state.baseline = 0.0
         cov = state.cov  # plain floats: a 3-4 state filter is quicker without numpy
-        cov[0][0] += BASELINE_WALK * self._alpha**2 * r
+        cov[0][0] += constants.baseline_walk * r
         for i in range(1, size):
-            cov[i][i] += pair.coupling_sd**2 * self.model.dt / self.model.coupling_s
+            cov[i][i] += constants.coupling_walk
         theta = [state.baseline, *state.coupling]
         innovation = d - sum(map(mul, h, theta))
         ph = [sum(map(mul, row, h)) for row in cov]
         total = sum(map(mul, h, ph)) + r
         gain = [v / total for v in ph]
-        for i, g in enumerate(gain):
-            theta[i] += g * innovation
-            cov[i] = [c - g * v for c, v in zip(cov[i], ph, strict=True)]
+        theta = [t + g * innovation for t, g in zip(theta, gain, strict=True)]
+        state.cov = [[c - g * v for c, v in zip(row, ph, strict=True)]
+                     for row, g in zip(cov, gain, strict=True)]  # fmt: skip
         state.baseline, state.coupling = theta[0], theta[1:]
         n = state.valid
         if startup:  # the mean square innovation (none yet at the first sample)
             state.var = 0.0 if n == 1 else state.var + (innovation**2 - state.var) / n
         else:
             state.var += self._alpha * (innovation**2 - state.var)
-            state.var = max(state.var, (SIGMA_FLOOR * pair.sigma) ** 2)
+            state.var = max(state.var, constants.floor)
 
-    def _departures(self, pair: RedundantPair, state: _PairState) -> tuple[float, ...]:
-        """Each window's mean departure from the baseline over the running sigma (NaN where
-        the window is not complete). The history holds valid samples only."""
+    @staticmethod
+    def _departures(state: _PairState, windows: tuple[int, ...], floor: float) -> tuple[float, ...]:
+        """Each window's mean departure from the baseline over the running sigma, floored at
+        ``floor`` in variance (NaN where the window is not complete). The history holds valid
+        samples only."""
         history = state.history
-        sigma = math.sqrt(max(state.var, (SIGMA_FLOOR * pair.sigma) ** 2))
-        out = []
-        for k in pair.windows:
-            if len(history) < k:
-                out.append(math.nan)
-                continue
-            mean = sum(history[-k:]) / k
-            out.append((mean - state.baseline) / sigma)
-        return tuple(out)
+        sigma = math.sqrt(max(state.var, floor))
+        size, baseline = len(history), state.baseline
+        return tuple(
+            [(sum(history[-k:]) / k - baseline) / sigma if size >= k else math.nan for k in windows]
+        )
 
     def _stuck(
         self,
@@ -749,21 +783,22 @@ class RedundancyDetector:
         """Keep each tested IMU's Euler rates per step and the fresh attitude samples."""
         roll = signals.get("att_roll", math.nan)
         pitch = signals.get("att_pitch", math.nan)
-        keep = KINEMATIC_PRE_STEPS + 2 * self.model.isolation_steps + self._history
+        keep = self._keep
         sr, cr, cp = math.sin(roll), math.cos(roll), math.cos(pitch)
         cp = math.copysign(max(abs(cp), 0.1), cp) if cp == cp else cp
         tp = math.sin(pitch) / cp
-        for unit in self._imus:
-            p, q, r = (signals.get(imu_signal(unit, a), math.nan) for a in GYRO_AXES)
+        for unit, names in self._gyro_signals.items():
+            p, q, r = [signals.get(name, math.nan) for name in names]
             turn = q * sr + r * cr
-            series = self._rates.setdefault(unit, [])
+            series = self._rates.get(unit)
+            if series is None:
+                series = self._rates[unit] = deque(maxlen=keep)
             series.append((p + turn * tp, q * cr - r * sr, turn / cp))
-            if len(series) > keep:
-                series.pop(0)
         if fresh.get("att_roll", False) and math.isfinite(roll):
             angles = np.array([roll, pitch, signals.get("att_yaw", math.nan)], dtype=float)
             self._attitude.append((self._step, angles))
-            self._attitude = [(k, a) for k, a in self._attitude if k > self._step - keep]
+            while self._attitude[0][0] <= self._step - keep:
+                self._attitude.popleft()
 
     def _isolate(self) -> list[RedundancyFinding]:
         """Name the unit of each open fault ``isolation_steps`` after its onset, if the
@@ -831,7 +866,7 @@ class RedundancyDetector:
         first sample minus the attitude's change; fitted per angle as ``c + s1 t + s2 (t -
         t_onset)+`` over KINEMATIC_PRE_STEPS before the onset and all after, ``s2`` is the
         bias the unit took on (in Euler rates), ``|s2|`` the score."""
-        series = self._rates.get(unit, [])
+        series = self._rates.get(unit, ())
         if not series:
             return math.nan
         first_step = self._step - len(series) + 1  # the step of series[0]
@@ -839,7 +874,7 @@ class RedundancyDetector:
                    if k >= max(first_step, onset - KINEMATIC_PRE_STEPS)]  # fmt: skip
         if len(samples) < 4 or samples[0][0] >= onset or samples[-1][0] <= onset:
             return math.nan
-        rates = np.nan_to_num(np.vstack(series)) * self.model.dt
+        rates = np.nan_to_num(np.vstack(list(series))) * self.model.dt
         cumulative = np.cumsum(rates, axis=0)  # through each step, from series[0]
         steps = np.array([k for k, _ in samples])
         angles = np.unwrap(np.vstack([a for _, a in samples]), axis=0)

@@ -474,11 +474,15 @@ class ResponseDetector:
         self._steps = 0  # steps since the filter started
         self._records: deque[_Record] = deque(maxlen=model.isolation_steps)
         self._named: tuple[int, Hypothesis | None] = (-(1 << 30), None)  # (step, last GLR)
-        # what the pair needs of this step, should it start at it (start_adaptive), and the
-        # nominal innovation it is told of at the next step (so a start at this step is
-        # seeded with the steps before it only, as on the ZAGI)
+        # what the pair needs of this step, should it start at it (start_adaptive), and what
+        # its nominal innovation is made of (z, present, x(k/k-1)), kept at the next step among
+        # the last M - 1 (so a start at this step is seeded with the steps before it only, as
+        # on the ZAGI); the innovations are formed only when the pair starts
         self._this_step: tuple[np.ndarray, ...] | None = None
-        self._nominal: tuple[np.ndarray, np.ndarray] | None = None
+        self._nominal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._nominals: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(
+            maxlen=max(adaptation_window - 1, 0)
+        )
 
     def reset(self) -> None:
         self.__init__(self.model, self._adaptation_window)
@@ -489,6 +493,10 @@ class ResponseDetector:
         if self._this_step is None:
             return None
         x_before, p_before, z, present, u = self._this_step
+        self.pair.forget_nominal()
+        for nominal_z, nominal_present, prior in self._nominals:
+            innovation = self.pair.innovation(nominal_z, nominal_present, prior)
+            self.pair.note_nominal(innovation, nominal_present)
         self.pair.start(x_before, p_before)
         return self._pair_step(z, present, u)
 
@@ -517,7 +525,7 @@ class ResponseDetector:
             self._start(z)  # a gap in the inputs (lost frames): the filter starts again
             return ResponseStep(np.full(n, math.nan), np.full(n, math.nan))
         if self._nominal is not None:
-            self.pair.note_nominal(*self._nominal)
+            self._nominals.append(self._nominal)
         x_before, p_before = self._x, self._p  # never changed in place: each step makes new ones
         a = transition(model, self._x)
         slope = jacobian(model, self._x, a)
@@ -532,12 +540,15 @@ class ResponseDetector:
             bool(fresh.get(name, False)) and math.isfinite(value)
             for name, value in zip(model.states, z_values, strict=True)
         ]
-        for i, flag in enumerate(flags):
-            if flag:
-                statistic[i] = self._update(i, z_values[i])
+        if any(flags):  # the scalar updates on floats: six states are quicker without numpy
+            x, p = self._x.tolist(), self._p.tolist()
+            for i, flag in enumerate(flags):
+                if flag:
+                    x, p, statistic[i] = self._update(i, z_values[i], x, p)
+            self._x, self._p = np.array(x), np.array(p)
         present = np.array(flags)
         self._this_step = (x_before, p_before, z, present, u_last)
-        self._nominal = (self.pair.innovation(z, present, predicted), present)
+        self._nominal = (z, present, predicted)
         adaptive = self._pair_step(z, present, u_last) if self.pair.running else None
         std = np.sqrt(np.maximum(self._p.diagonal(), 0.0))
         return ResponseStep(predicted, np.array(statistic), adaptive, self._x.copy(), std)
@@ -561,27 +572,33 @@ class ResponseDetector:
         self._named = (-(1 << 30), None)
         self.pair.stop()  # and the pair with it: its state is of the flight before the gap
         self.pair.forget_nominal()
+        self._nominals.clear()
         self._this_step, self._nominal = None, None
 
-    def _update(self, i: int, z: float) -> float:
-        """One measurement's update (eqs. 3-5 with H the i-th unit row) and its test."""
-        innovation = z - float(self._x[i])
+    def _update(
+        self, i: int, z: float, x: list[float], p: list[list[float]]
+    ) -> tuple[list[float], list[list[float]], float]:
+        """One measurement's update (eqs. 3-5 with H the i-th unit row) of x and P (as lists:
+        new ones, the ones given are left as they were) and its test."""
+        innovation = z - x[i]
         if self._angles[i]:  # an attitude across +-180 deg is not a jump of 360
             innovation = (innovation + math.pi) % (2 * math.pi) - math.pi
-        variance = float(self._p[i, i]) + self._noise_variance[i]
-        gain = self._p[:, i] / variance
-        self._x = self._x + gain * innovation
-        self._p = self._p - gain[:, None] * self._p[i, :]  # the outer product gain x P[i, :]
+        variance = p[i][i] + self._noise_variance[i]
+        gain = [row[i] / variance for row in p]
+        x = [value + g * innovation for value, g in zip(x, gain, strict=True)]
+        row_i = p[i]  # P - gain x P[i, :], the outer product
+        p = [[v - g * w for v, w in zip(row, row_i, strict=True)]
+             for row, g in zip(p, gain, strict=True)]  # fmt: skip
         normalised = innovation / math.sqrt(variance)
-        self._records[-1].updates.append((i, normalised, variance, gain))
+        self._records[-1].updates.append((i, normalised, variance, np.array(gain)))
         window = self._windows[i]
         window.append((self._steps, normalised))
         while window[0][0] <= self._steps - self.model.window:
             window.popleft()
         if self._steps < self.model.window or len(window) < MIN_WINDOW_SAMPLES:
-            return math.nan
+            return x, p, math.nan
         total = math.fsum(map(itemgetter(1), window))
-        return total * total / len(window)
+        return x, p, total * total / len(window)
 
     @property
     def last_record(self) -> _Record | None:

@@ -361,20 +361,21 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
     detector = RedundancyDetector(model)
     names = [n for n in flight.signals if n in UNIT_SIGNALS or n == "airspeed"]
     idx = np.flatnonzero(flight.use)
-    stats = np.zeros((len(idx), len(model.pairs)))
-    departures = np.full((len(idx), len(model.pairs), len(WINDOWS)), math.nan)
     findings = []
     columns = {n: flight.signals[n] for n in names}
     always = np.ones(len(flight.time_s), dtype=bool)  # a signal without fresh flags: every step
     fresh = {n: always if flight.fresh.get(n) is None else flight.fresh[n] for n in names}
     rows = zip(step_rows(columns, idx, float), step_rows(fresh, idx, bool), strict=True)
+    states, times = detector._state, flight.time_s[idx].tolist()
+    absent = [(math.nan,) * (len(WINDOWS) - k) for k in range(len(WINDOWS) + 1)]  # the padding
+    peaks, windows = [], []  # per step: each pair's statistic, its departures (NaN padded)
     for row, (signals, is_fresh) in enumerate(rows):
-        for finding in detector.step(signals, is_fresh):
-            findings.append((float(flight.time_s[idx[row]]), finding))
-        stats[row] = detector.statistics()
-        for j, state in enumerate(detector._state):
-            if state.departures:
-                departures[row, j, : len(state.departures)] = state.departures
+        findings += [(times[row], finding) for finding in detector.step(signals, is_fresh)]
+        peaks.append([state.peak for state in states])
+        windows.append([(*s.departures, *absent[len(s.departures)]) for s in states])
+    shape = (len(idx), len(model.pairs))
+    stats = np.array(peaks, dtype=float).reshape(shape)
+    departures = np.array(windows, dtype=float).reshape((*shape, len(WINDOWS)))
     sampled = np.zeros((len(flight.time_s), len(model.pairs)), dtype=bool)
     flags = {n: np.asarray(v, dtype=bool) for n, v in fresh.items()}
     for j, pair in enumerate(model.pairs):
