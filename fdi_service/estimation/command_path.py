@@ -352,6 +352,14 @@ class CommandPathDetector:
     def reset(self) -> None:
         self.__init__(self.model, self._adaptation_window)
 
+    @property
+    def prepared_reads(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """The signals and the fresh flags :meth:`step` reads when it is given ``prepared``
+        rows: the mode and the lost-sample flag; the outputs' flags and the response states'
+        (an offline run hands it only these)."""
+        states = () if self.model.response is None else self.model.response.states
+        return ("mode", LOST_SERVO_SAMPLE), (*self.names, *states)
+
     def start_adaptive(self) -> PairStep | None:
         """A fault detected at this step: the response model's RKF and AKF start (None on an
         airframe without a response model, or before its filter has run)."""

@@ -372,6 +372,15 @@ def _fresh(name: str, fresh: Mapping[str, bool]) -> bool:
     return bool(fresh.get(_FRESH_OF.get(name, name), False))
 
 
+def _measure(name: str, signals: Mapping[str, float], measured: dict[str, float]) -> float:
+    """:func:`scalar_measurement`, once a step: ``measured`` holds the step's (several pairs
+    share a unit, the airspeed triangle three)."""
+    value = measured.get(name)
+    if value is None:
+        value = measured[name] = scalar_measurement(name, signals)
+    return value
+
+
 def _coupling(state: _PairState, size: int) -> list[float]:
     """This flight's coupling correction of a pair (zeros before any is estimated)."""
     return list(state.coupling) if state.coupling is not None else [0.0] * size
@@ -381,7 +390,7 @@ def _correction(state: _PairState) -> float:
     """This sample's part of the difference the flight's coupling explains."""
     if state.coupling is None or not state.regressors:
         return 0.0
-    return sum(c * x for c, x in zip(state.coupling, state.regressors, strict=True))
+    return sum(map(mul, state.coupling, state.regressors))  # of one length: delta over w
 
 
 def _cusum_step(pair: RedundantPair, state: _PairState) -> float:
@@ -498,8 +507,9 @@ class RedundancyDetector:
         """One grid step; returns what changed (a detection, a unit named, a clearing)."""
         out: list[RedundancyFinding] = []
         self._kinematics(signals, fresh)
+        measured: dict[str, float] = {}  # this step's measurements, each computed once
         for index, pair in enumerate(self.model.pairs):
-            out += self._pair_step(index, pair, signals, fresh)
+            out += self._pair_step(index, pair, signals, fresh, measured)
         out += self._isolate()
         self._step += 1
         return out
@@ -553,11 +563,12 @@ class RedundancyDetector:
         pair: RedundantPair,
         signals: Mapping[str, float],
         fresh: Mapping[str, bool],
+        measured: dict[str, float],
     ) -> list[RedundancyFinding]:
         state = self._state[index]
         constants = self._constants[index]
         sampled = _sampled_by(constants.plan, fresh, signals)
-        d = self._difference(pair, signals, state, sampled)
+        d = self._difference(pair, signals, state, sampled, measured)
         state.peak = 0.0
         if not sampled:
             return []  # no new sample of the difference in this step
@@ -575,10 +586,10 @@ class RedundancyDetector:
             self._start(pair, state, d, constants)
             return []
         state.departures = self._departures(state, pair.windows, constants.floor)
-        z2 = 0.0
+        z2 = 0.0  # the largest (z / r)^2 of the complete windows
         for z, r in zip(state.departures, pair.window_ratio, strict=True):
-            if z == z:
-                z2 = max(z2, (z / r) ** 2)
+            if z == z and (z / r) ** 2 > z2:
+                z2 = (z / r) ** 2
         if pair.drift > 0:
             z2 = _cusum_step(pair, state)
         state.peak = z2
@@ -593,12 +604,18 @@ class RedundancyDetector:
         return self._maybe_clear(index, pair, state, stuck)
 
     def _difference(
-        self, pair: RedundantPair, signals: Mapping[str, float], state: _PairState, sampled: bool
+        self,
+        pair: RedundantPair,
+        signals: Mapping[str, float],
+        state: _PairState,
+        sampled: bool,
+        measured: dict[str, float],
     ) -> float:
         """The difference of a new sample (NaN without one). The second's values are kept every
-        step for the lag (``lag`` steps back); without a lag only a sampled step's is read."""
+        step for the lag (``lag`` steps back); without a lag only a sampled step's is read.
+        ``measured``: the step's measurements so far (by name), which this one adds to."""
         if pair.lag or sampled:
-            second = scalar_measurement(pair.second_signal, signals)
+            second = _measure(pair.second_signal, signals, measured)
             others = tuple([float(signals.get(n, math.nan)) for n in pair.cross_signals])
             state.seconds.append((second, others))  # holds the last lag + 1
         if not sampled or len(state.seconds) <= pair.lag:
@@ -607,7 +624,7 @@ class RedundancyDetector:
         if not second > pair.min_second:
             return math.nan
         state.regressors = (second, *others) if pair.coupling_sd > 0 else ()
-        return scalar_measurement(pair.first_signal, signals) - pair.reference(second, others)
+        return _measure(pair.first_signal, signals, measured) - pair.reference(second, others)
 
     def _start(
         self, pair: RedundantPair, state: _PairState, d: float, constants: _PairConstants
@@ -678,7 +695,7 @@ class RedundancyDetector:
         total = sum(map(mul, h, ph)) + r
         gain = [v / total for v in ph]
         theta = [t + g * innovation for t, g in zip(theta, gain, strict=True)]
-        state.cov = [[c - g * v for c, v in zip(row, ph, strict=True)]
+        state.cov = [[row[j] - g * v for j, v in enumerate(ph)]
                      for row, g in zip(cov, gain, strict=True)]  # fmt: skip
         state.baseline, state.coupling = theta[0], theta[1:]
         n = state.valid

@@ -540,12 +540,9 @@ class ResponseDetector:
             bool(fresh.get(name, False)) and math.isfinite(value)
             for name, value in zip(model.states, z_values, strict=True)
         ]
-        if any(flags):  # the scalar updates on floats: six states are quicker without numpy
-            x, p = self._x.tolist(), self._p.tolist()
-            for i, flag in enumerate(flags):
-                if flag:
-                    x, p, statistic[i] = self._update(i, z_values[i], x, p)
-            self._x, self._p = np.array(x), np.array(p)
+        for i, flag in enumerate(flags):
+            if flag:
+                statistic[i] = self._update(i, z_values[i])
         present = np.array(flags)
         self._this_step = (x_before, p_before, z, present, u_last)
         self._nominal = (z, present, predicted)
@@ -575,30 +572,25 @@ class ResponseDetector:
         self._nominals.clear()
         self._this_step, self._nominal = None, None
 
-    def _update(
-        self, i: int, z: float, x: list[float], p: list[list[float]]
-    ) -> tuple[list[float], list[list[float]], float]:
-        """One measurement's update (eqs. 3-5 with H the i-th unit row) of x and P (as lists:
-        new ones, the ones given are left as they were) and its test."""
-        innovation = z - x[i]
+    def _update(self, i: int, z: float) -> float:
+        """One measurement's update (eqs. 3-5 with H the i-th unit row) and its test."""
+        innovation = z - float(self._x[i])
         if self._angles[i]:  # an attitude across +-180 deg is not a jump of 360
             innovation = (innovation + math.pi) % (2 * math.pi) - math.pi
-        variance = p[i][i] + self._noise_variance[i]
-        gain = [row[i] / variance for row in p]
-        x = [value + g * innovation for value, g in zip(x, gain, strict=True)]
-        row_i = p[i]  # P - gain x P[i, :], the outer product
-        p = [[v - g * w for v, w in zip(row, row_i, strict=True)]
-             for row, g in zip(p, gain, strict=True)]  # fmt: skip
+        variance = float(self._p[i, i]) + self._noise_variance[i]
+        gain = self._p[:, i] / variance
+        self._x = self._x + gain * innovation
+        self._p = self._p - gain[:, None] * self._p[i, :]  # the outer product gain x P[i, :]
         normalised = innovation / math.sqrt(variance)
-        self._records[-1].updates.append((i, normalised, variance, np.array(gain)))
+        self._records[-1].updates.append((i, normalised, variance, gain))
         window = self._windows[i]
         window.append((self._steps, normalised))
         while window[0][0] <= self._steps - self.model.window:
             window.popleft()
         if self._steps < self.model.window or len(window) < MIN_WINDOW_SAMPLES:
-            return x, p, math.nan
+            return math.nan
         total = math.fsum(map(itemgetter(1), window))
-        return x, p, total * total / len(window)
+        return total * total / len(window)
 
     @property
     def last_record(self) -> _Record | None:

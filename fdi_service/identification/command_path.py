@@ -223,19 +223,20 @@ def fit_pairs(flights: Sequence[FlightArrays], channels: Sequence[str]) -> tuple
 
 def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
     """Run the online detector over a flight, as the monitor would: each used step's signals,
-    outputs and fresh flags as the floats and flags of one step, the tests started again at
-    each segment boundary."""
+    outputs and fresh flags as the floats and flags of one step (those it reads beside the
+    prepared rows), the tests started again at each segment boundary."""
     detector = CommandPathDetector(model)
     n, m = len(flight.time_s), len(model.channels)
     untested = lambda columns: np.full((n, columns), math.nan)  # noqa: E731
     states = 0 if model.response is None else len(model.response.states)
     run = DetectorRun(untested(m), untested(m), untested(len(model.pairs)), untested(states))
     used = np.flatnonzero(flight.use)
+    signal_names, fresh_names = detector.prepared_reads
     rows = zip(
         used.tolist(),
-        step_rows(flight.signals, used, float),
+        step_rows({k: flight.signals[k] for k in signal_names if k in flight.signals}, used, float),
         step_rows(flight.outputs, used, float),
-        step_rows(flight.fresh, used, bool),
+        step_rows({k: flight.fresh[k] for k in fresh_names if k in flight.fresh}, used, bool),
         _prepared(model, flight),
         strict=True,
     )

@@ -367,15 +367,21 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
     fresh = {n: always if flight.fresh.get(n) is None else flight.fresh[n] for n in names}
     rows = zip(step_rows(columns, idx, float), step_rows(fresh, idx, bool), strict=True)
     states, times = detector._state, flight.time_s[idx].tolist()
-    absent = [(math.nan,) * (len(WINDOWS) - k) for k in range(len(WINDOWS) + 1)]  # the padding
-    peaks, windows = [], []  # per step: each pair's statistic, its departures (NaN padded)
+    peaks = []  # per step, each pair's statistic
+    tested: list[tuple[list[int], list[tuple[float, ...]]]] = [([], []) for _ in states]
     for row, (signals, is_fresh) in enumerate(rows):
         findings += [(times[row], finding) for finding in detector.step(signals, is_fresh)]
         peaks.append([state.peak for state in states])
-        windows.append([(*s.departures, *absent[len(s.departures)]) for s in states])
-    shape = (len(idx), len(model.pairs))
-    stats = np.array(peaks, dtype=float).reshape(shape)
-    departures = np.array(windows, dtype=float).reshape((*shape, len(WINDOWS)))
+        for state, (at, values) in zip(states, tested, strict=True):
+            if state.departures:  # the steps with departures, and theirs
+                at.append(row)
+                values.append(state.departures)
+    stats = np.array(peaks, dtype=float).reshape((len(idx), len(model.pairs)))
+    departures = np.full((len(idx), len(model.pairs), len(WINDOWS)), math.nan)
+    for j, (at, values) in enumerate(tested):
+        for width in {len(v) for v in values}:  # a pair's departures have one width, as its windows
+            rows_of = [r for r, v in zip(at, values, strict=True) if len(v) == width]
+            departures[rows_of, j, :width] = [v for v in values if len(v) == width]
     sampled = np.zeros((len(flight.time_s), len(model.pairs)), dtype=bool)
     flags = {n: np.asarray(v, dtype=bool) for n, v in fresh.items()}
     for j, pair in enumerate(model.pairs):
