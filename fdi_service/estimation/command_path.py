@@ -283,9 +283,11 @@ def _peak_ratio(statistics: Sequence[float], thresholds: Sequence[float]) -> flo
     """The largest statistic / its threshold, NaN ones left out; NaN if none is finite."""
     peak, finite = -math.inf, False
     for statistic, threshold in zip(statistics, thresholds, strict=True):
-        ratio = _ratio(statistic, threshold)
+        if statistic != statistic:  # untested (a NaN ratio)
+            continue
+        ratio = statistic / threshold if threshold else _ratio(statistic, threshold)
         if ratio == ratio:
-            peak = max(peak, ratio)
+            peak = ratio if ratio > peak else peak
             finite = finite or math.isfinite(ratio)
     return peak if finite else math.nan
 

@@ -521,7 +521,7 @@ class ResponseDetector:
             z, u_now, dynamic_now = prepared
         u_last, self._u = self._u, u_now
         dynamic_last, self._dynamic = self._dynamic, dynamic_now
-        if not (np.isfinite(u_last).all() and np.isfinite(self._x).all()):
+        if not all(map(math.isfinite, [*u_last.tolist(), *self._x.tolist()])):
             self._start(z)  # a gap in the inputs (lost frames): the filter starts again
             return ResponseStep(np.full(n, math.nan), np.full(n, math.nan))
         if self._nominal is not None:
