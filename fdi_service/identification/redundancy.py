@@ -378,10 +378,9 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
                 values.append(state.departures)
     stats = np.array(peaks, dtype=float).reshape((len(idx), len(model.pairs)))
     departures = np.full((len(idx), len(model.pairs), len(WINDOWS)), math.nan)
-    for j, (at, values) in enumerate(tested):
-        for width in {len(v) for v in values}:  # a pair's departures have one width, as its windows
-            rows_of = [r for r, v in zip(at, values, strict=True) if len(v) == width]
-            departures[rows_of, j, :width] = [v for v in values if len(v) == width]
+    for j, (pair, (at, values)) in enumerate(zip(model.pairs, tested, strict=True)):
+        if at:  # one departure per window of the pair's
+            departures[at, j, : len(pair.windows)] = values
     sampled = np.zeros((len(flight.time_s), len(model.pairs)), dtype=bool)
     flags = {n: np.asarray(v, dtype=bool) for n, v in fresh.items()}
     for j, pair in enumerate(model.pairs):
