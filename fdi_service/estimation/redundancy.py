@@ -616,7 +616,8 @@ class RedundancyDetector:
         ``measured``: the step's measurements so far (by name), which this one adds to."""
         if pair.lag or sampled:
             second = _measure(pair.second_signal, signals, measured)
-            others = tuple([float(signals.get(n, math.nan)) for n in pair.cross_signals])
+            cross = pair.cross_signals
+            others = tuple([float(signals.get(n, math.nan)) for n in cross]) if cross else ()
             state.seconds.append((second, others))  # holds the last lag + 1
         if not sampled or len(state.seconds) <= pair.lag:
             return math.nan
