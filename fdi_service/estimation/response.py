@@ -474,11 +474,15 @@ class ResponseDetector:
         self._steps = 0  # steps since the filter started
         self._records: deque[_Record] = deque(maxlen=model.isolation_steps)
         self._named: tuple[int, Hypothesis | None] = (-(1 << 30), None)  # (step, last GLR)
-        # what the pair needs of this step, should it start at it (start_adaptive), and the
-        # nominal innovation it is told of at the next step (so a start at this step is
-        # seeded with the steps before it only, as on the ZAGI)
+        # what the pair needs of this step, should it start at it (start_adaptive), and what
+        # its nominal innovation is made of (z, present, x(k/k-1)), kept at the next step among
+        # the last M - 1 (so a start at this step is seeded with the steps before it only, as
+        # on the ZAGI); the innovations are formed only when the pair starts
         self._this_step: tuple[np.ndarray, ...] | None = None
-        self._nominal: tuple[np.ndarray, np.ndarray] | None = None
+        self._nominal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._nominals: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(
+            maxlen=max(adaptation_window - 1, 0)
+        )
 
     def reset(self) -> None:
         self.__init__(self.model, self._adaptation_window)
@@ -489,6 +493,10 @@ class ResponseDetector:
         if self._this_step is None:
             return None
         x_before, p_before, z, present, u = self._this_step
+        self.pair.forget_nominal()
+        for nominal_z, nominal_present, prior in self._nominals:
+            innovation = self.pair.innovation(nominal_z, nominal_present, prior)
+            self.pair.note_nominal(innovation, nominal_present)
         self.pair.start(x_before, p_before)
         return self._pair_step(z, present, u)
 
@@ -513,11 +521,11 @@ class ResponseDetector:
             z, u_now, dynamic_now = prepared
         u_last, self._u = self._u, u_now
         dynamic_last, self._dynamic = self._dynamic, dynamic_now
-        if not (np.isfinite(u_last).all() and np.isfinite(self._x).all()):
+        if not all(map(math.isfinite, [*u_last.tolist(), *self._x.tolist()])):
             self._start(z)  # a gap in the inputs (lost frames): the filter starts again
             return ResponseStep(np.full(n, math.nan), np.full(n, math.nan))
         if self._nominal is not None:
-            self.pair.note_nominal(*self._nominal)
+            self._nominals.append(self._nominal)
         x_before, p_before = self._x, self._p  # never changed in place: each step makes new ones
         a = transition(model, self._x)
         slope = jacobian(model, self._x, a)
@@ -537,7 +545,7 @@ class ResponseDetector:
                 statistic[i] = self._update(i, z_values[i])
         present = np.array(flags)
         self._this_step = (x_before, p_before, z, present, u_last)
-        self._nominal = (self.pair.innovation(z, present, predicted), present)
+        self._nominal = (z, present, predicted)
         adaptive = self._pair_step(z, present, u_last) if self.pair.running else None
         std = np.sqrt(np.maximum(self._p.diagonal(), 0.0))
         return ResponseStep(predicted, np.array(statistic), adaptive, self._x.copy(), std)
@@ -561,6 +569,7 @@ class ResponseDetector:
         self._named = (-(1 << 30), None)
         self.pair.stop()  # and the pair with it: its state is of the flight before the gap
         self.pair.forget_nominal()
+        self._nominals.clear()
         self._this_step, self._nominal = None, None
 
     def _update(self, i: int, z: float) -> float:

@@ -361,20 +361,26 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
     detector = RedundancyDetector(model)
     names = [n for n in flight.signals if n in UNIT_SIGNALS or n == "airspeed"]
     idx = np.flatnonzero(flight.use)
-    stats = np.zeros((len(idx), len(model.pairs)))
-    departures = np.full((len(idx), len(model.pairs), len(WINDOWS)), math.nan)
     findings = []
     columns = {n: flight.signals[n] for n in names}
     always = np.ones(len(flight.time_s), dtype=bool)  # a signal without fresh flags: every step
     fresh = {n: always if flight.fresh.get(n) is None else flight.fresh[n] for n in names}
     rows = zip(step_rows(columns, idx, float), step_rows(fresh, idx, bool), strict=True)
+    states, times = detector._state, flight.time_s[idx].tolist()
+    peaks = []  # per step, each pair's statistic
+    tested: list[tuple[list[int], list[tuple[float, ...]]]] = [([], []) for _ in states]
     for row, (signals, is_fresh) in enumerate(rows):
-        for finding in detector.step(signals, is_fresh):
-            findings.append((float(flight.time_s[idx[row]]), finding))
-        stats[row] = detector.statistics()
-        for j, state in enumerate(detector._state):
-            if state.departures:
-                departures[row, j, : len(state.departures)] = state.departures
+        findings += [(times[row], finding) for finding in detector.step(signals, is_fresh)]
+        peaks.append([state.peak for state in states])
+        for state, (at, values) in zip(states, tested, strict=True):
+            if state.departures:  # the steps with departures, and theirs
+                at.append(row)
+                values.append(state.departures)
+    stats = np.array(peaks, dtype=float).reshape((len(idx), len(model.pairs)))
+    departures = np.full((len(idx), len(model.pairs), len(WINDOWS)), math.nan)
+    for j, (pair, (at, values)) in enumerate(zip(model.pairs, tested, strict=True)):
+        if at:  # one departure per window of the pair's
+            departures[at, j, : len(pair.windows)] = values
     sampled = np.zeros((len(flight.time_s), len(model.pairs)), dtype=bool)
     flags = {n: np.asarray(v, dtype=bool) for n, v in fresh.items()}
     for j, pair in enumerate(model.pairs):
