@@ -1,11 +1,14 @@
 """`fdi-service run --airframe carbonz` live: a real ALFA flight (rudder stuck right at 55.5 s)
-streamed at its own pace over loopback UDP; the ground station gets the STATUSTEXT that names
-the rudder, and the report has the event. Skipped when the shared ALFA flights are absent."""
+streamed at its own pace over loopback UDP (the identified monitor's grid runs on the arrival
+clock: a faster stream is another flight to it); the ground station gets the STATUSTEXT that
+names the rudder, the service stops cleanly on SIGTERM once the whole stretch is in, and the
+report has the event. Skipped when the shared ALFA flights are absent."""
 
 from __future__ import annotations
 
 import contextlib
 import json
+import signal
 import socket
 import subprocess
 import sys
@@ -23,6 +26,8 @@ pytestmark = [pytest.mark.e2e, pytest.mark.network, pytest.mark.slow]
 BIN = Path(sys.executable).parent
 LOG = real_data_dir() / "alfa" / "carbonZ_2018-09-11-15-06-34_1_rudder_right_failure.tlog"
 START_S, END_S = 38.0, 62.0  # 17 s of nominal flight (start-up is 10 s), then the failure
+RUDDER = "actuator fault rudder"
+SETTLE_S = 1.0  # after the last frame (and the rudder's text): the last datagrams are read
 
 
 def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -58,8 +63,8 @@ def test_live_identified_airframe_names_the_stuck_rudder(tmp_path):
             str(report),
             "--rerun",
             f"save:{recording}",
-            "--duration",
-            str(END_S - START_S + 8),
+            "--duration",  # a bound only: the test stops it once the stretch is in
+            str(END_S - START_S + 40),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -86,19 +91,22 @@ def test_live_identified_airframe_names_the_stuck_rudder(tmp_path):
                 time.sleep(delay)
             sender.sendto(frame, ("127.0.0.1", service_port))
         sender.close()
-        stop = time.monotonic() + 4
-        while time.monotonic() < stop:
+        sent = time.monotonic()
+        while time.monotonic() < sent + SETTLE_S or not any(RUDDER in t for t in texts):
+            if time.monotonic() > sent + 20:
+                break  # the assertions below say what is missing
             with contextlib.suppress(TimeoutError):
                 for msg in codec.feed(gcs.recv(65536)):
                     if msg.get_type() == "STATUSTEXT" and (text := assembler.add(msg)):
                         texts.append(text[1])
+        service.send_signal(signal.SIGTERM)  # a clean stop: the open step, report, recording
         _out, err = service.communicate(timeout=30)
     finally:
         if service.poll() is None:
             service.kill()
         gcs.close()
     assert service.returncode == 0, err
-    rudder = [t for t in texts if "actuator fault rudder" in t]
+    rudder = [t for t in texts if RUDDER in t]
     assert rudder, texts
     assert "using AKF" in rudder[0]  # the response model's AKF goes on after an actuator fault
     events = json.loads(report.read_text())["events"]
