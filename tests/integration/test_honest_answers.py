@@ -1,6 +1,8 @@
 """Answers a user can act on: a replay that monitored nothing fails with the reason and the
 counts, output paths are checked before any work, errors go to stderr with the field named,
-and a closed pipe is not a traceback."""
+and a closed pipe is not a traceback. The answers are read from the command run in this process
+(tests/_cli.py) where the test is about the answer; a good replay, DataFlash's chatter on file
+descriptor 2 and a closed pipe are about the process, and run as one."""
 
 from __future__ import annotations
 
@@ -13,7 +15,9 @@ import sys
 import pytest
 from _replay_support import ROOT, make_sim_log, real_data_dir
 
+from fdi_service import cli
 from fdi_service.replay import replay_problem
+from tests._cli import in_process
 
 FDI = [sys.executable, "-m", "fdi_service.cli"]
 
@@ -37,10 +41,10 @@ def sim_log(tmp_path_factory):
         (b"this is a text file, not a log\n" * 50, "no MAVLink frame found"),
     ],
 )
-def test_a_file_without_mavlink_fails_with_the_reason(tmp_path, content, needle):
+def test_a_file_without_mavlink_fails_with_the_reason(tmp_path, capfd, content, needle):
     path = tmp_path / "x.tlog"
     path.write_bytes(content)
-    result = fdi("replay", str(path), "--no-progress")
+    result = in_process(cli.main, ["replay", str(path), "--no-progress"], capfd)
     assert result.returncode == 1
     assert needle in result.stderr and "Traceback" not in result.stderr
 
@@ -78,9 +82,10 @@ def test_dataflash_reader_complaints_are_counted_not_printed(tmp_path):
 
 
 @pytest.mark.parametrize("option", ["--report", "--rrd"])
-def test_replay_output_into_a_missing_folder_is_refused_first(tmp_path, sim_log, option):
+def test_replay_output_into_a_missing_folder_is_refused_first(tmp_path, capfd, sim_log, option):
     target = tmp_path / "no" / "such" / "out.x"
-    result = fdi("replay", str(sim_log), "--no-progress", option, str(target))
+    argv = ["replay", str(sim_log), "--no-progress", option, str(target)]
+    result = in_process(cli.main, argv, capfd)
     assert result.returncode == 2
     assert result.stderr.strip() == (
         f"fdi-service: {option} {target}: folder {target.parent} does not exist"
@@ -88,25 +93,26 @@ def test_replay_output_into_a_missing_folder_is_refused_first(tmp_path, sim_log,
     assert result.stdout == ""  # refused before the replay ran
 
 
-def test_run_rerun_save_into_a_missing_folder_is_refused_first(tmp_path):
+def test_run_rerun_save_into_a_missing_folder_is_refused_first(tmp_path, capfd):
     target = tmp_path / "missing" / "live.rrd"
-    result = fdi("run", "--connect", "udpin:127.0.0.1:0", "--duration", "5",
-                 "--rerun", f"save:{target}", timeout=30)  # fmt: skip
+    argv = ["run", "--connect", "udpin:127.0.0.1:0", "--duration", "5",
+            "--rerun", f"save:{target}"]  # fmt: skip
+    result = in_process(cli.main, argv, capfd)
     assert result.returncode == 2
     assert f"--rerun save:{target}: folder {target.parent} does not exist" in result.stderr
     assert "Traceback" not in result.stderr and "monitoring" not in result.stdout
 
 
-def test_reproduce_plots_onto_a_file_is_refused_first(tmp_path):
+def test_reproduce_plots_onto_a_file_is_refused_first(tmp_path, capfd):
     target = tmp_path / "figures.png"
     target.write_text("not a folder")
-    result = fdi("reproduce", "--plots", str(target), timeout=30)
+    result = in_process(cli.main, ["reproduce", "--plots", str(target)], capfd)
     assert result.returncode == 2
     assert result.stderr.strip() == f"fdi-service: --plots {target}: exists and is not a folder"
 
 
-def test_evaluate_errors_go_to_stderr():
-    result = fdi("evaluate", "--runs", "0")
+def test_evaluate_errors_go_to_stderr(capfd):
+    result = in_process(cli.main, ["evaluate", "--runs", "0"], capfd)
     assert result.returncode == 2
     assert result.stdout == "" and "--runs 0: must be >= 1" in result.stderr
 
@@ -128,12 +134,12 @@ def _closed_tcp_port() -> int:
         return s.getsockname()[1]  # closed again when this returns: connections are refused
 
 
-def test_a_refused_tcp_link_and_no_frames_are_reported(tmp_path):
+def test_a_refused_tcp_link_and_no_frames_are_reported(tmp_path, capfd):
     config = tmp_path / "c.toml"
     config.write_text("[link]\nno_frame_warning_s = 0.5\n")
     url = f"tcp:127.0.0.1:{_closed_tcp_port()}"
-    result = fdi("run", "--connect", url, "--config", str(config), "--duration", "1.5",
-                 "--quiet", timeout=30)  # fmt: skip
+    argv = ["run", "--connect", url, "--config", str(config), "--duration", "1.5", "--quiet"]
+    result = in_process(cli.main, argv, capfd)
     assert result.returncode == 0
     assert f"fdi-service: {url}: cannot connect (Connection refused); retrying" in result.stderr
     assert f"no MAVLink frame from the autopilot on {url} in 0.5 s" in result.stderr
