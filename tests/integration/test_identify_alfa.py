@@ -1,6 +1,7 @@
 """`fdi-service identify` and `score` on the real ALFA flights (skipped when absent), the
 commands of docs/identification.md, and the bad input a user meets: one line naming what is
-missing, exit 2, no file written."""
+missing, exit 2, no file written. Identify, score and replay run as the user runs them (a
+subprocess each); the refusals are read from the command run in this process (tests/_cli.py)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common
 
+from fdi_service import cli
+from tests._cli import in_process
 from tests.integration._replay_support import real_data_dir, tlog_bytes
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -113,11 +116,11 @@ def _attitude_only_log(path: Path) -> Path:
         (["{alfa}/carbonZ_2018-09-11-14-16-55_no_failure.tlog:20-10"], "START < END"),
     ],
 )
-def test_identify_refuses_bad_input_with_one_line(tmp_path, args, message):
+def test_identify_refuses_bad_input_with_one_line(tmp_path, capfd, args, message):
     _attitude_only_log(tmp_path / "attitude.tlog")
     out = tmp_path / "never.toml"
     args = [a.format(alfa=ALFA, tmp=tmp_path) for a in args]
-    done = fdi("identify", *args, "--servos", SERVOS, "--out", str(out))
+    done = in_process(cli.main, ["identify", *args, "--servos", SERVOS, "--out", str(out)], capfd)
     assert done.returncode == 2
     assert message in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
@@ -125,21 +128,21 @@ def test_identify_refuses_bad_input_with_one_line(tmp_path, args, message):
     assert not out.exists()
 
 
-def test_identify_without_a_servo_map_says_how_to_give_one(tmp_path):
+def test_identify_without_a_servo_map_says_how_to_give_one(tmp_path, capfd):
     out = tmp_path / "never.toml"
     log = ALFA / "carbonZ_2018-09-11-14-16-55_no_failure.tlog"
-    done = fdi("identify", str(log), "--out", str(out))
+    done = in_process(cli.main, ["identify", str(log), "--out", str(out)], capfd)
     assert done.returncode == 2
     assert "--servos" in done.stderr and not out.exists()
 
 
-def test_replay_refuses_an_airframe_whose_servo_map_the_log_does_not_fill(tmp_path):
+def test_replay_refuses_an_airframe_whose_servo_map_the_log_does_not_fill(tmp_path, capfd):
     bundled = (ROOT / "fdi_service/airframes/carbonz.toml").read_text()
     moved = bundled.replace('4 = "rudder"', '9 = "rudder"')  # ALFA sends servos 1-8
     assert moved != bundled
     airframe = tmp_path / "moved.toml"
     airframe.write_text(moved)
     log = ALFA / "carbonZ_2018-09-11-14-16-55_no_failure.tlog"
-    done = fdi("replay", str(log), "--airframe", str(airframe))
+    done = in_process(cli.main, ["replay", str(log), "--airframe", str(airframe)], capfd)
     assert done.returncode == 2
     assert "servo 9 (rudder) never set" in done.stderr
