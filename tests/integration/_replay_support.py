@@ -5,10 +5,7 @@ from __future__ import annotations
 import json
 import os
 import struct
-import subprocess
-import sys
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +14,6 @@ import numpy as np
 from fdi_service.evaluation.robustness import tlog_records
 
 ROOT = Path(__file__).resolve().parents[2]
-SIM = [sys.executable, "-m", "sim_bridge.cli"]
 MAV_AUTOPILOT_PX4 = 12
 
 
@@ -29,20 +25,20 @@ def real_data_dir() -> Path:
 
 
 def make_sim_log(folder: Path, name: str, *args: str, duration: float = 40.0) -> tuple[Path, Path]:
-    """Run the real simulator (no UDP) into ``name``.tlog and ``name``.jsonl."""
+    """Fly the real simulator (``sim-bridge run``, no UDP) into ``name``.tlog and ``name``.jsonl.
+
+    Run in this process: the same bytes as the command writes (the simulator is seeded), without
+    an interpreter's start-up and imports for each flight. The command as its own process is
+    tested by test_sim_bridge and the e2e tests."""
+    from sim_bridge import cli
+
     tlog, truth = folder / f"{name}.tlog", folder / f"{name}.jsonl"
-    cmd = [*SIM, "run", "--fast", "--udp", "off", "--quiet", "--duration", str(duration)]
-    cmd += ["--tlog", str(tlog), "--truth", str(truth), *args]
-    subprocess.run(cmd, check=True, timeout=120, cwd=ROOT, capture_output=True)
+    argv = ["run", "--fast", "--udp", "off", "--quiet", "--duration", str(duration)]
+    argv += ["--tlog", str(tlog), "--truth", str(truth), *args]
+    code = cli.main(argv)
+    if code != 0:
+        raise RuntimeError(f"sim-bridge {' '.join(argv)}: exit {code}")
     return tlog, truth
-
-
-def at_once(calls: dict[str, Callable[[], Any]]) -> dict[str, Any]:
-    """Each call's result by name, the calls run side by side: a fixture's simulator runs are
-    separate processes, so on a machine with idle cores they need not wait for each other."""
-    with ThreadPoolExecutor(max_workers=max(1, min(len(calls), os.cpu_count() or 1))) as pool:
-        futures = {name: pool.submit(call) for name, call in calls.items()}
-        return {name: future.result() for name, future in futures.items()}
 
 
 def sim_frames(folder: Path, name: str, *args: str, duration: float = 40.0) -> list[bytes]:

@@ -13,7 +13,7 @@ from functools import partial
 
 import numpy as np
 import pytest
-from _replay_support import at_once, make_sim_log, record_msg_id, records, replay
+from _replay_support import make_sim_log, record_msg_id, records, replay
 
 from fdi_service.mavlink import dialect
 
@@ -24,12 +24,7 @@ SERVO_OUTPUT_RAW = 36
 def logs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("lost")
     run = partial(make_sim_log, folder, duration=60.0)
-    made = at_once(
-        {
-            "clean": partial(run, "clean"),
-            "qbias": partial(run, "qbias", "--fault", "bias:q:0.05@30-45"),
-        }
-    )
+    made = {"clean": run("clean"), "qbias": run("qbias", "--fault", "bias:q:0.05@30-45")}
     return folder, {name: tlog for name, (tlog, _) in made.items()}
 
 

@@ -7,7 +7,7 @@ from functools import partial
 
 import numpy as np
 import pytest
-from _replay_support import at_once, replay, shared_sim_log, truth_header
+from _replay_support import replay, shared_sim_log, truth_header
 
 from fdi_service.model.linear_model import INPUT_NAMES, STATE_NAMES
 
@@ -18,7 +18,7 @@ SCENARIOS = ("paper_bias", "paper_noise", "paper_actuator")
 def logs(tmp_path_factory):
     """The paper's scenarios flown (test_replay_kernels replays two of the same flights)."""
     run = partial(shared_sim_log, tmp_path_factory, duration=80.0)
-    return at_once({name: partial(run, name, "--scenario", name) for name in SCENARIOS})
+    return {name: run(name, "--scenario", name) for name in SCENARIOS}
 
 
 @pytest.fixture(scope="module")
