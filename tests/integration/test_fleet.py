@@ -1,5 +1,7 @@
 """`fdi-service fleet` on a small synthetic fleet: local processes and a Dask LocalCluster on
-loopback give the same tables; --resume; a failing log is a row with its error."""
+loopback give the same tables; --resume; a failing log is a row with its error. The simulator's
+fleet is flown in this process; `fdi-service fleet` runs as a process once, and its refusal is
+read from the command run in this process (tests/_cli.py)."""
 
 from __future__ import annotations
 
@@ -11,9 +13,12 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from fdi_service import cli
 from fdi_service.config import load_config
 from fdi_service.fleet.runner import run_fleet
 from fdi_service.fleet.tables import EVENTS_FILE, FLIGHTS_FILE
+from sim_bridge import cli as sim_cli
+from tests._cli import in_process
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.slow
@@ -22,9 +27,8 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def fleet_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("fleet")
-    cmd = [sys.executable, "-m", "sim_bridge.cli", "fleet", "--flights", "4", "--out"]
-    cmd += [str(folder), "--duration", "40", "--seed", "5", "--healthy", "0.25", "--workers", "1"]
-    subprocess.run(cmd, check=True, timeout=300, cwd=ROOT, capture_output=True)
+    argv = ["fleet", "--flights", "4", "--out", str(folder), "--duration", "40", "--seed", "5"]
+    assert sim_cli.main([*argv, "--healthy", "0.25", "--workers", "1"]) == 0
     (folder / "garbage.tlog").write_bytes(b"not a telemetry log at all\n" * 10)
     (folder / "nested").mkdir()
     (folder / "nested" / "empty.bin").write_bytes(b"")
@@ -96,17 +100,16 @@ def test_resume_skips_what_is_done_and_keeps_it(fleet_dir: Path, tmp_path: Path)
         assert a.equals(b)
 
 
-def test_cli_prints_summary_and_refuses_a_missing_path(fleet_dir: Path, tmp_path: Path) -> None:
-    cli = [sys.executable, "-m", "fdi_service.cli", "fleet"]
+def test_cli_prints_summary_and_refuses_a_missing_path(
+    fleet_dir: Path, tmp_path: Path, capfd
+) -> None:
+    command = [sys.executable, "-m", "fdi_service.cli", "fleet"]
     ok = subprocess.run(
-        [*cli, str(fleet_dir / "flight-0000.tlog"), "--out", str(tmp_path), "--workers", "1"],
+        [*command, str(fleet_dir / "flight-0000.tlog"), "--out", str(tmp_path), "--workers", "1"],
         capture_output=True, text=True, timeout=120, cwd=ROOT,
     )  # fmt: skip
     assert ok.returncode == 0, ok.stderr
     assert "fleet: 1 logs, 1 replayed" in ok.stdout
-    bad = subprocess.run(
-        [*cli, str(tmp_path / "nope"), "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=60, cwd=ROOT,
-    )  # fmt: skip
+    bad = in_process(cli.main, ["fleet", str(tmp_path / "nope"), "--out", str(tmp_path)], capfd)
     assert bad.returncode == 2
     assert "nope: no such file or directory" in bad.stderr
