@@ -3,7 +3,7 @@
 Real processes and files: a simulator log replayed by `fdi-service replay` with a user's copy of
 the ZAGI airframe (its hash differs from the bundled file's), the .rrd read back with the
 bundled `rerun rrd print`, `fdi-service run` on a loopback UDP port (start line, event journal,
-report), `fdi-service score --json` and the fleet table.
+report), `fdi-service score --json` (run in this process: tests/_cli.py) and the fleet table.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import json
+import signal
 import socket
 import subprocess
 import sys
@@ -20,11 +21,13 @@ import pyarrow.parquet as pq
 import pytest
 from _replay_support import make_sim_log
 
+from fdi_service import cli
 from fdi_service.config import load_config
 from fdi_service.fleet.runner import run_fleet
 from fdi_service.fleet.tables import FLIGHTS_FILE
 from fdi_service.model.airframe import bundled_airframe_path
 from fdi_service.outputs.report import events_path, read_journal
+from tests._cli import in_process
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[2]
@@ -94,10 +97,26 @@ def test_live_start_line_journal_and_report(tmp_path) -> None:
         pytest.skip("fdi-service is not installed in this environment")
     report = tmp_path / "live.json"
     url = f"udpin:127.0.0.1:{_free_udp_port()}"
-    done = _fdi("run", "--connect", url, "--report", str(report), "--duration", "2", "--quiet")
-    assert done.returncode == 0, done.stderr
+    argv = ["run", "--connect", url, "--report", str(report), "--duration", "30", "--quiet"]
+    service = subprocess.Popen(
+        [str(BIN / "fdi-service"), *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, cwd=ROOT,
+    )  # fmt: skip
+    lines: list[str] = []
+    try:
+        for line in service.stdout:  # up to the start line and "monitoring", then a clean stop
+            lines.append(line.rstrip("\n"))
+            if "monitoring" in line:
+                break
+        service.send_signal(signal.SIGTERM)
+        out, err = service.communicate(timeout=30)
+    finally:
+        if service.poll() is None:
+            service.kill()
+            service.wait(10)
+    assert service.returncode == 0, err
     expected = _made_by("zagi", bundled_airframe_path("zagi"))
-    lines = done.stdout.splitlines()
+    lines += out.splitlines()
     start = f"fdi-service {VERSION}, airframe zagi sha256 {expected['airframe_sha256'][:12]}"
     assert start in lines, lines
     assert lines.index(start) < next(i for i, t in enumerate(lines) if "monitoring" in t)
@@ -106,11 +125,11 @@ def test_live_start_line_journal_and_report(tmp_path) -> None:
     assert json.loads(report.read_text())["provenance"] == expected
 
 
-def test_score_json_names_the_airframe(flight, tmp_path) -> None:
+def test_score_json_names_the_airframe(flight, tmp_path, capfd) -> None:
     tlog, _ = flight
     (tmp_path / tlog.name).write_bytes(tlog.read_bytes())
     (tmp_path / f"{tlog.stem}.truth.json").write_text('{"failure_type": "none"}')
-    done = _fdi("score", str(tmp_path), "--json")
+    done = in_process(cli.main, ["score", str(tmp_path), "--json"], capfd)
     assert done.returncode == 0, done.stderr
     expected = _made_by("zagi", bundled_airframe_path("zagi"))
     assert json.loads(done.stdout)["provenance"] == expected
