@@ -92,6 +92,25 @@ def replay(path: Path, config: dict | None = None):
     return result.report, steps
 
 
+# the third-party logs test_replay_real_logs replays (in ../shared/data/real)
+REAL_LOGS = (
+    "alfa_carbonZ_engine_failure.tlog",
+    "uavlogviewer_vtol.tlog",
+    "pymavlink_test.BIN",
+    "flightcoach_pilot_0004.BIN",
+)
+
+
+def shared_replay(tmp_path_factory: Any, path: Path) -> tuple[dict[str, Any], list[Any]]:
+    """:func:`replay` of ``path`` with the default configuration, once a run (:func:`shared`)
+    for the modules that replay a log so: test_replay_real_logs, and test_replay_batch for its
+    batch route (the default for a .tlog). The report's ``wall_time_s`` is that one replay's."""
+    import hashlib
+
+    key = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:16]
+    return shared(tmp_path_factory, f"replay-{key}", lambda: replay(path))
+
+
 def zagi_layout():
     """The ZAGI RAKF's recording layout, as its monitor names it (rerun_logger_for)."""
     from fdi_service.model.airframe import load_model_airframe

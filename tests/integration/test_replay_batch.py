@@ -8,7 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _replay_support import make_sim_log, real_data_dir, record_msg_id, records
+from _replay_support import (
+    REAL_LOGS,
+    make_sim_log,
+    real_data_dir,
+    record_msg_id,
+    records,
+    shared_replay,
+)
 
 from fdi_service.config import load_config
 from fdi_service.ingest.batch import Unsupported
@@ -24,8 +31,13 @@ REAL_TLOGS = sorted(REAL.glob("*.tlog")) + sorted(REAL.glob("alfa/*.tlog")) if R
 def _run(path: Path, config: dict, reference: bool):
     steps = []
     result = replay_log(path, config, on_step=steps.append, reference=reference)
-    result.report["stats"].pop("wall_time_s")
-    return result.report, steps
+    return _timeless(result.report), steps
+
+
+def _timeless(report: dict) -> dict:
+    """The report but its wall-clock time, the one figure two replays do not share."""
+    stats = {k: v for k, v in report["stats"].items() if k != "wall_time_s"}
+    return {**report, "stats": stats}
 
 
 def _step_record(step) -> tuple:
@@ -43,10 +55,12 @@ def _step_record(step) -> tuple:
     )
 
 
-def assert_same_replay(path: Path, config: dict | None = None) -> dict:
+def assert_same_replay(path: Path, config: dict | None = None, batch: tuple | None = None) -> dict:
+    """The reference route's replay of ``path`` equals the batch route's (``batch``: its
+    report and steps where another module has replayed the log so already)."""
     config = load_config() if config is None else config
     ref_report, ref_steps = _run(path, config, reference=True)
-    report, steps = _run(path, config, reference=False)
+    report, steps = _run(path, config, reference=False) if batch is None else batch
     assert report == ref_report
     assert [_step_record(s) for s in steps] == [_step_record(s) for s in ref_steps]
     return report
@@ -62,8 +76,12 @@ def sim_log(tmp_path_factory) -> Path:
 @pytest.mark.slow  # every shared log replayed twice
 @pytest.mark.skipif(not REAL_TLOGS, reason="../shared/data/real is absent")
 @pytest.mark.parametrize("path", REAL_TLOGS, ids=lambda p: p.stem[:40])
-def test_real_logs_replay_the_same_by_both_routes(path):
-    report = assert_same_replay(path)
+def test_real_logs_replay_the_same_by_both_routes(path, tmp_path_factory):
+    batch = None
+    if path.parent == REAL and path.name in REAL_LOGS:  # test_replay_real_logs replays it too
+        report, steps = shared_replay(tmp_path_factory, path)
+        batch = (_timeless(report), steps)
+    report = assert_same_replay(path, batch=batch)
     assert report["stats"]["steps"] > 0
 
 

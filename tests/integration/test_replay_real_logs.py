@@ -7,17 +7,11 @@ import math
 
 import numpy as np
 import pytest
-from _replay_support import real_data_dir, replay
+from _replay_support import REAL_LOGS, real_data_dir, replay, shared_replay
 
 from fdi_service.estimation.transitions import EventType
 
 REAL = real_data_dir()
-LOGS = (
-    "alfa_carbonZ_engine_failure.tlog",
-    "uavlogviewer_vtol.tlog",
-    "pymavlink_test.BIN",
-    "flightcoach_pilot_0004.BIN",
-)
 
 
 def real_log(name):
@@ -27,13 +21,14 @@ def real_log(name):
     return path
 
 
-@functools.cache
-def replayed(name):
-    return replay(real_log(name))
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory):
+    """Each log's replay by its name, once a run (test_replay_batch reads the .tlog ones too)."""
+    return functools.cache(lambda name: shared_replay(tmp_path_factory, real_log(name)))
 
 
-@pytest.mark.parametrize("name", LOGS)
-def test_real_log_replays_with_counted_statistics(name):
+@pytest.mark.parametrize("name", REAL_LOGS)
+def test_real_log_replays_with_counted_statistics(replayed, name):
     report, steps = replayed(name)
     stats = report["stats"]
     assert stats["steps"] == len(steps) > 5
@@ -44,7 +39,7 @@ def test_real_log_replays_with_counted_statistics(name):
         assert event["nqi"] is None or math.isfinite(event["nqi"])
 
 
-def test_alfa_tlog_keeps_the_frames_pymavlink_reports_as_bad_data():
+def test_alfa_tlog_keeps_the_frames_pymavlink_reports_as_bad_data(replayed):
     """pymavlink's own reader turns 13 stretches after MAVLink 1 frames into BAD_DATA and loses
     8 GPS_RAW_INT and 5 NAV_CONTROLLER_OUTPUT; framing by the .tlog record keeps them all."""
     report, _ = replayed("alfa_carbonZ_engine_failure.tlog")
@@ -53,7 +48,7 @@ def test_alfa_tlog_keeps_the_frames_pymavlink_reports_as_bad_data():
     assert report["stats"]["foreign_ids"] == 0  # the GCS's own frames are not wanted types
 
 
-def test_alfa_engine_failure_throttle_drop_is_in_the_inputs():
+def test_alfa_engine_failure_throttle_drop_is_in_the_inputs(replayed):
     """The servo3 drop from 1388 to 1100 us at +116.5 s shows in the throttle input."""
     report, steps = replayed("alfa_carbonZ_engine_failure.tlog")
     t0 = report["stats"]["log_start_s"]  # the README's times count from the first frame
@@ -79,7 +74,7 @@ def test_flightcoach_gps_altitude_before_the_fix_is_ignored():
 
 
 @pytest.mark.parametrize("damage", ["truncate", "garbage"])
-def test_damaged_dataflash_log_replays_what_is_readable(tmp_path, damage):
+def test_damaged_dataflash_log_replays_what_is_readable(tmp_path, replayed, damage):
     data = real_log("pymavlink_test.BIN").read_bytes()
     if damage == "truncate":
         damaged = data[: len(data) * 2 // 3]
