@@ -19,9 +19,11 @@ from pathlib import Path
 
 import pytest
 
+from fdi_service import cli
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
 from fdi_service.mavlink.statustext import StatusTextAssembler
+from tests._cli import in_process
 
 pytestmark = [pytest.mark.e2e, pytest.mark.network, pytest.mark.slow]
 BIN = Path(sys.executable).parent
@@ -43,6 +45,17 @@ def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 10
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
+
+
+def _wait_for_lines(path: Path, needles: list[str], timeout: float = 5.0) -> None:
+    """Until each of ``needles`` is in the file ``path`` (MAVProxy's console), for at most
+    ``timeout`` s: the assertions below say which is missing."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        text = path.read_text(errors="replace")
+        if all(needle in text for needle in needles):
+            return
+        time.sleep(0.05)
 
 
 def _service_cmd(*args: str) -> list[str]:
@@ -150,7 +163,7 @@ def test_simulator_service_pymavlink_and_mavproxy(tmp_path, fdi):
             if sim.poll() is not None and any("cleared" in t for _, t in texts):
                 break
         assert sim.wait(10) == 0, sim.communicate()[1]
-        time.sleep(1.0)  # MAVProxy's last lines
+        _wait_for_lines(tmp_path / "mavproxy.out", ["AP: FDI: fault detected", ISOLATION_TEXT])
         _stop(service)
         out, err = service.communicate(timeout=10)
         assert service.returncode == 0, err
@@ -207,24 +220,14 @@ def test_simulator_service_pymavlink_and_mavproxy(tmp_path, fdi):
     assert "detector/nqi" in printed.stdout and "channels/theta" in printed.stdout
 
 
-def test_bad_config_is_refused_before_anything_opens(tmp_path):
+def test_bad_config_is_refused_before_anything_opens(tmp_path, capfd, monkeypatch):
+    """Read from the command run in this process (tests/_cli.py): the answer, not the process."""
+    monkeypatch.setenv("FDI_SERVICE_CACHE", str(tmp_path / "cache"))
     bad = tmp_path / "bad.toml"
     bad.write_text('[outputs]\nstatus_rate_hz = 500\n[link]\nconnect = "udpin:0.0.0.0:14550"\n')
-    proc = subprocess.run(
-        _service_cmd("--config", str(bad)),
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env=dict(os.environ, FDI_SERVICE_CACHE=str(tmp_path / "cache")),
-    )
+    proc = in_process(cli.main, ["run", "--config", str(bad)], capfd)
     assert proc.returncode == 2
     assert "outputs.status_rate_hz = 500.0" in proc.stderr and "between 0" in proc.stderr
-    proc = subprocess.run(
-        _service_cmd("--connect", "udp:127.0.0.1:notaport"),
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env=dict(os.environ, FDI_SERVICE_CACHE=str(tmp_path / "cache")),
-    )
+    proc = in_process(cli.main, ["run", "--connect", "udp:127.0.0.1:notaport"], capfd)
     assert proc.returncode == 2
     assert "link.connect = 'udp:127.0.0.1:notaport'" in proc.stderr
