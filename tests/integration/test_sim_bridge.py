@@ -24,6 +24,7 @@ from sim_bridge import cli
 from sim_bridge.faults import bundled_scenarios, parse_fault
 from sim_bridge.telemetry import MESSAGES
 from sim_bridge.tlog import read_tlog
+from tests._cli import in_process
 
 ROOT = Path(__file__).resolve().parents[2]
 EPOCH = 1767225600.0
@@ -300,13 +301,6 @@ def test_nonlinear_plant_flies_near_trim(tmp_path, airframe):
 # ---- command line and sockets ------------------------------------------------------------
 
 
-def run_sim(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "sim_bridge.cli", "run", *args],
-        cwd=ROOT, capture_output=True, text=True, timeout=timeout,
-    )  # fmt: skip
-
-
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
@@ -365,9 +359,10 @@ def test_socket_errors_exit_nonzero_with_a_clear_message(tmp_path, capsys):
 
 
 @pytest.mark.network
-def test_live_udp_sends_and_receives_alerts(dialect):
+def test_live_udp_sends_and_receives_alerts(dialect, capfd):
     """Real UDP on loopback: the simulator's datagrams decode; a STATUSTEXT sent back is
-    printed and satisfies --expect; an alert that never comes makes it exit 3."""
+    printed and satisfies --expect; an alert that never comes makes it exit 3 (the command run
+    in this process: tests/_cli.py)."""
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
     gcs.settimeout(10)
@@ -395,8 +390,9 @@ def test_live_udp_sends_and_receives_alerts(dialect):
     assert "STATUSTEXT sev=4 FDI: sensor fault isolated: theta" in out
     assert "met at" in out
     # nobody answers: the expectation fails and the exit code says so
-    res = run_sim("--fast", "--duration", "1", "--udp", "127.0.0.1:9", "--expect", "never",
-                  "--expect-timeout", "0.3")  # fmt: skip
+    argv = ["run", "--fast", "--duration", "1", "--udp", "127.0.0.1:9", "--expect", "never",
+            "--expect-timeout", "0.3"]  # fmt: skip
+    res = in_process(cli.main, argv, capfd)
     assert res.returncode == 3 and "did not arrive" in res.stderr
 
 
