@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 import os
 import struct
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fdi_service.evaluation.robustness import tlog_records
+from tests._shared import shared, shared_root
 
 ROOT = Path(__file__).resolve().parents[2]
 MAV_AUTOPILOT_PX4 = 12
@@ -152,36 +152,6 @@ def as_px4(tlog: Path, out: Path, actuator_status: bool = False) -> None:
 ALFA_SERVOS = "2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"
 
 
-def shared(tmp_path_factory: Any, name: str, build: Callable[[], Any]) -> Any:
-    """``build()``, built once for the whole test run and read by every module that asks.
-
-    The xdist workers are separate processes, so the first to ask builds it under a file lock
-    in the run's common temporary folder (the parent of the workers' own) and leaves it there
-    as a pickle; the others wait on the lock and read it. Without xdist the run's own
-    temporary folder holds it. For expensive inputs many modules share, never for what a test
-    asserts about how it was built."""
-    import fcntl
-    import pickle
-
-    root = _shared_root(tmp_path_factory)
-    done, lock = root / f"shared-{name}.pickle", root / f"shared-{name}.lock"
-    with lock.open("w") as held:
-        fcntl.flock(held, fcntl.LOCK_EX)  # released when closed
-        if done.is_file():
-            return pickle.loads(done.read_bytes())
-        value = build()
-        part = done.with_suffix(".part")
-        part.write_bytes(pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
-        part.replace(done)
-        return value
-
-
-def _shared_root(tmp_path_factory: Any) -> Path:
-    """The temporary folder of the whole run: every xdist worker's parent, else the run's own."""
-    root = tmp_path_factory.getbasetemp()
-    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
-
-
 def shared_sim_log(
     tmp_path_factory: Any, name: str, *args: str, duration: float = 40.0
 ) -> tuple[Path, Path]:
@@ -193,7 +163,7 @@ def shared_sim_log(
     key = hashlib.sha256(repr((name, args, duration)).encode()).hexdigest()[:16]
 
     def fly() -> tuple[Path, Path]:
-        folder = _shared_root(tmp_path_factory) / f"sim-{key}"
+        folder = shared_root(tmp_path_factory) / f"sim-{key}"
         folder.mkdir(exist_ok=True)
         return make_sim_log(folder, name, *args, duration=duration)
 

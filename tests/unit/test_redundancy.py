@@ -20,6 +20,7 @@ from fdi_service.estimation.redundancy import (
 from fdi_service.identification.airframe_file import load_redundancy, redundancy_table
 from fdi_service.identification.command_path import FlightArrays
 from fdi_service.identification.redundancy import _copies, fit_redundancy, run_on_flight
+from tests._shared import shared
 
 DT = 0.1
 STEPS = 1200  # 120 s
@@ -81,11 +82,21 @@ def _changed(flight: FlightArrays, **signals: np.ndarray) -> FlightArrays:
     return replace(flight, signals={**flight.signals, **signals})
 
 
+def fit_on_twelve(tmp_path_factory) -> tuple:
+    """(model, report) of the fit on flights 0 to 11, made once a run for the modules that
+    start from it (this one and test_redundancy_drift: tests/_shared.py). 12 flights of 120 s:
+    72 blocks of 20 s per pair, enough for the thresholds' extreme-value fit to estimate the
+    tail's shape (with fewer it takes the heaviest allowed)."""
+
+    def fit() -> tuple:
+        return fit_redundancy([_flight(s) for s in range(12)], DT)
+
+    return shared(tmp_path_factory, "redundancy-fit-on-12", fit)
+
+
 @pytest.fixture(scope="module")
-def model():
-    # 12 flights of 120 s: 72 blocks of 20 s per pair, enough for the thresholds' extreme-value
-    # fit to estimate the tail's shape (with fewer it takes the heaviest allowed)
-    fitted, report = fit_redundancy([_flight(s) for s in range(12)], DT)
+def model(tmp_path_factory):
+    fitted, report = fit_on_twelve(tmp_path_factory)
     assert not report["disagreements"]
     return fitted
 

@@ -22,16 +22,14 @@ from fdi_service.identification.airframe_file import load_redundancy, redundancy
 from fdi_service.identification.fit_report import _format_redundancy
 from fdi_service.identification.redundancy import (
     DRIFT_ALLOWANCE,
-    fit_redundancy,
     run_on_flight,
 )
-from tests.unit.test_redundancy import DT, _changed, _flight
+from tests.unit.test_redundancy import _changed, _flight, fit_on_twelve
 
 
 @pytest.fixture(scope="module")
-def fitted():
-    model, report = fit_redundancy([_flight(s) for s in range(12)], DT)
-    return model, report
+def fitted(tmp_path_factory):
+    return fit_on_twelve(tmp_path_factory)  # the fit test_redundancy starts from too
 
 
 def _drift_only(model):
