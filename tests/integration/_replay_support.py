@@ -111,6 +111,34 @@ def shared_replay(tmp_path_factory: Any, path: Path) -> tuple[dict[str, Any], li
     return shared(tmp_path_factory, f"replay-{key}", lambda: replay(path))
 
 
+def shared_recorded_replay(
+    tmp_path_factory: Any, log: Path, airframe: str
+) -> tuple[Path, dict[str, Any]]:
+    """``fdi-service replay LOG --airframe AIRFRAME --rrd ... --report ...`` (the command's
+    handler in this process), once a run for the modules that read the same recording and
+    report (test_rerun_identified, test_monitor_contract_paths): the .rrd and the report. Read
+    the recording, never write beside it."""
+    import argparse
+    import hashlib
+
+    from fdi_service.commands import replay as replay_cmd
+
+    key = hashlib.sha256(repr((str(log.resolve()), airframe)).encode()).hexdigest()[:16]
+
+    def record() -> tuple[Path, dict[str, Any]]:
+        folder = shared_root(tmp_path_factory) / f"recorded-{key}"
+        folder.mkdir(exist_ok=True)
+        out, report = folder / f"{airframe}.rrd", folder / f"{airframe}.json"
+        parser = argparse.ArgumentParser()
+        replay_cmd.add_parser(parser.add_subparsers())
+        argv = ["replay", str(log), "--airframe", airframe, "--no-progress"]
+        args = parser.parse_args([*argv, "--rrd", str(out), "--report", str(report)])
+        assert args.func(args) == 0
+        return out, json.loads(report.read_text())
+
+    return shared(tmp_path_factory, f"recorded-{key}", record)
+
+
 def zagi_layout():
     """The ZAGI RAKF's recording layout, as its monitor names it (rerun_logger_for)."""
     from fdi_service.model.airframe import load_model_airframe

@@ -5,8 +5,6 @@ monitor's own channels."""
 
 from __future__ import annotations
 
-import argparse
-import json
 import re
 import subprocess
 import sys
@@ -14,9 +12,8 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from _replay_support import real_data_dir, shared_sim_log
+from _replay_support import real_data_dir, shared_recorded_replay, shared_sim_log
 
-from fdi_service.commands import replay as replay_cmd
 from fdi_service.config import load_config, with_airframe
 from fdi_service.monitor import make_monitor
 
@@ -33,23 +30,16 @@ def logs(tmp_path_factory) -> dict[str, Path]:
     return {"zagi": sim, "carbonz": FLIGHT}
 
 
-def _replayed(log: Path, airframe: str, folder: Path) -> tuple[Path, dict]:
-    out, report = folder / f"{airframe}.rrd", folder / f"{airframe}.json"
-    parser = argparse.ArgumentParser()
-    replay_cmd.add_parser(parser.add_subparsers())
-    argv = ["replay", str(log), "--airframe", airframe, "--no-progress"]
-    args = parser.parse_args([*argv, "--rrd", str(out), "--report", str(report)])
-    assert args.func(args) == 0
-    return out, json.loads(report.read_text())
-
-
 @pytest.mark.parametrize(("airframe", "named"), [("zagi", "theta"), ("carbonz", "aileron_right")])
-def test_replay_records_every_series_of_the_monitors_layout(logs, airframe, named, tmp_path):
+def test_replay_records_every_series_of_the_monitors_layout(
+    logs, airframe, named, tmp_path_factory
+):
     if not logs[airframe].is_file():
         pytest.skip(f"ALFA flight not in {logs[airframe].parent}")
     if not RERUN.exists():
         pytest.skip("the rerun CLI of rerun-sdk is not installed in this environment")
-    rrd, report = _replayed(logs[airframe], airframe, tmp_path)
+    # the carbonz recording is test_rerun_identified's too
+    rrd, report = shared_recorded_replay(tmp_path_factory, logs[airframe], airframe)
     printed = subprocess.run(
         [str(RERUN), "rrd", "print", "-v", str(rrd)],
         capture_output=True, text=True, timeout=60, check=True,

@@ -5,8 +5,6 @@ response model, the events (real ALFA flight, skipped when absent; read back wit
 
 from __future__ import annotations
 
-import argparse
-import json
 import re
 import subprocess
 import sys
@@ -14,9 +12,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from _replay_support import real_data_dir
-
-from fdi_service.commands import replay as replay_cmd
+from _replay_support import real_data_dir, shared_recorded_replay
 
 RERUN = Path(sys.executable).parent / "rerun"
 FLIGHT = real_data_dir() / "alfa" / "carbonZ_2018-09-11-17-55-30_1_right_aileron_failure.tlog"
@@ -37,15 +33,8 @@ def recording(tmp_path_factory):
         pytest.skip(f"ALFA flight not in {FLIGHT.parent}")
     if not RERUN.exists():
         pytest.skip("the rerun CLI of rerun-sdk is not installed in this environment")
-    folder = tmp_path_factory.mktemp("rrd")
-    out, report = folder / "flight.rrd", folder / "flight.json"
-    parser = argparse.ArgumentParser()
-    replay_cmd.add_parser(parser.add_subparsers())
-    args = parser.parse_args(
-        ["replay", str(FLIGHT), "--airframe", "carbonz", "--rrd", str(out), "--report", str(report)]
-    )
-    assert args.func(args) == 0
-    return out, json.loads(report.read_text())
+    # the recording and report test_monitor_contract_paths reads too
+    return shared_recorded_replay(tmp_path_factory, FLIGHT, "carbonz")
 
 
 def test_every_command_path_series_has_a_row_per_step(recording):
