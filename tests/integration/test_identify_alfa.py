@@ -41,6 +41,7 @@ def nominal_spec(log: Path) -> str:
     return f"{log}:0-{onset}" if onset else str(log)
 
 
+@pytest.mark.slow  # 8 flights identified, 11 scored: the module starts among the first
 def test_identify_on_some_flights_and_score_on_others(tmp_path):
     logs = sorted(ALFA.glob("*.tlog"))
     train = [log for log in logs if "2018-07" in log.name or "no_failure" in log.name]
