@@ -3,6 +3,7 @@ quiet on nominal data; the airframe file round-trips and refuses another schema.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 import tomllib
@@ -92,9 +93,15 @@ def _model(flights) -> CommandPathModel:
     return calibrated
 
 
+@functools.cache
+def _model_on(*seeds: int) -> CommandPathModel:
+    """:func:`_model` of the nominal flights ``seeds``, fitted once for the tests that start
+    from it (a frozen model: no test can change another's)."""
+    return _model([_flight(seed)[0] for seed in seeds])
+
+
 def test_detector_is_quiet_on_unseen_nominal_flight_and_finds_a_stuck_output():
-    train = [_flight(seed)[0] for seed in (1, 2, 3)]
-    model = _model(train)
+    model = _model_on(1, 2, 3)
     nominal, _ = _flight(4)
     run = run_detector(model, nominal)
     channel = model.channels[0]
@@ -114,7 +121,7 @@ def test_detector_is_quiet_on_unseen_nominal_flight_and_finds_a_stuck_output():
 def test_a_stuck_output_is_found_through_repeated_gaps_in_the_regressors():
     """Lost frames leave holes in the regressors; a run of repeated outputs goes on across
     them (a run restarted at every hole never reaches frozen_samples)."""
-    model = _model([_flight(seed)[0] for seed in (1, 2, 3)])
+    model = _model_on(1, 2, 3)
     stuck, _ = _flight(5, stuck_from=3000)
     stuck.signals["roll"][2401::6] = math.nan  # a hole every 0.6 s (between fresh samples)
     run = run_detector(model, stuck)
@@ -182,7 +189,7 @@ def test_outputs_that_do_not_follow_each_other_are_no_pair():
 
 
 def test_detector_is_not_armed_outside_its_modes():
-    model = _model([_flight(1)[0]])
+    model = _model_on(1)
     detector = CommandPathDetector(model)
     signals = {name: 0.0 for name in needed_signals(REGRESSORS)}
     step = detector.step({**signals, "mode": 3.0}, {"aileron": 1500.0}, {"aileron": True})
@@ -202,7 +209,7 @@ def _document(model):
 
 
 def test_airframe_file_round_trips_through_toml():
-    model = _model([_flight(1)[0]])
+    model = _model_on(1)
     text = to_toml(_document(model), "a comment")
     loaded = load_identified(tomllib.loads(text), "test.toml")
     again = loaded.command_path
@@ -232,7 +239,7 @@ def test_airframe_file_round_trips_its_pairs():
 
 
 def test_another_schema_or_a_mismatched_map_is_refused():
-    model = _model([_flight(1)[0]])
+    model = _model_on(1)
     doc = tomllib.loads(to_toml(_document(model)))
     with pytest.raises(ConfigError, match="schema 2"):
         load_identified({**doc, "schema_version": 2}, "x.toml")
