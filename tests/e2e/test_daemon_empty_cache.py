@@ -9,8 +9,6 @@ The bound is generous, not a timing target: ``python -m fdi_service.evaluation.b
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,6 +20,7 @@ from fdi_service.evaluation.bench_startup import (
     message_id,
     tlog_frames,
 )
+from tests.integration._replay_support import make_sim_log
 
 pytestmark = [pytest.mark.e2e, pytest.mark.network]
 BOUND_S = 60.0  # far above the measured first step (see the module docstring)
@@ -29,15 +28,7 @@ BOUND_S = 60.0  # far above the measured first step (see the module docstring)
 
 @pytest.fixture(scope="module")
 def frames(tmp_path_factory) -> list[tuple[float, bytes]]:
-    tlog = tmp_path_factory.mktemp("sim") / "stream.tlog"
-    sim = Path(sys.executable).parent / "sim-bridge"
-    command = [str(sim), "run", "--fast", "--udp", "off", "--duration", "80", "--quiet"]
-    subprocess.run(
-        [*command, "--tlog", str(tlog)],
-        check=True,
-        stdout=subprocess.DEVNULL,
-        timeout=120,
-    )
+    tlog, _ = make_sim_log(tmp_path_factory.mktemp("sim"), "stream", duration=80.0)
     return tlog_frames(tlog.read_bytes())
 
 
