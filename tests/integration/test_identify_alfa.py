@@ -1,13 +1,13 @@
 """`fdi-service identify` and `score` on the real ALFA flights (skipped when absent), the
 commands of docs/identification.md, and the bad input a user meets: one line naming what is
-missing, exit 2, no file written. Identify, score and replay run as the user runs them (a
-subprocess each); the refusals are read from the command run in this process (tests/_cli.py)."""
+missing, exit 2, no file written. Identify and score run as the user runs them (a subprocess
+each); the replay and the refusals are read from the command run in this process
+(tests/_cli.py)."""
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 import subprocess
 import sys
 import tomllib
@@ -83,13 +83,13 @@ def test_identify_on_some_flights_and_score_on_others(tmp_path):
         assert key in flight
 
 
-def test_replay_with_the_bundled_airframe_names_the_failed_part():
+def test_replay_with_the_bundled_airframe_names_the_failed_part(tmp_path, capfd):
     log = ALFA / "carbonZ_2018-09-11-15-06-34_1_rudder_right_failure.tlog"
-    report = Path(os.environ.get("TMPDIR", "/tmp")) / f"rudder-{os.getpid()}.json"
-    done = fdi("replay", str(log), "--airframe", "carbonz", "--report", str(report))
+    report = tmp_path / "rudder.json"
+    argv = ["replay", str(log), "--airframe", "carbonz", "--report", str(report)]
+    done = in_process(cli.main, argv, capfd)  # the replay subprocess: test_honest_answers
     assert done.returncode == 0, done.stderr
     events = json.loads(report.read_text())["events"]
-    report.unlink()
     detected = [e for e in events if e["type"] == "detected"]
     assert detected and detected[0]["channel"] == "rudder"
     assert detected[0]["fault_class"] == "actuator"
