@@ -5,19 +5,15 @@ from __future__ import annotations
 import json
 import os
 import struct
-import subprocess
-import sys
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fdi_service.evaluation.robustness import tlog_records
+from tests._shared import shared, shared_root
 
 ROOT = Path(__file__).resolve().parents[2]
-SIM = [sys.executable, "-m", "sim_bridge.cli"]
 MAV_AUTOPILOT_PX4 = 12
 
 
@@ -29,20 +25,20 @@ def real_data_dir() -> Path:
 
 
 def make_sim_log(folder: Path, name: str, *args: str, duration: float = 40.0) -> tuple[Path, Path]:
-    """Run the real simulator (no UDP) into ``name``.tlog and ``name``.jsonl."""
+    """Fly the real simulator (``sim-bridge run``, no UDP) into ``name``.tlog and ``name``.jsonl.
+
+    Run in this process: the same bytes as the command writes (the simulator is seeded), without
+    an interpreter's start-up and imports for each flight. The command as its own process is
+    tested by test_sim_bridge and the e2e tests."""
+    from sim_bridge import cli
+
     tlog, truth = folder / f"{name}.tlog", folder / f"{name}.jsonl"
-    cmd = [*SIM, "run", "--fast", "--udp", "off", "--quiet", "--duration", str(duration)]
-    cmd += ["--tlog", str(tlog), "--truth", str(truth), *args]
-    subprocess.run(cmd, check=True, timeout=120, cwd=ROOT, capture_output=True)
+    argv = ["run", "--fast", "--udp", "off", "--quiet", "--duration", str(duration)]
+    argv += ["--tlog", str(tlog), "--truth", str(truth), *args]
+    code = cli.main(argv)
+    if code != 0:
+        raise RuntimeError(f"sim-bridge {' '.join(argv)}: exit {code}")
     return tlog, truth
-
-
-def at_once(calls: dict[str, Callable[[], Any]]) -> dict[str, Any]:
-    """Each call's result by name, the calls run side by side: a fixture's simulator runs are
-    separate processes, so on a machine with idle cores they need not wait for each other."""
-    with ThreadPoolExecutor(max_workers=max(1, min(len(calls), os.cpu_count() or 1))) as pool:
-        futures = {name: pool.submit(call) for name, call in calls.items()}
-        return {name: future.result() for name, future in futures.items()}
 
 
 def sim_frames(folder: Path, name: str, *args: str, duration: float = 40.0) -> list[bytes]:
@@ -96,6 +92,53 @@ def replay(path: Path, config: dict | None = None):
     return result.report, steps
 
 
+# the third-party logs test_replay_real_logs replays (in ../shared/data/real)
+REAL_LOGS = (
+    "alfa_carbonZ_engine_failure.tlog",
+    "uavlogviewer_vtol.tlog",
+    "pymavlink_test.BIN",
+    "flightcoach_pilot_0004.BIN",
+)
+
+
+def shared_replay(tmp_path_factory: Any, path: Path) -> tuple[dict[str, Any], list[Any]]:
+    """:func:`replay` of ``path`` with the default configuration, once a run (:func:`shared`)
+    for the modules that replay a log so: test_replay_real_logs, and test_replay_batch for its
+    batch route (the default for a .tlog). The report's ``wall_time_s`` is that one replay's."""
+    import hashlib
+
+    key = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:16]
+    return shared(tmp_path_factory, f"replay-{key}", lambda: replay(path))
+
+
+def shared_recorded_replay(
+    tmp_path_factory: Any, log: Path, airframe: str
+) -> tuple[Path, dict[str, Any]]:
+    """``fdi-service replay LOG --airframe AIRFRAME --rrd ... --report ...`` (the command's
+    handler in this process), once a run for the modules that read the same recording and
+    report (test_rerun_identified, test_monitor_contract_paths): the .rrd and the report. Read
+    the recording, never write beside it."""
+    import argparse
+    import hashlib
+
+    from fdi_service.commands import replay as replay_cmd
+
+    key = hashlib.sha256(repr((str(log.resolve()), airframe)).encode()).hexdigest()[:16]
+
+    def record() -> tuple[Path, dict[str, Any]]:
+        folder = shared_root(tmp_path_factory) / f"recorded-{key}"
+        folder.mkdir(exist_ok=True)
+        out, report = folder / f"{airframe}.rrd", folder / f"{airframe}.json"
+        parser = argparse.ArgumentParser()
+        replay_cmd.add_parser(parser.add_subparsers())
+        argv = ["replay", str(log), "--airframe", airframe, "--no-progress"]
+        args = parser.parse_args([*argv, "--rrd", str(out), "--report", str(report)])
+        assert args.func(args) == 0
+        return out, json.loads(report.read_text())
+
+    return shared(tmp_path_factory, f"recorded-{key}", record)
+
+
 def zagi_layout():
     """The ZAGI RAKF's recording layout, as its monitor names it (rerun_logger_for)."""
     from fdi_service.model.airframe import load_model_airframe
@@ -137,36 +180,6 @@ def as_px4(tlog: Path, out: Path, actuator_status: bool = False) -> None:
 ALFA_SERVOS = "2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"
 
 
-def shared(tmp_path_factory: Any, name: str, build: Callable[[], Any]) -> Any:
-    """``build()``, built once for the whole test run and read by every module that asks.
-
-    The xdist workers are separate processes, so the first to ask builds it under a file lock
-    in the run's common temporary folder (the parent of the workers' own) and leaves it there
-    as a pickle; the others wait on the lock and read it. Without xdist the run's own
-    temporary folder holds it. For expensive inputs many modules share, never for what a test
-    asserts about how it was built."""
-    import fcntl
-    import pickle
-
-    root = _shared_root(tmp_path_factory)
-    done, lock = root / f"shared-{name}.pickle", root / f"shared-{name}.lock"
-    with lock.open("w") as held:
-        fcntl.flock(held, fcntl.LOCK_EX)  # released when closed
-        if done.is_file():
-            return pickle.loads(done.read_bytes())
-        value = build()
-        part = done.with_suffix(".part")
-        part.write_bytes(pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
-        part.replace(done)
-        return value
-
-
-def _shared_root(tmp_path_factory: Any) -> Path:
-    """The temporary folder of the whole run: every xdist worker's parent, else the run's own."""
-    root = tmp_path_factory.getbasetemp()
-    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
-
-
 def shared_sim_log(
     tmp_path_factory: Any, name: str, *args: str, duration: float = 40.0
 ) -> tuple[Path, Path]:
@@ -178,7 +191,7 @@ def shared_sim_log(
     key = hashlib.sha256(repr((name, args, duration)).encode()).hexdigest()[:16]
 
     def fly() -> tuple[Path, Path]:
-        folder = _shared_root(tmp_path_factory) / f"sim-{key}"
+        folder = shared_root(tmp_path_factory) / f"sim-{key}"
         folder.mkdir(exist_ok=True)
         return make_sim_log(folder, name, *args, duration=duration)
 

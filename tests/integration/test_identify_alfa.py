@@ -1,12 +1,13 @@
 """`fdi-service identify` and `score` on the real ALFA flights (skipped when absent), the
 commands of docs/identification.md, and the bad input a user meets: one line naming what is
-missing, exit 2, no file written."""
+missing, exit 2, no file written. Identify and score run as the user runs them (a subprocess
+each); the replay and the refusals are read from the command run in this process
+(tests/_cli.py)."""
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 import subprocess
 import sys
 import tomllib
@@ -15,6 +16,8 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common
 
+from fdi_service import cli
+from tests._cli import in_process
 from tests.integration._replay_support import real_data_dir, tlog_bytes
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -38,6 +41,7 @@ def nominal_spec(log: Path) -> str:
     return f"{log}:0-{onset}" if onset else str(log)
 
 
+@pytest.mark.slow  # 8 flights identified, 11 scored: the module starts among the first
 def test_identify_on_some_flights_and_score_on_others(tmp_path):
     logs = sorted(ALFA.glob("*.tlog"))
     train = [log for log in logs if "2018-07" in log.name or "no_failure" in log.name]
@@ -79,13 +83,13 @@ def test_identify_on_some_flights_and_score_on_others(tmp_path):
         assert key in flight
 
 
-def test_replay_with_the_bundled_airframe_names_the_failed_part():
+def test_replay_with_the_bundled_airframe_names_the_failed_part(tmp_path, capfd):
     log = ALFA / "carbonZ_2018-09-11-15-06-34_1_rudder_right_failure.tlog"
-    report = Path(os.environ.get("TMPDIR", "/tmp")) / f"rudder-{os.getpid()}.json"
-    done = fdi("replay", str(log), "--airframe", "carbonz", "--report", str(report))
+    report = tmp_path / "rudder.json"
+    argv = ["replay", str(log), "--airframe", "carbonz", "--report", str(report)]
+    done = in_process(cli.main, argv, capfd)  # the replay subprocess: test_honest_answers
     assert done.returncode == 0, done.stderr
     events = json.loads(report.read_text())["events"]
-    report.unlink()
     detected = [e for e in events if e["type"] == "detected"]
     assert detected and detected[0]["channel"] == "rudder"
     assert detected[0]["fault_class"] == "actuator"
@@ -113,11 +117,11 @@ def _attitude_only_log(path: Path) -> Path:
         (["{alfa}/carbonZ_2018-09-11-14-16-55_no_failure.tlog:20-10"], "START < END"),
     ],
 )
-def test_identify_refuses_bad_input_with_one_line(tmp_path, args, message):
+def test_identify_refuses_bad_input_with_one_line(tmp_path, capfd, args, message):
     _attitude_only_log(tmp_path / "attitude.tlog")
     out = tmp_path / "never.toml"
     args = [a.format(alfa=ALFA, tmp=tmp_path) for a in args]
-    done = fdi("identify", *args, "--servos", SERVOS, "--out", str(out))
+    done = in_process(cli.main, ["identify", *args, "--servos", SERVOS, "--out", str(out)], capfd)
     assert done.returncode == 2
     assert message in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
@@ -125,21 +129,21 @@ def test_identify_refuses_bad_input_with_one_line(tmp_path, args, message):
     assert not out.exists()
 
 
-def test_identify_without_a_servo_map_says_how_to_give_one(tmp_path):
+def test_identify_without_a_servo_map_says_how_to_give_one(tmp_path, capfd):
     out = tmp_path / "never.toml"
     log = ALFA / "carbonZ_2018-09-11-14-16-55_no_failure.tlog"
-    done = fdi("identify", str(log), "--out", str(out))
+    done = in_process(cli.main, ["identify", str(log), "--out", str(out)], capfd)
     assert done.returncode == 2
     assert "--servos" in done.stderr and not out.exists()
 
 
-def test_replay_refuses_an_airframe_whose_servo_map_the_log_does_not_fill(tmp_path):
+def test_replay_refuses_an_airframe_whose_servo_map_the_log_does_not_fill(tmp_path, capfd):
     bundled = (ROOT / "fdi_service/airframes/carbonz.toml").read_text()
     moved = bundled.replace('4 = "rudder"', '9 = "rudder"')  # ALFA sends servos 1-8
     assert moved != bundled
     airframe = tmp_path / "moved.toml"
     airframe.write_text(moved)
     log = ALFA / "carbonZ_2018-09-11-14-16-55_no_failure.tlog"
-    done = fdi("replay", str(log), "--airframe", str(airframe))
+    done = in_process(cli.main, ["replay", str(log), "--airframe", str(airframe)], capfd)
     assert done.returncode == 2
     assert "servo 9 (rudder) never set" in done.stderr
