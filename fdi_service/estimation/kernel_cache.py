@@ -25,9 +25,10 @@ stamped cache whose files numba cannot read (corrupt, truncated) would raise ins
 a kernel first loads, so before any does the group's index files are read as numba reads them
 (with the data files changed since the stamp recorded them) and the unreadable ones dropped
 (:func:`drop_unreadable`; numba then compiles those kernels again): under ``compiled`` at once,
-under ``auto`` by the background compile while this run goes on uncompiled (:func:`load_failed`, also what a load that still fails calls: files numba
-reads but cannot rebuild code from). The background compile drops such a kernel's index file
-when numba fails on it (:func:`failing_index`) and makes that kernel anew.
+under ``auto`` by the background compile while this run goes on uncompiled
+(:func:`load_failed`, also what a load that still fails calls: files numba reads but cannot
+rebuild code from). The background compile drops such a kernel's index file when numba fails
+on it (:func:`failing_index`) and makes that kernel anew.
 """
 
 from __future__ import annotations
