@@ -67,11 +67,18 @@ CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline 
 BASELINE_WALK = 10.0
 IMU_UNITS = ("IMU 1", "IMU 2", "IMU 3")
 #: HIGHRES_IMU is named by its message: ArduPilot and PX4 send it from whichever IMU they fly on
-#: (the primary), so it may repeat one of the numbered units; identify tells which it is.
+#: (the primary), so it may repeat one of the numbered units; identify tells which it is. An
+#: autopilot that sends it for more than one IMU (its id field) gives HIGHRES_IMU 2 and 3.
 HIGHRES_UNIT = "HIGHRES_IMU"
-GYRO_UNITS = (*IMU_UNITS, HIGHRES_UNIT)
-#: Each gyro unit's grid signals begin with this prefix ("imu2_q", "himu_ms").
-GYRO_PREFIX = {"IMU 1": "imu1", "IMU 2": "imu2", "IMU 3": "imu3", HIGHRES_UNIT: "himu"}
+HIGHRES_UNITS = (HIGHRES_UNIT, f"{HIGHRES_UNIT} 2", f"{HIGHRES_UNIT} 3")
+GYRO_UNITS = (*IMU_UNITS, *HIGHRES_UNITS)
+#: Each gyro unit's grid signals begin with this prefix ("imu2_q", "himu_ms", "himu2_ms").
+GYRO_PREFIX = {
+    "IMU 1": "imu1",
+    "IMU 2": "imu2",
+    "IMU 3": "imu3",
+    **{unit: f"himu{i or ''}" for i, unit in zip((0, 2, 3), HIGHRES_UNITS, strict=True)},
+}
 ATTITUDE_ANGLES = ("roll", "pitch")  # the attitude estimates' pairs, ATTITUDE / AHRS2
 PITOT_PRESSURE = "pitot pressure"  # the pitot's own pressure: the same sensor as its airspeed
 
@@ -89,10 +96,14 @@ UNIT_SIGNALS: dict[str, tuple[str, ...]] = {
     **{f"imu3_{a}": (f"SCALED_IMU3.{f}gyro*0.001", f"IMU3.Gyr{f.upper()}",
                      f"IMU[2].Gyr{f.upper()}") for a, f in zip(GYRO_AXES, "xyz", strict=True)},
     **{f"himu_{a}": (f"HIGHRES_IMU.{f}gyro",) for a, f in zip(GYRO_AXES, "xyz", strict=True)},
+    **{f"himu{n}_{a}": (f"HIGHRES_IMU[{n - 1}].{f}gyro",)
+       for n in (2, 3) for a, f in zip(GYRO_AXES, "xyz", strict=True)},
     "imu1_ms": ("SCALED_IMU.time_boot_ms", "RAW_IMU.time_usec*0.001", "IMU.TimeUS*0.001"),
     "imu2_ms": ("SCALED_IMU2.time_boot_ms", "IMU2.TimeUS*0.001", "IMU[1].TimeUS*0.001"),
     "imu3_ms": ("SCALED_IMU3.time_boot_ms", "IMU3.TimeUS*0.001", "IMU[2].TimeUS*0.001"),
     "himu_ms": ("HIGHRES_IMU.time_usec*0.001",),
+    "himu2_ms": ("HIGHRES_IMU[1].time_usec*0.001",),
+    "himu3_ms": ("HIGHRES_IMU[2].time_usec*0.001",),
     # DataFlash ATT is in degrees: the attitude that names a gyro unit on a .bin log
     "att_roll": ("ATTITUDE.roll", "ATT.Roll*0.0174532925"),
     "att_pitch": ("ATTITUDE.pitch", "ATT.Pitch*0.0174532925"),

@@ -32,7 +32,7 @@ from fdi_service.estimation.redundancy import (
     ATTITUDE_ANGLES,
     GYRO_AXES,
     GYRO_UNITS,
-    HIGHRES_UNIT,
+    HIGHRES_UNITS,
     PITOT_PRESSURE,
     UNIT_SIGNALS,
     RedundancyDetector,
@@ -580,6 +580,7 @@ def gyro_copies(flights: Sequence[FlightArrays]) -> tuple[dict[str, str], list[s
     copied: dict[str, str] = {}
     lines: list[str] = []
     for j, unit in enumerate(GYRO_UNITS):
+        own: list[str] = []  # said only if the unit repeats none of the units before it
         for other in GYRO_UNITS[:j]:
             if other in copied:
                 continue
@@ -595,9 +596,11 @@ def gyro_copies(flights: Sequence[FlightArrays]) -> tuple[dict[str, str], list[s
                 lines.append(f"{unit} repeats {other} ({size}): one IMU sent twice, not a "
                              "second unit; not tested")  # fmt: skip
                 break
-            if unit == HIGHRES_UNIT:
-                lines.append(f"{unit} is a gyro unit of its own beside {other} ({size}): "
-                             "tested against it")  # fmt: skip
+            if unit in HIGHRES_UNITS:
+                own.append(f"{unit} is a gyro unit of its own beside {other} ({size}): "
+                           "tested against it")  # fmt: skip
+        if unit not in copied:
+            lines += own
     return copied, lines
 
 

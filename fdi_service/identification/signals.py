@@ -9,6 +9,9 @@ best first, and the first one seen in the log is used. A DataFlash message that 
 units under one type with an instance field (ArduPilot's IMU, GPS, BARO, ARSP: the field the
 format's units mark ``#``) is read one instance at a time: ``"IMU[1].GyrY"`` is the second IMU,
 and a plain ``"IMU.GyrY"`` the first (instance 0), never the instances mixed in one column.
+MAVLink's HIGHRES_IMU and RAW_IMU carry their IMU in an ``id`` field, read likewise, but by the
+order in which a log's ids first appear (the first id seen is instance 0): the field is not to
+be trusted as a number (ALFA's RAW_IMU says 27 in every frame), only as telling streams apart.
 Values are held (zero-order hold) for at most ``stale_s``, or ``STALE_PERIODS`` of the signal's
 own interval where it comes slower (a 1 Hz HEARTBEAT's mode is not absent because one heartbeat
 was lost); after that the signal is NaN (absent), never an old value passed off as new.
@@ -103,6 +106,10 @@ def parse_source(text: str) -> Source:
     return Source(message, field, scale, instance)
 
 
+# MAVLink messages that several IMUs send, told apart by this field (see the module doc)
+MAVLINK_INSTANCE_FIELDS = {"HIGHRES_IMU": "id", "RAW_IMU": "id"}
+
+
 def message_instance(msg: Any) -> int | None:
     """The instance of a DataFlash message whose type logs several units (its format's
     instance field, e.g. IMU's ``I``); None for a message without one (MAVLink, ULog, older
@@ -177,6 +184,7 @@ class SignalGrid:
         self._fresh = [False] * n
         self._next: int | None = None
         self._origin: float | None = None
+        self._ids: dict[str, list[Any]] = {}  # MAVLink message -> its ids in order first seen
         self._max_gap_steps = max(1, round(max_gap_s / self.dt))
         self.counts: Counter[str] = Counter()
 
@@ -234,9 +242,24 @@ class SignalGrid:
         ids_ok = self.system_id in (0, get_sys())
         return ids_ok and self.component_id in (0, msg.get_srcComponent())
 
+    def _instance(self, msg: Any, message: str) -> int:
+        """Which unit of its type ``msg`` is: a DataFlash instance field's value, a MAVLink id's
+        rank in the order this log's ids of the message first came; 0 without either."""
+        instance = message_instance(msg)
+        if instance is not None:
+            return instance
+        field = MAVLINK_INSTANCE_FIELDS.get(message)
+        if field is None:
+            return 0
+        ident = getattr(msg, field, 0)
+        seen = self._ids.setdefault(message, [])
+        if ident not in seen:
+            seen.append(ident)
+        return seen.index(ident)
+
     def _collect(self, msg: Any, message: str, time_s: float) -> None:
         sources = self._sources.get(message, ())
-        instance = (message_instance(msg) or 0) if sources else 0
+        instance = self._instance(msg, message) if sources else 0
         best = self._rank
         for column, rank, source in sources:
             if rank > best[column]:
