@@ -8,7 +8,7 @@ the estimation (pure numpy and its kernels) does not import.
 Run at install time (deploy/install-onboard.sh, deploy/setup-venv.sh) as, or with the cache
 directory of, the user the service runs as: the systemd unit points NUMBA_CACHE_DIR at its
 CacheDirectory (/var/cache/fdi-service/numba). Without NUMBA_CACHE_DIR the cache goes to the
-user's cache directory (``kernels.cache_dir``), never beside a read-only install. Building a
+user's cache directory (``kernel_cache.cache_dir``), never beside a read-only install. Building a
 supervisor compiles (or loads) its kernels: their types depend neither on the configuration
 nor on the number of runs, so the daemon's single-run supervisor compiles what a Monte Carlo
 batch loads; replaying a few seconds of a simulator .tlog compiles the fast log path's
@@ -34,7 +34,9 @@ from typing import Any
 
 import numpy as np
 
-from fdi_service.estimation import kernel_cache, kernels
+from fdi_service.estimation import kernel_cache
+
+kernel_cache.set_numba_environment()  # before anything here imports numba
 
 
 def _module_names(sources: tuple[Path, ...]) -> tuple[str, ...]:
@@ -269,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
         print(exc, file=sys.stderr)
         return 1
     kernel_cache.mark_ready()  # a run under [kernels] "auto" takes them from now on
-    print(f"numba cache {kernels.cache_dir()} ready ({seconds:.1f} s)")
+    print(f"numba cache {kernel_cache.cache_dir()} ready ({seconds:.1f} s)")
     return 0
 
 

@@ -82,6 +82,20 @@ def cache_dir() -> Path:
     return Path(base) / "fdi-service" / "numba"
 
 
+def set_numba_environment() -> None:
+    """numba's settings for this process, unless the environment gives them: the cache in
+    :func:`cache_dir` and LLVM's optimisation level 1. numba reads them once, when it is first
+    imported, so whatever imports numba here calls this first: a numba loaded before would
+    cache every kernel compiled in this process beside its source, and load none from the
+    cache. Level 1, not numba's default 3: numba links each kernel's callees into it and
+    optimises the whole again, so the level weighs on every layer of the fused step's kernel
+    tree; level 1 keeps the inlining and the loops of 9x9 products fast (measured in
+    docs/figures.md). The level is not part of numba's cache key: a kernel cached at another
+    level loads as it is."""
+    os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
+    os.environ.setdefault("NUMBA_OPT", "1")
+
+
 @dataclasses.dataclass(frozen=True)
 class KernelsConfig:
     """``[kernels]``: which path each kind of run takes (see the module docstring)."""
@@ -361,6 +375,7 @@ def _readable(
     its types."""
     import pickle
 
+    set_numba_environment()
     import numba
 
     try:

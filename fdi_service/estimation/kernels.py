@@ -11,21 +11,12 @@ kernel of the supervisor, for an install step (deploy/install-onboard.sh, deploy
 
 from __future__ import annotations
 
-import os
+from fdi_service.estimation.kernel_cache import set_numba_environment
 
-from fdi_service.estimation.kernel_cache import cache_dir
+set_numba_environment()  # before numba is imported: it reads its settings then
 
-# numba reads its configuration when it is first imported
-os.environ.setdefault("NUMBA_CACHE_DIR", str(cache_dir()))
-# LLVM's optimisation level for every kernel compiled in this process (numba's default is 3).
-# numba links each kernel's callees into it and optimises the whole again, so the level weighs
-# on every layer of the fused step's kernel tree; level 1 keeps the inlining and the loops
-# of 9x9 products fast (measured in docs/figures.md). Not part of numba's cache key: a kernel
-# cached at another level loads as it is.
-os.environ.setdefault("NUMBA_OPT", "1")
-
-import numpy as np
-from numba import njit
+import numpy as np  # noqa: E402 -- after numba's settings
+from numba import njit  # noqa: E402
 
 # sums of products may be reassociated (vectorised) and fused; NaN and inf keep their meaning
 SUMS = {"reassoc", "contract"}

@@ -78,7 +78,11 @@ def test_compiled_kernels_are_cached_outside_a_read_only_install(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env |= {"PYTHONPATH": str(install), "XDG_CACHE_HOME": str(cache)}
     env["PYTHONDONTWRITEBYTECODE"] = "1"
-    code = "from fdi_service.estimation import kernels; kernels.warm(); print(kernels.cache_dir())"
+    code = (
+        "from fdi_service.estimation import kernel_cache, kernels\n"
+        "kernels.warm()\n"
+        "print(kernel_cache.cache_dir())\n"
+    )
     try:
         for _ in range(2):  # compile, then load
             done = subprocess.run(

@@ -241,3 +241,28 @@ def test_a_stamped_cache_numba_cannot_read_falls_back_to_numpy(cache, tmp_path):
     assert "compiled kernels failed to load" in out.stdout and "running uncompiled" in out.stdout
     assert out.stdout.strip().endswith("compiled False")
     assert not kernel_cache.stamp_path("supervisor").exists()
+
+
+def test_numba_loaded_first_by_the_cache_check_still_caches_in_the_users_cache(tmp_path):
+    """A script that replays a log through the API reaches the cache check (which imports
+    numba) before any kernel module: numba must still take the user's cache directory and
+    level 1, or every kernel would compile again into a cache beside its source."""
+    code = (
+        "from fdi_service.estimation import kernel_cache\n"
+        "source = kernel_cache.GROUPS['logs'][0]\n"
+        "folder = kernel_cache.numba_folder(source)\n"
+        "folder.mkdir(parents=True)\n"
+        "(folder / f'{source.stem}.f-1.py311.nbi').write_bytes(b'not an index')\n"
+        "assert kernel_cache.drop_unreadable('logs') == 1\n"
+        "import numba\n"
+        "print(numba.config.CACHE_DIR, int(numba.config.OPT), sep='\\n')\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "NUMBA_OPT")}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    folder, level = out.stdout.splitlines()
+    assert Path(folder) == tmp_path / "fdi-service" / "numba"
+    assert level == "1"
