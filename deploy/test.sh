@@ -11,15 +11,11 @@ cd "$root"
 .venv/bin/python -m fdi_service.commands.warm
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
-# a worker per core and one more (at most 5: each worker loads the kernels), as some tests wait
-# in real time (live streams, floods) while the others compute: on 2 cores 3 workers took
-# 4 min 8 s against 2 workers' 4 min 21-33 s. One test module to a worker so that a module's
-# fixtures are built once, in the order tests/conftest.py gives (the longest first; not xdist's
-# reordering by the number of tests in a module).
-workers=$(($(nproc) + 1))
-workers=$((workers > 5 ? 5 : workers))
+# on every core (at most 4: each worker loads the kernels), one test module to a worker so that a
+# module's fixtures are built once, in the order tests/conftest.py gives (the longest first; not
+# xdist's reordering by the number of tests in a module).
 status=0
-.venv/bin/python -m pytest -n "$workers" --dist loadscope --no-loadscope-reorder "$@" \
+.venv/bin/python -m pytest -n auto --maxprocesses 4 --dist loadscope --no-loadscope-reorder "$@" \
     || status=$?
 if [ "$status" -eq 5 ]; then
     echo "pytest collected no tests: failing" >&2
