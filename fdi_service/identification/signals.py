@@ -9,9 +9,10 @@ best first, and the first one seen in the log is used. A DataFlash message that 
 units under one type with an instance field (ArduPilot's IMU, GPS, BARO, ARSP: the field the
 format's units mark ``#``) is read one instance at a time: ``"IMU[1].GyrY"`` is the second IMU,
 and a plain ``"IMU.GyrY"`` the first (instance 0), never the instances mixed in one column.
-MAVLink's HIGHRES_IMU and RAW_IMU carry their IMU in an ``id`` field, read likewise, but by the
-order in which a log's ids first appear (the first id seen is instance 0): the field is not to
-be trusted as a number (ALFA's RAW_IMU says 27 in every frame), only as telling streams apart.
+MAVLink's HIGHRES_IMU and RAW_IMU carry their IMU in an ``id`` field (numbered from 0 for
+IMU 1), read likewise: ``"HIGHRES_IMU[1].ygyro"`` is the one with id 1. The instance field is
+the one the ingest knows (``fdi_service.ingest.fields.instance_field``), read among the
+message's own fields only: every pymavlink message class also has an ``id``, its message id.
 Values are held (zero-order hold) for at most ``stale_s``, or ``STALE_PERIODS`` of the signal's
 own interval where it comes slower (a 1 Hz HEARTBEAT's mode is not absent because one heartbeat
 was lost); after that the signal is NaN (absent), never an old value passed off as new.
@@ -38,7 +39,7 @@ import numpy as np
 
 from fdi_service.estimation.command_path import LOST_SERVO_SAMPLE
 from fdi_service.ingest.config import IngestConfig
-from fdi_service.ingest.fields import SERVO_FIELDS, servo_value
+from fdi_service.ingest.fields import SERVO_FIELDS, instance_field, servo_value
 
 #: Message names an unstamped field may come from and the factor to SI, for signals the
 #: identification uses by default. Raw NAV_CONTROLLER_OUTPUT units are kept (the fit learns
@@ -104,10 +105,6 @@ def parse_source(text: str) -> Source:
     if not math.isfinite(scale) or scale == 0.0:
         raise ValueError(f"signal source {text!r}: factor must be finite and non-zero")
     return Source(message, field, scale, instance)
-
-
-# MAVLink messages that several IMUs send, told apart by this field (see the module doc)
-MAVLINK_INSTANCE_FIELDS = {"HIGHRES_IMU": "id", "RAW_IMU": "id"}
 
 
 def message_instance(msg: Any) -> int | None:
@@ -184,7 +181,7 @@ class SignalGrid:
         self._fresh = [False] * n
         self._next: int | None = None
         self._origin: float | None = None
-        self._ids: dict[str, list[Any]] = {}  # MAVLink message -> its ids in order first seen
+        self._instance_fields: dict[str, str | None] = {}  # MAVLink message -> its own
         self._max_gap_steps = max(1, round(max_gap_s / self.dt))
         self.counts: Counter[str] = Counter()
 
@@ -243,19 +240,18 @@ class SignalGrid:
         return ids_ok and self.component_id in (0, msg.get_srcComponent())
 
     def _instance(self, msg: Any, message: str) -> int:
-        """Which unit of its type ``msg`` is: a DataFlash instance field's value, a MAVLink id's
-        rank in the order this log's ids of the message first came; 0 without either."""
+        """Which unit of its type ``msg`` is: a DataFlash instance field's value, a MAVLink
+        message's own instance field's (its ``id``); 0 without either."""
         instance = message_instance(msg)
-        if instance is not None:
-            return instance
-        field = MAVLINK_INSTANCE_FIELDS.get(message)
-        if field is None:
-            return 0
-        ident = getattr(msg, field, 0)
-        seen = self._ids.setdefault(message, [])
-        if ident not in seen:
-            seen.append(ident)
-        return seen.index(ident)
+        if instance is not None or not hasattr(msg, "get_srcSystem"):
+            return instance or 0  # DataFlash (or a ULog record): its format says
+        try:
+            field = self._instance_fields[message]
+        except KeyError:
+            own = msg.get_fieldnames() if hasattr(msg, "get_fieldnames") else vars(msg)
+            field = self._instance_fields[message] = instance_field(own)
+        value = None if field is None else getattr(msg, field, None)
+        return value if isinstance(value, int) else 0
 
     def _collect(self, msg: Any, message: str, time_s: float) -> None:
         sources = self._sources.get(message, ())

@@ -1,8 +1,7 @@
 """An autopilot that sends HIGHRES_IMU (or RAW_IMU) for more than one IMU tells them apart by the
-message's id: the grid keeps each id in its own unit's columns, never mixed, numbering the ids
-in the order they first appear (the field is not trusted as a number: ALFA's RAW_IMU says 27),
-and a second HIGHRES_IMU is a gyro unit of the redundancy tests like any other. Real pymavlink
-frames, encoded and parsed."""
+message's own id field (0 for IMU 1): the grid keeps each id in its own unit's columns, never
+mixed, and a second HIGHRES_IMU is a gyro unit of the redundancy tests like any other. Real
+pymavlink frames, encoded and parsed."""
 
 from __future__ import annotations
 
@@ -46,26 +45,32 @@ def _highres(codec: Codec, ident: int, q: float, time_us: int) -> bytes:
 def test_each_highres_imu_id_reads_into_its_own_unit():
     codec = Codec(MODULE, 1, 1)
     timeline = []
-    for k in range(60):  # 6 s: id 3 first in every step, then id 0 (the numbering is by order)
-        frames = [_highres(codec, 3, -0.2, k * 100_000), _highres(codec, 0, 0.1, k * 100_000)]
+    for k in range(60):  # 6 s: id 1 first in every step, then id 0 (numbered by value)
+        frames = [_highres(codec, 1, -0.2, k * 100_000), _highres(codec, 0, 0.1, k * 100_000)]
         timeline.append((0.05 + 0.1 * k, _parsed(frames)))
     rows = _rows(timeline)[5:]
     column = lambda name: np.array([r[name] for r in rows])  # noqa: E731
     assert len(rows) > 40
     # float32 on the wire: equal to the sent value to its 7 digits
-    np.testing.assert_allclose(column("himu_q"), -0.2, rtol=1e-6)  # id 3 came first: unit 1
-    np.testing.assert_allclose(column("himu2_q"), 0.1, rtol=1e-6)  # id 0: the second one
-    np.testing.assert_allclose(column("himu_p"), 0.04, rtol=1e-6)
-    np.testing.assert_allclose(column("himu2_p"), 0.01, rtol=1e-6)
+    np.testing.assert_allclose(column("himu_q"), 0.1, rtol=1e-6)  # id 0: IMU 1's
+    np.testing.assert_allclose(column("himu2_q"), -0.2, rtol=1e-6)  # id 1: the second one
+    np.testing.assert_allclose(column("himu_p"), 0.01, rtol=1e-6)
+    np.testing.assert_allclose(column("himu2_p"), 0.02, rtol=1e-6)
     assert np.isnan(column("himu3_q")).all()
 
 
-def test_an_id_that_is_no_imu_number_still_reads_as_the_first_unit():
+def test_raw_imu_of_another_id_is_not_read_as_imu_1():
+    """RAW_IMU id 0 is IMU 1 (as on ALFA's logs, whose class's message id, 27, is no field);
+    a RAW_IMU of id 1 beside it is left out of IMU 1's columns, not mixed in."""
     codec = Codec(MODULE, 1, 1)
     timeline = []
     for k in range(30):
-        msg = MODULE.MAVLink_raw_imu_message(k * 100_000, 0, 0, -980, 10, 250, -10, 0, 0, 0, 27)
-        timeline.append((0.05 + 0.1 * k, _parsed([codec.encode(msg)])))
+        frames = [
+            codec.encode(MODULE.MAVLink_raw_imu_message(k * 100_000, 0, 0, -980, 10, q, -10,
+                                                         0, 0, 0, ident))
+            for ident, q in ((1, -400), (0, 250))
+        ]  # fmt: skip
+        timeline.append((0.05 + 0.1 * k, _parsed(frames)))
     rows = _rows(timeline)[5:]
     assert rows and all(r["imu1_q"] == 0.25 for r in rows)
 
