@@ -322,15 +322,12 @@ class CommandPathDetector:
         self.model = model
         self._adaptation_window = adaptation_window
         self.names = tuple(c.name for c in model.channels)
-        self._thresholds = np.concatenate(  # of every test, in the order of the statistics
-            [
-                model.residual_thresholds,
-                model.frozen_thresholds,
-                model.pair_thresholds,
-                model.response_thresholds,
-            ]
-        )
-        self._threshold_list = self._thresholds.tolist()
+        self._threshold_list = [  # of every test, in the order of the statistics
+            *model.residual_thresholds.tolist(),
+            *model.frozen_thresholds.tolist(),
+            *model.pair_thresholds.tolist(),
+            *model.response_thresholds.tolist(),
+        ]
         self._response_thresholds = model.response_thresholds.tolist()
         self._plan = regressor_plan(model.regressors)
         self._lagged_names = tuple(dict.fromkeys(b for k, b in self._plan if k == "lag"))

@@ -70,14 +70,16 @@ IMU_UNITS = ("IMU 1", "IMU 2", "IMU 3")
 #: (the primary), so it may repeat one of the numbered units; identify tells which it is. An
 #: autopilot that sends it for more than one IMU (its id field) gives HIGHRES_IMU 2 and 3.
 HIGHRES_UNIT = "HIGHRES_IMU"
-HIGHRES_UNITS = (HIGHRES_UNIT, f"{HIGHRES_UNIT} 2", f"{HIGHRES_UNIT} 3")
+HIGHRES_UNITS = (HIGHRES_UNIT, "HIGHRES_IMU 2", "HIGHRES_IMU 3")
 GYRO_UNITS = (*IMU_UNITS, *HIGHRES_UNITS)
 #: Each gyro unit's grid signals begin with this prefix ("imu2_q", "himu_ms", "himu2_ms").
 GYRO_PREFIX = {
     "IMU 1": "imu1",
     "IMU 2": "imu2",
     "IMU 3": "imu3",
-    **{unit: f"himu{i or ''}" for i, unit in zip((0, 2, 3), HIGHRES_UNITS, strict=True)},
+    HIGHRES_UNIT: "himu",
+    "HIGHRES_IMU 2": "himu2",
+    "HIGHRES_IMU 3": "himu3",
 }
 ATTITUDE_ANGLES = ("roll", "pitch")  # the attitude estimates' pairs, ATTITUDE / AHRS2
 PITOT_PRESSURE = "pitot pressure"  # the pitot's own pressure: the same sensor as its airspeed
