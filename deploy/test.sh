@@ -5,10 +5,17 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 bash "$root/deploy/setup-venv.sh"
 cd "$root"
-# the suite runs the compiled kernels (tests/conftest.py): compile them now, with progress, into
-# the user's cache; with the cache valid this only loads them (about 2 s). The daemon and the demo
-# need none of this: they run the numpy supervisor ([kernels] live).
-.venv/bin/python -m fdi_service.commands.warm
+# the suite runs the compiled kernels (tests/conftest.py): compile them into the user's cache
+# (with the cache valid this only loads them, about 2 s) beside the tests' start. The compile
+# holds the cache's lock from before its first line; a test waits for it there unless its module
+# loads no kernel (marked no_kernels: the longest, the leave-one-out, runs beside the compile).
+# The daemon and the demo need none of this: they run the numpy supervisor ([kernels] live).
+warm_log=$(mktemp)
+trap 'rm -f "$warm_log"' EXIT
+.venv/bin/python -m fdi_service.commands.warm >"$warm_log" 2>&1 &
+warm=$!
+while [ ! -s "$warm_log" ] && kill -0 "$warm" 2>/dev/null; do sleep 0.1; done
+tail -n +1 -f --pid="$warm" "$warm_log" &  # its progress lines, as they come
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 # on every core (at most 4: each worker loads the kernels), one test module to a worker so that a
@@ -19,5 +26,11 @@ status=0
     || status=$?
 if [ "$status" -eq 5 ]; then
     echo "pytest collected no tests: failing" >&2
+fi
+warm_status=0
+wait "$warm" || warm_status=$?
+if [ "$warm_status" -ne 0 ]; then
+    echo "compiling the kernels failed (exit $warm_status): failing" >&2
+    [ "$status" -ne 0 ] || status=$warm_status
 fi
 exit "$status"

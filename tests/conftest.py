@@ -37,3 +37,20 @@ def pytest_collection_modifyitems(config, items) -> None:
         rank = 0 if own else 1 if item.get_closest_marker("slow") else 2
         tier[item.module.__name__] = min(rank, tier.get(item.module.__name__, 2))
     items.sort(key=lambda item: tier[item.module.__name__])  # stable: order kept within
+
+
+_compile_awaited = False  # this process has waited out a compile in progress, if there was one
+
+
+def pytest_runtest_setup(item) -> None:
+    """Before its first test a process waits for a compile into the kernel cache in progress
+    (deploy/test.sh starts the tests beside it), unless the test's module is marked
+    ``no_kernels``: it loads no compiled kernel, so it runs beside the compile. A kernel
+    loaded during the compile would be compiled a second time, by this process."""
+    global _compile_awaited
+    if _compile_awaited or item.get_closest_marker("no_kernels"):
+        return
+    from fdi_service.estimation.kernel_cache import await_compile
+
+    await_compile()
+    _compile_awaited = True

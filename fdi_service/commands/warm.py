@@ -227,8 +227,6 @@ def _repairing(compile_: Callable[[], None]) -> None:
 
 def background_compile(argv: list[str]) -> int:
     """The background compile: one group at a time per cache (a lock), then its stamp."""
-    import fcntl
-
     if len(argv) != 1 or argv[0] not in kernel_cache.GROUPS:
         groups = ",".join(kernel_cache.GROUPS)
         print(f"usage: python -m fdi_service.commands.warm [{{{groups}}}]", file=sys.stderr)
@@ -237,10 +235,8 @@ def background_compile(argv: list[str]) -> int:
     os.environ[kernel_cache.ENVIRONMENT] = "compiled"  # the replay that compiles the log path, too
     os.nice(10)
     folder = kernel_cache.cache_dir()
-    folder.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    with open(folder / "fdi-service-compile.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # another process compiling: wait for it
+    with kernel_cache.compiling():
         if kernel_cache.ready(group):
             return 0
         dropped = kernel_cache.drop_unreadable(group)  # this install's files only
@@ -265,12 +261,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if argv:
         return background_compile(argv)
-    try:
-        seconds = warm()
-    except PartFailed as exc:
-        print(exc, file=sys.stderr)
-        return 1
-    kernel_cache.mark_ready()  # a run under [kernels] "auto" takes them from now on
+    with kernel_cache.compiling():  # taken before the first line: see deploy/test.sh
+        try:
+            seconds = warm()
+        except PartFailed as exc:
+            print(exc, file=sys.stderr)
+            return 1
+        kernel_cache.mark_ready()  # a run under [kernels] "auto" takes them from now on
     print(f"numba cache {kernel_cache.cache_dir()} ready ({seconds:.1f} s)")
     return 0
 

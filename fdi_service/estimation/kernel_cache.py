@@ -44,7 +44,7 @@ import subprocess
 import sys
 import tempfile
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +68,8 @@ USES = {"live": "supervisor", "logs": "logs"}  # what each kind of run needs com
 # cache may serve several installs (a virtualenv and a checkout)
 STAMP = "fdi-service-{group}-" + hashlib.sha256(str(HERE).encode()).hexdigest()[:12] + ".json"
 PROGRESS_S = 10.0  # the background compile's progress lines, at most one this often
+LOCK = "fdi-service-compile.lock"  # held by whoever compiles into the cache
+COMPILING = "FDI_SERVICE_COMPILING"  # set in the compile's processes (see compiling)
 # the stamp's record of the data files as compiled: unpickling all of them (58 MB) to check
 # them costs a process about 0.4 s, a stat of each next to nothing
 FILES = "files"
@@ -229,6 +231,7 @@ def say_on_stderr(text: str) -> None:
 
 _said: set[str] = set()  # what this process has said already (a monitor may be rebuilt)
 _started: dict[str, subprocess.Popen] = {}  # background compiles this process started
+_awaited: set[str] = set()  # groups whose compile in progress elsewhere this process waited out
 _background: dict[str, bool] = {}  # per group, whether [kernels] lets a failed load repair it
 _checked: set[str] = set()  # groups whose cache files this process has read once already
 
@@ -239,11 +242,47 @@ def _say_once(key: str, text: str, say: Callable[[str], None]) -> None:
         say(text)
 
 
+@contextlib.contextmanager
+def compiling() -> Iterator[None]:
+    """Held while this process compiles into the cache (``fdi_service.commands.warm``): one
+    compile at a time per cache; another waits for it (:func:`await_compile`), then finds the
+    kernels there instead of compiling them a second time beside it."""
+    import fcntl
+
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / LOCK, "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another process compiling: wait for it
+        # the compile's own steps, here and in its child processes, must not wait for it
+        os.environ[COMPILING] = "1"
+        try:
+            yield  # the lock is released when the file is closed
+        finally:
+            os.environ.pop(COMPILING, None)
+
+
+def await_compile(say: Callable[[str], None] = say_on_stderr) -> None:
+    """Return once no process is compiling into the cache (at once when none is): whoever
+    would load the kernels next then loads what that compile made. Says so once if it waits."""
+    import fcntl
+
+    path = cache_dir() / LOCK
+    if os.environ.get(COMPILING) or not path.is_file():
+        return  # this is the compile (or a part of it), or nobody has ever compiled here
+    with open(path, "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            _say_once("await", f"waiting for the kernels being compiled into {path.parent}", say)
+            fcntl.flock(lock, fcntl.LOCK_SH)
+
+
 def use_compiled(
     config: Mapping[str, Any] | None, use: str, say: Callable[[str], None] = say_on_stderr
 ) -> bool:
     """Whether a run of kind ``use`` ("live" or "logs") takes the compiled kernels now;
-    under "auto", a cache without them starts their compile in the background (once)."""
+    under "auto", a cache without them starts their compile in the background (once); under
+    "compiled", a compile in progress in another process is waited for, not repeated."""
     settings = KernelsConfig.from_config(config)
     mode = getattr(settings, use)
     if mode == "numpy":
@@ -260,6 +299,9 @@ def use_compiled(
     group = USES[use]
     _background[group] = settings.background
     if mode == "compiled":
+        if group not in _awaited and not ready(group):
+            await_compile(say)  # a compile in progress elsewhere: take what it makes
+        _awaited.add(group)
         dropped = drop_unreadable(group)
         if dropped:
             text = f"dropped {dropped} unreadable kernel cache files from {folder}: compiling"

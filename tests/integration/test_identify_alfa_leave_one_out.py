@@ -16,7 +16,10 @@ import pytest
 
 from tests.integration.test_identify_alfa import ALFA, ROOT, SERVOS, fdi
 
-pytestmark = pytest.mark.skipif(not ALFA.is_dir(), reason=f"ALFA flights not in {ALFA}")
+pytestmark = [
+    pytest.mark.skipif(not ALFA.is_dir(), reason=f"ALFA flights not in {ALFA}"),
+    pytest.mark.no_kernels,  # the identified airframe's monitor is numpy
+]
 
 
 @pytest.mark.slow
