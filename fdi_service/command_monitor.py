@@ -282,16 +282,16 @@ class CommandMonitor:
         return Counter({k[8:]: v for k, v in self.counts.items() if k.startswith("missing:")})
 
     def _run(self, grid_step: Any) -> MonitorStep:
-        values = dict(zip(self.grid.names, grid_step.values, strict=True))
-        fresh = dict(zip(self.grid.names, grid_step.fresh, strict=True))
-        signals = {n: float(values[n]) for n in self._signal_names}
-        signals[LOST_SERVO_SAMPLE] = float(values[LOST_SERVO_SAMPLE])
+        values = dict(zip(self.grid.names, grid_step.values.tolist(), strict=True))
+        fresh = dict(zip(self.grid.names, grid_step.fresh.tolist(), strict=True))
+        signals = {n: values[n] for n in self._signal_names}
+        signals[LOST_SERVO_SAMPLE] = values[LOST_SERVO_SAMPLE]
         pwm = {s: values[f"servo{s}"] for s in self.airframe.servo_map.servos}
         for servo, value in pwm.items():
             self._servo_seen[servo] += not math.isnan(value)
         outputs = self.airframe.servo_map.channel_values(pwm)
         channel_fresh = self._channel_fresh(fresh)
-        channel_fresh.update({n: bool(fresh[n]) for n in self._signal_names})
+        channel_fresh.update({n: fresh[n] for n in self._signal_names})
         found = self._redundancy_step(values, fresh)
         signals, channel_fresh = self._healthy_units(signals, channel_fresh, values, fresh)
         command = self._defer_sensor_findings(self.detector.step(signals, outputs, channel_fresh))
@@ -368,7 +368,7 @@ class CommandMonitor:
         out: dict[str, bool] = {}
         for servo in servo_map.servos:
             for channel in servo_map.channels_of(servo):
-                out[channel] = out.get(channel, False) or bool(fresh[f"servo{servo}"])
+                out[channel] = out.get(channel, False) or fresh[f"servo{servo}"]
         return out
 
     def _decide(self, command: CommandStep) -> tuple[FaultEvent, ...]:
@@ -500,8 +500,7 @@ class CommandMonitor:
         if self.redundancy is None:
             return []
         names = self._redundant_names
-        signals = {n: float(values[n]) for n in names}
-        return self.redundancy.step(signals, {n: bool(fresh[n]) for n in names})
+        return self.redundancy.step({n: values[n] for n in names}, {n: fresh[n] for n in names})
 
     def _healthy_units(
         self,

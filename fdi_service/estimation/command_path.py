@@ -47,6 +47,7 @@ from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
+from operator import le
 from typing import Any
 
 import numpy as np
@@ -333,6 +334,8 @@ class CommandPathDetector:
         self._lagged_names = tuple(dict.fromkeys(b for k, b in self._plan if k == "lag"))
         self._history: deque[dict[str, float]] = deque(maxlen=LAG_STEPS + 1)  # lagged signals
         self._envelope = [(float(low), float(high)) for low, high in model.envelope]
+        self._lows = [low for low, _ in self._envelope]
+        self._highs = [high for _, high in self._envelope]
         self._constants = [_ChannelConstants.of(c, model) for c in model.channels]
         self._states = [_ChannelState(window=deque(maxlen=model.window)) for _ in model.channels]
         self._pair_windows: list[list[float]] = [[] for _ in model.pairs]
@@ -559,7 +562,9 @@ class CommandPathDetector:
         """Within the envelope the model was identified over (outside it, no test judges)."""
         if not self._envelope:
             return True
-        return all(low <= v <= high for v, (low, high) in zip(phi, self._envelope, strict=True))
+        if len(phi) != len(self._envelope):
+            raise ValueError(f"{len(phi)} regressors for an envelope of {len(self._envelope)}")
+        return all(map(le, self._lows, phi)) and all(map(le, phi, self._highs))
 
     def _delayed_bias(self, state: _ChannelState) -> float:
         """b as it was ``delay_s`` ago (the oldest kept value until there is one that old)."""

@@ -709,7 +709,7 @@ class RedundancyDetector:
         total = sum(map(mul, h, ph)) + r
         gain = [v / total for v in ph]
         theta = [t + g * innovation for t, g in zip(theta, gain, strict=True)]
-        state.cov = [[row[j] - g * v for j, v in enumerate(ph)]
+        state.cov = [[c - g * v for c, v in zip(row, ph, strict=True)]
                      for row, g in zip(cov, gain, strict=True)]  # fmt: skip
         state.baseline, state.coupling = theta[0], theta[1:]
         n = state.valid

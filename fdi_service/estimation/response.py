@@ -62,7 +62,6 @@ from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
-from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -468,7 +467,9 @@ class ResponseDetector:
         self._noise_variance = model.noise_variance.tolist()
         self._x = np.full(n, math.nan)
         self._p = np.zeros((n, n))
-        self._windows = [deque[tuple[int, float]]() for _ in range(n)]  # (step, z_i)
+        # per state, the steps and the z_i of its samples in the test's window
+        self._window_steps = [deque[int]() for _ in range(n)]
+        self._window_values = [deque[float]() for _ in range(n)]
         self._u = np.full(len(model.inputs), math.nan)  # u(k-1), drives the step to k
         self._dynamic = math.nan  # (V / V_ref)^2 of u(k-1)
         self._steps = 0  # steps since the filter started
@@ -513,7 +514,6 @@ class ResponseDetector:
         """One step. ``prepared``: this step's (z, u, (V / V_ref)^2) already built from these
         signals and outputs (a row of :func:`prepared_steps`, for an offline run)."""
         model = self.model
-        n = len(model.states)
         if prepared is None:
             z = step_measurements(model.states, signals)
             u_now, dynamic_now = step_inputs(model.inputs, signals, outputs, model.speed_ref)
@@ -521,34 +521,33 @@ class ResponseDetector:
             z, u_now, dynamic_now = prepared
         u_last, self._u = self._u, u_now
         dynamic_last, self._dynamic = self._dynamic, dynamic_now
-        if not all(map(math.isfinite, [*u_last.tolist(), *self._x.tolist()])):
+        x = self._x
+        if not all(map(math.isfinite, [*u_last.tolist(), *x.tolist()])):
             self._start(z)  # a gap in the inputs (lost frames): the filter starts again
+            n = len(model.states)
             return ResponseStep(np.full(n, math.nan), np.full(n, math.nan))
         if self._nominal is not None:
             self._nominals.append(self._nominal)
-        x_before, p_before = self._x, self._p  # never changed in place: each step makes new ones
-        a = transition(model, self._x)
-        slope = jacobian(model, self._x, a)
-        self._x = a @ self._x + model.b @ u_last  # eq. 1
+        x_before, p_before = x, self._p  # never changed in place: each step makes new ones
+        a = transition(model, x)
+        slope = jacobian(model, x, a)
+        predicted = self._x = a @ x + model.b @ u_last  # eq. 1
         self._p = slope @ self._p @ slope.T + model.q  # eq. 2, with the kinematics' Jacobian
         self._steps += 1
-        self._records.append(_Record(slope, u_last, dynamic_last, []))
-        predicted = self._x.copy()
-        statistic = [math.nan] * n
-        z_values = z.tolist()
-        flags = [
-            bool(fresh.get(name, False)) and math.isfinite(value)
-            for name, value in zip(model.states, z_values, strict=True)
-        ]
-        for i, flag in enumerate(flags):
-            if flag:
-                statistic[i] = self._update(i, z_values[i])
+        updates: list[tuple[int, float, float, np.ndarray]] = []
+        self._records.append(_Record(slope, u_last, dynamic_last, updates))
+        statistic = [math.nan] * len(z)
+        flags = [False] * len(z)
+        for i, (name, value) in enumerate(zip(model.states, z.tolist(), strict=True)):
+            if math.isfinite(value) and fresh.get(name, False):
+                flags[i] = True
+                statistic[i] = self._update(i, value, updates)
         present = np.array(flags)
         self._this_step = (x_before, p_before, z, present, u_last)
-        self._nominal = (z, present, predicted)
+        self._nominal = (z, present, predicted)  # x(k/k-1): each update makes a new x
         adaptive = self._pair_step(z, present, u_last) if self.pair.running else None
         std = np.sqrt(np.maximum(self._p.diagonal(), 0.0))
-        return ResponseStep(predicted, np.array(statistic), adaptive, self._x.copy(), std)
+        return ResponseStep(predicted, np.array(statistic), adaptive, self._x, std)
 
     def _pair_step(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> PairStep:
         """The pair's step, each filter's A(k) and Jacobian at its own attitude."""
@@ -563,7 +562,8 @@ class ResponseDetector:
         self._x = np.nan_to_num(z, nan=0.0)
         variance = np.where(np.isfinite(z), self.model.noise_variance, 1e6)
         self._p = np.diag(variance)
-        self._windows = [deque[tuple[int, float]]() for _ in self.model.states]
+        self._window_steps = [deque[int]() for _ in self.model.states]
+        self._window_values = [deque[float]() for _ in self.model.states]
         self._steps = 0
         self._records.clear()
         self._named = (-(1 << 30), None)
@@ -572,25 +572,32 @@ class ResponseDetector:
         self._nominals.clear()
         self._this_step, self._nominal = None, None
 
-    def _update(self, i: int, z: float) -> float:
-        """One measurement's update (eqs. 3-5 with H the i-th unit row) and its test."""
-        innovation = z - float(self._x[i])
+    def _update(
+        self, i: int, z: float, updates: list[tuple[int, float, float, np.ndarray]]
+    ) -> float:
+        """One measurement's update (eqs. 3-5 with H the i-th unit row) and its test; the
+        update's (state, nu / sqrt(S), S, gain) is added to ``updates`` (the step's record)."""
+        x, p = self._x, self._p
+        innovation = z - float(x[i])
         if self._angles[i]:  # an attitude across +-180 deg is not a jump of 360
             innovation = (innovation + math.pi) % (2 * math.pi) - math.pi
-        variance = float(self._p[i, i]) + self._noise_variance[i]
-        gain = self._p[:, i] / variance
-        self._x = self._x + gain * innovation
-        self._p = self._p - gain[:, None] * self._p[i, :]  # the outer product gain x P[i, :]
+        variance = float(p[i, i]) + self._noise_variance[i]
+        gain = p[:, i] / variance
+        self._x = x + gain * innovation
+        self._p = p - gain[:, None] * p[i, :]  # the outer product gain x P[i, :]
         normalised = innovation / math.sqrt(variance)
-        self._records[-1].updates.append((i, normalised, variance, gain))
-        window = self._windows[i]
-        window.append((self._steps, normalised))
-        while window[0][0] <= self._steps - self.model.window:
-            window.popleft()
-        if self._steps < self.model.window or len(window) < MIN_WINDOW_SAMPLES:
+        updates.append((i, normalised, variance, gain))
+        steps, window = self._steps, self.model.window
+        at, values = self._window_steps[i], self._window_values[i]
+        at.append(steps)
+        values.append(normalised)
+        while at[0] <= steps - window:
+            at.popleft()
+            values.popleft()
+        if steps < window or len(values) < MIN_WINDOW_SAMPLES:
             return math.nan
-        total = math.fsum(map(itemgetter(1), window))
-        return total * total / len(window)
+        total = math.fsum(values)
+        return total * total / len(values)
 
     @property
     def last_record(self) -> _Record | None:

@@ -241,18 +241,34 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
         strict=True,
     )
     last = None
+    observed: list[tuple[int, np.ndarray, np.ndarray]] = []  # (step, residual, frozen)
+    responses: list[tuple[int, np.ndarray]] = []
+    paired: list[tuple[int, np.ndarray]] = []
     for k, signals, outputs, fresh, prepared in rows:
         if last is not None and k != last + 1:
             detector.reset()  # a segment boundary: the tests start again
         last = k
         step = detector.step(signals, outputs, fresh, prepared)
         if step.observable:
-            run.residual[k], run.frozen[k] = step.residual_stat, step.frozen_stat
+            observed.append((k, step.residual_stat, step.frozen_stat))
         if states:  # tested from the start-up on, inside the envelope or not (see detector)
-            run.response[k] = step.response_stat
+            responses.append((k, step.response_stat))
         if step.pair_stat.size:
-            run.pair[k] = step.pair_stat
+            paired.append((k, step.pair_stat))
+    _fill(observed, run.residual, run.frozen)
+    _fill(responses, run.response)
+    _fill(paired, run.pair)
     return run
+
+
+def _fill(rows: list[tuple[Any, ...]], *arrays: np.ndarray) -> None:
+    """Each row (step, then one value per array) written into ``arrays`` at its step, all at
+    once rather than an indexed assignment per step."""
+    if not rows:
+        return
+    steps, *values = zip(*rows, strict=True)
+    for array, of_array in zip(arrays, values, strict=True):
+        array[list(steps)] = np.array(of_array)
 
 
 def _prepared(model: CommandPathModel, flight: FlightArrays) -> Iterator[PreparedStep]:
