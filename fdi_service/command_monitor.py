@@ -241,7 +241,7 @@ class CommandMonitor:
             self._check_parameter(msg, kind)
             return []
         self.counts["frames"] += 1
-        self.counts["messages_used"] += msg.get_type() in self.grid.wanted_messages
+        self.counts["messages_used"] += kind in self.grid.wanted_messages
         return [self._run(step) for step in self.grid.feed(msg, time_s)]
 
     def tick(self, time_s: float) -> list[MonitorStep]:

@@ -579,6 +579,9 @@ class RedundancyDetector:
         measured: dict[str, float],
     ) -> list[RedundancyFinding]:
         state = self._state[index]
+        if state.off:  # disagreed from the start: it does not test, and never will this flight
+            state.peak = 0.0
+            return []
         constants = self._constants[index]
         sampled = _sampled_by(constants.plan, fresh, signals)
         d = self._difference(pair, signals, state, sampled, measured)
@@ -586,7 +589,7 @@ class RedundancyDetector:
         if not sampled:
             return []  # no new sample of the difference in this step
         state.departures = ()
-        if state.off or math.isnan(d):
+        if math.isnan(d):
             return []  # a unit that is absent is a dropout of that unit, not a fault
         state.history.append(d - _correction(state))
         state.last_sample = self._step

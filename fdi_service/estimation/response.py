@@ -61,7 +61,7 @@ import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -172,6 +172,24 @@ def step_speed(signals: Mapping[str, float]) -> float:
     return air if math.isfinite(air) else float(signals.get("groundspeed", math.nan))
 
 
+#: The kinds of input :func:`step_inputs` builds from the attitude's sine and cosine.
+_GRAVITY_KINDS = ("sin_roll_cos_pitch", "sin_pitch", "cos_roll_cos_pitch")
+
+
+@lru_cache(maxsize=64)
+def _input_plan(names: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
+    """(kind, base) of each input name (``servo:elevator`` is ("servo", "elevator")), split
+    once for a model's inputs rather than every step; a name that is no input is refused
+    here, by :func:`_column`'s error."""
+    plan = []
+    for name in names:
+        kind, _, base = name.partition(":")
+        if kind not in ("servo", "servo_q", "bias", "abs", *_GRAVITY_KINDS):
+            _column(name, {}, {}, math.nan)  # raises: not an input name
+        plan.append((kind, base))
+    return tuple(plan)
+
+
 def step_inputs(
     names: Sequence[str],
     signals: Mapping[str, float],
@@ -184,8 +202,7 @@ def step_inputs(
     roll, pitch = signals.get("roll", math.nan), signals.get("pitch", math.nan)
     trig: tuple[float, ...] = ()
     row = []
-    for name in names:
-        kind, _, base = name.partition(":")
+    for kind, base in _input_plan(tuple(names)):
         if kind == "servo":
             row.append((float(outputs.get(base, math.nan)) - PWM_CENTRE) / PWM_SCALE)
         elif kind == "servo_q":
@@ -194,7 +211,7 @@ def step_inputs(
             row.append(1.0)
         elif kind == "abs":
             row.append(abs(float(signals.get(base, math.nan))))
-        elif kind in ("sin_roll_cos_pitch", "sin_pitch", "cos_roll_cos_pitch"):
+        else:  # one of _GRAVITY_KINDS
             if not trig:  # numpy's sin and cos, as the columns of the arrays use
                 trig = (
                     float(np.sin(roll)),
@@ -207,8 +224,6 @@ def step_inputs(
                 row.append(sin_pitch)
             else:
                 row.append((sin_roll if kind == "sin_roll_cos_pitch" else cos_roll) * cos_pitch)
-        else:
-            _column(name, signals, outputs, dynamic)  # raises: not an input name
     return np.array(row), dynamic
 
 

@@ -165,6 +165,7 @@ class SignalGrid:
             for rank, text in enumerate(texts):
                 source = parse_source(text)
                 self._sources.setdefault(source.message, []).append((column, rank, source))
+        self._wanted = frozenset(self._sources) | frozenset(SERVO_MESSAGES)
         self.names = (*signals, LOST_SERVO_SAMPLE, *(f"servo{s}" for s in self.servos))
         self._lost_column = len(signals)
         self._servo_column = len(signals) + 1
@@ -187,7 +188,7 @@ class SignalGrid:
 
     @property
     def wanted_messages(self) -> frozenset[str]:
-        return frozenset(self._sources) | frozenset(SERVO_MESSAGES)
+        return self._wanted
 
     def source_read(self, name: str) -> str | None:
         """The source a signal is read from: the best of its sources the log has sent so far
@@ -200,7 +201,7 @@ class SignalGrid:
     def feed(self, msg: Any, time_s: float) -> list[GridStep]:
         """One decoded message received at ``time_s``; returns the steps it closed."""
         message = msg.get_type()
-        if message not in self._sources and message not in SERVO_MESSAGES:
+        if message not in self._wanted:
             return []
         if not self._from_autopilot(msg, message):
             self.counts["foreign_ids"] += 1
