@@ -433,7 +433,7 @@ class CommandPathDetector:
         channels = zip(model.channels, self._states, self._constants, strict=True)
         for i, (channel, state, constants) in enumerate(channels):
             y = outputs.get(channel.name, math.nan)
-            base = float(channel.theta @ phi)
+            base = float(channel.theta.dot(phi))  # BLAS's dot, as ``@`` (less dispatch)
             if math.isnan(state.bias):  # start b where the output is
                 if math.isnan(y):
                     continue

@@ -546,8 +546,9 @@ class ResponseDetector:
         x_before, p_before = x, self._p  # never changed in place: each step makes new ones
         a = transition(model, x)
         slope = jacobian(model, x, a)
-        predicted = self._x = a @ x + model.b @ u_last  # eq. 1
-        self._p = slope @ self._p @ slope.T + model.q  # eq. 2, with the kinematics' Jacobian
+        # ndarray.dot: the BLAS products of ``@``, without the matmul ufunc's dispatch
+        predicted = self._x = a.dot(x) + model.b.dot(u_last)  # eq. 1
+        self._p = slope.dot(self._p).dot(slope.T) + model.q  # eq. 2, the kinematics' Jacobian
         self._steps += 1
         updates: list[tuple[int, float, float, np.ndarray]] = []
         self._records.append(_Record(slope, u_last, dynamic_last, updates))
