@@ -84,8 +84,11 @@ class AdaptivePair:
         self._noise_pinv = np.linalg.pinv(noise)
         self._process_pinv = np.linalg.pinv(process_noise)  # (G Q G^T H^T)^+ with H = I
         self._process_diag = np.diag(process_noise).copy()
-        # the nominal filter's last M - 1 innovations: eq. 6's window is full from tau on
-        self._nominal: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=max(window - 1, 0))
+        # the nominal filter's last M - 1 steps (z, present, x(k/k-1)): eq. 6's window is full
+        # from tau on; their innovations are formed when the pair starts
+        self._nominal: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(
+            maxlen=max(window - 1, 0)
+        )
         self.running = False
         self._x = np.zeros((2, n))
         self._p = np.zeros((2, n, n))
@@ -102,12 +105,14 @@ class AdaptivePair:
         """x(k/k) of the RKF and the AKF (rows), as of the last step or the start."""
         return self._x
 
-    def note_nominal(self, innovation: np.ndarray, present: np.ndarray) -> None:
-        """The nominal filter's innovation z - H x(k/k-1) of a step (0 where absent)."""
-        self._nominal.append((np.where(present, innovation, 0.0), present.copy()))
+    def note_nominal(self, z: np.ndarray, present: np.ndarray, prior: np.ndarray) -> None:
+        """A step of the nominal filter: its measurements z, which of them were present, and
+        its prediction x(k/k-1), the innovation's parts (kept as they are: the caller does not
+        change them afterwards)."""
+        self._nominal.append((z, present, prior))
 
     def forget_nominal(self) -> None:
-        """The nominal filter started again: its earlier innovations seed nothing."""
+        """The nominal filter started again: its earlier steps seed nothing."""
         self._nominal.clear()
 
     def start(self, x_before: np.ndarray, p_before: np.ndarray) -> None:
@@ -117,7 +122,7 @@ class AdaptivePair:
         self._x = np.broadcast_to(x_before, (2, self.n)).copy()
         self._p = np.broadcast_to(p_before, (2, self.n, self.n)).copy()
         self._windows = InnovationWindow.empty((2,), self.window, self.n)
-        seed = list(self._nominal)
+        seed = [(self.innovation(z, seen, prior), seen) for z, seen, prior in self._nominal]
         for slot, (innovation, present) in enumerate(seed):
             at = self.window - len(seed) + slot  # the last slots: step's push shifts them left
             self._windows.values[:, at] = innovation

@@ -491,14 +491,11 @@ class ResponseDetector:
         self._records: deque[_Record] = deque(maxlen=model.isolation_steps)
         self._named: tuple[int, Hypothesis | None] = (-(1 << 30), None)  # (step, last GLR)
         # what the pair needs of this step, should it start at it (start_adaptive), and what
-        # its nominal innovation is made of (z, present, x(k/k-1)), kept at the next step among
-        # the last M - 1 (so a start at this step is seeded with the steps before it only, as
-        # on the ZAGI); the innovations are formed only when the pair starts
+        # its nominal innovation is made of (z, present, x(k/k-1)), handed to the pair at the
+        # next step (so a start at this step is seeded with the steps before it only, as on
+        # the ZAGI)
         self._this_step: tuple[np.ndarray, ...] | None = None
         self._nominal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._nominals: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(
-            maxlen=max(adaptation_window - 1, 0)
-        )
 
     def reset(self) -> None:
         self.__init__(self.model, self._adaptation_window)
@@ -509,10 +506,6 @@ class ResponseDetector:
         if self._this_step is None:
             return None
         x_before, p_before, z, present, u = self._this_step
-        self.pair.forget_nominal()
-        for nominal_z, nominal_present, prior in self._nominals:
-            innovation = self.pair.innovation(nominal_z, nominal_present, prior)
-            self.pair.note_nominal(innovation, nominal_present)
         self.pair.start(x_before, p_before)
         return self._pair_step(z, present, u)
 
@@ -542,7 +535,7 @@ class ResponseDetector:
             n = len(model.states)
             return ResponseStep(np.full(n, math.nan), np.full(n, math.nan))
         if self._nominal is not None:
-            self._nominals.append(self._nominal)
+            self.pair.note_nominal(*self._nominal)
         x_before, p_before = x, self._p  # never changed in place: each step makes new ones
         a = transition(model, x)
         slope = jacobian(model, x, a)
@@ -585,7 +578,6 @@ class ResponseDetector:
         self._named = (-(1 << 30), None)
         self.pair.stop()  # and the pair with it: its state is of the flight before the gap
         self.pair.forget_nominal()
-        self._nominals.clear()
         self._this_step, self._nominal = None, None
 
     def _update(

@@ -303,11 +303,10 @@ def step_rows(
     """One dict per step of ``steps``: each column's value there as a Python ``kind`` (what one
     step of the monitor's grid holds), built from lists taken once for the whole flight."""
     names = tuple(columns)
+    if not names:  # no columns: an empty dict per step
+        return map(dict, itertools.repeat((), len(steps)))
     values = [np.asarray(columns[name])[steps].astype(kind).tolist() for name in names]
-    if not names:
-        values = [[None] * len(steps)]  # no columns: an empty dict per step
-    for row in zip(*values, strict=True):
-        yield dict(zip(names, row, strict=True))
+    return map(dict, map(zip, itertools.repeat(names), zip(*values, strict=True)))
 
 
 RESIDUAL_TEST_MAX_RATIO = 2.0

@@ -28,10 +28,10 @@ def run_pair(model, config, reference, zs, us, tau):
     """The pair fed the nominal filter's innovations before tau, started from its posterior at
     tau - 1, then stepped for m + 1 steps; its steps."""
     pair = pair_of(model, config)
-    for k in range(1, tau):
-        pair.note_nominal(reference[k]["innovation"], np.ones(model.n_measurements, bool))
+    present, zero = np.ones(model.n_measurements, bool), np.zeros(model.n_measurements)
+    for k in range(1, tau):  # each innovation as z against a prior of 0
+        pair.note_nominal(reference[k]["innovation"], present, zero)
     pair.start(reference[tau]["x_before"], reference[tau]["P_before"])
-    present = np.ones(model.n_measurements, bool)
     steps = [
         pair.step(model.A, model.A, zs[k], present, us[k])
         for k in range(tau, tau + config.isolation_steps + 1)
