@@ -318,10 +318,12 @@ class SignalGrid:
         index = self._next
         # the step closes at its end: all its samples are in
         time_s = self._origin + (index + 1) * self.dt
-        held = time_s - np.array(self._seen) <= np.array(self._hold) + 1e-9
-        values = np.where(held, self._value, math.nan)
+        n = len(self.names)  # the lists as arrays by fromiter: np.array is slower on lists
+        seen, hold = np.fromiter(self._seen, float, n), np.fromiter(self._hold, float, n)
+        held = time_s - seen <= hold + 1e-9
+        values = np.where(held, np.fromiter(self._value, float, n), math.nan)
         values[self._lost_column] = float(self._fresh[self._lost_column])  # this step's only
-        step = GridStep(index, time_s, values, np.array(self._fresh))
+        step = GridStep(index, time_s, values, np.fromiter(self._fresh, bool, n))
         self._fresh = [False] * len(self._fresh)
         self._next = index + 1
         self.counts["steps"] += 1
