@@ -61,8 +61,7 @@ import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from functools import cached_property
-from operator import itemgetter
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -173,6 +172,24 @@ def step_speed(signals: Mapping[str, float]) -> float:
     return air if math.isfinite(air) else float(signals.get("groundspeed", math.nan))
 
 
+#: The kinds of input :func:`step_inputs` builds from the attitude's sine and cosine.
+_GRAVITY_KINDS = ("sin_roll_cos_pitch", "sin_pitch", "cos_roll_cos_pitch")
+
+
+@lru_cache(maxsize=64)
+def _input_plan(names: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
+    """(kind, base) of each input name (``servo:elevator`` is ("servo", "elevator")), split
+    once for a model's inputs rather than every step; a name that is no input is refused
+    here, by :func:`_column`'s error."""
+    plan = []
+    for name in names:
+        kind, _, base = name.partition(":")
+        if kind not in ("servo", "servo_q", "bias", "abs", *_GRAVITY_KINDS):
+            _column(name, {}, {}, math.nan)  # raises: not an input name
+        plan.append((kind, base))
+    return tuple(plan)
+
+
 def step_inputs(
     names: Sequence[str],
     signals: Mapping[str, float],
@@ -185,8 +202,7 @@ def step_inputs(
     roll, pitch = signals.get("roll", math.nan), signals.get("pitch", math.nan)
     trig: tuple[float, ...] = ()
     row = []
-    for name in names:
-        kind, _, base = name.partition(":")
+    for kind, base in _input_plan(tuple(names)):
         if kind == "servo":
             row.append((float(outputs.get(base, math.nan)) - PWM_CENTRE) / PWM_SCALE)
         elif kind == "servo_q":
@@ -195,7 +211,7 @@ def step_inputs(
             row.append(1.0)
         elif kind == "abs":
             row.append(abs(float(signals.get(base, math.nan))))
-        elif kind in ("sin_roll_cos_pitch", "sin_pitch", "cos_roll_cos_pitch"):
+        else:  # one of _GRAVITY_KINDS
             if not trig:  # numpy's sin and cos, as the columns of the arrays use
                 trig = (
                     float(np.sin(roll)),
@@ -208,8 +224,6 @@ def step_inputs(
                 row.append(sin_pitch)
             else:
                 row.append((sin_roll if kind == "sin_roll_cos_pitch" else cos_roll) * cos_pitch)
-        else:
-            _column(name, signals, outputs, dynamic)  # raises: not an input name
     return np.array(row), dynamic
 
 
@@ -468,21 +482,20 @@ class ResponseDetector:
         self._noise_variance = model.noise_variance.tolist()
         self._x = np.full(n, math.nan)
         self._p = np.zeros((n, n))
-        self._windows = [deque[tuple[int, float]]() for _ in range(n)]  # (step, z_i)
+        # per state, the steps and the z_i of its samples in the test's window
+        self._window_steps = [deque[int]() for _ in range(n)]
+        self._window_values = [deque[float]() for _ in range(n)]
         self._u = np.full(len(model.inputs), math.nan)  # u(k-1), drives the step to k
         self._dynamic = math.nan  # (V / V_ref)^2 of u(k-1)
         self._steps = 0  # steps since the filter started
         self._records: deque[_Record] = deque(maxlen=model.isolation_steps)
         self._named: tuple[int, Hypothesis | None] = (-(1 << 30), None)  # (step, last GLR)
         # what the pair needs of this step, should it start at it (start_adaptive), and what
-        # its nominal innovation is made of (z, present, x(k/k-1)), kept at the next step among
-        # the last M - 1 (so a start at this step is seeded with the steps before it only, as
-        # on the ZAGI); the innovations are formed only when the pair starts
+        # its nominal innovation is made of (z, present, x(k/k-1)), handed to the pair at the
+        # next step (so a start at this step is seeded with the steps before it only, as on
+        # the ZAGI)
         self._this_step: tuple[np.ndarray, ...] | None = None
         self._nominal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._nominals: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(
-            maxlen=max(adaptation_window - 1, 0)
-        )
 
     def reset(self) -> None:
         self.__init__(self.model, self._adaptation_window)
@@ -493,10 +506,6 @@ class ResponseDetector:
         if self._this_step is None:
             return None
         x_before, p_before, z, present, u = self._this_step
-        self.pair.forget_nominal()
-        for nominal_z, nominal_present, prior in self._nominals:
-            innovation = self.pair.innovation(nominal_z, nominal_present, prior)
-            self.pair.note_nominal(innovation, nominal_present)
         self.pair.start(x_before, p_before)
         return self._pair_step(z, present, u)
 
@@ -513,7 +522,6 @@ class ResponseDetector:
         """One step. ``prepared``: this step's (z, u, (V / V_ref)^2) already built from these
         signals and outputs (a row of :func:`prepared_steps`, for an offline run)."""
         model = self.model
-        n = len(model.states)
         if prepared is None:
             z = step_measurements(model.states, signals)
             u_now, dynamic_now = step_inputs(model.inputs, signals, outputs, model.speed_ref)
@@ -521,34 +529,34 @@ class ResponseDetector:
             z, u_now, dynamic_now = prepared
         u_last, self._u = self._u, u_now
         dynamic_last, self._dynamic = self._dynamic, dynamic_now
-        if not all(map(math.isfinite, [*u_last.tolist(), *self._x.tolist()])):
+        x = self._x
+        if not all(map(math.isfinite, [*u_last.tolist(), *x.tolist()])):
             self._start(z)  # a gap in the inputs (lost frames): the filter starts again
+            n = len(model.states)
             return ResponseStep(np.full(n, math.nan), np.full(n, math.nan))
         if self._nominal is not None:
-            self._nominals.append(self._nominal)
-        x_before, p_before = self._x, self._p  # never changed in place: each step makes new ones
-        a = transition(model, self._x)
-        slope = jacobian(model, self._x, a)
-        self._x = a @ self._x + model.b @ u_last  # eq. 1
-        self._p = slope @ self._p @ slope.T + model.q  # eq. 2, with the kinematics' Jacobian
+            self.pair.note_nominal(*self._nominal)
+        x_before, p_before = x, self._p  # never changed in place: each step makes new ones
+        a = transition(model, x)
+        slope = jacobian(model, x, a)
+        # ndarray.dot: the BLAS products of ``@``, without the matmul ufunc's dispatch
+        predicted = self._x = a.dot(x) + model.b.dot(u_last)  # eq. 1
+        self._p = slope.dot(self._p).dot(slope.T) + model.q  # eq. 2, the kinematics' Jacobian
         self._steps += 1
-        self._records.append(_Record(slope, u_last, dynamic_last, []))
-        predicted = self._x.copy()
-        statistic = [math.nan] * n
-        z_values = z.tolist()
-        flags = [
-            bool(fresh.get(name, False)) and math.isfinite(value)
-            for name, value in zip(model.states, z_values, strict=True)
-        ]
-        for i, flag in enumerate(flags):
-            if flag:
-                statistic[i] = self._update(i, z_values[i])
+        updates: list[tuple[int, float, float, np.ndarray]] = []
+        self._records.append(_Record(slope, u_last, dynamic_last, updates))
+        statistic = [math.nan] * len(z)
+        flags = [False] * len(z)
+        for i, (name, value) in enumerate(zip(model.states, z.tolist(), strict=True)):
+            if math.isfinite(value) and fresh.get(name, False):
+                flags[i] = True
+                statistic[i] = self._update(i, value, updates)
         present = np.array(flags)
         self._this_step = (x_before, p_before, z, present, u_last)
-        self._nominal = (z, present, predicted)
+        self._nominal = (z, present, predicted)  # x(k/k-1): each update makes a new x
         adaptive = self._pair_step(z, present, u_last) if self.pair.running else None
         std = np.sqrt(np.maximum(self._p.diagonal(), 0.0))
-        return ResponseStep(predicted, np.array(statistic), adaptive, self._x.copy(), std)
+        return ResponseStep(predicted, np.array(statistic), adaptive, self._x, std)
 
     def _pair_step(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> PairStep:
         """The pair's step, each filter's A(k) and Jacobian at its own attitude."""
@@ -563,34 +571,41 @@ class ResponseDetector:
         self._x = np.nan_to_num(z, nan=0.0)
         variance = np.where(np.isfinite(z), self.model.noise_variance, 1e6)
         self._p = np.diag(variance)
-        self._windows = [deque[tuple[int, float]]() for _ in self.model.states]
+        self._window_steps = [deque[int]() for _ in self.model.states]
+        self._window_values = [deque[float]() for _ in self.model.states]
         self._steps = 0
         self._records.clear()
         self._named = (-(1 << 30), None)
         self.pair.stop()  # and the pair with it: its state is of the flight before the gap
         self.pair.forget_nominal()
-        self._nominals.clear()
         self._this_step, self._nominal = None, None
 
-    def _update(self, i: int, z: float) -> float:
-        """One measurement's update (eqs. 3-5 with H the i-th unit row) and its test."""
-        innovation = z - float(self._x[i])
+    def _update(
+        self, i: int, z: float, updates: list[tuple[int, float, float, np.ndarray]]
+    ) -> float:
+        """One measurement's update (eqs. 3-5 with H the i-th unit row) and its test; the
+        update's (state, nu / sqrt(S), S, gain) is added to ``updates`` (the step's record)."""
+        x, p = self._x, self._p
+        innovation = z - float(x[i])
         if self._angles[i]:  # an attitude across +-180 deg is not a jump of 360
             innovation = (innovation + math.pi) % (2 * math.pi) - math.pi
-        variance = float(self._p[i, i]) + self._noise_variance[i]
-        gain = self._p[:, i] / variance
-        self._x = self._x + gain * innovation
-        self._p = self._p - gain[:, None] * self._p[i, :]  # the outer product gain x P[i, :]
+        variance = float(p[i, i]) + self._noise_variance[i]
+        gain = p[:, i] / variance
+        self._x = x + gain * innovation
+        self._p = p - gain[:, None] * p[i, :]  # the outer product gain x P[i, :]
         normalised = innovation / math.sqrt(variance)
-        self._records[-1].updates.append((i, normalised, variance, gain))
-        window = self._windows[i]
-        window.append((self._steps, normalised))
-        while window[0][0] <= self._steps - self.model.window:
-            window.popleft()
-        if self._steps < self.model.window or len(window) < MIN_WINDOW_SAMPLES:
+        updates.append((i, normalised, variance, gain))
+        steps, window = self._steps, self.model.window
+        at, values = self._window_steps[i], self._window_values[i]
+        at.append(steps)
+        values.append(normalised)
+        while at[0] <= steps - window:
+            at.popleft()
+            values.popleft()
+        if steps < window or len(values) < MIN_WINDOW_SAMPLES:
             return math.nan
-        total = math.fsum(map(itemgetter(1), window))
-        return total * total / len(window)
+        total = math.fsum(values)
+        return total * total / len(values)
 
     @property
     def last_record(self) -> _Record | None:

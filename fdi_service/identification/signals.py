@@ -165,6 +165,7 @@ class SignalGrid:
             for rank, text in enumerate(texts):
                 source = parse_source(text)
                 self._sources.setdefault(source.message, []).append((column, rank, source))
+        self._wanted = frozenset(self._sources) | frozenset(SERVO_MESSAGES)
         self.names = (*signals, LOST_SERVO_SAMPLE, *(f"servo{s}" for s in self.servos))
         self._lost_column = len(signals)
         self._servo_column = len(signals) + 1
@@ -187,7 +188,7 @@ class SignalGrid:
 
     @property
     def wanted_messages(self) -> frozenset[str]:
-        return frozenset(self._sources) | frozenset(SERVO_MESSAGES)
+        return self._wanted
 
     def source_read(self, name: str) -> str | None:
         """The source a signal is read from: the best of its sources the log has sent so far
@@ -200,7 +201,7 @@ class SignalGrid:
     def feed(self, msg: Any, time_s: float) -> list[GridStep]:
         """One decoded message received at ``time_s``; returns the steps it closed."""
         message = msg.get_type()
-        if message not in self._sources and message not in SERVO_MESSAGES:
+        if message not in self._wanted:
             return []
         if not self._from_autopilot(msg, message):
             self.counts["foreign_ids"] += 1
@@ -317,10 +318,12 @@ class SignalGrid:
         index = self._next
         # the step closes at its end: all its samples are in
         time_s = self._origin + (index + 1) * self.dt
-        held = time_s - np.array(self._seen) <= np.array(self._hold) + 1e-9
-        values = np.where(held, self._value, math.nan)
+        n = len(self.names)  # the lists as arrays by fromiter: np.array is slower on lists
+        seen, hold = np.fromiter(self._seen, float, n), np.fromiter(self._hold, float, n)
+        held = time_s - seen <= hold + 1e-9
+        values = np.where(held, np.fromiter(self._value, float, n), math.nan)
         values[self._lost_column] = float(self._fresh[self._lost_column])  # this step's only
-        step = GridStep(index, time_s, values, np.array(self._fresh))
+        step = GridStep(index, time_s, values, np.fromiter(self._fresh, bool, n))
         self._fresh = [False] * len(self._fresh)
         self._next = index + 1
         self.counts["steps"] += 1
