@@ -25,7 +25,9 @@ from tests.integration._replay_support import real_data_dir, records
 pytestmark = [pytest.mark.e2e, pytest.mark.network, pytest.mark.slow]
 BIN = Path(sys.executable).parent
 LOG = real_data_dir() / "alfa" / "carbonZ_2018-09-11-15-06-34_1_rudder_right_failure.tlog"
-START_S, END_S = 38.0, 62.0  # 17 s of nominal flight (start-up is 10 s), then the failure
+# 12.5 s of nominal flight, then the failure: the command path's 10 s start-up ends 2.5 s
+# before it (from 46 s on, the response test alarms first, on no channel, before the rudder)
+START_S, END_S = 43.0, 62.0
 RUDDER = "actuator fault rudder"
 SETTLE_S = 1.0  # after the last frame (and the rudder's text): the last datagrams are read
 

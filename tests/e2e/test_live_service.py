@@ -1,8 +1,9 @@
 """End to end on loopback: sim-bridge -> fdi-service -> a pymavlink receiver and MAVProxy.
 
 Real processes, real UDP sockets on 127.0.0.1, the bundled paper_bias scenario (pitch-attitude
-bias from 30 s to 60 s) at 10x real time. Every wait is bounded; every process is stopped in a
-finally block by its pid.
+bias from 30 s to 60 s) at 20x real time, the demo's pace: the ZAGI monitor steps on the
+autopilot's clock (751 steps at either pace), so the pace changes nothing it decides. Every wait
+is bounded; every process is stopped in a finally block by its pid.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from tests._cli import in_process
 
 pytestmark = [pytest.mark.e2e, pytest.mark.network, pytest.mark.slow]
 BIN = Path(sys.executable).parent
-SPEED = 10.0
+SPEED = 20.0
 ISOLATION_TEXT = "FDI: sensor fault theta (pitch attitude) - using RKF"
 
 

@@ -4,6 +4,7 @@ gives: the same report, counts and events, and the same steps, bit for bit."""
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -55,11 +56,16 @@ def _step_record(step) -> tuple:
     )
 
 
-def assert_same_replay(path: Path, config: dict | None = None, batch: tuple | None = None) -> dict:
-    """The reference route's replay of ``path`` equals the batch route's (``batch``: its
-    report and steps where another module has replayed the log so already)."""
+def assert_same_replay(
+    path: Path,
+    config: dict | None = None,
+    batch: tuple | None = None,
+    reference: tuple | None = None,
+) -> dict:
+    """The reference route's replay of ``path`` equals the batch route's (``batch``,
+    ``reference``: that route's report and steps where it has been replayed so already)."""
     config = load_config() if config is None else config
-    ref_report, ref_steps = _run(path, config, reference=True)
+    ref_report, ref_steps = _run(path, config, reference=True) if reference is None else reference
     report, steps = _run(path, config, reference=False) if batch is None else batch
     assert report == ref_report
     assert [_step_record(s) for s in steps] == [_step_record(s) for s in ref_steps]
@@ -73,15 +79,43 @@ def sim_log(tmp_path_factory) -> Path:
     return tlog
 
 
+@pytest.fixture(scope="module")
+def reference_replays() -> Callable[[Path], tuple]:
+    """The reference route's replay of a real log by its bytes, once for the logs that hold
+    the same bytes (the top folder's ALFA engine failure is a copy of one in alfa/): each log's
+    own batch route is compared with it, its path put in the report as its own replay says."""
+    import hashlib
+    from collections import Counter
+
+    def digest(path: Path) -> str:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+
+    copies = Counter(digest(p) for p in REAL_TLOGS)
+    replays: dict[str, tuple[Path, tuple]] = {}  # kept for bytes another log holds too
+
+    def of(path: Path) -> tuple:
+        key = digest(path)
+        if key not in replays:
+            replayed = (path, _run(path, load_config(), reference=True))
+            if copies[key] == 1:
+                return replayed[1]
+            replays[key] = replayed
+        first, (report, steps) = replays[key]
+        assert report["stats"]["log"] == str(first)  # the one figure a path gives a replay
+        return {**report, "stats": {**report["stats"], "log": str(path)}}, steps
+
+    return of
+
+
 @pytest.mark.slow  # every shared log replayed twice
 @pytest.mark.skipif(not REAL_TLOGS, reason="../shared/data/real is absent")
 @pytest.mark.parametrize("path", REAL_TLOGS, ids=lambda p: p.stem[:40])
-def test_real_logs_replay_the_same_by_both_routes(path, tmp_path_factory):
+def test_real_logs_replay_the_same_by_both_routes(path, tmp_path_factory, reference_replays):
     batch = None
     if path.parent == REAL and path.name in REAL_LOGS:  # test_replay_real_logs replays it too
         report, steps = shared_replay(tmp_path_factory, path)
         batch = (_timeless(report), steps)
-    report = assert_same_replay(path, batch=batch)
+    report = assert_same_replay(path, batch=batch, reference=reference_replays(path))
     assert report["stats"]["steps"] > 0
 
 

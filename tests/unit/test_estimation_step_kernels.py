@@ -4,6 +4,7 @@ channels that drop out or stick (the same modes, events and event steps; numbers
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 
 import numpy as np
@@ -314,6 +315,14 @@ def flight_steps(scenario: str) -> int:
     return STEPS if scenario.endswith("_without_h") else 720
 
 
+@functools.cache
+def zagi_scenario(scenario: str) -> tuple[LinearModel, Flights]:
+    """The ZAGI model and :func:`scenario_flights` of it, flown once for both modes' tests
+    (which read the flights, never write them)."""
+    model = load_model("zagi")
+    return model, scenario_flights(scenario, model)
+
+
 def scenario_flights(scenario: str, model: LinearModel) -> Flights:
     """The paper's scenarios; a channel that drops out or sticks; the bias scenario with the
     altitude channel out from before its onset to after its end (an alarm, an isolation and
@@ -334,8 +343,7 @@ def scenario_flights(scenario: str, model: LinearModel) -> Flights:
 )
 @pytest.mark.parametrize("mode", ["default", "paper"])
 def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
-    model = load_model("zagi")
-    flights = scenario_flights(scenario, model)
+    model, flights = zagi_scenario(scenario)
     settings = {} if mode == "default" else {"detector": "paper", "isolation": "paper"}
     config = SupervisorConfig.from_config(settings)
     compiled, numpy_only = Supervisor(model, config), Supervisor(model, config, compiled=False)
