@@ -304,6 +304,44 @@ def outcome(result) -> tuple:
     return result.mode, result.fault_class, result.channel, events
 
 
+class Numbers:
+    """Two supervisors' numbers at every step, compared at the end, all steps at once (by
+    the tolerances of a step-by-step comparison; NumPy's testing helpers cost more a call
+    than a step of the supervisor)."""
+
+    ARRAYS = ("estimate", "innovation", "scale_factors", "fading_factors", "estimate_std")
+    SCALARS = ("nqi", "test_statistic", "eps_rkf", "eps_akf")
+
+    def __init__(self) -> None:
+        self.arrays = {name: ([], []) for name in self.ARRAYS}
+        self.scalars = {name: ([], [], []) for name in self.SCALARS}
+
+    def add(self, step: int, got, want) -> None:
+        """This step's numbers (copies: a result may hold the supervisor's own arrays)."""
+        for name, (mine, theirs) in self.arrays.items():
+            mine.append(np.array(getattr(got, name), dtype=float))
+            theirs.append(np.array(getattr(want, name), dtype=float))
+        for name, (steps, mine, theirs) in self.scalars.items():
+            a, b = getattr(got, name), getattr(want, name)
+            assert (a is None) == (b is None), (name, step)
+            if a is not None:
+                steps.append(step)
+                mine.append(a)
+                theirs.append(b)
+
+    def assert_close(self) -> None:
+        """Every number to 1e-9 (NaN where the other has NaN); the steady P is the Riccati
+        fixed point to 1e-9 of its largest entry, so the standard deviations to 1e-8."""
+        for name, (mine, theirs) in self.arrays.items():
+            got, want = np.stack(mine), np.stack(theirs)
+            np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=name)
+            tolerance = {"rtol": 1e-8} if name == "estimate_std" else TOL
+            np.testing.assert_allclose(got, want, **tolerance, err_msg=name)
+        for name, (steps, mine, theirs) in self.scalars.items():
+            close = np.isclose(np.array(mine, dtype=float), np.array(theirs, dtype=float), **TOL)
+            assert close.all(), (name, [steps[i] for i in np.flatnonzero(~close)][:5])
+
+
 SCREENED_SCENARIOS = {"dropout": 1, "stuck": 4}  # the channel, out on 300 <= j <= 600
 
 
@@ -349,6 +387,7 @@ def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
     compiled, numpy_only = Supervisor(model, config), Supervisor(model, config, compiled=False)
     modes, kinds, kept, screened = set(), set(), 0, 0
     steps = flight_steps(scenario)
+    numbers = Numbers()
     for j in range(steps):
         u = flights.command[j - 1, 0] if j else np.zeros(model.n_inputs)
         got, want = (s.step(flights.measurement[j, 0], u) for s in (compiled, numpy_only))
@@ -360,14 +399,8 @@ def test_compiled_supervisor_equals_the_numpy_one(scenario, mode):
         screened += compiled_step and (screens.any_missing or screens.any_frozen)
         modes.add(got.mode)
         kinds |= {event.type.value for event in got.events}
-        np.testing.assert_array_equal(np.isnan(got.innovation), np.isnan(want.innovation))
-        for name in ("estimate", "innovation", "scale_factors", "fading_factors"):
-            np.testing.assert_allclose(getattr(got, name), getattr(want, name), **TOL)
-        # the steady P is the Riccati fixed point to 1e-9 of its largest entry
-        np.testing.assert_allclose(got.estimate_std, want.estimate_std, rtol=1e-8)
-        for name in ("nqi", "test_statistic", "eps_rkf", "eps_akf"):
-            a, b = getattr(got, name), getattr(want, name)
-            assert (a is None) == (b is None) and (a is None or np.isclose(a, b, **TOL)), name
+        numbers.add(j, got, want)
+    numbers.assert_close()
     if scenario in SCREENED_SCENARIOS:  # the channel left the filters and came back
         assert {scenario, "restored"} <= kinds
     else:

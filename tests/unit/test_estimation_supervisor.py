@@ -7,6 +7,7 @@ loop-and-inverse implementations of eqs. 1-22 written here.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 import pytest
@@ -41,6 +42,33 @@ def small_model(H: np.ndarray | None = None) -> LinearModel:
         input_names=("e", "t"),
         measurement_names=tuple(f"s{i}" for i in range(N)) if N != 3 else ("a", "b", "c"),
     )
+
+
+class Close:
+    """Numbers of every step held against their references at the end, all steps at once,
+    each by the tolerances of a step-by-step ``assert_allclose`` (which costs more a call than
+    a step of these small models). Copies are kept: a result may hold the supervisor's arrays."""
+
+    def __init__(self, **tolerances: dict[str, float]) -> None:
+        self.tolerances = tolerances
+        self.pairs: dict[str, tuple[list, list]] = {name: ([], []) for name in tolerances}
+
+    def add(self, name: str, got, want) -> None:
+        mine, theirs = self.pairs[name]
+        mine.append(np.array(got, dtype=float))
+        theirs.append(np.array(want, dtype=float))
+
+    def check(self) -> None:
+        for name, (mine, theirs) in self.pairs.items():
+            if mine:
+                got, want = np.stack(mine), np.stack(theirs)
+                np.testing.assert_allclose(got, want, err_msg=name, **self.tolerances[name])
+
+
+@functools.cache
+def nqi_threshold(dof: int) -> float:
+    """Eq. 19's threshold for ``dof`` channels at the 5 % level (none without a channel)."""
+    return float(chi2.isf(0.05, dof)) if dof else np.inf
 
 
 WIDE_H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 1.0]])  # 2 sensors, 3 states
@@ -211,24 +239,27 @@ def test_nominal_filter_with_fast_path_equals_full_covariance_update(seed, H, mi
     supervisor = Supervisor(model)
     reference = reference_okf_run(model, zs, us)
     used_fast_path = False
+    close = Close(
+        estimate={"rtol": 1e-6, "atol": 1e-9},
+        estimate_std={"rtol": 1e-5, "atol": 1e-9},
+        innovation={"rtol": 1e-6, "atol": 1e-9},
+    )
     for j in range(steps):
         result = supervisor.step(zs[j], us[j])
         used_fast_path |= bool(supervisor._batch.okf.steady[0]) and bool(np.isfinite(zs[j]).all())
         if result.mode is not Mode.NOMINAL:
             break  # a (rare) false alarm; the comparison holds up to there
         ref = reference[j]
-        np.testing.assert_allclose(result.estimate, ref["x"], rtol=1e-6, atol=1e-9)
-        np.testing.assert_allclose(
-            result.estimate_std, np.sqrt(np.diag(ref["P"])), rtol=1e-5, atol=1e-9
-        )
+        close.add("estimate", result.estimate, ref["x"])
+        close.add("estimate_std", result.estimate_std, np.sqrt(np.diag(ref["P"])))
         if j:
             assert result.nqi == pytest.approx(ref["nqi"], rel=1e-6, abs=1e-9)
-            np.testing.assert_allclose(result.innovation, ref["innovation"], rtol=1e-6, atol=1e-9)
+            close.add("innovation", result.innovation, ref["innovation"])
             assert result.missing == tuple(
                 name for name, z in zip(model.measurement_names, zs[j], strict=True) if np.isnan(z)
             )
-            expected = chi2.isf(0.05, ref["dof"]) if ref["dof"] else np.inf
-            assert result.nqi_threshold == pytest.approx(expected)
+            assert result.nqi_threshold == pytest.approx(nqi_threshold(ref["dof"]))
+    close.check()
     if missing_rate == 0.0:
         assert used_fast_path, "the steady-state fast path was never exercised"
 
@@ -269,15 +300,17 @@ def test_covariances_stay_spd_and_factors_at_least_one(seed, H, mode, bias):
     supervisor = Supervisor(model, config)
     batch = supervisor._batch
     modes = set()
+    symmetric = Close(P={"rtol": 1e-12, "atol": 1e-15})
     for z, u in zip(zs, us, strict=True):
         result = supervisor.step(z, u)
         modes.add(result.mode)
         for P in (batch.okf.P[0], batch.pair.P[0, 0], batch.pair.P[0, 1]):
-            np.testing.assert_allclose(P, P.T, rtol=1e-12, atol=1e-15)
+            symmetric.add("P", P, P.T)
             np.linalg.cholesky(P)  # raises unless positive definite
         assert np.all(result.scale_factors >= 1.0)
         assert np.all(result.fading_factors >= 1.0)
         assert np.all(np.isfinite(result.estimate)) and np.all(result.estimate_std > 0)
+    symmetric.check()
     assert modes - {Mode.NOMINAL}, "the faults never left the nominal mode"
 
 
@@ -412,6 +445,8 @@ def test_batch_of_runs_equals_single_runs(seed, isolation):
     config = dataclasses.replace(SupervisorConfig.from_config(), isolation=isolation)
     batch = BatchSupervisor(model, config, runs=runs)
     singles = [Supervisor(model, config) for _ in range(runs)]
+    tight = {"rtol": 1e-9, "atol": 1e-12}
+    close = Close(estimate=tight, nqi=tight, scale_factors=tight)
     for j in range(Z.shape[0]):
         step = batch.step(Z[j], U[j])
         for r in range(runs):
@@ -422,11 +457,10 @@ def test_batch_of_runs_equals_single_runs(seed, isolation):
             assert together.missing == alone.missing
             assert (together.fault_class, together.channel) == (alone.fault_class, alone.channel)
             assert events_of([together]) == events_of([alone])
-            np.testing.assert_allclose(together.estimate, alone.estimate, rtol=1e-9, atol=1e-12)
-            np.testing.assert_allclose(together.nqi, alone.nqi, rtol=1e-9, atol=1e-12)
-            np.testing.assert_allclose(
-                together.scale_factors, alone.scale_factors, rtol=1e-9, atol=1e-12
-            )
+            assert (together.nqi is None) == (alone.nqi is None), (j, r)
+            for name in ("estimate", "nqi", "scale_factors"):
+                close.add(name, getattr(together, name), getattr(alone, name))
+    close.check()
 
 
 def test_bank_lookback_does_not_depend_on_other_runs():
