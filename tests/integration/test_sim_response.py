@@ -10,11 +10,11 @@ import pytest
 
 from tests.integration._replay_support import fly_envelope, identified_from, replayed_events
 
-ONSET = 100.0
-pytestmark = pytest.mark.slow  # a 600 s envelope flight identified, then three flights
+ONSET = 60.0  # the decisions and delays of an onset at 100 s (measured), 40 s less flown
+pytestmark = pytest.mark.slow  # a 600 s envelope flight identified, then four flights
 
 
-def fly(folder, name, seed, *extra, duration="125"):
+def fly(folder, name, seed, *extra, duration="85"):
     return fly_envelope(folder, name, seed, *extra, duration=duration)
 
 
@@ -53,7 +53,7 @@ def test_a_roll_rate_gyro_bias_is_found_and_named_a_sensor_fault(airframe):
 
 def test_a_fault_free_flight_raises_nothing(airframe):
     folder, sim = airframe
-    assert events_of(folder, sim, fly(folder, "quiet", 15)) == []
+    assert events_of(folder, sim, fly(folder, "quiet", 15, duration="125")) == []
 
 
 def test_a_pitch_gyro_bias_is_held_while_there_and_cleared_once_gone(airframe):

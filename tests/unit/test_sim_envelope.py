@@ -31,9 +31,9 @@ def test_schedule_is_seeded_and_stays_in_the_envelope():
 
 def test_dryden_gusts_are_seeded_with_the_asked_intensity():
     a, b = DrydenGusts(12.0, 0.1, 0.5, seed=3), DrydenGusts(12.0, 0.1, 0.5, seed=3)
-    run_a = np.array([a.step() for _ in range(40000)])
-    run_b = np.array([b.step() for _ in range(40000)])
-    np.testing.assert_array_equal(run_a, run_b)
+    run_a = np.array([a.step() for _ in range(40000)])  # the intensity: a long run's spread
+    run_b = np.array([b.step() for _ in range(4000)])  # the seed: the same gusts from the start
+    np.testing.assert_array_equal(run_a[: len(run_b)], run_b)
     std = run_a.std(axis=0)
     np.testing.assert_allclose(std, a.sigmas, rtol=0.15)
     assert a.sigmas[2] == pytest.approx(0.5) and a.sigmas[0] > a.sigmas[2]
