@@ -1,8 +1,8 @@
 """`fdi-service identify` and `score` on the real ALFA flights (skipped when absent), the
 commands of docs/identification.md, and the bad input a user meets: one line naming what is
-missing, exit 2, no file written. Identify and score run as the user runs them (a subprocess
-each); the replay and the refusals are read from the command run in this process
-(tests/_cli.py)."""
+missing, exit 2, no file written. The commands' answers are read from the command run in this
+process (tests/_cli.py): identify and score run as processes in
+test_identify_alfa_leave_one_out (the README's commands)."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def nominal_spec(log: Path) -> str:
 
 
 @pytest.mark.slow  # 8 flights identified, 11 scored: the module starts among the first
-def test_identify_on_some_flights_and_score_on_others(tmp_path):
+def test_identify_on_some_flights_and_score_on_others(tmp_path, capfd):
     logs = sorted(ALFA.glob("*.tlog"))
     train = [log for log in logs if "2018-07" in log.name or "no_failure" in log.name]
     test_dir = tmp_path / "unseen"
@@ -52,14 +52,17 @@ def test_identify_on_some_flights_and_score_on_others(tmp_path):
             (test_dir / log.name).symlink_to(log)
             (test_dir / f"{log.stem}.truth.json").symlink_to(log.with_suffix(".truth.json"))
     airframe = tmp_path / "carbonz_part.toml"
-    done = fdi("identify", *map(nominal_spec, train), "--servos", SERVOS, "--out", str(airframe))
+    argv = ["identify", *map(nominal_spec, train), "--servos", SERVOS, "--out", str(airframe)]
+    done = in_process(cli.main, argv, capfd)
     assert done.returncode == 0, done.stderr
     assert "heldout" not in done.stdout and "10-step" in done.stdout  # the fit report
     doc = tomllib.loads(airframe.read_text())
     assert doc["format"] == "identified" and doc["schema_version"] == 1
     assert {entry["log"] for entry in doc["provenance"]["logs"]} == {t.name for t in train}
     assert all(len(entry["sha256"]) == 64 for entry in doc["provenance"]["logs"])
-    scored = fdi("score", str(test_dir), "--airframe", str(airframe), "--json")
+    scored = in_process(
+        cli.main, ["score", str(test_dir), "--airframe", str(airframe), "--json"], capfd
+    )
     assert scored.returncode == 0, scored.stderr
     result = json.loads(scored.stdout)
     digest = hashlib.sha256(airframe.read_bytes()).hexdigest()
