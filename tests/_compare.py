@@ -85,3 +85,24 @@ def _assert_same_array(got: np.ndarray, want: np.ndarray, rtol: float, atol: flo
         np.testing.assert_allclose(got, want, rtol=rtol, atol=atol, err_msg=where)
     else:
         np.testing.assert_array_equal(got, want, err_msg=where)
+
+
+def assert_close(actual: Any, desired: Any, rtol: float, atol: float = 0.0) -> None:
+    """``np.testing.assert_allclose(actual, desired, rtol, atol)`` at a tenth of its cost a call,
+    for the comparisons made at every step of a loop: a float array of the same shape within
+    ``atol + rtol * |desired|`` everywhere (or equal where it is NaN or infinite) passes at once;
+    anything else is left to ``assert_allclose`` itself, which decides and says what differs."""
+    a, b = np.asarray(actual), np.asarray(desired)
+    if a.shape == b.shape and a.dtype == b.dtype == np.float64:
+        with np.errstate(invalid="ignore"):  # inf - inf: the equal infinities pass below
+            within = np.isfinite(b) & (np.abs(a - b) <= atol + rtol * np.abs(b))
+        if within.all() or (within | (a == b) | (np.isnan(a) & np.isnan(b))).all():
+            return
+    np.testing.assert_allclose(actual, desired, rtol=rtol, atol=atol)
+
+
+def assert_equal(actual: np.ndarray, desired: np.ndarray) -> None:
+    """``np.testing.assert_array_equal`` at a tenth of its cost a call: arrays equal element
+    by element pass at once; anything else (NaN included) is left to it."""
+    if not np.array_equal(actual, desired):
+        np.testing.assert_array_equal(actual, desired)

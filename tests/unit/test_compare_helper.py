@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from _compare import assert_same
+from _compare import assert_close, assert_equal, assert_same
 
 
 @dataclass
@@ -42,3 +42,40 @@ def test_floats_agree_to_the_tolerance_and_the_rest_exactly():
 def test_a_difference_is_named(got, want, where):
     with pytest.raises(AssertionError, match=where):
         assert_same(got, want)
+
+
+@pytest.mark.parametrize(
+    ("got", "want"),
+    [
+        ([1.0, 2.0], [1.0, 2.0 + 1e-7]),
+        ([np.nan, np.inf, -np.inf], [np.nan, np.inf, -np.inf]),
+        ([[0.0, 1e-10]], [[1e-10, 0.0]]),  # the absolute tolerance
+        (3.0, [3.0, 3.0]),  # broadcast, as assert_allclose takes it
+    ],
+)
+def test_assert_close_passes_what_assert_allclose_passes(got, want):
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9)
+    assert_close(got, want, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("got", "want"),
+    [
+        ([1.0, 2.0], [1.0, 2.001]),
+        ([np.nan, 1.0], [1.0, 1.0]),
+        ([np.inf], [-np.inf]),
+        ([1.0, 1.0, 1.0], [1.0, 1.0]),
+    ],
+)
+def test_assert_close_fails_what_assert_allclose_fails(got, want):
+    with pytest.raises(AssertionError):
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9)
+    with pytest.raises(AssertionError):
+        assert_close(got, want, rtol=1e-6, atol=1e-9)
+
+
+def test_assert_equal_is_assert_array_equal():
+    a = np.array([[1.0, np.nan], [2.0, 3.0]])
+    assert_equal(a, a.copy())  # NaN where the other has NaN
+    with pytest.raises(AssertionError):
+        assert_equal(a, a.T)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _compare import assert_close, assert_equal
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -226,7 +227,7 @@ def test_covariance_stays_symmetric_positive_definite_and_matches_reference(prob
         z[~present] = np.nan
         out = update(predict_state(x, A, 0.0), predict_covariance(P, A, D), z, present, H, R)
         x, P = out.x, out.P
-        np.testing.assert_array_equal(P, P.T)
+        assert_equal(P, P.T)
         np.linalg.cholesky(P)  # raises if not positive definite
         if present.any():
             ref = reference_update(A @ x_ref, A @ P_ref @ A.T + D, z, present, H, R)
@@ -235,6 +236,6 @@ def test_covariance_stays_symmetric_positive_definite_and_matches_reference(prob
         else:
             x_ref, P_ref = A @ x_ref, A @ P_ref @ A.T + D
         scale = max(np.abs(P_ref).max(), 1.0)
-        np.testing.assert_allclose(P, P_ref, rtol=1e-6, atol=1e-9 * scale)
+        assert_close(P, P_ref, rtol=1e-6, atol=1e-9 * scale)
         x_scale = max(np.abs(x_ref).max(), 1.0)
-        np.testing.assert_allclose(x, x_ref, rtol=1e-6, atol=1e-8 * x_scale)
+        assert_close(x, x_ref, rtol=1e-6, atol=1e-8 * x_scale)

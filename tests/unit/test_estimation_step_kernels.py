@@ -9,6 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from _compare import assert_close, assert_equal
 from _random_models import random_model
 
 from fdi_service.estimation import Supervisor, SupervisorConfig, kalman
@@ -429,18 +430,18 @@ def test_compiled_batch_equals_the_numpy_batch_on_random_faults():
         u = flights.command[j - 1] if j else np.zeros_like(flights.command[0])
         got, want = (s.step(flights.measurement[j], u) for s in (compiled, numpy_only))
         assert_arguments_current(compiled)
-        np.testing.assert_array_equal(got.mode, want.mode)
-        np.testing.assert_array_equal(got.channel, want.channel)
-        np.testing.assert_array_equal(got.fault_class, want.fault_class)
-        np.testing.assert_array_equal(got.missing, want.missing)  # dropped and stuck channels
-        np.testing.assert_allclose(got.innovation, want.innovation, **TOL)  # NaN where missing
-        np.testing.assert_allclose(got.estimate_std, want.estimate_std, rtol=1e-8)
+        assert_equal(got.mode, want.mode)
+        assert_equal(got.channel, want.channel)
+        assert_equal(got.fault_class, want.fault_class)
+        assert_equal(got.missing, want.missing)  # dropped and stuck channels
+        assert_close(got.innovation, want.innovation, **TOL)  # NaN where missing
+        assert_close(got.estimate_std, want.estimate_std, rtol=1e-8)
         # the same events; their order across runs may differ (compiled runs come first)
         assert sorted((r, e.type, e.step, e.channel) for r, e in got.events) == sorted(
             (r, e.type, e.step, e.channel) for r, e in want.events
         ), j
         events += len(got.events)
-        np.testing.assert_allclose(got.estimate, want.estimate, **TOL)
+        assert_close(got.estimate, want.estimate, **TOL)
     assert events > runs  # faults were detected, isolated and cleared
     # one compiled version of the general step's update, the one the constructor loads: none
     # is loaded (30 ms) at the first alarm or dropout
