@@ -10,7 +10,11 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 if [ ! -f "$stamp" ]; then
     "$venv/bin/python" -m pip install --quiet --upgrade pip
-    "$venv/bin/python" -m pip install --quiet -e "$root[test]"
+    # pip byte-compiles what it installs one file at a time: compile it here on every core
+    # instead (24 + 14 s against 53 s on 2 cores), before anything imports it
+    "$venv/bin/python" -m pip install --quiet --no-compile -e "$root[test]"
+    "$venv/bin/python" -m compileall -q -j 0 \
+        "$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_path("purelib"))')" >/dev/null
     rm -f "$venv"/.installed-*
     touch "$stamp"
 fi
