@@ -269,7 +269,11 @@ def await_compile(say: Callable[[str], None] = say_on_stderr) -> None:
     path = cache_dir() / LOCK
     if os.environ.get(COMPILING) or not path.is_file():
         return  # this is the compile (or a part of it), or nobody has ever compiled here
-    with open(path, "a") as lock:
+    try:
+        lock = open(path, "a")  # noqa: SIM115 -- closed below, whatever happens
+    except OSError:
+        return  # a cache this process cannot write: nothing compiles into it from here
+    with lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_SH | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -74,3 +74,13 @@ def test_compiling_marks_this_process_and_unmarks_it_after(cache):
         assert os.environ[kernel_cache.COMPILING] == "1"
         kernel_cache.await_compile()  # the compile itself: no wait on its own lock
     assert kernel_cache.COMPILING not in os.environ
+
+
+def test_a_lock_file_this_process_cannot_open_is_no_wait(cache, holder, monkeypatch):
+    def refused(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")  # a cache another user's compile owns
+
+    monkeypatch.setattr(kernel_cache, "open", refused, raising=False)  # before the builtin
+    said: list[str] = []
+    kernel_cache.await_compile(said.append)  # returns, though the other process holds the lock
+    assert said == []
