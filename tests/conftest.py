@@ -28,14 +28,17 @@ os.environ.setdefault("FDI_SERVICE_KERNELS", "compiled")
 def pytest_collection_modifyitems(config, items) -> None:
     """The longest work first, each module kept whole (its fixtures are set up once): first the
     modules with a test marked ``slow`` by itself (one long test, which no worker can share),
-    then the modules marked ``slow`` as a whole, then the rest, each in collection order.
-    Spread over workers in this order (deploy/test.sh: ``--dist loadscope``), no worker is left
-    on a long test after the others have run out of work."""
-    tier: dict[str, int] = {}
+    then the modules marked ``slow`` as a whole, then the rest, each in collection order; and
+    before all of them the modules marked ``no_kernels``, which run while deploy/test.sh
+    compiles the kernels (the others wait for it, see below). Spread over workers in this order
+    (deploy/test.sh: ``--dist loadscope``), no worker is left on a long test after the others
+    have run out of work."""
+    tier: dict[str, tuple[int, int]] = {}
     for item in items:
         own = any(mark.name == "slow" for mark in item.own_markers)
         rank = 0 if own else 1 if item.get_closest_marker("slow") else 2
-        tier[item.module.__name__] = min(rank, tier.get(item.module.__name__, 2))
+        early = 0 if item.get_closest_marker("no_kernels") else 1
+        tier[item.module.__name__] = min((early, rank), tier.get(item.module.__name__, (1, 2)))
     items.sort(key=lambda item: tier[item.module.__name__])  # stable: order kept within
 
 

@@ -22,7 +22,8 @@ from fdi_service.mavlink.codec import Codec
 from fdi_service.mavlink.statustext import StatusTextAssembler
 from tests.integration._replay_support import real_data_dir, records
 
-pytestmark = [pytest.mark.e2e, pytest.mark.network, pytest.mark.slow]
+# no_kernels: the identified airframe's daemon is numpy, so the flight runs during the compile
+pytestmark = [pytest.mark.e2e, pytest.mark.network, pytest.mark.slow, pytest.mark.no_kernels]
 BIN = Path(sys.executable).parent
 LOG = real_data_dir() / "alfa" / "carbonZ_2018-09-11-15-06-34_1_rudder_right_failure.tlog"
 # 12.5 s of nominal flight, then the failure: the command path's 10 s start-up ends 2.5 s
