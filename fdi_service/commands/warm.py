@@ -261,6 +261,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if argv:
         return background_compile(argv)
+    folder = kernel_cache.cache_dir()
+    reason = kernel_cache.unwritable(folder)
+    if reason is not None:
+        print(
+            f"numba cache {folder} cannot be written ({reason}): nothing compiled",
+            file=sys.stderr,
+        )
+        return 1
     with kernel_cache.compiling():  # taken before the first line: see deploy/test.sh
         try:
             seconds = warm()

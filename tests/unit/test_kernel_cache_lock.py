@@ -84,3 +84,16 @@ def test_a_lock_file_this_process_cannot_open_is_no_wait(cache, holder, monkeypa
     said: list[str] = []
     kernel_cache.await_compile(said.append)  # returns, though the other process holds the lock
     assert said == []
+
+
+def test_the_compile_refuses_a_cache_it_cannot_write_with_one_line(tmp_path, monkeypatch, capsys):
+    from fdi_service.commands import warm
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(blocker / "numba"))  # under a file: no folder
+    assert warm.main([]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"numba cache {blocker / 'numba'} cannot be written (Not a directory): nothing compiled"
+    ]
