@@ -11,7 +11,7 @@ format's units mark ``#``) is read one instance at a time: ``"IMU[1].GyrY"`` is 
 and a plain ``"IMU.GyrY"`` the first (instance 0), never the instances mixed in one column.
 MAVLink's HIGHRES_IMU and RAW_IMU carry their IMU in an ``id`` field (numbered from 0 for
 IMU 1), read likewise: ``"HIGHRES_IMU[1].ygyro"`` is the one with id 1. The instance field is
-the one the ingest knows (``fdi_service.ingest.fields.instance_field``), read among the
+the one the ingest knows (``fdi_service.ingest.fields.InstanceReader``), read among the
 message's own fields only: every pymavlink message class also has an ``id``, its message id.
 Values are held (zero-order hold) for at most ``stale_s``, or ``STALE_PERIODS`` of the signal's
 own interval where it comes slower (a 1 Hz HEARTBEAT's mode is not absent because one heartbeat
@@ -39,7 +39,7 @@ import numpy as np
 
 from fdi_service.estimation.command_path import LOST_SERVO_SAMPLE
 from fdi_service.ingest.config import IngestConfig
-from fdi_service.ingest.fields import SERVO_FIELDS, instance_field, servo_value
+from fdi_service.ingest.fields import SERVO_FIELDS, InstanceReader, servo_value
 
 #: Message names an unstamped field may come from and the factor to SI, for signals the
 #: identification uses by default. Raw NAV_CONTROLLER_OUTPUT units are kept (the fit learns
@@ -182,7 +182,7 @@ class SignalGrid:
         self._fresh = [False] * n
         self._next: int | None = None
         self._origin: float | None = None
-        self._instance_fields: dict[str, str | None] = {}  # MAVLink message -> its own
+        self._mavlink_instance = InstanceReader()  # a MAVLink message's own instance field
         self._max_gap_steps = max(1, round(max_gap_s / self.dt))
         self.counts: Counter[str] = Counter()
 
@@ -246,13 +246,8 @@ class SignalGrid:
         instance = message_instance(msg)
         if instance is not None or not hasattr(msg, "get_srcSystem"):
             return instance or 0  # DataFlash (or a ULog record): its format says
-        try:
-            field = self._instance_fields[message]
-        except KeyError:
-            own = msg.get_fieldnames() if hasattr(msg, "get_fieldnames") else vars(msg)
-            field = self._instance_fields[message] = instance_field(own)
-        value = None if field is None else getattr(msg, field, None)
-        return value if isinstance(value, int) else 0
+        value = self._mavlink_instance(msg, message)
+        return 0 if value is None else value
 
     def _collect(self, msg: Any, message: str, time_s: float) -> None:
         sources = self._sources.get(message, ())

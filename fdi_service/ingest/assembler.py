@@ -45,9 +45,9 @@ from fdi_service.ingest.config import IngestConfig
 from fdi_service.ingest.fields import (
     FIX_FIELDS,
     QUANTITIES,
+    InstanceReader,
     Source,
     boot_stamp_s,
-    instance_field,
     servo_field,
     servo_value_of,
     stamp_wraps,
@@ -132,7 +132,7 @@ class SampleAssembler:
             self._alt_ref = float(config.altitude_ref)
         self._max_gap_steps = max(1, round(config.max_gap_s / self.dt))
         self._missing_of: dict[bytes, tuple[str, ...]] = {}
-        self._instance_field: dict[str, str | None] = {}  # message -> its instance field
+        self._instance = InstanceReader()  # each message's own instance field, found once
         self._reads_of: dict[frozenset[str], Any] = {}  # live streams -> what a step reads
         self.counts: Counter[str] = Counter()
         self.missing_steps: Counter[str] = Counter()
@@ -285,15 +285,8 @@ class SampleAssembler:
         return system_ok and cfg.component_id in (0, header.srcComponent)
 
     def _stream_key(self, msg: Any, message: str) -> tuple[str, int | None]:
-        """(message, instance): the value of the message's own instance field, never an
-        attribute of its class (every pymavlink message class has ``id``, its message id)."""
-        try:
-            field = self._instance_field[message]
-        except KeyError:
-            own = msg.get_fieldnames() if hasattr(msg, "get_fieldnames") else vars(msg)
-            field = self._instance_field[message] = instance_field(own)
-        instance = None if field is None else getattr(msg, field, None)
-        return message, instance if isinstance(instance, int) else None
+        """(message, instance): the value of the message's own instance field (InstanceReader)."""
+        return message, self._instance(msg, message)
 
     def _stamp(self, msg: Any, message: str, time_s: float, out: list[Sample]) -> float | None:
         """The message's autopilot time; detects reboots and repeated/out-of-order stamps."""

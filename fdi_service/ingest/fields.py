@@ -112,6 +112,26 @@ def instance_field(field_names: Iterable[str]) -> str | None:
     return next((name for name in INSTANCE_FIELDS if name in names), None)
 
 
+class InstanceReader:
+    """The value of a MAVLink message's own instance field (:func:`instance_field`), the field
+    found once per message type among the message's own fields, never an attribute of its
+    class (every pymavlink message class has ``id``, its message id). None without one, or
+    where its value is not an integer. Shared by the RAKF's assembler and the signal grid, so
+    both read a unit the same way."""
+
+    def __init__(self) -> None:
+        self._fields: dict[str, str | None] = {}  # message -> its instance field
+
+    def __call__(self, msg: Any, message: str) -> int | None:
+        try:
+            field = self._fields[message]
+        except KeyError:
+            own = msg.get_fieldnames() if hasattr(msg, "get_fieldnames") else vars(msg)
+            field = self._fields[message] = instance_field(own)
+        value = None if field is None else getattr(msg, field, None)
+        return value if isinstance(value, int) else None
+
+
 # Servo outputs: message -> field name pattern with the servo number in it, 1-based ({n}) or
 # as a 0-based index into an array field ({i}).
 SERVO_FIELDS: dict[str, str] = {
