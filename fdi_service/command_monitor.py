@@ -202,6 +202,7 @@ class CommandMonitor:
             system_id=settings.system_id,
             component_id=settings.component_id,
             max_gap_s=settings.max_gap_s,
+            reboot_backstep_s=settings.reboot_backstep_s,
             extra_signals=extra,
         )
         adaptive = SupervisorConfig.from_config(supervisor)  # M and the clearing: the ZAGI's

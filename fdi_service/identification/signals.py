@@ -3,6 +3,8 @@
 Sans-I/O: the caller hands over decoded messages (pymavlink MAVLink or DataFlash objects) with
 the time it received them; nothing here reads a clock or a file. The identification and the
 online monitor of an identified airframe use the same grid, so what is fitted is what flies.
+The grid's time line runs at the autopilot's pace (:class:`StreamPace`): a stream faster or
+slower than real time is the same flight to it.
 
 A signal is ``name = "MESSAGE.field"`` (optionally ``*factor``); several sources may be listed,
 best first, and the first one seen in the log is used. A DataFlash message that logs several
@@ -39,7 +41,13 @@ import numpy as np
 
 from fdi_service.estimation.command_path import LOST_SERVO_SAMPLE
 from fdi_service.ingest.config import IngestConfig
-from fdi_service.ingest.fields import SERVO_FIELDS, InstanceReader, servo_value
+from fdi_service.ingest.fields import (
+    SERVO_FIELDS,
+    InstanceReader,
+    boot_stamp_s,
+    servo_value,
+    stamp_wraps,
+)
 
 #: Message names an unstamped field may come from and the factor to SI, for signals the
 #: identification uses by default. Raw NAV_CONTROLLER_OUTPUT units are kept (the fit learns
@@ -125,13 +133,99 @@ class GridStep:
     """One step of the grid: ``values`` in the order of ``SignalGrid.names`` (NaN = absent)."""
 
     index: int
-    time_s: float  # caller's clock at the step
+    time_s: float  # the step's end on the grid's time line (StreamPace)
     values: np.ndarray
     fresh: np.ndarray  # bool, a sample of the signal arrived within this step
 
 
 STALE_PERIODS = 3.0  # a signal holds over two lost samples in a row, not three
 _INTERVAL_WEIGHT = 0.1  # running mean of each signal's arrival interval
+
+
+PACE_WINDOW_S = 1.0  # of arrivals held while the stream's pace is first measured
+REAL_TIME_TOLERANCE = 0.2  # a measured pace this close to 1 is real time
+PACE_STEP = 0.02  # a pace other than real time is updated when the measurement moves this far
+PACE_LIMITS = (0.05, 100.0)  # slower or faster streams are taken at these paces
+
+
+class StreamPace:
+    """The grid's time line: the arrival times, scaled to the autopilot's pace.
+
+    A stream arrives at the flight's own pace (live, or a log replayed by its stamps), or
+    faster or slower (a simulator run faster than real time, a log streamed at 10x). The pace
+    is the autopilot's time elapsed (its latest boot stamp) over the arrival time elapsed. It is
+    first measured over the first ``PACE_WINDOW_S`` of arrivals (``settled`` from then on: the
+    grid holds those messages until it is, and places them at that pace from the start), then
+    over all the arrivals since the stream last changed between real time and not. Within
+    ``REAL_TIME_TOLERANCE`` of 1 it is taken as 1, so a real-time stream keeps its arrival
+    times exactly (the first second's jitter of the ALFA logs measures 0.93 to 1.07); otherwise
+    the time line runs at the measured pace, updated as the measurement settles (by more than
+    ``PACE_STEP``). The arrival times are kept, scaled, rather than the stamps themselves: on
+    the ALFA logs the messages arrive more evenly than they are stamped, and a 10 Hz stream
+    binned by its stamps falls twice into some 0.1 s steps and into none of the next. A reboot
+    (a stamp going back by more than ``reboot_backstep_s``) starts the measurement again, at
+    the pace in use. Sans-I/O: no clock is read.
+    """
+
+    def __init__(self, reboot_backstep_s: float = IngestConfig.reboot_backstep_s) -> None:
+        self.reboot_backstep_s = float(reboot_backstep_s)
+        self.pace = 1.0
+        self.settled = False
+        self._reference: tuple[float, float] | None = None  # (arrival, time line) at a change
+        self._since: tuple[float, float] | None = None  # (arrival, boot) the pace is measured from
+        self._boot: float | None = None  # the latest boot stamp
+        self._latest_arrival = math.nan  # the arrival of that stamp's message
+
+    def observe(self, msg: Any, message: str, time_s: float) -> None:
+        """A message received at ``time_s``: its boot stamp, if any, measures the pace."""
+        if self._reference is None:
+            self._reference = (time_s, time_s)
+        stamp = None if stamp_wraps(message) else boot_stamp_s(msg, message)
+        if stamp is not None:
+            self._measure(stamp, time_s)
+        if not self.settled and time_s - self._reference[0] >= PACE_WINDOW_S:
+            self.settle()
+
+    def settle(self) -> None:
+        """The first pace, measured over the arrivals so far (1 without two stamps apart)."""
+        if not self.settled and self._since is not None and self._boot is not None:
+            arrival, boot = self._since
+            latest = self._latest_arrival
+            if latest > arrival:
+                self.pace = self._pace((self._boot - boot) / (latest - arrival))
+        self.settled = True
+
+    def at(self, time_s: float) -> float:
+        """The time line's time of an arrival at ``time_s``."""
+        arrival, placed = self._reference if self._reference is not None else (time_s, time_s)
+        return placed + self.pace * (time_s - arrival)
+
+    @staticmethod
+    def _pace(measured: float) -> float:
+        if abs(measured - 1.0) <= REAL_TIME_TOLERANCE:
+            return 1.0
+        return min(max(measured, PACE_LIMITS[0]), PACE_LIMITS[1])
+
+    def _measure(self, stamp: float, time_s: float) -> None:
+        if self._boot is not None and stamp < self._boot - self.reboot_backstep_s:
+            self._since, self._boot = None, None  # a reboot: measure again from here
+        if self._boot is None or stamp > self._boot:
+            self._boot = stamp
+        self._latest_arrival = time_s
+        if self._since is None:
+            self._since = (time_s, self._boot)
+            return
+        arrival, boot = self._since
+        if not self.settled or time_s - arrival < PACE_WINDOW_S:
+            return
+        pace = self._pace((self._boot - boot) / (time_s - arrival))
+        was_real_time, real_time = self.pace == 1.0, pace == 1.0
+        if real_time == was_real_time and abs(pace - self.pace) <= PACE_STEP * self.pace:
+            return
+        self._reference = (time_s, self.at(time_s))
+        self.pace = pace
+        if real_time != was_real_time:
+            self._since = (time_s, self._boot)  # measured afresh at the new pace
 
 
 class SignalGrid:
@@ -146,6 +240,7 @@ class SignalGrid:
         system_id: int = 1,
         component_id: int = 1,
         max_gap_s: float = IngestConfig.max_gap_s,  # [ingest] owns it, as for the RAKF's samples
+        reboot_backstep_s: float = IngestConfig.reboot_backstep_s,
         extra_signals: Mapping[str, Sequence[str]] | None = None,
     ) -> None:
         if not (math.isfinite(dt) and dt > 0):
@@ -185,10 +280,17 @@ class SignalGrid:
         self._mavlink_instance = InstanceReader()  # a MAVLink message's own instance field
         self._max_gap_steps = max(1, round(max_gap_s / self.dt))
         self.counts: Counter[str] = Counter()
+        self._time = StreamPace(reboot_backstep_s)
+        self._held: list[tuple[Any, str, float]] = []  # while the pace is first measured
 
     @property
     def wanted_messages(self) -> frozenset[str]:
         return self._wanted
+
+    @property
+    def pace(self) -> float:
+        """The stream's pace on the autopilot's clock (1.0: real time; StreamPace)."""
+        return self._time.pace
 
     def source_read(self, name: str) -> str | None:
         """The source a signal is read from: the best of its sources the log has sent so far
@@ -199,13 +301,28 @@ class SignalGrid:
         return texts[rank] if rank < len(texts) else None  # the rank of none yet is out of range
 
     def feed(self, msg: Any, time_s: float) -> list[GridStep]:
-        """One decoded message received at ``time_s``; returns the steps it closed."""
+        """One decoded message received at ``time_s`` (the caller's clock, scaled to the
+        autopilot's pace); returns the steps it closed."""
         message = msg.get_type()
         if message not in self._wanted:
             return []
         if not self._from_autopilot(msg, message):
             self.counts["foreign_ids"] += 1
             return []
+        self._time.observe(msg, message, time_s)
+        if not self._time.settled:  # held until the stream's pace is known
+            self._held.append((msg, message, time_s))
+            return []
+        out = self._release()
+        return out + self._place(msg, message, self._time.at(time_s))
+
+    def _release(self) -> list[GridStep]:
+        """The messages held while the pace was measured, placed at it."""
+        held, self._held = self._held, []
+        return [s for msg, message, t in held for s in self._place(msg, message, self._time.at(t))]
+
+    def _place(self, msg: Any, message: str, time_s: float) -> list[GridStep]:
+        """A message at ``time_s`` on the grid's time line; the steps it closed."""
         if self._origin is None:
             if message not in self._clock_messages:
                 return []  # an extra column's message before the grid's clock has started
@@ -227,8 +344,10 @@ class SignalGrid:
         return out
 
     def flush(self) -> list[GridStep]:
-        """Close the open step (end of a log)."""
-        return [] if self._next is None else [self._close()]
+        """Close the open step (end of a log), the messages still held placed first."""
+        self._time.settle()
+        out = self._release()
+        return out if self._next is None else [*out, self._close()]
 
     # ------------------------------------------------------------------ inner
     def _from_autopilot(self, msg: Any, message: str) -> bool:

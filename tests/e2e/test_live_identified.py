@@ -1,8 +1,9 @@
 """`fdi-service run --airframe carbonz` live: a real ALFA flight (rudder stuck right at 55.5 s)
-streamed at its own pace over loopback UDP (the identified monitor's grid runs on the arrival
-clock: a faster stream is another flight to it); the ground station gets the STATUSTEXT that
-names the rudder, the service stops cleanly on SIGTERM once the whole stretch is in, and the
-report has the event. Skipped when the shared ALFA flights are absent."""
+streamed over loopback UDP at four times its own pace (the identified monitor's grid runs at
+the autopilot's pace, so a faster stream is the same flight to it, as from a simulator run
+faster than real time); the ground station gets the STATUSTEXT that names the rudder, the
+service stops cleanly on SIGTERM once the whole stretch is in, and the report has the event.
+Skipped when the shared ALFA flights are absent."""
 
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ LOG = real_data_dir() / "alfa" / "carbonZ_2018-09-11-15-06-34_1_rudder_right_fai
 # before it (from 46 s on, the response test alarms first, on no channel, before the rudder)
 START_S, END_S = 43.0, 62.0
 RUDDER = "actuator fault rudder"
+PACE = 4.0  # flight seconds per second of the stream
 SETTLE_S = 1.0  # after the last frame (and the rudder's text): the last datagrams are read
 
 
@@ -87,9 +89,9 @@ def test_live_identified_airframe_names_the_stuck_rudder(tmp_path):
                     m.get_type() == "HEARTBEAT" for m in codec.feed(gcs.recv(65536))
                 )
         sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        origin = time.monotonic() - START_S
-        for stamp, frame in frames:  # at the flight's own pace
-            delay = origin + stamp - time.monotonic()
+        origin = time.monotonic() - START_S / PACE
+        for stamp, frame in frames:  # at PACE times the flight's own pace
+            delay = origin + stamp / PACE - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
             sender.sendto(frame, ("127.0.0.1", service_port))

@@ -113,11 +113,13 @@ def test_the_source_read_is_the_best_one_the_log_has_sent_and_names_its_unit():
     grid = SignalGrid({"q": ("SCALED_IMU2.ygyro*0.001", "SCALED_IMU.ygyro*0.001")}, (), 0.1)
     assert grid.source_read("q") is None
     grid.feed(Message("SCALED_IMU", ygyro=10.0), 0.0)
+    assert grid.source_read("q") is None  # the first second is held while its pace is measured
+    grid.feed(Message("SCALED_IMU", ygyro=10.0), 1.0)
     assert grid.source_read("q") == "SCALED_IMU.ygyro*0.001"
     assert _SOURCE_UNIT[grid.source_read("q")] == "IMU 1"
-    grid.feed(Message("SCALED_IMU2", ygyro=12.0), 0.05)  # a better source: read from now on
+    grid.feed(Message("SCALED_IMU2", ygyro=12.0), 1.05)  # a better source: read from now on
     assert _SOURCE_UNIT[grid.source_read("q")] == "IMU 2"
-    grid.feed(Message("SCALED_IMU", ygyro=10.0), 0.08)
+    grid.feed(Message("SCALED_IMU", ygyro=10.0), 1.08)
     assert grid.source_read("q") == "SCALED_IMU2.ygyro*0.001"
     assert _SOURCE_UNIT["IMU.GyrY"] == "IMU 1"  # a DataFlash log's first IMU
     assert _SOURCE_UNIT["IMU[1].GyrY"] == "IMU 2"

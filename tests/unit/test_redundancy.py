@@ -287,7 +287,8 @@ def test_after_a_unit_is_named_the_command_path_reads_the_healthy_one(model):
         fresh = {n: bool(biased.fresh[n][k]) for n in names}
         monitor.redundancy.step(values, fresh)
     assert monitor.redundancy.faulty == {"gyro q": "IMU 2"}
-    monitor.grid.feed(_scaled_imu2(), 0.0)  # the command path's q comes from SCALED_IMU2
+    for time_s in (0.0, 1.0):  # the command path's q comes from SCALED_IMU2 (after the first
+        monitor.grid.feed(_scaled_imu2(), time_s)  # second, held while its pace is measured)
     assert monitor.grid.source_read("q") == "SCALED_IMU2.ygyro*0.001"
     signals, fresh_now = monitor._healthy_units({"q": values["imu2_q"]}, {}, values, fresh)
     assert fresh_now["q"] == fresh["imu1_q"]

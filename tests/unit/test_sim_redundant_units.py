@@ -153,7 +153,7 @@ def test_the_monitor_signals_read_the_units_as_on_the_alfa_logs(dialect):
     grid = SignalGrid(DEFAULT_SIGNALS, servos=(1, 2, 3), dt=0.1, extra_signals=UNIT_SIGNALS)
     mav = dialect.MAVLink(None)
     steps = []
-    for k in range(6):
+    for k in range(16):  # the first second is held while the stream's pace is measured
         for _, data in encoder.encode(frame(k)):
             steps += grid.feed(mav.decode(bytearray(data)), k * 0.1)
     values = dict(zip(grid.names, steps[-1].values, strict=True))
