@@ -6,23 +6,9 @@ from __future__ import annotations
 import math
 
 from fdi_service.identification.signals import SignalGrid
+from tests.unit._grid_support import Message
 
 SIGNALS = {"mode": ("HEARTBEAT.custom_mode",), "roll": ("ATTITUDE.roll",)}
-
-
-class Message:
-    def __init__(self, kind: str, **fields: float) -> None:
-        self._kind = kind
-        self.__dict__.update(fields)
-
-    def get_type(self) -> str:
-        return self._kind
-
-    def get_srcSystem(self) -> int:
-        return 1
-
-    def get_srcComponent(self) -> int:
-        return 1
 
 
 def _values(lost_heartbeats: set[int], lost_attitude: frozenset[int] = frozenset()):

@@ -11,23 +11,9 @@ import math
 import numpy as np
 
 from fdi_service.identification.signals import SignalGrid
+from tests.unit._grid_support import Message
 
 SIGNALS = {"roll": ("ATTITUDE.roll",), "airspeed": ("VFR_HUD.airspeed",)}
-
-
-class Message:
-    def __init__(self, kind: str, **fields: float) -> None:
-        self._kind = kind
-        self.__dict__.update(fields)
-
-    def get_type(self) -> str:
-        return self._kind
-
-    def get_srcSystem(self) -> int:
-        return 1
-
-    def get_srcComponent(self) -> int:
-        return 1
 
 
 def _flight(seconds: float, boot_s: float = 30.0, stamped: bool = True):
