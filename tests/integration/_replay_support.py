@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from fdi_service.evaluation.robustness import tlog_records
-from tests._shared import shared, shared_root
+from tests._shared import shared, shared_folder
 
 ROOT = Path(__file__).resolve().parents[2]
 MAV_AUTOPILOT_PX4 = 12
@@ -104,11 +104,9 @@ REAL_LOGS = (
 def shared_replay(tmp_path_factory: Any, path: Path) -> tuple[dict[str, Any], list[Any]]:
     """:func:`replay` of ``path`` with the default configuration, once a run (:func:`shared`)
     for the modules that replay a log so: test_replay_real_logs, and test_replay_batch for its
-    batch route (the default for a .tlog). The report's ``wall_time_s`` is that one replay's."""
-    import hashlib
-
-    key = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:16]
-    return shared(tmp_path_factory, f"replay-{key}", lambda: replay(path))
+    batch route (the default for a .tlog). The report's ``wall_time_s`` is that one replay's;
+    its ``log`` is ``path`` as given, so the path is part of the key besides the content."""
+    return shared(tmp_path_factory, "replay", lambda: replay(path), key=(path, path.resolve()))
 
 
 def shared_recorded_replay(
@@ -119,24 +117,29 @@ def shared_recorded_replay(
     report (test_rerun_identified, test_monitor_contract_paths): the .rrd and the report. Read
     the recording, never write beside it."""
     import argparse
-    import hashlib
 
     from fdi_service.commands import replay as replay_cmd
 
-    key = hashlib.sha256(repr((str(log.resolve()), airframe)).encode()).hexdigest()[:16]
+    argv = ["replay", str(log), "--airframe", airframe, "--no-progress"]
 
-    def record() -> tuple[Path, dict[str, Any]]:
-        folder = shared_root(tmp_path_factory) / f"recorded-{key}"
-        folder.mkdir(exist_ok=True)
+    def record(folder: Path) -> None:
         out, report = folder / f"{airframe}.rrd", folder / f"{airframe}.json"
         parser = argparse.ArgumentParser()
         replay_cmd.add_parser(parser.add_subparsers())
-        argv = ["replay", str(log), "--airframe", airframe, "--no-progress"]
         args = parser.parse_args([*argv, "--rrd", str(out), "--report", str(report)])
         assert args.func(args) == 0
-        return out, json.loads(report.read_text())
 
-    return shared(tmp_path_factory, f"recorded-{key}", record)
+    key = (argv, log.resolve(), _airframe_file(airframe))
+    folder = shared_folder(tmp_path_factory, "recorded", key, record)
+    return folder / f"{airframe}.rrd", json.loads((folder / f"{airframe}.json").read_text())
+
+
+def _airframe_file(airframe: str) -> Path:
+    """The file an ``--airframe`` argument names: a path as given, else the bundled one."""
+    given = Path(airframe)
+    if given.suffix == ".toml":
+        return given.resolve()
+    return ROOT / "fdi_service" / "airframes" / f"{airframe}.toml"
 
 
 def zagi_layout():
@@ -183,19 +186,24 @@ ALFA_SERVOS = "2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"
 def shared_sim_log(
     tmp_path_factory: Any, name: str, *args: str, duration: float = 40.0
 ) -> tuple[Path, Path]:
-    """:func:`make_sim_log` flown once a run for each name and arguments, its .tlog and truth
-    shared by the modules that fly the same (the simulator is seeded: the same arguments fly
-    the same log) in a folder of the run's; read them, never write beside them."""
-    import hashlib
+    """:func:`make_sim_log` flown once a run for each name, arguments and duration, its .tlog
+    and truth shared by the modules that fly the same (the simulator is seeded: the same
+    arguments fly the same bytes, whatever the file is named or which process flies it) in a
+    folder of the run's (tests/_shared.py); read them, never write beside them."""
 
-    key = hashlib.sha256(repr((name, args, duration)).encode()).hexdigest()[:16]
+    def fly(folder: Path) -> None:
+        make_sim_log(folder, name, *args, duration=duration)
 
-    def fly() -> tuple[Path, Path]:
-        folder = shared_root(tmp_path_factory) / f"sim-{key}"
-        folder.mkdir(exist_ok=True)
-        return make_sim_log(folder, name, *args, duration=duration)
+    folder = shared_folder(tmp_path_factory, "sim", (name, list(args), duration), fly)
+    return folder / f"{name}.tlog", folder / f"{name}.jsonl"
 
-    return shared(tmp_path_factory, f"sim-{key}", fly)
+
+def shared_sim_frames(
+    tmp_path_factory: Any, name: str, *args: str, duration: float = 40.0
+) -> list[bytes]:
+    """The MAVLink frames of :func:`shared_sim_log`'s flight, in the order sent."""
+    tlog, _ = shared_sim_log(tmp_path_factory, name, *args, duration=duration)
+    return [frame for _stamp, frame in tlog_records(tlog.read_bytes())]
 
 
 def alfa_nominal_inputs(tmp_path_factory: Any) -> tuple[list[tuple[Path, Any]], Any]:
@@ -216,10 +224,13 @@ def alfa_nominal_inputs(tmp_path_factory: Any) -> tuple[list[tuple[Path, Any]], 
     if not flights:
         pytest.skip("the shared ALFA logs are not here")
 
-    def read() -> Any:
-        return nominal_parts(flights, parse_servo_map(ALFA_SERVOS), IdentifyOptions().dt)
+    dt = IdentifyOptions().dt
 
-    return flights, shared(tmp_path_factory, "alfa-nominal-parts", read)
+    def read() -> Any:
+        return nominal_parts(flights, parse_servo_map(ALFA_SERVOS), dt)
+
+    key = (ALFA_SERVOS, dt, [(path, path.with_suffix(".truth.json")) for path, _ in flights])
+    return flights, shared(tmp_path_factory, "alfa-nominal-parts", read, key=key)
 
 
 def alfa_subset(inputs: Any, flights: list[tuple[Path, Any]], keep: list[str]) -> Any:
@@ -259,7 +270,8 @@ def held_out_fold(
         ((_, doc),) = fold_documents(fold, IdentifyOptions(), [0])
         return doc
 
-    doc = shared(tmp_path_factory, "alfa-fold-without-" + "-".join(names), identify)
+    key = (names, [path for path, _ in flights], repr(IdentifyOptions()))
+    doc = shared(tmp_path_factory, "alfa-fold-without-" + "-".join(names), identify, key=key)
     (mine,) = [i for i, (p, _) in enumerate(flights) if held_out in p.name]
     return flights[mine][0], flights[mine][1], doc
 
