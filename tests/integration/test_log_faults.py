@@ -27,8 +27,8 @@ from fdi_service.mavlink import dialect
 from tests.integration._replay_support import (
     alfa_nominal_inputs,
     alfa_subset,
-    make_sim_log,
     real_data_dir,
+    shared_sim_log,
 )
 
 HPA_PER_V2 = 0.00527  # the ALFA Carbon Z's press_diff / airspeed^2
@@ -71,7 +71,7 @@ def _with_ardupilot_sensors(sim_tlog: Path, out: Path) -> None:
 @pytest.fixture(scope="module")
 def log(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("log_faults")
-    tlog, _ = make_sim_log(folder, "nominal", duration=20.0)
+    tlog, _ = shared_sim_log(tmp_path_factory, "ok", duration=20.0)  # test_service_trust's too
     out = folder / "sensors.tlog"
     _with_ardupilot_sensors(tlog, out)
     return out

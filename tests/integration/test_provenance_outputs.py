@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
-from _replay_support import make_sim_log
+from _replay_support import shared_sim_log
 
 from fdi_service import cli
 from fdi_service.config import load_config
@@ -55,7 +55,9 @@ def flight(tmp_path_factory) -> tuple[Path, Path]:
     if not (BIN / "fdi-service").exists():
         pytest.skip("fdi-service is not installed in this environment")
     folder = tmp_path_factory.mktemp("provenance")
-    tlog, _ = make_sim_log(folder, "bias", "--fault", "bias:theta:0.3@10-20", duration=30.0)
+    # the flight test_rerun_rrd and test_monitor_contract_paths replay too (tests/_shared.py)
+    fault = ("--fault", "bias:theta:0.3@10-20")
+    tlog, _ = shared_sim_log(tmp_path_factory, "fault", *fault, duration=30.0)
     mine = folder / "my-zagi.toml"
     mine.write_bytes(bundled_airframe_path("zagi").read_bytes() + b"\n# our airframe's copy\n")
     return tlog, mine

@@ -11,7 +11,7 @@ import socket
 from pathlib import Path
 
 import pytest
-from _replay_support import as_px4, make_sim_log, records
+from _replay_support import as_px4, records, shared_sim_log
 
 from fdi_service.config import load_config, merge
 from fdi_service.mavlink import dialect
@@ -24,8 +24,8 @@ pytestmark = [pytest.mark.network]
 def px4_frames(tmp_path_factory: pytest.TempPathFactory) -> list[bytes]:
     """A 40 s simulator flight, pitch bias from 20 s, as PX4 sends it (no AOA_SSA)."""
     folder = tmp_path_factory.mktemp("px4")
-    tlog, _ = make_sim_log(
-        folder, "sim", "--fault", "bias:theta:0.2@20-", "--rate", "AOA_SSA=0",
+    tlog, _ = shared_sim_log(  # test_px4_profile's flight too (tests/_shared.py)
+        tmp_path_factory, "sim", "--fault", "bias:theta:0.2@20-", "--rate", "AOA_SSA=0",
         "--rate", "LOCAL_POSITION_NED=0", duration=40.0,
     )  # fmt: skip
     px4 = folder / "px4.tlog"

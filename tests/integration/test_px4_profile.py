@@ -5,7 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from _replay_support import MAV_AUTOPILOT_PX4, as_px4, make_sim_log
+import pytest
+from _replay_support import MAV_AUTOPILOT_PX4, as_px4, shared_sim_log
 
 from fdi_service.config import load_config, merge
 from fdi_service.logs.profiles import HeartbeatProfile
@@ -15,9 +16,11 @@ from fdi_service.replay import replay_log
 from sim_bridge.tlog import iter_tlog
 
 
-def test_px4_heartbeat_selects_the_profile_and_the_monitor_isolates(tmp_path: Path) -> None:
-    tlog, _ = make_sim_log(
-        tmp_path, "sim", "--fault", "bias:theta:0.2@20-", "--rate", "AOA_SSA=0",
+def test_px4_heartbeat_selects_the_profile_and_the_monitor_isolates(
+    tmp_path: Path, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    tlog, _ = shared_sim_log(  # test_px4_live's flight too (tests/_shared.py)
+        tmp_path_factory, "sim", "--fault", "bias:theta:0.2@20-", "--rate", "AOA_SSA=0",
         "--rate", "LOCAL_POSITION_NED=0", duration=40.0,
     )  # fmt: skip
     px4 = tmp_path / "px4.tlog"

@@ -7,17 +7,16 @@ import random
 import struct
 
 import pytest
-from _replay_support import make_sim_log, records, replay
+from _replay_support import records, replay, shared_sim_log
 
 from fdi_service.ingest.tlog import LogClock
 
 
 @pytest.fixture(scope="module")
 def clean(tmp_path_factory):
-    """A 50 s log with a pitch-rate (q) sensor bias from 20 s to 40 s."""
-    tlog, _ = make_sim_log(
-        tmp_path_factory.mktemp("q"), "q", "--fault", "bias:q:0.05@20-40", duration=50.0
-    )
+    """A 50 s log with a pitch-rate (q) sensor bias from 20 s to 40 s (test_service_trust's and
+    test_robustness_script's flight too: tests/_shared.py)."""
+    tlog, _ = shared_sim_log(tmp_path_factory, "q", "--fault", "bias:q:0.05@20-40", duration=50.0)
     data = tlog.read_bytes()
     report, _ = replay(tlog)
     return data, report

@@ -10,7 +10,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from _replay_support import make_sim_log, shared_sim_log
+from _replay_support import shared_sim_log
 
 from fdi_service.commands import replay as replay_cmd
 from fdi_service.model.linear_model import STATE_NAMES
@@ -94,14 +94,14 @@ def _threads() -> int:
     return int(re.search(r"^Threads:\s+(\d+)", status, re.M).group(1))
 
 
-def test_segments_do_not_pile_up_in_the_process(tmp_path):
+def test_segments_do_not_pile_up_in_the_process(tmp_path, tmp_path_factory):
     """Before: every segment sent the layout again, and rerun-sdk 0.41 kept each blueprint
     stream alive with two threads (about 1 MB each): +13 MB in 3 hours of flight."""
     from _replay_support import replay, zagi_layout
 
     from fdi_service.outputs.rerun_log import RerunConfig, RerunLogger, blueprint_path
 
-    tlog, _ = make_sim_log(tmp_path, "ok", duration=20.0)
+    tlog, _ = shared_sim_log(tmp_path_factory, "ok", duration=20.0)  # test_service_trust's too
     _, steps = replay(tlog)
     save = tmp_path / "seg.rrd"
     config = RerunConfig(segment_minutes=0.01)  # a segment every 0.6 s

@@ -9,6 +9,7 @@ from __future__ import annotations
 import random
 
 import pytest
+from _replay_support import shared_sim_log
 
 from fdi_service.evaluation import robustness as rb
 from fdi_service.mavlink import dialect
@@ -18,8 +19,11 @@ pytestmark = [pytest.mark.network, pytest.mark.slow]
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
+    """The script's flights: the q bias flight test_service_trust and test_replay_times fly too
+    (the simulator in this process, shared: tests/_shared.py), and the fault-free one by the
+    script's own sim_log (the simulator's command as a process)."""
     folder = tmp_path_factory.mktemp("rb")
-    q = rb.sim_log(folder, "q", 50.0, "--fault", rb.FAULT)
+    q, _ = shared_sim_log(tmp_path_factory, "q", "--fault", rb.FAULT, duration=50.0)
     ok = rb.sim_log(folder, "ok", 30.0, "--seed", "1")
     return folder, q, ok
 

@@ -13,7 +13,7 @@ import statistics
 from collections.abc import Callable
 
 import pytest
-from _replay_support import sim_frames
+from _replay_support import shared_sim_frames
 
 from fdi_service.config import load_config
 from fdi_service.evaluation.robustness import interleave, signed, spoof_frames
@@ -33,8 +33,9 @@ def fdi(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def frames(tmp_path_factory) -> list[bytes]:
-    """The MAVLink frames of a 20 s fault-free simulator run."""
-    return sim_frames(tmp_path_factory.mktemp("sim"), "ok", duration=20.0)
+    """The MAVLink frames of a 20 s fault-free simulator run (test_rerun_rrd's and
+    test_log_faults' flight too: tests/_shared.py)."""
+    return shared_sim_frames(tmp_path_factory, "ok", duration=20.0)
 
 
 class Peer:
@@ -219,9 +220,9 @@ KEY = hashlib.sha256(b"correct horse battery staple").digest()
 
 @pytest.fixture(scope="module")
 def q_frames(tmp_path_factory) -> list[bytes]:
-    """Frames of a 50 s run with a pitch-rate (q) sensor bias from 20 s to 40 s."""
-    folder = tmp_path_factory.mktemp("q")
-    return sim_frames(folder, "q", "--fault", "bias:q:0.05@20-40", duration=50.0)
+    """Frames of a 50 s run with a pitch-rate (q) sensor bias from 20 s to 40 s (the flight of
+    test_replay_times and test_robustness_script too)."""
+    return shared_sim_frames(tmp_path_factory, "q", "--fault", "bias:q:0.05@20-40", duration=50.0)
 
 
 def _spoof(fdi, count: int, rng: random.Random) -> list[bytes]:
