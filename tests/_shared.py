@@ -18,6 +18,7 @@ import pickle
 import shutil
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 
@@ -92,3 +93,24 @@ def shared(tmp_path_factory: Any, name: str, build: Callable[[], Any], key: tupl
 
     folder = shared_folder(tmp_path_factory, name, key, keep)
     return pickle.loads((folder / "value.pickle").read_bytes())
+
+
+def shared_dialect(tmp_path_factory: Any) -> ModuleType:
+    """The FDI MAVLink dialect, generated once a run into a cache folder of the run's (not the
+    user's cache) for the modules that build their frames with it: each would otherwise run
+    mavgen into a fresh folder of its own. Keyed by the shipped fdi.xml's content and the
+    pymavlink whose definitions it includes."""
+    import pymavlink
+
+    from fdi_service.mavlink import dialect
+
+    key = (dialect.xml_path(), pymavlink.__version__)
+    folder = shared_folder(tmp_path_factory, "dialect", key, _generate)
+    return dialect.load(folder)
+
+
+def _generate(cache: Path) -> None:
+    """mavgen's dialect into ``cache`` (:func:`shared_dialect`'s entry)."""
+    from fdi_service.mavlink import dialect
+
+    dialect.load(cache)

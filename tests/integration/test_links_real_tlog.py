@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
+from tests._shared import shared_dialect
 
 REAL = Path(
     os.environ.get("FDI_REAL_DATA")
@@ -21,7 +21,7 @@ LOGS = ["alfa_carbonZ_engine_failure.tlog", "uavlogviewer_vtol.tlog"]
 
 @pytest.fixture(scope="module")
 def fdi(tmp_path_factory):
-    return dialect.load(tmp_path_factory.mktemp("cache"))
+    return shared_dialect(tmp_path_factory)  # generated once a run (tests/_shared.py)
 
 
 def _reference(path: Path) -> collections.Counter:

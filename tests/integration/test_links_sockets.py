@@ -9,8 +9,8 @@ import socket
 import pytest
 
 from fdi_service.links import LinkError, LinkUrlError, make_link, parse_link_url
-from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
+from tests._shared import shared_dialect
 
 pytestmark = pytest.mark.network
 TIMEOUT = 5.0
@@ -18,7 +18,7 @@ TIMEOUT = 5.0
 
 @pytest.fixture(scope="module")
 def fdi(tmp_path_factory):
-    return dialect.load(tmp_path_factory.mktemp("cache"))
+    return shared_dialect(tmp_path_factory)  # generated once a run (tests/_shared.py)
 
 
 def _heartbeat(fdi, codec: Codec) -> bytes:

@@ -17,18 +17,18 @@ from _replay_support import shared_sim_frames
 
 from fdi_service.config import load_config
 from fdi_service.evaluation.robustness import interleave, signed, spoof_frames
-from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
 from fdi_service.mavlink.signing import Signing
 from fdi_service.mavlink.statustext import StatusTextAssembler
 from fdi_service.service import Service
+from tests._shared import shared_dialect
 
 pytestmark = pytest.mark.network
 
 
 @pytest.fixture(scope="module")
 def fdi(tmp_path_factory):
-    return dialect.load(tmp_path_factory.mktemp("cache"))
+    return shared_dialect(tmp_path_factory)  # generated once a run (tests/_shared.py)
 
 
 @pytest.fixture(scope="module")

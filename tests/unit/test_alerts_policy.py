@@ -10,7 +10,6 @@ import pytest
 from fdi_service.config import ConfigError, section_to_dataclass
 from fdi_service.estimation.transitions import TABLE, EventType
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode, StepResult
-from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
 from fdi_service.mavlink.statustext import StatusTextAssembler
 from fdi_service.outputs.alerts import (
@@ -22,11 +21,12 @@ from fdi_service.outputs.alerts import (
     alert_line,
     event_alert,
 )
+from tests._shared import shared_dialect
 
 
 @pytest.fixture(scope="module")
 def fdi(tmp_path_factory):
-    return dialect.load(tmp_path_factory.mktemp("cache"))
+    return shared_dialect(tmp_path_factory)  # generated once a run (tests/_shared.py)
 
 
 def _event(kind, step=300, cls=None, channel=None, confidence=None, detail="", mode=None):

@@ -19,14 +19,14 @@ from fdi_service.estimation.transitions import (
 )
 from fdi_service.evaluation.flights import fly
 from fdi_service.evaluation.reproduction import STEPS, scenario_plan
-from fdi_service.mavlink import dialect
 from fdi_service.model import load_model
 from fdi_service.outputs.alerts import AlertPolicy, AlertsConfig
+from tests._shared import shared_dialect
 
 
 @pytest.fixture(scope="module")
 def fdi(tmp_path_factory):
-    return dialect.load(tmp_path_factory.mktemp("cache"))
+    return shared_dialect(tmp_path_factory)  # generated once a run (tests/_shared.py)
 
 
 @pytest.fixture(scope="module")

@@ -8,11 +8,12 @@ import pytest
 
 from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
+from tests._shared import shared_dialect
 
 
 @pytest.fixture(scope="module")
 def fdi(tmp_path_factory):
-    return dialect.load(tmp_path_factory.mktemp("cache"))
+    return shared_dialect(tmp_path_factory)  # generated once a run (tests/_shared.py)
 
 
 def _autopilot_frames(fdi, count: int) -> list[bytes]:

@@ -7,10 +7,10 @@ import struct
 
 import pytest
 
-from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
 from fdi_service.mavlink.plain import PlainDecoder, plain_table
 from fdi_service.mavlink.signing import Signing
+from tests._shared import shared_dialect
 
 _RANDOM = {
     "float": lambda r: struct.unpack("<f", struct.pack("<f", r.uniform(-1e3, 1e3)))[0],
@@ -20,7 +20,7 @@ _RANDOM = {
 
 @pytest.fixture(scope="module")
 def fdi(tmp_path_factory):
-    return dialect.load(tmp_path_factory.mktemp("cache"))
+    return shared_dialect(tmp_path_factory)  # generated once a run (tests/_shared.py)
 
 
 def _value(ctype: str, rng: random.Random, zero: bool) -> float | int:

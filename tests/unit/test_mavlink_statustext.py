@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import pytest
 
-from fdi_service.mavlink import dialect
 from fdi_service.mavlink.codec import Codec
 from fdi_service.mavlink.statustext import StatusTextAssembler, StatusTextBuilder
+from tests._shared import shared_dialect
 
 
 @pytest.fixture(scope="module")
 def fdi(tmp_path_factory):
-    return dialect.load(tmp_path_factory.mktemp("cache"))
+    return shared_dialect(tmp_path_factory)  # generated once a run (tests/_shared.py)
 
 
 def _over_the_wire(fdi, msgs):
