@@ -6,10 +6,12 @@ unless asked, and neither scipy.stats nor, for an airframe given by its matrices
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 
 import pytest
 
@@ -59,18 +61,25 @@ def _loaded(modules: set[str], prefixes: tuple[str, ...]) -> list[str]:
     return sorted(m for m in modules if any(m == p or m.startswith(p + ".") for p in prefixes))
 
 
+@pytest.fixture(scope="module")
+def daemon_modules(tmp_path_factory) -> Callable[[str], set[str]]:
+    """:func:`_modules` by airframe, each built once (a process on an empty numba cache of its
+    own) for the tests here that read what the daemon loaded."""
+    return functools.cache(lambda airframe: _modules(airframe, tmp_path_factory.mktemp(airframe)))
+
+
 @pytest.mark.parametrize("airframe", ["zagi", "carbonz"])
-def test_the_daemon_loads_none_of_the_batch_work(airframe, tmp_path):
-    modules = _modules(airframe, tmp_path)
+def test_the_daemon_loads_none_of_the_batch_work(airframe, daemon_modules):
+    modules = daemon_modules(airframe)
     assert "fdi_service.service" in modules and "scipy.special" in modules  # it did build
     assert _loaded(modules, HEAVY) == []
     assert _loaded(modules, BATCH) == []
 
 
-def test_an_airframe_given_by_its_matrices_needs_no_solver(tmp_path):
+def test_an_airframe_given_by_its_matrices_needs_no_solver(daemon_modules):
     """The ZAGI is trimmed at start (scipy.optimize); the identified airframe is not."""
-    assert "scipy.optimize" in _modules("zagi", tmp_path)
-    assert _loaded(_modules("carbonz", tmp_path), ("scipy.optimize",)) == []
+    assert "scipy.optimize" in daemon_modules("zagi")
+    assert _loaded(daemon_modules("carbonz"), ("scipy.optimize",)) == []
 
 
 def test_the_normal_tails_are_scipy_stats_norms():

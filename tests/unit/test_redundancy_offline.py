@@ -5,6 +5,7 @@ a tolerance); where something was found the derivation declines and the detector
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 
 import numpy as np
@@ -26,8 +27,7 @@ def test_the_sampling_rule_on_arrays_is_the_rule_of_each_step(sample_on):
     fresh = {n: rng.random(steps) < 0.6 for n in ("imu1_q", "imu2_q", "gps_vn")}
     stamps = {n: np.round(rng.uniform(0.0, 12.0, steps)) for n in ("imu1_ms", "imu2_ms")}
     stamps["imu2_ms"][::9] = np.nan  # an absent stamp: no sample of two IMUs
-    model = fit_redundancy([_flight(s, steps=400) for s in (1, 2)], DT)[0]
-    for pair in model.pairs:
+    for pair in _fitted_on_two().pairs:
         pair = replace(pair, sample_on=sample_on)
         with np.errstate(invalid="ignore"):
             whole = np.broadcast_to(_sampled(pair, fresh, stamps), (steps,))
@@ -41,6 +41,13 @@ def test_the_sampling_rule_on_arrays_is_the_rule_of_each_step(sample_on):
         ]
         assert all(isinstance(value, bool) for value in each)
         np.testing.assert_array_equal(whole, each, err_msg=pair.label)
+
+
+@functools.cache
+def _fitted_on_two() -> RedundancyModel:
+    """The model fitted on two short flights, once for each rule's test (never changed: each
+    takes its pairs with its own rule)."""
+    return fit_redundancy([_flight(s, steps=400) for s in (1, 2)], DT)[0]
 
 
 def _untested(model: RedundancyModel, ratios: bool) -> RedundancyModel:
