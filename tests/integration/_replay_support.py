@@ -288,11 +288,57 @@ def fly_envelope(folder: Path, name: str, seed: int, *extra: str, duration: str)
     return tlog
 
 
-def identified_from(tlog: Path) -> Path:
-    """``fdi-service identify`` of one log, into ``sim.toml`` beside it."""
+def shared_envelope(
+    tmp_path_factory: Any, name: str, seed: int, *extra: str, duration: str
+) -> Path:
+    """:func:`fly_envelope` flown once a run for each name, seed, arguments and duration, for
+    the modules that fly the same 6-DOF flight (tests/_shared.py); read it, never write beside
+    it."""
+
+    def fly(folder: Path) -> None:
+        fly_envelope(folder, name, seed, *extra, duration=duration)
+
+    key = (name, seed, list(extra), duration)
+    return shared_folder(tmp_path_factory, "envelope", key, fly) / f"{name}.tlog"
+
+
+def without_redundant_units(tlog: Path, out: Path) -> Path:
+    """Into ``out``, the .tlog the simulator writes without ``--redundant-units`` for the flight
+    ``tlog`` flew with them. The units read the true state each from a random stream of its
+    own (sim_bridge.simulator), so the flight and every other message are the same; dropping
+    the units' messages (telemetry.REDUNDANT_RATES) and numbering the rest again (each frame's
+    sequence byte, and so its CRC) gives the same bytes (test_sim_response checks it)."""
+    from pymavlink.generator.mavcrc import x25crc
+
+    from fdi_service.mavlink import dialect
+    from sim_bridge.telemetry import REDUNDANT_RATES
+
+    module = dialect.load()
+    dropped = {i for i, cls in module.mavlink_map.items() if cls.msgname in REDUNDANT_RATES}
+    chunks, seq = [], None
+    for stamp, frame in tlog_records(tlog.read_bytes()):
+        if frame[0] != 0xFD or frame[2] & 1:
+            raise ValueError(f"{tlog}: not an unsigned MAVLink 2 frame at stamp {stamp}")
+        msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+        if msg_id in dropped:
+            continue
+        seq = frame[4] if seq is None else (seq + 1) & 0xFF  # the first frame keeps its own
+        renumbered = bytearray(frame)
+        renumbered[4] = seq
+        crc = x25crc(bytes(renumbered[1:-2]))
+        crc.accumulate(bytes([module.mavlink_map[msg_id].crc_extra]))
+        renumbered[-2:] = struct.pack("<H", crc.crc)
+        chunks.append(struct.pack(">Q", stamp) + bytes(renumbered))
+    out.write_bytes(b"".join(chunks))
+    return out
+
+
+def identified_from(tlog: Path, folder: Path | None = None) -> Path:
+    """``fdi-service identify`` of one log, into ``sim.toml`` in ``folder`` (beside the log
+    unless given: a shared log's own folder is not written)."""
     from fdi_service import cli
 
-    out = tlog.parent / "sim.toml"
+    out = (tlog.parent if folder is None else folder) / "sim.toml"
     assert cli.main(["identify", str(tlog), "--out", str(out)]) == 0
     return out
 

@@ -11,7 +11,12 @@ import tomllib
 
 import pytest
 
-from tests.integration._replay_support import fly_envelope, identified_from, replayed_events
+from tests.integration._replay_support import (
+    fly_envelope,
+    identified_from,
+    replayed_events,
+    shared_envelope,
+)
 
 ONSET = 60.0
 pytestmark = pytest.mark.slow  # a 600 s envelope flight identified, then four flights
@@ -23,8 +28,11 @@ def fly(folder, name, seed, *extra, duration="100"):
 
 @pytest.fixture(scope="module")
 def airframe(tmp_path_factory):
+    """Identified from the nominal flight, flown once a run: test_sim_response identifies from
+    it too, without its redundant units (tests/_shared.py)."""
     folder = tmp_path_factory.mktemp("redundant")
-    return folder, identified_from(fly(folder, "nominal", 1, duration="600"))
+    nominal = shared_envelope(tmp_path_factory, "nominal", 1, "--redundant-units", duration="600")
+    return folder, identified_from(nominal, folder)
 
 
 def events_of(folder, airframe, tlog):

@@ -8,7 +8,13 @@ from __future__ import annotations
 
 import pytest
 
-from tests.integration._replay_support import fly_envelope, identified_from, replayed_events
+from tests.integration._replay_support import (
+    fly_envelope,
+    identified_from,
+    replayed_events,
+    shared_envelope,
+    without_redundant_units,
+)
 
 ONSET = 60.0  # the decisions and delays of an onset at 100 s (measured), 40 s less flown
 pytestmark = pytest.mark.slow  # a 600 s envelope flight identified, then four flights
@@ -20,8 +26,23 @@ def fly(folder, name, seed, *extra, duration="85"):
 
 @pytest.fixture(scope="module")
 def airframe(tmp_path_factory):
+    """Identified from ``fly(folder, "nominal", 1, duration="600")``: the same bytes, made from
+    test_sim_redundant's flight of that seed, which is flown once a run (tests/_shared.py), by
+    leaving out its redundant units (checked below)."""
     folder = tmp_path_factory.mktemp("response")
-    return folder, identified_from(fly(folder, "nominal", 1, duration="600"))
+    units = shared_envelope(tmp_path_factory, "nominal", 1, "--redundant-units", duration="600")
+    return folder, identified_from(without_redundant_units(units, folder / "nominal.tlog"))
+
+
+def test_a_flight_without_its_redundant_units_is_the_flight_flown_without_them(tmp_path):
+    """What the airframe above is identified from: the simulator's flight with its redundant
+    units, less their messages and numbered again, is byte for byte its flight without them
+    (the units read from random streams of their own; here 30 s of the same seed)."""
+    plain = fly(tmp_path, "plain", 1, duration="30")
+    units = fly(tmp_path, "units", 1, "--redundant-units", duration="30")
+    derived = without_redundant_units(units, tmp_path / "derived.tlog")
+    assert units.stat().st_size > derived.stat().st_size  # the units' messages were there
+    assert derived.read_bytes() == plain.read_bytes()
 
 
 def events_of(folder, airframe, tlog):

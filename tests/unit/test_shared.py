@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.no_kernels  # loads no compiled kernel
 
 # One worker of a run: its own temporary folder under the run's (as pytest-xdist makes them),
-# asking for an entry whose build takes a second and says who built it.
+# asking for an entry whose build takes 0.3 s and says who built it.
 ASKER = """
 import sys, time
 from pathlib import Path
@@ -34,7 +34,7 @@ class Worker:
 def build(folder=None):
     with (run / "builds.txt").open("a") as fh:
         fh.write(f"{worker} {key}\\n")
-    time.sleep(1.0)  # long enough for the other worker to ask meanwhile
+    time.sleep(0.3)  # long enough for the other worker to ask meanwhile
     if kind == "fail":
         raise RuntimeError("no entry")
     if folder is None:
