@@ -144,43 +144,52 @@ _INTERVAL_WEIGHT = 0.1  # running mean of each signal's arrival interval
 
 PACE_WINDOW_S = 1.0  # of arrivals held while the stream's pace is first measured
 REAL_TIME_TOLERANCE = 0.2  # a measured pace this close to 1 is real time
-PACE_STEP = 0.02  # a pace other than real time is updated when the measurement moves this far
-PACE_LIMITS = (0.05, 100.0)  # slower or faster streams are taken at these paces
+PACE_LIMITS = (0.05, 100.0)  # a pace beyond these: the stamps do not tell the time
 
 
 class StreamPace:
-    """The grid's time line: the arrival times, scaled to the autopilot's pace.
+    """The grid's time line: the arrival times of a real-time stream, the autopilot's stamps
+    of any other.
 
     A stream arrives at the flight's own pace (live, or a log replayed by its stamps), or
-    faster or slower (a simulator run faster than real time, a log streamed at 10x). The pace
-    is the autopilot's time elapsed (its latest boot stamp) over the arrival time elapsed. It is
+    faster or slower (a simulator run faster than real time, a log streamed at 10x). Its pace
+    is the autopilot's time elapsed (the latest boot stamp) over the arrival time elapsed,
     first measured over the first ``PACE_WINDOW_S`` of arrivals (``settled`` from then on: the
-    grid holds those messages until it is, and places them at that pace from the start), then
-    over all the arrivals since the stream last changed between real time and not. Within
-    ``REAL_TIME_TOLERANCE`` of 1 it is taken as 1, so a real-time stream keeps its arrival
-    times exactly (the first second's jitter of the ALFA logs measures 0.93 to 1.07); otherwise
-    the time line runs at the measured pace, updated as the measurement settles (by more than
-    ``PACE_STEP``). The arrival times are kept, scaled, rather than the stamps themselves: on
-    the ALFA logs the messages arrive more evenly than they are stamped, and a 10 Hz stream
-    binned by its stamps falls twice into some 0.1 s steps and into none of the next. A reboot
-    (a stamp going back by more than ``reboot_backstep_s``) starts the measurement again, at
-    the pace in use. Sans-I/O: no clock is read.
+    grid holds those messages until then, and places them as the pace found says), then over
+    all the arrivals since the stream last changed between real time and not.
+
+    Within ``REAL_TIME_TOLERANCE`` of 1 the stream is real time and keeps its arrival times
+    exactly, whatever the clocks' drift (the first second of the ALFA logs measures 0.93 to
+    1.07): on the ALFA logs the messages arrive more evenly than they are stamped, and a 10 Hz
+    stream binned by its stamps falls twice into some 0.1 s steps and into none of the next.
+    Any other stream is placed on its stamps (the anchor keeps the time line continuous), and
+    a message without one (VFR_HUD) at the latest stamped time, as the RAKF's samples are:
+    arrival jitter scaled by a pace of 10 would move a sample by half a step. A reboot (a stamp
+    going back by more than ``reboot_backstep_s``) starts the measurement again and re-anchors.
+    Sans-I/O: no clock is read.
     """
 
     def __init__(self, reboot_backstep_s: float = IngestConfig.reboot_backstep_s) -> None:
         self.reboot_backstep_s = float(reboot_backstep_s)
-        self.pace = 1.0
+        self.pace = 1.0  # measured (1.0 while real time)
         self.settled = False
-        self._reference: tuple[float, float] | None = None  # (arrival, time line) at a change
+        self._reference: tuple[float, float] | None = None  # (arrival, time line), real time
+        self._anchor: float | None = None  # time line - boot stamp, off real time
+        self._placed = math.nan  # the time line's latest time, of the latest message placed
+        self._placed_arrival = math.nan  # that message's arrival
         self._since: tuple[float, float] | None = None  # (arrival, boot) the pace is measured from
         self._boot: float | None = None  # the latest boot stamp
         self._latest_arrival = math.nan  # the arrival of that stamp's message
+
+    @property
+    def real_time(self) -> bool:
+        return self.pace == 1.0
 
     def observe(self, msg: Any, message: str, time_s: float) -> None:
         """A message received at ``time_s``: its boot stamp, if any, measures the pace."""
         if self._reference is None:
             self._reference = (time_s, time_s)
-        stamp = None if stamp_wraps(message) else boot_stamp_s(msg, message)
+        stamp = self._stamp(msg, message)
         if stamp is not None:
             self._measure(stamp, time_s)
         if not self.settled and time_s - self._reference[0] >= PACE_WINDOW_S:
@@ -190,21 +199,46 @@ class StreamPace:
         """The first pace, measured over the arrivals so far (1 without two stamps apart)."""
         if not self.settled and self._since is not None and self._boot is not None:
             arrival, boot = self._since
-            latest = self._latest_arrival
-            if latest > arrival:
-                self.pace = self._pace((self._boot - boot) / (latest - arrival))
+            if self._latest_arrival > arrival:
+                self.pace = self._pace((self._boot - boot) / (self._latest_arrival - arrival))
         self.settled = True
 
-    def at(self, time_s: float) -> float:
-        """The time line's time of an arrival at ``time_s``."""
-        arrival, placed = self._reference if self._reference is not None else (time_s, time_s)
-        return placed + self.pace * (time_s - arrival)
+    def place(self, msg: Any, message: str, time_s: float) -> float:
+        """The time line's time of ``msg``, received at ``time_s`` (once settled)."""
+        if self.real_time:
+            arrival, placed = self._reference if self._reference else (time_s, time_s)
+            return self._note(placed + (time_s - arrival), time_s)
+        stamp = self._stamp(msg, message)
+        if stamp is None:  # at the latest stamped time (the arrival before any stamp)
+            return time_s if math.isnan(self._placed) else self._placed
+        if self._anchor is None:  # the first stamp off real time
+            self._anchor = (time_s if math.isnan(self._placed) else self._placed) - stamp
+        elif self._anchor + stamp < self._placed - self.reboot_backstep_s:
+            # a reboot: the time line goes on across the silence, as long as it was at this pace
+            silence = self.pace * max(0.0, time_s - self._placed_arrival)
+            self._anchor = self._placed + silence - stamp
+        placed = self._anchor + stamp
+        if math.isnan(self._placed) or placed >= self._placed:
+            self._note(placed, time_s)
+        return placed
+
+    def _note(self, placed: float, time_s: float) -> float:
+        """The latest time on the time line, and when it arrived."""
+        self._placed, self._placed_arrival = placed, time_s
+        return placed
+
+    @staticmethod
+    def _stamp(msg: Any, message: str) -> float | None:
+        return None if stamp_wraps(message) else boot_stamp_s(msg, message)
 
     @staticmethod
     def _pace(measured: float) -> float:
-        if abs(measured - 1.0) <= REAL_TIME_TOLERANCE:
+        """1 for real time, and for stamps that do not tell the time (stopped, or running
+        beyond PACE_LIMITS of the arrivals: the arrival times are all there is)."""
+        low, high = PACE_LIMITS
+        if abs(measured - 1.0) <= REAL_TIME_TOLERANCE or not low <= measured <= high:
             return 1.0
-        return min(max(measured, PACE_LIMITS[0]), PACE_LIMITS[1])
+        return measured
 
     def _measure(self, stamp: float, time_s: float) -> None:
         if self._boot is not None and stamp < self._boot - self.reboot_backstep_s:
@@ -219,13 +253,15 @@ class StreamPace:
         if not self.settled or time_s - arrival < PACE_WINDOW_S:
             return
         pace = self._pace((self._boot - boot) / (time_s - arrival))
-        was_real_time, real_time = self.pace == 1.0, pace == 1.0
-        if real_time == was_real_time and abs(pace - self.pace) <= PACE_STEP * self.pace:
+        if (pace == 1.0) == self.real_time:
+            self.pace = pace  # the measurement settles; the time line is kept as it is
             return
-        self._reference = (time_s, self.at(time_s))
+        if pace == 1.0:  # back to real time: the arrivals go on from the latest time
+            self._reference = (time_s, self._placed)
+        else:  # off real time: the stamps go on from the latest time
+            self._anchor = None if math.isnan(self._placed) else self._placed - self._boot
         self.pace = pace
-        if real_time != was_real_time:
-            self._since = (time_s, self._boot)  # measured afresh at the new pace
+        self._since = (time_s, self._boot)  # measured afresh from here
 
 
 class SignalGrid:
@@ -314,12 +350,15 @@ class SignalGrid:
             self._held.append((msg, message, time_s))
             return []
         out = self._release()
-        return out + self._place(msg, message, self._time.at(time_s))
+        return out + self._place(msg, message, self._time.place(msg, message, time_s))
 
     def _release(self) -> list[GridStep]:
-        """The messages held while the pace was measured, placed at it."""
+        """The messages held while the pace was measured, placed as it says."""
         held, self._held = self._held, []
-        return [s for msg, message, t in held for s in self._place(msg, message, self._time.at(t))]
+        place = self._time.place
+        return [
+            s for msg, message, t in held for s in self._place(msg, message, place(msg, message, t))
+        ]
 
     def _place(self, msg: Any, message: str, time_s: float) -> list[GridStep]:
         """A message at ``time_s`` on the grid's time line; the steps it closed."""

@@ -50,14 +50,50 @@ def test_identify_finds_the_pairs_of_the_redundant_units(airframe):
     assert not any("second IMU" in m for m in doc["redundancy"].get("missing", []))
 
 
-def test_a_q_bias_on_imu_1_is_named_that_gyro_of_that_imu(airframe):
+@pytest.fixture(scope="module")
+def q_bias(airframe):
+    folder, _ = airframe
+    return fly(folder, "q_bias", 11, "--fault", f"bias:q:0.05@{ONSET:g}-")
+
+
+def test_a_q_bias_on_imu_1_is_named_that_gyro_of_that_imu(airframe, q_bias):
     folder, sim = airframe
-    events = events_of(folder, sim, fly(folder, "q_bias", 11, "--fault", f"bias:q:0.05@{ONSET:g}-"))
+    events = events_of(folder, sim, q_bias)
     alarms = [e for e in events if e["type"] in ("detected", "isolated")]
     assert alarms and ONSET <= alarms[0]["time_s"] <= ONSET + 2.0, events
     isolated = next(e for e in events if e["type"] == "isolated")
     assert (isolated["fault_class"], isolated["channel"]) == ("sensor", "gyro q, IMU 1"), events
     assert isolated["time_s"] <= ONSET + 5.0
+
+
+def test_the_q_bias_streamed_ten_times_faster_is_found_as_in_the_replay(airframe, q_bias):
+    """The monitor the daemon runs, fed the flight's frames as a simulator run at 10x sends
+    them (2 ms of arrival jitter, 20 ms of the flight's time): the same steps raise the same
+    events as the log's replay, its grid placing the frames on the autopilot's stamps."""
+    import numpy as np
+
+    from fdi_service.airframes import load_airframe
+    from fdi_service.command_monitor import CommandMonitor
+    from fdi_service.ingest.readers import READERS
+
+    folder, sim = airframe
+    replayed = [(e["type"], e["channel"], e["step"]) for e in events_of(folder, sim, q_bias)]
+    monitor = CommandMonitor(load_airframe(str(sim)))
+    jitter = np.random.default_rng(5)
+    steps = []
+    first = None
+    for stamp, msg, _ in READERS["tlog"](q_bias, monitor, {}):
+        first = stamp if first is None else first
+        steps += monitor.feed(msg, 1000.0 + (stamp - first) / 10.0 + jitter.uniform(0, 0.002))
+    steps += monitor.flush()
+    live = [(str(e.type), e.channel, s.step.step) for s in steps for e in s.step.events]
+    assert monitor.grid.pace == pytest.approx(10.0, rel=0.01)
+    assert [e[:2] for e in live] == [e[:2] for e in replayed] and replayed
+    # the grid's steps may start a step apart (its first message placed by its arrival); the
+    # events' steps are the replay's, from the same one
+    shift = live[0][2] - replayed[0][2]
+    assert abs(shift) <= 1
+    assert [e[2] - shift for e in live] == [e[2] for e in replayed]
 
 
 @pytest.mark.parametrize(

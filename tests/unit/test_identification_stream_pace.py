@@ -1,7 +1,7 @@
 """The identified airframe's grid keeps the flight's pace: a stream four times faster than real
-time (a simulator run fast, a log streamed fast) is stepped at the autopilot's pace, one sample
-to a step as at real time, a reboot does not break it, and a real-time stream keeps its arrival
-times exactly."""
+time (a simulator run fast, a log streamed fast) is placed on the autopilot's stamps, one sample
+to a step as at real time whatever its arrival jitter, a reboot does not break it, and a
+real-time stream keeps its arrival times exactly."""
 
 from __future__ import annotations
 
@@ -50,14 +50,15 @@ def _samples_per_step(steps, after_roll: float) -> list[int]:
 
 def test_a_stream_four_times_faster_is_stepped_at_the_flights_own_pace():
     flight = _flight(60.0)
-    grid, steps = _grid_steps(_arrivals(flight, 4.0, start_s=200.0, jitter_s=0.005))
-    assert math.isclose(grid.pace, 4.0, rel_tol=0.02)
-    # after the first second of arrivals (4 s of flight, stepped at real time): one sample to
-    # a step, as the flight was sampled, and the steps last 0.1 s of the flight each
-    assert set(_samples_per_step(steps, after_roll=0.060)) == {1}
-    real_grid, real_steps = _grid_steps(_arrivals(flight, 1.0, start_s=500.0))
+    # arrival jitter of 5 ms, 20 ms of the flight's time at this pace: the stamps place it
+    grid, steps = _grid_steps(_arrivals(flight, 4.0, start_s=200.0, jitter_s=0.02))
+    assert math.isclose(grid.pace, 4.0, rel_tol=0.01)
+    real_grid, real_steps = _grid_steps(_arrivals(flight, 1.0, start_s=500.0, jitter_s=0.02))
     assert real_grid.pace == 1.0
-    assert len(real_steps) - 36 <= len(steps) <= len(real_steps)  # 4 s in 1 s: 30 fewer steps
+    rolls = [float(s.values[0]) for s in steps]
+    assert rolls == [float(s.values[0]) for s in real_steps]  # one sample to a step, from the first
+    assert set(_samples_per_step(steps, after_roll=0.0)) == {1}
+    assert grid.counts["late"] == 0
 
 
 def test_a_reboot_in_a_fast_stream_keeps_the_pace():
@@ -84,3 +85,16 @@ def test_a_real_time_stream_keeps_its_arrival_times():
         assert [s.time_s for s in steps] == [origin + (s.index + 1) * 0.1 for s in steps]
         assert steps[-1].index == math.floor((fed[-1][0] - origin) / 0.1 + 1e-9)
     assert len(flight) == 600
+
+
+def test_stamps_that_do_not_tell_the_time_leave_the_arrival_times():
+    """An autopilot whose boot stamp never moves (or runs 1000 times the arrivals): the stamps
+    cannot place anything, so the arrival times do, and every sample has its step."""
+    for scale in (0.0, 1000.0):
+        flight = _flight(10.0)
+        for t, m in flight:
+            if hasattr(m, "time_boot_ms"):
+                m.time_boot_ms = round(30_000 + scale * (t - 30.0) * 1000)
+        grid, steps = _grid_steps(_arrivals(flight, 1.0, start_s=50.0))
+        assert grid.pace == 1.0
+        assert set(_samples_per_step(steps, after_roll=0.0)) == {1}
