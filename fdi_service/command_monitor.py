@@ -268,6 +268,7 @@ class CommandMonitor:
             "steps": self._steps,
             "rejected_steps": 0,
             "restarts": 0,
+            "stream_pace": round(self.grid.pace, 3),  # 1: real time (StreamPace)
             "observable_steps": self.counts["observable"],
             "observable_fraction": round(self.counts["observable"] / steps, 4),
             "missing_steps": dict(self.counts_missing),

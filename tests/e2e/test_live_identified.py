@@ -114,7 +114,9 @@ def test_live_identified_airframe_names_the_stuck_rudder(tmp_path):
     rudder = [t for t in texts if RUDDER in t]
     assert rudder, texts
     assert "using AKF" in rudder[0]  # the response model's AKF goes on after an actuator fault
-    events = json.loads(report.read_text())["events"]
+    document = json.loads(report.read_text())
+    assert document["stats"]["monitor"]["stream_pace"] == pytest.approx(PACE, rel=0.05)  # 4x
+    events = document["events"]
     isolated = [e for e in events if e["type"] == "isolated"]
     assert isolated and isolated[0]["channel"] == "rudder"
     assert not [e for e in events if e["type"] == "detected" and e["channel"] != "rudder"]

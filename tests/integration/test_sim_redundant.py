@@ -87,7 +87,7 @@ def test_the_q_bias_streamed_ten_times_faster_is_found_as_in_the_replay(airframe
         steps += monitor.feed(msg, 1000.0 + (stamp - first) / 10.0 + jitter.uniform(0, 0.002))
     steps += monitor.flush()
     live = [(str(e.type), e.channel, s.step.step) for s in steps for e in s.step.events]
-    assert monitor.grid.pace == pytest.approx(10.0, rel=0.01)
+    assert monitor.stats()["stream_pace"] == pytest.approx(10.0, rel=0.01)
     assert [e[:2] for e in live] == [e[:2] for e in replayed] and replayed
     # the grid's steps may start a step apart (its first message placed by its arrival); the
     # events' steps are the replay's, from the same one
