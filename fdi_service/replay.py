@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any, cast
 
 from fdi_service.config import load_config
-from fdi_service.ingest.fields import boot_stamp_s, stamp_wraps
+from fdi_service.ingest.fields import clock_stamp_s
 from fdi_service.ingest.readers import READERS, ReplayError, log_kind
 from fdi_service.ingest.tlog import LogClock, start_offset
 from fdi_service.monitor_contract import BatchFed, FaultMonitor, MonitorStep
@@ -185,12 +185,8 @@ def _drive_batch(run: _Run, monitor: BatchFed, batch: Any) -> None:
 
 
 def _clock_boot(msg: Any) -> float | None:
-    """The boot time a message gives the log clock; a wrapping stamp (fields.stamp_wraps) gives
-    none, as its wrap is not a clock jump."""
-    message = msg.get_type()
-    if stamp_wraps(message):
-        return None
-    return boot_stamp_s(msg, message)
+    """The boot time a message gives the log clock (fields.clock_stamp_s)."""
+    return clock_stamp_s(msg, msg.get_type())
 
 
 def replay_problem(stats: dict[str, Any]) -> str | None:

@@ -41,13 +41,7 @@ import numpy as np
 
 from fdi_service.estimation.command_path import LOST_SERVO_SAMPLE
 from fdi_service.ingest.config import IngestConfig
-from fdi_service.ingest.fields import (
-    SERVO_FIELDS,
-    InstanceReader,
-    boot_stamp_s,
-    servo_value,
-    stamp_wraps,
-)
+from fdi_service.ingest.fields import SERVO_FIELDS, InstanceReader, clock_stamp_s, servo_value
 
 #: Message names an unstamped field may come from and the factor to SI, for signals the
 #: identification uses by default. Raw NAV_CONTROLLER_OUTPUT units are kept (the fit learns
@@ -189,7 +183,7 @@ class StreamPace:
         """A message received at ``time_s``: its boot stamp, if any, measures the pace."""
         if self._reference is None:
             self._reference = (time_s, time_s)
-        stamp = self._stamp(msg, message)
+        stamp = clock_stamp_s(msg, message)
         if stamp is not None:
             self._measure(stamp, time_s)
         if not self.settled and time_s - self._reference[0] >= PACE_WINDOW_S:
@@ -206,9 +200,9 @@ class StreamPace:
     def place(self, msg: Any, message: str, time_s: float) -> float:
         """The time line's time of ``msg``, received at ``time_s`` (once settled)."""
         if self.real_time:
-            arrival, placed = self._reference if self._reference else (time_s, time_s)
+            arrival, placed = self._reference or (time_s, time_s)  # set by the first observe
             return self._note(placed + (time_s - arrival), time_s)
-        stamp = self._stamp(msg, message)
+        stamp = clock_stamp_s(msg, message)
         if stamp is None:  # at the latest stamped time (the arrival before any stamp)
             return time_s if math.isnan(self._placed) else self._placed
         if self._anchor is None:  # the first stamp off real time
@@ -226,10 +220,6 @@ class StreamPace:
         """The latest time on the time line, and when it arrived."""
         self._placed, self._placed_arrival = placed, time_s
         return placed
-
-    @staticmethod
-    def _stamp(msg: Any, message: str) -> float | None:
-        return None if stamp_wraps(message) else boot_stamp_s(msg, message)
 
     @staticmethod
     def _pace(measured: float) -> float:
@@ -337,8 +327,8 @@ class SignalGrid:
         return texts[rank] if rank < len(texts) else None  # the rank of none yet is out of range
 
     def feed(self, msg: Any, time_s: float) -> list[GridStep]:
-        """One decoded message received at ``time_s`` (the caller's clock, scaled to the
-        autopilot's pace); returns the steps it closed."""
+        """One decoded message received at ``time_s`` (the caller's clock, which StreamPace
+        places on the grid's time line); returns the steps it closed."""
         message = msg.get_type()
         if message not in self._wanted:
             return []
@@ -349,7 +339,7 @@ class SignalGrid:
         if not self._time.settled:  # held until the stream's pace is known
             self._held.append((msg, message, time_s))
             return []
-        out = self._release()
+        out = self._release() if self._held else []
         return out + self._place(msg, message, self._time.place(msg, message, time_s))
 
     def _release(self) -> list[GridStep]:

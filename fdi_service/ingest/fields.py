@@ -245,3 +245,10 @@ def boot_stamp_s(msg: object, message: str) -> float | None:
     if value is None or value > 1e14 or value <= 0:
         return None
     return value * 1e-6
+
+
+def clock_stamp_s(msg: object, message: str) -> float | None:
+    """The boot time ``msg`` gives a clock that follows the autopilot's (the log clock, the
+    identified grid's pace): :func:`boot_stamp_s`, but none for a wrapping stamp
+    (:func:`stamp_wraps`), whose wrap is not a clock jump."""
+    return None if stamp_wraps(message) else boot_stamp_s(msg, message)

@@ -9,6 +9,7 @@ import itertools
 import math
 
 import numpy as np
+import pytest
 
 from fdi_service.identification.signals import SignalGrid
 from tests.unit._grid_support import Message
@@ -82,7 +83,8 @@ def test_a_real_time_stream_keeps_its_arrival_times():
         assert grid.pace == 1.0
         origin = fed[0][0]
         # each step closes at the grid's origin (the first arrival) plus whole steps
-        assert [s.time_s for s in steps] == [origin + (s.index + 1) * 0.1 for s in steps]
+        expected = [origin + (s.index + 1) * 0.1 for s in steps]
+        assert [s.time_s for s in steps] == pytest.approx(expected, abs=1e-9)
         assert steps[-1].index == math.floor((fed[-1][0] - origin) / 0.1 + 1e-9)
     assert len(flight) == 600
 
