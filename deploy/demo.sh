@@ -6,4 +6,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 bash "$root/deploy/setup-venv.sh"
 cd "$root"
+# the set-up byte-compiles nothing: let each module's first import write its bytecode, even where
+# the environment asks Python not to (PYTHONDONTWRITEBYTECODE), or every process compiles again
+unset PYTHONDONTWRITEBYTECODE
 exec .venv/bin/fdi-service demo "$@"

@@ -9,12 +9,18 @@ if [ ! -x "$venv/bin/python" ]; then
     python3 -m venv "$venv"
 fi
 if [ ! -f "$stamp" ]; then
-    "$venv/bin/python" -m pip install --quiet --upgrade pip
-    # pip byte-compiles what it installs one file at a time: compile it here on every core
-    # instead (24 + 14 s against 53 s on 2 cores), before anything imports it
-    "$venv/bin/python" -m pip install --quiet --no-compile -e "$root[test]"
-    "$venv/bin/python" -m compileall -q -j 0 \
-        "$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_path("purelib"))')" >/dev/null
+    # uv resolves and installs the same versions as pip, in parallel, from the same registry:
+    # the set-up's install takes seconds instead of half a minute. pip stays the fallback.
+    # Nothing is byte-compiled here: most of what the test extras bring is never imported, and
+    # deploy/test.sh and deploy/demo.sh let Python write the bytecode of what is.
+    if "$venv/bin/python" -m pip install --quiet "uv>=0.5,<1" \
+        && "$venv/bin/uv" pip install --quiet --python "$venv/bin/python" -e "$root[test]"; then
+        :
+    else
+        echo "setup-venv: uv unavailable, installing with pip" >&2
+        "$venv/bin/python" -m pip install --quiet --upgrade pip
+        "$venv/bin/python" -m pip install --quiet --no-compile -e "$root[test]"
+    fi
     rm -f "$venv"/.installed-*
     touch "$stamp"
 fi

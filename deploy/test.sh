@@ -5,6 +5,9 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 bash "$root/deploy/setup-venv.sh"
 cd "$root"
+# the set-up byte-compiles nothing: let each module's first import write its bytecode, even where
+# the environment asks Python not to (PYTHONDONTWRITEBYTECODE), or every process compiles again
+unset PYTHONDONTWRITEBYTECODE
 # the suite runs the compiled kernels (tests/conftest.py): compile them into the user's cache
 # (with the cache valid this only loads them, about 2 s) beside the tests' start. The compile
 # holds the cache's lock from before its first line; a test waits for it there unless its module
