@@ -85,13 +85,18 @@ class Monitor:
 
     def feed(self, msg: Any, time_s: float) -> list[MonitorStep]:
         """One decoded message (pymavlink MAVLink or DataFlash) received at ``time_s``."""
+        samples = self.assemble(msg, time_s)
+        return [self._run(sample) for sample in samples] if samples else []
+
+    def assemble(self, msg: Any, time_s: float) -> list[Sample]:
+        """The steps one message closes, assembled and counted but not run (:meth:`feed` runs
+        them; the batch .tlog route assembles the same samples from the whole log)."""
         message = msg.get_type()
         if message == "BAD_DATA":
             self.counts["bad_frames"] += 1
             return []
         self.counts["frames"] += 1
-        samples = self.assembler.feed(msg, time_s, message)
-        return [self._run(sample) for sample in samples] if samples else []
+        return self.assembler.feed(msg, time_s, message)
 
     def close_steps_early(self) -> None:
         """Live: hand on each step as soon as nothing still to come can change its sample,

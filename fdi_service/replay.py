@@ -78,12 +78,8 @@ def replay_log(
         reader_stats["reader"] = batch.reader
         _drive_batch(run, cast(BatchFed, monitor), batch)
     else:
-        records = READERS[kind](path, monitor, reader_stats)
-        head = list(itertools.islice(records, START_RECORDS))  # anchor the clock by a median
-        offset = start_offset([(stamp, _clock_boot(msg)) for stamp, msg, _ in head])
-        clock = LogClock(reboot_backstep_s=backstep, start_offset_s=offset)
-        records = itertools.chain(head, records)
-        _drive_messages(run, monitor, records, clock, Pacer() if realtime else None)
+        clock, timed = timed_messages(path, monitor, backstep, reader_stats)
+        _drive_messages(run, monitor, timed, Pacer() if realtime else None)
     if progress is not None:
         progress.close()
     stats = monitor.stats()
@@ -135,13 +131,31 @@ class _Run:
             self.steps += 1
 
 
+def timed_messages(
+    path: Path, monitor: FaultMonitor, backstep_s: float, reader_stats: dict[str, Any]
+) -> tuple[LogClock, Iterator[tuple[float, Any, float]]]:
+    """The reference route's reading of ``path``: each decoded message the monitor wants, in
+    log order, as (log time, message, fraction of the log read), and the clock giving those
+    times (anchored by a median over the first START_RECORDS records; the autopilot's stamps
+    only where plausible). The reader's counters go into ``reader_stats``."""
+    records = READERS[log_kind(path)](path, monitor, reader_stats)
+    head = list(itertools.islice(records, START_RECORDS))
+    offset = start_offset([(stamp, _clock_boot(msg)) for stamp, msg, _ in head])
+    clock = LogClock(reboot_backstep_s=backstep_s, start_offset_s=offset)
+
+    def timed() -> Iterator[tuple[float, Any, float]]:
+        for stamp_s, msg, fraction in itertools.chain(head, records):
+            yield clock.time(stamp_s, _clock_boot(msg)), msg, fraction
+
+    return clock, timed()
+
+
 def _drive_messages(
-    run: _Run, monitor: FaultMonitor, records: Iterator[Any], clock: LogClock, pacer: Any
+    run: _Run, monitor: FaultMonitor, timed: Iterator[tuple[float, Any, float]], pacer: Any
 ) -> None:
     """The reference route: every message fed to the monitor in turn."""
     try:
-        for stamp_s, msg, fraction in records:
-            time_s = clock.time(stamp_s, _clock_boot(msg))  # stamps only where plausible
+        for time_s, msg, fraction in timed:
             run.see(time_s)
             if pacer is not None:
                 pacer.wait(time_s)

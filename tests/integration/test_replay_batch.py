@@ -1,16 +1,15 @@
 """The batch .tlog route gives what the reference route (pymavlink messages fed one by one)
-gives: the same report, counts and events, and the same steps, bit for bit."""
+gives: the same report, counts and events, and the same steps, bit for bit; on the ALFA flights,
+the same samples and counts handed to the supervisor."""
 
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 from _replay_support import (
-    REAL_LOGS,
     make_sim_log,
     real_data_dir,
     record_msg_id,
@@ -21,12 +20,13 @@ from _replay_support import (
 from fdi_service.config import load_config
 from fdi_service.ingest.batch import Unsupported
 from fdi_service.monitor import make_monitor
-from fdi_service.replay import replay_log
+from fdi_service.replay import START_RECORDS, replay_log, timed_messages
 from fdi_service.replay_batch import read_batch
 
 HIGHRES_IMU = 105
 REAL = real_data_dir()
-REAL_TLOGS = sorted(REAL.glob("*.tlog")) + sorted(REAL.glob("alfa/*.tlog")) if REAL.is_dir() else []
+TOP_TLOGS = sorted(REAL.glob("*.tlog")) if REAL.is_dir() else []
+ALFA_TLOGS = sorted(REAL.glob("alfa/*.tlog")) if REAL.is_dir() else []
 
 
 def _run(path: Path, config: dict, reference: bool):
@@ -79,44 +79,69 @@ def sim_log(tmp_path_factory) -> Path:
     return tlog
 
 
-@pytest.fixture(scope="module")
-def reference_replays() -> Callable[[Path], tuple]:
-    """The reference route's replay of a real log by its bytes, once for the logs that hold
-    the same bytes (the top folder's ALFA engine failure is a copy of one in alfa/): each log's
-    own batch route is compared with it, its path put in the report as its own replay says."""
-    import hashlib
-    from collections import Counter
-
-    def digest(path: Path) -> str:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
-
-    copies = Counter(digest(p) for p in REAL_TLOGS)
-    replays: dict[str, tuple[Path, tuple]] = {}  # kept for bytes another log holds too
-
-    def of(path: Path) -> tuple:
-        key = digest(path)
-        if key not in replays:
-            replayed = (path, _run(path, load_config(), reference=True))
-            if copies[key] == 1:
-                return replayed[1]
-            replays[key] = replayed
-        first, (report, steps) = replays[key]
-        assert report["stats"]["log"] == str(first)  # the one figure a path gives a replay
-        return {**report, "stats": {**report["stats"], "log": str(path)}}, steps
-
-    return of
-
-
 @pytest.mark.slow  # every shared log replayed twice
-@pytest.mark.skipif(not REAL_TLOGS, reason="../shared/data/real is absent")
-@pytest.mark.parametrize("path", REAL_TLOGS, ids=lambda p: p.stem[:40])
-def test_real_logs_replay_the_same_by_both_routes(path, tmp_path_factory, reference_replays):
-    batch = None
-    if path.parent == REAL and path.name in REAL_LOGS:  # test_replay_real_logs replays it too
-        report, steps = shared_replay(tmp_path_factory, path)
-        batch = (_timeless(report), steps)
-    report = assert_same_replay(path, batch=batch, reference=reference_replays(path))
+@pytest.mark.skipif(not TOP_TLOGS, reason="../shared/data/real is absent")
+@pytest.mark.parametrize("path", TOP_TLOGS, ids=lambda p: p.stem[:40])
+def test_real_logs_replay_the_same_by_both_routes(path, tmp_path_factory):
+    report, steps = shared_replay(tmp_path_factory, path)  # test_replay_real_logs replays it too
+    report = assert_same_replay(path, batch=(_timeless(report), steps))
     assert report["stats"]["steps"] > 0
+
+
+def _sample_record(sample) -> tuple:
+    return (
+        sample.index,
+        sample.boot_time_s,
+        sample.time_s,
+        sample.measurement.tobytes(),  # bit for bit, NaN included
+        sample.control.tobytes(),
+        sample.missing,
+        sample.stale,
+        sample.control_age_s,
+        sample.restart,
+    )
+
+
+def assembled(path: Path, config: dict, reference: bool) -> dict:
+    """One route's reading of ``path`` up to the supervisor: its samples, the monitor's counts
+    and the ingest's, the reader's and the log clock's, and the span of its log times. The
+    routes differ only in this: the reference route's ``Monitor.feed`` is ``Monitor.assemble``
+    then the step the batch route's ``feed_sample`` runs (the full replays above and below
+    compare the supervisor's steps too)."""
+    monitor = make_monitor(config)
+    backstep = float(config["ingest"]["reboot_backstep_s"])
+    if reference:
+        reader: dict = {}
+        clock, timed = timed_messages(path, monitor, backstep, reader)
+        times, samples = [], []
+        for time_s, msg, _ in timed:
+            times.append(time_s)
+            samples += monitor.assemble(msg, time_s)
+        samples += monitor.assembler.flush()
+        reader = reader.get("reader", {})
+    else:
+        batch = read_batch(path, monitor, backstep, START_RECORDS)
+        monitor.note_frames(frames=batch.frames, bad_frames=batch.bad_frames)
+        times, samples, clock = batch.times.tolist(), batch.samples, batch.clock
+        reader = batch.reader
+    return {
+        "samples": [_sample_record(s) for s in samples],
+        "counts": (monitor.counts["frames"], monitor.counts["bad_frames"]),
+        "ingest": monitor.assembler.stats(),
+        "reader": reader,
+        "clock": (clock.start_s, clock.jumps, clock.replaced),
+        "span": (min(times), max(times)) if times else None,
+    }
+
+
+@pytest.mark.slow  # every ALFA flight read twice
+@pytest.mark.skipif(not ALFA_TLOGS, reason="../shared/data/real/alfa is absent")
+@pytest.mark.parametrize("path", ALFA_TLOGS, ids=lambda p: p.stem[:40])
+def test_real_flights_are_assembled_the_same_by_both_routes(path):
+    config = load_config()
+    reference = assembled(path, config, reference=True)
+    assert reference["samples"]
+    assert assembled(path, config, reference=False) == reference
 
 
 def test_a_simulator_log_with_a_fault_replays_the_same(sim_log):
