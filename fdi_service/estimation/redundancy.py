@@ -533,7 +533,15 @@ class RedundancyDetector:
         return max(ratios, default=0.0)
 
     def statistics(self) -> np.ndarray:
-        return np.array([s.peak for s in self._state])
+        return np.array(self.peaks())
+
+    def peaks(self) -> list[float]:
+        """Each pair's statistic this step (its largest z**2; 0 without a sample)."""
+        return [s.peak for s in self._state]
+
+    def departures(self) -> list[tuple[float, ...]]:
+        """Each pair's departures this step, one per window over sigma (none without a sample)."""
+        return [s.departures for s in self._state]
 
     def covered(self) -> set[str]:
         """Quantities with a pair that tests (armed, and not off since the start)."""

@@ -366,16 +366,16 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
     always = np.ones(len(flight.time_s), dtype=bool)  # a signal without fresh flags: every step
     fresh = {n: always if flight.fresh.get(n) is None else flight.fresh[n] for n in names}
     rows = zip(step_rows(columns, idx, float), step_rows(fresh, idx, bool), strict=True)
-    states, times = detector._state, flight.time_s[idx].tolist()
+    times = flight.time_s[idx].tolist()
     peaks = []  # per step, each pair's statistic
-    tested: list[tuple[list[int], list[tuple[float, ...]]]] = [([], []) for _ in states]
+    tested: list[tuple[list[int], list[tuple[float, ...]]]] = [([], []) for _ in model.pairs]
     for row, (signals, is_fresh) in enumerate(rows):
         findings += [(times[row], finding) for finding in detector.step(signals, is_fresh)]
-        peaks.append([state.peak for state in states])
-        for state, (at, values) in zip(states, tested, strict=True):
-            if state.departures:  # the steps with departures, and theirs
+        peaks.append(detector.peaks())
+        for departures, (at, values) in zip(detector.departures(), tested, strict=True):
+            if departures:  # the steps with departures, and theirs
                 at.append(row)
-                values.append(state.departures)
+                values.append(departures)
     stats = np.array(peaks, dtype=float).reshape((len(idx), len(model.pairs)))
     departures = np.full((len(idx), len(model.pairs), len(WINDOWS)), math.nan)
     for j, (pair, (at, values)) in enumerate(zip(model.pairs, tested, strict=True)):
