@@ -23,7 +23,14 @@ the baseline is frozen while any window's z stands over half the threshold's. A 
 baro drifting 0.5 m/s, a pitot falling 1 m/s each second) departs less in any one window than
 the nominal wander of the pair does for several seconds, so a *drift pair* tests the same
 difference by Page's two-sided CUSUM of one window's z instead (:func:`_cusum_step`): nothing
-while the departures stay within an allowance, then their sum on the side they keep to.
+while the departures stay within an allowance, then their sum on the side they keep to. A pitot
+with water in its line reads erratically about the right value, which no window's mean shows;
+a *roughness pair* tests, with the same baseline, windows and whitening, the square of the
+difference's change between consecutive samples, ``c(j) = (d(j) - d(j-1))**2``, and only its
+departures upward (:func:`roughness`): the triangle is smooth from one pitot sample to the
+next, so noise of std ``s`` on the pitot adds ``2 s**2`` to the mean of ``c``. Its spread is
+the nominal one throughout, and each ``c`` is capped, so that one transient sample does not
+stand for noise.
 
 The window spreads ``sd_k`` are measured on nominal flight, not derived from one sample's
 sigma, because the differences are coloured (a 2.5 Hz airspeed held on a 10 Hz grid, slow
@@ -245,6 +252,7 @@ class RedundantPair:
     cross: tuple[float, ...] = ()  # their coefficients in the relation (cross-axis coupling)
     coupling_sd: float = 0.0  # spread of one installation's coefficients about them (0: fixed)
     drift: float = 0.0  # > 0: a CUSUM of the first window's z with this allowance (0: step test)
+    roughness: bool = False  # the test is of (d(j) - d(j-1))**2, upward only (noise)
 
     def __post_init__(self) -> None:
         if len(self.cross) != len(self.cross_signals):
@@ -312,7 +320,7 @@ class RedundancyFinding:
     unit: str
     statistic: float
     threshold: float
-    test: str  # "step", "drift" or "stuck"
+    test: str  # "step", "drift", "stuck" or "noise"
     pair: str
 
     @property
@@ -371,6 +379,11 @@ def _sampled_by(
     return sampled
 
 
+def _test_name(pair: RedundantPair) -> str:
+    """The name of a pair's test in a finding's detail."""
+    return "noise" if pair.roughness else "drift" if pair.drift > 0 else "step"
+
+
 def _flag(value: Any) -> Any:
     """A fresh flag as a bool (arrays of flags as they are)."""
     return value if isinstance(value, np.ndarray) else bool(value)
@@ -424,6 +437,32 @@ def _cusum_step(pair: RedundantPair, state: _PairState) -> float:
     return max(state.cusum)
 
 
+ROUGHNESS_GAP_STEPS = 10  # two samples further apart than this are not consecutive
+# A roughness pair whose mean square change while starting is over this many of its nominal
+# spreads is rough from the start (noise the baseline would take in): reported, not tested.
+ROUGH_START = 6.0
+# A roughness value is capped at this many nominal spreads: noise raises every sample's, while
+# one nominal transient (a pitot lagging 6 m/s behind the triangle in a climb just after a
+# launch, ALFA 07-18 16-22) raised one sample's by 90 spreads of the other flights and alone
+# crossed the threshold with the spread held at the nominal one (closest approach of that
+# held-out flight 1.33 uncapped, 0.39 at 30, 0.34 at 20; a 2 m/s noise found within 5 s in 11,
+# 10 and 12 of 15 cases).
+ROUGHNESS_CAP = 30.0
+
+
+def roughness(state: _PairState, d: float, step: int, cap: float = math.inf) -> float:
+    """A roughness pair's value of this sample: the square of the difference's change since
+    the previous sample, at most ``cap``; NaN for the first sample after a gap (an absent
+    difference, or more than ROUGHNESS_GAP_STEPS steps since the last one). The difference's
+    offset cancels; its scale and lag are the step pair's, so the reference's own change is
+    taken out."""
+    previous, at = state.previous, state.previous_step
+    state.previous, state.previous_step = d, step
+    if d != d or previous != previous or step - at > ROUGHNESS_GAP_STEPS:
+        return math.nan
+    return min((d - previous) ** 2, cap)
+
+
 @dataclass
 class _PairState:
     baseline: float = math.nan
@@ -447,6 +486,9 @@ class _PairState:
     coupling: list[float] | None = None  # this flight's coupling correction delta
     cov: list[list[float]] | None = None  # covariance of (baseline, delta)
     cusum: tuple[float, float] = (0.0, 0.0)  # a drift pair's upward and downward sums
+    previous: float = math.nan  # a roughness pair's previous difference
+    previous_step: int = -1  # and the step it was sampled in
+    level: tuple[float, int] = (0.0, 0)  # a roughness pair's mean difference while starting
 
 
 @dataclass(frozen=True)
@@ -561,6 +603,8 @@ class RedundancyDetector:
                 continue
             if unit not in (pair.first, pair.second) or PITOT_PRESSURE in (pair.first, pair.second):
                 continue
+            if pair.roughness:  # its baseline is of the difference's change, not of its value
+                continue
             partner = pair.second if unit == pair.first else pair.first
             partner_signal = pair.second_signal if unit == pair.first else pair.first_signal
             value = scalar_measurement(partner_signal, signals)
@@ -597,6 +641,11 @@ class RedundancyDetector:
         if not sampled:
             return []  # no new sample of the difference in this step
         state.departures = ()
+        if pair.roughness:
+            if not state.armed and d == d:
+                mean, n = state.level
+                state.level = (mean + (d - mean) / (n + 1), n + 1)
+            d = roughness(state, d, self._step, ROUGHNESS_CAP * pair.sigma)
         if math.isnan(d):
             return []  # a unit that is absent is a dropout of that unit, not a fault
         state.history.append(d - _correction(state))
@@ -612,6 +661,8 @@ class RedundancyDetector:
         state.departures = self._departures(state, pair.windows, constants.floor)
         z2 = 0.0  # the largest (z / r)^2 of the complete windows
         for z, r in zip(state.departures, pair.window_ratio, strict=True):
+            if pair.roughness and z < 0.0:
+                continue  # a smoother difference is no noise (a frozen unit: the stuck test)
             if z == z and (z / r) ** 2 > z2:
                 z2 = (z / r) ** 2
         if pair.drift > 0:
@@ -622,7 +673,7 @@ class RedundancyDetector:
             if z2 < 0.25 * pair.threshold:  # the baseline follows only a quiet difference
                 self._follow(pair, state, d, constants)
             if z2 > pair.threshold or stuck:
-                test = "stuck" if stuck else "drift" if pair.drift > 0 else "step"
+                test = "stuck" if stuck else _test_name(pair)
                 return self._onset(index, pair, state, z2, test)
             return []
         return self._maybe_clear(index, pair, state, stuck)
@@ -655,7 +706,10 @@ class RedundancyDetector:
         self, pair: RedundantPair, state: _PairState, d: float, constants: _PairConstants
     ) -> None:
         """The first steps: the baseline is their mean; a baseline already far from the fitted
-        offset is a disagreement from the start (reported, and the pair does not test)."""
+        offset is a disagreement from the start (reported, and the pair does not test). A
+        roughness pair tells it by its difference's mean (the step pair's verdict), and is off
+        too when its own baseline is already ROUGH_START spreads up (a unit noisy from the
+        start)."""
         n = state.valid
         if state.regressors:
             self._estimate(pair, state, d, constants, startup=True)
@@ -667,24 +721,39 @@ class RedundancyDetector:
             state.var += (delta * (d - state.baseline) - state.var) / n
         started = self._step - state.first_step >= self.model.startup_steps
         state.armed = started and n >= self.model.min_startup_samples
-        if state.armed and abs(state.baseline) > pair.start_limit:
+        if pair.roughness:  # whitened by the nominal spread (see _follow)
+            state.var = constants.sigma2
+        level = state.level[0] if pair.roughness else state.baseline
+        if state.armed and abs(level) > pair.start_limit:
             state.off = (
                 f"{pair.quantity}: {pair.first} against {pair.second}: the units "
-                f"disagree from the start by {state.baseline:+.3g} (allowed "
+                f"disagree from the start by {level:+.3g} (allowed "
                 f"{pair.start_limit:.3g}); not tested"
             )
-            self.problems.append(state.off)
+        elif state.armed and pair.roughness and state.baseline > ROUGH_START * pair.sigma:
+            state.off = (
+                f"{pair.quantity}: {pair.first} against {pair.second}: the difference is "
+                f"rough from the start (mean square change {state.baseline:.3g}, allowed "
+                f"{ROUGH_START * pair.sigma:.3g}); not tested for noise"
+            )
+        if state.off and not (pair.roughness and abs(level) > pair.start_limit):
+            self.problems.append(state.off)  # (the step pair of the units says that one)
 
     def _follow(
         self, pair: RedundantPair, state: _PairState, d: float, constants: _PairConstants
     ) -> None:
         """The baseline and the spread follow a quiet difference slowly (time constant
-        ``baseline_s``); the spread never falls under SIGMA_FLOOR of the nominal sigma."""
+        ``baseline_s``); the spread never falls under SIGMA_FLOOR of the nominal sigma. A
+        roughness pair's spread stays the nominal one: its values' squares are its mean's
+        fourth power, so the first noisy samples, still under the threshold, would widen it
+        several times over in a few seconds and hide the noise they begin."""
         if state.regressors:
             self._estimate(pair, state, d, constants, startup=False)
             return
         delta = d - state.baseline
         state.baseline += self._alpha * delta
+        if pair.roughness:
+            return
         state.var += self._alpha * (delta * delta - state.var)
         state.var = max(state.var, constants.floor)
 
@@ -886,7 +955,7 @@ class RedundancyDetector:
         z2 = max(
             ((z / r) ** 2 for z, r, k in zip(state.departures, pair.window_ratio, pair.windows,
                                              strict=False)
-             if z == z and k <= since),
+             if z == z and k <= since and not (pair.roughness and z < 0.0)),
             default=0.0,
         )  # fmt: skip
         frozen = pair.frozen_samples > 0 and state.repeat >= pair.frozen_samples

@@ -164,7 +164,7 @@ def airframe_document(
 _PAIR_KEYS = ("quantity", "first", "second", "first_signal", "second_signal", "scale", "offset",
               "lag", "sigma", "windows", "window_ratio", "threshold", "start_limit",
               "frozen_samples", "single", "min_second", "sample_on", "cross_signals",
-              "cross", "coupling_sd", "drift")  # fmt: skip
+              "cross", "coupling_sd", "drift", "roughness")  # fmt: skip
 
 
 def redundancy_table(model: RedundancyModel) -> dict[str, Any]:
@@ -359,6 +359,9 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
         numeric = isinstance(drift, int | float) and not isinstance(drift, bool)
         if not numeric or not 0 <= drift < math.inf:
             raise ConfigError(f"{at}drift", drift, "must be a number >= 0 (0: the step test)")
+        roughness = t.get("roughness", False)  # files without it: no roughness test
+        if not isinstance(roughness, bool):
+            raise ConfigError(f"{at}roughness", roughness, "must be true or false")
         pairs.append(
             RedundantPair(
                 quantity=_need(t, "quantity", at, str),
@@ -382,6 +385,7 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 cross=cross,
                 coupling_sd=float(t.get("coupling_sd", 0.0)),
                 drift=float(drift),
+                roughness=roughness,
             )
         )  # fmt: skip
     return RedundancyModel(

@@ -34,6 +34,7 @@ from fdi_service.estimation.redundancy import (
     GYRO_UNITS,
     HIGHRES_UNITS,
     PITOT_PRESSURE,
+    ROUGHNESS_GAP_STEPS,
     UNIT_SIGNALS,
     RedundancyDetector,
     RedundancyModel,
@@ -64,6 +65,10 @@ DEAD_SCALE = 0.1  # a flight reading under this part of the typical scale is a d
 # window ratio sets to the Gaussian 3.29): on ALFA's 17 shared flights the sums are then positive
 # in a few blocks only (largest 0.6 for the baro, 1.1 for the pitot; 3.0 for the baro at 2.75).
 DRIFT_ALLOWANCE = 3.0
+# The roughness pair's windows, in samples of the pitot (2.5 Hz on ALFA: 2 s and 4 s). The
+# longer finds a 2 m/s noise sooner (the mean of ten squared changes spreads less); the shorter
+# clears within 5 s of the noise ending (the clearing window is the first of 3 samples or more).
+ROUGHNESS_WINDOWS = (5, 10)
 # Estimates an autopilot may stream beside the ones tested, read only to say what they are: on
 # ALFA's ArduPlane, AHRS3 is the EKF that ATTITUDE reports (roll within 1-3 mrad, pitch 0.5 mrad,
 # against 0.14-0.48 and 0.05-0.12 rad of their own spread), one estimator sent twice.
@@ -102,6 +107,7 @@ class Candidate:
     cross_signals: tuple[str, ...] = ()  # the second unit's other axes, fitted beside its own
     windows: tuple[int, ...] = WINDOWS  # the test's windows (a drift pair's CUSUM reads the first)
     drift: float = 0.0  # > 0: the test is a CUSUM with this allowance (estimation.redundancy)
+    roughness: bool = False  # the test is of the difference's change between samples (noise)
 
 
 def candidates() -> list[Candidate]:
@@ -136,7 +142,7 @@ def candidates() -> list[Candidate]:
                   scale_tolerance=0.1, start_floor=0.05, single=True, unit_of="rad")
         for angle in ATTITUDE_ANGLES
     ]  # fmt: skip
-    return out + drift_candidates(speed)
+    return out + drift_candidates(speed) + roughness_candidates(speed)
 
 
 def drift_candidates(speed: dict[str, Any]) -> list[Candidate]:
@@ -151,6 +157,18 @@ def drift_candidates(speed: dict[str, Any]) -> list[Candidate]:
         Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", moving=0.5,
                   scale_tolerance=0.25, start_floor=30.0, single=True, unit_of="m",
                   sample_on="second", windows=(10,), **drift),
+    ]  # fmt: skip
+
+
+def roughness_candidates(speed: dict[str, Any]) -> list[Candidate]:
+    """The pitot against the triangle once more, tested for noise: a pitot with water in its
+    line reads erratically about the right value, which moves no window's mean but makes the
+    difference's change from one pitot sample to the next far larger than the smooth
+    triangle's (on ALFA 0.44-0.87 m/s rms nominally). The mean square change over the
+    ROUGHNESS_WINDOWS, tested upward only."""
+    return [
+        Candidate("airspeed", "pitot", "triangle", "pitot_airspeed", "triangle_airspeed",
+                  windows=ROUGHNESS_WINDOWS, roughness=True, **speed),
     ]  # fmt: skip
 
 
@@ -311,7 +329,42 @@ def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[
         "start_limit": max(c.start_floor, 4.0 * spread, 6.0 * sigma),
         "flights": [f.name for f, _, _ in kept],
     }
+    if c.roughness and kept:
+        fitted.update(_roughness_fit(c, kept, coef, offsets))
     return fitted, disagree
+
+
+def _roughness_fit(
+    c: Candidate,
+    kept: Sequence[tuple[FlightArrays, np.ndarray, np.ndarray]],
+    coef: np.ndarray,
+    offsets: Sequence[float],
+) -> dict[str, float]:
+    """A roughness pair's sigma, of its value ``(d(j) - d(j-1))**2`` rather than of the
+    difference: the rms about each flight's mean, uncapped (the cap is in these sigmas). Its
+    start limit stays the difference's: the step pair's verdict at the start is the
+    roughness pair's too."""
+    centred = []
+    for (f, a, b), o in zip(kept, offsets, strict=True):
+        values = _roughness_values(c, f, a - b @ coef - o)
+        values = values[np.isfinite(values)]
+        if len(values) >= 10:
+            centred.append(values - np.mean(values))
+    if not centred:
+        return {"sigma": math.nan}
+    return {"sigma": float(np.sqrt(np.mean(np.concatenate(centred) ** 2)))}
+
+
+def _roughness_values(c: Candidate, flight: FlightArrays, d: np.ndarray) -> np.ndarray:
+    """The detector's roughness values over one flight: the squared change of ``d`` between
+    consecutive sampled steps of its ``use`` steps (NaN after a gap, as
+    ``estimation.redundancy.roughness``)."""
+    steps = np.flatnonzero(flight.use & _sampled_steps(c, flight))
+    position = np.cumsum(flight.use) - 1  # the detector counts the use steps only
+    values = d[steps]
+    change = np.diff(values) ** 2
+    gap = np.diff(position[steps]) > ROUGHNESS_GAP_STEPS
+    return np.where(gap, math.nan, change)
 
 
 def _no_fixed_relation(c: Candidate, ones: list[float], typical: float, agreeing: int) -> str:
@@ -351,6 +404,7 @@ def _pair_of(
         cross=fitted["cross"],
         coupling_sd=fitted["coupling_sd"],
         drift=c.drift,
+        roughness=c.roughness,
     )
 
 
@@ -406,6 +460,8 @@ def _statistics_with_ratios(model: RedundancyModel, run: dict[str, Any]) -> np.n
     ratios = np.array([(*p.window_ratio, *(1.0,) * (width - len(p.window_ratio)))
                        for p in model.pairs])  # fmt: skip
     departures = run["departures"]
+    rough = np.array([p.roughness for p in model.pairs])[None, :, None]
+    departures = np.where(rough & (departures < 0.0), 0.0, departures)  # upward only
     with np.errstate(invalid="ignore", over="ignore"):
         # float_power is the C library's pow, as the detector's (z / r) ** 2 on floats
         z2 = np.where(np.isnan(departures), -np.inf, np.float_power(departures / ratios, 2.0))
@@ -692,6 +748,7 @@ def redundancy_report(model: RedundancyModel, chosen: Sequence[tuple[Candidate, 
                 "threshold": round(p.threshold, 2),
                 "flights": len(fitted["flights"]),
                 **({"drift_allowance": p.drift} if p.drift > 0 else {}),
+                **({"test": "noise"} if p.roughness else {}),
             }
             for p, (_, fitted) in zip(model.pairs, chosen, strict=True)
         ],
