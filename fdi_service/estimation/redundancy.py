@@ -442,11 +442,11 @@ ROUGHNESS_GAP_STEPS = 10  # two samples further apart than this are not consecut
 # spreads is rough from the start (noise the baseline would take in): reported, not tested.
 ROUGH_START = 6.0
 # A roughness value is capped at this many nominal spreads: noise raises every sample's, while
-# one nominal transient (a pitot lagging 6 m/s behind the triangle in a climb just after a
-# launch, ALFA 07-18 16-22) raised one sample's by 90 spreads of the other flights and alone
-# crossed the threshold with the spread held at the nominal one (closest approach of that
-# held-out flight 1.33 uncapped, 0.39 at 30, 0.34 at 20; a 2 m/s noise found within 5 s in 11,
-# 10 and 12 of 15 cases).
+# one nominal transient (ALFA 07-18 16-22 at 30 s: the pitot jumping back 5.9 m/s in one sample
+# from a fall while the triangle rose) raised one sample's by over 90 spreads of the other
+# flights and alone crossed the threshold with the spread held at the nominal one (closest
+# approach of that flight held out 1.33 uncapped, 0.39 at 30, 0.34 at 20; a 2 m/s noise found
+# within 5 s in 11, 10 and 12 of 15 cases).
 ROUGHNESS_CAP = 30.0
 
 
@@ -744,9 +744,9 @@ class RedundancyDetector:
     ) -> None:
         """The baseline and the spread follow a quiet difference slowly (time constant
         ``baseline_s``); the spread never falls under SIGMA_FLOOR of the nominal sigma. A
-        roughness pair's spread stays the nominal one: its values' squares are its mean's
-        fourth power, so the first noisy samples, still under the threshold, would widen it
-        several times over in a few seconds and hide the noise they begin."""
+        roughness pair's spread stays the nominal one: its values are squares, whose own squares
+        grow with the noise's fourth power, so the first noisy samples, still under the
+        threshold, would widen it and hide the noise they begin."""
         if state.regressors:
             self._estimate(pair, state, d, constants, startup=False)
             return

@@ -56,3 +56,21 @@ def test_a_gyro_bias_on_each_imu_and_a_zero_pitot_are_found_named_and_cleared(fo
         "sensor gyro p, IMU 1",
         "sensor airspeed (pitot)",
     ]
+
+
+def test_a_pitot_turned_noisy_is_found_named_by_its_noise_test_and_cleared(fold, tmp_path):
+    """Gaussian noise of 4 m/s on the held-out flight's pitot (airspeed and pressure, frame by
+    frame) for 6 s from half-way: the roughness pair names the airspeed (pitot), nothing is
+    raised before it, and it clears once the pitot reads smoothly again."""
+    from fdi_service.config import load_config
+    from fdi_service.evaluation.log_faults import FaultSpec, score_flight
+
+    path, doc = fold
+    rough = [p for p in doc["redundancy"]["pair"] if p.get("roughness")]
+    assert [(p["first"], p["second"]) for p in rough] == [("pitot", "triangle")]
+    (row,) = score_flight(0, path, {}, doc, load_config(), (FaultSpec("noise", "airspeed", 4.0),),
+                          6.0, tmp_path)  # fmt: skip
+    assert not row["false_alarm"], row
+    assert row["detected_in_5s"] and row["named_right"], row
+    assert row["named_as"] == "sensor airspeed (pitot)", row
+    assert row["cleared_in_5s"], row
