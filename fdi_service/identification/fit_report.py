@@ -171,12 +171,12 @@ def _format_redundancy(redundancy: dict[str, Any] | None) -> list[str]:
         return []
     lines = [
         "  redundant measurements: first = scale x second(k - lag) + offset, tested for a "
-        "step against its baseline (or a drift: a CUSUM)",
+        "step against its baseline (or a drift: a CUSUM; noise: the change between samples)",
         f"  {'quantity':14s} {'first':15s} {'second':15s} {'scale':>7s} {'offset':>9s} "
         f"{'lag':>3s} {'sigma':>8s} {'flights':>7s} {'test':>5s} {'threshold':>9s}",
     ]
     for p in redundancy["pairs"]:
-        test = "drift" if p.get("drift_allowance") else "step"
+        test = p.get("test") or ("drift" if p.get("drift_allowance") else "step")
         lines.append(
             f"  {p['quantity']:14s} {p['first']:15s} {p['second']:15s} {p['scale']:7.3f} "
             f"{p['offset']:9.4g} {p['lag_steps']:3d} {p['sigma']:8.4g} {p['flights']:7d} "
