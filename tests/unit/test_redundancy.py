@@ -13,6 +13,7 @@ import pytest
 from fdi_service.estimation.redundancy import (
     SEA_LEVEL_PA,
     RedundancyDetector,
+    RedundancyModel,
     expected_rate,
     sensor_name,
     threshold_for_rate,
@@ -76,6 +77,15 @@ def _flight(
     fresh = {n: every for n in signals}
     fresh |= {n: slow for n in ("att_roll", "att_pitch", "att_yaw", "pitot_airspeed")}
     return FlightArrays(name or f"synthetic-{seed}", t, signals, {}, fresh, every)
+
+
+def untested_and_at_one(model: RedundancyModel) -> tuple[RedundancyModel, RedundancyModel]:
+    """``model`` with every threshold infinite, and that with every window ratio 1 too: the run
+    of the second is what the fit derives the first's statistics from (_statistics_with_ratios)."""
+    untested = replace(model, pairs=tuple(replace(p, threshold=math.inf) for p in model.pairs))
+    at_one = replace(untested, pairs=tuple(replace(p, window_ratio=(1.0,) * len(p.windows))
+                                           for p in untested.pairs))  # fmt: skip
+    return untested, at_one
 
 
 def _changed(flight: FlightArrays, **signals: np.ndarray) -> FlightArrays:

@@ -24,7 +24,7 @@ from fdi_service.identification.redundancy import (
     DRIFT_ALLOWANCE,
     run_on_flight,
 )
-from tests.unit.test_redundancy import _changed, _flight, fit_on_twelve
+from tests.unit.test_redundancy import _changed, _flight, fit_on_twelve, untested_and_at_one
 
 
 @pytest.fixture(scope="module")
@@ -147,14 +147,20 @@ def test_a_cleared_drift_fault_starts_its_sums_again(fitted):
     assert detector._state[baro].cusum == (0.0, 0.0) or not detector._state[baro].alarm
 
 
-@pytest.mark.parametrize("bad", [-1.0, math.inf, "3", True])
-def test_an_airframe_with_a_bad_drift_allowance_is_refused_by_name(fitted, bad):
+@pytest.mark.parametrize(
+    ("field", "bad"),
+    [("drift", -1.0), ("drift", math.inf), ("drift", "3"), ("drift", True),
+     ("roughness", 1), ("roughness", "yes"), ("roughness", 0.0)],
+)  # fmt: skip
+def test_an_airframe_with_a_bad_drift_allowance_or_roughness_flag_is_refused_by_name(
+    fitted, field, bad
+):
     from fdi_service.config import ConfigError
 
     model, _ = fitted
     table = redundancy_table(model)
-    table["pair"][-1]["drift"] = bad
-    with pytest.raises(ConfigError, match=r"redundancy\.pair\[\d+\]\.drift"):
+    table["pair"][-1][field] = bad
+    with pytest.raises(ConfigError, match=rf"redundancy\.pair\[\d+\]\.{field}"):
         load_redundancy(table)
 
 
@@ -162,9 +168,7 @@ def test_the_fit_derives_a_drift_pair_s_sums_for_its_ratios_as_the_detector_sums
     from fdi_service.identification.redundancy import _statistics_with_ratios
 
     model, _ = fitted
-    untested = replace(model, pairs=tuple(replace(p, threshold=math.inf) for p in model.pairs))
-    at_one = replace(untested, pairs=tuple(replace(p, window_ratio=(1.0,) * len(p.windows))
-                                           for p in untested.pairs))  # fmt: skip
+    untested, at_one = untested_and_at_one(model)
     flight = _pitot_fall(_baro_drift(_flight(26), 0.5, 40.0), 0.3, 80.0)  # not down to 0
     first = run_on_flight(at_one, flight)
     derived = _statistics_with_ratios(untested, first)

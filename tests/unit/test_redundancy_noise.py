@@ -16,7 +16,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fdi_service.config import ConfigError
 from fdi_service.estimation.redundancy import (
     ROUGHNESS_GAP_STEPS,
     _PairState,
@@ -29,7 +28,7 @@ from fdi_service.identification.redundancy import (
     fit_redundancy,
     run_on_flight,
 )
-from tests.unit.test_redundancy import DT, STEPS, _changed, _flight
+from tests.unit.test_redundancy import DT, STEPS, _changed, _flight, untested_and_at_one
 
 NOISE_FROM_S, NOISE_TO_S = 60.0, 80.0
 PITOT_TRIANGLE = "airspeed: pitot / triangle"
@@ -180,20 +179,9 @@ def test_the_roughness_pair_round_trips_and_an_old_file_loads_without_it(fitted)
     assert not any(p.roughness for p in old.pairs)  # an old file's pairs are step/drift pairs
 
 
-@pytest.mark.parametrize("bad", [1, "yes", 0.0])
-def test_an_airframe_with_a_bad_roughness_flag_is_refused_by_name(fitted, bad):
-    model, _ = fitted
-    table = redundancy_table(model)
-    table["pair"][-1]["roughness"] = bad
-    with pytest.raises(ConfigError, match=r"redundancy\.pair\[\d+\]\.roughness"):
-        load_redundancy(table)
-
-
 def test_the_fit_derives_the_roughness_statistic_for_its_ratios_as_the_detector_does(fitted):
     model, _ = fitted
-    untested = replace(model, pairs=tuple(replace(p, threshold=math.inf) for p in model.pairs))
-    at_one = replace(untested, pairs=tuple(replace(p, window_ratio=(1.0,) * len(p.windows))
-                                           for p in untested.pairs))  # fmt: skip
+    untested, at_one = untested_and_at_one(model)
     flight = _noisy_pitot(_wandering(37), 2.0)
     first = run_on_flight(at_one, flight)
     derived = _statistics_with_ratios(untested, first)
