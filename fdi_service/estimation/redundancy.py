@@ -723,21 +723,24 @@ class RedundancyDetector:
         state.armed = started and n >= self.model.min_startup_samples
         if pair.roughness:  # whitened by the nominal spread (see _follow)
             state.var = constants.sigma2
+        if not state.armed:
+            return
         level = state.level[0] if pair.roughness else state.baseline
-        if state.armed and abs(level) > pair.start_limit:
+        if abs(level) > pair.start_limit:
             state.off = (
                 f"{pair.quantity}: {pair.first} against {pair.second}: the units "
                 f"disagree from the start by {level:+.3g} (allowed "
                 f"{pair.start_limit:.3g}); not tested"
             )
-        elif state.armed and pair.roughness and state.baseline > ROUGH_START * pair.sigma:
+            if not pair.roughness:  # a roughness pair's is said by the step pair of its units
+                self.problems.append(state.off)
+        elif pair.roughness and state.baseline > ROUGH_START * pair.sigma:
             state.off = (
                 f"{pair.quantity}: {pair.first} against {pair.second}: the difference is "
                 f"rough from the start (mean square change {state.baseline:.3g}, allowed "
                 f"{ROUGH_START * pair.sigma:.3g}); not tested for noise"
             )
-        if state.off and not (pair.roughness and abs(level) > pair.start_limit):
-            self.problems.append(state.off)  # (the step pair of the units says that one)
+            self.problems.append(state.off)
 
     def _follow(
         self, pair: RedundantPair, state: _PairState, d: float, constants: _PairConstants
