@@ -295,8 +295,9 @@ class CommandMonitor:
         channel_fresh = self._channel_fresh(fresh)
         channel_fresh.update({n: fresh[n] for n in self._signal_names})
         found = self._redundancy_step(values, fresh)
-        signals, channel_fresh = self._healthy_units(signals, channel_fresh, values, fresh)
-        command = self._defer_sensor_findings(self.detector.step(signals, outputs, channel_fresh))
+        signals, channel_fresh, added = self._healthy_units(signals, channel_fresh, values, fresh)
+        command = self.detector.step(signals, outputs, channel_fresh, substitutes=added)
+        command = self._defer_sensor_findings(command)
         missing = tuple(n for n in self._signal_names if math.isnan(signals[n]))
         for name in missing:
             self.counts[f"missing:{name}"] += 1
@@ -510,14 +511,15 @@ class CommandMonitor:
         channel_fresh: dict[str, bool],
         values: Mapping[str, float],
         fresh: Mapping[str, bool],
-    ) -> tuple[dict[str, float], dict[str, bool]]:
+    ) -> tuple[dict[str, float], dict[str, bool], dict[str, float]]:
         """After a unit is named, the command path reads the healthy unit of that quantity
         instead (carried into the named unit's frame by the pair's fitted scale and offset and
         the flight's baseline), so the response test goes on; a quantity without a healthy
-        unit is left out (NaN) rather than read from the faulty one."""
+        unit is left out (NaN) rather than read from the faulty one. The third part: each
+        signal read from a partner, with the variance the partner adds to its noise."""
         if self.redundancy is None or not self.redundancy.faulty:
-            return signals, channel_fresh
-        signals, channel_fresh = dict(signals), dict(channel_fresh)
+            return signals, channel_fresh, {}
+        signals, channel_fresh, added = dict(signals), dict(channel_fresh), {}
         for quantity, unit in self.redundancy.faulty.items():
             signal = _COMMAND_SIGNAL.get(quantity.split()[-1] if "gyro" in quantity else quantity)
             if signal is None or signal not in signals:
@@ -525,10 +527,12 @@ class CommandMonitor:
             read = _SOURCE_UNIT.get(self.grid.source_read(signal) or "")
             if quantity.startswith("gyro") and read not in (None, unit):
                 continue  # the command path does not read the faulty unit
-            value, is_fresh = self.redundancy.substitute(quantity, unit, values, fresh)
+            value, is_fresh, spread = self.redundancy.substitute(quantity, unit, values, fresh)
             signals[signal] = value
             channel_fresh[signal] = is_fresh
-        return signals, channel_fresh
+            if math.isfinite(value):
+                added[signal] = spread
+        return signals, channel_fresh, added
 
     def _defer_sensor_findings(self, command: CommandStep) -> CommandStep:
         """A response-test sensor finding on a quantity that redundant units measure is left to

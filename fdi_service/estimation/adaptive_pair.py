@@ -36,7 +36,7 @@ from fdi_service.estimation.adaptation import (
     scaled_noise,
 )
 from fdi_service.estimation.isolation import paper_criterion
-from fdi_service.estimation.kalman import predict_state, symmetrise, update
+from fdi_service.estimation.kalman import forget_states, predict_state, symmetrise, update
 from fdi_service.estimation.transitions import AKF, RKF, Filter
 
 
@@ -130,6 +130,13 @@ class AdaptivePair:
         self._eps_sum = np.zeros(2)
         self._terms = 0
 
+    def forget(self, states: list[int], variance: float) -> None:
+        """Both filters forget ``states`` (kalman.forget_states), and eq. 6's window their
+        innovations: they were of the source that was replaced."""
+        self._p = forget_states(self._p, states, variance)
+        self._windows.values[..., states] = 0.0
+        self._windows.present[..., states] = False
+
     def stop(self) -> None:
         """Back to the nominal filter alone (a fault cleared, a restart)."""
         self.running = False
@@ -141,22 +148,29 @@ class AdaptivePair:
         z: np.ndarray,
         present: np.ndarray,
         u: np.ndarray,
+        added_noise: np.ndarray | None = None,
     ) -> PairStep:
         """One step of both filters: x(k/k-1) = A(k) x + B u(k-1), P by F(k) (eqs. 1, 5, 17),
         the adaptive factors (eqs. 6-10, 12-16), the update with S* R (eq. 11) or plain R.
-        ``a`` and ``slope`` are one matrix for both filters or one per filter (2, n, n)."""
+        ``a`` and ``slope`` are one matrix for both filters or one per filter (2, n, n).
+        ``added_noise``: per measurement, the variance this step's source adds to R (a
+        substitute read from another unit), in the factors as in the update."""
         propagated = slope @ self._p @ np.swapaxes(slope, -1, -2)  # F P F^T per filter
         x_prior = predict_state(self._x, a, self.b @ u)
         innovation = self.innovation(z, present, x_prior)
         self._windows.push(innovation, np.broadcast_to(present, innovation.shape))
         sample_cov, counts = self._windows.sample_covariance()
         p_nominal = propagated[RKF] + self.process_noise
-        s_star = scale_factors(sample_cov[RKF], counts[RKF], p_nominal, self._noise_pinv)
+        noise, noise_pinv = self.noise, self._noise_pinv
+        if added_noise is not None:
+            noise = noise + np.diag(added_noise)
+            noise_pinv = np.linalg.pinv(noise)
+        s_star = scale_factors(sample_cov[RKF], counts[RKF], p_nominal, noise_pinv)
         phi_star = fading_factors(
             sample_cov[AKF],
             counts[AKF],
             propagated[AKF],
-            self.noise,
+            noise,
             self._h,
             self._process_pinv,
             self._process_diag,
@@ -164,7 +178,7 @@ class AdaptivePair:
         p_prior = symmetrise(
             np.stack([p_nominal, propagated[AKF] + scaled_noise(self.process_noise, phi_star)])
         )
-        noise = np.stack([scaled_noise(self.noise, s_star), self.noise])
+        noise = np.stack([scaled_noise(noise, s_star), noise])
         measured = x_prior + innovation  # z with the angles unwrapped to the prediction
         result = update(x_prior, p_prior, measured, np.broadcast_to(present, (2, self.n)),
                         self._h, noise)  # fmt: skip

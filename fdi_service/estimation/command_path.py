@@ -381,10 +381,14 @@ class CommandPathDetector:
         outputs: Mapping[str, float],
         fresh: Mapping[str, bool],
         prepared: PreparedStep | None = None,
+        *,
+        substitutes: Mapping[str, float] | None = None,
     ) -> CommandStep:
         """One grid step. ``prepared``: what this step's phi(k) and response inputs are, built
         for a whole flight at once by an offline run (given for every step since the detector
-        started or was reset, or for none: the lagged regressors come from one or the other)."""
+        started or was reset, or for none: the lagged regressors come from one or the other).
+        ``substitutes``: the signals read from a named unit's healthy partner, each with the
+        variance it adds to the response filter's R (ResponseDetector.step)."""
         model = self.model
         self._steps += 1
         if prepared is None:
@@ -399,7 +403,7 @@ class CommandPathDetector:
             row = None
         n = len(model.channels)
         predicted, residual_stat, frozen_stat = [math.nan] * n, [math.nan] * n, [math.nan] * n
-        response = self._response_step(signals, outputs, fresh, prepared_response)
+        response = self._response_step(signals, outputs, fresh, prepared_response, substitutes)
         mode = signals.get("mode", math.nan)
         known_mode = not model.modes or (mode == mode and int(mode) in model.modes)
         if mode == mode and mode != self._mode:  # a mode change: the loop settles again
@@ -485,11 +489,12 @@ class CommandPathDetector:
         outputs: Mapping[str, float],
         fresh: Mapping[str, bool],
         prepared: tuple[np.ndarray, np.ndarray, float] | None = None,
+        substitutes: Mapping[str, float] | None = None,
     ) -> np.ndarray:
         """The response filter runs every step (its state must not go stale in a pause)."""
         if self._response is None:
             return np.zeros(0)
-        step = self._response.step(signals, outputs, fresh, prepared)
+        step = self._response.step(signals, outputs, fresh, prepared, substitutes)
         self._adaptive = step.adaptive
         ok = step.estimate is not None and step.estimate_std is not None
         self._nominal = (step.estimate, step.estimate_std) if ok else None

@@ -33,6 +33,17 @@ def predict_covariance(P: np.ndarray, A: np.ndarray, process_noise: np.ndarray) 
     return symmetrise(A @ P @ transpose(A) + process_noise)
 
 
+def forget_states(P: np.ndarray, states: list[int], variance: float) -> np.ndarray:
+    """P (or a stack of them) with what it knew of ``states`` forgotten: their rows and columns
+    cleared and their variance set to ``variance``, so the next measurement of each sets it
+    afresh (a state whose source changed: what the old source told must not linger)."""
+    P = P.copy()
+    P[..., states, :] = 0.0
+    P[..., :, states] = 0.0
+    P[..., states, states] = variance
+    return P
+
+
 def robust_solve(S: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solve S X = rhs for a stack of symmetric S; a singular member falls back to lstsq."""
     try:

@@ -594,11 +594,13 @@ class RedundancyDetector:
 
     def substitute(
         self, quantity: str, unit: str, signals: Mapping[str, float], fresh: Mapping[str, bool]
-    ) -> tuple[float, bool]:
+    ) -> tuple[float, bool, float]:
         """The named unit's value as a healthy partner tells it: the partner carried through
-        the pair's scale, offset and this flight's baseline. (NaN, False) without a partner
-        (the pitot's own pressure is not one: it is the same pitot)."""
-        for pair, state in zip(self.model.pairs, self._state, strict=True):
+        the pair's scale, offset and this flight's baseline, with the variance that adds to
+        the named unit's own noise (the pair's spread about its baseline, in the named unit's
+        terms). (NaN, False, 0) without a partner (the pitot's own pressure is not one: it is
+        the same pitot)."""
+        for index, (pair, state) in enumerate(zip(self.model.pairs, self._state, strict=True)):
             if pair.quantity != quantity or not state.armed or state.off:
                 continue
             if unit not in (pair.first, pair.second) or PITOT_PRESSURE in (pair.first, pair.second):
@@ -610,6 +612,7 @@ class RedundancyDetector:
             value = scalar_measurement(partner_signal, signals)
             others = tuple(signals.get(n, math.nan) for n in pair.cross_signals)
             delta = _coupling(state, len(others) + 1)
+            spread = max(state.var, self._constants[index].floor)
             if unit == pair.first:
                 coupled = sum(c * x for c, x in zip(delta, (value, *others), strict=True))
                 value = pair.reference(value, others) + state.baseline + coupled
@@ -617,9 +620,10 @@ class RedundancyDetector:
                 coupled = pair.reference(0.0, others) - pair.offset
                 coupled += sum(c * x for c, x in zip(delta[1:], others, strict=True))
                 value = (value - pair.offset - state.baseline - coupled) / (pair.scale + delta[0])
+                spread /= (pair.scale + delta[0]) ** 2
             if partner != self.faulty.get(quantity) and math.isfinite(value):
-                return value, _fresh(partner_signal, fresh)
-        return math.nan, False
+                return value, _fresh(partner_signal, fresh), spread
+        return math.nan, False, 0.0
 
     # ------------------------------------------------------------------ one pair
     def _pair_step(

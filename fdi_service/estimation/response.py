@@ -69,6 +69,7 @@ from scipy.special import log_ndtr
 
 from fdi_service.estimation.adaptive_pair import AdaptivePair, PairStep
 from fdi_service.estimation.config import SupervisorConfig
+from fdi_service.estimation.kalman import forget_states
 
 #: The measured response modelled: body rates (rad/s), airspeed (m/s), attitude (rad).
 STATES: tuple[str, ...] = ("p", "q", "r", "airspeed", "roll", "pitch")
@@ -84,6 +85,7 @@ ATTITUDE_INPUTS: tuple[str, ...] = (
 MIN_AIRSPEED = 5.0  # m/s: below this in flight an airspeed reading is absent (no pitot: 0)
 PWM_CENTRE, PWM_SCALE = 1500.0, 100.0
 MIN_WINDOW_SAMPLES = 3
+FORGOTTEN_VARIANCE = 1e6  # of a state the filter knows nothing of (no prior: absent, forgotten)
 ONSET_STRIDE = 5  # steps between the onsets the GLR tries
 MIN_ONSET_TAIL = 10  # steps after the latest onset tried
 
@@ -494,7 +496,9 @@ class ResponseDetector:
         # its nominal innovation is made of (z, present, x(k/k-1)), handed to the pair at the
         # next step (so a start at this step is seeded with the steps before it only, as on
         # the ZAGI)
-        self._this_step: tuple[np.ndarray, ...] | None = None
+        self._this_step: tuple[Any, ...] | None = None
+        # per state, whether its last measurement was a substitute (None: not measured yet)
+        self._sources: list[bool | None] = [None] * n
         self._nominal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:
@@ -505,9 +509,11 @@ class ResponseDetector:
         step before and run this step (the paper's tau); None if the filter has no step yet."""
         if self._this_step is None:
             return None
-        x_before, p_before, z, present, u = self._this_step
+        x_before, p_before, z, present, u, switched, added = self._this_step
         self.pair.start(x_before, p_before)
-        return self._pair_step(z, present, u)
+        if switched:
+            self.pair.forget(switched, FORGOTTEN_VARIANCE)
+        return self._pair_step(z, present, u, added)
 
     def stop_adaptive(self) -> None:
         self.pair.stop()
@@ -518,9 +524,13 @@ class ResponseDetector:
         outputs: Mapping[str, float],
         fresh: Mapping[str, bool],
         prepared: tuple[np.ndarray, np.ndarray, float] | None = None,
+        substitutes: Mapping[str, float] | None = None,
     ) -> ResponseStep:
         """One step. ``prepared``: this step's (z, u, (V / V_ref)^2) already built from these
-        signals and outputs (a row of :func:`prepared_steps`, for an offline run)."""
+        signals and outputs (a row of :func:`prepared_steps`, for an offline run).
+        ``substitutes``: the states whose measurement is read this step from another unit (a
+        named unit's healthy partner), each with the variance that source adds to R. A state
+        whose source has just changed is forgotten first (:meth:`_switch_sources`)."""
         model = self.model
         if prepared is None:
             z = step_measurements(model.states, signals)
@@ -543,33 +553,68 @@ class ResponseDetector:
         predicted = self._x = a.dot(x) + model.b.dot(u_last)  # eq. 1
         self._p = slope.dot(self._p).dot(slope.T) + model.q  # eq. 2, the kinematics' Jacobian
         self._steps += 1
+        values = z.tolist()
+        flags = [
+            math.isfinite(value) and fresh.get(name, False)
+            for name, value in zip(model.states, values, strict=True)
+        ]
+        substitutes = substitutes or {}
+        switched = self._switch_sources(substitutes, flags)
+        added = [substitutes.get(name, 0.0) for name in model.states]
         updates: list[tuple[int, float, float, np.ndarray]] = []
         self._records.append(_Record(slope, u_last, dynamic_last, updates))
         statistic = [math.nan] * len(z)
-        flags = [False] * len(z)
-        for i, (name, value) in enumerate(zip(model.states, z.tolist(), strict=True)):
-            if math.isfinite(value) and fresh.get(name, False):
-                flags[i] = True
-                statistic[i] = self._update(i, value, updates)
+        for i, value in enumerate(values):
+            if flags[i]:
+                statistic[i] = self._update(i, value, updates, added[i])
         present = np.array(flags)
-        self._this_step = (x_before, p_before, z, present, u_last)
+        added_noise = np.array(added) if substitutes else None
+        self._this_step = (x_before, p_before, z, present, u_last, switched, added_noise)
         self._nominal = (z, present, predicted)  # x(k/k-1): each update makes a new x
-        adaptive = self._pair_step(z, present, u_last) if self.pair.running else None
+        adaptive = None
+        if self.pair.running:
+            adaptive = self._pair_step(z, present, u_last, added_noise)
         std = np.sqrt(np.maximum(self._p.diagonal(), 0.0))
         return ResponseStep(predicted, np.array(statistic), adaptive, self._x, std)
 
-    def _pair_step(self, z: np.ndarray, present: np.ndarray, u: np.ndarray) -> PairStep:
+    def _switch_sources(self, substitutes: Mapping[str, float], measured: list[bool]) -> list[int]:
+        """The states measured this step from another source than at their last measurement
+        (a substitute begins, or the unit is back), forgotten by this filter and the pair
+        before their update: what the faulty unit told before it was named must not bias what
+        follows (on ALFA a pitot reading 0 pulled the airspeed 2.4 m/s down in the 1.9 s
+        before it was named), nor the substitute's offset the unit come right."""
+        switched = []
+        for i, name in enumerate(self.model.states):
+            if not measured[i]:
+                continue
+            source = name in substitutes
+            if self._sources[i] is not None and self._sources[i] != source:
+                switched.append(i)
+            self._sources[i] = source
+        if switched:
+            self._p = forget_states(self._p, switched, FORGOTTEN_VARIANCE)
+            if self.pair.running:
+                self.pair.forget(switched, FORGOTTEN_VARIANCE)
+        return switched
+
+    def _pair_step(
+        self,
+        z: np.ndarray,
+        present: np.ndarray,
+        u: np.ndarray,
+        added_noise: np.ndarray | None = None,
+    ) -> PairStep:
         """The pair's step, each filter's A(k) and Jacobian at its own attitude."""
         model = self.model
         estimates = self.pair.estimates
         a = np.stack([transition(model, x) for x in estimates])
         slope = np.stack([jacobian(model, x, a_f) for x, a_f in zip(estimates, a, strict=True)])
-        return self.pair.step(a, slope, z, present, u)
+        return self.pair.step(a, slope, z, present, u, added_noise)
 
     def _start(self, z: np.ndarray) -> None:
         """x from the measurements (an absent one at 0 with a covariance that says so)."""
         self._x = np.nan_to_num(z, nan=0.0)
-        variance = np.where(np.isfinite(z), self.model.noise_variance, 1e6)
+        variance = np.where(np.isfinite(z), self.model.noise_variance, FORGOTTEN_VARIANCE)
         self._p = np.diag(variance)
         self._window_steps = [deque[int]() for _ in self.model.states]
         self._window_values = [deque[float]() for _ in self.model.states]
@@ -581,15 +626,20 @@ class ResponseDetector:
         self._this_step, self._nominal = None, None
 
     def _update(
-        self, i: int, z: float, updates: list[tuple[int, float, float, np.ndarray]]
+        self,
+        i: int,
+        z: float,
+        updates: list[tuple[int, float, float, np.ndarray]],
+        added_noise: float = 0.0,
     ) -> float:
         """One measurement's update (eqs. 3-5 with H the i-th unit row) and its test; the
-        update's (state, nu / sqrt(S), S, gain) is added to ``updates`` (the step's record)."""
+        update's (state, nu / sqrt(S), S, gain) is added to ``updates`` (the step's record).
+        ``added_noise``: what a substitute source adds to the state's R."""
         x, p = self._x, self._p
         innovation = z - float(x[i])
         if self._angles[i]:  # an attitude across +-180 deg is not a jump of 360
             innovation = (innovation + math.pi) % (2 * math.pi) - math.pi
-        variance = float(p[i, i]) + self._noise_variance[i]
+        variance = float(p[i, i]) + self._noise_variance[i] + added_noise
         gain = p[:, i] / variance
         self._x = x + gain * innovation
         self._p = p - gain[:, None] * p[i, :]  # the outer product gain x P[i, :]

@@ -300,11 +300,15 @@ def test_after_a_unit_is_named_the_command_path_reads_the_healthy_one(model):
     for time_s in (0.0, 1.0):  # the command path's q comes from SCALED_IMU2 (after the first
         monitor.grid.feed(_scaled_imu2(), time_s)  # second, held while its pace is measured)
     assert monitor.grid.source_read("q") == "SCALED_IMU2.ygyro*0.001"
-    signals, fresh_now = monitor._healthy_units({"q": values["imu2_q"]}, {}, values, fresh)
+    signals, fresh_now, added = monitor._healthy_units({"q": values["imu2_q"]}, {}, values, fresh)
     assert fresh_now["q"] == fresh["imu1_q"]
     healthy = values["imu1_q"] + 0.01  # IMU 1 carried into IMU 2's frame
     assert signals["q"] == pytest.approx(healthy, abs=0.005)
     assert abs(values["imu2_q"] - healthy) > 0.04
+    # the filter is told the substitute's own spread: the pair's about its baseline
+    pair = next(p for p in model.pairs if p.quantity == "gyro q" and not p.drift)
+    assert list(added) == ["q"]
+    assert 0.0 < added["q"] < 4.0 * pair.sigma**2
 
 
 def test_after_an_actuator_failure_no_pair_names_a_sensor(model):
