@@ -136,5 +136,5 @@ def _held_out_score(
     path, truth = flights[i]
     monitor = make_monitor(config, airframe=airframe)
     score = _scored(path, truth, config, monitor, provenance, window)
-    score["closest_approach"] = closest_approach(airframe.command_path, flight, options)
+    score["closest_approach"] = closest_approach(airframe, flight, options)
     return score

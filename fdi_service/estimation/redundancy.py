@@ -272,6 +272,11 @@ class RedundantPair:
     def label(self) -> str:
         return f"{self.quantity}: {self.first} / {self.second}"
 
+    @property
+    def test(self) -> str:
+        """The name of the pair's test in a finding's detail (a frozen unit's is "stuck")."""
+        return "noise" if self.roughness else "drift" if self.drift > 0 else "step"
+
 
 @dataclass(frozen=True)
 class RedundancyModel:
@@ -377,11 +382,6 @@ def _sampled_by(
         gap = abs(signals.get(first_stamp, math.nan) - signals.get(second_stamp, math.nan))
         sampled = sampled & (gap <= STAMP_TOLERANCE_MS)  # False also when a stamp is absent
     return sampled
-
-
-def _test_name(pair: RedundantPair) -> str:
-    """The name of a pair's test in a finding's detail."""
-    return "noise" if pair.roughness else "drift" if pair.drift > 0 else "step"
 
 
 def _flag(value: Any) -> Any:
@@ -677,7 +677,7 @@ class RedundancyDetector:
             if z2 < 0.25 * pair.threshold:  # the baseline follows only a quiet difference
                 self._follow(pair, state, d, constants)
             if z2 > pair.threshold or stuck:
-                test = "stuck" if stuck else _test_name(pair)
+                test = "stuck" if stuck else pair.test
                 return self._onset(index, pair, state, z2, test)
             return []
         return self._maybe_clear(index, pair, state, stuck)

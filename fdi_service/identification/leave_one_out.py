@@ -111,12 +111,24 @@ def _fold_document(job: tuple[Inputs, int, IdentifyOptions]) -> dict[str, Any]:
 
 
 def closest_approach(
-    model: CommandPathModel, flight: FlightArrays, options: IdentifyOptions
+    airframe: IdentifiedAirframe, flight: FlightArrays, options: IdentifyOptions
 ) -> dict[str, Any] | None:
-    """The largest statistic / threshold over the flight's nominal part, with its test, part and
-    time: 1.0 would have been a false alarm."""
+    """The largest statistic / threshold of every test (the command path's and the redundant
+    pairs') over the flight's nominal part, where the tests were calibrated (in flight, in the
+    modes identified), with its test, part and time: 1.0 would have been a false alarm."""
+    from fdi_service.identification import redundancy
+
+    model = airframe.command_path
     flight = flight.select(in_flight(flight, options))
     flight = flight.select(in_modes(flight, model.modes))
+    approaches = [_command_path_approach(model, flight)]
+    if airframe.redundancy is not None:
+        approaches.append(redundancy.closest_approach(airframe.redundancy, flight))
+    found = [a for a in approaches if a is not None]
+    return max(found, key=lambda a: a["ratio"]) if found else None
+
+
+def _command_path_approach(model: CommandPathModel, flight: FlightArrays) -> dict[str, Any] | None:
     run = run_detector(model, flight)
     parts, pairs = [c.name for c in model.channels], [pair_label(p) for p in model.pairs]
     tests = {

@@ -763,7 +763,9 @@ def redundancy_report(model: RedundancyModel, chosen: Sequence[tuple[Candidate, 
 
 
 def closest_approach(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any] | None:
-    """The largest statistic over its threshold on a nominal flight (1.0: a false alarm)."""
+    """The largest statistic over its threshold on a nominal flight (1.0: a false alarm), as
+    the command path's (identification.leave_one_out): its ratio, test ("redundancy"), pair
+    (with the pair's own test: step, drift or noise) and time."""
     if not model.pairs:
         return None
     run = run_on_flight(model, flight)
@@ -772,9 +774,10 @@ def closest_approach(model: RedundancyModel, flight: FlightArrays) -> dict[str, 
     if not ratio.size:
         return None
     step, column = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+    pair = model.pairs[column]
     return {
         "ratio": round(float(ratio[step, column]), 3),
-        "pair": model.pairs[column].label,
+        "test": "redundancy",
+        "channel": f"{pair.label} ({pair.test})",
         "time_s": round(float(run["time_s"][step]), 1),
-        "findings": [f"{t:.1f} s {f.kind} {f.name} ({f.test})" for t, f in run["findings"]],
     }

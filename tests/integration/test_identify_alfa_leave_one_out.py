@@ -62,6 +62,11 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     assert summary["by_class"]["engine"]["mean_delay_s"] <= 1.4  # RLS baseline 2.28 s
     assert summary["wrong_parts"] == 0
     assert 0.0 < summary["closest_approach"]["ratio"] < 1.0
+    # over every test, the redundant pairs' too (which come closest: 0.65, a drift pair)
+    approaches = [f["closest_approach"] for f in json.loads(scored.stdout)["flights"]]
+    assert {a["test"] for a in approaches} <= {"residual", "frozen", "pair", "response",
+                                                "redundancy"}  # fmt: skip
+    assert any(a["test"] == "redundancy" for a in approaches)
     assert summary["false_alarms"] == 0
     assert summary["channel_accuracy"] >= 0.9
     assert summary["side_accuracy"] == 1.0
