@@ -130,11 +130,12 @@ def _held_out_score(
 ) -> dict[str, Any]:
     """Fold i's task: flight i replayed by a monitor of the airframe identified without it,
     scored, with how near its nominal part came to a false alarm."""
-    from fdi_service.identification.leave_one_out import closest_approach
+    from fdi_service.identification.leave_one_out import approaches
     from fdi_service.monitor import make_monitor
 
     path, truth = flights[i]
     monitor = make_monitor(config, airframe=airframe)
     score = _scored(path, truth, config, monitor, provenance, window)
-    score["closest_approach"] = closest_approach(airframe, flight, options)
+    score["approaches"] = approaches(airframe, flight, options)
+    score["closest_approach"] = score["approaches"][0] if score["approaches"] else None
     return score

@@ -206,13 +206,23 @@ def by_class(failures: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]
 
 
 def _closest(flights: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """The flight whose nominal part came nearest to a threshold (leave-one-out only)."""
+    """The flight whose nominal part came nearest to a threshold, and each test's closest
+    approach over the flights (largest first): leave-one-out only."""
     approaches = [
         {**f["closest_approach"], "log": f["log"]} for f in flights if f.get("closest_approach")
     ]
     if not approaches:
         return {}
-    return {"closest_approach": max(approaches, key=lambda a: a["ratio"])}
+    by_test: dict[tuple[str, str], dict[str, Any]] = {}
+    for flight in flights:
+        for approach in flight.get("approaches", ()):
+            key = (approach["test"], approach["channel"])
+            if key not in by_test or approach["ratio"] > by_test[key]["ratio"]:
+                by_test[key] = {**approach, "log": flight["log"]}
+    return {
+        "closest_approach": max(approaches, key=lambda a: a["ratio"]),
+        "closest_by_test": sorted(by_test.values(), key=lambda a: -a["ratio"]),
+    }
 
 
 def format_scores(flights: Sequence[Mapping[str, Any]], summary: Mapping[str, Any]) -> str:
@@ -244,6 +254,13 @@ def format_scores(flights: Sequence[Mapping[str, Any]], summary: Mapping[str, An
             f"  closest nominal approach to a threshold: {closest['ratio']:.2f} of it "
             f"({closest['test']} test, {closest['channel']}, {closest['time_s']:.1f} s into "
             f"{str(closest['log']).rsplit('/', 1)[-1]}); 1.00 would be a false alarm"
+        )
+        kinds: dict[str, Mapping[str, Any]] = {}
+        for approach in s.get("closest_by_test", ()):  # largest first: each kind's first
+            kinds.setdefault(approach["test"], approach)
+        lines.append(
+            "  closest per kind of test: "
+            + "; ".join(f"{k} {a['ratio']:.2f} ({a['channel']})" for k, a in kinds.items())
         )
     lines.append(
         f"  recall {num(s['recall'], '.3f')} within {s['window_s']:g} s "

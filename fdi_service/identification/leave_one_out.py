@@ -11,7 +11,6 @@ from typing import Any
 
 import numpy as np
 
-from fdi_service.estimation.command_path import CommandPathModel
 from fdi_service.identification.airframe_file import IdentifiedAirframe, load_identified
 from fdi_service.identification.command_path import (
     FlightArrays,
@@ -110,46 +109,55 @@ def _fold_document(job: tuple[Inputs, int, IdentifyOptions]) -> dict[str, Any]:
     return doc
 
 
-def closest_approach(
+def approaches(
     airframe: IdentifiedAirframe, flight: FlightArrays, options: IdentifyOptions
-) -> dict[str, Any] | None:
-    """The largest statistic / threshold of every test (the command path's and the redundant
-    pairs') over the flight's nominal part, where the tests were calibrated (in flight, in the
-    modes identified), with its test, part and time: 1.0 would have been a false alarm."""
-    from fdi_service.identification import redundancy
+) -> list[dict[str, Any]]:
+    """Per test that runs (each command path test of each part, each response state, each
+    redundant pair): its largest statistic / threshold over the flight's nominal part, where
+    the tests were calibrated (in flight, in the modes identified), with the time; 1.0 would
+    have been a false alarm. Largest first."""
+    from fdi_service.identification.redundancy import run_on_flight
 
     model = airframe.command_path
     flight = flight.select(in_flight(flight, options))
     flight = flight.select(in_modes(flight, model.modes))
-    approaches = [_command_path_approach(model, flight)]
-    if airframe.redundancy is not None:
-        approaches.append(redundancy.closest_approach(airframe.redundancy, flight))
-    found = [a for a in approaches if a is not None]
-    return max(found, key=lambda a: a["ratio"]) if found else None
-
-
-def _command_path_approach(model: CommandPathModel, flight: FlightArrays) -> dict[str, Any] | None:
     run = run_detector(model, flight)
     parts, pairs = [c.name for c in model.channels], [pair_label(p) for p in model.pairs]
-    tests = {
-        "residual": (run.residual, model.residual_thresholds, parts),
-        "frozen": (run.frozen, model.frozen_thresholds, parts),
-        "pair": (run.pair, model.pair_thresholds, pairs),
-    }
+    times = flight.time_s
+    tests = [
+        ("residual", run.residual, model.residual_thresholds, parts, times),
+        ("frozen", run.frozen, model.frozen_thresholds, parts, times),
+        ("pair", run.pair, model.pair_thresholds, pairs, times),
+    ]
     if model.response is not None:  # its "channel" is the measured state that departed
-        tests["response"] = (run.response, model.response_thresholds, model.response.states)
-    best: dict[str, Any] | None = None
-    for test, (statistics, thresholds, names) in tests.items():
-        if not statistics.size:
+        tests.append(("response", run.response, model.response_thresholds,
+                      model.response.states, times))  # fmt: skip
+    redundancy = airframe.redundancy
+    if redundancy is not None and redundancy.pairs:
+        paired = run_on_flight(redundancy, flight)
+        thresholds = np.array([p.threshold for p in redundancy.pairs])
+        labels = [f"{p.label} ({p.test})" for p in redundancy.pairs]
+        tests.append(("redundancy", paired["statistics"], thresholds, labels, paired["time_s"]))
+    found = [a for test in tests for a in _column_approaches(*test)]
+    return sorted(found, key=lambda a: -a["ratio"])
+
+
+def _column_approaches(
+    test: str, statistics: np.ndarray, thresholds: np.ndarray, names: Sequence[str],
+    times: np.ndarray,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """Each column's largest statistic over its threshold (columns whose test is off, an
+    infinite threshold, or that never had a statistic, left out)."""
+    out = []
+    for column, name in enumerate(names):
+        values = statistics[:, column] if statistics.size else np.zeros(0)
+        if not math.isfinite(thresholds[column]) or not np.isfinite(values).any():
             continue
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ratio = np.nan_to_num(statistics / thresholds, nan=0.0, posinf=0.0)
-        step, column = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
-        if best is None or ratio[step, column] > best["ratio"]:
-            best = {
-                "ratio": round(float(ratio[step, column]), 3),
-                "test": test,
-                "channel": names[column],
-                "time_s": round(float(flight.time_s[step]), 1),
-            }
-    return best if best and not math.isnan(best["ratio"]) else None
+        step = int(np.nanargmax(values))
+        out.append({
+            "ratio": round(float(values[step] / thresholds[column]), 3),
+            "test": test,
+            "channel": name,
+            "time_s": round(float(times[step]), 1),
+        })  # fmt: skip
+    return out

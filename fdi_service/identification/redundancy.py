@@ -760,24 +760,3 @@ def redundancy_report(model: RedundancyModel, chosen: Sequence[tuple[Candidate, 
         "missing": list(model.missing),
         "disagreements": list(model.disagreements),
     }
-
-
-def closest_approach(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any] | None:
-    """The largest statistic over its threshold on a nominal flight (1.0: a false alarm), as
-    the command path's (identification.leave_one_out): its ratio, test ("redundancy"), pair
-    (with the pair's own test: step, drift or noise) and time."""
-    if not model.pairs:
-        return None
-    run = run_on_flight(model, flight)
-    thresholds = np.array([p.threshold for p in model.pairs])
-    ratio = run["statistics"] / thresholds
-    if not ratio.size:
-        return None
-    step, column = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
-    pair = model.pairs[column]
-    return {
-        "ratio": round(float(ratio[step, column]), 3),
-        "test": "redundancy",
-        "channel": f"{pair.label} ({pair.test})",
-        "time_s": round(float(run["time_s"][step]), 1),
-    }
