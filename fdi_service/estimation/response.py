@@ -582,7 +582,7 @@ class ResponseDetector:
         (a substitute begins, or the unit is back), forgotten by this filter and the pair
         before their update: what the faulty unit told before it was named must not bias what
         follows (on ALFA a pitot reading 0 pulled the airspeed 2.4 m/s down in the 1.9 s
-        before it was named), nor the substitute's offset the unit come right."""
+        before it was named), nor the substitute's offset linger once the unit is back."""
         switched = []
         for i, name in enumerate(self.model.states):
             if not measured[i]:
