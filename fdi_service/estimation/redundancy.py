@@ -882,6 +882,7 @@ class RedundancyDetector:
                     return []
                 other.alarm = False  # an alarmed pair that no longer samples does not hold it
         del self._faults[pair.quantity]
+        self._let_go(pair.quantity)  # the samples of the fault, still in the longer windows
         if fault.unit is None:  # back in agreement before a unit was named
             return [
                 RedundancyFinding(
@@ -930,9 +931,7 @@ class RedundancyDetector:
             pair = self.model.pairs[fault.pair]
             if not self._standing(pair, self._state[fault.pair], self._step - fault.onset):
                 del self._faults[quantity]
-                for state, other in zip(self._state, self.model.pairs, strict=True):
-                    if other.quantity == quantity:  # the samples that raised it are let go
-                        state.alarm, state.agree, state.history = False, -1, []
+                self._let_go(quantity)  # the samples that raised it
                 out.append(
                     RedundancyFinding(
                         "withdrawn", quantity, "", fault.statistic, fault.threshold,
@@ -953,6 +952,14 @@ class RedundancyDetector:
                 )
             )
         return out
+
+    def _let_go(self, quantity: str) -> None:
+        """Every pair of ``quantity`` lets go of the samples its windows hold: they were taken
+        while the quantity was at fault (or raised an alarm that has passed), and a window
+        longer than the clearing one would raise the alarm again from them."""
+        for state, pair in zip(self._state, self.model.pairs, strict=True):
+            if pair.quantity == quantity:
+                state.alarm, state.agree, state.history = False, -1, []
 
     @staticmethod
     def _standing(pair: RedundantPair, state: _PairState, since: int) -> bool:

@@ -17,6 +17,8 @@ Units and what they change:
   pressure follows the airspeed through the log's own ratio ``press_diff = k V^2`` (ArduPilot's
   ``V = sqrt(ARSPD_RATIO * dp)``), fitted on the log before the fault where the pitot reads
   above 5 m/s; without such samples ArduPilot's default ratio 1.9936 is used.
+- ``VFR_HUD``: ``VFR_HUD.airspeed`` alone, its pitot pressure left as it was: a fault of the
+  airspeed the autopilot reports (a fault written the simple way) rather than of the tube.
 - ``baro``: ``SCALED_PRESSURE.press_abs`` (hPa), through the standard atmosphere's
   pressure-altitude relation, so that an altitude fault in metres is an exact pressure change.
   ``VFR_HUD.alt`` is left alone: in ArduPlane it is the EKF's position altitude (on the ALFA
@@ -45,7 +47,8 @@ import numpy as np
 
 QUANTITIES = ("gyro_p", "gyro_q", "gyro_r", "airspeed", "baro_alt")
 IMU_UNITS = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
-UNITS = (*IMU_UNITS, "pitot", "baro")
+AIRSPEED_UNITS = ("pitot", "VFR_HUD")  # the pitot (airspeed and pressure), or its airspeed alone
+UNITS = (*IMU_UNITS, *AIRSPEED_UNITS, "baro")
 KINDS = ("bias", "stuck", "drift", "zero", "noise")
 GYRO_FIELDS = {"gyro_p": "xgyro", "gyro_q": "ygyro", "gyro_r": "zgyro"}
 UNIT_OF_QUANTITY = {"airspeed": "pitot", "baro_alt": "baro"}
@@ -78,7 +81,7 @@ class LogFault:
     """One sensor fault to write into a log (see the module docstring for the units)."""
 
     quantity: str  # "gyro_p" | "gyro_q" | "gyro_r" | "airspeed" | "baro_alt"
-    unit: str  # "RAW_IMU" | "SCALED_IMU" | "SCALED_IMU2" | "SCALED_IMU3" | "pitot" | "baro"
+    unit: str  # an IMU_UNITS message, "pitot" or "VFR_HUD" (AIRSPEED_UNITS), or "baro"
     kind: str  # "bias" | "stuck" | "drift" | "zero" | "noise"
     size: float  # SI: rad/s, m/s, m; drift: units per second; noise: std
     start_s: float  # seconds after the log's first frame
@@ -111,7 +114,10 @@ def fault_problem(fault: LogFault) -> str | None:
     if fault.kind not in KINDS:
         return f"kind {fault.kind!r} is not one of {', '.join(KINDS)}"
     wanted = UNIT_OF_QUANTITY.get(fault.quantity)
-    if wanted is not None and fault.unit != wanted:
+    if fault.quantity == "airspeed" and fault.unit not in AIRSPEED_UNITS:
+        units = " or ".join(AIRSPEED_UNITS)
+        return f"airspeed is carried by the pitot ({units}), not {fault.unit}"
+    if wanted is not None and fault.quantity != "airspeed" and fault.unit != wanted:
         return f"{fault.quantity} is carried by the {wanted} unit, not {fault.unit}"
     if wanted is None and fault.unit not in IMU_UNITS:
         return f"{fault.quantity} is carried by an IMU ({', '.join(IMU_UNITS)}), not {fault.unit}"
@@ -179,10 +185,15 @@ def _gyro(message: str, quantity: str) -> _Field:
     return _Field(message, GYRO_FIELDS[quantity], lambda v: v * 1e-3, lambda si: si * 1e3)
 
 
+def _airspeed() -> _Field:
+    """VFR_HUD.airspeed as it is (a pitot cannot read a negative airspeed, so a falling or
+    noisy value stops at 0)."""
+    return _Field("VFR_HUD", "airspeed", lambda v: v, lambda si: max(si, 0.0))
+
+
 def _pitot(hpa_per_v2: float) -> tuple[_Field, _Field]:
-    """VFR_HUD.airspeed as it is, press_diff through ``dp = k V^2`` (a pitot cannot read a
-    negative airspeed, so a falling or noisy value stops at 0)."""
-    airspeed = _Field("VFR_HUD", "airspeed", lambda v: v, lambda si: max(si, 0.0))
+    """The airspeed (:func:`_airspeed`) and press_diff through ``dp = k V^2``."""
+    airspeed = _airspeed()
     pressure = _Field(
         "SCALED_PRESSURE",
         "press_diff",
@@ -342,6 +353,8 @@ def _fields(
         return (_gyro(fault.unit, fault.quantity),)
     if fault.unit == "baro":
         return (_baro(),)
+    if fault.unit == "VFR_HUD":  # the autopilot's airspeed alone, its pitot pressure as it was
+        return (_airspeed(),)
     return _pitot(_pitot_ratio(data, records, module, (fault.start_s * 1e6) + first_us))
 
 
@@ -380,7 +393,7 @@ PITOT_DEAD_SHARE = 0.5  # of the frames before the fault
 
 def unit_messages(unit: str) -> tuple[str, ...]:
     """The messages a unit's readings come in."""
-    if unit in IMU_UNITS:
+    if unit in IMU_UNITS or unit == "VFR_HUD":
         return (unit,)
     return ("VFR_HUD", "SCALED_PRESSURE") if unit == "pitot" else ("SCALED_PRESSURE",)
 
@@ -413,7 +426,7 @@ def unit_problem(src: Path, unit: str, until_s: float) -> str | None:
 
 
 def _dead_reading(unit: str, seen: dict[str, list[Any]], until_s: float) -> str | None:
-    if unit == "pitot":
+    if unit in AIRSPEED_UNITS:
         low = sum(m.airspeed < PITOT_DEAD_AIRSPEED for m in seen["VFR_HUD"])
         if low > PITOT_DEAD_SHARE * len(seen["VFR_HUD"]):
             return (
@@ -473,8 +486,9 @@ def named_right(fault: LogFault, fault_class: str | None, name: str | None) -> b
         named = {int(b) for a, b in itertools.pairwise(words) if a == "imu" and b.isdigit()}
         named |= {1} if "raw" in words else set()
         return not named or named == {IMU_NUMBER[fault.unit]}
-    units = (AIRSPEED_UNIT_WORDS if fault.unit == "pitot" else ALTITUDE_UNIT_WORDS) & set(words)
-    wanted = {"pitot"} if fault.unit == "pitot" else {"baro", "barometer"}
+    airspeed = fault.unit in AIRSPEED_UNITS  # the autopilot's airspeed is the pitot's
+    units = (AIRSPEED_UNIT_WORDS if airspeed else ALTITUDE_UNIT_WORDS) & set(words)
+    wanted = {"pitot"} if airspeed else {"baro", "barometer"}
     return units <= wanted
 
 
@@ -569,6 +583,7 @@ def score_replay(
             for e in baseline
         ),
         "cleared_in_5s": _cleared(fault, events),
+        "raised_again": _raised_again(fault, events, until),
         **_during_fault(fault, events, delay, until),
         "failure_found_5s": _failure_found(events, failure_onset_s),
         "estimate_kept": _estimate_kept(fault, named, kept, until),
@@ -610,6 +625,25 @@ def _cleared(fault: LogFault, events: list[dict[str, Any]]) -> bool | None:
     end = fault.end_s
     return any(
         e["type"] == "cleared" and end <= e["time_s"] <= end + CLEAR_WINDOW_S for e in events
+    )
+
+
+def _raised_again(fault: LogFault, events: list[dict[str, Any]], until: float) -> bool | None:
+    """Whether an alarm follows the fault's clearing within CLEAR_WINDOW_S (before any real
+    failure): a monitor that clears and raises the same fault again flaps (None: no clearing
+    after the sensor came right)."""
+    if fault.end_s is None:
+        return None
+    end = fault.end_s
+    cleared = next((e["time_s"] for e in events if e["type"] == "cleared" and e["time_s"] >= end),
+                   None)  # fmt: skip
+    if cleared is None:
+        return None
+    return any(
+        e["type"] in ALARM_EVENTS
+        and cleared < e["time_s"] <= cleared + CLEAR_WINDOW_S
+        and e["time_s"] < until
+        for e in events
     )
 
 
@@ -768,6 +802,7 @@ def _line(key: tuple[Any, ...], rows: list[dict[str, Any]]) -> dict[str, Any]:
     scored = [r for r in rows if "skipped" not in r]
     delays = [r["delay_s"] for r in scored if r["detected_in_5s"]]
     cleared = [r["cleared_in_5s"] for r in scored if r["cleared_in_5s"] is not None]
+    again = [r["raised_again"] for r in scored if r.get("raised_again") is not None]
     failures = [r["failure_found_5s"] for r in scored if r["failure_found_5s"] is not None]
     return {
         "kind": kind,
@@ -790,6 +825,7 @@ def _line(key: tuple[Any, ...], rows: list[dict[str, Any]]) -> dict[str, Any]:
         "false_alarms_before": sum(r["false_alarm"] for r in scored),
         "baseline_alarms": sum(r["baseline_alarm"] for r in scored),
         "cleared_in_5s": f"{sum(cleared)}/{len(cleared)}" if cleared else None,
+        "raised_again": f"{sum(again)}/{len(again)}" if again else None,
         "failure_found_5s": f"{sum(failures)}/{len(failures)}" if failures else None,
         "estimate_kept_median": _median_or_none(
             [r["estimate_kept"] for r in scored if r.get("estimate_kept") is not None]
@@ -806,9 +842,9 @@ def format_table(summary: list[dict[str, Any]]) -> str:
     head = (
         "| fault | unit | cases | skipped | found in window | in 5 s | named right | "
         "median delay s | false alarm before | fault-free run alarmed too | cleared in 5 s | "
-        "real failure found | estimate kept (median share) |"
+        "raised again after it | real failure found | estimate kept (median share) |"
     )
-    lines = [head, "|" + "---|" * 13]
+    lines = [head, "|" + "---|" * 14]
     for s in summary:
         window = "-" if s["window_s"] is None else f"{s['window_s']:g} s"
         lines.append(
@@ -816,7 +852,8 @@ def format_table(summary: list[dict[str, Any]]) -> str:
             f"{s['skipped']} | {s['detected_in_window']} ({window}) | {s['detected_in_5s']} | "
             f"{s['named_right']} | {_dash(s['median_delay_s'])} | {s['false_alarms_before']} | "
             f"{s['baseline_alarms']} | {_dash(s['cleared_in_5s'])} | "
-            f"{_dash(s['failure_found_5s'])} | {_dash(s.get('estimate_kept_median'))} |"
+            f"{_dash(s.get('raised_again'))} | {_dash(s['failure_found_5s'])} | "
+            f"{_dash(s.get('estimate_kept_median'))} |"
         )
     return "\n".join(lines)
 

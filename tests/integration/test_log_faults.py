@@ -20,6 +20,7 @@ from fdi_service.evaluation.log_faults import (
     LogFault,
     LogFaultError,
     altitude_pressure,
+    named_right,
     pressure_altitude,
     write_fault,
 )
@@ -197,6 +198,17 @@ def test_pitot_drift_changes_airspeed_and_press_diff_consistently(log, tmp_path)
         log, tmp_path / "faulty.tlog", {"VFR_HUD", "SCALED_PRESSURE"}, times, fault
     )
     assert changed == len(hud) + len(inside) - 2  # at START itself the drift is still 0
+
+
+def test_the_autopilots_airspeed_alone_leaves_the_pitot_pressure_as_it_was(log, tmp_path):
+    fault = LogFault("airspeed", "VFR_HUD", "stuck", 0.0, START, END)
+    before, after, times, counts = _write(log, tmp_path, fault)
+    hud = [(a, b, t) for a, b, t in _pairs(before, after, times, "VFR_HUD") if fault.active(t)]
+    assert counts == {"VFR_HUD": len(hud)} and len(hud) > 2
+    assert {b.airspeed for _, b, _ in hud} == {hud[0][0].airspeed}  # held at its first value
+    pressure = _pairs(before, after, times, "SCALED_PRESSURE")
+    assert pressure and all(a.press_diff == b.press_diff for a, b, _ in pressure)
+    assert named_right(fault, "sensor", "airspeed (pitot)")
 
 
 def test_baro_drift_is_an_exact_pressure_altitude_change(log, tmp_path):

@@ -77,10 +77,13 @@ def test_score_replay_delay_name_false_alarm_clearing_and_the_failure_after():
     assert row["delay_s"] == 1.5 and row["detected_in_window"] and row["named_right"]
     assert not row["false_alarm"] and not row["baseline_alarm"]
     assert row["cleared_in_5s"] is True and row["failure_found_5s"] is True
+    assert row["raised_again"] is False  # nothing in the 5 s after the clearing
+    flapping = [*events[:3], _event("detected", 63.4)]
+    assert score_replay(fault, flapping, [], 80.0)["raised_again"] is True
     late = score_replay(fault, [_event("detected", 42.5), _event("detected", 30.0)], [], None)
     assert late["detected_in_5s"] and not late["detected_in_window"]  # 2.5 s > the 2 s window
     assert late["false_alarm"] and not late["named_right"] and late["cleared_in_5s"] is False
-    assert late["failure_found_5s"] is None
+    assert late["failure_found_5s"] is None and late["raised_again"] is None  # never cleared
 
 
 def test_summarise_counts_skips_and_groups_the_gyro_biases():
