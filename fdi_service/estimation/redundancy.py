@@ -463,6 +463,19 @@ def roughness(state: _PairState, d: float, step: int, cap: float = math.inf) -> 
     return min((d - previous) ** 2, cap)
 
 
+def _largest_z2(
+    pair: RedundantPair, departures: tuple[float, ...], longest: float = math.inf
+) -> float:
+    """The step statistic: the largest ``(z / r)**2`` of the complete windows of at most
+    ``longest`` samples (0 without one). A roughness pair counts its upward departures only: a
+    smoother difference is no noise (a frozen unit is the stuck test's)."""
+    z2 = 0.0
+    for z, r, k in zip(departures, pair.window_ratio, pair.windows, strict=False):
+        if z == z and k <= longest and not (pair.roughness and z < 0.0) and (z / r) ** 2 > z2:
+            z2 = (z / r) ** 2
+    return z2
+
+
 @dataclass
 class _PairState:
     baseline: float = math.nan
@@ -574,9 +587,6 @@ class RedundancyDetector:
         ratios = [s.peak / p.threshold for s, p in zip(self._state, self.model.pairs, strict=True)]
         return max(ratios, default=0.0)
 
-    def statistics(self) -> np.ndarray:
-        return np.array(self.peaks())
-
     def peaks(self) -> list[float]:
         """Each pair's statistic this step (its largest z**2; 0 without a sample)."""
         return [s.peak for s in self._state]
@@ -663,12 +673,7 @@ class RedundancyDetector:
             self._start(pair, state, d, constants)
             return []
         state.departures = self._departures(state, pair.windows, constants.floor)
-        z2 = 0.0  # the largest (z / r)^2 of the complete windows
-        for z, r in zip(state.departures, pair.window_ratio, strict=True):
-            if pair.roughness and z < 0.0:
-                continue  # a smoother difference is no noise (a frozen unit: the stuck test)
-            if z == z and (z / r) ** 2 > z2:
-                z2 = (z / r) ** 2
+        z2 = _largest_z2(pair, state.departures)
         if pair.drift > 0:
             z2 = _cusum_step(pair, state)
         state.peak = z2
@@ -966,12 +971,7 @@ class RedundancyDetector:
         """Whether the pair still disagrees ``since`` steps after the onset: the step statistic
         of the windows that lie after the onset over the threshold (a longer one still holds
         the samples that raised the alarm), or its first unit frozen."""
-        z2 = max(
-            ((z / r) ** 2 for z, r, k in zip(state.departures, pair.window_ratio, pair.windows,
-                                             strict=False)
-             if z == z and k <= since and not (pair.roughness and z < 0.0)),
-            default=0.0,
-        )  # fmt: skip
+        z2 = _largest_z2(pair, state.departures, longest=since)
         frozen = pair.frozen_samples > 0 and state.repeat >= pair.frozen_samples
         return z2 > pair.threshold or frozen
 

@@ -176,7 +176,7 @@ def _format_redundancy(redundancy: dict[str, Any] | None) -> list[str]:
         f"{'lag':>3s} {'sigma':>8s} {'flights':>7s} {'test':>5s} {'threshold':>9s}",
     ]
     for p in redundancy["pairs"]:
-        test = p.get("test") or ("drift" if p.get("drift_allowance") else "step")
+        test = p["test"]
         lines.append(
             f"  {p['quantity']:14s} {p['first']:15s} {p['second']:15s} {p['scale']:7.3f} "
             f"{p['offset']:9.4g} {p['lag_steps']:3d} {p['sigma']:8.4g} {p['flights']:7d} "

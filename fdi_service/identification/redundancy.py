@@ -748,7 +748,7 @@ def redundancy_report(model: RedundancyModel, chosen: Sequence[tuple[Candidate, 
                 "threshold": round(p.threshold, 2),
                 "flights": len(fitted["flights"]),
                 **({"drift_allowance": p.drift} if p.drift > 0 else {}),
-                **({"test": "noise"} if p.roughness else {}),
+                "test": p.test,
             }
             for p, (_, fitted) in zip(model.pairs, chosen, strict=True)
         ],
