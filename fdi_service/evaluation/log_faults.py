@@ -51,7 +51,9 @@ AIRSPEED_UNITS = ("pitot", "VFR_HUD")  # the pitot (airspeed and pressure), or i
 UNITS = (*IMU_UNITS, *AIRSPEED_UNITS, "baro")
 KINDS = ("bias", "stuck", "drift", "zero", "noise")
 GYRO_FIELDS = {"gyro_p": "xgyro", "gyro_q": "ygyro", "gyro_r": "zgyro"}
-UNIT_OF_QUANTITY = {"airspeed": "pitot", "baro_alt": "baro"}
+# the units that carry a quantity other than a gyro's (an IMU's), the first its own
+UNITS_OF_QUANTITY = {"airspeed": AIRSPEED_UNITS, "baro_alt": ("baro",)}
+UNIT_OF_QUANTITY = {quantity: units[0] for quantity, units in UNITS_OF_QUANTITY.items()}
 
 ARSPD_RATIO_DEFAULT = 1.9936  # ArduPilot's ARSPD_RATIO: dp [Pa] = V^2 / ratio
 RATIO_FIT_MIN_AIRSPEED = 5.0  # m/s: below it the pitot reading says little about the ratio
@@ -113,13 +115,11 @@ def fault_problem(fault: LogFault) -> str | None:
         return f"unit {fault.unit!r} is not one of {', '.join(UNITS)}"
     if fault.kind not in KINDS:
         return f"kind {fault.kind!r} is not one of {', '.join(KINDS)}"
-    wanted = UNIT_OF_QUANTITY.get(fault.quantity)
-    if fault.quantity == "airspeed" and fault.unit not in AIRSPEED_UNITS:
-        units = " or ".join(AIRSPEED_UNITS)
-        return f"airspeed is carried by the pitot ({units}), not {fault.unit}"
-    if wanted is not None and fault.quantity != "airspeed" and fault.unit != wanted:
-        return f"{fault.quantity} is carried by the {wanted} unit, not {fault.unit}"
-    if wanted is None and fault.unit not in IMU_UNITS:
+    allowed = UNITS_OF_QUANTITY.get(fault.quantity)
+    if allowed is not None and fault.unit not in allowed:
+        units = f" ({' or '.join(allowed)})" if len(allowed) > 1 else ""
+        return f"{fault.quantity} is carried by the {allowed[0]} unit{units}, not {fault.unit}"
+    if allowed is None and fault.unit not in IMU_UNITS:
         return f"{fault.quantity} is carried by an IMU ({', '.join(IMU_UNITS)}), not {fault.unit}"
     numbers = {"size": fault.size, "start_s": fault.start_s}
     if fault.end_s is not None:

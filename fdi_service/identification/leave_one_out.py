@@ -150,7 +150,7 @@ def _column_approaches(
     infinite threshold, or that never had a statistic, left out)."""
     out = []
     for column, name in enumerate(names):
-        values = statistics[:, column] if statistics.size else np.zeros(0)
+        values = statistics[:, column]
         if not math.isfinite(thresholds[column]) or not np.isfinite(values).any():
             continue
         step = int(np.nanargmax(values))
