@@ -310,11 +310,6 @@ def threshold_for_rate(rate_per_hour: float, dt: float, tests: int, windows: int
     return float(norm.isf(p / 2.0) ** 2)
 
 
-def expected_rate(threshold: float, dt: float, tests: int, windows: int) -> float:
-    """The inverse of :func:`threshold_for_rate`: false alarms per flight hour."""
-    return float(2.0 * norm.sf(math.sqrt(threshold)) * 3600.0 * tests * windows / dt)
-
-
 # ----------------------------------------------------------------------------- the detector
 @dataclass(frozen=True)
 class RedundancyFinding:

@@ -173,17 +173,28 @@ def _format_redundancy(redundancy: dict[str, Any] | None) -> list[str]:
         "  redundant measurements: first = scale x second(k - lag) + offset, tested for a "
         "step against its baseline (or a drift: a CUSUM; noise: the change between samples)",
         f"  {'quantity':14s} {'first':15s} {'second':15s} {'scale':>7s} {'offset':>9s} "
-        f"{'lag':>3s} {'sigma':>8s} {'flights':>7s} {'test':>5s} {'threshold':>9s}",
+        f"{'lag':>3s} {'sigma':>8s} {'flights':>7s} {'test':>5s} {'threshold':>9s} "
+        f"{'largest':>8s} {'per hour':>9s} {'shape':>6s}",
     ]
     for p in redundancy["pairs"]:
-        test = p["test"]
+        test, rate, shape = p["test"], p["per_hour"], p["tail_shape"]
         lines.append(
             f"  {p['quantity']:14s} {p['first']:15s} {p['second']:15s} {p['scale']:7.3f} "
             f"{p['offset']:9.4g} {p['lag_steps']:3d} {p['sigma']:8.4g} {p['flights']:7d} "
-            f"{test:>5s} {p['threshold']:9.4g}"
+            f"{test:>5s} {p['threshold']:9.4g} {p['nominal_peak']:8.4g} "
+            + (f"{rate:9.2g}" if rate is not None else f"{'floor':>9s}")
+            + (f" {shape:6.2f}" if shape is not None else f" {'-':>6s}")
         )
-    rate = redundancy["expected_false_alarms_per_hour"]
-    lines.append(f"  expected false alarms of these tests: {rate:g} per flight hour (Gaussian)")
+    lines.append(
+        f"  expected false alarms of these tests: {redundancy['expected_false_alarms_per_hour']:g}"
+        f" per flight hour (asked: {redundancy['asked_per_hour']:g}; largest: the nominal peak"
+        " of the statistic; per hour and shape: the extreme-value fit of its block maxima)"
+    )
+    if redundancy["tests_without_a_tail"]:
+        lines.append(
+            f"  ({redundancy['tests_without_a_tail']} test(s) had too few nominal blocks with a "
+            "statistic to fit a tail: no rate claimed)"
+        )
     lines += [f"  missing: {m}" for m in redundancy["missing"]]
     lines += [f"  disagrees from the start: {d}" for d in redundancy["disagreements"]]
     return lines

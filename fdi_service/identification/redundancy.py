@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.stats import norm
@@ -42,13 +42,15 @@ from fdi_service.estimation.redundancy import (
     _cusum_step,
     _PairState,
     _sampled,
-    expected_rate,
     imu_signal,
     measurement,
     sensor_name,
     threshold_for_rate,
 )
 from fdi_service.identification.command_path import FlightArrays, step_rows
+
+if TYPE_CHECKING:
+    from fdi_service.identification.thresholds import TailFit
 
 WINDOWS = (1, 3, 10, 30)  # steps of the step test's windows
 MAX_LAG = 3  # steps of lag tried between two units
@@ -516,29 +518,30 @@ def fit_redundancy(
     floor = threshold_for_rate(rate_per_hour, dt, max(1, len(pairs)), len(WINDOWS))
     pairs = [_pair_of(c, f, r, math.inf) for (c, f), r in zip(chosen, ratios, strict=True)]
     model = replace(model, pairs=tuple(pairs))
-    thresholds = _thresholds_for_rate(model, flights, rate_per_hour, floor, runs)
-    pairs = [replace(pair, threshold=t) for pair, t in zip(pairs, thresholds, strict=True)]
+    tails = _tails(model, flights, runs)
+    share = rate_per_hour / max(1, len(pairs))
+    pairs = [
+        replace(pair, threshold=max(tail.threshold(share), _floor(pair, floor)))
+        for pair, tail in zip(pairs, tails, strict=True)
+    ]
     model = replace(model, pairs=tuple(pairs))
-    report = redundancy_report(model, chosen)
+    report = redundancy_report(model, chosen, tails)
     return model, report
 
 
-def _thresholds_for_rate(
+def _tails(
     model: RedundancyModel,
     flights: Sequence[FlightArrays],
-    rate_per_hour: float,
-    floor: float,
     earlier: Sequence[dict[str, Any]] | None = None,
-) -> list[float]:
-    """Each pair's threshold for its share of ``rate_per_hour``, from an extreme-value fit of
-    its statistic's nominal block maxima (``identification.thresholds``, as the command path's
-    tests), never below the Gaussian ``floor``: the whitened differences have heavier tails
-    than a Gaussian (gusts, the wind estimate, the baro's lag), so the Gaussian threshold alone
-    fired on nominal flight. ``earlier``: runs over the same flights of this model with its
-    window ratios at 1, whose statistics are reused where they tell this model's
-    (:func:`_statistics_with_ratios`)."""
-    from fdi_service.identification.thresholds import BLOCK_S, block_maxima
-    from fdi_service.identification.thresholds import threshold_for_rate as evt_threshold
+) -> list[TailFit]:
+    """Each pair's extreme-value fit of its statistic's nominal block maxima
+    (``identification.thresholds``, as the command path's tests), whose quantile for the
+    pair's share of the rate is its threshold, never below the Gaussian floor (:func:`_floor`):
+    the whitened differences have heavier tails than a Gaussian (gusts, the wind estimate, the
+    baro's lag), so the Gaussian threshold alone fired on nominal flight. ``earlier``: runs
+    over the same flights of this model with its window ratios at 1, whose statistics are
+    reused where they tell this model's (:func:`_statistics_with_ratios`)."""
+    from fdi_service.identification.thresholds import BLOCK_S, block_maxima, fit_tail
 
     if not model.pairs:
         return []
@@ -553,11 +556,7 @@ def _thresholds_for_rate(
         blocks = block_maxima(stats, np.ones(len(stats), dtype=bool), block_steps)
         for j in range(len(model.pairs)):
             maxima[j].append(blocks[:, j])
-    share = rate_per_hour / max(1, len(model.pairs))
-    return [
-        evt_threshold(np.concatenate(m) if m else np.zeros(0), BLOCK_S, share, _floor(p, floor))
-        for m, p in zip(maxima, model.pairs, strict=True)
-    ]
+    return [fit_tail(np.concatenate(m) if m else np.zeros(0), BLOCK_S) for m in maxima]
 
 
 def _floor(pair: RedundantPair, floor: float) -> float:
@@ -731,32 +730,49 @@ def _copies(flights: Sequence[FlightArrays]) -> list[str]:
     return out
 
 
-def redundancy_report(model: RedundancyModel, chosen: Sequence[tuple[Candidate, dict]]) -> dict:
-    tests = max(1, len(model.pairs))
+def redundancy_report(
+    model: RedundancyModel,
+    chosen: Sequence[tuple[Candidate, dict]],
+    tails: Sequence[TailFit],
+) -> dict:
+    """The pairs with their fit and their tail (:func:`_tails`): the largest nominal statistic,
+    the tail's shape and positive blocks, and the false alarms per flight hour expected at the
+    threshold (None for a pair whose nominal statistic was positive in too few blocks to fit a
+    tail: it has the floor, or twice its largest value, and claims no rate); their sum."""
+    rows = []
+    for p, (_, fitted), tail in zip(model.pairs, chosen, tails, strict=True):
+        rate = tail.rate_per_hour(p.threshold)
+        rows.append({
+            "quantity": p.quantity,
+            "first": p.first,
+            "second": p.second,
+            "scale": round(p.scale, 4),
+            "cross": {n: round(v, 4) for n, v in zip(p.cross_signals, p.cross, strict=True)},
+            "coupling_sd": round(p.coupling_sd, 4),
+            "offset": round(p.offset, 4),
+            "lag_steps": p.lag,
+            "sigma": round(p.sigma, 4),
+            "threshold": round(p.threshold, 2),
+            "flights": len(fitted["flights"]),
+            **({"drift_allowance": p.drift} if p.drift > 0 else {}),
+            "test": p.test,
+            "nominal_peak": round(tail.largest, 3),
+            "per_hour": _rounded_or_none(rate, 6),
+            "tail_shape": _rounded_or_none(tail.shape, 3),
+            "positive_blocks": round(tail.positive_fraction * tail.blocks),
+            "blocks": tail.blocks,
+        })  # fmt: skip
+    rates = [r["per_hour"] for r in rows]
     return {
-        "pairs": [
-            {
-                "quantity": p.quantity,
-                "first": p.first,
-                "second": p.second,
-                "scale": round(p.scale, 4),
-                "cross": {n: round(v, 4) for n, v in zip(p.cross_signals, p.cross, strict=True)},
-                "coupling_sd": round(p.coupling_sd, 4),
-                "offset": round(p.offset, 4),
-                "lag_steps": p.lag,
-                "sigma": round(p.sigma, 4),
-                "threshold": round(p.threshold, 2),
-                "flights": len(fitted["flights"]),
-                **({"drift_allowance": p.drift} if p.drift > 0 else {}),
-                "test": p.test,
-            }
-            for p, (_, fitted) in zip(model.pairs, chosen, strict=True)
-        ],
-        "expected_false_alarms_per_hour": round(
-            expected_rate(model.pairs[0].threshold, model.dt, tests, len(WINDOWS)), 4
-        )
-        if model.pairs
-        else 0.0,
+        "pairs": rows,
+        "expected_false_alarms_per_hour": round(sum(r for r in rates if r is not None), 6),
+        "asked_per_hour": model.rate_per_hour,
+        "tests_without_a_tail": sum(r is None for r in rates),
         "missing": list(model.missing),
         "disagreements": list(model.disagreements),
     }
+
+
+def _rounded_or_none(value: float, digits: int) -> float | None:
+    """A figure of the JSON report: None where it is not a number."""
+    return round(float(value), digits) if math.isfinite(value) else None

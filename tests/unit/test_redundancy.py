@@ -9,12 +9,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.stats import norm
 
 from fdi_service.estimation.redundancy import (
     SEA_LEVEL_PA,
     RedundancyDetector,
     RedundancyModel,
-    expected_rate,
     sensor_name,
     threshold_for_rate,
 )
@@ -127,6 +127,29 @@ def test_fit_finds_each_pair_with_its_offset(model):
     assert q.offset == pytest.approx(0.01, abs=0.002)
     assert q.lag == 0
     assert any("third IMU" in m for m in model.missing)
+
+
+def test_the_report_gives_each_pairs_tail_and_the_rate_it_expects(tmp_path_factory):
+    fitted, report = fit_on_twelve(tmp_path_factory)
+    rows = report["pairs"]
+    assert [(r["quantity"], r["first"], r["second"], r["test"]) for r in rows] == [
+        (p.quantity, p.first, p.second, p.test) for p in fitted.pairs
+    ]
+    share = fitted.rate_per_hour / len(fitted.pairs)
+    for row, pair in zip(rows, fitted.pairs, strict=True):
+        assert row["blocks"] >= 70  # 12 flights of 120 s in blocks of 20 s
+        assert 0 <= row["positive_blocks"] <= row["blocks"]
+        assert 0.0 <= row["nominal_peak"] < pair.threshold  # nominal flight under it
+        if row["per_hour"] is None:  # no tail fitted: no rate claimed
+            assert row["tail_shape"] is None
+            continue
+        # the threshold is the tail's quantile for the pair's share, or the floor over it
+        assert row["per_hour"] == pytest.approx(share, rel=1e-3) or row["per_hour"] < share
+        assert 0.0 <= row["tail_shape"] <= 0.5
+    claimed = [r["per_hour"] for r in rows if r["per_hour"] is not None]
+    assert report["expected_false_alarms_per_hour"] == pytest.approx(sum(claimed), abs=1e-5)
+    assert report["expected_false_alarms_per_hour"] <= report["asked_per_hour"]
+    assert report["tests_without_a_tail"] == len(rows) - len(claimed)
 
 
 def test_nominal_flight_raises_nothing(model):
@@ -261,8 +284,8 @@ def test_the_table_round_trips(model):
 
 
 def test_threshold_for_a_rate_and_back():
-    h = threshold_for_rate(0.01, DT, 7, 4)
-    assert expected_rate(h, DT, 7, 4) == pytest.approx(0.01, rel=1e-6)
+    h = threshold_for_rate(0.01, DT, 7, 4)  # each step's chance over 7 pairs of 4 windows
+    assert 2.0 * norm.sf(math.sqrt(h)) == pytest.approx(0.01 * DT / (3600.0 * 7 * 4), rel=1e-6)
     assert threshold_for_rate(0.001, DT, 7, 4) > h
     with pytest.raises(ValueError, match="positive rate"):
         threshold_for_rate(0.0, DT, 7, 4)
