@@ -19,7 +19,9 @@ different offset on another day is not a fault): for each window of the last ``k
 the mean departure is whitened by that window's nominal spread, ``z_k = (mean_k(d) - m) /
 sd_k``. This is the generalised likelihood ratio for a step of unknown size that began up to
 ``k_max`` steps ago, ``max_k z_k**2`` (the windowed form of the GLR the response test uses);
-the baseline is frozen while any window's z stands over half the threshold's. A slow drift (a
+the baseline is frozen while the statistic stands at or over the pair's ``quiet_limit``
+(identify sets it at a quarter of the threshold its first calibration gave, and the threshold
+again on the statistic the detector computes with that limit). A slow drift (a
 baro drifting 0.5 m/s, a pitot falling 1 m/s each second) departs less in any one window than
 the nominal wander of the pair does for several seconds, so a *drift pair* tests the same
 difference by Page's two-sided CUSUM of one window's z instead (:func:`_cusum_step`): nothing
@@ -64,6 +66,7 @@ from fdi_service.estimation.chisquare import norm
 AIR_DENSITY = 1.225  # kg/m^3, sea level: the pitot's indicated airspeed
 SEA_LEVEL_PA = 101325.0
 GYRO_AXES = ("p", "q", "r")
+QUIET_SHARE = 0.25  # of the first calibrated threshold: the pair's quiet_limit (see the doc)
 SIGMA_FLOOR = 1.0  # the running sigma of a pair never falls under this part of the nominal
 KINEMATIC_PRE_STEPS = 40  # steps of attitude before the onset the kinematic drift is fitted on
 CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline to clear
@@ -253,6 +256,7 @@ class RedundantPair:
     coupling_sd: float = 0.0  # spread of one installation's coefficients about them (0: fixed)
     drift: float = 0.0  # > 0: a CUSUM of the first window's z with this allowance (0: step test)
     roughness: bool = False  # the test is of (d(j) - d(j-1))**2, upward only (noise)
+    quiet_limit: float = math.inf  # the baseline follows a statistic under this (inf: always)
 
     def __post_init__(self) -> None:
         if len(self.cross) != len(self.cross_signals):
@@ -674,7 +678,7 @@ class RedundancyDetector:
         state.peak = z2
         stuck = self._stuck(pair, state, signals, fresh)
         if not state.alarm:
-            if z2 < 0.25 * pair.threshold:  # the baseline follows only a quiet difference
+            if z2 < pair.quiet_limit:  # the baseline follows only a quiet difference
                 self._follow(pair, state, d, constants)
             if z2 > pair.threshold or stuck:
                 test = "stuck" if stuck else pair.test

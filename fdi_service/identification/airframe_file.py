@@ -17,7 +17,7 @@ import numpy as np
 
 from fdi_service.config import ConfigError
 from fdi_service.estimation.command_path import ChannelModel, CommandPathModel, PairModel
-from fdi_service.estimation.redundancy import RedundancyModel, RedundantPair
+from fdi_service.estimation.redundancy import QUIET_SHARE, RedundancyModel, RedundantPair
 from fdi_service.estimation.response import ResponseModel, input_names
 from fdi_service.identification.servo_map import ServoMap, ServoMapError, servo_map_from_table
 
@@ -164,7 +164,7 @@ def airframe_document(
 _PAIR_KEYS = ("quantity", "first", "second", "first_signal", "second_signal", "scale", "offset",
               "lag", "sigma", "windows", "window_ratio", "threshold", "start_limit",
               "frozen_samples", "single", "min_second", "sample_on", "cross_signals",
-              "cross", "coupling_sd", "drift", "roughness")  # fmt: skip
+              "cross", "coupling_sd", "drift", "roughness", "quiet_limit")  # fmt: skip
 
 
 def redundancy_table(model: RedundancyModel) -> dict[str, Any]:
@@ -362,6 +362,12 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
         roughness = t.get("roughness", False)  # files without it: no roughness test
         if not isinstance(roughness, bool):
             raise ConfigError(f"{at}roughness", roughness, "must be true or false")
+        threshold = _number(t, "threshold", at, positive=True)
+        # files without it: the limit the detector then used, a quarter of the threshold
+        quiet_limit = t.get("quiet_limit", QUIET_SHARE * threshold)
+        numeric = isinstance(quiet_limit, int | float) and not isinstance(quiet_limit, bool)
+        if not numeric or not quiet_limit > 0:
+            raise ConfigError(f"{at}quiet_limit", quiet_limit, "must be a number > 0")
         pairs.append(
             RedundantPair(
                 quantity=_need(t, "quantity", at, str),
@@ -375,7 +381,7 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 sigma=_number(t, "sigma", at, positive=True),
                 windows=windows,
                 window_ratio=ratios,
-                threshold=_number(t, "threshold", at, positive=True),
+                threshold=threshold,
                 start_limit=_number(t, "start_limit", at, positive=True),
                 frozen_samples=int(_need(t, "frozen_samples", at, int)),
                 single=bool(_need(t, "single", at, bool)),
@@ -386,6 +392,7 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 coupling_sd=float(t.get("coupling_sd", 0.0)),
                 drift=float(drift),
                 roughness=roughness,
+                quiet_limit=float(quiet_limit),
             )
         )  # fmt: skip
     return RedundancyModel(

@@ -34,6 +34,7 @@ from fdi_service.estimation.redundancy import (
     GYRO_UNITS,
     HIGHRES_UNITS,
     PITOT_PRESSURE,
+    QUIET_SHARE,
     ROUGHNESS_GAP_STEPS,
     UNIT_SIGNALS,
     RedundancyDetector,
@@ -450,11 +451,13 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
 def _statistics_with_ratios(model: RedundancyModel, run: dict[str, Any]) -> np.ndarray | None:
     """The statistics a run of ``model`` would give, from a run over the same flight of a model
     that differs from it only in its window ratios, where no threshold can be crossed (both
-    thresholds infinite) and nothing was found: then no pair ever alarms, the detector's state
-    does not depend on the ratios, and each step's statistic is max_k (z_k / ratio_k)^2 over
+    thresholds infinite), the baseline follows every sample (both quiet limits infinite) and
+    nothing was found: then no pair ever alarms, the detector's state does not depend on the
+    ratios, and each step's statistic is max_k (z_k / ratio_k)^2 over
     the departures of the pairs sampled in it (0 elsewhere). None where that does not hold
     (a finding, a statistic out of range): the detector has to run again."""
-    if run["findings"] or any(math.isfinite(p.threshold) for p in model.pairs):
+    limits = [limit for p in model.pairs for limit in (p.threshold, p.quiet_limit)]
+    if run["findings"] or any(map(math.isfinite, limits)):
         return None
     if not model.pairs:
         return np.zeros((len(run["time_s"]), 0))
@@ -518,8 +521,23 @@ def fit_redundancy(
     floor = threshold_for_rate(rate_per_hour, dt, max(1, len(pairs)), len(WINDOWS))
     pairs = [_pair_of(c, f, r, math.inf) for (c, f), r in zip(chosen, ratios, strict=True)]
     model = replace(model, pairs=tuple(pairs))
-    tails = _tails(model, flights, runs)
+    # first with the baseline following every sample, then again with it held from a quarter
+    # of the threshold that gave (quiet_limit), as the detector holds it online: a held
+    # baseline lets a nominal departure grow further (on ALFA a gyro pair's largest nominal
+    # statistic, 17.9 with the baseline always following, was 23.2 with it held)
     share = rate_per_hour / max(1, len(pairs))
+    statistics = _nominal_statistics(model, flights, runs)
+    tails = _tails(model, statistics)
+    pairs = [
+        replace(pair, quiet_limit=QUIET_SHARE * max(tail.threshold(share), _floor(pair, floor)))
+        for pair, tail in zip(pairs, tails, strict=True)
+    ]
+    model = replace(model, pairs=tuple(pairs))
+    statistics = [
+        s if _never_held(s, model) else run_on_flight(model, flight)["statistics"]
+        for s, flight in zip(statistics, flights, strict=True)
+    ]
+    tails = _tails(model, statistics)
     pairs = [
         replace(pair, threshold=max(tail.threshold(share), _floor(pair, floor)))
         for pair, tail in zip(pairs, tails, strict=True)
@@ -529,28 +547,43 @@ def fit_redundancy(
     return model, report
 
 
-def _tails(
+def _nominal_statistics(
     model: RedundancyModel,
     flights: Sequence[FlightArrays],
     earlier: Sequence[dict[str, Any]] | None = None,
-) -> list[TailFit]:
-    """Each pair's extreme-value fit of its statistic's nominal block maxima
+) -> list[np.ndarray]:
+    """Per flight, each pair's statistic at every used step, the thresholds and quiet limits
+    infinite (no alarm, the baseline following every sample). ``earlier``: runs over the same
+    flights of this model with its window ratios at 1, whose statistics are reused where they
+    tell this model's (:func:`_statistics_with_ratios`)."""
+    out = []
+    for i, flight in enumerate(flights):
+        stats = None if earlier is None else _statistics_with_ratios(model, earlier[i])
+        out.append(run_on_flight(model, flight)["statistics"] if stats is None else stats)
+    return out
+
+
+def _never_held(statistics: np.ndarray, model: RedundancyModel) -> bool:
+    """Whether no pair's statistic reached its quiet limit on this flight: then the baseline
+    followed every sample there as with no limit, and the run with the limit is the same."""
+    if not len(statistics):
+        return True
+    with np.errstate(invalid="ignore"):
+        peaks = np.fmax.reduce(statistics, axis=0, initial=-np.inf)
+    return all(peak < pair.quiet_limit for peak, pair in zip(peaks, model.pairs, strict=True))
+
+
+def _tails(model: RedundancyModel, statistics: Sequence[np.ndarray]) -> list[TailFit]:
+    """Each pair's extreme-value fit of its nominal statistic's block maxima over the flights
     (``identification.thresholds``, as the command path's tests), whose quantile for the
     pair's share of the rate is its threshold, never below the Gaussian floor (:func:`_floor`):
     the whitened differences have heavier tails than a Gaussian (gusts, the wind estimate, the
-    baro's lag), so the Gaussian threshold alone fired on nominal flight. ``earlier``: runs
-    over the same flights of this model with its window ratios at 1, whose statistics are
-    reused where they tell this model's (:func:`_statistics_with_ratios`)."""
+    baro's lag), so the Gaussian threshold alone fired on nominal flight."""
     from fdi_service.identification.thresholds import BLOCK_S, block_maxima, fit_tail
 
-    if not model.pairs:
-        return []
     block_steps = max(1, round(BLOCK_S / model.dt))
     maxima = [[] for _ in model.pairs]
-    for i, flight in enumerate(flights):
-        stats = None if earlier is None else _statistics_with_ratios(model, earlier[i])
-        if stats is None:
-            stats = run_on_flight(model, flight)["statistics"]
+    for stats in statistics:
         if not len(stats):
             continue
         blocks = block_maxima(stats, np.ones(len(stats), dtype=bool), block_steps)

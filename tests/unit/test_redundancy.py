@@ -80,9 +80,11 @@ def _flight(
 
 
 def untested_and_at_one(model: RedundancyModel) -> tuple[RedundancyModel, RedundancyModel]:
-    """``model`` with every threshold infinite, and that with every window ratio 1 too: the run
-    of the second is what the fit derives the first's statistics from (_statistics_with_ratios)."""
-    untested = replace(model, pairs=tuple(replace(p, threshold=math.inf) for p in model.pairs))
+    """``model`` with every threshold and quiet limit infinite, and that with every window ratio
+    1 too: the run of the second is what the fit derives the first's statistics from
+    (_statistics_with_ratios)."""
+    untested = replace(model, pairs=tuple(replace(p, threshold=math.inf, quiet_limit=math.inf)
+                                          for p in model.pairs))  # fmt: skip
     at_one = replace(untested, pairs=tuple(replace(p, window_ratio=(1.0,) * len(p.windows))
                                            for p in untested.pairs))  # fmt: skip
     return untested, at_one
@@ -150,6 +152,26 @@ def test_the_report_gives_each_pairs_tail_and_the_rate_it_expects(tmp_path_facto
     assert report["expected_false_alarms_per_hour"] == pytest.approx(sum(claimed), abs=1e-5)
     assert report["expected_false_alarms_per_hour"] <= report["asked_per_hour"]
     assert report["tests_without_a_tail"] == len(rows) - len(claimed)
+
+
+def test_each_threshold_is_set_on_the_statistic_the_detector_computes_with_its_quiet_limit(
+    tmp_path_factory,
+):
+    fitted, report = fit_on_twelve(tmp_path_factory)
+    untested = replace(
+        fitted, pairs=tuple(replace(p, threshold=math.inf) for p in fitted.pairs)
+    )  # as online, the baseline held from the quiet limit on, but no alarm
+    runs = [run_on_flight(untested, _flight(s))["statistics"] for s in range(12)]
+    peaks = np.nanmax(np.vstack(runs), axis=0)
+    assert peaks == pytest.approx([r["nominal_peak"] for r in report["pairs"]], abs=1e-3)
+    held = [j for j, p in enumerate(fitted.pairs) if peaks[j] >= p.quiet_limit]
+    assert held  # some pair's nominal statistic reached its limit: the second run counted
+    assert all(0 < p.quiet_limit < p.threshold for p in fitted.pairs)
+    # the statistics of a model with a finite quiet limit are not derived from another run's
+    from fdi_service.identification.redundancy import _statistics_with_ratios
+
+    _, at_one = untested_and_at_one(fitted)
+    assert _statistics_with_ratios(untested, run_on_flight(at_one, _flight(3))) is None
 
 
 def test_nominal_flight_raises_nothing(model):
@@ -281,6 +303,17 @@ def test_the_table_round_trips(model):
     back = load_redundancy(redundancy_table(model))
     assert back.pairs == model.pairs
     assert back.missing == model.missing
+
+
+def test_a_table_without_quiet_limits_holds_the_baseline_from_a_quarter_of_the_threshold(model):
+    table = redundancy_table(model)
+    for row in table["pair"]:
+        del row["quiet_limit"]  # a file written before the limit was calibrated
+    back = load_redundancy(table)
+    assert [p.quiet_limit for p in back.pairs] == [0.25 * p.threshold for p in model.pairs]
+    table["pair"][0]["quiet_limit"] = -1.0
+    with pytest.raises(ValueError, match="quiet_limit"):
+        load_redundancy(table)
 
 
 def test_threshold_for_a_rate_and_back():
