@@ -581,6 +581,8 @@ def _tails(model: RedundancyModel, statistics: Sequence[np.ndarray]) -> list[Tai
     baro's lag), so the Gaussian threshold alone fired on nominal flight."""
     from fdi_service.identification.thresholds import BLOCK_S, block_maxima, fit_tail
 
+    if not model.pairs:
+        return []
     block_steps = max(1, round(BLOCK_S / model.dt))
     maxima = [[] for _ in model.pairs]
     for stats in statistics:

@@ -51,13 +51,15 @@ def _fitted_on_two() -> RedundancyModel:
 
 
 def _untested(model: RedundancyModel, ratios: bool) -> RedundancyModel:
-    """The model with no threshold (as its thresholds are fitted), its ratios at 1 or kept."""
+    """The model with no threshold and no quiet limit (as its thresholds are first fitted), its
+    ratios at 1 or kept."""
     return replace(
         model,
         pairs=tuple(
             replace(
                 p,
                 threshold=np.inf,
+                quiet_limit=np.inf,
                 window_ratio=p.window_ratio if ratios else (1.0,) * len(p.windows),
             )
             for p in model.pairs
@@ -96,6 +98,26 @@ def test_a_model_with_a_threshold_is_not_derived(fitted):
     flight = _flight(13)
     first = run_on_flight(_untested(fitted, ratios=False), flight)
     assert _statistics_with_ratios(fitted, first) is None
+
+
+def test_a_model_with_a_quiet_limit_is_not_derived(fitted):
+    flight = _flight(13)
+    first = run_on_flight(_untested(fitted, ratios=False), flight)
+    held = _untested(fitted, ratios=True)
+    held = replace(held, pairs=(replace(held.pairs[0], quiet_limit=1.0), *held.pairs[1:]))
+    assert _statistics_with_ratios(held, first) is None
+
+
+def test_flights_without_a_second_unit_fit_no_pair_and_no_threshold():
+    from fdi_service.estimation.redundancy import UNIT_SIGNALS
+
+    one_unit = [
+        replace(f, signals={k: v for k, v in f.signals.items() if k not in UNIT_SIGNALS})
+        for f in (_flight(1, steps=400), _flight(2, steps=400))
+    ]
+    model, report = fit_redundancy(one_unit, DT)
+    assert model.pairs == () and report["pairs"] == []
+    assert report["expected_false_alarms_per_hour"] == 0.0
 
 
 def test_a_model_without_pairs_runs_and_derives_nothing_to_test():
