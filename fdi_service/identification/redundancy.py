@@ -533,10 +533,7 @@ def fit_redundancy(
         for pair, tail in zip(pairs, tails, strict=True)
     ]
     model = replace(model, pairs=tuple(pairs))
-    statistics = [
-        s if _never_held(s, model) else run_on_flight(model, flight)["statistics"]
-        for s, flight in zip(statistics, flights, strict=True)
-    ]
+    statistics = [_held_again(model, s, f) for s, f in zip(statistics, flights, strict=True)]
     tails = _tails(model, statistics)
     pairs = [
         replace(pair, threshold=max(tail.threshold(share), _floor(pair, floor)))
@@ -563,14 +560,26 @@ def _nominal_statistics(
     return out
 
 
-def _never_held(statistics: np.ndarray, model: RedundancyModel) -> bool:
-    """Whether no pair's statistic reached its quiet limit on this flight: then the baseline
-    followed every sample there as with no limit, and the run with the limit is the same."""
+def _held_again(model: RedundancyModel, statistics: np.ndarray, flight: FlightArrays) -> np.ndarray:
+    """A flight's statistics with the model's quiet limits, from ``statistics`` (those without
+    any): a quantity none of whose pairs reached its limit there is the same as without one
+    (the baseline followed every sample either way); the others are run again, alone (the
+    pairs of one quantity share its faults and their clearing, but nothing joins two
+    quantities, and none alarms with the thresholds infinite)."""
     if not len(statistics):
-        return True
+        return statistics
     with np.errstate(invalid="ignore"):
         peaks = np.fmax.reduce(statistics, axis=0, initial=-np.inf)
-    return all(peak < pair.quiet_limit for peak, pair in zip(peaks, model.pairs, strict=True))
+    held = {
+        p.quantity for peak, p in zip(peaks, model.pairs, strict=True) if not peak < p.quiet_limit
+    }
+    columns = [j for j, p in enumerate(model.pairs) if p.quantity in held]
+    if not columns:
+        return statistics
+    alone = replace(model, pairs=tuple(model.pairs[j] for j in columns))
+    out = statistics.copy()
+    out[:, columns] = run_on_flight(alone, flight)["statistics"]
+    return out
 
 
 def _tails(model: RedundancyModel, statistics: Sequence[np.ndarray]) -> list[TailFit]:

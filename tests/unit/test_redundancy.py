@@ -174,6 +174,23 @@ def test_each_threshold_is_set_on_the_statistic_the_detector_computes_with_its_q
     assert _statistics_with_ratios(untested, run_on_flight(at_one, _flight(3))) is None
 
 
+def test_the_quantities_run_again_alone_give_the_statistics_of_the_whole_run(model):
+    from fdi_service.identification.redundancy import _held_again
+
+    held = replace(model, pairs=tuple(replace(p, threshold=math.inf) for p in model.pairs))
+    free = replace(held, pairs=tuple(replace(p, quiet_limit=math.inf) for p in held.pairs))
+    rerun = []
+    for seed in (3, 7, 9):
+        flight = _flight(seed)
+        without = run_on_flight(free, flight)["statistics"]
+        whole = run_on_flight(held, flight)["statistics"]
+        again = _held_again(held, without, flight)
+        np.testing.assert_allclose(again, whole, rtol=1e-12, atol=0)
+        rerun.append(~np.all(again == without, axis=0))
+    changed = np.any(rerun, axis=0)
+    assert changed.any() and not changed.all()  # some quantities run again, others kept
+
+
 def test_nominal_flight_raises_nothing(model):
     assert _events(model, _flight(7)) == []
 
