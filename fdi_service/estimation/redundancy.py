@@ -411,6 +411,20 @@ def _coupling(state: _PairState, size: int) -> list[float]:
     return list(state.coupling) if state.coupling is not None else [0.0] * size
 
 
+def _clear_spread(ratio: float, state: _PairState, floor: float) -> float:
+    """The spread, in running sigmas, of a clearing window's departure from the relation held
+    since the onset: the window mean's own (``ratio``) and, for a coupled pair, that of the
+    held baseline and coupling at this sample's rates, ``h' P h`` with ``h = (1, rates)``. The
+    coupling is learnt mostly in straight flight, so in a turn it is the less certain, and the
+    units' difference stands off the held relation by as much with neither unit at fault (on
+    ALFA about one sigma at 0.3 rad/s)."""
+    if state.cov is None or not state.regressors:
+        return ratio
+    h = (1.0, *state.regressors)
+    held = sum(hi * sum(map(mul, row, h)) for hi, row in zip(h, state.cov, strict=True))
+    return math.sqrt(ratio * ratio + max(held, 0.0) / max(state.var, floor))
+
+
 def _correction(state: _PairState) -> float:
     """This sample's part of the difference the flight's coupling explains."""
     if state.coupling is None or not state.regressors:
@@ -863,11 +877,13 @@ class RedundancyDetector:
         self, index: int, pair: RedundantPair, state: _PairState, stuck: bool
     ) -> list[RedundancyFinding]:
         """Back within three spreads of the pre-fault baseline in the clearing window (the
-        first of at least ``CLEAR_WINDOW`` samples) for ``clear_steps`` steps. The quantity's
-        fault clears when no other pair of it that still samples is alarmed."""
+        first of at least ``CLEAR_WINDOW`` samples) for ``clear_steps`` steps (the spread of
+        the window's mean and of the relation held since the onset: :func:`_clear_spread`).
+        The quantity's fault clears when no other pair of it that still samples is alarmed."""
         j = next((i for i, k in enumerate(pair.windows) if k >= CLEAR_WINDOW), -1)
         z = state.departures[j] if state.departures else math.nan
-        quiet = abs(z) < 3.0 * pair.window_ratio[j] and not stuck
+        band = 3.0 * _clear_spread(pair.window_ratio[j], state, self._constants[index].floor)
+        quiet = abs(z) < band and not stuck
         if not quiet:
             state.agree = -1
             return []

@@ -191,6 +191,22 @@ def test_the_quantities_run_again_alone_give_the_statistics_of_the_whole_run(mod
     assert changed.any() and not changed.all()  # some quantities run again, others kept
 
 
+def test_the_clearing_band_widens_by_the_held_relations_spread_at_this_samples_rates():
+    from fdi_service.estimation.redundancy import _clear_spread, _PairState
+
+    state = _PairState()
+    state.var = 4.0
+    assert _clear_spread(0.5, state, 1.0) == 0.5  # an uncoupled pair: the window mean's own
+    state.regressors = (0.3, 0.0, -0.1)  # the reference unit's rates in a turn
+    state.cov = [[0.04, 0, 0, 0], [0, 0.4, 0, 0], [0, 0, 0.4, 0], [0, 0, 0, 0.4]]
+    held = 0.04 + 0.4 * (0.3**2 + 0.1**2)  # h' P h, h = (1, rates)
+    assert _clear_spread(0.5, state, 1.0) == pytest.approx(math.sqrt(0.25 + held / 4.0))
+    state.regressors = (0.0, 0.0, 0.0)  # straight flight: the baseline's spread alone
+    assert _clear_spread(0.5, state, 1.0) == pytest.approx(math.sqrt(0.25 + 0.04 / 4.0))
+    state.var = 0.5  # the running variance under its floor: the floor, as the departures
+    assert _clear_spread(0.5, state, 1.0) == pytest.approx(math.sqrt(0.25 + 0.04))
+
+
 def test_nominal_flight_raises_nothing(model):
     assert _events(model, _flight(7)) == []
 
