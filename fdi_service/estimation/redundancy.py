@@ -421,8 +421,14 @@ def _clear_spread(ratio: float, state: _PairState, floor: float) -> float:
     if state.cov is None or not state.regressors:
         return ratio
     h = (1.0, *state.regressors)
-    held = sum(hi * sum(map(mul, row, h)) for hi, row in zip(h, state.cov, strict=True))
+    held = sum(map(mul, h, _times(state.cov, h)))
     return math.sqrt(ratio * ratio + max(held, 0.0) / max(state.var, floor))
+
+
+def _times(matrix: list[list[float]], vector: tuple[float, ...]) -> list[float]:
+    """A coupled pair's covariance (plain floats: a 3-4 state filter is quicker without
+    numpy) times a vector."""
+    return [sum(map(mul, row, vector)) for row in matrix]
 
 
 def _correction(state: _PairState) -> float:
@@ -810,7 +816,7 @@ class RedundancyDetector:
             cov[i][i] += constants.coupling_walk
         theta = [state.baseline, *state.coupling]
         innovation = d - sum(map(mul, h, theta))
-        ph = [sum(map(mul, row, h)) for row in cov]
+        ph = _times(cov, h)
         total = sum(map(mul, h, ph)) + r
         gain = [v / total for v in ph]
         theta = [t + g * innovation for t, g in zip(theta, gain, strict=True)]

@@ -560,15 +560,15 @@ class ResponseDetector:
         ]
         substitutes = substitutes or {}
         switched = self._switch_sources(substitutes, flags)
-        added = [substitutes.get(name, 0.0) for name in model.states]
+        added = [substitutes.get(name, 0.0) for name in model.states] if substitutes else None
         updates: list[tuple[int, float, float, np.ndarray]] = []
         self._records.append(_Record(slope, u_last, dynamic_last, updates))
         statistic = [math.nan] * len(z)
         for i, value in enumerate(values):
             if flags[i]:
-                statistic[i] = self._update(i, value, updates, added[i])
+                statistic[i] = self._update(i, value, updates, added[i] if added else 0.0)
         present = np.array(flags)
-        added_noise = np.array(added) if substitutes else None
+        added_noise = None if added is None else np.array(added)
         self._this_step = (x_before, p_before, z, present, u_last, switched, added_noise)
         self._nominal = (z, present, predicted)  # x(k/k-1): each update makes a new x
         adaptive = None

@@ -397,7 +397,7 @@ def calibrate(
             ]
         )
         tail = fit_tail(maxima, block_steps * model.dt)
-        threshold = max(tail.threshold(rate), test.floor)
+        threshold = tail.threshold(rate, test.floor)
         thresholds[test.kind][test.column] = threshold
         name = "frozen_sigma" if test.kind == "frozen" else test.kind
         figures.setdefault(test.label, {}).update(

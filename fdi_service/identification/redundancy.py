@@ -529,14 +529,14 @@ def fit_redundancy(
     statistics = _nominal_statistics(model, flights, runs)
     tails = _tails(model, statistics)
     pairs = [
-        replace(pair, quiet_limit=QUIET_SHARE * max(tail.threshold(share), _floor(pair, floor)))
+        replace(pair, quiet_limit=QUIET_SHARE * tail.threshold(share, _floor(pair, floor)))
         for pair, tail in zip(pairs, tails, strict=True)
     ]
     model = replace(model, pairs=tuple(pairs))
     statistics = [_held_again(model, s, f) for s, f in zip(statistics, flights, strict=True)]
     tails = _tails(model, statistics)
     pairs = [
-        replace(pair, threshold=max(tail.threshold(share), _floor(pair, floor)))
+        replace(pair, threshold=tail.threshold(share, _floor(pair, floor)))
         for pair, tail in zip(pairs, tails, strict=True)
     ]
     model = replace(model, pairs=tuple(pairs))

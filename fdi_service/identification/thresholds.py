@@ -108,16 +108,18 @@ class TailFit:
         tail = float(scipy.stats.genextreme.sf(threshold, -self.shape, self.location, self.scale))
         return self.positive_fraction * tail * SECONDS_PER_HOUR / self.block_s
 
-    def threshold(self, rate_per_hour: float) -> float:
-        """The statistic crossed on average ``rate_per_hour`` times per flight hour."""
+    def threshold(self, rate_per_hour: float, floor: float = 0.0) -> float:
+        """The statistic crossed on average ``rate_per_hour`` times per flight hour, never below
+        ``floor`` (the test's own least threshold: what white noise alone would need)."""
         if not self.fitted:
-            return FEW_BLOCKS_MARGIN * self.largest
+            return max(FEW_BLOCKS_MARGIN * self.largest, floor)
         per_block = rate_per_hour * self.block_s / SECONDS_PER_HOUR / self.positive_fraction
         if per_block >= 1.0:
-            return 0.0
+            return max(0.0, floor)
         import scipy.stats
 
-        return float(scipy.stats.genextreme.isf(per_block, -self.shape, self.location, self.scale))
+        quantile = scipy.stats.genextreme.isf(per_block, -self.shape, self.location, self.scale)
+        return max(float(quantile), floor)
 
 
 def fit_tail(maxima: np.ndarray, block_s: float) -> TailFit:
@@ -353,4 +355,4 @@ def threshold_for_rate(
     ``floor`` (the test's chi-square value, what white noise alone would need)."""
     if not rate_per_hour > 0:
         raise ValueError(f"rate_per_hour must be positive, not {rate_per_hour}")
-    return max(fit_tail(maxima, block_s).threshold(rate_per_hour), floor)
+    return fit_tail(maxima, block_s).threshold(rate_per_hour, floor)
