@@ -36,7 +36,7 @@ for excitation in envelope manoeuvres; do
         done
         for airframe in "$out/sim.toml" zagi; do
             echo "== $excitation, fault site $site, airframe $(basename "$airframe")"
-            "$py" -m fdi_service.cli score "$dir" --airframe "$airframe" | tail -1
+            "$py" -m fdi_service.cli score "$dir" --airframe "$airframe" | grep -E "^  recall|^fdi-service"
         done
     done
 done
