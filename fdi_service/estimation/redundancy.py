@@ -70,6 +70,12 @@ QUIET_SHARE = 0.25  # of the first calibrated threshold: the pair's quiet_limit 
 SIGMA_FLOOR = 1.0  # the running sigma of a pair never falls under this part of the nominal
 KINEMATIC_PRE_STEPS = 40  # steps of attitude before the onset the kinematic drift is fitted on
 CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline to clear
+# A quiet spell may hold one sample out of its band in every CLEAR_EXIT_EVERY of its samples
+# (over its last clear_steps steps) and still clear: a nominal difference leaves a 3-spread band
+# now and then (its tails are heavier than a Gaussian's; two IMUs' sampling beats), and a spell
+# restarted by each such sample outlasted its fault by seconds. A fault that stays is out in
+# most samples; a pair sampled under a third of the steps (the pitot) gets no exit in its spell.
+CLEAR_EXIT_EVERY = 8
 # A coupled pair's baseline walks this many times faster (in variance) than an uncoupled one's
 # follows: with the coupling beside it, a baseline walking as slowly left a slow shift of the
 # difference to the longest window (closest approach of ALFA's held-out flights 0.78 at 1x,
@@ -507,6 +513,7 @@ class _PairState:
     alarm: bool = False
     onset: int = -1  # step the alarm began
     agree: int = -1  # step since which the alarmed difference is back at its baseline
+    spell: list[tuple[int, bool]] = field(default_factory=list)  # its samples: (step, out)
     last_sample: int = -1  # step of the pair's latest sample
     repeat: int = 0  # steps the first unit has repeated one fresh value
     last: float = math.nan
@@ -859,7 +866,7 @@ class RedundancyDetector:
     def _onset(
         self, index: int, pair: RedundantPair, state: _PairState, z2: float, test: str
     ) -> list[RedundancyFinding]:
-        state.alarm, state.onset, state.agree = True, self._step, -1
+        state.alarm, state.onset, state.agree, state.spell = True, self._step, -1, []
         if pair.quantity in self._faults:
             return []  # the quantity's fault is already open (another pair saw it first)
         unit = pair.first if pair.single else None
@@ -883,21 +890,16 @@ class RedundancyDetector:
         self, index: int, pair: RedundantPair, state: _PairState, stuck: bool
     ) -> list[RedundancyFinding]:
         """Back within three spreads of the pre-fault baseline in the clearing window (the
-        first of at least ``CLEAR_WINDOW`` samples) for ``clear_steps`` steps (the spread of
-        the window's mean and of the relation held since the onset: :func:`_clear_spread`).
+        first of at least ``CLEAR_WINDOW`` samples) for ``clear_steps`` steps, but for a stray
+        sample (:meth:`_quiet`; the spread of the window's mean and of the relation held since
+        the onset: :func:`_clear_spread`).
         The quantity's fault clears when no other pair of it that still samples is alarmed."""
         j = next((i for i, k in enumerate(pair.windows) if k >= CLEAR_WINDOW), -1)
         z = state.departures[j] if state.departures else math.nan
         band = 3.0 * _clear_spread(pair.window_ratio[j], state, self._constants[index].floor)
-        quiet = abs(z) < band and not stuck
-        if not quiet:
-            state.agree = -1
+        if not self._quiet(state, abs(z) < band, stuck):
             return []
-        if state.agree < 0:
-            state.agree = self._step  # quiet since this step
-        if self._step - state.agree < self.model.clear_steps:
-            return []
-        state.alarm, state.agree, state.cusum = False, -1, (0.0, 0.0)
+        state.alarm, state.agree, state.spell, state.cusum = False, -1, [], (0.0, 0.0)
         fault = self._faults.get(pair.quantity)
         if fault is None:
             return []
@@ -922,6 +924,24 @@ class RedundancyDetector:
                 pair.label,
             )
         ]  # fmt: skip
+
+    def _quiet(self, state: _PairState, inside: bool, stuck: bool) -> bool:
+        """Whether an alarmed pair has been quiet for ``clear_steps`` steps, this sample inside
+        the band: a spell whose samples over its last ``clear_steps`` steps are out of the
+        band in at most one of every CLEAR_EXIT_EVERY (a frozen unit ends it at once)."""
+        step = self._step
+        if stuck or (not inside and state.agree < 0):
+            state.agree, state.spell = -1, []
+            return False
+        if state.agree < 0:
+            state.agree = step  # quiet since this step
+        since = step - self.model.clear_steps
+        state.spell = [(s, out) for s, out in state.spell if s > since]
+        state.spell.append((step, not inside))
+        if sum(out for _, out in state.spell) > len(state.spell) // CLEAR_EXIT_EVERY:
+            state.agree, state.spell = -1, []
+            return False
+        return inside and step - state.agree >= self.model.clear_steps
 
     # ------------------------------------------------------------------ naming a gyro unit
     def _kinematics(self, signals: Mapping[str, float], fresh: Mapping[str, bool]) -> None:
@@ -985,7 +1005,7 @@ class RedundancyDetector:
         longer than the clearing one would raise the alarm again from them."""
         for state, pair in zip(self._state, self.model.pairs, strict=True):
             if pair.quantity == quantity:
-                state.alarm, state.agree, state.history = False, -1, []
+                state.alarm, state.agree, state.history, state.spell = False, -1, [], []
 
     @staticmethod
     def _standing(pair: RedundantPair, state: _PairState, since: int) -> bool:

@@ -225,6 +225,41 @@ def test_a_bias_on_one_gyro_is_named_that_unit_and_cleared_when_it_goes(model):
     assert cleared and cleared[0][2] == "gyro q, IMU 2" and 80.0 < cleared[0][0] <= 85.0
 
 
+def test_a_quiet_spell_may_hold_one_sample_out_of_its_band_in_eight(model):
+    from fdi_service.estimation.redundancy import _PairState
+
+    detector = RedundancyDetector(model)
+    assert model.clear_steps == 25
+
+    def cleared_at(out: set[int], stuck: int = -1) -> int:
+        """The first step the clearing would clear, fed a sample every step from step 0 (``out``:
+        the steps whose clearing window is out of its band)."""
+        state = _PairState()
+        for step in range(80):
+            detector._step = step
+            if detector._quiet(state, step not in out, step == stuck):
+                return step
+        return -1
+
+    assert cleared_at(set()) == 25
+    assert cleared_at({10, 20}) == 25  # one in 11 samples, two in 21: kept
+    assert cleared_at({25}) == 26  # not while this sample is out
+    assert cleared_at({3}) == 29  # out within the first eight samples: from step 4 again
+    assert cleared_at({10, 11}) == 37  # two in 12: from step 12 again
+    assert cleared_at({10, 20, 21}) == 47  # three in 22: from step 22 again
+    assert cleared_at(set(), stuck=15) == 41  # a frozen unit ends the spell
+
+
+def test_a_bias_that_comes_and_goes_is_not_cleared_while_it_lasts(model):
+    flight = _flight(8)
+    t = flight.time_s
+    steps = np.arange(len(t))
+    on = (t >= 60.0) & ((t < 80.0) | ((t < 100.0) & (steps % 5 != 0)))  # off one step in five
+    biased = _changed(flight, imu2_q=flight.signals["imu2_q"] + 0.05 * on)
+    cleared = [e[0] for e in _events(model, biased) if e[1] == "cleared"]
+    assert cleared and cleared[0] > 100.0
+
+
 def test_a_bias_on_the_other_imu_names_it(model):
     flight = _flight(9)
     on = flight.time_s >= 60.0
