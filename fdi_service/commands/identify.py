@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         servo_map = parse_servo_map(args.servos) if args.servos else None
         specs = [parse_log_spec(text) for text in args.logs]
         inputs = read_inputs(specs, servo_map, options.dt)
-        doc, report = identify(inputs, options, name=args.name or args.out.stem)
+        doc, report = identify(inputs, options, name=args.name or args.out.stem, held_out=True)
     except (IdentifyError, ServoMapError) as exc:
         print(f"fdi-service identify: {exc}", file=sys.stderr)
         return 2

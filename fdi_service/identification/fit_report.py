@@ -174,21 +174,25 @@ def _format_redundancy(redundancy: dict[str, Any] | None) -> list[str]:
         "step against its baseline (or a drift: a CUSUM; noise: the change between samples)",
         f"  {'quantity':14s} {'first':15s} {'second':15s} {'scale':>7s} {'offset':>9s} "
         f"{'lag':>3s} {'sigma':>8s} {'flights':>7s} {'test':>5s} {'threshold':>9s} "
-        f"{'largest':>8s} {'per hour':>9s} {'shape':>6s}",
+        f"{'largest':>8s} {'per hour':>9s} {'shape':>6s} {'held-out':>8s}",
     ]
     for p in redundancy["pairs"]:
         test, rate, shape = p["test"], p["per_hour"], p["tail_shape"]
+        approach = p.get("heldout_peak_over_threshold")
         lines.append(
             f"  {p['quantity']:14s} {p['first']:15s} {p['second']:15s} {p['scale']:7.3f} "
             f"{p['offset']:9.4g} {p['lag_steps']:3d} {p['sigma']:8.4g} {p['flights']:7d} "
             f"{test:>5s} {p['threshold']:9.4g} {p['nominal_peak']:8.4g} "
             + (f"{rate:9.2g}" if rate is not None else f"{'floor':>9s}")
             + (f" {shape:6.2f}" if shape is not None else f" {'-':>6s}")
+            + (f" {approach:8.3f}" if approach is not None else f" {'-':>8s}")
         )
     lines.append(
         f"  expected false alarms of these tests: {redundancy['expected_false_alarms_per_hour']:g}"
         f" per flight hour (asked: {redundancy['asked_per_hour']:g}; largest: the nominal peak"
-        " of the statistic; per hour and shape: the extreme-value fit of its block maxima)"
+        " of the statistic; per hour and shape: the extreme-value fit of its block maxima;"
+        " held-out: the largest statistic of a flight over the threshold set without that"
+        " flight, the pair's fit kept: `score --leave-one-out` fits it again too)"
     )
     if redundancy["tests_without_a_tail"]:
         lines.append(

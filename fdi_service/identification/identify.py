@@ -220,9 +220,11 @@ def flown_modes(flights: Sequence[FlightArrays], options: IdentifyOptions) -> tu
 
 
 def identify(
-    inputs: Inputs, options: IdentifyOptions, name: str = "identified"
+    inputs: Inputs, options: IdentifyOptions, name: str = "identified", held_out: bool = False
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The airframe document and the fit report from nominal flights already read."""
+    """The airframe document and the fit report from nominal flights already read (with
+    ``held_out`` the report gives each redundant pair's closest approach on a flight whose
+    threshold was set without it: a fold's own report, never read, goes without)."""
     from fdi_service.identification.airframe_file import airframe_document
     from fdi_service.identification.fit_report import fit_report
 
@@ -304,7 +306,7 @@ def identify(
             *((f"response_{s}", f) for s, f in report["response"].items()),
         ]
     }
-    redundancy, report["redundancy"] = fit_redundancy(flights, options.dt)
+    redundancy, report["redundancy"] = fit_redundancy(flights, options.dt, held_out=held_out)
     doc = airframe_document(
         name=name,
         description=f"identified by fdi-service identify from {len(flights)} log(s)",

@@ -495,9 +495,14 @@ def _cusum_statistics(
 
 
 def fit_redundancy(
-    flights: Sequence[FlightArrays], dt: float, rate_per_hour: float = RATE_PER_HOUR
+    flights: Sequence[FlightArrays],
+    dt: float,
+    rate_per_hour: float = RATE_PER_HOUR,
+    held_out: bool = False,
 ) -> tuple[RedundancyModel, dict[str, Any]]:
-    """The redundancy model of nominal flights and its report (pairs, missing, disagreements)."""
+    """The redundancy model of nominal flights and its report (pairs, missing, disagreements;
+    with ``held_out`` each pair's closest approach on a flight its threshold was set without:
+    :func:`_held_out_approaches`)."""
     chosen, missing, disagreements = [], [], []
     copied, copy_lines = gyro_copies(flights)
     for c in candidates():
@@ -541,6 +546,10 @@ def fit_redundancy(
     ]
     model = replace(model, pairs=tuple(pairs))
     report = redundancy_report(model, chosen, tails)
+    if held_out:
+        approaches = _held_out_approaches(model, statistics, flights, share, floor)
+        for row, approach in zip(report["pairs"], approaches, strict=True):
+            row["heldout_peak_over_threshold"], row["heldout_flight"] = approach
     return model, report
 
 
@@ -588,19 +597,61 @@ def _tails(model: RedundancyModel, statistics: Sequence[np.ndarray]) -> list[Tai
     pair's share of the rate is its threshold, never below the Gaussian floor (:func:`_floor`):
     the whitened differences have heavier tails than a Gaussian (gusts, the wind estimate, the
     baro's lag), so the Gaussian threshold alone fired on nominal flight."""
-    from fdi_service.identification.thresholds import BLOCK_S, block_maxima, fit_tail
+    from fdi_service.identification.thresholds import BLOCK_S, fit_tail
 
     if not model.pairs:
         return []
+    blocks = [b for b in _block_maxima(model, statistics) if b is not None]
+    return [
+        fit_tail(np.concatenate([b[:, j] for b in blocks]) if blocks else np.zeros(0), BLOCK_S)
+        for j in range(len(model.pairs))
+    ]
+
+
+def _block_maxima(model: RedundancyModel, statistics: Sequence[np.ndarray]) -> list[Any]:
+    """Per flight, each pair's statistic's maxima over blocks of BLOCK_S (blocks x pairs; None
+    for a flight without a statistic)."""
+    from fdi_service.identification.thresholds import BLOCK_S, block_maxima
+
     block_steps = max(1, round(BLOCK_S / model.dt))
-    maxima = [[] for _ in model.pairs]
-    for stats in statistics:
-        if not len(stats):
-            continue
-        blocks = block_maxima(stats, np.ones(len(stats), dtype=bool), block_steps)
-        for j in range(len(model.pairs)):
-            maxima[j].append(blocks[:, j])
-    return [fit_tail(np.concatenate(m) if m else np.zeros(0), BLOCK_S) for m in maxima]
+    return [
+        block_maxima(s, np.ones(len(s), dtype=bool), block_steps) if len(s) else None
+        for s in statistics
+    ]
+
+
+def _held_out_approaches(
+    model: RedundancyModel,
+    statistics: Sequence[np.ndarray],
+    flights: Sequence[FlightArrays],
+    share: float,
+    floor: float,
+) -> list[tuple[float | None, str | None]]:
+    """Per pair, (its largest statistic on a flight over the threshold set without that flight,
+    the flight) at the flight where that ratio is largest; 1 would have been a false alarm.
+    Only the threshold is set again (the tail fitted on the other flights' block maxima, the
+    same share of the rate and floor); the pair's scale, offset and coupling stay those fitted
+    on every flight, which ``score --leave-one-out`` fits again as well. (None, None) with
+    fewer than two flights with a statistic."""
+    from fdi_service.identification.thresholds import BLOCK_S, fit_tail
+
+    if not model.pairs:
+        return []
+    blocks = _block_maxima(model, statistics)
+    seen = [i for i, b in enumerate(blocks) if b is not None]
+    out: list[tuple[float | None, str | None]] = []
+    for j, pair in enumerate(model.pairs):
+        best: tuple[float | None, str | None] = (None, None)
+        for i in seen if len(seen) > 1 else ():
+            others = np.concatenate([blocks[k][:, j] for k in seen if k != i])
+            threshold = fit_tail(others, BLOCK_S).threshold(share, _floor(pair, floor))
+            with np.errstate(invalid="ignore"):
+                peak = float(np.fmax.reduce(statistics[i][:, j], initial=0.0))
+            ratio = round(peak / threshold, 3)
+            if best[0] is None or ratio > best[0]:
+                best = (ratio, flights[i].name)
+        out.append(best)
+    return out
 
 
 def _floor(pair: RedundantPair, floor: float) -> float:

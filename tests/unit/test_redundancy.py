@@ -154,6 +154,52 @@ def test_the_report_gives_each_pairs_tail_and_the_rate_it_expects(tmp_path_facto
     assert report["tests_without_a_tail"] == len(rows) - len(claimed)
 
 
+def test_the_held_out_approach_is_a_flights_peak_over_the_threshold_set_without_it(model):
+    from fdi_service.identification.fit_report import _format_redundancy
+    from fdi_service.identification.redundancy import _floor, _held_out_approaches, _tails
+
+    rng = np.random.default_rng(3)
+    statistics = [rng.exponential(1.0, (1200, len(model.pairs))) for _ in range(4)]
+    statistics[2][100, 0] = 40.0  # one flight's nominal peak far over the others'
+    flights = [_flight(s, steps=10) for s in range(4)]
+    share, floor = model.rate_per_hour / len(model.pairs), 9.0
+    approaches = _held_out_approaches(model, statistics, flights, share, floor)
+    assert len(approaches) == len(model.pairs)
+    ratio, flight = approaches[0]
+    assert flight == flights[2].name
+    (tail,) = _tails(
+        replace(model, pairs=model.pairs[:1]),
+        [s[:, :1] for i, s in enumerate(statistics) if i != 2],
+    )
+    assert ratio == pytest.approx(40.0 / tail.threshold(share, _floor(model.pairs[0], floor)),
+                                  abs=1e-3)  # fmt: skip
+    assert all(r is not None and r > 0 for r, _ in approaches)
+    assert _held_out_approaches(model, statistics[:1], flights[:1], share, floor)[0] == (None, None)
+    none = [s[:, :0] for s in statistics]  # a log with no redundancy
+    assert _held_out_approaches(replace(model, pairs=()), none, flights, share, floor) == []
+    row = {
+        "quantity": "gyro q",
+        "first": "IMU 2",
+        "second": "IMU 1",
+        "scale": 1.0,
+        "offset": 0.0,
+        "lag_steps": 0,
+        "sigma": 0.005,
+        "flights": 4,
+        "test": "step",
+        "threshold": 50.0,
+        "nominal_peak": 20.0,
+        "per_hour": 0.001,
+        "tail_shape": 0.1,
+    }
+    report = {"pairs": [{**row, "heldout_peak_over_threshold": ratio}, row],
+              "expected_false_alarms_per_hour": 0.001, "asked_per_hour": 0.01,
+              "tests_without_a_tail": 0, "missing": [], "disagreements": []}  # fmt: skip
+    lines = _format_redundancy(report)
+    assert "held-out" in lines[1]
+    assert lines[2].endswith(f"{ratio:8.3f}") and lines[3].endswith("       -")
+
+
 def test_each_threshold_is_set_on_the_statistic_the_detector_computes_with_its_quiet_limit(
     tmp_path_factory,
 ):
