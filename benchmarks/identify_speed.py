@@ -21,7 +21,7 @@ from typing import TypeVar
 
 from fdi_service.config import default_config, with_airframe
 from fdi_service.identification.identify import IdentifyOptions
-from fdi_service.identification.leave_one_out import _fold_document, nominal_parts
+from fdi_service.identification.leave_one_out import fold_document, nominal_parts
 from fdi_service.identification.servo_map import parse_servo_map
 from fdi_service.replay import replay_log
 
@@ -52,7 +52,7 @@ def main() -> None:
     servo_map = parse_servo_map(SERVOS)
     inputs = _timed("read 17 logs", lambda: nominal_parts(flights, servo_map, options.dt))
     for i in range(args.folds):
-        _timed(f"fold {i} (identify on 16)", lambda i=i: _fold_document((inputs, i, options)))
+        _timed(f"fold {i} (identify on 16)", lambda i=i: fold_document(inputs, i, options))
     config = with_airframe(default_config(), "carbonz")
     events = _timed(
         f"replay of {len(logs)} flights with carbonz",

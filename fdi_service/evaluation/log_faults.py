@@ -866,15 +866,10 @@ def fold_documents(
     inputs: Any, options: Any, indices: list[int]
 ) -> Iterator[tuple[int, dict[str, Any]]]:
     """The airframe identified without flight i, for each i (the slow part)."""
-    from fdi_service.identification.identify import Inputs, identify
+    from fdi_service.identification.leave_one_out import fold_document
 
     for i in indices:
-        keep = [j for j in range(len(inputs.flights)) if j != i]
-        others = Inputs(
-            [inputs.flights[j] for j in keep], inputs.servo_map, [inputs.sources[j] for j in keep]
-        )
-        doc, _ = identify(others, options, name=f"without-{inputs.flights[i].name}")
-        yield i, doc
+        yield i, fold_document(inputs, i, options)
 
 
 def _score_fold(job: tuple[Any, ...]) -> list[dict[str, Any]]:

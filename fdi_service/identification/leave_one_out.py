@@ -90,16 +90,15 @@ def each_fold(
 def _fold(job: tuple[Inputs, int, IdentifyOptions, FoldTask | None]) -> tuple[dict, Any]:
     """One worker's task: fold i's airframe document, and the task's result on it."""
     inputs, i, options, task = job
-    doc = _fold_document((inputs, i, options))
+    doc = fold_document(inputs, i, options)
     if task is None:
         return doc, None
     airframe = load_identified(doc, f"leave-one-out fold {i}")
     return doc, task(i, airframe, inputs.flights[i])
 
 
-def _fold_document(job: tuple[Inputs, int, IdentifyOptions]) -> dict[str, Any]:
-    """The airframe document identified without flight i (one worker's task)."""
-    inputs, i, options = job
+def fold_document(inputs: Inputs, i: int, options: IdentifyOptions) -> dict[str, Any]:
+    """The airframe document identified without flight i."""
     others = Inputs(
         [f for j, f in enumerate(inputs.flights) if j != i],
         inputs.servo_map,
