@@ -892,8 +892,8 @@ class RedundancyDetector:
         """Back within three spreads of the pre-fault baseline in the clearing window (the
         first of at least ``CLEAR_WINDOW`` samples) for ``clear_steps`` steps, but for a stray
         sample (:meth:`_quiet`; the spread of the window's mean and of the relation held since
-        the onset: :func:`_clear_spread`).
-        The quantity's fault clears when no other pair of it that still samples is alarmed."""
+        the onset: :func:`_clear_spread`). The quantity's fault clears when no other pair of
+        it that still samples is alarmed."""
         j = next((i for i, k in enumerate(pair.windows) if k >= CLEAR_WINDOW), -1)
         z = state.departures[j] if state.departures else math.nan
         band = 3.0 * _clear_spread(pair.window_ratio[j], state, self._constants[index].floor)

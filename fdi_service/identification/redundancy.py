@@ -599,8 +599,6 @@ def _tails(model: RedundancyModel, statistics: Sequence[np.ndarray]) -> list[Tai
     baro's lag), so the Gaussian threshold alone fired on nominal flight."""
     from fdi_service.identification.thresholds import BLOCK_S, fit_tail
 
-    if not model.pairs:
-        return []
     blocks = [b for b in _block_maxima(model, statistics) if b is not None]
     return [
         fit_tail(np.concatenate([b[:, j] for b in blocks]) if blocks else np.zeros(0), BLOCK_S)
@@ -635,8 +633,6 @@ def _held_out_approaches(
     fewer than two flights with a statistic."""
     from fdi_service.identification.thresholds import BLOCK_S, fit_tail
 
-    if not model.pairs:
-        return []
     blocks = _block_maxima(model, statistics)
     seen = [i for i, b in enumerate(blocks) if b is not None]
     out: list[tuple[float | None, str | None]] = []

@@ -67,7 +67,7 @@ def block_maxima(statistic: np.ndarray, use: np.ndarray, block_steps: int) -> np
             if last - first < MIN_BLOCK_FRACTION * block_steps:
                 continue
             rows.append(_nanmax(values[first:last]))
-    out = np.array(rows).reshape(-1, values.shape[1])
+    out = np.array(rows, dtype=float).reshape(len(rows), values.shape[1])  # no column: none
     return out[:, 0] if np.ndim(statistic) == 1 else out
 
 

@@ -92,6 +92,7 @@ def test_block_maxima_cut_each_segment_and_skip_untested_and_short_blocks() -> N
     assert np.isnan(untested).all() and fit_tail(untested, BLOCK_S).blocks == 0
     columns = block_maxima(np.column_stack([statistic, -statistic]), use, 10)
     assert columns.shape == (3, 2)
+    assert block_maxima(np.zeros((30, 0)), use, 10).shape == (3, 0)  # no test: blocks of none
 
 
 def test_bad_arguments_are_named() -> None:
