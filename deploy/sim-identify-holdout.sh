@@ -13,7 +13,8 @@ export PYTHONPATH=$root${PYTHONPATH:+:$PYTHONPATH}
 sim=("$py" -m sim_bridge.cli run --fast --udp off --quiet --fidelity nonlinear)
 mkdir -p "$out"
 "${sim[@]}" --excitation envelope --duration 600 --seed 1 --tlog "$out/nominal.tlog"
-"$py" -m fdi_service.cli identify "$out/nominal.tlog" --out "$out/sim.toml"
+"$py" -m fdi_service.cli identify "$out/nominal.tlog" --config "$root/sim_bridge/identify.toml" \
+    --out "$out/sim.toml"
 kinds=("hardover:throttle:0" "stuck:elevator" "stuck:aileron" "loe:aileron:0.3")
 names=(engine elevator_stuck aileron_stuck aileron_loe)
 for excitation in envelope manoeuvres; do

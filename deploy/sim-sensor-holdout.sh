@@ -23,7 +23,8 @@ if [ "${REDUNDANT:-1}" != 0 ]; then
 fi
 mkdir -p "$out/flights"
 "${sim[@]}" --duration 600 --seed 1 --tlog "$out/nominal.tlog"
-"$py" -m fdi_service.cli identify "$out/nominal.tlog" --out "$out/sim.toml" > "$out/identify.txt"
+"$py" -m fdi_service.cli identify "$out/nominal.tlog" --config "$root/sim_bridge/identify.toml" \
+    --out "$out/sim.toml" > "$out/identify.txt"
 faults=("bias:q:0.05" "noise:theta:10" "loe:elevator:0.9" "bias:h:3" "")
 names=(q_bias theta_noise elevator_loe baro_bias none)
 for i in "${!names[@]}"; do

@@ -39,7 +39,11 @@ from fdi_service.identification.command_path import (
 )
 from fdi_service.identification.fit_report import HORIZON
 from fdi_service.identification.logs import LogContents, LogError, flight_arrays, read_log
-from fdi_service.identification.redundancy import REPORTED_SIGNALS, fit_redundancy
+from fdi_service.identification.redundancy import (
+    MIN_PAIR_FLIGHTS,
+    REPORTED_SIGNALS,
+    fit_redundancy,
+)
 from fdi_service.identification.response import fit_response
 from fdi_service.identification.servo_map import (
     ServoMap,
@@ -73,6 +77,7 @@ class IdentifyOptions:
     min_mode_s: float = 10.0  # a mode counts as flown (and monitored) from this much data
     response_window: int = 20  # steps of the response test's innovation mean (2 s at 0.1 s)
     isolation_steps: int = 50  # steps the response test's GLR looks back over (5 s at 0.1 s)
+    min_pair_flights: int = MIN_PAIR_FLIGHTS  # a redundant pair is tested from this many
 
     @classmethod
     def from_config(cls, section: dict[str, Any] | None) -> IdentifyOptions:
@@ -306,7 +311,9 @@ def identify(
             *((f"response_{s}", f) for s, f in report["response"].items()),
         ]
     }
-    redundancy, report["redundancy"] = fit_redundancy(flights, options.dt, held_out=held_out)
+    redundancy, report["redundancy"] = fit_redundancy(
+        flights, options.dt, held_out=held_out, min_flights=options.min_pair_flights
+    )
     doc = airframe_document(
         name=name,
         description=f"identified by fdi-service identify from {len(flights)} log(s)",

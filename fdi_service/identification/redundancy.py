@@ -58,12 +58,18 @@ MAX_LAG = 3  # steps of lag tried between two units
 RATE_PER_HOUR = 0.01  # stated false alarms per flight hour, all redundancy tests together
 TAIL_QUANTILE = 0.999  # the spreads are set so that this quantile of |z| is Gaussian's
 MIN_PRESENT = 0.5  # a unit is present in a flight when finite in this fraction of it
+# A pair is tested only when fitted on this many flights with both units reading alike: a
+# spread from fewer does not carry to the next day's flight (on ALFA a pitot pair fitted on one or
+# two of its five pitot flights came 7 to 9 thresholds out on another; on three or four, 0.65)
+MIN_PAIR_FLIGHTS = 3
 COUPLING_SD_FLOOR = 0.003  # the least spread of a coupled pair's coefficients between flights
 # A pair is a redundancy only where one relation holds from flight to flight: when the scale
 # strays in more than a quarter of the flights whose unit reads at all (on ALFA the EKF's and the
 # DCM's pitch, ATTITUDE / AHRS2, at 0.41-0.98 x from flight to flight), the pair is not tested.
 MIN_AGREEING_SHARE = 0.75
-DEAD_SCALE = 0.1  # a flight reading under this part of the typical scale is a dead unit
+# A flight whose unit reads under this part of its partner is a dead unit: the two read one
+# quantity in one unit (the scale is near 1), so a scale near 0 is never a calibration
+DEAD_SCALE = 0.1
 # A drift pair's CUSUM allowance, in spreads of its window's departure (whose 0.999 quantile the
 # window ratio sets to the Gaussian 3.29): on ALFA's 17 shared flights the sums are then positive
 # in a few blocks only (largest 0.6 for the baro, 1.1 for the pitot; 3.0 for the baro at 2.75).
@@ -271,8 +277,11 @@ def _usable(c: Candidate, flights: Sequence[FlightArrays]) -> _Usable | None:
     return _Usable(usable, disagree) if held else None
 
 
-def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[dict, list[str]]:
-    """Lag, scale and offsets of one pair on its usable flights; the disagreements found."""
+def fit_pair(
+    c: Candidate, flights: Sequence[FlightArrays], dt: float, min_flights: int = MIN_PAIR_FLIGHTS
+) -> tuple[dict, list[str]]:
+    """Lag, scale and offsets of one pair on its usable flights; the disagreements found.
+    Untested (with the reason) when fewer than ``min_flights`` flights agree."""
     found = _usable(c, flights)
     if found is None:
         return {"flights": []}, []
@@ -293,10 +302,19 @@ def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[
             best = (lag, coef, var)
     lag, coef, _ = best
     ones = [_scale([(a, _lagged(b, lag))], c.scale_fit)[0][0] for _, a, b in data]
-    typical = float(np.median(ones))  # a miscalibrated flight does not move the median
+    disagree += _dead(c, data, ones)
+    reading = [one for one in ones if abs(one) >= DEAD_SCALE]
+    if not reading:
+        untested = f"{sensor_name(c.quantity, c.first)} follows {c.second} in no flight"
+        return {"flights": [], "untested": untested}, disagree
+    # the dead flights are left out of the median, which a miscalibrated flight does not move:
+    # with more dead flights than reading ones it would be a dead unit's scale
+    typical = float(np.median(reading))
     kept, offsets = [], []
     for (f, a, b), one in zip(data, ones, strict=True):
         b = _lagged(b, lag)
+        if abs(one) < DEAD_SCALE:
+            continue
         if abs(one / typical - 1.0) > c.scale_tolerance:
             disagree.append(
                 f"{f.name}: {sensor_name(c.quantity, c.first)} reads {one:.3g} x {c.second} "
@@ -305,9 +323,15 @@ def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[
             continue
         kept.append((f, a, b))
         offsets.append(float(np.nanmean(a - b @ coef)))
-    unstable = _no_fixed_relation(c, ones, typical, len(kept))
+    unstable = _no_fixed_relation(c, reading, len(kept))
     if unstable:
         return {"flights": [], "untested": unstable}, disagree
+    if 0 < len(kept) < min_flights:
+        few = (
+            f"fitted on {len(kept)} flight(s) where both read alike, {min_flights} wanted: a "
+            "spread from fewer does not carry to the next flight"
+        )
+        return {"flights": [], "untested": few}, disagree
     if kept and len(kept) < len(data):
         coef, _ = _scale([(a, b) for _, a, b in kept], c.scale_fit)
         offsets = [float(np.nanmean(a - b @ coef)) for _, a, b in kept]
@@ -334,7 +358,22 @@ def fit_pair(c: Candidate, flights: Sequence[FlightArrays], dt: float) -> tuple[
     }
     if c.roughness and kept:
         fitted.update(_roughness_fit(c, kept, coef, offsets))
+    if kept and not fitted["sigma"] > 0:  # the detector divides by it
+        why = "too few samples for its spread"
+        if fitted["sigma"] == 0:
+            why = "the two read alike to the bit: a copy, not a second unit"
+        return {"flights": [], "untested": why}, disagree
     return fitted, disagree
+
+
+def _dead(c: Candidate, data: Sequence[tuple], ones: Sequence[float]) -> list[str]:
+    """The flights whose first unit moves but does not follow the second (DEAD_SCALE)."""
+    return [
+        f"{f.name}: {sensor_name(c.quantity, c.first)} reads {one:.3g} x {c.second}: it does "
+        "not follow it, a dead unit (not fitted)"
+        for (f, _, _), one in zip(data, ones, strict=True)
+        if abs(one) < DEAD_SCALE
+    ]
 
 
 def _roughness_fit(
@@ -370,10 +409,10 @@ def _roughness_values(c: Candidate, flight: FlightArrays, d: np.ndarray) -> np.n
     return np.where(gap, math.nan, change)
 
 
-def _no_fixed_relation(c: Candidate, ones: list[float], typical: float, agreeing: int) -> str:
+def _no_fixed_relation(c: Candidate, reading: list[float], agreeing: int) -> str:
     """Why the pair is not tested when its scale strays in too many flights (MIN_AGREEING_SHARE
-    of those whose unit reads at all; a dead unit is its own disagreement), else ""."""
-    reading = [one for one in ones if abs(one / typical) >= DEAD_SCALE]
+    of those whose unit reads at all, ``reading``; a dead unit is its own disagreement), else
+    ""."""
     if agreeing >= MIN_AGREEING_SHARE * len(reading):
         return ""
     return (
@@ -499,16 +538,17 @@ def fit_redundancy(
     dt: float,
     rate_per_hour: float = RATE_PER_HOUR,
     held_out: bool = False,
+    min_flights: int = MIN_PAIR_FLIGHTS,
 ) -> tuple[RedundancyModel, dict[str, Any]]:
     """The redundancy model of nominal flights and its report (pairs, missing, disagreements;
     with ``held_out`` each pair's closest approach on a flight its threshold was set without:
-    :func:`_held_out_approaches`)."""
+    :func:`_held_out_approaches`; a pair fitted on fewer than ``min_flights`` is not tested)."""
     chosen, missing, disagreements = [], [], []
     copied, copy_lines = gyro_copies(flights)
     for c in candidates():
         if c.first in copied or c.second in copied or _usable(c, flights) is None:
             continue
-        fitted, disagree = fit_pair(c, flights, dt)
+        fitted, disagree = fit_pair(c, flights, dt, min_flights)
         disagreements += disagree
         if fitted["flights"]:
             chosen.append((c, fitted))

@@ -334,12 +334,15 @@ def without_redundant_units(tlog: Path, out: Path) -> Path:
 
 
 def identified_from(tlog: Path, folder: Path | None = None) -> Path:
-    """``fdi-service identify`` of one log, into ``sim.toml`` in ``folder`` (beside the log
-    unless given: a shared log's own folder is not written)."""
+    """``fdi-service identify`` of one simulator log with the simulator's configuration, into
+    ``sim.toml`` in ``folder`` (beside the log unless given: a shared log's own folder is not
+    written)."""
     from fdi_service import cli
+    from sim_bridge import IDENTIFY_CONFIG
 
     out = (tlog.parent if folder is None else folder) / "sim.toml"
-    assert cli.main(["identify", str(tlog), "--out", str(out)]) == 0
+    argv = ["identify", str(tlog), "--config", str(IDENTIFY_CONFIG), "--out", str(out)]
+    assert cli.main(argv) == 0
     return out
 
 

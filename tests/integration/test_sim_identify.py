@@ -8,7 +8,7 @@ import tomllib
 
 from fdi_service import cli as fdi_cli
 from fdi_service.mavlink import dialect as dialect_mod
-from sim_bridge import cli
+from sim_bridge import IDENTIFY_CONFIG, cli
 from sim_bridge.tlog import read_tlog
 
 
@@ -24,7 +24,8 @@ def fly(tmp_path, name, *extra, duration="90"):
 def test_identify_finds_the_elevon_map_from_the_parameters(tmp_path, capsys):
     tlog, _ = fly(tmp_path, "nominal")
     out = tmp_path / "sim.toml"
-    assert fdi_cli.main(["identify", str(tlog), "--out", str(out), "--json"]) == 0
+    argv = ["identify", str(tlog), "--config", str(IDENTIFY_CONFIG), "--out", str(out), "--json"]
+    assert fdi_cli.main(argv) == 0
     report = json.loads(capsys.readouterr().out)
     doc = tomllib.loads(out.read_text())
     assert doc["servos"] == {"1": "elevon_left", "2": "elevon_right", "3": "throttle"}

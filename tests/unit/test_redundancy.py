@@ -20,7 +20,13 @@ from fdi_service.estimation.redundancy import (
 )
 from fdi_service.identification.airframe_file import load_redundancy, redundancy_table
 from fdi_service.identification.command_path import FlightArrays
-from fdi_service.identification.redundancy import _copies, fit_redundancy, run_on_flight
+from fdi_service.identification.redundancy import (
+    _copies,
+    candidates,
+    fit_pair,
+    fit_redundancy,
+    run_on_flight,
+)
 from tests._shared import shared
 
 DT = 0.1
@@ -349,13 +355,64 @@ def test_a_pitot_dead_in_every_flight_leaves_the_airspeed_untested_and_the_rest_
     dead = [
         _changed(_flight(s, f"dead-{s}"), pitot_airspeed=np.zeros(STEPS),
                  pitot_diff_pa=np.zeros(STEPS))
-        for s in range(2)
+        for s in range(3)
     ]  # fmt: skip
     fitted, report = fit_redundancy(dead, DT)
     quantities = {p.quantity for p in fitted.pairs}
     assert "airspeed" not in quantities
     assert {"gyro p", "gyro q", "gyro r"} <= quantities
     assert sum("does not move" in d for d in report["disagreements"]) >= 2
+
+
+def test_a_pitot_dead_after_take_off_in_most_flights_is_not_taken_for_the_norm():
+    """Three flights with a working pitot and four whose pitot reads 18 m/s for 10 s and then 0
+    (it moves, so it is not "does not move"; ALFA's 09-11-15-05 and 10-05-14-37 read so): the
+    scale of most flights is then a dead unit's, which the median took for the norm, fitting
+    the pair at scale 0 and sigma 0 (the detector then divided by zero)."""
+    late = np.arange(STEPS) * DT >= 10.0
+    dead = [
+        _changed(f, pitot_airspeed=np.where(late, 0.0, f.signals["pitot_airspeed"]),
+                 pitot_diff_pa=np.where(late, 0.0, f.signals["pitot_diff_pa"]))
+        for f in (_flight(s, f"dead-{s}") for s in range(3, 7))
+    ]  # fmt: skip
+    fitted, report = fit_redundancy([*(_flight(s) for s in range(3)), *dead], DT)
+    pitot = next(p for p in fitted.pairs if p.label == "airspeed: pitot / triangle")
+    assert pitot.scale == pytest.approx(1.0, abs=0.05)
+    assert pitot.sigma > 0
+    text = " ".join(report["disagreements"])
+    for s in range(3, 7):
+        assert f"dead-{s}: airspeed (pitot) reads 0 x triangle: it does not follow it" in text
+
+
+def test_two_units_that_read_alike_to_the_bit_are_not_a_pair():
+    """A unit that copies its partner has no spread to test against (the detector divides by
+    it): the pair is left untested, with the reason."""
+    gyro = next(c for c in candidates() if c.quantity == "gyro p")
+    copy = replace(gyro, first_signal=gyro.second_signal, cross_signals=())
+    fitted, _ = fit_pair(copy, [_flight(s) for s in range(3)], DT)
+    assert fitted["flights"] == []
+    assert fitted["untested"] == "the two read alike to the bit: a copy, not a second unit"
+
+
+def test_a_pair_fitted_on_fewer_flights_than_asked_is_not_tested():
+    """A pitot working in two flights of five: its spread does not carry to the next flight
+    (ALFA: 7-9 thresholds out), so the pitot pairs are untested, with the reason; asked for
+    two flights (the simulator's configuration asks for one), they are tested."""
+    dead = [
+        _changed(_flight(s, f"dead-{s}"), pitot_airspeed=np.zeros(STEPS),
+                 pitot_diff_pa=np.zeros(STEPS))
+        for s in range(2, 5)
+    ]  # fmt: skip
+    flights = [_flight(0), _flight(1), *dead]
+    fitted, report = fit_redundancy(flights, DT)
+    assert not [p for p in fitted.pairs if p.first == "pitot"]
+    assert {"gyro p", "gyro q", "gyro r"} <= {p.quantity for p in fitted.pairs}
+    assert (
+        "airspeed: pitot / triangle: fitted on 2 flight(s) where both read alike, 3 wanted: a "
+        "spread from fewer does not carry to the next flight; not tested"
+    ) in report["disagreements"]
+    asked, _ = fit_redundancy(flights, DT, min_flights=2)
+    assert "airspeed: pitot / triangle" in {p.label for p in asked.pairs}
 
 
 def test_a_miscalibrated_imu_is_reported_not_fitted_away():
