@@ -309,6 +309,7 @@ class CommandStep:
     alarm: Finding | None = None  # the response test's departure, detected but not yet named
     adaptive: PairStep | None = None  # the RKF and AKF on the response model, while they run
     nominal: tuple[np.ndarray, np.ndarray] | None = None  # the response OKF's x(k/k), its std
+    started: bool = False  # past start-up in a known mode: the pair test judges (see step)
 
 
 class CommandPathDetector:
@@ -481,6 +482,7 @@ class CommandPathDetector:
             alarm,
             self._adaptive,
             self._nominal,
+            started,
         )
 
     def _response_step(

@@ -253,7 +253,7 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
             observed.append((k, step.residual_stat, step.frozen_stat))
         if states:  # tested from the start-up on, inside the envelope or not (see detector)
             responses.append((k, step.response_stat))
-        if step.pair_stat.size:
+        if step.pair_stat.size and step.started:  # as the pair test judges (from start-up on)
             paired.append((k, step.pair_stat))
     _fill(observed, run.residual, run.frozen)
     _fill(responses, run.response)

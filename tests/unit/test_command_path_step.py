@@ -16,6 +16,7 @@ from fdi_service.estimation.command_path import (
     REGRESSORS,
     CommandPathDetector,
     CommandPathModel,
+    PairModel,
     regressor_plan,
     regressors,
     step_regressors,
@@ -189,7 +190,7 @@ def _plain_run(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
             run.residual[k], run.frozen[k] = step.residual_stat, step.frozen_stat
         if states:
             run.response[k] = step.response_stat
-        if step.pair_stat.size:
+        if step.pair_stat.size and step.started:
             run.pair[k] = step.pair_stat
     return run
 
@@ -221,3 +222,23 @@ def test_the_offline_run_is_the_monitors_step_by_step(command_model):
         np.testing.assert_array_equal(np.isnan(mine), np.isnan(theirs), err_msg=name)
         np.testing.assert_allclose(mine, theirs, rtol=1e-12, equal_nan=True, err_msg=name)
     assert np.isfinite(fast.response).any() and np.isfinite(fast.frozen).any()
+
+
+def test_a_pair_is_recorded_from_start_up_on_where_its_test_judges(command_model):
+    """A pair that disagrees from the first sample: the offline run (whose statistics set the
+    threshold and the closest approach) records it from the step the detector first judges it,
+    the end of start-up, not before (on ALFA a servo's first sample in a mode stood 68 pair
+    thresholds off, which no alarm could follow)."""
+    model, flight = command_model
+    paired = replace(model, pairs=(PairModel("elevator", "elevator", 1.0, 50.0, 1.0, 24.0),))
+    recorded = np.flatnonzero(np.isfinite(run_detector(paired, flight).pair[:, 0]))
+    detector, judged = CommandPathDetector(paired), []
+    for k in range(len(flight.time_s)):
+        step = detector.step(
+            {name: float(v[k]) for name, v in flight.signals.items()},
+            {name: float(v[k]) for name, v in flight.outputs.items()},
+            {name: bool(v[k]) for name, v in flight.fresh.items()},
+        )
+        judged += [k for f in step.findings if f.test == "pair"]
+    assert recorded[0] == judged[0] >= round(model.startup_s / model.dt) - 1
+    np.testing.assert_array_equal(recorded, judged)
