@@ -3,7 +3,9 @@
 Replays every log in DIR that has a ``<name>.truth.json`` beside it and scores the monitor's
 detections against it (fdi_service.evaluation.scoring). With ``--leave-one-out`` each flight is
 scored with an airframe identified without it: from the other flights' nominal parts (flights
-without a failure whole, failure flights up to their onset).
+without a failure whole, failure flights up to their onset). With ``--leave-out K --folds N``
+each of N folds holds K flights out and scores each of them (a row per flight and fold): how
+the monitor does with an airframe identified on fewer flights.
 """
 
 from __future__ import annotations
@@ -28,6 +30,11 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--airframe", metavar="FILE|NAME", help="airframe to monitor with")
     p.add_argument("--window", type=float, default=5.0, help="detection window after onset, s")
     p.add_argument("--leave-one-out", action="store_true", help="identify without each flight")
+    p.add_argument(
+        "--leave-out", type=int, metavar="K", help="identify without K flights at a time"
+    )
+    p.add_argument("--folds", type=int, metavar="N", help="folds of --leave-out (default: flights)")
+    p.add_argument("--seed", type=int, default=0, help="which flights --leave-out draws")
     p.add_argument("--servos", help="servo map for --leave-one-out when the logs carry none")
     p.add_argument("--config", type=Path, help="TOML file overriding the defaults")
     p.add_argument("--json", action="store_true", help="print the scores as JSON")
@@ -51,11 +58,16 @@ def run(args: argparse.Namespace) -> int:
             f"fdi-service score: {args.dir}: no log with a .truth.json beside it", file=sys.stderr
         )
         return 2
-    config = with_airframe(load_config(args.config), args.airframe)
-    provenance = in_memory(LEAVE_ONE_OUT) if args.leave_one_out else for_config(config)
     try:
-        if args.leave_one_out:
-            scores = _leave_one_out(flights, args, config, provenance)
+        folds = _folds(args, len(flights))
+    except ValueError as exc:
+        print(f"fdi-service score: {exc}", file=sys.stderr)
+        return 2
+    config = with_airframe(load_config(args.config), args.airframe)
+    provenance = in_memory(LEAVE_ONE_OUT) if folds else for_config(config)
+    try:
+        if folds:
+            scores = _leave_out(flights, folds, args, config, provenance)
         else:
             scores = [
                 _scored(path, truth, config, None, provenance, args.window)
@@ -97,14 +109,31 @@ def _scored(
     return score_flight(result.report, truth, window)
 
 
-def _leave_one_out(
+def _folds(args: argparse.Namespace, flights: int) -> list[tuple[int, ...]]:
+    """The folds --leave-one-out or --leave-out K [--folds N] asks for (none: no identification).
+    ValueError names what cannot be done."""
+    from fdi_service.identification.leave_one_out import choose_folds
+
+    if args.leave_one_out and args.leave_out is not None:
+        raise ValueError("--leave-one-out is --leave-out 1: give one of them")
+    if args.leave_out is None:
+        if args.folds is not None:
+            raise ValueError("--folds needs --leave-out K")
+        return choose_folds(flights, 1, flights) if args.leave_one_out else []
+    folds = flights if args.folds is None else args.folds
+    return choose_folds(flights, args.leave_out, folds, args.seed)
+
+
+def _leave_out(
     flights: list[tuple[Path, dict[str, Any]]],
+    folds: list[tuple[int, ...]],
     args: argparse.Namespace,
     config: dict[str, Any],
     provenance: Any,
 ) -> list[dict[str, Any]]:
-    """Each flight scored against an airframe identified without it, with its closest
-    approach; each in the worker that identified its fold."""
+    """Each flight a fold holds out scored against the airframe identified without them, with
+    its closest approach; each in the worker that identified its fold. With more than one held
+    out, each row names the flights held out with it (``held_out``)."""
     from functools import partial
 
     from fdi_service.identification.identify import IdentifyOptions
@@ -115,7 +144,13 @@ def _leave_one_out(
     servo_map = parse_servo_map(args.servos) if args.servos else None
     inputs = nominal_parts(flights, servo_map, options.dt)
     task = partial(_held_out_score, flights, config, options, provenance, args.window)
-    return [score for _, score in each_fold(inputs, options, task)]
+    scores = []
+    for fold, (_, held) in zip(folds, each_fold(inputs, options, task, folds=folds), strict=True):
+        for score in held:
+            if len(fold) > 1:
+                score["held_out"] = [inputs.flights[i].name for i in fold]
+            scores.append(score)
+    return scores
 
 
 def _held_out_score(

@@ -1,10 +1,13 @@
 """Leave-one-out: each flight against an airframe identified without it, and how near that
-flight's nominal part came to a threshold (its margin against a false alarm)."""
+flight's nominal part came to a threshold (its margin against a false alarm). Leave-k-out the
+same with k flights held out of each fold (:func:`choose_folds`): an airframe resting on fewer
+flights, as an owner's first ones would."""
 
 from __future__ import annotations
 
 import math
 import os
+import random
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -56,18 +59,44 @@ def airframes_without_each(
 
 
 FoldTask = Callable[[int, IdentifiedAirframe, FlightArrays], Any]
+Fold = tuple[int, ...]  # the flights a fold holds out
+
+
+def choose_folds(flights: int, leave_out: int, folds: int, seed: int = 0) -> list[Fold]:
+    """``folds`` folds of ``leave_out`` of the ``flights`` each: the flights shuffled (by
+    ``seed``) and cut into sets of ``leave_out``, shuffled again as often as it takes, so that
+    every flight is held out about as often as any other. Leaving one out: each flight once,
+    in order (``folds`` is then the number of flights)."""
+    if not 1 <= leave_out < flights:
+        raise ValueError(f"leave out 1 to {flights - 1} of {flights} flights, not {leave_out}")
+    if leave_out == 1:
+        return [(i,) for i in range(flights)]
+    if folds < 1:
+        raise ValueError(f"folds must be at least 1, got {folds}")
+    draw, order, out = random.Random(seed), list(range(flights)), []
+    while len(out) < folds:
+        draw.shuffle(order)
+        cuts = range(0, flights - leave_out + 1, leave_out)
+        out += [tuple(sorted(order[start : start + leave_out])) for start in cuts]
+    return out[:folds]
 
 
 def each_fold(
-    inputs: Inputs, options: IdentifyOptions, task: FoldTask | None, workers: int | None = None
-) -> list[tuple[IdentifiedAirframe, Any]]:
-    """Each fold's airframe (as :func:`airframes_without_each`) and ``task(i, airframe,
-    flight)`` on it (``flight``: the held-out flight's arrays; None without a task), run in the
-    worker that identified the fold: what is done with a fold's airframe (scoring its held-out
-    flight) then shares the cores with the identification instead of following it in one
-    process. ``task`` must be picklable (a module-level function, or a ``functools.partial``
-    of one), and so must its result."""
-    jobs = [(inputs, i, options, task) for i in range(len(inputs.flights))]
+    inputs: Inputs,
+    options: IdentifyOptions,
+    task: FoldTask | None,
+    workers: int | None = None,
+    folds: Sequence[Fold] | None = None,
+) -> list[tuple[IdentifiedAirframe, list[Any]]]:
+    """Each fold's airframe (as :func:`airframes_without_each`; ``folds`` from
+    :func:`choose_folds`, by default each flight alone) and ``task(i, airframe, flight)`` on it
+    for each flight i it holds out (``flight``: that flight's arrays; none without a task), run
+    in the worker that identified the fold: what is done with a fold's airframe (scoring its
+    held-out flights) then shares the cores with the identification instead of following it in
+    one process. ``task`` must be picklable (a module-level function, or a
+    ``functools.partial`` of one), and so must its result."""
+    folds = [(i,) for i in range(len(inputs.flights))] if folds is None else folds
+    jobs = [(inputs, fold, options, task) for fold in folds]
     workers = min(len(jobs), os.cpu_count() or 1) if workers is None else workers
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
@@ -82,29 +111,32 @@ def each_fold(
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
             done = list(pool.map(_fold, jobs))
     return [
-        (load_identified(doc, f"leave-one-out fold {i}"), result)
-        for i, (doc, result) in enumerate(done)
+        (load_identified(doc, f"leave-one-out fold {i}"), results)
+        for i, (doc, results) in enumerate(done)
     ]
 
 
-def _fold(job: tuple[Inputs, int, IdentifyOptions, FoldTask | None]) -> tuple[dict, Any]:
-    """One worker's task: fold i's airframe document, and the task's result on it."""
-    inputs, i, options, task = job
-    doc = fold_document(inputs, i, options)
+def _fold(job: tuple[Inputs, Fold, IdentifyOptions, FoldTask | None]) -> tuple[dict, list[Any]]:
+    """One worker's task: a fold's airframe document, and the task's result on each flight it
+    holds out."""
+    inputs, fold, options, task = job
+    doc = fold_document(inputs, fold, options)
     if task is None:
-        return doc, None
-    airframe = load_identified(doc, f"leave-one-out fold {i}")
-    return doc, task(i, airframe, inputs.flights[i])
+        return doc, []
+    airframe = load_identified(doc, f"fold without {list(fold)}")
+    return doc, [task(i, airframe, inputs.flights[i]) for i in fold]
 
 
-def fold_document(inputs: Inputs, i: int, options: IdentifyOptions) -> dict[str, Any]:
-    """The airframe document identified without flight i."""
+def fold_document(inputs: Inputs, fold: int | Fold, options: IdentifyOptions) -> dict[str, Any]:
+    """The airframe document identified without flight ``fold`` (or each flight of it)."""
+    held = {fold} if isinstance(fold, int) else set(fold)
     others = Inputs(
-        [f for j, f in enumerate(inputs.flights) if j != i],
+        [f for j, f in enumerate(inputs.flights) if j not in held],
         inputs.servo_map,
-        [s for j, s in enumerate(inputs.sources) if j != i],
+        [s for j, s in enumerate(inputs.sources) if j not in held],
     )
-    doc, _ = identify(others, options, name=f"without-{inputs.flights[i].name}")
+    names = "+".join(inputs.flights[j].name for j in sorted(held))
+    doc, _ = identify(others, options, name=f"without-{names}")
     return doc
 
 

@@ -1,8 +1,10 @@
 """The leave-one-out folds identified in worker processes give the airframes a single process
-gives (three shared ALFA nominal flights, skipped when absent); a worker count below one is
-refused with a message naming it."""
+gives (three shared ALFA nominal flights, skipped when absent); a fold may hold several flights
+out; a worker count below one is refused with a message naming it."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -87,7 +89,18 @@ def test_a_fold_task_runs_in_the_worker_on_that_fold_and_its_held_out_flight(inp
     flights, _ = inputs
     done = pooled
     names = [f.name for f in flights.flights]
-    assert [result for _, result in done] == [
-        (i, f"without-{name}", name) for i, name in enumerate(names)
+    assert [results for _, results in done] == [
+        [(i, f"without-{name}", name)] for i, name in enumerate(names)
     ]
     assert [airframe.name for airframe, _ in done] == [f"without-{n}" for n in names]
+
+
+def test_a_fold_that_holds_two_out_runs_its_task_on_each_of_them(inputs):
+    from fdi_service.identification.leave_one_out import each_fold
+
+    flights, options = inputs
+    names = [f.name for f in flights.flights]
+    options = replace(options, min_flight_s=20.0)  # one of these flights is 30 s in the air
+    ((airframe, results),) = each_fold(flights, options, held_out_name, workers=1, folds=[(1, 2)])
+    assert airframe.name == f"without-{names[1]}+{names[2]}"
+    assert results == [(1, airframe.name, names[1]), (2, airframe.name, names[2])]
