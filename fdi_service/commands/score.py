@@ -64,7 +64,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"fdi-service score: {exc}", file=sys.stderr)
         return 2
     config = with_airframe(load_config(args.config), args.airframe)
-    provenance = in_memory(LEAVE_ONE_OUT) if folds else for_config(config)
+    if folds:  # one airframe a fold, identified in memory: no file to hash
+        provenance = in_memory(LEAVE_ONE_OUT if len(folds[0]) == 1 else LEAVE_OUT)
+    else:
+        provenance = for_config(config)
     try:
         if folds:
             scores = _leave_out(flights, folds, args, config, provenance)
@@ -89,8 +92,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-# The airframe of --leave-one-out: one per flight, identified in memory, so no file to hash.
+# The airframes of --leave-one-out and --leave-out K: one a fold, identified in memory.
 LEAVE_ONE_OUT = "leave-one-out: identified from the other flights"
+LEAVE_OUT = "leave-out: identified without the fold's flights"
 
 
 def _scored(
