@@ -303,7 +303,7 @@ def fit_pair(
     lag, coef, _ = best
     ones = [_scale([(a, _lagged(b, lag))], c.scale_fit)[0][0] for _, a, b in data]
     disagree += _dead(c, data, ones)
-    reading = [one for one in ones if abs(one) >= DEAD_SCALE]
+    reading = [one for one in ones if not _is_dead(one)]
     if not reading:
         untested = f"{sensor_name(c.quantity, c.first)} follows {c.second} in no flight"
         return {"flights": [], "untested": untested}, disagree
@@ -313,7 +313,7 @@ def fit_pair(
     kept, offsets = [], []
     for (f, a, b), one in zip(data, ones, strict=True):
         b = _lagged(b, lag)
-        if abs(one) < DEAD_SCALE:
+        if _is_dead(one):
             continue
         if abs(one / typical - 1.0) > c.scale_tolerance:
             disagree.append(
@@ -366,13 +366,18 @@ def fit_pair(
     return fitted, disagree
 
 
+def _is_dead(scale: float) -> bool:
+    """A flight's scale of a unit that does not follow its partner (DEAD_SCALE; NaN too)."""
+    return not abs(scale) >= DEAD_SCALE
+
+
 def _dead(c: Candidate, data: Sequence[tuple], ones: Sequence[float]) -> list[str]:
-    """The flights whose first unit moves but does not follow the second (DEAD_SCALE)."""
+    """The flights whose first unit moves but does not follow the second."""
     return [
         f"{f.name}: {sensor_name(c.quantity, c.first)} reads {one:.3g} x {c.second}: it does "
         "not follow it, a dead unit (not fitted)"
         for (f, _, _), one in zip(data, ones, strict=True)
-        if abs(one) < DEAD_SCALE
+        if _is_dead(one)
     ]
 
 
