@@ -200,7 +200,8 @@ def _format_redundancy(redundancy: dict[str, Any] | None) -> list[str]:
             "statistic to fit a tail: no rate claimed)"
         )
     lines += [f"  missing: {m}" for m in redundancy["missing"]]
-    lines += [f"  disagrees from the start: {d}" for d in redundancy["disagreements"]]
+    # a unit of a flight left out of a fit (with its size), or a pair left untested (why)
+    lines += [f"  left out: {d}" for d in redundancy["disagreements"]]
     return lines
 
 

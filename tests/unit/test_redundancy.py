@@ -20,6 +20,7 @@ from fdi_service.estimation.redundancy import (
 )
 from fdi_service.identification.airframe_file import load_redundancy, redundancy_table
 from fdi_service.identification.command_path import FlightArrays
+from fdi_service.identification.fit_report import _format_redundancy
 from fdi_service.identification.redundancy import (
     _copies,
     candidates,
@@ -161,7 +162,6 @@ def test_the_report_gives_each_pairs_tail_and_the_rate_it_expects(tmp_path_facto
 
 
 def test_the_held_out_approach_is_a_flights_peak_over_the_threshold_set_without_it(model):
-    from fdi_service.identification.fit_report import _format_redundancy
     from fdi_service.identification.redundancy import _floor, _held_out_approaches, _tails
 
     rng = np.random.default_rng(3)
@@ -411,6 +411,10 @@ def test_a_pair_fitted_on_fewer_flights_than_asked_is_not_tested():
         "airspeed: pitot / triangle: fitted on 2 flight(s) where both read alike, 3 wanted: a "
         "spread from fewer does not carry to the next flight; not tested"
     ) in report["disagreements"]
+    printed = _format_redundancy(report)  # the fit report says it among what it left out
+    assert any(
+        line.startswith("  left out: airspeed: pitot / triangle: fitted on 2") for line in printed
+    )
     asked, _ = fit_redundancy(flights, DT, min_flights=2)
     assert "airspeed: pitot / triangle" in {p.label for p in asked.pairs}
 
