@@ -111,9 +111,14 @@ def each_fold(
         with ProcessPoolExecutor(workers, mp_context=context) as pool:
             done = list(pool.map(_fold, jobs))
     return [
-        (load_identified(doc, f"leave-one-out fold {i}"), results)
-        for i, (doc, results) in enumerate(done)
+        (load_identified(doc, _source(fold)), results)
+        for fold, (doc, results) in zip(folds, done, strict=True)
     ]
+
+
+def _source(fold: Fold) -> str:
+    """What a fold's airframe is called where it is loaded (in an error it names)."""
+    return f"the fold without flight(s) {', '.join(map(str, fold))}"
 
 
 def _fold(job: tuple[Inputs, Fold, IdentifyOptions, FoldTask | None]) -> tuple[dict, list[Any]]:
@@ -123,7 +128,7 @@ def _fold(job: tuple[Inputs, Fold, IdentifyOptions, FoldTask | None]) -> tuple[d
     doc = fold_document(inputs, fold, options)
     if task is None:
         return doc, []
-    airframe = load_identified(doc, f"fold without {list(fold)}")
+    airframe = load_identified(doc, _source(fold))
     return doc, [task(i, airframe, inputs.flights[i]) for i in fold]
 
 
