@@ -33,9 +33,11 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--leave-out", type=int, metavar="K", help="identify without K flights at a time"
     )
-    p.add_argument("--folds", type=int, metavar="N", help="folds of --leave-out (default: flights)")
+    p.add_argument(
+        "--folds", type=int, metavar="N", help="folds of --leave-out (default: one a flight)"
+    )
     p.add_argument("--seed", type=int, default=0, help="which flights --leave-out draws")
-    p.add_argument("--servos", help="servo map for --leave-one-out when the logs carry none")
+    p.add_argument("--servos", help="servo map for --leave-out when the logs carry none")
     p.add_argument("--config", type=Path, help="TOML file overriding the defaults")
     p.add_argument("--json", action="store_true", help="print the scores as JSON")
     p.set_defaults(func=run)
