@@ -78,6 +78,7 @@ class IdentifyOptions:
     response_window: int = 20  # steps of the response test's innovation mean (2 s at 0.1 s)
     isolation_steps: int = 50  # steps the response test's GLR looks back over (5 s at 0.1 s)
     min_pair_flights: int = MIN_PAIR_FLIGHTS  # a redundant pair is tested from this many
+    advised_flights: int = 7  # fewer: the fit report warns (see _few_flights)
 
     @classmethod
     def from_config(cls, section: dict[str, Any] | None) -> IdentifyOptions:
@@ -314,6 +315,8 @@ def identify(
     redundancy, report["redundancy"] = fit_redundancy(
         flights, options.dt, held_out=held_out, min_flights=options.min_pair_flights
     )
+    if len(flights) < options.advised_flights:
+        report["warnings"].append(_few_flights(len(flights), options.advised_flights))
     doc = airframe_document(
         name=name,
         description=f"identified by fdi-service identify from {len(flights)} log(s)",
@@ -325,6 +328,17 @@ def identify(
         redundancy=redundancy,
     )
     return doc, report
+
+
+def _few_flights(flights: int, advised: int) -> str:
+    """The warning for an airframe identified on fewer flights than ``advised``: what such
+    airframes did on flights they had not seen, measured on ALFA's Carbon Z with `score
+    --leave-out` (docs/identification.md, Fewer flights)."""
+    return (
+        f"identified on {flights} flight(s), fewer than {advised}: on ALFA's Carbon Z, airframes "
+        "from 3 flights raised false alarms on 28 of 140 flights they had not seen, from 5 on 3 of "
+        "120, from 7 on none of 100; identify on more flights before trusting its alarms"
+    )
 
 
 def _round(value: float) -> float | None:

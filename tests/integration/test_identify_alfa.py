@@ -56,6 +56,7 @@ def test_identify_on_some_flights_and_score_on_others(tmp_path, capfd):
     done = in_process(cli.main, argv, capfd)
     assert done.returncode == 0, done.stderr
     assert "heldout" not in done.stdout and "10-step" in done.stdout  # the fit report
+    assert "fewer than 7" not in done.stdout  # 8 flights: no warning that they are too few
     doc = tomllib.loads(airframe.read_text())
     assert doc["format"] == "identified" and doc["schema_version"] == 1
     assert {entry["log"] for entry in doc["provenance"]["logs"]} == {t.name for t in train}
@@ -97,6 +98,18 @@ def test_replay_with_the_bundled_airframe_names_the_failed_part(tmp_path, capfd)
     assert detected and detected[0]["channel"] == "rudder"
     assert detected[0]["fault_class"] == "actuator"
     assert 55.5 <= detected[0]["time_s"] <= 60.0  # onset 55.534 s
+
+
+def test_identify_on_two_flights_warns_that_its_alarms_may_be_false(tmp_path, capfd):
+    """Two flights are enough to fit, not to trust (docs/identification.md, Fewer flights)."""
+    logs = [ALFA / "carbonZ_2018-07-18-15-53-31_1_engine_failure.tlog",
+            ALFA / "carbonZ_2018-07-18-16-22-01_engine_failure_with_emr_traj.tlog"]  # fmt: skip
+    out = tmp_path / "two.toml"
+    argv = ["identify", *map(nominal_spec, logs), "--servos", SERVOS, "--out", str(out)]
+    done = in_process(cli.main, argv, capfd)
+    assert done.returncode == 0, done.stderr
+    assert "  warning: identified on 2 flight(s), fewer than 7: on ALFA's Carbon Z" in done.stdout
+    assert out.is_file()
 
 
 # ---------------------------------------------------------------------------- bad input
