@@ -154,7 +154,7 @@ def _leave_out(
     for fold, (_, held) in zip(folds, each_fold(inputs, options, task, folds=folds), strict=True):
         for score in held:
             if len(fold) > 1:
-                score["held_out"] = [inputs.flights[i].name for i in fold]
+                score["held_out"] = [str(flights[i][0]) for i in fold]  # as "log" names it
             scores.append(score)
     return scores
 

@@ -112,6 +112,25 @@ def test_identify_on_two_flights_warns_that_its_alarms_may_be_false(tmp_path, ca
     assert out.is_file()
 
 
+def test_score_leave_out_scores_each_flight_a_fold_holds_out_and_names_the_others(tmp_path, capfd):
+    """`score --leave-out 2 --folds 1` on three flights: one airframe, identified on the third
+    flight, scores the two it left out, each row naming both."""
+    names = ("carbonZ_2018-07-18-15-53-31_1_engine_failure", "carbonZ_2018-07-18-16-22-01_engine_"
+             "failure_with_emr_traj", "carbonZ_2018-07-30-16-39-00_1_engine_failure")  # fmt: skip
+    for name in names:  # links into the shared folder, not copies
+        for suffix in (".tlog", ".truth.json"):
+            (tmp_path / f"{name}{suffix}").symlink_to(ALFA / f"{name}{suffix}")
+    argv = ["score", str(tmp_path), "--leave-out", "2", "--folds", "1", "--servos", SERVOS]
+    done = in_process(cli.main, [*argv, "--json"], capfd)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    rows = result["flights"]
+    assert len(rows) == 2 and rows[0]["held_out"] == rows[1]["held_out"]
+    assert set(rows[0]["held_out"]) == {r["log"] for r in rows}
+    assert result["provenance"]["airframe"].startswith("leave-out: ")
+    assert all(r["failure_type"] == "engine" for r in rows)
+
+
 # ---------------------------------------------------------------------------- bad input
 def _attitude_only_log(path: Path) -> Path:
     mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
