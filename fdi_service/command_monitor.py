@@ -390,7 +390,7 @@ class CommandMonitor:
             if finding.channel not in best or finding.ratio > best[finding.channel].ratio:
                 best[finding.channel] = finding
         for finding in sorted(best.values(), key=lambda f: -f.ratio):
-            if FaultClass.ACTUATOR in self._latch.classes and finding.test not in AFTER_A_FAILURE:
+            if FaultClass.ACTUATOR in self._latch.classes and not self._holds_after(finding):
                 continue
             if self._sensor_already_named(finding):
                 continue
@@ -570,6 +570,15 @@ class CommandMonitor:
                 self._latch.withdraw()
                 events.append(self._sensor_event("cleared", finding, None))
         return tuple(events)
+
+    def _holds_after(self, finding: Finding) -> bool:
+        """Whether a finding is evidence after an actuator failure (:data:`AFTER_A_FAILURE`):
+        not a pair's whose other output is the part already named, whose failure is what parts
+        the two (on ALFA, a rudder / aileron mixing pair named the rudder 20 s into a left
+        aileron failure, in airframes identified on 3 and 5 flights)."""
+        if finding.test not in AFTER_A_FAILURE:
+            return False
+        return not (finding.test == "pair" and finding.partner in self._latch.parts)
 
     def _after_an_actuator_failure(self, finding: RedundancyFinding) -> bool:
         """Whether a part has failed and this redundancy no longer holds in the new regime

@@ -223,6 +223,7 @@ class Finding:
     measurement: str = ""  # the response test: the measured state that departed (p, airspeed)
     fault_class: str = "actuator"  # the response test may name a sensor (its GLR, see there)
     confidence: float | None = None  # the response test: how clearly its GLR chose (0..1)
+    partner: str = ""  # the pair test: the other output of the pair that disagreed
 
     @property
     def ratio(self) -> float:
@@ -562,7 +563,8 @@ class CommandPathDetector:
             else:  # the one further from its own prediction
                 further = abs(departure[first]) > abs(departure[second])
                 failed = pair.first if further else pair.second
-            findings.append(Finding(failed, "pair", float(stat), pair.threshold))
+            partner = pair.second if failed == pair.first else pair.first
+            findings.append(Finding(failed, "pair", float(stat), pair.threshold, partner=partner))
         return findings
 
     def _inside(self, phi: Sequence[float]) -> bool:

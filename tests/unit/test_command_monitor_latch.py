@@ -58,6 +58,17 @@ def test_two_outputs_of_one_command_that_disagree_name_a_part_after_a_failure(mo
     assert _named(monitor, pair) == [("isolated", "aileron_right")]
 
 
+def test_a_pair_with_the_failed_part_names_not_its_partner_after_the_failure(monitor):
+    """A mixing pair parted by the failure already named is no evidence against its other
+    output (the rudder of a rudder / aileron pair after a left aileron failure); a pair of two
+    healthy outputs still is."""
+    _named(monitor, Finding("aileron_left", "frozen", 36.7, 27.6))
+    parted = Finding("rudder", "pair", 408.0, 67.7, partner="aileron_left")
+    assert _named(monitor, parted) == []
+    healthy = Finding("rudder", "pair", 408.0, 67.7, partner="elevator")
+    assert _named(monitor, healthy) == [("isolated", "rudder")]
+
+
 def test_after_a_sensor_fault_every_test_still_names_a_part(monitor):
     roll = Finding("roll", "response", 80.0, 40.0, measurement="roll", fault_class="sensor")
     assert _named(monitor, roll) == [("detected", "roll"), ("isolated", "roll")]
