@@ -52,7 +52,7 @@ def main() -> None:
     servo_map = parse_servo_map(SERVOS)
     inputs = _timed("read 17 logs", lambda: nominal_parts(flights, servo_map, options.dt))
     for i in range(args.folds):
-        _timed(f"fold {i} (identify on 16)", lambda i=i: fold_document(inputs, i, options))
+        _timed(f"fold {i} (identify on 16)", lambda i=i: fold_document(inputs, (i,), options))
     config = with_airframe(default_config(), "carbonz")
     events = _timed(
         f"replay of {len(logs)} flights with carbonz",

@@ -574,7 +574,7 @@ class CommandMonitor:
     def _holds_after(self, finding: Finding) -> bool:
         """Whether a finding is evidence after an actuator failure (:data:`AFTER_A_FAILURE`):
         not a pair's whose other output is the part already named, whose failure is what parts
-        the two (on ALFA, a rudder / aileron mixing pair named the rudder 20 s into a left
+        the two (on ALFA, a rudder / aileron mixing pair named the rudder 21 s into a left
         aileron failure, in airframes identified on 3 and 5 flights)."""
         if finding.test not in AFTER_A_FAILURE:
             return False

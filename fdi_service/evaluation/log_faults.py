@@ -869,7 +869,7 @@ def fold_documents(
     from fdi_service.identification.leave_one_out import fold_document
 
     for i in indices:
-        yield i, fold_document(inputs, i, options)
+        yield i, fold_document(inputs, (i,), options)
 
 
 def _score_fold(job: tuple[Any, ...]) -> list[dict[str, Any]]:

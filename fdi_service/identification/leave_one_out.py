@@ -132,9 +132,9 @@ def _fold(job: tuple[Inputs, Fold, IdentifyOptions, FoldTask | None]) -> tuple[d
     return doc, [task(i, airframe, inputs.flights[i]) for i in fold]
 
 
-def fold_document(inputs: Inputs, fold: int | Fold, options: IdentifyOptions) -> dict[str, Any]:
-    """The airframe document identified without flight ``fold`` (or each flight of it)."""
-    held = {fold} if isinstance(fold, int) else set(fold)
+def fold_document(inputs: Inputs, fold: Fold, options: IdentifyOptions) -> dict[str, Any]:
+    """The airframe document identified without the flights of ``fold``."""
+    held = set(fold)
     others = Inputs(
         [f for j, f in enumerate(inputs.flights) if j not in held],
         inputs.servo_map,
