@@ -365,7 +365,23 @@ def bench_live(
     return asyncio.run(_run(duration_s, scenario, speed, seed))
 
 
-if __name__ == "__main__":
+def main(argv: list[str] | None = None) -> int:
+    import argparse
     import json
 
-    print(json.dumps(bench_live(float(sys.argv[1]) if len(sys.argv) > 1 else 70.0), indent=2))
+    parser = argparse.ArgumentParser(
+        prog="python -m fdi_service.evaluation.bench_live",
+        description="The service on loopback fed by the simulator at real time: CPU, latency "
+        "and its peers' floors, as JSON.",
+    )
+    parser.add_argument("duration_s", nargs="?", type=float, default=70.0,
+                        help="seconds of simulated flight (default 70)")  # fmt: skip
+    args = parser.parse_args(argv)
+    if not args.duration_s > 0:
+        parser.error(f"duration_s must be positive, got {args.duration_s:g}")
+    print(json.dumps(bench_live(args.duration_s), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

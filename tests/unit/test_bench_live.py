@@ -4,6 +4,7 @@ supervisor's own steady step in the one call a burst of the third peer."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from fdi_service.evaluation.bench_live import _FloorParts, _frames_then_step, _good_frames
 from fdi_service.ingest.layouts import crc_extra_table, dialect_layouts
@@ -48,3 +49,13 @@ def test_the_one_call_peer_takes_the_supervisors_own_steady_step():
         np.testing.assert_allclose(
             getattr(batch.okf, name), getattr(other.okf, name), rtol=1e-9, atol=1e-12
         )
+
+
+def test_a_duration_that_is_no_positive_number_is_refused_by_name(capsys):
+    from fdi_service.evaluation.bench_live import main
+
+    for bad, said in (("abc", "invalid float value: 'abc'"), ("-3", "must be positive, got -3")):
+        with pytest.raises(SystemExit) as exit_:
+            main(["--", bad])
+        assert exit_.value.code == 2
+        assert said in capsys.readouterr().err
