@@ -241,9 +241,10 @@ def _read(name_or_path: str | Path) -> tuple[str, str]:
             known = sorted(
                 p.name.removesuffix(".toml") for p in _BUNDLED.iterdir() if p.name.endswith(".toml")
             )
-            raise ConfigError(
-                "airframe", text_name, f"unknown bundled airframe; known: {', '.join(known)}"
-            )
+            why = f"unknown bundled airframe; known: {', '.join(known)}"
+            if Path(text_name).is_file():  # a file whose name has no .toml: said how to give it
+                why += f"; to read the file of that name give it as ./{text_name}"
+            raise ConfigError("airframe", text_name, why)
         return f"bundled:{text_name}.toml", bundled.read_text()
     path = Path(name_or_path)
     try:

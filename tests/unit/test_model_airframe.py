@@ -93,6 +93,18 @@ def test_unknown_bundled_name_lists_the_known_ones():
     with pytest.raises(ConfigError) as info:
         load_airframe("zagii")
     assert info.value.key == "airframe" and "zagi" in info.value.allowed
+    assert "./" not in info.value.allowed  # no file of that name here
+
+
+def test_a_file_named_without_toml_is_not_read_as_a_name_but_said_how_to_give_it(
+    tmp_path, monkeypatch
+):
+    (tmp_path / "myplane").write_text('format = "identified"\n')
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ConfigError) as info:
+        load_airframe("myplane")
+    assert "unknown bundled airframe" in info.value.allowed
+    assert "give it as ./myplane" in info.value.allowed
 
 
 def test_each_format_loads_through_the_registry_and_the_model_refuses_identified():
