@@ -90,17 +90,56 @@ def wrong_parts(
     return list(wrong.values())
 
 
+class TruthError(ValueError):
+    """Ground-truth files that cannot be scored against; the message names each and why."""
+
+
 def find_flights(folder: Path) -> list[tuple[Path, dict[str, Any]]]:
     """(log, parsed truth) for every log directly in ``folder`` that has a ``<name>.truth.json``
-    beside it, in name order: the flights that ``score`` and the injection study can score."""
-    flights = []
+    beside it, in name order: the flights that ``score`` and the injection study can score.
+    TruthError names every truth file that is not one (:func:`truth_problem`), all at once."""
+    flights, problems = [], []
     for path in sorted(folder.iterdir()):
         if path.suffix not in LOG_SUFFIXES:
             continue
-        truth = path.with_name(path.stem + ".truth.json")
-        if truth.is_file():
-            flights.append((path, json.loads(truth.read_text())))
+        truth_path = path.with_name(path.stem + ".truth.json")
+        if not truth_path.is_file():
+            continue
+        truth, problem = read_truth(truth_path)
+        if problem:
+            problems.append(f"{truth_path}: {problem}")
+        else:
+            flights.append((path, truth))
+    if problems:
+        raise TruthError("ground truth that cannot be scored against:\n  " + "\n  ".join(problems))
     return flights
+
+
+def read_truth(path: Path) -> tuple[dict[str, Any], str | None]:
+    """A truth file's contents, or what is wrong with it (the fields scoring reads)."""
+    try:
+        truth = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        return {}, f"cannot be read ({exc})"
+    except json.JSONDecodeError as exc:
+        return {}, f"is not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})"
+    if not isinstance(truth, dict):
+        return {}, f"holds a JSON {type(truth).__name__}, not an object of fields"
+    return truth, truth_problem(truth)
+
+
+def truth_problem(truth: Mapping[str, Any]) -> str | None:
+    """What makes ``truth`` unusable: ``failure_start_s`` must be null or a number of seconds
+    >= 0, ``failure_type`` and ``failure_subtype`` null or text (None: it can be used)."""
+    onset = truth.get("failure_start_s")
+    is_number = isinstance(onset, int | float) and not isinstance(onset, bool)
+    if onset is not None and not (is_number and math.isfinite(onset) and onset >= 0):
+        return f"failure_start_s = {onset!r}: must be null or a number of seconds >= 0"
+    for key in ("failure_type", "failure_subtype"):
+        value = truth.get(key)
+        if value is not None and not isinstance(value, str):
+            return f"{key} = {value!r}: must be null or text"
+    return None
 
 
 def score_flight(

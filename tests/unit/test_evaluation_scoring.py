@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from fdi_service.evaluation.scoring import find_flights
 
 
@@ -55,3 +57,42 @@ def test_the_leave_one_out_summary_gives_each_tests_closest_approach():
         "closest per kind of test: redundancy 0.60 (gyro p (step)); response 0.40 (p); "
         "frozen 0.30 (rudder)" in text
     )
+
+
+def test_truth_files_that_cannot_be_scored_against_are_each_named_with_why(tmp_path):
+    from fdi_service.evaluation.scoring import TruthError
+
+    bad = {
+        "a": ("{bad", "is not valid JSON"),
+        "b": ("[1, 2]", "holds a JSON list, not an object"),
+        "c": ('{"failure_start_s": "soon"}', "failure_start_s = 'soon': must be null or a number"),
+        "d": ('{"failure_start_s": -1}', "failure_start_s = -1"),
+        "e": ('{"failure_start_s": true}', "failure_start_s = True"),
+        "f": ('{"failure_start_s": 3, "failure_type": 7}', "failure_type = 7: must be null"),
+    }
+    for stem, (text, _) in bad.items():
+        (tmp_path / f"{stem}.tlog").write_bytes(b"")
+        (tmp_path / f"{stem}.truth.json").write_text(text)
+    (tmp_path / "g.tlog").write_bytes(b"")  # and a good one beside them
+    (tmp_path / "g.truth.json").write_text('{"failure_start_s": 12.5, "failure_type": "engine"}')
+    with pytest.raises(TruthError) as info:
+        find_flights(tmp_path)
+    lines = str(info.value).splitlines()[1:]
+    assert [line.split(":")[0].rsplit("/", 1)[-1] for line in lines] == [
+        f"{stem}.truth.json" for stem in bad
+    ]
+    for line, (_, said) in zip(lines, bad.values(), strict=True):
+        assert said in line
+    for stem in bad:
+        (tmp_path / f"{stem}.truth.json").unlink()
+    assert [(p.name, t["failure_start_s"]) for p, t in find_flights(tmp_path)] == [("g.tlog", 12.5)]
+
+
+def test_score_refuses_a_folder_with_a_broken_truth_file_by_name(tmp_path, capsys):
+    from fdi_service import cli
+
+    (tmp_path / "a.tlog").write_bytes(b"")
+    (tmp_path / "a.truth.json").write_text("{bad")
+    assert cli.main(["score", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "a.truth.json: is not valid JSON" in err and "Traceback" not in err
