@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -40,13 +39,14 @@ def truth_path(log: Path) -> Path:
 
 def load_truth(log: Path) -> dict[str, Any] | None:
     """The truth beside ``log``, None if there is none; ValueError naming a bad file."""
+    from fdi_service.evaluation.scoring import read_truth
+
     path = truth_path(log)
     if not path.is_file():
         return None
-    try:
-        truth = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"truth {path.name}: not readable JSON ({exc})") from exc
-    if not isinstance(truth, dict) or "failure_type" not in truth:
+    truth, problem = read_truth(path)
+    if problem:
+        raise ValueError(f"truth {path.name}: {problem}")
+    if "failure_type" not in truth:
         raise ValueError(f"truth {path.name}: no failure_type (expected the ALFA truth format)")
     return truth

@@ -120,6 +120,20 @@ def _run_dask(logs: list[Path], config: dict[str, Any], address: str) -> Iterato
                 yield _failed(where[future], exc, config)
 
 
+def writable_folder(out: Path) -> None:
+    """``out`` made if it is not there, and checked to take files: FleetError saying why not."""
+    import tempfile
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except FileExistsError:
+        raise FleetError(f"--out {out}: is a file, not a folder") from None
+    except OSError as exc:
+        raise FleetError(f"--out {out}: cannot write there ({exc.strerror})") from exc
+
+
 def run_fleet(
     paths: list[str | Path],
     out: Path,
@@ -135,6 +149,7 @@ def run_fleet(
     logs = find_logs(paths)
     if not logs:
         raise FleetError(f"no .tlog, .bin or .ulg file under {', '.join(map(str, paths))}")
+    writable_folder(out)  # before any replay: none of that work is lost at the end
     started = time.perf_counter()
     todo, flights, events, skipped = _pending(logs, out, resume, for_config(config).as_dict())
     todo.sort(key=lambda p: p.stat().st_size, reverse=True)

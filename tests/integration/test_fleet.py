@@ -113,3 +113,10 @@ def test_cli_prints_summary_and_refuses_a_missing_path(
     bad = in_process(cli.main, ["fleet", str(tmp_path / "nope"), "--out", str(tmp_path)], capfd)
     assert bad.returncode == 2
     assert "nope: no such file or directory" in bad.stderr
+    # an --out that cannot take the tables is refused before any log is replayed
+    not_a_folder = tmp_path / "flights.parquet"  # written by the run above
+    log = str(fleet_dir / "flight-0000.tlog")
+    refused = in_process(cli.main, ["fleet", log, "--out", str(not_a_folder)], capfd)
+    assert refused.returncode == 2
+    assert f"--out {not_a_folder}: is a file, not a folder" in refused.stderr
+    assert "replayed" not in refused.stdout
