@@ -86,6 +86,28 @@ class IdentifyOptions:
 
         return section_to_dataclass(cls, dict(section or {}), "identify")
 
+    def validate(self) -> None:
+        """The ranges the fit can use (ConfigError naming the key): checked on [identify]."""
+        from fdi_service.config import ConfigError
+
+        rules = {
+            "dt": (self.dt > 0, "must be > 0 s"),
+            "false_alarms_per_hour": (self.false_alarms_per_hour > 0, "must be > 0"),
+            "block_s": (self.block_s >= self.dt, f"must be >= dt ({self.dt:g} s)"),
+            "min_flight_s": (self.min_flight_s >= 0, "must be >= 0 s"),
+            "min_groundspeed": (self.min_groundspeed >= 0, "must be >= 0 m/s"),
+            "holdout_fraction": (0 < self.holdout_fraction < 1, "must be strictly between 0 and 1"),
+            "startup_s": (self.startup_s >= 0, "must be >= 0 s"),
+            "min_mode_s": (self.min_mode_s >= 0, "must be >= 0 s"),
+            "advised_flights": (self.advised_flights >= 0, "must be >= 0 (0: never warn)"),
+        }
+        for key in ("window", "frozen_samples", "response_window", "isolation_steps",
+                    "min_pair_flights"):  # fmt: skip
+            rules[key] = (getattr(self, key) >= 1, "must be a whole number >= 1")
+        for key, (ok, allowed) in rules.items():
+            if not ok:  # NaN fails every comparison, so it is refused too
+                raise ConfigError(f"identify.{key}", getattr(self, key), allowed)
+
 
 @dataclass(frozen=True)
 class LogSpec:
