@@ -13,6 +13,9 @@ Carbon Z yaw rate on roll rate is 0.000 in every July flight and 0.028-0.033 in 
 and October one). So the fitted coefficients are the prior of a small Kalman filter that goes on
 estimating this flight's baseline and coupling together, ``d(k) = m + delta . w(k) + noise``
 (``w`` the reference unit's rate vector), from the quiet samples only, as the baseline alone did.
+Learnt mostly in straight flight, the coupling is least certain in a turn, where its error at
+the turn's rates stands every sample of a window off alike: a coupled pair's window spread adds
+that uncertainty, ``w' P w`` (:func:`_coupling_spread`).
 
 Online, the difference ``d(k)`` is compared with its own slowly tracked baseline ``m`` (so a
 different offset on another day is not a fault): for each window of the last ``k`` steps
@@ -489,16 +492,38 @@ def roughness(state: _PairState, d: float, step: int, cap: float = math.inf) -> 
 
 
 def _largest_z2(
-    pair: RedundantPair, departures: tuple[float, ...], longest: float = math.inf
+    pair: RedundantPair,
+    departures: tuple[float, ...],
+    held: float = 0.0,
+    longest: float = math.inf,
 ) -> float:
-    """The step statistic: the largest ``(z / r)**2`` of the complete windows of at most
-    ``longest`` samples (0 without one). A roughness pair counts its upward departures only: a
-    smoother difference is no noise (a frozen unit is the stuck test's)."""
+    """The step statistic: the largest ``z**2 / (r**2 + held)`` of the complete windows of at
+    most ``longest`` samples (0 without one), ``held`` a coupled pair's :func:`_coupling_spread`
+    (0: ``(z / r)**2``). A roughness pair counts its upward departures only: a smoother
+    difference is no noise (a frozen unit is the stuck test's)."""
     z2 = 0.0
     for z, r, k in zip(departures, pair.window_ratio, pair.windows, strict=False):
-        if z == z and k <= longest and not (pair.roughness and z < 0.0) and (z / r) ** 2 > z2:
-            z2 = (z / r) ** 2
+        if z != z or k > longest or (pair.roughness and z < 0.0):
+            continue
+        value = z * z / (r * r + held) if held else (z / r) ** 2
+        if value > z2:
+            z2 = value
     return z2
+
+
+def _coupling_spread(state: _PairState, floor: float) -> float:
+    """A coupled pair's departure spread from its coupling's own uncertainty at this sample's
+    rates, ``c' P c`` over the running variance (``c``: the rates, ``P``: the coupling's block of
+    the pair's covariance; 0 for a pair without coupling). The coupling is learnt mostly in
+    straight flight, so a sustained turn's rates carry its error into every sample of a window
+    alike: on ALFA, identified on 9 flights, a 3-s turn at 0.3 rad/s stood a gyro r pair's
+    30-sample window 0.84 sigma off (z**2 53, threshold 43) with neither unit at fault."""
+    if state.cov is None or not state.regressors:
+        return 0.0
+    rates = state.regressors
+    block = [row[1:] for row in state.cov[1:]]
+    spread = sum(map(mul, rates, _times(block, rates)))
+    return max(spread, 0.0) / max(state.var, floor)
 
 
 @dataclass
@@ -521,6 +546,7 @@ class _PairState:
     # the second unit's recent values: its own and its cross signals' (``lag`` + 1 of them)
     seconds: deque[tuple[float, tuple[float, ...]]] = field(default_factory=deque)
     departures: tuple[float, ...] = ()  # this step's per-window departures (over sigma)
+    held: float = 0.0  # and their spread from the coupling's uncertainty (_coupling_spread)
     regressors: tuple[float, ...] = ()  # this sample's reference rate vector (coupled pairs)
     coupling: list[float] | None = None  # this flight's coupling correction delta
     cov: list[list[float]] | None = None  # covariance of (baseline, delta)
@@ -621,6 +647,10 @@ class RedundancyDetector:
         """Each pair's departures this step, one per window over sigma (none without a sample)."""
         return [s.departures for s in self._state]
 
+    def held(self) -> list[float]:
+        """Each pair's spread of those departures from its coupling (0 without one)."""
+        return [s.held for s in self._state]
+
     def covered(self) -> set[str]:
         """Quantities with a pair that tests (armed, and not off since the start)."""
         return {
@@ -699,7 +729,8 @@ class RedundancyDetector:
             self._start(pair, state, d, constants)
             return []
         state.departures = self._departures(state, pair.windows, constants.floor)
-        z2 = _largest_z2(pair, state.departures)
+        state.held = _coupling_spread(state, constants.floor)
+        z2 = _largest_z2(pair, state.departures, state.held)
         if pair.drift > 0:
             z2 = _cusum_step(pair, state)
         state.peak = z2
@@ -1012,7 +1043,7 @@ class RedundancyDetector:
         """Whether the pair still disagrees ``since`` steps after the onset: the step statistic
         of the windows that lie after the onset over the threshold (a longer one still holds
         the samples that raised the alarm), or its first unit frozen."""
-        z2 = _largest_z2(pair, state.departures, longest=since)
+        z2 = _largest_z2(pair, state.departures, state.held, longest=since)
         frozen = pair.frozen_samples > 0 and state.repeat >= pair.frozen_samples
         return z2 > pair.threshold or frozen
 

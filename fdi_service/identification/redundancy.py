@@ -457,8 +457,8 @@ def _pair_of(
 
 def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any]:
     """The online detector over one flight's arrays (its ``use`` steps): per step, each pair's
-    statistic and departures (a pair's last ones, where it had no new sample), whether it had
-    a new sample, and the findings."""
+    statistic, departures and their coupling spread (``held``; NaN and 0 where it had no new
+    sample), whether it had a new sample, and the findings."""
     detector = RedundancyDetector(model)
     names = [n for n in flight.signals if n in UNIT_SIGNALS or n == "airspeed"]
     idx = np.flatnonzero(flight.use)
@@ -469,26 +469,32 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
     rows = zip(step_rows(columns, idx, float), step_rows(fresh, idx, bool), strict=True)
     times = flight.time_s[idx].tolist()
     peaks = []  # per step, each pair's statistic
-    tested: list[tuple[list[int], list[tuple[float, ...]]]] = [([], []) for _ in model.pairs]
+    tested: list[tuple[list[int], list[tuple[float, ...]], list[float]]] = [
+        ([], [], []) for _ in model.pairs
+    ]
     for row, (signals, is_fresh) in enumerate(rows):
         findings += [(times[row], finding) for finding in detector.step(signals, is_fresh)]
         peaks.append(detector.peaks())
-        for departures, (at, values) in zip(detector.departures(), tested, strict=True):
+        each = zip(detector.departures(), detector.held(), tested, strict=True)
+        for departures, held, (at, values, helds) in each:
             if departures:  # the steps with departures, and theirs
                 at.append(row)
                 values.append(departures)
+                helds.append(held)
     stats = np.array(peaks, dtype=float).reshape((len(idx), len(model.pairs)))
     departures = np.full((len(idx), len(model.pairs), len(WINDOWS)), math.nan)
-    for j, (pair, (at, values)) in enumerate(zip(model.pairs, tested, strict=True)):
+    held = np.zeros((len(idx), len(model.pairs)))
+    for j, (pair, (at, values, helds)) in enumerate(zip(model.pairs, tested, strict=True)):
         if at:  # one departure per window of the pair's
             departures[at, j, : len(pair.windows)] = values
+            held[at, j] = helds
     sampled = np.zeros((len(flight.time_s), len(model.pairs)), dtype=bool)
     flags = {n: np.asarray(v, dtype=bool) for n, v in fresh.items()}
     for j, pair in enumerate(model.pairs):
         with np.errstate(invalid="ignore"):  # an absent stamp (NaN) is no sample
             sampled[:, j] = _sampled(pair, flags, columns)  # the detector's own rule
     return {"time_s": flight.time_s[idx], "statistics": stats, "departures": departures,
-            "sampled": sampled[idx], "findings": findings,
+            "held": held, "sampled": sampled[idx], "findings": findings,
             "problems": list(detector.problems)}  # fmt: skip
 
 
@@ -511,9 +517,12 @@ def _statistics_with_ratios(model: RedundancyModel, run: dict[str, Any]) -> np.n
     departures = run["departures"]
     rough = np.array([p.roughness for p in model.pairs])[None, :, None]
     departures = np.where(rough & (departures < 0.0), 0.0, departures)  # upward only
+    held = run["held"][:, :, None]  # a coupled pair's spread from its coupling (_largest_z2)
     with np.errstate(invalid="ignore", over="ignore"):
         # float_power is the C library's pow, as the detector's (z / r) ** 2 on floats
-        z2 = np.where(np.isnan(departures), -np.inf, np.float_power(departures / ratios, 2.0))
+        plain = np.float_power(departures / ratios, 2.0)
+        coupled = departures * departures / (ratios * ratios + held)
+        z2 = np.where(np.isnan(departures), -np.inf, np.where(held != 0, coupled, plain))
     statistics = np.where(run["sampled"], np.maximum(z2.max(axis=-1), 0.0), 0.0)
     for j, pair in enumerate(model.pairs):
         if pair.drift > 0:  # a CUSUM of the first window, not the windows' largest z**2

@@ -271,7 +271,8 @@ def held_out_fold(
         return doc
 
     key = (names, [path for path, _ in flights], repr(IdentifyOptions()))
-    doc = shared(tmp_path_factory, "alfa-fold-without-" + "-".join(names), identify, key=key)
+    stamps = "-".join(name[:14] for name in names)  # each flight's time: a file name's length
+    doc = shared(tmp_path_factory, "alfa-fold-without-" + stamps, identify, key=key)
     (mine,) = [i for i, (p, _) in enumerate(flights) if held_out in p.name]
     return flights[mine][0], flights[mine][1], doc
 

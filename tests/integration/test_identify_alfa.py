@@ -72,8 +72,9 @@ def test_identify_on_some_flights_and_score_on_others(tmp_path, capfd):
     # Thresholds for this small split (8 flights identified, 9 failures scored; see
     # docs/identification.md): a real regression shows as a miss or a false alarm. Its 8 flights
     # are mostly of the July IMU installation, so the gyro r pair's coupling prior is July's and
-    # two September flights raise an alarm that is withdrawn without naming a part (measured;
-    # docs/sensor-faults-on-real-flights.md); none names a part that did not fail.
+    # is learnt again in flight: measured 8 of 9 within 5 s and no false alarm (two September
+    # flights once raised one, withdrawn: docs/sensor-faults-on-real-flights.md, On a split);
+    # none names a part that did not fail.
     assert summary["failures"] == 9
     assert summary["recall"] >= 0.75
     assert summary["false_alarms"] <= 2

@@ -74,3 +74,39 @@ def test_a_pitot_turned_noisy_is_found_named_by_its_noise_test_and_cleared(fold,
     assert row["detected_in_5s"] and row["named_right"], row
     assert row["named_as"] == "sensor airspeed (pitot)", row
     assert row["cleared_in_5s"], row
+
+
+# the fold of `score --leave-out 8 --folds 12 --seed 1` that holds 09-11-17-55 out with seven
+# others: identified on the other nine, mostly of one IMU installation
+TURN_FOLD = (
+    "09-11-17-55-30_1_right_aileron_failure",
+    "07-18-16-37-39_1_no_failure",
+    "09-11-14-16-55_no_failure",
+    "09-11-15-06-34_1_rudder_right_failure",
+    "10-05-14-37-22_3_left_aileron_failure",
+    "10-05-15-55-10_engine_failure_with_emr",
+    "10-18-11-03-57_engine_failure_with_emr",
+    "10-18-11-04-35_engine_failure_with_emr",
+)
+
+
+@pytest.mark.slow
+def test_a_sustained_turn_the_coupling_was_not_learnt_for_raises_nothing_before_the_failure(
+    tmp_path_factory,
+):
+    """At 94 s of 09-11-17-55 a 3-s turn (r -0.3, q +0.35 rad/s) stood the gyro r pair's
+    30-sample window 0.84 sigma off: 1.22 thresholds, a false alarm, while the pair's departures
+    left out its coupling's own uncertainty at those rates. With it, nothing is raised before
+    the right aileron fails at 111.95 s, which is found and named."""
+    from fdi_service.config import load_config, with_airframe
+    from fdi_service.identification.airframe_file import to_toml
+    from fdi_service.replay import replay_log
+
+    path, truth, doc = held_out_fold(tmp_path_factory, *TURN_FOLD)
+    airframe = tmp_path_factory.mktemp("turn") / "nine.toml"
+    airframe.write_text(to_toml(doc))
+    events = replay_log(path, with_airframe(load_config(), str(airframe))).report["events"]
+    onset = truth["failure_start_s"]
+    assert [e["detail"] for e in events if e["time_s"] < onset] == []
+    named = [e["channel"] for e in events if e["type"] == "isolated"]
+    assert named[:1] == ["aileron_right"], events

@@ -35,16 +35,21 @@ STEPS = 1200  # 120 s
 
 
 def _flight(
-    seed: int, name: str = "", steps: int = STEPS, coupling: float = 0.0, roll_at: float = -1.0
+    seed: int,
+    name: str = "",
+    steps: int = STEPS,
+    coupling: float = 0.0,
+    roll_at: float = -1.0,
+    roll: tuple[float, float] = (2.0, 0.6),
 ) -> FlightArrays:
     """A flight with two IMUs (same instants), an attitude at 2.5 Hz that is the body rates'
     own kinematics, a pitot at 2.5 Hz with its pressure at 10 Hz, GPS velocity and wind.
     ``coupling``: IMU 2's yaw rate also sees this part of the roll rate (its mounting);
-    ``roll_at``: a 2 rad/s roll of 0.6 s begins then."""
+    ``roll_at``: a roll of ``roll`` (rad/s, s; by default 2 rad/s for 0.6 s) begins then."""
     rng = np.random.default_rng(seed)
     t = np.arange(steps) * DT
     p = 0.3 * np.sin(0.5 * t + seed) + 0.02 * rng.standard_normal(steps)
-    p += 2.0 * ((t >= roll_at) & (t < roll_at + 0.6))
+    p += roll[0] * ((t >= roll_at) & (t < roll_at + roll[1]))
     q = 0.1 * np.sin(0.3 * t) + 0.01 * rng.standard_normal(steps)
     r = 0.15 * np.cos(0.2 * t + seed) + 0.01 * rng.standard_normal(steps)
     roll, pitch, yaw = np.zeros(steps), np.zeros(steps), np.zeros(steps)
@@ -607,6 +612,44 @@ def test_a_bias_is_found_on_the_second_mounting(two_mountings):
     assert detected and 60.0 <= detected[0][0] <= 62.0, events
     isolated = [e for e in events if e[1] == "isolated"]
     assert isolated[0][2] == "gyro r, IMU 2"
+
+
+SUSTAINED = (0.8, 3.0)  # rad/s for s: a roll rate held through a 30-sample window
+
+
+def test_a_coupled_pairs_departures_are_weighed_with_its_couplings_spread_at_the_rates(
+    two_mountings,
+):
+    """z**2 / (r**2 + c' P c / var) with c the sample's rates and P the coupling's block of the
+    pair's covariance (not the baseline's): the plain (z / r)**2 without a coupling."""
+    from fdi_service.estimation.redundancy import _coupling_spread, _largest_z2, _PairState
+
+    state = _PairState(var=4e-5, regressors=(-0.3, 0.1, 0.35))
+    state.cov = [[9e-6, 1e-6, 0.0, 0.0], [1e-6, 1.6e-5, 0.0, 2e-6],
+                 [0.0, 0.0, 1e-5, 0.0], [0.0, 2e-6, 0.0, 1.8e-5]]  # fmt: skip
+    rates = np.array(state.regressors)
+    block = np.array(state.cov)[1:, 1:]
+    held = _coupling_spread(state, floor=1e-6)
+    assert held == pytest.approx(rates @ block @ rates / 4e-5, rel=1e-12)
+    pair = next(p for p in two_mountings.pairs if p.quantity == "gyro r")
+    departures = (0.5, 0.6, 0.7, 0.84)
+    ratios = pair.window_ratio
+    expected = max(z * z / (r * r + held) for z, r in zip(departures, ratios, strict=True))
+    assert _largest_z2(pair, departures, held) == pytest.approx(expected, rel=1e-12)
+    plain = max((z / r) ** 2 for z, r in zip(departures, ratios, strict=True))
+    assert _largest_z2(pair, departures, 0.0) == plain
+    assert expected < plain
+    assert _coupling_spread(_PairState(var=4e-5), floor=1e-6) == 0.0  # no coupling estimated
+
+
+def test_a_bias_during_a_sustained_roll_is_found_and_named(two_mountings):
+    flight = _flight(22, coupling=0.03, roll_at=70.0, roll=SUSTAINED)
+    on = flight.time_s >= 71.0
+    biased = _changed(flight, imu2_r=flight.signals["imu2_r"] + 0.05 * on)
+    events = _events(two_mountings, biased)
+    detected = [e for e in events if e[1] == "detected"]
+    assert detected and 71.0 <= detected[0][0] <= 73.0, events
+    assert [e[2] for e in events if e[1] == "isolated"][:1] == ["gyro r, IMU 2"]
 
 
 def test_a_disagreement_that_passes_before_the_unit_is_named_is_withdrawn(model):
