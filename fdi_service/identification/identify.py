@@ -78,6 +78,7 @@ class IdentifyOptions:
     response_window: int = 20  # steps of the response test's innovation mean (2 s at 0.1 s)
     isolation_steps: int = 50  # steps the response test's GLR looks back over (5 s at 0.1 s)
     min_pair_flights: int = MIN_PAIR_FLIGHTS  # a redundant pair is tested from this many
+    min_state_flights: int = 3  # a response state is tested when measured on this many
     advised_flights: int = 7  # fewer: the fit report warns (see _few_flights)
 
     @classmethod
@@ -102,7 +103,7 @@ class IdentifyOptions:
             "advised_flights": (self.advised_flights >= 0, "must be >= 0 (0: never warn)"),
         }
         for key in ("window", "frozen_samples", "response_window", "isolation_steps",
-                    "min_pair_flights"):  # fmt: skip
+                    "min_pair_flights", "min_state_flights"):  # fmt: skip
             rules[key] = (getattr(self, key) >= 1, "must be a whole number >= 1")
         for key, (ok, allowed) in rules.items():
             if not ok:  # NaN fails every comparison, so it is refused too
@@ -268,9 +269,11 @@ def identify(
     flights = [f.select(in_modes(f, modes)) for f in flights]
     channels = inputs.servo_map.channels
     train, held = zip(*(_split(f, options.holdout_fraction) for f in flights), strict=True)
-    holdout_model = _fit(list(train), channels, options, modes)
-    model = _fit(flights, channels, options, modes)
+    holdout_model, _ = _fit(list(train), channels, options, modes)
+    model, measured = _fit(flights, channels, options, modes)
     report = fit_report(holdout_model, model, list(held), flights, options)
+    for state, figures in report["response"].items():  # the flights each state was fitted on
+        figures["flights"] = measured.get(state, {}).get("flights")
     multi_step = {c: f[f"heldout_{HORIZON}_step_rms_us"] for c, f in report["channels"].items()}
     approach = heldout_approach(
         holdout_model, train, held, options.false_alarms_per_hour, multi_step, options.block_s
@@ -279,6 +282,7 @@ def identify(
         model, flights, options.false_alarms_per_hour, multi_step, options.block_s
     )
     model = _response_off_where_it_does_not_generalise(model, approach["response"], report)
+    model = _response_off_on_few_flights(model, report, options.min_state_flights)
     total, unclaimed = expected_false_alarms(peaks)
     report["false_alarms"] = {
         "asked_per_hour": options.false_alarms_per_hour,
@@ -358,7 +362,7 @@ def _few_flights(flights: int, advised: int) -> str:
     --leave-out` (docs/identification.md, Fewer flights)."""
     return (
         f"identified on {flights} flight(s), fewer than {advised}: on ALFA's Carbon Z, airframes "
-        "from 3 flights raised false alarms on 28 of 140 flights they had not seen, from 5 on 3 of "
+        "from 3 flights raised false alarms on 24 of 140 flights they had not seen, from 5 on 3 of "
         "120, from 7 on none of 100; identify on more flights before trusting its alarms"
     )
 
@@ -387,12 +391,35 @@ def _response_off_where_it_does_not_generalise(
     return replace(model, response=response.with_thresholds(thresholds))
 
 
+def _response_off_on_few_flights(
+    model: CommandPathModel, report: dict[str, Any], min_flights: int
+) -> CommandPathModel:
+    """The response tests of states measured on fewer than ``min_flights`` flights, off (with a
+    warning): as a redundant pair's spread, a response fitted on one or two flights does not
+    carry to the next. On ALFA, identified on 9 flights of which 2 had a working pitot (the
+    others read 0, no airspeed), the airspeed response test raised false alarms on 4 of the
+    July flights held out (2.1 thresholds at most)."""
+    response = model.response
+    thresholds = response.thresholds.copy()
+    for i, state in enumerate(response.states):
+        flights = report["response"][state].get("flights")
+        if flights is None or flights >= min_flights or not math.isfinite(thresholds[i]):
+            continue
+        thresholds[i] = math.inf
+        report["warnings"].append(
+            f"response {state}: measured on {flights} flight(s), {min_flights} wanted: a fit "
+            "from fewer does not carry to the next flight, so its test is off"
+        )
+    return replace(model, response=response.with_thresholds(thresholds))
+
+
 def _fit(
     flights: Sequence[FlightArrays],
     channels: Sequence[str],
     options: IdentifyOptions,
     modes: tuple[int, ...],
-) -> CommandPathModel:
+) -> tuple[CommandPathModel, dict[str, dict[str, float]]]:
+    """The command path model, and the response fit's figures per state (``fit_response``)."""
     fitted = []
     for channel in channels:
         try:
@@ -401,12 +428,12 @@ def _fit(
             raise IdentifyError(str(exc)) from exc
         fitted.append(model)
     try:
-        response, _ = fit_response(
+        response, figures = fit_response(
             flights, channels, options.dt, options.response_window, options.isolation_steps
         )
     except ValueError as exc:
         raise IdentifyError(str(exc)) from exc
-    return CommandPathModel(
+    model = CommandPathModel(
         dt=options.dt,
         regressors=REGRESSORS,
         envelope=envelope(flights, REGRESSORS),
@@ -418,6 +445,7 @@ def _fit(
         startup_s=options.startup_s,
         response=response,
     )
+    return model, figures
 
 
 def _split(flight: FlightArrays, fraction: float) -> tuple[FlightArrays, FlightArrays]:

@@ -47,6 +47,7 @@ from fdi_service.identification.command_path import FlightArrays
 
 SMOOTHING_CUTOFF = 0.3  # of the Nyquist rate: 1.5 Hz at the 0.1 s grid
 MIN_ROWS = 300  # usable steps a state's row needs (30 s at 0.1 s)
+MIN_FLIGHT_ROWS = 100  # usable steps of one flight that count it among a row's flights (10 s)
 MAX_GAP_STEPS = 10  # samples further apart than this are not interpolated between
 MIN_SAMPLE_FRACTION = 0.1  # a state sampled in under this fraction of steps: cutoff as if 10 %
 RIDGE = 1e-4  # of the standardised columns' sum of squares (see the module doc)
@@ -187,6 +188,7 @@ def fit_response(
     n, m = len(STATES), len(names)
     a, b = np.zeros((n, n)), np.zeros((n, m))
     fitted = np.zeros(n, dtype=bool)
+    flights_of = np.zeros(n, dtype=int)  # flights with MIN_FLIGHT_ROWS usable steps a row
     for i, state in enumerate(STATES):
         if state in KINEMATIC:
             a[i, i], fitted[i] = 1.0, True  # plus the kinematics, each step (transition)
@@ -196,6 +198,7 @@ def fit_response(
         for record in data:
             smooth, u = record.states, record.u_smooth
             ok = _rows(record.flight, smooth, u, i)
+            flights_of[i] += int(ok.sum()) >= MIN_FLIGHT_ROWS
             xs.append(np.hstack([smooth[:, columns], u])[:-1][ok])
             ys.append(smooth[1:, i][ok])
         x, y = np.vstack(xs), np.concatenate(ys)
@@ -215,7 +218,11 @@ def fit_response(
         isolation_steps=isolation_steps,
         thresholds=np.where(fitted, math.nan, math.inf),  # inf: no row, no test
     )
-    return _noise(model, data)
+    model, figures = _noise(model, data)
+    for i, state in enumerate(STATES):
+        if state not in KINEMATIC:
+            figures[state]["flights"] = int(flights_of[i])
+    return model, figures
 
 
 def _noise(

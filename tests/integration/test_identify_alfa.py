@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import subprocess
 import sys
 import tomllib
@@ -111,6 +112,14 @@ def test_identify_on_two_flights_warns_that_its_alarms_may_be_false(tmp_path, ca
     assert done.returncode == 0, done.stderr
     assert "  warning: identified on 2 flight(s), fewer than 7: on ALFA's Carbon Z" in done.stdout
     assert out.is_file()
+    # and the response tests are off: measured on 2 flights, under min_state_flights (3)
+    for state in ("p", "q", "r", "airspeed"):
+        said = f"warning: response {state}: measured on 2 flight(s), 3 wanted: a fit from fewer"
+        assert said in done.stdout
+    response = tomllib.loads(out.read_text())["response"]
+    tested = [s for s, t in zip(response["states"], response["thresholds"], strict=True)
+              if math.isfinite(float(t))]  # fmt: skip
+    assert set(tested) <= {"roll", "pitch"}, tested  # the attitude's, measured in every flight
 
 
 def test_score_leave_out_scores_each_flight_a_fold_holds_out_and_names_the_others(tmp_path, capfd):

@@ -22,6 +22,7 @@ from fdi_service.identification.identify import IdentifyOptions
         ("min_flight_s", -1.0, "must be >= 0 s"),
         ("window", 0, "whole number >= 1"),
         ("min_pair_flights", 0, "whole number >= 1"),
+        ("min_state_flights", 0, "whole number >= 1"),
         ("advised_flights", -1, "must be >= 0 (0: never warn)"),
     ],
 )
@@ -38,4 +39,5 @@ def test_the_defaults_and_the_simulators_settings_pass():
     assert IdentifyOptions.from_config(load_config(None).get("identify")) == IdentifyOptions()
     sim = tomllib.loads(IDENTIFY_CONFIG.read_text())["identify"]
     assert IdentifyOptions.from_config(sim).min_pair_flights == 1
+    assert IdentifyOptions.from_config(sim).min_state_flights == 1
     assert IdentifyOptions.from_config({"advised_flights": 0}).advised_flights == 0
