@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -377,18 +377,18 @@ def _response_off_where_it_does_not_generalise(
     """The response tests whose held-out data came within RESPONSE_HELD_OUT_MAX_RATIO of the
     threshold calibrated without it, off (with a warning): the response model does not
     generalise from these logs, and the next flight would raise false alarms."""
-    response = model.response
-    thresholds = response.thresholds.copy()
-    for i, state in enumerate(response.states):
+    for i, state in enumerate(model.response.states):
         report["response"][state]["heldout_peak_over_threshold"] = _round(ratio[i])
-        if ratio[i] > RESPONSE_HELD_OUT_MAX_RATIO and math.isfinite(thresholds[i]):
-            thresholds[i] = math.inf
-            report["warnings"].append(
-                f"response {state}: held-out data reached {ratio[i]:.2f} of its threshold "
-                f"(over {RESPONSE_HELD_OUT_MAX_RATIO:g}): the model does not generalise from "
-                "these logs, so its test is off"
-            )
-    return replace(model, response=response.with_thresholds(thresholds))
+
+    def why(i: int, state: str) -> str | None:
+        if not ratio[i] > RESPONSE_HELD_OUT_MAX_RATIO:
+            return None
+        return (
+            f"held-out data reached {ratio[i]:.2f} of its threshold (over "
+            f"{RESPONSE_HELD_OUT_MAX_RATIO:g}): the model does not generalise from these logs"
+        )
+
+    return _response_off(model, report, why)
 
 
 def _response_off_on_few_flights(
@@ -399,17 +399,31 @@ def _response_off_on_few_flights(
     carry to the next. On ALFA, identified on 9 flights of which 2 had a working pitot (the
     others read 0, no airspeed), the airspeed response test raised false alarms on 4 of the
     July flights held out (2.1 thresholds at most)."""
+
+    def why(i: int, state: str) -> str | None:
+        flights = report["response"][state].get("flights")
+        if flights is None or flights >= min_flights:
+            return None
+        return (
+            f"measured on {flights} flight(s), {min_flights} wanted: a fit from fewer does not "
+            "carry to the next flight"
+        )
+
+    return _response_off(model, report, why)
+
+
+def _response_off(
+    model: CommandPathModel, report: dict[str, Any], why: Callable[[int, str], str | None]
+) -> CommandPathModel:
+    """Each response test still on that ``why(i, state)`` gives a reason for, off, with the
+    warning "response STATE: REASON, so its test is off"."""
     response = model.response
     thresholds = response.thresholds.copy()
     for i, state in enumerate(response.states):
-        flights = report["response"][state].get("flights")
-        if flights is None or flights >= min_flights or not math.isfinite(thresholds[i]):
-            continue
-        thresholds[i] = math.inf
-        report["warnings"].append(
-            f"response {state}: measured on {flights} flight(s), {min_flights} wanted: a fit "
-            "from fewer does not carry to the next flight, so its test is off"
-        )
+        reason = why(i, state) if math.isfinite(thresholds[i]) else None
+        if reason:
+            thresholds[i] = math.inf
+            report["warnings"].append(f"response {state}: {reason}, so its test is off")
     return replace(model, response=response.with_thresholds(thresholds))
 
 
