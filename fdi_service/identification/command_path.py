@@ -30,7 +30,12 @@ from fdi_service.estimation.command_path import (
     regressors,
 )
 from fdi_service.estimation.response import prepared_steps
-from fdi_service.identification.thresholds import BLOCK_S, block_maxima, fit_tail
+from fdi_service.identification.thresholds import (
+    BLOCK_S,
+    SHAPE_SE_MARGIN,
+    block_maxima,
+    fit_tail,
+)
 
 #: The throttle is tested one-sided: an engine failure gives less thrust, never more.
 ONE_SIDED = {"throttle": "low"}
@@ -362,13 +367,15 @@ def calibrate(
     false_alarms_per_hour: float,
     multi_step_rms: dict[str, float] | None = None,
     block_s: float = BLOCK_S,
+    shape_margin: float = SHAPE_SE_MARGIN,
 ) -> tuple[CommandPathModel, dict[str, dict[str, float | None]]]:
     """Thresholds for ``false_alarms_per_hour`` expected false alarms per flight hour in all.
 
     The rate is shared evenly among the tests that run (each gets the total over their
     number), and each test's threshold is the quantile of the extreme-value law fitted to the
-    maxima of its nominal statistic over blocks of ``block_s`` seconds
-    (fdi_service.identification.thresholds), never below its chi-square floor (the value white
+    maxima of its nominal statistic over blocks of ``block_s`` seconds, its shape raised by
+    ``shape_margin`` standard errors (fdi_service.identification.thresholds), never below its
+    chi-square floor (the value white
     residuals would cross with probability 1e-6 per sample). The detector itself is run over
     the nominal data, so the statistics are the ones the monitor computes online. A residual
     test whose model does not predict over the test's delay (residual_test_holds) does not run.
@@ -396,7 +403,7 @@ def calibrate(
                 for run, flight in zip(runs, flights, strict=True)
             ]
         )
-        tail = fit_tail(maxima, block_steps * model.dt)
+        tail = fit_tail(maxima, block_steps * model.dt, shape_margin)
         threshold = tail.threshold(rate, test.floor)
         thresholds[test.kind][test.column] = threshold
         name = "frozen_sigma" if test.kind == "frozen" else test.kind
@@ -405,6 +412,7 @@ def calibrate(
                 f"nominal_peak_{name}": tail.largest,
                 f"{test.kind}_per_hour": _finite(tail.rate_per_hour(threshold)),
                 f"{test.kind}_tail_shape": _finite(tail.shape),
+                f"{test.kind}_tail_shape_fitted": _finite(tail.fitted_shape),
                 f"{test.kind}_blocks": tail.blocks,
             }
         )
@@ -443,12 +451,15 @@ def heldout_approach(
     false_alarms_per_hour: float,
     multi_step_rms: dict[str, float] | None = None,
     block_s: float = BLOCK_S,
+    shape_margin: float = SHAPE_SE_MARGIN,
 ) -> dict[str, np.ndarray]:
     """Per test kind ("residual", "frozen", "pair", "response"), per column: the largest
     statistic on ``held`` over the threshold calibrated on ``train`` with ``model`` (identified
     on it); 1.0 would have been a false alarm on data the calibration did not see (NaN: the test
     does not run or saw nothing)."""
-    calibrated, _ = calibrate(model, train, false_alarms_per_hour, multi_step_rms, block_s)
+    calibrated, _ = calibrate(
+        model, train, false_alarms_per_hour, multi_step_rms, block_s, shape_margin
+    )
     peaks: dict[str, np.ndarray] = {}
     for flight in held:
         run = run_detector(calibrated, flight)

@@ -174,10 +174,11 @@ def _format_redundancy(redundancy: dict[str, Any] | None) -> list[str]:
         "step against its baseline (or a drift: a CUSUM; noise: the change between samples)",
         f"  {'quantity':14s} {'first':15s} {'second':15s} {'scale':>7s} {'offset':>9s} "
         f"{'lag':>3s} {'sigma':>8s} {'flights':>7s} {'test':>5s} {'threshold':>9s} "
-        f"{'largest':>8s} {'per hour':>9s} {'shape':>6s} {'held-out':>8s}",
+        f"{'largest':>8s} {'per hour':>9s} {'shape':>6s} {'fitted':>6s} {'held-out':>8s}",
     ]
     for p in redundancy["pairs"]:
         test, rate, shape = p["test"], p["per_hour"], p["tail_shape"]
+        fitted = p.get("tail_shape_fitted")
         approach = p.get("heldout_peak_over_threshold")
         lines.append(
             f"  {p['quantity']:14s} {p['first']:15s} {p['second']:15s} {p['scale']:7.3f} "
@@ -185,12 +186,14 @@ def _format_redundancy(redundancy: dict[str, Any] | None) -> list[str]:
             f"{test:>5s} {p['threshold']:9.4g} {p['nominal_peak']:8.4g} "
             + (f"{rate:9.2g}" if rate is not None else f"{'floor':>9s}")
             + (f" {shape:6.2f}" if shape is not None else f" {'-':>6s}")
+            + (f" {fitted:6.2f}" if fitted is not None else f" {'-':>6s}")
             + (f" {approach:8.3f}" if approach is not None else f" {'-':>8s}")
         )
     lines.append(
         f"  expected false alarms of these tests: {redundancy['expected_false_alarms_per_hour']:g}"
         f" per flight hour (asked: {redundancy['asked_per_hour']:g}; largest: the nominal peak"
-        " of the statistic; per hour and shape: the extreme-value fit of its block maxima;"
+        " of the statistic; per hour and shape: the extreme-value fit of its block maxima,"
+        " its shape the fitted one plus its standard error;"
         " held-out: the largest statistic of a flight over the threshold set without that"
         " flight, the pair's fit kept: `score --leave-one-out` fits it again too)"
     )
@@ -232,20 +235,23 @@ def _format_false_alarms(report: dict[str, Any]) -> list[str]:
     lines = [
         f"  false alarms: {budget['asked_per_hour']:g} per flight hour asked for all tests "
         f"together, {budget['expected_per_hour']:.3f} expected (blocks of "
-        f"{budget['block_s']:g} s); held-out: peak / threshold on the held-out data",
+        f"{budget['block_s']:g} s; shape: the fitted one, plus its standard error); held-out: "
+        "peak / threshold on the held-out data",
         f"  {'test':9s} {'part':28s} {'threshold':>10s} {'per hour':>10s} {'shape':>6s} "
-        f"{'held-out':>9s}",
+        f"{'fitted':>6s} {'held-out':>9s}",
     ]
     for test, part, threshold, figures, heldout in _test_rows(report):
         if threshold is None or f"{test}_per_hour" not in figures:
             lines.append(f"  {test:9s} {part:28s} {'off':>10s}")
             continue
         rate, shape = figures[f"{test}_per_hour"], figures.get(f"{test}_tail_shape")
+        fitted = figures.get(f"{test}_tail_shape_fitted")
         ratio = figures.get(heldout)
         lines.append(
             f"  {test:9s} {part:28s} {threshold:10.1f} "
             + (f"{rate:10.4f}" if rate is not None else f"{'floor':>10s}")
             + (f" {shape:6.2f}" if shape is not None else f" {'-':>6s}")
+            + (f" {fitted:6.2f}" if fitted is not None else f" {'-':>6s}")
             + (f" {ratio:9.2f}" if ratio is not None else f" {'-':>9s}")
         )
     if budget["tests_without_a_tail"]:

@@ -52,6 +52,7 @@ from fdi_service.identification.servo_map import (
     servo_map_from_px4_parameters,
 )
 from fdi_service.identification.signals import DEFAULT_SIGNALS, SERVO_MESSAGES
+from fdi_service.identification.thresholds import SHAPE_SE_MARGIN
 from fdi_service.logs.px4_outputs import output_names
 
 LOGGED_UNITS = {**UNIT_SIGNALS, **REPORTED_SIGNALS}  # the units read beside the grid's signals
@@ -79,6 +80,7 @@ class IdentifyOptions:
     isolation_steps: int = 50  # steps the response test's GLR looks back over (5 s at 0.1 s)
     min_pair_flights: int = MIN_PAIR_FLIGHTS  # a redundant pair is tested from this many
     min_state_flights: int = 3  # a response state is tested when measured on this many
+    shape_margin: float = SHAPE_SE_MARGIN  # standard errors added to each tail's fitted shape
     advised_flights: int = 7  # fewer: the fit report warns (see _few_flights)
 
     @classmethod
@@ -101,6 +103,7 @@ class IdentifyOptions:
             "startup_s": (self.startup_s >= 0, "must be >= 0 s"),
             "min_mode_s": (self.min_mode_s >= 0, "must be >= 0 s"),
             "advised_flights": (self.advised_flights >= 0, "must be >= 0 (0: never warn)"),
+            "shape_margin": (self.shape_margin >= 0, "must be >= 0 (0: the fitted shape)"),
         }
         for key in ("window", "frozen_samples", "response_window", "isolation_steps",
                     "min_pair_flights", "min_state_flights"):  # fmt: skip
@@ -276,11 +279,13 @@ def identify(
         figures["flights"] = measured.get(state, {}).get("flights")
     multi_step = {c: f[f"heldout_{HORIZON}_step_rms_us"] for c, f in report["channels"].items()}
     approach = heldout_approach(
-        holdout_model, train, held, options.false_alarms_per_hour, multi_step, options.block_s
-    )
+        holdout_model, train, held, options.false_alarms_per_hour, multi_step, options.block_s,
+        options.shape_margin,
+    )  # fmt: skip
     model, peaks = calibrate(
-        model, flights, options.false_alarms_per_hour, multi_step, options.block_s
-    )
+        model, flights, options.false_alarms_per_hour, multi_step, options.block_s,
+        options.shape_margin,
+    )  # fmt: skip
     model = _response_off_where_it_does_not_generalise(model, approach["response"], report)
     model = _response_off_on_few_flights(model, report, options.min_state_flights)
     total, unclaimed = expected_false_alarms(peaks)
@@ -339,8 +344,9 @@ def identify(
         ]
     }
     redundancy, report["redundancy"] = fit_redundancy(
-        flights, options.dt, held_out=held_out, min_flights=options.min_pair_flights
-    )
+        flights, options.dt, held_out=held_out, min_flights=options.min_pair_flights,
+        shape_margin=options.shape_margin,
+    )  # fmt: skip
     if len(flights) < options.advised_flights:
         report["warnings"].append(_few_flights(len(flights), options.advised_flights))
     doc = airframe_document(

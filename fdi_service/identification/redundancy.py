@@ -49,6 +49,7 @@ from fdi_service.estimation.redundancy import (
     threshold_for_rate,
 )
 from fdi_service.identification.command_path import FlightArrays, step_rows
+from fdi_service.identification.thresholds import SHAPE_SE_MARGIN
 
 if TYPE_CHECKING:
     from fdi_service.identification.thresholds import TailFit
@@ -553,10 +554,12 @@ def fit_redundancy(
     rate_per_hour: float = RATE_PER_HOUR,
     held_out: bool = False,
     min_flights: int = MIN_PAIR_FLIGHTS,
+    shape_margin: float = SHAPE_SE_MARGIN,
 ) -> tuple[RedundancyModel, dict[str, Any]]:
     """The redundancy model of nominal flights and its report (pairs, missing, disagreements;
     with ``held_out`` each pair's closest approach on a flight its threshold was set without:
-    :func:`_held_out_approaches`; a pair fitted on fewer than ``min_flights`` is not tested)."""
+    :func:`_held_out_approaches`; a pair fitted on fewer than ``min_flights`` is not tested;
+    the tails' shapes raised by ``shape_margin`` standard errors, as the command path's)."""
     chosen, missing, disagreements = [], [], []
     copied, copy_lines = gyro_copies(flights)
     for c in candidates():
@@ -586,14 +589,14 @@ def fit_redundancy(
     # statistic, 17.9 with the baseline always following, was 23.2 with it held)
     share = rate_per_hour / max(1, len(pairs))
     statistics = _nominal_statistics(model, flights, runs)
-    tails = _tails(model, statistics)
+    tails = _tails(model, statistics, shape_margin)
     pairs = [
         replace(pair, quiet_limit=QUIET_SHARE * tail.threshold(share, _floor(pair, floor)))
         for pair, tail in zip(pairs, tails, strict=True)
     ]
     model = replace(model, pairs=tuple(pairs))
     statistics = [_held_again(model, s, f) for s, f in zip(statistics, flights, strict=True)]
-    tails = _tails(model, statistics)
+    tails = _tails(model, statistics, shape_margin)
     pairs = [
         replace(pair, threshold=tail.threshold(share, _floor(pair, floor)))
         for pair, tail in zip(pairs, tails, strict=True)
@@ -601,7 +604,7 @@ def fit_redundancy(
     model = replace(model, pairs=tuple(pairs))
     report = redundancy_report(model, chosen, tails)
     if held_out:
-        approaches = _held_out_approaches(model, statistics, flights, share, floor)
+        approaches = _held_out_approaches(model, statistics, flights, share, floor, shape_margin)
         for row, approach in zip(report["pairs"], approaches, strict=True):
             row["heldout_peak_over_threshold"], row["heldout_flight"] = approach
     return model, report
@@ -645,7 +648,11 @@ def _held_again(model: RedundancyModel, statistics: np.ndarray, flight: FlightAr
     return out
 
 
-def _tails(model: RedundancyModel, statistics: Sequence[np.ndarray]) -> list[TailFit]:
+def _tails(
+    model: RedundancyModel,
+    statistics: Sequence[np.ndarray],
+    shape_margin: float = SHAPE_SE_MARGIN,
+) -> list[TailFit]:
     """Each pair's extreme-value fit of its nominal statistic's block maxima over the flights
     (``identification.thresholds``, as the command path's tests), whose quantile for the
     pair's share of the rate is its threshold, never below the Gaussian floor (:func:`_floor`):
@@ -655,7 +662,11 @@ def _tails(model: RedundancyModel, statistics: Sequence[np.ndarray]) -> list[Tai
 
     blocks = [b for b in _block_maxima(model, statistics) if b is not None]
     return [
-        fit_tail(np.concatenate([b[:, j] for b in blocks]) if blocks else np.zeros(0), BLOCK_S)
+        fit_tail(
+            np.concatenate([b[:, j] for b in blocks]) if blocks else np.zeros(0),
+            BLOCK_S,
+            shape_margin,
+        )
         for j in range(len(model.pairs))
     ]
 
@@ -678,6 +689,7 @@ def _held_out_approaches(
     flights: Sequence[FlightArrays],
     share: float,
     floor: float,
+    shape_margin: float = SHAPE_SE_MARGIN,
 ) -> list[tuple[float | None, str | None]]:
     """Per pair, (its largest statistic on a flight over the threshold set without that flight,
     the flight) at the flight where that ratio is largest; 1 would have been a false alarm.
@@ -694,7 +706,8 @@ def _held_out_approaches(
         best: tuple[float | None, str | None] = (None, None)
         for i in seen if len(seen) > 1 else ():
             others = np.concatenate([blocks[k][:, j] for k in seen if k != i])
-            threshold = fit_tail(others, BLOCK_S).threshold(share, _floor(pair, floor))
+            tail = fit_tail(others, BLOCK_S, shape_margin)
+            threshold = tail.threshold(share, _floor(pair, floor))
             with np.errstate(invalid="ignore"):
                 peak = float(np.fmax.reduce(statistics[i][:, j], initial=0.0))
             ratio = round(peak / threshold, 3)
@@ -904,6 +917,7 @@ def redundancy_report(
             "nominal_peak": round(tail.largest, 3),
             "per_hour": _rounded_or_none(rate, 6),
             "tail_shape": _rounded_or_none(tail.shape, 3),
+            "tail_shape_fitted": _rounded_or_none(tail.fitted_shape, 3),
             "positive_blocks": round(tail.positive_fraction * tail.blocks),
             "blocks": tail.blocks,
         })  # fmt: skip

@@ -20,6 +20,18 @@ MIN_SHAPE_BLOCKS positive blocks the shape is not estimated at all but taken as 
 heaviest tail allowed (a test with little data, such as the airspeed's where only some flights
 have a pitot, gets the more cautious threshold, not the one a few blocks happen to suggest).
 
+The fitted shape is itself uncertain, and a threshold, a far quantile, grows steeply with it
+(each 0.1 of shape about doubles the quantile crossed once in 1e5 blocks). From the 40-70
+blocks of an owner's flights its standard error is 0.10-0.15, and the fitted law's own
+quantile is crossed on new data more often than it states: averaged over 150 draws of 70
+blocks of a known law, 1.1, 12.7 and 14.4 times the stated rate for a shape of 0, 0.15 and 0.3
+(1.6, 16.7 and 24.2 times from 40 blocks; evaluation.tail_calibration). So the shape used is
+the fitted one plus SHAPE_SE_MARGIN standard errors (the observed information,
+:func:`standard_errors`), at most XI_MAX, with the location and scale fitted again for it;
+over the same draws the rate is then 0.0, 1.2 and 2.8 times the stated one from 70 blocks
+(0.0, 0.7 and 2.8 from 40). A large sample keeps its own law: the error shrinks as one over
+the root of the blocks.
+
 Many tests are zero in most blocks (the frozen-output test has no statistic while the output
 moves): the law is fitted to the blocks whose maximum is positive, and the probability of a
 positive block multiplies it. A test with fewer than MIN_FIT_BLOCKS positive blocks has no tail
@@ -42,6 +54,8 @@ import numpy as np
 
 BLOCK_S = 20.0  # s of flight per block
 XI_MAX = 0.5  # the largest shape of the extreme-value law fitted (see the module doc)
+SHAPE_SE_MARGIN = 1.0  # standard errors added to the fitted shape (identify.shape_margin)
+HESSIAN_STEP = 1e-5  # of the standardised law's parameters, for the observed information
 MIN_BLOCK_FRACTION = 0.5  # a block at a segment's end counts if it has half the steps
 MIN_FIT_BLOCKS = 10  # positive block maxima a fit of location and scale needs
 MIN_SHAPE_BLOCKS = 30  # and one of the shape too; with fewer, the shape is XI_MAX
@@ -81,7 +95,8 @@ def _nanmax(block: np.ndarray) -> np.ndarray:
 class TailFit:
     """An extreme-value law (location, scale, shape xi >= 0) of the positive block maxima and
     how often a block has a positive maximum; ``scale`` is NaN where too few blocks were
-    positive to fit one."""
+    positive to fit one. ``shape`` is the one the thresholds use, ``fitted_shape`` the
+    maximum-likelihood one it came from (NaN where the shape was not estimated)."""
 
     location: float
     scale: float
@@ -90,6 +105,7 @@ class TailFit:
     blocks: int
     largest: float
     block_s: float
+    fitted_shape: float = math.nan
 
     @property
     def fitted(self) -> bool:
@@ -122,10 +138,12 @@ class TailFit:
         return max(float(quantile), floor)
 
 
-def fit_tail(maxima: np.ndarray, block_s: float) -> TailFit:
+def fit_tail(maxima: np.ndarray, block_s: float, shape_margin: float = SHAPE_SE_MARGIN) -> TailFit:
     """The extreme-value fit of the block maxima (NaN ones dropped: blocks the test did not
     run in), its shape held in [0, XI_MAX]: a fitted xi below 0 gives the Gumbel fit (xi = 0),
-    one at or over XI_MAX the fit of location and scale with xi = XI_MAX."""
+    one at or over XI_MAX the fit of location and scale with xi = XI_MAX; then the shape
+    raised by ``shape_margin`` of its standard errors (at most to XI_MAX) and the location and
+    scale fitted again with it (see the module doc)."""
     if not block_s > 0:
         raise ValueError(f"block_s must be positive, not {block_s}")
     values = np.asarray(maxima, dtype=float)
@@ -137,9 +155,46 @@ def fit_tail(maxima: np.ndarray, block_s: float) -> TailFit:
         return TailFit(math.nan, math.nan, math.nan, fraction, len(values), largest, block_s)
     if len(positive) >= MIN_SHAPE_BLOCKS:
         location, scale, shape = fit_gev(positive, 0.0, XI_MAX)
+        fitted = shape
+        if shape_margin > 0:
+            error = standard_errors(positive, location, scale, shape)[2]
+            cautious = min(XI_MAX, shape + shape_margin * error)
+            if cautious > shape:  # the location and scale that go with that shape
+                location, scale, shape = fit_gev(positive, cautious, cautious)
     else:
         location, scale, shape = fit_gev(positive, XI_MAX, XI_MAX)
-    return TailFit(location, scale, shape, fraction, len(values), largest, block_s)
+        fitted = math.nan
+    return TailFit(location, scale, shape, fraction, len(values), largest, block_s, fitted)
+
+
+def standard_errors(
+    values: np.ndarray, location: float, scale: float, shape: float
+) -> tuple[float, float, float]:
+    """The standard errors of a fitted (location, scale, shape xi) from the observed
+    information (Coles 2001, section 3.3.3): the inverse of the negative log-likelihood's
+    Hessian in (location, log scale, xi) at the fit, by central differences of its analytic
+    gradient (forward in xi at xi = 0, where the likelihood stops), on the standardised values.
+    Infinite where that Hessian is not positive definite (the values do not tell the law)."""
+    x = np.asarray(values, dtype=float)
+    centre, spread = float(np.mean(x)), float(np.std(x))
+    x = (x - centre) / spread
+    point = np.array([(location - centre) / spread, math.log(scale / spread), shape])
+    columns = []
+    for k in range(3):
+        up, down = point.copy(), point.copy()
+        up[k] += HESSIAN_STEP
+        down[k] -= HESSIAN_STEP if k < 2 or shape >= HESSIAN_STEP else 0.0
+        difference = gev_negative_log_likelihood(x, *up)[1]
+        difference -= gev_negative_log_likelihood(x, *down)[1]
+        columns.append(difference / (up[k] - down[k]))
+    hessian = np.array(columns)
+    hessian = (hessian + hessian.T) / 2.0
+    if not np.all(np.isfinite(hessian)) or np.any(np.linalg.eigvalsh(hessian) <= 0):
+        return math.inf, math.inf, math.inf
+    variance = np.diag(np.linalg.inv(hessian))
+    errors = np.sqrt(np.where(variance > 0, variance, math.inf))
+    # back in the values' units: d location = spread d location', d scale = scale d log scale
+    return float(errors[0] * spread), float(errors[1] * scale), float(errors[2])
 
 
 def gev_negative_log_likelihood(

@@ -277,6 +277,24 @@ def held_out_fold(
     return flights[mine][0], flights[mine][1], doc
 
 
+def fold_replay(
+    tmp_path_factory: Any, doc: dict[str, Any], path: Path, truth: dict[str, Any]
+) -> tuple[list[str], list[str | None]]:
+    """``path`` replayed with the airframe ``doc`` (written to a file, as an owner would run it):
+    the detail of each event before its failure's onset (``truth``), and the channel of each
+    isolation, in order."""
+    from fdi_service.config import load_config, with_airframe
+    from fdi_service.identification.airframe_file import to_toml
+    from fdi_service.replay import replay_log
+
+    airframe = tmp_path_factory.mktemp("fold") / "fold.toml"
+    airframe.write_text(to_toml(doc))
+    events = replay_log(path, with_airframe(load_config(), str(airframe))).report["events"]
+    onset = truth["failure_start_s"]
+    before = [e["detail"] for e in events if onset is None or e["time_s"] < onset]
+    return before, [e["channel"] for e in events if e["type"] == "isolated"]
+
+
 def fly_envelope(folder: Path, name: str, seed: int, *extra: str, duration: str) -> Path:
     """A 6-DOF envelope flight of the simulator (in this process) into ``folder/name.tlog``."""
     from sim_bridge import cli

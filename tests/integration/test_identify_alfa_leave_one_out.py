@@ -53,9 +53,10 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     # The figures of docs/identification.md (thresholds for 0.1 false alarms per flight hour):
     # 12 of 13 within 5 s (the elevator at 9.8 s), mean 0.98 s, max 2.17 s, engine 1.15 s, part
     # 1.0, no part named that did not fail; the closest nominal approach of the command path and
-    # response tests 0.41 of a threshold. No false alarm: the gyro pairs carry the two IMUs'
-    # cross-axis coupling (docs/sensor-faults-on-real-flights.md), whose absence raised one in a
-    # fast roll of 10-05-15-52.
+    # response tests 0.20 of a threshold (0.41 with the tails' fitted shape alone, without its
+    # standard error). No false alarm: the gyro pairs carry the two IMUs' cross-axis coupling
+    # (docs/sensor-faults-on-real-flights.md), whose absence raised one in a fast roll of
+    # 10-05-15-52.
     assert summary["recall"] >= 0.9
     assert summary["mean_delay_s"] <= 1.2
     assert summary["max_delay_s"] <= 3.0

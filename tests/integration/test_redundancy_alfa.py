@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.integration._replay_support import held_out_fold
+from tests.integration._replay_support import fold_replay, held_out_fold
 
 HELD_OUT = "07-18-16-37-39_1_no_failure"
 # test_redundancy_drift_alfa's flight, held out too: the two modules share one identification
@@ -98,15 +98,7 @@ def test_a_sustained_turn_the_coupling_was_not_learnt_for_raises_nothing_before_
     30-sample window 0.84 sigma off: 1.22 thresholds, a false alarm, while the pair's departures
     left out its coupling's own uncertainty at those rates. With it, nothing is raised before
     the right aileron fails at 111.95 s, which is found and named."""
-    from fdi_service.config import load_config, with_airframe
-    from fdi_service.identification.airframe_file import to_toml
-    from fdi_service.replay import replay_log
-
     path, truth, doc = held_out_fold(tmp_path_factory, *TURN_FOLD)
-    airframe = tmp_path_factory.mktemp("turn") / "nine.toml"
-    airframe.write_text(to_toml(doc))
-    events = replay_log(path, with_airframe(load_config(), str(airframe))).report["events"]
-    onset = truth["failure_start_s"]
-    assert [e["detail"] for e in events if e["time_s"] < onset] == []
-    named = [e["channel"] for e in events if e["type"] == "isolated"]
-    assert named[:1] == ["aileron_right"], events
+    before, named = fold_replay(tmp_path_factory, doc, path, truth)
+    assert before == []
+    assert named[:1] == ["aileron_right"], named

@@ -80,7 +80,10 @@ def test_a_fault_free_flight_raises_nothing(airframe):
 def test_a_pitch_gyro_bias_is_held_while_there_and_cleared_once_gone(airframe):
     """The RKF goes on after the sensor fault and the monitor stays on watch: a q bias from 60
     to 120 s is named q, stays named while it lasts (the response filter follows it, so its own
-    innovation test falls quiet; the GLR still finds it) and clears within 5 s of its end."""
+    innovation test falls quiet; the GLR still finds it) and clears within 5 s of its end. Named
+    within 15 s (12.6 s here, under 5 s before the thresholds took in the standard error of the
+    tails' shape, fitted from the 30 blocks of one 600 s flight; with the redundant units the
+    gyro pair names a 0.05 rad/s bias within 1 s, test_sim_redundant)."""
     folder, sim = airframe
     flight = fly(folder, "gyro_q", 47, "--fault", "bias:q:0.1@60-120", duration="140")
     events = events_of(folder, sim, flight)
@@ -89,6 +92,6 @@ def test_a_pitch_gyro_bias_is_held_while_there_and_cleared_once_gone(airframe):
         "sensor",
         "q",
     ), events
-    assert 60.0 <= isolated["time_s"] <= 65.0
+    assert 60.0 <= isolated["time_s"] <= 75.0, events
     assert "eq. 22 over" in isolated["detail"]  # the RKF and AKF ran from the detection
     assert cleared is not None and 120.0 <= cleared["time_s"] <= 125.0, events

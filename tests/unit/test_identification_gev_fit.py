@@ -10,7 +10,12 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from fdi_service.identification.thresholds import XI_MAX, fit_gev, gev_negative_log_likelihood
+from fdi_service.identification.thresholds import (
+    XI_MAX,
+    fit_gev,
+    gev_negative_log_likelihood,
+    standard_errors,
+)
 
 
 def _nll(values: np.ndarray, location: float, scale: float, shape: float) -> float:
@@ -31,27 +36,12 @@ def _scipy_bounded(values: np.ndarray) -> tuple[float, float, float]:
     return location, scale, -c
 
 
-def _standard_errors(values: np.ndarray, location: float, scale: float, shape: float):
-    """Standard errors of (location, scale, xi) from the observed information: the Hessian of
-    the negative log-likelihood by central differences of its analytic gradient."""
-    point = np.array([location, math.log(scale), shape])
-    hessian = np.empty((3, 3))
-    for i in range(3):
-        step = np.zeros(3)
-        step[i] = 1e-5
-        up = gev_negative_log_likelihood(values, *(point + step))[1]
-        down = gev_negative_log_likelihood(values, *(point - step))[1]
-        hessian[:, i] = (up - down) / 2e-5
-    errors = np.sqrt(np.diag(np.linalg.inv((hessian + hessian.T) / 2)))
-    return errors[0], errors[1] * scale, errors[2]  # d scale = scale d log scale
-
-
 @pytest.mark.parametrize("shape", [0.05, 0.2, 0.4])
 def test_a_large_sample_gives_back_its_law_within_the_standard_error(shape: float) -> None:
     rng = np.random.default_rng(17)
     values = scipy.stats.genextreme.rvs(-shape, 10.0, 2.0, size=4000, random_state=rng)
     location, scale, fitted = fit_gev(values, 0.0, XI_MAX)
-    errors = _standard_errors(values, location, scale, fitted)
+    errors = standard_errors(values, location, scale, fitted)
     for estimate, truth, error in zip(
         (location, scale, fitted), (10.0, 2.0, shape), errors, strict=True
     ):
@@ -120,3 +110,19 @@ def test_bad_input_is_named() -> None:
         fit_gev(np.full(20, 3.0), 0.0, XI_MAX)
     with pytest.raises(ValueError, match="shape_low"):
         fit_gev(np.arange(20.0), 0.4, 0.2)
+
+
+def test_the_shapes_standard_error_is_the_spread_of_its_fits() -> None:
+    """The observed information's standard error of the shape from one sample of 60 blocks,
+    against the spread of the shapes fitted to many such samples of a known law (of shape 0.25,
+    inside the bounds, so that no fit is clamped): the margin the thresholds add (fit_tail) is
+    the size of the error a fit of that many blocks makes."""
+    rng = np.random.default_rng(23)
+    errors, fits = [], []
+    for _ in range(30):
+        values = scipy.stats.genextreme.rvs(-0.25, 10.0, 2.0, size=60, random_state=rng)
+        location, scale, fitted = fit_gev(values, 0.0, 0.9)
+        errors.append(standard_errors(values, location, scale, fitted)[2])
+        fits.append(fitted)
+    assert np.all(np.isfinite(errors))
+    assert np.median(errors) == pytest.approx(np.std(fits), rel=0.3)

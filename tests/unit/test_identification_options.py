@@ -24,6 +24,7 @@ from fdi_service.identification.identify import IdentifyOptions
         ("min_pair_flights", 0, "whole number >= 1"),
         ("min_state_flights", 0, "whole number >= 1"),
         ("advised_flights", -1, "must be >= 0 (0: never warn)"),
+        ("shape_margin", -0.5, "must be >= 0 (0: the fitted shape)"),
     ],
 )
 def test_a_value_the_fit_cannot_use_is_refused_by_key(key, value, allowed):
@@ -41,3 +42,4 @@ def test_the_defaults_and_the_simulators_settings_pass():
     assert IdentifyOptions.from_config(sim).min_pair_flights == 1
     assert IdentifyOptions.from_config(sim).min_state_flights == 1
     assert IdentifyOptions.from_config({"advised_flights": 0}).advised_flights == 0
+    assert IdentifyOptions.from_config({"shape_margin": 0.0}).shape_margin == 0.0

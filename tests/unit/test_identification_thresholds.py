@@ -9,11 +9,15 @@ import numpy as np
 import pytest
 import scipy.stats
 
+from fdi_service.evaluation.tail_calibration import true_rates
 from fdi_service.identification.thresholds import (
     MIN_FIT_BLOCKS,
     XI_MAX,
+    TailFit,
     block_maxima,
+    fit_gev,
     fit_tail,
+    standard_errors,
     threshold_for_rate,
 )
 
@@ -54,7 +58,8 @@ def test_a_bounded_tail_is_not_trusted_and_a_very_heavy_one_is_capped() -> None:
     rng = np.random.default_rng(5)
     bounded = rng.uniform(0.0, 10.0, size=500)  # a fitted xi < 0 would stop just over 10
     fit = fit_tail(bounded, BLOCK_S)
-    assert fit.shape == 0.0 and fit.threshold(0.1) > 15.0
+    assert fit.fitted_shape == 0.0 and 0.0 < fit.shape < 0.1  # Gumbel, and its error
+    assert fit.threshold(0.1) > 15.0
     wild = scipy.stats.genextreme.rvs(-1.0, 10.0, 2.0, size=500, random_state=rng)
     assert fit_tail(wild, BLOCK_S).shape == 0.5
 
@@ -110,3 +115,34 @@ def test_few_blocks_take_the_heaviest_tail_allowed_instead_of_estimating_it() ->
     fit = fit_tail(few, BLOCK_S)
     assert fit.shape == XI_MAX
     assert fit.threshold(0.1) > scipy.stats.gumbel_r.isf(_per_block(0.1), 10.0, 2.0)
+
+
+def test_a_shape_fitted_from_some_tens_of_blocks_is_raised_by_its_standard_error() -> None:
+    """A tail fitted from 40 blocks as a Gumbel one may be a heavier one the blocks cannot tell
+    from it: the shape used is the fitted one plus its standard error, the location and scale
+    fitted again with it, so the threshold is higher than the fitted law's own."""
+    rng = np.random.default_rng(4)
+    blocks = scipy.stats.gumbel_r.rvs(10.0, 2.0, size=40, random_state=rng)
+    fit = fit_tail(blocks, BLOCK_S)
+    location, scale, fitted = fit_gev(blocks, 0.0, XI_MAX)
+    error = standard_errors(blocks, location, scale, fitted)[2]
+    assert fit.fitted_shape == fitted
+    assert 0.05 < error < 0.3 and fit.shape == pytest.approx(min(fitted + error, XI_MAX))
+    assert (fit.location, fit.scale) == pytest.approx(fit_gev(blocks, fit.shape, fit.shape)[:2])
+    plain = TailFit(location, scale, fitted, fit.positive_fraction, 40, fit.largest, BLOCK_S)
+    assert fit.threshold(0.1) > plain.threshold(0.1)
+    assert fit.rate_per_hour(fit.threshold(0.1)) == pytest.approx(0.1, rel=1e-6)
+    as_fitted = fit_tail(blocks, BLOCK_S, shape_margin=0.0)  # [identify] shape_margin = 0
+    assert (as_fitted.location, as_fitted.scale, as_fitted.shape) == (location, scale, fitted)
+
+
+def test_the_shapes_error_brings_new_flights_near_the_stated_rate() -> None:
+    """The rate a threshold gives on new flights is the law's tail beyond it. Over 40 draws of
+    70 blocks (about the 24 min of ALFA flight) of a known law of shape 0.15, the fitted law's
+    own quantile is crossed on average many times as often as stated (the far tail grows
+    steeply with the shape, which 70 blocks fix to about 0.1); with the shape's standard
+    error added, about as often as stated, and never more often in any draw."""
+    with_error = true_rates(0.15, 70, draws=40, seed=0)
+    without = true_rates(0.15, 70, draws=40, seed=0, margin=0.0)
+    assert np.mean(with_error) < 2.0 and np.mean(without) > 4.0 * np.mean(with_error)
+    assert np.all(with_error <= without)

@@ -49,7 +49,12 @@ def _wandering(seed: int):
 
 @pytest.fixture(scope="module")
 def fitted():
-    return fit_redundancy([_wandering(s) for s in range(12)], DT)
+    """The tails' fitted shapes as they are (``shape_margin`` 0): the roughness pair's mechanism
+    is tested here, the threshold method in test_identification_thresholds. These flights'
+    roughness statistic is so heavy (shape 0.47 fitted from 71 blocks) that its standard error
+    takes it to the heaviest shape allowed, 1153 against 821, where a 2 m/s noise crosses it on
+    seed 33 and not on seed 39 (on ALFA the pair had too few blocks to fit a shape: unchanged)."""
+    return fit_redundancy([_wandering(s) for s in range(12)], DT, shape_margin=0.0)
 
 
 def _pitot_triangle(model):
