@@ -375,10 +375,10 @@ def calibrate(
     number), and each test's threshold is the quantile of the extreme-value law fitted to the
     maxima of its nominal statistic over blocks of ``block_s`` seconds, its shape raised by
     ``shape_margin`` standard errors (fdi_service.identification.thresholds), never below its
-    chi-square floor (the value white
-    residuals would cross with probability 1e-6 per sample). The detector itself is run over
-    the nominal data, so the statistics are the ones the monitor computes online. A residual
-    test whose model does not predict over the test's delay (residual_test_holds) does not run.
+    chi-square floor (the value white residuals would cross with probability 1e-6 per sample).
+    The detector itself is run over the nominal data, so the statistics are the ones the
+    monitor computes online. A residual test whose model does not predict over the test's
+    delay (residual_test_holds) does not run.
 
     Returns the model and, per test (by channel, pair label or "response:<state>"), the largest
     nominal statistic, the expected false alarms per hour at the threshold (None where too few
