@@ -430,8 +430,13 @@ def _clear_spread(ratio: float, state: _PairState, floor: float) -> float:
     if state.cov is None or not state.regressors:
         return ratio
     h = (1.0, *state.regressors)
-    held = sum(map(mul, h, _times(state.cov, h)))
+    held = _quadratic(state.cov, h)
     return math.sqrt(ratio * ratio + max(held, 0.0) / max(state.var, floor))
+
+
+def _quadratic(matrix: list[list[float]], vector: tuple[float, ...]) -> float:
+    """``v' M v`` of a coupled pair's covariance (or a block of it) and a rate vector."""
+    return sum(map(mul, vector, _times(matrix, vector)))
 
 
 def _times(matrix: list[list[float]], vector: tuple[float, ...]) -> list[float]:
@@ -522,7 +527,7 @@ def _coupling_spread(state: _PairState, floor: float) -> float:
         return 0.0
     rates = state.regressors
     block = [row[1:] for row in state.cov[1:]]
-    spread = sum(map(mul, rates, _times(block, rates)))
+    spread = _quadratic(block, rates)
     return max(spread, 0.0) / max(state.var, floor)
 
 

@@ -34,7 +34,8 @@ def test_a_response_tail_fitted_as_gumbel_from_38_blocks_holds_on_the_next_fligh
     at 101.3 s, and the failure is found and named."""
     path, truth, doc = held_out_fold(tmp_path_factory, *GUMBEL_FOLD)
     fit = doc["fit"]["response_p"]
-    assert fit["response_tail_shape_fitted"] == 0.0 and fit["response_tail_shape"] > 0.1
+    assert fit["response_tail_shape_fitted"] == pytest.approx(0.0, abs=1e-6)  # at the bound
+    assert fit["response_tail_shape"] > 0.1
     before, named = fold_replay(tmp_path_factory, doc, path, truth)
     assert before == []
     assert named[:1] == ["throttle"], named

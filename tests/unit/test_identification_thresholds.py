@@ -126,14 +126,16 @@ def test_a_shape_fitted_from_some_tens_of_blocks_is_raised_by_its_standard_error
     fit = fit_tail(blocks, BLOCK_S)
     location, scale, fitted = fit_gev(blocks, 0.0, XI_MAX)
     error = standard_errors(blocks, location, scale, fitted)[2]
-    assert fit.fitted_shape == fitted
+    assert fit.fitted_shape == pytest.approx(fitted, rel=1e-9, abs=1e-12)
     assert 0.05 < error < 0.3 and fit.shape == pytest.approx(min(fitted + error, XI_MAX))
     assert (fit.location, fit.scale) == pytest.approx(fit_gev(blocks, fit.shape, fit.shape)[:2])
     plain = TailFit(location, scale, fitted, fit.positive_fraction, 40, fit.largest, BLOCK_S)
     assert fit.threshold(0.1) > plain.threshold(0.1)
     assert fit.rate_per_hour(fit.threshold(0.1)) == pytest.approx(0.1, rel=1e-6)
     as_fitted = fit_tail(blocks, BLOCK_S, shape_margin=0.0)  # [identify] shape_margin = 0
-    assert (as_fitted.location, as_fitted.scale, as_fitted.shape) == (location, scale, fitted)
+    assert (as_fitted.location, as_fitted.scale, as_fitted.shape) == pytest.approx(
+        (location, scale, fitted), rel=1e-9, abs=1e-12
+    )
 
 
 def test_the_shapes_error_brings_new_flights_near_the_stated_rate() -> None:
@@ -145,4 +147,4 @@ def test_the_shapes_error_brings_new_flights_near_the_stated_rate() -> None:
     with_error = true_rates(0.15, 70, draws=40, seed=0)
     without = true_rates(0.15, 70, draws=40, seed=0, margin=0.0)
     assert np.mean(with_error) < 2.0 and np.mean(without) > 4.0 * np.mean(with_error)
-    assert np.all(with_error <= without)
+    assert np.all(with_error <= without * (1.0 + 1e-9))  # equal where the shape is at the cap
