@@ -5,7 +5,9 @@ detections against it (fdi_service.evaluation.scoring). With ``--leave-one-out``
 scored with an airframe identified without it: from the other flights' nominal parts (flights
 without a failure whole, failure flights up to their onset). With ``--leave-out K --folds N``
 each of N folds holds K flights out and scores each of them (a row per flight and fold): how
-the monitor does with an airframe identified on fewer flights.
+the monitor does with an airframe identified on fewer flights. With ``--leave-out-day`` each fold
+holds out one day's flights (by the UTC date the log starts): how it does on a day it has not
+seen.
 """
 
 from __future__ import annotations
@@ -35,6 +37,11 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument(
         "--folds", type=int, metavar="N", help="folds of --leave-out (default: one a flight)"
+    )
+    p.add_argument(
+        "--leave-out-day",
+        action="store_true",
+        help="identify without each day's flights (by the UTC date each log starts)",
     )
     p.add_argument("--seed", type=int, default=0, help="which flights --leave-out draws")
     p.add_argument("--servos", help="servo map for --leave-out when the logs carry none")
@@ -70,12 +77,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"fdi-service score: {exc}", file=sys.stderr)
         return 2
     config = with_airframe(load_config(args.config), args.airframe)
-    if folds:  # one airframe a fold, identified in memory: no file to hash
+    if args.leave_out_day:  # one airframe a fold, identified in memory: no file to hash
+        provenance = in_memory(LEAVE_OUT_DAY)
+    elif folds:
         provenance = in_memory(LEAVE_ONE_OUT if len(folds[0]) == 1 else LEAVE_OUT)
     else:
         provenance = for_config(config)
     try:
-        if folds:
+        if folds or args.leave_out_day:
             scores = _leave_out(flights, folds, args, config, provenance)
         else:
             scores = [
@@ -101,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
 # The airframes of --leave-one-out and --leave-out K: one a fold, identified in memory.
 LEAVE_ONE_OUT = "leave-one-out: identified from the other flights"
 LEAVE_OUT = "leave-out: identified without the fold's flights"
+LEAVE_OUT_DAY = "leave-out-day: identified without the flights of the day held out"
 
 
 def _scored(
@@ -120,12 +130,15 @@ def _scored(
 
 
 def _folds(args: argparse.Namespace, flights: int) -> list[tuple[int, ...]]:
-    """The folds --leave-one-out or --leave-out K [--folds N] asks for (none: no identification).
-    ValueError names what cannot be done."""
+    """The folds --leave-one-out or --leave-out K [--folds N] asks for (none: no identification,
+    or --leave-out-day's, which the logs' days give once read). ValueError names what cannot be
+    done."""
     from fdi_service.identification.leave_one_out import choose_folds
 
     if args.leave_one_out and args.leave_out is not None:
         raise ValueError("--leave-one-out is --leave-out 1: give one of them")
+    if args.leave_out_day and (args.leave_one_out or args.leave_out is not None):
+        raise ValueError("--leave-out-day chooses its own folds: give it alone")
     if args.leave_out is None:
         if args.folds is not None:
             raise ValueError("--folds needs --leave-out K")
@@ -143,22 +156,37 @@ def _leave_out(
 ) -> list[dict[str, Any]]:
     """Each flight a fold holds out scored against the airframe identified without them, with
     its closest approach; each in the worker that identified its fold. With more than one held
-    out, each row names the flights held out with it (``held_out``)."""
+    out, each row names the flights held out with it (``held_out``). With --leave-out-day the
+    folds are the days (none given here), and each row names its day (``day``)."""
     from functools import partial
 
-    from fdi_service.identification.identify import IdentifyOptions
-    from fdi_service.identification.leave_one_out import each_fold, nominal_parts
+    from fdi_service.identification.identify import IdentifyError, IdentifyOptions
+    from fdi_service.identification.leave_one_out import (
+        days_of,
+        each_fold,
+        folds_by_day,
+        nominal_parts,
+    )
     from fdi_service.identification.servo_map import parse_servo_map
 
     options = IdentifyOptions.from_config(config.get("identify"))
     servo_map = parse_servo_map(args.servos) if args.servos else None
     inputs = nominal_parts(flights, servo_map, options.dt)
+    days = None
+    if args.leave_out_day:
+        try:
+            days = days_of(inputs.flights)
+            folds = folds_by_day(days)
+        except ValueError as exc:
+            raise IdentifyError(f"--leave-out-day: {exc}") from exc
     task = partial(_held_out_score, flights, config, options, provenance, args.window)
     scores = []
     for fold, (_, held) in zip(folds, each_fold(inputs, options, task, folds=folds), strict=True):
         for score in held:
             if len(fold) > 1:
                 score["held_out"] = [str(flights[i][0]) for i in fold]  # as "log" names it
+            if days is not None:
+                score["day"] = days[fold[0]]
             scores.append(score)
     return scores
 

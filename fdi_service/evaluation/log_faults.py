@@ -862,20 +862,13 @@ def _dash(value: Any) -> str:
     return "-" if value is None else str(value)
 
 
-def fold_documents(
-    inputs: Any, options: Any, indices: list[int]
-) -> Iterator[tuple[int, dict[str, Any]]]:
-    """The airframe identified without flight i, for each i (the slow part)."""
+def _score_fold(job: tuple[Any, ...]) -> list[dict[str, Any]]:
+    """One held-out flight: identify without it (and the flights held out with it), then every
+    fault (a worker's task)."""
     from fdi_service.identification.leave_one_out import fold_document
 
-    for i in indices:
-        yield i, fold_document(inputs, (i,), options)
-
-
-def _score_fold(job: tuple[Any, ...]) -> list[dict[str, Any]]:
-    """One held-out flight: identify without it, then every fault (a worker's task)."""
-    i, src, truth, inputs, options, config, specs, duration, work = job
-    ((_, doc),) = fold_documents(inputs, options, [i])
+    i, fold, src, truth, inputs, options, config, specs, duration, work = job
+    doc = fold_document(inputs, fold, options)
     return score_flight(i, src, truth, doc, config, specs, duration, work)
 
 
@@ -886,17 +879,19 @@ def measure(
     fault_duration_s: float | None = None,
     workers: int = 1,
     progress: Callable[[str], None] | None = None,
+    by_day: bool = False,
 ) -> list[dict[str, Any]]:
     """Each flight of ``folder`` with ground truth, against an airframe identified without
-    it (``score --leave-one-out``'s folds), with each fault written in from half-way through
-    its nominal part. Everything written goes to a temporary folder, removed at the end."""
+    it (``score --leave-one-out``'s folds; with ``by_day``, without any flight of its day, as
+    ``score --leave-out-day``), with each fault written in from half-way through its nominal
+    part. Everything written goes to a temporary folder, removed at the end."""
     import tempfile
     from concurrent.futures import ProcessPoolExecutor
 
     from fdi_service.config import load_config
     from fdi_service.evaluation.scoring import find_flights
     from fdi_service.identification.identify import IdentifyOptions
-    from fdi_service.identification.leave_one_out import nominal_parts
+    from fdi_service.identification.leave_one_out import days_of, folds_by_day, nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map
 
     flights = find_flights(folder)
@@ -906,16 +901,20 @@ def measure(
     options = IdentifyOptions.from_config(config.get("identify"))
     servo_map = parse_servo_map(servos) if servos else None
     inputs = nominal_parts(flights, servo_map, options.dt)
+    fold_of = {i: (i,) for i in range(len(flights))}
+    if by_day:
+        fold_of = {i: fold for fold in folds_by_day(days_of(inputs.flights)) for i in fold}
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="log-faults-") as tmp:
         jobs = [
-            (i, src, truth, inputs, options, config, specs, fault_duration_s, Path(tmp))
+            (i, fold_of[i], src, truth, inputs, options, config, specs, fault_duration_s,
+             Path(tmp))
             for i, (src, truth) in enumerate(flights)
-        ]
+        ]  # fmt: skip
         if workers > 1:
             with ProcessPoolExecutor(workers) as pool:
                 results = pool.map(_score_fold, jobs)
-                for (_, src, *_rest), result in zip(jobs, results, strict=True):
+                for (_, _, src, *_rest), result in zip(jobs, results, strict=True):
                     rows += result
                     if progress:
                         progress(f"{src.name}: {len(result)} faults scored")
@@ -923,7 +922,7 @@ def measure(
             for job in jobs:
                 rows += _score_fold(job)
                 if progress:
-                    progress(f"{job[1].name}: {len(rows)} faults scored so far")
+                    progress(f"{job[2].name}: {len(rows)} faults scored so far")
     return rows
 
 
@@ -944,6 +943,11 @@ def main(argv: list[str] | None = None) -> int:
         "--fault-duration", type=float, help="s the sensor stays faulty (default: to the end)"
     )
     parser.add_argument("--workers", type=int, default=1, help="processes (one per flight)")
+    parser.add_argument(
+        "--leave-out-day",
+        action="store_true",
+        help="identify without every flight of the replayed flight's day (its log's UTC date)",
+    )
     parser.add_argument("--json", action="store_true", help="print rows and summary as JSON")
     args = parser.parse_args(argv)
     try:
@@ -953,7 +957,8 @@ def main(argv: list[str] | None = None) -> int:
         if not args.dir.is_dir():
             raise LogFaultError(f"{args.dir}: no such folder")
         started = time.monotonic()
-        rows = measure(args.dir, args.servos, specs, args.fault_duration, args.workers, _say)
+        rows = measure(args.dir, args.servos, specs, args.fault_duration, args.workers, _say,
+                       args.leave_out_day)  # fmt: skip
     except (LogFaultError, ValueError) as exc:
         print(f"log_faults: {exc}", file=sys.stderr)
         return 2

@@ -73,6 +73,7 @@ class FlightArrays:
     outputs: dict[str, np.ndarray]  # channel -> PWM us
     fresh: dict[str, np.ndarray]  # channel or signal -> bool: its sample arrived in that step
     use: np.ndarray  # bool: steps inside the nominal segments asked for
+    start_s: float = math.nan  # the log's first message on its own clock (a .tlog's: UNIX time)
 
     def select(self, mask: np.ndarray) -> FlightArrays:
         return replace(self, use=self.use & mask)

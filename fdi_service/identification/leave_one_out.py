@@ -81,6 +81,39 @@ def choose_folds(flights: int, leave_out: int, folds: int, seed: int = 0) -> lis
     return out[:folds]
 
 
+# A log whose first message is stamped before 2000-01-01 UTC counts from the autopilot's boot (a
+# DataFlash log without GPS time, a ULog), not from the wall clock: its day is not known.
+WALL_CLOCK_AFTER_S = 946_684_800.0
+
+
+def days_of(flights: Sequence[FlightArrays]) -> list[str]:
+    """Each flight's UTC date (YYYY-MM-DD), from its log's first message on the wall clock (a
+    .tlog's stamps are the ground station's clock). ValueError naming every flight whose log
+    counts from boot instead."""
+    import datetime as _dt
+
+    unknown = [f.name for f in flights if not f.start_s >= WALL_CLOCK_AFTER_S]
+    if unknown:
+        raise ValueError(
+            "no wall-clock start, so no day, in " + ", ".join(unknown) + " (stamped from "
+            "the autopilot's boot: a DataFlash log without GPS time, or a ULog)"
+        )
+    return [_dt.datetime.fromtimestamp(f.start_s, _dt.UTC).date().isoformat() for f in flights]
+
+
+def folds_by_day(days: Sequence[str]) -> list[Fold]:
+    """A fold per day: the flights of one date held out together (a new day's weather, wind and
+    installation are what an airframe identified on the other days has not seen), the days in
+    the order their first flight comes. ValueError with fewer than two days."""
+    groups: dict[str, list[int]] = {}
+    for i, day in enumerate(days):
+        groups.setdefault(day, []).append(i)
+    if len(groups) < 2:
+        raise ValueError(f"every flight is of one day ({days[0] if days else 'none'}): a day "
+                         "cannot be held out of it")  # fmt: skip
+    return [tuple(members) for members in groups.values()]
+
+
 def each_fold(
     inputs: Inputs,
     options: IdentifyOptions,

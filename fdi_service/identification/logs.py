@@ -64,6 +64,7 @@ class LogContents:
     steps: list[Any] = field(default_factory=list)  # GridStep
     names: tuple[str, ...] = ()
     servos_seen: frozenset[int] = frozenset()
+    start_s: float = math.nan  # the first message's time on the log's own clock
 
 
 def sha256_of(path: Path) -> str:
@@ -122,6 +123,7 @@ def read_log(
         steps=steps,
         names=grid.names,
         servos_seen=frozenset(servos_seen),
+        start_s=math.nan if first is None else float(first),
     )
 
 
@@ -150,4 +152,5 @@ def flight_arrays(contents: LogContents, servo_map: ServoMap, name: str) -> Flig
         outputs=outputs,
         fresh=fresh_out,
         use=np.ones(len(time_s), dtype=bool),
+        start_s=contents.start_s,
     )

@@ -251,8 +251,8 @@ def held_out_fold(
     document identified on the nominal parts of the other shared flights but ``unseen`` (held
     out too, for another module's fault: both modules then share the one identification);
     skips when absent."""
-    from fdi_service.evaluation.log_faults import fold_documents
     from fdi_service.identification.identify import IdentifyOptions
+    from fdi_service.identification.leave_one_out import fold_document
 
     flights, inputs = alfa_nominal_inputs(tmp_path_factory)
     names = sorted((held_out, *unseen))  # whichever module asks first, the same fold
@@ -267,8 +267,7 @@ def held_out_fold(
     fold = alfa_subset(inputs, flights, [flights[i][0].name for i in keep])
 
     def identify() -> dict[str, Any]:
-        ((_, doc),) = fold_documents(fold, IdentifyOptions(), [0])
-        return doc
+        return fold_document(fold, (0,), IdentifyOptions())
 
     key = (names, [path for path, _ in flights], repr(IdentifyOptions()))
     stamps = "-".join(name[:14] for name in names)  # each flight's time: a file name's length

@@ -127,10 +127,8 @@ def test_score_leave_out_scores_each_flight_a_fold_holds_out_and_names_the_other
     flight, scores the two it left out, each row naming both."""
     names = ("carbonZ_2018-07-18-15-53-31_1_engine_failure", "carbonZ_2018-07-18-16-22-01_engine_"
              "failure_with_emr_traj", "carbonZ_2018-07-30-16-39-00_1_engine_failure")  # fmt: skip
-    for name in names:  # links into the shared folder, not copies
-        for suffix in (".tlog", ".truth.json"):
-            (tmp_path / f"{name}{suffix}").symlink_to(ALFA / f"{name}{suffix}")
-    argv = ["score", str(tmp_path), "--leave-out", "2", "--folds", "1", "--servos", SERVOS]
+    argv = ["score", str(_linked(tmp_path, *names)), "--leave-out", "2", "--folds", "1",
+            "--servos", SERVOS]  # fmt: skip
     done = in_process(cli.main, [*argv, "--json"], capfd)
     assert done.returncode == 0, done.stderr
     result = json.loads(done.stdout)
@@ -139,6 +137,47 @@ def test_score_leave_out_scores_each_flight_a_fold_holds_out_and_names_the_other
     assert set(rows[0]["held_out"]) == {r["log"] for r in rows}
     assert result["provenance"]["airframe"].startswith("leave-out: ")
     assert all(r["failure_type"] == "engine" for r in rows)
+
+
+def _linked(folder: Path, *names: str) -> Path:
+    for name in names:  # links into the shared folder, not copies
+        for suffix in (".tlog", ".truth.json"):
+            (folder / f"{name}{suffix}").symlink_to(ALFA / f"{name}{suffix}")
+    return folder
+
+
+def test_score_leave_out_day_holds_out_each_days_flights_together(tmp_path, capfd):
+    """`score --leave-out-day` on two flights of 2018-07-18 and one of 2018-07-30: the two of
+    the 18th scored against an airframe identified on the 30th's alone, and the 30th's against
+    one identified on the two of the 18th; each row names its day, and the flights held out
+    with it."""
+    july_18 = ("carbonZ_2018-07-18-15-53-31_1_engine_failure",
+               "carbonZ_2018-07-18-16-22-01_engine_failure_with_emr_traj")  # fmt: skip
+    july_30 = "carbonZ_2018-07-30-17-20-01_engine_failure_with_emr_traj"
+    folder = _linked(tmp_path, *july_18, july_30)
+    argv = ["score", str(folder), "--leave-out-day", "--servos", SERVOS, "--json"]
+    done = in_process(cli.main, argv, capfd)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    assert result["provenance"]["airframe"].startswith("leave-out-day: ")
+    rows = {Path(r["log"]).stem: r for r in result["flights"]}
+    assert [rows[n]["day"] for n in (*july_18, july_30)] == ["2018-07-18"] * 2 + ["2018-07-30"]
+    assert {Path(p).stem for p in rows[july_18[0]]["held_out"]} == set(july_18)
+    assert rows[july_18[1]]["held_out"] == rows[july_18[0]]["held_out"]
+    assert "held_out" not in rows[july_30]  # alone on its day
+    assert all(r["failure_type"] == "engine" for r in rows.values())
+
+
+def test_score_leave_out_day_refuses_flights_of_one_day(tmp_path, capfd):
+    folder = _linked(tmp_path, "carbonZ_2018-07-18-15-53-31_1_engine_failure",
+                     "carbonZ_2018-07-18-16-37-39_1_no_failure")  # fmt: skip
+    argv = ["score", str(folder), "--leave-out-day", "--servos", SERVOS]
+    done = in_process(cli.main, argv, capfd)
+    assert done.returncode == 2
+    assert done.stderr.strip() == (
+        "fdi-service score: --leave-out-day: every flight is of one day (2018-07-18): a day "
+        "cannot be held out of it"
+    )
 
 
 # ---------------------------------------------------------------------------- bad input

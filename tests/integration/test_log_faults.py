@@ -274,13 +274,9 @@ def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(
     September flight's pitot reads 0. The flights as the run's other ALFA modules read them
     (alfa_nominal_inputs: the same nominal parts)."""
     from fdi_service.config import load_config
-    from fdi_service.evaluation.log_faults import (
-        FaultSpec,
-        fold_documents,
-        score_flight,
-        unit_problem,
-    )
+    from fdi_service.evaluation.log_faults import FaultSpec, score_flight, unit_problem
     from fdi_service.identification.identify import IdentifyOptions
+    from fdi_service.identification.leave_one_out import fold_document
 
     names = [
         "07-18-16-37-39_1_no_failure",
@@ -295,7 +291,7 @@ def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(
     options = IdentifyOptions()
     inputs = alfa_subset(every, flights, names)
     specs = (FaultSpec("bias", "gyro_q", 0.15, "SCALED_IMU2"), FaultSpec("stuck", "airspeed", 0.0))
-    ((_, doc),) = fold_documents(inputs, options, [0])
+    doc = fold_document(inputs, (0,), options)
     rows = score_flight(0, paths[0], {}, doc, load_config(), specs, 10.0, tmp_path)
     gyro, airspeed = rows
     assert gyro["start_s"] == pytest.approx(15.2, abs=0.1)  # half-way through the 30 s flight

@@ -1,16 +1,20 @@
 """The folds of `score --leave-out K`: k flights held out of each, every flight about as often
-as any other, the same for a seed; leaving one out is each flight once, in order. What cannot
-be done is refused with a message naming it."""
+as any other, the same for a seed; leaving one out is each flight once, in order. The folds of
+`--leave-out-day`: a day's flights held out together, the day by the UTC date of the log's
+start. What cannot be done is refused with a message naming it."""
 
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter
 
+import numpy as np
 import pytest
 
 from fdi_service import cli
-from fdi_service.identification.leave_one_out import choose_folds
+from fdi_service.identification.command_path import FlightArrays
+from fdi_service.identification.leave_one_out import choose_folds, days_of, folds_by_day
 from tests._cli import in_process
 
 
@@ -45,6 +49,28 @@ def test_what_cannot_be_drawn_is_refused(flights, leave_out, folds, message):
         choose_folds(flights, leave_out, folds)
 
 
+def _started(name: str, start_s: float) -> FlightArrays:
+    empty = np.zeros(0)
+    return FlightArrays(name, empty, {}, {}, {}, empty.astype(bool), start_s=start_s)
+
+
+def test_a_day_is_the_utc_date_of_the_logs_start_and_its_flights_are_held_out_together():
+    # 2018-07-18 23:59:59 UTC, 2018-07-19 00:00:01 UTC, then 2018-07-18 again, 2018-07-30
+    starts = [1531958399.0, 1531958401.0, 1531950000.0, 1532980000.0]
+    days = days_of([_started(f"f{i}", s) for i, s in enumerate(starts)])
+    assert days == ["2018-07-18", "2018-07-19", "2018-07-18", "2018-07-30"]
+    assert folds_by_day(days) == [(0, 2), (1,), (3,)]  # in the order each day first comes
+
+
+def test_a_log_stamped_from_boot_has_no_day_and_one_day_cannot_be_held_out():
+    flights = [_started("from-boot.bin", 412.5), _started("a.tlog", 1531958399.0),
+               _started("unread.tlog", math.nan)]  # fmt: skip
+    with pytest.raises(ValueError, match=r"no day, in from-boot.bin, unread.tlog \(stamped"):
+        days_of(flights)
+    with pytest.raises(ValueError, match="every flight is of one day \\(2018-07-18\\)"):
+        folds_by_day(["2018-07-18", "2018-07-18"])
+
+
 def _truth_folder(tmp_path, flights: int):
     for i in range(flights):
         (tmp_path / f"f{i}.tlog").write_bytes(b"")
@@ -61,6 +87,14 @@ def _truth_folder(tmp_path, flights: int):
             "--leave-one-out is --leave-out 1: give one of them",
         ),
         (["--folds", "4"], "--folds needs --leave-out K"),
+        (
+            ["--leave-out-day", "--leave-one-out"],
+            "--leave-out-day chooses its own folds: give it alone",
+        ),
+        (
+            ["--leave-out-day", "--leave-out", "2"],
+            "--leave-out-day chooses its own folds: give it alone",
+        ),
     ],
 )
 def test_the_command_refuses_folds_it_cannot_draw_before_reading_a_log(
