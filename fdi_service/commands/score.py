@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-# The airframes of --leave-one-out and --leave-out K: one a fold, identified in memory.
+# The airframes of --leave-one-out, --leave-out K and --leave-out-day: one a fold, in memory.
 LEAVE_ONE_OUT = "leave-one-out: identified from the other flights"
 LEAVE_OUT = "leave-out: identified without the fold's flights"
 LEAVE_OUT_DAY = "leave-out-day: identified without the flights of the day held out"
