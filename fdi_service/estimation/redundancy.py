@@ -71,6 +71,14 @@ SEA_LEVEL_PA = 101325.0
 GYRO_AXES = ("p", "q", "r")
 QUIET_SHARE = 0.25  # of the first calibrated threshold: the pair's quiet_limit (see the doc)
 SIGMA_FLOOR = 1.0  # the running sigma of a pair never falls under this part of the nominal
+# A quiet sample moves a step pair's running variance as if it stood at most this many running
+# sigmas off: a slow departure (a pitot falling 1 m/s each second) would otherwise widen the
+# spread it is measured by as fast as it departs (3 s of that fall took the pitot's spread
+# against its own pressure from 0.10 to 0.29 m/s), while a rougher day's difference still
+# widens it. Not a drift pair's: its CUSUM adds a rough patch's departures up, and its spread
+# widening with them keeps them from piling up (clipped, the pushover of 07-18-16-22 came to
+# 0.90 of the pitot drift pair's threshold in the leave-one-out, against 0.65).
+VARIANCE_CLIP = 3.0
 KINEMATIC_PRE_STEPS = 40  # steps of attitude before the onset the kinematic drift is fitted on
 CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline to clear
 # A quiet spell may hold one sample out of its band in every CLEAR_EXIT_EVERY of its samples
@@ -266,8 +274,13 @@ class RedundantPair:
     drift: float = 0.0  # > 0: a CUSUM of the first window's z with this allowance (0: step test)
     roughness: bool = False  # the test is of (d(j) - d(j-1))**2, upward only (noise)
     quiet_limit: float = math.inf  # the baseline follows a statistic under this (inf: always)
+    # the gain a step of a first-order low-pass the second unit's reading goes through before it
+    # is compared (1: as read): the autopilot filters the pitot's pressure into its airspeed
+    smoothing: float = 1.0
 
     def __post_init__(self) -> None:
+        if not 0.0 < self.smoothing <= 1.0:
+            raise ValueError(f"{self.label}: smoothing {self.smoothing} is not in (0, 1]")
         if len(self.cross) != len(self.cross_signals):
             raise ValueError(
                 f"{self.label}: {len(self.cross)} cross coefficients for "
@@ -415,6 +428,29 @@ def _measure(name: str, signals: Mapping[str, float], measured: dict[str, float]
     return value
 
 
+def _clipped_square(delta: float, var: float) -> float:
+    """``delta**2``, at most VARIANCE_CLIP**2 running variances."""
+    return min(delta * delta, VARIANCE_CLIP * VARIANCE_CLIP * var)
+
+
+def low_pass(previous: float, value: float, gain: float) -> float:
+    """One step of a first-order low-pass: ``previous + gain (value - previous)``, started at
+    the first value (``previous`` NaN); an absent value (NaN) leaves it at ``previous``."""
+    if value != value or previous != previous:
+        return previous if value != value else value
+    return previous + gain * (value - previous)
+
+
+def low_passed(values: np.ndarray, gain: float) -> np.ndarray:
+    """A series through :func:`low_pass`, step by step, as a pair's detector filters it."""
+    out = np.empty(len(values))
+    previous = math.nan
+    for k, value in enumerate(np.asarray(values, dtype=float).tolist()):
+        previous = low_pass(previous, value, gain)
+        out[k] = previous if value == value else math.nan
+    return out
+
+
 def _coupling(state: _PairState, size: int) -> list[float]:
     """This flight's coupling correction of a pair (zeros before any is estimated)."""
     return list(state.coupling) if state.coupling is not None else [0.0] * size
@@ -559,6 +595,7 @@ class _PairState:
     previous: float = math.nan  # a roughness pair's previous difference
     previous_step: int = -1  # and the step it was sampled in
     level: tuple[float, int] = (0.0, 0)  # a roughness pair's mean difference while starting
+    smoothed: float = math.nan  # the second unit's low-passed reading (a pair with smoothing)
 
 
 @dataclass(frozen=True)
@@ -758,10 +795,15 @@ class RedundancyDetector:
         measured: dict[str, float],
     ) -> float:
         """The difference of a new sample (NaN without one). The second's values are kept every
-        step for the lag (``lag`` steps back); without a lag only a sampled step's is read.
-        ``measured``: the step's measurements so far (by name), which this one adds to."""
-        if pair.lag or sampled:
+        step for the lag (``lag`` steps back), and low-passed every step for a pair with
+        smoothing; otherwise only a sampled step's is read. ``measured``: the step's
+        measurements so far (by name), which this one adds to."""
+        smoothing = pair.smoothing < 1.0
+        if pair.lag or sampled or smoothing:
             second = _measure(pair.second_signal, signals, measured)
+            if smoothing:  # an absent reading leaves the filter where it was, and is absent
+                state.smoothed = low_pass(state.smoothed, second, pair.smoothing)
+                second = state.smoothed if second == second else math.nan
             cross = pair.cross_signals
             others = tuple([float(signals.get(n, math.nan)) for n in cross]) if cross else ()
             state.seconds.append((second, others))  # holds the last lag + 1
@@ -828,7 +870,8 @@ class RedundancyDetector:
         state.baseline += self._alpha * delta
         if pair.roughness:
             return
-        state.var += self._alpha * (delta * delta - state.var)
+        square = delta * delta if pair.drift > 0 else _clipped_square(delta, state.var)
+        state.var += self._alpha * (square - state.var)
         state.var = max(state.var, constants.floor)
 
     def _estimate(
@@ -870,7 +913,7 @@ class RedundancyDetector:
         if startup:  # the mean square innovation (none yet at the first sample)
             state.var = 0.0 if n == 1 else state.var + (innovation**2 - state.var) / n
         else:
-            state.var += self._alpha * (innovation**2 - state.var)
+            state.var += self._alpha * (_clipped_square(innovation, state.var) - state.var)
             state.var = max(state.var, constants.floor)
 
     @staticmethod

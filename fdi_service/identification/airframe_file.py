@@ -164,7 +164,8 @@ def airframe_document(
 _PAIR_KEYS = ("quantity", "first", "second", "first_signal", "second_signal", "scale", "offset",
               "lag", "sigma", "windows", "window_ratio", "threshold", "start_limit",
               "frozen_samples", "single", "min_second", "sample_on", "cross_signals",
-              "cross", "coupling_sd", "drift", "roughness", "quiet_limit")  # fmt: skip
+              "cross", "coupling_sd", "drift", "roughness", "quiet_limit",
+              "smoothing")  # fmt: skip
 
 
 def redundancy_table(model: RedundancyModel) -> dict[str, Any]:
@@ -368,6 +369,10 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
         numeric = isinstance(quiet_limit, int | float) and not isinstance(quiet_limit, bool)
         if not numeric or not quiet_limit > 0:
             raise ConfigError(f"{at}quiet_limit", quiet_limit, "must be a number > 0")
+        smoothing = t.get("smoothing", 1.0)  # files without it: the second as read
+        numeric = isinstance(smoothing, int | float) and not isinstance(smoothing, bool)
+        if not numeric or not 0 < smoothing <= 1:
+            raise ConfigError(f"{at}smoothing", smoothing, "must be a number in (0, 1]")
         pairs.append(
             RedundantPair(
                 quantity=_need(t, "quantity", at, str),
@@ -393,6 +398,7 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 drift=float(drift),
                 roughness=roughness,
                 quiet_limit=float(quiet_limit),
+                smoothing=float(smoothing),
             )
         )  # fmt: skip
     return RedundancyModel(

@@ -202,6 +202,11 @@ def _format_redundancy(redundancy: dict[str, Any] | None) -> list[str]:
             f"  ({redundancy['tests_without_a_tail']} test(s) had too few nominal blocks with a "
             "statistic to fit a tail: no rate claimed)"
         )
+    lines += [
+        f"  low-passed: {p['quantity']}: {p['first']} / {p['second']}: the second through a "
+        f"first-order low-pass of gain {p['smoothing']:g} a step, as the autopilot filters it"
+        for p in redundancy["pairs"] if "smoothing" in p
+    ]  # fmt: skip
     lines += [f"  missing: {m}" for m in redundancy["missing"]]
     # a unit of a flight left out of a fit (with its size), or a pair left untested (why)
     lines += [f"  left out: {d}" for d in redundancy["disagreements"]]

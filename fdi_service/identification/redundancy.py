@@ -44,6 +44,7 @@ from fdi_service.estimation.redundancy import (
     _PairState,
     _sampled,
     imu_signal,
+    low_passed,
     measurement,
     sensor_name,
     threshold_for_rate,
@@ -56,6 +57,11 @@ if TYPE_CHECKING:
 
 WINDOWS = (1, 3, 10, 30)  # steps of the step test's windows
 MAX_LAG = 3  # steps of lag tried between two units
+# The gains a step tried for a smoothed pair's low-pass of its second unit, with each lag. The
+# airspeed an ArduPlane reports is its pitot's pressure low-passed (on ALFA a gain of 0.3 a
+# 0.1-s step, no lag: the pitot against its own pressure 0.08-0.13 m/s rms a flight, against
+# 0.31 m/s read as sampled, a step later)
+SMOOTHING = (1.0, 0.8, 0.6, 0.5, 0.4, 0.3, 0.25, 0.2, 0.15, 0.1)
 RATE_PER_HOUR = 0.01  # stated false alarms per flight hour, all redundancy tests together
 TAIL_QUANTILE = 0.999  # the spreads are set so that this quantile of |z| is Gaussian's
 MIN_PRESENT = 0.5  # a unit is present in a flight when finite in this fraction of it
@@ -118,6 +124,7 @@ class Candidate:
     windows: tuple[int, ...] = WINDOWS  # the test's windows (a drift pair's CUSUM reads the first)
     drift: float = 0.0  # > 0: the test is a CUSUM with this allowance (estimation.redundancy)
     roughness: bool = False  # the test is of the difference's change between samples (noise)
+    smoothed: bool = False  # the second is low-passed, the gain fitted with the lag (SMOOTHING)
 
 
 def candidates() -> list[Candidate]:
@@ -140,7 +147,7 @@ def candidates() -> list[Candidate]:
         Candidate("airspeed", "pitot", "triangle", "pitot_airspeed", "triangle_airspeed",
                   frozen_samples=4, **speed),
         Candidate("airspeed", "pitot", PITOT_PRESSURE, "pitot_airspeed",
-                  "pitot_pressure_airspeed", frozen_samples=4, **speed),
+                  "pitot_pressure_airspeed", frozen_samples=4, smoothed=True, **speed),
         Candidate("airspeed", PITOT_PRESSURE, "triangle", "pitot_pressure_airspeed",
                   "triangle_airspeed", frozen_samples=12, **speed),
         Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", moving=0.5,
@@ -287,21 +294,14 @@ def fit_pair(
     if found is None:
         return {"flights": []}, []
     disagree = list(found.disagree)
-    data = []
-    for i in found.flights:
-        f = flights[i]
-        sampled = _sampled_steps(c, f)
-        a = np.where(sampled, _series(f, c.first_signal), math.nan)
-        second = _series(f, c.second_signal)
-        second = np.where(second > c.min_second, second, math.nan)
-        b = np.column_stack([second, *(_series(f, n) for n in c.cross_signals)])
-        data.append((f, a, b))
     best = None
-    for lag in range(MAX_LAG + 1):
-        coef, var = _scale([(a, _lagged(b, lag)) for _, a, b in data], c.scale_fit)
-        if best is None or var < best[2]:
-            best = (lag, coef, var)
-    lag, coef, _ = best
+    for gain in SMOOTHING if c.smoothed else (1.0,):
+        data = _pair_data(c, [flights[i] for i in found.flights], gain)
+        for lag in range(MAX_LAG + 1):
+            coef, var = _scale([(a, _lagged(b, lag)) for _, a, b in data], c.scale_fit)
+            if best is None or var < best[2]:
+                best = (lag, coef, var, gain, data)
+    lag, coef, _, gain, data = best
     ones = [_scale([(a, _lagged(b, lag))], c.scale_fit)[0][0] for _, a, b in data]
     disagree += _dead(c, data, ones)
     reading = [one for one in ones if not _is_dead(one)]
@@ -356,6 +356,7 @@ def fit_pair(
         "sigma": sigma,
         "start_limit": max(c.start_floor, 4.0 * spread, 6.0 * sigma),
         "flights": [f.name for f, _, _ in kept],
+        "smoothing": gain,
     }
     if c.roughness and kept:
         fitted.update(_roughness_fit(c, kept, coef, offsets))
@@ -365,6 +366,24 @@ def fit_pair(
             why = "the two read alike to the bit: a copy, not a second unit"
         return {"flights": [], "untested": why}, disagree
     return fitted, disagree
+
+
+def _pair_data(
+    c: Candidate, flights: Sequence[FlightArrays], gain: float
+) -> list[tuple[FlightArrays, np.ndarray, np.ndarray]]:
+    """Per flight: the first unit on the pair's sampled steps (NaN elsewhere) and the second's
+    columns (its own value, low-passed with ``gain`` as the detector does, then its cross
+    signals)."""
+    data = []
+    for f in flights:
+        a = np.where(_sampled_steps(c, f), _series(f, c.first_signal), math.nan)
+        second = _series(f, c.second_signal)
+        if gain < 1.0:
+            second = low_passed(second, gain)
+        second = np.where(second > c.min_second, second, math.nan)
+        b = np.column_stack([second, *(_series(f, n) for n in c.cross_signals)])
+        data.append((f, a, b))
+    return data
 
 
 def _is_dead(scale: float) -> bool:
@@ -453,6 +472,7 @@ def _pair_of(
         coupling_sd=fitted["coupling_sd"],
         drift=c.drift,
         roughness=c.roughness,
+        smoothing=fitted.get("smoothing", 1.0),
     )
 
 
@@ -909,6 +929,7 @@ def redundancy_report(
             "coupling_sd": round(p.coupling_sd, 4),
             "offset": round(p.offset, 4),
             "lag_steps": p.lag,
+            **({"smoothing": p.smoothing} if p.smoothing < 1.0 else {}),
             "sigma": round(p.sigma, 4),
             "threshold": round(p.threshold, 2),
             "flights": len(fitted["flights"]),
