@@ -28,7 +28,11 @@ Units and what they change:
 Kinds (``size`` in SI: rad/s, m/s, m): ``bias`` adds ``size``; ``drift`` adds
 ``size * (t - start_s)``; ``stuck`` holds the first faulty frame's true value (per message);
 ``zero`` writes 0 in the field; ``noise`` adds Gaussian noise of std ``size`` drawn from
-``seed``. Time ``t`` is the record stamp in seconds after the log's first record.
+``seed``. On the ``pitot`` the noise is the pressure's, one draw a SCALED_PRESSURE frame, and
+VFR_HUD reports it as the autopilot does, low-passed (REPORTED_LOW_PASS a pressure frame): a
+tube with water in it is noisy at its pressure, and a draw of its own for each VFR_HUD frame
+would make a reported airspeed that no low-pass of the written pressure gives. Time ``t`` is
+the record stamp in seconds after the log's first record.
 """
 
 from __future__ import annotations
@@ -57,6 +61,10 @@ UNIT_OF_QUANTITY = {quantity: units[0] for quantity, units in UNITS_OF_QUANTITY.
 
 ARSPD_RATIO_DEFAULT = 1.9936  # ArduPilot's ARSPD_RATIO: dp [Pa] = V^2 / ratio
 RATIO_FIT_MIN_AIRSPEED = 5.0  # m/s: below it the pitot reading says little about the ratio
+# The autopilot's low-pass from its pitot's pressure to the airspeed it reports, a pressure
+# sample: ArduPlane's on ALFA as `identify` fits it (gain 0.3 a 0.1-s step, the pressure sent at
+# 8-10 Hz): a noisy pressure's noise reaches VFR_HUD at about 0.42 of its std
+REPORTED_LOW_PASS = 0.3
 RATIO_FIT_MIN_PAIRS = 5
 SEA_LEVEL_HPA = 1013.25
 ISA_HEIGHT_M = 44330.77  # h = H (1 - (p / p0)^n), the standard atmosphere's pressure altitude
@@ -288,6 +296,7 @@ def write_fault(src: Path, dst: Path, fault: LogFault) -> dict[str, int]:
     present = dict.fromkeys(counts, False)
     rng = np.random.default_rng(fault.seed)
     held: dict[str, float] = {}
+    reported = _ReportedNoise(fault.kind == "noise" and fault.unit == "pitot")
     out, copied = [], 0
     for record in records:
         field = by_id.get(_msg_id(data, record))
@@ -304,7 +313,9 @@ def write_fault(src: Path, dst: Path, fault: LogFault) -> dict[str, int]:
             continue  # a damaged frame: left as it was
         true_si = field.to_si(float(getattr(msg, field.name)))
         held.setdefault(field.message, true_si)
-        value = _faulty(fault, true_si, time_s, held[field.message], rng, field)
+        value = reported.value(field, true_si, rng, fault.size)
+        if value is None:
+            value = _faulty(fault, true_si, time_s, held[field.message], rng, field)
         new = repack(frame, type(msg), {field.name: value})
         _check(mav, new, field, value, type(msg))
         out += [data[copied : record.start], new]
@@ -316,6 +327,25 @@ def write_fault(src: Path, dst: Path, fault: LogFault) -> dict[str, int]:
     out.append(data[copied:])
     dst.write_bytes(b"".join(out))
     return counts
+
+
+class _ReportedNoise:
+    """A noisy pitot, as an autopilot reports it: a draw for each pressure frame, and VFR_HUD
+    the true airspeed plus those draws low-passed (REPORTED_LOW_PASS a pressure frame)."""
+
+    def __init__(self, on: bool) -> None:
+        self.on = on
+        self.filtered = 0.0  # the reported part of the noise so far (m/s)
+
+    def value(self, field: _Field, true_si: float, rng: Any, std: float) -> float | None:
+        """The frame's new raw value; None where the fault is written as any other."""
+        if not self.on:
+            return None
+        if field.message == "VFR_HUD":
+            return field.from_si(true_si + self.filtered)
+        draw = float(rng.normal(0.0, std))
+        self.filtered += REPORTED_LOW_PASS * (draw - self.filtered)
+        return field.from_si(true_si + draw)
 
 
 def _faulty(

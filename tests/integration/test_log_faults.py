@@ -17,6 +17,7 @@ import pytest
 from pymavlink import mavutil
 
 from fdi_service.evaluation.log_faults import (
+    REPORTED_LOW_PASS,
     LogFault,
     LogFaultError,
     altitude_pressure,
@@ -230,6 +231,29 @@ def test_noise_follows_its_seed(log, tmp_path):
     inside = np.array([b.ygyro - a.ygyro for a, b, t in pairs if fault.active(t)])
     assert all(a.ygyro == b.ygyro for a, b, t in pairs if not fault.active(t))
     assert 35.0 < float(np.std(inside)) < 65.0  # 50 mrad/s
+
+
+def test_a_noisy_pitot_is_noisy_at_its_pressure_and_reported_low_passed(log, tmp_path):
+    """A tube with water in it: one draw a SCALED_PRESSURE frame, and VFR_HUD the true airspeed
+    plus those draws through the autopilot's low-pass (REPORTED_LOW_PASS), as an ArduPlane
+    reports its pressure; not a draw of its own."""
+    fault = LogFault("airspeed", "pitot", "noise", 2.0, START, END, seed=3)
+    before, after, times, counts = _write(log, tmp_path, fault)
+    assert counts["VFR_HUD"] > 2 and counts["SCALED_PRESSURE"] > 50
+    filtered, draws, reported = 0.0, [], []
+    for a, b, t in zip(before, after, times, strict=True):
+        if not fault.active(t):
+            continue
+        if a.get_type() == "SCALED_PRESSURE":
+            draw = math.sqrt(b.press_diff / HPA_PER_V2) - math.sqrt(a.press_diff / HPA_PER_V2)
+            filtered += REPORTED_LOW_PASS * (draw - filtered)
+            draws.append(draw)
+        elif a.get_type() == "VFR_HUD":
+            reported.append((b.airspeed - a.airspeed, filtered))
+    assert 1.4 < float(np.std(draws)) < 2.6  # the pressure's noise: 2 m/s
+    for added, expected in reported:  # VFR_HUD's float32 airspeed, the pressure's hPa
+        assert added == pytest.approx(expected, abs=0.02)
+    assert float(np.std([added for added, _ in reported])) < 0.7 * float(np.std(draws))
 
 
 def test_bad_faults_and_logs_are_refused_by_name(log, tmp_path):
