@@ -85,6 +85,7 @@ DRIFT_ALLOWANCE = 3.0
 # longer finds a 2 m/s noise sooner (the mean of ten squared changes spreads less); the shorter
 # clears within 5 s of the noise ending (the clearing window is the first of 3 samples or more).
 ROUGHNESS_WINDOWS = (5, 10)
+PRESSURE_ROUGHNESS_WINDOWS = (10, 20)  # samples of the pitot's pressure (8-10 Hz on ALFA: 1-2 s)
 # Estimates an autopilot may stream beside the ones tested, read only to say what they are: on
 # ALFA's ArduPlane, AHRS3 is the EKF that ATTITUDE reports (roll within 1-3 mrad, pitch 0.5 mrad,
 # against 0.14-0.48 and 0.05-0.12 rad of their own spread), one estimator sent twice.
@@ -186,6 +187,9 @@ def roughness_candidates(speed: dict[str, Any]) -> list[Candidate]:
     return [
         Candidate("airspeed", "pitot", "triangle", "pitot_airspeed", "triangle_airspeed",
                   windows=ROUGHNESS_WINDOWS, roughness=True, **speed),
+        Candidate("airspeed", PITOT_PRESSURE, "triangle", "pitot_pressure_airspeed",
+                  "triangle_airspeed", windows=PRESSURE_ROUGHNESS_WINDOWS, roughness=True,
+                  **speed),
     ]  # fmt: skip
 
 

@@ -69,7 +69,9 @@ def test_a_reported_airspeed_turned_noisy_is_found_named_and_cleared(fold, tmp_p
 
     path, doc = fold
     rough = [p for p in doc["redundancy"]["pair"] if p.get("roughness")]
-    assert [(p["first"], p["second"]) for p in rough] == [("pitot", "triangle")]
+    assert [(p["first"], p["second"]) for p in rough] == [
+        ("pitot", "triangle"), ("pitot pressure", "triangle")
+    ]  # fmt: skip
     noisy = FaultSpec("noise", "airspeed", 4.0, "VFR_HUD")
     (row,) = score_flight(0, path, {}, doc, load_config(), (noisy,), 6.0, tmp_path)
     assert not row["false_alarm"], row

@@ -588,18 +588,22 @@ def test_the_fit_finds_the_cross_axis_coupling():
     assert listed["cross"]["imu1_p"] == pytest.approx(0.03, abs=0.003)
 
 
+FAST_ROLL = (2.5, 0.6)  # rad/s for s: a roll far faster than the flights' own rates
+
+
 def test_a_fast_roll_on_either_mounting_is_no_disagreement(two_mountings):
     r = next(p for p in two_mountings.pairs if p.quantity == "gyro r")
     assert 0.005 < r.cross[0] < 0.025 and r.coupling_sd > 0.01
     for coupling in (0.0, 0.03):
-        assert _events(two_mountings, _flight(20, coupling=coupling, roll_at=70.0)) == []
+        flight = _flight(20, coupling=coupling, roll_at=70.0, roll=FAST_ROLL)
+        assert _events(two_mountings, flight) == []
 
 
 def test_with_the_coupling_held_at_the_pooled_fit_the_same_roll_is_a_disagreement(two_mountings):
     """What the flight's own estimate of the coupling prevents (so the test above can fail)."""
     held = [replace(p, coupling_sd=0.0) for p in two_mountings.pairs]
     fixed = replace(two_mountings, pairs=tuple(held))
-    events = _events(fixed, _flight(20, coupling=0.03, roll_at=70.0))
+    events = _events(fixed, _flight(20, coupling=0.03, roll_at=70.0, roll=FAST_ROLL))
     assert any(e[1] == "detected" and e[2].startswith("gyro r") for e in events), events
 
 

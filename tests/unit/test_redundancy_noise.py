@@ -23,6 +23,7 @@ from fdi_service.estimation.redundancy import (
 )
 from fdi_service.identification.airframe_file import load_redundancy, redundancy_table
 from fdi_service.identification.redundancy import (
+    PRESSURE_ROUGHNESS_WINDOWS,
     ROUGHNESS_WINDOWS,
     _statistics_with_ratios,
     fit_redundancy,
@@ -77,7 +78,9 @@ def _noisy_pitot(flight, std: float, seed: int = 7, start_s: float = NOISE_FROM_
 
 
 def _rough_only(model):
-    return replace(model, pairs=tuple(p for p in model.pairs if p.roughness))
+    """The pitot / triangle roughness pair alone (its pressure's, noisy with it, beside it)."""
+    return replace(model, pairs=tuple(p for p in model.pairs
+                                      if p.roughness and p.label == PITOT_TRIANGLE))  # fmt: skip
 
 
 def _found(model, flight):
@@ -85,18 +88,23 @@ def _found(model, flight):
     return [(round(t, 1), f.kind, f.name, f.test) for t, f in findings]
 
 
-def test_the_fit_adds_one_roughness_pair_for_the_pitot_against_the_triangle(fitted):
+def test_the_fit_adds_a_roughness_pair_for_the_pitot_and_its_pressure_against_the_triangle(
+    fitted,
+):
     model, report = fitted
     rough = [p for p in model.pairs if p.roughness]
-    assert [(p.quantity, p.first, p.second) for p in rough] == [("airspeed", "pitot", "triangle")]
-    (pair,) = rough
+    assert [(p.quantity, p.first, p.second) for p in rough] == [
+        ("airspeed", "pitot", "triangle"), ("airspeed", "pitot pressure", "triangle")
+    ]  # fmt: skip
+    assert rough[1].windows == PRESSURE_ROUGHNESS_WINDOWS  # 1-2 s of the 10 Hz pressure
+    pair = rough[0]
     step = next(p for p in model.pairs if p.label == pair.label and p.drift == 0 and p is not pair)
     assert (pair.scale, pair.lag, pair.start_limit) == (step.scale, step.lag, step.start_limit)
     assert pair.windows == ROUGHNESS_WINDOWS and len(pair.window_ratio) == len(pair.windows)
     assert pair.frozen_samples == 0 and math.isfinite(pair.threshold) and pair.threshold > 0
     # sigma is the squared change's, far under the wandering difference's own spread
     assert 0.0 < pair.sigma < 0.5 * step.sigma
-    assert [r.get("test") for r in report["pairs"]].count("noise") == 1
+    assert [r.get("test") for r in report["pairs"]].count("noise") == 2
 
 
 def test_the_roughness_of_a_sample_is_its_squared_change_and_nan_after_a_gap():
