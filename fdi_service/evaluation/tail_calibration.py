@@ -14,6 +14,7 @@ draws over 2 and 10 times, for each margin of the shape's standard error (``--ma
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -68,11 +69,19 @@ def true_rates(
     return np.array(out)
 
 
-def calibrations(draws: int, seed: int, margins: Sequence[float]) -> list[Calibration]:
+def calibrations(
+    draws: int,
+    seed: int,
+    margins: Sequence[float],
+    block_counts: Sequence[int] = BLOCKS,
+    rate_per_hour: float = RATE_PER_HOUR,
+) -> list[Calibration]:
     """Every law, number of blocks and margin of the table; the margins on the same draws."""
     return [
-        Calibration(shape, blocks, margin, true_rates(shape, blocks, draws, seed, margin))
-        for blocks in BLOCKS
+        Calibration(
+            shape, blocks, margin, true_rates(shape, blocks, draws, seed, margin, rate_per_hour)
+        )
+        for blocks in block_counts
         for shape in SHAPES
         for margin in margins
     ]
@@ -88,19 +97,36 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--margins", default=f"{thresholds.SHAPE_SE_MARGIN:g},0",
         help="standard errors added to the fitted shape, each a row (default: the default and 0)",
     )  # fmt: skip
+    parser.add_argument(
+        "--blocks", default=",".join(map(str, BLOCKS)),
+        help="numbers of blocks fitted, each a set of rows (default: %(default)s)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rate", type=float, default=RATE_PER_HOUR,
+        help="the stated false alarms per flight hour of the one test (default: %(default)g, a "
+        "command path test's share; a redundant pair's on ALFA is 0.01 / 12)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     try:
         margins = [float(m) for m in args.margins.split(",")]
     except ValueError:
         parser.error(f"--margins takes numbers separated by commas, not {args.margins!r}")
+    try:
+        block_counts = [int(b) for b in args.blocks.split(",")]
+    except ValueError:
+        parser.error(f"--blocks takes whole numbers separated by commas, not {args.blocks!r}")
+    if any(b < 1 for b in block_counts):
+        parser.error(f"--blocks must be at least 1, not {args.blocks!r}")
+    if not 0 < args.rate < math.inf:
+        parser.error(f"--rate must be a positive number, not {args.rate!r}")
     if any(not m >= 0 for m in margins):
         parser.error(f"--margins must be >= 0, not {args.margins!r}")
     if args.draws < 1:
         parser.error(f"--draws must be at least 1, not {args.draws}")
-    print(f"true false-alarm rate / stated ({RATE_PER_HOUR:g} per flight hour), {args.draws} draws")
+    print(f"true false-alarm rate / stated ({args.rate:g} per flight hour), {args.draws} draws")
     print(f"{'shape':>5s} {'blocks':>6s} {'margin':>6s} {'mean':>8s} {'median':>8s} "
           f"{'P(>2x)':>7s} {'P(>10x)':>7s}")  # fmt: skip
-    for calibration in calibrations(args.draws, args.seed, margins):
+    for calibration in calibrations(args.draws, args.seed, margins, block_counts, args.rate):
         print(calibration.row(), flush=True)
     return 0
 

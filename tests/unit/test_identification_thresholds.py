@@ -148,3 +148,19 @@ def test_the_shapes_error_brings_new_flights_near_the_stated_rate() -> None:
     without = true_rates(0.15, 70, draws=40, seed=0, margin=0.0)
     assert np.mean(with_error) < 2.0 and np.mean(without) > 4.0 * np.mean(with_error)
     assert np.all(with_error <= without * (1.0 + 1e-9))  # equal where the shape is at the cap
+
+
+def test_the_calibration_table_takes_its_block_counts_and_rate(capsys):
+    from fdi_service.evaluation import tail_calibration
+
+    argv = ["--draws", "3", "--blocks", "15,25", "--rate", "0.001", "--margins", "1"]
+    assert tail_calibration.main(argv) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("true false-alarm rate / stated (0.001 per flight hour), 3 draws")
+    rows = [line.split() for line in out[2:]]
+    assert [(row[0], row[1]) for row in rows] == [
+        (f"{shape:.2f}", blocks) for blocks in ("15", "25") for shape in tail_calibration.SHAPES
+    ]
+    with pytest.raises(SystemExit):
+        tail_calibration.main(["--blocks", "0"])
+    assert "--blocks must be at least 1" in capsys.readouterr().err
