@@ -9,7 +9,7 @@ the date), so a reader can tell what was flown and how well the model fits.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -222,6 +222,23 @@ def _number(table: Mapping[str, Any], key: str, where: str, positive: bool = Fal
     return value
 
 
+def _optional_number(
+    table: Mapping[str, Any],
+    key: str,
+    where: str,
+    default: float,
+    valid: Callable[[float], bool],
+    allowed: str,
+) -> float:
+    """An optional number (``default`` where a file written before has none); ConfigError with
+    ``allowed`` where it is not a number (a bool is none) or not ``valid``."""
+    value = table.get(key, default)
+    numeric = isinstance(value, int | float) and not isinstance(value, bool)
+    if not numeric or not valid(value):
+        raise ConfigError(f"{where}{key}", value, allowed)
+    return float(value)
+
+
 def _envelope(cp: Mapping[str, Any], count: int) -> tuple[tuple[float, float], ...]:
     pairs = _need(cp, "envelope", "command_path.", list)
     if pairs and (len(pairs) != count or any(len(p) != 2 or not p[0] <= p[1] for p in pairs)):
@@ -356,23 +373,18 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 f"needs one finite number per cross signal "
                 f"({len(cross_signals)}: {list(cross_signals)})",
             )
-        drift = t.get("drift", 0.0)  # files without it: the step test
-        numeric = isinstance(drift, int | float) and not isinstance(drift, bool)
-        if not numeric or not 0 <= drift < math.inf:
-            raise ConfigError(f"{at}drift", drift, "must be a number >= 0 (0: the step test)")
+        drift = _optional_number(t, "drift", at, 0.0, lambda v: 0 <= v < math.inf,
+                                 "must be a number >= 0 (0: the step test)")  # fmt: skip
         roughness = t.get("roughness", False)  # files without it: no roughness test
         if not isinstance(roughness, bool):
             raise ConfigError(f"{at}roughness", roughness, "must be true or false")
         threshold = _number(t, "threshold", at, positive=True)
         # files without it: the limit the detector then used, a quarter of the threshold
-        quiet_limit = t.get("quiet_limit", QUIET_SHARE * threshold)
-        numeric = isinstance(quiet_limit, int | float) and not isinstance(quiet_limit, bool)
-        if not numeric or not quiet_limit > 0:
-            raise ConfigError(f"{at}quiet_limit", quiet_limit, "must be a number > 0")
-        smoothing = t.get("smoothing", 1.0)  # files without it: the second as read
-        numeric = isinstance(smoothing, int | float) and not isinstance(smoothing, bool)
-        if not numeric or not 0 < smoothing <= 1:
-            raise ConfigError(f"{at}smoothing", smoothing, "must be a number in (0, 1]")
+        quiet_limit = _optional_number(t, "quiet_limit", at, QUIET_SHARE * threshold,
+                                       lambda v: v > 0, "must be a number > 0")  # fmt: skip
+        smoothing = _optional_number(
+            t, "smoothing", at, 1.0, lambda v: 0 < v <= 1, "must be a number in (0, 1]"
+        )  # files without it: as read
         pairs.append(
             RedundantPair(
                 quantity=_need(t, "quantity", at, str),
@@ -395,10 +407,10 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 cross_signals=cross_signals,
                 cross=cross,
                 coupling_sd=float(t.get("coupling_sd", 0.0)),
-                drift=float(drift),
+                drift=drift,
                 roughness=roughness,
-                quiet_limit=float(quiet_limit),
-                smoothing=float(smoothing),
+                quiet_limit=quiet_limit,
+                smoothing=smoothing,
             )
         )  # fmt: skip
     return RedundancyModel(
