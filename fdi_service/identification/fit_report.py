@@ -193,7 +193,7 @@ def _format_redundancy(redundancy: dict[str, Any] | None) -> list[str]:
         f"  expected false alarms of these tests: {redundancy['expected_false_alarms_per_hour']:g}"
         f" per flight hour (asked: {redundancy['asked_per_hour']:g}; largest: the nominal peak"
         " of the statistic; per hour and shape: the extreme-value fit of its block maxima,"
-        " its shape the fitted one plus its standard error;"
+        f" its shape {shape_rule(redundancy['shape_margin'])};"
         " held-out: the largest statistic of a flight over the threshold set without that"
         " flight, the pair's fit kept: `score --leave-one-out` fits it again too)"
     )
@@ -230,6 +230,15 @@ def _test_rows(report: dict[str, Any]) -> list[tuple[str, str, Any, dict[str, An
     return rows
 
 
+def shape_rule(margin: float) -> str:
+    """How the tails' shapes were taken, in words (``margin``: the standard errors added to
+    each fitted shape, [identify] shape_margin)."""
+    if margin == 0:
+        return "the fitted one"
+    errors = "standard error" if margin == 1 else "standard errors"
+    return f"the fitted one plus {margin:g} {errors}"
+
+
 def _format_false_alarms(report: dict[str, Any]) -> list[str]:
     """Per test: its threshold, the expected false alarms per flight hour there (from the
     extreme-value fit of its nominal block maxima) and the closest approach of the data held
@@ -240,7 +249,7 @@ def _format_false_alarms(report: dict[str, Any]) -> list[str]:
     lines = [
         f"  false alarms: {budget['asked_per_hour']:g} per flight hour asked for all tests "
         f"together, {budget['expected_per_hour']:.3f} expected (blocks of "
-        f"{budget['block_s']:g} s; shape: the fitted one, plus its standard error); held-out: "
+        f"{budget['block_s']:g} s; shape: {shape_rule(budget['shape_margin'])}); held-out: "
         "peak / threshold on the held-out data",
         f"  {'test':9s} {'part':28s} {'threshold':>10s} {'per hour':>10s} {'shape':>6s} "
         f"{'fitted':>6s} {'held-out':>9s}",

@@ -294,6 +294,7 @@ def identify(
         "expected_per_hour": round(total, 4),
         "tests_without_a_tail": unclaimed,
         "block_s": options.block_s,
+        "shape_margin": options.shape_margin,
     }
     for i, channel in enumerate(model.channels):
         report["channels"][channel.name].update(peaks[channel.name])

@@ -627,6 +627,7 @@ def fit_redundancy(
     ]
     model = replace(model, pairs=tuple(pairs))
     report = redundancy_report(model, chosen, tails)
+    report["shape_margin"] = shape_margin
     if held_out:
         approaches = _held_out_approaches(model, statistics, flights, share, floor, shape_margin)
         for row, approach in zip(report["pairs"], approaches, strict=True):

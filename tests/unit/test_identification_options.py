@@ -43,3 +43,14 @@ def test_the_defaults_and_the_simulators_settings_pass():
     assert IdentifyOptions.from_config(sim).min_state_flights == 1
     assert IdentifyOptions.from_config({"advised_flights": 0}).advised_flights == 0
     assert IdentifyOptions.from_config({"shape_margin": 0.0}).shape_margin == 0.0
+
+
+@pytest.mark.parametrize(
+    ("margin", "words"),
+    [(0.0, "the fitted one"), (1.0, "the fitted one plus 1 standard error"),
+     (1.5, "the fitted one plus 1.5 standard errors")],
+)  # fmt: skip
+def test_the_fit_report_says_the_shape_margin_it_was_given(margin, words):
+    from fdi_service.identification.fit_report import shape_rule
+
+    assert shape_rule(margin) == words

@@ -205,10 +205,12 @@ def test_the_held_out_approach_is_a_flights_peak_over_the_threshold_set_without_
     }
     report = {"pairs": [{**row, "heldout_peak_over_threshold": ratio}, row],
               "expected_false_alarms_per_hour": 0.001, "asked_per_hour": 0.01,
-              "tests_without_a_tail": 0, "missing": [], "disagreements": []}  # fmt: skip
+              "tests_without_a_tail": 0, "missing": [], "disagreements": [],
+              "shape_margin": 1.0}  # fmt: skip
     lines = _format_redundancy(report)
     assert "held-out" in lines[1]
     assert lines[2].endswith(f"{ratio:8.3f}") and lines[3].endswith("       -")
+    assert "its shape the fitted one plus 1 standard error;" in lines[4]  # the margin it used
 
 
 def test_each_threshold_is_set_on_the_statistic_the_detector_computes_with_its_quiet_limit(
