@@ -109,6 +109,7 @@ GYRO_PREFIX = {
     "HIGHRES_IMU 3": "himu3",
 }
 ATTITUDE_ANGLES = ("roll", "pitch")  # the attitude estimates' pairs, ATTITUDE / AHRS2
+PITOT = "pitot"  # the pitot's airspeed as the autopilot reports it (VFR_HUD)
 PITOT_PRESSURE = "pitot pressure"  # the pitot's own pressure: the same sensor as its airspeed
 
 #: Signal name -> sources (as in fdi_service.identification.signals), one unit per signal, so
@@ -707,7 +708,10 @@ class RedundancyDetector:
         the pair's scale, offset and this flight's baseline, with the variance that adds to
         the named unit's own noise (the pair's spread about its baseline, in the named unit's
         terms). (NaN, False, 0) without a partner (the pitot's own pressure is not one: it is
-        the same pitot)."""
+        the same pitot). The pressure named is that pitot named: the value given is then the
+        pitot's airspeed, the one reading of it the command path takes."""
+        if unit == PITOT_PRESSURE:
+            unit = PITOT
         for index, (pair, state) in enumerate(zip(self.model.pairs, self._state, strict=True)):
             if pair.quantity != quantity or not state.armed or state.off:
                 continue

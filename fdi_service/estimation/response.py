@@ -461,6 +461,15 @@ def log_tail(statistic: float, dof: int) -> float:
     raise ValueError(f"log_tail: {dof} degrees of freedom (1 or 2 here)")
 
 
+def stated_variance(variance: np.ndarray, added_noise: np.ndarray | None) -> np.ndarray:
+    """The variance a filter states for its estimate: a state read from a substitute is stated
+    no surer than the substitute's own spread (``added_noise``, per state; None without one).
+    That error is the pair's slow disagreement (the wind estimate's error as the heading turns),
+    which the filter, taking each sample's error as independent, would average down: on ALFA
+    a triangle 3 m/s under the pitot for 10 s, its spread 1.8 m/s, the filter saying 0.8."""
+    return variance if added_noise is None else np.maximum(variance, added_noise)
+
+
 class ResponseDetector:
     """The Kalman filter on the response model, its innovation-mean tests and the GLR."""
 
@@ -574,7 +583,7 @@ class ResponseDetector:
         adaptive = None
         if self.pair.running:
             adaptive = self._pair_step(z, present, u_last, added_noise)
-        std = np.sqrt(np.maximum(self._p.diagonal(), 0.0))
+        std = np.sqrt(np.maximum(stated_variance(self._p.diagonal(), added_noise), 0.0))
         return ResponseStep(predicted, np.array(statistic), adaptive, self._x, std)
 
     def _switch_sources(self, substitutes: Mapping[str, float], measured: list[bool]) -> list[int]:
@@ -609,7 +618,8 @@ class ResponseDetector:
         estimates = self.pair.estimates
         a = np.stack([transition(model, x) for x in estimates])
         slope = np.stack([jacobian(model, x, a_f) for x, a_f in zip(estimates, a, strict=True)])
-        return self.pair.step(a, slope, z, present, u, added_noise)
+        step = self.pair.step(a, slope, z, present, u, added_noise)
+        return replace(step, variance=stated_variance(step.variance, added_noise))
 
     def _start(self, z: np.ndarray) -> None:
         """x from the measurements (an absent one at 0 with a covariance that says so)."""

@@ -80,6 +80,27 @@ def test_a_reported_airspeed_turned_noisy_is_found_named_and_cleared(fold, tmp_p
     assert row["cleared_in_5s"], row
 
 
+def test_a_noisy_pitot_tube_named_by_its_pressure_leaves_the_airspeed_to_the_triangle(
+    fold, tmp_path
+):
+    """2 m/s of noise on the pitot's pressure, VFR_HUD reporting it low-passed (a noisy tube):
+    the pressure's roughness pair names the unit "pitot pressure", the same pitot, so the
+    airspeed the command path reads is taken from the airspeed triangle until it clears, and
+    the estimate stays with the fault-free run's within its stated 2 sigma. (Before the pitot
+    and its pressure were one unit to the substitute, nothing replaced the airspeed: the
+    estimate ran on the model alone, 16 to 48 m/s in 10 s on 07-30-17-20.)"""
+    from fdi_service.config import load_config
+    from fdi_service.evaluation.log_faults import FaultSpec, score_flight
+
+    path, doc = fold
+    noisy = FaultSpec("noise", "airspeed", 2.0)
+    (row,) = score_flight(0, path, {}, doc, load_config(), (noisy,), 10.0, tmp_path)
+    assert not row["false_alarm"], row
+    assert row["named_as"] == "sensor airspeed (pitot)", row
+    assert row["cleared_in_5s"], row
+    assert row["estimate_kept"] >= 0.8, row
+
+
 # the fold of `score --leave-out 8 --folds 12 --seed 1` that holds 09-11-17-55 out with seven
 # others: identified on the other nine, mostly of one IMU installation
 TURN_FOLD = (

@@ -1,7 +1,8 @@
 """A state read from a substitute (a named unit's healthy partner) in the identified response
 filter (fdi_service.estimation.response): the partner's spread is added to R, and the state is
 forgotten when its source changes, so neither what the faulty unit told before it was named nor
-the substitute's offset lingers once the unit is back."""
+the substitute's offset lingers once the unit is back; the estimate is stated no surer than the
+substitute's spread."""
 
 from __future__ import annotations
 
@@ -55,7 +56,11 @@ def test_a_substitute_is_taken_afresh_with_its_own_spread():
     assert taken.estimate_std[0] == pytest.approx(math.sqrt(NOISE_STD**2 + SPREAD), rel=0.01)
     for _ in range(30):  # and it stays a noisier measurement than the pitot's own
         steady = _step(forgetting, 15.5, {"airspeed": SPREAD})
-    assert NOISE_STD < steady.estimate_std[0] < math.sqrt(NOISE_STD**2 + SPREAD)
+    assert steady.estimate[0] == pytest.approx(15.5, abs=0.01)
+    # stated no surer than the substitute's spread: its error (the triangle's slow disagreement)
+    # does not average out over the steps, as the filter's own variance would say it does
+    assert steady.estimate_std[0] == pytest.approx(math.sqrt(SPREAD), rel=1e-9)
+    assert forgetting._p[0, 0] < 0.5 * SPREAD  # the filter's own, used for its gains
 
 
 def test_the_unit_back_is_taken_afresh_too():
@@ -85,3 +90,4 @@ def test_the_adaptive_pair_started_at_the_switch_forgets_too():
     assert step.adaptive is not None
     assert step.adaptive.scale_factors[0] == pytest.approx(1.0)
     assert step.adaptive.estimate[:, 0] == pytest.approx([15.5, 15.5], abs=0.05)
+    assert step.adaptive.variance[:, 0] == pytest.approx([SPREAD, SPREAD])  # stated as above
