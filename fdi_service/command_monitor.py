@@ -61,10 +61,11 @@ from fdi_service.monitor_contract import Lines, MonitorStep, Panel, Plot, PlotLa
 #: and neither valid after it. On the shared ALFA flights they named the elevator (residual
 #: test) 10-12 s into an engine-out glide, and the rudder (response test on p) 6 s after both
 #: ailerons stuck. What stays valid is evidence in the outputs themselves: an output that
-#: stops moving while it stood apart from its demand (frozen), and two outputs the
-#: autopilot drives from one command that disagree (pair); the second aileron of the
-#: both-ailerons flight is found by the frozen test.
-AFTER_A_FAILURE = frozenset({"frozen", "pair"})
+#: stops moving while it stood apart from its demand (frozen), a surface that holds one value
+#: far longer than one under a loop does (held), and two outputs the autopilot drives from
+#: one command that disagree (pair); the second aileron of the both-ailerons flight is found
+#: by the frozen test.
+AFTER_A_FAILURE = frozenset({"frozen", "held", "pair"})
 # After an actuator is named, the redundant units that still name a sensor: none. The pitot
 # against its pressure or the airspeed triangle, and the baro against the GPS, are relations
 # fitted in nominal flight that an engine-out glide or an emergency descent leaves (sideslip,
@@ -409,7 +410,10 @@ class CommandMonitor:
         """One event; ``mode`` is the one the result reports from now on."""
         on = f" on {finding.measurement}" if finding.measurement else ""
         part = PART_LABELS.get(finding.channel, finding.channel)
-        detail = f"{finding.test} test{on} {finding.statistic:.1f} > {finding.threshold:.1f}"
+        reached = ">=" if finding.test == "held" else ">"  # a held run fires at its length
+        detail = (
+            f"{finding.test} test{on} {finding.statistic:.1f} {reached} {finding.threshold:.1f}"
+        )
         return self._new_event(
             kind,
             fault_class,

@@ -12,14 +12,19 @@ from the autopilot's demands and the aircraft's state (the regressors phi, see
 
 b_c follows the autopilot's integrators and trims. A scalar Kalman filter per channel gives the
 innovation nu = y - theta' phi - b with variance S = P + sigma^2 (the paper's eq. 18 NQI, one
-channel at a time); two tests per channel run on the steps where a servo sample is fresh:
+channel at a time); two tests per channel (three for a surface) run on the steps where a servo
+sample is fresh:
 
 - residual: the sum of nu^2/S over the last ``window`` fresh samples exceeds ``threshold``
   (one-sided for the throttle: only less thrust than the loop asks for is an engine failure);
 - frozen: the output has not changed for ``frozen_samples`` fresh samples (b held meanwhile) and
   stands more than ``frozen_threshold`` innovation sigmas from the loop's prediction (a surface
   stuck while the loop drives it, a throttle at idle while the loop asks for power); an output
-  at its identified floor (idle) counts from its first sample there.
+  at its identified floor (idle) counts from its first sample there;
+- held: a surface (a channel tested both ways) repeats one PWM value for ``held_samples`` fresh
+  samples in a row, wherever the prediction stands: a surface under a loop moves by a
+  microsecond or more between samples, so a long run of one value is itself the evidence (an
+  elevator stuck at neutral while the loop asks for about neutral).
 
 A third test runs on pairs of outputs the autopilot drives from one command (on ALFA's Carbon Z
 both aileron outputs carry the same PWM in every nominal sample): ``second = gain * first +
@@ -164,6 +169,7 @@ class ChannelModel:
     threshold: float = math.inf  # residual test: windowed sum of nu^2/S
     frozen_threshold: float = math.inf  # frozen test: prediction range while frozen, in sigma
     floor: float = math.nan  # us: where the output saturates low (idle), NaN: none identified
+    held_samples: float = math.inf  # held test: identical fresh samples in a row (a surface)
 
     def at_floor(self, y: float) -> bool:
         """Whether ``y`` is at the output's floor, where it can go no lower (see _update)."""
@@ -206,6 +212,10 @@ class CommandPathModel:
         return np.array([c.frozen_threshold for c in self.channels])
 
     @cached_property
+    def held_thresholds(self) -> np.ndarray:
+        return np.array([c.held_samples for c in self.channels])
+
+    @cached_property
     def pair_thresholds(self) -> np.ndarray:
         return np.array([p.threshold for p in self.pairs])
 
@@ -217,7 +227,7 @@ class CommandPathModel:
 @dataclass(frozen=True)
 class Finding:
     channel: str
-    test: str  # "residual", "frozen", "pair" or "response"
+    test: str  # "residual", "frozen", "held", "pair" or "response"
     statistic: float
     threshold: float
     measurement: str = ""  # the response test: the measured state that departed (p, airspeed)
@@ -311,6 +321,7 @@ class CommandStep:
     adaptive: PairStep | None = None  # the RKF and AKF on the response model, while they run
     nominal: tuple[np.ndarray, np.ndarray] | None = None  # the response OKF's x(k/k), its std
     started: bool = False  # past start-up in a known mode: the pair test judges (see step)
+    held_stat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # a surface's run length
 
 
 class CommandPathDetector:
@@ -328,6 +339,7 @@ class CommandPathDetector:
         self._threshold_list = [  # of every test, in the order of the statistics
             *model.residual_thresholds.tolist(),
             *model.frozen_thresholds.tolist(),
+            *model.held_thresholds.tolist(),
             *model.pair_thresholds.tolist(),
             *model.response_thresholds.tolist(),
         ]
@@ -405,6 +417,7 @@ class CommandPathDetector:
             row = None
         n = len(model.channels)
         predicted, residual_stat, frozen_stat = [math.nan] * n, [math.nan] * n, [math.nan] * n
+        held_stat = [math.nan] * n
         response = self._response_step(signals, outputs, fresh, prepared_response, substitutes)
         mode = signals.get("mode", math.nan)
         known_mode = not model.modes or (mode == mode and int(mode) in model.modes)
@@ -451,6 +464,8 @@ class CommandPathDetector:
             residual_stat[i], frozen_stat[i], departure[i] = self._update(
                 channel, state, constants, y, predicted[i], base, after_lost
             )
+            if channel.direction == "both":  # a surface; the throttle rests at idle or full
+                held_stat[i] = float(state.run)
             if not armed:
                 continue
             if residual_stat[i] > channel.threshold:
@@ -461,6 +476,8 @@ class CommandPathDetector:
                 findings.append(
                     Finding(channel.name, "frozen", frozen_stat[i], channel.frozen_threshold)
                 )
+            if held_stat[i] >= channel.held_samples:
+                findings.append(Finding(channel.name, "held", held_stat[i], channel.held_samples))
         pair_stat = self._pair_tests(outputs, departure)
         if started:  # the pair's relation is the mixer's, valid outside the fitted envelope too
             findings.extend(self._pair_findings(pair_stat, departure))
@@ -469,7 +486,7 @@ class CommandPathDetector:
         response_list = response.tolist()
         alarm, named = self._response_findings(response_list)
         findings.extend(named)
-        statistics = [*residual_stat, *frozen_stat, *pair_stat, *response_list]
+        statistics = [*residual_stat, *frozen_stat, *held_stat, *pair_stat, *response_list]
         return CommandStep(
             armed,
             np.array(predicted),
@@ -484,6 +501,7 @@ class CommandPathDetector:
             self._adaptive,
             self._nominal,
             started,
+            np.array(held_stat),
         )
 
     def _response_step(

@@ -139,6 +139,7 @@ def airframe_document(
                     "threshold": c.threshold,
                     "frozen_threshold_sigma": c.frozen_threshold,
                     **({"floor_us": c.floor} if math.isfinite(c.floor) else {}),
+                    **({"held_samples": c.held_samples} if c.direction == "both" else {}),
                     "theta": [float(v) for v in c.theta],
                 }
                 for c in model.channels
@@ -306,6 +307,10 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
                 threshold=_number(ch, "threshold", where, positive=True),
                 frozen_threshold=_number(ch, "frozen_threshold_sigma", where, positive=True),
                 floor=_number(ch, "floor_us", where) if "floor_us" in ch else math.nan,
+                # a file written before the held test has none: not held-tested
+                held_samples=_optional_number(
+                    ch, "held_samples", where, math.inf, lambda v: v >= 1, "must be >= 1 sample"
+                ),
             )
         )
     unknown = {c.name for c in channels} - set(servo_map.channels)

@@ -196,6 +196,7 @@ class DetectorRun:
     frozen: np.ndarray  # steps x channels
     pair: np.ndarray  # steps x pairs
     response: np.ndarray  # steps x response states
+    held: np.ndarray  # steps x channels: a surface's run of one value, at its fresh samples
 
 
 PAIR_SIGMA_FLOOR_US = 1.0  # PWM is whole microseconds: a rounding step between the two outputs
@@ -235,7 +236,9 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
     n, m = len(flight.time_s), len(model.channels)
     untested = lambda columns: np.full((n, columns), math.nan)  # noqa: E731
     states = 0 if model.response is None else len(model.response.states)
-    run = DetectorRun(untested(m), untested(m), untested(len(model.pairs)), untested(states))
+    run = DetectorRun(
+        untested(m), untested(m), untested(len(model.pairs)), untested(states), untested(m)
+    )
     used = np.flatnonzero(flight.use)
     signal_names, fresh_names = detector.prepared_reads
     rows = zip(
@@ -247,7 +250,7 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
         strict=True,
     )
     last = None
-    observed: list[tuple[int, np.ndarray, np.ndarray]] = []  # (step, residual, frozen)
+    observed: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []  # and held
     responses: list[tuple[int, np.ndarray]] = []
     paired: list[tuple[int, np.ndarray]] = []
     for k, signals, outputs, fresh, prepared in rows:
@@ -256,12 +259,12 @@ def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
         last = k
         step = detector.step(signals, outputs, fresh, prepared)
         if step.observable:
-            observed.append((k, step.residual_stat, step.frozen_stat))
+            observed.append((k, step.residual_stat, step.frozen_stat, step.held_stat))
         if states:  # tested from the start-up on, inside the envelope or not (see detector)
             responses.append((k, step.response_stat))
         if step.pair_stat.size and step.started:  # as the pair test judges (from start-up on)
             paired.append((k, step.pair_stat))
-    _fill(observed, run.residual, run.frozen)
+    _fill(observed, run.residual, run.frozen, run.held)
     _fill(responses, run.response)
     _fill(paired, run.pair)
     return run
@@ -331,7 +334,7 @@ def residual_test_holds(channel: ChannelModel, multi_step_rms: float) -> bool:
 class _Test:
     """One test of the model: its kind, column, name in the report and chi-square floor."""
 
-    kind: str  # "residual", "frozen", "pair" or "response" (a DetectorRun field)
+    kind: str  # "residual", "frozen", "held", "pair" or "response" (a DetectorRun field)
     column: int
     label: str  # the report's key: a channel, a pair label or "response:<state>"
     floor: float
@@ -353,6 +356,8 @@ def _tests(model: CommandPathModel, multi_step_rms: dict[str, float]) -> list[_T
         if residual_test_holds(channel, multi_step_rms.get(channel.name, math.nan)):
             tests.append(_Test("residual", i, channel.name, floors["residual"]))
         tests.append(_Test("frozen", i, channel.name, floors["frozen"]))
+        if channel.direction == "both":  # a surface (see estimation.command_path: held)
+            tests.append(_Test("held", i, channel.name, HELD_MIN_SAMPLES))
     for j, pair in enumerate(model.pairs):
         tests.append(_Test("pair", j, pair_label(pair), floors["pair"]))
     if model.response is not None:
@@ -360,6 +365,16 @@ def _tests(model: CommandPathModel, multi_step_rms: dict[str, float]) -> list[_T
             if not np.isinf(model.response.thresholds[i]):  # a state without a row: no test
                 tests.append(_Test("response", i, f"response:{state}", floors["response"]))
     return tests
+
+
+def _shares(tests: Sequence[_Test], false_alarms_per_hour: float) -> dict[_Test, float]:
+    """Each test's share of the rate: even among the tests, but a surface's frozen and held
+    tests share one, as two tests of one hypothesis (its output stopped following the loop),
+    so the held test leaves every other hypothesis its share."""
+    held = {t.column for t in tests if t.kind == "held"}
+    paired = lambda t: t.kind == "held" or (t.kind == "frozen" and t.column in held)  # noqa: E731
+    share = false_alarms_per_hour / max(1, sum(t.kind != "held" for t in tests))
+    return {t: share / 2.0 if paired(t) else share for t in tests}
 
 
 def calibrate(
@@ -373,10 +388,12 @@ def calibrate(
     """Thresholds for ``false_alarms_per_hour`` expected false alarms per flight hour in all.
 
     The rate is shared evenly among the tests that run (each gets the total over their
-    number), and each test's threshold is the quantile of the extreme-value law fitted to the
-    maxima of its nominal statistic over blocks of ``block_s`` seconds, its shape raised by
-    ``shape_margin`` standard errors (fdi_service.identification.thresholds), never below its
-    chi-square floor (the value white residuals would cross with probability 1e-6 per sample).
+    number; a surface's frozen and held tests one share between them, :func:`_shares`), and
+    each test's threshold is the quantile of the extreme-value law fitted to the maxima of its
+    nominal statistic over blocks of ``block_s`` seconds, its shape raised by ``shape_margin``
+    standard errors (fdi_service.identification.thresholds), never below its chi-square floor
+    (the value white residuals would cross with probability 1e-6 per sample); the held test's
+    is the run length of its geometric tail for its share (:func:`held_tail`).
     The detector itself is run over the nominal data, so the statistics are the ones the
     monitor computes online. A residual test whose model does not predict over the test's
     delay (residual_test_holds) does not run.
@@ -389,15 +406,23 @@ def calibrate(
     tests = _tests(model, multi_step_rms)
     runs = [run_detector(model, flight) for flight in flights]
     block_steps = max(1, round(block_s / model.dt))
-    rate = false_alarms_per_hour / max(1, len(tests))
+    rates = _shares(tests, false_alarms_per_hour)
     thresholds = {
         "residual": np.full(len(model.channels), math.inf),
         "frozen": np.full(len(model.channels), math.inf),
+        "held": np.full(len(model.channels), math.inf),
         "pair": np.full(len(model.pairs), math.inf),
         "response": np.array(model.response_thresholds, dtype=float),
     }
     figures: dict[str, dict[str, float | None]] = {}
+    hours = sum(int(f.use.sum()) for f in flights) * model.dt / 3600.0
     for test in tests:
+        if test.kind == "held":
+            lengths = np.concatenate([run.held[:, test.column] for run in runs])
+            held = held_tail(lengths, hours, rates[test], shape_margin)
+            thresholds["held"][test.column] = held.samples
+            figures.setdefault(test.label, {}).update(held.figures())
+            continue
         maxima = np.concatenate(
             [
                 block_maxima(getattr(run, test.kind)[:, test.column], flight.use, block_steps)
@@ -405,7 +430,7 @@ def calibrate(
             ]
         )
         tail = fit_tail(maxima, block_steps * model.dt, shape_margin)
-        threshold = tail.threshold(rate, test.floor)
+        threshold = tail.threshold(rates[test], test.floor)
         thresholds[test.kind][test.column] = threshold
         name = "frozen_sigma" if test.kind == "frozen" else test.kind
         figures.setdefault(test.label, {}).update(
@@ -418,7 +443,12 @@ def calibrate(
             }
         )
     channels = [
-        replace(c, threshold=thresholds["residual"][i], frozen_threshold=thresholds["frozen"][i])
+        replace(
+            c,
+            threshold=thresholds["residual"][i],
+            frozen_threshold=thresholds["frozen"][i],
+            held_samples=thresholds["held"][i],
+        )
         for i, c in enumerate(model.channels)
     ]
     pairs = [replace(p, threshold=thresholds["pair"][j]) for j, p in enumerate(model.pairs)]
@@ -442,6 +472,60 @@ def expected_false_alarms(figures: dict[str, dict[str, float | None]]) -> tuple[
     return float(sum(finite)), len(rates) - len(finite)
 
 
+HELD_FROM = 2  # runs of one value are fitted from this length on (most samples differ: 1)
+HELD_MIN_SAMPLES = 5.0  # the least run the held test takes for a stuck surface
+HELD_MAX_SAMPLES = 100.0  # a surface that rests longer in nominal flight is not held-tested
+
+
+@dataclass(frozen=True)
+class HeldTail:
+    """The held test's fit (see :func:`held_tail`): the run length it fires at, the runs
+    reaching HELD_FROM, the fitted chance a run goes on by one more sample and the one used."""
+
+    samples: float  # inf: not tested
+    runs: int
+    continuation: float
+    cautious: float
+    per_hour: float | None
+
+    def figures(self) -> dict[str, float | None]:
+        return {
+            "held_per_hour": self.per_hour,
+            "held_runs": float(self.runs),
+            "held_continuation": round(self.continuation, 4),
+            "held_continuation_used": round(self.cautious, 4),
+        }
+
+
+def held_tail(lengths: np.ndarray, hours: float, rate: float, margin: float) -> HeldTail:
+    """The held test's threshold for ``rate`` false alarms per flight hour, from a surface's
+    nominal runs of one value (``lengths``: the run's length at each fresh sample, NaN where
+    untested). A run reaching k + 1 samples is one reaching k that went on, so past HELD_FROM
+    the lengths are geometric: each sample continues the run with a chance rho (its maximum-
+    likelihood estimate: the samples beyond HELD_FROM over those from it, with one of each added
+    so that no data is no evidence), raised by ``margin`` standard errors as the tails' shapes
+    are (identification.thresholds). The threshold is the least run K >= HELD_MIN_SAMPLES
+    whose rate, runs reaching HELD_FROM per hour times rho^(K - HELD_FROM), is under ``rate``;
+    none (inf) over HELD_MAX_SAMPLES. On ALFA's elevator (the bundled carbonz) 248 runs
+    reaching 2 in 24 min of nominal flight, rho 0.14 (0.16 with its standard error): K = 9
+    samples, 3 s of SERVO_OUTPUT_RAW at 3 Hz."""
+    values = lengths[np.isfinite(lengths)]
+    reached = values >= HELD_FROM
+    runs = int(np.sum(values == HELD_FROM))
+    trials = int(np.sum(reached))
+    going_on = int(np.sum(values > HELD_FROM))
+    rho = (going_on + 1) / (trials + 2)
+    cautious = min(1.0, rho + margin * math.sqrt(rho * (1.0 - rho) / (trials + 2)))
+    per_hour_at = lambda k: (runs + 1) / hours * cautious ** (k - HELD_FROM)  # noqa: E731
+    if not hours > 0 or cautious >= 1.0:
+        return HeldTail(math.inf, runs, rho, cautious, None)
+    k = HELD_FROM + math.log(rate / ((runs + 1) / hours)) / math.log(cautious)
+    samples = max(HELD_MIN_SAMPLES, float(math.ceil(k)))
+    if samples > HELD_MAX_SAMPLES:
+        return HeldTail(math.inf, runs, rho, cautious, None)
+    return HeldTail(samples, runs, rho, cautious, per_hour_at(samples))
+
+
 RESPONSE_HELD_OUT_MAX_RATIO = 0.5  # held-out peak / threshold a response test may reach
 
 
@@ -454,7 +538,7 @@ def heldout_approach(
     block_s: float = BLOCK_S,
     shape_margin: float = SHAPE_SE_MARGIN,
 ) -> dict[str, np.ndarray]:
-    """Per test kind ("residual", "frozen", "pair", "response"), per column: the largest
+    """Per test kind ("residual", "frozen", "held", "pair", "response"), per column: the largest
     statistic on ``held`` over the threshold calibrated on ``train`` with ``model`` (identified
     on it); 1.0 would have been a false alarm on data the calibration did not see (NaN: the test
     does not run or saw nothing)."""
@@ -464,12 +548,13 @@ def heldout_approach(
     peaks: dict[str, np.ndarray] = {}
     for flight in held:
         run = run_detector(calibrated, flight)
-        for kind in ("residual", "frozen", "pair", "response"):
+        for kind in ("residual", "frozen", "held", "pair", "response"):
             peak = _peak(getattr(run, kind))
             peaks[kind] = np.fmax(peaks.get(kind, peak), peak)
     limits = {
         "residual": calibrated.residual_thresholds,
         "frozen": calibrated.frozen_thresholds,
+        "held": calibrated.held_thresholds,
         "pair": calibrated.pair_thresholds,
         "response": calibrated.response_thresholds,
     }

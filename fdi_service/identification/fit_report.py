@@ -222,6 +222,8 @@ def _test_rows(report: dict[str, Any]) -> list[tuple[str, str, Any, dict[str, An
             ("frozen", name, c.get("frozen_threshold_sigma"), c,
              "heldout_frozen_peak_over_threshold")
         )  # fmt: skip
+        if "held_samples" in c:  # a surface: runs of one value, in samples
+            rows.append(("held", name, c["held_samples"], c, "heldout_held_peak_over_threshold"))
     for pair in report.get("pairs", []):
         label = f"{pair['first']}+{pair['second']}"
         rows.append(("pair", label, pair.get("threshold"), pair, "heldout_peak_over_threshold"))

@@ -304,6 +304,12 @@ def identify(
         report["channels"][channel.name]["heldout_frozen_peak_over_threshold"] = _round(
             approach["frozen"][i]
         )
+        if channel.direction == "both":
+            held = channel.held_samples
+            report["channels"][channel.name]["held_samples"] = held if held < math.inf else None
+            report["channels"][channel.name]["heldout_held_peak_over_threshold"] = _round(
+                approach["held"][i]
+            )
         finite = math.isfinite(channel.threshold)
         report["channels"][channel.name]["threshold"] = channel.threshold if finite else None
         report["channels"][channel.name]["frozen_threshold_sigma"] = channel.frozen_threshold

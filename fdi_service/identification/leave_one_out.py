@@ -196,6 +196,7 @@ def approaches(
     tests = [
         ("residual", run.residual, model.residual_thresholds, parts, times),
         ("frozen", run.frozen, model.frozen_thresholds, parts, times),
+        ("held", run.held, model.held_thresholds, parts, times),
         ("pair", run.pair, model.pair_thresholds, pairs, times),
     ]
     if model.response is not None:  # its "channel" is the measured state that departed

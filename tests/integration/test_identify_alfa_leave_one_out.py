@@ -51,22 +51,23 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     assert json.loads(scored.stdout)["provenance"]["airframe_sha256"] is None  # in memory
     summary = json.loads(scored.stdout)["summary"]
     # The figures of docs/identification.md (thresholds for 0.1 false alarms per flight hour):
-    # 12 of 13 within 5 s (the elevator at 9.8 s), mean 0.98 s, max 2.17 s, engine 1.15 s, part
-    # 1.0, no part named that did not fail; the closest nominal approach of the command path and
-    # response tests 0.20 of a threshold (0.41 with the tails' fitted shape alone, without its
-    # standard error). No false alarm: the gyro pairs carry the two IMUs' cross-axis coupling
-    # (docs/sensor-faults-on-real-flights.md), whose absence raised one in a fast roll of
-    # 10-05-15-52.
-    assert summary["recall"] >= 0.9
-    assert summary["mean_delay_s"] <= 1.2
+    # 13 of 13 within 5 s (the stuck elevator at 2.5 s by the held test; 9.8 s before it), mean
+    # 1.10 s, max 2.52 s, engine 1.15 s, part 1.0, no part named that did not fail; the closest
+    # nominal approach of the command path and response tests 0.57 of a threshold (the held
+    # test's runs of one aileron value). No false alarm: the gyro pairs carry the two IMUs'
+    # cross-axis coupling (docs/sensor-faults-on-real-flights.md), whose absence raised one in a
+    # fast roll of 10-05-15-52.
+    assert summary["recall"] >= 0.95
+    assert summary["mean_delay_s"] <= 1.3
     assert summary["max_delay_s"] <= 3.0
     assert summary["by_class"]["engine"]["mean_delay_s"] <= 1.4  # RLS baseline 2.28 s
+    assert summary["by_class"]["elevator"]["mean_delay_s"] <= 5.0  # the held test
     assert summary["wrong_parts"] == 0
     assert 0.0 < summary["closest_approach"]["ratio"] < 1.0
     # over every test, the redundant pairs' too (which come closest: 0.65, a drift pair)
     approaches = [f["closest_approach"] for f in json.loads(scored.stdout)["flights"]]
-    assert {a["test"] for a in approaches} <= {"residual", "frozen", "pair", "response",
-                                                "redundancy"}  # fmt: skip
+    assert {a["test"] for a in approaches} <= {"residual", "frozen", "held", "pair",
+                                                "response", "redundancy"}  # fmt: skip
     assert any(a["test"] == "redundancy" for a in approaches)
     assert summary["false_alarms"] == 0
     assert summary["channel_accuracy"] >= 0.9

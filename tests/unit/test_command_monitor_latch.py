@@ -30,7 +30,7 @@ def _named(monitor: CommandMonitor, *findings: Finding) -> list[tuple[str, str |
 
 
 def test_after_an_engine_failure_the_residual_and_response_tests_name_no_other_part(monitor):
-    assert {"frozen", "pair"} == AFTER_A_FAILURE
+    assert {"frozen", "held", "pair"} == AFTER_A_FAILURE
     engine = Finding("throttle", "frozen", 200.0, 164.0)
     assert _named(monitor, engine) == [("detected", "throttle"), ("isolated", "throttle")]
     glide = Finding("elevator", "residual", 600.0, 490.0)  # the loop's law off in the glide
@@ -38,7 +38,9 @@ def test_after_an_engine_failure_the_residual_and_response_tests_name_no_other_p
     assert _named(monitor, glide) == [] and _named(monitor, roll) == []
     stuck = Finding("elevator", "frozen", 300.0, 130.0)  # an output that stopped: still valid
     assert _named(monitor, stuck) == [("isolated", "elevator")]
-    assert monitor._latch.parts == ["throttle", "elevator"]
+    held = Finding("rudder", "held", 9.0, 9.0)  # one value 9 samples in a row: valid too
+    assert _named(monitor, held) == [("isolated", "rudder")]
+    assert monitor._latch.parts == ["throttle", "elevator", "rudder"]
 
 
 def test_both_ailerons_in_one_step_are_named_but_not_a_residual_beside_them(monitor):

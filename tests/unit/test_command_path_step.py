@@ -174,7 +174,7 @@ def _plain_run(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
     states = len(model.response.states) if model.response is not None else 0
     run = DetectorRun(
         untested(len(model.channels)), untested(len(model.channels)),
-        untested(len(model.pairs)), untested(states),
+        untested(len(model.pairs)), untested(states), untested(len(model.channels)),
     )  # fmt: skip
     for k in range(n):
         if not flight.use[k]:
@@ -188,6 +188,7 @@ def _plain_run(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
         )
         if step.observable:
             run.residual[k], run.frozen[k] = step.residual_stat, step.frozen_stat
+            run.held[k] = step.held_stat
         if states:
             run.response[k] = step.response_stat
         if step.pair_stat.size and step.started:
@@ -217,11 +218,12 @@ def test_the_offline_run_is_the_monitors_step_by_step(command_model):
     use[1490:] = False
     flight = replace(flight, use=use)
     fast, plain = run_detector(model, flight), _plain_run(model, flight)
-    for name in ("residual", "frozen", "pair", "response"):
+    for name in ("residual", "frozen", "held", "pair", "response"):
         mine, theirs = getattr(fast, name), getattr(plain, name)
         np.testing.assert_array_equal(np.isnan(mine), np.isnan(theirs), err_msg=name)
         np.testing.assert_allclose(mine, theirs, rtol=1e-12, equal_nan=True, err_msg=name)
     assert np.isfinite(fast.response).any() and np.isfinite(fast.frozen).any()
+    assert np.nanmax(fast.held) >= 2  # the elevator's runs of one value
 
 
 def test_a_pair_is_recorded_from_start_up_on_where_its_test_judges(command_model):
