@@ -520,15 +520,29 @@ ROUGH_START = 6.0
 ROUGHNESS_CAP = 30.0
 
 
+# A change across a lost sample spans two of the unit's intervals, and a nominal transient seen in
+# one change instead of two looks rougher: on ALFA 07-18-16-22 at 30 s, with 10 % of the frames
+# dropped, the pitot's 10.1 -> 19.9 m/s in one 0.8 s change crossed the threshold the 10.1 ->
+# 14.0 -> 19.9 of the whole log stays under. A gap over ROUGHNESS_LOST of the unit's usual
+# interval (and a step more, for a unit sampled every step or two) is such a change: no value.
+ROUGHNESS_LOST = 1.5
+INTERVAL_GAIN = 0.05  # of a gap, to the running usual interval of the unit's samples
+
+
 def roughness(state: _PairState, d: float, step: int, cap: float = math.inf) -> float:
     """A roughness pair's value of this sample: the square of the difference's change since
     the previous sample, at most ``cap``; NaN for the first sample after a gap (an absent
-    difference, or more than ROUGHNESS_GAP_STEPS steps since the last one). The difference's
-    offset cancels; its scale and lag are the step pair's, so the reference's own change is
-    taken out."""
+    difference, more than ROUGHNESS_GAP_STEPS steps since the last one, or a lost sample
+    between them: see ROUGHNESS_LOST). The difference's offset cancels; its scale and lag are
+    the step pair's, so the reference's own change is taken out."""
     previous, at = state.previous, state.previous_step
     state.previous, state.previous_step = d, step
-    if d != d or previous != previous or step - at > ROUGHNESS_GAP_STEPS:
+    gap = step - at
+    if d != d or previous != previous or gap > ROUGHNESS_GAP_STEPS:
+        return math.nan
+    usual = state.interval
+    state.interval = gap if usual != usual else usual + INTERVAL_GAIN * (gap - usual)
+    if gap > max(ROUGHNESS_LOST * usual, usual + 1.0):  # False while usual is NaN
         return math.nan
     return min((d - previous) ** 2, cap)
 
@@ -595,6 +609,7 @@ class _PairState:
     cusum: tuple[float, float] = (0.0, 0.0)  # a drift pair's upward and downward sums
     previous: float = math.nan  # a roughness pair's previous difference
     previous_step: int = -1  # and the step it was sampled in
+    interval: float = math.nan  # and the usual steps between its samples (running)
     level: tuple[float, int] = (0.0, 0)  # a roughness pair's mean difference while starting
     smoothed: float = math.nan  # the second unit's low-passed reading (a pair with smoothing)
 

@@ -118,6 +118,20 @@ def test_the_roughness_of_a_sample_is_its_squared_change_and_nan_after_a_gap():
     assert math.isnan(roughness(state, 1.7, 21 + ROUGHNESS_GAP_STEPS))  # too long apart
 
 
+def test_a_change_across_a_lost_sample_is_no_roughness():
+    """A unit sampled every 4 steps: a 5-step gap is its jitter, an 8-step one a lost sample,
+    whose change spans two intervals (a nominal transient seen in one change looks rougher);
+    for a unit sampled every step or two, a 2-step gap is its own and 3 steps a lost one."""
+    slow = _PairState()
+    got = [roughness(slow, v, k) for v, k in ((0.0, 0), (0.1, 4), (0.2, 8), (0.3, 13), (1.3, 21),
+                                              (1.4, 25))]  # fmt: skip
+    assert math.isnan(got[0]) and got[1:4] == pytest.approx([0.01, 0.01, 0.01])
+    assert math.isnan(got[4]) and got[5] == pytest.approx(0.01)
+    fast = _PairState()
+    got = [roughness(fast, v, k) for v, k in ((0.0, 0), (0.1, 1), (0.2, 2), (0.3, 4), (0.4, 7))]
+    assert got[3] == pytest.approx(0.01) and math.isnan(got[4])
+
+
 def test_nominal_flights_raise_nothing_on_the_roughness_pair(fitted):
     model, _ = fitted
     rough = _rough_only(model)
