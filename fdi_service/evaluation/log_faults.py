@@ -49,6 +49,8 @@ from typing import Any
 
 import numpy as np
 
+from fdi_service.estimation.redundancy import low_pass
+
 QUANTITIES = ("gyro_p", "gyro_q", "gyro_r", "airspeed", "baro_alt")
 IMU_UNITS = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
 AIRSPEED_UNITS = ("pitot", "VFR_HUD")  # the pitot (airspeed and pressure), or its airspeed alone
@@ -344,7 +346,7 @@ class _ReportedNoise:
         if field.message == "VFR_HUD":
             return field.from_si(true_si + self.filtered)
         draw = float(rng.normal(0.0, std))
-        self.filtered += REPORTED_LOW_PASS * (draw - self.filtered)
+        self.filtered = low_pass(self.filtered, draw, REPORTED_LOW_PASS)  # the pair's own filter
         return field.from_si(true_si + draw)
 
 
