@@ -419,7 +419,8 @@ def calibrate(
     for test in tests:
         if test.kind == "held":
             lengths = np.concatenate([run.held[:, test.column] for run in runs])
-            held = held_tail(lengths, hours, rates[test], shape_margin)
+            outputs = np.concatenate([f.outputs[model.channels[test.column].name] for f in flights])
+            held = held_tail(lengths, hours, rates[test], shape_margin, outputs)
             thresholds["held"][test.column] = held.samples
             figures.setdefault(test.label, {}).update(held.figures())
             continue
@@ -478,52 +479,101 @@ HELD_MAX_SAMPLES = 100.0  # a surface that rests longer in nominal flight is not
 
 
 @dataclass(frozen=True)
-class HeldTail:
-    """The held test's fit (see :func:`held_tail`): the run length it fires at, the runs
-    reaching HELD_FROM, the fitted chance a run goes on by one more sample and the one used."""
+class RunLaw:
+    """One kind of run's geometric tail (see :func:`held_tail`): the runs reaching HELD_FROM,
+    the fitted chance a run goes on by one more sample, and the one used (raised by the
+    margin)."""
 
-    samples: float  # inf: not tested
     runs: int
     continuation: float
     cautious: float
+
+    def per_hour(self, samples: float, hours: float) -> float:
+        """Runs of this kind reaching ``samples`` per flight hour."""
+        return (self.runs + 1) / hours * self.cautious ** (samples - HELD_FROM)
+
+
+@dataclass(frozen=True)
+class HeldTail:
+    """The held test's fit (see :func:`held_tail`): the run length it fires at, the law of the
+    runs away from the surface's rest value and that of the runs at it (None: no rest value
+    seen), the rest value, and the expected false alarms per hour at the threshold."""
+
+    samples: float  # inf: not tested
+    elsewhere: RunLaw
+    at_rest: RunLaw | None
+    rest_us: float | None
     per_hour: float | None
 
     def figures(self) -> dict[str, float | None]:
+        rest = self.at_rest
         return {
             "held_per_hour": self.per_hour,
-            "held_runs": float(self.runs),
-            "held_continuation": round(self.continuation, 4),
-            "held_continuation_used": round(self.cautious, 4),
+            "held_runs": float(self.elsewhere.runs),
+            "held_continuation": round(self.elsewhere.continuation, 4),
+            "held_continuation_used": round(self.elsewhere.cautious, 4),
+            "held_rest_us": self.rest_us,
+            "held_rest_runs": None if rest is None else float(rest.runs),
+            "held_rest_continuation": None if rest is None else round(rest.continuation, 4),
+            "held_rest_continuation_used": None if rest is None else round(rest.cautious, 4),
         }
 
 
-def held_tail(lengths: np.ndarray, hours: float, rate: float, margin: float) -> HeldTail:
+def held_tail(
+    lengths: np.ndarray,
+    hours: float,
+    rate: float,
+    margin: float,
+    values: np.ndarray | None = None,
+) -> HeldTail:
     """The held test's threshold for ``rate`` false alarms per flight hour, from a surface's
     nominal runs of one value (``lengths``: the run's length at each fresh sample, NaN where
-    untested). A run reaching k + 1 samples is one reaching k that went on, so past HELD_FROM
-    the lengths are geometric: each sample continues the run with a chance rho (its maximum-
-    likelihood estimate: the samples beyond HELD_FROM over those from it, with one of each added
-    so that no data is no evidence), raised by ``margin`` standard errors as the tails' shapes
-    are (identification.thresholds). The threshold is the least run K >= HELD_MIN_SAMPLES
-    whose rate, runs reaching HELD_FROM per hour times rho^(K - HELD_FROM), is under ``rate``;
-    none (inf) over HELD_MAX_SAMPLES. On ALFA's elevator (the bundled carbonz) 248 runs
-    reaching 2 in 24 min of nominal flight, rho 0.14 (0.16 with its standard error): K = 9
-    samples, 3 s of SERVO_OUTPUT_RAW at 3 Hz."""
-    values = lengths[np.isfinite(lengths)]
-    reached = values >= HELD_FROM
-    runs = int(np.sum(values == HELD_FROM))
+    untested; ``values``: the output there).
+
+    A run reaching k + 1 samples is one reaching k that went on, so past HELD_FROM the lengths
+    of one kind of run are geometric: each sample continues the run with a chance rho (its
+    maximum-likelihood estimate: the samples beyond HELD_FROM over those from it, with one of
+    each added so that no data is no evidence), raised by ``margin`` standard errors as the
+    tails' shapes are (identification.thresholds). There are two kinds: the runs at the
+    surface's rest value (the output it takes most often, its trim: where the loop's output
+    rounds to when there is nothing to correct, wings level in calm air) go on far more often
+    than the others, and a single law fitted to both would take the rest runs' tail for the
+    others' (on ALFA's ailerons rho 0.38 at 1500 us against 0.06 elsewhere; one law gave 8
+    samples, where the rest runs alone reach it 0.4 times an hour). The threshold is the least
+    run K >= HELD_MIN_SAMPLES whose rate, the two kinds' runs reaching HELD_FROM per hour each
+    times its rho^(K - HELD_FROM), is under ``rate``; none (inf) over HELD_MAX_SAMPLES."""
+    finite = np.isfinite(lengths)
+    rest = _rest_value(values[finite]) if values is not None else None
+    at_rest = finite & (values == rest) if rest is not None else np.zeros_like(finite)
+    elsewhere = _run_law(lengths[finite & ~at_rest], margin)
+    resting = _run_law(lengths[at_rest], margin) if rest is not None else None
+    laws = [law for law in (elsewhere, resting) if law is not None]
+    if not hours > 0 or any(law.cautious >= 1.0 for law in laws):
+        return HeldTail(math.inf, elsewhere, resting, rest, None)
+    per_hour = lambda k: sum(law.per_hour(k, hours) for law in laws)  # noqa: E731
+    samples = HELD_MIN_SAMPLES
+    while per_hour(samples) > rate:
+        samples += 1.0
+        if samples > HELD_MAX_SAMPLES:
+            return HeldTail(math.inf, elsewhere, resting, rest, None)
+    return HeldTail(samples, elsewhere, resting, rest, per_hour(samples))
+
+
+def _run_law(lengths: np.ndarray, margin: float) -> RunLaw:
+    """The geometric law of runs past HELD_FROM from the run lengths at each sample."""
+    reached = lengths >= HELD_FROM
     trials = int(np.sum(reached))
-    going_on = int(np.sum(values > HELD_FROM))
-    rho = (going_on + 1) / (trials + 2)
+    rho = (int(np.sum(lengths > HELD_FROM)) + 1) / (trials + 2)
     cautious = min(1.0, rho + margin * math.sqrt(rho * (1.0 - rho) / (trials + 2)))
-    per_hour_at = lambda k: (runs + 1) / hours * cautious ** (k - HELD_FROM)  # noqa: E731
-    if not hours > 0 or cautious >= 1.0:
-        return HeldTail(math.inf, runs, rho, cautious, None)
-    k = HELD_FROM + math.log(rate / ((runs + 1) / hours)) / math.log(cautious)
-    samples = max(HELD_MIN_SAMPLES, float(math.ceil(k)))
-    if samples > HELD_MAX_SAMPLES:
-        return HeldTail(math.inf, runs, rho, cautious, None)
-    return HeldTail(samples, runs, rho, cautious, per_hour_at(samples))
+    return RunLaw(int(np.sum(lengths == HELD_FROM)), rho, cautious)
+
+
+def _rest_value(values: np.ndarray) -> float | None:
+    """The output value taken most often (None without any; the least of equals)."""
+    if not len(values):
+        return None
+    unique, counts = np.unique(values, return_counts=True)
+    return float(unique[int(np.argmax(counts))])
 
 
 RESPONSE_HELD_OUT_MAX_RATIO = 0.5  # held-out peak / threshold a response test may reach

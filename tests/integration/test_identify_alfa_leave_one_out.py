@@ -33,7 +33,8 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
         env={**os.environ, "PYTHON": sys.executable},
     )
     assert done.returncode == 0, done.stderr
-    rebuilt = tomllib.loads(out.read_text())["command_path"]
+    rebuilt_doc = tomllib.loads(out.read_text())
+    rebuilt = rebuilt_doc["command_path"]
     bundled = tomllib.loads((ROOT / "fdi_service/airframes/carbonz.toml").read_text())
     bundled = bundled["command_path"]
     assert rebuilt["regressors"] == bundled["regressors"]
@@ -41,6 +42,11 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
         assert mine["name"] == theirs["name"]
         np.testing.assert_allclose(mine["theta"], theirs["theta"], rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose(mine["threshold"], theirs["threshold"], rtol=1e-6)
+        assert mine.get("held_samples") == theirs.get("held_samples")
+    for surface in ("elevator", "rudder", "aileron_left", "aileron_right"):
+        fit = rebuilt_doc["fit"][surface]  # the runs at trim go on more often: a law of their own
+        assert fit["held_rest_us"] == 1500.0
+        assert fit["held_rest_continuation"] > 2 * fit["held_continuation"]
     assert [(p["first"], p["second"]) for p in rebuilt["pair"]] == [
         ("aileron_left", "aileron_right")
     ]
@@ -51,15 +57,16 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     assert json.loads(scored.stdout)["provenance"]["airframe_sha256"] is None  # in memory
     summary = json.loads(scored.stdout)["summary"]
     # The figures of docs/identification.md (thresholds for 0.1 false alarms per flight hour):
-    # 13 of 13 within 5 s (the stuck elevator at 2.5 s by the held test; 9.8 s before it), mean
-    # 1.10 s, max 2.52 s, engine 1.15 s, part 1.0, no part named that did not fail; the closest
-    # nominal approach of the command path and response tests 0.57 of a threshold (the held
-    # test's runs of one aileron value). No false alarm: the gyro pairs carry the two IMUs'
-    # cross-axis coupling (docs/sensor-faults-on-real-flights.md), whose absence raised one in a
-    # fast roll of 10-05-15-52.
+    # 13 of 13 within 5 s (the stuck elevator at 3.8 s by the held test, whose runs at trim
+    # have a law of their own; 9.8 s without the test), mean 1.20 s, max 3.82 s, engine
+    # 1.15 s, part 1.0, no part named that did not fail; the closest nominal approach of the
+    # command path and response tests 0.42 of a threshold (the held test: a run of 5 rudder
+    # samples against 12). No false alarm: the gyro pairs carry the two IMUs' cross-axis
+    # coupling (docs/sensor-faults-on-real-flights.md), whose absence raised one in a fast
+    # roll of 10-05-15-52.
     assert summary["recall"] >= 0.95
     assert summary["mean_delay_s"] <= 1.3
-    assert summary["max_delay_s"] <= 3.0
+    assert summary["max_delay_s"] <= 4.5
     assert summary["by_class"]["engine"]["mean_delay_s"] <= 1.4  # RLS baseline 2.28 s
     assert summary["by_class"]["elevator"]["mean_delay_s"] <= 5.0  # the held test
     assert summary["wrong_parts"] == 0

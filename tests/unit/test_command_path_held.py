@@ -1,7 +1,8 @@
 """The held test: a surface repeating one PWM value for ``held_samples`` fresh samples in a row
 is named, wherever the loop's prediction stands (an elevator stuck at neutral while the loop
-asks for about neutral); its threshold is the run length of the geometric tail of the nominal
-runs for the test's share of the rate; the throttle, which rests at idle or full, has none."""
+asks for about neutral); its threshold is the run length of the geometric tails of the nominal
+runs (those at the surface's rest value and the others, each its own) for the test's share of
+the rate; the throttle, which rests at idle or full, has none."""
 
 from __future__ import annotations
 
@@ -76,19 +77,52 @@ def test_the_threshold_is_the_least_run_whose_geometric_tail_is_under_the_share(
     lengths = _runs(0.15, 4000)
     hours, rate = 0.4, 0.005
     tail = held_tail(lengths, hours, rate, margin=1.0)
-    assert tail.continuation == pytest.approx(0.15, abs=0.03)  # the fit finds the law's
-    assert tail.continuation < tail.cautious < tail.continuation + 0.03  # one standard error
-    per_hour = lambda k: (tail.runs + 1) / hours * tail.cautious ** (k - HELD_FROM)  # noqa: E731
+    law = tail.elsewhere
+    assert tail.at_rest is None and tail.rest_us is None  # no values: one kind of run
+    assert law.continuation == pytest.approx(0.15, abs=0.03)  # the fit finds the law's
+    assert law.continuation < law.cautious < law.continuation + 0.03  # one standard error
+    per_hour = lambda k: (law.runs + 1) / hours * law.cautious ** (k - HELD_FROM)  # noqa: E731
     assert per_hour(tail.samples) <= rate < per_hour(tail.samples - 1)
     assert tail.per_hour == pytest.approx(per_hour(tail.samples))
     assert held_tail(lengths, hours, rate / 100, margin=1.0).samples > tail.samples
+
+
+def _at(values: list[float], lengths: np.ndarray, seed: int) -> np.ndarray:
+    """A value for each run of ``lengths`` (a run begins at each 1), drawn from ``values``."""
+    draws = np.random.default_rng(seed).choice(values, int(np.sum(lengths == 1)))
+    return draws[np.cumsum(lengths == 1) - 1]
+
+
+def test_runs_at_the_rest_value_have_a_law_of_their_own_and_the_threshold_covers_both():
+    # many short runs at values about trim, a few at trim that go on far more often (a
+    # surface whose loop has nothing to correct rests at its trim): one law over all of them
+    # takes the few long ones for the many short ones' tail
+    moving, resting = _runs(0.1, 4000, seed=1), _runs(0.5, 300, seed=2)
+    lengths = np.concatenate([moving, resting])
+    about = [1500.0 + d for d in range(-10, 11) if d]  # each taken less often than trim
+    values = np.concatenate([_at(about, moving, 3),
+                             np.full(len(resting), 1500.0)])  # fmt: skip
+    hours, rate = 0.4, 0.005
+    tail = held_tail(lengths, hours, rate, margin=1.0, values=values)
+    assert tail.rest_us == 1500.0
+    assert tail.at_rest.continuation == pytest.approx(0.5, abs=0.06)
+    assert tail.elsewhere.continuation == pytest.approx(0.1, abs=0.02)
+    both = lambda k: tail.elsewhere.per_hour(k, hours) + tail.at_rest.per_hour(k, hours)  # noqa: E731
+    assert both(tail.samples) <= rate < both(tail.samples - 1)
+    assert tail.per_hour == pytest.approx(both(tail.samples))
+    pooled = held_tail(lengths, hours, rate, margin=1.0)  # one law: too short a threshold
+    assert pooled.samples < tail.samples
+    assert tail.at_rest.per_hour(pooled.samples, hours) > 10 * rate
+    figures = tail.figures()
+    assert figures["held_rest_us"] == 1500.0 and figures["held_rest_runs"] == tail.at_rest.runs
 
 
 def test_a_surface_that_rests_in_nominal_flight_or_no_data_gives_no_short_threshold():
     resting = held_tail(_runs(0.97, 300), 0.4, 0.005, margin=1.0)
     assert resting.samples == math.inf and resting.per_hour is None  # over HELD_MAX_SAMPLES
     nothing = held_tail(np.full(10, math.nan), 0.4, 0.005, margin=1.0)
-    assert nothing.continuation == 0.5  # one run going on and one not: no evidence either way
+    # one run going on and one not: no evidence either way
+    assert nothing.elsewhere.continuation == 0.5
     assert HELD_MIN_SAMPLES <= nothing.samples <= HELD_MAX_SAMPLES
     never = held_tail(np.ones(5000), 0.4, 0.005, margin=1.0)  # every sample moved: no run
     assert HELD_MIN_SAMPLES <= never.samples <= HELD_MAX_SAMPLES  # to fit a tail to either
