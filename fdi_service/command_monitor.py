@@ -681,19 +681,20 @@ _LOOPS = (("roll", "nav_roll", "roll"), ("pitch", "nav_pitch", "pitch"))
 
 def command_path_layout(model: Any, signal_names: tuple[str, ...]) -> PlotLayout:
     """The command path's recording: ``servos/<part>``, the output against the autopilot
-    loop's prediction (us); ``tests/<part>``, the residual and frozen statistics over their
-    thresholds (1 = alarm); ``tests/pairs``, each pair of outputs one command drives;
-    ``tests/response``, the aircraft-response test of each state (where the airframe has one);
-    ``loop/roll`` and ``loop/pitch``, the demand against the attitude (deg), the context of a
-    surface that stops following; with a response model, ``filters/*``: eq. 22 of the RKF and
-    the AKF and their scale and fading factors (eqs. 10, 16) while they run, and each state's
-    measurement against the active filter's estimate. ``signal_names`` name the steps'
-    measurement."""
+    loop's prediction (us); ``tests/<part>``, the residual, frozen and held statistics over
+    their thresholds (1 = alarm; a throttle has no held test); ``tests/pairs``, each pair of
+    outputs one command drives; ``tests/response``, the aircraft-response test of each state
+    (where the airframe has one); ``loop/roll`` and ``loop/pitch``, the demand against the
+    attitude (deg), the context of a surface that stops following; with a response model,
+    ``filters/*``: eq. 22 of the RKF and the AKF and their scale and fading factors (eqs. 10,
+    16) while they run, and each state's measurement against the active filter's estimate.
+    ``signal_names`` name the steps' measurement."""
     from fdi_service.identification.command_path import pair_label
 
     parts = tuple(c.name for c in model.channels)
     lines = [Lines(f"servos/{p}", ("output", "loop's prediction")) for p in parts]
-    lines += [Lines(f"tests/{p}", ("residual / threshold", "frozen / threshold")) for p in parts]
+    series = ("residual / threshold", "frozen / threshold", "held / threshold")
+    lines += [Lines(f"tests/{p}", series) for p in parts]
     tests = [Plot(f"tests/{p}", f"{_part(p)}: tests") for p in parts]
     if model.pairs:
         lines.append(Lines("tests/pairs", tuple(pair_label(p) for p in model.pairs)))
@@ -750,11 +751,12 @@ class _CommandPathRows:
         with np.errstate(invalid="ignore", divide="ignore"):
             residual = command.residual_stat / model.residual_thresholds
             frozen = command.frozen_stat / model.frozen_thresholds
+            held = command.held_stat / model.held_thresholds
         out: dict[str, Any] = {}
         outputs = monitor_step.control
         for i, part in enumerate(self.parts):
             out[f"servos/{part}"] = (outputs[i], command.predicted[i])
-            out[f"tests/{part}"] = (residual[i], frozen[i])
+            out[f"tests/{part}"] = (residual[i], frozen[i], held[i])
         if self.n_pairs:
             out["tests/pairs"] = _over(command.pair_stat, model.pair_thresholds, self.n_pairs)
         if self.n_states:

@@ -440,6 +440,7 @@ class CommandPathDetector:
                 response_stat=np.full(len(response), math.nan),
                 adaptive=self._adaptive,
                 nominal=self._nominal,
+                held_stat=np.array(held_stat),
             )
         self._ready_s += model.dt
         started = self._ready_s >= model.startup_s

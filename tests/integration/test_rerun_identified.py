@@ -55,4 +55,5 @@ def test_the_failure_and_its_test_are_in_the_recording(recording):
     path, report = recording
     text = rrd("print", "-vvv", str(path))
     assert "isolated: actuator fault right aileron - right aileron: pair test" in text
+    assert "held / threshold" in text  # a surface's held test beside its residual and frozen
     assert [e["channel"] for e in report["events"]] == ["aileron_right", "aileron_right"]
