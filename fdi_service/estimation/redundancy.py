@@ -865,14 +865,20 @@ class RedundancyDetector:
                 f"{pair.start_limit:.3g}); not tested"
             )
             if not pair.roughness:  # a roughness pair's is said by the step pair of its units
-                self.problems.append(state.off)
+                self._problem(state.off)
         elif pair.roughness and state.baseline > ROUGH_START * pair.sigma:
             state.off = (
                 f"{pair.quantity}: {pair.first} against {pair.second}: the difference is "
                 f"rough from the start (mean square change {state.baseline:.3g}, allowed "
                 f"{ROUGH_START * pair.sigma:.3g}); not tested for noise"
             )
-            self.problems.append(state.off)
+            self._problem(state.off)
+
+    def _problem(self, line: str) -> None:
+        """A problem said once: a drift pair of the same units as a step pair disagrees from
+        the start by the same amount, in the same words."""
+        if line not in self.problems:
+            self.problems.append(line)
 
     def _follow(
         self, pair: RedundantPair, state: _PairState, d: float, constants: _PairConstants

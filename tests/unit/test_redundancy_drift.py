@@ -102,6 +102,18 @@ def test_a_pitot_falling_a_metre_a_second_is_found_and_named(fitted):
     assert 60.0 < isolated[0][0] <= 70.0
 
 
+def test_a_baro_off_from_the_start_is_said_once_though_its_step_and_drift_pairs_both_decline(
+    fitted,
+):
+    model, _ = fitted
+    flight = _changed(_flight(24), baro_pa=_flight(24).signals["baro_pa"] - 600.0)  # ~50 m
+    problems = run_on_flight(model, flight)["problems"]
+    baro = [p for p in problems if p.startswith("baro altitude: baro against GPS")]
+    pairs = [p for p in model.pairs if p.quantity == "baro altitude"]
+    assert {p.drift > 0 for p in pairs} == {True, False}  # a step and a drift pair of the units
+    assert len(baro) == 1 and "disagree from the start" in baro[0]
+
+
 def test_a_drift_the_other_way_is_found_too(fitted):
     model, _ = fitted
     found = _found(_drift_only(model), _baro_drift(_flight(24), -0.5, 60.0))
