@@ -193,7 +193,8 @@ def test_units_that_disagree_from_the_start_leave_the_roughness_pair_off_too(fit
     low = _changed(flight, pitot_airspeed=flight.signals["pitot_airspeed"] - 15.0)
     run = run_on_flight(_pitot_triangle(model), _noisy_pitot(low, 2.0))
     assert run["findings"] == []
-    assert len(run["problems"]) == 2  # the step and the drift pair; the roughness pair is quiet
+    # one line for the step and the drift pair (the same words); the roughness pair is quiet
+    assert len(run["problems"]) == 1 and "disagree from the start" in run["problems"][0]
 
 
 def test_the_roughness_pair_round_trips_and_an_old_file_loads_without_it(fitted):
