@@ -136,6 +136,15 @@ def _channel_label(channel: str | None) -> str:
     return f"{channel} ({label})" if label else channel
 
 
+def _evidence(event: dict[str, Any]) -> str:
+    """What an event rests on, for its summary line: its own account (the test, its statistic
+    against the threshold: an identified airframe's held test counts samples, not an NQI), else
+    its NQI."""
+    if event.get("detail"):
+        return f"  ({event['detail']})"
+    return f"  NQI {event['nqi']:.1f}" if event.get("nqi") is not None else ""
+
+
 def summary(report: dict[str, Any], log_name: str) -> str:
     """A one-screen text summary of a replay report."""
     s = report["stats"]
@@ -186,10 +195,8 @@ def summary(report: dict[str, Any], log_name: str) -> str:
         what = event["type"]
         if event["fault_class"]:
             what += f" {event['fault_class']} {_channel_label(event['channel'])}"
-        nqi = event["nqi"]
         lines.append(
-            f"    t={event['time_s']:8.2f} s  step {event['step']:6d}  {what}"
-            + (f"  NQI {nqi:.1f}" if nqi is not None else "")
+            f"    t={event['time_s']:8.2f} s  step {event['step']:6d}  {what}{_evidence(event)}"
         )
     if len(events) > MAX_SUMMARY_EVENTS:
         lines.append(f"    ... {len(events) - MAX_SUMMARY_EVENTS} more in the report")

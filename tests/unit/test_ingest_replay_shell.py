@@ -84,4 +84,7 @@ def test_summary_lists_problems_and_events():
     text = summary(report, "x.tlog")
     assert "bad 2" in text and "duplicates 3" in text and "h 50%" in text
     assert "GLOBAL_POSITION_INT x1" in text and "non_finite:ATTITUDE.pitch 1" in text
-    assert "isolated sensor theta (pitch attitude)" in text
+    assert "isolated sensor theta (pitch attitude)  NQI 40.0" in text
+    # an event with its own account (the test and its statistic) gives that instead
+    report["events"][0]["detail"] = "elevator: held test 12.0 >= 12.0"
+    assert "(pitch attitude)  (elevator: held test 12.0 >= 12.0)" in summary(report, "x.tlog")
