@@ -640,7 +640,8 @@ def _with_criterion(
         return events
     eps_rkf, eps_akf = (float(v) for v in adaptive.eps)
     fits = adaptive.fits.upper()
-    note = f"; eq. 22 over {adaptive.terms} steps: RKF {eps_rkf:.3g}, AKF {eps_akf:.3g} ({fits})"
+    steps = f"{adaptive.terms} step" + ("" if adaptive.terms == 1 else "s")
+    note = f"; eq. 22 over {steps}: RKF {eps_rkf:.3g}, AKF {eps_akf:.3g} ({fits})"
     return tuple(
         replace(event, eps_rkf=eps_rkf, eps_akf=eps_akf, detail=event.detail + note)
         if event.type == "isolated"
