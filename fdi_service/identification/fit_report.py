@@ -241,6 +241,21 @@ def shape_rule(margin: float) -> str:
     return f"the fitted one plus {margin:g} {errors}"
 
 
+def _format_held_laws(report: dict[str, Any]) -> list[str]:
+    """One line for the held tests: per surface, the chance (the one used, with its error) a
+    run of one value goes on at its rest value and elsewhere, each kind fitted apart."""
+    laws = [
+        f"{name} {c['held_rest_us']:g} us {c['held_rest_continuation_used']:.2f}, elsewhere "
+        f"{c['held_continuation_used']:.2f}"
+        for name, c in report["channels"].items()
+        if c.get("held_rest_us") is not None and c.get("held_rest_continuation_used") is not None
+    ]
+    if not laws:
+        return []
+    return ["  (held: the chance a run of one value goes on, at the surface's rest value and "
+            "elsewhere, fitted apart: " + "; ".join(laws) + ")"]  # fmt: skip
+
+
 def _format_false_alarms(report: dict[str, Any]) -> list[str]:
     """Per test: its threshold, the expected false alarms per flight hour there (from the
     extreme-value fit of its nominal block maxima) and the closest approach of the data held
@@ -270,6 +285,7 @@ def _format_false_alarms(report: dict[str, Any]) -> list[str]:
             + (f" {fitted:6.2f}" if fitted is not None else f" {'-':>6s}")
             + (f" {ratio:9.2f}" if ratio is not None else f" {'-':>9s}")
         )
+    lines += _format_held_laws(report)
     if budget["tests_without_a_tail"]:
         lines.append(
             f"  ({budget['tests_without_a_tail']} test(s) had too few nominal blocks with a "

@@ -140,3 +140,16 @@ def test_the_airframe_file_keeps_a_surfaces_held_samples_and_reads_older_files_a
     assert load_identified(written, "t").command_path.held_thresholds.tolist() == [9.0, math.inf]
     del rows[0]["held_samples"]  # a file from before the held test
     assert load_identified(written, "t").command_path.channels[0].held_samples == math.inf
+
+
+def test_the_fit_report_gives_each_surfaces_two_laws():
+    from fdi_service.identification.fit_report import _format_held_laws
+
+    tail = held_tail(np.array([1.0, 2.0, 3.0, 1.0, 2.0]), 0.4, 0.005, 1.0,
+                     values=np.array([1500.0, 1500.0, 1500.0, 1497.0, 1497.0]))  # fmt: skip
+    report = {"channels": {"elevator": tail.figures(), "throttle": {"threshold": 100.0}}}
+    (line,) = _format_held_laws(report)
+    rest, elsewhere = tail.at_rest.cautious, tail.elsewhere.cautious
+    assert f"elevator 1500 us {rest:.2f}, elsewhere {elsewhere:.2f}" in line
+    assert "throttle" not in line  # no held test
+    assert _format_held_laws({"channels": {"throttle": {}}}) == []
