@@ -36,6 +36,7 @@ from fdi_service.estimation.command_path import (
     CommandPathDetector,
     CommandStep,
     Finding,
+    servo_rate_problem,
 )
 from fdi_service.estimation.config import SupervisorConfig
 from fdi_service.estimation.redundancy import (
@@ -222,6 +223,7 @@ class CommandMonitor:
         self.events: Counter[str] = Counter()
         self.problems: set[str] = set()
         self._servo_seen: Counter[int] = Counter()
+        self._servo_samples = 0  # steps with a fresh servo sample (SERVO_OUTPUT_RAW)
         self.model = model
         self.redundancy = None if redundancy is None else RedundancyDetector(redundancy)
         self._redundant_names = tuple(n for n in extra if n in self.grid.names)
@@ -292,6 +294,7 @@ class CommandMonitor:
         pwm = {s: values[f"servo{s}"] for s in self.airframe.servo_map.servos}
         for servo, value in pwm.items():
             self._servo_seen[servo] += not math.isnan(value)
+        self._servo_samples += any(fresh[f"servo{s}"] for s in pwm)
         outputs = self.airframe.servo_map.channel_values(pwm)
         channel_fresh = self._channel_fresh(fresh)
         channel_fresh.update({n: fresh[n] for n in self._signal_names})
@@ -365,6 +368,11 @@ class CommandMonitor:
             if self._servo_seen.get(servo, 0) == 0 and self.grid.counts["steps"]:
                 part = self.airframe.servo_map.outputs[servo]
                 problems.add(f"servo map does not match the log: servo {servo} ({part}) never set")
+        model = self.airframe.command_path
+        seconds = self.grid.counts["steps"] * model.dt
+        rate = servo_rate_problem(model.servo_rate_hz, self._servo_samples, seconds)
+        if rate:
+            problems.add(rate)
         return sorted(problems)
 
     def _channel_fresh(self, fresh: dict[str, bool]) -> dict[str, bool]:

@@ -202,6 +202,9 @@ class CommandPathModel:
     pairs: tuple[PairModel, ...] = ()
     pair_samples: int = 2  # fresh samples in a row the pair must disagree in
     response: ResponseModel | None = None  # the aircraft's response to the outputs, if fitted
+    # fresh servo samples a second in the flights identified from (NaN: not recorded): the
+    # tests count samples, so they hold at this rate (see command_monitor: servo_rate_problem)
+    servo_rate_hz: float = math.nan
 
     @cached_property
     def residual_thresholds(self) -> np.ndarray:
@@ -222,6 +225,28 @@ class CommandPathModel:
     @cached_property
     def response_thresholds(self) -> np.ndarray:
         return np.zeros(0) if self.response is None else self.response.thresholds
+
+
+SERVO_RATE_TOLERANCE = 1.5  # a servo stream this many times faster or slower does not fit
+SERVO_RATE_MIN_S = 30.0  # the stream's rate is judged over at least this long
+
+
+def servo_rate_problem(identified_hz: float, samples: int, seconds: float) -> str | None:
+    """Why a log's servo stream does not fit the airframe: its fresh samples a second are more
+    than SERVO_RATE_TOLERANCE times off the rate identified. The held, frozen and residual
+    tests count samples: streamed three times faster, a surface repeats one value for three
+    times as many samples between changes, and the held test fires on nominal flight. None
+    where it fits, where the airframe has no rate (a file from before it was recorded) or
+    over less than SERVO_RATE_MIN_S of log."""
+    if not identified_hz > 0 or seconds < SERVO_RATE_MIN_S:
+        return None
+    rate = samples / seconds
+    if 1.0 / SERVO_RATE_TOLERANCE <= rate / identified_hz <= SERVO_RATE_TOLERANCE:
+        return None
+    return (
+        f"servo outputs arrive at {rate:.2g} Hz, the airframe was identified at "
+        f"{identified_hz:.2g} Hz: its tests count samples, so identify it again at this rate"
+    )
 
 
 @dataclass(frozen=True)

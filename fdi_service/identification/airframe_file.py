@@ -145,6 +145,9 @@ def airframe_document(
                 for c in model.channels
             ],
             "pair_samples": model.pair_samples,
+            **(
+                {"servo_rate_hz": model.servo_rate_hz} if math.isfinite(model.servo_rate_hz) else {}
+            ),
             "pair": [
                 {
                     "first": p.first,
@@ -330,6 +333,10 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
         pair_samples=int(_number(cp, "pair_samples", "command_path.", positive=True))
         if "pair_samples" in cp
         else 2,
+        # a file written before the rate was recorded has none: the rate is not checked
+        servo_rate_hz=_optional_number(
+            cp, "servo_rate_hz", "command_path.", math.nan, lambda v: not v <= 0, "must be > 0"
+        ),
     )
     if "response" in doc:  # files without it: the command path only
         response = _response(_need(doc, "response", "", dict), servo_map.channels)

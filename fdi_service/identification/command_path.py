@@ -228,6 +228,16 @@ def fit_pairs(flights: Sequence[FlightArrays], channels: Sequence[str]) -> tuple
     return tuple(pairs)
 
 
+def servo_rate(flights: Sequence[FlightArrays], channels: Sequence[str], dt: float) -> float:
+    """Fresh servo samples a second over the flights' used steps of ``dt`` (one
+    SERVO_OUTPUT_RAW carries every channel: the first channel's flags count them); NaN
+    without any."""
+    first = channels[0] if channels else ""
+    samples = sum(int(np.sum(f.fresh[first] & f.use)) for f in flights if first in f.fresh)
+    seconds = sum(int(np.sum(f.use)) for f in flights) * dt
+    return samples / seconds if samples and seconds > 0 else math.nan
+
+
 def run_detector(model: CommandPathModel, flight: FlightArrays) -> DetectorRun:
     """Run the online detector over a flight, as the monitor would: each used step's signals,
     outputs and fresh flags as the floats and flags of one step (those it reads beside the

@@ -36,6 +36,7 @@ from fdi_service.identification.command_path import (
     in_modes,
     pair_label,
     regressor_matrix,
+    servo_rate,
 )
 from fdi_service.identification.fit_report import HORIZON
 from fdi_service.identification.logs import LogContents, LogError, flight_arrays, read_log
@@ -471,6 +472,7 @@ def _fit(
         frozen_samples=options.frozen_samples,
         startup_s=options.startup_s,
         response=response,
+        servo_rate_hz=servo_rate(flights, channels, options.dt),
     )
     return model, figures
 

@@ -38,6 +38,9 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     bundled = tomllib.loads((ROOT / "fdi_service/airframes/carbonz.toml").read_text())
     bundled = bundled["command_path"]
     assert rebuilt["regressors"] == bundled["regressors"]
+    # the servo outputs' rate, which the tests' sample counts hold at: ALFA's 2.93-3.08 Hz
+    assert 2.9 < rebuilt["servo_rate_hz"] < 3.1
+    assert rebuilt["servo_rate_hz"] == pytest.approx(bundled["servo_rate_hz"], rel=1e-9)
     for mine, theirs in zip(rebuilt["channel"], bundled["channel"], strict=True):
         assert mine["name"] == theirs["name"]
         np.testing.assert_allclose(mine["theta"], theirs["theta"], rtol=1e-6, atol=1e-9)

@@ -89,3 +89,36 @@ def test_damaged_dataflash_log_replays_what_is_readable(tmp_path, replayed, dama
     clean = {round(s.boot_time_s, 3): s.measurement for s in clean_steps}
     for s in steps[:-1]:  # the last step may lack what was cut off
         np.testing.assert_array_equal(s.measurement, clean[round(s.boot_time_s, 3)])
+
+
+SERVO_OUTPUT_RAW = 36
+
+
+def test_a_servo_stream_at_another_rate_than_identified_is_said_unfit(tmp_path):
+    """The held, frozen and residual tests count servo samples: with every other
+    SERVO_OUTPUT_RAW of an ALFA flight left out (1.5 Hz, the airframe identified at 3 Hz) the
+    replay says the log does not fit the airframe; the flight as logged fits."""
+    from _replay_support import record_msg_id, records
+
+    from fdi_service.config import load_config, with_airframe
+    from fdi_service.replay import replay_log
+
+    flight = real_data_dir() / "alfa" / "carbonZ_2018-09-11-15-05-11_1_elevator_failure.tlog"
+    if not flight.is_file():
+        pytest.skip(f"ALFA flight not in {flight.parent}")
+    data = flight.read_bytes()
+    kept, servo = bytearray(), 0
+    for offset, length in records(data):
+        if record_msg_id(data, offset) == SERVO_OUTPUT_RAW:
+            servo += 1
+            if servo % 2:
+                continue
+        kept += data[offset : offset + length]
+    halved = tmp_path / "halved.tlog"
+    halved.write_bytes(bytes(kept))
+    config = with_airframe(load_config(), "carbonz")
+    problems = replay_log(halved, config).report["stats"]["airframe_problems"]
+    rate = [p for p in problems if p.startswith("servo outputs arrive at")]
+    assert rate == ["servo outputs arrive at 1.5 Hz, the airframe was identified at 3 Hz: its "
+                    "tests count samples, so identify it again at this rate"]  # fmt: skip
+    assert replay_log(flight, config).report["stats"]["airframe_problems"] == []

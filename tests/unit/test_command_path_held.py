@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -140,6 +141,13 @@ def test_the_airframe_file_keeps_a_surfaces_held_samples_and_reads_older_files_a
     assert load_identified(written, "t").command_path.held_thresholds.tolist() == [9.0, math.inf]
     del rows[0]["held_samples"]  # a file from before the held test
     assert load_identified(written, "t").command_path.channels[0].held_samples == math.inf
+    # the servo rate the tests' sample counts hold at: kept, and an older file has none
+    assert "servo_rate_hz" not in written["command_path"]  # none was measured for this model
+    rated = replace(model, servo_rate_hz=2.99)
+    doc = airframe_document(name="t", description="", servo_map=servo_map, signals={},
+                            model=rated, provenance={}, fit={})  # fmt: skip
+    assert load_identified(tomllib.loads(to_toml(doc)), "t").command_path.servo_rate_hz == 2.99
+    assert math.isnan(load_identified(written, "t").command_path.servo_rate_hz)
 
 
 def test_the_fit_report_gives_each_surfaces_two_laws():
@@ -153,3 +161,16 @@ def test_the_fit_report_gives_each_surfaces_two_laws():
     assert f"elevator 1500 us {rest:.2f}, elsewhere {elsewhere:.2f}" in line
     assert "throttle" not in line  # no held test
     assert _format_held_laws({"channels": {"throttle": {}}}) == []
+
+
+def test_a_servo_stream_off_the_identified_rate_is_a_problem_and_a_file_without_one_is_not():
+    from fdi_service.estimation.command_path import SERVO_RATE_MIN_S, servo_rate_problem
+
+    minute = 60.0
+    assert servo_rate_problem(3.0, int(3.1 * minute), minute) is None  # ALFA's 2.9-3.1 Hz
+    assert servo_rate_problem(3.0, int(2.1 * minute), minute) is None  # within 1.5 times
+    faster = servo_rate_problem(3.0, int(10 * minute), minute)
+    assert faster and faster.startswith("servo outputs arrive at 10 Hz")
+    assert servo_rate_problem(3.0, int(1.5 * minute), minute)  # half the rate
+    assert servo_rate_problem(math.nan, 600, minute) is None  # an older file: no rate
+    assert servo_rate_problem(3.0, 10, SERVO_RATE_MIN_S / 2) is None  # too short to judge
