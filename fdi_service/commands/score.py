@@ -104,7 +104,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_scores(scores, summary))
         print(provenance.line())
-    return 0
+    unfit = [(score["log"], p) for score in scores for p in score["airframe_problems"]]
+    for log, problem in unfit:
+        print(f"fdi-service score: {Path(str(log)).name}: {problem}", file=sys.stderr)
+    # a log unfit for the airframe given is bad input, as for replay; one unfit for a fold's
+    # airframe is part of what the folds measure (an airframe from few flights covers less)
+    identified_here = bool(folds or args.leave_out_day)
+    return 2 if unfit and not identified_here else 0
 
 
 # The airframes of --leave-one-out, --leave-out K and --leave-out-day: one a fold, in memory.
@@ -126,7 +132,10 @@ def _scored(
     from fdi_service.replay import replay_log
 
     result = replay_log(path, config, monitor=monitor, provenance=provenance)
-    return score_flight(result.report, truth, window)
+    score = score_flight(result.report, truth, window)
+    # what makes the log unfit for the airframe (replay says it and exits 2): scored anyway
+    score["airframe_problems"] = result.report["stats"].get("airframe_problems") or []
+    return score
 
 
 def _folds(args: argparse.Namespace, flights: int) -> list[tuple[int, ...]]:

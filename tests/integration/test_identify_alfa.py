@@ -137,6 +137,10 @@ def test_score_leave_out_scores_each_flight_a_fold_holds_out_and_names_the_other
     assert set(rows[0]["held_out"]) == {r["log"] for r in rows}
     assert result["provenance"]["airframe"].startswith("leave-out: ")
     assert all(r["failure_type"] == "engine" for r in rows)
+    # a flight the one-flight airframe cannot observe is named, part of what the fold measures
+    unfit = [r for r in rows if r["airframe_problems"]]
+    assert unfit and all(Path(r["log"]).name in done.stderr for r in unfit)
+    assert "the command path was never observable on this log" in done.stderr
 
 
 def _linked(folder: Path, *names: str) -> Path:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import json
 import math
 
 import numpy as np
@@ -92,18 +93,15 @@ def test_damaged_dataflash_log_replays_what_is_readable(tmp_path, replayed, dama
 
 
 SERVO_OUTPUT_RAW = 36
+ELEVATOR_FLIGHT = "carbonZ_2018-09-11-15-05-11_1_elevator_failure"
 
 
-def test_a_servo_stream_at_another_rate_than_identified_is_said_unfit(tmp_path):
-    """The held, frozen and residual tests count servo samples: with every other
-    SERVO_OUTPUT_RAW of an ALFA flight left out (1.5 Hz, the airframe identified at 3 Hz) the
-    replay says the log does not fit the airframe; the flight as logged fits."""
+def _halved_servo_stream(folder):
+    """The ALFA elevator flight with every other SERVO_OUTPUT_RAW left out (1.5 Hz, the
+    airframe identified at 3 Hz), with its truth beside it."""
     from _replay_support import record_msg_id, records
 
-    from fdi_service.config import load_config, with_airframe
-    from fdi_service.replay import replay_log
-
-    flight = real_data_dir() / "alfa" / "carbonZ_2018-09-11-15-05-11_1_elevator_failure.tlog"
+    flight = real_data_dir() / "alfa" / f"{ELEVATOR_FLIGHT}.tlog"
     if not flight.is_file():
         pytest.skip(f"ALFA flight not in {flight.parent}")
     data = flight.read_bytes()
@@ -114,11 +112,37 @@ def test_a_servo_stream_at_another_rate_than_identified_is_said_unfit(tmp_path):
             if servo % 2:
                 continue
         kept += data[offset : offset + length]
-    halved = tmp_path / "halved.tlog"
+    halved = folder / f"{ELEVATOR_FLIGHT}.tlog"
     halved.write_bytes(bytes(kept))
+    truth = flight.with_name(f"{ELEVATOR_FLIGHT}.truth.json")
+    (folder / truth.name).write_text(truth.read_text())
+    return flight, halved
+
+
+HALVED = ("servo outputs arrive at 1.5 Hz, the airframe was identified at 3 Hz: its tests count "
+          "samples, so identify it again at this rate")  # fmt: skip
+
+
+def test_a_servo_stream_at_another_rate_than_identified_is_said_unfit(tmp_path):
+    """The held, frozen and residual tests count servo samples: the replay of a log streamed
+    at half the rate says the log does not fit the airframe; the flight as logged fits."""
+    from fdi_service.config import load_config, with_airframe
+    from fdi_service.replay import replay_log
+
+    flight, halved = _halved_servo_stream(tmp_path)
     config = with_airframe(load_config(), "carbonz")
     problems = replay_log(halved, config).report["stats"]["airframe_problems"]
-    rate = [p for p in problems if p.startswith("servo outputs arrive at")]
-    assert rate == ["servo outputs arrive at 1.5 Hz, the airframe was identified at 3 Hz: its "
-                    "tests count samples, so identify it again at this rate"]  # fmt: skip
+    assert [p for p in problems if p.startswith("servo outputs arrive at")] == [HALVED]
     assert replay_log(flight, config).report["stats"]["airframe_problems"] == []
+
+
+def test_score_says_which_flight_does_not_fit_and_exits_2(tmp_path, capfd):
+    from fdi_service.cli import main
+    from tests._cli import in_process
+
+    _halved_servo_stream(tmp_path)
+    done = in_process(main, ["score", str(tmp_path), "--airframe", "carbonz", "--json"], capfd)
+    assert done.returncode == 2
+    assert f"fdi-service score: {ELEVATOR_FLIGHT}.tlog: {HALVED}" in done.stderr
+    (flight,) = json.loads(done.stdout)["flights"]
+    assert HALVED in flight["airframe_problems"]
