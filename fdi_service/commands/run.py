@@ -195,6 +195,8 @@ def _print_summary(summary: dict[str, Any]) -> None:
         f"HEARTBEAT {sent['HEARTBEAT']}; refused {summary['refused']}, foreign frames "
         f"{summary['foreign_frames']}, autopilot frames lost {summary['autopilot_frames_lost']}"
     )
+    for problem in mon.get("airframe_problems") or []:  # as replay says them (an identified one)
+        print(f"fdi-service: the stream does not fit the airframe: {problem}", file=sys.stderr)
 
 
 def main(args: argparse.Namespace) -> int:

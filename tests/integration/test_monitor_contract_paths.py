@@ -58,9 +58,9 @@ def test_replay_records_every_series_of_the_monitors_layout(
     assert isolated[:1] == [named]
 
 
-def test_the_daemon_runs_an_identified_airframe_and_masks_its_own_channels():
-    """The ALFA flight's frames, as the autopilot sent them, into the daemon with carbonz:
-    steps and the failure come out, and FDI_STATUS's missing mask is built on its signals."""
+def _daemon_fed(every_servo: int = 1):
+    """The ALFA flight's frames, as the autopilot sent them, fed to the daemon with carbonz
+    (one SERVO_OUTPUT_RAW in ``every_servo`` kept); the service and its summary."""
     from pymavlink import mavutil
 
     from fdi_service.mavlink import dialect
@@ -72,25 +72,52 @@ def test_the_daemon_runs_an_identified_airframe_and_masks_its_own_channels():
     config["link"].update(connect="udpin:127.0.0.1:0")  # never opened: fed directly
     config["outputs"]["print_alerts"] = False
     clock = [0.0]
-    module = dialect.load()
-    service = Service(config, module=module, clock=lambda: clock[0])
-    monitor = service.monitor
-    assert service.alerts.measurement_names == monitor.channel_names
+    service = Service(config, module=dialect.load(), clock=lambda: clock[0])
     log = mavutil.mavlink_connection(str(FLIGHT))
-    first = None
+    first, servo = None, 0
     while (msg := log.recv_match()) is not None:
         if msg.get_type() == "BAD_DATA":
             continue
+        if msg.get_type() == "SERVO_OUTPUT_RAW":
+            servo += 1
+            if servo % every_servo:
+                continue
         first = msg._timestamp if first is None else first
         clock[0] = msg._timestamp - first
         service._from_autopilot(bytes(msg.get_msgbuf()))
     service._finish()
-    summary = service.summary()
+    return service, service.summary()
+
+
+def test_the_daemon_runs_an_identified_airframe_and_masks_its_own_channels(capsys):
+    """Steps and the failure come out, FDI_STATUS's missing mask is built on the airframe's
+    signals, and the stream fits the airframe (the stop line says nothing of it)."""
+    from fdi_service.commands import run
+
+    service, summary = _daemon_fed()
+    monitor = service.monitor
+    assert service.alerts.measurement_names == monitor.channel_names
     assert summary["internal_errors"] == 0, summary["errors"]
     assert summary["monitor"]["steps"] > 1000
     assert summary["monitor"]["events"].get("isolated", 0) >= 1
     status = service.alerts.fdi_status(_with_missing(service, "airspeed"), 0.0)
     assert status.missing_mask == 1 << monitor.channel_names.index("airspeed")
+    assert summary["monitor"]["airframe_problems"] == []
+    run._print_summary(summary)
+    assert "does not fit" not in capsys.readouterr().err
+
+
+def test_the_daemon_says_at_its_stop_that_a_stream_does_not_fit_the_airframe(capsys):
+    """Half the servo outputs (1.5 Hz against the 3 Hz identified): the stop line is followed
+    by the problem on stderr, as replay says it."""
+    from fdi_service.commands import run
+
+    _, summary = _daemon_fed(every_servo=2)
+    (problem,) = summary["monitor"]["airframe_problems"]
+    assert problem.startswith("servo outputs arrive at 1.5 Hz")
+    run._print_summary(summary)
+    err = capsys.readouterr().err
+    assert f"fdi-service: the stream does not fit the airframe: {problem}" in err
 
 
 def _with_missing(service, channel: str):
