@@ -224,6 +224,7 @@ class CommandMonitor:
         self.problems: set[str] = set()
         self._servo_seen: Counter[int] = Counter()
         self._servo_samples = 0  # steps with a fresh servo sample (SERVO_OUTPUT_RAW)
+        self._rate_problem: str | None = None  # servo outputs off the identified rate, once said
         self.model = model
         self.redundancy = None if redundancy is None else RedundancyDetector(redundancy)
         self._redundant_names = tuple(n for n in extra if n in self.grid.names)
@@ -355,9 +356,23 @@ class CommandMonitor:
                 f"{mapped}, the log's {name} = {function} ({found})"
             )
 
+    def unfit(self) -> tuple[str, ...]:
+        """What makes the stream unfit for this airframe, as far as it is known mid-stream: a
+        servo map the log's parameters contradict, servo outputs off the identified rate (from
+        SERVO_RATE_MIN_S of stream on)."""
+        if self._rate_problem is None:  # latched once judged: its text does not drift after
+            model = self.airframe.command_path
+            seconds = self.grid.counts["steps"] * model.dt
+            self._rate_problem = servo_rate_problem(
+                model.servo_rate_hz, self._servo_samples, seconds
+            )
+        rate = [self._rate_problem] if self._rate_problem else []
+        return tuple(sorted({*self.problems, *rate}))
+
     def finish_problems(self) -> list[str]:
-        """What makes this log unfit for this airframe, found by the end of the log."""
-        problems = set(self.problems)
+        """What makes this log unfit for this airframe, found by the end of the log: what
+        :meth:`unfit` says, a command path never observable, a mapped servo never set."""
+        problems = set(self.unfit())
         if self.grid.counts["steps"] and not self.counts["observable"]:
             missing = sorted(self.counts_missing, key=lambda k: -self.counts_missing[k])
             problems.add(
@@ -368,11 +383,6 @@ class CommandMonitor:
             if self._servo_seen.get(servo, 0) == 0 and self.grid.counts["steps"]:
                 part = self.airframe.servo_map.outputs[servo]
                 problems.add(f"servo map does not match the log: servo {servo} ({part}) never set")
-        model = self.airframe.command_path
-        seconds = self.grid.counts["steps"] * model.dt
-        rate = servo_rate_problem(model.servo_rate_hz, self._servo_samples, seconds)
-        if rate:
-            problems.add(rate)
         return sorted(problems)
 
     def _channel_fresh(self, fresh: dict[str, bool]) -> dict[str, bool]:

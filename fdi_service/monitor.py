@@ -122,6 +122,11 @@ class Monitor:
         self.counts["frames"] += frames
         self.counts["bad_frames"] += bad_frames
 
+    def unfit(self) -> tuple[str, ...]:
+        """Nothing: the ZAGI's model is its own airframe (on another aircraft its alarms say
+        so themselves)."""
+        return ()
+
     def stats(self) -> dict[str, Any]:
         ingest = self.assembler.stats()
         return {

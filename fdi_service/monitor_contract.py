@@ -177,6 +177,12 @@ class FaultMonitor(Protocol):
         """Live: hand each step on as soon as nothing still to come can change it."""
         ...
 
+    def unfit(self) -> tuple[str, ...]:
+        """What makes the stream unfit for the monitor's airframe, as known so far (the live
+        service says each once, as it comes): an identified airframe's servo map or servo rate
+        that the stream contradicts; none for the ZAGI."""
+        ...
+
     def stats(self) -> dict[str, Any]:
         """What was seen, used and decided so far (the report's ``stats``)."""
         ...

@@ -233,6 +233,7 @@ class Service:
         self._echoed = 0  # alerts already echoed on stdout
         self.internal_errors = 0  # messages the monitor raised on (dropped, counted)
         self.errors: list[str] = []
+        self._unfit_said: set[str] = set()  # the unfit reasons already sent (Monitor.unfit)
         self.last_autopilot_s: float | None = None  # service time of the last autopilot frame
         self.silent = False  # the autopilot has been silent for silence_alert_s
         self.silences = 0
@@ -367,6 +368,7 @@ class Service:
         # delay either.
         alerts = self.alerts.step_alerts(step.step, now, step.restart)
         self._send(alerts)
+        self._say_unfit(now)
         alerted = time.perf_counter()
         self._send(self.alerts.periodic(now))
         if received is not None:
@@ -379,6 +381,16 @@ class Service:
                 sink.log(step)
             except Exception as exc:  # a failing viewer must not stop the monitor
                 self._sink_failed(sink, exc)
+
+    def _say_unfit(self, now: float) -> None:
+        """Each reason the stream does not fit the monitor's airframe, once, as it becomes
+        known (a servo map or servo rate not the airframe's: its alarms would not mean what
+        they say)."""
+        for problem in self.monitor.unfit():
+            if problem not in self._unfit_said:
+                self._unfit_said.add(problem)
+                text = f"FDI: the stream does not fit the airframe: {problem}"
+                self._send(self.alerts.link_alert(Alert(WARNING, text), now))
 
     def _sink_failed(self, sink: StepSink, exc: Exception) -> None:
         self.errors.append(f"{type(sink).__name__}: {exc}")

@@ -216,6 +216,9 @@ class _FlakyMonitor:
     def flush(self):
         return []
 
+    def unfit(self):
+        return ()
+
     def stats(self):
         return {"seen": self.seen}
 

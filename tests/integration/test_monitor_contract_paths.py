@@ -103,18 +103,25 @@ def test_the_daemon_runs_an_identified_airframe_and_masks_its_own_channels(capsy
     status = service.alerts.fdi_status(_with_missing(service, "airspeed"), 0.0)
     assert status.missing_mask == 1 << monitor.channel_names.index("airspeed")
     assert summary["monitor"]["airframe_problems"] == []
+    assert not [a for a in service.alerts.sent_alerts if "does not fit" in a.text]
     run._print_summary(summary)
     assert "does not fit" not in capsys.readouterr().err
 
 
 def test_the_daemon_says_at_its_stop_that_a_stream_does_not_fit_the_airframe(capsys):
-    """Half the servo outputs (1.5 Hz against the 3 Hz identified): the stop line is followed
-    by the problem on stderr, as replay says it."""
+    """Half the servo outputs (1.5 Hz against the 3 Hz identified): a STATUSTEXT WARNING says
+    so once, as soon as the rate is judged (30 s of stream), and the stop line is followed by
+    the problem on stderr, as replay says it."""
     from fdi_service.commands import run
+    from fdi_service.outputs.alerts import WARNING
 
-    _, summary = _daemon_fed(every_servo=2)
+    service, summary = _daemon_fed(every_servo=2)
     (problem,) = summary["monitor"]["airframe_problems"]
     assert problem.startswith("servo outputs arrive at 1.5 Hz")
+    said = [a for a in service.alerts.sent_alerts if "does not fit" in a.text]
+    assert [(a.severity, a.text) for a in said] == [
+        (WARNING, f"FDI: the stream does not fit the airframe: {problem}")
+    ]
     run._print_summary(summary)
     err = capsys.readouterr().err
     assert f"fdi-service: the stream does not fit the airframe: {problem}" in err
