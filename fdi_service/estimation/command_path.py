@@ -203,7 +203,7 @@ class CommandPathModel:
     pair_samples: int = 2  # fresh samples in a row the pair must disagree in
     response: ResponseModel | None = None  # the aircraft's response to the outputs, if fitted
     # fresh servo samples a second in the flights identified from (NaN: not recorded): the
-    # tests count samples, so they hold at this rate (see command_monitor: servo_rate_problem)
+    # tests count samples, so they hold at this rate (servo_rate_problem)
     servo_rate_hz: float = math.nan
 
     @cached_property
