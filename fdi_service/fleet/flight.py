@@ -54,6 +54,7 @@ def empty_row(path: Path, sha256: str | None) -> dict[str, Any]:
         "confidence": None,
         **empty_score(),
         "error": None,
+        "airframe_problems": None,
         "version": None,
         "airframe": None,
         "airframe_sha256": None,
@@ -80,6 +81,7 @@ def _fill(row: dict[str, Any], report: dict[str, Any]) -> None:
         rejected_steps=stats.get("rejected_steps"),
         restarts=stats.get("restarts"),
         events=len(events),
+        airframe_problems="; ".join(stats.get("airframe_problems") or []) or None,
     )
     detected = next((e for e in events if e["type"] == "detected"), None)
     isolated = next((e for e in events if e["type"] == "isolated"), None)

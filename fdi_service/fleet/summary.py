@@ -36,6 +36,11 @@ def summary(run: FleetRun) -> str:
             f"  scored {len(scored)}: faults detected {_share(detected, len(faulty))}, within 5 s "
             f"{_share(within, len(faulty))}; false alarms before onset {alarms}"
         )
+    unfit = [r for r in rows if r.get("airframe_problems")]
+    if unfit:
+        lines.append(f"  {len(unfit)} log(s) unfit for the airframe (column airframe_problems)")
+    for row in unfit[:5]:
+        lines.append(f"  unfit {row['name']}: {row['airframe_problems']}")
     for row in failed[:5]:
         lines.append(f"  error {row['name']}: {row['error']}")
     if len(failed) > 5:

@@ -5,8 +5,9 @@ columns and types as any other; rows are sorted by path (and event index), so th
 the same tables whatever ran them and in whatever order they finished.
 
 Each flight row says what made it: ``version``, ``airframe`` and ``airframe_sha256`` (the
-SHA-256 of the airframe file, fdi_service.provenance). Tables written before these columns
-existed are read with them empty.
+SHA-256 of the airframe file, fdi_service.provenance), and ``airframe_problems`` what makes
+the log unfit for an identified airframe (replay's, joined by "; "; empty where it fits). Tables
+written before these columns existed are read with them empty.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ FLIGHTS_SCHEMA = pa.schema(
         ("class_correct", pa.bool_()),
         ("channel_correct", pa.bool_()),
         ("error", pa.string()),
+        ("airframe_problems", pa.string()),
         ("version", pa.string()),
         ("airframe", pa.string()),
         ("airframe_sha256", pa.string()),

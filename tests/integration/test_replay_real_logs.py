@@ -146,3 +146,16 @@ def test_score_says_which_flight_does_not_fit_and_exits_2(tmp_path, capfd):
     assert f"fdi-service score: {ELEVATOR_FLIGHT}.tlog: {HALVED}" in done.stderr
     (flight,) = json.loads(done.stdout)["flights"]
     assert HALVED in flight["airframe_problems"]
+
+
+def test_fleet_rows_carry_what_makes_a_log_unfit(tmp_path):
+    from fdi_service.config import load_config, with_airframe
+    from fdi_service.fleet.flight import replay_flight
+    from fdi_service.fleet.tables import flights_table
+
+    flight, halved = _halved_servo_stream(tmp_path)
+    config = with_airframe(load_config(), "carbonz")
+    unfit, fits = replay_flight(halved, config).row, replay_flight(flight, config).row
+    assert unfit["airframe_problems"] == HALVED and fits["airframe_problems"] is None
+    table = {r["path"]: r["airframe_problems"] for r in flights_table([unfit, fits]).to_pylist()}
+    assert table == {str(halved): HALVED, str(flight): None}  # the parquet table's column
