@@ -150,7 +150,9 @@ def test_score_says_which_flight_does_not_fit_and_exits_2(tmp_path, capfd):
 
 def test_fleet_rows_carry_what_makes_a_log_unfit(tmp_path):
     from fdi_service.config import load_config, with_airframe
-    from fdi_service.fleet.flight import replay_flight
+    from fdi_service.fleet.flight import FlightResult, replay_flight
+    from fdi_service.fleet.runner import FleetRun
+    from fdi_service.fleet.summary import summary
     from fdi_service.fleet.tables import flights_table
 
     flight, halved = _halved_servo_stream(tmp_path)
@@ -159,3 +161,6 @@ def test_fleet_rows_carry_what_makes_a_log_unfit(tmp_path):
     assert unfit["airframe_problems"] == HALVED and fits["airframe_problems"] is None
     table = {r["path"]: r["airframe_problems"] for r in flights_table([unfit, fits]).to_pylist()}
     assert table == {str(halved): HALVED, str(flight): None}  # the parquet table's column
+    text = summary(FleetRun([halved, flight], [FlightResult(unfit), FlightResult(fits)]))
+    assert "  1 log(s) unfit for the airframe (column airframe_problems)" in text
+    assert f"  unfit {halved.name}: {HALVED}" in text
