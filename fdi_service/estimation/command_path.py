@@ -240,6 +240,8 @@ def servo_rate_problem(identified_hz: float, samples: int, seconds: float) -> st
     over less than SERVO_RATE_MIN_S of log."""
     if not identified_hz > 0 or seconds < SERVO_RATE_MIN_S:
         return None
+    if samples == 0:  # a link that does not stream them (a ground station never asked for them)
+        return f"no servo outputs (SERVO_OUTPUT_RAW) in {seconds:.0f} s: the tests cannot run"
     rate = samples / seconds
     if 1.0 / SERVO_RATE_TOLERANCE <= rate / identified_hz <= SERVO_RATE_TOLERANCE:
         return None

@@ -174,3 +174,5 @@ def test_a_servo_stream_off_the_identified_rate_is_a_problem_and_a_file_without_
     assert servo_rate_problem(3.0, int(1.5 * minute), minute)  # half the rate
     assert servo_rate_problem(math.nan, 600, minute) is None  # an older file: no rate
     assert servo_rate_problem(3.0, 10, SERVO_RATE_MIN_S / 2) is None  # too short to judge
+    none = servo_rate_problem(3.0, 0, minute)  # a link that does not stream them
+    assert none == "no servo outputs (SERVO_OUTPUT_RAW) in 60 s: the tests cannot run"
