@@ -224,7 +224,7 @@ class CommandMonitor:
         self.problems: set[str] = set()
         self._servo_seen: Counter[int] = Counter()
         self._servo_samples = 0  # steps with a fresh servo sample (SERVO_OUTPUT_RAW)
-        self._rate_problem: str | None = None  # servo outputs off the identified rate, once said
+        self._rate_problem: str | None = None  # servo outputs off the rate, as first judged live
         self.model = model
         self.redundancy = None if redundancy is None else RedundancyDetector(redundancy)
         self._redundant_names = tuple(n for n in extra if n in self.grid.names)
@@ -359,20 +359,24 @@ class CommandMonitor:
     def unfit(self) -> tuple[str, ...]:
         """What makes the stream unfit for this airframe, as far as it is known mid-stream: a
         servo map the log's parameters contradict, servo outputs off the identified rate (from
-        SERVO_RATE_MIN_S of stream on)."""
-        if self._rate_problem is None:  # latched once judged: its text does not drift after
-            model = self.airframe.command_path
-            seconds = self.grid.counts["steps"] * model.dt
-            self._rate_problem = servo_rate_problem(
-                model.servo_rate_hz, self._servo_samples, seconds
-            )
+        SERVO_RATE_MIN_S of stream on; as first judged, so that a live service says it once
+        and its text does not drift; the report's is judged on the whole stream)."""
+        if self._rate_problem is None:
+            self._rate_problem = self._servo_rate_problem()
         rate = [self._rate_problem] if self._rate_problem else []
         return tuple(sorted({*self.problems, *rate}))
 
+    def _servo_rate_problem(self) -> str | None:
+        model = self.airframe.command_path
+        seconds = self.grid.counts["steps"] * model.dt
+        return servo_rate_problem(model.servo_rate_hz, self._servo_samples, seconds)
+
     def finish_problems(self) -> list[str]:
-        """What makes this log unfit for this airframe, found by the end of the log: what
-        :meth:`unfit` says, a command path never observable, a mapped servo never set."""
-        problems = set(self.unfit())
+        """What makes this log unfit for this airframe, found by the end of the log: a servo
+        map the log's parameters contradict, servo outputs off the identified rate over the
+        whole log, a command path never observable, a mapped servo never set."""
+        rate = self._servo_rate_problem()
+        problems = {*self.problems, *([rate] if rate else [])}
         if self.grid.counts["steps"] and not self.counts["observable"]:
             missing = sorted(self.counts_missing, key=lambda k: -self.counts_missing[k])
             problems.add(

@@ -58,9 +58,10 @@ def test_replay_records_every_series_of_the_monitors_layout(
     assert isolated[:1] == [named]
 
 
-def _daemon_fed(every_servo: int = 1):
+def _daemon_fed(every_servo: int = 1, servo_from_s: float = 0.0):
     """The ALFA flight's frames, as the autopilot sent them, fed to the daemon with carbonz
-    (one SERVO_OUTPUT_RAW in ``every_servo`` kept); the service and its summary."""
+    (one SERVO_OUTPUT_RAW in ``every_servo`` kept, none before ``servo_from_s``); the service
+    and its summary."""
     from pymavlink import mavutil
 
     from fdi_service.mavlink import dialect
@@ -78,11 +79,11 @@ def _daemon_fed(every_servo: int = 1):
     while (msg := log.recv_match()) is not None:
         if msg.get_type() == "BAD_DATA":
             continue
+        first = msg._timestamp if first is None else first
         if msg.get_type() == "SERVO_OUTPUT_RAW":
             servo += 1
-            if servo % every_servo:
+            if servo % every_servo or msg._timestamp - first < servo_from_s:
                 continue
-        first = msg._timestamp if first is None else first
         clock[0] = msg._timestamp - first
         service._from_autopilot(bytes(msg.get_msgbuf()))
     service._finish()
@@ -131,3 +132,15 @@ def _with_missing(service, channel: str):
     from dataclasses import replace
 
     return replace(service.alerts.latest, missing=(channel,))
+
+
+def test_a_servo_stream_that_starts_late_is_said_once_and_the_report_judges_the_whole_run():
+    """No servo outputs for the first 35 s of the 133 s flight (a ground station that asked for
+    them late): the WARNING at 30 s says so, once; over the whole run the rate fits."""
+    service, summary = _daemon_fed(servo_from_s=35.0)
+    said = [a.text for a in service.alerts.sent_alerts if "does not fit" in a.text]
+    assert said == [
+        "FDI: the stream does not fit the airframe: no servo outputs (SERVO_OUTPUT_RAW) in 30 s: "
+        "the tests cannot run"
+    ]
+    assert summary["monitor"]["airframe_problems"] == []
