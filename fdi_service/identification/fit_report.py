@@ -132,6 +132,11 @@ def format_report(report: dict[str, Any]) -> str:
                 f"  {name}: floor {c['floor_us']:g} us (it sits there in the data): the frozen "
                 "test holds it from its first sample there"
             )
+    if report.get("servo_rate_hz") is not None:
+        lines.append(
+            f"  servo outputs at {report['servo_rate_hz']:.3g} Hz: the tests count samples, so "
+            "the airframe holds at this rate (a replay off it by 1.5 times says so)"
+        )
     for pair in report.get("pairs", []):
         lines.append(
             f"  pair: {pair['second']} = {pair['gain']:g} x {pair['first']} "

@@ -290,6 +290,7 @@ def identify(
     model = _response_off_where_it_does_not_generalise(model, approach["response"], report)
     model = _response_off_on_few_flights(model, report, options.min_state_flights)
     total, unclaimed = expected_false_alarms(peaks)
+    report["servo_rate_hz"] = _round(model.servo_rate_hz)  # what the tests' sample counts hold at
     report["false_alarms"] = {
         "asked_per_hour": options.false_alarms_per_hour,
         "expected_per_hour": round(total, 4),

@@ -40,6 +40,7 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     assert rebuilt["regressors"] == bundled["regressors"]
     # the servo outputs' rate, which the tests' sample counts hold at: ALFA's 2.93-3.08 Hz
     assert 2.9 < rebuilt["servo_rate_hz"] < 3.1
+    assert "  servo outputs at 2.99 Hz: the tests count samples" in done.stdout  # the fit report
     assert rebuilt["servo_rate_hz"] == pytest.approx(bundled["servo_rate_hz"], rel=1e-9)
     for mine, theirs in zip(rebuilt["channel"], bundled["channel"], strict=True):
         assert mine["name"] == theirs["name"]
