@@ -295,9 +295,9 @@ class CommandMonitor:
         pwm = {s: values[f"servo{s}"] for s in self.airframe.servo_map.servos}
         for servo, value in pwm.items():
             self._servo_seen[servo] += not math.isnan(value)
-        self._servo_samples += any(fresh[f"servo{s}"] for s in pwm)
         outputs = self.airframe.servo_map.channel_values(pwm)
         channel_fresh = self._channel_fresh(fresh)
+        self._servo_samples += any(channel_fresh.values())  # a SERVO_OUTPUT_RAW this step
         channel_fresh.update({n: fresh[n] for n in self._signal_names})
         found = self._redundancy_step(values, fresh)
         signals, channel_fresh, added = self._healthy_units(signals, channel_fresh, values, fresh)

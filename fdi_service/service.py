@@ -368,9 +368,9 @@ class Service:
         # delay either.
         alerts = self.alerts.step_alerts(step.step, now, step.restart)
         self._send(alerts)
-        self._say_unfit(now)
         alerted = time.perf_counter()
         self._send(self.alerts.periodic(now))
+        self._say_unfit(now)  # not a fault's alert: after the ones whose latency is measured
         if received is not None:
             self.step_ages_s.append(now - step.time_s)  # its first data's arrival, on our clock
             self.step_times_s.append(time.perf_counter() - received)

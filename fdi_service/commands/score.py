@@ -77,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"fdi-service score: {exc}", file=sys.stderr)
         return 2
     config = with_airframe(load_config(args.config), args.airframe)
+    leaving_out = bool(folds or args.leave_out_day)  # the airframes are identified here
     if args.leave_out_day:  # one airframe a fold, identified in memory: no file to hash
         provenance = in_memory(LEAVE_OUT_DAY)
     elif folds:
@@ -84,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         provenance = for_config(config)
     try:
-        if folds or args.leave_out_day:
+        if leaving_out:
             scores = _leave_out(flights, folds, args, config, provenance)
         else:
             scores = [
@@ -109,8 +110,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"fdi-service score: {Path(str(log)).name}: {problem}", file=sys.stderr)
     # a log unfit for the airframe given is bad input, as for replay; one unfit for a fold's
     # airframe is part of what the folds measure (an airframe from few flights covers less)
-    identified_here = bool(folds or args.leave_out_day)
-    return 2 if unfit and not identified_here else 0
+    return 2 if unfit and not leaving_out else 0
 
 
 # The airframes of --leave-one-out, --leave-out K and --leave-out-day: one a fold, in memory.
