@@ -26,8 +26,8 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.stats import norm
 
+from fdi_service.estimation.chisquare import norm
 from fdi_service.estimation.redundancy import (
     ATTITUDE_ANGLES,
     GYRO_AXES,

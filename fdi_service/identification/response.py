@@ -31,7 +31,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 from fdi_service.estimation.response import (
     KINEMATIC,
@@ -74,6 +73,8 @@ def _low_pass(cutoff: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The second-order Butterworth filter of :func:`smoothed` (b, a) and its steady state per
     unit input (scipy.signal.lfilter_zi), designed once per cutoff: an identification smooths
     every column of every flight with the same few."""
+    import scipy.signal  # here: the signal package takes a second to import (it loads stats)
+
     b, a = scipy.signal.butter(2, cutoff)
     zi = scipy.signal.lfilter_zi(b, a)
     for array in (b, a, zi):
@@ -86,6 +87,8 @@ def _zero_phase(cutoff: float, x: np.ndarray) -> np.ndarray:
     scipy.signal.filtfilt does by default, with the filter's steady state designed once
     instead of on every call: each end extended by its point reflection over 3 x the filter's
     order + 1 samples, and each pass started in the steady state of its first sample."""
+    import scipy.signal
+
     b, a, zi = _low_pass(cutoff)
     edge = 3 * max(len(a), len(b))
     if len(x) <= edge:
