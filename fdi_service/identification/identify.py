@@ -38,7 +38,7 @@ from fdi_service.identification.command_path import (
     regressor_matrix,
     servo_rate,
 )
-from fdi_service.identification.fit_report import HORIZON
+from fdi_service.identification.fit_report import HORIZON, fit_report
 from fdi_service.identification.logs import LogContents, LogError, flight_arrays, read_log
 from fdi_service.identification.redundancy import (
     MIN_PAIR_FLIGHTS,
@@ -259,85 +259,9 @@ def identify(
     ``held_out`` the report gives each redundant pair's closest approach on a flight whose
     threshold was set without it: a fold's own report, never read, goes without)."""
     from fdi_service.identification.airframe_file import airframe_document
-    from fdi_service.identification.fit_report import fit_report
 
-    flights = [f.select(in_flight(f, options)) for f in inputs.flights]
-    flown_s = sum(int(f.use.sum()) for f in flights) * options.dt
-    if flown_s == 0:
-        raise IdentifyError("the logs hold no flight: on the ground only (groundspeed < 5 m/s)")
-    if flown_s < options.min_flight_s:
-        raise IdentifyError(
-            f"only {flown_s:.0f} s of flight in the logs; need {options.min_flight_s:.0f} s"
-        )
-    modes = flown_modes(flights, options)
-    flights = [f.select(in_modes(f, modes)) for f in flights]
-    channels = inputs.servo_map.channels
-    train, held = zip(*(_split(f, options.holdout_fraction) for f in flights), strict=True)
-    holdout_model, _ = _fit(list(train), channels, options, modes)
-    model, measured = _fit(flights, channels, options, modes)
-    report = fit_report(holdout_model, model, list(held), flights, options)
-    for state, figures in report["response"].items():  # the flights each state was fitted on
-        figures["flights"] = measured.get(state, {}).get("flights")
-    multi_step = {c: f[f"heldout_{HORIZON}_step_rms_us"] for c, f in report["channels"].items()}
-    approach = heldout_approach(
-        holdout_model, train, held, options.false_alarms_per_hour, multi_step, options.block_s,
-        options.shape_margin,
-    )  # fmt: skip
-    model, peaks = calibrate(
-        model, flights, options.false_alarms_per_hour, multi_step, options.block_s,
-        options.shape_margin,
-    )  # fmt: skip
-    model = _response_off_where_it_does_not_generalise(model, approach["response"], report)
-    model = _response_off_on_few_flights(model, report, options.min_state_flights)
-    total, unclaimed = expected_false_alarms(peaks)
-    report["servo_rate_hz"] = _round(model.servo_rate_hz)  # what the tests' sample counts hold at
-    report["false_alarms"] = {
-        "asked_per_hour": options.false_alarms_per_hour,
-        "expected_per_hour": round(total, 4),
-        "tests_without_a_tail": unclaimed,
-        "block_s": options.block_s,
-        "shape_margin": options.shape_margin,
-    }
-    for i, channel in enumerate(model.channels):
-        report["channels"][channel.name].update(peaks[channel.name])
-        report["channels"][channel.name]["heldout_peak_over_threshold"] = _round(
-            approach["residual"][i]
-        )
-        report["channels"][channel.name]["heldout_frozen_peak_over_threshold"] = _round(
-            approach["frozen"][i]
-        )
-        if channel.direction == "both":
-            held = channel.held_samples
-            report["channels"][channel.name]["held_samples"] = held if held < math.inf else None
-            report["channels"][channel.name]["heldout_held_peak_over_threshold"] = _round(
-                approach["held"][i]
-            )
-        finite = math.isfinite(channel.threshold)
-        report["channels"][channel.name]["threshold"] = channel.threshold if finite else None
-        report["channels"][channel.name]["frozen_threshold_sigma"] = channel.frozen_threshold
-        if math.isinf(channel.threshold):
-            report["warnings"].append(
-                f"{channel.name}: held-out {HORIZON}-step error is over "
-                f"{RESIDUAL_TEST_MAX_RATIO:g} x sqrt(2) sigma: only the frozen-output test runs"
-            )
-    for i, state in enumerate(model.response.states):
-        figures = report["response"][state]
-        figures.update(peaks.get(f"response:{state}", {}))
-        threshold = float(model.response.thresholds[i])
-        figures["threshold"] = round(threshold, 2) if math.isfinite(threshold) else None
-    report["pairs"] = [
-        {
-            "first": pair.first,
-            "second": pair.second,
-            "gain": round(pair.gain, 4),
-            "offset_us": round(pair.offset, 2),
-            "sigma_us": round(pair.sigma, 2),
-            "threshold": round(pair.threshold, 2),
-            "heldout_peak_over_threshold": _round(approach["pair"][j]),
-            **peaks[pair_label(pair)],
-        }
-        for j, pair in enumerate(model.pairs)
-    ]
+    flights, flown_s, modes = _flown(inputs.flights, options)
+    model, report = _command_path(flights, inputs.servo_map.channels, options, modes)
     provenance = {
         "created": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "tool": "fdi-service identify",
@@ -369,6 +293,107 @@ def identify(
         redundancy=redundancy,
     )
     return doc, report
+
+
+def _flown(
+    flights: Sequence[FlightArrays], options: IdentifyOptions
+) -> tuple[list[FlightArrays], float, tuple[int, ...]]:
+    """The flights' steps in flight and in the modes flown long enough, the seconds in flight,
+    and those modes; IdentifyError when there is too little flight to identify."""
+    flights = [f.select(in_flight(f, options)) for f in flights]
+    flown_s = sum(int(f.use.sum()) for f in flights) * options.dt
+    if flown_s == 0:
+        raise IdentifyError("the logs hold no flight: on the ground only (groundspeed < 5 m/s)")
+    if flown_s < options.min_flight_s:
+        raise IdentifyError(
+            f"only {flown_s:.0f} s of flight in the logs; need {options.min_flight_s:.0f} s"
+        )
+    modes = flown_modes(flights, options)
+    return [f.select(in_modes(f, modes)) for f in flights], flown_s, modes
+
+
+def _command_path(
+    flights: list[FlightArrays],
+    channels: Sequence[str],
+    options: IdentifyOptions,
+    modes: tuple[int, ...],
+) -> tuple[CommandPathModel, dict[str, Any]]:
+    """The command path and response model, fitted and calibrated, and its fit report: fitted
+    on each flight's first part and judged on the rest (the report's held-out figures and the
+    response tests that do not generalise), then fitted and calibrated on all of it."""
+    train, held = zip(*(_split(f, options.holdout_fraction) for f in flights), strict=True)
+    holdout_model, _ = _fit(list(train), channels, options, modes)
+    model, measured = _fit(flights, channels, options, modes)
+    report = fit_report(holdout_model, model, list(held), flights, options)
+    for state, figures in report["response"].items():  # the flights each state was fitted on
+        figures["flights"] = measured.get(state, {}).get("flights")
+    multi_step = {c: f[f"heldout_{HORIZON}_step_rms_us"] for c, f in report["channels"].items()}
+    approach = heldout_approach(
+        holdout_model, train, held, options.false_alarms_per_hour, multi_step, options.block_s,
+        options.shape_margin,
+    )  # fmt: skip
+    model, peaks = calibrate(
+        model, flights, options.false_alarms_per_hour, multi_step, options.block_s,
+        options.shape_margin,
+    )  # fmt: skip
+    model = _response_off_where_it_does_not_generalise(model, approach["response"], report)
+    model = _response_off_on_few_flights(model, report, options.min_state_flights)
+    total, unclaimed = expected_false_alarms(peaks)
+    report["servo_rate_hz"] = _round(model.servo_rate_hz)  # what the tests' sample counts hold at
+    report["false_alarms"] = {
+        "asked_per_hour": options.false_alarms_per_hour,
+        "expected_per_hour": round(total, 4),
+        "tests_without_a_tail": unclaimed,
+        "block_s": options.block_s,
+        "shape_margin": options.shape_margin,
+    }
+    _report_channels(report, model, peaks, approach)
+    for i, state in enumerate(model.response.states):
+        figures = report["response"][state]
+        figures.update(peaks.get(f"response:{state}", {}))
+        threshold = float(model.response.thresholds[i])
+        figures["threshold"] = round(threshold, 2) if math.isfinite(threshold) else None
+    report["pairs"] = [
+        {
+            "first": pair.first,
+            "second": pair.second,
+            "gain": round(pair.gain, 4),
+            "offset_us": round(pair.offset, 2),
+            "sigma_us": round(pair.sigma, 2),
+            "threshold": round(pair.threshold, 2),
+            "heldout_peak_over_threshold": _round(approach["pair"][j]),
+            **peaks[pair_label(pair)],
+        }
+        for j, pair in enumerate(model.pairs)
+    ]
+    return model, report
+
+
+def _report_channels(
+    report: dict[str, Any],
+    model: CommandPathModel,
+    peaks: dict[str, dict[str, Any]],
+    approach: dict[str, np.ndarray],
+) -> None:
+    """Each channel's calibration in the report: its nominal peaks and rates, its thresholds
+    and its held-out approach per test (and a warning where only the frozen test runs)."""
+    for i, channel in enumerate(model.channels):
+        figures = report["channels"][channel.name]
+        figures.update(peaks[channel.name])
+        figures["heldout_peak_over_threshold"] = _round(approach["residual"][i])
+        figures["heldout_frozen_peak_over_threshold"] = _round(approach["frozen"][i])
+        if channel.direction == "both":
+            held = channel.held_samples
+            figures["held_samples"] = held if held < math.inf else None
+            figures["heldout_held_peak_over_threshold"] = _round(approach["held"][i])
+        finite = math.isfinite(channel.threshold)
+        figures["threshold"] = channel.threshold if finite else None
+        figures["frozen_threshold_sigma"] = channel.frozen_threshold
+        if math.isinf(channel.threshold):
+            report["warnings"].append(
+                f"{channel.name}: held-out {HORIZON}-step error is over "
+                f"{RESIDUAL_TEST_MAX_RATIO:g} x sqrt(2) sigma: only the frozen-output test runs"
+            )
 
 
 def _few_flights(flights: int, advised: int) -> str:
