@@ -351,6 +351,18 @@ class CommandStep:
     held_stat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # a surface's run length
 
 
+@dataclass
+class _ChannelTests:
+    """One step's per-channel statistics (NaN where not tested) and findings."""
+
+    predicted: list[float]
+    residual: list[float]
+    frozen: list[float]
+    held: list[float]
+    departure: list[float]  # fresh samples: (y - prediction) in innovation sigmas
+    findings: list[Finding]
+
+
 class CommandPathDetector:
     """Feed one grid step at a time: signals by name, servo outputs by channel, fresh flags."""
 
@@ -442,84 +454,35 @@ class CommandPathDetector:
         else:
             phi, complete, prepared_response = prepared
             row = None
-        n = len(model.channels)
-        predicted, residual_stat, frozen_stat = [math.nan] * n, [math.nan] * n, [math.nan] * n
-        held_stat = [math.nan] * n
         response = self._response_step(signals, outputs, fresh, prepared_response, substitutes)
-        mode = signals.get("mode", math.nan)
-        known_mode = not model.modes or (mode == mode and int(mode) in model.modes)
-        if mode == mode and mode != self._mode:  # a mode change: the loop settles again
-            self._mode, self._ready_s = mode, 0.0
-            for state in self._states:  # and the tests start their windows again
-                state.run = 0
-                state.window.clear()
-            self._pair_windows = [[] for _ in model.pairs]
+        known_mode = self._follow_mode(signals.get("mode", math.nan))
         self._time_s += model.dt
         if not (complete and known_mode):
             # A gap in the regressors (lost frames) pauses the tests; a run of repeated outputs
             # goes on across it, so a throttle at idle is not forgotten for a lost message.
-            return CommandStep(
-                False,
-                np.array(predicted),
-                np.array(residual_stat),
-                np.array(frozen_stat),
-                (),
-                response_stat=np.full(len(response), math.nan),
-                adaptive=self._adaptive,
-                nominal=self._nominal,
-                held_stat=np.array(held_stat),
-            )
+            return self._paused(len(response))
         self._ready_s += model.dt
         started = self._ready_s >= model.startup_s
         armed = started and self._inside(phi.tolist() if row is None else row)
         if not started:
             response = np.full(len(response), math.nan)
-        findings = []
-        departure = [math.nan] * n  # fresh samples: (y - prediction) in innovation sigmas
         after_lost = signals.get(LOST_SERVO_SAMPLE, 0.0) == 1.0  # see _update
-        channels = zip(model.channels, self._states, self._constants, strict=True)
-        for i, (channel, state, constants) in enumerate(channels):
-            y = outputs.get(channel.name, math.nan)
-            base = float(channel.theta.dot(phi))  # BLAS's dot, as ``@`` (less dispatch)
-            if math.isnan(state.bias):  # start b where the output is
-                if math.isnan(y):
-                    continue
-                state.bias, state.variance = y - base, constants.noise
-            state.variance += constants.walk_step
-            predicted[i] = base + state.bias
-            if not (fresh.get(channel.name, False) and math.isfinite(y)):
-                continue
-            residual_stat[i], frozen_stat[i], departure[i] = self._update(
-                channel, state, constants, y, predicted[i], base, after_lost
-            )
-            if channel.direction == "both":  # a surface; the throttle rests at idle or full
-                held_stat[i] = float(state.run)
-            if not armed:
-                continue
-            if residual_stat[i] > channel.threshold:
-                findings.append(
-                    Finding(channel.name, "residual", residual_stat[i], channel.threshold)
-                )
-            if frozen_stat[i] > channel.frozen_threshold:
-                findings.append(
-                    Finding(channel.name, "frozen", frozen_stat[i], channel.frozen_threshold)
-                )
-            if held_stat[i] >= channel.held_samples:
-                findings.append(Finding(channel.name, "held", held_stat[i], channel.held_samples))
-        pair_stat = self._pair_tests(outputs, departure)
+        tests = self._channel_tests(phi, outputs, fresh, armed, after_lost)
+        findings = tests.findings
+        pair_stat = self._pair_tests(outputs, tests.departure)
         if started:  # the pair's relation is the mixer's, valid outside the fitted envelope too
-            findings.extend(self._pair_findings(pair_stat, departure))
+            findings.extend(self._pair_findings(pair_stat, tests.departure))
         # the response test holds wherever the aircraft flies: a failure takes the loop's
         # demands out of the command path's envelope, not the aircraft out of its physics
         response_list = response.tolist()
         alarm, named = self._response_findings(response_list)
         findings.extend(named)
-        statistics = [*residual_stat, *frozen_stat, *held_stat, *pair_stat, *response_list]
+        statistics = [*tests.residual, *tests.frozen, *tests.held, *pair_stat, *response_list]
         return CommandStep(
             armed,
-            np.array(predicted),
-            np.array(residual_stat),
-            np.array(frozen_stat),
+            np.array(tests.predicted),
+            np.array(tests.residual),
+            np.array(tests.frozen),
             tuple(findings),
             model.residual_thresholds,
             _peak_ratio(statistics, self._threshold_list),
@@ -529,8 +492,81 @@ class CommandPathDetector:
             self._adaptive,
             self._nominal,
             started,
-            np.array(held_stat),
+            np.array(tests.held),
         )
+
+    def _follow_mode(self, mode: float) -> bool:
+        """Whether ``mode`` is one the model was identified in (any, without modes). A mode
+        change starts the tests' windows again: the loop settles anew."""
+        if mode == mode and mode != self._mode:
+            self._mode, self._ready_s = mode, 0.0
+            for state in self._states:
+                state.run = 0
+                state.window.clear()
+            self._pair_windows = [[] for _ in self.model.pairs]
+        modes = self.model.modes
+        return not modes or (mode == mode and int(mode) in modes)
+
+    def _paused(self, states: int) -> CommandStep:
+        """A step the tests do not judge (a gap in the regressors, an unknown mode)."""
+        untested = np.full(len(self.model.channels), math.nan)
+        return CommandStep(
+            False,
+            untested,
+            untested.copy(),
+            untested.copy(),
+            (),
+            response_stat=np.full(states, math.nan),
+            adaptive=self._adaptive,
+            nominal=self._nominal,
+            held_stat=untested.copy(),
+        )
+
+    def _channel_tests(
+        self,
+        phi: np.ndarray,
+        outputs: Mapping[str, float],
+        fresh: Mapping[str, bool],
+        armed: bool,
+        after_lost: bool,
+    ) -> _ChannelTests:
+        """Each channel's prediction theta' phi + b, and on a fresh sample its residual, frozen
+        and held statistics and its departure (in innovation sigmas); the findings where armed."""
+        n = len(self.model.channels)
+        tests = _ChannelTests([math.nan] * n, [math.nan] * n, [math.nan] * n, [math.nan] * n,
+                              [math.nan] * n, [])  # fmt: skip
+        channels = zip(self.model.channels, self._states, self._constants, strict=True)
+        for i, (channel, state, constants) in enumerate(channels):
+            y = outputs.get(channel.name, math.nan)
+            base = float(channel.theta.dot(phi))  # BLAS's dot, as ``@`` (less dispatch)
+            if math.isnan(state.bias):  # start b where the output is
+                if math.isnan(y):
+                    continue
+                state.bias, state.variance = y - base, constants.noise
+            state.variance += constants.walk_step
+            tests.predicted[i] = predicted = base + state.bias
+            if not (fresh.get(channel.name, False) and math.isfinite(y)):
+                continue
+            residual, frozen, tests.departure[i] = self._update(
+                channel, state, constants, y, predicted, base, after_lost
+            )
+            tests.residual[i], tests.frozen[i] = residual, frozen
+            held = math.nan
+            if channel.direction == "both":  # a surface; the throttle rests at idle or full
+                tests.held[i] = held = float(state.run)
+            if not armed:
+                continue
+            if residual > channel.threshold:
+                tests.findings.append(
+                    Finding(channel.name, "residual", residual, channel.threshold)
+                )
+            if frozen > channel.frozen_threshold:
+                tests.findings.append(
+                    Finding(channel.name, "frozen", frozen, channel.frozen_threshold)
+                )
+            if held >= channel.held_samples:
+                tests.findings.append(Finding(channel.name, "held", held, channel.held_samples))
+        return tests
 
     def _response_step(
         self,
