@@ -52,24 +52,16 @@ def add_parser(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fdi_service.config import with_airframe
-    from fdi_service.evaluation.scoring import TruthError, find_flights, format_scores, summarise
+    from fdi_service.evaluation.scoring import TruthError, format_scores, scored_flights, summarise
     from fdi_service.identification.identify import IdentifyError
     from fdi_service.identification.servo_map import ServoMapError
     from fdi_service.provenance import for_config, in_memory
     from fdi_service.replay import ReplayError
 
-    if not args.dir.is_dir():
-        print(f"fdi-service score: {args.dir}: no such folder", file=sys.stderr)
-        return 2
     try:
-        flights = find_flights(args.dir)
+        flights = scored_flights(args.dir)
     except TruthError as exc:
         print(f"fdi-service score: {exc}", file=sys.stderr)
-        return 2
-    if not flights:
-        print(
-            f"fdi-service score: {args.dir}: no log with a .truth.json beside it", file=sys.stderr
-        )
         return 2
     try:
         folds = _folds(args, len(flights))

@@ -118,7 +118,7 @@ def parse_biases(text: str | None) -> dict[str, float]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from fdi_service.evaluation.scoring import TruthError, find_flights
+    from fdi_service.evaluation.scoring import TruthError, scored_flights
     from fdi_service.identification.identify import IdentifyOptions, in_flight
     from fdi_service.identification.leave_one_out import airframes_without_each, nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map
@@ -136,12 +136,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"injection: {exc}", file=sys.stderr)
         return 2
     try:
-        flights = find_flights(args.dir)
+        flights = scored_flights(args.dir)
     except TruthError as exc:
         print(f"injection: {exc}", file=sys.stderr)
-        return 2
-    if not flights:
-        print(f"injection: {args.dir}: no log with a .truth.json beside it", file=sys.stderr)
         return 2
     options = IdentifyOptions()
     servo_map = parse_servo_map(args.servos) if args.servos else None

@@ -115,6 +115,17 @@ def find_flights(folder: Path) -> list[tuple[Path, dict[str, Any]]]:
     return flights
 
 
+def scored_flights(folder: Path) -> list[tuple[Path, dict[str, Any]]]:
+    """:func:`find_flights` of a folder that must hold some: TruthError also when ``folder`` is
+    not one or holds no log with ground truth beside it."""
+    if not folder.is_dir():
+        raise TruthError(f"{folder}: no such folder")
+    flights = find_flights(folder)
+    if not flights:
+        raise TruthError(f"{folder}: no log with a .truth.json beside it")
+    return flights
+
+
 def read_truth(path: Path) -> tuple[dict[str, Any], str | None]:
     """A truth file's contents, or what is wrong with it (the fields scoring reads)."""
     try:

@@ -96,3 +96,22 @@ def test_score_refuses_a_folder_with_a_broken_truth_file_by_name(tmp_path, capsy
     assert cli.main(["score", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "a.truth.json: is not valid JSON" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("folder", ["missing", "empty", "no truth"])
+def test_score_and_the_injection_study_say_a_folder_offers_nothing_to_score(
+    tmp_path, capsys, folder
+):
+    from fdi_service import cli
+    from fdi_service.evaluation import injection
+
+    target = tmp_path / "flights"
+    if folder != "missing":
+        target.mkdir()
+    if folder == "no truth":
+        (target / "a.tlog").write_bytes(b"")
+    why = "no such folder" if folder == "missing" else "no log with a .truth.json beside it"
+    assert cli.main(["score", str(target)]) == 2
+    assert capsys.readouterr().err == f"fdi-service score: {target}: {why}\n"
+    assert injection.main([str(target)]) == 2
+    assert capsys.readouterr().err == f"injection: {target}: {why}\n"
