@@ -62,7 +62,9 @@ def run(args: argparse.Namespace) -> int:
     if args.rrd is not None:
         from fdi_service.outputs.rerun_factory import rerun_logger_for
 
-        sink = rerun_logger_for(monitor, config.get("rerun"), save=args.rrd, provenance=provenance)
+        sink = rerun_logger_for(
+            monitor, config.get("rerun"), save=args.rrd, provenance=provenance, save_option="--rrd"
+        )
     progress = None if args.no_progress or not sys.stderr.isatty() else ProgressBar(sys.stderr)
     try:
         result = replay_log(

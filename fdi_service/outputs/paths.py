@@ -31,7 +31,22 @@ def check_output_file(path: str | Path, option: str) -> Path:
         raise OutputPathError(option, path, f"folder {folder} is not writable")
     if path.exists() and not os.access(path, os.W_OK):
         raise OutputPathError(option, path, "exists and is not writable")
+    _try_open(path, option)
     return path
+
+
+def _try_open(path: Path, option: str) -> None:
+    """Open ``path`` for appending and close it (removed again if it was not there): what the
+    checks above cannot see (a folder that takes no files, such as /proc, a full disk; root
+    passes every os.access) fails here, not after the work."""
+    existed = path.exists()
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as exc:
+        raise OutputPathError(option, path, f"cannot be written ({exc.strerror})") from None
+    if not existed:
+        path.unlink(missing_ok=True)
 
 
 def check_output_folder(path: str | Path, option: str) -> Path:

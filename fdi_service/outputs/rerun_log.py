@@ -28,6 +28,7 @@ import rerun.blueprint as rrb
 
 from fdi_service.config import ConfigError, section_to_dataclass
 from fdi_service.monitor_contract import Panel, Plot, PlotLayout
+from fdi_service.outputs.paths import OutputPathError
 
 MODE_COLORS = {
     "nominal": (80, 170, 80),
@@ -109,6 +110,7 @@ class RerunLogger:
     connects to, buffering at most ``server_memory_limit`` (bounded for onboard use).
     ``connect``: push to a running viewer at that url. Several may be combined.
     ``provenance`` (fdi_service.provenance.Provenance) is sent as a recording property.
+    A ``save`` path that cannot be created raises OutputPathError naming ``save_option``.
     """
 
     def __init__(
@@ -121,8 +123,10 @@ class RerunLogger:
         serve: bool = False,
         connect: str | None = None,
         provenance: Any = None,
+        save_option: str = "--rerun save:",
     ) -> None:
         self.config = config or RerunConfig()
+        self.save_option = save_option  # how the command line named ``save``, for its errors
         self.provenance = provenance
         self.layout = layout
         self.rec = rr.RecordingStream(self.config.application_id)
@@ -173,7 +177,12 @@ class RerunLogger:
             raise ValueError("RerunLogger needs at least one of save, spawn, serve, connect")
         if save is None or len(sinks) > 1:
             self._segment_s = 0.0  # a viewer's stream is not cut; segments only for `save` alone
-        self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
+        try:
+            self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
+        except RuntimeError as exc:  # what no check beforehand foresees (/proc, a full disk)
+            if save is None or "file" not in str(exc).lower():
+                raise
+            raise OutputPathError(self.save_option, save, f"cannot be written ({exc})") from None
         if self._segment_s > 0:
             self.blueprint.save(self.config.application_id, str(blueprint_path(Path(save))))
 

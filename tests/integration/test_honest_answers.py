@@ -7,15 +7,18 @@ descriptor 2 and a closed pipe are about the process, and run as one."""
 from __future__ import annotations
 
 import json
+import os
 import random
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from _replay_support import ROOT, make_sim_log, real_data_dir
 
 from fdi_service import cli
+from fdi_service.config import load_config
 from fdi_service.replay import replay_problem
 from tests._cli import in_process
 
@@ -91,6 +94,36 @@ def test_replay_output_into_a_missing_folder_is_refused_first(tmp_path, capfd, s
         f"fdi-service: {option} {target}: folder {target.parent} does not exist"
     )
     assert result.stdout == ""  # refused before the replay ran
+
+
+NO_FILES = Path("/proc")  # a folder every check of os.access passes (as root) but takes no file
+
+
+@pytest.mark.skipif(not NO_FILES.is_dir(), reason="no /proc here")
+@pytest.mark.parametrize("option", ["--report", "--rrd"])
+def test_replay_output_into_a_folder_that_takes_no_file_is_refused_first(capfd, sim_log, option):
+    target = NO_FILES / "fdi-out.x"
+    argv = ["replay", str(sim_log), "--no-progress", option, str(target)]
+    result = in_process(cli.main, argv, capfd)
+    assert result.returncode == 2
+    # as root every os.access passes, and only the attempt tells; as a user the folder's mode
+    why = "cannot be written (No such file or directory)"
+    if not os.access(NO_FILES, os.W_OK):
+        why = f"folder {NO_FILES} is not writable"
+    assert result.stderr.strip() == f"fdi-service: {option} {target}: {why}"
+    assert result.stdout == "" and not target.exists()
+
+
+@pytest.mark.skipif(not NO_FILES.is_dir(), reason="no /proc here")
+def test_a_recording_that_cannot_be_created_names_its_option():
+    from fdi_service.monitor import make_monitor
+    from fdi_service.outputs.paths import OutputPathError
+    from fdi_service.outputs.rerun_factory import rerun_logger_for
+
+    monitor = make_monitor(load_config())
+    with pytest.raises(OutputPathError) as info:  # past the checks: Rerun's own error, named
+        rerun_logger_for(monitor, None, save=NO_FILES / "fdi.rrd", save_option="--rrd")
+    assert str(info.value).startswith(f"--rrd {NO_FILES / 'fdi.rrd'}: cannot be written (")
 
 
 def test_run_rerun_save_into_a_missing_folder_is_refused_first(tmp_path, capfd):
