@@ -284,6 +284,8 @@ def make_monitor(
         try:
             return Monitor(config, model=model, mapping=mapping, compiled=True)
         except Exception as exc:  # a cache numba cannot read: numpy, and compile it anew
+            if not kernel_cache.raised_by_numba_cache(exc):
+                raise  # the monitor's own complaint (a bad [supervisor] value), not the cache's
             kernel_cache.load_failed(kernel_cache.USES[use], type(exc).__name__, say)
             compiled = False
     return Monitor(config, model=model, mapping=mapping, compiled=compiled)

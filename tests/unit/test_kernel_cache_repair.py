@@ -333,3 +333,18 @@ def test_a_stale_stamps_record_is_not_trusted(cache):
     path.write_text(json.dumps({**json.loads(path.read_text()), "python": "2.7.18"}))
     assert not kernel_cache.ready("supervisor")
     assert kernel_cache.drop_unreadable("supervisor") == 1 and not index.exists()
+
+
+def test_a_bad_supervisor_value_is_the_configs_error_not_the_caches(cache):
+    """The compiled monitor refusing a [supervisor] value is said as the config's error, once:
+    the cache is not called unreadable, its stamp stays, and nothing is compiled again."""
+    from fdi_service.config import ConfigError
+    from fdi_service.monitor import make_monitor
+
+    kernel_cache.mark_ready()
+    config = _config("auto")
+    config["supervisor"]["adaptation_window"] = -3
+    said: list[str] = []
+    with pytest.raises(ConfigError, match="adaptation_window = -3: must be a whole number"):
+        make_monitor(config, use="live", say=said.append)
+    assert said == [] and kernel_cache.ready("supervisor") and kernel_cache._started == {}
