@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from fdi_service.config import load_config
+from fdi_service.outputs.paths import check_output_file
 
 
 def add_parser(subparsers: Any) -> None:
@@ -43,9 +44,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from fdi_service.identification.servo_map import ServoMapError, parse_servo_map
 
-    if not args.out.parent.is_dir():
-        print(f"fdi-service identify: {args.out.parent}: no such folder", file=sys.stderr)
-        return 2
+    check_output_file(args.out, "--out")  # before the identification, not after it
     config = load_config(args.config)
     options = IdentifyOptions.from_config(config.get("identify"))
     try:
@@ -64,8 +63,13 @@ def run(args: argparse.Namespace) -> int:
         f"identify again from your logs instead.\nCommand: {command} --out {args.out.name}"
     )
     tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text(to_toml(doc, header))
-    tmp.replace(args.out)
+    try:  # whole or not at all: a reader never finds half an airframe
+        tmp.write_text(to_toml(doc, header))
+        tmp.replace(args.out)
+    except OSError as exc:  # a disk that filled during the identification
+        tmp.unlink(missing_ok=True)
+        print(f"fdi-service identify: --out {args.out}: {exc.strerror}", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps({"airframe": str(args.out), **report}, indent=2, allow_nan=False))
     else:

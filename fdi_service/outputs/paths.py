@@ -7,6 +7,7 @@ command line turns it into one line on stderr and exit code 2.
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 
@@ -61,4 +62,9 @@ def check_output_folder(path: str | Path, option: str) -> Path:
         raise OutputPathError(option, path, f"{existing} is not a folder")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise OutputPathError(option, path, f"folder {existing} is not writable")
+    try:  # what os.access cannot see (a folder that takes no folders, such as /proc, as root)
+        trial = tempfile.mkdtemp(prefix=".fdi-check-", dir=existing)
+    except OSError as exc:
+        raise OutputPathError(option, path, f"cannot be made ({exc.strerror})") from None
+    os.rmdir(trial)
     return path

@@ -114,6 +114,33 @@ def test_replay_output_into_a_folder_that_takes_no_file_is_refused_first(capfd, 
     assert result.stdout == "" and not target.exists()
 
 
+@pytest.mark.parametrize("where", ["missing", "no files"])
+def test_identify_refuses_an_airframe_it_could_not_write_before_identifying(tmp_path, capfd, where):
+    if where == "no files" and not NO_FILES.is_dir():
+        pytest.skip("no /proc here")
+    target = tmp_path / "no" / "carbonz.toml" if where == "missing" else NO_FILES / "cz.toml"
+    argv = ["identify", str(tmp_path / "not-read.tlog"), "--out", str(target)]
+    result = in_process(cli.main, argv, capfd)
+    why = f"folder {target.parent} does not exist"
+    if where == "no files":
+        why = "cannot be written (No such file or directory)"
+        if not os.access(NO_FILES, os.W_OK):
+            why = f"folder {NO_FILES} is not writable"
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"fdi-service: --out {target}: {why}"  # not the log's
+
+
+@pytest.mark.skipif(not NO_FILES.is_dir(), reason="no /proc here")
+def test_reproduce_plots_into_a_folder_that_takes_none_is_refused_first(capfd):
+    target = NO_FILES / "fdi-plots"
+    result = in_process(cli.main, ["reproduce", "--plots", str(target)], capfd)
+    why = "cannot be made (No such file or directory)"
+    if not os.access(NO_FILES, os.W_OK):
+        why = f"folder {NO_FILES} is not writable"
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"fdi-service: --plots {target}: {why}"
+
+
 @pytest.mark.skipif(not NO_FILES.is_dir(), reason="no /proc here")
 def test_a_recording_that_cannot_be_created_names_its_option():
     from fdi_service.monitor import make_monitor
