@@ -164,6 +164,12 @@ class _Latch:
         self.parts.append(part)
         self.classes.append(fault_class)
 
+    def restart(self) -> None:
+        """Every part forgotten, the mode back to nominal (the table's "restart")."""
+        fire(self.code, 0, "restart")
+        self.parts.clear()
+        self.classes.clear()
+
     def clear(self, part: str) -> None:
         """A named part clears; if it was the first named, the mode goes back to nominal, and
         on to the fault mode of the next one named, if any."""
@@ -271,7 +277,7 @@ class CommandMonitor:
             "messages_used": self.counts["messages_used"],
             "steps": self._steps,
             "rejected_steps": 0,
-            "restarts": 0,
+            "restarts": self.counts["restarts"],
             "stream_pace": round(self.grid.pace, 3),  # 1: real time (StreamPace)
             "observable_steps": self.counts["observable"],
             "observable_fraction": round(self.counts["observable"] / steps, 4),
@@ -287,7 +293,24 @@ class CommandMonitor:
     def counts_missing(self) -> Counter[str]:
         return Counter({k[8:]: v for k, v in self.counts.items() if k.startswith("missing:")})
 
+    def _restart(self) -> None:
+        """After an autopilot reboot or a gap in the data, as the RAKF's supervisor: what the
+        tests hold says nothing of what follows (a reboot calibrates the IMUs again, the loop's
+        integrators start again), so every test starts again, as each segment of a flight
+        does offline, and the mode is nominal; what was said of the stream is kept."""
+        self.detector.reset()
+        if self.redundancy is not None:
+            problems = self.redundancy.problems
+            self.redundancy = RedundancyDetector(self.redundancy.model)
+            self.redundancy.problems = problems  # each said once, over the whole stream
+        self._latch.restart()
+        self._quiet.clear()
+        self._alarm_open = False
+        self.counts["restarts"] += 1
+
     def _run(self, grid_step: Any) -> MonitorStep:
+        if grid_step.restart is not None:
+            self._restart()
         values = dict(zip(self.grid.names, grid_step.values.tolist(), strict=True))
         fresh = dict(zip(self.grid.names, grid_step.fresh.tolist(), strict=True))
         signals = {n: values[n] for n in self._signal_names}
@@ -334,6 +357,7 @@ class CommandMonitor:
             missing=missing,
             stale=(),
             boot_time_s=grid_step.time_s,
+            restart=grid_step.restart,
         )
 
     def _check_parameter(self, msg: Any, kind: str) -> None:

@@ -130,6 +130,7 @@ class GridStep:
     time_s: float  # the step's end on the grid's time line (StreamPace)
     values: np.ndarray
     fresh: np.ndarray  # bool, a sample of the signal arrived within this step
+    restart: str | None = None  # "reboot" or "gap": the first step after one (tests start again)
 
 
 STALE_PERIODS = 3.0  # a signal holds over two lost samples in a row, not three
@@ -174,6 +175,7 @@ class StreamPace:
         self._since: tuple[float, float] | None = None  # (arrival, boot) the pace is measured from
         self._boot: float | None = None  # the latest boot stamp
         self._latest_arrival = math.nan  # the arrival of that stamp's message
+        self.reboots = 0  # boot stamps seen going back by more than reboot_backstep_s
 
     @property
     def real_time(self) -> bool:
@@ -233,6 +235,7 @@ class StreamPace:
     def _measure(self, stamp: float, time_s: float) -> None:
         if self._boot is not None and stamp < self._boot - self.reboot_backstep_s:
             self._since, self._boot = None, None  # a reboot: measure again from here
+            self.reboots += 1
         if self._boot is None or stamp > self._boot:
             self._boot = stamp
         self._latest_arrival = time_s
@@ -308,6 +311,8 @@ class SignalGrid:
         self.counts: Counter[str] = Counter()
         self._time = StreamPace(reboot_backstep_s)
         self._held: list[tuple[Any, str, float]] = []  # while the pace is first measured
+        self._restart: str | None = None  # what the next step closed follows, if anything
+        self._rebooted = False  # the message being placed showed the autopilot rebooted
 
     @property
     def wanted_messages(self) -> frozenset[str]:
@@ -335,7 +340,11 @@ class SignalGrid:
         if not self._from_autopilot(msg, message):
             self.counts["foreign_ids"] += 1
             return []
+        reboots = self._time.reboots
         self._time.observe(msg, message, time_s)
+        if self._time.reboots != reboots:
+            self.counts["reboots"] += 1
+            self._rebooted = True  # for the step this message falls in (see _place)
         if not self._time.settled:  # held until the stream's pace is known
             self._held.append((msg, message, time_s))
             return []
@@ -367,8 +376,11 @@ class SignalGrid:
             self.counts["gaps"] += 1  # a hole in the log: no steps are invented across it
             out.append(self._close())
             self._next = index
+            self._restart = "gap"  # the first step after the hole
         while self._next < index:
             out.append(self._close())
+        if self._rebooted:  # the steps before this message's are closed: its own is the first
+            self._restart, self._rebooted = "reboot", False
         self._collect(msg, message, time_s)
         return out
 
@@ -466,7 +478,8 @@ class SignalGrid:
         held = time_s - seen <= hold + 1e-9
         values = np.where(held, np.fromiter(self._value, float, n), math.nan)
         values[self._lost_column] = float(self._fresh[self._lost_column])  # this step's only
-        step = GridStep(index, time_s, values, np.fromiter(self._fresh, bool, n))
+        step = GridStep(index, time_s, values, np.fromiter(self._fresh, bool, n), self._restart)
+        self._restart = None
         self._fresh = [False] * len(self._fresh)
         self._next = index + 1
         self.counts["steps"] += 1

@@ -5,6 +5,7 @@ monitor's own channels."""
 
 from __future__ import annotations
 
+import math
 import re
 import subprocess
 import sys
@@ -58,10 +59,11 @@ def test_replay_records_every_series_of_the_monitors_layout(
     assert isolated[:1] == [named]
 
 
-def _daemon_fed(every_servo: int = 1, servo_from_s: float = 0.0):
+def _daemon_fed(every_servo: int = 1, servo_from_s: float = 0.0, silent_at_s: float = math.inf):
     """The ALFA flight's frames, as the autopilot sent them, fed to the daemon with carbonz
-    (one SERVO_OUTPUT_RAW in ``every_servo`` kept, none before ``servo_from_s``); the service
-    and its summary."""
+    (one SERVO_OUTPUT_RAW in ``every_servo`` kept, none before ``servo_from_s``; from
+    ``silent_at_s`` on each frame arrives SILENCE_S later, as after a link down that long);
+    the service and its summary."""
     from pymavlink import mavutil
 
     from fdi_service.mavlink import dialect
@@ -85,6 +87,7 @@ def _daemon_fed(every_servo: int = 1, servo_from_s: float = 0.0):
             if servo % every_servo or msg._timestamp - first < servo_from_s:
                 continue
         clock[0] = msg._timestamp - first
+        clock[0] += SILENCE_S if clock[0] >= silent_at_s else 0.0
         service._from_autopilot(bytes(msg.get_msgbuf()))
     service._finish()
     return service, service.summary()
@@ -126,6 +129,21 @@ def test_the_daemon_says_at_its_stop_that_a_stream_does_not_fit_the_airframe(cap
     run._print_summary(summary)
     err = capsys.readouterr().err
     assert f"fdi-service: the stream does not fit the airframe: {problem}" in err
+
+
+SILENCE_S = 5.0  # over [ingest] max_gap_s (2 s)
+
+
+def test_the_daemon_starts_an_identified_airframes_tests_again_after_a_data_gap():
+    """5 s without data 40 s into the flight: one NOTICE says the tests started again (as the
+    RAKF's "filter restarted after data gap"), and the failure later in the flight is found."""
+    from fdi_service.outputs.alerts import NOTICE
+
+    service, summary = _daemon_fed(silent_at_s=40.0)
+    said = [(a.severity, a.text) for a in service.alerts.sent_alerts if "restarted" in a.text]
+    assert said == [(NOTICE, "FDI: filter restarted after data gap")]
+    assert summary["monitor"]["restarts"] == 1 and summary["monitor"]["gaps"] == 1
+    assert summary["monitor"]["events"].get("isolated", 0) >= 1
 
 
 def _with_missing(service, channel: str):

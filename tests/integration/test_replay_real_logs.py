@@ -164,3 +164,34 @@ def test_fleet_rows_carry_what_makes_a_log_unfit(tmp_path):
     text = summary(FleetRun([halved, flight], [FlightResult(unfit), FlightResult(fits)]))
     assert "  1 log(s) unfit for the airframe (column airframe_problems)" in text
     assert f"  unfit {halved.name}: {HALVED}" in text
+
+
+def test_two_flights_in_one_tlog_each_start_the_identified_monitors_tests_again(tmp_path):
+    """A ground station that logs on across a landing writes two flights into one .tlog, here
+    ALFA's 10-05-14-34 (no failure) and, 2 min later, 10-05-14-37 (left aileron at 72.4 s).
+    Carried over the gap, the gyro pairs' state named three IMU axes that did not fail in the
+    second flight; started again at its first step ("gap", as the RAKF's supervisor does),
+    that flight gives what it gives alone: the left aileron, at the same time after its start."""
+    from fdi_service.config import load_config, with_airframe
+    from fdi_service.replay import replay_log
+
+    first = real_log("alfa/carbonZ_2018-10-05-14-34-20_1_no_failure.tlog")
+    second = real_log("alfa/carbonZ_2018-10-05-14-37-22_3_left_aileron_failure.tlog")
+    both = tmp_path / "two-flights.tlog"
+    both.write_bytes(first.read_bytes() + second.read_bytes())
+    config = with_airframe(load_config(), "carbonz")
+    steps: dict[str, list] = {"alone": [], "joined": []}
+    alone = replay_log(second, config, on_step=steps["alone"].append)
+    joined = replay_log(both, config, on_step=steps["joined"].append)
+    stats = joined.report["stats"]
+    assert (stats["gaps"], stats["restarts"]) == (1, 1)
+    restarted = [s for s in steps["joined"] if s.restart is not None]
+    assert [s.restart for s in restarted] == ["gap"]
+    named = [(e["type"], e["channel"]) for e in joined.report["events"]]
+    assert named == [("detected", "aileron_left"), ("isolated", "aileron_left")]
+    # at the same time after the second flight's first step (the grid steps 0.1 s apart)
+    start = restarted[0].time_s - steps["joined"][0].time_s
+    start_alone = steps["alone"][0].time_s - steps["alone"][0].time_s
+    after = [e["time_s"] - start for e in joined.report["events"]]
+    after_alone = [e["time_s"] - start_alone for e in alone.report["events"]]
+    assert after == pytest.approx(after_alone, abs=0.21)

@@ -109,3 +109,19 @@ def test_the_source_read_is_the_best_one_the_log_has_sent_and_names_its_unit():
     assert grid.source_read("q") == "SCALED_IMU2.ygyro*0.001"
     assert _SOURCE_UNIT["IMU.GyrY"] == "IMU 1"  # a DataFlash log's first IMU
     assert _SOURCE_UNIT["IMU[1].GyrY"] == "IMU 2"
+
+
+def test_the_first_step_after_a_gap_or_a_reboot_says_so_and_no_other():
+    """ATTITUDE at 10 Hz with its boot stamp: 3 s of silence (over [ingest] max_gap_s, 2 s),
+    then the stamps going back 50 s (a reboot, more than reboot_backstep_s): each marks the
+    first step after it ("gap", "reboot"), for the monitor to start its tests again."""
+    grid = SignalGrid(SIGNALS, servos=(), dt=0.1, stale_s=1.0)
+    arrivals = [k * 0.1 + 0.05 for k in range(40)] + [7.05 + k * 0.1 for k in range(40)]
+    stamps = [60.0 + t for t in arrivals[:60]] + [10.0 + t for t in arrivals[60:]]
+    steps = []
+    for t, stamp in zip(arrivals, stamps, strict=True):
+        steps += grid.feed(Message("ATTITUDE", roll=0.1, time_boot_ms=stamp * 1000), t)
+    steps += grid.flush()
+    marked = [(s.restart, round(s.time_s, 2)) for s in steps if s.restart is not None]
+    assert marked == [("gap", 7.15), ("reboot", 9.15)]  # each step closes at its end
+    assert (grid.counts["gaps"], grid.counts["reboots"]) == (1, 1)
