@@ -216,6 +216,13 @@ def replay_problem(stats: dict[str, Any]) -> str | None:
         junk, cut = reader.get("bad_bytes", 0), reader.get("truncated_bytes", 0)
         tail = f", {cut} at the end too short for a record" if cut else ""
         return f"no MAVLink frame found ({junk} bytes skipped as not MAVLink{tail})"
+    foreign = stats.get("foreign_ids", 0)
+    if foreign and (used == 0 or steps == 0):
+        return (
+            f"all {foreign} messages of the kinds the monitor reads came from another system "
+            "or component than the one it follows: set [ingest] system_id and component_id to "
+            "the autopilot's (0 takes any)"
+        )
     if used == 0:
         return f"none of the {frames} frames carries a message the monitor uses"
     if steps == 0:

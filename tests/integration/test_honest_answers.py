@@ -52,6 +52,31 @@ def test_a_file_without_mavlink_fails_with_the_reason(tmp_path, capfd, content, 
     assert needle in result.stderr and "Traceback" not in result.stderr
 
 
+FOREIGN = (
+    "messages of the kinds the monitor reads came from another system or component than the one "
+    "it follows: set [ingest] system_id and component_id to the autopilot's"
+)
+
+
+@pytest.mark.parametrize("airframe", ["zagi", "carbonz"])
+def test_a_log_of_another_system_id_than_the_one_followed_says_so(
+    tmp_path, capfd, sim_log, airframe
+):
+    """The monitor follows [ingest] system_id 1; a vehicle that is system 7 (or a log of
+    one) gives it nothing: said as that, not as a log without the messages it reads."""
+    log = sim_log
+    if airframe == "carbonz":
+        log = real_data_dir() / "alfa" / "carbonZ_2018-10-05-14-34-20_1_no_failure.tlog"
+        if not log.is_file():
+            pytest.skip(f"{log} not present")
+    config = tmp_path / "system7.toml"
+    config.write_text("[ingest]\nsystem_id = 7\n")
+    argv = ["replay", str(log), "--airframe", airframe, "--config", str(config), "--no-progress"]
+    result = in_process(cli.main, argv, capfd)
+    assert result.returncode == 1
+    assert FOREIGN in result.stderr and "Traceback" not in result.stderr
+
+
 def test_a_log_whose_steps_are_refused_fails_with_the_counts():
     stats = {"frames": 2836, "messages_used": 2375, "steps": 995, "rejected_steps": 994,
              "rejected_reasons": {"control input not finite": 994}}  # fmt: skip
