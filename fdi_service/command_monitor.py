@@ -233,6 +233,11 @@ class CommandMonitor:
         self._rate_problem: str | None = None  # servo outputs off the rate, as first judged live
         self.model = model
         self.redundancy = None if redundancy is None else RedundancyDetector(redundancy)
+        starting = [model.startup_s, settings.max_gap_s]  # the longest the tests take to start
+        if redundancy is not None:
+            starting.append(redundancy.startup_steps * redundancy.dt)
+        self.restart_gap_s = max(starting)  # a gap at least this long starts them again
+        self._last_step_s = -math.inf
         self._redundant_names = tuple(n for n in extra if n in self.grid.names)
         self.channel_names = self._signal_names
         self.input_names = self.channels
@@ -293,11 +298,22 @@ class CommandMonitor:
     def counts_missing(self) -> Counter[str]:
         return Counter({k[8:]: v for k, v in self.counts.items() if k.startswith("missing:")})
 
+    def _restarts(self, grid_step: Any) -> str | None:
+        """Whether the tests start again at this step, and why: after an autopilot reboot (it
+        calibrates the IMUs again, its loop's integrators start again) or a gap in the data
+        longer than the tests take to start (``restart_gap_s``). A shorter gap is bridged, as
+        a radio link's seconds of loss: starting again would leave the monitor blind for
+        longer than the gap did, and what the tests hold (the units' offsets, the loop's
+        bias) has not changed in it."""
+        previous, self._last_step_s = self._last_step_s, grid_step.time_s
+        if grid_step.restart == "gap" and grid_step.time_s - previous < self.restart_gap_s:
+            return None
+        return grid_step.restart
+
     def _restart(self) -> None:
-        """After an autopilot reboot or a gap in the data, as the RAKF's supervisor: what the
-        tests hold says nothing of what follows (a reboot calibrates the IMUs again, the loop's
-        integrators start again), so every test starts again, as each segment of a flight
-        does offline, and the mode is nominal; what was said of the stream is kept."""
+        """Every test starts again, as each segment of a flight does offline, and the mode is
+        nominal (the table's "restart", as the RAKF's supervisor after a reboot or a gap);
+        what was said of the stream is kept."""
         self.detector.reset()
         if self.redundancy is not None:
             problems = self.redundancy.problems
@@ -309,7 +325,8 @@ class CommandMonitor:
         self.counts["restarts"] += 1
 
     def _run(self, grid_step: Any) -> MonitorStep:
-        if grid_step.restart is not None:
+        restart = self._restarts(grid_step)
+        if restart is not None:
             self._restart()
         values = dict(zip(self.grid.names, grid_step.values.tolist(), strict=True))
         fresh = dict(zip(self.grid.names, grid_step.fresh.tolist(), strict=True))
@@ -357,7 +374,7 @@ class CommandMonitor:
             missing=missing,
             stale=(),
             boot_time_s=grid_step.time_s,
-            restart=grid_step.restart,
+            restart=restart,
         )
 
     def _check_parameter(self, msg: Any, kind: str) -> None:

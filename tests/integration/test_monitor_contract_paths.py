@@ -59,10 +59,15 @@ def test_replay_records_every_series_of_the_monitors_layout(
     assert isolated[:1] == [named]
 
 
-def _daemon_fed(every_servo: int = 1, servo_from_s: float = 0.0, silent_at_s: float = math.inf):
+def _daemon_fed(
+    every_servo: int = 1,
+    servo_from_s: float = 0.0,
+    silent_at_s: float = math.inf,
+    silence_s: float = 0.0,
+):
     """The ALFA flight's frames, as the autopilot sent them, fed to the daemon with carbonz
     (one SERVO_OUTPUT_RAW in ``every_servo`` kept, none before ``servo_from_s``; from
-    ``silent_at_s`` on each frame arrives SILENCE_S later, as after a link down that long);
+    ``silent_at_s`` on each frame arrives ``silence_s`` later, as after a link down that long);
     the service and its summary."""
     from pymavlink import mavutil
 
@@ -87,7 +92,7 @@ def _daemon_fed(every_servo: int = 1, servo_from_s: float = 0.0, silent_at_s: fl
             if servo % every_servo or msg._timestamp - first < servo_from_s:
                 continue
         clock[0] = msg._timestamp - first
-        clock[0] += SILENCE_S if clock[0] >= silent_at_s else 0.0
+        clock[0] += silence_s if clock[0] >= silent_at_s else 0.0
         service._from_autopilot(bytes(msg.get_msgbuf()))
     service._finish()
     return service, service.summary()
@@ -131,18 +136,20 @@ def test_the_daemon_says_at_its_stop_that_a_stream_does_not_fit_the_airframe(cap
     assert f"fdi-service: the stream does not fit the airframe: {problem}" in err
 
 
-SILENCE_S = 5.0  # over [ingest] max_gap_s (2 s)
-
-
-def test_the_daemon_starts_an_identified_airframes_tests_again_after_a_data_gap():
-    """5 s without data 40 s into the flight: one NOTICE says the tests started again (as the
-    RAKF's "filter restarted after data gap"), and the failure later in the flight is found."""
+@pytest.mark.parametrize("silence_s", [5.0, 15.0])
+def test_the_daemon_starts_an_identified_airframes_tests_again_after_a_long_data_gap(silence_s):
+    """No data for 15 s, 40 s into the flight (longer than the tests' 10 s start-up): one
+    NOTICE says the tests started again (as the RAKF's "filter restarted after data gap"); for
+    5 s (over [ingest] max_gap_s, 2 s, but shorter than the start-up) the tests bridge it.
+    The failure later in the flight is found either way."""
     from fdi_service.outputs.alerts import NOTICE
 
-    service, summary = _daemon_fed(silent_at_s=40.0)
+    service, summary = _daemon_fed(silent_at_s=40.0, silence_s=silence_s)
     said = [(a.severity, a.text) for a in service.alerts.sent_alerts if "restarted" in a.text]
-    assert said == [(NOTICE, "FDI: filter restarted after data gap")]
-    assert summary["monitor"]["restarts"] == 1 and summary["monitor"]["gaps"] == 1
+    assert service.monitor.restart_gap_s == 10.0  # the command path's and the pairs' start-up
+    restarted = silence_s > 10.0
+    assert said == ([(NOTICE, "FDI: filter restarted after data gap")] if restarted else [])
+    assert (summary["monitor"]["restarts"], summary["monitor"]["gaps"]) == (int(restarted), 1)
     assert summary["monitor"]["events"].get("isolated", 0) >= 1
 
 
