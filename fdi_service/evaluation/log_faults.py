@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from fdi_service.estimation.redundancy import low_pass
+from fdi_service.ingest.tlog import frame_info
 
 QUANTITIES = ("gyro_p", "gyro_q", "gyro_r", "airspeed", "baro_alt")
 IMU_UNITS = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
@@ -72,7 +73,7 @@ SEA_LEVEL_HPA = 1013.25
 ISA_HEIGHT_M = 44330.77  # h = H (1 - (p / p0)^n), the standard atmosphere's pressure altitude
 ISA_EXPONENT = 0.190263
 
-_STX_V1, _STX_V2 = 0xFE, 0xFD
+_STX_V2 = 0xFD
 _SIGNED = 0x01
 _INT_RANGES = {
     "int8_t": (-(2**7), 2**7 - 1),
@@ -152,6 +153,7 @@ class _Record:
     stamp_us: int
     start: int  # offset of the frame (after the 8-byte stamp)
     end: int  # one past the frame's last byte
+    msg_id: int
 
 
 def _records(data: bytes) -> Iterator[_Record]:
@@ -159,25 +161,15 @@ def _records(data: bytes) -> Iterator[_Record]:
     over one at a time (they are copied unchanged)."""
     pos, size = 0, len(data)
     while pos + 8 + 8 <= size:
-        stx, length = data[pos + 8], data[pos + 9]
-        if stx == _STX_V1:
-            end = pos + 8 + 8 + length
-        elif stx == _STX_V2:
-            end = pos + 8 + 12 + length + (13 if data[pos + 10] & _SIGNED else 0)
-        else:
+        info = frame_info(data, pos + 8, size)  # the replay's own reading of a frame's length
+        if info is None:
             pos += 1
             continue
+        end = pos + 8 + info[0]
         if end > size:
             return
-        yield _Record(struct.unpack_from(">Q", data, pos)[0], pos + 8, end)
+        yield _Record(struct.unpack_from(">Q", data, pos)[0], pos + 8, end, info[1])
         pos = end
-
-
-def _msg_id(data: bytes, record: _Record) -> int:
-    if data[record.start] == _STX_V1:
-        return data[record.start + 5]
-    i = record.start
-    return data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
 
 
 # -- converting a field to SI and back --------------------------------------------------------
@@ -301,7 +293,7 @@ def write_fault(src: Path, dst: Path, fault: LogFault) -> dict[str, int]:
     reported = _ReportedNoise(fault.kind == "noise" and fault.unit == "pitot")
     out, copied = [], 0
     for record in records:
-        field = by_id.get(_msg_id(data, record))
+        field = by_id.get(record.msg_id)
         if field is None:
             continue
         present[field.message] = True
@@ -400,7 +392,7 @@ def _pitot_ratio(data: bytes, records: list[_Record], module: Any, before_us: fl
     late: list[float] = []
     airspeed = math.nan
     for record in records:
-        msg_id = _msg_id(data, record)
+        msg_id = record.msg_id
         if msg_id not in (hud, pressure):
             continue
         try:
@@ -444,7 +436,7 @@ def unit_problem(src: Path, unit: str, until_s: float) -> str | None:
     wanted = {getattr(module, f"MAVLINK_MSG_ID_{m}"): m for m in unit_messages(unit)}
     seen: dict[str, list[Any]] = {m: [] for m in wanted.values()}
     for record in records:
-        message = wanted.get(_msg_id(data, record))
+        message = wanted.get(record.msg_id)
         if message is None or (record.stamp_us - records[0].stamp_us) * 1e-6 >= until_s:
             continue
         try:
@@ -481,7 +473,7 @@ def messages_in(src: Path) -> set[str]:
 
     module = dialect.load()
     data = Path(src).read_bytes()
-    ids = {_msg_id(data, record) for record in _records(data)}
+    ids = {record.msg_id for record in _records(data)}
     return {module.mavlink_map[i].msgname for i in ids if i in module.mavlink_map}
 
 

@@ -40,6 +40,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from fdi_service.ingest.tlog import tlog_records
+
 FAULT = "bias:q:0.05@20-40"
 FAULT_START_S = 20.0
 KEY = hashlib.sha256(b"robustness passphrase").digest()
@@ -54,17 +56,6 @@ def sim_log(folder: Path, name: str, duration: float, *args: str) -> Path:
     cmd += ["--duration", str(duration), "--tlog", str(tlog), *args]
     subprocess.run(cmd, check=True, timeout=600, capture_output=True)
     return tlog
-
-
-def tlog_records(data: bytes) -> list[Record]:
-    out, pos = [], 0
-    while pos + 10 <= len(data):
-        stamp = struct.unpack_from(">Q", data, pos)[0]
-        frame = pos + 8
-        size = 12 + data[frame + 1] + (13 if data[frame + 2] & 1 else 0)
-        out.append((stamp, data[frame : frame + size]))
-        pos = frame + size
-    return out
 
 
 def tlog_bytes(records: list[Record]) -> bytes:

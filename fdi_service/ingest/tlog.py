@@ -48,7 +48,7 @@ class TlogStats:
         return {k: v for k, v in vars(self).items() if k != "by_id"}
 
 
-def _frame_info(buf: Any, pos: int, n: int) -> tuple[int, int] | None:
+def frame_info(buf: Any, pos: int, n: int) -> tuple[int, int] | None:
     """(frame length, message id) of a frame starting at ``pos``; None if not a frame start."""
     if pos + 3 > n:
         return None
@@ -66,6 +66,25 @@ def _frame_info(buf: Any, pos: int, n: int) -> tuple[int, int] | None:
             return None
         return 8 + buf[pos + 1], buf[pos + 5]
     return None
+
+
+def tlog_records(data: bytes) -> list[tuple[int, bytes]]:
+    """The well-formed ``[stamp][frame]`` records of a .tlog's bytes, MAVLink 1 or 2, as
+    (stamp in microseconds, frame); bytes that start no record are passed over one at a time,
+    an incomplete record at the end is left out. For tools that rewrite logs (the robustness
+    and sensor-fault studies); replay reads a .tlog with :class:`TlogReader`."""
+    out, pos, size = [], 0, len(data)
+    while pos + 8 < size:
+        info = frame_info(data, pos + 8, size)
+        if info is None:
+            pos += 1
+            continue
+        end = pos + 8 + info[0]
+        if end > size:
+            break
+        out.append((struct.unpack_from(">Q", data, pos)[0], data[pos + 8 : end]))
+        pos = end
+    return out
 
 
 class TlogReader:
@@ -92,7 +111,7 @@ class TlogReader:
         self._odd: list[int] = []  # consecutive implausible stamps of records that checked out
         while pos + 8 < n:
             last_ts = self._last_ts
-            info = _frame_info(buf, pos + 8, n)
+            info = frame_info(buf, pos + 8, n)
             ts = _TS.unpack_from(buf, pos)[0]
             end = pos + 8 + info[0] if info else 0
             plausible = self._plausible(ts, last_ts)
@@ -197,7 +216,7 @@ class TlogReader:
             return True
         if end + 8 >= n:
             return False
-        info = _frame_info(self.data, end + 8, n)
+        info = frame_info(self.data, end + 8, n)
         if info is None:
             return False
         nxt = _TS.unpack_from(self.data, end)[0]
@@ -224,7 +243,7 @@ class TlogReader:
             stx = buf[pos + 8]
             if stx in (STX_V2, STX_V1):
                 ts = _TS.unpack_from(buf, pos)[0]
-                info = _frame_info(buf, pos + 8, n)
+                info = frame_info(buf, pos + 8, n)
                 if info is not None and pos + 8 + info[0] <= n and self._plausible(ts, last_ts):
                     end = pos + 8 + info[0]
                     if self._checks_out(pos + 8, end, n, ts):

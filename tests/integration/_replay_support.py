@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from fdi_service.evaluation.robustness import tlog_records
+from fdi_service.ingest.tlog import tlog_records
 from tests._shared import shared, shared_folder
 
 ROOT = Path(__file__).resolve().parents[2]
