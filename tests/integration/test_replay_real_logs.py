@@ -195,3 +195,19 @@ def test_two_flights_in_one_tlog_each_start_the_identified_monitors_tests_again(
     after = [e["time_s"] - start for e in joined.report["events"]]
     after_alone = [e["time_s"] - start_alone for e in alone.report["events"]]
     assert after == pytest.approx(after_alone, abs=0.21)
+
+
+def test_the_log_rewriting_tools_frame_a_mavlink1_log_as_the_replay_does(replayed):
+    """ALFA's logs are MAVLink 1: the records the robustness and sensor-fault studies rewrite
+    are the replay reader's frames (a splitter that took every frame for MAVLink 2 cut this
+    log into 8,446 records of stray bytes), and packed again they are the log byte for byte."""
+    from fdi_service.evaluation.robustness import tlog_bytes
+    from fdi_service.ingest.tlog import tlog_records
+
+    report, _ = replayed("alfa_carbonZ_engine_failure.tlog")
+    data = real_log("alfa_carbonZ_engine_failure.tlog").read_bytes()
+    records = tlog_records(data)
+    assert len(records) == report["stats"]["reader"]["frames"] == 26183
+    version_1 = sum(frame[0] == 0xFE for _, frame in records)
+    assert version_1 > 0.9 * len(records)  # the autopilot's MAVLink 1 (and a few MAVLink 2)
+    assert tlog_bytes(records) == data
