@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from fdi_service.estimation.redundancy import low_pass
-from fdi_service.ingest.tlog import frame_info
+from fdi_service.ingest.tlog import tlog_spans
 
 QUANTITIES = ("gyro_p", "gyro_q", "gyro_r", "airspeed", "baro_alt")
 IMU_UNITS = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
@@ -157,19 +157,9 @@ class _Record:
 
 
 def _records(data: bytes) -> Iterator[_Record]:
-    """The well-formed ``[stamp][frame]`` records; bytes that are no record start are passed
-    over one at a time (they are copied unchanged)."""
-    pos, size = 0, len(data)
-    while pos + 8 + 8 <= size:
-        info = frame_info(data, pos + 8, size)  # the replay's own reading of a frame's length
-        if info is None:
-            pos += 1
-            continue
-        end = pos + 8 + info[0]
-        if end > size:
-            return
-        yield _Record(struct.unpack_from(">Q", data, pos)[0], pos + 8, end, info[1])
-        pos = end
+    """The well-formed ``[stamp][frame]`` records, as the replay frames them; the bytes between
+    them are copied unchanged."""
+    return (_Record(*span) for span in tlog_spans(data))
 
 
 # -- converting a field to SI and back --------------------------------------------------------

@@ -68,12 +68,13 @@ def frame_info(buf: Any, pos: int, n: int) -> tuple[int, int] | None:
     return None
 
 
-def tlog_records(data: bytes) -> list[tuple[int, bytes]]:
-    """The well-formed ``[stamp][frame]`` records of a .tlog's bytes, MAVLink 1 or 2, as
-    (stamp in microseconds, frame); bytes that start no record are passed over one at a time,
-    an incomplete record at the end is left out. For tools that rewrite logs (the robustness
-    and sensor-fault studies); replay reads a .tlog with :class:`TlogReader`."""
-    out, pos, size = [], 0, len(data)
+def tlog_spans(data: bytes) -> Iterator[tuple[int, int, int, int]]:
+    """Each well-formed ``[stamp][frame]`` record of a .tlog's bytes, MAVLink 1 or 2, as (stamp
+    in microseconds, the frame's start, one past its end, its message id); bytes that start no
+    record are passed over one at a time, an incomplete record at the end is left out. For the
+    tools that rewrite logs (the robustness and sensor-fault studies); replay reads a .tlog with
+    :class:`TlogReader`."""
+    pos, size = 0, len(data)
     while pos + 8 < size:
         info = frame_info(data, pos + 8, size)
         if info is None:
@@ -81,10 +82,14 @@ def tlog_records(data: bytes) -> list[tuple[int, bytes]]:
             continue
         end = pos + 8 + info[0]
         if end > size:
-            break
-        out.append((struct.unpack_from(">Q", data, pos)[0], data[pos + 8 : end]))
+            return
+        yield struct.unpack_from(">Q", data, pos)[0], pos + 8, end, info[1]
         pos = end
-    return out
+
+
+def tlog_records(data: bytes) -> list[tuple[int, bytes]]:
+    """(stamp in microseconds, frame) of each record :func:`tlog_spans` finds."""
+    return [(stamp, data[start:end]) for stamp, start, end, _ in tlog_spans(data)]
 
 
 class TlogReader:
