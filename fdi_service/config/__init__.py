@@ -64,7 +64,28 @@ def load_config(path: str | Path | None = None) -> dict[str, Any]:
         override = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("--config", str(path), f"is not valid TOML ({exc})") from exc
-    return merge(config, override)
+    return merge(config, _files_beside(override, path.parent))
+
+
+def names_a_file(name: str) -> bool:
+    """Whether an [airframe] name is a file's path (a ``.toml`` name or one with a folder), not
+    a bundled airframe's name."""
+    return name.endswith(".toml") or "/" in name
+
+
+# the keys whose value is a file: (section, key, whether the value names a file at all)
+_FILE_KEYS = (("airframe", "name", names_a_file), ("link", "signing_key", bool))
+
+
+def _files_beside(override: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """The file's own relative paths taken from its folder, not from wherever the command runs
+    (a daemon's config in /etc names its airframe beside it, and runs in /var/lib)."""
+    for section, key, is_file in _FILE_KEYS:
+        table = override.get(section)
+        value = table.get(key) if isinstance(table, dict) else None  # a bad one: merge says so
+        if isinstance(value, str) and is_file(value) and not Path(value).is_absolute():
+            override = {**override, section: {**override[section], key: str(folder / value)}}
+    return override
 
 
 def with_airframe(config: dict[str, Any], airframe: str | None) -> dict[str, Any]:

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from fdi_service.config import ConfigError
+from fdi_service.config import ConfigError, names_a_file
 from fdi_service.model import linearise
 from fdi_service.model.file_checks import FileChecker
 from fdi_service.model.linear_model import INPUT_NAMES, STATE_NAMES, LinearModel, Trim
@@ -234,7 +234,7 @@ def load_model_airframe(name_or_path: str | Path = "zagi") -> Airframe:
 
 def _read(name_or_path: str | Path) -> tuple[str, str]:
     text_name = str(name_or_path)
-    is_path = isinstance(name_or_path, Path) or text_name.endswith(".toml") or "/" in text_name
+    is_path = isinstance(name_or_path, Path) or names_a_file(text_name)
     if not is_path:
         bundled = bundled_airframe_path(text_name)
         if not bundled.is_file():
