@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
                 _scored(path, truth, config, None, provenance, args.window)
                 for path, truth in flights
             ]
-    except (IdentifyError, ServoMapError) as exc:
+    except (IdentifyError, ServoMapError, TruthError) as exc:
         print(f"fdi-service score: {exc}", file=sys.stderr)
         return 2
     except ReplayError as exc:
@@ -120,10 +120,11 @@ def _scored(
     window: float,
 ) -> dict[str, Any]:
     """One flight replayed (by ``monitor``, else the one ``config`` calls for) and scored."""
-    from fdi_service.evaluation.scoring import score_flight
+    from fdi_service.evaluation.scoring import onset_after_end, score_flight
     from fdi_service.replay import replay_log
 
     result = replay_log(path, config, monitor=monitor, provenance=provenance)
+    onset_after_end(path, truth, result.report["stats"].get("log_duration_s"))
     score = score_flight(result.report, truth, window)
     # what makes the log unfit for the airframe (replay says it and exits 2): scored anyway
     score["airframe_problems"] = result.report["stats"].get("airframe_problems") or []

@@ -153,6 +153,19 @@ def truth_problem(truth: Mapping[str, Any]) -> str | None:
     return None
 
 
+def onset_after_end(log: Path, truth: Mapping[str, Any], duration_s: float | None) -> None:
+    """TruthError if the truth's failure starts after the log ends (``duration_s``, from its
+    first frame; a second's grace): scored, its failure would be a miss and every detection a
+    false alarm, where the file is what is wrong."""
+    onset = truth.get("failure_start_s")
+    if onset is None or duration_s is None or onset <= duration_s + 1.0:
+        return
+    raise TruthError(
+        f"{log.with_name(log.stem + '.truth.json')}: failure_start_s = {onset:g} is after the "
+        f"log's end ({duration_s:.1f} s from its first frame)"
+    )
+
+
 def score_flight(
     report: Mapping[str, Any], truth: Mapping[str, Any], window_s: float
 ) -> dict[str, Any]:

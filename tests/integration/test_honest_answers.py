@@ -228,3 +228,19 @@ def test_a_refused_tcp_link_and_no_frames_are_reported(tmp_path, capfd):
     assert result.returncode == 0
     assert f"fdi-service: {url}: cannot connect (Connection refused); retrying" in result.stderr
     assert f"no MAVLink frame from the autopilot on {url} in 0.5 s" in result.stderr
+
+
+def test_score_refuses_a_truth_whose_failure_starts_after_its_log_ends(tmp_path, capfd, sim_log):
+    """A 10 s log whose truth puts the failure at 9999 s: said as the truth file's error, not
+    scored as a missed failure and a false alarm."""
+    import shutil
+
+    shutil.copy(sim_log, tmp_path / "flight.tlog")
+    truth = {"failure_type": "elevator", "failure_start_s": 9999}
+    (tmp_path / "flight.truth.json").write_text(json.dumps(truth))
+    result = in_process(cli.main, ["score", str(tmp_path)], capfd)
+    assert result.returncode == 2
+    assert result.stderr.strip().startswith(
+        f"fdi-service score: {tmp_path / 'flight.truth.json'}: failure_start_s = 9999 is after "
+        "the log's end ("
+    )
