@@ -92,11 +92,11 @@ def read_log(
     grid = SignalGrid(signals, servos, dt, extra_signals=extra_signals)
     wanted = grid.wanted_messages | frozenset(PARAMETER_MESSAGES)
     collector = _Collector(wanted)
-    reader = READERS[log_kind(path)]  # tlog, DataFlash or PX4 ULog, as replay reads them
     stats: dict[str, Any] = {}
     parameters: dict[str, float] = {}
     steps, first, last, servos_seen = [], None, None, set()
     try:
+        reader = READERS[log_kind(path)]  # tlog, DataFlash or PX4 ULog, as replay reads them
         for time_s, msg, _fraction in reader(path, collector, stats):
             first = stats.get("first_time_s", time_s) if first is None else first
             last = time_s

@@ -28,8 +28,19 @@ class ReplayError(RuntimeError):
     """The log cannot be replayed at all (missing, unreadable, not a log)."""
 
 
+GZIP_MAGIC = b"\x1f\x8b"
+
+
 def log_kind(path: Path) -> str:
-    """'tlog', 'dataflash' or 'ulog' (PX4), by suffix, else by the first bytes."""
+    """'tlog', 'dataflash' or 'ulog' (PX4), by suffix, else by the first bytes. ReplayError for
+    a compressed file (logs are often kept gzipped): read as a log it would be all junk."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(16)
+    except OSError:
+        head = b""  # the reader says what is wrong with it
+    if head.startswith(GZIP_MAGIC):
+        raise ReplayError(f"{path.name}: gzip-compressed; decompress it first (gunzip)")
     suffix = path.suffix.lower()
     if suffix == ".tlog":
         return "tlog"
@@ -37,8 +48,6 @@ def log_kind(path: Path) -> str:
         return "dataflash"
     if suffix == ".ulg":
         return "ulog"
-    with path.open("rb") as fh:
-        head = fh.read(16)
     if head.startswith(DATAFLASH_MAGIC):
         return "dataflash"
     if head.startswith(ULOG_MAGIC):

@@ -244,3 +244,20 @@ def test_score_refuses_a_truth_whose_failure_starts_after_its_log_ends(tmp_path,
         f"fdi-service score: {tmp_path / 'flight.truth.json'}: failure_start_s = 9999 is after "
         "the log's end ("
     )
+
+
+@pytest.mark.parametrize("command", ["replay", "identify"])
+def test_a_gzipped_log_is_said_to_be_compressed(tmp_path, capfd, sim_log, command):
+    """Logs are often kept gzipped: read as a log one is all junk ("no MAVLink frame found");
+    said as what it is, by the command's own reading of a log (the name as given kept)."""
+    import gzip
+
+    path = tmp_path / "flight.tlog"  # as a user renames a .tlog.gz, too
+    path.write_bytes(gzip.compress(sim_log.read_bytes()))
+    argv = [command, str(path)] + (["--no-progress"] if command == "replay" else [])
+    if command == "identify":
+        argv += ["--out", str(tmp_path / "x.toml"), "--servos", "1:elevator"]
+    result = in_process(cli.main, argv, capfd)
+    assert result.returncode == (1 if command == "replay" else 2)
+    assert "flight.tlog: gzip-compressed; decompress it first (gunzip)" in result.stderr
+    assert "Traceback" not in result.stderr
