@@ -13,6 +13,11 @@ from fdi_service.links.urls import LinkSpec
 
 OnData = Callable[[bytes], None]
 MAX_PENDING_OUT = 256 * 1024  # bytes queued towards a slow peer before new data is dropped
+# a peer that went away (a TCP server, a USB serial adapter) is tried again with this backoff,
+# forever, and said again on stderr this often while it stays away
+RECONNECT_MIN_S = 0.2
+RECONNECT_MAX_S = 5.0
+REFUSED_REPEAT_S = 30.0
 
 
 class LinkError(OSError):
@@ -27,7 +32,7 @@ class LinkStats:
     writes: int = 0
     dropped_out: int = 0  # sends with no peer, not connected, or a full queue
     errors: int = 0  # socket errors reported and survived (ICMP unreachable, resets, ...)
-    connects: int = 0  # TCP (re)connections / accepted clients
+    connects: int = 0  # TCP (re)connections / accepted clients, serial devices reopened
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}

@@ -8,11 +8,22 @@ queue drained by ``loop.add_writer``. No thread, no pyserial needed on Linux.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
+import sys
 import termios
+import time
 import tty
 
-from fdi_service.links.base import MAX_PENDING_OUT, Link, LinkError, OnData
+from fdi_service.links.base import (
+    MAX_PENDING_OUT,
+    RECONNECT_MAX_S,
+    RECONNECT_MIN_S,
+    REFUSED_REPEAT_S,
+    Link,
+    LinkError,
+    OnData,
+)
 from fdi_service.links.urls import LinkSpec
 
 READ_SIZE = 4096
@@ -28,14 +39,24 @@ def baud_constant(baud: int) -> int:
 
 
 class SerialLink(Link):
+    """The device opened at start (LinkError if it cannot be: a typo, a wrong baud rate); if it
+    goes away later (a USB adapter unplugged or re-enumerated after a brownout) it is opened
+    again by the same name, with backoff, forever: the process stays up, so nothing else would
+    bring the monitor back."""
+
     def __init__(self, spec: LinkSpec, on_data: OnData | None = None) -> None:
         super().__init__(spec, on_data)
         self.fd: int | None = None
         self._pending = bytearray()
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._reopening: asyncio.Task | None = None
+        self._said = -REFUSED_REPEAT_S
 
     async def start(self) -> None:
-        speed = baud_constant(self.spec.baud)
+        self._loop = asyncio.get_running_loop()
+        self._open(baud_constant(self.spec.baud))
+
+    def _open(self, speed: int) -> None:
         try:
             fd = os.open(self.spec.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         except OSError as exc:
@@ -50,7 +71,7 @@ class SerialLink(Link):
             os.close(fd)
             raise LinkError(0, f"cannot configure {self.spec.url}: {exc}") from exc
         self.fd = fd
-        self._loop = asyncio.get_running_loop()
+        assert self._loop is not None
         self._loop.add_reader(fd, self._readable)
 
     def _readable(self) -> None:
@@ -59,12 +80,43 @@ class SerialLink(Link):
             data = os.read(self.fd, READ_SIZE)
         except BlockingIOError:
             return
-        except OSError:
-            self.stats.errors += 1  # e.g. the USB adapter was unplugged
-            self._drop_fd()
+        except OSError as exc:  # the USB adapter was unplugged
+            self._lost(exc.strerror)
             return
-        if data:
-            self._received(data)
+        if not data:  # a raw non-blocking tty reads empty only once hung up (else EAGAIN)
+            self._lost("hung up")
+            return
+        self._received(data)
+
+    def _lost(self, why: str) -> None:
+        """The device went away: stop reading it (a hung-up tty stays readable, and would spin
+        the loop) and open it again by its name."""
+        self.stats.errors += 1
+        self._drop_fd()
+        self._say(f"lost ({why}); opening it again")
+        assert self._loop is not None
+        self._reopening = self._loop.create_task(self._reopen(), name=f"reopen {self.name}")
+
+    async def _reopen(self) -> None:
+        """Open the device again by its name until it is back, with backoff."""
+        speed, delay = baud_constant(self.spec.baud), RECONNECT_MIN_S
+        while self.fd is None:
+            await asyncio.sleep(delay)
+            try:
+                self._open(speed)
+            except LinkError as exc:
+                self.stats.errors += 1
+                if time.monotonic() - self._said >= REFUSED_REPEAT_S:
+                    why = os.strerror(exc.errno) if exc.errno else exc.strerror
+                    self._say(f"cannot open it ({why}); retrying ({self.stats.errors} errors)")
+                delay = min(RECONNECT_MAX_S, delay * 2)
+        self.stats.connects += 1
+        self._said = -REFUSED_REPEAT_S
+        self._say("open again")
+
+    def _say(self, what: str) -> None:
+        self._said = time.monotonic()
+        print(f"fdi-service: {self.spec.url}: {what}", file=sys.stderr, flush=True)
 
     def _write(self, data: bytes) -> bool:
         if self.fd is None or len(self._pending) + len(data) > MAX_PENDING_OUT:
@@ -108,4 +160,9 @@ class SerialLink(Link):
         self.fd = None
 
     async def close(self) -> None:
+        if self._reopening is not None:
+            self._reopening.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._reopening
+            self._reopening = None
         self._drop_fd()

@@ -8,13 +8,18 @@ import os
 import sys
 import time
 
-from fdi_service.links.base import MAX_PENDING_OUT, Link, LinkError, OnData
+from fdi_service.links.base import (
+    MAX_PENDING_OUT,
+    RECONNECT_MAX_S,
+    RECONNECT_MIN_S,
+    REFUSED_REPEAT_S,
+    Link,
+    LinkError,
+    OnData,
+)
 from fdi_service.links.urls import LinkSpec
 
 READ_SIZE = 4096
-RECONNECT_MIN_S = 0.2
-RECONNECT_MAX_S = 5.0
-REFUSED_REPEAT_S = 30.0  # a server that stays away is reported again this often
 
 
 def _queue_ok(writer: asyncio.StreamWriter) -> bool:

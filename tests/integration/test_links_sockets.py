@@ -276,6 +276,44 @@ def test_serial_link_on_a_pty(fdi):
     run(scenario())
 
 
+def test_a_serial_device_that_goes_away_is_opened_again_by_its_name(fdi, tmp_path, capfd):
+    """A USB adapter unplugged mid-flight and back (here a pty behind the device's name, its
+    other end closed, then a new pty at that name): the link reads again from the new one, and
+    says it lost and reopened the device. Before, the link stayed deaf while the daemon ran."""
+
+    async def scenario():
+        name = tmp_path / "ttyACM0"  # the name the daemon was given
+        first_master, first_slave = os.openpty()
+        name.symlink_to(os.ttyname(first_slave))
+        got = Collector(fdi)
+        link = make_link(f"{name},57600", got)
+        await link.start()
+        try:
+            os.write(first_master, _heartbeat(fdi, Codec(fdi, 1, 1)))
+            assert len(await asyncio.wait_for(got.wait(1), 5)) == 1
+            os.close(first_master)  # unplugged: the link's reads fail (EIO)
+            await asyncio.sleep(0.3)
+            assert link.fd is None and link.stats.errors >= 1
+            master, slave = os.openpty()  # plugged in again, under the same name
+            name.unlink()
+            name.symlink_to(os.ttyname(slave))
+            for _ in range(100):  # the backoff starts at 0.2 s
+                if link.fd is not None:
+                    break
+                await asyncio.sleep(0.05)
+            assert link.fd is not None and link.stats.connects == 1
+            os.write(master, _heartbeat(fdi, Codec(fdi, 1, 1)))
+            assert len(await asyncio.wait_for(got.wait(2), 5)) == 2  # through the new device
+        finally:
+            await link.close()
+            for fd in (first_slave, master, slave):
+                os.close(fd)
+
+    run(scenario())
+    err = capfd.readouterr().err
+    assert "opening it again" in err and "open again" in err
+
+
 def test_serial_errors_are_clear():
     async def scenario():
         with pytest.raises(LinkError, match="cannot open /dev/nonexistent-tty"):
