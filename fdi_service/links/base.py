@@ -6,6 +6,10 @@ never raises for a peer that is absent: what cannot go out is counted in ``stats
 
 from __future__ import annotations
 
+import math
+import os
+import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 
@@ -45,6 +49,16 @@ class Link:
         self.spec = spec
         self.on_data: OnData = on_data or (lambda data: None)
         self.stats = LinkStats()
+        self._said_s = -math.inf  # when the link last said something on stderr
+
+    def _say(self, what: str, every_s: float = 0.0) -> None:
+        """``what`` on stderr, named by the link's URL; not if something was said less than
+        ``every_s`` ago (a peer that stays away is said again every REFUSED_REPEAT_S)."""
+        now = time.monotonic()
+        if now - self._said_s < every_s:
+            return
+        self._said_s = now
+        print(f"fdi-service: {self.spec.url}: {what}", file=sys.stderr, flush=True)
 
     @property
     def name(self) -> str:
@@ -70,3 +84,8 @@ class Link:
         self.stats.bytes_in += len(data)
         self.stats.reads += 1
         self.on_data(data)
+
+
+def why(exc: OSError) -> str:
+    """An OS error's reason in words (the errno's text where it has one)."""
+    return os.strerror(exc.errno) if exc.errno else (exc.strerror or type(exc).__name__)

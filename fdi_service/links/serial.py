@@ -10,9 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
-import sys
 import termios
-import time
 import tty
 
 from fdi_service.links.base import (
@@ -23,6 +21,7 @@ from fdi_service.links.base import (
     Link,
     LinkError,
     OnData,
+    why,
 )
 from fdi_service.links.urls import LinkSpec
 
@@ -50,7 +49,6 @@ class SerialLink(Link):
         self._pending = bytearray()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reopening: asyncio.Task | None = None
-        self._said = -REFUSED_REPEAT_S
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
@@ -88,12 +86,12 @@ class SerialLink(Link):
             return
         self._received(data)
 
-    def _lost(self, why: str) -> None:
+    def _lost(self, reason: str) -> None:
         """The device went away: stop reading it (a hung-up tty stays readable, and would spin
         the loop) and open it again by its name."""
         self.stats.errors += 1
         self._drop_fd()
-        self._say(f"lost ({why}); opening it again")
+        self._say(f"lost ({reason}); opening it again")
         assert self._loop is not None
         self._reopening = self._loop.create_task(self._reopen(), name=f"reopen {self.name}")
 
@@ -106,17 +104,13 @@ class SerialLink(Link):
                 self._open(speed)
             except LinkError as exc:
                 self.stats.errors += 1
-                if time.monotonic() - self._said >= REFUSED_REPEAT_S:
-                    why = os.strerror(exc.errno) if exc.errno else exc.strerror
-                    self._say(f"cannot open it ({why}); retrying ({self.stats.errors} errors)")
+                self._say(
+                    f"cannot open it ({why(exc)}); retrying ({self.stats.errors} errors)",
+                    every_s=REFUSED_REPEAT_S,
+                )
                 delay = min(RECONNECT_MAX_S, delay * 2)
         self.stats.connects += 1
-        self._said = -REFUSED_REPEAT_S
         self._say("open again")
-
-    def _say(self, what: str) -> None:
-        self._said = time.monotonic()
-        print(f"fdi-service: {self.spec.url}: {what}", file=sys.stderr, flush=True)
 
     def _write(self, data: bytes) -> bool:
         if self.fd is None or len(self._pending) + len(data) > MAX_PENDING_OUT:

@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
-import sys
-import time
 
 from fdi_service.links.base import (
     MAX_PENDING_OUT,
@@ -16,6 +13,7 @@ from fdi_service.links.base import (
     Link,
     LinkError,
     OnData,
+    why,
 )
 from fdi_service.links.urls import LinkSpec
 
@@ -34,7 +32,6 @@ class TcpClientLink(Link):
         self.writer: asyncio.StreamWriter | None = None
         self._task: asyncio.Task | None = None
         self.connected = asyncio.Event()
-        self._refused_said = -REFUSED_REPEAT_S
 
     async def start(self) -> None:
         self._task = asyncio.create_task(self._run(), name=f"link {self.spec.url}")
@@ -63,16 +60,9 @@ class TcpClientLink(Link):
 
     def _report_refused(self, exc: OSError) -> None:
         """Say on stderr that the server is not there (first time, then every 30 s)."""
-        now = time.monotonic()
-        if now - self._refused_said < REFUSED_REPEAT_S:
-            return
-        self._refused_said = now
-        why = os.strerror(exc.errno) if exc.errno else (exc.strerror or type(exc).__name__)
-        print(
-            f"fdi-service: {self.spec.url}: cannot connect ({why}); retrying "
-            f"({self.stats.errors} attempts so far)",
-            file=sys.stderr,
-            flush=True,
+        self._say(
+            f"cannot connect ({why(exc)}); retrying ({self.stats.errors} attempts so far)",
+            every_s=REFUSED_REPEAT_S,
         )
 
     def _write(self, data: bytes) -> bool:
