@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from fdi_service.estimation.command_path import CommandPathModel
+from fdi_service.estimation.command_path import SERVO_RATE_TOLERANCE, CommandPathModel
 from fdi_service.identification.command_path import FlightArrays, regressor_matrix
 from fdi_service.identification.response import prediction_errors
 
@@ -135,7 +135,8 @@ def format_report(report: dict[str, Any]) -> str:
     if report.get("servo_rate_hz") is not None:
         lines.append(
             f"  servo outputs at {report['servo_rate_hz']:.3g} Hz: the tests count samples, so "
-            "the airframe holds at this rate (a replay off it by 1.5 times says so)"
+            f"the airframe holds at this rate (a replay off it by {SERVO_RATE_TOLERANCE:g} "
+            "times says so)"
         )
     for pair in report.get("pairs", []):
         lines.append(
