@@ -16,10 +16,21 @@ from typing import Any
 import numpy as np
 
 from fdi_service.config import ConfigError
-from fdi_service.estimation.command_path import ChannelModel, CommandPathModel, PairModel
-from fdi_service.estimation.redundancy import QUIET_SHARE, RedundancyModel, RedundantPair
+from fdi_service.estimation.command_path import (
+    ChannelModel,
+    CommandPathModel,
+    PairModel,
+    needed_signals,
+)
+from fdi_service.estimation.redundancy import (
+    DERIVED,
+    QUIET_SHARE,
+    RedundancyModel,
+    RedundantPair,
+)
 from fdi_service.estimation.response import ResponseModel, input_names
 from fdi_service.identification.servo_map import ServoMap, ServoMapError, servo_map_from_table
+from fdi_service.identification.signals import parse_source
 
 FORMAT = "identified"
 SCHEMA_VERSION = 1
@@ -243,6 +254,31 @@ def _optional_number(
     return float(value)
 
 
+def _signal_table(table: Mapping[str, Any], where: str) -> dict[str, tuple[str, ...]]:
+    """A signals table, name -> its sources ("MSG.field*k"), each source checked here so that a
+    bad one is named at load, not met in the first message the monitor reads."""
+    signals = {}
+    for name, sources in table.items():
+        if not isinstance(sources, list) or not all(isinstance(s, str) for s in sources):
+            allowed = "must be a list of 'MESSAGE.field' sources"
+            raise ConfigError(f"{where}{name}", sources, allowed)
+        for text in sources:
+            try:
+                parse_source(text)
+            except ValueError as exc:
+                raise ConfigError(f"{where}{name}", text, str(exc)) from exc
+        signals[str(name)] = tuple(sources)
+    return signals
+
+
+def _known(key: str, names: set[str], signals: Mapping[str, Any]) -> None:
+    """ConfigError where ``names`` holds a signal the file does not read: the test that uses it
+    would see it absent on every step, and so never test."""
+    unknown = sorted(names - set(signals))
+    if unknown:
+        raise ConfigError(key, unknown, f"no such signal (the file reads: {', '.join(signals)})")
+
+
 def _envelope(cp: Mapping[str, Any], count: int) -> tuple[tuple[float, float], ...]:
     pairs = _need(cp, "envelope", "command_path.", list)
     if pairs and (len(pairs) != count or any(len(p) != 2 or not p[0] <= p[1] for p in pairs)):
@@ -288,9 +324,10 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
         servo_map = servo_map_from_table(_need(doc, "servos", "", dict))
     except ServoMapError as exc:
         raise ConfigError("servos", doc.get("servos"), str(exc)) from exc
-    signals = {str(k): tuple(str(s) for s in v) for k, v in _need(doc, "signals", "", dict).items()}
+    signals = _signal_table(_need(doc, "signals", "", dict), "signals.")
     cp = _need(doc, "command_path", "", dict)
     regressors = tuple(str(r) for r in _need(cp, "regressors", "command_path.", list))
+    _known("command_path.regressors", set(needed_signals(regressors)), signals)
     channels = []
     for i, ch in enumerate(_need(cp, "channel", "command_path.", list)):
         where = f"command_path.channel[{i}]."
@@ -340,10 +377,15 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
     )
     if "response" in doc:  # files without it: the command path only
         response = _response(_need(doc, "response", "", dict), servo_map.channels)
+        _known("response.states", set(response.states), signals)
         model = replace(model, response=response)
     redundancy = None
     if "redundancy" in doc:  # files without it: no redundancy tests
         redundancy = load_redundancy(_need(doc, "redundancy", "", dict))
+        read = {**signals, **redundancy.signals, **DERIVED}  # the grid's, and what it gives
+        for i, pair in enumerate(redundancy.pairs):
+            used = {pair.first_signal, pair.second_signal, *pair.cross_signals}
+            _known(f"redundancy.pair[{i}] signals", used, read)
     return IdentifiedAirframe(
         name=str(doc.get("name", "")),
         description=str(doc.get("description", "")),
@@ -360,8 +402,7 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
 def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
     """The [redundancy] table, checked; ConfigError names the bad key."""
     where = "redundancy."
-    signals = {str(k): tuple(str(s) for s in v)
-               for k, v in _need(table, "signals", where, dict).items()}  # fmt: skip
+    signals = _signal_table(_need(table, "signals", where, dict), f"{where}signals.")
     pairs = []
     for i, t in enumerate(table.get("pair", [])):
         at = f"redundancy.pair[{i}]."

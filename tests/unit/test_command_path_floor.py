@@ -15,6 +15,7 @@ from fdi_service.estimation.command_path import (
     ChannelModel,
     CommandPathDetector,
     CommandPathModel,
+    needed_signals,
 )
 from fdi_service.identification.airframe_file import airframe_document, load_identified, to_toml
 from fdi_service.identification.command_path import (
@@ -24,6 +25,7 @@ from fdi_service.identification.command_path import (
     fit_channel,
 )
 from fdi_service.identification.servo_map import parse_servo_map
+from fdi_service.identification.signals import DEFAULT_SIGNALS
 from tests.unit._command_path_support import smooth_signals
 
 DT = 0.1
@@ -126,6 +128,9 @@ def test_the_throttle_is_fitted_on_the_loops_demands_alone():
     assert abs(channel.theta[aspd] - 30.0) < 3.0  # the demand it follows, recovered
 
 
+SIGNALS = {name: DEFAULT_SIGNALS[name] for name in needed_signals(REGRESSORS)}  # read by the file
+
+
 def test_the_floor_round_trips_through_the_airframe_file():
     flight = _throttle_flight(4, 10)
     channel, _ = fit_channel([flight], "throttle", REGRESSORS, DT)
@@ -134,7 +139,7 @@ def test_the_floor_round_trips_through_the_airframe_file():
         name="t",
         description="test",
         servo_map=parse_servo_map("3:throttle"),
-        signals={},
+        signals=SIGNALS,
         model=model,
         provenance={},
         fit={},
@@ -146,7 +151,7 @@ def test_the_floor_round_trips_through_the_airframe_file():
         name="t",
         description="test",
         servo_map=parse_servo_map("3:throttle"),
-        signals={},
+        signals=SIGNALS,
         model=CommandPathModel(DT, REGRESSORS, (no_floor,), modes=(10,)),
         provenance={},
         fit={},

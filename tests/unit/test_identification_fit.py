@@ -11,6 +11,7 @@ import tomllib
 import numpy as np
 import pytest
 
+from fdi_service.airframes import bundled_airframe_path
 from fdi_service.config import ConfigError
 from fdi_service.estimation.command_path import (
     REGRESSORS,
@@ -31,6 +32,7 @@ from fdi_service.identification.command_path import (
     run_detector,
 )
 from fdi_service.identification.servo_map import parse_servo_map
+from fdi_service.identification.signals import DEFAULT_SIGNALS
 from tests.unit._command_path_support import smooth_signals
 
 DT = 0.1
@@ -201,7 +203,7 @@ def _document(model):
         name="test",
         description="synthetic",
         servo_map=parse_servo_map("5:aileron"),
-        signals={"roll": ("ATTITUDE.roll",)},
+        signals={name: DEFAULT_SIGNALS[name] for name in needed_signals(model.regressors)},
         model=model,
         provenance={"created": "now", "logs": [{"log": "a.tlog", "sha256": "0" * 64}]},
         fit={"aileron": {"samples": 3}},
@@ -245,3 +247,41 @@ def test_another_schema_or_a_mismatched_map_is_refused():
         load_identified({**doc, "schema_version": 2}, "x.toml")
     with pytest.raises(ConfigError, match="not in the \\[servos\\] map"):
         load_identified({**doc, "servos": {"3": "throttle"}}, "x.toml")
+
+
+def _bundled_carbonz() -> dict:
+    return tomllib.loads(bundled_airframe_path("carbonz").read_text())
+
+
+@pytest.mark.parametrize(
+    ("edit", "key", "why"),
+    [
+        (lambda d: d["response"]["states"].__setitem__(5, "yaw"), "response.states", "'yaw'"),
+        (
+            lambda d: d["command_path"]["regressors"].__setitem__(1, "nav_yaw"),
+            "command_path.regressors",
+            "'nav_yaw'",
+        ),
+        (
+            lambda d: d["redundancy"]["pair"][0].__setitem__("first_signal", "imu9_p"),
+            "redundancy.pair[0] signals",
+            "'imu9_p'",
+        ),
+        (
+            lambda d: d["redundancy"]["signals"].__setitem__("imu1_p", ["RAW_IMU.xgyro*k"]),
+            "redundancy.signals.imu1_p",
+            "factor 'k' is not a number",
+        ),
+        (lambda d: d["signals"].__setitem__("climb", "VFR_HUD.climb"), "signals.climb", "a list"),
+    ],
+    ids=["state", "regressor", "pair", "factor", "not-a-list"],
+)
+def test_a_hand_edited_airframe_naming_what_it_does_not_read_is_refused_at_load(edit, key, why):
+    """A test on a signal the file does not read would see it absent on every step and never
+    test: refused by name at load, not met silently in flight (or as a traceback)."""
+    doc = _bundled_carbonz()
+    load_identified(doc, "carbonz.toml")  # as bundled: loads
+    edit(doc)
+    with pytest.raises(ConfigError, match=re.escape(key)) as refused:
+        load_identified(doc, "carbonz.toml")
+    assert why in str(refused.value)

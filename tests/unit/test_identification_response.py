@@ -262,7 +262,9 @@ def test_a_gyro_bias_is_found_and_named_a_sensor_fault():
 
 def _document(model: CommandPathModel) -> dict:
     servo_map = parse_servo_map("1:elevator,2:throttle,3:aileron")
-    return airframe_document("t", "test", servo_map, {"p": ("X.y",)}, model, {}, {})
+    states = () if model.response is None else model.response.states
+    signals = {name: (f"X.{name}",) for name in states}  # each state read from a source
+    return airframe_document("t", "test", servo_map, signals, model, {}, {})
 
 
 def test_the_response_table_round_trips_and_bad_values_are_refused():
