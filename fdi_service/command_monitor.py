@@ -50,7 +50,7 @@ from fdi_service.estimation.transitions import AKF, MODES, NOMINAL, RKF, Filter,
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
 from fdi_service.identification.airframe_file import IdentifiedAirframe
 from fdi_service.identification.logs import PARAMETER_MESSAGES, parameter
-from fdi_service.identification.servo_map import FUNCTIONS, PART_LABELS
+from fdi_service.identification.servo_map import PART_LABELS, function_contradiction
 from fdi_service.identification.signals import SignalGrid
 from fdi_service.ingest.config import IngestConfig
 from fdi_service.monitor_contract import Lines, MonitorStep, Panel, Plot, PlotLayout
@@ -387,14 +387,11 @@ class CommandMonitor:
         except ValueError:  # also a NaN value
             return
         mapped = self.airframe.servo_map.outputs.get(servo)
-        found = FUNCTIONS.get(function)
-        if mapped is None or found is None:
-            return
-        same = found == mapped or (found == "aileron" and mapped.startswith("aileron"))
-        if not same:
+        drives = None if mapped is None else function_contradiction(mapped, function)
+        if drives is not None:
             self.problems.add(
                 f"servo map does not match the log: the airframe has servo {servo} as "
-                f"{mapped}, the log's {name} = {function} ({found})"
+                f"{mapped}, the log's {name} = {function} ({drives})"
             )
 
     def unfit(self) -> tuple[str, ...]:

@@ -49,6 +49,7 @@ from fdi_service.identification.response import fit_response
 from fdi_service.identification.servo_map import (
     ServoMap,
     ServoMapError,
+    contradictions,
     servo_map_from_parameters,
     servo_map_from_px4_parameters,
 )
@@ -161,6 +162,7 @@ def read_inputs(specs: Sequence[LogSpec], servo_map: ServoMap | None, dt: float)
             raise IdentifyError(str(exc)) from exc
     if servo_map is None:
         servo_map = _map_from_logs(contents)
+    _check_map(contents, servo_map)
     flights, sources = [], []
     for spec, content in zip(specs, contents, strict=True):
         _check_content(content, servo_map)
@@ -198,6 +200,20 @@ def _map_from_logs(contents: Sequence[LogContents]) -> ServoMap:
         "give the servo map with --servos "
         "(e.g. 2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right)"
     )
+
+
+def _check_map(contents: Sequence[LogContents], servo_map: ServoMap) -> None:
+    """Refuse a map that a log's own SERVOn_FUNCTION parameters contradict: a log of another
+    aircraft, or outputs given wrong, would be fitted as this aircraft's parts."""
+    given = "--servos" if servo_map.source == "flag" else "the first log's SERVOn_FUNCTION"
+    for content in contents:
+        found = contradictions(servo_map, content.parameters)
+        if found:
+            raise IdentifyError(
+                f"{content.path.name}: its SERVOn_FUNCTION parameters contradict {given} "
+                f"({'; '.join(found)}): is it a log of this aircraft, and are its outputs "
+                "given right?"
+            )
 
 
 def _check_content(content: LogContents, servo_map: ServoMap) -> None:

@@ -14,6 +14,7 @@ parameters (PARAM_VALUE in a tlog, PARM in a .bin) or PX4's PWM_MAIN_FUNCn and C
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -41,6 +42,28 @@ PX4_SURFACES: dict[int, str] = {
 }
 PX4_MOTORS = range(101, 113)  # PWM_MAIN_FUNCn: motor 1..12
 PX4_SERVOS = range(201, 209)  # servo 1..8
+#: Other SERVOn_FUNCTION values an output that drives one of PARTS cannot have (motors of a
+#: multicopter or quadplane, a disabled output), and the throttle's split motors, which it can.
+OTHER_FUNCTIONS: dict[int, str] = {
+    0: "disabled",
+    **{33 + i: f"motor {1 + i}" for i in range(8)},
+    73: "throttle left",
+    74: "throttle right",
+    75: "tilt motor front left",
+    76: "tilt motor front right",
+    **{82 + i: f"motor {9 + i}" for i in range(4)},
+}
+#: The SERVOn_FUNCTION values each part may have.
+PART_FUNCTIONS: dict[str, frozenset[int]] = {
+    "elevator": frozenset({19}),
+    "rudder": frozenset({21}),
+    "throttle": frozenset({70, 73, 74}),
+    "aileron": frozenset({4}),
+    "aileron_left": frozenset({4}),
+    "aileron_right": frozenset({4}),
+    "elevon_left": frozenset({77}),
+    "elevon_right": frozenset({78}),
+}
 PARTS = ("elevator", "throttle", "rudder", "aileron", "aileron_left", "aileron_right")
 ELEVONS = ("elevon_left", "elevon_right")
 #: What a pilot calls each part in an alert.
@@ -154,6 +177,28 @@ def servo_map_from_parameters(params: Mapping[str, float]) -> ServoMap | None:
     if len(ailerons) == 2:
         outputs[ailerons[0]], outputs[ailerons[1]] = "aileron_left", "aileron_right"
     return _checked(outputs, "parameters")
+
+
+def function_contradiction(part: str, function: int) -> str | None:
+    """What an output of SERVOn_FUNCTION ``function`` drives where that is not ``part`` (another
+    part, a lift motor, nothing); None where it may drive ``part`` or the function is one the
+    monitor does not know (a pass-through, a flap)."""
+    known = {**FUNCTIONS, **OTHER_FUNCTIONS}
+    if function not in known or function in PART_FUNCTIONS[part]:
+        return None
+    return known[function]
+
+
+def contradictions(servo_map: ServoMap, params: Mapping[str, float]) -> list[str]:
+    """Where a log's own SERVOn_FUNCTION parameters say an output of ``servo_map`` drives
+    something else (:func:`function_contradiction`): one line per output."""
+    found = []
+    for servo, part in sorted(servo_map.outputs.items()):
+        value = params.get(f"SERVO{servo}_FUNCTION", math.nan)
+        drives = function_contradiction(part, int(value)) if math.isfinite(value) else None
+        if drives is not None:
+            found.append(f"servo {servo} is {drives} ({int(value)}) there, not {part}")
+    return found
 
 
 def servo_map_from_px4_parameters(params: Mapping[str, float]) -> ServoMap | None:

@@ -261,3 +261,44 @@ def test_a_gzipped_log_is_said_to_be_compressed(tmp_path, capfd, sim_log, comman
     assert result.returncode == (1 if command == "replay" else 2)
     assert "flight.tlog: gzip-compressed; decompress it first (gunzip)" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_identify_refuses_a_log_whose_own_servo_functions_contradict_the_map(tmp_path, capfd):
+    """A quadplane's real tlog given among a fixed wing's flights with the fixed wing's
+    --servos: its PARAM_VALUEs name outputs 3-6 tilt and lift motors, so it is refused by name
+    (before, it was fitted as elevator, throttle, rudder and ailerons without a word)."""
+    log = real_data_dir() / "uavlogviewer_vtol.tlog"
+    if not log.is_file():
+        pytest.skip(f"{log} absent")
+    servos = "2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right"
+    argv = ["identify", str(log), "--servos", servos, "--out", str(tmp_path / "a.toml")]
+    result = in_process(cli.main, argv, capfd)
+    assert result.returncode == 2
+    assert "uavlogviewer_vtol.tlog: its SERVOn_FUNCTION parameters contradict --servos" in (
+        result.stderr
+    )
+    assert "servo 3 is tilt motor front left (75) there, not throttle" in result.stderr
+    assert "servo 5 is motor 1 (33) there, not aileron_left" in result.stderr
+    assert not (tmp_path / "a.toml").exists()
+
+
+def test_a_replay_says_the_logs_servo_functions_contradict_the_airframe(capfd):
+    """The same quadplane log replayed with the Carbon Z's airframe: each output the log's own
+    SERVOn_FUNCTION gives to a motor is said, and the replay exits 2 (its alarms are no
+    answer about this aircraft)."""
+    log = real_data_dir() / "uavlogviewer_vtol.tlog"
+    if not log.is_file():
+        pytest.skip(f"{log} absent")
+    result = in_process(cli.main, ["replay", str(log), "--airframe", "carbonz"], capfd)
+    assert result.returncode == 2
+    said = [line for line in result.stderr.splitlines() if "does not match the log" in line]
+    assert said == [
+        "fdi-service replay: uavlogviewer_vtol.tlog: servo map does not match the log: the "
+        f"airframe has servo {servo} as {part}, the log's SERVO{servo}_FUNCTION = {function}"
+        for servo, part, function in (
+            (3, "throttle", "75 (tilt motor front left)"),
+            (4, "rudder", "76 (tilt motor front right)"),
+            (5, "aileron_left", "33 (motor 1)"),
+            (6, "aileron_right", "34 (motor 2)"),
+        )
+    ]

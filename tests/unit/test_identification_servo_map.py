@@ -6,6 +6,7 @@ import pytest
 
 from fdi_service.identification.servo_map import (
     ServoMapError,
+    contradictions,
     parse_servo_map,
     servo_map_from_parameters,
     servo_map_from_table,
@@ -102,3 +103,27 @@ def test_px4_output_functions_and_surface_types_give_the_map():
     assert servo_map_from_px4_parameters({"SYS_AUTOSTART": 13014}) is None  # PX4 before 1.13
     with pytest.raises(ServoMapError, match="2 motors"):
         servo_map_from_px4_parameters({**params, "PWM_MAIN_FUNC4": 102})
+
+
+def test_a_map_the_logs_own_functions_contradict_is_named_output_by_output():
+    """A quadplane's log (ArduPilot SERVOn_FUNCTION 75/76 tilt motors, 33/34 lift motors) under a
+    fixed wing's --servos; the parts the functions allow, and functions the monitor does not
+    know (1: a pass-through), are no contradiction."""
+    given = parse_servo_map("2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right")
+    quadplane = {"SERVO2_FUNCTION": 19.0, "SERVO3_FUNCTION": 75.0, "SERVO4_FUNCTION": 76.0,
+                 "SERVO5_FUNCTION": 33.0, "SERVO6_FUNCTION": 0.0}  # fmt: skip
+    assert contradictions(given, quadplane) == [
+        "servo 3 is tilt motor front left (75) there, not throttle",
+        "servo 4 is tilt motor front right (76) there, not rudder",
+        "servo 5 is motor 1 (33) there, not aileron_left",
+        "servo 6 is disabled (0) there, not aileron_right",
+    ]
+    own = {"SERVO2_FUNCTION": 19.0, "SERVO3_FUNCTION": 73.0, "SERVO4_FUNCTION": 1.0,
+           "SERVO5_FUNCTION": 4.0, "SERVO6_FUNCTION": 4.0}  # fmt: skip
+    assert contradictions(given, own) == []
+    assert contradictions(given, {}) == []  # a log without parameters: nothing to check
+    swapped = {"SERVO2_FUNCTION": 21.0, "SERVO4_FUNCTION": 19.0}
+    assert contradictions(given, swapped) == [
+        "servo 2 is rudder (21) there, not elevator",
+        "servo 4 is elevator (19) there, not rudder",
+    ]
