@@ -178,11 +178,14 @@ class RerunLogger:
         if save is None or len(sinks) > 1:
             self._segment_s = 0.0  # a viewer's stream is not cut; segments only for `save` alone
         try:
-            self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
+            self.rec.set_sinks(*sinks)
         except RuntimeError as exc:  # what no check beforehand foresees (/proc, a full disk)
             if save is None or "file" not in str(exc).lower():
                 raise
             raise OutputPathError(self.save_option, save, f"cannot be written ({exc})") from None
+        # the layout once the sinks are open, not with them: a blueprint handed to a set_sinks
+        # that fails is dropped by rerun with a warning on stderr, after our error
+        self.rec.send_blueprint(self.blueprint, make_active=False, make_default=True)
         if self._segment_s > 0:
             self.blueprint.save(self.config.application_id, str(blueprint_path(Path(save))))
 
