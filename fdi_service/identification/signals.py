@@ -7,13 +7,15 @@ The grid's time line runs at the autopilot's pace (:class:`StreamPace`): a strea
 slower than real time is the same flight to it.
 
 A signal is ``name = "MESSAGE.field"`` (optionally ``*factor``); several sources may be listed,
-best first, and the first one seen in the log is used. A DataFlash message that logs several
-units under one type with an instance field (ArduPilot's IMU, GPS, BARO, ARSP: the field the
-format's units mark ``#``) is read one instance at a time: ``"IMU[1].GyrY"`` is the second IMU,
-and a plain ``"IMU.GyrY"`` the first (instance 0), never the instances mixed in one column.
-MAVLink's HIGHRES_IMU and RAW_IMU carry their IMU in an ``id`` field (numbered from 0 for
-IMU 1), read likewise: ``"HIGHRES_IMU[1].ygyro"`` is the one with id 1. The instance field is
-the one the ingest knows (``fdi_service.ingest.fields.InstanceReader``), read among the
+best first: the best one the log sends is used, and where it stops sending (longer than its
+value is held, below) the next one that still sends, until a better one sends again (an IMU that
+drops out in flight leaves its rates to the other, not the signal absent). A DataFlash message
+that logs several units under one type with an instance field (ArduPilot's IMU, GPS, BARO, ARSP:
+the field the format's units mark ``#``) is read one instance at a time: ``"IMU[1].GyrY"`` is
+the second IMU, and a plain ``"IMU.GyrY"`` the first (instance 0), never the instances mixed in
+one column. MAVLink's HIGHRES_IMU and RAW_IMU carry their IMU in an ``id`` field (numbered from
+0 for IMU 1), read likewise: ``"HIGHRES_IMU[1].ygyro"`` is the one with id 1. The instance field
+is the one the ingest knows (``fdi_service.ingest.fields.InstanceReader``), read among the
 message's own fields only: every pymavlink message class also has an ``id``, its message id.
 Values are held (zero-order hold) for at most ``stale_s``, or ``STALE_PERIODS`` of the signal's
 own interval where it comes slower (a 1 Hz HEARTBEAT's mode is not absent because one heartbeat
@@ -302,7 +304,7 @@ class SignalGrid:
         self._seen = [-math.inf] * n  # caller time of each signal's last sample
         self._interval = [math.nan] * n  # running mean of its arrival intervals, s
         self._hold = [self.stale_s] * n  # how long each signal's value is held, s
-        self._rank = [1 << 30] * n  # best source rank seen so far per signal
+        self._rank = [1 << 30] * n  # rank of the source each signal is read from
         self._fresh = [False] * n
         self._next: int | None = None
         self._origin: float | None = None
@@ -324,8 +326,9 @@ class SignalGrid:
         return self._time.pace
 
     def source_read(self, name: str) -> str | None:
-        """The source a signal is read from: the best of its sources the log has sent so far
-        (the grid takes a better one from its first sample on); None before any."""
+        """The source a signal is read from: the best of its sources that is sending (the grid
+        takes a better one from its first sample on, a worse one once the better stops); None
+        before any."""
         if name not in self._texts:
             return None
         texts, rank = self._texts[name], self._rank[self.names.index(name)]
@@ -412,10 +415,10 @@ class SignalGrid:
     def _collect(self, msg: Any, message: str, time_s: float) -> None:
         sources = self._sources.get(message, ())
         instance = self._instance(msg, message) if sources else 0
-        best = self._rank
+        best, seen, hold = self._rank, self._seen, self._hold
         for column, rank, source in sources:
-            if rank > best[column]:
-                continue  # a better source of this signal is in the log
+            if rank > best[column] and time_s - seen[column] <= hold[column]:
+                continue  # a better source of this signal is in the log, and still sending
             if instance != source.instance:
                 continue  # another unit logged under the same message type (no field: 0)
             try:

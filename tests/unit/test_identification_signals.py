@@ -111,6 +111,32 @@ def test_the_source_read_is_the_best_one_the_log_has_sent_and_names_its_unit():
     assert _SOURCE_UNIT["IMU[1].GyrY"] == "IMU 2"
 
 
+def test_a_better_source_that_stops_leaves_the_signal_to_the_next_until_it_sends_again():
+    """IMU 2 drops out from 3 s to 6 s while IMU 1 goes on: q is held for the stale time, then
+    read from IMU 1, not absent (before, the grid kept waiting for IMU 2 and the rates, and with
+    them the command path, were absent to the end of a flight), and from IMU 2 once it is back."""
+    grid = SignalGrid({"q": ("SCALED_IMU2.ygyro*0.001", "SCALED_IMU.ygyro*0.001")}, (), 0.1)
+    rows, read = {}, {}
+    for tick in range(100):
+        t = tick * 0.1 + 0.05
+        messages = [Message("SCALED_IMU", ygyro=10.0)]
+        if not 30 <= tick < 60:
+            messages.insert(0, Message("SCALED_IMU2", ygyro=20.0))
+        for msg in messages:
+            for step in grid.feed(msg, t):
+                rows[step.index] = dict(zip(grid.names, step.values, strict=True))["q"]
+        read[tick] = grid.source_read("q")
+    assert rows[25] == 0.020 and read[25] == "SCALED_IMU2.ygyro*0.001"
+    assert rows[35] == 0.020  # within the stale time: IMU 2's last value held
+    assert all(rows[k] == 0.010 for k in range(42, 59))  # then IMU 1's
+    assert read[50] == "SCALED_IMU.ygyro*0.001"
+    assert all(rows[k] == 0.020 for k in range(61, 99))  # IMU 2's again once it sends
+    assert read[70] == "SCALED_IMU2.ygyro*0.001"
+    # absent for the one step between IMU 2's lapse and IMU 1's next sample (a gap the tests
+    # pause over), not for the rest of the dropout
+    assert [k for k, v in rows.items() if k >= 10 and math.isnan(v)] == [39]
+
+
 def test_the_first_step_after_a_gap_or_a_reboot_says_so_and_no_other():
     """ATTITUDE at 10 Hz with its boot stamp: 3 s of silence (over [ingest] max_gap_s, 2 s),
     then the stamps going back 50 s (a reboot, more than reboot_backstep_s): each marks the
