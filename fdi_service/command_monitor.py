@@ -46,7 +46,16 @@ from fdi_service.estimation.redundancy import (
     RedundancyDetector,
     RedundancyFinding,
 )
-from fdi_service.estimation.transitions import AKF, MODES, NOMINAL, RKF, Filter, fire
+from fdi_service.estimation.transitions import (
+    AKF,
+    MODES,
+    NOMINAL,
+    RKF,
+    Filter,
+    fire,
+    screen_counts,
+    screen_details,
+)
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
 from fdi_service.identification.airframe_file import IdentifiedAirframe
 from fdi_service.identification.logs import PARAMETER_MESSAGES, parameter
@@ -183,6 +192,26 @@ class _Latch:
             fire(self.code, 0, f"isolated_{self.classes[0].value}")
 
 
+class _SignalDropouts:
+    """Per signal: delivered since the start, and its steps missing since (screen_counts)."""
+
+    def __init__(self, count: int, limit: int) -> None:
+        self.limit = limit
+        self.seen = np.zeros(count, dtype=bool)
+        self.missing = np.zeros(count, dtype=int)
+
+    def step(self, present: np.ndarray) -> list[tuple[str, int, str]]:
+        """(transition, signal index, detail) of each screen this step fires."""
+        self.seen |= present
+        if present.all() and not self.missing.any():
+            return []
+        self.missing, fired, back = screen_counts(self.missing, self.seen & ~present, self.limit)
+        lost, found = screen_details("dropout", self.limit)
+        return [("dropout", int(i), lost) for i in np.flatnonzero(fired)] + [
+            ("restored", int(i), found) for i in np.flatnonzero(back)
+        ]
+
+
 class CommandMonitor:
     """The grid and the command-path and redundancy tests. Its steps' measurement is the
     signals the tests read (``channel_names``, the healthy unit where one is named faulty), its
@@ -224,6 +253,7 @@ class CommandMonitor:
         self.channels = tuple(c.name for c in model.channels)
         self._signal_names = tuple(airframe.signals)
         self._latch = _Latch()
+        self._dropouts = _SignalDropouts(len(self._signal_names), adaptive.dropout_steps)
         self._steps = 0
         self.counts: Counter[str] = Counter()
         self.events: Counter[str] = Counter()
@@ -320,6 +350,7 @@ class CommandMonitor:
             self.redundancy = RedundancyDetector(self.redundancy.model)
             self.redundancy.problems = problems  # each said once, over the whole stream
         self._latch.restart()
+        self._dropouts = _SignalDropouts(len(self._signal_names), self._dropouts.limit)
         self._quiet.clear()
         self._alarm_open = False
         self.counts["restarts"] += 1
@@ -349,6 +380,7 @@ class CommandMonitor:
         self.counts["observable"] += command.observable
         events = self._decide(command) + self._redundancy_events(found)
         events += self._response_sensors_cleared(command)
+        events += tuple(self._dropout_events(signals))
         adaptive = self._adaptive_after(events, command.adaptive)
         events = _with_criterion(events, adaptive)
         index = self._steps
@@ -376,6 +408,19 @@ class CommandMonitor:
             boot_time_s=grid_step.time_s,
             restart=restart,
         )
+
+    def _dropout_events(self, signals: Mapping[str, float]) -> list[FaultEvent]:
+        """A signal the tests read that has delivered data and is now missing for dropout_steps
+        steps (a unit or a message the autopilot stopped sending), and its return: the table's
+        "dropout" and "restored" screens, which keep the mode, as the RAKF's supervisor has."""
+        present = np.fromiter(
+            (signals[n] == signals[n] for n in self._signal_names), bool, len(self._signal_names)
+        )
+        events = []
+        for transition, index, detail in self._dropouts.step(present):
+            kind = fire(self._latch.code, 0, transition).event
+            events.append(self._new_event(kind, None, self._signal_names[index], math.nan, detail))
+        return events
 
     def _check_parameter(self, msg: Any, kind: str) -> None:
         """A SERVOn_FUNCTION of the log that contradicts the airframe's servo map."""

@@ -70,6 +70,8 @@ from fdi_service.estimation.transitions import (
     EventType,
     FaultClass,
     fire,
+    screen_counts,
+    screen_details,
 )
 from fdi_service.estimation.types import BatchStep, FaultEvent, StepResult
 from fdi_service.model.linear_model import LinearModel
@@ -778,15 +780,10 @@ class BatchSupervisor:
         """Count consecutive steps of a per-channel condition; fire the screen's transition
         (``dropout`` or ``stuck``) when it reaches ``limit`` and ``restored`` when it ends.
         Screens keep the mode: the channel leaves (rejoins) the filters, nothing more."""
-        before = counter[runs]
-        now = np.where(condition, before + 1, 0)
+        now, fired, back = screen_counts(counter[runs], condition, limit)
         counter[runs] = now
-        details = {
-            "dropout": (f"no data for {limit} steps", "data back"),
-            "stuck": (f"same value for {limit} steps", "value moves again"),
-        }[name]
-        raised = np.nonzero(now == limit)
-        ended = np.nonzero((before >= limit) & (now == 0))
+        details = screen_details(name, limit)
+        raised, ended = np.nonzero(fired), np.nonzero(back)
         for (positions, channels), transition, detail in (
             (raised, name, details[0]),
             (ended, "restored", details[1]),

@@ -198,6 +198,24 @@ class TransitionError(RuntimeError):
     """A transition fired from a mode Fig. B-1 does not leave by it: a supervisor bug."""
 
 
+def screen_counts(
+    before: np.ndarray, condition: np.ndarray, limit: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A screen's count of consecutive steps of its condition (a channel missing, a value
+    repeated), per channel: the counts now, where the screen fires (its count reaches ``limit``:
+    "dropout" or "stuck") and where a fired one ends ("restored")."""
+    now = np.where(condition, before + 1, 0)
+    return now, now == limit, (before >= limit) & (now == 0)
+
+
+def screen_details(name: str, limit: int) -> tuple[str, str]:
+    """The detail of a screen's event ("dropout" or "stuck") and of its "restored"."""
+    return {
+        "dropout": (f"no data for {limit} steps", "data back"),
+        "stuck": (f"same value for {limit} steps", "value moves again"),
+    }[name]
+
+
 def fire(mode: np.ndarray, runs: np.ndarray | slice, name: str) -> Transition:
     """Fire transition ``name`` for ``runs`` of the per-run ``mode`` codes, in place.
 

@@ -59,7 +59,7 @@ DEFAULT_SIGNALS: dict[str, tuple[str, ...]] = {
           "sensor_combined.gyro_rad[2]"),
     "airspeed": ("VFR_HUD.airspeed", "ARSP.Airspeed", "airspeed_validated.true_airspeed_m_s"),
     "groundspeed": ("VFR_HUD.groundspeed", "GPS.Spd", "vehicle_local_position.groundspeed"),
-    "climb": ("VFR_HUD.climb", "vehicle_local_position.climb"),
+    "climb": ("VFR_HUD.climb", "GLOBAL_POSITION_INT.vz*-0.01", "vehicle_local_position.climb"),
     # PX4 ULog: the attitude setpoint (rad, given in NAV_CONTROLLER_OUTPUT's degrees) and TECS
     "nav_roll": ("NAV_CONTROLLER_OUTPUT.nav_roll", "NTUN.NavRoll",
                  "vehicle_attitude_setpoint.roll_body*57.2957795"),

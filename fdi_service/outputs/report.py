@@ -195,6 +195,8 @@ def summary(report: dict[str, Any], log_name: str) -> str:
         what = event["type"]
         if event["fault_class"]:
             what += f" {event['fault_class']} {_channel_label(event['channel'])}"
+        elif event["channel"]:  # a screen's (dropout, stuck, restored): the channel it screens
+            what += f" {_channel_label(event['channel'])}"
         lines.append(
             f"    t={event['time_s']:8.2f} s  step {event['step']:6d}  {what}{_evidence(event)}"
         )

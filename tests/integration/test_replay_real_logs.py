@@ -211,3 +211,74 @@ def test_the_log_rewriting_tools_frame_a_mavlink1_log_as_the_replay_does(replaye
     version_1 = sum(frame[0] == 0xFE for _, frame in records)
     assert version_1 > 0.9 * len(records)  # the autopilot's MAVLink 1 (and a few MAVLink 2)
     assert tlog_bytes(records) == data
+
+
+ENGINE_LOG = "alfa/carbonZ_2018-07-18-15-53-31_1_engine_failure.tlog"
+
+
+def _without(log, folder, msgid: int, start_s: float, end_s: float = math.inf):
+    """A copy of ``log`` without message ``msgid``'s frames from ``start_s`` to ``end_s``
+    (seconds after its first record), as a unit or a stream that stops would leave it."""
+    import struct
+
+    from fdi_service.ingest.tlog import tlog_spans
+
+    data = log.read_bytes()
+    spans = list(tlog_spans(data))
+    first = spans[0][0]
+    kept = [(stamp, data[a:b]) for stamp, a, b, mid in spans
+            if not (mid == msgid and start_s <= (stamp - first) / 1e6 < end_s)]  # fmt: skip
+    assert len(spans) - len(kept) > 40
+    out = folder / f"without-{msgid}.tlog"
+    out.write_bytes(b"".join(struct.pack(">Q", stamp) + frame for stamp, frame in kept))
+    return out
+
+
+def _events(result):
+    return [(e["type"], e["fault_class"], e["channel"]) for e in result.report["events"]]
+
+
+def test_an_imu_that_drops_out_in_flight_leaves_the_rates_to_the_next_source(tmp_path):
+    """ALFA 07-18-15-53 with IMU 2 (SCALED_IMU2, the monitor's first source of p, q and r)
+    silent from 60 s to the end: the rates are read from the next source that sends, and the
+    engine failure at 116.3 s is found as in the whole log. Before, the grid waited for IMU 2 to
+    the end: p, q and r absent on 54 % of the steps, the command path paused, the engine missed."""
+    from fdi_service.config import load_config, with_airframe
+    from fdi_service.replay import replay_log
+
+    log = real_log(ENGINE_LOG)
+    config = with_airframe(load_config(), "carbonz")
+    whole, silent = replay_log(log, config), replay_log(_without(log, tmp_path, 116, 60.0), config)
+    stats = silent.report["stats"]
+    missing = stats["missing_steps"]
+    assert all(missing.get(axis, 0) < 0.02 * stats["steps"] for axis in ("p", "q", "r")), missing
+    assert _events(silent) == _events(whole)
+    assert _events(silent) == [
+        ("detected", "actuator", "throttle"),
+        ("isolated", "actuator", "throttle"),
+    ]
+    times = [e["time_s"] for e in silent.report["events"]]
+    assert times == pytest.approx([e["time_s"] for e in whole.report["events"]], abs=0.21)
+
+
+def test_a_stream_that_stops_is_a_dropout_of_its_signals_and_the_engine_is_still_found(tmp_path):
+    """The same flight without VFR_HUD from 60 s to 80 s: its airspeed and ground speed are said
+    to drop out 1 s after their hold (the table's "dropout" screen, as the RAKF's supervisor has)
+    and to be back with it ("restored"); its climb comes from GLOBAL_POSITION_INT meanwhile, so
+    the command path goes on and the engine failure is found."""
+    from fdi_service.config import load_config, with_airframe
+    from fdi_service.replay import replay_log
+
+    config = with_airframe(load_config(), "carbonz")
+    result = replay_log(_without(real_log(ENGINE_LOG), tmp_path, 74, 60.0, 80.0), config)
+    assert _events(result) == [
+        ("dropout", None, "airspeed"),
+        ("dropout", None, "groundspeed"),
+        ("restored", None, "airspeed"),
+        ("restored", None, "groundspeed"),
+        ("detected", "actuator", "throttle"),
+        ("isolated", "actuator", "throttle"),
+    ]
+    times = [e["time_s"] for e in result.report["events"]]
+    assert 61.0 < times[0] == times[1] < 63.5 and 79.5 < times[2] == times[3] < 81.0
+    assert "no data for 10 steps" in result.report["events"][0]["detail"]
