@@ -259,6 +259,7 @@ class CommandMonitor:
         self.events: Counter[str] = Counter()
         self.problems: set[str] = set()
         self._servo_seen: Counter[int] = Counter()
+        self._mode_steps: Counter[int] = Counter()  # steps in each autopilot mode
         self._servo_samples = 0  # steps with a fresh servo sample (SERVO_OUTPUT_RAW)
         self._rate_problem: str | None = None  # servo outputs off the rate, as first judged live
         self.model = model
@@ -375,6 +376,9 @@ class CommandMonitor:
         command = self.detector.step(signals, outputs, channel_fresh, substitutes=added)
         command = self._defer_sensor_findings(command)
         missing = tuple(n for n in self._signal_names if math.isnan(signals[n]))
+        mode = signals.get("mode", math.nan)
+        if mode == mode:
+            self._mode_steps[int(mode)] += 1
         for name in missing:
             self.counts[f"missing:{name}"] += 1
         self.counts["observable"] += command.observable
@@ -461,16 +465,28 @@ class CommandMonitor:
         rate = self._servo_rate_problem()
         problems = {*self.problems, *([rate] if rate else [])}
         if self.grid.counts["steps"] and not self.counts["observable"]:
-            missing = sorted(self.counts_missing, key=lambda k: -self.counts_missing[k])
-            problems.add(
-                "the command path was never observable on this log"
-                + (f" (missing: {', '.join(missing[:4])})" if missing else "")
-            )
+            problems.add("the command path was never observable on this log" + self._unobserved())
         for servo in self.airframe.servo_map.servos:
             if self._servo_seen.get(servo, 0) == 0 and self.grid.counts["steps"]:
                 part = self.airframe.servo_map.outputs[servo]
                 problems.add(f"servo map does not match the log: servo {servo} ({part}) never set")
         return sorted(problems)
+
+    def _unobserved(self) -> str:
+        """Why the command path never was: the autopilot's mode one the airframe was not
+        identified in, over most of the log (before, "missing: mode" said of a log flown in
+        AUTO, whose mode was never missing), else the signals missing most."""
+        modes = self.model.modes
+        other = {m: n for m, n in self._mode_steps.items() if modes and m not in modes}
+        if 2 * sum(other.values()) >= self.grid.counts["steps"]:
+            flown = ", ".join(str(m) for m in sorted(other, key=lambda m: -other[m]))
+            wanted = ", ".join(str(m) for m in modes)
+            return (
+                f": the autopilot flew in mode {flown} (HEARTBEAT custom_mode), not in one the "
+                f"airframe was identified in ({wanted}): identify on logs flown in it"
+            )
+        missing = sorted(self.counts_missing, key=lambda k: -self.counts_missing[k])
+        return f" (missing: {', '.join(missing[:4])})" if missing else ""
 
     def _channel_fresh(self, fresh: dict[str, bool]) -> dict[str, bool]:
         servo_map = self.airframe.servo_map
