@@ -301,7 +301,9 @@ def test_fading_factors_are_at_least_one(innovations, propagated, present, G, H)
         window.push(value, mask)
     cov, counts = window.sample_covariance()
     D = G @ G.T
-    assume(np.linalg.cond(D @ H.T) < 1e8)  # the model's D H^T is fixed and sane
+    # the model's H and D H^T are fixed and sane (an H of subnormal entries, which hypothesis
+    # draws now and then, has a pseudo-inverse near 1e300 whose products overflow)
+    assume(np.linalg.cond(H) < 1e8 and np.linalg.cond(D @ H.T) < 1e8)
     phi = fading_factors(
         cov,
         counts,
