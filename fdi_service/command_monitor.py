@@ -476,17 +476,20 @@ class CommandMonitor:
         """Why the command path never was: the autopilot's mode one the airframe was not
         identified in, over most of the log (before, "missing: mode" said of a log flown in
         AUTO, whose mode was never missing), else the signals missing most."""
-        modes = self.model.modes
-        other = {m: n for m, n in self._mode_steps.items() if modes and m not in modes}
-        if 2 * sum(other.values()) >= self.grid.counts["steps"]:
-            flown = ", ".join(str(m) for m in sorted(other, key=lambda m: -other[m]))
-            wanted = ", ".join(str(m) for m in modes)
-            return (
-                f": the autopilot flew in mode {flown} (HEARTBEAT custom_mode), not in one the "
-                f"airframe was identified in ({wanted}): identify on logs flown in it"
-            )
+        modes, steps = self.model.modes, self.grid.counts["steps"]
         missing = sorted(self.counts_missing, key=lambda k: -self.counts_missing[k])
-        return f" (missing: {', '.join(missing[:4])})" if missing else ""
+        said = f" (missing: {', '.join(missing[:4])})" if missing else ""
+        other = {m: n for m, n in self._mode_steps.items() if modes and m not in modes}
+        if 2 * sum(other.values()) < steps:
+            return said
+        flown = ", ".join(str(m) for m in sorted(other, key=lambda m: -other[m]))
+        wanted = ", ".join(str(m) for m in modes)
+        absent = [n for n in missing if n != "mode" and 2 * self.counts_missing[n] >= steps]
+        return (
+            f": the autopilot flew in mode {flown} ({self.grid.source_read('mode')}), not in one "
+            f"the airframe was identified in ({wanted}): identify on logs flown in it"
+            + (f"; missing too: {', '.join(absent[:4])}" if absent else "")
+        )
 
     def _channel_fresh(self, fresh: dict[str, bool]) -> dict[str, bool]:
         servo_map = self.airframe.servo_map

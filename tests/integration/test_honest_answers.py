@@ -331,6 +331,6 @@ def test_a_log_flown_in_a_mode_the_airframe_was_not_identified_in_says_so(tmp_pa
     assert result.returncode == 2
     assert (
         "auto.tlog: the command path was never observable on this log: the autopilot flew in "
-        "mode 10 (HEARTBEAT custom_mode), not in one the airframe was identified in (15): "
-        "identify on logs flown in it"
+        "mode 10 (HEARTBEAT.custom_mode), not in one the airframe was identified in (15): "
+        "identify on logs flown in it\n"
     ) in result.stderr
