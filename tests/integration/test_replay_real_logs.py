@@ -217,20 +217,15 @@ ENGINE_LOG = "alfa/carbonZ_2018-07-18-15-53-31_1_engine_failure.tlog"
 
 
 def _without(log, folder, msgid: int, start_s: float, end_s: float = math.inf):
-    """A copy of ``log`` without message ``msgid``'s frames from ``start_s`` to ``end_s``
-    (seconds after its first record), as a unit or a stream that stops would leave it."""
-    import struct
-
-    from fdi_service.ingest.tlog import tlog_spans
+    """A copy of ``log`` without message ``msgid``'s frames from ``start_s`` to ``end_s``, as
+    a unit or a stream that stops would leave it (the stopped-streams study's own cut)."""
+    from fdi_service.evaluation.stopped_streams import without
 
     data = log.read_bytes()
-    spans = list(tlog_spans(data))
-    first = spans[0][0]
-    kept = [(stamp, data[a:b]) for stamp, a, b, mid in spans
-            if not (mid == msgid and start_s <= (stamp - first) / 1e6 < end_s)]  # fmt: skip
-    assert len(spans) - len(kept) > 40
+    cut = without(data, msgid, start_s, end_s)
+    assert len(data) - len(cut) > 40 * 30  # some 40 frames of some 30 bytes at least
     out = folder / f"without-{msgid}.tlog"
-    out.write_bytes(b"".join(struct.pack(">Q", stamp) + frame for stamp, frame in kept))
+    out.write_bytes(cut)
     return out
 
 
