@@ -384,7 +384,7 @@ class CommandMonitor:
         self.counts["observable"] += command.observable
         events = self._decide(command) + self._redundancy_events(found)
         events += self._response_sensors_cleared(command)
-        events += tuple(self._dropout_events(signals))
+        events += self._dropout_events(signals)
         adaptive = self._adaptive_after(events, command.adaptive)
         events = _with_criterion(events, adaptive)
         index = self._steps
@@ -413,18 +413,18 @@ class CommandMonitor:
             restart=restart,
         )
 
-    def _dropout_events(self, signals: Mapping[str, float]) -> list[FaultEvent]:
+    def _dropout_events(self, signals: Mapping[str, float]) -> tuple[FaultEvent, ...]:
         """A signal the tests read that has delivered data and is now missing for dropout_steps
         steps (a unit or a message the autopilot stopped sending), and its return: the table's
         "dropout" and "restored" screens, which keep the mode, as the RAKF's supervisor has."""
         present = np.fromiter(
             (signals[n] == signals[n] for n in self._signal_names), bool, len(self._signal_names)
         )
-        events = []
-        for transition, index, detail in self._dropouts.step(present):
-            kind = fire(self._latch.code, 0, transition).event
-            events.append(self._new_event(kind, None, self._signal_names[index], math.nan, detail))
-        return events
+        return tuple(
+            self._new_event(fire(self._latch.code, 0, transition).event, None,
+                            self._signal_names[index], math.nan, detail)
+            for transition, index, detail in self._dropouts.step(present)
+        )  # fmt: skip
 
     def _check_parameter(self, msg: Any, kind: str) -> None:
         """A SERVOn_FUNCTION of the log that contradicts the airframe's servo map."""
@@ -474,8 +474,8 @@ class CommandMonitor:
 
     def _unobserved(self) -> str:
         """Why the command path never was: the autopilot's mode one the airframe was not
-        identified in, over most of the log (before, "missing: mode" said of a log flown in
-        AUTO, whose mode was never missing), else the signals missing most."""
+        identified in, over most of the log (a flight in AUTO under an airframe identified in
+        GUIDED: its mode is there, not missing), else the signals missing most."""
         modes, steps = self.model.modes, self.grid.counts["steps"]
         missing = sorted(self.counts_missing, key=lambda k: -self.counts_missing[k])
         said = f" (missing: {', '.join(missing[:4])})" if missing else ""
