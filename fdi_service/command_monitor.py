@@ -195,17 +195,21 @@ class _Latch:
 class _SignalDropouts:
     """Per signal: delivered since the start, and its steps missing since (screen_counts)."""
 
-    def __init__(self, count: int, limit: int) -> None:
-        self.limit = limit
-        self.seen = np.zeros(count, dtype=bool)
-        self.missing = np.zeros(count, dtype=int)
+    def __init__(self, names: tuple[str, ...], limit: int) -> None:
+        self.names, self.limit = names, limit
+        self.seen = np.zeros(len(names), dtype=bool)
+        self.missing = np.zeros(len(names), dtype=int)
+        self._quiet = False  # every signal seen, none missing: nothing to count this step
 
-    def step(self, present: np.ndarray) -> list[tuple[str, int, str]]:
-        """(transition, signal index, detail) of each screen this step fires."""
-        self.seen |= present
-        if present.all() and not self.missing.any():
+    def step(self, missing: tuple[str, ...]) -> list[tuple[str, int, str]]:
+        """(transition, signal index, detail) of each screen this step fires, given the
+        signals missing this step."""
+        if self._quiet and not missing:
             return []
+        present = np.array([name not in missing for name in self.names], dtype=bool)
+        self.seen |= present
         self.missing, fired, back = screen_counts(self.missing, self.seen & ~present, self.limit)
+        self._quiet = bool(self.seen.all()) and not self.missing.any()
         lost, found = screen_details("dropout", self.limit)
         return [("dropout", int(i), lost) for i in np.flatnonzero(fired)] + [
             ("restored", int(i), found) for i in np.flatnonzero(back)
@@ -253,7 +257,7 @@ class CommandMonitor:
         self.channels = tuple(c.name for c in model.channels)
         self._signal_names = tuple(airframe.signals)
         self._latch = _Latch()
-        self._dropouts = _SignalDropouts(len(self._signal_names), adaptive.dropout_steps)
+        self._dropouts = _SignalDropouts(self._signal_names, adaptive.dropout_steps)
         self._steps = 0
         self.counts: Counter[str] = Counter()
         self.events: Counter[str] = Counter()
@@ -351,7 +355,7 @@ class CommandMonitor:
             self.redundancy = RedundancyDetector(self.redundancy.model)
             self.redundancy.problems = problems  # each said once, over the whole stream
         self._latch.restart()
-        self._dropouts = _SignalDropouts(len(self._signal_names), self._dropouts.limit)
+        self._dropouts = _SignalDropouts(self._signal_names, self._dropouts.limit)
         self._quiet.clear()
         self._alarm_open = False
         self.counts["restarts"] += 1
@@ -384,7 +388,7 @@ class CommandMonitor:
         self.counts["observable"] += command.observable
         events = self._decide(command) + self._redundancy_events(found)
         events += self._response_sensors_cleared(command)
-        events += self._dropout_events(signals)
+        events += self._dropout_events(missing)
         adaptive = self._adaptive_after(events, command.adaptive)
         events = _with_criterion(events, adaptive)
         index = self._steps
@@ -413,17 +417,14 @@ class CommandMonitor:
             restart=restart,
         )
 
-    def _dropout_events(self, signals: Mapping[str, float]) -> tuple[FaultEvent, ...]:
+    def _dropout_events(self, missing: tuple[str, ...]) -> tuple[FaultEvent, ...]:
         """A signal the tests read that has delivered data and is now missing for dropout_steps
         steps (a unit or a message the autopilot stopped sending), and its return: the table's
         "dropout" and "restored" screens, which keep the mode, as the RAKF's supervisor has."""
-        present = np.fromiter(
-            (signals[n] == signals[n] for n in self._signal_names), bool, len(self._signal_names)
-        )
         return tuple(
             self._new_event(fire(self._latch.code, 0, transition).event, None,
                             self._signal_names[index], math.nan, detail)
-            for transition, index, detail in self._dropouts.step(present)
+            for transition, index, detail in self._dropouts.step(missing)
         )  # fmt: skip
 
     def _check_parameter(self, msg: Any, kind: str) -> None:
