@@ -33,6 +33,7 @@ import numpy as np
 from fdi_service.estimation.adaptive_pair import PairStep
 from fdi_service.estimation.command_path import (
     LOST_SERVO_SAMPLE,
+    SERVO_RATE_MIN_S,
     CommandPathDetector,
     CommandStep,
     Finding,
@@ -60,7 +61,7 @@ from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
 from fdi_service.identification.airframe_file import IdentifiedAirframe
 from fdi_service.identification.logs import PARAMETER_MESSAGES, parameter
 from fdi_service.identification.servo_map import PART_LABELS, function_contradiction
-from fdi_service.identification.signals import SignalGrid
+from fdi_service.identification.signals import IN_FLIGHT_SPEED, SignalGrid
 from fdi_service.ingest.config import IngestConfig
 from fdi_service.monitor_contract import Lines, MonitorStep, Panel, Plot, PlotLayout
 
@@ -264,6 +265,8 @@ class CommandMonitor:
         self.problems: set[str] = set()
         self._servo_seen: Counter[int] = Counter()
         self._mode_steps: Counter[int] = Counter()  # steps in each autopilot mode
+        self._unmonitored_s: Counter[int] = Counter()  # s flown in each mode not identified in
+        self._mode_problems: dict[int, str] = {}  # each such mode's reason, as first said
         self._servo_samples = 0  # steps with a fresh servo sample (SERVO_OUTPUT_RAW)
         self._rate_problem: str | None = None  # servo outputs off the rate, as first judged live
         self.model = model
@@ -380,9 +383,7 @@ class CommandMonitor:
         command = self.detector.step(signals, outputs, channel_fresh, substitutes=added)
         command = self._defer_sensor_findings(command)
         missing = tuple(n for n in self._signal_names if math.isnan(signals[n]))
-        mode = signals.get("mode", math.nan)
-        if mode == mode:
-            self._mode_steps[int(mode)] += 1
+        self._count_mode(signals)
         for name in missing:
             self.counts[f"missing:{name}"] += 1
         self.counts["observable"] += command.observable
@@ -444,15 +445,41 @@ class CommandMonitor:
                 f"{mapped}, the log's {name} = {function} ({drives})"
             )
 
+    def _count_mode(self, signals: Mapping[str, float]) -> None:
+        """The steps in each autopilot mode, and the seconds flown in each one the airframe
+        was not identified in (nothing is tested there)."""
+        mode = signals.get("mode", math.nan)
+        if mode != mode:
+            return
+        self._mode_steps[int(mode)] += 1
+        speeds = (signals.get("groundspeed", math.nan), signals.get("airspeed", math.nan))
+        modes = self.model.modes
+        flying = any(speed >= IN_FLIGHT_SPEED for speed in speeds)  # a NaN is not
+        if modes and int(mode) not in modes and flying:
+            self._unmonitored_s[int(mode)] += self.model.dt
+
+    def _unmonitored_modes(self) -> list[str]:
+        """A mode flown in for SERVO_RATE_MIN_S that the airframe was not identified in, said
+        once, as first judged (a pilot flying a mission in it is told that nothing is tested)."""
+        wanted = ", ".join(str(m) for m in self.model.modes)
+        for mode, seconds in self._unmonitored_s.items():
+            if seconds >= SERVO_RATE_MIN_S and mode not in self._mode_problems:
+                self._mode_problems[mode] = (
+                    f"the autopilot flies in mode {mode} ({self.grid.source_read('mode')}), not "
+                    f"in one the airframe was identified in ({wanted}): nothing is tested in it"
+                )
+        return list(self._mode_problems.values())
+
     def unfit(self) -> tuple[str, ...]:
         """What makes the stream unfit for this airframe, as far as it is known mid-stream: a
         servo map the log's parameters contradict, servo outputs off the identified rate (from
         SERVO_RATE_MIN_S of stream on; as first judged, so that a live service says it once
-        and its text does not drift; the report's is judged on the whole stream)."""
+        and its text does not drift; the report's is judged on the whole stream), a mode
+        flown in that the airframe was not identified in."""
         if self._rate_problem is None:
             self._rate_problem = self._servo_rate_problem()
         rate = [self._rate_problem] if self._rate_problem else []
-        return tuple(sorted({*self.problems, *rate}))
+        return tuple(sorted({*self.problems, *rate, *self._unmonitored_modes()}))
 
     def _servo_rate_problem(self) -> str | None:
         model = self.airframe.command_path

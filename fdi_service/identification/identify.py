@@ -53,7 +53,7 @@ from fdi_service.identification.servo_map import (
     servo_map_from_parameters,
     servo_map_from_px4_parameters,
 )
-from fdi_service.identification.signals import DEFAULT_SIGNALS, SERVO_MESSAGES
+from fdi_service.identification.signals import DEFAULT_SIGNALS, IN_FLIGHT_SPEED, SERVO_MESSAGES
 from fdi_service.identification.thresholds import SHAPE_SE_MARGIN
 from fdi_service.logs.px4_outputs import output_names
 
@@ -72,7 +72,7 @@ class IdentifyOptions:
     false_alarms_per_hour: float = 0.1  # expected, all tests together (see calibrate)
     block_s: float = 20.0  # s per block of the extreme-value fit of the nominal statistics
     min_flight_s: float = 60.0  # in-flight data needed in all
-    min_groundspeed: float = 5.0  # m/s: below this the aircraft is taken as on the ground
+    min_groundspeed: float = IN_FLIGHT_SPEED  # m/s: below this the aircraft is on the ground
     holdout_fraction: float = 0.2  # last part of each segment, for the fit report
     window: int = 3
     frozen_samples: int = 3

@@ -75,6 +75,9 @@ SERVO_MESSAGES = SERVO_FIELDS  # the monitor's table: what is fitted is what fli
 SERVO_STAMPS = {"SERVO_OUTPUT_RAW": "time_usec", "RCOU": "TimeUS", "actuator_outputs": "timestamp",
                 "ACTUATOR_OUTPUT_STATUS": "time_usec"}  # fmt: skip
 LOST_INTERVAL_FACTOR = 1.5
+#: m/s: over this ground or air speed the aircraft is taken as flying (identify's default
+#: ``min_groundspeed``, and what the monitor takes for flight)
+IN_FLIGHT_SPEED = 5.0
 _STAMP_HISTORY = 21  # recent servo intervals the median is taken over
 _HEARTBEAT_AUTOPILOT_INVALID = 8  # MAV_AUTOPILOT_INVALID: a ground station's heartbeat
 

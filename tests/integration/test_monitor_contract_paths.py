@@ -64,6 +64,7 @@ def _daemon_fed(
     servo_from_s: float = 0.0,
     silent_at_s: float = math.inf,
     silence_s: float = 0.0,
+    flight: Path = FLIGHT,
 ):
     """The ALFA flight's frames, as the autopilot sent them, fed to the daemon with carbonz
     (one SERVO_OUTPUT_RAW in ``every_servo`` kept, none before ``servo_from_s``; from
@@ -81,7 +82,7 @@ def _daemon_fed(
     config["outputs"]["print_alerts"] = False
     clock = [0.0]
     service = Service(config, module=dialect.load(), clock=lambda: clock[0])
-    log = mavutil.mavlink_connection(str(FLIGHT))
+    log = mavutil.mavlink_connection(str(flight))
     first, servo = None, 0
     while (msg := log.recv_match()) is not None:
         if msg.get_type() == "BAD_DATA":
@@ -151,6 +152,39 @@ def test_the_daemon_starts_an_identified_airframes_tests_again_after_a_long_data
     assert said == ([(NOTICE, "FDI: filter restarted after data gap")] if restarted else [])
     assert (summary["monitor"]["restarts"], summary["monitor"]["gaps"]) == (int(restarted), 1)
     assert summary["monitor"]["events"].get("isolated", 0) >= 1
+
+
+def test_the_daemon_says_once_that_a_mode_it_was_not_identified_in_is_not_tested(tmp_path):
+    """The same flight with every autopilot heartbeat saying AUTO (custom_mode 10; carbonz was
+    identified in GUIDED, 15): 30 s into the flight a STATUSTEXT WARNING says that nothing is
+    tested in that mode, once, and the stop says the command path was never observable."""
+    import struct
+
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    from fdi_service.evaluation.log_faults import repack
+    from fdi_service.ingest.tlog import tlog_spans
+
+    if not FLIGHT.is_file():
+        pytest.skip(f"ALFA flight not in {FLIGHT.parent}")
+    data, out = FLIGHT.read_bytes(), bytearray()
+    for stamp, start, end, msgid in tlog_spans(data):
+        frame = data[start:end]
+        if msgid == 0 and frame[3] == 1:  # MAVLink 1: the autopilot's (system 1) heartbeat
+            frame = repack(frame, ardupilotmega.MAVLink_heartbeat_message, {"custom_mode": 10})
+        out += struct.pack(">Q", stamp) + frame
+    auto = tmp_path / "auto.tlog"
+    auto.write_bytes(bytes(out))
+    service, summary = _daemon_fed(flight=auto)
+    said = [a.text for a in service.alerts.sent_alerts if "does not fit" in a.text]
+    assert said == [
+        "FDI: the stream does not fit the airframe: the autopilot flies in mode 10 "
+        "(HEARTBEAT.custom_mode), not in one the airframe was identified in (15): nothing is "
+        "tested in it"
+    ]
+    (problem,) = summary["monitor"]["airframe_problems"]
+    assert problem.startswith("the command path was never observable on this log: the autopilot")
+    assert summary["monitor"]["events"] == {}
 
 
 def _with_missing(service, channel: str):
