@@ -95,6 +95,9 @@ def measure(folder: Path, airframe: str, messages: tuple[str, ...]) -> list[dict
     with tempfile.TemporaryDirectory(prefix="stopped-") as tmp:
         copy = Path(tmp) / "stopped.tlog"
         for log, truth in scored_flights(folder):
+            if log.suffix != ".tlog":  # the frames to leave out are MAVLink records
+                print(f"{log.name}: not a .tlog, skipped", file=sys.stderr, flush=True)
+                continue
             whole = replay_log(log, config).report
             start = fault_start_s(truth, log_duration_s(log))
             data = log.read_bytes()
