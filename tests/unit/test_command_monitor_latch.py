@@ -136,3 +136,23 @@ def test_after_an_actuator_failure_no_redundant_pair_names_a_sensor(monitor):
     turn = RedundancyFinding("isolated", "gyro r", "IMU 1", 46.9, 42.8, "step", "IMU 2 / IMU 1")
     assert monitor._redundancy_events([turn]) == ()
     assert monitor._latch.parts == ["aileron_left"]
+
+
+def test_a_signal_is_a_dropout_after_its_limit_missing_and_restored_when_back(monitor):
+    """The screen of the identified monitor's signals, step by step: a signal that has
+    delivered and then misses dropout_steps (10) steps fires "dropout" once; its first step
+    back fires "restored"; a signal never delivered never drops out; the mode stays."""
+    names = monitor._signal_names
+    assert monitor._dropouts.limit == 10
+    never = ("airspeed",)  # a pitot that never reads: not a dropout
+    fired = []
+    for k in range(40):
+        missing = never + (("climb",) if 5 <= k < 20 else ())
+        for event in monitor._dropout_events(missing):
+            fired.append((k, event.type, event.channel, event.detail))
+        assert monitor._latch.mode is Mode.NOMINAL
+    assert fired == [
+        (14, "dropout", "climb", "no data for 10 steps"),
+        (20, "restored", "climb", "data back"),
+    ]
+    assert "airspeed" in names and "climb" in names
