@@ -189,15 +189,41 @@ def function_contradiction(part: str, function: int) -> str | None:
     return known[function]
 
 
+def px4_function_contradiction(part: str, function: int, params: Mapping[str, float]) -> str | None:
+    """As :func:`function_contradiction`, for PX4's PWM_MAIN_FUNCn: a motor that is not the
+    throttle, a servo whose CA_SV_CSn_TYPE is another surface (or the other side), nothing."""
+    if function == 0:
+        return "disabled"
+    if function in PX4_MOTORS:
+        return None if part == "throttle" else f"motor {function - PX4_MOTORS.start + 1}"
+    if function not in PX4_SERVOS:
+        return None  # a function the monitor does not know
+    index = function - PX4_SERVOS.start
+    surface = PX4_SURFACES.get(int(params.get(f"CA_SV_CS{index}_TYPE", -1)))
+    one_aileron = "aileron" in (surface, part)  # one output for both: either side's part
+    sides = surface is not None and surface.startswith("aileron") and part.startswith("aileron")
+    if surface is None or surface == part or (one_aileron and sides):
+        return None
+    return PART_LABELS.get(surface, surface)
+
+
 def contradictions(servo_map: ServoMap, params: Mapping[str, float]) -> list[str]:
-    """Where a log's own SERVOn_FUNCTION parameters say an output of ``servo_map`` drives
-    something else (:func:`function_contradiction`): one line per output."""
+    """Where a log's own parameters (ArduPilot's SERVOn_FUNCTION, PX4's PWM_MAIN_FUNCn) say an
+    output of ``servo_map`` drives something else (:func:`function_contradiction`,
+    :func:`px4_function_contradiction`): one line per output."""
     found = []
     for servo, part in sorted(servo_map.outputs.items()):
-        value = params.get(f"SERVO{servo}_FUNCTION", math.nan)
-        drives = function_contradiction(part, int(value)) if math.isfinite(value) else None
-        if drives is not None:
-            found.append(f"servo {servo} is {drives} ({int(value)}) there, not {part}")
+        for name in (f"SERVO{servo}_FUNCTION", f"PWM_MAIN_FUNC{servo}"):
+            value = params.get(name, math.nan)
+            if not math.isfinite(value):
+                continue
+            function = int(value)
+            if name.startswith("SERVO"):
+                drives = function_contradiction(part, function)
+            else:
+                drives = px4_function_contradiction(part, function, params)
+            if drives is not None:
+                found.append(f"servo {servo} is {drives} ({name} {function}) there, not {part}")
     return found
 
 

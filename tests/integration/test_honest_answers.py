@@ -277,8 +277,9 @@ def test_identify_refuses_a_log_whose_own_servo_functions_contradict_the_map(tmp
     assert "uavlogviewer_vtol.tlog: its SERVOn_FUNCTION parameters contradict --servos" in (
         result.stderr
     )
-    assert "servo 3 is tilt motor front left (75) there, not throttle" in result.stderr
-    assert "servo 5 is motor 1 (33) there, not aileron_left" in result.stderr
+    for said in ("servo 3 is tilt motor front left (SERVO3_FUNCTION 75) there, not throttle",
+                 "servo 5 is motor 1 (SERVO5_FUNCTION 33) there, not aileron_left"):  # fmt: skip
+        assert said in result.stderr
     assert not (tmp_path / "a.toml").exists()
 
 

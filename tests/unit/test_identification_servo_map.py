@@ -113,10 +113,10 @@ def test_a_map_the_logs_own_functions_contradict_is_named_output_by_output():
     quadplane = {"SERVO2_FUNCTION": 19.0, "SERVO3_FUNCTION": 75.0, "SERVO4_FUNCTION": 76.0,
                  "SERVO5_FUNCTION": 33.0, "SERVO6_FUNCTION": 0.0}  # fmt: skip
     assert contradictions(given, quadplane) == [
-        "servo 3 is tilt motor front left (75) there, not throttle",
-        "servo 4 is tilt motor front right (76) there, not rudder",
-        "servo 5 is motor 1 (33) there, not aileron_left",
-        "servo 6 is disabled (0) there, not aileron_right",
+        "servo 3 is tilt motor front left (SERVO3_FUNCTION 75) there, not throttle",
+        "servo 4 is tilt motor front right (SERVO4_FUNCTION 76) there, not rudder",
+        "servo 5 is motor 1 (SERVO5_FUNCTION 33) there, not aileron_left",
+        "servo 6 is disabled (SERVO6_FUNCTION 0) there, not aileron_right",
     ]
     own = {"SERVO2_FUNCTION": 19.0, "SERVO3_FUNCTION": 73.0, "SERVO4_FUNCTION": 1.0,
            "SERVO5_FUNCTION": 4.0, "SERVO6_FUNCTION": 4.0}  # fmt: skip
@@ -124,6 +124,26 @@ def test_a_map_the_logs_own_functions_contradict_is_named_output_by_output():
     assert contradictions(given, {}) == []  # a log without parameters: nothing to check
     swapped = {"SERVO2_FUNCTION": 21.0, "SERVO4_FUNCTION": 19.0}
     assert contradictions(given, swapped) == [
-        "servo 2 is rudder (21) there, not elevator",
-        "servo 4 is elevator (19) there, not rudder",
+        "servo 2 is rudder (SERVO2_FUNCTION 21) there, not elevator",
+        "servo 4 is elevator (SERVO4_FUNCTION 19) there, not rudder",
+    ]
+
+
+def test_a_px4_map_its_output_functions_contradict_is_named_too():
+    """PX4 1.13+: PWM_MAIN_FUNCn 101.. are motors, 201.. servos whose CA_SV_CSn_TYPE is the
+    surface (1 left aileron, 2 right, 3 elevator, 4 rudder); a side swapped is named, a single
+    aileron output (15) may be either side's part, a motor is the throttle's."""
+    given = parse_servo_map("1:aileron_left,2:aileron_right,3:elevator,4:throttle,5:rudder")
+    params = {"PWM_MAIN_FUNC1": 202.0, "PWM_MAIN_FUNC2": 201.0, "PWM_MAIN_FUNC3": 203.0,
+              "PWM_MAIN_FUNC4": 101.0, "PWM_MAIN_FUNC5": 102.0,
+              "CA_SV_CS0_TYPE": 1.0, "CA_SV_CS1_TYPE": 2.0, "CA_SV_CS2_TYPE": 3.0}  # fmt: skip
+    assert contradictions(given, params) == [
+        "servo 1 is right aileron (PWM_MAIN_FUNC1 202) there, not aileron_left",
+        "servo 2 is left aileron (PWM_MAIN_FUNC2 201) there, not aileron_right",
+        "servo 5 is motor 2 (PWM_MAIN_FUNC5 102) there, not rudder",
+    ]
+    one = {"PWM_MAIN_FUNC1": 201.0, "CA_SV_CS0_TYPE": 15.0, "PWM_MAIN_FUNC4": 101.0}
+    assert contradictions(given, one) == []
+    assert contradictions(given, {"PWM_MAIN_FUNC3": 0.0}) == [
+        "servo 3 is disabled (PWM_MAIN_FUNC3 0) there, not elevator"
     ]
