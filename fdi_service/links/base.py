@@ -17,6 +17,7 @@ from fdi_service.links.urls import LinkSpec
 
 OnData = Callable[[bytes], None]
 MAX_PENDING_OUT = 256 * 1024  # bytes queued towards a slow peer before new data is dropped
+READ_SIZE = 4096  # bytes asked of a stream (TCP, serial) per read
 # a peer that went away (a TCP server, a USB serial adapter) is tried again with this backoff,
 # forever, and said again on stderr this often while it stays away
 RECONNECT_MIN_S = 0.2

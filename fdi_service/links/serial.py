@@ -15,6 +15,7 @@ import tty
 
 from fdi_service.links.base import (
     MAX_PENDING_OUT,
+    READ_SIZE,
     RECONNECT_MAX_S,
     RECONNECT_MIN_S,
     REFUSED_REPEAT_S,
@@ -24,8 +25,6 @@ from fdi_service.links.base import (
     why,
 )
 from fdi_service.links.urls import LinkSpec
-
-READ_SIZE = 4096
 
 
 def baud_constant(baud: int) -> int:
@@ -79,7 +78,7 @@ class SerialLink(Link):
         except BlockingIOError:
             return
         except OSError as exc:  # the USB adapter was unplugged
-            self._lost(exc.strerror)
+            self._lost(why(exc))
             return
         if not data:  # a raw non-blocking tty reads empty only once hung up (else EAGAIN)
             self._lost("hung up")

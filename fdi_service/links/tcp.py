@@ -7,6 +7,7 @@ import contextlib
 
 from fdi_service.links.base import (
     MAX_PENDING_OUT,
+    READ_SIZE,
     RECONNECT_MAX_S,
     RECONNECT_MIN_S,
     REFUSED_REPEAT_S,
@@ -16,8 +17,6 @@ from fdi_service.links.base import (
     why,
 )
 from fdi_service.links.urls import LinkSpec
-
-READ_SIZE = 4096
 
 
 def _queue_ok(writer: asyncio.StreamWriter) -> bool:
