@@ -31,7 +31,6 @@ import os
 import random
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import tempfile
@@ -40,7 +39,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from fdi_service.ingest.tlog import tlog_records
+from fdi_service.ingest.tlog import tlog_bytes, tlog_records
 
 FAULT = "bias:q:0.05@20-40"
 FAULT_START_S = 20.0
@@ -56,10 +55,6 @@ def sim_log(folder: Path, name: str, duration: float, *args: str) -> Path:
     cmd += ["--duration", str(duration), "--tlog", str(tlog), *args]
     subprocess.run(cmd, check=True, timeout=600, capture_output=True)
     return tlog
-
-
-def tlog_bytes(records: list[Record]) -> bytes:
-    return b"".join(struct.pack(">Q", stamp) + frame for stamp, frame in records)
 
 
 def alarms(events: list[dict[str, Any]], faulty: bool) -> tuple[int, bool]:

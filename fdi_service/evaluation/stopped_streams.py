@@ -16,13 +16,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import struct
 import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
-from fdi_service.ingest.tlog import tlog_spans
+from fdi_service.ingest.tlog import tlog_bytes, tlog_spans
 
 #: The streams the identified monitor of an ArduPlane reads, each of which may stop alone.
 DEFAULT_MESSAGES = (
@@ -53,12 +52,11 @@ def without(data: bytes, msgid: int, start_s: float, end_s: float = math.inf) ->
     if not spans:
         return data
     first = spans[0][0]
-    kept = [
-        struct.pack(">Q", stamp) + data[begin:end]
+    return tlog_bytes(
+        (stamp, data[begin:end])
         for stamp, begin, end, mid in spans
         if not (mid == msgid and start_s <= (stamp - first) / 1e6 < end_s)
-    ]
-    return b"".join(kept)
+    )
 
 
 def findings(report: dict[str, Any]) -> list[tuple[str, str | None, float]]:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import statistics
 import struct
-from collections.abc import Collection, Iterator
+from collections.abc import Collection, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -90,6 +90,11 @@ def tlog_spans(data: bytes) -> Iterator[tuple[int, int, int, int]]:
 def tlog_records(data: bytes) -> list[tuple[int, bytes]]:
     """(stamp in microseconds, frame) of each record :func:`tlog_spans` finds."""
     return [(stamp, data[start:end]) for stamp, start, end, _ in tlog_spans(data)]
+
+
+def tlog_bytes(records: Iterable[tuple[int, bytes]]) -> bytes:
+    """A .tlog of (stamp in microseconds, frame) records: :func:`tlog_records` inverted."""
+    return b"".join(struct.pack(">Q", stamp) + frame for stamp, frame in records)
 
 
 class TlogReader:

@@ -351,6 +351,27 @@ def without_redundant_units(tlog: Path, out: Path) -> Path:
     return out
 
 
+def in_mode(tlog: Path, out: Path, mode: int) -> Path:
+    """A copy of an ALFA ``tlog`` (MAVLink 1) whose every autopilot heartbeat (system 1) says
+    ``custom_mode`` = ``mode``, each re-packed with its CRC: the same flight flown in another
+    mode, to the monitor."""
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    from fdi_service.evaluation.log_faults import repack
+    from fdi_service.ingest.tlog import tlog_bytes
+
+    heartbeat = ardupilotmega.MAVLink_heartbeat_message
+    out.write_bytes(
+        tlog_bytes(
+            (stamp, repack(frame, heartbeat, {"custom_mode": mode}))
+            if frame[0] == 0xFE and frame[5] == 0 and frame[3] == 1  # MAVLink 1, id 0: HEARTBEAT
+            else (stamp, frame)
+            for stamp, frame in tlog_records(tlog.read_bytes())
+        )
+    )
+    return out
+
+
 def identified_from(tlog: Path, folder: Path | None = None) -> Path:
     """``fdi-service identify`` of one simulator log with the simulator's configuration, into
     ``sim.toml`` in ``folder`` (beside the log unless given: a shared log's own folder is not

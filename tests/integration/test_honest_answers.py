@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from _replay_support import ROOT, make_sim_log, real_data_dir
+from _replay_support import ROOT, in_mode, make_sim_log, real_data_dir
 
 from fdi_service import cli
 from fdi_service.config import load_config
@@ -309,25 +309,10 @@ def test_a_log_flown_in_a_mode_the_airframe_was_not_identified_in_says_so(tmp_pa
     """ALFA's flights are flown in GUIDED (custom_mode 15), the one mode carbonz monitors; the
     same flight with every autopilot heartbeat saying AUTO (10) is never tested, and the replay
     says why in the owner's terms (before: "missing: mode", of a mode that never was)."""
-    import struct
-
-    from pymavlink.dialects.v20 import ardupilotmega
-
-    from fdi_service.evaluation.log_faults import repack
-    from fdi_service.ingest.tlog import tlog_spans
-
     log = real_data_dir() / "alfa" / "carbonZ_2018-07-18-16-37-39_1_no_failure.tlog"
     if not log.is_file():
         pytest.skip(f"{log} absent")
-    data, out = log.read_bytes(), bytearray()
-    heartbeat = ardupilotmega.MAVLink_heartbeat_message
-    for stamp, start, end, msgid in tlog_spans(data):
-        frame = data[start:end]
-        if msgid == 0 and frame[3] == 1:  # MAVLink 1: the autopilot's (system 1) heartbeat
-            frame = repack(frame, heartbeat, {"custom_mode": 10})
-        out += struct.pack(">Q", stamp) + frame
-    auto = tmp_path / "auto.tlog"
-    auto.write_bytes(bytes(out))
+    auto = in_mode(log, tmp_path / "auto.tlog", 10)
     result = in_process(cli.main, ["replay", str(auto), "--airframe", "carbonz"], capfd)
     assert result.returncode == 2
     assert (

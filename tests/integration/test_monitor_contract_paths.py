@@ -13,7 +13,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from _replay_support import real_data_dir, shared_recorded_replay, shared_sim_log
+from _replay_support import in_mode, real_data_dir, shared_recorded_replay, shared_sim_log
 
 from fdi_service.config import load_config, with_airframe
 from fdi_service.monitor import make_monitor
@@ -158,24 +158,9 @@ def test_the_daemon_says_once_that_a_mode_it_was_not_identified_in_is_not_tested
     """The same flight with every autopilot heartbeat saying AUTO (custom_mode 10; carbonz was
     identified in GUIDED, 15): 30 s into the flight a STATUSTEXT WARNING says that nothing is
     tested in that mode, once, and the stop says the command path was never observable."""
-    import struct
-
-    from pymavlink.dialects.v20 import ardupilotmega
-
-    from fdi_service.evaluation.log_faults import repack
-    from fdi_service.ingest.tlog import tlog_spans
-
     if not FLIGHT.is_file():
         pytest.skip(f"ALFA flight not in {FLIGHT.parent}")
-    data, out = FLIGHT.read_bytes(), bytearray()
-    for stamp, start, end, msgid in tlog_spans(data):
-        frame = data[start:end]
-        if msgid == 0 and frame[3] == 1:  # MAVLink 1: the autopilot's (system 1) heartbeat
-            frame = repack(frame, ardupilotmega.MAVLink_heartbeat_message, {"custom_mode": 10})
-        out += struct.pack(">Q", stamp) + frame
-    auto = tmp_path / "auto.tlog"
-    auto.write_bytes(bytes(out))
-    service, summary = _daemon_fed(flight=auto)
+    service, summary = _daemon_fed(flight=in_mode(FLIGHT, tmp_path / "auto.tlog", 10))
     said = [a.text for a in service.alerts.sent_alerts if "does not fit" in a.text]
     assert said == [
         "FDI: the stream does not fit the airframe: the autopilot flies in mode 10 "

@@ -201,8 +201,7 @@ def test_the_log_rewriting_tools_frame_a_mavlink1_log_as_the_replay_does(replaye
     """ALFA's logs are MAVLink 1: the records the robustness and sensor-fault studies rewrite
     are the replay reader's frames (a splitter that took every frame for MAVLink 2 cut this
     log into 8,446 records of stray bytes), and packed again they are the log byte for byte."""
-    from fdi_service.evaluation.robustness import tlog_bytes
-    from fdi_service.ingest.tlog import tlog_records
+    from fdi_service.ingest.tlog import tlog_bytes, tlog_records
 
     report, _ = replayed("alfa_carbonZ_engine_failure.tlog")
     data = real_log("alfa_carbonZ_engine_failure.tlog").read_bytes()
