@@ -453,20 +453,26 @@ class CommandMonitor:
             return
         self._mode_steps[int(mode)] += 1
         speeds = (signals.get("groundspeed", math.nan), signals.get("airspeed", math.nan))
-        modes = self.model.modes
         flying = any(speed >= IN_FLIGHT_SPEED for speed in speeds)  # a NaN is not
-        if modes and int(mode) not in modes and flying:
+        if flying and not self.model.tests_in(mode):
             self._unmonitored_s[int(mode)] += self.model.dt
+
+    def _modes_not_identified(self, flies: str, modes: list[int]) -> str:
+        """The autopilot ``flies`` ("flies", "flew") in ``modes`` outside the airframe's."""
+        flown = ", ".join(str(m) for m in modes)
+        wanted = ", ".join(str(m) for m in self.model.modes)
+        return (
+            f"the autopilot {flies} in mode {flown} ({self.grid.source_read('mode')}), not in "
+            f"one the airframe was identified in ({wanted})"
+        )
 
     def _unmonitored_modes(self) -> list[str]:
         """A mode flown in for SERVO_RATE_MIN_S that the airframe was not identified in, said
         once, as first judged (a pilot flying a mission in it is told that nothing is tested)."""
-        wanted = ", ".join(str(m) for m in self.model.modes)
         for mode, seconds in self._unmonitored_s.items():
             if seconds >= SERVO_RATE_MIN_S and mode not in self._mode_problems:
                 self._mode_problems[mode] = (
-                    f"the autopilot flies in mode {mode} ({self.grid.source_read('mode')}), not "
-                    f"in one the airframe was identified in ({wanted}): nothing is tested in it"
+                    self._modes_not_identified("flies", [mode]) + ": nothing is tested in it"
                 )
         return list(self._mode_problems.values())
 
@@ -504,20 +510,18 @@ class CommandMonitor:
         """Why the command path never was: the autopilot's mode one the airframe was not
         identified in, over most of the log (a flight in AUTO under an airframe identified in
         GUIDED: its mode is there, not missing), else the signals missing most."""
-        modes, steps = self.model.modes, self.grid.counts["steps"]
+        steps = self.grid.counts["steps"]
         missing = sorted(self.counts_missing, key=lambda k: -self.counts_missing[k])
         said = f" (missing: {', '.join(missing[:4])})" if missing else ""
-        other = {m: n for m, n in self._mode_steps.items() if modes and m not in modes}
+        other = {m: n for m, n in self._mode_steps.items() if not self.model.tests_in(m)}
         if 2 * sum(other.values()) < steps:
             return said
-        flown = ", ".join(str(m) for m in sorted(other, key=lambda m: -other[m]))
-        wanted = ", ".join(str(m) for m in modes)
         absent = [n for n in missing if n != "mode" and 2 * self.counts_missing[n] >= steps]
         return (
-            f": the autopilot flew in mode {flown} ({self.grid.source_read('mode')}), not in one "
-            f"the airframe was identified in ({wanted}): identify on logs flown in it"
+            ": " + self._modes_not_identified("flew", sorted(other, key=lambda m: -other[m]))
+            + ": identify on logs flown in it"
             + (f"; missing too: {', '.join(absent[:4])}" if absent else "")
-        )
+        )  # fmt: skip
 
     def _channel_fresh(self, fresh: dict[str, bool]) -> dict[str, bool]:
         servo_map = self.airframe.servo_map

@@ -206,6 +206,11 @@ class CommandPathModel:
     # tests count samples, so they hold at this rate (servo_rate_problem)
     servo_rate_hz: float = math.nan
 
+    def tests_in(self, mode: float) -> bool:
+        """Whether the tests run in autopilot ``mode`` (NaN: not known): one the model was
+        identified in, or any where it records none."""
+        return not self.modes or (mode == mode and int(mode) in self.modes)
+
     @cached_property
     def residual_thresholds(self) -> np.ndarray:
         return np.array([c.threshold for c in self.channels])
@@ -504,8 +509,7 @@ class CommandPathDetector:
                 state.run = 0
                 state.window.clear()
             self._pair_windows = [[] for _ in self.model.pairs]
-        modes = self.model.modes
-        return not modes or (mode == mode and int(mode) in modes)
+        return self.model.tests_in(mode)
 
     def _paused(self, states: int) -> CommandStep:
         """A step the tests do not judge (a gap in the regressors, an unknown mode)."""
