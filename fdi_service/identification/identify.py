@@ -203,14 +203,15 @@ def _map_from_logs(contents: Sequence[LogContents]) -> ServoMap:
 
 
 def _check_map(contents: Sequence[LogContents], servo_map: ServoMap) -> None:
-    """Refuse a map that a log's own SERVOn_FUNCTION parameters contradict: a log of another
-    aircraft, or outputs given wrong, would be fitted as this aircraft's parts."""
-    given = "--servos" if servo_map.source == "flag" else "the first log's SERVOn_FUNCTION"
+    """Refuse a map that a log's own output parameters (SERVOn_FUNCTION, PWM_MAIN_FUNCn)
+    contradict: a log of another aircraft, or outputs given wrong, would be fitted as this
+    aircraft's parts."""
+    given = "--servos" if servo_map.source == "flag" else "the first log's map"
     for content in contents:
         found = contradictions(servo_map, content.parameters)
         if found:
             raise IdentifyError(
-                f"{content.path.name}: its SERVOn_FUNCTION parameters contradict {given} "
+                f"{content.path.name}: its output parameters contradict {given} "
                 f"({'; '.join(found)}): is it a log of this aircraft, and are its outputs "
                 "given right?"
             )
@@ -319,7 +320,10 @@ def _flown(
     flights = [f.select(in_flight(f, options)) for f in flights]
     flown_s = sum(int(f.use.sum()) for f in flights) * options.dt
     if flown_s == 0:
-        raise IdentifyError("the logs hold no flight: on the ground only (groundspeed < 5 m/s)")
+        raise IdentifyError(
+            "the logs hold no flight: on the ground only "
+            f"(ground and air speed < {options.min_groundspeed:g} m/s)"
+        )
     if flown_s < options.min_flight_s:
         raise IdentifyError(
             f"only {flown_s:.0f} s of flight in the logs; need {options.min_flight_s:.0f} s"

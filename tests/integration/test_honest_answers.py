@@ -274,9 +274,7 @@ def test_identify_refuses_a_log_whose_own_servo_functions_contradict_the_map(tmp
     argv = ["identify", str(log), "--servos", servos, "--out", str(tmp_path / "a.toml")]
     result = in_process(cli.main, argv, capfd)
     assert result.returncode == 2
-    assert "uavlogviewer_vtol.tlog: its SERVOn_FUNCTION parameters contradict --servos" in (
-        result.stderr
-    )
+    assert "uavlogviewer_vtol.tlog: its output parameters contradict --servos" in (result.stderr)
     for said in ("servo 3 is tilt motor front left (SERVO3_FUNCTION 75) there, not throttle",
                  "servo 5 is motor 1 (SERVO5_FUNCTION 33) there, not aileron_left"):  # fmt: skip
         assert said in result.stderr
