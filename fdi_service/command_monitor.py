@@ -46,6 +46,7 @@ from fdi_service.estimation.redundancy import (
     UNIT_SIGNALS,
     RedundancyDetector,
     RedundancyFinding,
+    gyro_quantity,
 )
 from fdi_service.estimation.transitions import (
     AKF,
@@ -77,13 +78,15 @@ from fdi_service.monitor_contract import Lines, MonitorStep, Panel, Plot, PlotLa
 #: one command that disagree (pair); the second aileron of the both-ailerons flight is found
 #: by the frozen test.
 AFTER_A_FAILURE = frozenset({"frozen", "held", "pair"})
-# After an actuator is named, the redundant units that still name a sensor: none. The pitot
-# against its pressure or the airspeed triangle, and the baro against the GPS, are relations
-# fitted in nominal flight that an engine-out glide or an emergency descent leaves (sideslip,
-# the baro's lag in a fast descent); so are the gyro pairs once their cross-axis coupling is
-# modelled (estimated online in nominal flight): on the shared ALFA flights identified on eight
-# of them, the gyro r pair named IMU 1 at 87 s, 4 s into the both-ailerons failure's steep turn.
-REDUNDANT_AFTER_A_FAILURE: frozenset[str] = frozenset()
+# After an actuator is named, the redundant units that still name a sensor: the gyro pairs.
+# Two IMUs on one airframe measure the same body rates in any flight; what a failure's
+# manoeuvres move is only their cross-axis coupling, learnt in nominal flight, whose own
+# uncertainty each window's departure carries, and a unit is named only if the windows wholly
+# after the departure still stand. The pitot against its pressure or the airspeed triangle, and
+# the baro against the GPS, are relations fitted in nominal flight that an engine-out glide or
+# an emergency descent leaves (sideslip, the baro's lag in a fast descent: the baro drift pair
+# came 5.6 thresholds out after 10-05-15-55's engine failure), so they name nothing after one.
+REDUNDANT_AFTER_A_FAILURE: frozenset[str] = frozenset(map(gyro_quantity, GYRO_AXES))
 
 
 @dataclass(frozen=True)

@@ -69,6 +69,13 @@ from fdi_service.estimation.chisquare import norm
 AIR_DENSITY = 1.225  # kg/m^3, sea level: the pitot's indicated airspeed
 SEA_LEVEL_PA = 101325.0
 GYRO_AXES = ("p", "q", "r")
+
+
+def gyro_quantity(axis: str) -> str:
+    """The quantity a gyro axis's pairs test: "gyro q"."""
+    return f"gyro {axis}"
+
+
 QUIET_SHARE = 0.25  # of the first calibrated threshold: the pair's quiet_limit (see the doc)
 SIGMA_FLOOR = 1.0  # the running sigma of a pair never falls under this part of the nominal
 # A quiet sample moves a step pair's running variance as if it stood at most this many running

@@ -43,6 +43,7 @@ from fdi_service.estimation.redundancy import (
     _cusum_step,
     _PairState,
     _sampled,
+    gyro_quantity,
     imu_signal,
     low_passed,
     measurement,
@@ -135,7 +136,7 @@ def candidates() -> list[Candidate]:
         for i, a in enumerate(GYRO_UNITS):
             for b in GYRO_UNITS[i + 1 :]:
                 out.append(
-                    Candidate(f"gyro {axis}", b, a, imu_signal(b, axis), imu_signal(a, axis),
+                    Candidate(gyro_quantity(axis), b, a, imu_signal(b, axis), imu_signal(a, axis),
                               moving=0.01, scale_tolerance=0.1, start_floor=0.05,
                               frozen_samples=8, unit_of="rad/s", sample_on="both",
                               cross_signals=tuple(imu_signal(a, o) for o in GYRO_AXES
@@ -848,8 +849,9 @@ def _gyro_differences(
     """Per flight holding both units: the largest over the axes of the spread of ``unit -
     other`` over the rate's own spread, and of that difference's spread (rad/s), on the steps
     where both units sampled one instant (the detector's own rule, their time stamps agreeing)."""
-    probe = Candidate("gyro q", unit, other, imu_signal(unit, "q"), imu_signal(other, "q"),
-                      moving=0.0, scale_tolerance=0.0, start_floor=0.0)  # fmt: skip
+    probe = Candidate(gyro_quantity("q"), unit, other, imu_signal(unit, "q"),
+                      imu_signal(other, "q"), moving=0.0, scale_tolerance=0.0,
+                      start_floor=0.0)  # fmt: skip
     shares, spreads = [], []
     for flight in flights:
         names = [(imu_signal(unit, a), imu_signal(other, a)) for a in GYRO_AXES]

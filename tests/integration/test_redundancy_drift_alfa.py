@@ -43,3 +43,24 @@ def test_a_baro_drift_and_a_falling_pitot_are_found_named_and_cleared(fold, tmp_
         assert 5.0 < row["delay_s"] < 12.0, row  # slow: after the 3-5 s windows (docs)
         assert row["cleared_in_5s"], row
         assert row["failure_found_5s"], row  # the engine failure after it is still named
+
+
+def test_a_gyro_bias_after_the_engine_failure_is_named_beside_it(fold, tmp_path):
+    """IMU 1's roll rate 0.05 rad/s off from 3 s after the engine failure, to the end of the
+    log: two IMUs measure the same body rates in the glide too, so the unit is named beside
+    the throttle, and nothing else is (the pitot and baro relations do not hold in the glide)."""
+    from fdi_service.config import load_config, with_airframe
+    from fdi_service.evaluation.log_faults import LogFault, write_fault
+    from fdi_service.identification.airframe_file import to_toml
+    from fdi_service.replay import replay_log
+
+    path, truth, doc = fold
+    start = truth["failure_start_s"] + 3.0
+    faulty = tmp_path / path.name
+    write_fault(path, faulty, LogFault("gyro_p", "RAW_IMU", "bias", 0.05, start))
+    airframe = tmp_path / "fold.toml"
+    airframe.write_text(to_toml(doc))
+    events = replay_log(faulty, with_airframe(load_config(), str(airframe))).report["events"]
+    named = [(e["channel"], e["time_s"]) for e in events if e["type"] == "isolated"]
+    assert [channel for channel, _ in named] == ["throttle", "gyro p, IMU 1"], named
+    assert start < named[1][1] < start + 2.0

@@ -11,7 +11,7 @@ from fdi_service.airframes import load_airframe
 from fdi_service.command_monitor import AFTER_A_FAILURE, CommandMonitor
 from fdi_service.estimation.command_path import CommandStep, Finding
 from fdi_service.estimation.redundancy import RedundancyFinding
-from fdi_service.estimation.types import Mode
+from fdi_service.estimation.types import FaultClass, Mode
 
 
 @pytest.fixture
@@ -131,11 +131,18 @@ def test_when_the_first_fault_clears_the_mode_is_the_next_ones(monitor):
     assert event.type == "cleared" and monitor._latch.mode is Mode.ACTUATOR_FAULT
 
 
-def test_after_an_actuator_failure_no_redundant_pair_names_a_sensor(monitor):
+def test_after_an_actuator_failure_a_gyro_pair_still_names_its_unit(monitor):
+    """The mode stays the actuator fault's (the AKF goes on); the unit is named beside it."""
     _named(monitor, Finding("aileron_left", "frozen", 36.7, 27.6))
-    turn = RedundancyFinding("isolated", "gyro r", "IMU 1", 46.9, 42.8, "step", "IMU 2 / IMU 1")
-    assert monitor._redundancy_events([turn]) == ()
-    assert monitor._latch.parts == ["aileron_left"]
+    bias = RedundancyFinding("isolated", "gyro r", "IMU 1", 96.9, 42.8, "step", "IMU 2 / IMU 1")
+    (event,) = monitor._redundancy_events([bias])
+    assert (event.type, event.fault_class, event.channel) == (
+        "isolated", FaultClass.SENSOR, "gyro r, IMU 1"
+    )  # fmt: skip
+    assert monitor._latch.parts == ["aileron_left", "gyro r, IMU 1"]
+    assert monitor._latch.mode is Mode.ACTUATOR_FAULT
+    baro = RedundancyFinding("isolated", "baro altitude", "baro", 96.0, 40.0, "step", "baro / GPS")
+    assert monitor._redundancy_events([baro]) == ()  # a glide leaves the baro's relation
 
 
 def test_a_signal_is_a_dropout_after_its_limit_missing_and_restored_when_back(monitor):

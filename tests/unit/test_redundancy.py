@@ -549,10 +549,10 @@ def test_after_a_unit_is_named_the_command_path_reads_the_healthy_one(model):
     assert 0.0 < added["q"] < 4.0 * pair.sigma**2
 
 
-def test_after_an_actuator_failure_no_pair_names_a_sensor(model):
-    """An engine-out glide leaves the pitot's and the baro's fitted relations, and a failure's
-    manoeuvres the gyro pairs' coupling estimated in nominal flight: once a part has failed, no
-    pair names a sensor (command_monitor.REDUNDANT_AFTER_A_FAILURE)."""
+def test_after_an_actuator_failure_only_a_gyro_pair_names_a_sensor(model):
+    """An engine-out glide leaves the pitot's and the baro's fitted relations; two IMUs measure
+    the same body rates whatever the aircraft does: once a part has failed, only a gyro pair
+    names a sensor (command_monitor.REDUNDANT_AFTER_A_FAILURE)."""
     from fdi_service.airframes import load_airframe
     from fdi_service.command_monitor import CommandMonitor
     from fdi_service.estimation.redundancy import RedundancyFinding
@@ -568,7 +568,9 @@ def test_after_an_actuator_failure_no_pair_names_a_sensor(model):
     monitor._latch.parts[:], monitor._latch.classes[:] = ["throttle"], [FaultClass.ACTUATOR]
     assert monitor._redundancy_events([finding("baro altitude", "baro")]) == ()
     assert monitor._redundancy_events([finding("airspeed", "pitot pressure")]) == ()
-    assert monitor._redundancy_events([gyro]) == ()
+    (event,) = monitor._redundancy_events([gyro])
+    assert (event.type, event.channel) == ("isolated", "gyro q, IMU 2")
+    assert monitor._latch.parts == ["throttle", "gyro q, IMU 2"]
 
 
 @pytest.fixture(scope="module")
