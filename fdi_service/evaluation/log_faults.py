@@ -559,12 +559,18 @@ def score_replay(
     """One faulty replay's events (``time_s`` from the log's first frame) against the fault:
     the first alarm at or after its start, the first name given within the long window, a
     false alarm before it, whether the fault-free replay also alarmed in that window, the
-    clearing after ``end_s`` and a real failure still found after the fault. An alarm after
-    the real failure's onset is that failure's, not the sensor fault's. ``kept(start, end)``,
-    if given, says how much of that span the monitor's estimate of the quantity stayed with
-    the fault-free run's: scored from the naming to the fault's end."""
-    start = fault.start_s
-    until = math.inf if failure_onset_s is None else failure_onset_s  # then the real failure
+    clearing after ``end_s`` and a real failure still found after the fault. A fault that
+    starts before the real failure's onset is scored up to it (an alarm after the onset is
+    that failure's); one that starts after it, on the events that are not the failure's own
+    (:func:`_of_the_failure`). ``kept(start, end)``, if given, says how much of that span the
+    monitor's estimate of the quantity stayed with the fault-free run's: scored from the
+    naming to the fault's end."""
+    start, everything = fault.start_s, events
+    after = failure_onset_s is not None and start >= failure_onset_s
+    until = failure_onset_s if failure_onset_s is not None and not after else math.inf
+    if after:
+        events = [e for e in events if not _of_the_failure(e, failure_onset_s)]
+        baseline = [e for e in baseline if not _of_the_failure(e, failure_onset_s)]
     alarms = [e for e in events if e["type"] in ALARM_EVENTS]
     first = next((e for e in alarms if start <= e["time_s"] < until), None)
     delay = None if first is None else round(first["time_s"] - start, 3)
@@ -599,9 +605,14 @@ def score_replay(
         "cleared_in_5s": _cleared(fault, events),
         "raised_again": _raised_again(fault, events, until),
         **_during_fault(fault, events, delay, until),
-        "failure_found_5s": _failure_found(events, failure_onset_s),
+        "failure_found_5s": _failure_found(everything, failure_onset_s),
         "estimate_kept": _estimate_kept(fault, named, kept, until),
     }
+
+
+def _of_the_failure(event: dict[str, Any], onset: float) -> bool:
+    """An event of the real failure: raised from its onset on, and not a sensor's."""
+    return event["time_s"] >= onset and event.get("fault_class") != "sensor"
 
 
 def _during_fault(
@@ -730,9 +741,17 @@ def _some_unit(quantity: str) -> str:
     return UNIT_OF_QUANTITY.get(quantity, IMU_UNITS[0])
 
 
-def fault_start_s(truth: dict[str, Any], duration_s: float) -> float:
-    """Half-way through the nominal part: to the failure's onset, else the whole flight."""
+NO_FAILURE = "no failure to follow"  # a flight's skip, faults after the real failure
+
+
+def fault_start_s(
+    truth: dict[str, Any], duration_s: float, after_failure_s: float | None = None
+) -> float:
+    """Half-way through the nominal part: to the failure's onset, else the whole flight; or
+    ``after_failure_s`` after the failure's onset."""
     onset = truth.get("failure_start_s")
+    if after_failure_s is not None and onset:
+        return float(onset) + after_failure_s
     return float(onset) / 2.0 if onset else duration_s / 2.0
 
 
@@ -745,9 +764,12 @@ def score_flight(
     specs: tuple[FaultSpec, ...],
     fault_duration_s: float | None,
     work: Path,
+    after_failure_s: float | None = None,
 ) -> list[dict[str, Any]]:
     """Every fault of ``specs`` written into ``src`` in turn and replayed with the airframe
-    ``doc`` (identified without this flight), as ``fdi-service replay --airframe``."""
+    ``doc`` (identified without this flight), as ``fdi-service replay --airframe``: from
+    half-way through the nominal part, or ``after_failure_s`` after the real failure's onset
+    (a flight without one is skipped)."""
     from fdi_service.airframes import load_airframe
     from fdi_service.config import with_airframe
     from fdi_service.identification.airframe_file import to_toml
@@ -756,9 +778,13 @@ def score_flight(
     airframe = work / f"fold-{index}.toml"
     airframe.write_text(to_toml(doc))
     config = with_airframe(config, str(airframe))
-    start = fault_start_s(truth, log_duration_s(src))
-    end = None if fault_duration_s is None else start + fault_duration_s
     onset = truth.get("failure_start_s") or None
+    if after_failure_s is not None and onset is None:
+        return [{"log": src.name, "kind": spec.kind, "quantity": spec.quantity, "unit": unit,
+                 "size": spec.size, "skipped": NO_FAILURE}
+                for spec in specs for unit in spec.units(src)]  # fmt: skip
+    start = fault_start_s(truth, log_duration_s(src), after_failure_s)
+    end = None if fault_duration_s is None else start + fault_duration_s
     response = load_airframe(str(airframe)).command_path.response
     states = () if response is None else response.states
     free_steps: list[Any] = []
@@ -881,9 +907,9 @@ def _score_fold(job: tuple[Any, ...]) -> list[dict[str, Any]]:
     fault (a worker's task)."""
     from fdi_service.identification.leave_one_out import fold_document
 
-    i, fold, src, truth, inputs, options, config, specs, duration, work = job
+    i, fold, src, truth, inputs, options, config, specs, duration, work, after = job
     doc = fold_document(inputs, fold, options)
-    return score_flight(i, src, truth, doc, config, specs, duration, work)
+    return score_flight(i, src, truth, doc, config, specs, duration, work, after)
 
 
 def measure(
@@ -894,11 +920,13 @@ def measure(
     workers: int = 1,
     progress: Callable[[str], None] | None = None,
     by_day: bool = False,
+    after_failure_s: float | None = None,
 ) -> list[dict[str, Any]]:
     """Each flight of ``folder`` with ground truth, against an airframe identified without
     it (``score --leave-one-out``'s folds; with ``by_day``, without any flight of its day, as
     ``score --leave-out-day``), with each fault written in from half-way through its nominal
-    part. Everything written goes to a temporary folder, removed at the end."""
+    part (or ``after_failure_s`` after its failure's onset). Everything written goes to a
+    temporary folder, removed at the end."""
     import tempfile
     from concurrent.futures import ProcessPoolExecutor
 
@@ -922,7 +950,7 @@ def measure(
     with tempfile.TemporaryDirectory(prefix="log-faults-") as tmp:
         jobs = [
             (i, fold_of[i], src, truth, inputs, options, config, specs, fault_duration_s,
-             Path(tmp))
+             Path(tmp), after_failure_s)
             for i, (src, truth) in enumerate(flights)
         ]  # fmt: skip
         if workers > 1:
@@ -962,17 +990,25 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="identify without every flight of the replayed flight's day (its log's UTC date)",
     )
+    parser.add_argument(
+        "--after-failure",
+        type=float,
+        metavar="S",
+        help="start each fault S s after the flight's real failure (flights without one skipped)",
+    )
     parser.add_argument("--json", action="store_true", help="print rows and summary as JSON")
     args = parser.parse_args(argv)
     try:
         specs = parse_faults(args.faults)
         if args.fault_duration is not None and not args.fault_duration > 0:
             raise LogFaultError(f"--fault-duration must be > 0 s, got {args.fault_duration}")
+        if args.after_failure is not None and not args.after_failure >= 0:
+            raise LogFaultError(f"--after-failure must be >= 0 s, got {args.after_failure}")
         if not args.dir.is_dir():
             raise LogFaultError(f"{args.dir}: no such folder")
         started = time.monotonic()
         rows = measure(args.dir, args.servos, specs, args.fault_duration, args.workers, _say,
-                       args.leave_out_day)  # fmt: skip
+                       args.leave_out_day, args.after_failure)  # fmt: skip
     except (LogFaultError, ValueError) as exc:
         print(f"log_faults: {exc}", file=sys.stderr)
         return 2

@@ -102,3 +102,34 @@ def test_summarise_counts_skips_and_groups_the_gyro_biases():
 def test_an_alarm_after_the_real_failure_is_not_the_sensor_fault_found():
     row = score_replay(Q2, [_event("detected", 80.5)], [], failure_onset_s=80.0)
     assert row["delay_s"] is None and not row["detected_in_5s"]
+
+
+def test_a_fault_after_the_real_failure_is_scored_on_the_sensor_events_alone():
+    """Written 3 s after the failure's onset (``--after-failure 3``): the failure's own
+    detection and naming are neither the fault found nor a false alarm before it."""
+    fault = LogFault("gyro_p", "RAW_IMU", "bias", 0.05, 83.0)
+    failure = [_event("detected", 80.4), _event("isolated", 80.4, "actuator", "throttle")]
+    named = _event("isolated", 84.6, "sensor", "gyro p, IMU 1")
+    row = score_replay(fault, [*failure, named], baseline=failure, failure_onset_s=80.0)
+    assert row["delay_s"] == 1.6 and row["detected_in_window"] and row["named_right"]
+    assert not row["false_alarm"] and not row["baseline_alarm"]
+    assert row["found_during_fault"] and row["named_during_fault"]
+    assert row["failure_found_5s"] is True
+    unnamed = score_replay(fault, failure, baseline=failure, failure_onset_s=80.0)
+    assert unnamed["delay_s"] is None and not unnamed["found_during_fault"]
+    assert not unnamed["false_alarm"] and unnamed["failure_found_5s"] is True
+    # a sensor named after the failure but before the fault is a false alarm
+    early = _event("isolated", 81.0, "sensor", "airspeed (pitot)")
+    assert score_replay(fault, [*failure, early, named], failure, 80.0)["false_alarm"]
+
+
+def test_faults_after_the_failure_skip_a_flight_without_one(tmp_path):
+    from fdi_service.evaluation.log_faults import NO_FAILURE, fault_start_s, score_flight
+
+    assert fault_start_s({"failure_start_s": 80.0}, 200.0, 3.0) == 83.0
+    assert fault_start_s({"failure_start_s": 80.0}, 200.0) == 40.0
+    assert fault_start_s({"failure_start_s": None}, 200.0, 3.0) == 100.0
+    spec = FaultSpec("bias", "gyro_q", 0.05, "SCALED_IMU2")
+    rows = score_flight(0, tmp_path / "x.tlog", {}, {}, {}, (spec,), None, tmp_path, 3.0)
+    assert rows == [{"log": "x.tlog", "kind": "bias", "quantity": "gyro_q",
+                     "unit": "SCALED_IMU2", "size": 0.05, "skipped": NO_FAILURE}]  # fmt: skip
