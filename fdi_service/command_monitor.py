@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -87,6 +87,21 @@ AFTER_A_FAILURE = frozenset({"frozen", "held", "pair"})
 # an emergency descent leaves (sideslip, the baro's lag in a fast descent: the baro drift pair
 # came 5.6 thresholds out after 10-05-15-55's engine failure), so they name nothing after one.
 REDUNDANT_AFTER_A_FAILURE: frozenset[str] = frozenset(map(gyro_quantity, GYRO_AXES))
+
+
+def names_after_a_failure(test: str, parts: Collection[str], failed: Collection[str]) -> bool:
+    """Whether a finding of the command path's ``test`` on ``parts`` (the part, and a pair's
+    other output) is evidence once ``failed`` have: a test of AFTER_A_FAILURE, and not a
+    pair's whose other output failed, the failure being what parts the two (on ALFA, a rudder /
+    aileron mixing pair named the rudder 21 s into a left aileron failure, in airframes
+    identified on 3 and 5 flights)."""
+    return test in AFTER_A_FAILURE and not set(parts) & set(failed)
+
+
+def unit_named_after_a_failure(quantity: str) -> bool:
+    """Whether a redundant pair of ``quantity`` names a unit once an actuator has failed
+    (:data:`REDUNDANT_AFTER_A_FAILURE`)."""
+    return quantity in REDUNDANT_AFTER_A_FAILURE
 
 
 @dataclass(frozen=True)
@@ -735,19 +750,15 @@ class CommandMonitor:
         return tuple(events)
 
     def _holds_after(self, finding: Finding) -> bool:
-        """Whether a finding is evidence after an actuator failure (:data:`AFTER_A_FAILURE`):
-        not a pair's whose other output is the part already named, whose failure is what parts
-        the two (on ALFA, a rudder / aileron mixing pair named the rudder 21 s into a left
-        aileron failure, in airframes identified on 3 and 5 flights)."""
-        if finding.test not in AFTER_A_FAILURE:
-            return False
-        return not (finding.test == "pair" and finding.partner in self._latch.parts)
+        """Whether a finding is evidence after an actuator failure (names_after_a_failure)."""
+        involved = (finding.channel, finding.partner) if finding.partner else (finding.channel,)
+        return names_after_a_failure(finding.test, involved, self._latch.parts)
 
     def _after_an_actuator_failure(self, finding: RedundancyFinding) -> bool:
         """Whether a part has failed and this redundancy no longer holds in the new regime
         (:data:`REDUNDANT_AFTER_A_FAILURE`)."""
         failed = FaultClass.ACTUATOR in self._latch.classes
-        return failed and finding.quantity not in REDUNDANT_AFTER_A_FAILURE
+        return failed and not unit_named_after_a_failure(finding.quantity)
 
     def _sensor_event(
         self, kind: str, finding: RedundancyFinding, fault_class: FaultClass | None
@@ -973,4 +984,6 @@ __all__ = [
     "CommandResult",
     "command_path_layout",
     "is_identified",
+    "names_after_a_failure",
+    "unit_named_after_a_failure",
 ]

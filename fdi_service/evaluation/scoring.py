@@ -269,8 +269,9 @@ def by_class(failures: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]
 
 
 def _closest(flights: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """The flight whose nominal part came nearest to a threshold, and each test's closest
-    approach over the flights (largest first): leave-one-out only."""
+    """The flight whose nominal part came nearest to a threshold, each test's closest
+    approach over the flights (largest first), and the failure flight where a test that may
+    still name a part came nearest to naming one that did not fail: leave-one-out only."""
     approaches = [
         {**f["closest_approach"], "log": f["log"]} for f in flights if f.get("closest_approach")
     ]
@@ -282,9 +283,15 @@ def _closest(flights: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             key = (approach["test"], approach["channel"])
             if key not in by_test or approach["ratio"] > by_test[key]["ratio"]:
                 by_test[key] = {**approach, "log": flight["log"]}
+    after = [
+        {**f["after_failure_approach"], "log": f["log"]}
+        for f in flights
+        if f.get("after_failure_approach")
+    ]
     return {
         "closest_approach": max(approaches, key=lambda a: a["ratio"]),
         "closest_by_test": sorted(by_test.values(), key=lambda a: -a["ratio"]),
+        **({"closest_after_failure": max(after, key=lambda a: a["ratio"])} if after else {}),
     }
 
 
@@ -324,6 +331,14 @@ def format_scores(flights: Sequence[Mapping[str, Any]], summary: Mapping[str, An
         lines.append(
             "  closest per kind of test: "
             + "; ".join(f"{k} {a['ratio']:.2f} ({a['channel']})" for k, a in kinds.items())
+        )
+    after = s.get("closest_after_failure")
+    if after:
+        lines.append(
+            f"  closest approach after a failure of a test that may still name a part: "
+            f"{after['ratio']:.2f} ({after['test']} test, {after['channel']}, "
+            f"{after['time_s']:.1f} s into {str(after['log']).rsplit('/', 1)[-1]}); 1.00 would "
+            f"name a part that did not fail"
         )
     lines.append(
         f"  recall {num(s['recall'], '.3f')} within {s['window_s']:g} s "

@@ -179,12 +179,17 @@ def fold_document(inputs: Inputs, fold: Fold, options: IdentifyOptions) -> dict[
 
 
 def approaches(
-    airframe: IdentifiedAirframe, flight: FlightArrays, options: IdentifyOptions
+    airframe: IdentifiedAirframe,
+    flight: FlightArrays,
+    options: IdentifyOptions,
+    since_s: float = -math.inf,
 ) -> list[dict[str, Any]]:
     """Per test that runs (each command path test of each part, each response state, each
-    redundant pair): its largest statistic / threshold over the flight's nominal part, where
-    the tests were calibrated (in flight, in the modes identified), with the time; 1.0 would
-    have been a false alarm. Largest first."""
+    redundant pair, with its ``quantity``): its largest statistic / threshold over ``flight``
+    (its nominal part, or the whole flight with ``since_s`` its failure's onset: the tests run
+    from its start, their statistics counted from ``since_s`` on), where the tests were
+    calibrated (in flight, in the modes identified), with the time; 1.0 would have been an
+    alarm. Largest first."""
     from fdi_service.identification.redundancy import run_on_flight
 
     model = airframe.command_path
@@ -194,33 +199,37 @@ def approaches(
     parts, pairs = [c.name for c in model.channels], [pair_label(p) for p in model.pairs]
     times = flight.time_s
     tests = [
-        ("residual", run.residual, model.residual_thresholds, parts, times),
-        ("frozen", run.frozen, model.frozen_thresholds, parts, times),
-        ("held", run.held, model.held_thresholds, parts, times),
-        ("pair", run.pair, model.pair_thresholds, pairs, times),
+        ("residual", run.residual, model.residual_thresholds, parts, times, None),
+        ("frozen", run.frozen, model.frozen_thresholds, parts, times, None),
+        ("held", run.held, model.held_thresholds, parts, times, None),
+        ("pair", run.pair, model.pair_thresholds, pairs, times, None),
     ]
     if model.response is not None:  # its "channel" is the measured state that departed
         tests.append(("response", run.response, model.response_thresholds,
-                      model.response.states, times))  # fmt: skip
+                      model.response.states, times, None))  # fmt: skip
     redundancy = airframe.redundancy
     if redundancy is not None and redundancy.pairs:
         paired = run_on_flight(redundancy, flight)
         thresholds = np.array([p.threshold for p in redundancy.pairs])
         labels = [f"{p.label} ({p.test})" for p in redundancy.pairs]
-        tests.append(("redundancy", paired["statistics"], thresholds, labels, paired["time_s"]))
-    found = [a for test in tests for a in _column_approaches(*test)]
+        quantities = [p.quantity for p in redundancy.pairs]
+        tests.append(("redundancy", paired["statistics"], thresholds, labels, paired["time_s"],
+                      quantities))  # fmt: skip
+    found = [a for test in tests for a in _column_approaches(*test, since_s)]
     return sorted(found, key=lambda a: -a["ratio"])
 
 
 def _column_approaches(
     test: str, statistics: np.ndarray, thresholds: np.ndarray, names: Sequence[str],
-    times: np.ndarray,
+    times: np.ndarray, quantities: Sequence[str] | None, since_s: float,
 ) -> list[dict[str, Any]]:  # fmt: skip
-    """Each column's largest statistic over its threshold (columns whose test is off, an
-    infinite threshold, or that never had a statistic, left out)."""
+    """Each column's largest statistic over its threshold from ``since_s`` on (columns whose
+    test is off, an infinite threshold, or that never had a statistic, left out)."""
     out = []
+    times = np.asarray(times)
+    counted = times >= since_s
     for column, name in enumerate(names):
-        values = statistics[:, column]
+        values = np.where(counted, statistics[:, column], np.nan)
         if not math.isfinite(thresholds[column]) or not np.isfinite(values).any():
             continue
         step = int(np.nanargmax(values))
@@ -229,5 +238,6 @@ def _column_approaches(
             "test": test,
             "channel": name,
             "time_s": round(float(times[step]), 1),
+            **({"quantity": quantities[column]} if quantities is not None else {}),
         })  # fmt: skip
     return out

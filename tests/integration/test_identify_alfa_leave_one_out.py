@@ -81,5 +81,12 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
                                                 "response", "redundancy"}  # fmt: skip
     assert any(a["test"] == "redundancy" for a in approaches)
     assert summary["false_alarms"] == 0
+    # after each failure, the tests that may still name a part (the monitor's rule): 0.37 of a
+    # threshold at most (the gyro p pair, 5.5 s into 10-05-14-37's left aileron failure)
+    after = summary["closest_after_failure"]
+    assert 0.0 < after["ratio"] < 1.0
+    assert after["test"] in {"frozen", "held", "pair", "redundancy"}
+    flights = json.loads(scored.stdout)["flights"]
+    assert all("after_failure_approach" in f for f in flights if f["failure_type"])
     assert summary["channel_accuracy"] >= 0.9
     assert summary["side_accuracy"] == 1.0

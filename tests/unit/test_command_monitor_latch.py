@@ -145,6 +145,21 @@ def test_after_an_actuator_failure_a_gyro_pair_still_names_its_unit(monitor):
     assert monitor._redundancy_events([baro]) == ()  # a glide leaves the baro's relation
 
 
+def test_the_rule_after_a_failure_is_one_for_the_monitor_and_the_score():
+    from fdi_service.command_monitor import names_after_a_failure, unit_named_after_a_failure
+
+    failed = {"aileron_left"}
+    assert names_after_a_failure("frozen", ["rudder"], failed)
+    assert names_after_a_failure("held", ["elevator"], failed)
+    assert not names_after_a_failure("residual", ["rudder"], failed)  # the loop's law is gone
+    assert not names_after_a_failure("response", ["p"], failed)
+    assert not names_after_a_failure("pair", ["aileron_right", "aileron_left"], failed)
+    assert names_after_a_failure("pair", ["rudder", "aileron_right"], failed)
+    assert [unit_named_after_a_failure(q) for q in ("gyro r", "airspeed", "baro altitude")] == [
+        True, False, False
+    ]  # fmt: skip
+
+
 def test_a_signal_is_a_dropout_after_its_limit_missing_and_restored_when_back(monitor):
     """The screen of the identified monitor's signals, step by step: a signal that has
     delivered and then misses dropout_steps (10) steps fires "dropout" once; its first step

@@ -57,6 +57,18 @@ def test_the_leave_one_out_summary_gives_each_tests_closest_approach():
         "closest per kind of test: redundancy 0.60 (gyro p (step)); response 0.40 (p); "
         "frozen 0.30 (rudder)" in text
     )
+    assert "closest_after_failure" not in summary  # no failure flight
+    flights[0]["after_failure_approach"] = {"ratio": 0.2, "test": "held", "channel": "rudder",
+                                            "time_s": 80.0}  # fmt: skip
+    flights[1]["after_failure_approach"] = {"ratio": 0.37, "test": "redundancy",
+                                            "channel": "gyro p (step)", "time_s": 77.9}  # fmt: skip
+    summary = summarise(flights, 5.0)
+    assert summary["closest_after_failure"] == {**flights[1]["after_failure_approach"],
+                                                "log": "b.tlog"}  # fmt: skip
+    assert (
+        "closest approach after a failure of a test that may still name a part: 0.37 "
+        "(redundancy test, gyro p (step), 77.9 s into b.tlog)" in format_scores(flights, summary)
+    )
 
 
 def test_truth_files_that_cannot_be_scored_against_are_each_named_with_why(tmp_path):
