@@ -78,7 +78,7 @@ def replay_log(
         reader_stats["reader"] = batch.reader
         _drive_batch(run, cast(BatchFed, monitor), batch)
     else:
-        clock, timed = timed_messages(path, monitor, backstep, reader_stats)
+        clock, timed = timed_messages(path, monitor, backstep, reader_stats, kind)
         _drive_messages(run, monitor, timed, Pacer() if realtime else None)
     if progress is not None:
         progress.close()
@@ -132,13 +132,18 @@ class _Run:
 
 
 def timed_messages(
-    path: Path, monitor: FaultMonitor, backstep_s: float, reader_stats: dict[str, Any]
+    path: Path,
+    monitor: FaultMonitor,
+    backstep_s: float,
+    reader_stats: dict[str, Any],
+    kind: str | None = None,
 ) -> tuple[LogClock, Iterator[tuple[float, Any, float]]]:
-    """The reference route's reading of ``path``: each decoded message the monitor wants, in
-    log order, as (log time, message, fraction of the log read), and the clock giving those
-    times (anchored by a median over the first START_RECORDS records; the autopilot's stamps
-    only where plausible). The reader's counters go into ``reader_stats``."""
-    records = READERS[log_kind(path)](path, monitor, reader_stats)
+    """The reference route's reading of ``path`` (of ``kind``, else told by :func:`log_kind`):
+    each decoded message the monitor wants, in log order, as (log time, message, fraction of
+    the log read), and the clock giving those times (anchored by a median over the first
+    START_RECORDS records; the autopilot's stamps only where plausible). The reader's counters
+    go into ``reader_stats``."""
+    records = READERS[kind or log_kind(path)](path, monitor, reader_stats)
     head = list(itertools.islice(records, START_RECORDS))
     offset = start_offset([(stamp, _clock_boot(msg)) for stamp, msg, _ in head])
     clock = LogClock(reboot_backstep_s=backstep_s, start_offset_s=offset)
