@@ -61,7 +61,7 @@ from fdi_service.estimation.transitions import (
 from fdi_service.estimation.types import FaultClass, FaultEvent, Mode
 from fdi_service.identification.airframe_file import IdentifiedAirframe
 from fdi_service.identification.logs import PARAMETER_MESSAGES, parameter
-from fdi_service.identification.servo_map import PART_LABELS, function_contradiction
+from fdi_service.identification.servo_map import PART_LABELS, contradictions, output_parameter
 from fdi_service.identification.signals import IN_FLIGHT_SPEED, SignalGrid
 from fdi_service.ingest.config import IngestConfig
 from fdi_service.monitor_contract import Lines, MonitorStep, Panel, Plot, PlotLayout
@@ -280,7 +280,8 @@ class CommandMonitor:
         self._steps = 0
         self.counts: Counter[str] = Counter()
         self.events: Counter[str] = Counter()
-        self.problems: set[str] = set()
+        self._output_params: dict[str, float] = {}  # the log's output parameters so far
+        self._contradicted: tuple[str, ...] = ()  # the servo map lines they contradict
         self._servo_seen: Counter[int] = Counter()
         self._mode_steps: Counter[int] = Counter()  # steps in each autopilot mode
         self._unmonitored_s: Counter[int] = Counter()  # s flown in each mode not identified in
@@ -447,21 +448,15 @@ class CommandMonitor:
         )  # fmt: skip
 
     def _check_parameter(self, msg: Any, kind: str) -> None:
-        """A SERVOn_FUNCTION of the log that contradicts the airframe's servo map."""
+        """An output parameter of the log (ArduPilot's SERVOn_FUNCTION, PX4's PWM_MAIN_FUNCn
+        and CA_SV_CSn_TYPE): where they contradict the airframe's servo map, as identify says
+        it (servo_map.contradictions)."""
         name, value = parameter(msg, kind)
-        if not (name.startswith("SERVO") and name.endswith("_FUNCTION")):
+        if not output_parameter(name):
             return
-        try:
-            servo, function = int(name[5:-9]), int(value)
-        except ValueError:  # also a NaN value
-            return
-        mapped = self.airframe.servo_map.outputs.get(servo)
-        drives = None if mapped is None else function_contradiction(mapped, function)
-        if drives is not None:
-            self.problems.add(
-                f"servo map does not match the log: the airframe has servo {servo} as "
-                f"{mapped}, the log's {name} = {function} ({drives})"
-            )
+        self._output_params[name] = value
+        found = contradictions(self.airframe.servo_map, self._output_params)
+        self._contradicted = tuple(f"servo map does not match the log: {line}" for line in found)
 
     def _count_mode(self, signals: Mapping[str, float]) -> None:
         """The steps in each autopilot mode, and the seconds flown in each one the airframe
@@ -503,7 +498,7 @@ class CommandMonitor:
         if self._rate_problem is None:
             self._rate_problem = self._servo_rate_problem()
         rate = [self._rate_problem] if self._rate_problem else []
-        return tuple(sorted({*self.problems, *rate, *self._unmonitored_modes()}))
+        return tuple(sorted({*self._contradicted, *rate, *self._unmonitored_modes()}))
 
     def _servo_rate_problem(self) -> str | None:
         model = self.airframe.command_path
@@ -515,7 +510,7 @@ class CommandMonitor:
         map the log's parameters contradict, servo outputs off the identified rate over the
         whole log, a command path never observable, a mapped servo never set."""
         rate = self._servo_rate_problem()
-        problems = {*self.problems, *([rate] if rate else [])}
+        problems = {*self._contradicted, *([rate] if rate else [])}
         if self.grid.counts["steps"] and not self.counts["observable"]:
             problems.add("the command path was never observable on this log" + self._unobserved())
         for servo in self.airframe.servo_map.servos:

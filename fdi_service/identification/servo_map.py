@@ -15,6 +15,7 @@ parameters (PARAM_VALUE in a tlog, PARM in a .bin) or PX4's PWM_MAIN_FUNCn and C
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -205,6 +206,15 @@ def px4_function_contradiction(part: str, function: int, params: Mapping[str, fl
     if surface is None or surface == part or (one_aileron and sides):
         return None
     return PART_LABELS.get(surface, surface)
+
+
+_OUTPUT_PARAMETER = re.compile(r"SERVO\d+_FUNCTION|PWM_MAIN_FUNC\d+|CA_SV_CS\d+_TYPE")
+
+
+def output_parameter(name: str) -> bool:
+    """Whether :func:`contradictions` reads parameter ``name``: SERVOn_FUNCTION, PWM_MAIN_FUNCn,
+    CA_SV_CSn_TYPE."""
+    return bool(_OUTPUT_PARAMETER.fullmatch(name))
 
 
 def contradictions(servo_map: ServoMap, params: Mapping[str, float]) -> list[str]:

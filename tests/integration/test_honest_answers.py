@@ -291,14 +291,14 @@ def test_a_replay_says_the_logs_servo_functions_contradict_the_airframe(capfd):
     result = in_process(cli.main, ["replay", str(log), "--airframe", "carbonz"], capfd)
     assert result.returncode == 2
     said = [line for line in result.stderr.splitlines() if "does not match the log" in line]
-    assert said == [
-        "fdi-service replay: uavlogviewer_vtol.tlog: servo map does not match the log: the "
-        f"airframe has servo {servo} as {part}, the log's SERVO{servo}_FUNCTION = {function}"
-        for servo, part, function in (
-            (3, "throttle", "75 (tilt motor front left)"),
-            (4, "rudder", "76 (tilt motor front right)"),
-            (5, "aileron_left", "33 (motor 1)"),
-            (6, "aileron_right", "34 (motor 2)"),
+    assert said == [  # as identify says it (servo_map.contradictions)
+        "fdi-service replay: uavlogviewer_vtol.tlog: servo map does not match the log: servo "
+        f"{servo} is {drives} (SERVO{servo}_FUNCTION {function}) there, not {part}"
+        for servo, part, function, drives in (
+            (3, "throttle", 75, "tilt motor front left"),
+            (4, "rudder", 76, "tilt motor front right"),
+            (5, "aileron_left", 33, "motor 1"),
+            (6, "aileron_right", 34, "motor 2"),
         )
     ]
 

@@ -160,6 +160,26 @@ def test_the_rule_after_a_failure_is_one_for_the_monitor_and_the_score():
     ]  # fmt: skip
 
 
+def test_a_px4_logs_output_parameters_that_contradict_the_servo_map_are_said(monitor):
+    """PX4's PWM_MAIN_FUNCn and CA_SV_CSn_TYPE, in either order, as identify reads them: the
+    Carbon Z's elevator output (servo 2) driving PX4's servo 1, a rudder there."""
+    from pymavlink.dialects.v20 import common
+
+    def param(name: str, value: float) -> object:
+        return common.MAVLink_param_value_message(name.encode(), value, 9, 1, 0)
+
+    monitor.feed(param("PWM_MAIN_FUNC2", 201.0), 1.0)
+    monitor.feed(param("PWM_MAIN_FUNC3", 101.0), 1.0)  # motor 1: the throttle, as mapped
+    assert monitor.unfit() == ()  # which surface servo 1 is: not known yet
+    monitor.feed(param("CA_SV_CS0_TYPE", 4.0), 1.1)
+    assert monitor.unfit() == (
+        "servo map does not match the log: servo 2 is rudder (PWM_MAIN_FUNC2 201) there, "
+        "not elevator",
+    )
+    monitor.feed(param("CA_SV_CS0_TYPE", 3.0), 1.2)  # sent again: the elevator after all
+    assert monitor.unfit() == ()
+
+
 def test_a_signal_is_a_dropout_after_its_limit_missing_and_restored_when_back(monitor):
     """The screen of the identified monitor's signals, step by step: a signal that has
     delivered and then misses dropout_steps (10) steps fires "dropout" once; its first step
