@@ -207,9 +207,8 @@ class CommandPathModel:
     servo_rate_hz: float = math.nan
 
     def tests_in(self, mode: float) -> bool:
-        """Whether the tests run in autopilot ``mode`` (NaN: not known): one the model was
-        identified in, or any where it records none."""
-        return not self.modes or (mode == mode and int(mode) in self.modes)
+        """Whether the tests run in autopilot ``mode`` (:func:`tested_in` its modes)."""
+        return tested_in(self.modes, mode)
 
     @cached_property
     def residual_thresholds(self) -> np.ndarray:
@@ -234,6 +233,13 @@ class CommandPathModel:
 
 SERVO_RATE_TOLERANCE = 1.5  # a servo stream this many times faster or slower does not fit
 SERVO_RATE_MIN_S = 30.0  # the stream's rate is judged over at least this long
+
+
+def tested_in(modes: Sequence[int], mode: float) -> bool:
+    """Whether tests identified in autopilot ``modes`` run in ``mode`` (NaN: not known): one of
+    them, or any where none are recorded. The one rule for the monitor's pause, its count of
+    unmonitored flight and the steps identify fits and calibrates on."""
+    return not modes or (mode == mode and int(mode) in modes)
 
 
 def servo_rate_problem(identified_hz: float, samples: int, seconds: float) -> str | None:

@@ -28,6 +28,7 @@ from fdi_service.estimation.command_path import (
     PairModel,
     PreparedStep,
     regressors,
+    tested_in,
 )
 from fdi_service.estimation.response import prepared_steps
 from fdi_service.identification.thresholds import (
@@ -110,10 +111,12 @@ def envelope(
 
 
 def in_modes(flight: FlightArrays, modes: Sequence[int]) -> np.ndarray:
+    """The steps of ``flight`` whose autopilot mode the tests of ``modes`` run in
+    (:func:`fdi_service.estimation.command_path.tested_in`); every step without a mode signal."""
     mode = flight.signals.get("mode")
-    if not modes or mode is None:
+    if mode is None:
         return np.ones(len(flight.time_s), dtype=bool)
-    return np.isin(np.nan_to_num(mode, nan=-1).astype(int), list(modes))
+    return np.fromiter((tested_in(modes, m) for m in mode.tolist()), bool, len(mode))
 
 
 def fit_channel(
