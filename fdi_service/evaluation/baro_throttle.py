@@ -1,0 +1,177 @@
+"""How the baro's reading against the GPS altitude moves with the throttle, on flights with
+ground truth.
+
+The baro / GPS pair (fdi_service.estimation.redundancy) takes the difference of the baro's
+pressure altitude and the GPS altitude, scaled and offset as fitted, as a constant plus noise.
+A barometer inside a fuselage also reads the static pressure the propeller's slipstream makes
+there, which moves with the throttle. This study measures that on each flight's nominal part
+in flight: the slope of the difference on the throttle output (m per 100 us, with the flight's
+own offset) and its correlation; the slope pooled over the flights (one offset per flight);
+how far the difference departs from its mean over the 30 s before, with and without the pooled
+slope taken out (the spread a pair's window is tested against); and at each failure's onset
+the step of the difference (the mean of the 10 s from 1 s after the onset against the 10 s
+before) beside the step the pooled slope gives for the throttle's own change.
+
+    python -m fdi_service.evaluation.baro_throttle ../shared/data/real/alfa --airframe carbonz
+
+The pair's scale and offset are the airframe's; its thresholds are not used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+PER_US = 100.0  # the slope's unit of throttle: m per 100 us
+BASELINE_S = 30.0  # the departures' mean before, as the pairs' baseline (RedundancyModel)
+STEP_WINDOW_S = (1.0, 11.0)  # the onset's step: from 1 s to 11 s after, against the 10 s before
+
+
+@dataclass(frozen=True)
+class FlightFigures:
+    log: str
+    slope: float  # m per PER_US of throttle, the flight's own fit
+    correlation: float
+    throttle_range_us: tuple[float, float]  # its 5 % and 95 % in the nominal part
+    onset_step_m: float | None = None  # the difference's step at the failure's onset
+    throttle_step_us: float | None = None  # the throttle output's own change there
+
+
+def throttle_slope(difference: np.ndarray, throttle: np.ndarray) -> tuple[float, float]:
+    """(m per PER_US, correlation) of ``difference`` on ``throttle`` where both are finite."""
+    ok = np.isfinite(difference) & np.isfinite(throttle)
+    if ok.sum() < 10 or np.ptp(throttle[ok]) == 0:
+        return math.nan, math.nan
+    slope = np.polyfit(throttle[ok] / PER_US, difference[ok], 1)[0]
+    return float(slope), float(np.corrcoef(throttle[ok], difference[ok])[0, 1])
+
+
+def pooled_slope(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> float:
+    """The slope over every (difference, throttle) pair of arrays, one offset each."""
+    xs, ys = [], []
+    for difference, throttle in pairs:
+        ok = np.isfinite(difference) & np.isfinite(throttle)
+        if ok.sum() >= 10:
+            xs.append(throttle[ok] / PER_US - np.mean(throttle[ok] / PER_US))
+            ys.append(difference[ok] - np.mean(difference[ok]))
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    return float(x @ y / (x @ x))
+
+
+def departures(values: np.ndarray, steps: int) -> np.ndarray:
+    """Each value less the mean of the finite ones among the ``steps`` before it (NaN where
+    fewer than half of them are)."""
+    finite = np.isfinite(values)
+    sums = np.concatenate([[0.0], np.cumsum(np.where(finite, values, 0.0))])
+    counts = np.concatenate([[0], np.cumsum(finite)])
+    k = np.arange(len(values))
+    start = np.maximum(k - steps, 0)
+    n = counts[k] - counts[start]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = (sums[k] - sums[start]) / n
+    return np.where(n > steps // 2, values - mean, math.nan)
+
+
+def _step(values: np.ndarray, time_s: np.ndarray, onset: float) -> float:
+    before = (time_s >= onset - 10.0) & (time_s < onset)
+    after = (time_s >= onset + STEP_WINDOW_S[0]) & (time_s < onset + STEP_WINDOW_S[1])
+    return float(np.nanmean(values[after]) - np.nanmean(values[before]))
+
+
+def measure(folder: Path, airframe: str, servos: str | None) -> dict:
+    """Each flight's figures, the pooled slope and the departures' spread with and without it."""
+    from fdi_service.airframes import load_airframe
+    from fdi_service.estimation.redundancy import measurement
+    from fdi_service.evaluation.scoring import find_flights
+    from fdi_service.identification.identify import IdentifyOptions, LogSpec, in_flight, read_inputs
+    from fdi_service.identification.servo_map import parse_servo_map
+
+    loaded = load_airframe(airframe)
+    redundancy = getattr(loaded, "redundancy", None)
+    pair = next((p for p in getattr(redundancy, "pairs", ()) if p.quantity == "baro altitude"
+                 and not p.drift), None)  # fmt: skip
+    if pair is None:
+        raise ValueError(f"{airframe}: no baro / GPS pair to take the scale and offset from")
+    options = IdentifyOptions()
+    servo_map = parse_servo_map(servos) if servos else loaded.servo_map
+    figures, pairs = [], []
+    for path, truth in find_flights(folder):
+        (flight,) = read_inputs([LogSpec(path)], servo_map, options.dt).flights
+        onset = truth.get("failure_start_s")
+        difference = measurement("baro_altitude", flight.signals) - (
+            pair.scale * measurement("gps_alt", flight.signals) + pair.offset
+        )
+        throttle = flight.outputs.get("throttle", np.full(len(flight.time_s), math.nan))
+        flying = in_flight(flight, options)
+        nominal = flying & (flight.time_s < onset if onset else True)
+        d, u = np.where(nominal, difference, math.nan), np.where(nominal, throttle, math.nan)
+        slope, r = throttle_slope(d, u)
+        finite = u[np.isfinite(u)]
+        span = tuple(float(v) for v in np.percentile(finite, [5, 95])) if finite.size else ()
+        steps: dict[str, float] = {}
+        if onset:
+            both = np.where(flying, difference, math.nan), np.where(flying, throttle, math.nan)
+            steps = {"onset_step_m": _step(both[0], flight.time_s, onset),
+                     "throttle_step_us": _step(both[1], flight.time_s, onset)}  # fmt: skip
+        figures.append(FlightFigures(path.name, slope, r, span, **steps))
+        pairs.append((d, u))
+    pooled = pooled_slope(pairs)
+    steps_30s = round(BASELINE_S / options.dt)
+    spread = {}
+    for label, slope in (("as fitted", 0.0), ("throttle taken out", pooled)):
+        each = [departures(d - slope * u / PER_US, steps_30s) for d, u in pairs]
+        spread[label] = {
+            "median_sd_m": float(np.median([np.nanstd(e) for e in each])),
+            "worst_999_m": float(max(np.nanpercentile(np.abs(e), 99.9) for e in each)),
+        }
+    return {"flights": figures, "pooled_slope": pooled, "departures": spread}
+
+
+def _table(result: dict) -> str:
+    header = ("| flight | slope m/100 us | r | throttle 5-95 % us | step at onset m | "
+              "throttle step us | the pooled slope's step m |")  # fmt: skip
+    lines = [header, "|---|---|---|---|---|---|---|"]
+    pooled = result["pooled_slope"]
+    for f in result["flights"]:
+        span = "-".join(f"{v:.0f}" for v in f.throttle_range_us)
+        onset = "- | - | -" if f.onset_step_m is None else (
+            f"{f.onset_step_m:.2f} | {f.throttle_step_us:.0f} | "
+            f"{pooled * f.throttle_step_us / PER_US:.2f}")  # fmt: skip
+        lines.append(f"| {f.log} | {f.slope:.2f} | {f.correlation:.2f} | {span} | {onset} |")
+    lines.append(f"pooled slope {pooled:.3f} m per 100 us")
+    for label, s in result["departures"].items():
+        lines.append(f"departure from the 30 s before, {label}: median sd {s['median_sd_m']:.2f}"
+                     f" m, worst 99.9 % {s['worst_999_m']:.2f} m")  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m fdi_service.evaluation.baro_throttle",
+                                     description=__doc__.splitlines()[0])  # fmt: skip
+    parser.add_argument("dir", type=Path, help="folder of logs with .truth.json beside")
+    parser.add_argument("--airframe", default="carbonz", help="airframe name or file")
+    parser.add_argument("--servos", help="servo map when not the airframe's")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    args = parser.parse_args(argv)
+    try:
+        result = measure(args.dir, args.airframe, args.servos)
+    except (OSError, ValueError) as exc:
+        print(f"baro_throttle: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        result = {**result, "flights": [vars(f) for f in result["flights"]]}
+        print(json.dumps(result, indent=1))
+    else:
+        print(_table(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
