@@ -301,9 +301,11 @@ def test_fading_factors_are_at_least_one(innovations, propagated, present, G, H)
         window.push(value, mask)
     cov, counts = window.sample_covariance()
     D = G @ G.T
-    # the model's H and D H^T are fixed and sane (an H of subnormal entries, which hypothesis
-    # draws now and then, has a pseudo-inverse near 1e300 whose products overflow)
-    assume(np.linalg.cond(H) < 1e8 and np.linalg.cond(D @ H.T) < 1e8)
+    # the model's H and D H^T are fixed and sane: full rank at a scale a model has (an H of
+    # subnormal entries, which hypothesis draws now and then, is well conditioned but has a
+    # pseudo-inverse near 1e300 whose products overflow)
+    smallest = [np.linalg.svd(m, compute_uv=False).min() for m in (H, D @ H.T)]
+    assume(min(smallest) > 1e-6)
     phi = fading_factors(
         cov,
         counts,
