@@ -84,8 +84,9 @@ AFTER_A_FAILURE = frozenset({"frozen", "held", "pair"})
 # uncertainty each window's departure carries, and a unit is named only if the windows wholly
 # after the departure still stand. The pitot against its pressure or the airspeed triangle, and
 # the baro against the GPS, are relations fitted in nominal flight that an engine-out glide or
-# an emergency descent leaves (sideslip, the baro's lag in a fast descent: the baro drift pair
-# came 5.6 thresholds out after 10-05-15-55's engine failure), so they name nothing after one.
+# an emergency descent leaves (sideslip; the slipstream the baro reads, which a dead engine
+# takes away: 0.5-2.9 m, evaluation.baro_throttle, and the baro drift pair 6.4 thresholds out
+# after 10-05-15-55's engine failure), so they name nothing after one.
 REDUNDANT_AFTER_A_FAILURE: frozenset[str] = frozenset(map(gyro_quantity, GYRO_AXES))
 
 
