@@ -555,18 +555,20 @@ def score_replay(
     baseline: list[dict[str, Any]],
     failure_onset_s: float | None,
     kept: Callable[[float, float], float | None] | None = None,
+    around_failure: bool = False,
 ) -> dict[str, Any]:
     """One faulty replay's events (``time_s`` from the log's first frame) against the fault:
     the first alarm at or after its start, the first name given within the long window, a
     false alarm before it, whether the fault-free replay also alarmed in that window, the
     clearing after ``end_s`` and a real failure still found after the fault. A fault that
     starts before the real failure's onset is scored up to it (an alarm after the onset is
-    that failure's); one that starts after it, on the events that are not the failure's own
+    that failure's); one that starts after it, or is written ``around_failure`` (at a time
+    from its onset, before or after), on the events that are not the failure's own
     (:func:`_of_the_failure`). ``kept(start, end)``, if given, says how much of that span the
     monitor's estimate of the quantity stayed with the fault-free run's: scored from the
     naming to the fault's end."""
     start, everything = fault.start_s, events
-    after = failure_onset_s is not None and start >= failure_onset_s
+    after = failure_onset_s is not None and (around_failure or start >= failure_onset_s)
     until = failure_onset_s if failure_onset_s is not None and not after else math.inf
     if after:
         events = [e for e in events if not _of_the_failure(e, failure_onset_s)]
@@ -748,7 +750,7 @@ def fault_start_s(
     truth: dict[str, Any], duration_s: float, after_failure_s: float | None = None
 ) -> float:
     """Half-way through the nominal part: to the failure's onset, else the whole flight; or
-    ``after_failure_s`` after the failure's onset."""
+    ``after_failure_s`` after the failure's onset (before it if negative)."""
     onset = truth.get("failure_start_s")
     if after_failure_s is not None and onset:
         return float(onset) + after_failure_s
@@ -769,7 +771,7 @@ def score_flight(
     """Every fault of ``specs`` written into ``src`` in turn and replayed with the airframe
     ``doc`` (identified without this flight), as ``fdi-service replay --airframe``: from
     half-way through the nominal part, or ``after_failure_s`` after the real failure's onset
-    (a flight without one is skipped)."""
+    (before it if negative; a flight without one is skipped)."""
     from fdi_service.airframes import load_airframe
     from fdi_service.config import with_airframe
     from fdi_service.identification.airframe_file import to_toml
@@ -784,6 +786,10 @@ def score_flight(
                  "size": spec.size, "skipped": NO_FAILURE}
                 for spec in specs for unit in spec.units(src)]  # fmt: skip
     start = fault_start_s(truth, log_duration_s(src), after_failure_s)
+    if start < 0:
+        return [{"log": src.name, "kind": spec.kind, "quantity": spec.quantity, "unit": unit,
+                 "size": spec.size, "skipped": f"the failure comes {onset:g} s into the log"}
+                for spec in specs for unit in spec.units(src)]  # fmt: skip
     end = None if fault_duration_s is None else start + fault_duration_s
     response = load_airframe(str(airframe)).command_path.response
     states = () if response is None else response.states
@@ -806,7 +812,8 @@ def score_flight(
             result = replay_log(faulty, config, on_step=steps.append)
             estimates = estimates_of(steps, result.origin_s)
             kept = _kept_for(spec.quantity, states, estimates, free_estimates)
-            scored = score_replay(fault, result.report["events"], baseline, onset, kept)
+            around = after_failure_s is not None
+            scored = score_replay(fault, result.report["events"], baseline, onset, kept, around)
             rows.append({"log": src.name, **scored})
     faulty.unlink(missing_ok=True)
     return rows
@@ -994,7 +1001,8 @@ def main(argv: list[str] | None = None) -> int:
         "--after-failure",
         type=float,
         metavar="S",
-        help="start each fault S s after the flight's real failure (flights without one skipped)",
+        help="start each fault S s after the flight's real failure (before it if S < 0; "
+        "flights without one skipped)",
     )
     parser.add_argument("--json", action="store_true", help="print rows and summary as JSON")
     args = parser.parse_args(argv)
@@ -1002,8 +1010,8 @@ def main(argv: list[str] | None = None) -> int:
         specs = parse_faults(args.faults)
         if args.fault_duration is not None and not args.fault_duration > 0:
             raise LogFaultError(f"--fault-duration must be > 0 s, got {args.fault_duration}")
-        if args.after_failure is not None and not args.after_failure >= 0:
-            raise LogFaultError(f"--after-failure must be >= 0 s, got {args.after_failure}")
+        if args.after_failure is not None and not math.isfinite(args.after_failure):
+            raise LogFaultError(f"--after-failure must be a number of s, got {args.after_failure}")
         if not args.dir.is_dir():
             raise LogFaultError(f"{args.dir}: no such folder")
         started = time.monotonic()

@@ -121,6 +121,16 @@ def test_a_fault_after_the_real_failure_is_scored_on_the_sensor_events_alone():
     # a sensor named after the failure but before the fault is a false alarm
     early = _event("isolated", 81.0, "sensor", "airspeed (pitot)")
     assert score_replay(fault, [*failure, early, named], failure, 80.0)["false_alarm"]
+    # written 1 s before the failure (``--after-failure -1``): found before the onset, named
+    # after the actuator is
+    before = LogFault("gyro_p", "RAW_IMU", "bias", 0.05, 79.0)
+    events = [_event("detected", 79.1), *failure[1:], _event("isolated", 80.6, "sensor",
+              "gyro p, IMU 1")]  # fmt: skip
+    row = score_replay(before, events, failure, 80.0, around_failure=True)
+    assert row["delay_s"] == pytest.approx(0.1) and row["named_right"] and not row["false_alarm"]
+    assert row["named_during_fault"] and row["failure_found_5s"] is True
+    alone = score_replay(before, events, failure, 80.0)  # scored up to the onset: not named
+    assert not alone["named_right"] and alone["named_as"] == "actuator throttle"
 
 
 def test_faults_after_the_failure_skip_a_flight_without_one(tmp_path):
