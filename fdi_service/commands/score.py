@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -205,38 +206,37 @@ def _held_out_score(
 ) -> dict[str, Any]:
     """Fold i's task: flight i replayed by a monitor of the airframe identified without it,
     scored, with how near its nominal part came to a false alarm and, after a failure, how
-    near a test that may still name a part came to naming one that did not fail."""
-    from fdi_service.identification.leave_one_out import approaches
+    near a test that may still name a part came to naming one that did not fail: the tests
+    run once over the whole log, counted before and after the onset."""
+    from fdi_service.identification.leave_one_out import approaches, test_runs
     from fdi_service.monitor import make_monitor
 
     path, truth = flights[i]
     monitor = make_monitor(config, airframe=airframe)
     score = _scored(path, truth, config, monitor, provenance, window)
-    score["approaches"] = approaches(airframe, flight, options)
+    runs = test_runs(airframe, flight.whole(), options)
+    cut = truth.get("failure_start_s")  # where nominal_parts ended the flight's nominal part
+    score["approaches"] = approaches(runs, until_s=math.inf if cut is None else float(cut))
     score["closest_approach"] = score["approaches"][0] if score["approaches"] else None
     if score["failure_start_s"] is not None:
-        after = _after_failure_approaches(path, score, airframe, options)
+        after = _after_failure_approaches(runs, score)
         score["after_failure_approach"] = after[0] if after else None
     return score
 
 
-def _after_failure_approaches(
-    path: Path, score: dict[str, Any], airframe: Any, options: Any
-) -> list[dict[str, Any]]:
-    """The whole flight's approaches from its failure's onset on, of the tests that may still
-    name a part once one has failed (the monitor's own rule) on parts that did not fail."""
+def _after_failure_approaches(runs: Any, score: dict[str, Any]) -> list[dict[str, Any]]:
+    """The approaches from the failure's onset on, of the tests that may still name a part
+    once one has failed (the monitor's own rule) on parts that did not fail."""
     from fdi_service.command_monitor import names_after_a_failure, unit_named_after_a_failure
     from fdi_service.evaluation.scoring import failed_parts
-    from fdi_service.identification.identify import LogSpec, read_inputs
     from fdi_service.identification.leave_one_out import approaches
 
     failed = failed_parts(score["failure_type"], score["failure_subtype"])
-    (whole,) = read_inputs([LogSpec(path)], airframe.servo_map, options.dt).flights
 
     def still_names(approach: dict[str, Any]) -> bool:
         if approach["test"] == "redundancy":
             return unit_named_after_a_failure(approach["quantity"])
         return names_after_a_failure(approach["test"], approach["channel"].split("+"), failed)
 
-    found = approaches(airframe, whole, options, since_s=score["failure_start_s"])
+    found = approaches(runs, since_s=score["failure_start_s"])
     return [a for a in found if still_names(a)]

@@ -79,6 +79,11 @@ class FlightArrays:
     def select(self, mask: np.ndarray) -> FlightArrays:
         return replace(self, use=self.use & mask)
 
+    def whole(self) -> FlightArrays:
+        """Every step of the log read, whatever was selected (a log's arrays are always the
+        whole log's: segments and selections only narrow ``use``)."""
+        return replace(self, use=np.ones(len(self.time_s), dtype=bool))
+
 
 def regressor_matrix(flight: FlightArrays, names: Sequence[str]) -> np.ndarray:
     """phi(k) for every step (rows): :func:`regressors` of the online detector on arrays."""

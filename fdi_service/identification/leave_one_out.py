@@ -178,18 +178,16 @@ def fold_document(inputs: Inputs, fold: Fold, options: IdentifyOptions) -> dict[
     return doc
 
 
-def approaches(
-    airframe: IdentifiedAirframe,
-    flight: FlightArrays,
-    options: IdentifyOptions,
-    since_s: float = -math.inf,
-) -> list[dict[str, Any]]:
-    """Per test that runs (each command path test of each part, each response state, each
-    redundant pair, with its ``quantity``): its largest statistic / threshold over ``flight``
-    (its nominal part, or the whole flight with ``since_s`` its failure's onset: the tests run
-    from its start, their statistics counted from ``since_s`` on), where the tests were
-    calibrated (in flight, in the modes identified), with the time; 1.0 would have been an
-    alarm. Largest first."""
+TestRun = tuple[str, np.ndarray, np.ndarray, Sequence[str], np.ndarray, Sequence[str] | None]
+
+
+def test_runs(
+    airframe: IdentifiedAirframe, flight: FlightArrays, options: IdentifyOptions
+) -> list[TestRun]:
+    """Each kind of test that runs (the command path's on each part, the response on each
+    state, each redundant pair, with its quantity) over ``flight`` where the tests were
+    calibrated (in flight, in the modes identified): (test, statistics by step and column,
+    thresholds, column names, step times, quantities or None)."""
     from fdi_service.identification.redundancy import run_on_flight
 
     model = airframe.command_path
@@ -198,7 +196,7 @@ def approaches(
     run = run_detector(model, flight)
     parts, pairs = [c.name for c in model.channels], [pair_label(p) for p in model.pairs]
     times = flight.time_s
-    tests = [
+    tests: list[TestRun] = [
         ("residual", run.residual, model.residual_thresholds, parts, times, None),
         ("frozen", run.frozen, model.frozen_thresholds, parts, times, None),
         ("held", run.held, model.held_thresholds, parts, times, None),
@@ -215,19 +213,30 @@ def approaches(
         quantities = [p.quantity for p in redundancy.pairs]
         tests.append(("redundancy", paired["statistics"], thresholds, labels, paired["time_s"],
                       quantities))  # fmt: skip
-    found = [a for test in tests for a in _column_approaches(*test, since_s)]
+    return tests
+
+
+def approaches(
+    runs: Sequence[TestRun], since_s: float = -math.inf, until_s: float = math.inf
+) -> list[dict[str, Any]]:
+    """Per column of :func:`test_runs`: its largest statistic / threshold over the steps from
+    ``since_s`` to before ``until_s`` (a failure flight's nominal part ends at its onset, and
+    after it the tests go on as they ran from the log's start), with the time; 1.0 would have
+    been an alarm. Largest first."""
+    found = [a for run in runs for a in _column_approaches(*run, since_s, until_s)]
     return sorted(found, key=lambda a: -a["ratio"])
 
 
 def _column_approaches(
     test: str, statistics: np.ndarray, thresholds: np.ndarray, names: Sequence[str],
-    times: np.ndarray, quantities: Sequence[str] | None, since_s: float,
+    times: np.ndarray, quantities: Sequence[str] | None, since_s: float, until_s: float,
 ) -> list[dict[str, Any]]:  # fmt: skip
-    """Each column's largest statistic over its threshold from ``since_s`` on (columns whose
-    test is off, an infinite threshold, or that never had a statistic, left out)."""
+    """Each column's largest statistic over its threshold from ``since_s`` to before
+    ``until_s`` (columns whose test is off, an infinite threshold, or that never had a
+    statistic there, left out)."""
     out = []
     times = np.asarray(times)
-    counted = times >= since_s
+    counted = (times >= since_s) & (times < until_s)
     for column, name in enumerate(names):
         values = np.where(counted, statistics[:, column], np.nan)
         if not math.isfinite(thresholds[column]) or not np.isfinite(values).any():
