@@ -777,20 +777,18 @@ def score_flight(
     from fdi_service.identification.airframe_file import to_toml
     from fdi_service.replay import replay_log
 
+    onset = truth.get("failure_start_s") or None
+    if after_failure_s is not None and onset is None:
+        return [_skipped(src, spec, unit, NO_FAILURE) for spec in specs for unit in spec.units(src)]
+    start = fault_start_s(truth, log_duration_s(src), after_failure_s)
+    if start < 0:
+        why = f"the failure comes {onset:g} s into the log"
+        return [_skipped(src, spec, unit, why) for spec in specs for unit in spec.units(src)]
+    end = None if fault_duration_s is None else start + fault_duration_s
+    around = after_failure_s is not None  # scored on the events that are not the failure's
     airframe = work / f"fold-{index}.toml"
     airframe.write_text(to_toml(doc))
     config = with_airframe(config, str(airframe))
-    onset = truth.get("failure_start_s") or None
-    if after_failure_s is not None and onset is None:
-        return [{"log": src.name, "kind": spec.kind, "quantity": spec.quantity, "unit": unit,
-                 "size": spec.size, "skipped": NO_FAILURE}
-                for spec in specs for unit in spec.units(src)]  # fmt: skip
-    start = fault_start_s(truth, log_duration_s(src), after_failure_s)
-    if start < 0:
-        return [{"log": src.name, "kind": spec.kind, "quantity": spec.quantity, "unit": unit,
-                 "size": spec.size, "skipped": f"the failure comes {onset:g} s into the log"}
-                for spec in specs for unit in spec.units(src)]  # fmt: skip
-    end = None if fault_duration_s is None else start + fault_duration_s
     response = load_airframe(str(airframe)).command_path.response
     states = () if response is None else response.states
     free_steps: list[Any] = []
@@ -801,10 +799,9 @@ def score_flight(
     rows = []
     for spec in specs:
         for unit in spec.units(src):
-            row = {"log": src.name, "kind": spec.kind, "quantity": spec.quantity, "unit": unit}
             problem = unit_problem(src, unit, start)
             if problem:
-                rows.append({**row, "size": spec.size, "skipped": problem})
+                rows.append(_skipped(src, spec, unit, problem))
                 continue
             fault = LogFault(spec.quantity, unit, spec.kind, spec.size, start, end)
             write_fault(src, faulty, fault)
@@ -812,11 +809,16 @@ def score_flight(
             result = replay_log(faulty, config, on_step=steps.append)
             estimates = estimates_of(steps, result.origin_s)
             kept = _kept_for(spec.quantity, states, estimates, free_estimates)
-            around = after_failure_s is not None
             scored = score_replay(fault, result.report["events"], baseline, onset, kept, around)
             rows.append({"log": src.name, **scored})
     faulty.unlink(missing_ok=True)
     return rows
+
+
+def _skipped(src: Path, spec: FaultSpec, unit: str, why: str) -> dict[str, Any]:
+    """The row of a fault not written into ``src``, with why."""
+    return {"log": src.name, "kind": spec.kind, "quantity": spec.quantity, "unit": unit,
+            "size": spec.size, "skipped": why}  # fmt: skip
 
 
 def _kept_for(
