@@ -61,6 +61,8 @@ def pooled_slope(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> float:
         if ok.sum() >= 10:
             xs.append(throttle[ok] / PER_US - np.mean(throttle[ok] / PER_US))
             ys.append(difference[ok] - np.mean(difference[ok]))
+    if not xs:
+        raise ValueError("no flight holds both the baro / GPS difference and the throttle")
     x, y = np.concatenate(xs), np.concatenate(ys)
     return float(x @ y / (x @ x))
 
@@ -88,6 +90,7 @@ def _step(values: np.ndarray, time_s: np.ndarray, onset: float) -> float:
 def measure(folder: Path, airframe: str, servos: str | None) -> dict:
     """Each flight's figures, the pooled slope and the departures' spread with and without it."""
     from fdi_service.airframes import load_airframe
+    from fdi_service.config import load_config
     from fdi_service.estimation.redundancy import measurement
     from fdi_service.evaluation.scoring import find_flights
     from fdi_service.identification.identify import IdentifyOptions, LogSpec, in_flight, read_inputs
@@ -99,7 +102,7 @@ def measure(folder: Path, airframe: str, servos: str | None) -> dict:
                  and not p.drift), None)  # fmt: skip
     if pair is None:
         raise ValueError(f"{airframe}: no baro / GPS pair to take the scale and offset from")
-    options = IdentifyOptions()
+    options = IdentifyOptions.from_config(load_config().get("identify"))  # identify's own
     servo_map = parse_servo_map(servos) if servos else loaded.servo_map
     figures, pairs = [], []
     for path, truth in find_flights(folder):

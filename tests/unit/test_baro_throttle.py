@@ -53,3 +53,9 @@ def test_on_alfa_the_baro_reads_the_throttle_and_taking_it_out_narrows_the_pair(
     assert engine.throttle_step_us < -300 and engine.onset_step_m > 1.0
     spread = result["departures"]
     assert spread["throttle taken out"]["median_sd_m"] < spread["as fitted"]["median_sd_m"]
+
+
+def test_no_flight_to_fit_on_is_said():
+    empty = np.full(20, math.nan)
+    with pytest.raises(ValueError, match="no flight holds both the baro / GPS difference"):
+        pooled_slope([(empty, empty)])
