@@ -47,6 +47,7 @@ from fdi_service.estimation.redundancy import (
     RedundancyDetector,
     RedundancyFinding,
     gyro_quantity,
+    output_channel,
 )
 from fdi_service.estimation.transitions import (
     AKF,
@@ -398,7 +399,7 @@ class CommandMonitor:
         channel_fresh = self._channel_fresh(fresh)
         self._servo_samples += any(channel_fresh.values())  # a SERVO_OUTPUT_RAW this step
         channel_fresh.update({n: fresh[n] for n in self._signal_names})
-        found = self._redundancy_step(values, fresh)
+        found = self._redundancy_step(values, fresh, outputs)
         signals, channel_fresh, added = self._healthy_units(signals, channel_fresh, values, fresh)
         command = self.detector.step(signals, outputs, channel_fresh, substitutes=added)
         command = self._defer_sensor_findings(command)
@@ -671,13 +672,20 @@ class CommandMonitor:
 
     # ------------------------------------------------------------------ redundant units
     def _redundancy_step(
-        self, values: Mapping[str, float], fresh: Mapping[str, bool]
+        self,
+        values: Mapping[str, float],
+        fresh: Mapping[str, bool],
+        outputs: Mapping[str, float],
     ) -> list[RedundancyFinding]:
-        """The redundant pairs' tests on this step's units (fdi_service.estimation.redundancy)."""
+        """The redundant pairs' tests on this step's units (fdi_service.estimation.redundancy),
+        with the servo outputs their relations read (the baro's throttle term)."""
         if self.redundancy is None:
             return []
         names = self._redundant_names
-        return self.redundancy.step({n: values[n] for n in names}, {n: fresh[n] for n in names})
+        signals = {n: values[n] for n in names}
+        for name in self.redundancy.model.output_signals:
+            signals[name] = outputs.get(output_channel(name) or "", math.nan)
+        return self.redundancy.step(signals, {n: fresh[n] for n in names})
 
     def _healthy_units(
         self,

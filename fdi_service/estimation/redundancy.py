@@ -167,6 +167,24 @@ def imu_signal(unit: str, axis: str) -> str:
     return f"{GYRO_PREFIX[unit]}_{axis}"
 
 
+# A servo output among a pair's cross signals: the baro inside the fuselage reads the static
+# pressure the propeller's slipstream makes there, so its relation to the GPS altitude carries a
+# throttle term. The output is the command path's (by the airframe's servo map), not a unit.
+OUTPUT_SIGNAL_PREFIX = "output:"
+
+
+def output_signal(channel: str) -> str:
+    """The cross signal of a servo output channel ("throttle" -> "output:throttle")."""
+    return f"{OUTPUT_SIGNAL_PREFIX}{channel}"
+
+
+def output_channel(name: str) -> str | None:
+    """The servo output channel a cross signal is of (None: a unit's signal)."""
+    if not name.startswith(OUTPUT_SIGNAL_PREFIX):
+        return None
+    return name.removeprefix(OUTPUT_SIGNAL_PREFIX)
+
+
 STAMP_TOLERANCE_MS = 5.0  # two IMU samples are of one instant when stamped this close
 
 
@@ -326,6 +344,13 @@ class RedundancyModel:
     missing: tuple[str, ...] = ()  # redundancies the logs did not hold ("no second IMU")
     disagreements: tuple[str, ...] = ()  # pairs that disagreed from the start, with size
     signals: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+    @property
+    def output_signals(self) -> tuple[str, ...]:
+        """The servo outputs the pairs' relations read (``output_signal`` names), once each:
+        what the monitor adds to the units' signals at each step."""
+        names = (n for pair in self.pairs for n in pair.cross_signals)
+        return tuple(dict.fromkeys(n for n in names if output_channel(n) is not None))
 
 
 def threshold_for_rate(rate_per_hour: float, dt: float, tests: int, windows: int) -> float:

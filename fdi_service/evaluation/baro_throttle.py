@@ -14,7 +14,9 @@ before) beside the step the pooled slope gives for the throttle's own change.
 
     python -m fdi_service.evaluation.baro_throttle ../shared/data/real/alfa --airframe carbonz
 
-The pair's scale and offset are the airframe's; its thresholds are not used.
+The pair's scale and offset are the airframe's; its thresholds are not used. Where the pair
+carries a throttle term itself (identify fits one beside the scale), the departures are given
+with that term taken out too.
 """
 
 from __future__ import annotations
@@ -26,8 +28,11 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+from fdi_service.estimation.redundancy import output_channel
 
 PER_US = 100.0  # the slope's unit of throttle: m per 100 us
 BASELINE_S = 30.0  # the departures' mean before, as the pairs' baseline (RedundancyModel)
@@ -127,14 +132,27 @@ def measure(folder: Path, airframe: str, servos: str | None) -> dict:
         pairs.append((d, u))
     pooled = pooled_slope(pairs)
     steps_30s = round(BASELINE_S / options.dt)
+    own = _own_term(pair)
     spread = {}
-    for label, slope in (("as fitted", 0.0), ("throttle taken out", pooled)):
+    slopes = [("without a throttle term", 0.0), ("the pooled slope taken out", pooled)]
+    if own is not None:
+        slopes.append(("the airframe's term taken out", own))
+    for label, slope in slopes:
         each = [departures(d - slope * u / PER_US, steps_30s) for d, u in pairs]
         spread[label] = {
             "median_sd_m": float(np.median([np.nanstd(e) for e in each])),
             "worst_999_m": float(max(np.nanpercentile(np.abs(e), 99.9) for e in each)),
         }
-    return {"flights": figures, "pooled_slope": pooled, "departures": spread}
+    return {"flights": figures, "pooled_slope": pooled, "airframe_term": own,
+            "departures": spread}  # fmt: skip
+
+
+def _own_term(pair: Any) -> float | None:
+    """The pair's own throttle coefficient (m per PER_US), None where it has none."""
+    for name, coefficient in zip(pair.cross_signals, pair.cross, strict=True):
+        if output_channel(name) == "throttle":
+            return coefficient * PER_US
+    return None
 
 
 def _table(result: dict) -> str:
@@ -149,6 +167,9 @@ def _table(result: dict) -> str:
             f"{pooled * f.throttle_step_us / PER_US:.2f}")  # fmt: skip
         lines.append(f"| {f.log} | {f.slope:.2f} | {f.correlation:.2f} | {span} | {onset} |")
     lines.append(f"pooled slope {pooled:.3f} m per 100 us")
+    if result["airframe_term"] is not None:
+        lines.append(f"the airframe's own term {result['airframe_term']:.3f} m per 100 us "
+                     "(fitted with its scale)")  # fmt: skip
     for label, s in result["departures"].items():
         lines.append(f"departure from the 30 s before, {label}: median sd {s['median_sd_m']:.2f}"
                      f" m, worst 99.9 % {s['worst_999_m']:.2f} m")  # fmt: skip

@@ -27,6 +27,7 @@ from fdi_service.estimation.redundancy import (
     QUIET_SHARE,
     RedundancyModel,
     RedundantPair,
+    output_signal,
 )
 from fdi_service.estimation.response import ResponseModel, input_names
 from fdi_service.identification.servo_map import ServoMap, ServoMapError, servo_map_from_table
@@ -383,6 +384,7 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
     if "redundancy" in doc:  # files without it: no redundancy tests
         redundancy = load_redundancy(_need(doc, "redundancy", "", dict))
         read = {**signals, **redundancy.signals, **DERIVED}  # the grid's, and what it gives
+        read.update(dict.fromkeys(map(output_signal, servo_map.channels)))  # its outputs too
         for i, pair in enumerate(redundancy.pairs):
             used = {pair.first_signal, pair.second_signal, *pair.cross_signals}
             _known(f"redundancy.pair[{i}] signals", used, read)

@@ -12,7 +12,9 @@ fit; a unit that no log holds is reported by name ("no IMU 3").
 A gyro pair relates one IMU's axis to the other IMU's whole rate vector: its own axis (the
 scale) and the other two (the cross-axis coupling of two units not mounted exactly alike, a per
 cent or two on ALFA's Carbon Z), fitted jointly by least squares. Without the cross terms a
-fast roll shows on the yaw-rate pair as a disagreement.
+fast roll shows on the yaw-rate pair as a disagreement. The baro / GPS pairs relate the baro to
+the GPS altitude and the throttle output (the slipstream's static pressure at the baro), where
+every flight of the pair holds that output; fitted the same way, never learnt in flight.
 
 The test's spreads are measured by running the online detector itself over the nominal data
 (its running baseline and sigma included), so what is fitted is what flies.
@@ -47,6 +49,8 @@ from fdi_service.estimation.redundancy import (
     imu_signal,
     low_passed,
     measurement,
+    output_channel,
+    output_signal,
     sensor_name,
     threshold_for_rate,
 )
@@ -122,11 +126,20 @@ class Candidate:
     unit_of: str = ""
     scale_fit: str = "ls"  # "ls": least squares (per-flight offsets); "ratio": of the medians
     sample_on: str = "both"
-    cross_signals: tuple[str, ...] = ()  # the second unit's other axes, fitted beside its own
+    cross_signals: tuple[str, ...] = ()  # fitted beside the second unit's own value
+    learns_coupling: bool = False  # the cross coefficients are learnt again in flight (gyros)
     windows: tuple[int, ...] = WINDOWS  # the test's windows (a drift pair's CUSUM reads the first)
     drift: float = 0.0  # > 0: the test is a CUSUM with this allowance (estimation.redundancy)
     roughness: bool = False  # the test is of the difference's change between samples (noise)
     smoothed: bool = False  # the second is low-passed, the gain fitted with the lag (SMOOTHING)
+
+
+# The baro against the GPS altitude: the throttle's slipstream moves the baro's static pressure
+# (on ALFA's Carbon Z -0.85 m per 100 us, fitted on the 17 nominal parts; the study
+# fdi_service.evaluation.baro_throttle), a term fitted beside the GPS altitude.
+BARO = {"moving": 0.5, "scale_tolerance": 0.25, "start_floor": 30.0, "single": True,
+        "unit_of": "m", "sample_on": "second",
+        "cross_signals": (output_signal("throttle"),)}  # fmt: skip
 
 
 def candidates() -> list[Candidate]:
@@ -140,7 +153,7 @@ def candidates() -> list[Candidate]:
                               moving=0.01, scale_tolerance=0.1, start_floor=0.05,
                               frozen_samples=8, unit_of="rad/s", sample_on="both",
                               cross_signals=tuple(imu_signal(a, o) for o in GYRO_AXES
-                                                  if o != axis))
+                                                  if o != axis), learns_coupling=True)
                 )  # fmt: skip
     speed = {"moving": 1.0, "scale_tolerance": 0.25, "start_floor": 4.0, "single": True,
              "min_second": 8.0, "unit_of": "m/s", "scale_fit": "ratio",
@@ -152,9 +165,7 @@ def candidates() -> list[Candidate]:
                   "pitot_pressure_airspeed", frozen_samples=4, smoothed=True, **speed),
         Candidate("airspeed", PITOT_PRESSURE, "triangle", "pitot_pressure_airspeed",
                   "triangle_airspeed", frozen_samples=12, **speed),
-        Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", moving=0.5,
-                  scale_tolerance=0.25, start_floor=30.0, single=True, unit_of="m",
-                  sample_on="second"),
+        Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", **BARO),
     ]  # fmt: skip
     out += [
         Candidate(angle, "ATTITUDE", "AHRS2", f"att_{angle}", f"ahrs2_{angle}", moving=0.01,
@@ -173,9 +184,8 @@ def drift_candidates(speed: dict[str, Any]) -> list[Candidate]:
     return [
         Candidate("airspeed", "pitot", "triangle", "pitot_airspeed", "triangle_airspeed",
                   windows=(5,), **speed, **drift),
-        Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", moving=0.5,
-                  scale_tolerance=0.25, start_floor=30.0, single=True, unit_of="m",
-                  sample_on="second", windows=(10,), **drift),
+        Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", windows=(10,),
+                  **BARO, **drift),
     ]  # fmt: skip
 
 
@@ -195,8 +205,29 @@ def roughness_candidates(speed: dict[str, Any]) -> list[Candidate]:
 
 
 def _series(flight: FlightArrays, name: str) -> np.ndarray:
-    values = measurement(name, flight.signals)
+    channel = output_channel(name)
+    if channel is not None:  # a servo output, held between its samples as the monitor holds it
+        values = flight.outputs.get(channel, np.full(len(flight.time_s), math.nan))
+    else:
+        values = measurement(name, flight.signals)
     return np.where(flight.use, values, math.nan)
+
+
+def with_cross_signals_present(c: Candidate, flights: Sequence[FlightArrays]) -> Candidate:
+    """The candidate, without its servo-output cross signals unless every flight that holds
+    both units holds them too (a log without servo outputs, an airframe without a throttle):
+    one flight without the term would leave its offset unknown."""
+    outputs = [n for n in c.cross_signals if output_channel(n) is not None]
+    if not outputs:
+        return c
+    holding = [
+        f for f in flights
+        if _present(_series(f, c.first_signal), f.use)
+        and _present(_series(f, c.second_signal), f.use)
+    ]  # fmt: skip
+    if holding and all(_present(_series(f, n), f.use) for f in holding for n in outputs):
+        return c
+    return replace(c, cross_signals=tuple(n for n in c.cross_signals if n not in outputs))
 
 
 def _sampled_steps(c: Candidate, flight: FlightArrays) -> np.ndarray:
@@ -307,7 +338,7 @@ def fit_pair(
             if best is None or var < best[2]:
                 best = (lag, coef, var, gain, data)
     lag, coef, _, gain, data = best
-    ones = [_scale([(a, _lagged(b, lag))], c.scale_fit)[0][0] for _, a, b in data]
+    ones = [_flight_scale(c, a, _lagged(b, lag), coef) for _, a, b in data]
     disagree += _dead(c, data, ones)
     reading = [one for one in ones if not _is_dead(one)]
     if not reading:
@@ -343,7 +374,7 @@ def fit_pair(
         offsets = [float(np.nanmean(a - b @ coef)) for _, a, b in kept]
     spread = float(np.std(offsets)) if len(offsets) > 1 else 0.0
     coupling_sd = 0.0  # how far one flight's coefficients stray: the online estimate's prior
-    if c.cross_signals and kept:
+    if c.learns_coupling and kept:
         each = np.array([_scale([(a, b)], c.scale_fit)[0] for _, a, b in kept])
         coupling_sd = max(COUPLING_SD_FLOOR, float(np.max(np.std(each, axis=0))))
     sigma = math.nan  # no flight agrees: the caller reports the pair untested
@@ -371,6 +402,17 @@ def fit_pair(
             why = "the two read alike to the bit: a copy, not a second unit"
         return {"flights": [], "untested": why}, disagree
     return fitted, disagree
+
+
+def _flight_scale(c: Candidate, a: np.ndarray, b: np.ndarray, pooled: np.ndarray) -> float:
+    """One flight's scale of the first unit on the second. A gyro pair's cross terms are fitted
+    with it (each installation's own, as the monitor learns them again in flight); a fixed term
+    (the baro's throttle) is held at its pooled value: fitted again on one flight, whose climbs
+    come at full throttle, it trades with the scale (on ALFA two flights then read 0.52 and 0.62
+    x GPS against the pooled 0.92)."""
+    if c.learns_coupling or b.shape[1] == 1:
+        return float(_scale([(a, b)], c.scale_fit)[0][0])
+    return float(_scale([(a - b[:, 1:] @ pooled[1:], b[:, :1])], c.scale_fit)[0][0])
 
 
 def _pair_data(
@@ -490,6 +532,7 @@ def run_on_flight(model: RedundancyModel, flight: FlightArrays) -> dict[str, Any
     idx = np.flatnonzero(flight.use)
     findings = []
     columns = {n: flight.signals[n] for n in names}
+    columns.update({n: _series(flight, n) for n in model.output_signals})
     always = np.ones(len(flight.time_s), dtype=bool)  # a signal without fresh flags: every step
     fresh = {n: always if flight.fresh.get(n) is None else flight.fresh[n] for n in names}
     rows = zip(step_rows(columns, idx, float), step_rows(fresh, idx, bool), strict=True)
@@ -590,6 +633,7 @@ def fit_redundancy(
     for c in candidates():
         if c.first in copied or c.second in copied or _usable(c, flights) is None:
             continue
+        c = with_cross_signals_present(c, flights)
         fitted, disagree = fit_pair(c, flights, dt, min_flights)
         disagreements += disagree
         if fitted["flights"]:

@@ -45,6 +45,24 @@ def test_a_baro_drift_and_a_falling_pitot_are_found_named_and_cleared(fold, tmp_
         assert row["failure_found_5s"], row  # the engine failure after it is still named
 
 
+def test_a_baro_step_of_3_m_is_found_named_and_cleared(fold, tmp_path):
+    """The baro / GPS pair's relation carries the throttle (the slipstream's pressure at the
+    baro): without that term its nominal tail stood at 38 spreads and a 3 m step went unseen
+    (docs/sensor-faults-on-real-flights.md, the baro reads the throttle)."""
+    from fdi_service.config import load_config
+    from fdi_service.evaluation.log_faults import FaultSpec, score_flight
+
+    path, truth, doc = fold
+    baro = next(p for p in doc["redundancy"]["pair"] if p["quantity"] == "baro altitude")
+    assert baro["cross_signals"] == ["output:throttle"]
+    assert -0.012 < baro["cross"][0] < -0.004  # m per us: the study's -0.51 m per 100 us pooled
+    (row,) = score_flight(0, path, truth, doc, load_config(), (FaultSpec("bias", "baro_alt", 3.0),),
+                          10.0, tmp_path)  # fmt: skip
+    assert not row["false_alarm"], row
+    assert row["detected_in_5s"] and row["named_right"], row
+    assert row["cleared_in_5s"] and row["failure_found_5s"], row
+
+
 def test_a_gyro_bias_after_the_engine_failure_is_named_beside_it(fold, tmp_path):
     """IMU 1's roll rate 0.05 rad/s off from 3 s after the engine failure, to the end of the
     log: two IMUs measure the same body rates in the glide too, so the unit is named beside

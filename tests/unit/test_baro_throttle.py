@@ -48,11 +48,14 @@ def test_on_alfa_the_baro_reads_the_throttle_and_taking_it_out_narrows_the_pair(
             (tmp_path / f"{name}{suffix}").symlink_to(ALFA / f"{name}{suffix}")
     result = measure(tmp_path, "carbonz", None)
     assert all(f.slope < -0.3 and f.correlation < -0.4 for f in result["flights"])
-    assert -1.0 < result["pooled_slope"] < -0.4
+    assert -1.3 < result["pooled_slope"] < -0.4
+    assert -1.3 < result["airframe_term"] < -0.4  # carbonz.toml's own, fitted on all 17
     engine = result["flights"][2]
     assert engine.throttle_step_us < -300 and engine.onset_step_m > 1.0
     spread = result["departures"]
-    assert spread["throttle taken out"]["median_sd_m"] < spread["as fitted"]["median_sd_m"]
+    plain = spread["without a throttle term"]["median_sd_m"]
+    assert spread["the pooled slope taken out"]["median_sd_m"] < plain
+    assert spread["the airframe's term taken out"]["median_sd_m"] < plain
 
 
 def test_no_flight_to_fit_on_is_said():
