@@ -827,7 +827,7 @@ class RedundancyDetector:
         if pair.drift > 0:
             z2 = _cusum_step(pair, state)
         state.peak = z2
-        stuck = self._stuck(pair, state, signals, fresh)
+        stuck = self._stuck(pair, state, signals, fresh, measured)
         if not state.alarm:
             if z2 < pair.quiet_limit:  # the baseline follows only a quiet difference
                 self._follow(pair, state, d, constants)
@@ -991,10 +991,14 @@ class RedundancyDetector:
         state: _PairState,
         signals: Mapping[str, float],
         fresh: Mapping[str, bool],
+        measured: dict[str, float],
     ) -> bool:
-        if pair.frozen_samples <= 0 or not fresh.get(pair.first_signal, False):
+        """Whether the first unit has repeated one value for ``frozen_samples`` of its fresh
+        samples at the pair's samples: a unit read as it comes or derived (the baro's
+        altitude from its pressure, the pitot's airspeed from its own), told fresh by its source."""
+        if pair.frozen_samples <= 0 or not _fresh(pair.first_signal, fresh):
             return False
-        value = signals.get(pair.first_signal, math.nan)
+        value = _measure(pair.first_signal, signals, measured)
         state.repeat = state.repeat + 1 if value == state.last else 0
         state.last = value
         return state.repeat >= pair.frozen_samples

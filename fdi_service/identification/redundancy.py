@@ -134,11 +134,14 @@ class Candidate:
     smoothed: bool = False  # the second is low-passed, the gain fitted with the lag (SMOOTHING)
 
 
+# A baro's reading repeats itself exactly while its driver or bus has frozen; in ALFA's nominal
+# flight it repeats at most 3 samples in a row (at about 10 Hz, 14,000 samples), so 8 is stuck.
+BARO_FROZEN_SAMPLES = 8
 # The baro against the GPS altitude: the throttle's slipstream moves the baro's static pressure
 # (on ALFA's Carbon Z -0.85 m per 100 us, fitted on the 17 nominal parts; the study
 # fdi_service.evaluation.baro_throttle), a term fitted beside the GPS altitude.
 BARO = {"moving": 0.5, "scale_tolerance": 0.25, "start_floor": 30.0, "single": True,
-        "unit_of": "m", "sample_on": "second",
+        "unit_of": "m", "sample_on": "second", "frozen_samples": BARO_FROZEN_SAMPLES,
         "cross_signals": (output_signal("throttle"),)}  # fmt: skip
 
 

@@ -340,6 +340,32 @@ def test_a_pitot_reading_zero_names_the_airspeed(model):
     assert min(e[0] for e in events) <= 63.0
 
 
+def test_a_baro_that_repeats_its_reading_is_stuck(model):
+    """A baro whose driver froze sends one pressure again and again: its altitude is derived
+    from that pressure, and the pair's stuck test counts the repeats of the derived value at
+    the baro's fresh samples (8 of them: nominal flight repeats at most 3)."""
+    flight = _flight(12)
+    on = flight.time_s >= 60.0
+    frozen = np.where(on, flight.signals["baro_pa"][600], flight.signals["baro_pa"])
+    events = _events(model, _changed(flight, baro_pa=frozen))
+    stuck = [e for e in events if e[1] == "isolated" and e[2] == "baro altitude"]
+    assert stuck and 60.0 < stuck[0][0] <= 61.5, events
+    assert not [e for e in events if e[0] < 60.0]
+
+
+def test_a_pitot_pressure_that_repeats_itself_is_stuck(model):
+    """The pitot's own pressure is derived into an airspeed too: frozen while the airspeed the
+    autopilot reports goes on (a pressure sensor's bus), its 12 repeats name the pitot (the
+    pressure is that pitot's) at 61.2 s; the step pairs alone took to 68.3 s."""
+    flight = _flight(13)
+    on = flight.time_s >= 60.0
+    frozen = np.where(on, flight.signals["pitot_diff_pa"][600], flight.signals["pitot_diff_pa"])
+    events = _events(model, _changed(flight, pitot_diff_pa=frozen))
+    named = [e for e in events if e[1] == "isolated"]
+    assert named and named[0][2] == "airspeed (pitot)" and 60.0 < named[0][0] <= 62.0
+    assert not [e for e in events if e[0] < 60.0]
+
+
 def test_a_unit_that_vanishes_is_a_dropout_not_a_fault(model):
     flight = _flight(11)
     gone = (flight.time_s >= 50.0) & (flight.time_s < 70.0)
