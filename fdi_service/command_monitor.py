@@ -298,6 +298,9 @@ class CommandMonitor:
         self.restart_gap_s = max(starting)  # a gap at least this long starts them again
         self._last_step_s = -math.inf
         self._redundant_names = tuple(n for n in extra if n in self.grid.names)
+        # the servo outputs the pairs' relations read (the baro's throttle term), by channel
+        outputs = () if redundancy is None else redundancy.output_signals
+        self._redundant_outputs = tuple((n, output_channel(n) or "") for n in outputs)
         self.channel_names = self._signal_names
         self.input_names = self.channels
         self.plot_layout = command_path_layout(model, self.channel_names)
@@ -683,8 +686,8 @@ class CommandMonitor:
             return []
         names = self._redundant_names
         signals = {n: values[n] for n in names}
-        for name in self.redundancy.model.output_signals:
-            signals[name] = outputs.get(output_channel(name) or "", math.nan)
+        for name, channel in self._redundant_outputs:
+            signals[name] = outputs.get(channel, math.nan)
         return self.redundancy.step(signals, {n: fresh[n] for n in names})
 
     def _healthy_units(
