@@ -95,10 +95,8 @@ def _step(values: np.ndarray, time_s: np.ndarray, onset: float) -> float:
 def measure(folder: Path, airframe: str, servos: str | None) -> dict:
     """Each flight's figures, the pooled slope and the departures' spread with and without it."""
     from fdi_service.airframes import load_airframe
-    from fdi_service.config import load_config
     from fdi_service.estimation.redundancy import measurement
-    from fdi_service.evaluation.scoring import find_flights
-    from fdi_service.identification.identify import IdentifyOptions, LogSpec, in_flight, read_inputs
+    from fdi_service.evaluation.nominal_parts import nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map
 
     loaded = load_airframe(airframe)
@@ -107,31 +105,29 @@ def measure(folder: Path, airframe: str, servos: str | None) -> dict:
                  and not p.drift), None)  # fmt: skip
     if pair is None:
         raise ValueError(f"{airframe}: no baro / GPS pair to take the scale and offset from")
-    options = IdentifyOptions.from_config(load_config().get("identify"))  # identify's own
     servo_map = parse_servo_map(servos) if servos else loaded.servo_map
-    figures, pairs = [], []
-    for path, truth in find_flights(folder):
-        (flight,) = read_inputs([LogSpec(path)], servo_map, options.dt).flights
-        onset = truth.get("failure_start_s")
+    figures, pairs, dt = [], [], math.nan
+    for part in nominal_parts(folder, servo_map):
+        flight, onset, dt = part.flight, part.onset_s, part.dt
         difference = measurement("baro_altitude", flight.signals) - (
             pair.scale * measurement("gps_alt", flight.signals) + pair.offset
         )
         throttle = flight.outputs.get("throttle", np.full(len(flight.time_s), math.nan))
-        flying = in_flight(flight, options)
-        nominal = flying & (flight.time_s < onset if onset else True)
+        nominal = part.nominal
         d, u = np.where(nominal, difference, math.nan), np.where(nominal, throttle, math.nan)
         slope, r = throttle_slope(d, u)
         finite = u[np.isfinite(u)]
         span = tuple(float(v) for v in np.percentile(finite, [5, 95])) if finite.size else ()
         steps: dict[str, float] = {}
         if onset:
+            flying = part.flying
             both = np.where(flying, difference, math.nan), np.where(flying, throttle, math.nan)
             steps = {"onset_step_m": _step(both[0], flight.time_s, onset),
                      "throttle_step_us": _step(both[1], flight.time_s, onset)}  # fmt: skip
-        figures.append(FlightFigures(path.name, slope, r, span, **steps))
+        figures.append(FlightFigures(part.log, slope, r, span, **steps))
         pairs.append((d, u))
     pooled = pooled_slope(pairs)
-    steps_30s = round(BASELINE_S / options.dt)
+    steps_30s = round(BASELINE_S / dt)
     own = _own_term(pair)
     spread = {}
     slopes = [("without a throttle term", 0.0), ("the pooled slope taken out", pooled)]
