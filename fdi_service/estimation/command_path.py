@@ -413,6 +413,7 @@ class CommandPathDetector:
         self._adaptive: PairStep | None = None
         self._nominal: tuple[np.ndarray, np.ndarray] | None = None
         self._alarm: tuple[int, Finding] | None = None  # (step raised, departure) not yet named
+        self._armed = False  # the last step with the loop's prediction was armed
         self._steps = 0
 
     def reset(self) -> None:
@@ -468,19 +469,23 @@ class CommandPathDetector:
         response = self._response_step(signals, outputs, fresh, prepared_response, substitutes)
         known_mode = self._follow_mode(signals.get("mode", math.nan))
         self._time_s += model.dt
-        if not (complete and known_mode):
-            # A gap in the regressors (lost frames) pauses the tests; a run of repeated outputs
-            # goes on across it, so a throttle at idle is not forgotten for a lost message.
+        if not known_mode:
             return self._paused(len(response))
+        after_lost = signals.get(LOST_SERVO_SAMPLE, 0.0) == 1.0  # see _update
+        if not complete:
+            # A gap in the regressors (lost frames, the demands' message stopped) pauses the
+            # tests of the loop's prediction; a run of repeated outputs goes on across it, so a
+            # throttle at idle is not forgotten for a lost message.
+            return self._without_prediction(outputs, fresh, response, after_lost)
         self._ready_s += model.dt
         started = self._ready_s >= model.startup_s
         armed = started and self._inside(phi.tolist() if row is None else row)
+        self._armed = armed
         if not started:
             response = np.full(len(response), math.nan)
-        after_lost = signals.get(LOST_SERVO_SAMPLE, 0.0) == 1.0  # see _update
         tests = self._channel_tests(phi, outputs, fresh, armed, after_lost)
         findings = tests.findings
-        pair_stat = self._pair_tests(outputs, tests.departure)
+        pair_stat = self._pair_tests(outputs, [d == d for d in tests.departure])
         if started:  # the pair's relation is the mixer's, valid outside the fitted envelope too
             findings.extend(self._pair_findings(pair_stat, tests.departure))
         # the response test holds wherever the aircraft flies: a failure takes the loop's
@@ -517,8 +522,59 @@ class CommandPathDetector:
             self._pair_windows = [[] for _ in self.model.pairs]
         return self.model.tests_in(mode)
 
+    def _without_prediction(
+        self, outputs: Mapping[str, float], fresh: Mapping[str, bool], response: np.ndarray,
+        after_lost: bool,
+    ) -> CommandStep:  # fmt: skip
+        """A step without the loop's prediction (its regressors incomplete): the tests that
+        read the outputs alone judge it, a surface held at one value and a pair of outputs that
+        disagree, and the response test, which reads the aircraft, not the loop. The start-up
+        counts only steps with the prediction (the loop settling), and the envelope cannot be
+        checked without it: these tests judge where the last step with it was armed (in flight
+        within the envelope, not on the ground before the demands first came)."""
+        started = self._ready_s >= self.model.startup_s and self._armed
+        n = len(self.model.channels)
+        held_stat, sampled, findings = [math.nan] * n, [False] * n, []
+        for i, (channel, state) in enumerate(zip(self.model.channels, self._states, strict=True)):
+            y = outputs.get(channel.name, math.nan)
+            if not (fresh.get(channel.name, False) and math.isfinite(y)):
+                continue
+            sampled[i] = True
+            self._count_run(state, y, after_lost)
+            if channel.direction != "both":
+                continue
+            held_stat[i] = held = float(state.run)
+            if started and held >= channel.held_samples:
+                findings.append(Finding(channel.name, "held", held, channel.held_samples))
+        pair_stat = self._pair_tests(outputs, sampled)
+        if started:
+            findings.extend(self._pair_findings(pair_stat, [math.nan] * n))
+        else:
+            response = np.full(len(response), math.nan)
+        response_list = response.tolist()
+        alarm, named = self._response_findings(response_list)
+        findings.extend(named)
+        untested = [math.nan] * n
+        statistics = [*untested, *untested, *held_stat, *pair_stat, *response_list]
+        return CommandStep(
+            False,
+            np.array(untested),
+            np.array(untested),
+            np.array(untested),
+            tuple(findings),
+            self.model.residual_thresholds,
+            _peak_ratio(statistics, self._threshold_list),
+            np.array(pair_stat, dtype=float),
+            response,
+            alarm,
+            self._adaptive,
+            self._nominal,
+            started,
+            np.array(held_stat),
+        )
+
     def _paused(self, states: int) -> CommandStep:
-        """A step the tests do not judge (a gap in the regressors, an unknown mode)."""
+        """A step the tests do not judge (a mode the model was not identified in)."""
         untested = np.full(len(self.model.channels), math.nan)
         return CommandStep(
             False,
@@ -627,12 +683,12 @@ class CommandPathDetector:
         )
         return None, [finding]
 
-    def _pair_tests(self, outputs: Mapping[str, float], departure: list[float]) -> list[float]:
+    def _pair_tests(self, outputs: Mapping[str, float], sampled: list[bool]) -> list[float]:
         """Per pair with both samples fresh: the smallest disagreement^2/sigma^2 of the window."""
         stats = [math.nan] * len(self.model.pairs)
         for j, pair in enumerate(self.model.pairs):
             first, second = self._index[pair.first], self._index[pair.second]
-            if not (math.isfinite(departure[first]) and math.isfinite(departure[second])):
+            if not (sampled[first] and sampled[second]):
                 continue
             gap = outputs[pair.second] - (pair.gain * outputs[pair.first] + pair.offset)
             window = self._pair_windows[j]
@@ -652,9 +708,11 @@ class CommandPathDetector:
             frozen = [self._states[i].run >= 2 for i in (first, second)]
             if frozen[0] != frozen[1]:  # one output froze while the other still moves
                 failed = pair.first if frozen[0] else pair.second
-            else:  # the one further from its own prediction
-                further = abs(departure[first]) > abs(departure[second])
+            elif departure[first] == departure[first] and departure[second] == departure[second]:
+                further = abs(departure[first]) > abs(departure[second])  # from its prediction
                 failed = pair.first if further else pair.second
+            else:  # without the loop's prediction nothing tells which of the two failed
+                continue
             partner = pair.second if failed == pair.first else pair.first
             findings.append(Finding(failed, "pair", float(stat), pair.threshold, partner=partner))
         return findings
@@ -673,6 +731,20 @@ class CommandPathDetector:
         while len(state.past_bias) > 1 and state.past_bias[1][0] <= horizon:
             state.past_bias.popleft()
         return state.past_bias[0][1] if state.past_bias else state.bias
+
+    def _count_run(
+        self, state: _ChannelState, y: float, after_lost: bool
+    ) -> tuple[bool, bool, float]:
+        """A fresh sample's place in its run of one value: (repeated, counted in the run, b as
+        it was ``delay_s`` ago). A run starts from that b and this time (see _update)."""
+        repeated = y == state.last_output
+        counted = repeated and not after_lost
+        state.last_output = y
+        state.run = state.run + 1 if counted else (state.run if repeated else 1)
+        past = self._delayed_bias(state)
+        if state.run == 1:
+            state.run_bias, state.run_start_s = past, self._time_s
+        return repeated, counted, past
 
     def _update(
         self,
@@ -706,13 +778,7 @@ class CommandPathDetector:
         moved (a lost 1428 us between two 1412 us throttle samples made a false frozen alarm).
         """
         at_floor = channel.at_floor(y)  # saturated: held as a repeat from its first sample
-        repeated = y == state.last_output
-        counted = repeated and not after_lost
-        state.last_output = y
-        state.run = state.run + 1 if counted else (state.run if repeated else 1)
-        past = self._delayed_bias(state)
-        if state.run == 1:
-            state.run_bias, state.run_start_s = past, self._time_s
+        repeated, counted, past = self._count_run(state, y, after_lost)
         delayed = y - (base + past)
         delayed_variance = constants.delayed
         counts = channel.direction == "both" or delayed < 0.0

@@ -13,25 +13,30 @@ ALFA = real_data_dir() / "alfa"
 FLIGHT = "carbonZ_2018-10-05-14-37-22_3_left_aileron_failure"
 
 
-def test_a_stopped_imu_or_vfr_hud_leaves_the_left_aileron_found_and_says_its_dropouts(
+def test_a_stopped_imu_vfr_hud_or_demand_leaves_the_left_aileron_found_and_says_its_dropouts(
     tmp_path, capfd
 ):
-    """The left aileron of 10-05-14-37 (72.4 s) with IMU 2 or VFR_HUD stopped from 36.2 s:
-    found and named as in the whole log; VFR_HUD's airspeed and ground speed said to drop out."""
+    """The left aileron of 10-05-14-37 (72.4 s) with IMU 2, VFR_HUD or the loop's demands
+    (NAV_CONTROLLER_OUTPUT) stopped from 36.2 s: found and named as in the whole log (without
+    the demands by the aileron pair: the other aileron still moves); each stream's signals said
+    to drop out."""
     if not (ALFA / f"{FLIGHT}.tlog").is_file():
         pytest.skip(f"ALFA flights not in {ALFA}")
     for suffix in (".tlog", ".truth.json"):  # the folder the study reads: this flight alone
         (tmp_path / f"{FLIGHT}{suffix}").symlink_to(ALFA / f"{FLIGHT}{suffix}")
-    rows = stopped_streams.measure(tmp_path, "carbonz", ("SCALED_IMU2", "VFR_HUD"))
+    messages = ("SCALED_IMU2", "VFR_HUD", "NAV_CONTROLLER_OUTPUT")
+    rows = stopped_streams.measure(tmp_path, "carbonz", messages)
     assert [(r["message"], r["from_s"], r["same"]) for r in rows] == [
         ("SCALED_IMU2", 36.2, True),
         ("VFR_HUD", 36.2, True),
+        ("NAV_CONTROLLER_OUTPUT", 36.2, True),
     ]
     assert [(t, c) for t, c, _ in rows[0]["whole"]] == [
         ("detected", "aileron_left"),
         ("isolated", "aileron_left"),
     ]
     assert rows[0]["dropouts"] == [] and rows[1]["dropouts"] == ["airspeed", "groundspeed"]
+    assert rows[2]["dropouts"] == ["alt_error", "aspd_error", "nav_pitch", "nav_roll"]
     argv = [str(tmp_path), "--messages", "SCALED_IMU2,NO_SUCH_MESSAGE"]
     result = in_process(stopped_streams.main, argv, capfd)
     assert result.returncode == 2
