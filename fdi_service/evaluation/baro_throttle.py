@@ -21,8 +21,6 @@ with that term taken out too.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 from collections.abc import Sequence
@@ -173,24 +171,13 @@ def _table(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fdi_service.evaluation.baro_throttle",
-                                     description=__doc__.splitlines()[0])  # fmt: skip
-    parser.add_argument("dir", type=Path, help="folder of logs with .truth.json beside")
-    parser.add_argument("--airframe", default="carbonz", help="airframe name or file")
-    parser.add_argument("--servos", help="servo map when not the airframe's")
-    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
-    args = parser.parse_args(argv)
-    try:
-        result = measure(args.dir, args.airframe, args.servos)
-    except (OSError, ValueError) as exc:
-        print(f"baro_throttle: {exc}", file=sys.stderr)
-        return 2
-    if args.json:
-        result = {**result, "flights": [vars(f) for f in result["flights"]]}
-        print(json.dumps(result, indent=1))
-    else:
-        print(_table(result))
-    return 0
+    from fdi_service.evaluation.nominal_parts import study_main
+
+    return study_main(argv, __spec__.name, __doc__, measure, _as_json, _table)
+
+
+def _as_json(result: dict) -> dict:
+    return {**result, "flights": [vars(f) for f in result["flights"]]}
 
 
 if __name__ == "__main__":

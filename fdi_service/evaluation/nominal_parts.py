@@ -3,7 +3,10 @@ relation (the baro's on the throttle, the pitot's slope against the airspeed tri
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import argparse
+import json
+import sys
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,3 +38,30 @@ def nominal_parts(folder: Path, servo_map: Any) -> Iterator[NominalPart]:
         flying = in_flight(flight, options)
         nominal = flying & (flight.time_s < onset if onset else True)
         yield NominalPart(path.name, flight, flying, nominal, onset, options.dt)
+
+
+def study_main(
+    argv: list[str] | None,
+    module: str,
+    doc: str,
+    measure: Callable[[Path, str, str | None], Any],
+    as_json: Callable[[Any], Any],
+    table: Callable[[Any], str],
+) -> int:
+    """The command line of a study of ``module`` (``python -m`` it): a folder of logs, the
+    airframe whose pairs it reads, a servo map, and the figures as a table or as JSON; a
+    folder or airframe it cannot read is said on one line, exit 2."""
+    name = module.rsplit(".", 1)[-1]
+    parser = argparse.ArgumentParser(prog=f"python -m {module}", description=doc.splitlines()[0])
+    parser.add_argument("dir", type=Path, help="folder of logs with .truth.json beside")
+    parser.add_argument("--airframe", default="carbonz", help="airframe name or file")
+    parser.add_argument("--servos", help="servo map when not the airframe's")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    args = parser.parse_args(argv)
+    try:
+        result = measure(args.dir, args.airframe, args.servos)
+    except (OSError, ValueError) as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(as_json(result), indent=1) if args.json else table(result))
+    return 0

@@ -18,8 +18,6 @@ A flight whose pitot reads 0 throughout is left out (it has no airspeed to study
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 from dataclasses import dataclass
@@ -116,23 +114,13 @@ def _table(figures: list[FlightSlopes]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fdi_service.evaluation.pitot_slope",
-                                     description=__doc__.splitlines()[0])  # fmt: skip
-    parser.add_argument("dir", type=Path, help="folder of logs with .truth.json beside")
-    parser.add_argument("--airframe", default="carbonz", help="airframe name or file")
-    parser.add_argument("--servos", help="servo map when not the airframe's")
-    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
-    args = parser.parse_args(argv)
-    try:
-        figures = measure(args.dir, args.airframe, args.servos)
-    except (OSError, ValueError) as exc:
-        print(f"pitot_slope: {exc}", file=sys.stderr)
-        return 2
-    if args.json:
-        print(json.dumps([_as_dict(f) for f in figures], indent=1))
-    else:
-        print(_table(figures))
-    return 0
+    from fdi_service.evaluation.nominal_parts import study_main
+
+    return study_main(argv, __spec__.name, __doc__, measure, _as_json, _table)
+
+
+def _as_json(figures: list[FlightSlopes]) -> list[dict]:
+    return [_as_dict(f) for f in figures]
 
 
 def _as_dict(f: FlightSlopes) -> dict:

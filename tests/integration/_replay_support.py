@@ -24,6 +24,16 @@ def real_data_dir() -> Path:
     return ROOT.parent / "shared" / "data" / "real"
 
 
+def linked_flights(folder: Path, *names: str) -> Path:
+    """``folder`` holding links to the shared ALFA flights ``names`` and their truth files (the
+    logs are read where they are, never copied into the project)."""
+    alfa = real_data_dir() / "alfa"
+    for name in names:
+        for suffix in (".tlog", ".truth.json"):
+            (folder / f"{name}{suffix}").symlink_to(alfa / f"{name}{suffix}")
+    return folder
+
+
 def make_sim_log(folder: Path, name: str, *args: str, duration: float = 40.0) -> tuple[Path, Path]:
     """Fly the real simulator (``sim-bridge run``, no UDP) into ``name``.tlog and ``name``.jsonl.
 

@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common
 
 from fdi_service import cli
 from tests._cli import in_process
-from tests.integration._replay_support import real_data_dir, tlog_bytes
+from tests.integration._replay_support import linked_flights, real_data_dir, tlog_bytes
 
 ROOT = Path(__file__).resolve().parents[2]
 ALFA = real_data_dir() / "alfa"
@@ -127,7 +127,7 @@ def test_score_leave_out_scores_each_flight_a_fold_holds_out_and_names_the_other
     flight, scores the two it left out, each row naming both."""
     names = ("carbonZ_2018-07-18-15-53-31_1_engine_failure", "carbonZ_2018-07-18-16-22-01_engine_"
              "failure_with_emr_traj", "carbonZ_2018-07-30-16-39-00_1_engine_failure")  # fmt: skip
-    argv = ["score", str(_linked(tmp_path, *names)), "--leave-out", "2", "--folds", "1",
+    argv = ["score", str(linked_flights(tmp_path, *names)), "--leave-out", "2", "--folds", "1",
             "--servos", SERVOS]  # fmt: skip
     done = in_process(cli.main, [*argv, "--json"], capfd)
     assert done.returncode == 0, done.stderr
@@ -143,13 +143,6 @@ def test_score_leave_out_scores_each_flight_a_fold_holds_out_and_names_the_other
     assert "the command path was never observable on this log" in done.stderr
 
 
-def _linked(folder: Path, *names: str) -> Path:
-    for name in names:  # links into the shared folder, not copies
-        for suffix in (".tlog", ".truth.json"):
-            (folder / f"{name}{suffix}").symlink_to(ALFA / f"{name}{suffix}")
-    return folder
-
-
 def test_score_leave_out_day_holds_out_each_days_flights_together(tmp_path, capfd):
     """`score --leave-out-day` on two flights of 2018-07-18 and one of 2018-07-30: the two of
     the 18th scored against an airframe identified on the 30th's alone, and the 30th's against
@@ -158,7 +151,7 @@ def test_score_leave_out_day_holds_out_each_days_flights_together(tmp_path, capf
     july_18 = ("carbonZ_2018-07-18-15-53-31_1_engine_failure",
                "carbonZ_2018-07-18-16-22-01_engine_failure_with_emr_traj")  # fmt: skip
     july_30 = "carbonZ_2018-07-30-17-20-01_engine_failure_with_emr_traj"
-    folder = _linked(tmp_path, *july_18, july_30)
+    folder = linked_flights(tmp_path, *july_18, july_30)
     argv = ["score", str(folder), "--leave-out-day", "--servos", SERVOS, "--json"]
     done = in_process(cli.main, argv, capfd)
     assert done.returncode == 0, done.stderr
@@ -173,7 +166,7 @@ def test_score_leave_out_day_holds_out_each_days_flights_together(tmp_path, capf
 
 
 def test_score_leave_out_day_refuses_flights_of_one_day(tmp_path, capfd):
-    folder = _linked(tmp_path, "carbonZ_2018-07-18-15-53-31_1_engine_failure",
+    folder = linked_flights(tmp_path, "carbonZ_2018-07-18-15-53-31_1_engine_failure",
                      "carbonZ_2018-07-18-16-37-39_1_no_failure")  # fmt: skip
     argv = ["score", str(folder), "--leave-out-day", "--servos", SERVOS]
     done = in_process(cli.main, argv, capfd)

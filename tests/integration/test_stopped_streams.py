@@ -4,7 +4,7 @@ command prints, per message stopped, the flights whose findings stayed the same.
 from __future__ import annotations
 
 import pytest
-from _replay_support import real_data_dir
+from _replay_support import linked_flights, real_data_dir
 
 from fdi_service.evaluation import stopped_streams
 from tests._cli import in_process
@@ -22,8 +22,7 @@ def test_a_stopped_imu_vfr_hud_or_demand_leaves_the_left_aileron_found_and_says_
     to drop out."""
     if not (ALFA / f"{FLIGHT}.tlog").is_file():
         pytest.skip(f"ALFA flights not in {ALFA}")
-    for suffix in (".tlog", ".truth.json"):  # the folder the study reads: this flight alone
-        (tmp_path / f"{FLIGHT}{suffix}").symlink_to(ALFA / f"{FLIGHT}{suffix}")
+    linked_flights(tmp_path, FLIGHT)  # the folder the study reads: this flight alone
     messages = ("SCALED_IMU2", "VFR_HUD", "NAV_CONTROLLER_OUTPUT")
     rows = stopped_streams.measure(tmp_path, "carbonz", messages)
     assert [(r["message"], r["from_s"], r["same"]) for r in rows] == [

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fdi_service.evaluation.baro_throttle import departures, pooled_slope, throttle_slope
-from tests.integration._replay_support import real_data_dir
+from tests.integration._replay_support import linked_flights, real_data_dir
 
 
 def test_the_slopes_come_back_from_a_difference_made_of_them():
@@ -43,9 +43,7 @@ def test_on_alfa_the_baro_reads_the_throttle_and_taking_it_out_narrows_the_pair(
 
     names = ("07-18-16-37-39_1_no_failure", "10-05-15-52-12_1_no_failure",
              "10-05-15-55-10_engine_failure_with_emr_traj")  # fmt: skip
-    for name in (f"carbonZ_2018-{n}" for n in names):
-        for suffix in (".tlog", ".truth.json"):
-            (tmp_path / f"{name}{suffix}").symlink_to(ALFA / f"{name}{suffix}")
+    linked_flights(tmp_path, *(f"carbonZ_2018-{n}" for n in names))
     result = measure(tmp_path, "carbonz", None)
     assert all(f.slope < -0.3 and f.correlation < -0.4 for f in result["flights"])
     assert -1.3 < result["pooled_slope"] < -0.4

@@ -19,7 +19,7 @@ MOVING = [1500.0, 1502.0, 1499.0, 1501.0, 1498.0, 1500.0]
 
 
 def _surface(name: str, held: float = 5.0) -> ChannelModel:
-    """A surface whose loop asks for 1500 us plus nothing of its demand (theta on bias, nav_roll)."""
+    """A surface whose loop asks for 1500 us whatever its demand (theta on bias, nav_roll)."""
     return ChannelModel(name, np.array([1500.0, 0.0]), 4.0, 0.5, "both", math.inf, math.inf,
                         held_samples=held)  # fmt: skip
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fdi_service.evaluation.pitot_slope import flight_slopes, trailing_slopes
-from tests.integration._replay_support import real_data_dir
+from tests.integration._replay_support import linked_flights, real_data_dir
 
 
 def test_a_trailing_slope_is_the_line_fitted_over_the_window_before():
@@ -48,9 +48,7 @@ def test_on_alfa_nominal_flight_moves_the_pitot_off_the_triangle_as_fast_as_a_bl
     # the last one's pitot reads 0 the whole flight
     names = ("07-18-16-37-39_1_no_failure", "07-30-17-20-01_engine_failure_with_emr_traj",
              "09-11-14-16-55_no_failure")  # fmt: skip
-    for name in (f"carbonZ_2018-{n}" for n in names):
-        for suffix in (".tlog", ".truth.json"):
-            (tmp_path / f"{name}{suffix}").symlink_to(ALFA / f"{name}{suffix}")
+    linked_flights(tmp_path, *(f"carbonZ_2018-{n}" for n in names))
     figures = measure(tmp_path, "carbonz", None)
     assert [f.log[8:27] for f in figures] == ["2018-07-18-16-37-39", "2018-07-30-17-20-01"]
     for f in figures:
