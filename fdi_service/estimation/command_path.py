@@ -372,6 +372,14 @@ class _ChannelTests:
     held: list[float]
     departure: list[float]  # fresh samples: (y - prediction) in innovation sigmas
     findings: list[Finding]
+    sampled: list[bool]  # a fresh, finite sample this step
+
+    @classmethod
+    def untested(cls, n: int) -> _ChannelTests:
+        def nan() -> list[float]:
+            return [math.nan] * n
+
+        return cls(nan(), nan(), nan(), nan(), nan(), [], [False] * n)
 
 
 class CommandPathDetector:
@@ -476,20 +484,30 @@ class CommandPathDetector:
             # A gap in the regressors (lost frames, the demands' message stopped) pauses the
             # tests of the loop's prediction; a run of repeated outputs goes on across it, so a
             # throttle at idle is not forgotten for a lost message.
-            return self._without_prediction(outputs, fresh, response, after_lost)
+            started = self._ready_s >= model.startup_s and self._armed
+            tests = self._held_tests(outputs, fresh, started, after_lost)
+            return self._judged(False, started, tests, outputs, response)
         self._ready_s += model.dt
         started = self._ready_s >= model.startup_s
         armed = started and self._inside(phi.tolist() if row is None else row)
         self._armed = armed
+        tests = self._channel_tests(phi, outputs, fresh, armed, after_lost)
+        return self._judged(armed, started, tests, outputs, response)
+
+    def _judged(
+        self, armed: bool, started: bool, tests: _ChannelTests, outputs: Mapping[str, float],
+        response: np.ndarray,
+    ) -> CommandStep:  # fmt: skip
+        """The step's result: the channel tests', and the pair and response tests' once
+        started. The pair's relation is the mixer's, valid outside the fitted envelope too; the
+        response test holds wherever the aircraft flies: a failure takes the loop's demands out
+        of the command path's envelope, not the aircraft out of its physics."""
         if not started:
             response = np.full(len(response), math.nan)
-        tests = self._channel_tests(phi, outputs, fresh, armed, after_lost)
         findings = tests.findings
-        pair_stat = self._pair_tests(outputs, [d == d for d in tests.departure])
-        if started:  # the pair's relation is the mixer's, valid outside the fitted envelope too
+        pair_stat = self._pair_tests(outputs, tests.sampled)
+        if started:
             findings.extend(self._pair_findings(pair_stat, tests.departure))
-        # the response test holds wherever the aircraft flies: a failure takes the loop's
-        # demands out of the command path's envelope, not the aircraft out of its physics
         response_list = response.tolist()
         alarm, named = self._response_findings(response_list)
         findings.extend(named)
@@ -500,7 +518,7 @@ class CommandPathDetector:
             np.array(tests.residual),
             np.array(tests.frozen),
             tuple(findings),
-            model.residual_thresholds,
+            self.model.residual_thresholds,
             _peak_ratio(statistics, self._threshold_list),
             np.array(pair_stat, dtype=float),
             response,
@@ -522,56 +540,29 @@ class CommandPathDetector:
             self._pair_windows = [[] for _ in self.model.pairs]
         return self.model.tests_in(mode)
 
-    def _without_prediction(
-        self, outputs: Mapping[str, float], fresh: Mapping[str, bool], response: np.ndarray,
+    def _held_tests(
+        self, outputs: Mapping[str, float], fresh: Mapping[str, bool], started: bool,
         after_lost: bool,
-    ) -> CommandStep:  # fmt: skip
-        """A step without the loop's prediction (its regressors incomplete): the tests that
-        read the outputs alone judge it, a surface held at one value and a pair of outputs that
-        disagree, and the response test, which reads the aircraft, not the loop. The start-up
-        counts only steps with the prediction (the loop settling), and the envelope cannot be
-        checked without it: these tests judge where the last step with it was armed (in flight
-        within the envelope, not on the ground before the demands first came)."""
-        started = self._ready_s >= self.model.startup_s and self._armed
-        n = len(self.model.channels)
-        held_stat, sampled, findings = [math.nan] * n, [False] * n, []
+    ) -> _ChannelTests:  # fmt: skip
+        """A step without the loop's prediction (its regressors incomplete): of the channel
+        tests only the held test judges (a surface at one value), beside the pair and response
+        tests, which read the outputs and the aircraft, not the loop. The start-up counts only
+        steps with the prediction (the loop settling), and the envelope cannot be checked
+        without it: ``started`` where the last step with it was armed (in flight within the
+        envelope, not on the ground before the demands first came)."""
+        tests = _ChannelTests.untested(len(self.model.channels))
         for i, (channel, state) in enumerate(zip(self.model.channels, self._states, strict=True)):
             y = outputs.get(channel.name, math.nan)
             if not (fresh.get(channel.name, False) and math.isfinite(y)):
                 continue
-            sampled[i] = True
+            tests.sampled[i] = True
             self._count_run(state, y, after_lost)
             if channel.direction != "both":
                 continue
-            held_stat[i] = held = float(state.run)
+            tests.held[i] = held = float(state.run)
             if started and held >= channel.held_samples:
-                findings.append(Finding(channel.name, "held", held, channel.held_samples))
-        pair_stat = self._pair_tests(outputs, sampled)
-        if started:
-            findings.extend(self._pair_findings(pair_stat, [math.nan] * n))
-        else:
-            response = np.full(len(response), math.nan)
-        response_list = response.tolist()
-        alarm, named = self._response_findings(response_list)
-        findings.extend(named)
-        untested = [math.nan] * n
-        statistics = [*untested, *untested, *held_stat, *pair_stat, *response_list]
-        return CommandStep(
-            False,
-            np.array(untested),
-            np.array(untested),
-            np.array(untested),
-            tuple(findings),
-            self.model.residual_thresholds,
-            _peak_ratio(statistics, self._threshold_list),
-            np.array(pair_stat, dtype=float),
-            response,
-            alarm,
-            self._adaptive,
-            self._nominal,
-            started,
-            np.array(held_stat),
-        )
+                tests.findings.append(Finding(channel.name, "held", held, channel.held_samples))
+        return tests
 
     def _paused(self, states: int) -> CommandStep:
         """A step the tests do not judge (a mode the model was not identified in)."""
@@ -598,9 +589,7 @@ class CommandPathDetector:
     ) -> _ChannelTests:
         """Each channel's prediction theta' phi + b, and on a fresh sample its residual, frozen
         and held statistics and its departure (in innovation sigmas); the findings where armed."""
-        n = len(self.model.channels)
-        tests = _ChannelTests([math.nan] * n, [math.nan] * n, [math.nan] * n, [math.nan] * n,
-                              [math.nan] * n, [])  # fmt: skip
+        tests = _ChannelTests.untested(len(self.model.channels))
         channels = zip(self.model.channels, self._states, self._constants, strict=True)
         for i, (channel, state, constants) in enumerate(channels):
             y = outputs.get(channel.name, math.nan)
@@ -613,6 +602,7 @@ class CommandPathDetector:
             tests.predicted[i] = predicted = base + state.bias
             if not (fresh.get(channel.name, False) and math.isfinite(y)):
                 continue
+            tests.sampled[i] = True
             residual, frozen, tests.departure[i] = self._update(
                 channel, state, constants, y, predicted, base, after_lost
             )
