@@ -296,6 +296,9 @@ class RedundantPair:
     sample_on: str = "both"  # which unit's fresh sample makes a sample of the difference
     cross_signals: tuple[str, ...] = ()  # the reference unit's other axes (gyro pairs)
     cross: tuple[float, ...] = ()  # their coefficients in the relation (cross-axis coupling)
+    # each cross signal's least value in the relation (none: -inf): the throttle's slipstream
+    # at the baro is nil below a knee, where the term reads the knee
+    cross_floors: tuple[float, ...] = ()
     coupling_sd: float = 0.0  # spread of one installation's coefficients about them (0: fixed)
     drift: float = 0.0  # > 0: a CUSUM of the first window's z with this allowance (0: step test)
     roughness: bool = False  # the test is of (d(j) - d(j-1))**2, upward only (noise)
@@ -312,6 +315,20 @@ class RedundantPair:
                 f"{self.label}: {len(self.cross)} cross coefficients for "
                 f"{len(self.cross_signals)} cross signals {self.cross_signals}"
             )
+        if self.cross_floors and len(self.cross_floors) != len(self.cross):
+            raise ValueError(
+                f"{self.label}: {len(self.cross_floors)} cross floors for {len(self.cross)} "
+                "cross signals"
+            )
+
+    def cross_values(self, signals: Mapping[str, float]) -> tuple[float, ...]:
+        """The cross signals' values as the relation reads them (each at least its floor; an
+        absent one NaN)."""
+        values = [float(signals.get(n, math.nan)) for n in self.cross_signals]
+        if not self.cross_floors:
+            return tuple(values)
+        floors = zip(values, self.cross_floors, strict=True)
+        return tuple(v if v != v else max(v, f) for v, f in floors)
 
     def reference(self, second: float, others: tuple[float, ...]) -> float:
         """The first unit's value as the second tells it: scale, cross-axis terms, offset."""
@@ -769,7 +786,7 @@ class RedundancyDetector:
             partner = pair.second if unit == pair.first else pair.first
             partner_signal = pair.second_signal if unit == pair.first else pair.first_signal
             value = scalar_measurement(partner_signal, signals)
-            others = tuple(signals.get(n, math.nan) for n in pair.cross_signals)
+            others = pair.cross_values(signals)
             delta = _coupling(state, len(others) + 1)
             spread = max(state.var, self._constants[index].floor)
             if unit == pair.first:
@@ -855,8 +872,7 @@ class RedundancyDetector:
             if smoothing:  # an absent reading leaves the filter where it was, and is absent
                 state.smoothed = low_pass(state.smoothed, second, pair.smoothing)
                 second = state.smoothed if second == second else math.nan
-            cross = pair.cross_signals
-            others = tuple([float(signals.get(n, math.nan)) for n in cross]) if cross else ()
+            others = pair.cross_values(signals) if pair.cross_signals else ()
             state.seconds.append((second, others))  # holds the last lag + 1
         if not sampled or len(state.seconds) <= pair.lag:
             return math.nan

@@ -45,6 +45,7 @@ class FlightFigures:
     throttle_range_us: tuple[float, float]  # its 5 % and 95 % in the nominal part
     onset_step_m: float | None = None  # the difference's step at the failure's onset
     throttle_step_us: float | None = None  # the throttle output's own change there
+    term_step_m: float | None = None  # the step the airframe's own term gives there
 
 
 def throttle_slope(difference: np.ndarray, throttle: np.ndarray) -> tuple[float, float]:
@@ -104,6 +105,7 @@ def measure(folder: Path, airframe: str, servos: str | None) -> dict:
     if pair is None:
         raise ValueError(f"{airframe}: no baro / GPS pair to take the scale and offset from")
     servo_map = parse_servo_map(servos) if servos else loaded.servo_map
+    own = _own_term(pair)
     figures, pairs, dt = [], [], math.nan
     for part in nominal_parts(folder, servo_map):
         flight, onset, dt = part.flight, part.onset_s, part.dt
@@ -122,47 +124,62 @@ def measure(folder: Path, airframe: str, servos: str | None) -> dict:
             both = np.where(flying, difference, math.nan), np.where(flying, throttle, math.nan)
             steps = {"onset_step_m": _step(both[0], flight.time_s, onset),
                      "throttle_step_us": _step(both[1], flight.time_s, onset)}  # fmt: skip
+            if own is not None:
+                steps["term_step_m"] = _step(_term(own, both[1]), flight.time_s, onset)
         figures.append(FlightFigures(part.log, slope, r, span, **steps))
         pairs.append((d, u))
     pooled = pooled_slope(pairs)
     steps_30s = round(BASELINE_S / dt)
-    own = _own_term(pair)
     spread = {}
-    slopes = [("without a throttle term", 0.0), ("the pooled slope taken out", pooled)]
+    terms = [("without a throttle term", (0.0, -math.inf)),
+             ("the pooled slope taken out", (pooled, -math.inf))]  # fmt: skip
     if own is not None:
-        slopes.append(("the airframe's term taken out", own))
-    for label, slope in slopes:
-        each = [departures(d - slope * u / PER_US, steps_30s) for d, u in pairs]
+        terms.append(("the airframe's term taken out", own))
+    for label, term in terms:
+        each = [departures(d - _term(term, u), steps_30s) for d, u in pairs]
         spread[label] = {
             "median_sd_m": float(np.median([np.nanstd(e) for e in each])),
             "worst_999_m": float(max(np.nanpercentile(np.abs(e), 99.9) for e in each)),
         }
-    return {"flights": figures, "pooled_slope": pooled, "airframe_term": own,
+    return {"flights": figures, "pooled_slope": pooled,
+            "airframe_term": None if own is None else own[0],
+            "airframe_floor_us": None if own is None else own[1],
             "departures": spread}  # fmt: skip
 
 
-def _own_term(pair: Any) -> float | None:
-    """The pair's own throttle coefficient (m per PER_US), None where it has none."""
-    for name, coefficient in zip(pair.cross_signals, pair.cross, strict=True):
+def _own_term(pair: Any) -> tuple[float, float] | None:
+    """The pair's own throttle term: (m per PER_US, the throttle's floor in it, -inf for
+    none); None where it has none."""
+    floors = pair.cross_floors or (-math.inf,) * len(pair.cross)
+    for name, coefficient, floor in zip(pair.cross_signals, pair.cross, floors, strict=True):
         if output_channel(name) == "throttle":
-            return coefficient * PER_US
+            return coefficient * PER_US, floor
     return None
+
+
+def _term(term: tuple[float, float], throttle: np.ndarray) -> np.ndarray:
+    """The metres a (slope per PER_US, floor) term gives for each throttle value."""
+    slope, floor = term
+    return slope * np.where(np.isnan(throttle), throttle, np.maximum(throttle, floor)) / PER_US
 
 
 def _table(result: dict) -> str:
     header = ("| flight | slope m/100 us | r | throttle 5-95 % us | step at onset m | "
-              "throttle step us | the pooled slope's step m |")  # fmt: skip
-    lines = [header, "|---|---|---|---|---|---|---|"]
+              "throttle step us | the pooled slope's step m | the airframe's term's step m "
+              "|")  # fmt: skip
+    lines = [header, "|---|---|---|---|---|---|---|---|"]
     pooled = result["pooled_slope"]
     for f in result["flights"]:
         span = "-".join(f"{v:.0f}" for v in f.throttle_range_us)
-        onset = "- | - | -" if f.onset_step_m is None else (
+        own = "-" if f.term_step_m is None else f"{f.term_step_m:.2f}"
+        onset = "- | - | - | -" if f.onset_step_m is None else (
             f"{f.onset_step_m:.2f} | {f.throttle_step_us:.0f} | "
-            f"{pooled * f.throttle_step_us / PER_US:.2f}")  # fmt: skip
+            f"{pooled * f.throttle_step_us / PER_US:.2f} | {own}")  # fmt: skip
         lines.append(f"| {f.log} | {f.slope:.2f} | {f.correlation:.2f} | {span} | {onset} |")
     lines.append(f"pooled slope {pooled:.3f} m per 100 us")
     if result["airframe_term"] is not None:
         lines.append(f"the airframe's own term {result['airframe_term']:.3f} m per 100 us "
+                     f"above {result['airframe_floor_us']:.0f} us "
                      "(fitted with its scale)")  # fmt: skip
     for label, s in result["departures"].items():
         lines.append(f"departure from the 30 s before, {label}: median sd {s['median_sd_m']:.2f}"

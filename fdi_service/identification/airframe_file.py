@@ -180,7 +180,7 @@ def airframe_document(
 _PAIR_KEYS = ("quantity", "first", "second", "first_signal", "second_signal", "scale", "offset",
               "lag", "sigma", "windows", "window_ratio", "threshold", "start_limit",
               "frozen_samples", "single", "min_second", "sample_on", "cross_signals",
-              "cross", "coupling_sd", "drift", "roughness", "quiet_limit",
+              "cross", "cross_floors", "coupling_sd", "drift", "roughness", "quiet_limit",
               "smoothing")  # fmt: skip
 
 
@@ -428,6 +428,14 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 f"needs one finite number per cross signal "
                 f"({len(cross_signals)}: {list(cross_signals)})",
             )
+        floors = tuple(float(f) for f in t.get("cross_floors", []))  # files without: none
+        if (floors and len(floors) != len(cross)) or any(map(math.isnan, floors)):
+            raise ConfigError(
+                f"{at}cross_floors",
+                list(floors),
+                f"needs none or one number per cross signal (-inf: none; "
+                f"{len(cross_signals)}: {list(cross_signals)})",
+            )
         drift = _optional_number(t, "drift", at, 0.0, lambda v: 0 <= v < math.inf,
                                  "must be a number >= 0 (0: the step test)")  # fmt: skip
         roughness = t.get("roughness", False)  # files without it: no roughness test
@@ -461,6 +469,7 @@ def load_redundancy(table: Mapping[str, Any]) -> RedundancyModel:
                 sample_on=sample_on,
                 cross_signals=cross_signals,
                 cross=cross,
+                cross_floors=floors,
                 coupling_sd=float(t.get("coupling_sd", 0.0)),
                 drift=drift,
                 roughness=roughness,

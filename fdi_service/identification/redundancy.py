@@ -67,6 +67,10 @@ MAX_LAG = 3  # steps of lag tried between two units
 # 0.1-s step, no lag: the pitot against its own pressure 0.08-0.13 m/s rms a flight, against
 # 0.31 m/s read as sampled, a step later)
 SMOOTHING = (1.0, 0.8, 0.6, 0.5, 0.4, 0.3, 0.25, 0.2, 0.15, 0.1)
+# The floors tried for a servo output's term (quantiles of its nominal values; the least is none):
+# a baro reads the propeller's slipstream, which is nil at and near idle (on ALFA the term
+# fitted through idle gave an engine cut's step 1.3-4.5 m larger than the baro showed)
+OUTPUT_FLOOR_QUANTILES = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
 RATE_PER_HOUR = 0.01  # stated false alarms per flight hour, all redundancy tests together
 TAIL_QUANTILE = 0.999  # the spreads are set so that this quantile of |z| is Gaussian's
 MIN_PRESENT = 0.5  # a unit is present in a flight when finite in this fraction of it
@@ -335,12 +339,14 @@ def fit_pair(
     disagree = list(found.disagree)
     best = None
     for gain in SMOOTHING if c.smoothed else (1.0,):
-        data = _pair_data(c, [flights[i] for i in found.flights], gain)
-        for lag in range(MAX_LAG + 1):
-            coef, var = _scale([(a, _lagged(b, lag)) for _, a, b in data], c.scale_fit)
-            if best is None or var < best[2]:
-                best = (lag, coef, var, gain, data)
-    lag, coef, _, gain, data = best
+        read = _pair_data(c, [flights[i] for i in found.flights], gain)
+        for floors in _floor_choices(c, read):
+            data = _floored(read, floors)
+            for lag in range(MAX_LAG + 1):
+                coef, var = _scale([(a, _lagged(b, lag)) for _, a, b in data], c.scale_fit)
+                if best is None or var < best[2]:
+                    best = (lag, coef, var, gain, data, floors)
+    lag, coef, _, gain, data, floors = best
     ones = [_flight_scale(c, a, _lagged(b, lag), coef) for _, a, b in data]
     disagree += _dead(c, data, ones)
     reading = [one for one in ones if not _is_dead(one)]
@@ -390,6 +396,7 @@ def fit_pair(
         "lag": lag,
         "scale": float(coef[0]),
         "cross": tuple(float(v) for v in coef[1:]),
+        "cross_floors": floors,
         "coupling_sd": coupling_sd,
         "offset": float(np.median(offsets)) if offsets else 0.0,
         "sigma": sigma,
@@ -434,6 +441,45 @@ def _pair_data(
         b = np.column_stack([second, *(_series(f, n) for n in c.cross_signals)])
         data.append((f, a, b))
     return data
+
+
+def _floor_choices(
+    c: Candidate, data: Sequence[tuple[FlightArrays, np.ndarray, np.ndarray]]
+) -> list[tuple[float, ...]]:
+    """The floors tried for the cross signals (one tuple each choice, -inf where a signal has
+    none): for a servo output, its pooled values' OUTPUT_FLOOR_QUANTILES, the least being none;
+    a pair without an output term has one choice, no floors."""
+    outputs = [j for j, n in enumerate(c.cross_signals) if output_channel(n) is not None]
+    if not outputs or not data:
+        return [()]
+    choices = []
+    for q in OUTPUT_FLOOR_QUANTILES:
+        floors = [-math.inf] * len(c.cross_signals)
+        for j in outputs:
+            values = np.concatenate([b[:, 1 + j] for _, _, b in data])
+            values = values[np.isfinite(values)]
+            if q > 0 and values.size:
+                floors[j] = float(np.quantile(values, q))
+        choices.append(tuple(floors))
+    return choices
+
+
+def _floored(
+    data: list[tuple[FlightArrays, np.ndarray, np.ndarray]], floors: tuple[float, ...]
+) -> list[tuple[FlightArrays, np.ndarray, np.ndarray]]:
+    """The pair's data with each cross column at least its floor (as the detector reads it:
+    RedundantPair.cross_values)."""
+    if not any(f > -math.inf for f in floors):
+        return data
+    bound = np.array([-math.inf, *floors])
+    return [(f, a, np.where(np.isnan(b), b, np.maximum(b, bound))) for f, a, b in data]
+
+
+def _floors_said(p: RedundantPair) -> dict[str, dict[str, float]]:
+    """The report's entry of a pair's cross floors, where it has any."""
+    said = zip(p.cross_signals, p.cross_floors or [-math.inf] * len(p.cross), strict=True)
+    floors = {n: f for n, f in said if f > -math.inf}
+    return {"cross_floors": floors} if floors else {}
 
 
 def _is_dead(scale: float) -> bool:
@@ -519,6 +565,7 @@ def _pair_of(
         sample_on=c.sample_on,
         cross_signals=c.cross_signals,
         cross=fitted["cross"],
+        cross_floors=fitted.get("cross_floors", ()),
         coupling_sd=fitted["coupling_sd"],
         drift=c.drift,
         roughness=c.roughness,
@@ -980,6 +1027,7 @@ def redundancy_report(
             "second": p.second,
             "scale": round(p.scale, 4),
             "cross": {n: round(v, 4) for n, v in zip(p.cross_signals, p.cross, strict=True)},
+            **_floors_said(p),
             "coupling_sd": round(p.coupling_sd, 4),
             "offset": round(p.offset, 4),
             "lag_steps": p.lag,

@@ -50,6 +50,12 @@ def test_on_alfa_the_baro_reads_the_throttle_and_taking_it_out_narrows_the_pair(
     assert -1.3 < result["airframe_term"] < -0.4  # carbonz.toml's own, fitted on all 17
     engine = result["flights"][2]
     assert engine.throttle_step_us < -300 and engine.onset_step_m > 1.0
+    # the airframe's term reads the throttle above its floor (a knee over idle): it gives the
+    # engine cut's step within 0.5 m, where the pooled slope through idle gives 1.2 m more
+    assert 1200.0 < result["airframe_floor_us"] < 1500.0
+    assert abs(engine.term_step_m - engine.onset_step_m) < 0.5
+    pooled_step = result["pooled_slope"] * engine.throttle_step_us / 100.0
+    assert pooled_step - engine.onset_step_m > 1.0
     spread = result["departures"]
     plain = spread["without a throttle term"]["median_sd_m"]
     assert spread["the pooled slope taken out"]["median_sd_m"] < plain

@@ -132,3 +132,58 @@ def test_an_airframe_may_name_only_its_own_outputs(tmp_path):
     baro[0]["cross_signals"] = ["output:flaps"]
     with pytest.raises(ConfigError, match="output:flaps"):
         load_identified(doc, "edited")
+
+
+KNEE = 1400.0  # us: below it the synthetic slipstream is nil
+
+
+def _kneed(seed: int) -> object:
+    """As :func:`_throttled`, the baro reading the throttle only above KNEE."""
+    flight = _throttled(seed, per_us=0.0)
+    throttle = flight.outputs["throttle"]
+    height = baro_altitude(flight.signals["baro_pa"]) + PER_US * np.maximum(throttle - KNEE, 0)
+    pressure = SEA_LEVEL_PA * np.power(1.0 - height / 44330.77, 1.0 / 0.190263)
+    return replace(flight, signals={**flight.signals, "baro_pa": pressure})
+
+
+def test_the_fit_finds_the_knee_below_which_the_slipstream_is_nil():
+    fitted, _ = fit_pair(_baro_step(), [_kneed(s) for s in range(4)], DT)
+    (floor,) = fitted["cross_floors"]
+    assert floor == pytest.approx(KNEE, abs=45.0)  # the quantiles tried are 40 us apart here
+    assert fitted["cross"][0] == pytest.approx(PER_US, rel=0.1)
+    through = fit_pair(_baro_step(), [_throttled(s) for s in range(4)], DT)[0]
+    assert through["cross_floors"][0] < 1200.0  # a term through idle keeps (about) no floor
+    assert through["cross"][0] == pytest.approx(PER_US, rel=0.05)
+
+
+def test_the_detector_reads_the_throttle_at_least_at_its_floor():
+    from fdi_service.estimation.redundancy import RedundantPair
+
+    pair = RedundantPair("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", 1.0, 0.0,
+                         0, 0.5, (1,), (1.0,), 1e9, 100.0, cross_signals=(THROTTLE,),
+                         cross=(PER_US,), cross_floors=(KNEE,))  # fmt: skip
+    assert pair.cross_values({THROTTLE: 1100.0}) == (KNEE,)  # an engine cut: the knee's term
+    assert pair.cross_values({THROTTLE: 1700.0}) == (1700.0,)
+    assert np.isnan(pair.cross_values({})[0])  # absent stays absent
+    with pytest.raises(ValueError, match="2 cross floors for 1 cross signals"):
+        replace(pair, cross_floors=(KNEE, KNEE))
+
+
+def test_an_airframe_file_carries_the_floors_and_says_a_wrong_count():
+    import tomllib
+    from pathlib import Path
+
+    bundled = Path(__file__).parents[2] / "fdi_service" / "airframes" / "carbonz.toml"
+    doc = tomllib.loads(bundled.read_text())
+    loaded = load_identified(doc, "carbonz").redundancy
+    baro = [p for p in loaded.pairs if p.quantity == "baro altitude"]
+    assert baro and all(p.cross_floors[0] > 1100.0 for p in baro)  # ALFA's: above idle
+    gyro = [p for p in loaded.pairs if p.quantity.startswith("gyro")]
+    assert gyro and all(not any(f > -np.inf for f in p.cross_floors) for p in gyro)
+    table = next(p for p in doc["redundancy"]["pair"] if p["quantity"] == "baro altitude")
+    del table["cross_floors"]  # a file from before the floors: none
+    assert next(p for p in load_identified(doc, "old").redundancy.pairs
+                if p.quantity == "baro altitude").cross_floors == ()  # fmt: skip
+    table["cross_floors"] = [1300.0, 1400.0]
+    with pytest.raises(ConfigError, match="cross_floors"):
+        load_identified(doc, "edited")
