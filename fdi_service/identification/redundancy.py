@@ -850,27 +850,39 @@ def _window_ratios(
 ) -> list[list[float]]:
     """Per pair and window: the spread of the departure, from the detector run on the data
     (``runs``: already run), set so that the TAIL_QUANTILE of |z| is the Gaussian one (a
-    heavier tail widens it)."""
+    heavier tail widens it). A drift pair's is its roughest flight's (of those with enough
+    samples): its CUSUM adds up every departure past its allowance, so on a flight whose slow
+    wander is wider than the flights pooled it adds the nominal wander itself up (on ALFA,
+    09-11-17-27's baro / GPS difference wanders 1.5 m in 10 s; held out of a fold of 9
+    flights, its drift pair came 15 thresholds out with the pooled spread)."""
     pooled = [[] for _ in model.pairs]
     for i, flight in enumerate(flights):
         run = run_on_flight(model, flight) if runs is None else runs[i]
         for j in range(len(model.pairs)):
             pooled[j].append(run["departures"][:, j, :])
-    gaussian = float(norm.isf((1.0 - TAIL_QUANTILE) / 2.0))
     ratios = []
-    for chunks in pooled:
+    for pair, chunks in zip(model.pairs, pooled, strict=True):
         values = np.concatenate(chunks) if chunks else np.full((0, len(WINDOWS)), math.nan)
-        row = []
-        for w in range(len(WINDOWS)):
-            v = values[:, w]
-            v = np.abs(v[np.isfinite(v)])
-            if len(v) < 100:
-                row.append(1.0)
-                continue
-            rms = float(np.sqrt(np.mean(v**2)))
-            row.append(max(rms, float(np.quantile(v, TAIL_QUANTILE)) / gaussian, 1e-3))
-        ratios.append(row)
+        row = [_spread(values[:, w]) for w in range(len(WINDOWS))]
+        if pair.drift > 0:
+            each = np.array([[_spread(c[:, w]) for w in range(len(WINDOWS))] for c in chunks])
+            each = each[np.isfinite(each[:, 0])] if len(each) else each  # too few samples: none
+            if len(each) > 1:
+                spread = each.mean(axis=0) + each.std(axis=0)
+                row = [max(r, float(v)) for r, v in zip(row, spread, strict=True)]
+        ratios.append([1.0 if r != r else r for r in row])
     return ratios
+
+
+def _spread(values: np.ndarray) -> float:
+    """A window's departures' spread: their rms, or the TAIL_QUANTILE of |z| over the Gaussian
+    one where that is wider; NaN from under 100 samples."""
+    v = np.abs(values[np.isfinite(values)])
+    if len(v) < 100:
+        return math.nan
+    gaussian = float(norm.isf((1.0 - TAIL_QUANTILE) / 2.0))
+    rms = float(np.sqrt(np.mean(v**2)))
+    return max(rms, float(np.quantile(v, TAIL_QUANTILE)) / gaussian, 1e-3)
 
 
 def _missing(flights: Sequence[FlightArrays], copied: Mapping[str, str]) -> list[str]:

@@ -82,3 +82,30 @@ def test_a_gyro_bias_after_the_engine_failure_is_named_beside_it(fold, tmp_path)
     named = [(e["channel"], e["time_s"]) for e in events if e["type"] == "isolated"]
     assert [channel for channel, _ in named] == ["throttle", "gyro p, IMU 1"], named
     assert start < named[1][1] < start + 2.0
+
+
+# 09-11-17-27 is the roughest baro of the shared flights (its baro / GPS difference wanders
+# 1.5 m in 10 s); held out with seven others, the airframe is identified on the other nine
+ROUGH_FOLD = (
+    "09-11-17-27-13_2_both_ailerons_failure",
+    "07-18-15-53-31_1_engine_failure",
+    "07-18-16-37-39_1_no_failure",
+    "07-30-16-39-00_1_engine_failure",
+    "09-11-11-56-30_engine_failure",
+    "09-11-14-16-55_no_failure",
+    "10-05-15-52-12_1_no_failure",
+    "10-18-11-04-35_engine_failure_with_emr_traj",
+)
+
+
+def test_a_flight_rougher_than_the_nine_identified_raises_no_drift_alarm(tmp_path_factory):
+    """With the drift pair's spread pooled over the nine flights its CUSUM summed that nominal
+    wander up to 8.7 thresholds before the ailerons failed (`score --leave-out 8 --seed 1`);
+    with the flights' mean spread plus one standard deviation nothing is raised before the
+    failure at 65.8 s, which is found and named."""
+    from tests.integration._replay_support import fold_replay
+
+    path, truth, doc = held_out_fold(tmp_path_factory, *ROUGH_FOLD)
+    before, named = fold_replay(tmp_path_factory, doc, path, truth)
+    assert before == []
+    assert named[:2] == ["aileron_left", "aileron_right"], named

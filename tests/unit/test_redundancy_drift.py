@@ -188,3 +188,24 @@ def test_the_fit_derives_a_drift_pair_s_sums_for_its_ratios_as_the_detector_sums
     columns = [j for j, p in enumerate(model.pairs) if p.drift > 0]
     assert derived is not None and all((rerun[:, j] > 10.0).any() for j in columns)
     np.testing.assert_allclose(derived, rerun, rtol=1e-12)
+
+
+def test_a_drift_pairs_spread_is_its_flights_mean_spread_plus_one_deviation(fitted):
+    """The CUSUM adds every departure past its allowance up, so a new flight that wanders more
+    than the pooled flights would sum its nominal wander: the drift pair's window spread is
+    the flights' own spreads' mean plus one standard deviation (where that is the wider)."""
+    from fdi_service.identification.redundancy import _spread
+
+    model, _ = fitted
+    _, at_one = untested_and_at_one(model)  # the run the fit derives its spreads from
+    runs = [run_on_flight(at_one, _flight(s)) for s in range(12)]
+    for j, pair in enumerate(model.pairs):
+        departures = [run["departures"][:, j, 0] for run in runs]
+        pooled = _spread(np.concatenate(departures))
+        if pair.drift == 0:
+            assert pair.window_ratio[0] == pytest.approx(pooled, rel=1e-9)
+            continue
+        each = np.array([_spread(d) for d in departures])
+        wider = max(pooled, float(each.mean() + each.std()))
+        assert pair.window_ratio[0] == pytest.approx(wider, rel=1e-9)
+        assert pair.window_ratio[0] > pooled  # twelve flights alike still differ
