@@ -850,11 +850,12 @@ def _window_ratios(
 ) -> list[list[float]]:
     """Per pair and window: the spread of the departure, from the detector run on the data
     (``runs``: already run), set so that the TAIL_QUANTILE of |z| is the Gaussian one (a
-    heavier tail widens it). A drift pair's is its roughest flight's (of those with enough
-    samples): its CUSUM adds up every departure past its allowance, so on a flight whose slow
-    wander is wider than the flights pooled it adds the nominal wander itself up (on ALFA,
-    09-11-17-27's baro / GPS difference wanders 1.5 m in 10 s; held out of a fold of 9
-    flights, its drift pair came 15 thresholds out with the pooled spread)."""
+    heavier tail widens it). A drift pair's is the flights' own spreads' mean plus one standard
+    deviation where that is wider (as the tails take their shape plus one standard error): its
+    CUSUM adds up every departure past its allowance, so on a flight whose slow wander is wider
+    than the flights pooled it adds the nominal wander itself up (on ALFA 09-11-17-27's baro /
+    GPS difference wanders 1.5 m in 10 s; held out of a fold of 9 flights, its drift pair came
+    8.7-15 thresholds out with the pooled spread, none with this one)."""
     pooled = [[] for _ in model.pairs]
     for i, flight in enumerate(flights):
         run = run_on_flight(model, flight) if runs is None else runs[i]
