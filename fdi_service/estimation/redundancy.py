@@ -321,6 +321,11 @@ class RedundantPair:
                 "cross signals"
             )
 
+    @property
+    def floors(self) -> tuple[float, ...]:
+        """Each cross signal's floor, -inf where it has none (a file without floors: none)."""
+        return self.cross_floors or (-math.inf,) * len(self.cross_signals)
+
     def cross_values(self, signals: Mapping[str, float]) -> tuple[float, ...]:
         """The cross signals' values as the relation reads them (each at least its floor; an
         absent one NaN)."""

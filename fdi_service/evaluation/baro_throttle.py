@@ -150,8 +150,7 @@ def measure(folder: Path, airframe: str, servos: str | None) -> dict:
 def _own_term(pair: Any) -> tuple[float, float] | None:
     """The pair's own throttle term: (m per PER_US, the throttle's floor in it, -inf for
     none); None where it has none."""
-    floors = pair.cross_floors or (-math.inf,) * len(pair.cross)
-    for name, coefficient, floor in zip(pair.cross_signals, pair.cross, floors, strict=True):
+    for name, coefficient, floor in zip(pair.cross_signals, pair.cross, pair.floors, strict=True):
         if output_channel(name) == "throttle":
             return coefficient * PER_US, floor
     return None
@@ -160,7 +159,7 @@ def _own_term(pair: Any) -> tuple[float, float] | None:
 def _term(term: tuple[float, float], throttle: np.ndarray) -> np.ndarray:
     """The metres a (slope per PER_US, floor) term gives for each throttle value."""
     slope, floor = term
-    return slope * np.where(np.isnan(throttle), throttle, np.maximum(throttle, floor)) / PER_US
+    return slope * np.maximum(throttle, floor) / PER_US  # NaN, absent, stays NaN
 
 
 def _table(result: dict) -> str:

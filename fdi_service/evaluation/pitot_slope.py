@@ -61,14 +61,16 @@ def trailing_slopes(time_s: np.ndarray, values: np.ndarray, window_s: float) -> 
     return slopes
 
 
-def flight_slopes(log: str, time_s: np.ndarray, pitot: np.ndarray, triangle: np.ndarray,
-                  nominal: np.ndarray, dt: float) -> FlightSlopes | None:  # fmt: skip
-    """The figures of one flight's nominal part, at its fresh pitot samples (the pitot comes
-    slower than the grid: a repeated grid value is no new sample). None for a dead pitot."""
+def flight_slopes(
+    log: str, time_s: np.ndarray, pitot: np.ndarray, triangle: np.ndarray, fresh: np.ndarray,
+    nominal: np.ndarray, dt: float,
+) -> FlightSlopes | None:  # fmt: skip
+    """The figures of one flight's nominal part, at its fresh pitot samples (the grid's flags:
+    the pitot comes slower than the grid, which holds its value between). None for a dead
+    pitot."""
     if not np.nanmax(np.abs(pitot), initial=0.0) > DEAD_PITOT_MS:
         return None
     difference = pitot - triangle
-    fresh = np.concatenate([[True], np.diff(pitot) != 0])
     ok = nominal & fresh & np.isfinite(difference)
     t, d = time_s[ok], difference[ok]
     spreads = []
@@ -94,7 +96,10 @@ def measure(folder: Path, airframe: str, servos: str | None) -> list[FlightSlope
         signals = part.flight.signals
         pitot = measurement("pitot_airspeed", signals)
         triangle = measurement("triangle_airspeed", signals)
-        one = flight_slopes(part.log, part.flight.time_s, pitot, triangle, part.nominal, part.dt)
+        every = np.ones(len(part.flight.time_s), dtype=bool)  # a log without flags: each step
+        fresh = part.flight.fresh.get("pitot_airspeed", every)
+        one = flight_slopes(part.log, part.flight.time_s, pitot, triangle, fresh, part.nominal,
+                            part.dt)  # fmt: skip
         if one is not None:
             figures.append(one)
     if not figures:

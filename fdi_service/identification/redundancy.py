@@ -452,16 +452,16 @@ def _floor_choices(
     outputs = [j for j, n in enumerate(c.cross_signals) if output_channel(n) is not None]
     if not outputs or not data:
         return [()]
-    choices = []
-    for q in OUTPUT_FLOOR_QUANTILES:
-        floors = [-math.inf] * len(c.cross_signals)
-        for j in outputs:
-            values = np.concatenate([b[:, 1 + j] for _, _, b in data])
-            values = values[np.isfinite(values)]
-            if q > 0 and values.size:
-                floors[j] = float(np.quantile(values, q))
-        choices.append(tuple(floors))
-    return choices
+    choices = [[-math.inf] * len(c.cross_signals) for _ in OUTPUT_FLOOR_QUANTILES]
+    for j in outputs:
+        values = np.concatenate([b[:, 1 + j] for _, _, b in data])
+        values = values[np.isfinite(values)]
+        if not values.size:
+            continue
+        levels = np.quantile(values, OUTPUT_FLOOR_QUANTILES[1:])  # the first is none
+        for floors, level in zip(choices[1:], levels, strict=True):
+            floors[j] = float(level)
+    return [tuple(floors) for floors in choices]
 
 
 def _floored(
@@ -471,14 +471,13 @@ def _floored(
     RedundantPair.cross_values)."""
     if not any(f > -math.inf for f in floors):
         return data
-    bound = np.array([-math.inf, *floors])
-    return [(f, a, np.where(np.isnan(b), b, np.maximum(b, bound))) for f, a, b in data]
+    bound = np.array([-math.inf, *floors])  # the second unit's own column has none
+    return [(f, a, np.maximum(b, bound)) for f, a, b in data]  # NaN, absent, stays NaN
 
 
 def _floors_said(p: RedundantPair) -> dict[str, dict[str, float]]:
     """The report's entry of a pair's cross floors, where it has any."""
-    said = zip(p.cross_signals, p.cross_floors or [-math.inf] * len(p.cross), strict=True)
-    floors = {n: f for n, f in said if f > -math.inf}
+    floors = {n: f for n, f in zip(p.cross_signals, p.floors, strict=True) if f > -math.inf}
     return {"cross_floors": floors} if floors else {}
 
 

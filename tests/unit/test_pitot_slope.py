@@ -26,12 +26,14 @@ def test_a_flight_is_measured_at_its_fresh_pitot_samples_and_a_dead_pitot_is_lef
     pitot = np.repeat(20.0 + 0.5 * np.sin(np.arange(300) / 3.0), 4)  # a 2.5 Hz pitot
     triangle = np.full(time_s.size, 19.0)
     nominal = np.ones(time_s.size, dtype=bool)
-    figures = flight_slopes("f.tlog", time_s, pitot, triangle, nominal, dt)
+    fresh = np.arange(time_s.size) % 4 == 0  # the grid's flags: a new sample every 0.4 s
+    figures = flight_slopes("f.tlog", time_s, pitot, triangle, fresh, nominal, dt)
     assert figures.sample_s == pytest.approx(0.4)
     three = {s.window_s: s for s in figures.spreads}[3.0]
     assert three.fits == pytest.approx(300, abs=10)  # one fit per sample, not per grid step
     assert 0.2 < three.largest < 0.5 / 1.2  # under the sine's steepest, 0.42 m/s^2
-    assert flight_slopes("dead.tlog", time_s, np.zeros(time_s.size), triangle, nominal, dt) is None
+    dead = np.zeros(time_s.size)
+    assert flight_slopes("dead.tlog", time_s, dead, triangle, fresh, nominal, dt) is None
 
 
 ALFA = real_data_dir() / "alfa"
