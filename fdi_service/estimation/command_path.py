@@ -170,6 +170,9 @@ class ChannelModel:
     frozen_threshold: float = math.inf  # frozen test: prediction range while frozen, in sigma
     floor: float = math.nan  # us: where the output saturates low (idle), NaN: none identified
     held_samples: float = math.inf  # held test: identical fresh samples in a row (a surface)
+    # frozen test: the squared gap (innovation sigmas) a sample must pass before it adds to
+    # the run's sum (0: every gap adds, as a file written before the allowance has it)
+    frozen_allowance: float = 0.0
 
     def at_floor(self, y: float) -> bool:
         """Whether ``y`` is at the output's floor, where it can go no lower (see _update)."""
@@ -288,7 +291,7 @@ class _ChannelState:
     run: int = 0
     run_bias: float = math.nan  # b as it was delay_s before the run of repeated outputs began
     run_start_s: float = 0.0  # when that run began
-    run_sum: float = 0.0  # sum of squared gaps over the run's repeats
+    run_sum: float = 0.0  # sum of squared gaps over the run's repeats, less the allowance
 
 
 #: One step's inputs built ahead by an offline run: phi(k), whether it is complete (finite),
@@ -756,7 +759,11 @@ class CommandPathDetector:
         wants power), each in the standard deviation the prediction has by then: the delayed
         innovation's, widened by the random walk of b over the time since the run began (the
         integrators the held b no longer follows), so a long nominal run near the prediction
-        does not add up as if b were known.
+        does not add up as if b were known. Each sample adds only what its squared gap has
+        over the channel's ``frozen_allowance`` (the sum kept at 0 or more, as a CUSUM's): a
+        loop the linear model follows only within a few sigmas (the TECS throttle idling
+        through a descent) then adds nothing, where an engine cut's gap of 8-13 sigmas adds
+        nearly all of itself.
 
         An output at its floor (the throttle at idle) is held from its first sample there: it
         can go no lower, so its value says nothing of the loop, and the run need not repeat
@@ -789,7 +796,7 @@ class CommandPathDetector:
         if not repeated:
             state.run_sum = 0.0
         if counted or (at_floor and not repeated):
-            state.run_sum += gap * gap
+            state.run_sum = max(0.0, state.run_sum + gap * gap - channel.frozen_allowance)
         held = at_floor or state.run >= self.model.frozen_samples
         frozen = state.run_sum if held else 0.0
         return float(sum(state.window)), frozen, delayed / constants.delayed_std

@@ -151,6 +151,11 @@ def airframe_document(
                     "threshold": c.threshold,
                     "frozen_threshold_sigma": c.frozen_threshold,
                     **({"floor_us": c.floor} if math.isfinite(c.floor) else {}),
+                    **(
+                        {"frozen_allowance_sigma2": c.frozen_allowance}
+                        if c.frozen_allowance
+                        else {}
+                    ),
                     **({"held_samples": c.held_samples} if c.direction == "both" else {}),
                     "theta": [float(v) for v in c.theta],
                 }
@@ -348,6 +353,10 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
                 threshold=_number(ch, "threshold", where, positive=True),
                 frozen_threshold=_number(ch, "frozen_threshold_sigma", where, positive=True),
                 floor=_number(ch, "floor_us", where) if "floor_us" in ch else math.nan,
+                # a file written before the allowance has none: every gap adds, as it did
+                frozen_allowance=_optional_number(
+                    ch, "frozen_allowance_sigma2", where, 0.0, lambda v: v >= 0, "must be >= 0"
+                ),
                 # a file written before the held test has none: not held-tested
                 held_samples=_optional_number(
                     ch, "held_samples", where, math.inf, lambda v: v >= 1, "must be >= 1 sample"

@@ -40,6 +40,10 @@ from fdi_service.identification.thresholds import (
 
 #: The throttle is tested one-sided: an engine failure gives less thrust, never more.
 ONE_SIDED = {"throttle": "low"}
+# A one-sided output's frozen test counts only the part of each squared gap over (3 sigma)^2:
+# the loop's prediction of a TECS throttle is a linear model of a loop that saturates and
+# trades energy, and it stands within about 3 sigma of the output at idle in nominal descents.
+FROZEN_ALLOWANCE_ONE_SIDED = 9.0
 #: The throttle is predicted from the loop's own demands only (the energy errors, the pitch
 #: demand, the bank): the aircraft's states respond to the throttle itself, so a fit on them
 #: learns the closed loop backwards (the aircraft slowing "predicts" less throttle) and, after
@@ -164,6 +168,7 @@ def fit_channel(
         drift=drift,
         direction=direction,
         floor=_floor(y) if direction == "low" else math.nan,
+        frozen_allowance=FROZEN_ALLOWANCE_ONE_SIDED if direction == "low" else 0.0,
     )
     static = y - x @ theta[used]
     return channel, {"samples": len(y), "static_residual_std_us": float(static.std())}
