@@ -62,16 +62,17 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
     summary = json.loads(scored.stdout)["summary"]
     # The figures of docs/identification.md (thresholds for 0.1 false alarms per flight hour):
     # 13 of 13 within 5 s (the stuck elevator at 3.8 s by the held test, whose runs at trim
-    # have a law of their own; 9.8 s without the test), mean 1.20 s, max 3.82 s, engine
-    # 1.15 s, part 1.0, no part named that did not fail; the closest nominal approach of the
-    # command path and response tests 0.42 of a threshold (the held test: a run of 5 rudder
-    # samples against 12). No false alarm: the gyro pairs carry the two IMUs' cross-axis
-    # coupling (docs/sensor-faults-on-real-flights.md), whose absence raised one in a fast
-    # roll of 10-05-15-52.
+    # have a law of their own; 9.8 s without the test), mean 0.96 s, max 3.82 s, engine
+    # 0.76 s (1.15 s before the frozen throttle's allowance), part 1.0, no part named that
+    # did not fail; the closest nominal approach of the command path and response tests 0.42
+    # of a threshold (the held test: a run of 5 rudder samples against 12). No false alarm:
+    # the gyro pairs carry the two IMUs' cross-axis coupling
+    # (docs/sensor-faults-on-real-flights.md), whose absence raised one in a fast roll of
+    # 10-05-15-52.
     assert summary["recall"] >= 0.95
-    assert summary["mean_delay_s"] <= 1.3
+    assert summary["mean_delay_s"] <= 1.1
     assert summary["max_delay_s"] <= 4.5
-    assert summary["by_class"]["engine"]["mean_delay_s"] <= 1.4  # RLS baseline 2.28 s
+    assert summary["by_class"]["engine"]["mean_delay_s"] <= 1.0  # RLS baseline 2.28 s
     assert summary["by_class"]["elevator"]["mean_delay_s"] <= 5.0  # the held test
     assert summary["wrong_parts"] == 0
     assert 0.0 < summary["closest_approach"]["ratio"] < 1.0
