@@ -20,7 +20,8 @@ sample is fresh:
 - frozen: the output has not changed for ``frozen_samples`` fresh samples (b held meanwhile) and
   stands more than ``frozen_threshold`` innovation sigmas from the loop's prediction (a surface
   stuck while the loop drives it, a throttle at idle while the loop asks for power); an output
-  at its identified floor (idle) counts from its first sample there;
+  at its identified floor (idle) counts from its first sample there, and a one-sided output's
+  samples count only what their squared gap has over its ``frozen_allowance``;
 - held: a surface (a channel tested both ways) repeats one PWM value for ``held_samples`` fresh
   samples in a row, wherever the prediction stands: a surface under a loop moves by a
   microsecond or more between samples, so a long run of one value is itself the evidence (an
