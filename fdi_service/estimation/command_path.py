@@ -495,7 +495,7 @@ class CommandPathDetector:
         started = self._ready_s >= model.startup_s
         armed = started and self._inside(phi.tolist() if row is None else row)
         self._armed = armed
-        tests = self._channel_tests(phi, outputs, fresh, armed, after_lost)
+        tests = self._channel_tests(phi, outputs, fresh, armed, after_lost, started)
         return self._judged(armed, started, tests, outputs, response)
 
     def _judged(
@@ -590,9 +590,12 @@ class CommandPathDetector:
         fresh: Mapping[str, bool],
         armed: bool,
         after_lost: bool,
+        started: bool = True,
     ) -> _ChannelTests:
         """Each channel's prediction theta' phi + b, and on a fresh sample its residual, frozen
-        and held statistics and its departure (in innovation sigmas); the findings where armed."""
+        and held statistics and its departure (in innovation sigmas); the findings where armed.
+        Before ``started`` (the start-up, after the log's start or a mode change) the frozen sums
+        gather nothing (_update)."""
         tests = _ChannelTests.untested(len(self.model.channels))
         channels = zip(self.model.channels, self._states, self._constants, strict=True)
         for i, (channel, state, constants) in enumerate(channels):
@@ -608,7 +611,7 @@ class CommandPathDetector:
                 continue
             tests.sampled[i] = True
             residual, frozen, tests.departure[i] = self._update(
-                channel, state, constants, y, predicted, base, after_lost
+                channel, state, constants, y, predicted, base, after_lost, started
             )
             tests.residual[i], tests.frozen[i] = residual, frozen
             held = math.nan
@@ -749,6 +752,7 @@ class CommandPathDetector:
         predicted: float,
         base: float,
         after_lost: bool = False,
+        gathering: bool = True,
     ) -> tuple[float, float, float]:
         """One fresh sample: the scalar Kalman update of b, both test statistics and how far the
         output stands from the loop's prediction (in innovation sigmas, for naming a pair's part).
@@ -770,6 +774,11 @@ class CommandPathDetector:
         can go no lower, so its value says nothing of the loop, and the run need not repeat
         ``frozen_samples`` times before it counts (an engine failure slews the throttle to idle
         in one or two samples; the loop's prediction standing above idle is the evidence).
+
+        The frozen sum gathers only once the start-up is over (``gathering``): before, b has
+        just been started where the output was, and the loop is settling, so a run already
+        under way when the tests arm (a log that begins in an idle descent) brings none of what
+        it summed meanwhile, and must show its gap again over the threshold.
 
         A sample that repeats the last one across a lost sample (``after_lost``, from the
         autopilot's time stamps) neither counts in the run nor ends it: the lost one may have
@@ -794,9 +803,9 @@ class CommandPathDetector:
         gap = (y - base - state.run_bias) / math.sqrt(run_variance)
         if channel.direction == "low":
             gap = min(gap, 0.0)
-        if not repeated:
+        if not (repeated and gathering):
             state.run_sum = 0.0
-        if counted or (at_floor and not repeated):
+        if gathering and (counted or (at_floor and not repeated)):
             state.run_sum = max(0.0, state.run_sum + gap * gap - channel.frozen_allowance)
         held = at_floor or state.run >= self.model.frozen_samples
         frozen = state.run_sum if held else 0.0

@@ -9,6 +9,7 @@ import tomllib
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from fdi_service.estimation.command_path import (
     REGRESSORS,
@@ -159,3 +160,31 @@ def test_the_floor_round_trips_through_the_airframe_file():
     assert "floor_us" not in to_toml(doc)
     loaded = load_identified(tomllib.loads(to_toml(doc)), "test").command_path
     assert math.isnan(loaded.channels[0].floor)
+
+
+def test_a_run_at_idle_under_way_when_the_tests_start_brings_nothing_it_summed_before():
+    """A log that begins in an idle descent: the throttle sits at its floor through the whole
+    start-up while the loop asks for about 4 sigma more. What the frozen sum would have
+    gathered meanwhile is not carried into the first judged step: the sum starts there, and
+    the gap must add up to the threshold again after it."""
+    threshold, allowance = 27.6, 9.0
+    channel = ChannelModel("throttle", np.array([1123.0]), SIGMA, DRIFT, "low", math.inf,
+                           threshold, floor=1100.0, frozen_allowance=allowance)  # fmt: skip
+    model = CommandPathModel(DT, ("bias",), (channel,), frozen_samples=3, startup_s=2.0)
+    detector = CommandPathDetector(model)
+    outputs = [1123.0] + [1100.0] * 40  # b starts where the loop is, then idle from step 1
+    steps = [detector.step({}, {"throttle": y}, {"throttle": True}) for y in outputs]
+    first = next(k for k, step in enumerate(steps) if step.started)
+    assert first >= 19  # 2 s of start-up at 0.1 s, the run at idle all through it
+    assert all(step.frozen_stat[0] == 0.0 for step in steps[1:first])
+    # the first judged sample adds its own gap over the allowance, in the spread the
+    # prediction has by then (b held since the run began at step 1)
+    spread = 2.0 * SIGMA**2 + DRIFT**2 * (1.0 + (first - 1) * DT)
+    assert steps[first].frozen_stat[0] == pytest.approx(23.0**2 / spread - allowance, rel=1e-6)
+    alarms = [k for k, step in enumerate(steps) if any(f.test == "frozen" for f in step.findings)]
+    gains = [
+        23.0**2 / (2.0 * SIGMA**2 + DRIFT**2 * (1.0 + (k - 1) * DT)) - allowance
+        for k in range(first, len(steps))
+    ]
+    crossing = first + next(i for i, total in enumerate(np.cumsum(gains)) if total > threshold)
+    assert alarms and alarms[0] == crossing > first  # found again, not at the first judged step
