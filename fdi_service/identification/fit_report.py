@@ -70,6 +70,8 @@ def fit_report(
         }
         if math.isfinite(channel.floor):  # the frozen test holds it from its first sample there
             channels[channel.name]["floor_us"] = channel.floor
+        if channel.frozen_allowance:  # what a sample's squared gap must pass to add
+            channels[channel.name]["frozen_allowance_sigma2"] = channel.frozen_allowance
         if spread < EXCITATION_SIGMA * channel.sigma or spread < 5.0:
             warnings.append(
                 f"{channel.name}: output barely moves in the data (std {spread:.1f} us): "
@@ -131,6 +133,12 @@ def format_report(report: dict[str, Any]) -> str:
             lines.append(
                 f"  {name}: floor {c['floor_us']:g} us (it sits there in the data): the frozen "
                 "test holds it from its first sample there"
+            )
+        if c.get("frozen_allowance_sigma2"):
+            lines.append(
+                f"  {name}: the frozen test adds what each sample's squared gap has over "
+                f"{c['frozen_allowance_sigma2']:g} (one-sided: a saturating loop's prediction "
+                "stands a few sigma off in nominal flight)"
             )
     if report.get("servo_rate_hz") is not None:
         lines.append(

@@ -47,6 +47,13 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
         np.testing.assert_allclose(mine["theta"], theirs["theta"], rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose(mine["threshold"], theirs["threshold"], rtol=1e-6)
         assert mine.get("held_samples") == theirs.get("held_samples")
+        assert mine.get("frozen_allowance_sigma2") == theirs.get("frozen_allowance_sigma2")
+    # the throttle's frozen test counts each squared gap over (3 sigma)^2, and the report says so
+    (throttle,) = [c for c in rebuilt["channel"] if c["name"] == "throttle"]
+    assert throttle["frozen_allowance_sigma2"] == 9.0
+    assert "  throttle: the frozen test adds what each sample's squared gap has over 9 " in (
+        done.stdout
+    )
     for surface in ("elevator", "rudder", "aileron_left", "aileron_right"):
         fit = rebuilt_doc["fit"][surface]  # the runs at trim go on more often: a law of their own
         assert fit["held_rest_us"] == 1500.0
