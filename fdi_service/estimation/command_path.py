@@ -170,6 +170,7 @@ class ChannelModel:
     threshold: float = math.inf  # residual test: windowed sum of nu^2/S
     frozen_threshold: float = math.inf  # frozen test: prediction range while frozen, in sigma
     floor: float = math.nan  # us: where the output saturates low (idle), NaN: none identified
+    ceiling: float = math.nan  # us: a one-sided output's highest nominal value, NaN: not known
     held_samples: float = math.inf  # held test: identical fresh samples in a row (a surface)
     # frozen test: the squared gap (innovation sigmas) a sample must pass before it adds to
     # the run's sum (0: every gap adds, as a file written before the allowance has it)
@@ -178,6 +179,11 @@ class ChannelModel:
     def at_floor(self, y: float) -> bool:
         """Whether ``y`` is at the output's floor, where it can go no lower (see _update)."""
         return y <= self.floor
+
+    def at_ceiling(self, y: float) -> bool:
+        """Whether ``y`` is at or over a one-sided output's ceiling, the top of the range it was
+        identified over: standing under the loop's prediction there is no shortfall (_update)."""
+        return y >= self.ceiling
 
 
 @dataclass(frozen=True)
@@ -780,15 +786,22 @@ class CommandPathDetector:
         under way when the tests arm (a log that begins in an idle descent) brings none of what
         it summed meanwhile, and must show its gap again over the threshold.
 
+        A one-sided output at its ceiling (the highest value the nominal data reached: full
+        throttle on ALFA) is no evidence of a shortfall: the loop asking for more than that is
+        a prediction beyond the range the model was fitted on, and neither test counts it (on
+        ALFA the throttle sat at 1700 us through the climb after an elevator failure while the
+        linear prediction asked for 1720-1740).
+
         A sample that repeats the last one across a lost sample (``after_lost``, from the
         autopilot's time stamps) neither counts in the run nor ends it: the lost one may have
         moved (a lost 1428 us between two 1412 us throttle samples made a false frozen alarm).
         """
         at_floor = channel.at_floor(y)  # saturated: held as a repeat from its first sample
+        at_ceiling = channel.at_ceiling(y)  # the top of the range identified: no evidence
         repeated, counted, past = self._count_run(state, y, after_lost)
         delayed = y - (base + past)
         delayed_variance = constants.delayed
-        counts = channel.direction == "both" or delayed < 0.0
+        counts = channel.direction == "both" or (delayed < 0.0 and not at_ceiling)
         state.window.append(delayed * delayed / delayed_variance if counts else 0.0)  # the last
         if not (repeated or at_floor):
             innovation = y - predicted
@@ -802,7 +815,7 @@ class CommandPathDetector:
         run_variance = delayed_variance + constants.walk_rate * (self._time_s - state.run_start_s)
         gap = (y - base - state.run_bias) / math.sqrt(run_variance)
         if channel.direction == "low":
-            gap = min(gap, 0.0)
+            gap = 0.0 if at_ceiling else min(gap, 0.0)
         if not (repeated and gathering):
             state.run_sum = 0.0
         if gathering and (counted or (at_floor and not repeated)):

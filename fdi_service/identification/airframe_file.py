@@ -151,6 +151,7 @@ def airframe_document(
                     "threshold": c.threshold,
                     "frozen_threshold_sigma": c.frozen_threshold,
                     **({"floor_us": c.floor} if math.isfinite(c.floor) else {}),
+                    **({"ceiling_us": c.ceiling} if math.isfinite(c.ceiling) else {}),
                     **(
                         {"frozen_allowance_sigma2": c.frozen_allowance}
                         if c.frozen_allowance
@@ -353,6 +354,8 @@ def load_identified(doc: Mapping[str, Any], source: str) -> IdentifiedAirframe:
                 threshold=_number(ch, "threshold", where, positive=True),
                 frozen_threshold=_number(ch, "frozen_threshold_sigma", where, positive=True),
                 floor=_number(ch, "floor_us", where) if "floor_us" in ch else math.nan,
+                # a file written before the ceiling has none: full throttle counts as any value
+                ceiling=_number(ch, "ceiling_us", where) if "ceiling_us" in ch else math.nan,
                 # a file written before the allowance has none: every gap adds, as it did
                 frozen_allowance=_optional_number(
                     ch, "frozen_allowance_sigma2", where, 0.0, lambda v: v >= 0, "must be >= 0"

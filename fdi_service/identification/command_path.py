@@ -62,7 +62,8 @@ CHANNEL_REGRESSORS: dict[str, tuple[str, ...]] = {
     ),
 }
 #: A one-sided output's floor (idle) is the lowest value of the nominal data where the output
-#: sat in at least this many samples: a saturation leaves a mass point at the bottom.
+#: sat in at least this many samples: a saturation leaves a mass point at the bottom. (Its
+#: ceiling is the highest nominal value, wherever it sat: the top of the range identified.)
 FLOOR_MIN_SAMPLES = 5
 SIGMA_FLOOR_US = 2.0  # below PWM quantisation no output is that repeatable
 RIDGE = 1e-3
@@ -168,6 +169,7 @@ def fit_channel(
         drift=drift,
         direction=direction,
         floor=_floor(y) if direction == "low" else math.nan,
+        ceiling=float(y.max()) if direction == "low" else math.nan,
         frozen_allowance=FROZEN_ALLOWANCE_ONE_SIDED if direction == "low" else 0.0,
     )
     static = y - x @ theta[used]

@@ -70,6 +70,8 @@ def fit_report(
         }
         if math.isfinite(channel.floor):  # the frozen test holds it from its first sample there
             channels[channel.name]["floor_us"] = channel.floor
+        if math.isfinite(channel.ceiling):  # neither test counts it there
+            channels[channel.name]["ceiling_us"] = channel.ceiling
         if channel.frozen_allowance:  # what a sample's squared gap must pass to add
             channels[channel.name]["frozen_allowance_sigma2"] = channel.frozen_allowance
         if spread < EXCITATION_SIGMA * channel.sigma or spread < 5.0:
@@ -133,6 +135,11 @@ def format_report(report: dict[str, Any]) -> str:
             lines.append(
                 f"  {name}: floor {c['floor_us']:g} us (it sits there in the data): the frozen "
                 "test holds it from its first sample there"
+            )
+        if c.get("ceiling_us") is not None:
+            lines.append(
+                f"  {name}: ceiling {c['ceiling_us']:g} us (the highest in the data): no test "
+                "counts it there (the loop asking for more is beyond the range fitted)"
             )
         if c.get("frozen_allowance_sigma2"):
             lines.append(

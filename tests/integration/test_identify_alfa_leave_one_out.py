@@ -48,9 +48,12 @@ def test_readme_commands_rebuild_carbonz_and_score_leave_one_out(tmp_path):
         np.testing.assert_allclose(mine["threshold"], theirs["threshold"], rtol=1e-6)
         assert mine.get("held_samples") == theirs.get("held_samples")
         assert mine.get("frozen_allowance_sigma2") == theirs.get("frozen_allowance_sigma2")
-    # the throttle's frozen test counts each squared gap over (3 sigma)^2, and the report says so
+        assert mine.get("ceiling_us") == theirs.get("ceiling_us")
+    # the throttle's frozen test counts each squared gap over (3 sigma)^2, and the report says
+    # so; full throttle (1700 us, the highest nominal value) is the top of its range
     (throttle,) = [c for c in rebuilt["channel"] if c["name"] == "throttle"]
     assert throttle["frozen_allowance_sigma2"] == 9.0
+    assert (throttle["floor_us"], throttle["ceiling_us"]) == (1100.0, 1700.0)
     assert "  throttle: the frozen test adds what each sample's squared gap has over 9 " in (
         done.stdout
     )

@@ -188,3 +188,58 @@ def test_a_run_at_idle_under_way_when_the_tests_start_brings_nothing_it_summed_b
     ]
     crossing = first + next(i for i, total in enumerate(np.cumsum(gains)) if total > threshold)
     assert alarms and alarms[0] == crossing > first  # found again, not at the first judged step
+
+
+def _at_full(ceiling: float) -> list[float]:
+    """The frozen statistic at each step of a climb at full throttle: the loop's prediction
+    rises from 1690 to 1740 us while the output sits at 1700 us."""
+    channel = ChannelModel("throttle", np.array([1690.0, 10.0]), SIGMA, DRIFT, "low", math.inf,
+                           27.6, floor=1100.0, ceiling=ceiling)  # fmt: skip
+    model = CommandPathModel(DT, ("bias", "alt_error"), (channel,), frozen_samples=3,
+                             startup_s=0.0)  # fmt: skip
+    detector = CommandPathDetector(model)
+    demand = [0.0, *np.linspace(1.0, 5.0, 20).tolist()]  # the loop asks for ever more
+    outputs = [1690.0] + [1700.0] * 20
+    steps = [
+        detector.step({"alt_error": a}, {"throttle": y}, {"throttle": True})
+        for a, y in zip(demand, outputs, strict=True)
+    ]
+    return [float(step.frozen_stat[0]) for step in steps]
+
+
+def test_a_one_sided_output_at_the_top_of_its_identified_range_is_no_shortfall():
+    assert max(_at_full(1700.0)) == 0.0  # full throttle under a loop asking for more
+    assert max(_at_full(1750.0)) > 27.6  # under its ceiling the same gap is evidence
+    assert max(_at_full(math.nan)) > 27.6  # a file from before the ceiling: as any value
+
+
+def test_identify_takes_the_highest_nominal_throttle_as_its_ceiling():
+    flight = _throttle_flight(8, FLOOR_MIN_SAMPLES)
+    channel, _ = fit_channel([flight], "throttle", REGRESSORS, DT)
+    used = flight.outputs["throttle"][flight.fresh["throttle"]]
+    assert channel.ceiling == float(used.max())  # reached once or many times
+    surface = replace(
+        flight, outputs={"elevator": flight.outputs["throttle"]},
+        fresh={"elevator": flight.fresh["throttle"]},
+    )  # fmt: skip
+    assert math.isnan(fit_channel([surface], "elevator", REGRESSORS, DT)[0].ceiling)
+
+
+def test_the_ceiling_round_trips_through_the_airframe_file():
+    channel, _ = fit_channel([_throttle_flight(9, 10)], "throttle", REGRESSORS, DT)
+    with_ceiling = replace(channel, ceiling=1700.0)
+    doc = airframe_document(
+        name="t",
+        description="test",
+        servo_map=parse_servo_map("3:throttle"),
+        signals=SIGNALS,
+        model=CommandPathModel(DT, REGRESSORS, (with_ceiling,), modes=(10,)),
+        provenance={},
+        fit={},
+    )
+    text = to_toml(doc)
+    assert "ceiling_us = 1700.0" in text
+    assert load_identified(tomllib.loads(text), "test").command_path.channels[0].ceiling == 1700.0
+    old = tomllib.loads(text)
+    del old["command_path"]["channel"][0]["ceiling_us"]  # a file from before
+    assert math.isnan(load_identified(old, "old").command_path.channels[0].ceiling)
