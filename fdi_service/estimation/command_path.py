@@ -596,7 +596,7 @@ class CommandPathDetector:
         fresh: Mapping[str, bool],
         armed: bool,
         after_lost: bool,
-        started: bool = True,
+        started: bool,
     ) -> _ChannelTests:
         """Each channel's prediction theta' phi + b, and on a fresh sample its residual, frozen
         and held statistics and its departure (in innovation sigmas); the findings where armed.
@@ -757,8 +757,8 @@ class CommandPathDetector:
         y: float,
         predicted: float,
         base: float,
-        after_lost: bool = False,
-        gathering: bool = True,
+        after_lost: bool,
+        gathering: bool,
     ) -> tuple[float, float, float]:
         """One fresh sample: the scalar Kalman update of b, both test statistics and how far the
         output stands from the loop's prediction (in innovation sigmas, for naming a pair's part).

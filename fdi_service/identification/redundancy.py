@@ -73,6 +73,7 @@ SMOOTHING = (1.0, 0.8, 0.6, 0.5, 0.4, 0.3, 0.25, 0.2, 0.15, 0.1)
 OUTPUT_FLOOR_QUANTILES = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
 RATE_PER_HOUR = 0.01  # stated false alarms per flight hour, all redundancy tests together
 TAIL_QUANTILE = 0.999  # the spreads are set so that this quantile of |z| is Gaussian's
+TAIL_GAUSSIAN = float(norm.isf((1.0 - TAIL_QUANTILE) / 2.0))  # that quantile of a Gaussian |z|
 MIN_PRESENT = 0.5  # a unit is present in a flight when finite in this fraction of it
 # A pair is tested only when fitted on this many flights with both units reading alike: a
 # spread from fewer does not carry to the next day's flight (on ALFA a pitot pair fitted on one or
@@ -880,9 +881,8 @@ def _spread(values: np.ndarray) -> float:
     v = np.abs(values[np.isfinite(values)])
     if len(v) < 100:
         return math.nan
-    gaussian = float(norm.isf((1.0 - TAIL_QUANTILE) / 2.0))
     rms = float(np.sqrt(np.mean(v**2)))
-    return max(rms, float(np.quantile(v, TAIL_QUANTILE)) / gaussian, 1e-3)
+    return max(rms, float(np.quantile(v, TAIL_QUANTILE)) / TAIL_GAUSSIAN, 1e-3)
 
 
 def _missing(flights: Sequence[FlightArrays], copied: Mapping[str, str]) -> list[str]:

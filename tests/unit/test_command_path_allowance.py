@@ -19,14 +19,19 @@ from fdi_service.estimation.command_path import (
     CommandPathDetector,
     CommandPathModel,
 )
-from fdi_service.identification.airframe_file import airframe_document, load_identified, to_toml
+from fdi_service.identification.airframe_file import load_identified, to_toml
 from fdi_service.identification.command_path import FROZEN_ALLOWANCE_ONE_SIDED, fit_channel
-from fdi_service.identification.servo_map import parse_servo_map
-from tests.unit.test_command_path_floor import ENGINE_OUT, SIGNALS, _throttle_flight
+from tests.unit.test_command_path_floor import (
+    DRIFT,
+    DT,
+    ENGINE_OUT,
+    SIGMA,
+    _document,
+    _spread,
+    _throttle_flight,
+)
 
-DT = 0.1
-SIGMA, DRIFT = 4.0, 0.5  # us, us/sqrt(s)
-SD = math.sqrt(2.0 * SIGMA**2 + DRIFT**2 * 1.0)  # the delayed innovation's sigma (delay 1 s)
+SD = math.sqrt(_spread(0))  # the delayed innovation's sigma (delay 1 s)
 
 
 def _frozen(outputs: list[float], allowance: float, asked: float = 1500.0) -> list[float]:
@@ -38,11 +43,6 @@ def _frozen(outputs: list[float], allowance: float, asked: float = 1500.0) -> li
     detector = CommandPathDetector(model)
     steps = [detector.step({}, {"throttle": float(y)}, {"throttle": True}) for y in outputs]
     return [float(step.frozen_stat[0]) for step in steps]
-
-
-def _spread(k: int) -> float:
-    """The gap's variance at the k-th sample of a run (b's walk since the run began)."""
-    return 2.0 * SIGMA**2 + DRIFT**2 * (1.0 + k * DT)
 
 
 def test_an_engine_cut_adds_its_squared_gap_less_the_allowance_at_each_idle_sample():
@@ -79,18 +79,6 @@ def test_identify_gives_the_allowance_to_the_throttle_alone():
     )  # fmt: skip
     elevator, _ = fit_channel([surface], "elevator", REGRESSORS, DT)
     assert elevator.frozen_allowance == 0.0
-
-
-def _document(channel: ChannelModel, servos: str = "3:throttle") -> dict:
-    return airframe_document(
-        name="t",
-        description="test",
-        servo_map=parse_servo_map(servos),
-        signals=SIGNALS,
-        model=CommandPathModel(DT, REGRESSORS, (channel,), modes=(10,)),
-        provenance={},
-        fit={},
-    )
 
 
 def test_the_allowance_round_trips_through_the_airframe_file():

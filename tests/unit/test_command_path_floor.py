@@ -31,6 +31,14 @@ from tests.unit._command_path_support import smooth_signals
 
 DT = 0.1
 SIGMA, DRIFT = 4.0, 0.5  # us, us/sqrt(s)
+
+
+def _spread(k: int, drift: float = DRIFT) -> float:
+    """The frozen gap's variance at the k-th sample of a run: the delayed innovation's (delay
+    1 s), widened by b's random walk since the run began."""
+    return 2.0 * SIGMA**2 + drift**2 * (1.0 + k * DT)
+
+
 # cruise, one sample on the way down, then idle: an engine failure as SERVO_OUTPUT_RAW shows it
 ENGINE_OUT = [1500, 1504, 1496, 1500, 1300, 1100, 1100, 1100, 1100]
 
@@ -57,7 +65,7 @@ def test_an_output_at_its_floor_counts_from_its_first_sample_there():
     at, statistic = _first_frozen(1100.0)
     assert at == ENGINE_OUT.index(1100)
     # the gap of that one sample to the loop's 1500 us, in the delayed innovation's sigma
-    sd = math.sqrt(2.0 * SIGMA**2 + DRIFT**2 * 1.0)
+    sd = math.sqrt(_spread(0))
     assert math.isclose(statistic, (400.0 / sd) ** 2, rel_tol=0.02)
 
 
@@ -67,9 +75,7 @@ def test_each_idle_sample_weighs_by_the_predictions_spread_since_the_run_began()
     drift = 20.0  # us/sqrt(s): the spread grows by a tenth each step of the run
     statistic = _frozen(1100.0, drift)
     first = ENGINE_OUT.index(1100)
-    expected = np.cumsum(
-        [400.0**2 / (2.0 * SIGMA**2 + drift**2 * (1.0 + k * DT)) for k in range(4)]
-    )
+    expected = np.cumsum([400.0**2 / _spread(k, drift) for k in range(4)])
     assert np.allclose(statistic[first:], expected, rtol=0.01)
 
 
@@ -132,31 +138,25 @@ def test_the_throttle_is_fitted_on_the_loops_demands_alone():
 SIGNALS = {name: DEFAULT_SIGNALS[name] for name in needed_signals(REGRESSORS)}  # read by the file
 
 
+def _document(channel: ChannelModel, servos: str = "3:throttle") -> dict:
+    """The airframe document of a command path of ``channel`` alone (in mode 10)."""
+    return airframe_document(
+        name="t",
+        description="test",
+        servo_map=parse_servo_map(servos),
+        signals=SIGNALS,
+        model=CommandPathModel(DT, REGRESSORS, (channel,), modes=(10,)),
+        provenance={},
+        fit={},
+    )
+
+
 def test_the_floor_round_trips_through_the_airframe_file():
     flight = _throttle_flight(4, 10)
     channel, _ = fit_channel([flight], "throttle", REGRESSORS, DT)
-    model = CommandPathModel(DT, REGRESSORS, (channel,), modes=(10,))
-    doc = airframe_document(
-        name="t",
-        description="test",
-        servo_map=parse_servo_map("3:throttle"),
-        signals=SIGNALS,
-        model=model,
-        provenance={},
-        fit={},
-    )
-    loaded = load_identified(tomllib.loads(to_toml(doc)), "test").command_path
+    loaded = load_identified(tomllib.loads(to_toml(_document(channel))), "test").command_path
     assert loaded.channels[0].floor == 1100.0
-    no_floor = replace(channel, floor=math.nan)
-    doc = airframe_document(
-        name="t",
-        description="test",
-        servo_map=parse_servo_map("3:throttle"),
-        signals=SIGNALS,
-        model=CommandPathModel(DT, REGRESSORS, (no_floor,), modes=(10,)),
-        provenance={},
-        fit={},
-    )
+    doc = _document(replace(channel, floor=math.nan))
     assert "floor_us" not in to_toml(doc)
     loaded = load_identified(tomllib.loads(to_toml(doc)), "test").command_path
     assert math.isnan(loaded.channels[0].floor)
@@ -179,13 +179,11 @@ def test_a_run_at_idle_under_way_when_the_tests_start_brings_nothing_it_summed_b
     assert all(step.frozen_stat[0] == 0.0 for step in steps[1:first])
     # the first judged sample adds its own gap over the allowance, in the spread the
     # prediction has by then (b held since the run began at step 1)
-    spread = 2.0 * SIGMA**2 + DRIFT**2 * (1.0 + (first - 1) * DT)
-    assert steps[first].frozen_stat[0] == pytest.approx(23.0**2 / spread - allowance, rel=1e-6)
+    assert steps[first].frozen_stat[0] == pytest.approx(
+        23.0**2 / _spread(first - 1) - allowance, rel=1e-6
+    )
     alarms = [k for k, step in enumerate(steps) if any(f.test == "frozen" for f in step.findings)]
-    gains = [
-        23.0**2 / (2.0 * SIGMA**2 + DRIFT**2 * (1.0 + (k - 1) * DT)) - allowance
-        for k in range(first, len(steps))
-    ]
+    gains = [23.0**2 / _spread(k - 1) - allowance for k in range(first, len(steps))]
     crossing = first + next(i for i, total in enumerate(np.cumsum(gains)) if total > threshold)
     assert alarms and alarms[0] == crossing > first  # found again, not at the first judged step
 
@@ -227,17 +225,7 @@ def test_identify_takes_the_highest_nominal_throttle_as_its_ceiling():
 
 def test_the_ceiling_round_trips_through_the_airframe_file():
     channel, _ = fit_channel([_throttle_flight(9, 10)], "throttle", REGRESSORS, DT)
-    with_ceiling = replace(channel, ceiling=1700.0)
-    doc = airframe_document(
-        name="t",
-        description="test",
-        servo_map=parse_servo_map("3:throttle"),
-        signals=SIGNALS,
-        model=CommandPathModel(DT, REGRESSORS, (with_ceiling,), modes=(10,)),
-        provenance={},
-        fit={},
-    )
-    text = to_toml(doc)
+    text = to_toml(_document(replace(channel, ceiling=1700.0)))
     assert "ceiling_us = 1700.0" in text
     assert load_identified(tomllib.loads(text), "test").command_path.channels[0].ceiling == 1700.0
     old = tomllib.loads(text)
