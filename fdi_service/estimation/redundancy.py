@@ -86,6 +86,13 @@ SIGMA_FLOOR = 1.0  # the running sigma of a pair never falls under this part of 
 # widening with them keeps them from piling up (clipped, the pushover of 07-18-16-22 came to
 # 0.90 of the pitot drift pair's threshold in the leave-one-out, against 0.65).
 VARIANCE_CLIP = 3.0
+# A drift pair's running sigma never rises over this many of its nominal sigmas. Unbounded, it
+# kept up with a slow drift: a baro drifting 0.5 m/s for 52 s (10-18-11-03) took it from 1.0 to
+# 11 m, the departures it whitens stayed under 3.6 sigmas and the CUSUM at 0, so a drift that
+# lasts was never found there, nor one slower than the first seconds' transient shows. In the
+# nominal parts of the 17 ALFA flights it reached at most 2.09 (baro / GPS, at that flight's
+# arming) and 1.36 (pitot / triangle): a flight nearly twice as rough still widens it freely.
+DRIFT_SPREAD_CAP = 4.0
 KINEMATIC_PRE_STEPS = 40  # steps of attitude before the onset the kinematic drift is fitted on
 CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline to clear
 # A quiet spell may hold one sample out of its band in every CLEAR_EXIT_EVERY of its samples
@@ -676,6 +683,7 @@ class _PairConstants:
     plan: tuple[str, str, str, str | None, str | None]
     sigma2: float  # sigma**2, the nominal one-sample variance
     floor: float  # (SIGMA_FLOOR * sigma)**2, the least running variance
+    ceiling: float  # (DRIFT_SPREAD_CAP * sigma)**2 for a drift pair, the most; else inf
     baseline_walk: float  # BASELINE_WALK * alpha**2, times r: the baseline's walk per sample
     coupling_walk: float  # coupling_sd**2 * dt / coupling_s: each coupling's walk per sample
 
@@ -686,6 +694,7 @@ class _PairConstants:
             sampling_plan(pair),
             pair.sigma**2,
             (SIGMA_FLOOR * pair.sigma) ** 2,
+            (DRIFT_SPREAD_CAP * pair.sigma) ** 2 if pair.drift > 0 else math.inf,
             BASELINE_WALK * alpha**2,
             pair.coupling_sd**2 * model.dt / model.coupling_s,
         )
@@ -950,7 +959,7 @@ class RedundancyDetector:
             return
         square = delta * delta if pair.drift > 0 else _clipped_square(delta, state.var)
         state.var += self._alpha * (square - state.var)
-        state.var = max(state.var, constants.floor)
+        state.var = min(max(state.var, constants.floor), constants.ceiling)
 
     def _estimate(
         self,

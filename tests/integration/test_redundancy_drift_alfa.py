@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.integration._replay_support import held_out_fold
+from tests.integration._replay_support import held_out_fold, real_data_dir
 
 HELD_OUT = "07-30-16-39-00_1_engine_failure"  # a July flight: its pitot works
 # test_redundancy_alfa's flight, held out too: the two modules share one identification
@@ -109,3 +109,38 @@ def test_a_flight_rougher_than_the_nine_identified_raises_no_drift_alarm(tmp_pat
     before, named = fold_replay(tmp_path_factory, doc, path, truth)
     assert before == []
     assert named[:2] == ["aileron_left", "aileron_right"], named
+
+
+def test_a_baro_drift_that_lasts_is_found_where_an_unbounded_spread_kept_up_with_it(
+    tmp_path, monkeypatch
+):
+    """10-18-11-03 with the baro drifting 0.5 m/s from 52.1 s to its end, the bundled airframe's
+    redundancy pairs run over it alone: with the drift pair's running spread free to widen (the
+    cap lifted) it rose with the departure (1.0 to 11 m by the failure at 104.2 s) and nothing
+    was found; capped at DRIFT_SPREAD_CAP nominal sigmas the drift test names the baro."""
+    from fdi_service.airframes import load_airframe
+    from fdi_service.estimation import redundancy
+    from fdi_service.evaluation.log_faults import LogFault, write_fault
+    from fdi_service.identification.identify import LogSpec, read_inputs
+    from fdi_service.identification.redundancy import run_on_flight
+    from fdi_service.identification.servo_map import parse_servo_map
+
+    src = real_data_dir() / "alfa" / "carbonZ_2018-10-18-11-03-57_engine_failure_with_emr_traj.tlog"
+    if not src.is_file():
+        pytest.skip(f"ALFA flights not in {src.parent}")
+    faulty = tmp_path / "drifting.tlog"
+    write_fault(src, faulty, LogFault("baro_alt", "baro", "drift", 0.5, 52.1, None))
+    servos = parse_servo_map("2:elevator,3:throttle,4:rudder,5:aileron_left,6:aileron_right")
+    flight = read_inputs([LogSpec(faulty, ())], servos, 0.1).flights[0]
+    flight.use[:] = True  # the whole log, the failure's part too: no monitor stops the pairs here
+    model = load_airframe("carbonz").redundancy
+
+    def found() -> list[tuple[float, str, str]]:
+        findings = run_on_flight(model, flight)["findings"]
+        return [(t, f.name, f.test) for t, f in findings if f.kind == "isolated"]
+
+    capped = found()
+    assert capped and capped[0][1:] == ("baro altitude", "drift")
+    assert 60.0 < capped[0][0] < 104.2  # found before the engine failure (72.7 s when written)
+    monkeypatch.setattr(redundancy, "DRIFT_SPREAD_CAP", float("inf"))
+    assert [f for f in found() if f[0] < 104.2] == []
