@@ -46,9 +46,18 @@ def cut_from(data: bytes, start_s: float) -> tuple[bytes, float]:
     return tlog_bytes(kept), (kept[0][0] - first) / 1e6
 
 
-def cuts(duration_s: float, onset_s: float | None, every_s: float, margin_s: float) -> list[float]:
+def cuts(
+    duration_s: float,
+    onset_s: float | None,
+    every_s: float,
+    margin_s: float,
+    before_s: tuple[float, ...] = (),
+) -> list[float]:
     """The cut times: every ``every_s`` from ``every_s`` on, to ``margin_s`` before the onset
-    (or the end)."""
+    (or the end); with ``before_s``, instead, each of those seconds before the onset (none on
+    a flight without a failure, nor one before the log's start)."""
+    if before_s:
+        return [] if onset_s is None else [onset_s - s for s in before_s if onset_s - s > 0]
     last = (onset_s if onset_s is not None else duration_s) - margin_s
     count = int(last // every_s) if last > 0 else 0
     return [every_s * (k + 1) for k in range(count) if every_s * (k + 1) <= last]
@@ -70,15 +79,18 @@ def score_cuts(job: tuple[Any, ...]) -> list[dict[str, Any]]:
     from fdi_service.identification.leave_one_out import fold_document
     from fdi_service.replay import replay_log
 
-    index, src, truth, inputs, options, config, every_s, margin_s, work = job
+    index, src, truth, inputs, options, config, every_s, margin_s, before_s, work = job
+    onset = truth.get("failure_start_s") or None
+    starts = cuts(log_duration_s(src), onset, every_s, margin_s, before_s)
+    if not starts:
+        return []  # nothing to replay: no fold to identify
     airframe = Path(work) / f"fold-{index}.toml"
     airframe.write_text(to_toml(fold_document(inputs, (index,), options)))
     config = with_airframe(config, str(airframe))
-    onset = truth.get("failure_start_s") or None
     data = src.read_bytes()
     copy = Path(work) / f"cut-{index}.tlog"
     rows = []
-    for start in cuts(log_duration_s(src), onset, every_s, margin_s):
+    for start in starts:
         cut, offset = cut_from(data, start)
         copy.write_bytes(cut)
         report = replay_log(copy, config).report
@@ -105,9 +117,15 @@ def score_cuts(job: tuple[Any, ...]) -> list[dict[str, Any]]:
 
 
 def measure(
-    folder: Path, servos: str | None, every_s: float, margin_s: float, workers: int
+    folder: Path,
+    servos: str | None,
+    every_s: float,
+    margin_s: float,
+    workers: int,
+    before_s: tuple[float, ...] = (),
 ) -> list[dict[str, Any]]:
-    """Every flight's cut copies, each flight unseen by the airframe it is replayed with."""
+    """Every flight's cut copies (:func:`cuts`), each flight unseen by the airframe it is
+    replayed with."""
     from fdi_service.config import load_config
     from fdi_service.evaluation.scoring import find_flights
     from fdi_service.identification.identify import IdentifyOptions
@@ -123,7 +141,7 @@ def measure(
     inputs = nominal_parts(flights, parse_servo_map(servos) if servos else None, options.dt)
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="late-start-") as work:
-        jobs = [(i, src, truth, inputs, options, config, every_s, margin_s, work)
+        jobs = [(i, src, truth, inputs, options, config, every_s, margin_s, before_s, work)
                 for i, (src, truth) in enumerate(flights)]  # fmt: skip
         with ProcessPoolExecutor(max(1, workers)) as pool:
             for (_, src, *_rest), result in zip(jobs, pool.map(score_cuts, jobs), strict=True):
@@ -177,6 +195,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--margin", type=float, default=DEFAULT_MARGIN_S, help="s of nominal flight kept at least"
     )
+    parser.add_argument(
+        "--before",
+        metavar="S,S,...",
+        help="cut each failure flight these seconds before its onset instead (a failure soon "
+        "after the log begins)",
+    )
     parser.add_argument("--workers", type=int, default=2, help="processes (one per flight)")
     parser.add_argument("--json", action="store_true", help="print rows and summary as JSON")
     args = parser.parse_args(argv)
@@ -187,7 +211,12 @@ def main(argv: list[str] | None = None) -> int:
         print("late_start: --every must be > 0 s and --margin >= 0 s", file=sys.stderr)
         return 2
     try:
-        rows = measure(args.dir, args.servos, args.every, args.margin, args.workers)
+        before = tuple(float(s) for s in args.before.split(",")) if args.before else ()
+    except ValueError:
+        print(f"late_start: --before {args.before!r}: expected seconds, S,S,...", file=sys.stderr)
+        return 2
+    try:
+        rows = measure(args.dir, args.servos, args.every, args.margin, args.workers, before)
     except ValueError as exc:
         print(f"late_start: {exc}", file=sys.stderr)
         return 2

@@ -60,6 +60,15 @@ def test_bad_arguments_are_refused_with_what_was_wrong(tmp_path, capfd):
     result = in_process(main, [str(tmp_path), "--every", "0"], capfd)
     assert result.returncode == 2
     assert "--every must be > 0 s" in result.stderr
+    before = in_process(main, [str(tmp_path), "--before", "5,soon"], capfd)
+    assert before.returncode == 2
+    assert "--before '5,soon': expected seconds" in before.stderr
     empty = in_process(main, [str(tmp_path)], capfd)
     assert empty.returncode == 2
     assert "need at least two logs with a .truth.json beside them" in empty.stderr
+
+
+def test_cuts_before_the_onset_are_for_failure_flights_and_inside_the_log():
+    assert cuts(133.0, 111.9, 10.0, 10.0, (12.0, 8.0, 5.0)) == pytest.approx([99.9, 103.9, 106.9])
+    assert cuts(133.0, 6.0, 10.0, 10.0, (12.0, 8.0, 5.0)) == [1.0]
+    assert cuts(30.3, None, 10.0, 10.0, (5.0,)) == []
