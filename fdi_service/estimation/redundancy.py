@@ -87,11 +87,11 @@ SIGMA_FLOOR = 1.0  # the running sigma of a pair never falls under this part of 
 # 0.90 of the pitot drift pair's threshold in the leave-one-out, against 0.65).
 VARIANCE_CLIP = 3.0
 # A drift pair's running sigma never rises over this many of its nominal sigmas. Unbounded, it
-# kept up with a slow drift: a baro drifting 0.5 m/s for 52 s (10-18-11-03) took it from 1.0 to
-# 11 m, the departures it whitens stayed under 3.6 sigmas and the CUSUM at 0, so a drift that
-# lasts was never found there, nor one slower than the first seconds' transient shows. In the
-# nominal parts of the 17 ALFA flights it reached at most 2.09 (baro / GPS, at that flight's
-# arming) and 1.36 (pitot / triangle): a flight nearly twice as rough still widens it freely.
+# widened with a slow drift as fast as the drift departed (a baro drifting 0.5 m/s for 52 s on
+# ALFA's 10-18-11-03: from 1.0 to 11 m), the departures it whitens stayed under 3.6 sigmas and
+# the CUSUM at 0: a drift not found in its first seconds never was. In the nominal parts of the
+# 17 ALFA flights it reached at most 2.09 (baro / GPS, at that flight's arming) and 1.36 (pitot
+# / triangle): a flight nearly twice as rough as those still widens it freely.
 DRIFT_SPREAD_CAP = 4.0
 KINEMATIC_PRE_STEPS = 40  # steps of attitude before the onset the kinematic drift is fitted on
 CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline to clear
