@@ -132,10 +132,14 @@ def measure(
     from fdi_service.identification.leave_one_out import nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map
 
-    flights = find_flights(folder)
+    flights = []
+    for src, truth in find_flights(folder):
+        if src.suffix == ".tlog":  # the records to leave out are a .tlog's
+            flights.append((src, truth))
+        else:
+            print(f"{src.name}: not a .tlog, skipped", file=sys.stderr, flush=True)
     if len(flights) < 2:
-        raise ValueError(f"{folder}: need at least two logs with a .truth.json beside them")
-    flights = [(src, truth) for src, truth in flights if src.suffix == ".tlog"]
+        raise ValueError(f"{folder}: need at least two .tlog files with a .truth.json beside them")
     config = load_config()
     options = IdentifyOptions.from_config(config.get("identify"))
     inputs = nominal_parts(flights, parse_servo_map(servos) if servos else None, options.dt)

@@ -65,7 +65,7 @@ def test_bad_arguments_are_refused_with_what_was_wrong(tmp_path, capfd):
     assert "--before '5,soon': expected seconds" in before.stderr
     empty = in_process(main, [str(tmp_path)], capfd)
     assert empty.returncode == 2
-    assert "need at least two logs with a .truth.json beside them" in empty.stderr
+    assert "need at least two .tlog files with a .truth.json beside them" in empty.stderr
 
 
 def test_cuts_before_the_onset_are_for_failure_flights_and_inside_the_log():
