@@ -299,6 +299,8 @@ class _ChannelState:
     run_bias: float = math.nan  # b as it was delay_s before the run of repeated outputs began
     run_start_s: float = 0.0  # when that run began
     run_sum: float = 0.0  # sum of squared gaps over the run's repeats, less the allowance
+    learned_s: float = math.inf  # when b first followed the loop (a sample off the floor, moving)
+    run_learned: bool = False  # the run's reference b (delay_s before it began) had followed it
 
 
 #: One step's inputs built ahead by an offline run: phi(k), whether it is complete (finite),
@@ -425,6 +427,7 @@ class CommandPathDetector:
         self._ready_s = 0.0
         self._time_s = 0.0
         self._mode = math.nan
+        self._mode_changed = False  # a change from one known mode to another since the start
         self._response = (
             None if model.response is None else ResponseDetector(model.response, adaptation_window)
         )
@@ -543,6 +546,7 @@ class CommandPathDetector:
         """Whether ``mode`` is one the model was identified in (any, without modes). A mode
         change starts the tests' windows again: the loop settles anew."""
         if mode == mode and mode != self._mode:
+            self._mode_changed = self._mode_changed or self._mode == self._mode
             self._mode, self._ready_s = mode, 0.0
             for state in self._states:
                 state.run = 0
@@ -747,6 +751,7 @@ class CommandPathDetector:
         past = self._delayed_bias(state)
         if state.run == 1:
             state.run_bias, state.run_start_s = past, self._time_s
+            state.run_learned = state.learned_s <= self._time_s - self.model.delay_s
         return repeated, counted, past
 
     def _update(
@@ -784,7 +789,13 @@ class CommandPathDetector:
         The frozen sum gathers only once the start-up is over (``gathering``): before, b has
         just been started where the output was, and the loop is settling, so a run already
         under way when the tests arm (a log that begins in an idle descent) brings none of what
-        it summed meanwhile, and must show its gap again over the threshold.
+        it summed meanwhile, and must show its gap again over the threshold. The exception is
+        a run whose reference b had already followed the loop (b as it was ``delay_s`` before
+        the run, after a sample off the floor that moved it) in the stream's first start-up: an
+        engine cut 8 s into a log was otherwise judged only from the arming, 2.5 s into its run
+        at idle, when b's random walk had widened the reference's spread so far that its gap
+        stood 4 spreads out, not 7, and was never found. After a mode change the loop settles
+        anew, and no run gathers before the start-up's end.
 
         A one-sided output at its ceiling (the highest value the nominal data reached: full
         throttle on ALFA) is no evidence of a shortfall: the loop asking for more than that is
@@ -799,6 +810,7 @@ class CommandPathDetector:
         at_floor = channel.at_floor(y)  # saturated: held as a repeat from its first sample
         at_ceiling = channel.at_ceiling(y)  # the top of the range identified: no evidence
         repeated, counted, past = self._count_run(state, y, after_lost)
+        gathering = gathering or (state.run_learned and not self._mode_changed)
         delayed = y - (base + past)
         delayed_variance = constants.delayed
         counts = channel.direction == "both" or (delayed < 0.0 and not at_ceiling)
@@ -809,6 +821,7 @@ class CommandPathDetector:
             gain = state.variance / variance
             state.bias += gain * innovation
             state.variance *= 1.0 - gain
+            state.learned_s = min(state.learned_s, self._time_s)
         state.past_bias.append((self._time_s, state.bias))
         # b is held at its value from before the run while the loop's integrators go on: the
         # gap's variance grows by the random walk's q_c^2 per second of the run

@@ -188,6 +188,34 @@ def test_a_run_at_idle_under_way_when_the_tests_start_brings_nothing_it_summed_b
     assert alarms and alarms[0] == crossing > first  # found again, not at the first judged step
 
 
+def test_a_run_at_idle_begun_after_b_followed_the_loop_is_summed_from_its_first_sample():
+    """An engine cut in the stream's first start-up, b having followed the loop for longer than
+    delay_s before it: its run at idle is summed from its first sample there, as anywhere later
+    in a flight, and found at the first judged step (judged from the arming only, its gap would
+    stand in the spread b's random walk has reached by then). After a change of mode the loop
+    settles anew, and the same run gathers nothing until the start-up is over."""
+    threshold, allowance = 27.6, 9.0
+    channel = ChannelModel("throttle", np.array([1500.0]), SIGMA, DRIFT, "low", math.inf,
+                           threshold, floor=1100.0, frozen_allowance=allowance)  # fmt: skip
+    model = CommandPathModel(DT, ("bias",), (channel,), frozen_samples=3, startup_s=2.0)
+    outputs = [1500.0, 1502.0, 1498.0] * 4 + [1100.0] * 20  # cruise for 1.2 s, then idle
+
+    def run(modes: list[float]) -> list:
+        detector = CommandPathDetector(model)
+        return [detector.step({"mode": m}, {"throttle": y}, {"throttle": True})
+                for m, y in zip(modes, outputs, strict=True)]  # fmt: skip
+
+    steps = run([15.0] * len(outputs))
+    first = next(k for k, step in enumerate(steps) if step.started)
+    assert first > 12  # the run at idle begins inside the start-up
+    assert steps[12].frozen_stat[0] > threshold  # its first sample at idle already counts
+    alarms = [k for k, step in enumerate(steps) if any(f.test == "frozen" for f in step.findings)]
+    assert alarms and alarms[0] == first
+    changed = run([10.0] * 6 + [15.0] * (len(outputs) - 6))  # into this mode at 0.6 s
+    first = next(k for k, step in enumerate(changed) if step.started)
+    assert first > 12 and all(step.frozen_stat[0] == 0.0 for step in changed[12:first])
+
+
 def _at_full(ceiling: float) -> list[float]:
     """The frozen statistic at each step of a climb at full throttle: the loop's prediction
     rises from 1690 to 1740 us while the output sits at 1700 us."""
