@@ -79,13 +79,13 @@ def score_cuts(job: tuple[Any, ...]) -> list[dict[str, Any]]:
     from fdi_service.identification.leave_one_out import fold_document
     from fdi_service.replay import replay_log
 
-    index, src, truth, inputs, options, config, every_s, margin_s, before_s, work = job
+    index, fold, src, truth, inputs, options, config, every_s, margin_s, before_s, work = job
     onset = truth.get("failure_start_s") or None
     starts = cuts(log_duration_s(src), onset, every_s, margin_s, before_s)
     if not starts:
         return []  # nothing to replay: no fold to identify
     airframe = Path(work) / f"fold-{index}.toml"
-    airframe.write_text(to_toml(fold_document(inputs, (index,), options)))
+    airframe.write_text(to_toml(fold_document(inputs, fold, options)))
     config = with_airframe(config, str(airframe))
     data = src.read_bytes()
     copy = Path(work) / f"cut-{index}.tlog"
@@ -123,13 +123,14 @@ def measure(
     margin_s: float,
     workers: int,
     before_s: tuple[float, ...] = (),
+    by_day: bool = False,
 ) -> list[dict[str, Any]]:
     """Every flight's cut copies (:func:`cuts`), each flight unseen by the airframe it is
-    replayed with."""
+    replayed with (with ``by_day``, no flight of its day either, as ``score --leave-out-day``)."""
     from fdi_service.config import load_config
     from fdi_service.evaluation.scoring import find_flights
     from fdi_service.identification.identify import IdentifyOptions
-    from fdi_service.identification.leave_one_out import nominal_parts
+    from fdi_service.identification.leave_one_out import days_of, folds_by_day, nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map
 
     flights = []
@@ -143,12 +144,15 @@ def measure(
     config = load_config()
     options = IdentifyOptions.from_config(config.get("identify"))
     inputs = nominal_parts(flights, parse_servo_map(servos) if servos else None, options.dt)
+    fold_of = {i: (i,) for i in range(len(flights))}
+    if by_day:
+        fold_of = {i: fold for fold in folds_by_day(days_of(inputs.flights)) for i in fold}
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="late-start-") as work:
-        jobs = [(i, src, truth, inputs, options, config, every_s, margin_s, before_s, work)
-                for i, (src, truth) in enumerate(flights)]  # fmt: skip
+        jobs = [(i, fold_of[i], src, truth, inputs, options, config, every_s, margin_s,
+                 before_s, work) for i, (src, truth) in enumerate(flights)]  # fmt: skip
         with ProcessPoolExecutor(max(1, workers)) as pool:
-            for (_, src, *_rest), result in zip(jobs, pool.map(score_cuts, jobs), strict=True):
+            for (_, _, src, *_rest), result in zip(jobs, pool.map(score_cuts, jobs), strict=True):
                 print(f"{src.name}: {len(result)} cuts", file=sys.stderr, flush=True)
                 rows += result
     return rows
@@ -205,6 +209,11 @@ def main(argv: list[str] | None = None) -> int:
         help="cut each failure flight these seconds before its onset instead (a failure soon "
         "after the log begins)",
     )
+    parser.add_argument(
+        "--leave-out-day",
+        action="store_true",
+        help="identify without every flight of the copied flight's day (its log's UTC date)",
+    )
     parser.add_argument("--workers", type=int, default=2, help="processes (one per flight)")
     parser.add_argument("--json", action="store_true", help="print rows and summary as JSON")
     args = parser.parse_args(argv)
@@ -220,7 +229,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"late_start: --before {args.before!r}: expected seconds, S,S,...", file=sys.stderr)
         return 2
     try:
-        rows = measure(args.dir, args.servos, args.every, args.margin, args.workers, before)
+        rows = measure(args.dir, args.servos, args.every, args.margin, args.workers, before,
+                       args.leave_out_day)  # fmt: skip
     except ValueError as exc:
         print(f"late_start: {exc}", file=sys.stderr)
         return 2
