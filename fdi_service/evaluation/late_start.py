@@ -130,7 +130,7 @@ def measure(
     from fdi_service.config import load_config
     from fdi_service.evaluation.scoring import find_flights
     from fdi_service.identification.identify import IdentifyOptions
-    from fdi_service.identification.leave_one_out import days_of, folds_by_day, nominal_parts
+    from fdi_service.identification.leave_one_out import fold_of_each, nominal_parts
     from fdi_service.identification.servo_map import parse_servo_map
 
     flights = []
@@ -144,9 +144,7 @@ def measure(
     config = load_config()
     options = IdentifyOptions.from_config(config.get("identify"))
     inputs = nominal_parts(flights, parse_servo_map(servos) if servos else None, options.dt)
-    fold_of = {i: (i,) for i in range(len(flights))}
-    if by_day:
-        fold_of = {i: fold for fold in folds_by_day(days_of(inputs.flights)) for i in fold}
+    fold_of = fold_of_each(inputs.flights, by_day)
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="late-start-") as work:
         jobs = [(i, fold_of[i], src, truth, inputs, options, config, every_s, margin_s,

@@ -114,6 +114,14 @@ def folds_by_day(days: Sequence[str]) -> list[Fold]:
     return [tuple(members) for members in groups.values()]
 
 
+def fold_of_each(flights: Sequence[FlightArrays], by_day: bool) -> dict[int, Fold]:
+    """Each flight's fold, by its index: the flight alone (the leave-one-out), or with
+    ``by_day`` every flight of its day (:func:`folds_by_day`)."""
+    if not by_day:
+        return {i: (i,) for i in range(len(flights))}
+    return {i: fold for fold in folds_by_day(days_of(flights)) for i in fold}
+
+
 def each_fold(
     inputs: Inputs,
     options: IdentifyOptions,

@@ -14,7 +14,12 @@ import pytest
 
 from fdi_service import cli
 from fdi_service.identification.command_path import FlightArrays
-from fdi_service.identification.leave_one_out import choose_folds, days_of, folds_by_day
+from fdi_service.identification.leave_one_out import (
+    choose_folds,
+    days_of,
+    fold_of_each,
+    folds_by_day,
+)
 from tests._cli import in_process
 
 
@@ -60,6 +65,13 @@ def test_a_day_is_the_utc_date_of_the_logs_start_and_its_flights_are_held_out_to
     days = days_of([_started(f"f{i}", s) for i, s in enumerate(starts)])
     assert days == ["2018-07-18", "2018-07-19", "2018-07-18", "2018-07-30"]
     assert folds_by_day(days) == [(0, 2), (1,), (3,)]  # in the order each day first comes
+
+
+def test_each_flight_is_held_out_alone_or_with_its_days_flights():
+    starts = [1531958399.0, 1531958401.0, 1531950000.0, 1532980000.0]
+    flights = [_started(f"f{i}", s) for i, s in enumerate(starts)]
+    assert fold_of_each(flights, by_day=False) == {0: (0,), 1: (1,), 2: (2,), 3: (3,)}
+    assert fold_of_each(flights, by_day=True) == {0: (0, 2), 1: (1,), 2: (0, 2), 3: (3,)}
 
 
 def test_a_log_stamped_from_boot_has_no_day_and_one_day_cannot_be_held_out():
