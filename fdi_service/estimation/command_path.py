@@ -300,7 +300,6 @@ class _ChannelState:
     run_start_s: float = 0.0  # when that run began
     run_sum: float = 0.0  # sum of squared gaps over the run's repeats, less the allowance
     learned_s: float = math.inf  # when b first followed the loop (a sample off the floor, moving)
-    run_learned: bool = False  # the run's reference b (delay_s before it began) had followed it
 
 
 #: One step's inputs built ahead by an offline run: phi(k), whether it is complete (finite),
@@ -751,7 +750,6 @@ class CommandPathDetector:
         past = self._delayed_bias(state)
         if state.run == 1:
             state.run_bias, state.run_start_s = past, self._time_s
-            state.run_learned = state.learned_s <= self._time_s - self.model.delay_s
         return repeated, counted, past
 
     def _update(
@@ -810,7 +808,9 @@ class CommandPathDetector:
         at_floor = channel.at_floor(y)  # saturated: held as a repeat from its first sample
         at_ceiling = channel.at_ceiling(y)  # the top of the range identified: no evidence
         repeated, counted, past = self._count_run(state, y, after_lost)
-        gathering = gathering or (state.run_learned and not self._mode_changed)
+        # the run's reference (b delay_s before the run began) had already followed the loop
+        learned = state.learned_s <= state.run_start_s - self.model.delay_s
+        gathering = gathering or (learned and not self._mode_changed)
         delayed = y - (base + past)
         delayed_variance = constants.delayed
         counts = channel.direction == "both" or (delayed < 0.0 and not at_ceiling)
