@@ -74,7 +74,7 @@ def score_cuts(job: tuple[Any, ...]) -> list[dict[str, Any]]:
     scored, a row each."""
     from fdi_service.config import with_airframe
     from fdi_service.evaluation.log_faults import log_duration_s
-    from fdi_service.evaluation.scoring import score_flight
+    from fdi_service.evaluation.scoring import false_alarm_events, score_flight
     from fdi_service.identification.airframe_file import to_toml
     from fdi_service.identification.leave_one_out import fold_document
     from fdi_service.replay import replay_log
@@ -96,9 +96,8 @@ def score_cuts(job: tuple[Any, ...]) -> list[dict[str, Any]]:
         report = replay_log(copy, config).report
         shifted = shifted_truth(truth, offset)
         score = score_flight(report, shifted, WINDOW_S)
-        onset_cut = shifted.get("failure_start_s")
-        alarms = [e for e in report["events"] if e["type"] == "detected"
-                  and (onset_cut is None or e["time_s"] < onset_cut)]  # fmt: skip
+        onset_cut = score["failure_start_s"]
+        alarms = false_alarm_events(report, shifted)
         first = alarms[0] if alarms else None
         rows.append({
             "log": src.name,

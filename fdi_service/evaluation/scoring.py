@@ -166,15 +166,32 @@ def onset_after_end(log: Path, truth: Mapping[str, Any], duration_s: float | Non
     )
 
 
-def score_flight(
-    report: Mapping[str, Any], truth: Mapping[str, Any], window_s: float
-) -> dict[str, Any]:
+def scored_failure(truth: Mapping[str, Any]) -> tuple[str | None, float | None]:
+    """The truth's failure type and onset (s from the log's first frame), both None for a
+    flight without a failure."""
     onset = truth.get("failure_start_s")
     failure = truth.get("failure_type")
     if failure in (None, "none", "") or onset is None:
-        failure, onset = None, None
+        return None, None
+    return failure, onset
+
+
+def false_alarm_events(
+    report: Mapping[str, Any], truth: Mapping[str, Any]
+) -> list[Mapping[str, Any]]:
+    """The report's detections before the failure's onset (all of them without a failure):
+    what :func:`score_flight` counts as false alarms."""
+    _, onset = scored_failure(truth)
+    return [e for e in report["events"]
+            if e["type"] == "detected" and (onset is None or e["time_s"] < onset)]  # fmt: skip
+
+
+def score_flight(
+    report: Mapping[str, Any], truth: Mapping[str, Any], window_s: float
+) -> dict[str, Any]:
+    failure, onset = scored_failure(truth)
+    before = false_alarm_events(report, truth)
     detections = [e for e in report["events"] if e["type"] == "detected"]
-    before = [e for e in detections if onset is None or e["time_s"] < onset]
     after = [e for e in detections if onset is not None and e["time_s"] >= onset]
     first = after[0] if after else None
     isolated = [
