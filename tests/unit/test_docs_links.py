@@ -1,4 +1,4 @@
-"""Every relative link in the README and docs/ points at a file that exists and, for an #anchor,
+"""Every relative link in the README, docs/ and the benchmark history points at a file that exists
 at a heading of that file, so moving text between the pages cannot leave a link dangling."""
 
 import re
@@ -7,7 +7,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "deploy" / "README.md"]
+PAGES = [
+    ROOT / "README.md",
+    *sorted((ROOT / "docs").glob("*.md")),
+    ROOT / "deploy" / "README.md",
+    ROOT / "benchmarks" / "HISTORY.md",
+]
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 FENCE = re.compile(r"^\s*(```|~~~)")
 
