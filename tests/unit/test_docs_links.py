@@ -1,5 +1,6 @@
-"""Every relative link in the README, docs/ and the benchmark history points at a file that exists
-at a heading of that file, so moving text between the pages cannot leave a link dangling."""
+"""Every relative link in the README, docs/ and the benchmark history points at a file that
+exists and, for an #anchor, at a heading of that file, so moving text between the pages cannot
+leave a link dangling."""
 
 import re
 from pathlib import Path
