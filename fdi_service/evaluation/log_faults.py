@@ -507,7 +507,7 @@ def named_right(fault: LogFault, fault_class: str | None, name: str | None) -> b
 
 
 # -- scoring a replay of a faulty log ----------------------------------------------------------
-WINDOW_S = {"gyro": 2.0, "airspeed": 3.0, "baro_alt": 5.0}  # the issue's targets
+WINDOW_S = {"gyro": 2.0, "airspeed": 3.0, "baro_alt": 5.0}  # the targets' windows
 LONG_WINDOW_S = 5.0
 CLEAR_WINDOW_S = 5.0
 ALARM_EVENTS = ("detected", "isolated")
