@@ -775,8 +775,9 @@ class CommandMonitor:
             if finding.unit or not finding.quantity.startswith("gyro")
             else (f"{finding.quantity} (units disagree)")
         )
+        reached = ">=" if finding.test == "stuck" else ">"  # repeats fire at their count, as held
         detail = f"{what}: {finding.test} test on {finding.pair} "
-        detail += f"{finding.statistic:.1f} > {finding.threshold:.1f}"
+        detail += f"{finding.statistic:.1f} {reached} {finding.threshold:.1f}"
         if kind == "cleared":
             detail = f"{what}: back in agreement on {finding.pair}"
         channel = finding.name if kind != "detected" else None

@@ -862,9 +862,11 @@ class RedundancyDetector:
         if not state.alarm:
             if z2 < pair.quiet_limit:  # the baseline follows only a quiet difference
                 self._follow(pair, state, d, constants)
-            if z2 > pair.threshold or stuck:
-                test = "stuck" if stuck else pair.test
-                return self._onset(index, pair, state, z2, test)
+            if stuck:  # said in the stuck test's own terms: the repeats against those it takes
+                repeats = float(state.repeat)
+                return self._onset(index, pair, state, repeats, pair.frozen_samples, "stuck")
+            if z2 > pair.threshold:
+                return self._onset(index, pair, state, z2, pair.threshold, pair.test)
             return []
         return self._maybe_clear(index, pair, state, stuck)
 
@@ -1034,24 +1036,33 @@ class RedundancyDetector:
         return state.repeat >= pair.frozen_samples
 
     def _onset(
-        self, index: int, pair: RedundantPair, state: _PairState, z2: float, test: str
+        self,
+        index: int,
+        pair: RedundantPair,
+        state: _PairState,
+        statistic: float,
+        threshold: float,
+        test: str,
     ) -> list[RedundancyFinding]:
+        """A pair's alarm: its quantity's fault opened (unless another pair's is open), named
+        at once where the pair tests one unit; ``statistic`` and ``threshold`` are the test's
+        that alarmed (for the stuck test, the first unit's repeats and the repeats it takes)."""
         state.alarm, state.onset, state.agree, state.spell = True, self._step, -1, []
         if pair.quantity in self._faults:
             return []  # the quantity's fault is already open (another pair saw it first)
         unit = pair.first if pair.single else None
         self._faults[pair.quantity] = _Fault(
-            pair.quantity, unit, index, self._step, z2, pair.threshold, test
+            pair.quantity, unit, index, self._step, statistic, threshold, test
         )
         found = [
             RedundancyFinding(
-                "detected", pair.quantity, unit or "", z2, pair.threshold, test, pair.label
+                "detected", pair.quantity, unit or "", statistic, threshold, test, pair.label
             )
         ]
         if unit is not None:
             found.append(
                 RedundancyFinding(
-                    "isolated", pair.quantity, unit, z2, pair.threshold, test, pair.label
+                    "isolated", pair.quantity, unit, statistic, threshold, test, pair.label
                 )
             )
         return found

@@ -351,6 +351,16 @@ def test_a_baro_that_repeats_its_reading_is_stuck(model):
     stuck = [e for e in events if e[1] == "isolated" and e[2] == "baro altitude"]
     assert stuck and 60.0 < stuck[0][0] <= 61.5, events
     assert not [e for e in events if e[0] < 60.0]
+    # said in the stuck test's own figures: the repeats against the repeats it takes, not the
+    # pair's step statistic against the step threshold
+    (pair,) = [p for p in model.pairs if p.label == "baro altitude: baro / GPS" and not p.drift]
+    findings = run_on_flight(model, _changed(flight, baro_pa=frozen))["findings"]
+    named = next(f for _, f in findings if f.kind == "isolated")
+    assert (named.test, named.statistic, named.threshold) == (
+        "stuck",
+        pair.frozen_samples,
+        pair.frozen_samples,
+    )
 
 
 def test_a_pitot_pressure_that_repeats_itself_is_stuck(model):
