@@ -863,8 +863,8 @@ class RedundancyDetector:
             if z2 < pair.quiet_limit:  # the baseline follows only a quiet difference
                 self._follow(pair, state, d, constants)
             if stuck:  # said in the stuck test's own terms: the repeats against those it takes
-                repeats = float(state.repeat)
-                return self._onset(index, pair, state, repeats, pair.frozen_samples, "stuck")
+                repeats, needed = float(state.repeat), float(pair.frozen_samples)
+                return self._onset(index, pair, state, repeats, needed, "stuck")
             if z2 > pair.threshold:
                 return self._onset(index, pair, state, z2, pair.threshold, pair.test)
             return []
