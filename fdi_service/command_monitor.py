@@ -801,12 +801,13 @@ def _quantity_of(state: str) -> str:
     return f"gyro {state}" if state in ("p", "q", "r") else state
 
 
-def _confidence(finding: Finding) -> float:
-    """The response test's GLR says how clearly it chose; the other tests name one part, and
-    their confidence is how far the statistic stands over its threshold."""
-    if finding.confidence is not None:
-        return float(finding.confidence)
-    return float(min(1.0, 1.0 - 1.0 / max(finding.ratio, 1.0)))
+def _confidence(finding: Finding) -> float | None:
+    """The response test's GLR says how clearly it chose among the parts and sensors it
+    weighs. The other tests each test one part and weigh no other hypothesis, so they claim no
+    confidence: how far a statistic stands over its threshold is no probability (on ALFA it read
+    0 % for the stuck elevator, 5-12 % for three engine failures and both ailerons, every one
+    of them real and named right)."""
+    return None if finding.confidence is None else float(finding.confidence)
 
 
 def _with_criterion(

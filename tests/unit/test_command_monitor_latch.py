@@ -198,3 +198,21 @@ def test_a_signal_is_a_dropout_after_its_limit_missing_and_restored_when_back(mo
         (20, "restored", "climb", "data back"),
     ]
     assert "airspeed" in names and "climb" in names
+
+
+def test_only_the_response_tests_glr_claims_a_confidence(monitor):
+    """A test of one part weighs no other hypothesis, so its naming claims no confidence (its
+    margin over the threshold is no probability: the stuck elevator crossed at 12 of 12); the
+    response test's GLR says how clearly it chose, and its alert says so."""
+    from fdi_service.outputs.alerts import event_alert
+
+    held = Finding("elevator", "held", 12.0, 12.0)
+    (_, isolated) = monitor._decide(_step(held))
+    assert isolated.confidence is None
+    assert event_alert(isolated).text == "FDI: actuator fault elevator - using AKF"
+    other = CommandMonitor(load_airframe("carbonz"))
+    glr = Finding("roll", "response", 80.0, 40.0, measurement="roll", fault_class="sensor",
+                  confidence=0.93)  # fmt: skip
+    (_, named) = other._decide(_step(glr))
+    assert named.confidence == pytest.approx(0.93)
+    assert event_alert(named).text.endswith(", confidence 93%")
