@@ -314,11 +314,11 @@ def _closest(flights: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 def format_scores(flights: Sequence[Mapping[str, Any]], summary: Mapping[str, Any]) -> str:
     def num(value: Any, fmt: str = "6.2f") -> str:
-        return (
-            "-"
-            if value is None or (isinstance(value, float) and math.isnan(value))
-            else format(value, fmt)
-        )
+        """The value in ``fmt``, or "-" as wide as the field (a flight without a failure)."""
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            width = fmt.split(".")[0]
+            return format("-", f">{width}") if width else "-"
+        return format(value, fmt)
 
     lines = [
         f"  {'log':58s} {'failure':9s} {'onset':>7s} {'delay':>6s} {'class':9s} {'part':14s} FA"

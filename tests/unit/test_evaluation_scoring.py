@@ -53,6 +53,8 @@ def test_the_leave_one_out_summary_gives_each_tests_closest_approach():
         ("frozen", "rudder", 0.3, "b.tlog"),
     ]
     text = format_scores(flights, summary)
+    header, row = text.splitlines()[:2]  # a flight without a failure: its "-"s fill the columns
+    assert row.rindex("-") == header.index("wrong parts")
     assert (
         "closest per kind of test: redundancy 0.60 (gyro p (step)); response 0.40 (p); "
         "frozen 0.30 (rudder)" in text
