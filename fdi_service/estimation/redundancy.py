@@ -82,9 +82,10 @@ SIGMA_FLOOR = 1.0  # the running sigma of a pair never falls under this part of 
 # sigmas off: a slow departure (a pitot falling 1 m/s each second) would otherwise widen the
 # spread it is measured by as fast as it departs (3 s of that fall took the pitot's spread
 # against its own pressure from 0.10 to 0.29 m/s), while a rougher day's difference still
-# widens it. Not a drift pair's: its CUSUM adds a rough patch's departures up, and its spread
+# widens it. Not the pitot drift pair's: its CUSUM adds a gust's departures up, and its spread
 # widening with them keeps them from piling up (clipped, the pushover of 07-18-16-22 came to
-# 0.90 of the pitot drift pair's threshold in the leave-one-out, against 0.65).
+# 0.90 of its threshold in the leave-one-out, against 0.65). The baro drift pair's is
+# (_steady_drift): its difference has no gusts, and a step widened it by 8 % unclipped.
 VARIANCE_CLIP = 3.0
 # A drift pair's running sigma never rises over this many of its nominal sigmas. Unbounded, it
 # widened with a slow drift as fast as the drift departed (a baro drifting 0.5 m/s for 52 s on
@@ -550,6 +551,24 @@ def _correction(state: _PairState) -> float:
     return sum(map(mul, state.coupling, state.regressors))  # of one length: delta over w
 
 
+def _steady_drift(pair: RedundantPair) -> bool:
+    """A drift pair whose difference has no gusts in it (the baro's against the GPS altitude):
+    its spread follows the difference as a step pair's does, clipped, and only while its CUSUM
+    holds nothing. The pitot's against the triangle reads every gust the triangle's slow wind
+    misses, and its spread must widen with a rough patch as fast as the patch comes."""
+    return pair.drift > 0 and pair.quantity == "baro altitude"
+
+
+def quiet_sample(pair: RedundantPair, statistic: float) -> bool:
+    """Whether a sample may move the baseline and the spread: under the quiet limit, and a
+    steady drift pair's only while its CUSUM holds nothing (a sample past the allowance is
+    evidence of a drift, and a spread it widened would whiten the rest of the drift away).
+    Without a quiet limit (the fit's first run) every sample does, whatever the sums."""
+    if _steady_drift(pair) and math.isfinite(pair.quiet_limit):
+        return statistic <= 0.0
+    return statistic < pair.quiet_limit
+
+
 def _cusum_step(pair: RedundantPair, state: _PairState) -> float:
     """One sample of a drift pair's two-sided CUSUM; returns its statistic, the larger sum.
 
@@ -860,7 +879,7 @@ class RedundancyDetector:
         state.peak = z2
         stuck = self._stuck(pair, state, signals, fresh, measured)
         if not state.alarm:
-            if z2 < pair.quiet_limit:  # the baseline follows only a quiet difference
+            if quiet_sample(pair, z2):  # the baseline follows only a quiet difference
                 self._follow(pair, state, d, constants)
             if stuck:  # said in the stuck test's own terms: the repeats against those it takes
                 repeats, needed = float(state.repeat), float(pair.frozen_samples)
@@ -959,7 +978,8 @@ class RedundancyDetector:
         state.baseline += self._alpha * delta
         if pair.roughness:
             return
-        square = delta * delta if pair.drift > 0 else _clipped_square(delta, state.var)
+        unclipped = pair.drift > 0 and not _steady_drift(pair)
+        square = delta * delta if unclipped else _clipped_square(delta, state.var)
         state.var += self._alpha * (square - state.var)
         state.var = min(max(state.var, constants.floor), constants.ceiling)
 

@@ -51,6 +51,7 @@ from fdi_service.estimation.redundancy import (
     measurement,
     output_channel,
     output_signal,
+    quiet_sample,
     sensor_name,
     threshold_for_rate,
 )
@@ -757,7 +758,7 @@ def _held_again(model: RedundancyModel, statistics: np.ndarray, flight: FlightAr
     with np.errstate(invalid="ignore"):
         peaks = np.fmax.reduce(statistics, axis=0, initial=-np.inf)
     held = {
-        p.quantity for peak, p in zip(peaks, model.pairs, strict=True) if not peak < p.quiet_limit
+        p.quantity for peak, p in zip(peaks, model.pairs, strict=True) if not quiet_sample(p, peak)
     }
     columns = [j for j, p in enumerate(model.pairs) if p.quantity in held]
     if not columns:

@@ -209,3 +209,42 @@ def test_a_drift_pairs_spread_is_its_flights_mean_spread_plus_one_deviation(fitt
         wider = max(pooled, float(each.mean() + each.std()))
         assert pair.window_ratio[0] == pytest.approx(wider, rel=1e-9)
         assert pair.window_ratio[0] > pooled  # twelve flights alike still differ
+
+
+def _spreads_after_a_step(model, flight, quantity: str) -> tuple[float, float]:
+    """The running spread of ``quantity``'s drift pair at 59.9 s and at 64 s of ``flight``."""
+    detector = RedundancyDetector(model)
+    j = next(i for i, p in enumerate(model.pairs) if p.quantity == quantity)
+    spreads = {}
+    for k, t in enumerate(flight.time_s):
+        signals = {n: float(v[k]) for n, v in flight.signals.items()}
+        fresh = {n: bool(v[k]) for n, v in flight.fresh.items()}
+        detector.step(signals, fresh)
+        spreads[round(float(t), 1)] = math.sqrt(detector._state[j].var)
+    return spreads[59.9], spreads[64.0]
+
+
+def test_a_step_widens_the_pitots_drift_spread_but_hardly_the_baros(fitted):
+    """The baro / GPS difference has no gusts in it: its drift pair's spread follows it as a
+    step pair's does (clipped) and only while the CUSUM holds nothing, so a baro stepping 4
+    sigmas off widens the spread that whitens it by under 4 % (8 % when it followed the
+    step's squares unclipped until the sums reached the quiet limit). The pitot's against the
+    triangle widens with a rough patch as fast as it comes: a 6-sigma step widens it more."""
+    model, _ = fitted
+    drift = _drift_only(model)
+    baro = next(p for p in drift.pairs if p.quantity == "baro altitude")
+    pitot = next(p for p in drift.pairs if p.quantity == "airspeed")
+    flight = _flight(27)
+    on = flight.time_s >= 60.0
+    height = baro_altitude(flight.signals["baro_pa"]) + 4.0 * baro.sigma * on
+    pressure = SEA_LEVEL_PA * np.power(1.0 - height / 44330.77, 1.0 / 0.190263)
+    before, after = _spreads_after_a_step(
+        drift, _changed(flight, baro_pa=pressure), "baro altitude"
+    )
+    assert before < after < 1.04 * before
+    speed = flight.signals["pitot_airspeed"]
+    stepped = speed + 6.0 * pitot.sigma * on
+    pressure = flight.signals["pitot_diff_pa"] * (stepped / speed) ** 2
+    pitot_step = _changed(flight, pitot_airspeed=stepped, pitot_diff_pa=pressure)
+    before, after = _spreads_after_a_step(drift, pitot_step, "airspeed")
+    assert after > 1.04 * before
