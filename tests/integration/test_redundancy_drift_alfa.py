@@ -5,6 +5,8 @@ engine failure later in the flight is still named."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from tests.integration._replay_support import held_out_fold, real_data_dir
@@ -115,9 +117,11 @@ def test_a_baro_drift_that_lasts_is_found_where_an_unbounded_spread_kept_up_with
     tmp_path, monkeypatch
 ):
     """10-18-11-03 with the baro drifting 0.5 m/s from 52.1 s to its end, the bundled airframe's
-    redundancy pairs run over it alone: with the drift pair's running spread free to widen (the
-    cap lifted) it rose with the departure (1.0 to 11 m by the failure at 104.2 s) and nothing
-    was found; capped at DRIFT_SPREAD_CAP nominal sigmas the drift test names the baro."""
+    redundancy pairs run over it alone. A drift pair's running spread free to widen with every
+    square (unclipped, the cap lifted) rose with the departure (1.0 to 11 m by the failure at
+    104.2 s) and nothing was found. Either bound finds the baro before the failure: the cap at
+    DRIFT_SPREAD_CAP nominal sigmas, or the baro drift pair's spread following as a step pair's
+    (clipped, and only while its CUSUM holds nothing), which the airframe runs with both."""
     from fdi_service.airframes import load_airframe
     from fdi_service.estimation import redundancy
     from fdi_service.evaluation.log_faults import LogFault, write_fault
@@ -135,12 +139,17 @@ def test_a_baro_drift_that_lasts_is_found_where_an_unbounded_spread_kept_up_with
     flight.use[:] = True  # the whole log, the failure's part too: no monitor stops the pairs here
     model = load_airframe("carbonz").redundancy
 
-    def found() -> list[tuple[float, str, str]]:
+    def first_named() -> float:
         findings = run_on_flight(model, flight)["findings"]
-        return [(t, f.name, f.test) for t, f in findings if f.kind == "isolated"]
+        named = [(t, f.name, f.test) for t, f in findings if f.kind == "isolated"]
+        assert not named or named[0][1:] == ("baro altitude", "drift"), named
+        return named[0][0] if named else math.inf
 
-    capped = found()
-    assert capped and capped[0][1:] == ("baro altitude", "drift")
-    assert 60.0 < capped[0][0] < 104.2  # found before the engine failure (72.7 s when written)
+    assert 60.0 < first_named() < 104.2  # both bounds
+    with monkeypatch.context() as unclipped:
+        unclipped.setattr(redundancy, "_steady_drift", lambda pair: False)
+        assert 60.0 < first_named() < 104.2  # the cap alone (72.7 s when written)
+        unclipped.setattr(redundancy, "DRIFT_SPREAD_CAP", float("inf"))
+        assert first_named() > 104.2  # neither
     monkeypatch.setattr(redundancy, "DRIFT_SPREAD_CAP", float("inf"))
-    assert [f for f in found() if f[0] < 104.2] == []
+    assert 60.0 < first_named() < 104.2  # the clipped spread alone
