@@ -584,7 +584,7 @@ class CommandMonitor:
         """One event; ``mode`` is the one the result reports from now on."""
         on = f" on {finding.measurement}" if finding.measurement else ""
         part = PART_LABELS.get(finding.channel, finding.channel)
-        reached = ">=" if finding.test == "held" else ">"  # a held run fires at its length
+        reached = _reached(finding.test)
         detail = (
             f"{finding.test} test{on} {finding.statistic:.1f} {reached} {finding.threshold:.1f}"
         )
@@ -775,9 +775,8 @@ class CommandMonitor:
             if finding.unit or not finding.quantity.startswith("gyro")
             else (f"{finding.quantity} (units disagree)")
         )
-        reached = ">=" if finding.test == "stuck" else ">"  # repeats fire at their count, as held
         detail = f"{what}: {finding.test} test on {finding.pair} "
-        detail += f"{finding.statistic:.1f} {reached} {finding.threshold:.1f}"
+        detail += f"{finding.statistic:.1f} {_reached(finding.test)} {finding.threshold:.1f}"
         if kind == "cleared":
             detail = f"{what}: back in agreement on {finding.pair}"
         channel = finding.name if kind != "detected" else None
@@ -799,6 +798,16 @@ _SOURCE_UNIT = {
 def _quantity_of(state: str) -> str:
     """The redundancy's quantity of a response-model state ("q" -> "gyro q")."""
     return f"gyro {state}" if state in ("p", "q", "r") else state
+
+
+#: The tests whose statistic is a count that fires on reaching its threshold: a held run's
+#: length (the command path), a stuck unit's repeats (the redundant units).
+COUNTING_TESTS = frozenset({"held", "stuck"})
+
+
+def _reached(test: str) -> str:
+    """How a detail compares a test's statistic with its threshold: a count fires at it."""
+    return ">=" if test in COUNTING_TESTS else ">"
 
 
 def _confidence(finding: Finding) -> float | None:

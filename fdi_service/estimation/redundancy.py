@@ -126,6 +126,7 @@ GYRO_PREFIX = {
 ATTITUDE_ANGLES = ("roll", "pitch")  # the attitude estimates' pairs, ATTITUDE / AHRS2
 PITOT = "pitot"  # the pitot's airspeed as the autopilot reports it (VFR_HUD)
 PITOT_PRESSURE = "pitot pressure"  # the pitot's own pressure: the same sensor as its airspeed
+BARO_QUANTITY = "baro altitude"  # the baro's quantity, against the GPS altitude
 
 #: Signal name -> sources (as in fdi_service.identification.signals), one unit per signal, so
 #: that the grid keeps every unit apart. IMU 1 is SCALED_IMU where sent, else RAW_IMU (the
@@ -556,7 +557,7 @@ def _steady_drift(pair: RedundantPair) -> bool:
     its spread follows the difference as a step pair's does, clipped, and only while its CUSUM
     holds nothing. The pitot's against the triangle reads every gust the triangle's slow wind
     misses, and its spread must widen with a rough patch as fast as the patch comes."""
-    return pair.drift > 0 and pair.quantity == "baro altitude"
+    return pair.drift > 0 and pair.quantity == BARO_QUANTITY
 
 
 def quiet_sample(pair: RedundantPair, statistic: float) -> bool:

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from fdi_service.estimation.redundancy import output_channel
+from fdi_service.estimation.redundancy import BARO_QUANTITY, output_channel
 
 PER_US = 100.0  # the slope's unit of throttle: m per 100 us
 BASELINE_S = 30.0  # the departures' mean before, as the pairs' baseline (RedundancyModel)
@@ -100,7 +100,7 @@ def measure(folder: Path, airframe: str, servos: str | None) -> dict:
 
     loaded = load_airframe(airframe)
     redundancy = getattr(loaded, "redundancy", None)
-    pair = next((p for p in getattr(redundancy, "pairs", ()) if p.quantity == "baro altitude"
+    pair = next((p for p in getattr(redundancy, "pairs", ()) if p.quantity == BARO_QUANTITY
                  and not p.drift), None)  # fmt: skip
     if pair is None:
         raise ValueError(f"{airframe}: no baro / GPS pair to take the scale and offset from")

@@ -32,6 +32,7 @@ import numpy as np
 from fdi_service.estimation.chisquare import norm
 from fdi_service.estimation.redundancy import (
     ATTITUDE_ANGLES,
+    BARO_QUANTITY,
     GYRO_AXES,
     GYRO_UNITS,
     HIGHRES_UNITS,
@@ -174,7 +175,7 @@ def candidates() -> list[Candidate]:
                   "pitot_pressure_airspeed", frozen_samples=4, smoothed=True, **speed),
         Candidate("airspeed", PITOT_PRESSURE, "triangle", "pitot_pressure_airspeed",
                   "triangle_airspeed", frozen_samples=12, **speed),
-        Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", **BARO),
+        Candidate(BARO_QUANTITY, "baro", "GPS", "baro_altitude", "gps_alt", **BARO),
     ]  # fmt: skip
     out += [
         Candidate(angle, "ATTITUDE", "AHRS2", f"att_{angle}", f"ahrs2_{angle}", moving=0.01,
@@ -193,7 +194,7 @@ def drift_candidates(speed: dict[str, Any]) -> list[Candidate]:
     return [
         Candidate("airspeed", "pitot", "triangle", "pitot_airspeed", "triangle_airspeed",
                   windows=(5,), **speed, **drift),
-        Candidate("baro altitude", "baro", "GPS", "baro_altitude", "gps_alt", windows=(10,),
+        Candidate(BARO_QUANTITY, "baro", "GPS", "baro_altitude", "gps_alt", windows=(10,),
                   **BARO, **drift),
     ]  # fmt: skip
 
