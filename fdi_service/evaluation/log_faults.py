@@ -1,4 +1,5 @@
-"""Sensor faults written into a .tlog's own frames, as the failing sensor would have sent them.
+"""Sensor and servo-output faults written into a .tlog's own frames, as the failing unit would
+have sent them.
 
 :func:`write_fault` copies a telemetry log and changes one quantity of one unit inside a time
 window: every frame of the unit's message in ``[start_s, end_s)`` is decoded, the field is
@@ -24,15 +25,22 @@ Units and what they change:
   ``VFR_HUD.alt`` is left alone: in ArduPlane it is the EKF's position altitude (on the ALFA
   flights it equals GLOBAL_POSITION_INT.alt within 0.03 m while it sits 43 m from the baro's
   pressure altitude), not the barometer's own reading.
+- ``servo1`` to ``servo16``: ``SERVO_OUTPUT_RAW.servoN_raw`` (us), the output of the servo that
+  drives the fault's quantity, a part ("rudder"): a part stuck as ALFA's were injected, its
+  output at neutral (1500) or at a stop. Only the output the autopilot reports changes: the
+  surface in the log went on moving as it did, so the aircraft still answers the loop and the
+  loop's demands do not grow as after a real failure. What finds a stuck part first, its output
+  no longer following the loop, sees the same for the first seconds.
 
-Kinds (``size`` in SI: rad/s, m/s, m): ``bias`` adds ``size``; ``drift`` adds
+Kinds (``size`` in SI: rad/s, m/s, m; us for a servo): ``bias`` adds ``size``; ``drift`` adds
 ``size * (t - start_s)``; ``stuck`` holds the first faulty frame's true value (per message);
-``zero`` writes 0 in the field; ``noise`` adds Gaussian noise of std ``size`` drawn from
-``seed``. On the ``pitot`` the noise is the pressure's, one draw a SCALED_PRESSURE frame, and
-VFR_HUD reports it as the autopilot does, low-passed (REPORTED_LOW_PASS a pressure frame): a
-tube with water in it is noisy at its pressure, and a draw of its own for each VFR_HUD frame
-would make a reported airspeed that no low-pass of the written pressure gives. Time ``t`` is
-the record stamp in seconds after the log's first record.
+``at`` writes ``size``; ``zero`` writes 0 in the field; ``noise`` adds Gaussian noise of std
+``size`` drawn from ``seed``. On the ``pitot`` the noise is the pressure's, one draw a
+SCALED_PRESSURE frame, and VFR_HUD reports it as the autopilot does, low-passed
+(REPORTED_LOW_PASS a pressure frame): a tube with water in it is noisy at its pressure, and a
+draw of its own for each VFR_HUD frame would make a reported airspeed that no low-pass of the
+written pressure gives. Time ``t`` is the record stamp in seconds after the log's first
+record.
 """
 
 from __future__ import annotations
@@ -50,13 +58,16 @@ from typing import Any
 import numpy as np
 
 from fdi_service.estimation.redundancy import low_pass
+from fdi_service.identification.servo_map import PARTS
 from fdi_service.ingest.tlog import tlog_spans
 
 QUANTITIES = ("gyro_p", "gyro_q", "gyro_r", "airspeed", "baro_alt")
 IMU_UNITS = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
 AIRSPEED_UNITS = ("pitot", "VFR_HUD")  # the pitot (airspeed and pressure), or its airspeed alone
-UNITS = (*IMU_UNITS, *AIRSPEED_UNITS, "baro")
-KINDS = ("bias", "stuck", "drift", "zero", "noise")
+SERVO_MESSAGE = "SERVO_OUTPUT_RAW"
+SERVO_UNITS = tuple(f"servo{n}" for n in range(1, 17))  # its servoN_raw fields (us)
+UNITS = (*IMU_UNITS, *AIRSPEED_UNITS, "baro", *SERVO_UNITS)
+KINDS = ("bias", "stuck", "drift", "zero", "noise", "at")
 GYRO_FIELDS = {"gyro_p": "xgyro", "gyro_q": "ygyro", "gyro_r": "zgyro"}
 # the units that carry a quantity other than a gyro's (an IMU's), the first its own
 UNITS_OF_QUANTITY = {"airspeed": AIRSPEED_UNITS, "baro_alt": ("baro",)}
@@ -91,12 +102,13 @@ class LogFaultError(ValueError):
 
 @dataclass(frozen=True)
 class LogFault:
-    """One sensor fault to write into a log (see the module docstring for the units)."""
+    """One sensor or servo-output fault to write into a log (the module docstring has the
+    units)."""
 
-    quantity: str  # "gyro_p" | "gyro_q" | "gyro_r" | "airspeed" | "baro_alt"
-    unit: str  # an IMU_UNITS message, "pitot" or "VFR_HUD" (AIRSPEED_UNITS), or "baro"
-    kind: str  # "bias" | "stuck" | "drift" | "zero" | "noise"
-    size: float  # SI: rad/s, m/s, m; drift: units per second; noise: std
+    quantity: str  # "gyro_p" | "gyro_q" | "gyro_r" | "airspeed" | "baro_alt", or a part
+    unit: str  # an IMU_UNITS message, "pitot" or "VFR_HUD" (AIRSPEED_UNITS), "baro", a servo
+    kind: str  # "bias" | "stuck" | "drift" | "zero" | "noise" | "at"
+    size: float  # SI: rad/s, m/s, m; us for a servo; drift: units per second; noise: std
     start_s: float  # seconds after the log's first frame
     end_s: float | None = None  # the sensor comes right again (None: to the end)
     seed: int = 0
@@ -120,17 +132,21 @@ class LogFault:
 
 def fault_problem(fault: LogFault) -> str | None:
     """What is wrong with a fault's description, or None."""
-    if fault.quantity not in QUANTITIES:
-        return f"quantity {fault.quantity!r} is not one of {', '.join(QUANTITIES)}"
+    if fault.quantity not in QUANTITIES and fault.quantity not in PARTS:
+        return f"quantity {fault.quantity!r} is not one of {', '.join((*QUANTITIES, *PARTS))}"
     if fault.unit not in UNITS:
         return f"unit {fault.unit!r} is not one of {', '.join(UNITS)}"
     if fault.kind not in KINDS:
         return f"kind {fault.kind!r} is not one of {', '.join(KINDS)}"
+    if fault.quantity in PARTS and fault.unit not in SERVO_UNITS:
+        return f"{fault.quantity} is driven by a servo (servo1 to servo16), not {fault.unit}"
+    if fault.unit in SERVO_UNITS and fault.quantity not in PARTS:
+        return f"{fault.unit} drives a part ({', '.join(PARTS)}), not {fault.quantity}"
     allowed = UNITS_OF_QUANTITY.get(fault.quantity)
     if allowed is not None and fault.unit not in allowed:
         units = f" ({' or '.join(allowed)})" if len(allowed) > 1 else ""
         return f"{fault.quantity} is carried by the {allowed[0]} unit{units}, not {fault.unit}"
-    if allowed is None and fault.unit not in IMU_UNITS:
+    if allowed is None and fault.unit not in (*IMU_UNITS, *SERVO_UNITS):
         return f"{fault.quantity} is carried by an IMU ({', '.join(IMU_UNITS)}), not {fault.unit}"
     numbers = {"size": fault.size, "start_s": fault.start_s}
     if fault.end_s is not None:
@@ -208,6 +224,11 @@ def altitude_pressure(altitude_m: float) -> float:
 
 def _baro() -> _Field:
     return _Field("SCALED_PRESSURE", "press_abs", pressure_altitude, altitude_pressure)
+
+
+def _servo(unit: str) -> _Field:
+    """A servo's output (us), as it is."""
+    return _Field(SERVO_MESSAGE, f"{unit}_raw", lambda v: v, lambda si: si)
 
 
 # -- one frame --------------------------------------------------------------------------------
@@ -344,6 +365,8 @@ def _faulty(
         si = true_si + fault.size * (time_s - fault.start_s)
     elif fault.kind == "stuck":
         si = held
+    elif fault.kind == "at":
+        si = fault.size
     else:
         si = true_si + float(rng.normal(0.0, fault.size))
     return field.from_si(si)
@@ -367,6 +390,8 @@ def _fields(
         return (_gyro(fault.unit, fault.quantity),)
     if fault.unit == "baro":
         return (_baro(),)
+    if fault.unit in SERVO_UNITS:
+        return (_servo(fault.unit),)
     if fault.unit == "VFR_HUD":  # the autopilot's airspeed alone, its pitot pressure as it was
         return (_airspeed(),)
     return _pitot(_pitot_ratio(data, records, module, (fault.start_s * 1e6) + first_us))
@@ -409,6 +434,8 @@ def unit_messages(unit: str) -> tuple[str, ...]:
     """The messages a unit's readings come in."""
     if unit in IMU_UNITS or unit == "VFR_HUD":
         return (unit,)
+    if unit in SERVO_UNITS:
+        return (SERVO_MESSAGE,)
     return ("VFR_HUD", "SCALED_PRESSURE") if unit == "pitot" else ("SCALED_PRESSURE",)
 
 
@@ -452,6 +479,10 @@ def _dead_reading(unit: str, seen: dict[str, list[Any]], until_s: float) -> str 
         if all(m.press_abs <= 0 for m in seen["SCALED_PRESSURE"]):
             return "the barometer reads 0 hPa"
         return None
+    if unit in SERVO_UNITS:
+        if all(getattr(m, f"{unit}_raw") == 0 for m in seen[SERVO_MESSAGE]):
+            return f"the {unit} output reads 0: it drives nothing"
+        return None
     if all(m.xgyro == m.ygyro == m.zgyro == 0 for m in seen[unit]):
         return f"the {unit} gyros read 0"
     return None
@@ -490,7 +521,10 @@ def named_right(fault: LogFault, fault_class: str | None, name: str | None) -> b
     """The monitor's name for a finding fits the fault written: class sensor, the quantity's
     word ("q", "airspeed", "altitude") and, where the name says which unit, that unit
     ("gyro q, IMU 2"; "airspeed (pitot)"; "baro altitude"). A name with no unit word (the
-    monitor reads one unit of each quantity) is judged on the quantity alone."""
+    monitor reads one unit of each quantity) is judged on the quantity alone. A servo's fault
+    is named right as an actuator fault of its part alone."""
+    if fault.quantity in PARTS:
+        return fault_class == "actuator" and set((name or "").split("+")) == {fault.quantity}
     if fault_class != "sensor" or not name:
         return False
     words = re.findall(r"[a-z]+|\d+", name.lower())
@@ -507,13 +541,15 @@ def named_right(fault: LogFault, fault_class: str | None, name: str | None) -> b
 
 
 # -- scoring a replay of a faulty log ----------------------------------------------------------
-WINDOW_S = {"gyro": 2.0, "airspeed": 3.0, "baro_alt": 5.0}  # the targets' windows
+WINDOW_S = {"gyro": 2.0, "airspeed": 3.0, "baro_alt": 5.0, "part": 5.0}  # the targets' windows
 LONG_WINDOW_S = 5.0
 CLEAR_WINDOW_S = 5.0
 ALARM_EVENTS = ("detected", "isolated")
 
 
 def window_s(fault: LogFault) -> float:
+    if fault.quantity in PARTS:
+        return WINDOW_S["part"]
     return WINDOW_S["gyro" if fault.quantity.startswith("gyro") else fault.quantity]
 
 
@@ -607,6 +643,7 @@ def score_replay(
         "cleared_in_5s": _cleared(fault, events),
         "raised_again": _raised_again(fault, events, until),
         **_during_fault(fault, events, delay, until),
+        "others_named": _others_named(fault, events, until),
         "failure_found_5s": _failure_found(everything, failure_onset_s),
         "estimate_kept": _estimate_kept(fault, named, kept, until),
     }
@@ -632,6 +669,20 @@ def _during_fault(
         "named_during_fault": named is not None
         and named_right(fault, named["fault_class"], named["channel"]),
     }
+
+
+def _others_named(fault: LogFault, events: list[dict[str, Any]], until: float) -> list[str]:
+    """What else was named while the fault lasted (before ``end_s`` and any real failure),
+    once each in the order first named: a part or unit that is not the fault's."""
+    end = min(until, math.inf if fault.end_s is None else fault.end_s)
+    names = [
+        f"{e['fault_class']} {e['channel']}"
+        for e in events
+        if e["type"] == "isolated"
+        and fault.start_s <= e["time_s"] < end
+        and not named_right(fault, e["fault_class"], e["channel"])
+    ]
+    return list(dict.fromkeys(names))
 
 
 def _estimate_kept(
@@ -690,16 +741,21 @@ def _failure_found(events: list[dict[str, Any]], onset: float | None) -> bool | 
 @dataclass(frozen=True)
 class FaultSpec:
     """A fault to write into every flight; ``unit`` None is the quantity's own unit (for a
-    gyro: each IMU the log has; one that reads nothing is then skipped with its reason)."""
+    gyro: each IMU the log has, one that reads nothing then skipped with its reason; for a
+    part: the servo that drives it in the airframe's map, none where the map has none)."""
 
     kind: str
     quantity: str
     size: float
     unit: str | None = None
 
-    def units(self, src: Path) -> tuple[str, ...]:
+    def units(self, src: Path, servos: dict[str, int] | None = None) -> tuple[str, ...]:
+        """The units to write the fault into; ``servos``: the servo that drives each part."""
         if self.unit is not None:
             return (self.unit,)
+        if self.quantity in PARTS:
+            servo = (servos or {}).get(self.quantity)
+            return () if servo is None else (f"servo{servo}",)
         if self.quantity in UNIT_OF_QUANTITY:
             return (UNIT_OF_QUANTITY[self.quantity],)
         present = messages_in(src)
@@ -740,6 +796,8 @@ def parse_faults(text: str | None) -> tuple[FaultSpec, ...]:
 
 
 def _some_unit(quantity: str) -> str:
+    if quantity in PARTS:
+        return SERVO_UNITS[0]
     return UNIT_OF_QUANTITY.get(quantity, IMU_UNITS[0])
 
 
@@ -778,12 +836,12 @@ def score_flight(
     from fdi_service.replay import replay_log
 
     onset = truth.get("failure_start_s") or None
+    servos = {part: int(servo) for servo, part in doc.get("servos", {}).items()}
     if after_failure_s is not None and onset is None:
-        return [_skipped(src, spec, unit, NO_FAILURE) for spec in specs for unit in spec.units(src)]
+        return _all_skipped(src, specs, servos, NO_FAILURE)
     start = fault_start_s(truth, log_duration_s(src), after_failure_s)
     if start < 0:
-        why = f"the failure comes {onset:g} s into the log"
-        return [_skipped(src, spec, unit, why) for spec in specs for unit in spec.units(src)]
+        return _all_skipped(src, specs, servos, f"the failure comes {onset:g} s into the log")
     end = None if fault_duration_s is None else start + fault_duration_s
     around = after_failure_s is not None  # scored on the events that are not the failure's
     airframe = work / f"fold-{index}.toml"
@@ -798,7 +856,9 @@ def score_flight(
     faulty = work / f"faulty-{index}{src.suffix}"
     rows = []
     for spec in specs:
-        for unit in spec.units(src):
+        if not spec.units(src, servos):
+            rows.append(_skipped(src, spec, "-", f"the airframe maps no servo to {spec.quantity}"))
+        for unit in spec.units(src, servos):
             problem = unit_problem(src, unit, start)
             if problem:
                 rows.append(_skipped(src, spec, unit, problem))
@@ -813,6 +873,13 @@ def score_flight(
             rows.append({"log": src.name, **scored})
     faulty.unlink(missing_ok=True)
     return rows
+
+
+def _all_skipped(
+    src: Path, specs: tuple[FaultSpec, ...], servos: dict[str, int], why: str
+) -> list[dict[str, Any]]:
+    """A row for each fault of ``specs`` not written into ``src``, with why."""
+    return [_skipped(src, spec, unit, why) for spec in specs for unit in spec.units(src, servos)]
 
 
 def _skipped(src: Path, spec: FaultSpec, unit: str, why: str) -> dict[str, Any]:
@@ -868,6 +935,7 @@ def _line(key: tuple[Any, ...], rows: list[dict[str, Any]]) -> dict[str, Any]:
         "median_delay_s": round(float(np.median(delays)), 2) if delays else None,
         "found_during_fault": sum(r.get("found_during_fault", False) for r in scored),
         "named_during_fault": sum(r.get("named_during_fault", False) for r in scored),
+        "others_named": sum(bool(r.get("others_named")) for r in scored),
         "median_delay_during_fault_s": _median_or_none(
             [r["delay_s"] for r in scored if r.get("found_during_fault")]
         ),
@@ -891,9 +959,10 @@ def format_table(summary: list[dict[str, Any]]) -> str:
     head = (
         "| fault | unit | cases | skipped | found in window | in 5 s | named right | "
         "median delay s | false alarm before | fault-free run alarmed too | cleared in 5 s | "
-        "raised again after it | real failure found | estimate kept (median share) |"
+        "raised again after it | real failure found | estimate kept (median share) | "
+        "another named |"
     )
-    lines = [head, "|" + "---|" * 14]
+    lines = [head, "|" + "---|" * 15]
     for s in summary:
         window = "-" if s["window_s"] is None else f"{s['window_s']:g} s"
         lines.append(
@@ -902,7 +971,7 @@ def format_table(summary: list[dict[str, Any]]) -> str:
             f"{s['named_right']} | {_dash(s['median_delay_s'])} | {s['false_alarms_before']} | "
             f"{s['baseline_alarms']} | {_dash(s['cleared_in_5s'])} | "
             f"{_dash(s.get('raised_again'))} | {_dash(s['failure_found_5s'])} | "
-            f"{_dash(s.get('estimate_kept_median'))} |"
+            f"{_dash(s.get('estimate_kept_median'))} | {s.get('others_named', 0)} |"
         )
     return "\n".join(lines)
 

@@ -1,4 +1,5 @@
-"""Sensor faults written into a real .tlog's frames (fdi_service.evaluation.log_faults).
+"""Sensor and servo-output faults written into a real .tlog's frames
+(fdi_service.evaluation.log_faults).
 
 The log is the simulator's (MAVLink 2), with the IMU and pressure messages an ArduPlane sends
 added beside its HIGHRES_IMU frames from the same samples: RAW_IMU and SCALED_PRESSURE as
@@ -180,6 +181,27 @@ def test_stuck_holds_the_first_faulty_value_and_zero_writes_zero(log, tmp_path):
     assert all(a.xgyro == b.xgyro for a, b, t in pairs if not zero.active(t))
 
 
+def test_a_servo_output_at_a_value_or_stuck_changes_that_output_alone(log, tmp_path):
+    """A part stuck as ALFA's were injected: its servo's output at neutral (``at``), or frozen
+    where it stood (``stuck``); the other outputs and every other frame as they were."""
+    at = LogFault("elevator", "servo2", "at", 1500.0, START, END)
+    before, after, times, counts = _write(log, tmp_path, at)
+    pairs = _pairs(before, after, times, "SERVO_OUTPUT_RAW")
+    inside = [(a, b) for a, b, t in pairs if at.active(t)]
+    assert counts == {"SERVO_OUTPUT_RAW": len(inside)} and len(inside) > 50
+    assert {b.servo2_raw for _, b in inside} == {1500}
+    assert len({a.servo2_raw for a, _ in inside}) > 5  # the output the loop gave kept moving
+    assert all(a.servo1_raw == b.servo1_raw and a.servo3_raw == b.servo3_raw for a, b in inside)
+    assert all(a.servo2_raw == b.servo2_raw for a, b, t in pairs if not at.active(t))
+    changed = _check_frames(log, tmp_path / "faulty.tlog", {"SERVO_OUTPUT_RAW"}, times, at)
+    assert 0 < changed <= len(inside)  # where the output already read 1500 the frame is as it was
+    stuck = LogFault("elevator", "servo2", "stuck", 0.0, START)
+    before, after, times, _ = _write(log, tmp_path, stuck)
+    inside = [(a, b) for a, b, t in _pairs(before, after, times, "SERVO_OUTPUT_RAW") if t >= START]
+    assert {b.servo2_raw for _, b in inside} == {inside[0][0].servo2_raw}
+    assert named_right(stuck, "actuator", "elevator")
+
+
 def test_pitot_drift_changes_airspeed_and_press_diff_consistently(log, tmp_path):
     fault = LogFault("airspeed", "pitot", "drift", -1.0, START, END)
     before, after, times, counts = _write(log, tmp_path, fault)
@@ -314,10 +336,18 @@ def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(
         pytest.skip("the shared ALFA logs are not here")
     options = IdentifyOptions()
     inputs = alfa_subset(every, flights, names)
-    specs = (FaultSpec("bias", "gyro_q", 0.15, "SCALED_IMU2"), FaultSpec("stuck", "airspeed", 0.0))
+    specs = (
+        FaultSpec("bias", "gyro_q", 0.15, "SCALED_IMU2"),
+        FaultSpec("stuck", "airspeed", 0.0),
+        FaultSpec("at", "rudder", 1500.0),  # on servo4, as the airframe's map says
+        FaultSpec("at", "aileron", 1500.0),  # no servo drives a mixed aileron here
+    )
     doc = fold_document(inputs, (0,), options)
     rows = score_flight(0, paths[0], {}, doc, load_config(), specs, 10.0, tmp_path)
-    gyro, airspeed = rows
+    gyro, airspeed, rudder, aileron = rows
+    assert rudder["unit"] == "servo4" and rudder["detected_in_5s"] and rudder["named_right"]
+    assert rudder["named_as"] == "actuator rudder" and not rudder["false_alarm"]
+    assert aileron["skipped"] == "the airframe maps no servo to aileron"
     assert gyro["start_s"] == pytest.approx(15.2, abs=0.1)  # half-way through the 30 s flight
     assert gyro["detected_in_5s"] and gyro["named_right"]
     assert gyro["estimate_kept"] is not None and 0.0 <= gyro["estimate_kept"] <= 1.0

@@ -19,6 +19,7 @@ Q2 = LogFault("gyro_q", "SCALED_IMU2", "bias", 0.05, 40.0)
 Q1 = LogFault("gyro_q", "RAW_IMU", "bias", 0.05, 40.0)
 PITOT = LogFault("airspeed", "pitot", "stuck", 0.0, 40.0)
 BARO = LogFault("baro_alt", "baro", "drift", 0.5, 40.0)
+RUDDER = LogFault("rudder", "servo4", "at", 1500.0, 40.0)  # ALFA's "rudder stuck at zero"
 
 
 @pytest.mark.parametrize(
@@ -39,6 +40,11 @@ BARO = LogFault("baro_alt", "baro", "drift", 0.5, 40.0)
         (BARO, "sensor", "baro altitude", True),
         (BARO, "sensor", "GPS altitude", False),
         (BARO, "sensor", "q", False),
+        (RUDDER, "actuator", "rudder", True),
+        (RUDDER, "actuator", "aileron_left", False),
+        (RUDDER, "actuator", "rudder+aileron_left", False),
+        (RUDDER, "sensor", "rudder", False),
+        (RUDDER, "actuator", None, False),
     ],
 )
 def test_named_right_matches_the_quantity_and_the_unit_where_one_is_named(
@@ -59,6 +65,43 @@ def test_parse_faults_reads_units_and_sizes_and_refuses_bad_items():
         parse_faults("bias:airspeed@RAW_IMU=1")
     with pytest.raises(LogFaultError, match="KIND:QUANTITY"):
         parse_faults("gyro_q")
+    assert parse_faults("at:rudder=1100,stuck:elevator@servo2") == (
+        FaultSpec("at", "rudder", 1100.0, None),
+        FaultSpec("stuck", "elevator", 0.0, "servo2"),
+    )
+    with pytest.raises(LogFaultError, match="rudder is driven by a servo"):
+        parse_faults("at:rudder@RAW_IMU=1500")
+    with pytest.raises(LogFaultError, match="servo4 drives a part"):
+        parse_faults("bias:gyro_q@servo4=0.05")
+    with pytest.raises(LogFaultError, match="quantity 'flap'"):
+        parse_faults("at:flap=1500")
+
+
+def test_a_parts_fault_goes_on_the_servo_the_airframe_maps_to_it(tmp_path):
+    spec = FaultSpec("at", "rudder", 1500.0)
+    assert spec.units(tmp_path / "any.tlog", {"rudder": 4, "elevator": 2}) == ("servo4",)
+    assert spec.units(tmp_path / "any.tlog", {"elevator": 2}) == ()  # none: the row is skipped
+    assert FaultSpec("at", "rudder", 1500.0, "servo7").units(tmp_path / "any.tlog") == ("servo7",)
+
+
+def test_a_stuck_part_is_named_right_and_what_else_is_named_is_listed():
+    events = [
+        _event("detected", 43.8),
+        _event("isolated", 43.8, "actuator", "rudder"),
+        _event("isolated", 47.0, "actuator", "aileron_left"),
+        _event("isolated", 49.0, "sensor", "gyro r, IMU 2"),
+        _event("isolated", 50.0, "actuator", "aileron_left"),
+        _event("isolated", 81.0, "actuator", "throttle"),  # the real failure's, after its onset
+    ]
+    row = score_replay(RUDDER, events, baseline=[], failure_onset_s=80.0)
+    assert row["delay_s"] == pytest.approx(3.8) and row["window_s"] == 5.0
+    assert row["detected_in_window"] and row["named_right"]
+    assert row["named_as"] == "actuator rudder"
+    assert row["others_named"] == ["actuator aileron_left", "sensor gyro r, IMU 2"]
+    (line,) = summarise([{"log": "a", **row}])
+    assert line["others_named"] == 1 and line["named_right"] == 1
+    alone = score_replay(RUDDER, events[:2], baseline=[], failure_onset_s=None)
+    assert alone["others_named"] == []
 
 
 def _event(kind, t, fault_class=None, channel=None):
