@@ -815,6 +815,23 @@ def fault_start_s(
     return float(onset) / 2.0 if onset else duration_s / 2.0
 
 
+def fault_starts(
+    truth: dict[str, Any],
+    duration_s: float,
+    armed_s: float,
+    after_failure_s: float | None = None,
+    every_s: float | None = None,
+) -> list[float]:
+    """Where a fault begins in a flight: once (:func:`fault_start_s`), or with ``every_s`` at
+    every ``every_s`` of the nominal part from ``every_s`` after the tests arm (``armed_s`` into
+    the log) to LONG_WINDOW_S before the part's end (none in a part too short for one)."""
+    if every_s is None:
+        return [fault_start_s(truth, duration_s, after_failure_s)]
+    end = truth.get("failure_start_s") or duration_s
+    count = math.floor((end - LONG_WINDOW_S - armed_s) / every_s + 1e-9)
+    return [armed_s + k * every_s for k in range(1, count + 1)]
+
+
 def score_flight(
     index: int,
     src: Path,
@@ -825,11 +842,13 @@ def score_flight(
     fault_duration_s: float | None,
     work: Path,
     after_failure_s: float | None = None,
+    every_s: float | None = None,
 ) -> list[dict[str, Any]]:
     """Every fault of ``specs`` written into ``src`` in turn and replayed with the airframe
     ``doc`` (identified without this flight), as ``fdi-service replay --airframe``: from
     half-way through the nominal part, or ``after_failure_s`` after the real failure's onset
-    (before it if negative; a flight without one is skipped)."""
+    (before it if negative; a flight without one is skipped), or from each of the starts
+    every ``every_s`` (:func:`fault_starts`), a replay each."""
     from fdi_service.airframes import load_airframe
     from fdi_service.config import with_airframe
     from fdi_service.identification.airframe_file import to_toml
@@ -839,10 +858,12 @@ def score_flight(
     servos = {part: int(servo) for servo, part in doc.get("servos", {}).items()}
     if after_failure_s is not None and onset is None:
         return _all_skipped(src, specs, servos, NO_FAILURE)
-    start = fault_start_s(truth, log_duration_s(src), after_failure_s)
-    if start < 0:
+    armed_s = float(doc.get("command_path", {}).get("startup_s", 0.0))
+    starts = fault_starts(truth, log_duration_s(src), armed_s, after_failure_s, every_s)
+    if not starts:
+        return _all_skipped(src, specs, servos, "the nominal part is too short for a start")
+    if starts[0] < 0:
         return _all_skipped(src, specs, servos, f"the failure comes {onset:g} s into the log")
-    end = None if fault_duration_s is None else start + fault_duration_s
     around = after_failure_s is not None  # scored on the events that are not the failure's
     airframe = work / f"fold-{index}.toml"
     airframe.write_text(to_toml(doc))
@@ -859,18 +880,21 @@ def score_flight(
         if not spec.units(src, servos):
             rows.append(_skipped(src, spec, "-", f"the airframe maps no servo to {spec.quantity}"))
         for unit in spec.units(src, servos):
-            problem = unit_problem(src, unit, start)
+            problem = unit_problem(src, unit, starts[0])
             if problem:
                 rows.append(_skipped(src, spec, unit, problem))
                 continue
-            fault = LogFault(spec.quantity, unit, spec.kind, spec.size, start, end)
-            write_fault(src, faulty, fault)
-            steps: list[Any] = []
-            result = replay_log(faulty, config, on_step=steps.append)
-            estimates = estimates_of(steps, result.origin_s)
-            kept = _kept_for(spec.quantity, states, estimates, free_estimates)
-            scored = score_replay(fault, result.report["events"], baseline, onset, kept, around)
-            rows.append({"log": src.name, **scored})
+            for start in starts:
+                end = None if fault_duration_s is None else start + fault_duration_s
+                fault = LogFault(spec.quantity, unit, spec.kind, spec.size, start, end)
+                write_fault(src, faulty, fault)
+                steps: list[Any] = []
+                result = replay_log(faulty, config, on_step=steps.append)
+                estimates = estimates_of(steps, result.origin_s)
+                kept = _kept_for(spec.quantity, states, estimates, free_estimates)
+                events = result.report["events"]
+                scored = score_replay(fault, events, baseline, onset, kept, around)
+                rows.append({"log": src.name, **scored})
     faulty.unlink(missing_ok=True)
     return rows
 
@@ -985,9 +1009,9 @@ def _score_fold(job: tuple[Any, ...]) -> list[dict[str, Any]]:
     fault (a worker's task)."""
     from fdi_service.identification.leave_one_out import fold_document
 
-    i, fold, src, truth, inputs, options, config, specs, duration, work, after = job
+    i, fold, src, truth, inputs, options, config, specs, duration, work, after, every = job
     doc = fold_document(inputs, fold, options)
-    return score_flight(i, src, truth, doc, config, specs, duration, work, after)
+    return score_flight(i, src, truth, doc, config, specs, duration, work, after, every)
 
 
 def measure(
@@ -999,12 +1023,13 @@ def measure(
     progress: Callable[[str], None] | None = None,
     by_day: bool = False,
     after_failure_s: float | None = None,
+    every_s: float | None = None,
 ) -> list[dict[str, Any]]:
     """Each flight of ``folder`` with ground truth, against an airframe identified without
     it (``score --leave-one-out``'s folds; with ``by_day``, without any flight of its day, as
     ``score --leave-out-day``), with each fault written in from half-way through its nominal
-    part (or ``after_failure_s`` after its failure's onset). Everything written goes to a
-    temporary folder, removed at the end."""
+    part (or ``after_failure_s`` after its failure's onset, or at every ``every_s`` of it:
+    :func:`fault_starts`). Everything written goes to a temporary folder, removed at the end."""
     import tempfile
     from concurrent.futures import ProcessPoolExecutor
 
@@ -1026,7 +1051,7 @@ def measure(
     with tempfile.TemporaryDirectory(prefix="log-faults-") as tmp:
         jobs = [
             (i, fold_of[i], src, truth, inputs, options, config, specs, fault_duration_s,
-             Path(tmp), after_failure_s)
+             Path(tmp), after_failure_s, every_s)
             for i, (src, truth) in enumerate(flights)
         ]  # fmt: skip
         if workers > 1:
@@ -1073,6 +1098,13 @@ def main(argv: list[str] | None = None) -> int:
         help="start each fault S s after the flight's real failure (before it if S < 0; "
         "flights without one skipped)",
     )
+    parser.add_argument(
+        "--every",
+        type=float,
+        metavar="S",
+        help="write each fault at every S s of the nominal part instead, from S s after the "
+        "tests arm to 5 s before the part's end (a replay each)",
+    )
     parser.add_argument("--json", action="store_true", help="print rows and summary as JSON")
     args = parser.parse_args(argv)
     try:
@@ -1081,11 +1113,15 @@ def main(argv: list[str] | None = None) -> int:
             raise LogFaultError(f"--fault-duration must be > 0 s, got {args.fault_duration}")
         if args.after_failure is not None and not math.isfinite(args.after_failure):
             raise LogFaultError(f"--after-failure must be a number of s, got {args.after_failure}")
+        if args.every is not None and not (math.isfinite(args.every) and args.every > 0):
+            raise LogFaultError(f"--every must be > 0 s, got {args.every}")
+        if args.every is not None and args.after_failure is not None:
+            raise LogFaultError("--every and --after-failure each say where a fault starts: one")
         if not args.dir.is_dir():
             raise LogFaultError(f"{args.dir}: no such folder")
         started = time.monotonic()
         rows = measure(args.dir, args.servos, specs, args.fault_duration, args.workers, _say,
-                       args.leave_out_day, args.after_failure)  # fmt: skip
+                       args.leave_out_day, args.after_failure, args.every)  # fmt: skip
     except (LogFaultError, ValueError) as exc:
         print(f"log_faults: {exc}", file=sys.stderr)
         return 2

@@ -348,6 +348,13 @@ def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(
     assert rudder["unit"] == "servo4" and rudder["detected_in_5s"] and rudder["named_right"]
     assert rudder["named_as"] == "actuator rudder" and not rudder["false_alarm"]
     assert aileron["skipped"] == "the airframe maps no servo to aileron"
+    # at every 5 s of the 30 s flight from 5 s after the tests arm (10 s): 15, 20 and 25 s
+    stops = score_flight(
+        0, paths[0], {}, doc, load_config(), (FaultSpec("at", "rudder", 1100.0),), None,
+        tmp_path, every_s=5.0,
+    )  # fmt: skip
+    assert [row["start_s"] for row in stops] == [15.0, 20.0, 25.0]
+    assert all(row["detected_in_5s"] and row["named_right"] for row in stops)
     assert gyro["start_s"] == pytest.approx(15.2, abs=0.1)  # half-way through the 30 s flight
     assert gyro["detected_in_5s"] and gyro["named_right"]
     assert gyro["estimate_kept"] is not None and 0.0 <= gyro["estimate_kept"] <= 1.0

@@ -176,6 +176,18 @@ def test_a_fault_after_the_real_failure_is_scored_on_the_sensor_events_alone():
     assert not alone["named_right"] and alone["named_as"] == "actuator throttle"
 
 
+def test_every_start_lies_in_the_nominal_part_after_the_arming():
+    from fdi_service.evaluation.log_faults import fault_starts
+
+    truth = {"failure_start_s": 30.3}
+    assert fault_starts(truth, 40.0, 10.0, every_s=5.0) == [15.0, 20.0, 25.0]  # 25 + 5 < 30.3
+    assert fault_starts({}, 30.3, 10.0, every_s=5.0) == [15.0, 20.0, 25.0]  # to the log's end
+    assert fault_starts({"failure_start_s": 30.0}, 40.0, 10.0, every_s=5.0) == [15.0, 20.0, 25.0]
+    assert fault_starts({"failure_start_s": 19.0}, 40.0, 10.0, every_s=5.0) == []  # too short
+    assert fault_starts(truth, 40.0, 10.0) == [15.15]  # once, half-way
+    assert fault_starts(truth, 40.0, 10.0, after_failure_s=3.0) == [33.3]
+
+
 def test_faults_after_the_failure_skip_a_flight_without_one(tmp_path):
     from fdi_service.evaluation.log_faults import NO_FAILURE, fault_start_s, score_flight
 
