@@ -569,7 +569,7 @@ class CommandPathDetector:
             if not (fresh.get(channel.name, False) and math.isfinite(y)):
                 continue
             tests.sampled[i] = True
-            self._count_run(state, y, after_lost)
+            self._count_run(state, y, after_lost, channel.direction == "low")
             if channel.direction != "both":
                 continue
             tests.held[i] = held = float(state.run)
@@ -739,17 +739,21 @@ class CommandPathDetector:
         return state.past_bias[0][1] if state.past_bias else state.bias
 
     def _count_run(
-        self, state: _ChannelState, y: float, after_lost: bool
+        self, state: _ChannelState, y: float, after_lost: bool, low: bool
     ) -> tuple[bool, bool, float]:
         """A fresh sample's place in its run of one value: (repeated, counted in the run, b as
-        it was ``delay_s`` ago). A run starts from that b and this time (see _update)."""
+        it was ``delay_s`` ago). A run starts from that b and this time (see _update); a
+        one-sided (``low``) output's from b now where b is the higher."""
         repeated = y == state.last_output
         counted = repeated and not after_lost
         state.last_output = y
         state.run = state.run + 1 if counted else (state.run if repeated else 1)
         past = self._delayed_bias(state)
         if state.run == 1:
-            state.run_bias, state.run_start_s = past, self._time_s
+            # a slew down to a low output's run takes b down, never up: b risen since is the
+            # loop's (asking for more just before the cut), and stays in the reference
+            reference = max(past, state.bias) if low else past
+            state.run_bias, state.run_start_s = reference, self._time_s
         return repeated, counted, past
 
     def _update(
@@ -783,6 +787,13 @@ class CommandPathDetector:
         can go no lower, so its value says nothing of the loop, and the run need not repeat
         ``frozen_samples`` times before it counts (an engine failure slews the throttle to idle
         in one or two samples; the loop's prediction standing above idle is the evidence).
+        The run is compared with b as it was ``delay_s`` before it began, so that the sample on
+        the way down does not take the reference down with it; for a one-sided output, with b
+        at the run's start where that is the higher: a slew takes b down, never up, so b risen
+        since is the loop's own (on ALFA 07-18-16-37 the throttle rose 100 us in the second
+        before a cut written in at 15.2 s, and b 176 us: judged from b a second before, idle
+        stood 3.5 spreads under the loop's wish and was never named; from b at the cut, 56.6
+        over a threshold of 27.6 at once).
 
         The frozen sum gathers only once the start-up is over (``gathering``): before, b has
         just been started where the output was, and the loop is settling, so a run already
@@ -807,7 +818,7 @@ class CommandPathDetector:
         """
         at_floor = channel.at_floor(y)  # saturated: held as a repeat from its first sample
         at_ceiling = channel.at_ceiling(y)  # the top of the range identified: no evidence
-        repeated, counted, past = self._count_run(state, y, after_lost)
+        repeated, counted, past = self._count_run(state, y, after_lost, channel.direction == "low")
         # the run's reference (b delay_s before the run began) had already followed the loop
         learned = state.learned_s <= state.run_start_s - self.model.delay_s
         gathering = gathering or (learned and not self._mode_changed)

@@ -79,6 +79,26 @@ def test_each_idle_sample_weighs_by_the_predictions_spread_since_the_run_began()
     assert np.allclose(statistic[first:], expected, rtol=0.01)
 
 
+def test_a_cut_just_after_the_loop_asked_for_more_is_judged_from_b_at_the_cut():
+    """b follows the throttle up while the loop asks for more than the model predicts; an
+    engine cut then is compared with that b, not with b as it was ``delay_s`` before (the
+    reference that keeps a slew down out of it: a slew takes b down, never up)."""
+    drift = 20.0
+    channel = ChannelModel("throttle", np.array([1500.0]), SIGMA, drift, "low", math.inf, 1e9,
+                           floor=1100.0)  # fmt: skip
+    model = CommandPathModel(DT, ("bias",), (channel,), frozen_samples=3, startup_s=0.0)
+    detector = CommandPathDetector(model)
+    rising = [1500] * 12 + [1520, 1540, 1560, 1580, 1600]
+    for pwm in rising:
+        detector.step({}, {"throttle": float(pwm)}, {"throttle": True})
+    b_at_cut = detector._states[0].bias
+    assert b_at_cut > 40.0  # b followed the loop up
+    cut = detector.step({}, {"throttle": 1100.0}, {"throttle": True})
+    sd = math.sqrt(_spread(0, drift))
+    gap = 1100.0 - 1500.0 - b_at_cut
+    assert math.isclose(float(cut.frozen_stat[0]), (gap / sd) ** 2, rel_tol=0.02)
+
+
 def test_without_a_floor_the_idle_output_must_repeat_frozen_samples_times():
     at, _ = _first_frozen(math.nan)
     assert at == ENGINE_OUT.index(1100) + 2  # 1100 three times
