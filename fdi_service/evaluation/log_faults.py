@@ -979,7 +979,8 @@ def _median_or_none(values: list[float]) -> float | None:
 
 
 def format_table(summary: list[dict[str, Any]]) -> str:
-    """The summary as a Markdown table (what docs/sensor-faults-on-real-flights.md holds)."""
+    """The summary as a Markdown table, a line per fault (docs/sensor-faults-on-real-flights.md
+    and docs/identification.md quote its columns)."""
     head = (
         "| fault | unit | cases | skipped | found in window | in 5 s | named right | "
         "median delay s | false alarm before | fault-free run alarmed too | cleared in 5 s | "
