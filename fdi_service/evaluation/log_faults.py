@@ -1077,8 +1077,9 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(
         prog="python -m fdi_service.evaluation.log_faults",
-        description="Write sensor faults into the frames of each flight with ground truth, "
-        "replay them with an airframe identified without that flight, and score the monitor.",
+        description="Write sensor or servo-output faults into the frames of each flight with "
+        "ground truth, replay them with an airframe identified without that flight, and score "
+        "the monitor.",
     )
     parser.add_argument("dir", type=Path, help="folder of .tlog files with .truth.json beside")
     parser.add_argument("--servos", help="servo map when the logs carry none")
