@@ -793,7 +793,7 @@ class CommandPathDetector:
         since is the loop's own (on ALFA 07-18-16-37 the throttle rose 100 us in the second
         before a cut written in at 15.2 s, and b 176 us: judged from b a second before, idle
         stood 3.5 spreads under the loop's wish and was never named; from b at the cut, 56.6
-        over a threshold of 27.6 at once).
+        over a threshold of 27.6 at once, with the bundled airframe).
 
         The frozen sum gathers only once the start-up is over (``gathering``): before, b has
         just been started where the output was, and the loop is settling, so a run already
@@ -819,7 +819,7 @@ class CommandPathDetector:
         at_floor = channel.at_floor(y)  # saturated: held as a repeat from its first sample
         at_ceiling = channel.at_ceiling(y)  # the top of the range identified: no evidence
         repeated, counted, past = self._count_run(state, y, after_lost, channel.direction == "low")
-        # the run's reference (b delay_s before the run began) had already followed the loop
+        # b as it was delay_s before the run began had already followed the loop
         learned = state.learned_s <= state.run_start_s - self.model.delay_s
         gathering = gathering or (learned and not self._mode_changed)
         delayed = y - (base + past)
