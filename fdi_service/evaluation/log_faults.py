@@ -877,9 +877,10 @@ def score_flight(
     faulty = work / f"faulty-{index}{src.suffix}"
     rows = []
     for spec in specs:
-        if not spec.units(src, servos):
+        units = spec.units(src, servos)  # a gyro's reads the log for the IMUs it holds
+        if not units:
             rows.append(_skipped(src, spec, "-", f"the airframe maps no servo to {spec.quantity}"))
-        for unit in spec.units(src, servos):
+        for unit in units:
             problem = unit_problem(src, unit, starts[0])
             if problem:
                 rows.append(_skipped(src, spec, unit, problem))
