@@ -146,7 +146,7 @@ def fault_problem(fault: LogFault) -> str | None:
     if allowed is not None and fault.unit not in allowed:
         units = f" ({' or '.join(allowed)})" if len(allowed) > 1 else ""
         return f"{fault.quantity} is carried by the {allowed[0]} unit{units}, not {fault.unit}"
-    if allowed is None and fault.unit not in (*IMU_UNITS, *SERVO_UNITS):
+    if allowed is None and fault.quantity not in PARTS and fault.unit not in IMU_UNITS:
         return f"{fault.quantity} is carried by an IMU ({', '.join(IMU_UNITS)}), not {fault.unit}"
     numbers = {"size": fault.size, "start_s": fault.start_s}
     if fault.end_s is not None:
