@@ -27,13 +27,16 @@ Units and what they change:
   pressure altitude), not the barometer's own reading.
 - ``servo1`` to ``servo16``: ``SERVO_OUTPUT_RAW.servoN_raw`` (us), the output of the servo that
   drives the fault's quantity, a part ("rudder"): a part stuck as ALFA's were injected, its
-  output at neutral (1500) or at a stop. Only the output the autopilot reports changes: the
-  surface in the log went on moving as it did, so the aircraft still answers the loop and the
-  loop's demands do not grow as after a real failure. What finds a stuck part first, its output
-  no longer following the loop, sees the same for the first seconds.
+  output at neutral (1500) or at a stop. Parts joined by ``+`` ("rudder+aileron_left", units
+  "servo4+servo5") fail together, from the same frame on, as ALFA's rudder and left aileron
+  stuck at zero in one flight; such a fault is named right once each of its parts is. Only
+  the output the autopilot reports changes: the surface in the log went on moving as it did,
+  so the aircraft still answers the loop and the loop's demands do not grow as after a real
+  failure. What finds a stuck part first, its output no longer following the loop, sees the
+  same for the first seconds.
 
 Kinds (``size`` in SI: rad/s, m/s, m; us for a servo): ``bias`` adds ``size``; ``drift`` adds
-``size * (t - start_s)``; ``stuck`` holds the first faulty frame's true value (per message);
+``size * (t - start_s)``; ``stuck`` holds the first faulty frame's true value (per field);
 ``at`` writes ``size``; ``zero`` writes 0 in the field; ``noise`` adds Gaussian noise of std
 ``size`` drawn from ``seed``. On the ``pitot`` the noise is the pressure's, one draw a
 SCALED_PRESSURE frame, and VFR_HUD reports it as the autopilot does, low-passed
@@ -105,8 +108,8 @@ class LogFault:
     """One sensor or servo-output fault to write into a log (the module docstring has the
     units)."""
 
-    quantity: str  # "gyro_p" | "gyro_q" | "gyro_r" | "airspeed" | "baro_alt", or a part
-    unit: str  # an IMU_UNITS message, "pitot" or "VFR_HUD" (AIRSPEED_UNITS), "baro", a servo
+    quantity: str  # "gyro_p" | "gyro_q" | "gyro_r" | "airspeed" | "baro_alt", or parts ("a+b")
+    unit: str  # an IMU_UNITS message, "pitot" or "VFR_HUD" (AIRSPEED_UNITS), "baro", servos
     kind: str  # "bias" | "stuck" | "drift" | "zero" | "noise" | "at"
     size: float  # SI: rad/s, m/s, m; us for a servo; drift: units per second; noise: std
     start_s: float  # seconds after the log's first frame
@@ -130,23 +133,51 @@ class LogFault:
         return time_s >= self.start_s and (self.end_s is None or time_s < self.end_s)
 
 
+def parts_of(quantity: str) -> tuple[str, ...]:
+    """The parts a fault's quantity names: one ("rudder"), or several that fail together
+    ("rudder+aileron_left", as ALFA's rudder and left aileron stuck at once); none for a
+    sensor's quantity."""
+    parts = tuple(quantity.split("+"))
+    return parts if all(part in PARTS for part in parts) else ()
+
+
+def servos_of(unit: str) -> tuple[str, ...]:
+    """The servo outputs a unit names: one ("servo4"), or one per part failing together
+    ("servo4+servo5"); none for a sensor's unit."""
+    servos = tuple(unit.split("+"))
+    return servos if all(servo in SERVO_UNITS for servo in servos) else ()
+
+
 def fault_problem(fault: LogFault) -> str | None:
     """What is wrong with a fault's description, or None."""
-    if fault.quantity not in QUANTITIES and fault.quantity not in PARTS:
-        return f"quantity {fault.quantity!r} is not one of {', '.join((*QUANTITIES, *PARTS))}"
-    if fault.unit not in UNITS:
+    parts, servos = parts_of(fault.quantity), servos_of(fault.unit)
+    if fault.quantity not in QUANTITIES and not parts:
+        return (
+            f"quantity {fault.quantity!r} is not one of {', '.join((*QUANTITIES, *PARTS))}, "
+            "nor parts joined by '+'"
+        )
+    if len(set(parts)) < len(parts):
+        return f"{fault.quantity}: a part fails together only with other parts"
+    if fault.unit not in UNITS and not servos:
         return f"unit {fault.unit!r} is not one of {', '.join(UNITS)}"
     if fault.kind not in KINDS:
         return f"kind {fault.kind!r} is not one of {', '.join(KINDS)}"
-    if fault.quantity in PARTS and fault.unit not in SERVO_UNITS:
-        return f"{fault.quantity} is driven by a servo (servo1 to servo16), not {fault.unit}"
-    if fault.unit in SERVO_UNITS and fault.quantity not in PARTS:
+    if parts and len(servos) != len(parts):
+        if len(parts) == 1:
+            return f"{fault.quantity} is driven by a servo (servo1 to servo16), not {fault.unit}"
+        return (
+            f"{fault.quantity}: each part is driven by a servo of its own, the servos joined by "
+            f"'+' as the parts are (servo4+servo5), not {fault.unit}"
+        )
+    if len(set(servos)) < len(servos):
+        return f"{fault.unit}: parts failing together are driven by different servos"
+    if servos and not parts:
         return f"{fault.unit} drives a part ({', '.join(PARTS)}), not {fault.quantity}"
     allowed = UNITS_OF_QUANTITY.get(fault.quantity)
     if allowed is not None and fault.unit not in allowed:
         units = f" ({' or '.join(allowed)})" if len(allowed) > 1 else ""
         return f"{fault.quantity} is carried by the {allowed[0]} unit{units}, not {fault.unit}"
-    if allowed is None and fault.quantity not in PARTS and fault.unit not in IMU_UNITS:
+    if allowed is None and not parts and fault.unit not in IMU_UNITS:
         return f"{fault.quantity} is carried by an IMU ({', '.join(IMU_UNITS)}), not {fault.unit}"
     numbers = {"size": fault.size, "start_s": fault.start_s}
     if fault.end_s is not None:
@@ -295,19 +326,21 @@ def write_fault(src: Path, dst: Path, fault: LogFault) -> dict[str, int]:
     module = dialect.load()
     mav = module.MAVLink(None)
     first_us = records[0].stamp_us
-    fields = _fields(fault, data, records, module, first_us)
-    by_id = {getattr(module, f"MAVLINK_MSG_ID_{f.message}"): f for f in fields}
-    counts = dict.fromkeys((f.message for f in fields), 0)
+    by_id: dict[int, list[_Field]] = {}  # a message's fields (two servos of one message)
+    for field in _fields(fault, data, records, module, first_us):
+        by_id.setdefault(getattr(module, f"MAVLINK_MSG_ID_{field.message}"), []).append(field)
+    counts = {fields[0].message: 0 for fields in by_id.values()}
     present = dict.fromkeys(counts, False)
     rng = np.random.default_rng(fault.seed)
-    held: dict[str, float] = {}
+    held: dict[tuple[str, str], float] = {}
     reported = _ReportedNoise(fault.kind == "noise" and fault.unit == "pitot")
     out, copied = [], 0
     for record in records:
-        field = by_id.get(record.msg_id)
-        if field is None:
+        fields = by_id.get(record.msg_id)
+        if fields is None:
             continue
-        present[field.message] = True
+        message = fields[0].message
+        present[message] = True
         time_s = (record.stamp_us - first_us) * 1e-6
         if not fault.active(time_s):
             continue
@@ -316,16 +349,20 @@ def write_fault(src: Path, dst: Path, fault: LogFault) -> dict[str, int]:
             msg = mav.decode(bytearray(frame))
         except module.MAVError:
             continue  # a damaged frame: left as it was
-        true_si = field.to_si(float(getattr(msg, field.name)))
-        held.setdefault(field.message, true_si)
-        value = reported.value(field, true_si, rng, fault.size)
-        if value is None:
-            value = _faulty(fault, true_si, time_s, held[field.message], rng, field)
-        new = repack(frame, type(msg), {field.name: value})
-        _check(mav, new, field, value, type(msg))
+        values = {}
+        for field in fields:
+            true_si = field.to_si(float(getattr(msg, field.name)))
+            stuck_at = held.setdefault((message, field.name), true_si)
+            value = reported.value(field, true_si, rng, fault.size)
+            if value is None:
+                value = _faulty(fault, true_si, time_s, stuck_at, rng, field)
+            values[field.name] = value
+        new = repack(frame, type(msg), values)
+        for field in fields:
+            _check(mav, new, field, values[field.name], type(msg))
         out += [data[copied : record.start], new]
         copied = record.end
-        counts[field.message] += 1
+        counts[message] += 1
     missing = [m for m, seen in present.items() if not seen]
     if missing:
         raise LogFaultError(f"{src}: no {' or '.join(missing)} frame: the log lacks {fault.unit}")
@@ -390,8 +427,8 @@ def _fields(
         return (_gyro(fault.unit, fault.quantity),)
     if fault.unit == "baro":
         return (_baro(),)
-    if fault.unit in SERVO_UNITS:
-        return (_servo(fault.unit),)
+    if servos_of(fault.unit):
+        return tuple(_servo(servo) for servo in servos_of(fault.unit))
     if fault.unit == "VFR_HUD":  # the autopilot's airspeed alone, its pitot pressure as it was
         return (_airspeed(),)
     return _pitot(_pitot_ratio(data, records, module, (fault.start_s * 1e6) + first_us))
@@ -434,7 +471,7 @@ def unit_messages(unit: str) -> tuple[str, ...]:
     """The messages a unit's readings come in."""
     if unit in IMU_UNITS or unit == "VFR_HUD":
         return (unit,)
-    if unit in SERVO_UNITS:
+    if servos_of(unit):
         return (SERVO_MESSAGE,)
     return ("VFR_HUD", "SCALED_PRESSURE") if unit == "pitot" else ("SCALED_PRESSURE",)
 
@@ -479,9 +516,10 @@ def _dead_reading(unit: str, seen: dict[str, list[Any]], until_s: float) -> str 
         if all(m.press_abs <= 0 for m in seen["SCALED_PRESSURE"]):
             return "the barometer reads 0 hPa"
         return None
-    if unit in SERVO_UNITS:
-        if all(getattr(m, f"{unit}_raw") == 0 for m in seen[SERVO_MESSAGE]):
-            return f"the {unit} output reads 0: it drives nothing"
+    for servo in servos_of(unit):
+        if all(getattr(m, f"{servo}_raw") == 0 for m in seen[SERVO_MESSAGE]):
+            return f"the {servo} output reads 0: it drives nothing"
+    if servos_of(unit):
         return None
     if all(m.xgyro == m.ygyro == m.zgyro == 0 for m in seen[unit]):
         return f"the {unit} gyros read 0"
@@ -522,9 +560,12 @@ def named_right(fault: LogFault, fault_class: str | None, name: str | None) -> b
     word ("q", "airspeed", "altitude") and, where the name says which unit, that unit
     ("gyro q, IMU 2"; "airspeed (pitot)"; "baro altitude"). A name with no unit word (the
     monitor reads one unit of each quantity) is judged on the quantity alone. A servo's fault
-    is named right as an actuator fault of its part alone."""
-    if fault.quantity in PARTS:
-        return fault_class == "actuator" and set((name or "").split("+")) == {fault.quantity}
+    is named right as an actuator fault of its part alone; of parts failing together, as one
+    of them (or several: a row counts them named right once each is, :func:`all_parts_named_s`)."""
+    parts = parts_of(fault.quantity)
+    if parts:
+        named = set((name or "").split("+"))
+        return fault_class == "actuator" and named <= set(parts)
     if fault_class != "sensor" or not name:
         return False
     words = re.findall(r"[a-z]+|\d+", name.lower())
@@ -548,7 +589,7 @@ ALARM_EVENTS = ("detected", "isolated")
 
 
 def window_s(fault: LogFault) -> float:
-    if fault.quantity in PARTS:
+    if parts_of(fault.quantity):
         return WINDOW_S["part"]
     return WINDOW_S["gyro" if fault.quantity.startswith("gyro") else fault.quantity]
 
@@ -621,6 +662,8 @@ def score_replay(
         None,
     )
     window = window_s(fault)
+    first_right = named is not None and named_right(fault, named["fault_class"], named["channel"])
+    every_named = all_parts_named_s(fault, events, until)
     return {
         "fault": fault.describe(),
         "kind": fault.kind,
@@ -634,8 +677,8 @@ def score_replay(
         "detected_in_window": delay is not None and delay <= window,
         "detected_in_5s": delay is not None and delay <= LONG_WINDOW_S,
         "named_as": None if named is None else f"{named['fault_class']} {named['channel']}",
-        "named_right": named is not None
-        and named_right(fault, named["fault_class"], named["channel"]),
+        "named_right": first_right and every_named is not None and every_named <= LONG_WINDOW_S,
+        "all_parts_named_s": every_named if len(parts_of(fault.quantity)) > 1 else None,
         "baseline_alarm": any(
             e["type"] in ALARM_EVENTS and start <= e["time_s"] <= start + LONG_WINDOW_S
             for e in baseline
@@ -647,6 +690,24 @@ def score_replay(
         "failure_found_5s": _failure_found(everything, failure_onset_s),
         "estimate_kept": _estimate_kept(fault, named, kept, until),
     }
+
+
+def all_parts_named_s(fault: LogFault, events: list[dict[str, Any]], until: float) -> float | None:
+    """Seconds from the fault's start until each of its parts had been named right (parts
+    failing together are named in turn; any other fault: its first right naming), before
+    ``until``; None where one never was."""
+    parts = parts_of(fault.quantity)
+    wanted = set(parts) if parts else {fault.quantity}
+    first: dict[str, float] = {}
+    for e in events:
+        if not (e["type"] == "isolated" and fault.start_s <= e["time_s"] < until):
+            continue
+        if named_right(fault, e["fault_class"], e["channel"]):
+            for part in (e["channel"] or "").split("+") if parts else (fault.quantity,):
+                first.setdefault(part, e["time_s"])
+    if set(first) != wanted:
+        return None
+    return round(max(first.values()) - fault.start_s, 3)
 
 
 def _of_the_failure(event: dict[str, Any], onset: float) -> bool:
@@ -667,7 +728,8 @@ def _during_fault(
     return {
         "found_during_fault": delay is not None and fault.start_s + delay < end,
         "named_during_fault": named is not None
-        and named_right(fault, named["fault_class"], named["channel"]),
+        and named_right(fault, named["fault_class"], named["channel"])
+        and all_parts_named_s(fault, events, end) is not None,
     }
 
 
@@ -742,7 +804,8 @@ def _failure_found(events: list[dict[str, Any]], onset: float | None) -> bool | 
 class FaultSpec:
     """A fault to write into every flight; ``unit`` None is the quantity's own unit (for a
     gyro: each IMU the log has, one that reads nothing then skipped with its reason; for a
-    part: the servo that drives it in the airframe's map, none where the map has none)."""
+    part: the servo that drives it in the airframe's map, none where the map has none; for
+    parts failing together, each one's)."""
 
     kind: str
     quantity: str
@@ -753,9 +816,10 @@ class FaultSpec:
         """The units to write the fault into; ``servos``: the servo that drives each part."""
         if self.unit is not None:
             return (self.unit,)
-        if self.quantity in PARTS:
-            servo = (servos or {}).get(self.quantity)
-            return () if servo is None else (f"servo{servo}",)
+        parts = parts_of(self.quantity)
+        if parts:
+            each = [(servos or {}).get(part) for part in parts]
+            return () if None in each else ("+".join(f"servo{servo}" for servo in each),)
         if self.quantity in UNIT_OF_QUANTITY:
             return (UNIT_OF_QUANTITY[self.quantity],)
         present = messages_in(src)
@@ -775,7 +839,8 @@ DEFAULT_FAULTS = (
 
 def parse_faults(text: str | None) -> tuple[FaultSpec, ...]:
     """``KIND:QUANTITY[@UNIT][=SIZE],...``, e.g. ``bias:gyro_q@SCALED_IMU2=0.05,stuck:airspeed``
-    (no unit: the quantity's own, each IMU for a gyro; no size: 0)."""
+    (no unit: the quantity's own, each IMU for a gyro; no size: 0); parts joined by ``+``
+    fail together (``at:rudder+aileron_left=1500``)."""
     if not text:
         return DEFAULT_FAULTS
     specs = []
@@ -796,8 +861,9 @@ def parse_faults(text: str | None) -> tuple[FaultSpec, ...]:
 
 
 def _some_unit(quantity: str) -> str:
-    if quantity in PARTS:
-        return SERVO_UNITS[0]
+    parts = parts_of(quantity)
+    if parts:
+        return "+".join(SERVO_UNITS[: len(parts)])
     return UNIT_OF_QUANTITY.get(quantity, IMU_UNITS[0])
 
 
@@ -879,7 +945,8 @@ def score_flight(
     for spec in specs:
         units = spec.units(src, servos)  # a gyro's reads the log for the IMUs it holds
         if not units:
-            rows.append(_skipped(src, spec, "-", f"the airframe maps no servo to {spec.quantity}"))
+            unmapped = [p for p in parts_of(spec.quantity) if p not in servos]
+            rows.append(_skipped(src, spec, "-", f"the airframe maps no servo to {unmapped[0]}"))
         for unit in units:
             problem = unit_problem(src, unit, starts[0])
             if problem:

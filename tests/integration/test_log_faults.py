@@ -202,6 +202,26 @@ def test_a_servo_output_at_a_value_or_stuck_changes_that_output_alone(log, tmp_p
     assert named_right(stuck, "actuator", "elevator")
 
 
+def test_two_parts_failing_together_change_both_outputs_in_each_frame(log, tmp_path):
+    """A rudder and a left aileron stuck at zero at once (as in one ALFA flight): both servo
+    fields of each SERVO_OUTPUT_RAW frame in the span, one re-packed frame each, the others as
+    they were."""
+    both = LogFault("rudder+aileron_left", "servo4+servo5", "at", 1500.0, START, END)
+    before, after, times, counts = _write(log, tmp_path, both)
+    pairs = _pairs(before, after, times, "SERVO_OUTPUT_RAW")
+    inside = [(a, b) for a, b, t in pairs if both.active(t)]
+    assert counts == {"SERVO_OUTPUT_RAW": len(inside)} and len(inside) > 50
+    assert {(b.servo4_raw, b.servo5_raw) for _, b in inside} == {(1500, 1500)}
+    assert all((a.servo2_raw, a.servo6_raw) == (b.servo2_raw, b.servo6_raw) for a, b in inside)
+    assert all(
+        (a.servo4_raw, a.servo5_raw) == (b.servo4_raw, b.servo5_raw)
+        for a, b, t in pairs
+        if not both.active(t)
+    )
+    changed = _check_frames(log, tmp_path / "faulty.tlog", {"SERVO_OUTPUT_RAW"}, times, both)
+    assert 0 < changed <= len(inside)
+
+
 def test_pitot_drift_changes_airspeed_and_press_diff_consistently(log, tmp_path):
     fault = LogFault("airspeed", "pitot", "drift", -1.0, START, END)
     before, after, times, counts = _write(log, tmp_path, fault)
@@ -341,12 +361,15 @@ def test_a_written_gyro_bias_is_found_by_replay_and_a_dead_pitot_is_skipped(
         FaultSpec("stuck", "airspeed", 0.0),
         FaultSpec("at", "rudder", 1500.0),  # on servo4, as the airframe's map says
         FaultSpec("at", "aileron", 1500.0),  # no servo drives a mixed aileron here
+        FaultSpec("at", "rudder+aileron_left", 1500.0),  # both found and named, nothing else
     )
     doc = fold_document(inputs, (0,), options)
     rows = score_flight(0, paths[0], {}, doc, load_config(), specs, 10.0, tmp_path)
-    gyro, airspeed, rudder, aileron = rows
+    gyro, airspeed, rudder, aileron, two = rows
     assert rudder["unit"] == "servo4" and rudder["detected_in_5s"] and rudder["named_right"]
     assert rudder["named_as"] == "actuator rudder" and not rudder["false_alarm"]
+    assert two["unit"] == "servo4+servo5" and two["detected_in_5s"] and two["named_right"]
+    assert 0.0 < two["all_parts_named_s"] <= 5.0 and two["others_named"] == []
     assert aileron["skipped"] == "the airframe maps no servo to aileron"
     # at every 5 s of the 30 s flight from 5 s after the tests arm (10 s): 15, 20 and 25 s
     stops = score_flight(

@@ -20,6 +20,8 @@ Q1 = LogFault("gyro_q", "RAW_IMU", "bias", 0.05, 40.0)
 PITOT = LogFault("airspeed", "pitot", "stuck", 0.0, 40.0)
 BARO = LogFault("baro_alt", "baro", "drift", 0.5, 40.0)
 RUDDER = LogFault("rudder", "servo4", "at", 1500.0, 40.0)  # ALFA's "rudder stuck at zero"
+# ALFA's rudder and left aileron stuck at zero together
+TWO = LogFault("rudder+aileron_left", "servo4+servo5", "at", 1500.0, 40.0)
 
 
 @pytest.mark.parametrize(
@@ -45,6 +47,10 @@ RUDDER = LogFault("rudder", "servo4", "at", 1500.0, 40.0)  # ALFA's "rudder stuc
         (RUDDER, "actuator", "rudder+aileron_left", False),
         (RUDDER, "sensor", "rudder", False),
         (RUDDER, "actuator", None, False),
+        (TWO, "actuator", "rudder", True),  # one of the two: the row wants both (below)
+        (TWO, "actuator", "aileron_left", True),
+        (TWO, "actuator", "aileron_right", False),
+        (TWO, "sensor", "rudder", False),
     ],
 )
 def test_named_right_matches_the_quantity_and_the_unit_where_one_is_named(
@@ -75,6 +81,17 @@ def test_parse_faults_reads_units_and_sizes_and_refuses_bad_items():
         parse_faults("bias:gyro_q@servo4=0.05")
     with pytest.raises(LogFaultError, match="quantity 'flap'"):
         parse_faults("at:flap=1500")
+    assert parse_faults("at:rudder+aileron_left=1500") == (
+        FaultSpec("at", "rudder+aileron_left", 1500.0, None),
+    )
+    with pytest.raises(LogFaultError, match="each part is driven by a servo of its own"):
+        parse_faults("at:rudder+aileron_left@servo4=1500")
+    with pytest.raises(LogFaultError, match="only with other parts"):
+        parse_faults("at:rudder+rudder=1500")
+    with pytest.raises(LogFaultError, match="nor parts joined"):
+        parse_faults("bias:gyro_q+rudder=0.05")
+    with pytest.raises(LogFaultError, match="driven by different servos"):
+        parse_faults("at:rudder+aileron_left@servo4+servo4=1500")
 
 
 def test_a_parts_fault_goes_on_the_servo_the_airframe_maps_to_it(tmp_path):
@@ -82,6 +99,32 @@ def test_a_parts_fault_goes_on_the_servo_the_airframe_maps_to_it(tmp_path):
     assert spec.units(tmp_path / "any.tlog", {"rudder": 4, "elevator": 2}) == ("servo4",)
     assert spec.units(tmp_path / "any.tlog", {"elevator": 2}) == ()  # none: the row is skipped
     assert FaultSpec("at", "rudder", 1500.0, "servo7").units(tmp_path / "any.tlog") == ("servo7",)
+    both = FaultSpec("at", "rudder+aileron_left", 1500.0)
+    assert both.units(tmp_path / "any.tlog", {"rudder": 4, "aileron_left": 5}) == ("servo4+servo5",)
+    assert both.units(tmp_path / "any.tlog", {"rudder": 4}) == ()  # one unmapped: skipped
+
+
+def test_parts_failing_together_are_named_right_once_each_is_named():
+    """ALFA's rudder and left aileron stuck at once: the aileron found first (the pair), the
+    rudder seconds later (its held test); named right once both are, within the 5 s."""
+    events = [
+        _event("detected", 40.6),
+        _event("isolated", 40.6, "actuator", "aileron_left"),
+        _event("isolated", 43.6, "actuator", "rudder"),
+    ]
+    row = score_replay(TWO, events, baseline=[], failure_onset_s=None)
+    assert row["delay_s"] == pytest.approx(0.6) and row["named_as"] == "actuator aileron_left"
+    assert row["named_right"] and row["all_parts_named_s"] == pytest.approx(3.6)
+    assert row["others_named"] == [] and row["named_during_fault"]
+    late = [*events[:2], _event("isolated", 45.5, "actuator", "rudder")]  # 5.5 s after
+    row = score_replay(TWO, late, baseline=[], failure_onset_s=None)
+    assert not row["named_right"] and row["named_during_fault"]
+    assert row["all_parts_named_s"] == pytest.approx(5.5)
+    alone = score_replay(TWO, events[:2], baseline=[], failure_onset_s=None)
+    assert not alone["named_right"] and alone["all_parts_named_s"] is None
+    assert not alone["named_during_fault"]
+    single = score_replay(RUDDER, [_event("isolated", 41.0, "actuator", "rudder")], [], None)
+    assert single["named_right"] and single["all_parts_named_s"] is None  # one part: no column
 
 
 def test_a_stuck_part_is_named_right_and_what_else_is_named_is_listed():
