@@ -69,6 +69,7 @@ IMU_UNITS = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
 AIRSPEED_UNITS = ("pitot", "VFR_HUD")  # the pitot (airspeed and pressure), or its airspeed alone
 SERVO_MESSAGE = "SERVO_OUTPUT_RAW"
 SERVO_UNITS = tuple(f"servo{n}" for n in range(1, 17))  # its servoN_raw fields (us)
+SERVO_OUTPUT_US = (500.0, 2500.0)  # what a servo's pulse can be (0 is a servo not driven)
 UNITS = (*IMU_UNITS, *AIRSPEED_UNITS, "baro", *SERVO_UNITS)
 KINDS = ("bias", "stuck", "drift", "zero", "noise", "at")
 GYRO_FIELDS = {"gyro_p": "xgyro", "gyro_q": "ygyro", "gyro_r": "zgyro"}
@@ -191,6 +192,12 @@ def fault_problem(fault: LogFault) -> str | None:
         return f"end_s ({fault.end_s}) must come after start_s ({fault.start_s})"
     if fault.kind == "noise" and fault.size < 0:
         return f"a noise std cannot be negative, got {fault.size}"
+    low, high = SERVO_OUTPUT_US
+    if parts and fault.kind == "at" and not low <= fault.size <= high:
+        return (
+            f"a servo output reads {low:g} to {high:g} us, not {fault.size:g} "
+            f"(at:{fault.quantity}=1500 is neutral, ALFA's stuck at zero)"
+        )
     return None
 
 
