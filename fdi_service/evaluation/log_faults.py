@@ -101,7 +101,12 @@ _INT_RANGES = {
 
 
 class LogFaultError(ValueError):
-    """A fault that cannot be written: a bad description, or a log that lacks the unit."""
+    """A fault that cannot be written: a bad description, or a log that lacks the unit.
+    ``problem``: what is wrong, without the fault's description (the message's end)."""
+
+    def __init__(self, message: str, problem: str | None = None) -> None:
+        super().__init__(message)
+        self.problem = message if problem is None else problem
 
 
 @dataclass(frozen=True)
@@ -120,7 +125,7 @@ class LogFault:
     def __post_init__(self) -> None:
         problem = fault_problem(self)
         if problem:
-            raise LogFaultError(f"{self.describe()}: {problem}")
+            raise LogFaultError(f"{self.describe()}: {problem}", problem)
 
     def describe(self) -> str:
         """'bias 0.05 on gyro_q of SCALED_IMU2 from 30 s' (for messages and tables)."""
@@ -862,7 +867,10 @@ def parse_faults(text: str | None) -> tuple[FaultSpec, ...]:
         if not colon:
             raise LogFaultError(f"--faults {item!r}: expected KIND:QUANTITY[@UNIT][=SIZE]")
         spec = FaultSpec(kind.strip(), quantity.strip(), value, unit.strip() or None)
-        LogFault(spec.quantity, spec.unit or _some_unit(spec.quantity), spec.kind, value, 0.0)
+        try:  # checked as a fault on some unit of the quantity, the one not given said nowhere
+            LogFault(spec.quantity, spec.unit or _some_unit(spec.quantity), spec.kind, value, 0.0)
+        except LogFaultError as exc:
+            raise LogFaultError(f"--faults {item.strip()!r}: {exc.problem}") from None
         specs.append(spec)
     return tuple(specs)
 

@@ -90,8 +90,8 @@ def test_parse_faults_reads_units_and_sizes_and_refuses_bad_items():
         parse_faults("at:rudder+rudder=1500")
     with pytest.raises(LogFaultError, match="nor parts joined"):
         parse_faults("bias:gyro_q+rudder=0.05")
-    with pytest.raises(LogFaultError, match="reads 500 to 2500 us, not 0"):
-        parse_faults("at:rudder")  # no size: 0 us, a servo not driven at all
+    with pytest.raises(LogFaultError, match=r"^--faults 'at:rudder': a servo output reads 500"):
+        parse_faults("at:rudder")  # no size: 0 us, a servo not driven at all (no unit said)
     with pytest.raises(LogFaultError, match="driven by different servos"):
         parse_faults("at:rudder+aileron_left@servo4+servo4=1500")
 
