@@ -866,7 +866,8 @@ def parse_faults(text: str | None) -> tuple[FaultSpec, ...]:
             raise LogFaultError(f"--faults {item!r}: SIZE must be a number") from None
         if not colon:
             raise LogFaultError(f"--faults {item!r}: expected KIND:QUANTITY[@UNIT][=SIZE]")
-        spec = FaultSpec(kind.strip(), quantity.strip(), value, unit.strip() or None)
+        quantity, unit = ("+".join(w.strip() for w in text.split("+")) for text in (quantity, unit))
+        spec = FaultSpec(kind.strip(), quantity, value, unit or None)
         try:  # checked as a fault on some unit of the quantity, the one not given said nowhere
             LogFault(spec.quantity, spec.unit or _some_unit(spec.quantity), spec.kind, value, 0.0)
         except LogFaultError as exc:

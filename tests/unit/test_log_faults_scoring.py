@@ -81,8 +81,11 @@ def test_parse_faults_reads_units_and_sizes_and_refuses_bad_items():
         parse_faults("bias:gyro_q@servo4=0.05")
     with pytest.raises(LogFaultError, match="quantity 'flap'"):
         parse_faults("at:flap=1500")
-    assert parse_faults("at:rudder+aileron_left=1500") == (
+    assert parse_faults(
+        "at:rudder+aileron_left=1500, at: rudder + aileron_left @ servo4 + servo5 =1500"
+    ) == (
         FaultSpec("at", "rudder+aileron_left", 1500.0, None),
+        FaultSpec("at", "rudder+aileron_left", 1500.0, "servo4+servo5"),
     )
     with pytest.raises(LogFaultError, match="each part is driven by a servo of its own"):
         parse_faults("at:rudder+aileron_left@servo4=1500")
