@@ -439,8 +439,8 @@ def _fields(
         return (_gyro(fault.unit, fault.quantity),)
     if fault.unit == "baro":
         return (_baro(),)
-    if servos_of(fault.unit):
-        return tuple(_servo(servo) for servo in servos_of(fault.unit))
+    if servos := servos_of(fault.unit):
+        return tuple(_servo(servo) for servo in servos)
     if fault.unit == "VFR_HUD":  # the autopilot's airspeed alone, its pitot pressure as it was
         return (_airspeed(),)
     return _pitot(_pitot_ratio(data, records, module, (fault.start_s * 1e6) + first_us))
@@ -528,10 +528,11 @@ def _dead_reading(unit: str, seen: dict[str, list[Any]], until_s: float) -> str 
         if all(m.press_abs <= 0 for m in seen["SCALED_PRESSURE"]):
             return "the barometer reads 0 hPa"
         return None
-    for servo in servos_of(unit):
+    servos = servos_of(unit)
+    for servo in servos:
         if all(getattr(m, f"{servo}_raw") == 0 for m in seen[SERVO_MESSAGE]):
             return f"the {servo} output reads 0: it drives nothing"
-    if servos_of(unit):
+    if servos:
         return None
     if all(m.xgyro == m.ygyro == m.zgyro == 0 for m in seen[unit]):
         return f"the {unit} gyros read 0"
@@ -866,7 +867,7 @@ def parse_faults(text: str | None) -> tuple[FaultSpec, ...]:
             raise LogFaultError(f"--faults {item!r}: SIZE must be a number") from None
         if not colon:
             raise LogFaultError(f"--faults {item!r}: expected KIND:QUANTITY[@UNIT][=SIZE]")
-        quantity, unit = ("+".join(w.strip() for w in text.split("+")) for text in (quantity, unit))
+        quantity, unit = ("+".join(w.strip() for w in part.split("+")) for part in (quantity, unit))
         spec = FaultSpec(kind.strip(), quantity, value, unit or None)
         try:  # checked as a fault on some unit of the quantity, the one not given said nowhere
             LogFault(spec.quantity, spec.unit or _some_unit(spec.quantity), spec.kind, value, 0.0)
