@@ -57,8 +57,9 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from operator import mul
 from typing import Any
 
@@ -95,6 +96,18 @@ VARIANCE_CLIP = 3.0
 # / triangle): a flight nearly twice as rough as those still widens it freely.
 DRIFT_SPREAD_CAP = 4.0
 KINEMATIC_PRE_STEPS = 40  # steps of attitude before the onset the kinematic drift is fitted on
+# A gyro unit that gives itself away is named so before the kinematics are asked (they judge a
+# drift, which a stuck or noisy unit need not have). Stuck (or reading 0): this many fresh
+# samples since the onset, all of one value, the other unit's not; in nominal flight no unit of
+# ALFA's 17 flights repeated one value over 14 samples (7,062 windows of 1.5 s). Noisy: the
+# units' ratio of roughness (mean square change from one sample to the next) changed by a
+# factor over e**OWN_ROUGHNESS_LOG from the 4 s that ended OWN_GAP_STEPS before the onset (a
+# noise is found some 0.7 s after it began) to the steps since; in nominal flight the same
+# windows reached e**0.94 (sd 0.09-0.17 per axis). A noise of 0.05 rad/s takes q and r past e**1
+# in most windows, p (at 0.085 rad/s of roughness of its own) in a quarter.
+OWN_STUCK_SAMPLES = 5
+OWN_ROUGHNESS_LOG = 1.0
+OWN_GAP_STEPS = 10
 CLEAR_WINDOW = 3  # samples: the window whose mean must be back at the baseline to clear
 # A quiet spell may hold one sample out of its band in every CLEAR_EXIT_EVERY of its samples
 # (over its last clear_steps steps) and still clear: a nominal difference leaves a 3-spread band
@@ -492,6 +505,13 @@ def _measure(name: str, signals: Mapping[str, float], measured: dict[str, float]
     return value
 
 
+def _roughness(values: Sequence[float]) -> float:
+    """The mean square change from one reading to the next (0 with fewer than 3 readings)."""
+    if len(values) < 3:
+        return 0.0
+    return sum((b - a) ** 2 for a, b in pairwise(values)) / (len(values) - 1)
+
+
 def _clipped_square(delta: float, var: float) -> float:
     """``delta**2``, at most VARIANCE_CLIP**2 running variances."""
     return min(delta * delta, VARIANCE_CLIP * VARIANCE_CLIP * var)
@@ -755,6 +775,11 @@ class RedundancyDetector:
         self._gyro_signals = {u: tuple(imu_signal(u, a) for a in GYRO_AXES) for u in self._imus}
         # steps of attitude and Euler rates kept for naming a gyro unit
         self._keep = KINEMATIC_PRE_STEPS + 2 * model.isolation_steps + self._history
+        names = [name for axes in self._gyro_signals.values() for name in axes]
+        # gyro signal -> its fresh readings (step, value), for a unit that gives itself away
+        self._readings: dict[str, deque[tuple[int, float]]] = {
+            name: deque(maxlen=self._keep + OWN_GAP_STEPS) for name in names
+        }
 
     # ------------------------------------------------------------------ public
     @property
@@ -1155,7 +1180,10 @@ class RedundancyDetector:
         cp = math.copysign(max(abs(cp), 0.1), cp) if cp == cp else cp
         tp = math.sin(pitch) / cp
         for unit, names in self._gyro_signals.items():
-            p, q, r = [signals.get(name, math.nan) for name in names]
+            p, q, r = readings = [signals.get(name, math.nan) for name in names]
+            for name, value in zip(names, readings, strict=True):
+                if fresh.get(name, False) and math.isfinite(value):
+                    self._readings[name].append((self._step, value))
             turn = q * sr + r * cr
             series = self._rates.get(unit)
             if series is None:
@@ -1187,7 +1215,9 @@ class RedundancyDetector:
                     )
                 )  # fmt: skip
                 continue
-            fault.unit = self._kinematic_choice(pair, fault.onset)
+            fault.unit = self._own_choice(pair, fault.onset) or self._kinematic_choice(
+                pair, fault.onset
+            )
             out.append(
                 RedundancyFinding(
                     "isolated",
@@ -1217,6 +1247,34 @@ class RedundancyDetector:
         z2 = _largest_z2(pair, state.departures, state.held, longest=since)
         frozen = pair.frozen_samples > 0 and state.repeat >= pair.frozen_samples
         return z2 > pair.threshold or frozen
+
+    def _own_choice(self, pair: RedundantPair, onset: int) -> str | None:
+        """The gyro unit of the pair whose own readings since the onset give it away (see
+        OWN_STUCK_SAMPLES): one value repeated while the other unit's move, or a roughness risen
+        against the other's; None where neither does (a bias: the kinematics judge)."""
+        before, after = {}, {}
+        for unit, signal in ((pair.first, pair.first_signal), (pair.second, pair.second_signal)):
+            readings = self._readings.get(signal)
+            if readings is None:
+                return None  # not a gyro pair
+            start = onset - OWN_GAP_STEPS - KINEMATIC_PRE_STEPS
+            before[unit] = [v for k, v in readings if start <= k < onset - OWN_GAP_STEPS]
+            after[unit] = [v for k, v in readings if k >= onset]
+        stuck = [
+            u for u, values in after.items()
+            if len(values) >= OWN_STUCK_SAMPLES and len(set(values)) == 1
+        ]  # fmt: skip
+        if len(stuck) == 1:
+            return stuck[0]
+        if stuck:
+            return None
+        (b1, a1), (b2, a2) = ((_roughness(before[u]), _roughness(after[u])) for u in after)
+        if min(b1, a1, b2, a2) <= 0.0:
+            return None  # too few readings, or a unit without any change
+        change = math.log((a1 / a2) / (b1 / b2))  # > 0: the first roughened against the second
+        if abs(change) <= OWN_ROUGHNESS_LOG:
+            return None
+        return pair.first if change > 0 else pair.second
 
     def _kinematic_choice(self, pair: RedundantPair, onset: int) -> str:
         """The unit whose integrated Euler rates departed more from the attitude's change

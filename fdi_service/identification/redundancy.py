@@ -899,7 +899,8 @@ def _missing(flights: Sequence[FlightArrays], copied: Mapping[str, str]) -> list
     if len(imus) < 2:
         out.append("no second IMU: the gyros are not tested against each other")
     elif len(imus) == 2:
-        out.append("no third IMU: a gyro disagreement is named by the attitude kinematics")
+        out.append("no third IMU: a gyro disagreement is named by the unit's own readings "
+                   "(stuck, noisy) or by the attitude kinematics")  # fmt: skip
     if not held("pitot_airspeed") and not held("pitot_pressure_airspeed"):
         out.append("no pitot airspeed: no airspeed test")
     if not held("triangle_airspeed"):

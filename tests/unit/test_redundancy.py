@@ -284,6 +284,40 @@ def test_a_bias_on_one_gyro_is_named_that_unit_and_cleared_when_it_goes(model):
     assert cleared and cleared[0][2] == "gyro q, IMU 2" and 80.0 < cleared[0][0] <= 85.0
 
 
+def _without_attitude(flight: FlightArrays) -> FlightArrays:
+    """The flight with no attitude sample: the kinematics cannot name a gyro unit."""
+    never = np.zeros(len(flight.time_s), dtype=bool)
+    return replace(flight, fresh={**flight.fresh, "att_roll": never, "att_pitch": never,
+                                  "att_yaw": never})  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", ["stuck", "zero", "noise"])
+def test_a_gyro_stuck_at_zero_or_noisy_names_itself_without_the_attitude(model, kind):
+    # IMU 1 is the pair's second unit: without the attitude the kinematics would name the
+    # first, IMU 2 (their guess); the unit's own readings name IMU 1
+    flight = _without_attitude(_flight(8))
+    t, q = flight.time_s, flight.signals["imu1_q"]
+    on = t >= 60.0
+    faulty = {
+        "stuck": np.where(on, q[np.searchsorted(t, 60.0)], q),
+        "zero": np.where(on, 0.0, q),
+        "noise": q + 0.05 * on * np.random.default_rng(3).standard_normal(len(t)),
+    }[kind]
+    isolated = [e for e in _events(model, _changed(flight, imu1_q=faulty)) if e[1] == "isolated"]
+    assert isolated and isolated[0][2] == "gyro q, IMU 1"
+    assert 60.0 <= isolated[0][0] <= 63.0
+
+
+def test_a_gyro_bias_gives_no_unit_away_by_its_own_readings(model):
+    # a bias changes neither unit's repeats nor roughness: the kinematics name it (above), and
+    # without the attitude the pair's first unit is named, as before
+    flight = _without_attitude(_flight(8))
+    on = flight.time_s >= 60.0
+    biased = _changed(flight, imu1_q=flight.signals["imu1_q"] + 0.05 * on)
+    isolated = [e for e in _events(model, biased) if e[1] == "isolated"]
+    assert isolated and isolated[0][2] == "gyro q, IMU 2"
+
+
 def test_a_quiet_spell_may_hold_one_sample_out_of_its_band_in_eight(model):
     from fdi_service.estimation.redundancy import _PairState
 
