@@ -102,9 +102,10 @@ KINEMATIC_PRE_STEPS = 40  # steps of attitude before the onset the kinematic dri
 # ALFA's 17 flights repeated one value over 14 samples (7,062 windows of 1.5 s). Noisy: the
 # units' ratio of roughness (mean square change from one sample to the next) changed by a
 # factor over e**OWN_ROUGHNESS_LOG from the 4 s that ended OWN_GAP_STEPS before the onset (a
-# noise is found some 0.7 s after it began) to the steps since; in nominal flight the same
-# windows reached e**0.94 (sd 0.09-0.17 per axis). A noise of 0.05 rad/s takes q and r past e**1
-# in most windows, p (at 0.085 rad/s of roughness of its own) in a quarter.
+# noise is found some 0.7 s after it began) to the steps since. In nominal flight the same
+# windows passed e**1 in 6 of 6,960 (sd 0.12-0.17 per axis, at most e**1.29, on p): where a bias
+# meets one, the roughness names a unit at random, not the kinematics. A noise of 0.05 rad/s takes
+# q and r past e**1 in 80 % of the windows, p (0.085 rad/s of roughness of its own) in 21 %.
 OWN_STUCK_SAMPLES = 5
 OWN_ROUGHNESS_LOG = 1.0
 OWN_GAP_STEPS = 10
