@@ -777,6 +777,8 @@ class CommandMonitor:
         )
         detail = f"{what}: {finding.test} test on {finding.pair} "
         detail += f"{finding.statistic:.1f} {_reached(finding.test)} {finding.threshold:.1f}"
+        if kind == "isolated" and finding.named_by:
+            detail += f"; the unit named by {finding.named_by}"
         if kind == "cleared":
             detail = f"{what}: back in agreement on {finding.pair}"
         channel = finding.name if kind != "detected" else None

@@ -426,6 +426,7 @@ class RedundancyFinding:
     threshold: float
     test: str  # "step", "drift", "stuck" or "noise"
     pair: str
+    named_by: str = ""  # what chose the unit between two gyros (an "isolated" finding's)
 
     @property
     def name(self) -> str:
@@ -1216,7 +1217,7 @@ class RedundancyDetector:
                     )
                 )  # fmt: skip
                 continue
-            fault.unit = self._own_choice(pair, fault.onset) or self._kinematic_choice(
+            fault.unit, named_by = self._own_choice(pair, fault.onset) or self._kinematic_choice(
                 pair, fault.onset
             )
             out.append(
@@ -1228,6 +1229,7 @@ class RedundancyDetector:
                     fault.threshold,
                     fault.test,
                     pair.label,
+                    named_by,
                 )
             )
         return out
@@ -1249,10 +1251,11 @@ class RedundancyDetector:
         frozen = pair.frozen_samples > 0 and state.repeat >= pair.frozen_samples
         return z2 > pair.threshold or frozen
 
-    def _own_choice(self, pair: RedundantPair, onset: int) -> str | None:
+    def _own_choice(self, pair: RedundantPair, onset: int) -> tuple[str, str] | None:
         """The gyro unit of the pair whose own readings since the onset give it away (see
-        OWN_STUCK_SAMPLES): one value repeated while the other unit's move, or a roughness risen
-        against the other's; None where neither does (a bias: the kinematics judge)."""
+        OWN_STUCK_SAMPLES), and how: one value repeated while the other unit's move, or a
+        roughness risen against the other's; None where neither does (a bias: the kinematics
+        judge)."""
         before, after = {}, {}
         for unit, signal in ((pair.first, pair.first_signal), (pair.second, pair.second_signal)):
             readings = self._readings.get(signal)
@@ -1266,7 +1269,7 @@ class RedundancyDetector:
             if len(values) >= OWN_STUCK_SAMPLES and len(set(values)) == 1
         ]  # fmt: skip
         if len(stuck) == 1:
-            return stuck[0]
+            return stuck[0], "its readings: one value since the onset"
         if stuck:
             return None
         (b1, a1), (b2, a2) = ((_roughness(before[u]), _roughness(after[u])) for u in after)
@@ -1275,16 +1278,17 @@ class RedundancyDetector:
         change = math.log((a1 / a2) / (b1 / b2))  # > 0: the first roughened against the second
         if abs(change) <= OWN_ROUGHNESS_LOG:
             return None
-        return pair.first if change > 0 else pair.second
+        rough, smooth = (pair.first, pair.second) if change > 0 else (pair.second, pair.first)
+        return rough, f"its readings: {math.exp(abs(change)):.1f} times rougher against {smooth}"
 
-    def _kinematic_choice(self, pair: RedundantPair, onset: int) -> str:
+    def _kinematic_choice(self, pair: RedundantPair, onset: int) -> tuple[str, str]:
         """The unit whose integrated Euler rates departed more from the attitude's change
-        since the onset (less the rate of departure it had before it)."""
+        since the onset (less the rate of departure it had before it), and how it was chosen."""
         scores = {u: self._kinematic_departure(u, onset) for u in (pair.first, pair.second)}
         finite = {u: s for u, s in scores.items() if math.isfinite(s)}
         if not finite:
-            return pair.first  # no attitude: the tested unit (a guess, said in the detail)
-        return max(finite, key=finite.get)
+            return pair.first, "a guess: no attitude to tell the units apart"  # the tested unit
+        return max(finite, key=finite.get), "the attitude kinematics"
 
     def _kinematic_departure(self, unit: str, onset: int) -> float:
         """How much the drift of this unit's kinematic residual changed at the onset (rad/s).

@@ -64,6 +64,8 @@ def test_a_q_bias_on_imu_1_is_named_that_gyro_of_that_imu(airframe, q_bias):
     isolated = next(e for e in events if e["type"] == "isolated")
     assert (isolated["fault_class"], isolated["channel"]) == ("sensor", "gyro q, IMU 1"), events
     assert isolated["time_s"] <= ONSET + 5.0
+    # a bias gives neither unit away by its own readings: the report says what chose the unit
+    assert "; the unit named by the attitude kinematics;" in isolated["detail"], isolated
 
 
 def test_the_q_bias_streamed_ten_times_faster_is_found_as_in_the_replay(airframe, q_bias):

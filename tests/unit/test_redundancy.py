@@ -303,9 +303,16 @@ def test_a_gyro_stuck_at_zero_or_noisy_names_itself_without_the_attitude(model, 
         "zero": np.where(on, 0.0, q),
         "noise": q + 0.05 * on * np.random.default_rng(3).standard_normal(len(t)),
     }[kind]
-    isolated = [e for e in _events(model, _changed(flight, imu1_q=faulty)) if e[1] == "isolated"]
-    assert isolated and isolated[0][2] == "gyro q, IMU 1"
+    findings = run_on_flight(model, _changed(flight, imu1_q=faulty))["findings"]
+    isolated = [(t, f) for t, f in findings if f.kind == "isolated"]
+    assert isolated and isolated[0][1].name == "gyro q, IMU 1"
     assert 60.0 <= isolated[0][0] <= 63.0
+    assert isolated[0][1].named_by == {
+        "stuck": "its readings: one value since the onset",
+        "zero": "its readings: one value since the onset",
+    }.get(kind, isolated[0][1].named_by)
+    if kind == "noise":
+        assert isolated[0][1].named_by.endswith("times rougher against IMU 2")
 
 
 def test_a_gyro_bias_gives_no_unit_away_by_its_own_readings(model):
@@ -314,8 +321,9 @@ def test_a_gyro_bias_gives_no_unit_away_by_its_own_readings(model):
     flight = _without_attitude(_flight(8))
     on = flight.time_s >= 60.0
     biased = _changed(flight, imu1_q=flight.signals["imu1_q"] + 0.05 * on)
-    isolated = [e for e in _events(model, biased) if e[1] == "isolated"]
-    assert isolated and isolated[0][2] == "gyro q, IMU 2"
+    isolated = [f for _, f in run_on_flight(model, biased)["findings"] if f.kind == "isolated"]
+    assert isolated and isolated[0].name == "gyro q, IMU 2"
+    assert isolated[0].named_by == "a guess: no attitude to tell the units apart"
 
 
 def test_a_quiet_spell_may_hold_one_sample_out_of_its_band_in_eight(model):
