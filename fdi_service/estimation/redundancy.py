@@ -1271,7 +1271,7 @@ class RedundancyDetector:
         if len(stuck) == 1:
             return stuck[0], "its readings: one value since the onset"
         if stuck:
-            return None
+            return None  # both repeat one value: neither stands out
         (b1, a1), (b2, a2) = ((_roughness(before[u]), _roughness(after[u])) for u in after)
         if min(b1, a1, b2, a2) <= 0.0:
             return None  # too few readings, or a unit without any change
