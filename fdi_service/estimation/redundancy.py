@@ -1199,7 +1199,8 @@ class RedundancyDetector:
 
     def _isolate(self) -> list[RedundancyFinding]:
         """Name the unit of each open fault ``isolation_steps`` after its onset, if the
-        disagreement still stands then (over the threshold, or the unit still frozen); one
+        disagreement still stands then (over the threshold, or the unit still frozen) or a unit
+        gives itself away by its readings (a noisy unit's disagreement comes and goes); one
         that has passed (a manoeuvre beyond what the nominal flights held: a rudder hard over
         after a failure) is withdrawn and its pairs test again on new samples."""
         out = []
@@ -1207,7 +1208,9 @@ class RedundancyDetector:
             if fault.unit is not None or self._step - fault.onset < self.model.isolation_steps:
                 continue
             pair = self.model.pairs[fault.pair]
-            if not self._standing(pair, self._state[fault.pair], self._step - fault.onset):
+            own = self._own_choice(pair, fault.onset)
+            standing = self._standing(pair, self._state[fault.pair], self._step - fault.onset)
+            if own is None and not standing:
                 del self._faults[quantity]
                 self._let_go(quantity)  # the samples that raised it
                 out.append(
@@ -1217,9 +1220,7 @@ class RedundancyDetector:
                     )
                 )  # fmt: skip
                 continue
-            fault.unit, named_by = self._own_choice(pair, fault.onset) or self._kinematic_choice(
-                pair, fault.onset
-            )
+            fault.unit, named_by = own or self._kinematic_choice(pair, fault.onset)
             out.append(
                 RedundancyFinding(
                     "isolated",
